@@ -1,0 +1,104 @@
+"""gavision: pose estimation from correspondences, built on geometric algebra.
+
+Public names are imported lazily (PEP 562) so that ``import gavision`` stays
+cheap and never imports torch, OpenCV or any other optional dependency.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+from ._version import __version__
+from .errors import (
+    DTypeError,
+    GavisionError,
+    NonFiniteError,
+    NotInvertibleError,
+    NotUnitError,
+    OptionError,
+    ShapeError,
+)
+from .rotor import Rotor
+from .status import Status
+
+# public name -> submodule that defines it
+_LAZY: dict[str, str] = {
+    # algebra
+    "Multivector": "algebra",
+    "e1": "algebra",
+    "e2": "algebra",
+    "e3": "algebra",
+    "e23": "algebra",
+    "e31": "algebra",
+    "e12": "algebra",
+    "I": "algebra",
+    "reflect": "algebra",
+    # rotors
+    "exp": "rotor",
+    "log": "rotor",
+    # interpolation
+    "slerp": "interpolate",
+    "Slerp": "interpolate",
+    "RotorSpline": "interpolate",
+    # rotor equations
+    "integrate_angular_velocity": "integrate",
+    # 3D-3D
+    "estimate_rotation": "registration",
+    "estimate_rigid": "registration",
+    "refine_rigid": "registration",
+    "RotationEstimate": "registration",
+    "RigidEstimate": "registration",
+    # camera / PnP
+    "Camera": "camera",
+    "estimate_absolute_pose": "absolute_pose",
+    "refine_absolute_pose": "absolute_pose",
+    "AbsolutePoseEstimate": "absolute_pose",
+    # robust
+    "ransac": "robust",
+    "RansacOptions": "robust",
+}
+
+__all__ = [
+    "__version__",
+    "GavisionError",
+    "ShapeError",
+    "DTypeError",
+    "NonFiniteError",
+    "NotUnitError",
+    "NotInvertibleError",
+    "OptionError",
+    "Rotor",
+    "Status",
+    *_LAZY,
+]
+
+
+def __getattr__(name: str) -> Any:
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'gavision' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{mod}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)
+
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .absolute_pose import AbsolutePoseEstimate, estimate_absolute_pose, refine_absolute_pose
+    from .algebra import I, Multivector, e1, e2, e3, e12, e23, e31, reflect
+    from .camera import Camera
+    from .integrate import integrate_angular_velocity
+    from .interpolate import RotorSpline, Slerp, slerp
+    from .registration import (
+        RigidEstimate,
+        RotationEstimate,
+        estimate_rigid,
+        estimate_rotation,
+        refine_rigid,
+    )
+    from .robust import RansacOptions, ransac
+    from .rotor import exp, log

@@ -1,0 +1,153 @@
+"""Array-API plumbing: one implementation for numpy and torch.
+
+Rules (used by every public function):
+
+* numpy arrays, Python scalars and (nested) lists compute in float64 and come
+  back as numpy float64 arrays;
+* torch tensors keep their device and their dtype when it is float32 or
+  float64; integer/bool tensors are promoted to float64; other floating dtypes
+  (float16, bfloat16) and complex inputs raise :class:`DTypeError`;
+* when numpy and torch inputs are mixed, the numpy ones are moved to the
+  torch tensor's device and dtype (float64 wins over float32).
+
+Algorithms obtain the namespace with :func:`namespace` and then only use
+array-API functions on it (``xp.stack``, ``xp.where``, ``xp.sum``, ...).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import array_api_compat
+import numpy as np
+
+from .errors import DTypeError, NonFiniteError, ShapeError
+
+__all__ = [
+    "namespace",
+    "is_torch",
+    "as_float",
+    "as_floats",
+    "check_last_dim",
+    "check_finite",
+    "broadcast_batch",
+    "to_numpy",
+    "eps",
+]
+
+Array = Any
+
+
+def is_torch(x: Any) -> bool:
+    return array_api_compat.is_torch_array(x)
+
+
+def namespace(*arrays: Array) -> Any:
+    """The array-API namespace of the (already converted) arrays."""
+    return array_api_compat.array_namespace(*arrays)
+
+
+def _torch_float_dtype(t: Any, name: str) -> Any:
+    import torch
+
+    if t.dtype in (torch.float32, torch.float64):
+        return t.dtype
+    if t.dtype.is_complex:
+        raise DTypeError(f"{name}: complex tensors are not supported (got {t.dtype})")
+    if t.dtype.is_floating_point:
+        raise DTypeError(
+            f"{name}: dtype {t.dtype} is not supported; use float32 or float64"
+        )
+    return torch.float64
+
+
+def as_float(x: Any, name: str, *, like: Array | None = None) -> Array:
+    """Convert one input to a floating array following the module rules.
+
+    ``like``: an already converted array whose library, device and dtype the
+    result must follow (used to bring numpy inputs onto a torch device).
+    """
+    if like is not None and is_torch(like):
+        import torch
+
+        if is_torch(x):
+            _torch_float_dtype(x, name)
+            return x.to(device=like.device, dtype=like.dtype)
+        arr = _numpy_float(x, name)
+        return torch.as_tensor(arr, dtype=like.dtype, device=like.device)
+    if is_torch(x):
+        dt = _torch_float_dtype(x, name)
+        return x if x.dtype == dt else x.to(dt)
+    return _numpy_float(x, name)
+
+
+def _numpy_float(x: Any, name: str) -> np.ndarray:
+    if isinstance(x, np.ndarray):
+        arr = x
+    else:
+        try:
+            arr = np.asarray(x)
+        except (ValueError, TypeError) as exc:  # ragged lists etc.
+            raise DTypeError(f"{name}: cannot convert to an array ({exc})") from None
+    if arr.dtype.kind in "biuf":
+        return np.asarray(arr, dtype=np.float64)
+    raise DTypeError(f"{name}: expected real numbers, got dtype {arr.dtype}")
+
+
+def as_floats(names: Sequence[str], *xs: Any) -> tuple[Array, ...]:
+    """Convert several inputs to one common library / device / dtype.
+
+    If any input is a torch tensor, all become torch tensors on that tensor's
+    device, in float64 if any tensor is float64 and float32 otherwise.
+    """
+    if len(names) != len(xs):
+        raise ValueError("as_floats: one name per input")
+    tensors = [x for x in xs if is_torch(x)]
+    if not tensors:
+        return tuple(_numpy_float(x, n) for x, n in zip(xs, names))
+    import torch
+
+    dts = [_torch_float_dtype(t, n) for t, n in zip(xs, names) if is_torch(t)]
+    dtype = torch.float64 if torch.float64 in dts else torch.float32
+    like = torch.empty((), dtype=dtype, device=tensors[0].device)
+    return tuple(as_float(x, n, like=like) for x, n in zip(xs, names))
+
+
+def check_last_dim(x: Array, name: str, size: int, *, min_ndim: int = 1) -> None:
+    """Raise :class:`ShapeError` unless ``x.shape[-1] == size``."""
+    shape = tuple(x.shape)
+    if len(shape) < min_ndim or shape[-1] != size:
+        want = "(..., " + ", ".join(["N"] * (min_ndim - 1) + [str(size)]) + ")"
+        raise ShapeError(f"{name}: expected shape {want}, got {shape}")
+
+
+def check_finite(x: Array, name: str) -> None:
+    """Raise :class:`NonFiniteError` if ``x`` holds NaN or infinity."""
+    xp = namespace(x)
+    if not bool(xp.all(xp.isfinite(x))):
+        raise NonFiniteError(f"{name}: contains NaN or infinity")
+
+
+def broadcast_batch(names: Sequence[str], *shapes: tuple[int, ...]) -> tuple[int, ...]:
+    """Broadcast batch shapes; :class:`ShapeError` naming the arguments if impossible."""
+    try:
+        return tuple(np.broadcast_shapes(*shapes))
+    except ValueError:
+        got = ", ".join(f"{n} {tuple(s)}" for n, s in zip(names, shapes))
+        raise ShapeError(f"batch shapes do not broadcast: {got}") from None
+
+
+def to_numpy(x: Array) -> np.ndarray:
+    """A numpy copy/view of an array from either backend (for tests and benchmarks)."""
+    if is_torch(x):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def eps(x: Array) -> float:
+    """Machine epsilon of the array's dtype."""
+    if is_torch(x):
+        import torch
+
+        return float(torch.finfo(x.dtype).eps)
+    return float(np.finfo(x.dtype).eps)

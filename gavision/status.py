@@ -1,0 +1,21 @@
+"""Per-problem status codes carried by every estimate's ``status`` field.
+
+``success`` is ``status == Status.OK``; the code says why a problem failed.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+__all__ = ["Status"]
+
+
+class Status(IntEnum):
+    OK = 0
+    DEGENERATE = 1  # collinear points / parallel vectors: the rotor is not unique
+    REFLECTION = 2  # the data are related by a reflection, no rotor exists
+    INSUFFICIENT_WEIGHT = 3  # fewer effective (non-zero weight) points than the method needs
+    NO_CONVERGENCE = 4  # an iterative refinement did not converge
+    TOO_FEW_INLIERS = 5  # RANSAC found no model with enough support
+    BEHIND_CAMERA = 6  # all / most points have non-positive depth
+    NON_FINITE = 7  # the solve produced NaN/inf (never reported as success)
