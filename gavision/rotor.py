@@ -1,117 +1,212 @@
 """Rotors of Cl(3,0): even unit elements R = exp(-theta I n / 2).
 
-Components ``(..., 4) = (s, b23, b31, b12)``.  ``R.apply(v)`` is the sandwich
-R v R~, a right-handed rotation by theta about n, identical to
-``scipy.spatial.transform.Rotation.from_rotvec(theta * n).apply(v)``.
-The Hamilton quaternion (scipy, Eigen, COLMAP, PoseLib) of R is
-``(s, -b23, -b31, -b12)`` (w, x, y, z).
+Components ``(..., 4) = (s, b23, b31, b12)``, i.e. R = s + b23 e23 + b31 e31 + b12 e12.
+``R.apply(v)`` is the sandwich R v R~, a right-handed rotation by theta about the unit
+axis n, identical to ``scipy.spatial.transform.Rotation.from_rotvec(theta * n).apply(v)``.
+Composition ``R2 * R1`` is the geometric product and applies R1 first (like scipy).
+
+Quaternions
+-----------
+The Hamilton quaternion (scipy, Eigen, COLMAP, PoseLib) with the same rotation matrix
+as R is ``(s, -b23, -b31, -b12)`` (w, x, y, z); the map R -> q is an algebra
+isomorphism of the even subalgebra onto the quaternions (q(R2 R1) = q(R2) q(R1)).
+
+Beware of the identification often taught in lectures, i = e2e3, j = -e3e1, k = e1e2.
+It is an algebra isomorphism too (i^2 = j^2 = k^2 = ijk = -1), but it is *not* the one
+that reproduces Hamilton rotation matrices: with it, ``q v q*`` and ``R v R~`` rotate in
+opposite senses about some axes. The identification that does reproduce them (and the
+one used everywhere here) is i <-> -e2e3, j <-> -e3e1, k <-> -e1e2, i.e. a Hamilton
+imaginary unit is minus the bivector of the plane it rotates in. ``tests/test_rotor.py``
+pins this against scipy.
+
+Exponential and logarithm
+-------------------------
+:func:`exp` maps a bivector B (given as (..., 3) = (b23, b31, b12) or as a
+:class:`~gavision.algebra.Multivector`) to the rotor exp(B); the rotation by theta
+about n is exp(-theta I n / 2), whose bivector array is ``-theta * n / 2``.
+:func:`log` is its principal inverse (returns (..., 3), ``exp(log(R)) == R`` exactly,
+sign included). Both are branch-free (Taylor branches selected by ``where`` on safe
+arguments), so they batch and have finite gradients at the identity; ``log`` is smooth
+at rotation angle pi as well.
+
+Validation and normalisation
+----------------------------
+Factories validate their input once (shape, dtype, finiteness) and raise typed errors
+from :mod:`gavision.errors` naming the argument. ``from_quat`` normalises (like scipy);
+``from_matrix`` projects non-orthogonal input onto SO(3) (like scipy). The plain
+constructor ``Rotor(components)`` trusts its input is unit.
+Results keep the input's library, device and dtype (numpy input -> float64); ``identity``
+and ``random`` return numpy float64 unless ``like=`` names a torch tensor.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Iterator
+
+import numpy as np
 
 from . import _kernels as K
-from ._backend import as_float, as_floats, check_finite, check_last_dim, namespace
+from ._backend import (
+    as_float,
+    as_floats,
+    broadcast_batch,
+    check_finite,
+    check_last_dim,
+    is_torch,
+    namespace,
+)
+from .errors import DTypeError, NotUnitError, OptionError, ShapeError
 
 Array = Any
 
-__all__ = ["Rotor"]
+__all__ = ["Rotor", "exp", "log"]
+
+# |B| below which exp/log use Taylor series (float64 truncation error < 1e-17).
+_TAYLOR = 1e-2
+_TAYLOR2 = _TAYLOR * _TAYLOR
 
 
-@dataclass(frozen=True, eq=False)
-class Rotor:
-    """A batch of rotors, shape ``(...)``, components ``(..., 4)``.
+# Element-wise kernels on numpy inputs run in blocks of _CHUNK rows so that their
+# temporaries stay in cache (about 3x faster than whole-array evaluation at 10^6); torch
+# inputs run in one call (its allocator and threading make blocking unnecessary).
+_CHUNK = 8192
 
-    Construct with the ``from_*`` factories; the constructor takes raw
-    components ``(s, b23, b31, b12)`` and trusts they are unit.
+
+def _chunked(kernel: Any, arrays: tuple[Array, ...], tails: tuple[int, ...]) -> Any:
+    """Evaluate ``kernel(*arrays)`` block-wise over the broadcast batch axes (numpy).
+
+    ``tails[i]``: number of trailing (component) axes of ``arrays[i]``. The kernel must
+    be element-wise over the batch and return an array or a tuple of arrays whose
+    leading axes are the batch. Results equal ``kernel(*arrays)``.
     """
+    if any(is_torch(a) for a in arrays):
+        return kernel(*arrays)
+    shapes = [tuple(a.shape[: a.ndim - t]) for a, t in zip(arrays, tails)]
+    batch = tuple(np.broadcast_shapes(*shapes))
+    n = int(np.prod(batch)) if batch else 1
+    if n < 2 * _CHUNK:
+        return kernel(*arrays)
+    flat = []
+    for a, t, s in zip(arrays, tails, shapes):
+        tail = tuple(a.shape[a.ndim - t:])
+        if s == batch:
+            flat.append(a.reshape((n,) + tail))
+        elif (int(np.prod(s)) if s else 1) == 1:
+            flat.append(a.reshape((1,) + tail))
+        else:
+            flat.append(np.broadcast_to(a, batch + tail).reshape((n,) + tail))
+    outs: list[np.ndarray] | None = None
+    single = True
+    for i in range(0, n, _CHUNK):
+        res = kernel(*[f[i:i + _CHUNK] if f.shape[0] == n else f for f in flat])
+        single = not isinstance(res, tuple)
+        if single:
+            res = (res,)
+        if outs is None:
+            outs = [np.empty((n,) + tuple(r.shape[1:]), dtype=r.dtype) for r in res]
+        for o, r in zip(outs, res):
+            o[i:i + _CHUNK] = r
+    assert outs is not None
+    shaped = [o.reshape(batch + o.shape[1:]) for o in outs]
+    return shaped[0] if single else tuple(shaped)
 
-    components: Array
 
-    # ---- basic structure -------------------------------------------------
-    @property
-    def shape(self) -> tuple[int, ...]:
-        return tuple(self.components.shape[:-1])
+# --------------------------------------------------------------------------- helpers
+def _device(x: Array) -> Any:
+    import array_api_compat
 
-    @property
-    def scalar(self) -> Array:
-        return self.components[..., 0]
+    return array_api_compat.device(x)
 
-    @property
-    def bivector(self) -> Array:
-        """(..., 3) = (b23, b31, b12)."""
-        return self.components[..., 1:4]
 
-    # ---- factories ---------------------------------------------------------
-    @classmethod
-    def from_quat(cls, quat: Array, *, scalar_first: bool = False) -> "Rotor":
-        """From Hamilton quaternions, xyzw (default) or wxyz; normalised like scipy."""
-        q = as_float(quat, "quat")
-        check_last_dim(q, "quat", 4)
-        check_finite(q, "quat")
-        xp = namespace(q)
-        if not scalar_first:
-            q = xp.concat([q[..., 3:4], q[..., 0:3]], axis=-1)
-        n = xp.linalg.vector_norm(q, axis=-1, keepdims=True)
-        if bool(xp.any(n == 0)):
-            from .errors import NotUnitError
+def _signs(x: Array, values: tuple[float, ...]) -> Array:
+    """A constant vector in x's library / dtype / device (for one-pass sign flips)."""
+    xp = namespace(x)
+    return xp.asarray(values, dtype=x.dtype, device=_device(x))
 
-            raise NotUnitError("quat: found a zero-norm quaternion")
-        return cls(K.rotor_from_quat_wxyz(q / n))
 
-    @classmethod
-    def from_matrix(cls, matrix: Array) -> "Rotor":
-        m = as_float(matrix, "matrix")
-        if m.ndim < 2 or tuple(m.shape[-2:]) != (3, 3):
-            from .errors import ShapeError
+def _reverse(c: Array) -> Array:
+    """Reverse of even components, one pass: (s, b) -> (s, -b)."""
+    return c * _signs(c, (1.0, -1.0, -1.0, -1.0))
 
-            raise ShapeError(f"matrix: expected shape (..., 3, 3), got {tuple(m.shape)}")
-        check_finite(m, "matrix")
-        return cls(K.matrix_to_rotor(m))
 
-    @classmethod
-    def identity(cls, num: int | None = None) -> "Rotor":
-        import numpy as np
+def _exp_components(v: Array) -> Array:
+    """Components of exp(I v) = cos|v| + I v sin|v| / |v| for v (..., 3) = (b23, b31, b12)."""
+    xp = namespace(v)
+    t2 = xp.sum(v * v, axis=-1)
+    small = t2 < _TAYLOR2
+    t = xp.sqrt(xp.where(small, xp.ones_like(t2), t2))  # safe: never sqrt(0)
+    sinc = xp.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0 - t2 * t2 * t2 / 5040.0, xp.sin(t) / t)
+    cos = xp.where(
+        small, 1.0 - t2 / 2.0 + t2 * t2 / 24.0 - t2 * t2 * t2 / 720.0, xp.cos(t)
+    )
+    return xp.concat([cos[..., None], v * sinc[..., None]], axis=-1)
 
-        shape = () if num is None else (num,)
-        c = np.zeros(shape + (4,))
-        c[..., 0] = 1.0
-        return cls(c)
 
-    # ---- conversions -------------------------------------------------------
-    def as_quat(self, *, canonical: bool = False, scalar_first: bool = False) -> Array:
-        xp = namespace(self.components)
-        q = K.rotor_to_quat_wxyz(self.components)
-        if canonical:
-            # scipy: w >= 0; where w == 0 the first non-zero of x, y, z positive.
-            q = _canonical_wxyz(q)
-        if not scalar_first:
-            q = xp.concat([q[..., 1:4], q[..., 0:1]], axis=-1)
-        return q
+def _log_components(c: Array) -> Array:
+    """Principal log of unit even components: B (..., 3) with exp(I B) = c.
 
-    def as_matrix(self) -> Array:
-        return K.rotor_to_matrix(self.components)
+    c = cos(phi) + I u sin(phi), phi = atan2(|b|, s) in [0, pi]; returns phi u.
+    Near |b| = 0 with s > 0 a Taylor series of atan(x)/x is used (finite gradients).
+    At c = -1 exactly (|b| = 0, s < 0) the direction is undefined: returns (0, 0, pi).
+    """
+    xp = namespace(c)
+    s = c[..., 0]
+    b = c[..., 1:4]
+    n2 = xp.sum(b * b, axis=-1)
+    small = n2 < _TAYLOR2
+    pos = s > 0
+    taylor = small & pos
+    n = xp.sqrt(xp.where(n2 > 0, n2, xp.ones_like(n2)))
+    s_safe = xp.where(pos, s, xp.ones_like(s))
+    x2 = n2 / (s_safe * s_safe)
+    series = (1.0 - x2 / 3.0 + x2 * x2 / 5.0 - x2 * x2 * x2 / 7.0) / s_safe
+    n_safe = xp.where(taylor, xp.ones_like(n), n)
+    general = xp.atan2(xp.where(taylor, xp.zeros_like(n), n), s) / n_safe
+    scale = xp.where(taylor, series, general)
+    out = b * scale[..., None]
+    # R = -1: any pi I n is a logarithm; pick n = e3 deterministically.
+    minus_one = (n2 == 0) & ~pos
+    fallback = xp.stack(
+        [xp.zeros_like(s), xp.zeros_like(s), xp.where(minus_one, xp.pi + 0 * s, 0 * s)], axis=-1
+    )
+    return xp.where(minus_one[..., None], fallback, out)
 
-    # ---- group operations ------------------------------------------------
-    def __mul__(self, other: "Rotor") -> "Rotor":
-        """Composition: (R2 * R1) applies R1 first."""
-        if not isinstance(other, Rotor):
-            return NotImplemented
-        a, b = as_floats(("self", "other"), self.components, other.components)
-        return Rotor(K.even_mul(a, b))
 
-    def inv(self) -> "Rotor":
-        return Rotor(K.even_reverse(self.components))
+def _quat_last_kernel(q: Array) -> tuple[Array, Array]:
+    """xyzw -> normalised rotor components, and |q|^2 (for validation)."""
+    xp = namespace(q)
+    n2 = xp.sum(q * q, axis=-1)
+    f = _signs(q, (1.0, -1.0, -1.0, -1.0)) / xp.sqrt(n2)[..., None]
+    return xp.concat([q[..., 3:4], q[..., 0:3]], axis=-1) * f, n2
 
-    def apply(self, vectors: Array, inverse: bool = False) -> Array:
-        r, v = as_floats(("rotor", "vectors"), self.components, vectors)
-        check_last_dim(v, "vectors", 3)
-        check_finite(v, "vectors")
-        if inverse:
-            r = K.even_reverse(r)
-        return K.rotor_apply(r, v)
+
+def _quat_first_kernel(q: Array) -> tuple[Array, Array]:
+    xp = namespace(q)
+    n2 = xp.sum(q * q, axis=-1)
+    return q * (_signs(q, (1.0, -1.0, -1.0, -1.0)) / xp.sqrt(n2)[..., None]), n2
+
+
+def _matrix_checks(m: Array) -> tuple[Array, Array]:
+    return _det3(m), _is_orthogonal(m)
+
+
+def _matrix_kernel(m: Array, det: Array) -> Array:
+    """One Newton polar step (M + M^-T)/2 (exact derivative of the projection at
+    orthogonal M), then Shepperd's conversion."""
+    m1 = 0.5 * (m + _cofactor(m) / det[..., None, None])
+    return K.matrix_to_rotor(m1)
+
+
+def _magnitude_kernel(c: Array) -> Array:
+    xp = namespace(c)
+    b = c[..., 1:4]
+    return 2.0 * xp.atan2(xp.sqrt(xp.sum(b * b, axis=-1)), xp.abs(c[..., 0]))
+
+
+def _apply_inverse_kernel(r: Array, v: Array) -> Array:
+    return K.rotor_apply(_reverse(r), v)
 
 
 def _canonical_wxyz(q: Array) -> Array:
@@ -119,3 +214,663 @@ def _canonical_wxyz(q: Array) -> Array:
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     neg = (w < 0) | ((w == 0) & ((x < 0) | ((x == 0) & ((y < 0) | ((y == 0) & (z < 0))))))
     return xp.where(neg[..., None], -q, q)
+
+
+def _canonical_rotor(c: Array) -> Array:
+    """The sign of +-R that scipy calls canonical (w >= 0, then first non-zero of q > 0).
+
+    In rotor components q = (s, -b), so the tie-breaks on b flip sign.
+    """
+    xp = namespace(c)
+    s, x, y, z = c[..., 0], -c[..., 1], -c[..., 2], -c[..., 3]
+    neg = (s < 0) | ((s == 0) & ((x < 0) | ((x == 0) & ((y < 0) | ((y == 0) & (z < 0))))))
+    return xp.where(neg[..., None], -c, c)
+
+
+def _check_shape_prefix(x: Array, name: str, size: int) -> None:
+    check_last_dim(x, name, size)
+
+
+def _first_index(mask: Any) -> tuple[int, ...]:
+    m = np.asarray(mask.cpu() if is_torch(mask) else mask)
+    idx = np.argwhere(np.atleast_1d(m))[0]
+    return tuple(int(i) for i in idx) if m.ndim else ()
+
+
+def _like_dtype(like: Array | None) -> tuple[Any, Any]:
+    """(namespace, converter) for outputs of identity/random."""
+    if like is None:
+        return np, None
+    if not is_torch(like) and not isinstance(like, np.ndarray):
+        raise DTypeError(f"like: expected a numpy array or torch tensor, got {type(like).__name__}")
+    return namespace(like), like
+
+
+def _to_like(arr: np.ndarray, like: Array | None) -> Array:
+    if like is None:
+        return arr
+    return as_float(arr, "like", like=like if is_torch(like) else None)
+
+
+def _normalise_seq(seq: Any, *, allow_short: bool) -> tuple[list[int], bool]:
+    """Validate an Euler sequence; returns (axes indices, intrinsic)."""
+    if not isinstance(seq, str):
+        raise OptionError(f"seq: expected a string such as 'xyz' or 'ZYX', got {seq!r}")
+    n = len(seq)
+    if allow_short:
+        if not 1 <= n <= 3:
+            raise OptionError(f"seq: expected 1 to 3 axes, got {seq!r}")
+    elif n != 3:
+        raise OptionError(f"seq: expected 3 axes, got {seq!r}")
+    intrinsic = all(ch in "XYZ" for ch in seq)
+    extrinsic = all(ch in "xyz" for ch in seq)
+    if not (intrinsic or extrinsic):
+        raise OptionError(
+            f"seq: expected axes all from 'xyz' (extrinsic) or all from 'XYZ' (intrinsic), "
+            f"got {seq!r}"
+        )
+    if any(seq[i] == seq[i + 1] for i in range(n - 1)):
+        raise OptionError(f"seq: consecutive axes must differ, got {seq!r}")
+    return ["xyz".index(ch) for ch in seq.lower()], intrinsic
+
+
+def _elementary(axis: int, angle: Array) -> Array:
+    """Rotor of a rotation by ``angle`` about basis axis ``axis``: exp(-angle I e_k / 2)."""
+    xp = namespace(angle)
+    h = angle * 0.5
+    c, s = xp.cos(h), xp.sin(h)
+    z = xp.zeros_like(h)
+    comps = [c, z, z, z]
+    comps[1 + axis] = -s
+    return xp.stack(comps, axis=-1)
+
+
+_GIMBAL_MSG = (
+    "Gimbal lock detected. Setting third angle to zero since it is not possible to "
+    "uniquely determine all angles."
+)
+
+
+def _euler_from_quat_xyzw(q: Array, axes: list[int], intrinsic: bool) -> tuple[Array, Array]:
+    """Bernardes & Viollet (2022) quaternion -> Euler angles, as in scipy 1.17.
+
+    Port of scipy's array-API implementation so results (gimbal-lock conventions
+    included: third angle set to zero) agree to rounding. Returns (angles, not_locked).
+    """
+    xp = namespace(q)
+    extrinsic = not intrinsic
+    i, j, k = axes if extrinsic else axes[::-1]
+    symmetric = i == k
+    if symmetric:
+        k = 3 - i - j
+    sign = float((i - j) * (j - k) * (k - i) // 2)
+    qw = q[..., 3]
+    if symmetric:
+        a, b, c, d = qw, q[..., i], q[..., j], q[..., k] * sign
+    else:
+        a = qw - q[..., j]
+        b = q[..., i] + q[..., k] * sign
+        c = q[..., j] + qw
+        d = q[..., k] * sign - q[..., i]
+    eps = 1e-7
+    half_sum = xp.atan2(b, a)
+    half_diff = xp.atan2(d, c)
+    theta = 2.0 * xp.atan2(xp.sqrt(c * c + d * d), xp.sqrt(a * a + b * b))
+    case1 = xp.abs(theta) <= eps
+    case2 = xp.abs(theta - xp.pi) <= eps
+    case0 = ~(case1 | case2)
+    zero = xp.zeros_like(theta)
+    a0 = xp.where(case1, 2.0 * half_sum, 2.0 * half_diff * (-1.0 if extrinsic else 1.0))
+    first = 0 if extrinsic else 2
+    third = 2 if extrinsic else 0
+    ang = [a0, theta, zero]
+    ang[first] = xp.where(case0, half_sum - half_diff, ang[first])
+    a3 = xp.where(case0, half_sum + half_diff, ang[third])
+    if not symmetric:
+        a3 = a3 * sign
+        ang[1] = ang[1] - xp.pi / 2
+    ang[third] = a3
+    out = xp.stack(ang, axis=-1)
+    return (out + xp.pi) % (2 * xp.pi) - xp.pi, case0
+
+
+def _det3(m: Array) -> Array:
+    return (
+        m[..., 0, 0] * (m[..., 1, 1] * m[..., 2, 2] - m[..., 1, 2] * m[..., 2, 1])
+        - m[..., 0, 1] * (m[..., 1, 0] * m[..., 2, 2] - m[..., 1, 2] * m[..., 2, 0])
+        + m[..., 0, 2] * (m[..., 1, 0] * m[..., 2, 1] - m[..., 1, 1] * m[..., 2, 0])
+    )
+
+
+def _cofactor(m: Array) -> Array:
+    """Cofactor matrix (= det(M) M^-T) of (..., 3, 3)."""
+    xp = namespace(m)
+    r0, r1, r2 = m[..., 0, :], m[..., 1, :], m[..., 2, :]
+    return xp.stack([K.cross(r1, r2), K.cross(r2, r0), K.cross(r0, r1)], axis=-2)
+
+
+def _is_orthogonal(m: Array) -> Array:
+    """scipy 1.17's test: isclose(M M^T, I, rtol=1e-5, atol=1e-12) element-wise."""
+    xp = namespace(m)
+    g = xp.matmul(m, xp.matrix_transpose(m))
+    eye = xp.eye(3, dtype=m.dtype, device=_device(m))
+    close = xp.abs(g - eye) <= 1e-12 + 1e-5 * xp.abs(eye)
+    return xp.all(xp.all(close, axis=-1), axis=-1)
+
+
+# --------------------------------------------------------------------------- Rotor
+@dataclass(frozen=True, eq=False)
+class Rotor:
+    """A batch of rotors, shape ``(...)``, components ``(..., 4) = (s, b23, b31, b12)``.
+
+    Construct with the ``from_*`` factories (validated, scipy-compatible names and
+    semantics); the constructor takes raw components and trusts they are unit.
+    A rotor with components of shape ``(4,)`` is *single* (like scipy's single
+    Rotation): it has no ``len`` and cannot be indexed.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> R = Rotor.from_rotvec([0.0, 0.0, np.pi / 2])
+    >>> np.round(R.apply([1.0, 0.0, 0.0]), 12) + 0.0
+    array([0., 1., 0.])
+    """
+
+    components: Array
+
+    # ---- basic structure -------------------------------------------------
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Batch shape ``(...)`` (the components have shape ``(..., 4)``)."""
+        return tuple(self.components.shape[:-1])
+
+    @property
+    def single(self) -> bool:
+        """True for a single rotor (components of shape ``(4,)``), as scipy."""
+        return self.components.ndim == 1
+
+    @property
+    def scalar(self) -> Array:
+        """Scalar part s, shape ``(...)``."""
+        return self.components[..., 0]
+
+    @property
+    def bivector(self) -> Array:
+        """Bivector part ``(..., 3) = (b23, b31, b12)``."""
+        return self.components[..., 1:4]
+
+    def __len__(self) -> int:
+        if self.single:
+            raise TypeError("Single rotor has no len().")
+        return int(self.components.shape[0])
+
+    def __getitem__(self, index: Any) -> "Rotor":
+        """Index the batch axes (never the component axis), like scipy."""
+        if self.single:
+            raise TypeError("Single rotor is not subscriptable.")
+        idx = index if isinstance(index, tuple) else (index,)
+        if any(i is Ellipsis for i in idx):
+            idx = idx + (slice(None),)
+        else:
+            idx = idx + (Ellipsis, slice(None))
+        return Rotor(self.components[idx])
+
+    def __iter__(self) -> Iterator["Rotor"]:
+        if self.single:
+            raise TypeError("Single rotor is not iterable.")
+        for i in range(self.components.shape[0]):
+            yield Rotor(self.components[i])
+
+    def __repr__(self) -> str:
+        lib = "torch" if is_torch(self.components) else "numpy"
+        return f"Rotor(shape={self.shape}, {lib}, components (s, b23, b31, b12)=\n{self.components!r})"
+
+    # ---- factories ---------------------------------------------------------
+    @classmethod
+    def from_quat(cls, quat: Array, *, scalar_first: bool = False) -> "Rotor":
+        """From Hamilton quaternions (scipy ``Rotation.from_quat``).
+
+        Parameters
+        ----------
+        quat : (..., 4) array, xyzw (default) or wxyz when ``scalar_first``. Normalised
+            here (as scipy does); a zero-norm quaternion raises :class:`NotUnitError`.
+
+        The rotor is ``(w, -x, -y, -z) / |q|``. Raises ``ShapeError`` (last dim != 4),
+        ``NonFiniteError`` (NaN/inf), ``NotUnitError`` (zero norm).
+        Non-finite input is detected from the squared norms (one fused pass).
+        """
+        q = as_float(quat, "quat")
+        check_last_dim(q, "quat", 4)
+        xp = namespace(q)
+        with np.errstate(divide="ignore", invalid="ignore"):  # validated just below
+            c, n2 = _chunked(_quat_first_kernel if scalar_first else _quat_last_kernel, (q,), (1,))
+        if not bool(xp.all(xp.isfinite(n2) & (n2 > 0))):
+            check_finite(q, "quat")
+            if not bool(xp.all(n2 > 0)):
+                raise NotUnitError(
+                    f"quat: found a zero-norm quaternion at index {_first_index(n2 == 0)}"
+                )
+            # finite but |q|^2 overflowed: rescale first
+            q = q / xp.max(xp.abs(q), axis=-1, keepdims=True)
+            c, n2 = _chunked(_quat_first_kernel if scalar_first else _quat_last_kernel, (q,), (1,))
+        return cls(c)
+
+    @classmethod
+    def from_matrix(cls, matrix: Array) -> "Rotor":
+        """From rotation matrices (..., 3, 3) (scipy ``Rotation.from_matrix``).
+
+        Like scipy 1.17, a matrix that is not orthogonal (``M M^T`` not close to I, with
+        scipy's tolerances rtol=1e-5, atol=1e-12) is first replaced by its nearest
+        rotation, the polar factor U V^T of its SVD (orthogonal Procrustes). All matrices
+        also get one Newton polar step (M + M^-T)/2, which changes an orthogonal matrix
+        by rounding only but makes the derivative equal to that of the projection, so
+        gradients are those of "project, then convert". Conversion: Shepperd's method
+        (branch-free selection of the largest candidate), scalar part made >= 0.
+
+        Raises ``ShapeError`` (not (..., 3, 3)), ``NonFiniteError``, and
+        ``NotUnitError`` for a non-positive determinant (reflection or singular frame;
+        scipy raises ValueError there too), naming the first offending index.
+        """
+        m = as_float(matrix, "matrix")
+        if m.ndim < 2 or tuple(m.shape[-2:]) != (3, 3):
+            raise ShapeError(f"matrix: expected shape (..., 3, 3), got {tuple(m.shape)}")
+        check_finite(m, "matrix")
+        xp = namespace(m)
+        det, ortho = _chunked(_matrix_checks, (m,), (2,))
+        if not bool(xp.all(det > 0)):
+            idx = _first_index(det <= 0)
+            raise NotUnitError(
+                "matrix: non-positive determinant (left-handed or singular frame) "
+                f"at index {idx}"
+            )
+        c = _chunked(_matrix_kernel, (m, det), (2, 0))
+        if not bool(xp.all(ortho)):
+            bad = ~ortho
+            if m.ndim == 2:
+                u, _, vt = xp.linalg.svd(m, full_matrices=False)
+                c = K.matrix_to_rotor(xp.matmul(u, vt))
+            else:
+                u, _, vt = xp.linalg.svd(m[bad], full_matrices=False)
+                c = c * 1.0  # a fresh array we may write into
+                c[bad] = K.matrix_to_rotor(xp.matmul(u, vt))
+        return cls(c)
+
+    @classmethod
+    def from_rotvec(cls, rotvec: Array, degrees: bool = False) -> "Rotor":
+        """From rotation vectors θn (..., 3) (scipy ``Rotation.from_rotvec``).
+
+        R = exp(-I rotvec / 2) = cos(θ/2) - I n sin(θ/2); branch-free with a Taylor
+        branch near θ = 0 (finite gradients there). ``degrees``: rotvec in degrees.
+        """
+        r = as_float(rotvec, "rotvec")
+        check_last_dim(r, "rotvec", 3)
+        check_finite(r, "rotvec")
+        scale = -0.5 * (np.pi / 180.0) if degrees else -0.5
+        return cls(_chunked(lambda x: _exp_components(x * scale), (r,), (1,)))
+
+    @classmethod
+    def from_euler(cls, seq: str, angles: Array, degrees: bool = False) -> "Rotor":
+        """From Euler angles (scipy ``Rotation.from_euler``, same conventions).
+
+        Parameters
+        ----------
+        seq : 1 to 3 axes, all from 'xyz' (extrinsic, about the fixed frame) or all from
+            'XYZ' (intrinsic, about the moving frame); consecutive axes differ.
+        angles : (..., len(seq)) radians (degrees if ``degrees``); for a one-axis
+            sequence a scalar or (...,) is accepted too ((...) gives a batch, as scipy
+            only when it has a trailing axis of 1: we follow scipy, see below).
+
+        Shapes follow scipy: for len(seq) == 1 a scalar angle gives a single rotor and
+        otherwise the last axis must have length len(seq).
+        Extrinsic 'xyz' with angles (a, b, c) is R = R_z(c) R_y(b) R_x(a); intrinsic
+        'XYZ' is R = R_X(a) R_Y(b) R_Z(c). Raises ``OptionError`` for a bad ``seq``,
+        ``ShapeError`` for a bad angles shape.
+        """
+        axes, intrinsic = _normalise_seq(seq, allow_short=True)
+        a = as_float(angles, "angles")
+        if a.ndim == 0:
+            if len(axes) != 1:
+                raise ShapeError(
+                    f"angles: expected shape (..., {len(axes)}) for seq {seq!r}, got ()"
+                )
+            a = a[None]
+        if a.shape[-1] != len(axes):
+            raise ShapeError(
+                f"angles: expected shape (..., {len(axes)}) for seq {seq!r}, "
+                f"got {tuple(a.shape)}"
+            )
+        check_finite(a, "angles")
+        scale = np.pi / 180.0 if degrees else 1.0
+
+        def kernel(x: Array) -> Array:
+            x = x * scale
+            r = _elementary(axes[0], x[..., 0])
+            for t in range(1, len(axes)):
+                e = _elementary(axes[t], x[..., t])
+                r = K.even_mul(r, e) if intrinsic else K.even_mul(e, r)
+            return r
+
+        return cls(_chunked(kernel, (a,), (1,)))
+
+    @classmethod
+    def from_bivector(cls, bivector: Array) -> "Rotor":
+        """exp(B) for a bivector B (..., 3) = (b23, b31, b12); alias of :func:`exp`."""
+        return exp(bivector)
+
+    @classmethod
+    def from_reflections(cls, m: Array, n: Array) -> "Rotor":
+        """The rotor m n: reflect in (the plane orthogonal to) n, then in m.
+
+        m, n : (..., 3) vectors, broadcasting; normalised here (zero vectors raise
+        :class:`NotUnitError`). m n = m.n + m^n rotates by twice the angle from n to m,
+        in the plane of n and m (sense n -> m). Components (m.n, m x n) / (|m||n|).
+        """
+        a, b = as_floats(("m", "n"), m, n)
+        check_last_dim(a, "m", 3)
+        check_last_dim(b, "n", 3)
+        broadcast_batch(("m", "n"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
+        check_finite(a, "m")
+        check_finite(b, "n")
+        xp = namespace(a, b)
+        na = xp.sum(a * a, axis=-1)
+        nb = xp.sum(b * b, axis=-1)
+        for name, nn in (("m", na), ("n", nb)):
+            if not bool(xp.all(nn > 0)):
+                raise NotUnitError(f"{name}: zero-length vector at index {_first_index(nn == 0)}")
+        s = xp.sum(a * b, axis=-1)
+        v = K.cross(a, b)
+        c = xp.concat([s[..., None], v], axis=-1) / xp.sqrt(na * nb)[..., None]
+        return cls(c)
+
+    @classmethod
+    def between(cls, a: Array, b: Array) -> "Rotor":
+        """Shortest-arc rotor taking the direction of a to the direction of b.
+
+        a, b : (..., 3), broadcasting, any non-zero length (normalised here; a zero
+        vector raises :class:`NotUnitError`). R = (1 + b^ a^) / |1 + b^ a^|, the rotation
+        in the plane of a and b by the angle between them (R a^ R~ = b^).
+        Antiparallel (1 + a^.b^ <= 4 eps): the rotation by pi about the unit axis
+        p = normalise(a^ x e_k), e_k the basis vector with the smallest |a^_k| (first one
+        on ties), components (0, -p). Deterministic and branch-free.
+        """
+        x, y = as_floats(("a", "b"), a, b)
+        check_last_dim(x, "a", 3)
+        check_last_dim(y, "b", 3)
+        broadcast_batch(("a", "b"), tuple(x.shape[:-1]), tuple(y.shape[:-1]))
+        check_finite(x, "a")
+        check_finite(y, "b")
+        xp = namespace(x, y)
+        nx = xp.linalg.vector_norm(x, axis=-1, keepdims=True)
+        ny = xp.linalg.vector_norm(y, axis=-1, keepdims=True)
+        for name, nn in (("a", nx), ("b", ny)):
+            if not bool(xp.all(nn > 0)):
+                raise NotUnitError(
+                    f"{name}: zero-length vector at index {_first_index(nn[..., 0] == 0)}"
+                )
+        x = x / nx
+        y = y / ny
+        x, y = xp.broadcast_arrays(x, y)
+        s = 1.0 + xp.sum(x * y, axis=-1)
+        v = K.cross(y, x)  # bivector of b^ a^ is b^ ^ a^ = I (b^ x a^)
+        c = xp.concat([s[..., None], v], axis=-1)
+        from ._backend import eps as _eps
+
+        anti = s <= 4.0 * _eps(x)
+        # fallback axis: a x e_k with e_k the least aligned basis vector
+        ax = xp.abs(x)
+        k = xp.argmin(ax, axis=-1)
+        eye = xp.eye(3, dtype=x.dtype, device=_device(x))
+        ek = xp.take(eye, xp.reshape(k, (-1,)), axis=0)
+        ek = xp.reshape(ek, tuple(x.shape))
+        p = K.cross(x, ek)
+        p = p / xp.linalg.vector_norm(p, axis=-1, keepdims=True)
+        fb = xp.concat([xp.zeros_like(s)[..., None], -p], axis=-1)
+        c = xp.where(anti[..., None], fb, c)
+        return cls(K.normalize(c))
+
+    @classmethod
+    def identity(
+        cls, num: int | None = None, *, shape: int | tuple[int, ...] | None = None,
+        like: Array | None = None,
+    ) -> "Rotor":
+        """Identity rotor(s): single (num None), (num,), or ``shape`` (as scipy).
+
+        numpy float64, or the library/device/dtype of ``like`` (a torch tensor).
+        """
+        if num is not None and shape is not None:
+            raise OptionError("identity: give num or shape, not both")
+        if shape is None:
+            shp: tuple[int, ...] = () if num is None else (int(num),)
+        else:
+            shp = (int(shape),) if isinstance(shape, int) else tuple(int(s) for s in shape)
+        c = np.zeros(shp + (4,))
+        c[..., 0] = 1.0
+        return cls(_to_like(c, like))
+
+    @classmethod
+    def random(
+        cls, num: int | None = None, rng: Any = None, *,
+        shape: int | tuple[int, ...] | None = None, like: Array | None = None,
+    ) -> "Rotor":
+        """Uniformly distributed rotors (Haar measure), like scipy ``Rotation.random``.
+
+        ``rng``: None, an int seed or a ``numpy.random.Generator`` (passed to
+        ``numpy.random.default_rng``). Draws normal (..., 4) samples and normalises,
+        exactly as scipy does, so the same seed gives the same rotations as scipy.
+        numpy float64, or the library/device/dtype of ``like``.
+        """
+        if num is not None and shape is not None:
+            raise OptionError("random: give num or shape, not both")
+        if shape is None:
+            shp: tuple[int, ...] = () if num is None else (int(num),)
+        else:
+            shp = (int(shape),) if isinstance(shape, int) else tuple(int(s) for s in shape)
+        gen = np.random.default_rng(rng)
+        q = gen.normal(size=shp + (4,))
+        q /= np.linalg.norm(q, axis=-1, keepdims=True)
+        c = np.empty_like(q)
+        c[..., 0] = q[..., 3]
+        c[..., 1:] = -q[..., :3]
+        return cls(_to_like(c, like))
+
+    @classmethod
+    def concatenate(cls, rotors: "Rotor | list[Rotor]") -> "Rotor":
+        """Concatenate rotors along the first batch axis (single ones count as one)."""
+        if isinstance(rotors, Rotor):
+            return rotors
+        rs = list(rotors)
+        if not rs or not all(isinstance(r, Rotor) for r in rs):
+            raise DTypeError("rotors: expected a non-empty sequence of Rotor")
+        cs = as_floats(tuple(f"rotors[{i}]" for i in range(len(rs))), *[r.components for r in rs])
+        xp = namespace(*cs)
+        cs = [c[None] if c.ndim == 1 else c for c in cs]
+        return cls(xp.concat(cs, axis=0))
+
+    # ---- conversions -------------------------------------------------------
+    def as_quat(self, canonical: bool = False, *, scalar_first: bool = False) -> Array:
+        """Hamilton quaternions (..., 4), xyzw (default) or wxyz (scipy ``as_quat``).
+
+        ``canonical``: pick the sign with w >= 0 (ties broken by the first non-zero of
+        x, y, z being positive, as scipy).
+        """
+        def kernel(c: Array) -> Array:
+            if canonical:
+                c = _canonical_rotor(c)
+            if scalar_first:
+                return _reverse(c)
+            return namespace(c).concat([-c[..., 1:4], c[..., 0:1]], axis=-1)
+
+        return _chunked(kernel, (self.components,), (1,))
+
+    def as_matrix(self) -> Array:
+        """Rotation matrices (..., 3, 3) with ``M @ v == R.apply(v)``."""
+        return _chunked(K.rotor_to_matrix, (self.components,), (1,))
+
+    def as_rotvec(self, degrees: bool = False) -> Array:
+        """Rotation vectors θn (..., 3), θ in [0, π] (scipy ``as_rotvec``).
+
+        rotvec = -2 log(R) with R first made canonical (scalar >= 0, scipy's tie
+        breaks at θ = π exactly). Branch-free, finite gradients at θ = 0.
+        """
+        f = -2.0 * 180.0 / np.pi if degrees else -2.0
+        return _chunked(lambda c: _log_components(_canonical_rotor(c)) * f, (self.components,), (1,))
+
+    def as_euler(self, seq: str, degrees: bool = False, *, suppress_warnings: bool = False) -> Array:
+        """Euler angles (..., 3) (scipy ``as_euler``: same sequences, ranges, gimbal lock).
+
+        ``seq``: 3 axes from 'xyz' (extrinsic) or 'XYZ' (intrinsic), consecutive ones
+        different (the 12 proper Euler and Tait-Bryan sequences). Angles in (-π, π], the
+        middle one in [0, π] (symmetric sequences) or [-π/2, π/2]. At gimbal lock
+        (middle angle within 1e-7 of its end points) the third angle is set to zero and a
+        ``UserWarning`` is issued unless ``suppress_warnings``. Quaternion algorithm of
+        Bernardes & Viollet, PLoS ONE 17(11) 2022 (the one scipy uses).
+        """
+        axes, intrinsic = _normalise_seq(seq, allow_short=False)
+        f = 180.0 / np.pi if degrees else 1.0
+
+        def kernel(c: Array) -> tuple[Array, Array]:
+            q = namespace(c).concat([-c[..., 1:4], c[..., 0:1]], axis=-1)
+            ang, ok = _euler_from_quat_xyzw(q, axes, intrinsic)
+            return ang * f, ok
+
+        out, ok = _chunked(kernel, (self.components,), (1,))
+        if not suppress_warnings and not bool(namespace(ok).all(ok)):
+            warnings.warn(_GIMBAL_MSG, UserWarning, stacklevel=2)
+        return out
+
+    def as_bivector(self) -> Array:
+        """log(R): the bivector B (..., 3) with exp(B) = R (see :func:`log`)."""
+        return log(self)
+
+    def canonical(self) -> "Rotor":
+        """The same rotations with the scalar part >= 0 (scipy's canonical sign)."""
+        return Rotor(_canonical_rotor(self.components))
+
+    # ---- group operations ------------------------------------------------
+    def __mul__(self, other: "Rotor") -> "Rotor":
+        """Composition: (R2 * R1) applies R1 first; batch shapes broadcast."""
+        if not isinstance(other, Rotor):
+            return NotImplemented
+        a, b = self.components, other.components
+        if type(a) is not type(b) or a.dtype != b.dtype:
+            a, b = as_floats(("self", "other"), a, b)
+        if a.shape != b.shape:
+            broadcast_batch(("self", "other"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
+        return Rotor(_chunked(K.even_mul, (a, b), (1, 1)))
+
+    def inv(self) -> "Rotor":
+        """Inverse rotation: the reverse R~ = s - B."""
+        return Rotor(_reverse(self.components))
+
+    def magnitude(self) -> Array:
+        """Rotation angle in [0, π], shape (...): 2 atan2(|B|, |s|)."""
+        return _chunked(_magnitude_kernel, (self.components,), (1,))
+
+    def approx_equal(self, other: "Rotor", atol: float | None = None, degrees: bool = False) -> Array:
+        """Element-wise: angle of other * self^-1 < atol (default 1e-8 rad); up to sign."""
+        if not isinstance(other, Rotor):
+            raise DTypeError(f"other: expected a Rotor, got {type(other).__name__}")
+        if atol is None:
+            atol = 1e-8
+        elif degrees:
+            atol = atol * np.pi / 180.0
+        return (other * self.inv()).magnitude() < atol
+
+    def apply(self, vectors: Array, inverse: bool = False) -> Array:
+        """Rotate vectors: R v R~ (or R~ v R if ``inverse``); batch shapes broadcast.
+
+        vectors : (..., 3). Returns (broadcast(...), 3). Raises ``ShapeError`` for a bad
+        last dim or non-broadcasting batch shapes, ``NonFiniteError`` for NaN/inf.
+        """
+        r, v = as_floats(("rotor", "vectors"), self.components, vectors)
+        check_last_dim(v, "vectors", 3)
+        broadcast_batch(("rotor", "vectors"), tuple(r.shape[:-1]), tuple(v.shape[:-1]))
+        check_finite(v, "vectors")
+        return _chunked(_apply_inverse_kernel if inverse else K.rotor_apply, (r, v), (1, 1))
+
+    def mean(self, weights: Array | None = None) -> "Rotor":
+        """Chordal L2 mean over all batch axes (scipy ``mean`` with axis=None).
+
+        The dominant eigenvector of sum_i w_i q_i q_i^T (Markley et al. 2007), computed on
+        rotor components (the map to quaternions is linear and orthogonal, so identical).
+        ``weights``: (...) non-negative, broadcasting to the batch shape.
+        """
+        c = self.components
+        xp = namespace(c)
+        flat = xp.reshape(c, (-1, 4))
+        if weights is None:
+            w = None
+        else:
+            w = as_float(weights, "weights", like=c if is_torch(c) else None)
+            try:
+                w = xp.broadcast_to(w, tuple(c.shape[:-1]))
+            except (ValueError, RuntimeError):
+                raise ShapeError(
+                    f"weights: expected a shape broadcasting to {self.shape}, got {tuple(w.shape)}"
+                ) from None
+            if not bool(xp.all(w >= 0)):
+                raise ShapeError("weights: must be non-negative")  # pragma: no cover
+            w = xp.reshape(w, (-1,))
+        if flat.shape[0] == 0:
+            raise ShapeError("rotors: mean of an empty set is undefined")
+        fw = flat if w is None else flat * w[:, None]
+        m = xp.matmul(xp.matrix_transpose(fw), flat)
+        _, vecs = xp.linalg.eigh(m)
+        return Rotor(_canonical_rotor(vecs[:, -1]))
+
+
+# --------------------------------------------------------------------------- exp / log
+def exp(B: Any) -> Rotor:
+    """Rotor exponential exp(B) of a bivector B.
+
+    B : (..., 3) array (b23, b31, b12), or a :class:`~gavision.algebra.Multivector`
+        whose only non-zero grade is 2.
+
+    exp(B) = cos|B| + B sin|B| / |B| (B^2 = -|B|^2). The rotation by θ about the unit
+    axis n is exp(-θ I n / 2), i.e. B = -θ n / 2 as an array; so
+    ``exp(-rotvec / 2) == Rotor.from_rotvec(rotvec)``. Branch-free with a Taylor branch
+    for |B| < 1e-2 (finite, exact gradients at B = 0). Returns a :class:`Rotor` of batch
+    shape (...), in B's library / device / dtype.
+    """
+    v = _bivector_array(B, "B")
+    check_finite(v, "B")
+    return Rotor(_exp_components(v))
+
+
+def log(R: Any) -> Array:
+    """Principal rotor logarithm: the bivector B (..., 3) = (b23, b31, b12) with exp(B) = R.
+
+    R : :class:`Rotor` or (..., 4) unit components (s, b23, b31, b12).
+    With R = cos φ + I u sin φ, φ = atan2(|b|, s) ∈ [0, π], returns B = φ u, so
+    ``exp(log(R))`` reproduces R exactly (sign included; |B| = φ > π/2 when s < 0).
+    The rotation angle is 2|B| for s >= 0; for the rotation vector of ±R use
+    :meth:`Rotor.as_rotvec` (= -2 log of the canonical sign). At R = -1 (φ = π, axis
+    undefined) returns (0, 0, π). Branch-free; Taylor series of atan(x)/x near the
+    identity, smooth at s = 0 (rotation angle π), finite gradients at both.
+    """
+    if isinstance(R, Rotor):
+        c = R.components
+    else:
+        c = as_float(R, "R")
+        check_last_dim(c, "R", 4)
+        check_finite(c, "R")
+    return _log_components(c)
+
+
+def _bivector_array(B: Any, name: str) -> Array:
+    from .algebra import Multivector
+
+    if isinstance(B, Multivector):
+        c = B.components
+        xp = namespace(c)
+        other = xp.concat([c[..., 0:4], c[..., 7:8]], axis=-1)
+        if not bool(xp.all(other == 0)):
+            raise ShapeError(
+                f"{name}: expected a pure bivector Multivector (only grade 2 non-zero)"
+            )
+        return c[..., 4:7]
+    if isinstance(B, Rotor):
+        raise DTypeError(f"{name}: expected a bivector, got a Rotor (use log(R) first)")
+    v = as_float(B, name)
+    check_last_dim(v, name, 3)
+    return v

@@ -1,0 +1,558 @@
+"""Absolute camera pose (PnP) from 2D-3D correspondences: estimate and refine, batched.
+
+Model (cam_from_world, pixels):
+
+    u_i ~= pi(R X_i R~ + t),    pi = Camera.project (pinhole + OpenCV distortion),
+
+with R a rotor (components (s, b23, b31, b12)), t in world units, u_i in pixels.
+
+:func:`estimate_absolute_pose` initialises with the minimal P3P solver on three spread
+triplets scored on all points (:mod:`gavision.solvers.pnp`), optionally polishes with the
+Lu-Hager-Mjolsness orthogonal iteration, and refines with :func:`refine_absolute_pose`:
+Levenberg-Marquardt on the pixel reprojection error, the rotor updated in its tangent
+space R <- exp(-dB/2) R with dB = I omega (a left rotation by the vector omega), robust
+losses by IRLS weights (:mod:`gavision.losses`), damping and convergence per problem.
+
+Honesty (per problem, never an exception): ``success`` is ``status == Status.OK`` and
+every failed problem still holds finite numbers.
+
+* N = 3 (or exactly three non-zero weights among N = 3): P3P has up to four exact
+  solutions that all reproject perfectly, so three points cannot choose between them.
+  ``success`` is True only when exactly one candidate has positive depths; otherwise
+  ``status = DEGENERATE`` (ambiguous) and the rotor/translation are the candidate with
+  the smallest rotation angle among the valid ones (an arbitrary but reproducible pick).
+  No refinement is run (the solution is exact).
+* N >= 4 needs at least four non-zero weights (``INSUFFICIENT_WEIGHT`` otherwise).
+* Collinear world points (weighted covariance of rank <= 1): ``DEGENERATE``.
+* No P3P candidate with positive depths in any triplet, the mirror image -X of the world
+  points explaining the pixels far better than X (a camera that sees the scene behind
+  it: pixels cannot tell a point from its mirror through the camera centre), or more than
+  half of the (weighted) points behind the camera at the final pose: ``BEHIND_CAMERA``.
+  For a planar scene X and -X are congruent, so a plane entirely behind the camera is
+  indistinguishable from one in front and is reported as the latter.
+* Refinement that did not meet its tolerances within ``max_iterations``: ``NO_CONVERGENCE``.
+* Non-finite numbers anywhere in the result: ``NON_FINITE``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import array_api_compat
+
+from . import _kernels as K
+from ._backend import as_floats, broadcast_batch, check_finite, eps, namespace
+from .camera import Camera, as_camera
+from .errors import OptionError, ShapeError
+from .losses import check_loss, robust_cost, robust_weights
+from .rotor import Rotor
+from .solvers.p3p import _ns, _p3p_kernel
+from .solvers.pnp import orthogonal_iteration, p3p_hypotheses
+from .status import Status
+
+Array = Any
+
+__all__ = ["AbsolutePoseEstimate", "estimate_absolute_pose", "refine_absolute_pose", "METHODS"]
+
+METHODS = ("auto", "p3p", "oi")
+
+
+@dataclass(frozen=True, eq=False)
+class AbsolutePoseEstimate:
+    """Result of :func:`estimate_absolute_pose` / :func:`refine_absolute_pose` (batch (...)).
+
+    Attributes:
+        rotor: :class:`Rotor` of shape (...): cam_from_world rotation.
+        translation: (..., 3) cam_from_world translation (world units):
+            x_cam = R X R~ + t.
+        reprojection_rmse: (...) root mean square pixel error over the points with
+            non-zero input weight, sqrt(sum |pi(x_cam) - u|^2 / count).
+        success: (...) bool, ``status == Status.OK``.
+        status: (...) int :class:`Status` codes.
+        num_iterations: (...) int: LM iterations when refined, orthogonal-iteration
+            iterations otherwise, 0 for the closed-form P3P.
+        weights: (..., N) final weights used (input weight times the robust-loss IRLS
+            weight at the solution).
+        inliers: (..., N) bool, ``weights > 0``.
+        num_inliers: (...) int.
+    """
+
+    rotor: Rotor
+    translation: Array
+    reprojection_rmse: Array
+    success: Array
+    status: Array
+    num_iterations: Array
+    weights: Array
+    inliers: Array
+    num_inliers: Array
+
+
+# --------------------------------------------------------------------------------------------
+# input handling
+# --------------------------------------------------------------------------------------------
+def _prepare(points2d: Any, points3d: Any, weights: Any) -> tuple[Array, Array, Array, tuple]:
+    names = ("points2d", "points3d") + (("weights",) if weights is not None else ())
+    arrs = as_floats(names, points2d, points3d, *(() if weights is None else (weights,)))
+    u, X = arrs[0], arrs[1]
+    if u.ndim < 2 or u.shape[-1] != 2:
+        raise ShapeError(f"points2d: expected shape (..., N, 2), got {tuple(u.shape)}")
+    if X.ndim < 2 or X.shape[-1] != 3:
+        raise ShapeError(f"points3d: expected shape (..., N, 3), got {tuple(X.shape)}")
+    if u.shape[-2] != X.shape[-2]:
+        raise ShapeError(
+            f"points2d, points3d: numbers of points differ ({u.shape[-2]} vs {X.shape[-2]})"
+        )
+    n = int(u.shape[-2])
+    if n < 3:
+        raise ShapeError(f"points2d, points3d: absolute pose needs N >= 3 points, got N = {n}")
+    check_finite(u, "points2d")
+    check_finite(X, "points3d")
+    xp = _ns(u, X)
+    bshapes = [tuple(u.shape[:-2]), tuple(X.shape[:-2])]
+    if weights is not None:
+        w = arrs[2]
+        if w.ndim < 1 or w.shape[-1] != n:
+            raise ShapeError(f"weights: expected shape (..., N) with N = {n}, got {tuple(w.shape)}")
+        check_finite(w, "weights")
+        if bool(xp.any(w < 0)):
+            raise OptionError("weights: must be non-negative")
+        bshapes.append(tuple(w.shape[:-1]))
+    batch = broadcast_batch(("points2d", "points3d", "weights")[: len(bshapes)], *bshapes)
+    u = xp.broadcast_to(u, batch + (n, 2))
+    X = xp.broadcast_to(X, batch + (n, 3))
+    if weights is None:
+        w = xp.ones(batch + (n,), dtype=u.dtype, device=array_api_compat.device(u))
+    else:
+        w = xp.broadcast_to(w, batch + (n,))
+    return u, X, w, batch
+
+
+def _device(x: Array) -> Any:
+    return array_api_compat.device(x)
+
+
+def _rotor_from_rotvec(w: Array) -> Array:
+    """exp(-|w| I n / 2) for rotation vectors w (..., 3): rotor components (..., 4)."""
+    xp = _ns(w)
+    th2 = xp.sum(w * w, axis=-1)
+    th = xp.sqrt(th2)
+    small = th < 1e-4
+    ths = xp.where(small, 1.0, th)
+    c = xp.where(small, 1.0 - th2 / 8.0, xp.cos(0.5 * ths))
+    s = xp.where(small, 0.5 - th2 / 48.0, xp.sin(0.5 * ths) / ths)
+    return xp.concat([c[..., None], -s[..., None] * w], axis=-1)
+
+
+def _collinear(X: Array, w: Array) -> Array:
+    """True where the weighted world points span at most a line (covariance rank <= 1)."""
+    xp = _ns(X)
+    ws = xp.sum(w, axis=-1)
+    c = xp.sum(w[..., None] * X, axis=-2) / xp.where(ws > 0, ws, 1.0)[..., None]
+    d = X - c[..., None, :]
+    C = xp.matmul(xp.matrix_transpose(w[..., None] * d), d)
+    lam = xp.linalg.eigvalsh(C)
+    tol = 1e-12 if eps(X) < 1e-10 else 1e-6
+    return lam[..., 1] <= tol * xp.abs(lam[..., 2])
+
+
+# --------------------------------------------------------------------------------------------
+# refinement
+# --------------------------------------------------------------------------------------------
+def _split(X: Array) -> tuple[Array, Array, Array]:
+    """Contiguous component arrays (..., N) of points (..., N, 3)."""
+    xp = _ns(X)
+    Xt = xp.matrix_transpose(X)  # (..., 3, N)
+    if array_api_compat.is_numpy_array(Xt):
+        Xt = array_api_compat.numpy.asarray(Xt, copy=True)
+    return Xt[..., 0, :], Xt[..., 1, :], Xt[..., 2, :]
+
+
+def _rotate(R: Array, Xs: tuple[Array, Array, Array]) -> tuple[Array, Array, Array]:
+    """Components of R X R~ for rotor components R (..., 4), via its matrix."""
+    M = K.rotor_to_matrix(R)[..., None]  # (..., 3, 3, 1) broadcasts over the points
+    x, y, z = Xs
+    return (
+        M[..., 0, 0, :] * x + M[..., 0, 1, :] * y + M[..., 0, 2, :] * z,
+        M[..., 1, 0, :] * x + M[..., 1, 1, :] * y + M[..., 1, 2, :] * z,
+        M[..., 2, 0, :] * x + M[..., 2, 1, :] * y + M[..., 2, 2, :] * z,
+    )
+
+
+def _residuals(cam: Camera, R: Array, t: Array, Xs, us, jac: bool):
+    """Pixel residual components (ru, rv) of pi(R X R~ + t) - u, each (..., N), the camera
+    z, and with ``jac`` the rows of d pixel / d (omega, t) as two (..., 6, N) arrays."""
+    xp = _ns(t)
+    xr = _rotate(R, Xs)
+    xc = (xr[0] + t[..., 0:1], xr[1] + t[..., 1:2], xr[2] + t[..., 2:3])
+    u0, u1 = us
+    if not cam.is_distorted:
+        # plain pinhole, inline (the same map as Camera.project for z != 0)
+        z = xc[2]
+        iz = 1.0 / xp.where(z != 0, z, 1.0)
+        xn, yn = xc[0] * iz, xc[1] * iz
+        ru = cam.fx * xn + (cam.cx - u0)
+        rv = cam.fy * yn + (cam.cy - u1)
+        if not jac:
+            return ru, rv, z, None
+        fa, fb = cam.fx * iz, cam.fy * iz
+        x, y, zr = xr
+        # J_u = fa (1, 0, -xn), J_v = fb (0, 1, -yn); the omega part of a row J is xr x J
+        zero = xp.zeros_like(fa)
+        Gu = xp.stack([-fa * xn * y, fa * (zr + xn * x), -fa * y, fa, zero, -fa * xn], axis=-2)
+        Gv = xp.stack([-fb * (yn * y + zr), fb * yn * x, fb * x, zero, fb, -fb * yn], axis=-2)
+        return ru, rv, z, (Gu, Gv)
+    pts = xp.stack(xc, axis=-1)
+    if not jac:
+        p = cam.project(pts)
+        return p[..., 0] - u0, p[..., 1] - u1, xc[2], None
+    p, J = cam.project(pts, jacobian=True)
+    xr3 = xp.stack(xr, axis=-1)
+    Ju, Jv = J[..., 0, :], J[..., 1, :]
+    Gu = xp.matrix_transpose(xp.concat([K.cross(xr3, Ju), Ju], axis=-1))
+    Gv = xp.matrix_transpose(xp.concat([K.cross(xr3, Jv), Jv], axis=-1))
+    return p[..., 0] - u0, p[..., 1] - u1, xc[2], (Gu, Gv)
+
+
+def _lm(
+    cam: Camera,
+    u: Array,
+    X: Array,
+    w_in: Array,
+    R: Array,
+    t: Array,
+    active: Array,
+    *,
+    loss: str,
+    loss_scale: float,
+    max_iterations: int,
+    tolerance: float | None,
+) -> tuple[Array, Array, Array, Array]:
+    """Batched LM with Nielsen's damping update; returns (R, t, iterations, converged)."""
+    xp = _ns(u, X)
+    e = eps(u)
+    tol = tolerance if tolerance is not None else (1e-9 if e < 1e-10 else 1e-5)
+    dec_tol = 1e-12 if e < 1e-10 else 1e-6
+    dev = _device(u)
+    shape = tuple(R.shape[:-1])
+    eye6 = xp.eye(6, dtype=u.dtype, device=dev)
+    Xs = _split(X)
+    us = _split(xp.concat([u, xp.zeros_like(u[..., :1])], axis=-1))[:2]
+
+    def cost_of(ru: Array, rv: Array) -> tuple[Array, Array]:
+        sq = ru * ru + rv * rv
+        return sq, xp.sum(w_in * robust_cost(sq, loss, loss_scale), axis=-1)
+
+    ru, rv, _, (Gu, Gv) = _residuals(cam, R, t, Xs, us, True)
+    sq, cost = cost_of(ru, rv)
+    lam = xp.full(shape, 1e-3, dtype=u.dtype, device=dev)
+    nu = xp.full(shape, 2.0, dtype=u.dtype, device=dev)
+    its = xp.zeros(shape, dtype=xp.int64, device=dev)
+    done = ~active | ~xp.isfinite(cost)
+    for it in range(max_iterations):
+        if bool(xp.all(done)):
+            break
+        if it > 0:
+            _, _, _, (Gu, Gv) = _residuals(cam, R, t, Xs, us, True)
+        w = (w_in * robust_weights(sq, loss, loss_scale))[..., None, :]
+        WGu, WGv = w * Gu, w * Gv
+        H = xp.matmul(WGu, xp.matrix_transpose(Gu)) + xp.matmul(WGv, xp.matrix_transpose(Gv))
+        g = (xp.matmul(WGu, ru[..., None]) + xp.matmul(WGv, rv[..., None]))[..., 0]
+        diag = xp.linalg.diagonal(H)
+        dscale = xp.max(diag, axis=-1)
+        damp = lam[..., None] * diag + (1e-12 * dscale + 1e-300)[..., None]
+        A = H + damp[..., None, :] * eye6
+        delta = -xp.linalg.solve(A, g[..., None])[..., 0]
+        delta = xp.where(xp.isfinite(delta), delta, 0.0)
+        Rn = K.normalize(K.even_mul(_rotor_from_rotvec(delta[..., :3]), R))
+        tn = t + delta[..., 3:]
+        run, rvn, _, _ = _residuals(cam, Rn, tn, Xs, us, False)
+        sqn, costn = cost_of(run, rvn)
+        better = (costn <= cost) & xp.isfinite(costn) & ~done
+        # gain ratio (Nielsen 1999): actual over predicted decrease of the cost
+        pred = -(2.0 * xp.sum(delta * g, axis=-1) + xp.sum(delta * xp.matmul(H, delta[..., None])[..., 0], axis=-1))
+        rho = (cost - costn) / xp.where(pred > 0, pred, 1.0)
+        step_rot = xp.sqrt(xp.sum(delta[..., :3] ** 2, axis=-1))
+        step_t = xp.sqrt(xp.sum(delta[..., 3:] ** 2, axis=-1)) / (1.0 + xp.sqrt(xp.sum(t * t, axis=-1)))
+        small_step = (step_rot < tol) & (step_t < tol)
+        rel_dec = (cost - costn) / xp.where(cost > 0, cost, 1.0)
+        conv = (better & (rel_dec < dec_tol)) | small_step | (cost <= 0) | (lam > 1e12)
+        its = its + xp.astype(~done, its.dtype)
+        b1 = better[..., None]
+        R = xp.where(b1, Rn, R)
+        t = xp.where(b1, tn, t)
+        ru = xp.where(b1, run, ru)
+        rv = xp.where(b1, rvn, rv)
+        sq = xp.where(b1, sqn, sq)
+        cost = xp.where(better, costn, cost)
+        shrink = xp.maximum(1.0 / 3.0, 1.0 - (2.0 * xp.clip(rho, 0.0, 1.0) - 1.0) ** 3)
+        lam = xp.where(done, lam, xp.where(better, xp.maximum(lam * shrink, 1e-15), lam * nu))
+        nu = xp.where(better | done, 2.0, nu * 2.0)
+        done = done | conv
+    return R, t, its, done
+
+
+def _finish(
+    cam: Camera,
+    u: Array,
+    X: Array,
+    w_in: Array,
+    R: Array,
+    t: Array,
+    status: Array,
+    its: Array,
+    loss: str,
+    loss_scale: float,
+) -> AbsolutePoseEstimate:
+    """Common tail: cheirality, rmse, weights, finite check, failure clean-up."""
+    xp = _ns(u, X)
+    ru, rv, zc, _ = _residuals(cam, R, t, _split(X), _split(xp.concat([u, xp.zeros_like(u[..., :1])], axis=-1))[:2], False)
+    sq = ru * ru + rv * rv
+    active = w_in > 0
+    na = xp.sum(xp.astype(active, u.dtype), axis=-1)
+    rmse = xp.sqrt(xp.sum(xp.where(active, sq, 0.0), axis=-1) / xp.where(na > 0, na, 1.0))
+    wsum = xp.sum(w_in, axis=-1)
+    behind = xp.sum(xp.where(zc > 0, 0.0, w_in), axis=-1) > 0.5 * wsum
+    ok = status == int(Status.OK)
+    status = xp.where(ok & behind, int(Status.BEHIND_CAMERA), status)
+    finite = xp.all(xp.isfinite(R), axis=-1) & xp.all(xp.isfinite(t), axis=-1) & xp.isfinite(rmse)
+    status = xp.where(finite, status, int(Status.NON_FINITE))
+    ident = xp.concat([xp.ones_like(R[..., :1]), xp.zeros_like(R[..., 1:])], axis=-1)
+    R = xp.where(finite[..., None], R, ident)
+    t = xp.where(finite[..., None], t, 0.0)
+    rmse = xp.where(finite, rmse, float("inf"))
+    sqf = xp.where(xp.isfinite(sq), sq, 0.0)
+    weights = w_in * robust_weights(sqf, loss, loss_scale)
+    inliers = weights > 0
+    R = xp.where(R[..., :1] < 0, -R, R)
+    return AbsolutePoseEstimate(
+        rotor=Rotor(R),
+        translation=t,
+        reprojection_rmse=rmse,
+        success=status == int(Status.OK),
+        status=status,
+        num_iterations=its,
+        weights=weights,
+        inliers=inliers,
+        num_inliers=xp.sum(xp.astype(inliers, xp.int64), axis=-1),
+    )
+
+
+def _init_components(init: Any, xp: Any, like: Array, batch: tuple) -> tuple[Array, Array]:
+    """(rotor components, translation) from an estimate, a (Rotor, t) pair or (comps, t)."""
+    if isinstance(init, AbsolutePoseEstimate):
+        rc, tt = init.rotor.components, init.translation
+    elif isinstance(init, (tuple, list)) and len(init) == 2:
+        rc, tt = init
+        rc = rc.components if isinstance(rc, Rotor) else rc
+    else:
+        raise OptionError(
+            "init: expected an AbsolutePoseEstimate or a (rotor, translation) pair, got "
+            f"{type(init).__name__}"
+        )
+    rc, tt = as_floats(("init rotor", "init translation"), rc, tt)
+    if rc.shape[-1:] != (4,) or tt.shape[-1:] != (3,):
+        raise ShapeError(
+            f"init: expected rotor (..., 4) and translation (..., 3), got {tuple(rc.shape)} "
+            f"and {tuple(tt.shape)}"
+        )
+    check_finite(rc, "init rotor")
+    check_finite(tt, "init translation")
+    rc = xp.asarray(rc, dtype=like.dtype, device=_device(like))
+    tt = xp.asarray(tt, dtype=like.dtype, device=_device(like))
+    try:
+        rc = xp.broadcast_to(rc, batch + (4,))
+        tt = xp.broadcast_to(tt, batch + (3,))
+    except (ValueError, RuntimeError):
+        raise ShapeError(
+            f"init: batch shape {tuple(rc.shape[:-1])} does not match the points' {batch}"
+        ) from None
+    return K.normalize(rc), tt
+
+
+def refine_absolute_pose(
+    points2d: Array,
+    points3d: Array,
+    camera: Any,
+    init: Any,
+    *,
+    weights: Array | None = None,
+    loss: str = "cauchy",
+    loss_scale: float = 1.0,
+    max_iterations: int = 100,
+    tolerance: float | None = None,
+) -> AbsolutePoseEstimate:
+    """Levenberg-Marquardt refinement of cam_from_world poses on the pixel reprojection error.
+
+    Minimises sum_i w_i rho(|pi(R X_i R~ + t) - u_i|^2) over (R, t), with pi the camera's
+    projection (distortion included, its analytic Jacobian from ``Camera.project``). Each
+    step solves (H + lambda diag H) delta = -g with the IRLS-weighted Gauss-Newton H, g;
+    delta = (omega, dt) and the update is R <- exp(-I omega / 2) R (left rotation by
+    omega), t <- t + dt. lambda is per problem (x0.1 on success, x10 on failure).
+
+    Args:
+        points2d: (..., N, 2) observed pixels.
+        points3d: (..., N, 3) world points.
+        camera: :class:`gavision.camera.Camera`, a 3x3 K or a ``pycolmap.Camera``.
+        init: an :class:`AbsolutePoseEstimate` or a ``(rotor, translation)`` pair (Rotor or
+            components (..., 4), translation (..., 3)), broadcast to the batch.
+        weights: (..., N) non-negative per-point weights (default 1).
+        loss, loss_scale: robust loss ("l2", "huber", "cauchy") and its scale in pixels.
+        max_iterations: LM iteration cap (>= 1).
+        tolerance: step tolerance (rad for the rotation, relative for the translation);
+            default 1e-10 (float64) / 1e-5 (float32).
+
+    Returns:
+        :class:`AbsolutePoseEstimate`; ``status`` NO_CONVERGENCE where the tolerances were
+        not met within ``max_iterations``, BEHIND_CAMERA where more than half of the weight
+        lies behind the camera at the result, INSUFFICIENT_WEIGHT with fewer than 3 active
+        points.
+
+    Raises:
+        ShapeError / DTypeError / NonFiniteError / OptionError for malformed inputs.
+    """
+    check_loss(loss, loss_scale)
+    if int(max_iterations) < 1:
+        raise OptionError(f"max_iterations: expected >= 1, got {max_iterations!r}")
+    u, X, w, batch = _prepare(points2d, points3d, weights)
+    xp = _ns(u, X)
+    cam = as_camera(camera)
+    R, t = _init_components(init, xp, u, batch)
+    active_pts = xp.sum(xp.astype(w > 0, xp.int64), axis=-1)
+    enough = active_pts >= 3
+    R, t, its, conv = _lm(
+        cam, u, X, w, R, t, enough, loss=loss, loss_scale=float(loss_scale),
+        max_iterations=int(max_iterations), tolerance=tolerance,
+    )
+    status = xp.where(conv, int(Status.OK), int(Status.NO_CONVERGENCE))
+    status = xp.where(enough, status, int(Status.INSUFFICIENT_WEIGHT))
+    return _finish(cam, u, X, w, R, t, status, its, loss, float(loss_scale))
+
+
+def estimate_absolute_pose(
+    points2d: Array,
+    points3d: Array,
+    camera: Any,
+    *,
+    method: str = "auto",
+    refine: bool = True,
+    ransac: Any = None,
+    weights: Array | None = None,
+    loss: str = "l2",
+    loss_scale: float = 1.0,
+    max_iterations: int = 100,
+) -> AbsolutePoseEstimate:
+    """Camera pose (cam_from_world) from N >= 3 pixel / world-point correspondences.
+
+    Solves u_i ~= pi(R X_i R~ + t) for rotor R and translation t, batched over leading
+    dimensions, numpy or torch (results in the input's library/device/dtype).
+
+    Pipeline: pixels are unprojected to unit bearings (``Camera.unproject``); then
+
+    * ``method="p3p"``: the minimal P3P solver (Ding et al., CVPR 2023) on three spread
+      triplets, the candidate with the lowest angular cost over all points kept;
+    * ``method="oi"``: the same initialisation followed by the Lu-Hager-Mjolsness
+      orthogonal iteration (object-space error, weighted least-squares rotor per step);
+    * ``method="auto"``: "p3p" for N = 3; for N >= 4 "p3p" when ``refine`` (LM then does
+      the work and the OI adds nothing measurable) and "oi" when not.
+
+    and, if ``refine``, Levenberg-Marquardt on the pixel error (see
+    :func:`refine_absolute_pose`; here the default loss is least squares, the maximum
+    likelihood estimate under Gaussian pixel noise, since without RANSAC all points are
+    taken as inliers). Planar scenes need no special handling.
+
+    Args:
+        points2d: (..., N, 2) observed (distorted) pixels.
+        points3d: (..., N, 3) world points (world units).
+        camera: :class:`gavision.camera.Camera`, a 3x3 K (no distortion) or a
+            ``pycolmap.Camera``; one camera for the whole batch.
+        method: "auto", "p3p" or "oi".
+        refine: run LM after the initialisation (ignored for N = 3).
+        ransac: a ``gavision.robust.RansacOptions``: delegate to
+            ``gavision.robust.estimators.robust_estimate_absolute_pose``.
+        weights: (..., N) non-negative per-point weights (default 1).
+        loss, loss_scale: robust loss of the refinement and its scale (pixels).
+        max_iterations: LM iteration cap.
+
+    Returns:
+        :class:`AbsolutePoseEstimate`; failure modes and status codes are listed in the
+        module docstring (N = 3 ambiguity: success only for a unique positive-depth
+        solution).
+
+    Raises:
+        ShapeError: wrong shapes, N < 3, mismatched N, batch shapes that do not broadcast.
+        OptionError: unknown method / loss, negative weights. NonFiniteError: NaN/inf input.
+
+    Example:
+        >>> import numpy as np
+        >>> K = np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]])
+        >>> X = np.random.default_rng(0).uniform(-1, 1, (8, 3)) + [0, 0, 5]
+        >>> u = X[:, :2] / X[:, 2:] * 800 + [320, 240]
+        >>> est = estimate_absolute_pose(u, X, K)
+        >>> bool(est.success), bool(np.abs(est.translation).max() < 1e-8)
+        (True, True)
+    """
+    if ransac is not None:
+        from .robust.estimators import robust_estimate_absolute_pose
+
+        return robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine)
+    if method not in METHODS:
+        raise OptionError(f"method: expected one of {METHODS}, got {method!r}")
+    check_loss(loss, loss_scale)
+    if int(max_iterations) < 1:
+        raise OptionError(f"max_iterations: expected >= 1, got {max_iterations!r}")
+    u, X, w, batch = _prepare(points2d, points3d, weights)
+    xp = _ns(u, X)
+    cam = as_camera(camera)
+    n = int(u.shape[-2])
+    y = cam.unproject(u)
+    dev = _device(u)
+    zeros_i = xp.zeros(batch, dtype=xp.int64, device=dev)
+    active = w > 0
+    n_active = xp.sum(xp.astype(active, xp.int64), axis=-1)
+    collinear = _collinear(X, w)
+
+    if n == 3:
+        rot, tr, val = _p3p_kernel(y, X)
+        nval = xp.sum(xp.astype(val, xp.int64), axis=-1)
+        # reproducible pick among valid candidates: the smallest rotation angle
+        score = xp.where(val, xp.abs(rot[..., 0]), -1.0)
+        h = xp.arange(4, device=dev) == xp.argmax(score, axis=-1)[..., None]
+        hf = xp.astype(h, u.dtype)[..., None]
+        R = xp.sum(hf * rot, axis=-2)
+        t = xp.sum(hf * tr, axis=-2)
+        status = xp.where(nval == 1, int(Status.OK), int(Status.DEGENERATE))
+        status = xp.where(nval == 0, int(Status.BEHIND_CAMERA), status)
+        status = xp.where(collinear, int(Status.DEGENERATE), status)
+        status = xp.where(n_active < 3, int(Status.INSUFFICIENT_WEIGHT), status)
+        return _finish(cam, u, X, w, R, t, status, zeros_i, "l2", 1.0)
+
+    if method == "auto":
+        method = "p3p" if refine else "oi"
+    # Hypotheses for the world points and for their mirror image -X at once. Pixels cannot
+    # tell a point from its mirror through the camera centre, so if -X explains the data
+    # much better than X, the scene lies behind the camera (cheirality violated).
+    Rb, tb, vb, cb = p3p_hypotheses(
+        xp.stack([y, y], axis=0), xp.stack([X, -X], axis=0), xp.stack([w, w], axis=0)
+    )
+    R, t, valid, cost = Rb[0], tb[0], vb[0], cb[0]
+    # floor: an angular cost of 1e-10 per unit weight is ~1e-5 rad, far below pixel noise
+    floor = (1e-10 if eps(u) < 1e-10 else 1e-5) * xp.sum(w, axis=-1)
+    mirrored = vb[1] & ((~valid) | ((cb[1] < 0.25 * cost) & (cost > floor)))
+    its = zeros_i
+    if method == "oi":
+        R, t, its, _ = orthogonal_iteration(y, X, w, R, max_iterations=20)
+    status = xp.where(valid & ~mirrored, int(Status.OK), int(Status.BEHIND_CAMERA))
+    status = xp.where(collinear, int(Status.DEGENERATE), status)
+    status = xp.where(n_active < 4, int(Status.INSUFFICIENT_WEIGHT), status)
+    if refine:
+        ok = status == int(Status.OK)
+        R, t, its, conv = _lm(
+            cam, u, X, w, R, t, ok, loss=loss, loss_scale=float(loss_scale),
+            max_iterations=int(max_iterations), tolerance=None,
+        )
+        status = xp.where(ok & ~conv, int(Status.NO_CONVERGENCE), status)
+    else:
+        loss, loss_scale = "l2", 1.0
+    return _finish(cam, u, X, w, R, t, status, its, loss, float(loss_scale))

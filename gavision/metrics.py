@@ -1,0 +1,77 @@
+"""Error metrics between estimated and reference poses.
+
+* :func:`rotation_error`: angle (rad) of the relative rotation, sign-invariant
+  (R and -R are the same rotation), accurate near 0 and near pi:
+  2 atan2(|<R2~ R1>_2|, |<R2~ R1>_0|).
+* :func:`translation_error`: Euclidean distance between translations.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from . import _kernels as K
+from ._backend import as_floats, check_finite, check_last_dim, broadcast_batch, namespace
+from .rotor import Rotor
+
+Array = Any
+
+__all__ = ["rotation_error", "translation_error", "relative_angle"]
+
+
+def relative_angle(r1: Array, r2: Array) -> Array:
+    """Kernel of :func:`rotation_error` on raw (unit) components (..., 4), no validation."""
+    xp = namespace(r1, r2)
+    rel = K.even_mul(K.even_reverse(r2), r1)
+    return 2.0 * xp.atan2(xp.linalg.vector_norm(rel[..., 1:], axis=-1), xp.abs(rel[..., 0]))
+
+
+def _components(r: Any) -> Any:
+    return r.components if isinstance(r, Rotor) else r
+
+
+def rotation_error(r1: Rotor | Array, r2: Rotor | Array) -> Array:
+    """Angle in radians, in [0, pi], of the rotation taking R2 to R1, up to sign.
+
+    theta = 2 atan2(|<R2~ R1>_2|, |<R2~ R1>_0|), which is the geodesic distance
+    on SO(3) between the two rotations (the same for R1 and -R1) and, unlike
+    arccos of a dot product, keeps full precision near 0 and near pi.
+
+    Args:
+        r1, r2: :class:`Rotor` or rotor components (..., 4) (s, b23, b31, b12);
+            batch shapes broadcast. Components are normalised first, so
+            non-unit (non-zero) input is accepted.
+
+    Returns:
+        (...) angles in radians, in the common library / dtype.
+
+    Example:
+        >>> import numpy as np
+        >>> from gavision import Rotor
+        >>> a = Rotor.from_quat([0.0, 0.0, 0.0, 1.0])
+        >>> b = Rotor.from_quat([0.0, 0.0, np.sin(0.25), np.cos(0.25)])
+        >>> round(float(rotation_error(a, b)), 12)
+        0.5
+    """
+    a, b = as_floats(("r1", "r2"), _components(r1), _components(r2))
+    check_last_dim(a, "r1", 4)
+    check_last_dim(b, "r2", 4)
+    broadcast_batch(("r1", "r2"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
+    check_finite(a, "r1")
+    check_finite(b, "r2")
+    xp = namespace(a, b)
+    a = a / xp.linalg.vector_norm(a, axis=-1, keepdims=True)
+    b = b / xp.linalg.vector_norm(b, axis=-1, keepdims=True)
+    return relative_angle(a, b)
+
+
+def translation_error(t1: Array, t2: Array) -> Array:
+    """Euclidean distance |t1 - t2| between translations (..., 3), in their units."""
+    a, b = as_floats(("t1", "t2"), t1, t2)
+    check_last_dim(a, "t1", 3)
+    check_last_dim(b, "t2", 3)
+    broadcast_batch(("t1", "t2"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
+    check_finite(a, "t1")
+    check_finite(b, "t2")
+    xp = namespace(a, b)
+    return xp.linalg.vector_norm(a - b, axis=-1)

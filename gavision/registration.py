@@ -1,0 +1,610 @@
+"""3D-3D registration: rotation, rigid motion and similarity from correspondences.
+
+All entry points solve (tgt_from_src, REFERENCE section 1)
+
+    dst_i ~ s R src_i R~ + t
+
+for batches of problems: ``src``, ``dst`` are ``(..., N, 3)`` with leading
+batch axes that broadcast, ``weights`` ``(..., N)`` (non-negative; zero weights
+pad ragged batches). Results are frozen dataclasses whose arrays have the
+batch shape and come back in the input's library, device and dtype.
+
+Direction: ``estimate_rotation(src, dst)`` returns R with dst ~ R src R~. This
+is the opposite argument order from ``scipy.spatial.transform.Rotation.
+align_vectors(a, b)``, which maps b onto a: ``align_vectors(dst, src)``
+gives the same rotation.
+
+Solvers (:mod:`gavision.solvers.rigid`): the least-squares rotor is the
+largest eigenvector of Horn's K(H), found by QCP Newton iteration (branch-free,
+batched, float32-safe); ``method="reciprocal"`` is the exact reciprocal-frame
+construction for three pairs. Degenerate data (collinear points, parallel
+vectors) give ``success=False`` and ``status=Status.DEGENERATE``, never an
+exception.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import array_api_compat
+
+from . import _kernels as K
+from ._backend import as_floats, broadcast_batch, check_last_dim, eps, namespace
+from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
+from .losses import check_loss, robust_weights
+from .metrics import relative_angle
+from .rotor import Rotor
+from .solvers import rigid as _rigid
+from .solvers.rigid import fast_namespace
+from .status import Status
+
+Array = Any
+
+__all__ = [
+    "RotationEstimate",
+    "RigidEstimate",
+    "estimate_rotation",
+    "estimate_rigid",
+    "refine_rigid",
+    "METHODS",
+]
+
+METHODS = ("lsq", "reciprocal")
+_SOLVERS = {"qcp": _rigid.rotor_from_covariance, "eigh": _rigid.rotor_from_covariance_eigh}
+
+
+@dataclass(frozen=True, eq=False)
+class RotationEstimate:
+    """Result of :func:`estimate_rotation` (batch shape ``(...)``).
+
+    Attributes:
+        rotor: :class:`Rotor` of batch shape (...), dst ~ R src R~ (scalar >= 0).
+        rmse: (...) sqrt(sum w |dst - R src R~|^2 / sum w), units of the points.
+        success: (...) bool, ``status == Status.OK``.
+        status: (...) int64 :class:`Status` codes.
+        conditioning: (...) normalised eigengap of Horn's K in [0, 1]
+            (0 = the rotor is not unique; see :mod:`gavision.solvers.rigid`).
+            For ``method="reciprocal"``: |det| of the unit-normalised source frame.
+        weights: (..., N) the weights used (ones when none were given).
+        inliers: (..., N) bool, ``weights > 0``.
+        num_inliers: (...) int64, number of inliers.
+        num_iterations: (...) int64, 0 for the closed forms, IRLS iterations for
+            :func:`refine_rigid`.
+    """
+
+    rotor: Rotor
+    rmse: Array
+    success: Array
+    status: Array
+    conditioning: Array
+    weights: Array
+    inliers: Array
+    num_inliers: Array
+    num_iterations: Array
+
+
+@dataclass(frozen=True, eq=False)
+class RigidEstimate(RotationEstimate):
+    """Result of :func:`estimate_rigid` / :func:`refine_rigid`: the fields of
+    :class:`RotationEstimate` plus
+
+    Attributes:
+        translation: (..., 3) t, units of ``dst``.
+        scale: (...) s (exactly 1 when ``scale=False``).
+
+    ``rmse`` is sqrt(sum w |dst - (s R src R~ + t)|^2 / sum w).
+    """
+
+    translation: Array
+    scale: Array
+
+    def apply(self, points: Array) -> Array:
+        """s R p R~ + t for points (..., M, 3) in the source frame."""
+        comps, t, s, p = as_floats(
+            ("rotor", "translation", "scale", "points"),
+            self.rotor.components,
+            self.translation,
+            self.scale,
+            points,
+        )
+        check_last_dim(p, "points", 3)
+        return s[..., None, None] * K.rotor_apply(comps[..., None, :], p) + t[..., None, :]
+
+
+# --------------------------------------------------------------------------
+# validation
+# --------------------------------------------------------------------------
+def _device(x: Array) -> Any:
+    return array_api_compat.device(x)
+
+
+def _prepare(src: Any, dst: Any, weights: Any, min_points: int, what: str):
+    """Convert and check shapes cheaply (finiteness of src/dst is checked on the sums)."""
+    if weights is None:
+        a, b = as_floats(("src", "dst"), src, dst)
+        w = None
+    else:
+        a, b, w = as_floats(("src", "dst", "weights"), src, dst, weights)
+    check_last_dim(a, "src", 3, min_ndim=2)
+    check_last_dim(b, "dst", 3, min_ndim=2)
+    n = a.shape[-2]
+    if b.shape[-2] != n:
+        raise ShapeError(
+            f"dst: expected the same number of points N as src ({n}), got shape {tuple(b.shape)}"
+        )
+    shapes = [tuple(a.shape[:-2]), tuple(b.shape[:-2])]
+    names = ["src", "dst"]
+    if w is not None:
+        if w.ndim < 1 or w.shape[-1] != n:
+            raise ShapeError(f"weights: expected shape (..., {n}), got {tuple(w.shape)}")
+        shapes.append(tuple(w.shape[:-1]))
+        names.append("weights")
+        xp = fast_namespace(w)
+        if not bool(xp.all((w >= 0) & (w < math.inf))):
+            if not bool(xp.all(xp.isfinite(w))):
+                raise NonFiniteError("weights: contains NaN or infinity")
+            raise OptionError("weights: expected non-negative values, got a negative weight")
+    if n < min_points:
+        raise ShapeError(f"src: {what} needs at least {min_points} points, got N = {n}")
+    batch = broadcast_batch(names, *shapes)
+    if w is not None and tuple(w.shape[:-1]) != batch:
+        w = fast_namespace(w).broadcast_to(w, batch + (n,))
+    return a, b, w, batch
+
+
+def _check_sums(ga: Array, gb: Array) -> None:
+    xp = fast_namespace(ga, gb)
+    if not bool(xp.all(xp.isfinite(ga))):
+        raise NonFiniteError("src: contains NaN or infinity (or values whose squares overflow)")
+    if not bool(xp.all(xp.isfinite(gb))):
+        raise NonFiniteError("dst: contains NaN or infinity (or values whose squares overflow)")
+
+
+def _check_solver(solver: str) -> Any:
+    fn = _SOLVERS.get(solver)
+    if fn is None:
+        raise OptionError(f"_solver: expected one of {tuple(_SOLVERS)}, got {solver!r}")
+    return fn
+
+
+# --------------------------------------------------------------------------
+# shared pieces
+# --------------------------------------------------------------------------
+def _weighted_rmse(
+    a: Array, b: Array, w: Array | None, comps: Array, s: Array | None, t: Array | None,
+    ma: Array | None, mb: Array | None, wsum: Array,
+) -> Array:
+    """sqrt(sum w |b - (s R a + t)|^2 / sum w), evaluated on centred data.
+
+    With centred points the residual is (b - mb) - s R (a - ma) (t = mb - s R ma),
+    so large offsets cancel before the rotation, not after.
+    """
+    xp = fast_namespace(a, b)
+    rt = xp.matrix_transpose(K.rotor_to_matrix(comps))
+    n = a.shape[-2]
+    total = None
+    block = _rigid._BLOCK
+    for lo in range(0, n, block):
+        hi = min(lo + block, n)
+        ab, bb = (a, b) if hi - lo == n else (a[..., lo:hi, :], b[..., lo:hi, :])
+        if ma is not None:
+            ab = ab - ma[..., None, :]
+            bb = bb - mb[..., None, :]
+        pred = xp.matmul(ab, rt)
+        if s is not None:
+            pred = pred * s[..., None, None]
+        r = bb - pred
+        sq = xp.sum(r * r, axis=-1)
+        if w is not None:
+            sq = sq * (w if hi - lo == n else w[..., lo:hi])
+        part = xp.sum(sq, axis=-1)
+        total = part if total is None else total + part
+    safe = xp.where(wsum > 0, wsum, xp.ones_like(wsum))
+    return xp.sqrt(xp.where(wsum > 0, total / safe, xp.zeros_like(total)))
+
+
+def _status(xp: Any, cond: Array, nnz: Array, need: int, tol: float, finite: Array) -> Array:
+    st = xp.where(
+        cond < tol,
+        xp.full(cond.shape, int(Status.DEGENERATE), dtype=xp.int64, device=_device(cond)),
+        xp.full(cond.shape, int(Status.OK), dtype=xp.int64, device=_device(cond)),
+    )
+    st = xp.where(nnz < need, xp.full_like(st, int(Status.INSUFFICIENT_WEIGHT)), st)
+    return xp.where(finite, st, xp.full_like(st, int(Status.NON_FINITE)))
+
+
+def _weights_out(xp: Any, w: Array | None, like: Array, batch: tuple, n: int) -> Array:
+    if w is None:
+        return xp.ones(batch + (n,), dtype=like.dtype, device=_device(like))
+    return w
+
+
+def _rigid_core(a: Array, b: Array, w: Array | None, scale: bool, solver: Any):
+    """Weighted rigid / similarity solve; returns the pieces of a RigidEstimate."""
+    xp = fast_namespace(a, b)
+    h, ma, mb, wsum, ga, gb = _rigid.weighted_moments(a, b, w, center=True)
+    _check_sums(ga, gb)
+    comps, lam, cond = solver(h, ga, gb)
+    if scale:
+        s = xp.where(ga > 0, lam / xp.where(ga > 0, ga, xp.ones_like(ga)), xp.ones_like(ga))
+        s_arg = s
+    else:
+        s = xp.ones_like(ga)
+        s_arg = None
+    t = mb - s[..., None] * K.rotor_apply(comps, ma)
+    rmse = _weighted_rmse(a, b, w, comps, s_arg, t, ma, mb, wsum)
+    return comps, t, s, rmse, cond
+
+
+def _count(xp: Any, w: Array | None, batch: tuple, n: int, like: Array) -> tuple[Array, Array]:
+    if w is None:
+        inl = xp.ones(batch + (n,), dtype=xp.bool, device=_device(like))
+    else:
+        inl = w > 0
+    return inl, xp.sum(xp.astype(inl, xp.int64), axis=-1)
+
+
+# --------------------------------------------------------------------------
+# public entry points
+# --------------------------------------------------------------------------
+def estimate_rotation(
+    src: Array,
+    dst: Array,
+    weights: Array | None = None,
+    *,
+    method: str = "lsq",
+    ransac: Any = None,
+    _solver: str = "qcp",
+) -> RotationEstimate:
+    """Rotor R with dst_i ~ R src_i R~ (a rotation about the origin, no translation).
+
+    ``method="lsq"`` minimises sum_i w_i |dst_i - R src_i R~|^2 (equivalently
+    the linearised rotor equation sum_i w_i |dst_i psi - psi src_i|^2 over
+    |psi| = 1, which loses nothing): the largest eigenvector of Horn's K(H),
+    H = sum w src dst^T, by QCP (Horn 1987; Theobald 2005). This equals Kabsch
+    with the reflection fix and scipy's ``Rotation.align_vectors(dst, src,
+    weights)`` -- note the order: scipy's ``align_vectors(a, b)`` maps b onto a.
+
+    ``method="reciprocal"``: exactly three pairs, the exact reciprocal-frame
+    solution psi_X = X + dst_k X src^k with the best of X in {1, e23, e31, e12}
+    (REFERENCE section 2): exact for noise-free data at every angle including
+    180 degrees; with noise it is not the least-squares rotor.
+
+    Args:
+        src: (..., N, 3) vectors in the source frame (any unit).
+        dst: (..., N, 3) the matching vectors in the target frame.
+        weights: (..., N) non-negative weights, or None for all ones. Zero
+            weights remove points (padding for ragged batches).
+        method: ``"lsq"`` (N >= 2) or ``"reciprocal"`` (N == 3).
+        ransac: a :class:`gavision.robust.RansacOptions` to estimate robustly
+            (delegates to ``gavision.robust.estimators.robust_estimate_rotation``).
+
+    Returns:
+        :class:`RotationEstimate`. Failures, per problem, never raise:
+        DEGENERATE where the rotor is not unique (all vectors parallel, or
+        conditioning below :func:`gavision.solvers.rigid.degenerate_tolerance`);
+        the rotor is then still a unit rotor that attains the minimum (one
+        member of the optimal family, from an ``eigh`` of K), or the identity
+        when all weights or vectors are zero. INSUFFICIENT_WEIGHT with fewer
+        than 2 (lsq) or 3 (reciprocal) non-zero weights. REFLECTION
+        (reciprocal only) where det(dst frame) and det(src frame) differ in
+        sign; the rotor is then Shepperd's rotor of M = B A^-1 (meaningless).
+        For lsq the best proper rotation is returned even when the data are
+        a reflection (the rmse shows it).
+
+    Raises:
+        ShapeError: bad shapes, mismatched N, N < 2 (lsq) or N != 3 (reciprocal).
+        NonFiniteError: NaN or infinity in src, dst or weights.
+        OptionError: unknown method, negative weights.
+        DTypeError: non-numeric input.
+
+    Example:
+        >>> import numpy as np
+        >>> from gavision import Rotor
+        >>> R = Rotor.from_quat([0.0, 0.0, np.sin(0.4), np.cos(0.4)])
+        >>> a = np.random.default_rng(0).normal(size=(10, 3))
+        >>> est = estimate_rotation(a, R.apply(a))
+        >>> bool(est.success), round(float(est.rmse), 12)
+        (True, 0.0)
+    """
+    if method not in METHODS:
+        raise OptionError(f"method: expected one of {METHODS}, got {method!r}")
+    if ransac is not None:
+        from .robust.estimators import robust_estimate_rotation
+
+        return robust_estimate_rotation(src, dst, weights, ransac)
+    solver = _check_solver(_solver)
+    if method == "reciprocal":
+        return _rotation_reciprocal(src, dst, weights)
+    a, b, w, batch = _prepare(src, dst, weights, 2, "estimate_rotation(method='lsq')")
+    xp = fast_namespace(a, b)
+    n = a.shape[-2]
+    h, _, _, wsum, ga, gb = _rigid.weighted_moments(a, b, w, center=False)
+    _check_sums(ga, gb)
+    comps, _, cond = solver(h, ga, gb)
+    comps = xp.broadcast_to(comps, batch + (4,))
+    rmse = _weighted_rmse(a, b, w, comps, None, None, None, None, wsum)
+    inl, nnz = _count(xp, w, batch, n, a)
+    finite = xp.all(xp.isfinite(comps), axis=-1) & xp.isfinite(rmse)
+    st = _status(xp, cond, nnz, 2, _rigid.degenerate_tolerance(a), finite)
+    zeros = xp.zeros(batch, dtype=xp.int64, device=_device(a))
+    return RotationEstimate(
+        rotor=Rotor(comps),
+        rmse=rmse,
+        success=st == int(Status.OK),
+        status=st,
+        conditioning=cond,
+        weights=_weights_out(xp, w, a, batch, n),
+        inliers=inl,
+        num_inliers=nnz,
+        num_iterations=zeros,
+    )
+
+
+def _rotation_reciprocal(src: Any, dst: Any, weights: Any) -> RotationEstimate:
+    a, b, w, batch = _prepare(src, dst, weights, 3, "estimate_rotation(method='reciprocal')")
+    if a.shape[-2] != 3:
+        raise ShapeError(
+            f"src: method='reciprocal' needs exactly 3 pairs, got N = {a.shape[-2]}"
+        )
+    xp = fast_namespace(a, b)
+    a = xp.broadcast_to(a, batch + (3, 3))
+    b = xp.broadcast_to(b, batch + (3, 3))
+    # finiteness on the (tiny) inputs directly
+    if not bool(xp.all(xp.isfinite(a))):
+        raise NonFiniteError("src: contains NaN or infinity")
+    if not bool(xp.all(xp.isfinite(b))):
+        raise NonFiniteError("dst: contains NaN or infinity")
+    comps, valid, reflection = _rigid._rotor_from_frames(a, b)
+    num, det, size = _rigid._frame_det(a)
+    pos = size > 0
+    cond = xp.where(pos, xp.abs(det) / xp.where(pos, size, xp.ones_like(size)), xp.zeros_like(det))
+    wsum = xp.sum(w, axis=-1) if w is not None else xp.full(batch, 3.0, dtype=a.dtype, device=_device(a))
+    rmse = _weighted_rmse(a, b, w, comps, None, None, None, None, wsum)
+    inl, nnz = _count(xp, w, batch, 3, a)
+    finite = xp.all(xp.isfinite(comps), axis=-1) & xp.isfinite(rmse)
+    st = xp.where(
+        valid,
+        xp.full(batch, int(Status.OK), dtype=xp.int64, device=_device(a)),
+        xp.full(batch, int(Status.DEGENERATE), dtype=xp.int64, device=_device(a)),
+    )
+    st = xp.where(reflection, xp.full_like(st, int(Status.REFLECTION)), st)
+    st = xp.where(nnz < 3, xp.full_like(st, int(Status.INSUFFICIENT_WEIGHT)), st)
+    st = xp.where(finite, st, xp.full_like(st, int(Status.NON_FINITE)))
+    return RotationEstimate(
+        rotor=Rotor(comps),
+        rmse=rmse,
+        success=st == int(Status.OK),
+        status=st,
+        conditioning=cond,
+        weights=_weights_out(xp, w, a, batch, 3),
+        inliers=inl,
+        num_inliers=nnz,
+        num_iterations=xp.zeros(batch, dtype=xp.int64, device=_device(a)),
+    )
+
+
+def estimate_rigid(
+    src: Array,
+    dst: Array,
+    weights: Array | None = None,
+    *,
+    scale: bool = False,
+    ransac: Any = None,
+    _solver: str = "qcp",
+) -> RigidEstimate:
+    """Rigid motion (or similarity) with dst_i ~ s R src_i R~ + t, least squares.
+
+    Minimises sum_i w_i |dst_i - (s R src_i R~ + t)|^2 in closed form: centre
+    with the weighted means (two-pass with a correction, so offsets of 1e6
+    cost no accuracy), take the least-squares rotor of the centred points
+    (QCP on Horn's K, see :func:`estimate_rotation`), then
+    t = mean(dst) - s R mean(src) R~. With ``scale=True`` the scale is
+    Umeyama's s = lambda_max(K) / sum w |src - mean(src)|^2 (Umeyama 1991,
+    with the reflection fix); otherwise s = 1.
+
+    Args:
+        src: (..., N, 3) points in the source frame (any length unit).
+        dst: (..., N, 3) matching points in the target frame (same unit).
+        weights: (..., N) non-negative weights, or None; zeros pad ragged batches.
+        scale: estimate a similarity (Umeyama) instead of a rigid motion.
+        ransac: a :class:`gavision.robust.RansacOptions` to estimate robustly
+            (delegates to ``gavision.robust.estimators.robust_estimate_rigid``).
+
+    Returns:
+        :class:`RigidEstimate` (translation in dst units, rmse in dst units).
+        Per-problem failures: DEGENERATE for collinear (or coincident) points
+        (the rotor about the line is not determined; the rotor returned
+        attains the minimum, from an ``eigh`` of K), INSUFFICIENT_WEIGHT with
+        fewer than 3 non-zero weights. Failed problems have finite values.
+
+    Raises:
+        ShapeError: bad shapes, mismatched N, N < 3 (too few points).
+        NonFiniteError: NaN or infinity in src, dst or weights.
+        OptionError: negative weights.
+
+    Example:
+        >>> import numpy as np
+        >>> from gavision import Rotor
+        >>> R = Rotor.from_quat([0.0, np.sin(1.0), 0.0, np.cos(1.0)])
+        >>> a = np.random.default_rng(0).normal(size=(10, 3))
+        >>> est = estimate_rigid(a, 2.0 * R.apply(a) + [1.0, 2.0, 3.0], scale=True)
+        >>> np.round(est.translation, 10).tolist(), round(float(est.scale), 10)
+        ([1.0, 2.0, 3.0], 2.0)
+    """
+    if not isinstance(scale, bool):
+        raise OptionError(f"scale: expected a bool, got {scale!r}")
+    if ransac is not None:
+        from .robust.estimators import robust_estimate_rigid
+
+        return robust_estimate_rigid(src, dst, weights, scale, ransac)
+    solver = _check_solver(_solver)
+    a, b, w, batch = _prepare(src, dst, weights, 3, "estimate_rigid")
+    xp = fast_namespace(a, b)
+    n = a.shape[-2]
+    comps, t, s, rmse, cond = _rigid_core(a, b, w, scale, solver)
+    inl, nnz = _count(xp, w, batch, n, a)
+    finite = xp.all(xp.isfinite(comps), axis=-1) & xp.all(xp.isfinite(t), axis=-1)
+    finite = finite & xp.isfinite(rmse) & xp.isfinite(s)
+    st = _status(xp, cond, nnz, 3, _rigid.degenerate_tolerance(a), finite)
+    return RigidEstimate(
+        rotor=Rotor(xp.broadcast_to(comps, batch + (4,))),
+        rmse=rmse,
+        success=st == int(Status.OK),
+        status=st,
+        conditioning=cond,
+        weights=_weights_out(xp, w, a, batch, n),
+        inliers=inl,
+        num_inliers=nnz,
+        num_iterations=xp.zeros(batch, dtype=xp.int64, device=_device(a)),
+        translation=t,
+        scale=s,
+    )
+
+
+def refine_rigid(
+    src: Array,
+    dst: Array,
+    init: RigidEstimate | None = None,
+    weights: Array | None = None,
+    *,
+    loss: str = "cauchy",
+    loss_scale: float = 1.0,
+    scale: bool = False,
+    max_iterations: int = 50,
+    tolerance: float | None = None,
+    _solver: str = "qcp",
+) -> RigidEstimate:
+    """Robust rigid / similarity fit by iteratively reweighted least squares.
+
+    Minimises sum_i w_i rho(|dst_i - (s R src_i R~ + t)|^2) for a robust loss
+    rho of :mod:`gavision.losses` ("l2", "huber", "cauchy", scale
+    ``loss_scale`` in dst units). Each iteration sets the weights
+    w_i rho'(r_i^2) at the current estimate and solves the weighted problem in
+    closed form (:func:`estimate_rigid`); every IRLS step does not increase
+    the robust cost. Iteration stops per problem (converged problems are
+    frozen while the others continue) when the step
+    angle(R_new, R_old) + |t_new - t_old| / L + |s_new - s_old| / s_old
+    is at most ``tolerance`` (L = weighted RMS radius of the centred dst).
+
+    Args:
+        src, dst: (..., N, 3) correspondences, as :func:`estimate_rigid`.
+        init: a :class:`RigidEstimate` to start from (its rotor, translation
+            and scale are used), or None to start from ``estimate_rigid``.
+            IRLS converges to the nearest minimum of a non-convex robust cost:
+            with many gross outliers start from a RANSAC estimate.
+        weights: (..., N) non-negative prior weights (multiplying the robust ones).
+        loss: "l2", "huber" or "cauchy".
+        loss_scale: positive residual scale c of the loss, units of dst.
+        scale: estimate a similarity.
+        max_iterations: IRLS iterations at most (>= 1).
+        tolerance: step size at which a problem has converged; None means
+            max(1e-10, 100 eps) (1e-10 in float64, 1.2e-5 in float32).
+
+    Returns:
+        :class:`RigidEstimate` with ``weights`` = prior x robust weights at the
+        final estimate, ``rmse`` = sqrt(sum weights r^2 / sum weights) with those
+        weights, ``inliers`` = prior weight > 0 and residual <= 3 loss_scale,
+        ``num_iterations`` = IRLS iterations per problem. A problem still moving
+        after ``max_iterations`` gets ``status=NO_CONVERGENCE`` and
+        ``success=False`` (its values are the last iterate, finite and usually
+        close); DEGENERATE / INSUFFICIENT_WEIGHT as :func:`estimate_rigid`, from
+        the final weighted solve.
+
+    Raises:
+        as :func:`estimate_rigid`; OptionError for a bad loss, loss_scale,
+        max_iterations or tolerance; DTypeError for an init of the wrong type.
+    """
+    check_loss(loss, loss_scale)
+    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
+        raise OptionError(f"max_iterations: expected an integer >= 1, got {max_iterations!r}")
+    if not isinstance(scale, bool):
+        raise OptionError(f"scale: expected a bool, got {scale!r}")
+    if init is not None and not isinstance(init, RigidEstimate):
+        raise DTypeError(f"init: expected a RigidEstimate or None, got {type(init).__name__}")
+    solver = _check_solver(_solver)
+    a, b, w0, batch = _prepare(src, dst, weights, 3, "refine_rigid")
+    xp = fast_namespace(a, b)
+    n = a.shape[-2]
+    if tolerance is None:
+        tol = max(1e-10, 100.0 * eps(a))
+    else:
+        try:
+            tol = float(tolerance)
+        except (TypeError, ValueError):
+            tol = -1.0
+        if not (tol > 0 and math.isfinite(tol)):
+            raise OptionError(f"tolerance: expected a positive number, got {tolerance!r}")
+    if init is None:
+        comps, t, s, _, cond = _rigid_core(a, b, w0, scale, solver)
+    else:
+        comps, t, s = as_floats(
+            ("init.rotor", "init.translation", "init.scale"),
+            init.rotor.components, init.translation, init.scale,
+        )
+        comps = xp.astype(comps, a.dtype)
+        t = xp.astype(t, a.dtype)
+        s = xp.astype(s, a.dtype)
+        if not scale:
+            s = xp.ones_like(s)
+        cond = xp.ones(batch, dtype=a.dtype, device=_device(a))
+    comps = xp.broadcast_to(comps, batch + (4,))
+    t = xp.broadcast_to(t, batch + (3,))
+    s = xp.broadcast_to(s, batch)
+    wprior = _weights_out(xp, w0, a, batch, n)
+    # length scale of the translation step: weighted RMS radius of dst
+    _, _, _, wsum0, _, gb0 = _rigid.weighted_moments(a, b, w0, center=True)
+    _check_sums(gb0, gb0)
+    length = xp.sqrt(gb0 / xp.where(wsum0 > 0, wsum0, xp.ones_like(wsum0)))
+    length = xp.where(length > 0, length, xp.ones_like(length))
+
+    def sq_residuals(c: Array, tt: Array, ss: Array) -> Array:
+        pred = ss[..., None, None] * K.rotor_apply(c[..., None, :], a) + tt[..., None, :]
+        r = b - pred
+        return xp.sum(r * r, axis=-1)
+
+    active = xp.ones(batch, dtype=xp.bool, device=_device(a))
+    iters = xp.zeros(batch, dtype=xp.int64, device=_device(a))
+    for _ in range(max_iterations):
+        wk = wprior * robust_weights(sq_residuals(comps, t, s), loss, loss_scale)
+        c_new, t_new, s_new, _, cond_new = _rigid_core(a, b, wk, scale, solver)
+        step = relative_angle(c_new, comps)
+        step = step + xp.linalg.vector_norm(t_new - t, axis=-1) / length
+        step = step + xp.abs(s_new - s) / xp.where(s != 0, xp.abs(s), xp.ones_like(s))
+        comps = xp.where(active[..., None], c_new, comps)
+        t = xp.where(active[..., None], t_new, t)
+        s = xp.where(active, s_new, s)
+        cond = xp.where(active, cond_new, cond)
+        iters = iters + xp.astype(active, xp.int64)
+        active = active & ~(step <= tol)
+        if not bool(xp.any(active)):
+            break
+    sq = sq_residuals(comps, t, s)
+    wfin = wprior * robust_weights(sq, loss, loss_scale)
+    wsum = xp.sum(wfin, axis=-1)
+    rmse = xp.sqrt(
+        xp.where(wsum > 0, xp.sum(wfin * sq, axis=-1) / xp.where(wsum > 0, wsum, xp.ones_like(wsum)),
+                 xp.zeros_like(wsum))
+    )
+    inl = (wprior > 0) & (sq <= (3.0 * float(loss_scale)) ** 2)
+    nnz_w = xp.sum(xp.astype(wfin > 0, xp.int64), axis=-1)
+    finite = xp.all(xp.isfinite(comps), axis=-1) & xp.all(xp.isfinite(t), axis=-1)
+    finite = finite & xp.isfinite(rmse) & xp.isfinite(s)
+    st = _status(xp, cond, nnz_w, 3, _rigid.degenerate_tolerance(a), finite)
+    st = xp.where(active & (st == int(Status.OK)), xp.full_like(st, int(Status.NO_CONVERGENCE)), st)
+    return RigidEstimate(
+        rotor=Rotor(comps),
+        rmse=rmse,
+        success=st == int(Status.OK),
+        status=st,
+        conditioning=cond,
+        weights=wfin,
+        inliers=inl,
+        num_inliers=xp.sum(xp.astype(inl, xp.int64), axis=-1),
+        num_iterations=iters,
+        translation=t,
+        scale=s,
+    )
+

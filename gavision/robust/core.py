@@ -1,0 +1,680 @@
+"""Generic, vectorised RANSAC: knows no geometry.
+
+An :class:`Estimator` solves minimal samples, computes residuals and refits;
+:func:`ransac` draws samples, scores hypotheses (MSAC or inlier counting),
+applies the stopping rule, runs local optimisation (LO) and the final
+refinement, and decides success honestly.
+
+Vectorisation. A *round* solves and scores ``H`` hypotheses of every unfinished
+problem at once: the residual array of a round is (problems, H x candidates,
+N). Problems of a batch share the rounds; each stops when its own stopping rule
+fires, and later rounds only carry the unfinished ones.
+
+Sequential semantics. Inside a round the stopping rule is applied hypothesis by
+hypothesis (running best with strict improvement, then the first hypothesis at
+which the iteration count reaches the required number), so with LO off the
+result and ``num_iterations`` are exactly those of sequential RANSAC on the same
+samples, whatever ``hypotheses_per_round`` is. LO runs once a round on the new
+best model.
+
+Sampling. Indices come from a counter-based generator (SplitMix64 of
+``(seed, problem, hypothesis, draw)``) evaluated with numpy, then moved to the
+backend: numpy and torch see the same samples, the same seed gives bit-identical
+results, and a problem's samples do not depend on the round size nor on when the
+other problems of its batch finish. (A sequential ``np.random.Generator`` could
+not give the last two properties once problems stop at different rounds.)
+Each hypothesis draws ``sample_size`` distinct indices among the points of
+positive weight (the ``r``-th unselected index, an exact uniform draw without
+replacement).
+
+Stopping rule (Schönberger, Larsson & Pollefeys 2025; COLMAP, PoseLib). With I
+inliers of the best model among N points and sample size s, the probability that
+one sample is all-inlier is exactly the hypergeometric
+``P = prod_{i<s} (I - i) / (N - i)`` (not ``(I/N)^s``), and
+
+    k_req = ceil(3 * log(1 - confidence) / log(1 - P)),
+
+the factor 3 being COLMAP's ``dyn_num_trials_multiplier`` and PoseLib's
+``dyn_num_trials_mult``. A problem stops at the first hypothesis k (1-based) with
+``k >= max(min_iterations, min(k_req, max_iterations))``.
+
+Honest failure. A problem succeeds only if its best model has at least
+``min_inliers`` inliers and, when the estimator can break correspondences, that
+support is significant against chance: p0, the model's inlier rate on randomly
+re-paired data, gives ``P[Bin(N - s, p0) >= I - s] <= significance / K`` by the
+Chernoff bound ``exp(-n KL(k/n || p0))``, with K the hypotheses tried. On pure
+noise this fails in at least ``1 - significance`` of trials; on a real model the
+margin is enormous.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Protocol, Sequence, runtime_checkable
+
+import numpy as np
+
+from .._backend import is_torch, namespace, to_numpy
+from ..errors import OptionError, ShapeError
+from ..status import Status
+from .options import RansacOptions
+
+Array = Any
+Model = Any  # an array, or a tuple of arrays, with the problem axes leading
+
+__all__ = [
+    "Estimator",
+    "RansacResult",
+    "ransac",
+    "required_iterations",
+    "sample_indices",
+    "DYN_TRIALS_MULTIPLIER",
+]
+
+DYN_TRIALS_MULTIPLIER = 3.0
+_NUM_SHUFFLES = 3
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """What :func:`ransac` needs from a model family (geometry lives here, not in the core).
+
+    ``data`` is a tuple of arrays whose leading axis is the problem axis ``A``
+    (the core flattens batch dims and selects unfinished problems); the first
+    array is ``(A, N, ...)`` with N points. Models are arrays (or tuples of
+    arrays) whose leading axes are the problem / hypothesis axes.
+
+    Attributes:
+        sample_size: s, points in a minimal sample.
+        max_candidates: S, most models a minimal sample yields (1 for rigid, 4 for P3P).
+
+    Methods:
+        solve(data, sample_indices): ``sample_indices`` (A, H, s) int on the data's
+            backend; returns ``(models (A, H, S, ...), valid (A, H, S) bool)``.
+        residuals(data, models): models (A, M, ...) -> (A, M, N) residuals in the
+            estimator's units, NOT squared (non-finite = outlier).
+        refit(data, weights, model): weights (A, N) (zero = excluded), model (A, ...)
+            the current model (a starting point for iterative refits) -> model (A, ...).
+
+    Optional:
+        refine(data, weights, model) -> model: final refinement on the inliers
+            (defaults to no refinement).
+        break_correspondences(data, permutation) -> data: the data with one side's
+            points re-paired by ``permutation`` (A, N) int, used to measure the
+            chance inlier rate; without it only ``min_inliers`` guards against noise.
+        default_threshold: used when ``options.threshold`` is None.
+    """
+
+    sample_size: int
+    max_candidates: int
+
+    def solve(self, data: tuple[Array, ...], sample_indices: Array) -> tuple[Model, Array]: ...
+
+    def residuals(self, data: tuple[Array, ...], models: Model) -> Array: ...
+
+    def refit(self, data: tuple[Array, ...], weights: Array, model: Model) -> Model: ...
+
+
+@dataclass(frozen=True, eq=False)
+class RansacResult:
+    """Result of :func:`ransac`, batch shape ``(...)`` of the data.
+
+    Attributes:
+        model: best model, (..., model dims); for a failed problem it is the best
+            candidate found (possibly meaningless, possibly non-finite if no sample
+            was valid): adapters replace it by a neutral model.
+        inliers: (..., N) bool, residual <= threshold (and positive weight).
+        num_inliers: (...) int64.
+        num_iterations: (...) int64, hypotheses drawn.
+        success: (...) bool; status: (...) int64 :class:`gavision.Status` codes.
+        score: (...) final cost (MSAC: sum w min(r^2, tau^2); RANSAC: weighted outliers).
+        chance_rate: (...) estimated chance inlier rate p0 (NaN-free; 1 if unknown).
+    Arrays are on the data's backend.
+    """
+
+    model: Model
+    inliers: Array
+    num_inliers: Array
+    num_iterations: Array
+    success: Array
+    status: Array
+    score: Array
+    chance_rate: Array
+
+
+# ----------------------------------------------------------------------------
+# model trees (an array or a tuple of arrays)
+
+
+def _tmap(fn: Callable[..., Array], *trees: Model) -> Model:
+    if isinstance(trees[0], tuple):
+        return tuple(_tmap(fn, *parts) for parts in zip(*trees))
+    return fn(*trees)
+
+
+def _leaves(tree: Model) -> list[Array]:
+    if isinstance(tree, tuple):
+        out: list[Array] = []
+        for t in tree:
+            out.extend(_leaves(t))
+        return out
+    return [tree]
+
+
+def _twhere(mask: Array, a: Model, b: Model, xp: Any) -> Model:
+    """where(mask, a, b) with mask (A,) broadcast over the model dims."""
+
+    def f(x: Array, y: Array) -> Array:
+        m = xp.reshape(mask, tuple(mask.shape) + (1,) * (x.ndim - mask.ndim))
+        return xp.where(m, x, y)
+
+    return _tmap(f, a, b)
+
+
+# ----------------------------------------------------------------------------
+# counter-based sampling (numpy, identical for every backend)
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_M1 = np.uint64(0xBF58476D1CE4E5B9)
+_M2 = np.uint64(0x94D049BB133111EB)
+
+
+def _mix(z: np.ndarray) -> np.ndarray:
+    z = (z ^ (z >> np.uint64(30))) * _M1
+    z = (z ^ (z >> np.uint64(27))) * _M2
+    return z ^ (z >> np.uint64(31))
+
+
+def _uniform(seed: int, stream: int, b: np.ndarray, t: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """Uniform [0, 1) doubles, a hash of (seed, stream, problem b, hypothesis t, draw k)."""
+    with np.errstate(over="ignore"):
+        b, t, k = np.broadcast_arrays(
+            np.asarray(b, np.uint64), np.asarray(t, np.uint64), np.asarray(k, np.uint64)
+        )
+        h = _mix(np.atleast_1d(np.full(b.shape, seed, np.uint64)) + _GOLDEN)
+        h = _mix(h + np.uint64(stream) * _GOLDEN)
+        h = _mix(h ^ (b + _GOLDEN))
+        h = _mix(h ^ (t + _GOLDEN))
+        h = _mix(h ^ (k + _GOLDEN))
+    return (h >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
+
+
+def _draw_distinct(u: np.ndarray, pop: np.ndarray, k: int) -> np.ndarray:
+    """k distinct integers in [0, pop) from uniforms u (..., >=k); pop (...) >= k.
+
+    Draw j takes the r-th (0-based) value not yet chosen, r uniform in [0, pop - j),
+    found by stepping r past the earlier picks in ascending order.
+    """
+    picks: list[np.ndarray] = []
+    for j in range(k):
+        r = np.floor(u[..., j] * (pop - j)).astype(np.int64)
+        r = np.minimum(r, pop - j - 1)
+        if picks:
+            prev = np.sort(np.stack(picks, axis=-1), axis=-1)
+            for c in range(j):
+                r = r + (r >= prev[..., c])
+        picks.append(r)
+    return np.stack(picks, axis=-1) if picks else np.zeros(u.shape[:-1] + (0,), np.int64)
+
+
+def _prosac_table(nv: np.ndarray, n: int, s: int, t_n: int) -> np.ndarray:
+    """PROSAC schedule T'_m for m = s..n, per problem: (B, n - s + 1) int64.
+
+    T_m = T_N C(m, s) / C(N, s), T'_s = 1, T'_{m+1} = T'_m + ceil(T_{m+1} - T_m)
+    (Chum & Matas 2005, eq. 3-5); entries with m > N_valid are set huge.
+    """
+    m = np.arange(s, n + 1, dtype=np.float64)[None, :]
+    nvf = nv.astype(np.float64)[:, None]
+    logt = np.full((nv.shape[0], m.shape[1]), math.log(t_n))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for i in range(s):
+            logt = logt + np.log(np.maximum(m - i, 1e-300)) - np.log(np.maximum(nvf - i, 1e-300))
+    tm = np.exp(np.minimum(logt, 700.0))
+    inc = np.maximum(np.ceil(tm[:, 1:] - tm[:, :-1]), 1.0)
+    tp = np.concatenate([np.ones((nv.shape[0], 1)), 1.0 + np.cumsum(inc, axis=1)], axis=1)
+    tp = np.minimum(tp, 2.0**50)
+    tp = np.where(m <= nvf, tp, 2.0**52)
+    return tp.astype(np.int64)
+
+
+def sample_indices(
+    seed: int,
+    problems: np.ndarray,
+    hypotheses: np.ndarray,
+    order: np.ndarray,
+    num_valid: np.ndarray,
+    sample_size: int,
+    prosac: np.ndarray | None = None,
+) -> np.ndarray:
+    """Point indices of minimal samples (numpy int64, (A, H, s)).
+
+    Args:
+        seed: options.seed.
+        problems: (A,) flat problem numbers (hash input).
+        hypotheses: (A, H) 0-based hypothesis numbers within each problem.
+        order: (A, N) point indices, valid points first (PROSAC: by decreasing quality).
+        num_valid: (A,) number of valid points (>= sample_size).
+        sample_size: s.
+        prosac: optional (A, N - s + 1) PROSAC schedule T'; None = uniform.
+    """
+    s = sample_size
+    a, h = hypotheses.shape
+    u = _uniform(seed, 0, problems[:, None, None], hypotheses[:, :, None], np.arange(s)[None, None, :])
+    nv = num_valid[:, None] + np.zeros((1, h), np.int64)
+    ranks = _draw_distinct(u, nv, s)
+    if prosac is not None and s > 0:
+        t1 = hypotheses + 1
+        off = np.int64(2**53)
+        rows = np.arange(a, dtype=np.int64)[:, None]
+        flat = (prosac + rows * off).ravel()
+        cnt = np.searchsorted(flat, (t1 + rows * off).ravel(), side="left").reshape(a, h)
+        cnt = cnt - rows * prosac.shape[1]
+        m = s + cnt  # subset size n(t): smallest m with T'_m >= t
+        phase = m <= nv
+        m_safe = np.clip(m, s, None)
+        inner = _draw_distinct(u, m_safe - 1, s - 1)
+        pr = np.concatenate([inner, (m_safe - 1)[..., None]], axis=-1)
+        ranks = np.where(phase[..., None], pr, ranks)
+    return np.take_along_axis(order, ranks.reshape(a, h * s), axis=1).reshape(a, h, s)
+
+
+def required_iterations(
+    num_inliers: Any, num_points: Any, sample_size: int, confidence: float,
+    multiplier: float = DYN_TRIALS_MULTIPLIER,
+) -> np.ndarray:
+    """Hypotheses needed by the exact stopping rule (float64, inf if no all-inlier sample exists).
+
+    ``ceil(multiplier * log(1 - confidence) / log(1 - P))`` with the hypergeometric
+    ``P = prod_{i<s} (I - i) / (N - i)``; 1 when P = 1.
+    """
+    i = np.asarray(num_inliers, np.float64)
+    n = np.asarray(num_points, np.float64)
+    p = np.ones(np.broadcast_shapes(i.shape, n.shape))
+    for j in range(sample_size):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            p = p * np.clip(np.where(n - j > 0, (i - j) / np.where(n - j > 0, n - j, 1.0), 0.0), 0.0, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        den = np.log1p(-np.minimum(p, 1.0))
+        k = np.ceil(multiplier * math.log1p(-confidence) / np.where(den < 0, den, -1.0))
+    k = np.where(p >= 1.0, 1.0, k)
+    return np.where((p <= 0.0) | ~(den < 0) & (p < 1.0), np.inf, k)
+
+
+def _chernoff_log_tail(k: np.ndarray, n: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """-log of the Chernoff bound of P[Bin(n, p) >= k]: n KL(k/n || p) if k/n > p, else 0."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = np.clip(k / np.maximum(n, 1.0), 0.0, 1.0)
+        pc = np.clip(p, 1e-300, 1.0 - 1e-16)
+        t1 = np.where(q > 0, q * np.log(np.where(q > 0, q, 1.0) / pc), 0.0)
+        t2 = np.where(q < 1, (1 - q) * np.log(np.where(q < 1, 1 - q, 1.0) / (1 - pc)), 0.0)
+        kl = t1 + t2
+    return np.where((q > p) & (n > 0), n * kl, 0.0)
+
+
+# ----------------------------------------------------------------------------
+
+
+def _score(r: Array, w: Array | None, valid_pt: Array, tau: float, kind: str, xp: Any):
+    """(cost, count) of residuals r (A, M, N); lower cost is better."""
+    r2 = r * r
+    r2 = xp.where(xp.isnan(r2), xp.inf, r2)
+    vp = valid_pt[:, None, :]
+    inl = (r2 <= tau * tau) & vp
+    count = xp.sum(xp.astype(inl, xp.int64), axis=-1)
+    if kind == "msac":
+        c = xp.where(vp, xp.clip(r2, max=tau * tau), 0.0) if w is None else (
+            w[:, None, :] * xp.clip(r2, max=tau * tau)
+        )
+        cost = xp.sum(c, axis=-1)
+    else:
+        out = xp.astype(vp & ~inl, r.dtype)
+        cost = xp.sum(out if w is None else out * w[:, None, :], axis=-1)
+    return cost, count
+
+
+def _np(x: Array) -> np.ndarray:
+    return np.asarray(to_numpy(x))
+
+
+def ransac(
+    estimator: Estimator,
+    data: Sequence[Array] | Array,
+    options: RansacOptions | None = None,
+    *,
+    weights: Array | None = None,
+    quality: Array | None = None,
+) -> RansacResult:
+    """Robustly fit ``estimator`` to batched data (RANSAC / MSAC with LO, vectorised).
+
+    Args:
+        estimator: an :class:`Estimator`.
+        data: tuple of arrays, all of batch shape ``(...)``: the first is ``(..., N, ...)``
+            (N points); the others are ``(..., n_k, ...)`` with the same leading batch
+            dims (broadcast by the caller). numpy or torch; the core never looks inside.
+        options: :class:`RansacOptions` (default ``RansacOptions()``).
+        weights: optional (..., N) non-negative point weights: zero-weight points are never
+            sampled nor counted; positive weights scale the score and are passed to refit.
+        quality: optional (..., N) quality scores (larger = better) for
+            ``sampler="prosac"``; defaults to ``weights``.
+
+    Returns:
+        :class:`RansacResult`. Data-dependent failure (fewer valid points than a sample:
+        ``INSUFFICIENT_WEIGHT``; too little or insignificant support:
+        ``TOO_FEW_INLIERS``) is reported per problem, never raised.
+
+    Raises:
+        OptionError: invalid options (e.g. no threshold and no estimator default, PROSAC
+            without quality). ShapeError: inconsistent data/weights shapes.
+
+    Example: a 1D location estimator (sample of one point; refit = weighted mean).
+
+    >>> import numpy as np
+    >>> from gavision.robust import ransac, RansacOptions
+    >>> class Mean1D:
+    ...     sample_size, max_candidates = 1, 1
+    ...     def solve(self, data, idx):              # idx (A, H, 1)
+    ...         x = data[0][..., 0]                  # (A, N)
+    ...         m = np.take_along_axis(x, idx[..., 0], axis=1)
+    ...         return m[..., None], np.ones(m.shape + (1,), bool)
+    ...     def residuals(self, data, models):       # models (A, M)
+    ...         return np.abs(data[0][:, None, :, 0] - models[:, :, None])
+    ...     def refit(self, data, w, model):
+    ...         return np.sum(w * data[0][..., 0], -1) / np.maximum(np.sum(w, -1), 1e-300)
+    >>> x = np.concatenate([np.full(60, 2.0), np.linspace(10, 100, 40)])[:, None]
+    >>> res = ransac(Mean1D(), (x,), RansacOptions(threshold=0.5, significance=0.0))
+    >>> float(res.model), int(res.num_inliers), bool(res.success)
+    (2.0, 60, True)
+    """
+    opts = RansacOptions() if options is None else options
+    if not isinstance(opts, RansacOptions):
+        raise OptionError(f"options: expected a RansacOptions, got {type(opts).__name__}")
+    arrays = tuple(data) if isinstance(data, (tuple, list)) else (data,)
+    if len(arrays) == 0 or getattr(arrays[0], "ndim", 0) < 2:
+        raise ShapeError("data: the first array must have shape (..., N, ...) with ndim >= 2")
+    s = int(estimator.sample_size)
+    ncand = int(estimator.max_candidates)
+    tau = opts.threshold if opts.threshold is not None else getattr(estimator, "default_threshold", None)
+    if tau is None:
+        raise OptionError(
+            "threshold: this estimator has no default threshold; set RansacOptions(threshold=...) "
+            "in the residual's units (not squared)"
+        )
+    tau = float(tau)
+    xp = namespace(*arrays)
+    first = arrays[0]
+    # batch = all dims before the point axis of the first array; infer from the ndim of
+    # the per-point trailing shape declared by the estimator (default 1 trailing dim).
+    point_ndim = int(getattr(estimator, "point_ndim", 1))
+    batch = tuple(first.shape[: first.ndim - 1 - point_ndim])
+    n = int(first.shape[len(batch)])
+    b_count = int(np.prod(batch)) if batch else 1
+    nb = len(batch)
+
+    def flat(x: Array, name: str) -> Array:
+        if x.ndim < nb or tuple(x.shape[:nb]) != batch:
+            raise ShapeError(f"{name}: expected leading batch shape {batch}, got {tuple(x.shape)}")
+        return xp.reshape(x, (b_count,) + tuple(x.shape[nb:]))
+
+    fdata = tuple(flat(x, f"data[{i}]") for i, x in enumerate(arrays))
+    dev = getattr(first, "device", None)
+
+    def to_b(x: np.ndarray) -> Array:
+        if is_torch(first):
+            import torch
+
+            return torch.as_tensor(x, device=first.device)
+        return x
+
+    # weights / validity
+    if weights is not None:
+        if tuple(weights.shape) != batch + (n,):
+            raise ShapeError(f"weights: expected shape {batch + (n,)}, got {tuple(weights.shape)}")
+        w_b = xp.reshape(weights, (b_count, n))
+        w_np = _np(w_b).astype(np.float64)
+    else:
+        w_b = None
+        w_np = np.ones((b_count, n))
+    valid_np = w_np > 0
+    valid_b = to_b(valid_np)
+    nv = valid_np.sum(axis=1).astype(np.int64)
+
+    prosac = opts.sampler == "prosac"
+    if prosac:
+        q = quality if quality is not None else weights
+        if q is None:
+            raise OptionError("sampler: 'prosac' needs quality scores (quality= or weights=)")
+        if tuple(q.shape) != batch + (n,):
+            raise ShapeError(f"quality: expected shape {batch + (n,)}, got {tuple(q.shape)}")
+        q_np = _np(xp.reshape(q, (b_count, n))) if not isinstance(q, np.ndarray) else q.reshape(b_count, n)
+        key = np.where(valid_np, -q_np.astype(np.float64), np.inf)
+        order = np.argsort(key, axis=1, kind="stable")
+        table = _prosac_table(nv, n, s, opts.max_iterations) if n >= s else None
+    else:
+        order = np.argsort(~valid_np, axis=1, kind="stable")
+        table = None
+
+    min_inl = opts.min_inliers if opts.min_inliers is not None else s + 3
+    mn_it, mx_it = opts.min_iterations, opts.max_iterations
+
+    done = nv < s
+    n_iter = np.zeros(b_count, np.int64)
+    best_cost = np.full(b_count, np.inf)
+    best_count = np.zeros(b_count, np.int64)
+    best_model: Model = None
+    n_lo = np.zeros(b_count, np.int64)
+
+    hyp = max(1, min(opts.hypotheses_per_round, opts.max_round_elements // max(1, ncand * n)))
+    chunk = max(1, opts.max_round_elements // max(1, hyp * ncand * n))
+
+    def take(tree: Model, idx: Array) -> Model:
+        return _tmap(lambda x: x[idx], tree)
+
+    def put(idx_np: np.ndarray, values: Model) -> None:
+        nonlocal best_model
+        if best_model is None:
+            best_model = _tmap(
+                lambda v: xp.zeros((b_count,) + tuple(v.shape[1:]), dtype=v.dtype, device=dev)
+                if dev is not None else xp.zeros((b_count,) + tuple(v.shape[1:]), dtype=v.dtype),
+                values,
+            )
+        ib = to_b(idx_np)
+
+        def f(dst: Array, v: Array) -> Array:
+            dst[ib] = v
+            return dst
+
+        best_model = _tmap(f, best_model, values)
+
+    def eval_one(dat: tuple[Array, ...], model: Model, w: Array | None, vp: Array):
+        r = estimator.residuals(dat, _tmap(lambda x: x[:, None], model))
+        cost, cnt = _score(r, w, vp, tau, opts.score, xp)
+        return r[:, 0], cost[:, 0], cnt[:, 0]
+
+    def local_opt(prob: np.ndarray, dat, model: Model, r: Array, cost: np.ndarray, cnt: np.ndarray):
+        w = None if w_b is None else w_b[to_b(prob)]
+        vp = valid_b[to_b(prob)]
+        active = np.ones(prob.shape[0], bool)
+        for _ in range(opts.local_optimization_iterations):
+            inl = (r <= tau) & vp
+            wl = xp.astype(inl, r.dtype) if w is None else w * xp.astype(inl, w.dtype)
+            new = estimator.refit(dat, wl, model)
+            r_new, c_new, k_new = eval_one(dat, new, w, vp)
+            c_np, k_np = _np(c_new).astype(np.float64), _np(k_new).astype(np.int64)
+            better = active & np.isfinite(c_np) & (c_np < cost)
+            n_lo[prob] += active
+            if not better.any():
+                break
+            bb = to_b(better)
+            model = _twhere(bb, new, model, xp)
+            r = xp.where(bb[:, None], r_new, r)
+            cost = np.where(better, c_np, cost)
+            cnt = np.where(better, k_np, cnt)
+            active = better
+        return model, cost, cnt
+
+    # ------------------------------------------------------------------ rounds
+    while True:
+        act = np.flatnonzero(~done)
+        if act.size == 0:
+            break
+        for start in range(0, act.size, chunk):
+            prob = act[start : start + chunk]
+            a = prob.shape[0]
+            t0 = n_iter[prob]
+            h = int(min(hyp, mx_it - t0.min()))
+            tt = t0[:, None] + np.arange(h, dtype=np.int64)[None, :]
+            idx_np = sample_indices(
+                opts.seed, prob.astype(np.int64), tt, order[prob], nv[prob], s,
+                None if table is None else table[prob],
+            )
+            pb = to_b(prob)
+            dat = tuple(x[pb] for x in fdata)
+            models, valid = estimator.solve(dat, to_b(idx_np))
+            mflat = _tmap(lambda x: xp.reshape(x, (a, h * ncand) + tuple(x.shape[3:])), models)
+            r = estimator.residuals(dat, mflat)
+            w = None if w_b is None else w_b[pb]
+            cost, cnt = _score(r, w, valid_b[pb], tau, opts.score, xp)
+            ok = xp.reshape(valid, (a, h * ncand)) & xp.isfinite(cost)
+            cost = xp.where(ok, cost, xp.inf)
+            c_np = _np(cost).astype(np.float64).reshape(a, h, ncand)
+            k_np = _np(cnt).astype(np.int64).reshape(a, h, ncand)
+            kbest = np.argmin(c_np, axis=2)  # first minimal candidate
+            hc = np.take_along_axis(c_np, kbest[..., None], 2)[..., 0]
+            hk = np.take_along_axis(k_np, kbest[..., None], 2)[..., 0]
+            prev = best_cost[prob]
+            run = np.minimum.accumulate(np.concatenate([prev[:, None], hc], 1), axis=1)
+            improved = hc < run[:, :-1]
+            ar = np.arange(h)[None, :]
+            rec = np.maximum.accumulate(np.where(improved, ar, -1), axis=1)
+            rec_cnt = np.where(rec >= 0, np.take_along_axis(hk, np.maximum(rec, 0), 1),
+                               best_count[prob][:, None])
+            req = required_iterations(rec_cnt, nv[prob][:, None], s, opts.confidence)
+            limit = np.maximum(mn_it, np.minimum(req, mx_it))
+            stop = (tt + 1) >= limit
+            any_stop = stop.any(axis=1)
+            jstop = np.where(any_stop, np.argmax(stop, axis=1), h - 1)
+            ia = np.arange(a)
+            frec = rec[ia, jstop]
+            n_iter[prob] = t0 + jstop + 1
+            done[prob] = any_stop
+            upd = frec >= 0
+            if best_model is None:
+                # initialise with something of the right shape (first hypothesis)
+                put(prob, _tmap(lambda x: x[:, 0], mflat))
+            if not upd.any():
+                continue
+            sel = ia[upd]
+            col = frec[upd] * ncand + kbest[sel, frec[upd]]
+            sel_b, col_b = to_b(sel), to_b(col)
+            new_model = _tmap(lambda x: x[sel_b, col_b], mflat)
+            new_cost = c_np[sel, frec[upd], kbest[sel, frec[upd]]]
+            new_cnt = k_np[sel, frec[upd], kbest[sel, frec[upd]]]
+            if opts.local_optimization:
+                r_sel = r[sel_b, col_b]
+                dsel = tuple(x[sel_b] for x in dat)
+                new_model, new_cost, new_cnt = local_opt(
+                    prob[sel], dsel, new_model, r_sel, new_cost, new_cnt
+                )
+            best_cost[prob[sel]] = new_cost
+            best_count[prob[sel]] = new_cnt
+            put(prob[sel], new_model)
+
+    # ------------------------------------------------------------- final step
+    found = np.isfinite(best_cost)
+    inl_out = None
+    final_cost = np.full(b_count, np.inf)
+    final_cnt = np.zeros(b_count, np.int64)
+    chance = np.ones(b_count)
+    refine = getattr(estimator, "refine", None)
+    breaker = getattr(estimator, "break_correspondences", None)
+    fchunk = max(1, opts.max_round_elements // max(1, n * (1 + _NUM_SHUFFLES)))
+    inl_parts = []
+    model_parts = []
+    if best_model is None:  # nothing was ever solved (every problem too small)
+        model_final = None
+    for start in range(0, b_count, fchunk) if best_model is not None else []:
+        prob = np.arange(start, min(b_count, start + fchunk))
+        pb = to_b(prob)
+        dat = tuple(x[pb] for x in fdata)
+        w = None if w_b is None else w_b[pb]
+        vp = valid_b[pb]
+        model = take(best_model, pb)
+        r, c, k = eval_one(dat, model, w, vp)
+        c_np, k_np = _np(c).astype(np.float64), _np(k).astype(np.int64)
+        if refine is not None:
+            inl = (r <= tau) & vp
+            wl = xp.astype(inl, r.dtype) if w is None else w * xp.astype(inl, w.dtype)
+            new = refine(dat, wl, model)
+            r2, c2, k2 = eval_one(dat, new, w, vp)
+            c2_np, k2_np = _np(c2).astype(np.float64), _np(k2).astype(np.int64)
+            fin = np.ones(prob.shape[0], bool)
+            for leaf in _leaves(new):
+                fin &= np.all(np.isfinite(_np(leaf).reshape(prob.shape[0], -1)), axis=1)
+            acc = fin & np.isfinite(c2_np) & (k2_np >= k_np) & found[prob]
+            accb = to_b(acc)
+            model = _twhere(accb, new, model, xp)
+            r = xp.where(accb[:, None], r2, r)
+            c_np = np.where(acc, c2_np, c_np)
+            k_np = np.where(acc, k2_np, k_np)
+        inl = (r <= tau) & vp
+        final_cost[prob] = c_np
+        final_cnt[prob] = k_np
+        if breaker is not None and opts.significance > 0:
+            hits = np.zeros(prob.shape[0], np.int64)
+            for j in range(_NUM_SHUFFLES):
+                u = _uniform(opts.seed, 1 + j, prob[:, None], np.zeros((1, 1), np.int64),
+                             np.arange(n)[None, :])
+                keyp = np.where(valid_np[prob], u, 2.0)
+                pos = np.argsort(keyp, axis=1, kind="stable")
+                ii = np.arange(n)[None, :]
+                nxt = np.where(ii < nv[prob][:, None] - 1, ii + 1, 0)
+                nxt = np.where(ii < nv[prob][:, None], nxt, ii)
+                perm = np.empty_like(pos)
+                np.put_along_axis(perm, pos, np.take_along_axis(pos, nxt, axis=1), axis=1)
+                rn, _, kn = eval_one(breaker(dat, to_b(perm)), model, None, vp)
+                hits += _np(kn).astype(np.int64)
+            chance[prob] = (hits + 1.0) / (_NUM_SHUFFLES * np.maximum(nv[prob], 1) + 1.0)
+        inl_parts.append(inl)
+        model_parts.append(model)
+
+    if best_model is not None:
+        inliers = xp.concat(inl_parts, axis=0) if len(inl_parts) > 1 else inl_parts[0]
+        model_final = _tmap(lambda *xs: xp.concat(xs, axis=0), *model_parts) if len(
+            model_parts
+        ) > 1 else model_parts[0]
+    else:
+        inliers = to_b(np.zeros((b_count, n), bool))
+
+    # significance (Chernoff bound with a Bonferroni correction over the hypotheses)
+    tried = np.maximum(n_iter * ncand + n_lo, 1).astype(np.float64)
+    if breaker is not None and opts.significance > 0:
+        lt = _chernoff_log_tail(
+            (final_cnt - s).astype(np.float64), (nv - s).astype(np.float64), chance
+        )
+        significant = lt >= np.log(tried / opts.significance)
+    else:
+        significant = np.ones(b_count, bool)
+    success = found & (nv >= s) & (final_cnt >= min_inl) & significant
+    status = np.where(
+        success, int(Status.OK),
+        np.where(nv < s, int(Status.INSUFFICIENT_WEIGHT), int(Status.TOO_FEW_INLIERS)),
+    ).astype(np.int64)
+
+    def unflat(x: Array) -> Array:
+        return xp.reshape(x, batch + tuple(x.shape[1:]))
+
+    if model_final is None:
+        model_out = None
+    else:
+        model_out = _tmap(unflat, model_final)
+    return RansacResult(
+        model=model_out,
+        inliers=unflat(inliers),
+        num_inliers=unflat(to_b(final_cnt)),
+        num_iterations=unflat(to_b(n_iter)),
+        success=unflat(to_b(success)),
+        status=unflat(to_b(status)),
+        score=unflat(to_b(final_cost)),
+        chance_rate=unflat(to_b(chance)),
+    )

@@ -1,0 +1,502 @@
+"""Geometric RANSAC estimators (adapters of :class:`gavision.robust.Estimator`) and the
+robust entry points that ``registration`` and ``absolute_pose`` delegate to.
+
+Estimators (residual units = the unit of ``RansacOptions.threshold``):
+
+* :class:`RotationEstimator`: dst_i ~ R src_i R~ (directions or centred points). Minimal
+  sample 2 pairs: the reciprocal frame of (a1, a2, a1 x a2) (REFERENCE section 2, exact for
+  exact data); residual |dst_i - R src_i R~| (units of dst); refit = weighted least-squares
+  rotor (QCP on Horn's K).
+* :class:`RigidEstimator`: dst_i ~ s R src_i R~ + t. Minimal sample 3 pairs
+  (``solvers.rigid.rigid_from_three_points``; with ``scale=True`` the sample's scale
+  sqrt(G_dst / G_src) first); residual |dst_i - (s R src_i R~ + t)| (units of dst);
+  refit = weighted Kabsch/Umeyama by the linearised psi (QCP); the final refinement is the
+  same least-squares psi on the final inliers.
+* :class:`AbsolutePoseEstimator`: u_i ~ pi(R X_i R~ + t) (cam_from_world). Minimal sample
+  3 pairs (``solvers.p3p.p3p`` on unit bearings, up to 4 candidates); residual the
+  reprojection error in pixels through ``Camera.project`` (infinite behind the camera);
+  refit = a few Levenberg-Marquardt steps on the inliers (least squares), final refinement
+  ``absolute_pose.refine_absolute_pose`` on the inliers (Cauchy, 1 px, as PoseLib).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import array_api_compat
+
+from .. import _kernels as K
+from .._backend import as_floats, broadcast_batch, check_finite, eps, namespace
+from ..errors import OptionError, ShapeError
+from ..rotor import Rotor
+from ..status import Status
+from .core import ransac
+from .options import RansacOptions
+
+Array = Any
+
+__all__ = [
+    "RotationEstimator",
+    "RigidEstimator",
+    "AbsolutePoseEstimator",
+    "robust_estimate_rotation",
+    "robust_estimate_rigid",
+    "robust_estimate_absolute_pose",
+]
+
+
+def _device(x: Array) -> Any:
+    return array_api_compat.device(x)
+
+
+def _gather(x: Array, idx: Array) -> Array:
+    """x (A, N, d), idx (A, H, s) int -> (A, H, s, d)."""
+    xp = namespace(x)
+    a = x.shape[0]
+    rows = xp.reshape(xp.arange(a, device=_device(x)), (a, 1, 1))
+    return x[rows, idx]
+
+
+def _take_points(x: Array, perm: Array) -> Array:
+    """x (A, N, d) re-ordered along N by perm (A, N)."""
+    xp = namespace(x)
+    a = x.shape[0]
+    rows = xp.reshape(xp.arange(a, device=_device(x)), (a, 1))
+    return x[rows, perm]
+
+
+def _apply_models(rotors: Array, pts: Array) -> Array:
+    """R p R~ for models (A, M, 4) and points (A, N, 3) -> (A, M, N, 3) (one matmul)."""
+    xp = namespace(rotors, pts)
+    rm = K.rotor_to_matrix(rotors)  # (A, M, 3, 3)
+    return xp.matmul(pts[:, None, :, :], xp.matrix_transpose(rm))
+
+
+def _identity_like(x: Array, shape: tuple) -> Array:
+    xp = namespace(x)
+    one = xp.ones(shape + (1,), dtype=x.dtype, device=_device(x))
+    return xp.concat([one, xp.zeros(shape + (3,), dtype=x.dtype, device=_device(x))], axis=-1)
+
+
+# --------------------------------------------------------------------------------------------
+# 3D-3D estimators
+# --------------------------------------------------------------------------------------------
+class RotationEstimator:
+    """dst ~ R src R~: 2-pair minimal solver, residuals in the units of dst (data = (src, dst))."""
+
+    sample_size = 2
+    max_candidates = 1
+    default_threshold = None
+
+    def solve(self, data: tuple[Array, ...], idx: Array) -> tuple[Array, Array]:
+        from ..solvers.rigid import rotor_from_frames
+
+        src, dst = data
+        a2, b2 = _gather(src, idx), _gather(dst, idx)
+
+        def frame(p: Array) -> Array:
+            xp = namespace(p)
+            return xp.stack([p[..., 0, :], p[..., 1, :], K.cross(p[..., 0, :], p[..., 1, :])], axis=-2)
+
+        comps, valid, _ = rotor_from_frames(frame(a2), frame(b2))
+        return comps[:, :, None, :], valid[:, :, None]
+
+    def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
+        xp = namespace(models)
+        src, dst = data
+        return xp.linalg.vector_norm(dst[:, None] - _apply_models(models, src), axis=-1)
+
+    def refit(self, data: tuple[Array, ...], w: Array, model: Array) -> Array:
+        from ..solvers.rigid import rotor_from_covariance, weighted_moments
+
+        src, dst = data
+        h, _, _, _, ga, gb = weighted_moments(src, dst, w, center=False)
+        comps, _, _ = rotor_from_covariance(h, ga, gb)
+        return comps
+
+    def break_correspondences(self, data: tuple[Array, ...], perm: Array) -> tuple[Array, ...]:
+        return (data[0], _take_points(data[1], perm))
+
+
+class RigidEstimator:
+    """dst ~ s R src R~ + t (s = 1 unless ``scale``): 3-pair minimal solver.
+
+    Models are (..., 8) = (rotor (4), translation (3), scale (1)); data = (src, dst);
+    residuals in the units of dst.
+    """
+
+    sample_size = 3
+    max_candidates = 1
+    default_threshold = None
+
+    def __init__(self, scale: bool = False):
+        self.scale = bool(scale)
+
+    def solve(self, data: tuple[Array, ...], idx: Array) -> tuple[Array, Array]:
+        from ..solvers.rigid import rigid_from_three_points
+
+        src, dst = data
+        xp = namespace(src, dst)
+        s3, d3 = _gather(src, idx), _gather(dst, idx)
+        if self.scale:
+            cs = s3 - xp.mean(s3, axis=-2, keepdims=True)
+            cd = d3 - xp.mean(d3, axis=-2, keepdims=True)
+            gs = xp.sum(xp.sum(cs * cs, axis=-1), axis=-1)
+            gd = xp.sum(xp.sum(cd * cd, axis=-1), axis=-1)
+            ok = (gs > 0) & (gd > 0)
+            k = xp.sqrt(gd / xp.where(ok, gs, 1.0))
+            k = xp.where(ok, k, 1.0)
+            s3 = s3 * k[..., None, None]
+        else:
+            k = xp.ones(tuple(idx.shape[:2]), dtype=src.dtype, device=_device(src))
+            ok = None
+        comps, t, valid = rigid_from_three_points(s3, d3)
+        if ok is not None:
+            valid = valid & ok
+        model = xp.concat([comps, t, k[..., None]], axis=-1)
+        return model[:, :, None, :], valid[:, :, None]
+
+    def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
+        xp = namespace(models)
+        src, dst = data
+        pred = _apply_models(models[..., :4], src) * models[..., 7][..., None, None]
+        pred = pred + models[..., None, 4:7]
+        return xp.linalg.vector_norm(dst[:, None] - pred, axis=-1)
+
+    def refit(self, data: tuple[Array, ...], w: Array, model: Array) -> Array:
+        return self._lsq(data, w)[0]
+
+    refine = refit
+
+    def _lsq(self, data: tuple[Array, ...], w: Array) -> tuple[Array, Array]:
+        """Weighted least squares (Horn / Umeyama by QCP): (model (A, 8), conditioning (A,))."""
+        from ..solvers.rigid import rotor_from_covariance, weighted_moments
+
+        src, dst = data
+        xp = namespace(src, dst)
+        h, ma, mb, _, ga, gb = weighted_moments(src, dst, w, center=True)
+        comps, lam, cond = rotor_from_covariance(h, ga, gb)
+        if self.scale:
+            sc = xp.where(ga > 0, lam / xp.where(ga > 0, ga, 1.0), 1.0)
+        else:
+            sc = xp.ones_like(ga)
+        t = mb - sc[..., None] * K.rotor_apply(comps, ma)
+        return xp.concat([comps, t, sc[..., None]], axis=-1), cond
+
+    def break_correspondences(self, data: tuple[Array, ...], perm: Array) -> tuple[Array, ...]:
+        return (data[0], _take_points(data[1], perm))
+
+
+def _prepare_3d(src: Any, dst: Any, weights: Any, quality: Any):
+    names = ["src", "dst"] + (["weights"] if weights is not None else []) + (
+        ["quality"] if quality is not None else [])
+    extra = [x for x in (weights, quality) if x is not None]
+    arrs = as_floats(names, src, dst, *extra)
+    a, b = arrs[0], arrs[1]
+    for name, x in (("src", a), ("dst", b)):
+        if x.ndim < 2 or x.shape[-1] != 3:
+            raise ShapeError(f"{name}: expected shape (..., N, 3), got {tuple(x.shape)}")
+    if a.shape[-2] != b.shape[-2]:
+        raise ShapeError(f"src, dst: numbers of points differ ({a.shape[-2]} vs {b.shape[-2]})")
+    n = int(a.shape[-2])
+    check_finite(a, "src")
+    check_finite(b, "dst")
+    xp = namespace(a, b)
+    shapes = [tuple(a.shape[:-2]), tuple(b.shape[:-2])]
+    rest = list(arrs[2:])
+    wq = []
+    for name, x in zip(names[2:], rest):
+        if x.ndim < 1 or x.shape[-1] != n:
+            raise ShapeError(f"{name}: expected shape (..., N) with N = {n}, got {tuple(x.shape)}")
+        check_finite(x, name)
+        shapes.append(tuple(x.shape[:-1]))
+    batch = broadcast_batch(names, *shapes)
+    a = xp.broadcast_to(a, batch + (n, 3))
+    b = xp.broadcast_to(b, batch + (n, 3))
+    for x in rest:
+        wq.append(xp.broadcast_to(x, batch + (n,)))
+    w = wq[0] if weights is not None else None
+    q = wq[-1] if quality is not None else None
+    if w is not None and bool(xp.any(w < 0)):
+        raise OptionError("weights: must be non-negative")
+    return a, b, w, q, batch, xp
+
+
+def _check_options(options: Any) -> RansacOptions:
+    if isinstance(options, RansacOptions):
+        return options
+    if isinstance(options, dict):
+        return RansacOptions.from_dict(options)
+    raise OptionError(f"ransac: expected a RansacOptions (or a dict), got {type(options).__name__}")
+
+
+def _rms(xp: Any, r: Array, w: Array) -> Array:
+    sw = xp.sum(w, axis=-1)
+    rr = xp.where(w > 0, r * r, 0.0)
+    return xp.sqrt(xp.sum(w * rr, axis=-1) / xp.where(sw > 0, sw, 1.0))
+
+
+def robust_estimate_rotation(
+    src: Array,
+    dst: Array,
+    weights: Array | None,
+    options: RansacOptions,
+    *,
+    quality: Array | None = None,
+) -> Any:
+    """Robust rotation dst_i ~ R src_i R~ by RANSAC/MSAC + LO, batched (numpy or torch).
+
+    Args:
+        src, dst: (..., N, 3) source / target vectors (same units; batch dims broadcast).
+        weights: (..., N) non-negative weights or None; zero = ignored (never sampled).
+        options: :class:`RansacOptions`; ``threshold`` (required) is a distance in the units
+            of ``dst``: |dst_i - R src_i R~| <= threshold.
+        quality: (..., N) PROSAC quality (larger = better); default ``weights``.
+
+    Returns:
+        ``registration.RotationEstimate``: rotor = least-squares rotor on the inliers, rmse
+        over the inliers, success/status (TOO_FEW_INLIERS when the support is too small or
+        not significant; INSUFFICIENT_WEIGHT with fewer than 2 valid points), conditioning
+        of the inlier set, weights = input weights on the inliers (0 elsewhere), inliers,
+        num_inliers, num_iterations (hypotheses drawn). Failed problems hold the identity.
+    """
+    from ..registration import RotationEstimate
+    from ..solvers.rigid import rotor_from_covariance, weighted_moments
+
+    opts = _check_options(options)
+    a, b, w, q, batch, xp = _prepare_3d(src, dst, weights, quality)
+    est = RotationEstimator()
+    res = ransac(est, (a, b), opts, weights=w, quality=q)
+    n = a.shape[-2]
+    if res.model is None:
+        comps = _identity_like(a, batch)
+    else:
+        comps = res.model
+    wf = xp.astype(res.inliers, a.dtype) if w is None else w * xp.astype(res.inliers, a.dtype)
+    h, _, _, _, ga, gb = weighted_moments(a, b, wf, center=False)
+    _, _, cond = rotor_from_covariance(h, ga, gb)
+    ok = res.success
+    comps = xp.where(ok[..., None], comps, _identity_like(a, batch))
+    comps = xp.where(comps[..., :1] < 0, -comps, comps)
+    r = xp.linalg.vector_norm(b - K.rotor_apply(comps[..., None, :], a), axis=-1)
+    return RotationEstimate(
+        rotor=Rotor(comps),
+        rmse=_rms(xp, r, wf),
+        success=ok,
+        status=res.status,
+        conditioning=cond,
+        weights=wf,
+        inliers=res.inliers,
+        num_inliers=res.num_inliers,
+        num_iterations=res.num_iterations,
+    )
+
+
+def robust_estimate_rigid(
+    src: Array,
+    dst: Array,
+    weights: Array | None,
+    scale: bool,
+    options: RansacOptions,
+    *,
+    quality: Array | None = None,
+) -> Any:
+    """Robust rigid motion (or similarity) dst_i ~ s R src_i R~ + t by RANSAC/MSAC + LO.
+
+    Minimal samples of 3 pairs (``rigid_from_three_points``), hypotheses x points scored per
+    array operation, LO and the final refinement by the weighted least-squares psi (QCP) on
+    the inliers.
+
+    Args:
+        src, dst: (..., N, 3) points (tgt_from_src; batch dims broadcast).
+        weights: (..., N) non-negative weights or None (zero = ignored).
+        scale: estimate a similarity (s > 0) instead of a rigid motion (s = 1).
+        options: :class:`RansacOptions`; ``threshold`` (required) is a distance in the units
+            of ``dst``: |dst_i - (s R src_i R~ + t)| <= threshold.
+        quality: (..., N) PROSAC quality (larger = better); default ``weights``.
+
+    Returns:
+        ``registration.RigidEstimate`` (rotor, translation, scale, rmse over the inliers,
+        success, status, conditioning, weights (input weight on the inliers, else 0),
+        inliers, num_inliers, num_iterations). Failure (TOO_FEW_INLIERS: support below
+        ``min_inliers`` or not significant against chance; INSUFFICIENT_WEIGHT: fewer than 3
+        valid points) gives identity, zero translation, scale 1 and success False.
+    """
+    from ..registration import RigidEstimate
+
+    opts = _check_options(options)
+    a, b, w, q, batch, xp = _prepare_3d(src, dst, weights, quality)
+    est = RigidEstimator(scale=scale)
+    res = ransac(est, (a, b), opts, weights=w, quality=q)
+    wf = xp.astype(res.inliers, a.dtype) if w is None else w * xp.astype(res.inliers, a.dtype)
+    n = a.shape[-2]
+    flat = lambda x: xp.reshape(x, (-1,) + tuple(x.shape[len(batch):]))  # noqa: E731
+    _, cond = est._lsq((flat(a), flat(b)), flat(wf))
+    cond = xp.reshape(cond, batch)
+    ok = res.success
+    if res.model is None:
+        model = xp.concat([_identity_like(a, batch), xp.zeros(batch + (3,), dtype=a.dtype,
+                          device=_device(a)), xp.ones(batch + (1,), dtype=a.dtype,
+                          device=_device(a))], axis=-1)
+    else:
+        model = res.model
+    comps = xp.where(ok[..., None], model[..., :4], _identity_like(a, batch))
+    sign = xp.where(comps[..., :1] < 0, -1.0, 1.0)
+    comps = comps * sign
+    t = xp.where(ok[..., None], model[..., 4:7], 0.0)
+    sc = xp.where(ok, model[..., 7], 1.0)
+    pred = sc[..., None, None] * K.rotor_apply(comps[..., None, :], a) + t[..., None, :]
+    r = xp.linalg.vector_norm(b - pred, axis=-1)
+    del n
+    return RigidEstimate(
+        rotor=Rotor(comps),
+        translation=t,
+        scale=sc,
+        rmse=_rms(xp, r, wf),
+        success=ok,
+        status=res.status,
+        conditioning=cond,
+        weights=wf,
+        inliers=res.inliers,
+        num_inliers=res.num_inliers,
+        num_iterations=res.num_iterations,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# absolute pose
+# --------------------------------------------------------------------------------------------
+class AbsolutePoseEstimator:
+    """u_i ~ pi(R X_i R~ + t): P3P on unit bearings, residuals in pixels.
+
+    data = (points2d (A, N, 2), bearings (A, N, 3), points3d (A, N, 3)); models (..., 7) =
+    (rotor (4), translation (3)).
+    """
+
+    sample_size = 3
+    max_candidates = 4
+    default_threshold = 12.0
+
+    def __init__(self, camera: Any, *, refine: bool = True, loss: str = "cauchy",
+                 loss_scale: float = 1.0, lo_max_iterations: int = 10,
+                 max_iterations: int = 100):
+        from ..camera import as_camera
+        from ..losses import check_loss
+
+        check_loss(loss, loss_scale)
+        self.camera = as_camera(camera)
+        self.loss, self.loss_scale = loss, float(loss_scale)
+        self.lo_max_iterations = int(lo_max_iterations)
+        self.max_iterations = int(max_iterations)
+        if not refine:
+            self.refine = None  # type: ignore[assignment]
+
+    def solve(self, data: tuple[Array, ...], idx: Array) -> tuple[Array, Array]:
+        from ..solvers.p3p import p3p
+
+        _, y, X = data
+        xp = namespace(X)
+        rot, tr, valid = p3p(_gather(y, idx), _gather(X, idx))
+        return xp.concat([rot, tr], axis=-1), valid
+
+    def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
+        u, _, X = data
+        xp = namespace(models, X)
+        xc = _apply_models(models[..., :4], X) + models[..., None, 4:7]  # (A, M, N, 3)
+        fin = xp.all(xp.isfinite(xc), axis=-1)
+        front = fin & (xc[..., 2] > 0)
+        xc = xp.where(fin[..., None], xc, 1.0)
+        pix = self.camera.project(xc)
+        r = xp.linalg.vector_norm(pix - u[:, None], axis=-1)
+        return xp.where(front, r, xp.inf)
+
+    def _lm(self, data, w, model, loss, scale, iters):
+        from ..absolute_pose import refine_absolute_pose
+
+        u, _, X = data
+        xp = namespace(u, X)
+        est = refine_absolute_pose(u, X, self.camera, (model[..., :4], model[..., 4:7]),
+                                   weights=w, loss=loss, loss_scale=scale, max_iterations=iters)
+        return xp.concat([est.rotor.components, est.translation], axis=-1)
+
+    def refit(self, data: tuple[Array, ...], w: Array, model: Array) -> Array:
+        return self._lm(data, w, model, "l2", 1.0, self.lo_max_iterations)
+
+    def refine(self, data: tuple[Array, ...], w: Array, model: Array) -> Array:
+        return self._lm(data, w, model, self.loss, self.loss_scale, self.max_iterations)
+
+    def break_correspondences(self, data: tuple[Array, ...], perm: Array) -> tuple[Array, ...]:
+        u, y, X = data
+        return (_take_points(u, perm), _take_points(y, perm), X)
+
+
+def robust_estimate_absolute_pose(
+    points2d: Array,
+    points3d: Array,
+    camera: Any,
+    options: RansacOptions,
+    refine: bool = True,
+    *,
+    weights: Array | None = None,
+    quality: Array | None = None,
+    loss: str = "cauchy",
+    loss_scale: float = 1.0,
+) -> Any:
+    """Robust camera pose (cam_from_world) u_i ~ pi(R X_i R~ + t) by P3P-RANSAC/MSAC + LO.
+
+    Args:
+        points2d: (..., N, 2) observed pixels; points3d: (..., N, 3) world points.
+        camera: ``Camera``, 3x3 K or ``pycolmap.Camera`` (one for the batch).
+        options: :class:`RansacOptions`; ``threshold`` is the reprojection error in pixels
+            (default 12 px, as COLMAP / PoseLib).
+        refine: final LM (``refine_absolute_pose``) on the inliers with ``loss`` /
+            ``loss_scale`` (default Cauchy, 1 px, as PoseLib).
+        weights, quality: (..., N) optional point weights (0 = ignored) / PROSAC quality.
+
+    Returns:
+        ``absolute_pose.AbsolutePoseEstimate``: rotor, translation, reprojection_rmse over the
+        inliers (px), success, status (TOO_FEW_INLIERS: support below ``min_inliers`` or not
+        significant against chance; INSUFFICIENT_WEIGHT: fewer than 3 valid points),
+        num_iterations (hypotheses drawn), weights (input weight on inliers, else 0), inliers,
+        num_inliers. Failed problems hold the identity and a zero translation.
+    """
+    from ..absolute_pose import AbsolutePoseEstimate, _prepare
+
+    opts = _check_options(options)
+    u, X, w, batch = _prepare(points2d, points3d, weights)
+    xp = namespace(u, X)
+    q = None
+    if quality is not None:
+        (q,) = as_floats(("quality",), quality)
+        q = xp.broadcast_to(xp.asarray(q, dtype=u.dtype, device=_device(u)), batch + (u.shape[-2],))
+    est = AbsolutePoseEstimator(camera, refine=refine, loss=loss, loss_scale=loss_scale)
+    y = est.camera.unproject(u)
+    res = ransac(est, (u, y, X), opts, weights=None if weights is None else w, quality=q)
+    ok = res.success
+    if res.model is None:
+        model = xp.concat([_identity_like(u, batch), xp.zeros(batch + (3,), dtype=u.dtype,
+                          device=_device(u))], axis=-1)
+    else:
+        model = res.model
+    comps = xp.where(ok[..., None], model[..., :4], _identity_like(u, batch))
+    comps = comps * xp.where(comps[..., :1] < 0, -1.0, 1.0)
+    t = xp.where(ok[..., None], model[..., 4:7], 0.0)
+    wf = w * xp.astype(res.inliers, u.dtype)
+    xc = K.rotor_apply(comps[..., None, :], X) + t[..., None, :]
+    xc = xp.where(xp.isfinite(xc), xc, 1.0)
+    r = xp.linalg.vector_norm(est.camera.project(xc) - u, axis=-1)
+    r = xp.where(xp.isfinite(r), r, 0.0)
+    rmse = xp.sqrt(xp.sum(xp.where(res.inliers, r * r, 0.0), axis=-1)
+                   / xp.where(res.num_inliers > 0, xp.astype(res.num_inliers, u.dtype), 1.0))
+    rmse = xp.where(ok, rmse, xp.where(res.num_inliers > 0, rmse, float("inf")))
+    return AbsolutePoseEstimate(
+        rotor=Rotor(comps),
+        translation=t,
+        reprojection_rmse=rmse,
+        success=ok,
+        status=res.status,
+        num_iterations=res.num_iterations,
+        weights=wf,
+        inliers=res.inliers,
+        num_inliers=res.num_inliers,
+    )

@@ -1,0 +1,314 @@
+"""Absolute pose (PnP): recovery, accuracy against OpenCV, refinement, honesty, backends."""
+
+from __future__ import annotations
+
+import sys
+import types
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from data_synth import make_absolute_pose
+from gavision import Status
+from gavision._kernels import even_mul
+from gavision.absolute_pose import (
+    AbsolutePoseEstimate,
+    _residuals,
+    _rotor_from_rotvec,
+    _split,
+    estimate_absolute_pose,
+    refine_absolute_pose,
+)
+from gavision.camera import Camera
+from gavision.errors import OptionError, ShapeError
+from gavision.solvers.p3p import p3p
+from gavision.solvers.pnp import orthogonal_iteration, p3p_hypotheses
+from conftest import rotor_angle_between
+
+DIST = [-0.2, 0.05, 0.001, -0.0005, 0.01]
+
+
+def _errors(est, pr):
+    rc = est.rotor.components
+    ang = rotor_angle_between(rc, pr.rotor)
+    t = np.asarray(est.translation if isinstance(est.translation, np.ndarray) else est.translation.numpy())
+    terr = np.linalg.norm(t - pr.translation, axis=-1) / np.linalg.norm(pr.translation, axis=-1)
+    return ang, terr
+
+
+def _rotor_from_rvec(rv):
+    q = Rotation.from_rotvec(np.ravel(rv)).as_quat(scalar_first=True)
+    return np.concatenate([q[:1], -q[1:]])
+
+
+@pytest.mark.parametrize("planar", [False, True])
+@pytest.mark.parametrize("n", [4, 5, 6, 10, 60])
+def test_noise_free_recovery(backend, planar, n):
+    pr = make_absolute_pose(40, n, planar=planar, seed=100 + n + planar)
+    est = estimate_absolute_pose(backend.asarray(pr.points2d), backend.asarray(pr.points3d), pr.K)
+    assert isinstance(est, AbsolutePoseEstimate)
+    assert bool(np.all(backend.to_numpy(est.success)))
+    ang = rotor_angle_between(est.rotor.components, pr.rotor)
+    t = backend.to_numpy(est.translation)
+    terr = np.linalg.norm(t - pr.translation, axis=-1) / np.linalg.norm(pr.translation, axis=-1)
+    assert ang.max() < 1e-8, ang.max()
+    assert terr.max() < 1e-8, terr.max()
+    assert backend.to_numpy(est.reprojection_rmse).max() < 1e-6
+    assert np.all(backend.to_numpy(est.num_inliers) == n)
+
+
+@pytest.mark.parametrize("method", ["p3p", "oi"])
+@pytest.mark.parametrize("refine", [False, True])
+def test_methods_noise_free(method, refine):
+    pr = make_absolute_pose(30, 12, seed=9)
+    est = estimate_absolute_pose(pr.points2d, pr.points3d, pr.K, method=method, refine=refine)
+    ang, terr = _errors(est, pr)
+    assert est.success.all()
+    tol = 1e-8 if (refine or method == "oi") else 1e-6
+    assert ang.max() < tol and terr.max() < tol
+
+
+def test_distortion_noise_free_and_noisy():
+    pr = make_absolute_pose(40, 15, dist=DIST, seed=21)
+    cam = pr.camera
+    est = estimate_absolute_pose(pr.points2d, pr.points3d, cam)
+    ang, terr = _errors(est, pr)
+    assert est.success.all() and ang.max() < 1e-8 and terr.max() < 1e-8
+    prn = make_absolute_pose(150, 15, dist=DIST, pixel_noise=1.0, seed=22)
+    est = estimate_absolute_pose(prn.points2d, prn.points3d, prn.camera)
+    ang, terr = _errors(est, prn)
+    cva, cvt = [], []
+    for i in range(150):
+        X, u = prn.points3d[i], prn.points2d[i]
+        _, rv, tv = cv2.solvePnP(X, u, prn.K, prn.dist, flags=cv2.SOLVEPNP_SQPNP)
+        rv, tv = cv2.solvePnPRefineLM(X, u, prn.K, prn.dist, rv, tv)
+        cva.append(rotor_angle_between(_rotor_from_rvec(rv), prn.rotor[i]))
+        cvt.append(np.linalg.norm(tv.ravel() - prn.translation[i]) / np.linalg.norm(prn.translation[i]))
+    assert np.median(ang) <= 1.05 * np.median(cva)
+    assert np.median(terr) <= 1.05 * np.median(cvt)
+
+
+@pytest.mark.parametrize("planar", [False, True])
+def test_accuracy_vs_opencv_sqpnp_refine_lm(planar):
+    m = 300
+    pr = make_absolute_pose(m, 10, pixel_noise=1.0, planar=planar, seed=5 + planar)
+    est = estimate_absolute_pose(pr.points2d, pr.points3d, pr.K)
+    ang, terr = _errors(est, pr)
+    cva, cvt = np.empty(m), np.empty(m)
+    for i in range(m):
+        X, u = pr.points3d[i], pr.points2d[i]
+        _, rv, tv = cv2.solvePnP(X, u, pr.K, None, flags=cv2.SOLVEPNP_SQPNP)
+        rv, tv = cv2.solvePnPRefineLM(X, u, pr.K, None, rv, tv)
+        cva[i] = rotor_angle_between(_rotor_from_rvec(rv), pr.rotor[i])
+        cvt[i] = np.linalg.norm(tv.ravel() - pr.translation[i]) / np.linalg.norm(pr.translation[i])
+    assert est.success.mean() > 0.99
+    assert np.median(ang) <= 1.05 * np.median(cva), (np.median(ang), np.median(cva))
+    assert np.median(terr) <= 1.05 * np.median(cvt), (np.median(terr), np.median(cvt))
+
+
+def test_refine_matches_opencv_refine_lm_from_perturbed_init():
+    pr = make_absolute_pose(50, 20, pixel_noise=1.0, seed=31)
+    rng = np.random.default_rng(0)
+    pert = Rotation.from_rotvec(rng.normal(scale=0.03, size=(50, 3)))
+    q = (pert * Rotation.from_quat(np.concatenate([pr.rotor[:, :1], -pr.rotor[:, 1:]], -1), scalar_first=True))
+    qq = q.as_quat(scalar_first=True)
+    r0 = np.concatenate([qq[:, :1], -qq[:, 1:]], -1)
+    t0 = pr.translation + rng.normal(scale=0.05, size=(50, 3))
+    est = refine_absolute_pose(pr.points2d, pr.points3d, pr.K, (r0, t0), loss="l2")
+    assert est.success.all()
+    for i in range(50):
+        _, rv, tv = cv2.solvePnP(pr.points3d[i], pr.points2d[i], pr.K, None, flags=cv2.SOLVEPNP_SQPNP)
+        rv, tv = cv2.solvePnPRefineLM(pr.points3d[i], pr.points2d[i], pr.K, None, rv, tv,
+                                      criteria=(cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-14))
+        assert rotor_angle_between(est.rotor.components[i], _rotor_from_rvec(rv)) < 1e-7
+        assert np.linalg.norm(est.translation[i] - tv.ravel()) < 1e-6 * (1 + np.linalg.norm(tv))
+
+
+def test_robust_refinement_downweights_outliers():
+    pr = make_absolute_pose(60, 40, pixel_noise=0.5, outlier_ratio=0.2, seed=41)
+    init = (pr.rotor, pr.translation)
+    l2 = refine_absolute_pose(pr.points2d, pr.points3d, pr.K, init, loss="l2")
+    ca = refine_absolute_pose(pr.points2d, pr.points3d, pr.K, init, loss="cauchy", loss_scale=2.0)
+    a_l2, _ = _errors(l2, pr)
+    a_ca, _ = _errors(ca, pr)
+    assert np.median(a_ca) < 0.3 * np.median(a_l2)
+    w = ca.weights
+    assert w.shape == (60, 40)
+    assert np.mean(w[~pr.inlier_mask]) < 0.05 < np.mean(w[pr.inlier_mask])
+    # zero weights on the outliers give the exact least-squares answer of the inliers alone
+    est = estimate_absolute_pose(pr.points2d, pr.points3d, pr.K, weights=pr.inlier_mask * 1.0)
+    assert est.success.all()
+    assert np.all(est.num_inliers == 32) and np.array_equal(est.inliers, pr.inlier_mask)
+    a, _ = _errors(est, pr)
+    assert np.median(a) < 0.3 * np.median(a_l2)
+
+
+def test_rotvec_update_matches_scipy():
+    rng = np.random.default_rng(3)
+    w = np.concatenate([rng.normal(size=(20, 3)), 1e-6 * rng.normal(size=(5, 3)), np.zeros((1, 3))])
+    q = Rotation.from_rotvec(w).as_quat(scalar_first=True)
+    assert rotor_angle_between(_rotor_from_rotvec(w), np.concatenate([q[:, :1], -q[:, 1:]], -1)).max() < 1e-14
+
+
+def test_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(2)
+    for cam in (Camera(fx=700.0, fy=650.0, cx=300.0, cy=200.0), Camera(fx=700.0, fy=650.0, cx=300.0, cy=200.0, k1=-0.2, k2=0.05, p1=1e-3, p2=-2e-3, k3=0.01)):
+        X = rng.uniform(-1, 1, (2, 7, 3)) + np.array([0.0, 0.0, 5.0])
+        u = rng.uniform(0, 500, (2, 7, 2))
+        R = Rotation.random(2, rng=rng).as_quat(scalar_first=True)
+        R = np.concatenate([R[:, :1], -R[:, 1:]], -1)
+        t = rng.normal(scale=0.2, size=(2, 3))
+        Xs, us = _split(X), _split(np.concatenate([u, np.zeros_like(u[..., :1])], -1))[:2]
+        ru, rv, _, (Gu, Gv) = _residuals(cam, R, t, Xs, us, True)
+        h = 1e-6
+        for k in range(6):
+            d = np.zeros((2, 6))
+            d[:, k] = h
+            # left perturbation exp(-I omega / 2) R, omega = +-h e_k (scipy rotvec convention)
+            Rp = even_mul(_rotor_from_rotvec(d[:, :3]), R)
+            rup, rvp, _, _ = _residuals(cam, Rp, t + d[:, 3:], Xs, us, False)
+            Rm_ = even_mul(_rotor_from_rotvec(-d[:, :3]), R)
+            rum, rvm, _, _ = _residuals(cam, Rm_, t - d[:, 3:], Xs, us, False)
+            np.testing.assert_allclose((rup - rum) / (2 * h), Gu[:, k, :], rtol=1e-5, atol=1e-4)
+            np.testing.assert_allclose((rvp - rvm) / (2 * h), Gv[:, k, :], rtol=1e-5, atol=1e-4)
+
+
+def test_backend_parity_and_float32():
+    torch = pytest.importorskip("torch")
+    pr = make_absolute_pose(64, 25, pixel_noise=1.0, seed=51)
+    a = estimate_absolute_pose(pr.points2d, pr.points3d, pr.K)
+    b = estimate_absolute_pose(torch.as_tensor(pr.points2d), torch.as_tensor(pr.points3d), pr.K)
+    assert isinstance(b.translation, torch.Tensor) and b.translation.dtype == torch.float64
+    assert np.allclose(b.rotor.components.numpy(), a.rotor.components, atol=1e-9)
+    assert np.allclose(b.translation.numpy(), a.translation, atol=1e-9)
+    assert np.array_equal(b.status.numpy(), a.status)
+    # the stopping test sits at a rounding threshold: allow one iteration either way
+    assert np.abs(b.num_iterations.numpy() - a.num_iterations).max() <= 1
+    c = estimate_absolute_pose(
+        torch.as_tensor(pr.points2d, dtype=torch.float32), torch.as_tensor(pr.points3d, dtype=torch.float32), pr.K
+    )
+    assert c.translation.dtype == torch.float32
+    assert c.success.float().mean() > 0.95
+    ang = rotor_angle_between(c.rotor.components, a.rotor.components)
+    assert np.median(ang) < 1e-3
+
+
+def test_batch_shapes_and_broadcasting():
+    pr = make_absolute_pose(6, 9, pixel_noise=0.5, seed=61)
+    flat = estimate_absolute_pose(pr.points2d, pr.points3d, pr.K)
+    est = estimate_absolute_pose(pr.points2d.reshape(2, 3, 9, 2), pr.points3d.reshape(2, 3, 9, 3), pr.K)
+    assert est.rotor.components.shape == (2, 3, 4) and est.translation.shape == (2, 3, 3)
+    assert est.success.shape == (2, 3) and est.weights.shape == (2, 3, 9)
+    assert np.allclose(est.rotor.components.reshape(6, 4), flat.rotor.components)
+    # a single object seen from one pose, two noisy observations: points3d broadcasts
+    single = estimate_absolute_pose(pr.points2d[:1].repeat(2, 0), pr.points3d[0], pr.K)
+    assert single.translation.shape == (2, 3)
+    one = estimate_absolute_pose(pr.points2d[0], pr.points3d[0], pr.K)
+    assert one.translation.shape == (3,) and one.success.shape == ()
+
+
+def test_three_points_success_only_when_unique():
+    pr = make_absolute_pose(400, 3, seed=71)
+    est = estimate_absolute_pose(pr.points2d, pr.points3d, pr.K)
+    y = pr.camera.unproject(pr.points2d)
+    _, _, valid = p3p(y, pr.points3d)
+    nval = valid.sum(-1)
+    assert np.array_equal(est.success, nval == 1)
+    assert np.all(est.status[nval > 1] == Status.DEGENERATE)
+    assert np.all(est.num_iterations == 0)
+    ang, terr = _errors(est, pr)
+    # a unique solution is the truth; OpenCV's SQPnP on 3 points is not held to this
+    assert ang[est.success].max() < 1e-8 and terr[est.success].max() < 1e-8
+    assert 0 < est.success.mean() < 1
+    # every returned pose reprojects exactly, ambiguous or not
+    assert est.reprojection_rmse.max() < 1e-6
+
+
+def test_honest_failures():
+    pr = make_absolute_pose(8, 10, pixel_noise=1.0, seed=81)
+    u, X, K = pr.points2d, pr.points3d, pr.K
+    # too few points / mismatched N / wrong shapes
+    with pytest.raises(ShapeError, match="N >= 3"):
+        estimate_absolute_pose(u[:, :2], X[:, :2], K)
+    with pytest.raises(ShapeError, match="differ"):
+        estimate_absolute_pose(u[:, :5], X[:, :6], K)
+    with pytest.raises(ShapeError, match="points2d"):
+        estimate_absolute_pose(X, X, K)
+    with pytest.raises(OptionError, match="method"):
+        estimate_absolute_pose(u, X, K, method="dlt")
+    with pytest.raises(OptionError, match="loss"):
+        estimate_absolute_pose(u, X, K, loss="tukey")
+    with pytest.raises(OptionError, match="weights"):
+        estimate_absolute_pose(u, X, K, weights=-np.ones(10))
+    # collinear world points
+    Xl = X.copy()
+    Xl[..., :] = X[..., :1, :] + np.linspace(0, 1, 10)[None, :, None] * np.array([1.0, 0.5, 0.2])
+    est = estimate_absolute_pose(u, Xl, K)
+    assert not est.success.any() and np.all(est.status == Status.DEGENERATE)
+    # every point behind the camera (cheirality): no pose in front exists
+    prb = make_absolute_pose(8, 10, behind_camera_ratio=1.0, seed=82)
+    est = estimate_absolute_pose(prb.points2d, prb.points3d, prb.K)
+    assert not est.success.any() and np.all(est.status == Status.BEHIND_CAMERA)
+    # too few non-zero weights
+    w = np.zeros(10)
+    w[:3] = 1.0
+    est = estimate_absolute_pose(u, X, K, weights=w)
+    assert not est.success.any() and np.all(est.status == Status.INSUFFICIENT_WEIGHT)
+    # refinement stopped before convergence
+    est = estimate_absolute_pose(u, X, K, max_iterations=1)
+    assert not est.success.any() and np.all(est.status == Status.NO_CONVERGENCE)
+    # pure noise pixels: whatever happens, the numbers are finite and the flags consistent
+    rng = np.random.default_rng(0)
+    est = estimate_absolute_pose(rng.uniform(0, 640, (50, 10, 2)), X[:1].repeat(50, 0) * 0 + rng.normal(size=(50, 10, 3)) + [0, 0, 6], K)
+    for arr in (est.rotor.components, est.translation):
+        assert np.all(np.isfinite(arr))
+    assert np.array_equal(est.success, est.status == Status.OK)
+    # failures hold finite numbers
+    for e in (estimate_absolute_pose(u, Xl, K),):
+        assert np.all(np.isfinite(e.rotor.components)) and np.all(np.isfinite(e.translation))
+
+
+def test_refine_init_validation():
+    pr = make_absolute_pose(2, 8, seed=91)
+    with pytest.raises(OptionError, match="init"):
+        refine_absolute_pose(pr.points2d, pr.points3d, pr.K, "identity")
+    with pytest.raises(ShapeError, match="init"):
+        refine_absolute_pose(pr.points2d, pr.points3d, pr.K, (np.zeros((2, 3)), np.zeros((2, 3))))
+    est = estimate_absolute_pose(pr.points2d, pr.points3d, pr.K)
+    again = refine_absolute_pose(pr.points2d, pr.points3d, pr.K, est)
+    assert again.success.all()
+    assert np.allclose(again.translation, est.translation, atol=1e-9)
+
+
+def test_orthogonal_iteration_converges_noise_free():
+    pr = make_absolute_pose(100, 20, seed=95)
+    y = pr.camera.unproject(pr.points2d)
+    w = np.ones((100, 20))
+    rng = np.random.default_rng(1)
+    pert = Rotation.from_rotvec(rng.normal(scale=0.2, size=(100, 3)))
+    q = pert * Rotation.from_quat(np.concatenate([pr.rotor[:, :1], -pr.rotor[:, 1:]], -1), scalar_first=True)
+    qq = q.as_quat(scalar_first=True)
+    r0 = np.concatenate([qq[:, :1], -qq[:, 1:]], -1)
+    R, t, its, conv = orthogonal_iteration(y, pr.points3d, w, r0, max_iterations=500)
+    assert conv.all()
+    assert rotor_angle_between(R, pr.rotor).max() < 1e-8
+    assert np.abs(t - pr.translation).max() < 1e-7
+    r, tt, valid, cost = p3p_hypotheses(y, pr.points3d, w)
+    assert valid.all() and rotor_angle_between(r, pr.rotor).max() < 1e-6
+
+
+def test_ransac_delegates(monkeypatch):
+    calls = {}
+
+    def fake(points2d, points3d, camera, options, refine):
+        calls["args"] = (points2d, points3d, camera, options, refine)
+        return "delegated"
+
+    mod = types.ModuleType("gavision.robust.estimators")
+    mod.robust_estimate_absolute_pose = fake
+    monkeypatch.setitem(sys.modules, "gavision.robust.estimators", mod)
+    opts = object()
+    out = estimate_absolute_pose(np.zeros((5, 2)), np.zeros((5, 3)), np.eye(3), ransac=opts, refine=False)
+    assert out == "delegated" and calls["args"][3] is opts and calls["args"][4] is False
