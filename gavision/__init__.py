@@ -51,6 +51,7 @@ _LAZY: dict[str, str] = {
     "RigidEstimate": "registration",
     # camera / PnP
     "Camera": "camera",
+    "as_camera": "camera",
     "estimate_absolute_pose": "absolute_pose",
     "refine_absolute_pose": "absolute_pose",
     "AbsolutePoseEstimate": "absolute_pose",
@@ -90,7 +91,7 @@ def __dir__() -> list[str]:
 if TYPE_CHECKING:  # pragma: no cover
     from .absolute_pose import AbsolutePoseEstimate, estimate_absolute_pose, refine_absolute_pose
     from .algebra import I, Multivector, e1, e2, e3, e12, e23, e31, reflect
-    from .camera import Camera
+    from .camera import Camera, as_camera
     from .integrate import integrate_angular_velocity
     from .interpolate import RotorSpline, Slerp, slerp
     from .registration import (

@@ -40,9 +40,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import array_api_compat
+import numpy as np
 
 from . import _kernels as K
-from ._backend import as_floats, broadcast_batch, check_finite, eps, namespace
+from ._backend import as_floats, broadcast_batch, check_finite, eps
 from .camera import Camera, as_camera
 from .errors import OptionError, ShapeError
 from .losses import check_loss, robust_cost, robust_weights
@@ -164,8 +165,11 @@ def _split(X: Array) -> tuple[Array, Array, Array]:
     """Contiguous component arrays (..., N) of points (..., N, 3)."""
     xp = _ns(X)
     Xt = xp.matrix_transpose(X)  # (..., 3, N)
-    if array_api_compat.is_numpy_array(Xt):
-        Xt = array_api_compat.numpy.asarray(Xt, copy=True)
+    # element-wise kernels on strided views are slow (torch: ~30x): copy to contiguous rows
+    if array_api_compat.is_torch_array(Xt):
+        Xt = Xt.contiguous()
+    elif array_api_compat.is_numpy_array(Xt):
+        Xt = np.ascontiguousarray(Xt)
     return Xt[..., 0, :], Xt[..., 1, :], Xt[..., 2, :]
 
 
@@ -229,31 +233,61 @@ def _lm(
     max_iterations: int,
     tolerance: float | None,
 ) -> tuple[Array, Array, Array, Array]:
-    """Batched LM with Nielsen's damping update; returns (R, t, iterations, converged)."""
+    """Batched LM with Nielsen's damping update; returns (R, t, iterations, converged).
+
+    The batch is flattened; once fewer than half of the problems still iterate, the
+    converged ones are dropped from the working set (their results are stored), so a few
+    slow problems do not make the whole batch pay for their extra iterations.
+    """
     xp = _ns(u, X)
     e = eps(u)
-    tol = tolerance if tolerance is not None else (1e-9 if e < 1e-10 else 1e-5)
-    dec_tol = 1e-12 if e < 1e-10 else 1e-6
+    tol = tolerance if tolerance is not None else (1e-8 if e < 1e-10 else 1e-5)
+    dec_tol = 1e-10 if e < 1e-10 else 1e-6
     dev = _device(u)
     shape = tuple(R.shape[:-1])
+    n = int(X.shape[-2])
+    B = 1
+    for d in shape:
+        B *= int(d)
     eye6 = xp.eye(6, dtype=u.dtype, device=dev)
-    Xs = _split(X)
-    us = _split(xp.concat([u, xp.zeros_like(u[..., :1])], axis=-1))[:2]
+    Xs = _split(xp.reshape(X, (B, n, 3)))
+    us = _split(xp.concat([xp.reshape(u, (B, n, 2)), xp.zeros((B, n, 1), dtype=u.dtype, device=dev)], axis=-1))[:2]
+    w_in = xp.reshape(w_in, (B, n))
+    R = xp.reshape(R, (B, 4))
+    t = xp.reshape(t, (B, 3))
 
-    def cost_of(ru: Array, rv: Array) -> tuple[Array, Array]:
+    def cost_of(ru: Array, rv: Array, w_in: Array) -> tuple[Array, Array]:
         sq = ru * ru + rv * rv
         return sq, xp.sum(w_in * robust_cost(sq, loss, loss_scale), axis=-1)
 
     ru, rv, _, (Gu, Gv) = _residuals(cam, R, t, Xs, us, True)
-    sq, cost = cost_of(ru, rv)
-    lam = xp.full(shape, 1e-3, dtype=u.dtype, device=dev)
-    nu = xp.full(shape, 2.0, dtype=u.dtype, device=dev)
-    its = xp.zeros(shape, dtype=xp.int64, device=dev)
-    done = ~active | ~xp.isfinite(cost)
+    sq, cost = cost_of(ru, rv, w_in)
+    lam = xp.full((B,), 1e-3, dtype=u.dtype, device=dev)
+    nu = xp.full((B,), 2.0, dtype=u.dtype, device=dev)
+    its = xp.zeros((B,), dtype=xp.int64, device=dev)
+    done = ~xp.reshape(active, (B,)) | ~xp.isfinite(cost)
+    # outputs for rows dropped from the working set; ix maps working rows to batch rows
+    out_R, out_t, out_its, out_done = R, t, its, done
+    ix = xp.arange(B, device=dev)
+    compacted = False
     for it in range(max_iterations):
-        if bool(xp.all(done)):
+        n_left = int(xp.sum(xp.astype(~done, xp.int64)))
+        if n_left == 0:
             break
-        if it > 0:
+        if n_left * 2 < int(done.shape[0]) and int(done.shape[0]) > 8:
+            if not compacted:
+                out_R, out_t, out_its, out_done = (xp.asarray(a, copy=True) for a in (R, t, its, done))
+                compacted = True
+            out_R[ix], out_t[ix], out_its[ix], out_done[ix] = R, t, its, done
+            keep = xp.nonzero(~done)[0]
+            ix = xp.take(ix, keep, axis=0)
+            sel = lambda a: xp.take(a, keep, axis=0)  # noqa: E731
+            Xs = tuple(sel(a) for a in Xs)
+            us = tuple(sel(a) for a in us)
+            w_in, R, t, ru, rv, sq = (sel(a) for a in (w_in, R, t, ru, rv, sq))
+            cost, lam, nu, its, done = (sel(a) for a in (cost, lam, nu, its, done))
+            Gu = None
+        if it > 0 or Gu is None:
             _, _, _, (Gu, Gv) = _residuals(cam, R, t, Xs, us, True)
         w = (w_in * robust_weights(sq, loss, loss_scale))[..., None, :]
         WGu, WGv = w * Gu, w * Gv
@@ -268,7 +302,7 @@ def _lm(
         Rn = K.normalize(K.even_mul(_rotor_from_rotvec(delta[..., :3]), R))
         tn = t + delta[..., 3:]
         run, rvn, _, _ = _residuals(cam, Rn, tn, Xs, us, False)
-        sqn, costn = cost_of(run, rvn)
+        sqn, costn = cost_of(run, rvn, w_in)
         better = (costn <= cost) & xp.isfinite(costn) & ~done
         # gain ratio (Nielsen 1999): actual over predicted decrease of the cost
         pred = -(2.0 * xp.sum(delta * g, axis=-1) + xp.sum(delta * xp.matmul(H, delta[..., None])[..., 0], axis=-1))
@@ -290,7 +324,15 @@ def _lm(
         lam = xp.where(done, lam, xp.where(better, xp.maximum(lam * shrink, 1e-15), lam * nu))
         nu = xp.where(better | done, 2.0, nu * 2.0)
         done = done | conv
-    return R, t, its, done
+    if compacted:
+        out_R[ix], out_t[ix], out_its[ix], out_done[ix] = R, t, its, done
+        R, t, its, done = out_R, out_t, out_its, out_done
+    return (
+        xp.reshape(R, shape + (4,)),
+        xp.reshape(t, shape + (3,)),
+        xp.reshape(its, shape),
+        xp.reshape(done, shape),
+    )
 
 
 def _finish(
@@ -454,8 +496,11 @@ def estimate_absolute_pose(
       triplets, the candidate with the lowest angular cost over all points kept;
     * ``method="oi"``: the same initialisation followed by the Lu-Hager-Mjolsness
       orthogonal iteration (object-space error, weighted least-squares rotor per step);
-    * ``method="auto"``: "p3p" for N = 3; for N >= 4 "p3p" when ``refine`` (LM then does
-      the work and the OI adds nothing measurable) and "oi" when not.
+    * ``method="auto"``: for N >= 4 "p3p" when ``refine`` (LM then does the work and the
+      OI adds nothing measurable) and "oi" when not.
+
+    N = 3 always runs the exact minimal P3P (whatever ``method``), with the ambiguity rule
+    of the module docstring and no refinement.
 
     and, if ``refine``, Levenberg-Marquardt on the pixel error (see
     :func:`refine_absolute_pose`; here the default loss is least squares, the maximum
@@ -470,7 +515,10 @@ def estimate_absolute_pose(
         method: "auto", "p3p" or "oi".
         refine: run LM after the initialisation (ignored for N = 3).
         ransac: a ``gavision.robust.RansacOptions``: delegate to
-            ``gavision.robust.estimators.robust_estimate_absolute_pose``.
+            ``gavision.robust.estimators.robust_estimate_absolute_pose(points2d, points3d,
+            camera, ransac, refine)`` (``method``, ``loss``, ``loss_scale`` and
+            ``max_iterations`` are then the robust module's business; ``weights`` must be
+            None).
         weights: (..., N) non-negative per-point weights (default 1).
         loss, loss_scale: robust loss of the refinement and its scale (pixels).
         max_iterations: LM iteration cap.
@@ -494,6 +542,8 @@ def estimate_absolute_pose(
         (True, True)
     """
     if ransac is not None:
+        if weights is not None:
+            raise OptionError("weights: not supported together with ransac (RANSAC finds its own inliers)")
         from .robust.estimators import robust_estimate_absolute_pose
 
         return robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine)
@@ -533,13 +583,10 @@ def estimate_absolute_pose(
     # Hypotheses for the world points and for their mirror image -X at once. Pixels cannot
     # tell a point from its mirror through the camera centre, so if -X explains the data
     # much better than X, the scene lies behind the camera (cheirality violated).
-    Rb, tb, vb, cb = p3p_hypotheses(
-        xp.stack([y, y], axis=0), xp.stack([X, -X], axis=0), xp.stack([w, w], axis=0)
-    )
-    R, t, valid, cost = Rb[0], tb[0], vb[0], cb[0]
+    R, t, valid, cost, valid_m, cost_m = p3p_hypotheses(y, X, w, mirror=True)
     # floor: an angular cost of 1e-10 per unit weight is ~1e-5 rad, far below pixel noise
     floor = (1e-10 if eps(u) < 1e-10 else 1e-5) * xp.sum(w, axis=-1)
-    mirrored = vb[1] & ((~valid) | ((cb[1] < 0.25 * cost) & (cost > floor)))
+    mirrored = valid_m & ((~valid) | ((cost_m < 0.25 * cost) & (cost > floor)))
     its = zeros_i
     if method == "oi":
         R, t, its, _ = orthogonal_iteration(y, X, w, R, max_iterations=20)

@@ -359,21 +359,31 @@ class FrenetFrame:
     valid: Array
 
 
-def _gradient(f: Array, u: Array) -> Array:
-    """d f / d u along axis -2 of (..., T, C), second order (``np.gradient``, edge_order=2)."""
+def _local_derivatives(f: Array, u: Array) -> tuple[Array, Array, Array, Array]:
+    """First three derivatives d^m f / du^m along axis -2 of (..., T, C).
+
+    At every sample a quartic is interpolated through 5 consecutive samples (centred,
+    shifted inwards at the two ends) and differentiated: exact for quartics; errors
+    O(h^4), O(h^3)/O(h^4) centred, O(h^2) for m = 1, 2, 3.  The 5x5 Vandermonde
+    systems depend on u only and are inverted once (in offsets scaled by the local
+    spacing, for conditioning).  Also returns that spacing (T,).
+    """
     xp = namespace(f, u)
-    h = u[1:] - u[:-1]
-    hm, hp = h[:-1][:, None], h[1:][:, None]
-    fm, f0, fp = f[..., :-2, :], f[..., 1:-1, :], f[..., 2:, :]
-    inner = (-hp / (hm * (hm + hp))) * fm + ((hp - hm) / (hm * hp)) * f0 \
-        + (hm / (hp * (hm + hp))) * fp
-    h1, h2 = h[0], h[1]
-    first = (-(2 * h1 + h2) / (h1 * (h1 + h2))) * f[..., 0, :] \
-        + ((h1 + h2) / (h1 * h2)) * f[..., 1, :] - (h1 / (h2 * (h1 + h2))) * f[..., 2, :]
-    h1, h2 = h[-2], h[-1]
-    last = (h2 / (h1 * (h1 + h2))) * f[..., -3, :] - ((h1 + h2) / (h1 * h2)) * f[..., -2, :] \
-        + ((2 * h2 + h1) / (h2 * (h1 + h2))) * f[..., -1, :]
-    return xp.concat([first[..., None, :], inner, last[..., None, :]], axis=-2)
+    n = u.shape[0]
+    dev = array_api_compat.device(u)
+    start = xp.clip(xp.arange(n, device=dev) - 2, 0, n - 5)
+    win = start[:, None] + xp.arange(5, device=dev)[None, :]  # (T, 5)
+    uw = xp.reshape(xp.take(u, xp.reshape(win, (-1,))), (n, 5))
+    scale = (uw[:, 4] - uw[:, 0]) / 4.0
+    delta = (uw - u[:, None]) / scale[:, None]  # (T, 5), dimensionless
+    fact = xp.asarray([1.0, 1.0, 2.0, 6.0, 24.0], dtype=u.dtype, device=dev)
+    powers = xp.stack([delta**m for m in range(5)], axis=-1) / fact  # V[k, m]
+    weights = xp.linalg.inv(powers)  # (T, 5 coeffs, 5 samples)
+    fw = xp.take(f, xp.reshape(win, (-1,)), axis=-2)
+    fw = xp.reshape(fw, tuple(f.shape[:-2]) + (n, 5, f.shape[-1]))
+    coef = xp.matmul(weights, fw)  # (..., T, 5, C): scaled derivatives
+    sc = scale[:, None]
+    return coef[..., 1, :] / sc, coef[..., 2, :] / sc**2, coef[..., 3, :] / sc**3, scale
 
 
 def _any_normal(t: Array) -> Array:
@@ -393,31 +403,30 @@ def _any_normal(t: Array) -> Array:
 def frenet_frame(points: Array, u: Any = None) -> FrenetFrame:
     """Frenet-Serret frame, curvature, torsion and Darboux rotor transport of a curve.
 
-    r(u) sampled at parameters u (any regular parametrisation); derivatives by
-    second-order finite differences in u (``np.gradient`` rule, edge_order=2), so
-    kappa and tau are O(h^2) accurate in the interior (one order less for tau at the
-    two end samples on each side).  The frame rotor R(s) solves the rotor equation
+    r(u) sampled at parameters u (any regular parametrisation); derivatives from the
+    quartic through 5 consecutive samples (centred; shifted inwards at the ends), so
+    kappa and tau are O(h^2) accurate or better at every sample, ends included.  The frame rotor R(s) solves the rotor equation
     dR/ds = -1/2 I d R with the Darboux vector d = tau T + kappa B, which is the
     Frenet-Serret system written for the rotor: x = R e_i R~ gives x' = d x x
     (Doran & Lasenby 2003, section 6.1; the Darboux bivector is I d).
 
     Args:
-        points: ``(..., T, 3)`` curve samples, T >= 4.
+        points: ``(..., T, 3)`` curve samples, T >= 5.
         u: parameter values ``(T,)`` strictly increasing; default ``0, 1, ..., T-1``.
 
     Returns:
         :class:`FrenetFrame`.
 
     Raises:
-        ShapeError (points not (..., T, 3) with T >= 4, u not (T,)), OptionError (u not
+        ShapeError (points not (..., T, 3) with T >= 5, u not (T,)), OptionError (u not
         increasing), NonFiniteError.  Straight pieces are flagged ``valid == False``.
     """
     p = as_float(points, "points")
     check_last_dim(p, "points", 3, min_ndim=2)
     check_finite(p, "points")
     n = p.shape[-2]
-    if n < 4:
-        raise ShapeError(f"points: need at least 4 samples along axis -2, got {n}")
+    if n < 5:
+        raise ShapeError(f"points: need at least 5 samples along axis -2, got {n}")
     xp = namespace(p)
     if u is None:
         uu = xp.arange(n, dtype=p.dtype, device=array_api_compat.device(p))
@@ -428,16 +437,15 @@ def frenet_frame(points: Array, u: Any = None) -> FrenetFrame:
         check_finite(uu, "u")
         if bool(xp.any(uu[1:] - uu[:-1] <= 0)):
             raise OptionError("u: values must be strictly increasing")
-    d1 = _gradient(p, uu)
-    d2 = _gradient(d1, uu)
-    d3 = _gradient(d2, uu)
+    d1, d2, d3, spacing = _local_derivatives(p, uu)
     speed = xp.linalg.vector_norm(d1, axis=-1)
     tangent = d1 / speed[..., None]
     cr = K.cross(d1, d2)
     crn2 = xp.sum(cr * cr, axis=-1)
     crn = xp.sqrt(crn2)
-    # curvature noise floor: relative to |r'| |r''| at the dtype's precision
-    floor = 1e3 * _eps(p) * speed * xp.linalg.vector_norm(d2, axis=-1) + 1e-300
+    # noise floor of |r' x r''|: round-off in r'' is ~ 10 eps |r| / h^2 (5-point weights)
+    mag = xp.linalg.vector_norm(p, axis=-1) + speed * spacing
+    floor = 1e3 * _eps(p) * speed * mag / spacing**2
     valid = crn > floor
     one = 0.0 * crn + 1.0
     crn_safe = xp.where(valid, crn, one)

@@ -391,21 +391,61 @@ def _matvec(m: Array, v: Array) -> Array:
     return xp.matmul(m, v[..., None])[..., 0]
 
 
-def _block_thomas_solve(low: Array, sinv: list, cprime: list, rhs: Array) -> Array:
-    """Forward / back substitution with a block LU from RotorSpline._solve."""
-    xp = namespace(rhs)
-    m = len(sinv)
-    y = []
-    for r in range(m):
-        br = rhs[..., r, :]
-        if r > 0:
-            br = br - _matvec(low[..., r, :, :], y[r - 1])
-        y.append(_matvec(sinv[r], br))
-    x = [None] * m
-    x[m - 1] = y[m - 1]
-    for r in range(m - 2, -1, -1):
-        x[r] = y[r] - _matvec(cprime[r], x[r + 1])
-    return xp.stack(x, axis=-2)
+def _block_cr_solve(low: Array, diag: Array, up: Array, rhs: Array) -> Array:
+    """Solve a block-tridiagonal system by block cyclic reduction (vectorised).
+
+    Row r reads  low_r x_{r-1} + diag_r x_r + up_r x_{r+1} = rhs_r  (r = 0..m-1), with
+    blocks (..., m, k, k) and rhs (..., m, k); ``low[..., 0]`` and ``up[..., m-1]`` are
+    ignored.  Each level eliminates the odd unknowns from the even rows
+    (log2 m levels, every level one batched pass), then back-substitutes them.
+    Needs the odd diagonal blocks invertible at every level, which holds for the block
+    diagonally dominant systems of the splines here (no pivoting).
+    """
+    xp = namespace(low, diag, up, rhs)
+    m = diag.shape[-3]
+    zero_blk = 0.0 * diag[..., :1, :, :]
+    low = xp.concat([zero_blk, low[..., 1:, :, :]], axis=-3)
+    up = xp.concat([up[..., :-1, :, :], zero_blk], axis=-3)
+    return _cr(low, diag, up, rhs, m)
+
+
+def _cr(low: Array, diag: Array, up: Array, rhs: Array, m: int) -> Array:
+    xp = namespace(low, diag, up, rhs)
+    if m == 1:
+        return _matvec(xp.linalg.inv(diag[..., 0, :, :]), rhs[..., 0, :])[..., None, :]
+    mo, me = m // 2, (m + 1) // 2
+    dinv = xp.linalg.inv(diag[..., 1::2, :, :])  # (..., mo, k, k)
+    lo, uo, bo = low[..., 1::2, :, :], up[..., 1::2, :, :], rhs[..., 1::2, :]
+    zb = 0.0 * diag[..., :1, :, :]
+    zv = 0.0 * rhs[..., :1, :]
+    # for even row e the odd neighbours are odd items e-1 (left) and e (right)
+
+    def left(a: Array, z: Array, axis: int) -> Array:  # odd item e-1 for even e
+        a = xp.concat([z, a], axis=axis)
+        return a[..., :me, :, :] if axis == -3 else a[..., :me, :]
+
+    def right(a: Array, z: Array, axis: int) -> Array:  # odd item e for even e
+        if me > mo:
+            a = xp.concat([a, z], axis=axis)
+        return a
+
+    le, de, ue = low[..., 0::2, :, :], diag[..., 0::2, :, :], up[..., 0::2, :, :]
+    be = rhs[..., 0::2, :]
+    alpha = -xp.matmul(le, left(dinv, zb, -3))
+    gamma = -xp.matmul(ue, right(dinv, zb, -3))
+    new_d = de + xp.matmul(alpha, left(uo, zb, -3)) + xp.matmul(gamma, right(lo, zb, -3))
+    new_l = xp.matmul(alpha, left(lo, zb, -3))
+    new_u = xp.matmul(gamma, right(uo, zb, -3))
+    new_b = be + _matvec(alpha, left(bo, zv, -2)) + _matvec(gamma, right(bo, zv, -2))
+    xe = _cr(new_l, new_d, new_u, new_b, me)  # (..., me, k)
+    x_right = xe[..., 1:, :] if me > mo else xp.concat([xe[..., 1:, :], 0.0 * xe[..., :1, :]],
+                                                       axis=-2)
+    xo = _matvec(dinv, bo - _matvec(lo, xe[..., :mo, :]) - _matvec(uo, x_right[..., :mo, :]))
+    pair = xp.stack([xe[..., :mo, :], xo], axis=-2)  # (..., mo, 2, k)
+    out = xp.reshape(pair, tuple(pair.shape[:-3]) + (2 * mo, pair.shape[-1]))
+    if me > mo:
+        out = xp.concat([out, xe[..., mo:, :]], axis=-2)
+    return out
 
 
 class RotorSpline:
@@ -499,16 +539,7 @@ class RotorSpline:
         zeros = 0.0 * b0
         b0 = b0 - xp.concat([fix0[..., None, :], zeros[..., 1:, :]], axis=-2)
         b0 = b0 - xp.concat([zeros[..., :-1, :], fixl[..., None, :]], axis=-2)
-        # block LU (Thomas) of the constant matrix, once
-        sinv, cprime = [], []
-        for r in range(m):
-            s = diag[r] * eye + 0.0 * low[..., r, :, :]
-            if r > 0:
-                s = s - xp.matmul(low[..., r, :, :], cprime[r - 1])
-            si = xp.linalg.inv(s)
-            sinv.append(si)
-            cprime.append(xp.matmul(si, up[..., r, :, :]) if r < m - 1 else None)
-
+        dblk = diag[:, None, None] * eye + 0.0 * low
         # Fixed-point iteration, per problem exactly scipy's: a problem stops updating
         # once it meets scipy's test; one whose iterate blows up (scipy would produce
         # inf/NaN or raise) is frozen and falls back to its first iterate.
@@ -521,7 +552,7 @@ class RotorSpline:
         for _ in range(max_iter):
             rvd = _matvec(amat, w)
             rhs = b0 - _nonlinear(rv[..., :-1, :], rvd[..., :-1, :], None)
-            new = _block_thomas_solve(low, sinv, cprime, rhs)
+            new = _block_cr_solve(low, dblk, up, rhs)
             finite = xp.all(xp.abs(new) < bound[..., None, None], axis=(-2, -1))
             new = xp.where(finite[..., None, None], new, w[..., :-1, :])
             if first is None:
@@ -677,33 +708,21 @@ def _natural_second_derivatives(t: Array, y: Array) -> Array:
     """Second derivatives M (..., N, 3) at the knots of the natural cubic spline.
 
     h_{i-1} M_{i-1} + 2 (h_{i-1} + h_i) M_i + h_i M_{i+1} = 6 (d_i - d_{i-1}),
-    d_i = (y_{i+1} - y_i) / h_i, M_0 = M_{N-1} = 0; Thomas algorithm over the knots
-    (sequential in N, vectorised over the batch; the system is diagonally dominant).
+    d_i = (y_{i+1} - y_i) / h_i, M_0 = M_{N-1} = 0; solved by cyclic reduction
+    (the scalar system, as 3x3 blocks h I acting on the three coordinates at once;
+    diagonally dominant).
     """
     xp = namespace(t, y)
     n = t.shape[0]
-    zero = 0.0 * y[..., 0, :]
     if n < 3:
         return 0.0 * y
     h = t[1:] - t[:-1]
     d = (y[..., 1:, :] - y[..., :-1, :]) / h[:, None]
     rhs = 6 * (d[..., 1:, :] - d[..., :-1, :])  # rows i = 1..n-2
-    cp, dp = [], []
-    for r in range(n - 2):
-        i = r + 1
-        diag = 2 * (h[i - 1] + h[i])
-        sub = h[i - 1]
-        sup = h[i]
-        if r == 0:
-            denom = diag
-            dr = rhs[..., r, :] / denom
-        else:
-            denom = diag - sub * cp[r - 1]
-            dr = (rhs[..., r, :] - sub * dp[r - 1]) / denom
-        cp.append(sup / denom)
-        dp.append(dr)
-    m = [None] * (n - 2)
-    m[-1] = dp[-1]
-    for r in range(n - 4, -1, -1):
-        m[r] = dp[r] - cp[r] * m[r + 1]
-    return xp.stack([zero] + m + [zero], axis=-2)
+    eye = _eye3(t)
+    low = h[:-1, None, None] * eye
+    diag = 2 * (h[:-1] + h[1:])[:, None, None] * eye
+    up = h[1:, None, None] * eye
+    inner = _block_cr_solve(low, diag, up, rhs)
+    zero = 0.0 * y[..., :1, :]
+    return xp.concat([zero, inner, zero], axis=-2)

@@ -67,50 +67,339 @@ __all__ = ["Rotor", "exp", "log"]
 _TAYLOR = 1e-2
 _TAYLOR2 = _TAYLOR * _TAYLOR
 
-
-# Element-wise kernels on numpy inputs run in blocks of _CHUNK rows so that their
-# temporaries stay in cache (about 3x faster than whole-array evaluation at 10^6); torch
-# inputs run in one call (its allocator and threading make blocking unnecessary).
+# ----------------------------------------------------------------------------------------
+# Component-wise kernels and their driver.
+#
+# Every conversion below is written once, as a function of *lists of component arrays*
+# (e.g. a rotor is [s, b23, b31, b12], each of batch shape), using only element-wise
+# array-API operations and ``where``. The driver :func:`_ew` feeds them:
+#   * torch: component views x[..., k] of the whole batch (one call; autograd works);
+#   * numpy: blocks of _CHUNK rows, each block transposed to contiguous component rows,
+#     so that all temporaries stay in cache. At 10^6 elements this is 2-4x faster than
+#     evaluating on strided whole-array columns, with identical results.
+# ----------------------------------------------------------------------------------------
 _CHUNK = 8192
 
 
-def _chunked(kernel: Any, arrays: tuple[Array, ...], tails: tuple[int, ...]) -> Any:
-    """Evaluate ``kernel(*arrays)`` block-wise over the broadcast batch axes (numpy).
+def _prod(shape: tuple[int, ...]) -> int:
+    n = 1
+    for s in shape:
+        n *= int(s)
+    return n
 
-    ``tails[i]``: number of trailing (component) axes of ``arrays[i]``. The kernel must
-    be element-wise over the batch and return an array or a tuple of arrays whose
-    leading axes are the batch. Results equal ``kernel(*arrays)``.
+
+def _assemble(xp: Any, comps: Any, batch: tuple[int, ...], tail: tuple[int, ...]) -> Array:
+    if tail == ():
+        return comps if tuple(comps.shape) == batch else xp.broadcast_to(comps, batch)
+    comps = [c if tuple(c.shape) == batch else xp.broadcast_to(c, batch) for c in comps]
+    out = xp.stack(comps, axis=-1)
+    return out if len(tail) == 1 else xp.reshape(out, batch + tail)
+
+
+def _ew(
+    kernel: Any, arrays: tuple[Array, ...], tails: tuple[int, ...],
+    out_tails: tuple[tuple[int, ...], ...],
+) -> tuple[Array, ...]:
+    """Run ``kernel(comps_0, comps_1, ...)`` over the broadcast batch of ``arrays``.
+
+    ``tails[i]``: number of trailing component axes of ``arrays[i]`` (its components are
+    the flattened trailing block). The kernel returns one entry per output: a list of
+    component arrays (stacked to ``out_tails[j]``) or, for ``out_tails[j] == ()``, one
+    array. Returns the tuple of outputs, batch shape leading.
     """
-    if any(is_torch(a) for a in arrays):
-        return kernel(*arrays)
     shapes = [tuple(a.shape[: a.ndim - t]) for a, t in zip(arrays, tails)]
     batch = tuple(np.broadcast_shapes(*shapes))
-    n = int(np.prod(batch)) if batch else 1
-    if n < 2 * _CHUNK:
-        return kernel(*arrays)
-    flat = []
-    for a, t, s in zip(arrays, tails, shapes):
-        tail = tuple(a.shape[a.ndim - t:])
+    sizes = [_prod(tuple(a.shape[a.ndim - t:])) for a, t in zip(arrays, tails)]
+    if any(is_torch(a) for a in arrays):
+        xp = namespace(*arrays)
+        comps = []
+        for a, s, k in zip(arrays, shapes, sizes):
+            f = xp.reshape(a, s + (k,))
+            comps.append([f[..., i] for i in range(k)])
+        res = kernel(*comps)
+        return tuple(_assemble(xp, r, batch, t) for r, t in zip(res, out_tails))
+    n = _prod(batch)
+    flats = []
+    for a, s, k in zip(arrays, shapes, sizes):
         if s == batch:
-            flat.append(a.reshape((n,) + tail))
-        elif (int(np.prod(s)) if s else 1) == 1:
-            flat.append(a.reshape((1,) + tail))
+            flats.append(a.reshape((n, k)))
+        elif _prod(s) == 1:
+            flats.append(a.reshape((1, k)))
         else:
-            flat.append(np.broadcast_to(a, batch + tail).reshape((n,) + tail))
-    outs: list[np.ndarray] | None = None
-    single = True
-    for i in range(0, n, _CHUNK):
-        res = kernel(*[f[i:i + _CHUNK] if f.shape[0] == n else f for f in flat])
-        single = not isinstance(res, tuple)
-        if single:
-            res = (res,)
-        if outs is None:
-            outs = [np.empty((n,) + tuple(r.shape[1:]), dtype=r.dtype) for r in res]
-        for o, r in zip(outs, res):
-            o[i:i + _CHUNK] = r
-    assert outs is not None
-    shaped = [o.reshape(batch + o.shape[1:]) for o in outs]
-    return shaped[0] if single else tuple(shaped)
+            flats.append(np.broadcast_to(a, batch + tuple(a.shape[len(s):])).reshape((n, k)))
+    outs: list[np.ndarray] = []
+    for i in range(0, n, _CHUNK) if n else [0]:
+        comps = []
+        for f in flats:
+            block = f[i:i + _CHUNK] if f.shape[0] == n else f
+            comps.append(list(np.ascontiguousarray(block.T)))
+        res = kernel(*comps)
+        if not outs:
+            for r, t in zip(res, out_tails):
+                dt = (r if t == () else r[0]).dtype
+                outs.append(np.empty((n, _prod(t)) if t else (n,), dtype=dt))
+        for o, r, t in zip(outs, res, out_tails):
+            if t == ():
+                o[i:i + _CHUNK] = r
+            else:
+                for j, c in enumerate(r):
+                    o[i:i + _CHUNK, j] = c
+    return tuple(o.reshape(batch + t) for o, t in zip(outs, out_tails))
+
+
+def _xp(*comps: Array) -> Any:
+    return namespace(*comps)
+
+
+def _k_mul(a: list[Array], b: list[Array]) -> list[Array]:
+    """Even product (w1 + I v1)(w2 + I v2) = (w1 w2 - v1.v2) + I (w1 v2 + w2 v1 - v1 x v2)."""
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return [
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + w2 * x1 - (y1 * z2 - z1 * y2),
+        w1 * y2 + w2 * y1 - (z1 * x2 - x1 * z2),
+        w1 * z2 + w2 * z1 - (x1 * y2 - y1 * x2),
+    ]
+
+
+def _k_apply(r: list[Array], v: list[Array], inverse: bool = False) -> list[Array]:
+    """R v R~ = v + w t + u x t with u = -b (Hamilton vector part), t = 2 u x v."""
+    w, b1, b2, b3 = r
+    if inverse:
+        b1, b2, b3 = -b1, -b2, -b3
+    v1, v2, v3 = v
+    t1 = 2.0 * (b3 * v2 - b2 * v3)
+    t2 = 2.0 * (b1 * v3 - b3 * v1)
+    t3 = 2.0 * (b2 * v1 - b1 * v2)
+    return [
+        v1 + w * t1 - (b2 * t3 - b3 * t2),
+        v2 + w * t2 - (b3 * t1 - b1 * t3),
+        v3 + w * t3 - (b1 * t2 - b2 * t1),
+    ]
+
+
+def _k_matrix(r: list[Array]) -> list[Array]:
+    """Rotation matrix (row-major 9 entries) of (not necessarily unit) rotor components."""
+    w, x, y, z = r[0], -r[1], -r[2], -r[3]
+    s = 2.0 / (w * w + x * x + y * y + z * z)
+    xs, ys, zs = x * s, y * s, z * s
+    xx, yy, zz = x * xs, y * ys, z * zs
+    xy, xz, yz = x * ys, x * zs, y * zs
+    wx, wy, wz = w * xs, w * ys, w * zs
+    return [
+        1.0 - (yy + zz), xy - wz, xz + wy,
+        xy + wz, 1.0 - (xx + zz), yz - wx,
+        xz - wy, yz + wx, 1.0 - (xx + yy),
+    ]
+
+
+def _k_reverse(c: list[Array]) -> list[Array]:
+    return [c[0], -c[1], -c[2], -c[3]]
+
+
+def _k_canonical(c: list[Array]) -> list[Array]:
+    """The sign of +-R that scipy calls canonical (w >= 0, then first non-zero of q > 0).
+
+    In rotor components q = (s, -b), so the tie-breaks on b flip sign.
+    """
+    xp = _xp(*c)
+    s, b1, b2, b3 = c
+    neg = (s < 0) | ((s == 0) & ((b1 > 0) | ((b1 == 0) & ((b2 > 0) | ((b2 == 0) & (b3 > 0))))))
+    return [xp.where(neg, -x, x) for x in c]
+
+
+def _k_exp(v: list[Array], scale: float = 1.0) -> list[Array]:
+    """exp(I v) = cos|v| + I v sin|v| / |v| for v = scale * (b23, b31, b12); Taylor near 0."""
+    xp = _xp(*v)
+    if scale != 1.0:
+        v = [x * scale for x in v]
+    v1, v2, v3 = v
+    t2 = v1 * v1 + v2 * v2 + v3 * v3
+    small = t2 < _TAYLOR2
+    t = xp.sqrt(xp.where(small, xp.ones_like(t2), t2))  # safe: never sqrt(0)
+    sinc = xp.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0 - t2 * t2 * t2 / 5040.0, xp.sin(t) / t)
+    cos = xp.where(small, 1.0 - t2 / 2.0 + t2 * t2 / 24.0 - t2 * t2 * t2 / 720.0, xp.cos(t))
+    return [cos, v1 * sinc, v2 * sinc, v3 * sinc]
+
+
+def _k_log(c: list[Array], scale: float = 1.0) -> list[Array]:
+    """Principal log of unit even components: B with exp(I B) = c, times ``scale``.
+
+    c = cos(phi) + I u sin(phi), phi = atan2(|b|, s) in [0, pi]; returns phi u.
+    Near |b| = 0 with s > 0 a Taylor series of atan(x)/x is used (finite gradients).
+    At c = -1 exactly (|b| = 0, s < 0) the direction is undefined: returns (0, 0, pi).
+    """
+    xp = _xp(*c)
+    s, b1, b2, b3 = c
+    n2 = b1 * b1 + b2 * b2 + b3 * b3
+    pos = s > 0
+    taylor = (n2 < _TAYLOR2) & pos
+    one = xp.ones_like(n2)
+    n = xp.sqrt(xp.where(taylor | (n2 == 0), one, n2))
+    s_safe = xp.where(pos, s, one)
+    x2 = n2 / (s_safe * s_safe)
+    series = (1.0 - x2 / 3.0 + x2 * x2 / 5.0 - x2 * x2 * x2 / 7.0) / s_safe
+    general = xp.atan2(xp.where(taylor, xp.zeros_like(n), n), s) / n
+    f = xp.where(taylor, series, general)
+    if scale != 1.0:
+        f = f * scale
+    minus_one = (n2 == 0) & ~pos  # R = -1: any pi I n is a logarithm; pick n = e3
+    return [b1 * f, b2 * f, xp.where(minus_one, xp.pi * scale + 0.0 * s, b3 * f)]
+
+
+def _k_magnitude(c: list[Array]) -> Array:
+    xp = _xp(*c)
+    s, b1, b2, b3 = c
+    return 2.0 * xp.atan2(xp.sqrt(b1 * b1 + b2 * b2 + b3 * b3), xp.abs(s))
+
+
+def _k_from_quat(q: list[Array], scalar_first: bool) -> tuple[list[Array], Array]:
+    """Hamilton (x, y, z, w) or (w, x, y, z) -> unit rotor (w, -x, -y, -z), and |q|^2."""
+    xp = _xp(*q)
+    w, x, y, z = q if scalar_first else (q[3], q[0], q[1], q[2])
+    n2 = w * w + x * x + y * y + z * z
+    inv = 1.0 / xp.sqrt(n2)
+    m = -inv
+    return [w * inv, x * m, y * m, z * m], n2
+
+
+def _k_as_quat(c: list[Array], canonical: bool, scalar_first: bool) -> list[Array]:
+    if canonical:
+        c = _k_canonical(c)
+    s, b1, b2, b3 = c
+    return [s, -b1, -b2, -b3] if scalar_first else [-b1, -b2, -b3, s]
+
+
+def _k_det(m: list[Array]) -> Array:
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    return (
+        m00 * (m11 * m22 - m12 * m21)
+        - m01 * (m10 * m22 - m12 * m20)
+        + m02 * (m10 * m21 - m11 * m20)
+    )
+
+
+def _k_matrix_checks(m: list[Array]) -> tuple[Array, Array]:
+    """det(M), and scipy 1.17's orthogonality test isclose(M M^T, I, rtol=1e-5, atol=1e-12)."""
+    xp = _xp(*m)
+    r0, r1, r2 = m[0:3], m[3:6], m[6:9]
+
+    def dot(a: list[Array], b: list[Array]) -> Array:
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+    diag_tol, off_tol = 1e-12 + 1e-5, 1e-12
+    ok = (xp.abs(dot(r0, r0) - 1.0) <= diag_tol) & (xp.abs(dot(r1, r1) - 1.0) <= diag_tol)
+    ok = ok & (xp.abs(dot(r2, r2) - 1.0) <= diag_tol) & (xp.abs(dot(r0, r1)) <= off_tol)
+    ok = ok & (xp.abs(dot(r0, r2)) <= off_tol) & (xp.abs(dot(r1, r2)) <= off_tol)
+    return _k_det(m), ok
+
+
+def _k_from_matrix(m: list[Array], det: list[Array] | None = None) -> list[Array]:
+    """One Newton polar step (M + M^-T)/2, then Shepperd's conversion (branch-free).
+
+    The Newton step changes an orthogonal M by rounding only, but makes the derivative
+    equal to that of the projection onto SO(3) (so gradients are those of "project,
+    then convert"). Shepperd: the candidate 4|q_k| q with the largest |q_k| is kept
+    (first one on ties, like argmax), normalised, scalar part made >= 0.
+    """
+    xp = _xp(*m)
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+    # cofactor matrix = det(M) M^-T
+    c00, c01, c02 = m11 * m22 - m12 * m21, m12 * m20 - m10 * m22, m10 * m21 - m11 * m20
+    c10, c11, c12 = m21 * m02 - m22 * m01, m22 * m00 - m20 * m02, m20 * m01 - m21 * m00
+    c20, c21, c22 = m01 * m12 - m02 * m11, m02 * m10 - m00 * m12, m00 * m11 - m01 * m10
+    d = (m00 * c00 + m01 * c01 + m02 * c02) if det is None else det[0]
+    h = 0.5 / d
+    m00, m01, m02 = 0.5 * m00 + h * c00, 0.5 * m01 + h * c01, 0.5 * m02 + h * c02
+    m10, m11, m12 = 0.5 * m10 + h * c10, 0.5 * m11 + h * c11, 0.5 * m12 + h * c12
+    m20, m21, m22 = 0.5 * m20 + h * c20, 0.5 * m21 + h * c21, 0.5 * m22 + h * c22
+    tr = m00 + m11 + m22
+    # candidates, Hamilton (w, x, y, z), each = 4 q_k q
+    cands = [
+        [1.0 + tr, m21 - m12, m02 - m20, m10 - m01],
+        [m21 - m12, 1.0 + m00 - m11 - m22, m01 + m10, m02 + m20],
+        [m02 - m20, m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21],
+        [m10 - m01, m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22],
+    ]
+    diag = [cands[k][k] for k in range(4)]
+    q = cands[0]
+    best = diag[0]
+    for k in (1, 2, 3):
+        take = diag[k] > best
+        best = xp.where(take, diag[k], best)
+        q = [xp.where(take, a, b) for a, b in zip(cands[k], q)]
+    w, x, y, z = q
+    f = 1.0 / xp.sqrt(w * w + x * x + y * y + z * z)
+    f = xp.where(w < 0, -f, f)
+    return [w * f, -x * f, -y * f, -z * f]
+
+
+def _k_elementary(axis: int, angle: Array) -> list[Array]:
+    """Rotor of a rotation by ``angle`` about basis axis ``axis``: exp(-angle I e_k / 2)."""
+    xp = _xp(angle)
+    h = angle * 0.5
+    z = xp.zeros_like(h)
+    comps = [xp.cos(h), z, z, z]
+    comps[1 + axis] = -xp.sin(h)
+    return comps
+
+
+def _k_from_euler(a: list[Array], axes: list[int], intrinsic: bool, scale: float) -> list[Array]:
+    r = _k_elementary(axes[0], a[0] * scale)
+    for t in range(1, len(axes)):
+        e = _k_elementary(axes[t], a[t] * scale)
+        r = _k_mul(r, e) if intrinsic else _k_mul(e, r)
+    return r
+
+
+_GIMBAL_MSG = (
+    "Gimbal lock detected. Setting third angle to zero since it is not possible to "
+    "uniquely determine all angles."
+)
+
+
+def _k_euler(c: list[Array], axes: list[int], intrinsic: bool, scale: float) -> tuple[list[Array], Array]:
+    """Bernardes & Viollet (2022) quaternion -> Euler angles, as in scipy 1.17.
+
+    Port of scipy's array-API implementation so results (gimbal-lock conventions
+    included: third angle set to zero) agree to rounding. Returns (angles, not_locked).
+    """
+    xp = _xp(*c)
+    q = [-c[1], -c[2], -c[3], c[0]]  # Hamilton x, y, z, w
+    extrinsic = not intrinsic
+    i, j, k = axes if extrinsic else axes[::-1]
+    symmetric = i == k
+    if symmetric:
+        k = 3 - i - j
+    sign = float((i - j) * (j - k) * (k - i) // 2)
+    qw = q[3]
+    if symmetric:
+        a, b, cc, d = qw, q[i], q[j], q[k] * sign
+    else:
+        a, b, cc, d = qw - q[j], q[i] + q[k] * sign, q[j] + qw, q[k] * sign - q[i]
+    eps = 1e-7
+    half_sum = xp.atan2(b, a)
+    half_diff = xp.atan2(d, cc)
+    theta = 2.0 * xp.atan2(xp.sqrt(cc * cc + d * d), xp.sqrt(a * a + b * b))
+    case1 = xp.abs(theta) <= eps
+    case2 = xp.abs(theta - xp.pi) <= eps
+    case0 = ~(case1 | case2)
+    a0 = xp.where(case1, 2.0 * half_sum, 2.0 * half_diff * (-1.0 if extrinsic else 1.0))
+    first = 0 if extrinsic else 2
+    third = 2 if extrinsic else 0
+    ang = [a0, theta, xp.zeros_like(theta)]
+    ang[first] = xp.where(case0, half_sum - half_diff, ang[first])
+    a3 = xp.where(case0, half_sum + half_diff, ang[third])
+    if not symmetric:
+        a3 = a3 * sign
+        ang[1] = ang[1] - xp.pi / 2
+    ang[third] = a3
+    two_pi = 2 * xp.pi
+    out = [((x + xp.pi) % two_pi - xp.pi) for x in ang]
+    if scale != 1.0:
+        out = [x * scale for x in out]
+    return out, case0
 
 
 # --------------------------------------------------------------------------- helpers
@@ -131,104 +420,16 @@ def _reverse(c: Array) -> Array:
     return c * _signs(c, (1.0, -1.0, -1.0, -1.0))
 
 
-def _exp_components(v: Array) -> Array:
-    """Components of exp(I v) = cos|v| + I v sin|v| / |v| for v (..., 3) = (b23, b31, b12)."""
-    xp = namespace(v)
-    t2 = xp.sum(v * v, axis=-1)
-    small = t2 < _TAYLOR2
-    t = xp.sqrt(xp.where(small, xp.ones_like(t2), t2))  # safe: never sqrt(0)
-    sinc = xp.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0 - t2 * t2 * t2 / 5040.0, xp.sin(t) / t)
-    cos = xp.where(
-        small, 1.0 - t2 / 2.0 + t2 * t2 / 24.0 - t2 * t2 * t2 / 720.0, xp.cos(t)
-    )
-    return xp.concat([cos[..., None], v * sinc[..., None]], axis=-1)
-
-
-def _log_components(c: Array) -> Array:
-    """Principal log of unit even components: B (..., 3) with exp(I B) = c.
-
-    c = cos(phi) + I u sin(phi), phi = atan2(|b|, s) in [0, pi]; returns phi u.
-    Near |b| = 0 with s > 0 a Taylor series of atan(x)/x is used (finite gradients).
-    At c = -1 exactly (|b| = 0, s < 0) the direction is undefined: returns (0, 0, pi).
-    """
-    xp = namespace(c)
-    s = c[..., 0]
-    b = c[..., 1:4]
-    n2 = xp.sum(b * b, axis=-1)
-    small = n2 < _TAYLOR2
-    pos = s > 0
-    taylor = small & pos
-    n = xp.sqrt(xp.where(n2 > 0, n2, xp.ones_like(n2)))
-    s_safe = xp.where(pos, s, xp.ones_like(s))
-    x2 = n2 / (s_safe * s_safe)
-    series = (1.0 - x2 / 3.0 + x2 * x2 / 5.0 - x2 * x2 * x2 / 7.0) / s_safe
-    n_safe = xp.where(taylor, xp.ones_like(n), n)
-    general = xp.atan2(xp.where(taylor, xp.zeros_like(n), n), s) / n_safe
-    scale = xp.where(taylor, series, general)
-    out = b * scale[..., None]
-    # R = -1: any pi I n is a logarithm; pick n = e3 deterministically.
-    minus_one = (n2 == 0) & ~pos
-    fallback = xp.stack(
-        [xp.zeros_like(s), xp.zeros_like(s), xp.where(minus_one, xp.pi + 0 * s, 0 * s)], axis=-1
-    )
-    return xp.where(minus_one[..., None], fallback, out)
-
-
-def _quat_last_kernel(q: Array) -> tuple[Array, Array]:
-    """xyzw -> normalised rotor components, and |q|^2 (for validation)."""
-    xp = namespace(q)
-    n2 = xp.sum(q * q, axis=-1)
-    f = _signs(q, (1.0, -1.0, -1.0, -1.0)) / xp.sqrt(n2)[..., None]
-    return xp.concat([q[..., 3:4], q[..., 0:3]], axis=-1) * f, n2
-
-
-def _quat_first_kernel(q: Array) -> tuple[Array, Array]:
-    xp = namespace(q)
-    n2 = xp.sum(q * q, axis=-1)
-    return q * (_signs(q, (1.0, -1.0, -1.0, -1.0)) / xp.sqrt(n2)[..., None]), n2
-
-
-def _matrix_checks(m: Array) -> tuple[Array, Array]:
-    return _det3(m), _is_orthogonal(m)
-
-
-def _matrix_kernel(m: Array, det: Array) -> Array:
-    """One Newton polar step (M + M^-T)/2 (exact derivative of the projection at
-    orthogonal M), then Shepperd's conversion."""
-    m1 = 0.5 * (m + _cofactor(m) / det[..., None, None])
-    return K.matrix_to_rotor(m1)
-
-
-def _magnitude_kernel(c: Array) -> Array:
-    xp = namespace(c)
-    b = c[..., 1:4]
-    return 2.0 * xp.atan2(xp.sqrt(xp.sum(b * b, axis=-1)), xp.abs(c[..., 0]))
-
-
-def _apply_inverse_kernel(r: Array, v: Array) -> Array:
-    return K.rotor_apply(_reverse(r), v)
-
-
-def _canonical_wxyz(q: Array) -> Array:
-    xp = namespace(q)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    neg = (w < 0) | ((w == 0) & ((x < 0) | ((x == 0) & ((y < 0) | ((y == 0) & (z < 0))))))
-    return xp.where(neg[..., None], -q, q)
-
-
 def _canonical_rotor(c: Array) -> Array:
-    """The sign of +-R that scipy calls canonical (w >= 0, then first non-zero of q > 0).
-
-    In rotor components q = (s, -b), so the tie-breaks on b flip sign.
-    """
-    xp = namespace(c)
-    s, x, y, z = c[..., 0], -c[..., 1], -c[..., 2], -c[..., 3]
-    neg = (s < 0) | ((s == 0) & ((x < 0) | ((x == 0) & ((y < 0) | ((y == 0) & (z < 0))))))
-    return xp.where(neg[..., None], -c, c)
+    return _ew(lambda x: (_k_canonical(x),), (c,), (1,), ((4,),))[0]
 
 
-def _check_shape_prefix(x: Array, name: str, size: int) -> None:
-    check_last_dim(x, name, size)
+def _log_components(c: Array, scale: float = 1.0) -> Array:
+    return _ew(lambda x: (_k_log(x, scale),), (c,), (1,), ((3,),))[0]
+
+
+def _exp_components(v: Array, scale: float = 1.0) -> Array:
+    return _ew(lambda x: (_k_exp(x, scale),), (v,), (1,), ((4,),))[0]
 
 
 def _first_index(mask: Any) -> tuple[int, ...]:
@@ -237,18 +438,11 @@ def _first_index(mask: Any) -> tuple[int, ...]:
     return tuple(int(i) for i in idx) if m.ndim else ()
 
 
-def _like_dtype(like: Array | None) -> tuple[Any, Any]:
-    """(namespace, converter) for outputs of identity/random."""
-    if like is None:
-        return np, None
-    if not is_torch(like) and not isinstance(like, np.ndarray):
-        raise DTypeError(f"like: expected a numpy array or torch tensor, got {type(like).__name__}")
-    return namespace(like), like
-
-
 def _to_like(arr: np.ndarray, like: Array | None) -> Array:
     if like is None:
         return arr
+    if not is_torch(like) and not isinstance(like, np.ndarray):
+        raise DTypeError(f"like: expected a numpy array or torch tensor, got {type(like).__name__}")
     return as_float(arr, "like", like=like if is_torch(like) else None)
 
 
@@ -272,90 +466,6 @@ def _normalise_seq(seq: Any, *, allow_short: bool) -> tuple[list[int], bool]:
     if any(seq[i] == seq[i + 1] for i in range(n - 1)):
         raise OptionError(f"seq: consecutive axes must differ, got {seq!r}")
     return ["xyz".index(ch) for ch in seq.lower()], intrinsic
-
-
-def _elementary(axis: int, angle: Array) -> Array:
-    """Rotor of a rotation by ``angle`` about basis axis ``axis``: exp(-angle I e_k / 2)."""
-    xp = namespace(angle)
-    h = angle * 0.5
-    c, s = xp.cos(h), xp.sin(h)
-    z = xp.zeros_like(h)
-    comps = [c, z, z, z]
-    comps[1 + axis] = -s
-    return xp.stack(comps, axis=-1)
-
-
-_GIMBAL_MSG = (
-    "Gimbal lock detected. Setting third angle to zero since it is not possible to "
-    "uniquely determine all angles."
-)
-
-
-def _euler_from_quat_xyzw(q: Array, axes: list[int], intrinsic: bool) -> tuple[Array, Array]:
-    """Bernardes & Viollet (2022) quaternion -> Euler angles, as in scipy 1.17.
-
-    Port of scipy's array-API implementation so results (gimbal-lock conventions
-    included: third angle set to zero) agree to rounding. Returns (angles, not_locked).
-    """
-    xp = namespace(q)
-    extrinsic = not intrinsic
-    i, j, k = axes if extrinsic else axes[::-1]
-    symmetric = i == k
-    if symmetric:
-        k = 3 - i - j
-    sign = float((i - j) * (j - k) * (k - i) // 2)
-    qw = q[..., 3]
-    if symmetric:
-        a, b, c, d = qw, q[..., i], q[..., j], q[..., k] * sign
-    else:
-        a = qw - q[..., j]
-        b = q[..., i] + q[..., k] * sign
-        c = q[..., j] + qw
-        d = q[..., k] * sign - q[..., i]
-    eps = 1e-7
-    half_sum = xp.atan2(b, a)
-    half_diff = xp.atan2(d, c)
-    theta = 2.0 * xp.atan2(xp.sqrt(c * c + d * d), xp.sqrt(a * a + b * b))
-    case1 = xp.abs(theta) <= eps
-    case2 = xp.abs(theta - xp.pi) <= eps
-    case0 = ~(case1 | case2)
-    zero = xp.zeros_like(theta)
-    a0 = xp.where(case1, 2.0 * half_sum, 2.0 * half_diff * (-1.0 if extrinsic else 1.0))
-    first = 0 if extrinsic else 2
-    third = 2 if extrinsic else 0
-    ang = [a0, theta, zero]
-    ang[first] = xp.where(case0, half_sum - half_diff, ang[first])
-    a3 = xp.where(case0, half_sum + half_diff, ang[third])
-    if not symmetric:
-        a3 = a3 * sign
-        ang[1] = ang[1] - xp.pi / 2
-    ang[third] = a3
-    out = xp.stack(ang, axis=-1)
-    return (out + xp.pi) % (2 * xp.pi) - xp.pi, case0
-
-
-def _det3(m: Array) -> Array:
-    return (
-        m[..., 0, 0] * (m[..., 1, 1] * m[..., 2, 2] - m[..., 1, 2] * m[..., 2, 1])
-        - m[..., 0, 1] * (m[..., 1, 0] * m[..., 2, 2] - m[..., 1, 2] * m[..., 2, 0])
-        + m[..., 0, 2] * (m[..., 1, 0] * m[..., 2, 1] - m[..., 1, 1] * m[..., 2, 0])
-    )
-
-
-def _cofactor(m: Array) -> Array:
-    """Cofactor matrix (= det(M) M^-T) of (..., 3, 3)."""
-    xp = namespace(m)
-    r0, r1, r2 = m[..., 0, :], m[..., 1, :], m[..., 2, :]
-    return xp.stack([K.cross(r1, r2), K.cross(r2, r0), K.cross(r0, r1)], axis=-2)
-
-
-def _is_orthogonal(m: Array) -> Array:
-    """scipy 1.17's test: isclose(M M^T, I, rtol=1e-5, atol=1e-12) element-wise."""
-    xp = namespace(m)
-    g = xp.matmul(m, xp.matrix_transpose(m))
-    eye = xp.eye(3, dtype=m.dtype, device=_device(m))
-    close = xp.abs(g - eye) <= 1e-12 + 1e-5 * xp.abs(eye)
-    return xp.all(xp.all(close, axis=-1), axis=-1)
 
 
 # --------------------------------------------------------------------------- Rotor
@@ -442,8 +552,9 @@ class Rotor:
         q = as_float(quat, "quat")
         check_last_dim(q, "quat", 4)
         xp = namespace(q)
+        kern = lambda x: _k_from_quat(x, scalar_first)  # noqa: E731
         with np.errstate(divide="ignore", invalid="ignore"):  # validated just below
-            c, n2 = _chunked(_quat_first_kernel if scalar_first else _quat_last_kernel, (q,), (1,))
+            c, n2 = _ew(kern, (q,), (1,), ((4,), ()))
         if not bool(xp.all(xp.isfinite(n2) & (n2 > 0))):
             check_finite(q, "quat")
             if not bool(xp.all(n2 > 0)):
@@ -452,7 +563,7 @@ class Rotor:
                 )
             # finite but |q|^2 overflowed: rescale first
             q = q / xp.max(xp.abs(q), axis=-1, keepdims=True)
-            c, n2 = _chunked(_quat_first_kernel if scalar_first else _quat_last_kernel, (q,), (1,))
+            c, n2 = _ew(kern, (q,), (1,), ((4,), ()))
         return cls(c)
 
     @classmethod
@@ -476,23 +587,23 @@ class Rotor:
             raise ShapeError(f"matrix: expected shape (..., 3, 3), got {tuple(m.shape)}")
         check_finite(m, "matrix")
         xp = namespace(m)
-        det, ortho = _chunked(_matrix_checks, (m,), (2,))
+        det, ortho = _ew(_k_matrix_checks, (m,), (2,), ((), ()))
         if not bool(xp.all(det > 0)):
             idx = _first_index(det <= 0)
             raise NotUnitError(
                 "matrix: non-positive determinant (left-handed or singular frame) "
                 f"at index {idx}"
             )
-        c = _chunked(_matrix_kernel, (m, det), (2, 0))
+        c = _ew(lambda x, d: (_k_from_matrix(x, d),), (m, det), (2, 0), ((4,),))[0]
         if not bool(xp.all(ortho)):
             bad = ~ortho
             if m.ndim == 2:
                 u, _, vt = xp.linalg.svd(m, full_matrices=False)
-                c = K.matrix_to_rotor(xp.matmul(u, vt))
+                c = _ew(lambda x: (_k_from_matrix(x),), (xp.matmul(u, vt),), (2,), ((4,),))[0]
             else:
                 u, _, vt = xp.linalg.svd(m[bad], full_matrices=False)
                 c = c * 1.0  # a fresh array we may write into
-                c[bad] = K.matrix_to_rotor(xp.matmul(u, vt))
+                c[bad] = _ew(lambda x: (_k_from_matrix(x),), (xp.matmul(u, vt),), (2,), ((4,),))[0]
         return cls(c)
 
     @classmethod
@@ -506,7 +617,7 @@ class Rotor:
         check_last_dim(r, "rotvec", 3)
         check_finite(r, "rotvec")
         scale = -0.5 * (np.pi / 180.0) if degrees else -0.5
-        return cls(_chunked(lambda x: _exp_components(x * scale), (r,), (1,)))
+        return cls(_exp_components(r, scale))
 
     @classmethod
     def from_euler(cls, seq: str, angles: Array, degrees: bool = False) -> "Rotor":
@@ -541,16 +652,8 @@ class Rotor:
             )
         check_finite(a, "angles")
         scale = np.pi / 180.0 if degrees else 1.0
-
-        def kernel(x: Array) -> Array:
-            x = x * scale
-            r = _elementary(axes[0], x[..., 0])
-            for t in range(1, len(axes)):
-                e = _elementary(axes[t], x[..., t])
-                r = K.even_mul(r, e) if intrinsic else K.even_mul(e, r)
-            return r
-
-        return cls(_chunked(kernel, (a,), (1,)))
+        kern = lambda x: (_k_from_euler(x, axes, intrinsic, scale),)  # noqa: E731
+        return cls(_ew(kern, (a,), (1,), ((4,),))[0])
 
     @classmethod
     def from_bivector(cls, bivector: Array) -> "Rotor":
@@ -693,18 +796,12 @@ class Rotor:
         ``canonical``: pick the sign with w >= 0 (ties broken by the first non-zero of
         x, y, z being positive, as scipy).
         """
-        def kernel(c: Array) -> Array:
-            if canonical:
-                c = _canonical_rotor(c)
-            if scalar_first:
-                return _reverse(c)
-            return namespace(c).concat([-c[..., 1:4], c[..., 0:1]], axis=-1)
-
-        return _chunked(kernel, (self.components,), (1,))
+        kern = lambda c: (_k_as_quat(c, canonical, scalar_first),)  # noqa: E731
+        return _ew(kern, (self.components,), (1,), ((4,),))[0]
 
     def as_matrix(self) -> Array:
         """Rotation matrices (..., 3, 3) with ``M @ v == R.apply(v)``."""
-        return _chunked(K.rotor_to_matrix, (self.components,), (1,))
+        return _ew(lambda c: (_k_matrix(c),), (self.components,), (1,), ((3, 3),))[0]
 
     def as_rotvec(self, degrees: bool = False) -> Array:
         """Rotation vectors θn (..., 3), θ in [0, π] (scipy ``as_rotvec``).
@@ -713,7 +810,8 @@ class Rotor:
         breaks at θ = π exactly). Branch-free, finite gradients at θ = 0.
         """
         f = -2.0 * 180.0 / np.pi if degrees else -2.0
-        return _chunked(lambda c: _log_components(_canonical_rotor(c)) * f, (self.components,), (1,))
+        kern = lambda c: (_k_log(_k_canonical(c), f),)  # noqa: E731
+        return _ew(kern, (self.components,), (1,), ((3,),))[0]
 
     def as_euler(self, seq: str, degrees: bool = False, *, suppress_warnings: bool = False) -> Array:
         """Euler angles (..., 3) (scipy ``as_euler``: same sequences, ranges, gimbal lock).
@@ -728,12 +826,8 @@ class Rotor:
         axes, intrinsic = _normalise_seq(seq, allow_short=False)
         f = 180.0 / np.pi if degrees else 1.0
 
-        def kernel(c: Array) -> tuple[Array, Array]:
-            q = namespace(c).concat([-c[..., 1:4], c[..., 0:1]], axis=-1)
-            ang, ok = _euler_from_quat_xyzw(q, axes, intrinsic)
-            return ang * f, ok
-
-        out, ok = _chunked(kernel, (self.components,), (1,))
+        kern = lambda c: _k_euler(c, axes, intrinsic, f)  # noqa: E731
+        out, ok = _ew(kern, (self.components,), (1,), ((3,), ()))
         if not suppress_warnings and not bool(namespace(ok).all(ok)):
             warnings.warn(_GIMBAL_MSG, UserWarning, stacklevel=2)
         return out
@@ -756,7 +850,7 @@ class Rotor:
             a, b = as_floats(("self", "other"), a, b)
         if a.shape != b.shape:
             broadcast_batch(("self", "other"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
-        return Rotor(_chunked(K.even_mul, (a, b), (1, 1)))
+        return Rotor(_ew(lambda x, y: (_k_mul(x, y),), (a, b), (1, 1), ((4,),))[0])
 
     def inv(self) -> "Rotor":
         """Inverse rotation: the reverse R~ = s - B."""
@@ -764,7 +858,7 @@ class Rotor:
 
     def magnitude(self) -> Array:
         """Rotation angle in [0, π], shape (...): 2 atan2(|B|, |s|)."""
-        return _chunked(_magnitude_kernel, (self.components,), (1,))
+        return _ew(lambda c: (_k_magnitude(c),), (self.components,), (1,), ((),))[0]
 
     def approx_equal(self, other: "Rotor", atol: float | None = None, degrees: bool = False) -> Array:
         """Element-wise: angle of other * self^-1 < atol (default 1e-8 rad); up to sign."""
@@ -786,7 +880,8 @@ class Rotor:
         check_last_dim(v, "vectors", 3)
         broadcast_batch(("rotor", "vectors"), tuple(r.shape[:-1]), tuple(v.shape[:-1]))
         check_finite(v, "vectors")
-        return _chunked(_apply_inverse_kernel if inverse else K.rotor_apply, (r, v), (1, 1))
+        kern = lambda x, y: (_k_apply(x, y, inverse),)  # noqa: E731
+        return _ew(kern, (r, v), (1, 1), ((3,),))[0]
 
     def mean(self, weights: Array | None = None) -> "Rotor":
         """Chordal L2 mean over all batch axes (scipy ``mean`` with axis=None).

@@ -44,7 +44,7 @@ def _rotor_from_rvec(rv):
 
 
 @pytest.mark.parametrize("planar", [False, True])
-@pytest.mark.parametrize("n", [4, 5, 6, 10, 60])
+@pytest.mark.parametrize("n", [4, 5, 6, 10, 100])
 def test_noise_free_recovery(backend, planar, n):
     pr = make_absolute_pose(40, n, planar=planar, seed=100 + n + planar)
     est = estimate_absolute_pose(backend.asarray(pr.points2d), backend.asarray(pr.points3d), pr.K)

@@ -388,8 +388,20 @@ def test_from_pycolmap_unsupported_model():
     f=st.floats(300.0, 1200.0),
 )
 def test_random_distortions_against_opencv(k, p, f):
-    cam = Camera(fx=f, fy=f * 1.01, cx=321.0, cy=239.0, k1=k[0], k2=k[1] * 0.5, p1=p[0],
-                 p2=p[1], k3=k[2] * 0.1, k4=k[3], k5=k[4] * 0.5, k6=k[5] * 0.1)
+    cam = Camera(
+        fx=f,
+        fy=f * 1.01,
+        cx=321.0,
+        cy=239.0,
+        k1=k[0],
+        k2=k[1] * 0.5,
+        p1=p[0],
+        p2=p[1],
+        k3=k[2] * 0.1,
+        k4=k[3],
+        k5=k[4] * 0.5,
+        k6=k[5] * 0.1,
+    )
     pix = image_grid(32.0)
     xy, conv = cam.undistort(pix, return_converged=True)
     X = np.concatenate([xy, np.ones((len(xy), 1))], axis=-1)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -345,9 +346,17 @@ def test_cli_main_writes_loadable_files(tmp_path, capsys):
     assert "AbsolutePoseProblems" in capsys.readouterr().out
 
 
+# the repository root, so ``-m data_synth`` resolves even if the editable install predates it
+REPO_ROOT = str(Path(__file__).resolve().parents[1])
+
+
 def test_cli_subprocess_help_and_write(tmp_path):
     r = subprocess.run(
-        [sys.executable, "-m", "data_synth", "--help"], capture_output=True, text=True, check=False
+        [sys.executable, "-m", "data_synth", "--help"],
+        capture_output=True,
+        text=True,
+        check=False,
+        cwd=REPO_ROOT,
     )
     assert r.returncode == 0 and "3d3d" in r.stdout and "pnp" in r.stdout
     out = tmp_path / "c.npz"
@@ -367,6 +376,7 @@ def test_cli_subprocess_help_and_write(tmp_path):
         capture_output=True,
         text=True,
         check=False,
+        cwd=REPO_ROOT,
     )
     assert r.returncode == 0, r.stderr
     assert len(data_synth.load(out)) == 4

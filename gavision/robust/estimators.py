@@ -72,6 +72,37 @@ def _apply_models(rotors: Array, pts: Array) -> Array:
     return xp.matmul(pts[:, None, :, :], xp.matrix_transpose(rm))
 
 
+def _transform_all(rotors: Array, trans: Array | None, scale: Array | None, pts: Array) -> Array:
+    """s R p R~ + t for all models at once: (A, N, M, 3), one batched GEMM.
+
+    The models are stacked into one (A, 4, 3M) matrix [s R^T; t] and the points are
+    taken homogeneous (A, N, 4), so the hypotheses x points product is a single BLAS call
+    instead of M small 3x3 products.
+    """
+    xp = namespace(rotors, pts)
+    a, m = rotors.shape[0], rotors.shape[1]
+    n = pts.shape[1]
+    rt = xp.matrix_transpose(K.rotor_to_matrix(rotors))  # (A, M, 3, 3): rows = input axis
+    if scale is not None:
+        rt = rt * scale[..., None, None]
+    if trans is None:
+        trans = xp.zeros((a, m, 3), dtype=pts.dtype, device=_device(pts))
+    blk = xp.concat([rt, trans[:, :, None, :]], axis=-2)  # (A, M, 4, 3)
+    big = xp.reshape(xp.permute_dims(blk, (0, 2, 1, 3)), (a, 4, 3 * m))
+    ph = xp.concat([pts, xp.ones((a, n, 1), dtype=pts.dtype, device=_device(pts))], axis=-1)
+    return xp.reshape(xp.matmul(ph, big), (a, n, m, 3))
+
+
+def _dist_to(pred: Array, target: Array) -> Array:
+    """|pred - target| for pred (A, N, M, 3), target (A, N, 3) -> (A, M, N) (a view)."""
+    xp = namespace(pred, target)
+    d0 = pred[..., 0] - target[:, :, None, 0]
+    d1 = pred[..., 1] - target[:, :, None, 1]
+    d2 = pred[..., 2] - target[:, :, None, 2]
+    r = xp.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    return xp.permute_dims(r, (0, 2, 1))
+
+
 def _identity_like(x: Array, shape: tuple) -> Array:
     xp = namespace(x)
     one = xp.ones(shape + (1,), dtype=x.dtype, device=_device(x))
@@ -102,9 +133,8 @@ class RotationEstimator:
         return comps[:, :, None, :], valid[:, :, None]
 
     def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
-        xp = namespace(models)
         src, dst = data
-        return xp.linalg.vector_norm(dst[:, None] - _apply_models(models, src), axis=-1)
+        return _dist_to(_transform_all(models, None, None, src), dst)
 
     def refit(self, data: tuple[Array, ...], w: Array, model: Array) -> Array:
         from ..solvers.rigid import rotor_from_covariance, weighted_moments
@@ -157,11 +187,9 @@ class RigidEstimator:
         return model[:, :, None, :], valid[:, :, None]
 
     def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
-        xp = namespace(models)
         src, dst = data
-        pred = _apply_models(models[..., :4], src) * models[..., 7][..., None, None]
-        pred = pred + models[..., None, 4:7]
-        return xp.linalg.vector_norm(dst[:, None] - pred, axis=-1)
+        pred = _transform_all(models[..., :4], models[..., 4:7], models[..., 7], src)
+        return _dist_to(pred, dst)
 
     def refit(self, data: tuple[Array, ...], w: Array, model: Array) -> Array:
         return self._lsq(data, w)[0]
@@ -402,13 +430,21 @@ class AbsolutePoseEstimator:
     def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         u, _, X = data
         xp = namespace(models, X)
-        xc = _apply_models(models[..., :4], X) + models[..., None, 4:7]  # (A, M, N, 3)
-        fin = xp.all(xp.isfinite(xc), axis=-1)
-        front = fin & (xc[..., 2] > 0)
-        xc = xp.where(fin[..., None], xc, 1.0)
-        pix = self.camera.project(xc)
-        r = xp.linalg.vector_norm(pix - u[:, None], axis=-1)
-        return xp.where(front, r, xp.inf)
+        xc = _transform_all(models[..., :4], models[..., 4:7], None, X)  # (A, N, M, 3)
+        z = xc[..., 2]
+        front = z > 0  # False for NaN too
+        cam = self.camera
+        if cam.is_distorted:
+            xcs = xp.where(front[..., None], xc, 1.0)
+            pix = cam.project(xcs)
+            du = pix[..., 0] - u[:, :, None, 0]
+            dv = pix[..., 1] - u[:, :, None, 1]
+        else:  # pinhole: the same formula as Camera.project without clamping
+            iz = 1.0 / xp.where(front, z, 1.0)
+            du = (cam.fx * iz) * xc[..., 0] + (cam.cx - u[:, :, None, 0])
+            dv = (cam.fy * iz) * xc[..., 1] + (cam.cy - u[:, :, None, 1])
+        r = xp.where(front, xp.sqrt(du * du + dv * dv), xp.inf)
+        return xp.permute_dims(r, (0, 2, 1))
 
     def _lm(self, data, w, model, loss, scale, iters):
         from ..absolute_pose import refine_absolute_pose

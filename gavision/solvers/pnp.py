@@ -2,12 +2,14 @@
 
 Two stages, both vectorised over any leading batch dimensions:
 
-1. :func:`p3p_hypotheses`: for N <= 6 every triplet, otherwise three
-   well-spread triplets per problem (largest triangle in world space, largest
-   triangle of the bearings, and a third built from the first's far corner), each solved by the minimal P3P
+1. :func:`p3p_hypotheses`: for N <= 6 every triplet, otherwise two
+   well-spread triplets per problem (a large triangle of the world points and
+   a large triangle of the bearings, picked greedily: far from the centroid,
+   far from that, largest area), each solved by the minimal P3P
    solver (:func:`gavision.solvers.p3p.p3p`); all candidates (four per triplet) are scored
-   on every point by the weighted angular error sum_i w_i (1 - cos angle_i)
-   (points behind the camera cost 2) and the best one is kept. Planar targets
+   on (up to 16 evenly spread) points by the weighted angular error
+   sum_i w_i sin^2 angle_i (points behind the camera cost 2) and the best one
+   is kept. Planar targets
    need no special case: any three points are coplanar, and the two-fold
    planar ambiguity is settled by the score over all points.
 
@@ -59,18 +61,23 @@ def _argmax_masked(score: Array, mask: Array) -> Array:
     return xp.argmax(xp.where(mask, score, -1.0), axis=-1)
 
 
+def _sq3(d: Array) -> Array:
+    """|d|^2 over the last axis of size 3 (component sums: much faster than a reduction)."""
+    return d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1] + d[..., 2] * d[..., 2]
+
+
 def _triangle(P: Array, active: Array) -> tuple[Array, Array, Array]:
     """Indices of a large triangle of the rows of P (..., N, 3): the active point farthest
     from the active centroid, the one farthest from it, then the largest area with both."""
     xp = _ns(P)
     w = xp.astype(active, P.dtype)
     c = xp.sum(w[..., None] * P, axis=-2) / xp.maximum(xp.sum(w, axis=-1), 1.0)[..., None]
-    i0 = _argmax_masked(xp.sum((P - c[..., None, :]) ** 2, axis=-1), active)
+    i0 = _argmax_masked(_sq3(P - c[..., None, :]), active)
     p0 = _take(P, i0)
-    i1 = _argmax_masked(xp.sum((P - p0[..., None, :]) ** 2, axis=-1), active)
+    d0 = P - p0[..., None, :]
+    i1 = _argmax_masked(_sq3(d0), active)
     p1 = _take(P, i1)
-    a = K.cross(P - p0[..., None, :], (p1 - p0)[..., None, :])
-    i2 = _argmax_masked(xp.sum(a * a, axis=-1), active)
+    i2 = _argmax_masked(_sq3(K.cross(d0, (p1 - p0)[..., None, :])), active)
     return i0, i1, i2
 
 
@@ -82,44 +89,34 @@ def _subsample(n: int, m: int) -> list[int] | None:
 
 
 def angular_cost(rotors: Array, translations: Array, bearings: Array, points3d: Array, weights: Array) -> Array:
-    """Weighted angular cost of poses: sum_i w_i (1 - cos angle(y_i, R X_i R~ + t)).
+    """Weighted angular cost of poses: sum_i w_i sin^2 angle(y_i, R X_i R~ + t).
 
     rotors (..., C, 4), translations (..., C, 3) for C candidate poses; bearings (..., N, 3)
     unit; points3d (..., N, 3); weights (..., N). Points with non-positive depth along their
     bearing cost 2. Returns (..., C).
     """
     xp = _ns(rotors, bearings)
-    M = K.rotor_to_matrix(rotors)  # (..., C, 3, 3)
-    xc = xp.matmul(points3d[..., None, :, :], xp.matrix_transpose(M)) + translations[..., :, None, :]
-    nrm = xp.linalg.vector_norm(xc, axis=-1)
-    along = xp.sum(xc * bearings[..., None, :, :], axis=-1)
-    cos = along / xp.where(nrm > 0, nrm, 1.0)
-    err = xp.where(along > 0, 1.0 - cos, 2.0)
+    M = K.rotor_to_matrix(rotors)[..., None]  # (..., C, 3, 3, 1)
+    X = points3d[..., None, :, :]
+    x, y, z = X[..., 0], X[..., 1], X[..., 2]  # (..., 1, N)
+    t = translations[..., None]  # (..., C, 3, 1)
+    c = [M[..., k, 0, :] * x + M[..., k, 1, :] * y + M[..., k, 2, :] * z + t[..., k, :] for k in range(3)]
+    b = bearings[..., None, :, :]
+    n2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
+    along = c[0] * b[..., 0] + c[1] * b[..., 1] + c[2] * b[..., 2]
+    err = xp.where(along > 0, 1.0 - along * along / xp.where(n2 > 0, n2, 1.0), 2.0)
     return xp.sum(weights[..., None, :] * err, axis=-1)
 
 
-_SCORE_POINTS = 32  # candidates are scored on at most this many (evenly spread) points
+_TRIANGLE_POINTS = 64  # triplets are searched among at most this many points
+_SCORE_POINTS = 16  # candidates are scored on at most this many (evenly spread) points
 
 
-def p3p_hypotheses(bearings: Array, points3d: Array, weights: Array) -> tuple[Array, Array, Array, Array]:
-    """Best pose among P3P solutions of a few triplets, scored on (up to 32 of) the points.
-
-    Args:
-        bearings: (..., N, 3) unit bearings (camera frame), N >= 3.
-        points3d: (..., N, 3) world points.
-        weights: (..., N) non-negative weights; zero-weight points are never sampled and
-            do not count in the score.
-
-    Returns:
-        ``(rotor (..., 4), translation (..., 3), valid (...), cost (...))``; ``valid`` is
-        False when no triplet gave a candidate with positive depths (collinear points,
-        points behind the camera, inconsistent data); such problems hold the identity
-        rotor and zero translation. ``cost`` is :func:`angular_cost` of the pick on the
-        scoring subset.
-    """
+def _triplets(bearings: Array, points3d: Array, active: Array):
+    """(Y, P, usable) triplets (..., T, 3, 3): all of them for N <= 6, otherwise two
+    spread ones (the large world triangle and the large bearing triangle)."""
     xp = _ns(bearings, points3d)
     dev = array_api_compat.device(points3d)
-    active = weights > 0
     n = int(points3d.shape[-2])
     bshape = tuple(points3d.shape[:-2])
     if n <= _ENUMERATE_ALL:
@@ -130,46 +127,88 @@ def p3p_hypotheses(bearings: Array, points3d: Array, weights: Array) -> tuple[Ar
         Y = xp.reshape(xp.take(bearings, idx, axis=-2), bshape + (T, 3, 3))
         P = xp.reshape(xp.take(points3d, idx, axis=-2), bshape + (T, 3, 3))
         act = xp.reshape(xp.take(active, idx, axis=-1), bshape + (T, 3))
-        usable = xp.all(act, axis=-1)
+        return Y, P, xp.all(act, axis=-1)
+    # the triangles are searched among (at most) 64 evenly spread points: cheap for large N
+    sub = _subsample(n, _TRIANGLE_POINTS)
+    if sub is None:
+        Ps, Bs, As = points3d, bearings, active
     else:
-        ar = xp.arange(n, device=dev)
-        a0, a1, a2 = _triangle(points3d, active)
-        b0, b1, b2 = _triangle(bearings, active)
-        # third triplet: from the first triangle's last corner, avoiding its other corners
-        p2 = _take(points3d, a2)
-        free = active & (ar != a0[..., None]) & (ar != a1[..., None]) & (ar != a2[..., None])
-        c1 = _argmax_masked(xp.sum((points3d - p2[..., None, :]) ** 2, axis=-1), free)
-        c1 = xp.where(xp.any(free, axis=-1), c1, a0)
-        p1 = _take(points3d, c1)
-        a = K.cross(points3d - p2[..., None, :], (p1 - p2)[..., None, :])
-        free2 = active & (ar != a2[..., None]) & (ar != c1[..., None])
-        c2 = _argmax_masked(xp.sum(a * a, axis=-1), free2)
-        ids = xp.stack([a0, a1, a2, b0, b1, b2, a2, c1, c2], axis=-1)  # (..., 9)
-        T = 3
-        Y = xp.reshape(xp.take_along_axis(bearings, xp.broadcast_to(ids[..., None], bshape + (9, 3)), axis=-2), bshape + (T, 3, 3))
-        P = xp.reshape(xp.take_along_axis(points3d, xp.broadcast_to(ids[..., None], bshape + (9, 3)), axis=-2), bshape + (T, 3, 3))
-        usable = None
+        si = xp.asarray(sub, device=dev)
+        Ps, Bs, As = xp.take(points3d, si, axis=-2), xp.take(bearings, si, axis=-2), xp.take(active, si, axis=-1)
+        # fall back to all points where the subset holds fewer than three active ones
+        few = xp.sum(xp.astype(As, xp.int64), axis=-1) < 3
+        if bool(xp.any(few)):
+            Ps, Bs, As, sub = points3d, bearings, active, None
+    a0, a1, a2 = _triangle(Ps, As)
+    b0, b1, b2 = _triangle(Bs, As)
+    if sub is not None:
+        a0, a1, a2, b0, b1, b2 = (si[i] for i in (a0, a1, a2, b0, b1, b2))  # back to 0..N-1
+    ids = xp.broadcast_to(xp.stack([a0, a1, a2, b0, b1, b2], axis=-1)[..., None], bshape + (6, 3))
+    Y = xp.reshape(xp.take_along_axis(bearings, ids, axis=-2), bshape + (2, 3, 3))
+    P = xp.reshape(xp.take_along_axis(points3d, ids, axis=-2), bshape + (2, 3, 3))
+    return Y, P, None
+
+
+def _best_candidate(Y, P, usable, ys, Xs, ws):
+    xp = _ns(Y, P)
+    bshape = tuple(P.shape[:-3])
+    T = int(P.shape[-3])
     rot, tr, val = _p3p_kernel(Y, P, relaxed=True)  # (..., T, 4, 4), (..., T, 4, 3), (..., T, 4)
     if usable is not None:
         val = val & usable[..., None]
     rot = xp.reshape(rot, bshape + (4 * T, 4))
     tr = xp.reshape(tr, bshape + (4 * T, 3))
     val = xp.reshape(val, bshape + (4 * T,))
+    cost = angular_cost(rot, tr, ys, Xs, ws)
+    big = xp.asarray(float("inf"), dtype=cost.dtype, device=array_api_compat.device(cost))
+    cost = xp.where(val & xp.isfinite(cost), cost, big)
+    best = xp.argmin(cost, axis=-1)
+    valid = xp.any(val, axis=-1)
+    best_cost = xp.where(valid, xp.min(cost, axis=-1), 0.0)
+    return _take(rot, best), _take(tr, best), valid, best_cost
+
+
+def p3p_hypotheses(
+    bearings: Array, points3d: Array, weights: Array, *, mirror: bool = False
+) -> tuple[Array, ...]:
+    """Best pose among P3P solutions of a few triplets, scored on (up to 16 of) the points.
+
+    Args:
+        bearings: (..., N, 3) unit bearings (camera frame), N >= 3.
+        points3d: (..., N, 3) world points.
+        weights: (..., N) non-negative weights; zero-weight points are never sampled and
+            do not count in the score.
+        mirror: also score the mirror image -X of the points (same triplets) and return
+            its ``(valid, cost)`` too: pixels cannot tell a point from its mirror through
+            the camera centre, so a much better fit of -X means the scene is behind the
+            camera.
+
+    Returns:
+        ``(rotor (..., 4), translation (..., 3), valid (...), cost (...))`` and, with
+        ``mirror``, ``(mirror_valid (...), mirror_cost (...))`` after them. ``valid`` is
+        False when no triplet gave a candidate with positive depths (collinear points,
+        points behind the camera, inconsistent data); such problems hold the identity
+        rotor and zero translation. ``cost`` is :func:`angular_cost` of the pick on the
+        scoring subset.
+    """
+    xp = _ns(bearings, points3d)
+    dev = array_api_compat.device(points3d)
+    active = weights > 0
+    n = int(points3d.shape[-2])
+    Y, P, usable = _triplets(bearings, points3d, active)
     sub = _subsample(n, _SCORE_POINTS)
     if sub is None:
         ys, Xs, ws = bearings, points3d, weights
     else:
         si = xp.asarray(sub, device=dev)
         ys, Xs, ws = xp.take(bearings, si, axis=-2), xp.take(points3d, si, axis=-2), xp.take(weights, si, axis=-1)
-    cost = angular_cost(rot, tr, ys, Xs, ws)
-    big = xp.asarray(float("inf"), dtype=cost.dtype, device=dev)
-    cost = xp.where(val & xp.isfinite(cost), cost, big)
-    best = xp.argmin(cost, axis=-1)
-    best_rot = _take(rot, best)
-    best_t = _take(tr, best)
-    valid = xp.any(val, axis=-1)
-    best_cost = xp.min(cost, axis=-1)
-    return best_rot, best_t, valid, xp.where(valid, best_cost, 0.0)
+    if not mirror:
+        return _best_candidate(Y, P, usable, ys, Xs, ws)
+    # both signs in one batched call (distances, hence the triplets, are sign invariant)
+    st = lambda a, b: xp.stack([a, b], axis=0)  # noqa: E731
+    us = None if usable is None else st(usable, usable)
+    r, t, v, c = _best_candidate(st(Y, Y), st(P, -P), us, st(ys, ys), st(Xs, -Xs), st(ws, ws))
+    return r[0], t[0], v[0], c[0], v[1], c[1]
 
 
 def weighted_rotor_fit(src: Array, dst: Array, weights: Array) -> Array:

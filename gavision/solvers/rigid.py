@@ -215,7 +215,7 @@ def weighted_moments(
     Args:
         a, b: (..., N, 3) broadcast-compatible point sets (validated).
         w: (..., N) non-negative weights, or None (all ones).
-        center: subtract the weighted means first (rigid / similarity).
+        center: subtract the weighted means (rigid / similarity).
 
     Returns:
         (H (..., 3, 3) = sum w (a - abar)(b - bbar)^T, abar (..., 3),
@@ -223,77 +223,81 @@ def weighted_moments(
         G_b (...)). Without centring the means are zero and nothing is
         subtracted.
 
-    Centring is two-pass with a correction (Chan, Golub, LeVeque): the means
-    are computed first, then one blocked product of [a - abar, b - bbar, 1]
-    with itself also yields the residual means, which correct H, G and the
-    means. So offsets of 1e6 lose no more than the input's own rounding.
+    One pass over the points: every block of [a - p_a, b - p_b, 1] is
+    multiplied by its weighted transpose (a 7x7 matrix product holding H, the
+    sums of squares and the sums), where the pivots p_a, p_b are the
+    source / target point of largest weight. Centring then happens on the
+    7x7 moments (the shifted-data algorithm, Chan, Golub and LeVeque 1983):
+    because the pivot is one of the points, offsets of any size cancel before
+    the products, and the remaining cancellation costs a factor
+    (|abar - p_a| / spread)^2 of eps, small unless the pivot is far from the
+    cloud. Blocks of 2^15 points keep the temporaries in cache.
     """
+    # Non-finite input is reported by the caller from the (finite or not) sums;
+    # numpy must not warn on the way (inf - inf while shifting).
+    with np.errstate(invalid="ignore", over="ignore"):
+        return _weighted_moments(a, b, w, center)
+
+
+def _weighted_moments(a: Array, b: Array, w: Array | None, center: bool):
     xp = fast_namespace(a, b)
-    batch = tuple(a.shape[:-2]) if tuple(a.shape[:-2]) == tuple(b.shape[:-2]) else None
-    if batch is None:
-        shp = tuple(np.broadcast_shapes(a.shape[:-2], b.shape[:-2]))
-        n = a.shape[-2]
-        a = xp.broadcast_to(a, shp + (n, 3))
-        b = xp.broadcast_to(b, shp + (n, 3))
     n = a.shape[-2]
+    shapes = [tuple(a.shape[:-2]), tuple(b.shape[:-2])]
     if w is not None:
-        wsum = xp.sum(w, axis=-1)
-        wcol = w[..., None, :]
-    else:
-        wsum = None
-        wcol = None
+        shapes.append(tuple(w.shape[:-1]))
+    batch = tuple(np.broadcast_shapes(*shapes))
+    if tuple(a.shape[:-2]) != batch:
+        a = xp.broadcast_to(a, batch + (n, 3))
+    if tuple(b.shape[:-2]) != batch:
+        b = xp.broadcast_to(b, batch + (n, 3))
+    if w is not None and tuple(w.shape[:-1]) != batch:
+        w = xp.broadcast_to(w, batch + (n,))
     if center:
         if w is None:
-            ma = xp.mean(a, axis=-2)
-            mb = xp.mean(b, axis=-2)
+            pa, pb = a[..., 0, :], b[..., 0, :]
         else:
-            safe_w = xp.where(wsum > 0, wsum, xp.ones_like(wsum))[..., None]
-            ma = xp.matmul(wcol, a)[..., 0, :] / safe_w
-            mb = xp.matmul(wcol, b)[..., 0, :] / safe_w
-        cols = 7
-    else:
-        ma = mb = None
-        cols = 6
+            k = xp.broadcast_to(xp.argmax(w, axis=-1)[..., None, None], batch + (1, 3))
+            pa = xp.take_along_axis(a, k, axis=-2)[..., 0, :]
+            pb = xp.take_along_axis(b, k, axis=-2)[..., 0, :]
+        ones = xp.ones(batch + (min(n, _BLOCK), 1), dtype=a.dtype, device=_device(a))
     m = None
     for lo in range(0, n, _BLOCK):
         hi = min(lo + _BLOCK, n)
         ab, bb = (a, b) if hi - lo == n else (a[..., lo:hi, :], b[..., lo:hi, :])
         if center:
-            ab = ab - ma[..., None, :]
-            bb = bb - mb[..., None, :]
-            ones = xp.ones(bb.shape[:-1] + (1,), dtype=bb.dtype, device=_device(bb))
-            c = xp.concat([ab, bb, ones], axis=-1)
+            ab = ab - pa[..., None, :]
+            bb = bb - pb[..., None, :]
+            c = xp.concat([ab, bb, ones[..., : hi - lo, :]], axis=-1)
         else:
             c = xp.concat([ab, bb], axis=-1)
         if w is None:
             wc = c
         else:
-            wb = w if hi - lo == n else w[..., lo:hi]
-            wc = c * wb[..., :, None]
+            wc = c * (w if hi - lo == n else w[..., lo:hi])[..., :, None]
         part = xp.matmul(xp.matrix_transpose(wc), c)
         m = part if m is None else m + part
     if m is None:  # N == 0 (rejected by callers; kept finite)
-        m = xp.zeros(tuple(a.shape[:-2]) + (cols, cols), dtype=a.dtype, device=_device(a))
+        m = xp.zeros(batch + (7, 7), dtype=a.dtype, device=_device(a))
     h = m[..., 0:3, 3:6]
     ga = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
     gb = m[..., 3, 3] + m[..., 4, 4] + m[..., 5, 5]
     if center:
-        wtot = m[..., 6, 6]
-        safe = xp.where(wtot > 0, wtot, xp.ones_like(wtot))
+        wsum = m[..., 6, 6]
+        safe = xp.where(wsum > 0, wsum, 1.0)
         da = m[..., 0:3, 6] / safe[..., None]
         db = m[..., 3:6, 6] / safe[..., None]
-        h = h - wtot[..., None, None] * (da[..., :, None] * db[..., None, :])
-        ga = ga - wtot * xp.sum(da * da, axis=-1)
-        gb = gb - wtot * xp.sum(db * db, axis=-1)
-        ma = ma + da
-        mb = mb + db
-        wsum = wtot
+        h = h - wsum[..., None, None] * (da[..., :, None] * db[..., None, :])
+        ga = ga - wsum * xp.sum(da * da, axis=-1)
+        gb = gb - wsum * xp.sum(db * db, axis=-1)
+        ga = xp.where(ga > 0, ga, 0.0)
+        gb = xp.where(gb > 0, gb, 0.0)
+        return h, pa + da, pb + db, wsum, ga, gb
+    zeros = xp.zeros(batch + (3,), dtype=a.dtype, device=_device(a))
+    if w is None:
+        wsum = xp.full(batch, float(n), dtype=a.dtype, device=_device(a))
     else:
-        zeros = xp.zeros(h.shape[:-2] + (3,), dtype=h.dtype, device=_device(h))
-        ma = mb = zeros
-        if wsum is None:
-            wsum = xp.full(h.shape[:-2], float(n), dtype=h.dtype, device=_device(h))
-    return h, ma, mb, wsum, ga, gb
+        wsum = xp.sum(w, axis=-1)
+    return h, zeros, zeros, wsum, ga, gb
 
 
 # --------------------------------------------------------------------------
@@ -364,7 +368,7 @@ class _Consts:
 
     @classmethod
     def get(cls, xp: Any, like: Array) -> dict:
-        key = (id(xp), str(_device(like)), str(like.dtype))
+        key = (id(xp), _device(like), like.dtype)
         c = cls._cache.get(key)
         if c is None:
             dev = _device(like)
@@ -514,10 +518,30 @@ def rotor_from_covariance(h: Array, ga: Array, gb: Array) -> tuple[Array, Array,
     function), and the adjugate column carries the eigenvector's.
     """
     xp = fast_namespace(h)
+    deg_tol = degenerate_tolerance(h)
+    if h.dtype == xp.float32 and _has_float64(h):
+        # The per-problem 4x4 stage costs O(batch), not O(N): run it in float64.
+        # Measured on 10^4 float32 problems: max error vs the optimum 5e-6 rad
+        # (coplanar) in float32, 5e-7 rad with this promotion.
+        comps, lam, cond = _qcp(*(xp.astype(x, xp.float64) for x in (h, ga, gb)), deg_tol)
+        return tuple(xp.astype(x, xp.float32) for x in (comps, lam, cond))
+    return _qcp(h, ga, gb, deg_tol)
+
+
+def _has_float64(x: Array) -> bool:
+    return not (is_torch(x) and x.device.type == "mps")
+
+
+def _qcp(h: Array, ga: Array, gb: Array, deg_tol: float) -> tuple[Array, Array, Array]:
+    xp = fast_namespace(h)
     c = _Consts.get(xp, h)
     batch = tuple(h.shape[:-2])
-    fro = xp.sqrt(xp.sum(xp.reshape(h * h, batch + (9,)), axis=-1))
-    nonzero = fro > 0
+    # |H|_F without over/underflow (float32 squares overflow beyond ~1e19)
+    h9 = xp.reshape(h, batch + (9,))
+    big = xp.max(xp.abs(h9), axis=-1)
+    nonzero = big > 0
+    big_safe = xp.where(nonzero, big, 1.0)
+    fro = big * xp.sqrt(xp.sum(xp.square(h9 / big_safe[..., None]), axis=-1))
     fro_safe = xp.where(nonzero, fro, 1.0)
     hs = h / fro_safe[..., None, None]
     k16 = _horn_flat(hs, xp, c)
@@ -525,7 +549,8 @@ def rotor_from_covariance(h: Array, ga: Array, gb: Array) -> tuple[Array, Array,
     c2 = xp.where(nonzero, -2.0, 0.0)
     c1 = -8.0 * _det3(hs)
     # upper bounds of lambda_1 = s1 + s2 +- s3: sqrt(ga gb) (Cauchy-Schwarz), sqrt(3)|H|
-    bound = xp.sqrt(ga * gb) / fro_safe
+    norm = xp.sqrt(ga) * xp.sqrt(gb)
+    bound = norm / fro_safe
     tol = 4.0 * eps(h)
     lam0 = xp.where(bound < math.sqrt(3.0), bound, math.sqrt(3.0)) * (1.0 + 2.0 * tol)
     c1d, c0d = _stop_gradient(c1), _stop_gradient(c0)
@@ -549,11 +574,10 @@ def rotor_from_covariance(h: Array, ga: Array, gb: Array) -> tuple[Array, Array,
     q = xp.where(ok[..., None], q, c["ident"])
 
     gap = _smallest_gap(_stop_gradient(lam), c2, c1d)
-    norm = xp.sqrt(ga * gb)
     pos = (norm > 0) & nonzero
     cond = xp.where(pos, 0.75 * gap * fro / xp.where(pos, norm, 1.0), 0.0)
     cond = xp.where(cond < 1.0, cond, 1.0)
-    deg = cond < degenerate_tolerance(h)
+    deg = cond < deg_tol
     if bool(xp.any(deg)):  # performance branch only: blending always gives the same
         kmat = _stop_gradient(xp.reshape(k16, batch + (4, 4)))
         vecs = xp.linalg.eigh(kmat)[1][..., :, 3]
@@ -575,7 +599,7 @@ def rotor_from_covariance_eigh(h: Array, ga: Array, gb: Array) -> tuple[Array, A
     q = xp.where(q[..., 0:1] < 0, -q, q)
     lam = vals[..., 3]
     gap = vals[..., 3] - vals[..., 2]
-    norm = xp.sqrt(ga * gb)
+    norm = xp.sqrt(ga) * xp.sqrt(gb)
     pos = norm > 0
     cond = xp.where(pos, 0.75 * gap / xp.where(pos, norm, xp.ones_like(norm)), xp.zeros_like(gap))
     cond = xp.where(cond < 1.0, cond, xp.ones_like(cond))
