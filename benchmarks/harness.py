@@ -95,23 +95,36 @@ def time_call(
     max_repeats: int = 200,
     warmup: int = 1,
     min_sample_s: float = 2e-4,
+    first_s: float | None = None,
+    slow_factor: float = 10.0,
     clock: Callable[[], float] = time.perf_counter,
 ) -> Timing:
     """Time ``fn()`` (no arguments): warm-up, adaptive inner loop, adaptive repeat count.
 
     ``budget_s`` bounds the total measuring time (after warm-up) except that at least
-    ``min_repeats`` samples are always taken, so a call slower than the budget still gets a
-    median.  Returns per-call statistics (sample time / ``number``).
+    ``min_repeats`` samples are taken.  ``first_s``: the duration of a call the caller has
+    just made (it served as the warm-up; no further warm-up is run).  A call so slow that
+    ``min_repeats`` samples would exceed ``slow_factor * budget_s`` is measured once: the
+    first call is then the only sample (``repeats == 1``; warm-up effects are negligible
+    against seconds-long calls).  Returns per-call statistics (sample time / ``number``).
     """
     if min_repeats < 1 or max_repeats < min_repeats:
-        raise ValueError(f"min_repeats/max_repeats: need 1 <= min <= max, got {min_repeats}, {max_repeats}")
-    t0 = clock()
-    for _ in range(max(warmup, 1)):
-        fn()
-    first = max((clock() - t0) / max(warmup, 1), 1e-9)
+        raise ValueError("min_repeats/max_repeats: need 1 <= min <= max, got "
+                         f"{min_repeats}, {max_repeats}")
+    if first_s is None:
+        t0 = clock()
+        for _ in range(max(warmup, 1)):
+            fn()
+        first = max((clock() - t0) / max(warmup, 1), 1e-9)
+    else:
+        first = max(first_s, 1e-9)
+        if first * min_repeats > slow_factor * budget_s:
+            return Timing(first, first, first, first, first, 1, 1)
     number = 1 if first >= min_sample_s else int(np.ceil(min_sample_s / first))
     sample_s = first * number
     repeats = int(np.clip(budget_s / sample_s, min_repeats, max_repeats))
+    if first_s is None and first * min_repeats > slow_factor * budget_s:
+        repeats = 1
     samples = []
     for _ in range(repeats):
         t = clock()
@@ -329,10 +342,10 @@ class Context:
     skipped: list[str] = field(default_factory=list)
     quiet: bool = False
 
-    def time(self, fn: Callable[[], Any]) -> Timing:
+    def time(self, fn: Callable[[], Any], first_s: float | None = None) -> Timing:
         c = self.config
         return time_call(fn, budget_s=c.budget_s, min_repeats=c.min_repeats,
-                         max_repeats=c.max_repeats)
+                         max_repeats=c.max_repeats, first_s=first_s)
 
     def skip(self, what: str, reason: str) -> None:
         line = f"skip: {what}: {reason}"

@@ -215,10 +215,14 @@ def _styles(labels: list[str]) -> dict[str, dict]:
 
 
 def _panel(ax, series: dict, title: str, xlabel: str, ylabel: str, logx=True, logy=True,
-           styles: dict | None = None):
+           styles: dict | None = None, jitter: float = 0.0):
+    """One axis; ``jitter`` shifts series sideways (linear x) so equal curves stay visible."""
     styles = styles or _styles(list(series))
-    for label, pts in series.items():
+    n = len(series)
+    for i, (label, pts) in enumerate(series.items()):
         xs, ys = zip(*pts)
+        if jitter:
+            xs = tuple(x + jitter * (i - (n - 1) / 2) for x in xs)
         ax.plot(xs, ys, label=label, **styles.get(label, {}))
     ax.set_title(title, fontsize=10)
     ax.set_xlabel(xlabel)
@@ -300,7 +304,7 @@ def plots(records: list[dict], out_dir: Path) -> list[str]:
     rg = _series(records, "ransac", "rigid", "outlier_ratio", acc("success_rate"))
     pn = _series(records, "ransac", "pnp", "outlier_ratio", acc("success_rate"))
     if rg or pn:
-        lin = {"logx": False, "logy": False, "ylim": (-0.05, 1.05)}
+        lin = {"logx": False, "logy": False, "ylim": (-0.05, 1.05), "jitter": 0.006}
         multi("success_vs_outliers.png", [
             (rg, "rigid RANSAC: success rate (rot < 1°, t < 5%)", "outlier ratio",
              "success rate", lin),

@@ -26,7 +26,8 @@ Run:  python examples/elastic_rod.py --out elastic_rod.png
 from __future__ import annotations
 
 import argparse
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 

@@ -41,8 +41,15 @@ _LAZY: dict[str, str] = {
     "slerp": "interpolate",
     "Slerp": "interpolate",
     "RotorSpline": "interpolate",
+    "lie_path": "interpolate",
+    "midpoint": "interpolate",
+    "PoseSpline": "interpolate",
     # rotor equations
     "integrate_angular_velocity": "integrate",
+    "integrate_rotor_ode": "integrate",
+    "frenet_frame": "integrate",
+    "RotorTrajectory": "integrate",
+    "FrenetFrame": "integrate",
     # 3D-3D
     "estimate_rotation": "registration",
     "estimate_rigid": "registration",
@@ -92,8 +99,14 @@ if TYPE_CHECKING:  # pragma: no cover
     from .absolute_pose import AbsolutePoseEstimate, estimate_absolute_pose, refine_absolute_pose
     from .algebra import I, Multivector, e1, e2, e3, e12, e23, e31, reflect
     from .camera import Camera, as_camera
-    from .integrate import integrate_angular_velocity
-    from .interpolate import RotorSpline, Slerp, slerp
+    from .integrate import (
+        FrenetFrame,
+        RotorTrajectory,
+        frenet_frame,
+        integrate_angular_velocity,
+        integrate_rotor_ode,
+    )
+    from .interpolate import PoseSpline, RotorSpline, Slerp, lie_path, midpoint, slerp
     from .registration import (
         RigidEstimate,
         RotationEstimate,

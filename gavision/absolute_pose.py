@@ -6,9 +6,10 @@ Model (cam_from_world, pixels):
 
 with R a rotor (components (s, b23, b31, b12)), t in world units, u_i in pixels.
 
-:func:`estimate_absolute_pose` initialises with the minimal P3P solver on three spread
-triplets scored on all points (:mod:`gavision.solvers.pnp`), optionally polishes with the
-Lu-Hager-Mjolsness orthogonal iteration, and refines with :func:`refine_absolute_pose`:
+:func:`estimate_absolute_pose` initialises with the minimal P3P solver on every triplet
+(N <= 6) or on two spread triplets (N > 6), keeping the candidate with the lowest angular
+cost on up to 16 evenly spread points (:mod:`gavision.solvers.pnp`), optionally polishes
+with the Lu-Hager-Mjolsness orthogonal iteration, and refines with :func:`refine_absolute_pose`:
 Levenberg-Marquardt on the pixel reprojection error, the rotor updated in its tangent
 space R <- exp(-dB/2) R with dB = I omega (a left rotation by the vector omega), robust
 losses by IRLS weights (:mod:`gavision.losses`), damping and convergence per problem.
@@ -16,12 +17,15 @@ losses by IRLS weights (:mod:`gavision.losses`), damping and convergence per pro
 Honesty (per problem, never an exception): ``success`` is ``status == Status.OK`` and
 every failed problem still holds finite numbers.
 
-* N = 3 (or exactly three non-zero weights among N = 3): P3P has up to four exact
+* N = 3: P3P has up to four exact
   solutions that all reproject perfectly, so three points cannot choose between them.
   ``success`` is True only when exactly one candidate has positive depths; otherwise
   ``status = DEGENERATE`` (ambiguous) and the rotor/translation are the candidate with
   the smallest rotation angle among the valid ones (an arbitrary but reproducible pick).
-  No refinement is run (the solution is exact).
+  Noisy pixels can leave no exact solution (two roots merge and turn complex); then the
+  status is DEGENERATE with the relaxed solver's approximate pose, or BEHIND_CAMERA when
+  no candidate has positive depths at all.
+  No refinement is run (the solution is exact). A zero weight: ``INSUFFICIENT_WEIGHT``.
 * N >= 4 needs at least four non-zero weights (``INSUFFICIENT_WEIGHT`` otherwise).
 * Collinear world points (weighted covariance of rank <= 1): ``DEGENERATE``.
 * No P3P candidate with positive depths in any triplet, the mirror image -X of the world
@@ -513,12 +517,14 @@ def estimate_absolute_pose(
         camera: :class:`gavision.camera.Camera`, a 3x3 K (no distortion) or a
             ``pycolmap.Camera``; one camera for the whole batch.
         method: "auto", "p3p" or "oi".
-        refine: run LM after the initialisation (ignored for N = 3).
+        refine: run LM after the initialisation (ignored for N = 3). Without it the
+            initialiser's pose is returned; the orthogonal iteration (at most 20 steps)
+            is an initialiser, so its own convergence is not a success criterion.
         ransac: a ``gavision.robust.RansacOptions``: delegate to
             ``gavision.robust.estimators.robust_estimate_absolute_pose(points2d, points3d,
             camera, ransac, refine)`` (``method``, ``loss``, ``loss_scale`` and
-            ``max_iterations`` are then the robust module's business; ``weights`` must be
-            None).
+            ``max_iterations`` are then the robust module's business; ``weights``, when
+            given, is passed on as ``weights=``).
         weights: (..., N) non-negative per-point weights (default 1).
         loss, loss_scale: robust loss of the refinement and its scale (pixels).
         max_iterations: LM iteration cap.
@@ -542,11 +548,11 @@ def estimate_absolute_pose(
         (True, True)
     """
     if ransac is not None:
-        if weights is not None:
-            raise OptionError("weights: not supported together with ransac (RANSAC finds its own inliers)")
         from .robust.estimators import robust_estimate_absolute_pose
 
-        return robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine)
+        if weights is None:
+            return robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine)
+        return robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine, weights=weights)
     if method not in METHODS:
         raise OptionError(f"method: expected one of {METHODS}, got {method!r}")
     check_loss(loss, loss_scale)
@@ -566,14 +572,21 @@ def estimate_absolute_pose(
     if n == 3:
         rot, tr, val = _p3p_kernel(y, X)
         nval = xp.sum(xp.astype(val, xp.int64), axis=-1)
-        # reproducible pick among valid candidates: the smallest rotation angle
-        score = xp.where(val, xp.abs(rot[..., 0]), -1.0)
+        # no exact solution (noise can make the real roots complex near a double root): the
+        # relaxed solver still tells "noisy but in front" (DEGENERATE) from "behind"
+        rot_r, tr_r, val_r = _p3p_kernel(y, X, relaxed=True)
+        none = (nval == 0)[..., None, None]
+        rot = xp.where(none, rot_r, rot)
+        tr = xp.where(none, tr_r, tr)
+        anyv = val | ((nval == 0)[..., None] & val_r)
+        # reproducible pick among the candidates: the smallest rotation angle
+        score = xp.where(anyv, xp.abs(rot[..., 0]), -1.0)
         h = xp.arange(4, device=dev) == xp.argmax(score, axis=-1)[..., None]
         hf = xp.astype(h, u.dtype)[..., None]
         R = xp.sum(hf * rot, axis=-2)
         t = xp.sum(hf * tr, axis=-2)
         status = xp.where(nval == 1, int(Status.OK), int(Status.DEGENERATE))
-        status = xp.where(nval == 0, int(Status.BEHIND_CAMERA), status)
+        status = xp.where(~xp.any(anyv, axis=-1), int(Status.BEHIND_CAMERA), status)
         status = xp.where(collinear, int(Status.DEGENERATE), status)
         status = xp.where(n_active < 3, int(Status.INSUFFICIENT_WEIGHT), status)
         return _finish(cam, u, X, w, R, t, status, zeros_i, "l2", 1.0)

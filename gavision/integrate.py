@@ -26,8 +26,9 @@ rotors are returned normalised.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import array_api_compat
 
@@ -40,11 +41,11 @@ from .rotor import exp as _rotor_exp
 Array = Any
 
 __all__ = [
+    "FrenetFrame",
     "RotorTrajectory",
+    "frenet_frame",
     "integrate_angular_velocity",
     "integrate_rotor_ode",
-    "FrenetFrame",
-    "frenet_frame",
 ]
 
 
@@ -405,7 +406,10 @@ def frenet_frame(points: Array, u: Any = None) -> FrenetFrame:
 
     r(u) sampled at parameters u (any regular parametrisation); derivatives from the
     quartic through 5 consecutive samples (centred; shifted inwards at the ends), so
-    kappa and tau are O(h^2) accurate or better at every sample, ends included.  The frame rotor R(s) solves the rotor equation
+    kappa and tau are O(h^2) accurate or better at every sample, ends included.
+    Round-off in the samples is amplified like eps |r| / h^3 in tau (and / h^2 in
+    kappa): in float32 a helix sampled at h = 0.03 gives tau to ~3e-2 only, so sample
+    coarser or pass float64 points for torsion.  The frame rotor R(s) solves the rotor equation
     dR/ds = -1/2 I d R with the Darboux vector d = tau T + kappa B, which is the
     Frenet-Serret system written for the rotor: x = R e_i R~ gives x' = d x x
     (Doran & Lasenby 2003, section 6.1; the Darboux bivector is I d).

@@ -21,8 +21,9 @@ keys ``times`` of shape ``(N,)`` shared by the whole batch and rotors of batch s
 
 References: K. Shoemake, "Animating rotation with quaternion curves", SIGGRAPH 1985
 (slerp); C. Doran, A. Lasenby, "Geometric Algebra for Physicists", CUP 2003, sections
-2.7 and 4.2 (rotors, exponentials, Lie path); N. Mayorov, "Smooth attitude
-interpolation", scipy PR #10199 note (``RotationSpline``, the C^2 spline reproduced here).
+2.7 and 4.2 (rotors, exponentials, Lie path); "Smooth attitude interpolation", the note
+behind scipy's ``RotationSpline`` (https://github.com/scipy/scipy/files/2932755/
+attitude_interpolation.pdf), whose C^2 spline is reproduced here.
 """
 
 from __future__ import annotations
@@ -41,12 +42,12 @@ from .rotor import log as _rotor_log
 Array = Any
 
 __all__ = [
-    "slerp",
+    "PoseSpline",
+    "RotorSpline",
+    "Slerp",
     "lie_path",
     "midpoint",
-    "Slerp",
-    "RotorSpline",
-    "PoseSpline",
+    "slerp",
 ]
 
 

@@ -196,13 +196,37 @@ def _weighted_rmse(
         if s is not None:
             pred = pred * s[..., None, None]
         r = bb - pred
-        sq = xp.sum(r * r, axis=-1)
+        sq = r * r
         if w is not None:
-            sq = sq * (w if hi - lo == n else w[..., lo:hi])
-        part = xp.sum(sq, axis=-1)
+            sq = sq * (w if hi - lo == n else w[..., lo:hi])[..., None]
+        # one reduction over a contiguous axis (numpy reduces a length-3 last axis slowly)
+        part = xp.sum(xp.reshape(sq, tuple(sq.shape[:-2]) + (3 * (hi - lo),)), axis=-1)
         total = part if total is None else total + part
     safe = xp.where(wsum > 0, wsum, xp.ones_like(wsum))
     return xp.sqrt(xp.where(wsum > 0, total / safe, xp.zeros_like(total)))
+
+
+def _rmse(
+    xp: Any, a: Array, b: Array, w: Array | None, comps: Array, s: Array | None, lam: Array,
+    ga: Array, gb: Array, ma: Array | None, mb: Array | None, wsum: Array,
+) -> Array:
+    """Weighted RMS residual, from the moments where that is accurate.
+
+    sum w |b - s R a|^2 = G_b - 2 s lambda_1 + s^2 G_a (centred moments for
+    rigid problems) costs nothing, but carries an absolute error ~eps G; it
+    is used when the residual exceeds 1e8 eps G for every problem (relative
+    rmse error below ~1e-5 even with sqrt(N) growth of the summation error),
+    i.e. noisy float64 data. Otherwise (noise-free data, float32) the residuals
+    are evaluated point by point (one more blocked pass). Performance branch
+    only: both give the rmse to the stated accuracy.
+    """
+    s1 = xp.ones_like(lam) if s is None else s
+    scale = gb + s1 * s1 * ga
+    res = gb - 2.0 * s1 * lam + s1 * s1 * ga
+    if bool(xp.all(res >= 1e8 * eps(lam) * scale)):
+        pos = wsum > 0
+        return xp.sqrt(xp.where(pos, res / xp.where(pos, wsum, 1.0), 0.0))
+    return _weighted_rmse(a, b, w, comps, s, None, ma, mb, wsum)
 
 
 def _status(xp: Any, cond: Array, nnz: Array, need: int, tol: float, finite: Array) -> Array:
@@ -234,7 +258,7 @@ def _rigid_core(a: Array, b: Array, w: Array | None, scale: bool, solver: Any):
         s = xp.ones_like(ga)
         s_arg = None
     t = mb - s[..., None] * K.rotor_apply(comps, ma)
-    rmse = _weighted_rmse(a, b, w, comps, s_arg, t, ma, mb, wsum)
+    rmse = _rmse(xp, a, b, w, comps, s_arg, lam, ga, gb, ma, mb, wsum)
     return comps, t, s, rmse, cond
 
 
@@ -323,9 +347,9 @@ def estimate_rotation(
     n = a.shape[-2]
     h, _, _, wsum, ga, gb = _rigid.weighted_moments(a, b, w, center=False)
     _check_sums(ga, gb)
-    comps, _, cond = solver(h, ga, gb)
+    comps, lam, cond = solver(h, ga, gb)
     comps = xp.broadcast_to(comps, batch + (4,))
-    rmse = _weighted_rmse(a, b, w, comps, None, None, None, None, wsum)
+    rmse = _rmse(xp, a, b, w, comps, None, lam, ga, gb, None, None, wsum)
     inl, nnz = _count(xp, w, batch, n, a)
     finite = xp.all(xp.isfinite(comps), axis=-1) & xp.isfinite(rmse)
     st = _status(xp, cond, nnz, 2, _rigid.degenerate_tolerance(a), finite)

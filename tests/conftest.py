@@ -9,6 +9,9 @@ try:
     import torch
 except ImportError:  # torch is an extra
     torch = None
+else:
+    # Small tensors on a shared 2-core machine: one intra-op thread is far faster.
+    torch.set_num_threads(1)
 
 BACKENDS = ["numpy"] + (["torch"] if torch is not None else [])
 

@@ -224,6 +224,15 @@ def test_three_points_success_only_when_unique():
     assert 0 < est.success.mean() < 1
     # every returned pose reprojects exactly, ambiguous or not
     assert est.reprojection_rmse.max() < 1e-6
+    # noisy planar triplets: some lose their exact solutions; never an exception, never
+    # success without a unique exact solution, always finite
+    prn = make_absolute_pose(400, 3, pixel_noise=1.0, planar=True, seed=72)
+    est = estimate_absolute_pose(prn.points2d, prn.points3d, prn.K)
+    _, _, valid = p3p(prn.camera.unproject(prn.points2d), prn.points3d)
+    assert np.array_equal(est.success, valid.sum(-1) == 1)
+    assert set(np.unique(est.status)) <= {Status.OK, Status.DEGENERATE, Status.BEHIND_CAMERA}
+    assert np.all(est.status[valid.sum(-1) == 0] != Status.OK)
+    assert np.all(np.isfinite(est.rotor.components)) and np.all(np.isfinite(est.translation))
 
 
 def test_honest_failures():
@@ -302,8 +311,9 @@ def test_orthogonal_iteration_converges_noise_free():
 def test_ransac_delegates(monkeypatch):
     calls = {}
 
-    def fake(points2d, points3d, camera, options, refine):
+    def fake(points2d, points3d, camera, options, refine, **kw):
         calls["args"] = (points2d, points3d, camera, options, refine)
+        calls["kw"] = kw
         return "delegated"
 
     mod = types.ModuleType("gavision.robust.estimators")
@@ -312,3 +322,33 @@ def test_ransac_delegates(monkeypatch):
     opts = object()
     out = estimate_absolute_pose(np.zeros((5, 2)), np.zeros((5, 3)), np.eye(3), ransac=opts, refine=False)
     assert out == "delegated" and calls["args"][3] is opts and calls["args"][4] is False
+    assert calls["kw"] == {}
+    w = np.ones(5)
+    estimate_absolute_pose(np.zeros((5, 2)), np.zeros((5, 3)), np.eye(3), ransac=opts, weights=w)
+    assert calls["kw"]["weights"] is w and calls["args"][4] is True
+
+
+def test_ransac_end_to_end_with_outliers():
+    """The real robust module (when present) through the ``ransac=`` hook."""
+    robust = pytest.importorskip("gavision.robust")
+    pr = make_absolute_pose(20, 60, pixel_noise=0.5, outlier_ratio=0.3, seed=99)
+    est = estimate_absolute_pose(pr.points2d, pr.points3d, pr.K, ransac=robust.RansacOptions())
+    assert isinstance(est, AbsolutePoseEstimate)
+    assert est.success.mean() > 0.9
+    ang = rotor_angle_between(est.rotor.components, pr.rotor)
+    assert np.median(ang[est.success]) < 5e-3
+
+
+@pytest.mark.parametrize("planar", [False, True])
+def test_huge_world_offset(planar):
+    """World coordinates far from the origin (1e5): only differences enter P3P and LM."""
+    from gavision._kernels import rotor_apply
+
+    pr = make_absolute_pose(30, 20, planar=planar, seed=97)
+    c = np.array([1e5, -5e4, 3e4])
+    X = pr.points3d + c
+    t = pr.translation - rotor_apply(pr.rotor, np.broadcast_to(c, (30, 3)))
+    est = estimate_absolute_pose(pr.points2d, X, pr.K)
+    assert est.success.all()
+    assert rotor_angle_between(est.rotor.components, pr.rotor).max() < 1e-8
+    assert (np.linalg.norm(est.translation - t, axis=-1) / np.linalg.norm(t, axis=-1)).max() < 1e-8

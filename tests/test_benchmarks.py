@@ -143,6 +143,17 @@ def test_robust_rigid_adapters(peer):
         assert np.array_equal(pose.inliers, prob.inlier_mask[i])
 
 
+def test_gavision_adapter_rigid(p3d, backend):
+    mod = load("gavision_")
+    try:
+        pose = mod.rigid(p3d.src, p3d.dst, backend=backend.name).result()
+    except ImportError as exc:
+        pytest.skip(f"gavision.registration not importable: {exc}")
+    assert np.max(harness.rotor_angle_deg(pose.rotor, p3d.rotor)) < ROT_TOL_DEG
+    np.testing.assert_allclose(pose.translation, p3d.translation, atol=1e-8)
+    assert pose.rotor.shape == (len(p3d), 4) and np.all(pose.success)
+
+
 # ---------------------------------------------------------------- PnP adapters
 def _check_pnp(pose, prob, i, tol_deg=ROT_TOL_DEG, t_rel=1e-6):
     assert harness.rotor_angle_deg(pose.rotor, prob.rotor[i]) < tol_deg
@@ -172,6 +183,17 @@ def test_pnp_ransac_adapters(peer, kw):
         _check_pnp(pose, prob, i, tol_deg=1e-3, t_rel=1e-4)  # MAGSAC's sigma-LO is a weighted fit
         assert pose.success
         assert np.array_equal(pose.inliers, prob.inlier_mask[i])
+
+
+def test_gavision_adapter_pnp(ppnp, backend):
+    mod = load("gavision_")
+    try:
+        pose = mod.pnp(ppnp.points2d, ppnp.points3d, ppnp.K, ppnp.dist,
+                       backend=backend.name).result()
+    except ImportError as exc:
+        pytest.skip(f"gavision.absolute_pose not importable: {exc}")
+    assert np.max(harness.rotor_angle_deg(pose.rotor, ppnp.rotor)) < 1e-5
+    np.testing.assert_allclose(pose.translation, ppnp.translation, rtol=1e-6, atol=1e-6)
 
 
 def test_kornia_dlt_adapter(ppnp):
@@ -219,6 +241,18 @@ def test_timer_with_fake_clock():
     assert t.median == pytest.approx(1e-3) and t.iqr == pytest.approx(0.0)
     with pytest.raises(ValueError, match="min_repeats"):
         harness.time_call(lambda: None, min_repeats=0)
+
+
+def test_timer_first_call_and_slow_calls():
+    calls = []
+    # first_s given: no extra warm-up call is made
+    t = harness.time_call(lambda: calls.append(1), budget_s=0.01, min_repeats=3,
+                          max_repeats=3, first_s=1e-3)
+    assert len(calls) == t.repeats * t.number and t.repeats == 3
+    # a call far slower than the budget is measured once, by the first call itself
+    t = harness.time_call(lambda: calls.append(1) or 1 / 0, budget_s=0.01, min_repeats=3,
+                          first_s=5.0)
+    assert (t.repeats, t.median, t.iqr) == (1, 5.0, 0.0)
 
 
 def test_set_threads_and_machine_record():

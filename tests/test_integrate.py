@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import rotor_angle_between
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation as SciRot
 
-from conftest import rotor_angle_between
 from gavision import OptionError, Rotor, ShapeError
 from gavision import _kernels as K
 from gavision.integrate import (
@@ -164,11 +164,10 @@ def test_rk4_order_four_and_exp_midpoint_order_two(frame):
     errs = {"rk4": [], "exp": []}
     ns = [16, 32, 64, 128]
     for n in ns:
-        for method in errs:
+        for method, lst in errs.items():
             r = integrate_angular_velocity(_omega_t, times=np.linspace(0, 2, n + 1),
                                            frame=frame, method=method)
-            errs[method].append(rotor_angle_between(r.rotors.components[-1],
-                                                    ref.rotors.components[-1]))
+            lst.append(rotor_angle_between(r.rotors.components[-1], ref.rotors.components[-1]))
     order_rk4 = np.log2(np.array(errs["rk4"][:-1]) / np.array(errs["rk4"][1:]))
     order_exp = np.log2(np.array(errs["exp"][:-1]) / np.array(errs["exp"][1:]))
     assert np.all((order_rk4 > 3.7) & (order_rk4 < 4.3)), order_rk4

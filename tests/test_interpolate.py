@@ -7,6 +7,7 @@ import functools
 
 import numpy as np
 import pytest
+from conftest import rotor_angle_between
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.interpolate import CubicSpline
@@ -14,7 +15,6 @@ from scipy.spatial.transform import Rotation as SciRot
 from scipy.spatial.transform import RotationSpline as SciSpline
 from scipy.spatial.transform import Slerp as SciSlerp
 
-from conftest import rotor_angle_between
 from gavision import OptionError, Rotor, ShapeError
 from gavision.errors import DTypeError
 from gavision.interpolate import PoseSpline, RotorSpline, Slerp, lie_path, midpoint, slerp
@@ -310,7 +310,7 @@ def _spline_keys(regime: str, rng, batch: int, n: int) -> np.ndarray:
     return SciRot.from_matrix(m.reshape(-1, 3, 3)).as_quat().reshape(batch, n, 4)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _spline_case(regime: str):
     """Keys (batch, n, 4), times, query times and scipy's RotationSpline values (cached:
     the same oracle serves both backends)."""
@@ -479,7 +479,7 @@ def test_pose_spline_cubic_and_linear(backend):
     for i in range(2):
         cs = CubicSpline(times, tr[i], bc_type="natural")
         for o in range(3):
-            rr, pp = ps(backend.asarray(tq), o)
+            _, pp = ps(backend.asarray(tq), o)
             np.testing.assert_allclose(backend.to_numpy(pp)[i], cs(tq, o),
                                        atol=1e-10 * (1 + np.abs(cs(tq, o)).max()))
         sc = SciSpline(times, SciRot.from_quat(q[i]))
@@ -504,3 +504,38 @@ def test_pose_spline_cubic_and_linear(backend):
     np.testing.assert_allclose(w, w_fd[:, 0], atol=1e-6)
     with pytest.raises(OptionError, match="within the range"):
         ps(times[-1] + 1.0)
+
+
+@settings(max_examples=20, deadline=None)
+@given(m=st.integers(1, 70), k=st.integers(1, 3), seed=st.integers(0, 2**31 - 1))
+def test_block_cyclic_reduction_against_dense_solve(m, k, seed):
+    from gavision.interpolate import _block_cr_solve
+
+    rng = np.random.default_rng(seed)
+    low, up = rng.normal(size=(2, 2, m, k, k))
+    diag = rng.normal(size=(2, m, k, k)) + 3 * k * np.eye(k)
+    b = rng.normal(size=(2, m, k))
+    a = np.zeros((2, m * k, m * k))
+    for r in range(m):
+        a[:, r * k:(r + 1) * k, r * k:(r + 1) * k] = diag[:, r]
+        if r > 0:
+            a[:, r * k:(r + 1) * k, (r - 1) * k:r * k] = low[:, r]
+        if r < m - 1:
+            a[:, r * k:(r + 1) * k, (r + 1) * k:(r + 2) * k] = up[:, r]
+    ref = np.linalg.solve(a, b.reshape(2, -1)[..., None])[..., 0].reshape(2, m, k)
+    np.testing.assert_allclose(_block_cr_solve(low, diag, up, b), ref, atol=1e-11)
+
+
+def test_rotor_spline_long_sequence_against_scipy(backend):
+    rng = np.random.default_rng(77)
+    n = 3000
+    times = np.cumsum(rng.uniform(0.5, 1.0, n))
+    keys = SciRot.from_rotvec(np.cumsum(rng.normal(size=(n, 3)) * 0.2, axis=0))
+    ref = SciSpline(times, keys)
+    sp = RotorSpline(backend.asarray(times), _rotor(backend, keys))
+    tq = rng.uniform(times[0], times[-1], 5000)
+    err = rotor_angle_between(sp(backend.asarray(tq)).components,
+                              Rotor.from_quat(ref(tq).as_quat()).components)
+    assert err.max() < 1e-11
+    np.testing.assert_allclose(backend.to_numpy(sp(backend.asarray(tq), 2)), ref(tq, 2),
+                               atol=1e-8)

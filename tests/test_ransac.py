@@ -313,3 +313,211 @@ def test_missing_threshold_and_bad_shapes():
         ransac(MeanEstimator(1), (x,), RansacOptions(threshold=1.0), weights=np.ones(99))
     with pytest.raises(OptionError, match="options"):
         ransac(MeanEstimator(1), (x,), {"threshold": 1.0})
+
+
+# --------------------------------------------------------------------------
+# geometric adapters
+
+
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from conftest import rotor_angle_between  # noqa: E402
+
+KMAT = np.array([[800.0, 0.0, 320.0], [0.0, 780.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def _rotor_of(rot: Rotation) -> np.ndarray:
+    q = rot.as_quat(scalar_first=True)  # Hamilton wxyz -> rotor (w, -x, -y, -z)
+    return np.concatenate([q[..., :1], -q[..., 1:]], axis=-1)
+
+
+def _rigid_problem(rng, n, outlier_ratio, batch=(), scale=1.0, noise=0.0):
+    rot = Rotation.random(int(np.prod(batch)) if batch else 1, random_state=rng)
+    t = rng.normal(size=batch + (3,)) * 2.0
+    src = rng.normal(size=batch + (n, 3))
+    rv = rot.as_matrix().reshape(batch + (3, 3))
+    dst = scale * np.einsum("...ij,...nj->...ni", rv, src) + t[..., None, :]
+    dst = dst + rng.normal(size=dst.shape) * noise
+    n_out = int(round(outlier_ratio * n))
+    out = np.zeros(batch + (n,), bool)
+    flat_out = out.reshape(-1, n)
+    for row in flat_out:
+        row[rng.permutation(n)[:n_out]] = True
+    dst = np.where(out[..., None], rng.normal(size=dst.shape) * 3.0, dst)
+    return src, dst, ~out, _rotor_of(rot).reshape(batch + (4,)), t
+
+
+def test_rigid_exact_inliers_and_model(backend):
+    import gavision as gv
+
+    rng = np.random.default_rng(10)
+    src, dst, inl, r_true, t_true = _rigid_problem(rng, 1000, 0.4)
+    est = gv.estimate_rigid(backend.asarray(src), backend.asarray(dst),
+                            ransac=RansacOptions(threshold=1e-3))
+    assert bool(est.success) and int(est.status) == Status.OK
+    np.testing.assert_array_equal(backend.to_numpy(est.inliers), inl)
+    assert int(est.num_inliers) == inl.sum()
+    assert rotor_angle_between(backend.to_numpy(est.rotor.components), r_true) < 1e-9
+    np.testing.assert_allclose(backend.to_numpy(est.translation), t_true, atol=1e-9)
+    assert float(est.scale) == 1.0 and float(est.rmse) < 1e-9
+    assert int(est.num_iterations) >= 100
+
+
+def test_similarity_and_rotation_exact(backend):
+    import gavision as gv
+
+    rng = np.random.default_rng(11)
+    src, dst, inl, r_true, t_true = _rigid_problem(rng, 500, 0.3, scale=2.5)
+    est = gv.estimate_rigid(backend.asarray(src), backend.asarray(dst), scale=True,
+                            ransac=RansacOptions(threshold=1e-3))
+    np.testing.assert_array_equal(backend.to_numpy(est.inliers), inl)
+    assert abs(float(est.scale) - 2.5) < 1e-9
+    assert rotor_angle_between(backend.to_numpy(est.rotor.components), r_true) < 1e-9
+    np.testing.assert_allclose(backend.to_numpy(est.translation), t_true, atol=1e-9)
+    # rotation only: dst = R src with 30% outliers
+    src, dst, inl, r_true, _ = _rigid_problem(rng, 500, 0.0)
+    rot_dst = dst - (dst.mean(0) - src.mean(0) * 0)  # placeholder, replaced below
+    rmat = Rotation.from_quat(np.r_[-r_true[1:], r_true[0]]).as_matrix()
+    rot_dst = src @ rmat.T
+    out = rng.random(500) < 0.3
+    rot_dst[out] = rng.normal(size=(out.sum(), 3))
+    est = gv.estimate_rotation(backend.asarray(src), backend.asarray(rot_dst),
+                               ransac=RansacOptions(threshold=1e-3))
+    np.testing.assert_array_equal(backend.to_numpy(est.inliers), ~out)
+    assert rotor_angle_between(backend.to_numpy(est.rotor.components), r_true) < 1e-9
+    assert bool(est.success) and est.conditioning > 0.5
+
+
+def test_rigid_batched_outlier_ratios(backend):
+    from gavision.robust.estimators import robust_estimate_rigid
+
+    rng = np.random.default_rng(12)
+    ratios = [0.0, 0.25, 0.5, 0.75]
+    parts = [_rigid_problem(rng, 300, r) for r in ratios]
+    src = np.stack([p[0] for p in parts])
+    dst = np.stack([p[1] for p in parts])
+    est = robust_estimate_rigid(backend.asarray(src), backend.asarray(dst), None, False,
+                                RansacOptions(threshold=1e-3))
+    np.testing.assert_array_equal(backend.to_numpy(est.inliers), np.stack([p[2] for p in parts]))
+    ang = rotor_angle_between(backend.to_numpy(est.rotor.components), np.stack([p[3] for p in parts]))
+    assert np.all(ang < 1e-9)
+    its = backend.to_numpy(est.num_iterations)
+    # each problem stops on its own rule: the iteration count grows with the outlier ratio
+    assert its[0] == 100 and np.all(np.diff(its) >= 0) and its[-1] > 300
+    for k, p in enumerate(parts):
+        need = required_iterations(p[2].sum(), 300, 3, 0.9999)
+        assert its[k] == max(100, min(need, 10000)) or its[k] < max(100, min(need, 10000))
+
+
+def test_rigid_noisy_high_outlier_large_threshold_succeeds():
+    # 90% outliers and a threshold that lets many chance inliers in: still significant
+    from gavision.robust.estimators import robust_estimate_rigid
+
+    rng = np.random.default_rng(13)
+    src, dst, inl, r_true, t_true = _rigid_problem(rng, 1000, 0.9, noise=0.05)
+    est = robust_estimate_rigid(src, dst, None, False, RansacOptions(threshold=0.3))
+    assert bool(est.success)
+    assert rotor_angle_between(est.rotor.components, r_true) < 0.02
+    assert est.inliers[inl].mean() > 0.95
+
+
+def test_rigid_pure_noise_fails_batched():
+    from gavision.robust.estimators import robust_estimate_rigid
+
+    rng = np.random.default_rng(14)
+    b, n = 200, 30
+    fails = 0
+    for tau in (0.5,):
+        src, dst = rng.normal(size=(b, n, 3)), rng.normal(size=(b, n, 3))
+        est = robust_estimate_rigid(src, dst, None, False, RansacOptions(threshold=tau))
+        fails += int(np.sum(~est.success))
+        assert np.all(est.status[~est.success] == Status.TOO_FEW_INLIERS)
+        # failed problems hold finite neutral values
+        assert np.all(np.isfinite(est.rotor.components)) and np.all(np.isfinite(est.translation))
+        np.testing.assert_array_equal(est.rotor.components[~est.success], [[1, 0, 0, 0]] * int(np.sum(~est.success)))
+    assert fails >= 0.99 * b
+
+
+def test_rigid_degenerate_and_tiny_inputs_never_raise(backend):
+    from gavision.robust.estimators import robust_estimate_rigid
+
+    line = np.linspace(0, 1, 30)[:, None] * np.array([1.0, 2.0, 3.0])
+    src = np.stack([line, np.random.default_rng(0).normal(size=(30, 3))])
+    dst = src + 1.0
+    w = np.ones((2, 30))
+    w[1, 2:] = 0.0  # two usable points < 3
+    est = robust_estimate_rigid(backend.asarray(src), backend.asarray(dst), backend.asarray(w),
+                                False, RansacOptions(threshold=1e-3))
+    st = backend.to_numpy(est.status)
+    assert not np.any(backend.to_numpy(est.success))
+    assert st[0] == Status.TOO_FEW_INLIERS and st[1] == Status.INSUFFICIENT_WEIGHT
+    assert np.all(np.isfinite(backend.to_numpy(est.translation)))
+    with pytest.raises(OptionError, match="threshold"):
+        robust_estimate_rigid(src, dst, None, False, RansacOptions())
+    with pytest.raises(ShapeError, match="src, dst"):
+        robust_estimate_rigid(src[:, :5], dst, None, False, RansacOptions(threshold=1.0))
+
+
+@pytest.mark.skipif(torch is None, reason="torch not installed")
+def test_rigid_numpy_torch_parity_and_float32():
+    from gavision.robust.estimators import robust_estimate_rigid
+
+    rng = np.random.default_rng(15)
+    src, dst, inl, r_true, _ = _rigid_problem(rng, 400, 0.5, batch=(3,), noise=0.01)
+    o = RansacOptions(threshold=0.05)
+    en = robust_estimate_rigid(src, dst, None, False, o)
+    et = robust_estimate_rigid(torch.as_tensor(src), torch.as_tensor(dst), None, False, o)
+    np.testing.assert_array_equal(en.num_iterations, et.num_iterations.numpy())
+    np.testing.assert_array_equal(en.inliers, et.inliers.numpy())
+    assert np.all(rotor_angle_between(en.rotor.components, et.rotor.components) < 1e-12)
+    np.testing.assert_allclose(en.translation, et.translation.numpy(), atol=1e-12)
+    e32 = robust_estimate_rigid(torch.as_tensor(src, dtype=torch.float32),
+                                torch.as_tensor(dst, dtype=torch.float32), None, False, o)
+    assert e32.translation.dtype == torch.float32 and bool(e32.success.all())
+    assert np.all(rotor_angle_between(e32.rotor.components.numpy(), r_true) < 0.01)
+    # bit-identical repeat
+    et2 = robust_estimate_rigid(torch.as_tensor(src), torch.as_tensor(dst), None, False, o)
+    assert et2.rotor.components.numpy().tobytes() == et.rotor.components.numpy().tobytes()
+
+
+def _pnp_problem(rng, n, outlier_ratio, noise=0.0):
+    rot = Rotation.from_rotvec(rng.normal(size=3) * 0.5)
+    t = rng.normal(size=3) * 0.3
+    xc = np.c_[rng.uniform(-2, 2, (n, 2)), rng.uniform(4, 8, n)]
+    X = rot.inv().apply(xc - t)
+    u = xc[:, :2] / xc[:, 2:] * KMAT[[0, 1], [0, 1]] + KMAT[:2, 2]
+    u = u + rng.normal(size=u.shape) * noise
+    out = np.zeros(n, bool)
+    out[rng.permutation(n)[: int(round(outlier_ratio * n))]] = True
+    u[out] = rng.uniform([0, 0], [640, 480], (out.sum(), 2))
+    return u, X, ~out, _rotor_of(rot), t
+
+
+def test_pnp_exact_inliers_and_model(backend):
+    import gavision as gv
+
+    rng = np.random.default_rng(20)
+    u, X, inl, r_true, t_true = _pnp_problem(rng, 1000, 0.4)
+    est = gv.estimate_absolute_pose(backend.asarray(u), backend.asarray(X), KMAT,
+                                    ransac=RansacOptions(threshold=1.0))
+    assert bool(est.success)
+    np.testing.assert_array_equal(backend.to_numpy(est.inliers), inl)
+    assert rotor_angle_between(backend.to_numpy(est.rotor.components), r_true) < 1e-9
+    np.testing.assert_allclose(backend.to_numpy(est.translation), t_true, atol=1e-9)
+    assert float(est.reprojection_rmse) < 1e-6
+
+
+def test_pnp_pure_noise_fails_and_default_threshold():
+    from gavision.robust.estimators import robust_estimate_absolute_pose
+
+    rng = np.random.default_rng(21)
+    b, n = 100, 25
+    u = rng.uniform([0, 0], [640, 480], (b, n, 2))
+    X = np.c_[rng.uniform(-2, 2, (b * n, 2)), rng.uniform(4, 8, b * n)].reshape(b, n, 3)
+    est = robust_estimate_absolute_pose(u, X, KMAT, RansacOptions())  # 12 px default
+    assert np.mean(~est.success) >= 0.99
+    assert np.all(np.isfinite(est.translation))
+    # a real model at the default threshold succeeds
+    u1, X1, inl, r_true, _ = _pnp_problem(rng, 200, 0.5, noise=0.5)
+    e1 = robust_estimate_absolute_pose(u1, X1, KMAT, RansacOptions())
+    assert bool(e1.success) and rotor_angle_between(e1.rotor.components, r_true) < 1e-2

@@ -73,16 +73,19 @@ def measure(ctx: Context, *, suite: str, case: str, library: str, method: str,
     def go() -> dict:
         t0 = time.perf_counter()
         call = build()
+        t1 = time.perf_counter()
+        raw = call.run()  # the warm-up call, also scored
+        first = time.perf_counter() - t1
         acc: dict[str, Any] = {}
         if accuracy is not None or gt_rotor is not None:
-            pose = (score_build() if score_build is not None else call).result()
+            pose = score_build().result() if score_build is not None else call.convert(raw)
             if accuracy is not None:
                 acc = accuracy(pose)
             else:
                 acc = pose_accuracy(pose, gt_rotor, gt_translation, trans_scale,
                                     success_rot_deg=success_rot_deg,
                                     success_trans_rel=success_trans_rel)
-        timing = ctx.time(call.run) if timed else None
+        timing = ctx.time(call.run, first_s=first) if timed else None
         rec = ctx.add(suite=suite, case=case, library=library, method=method, params=params,
                       timing=timing, problems_per_call=problems_per_call, accuracy=acc,
                       reference=reference, note=note)

@@ -45,7 +45,7 @@ def _gavision_rows(ctx, gv, case, params, batch_build, one_build, common) -> Non
 def run(ctx: Context) -> None:
     gv, pc = peer(ctx, "gavision_"), peer(ctx, "pycolmap_")
     cv, pl = peer(ctx, "opencv_"), peer(ctx, "poselib_")
-    P = ctx.config.pick(tiny=2, quick=5, full=20)
+    P = ctx.config.pick(tiny=2, quick=3, full=20)
     N = ctx.config.pick(tiny=100, quick=1000, full=1000)
     opts = {"confidence": CONFIDENCE, "max_iterations": MAX_ITERATIONS,
             "min_iterations": MIN_ITERATIONS, "seed": ctx.config.seed % 100_000}

@@ -315,21 +315,31 @@ def _chernoff_log_tail(k: np.ndarray, n: np.ndarray, p: np.ndarray) -> np.ndarra
 # ----------------------------------------------------------------------------
 
 
-def _score(r: Array, w: Array | None, valid_pt: Array, tau: float, kind: str, xp: Any):
-    """(cost, count) of residuals r (A, M, N); lower cost is better."""
-    r2 = r * r
-    r2 = xp.where(xp.isnan(r2), xp.inf, r2)
-    vp = valid_pt[:, None, :]
-    inl = (r2 <= tau * tau) & vp
-    count = xp.sum(xp.astype(inl, xp.int64), axis=-1)
+def _score(r2: Array, w: Array | None, valid_pt: Array | None, tau2: float, kind: str, xp: Any):
+    """(cost, count) of squared residuals r2 (A, M, N); lower cost is better.
+
+    NaN residuals make the cost NaN (the caller treats the model as invalid); infinite
+    ones are outliers. ``valid_pt`` None means every point is valid (no mask pass).
+    """
+    inl = r2 <= tau2
+    if valid_pt is not None:
+        inl = inl & valid_pt[:, None, :]
+    count = xp.sum(inl, axis=-1, dtype=xp.int64)
     if kind == "msac":
-        c = xp.where(vp, xp.clip(r2, max=tau * tau), 0.0) if w is None else (
-            w[:, None, :] * xp.clip(r2, max=tau * tau)
-        )
+        c = xp.clip(r2, max=tau2)
+        if w is not None:
+            c = c * w[:, None, :]
+        elif valid_pt is not None:
+            c = xp.where(valid_pt[:, None, :], c, 0.0)
         cost = xp.sum(c, axis=-1)
     else:
-        out = xp.astype(vp & ~inl, r.dtype)
-        cost = xp.sum(out if w is None else out * w[:, None, :], axis=-1)
+        out = xp.astype(~inl, r2.dtype)
+        if w is not None:
+            out = out * w[:, None, :]
+        elif valid_pt is not None:
+            out = xp.where(valid_pt[:, None, :], out, 0.0)
+        cost = xp.sum(out, axis=-1)
+        cost = xp.where(xp.any(xp.isnan(r2), axis=-1), xp.nan, cost)
     return cost, count
 
 
@@ -436,8 +446,20 @@ def ransac(
         w_b = None
         w_np = np.ones((b_count, n))
     valid_np = w_np > 0
+    all_valid = bool(valid_np.all())
     valid_b = to_b(valid_np)
     nv = valid_np.sum(axis=1).astype(np.int64)
+    tau2 = tau * tau
+    sq_fn = getattr(estimator, "squared_residuals", None)
+
+    def sqres(dat: tuple[Array, ...], models: Model) -> Array:
+        if sq_fn is not None:
+            return sq_fn(dat, models)
+        r = estimator.residuals(dat, models)
+        return r * r
+
+    def vmask(pb: Array) -> Array | None:
+        return None if all_valid else valid_b[pb]
 
     prosac = opts.sampler == "prosac"
     if prosac:
@@ -463,6 +485,7 @@ def ransac(
     best_count = np.zeros(b_count, np.int64)
     best_model: Model = None
     n_lo = np.zeros(b_count, np.int64)
+    limit_now = np.full(b_count, mx_it, np.int64)  # current stopping limit per problem
 
     hyp = max(1, min(opts.hypotheses_per_round, opts.max_round_elements // max(1, ncand * n)))
     chunk = max(1, opts.max_round_elements // max(1, hyp * ncand * n))
@@ -473,9 +496,12 @@ def ransac(
     def put(idx_np: np.ndarray, values: Model) -> None:
         nonlocal best_model
         if best_model is None:
+            # every row starts as a copy of a solved model (finite for a sane estimator),
+            # so problems that are never solved still hold a well-formed model
             best_model = _tmap(
-                lambda v: xp.zeros((b_count,) + tuple(v.shape[1:]), dtype=v.dtype, device=dev)
-                if dev is not None else xp.zeros((b_count,) + tuple(v.shape[1:]), dtype=v.dtype),
+                lambda v: xp.asarray(
+                    xp.broadcast_to(v[0:1], (b_count,) + tuple(v.shape[1:])), copy=True
+                ),
                 values,
             )
         ib = to_b(idx_np)
@@ -486,18 +512,24 @@ def ransac(
 
         best_model = _tmap(f, best_model, values)
 
-    def eval_one(dat: tuple[Array, ...], model: Model, w: Array | None, vp: Array):
-        r = estimator.residuals(dat, _tmap(lambda x: x[:, None], model))
-        cost, cnt = _score(r, w, vp, tau, opts.score, xp)
-        return r[:, 0], cost[:, 0], cnt[:, 0]
+    def eval_one(dat: tuple[Array, ...], model: Model, w: Array | None, vp: Array | None):
+        r2 = sqres(dat, _tmap(lambda x: x[:, None], model))
+        cost, cnt = _score(r2, w, vp, tau2, opts.score, xp)
+        return r2[:, 0], cost[:, 0], cnt[:, 0]
+
+    def inlier_weights(r2: Array, w: Array | None, vp: Array | None) -> tuple[Array, Array]:
+        inl = r2 <= tau2
+        if vp is not None:
+            inl = inl & vp
+        wl = xp.astype(inl, r2.dtype) if w is None else w * xp.astype(inl, w.dtype)
+        return inl, wl
 
     def local_opt(prob: np.ndarray, dat, model: Model, r: Array, cost: np.ndarray, cnt: np.ndarray):
         w = None if w_b is None else w_b[to_b(prob)]
-        vp = valid_b[to_b(prob)]
+        vp = vmask(to_b(prob))
         active = np.ones(prob.shape[0], bool)
         for _ in range(opts.local_optimization_iterations):
-            inl = (r <= tau) & vp
-            wl = xp.astype(inl, r.dtype) if w is None else w * xp.astype(inl, w.dtype)
+            _, wl = inlier_weights(r, w, vp)
             new = estimator.refit(dat, wl, model)
             r_new, c_new, k_new = eval_one(dat, new, w, vp)
             c_np, k_np = _np(c_new).astype(np.float64), _np(k_new).astype(np.int64)
@@ -522,7 +554,8 @@ def ransac(
             prob = act[start : start + chunk]
             a = prob.shape[0]
             t0 = n_iter[prob]
-            h = int(min(hyp, mx_it - t0.min()))
+            # no more hypotheses than the stopping rule can still need
+            h = int(max(1, min(hyp, np.max(np.maximum(limit_now[prob], mn_it) - t0))))
             tt = t0[:, None] + np.arange(h, dtype=np.int64)[None, :]
             idx_np = sample_indices(
                 opts.seed, prob.astype(np.int64), tt, order[prob], nv[prob], s,
@@ -532,9 +565,9 @@ def ransac(
             dat = tuple(x[pb] for x in fdata)
             models, valid = estimator.solve(dat, to_b(idx_np))
             mflat = _tmap(lambda x: xp.reshape(x, (a, h * ncand) + tuple(x.shape[3:])), models)
-            r = estimator.residuals(dat, mflat)
+            r = sqres(dat, mflat)
             w = None if w_b is None else w_b[pb]
-            cost, cnt = _score(r, w, valid_b[pb], tau, opts.score, xp)
+            cost, cnt = _score(r, w, vmask(pb), tau2, opts.score, xp)
             ok = xp.reshape(valid, (a, h * ncand)) & xp.isfinite(cost)
             cost = xp.where(ok, cost, xp.inf)
             c_np = _np(cost).astype(np.float64).reshape(a, h, ncand)
@@ -579,6 +612,8 @@ def ransac(
             best_cost[prob[sel]] = new_cost
             best_count[prob[sel]] = new_cnt
             put(prob[sel], new_model)
+            lim = required_iterations(new_cnt, nv[prob[sel]], s, opts.confidence)
+            limit_now[prob[sel]] = np.minimum(lim, mx_it).astype(np.int64)
 
     # ------------------------------------------------------------- final step
     found = np.isfinite(best_cost)
@@ -598,13 +633,12 @@ def ransac(
         pb = to_b(prob)
         dat = tuple(x[pb] for x in fdata)
         w = None if w_b is None else w_b[pb]
-        vp = valid_b[pb]
+        vp = vmask(pb)
         model = take(best_model, pb)
         r, c, k = eval_one(dat, model, w, vp)
         c_np, k_np = _np(c).astype(np.float64), _np(k).astype(np.int64)
         if refine is not None:
-            inl = (r <= tau) & vp
-            wl = xp.astype(inl, r.dtype) if w is None else w * xp.astype(inl, w.dtype)
+            _, wl = inlier_weights(r, w, vp)
             new = refine(dat, wl, model)
             r2, c2, k2 = eval_one(dat, new, w, vp)
             c2_np, k2_np = _np(c2).astype(np.float64), _np(k2).astype(np.int64)
@@ -617,7 +651,7 @@ def ransac(
             r = xp.where(accb[:, None], r2, r)
             c_np = np.where(acc, c2_np, c_np)
             k_np = np.where(acc, k2_np, k_np)
-        inl = (r <= tau) & vp
+        inl, _ = inlier_weights(r, None, vp)
         final_cost[prob] = c_np
         final_cnt[prob] = k_np
         if breaker is not None and opts.significance > 0:

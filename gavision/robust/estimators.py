@@ -65,42 +65,33 @@ def _take_points(x: Array, perm: Array) -> Array:
     return x[rows, perm]
 
 
-def _apply_models(rotors: Array, pts: Array) -> Array:
-    """R p R~ for models (A, M, 4) and points (A, N, 3) -> (A, M, N, 3) (one matmul)."""
-    xp = namespace(rotors, pts)
-    rm = K.rotor_to_matrix(rotors)  # (A, M, 3, 3)
-    return xp.matmul(pts[:, None, :, :], xp.matrix_transpose(rm))
-
-
 def _transform_all(rotors: Array, trans: Array | None, scale: Array | None, pts: Array) -> Array:
-    """s R p R~ + t for all models at once: (A, N, M, 3), one batched GEMM.
+    """s R p R~ + t for all models at once: (A, N, 3, M), one batched GEMM.
 
-    The models are stacked into one (A, 4, 3M) matrix [s R^T; t] and the points are
-    taken homogeneous (A, N, 4), so the hypotheses x points product is a single BLAS call
-    instead of M small 3x3 products.
+    The models are stacked into one (A, 4, 3M) matrix [s R^T; t] (column c M + m is
+    coordinate c of model m) and the points taken homogeneous (A, N, 4), so hypotheses x
+    points is a single BLAS call, and each output coordinate is contiguous over models.
     """
     xp = namespace(rotors, pts)
     a, m = rotors.shape[0], rotors.shape[1]
     n = pts.shape[1]
-    rt = xp.matrix_transpose(K.rotor_to_matrix(rotors))  # (A, M, 3, 3): rows = input axis
+    rt = xp.matrix_transpose(K.rotor_to_matrix(rotors))  # (A, M, 3 in, 3 out)
     if scale is not None:
         rt = rt * scale[..., None, None]
     if trans is None:
         trans = xp.zeros((a, m, 3), dtype=pts.dtype, device=_device(pts))
     blk = xp.concat([rt, trans[:, :, None, :]], axis=-2)  # (A, M, 4, 3)
-    big = xp.reshape(xp.permute_dims(blk, (0, 2, 1, 3)), (a, 4, 3 * m))
+    big = xp.reshape(xp.permute_dims(blk, (0, 2, 3, 1)), (a, 4, 3 * m))
     ph = xp.concat([pts, xp.ones((a, n, 1), dtype=pts.dtype, device=_device(pts))], axis=-1)
-    return xp.reshape(xp.matmul(ph, big), (a, n, m, 3))
+    return xp.reshape(xp.matmul(ph, big), (a, n, 3, m))
 
 
-def _dist_to(pred: Array, target: Array) -> Array:
-    """|pred - target| for pred (A, N, M, 3), target (A, N, 3) -> (A, M, N) (a view)."""
+def _sq_dist_to(pred: Array, target: Array) -> Array:
+    """|pred - target|^2 for pred (A, N, 3, M), target (A, N, 3) -> (A, M, N) (a view)."""
     xp = namespace(pred, target)
-    d0 = pred[..., 0] - target[:, :, None, 0]
-    d1 = pred[..., 1] - target[:, :, None, 1]
-    d2 = pred[..., 2] - target[:, :, None, 2]
-    r = xp.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    return xp.permute_dims(r, (0, 2, 1))
+    d = pred - target[..., None]
+    r2 = d[:, :, 0] * d[:, :, 0] + d[:, :, 1] * d[:, :, 1] + d[:, :, 2] * d[:, :, 2]
+    return xp.permute_dims(r2, (0, 2, 1))
 
 
 def _identity_like(x: Array, shape: tuple) -> Array:
@@ -132,9 +123,12 @@ class RotationEstimator:
         comps, valid, _ = rotor_from_frames(frame(a2), frame(b2))
         return comps[:, :, None, :], valid[:, :, None]
 
-    def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
+    def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         src, dst = data
-        return _dist_to(_transform_all(models, None, None, src), dst)
+        return _sq_dist_to(_transform_all(models, None, None, src), dst)
+
+    def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
+        return namespace(models).sqrt(self.squared_residuals(data, models))
 
     def refit(self, data: tuple[Array, ...], w: Array, model: Array) -> Array:
         from ..solvers.rigid import rotor_from_covariance, weighted_moments
@@ -186,10 +180,13 @@ class RigidEstimator:
         model = xp.concat([comps, t, k[..., None]], axis=-1)
         return model[:, :, None, :], valid[:, :, None]
 
-    def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
+    def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         src, dst = data
         pred = _transform_all(models[..., :4], models[..., 4:7], models[..., 7], src)
-        return _dist_to(pred, dst)
+        return _sq_dist_to(pred, dst)
+
+    def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
+        return namespace(models).sqrt(self.squared_residuals(data, models))
 
     def refit(self, data: tuple[Array, ...], w: Array, model: Array) -> Array:
         return self._lsq(data, w)[0]
@@ -427,24 +424,27 @@ class AbsolutePoseEstimator:
         rot, tr, valid = p3p(_gather(y, idx), _gather(X, idx))
         return xp.concat([rot, tr], axis=-1), valid
 
-    def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
+    def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         u, _, X = data
         xp = namespace(models, X)
-        xc = _transform_all(models[..., :4], models[..., 4:7], None, X)  # (A, N, M, 3)
-        z = xc[..., 2]
+        xc = _transform_all(models[..., :4], models[..., 4:7], None, X)  # (A, N, 3, M)
+        z = xc[:, :, 2]
         front = z > 0  # False for NaN too
         cam = self.camera
         if cam.is_distorted:
-            xcs = xp.where(front[..., None], xc, 1.0)
-            pix = cam.project(xcs)
+            xcs = xp.where(front[:, :, None], xc, 1.0)
+            pix = cam.project(xp.permute_dims(xcs, (0, 1, 3, 2)))  # (A, N, M, 2)
             du = pix[..., 0] - u[:, :, None, 0]
             dv = pix[..., 1] - u[:, :, None, 1]
-        else:  # pinhole: the same formula as Camera.project without clamping
+        else:  # pinhole: the same formula as Camera.project (no clamping needed here)
             iz = 1.0 / xp.where(front, z, 1.0)
-            du = (cam.fx * iz) * xc[..., 0] + (cam.cx - u[:, :, None, 0])
-            dv = (cam.fy * iz) * xc[..., 1] + (cam.cy - u[:, :, None, 1])
-        r = xp.where(front, xp.sqrt(du * du + dv * dv), xp.inf)
-        return xp.permute_dims(r, (0, 2, 1))
+            du = (cam.fx * iz) * xc[:, :, 0] + (cam.cx - u[:, :, None, 0])
+            dv = (cam.fy * iz) * xc[:, :, 1] + (cam.cy - u[:, :, None, 1])
+        r2 = xp.where(front, du * du + dv * dv, xp.inf)
+        return xp.permute_dims(r2, (0, 2, 1))
+
+    def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
+        return namespace(models).sqrt(self.squared_residuals(data, models))
 
     def _lm(self, data, w, model, loss, scale, iters):
         from ..absolute_pose import refine_absolute_pose

@@ -2,16 +2,18 @@
 
 Two stages, both vectorised over any leading batch dimensions:
 
-1. :func:`p3p_hypotheses`: for N <= 6 every triplet, otherwise two
-   well-spread triplets per problem (a large triangle of the world points and
-   a large triangle of the bearings, picked greedily: far from the centroid,
-   far from that, largest area), each solved by the minimal P3P
-   solver (:func:`gavision.solvers.p3p.p3p`); all candidates (four per triplet) are scored
-   on (up to 16 evenly spread) points by the weighted angular error
-   sum_i w_i sin^2 angle_i (points behind the camera cost 2) and the best one
-   is kept. Planar targets
-   need no special case: any three points are coplanar, and the two-fold
-   planar ambiguity is settled by the score over all points.
+1. :func:`p3p_hypotheses`: for N <= 6 every triplet, otherwise two well-spread
+   triplets per problem (a large triangle of the world points and one of the
+   bearings, picked greedily among up to 64 evenly spread points: far from the
+   centroid, far from that, largest area), each solved by the minimal P3P
+   solver (relaxed: noise can turn a double root complex, its real part is
+   kept). All candidates (four per triplet) are scored on up to 16 evenly
+   spread points by the weighted angular error sum_i w_i sin^2 angle_i (points
+   behind the camera cost 2) and the best one is kept. Planar targets need no
+   special case: any three points are coplanar, and the two-fold planar
+   ambiguity is settled by the score. The initial pose is then refined by the
+   caller (LM in :mod:`gavision.absolute_pose`), which is what makes the final
+   accuracy match SQPnP + LM.
 
 2. :func:`orthogonal_iteration`: Lu, Hager and Mjolsness, "Fast and globally
    convergent pose estimation from video images", IEEE TPAMI 22(6), 2000.

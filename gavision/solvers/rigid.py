@@ -225,18 +225,39 @@ def weighted_moments(
 
     One pass over the points: every block of [a - p_a, b - p_b, 1] is
     multiplied by its weighted transpose (a 7x7 matrix product holding H, the
-    sums of squares and the sums), where the pivots p_a, p_b are the
-    source / target point of largest weight. Centring then happens on the
-    7x7 moments (the shifted-data algorithm, Chan, Golub and LeVeque 1983):
-    because the pivot is one of the points, offsets of any size cancel before
-    the products, and the remaining cancellation costs a factor
-    (|abar - p_a| / spread)^2 of eps, small unless the pivot is far from the
-    cloud. Blocks of 2^15 points keep the temporaries in cache.
+    sums of squares and the sums). The pivots p_a, p_b are the weighted means
+    of the first block of 2^15 points (so for N <= 2^15 this is the classic
+    two-pass algorithm, and beyond it the data are read once, the first block
+    twice); the residual means in the 7x7 moments correct H, G and the means
+    (shifted-data algorithm, Chan, Golub and LeVeque 1983). Offsets of any
+    size cancel before the products; the remaining cancellation costs a factor
+    1 + |abar - p|^2 / spread^2 of eps. Blocks keep the temporaries in cache.
     """
     # Non-finite input is reported by the caller from the (finite or not) sums;
     # numpy must not warn on the way (inf - inf while shifting).
     with np.errstate(invalid="ignore", over="ignore"):
         return _weighted_moments(a, b, w, center)
+
+
+def _pivots(xp: Any, a: Array, b: Array, w: Array | None, batch: tuple) -> tuple[Array, Array]:
+    """Weighted means of the first block (all points when N <= block), so the
+    shifted data are centred up to ~spread / sqrt(block); where the first block
+    has no weight, the point of largest weight."""
+    n = a.shape[-2]
+    fa, fb = (a, b) if n <= _BLOCK else (a[..., :_BLOCK, :], b[..., :_BLOCK, :])
+    if w is None:
+        return xp.mean(fa, axis=-2), xp.mean(fb, axis=-2)
+    fw = w if n <= _BLOCK else w[..., :_BLOCK]
+    ws = xp.sum(fw, axis=-1)
+    pos = ws > 0
+    inv = xp.where(pos, 1.0 / xp.where(pos, ws, 1.0), 0.0)[..., None]
+    pa = xp.matmul(fw[..., None, :], fa)[..., 0, :] * inv
+    pb = xp.matmul(fw[..., None, :], fb)[..., 0, :] * inv
+    if n > _BLOCK:
+        k = xp.broadcast_to(xp.argmax(w, axis=-1)[..., None, None], batch + (1, 3))
+        pa = xp.where(pos[..., None], pa, xp.take_along_axis(a, k, axis=-2)[..., 0, :])
+        pb = xp.where(pos[..., None], pb, xp.take_along_axis(b, k, axis=-2)[..., 0, :])
+    return pa, pb
 
 
 def _weighted_moments(a: Array, b: Array, w: Array | None, center: bool):
@@ -253,12 +274,7 @@ def _weighted_moments(a: Array, b: Array, w: Array | None, center: bool):
     if w is not None and tuple(w.shape[:-1]) != batch:
         w = xp.broadcast_to(w, batch + (n,))
     if center:
-        if w is None:
-            pa, pb = a[..., 0, :], b[..., 0, :]
-        else:
-            k = xp.broadcast_to(xp.argmax(w, axis=-1)[..., None, None], batch + (1, 3))
-            pa = xp.take_along_axis(a, k, axis=-2)[..., 0, :]
-            pb = xp.take_along_axis(b, k, axis=-2)[..., 0, :]
+        pa, pb = _pivots(xp, a, b, w, batch)
         ones = xp.ones(batch + (min(n, _BLOCK), 1), dtype=a.dtype, device=_device(a))
     m = None
     for lo in range(0, n, _BLOCK):
@@ -289,8 +305,8 @@ def _weighted_moments(a: Array, b: Array, w: Array | None, center: bool):
         h = h - wsum[..., None, None] * (da[..., :, None] * db[..., None, :])
         ga = ga - wsum * xp.sum(da * da, axis=-1)
         gb = gb - wsum * xp.sum(db * db, axis=-1)
-        ga = xp.where(ga > 0, ga, 0.0)
-        gb = xp.where(gb > 0, gb, 0.0)
+        ga = xp.where(ga < 0, 0.0, ga)  # rounding; NaN stays NaN for the caller's check
+        gb = xp.where(gb < 0, 0.0, gb)
         return h, pa + da, pb + db, wsum, ga, gb
     zeros = xp.zeros(batch + (3,), dtype=a.dtype, device=_device(a))
     if w is None:
