@@ -15,7 +15,8 @@ from collections import OrderedDict
 from pathlib import Path
 from typing import Any, Iterable
 
-__all__ = ["fmt_time", "with_speedups", "tables", "markdown", "plots", "compare", "headline"]
+__all__ = ["fmt_time", "with_speedups", "tables", "markdown", "plots", "compare", "headline",
+           "speedup_matrix", "case_matrix", "matrix_text", "load"]
 
 
 def fmt_time(s: float | None) -> str:
@@ -77,7 +78,7 @@ def _rows(records: list[dict]) -> list[list[str]]:
             fmt_time(t.get("median")) if t else "-",
             spread,
             fmt_time(r.get("per_problem_s")),
-            "ref" if r.get("reference") else (f"{sp:.2f}×" if sp else "-"),
+            "ref" if r.get("reference") else (fmt_ratio(sp) if sp else "-"),
             _acc_str(r.get("accuracy", {})),
         ])
     return rows
@@ -114,12 +115,75 @@ def tables(records: list[dict]) -> str:
     return "\n".join(out)
 
 
+def _is_bound(r: dict) -> bool:
+    return "read bound" in r["method"]
+
+
+def fmt_ratio(v: float) -> str:
+    return f"{v:.2g}×" if v < 0.095 else f"{v:.2f}×"
+
+
+def case_matrix(records: list[dict], value, fmt: Any = fmt_ratio, *,
+                include_gavision: bool = False, suites: Iterable[str] | None = None,
+                case_prefix: str = "") -> "OrderedDict[str, tuple[list[str], list[list[str]]]]":
+    """Per suite: (cases, rows [library method, formatted value per case...]).
+
+    ``value(record)`` gives the number (None: no cell).  Core rows are merged over ops
+    ("scipy Rotation.apply" in case "apply" becomes "scipy Rotation").
+    """
+    recs = with_speedups(records)
+    out: OrderedDict[str, tuple[list[str], list[list[str]]]] = OrderedDict()
+    for suite, rs in _by_suite(recs).items():
+        if suites is not None and suite not in suites:
+            continue
+        rs = [r for r in rs if r["case"].startswith(case_prefix) and value(r) is not None
+              and not _is_bound(r)
+              and (include_gavision or not r["library"].startswith("gavision"))]
+
+        def key(r: dict) -> str:
+            return f"{r['library']} {r['method']}".replace(f".{r['case']}", "")
+
+        cases = list(OrderedDict.fromkeys(r["case"] for r in rs))
+        names = list(OrderedDict.fromkeys(key(r) for r in rs))
+        if not cases:
+            continue
+        cell = {(key(r), r["case"]): value(r) for r in rs}
+        f = fmt if callable(fmt) else fmt.format
+        rows = [[n] + [f(cell[(n, c)]) if (n, c) in cell else "" for c in cases]
+                for n in names]
+        out[suite] = (cases, rows)
+    return out
+
+
+def speedup_matrix(records: list[dict]) -> "OrderedDict[str, tuple[list[str], list[list[str]]]]":
+    """Per suite: gavision's speed-up (peer time / gavision time) for every peer and case."""
+    return case_matrix(records, lambda r: r.get("speedup"))
+
+
+def _md_matrix(title: str, first: str, cases: list[str], rows: list[list[str]]) -> list[str]:
+    lines = [title, "", f"| {first} | " + " | ".join(cases) + " |",
+             "|---|" + "|".join("---:" for _ in cases) + "|"]
+    lines += ["| " + " | ".join(c.replace("|", "/") for c in r) + " |" for r in rows]
+    return lines + [""]
+
+
+def matrix_text(records: list[dict]) -> str:
+    lines = []
+    for suite, (cases, rows) in speedup_matrix(records).items():
+        table = [["gavision speed-up vs"] + cases] + rows
+        w = [max(len(r[i]) for r in table) for i in range(len(table[0]))]
+        lines.append(f"-- {suite}: peer time / gavision time (>1: gavision faster) --")
+        lines += ["  ".join(c.ljust(w[i]) for i, c in enumerate(r)).rstrip() for r in table]
+        lines.append("")
+    return "\n".join(lines)
+
+
 def headline(records: list[dict]) -> list[str]:
     """One line per (suite, peer method): the geometric mean of gavision's speed-ups."""
     recs = with_speedups(records)
     acc: OrderedDict[tuple[str, str, str], list[float]] = OrderedDict()
     for r in recs:
-        if r.get("speedup") and not r["library"].startswith("gavision"):
+        if r.get("speedup") and not r["library"].startswith("gavision") and not _is_bound(r):
             acc.setdefault((r["suite"], r["library"], r["method"]), []).append(r["speedup"])
     lines = []
     for (suite, lib, method), xs in acc.items():
@@ -151,11 +215,34 @@ def markdown(result: dict) -> str:
         "problem / gavision's (> 1 means gavision is faster). `*` marks gavision's "
         "reference row of each case.",
         "",
-        "## Headline",
+        "## Speed-ups, success rates and accuracy by case",
         "",
     ]
-    lines += [f"- {h}" for h in headline(result["records"])] or ["- (no peer rows)"]
-    lines.append("")
+    for suite, (cases, rows) in speedup_matrix(result["records"]).items():
+        lines += _md_matrix(f"### {suite}: gavision speed-up (peer time / gavision time)",
+                            "vs", cases, rows)
+    acc = lambda k: (lambda r: r.get("accuracy", {}).get(k))  # noqa: E731
+    for suite, (cases, rows) in case_matrix(result["records"], acc("success_rate"),
+                                            "{:.0%}", include_gavision=True,
+                                            suites=["ransac"]).items():
+        lines += _md_matrix("### RANSAC success rate (rotation < 1°, translation < 5 %)",
+                            "library", cases, rows)
+    for suite, (cases, rows) in case_matrix(result["records"], acc("false_success_rate"),
+                                            "{:.0%}", include_gavision=True,
+                                            suites=["ransac"]).items():
+        lines += _md_matrix("### RANSAC false successes (reported success, pose wrong)",
+                            "library", cases, rows)
+    for suite, (cases, rows) in case_matrix(result["records"], acc("rot_err_deg_median"),
+                                            "{:.3g}°", include_gavision=True, suites=["pnp"],
+                                            case_prefix="noise").items():
+        lines += _md_matrix("### PnP median rotation error vs pixel noise (N = 100)",
+                            "library", cases, rows)
+    bounds = [r for r in recs if _is_bound(r) and r.get("speedup")]
+    for r in bounds:
+        lines.append(f"- {r['suite']} {r['case']}: gavision takes {1 / r['speedup']:.1f}× the "
+                     f"memory-read bound ({fmt_time(r['per_problem_s'])} for one pass).")
+    if bounds:
+        lines.append("")
     for suite, rs in _by_suite(recs).items():
         lines += [f"## {suite}", "", "| " + " | ".join(HEADER) + " |",
                   "|" + "|".join("---" for _ in HEADER) + "|"]

@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     (out / "report.md").write_text(report.markdown(result))
     if not args.quiet:
         print(report.tables(result["records"]))
-        print("\n".join(report.headline(result["records"])))
+        print(report.matrix_text(result["records"]))
     if args.compare:
         print(report.compare(report.load(args.compare), result))
     print(f"wrote {out / 'results.json'}, {out / 'report.md'}"

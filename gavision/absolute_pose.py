@@ -188,9 +188,9 @@ def _rotate(R: Array, Xs: tuple[Array, Array, Array]) -> tuple[Array, Array, Arr
     )
 
 
-def _residuals(cam: Camera, R: Array, t: Array, Xs, us, jac: bool):
+def _evaluate(cam: Camera, R: Array, t: Array, Xs, us):
     """Pixel residual components (ru, rv) of pi(R X R~ + t) - u, each (..., N), the camera
-    z, and with ``jac`` the rows of d pixel / d (omega, t) as two (..., 6, N) arrays."""
+    z and a flat tuple of intermediates from which :func:`_jacobian` builds the Jacobian."""
     xp = _ns(t)
     xr = _rotate(R, Xs)
     xc = (xr[0] + t[..., 0:1], xr[1] + t[..., 1:2], xr[2] + t[..., 2:3])
@@ -202,25 +202,36 @@ def _residuals(cam: Camera, R: Array, t: Array, Xs, us, jac: bool):
         xn, yn = xc[0] * iz, xc[1] * iz
         ru = cam.fx * xn + (cam.cx - u0)
         rv = cam.fy * yn + (cam.cy - u1)
-        if not jac:
-            return ru, rv, z, None
+        return ru, rv, z, (xr[0], xr[1], xr[2], iz, xn, yn)
+    p = cam.project(xp.stack(xc, axis=-1))
+    return p[..., 0] - u0, p[..., 1] - u1, xc[2], xr + xc
+
+
+def _jacobian(cam: Camera, cache: tuple) -> tuple[Array, Array]:
+    """Rows d pixel / d (omega, t) as two (..., 6, N) arrays (u row, v row), with omega the
+    left rotation R <- exp(-I omega / 2) R: d x_cam / d omega = -[xr]x, so the omega part
+    of a row J is xr x J."""
+    xp = _ns(cache[0])
+    if not cam.is_distorted:
+        x, y, zr, iz, xn, yn = cache
         fa, fb = cam.fx * iz, cam.fy * iz
-        x, y, zr = xr
-        # J_u = fa (1, 0, -xn), J_v = fb (0, 1, -yn); the omega part of a row J is xr x J
+        # J_u = fa (1, 0, -xn), J_v = fb (0, 1, -yn)
         zero = xp.zeros_like(fa)
         Gu = xp.stack([-fa * xn * y, fa * (zr + xn * x), -fa * y, fa, zero, -fa * xn], axis=-2)
         Gv = xp.stack([-fb * (yn * y + zr), fb * yn * x, fb * x, zero, fb, -fb * yn], axis=-2)
-        return ru, rv, z, (Gu, Gv)
-    pts = xp.stack(xc, axis=-1)
-    if not jac:
-        p = cam.project(pts)
-        return p[..., 0] - u0, p[..., 1] - u1, xc[2], None
-    p, J = cam.project(pts, jacobian=True)
-    xr3 = xp.stack(xr, axis=-1)
+        return Gu, Gv
+    xr3 = xp.stack(cache[:3], axis=-1)
+    _, J = cam.project(xp.stack(cache[3:], axis=-1), jacobian=True)
     Ju, Jv = J[..., 0, :], J[..., 1, :]
     Gu = xp.matrix_transpose(xp.concat([K.cross(xr3, Ju), Ju], axis=-1))
     Gv = xp.matrix_transpose(xp.concat([K.cross(xr3, Jv), Jv], axis=-1))
-    return p[..., 0] - u0, p[..., 1] - u1, xc[2], (Gu, Gv)
+    return Gu, Gv
+
+
+def _residuals(cam: Camera, R: Array, t: Array, Xs, us, jac: bool):
+    """(ru, rv, z, (Gu, Gv) or None): :func:`_evaluate` plus, with ``jac``, :func:`_jacobian`."""
+    ru, rv, z, cache = _evaluate(cam, R, t, Xs, us)
+    return ru, rv, z, (_jacobian(cam, cache) if jac else None)
 
 
 def _lm(
@@ -264,7 +275,7 @@ def _lm(
         sq = ru * ru + rv * rv
         return sq, xp.sum(w_in * robust_cost(sq, loss, loss_scale), axis=-1)
 
-    ru, rv, _, (Gu, Gv) = _residuals(cam, R, t, Xs, us, True)
+    ru, rv, _, cache = _evaluate(cam, R, t, Xs, us)
     sq, cost = cost_of(ru, rv, w_in)
     lam = xp.full((B,), 1e-3, dtype=u.dtype, device=dev)
     nu = xp.full((B,), 2.0, dtype=u.dtype, device=dev)
@@ -290,9 +301,9 @@ def _lm(
             us = tuple(sel(a) for a in us)
             w_in, R, t, ru, rv, sq = (sel(a) for a in (w_in, R, t, ru, rv, sq))
             cost, lam, nu, its, done = (sel(a) for a in (cost, lam, nu, its, done))
-            Gu = None
-        if it > 0 or Gu is None:
-            _, _, _, (Gu, Gv) = _residuals(cam, R, t, Xs, us, True)
+            cache = tuple(sel(a) for a in cache)
+        # the Jacobian at the current (last accepted) pose, from the cached intermediates
+        Gu, Gv = _jacobian(cam, cache)
         w = (w_in * robust_weights(sq, loss, loss_scale))[..., None, :]
         WGu, WGv = w * Gu, w * Gv
         H = xp.matmul(WGu, xp.matrix_transpose(Gu)) + xp.matmul(WGv, xp.matrix_transpose(Gv))
@@ -305,7 +316,7 @@ def _lm(
         delta = xp.where(xp.isfinite(delta), delta, 0.0)
         Rn = K.normalize(K.even_mul(_rotor_from_rotvec(delta[..., :3]), R))
         tn = t + delta[..., 3:]
-        run, rvn, _, _ = _residuals(cam, Rn, tn, Xs, us, False)
+        run, rvn, _, cache_n = _evaluate(cam, Rn, tn, Xs, us)
         sqn, costn = cost_of(run, rvn, w_in)
         better = (costn <= cost) & xp.isfinite(costn) & ~done
         # gain ratio (Nielsen 1999): actual over predicted decrease of the cost
@@ -323,6 +334,7 @@ def _lm(
         ru = xp.where(b1, run, ru)
         rv = xp.where(b1, rvn, rv)
         sq = xp.where(b1, sqn, sq)
+        cache = tuple(xp.where(b1, cn, co) for cn, co in zip(cache_n, cache))
         cost = xp.where(better, costn, cost)
         shrink = xp.maximum(1.0 / 3.0, 1.0 - (2.0 * xp.clip(rho, 0.0, 1.0) - 1.0) ** 3)
         lam = xp.where(done, lam, xp.where(better, xp.maximum(lam * shrink, 1e-15), lam * nu))

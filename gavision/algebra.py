@@ -35,22 +35,31 @@ from typing import Any
 
 import numpy as np
 
-from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, eps, is_torch, namespace
-from .errors import DTypeError, NotInvertibleError, NotUnitError, ShapeError
+from ._backend import (
+    as_float,
+    as_floats,
+    broadcast_batch,
+    check_finite,
+    check_last_dim,
+    eps,
+    is_torch,
+    namespace,
+)
+from .errors import DTypeError, NotInvertibleError, NotUnitError
 
 Array = Any
 
 __all__ = [
+    "I",
     "Multivector",
+    "allclose",
     "e1",
     "e2",
     "e3",
+    "e12",
     "e23",
     "e31",
-    "e12",
-    "I",
     "reflect",
-    "allclose",
 ]
 
 # ---------------------------------------------------------------- multiplication table
@@ -66,7 +75,7 @@ def _reorder_sign(a: int, b: int) -> int:
     a >>= 1
     swaps = 0
     while a:
-        swaps += bin(a & b).count("1")
+        swaps += (a & b).bit_count()
         a >>= 1
     return -1 if swaps & 1 else 1
 
@@ -93,21 +102,26 @@ _INVOL = (1.0, -1.0, -1.0, -1.0, 1.0, 1.0, 1.0, -1.0)
 _CONJ = (1.0, -1.0, -1.0, -1.0, -1.0, -1.0, -1.0, 1.0)
 
 
-def _product(a: Array, b: Array, table) -> Array:
-    xp = namespace(a, b)
-    ac = [a[..., i] for i in range(8)]
-    bc = [b[..., j] for j in range(8)]
+def _table_product(ac: list[Array], bc: list[Array], table) -> list[Array]:
+    """Component-wise bilinear product from a sparse table (lists of component arrays)."""
     comps = []
     for terms in table:
-        if not terms:
-            comps.append(xp.zeros_like(ac[0] * bc[0]))
-            continue
         acc = None
         for i, j, s in terms:
             t = ac[i] * bc[j]
             acc = (t if s > 0 else -t) if acc is None else (acc + t if s > 0 else acc - t)
-        comps.append(acc)
-    return xp.stack(comps, axis=-1)
+        comps.append(acc if acc is not None else 0.0 * (ac[0] * bc[0]))
+    return comps
+
+
+def _product(a: Array, b: Array, table) -> Array:
+    """Bilinear product of component arrays (..., 8), broadcasting over the batch.
+
+    Evaluated with the rotor module's component-wise driver (numpy: cache-sized blocks).
+    """
+    from .rotor import _ew
+
+    return _ew(lambda x, y: (_table_product(x, y, table),), (a, b), (1, 1), ((8,),))[0]
 
 
 def _signs(x: Array, values: tuple[float, ...]) -> Array:
@@ -131,7 +145,7 @@ class Multivector:
 
     # ---- construction ------------------------------------------------------
     @classmethod
-    def from_components(cls, components: Array) -> "Multivector":
+    def from_components(cls, components: Array) -> Multivector:
         """Validated constructor: components (..., 8), finite."""
         c = as_float(components, "components")
         check_last_dim(c, "components", 8)
@@ -139,7 +153,7 @@ class Multivector:
         return cls(c)
 
     @classmethod
-    def from_scalar(cls, s: Array) -> "Multivector":
+    def from_scalar(cls, s: Array) -> Multivector:
         """Scalar multivectors from (...) values."""
         x = as_float(s, "s")
         xp = namespace(x)
@@ -147,7 +161,7 @@ class Multivector:
         return cls(xp.stack([x] + [z] * 7, axis=-1))
 
     @classmethod
-    def from_vector(cls, v: Array) -> "Multivector":
+    def from_vector(cls, v: Array) -> Multivector:
         """Vectors v1 e1 + v2 e2 + v3 e3 from (..., 3)."""
         x = as_float(v, "v")
         check_last_dim(x, "v", 3)
@@ -156,7 +170,7 @@ class Multivector:
         return cls(xp.concat([z, x, z, z, z, z], axis=-1))
 
     @classmethod
-    def from_bivector(cls, b: Array) -> "Multivector":
+    def from_bivector(cls, b: Array) -> Multivector:
         """Bivectors b23 e23 + b31 e31 + b12 e12 from (..., 3) = (b23, b31, b12)."""
         x = as_float(b, "b")
         check_last_dim(x, "b", 3)
@@ -165,7 +179,7 @@ class Multivector:
         return cls(xp.concat([z, z, z, z, x, z], axis=-1))
 
     @classmethod
-    def from_pseudoscalar(cls, p: Array) -> "Multivector":
+    def from_pseudoscalar(cls, p: Array) -> Multivector:
         """p I from (...) values."""
         x = as_float(p, "p")
         xp = namespace(x)
@@ -173,7 +187,7 @@ class Multivector:
         return cls(xp.stack([z] * 7 + [x], axis=-1))
 
     @classmethod
-    def from_rotor(cls, rotor: Any) -> "Multivector":
+    def from_rotor(cls, rotor: Any) -> Multivector:
         """The even multivector s + b23 e23 + b31 e31 + b12 e12 of a Rotor (or (..., 4))."""
         from .rotor import Rotor
 
@@ -229,21 +243,22 @@ class Multivector:
         """Grade-3 coefficient (...) of I."""
         return self.components[..., 7]
 
-    def grade(self, k: int) -> "Multivector":
+    def grade(self, k: int) -> Multivector:
         """Grade-k part <x>_k (k in 0..3); other k give zero."""
         if not isinstance(k, (int, np.integer)):
             raise DTypeError(f"k: expected an int grade, got {type(k).__name__}")
         mask = tuple(1.0 if g == k else 0.0 for g in GRADES)
         return Multivector(self.components * _signs(self.components, mask))
 
-    def __getitem__(self, index: Any) -> "Multivector":
+    def __getitem__(self, index: Any) -> Multivector:
         """Index the batch axes."""
         idx = index if isinstance(index, tuple) else (index,)
         idx = idx + ((slice(None),) if any(i is Ellipsis for i in idx) else (Ellipsis, slice(None)))
         return Multivector(self.components[idx])
 
     def __repr__(self) -> str:
-        return f"Multivector(shape={self.shape}, components (1,e1,e2,e3,e23,e31,e12,e123)=\n{self.components!r})"
+        head = f"Multivector(shape={self.shape}, components (1,e1,e2,e3,e23,e31,e12,e123)="
+        return f"{head}\n{self.components!r})"
 
     # ---- products -----------------------------------------------------------
     def _pair(self, other: Any, name: str = "other") -> tuple[Array, Array]:
@@ -256,34 +271,34 @@ class Multivector:
             broadcast_batch(("self", name), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
         return a, b
 
-    def gp(self, other: "Multivector") -> "Multivector":
+    def gp(self, other: Multivector) -> Multivector:
         """Geometric product self * other."""
         a, b = self._pair(other)
         return Multivector(_product(a, b, _GP))
 
-    def outer(self, other: "Multivector") -> "Multivector":
+    def outer(self, other: Multivector) -> Multivector:
         """Outer product self ^ other (grade r + s part of the product of blades)."""
         a, b = self._pair(other)
         return Multivector(_product(a, b, _OP))
 
-    def inner(self, other: "Multivector") -> "Multivector":
+    def inner(self, other: Multivector) -> Multivector:
         """Left contraction self ⌋ other (grade s - r part for blades; a.b for vectors)."""
         a, b = self._pair(other)
         return Multivector(_product(a, b, _LC))
 
-    def reverse(self) -> "Multivector":
+    def reverse(self) -> Multivector:
         """Reverse x~: the order of vector factors reversed; grades 2 and 3 negate."""
         return Multivector(self.components * _signs(self.components, _REV))
 
-    def involute(self) -> "Multivector":
+    def involute(self) -> Multivector:
         """Grade involution x^: odd grades negate."""
         return Multivector(self.components * _signs(self.components, _INVOL))
 
-    def conjugate(self) -> "Multivector":
+    def conjugate(self) -> Multivector:
         """Clifford conjugate x- = reverse of the grade involution (grades 1, 2 negate)."""
         return Multivector(self.components * _signs(self.components, _CONJ))
 
-    def dual(self) -> "Multivector":
+    def dual(self) -> Multivector:
         """Dual x I^-1 = -x I (= -I x, I is central): maps I a to a, a to -I a."""
         c = self.components
         xp = namespace(c)
@@ -297,7 +312,7 @@ class Multivector:
         xp = namespace(self.components)
         return xp.linalg.vector_norm(self.components, axis=-1)
 
-    def inverse(self) -> "Multivector":
+    def inverse(self) -> Multivector:
         """x^-1 with x x^-1 = x^-1 x = 1.
 
         In Cl(3,0), x x- (Clifford conjugate) = a + b I lies in the centre, so
@@ -317,13 +332,14 @@ class Multivector:
             m = np.asarray(bad.cpu() if is_torch(bad) else bad)
             idx = tuple(int(i) for i in np.argwhere(np.atleast_1d(m))[0]) if m.ndim else ()
             raise NotInvertibleError(
-                f"multivector: not invertible (x times its Clifford conjugate is zero) at index {idx}"
+                "multivector: not invertible (x times its Clifford conjugate is zero) "
+                f"at index {idx}"
             )
         z = xp.zeros_like(a)
         center = xp.stack([a, z, z, z, z, z, z, -b], axis=-1) / d[..., None]
         return Multivector(_product(xc.components, center, _GP))
 
-    def allclose(self, other: "Multivector", rtol: float = 1e-9, atol: float = 1e-12) -> bool:
+    def allclose(self, other: Multivector, rtol: float = 1e-9, atol: float = 1e-12) -> bool:
         """True if all components agree: |a - b| <= atol + rtol |b| (numpy semantics)."""
         a, b = self._pair(other)
         xp = namespace(a, b)
@@ -331,14 +347,13 @@ class Multivector:
 
     # ---- operators ------------------------------------------------------------
     def _scalar_factor(self, s: Any, name: str) -> Array | float:
+        """A Python number, or a (...) array broadcasting over the batch (as (..., 1))."""
         if isinstance(s, Real) and not isinstance(s, bool):
             return float(s)
         x = as_float(s, name, like=self.components if is_torch(self.components) else None)
-        if is_torch(x) and not is_torch(self.components):
-            return x[..., None]
         return x[..., None]
 
-    def __mul__(self, other: Any) -> "Multivector":
+    def __mul__(self, other: Any) -> Multivector:
         if isinstance(other, Multivector):
             return self.gp(other)
         if _is_scalar_like(other):
@@ -349,12 +364,12 @@ class Multivector:
             return Multivector(c * f)
         return NotImplemented
 
-    def __rmul__(self, other: Any) -> "Multivector":
+    def __rmul__(self, other: Any) -> Multivector:
         if _is_scalar_like(other):
             return self.__mul__(other)  # scalars commute
         return NotImplemented
 
-    def __truediv__(self, other: Any) -> "Multivector":
+    def __truediv__(self, other: Any) -> Multivector:
         if isinstance(other, Multivector):
             return self.gp(other.inverse())
         if _is_scalar_like(other):
@@ -362,22 +377,22 @@ class Multivector:
             return Multivector(self.components / f)
         return NotImplemented
 
-    def __xor__(self, other: "Multivector") -> "Multivector":
+    def __xor__(self, other: Multivector) -> Multivector:
         return self.outer(other) if isinstance(other, Multivector) else NotImplemented
 
-    def __or__(self, other: "Multivector") -> "Multivector":
+    def __or__(self, other: Multivector) -> Multivector:
         return self.inner(other) if isinstance(other, Multivector) else NotImplemented
 
-    def __invert__(self) -> "Multivector":
+    def __invert__(self) -> Multivector:
         return self.reverse()
 
-    def __neg__(self) -> "Multivector":
+    def __neg__(self) -> Multivector:
         return Multivector(-self.components)
 
-    def __pos__(self) -> "Multivector":
+    def __pos__(self) -> Multivector:
         return self
 
-    def __add__(self, other: Any) -> "Multivector":
+    def __add__(self, other: Any) -> Multivector:
         if isinstance(other, Multivector):
             a, b = self._pair(other)
             return Multivector(a + b)
@@ -385,10 +400,10 @@ class Multivector:
             return self + Multivector.from_scalar(other)
         return NotImplemented
 
-    def __radd__(self, other: Any) -> "Multivector":
+    def __radd__(self, other: Any) -> Multivector:
         return self.__add__(other)
 
-    def __sub__(self, other: Any) -> "Multivector":
+    def __sub__(self, other: Any) -> Multivector:
         if isinstance(other, Multivector):
             a, b = self._pair(other)
             return Multivector(a - b)
@@ -396,7 +411,7 @@ class Multivector:
             return self - Multivector.from_scalar(other)
         return NotImplemented
 
-    def __rsub__(self, other: Any) -> "Multivector":
+    def __rsub__(self, other: Any) -> Multivector:
         return (-self).__add__(other)
 
 
@@ -420,7 +435,7 @@ e3 = _basis(3)
 e23 = _basis(4)
 e31 = _basis(5)
 e12 = _basis(6)
-I = _basis(7)  # noqa: E741  (the unit pseudoscalar e123)
+I = _basis(7)
 
 
 def allclose(a: Multivector, b: Multivector, rtol: float = 1e-9, atol: float = 1e-12) -> bool:

@@ -11,12 +11,12 @@ from __future__ import annotations
 from typing import Any
 
 from . import _kernels as K
-from ._backend import as_floats, check_finite, check_last_dim, broadcast_batch, namespace
+from ._backend import as_floats, broadcast_batch, check_finite, check_last_dim, namespace
 from .rotor import Rotor
 
 Array = Any
 
-__all__ = ["rotation_error", "translation_error", "relative_angle"]
+__all__ = ["relative_angle", "rotation_error", "translation_error"]
 
 
 def relative_angle(r1: Array, r2: Array) -> Array:

@@ -31,7 +31,7 @@ from typing import Any
 import array_api_compat
 
 from . import _kernels as K
-from ._backend import as_floats, broadcast_batch, check_last_dim, eps, namespace
+from ._backend import as_float, as_floats, broadcast_batch, check_last_dim, eps
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .losses import check_loss, robust_weights
 from .metrics import relative_angle
@@ -43,12 +43,12 @@ from .status import Status
 Array = Any
 
 __all__ = [
-    "RotationEstimate",
-    "RigidEstimate",
-    "estimate_rotation",
-    "estimate_rigid",
-    "refine_rigid",
     "METHODS",
+    "RigidEstimate",
+    "RotationEstimate",
+    "estimate_rigid",
+    "estimate_rotation",
+    "refine_rigid",
 ]
 
 METHODS = ("lsq", "reciprocal")
@@ -348,7 +348,6 @@ def estimate_rotation(
     h, _, _, wsum, ga, gb = _rigid.weighted_moments(a, b, w, center=False)
     _check_sums(ga, gb)
     comps, lam, cond = solver(h, ga, gb)
-    comps = xp.broadcast_to(comps, batch + (4,))
     rmse = _rmse(xp, a, b, w, comps, None, lam, ga, gb, None, None, wsum)
     inl, nnz = _count(xp, w, batch, n, a)
     finite = xp.all(xp.isfinite(comps), axis=-1) & xp.isfinite(rmse)
@@ -382,7 +381,7 @@ def _rotation_reciprocal(src: Any, dst: Any, weights: Any) -> RotationEstimate:
     if not bool(xp.all(xp.isfinite(b))):
         raise NonFiniteError("dst: contains NaN or infinity")
     comps, valid, reflection = _rigid._rotor_from_frames(a, b)
-    num, det, size = _rigid._frame_det(a)
+    _num, det, size = _rigid._frame_det(a)
     pos = size > 0
     cond = xp.where(pos, xp.abs(det) / xp.where(pos, size, xp.ones_like(size)), xp.zeros_like(det))
     wsum = xp.sum(w, axis=-1) if w is not None else xp.full(batch, 3.0, dtype=a.dtype, device=_device(a))
@@ -474,7 +473,7 @@ def estimate_rigid(
     finite = finite & xp.isfinite(rmse) & xp.isfinite(s)
     st = _status(xp, cond, nnz, 3, _rigid.degenerate_tolerance(a), finite)
     return RigidEstimate(
-        rotor=Rotor(xp.broadcast_to(comps, batch + (4,))),
+        rotor=Rotor(comps),
         rmse=rmse,
         success=st == int(Status.OK),
         status=st,
@@ -561,28 +560,32 @@ def refine_rigid(
             tol = -1.0
         if not (tol > 0 and math.isfinite(tol)):
             raise OptionError(f"tolerance: expected a positive number, got {tolerance!r}")
+    # length scale of the translation step: weighted RMS radius of dst
+    _, _, _, wsum0, ga0, gb0 = _rigid.weighted_moments(a, b, w0, center=True)
+    _check_sums(ga0, gb0)
+    length = xp.sqrt(gb0 / xp.where(wsum0 > 0, wsum0, xp.ones_like(wsum0)))
+    length = xp.where(length > 0, length, xp.ones_like(length))
     if init is None:
         comps, t, s, _, cond = _rigid_core(a, b, w0, scale, solver)
     else:
-        comps, t, s = as_floats(
-            ("init.rotor", "init.translation", "init.scale"),
-            init.rotor.components, init.translation, init.scale,
-        )
-        comps = xp.astype(comps, a.dtype)
-        t = xp.astype(t, a.dtype)
-        s = xp.astype(s, a.dtype)
+        comps = as_float(init.rotor.components, "init.rotor", like=a)
+        t = as_float(init.translation, "init.translation", like=a)
+        s = as_float(init.scale, "init.scale", like=a)
+        if fast_namespace(comps) is not xp or comps.dtype != a.dtype:
+            comps, t, s = (xp.asarray(x, dtype=a.dtype) for x in (comps, t, s))
         if not scale:
             s = xp.ones_like(s)
+        got = broadcast_batch(
+            ("init.rotor", "init.translation", "init.scale", "src/dst/weights"),
+            tuple(comps.shape[:-1]), tuple(t.shape[:-1]), tuple(s.shape), batch,
+        )
+        if got != batch:
+            raise ShapeError(f"init: batch shape {got} is larger than the problems' {batch}")
         cond = xp.ones(batch, dtype=a.dtype, device=_device(a))
     comps = xp.broadcast_to(comps, batch + (4,))
     t = xp.broadcast_to(t, batch + (3,))
     s = xp.broadcast_to(s, batch)
     wprior = _weights_out(xp, w0, a, batch, n)
-    # length scale of the translation step: weighted RMS radius of dst
-    _, _, _, wsum0, _, gb0 = _rigid.weighted_moments(a, b, w0, center=True)
-    _check_sums(gb0, gb0)
-    length = xp.sqrt(gb0 / xp.where(wsum0 > 0, wsum0, xp.ones_like(wsum0)))
-    length = xp.where(length > 0, length, xp.ones_like(length))
 
     def sq_residuals(c: Array, tt: Array, ss: Array) -> Array:
         pred = ss[..., None, None] * K.rotor_apply(c[..., None, :], a) + tt[..., None, :]

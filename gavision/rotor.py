@@ -25,9 +25,17 @@ Exponential and logarithm
 :class:`~gavision.algebra.Multivector`) to the rotor exp(B); the rotation by theta
 about n is exp(-theta I n / 2), whose bivector array is ``-theta * n / 2``.
 :func:`log` is its principal inverse (returns (..., 3), ``exp(log(R)) == R`` exactly,
-sign included). Both are branch-free (Taylor branches selected by ``where`` on safe
-arguments), so they batch and have finite gradients at the identity; ``log`` is smooth
-at rotation angle pi as well.
+sign included). Both are branch-free: |B| is evaluated as sqrt(|B|^2 + tiny), which is
+never zero, so values are exact and gradients finite (and accurate, checked by
+``gradcheck``) at the identity without a Taylor branch; ``log`` is smooth at rotation
+angle pi as well.
+
+Performance
+-----------
+Conversions are written once as component-wise kernels (lists of component arrays,
+array-API operations only). torch runs them on the whole batch; numpy runs them in
+blocks of 8192 elements transposed to contiguous rows, so temporaries stay in cache
+(2-4x faster than whole-array numpy at 10^6 elements).
 
 Validation and normalisation
 ----------------------------
@@ -42,8 +50,9 @@ and ``random`` return numpy float64 unless ``like=`` names a torch tensor.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -63,9 +72,6 @@ Array = Any
 
 __all__ = ["Rotor", "exp", "log"]
 
-# |B| below which exp/log use Taylor series (float64 truncation error < 1e-17).
-_TAYLOR = 1e-2
-_TAYLOR2 = _TAYLOR * _TAYLOR
 
 # ----------------------------------------------------------------------------------------
 # Component-wise kernels and their driver.
@@ -209,42 +215,55 @@ def _k_canonical(c: list[Array]) -> list[Array]:
     return [xp.where(neg, -x, x) for x in c]
 
 
+def _tiny(x: Array) -> float:
+    """A squared length far below any meaningful one, whose root's reciprocal square
+    is still finite in the dtype of x (1e-300 in float64, 1e-30 in float32)."""
+    return 1e-30 if str(x.dtype).endswith("float32") else 1e-300
+
+
 def _k_exp(v: list[Array], scale: float = 1.0) -> list[Array]:
-    """exp(I v) = cos|v| + I v sin|v| / |v| for v = scale * (b23, b31, b12); Taylor near 0."""
+    """exp(I w) = cos|w| + I w sin|w| / |w| for w = scale * v, v = (b23, b31, b12).
+
+    Branch-free and stable at w = 0 without a Taylor branch: t = sqrt(|w|^2 + tiny) is
+    never 0 (so values are exact there: sinc = 1, cos = 1, and sqrt has a finite
+    derivative), and sin t / t is accurate for every t > 0. The derivative of sinc
+    loses relative accuracy for t -> 0 but only enters the gradient multiplied by
+    |w| = t, so gradients stay accurate to rounding (checked by gradcheck at 0).
+    sin t and cos t come from one tangent of the half angle, u = tan(t/2):
+    sin t = 2u/(1+u^2), cos t = (1-u^2)/(1+u^2), with absolute error ~ eps t everywhere
+    (near the poles of tan too, where u is large but finite). numpy's tan is
+    vectorised while sin/cos are not, which makes this about 5x cheaper.
+    """
     xp = _xp(*v)
-    if scale != 1.0:
-        v = [x * scale for x in v]
     v1, v2, v3 = v
     t2 = v1 * v1 + v2 * v2 + v3 * v3
-    small = t2 < _TAYLOR2
-    t = xp.sqrt(xp.where(small, xp.ones_like(t2), t2))  # safe: never sqrt(0)
-    sinc = xp.where(small, 1.0 - t2 / 6.0 + t2 * t2 / 120.0 - t2 * t2 * t2 / 5040.0, xp.sin(t) / t)
-    cos = xp.where(small, 1.0 - t2 / 2.0 + t2 * t2 / 24.0 - t2 * t2 * t2 / 720.0, xp.cos(t))
-    return [cos, v1 * sinc, v2 * sinc, v3 * sinc]
+    if scale != 1.0:
+        t2 = t2 * (scale * scale)
+    t = xp.sqrt(t2 + _tiny(t2))
+    u = xp.tan(0.5 * t)
+    uu = u * u
+    d = 1.0 / (1.0 + uu)
+    sinc = (2.0 * scale) * u * d / t
+    return [(1.0 - uu) * d, v1 * sinc, v2 * sinc, v3 * sinc]
 
 
 def _k_log(c: list[Array], scale: float = 1.0) -> list[Array]:
     """Principal log of unit even components: B with exp(I B) = c, times ``scale``.
 
     c = cos(phi) + I u sin(phi), phi = atan2(|b|, s) in [0, pi]; returns phi u.
-    Near |b| = 0 with s > 0 a Taylor series of atan(x)/x is used (finite gradients).
-    At c = -1 exactly (|b| = 0, s < 0) the direction is undefined: returns (0, 0, pi).
+    Stable at b = 0 like :func:`_k_exp` (|b| replaced by sqrt(|b|^2 + tiny): the factor
+    atan2(n, s) / n tends to 1/s, exact at b = 0, finite gradients); smooth at s = 0
+    (rotation angle pi). At c = -1 exactly (b = 0, s < 0) the direction is undefined:
+    returns (0, 0, pi).
     """
     xp = _xp(*c)
     s, b1, b2, b3 = c
     n2 = b1 * b1 + b2 * b2 + b3 * b3
-    pos = s > 0
-    taylor = (n2 < _TAYLOR2) & pos
-    one = xp.ones_like(n2)
-    n = xp.sqrt(xp.where(taylor | (n2 == 0), one, n2))
-    s_safe = xp.where(pos, s, one)
-    x2 = n2 / (s_safe * s_safe)
-    series = (1.0 - x2 / 3.0 + x2 * x2 / 5.0 - x2 * x2 * x2 / 7.0) / s_safe
-    general = xp.atan2(xp.where(taylor, xp.zeros_like(n), n), s) / n
-    f = xp.where(taylor, series, general)
+    n = xp.sqrt(n2 + _tiny(n2))
+    f = xp.atan2(n, s) / n
     if scale != 1.0:
         f = f * scale
-    minus_one = (n2 == 0) & ~pos  # R = -1: any pi I n is a logarithm; pick n = e3
+    minus_one = (n2 == 0) & (s < 0)  # R = -1: any pi I n is a logarithm; pick n = e3
     return [b1 * f, b2 * f, xp.where(minus_one, xp.pi * scale + 0.0 * s, b3 * f)]
 
 
@@ -359,7 +378,9 @@ _GIMBAL_MSG = (
 )
 
 
-def _k_euler(c: list[Array], axes: list[int], intrinsic: bool, scale: float) -> tuple[list[Array], Array]:
+def _k_euler(
+    c: list[Array], axes: list[int], intrinsic: bool, scale: float
+) -> tuple[list[Array], Array]:
     """Bernardes & Viollet (2022) quaternion -> Euler angles, as in scipy 1.17.
 
     Port of scipy's array-API implementation so results (gimbal-lock conventions
@@ -416,8 +437,22 @@ def _signs(x: Array, values: tuple[float, ...]) -> Array:
 
 
 def _reverse(c: Array) -> Array:
-    """Reverse of even components, one pass: (s, b) -> (s, -b)."""
+    """Reverse of even components: (s, b) -> (s, -b)."""
+    if isinstance(c, np.ndarray):  # one negation pass plus a column copy
+        out = np.negative(c)
+        out[..., 0] = c[..., 0]
+        return out
     return c * _signs(c, (1.0, -1.0, -1.0, -1.0))
+
+
+def _to_xyzw(c: Array) -> Array:
+    """Rotor components -> Hamilton (x, y, z, w) = (-b1, -b2, -b3, s)."""
+    if isinstance(c, np.ndarray):  # a gather, then negate three columns in place
+        out = c[..., [1, 2, 3, 0]]
+        np.negative(out[..., 0:3], out=out[..., 0:3])
+        return out
+    xp = namespace(c)
+    return xp.concat([-c[..., 1:4], c[..., 0:1]], axis=-1)
 
 
 def _canonical_rotor(c: Array) -> Array:
@@ -514,7 +549,7 @@ class Rotor:
             raise TypeError("Single rotor has no len().")
         return int(self.components.shape[0])
 
-    def __getitem__(self, index: Any) -> "Rotor":
+    def __getitem__(self, index: Any) -> Rotor:
         """Index the batch axes (never the component axis), like scipy."""
         if self.single:
             raise TypeError("Single rotor is not subscriptable.")
@@ -525,7 +560,7 @@ class Rotor:
             idx = idx + (Ellipsis, slice(None))
         return Rotor(self.components[idx])
 
-    def __iter__(self) -> Iterator["Rotor"]:
+    def __iter__(self) -> Iterator[Rotor]:
         if self.single:
             raise TypeError("Single rotor is not iterable.")
         for i in range(self.components.shape[0]):
@@ -533,11 +568,12 @@ class Rotor:
 
     def __repr__(self) -> str:
         lib = "torch" if is_torch(self.components) else "numpy"
-        return f"Rotor(shape={self.shape}, {lib}, components (s, b23, b31, b12)=\n{self.components!r})"
+        head = f"Rotor(shape={self.shape}, {lib}, components (s, b23, b31, b12)="
+        return f"{head}\n{self.components!r})"
 
     # ---- factories ---------------------------------------------------------
     @classmethod
-    def from_quat(cls, quat: Array, *, scalar_first: bool = False) -> "Rotor":
+    def from_quat(cls, quat: Array, *, scalar_first: bool = False) -> Rotor:
         """From Hamilton quaternions (scipy ``Rotation.from_quat``).
 
         Parameters
@@ -552,8 +588,8 @@ class Rotor:
         q = as_float(quat, "quat")
         check_last_dim(q, "quat", 4)
         xp = namespace(q)
-        kern = lambda x: _k_from_quat(x, scalar_first)  # noqa: E731
-        with np.errstate(divide="ignore", invalid="ignore"):  # validated just below
+        kern = lambda x: _k_from_quat(x, scalar_first)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # validated below
             c, n2 = _ew(kern, (q,), (1,), ((4,), ()))
         if not bool(xp.all(xp.isfinite(n2) & (n2 > 0))):
             check_finite(q, "quat")
@@ -567,7 +603,7 @@ class Rotor:
         return cls(c)
 
     @classmethod
-    def from_matrix(cls, matrix: Array) -> "Rotor":
+    def from_matrix(cls, matrix: Array) -> Rotor:
         """From rotation matrices (..., 3, 3) (scipy ``Rotation.from_matrix``).
 
         Like scipy 1.17, a matrix that is not orthogonal (``M M^T`` not close to I, with
@@ -607,11 +643,11 @@ class Rotor:
         return cls(c)
 
     @classmethod
-    def from_rotvec(cls, rotvec: Array, degrees: bool = False) -> "Rotor":
+    def from_rotvec(cls, rotvec: Array, degrees: bool = False) -> Rotor:
         """From rotation vectors θn (..., 3) (scipy ``Rotation.from_rotvec``).
 
-        R = exp(-I rotvec / 2) = cos(θ/2) - I n sin(θ/2); branch-free with a Taylor
-        branch near θ = 0 (finite gradients there). ``degrees``: rotvec in degrees.
+        R = exp(-I rotvec / 2) = cos(θ/2) - I n sin(θ/2); branch-free, exact at θ = 0
+        with finite gradients there (see :func:`exp`). ``degrees``: rotvec in degrees.
         """
         r = as_float(rotvec, "rotvec")
         check_last_dim(r, "rotvec", 3)
@@ -620,19 +656,18 @@ class Rotor:
         return cls(_exp_components(r, scale))
 
     @classmethod
-    def from_euler(cls, seq: str, angles: Array, degrees: bool = False) -> "Rotor":
+    def from_euler(cls, seq: str, angles: Array, degrees: bool = False) -> Rotor:
         """From Euler angles (scipy ``Rotation.from_euler``, same conventions).
 
         Parameters
         ----------
         seq : 1 to 3 axes, all from 'xyz' (extrinsic, about the fixed frame) or all from
             'XYZ' (intrinsic, about the moving frame); consecutive axes differ.
-        angles : (..., len(seq)) radians (degrees if ``degrees``); for a one-axis
-            sequence a scalar or (...,) is accepted too ((...) gives a batch, as scipy
-            only when it has a trailing axis of 1: we follow scipy, see below).
+        angles : (..., len(seq)) radians (degrees if ``degrees``). As in scipy, a
+            one-axis sequence also takes a scalar (a single rotor); otherwise the last
+            axis must have length len(seq) (so 'x' with angles (N,) is an error, use
+            (N, 1)).
 
-        Shapes follow scipy: for len(seq) == 1 a scalar angle gives a single rotor and
-        otherwise the last axis must have length len(seq).
         Extrinsic 'xyz' with angles (a, b, c) is R = R_z(c) R_y(b) R_x(a); intrinsic
         'XYZ' is R = R_X(a) R_Y(b) R_Z(c). Raises ``OptionError`` for a bad ``seq``,
         ``ShapeError`` for a bad angles shape.
@@ -652,16 +687,16 @@ class Rotor:
             )
         check_finite(a, "angles")
         scale = np.pi / 180.0 if degrees else 1.0
-        kern = lambda x: (_k_from_euler(x, axes, intrinsic, scale),)  # noqa: E731
+        kern = lambda x: (_k_from_euler(x, axes, intrinsic, scale),)
         return cls(_ew(kern, (a,), (1,), ((4,),))[0])
 
     @classmethod
-    def from_bivector(cls, bivector: Array) -> "Rotor":
+    def from_bivector(cls, bivector: Array) -> Rotor:
         """exp(B) for a bivector B (..., 3) = (b23, b31, b12); alias of :func:`exp`."""
         return exp(bivector)
 
     @classmethod
-    def from_reflections(cls, m: Array, n: Array) -> "Rotor":
+    def from_reflections(cls, m: Array, n: Array) -> Rotor:
         """The rotor m n: reflect in (the plane orthogonal to) n, then in m.
 
         m, n : (..., 3) vectors, broadcasting; normalised here (zero vectors raise
@@ -686,7 +721,7 @@ class Rotor:
         return cls(c)
 
     @classmethod
-    def between(cls, a: Array, b: Array) -> "Rotor":
+    def between(cls, a: Array, b: Array) -> Rotor:
         """Shortest-arc rotor taking the direction of a to the direction of b.
 
         a, b : (..., 3), broadcasting, any non-zero length (normalised here; a zero
@@ -735,7 +770,7 @@ class Rotor:
     def identity(
         cls, num: int | None = None, *, shape: int | tuple[int, ...] | None = None,
         like: Array | None = None,
-    ) -> "Rotor":
+    ) -> Rotor:
         """Identity rotor(s): single (num None), (num,), or ``shape`` (as scipy).
 
         numpy float64, or the library/device/dtype of ``like`` (a torch tensor).
@@ -754,7 +789,7 @@ class Rotor:
     def random(
         cls, num: int | None = None, rng: Any = None, *,
         shape: int | tuple[int, ...] | None = None, like: Array | None = None,
-    ) -> "Rotor":
+    ) -> Rotor:
         """Uniformly distributed rotors (Haar measure), like scipy ``Rotation.random``.
 
         ``rng``: None, an int seed or a ``numpy.random.Generator`` (passed to
@@ -777,7 +812,7 @@ class Rotor:
         return cls(_to_like(c, like))
 
     @classmethod
-    def concatenate(cls, rotors: "Rotor | list[Rotor]") -> "Rotor":
+    def concatenate(cls, rotors: Rotor | list[Rotor]) -> Rotor:
         """Concatenate rotors along the first batch axis (single ones count as one)."""
         if isinstance(rotors, Rotor):
             return rotors
@@ -796,8 +831,11 @@ class Rotor:
         ``canonical``: pick the sign with w >= 0 (ties broken by the first non-zero of
         x, y, z being positive, as scipy).
         """
-        kern = lambda c: (_k_as_quat(c, canonical, scalar_first),)  # noqa: E731
-        return _ew(kern, (self.components,), (1,), ((4,),))[0]
+        c = self.components
+        if not canonical:
+            return _reverse(c) if scalar_first else _to_xyzw(c)
+        kern = lambda x: (_k_as_quat(x, canonical, scalar_first),)
+        return _ew(kern, (c,), (1,), ((4,),))[0]
 
     def as_matrix(self) -> Array:
         """Rotation matrices (..., 3, 3) with ``M @ v == R.apply(v)``."""
@@ -810,10 +848,12 @@ class Rotor:
         breaks at θ = π exactly). Branch-free, finite gradients at θ = 0.
         """
         f = -2.0 * 180.0 / np.pi if degrees else -2.0
-        kern = lambda c: (_k_log(_k_canonical(c), f),)  # noqa: E731
+        kern = lambda c: (_k_log(_k_canonical(c), f),)
         return _ew(kern, (self.components,), (1,), ((3,),))[0]
 
-    def as_euler(self, seq: str, degrees: bool = False, *, suppress_warnings: bool = False) -> Array:
+    def as_euler(
+        self, seq: str, degrees: bool = False, *, suppress_warnings: bool = False
+    ) -> Array:
         """Euler angles (..., 3) (scipy ``as_euler``: same sequences, ranges, gimbal lock).
 
         ``seq``: 3 axes from 'xyz' (extrinsic) or 'XYZ' (intrinsic), consecutive ones
@@ -826,7 +866,7 @@ class Rotor:
         axes, intrinsic = _normalise_seq(seq, allow_short=False)
         f = 180.0 / np.pi if degrees else 1.0
 
-        kern = lambda c: _k_euler(c, axes, intrinsic, f)  # noqa: E731
+        kern = lambda c: _k_euler(c, axes, intrinsic, f)
         out, ok = _ew(kern, (self.components,), (1,), ((3,), ()))
         if not suppress_warnings and not bool(namespace(ok).all(ok)):
             warnings.warn(_GIMBAL_MSG, UserWarning, stacklevel=2)
@@ -836,12 +876,12 @@ class Rotor:
         """log(R): the bivector B (..., 3) with exp(B) = R (see :func:`log`)."""
         return log(self)
 
-    def canonical(self) -> "Rotor":
+    def canonical(self) -> Rotor:
         """The same rotations with the scalar part >= 0 (scipy's canonical sign)."""
         return Rotor(_canonical_rotor(self.components))
 
     # ---- group operations ------------------------------------------------
-    def __mul__(self, other: "Rotor") -> "Rotor":
+    def __mul__(self, other: Rotor) -> Rotor:
         """Composition: (R2 * R1) applies R1 first; batch shapes broadcast."""
         if not isinstance(other, Rotor):
             return NotImplemented
@@ -852,7 +892,7 @@ class Rotor:
             broadcast_batch(("self", "other"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
         return Rotor(_ew(lambda x, y: (_k_mul(x, y),), (a, b), (1, 1), ((4,),))[0])
 
-    def inv(self) -> "Rotor":
+    def inv(self) -> Rotor:
         """Inverse rotation: the reverse R~ = s - B."""
         return Rotor(_reverse(self.components))
 
@@ -860,7 +900,7 @@ class Rotor:
         """Rotation angle in [0, π], shape (...): 2 atan2(|B|, |s|)."""
         return _ew(lambda c: (_k_magnitude(c),), (self.components,), (1,), ((),))[0]
 
-    def approx_equal(self, other: "Rotor", atol: float | None = None, degrees: bool = False) -> Array:
+    def approx_equal(self, other: Rotor, atol: float | None = None, degrees: bool = False) -> Array:
         """Element-wise: angle of other * self^-1 < atol (default 1e-8 rad); up to sign."""
         if not isinstance(other, Rotor):
             raise DTypeError(f"other: expected a Rotor, got {type(other).__name__}")
@@ -880,10 +920,10 @@ class Rotor:
         check_last_dim(v, "vectors", 3)
         broadcast_batch(("rotor", "vectors"), tuple(r.shape[:-1]), tuple(v.shape[:-1]))
         check_finite(v, "vectors")
-        kern = lambda x, y: (_k_apply(x, y, inverse),)  # noqa: E731
+        kern = lambda x, y: (_k_apply(x, y, inverse),)
         return _ew(kern, (r, v), (1, 1), ((3,),))[0]
 
-    def mean(self, weights: Array | None = None) -> "Rotor":
+    def mean(self, weights: Array | None = None) -> Rotor:
         """Chordal L2 mean over all batch axes (scipy ``mean`` with axis=None).
 
         The dominant eigenvector of sum_i w_i q_i q_i^T (Markley et al. 2007), computed on
@@ -904,7 +944,7 @@ class Rotor:
                     f"weights: expected a shape broadcasting to {self.shape}, got {tuple(w.shape)}"
                 ) from None
             if not bool(xp.all(w >= 0)):
-                raise ShapeError("weights: must be non-negative")  # pragma: no cover
+                raise OptionError("weights: must be non-negative")
             w = xp.reshape(w, (-1,))
         if flat.shape[0] == 0:
             raise ShapeError("rotors: mean of an empty set is undefined")
@@ -923,9 +963,11 @@ def exp(B: Any) -> Rotor:
 
     exp(B) = cos|B| + B sin|B| / |B| (B^2 = -|B|^2). The rotation by θ about the unit
     axis n is exp(-θ I n / 2), i.e. B = -θ n / 2 as an array; so
-    ``exp(-rotvec / 2) == Rotor.from_rotvec(rotvec)``. Branch-free with a Taylor branch
-    for |B| < 1e-2 (finite, exact gradients at B = 0). Returns a :class:`Rotor` of batch
-    shape (...), in B's library / device / dtype.
+    ``exp(-rotvec / 2) == Rotor.from_rotvec(rotvec)``. Branch-free: |B| is taken as
+    sqrt(|B|^2 + tiny) (tiny = 1e-300, 1e-30 in float32), so exp(0) = 1 exactly with the
+    exact Jacobian, and sin/cos come from tan(|B|/2). Returns a :class:`Rotor` of batch
+    shape (...), in B's library / device / dtype. Raises ``ShapeError`` / ``DTypeError``
+    / ``NonFiniteError`` for bad input.
     """
     v = _bivector_array(B, "B")
     check_finite(v, "B")
@@ -940,8 +982,9 @@ def log(R: Any) -> Array:
     ``exp(log(R))`` reproduces R exactly (sign included; |B| = φ > π/2 when s < 0).
     The rotation angle is 2|B| for s >= 0; for the rotation vector of ±R use
     :meth:`Rotor.as_rotvec` (= -2 log of the canonical sign). At R = -1 (φ = π, axis
-    undefined) returns (0, 0, π). Branch-free; Taylor series of atan(x)/x near the
-    identity, smooth at s = 0 (rotation angle π), finite gradients at both.
+    undefined) returns (0, 0, π). Branch-free (|b| taken as sqrt(|b|^2 + tiny)): exact
+    at the identity with the exact Jacobian, smooth at s = 0 (rotation angle π),
+    finite gradients at both.
     """
     if isinstance(R, Rotor):
         c = R.components

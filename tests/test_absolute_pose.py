@@ -352,3 +352,59 @@ def test_huge_world_offset(planar):
     assert est.success.all()
     assert rotor_angle_between(est.rotor.components, pr.rotor).max() < 1e-8
     assert (np.linalg.norm(est.translation - t, axis=-1) / np.linalg.norm(t, axis=-1)).max() < 1e-8
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, np.pi - 1e-9, np.pi])
+def test_rotation_extremes(backend, angle):
+    """Identity, near-identity, near-180 and exactly-180-degree camera rotations."""
+    rng = np.random.default_rng(13)
+    m, n = 20, 12
+    xc = np.concatenate([rng.uniform(-1, 1, (m, n, 2)), rng.uniform(3, 6, (m, n, 1))], -1)
+    axis = rng.normal(size=(m, 3))
+    axis /= np.linalg.norm(axis, axis=-1, keepdims=True)
+    rot = Rotation.from_rotvec(angle * axis)
+    t = rng.normal(size=(m, 3))
+    X = np.einsum("mji,mnj->mni", rot.as_matrix(), xc - t[:, None, :])
+    K = np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]])
+    u = xc[..., :2] / xc[..., 2:] * 800.0 + np.array([320.0, 240.0])
+    est = estimate_absolute_pose(backend.asarray(u), backend.asarray(X), K)
+    q = rot.as_quat(scalar_first=True)
+    truth = np.concatenate([q[:, :1], -q[:, 1:]], -1)
+    assert bool(np.all(backend.to_numpy(est.success)))
+    assert rotor_angle_between(est.rotor.components, truth).max() < 1e-8
+    terr = np.linalg.norm(backend.to_numpy(est.translation) - t, axis=-1) / np.linalg.norm(t, axis=-1)
+    assert terr.max() < 1e-8
+
+
+def test_fallback_when_spread_triplets_have_no_solution():
+    """Noisy, nearly frontal planar scenes where both spread triplets lose every real P3P
+    solution (seeded: problems 309 and 478 here); the second pass must rescue them."""
+    pr = make_absolute_pose(1000, 7, pixel_noise=1.0, planar=True, seed=72)
+    y = pr.camera.unproject(pr.points2d)
+    w = np.ones((1000, 7))
+    from gavision.solvers.pnp import _best_candidate, _triplets
+
+    Y, P, _ = _triplets(y[[309, 478]], pr.points3d[[309, 478]], w[:2] > 0)
+    _, _, first_pass, _ = _best_candidate(Y, P, None, y[[309, 478]], pr.points3d[[309, 478]], w[:2])
+    assert not first_pass.any()  # the situation the fallback exists for
+    _, _, valid, _ = p3p_hypotheses(y, pr.points3d, w)
+    assert valid.all()
+    est = estimate_absolute_pose(pr.points2d, pr.points3d, pr.K)
+    assert est.success.all()
+    assert est.reprojection_rmse.max() < 3.0
+
+
+def test_refine_accepts_rotor_and_flags_too_few_points():
+    from gavision.rotor import Rotor
+
+    pr = make_absolute_pose(4, 10, pixel_noise=0.5, seed=98)
+    est = refine_absolute_pose(pr.points2d, pr.points3d, pr.K, (Rotor(pr.rotor), pr.translation))
+    assert est.success.all() and est.num_iterations.min() >= 1
+    assert rotor_angle_between(est.rotor.components, pr.rotor).max() < 0.01
+    w = np.zeros((4, 10))
+    w[:, :2] = 1.0
+    est = refine_absolute_pose(pr.points2d, pr.points3d, pr.K, (pr.rotor, pr.translation), weights=w)
+    assert not est.success.any() and np.all(est.status == Status.INSUFFICIENT_WEIGHT)
+    assert np.all(est.num_iterations == 0)
+    with pytest.raises(OptionError, match="max_iterations"):
+        refine_absolute_pose(pr.points2d, pr.points3d, pr.K, (pr.rotor, pr.translation), max_iterations=0)

@@ -99,7 +99,7 @@ def test_vector_identities(backend):
     assert (a * b).allclose((a | b) + (a ^ b))
     np.testing.assert_allclose(backend.to_numpy(((a * b + b * a) / 2).scalar), dot, atol=1e-13)
     np.testing.assert_allclose(backend.to_numpy((a | b).scalar), dot, atol=1e-13)
-    assert ((a ^ b)).allclose((a * b - b * a) * 0.5)
+    assert (a ^ b).allclose((a * b - b * a) * 0.5)
     # a x b = -I (a ^ b); B = I a, a = -I B
     It = Multivector(backend.asarray(I.components))
     cross = -It * (a ^ b)

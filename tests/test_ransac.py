@@ -376,7 +376,6 @@ def test_similarity_and_rotation_exact(backend):
     np.testing.assert_allclose(backend.to_numpy(est.translation), t_true, atol=1e-9)
     # rotation only: dst = R src with 30% outliers
     src, dst, inl, r_true, _ = _rigid_problem(rng, 500, 0.0)
-    rot_dst = dst - (dst.mean(0) - src.mean(0) * 0)  # placeholder, replaced below
     rmat = Rotation.from_quat(np.r_[-r_true[1:], r_true[0]]).as_matrix()
     rot_dst = src @ rmat.T
     out = rng.random(500) < 0.3
@@ -405,8 +404,9 @@ def test_rigid_batched_outlier_ratios(backend):
     # each problem stops on its own rule: the iteration count grows with the outlier ratio
     assert its[0] == 100 and np.all(np.diff(its) >= 0) and its[-1] > 300
     for k, p in enumerate(parts):
+        # exact data: the first all-inlier sample has the full support, so the count is pinned
         need = required_iterations(p[2].sum(), 300, 3, 0.9999)
-        assert its[k] == max(100, min(need, 10000)) or its[k] < max(100, min(need, 10000))
+        assert its[k] == max(100, min(need, 10000))
 
 
 def test_rigid_noisy_high_outlier_large_threshold_succeeds():
@@ -521,3 +521,74 @@ def test_pnp_pure_noise_fails_and_default_threshold():
     u1, X1, inl, r_true, _ = _pnp_problem(rng, 200, 0.5, noise=0.5)
     e1 = robust_estimate_absolute_pose(u1, X1, KMAT, RansacOptions())
     assert bool(e1.success) and rotor_angle_between(e1.rotor.components, r_true) < 1e-2
+
+
+@pytest.mark.parametrize("batch", [(), (2,), (2, 3)])
+def test_batch_shapes_round_trip(batch):
+    rng = np.random.default_rng(30)
+    x = np.stack([_mean_data(k, 50) for k in rng.integers(20, 50, int(np.prod(batch)))])
+    x = x.reshape(batch + (50, 1))
+    res = ransac(MeanEstimator(1), (x,), RansacOptions(threshold=1.0, significance=0.0))
+    for f in ("model", "num_inliers", "num_iterations", "success", "status", "score"):
+        assert np.shape(getattr(res, f)) == batch, f
+    assert res.inliers.shape == batch + (50,)
+    np.testing.assert_array_equal(res.num_inliers, np.sum(x[..., 0] == 0, axis=-1))
+
+
+@pytest.mark.skipif(torch is None, reason="torch not installed")
+def test_pnp_numpy_torch_parity():
+    from gavision.robust.estimators import robust_estimate_absolute_pose
+
+    rng = np.random.default_rng(31)
+    u, X, inl, r_true, t_true = _pnp_problem(rng, 300, 0.5, noise=0.3)
+    o = RansacOptions(threshold=2.0)
+    en = robust_estimate_absolute_pose(u, X, KMAT, o)
+    et = robust_estimate_absolute_pose(torch.as_tensor(u), torch.as_tensor(X), KMAT, o)
+    assert int(en.num_iterations) == int(et.num_iterations)
+    np.testing.assert_array_equal(en.inliers, et.inliers.numpy())
+    assert rotor_angle_between(en.rotor.components, et.rotor.components) < 1e-9
+    assert rotor_angle_between(en.rotor.components, r_true) < 5e-3
+    e32 = robust_estimate_absolute_pose(torch.as_tensor(u, dtype=torch.float32),
+                                        torch.as_tensor(X, dtype=torch.float32), KMAT, o)
+    assert bool(e32.success) and e32.translation.dtype == torch.float32
+    assert rotor_angle_between(e32.rotor.components, r_true) < 1e-2
+
+
+def test_all_problems_too_small_and_bad_weights():
+    from gavision.robust.estimators import robust_estimate_rigid
+
+    src = np.random.default_rng(0).normal(size=(4, 2, 3))
+    est = robust_estimate_rigid(src, src + 1.0, None, False, RansacOptions(threshold=0.1))
+    assert np.all(est.status == Status.INSUFFICIENT_WEIGHT) and not est.success.any()
+    np.testing.assert_array_equal(est.rotor.components, np.tile([1.0, 0, 0, 0], (4, 1)))
+    assert np.all(est.num_iterations == 0) and np.all(est.scale == 1.0)
+    x = _mean_data(30, 100)
+    with pytest.raises(OptionError, match="weights"):
+        ransac(MeanEstimator(1), (x,), RansacOptions(threshold=1.0), weights=-np.ones(100))
+    # options may also come as a dict (unknown keys rejected)
+    s3 = np.random.default_rng(1).normal(size=(50, 3))
+    ok = robust_estimate_rigid(s3, s3 + 1.0, None, False, {"threshold": 0.1})
+    assert bool(ok.success)
+    with pytest.raises(OptionError, match="unknown"):
+        robust_estimate_rigid(s3, s3 + 1.0, None, False, {"threshold": 0.1, "iters": 5})
+
+
+def test_sampler_property_random_masks():
+    hyp = pytest.importorskip("hypothesis")
+    st = hyp.strategies
+
+    @hyp.settings(max_examples=40, deadline=None)
+    @hyp.given(n=st.integers(3, 40), s=st.integers(1, 4), seed=st.integers(0, 2**32),
+               data=st.data())
+    def check(n, s, seed, data):
+        mask = np.array(data.draw(st.lists(st.booleans(), min_size=n, max_size=n)))
+        if mask.sum() < s:
+            mask[:s] = True
+        order = np.argsort(~mask, kind="stable")[None]
+        idx = sample_indices(seed, np.array([3]), np.arange(50)[None], order,
+                             np.array([mask.sum()]), s)
+        assert mask[idx].all()
+        srt = np.sort(idx[0], axis=-1)
+        assert np.all(srt[:, 1:] > srt[:, :-1])
+
+    check()

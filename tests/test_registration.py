@@ -13,12 +13,12 @@ import types
 
 import numpy as np
 import pytest
+from conftest import rotor_angle_between
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 import data_synth
-from conftest import rotor_angle_between
 from gavision import NonFiniteError, OptionError, ShapeError, Status
 from gavision import _kernels as K
 from gavision.metrics import rotation_error, translation_error
@@ -233,6 +233,8 @@ def test_refine_l2_is_the_closed_form_and_no_convergence_is_reported():
     assert again.num_iterations.max() == 1
     with pytest.raises(TypeError, match="init"):
         refine_rigid(p.src, p.dst, init="nope")
+    with pytest.raises(ShapeError, match="init"):
+        refine_rigid(p.src[0], p.dst[0], init=est)
     with pytest.raises(OptionError, match="loss"):
         refine_rigid(p.src, p.dst, loss="tukey")
     with pytest.raises(OptionError, match="max_iterations"):

@@ -10,15 +10,14 @@ import warnings
 
 import numpy as np
 import pytest
+from conftest import Backend, rotor_angle_between
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation as S
 
 from gavision import DTypeError, NonFiniteError, NotUnitError, OptionError, ShapeError
-from gavision.algebra import Multivector, e1, e2, e3, e12, e23, e31, reflect
+from gavision.algebra import Multivector, e12, e23, e31, reflect
 from gavision.rotor import Rotor, exp, log
-
-from conftest import Backend, rotor_angle_between
 
 try:
     import torch
@@ -323,6 +322,10 @@ def test_mean_and_approx_equal_like_scipy(backend):
     assert ok, err
     ok, err = same_up_to_sign(backend.to_numpy(R.mean(backend.asarray(w)).as_quat()), s.mean(w).as_quat(), 1e-12)
     assert ok, err
+    with pytest.raises(OptionError, match="weights: must be non-negative"):
+        R.mean(backend.asarray(-w))
+    with pytest.raises(ShapeError, match="weights: expected a shape broadcasting to"):
+        R.mean(backend.asarray(w[:3]))
     small = S.from_rotvec(unit(np.random.default_rng(1).normal(size=(50, 3))) * np.geomspace(1e-10, 1e-6, 50)[:, None])
     R2 = Rotor.from_quat(backend.asarray((small * s).as_quat() * -1.0))  # other sign
     np.testing.assert_array_equal(backend.to_numpy(R.approx_equal(R2)), s.approx_equal(small * s))
@@ -434,6 +437,10 @@ def test_torch_parity_and_float32():
     np.testing.assert_allclose(R32.as_matrix().numpy(), Rn.as_matrix(), atol=2e-6)
     np.testing.assert_allclose(R32.as_rotvec().numpy(), Rn.as_rotvec(), atol=2e-5)
     np.testing.assert_allclose(exp(log(R32)).components.numpy(), R32.components.numpy(), atol=1e-6)
+    tiny = torch.tensor([[1e-20, 0, 0], [0, 0, 0], [1e-3, -2e-3, 0]], dtype=torch.float32)
+    Rt = Rotor.from_rotvec(tiny)
+    assert torch.isfinite(Rt.components).all() and Rt.components.dtype == torch.float32
+    np.testing.assert_allclose(Rt.as_rotvec().numpy(), tiny.numpy(), rtol=1e-5, atol=1e-30)
     ok, err = same_up_to_sign(Rotor.from_matrix(R32.as_matrix()).components.numpy(), Rn.components, 2e-6)
     assert ok, err
     # mixed numpy rotor / torch vectors -> torch
@@ -470,6 +477,14 @@ def test_gradcheck(where):
         return c[..., :, None] * c[..., None, :]
 
     assert gradcheck(outer, (M.clone().requires_grad_(),), atol=1e-6)
+    if where == "identity":  # exact values and Jacobians at the identity
+        z = torch.zeros(3, dtype=dt, requires_grad=True)
+        assert torch.equal(exp(z).components.detach(), torch.tensor([1.0, 0, 0, 0], dtype=dt))
+        J = torch.autograd.functional.jacobian(lambda b: exp(b).components, z)
+        assert torch.equal(J, torch.cat([torch.zeros(1, 3, dtype=dt), torch.eye(3, dtype=dt)]))
+        Jl = torch.autograd.functional.jacobian(lambda c: log(Rotor(c)), comps)
+        assert torch.equal(Jl, torch.cat([torch.zeros(3, 1, dtype=dt), torch.eye(3, dtype=dt)], 1))
+        assert torch.equal(log(Rotor(comps)), torch.zeros(3, dtype=dt))
     # exactly at the point: finite gradients of as_rotvec and log
     for f in (lambda c: Rotor(c).as_rotvec(), lambda c: log(Rotor(c)), lambda c: Rotor(c).magnitude() if where == "pi" else Rotor(c).as_rotvec()):
         c = comps.clone().requires_grad_()

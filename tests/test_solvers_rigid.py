@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import rotor_angle_between
 from scipy.spatial.transform import Rotation
 
 import data_synth
-from conftest import rotor_angle_between
 from gavision import _kernels as K
 from gavision.solvers import rigid as S
 
@@ -83,7 +83,7 @@ def test_qcp_equals_kabsch_and_eigh_float64(configuration, noise):
     p = data_synth.make_3d3d(P, 12, noise=noise, configuration=configuration, seed=7)
     h, ga, gb = moments(p.src, p.dst)
     comps, lam, cond = S.rotor_from_covariance(h, ga, gb)
-    comps_e, lam_e, cond_e = S.rotor_from_covariance_eigh(h, ga, gb)
+    comps_e, _lam_e, cond_e = S.rotor_from_covariance_eigh(h, ga, gb)
     r_ref, lam_ref = kabsch(p.src, p.dst)
     assert rotor_angle_between(comps, rotor_of_matrix_scipy(r_ref)).max() < 1e-10
     assert rotor_angle_between(comps, comps_e).max() < 1e-10
@@ -115,7 +115,7 @@ def test_qcp_pure_noise_matches_eigh():
 def test_qcp_collinear_is_degenerate_and_returns_an_optimal_rotor():
     p = data_synth.make_3d3d(P, 12, configuration="collinear", seed=11)
     h, ga, gb = moments(p.src, p.dst)
-    comps, lam, cond = S.rotor_from_covariance(h, ga, gb)
+    comps, _lam, cond = S.rotor_from_covariance(h, ga, gb)
     assert np.all(cond < S.degenerate_tolerance(h))
     assert np.all(np.isfinite(comps))
     # the returned rotor attains the minimum (maps the line onto the line)
@@ -243,8 +243,8 @@ def test_weighted_moments_large_offset_is_exact_on_dyadic_data():
     cloud_a = np.round(rng.uniform(-1, 1, (50, 40, 3)) * 2**24) / 2**24
     cloud_b = np.round(rng.uniform(-1, 1, (50, 40, 3)) * 2**24) / 2**24
     off = 2.0**20
-    h, ma, mb, w, ga, gb = S.weighted_moments(cloud_a + off, cloud_b - off, None, center=True)
-    h0, ma0, mb0, _, ga0, gb0 = S.weighted_moments(cloud_a, cloud_b, None, center=True)
+    h, ma, mb, w, ga, _gb = S.weighted_moments(cloud_a + off, cloud_b - off, None, center=True)
+    h0, ma0, mb0, _, ga0, _gb0 = S.weighted_moments(cloud_a, cloud_b, None, center=True)
     np.testing.assert_allclose(h, h0, rtol=0, atol=1e-12 * np.abs(h0).max())
     np.testing.assert_allclose(ga, ga0, rtol=1e-13)
     np.testing.assert_allclose(ma - off, ma0, atol=1e-12)

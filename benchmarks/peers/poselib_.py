@@ -38,11 +38,12 @@ def absolute_pose(points2d, points3d, K, dist=None, *, threshold: float = 12.0,
                   min_iterations: int = 1000, seed: int = 0) -> Call:
     x, X = as_f64(points2d), as_f64(points3d)
     cam = camera_from_K(K, dist)
-    known = set(poselib.RansacOptions())
     ransac = {"max_reproj_error": float(threshold), "success_prob": float(confidence),
               "max_iterations": int(max_iterations), "min_iterations": int(min_iterations),
               "seed": int(seed)}
-    assert set(ransac) <= known, set(ransac) - known  # keys checked, PoseLib ignores typos
+    unknown = set(ransac) - set(poselib.RansacOptions())  # PoseLib would ignore them silently
+    if unknown:
+        raise KeyError(f"poselib RansacOptions has no keys {sorted(unknown)}")
 
     def convert(out) -> Pose:
         pose, info = out

@@ -33,6 +33,7 @@ def run_threed(ctx: Context, suite: str) -> None:
     pc = None if rot_only else peer(ctx, "pycolmap_")
     cv = None if rot_only else peer(ctx, "opencv_")
     p_small = ctx.config.pick(tiny=3, quick=10, full=20)
+    ctx.skip(f"kornia ({suite})", "kornia has no Kabsch/Umeyama solver")
 
     def problems(P: int, N: int, **kw: Any):
         prob = make_3d3d(P, N, noise=NOISE, seed=seed_for(ctx, suite, P, N, kw), **kw)

@@ -55,8 +55,8 @@ from typing import Any, Callable, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
-from .._backend import is_torch, namespace, to_numpy
-from ..errors import OptionError, ShapeError
+from .._backend import as_float, check_finite, is_torch, namespace, to_numpy
+from ..errors import NonFiniteError, OptionError, ShapeError
 from ..status import Status
 from .options import RansacOptions
 
@@ -73,7 +73,7 @@ __all__ = [
 ]
 
 DYN_TRIALS_MULTIPLIER = 3.0
-_NUM_SHUFFLES = 3
+_MIN_SHUFFLES, _MAX_SHUFFLES, _CHANCE_PAIRS = 4, 256, 20000
 
 
 @runtime_checkable
@@ -98,8 +98,11 @@ class Estimator(Protocol):
             the current model (a starting point for iterative refits) -> model (A, ...).
 
     Optional:
+        squared_residuals(data, models) -> (A, M, N): the squares of ``residuals``, used
+            instead of squaring them when present (the core scores squared residuals).
+        point_ndim: trailing per-point dims of ``data[0]`` (default 1: ``(..., N, d)``).
         refine(data, weights, model) -> model: final refinement on the inliers
-            (defaults to no refinement).
+            (defaults to no refinement); kept only if it does not lose inliers.
         break_correspondences(data, permutation) -> data: the data with one side's
             points re-paired by ``permutation`` (A, N) int, used to measure the
             chance inlier rate; without it only ``min_inliers`` guards against noise.
@@ -123,7 +126,8 @@ class RansacResult:
     Attributes:
         model: best model, (..., model dims); for a failed problem it is the best
             candidate found (possibly meaningless, possibly non-finite if no sample
-            was valid): adapters replace it by a neutral model.
+            was valid): adapters replace it by a neutral model. ``None`` only when no
+            problem of the batch had enough valid points to draw a single sample.
         inliers: (..., N) bool, residual <= threshold (and positive weight).
         num_inliers: (...) int64.
         num_iterations: (...) int64, hypotheses drawn.
@@ -438,10 +442,14 @@ def ransac(
 
     # weights / validity
     if weights is not None:
+        weights = as_float(weights, "weights", like=first)
+        check_finite(weights, "weights")
         if tuple(weights.shape) != batch + (n,):
             raise ShapeError(f"weights: expected shape {batch + (n,)}, got {tuple(weights.shape)}")
         w_b = xp.reshape(weights, (b_count, n))
         w_np = _np(w_b).astype(np.float64)
+        if np.any(w_np < 0):
+            raise OptionError("weights: must be non-negative")
     else:
         w_b = None
         w_np = np.ones((b_count, n))
@@ -466,9 +474,12 @@ def ransac(
         q = quality if quality is not None else weights
         if q is None:
             raise OptionError("sampler: 'prosac' needs quality scores (quality= or weights=)")
-        if tuple(q.shape) != batch + (n,):
-            raise ShapeError(f"quality: expected shape {batch + (n,)}, got {tuple(q.shape)}")
-        q_np = _np(xp.reshape(q, (b_count, n))) if not isinstance(q, np.ndarray) else q.reshape(b_count, n)
+        q_np = np.asarray(_np(q), dtype=np.float64)
+        if q_np.shape != batch + (n,):
+            raise ShapeError(f"quality: expected shape {batch + (n,)}, got {q_np.shape}")
+        if not np.all(np.isfinite(q_np)):
+            raise NonFiniteError("quality: contains NaN or infinity")
+        q_np = q_np.reshape(b_count, n)
         key = np.where(valid_np, -q_np.astype(np.float64), np.inf)
         order = np.argsort(key, axis=1, kind="stable")
         table = _prosac_table(nv, n, s, opts.max_iterations) if n >= s else None
@@ -623,7 +634,35 @@ def ransac(
     chance = np.ones(b_count)
     refine = getattr(estimator, "refine", None)
     breaker = getattr(estimator, "break_correspondences", None)
-    fchunk = max(1, opts.max_round_elements // max(1, n * (1 + _NUM_SHUFFLES)))
+    # re-pairings for the chance rate: about _CHANCE_PAIRS random pairs per problem
+    n_shuf = int(min(_MAX_SHUFFLES, max(_MIN_SHUFFLES, math.ceil(_CHANCE_PAIRS / max(n, 1)))))
+    fchunk = max(1, opts.max_round_elements // max(1, n * (1 + n_shuf)))
+
+    def chance_rate(prob: np.ndarray, dat: tuple[Array, ...], model: Model, vp: Array | None):
+        """Inlier rate of each problem's model on randomly re-paired data (all shuffles at once).
+
+        Each shuffle is a random cyclic permutation of the valid points (no fixed points);
+        the problems are tiled n_shuf times along the problem axis, so one residual call
+        scores every shuffle. The rate is (hits + 1) / (pairs + 1) (never zero).
+        """
+        a = prob.shape[0]
+        u = _uniform(opts.seed, 1, np.repeat(prob, n_shuf)[:, None],
+                     np.tile(np.arange(n_shuf), a)[:, None], np.arange(n)[None, :])
+        nvr = np.repeat(nv[prob], n_shuf)[:, None]
+        keyp = np.where(np.repeat(valid_np[prob], n_shuf, axis=0), u, 2.0)
+        pos = np.argsort(keyp, axis=1, kind="stable")
+        ii = np.arange(n)[None, :]
+        nxt = np.where(ii < nvr - 1, ii + 1, 0)
+        nxt = np.where(ii < nvr, nxt, ii)
+        perm = np.empty_like(pos)
+        np.put_along_axis(perm, pos, np.take_along_axis(pos, nxt, axis=1), axis=1)
+        rep = to_b(np.repeat(np.arange(a), n_shuf))
+        dat_r = tuple(x[rep] for x in dat)
+        model_r = take(model, rep)
+        vp_r = None if vp is None else vp[rep]
+        _, _, kn = eval_one(breaker(dat_r, to_b(perm)), model_r, None, vp_r)
+        hits = _np(kn).astype(np.int64).reshape(a, n_shuf).sum(axis=1)
+        return (hits + 1.0) / (n_shuf * np.maximum(nv[prob], 1) + 1.0)
     inl_parts = []
     model_parts = []
     if best_model is None:  # nothing was ever solved (every problem too small)
@@ -655,20 +694,7 @@ def ransac(
         final_cost[prob] = c_np
         final_cnt[prob] = k_np
         if breaker is not None and opts.significance > 0:
-            hits = np.zeros(prob.shape[0], np.int64)
-            for j in range(_NUM_SHUFFLES):
-                u = _uniform(opts.seed, 1 + j, prob[:, None], np.zeros((1, 1), np.int64),
-                             np.arange(n)[None, :])
-                keyp = np.where(valid_np[prob], u, 2.0)
-                pos = np.argsort(keyp, axis=1, kind="stable")
-                ii = np.arange(n)[None, :]
-                nxt = np.where(ii < nv[prob][:, None] - 1, ii + 1, 0)
-                nxt = np.where(ii < nv[prob][:, None], nxt, ii)
-                perm = np.empty_like(pos)
-                np.put_along_axis(perm, pos, np.take_along_axis(pos, nxt, axis=1), axis=1)
-                rn, _, kn = eval_one(breaker(dat, to_b(perm)), model, None, vp)
-                hits += _np(kn).astype(np.int64)
-            chance[prob] = (hits + 1.0) / (_NUM_SHUFFLES * np.maximum(nv[prob], 1) + 1.0)
+            chance[prob] = chance_rate(prob, dat, model, vp)
         inl_parts.append(inl)
         model_parts.append(model)
 
@@ -682,6 +708,11 @@ def ransac(
 
     # significance (Chernoff bound with a Bonferroni correction over the hypotheses)
     tried = np.maximum(n_iter * ncand + n_lo, 1).astype(np.float64)
+    # no more distinct minimal samples exist than C(N, s): cap the Bonferroni factor there
+    distinct = np.ones(b_count)
+    for i in range(s):
+        distinct = distinct * np.maximum(nv - i, 0) / (i + 1)
+    tried = np.minimum(tried, np.maximum(distinct * ncand + n_lo, 1.0))
     if breaker is not None and opts.significance > 0:
         lt = _chernoff_log_tail(
             (final_cnt - s).astype(np.float64), (nv - s).astype(np.float64), chance

@@ -94,6 +94,55 @@ def _sq_dist_to(pred: Array, target: Array) -> Array:
     return xp.permute_dims(r2, (0, 2, 1))
 
 
+def _sq_dist_gemm(rotors: Array, trans: Array | None, scale: Array | None, src: Array,
+                  dst: Array) -> Array:
+    """|dst - (s R src R~ + t)|^2 for all models by one GEMM with K = 18: (A, M, N) (a view).
+
+    With both sides centred on their centroids (a' = a - abar, b' = b - bbar) and
+    t' = t + s R abar - bbar,
+
+        r^2 = |b'|^2 + s^2 |a'|^2 + |t'|^2 - 2 s b'^T R a' - 2 b'.t' + 2 s (R^T t').a',
+
+    a dot product of per-point features [|b'|^2, |a'|^2, 1, b' a'^T, b', a'] with per-model
+    coefficients. The rounding error is ~1e-16 (|a'|^2 + |b'|^2), far below any sensible
+    threshold in float64 (float32 uses the direct form), and the hypotheses x points
+    product is one BLAS call instead of ~10 passes over (A, N, M) arrays.
+    """
+    xp = namespace(rotors, src)
+    a, m = rotors.shape[0], rotors.shape[1]
+    n = src.shape[1]
+    dev = _device(src)
+    ca = xp.mean(src, axis=1, keepdims=True)
+    cb = xp.mean(dst, axis=1, keepdims=True)
+    ap, bp = src - ca, dst - cb
+    ones = xp.ones((a, n, 1), dtype=src.dtype, device=dev)
+    outer = xp.reshape(bp[:, :, :, None] * ap[:, :, None, :], (a, n, 9))
+    feats = xp.concat([xp.sum(bp * bp, axis=-1, keepdims=True),
+                       xp.sum(ap * ap, axis=-1, keepdims=True), ones, outer, bp, ap], axis=-1)
+    rm = K.rotor_to_matrix(rotors)  # (A, M, 3, 3)
+    sc = xp.ones((a, m), dtype=src.dtype, device=dev) if scale is None else scale
+    if trans is None:
+        trans = xp.zeros((a, m, 3), dtype=src.dtype, device=dev)
+    ra = xp.matmul(rm, ca[:, :, :, None])[..., 0]  # R abar: (A, M, 3)
+    tp = trans + sc[..., None] * ra - cb  # (A, M, 3)
+    rtt = xp.matmul(xp.matrix_transpose(rm), tp[..., None])[..., 0]  # R^T t'
+    coef = xp.concat([
+        xp.ones((a, m, 1), dtype=src.dtype, device=dev),
+        (sc * sc)[..., None],
+        xp.sum(tp * tp, axis=-1, keepdims=True),
+        -2.0 * sc[..., None] * xp.reshape(rm, (a, m, 9)),
+        -2.0 * tp,
+        2.0 * sc[..., None] * rtt,
+    ], axis=-1)  # (A, M, 18)
+    r2 = xp.matmul(feats, xp.matrix_transpose(coef))  # (A, N, M)
+    r2 = xp.clip(r2, min=0.0)
+    return xp.permute_dims(r2, (0, 2, 1))
+
+
+def _use_gemm(x: Array) -> bool:
+    return eps(x) < 1e-10  # float64
+
+
 def _identity_like(x: Array, shape: tuple) -> Array:
     xp = namespace(x)
     one = xp.ones(shape + (1,), dtype=x.dtype, device=_device(x))
@@ -125,6 +174,8 @@ class RotationEstimator:
 
     def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         src, dst = data
+        if _use_gemm(src):
+            return _sq_dist_gemm(models, None, None, src, dst)
         return _sq_dist_to(_transform_all(models, None, None, src), dst)
 
     def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
@@ -182,6 +233,8 @@ class RigidEstimator:
 
     def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         src, dst = data
+        if _use_gemm(src):
+            return _sq_dist_gemm(models[..., :4], models[..., 4:7], models[..., 7], src, dst)
         pred = _transform_all(models[..., :4], models[..., 4:7], models[..., 7], src)
         return _sq_dist_to(pred, dst)
 

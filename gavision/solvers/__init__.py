@@ -11,4 +11,4 @@ misuse; entry points with full validation live in :mod:`gavision.registration`
 and :mod:`gavision.absolute_pose`. Submodules are imported on demand.
 """
 
-__all__ = ["rigid", "p3p", "pnp"]
+__all__ = ["p3p", "pnp", "rigid"]

@@ -173,6 +173,16 @@ def p3p(bearings: Array, points3d: Array) -> tuple[Array, Array, Array]:
     Raises:
         ShapeError: if either input is not (..., 3, 3) or the batch shapes do
             not broadcast.
+
+    Example (camera frame = world frame, so the identity pose is a solution):
+        >>> import numpy as np
+        >>> X = np.array([[0.0, 0.0, 5.0], [1.0, 0.0, 6.0], [0.0, 1.0, 5.5]])
+        >>> y = X / np.linalg.norm(X, axis=-1, keepdims=True)
+        >>> rotors, t, valid = p3p(y, X)
+        >>> rotors.shape, t.shape, valid.shape
+        ((4, 4), (4, 3), (4,))
+        >>> bool(np.any(valid & (np.abs(rotors[:, 0]) > 1 - 1e-12) & (np.abs(t).max(-1) < 1e-9)))
+        True
     """
     y, X = as_floats(("bearings", "points3d"), bearings, points3d)
     for arr, name in ((y, "bearings"), (X, "points3d")):

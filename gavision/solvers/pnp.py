@@ -11,7 +11,9 @@ Two stages, both vectorised over any leading batch dimensions:
    spread points by the weighted angular error sum_i w_i sin^2 angle_i (points
    behind the camera cost 2) and the best one is kept. Planar targets need no
    special case: any three points are coplanar, and the two-fold planar
-   ambiguity is settled by the score. The initial pose is then refined by the
+   ambiguity is settled by the score. Problems left without any candidate (noise
+   can remove every real solution of a triplet) get a second pass over every
+   triplet of 8 spread points. The initial pose is then refined by the
    caller (LM in :mod:`gavision.absolute_pose`), which is what makes the final
    accuracy match SQPnP + LM.
 
@@ -205,12 +207,58 @@ def p3p_hypotheses(
         si = xp.asarray(sub, device=dev)
         ys, Xs, ws = xp.take(bearings, si, axis=-2), xp.take(points3d, si, axis=-2), xp.take(weights, si, axis=-1)
     if not mirror:
-        return _best_candidate(Y, P, usable, ys, Xs, ws)
+        res = _best_candidate(Y, P, usable, ys, Xs, ws)
+        return _fallback(res, bearings, points3d, active, ys, Xs, ws)
     # both signs in one batched call (distances, hence the triplets, are sign invariant)
     st = lambda a, b: xp.stack([a, b], axis=0)  # noqa: E731
     us = None if usable is None else st(usable, usable)
-    r, t, v, c = _best_candidate(st(Y, Y), st(P, -P), us, st(ys, ys), st(Xs, -Xs), st(ws, ws))
+    res = _best_candidate(st(Y, Y), st(P, -P), us, st(ys, ys), st(Xs, -Xs), st(ws, ws))
+    r, t, v, c = _fallback(res, st(bearings, bearings), st(points3d, -points3d), st(active, active),
+                           st(ys, ys), st(Xs, -Xs), st(ws, ws))
     return r[0], t[0], v[0], c[0], v[1], c[1]
+
+
+_FALLBACK_POINTS = 8  # second pass: every triplet of this many spread points (56 triplets)
+
+
+def _fallback(res, bearings, points3d, active, ys, Xs, ws):
+    """Second pass for the (rare) problems whose spread triplets gave no candidate.
+
+    Noise can remove every real solution of a particular triplet (most often for planar
+    scenes seen nearly frontally); those problems alone are re-solved with every triplet
+    of 8 evenly spread points, and the results scattered back.
+    """
+    r, t, v, c = res
+    xp = _ns(r)
+    n = int(points3d.shape[-2])
+    if n <= _ENUMERATE_ALL or bool(xp.all(v)):
+        return res
+    dev = array_api_compat.device(points3d)
+    bshape = tuple(v.shape)
+    B = 1
+    for d in bshape:
+        B *= int(d)
+    flat = lambda a, tail: xp.reshape(a, (B,) + tail)  # noqa: E731
+    vf = flat(v, ())
+    fail = xp.nonzero(~vf)[0]
+    pick = lambda a, tail: xp.take(flat(a, tail), fail, axis=0)  # noqa: E731
+    yb, Xb, ab = pick(bearings, (n, 3)), pick(points3d, (n, 3)), pick(active, (n,))
+    S = int(Xs.shape[-2])
+    ysb, Xsb, wsb = pick(ys, (S, 3)), pick(Xs, (S, 3)), pick(ws, (S,))
+    pts = _subsample(n, _FALLBACK_POINTS) or list(range(n))
+    combos = list(itertools.combinations(pts, 3))
+    idx = xp.asarray([i for cmb in combos for i in cmb], device=dev)
+    F, T = int(fail.shape[0]), len(combos)
+    Y = xp.reshape(xp.take(yb, idx, axis=-2), (F, T, 3, 3))
+    P = xp.reshape(xp.take(Xb, idx, axis=-2), (F, T, 3, 3))
+    usable = xp.all(xp.reshape(xp.take(ab, idx, axis=-1), (F, T, 3)), axis=-1)
+    r2, t2, v2, c2 = _best_candidate(Y, P, usable, ysb, Xsb, wsb)
+    out = []
+    for full, part, tail in ((r, r2, (4,)), (t, t2, (3,)), (v, v2, ()), (c, c2, ())):
+        f = xp.asarray(flat(full, tail), copy=True)
+        f[fail] = part
+        out.append(xp.reshape(f, bshape + tail))
+    return tuple(out)
 
 
 def weighted_rotor_fit(src: Array, dst: Array, weights: Array) -> Array:

@@ -27,21 +27,25 @@ Two solvers live here, both branch-free and batched over leading axes:
   QCP (Theobald 2005; Liu, Agrafiotis and Theobald 2010): Newton's method on
   the characteristic polynomial  lambda^4 + c2 lambda^2 + c1 lambda + c0
   (c2 = -2 |H|_F^2, c1 = -8 det H, c0 = det K), started above the largest
-  root, then the eigenvector as the largest column of adj(K - lambda I).
-  H is divided by |H|_F first so float32 neither overflows nor underflows
-  and all four adjugate columns are candidates (a single column can vanish).
+  root (where P/P' never overshoots and shrinks every step; a step breaking
+  that is rounding noise and ends the iteration), then the eigenvector as the
+  largest of the four columns of adj(K - lambda I) (any single column can
+  vanish). H is divided by |H|_F first so float32 neither overflows nor
+  underflows, and float32 input runs this O(batch) stage in float64 (measured:
+  5e-6 rad worst error on coplanar float32 problems without it, 5e-7 with).
 
 Conditioning is the eigengap lambda_1 - lambda_2 of K, normalised as
 ``0.75 (lambda_1 - lambda_2) / sqrt(G_a G_b)`` with G_a = sum w |a|^2,
 G_b = sum w |b|^2 (centred for rigid problems): 1 for a noise-free isotropic
-cloud, 2/3 at most for a noise-free planar one, 0 when the rotor is not unique
+cloud, 3/4 at most for a noise-free planar one, 0 when the rotor is not unique
 (collinear points, a point reflection of an isotropic cloud). The gap comes
 from the deflated characteristic polynomial (no SVD): with e1 = 4 lambda_1,
 e2 = P''(lambda_1)/2 and e3 = P'(lambda_1), the gaps g_j = lambda_1 - lambda_j
-are the roots of g^3 - e1 g^2 + e2 g - e3, and the smallest is found by
-Newton from g = 0 (monotone). At an exact degeneracy lambda_1 is a double
-root, so the computed gap is ~sqrt(eps) rather than 0; the degeneracy
-threshold ``degenerate_tolerance`` accounts for that.
+are the roots of g^3 - e1 g^2 + e2 g - e3 (all real, >= 0), and the smallest
+is taken from the trigonometric form. At an exact degeneracy lambda_1 is a
+double root, so the computed gap is ~sqrt(eps) rather than 0; the threshold
+:func:`degenerate_tolerance` accounts for that. Degenerate problems take their
+rotor from ``eigh`` of K (one member of the optimal family).
 
 Rotor components are (s, b23, b31, b12); the Hamilton quaternion of the
 rotor is (s, -b23, -b31, -b12) (REFERENCE section 1).
@@ -50,31 +54,35 @@ rotor is (s, -b23, -b31, -b12) (REFERENCE section 1).
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, ClassVar
 
 import array_api_compat
 import numpy as np
 
 from .. import _kernels as K
 from .._backend import as_floats, eps, is_torch, namespace
-from ..errors import ShapeError
+from ..errors import OptionError, ShapeError
 
 Array = Any
 
 __all__ = [
-    "rotor_from_frames",
+    "adjugate4",
+    "degenerate_tolerance",
+    "fast_namespace",
+    "horn_matrix",
     "rigid_from_three_points",
-    "weighted_moments",
     "rotor_from_covariance",
     "rotor_from_covariance_eigh",
-    "degenerate_tolerance",
+    "rotor_from_frames",
+    "weighted_moments",
 ]
 
-# Points per block when accumulating moments over very long point sets: the
-# centred block stays in cache, so the data are read from memory twice (means,
-# then moments) instead of once per temporary.
+# Points per block when accumulating moments over long point sets: the shifted
+# block stays in cache, so the points are read from memory once, not once per
+# temporary.
 _BLOCK = 1 << 15
 _MAX_NEWTON = 30
+_EIGH_BELOW = 256  # rotor_from_covariance(method="auto"): eigh below this many problems on CPU
 
 
 def degenerate_tolerance(x: Array) -> float:
@@ -275,22 +283,25 @@ def _weighted_moments(a: Array, b: Array, w: Array | None, center: bool):
         w = xp.broadcast_to(w, batch + (n,))
     if center:
         pa, pb = _pivots(xp, a, b, w, batch)
-        ones = xp.ones(batch + (min(n, _BLOCK), 1), dtype=a.dtype, device=_device(a))
+        ones = xp.ones(batch + (min(n, _BLOCK),), dtype=a.dtype, device=_device(a))
     m = None
     for lo in range(0, n, _BLOCK):
         hi = min(lo + _BLOCK, n)
         ab, bb = (a, b) if hi - lo == n else (a[..., lo:hi, :], b[..., lo:hi, :])
+        # rows (..., 7, B): coordinate-major, so the products run along long
+        # contiguous rows (numpy is slow on a length-3 last axis)
         if center:
-            ab = ab - pa[..., None, :]
-            bb = bb - pb[..., None, :]
-            c = xp.concat([ab, bb, ones[..., : hi - lo, :]], axis=-1)
+            rows = [ab[..., i] - pa[..., i : i + 1] for i in range(3)]
+            rows += [bb[..., i] - pb[..., i : i + 1] for i in range(3)]
+            rows.append(ones[..., : hi - lo])
         else:
-            c = xp.concat([ab, bb], axis=-1)
+            rows = [ab[..., i] for i in range(3)] + [bb[..., i] for i in range(3)]
+        c = xp.stack(rows, axis=-2)
         if w is None:
             wc = c
         else:
-            wc = c * (w if hi - lo == n else w[..., lo:hi])[..., :, None]
-        part = xp.matmul(xp.matrix_transpose(wc), c)
+            wc = c * (w if hi - lo == n else w[..., lo:hi])[..., None, :]
+        part = xp.matmul(wc, xp.matrix_transpose(c))
         m = part if m is None else m + part
     if m is None:  # N == 0 (rejected by callers; kept finite)
         m = xp.zeros(batch + (7, 7), dtype=a.dtype, device=_device(a))
@@ -319,32 +330,6 @@ def _weighted_moments(a: Array, b: Array, w: Array | None, center: bool):
 # --------------------------------------------------------------------------
 # least-squares rotor from H: QCP
 # --------------------------------------------------------------------------
-# Horn's K as a linear map of H: K_flat (16) = H_flat (9) @ _HORN (9 x 16), with
-# H_ij = sum w a_i b_j and quaternion order (w, x, y, z).
-_HORN_ROWS = {
-    (0, 0): "xx+yy+zz", (0, 1): "yz-zy", (0, 2): "zx-xz", (0, 3): "xy-yx",
-    (1, 1): "xx-yy-zz", (1, 2): "xy+yx", (1, 3): "zx+xz",
-    (2, 2): "-xx+yy-zz", (2, 3): "yz+zy", (3, 3): "-xx-yy+zz",
-}
-
-
-def _horn_table() -> np.ndarray:
-    table = np.zeros((9, 16))
-    ax = {"x": 0, "y": 1, "z": 2}
-    for (r, c), expr in _HORN_ROWS.items():
-        for term in expr.replace("-", "+-").split("+"):
-            if not term:
-                continue
-            sign = -1.0 if term[0] == "-" else 1.0
-            i, j = ax[term[-2]], ax[term[-1]]
-            table[3 * i + j, 4 * r + c] += sign
-            if r != c:
-                table[3 * i + j, 4 * c + r] += sign
-    return table
-
-
-_HORN = _horn_table()
-
 # 4x4 adjugate by 2x2 minors (the Laplace expansion along rows 0-1 / 2-3):
 # s_k = A[0,i]A[1,j] - A[0,j]A[1,i], c_k = A[2,i]A[3,j] - A[2,j]A[3,i] for the
 # pairs (i, j) below; det = sum_k sign_k s_k c_(5-k); every adjugate entry is a
@@ -380,7 +365,7 @@ _S_J2 = np.array([4 * 1 + i for i, _ in _PAIRS] + [4 * 3 + i for i, _ in _PAIRS]
 class _Consts:
     """The constant tables above as arrays of one library / device / dtype (cached)."""
 
-    _cache: dict = {}
+    _cache: ClassVar[dict] = {}
 
     @classmethod
     def get(cls, xp: Any, like: Array) -> dict:
@@ -396,7 +381,7 @@ class _Consts:
                 return xp.asarray(v, dtype=like.dtype, device=dev)
 
             c = {
-                "horn": flt(_HORN), "eye": flt(np.eye(4).reshape(16)),
+                "eye": flt(np.eye(4).reshape(16)),
                 "si": idx(_S_I), "sj": idx(_S_J), "si2": idx(_S_I2), "sj2": idx(_S_J2),
                 "adj_a": idx(_ADJ_A), "adj_m": idx(_ADJ_M), "adj_sign": flt(_ADJ_SIGN),
                 "det_sign": flt(_DET_SIGN), "arange4": idx(np.arange(4)),
@@ -407,8 +392,20 @@ class _Consts:
 
 
 def _horn_flat(h: Array, xp: Any, c: dict) -> Array:
-    flat = xp.reshape(h, tuple(h.shape[:-2]) + (9,))
-    return xp.matmul(flat, c["horn"])
+    # Horn's K(H) flattened (..., 16), quaternion order (w, x, y, z); built
+    # element-wise (a (9 x 16) matmul goes through BLAS, which threads badly here)
+    sxx, sxy, sxz = h[..., 0, 0], h[..., 0, 1], h[..., 0, 2]
+    syx, syy, syz = h[..., 1, 0], h[..., 1, 1], h[..., 1, 2]
+    szx, szy, szz = h[..., 2, 0], h[..., 2, 1], h[..., 2, 2]
+    k01, k02, k03 = syz - szy, szx - sxz, sxy - syx
+    k12, k13, k23 = sxy + syx, szx + sxz, syz + szy
+    k00 = sxx + syy + szz
+    k11 = sxx - syy - szz
+    k22 = syy - sxx - szz
+    k33 = szz - sxx - syy
+    return xp.stack(
+        [k00, k01, k02, k03, k01, k11, k12, k13, k02, k12, k22, k23, k03, k13, k23, k33], axis=-1
+    )
 
 
 def horn_matrix(h: Array) -> Array:
@@ -441,7 +438,8 @@ def adjugate4(a: Array) -> Array:
 
 def _adj16(a16: Array, m: Array, xp: Any, c: dict) -> Array:
     terms = xp.take(a16, c["adj_a"], axis=-1) * xp.take(m, c["adj_m"], axis=-1) * c["adj_sign"]
-    return xp.sum(xp.reshape(terms, tuple(terms.shape[:-1]) + (16, 3)), axis=-1)
+    terms = xp.reshape(terms, tuple(terms.shape[:-1]) + (16, 3))
+    return terms[..., 0] + terms[..., 1] + terms[..., 2]  # faster than a length-3 reduction
 
 
 def _det3(h: Array) -> Array:
@@ -509,39 +507,54 @@ def _smallest_gap(lam: Array, c2: Array, c1: Array) -> Array:
     return xp.where(g > 0, g, 0.0)
 
 
-def rotor_from_covariance(h: Array, ga: Array, gb: Array) -> tuple[Array, Array, Array]:
-    """Least-squares rotor from a cross-covariance H by QCP (element-wise, batched).
+def rotor_from_covariance(
+    h: Array, ga: Array, gb: Array, *, method: str = "auto"
+) -> tuple[Array, Array, Array]:
+    """Least-squares rotor from a cross-covariance H (batched, branch-free).
 
     Args:
         h: (..., 3, 3) H = sum w a b^T (a source, b target).
         ga, gb: (...) sum w |a|^2 and sum w |b|^2 (bound lambda_1 and normalise
             the gap).
+        method: ``"qcp"`` (element-wise Newton on the characteristic
+            polynomial, module docstring), ``"eigh"`` (batched 4x4 ``eigh`` of
+            K, the reference path) or ``"auto"``: ``eigh`` for fewer than 256
+            problems on the CPU (where one LAPACK call beats QCP's ~100
+            element-wise array operations: measured 40 vs 200 us for one
+            problem, crossover at 128-512 problems), ``qcp`` otherwise.
 
     Returns:
         (components (..., 4) unit, scalar >= 0; lambda_1 (...) the largest
         eigenvalue of K (= s1 + s2 + sign(det H) s3, units of H); conditioning
         (...) in [0, 1], module docstring).
 
-    Maximises sum w b . (R a R~) = q^T K q. Newton starts at
+    Maximises sum w b . (R a R~) = q^T K q. QCP starts Newton at
     min(sqrt(G_a G_b), sqrt(3) |H|_F), an upper bound of lambda_1; the
-    eigenvector is the largest of the four columns of adj(K - lambda_1 I)
-    (each is proportional to it; at most one of them is guaranteed non-zero).
+    eigenvector is the largest of the four columns of adj(K - lambda_1 I).
     Where the conditioning is below :func:`degenerate_tolerance` the adjugate is
     rounding noise, so a (detached) ``eigh`` of K supplies the rotor: one
-    member of the optimal family; the identity when H = 0.
+    member of the optimal family; the identity when H = 0. float32 input is
+    solved in float64 (this stage is O(batch)) and returned in float32.
     Differentiable (torch): Newton runs without gradient, then a zero-valued
     Newton step carries lambda_1's exact derivative -dP/P' (implicit
     function), and the adjugate column carries the eigenvector's.
     """
+    if method not in ("auto", "qcp", "eigh"):
+        raise OptionError(f"method: expected 'auto', 'qcp' or 'eigh', got {method!r}")
     xp = fast_namespace(h)
     deg_tol = degenerate_tolerance(h)
+    if method == "auto":
+        size = math.prod(h.shape[:-2])
+        cpu = not is_torch(h) or h.device.type == "cpu"
+        method = "eigh" if cpu and size < _EIGH_BELOW else "qcp"
+    solve = _qcp if method == "qcp" else _eigh
     if h.dtype == xp.float32 and _has_float64(h):
         # The per-problem 4x4 stage costs O(batch), not O(N): run it in float64.
         # Measured on 10^4 float32 problems: max error vs the optimum 5e-6 rad
         # (coplanar) in float32, 5e-7 rad with this promotion.
-        comps, lam, cond = _qcp(*(xp.astype(x, xp.float64) for x in (h, ga, gb)), deg_tol)
-        return tuple(xp.astype(x, xp.float32) for x in (comps, lam, cond))
-    return _qcp(h, ga, gb, deg_tol)
+        out = solve(*(xp.astype(x, xp.float64) for x in (h, ga, gb)), deg_tol)
+        return tuple(xp.astype(x, xp.float32) for x in out)
+    return solve(h, ga, gb, deg_tol)
 
 
 def _has_float64(x: Array) -> bool:
@@ -580,11 +593,11 @@ def _qcp(h: Array, ga: Array, gb: Array, deg_tol: float) -> tuple[Array, Array, 
 
     shifted = k16 - lam[..., None] * c["eye"]
     adj = xp.reshape(_adj16(shifted, _minors(shifted, xp, c), xp, c), batch + (4, 4))
-    norms = xp.sum(adj * adj, axis=-1)
-    best = xp.argmax(_stop_gradient(norms), axis=-1)
-    onehot = xp.astype(c["arange4"] == best[..., None], h.dtype)
-    q = xp.sum(adj * onehot[..., :, None], axis=-2)
-    nq = xp.sum(norms * onehot, axis=-1)
+    sq = adj * adj
+    norms = sq[..., 0] + sq[..., 1] + sq[..., 2] + sq[..., 3]
+    best = xp.argmax(_stop_gradient(norms), axis=-1)[..., None]
+    q = xp.take_along_axis(adj, xp.broadcast_to(best[..., None], batch + (1, 4)), axis=-2)[..., 0, :]
+    nq = xp.take_along_axis(norms, best, axis=-1)[..., 0]
     ok = nq > 0
     q = q / xp.sqrt(xp.where(ok, nq, 1.0))[..., None]
     q = xp.where(ok[..., None], q, c["ident"])
@@ -603,20 +616,22 @@ def _qcp(h: Array, ga: Array, gb: Array, deg_tol: float) -> tuple[Array, Array, 
 
 
 def rotor_from_covariance_eigh(h: Array, ga: Array, gb: Array) -> tuple[Array, Array, Array]:
-    """Reference path: same contract as :func:`rotor_from_covariance` by ``eigh`` of K.
+    """Reference path: :func:`rotor_from_covariance` with ``method="eigh"``."""
+    return rotor_from_covariance(h, ga, gb, method="eigh")
 
-    Slower (a batched 4x4 symmetric eigendecomposition); used by tests and as
-    an independent check of the QCP kernel.
-    """
+
+def _eigh(h: Array, ga: Array, gb: Array, deg_tol: float) -> tuple[Array, Array, Array]:
     xp = fast_namespace(h)
-    kmat = horn_matrix(h)
-    vals, vecs = xp.linalg.eigh(kmat)
+    vals, vecs = xp.linalg.eigh(horn_matrix(h))
     q = vecs[..., :, 3]
     q = xp.where(q[..., 0:1] < 0, -q, q)
     lam = vals[..., 3]
     gap = vals[..., 3] - vals[..., 2]
     norm = xp.sqrt(ga) * xp.sqrt(gb)
     pos = norm > 0
-    cond = xp.where(pos, 0.75 * gap / xp.where(pos, norm, xp.ones_like(norm)), xp.zeros_like(gap))
-    cond = xp.where(cond < 1.0, cond, xp.ones_like(cond))
+    cond = xp.where(pos, 0.75 * gap / xp.where(pos, norm, 1.0), 0.0)
+    cond = xp.where(cond < 1.0, cond, 1.0)
+    cond = xp.where(cond > 0.0, cond, 0.0)
+    nonzero = xp.any(xp.reshape(h != 0, tuple(h.shape[:-2]) + (9,)), axis=-1)
+    q = xp.where(nonzero[..., None], q, _Consts.get(xp, h)["ident"])
     return K.rotor_from_quat_wxyz(q), lam, cond
