@@ -282,7 +282,8 @@ _LINES = ["-", "-.", ":", "--"]
 
 def _styles(labels: list[str]) -> dict[str, dict]:
     """One colour per library (the same in every plot); methods of a library differ in marker
-    and line style; gavision drawn thicker and on top, its torch backend dashed."""
+    and line style; gavision drawn thick and underneath (coinciding peers stay visible), its
+    torch backend dashed."""
     out: dict[str, dict] = {}
     count: dict[str, int] = {}
     for lab in labels:
@@ -290,9 +291,10 @@ def _styles(labels: list[str]) -> dict[str, dict]:
         i = count.get(lib, 0)
         count[lib] = i + 1
         st = {"color": _LIB_COLORS.get(lib, "black"), "marker": _MARKERS[i % len(_MARKERS)],
-              "linestyle": _LINES[i % len(_LINES)], "linewidth": 1.4, "markersize": 5}
-        if lib.startswith("gavision"):
-            st.update(linewidth=2.6, markersize=7, zorder=5)
+              "linestyle": _LINES[i % len(_LINES)], "linewidth": 1.4, "markersize": 5,
+              "zorder": 3}
+        if lib.startswith("gavision"):  # thick, underneath: peers that coincide stay visible
+            st.update(linewidth=3.2, markersize=8, zorder=2, alpha=0.85)
             if lib == "gavision (torch)":
                 st.update(linestyle="--", linewidth=1.8, marker="s")
         if "read bound" in lab:
@@ -391,7 +393,7 @@ def plots(records: list[dict], out_dir: Path) -> list[str]:
     rg = _series(records, "ransac", "rigid", "outlier_ratio", acc("success_rate"))
     pn = _series(records, "ransac", "pnp", "outlier_ratio", acc("success_rate"))
     if rg or pn:
-        lin = {"logx": False, "logy": False, "ylim": (-0.05, 1.05), "jitter": 0.006}
+        lin = {"logx": False, "logy": False, "ylim": (-0.05, 1.05), "jitter": 0.008}
         multi("success_vs_outliers.png", [
             (rg, "rigid RANSAC: success rate (rot < 1°, t < 5%)", "outlier ratio",
              "success rate", lin),
@@ -473,10 +475,17 @@ def compare(old: dict, new: dict) -> str:
         rows.append([*k, fmt_time(to), fmt_time(tn), ratio, "; ".join(accs)])
     gone = sorted(set(a) - set(b))
     added = sorted(set(b) - set(a))
+    gv = [b[k]["per_problem_s"] / a[k]["per_problem_s"] for k in b
+          if k in a and k[2] == "gavision" and a[k].get("per_problem_s")
+          and b[k].get("per_problem_s")]
     w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = [f"comparison against {old.get('created', '?')} ({old['config']['mode']}) "
              f"— new/old < 1: faster now"]
     lines += ["  ".join(c.ljust(w[i]) for i, c in enumerate(r)).rstrip() for r in rows]
+    if gv:
+        g = math.exp(sum(math.log(x) for x in gv) / len(gv))
+        lines.append(f"gavision (numpy) rows: geometric mean new/old = {g:.2f}× over "
+                     f"{len(gv)} rows (timing noise between runs is up to ~2×)")
     if added:
         lines.append(f"{len(added)} new rows not in the old file")
     if gone:

@@ -25,7 +25,8 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--only", default=",".join(SUITES), metavar="LIST",
                    help=f"comma-separated suites from {','.join(SUITES)} (default: all)")
     p.add_argument("--out", default="bench-out", metavar="DIR",
-                   help="output folder for results.json, report.md and plots (default: ./bench-out)")
+                   help="output folder for results.json, report.md and plots "
+                   "(default: ./bench-out)")
     p.add_argument("--compare", metavar="FILE", default=None,
                    help="a previous results.json: print the change against it")
     p.add_argument("--seed", type=int, default=harness.Config.seed,
@@ -44,7 +45,8 @@ def _suites(only: str) -> list[str]:
     names = [s.strip() for s in only.split(",") if s.strip()]
     bad = [s for s in names if s not in SUITES]
     if bad or not names:
-        raise SystemExit(f"--only: unknown suite(s) {bad or only!r}; choose from {', '.join(SUITES)}")
+        raise SystemExit(f"--only: unknown suite(s) {bad or only!r}; "
+                         f"choose from {', '.join(SUITES)}")
     return names
 
 

@@ -43,8 +43,16 @@ def is_torch(x: Any) -> bool:
 
 
 def namespace(*arrays: Array) -> Any:
-    """The array-API namespace of the (already converted) arrays."""
-    return array_api_compat.array_namespace(*arrays)
+    """The array-API namespace of the (already converted) arrays.
+
+    Plain numpy arrays get ``numpy`` itself: NumPy >= 2 implements the array-API
+    functions gavision uses, and skipping the compatibility wrappers saves tens of
+    microseconds a call, which dominates small problems.
+    """
+    for x in arrays:
+        if type(x) is not np.ndarray:
+            return array_api_compat.array_namespace(*arrays)
+    return np
 
 
 def _torch_float_dtype(t: Any, name: str) -> Any:

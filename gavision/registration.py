@@ -24,6 +24,7 @@ exception.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -52,7 +53,11 @@ __all__ = [
 ]
 
 METHODS = ("lsq", "reciprocal")
-_SOLVERS = {"qcp": _rigid.rotor_from_covariance, "eigh": _rigid.rotor_from_covariance_eigh}
+# private ``_solver`` option: the rotor_from_covariance method ("auto" = eigh for
+# small CPU batches, QCP otherwise; tests pin each path)
+_SOLVERS = {
+    m: functools.partial(_rigid.rotor_from_covariance, method=m) for m in ("auto", "qcp", "eigh")
+}
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,7 +178,7 @@ def _check_solver(solver: str) -> Any:
 # shared pieces
 # --------------------------------------------------------------------------
 def _weighted_rmse(
-    a: Array, b: Array, w: Array | None, comps: Array, s: Array | None, t: Array | None,
+    a: Array, b: Array, w: Array | None, comps: Array, s: Array | None,
     ma: Array | None, mb: Array | None, wsum: Array,
 ) -> Array:
     """sqrt(sum w |b - (s R a + t)|^2 / sum w), evaluated on centred data.
@@ -226,7 +231,7 @@ def _rmse(
     if bool(xp.all(res >= 1e8 * eps(lam) * scale)):
         pos = wsum > 0
         return xp.sqrt(xp.where(pos, res / xp.where(pos, wsum, 1.0), 0.0))
-    return _weighted_rmse(a, b, w, comps, s, None, ma, mb, wsum)
+    return _weighted_rmse(a, b, w, comps, s, ma, mb, wsum)
 
 
 def _status(xp: Any, cond: Array, nnz: Array, need: int, tol: float, finite: Array) -> Array:
@@ -245,8 +250,8 @@ def _weights_out(xp: Any, w: Array | None, like: Array, batch: tuple, n: int) ->
     return w
 
 
-def _rigid_core(a: Array, b: Array, w: Array | None, scale: bool, solver: Any):
-    """Weighted rigid / similarity solve; returns the pieces of a RigidEstimate."""
+def _rigid_core(a: Array, b: Array, w: Array | None, scale: bool, solver: Any, rmse: bool = True):
+    """Weighted rigid / similarity solve: (rotor, t, s, rmse or None, conditioning)."""
     xp = fast_namespace(a, b)
     h, ma, mb, wsum, ga, gb = _rigid.weighted_moments(a, b, w, center=True)
     _check_sums(ga, gb)
@@ -258,8 +263,8 @@ def _rigid_core(a: Array, b: Array, w: Array | None, scale: bool, solver: Any):
         s = xp.ones_like(ga)
         s_arg = None
     t = mb - s[..., None] * K.rotor_apply(comps, ma)
-    rmse = _rmse(xp, a, b, w, comps, s_arg, lam, ga, gb, ma, mb, wsum)
-    return comps, t, s, rmse, cond
+    err = _rmse(xp, a, b, w, comps, s_arg, lam, ga, gb, ma, mb, wsum) if rmse else None
+    return comps, t, s, err, cond
 
 
 def _count(xp: Any, w: Array | None, batch: tuple, n: int, like: Array) -> tuple[Array, Array]:
@@ -280,7 +285,7 @@ def estimate_rotation(
     *,
     method: str = "lsq",
     ransac: Any = None,
-    _solver: str = "qcp",
+    _solver: str = "auto",
 ) -> RotationEstimate:
     """Rotor R with dst_i ~ R src_i R~ (a rotation about the origin, no translation).
 
@@ -385,7 +390,7 @@ def _rotation_reciprocal(src: Any, dst: Any, weights: Any) -> RotationEstimate:
     pos = size > 0
     cond = xp.where(pos, xp.abs(det) / xp.where(pos, size, xp.ones_like(size)), xp.zeros_like(det))
     wsum = xp.sum(w, axis=-1) if w is not None else xp.full(batch, 3.0, dtype=a.dtype, device=_device(a))
-    rmse = _weighted_rmse(a, b, w, comps, None, None, None, None, wsum)
+    rmse = _weighted_rmse(a, b, w, comps, None, None, None, wsum)
     inl, nnz = _count(xp, w, batch, 3, a)
     finite = xp.all(xp.isfinite(comps), axis=-1) & xp.isfinite(rmse)
     st = xp.where(
@@ -416,7 +421,7 @@ def estimate_rigid(
     *,
     scale: bool = False,
     ransac: Any = None,
-    _solver: str = "qcp",
+    _solver: str = "auto",
 ) -> RigidEstimate:
     """Rigid motion (or similarity) with dst_i ~ s R src_i R~ + t, least squares.
 
@@ -498,7 +503,7 @@ def refine_rigid(
     scale: bool = False,
     max_iterations: int = 50,
     tolerance: float | None = None,
-    _solver: str = "qcp",
+    _solver: str = "auto",
 ) -> RigidEstimate:
     """Robust rigid / similarity fit by iteratively reweighted least squares.
 
@@ -566,7 +571,7 @@ def refine_rigid(
     length = xp.sqrt(gb0 / xp.where(wsum0 > 0, wsum0, xp.ones_like(wsum0)))
     length = xp.where(length > 0, length, xp.ones_like(length))
     if init is None:
-        comps, t, s, _, cond = _rigid_core(a, b, w0, scale, solver)
+        comps, t, s, _, cond = _rigid_core(a, b, w0, scale, solver, rmse=False)
     else:
         comps = as_float(init.rotor.components, "init.rotor", like=a)
         t = as_float(init.translation, "init.translation", like=a)
@@ -596,7 +601,7 @@ def refine_rigid(
     iters = xp.zeros(batch, dtype=xp.int64, device=_device(a))
     for _ in range(max_iterations):
         wk = wprior * robust_weights(sq_residuals(comps, t, s), loss, loss_scale)
-        c_new, t_new, s_new, _, cond_new = _rigid_core(a, b, wk, scale, solver)
+        c_new, t_new, s_new, _, cond_new = _rigid_core(a, b, wk, scale, solver, rmse=False)
         step = relative_angle(c_new, comps)
         step = step + xp.linalg.vector_norm(t_new - t, axis=-1) / length
         step = step + xp.abs(s_new - s) / xp.where(s != 0, xp.abs(s), xp.ones_like(s))

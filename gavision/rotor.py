@@ -186,17 +186,21 @@ def _k_apply(r: list[Array], v: list[Array], inverse: bool = False) -> list[Arra
 
 
 def _k_matrix(r: list[Array]) -> list[Array]:
-    """Rotation matrix (row-major 9 entries) of (not necessarily unit) rotor components."""
-    w, x, y, z = r[0], -r[1], -r[2], -r[3]
-    s = 2.0 / (w * w + x * x + y * y + z * z)
-    xs, ys, zs = x * s, y * s, z * s
-    xx, yy, zz = x * xs, y * ys, z * zs
-    xy, xz, yz = x * ys, x * zs, y * zs
-    wx, wy, wz = w * xs, w * ys, w * zs
+    """Rotation matrix (row-major 9 entries) of (not necessarily unit) rotor components.
+
+    The Hamilton formula with q = (w, -b); the signs of the vector part are folded in
+    (xy = b1 b2, wx = -w b1, ...), and everything is divided by |r|^2.
+    """
+    w, b1, b2, b3 = r
+    sc = 2.0 / (w * w + b1 * b1 + b2 * b2 + b3 * b3)
+    x, y, z = b1 * sc, b2 * sc, b3 * sc
+    xx, yy, zz = b1 * x, b2 * y, b3 * z
+    xy, xz, yz = b1 * y, b1 * z, b2 * z
+    wx, wy, wz = w * x, w * y, w * z
     return [
-        1.0 - (yy + zz), xy - wz, xz + wy,
-        xy + wz, 1.0 - (xx + zz), yz - wx,
-        xz - wy, yz + wx, 1.0 - (xx + yy),
+        1.0 - (yy + zz), xy + wz, xz - wy,
+        xy - wz, 1.0 - (xx + zz), yz + wx,
+        xz + wy, yz - wx, 1.0 - (xx + yy),
     ]
 
 
@@ -270,7 +274,10 @@ def _k_log(c: list[Array], scale: float = 1.0) -> list[Array]:
 def _k_magnitude(c: list[Array]) -> Array:
     xp = _xp(*c)
     s, b1, b2, b3 = c
-    return 2.0 * xp.atan2(xp.sqrt(b1 * b1 + b2 * b2 + b3 * b3), xp.abs(s))
+    n2 = b1 * b1 + b2 * b2 + b3 * b3
+    nz = n2 > 0  # safe sqrt: exact 0 and a zero (sub)gradient at the identity, not NaN
+    n = xp.where(nz, xp.sqrt(xp.where(nz, n2, xp.ones_like(n2))), xp.zeros_like(n2))
+    return 2.0 * xp.atan2(n, xp.abs(s))
 
 
 def _k_from_quat(q: list[Array], scalar_first: bool) -> tuple[list[Array], Array]:
@@ -300,14 +307,19 @@ def _k_det(m: list[Array]) -> Array:
 
 
 def _k_matrix_checks(m: list[Array]) -> tuple[Array, Array]:
-    """det(M), and scipy 1.17's orthogonality test isclose(M M^T, I, rtol=1e-5, atol=1e-12)."""
+    """det(M), and scipy 1.17's orthogonality test isclose(M M^T, I, rtol=1e-5, atol=1e-12).
+
+    (atol 1e-6 for float32 input.)
+    """
     xp = _xp(*m)
     r0, r1, r2 = m[0:3], m[3:6], m[6:9]
 
     def dot(a: list[Array], b: list[Array]) -> Array:
         return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
-    diag_tol, off_tol = 1e-12 + 1e-5, 1e-12
+    # float32 input cannot meet 1e-12; there the tolerance is a few float32 eps
+    off_tol = 1e-6 if str(m[0].dtype).endswith("float32") else 1e-12
+    diag_tol = off_tol + 1e-5
     ok = (xp.abs(dot(r0, r0) - 1.0) <= diag_tol) & (xp.abs(dot(r1, r1) - 1.0) <= diag_tol)
     ok = ok & (xp.abs(dot(r2, r2) - 1.0) <= diag_tol) & (xp.abs(dot(r0, r1)) <= off_tol)
     ok = ok & (xp.abs(dot(r0, r2)) <= off_tol) & (xp.abs(dot(r1, r2)) <= off_tol)
@@ -352,6 +364,34 @@ def _k_from_matrix(m: list[Array], det: list[Array] | None = None) -> list[Array
     f = 1.0 / xp.sqrt(w * w + x * x + y * y + z * z)
     f = xp.where(w < 0, -f, f)
     return [w * f, -x * f, -y * f, -z * f]
+
+
+def _k_polar(m: list[Array], iterations: int = 12) -> list[Array]:
+    """Orthogonal polar factor of M (det M > 0): the rotation nearest to M (Frobenius).
+
+    Scaled Newton iteration X <- (g X + X^-T / g) / 2 with g = sqrt(|X^-1|_F / |X|_F)
+    (Higham, "Computing the polar decomposition", SIAM J. Sci. Stat. Comput. 7, 1986),
+    a fixed number of steps: quadratic convergence, machine precision for condition
+    numbers far beyond 1e8 within 12 steps. Equals scipy's U V^T, but is a rational,
+    branch-free function of M, so its gradient exists where the SVD's does not
+    (repeated singular values, e.g. a scaled rotation).
+    """
+    xp = _xp(*m)
+    for _ in range(iterations):
+        m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
+        cof = [
+            m11 * m22 - m12 * m21, m12 * m20 - m10 * m22, m10 * m21 - m11 * m20,
+            m21 * m02 - m22 * m01, m22 * m00 - m20 * m02, m20 * m01 - m21 * m00,
+            m01 * m12 - m02 * m11, m02 * m10 - m00 * m12, m00 * m11 - m01 * m10,
+        ]
+        det = m00 * cof[0] + m01 * cof[1] + m02 * cof[2]
+        inv_t = [c / det for c in cof]
+        nm = sum(x * x for x in m)
+        ni = sum(x * x for x in inv_t)
+        g = xp.sqrt(xp.sqrt(ni / nm))
+        hg, hi = 0.5 * g, 0.5 / g
+        m = [hg * a + hi * b for a, b in zip(m, inv_t)]
+    return m
 
 
 def _k_elementary(axis: int, angle: Array) -> list[Array]:
@@ -608,7 +648,9 @@ class Rotor:
 
         Like scipy 1.17, a matrix that is not orthogonal (``M M^T`` not close to I, with
         scipy's tolerances rtol=1e-5, atol=1e-12) is first replaced by its nearest
-        rotation, the polar factor U V^T of its SVD (orthogonal Procrustes). All matrices
+        rotation, the polar factor U V^T (orthogonal Procrustes), computed here by a
+        scaled Newton iteration (differentiable even for repeated singular values, e.g.
+        a scaled rotation, where the SVD's gradient does not exist). All matrices
         also get one Newton polar step (M + M^-T)/2, which changes an orthogonal matrix
         by rounding only but makes the derivative equal to that of the projection, so
         gradients are those of "project, then convert". Conversion: Shepperd's method
@@ -632,14 +674,16 @@ class Rotor:
             )
         c = _ew(lambda x, d: (_k_from_matrix(x, d),), (m, det), (2, 0), ((4,),))[0]
         if not bool(xp.all(ortho)):
-            bad = ~ortho
+
+            def project(x: list[Array]) -> tuple[list[Array]]:
+                return (_k_from_matrix(_k_polar(x)),)
+
             if m.ndim == 2:
-                u, _, vt = xp.linalg.svd(m, full_matrices=False)
-                c = _ew(lambda x: (_k_from_matrix(x),), (xp.matmul(u, vt),), (2,), ((4,),))[0]
+                c = _ew(project, (m,), (2,), ((4,),))[0]
             else:
-                u, _, vt = xp.linalg.svd(m[bad], full_matrices=False)
+                bad = ~ortho
                 c = c * 1.0  # a fresh array we may write into
-                c[bad] = _ew(lambda x: (_k_from_matrix(x),), (xp.matmul(u, vt),), (2,), ((4,),))[0]
+                c[bad] = _ew(project, (m[bad],), (2,), ((4,),))[0]
         return cls(c)
 
     @classmethod

@@ -8,14 +8,12 @@ components (s, b23, b31, b12), tgt_from_src, cam_from_world).  No test asserts a
 from __future__ import annotations
 
 import json
-import math
-import time
 
 import numpy as np
 import pytest
 
 from benchmarks import harness
-from benchmarks.peers import Call, load, loop
+from benchmarks.peers import load, loop
 from benchmarks.peers import _convert as cv
 
 try:
@@ -56,7 +54,8 @@ def test_convert_matches_scipy():
     ref = cv.rotor_from_xyzw(rot.as_quat())
     # rotor = (w, -x, -y, -z) of scipy's Hamilton quaternion
     q = rot.as_quat(scalar_first=True)
-    np.testing.assert_allclose(np.abs(np.sum(ref * np.concatenate([q[:, :1], -q[:, 1:]], 1), 1)), 1, atol=1e-12)
+    mine = np.concatenate([q[:, :1], -q[:, 1:]], 1)
+    np.testing.assert_allclose(np.abs(np.sum(ref * mine, 1)), 1, atol=1e-12)
     for other in (cv.rotor_from_matrix(rot.as_matrix()), cv.rotor_from_rotvec(rot.as_rotvec()),
                   cv.rotor_from_wxyz(q)):
         assert np.max(harness.rotor_angle_deg(ref, other)) < 1e-9
@@ -234,7 +233,10 @@ def test_timer_structure():
 def test_timer_with_fake_clock():
     # a deterministic clock: every call to the clock advances 1 ms, so per-call times are exact
     ticks = iter(range(10**6))
-    clock = lambda: next(ticks) * 1e-3  # noqa: E731
+
+    def clock():
+        return next(ticks) * 1e-3
+
     t = harness.time_call(lambda: None, budget_s=0.01, min_repeats=4, max_repeats=4,
                           min_sample_s=0, clock=clock)
     assert t.repeats == 4 and t.number == 1
@@ -322,7 +324,7 @@ def test_python_m_benchmarks_help():
     import sys
 
     p = subprocess.run([sys.executable, "-m", "benchmarks", "--help"], capture_output=True,
-                       text=True, timeout=60)
+                       text=True, timeout=60, check=False)
     assert p.returncode == 0 and "--full" in p.stdout and "--tiny" not in p.stdout
 
 
@@ -343,3 +345,27 @@ def test_report_speedups_and_compare():
     text = report.compare(old, new)
     assert "0.50×" in text and "1.00×" in text
     assert report.fmt_time(1.5e-6) == "1.5 µs" and report.fmt_time(None) == "-"
+
+
+def test_progress_fallback_without_tqdm(monkeypatch, capsys):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "tqdm", None)  # import tqdm -> ImportError
+    bar = harness.Progress(2, desc="bench")
+    assert bar._bar is None
+    bar.label("core")
+    bar.update("core")
+    bar.write("skip: x: y")
+    bar.close()
+    err = capsys.readouterr().err
+    assert "bench [" in err and "1/2" in err and "skip: x: y" in err
+
+
+def test_context_skip_is_printed_once(capsys):
+    ctx = harness.Context(harness.Config.for_mode("tiny"))
+    ctx.skip("pycolmap", "not installed")
+    ctx.skip("pycolmap", "not installed")
+    assert ctx.skipped == ["skip: pycolmap: not installed"]
+    assert capsys.readouterr().err.count("skip: pycolmap") == 1
+    assert harness.guarded(ctx, "broken peer", lambda: 1 / 0) is None
+    assert "broken peer: ZeroDivisionError" in ctx.skipped[-1]

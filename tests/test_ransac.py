@@ -581,6 +581,7 @@ def test_sampler_property_random_masks():
     @hyp.given(n=st.integers(3, 40), s=st.integers(1, 4), seed=st.integers(0, 2**32),
                data=st.data())
     def check(n, s, seed, data):
+        s = min(s, n)  # the core never samples problems with fewer valid points than s
         mask = np.array(data.draw(st.lists(st.booleans(), min_size=n, max_size=n)))
         if mask.sum() < s:
             mask[:s] = True

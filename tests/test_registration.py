@@ -269,7 +269,8 @@ def test_torch_float32_within_1e6_rad():
     assert bool(est.success.all())
 
 
-def test_torch_gradcheck_float64():
+@pytest.mark.parametrize("solver", ["qcp", "eigh"])
+def test_torch_gradcheck_float64(solver):
     rng = np.random.default_rng(14)
     p = data_synth.make_3d3d(3, 7, noise=0.05, scale_range=(0.5, 2.0), seed=14)
     src = torch.tensor(p.src, requires_grad=True)
@@ -277,13 +278,13 @@ def test_torch_gradcheck_float64():
     w = torch.tensor(rng.uniform(0.5, 1.5, (3, 7)), requires_grad=True)
 
     def f(s, d, ww):
-        e = estimate_rigid(s, d, ww, scale=True)
+        e = estimate_rigid(s, d, ww, scale=True, _solver=solver)
         return e.rotor.components, e.translation, e.scale, e.rmse
 
     assert torch.autograd.gradcheck(f, (src, dst, w), eps=1e-6, atol=1e-6)
 
     def g(s, d):
-        return estimate_rotation(s, d).rotor.components
+        return estimate_rotation(s, d, _solver=solver).rotor.components
 
     assert torch.autograd.gradcheck(g, (src, dst), eps=1e-6, atol=1e-6)
     out = f(src, dst, w)

@@ -161,6 +161,29 @@ def test_from_matrix_orthogonalises_like_scipy(backend):
     )
     assert ok, err
     assert Rotor.from_matrix(backend.asarray(M[0])).single
+    # arbitrary (Gaussian) matrices with det > 0: the polar factor, as scipy's SVD
+    G = rng.normal(size=(3000, 3, 3))
+    G[np.linalg.det(G) < 0] *= -1
+    ok, err = same_up_to_sign(backend.to_numpy(Rotor.from_matrix(backend.asarray(G)).as_quat()), S.from_matrix(G).as_quat(), 1e-11)
+    assert ok, err
+
+
+@pytest.mark.skipif(torch is None, reason="torch not installed")
+def test_from_matrix_gradient_at_repeated_singular_values():
+    """A scaled rotation has equal singular values: the SVD's gradient does not exist, the
+    Newton polar iteration's does (and is the one of the projection)."""
+    M = torch.tensor(S.random(4, rng=0).as_matrix())
+    M = M * torch.tensor([1.0, 1.1, 0.5, 3.0], dtype=torch.float64)[:, None, None]
+    M.requires_grad_()
+    c = Rotor.from_matrix(M).components
+    (g,) = torch.autograd.grad((c * c.detach()).sum(), M)
+    assert torch.isfinite(g).all()
+
+    def outer(m):
+        c = Rotor.from_matrix(m).components
+        return c[..., :, None] * c[..., None, :]
+
+    assert torch.autograd.gradcheck(outer, (M.detach()[1:2].clone().requires_grad_(),), atol=1e-6)
 
 
 @pytest.mark.parametrize("seq", ALL_SEQS)
@@ -485,6 +508,9 @@ def test_gradcheck(where):
         Jl = torch.autograd.functional.jacobian(lambda c: log(Rotor(c)), comps)
         assert torch.equal(Jl, torch.cat([torch.zeros(3, 1, dtype=dt), torch.eye(3, dtype=dt)], 1))
         assert torch.equal(log(Rotor(comps)), torch.zeros(3, dtype=dt))
+        c = comps.clone().requires_grad_()
+        (g,) = torch.autograd.grad(Rotor(c).magnitude(), c)
+        assert torch.equal(g, torch.zeros(4, dtype=dt)) and Rotor(c).magnitude().item() == 0.0
     # exactly at the point: finite gradients of as_rotvec and log
     for f in (lambda c: Rotor(c).as_rotvec(), lambda c: log(Rotor(c)), lambda c: Rotor(c).magnitude() if where == "pi" else Rotor(c).as_rotvec()):
         c = comps.clone().requires_grad_()

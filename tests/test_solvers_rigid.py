@@ -125,9 +125,10 @@ def test_qcp_collinear_is_degenerate_and_returns_an_optimal_rotor():
     assert res < 1e-12
 
 
-def test_qcp_zero_covariance_gives_identity():
+@pytest.mark.parametrize("method", ["qcp", "eigh", "auto"])
+def test_zero_covariance_gives_identity(method):
     h = np.zeros((3, 3, 3))
-    comps, lam, cond = S.rotor_from_covariance(h, np.zeros(3), np.zeros(3))
+    comps, lam, cond = S.rotor_from_covariance(h, np.zeros(3), np.zeros(3), method=method)
     np.testing.assert_array_equal(comps, np.tile([1.0, 0, 0, 0], (3, 1)))
     np.testing.assert_array_equal(cond, 0.0)
     assert np.all(lam == 0)
@@ -154,14 +155,16 @@ def test_qcp_float32_within_1e6_rad_of_optimum(configuration, magnitude):
     np.testing.assert_allclose(cond.numpy(), cond_ref, atol=1e-3)
 
 
-def test_qcp_float32_without_scaling_would_fail():
+@pytest.mark.parametrize("method", ["qcp", "eigh"])
+def test_float32_tiny_values(method):
     # |H|^4 of these points underflows float32: the scaling by |H|_F is what saves it
     p = data_synth.make_3d3d(100, 10, noise=0.01, seed=2)
     a = torch.tensor(p.src * 1e-12, dtype=torch.float32)
     b = torch.tensor(p.dst * 1e-12, dtype=torch.float32)
     h, ga, gb = moments(a, b)
     assert float((h * h).sum(dim=(-1, -2)).square().max()) == 0.0  # underflow
-    comps, _, _ = S.rotor_from_covariance(h, ga, gb)
+    comps, _, _ = S.rotor_from_covariance(h, ga, gb, method=method)
+    assert comps.dtype == torch.float32
     ref, _, _ = S.rotor_from_covariance_eigh(*moments(a.double().numpy(), b.double().numpy()))
     assert rotor_angle_between(comps, ref).max() < 1e-6
 
@@ -257,3 +260,17 @@ def test_weighted_moments_large_offset_is_exact_on_dyadic_data():
     ac = big_a - np.average(big_a, axis=0, weights=w)
     bc = big_b - np.average(big_b, axis=0, weights=w)
     np.testing.assert_allclose(h1, (w[:, None] * ac).T @ bc, rtol=1e-9)
+
+
+@pytest.mark.parametrize("batch", [(), (1,), (7,), (300,)])
+def test_methods_agree_at_every_batch_size(backend, batch):
+    p = data_synth.make_3d3d(int(np.prod(batch)), 9, noise=0.03, seed=21)
+    h, ga, gb = moments(backend.asarray(p.src.reshape(batch + (9, 3))), backend.asarray(p.dst.reshape(batch + (9, 3))))
+    out = {m: S.rotor_from_covariance(h, ga, gb, method=m) for m in ("qcp", "eigh", "auto")}
+    for m in ("eigh", "auto"):
+        assert rotor_angle_between(out[m][0], out["qcp"][0]).max() < 1e-12
+        np.testing.assert_allclose(backend.to_numpy(out[m][1]), backend.to_numpy(out["qcp"][1]), rtol=1e-12)
+        np.testing.assert_allclose(backend.to_numpy(out[m][2]), backend.to_numpy(out["qcp"][2]), atol=1e-9)
+        assert tuple(out[m][0].shape) == batch + (4,)
+    with pytest.raises(ValueError, match="method"):
+        S.rotor_from_covariance(h, ga, gb, method="svd")

@@ -99,7 +99,8 @@ def pnp_ransac(points2d, points3d, K, dist=None, *, threshold: float, confidence
                                       reprojectionError=float(threshold),
                                       confidence=float(confidence), flags=cv2.SOLVEPNP_EPNP)
 
-        conv = lambda out: _pnp_pose(out[0], out[1], out[2], n, out[3] if out[3] is not None else [])  # noqa: E731
+        def conv(out):
+            return _pnp_pose(out[0], out[1], out[2], n, [] if out[3] is None else out[3])
     elif method == "magsac":
         p = cv2.UsacParams()
         p.sampler = cv2.SAMPLING_UNIFORM
@@ -113,7 +114,8 @@ def pnp_ransac(points2d, points3d, K, dist=None, *, threshold: float, confidence
         def run():
             return cv2.solvePnPRansac(X, x, k.copy(), dc, params=p)
 
-        conv = lambda out: _pnp_pose(out[0], out[2], out[3], n, out[4] if out[4] is not None else [])  # noqa: E731
+        def conv(out):  # USAC returns (ok, K, rvec, tvec, inliers)
+            return _pnp_pose(out[0], out[2], out[3], n, [] if out[4] is None else out[4])
     else:
         raise ValueError(f"method: expected 'classic' or 'magsac', got {method!r}")
     return Call(run, conv)

@@ -14,7 +14,7 @@ from ._convert import rotor_from_xyzw, rotor_to_xyzw
 
 try:
     import scipy
-    from scipy.spatial.transform import Rotation, Slerp
+    from scipy.spatial.transform import Rotation, Slerp  # noqa: F401 (re-exported)
 
     AVAILABLE, VERSION, WHY = True, scipy.__version__, ""
 except ImportError as exc:  # pragma: no cover - scipy is a bench dependency

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
-import numpy as np
 
 from ..harness import Context
-from ..peers import Call, loop
+from ..peers import loop
 from . import make_3d3d, measure, peer, seed_for
 
 NOISE = 0.01  # world units on points in [-1, 1]^3: a realistic QCP/Newton workload
@@ -43,7 +42,9 @@ def run_threed(ctx: Context, suite: str) -> None:
 
     # per library: (library, method, builder for one problem or None, builder for a whole
     # batch or None (then a loop of single calls), gavision's reference row?, note)
-    def entries(scale: bool = False) -> list[tuple[str, str, Callable | None, Callable | None, bool, str]]:
+    Entry = tuple[str, str, "Callable | None", "Callable | None", bool, str]
+
+    def entries(scale: bool = False) -> list[Entry]:
         out = []
         if gv is not None:
             if rot_only:

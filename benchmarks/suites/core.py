@@ -12,7 +12,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..harness import Context, rotor_angle_deg
-from ..peers import Call, Pose, load
+from ..peers import Call, Pose
 from ..peers._convert import rotor_from_xyzw
 from . import measure, peer, seed_for
 
@@ -151,9 +151,14 @@ def run(ctx: Context) -> None:
                     reference=(bname == "numpy"), accuracy=acc)
 
     for op, fn in scipy_ops.items():
+        note = ("scipy has no element-wise slerp of B pairs; 'Rotation.slerp' is the "
+                "vectorised r0 * from_rotvec(t * (r0.inv() * r1).as_rotvec())."
+                if op == "slerp" else "")
         measure(ctx, suite=NAME, case=op, library="scipy", method=f"Rotation.{op}",
                 build=lambda fn=fn: Call(fn, lambda out: Pose(rotor=None)),
-                params=params, problems_per_call=B)
+                params=params, problems_per_call=B, note=note)
+
+    _keyframes(ctx, sp, Rotor, B, rng)
 
     rm = peer(ctx, "roma_", "slerp")
     if rm is not None:
@@ -169,3 +174,34 @@ def run(ctx: Context) -> None:
                                    lambda out: Pose(rotor=None, extra={"raw": out})),
                 params=params, problems_per_call=B, accuracy=roma_acc)
     del gavision
+
+
+def _keyframes(ctx: Context, sp: Any, Rotor: Any, B: int, rng: np.random.Generator) -> None:
+    """Piecewise slerp through K = 100 key rotations evaluated at B sorted times:
+    ``gavision.interpolate.Slerp`` vs ``scipy.spatial.transform.Slerp`` (same semantics)."""
+    K = 100
+    times = np.linspace(0.0, 1.0, K)
+    kq = rng.normal(size=(K, 4))
+    kq /= np.linalg.norm(kq, axis=-1, keepdims=True)
+    tq = np.sort(rng.uniform(0.0, 1.0, B))
+    params = {"B": B, "keyframes": K}
+    ref = None
+    if sp is not None:
+        s_obj = sp.Slerp(times, sp.Rotation.from_quat(kq))
+        ref = sp.from_rotation(s_obj(tq))
+        measure(ctx, suite=NAME, case="Slerp keyframes", library="scipy",
+                method="Slerp(times, rotations)(t)",
+                build=lambda: Call(lambda: s_obj(tq), lambda out: Pose(rotor=None)),
+                params=params, problems_per_call=B)
+
+    def build() -> Call:
+        from gavision.interpolate import Slerp
+
+        g_obj = Slerp(times, Rotor(rotor_from_xyzw(kq)))
+        return Call(lambda: g_obj(tq), lambda out: Pose(rotor=None, extra={"raw": out}))
+
+    measure(ctx, suite=NAME, case="Slerp keyframes", library="gavision",
+            method="interpolate.Slerp(times, rotors)(t)", build=build, params=params,
+            problems_per_call=B, reference=True,
+            accuracy=None if ref is None else
+            (lambda pose: _rot_diff(_comps(pose.extra["raw"]), ref)))

@@ -67,8 +67,9 @@ def _run_case(ctx: Context, case: str, prob: Any, params: dict, *, batched: bool
         if batched and many is not None:
             build, how = (lambda many=many: many(prob.points2d, prob.points3d, K, dist)), "batched"
         elif one is not None:
-            build = (lambda one=one: loop([one(x, X, K, dist)
-                                           for x, X in zip(prob.points2d, prob.points3d)]))
+            def build(one=one):
+                return loop([one(x, X, K, dist) for x, X in zip(prob.points2d, prob.points3d)])
+
             how = "loop"
         else:
             continue

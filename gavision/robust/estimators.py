@@ -139,6 +139,38 @@ def _sq_dist_gemm(rotors: Array, trans: Array | None, scale: Array | None, src: 
     return xp.permute_dims(r2, (0, 2, 1))
 
 
+def _sq_reproj_gemm(cam: Any, models: Array, u: Array, X: Array) -> Array:
+    """Squared pinhole reprojection errors of all models by one GEMM (K = 12): (A, M, N).
+
+    With x_c = R X + t = (x, y, z): fx x / z + cx - u = n_u / z where
+    n_u = (fx r0 + cx r2).X + fx t0 + cx t2 - u (r2.X + t2) is linear in the per-point
+    features [X, 1, u X, u, v X, v]; likewise n_v and z. So r^2 = (n_u^2 + n_v^2) / z^2
+    (infinite for z <= 0), three outputs per model from one BLAS call.
+    """
+    xp = namespace(models, X)
+    a, m = models.shape[0], models.shape[1]
+    n = X.shape[1]
+    dev = _device(X)
+    uu, vv = u[..., 0:1], u[..., 1:2]
+    ones = xp.ones((a, n, 1), dtype=X.dtype, device=dev)
+    feats = xp.concat([X, ones, uu * X, uu, vv * X, vv], axis=-1)  # (A, N, 12)
+    rm = K.rotor_to_matrix(models[..., :4])  # (A, M, 3, 3)
+    t = models[..., 4:7]
+    r0, r1, r2 = rm[..., 0, :], rm[..., 1, :], rm[..., 2, :]
+    t0, t1, t2 = t[..., 0:1], t[..., 1:2], t[..., 2:3]
+    z4 = xp.zeros((a, m, 4), dtype=X.dtype, device=dev)
+    cu = xp.concat([cam.fx * r0 + cam.cx * r2, cam.fx * t0 + cam.cx * t2, -r2, -t2, z4], axis=-1)
+    cv = xp.concat([cam.fy * r1 + cam.cy * r2, cam.fy * t1 + cam.cy * t2, z4, -r2, -t2], axis=-1)
+    cz = xp.concat([r2, t2, z4, z4], axis=-1)
+    coef = xp.concat([cu, cv, cz], axis=1)  # (A, 3M, 12)
+    out = xp.matmul(feats, xp.matrix_transpose(coef))  # (A, N, 3M)
+    nu, nv, z = out[..., :m], out[..., m:2 * m], out[..., 2 * m:]
+    front = z > 0
+    zs = xp.where(front, z, 1.0)
+    r2 = xp.where(front, (nu * nu + nv * nv) / (zs * zs), xp.inf)
+    return xp.permute_dims(r2, (0, 2, 1))
+
+
 def _use_gemm(x: Array) -> bool:
     return eps(x) < 1e-10  # float64
 
@@ -480,10 +512,12 @@ class AbsolutePoseEstimator:
     def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         u, _, X = data
         xp = namespace(models, X)
+        cam = self.camera
+        if not cam.is_distorted and _use_gemm(X):
+            return _sq_reproj_gemm(cam, models, u, X)
         xc = _transform_all(models[..., :4], models[..., 4:7], None, X)  # (A, N, 3, M)
         z = xc[:, :, 2]
         front = z > 0  # False for NaN too
-        cam = self.camera
         if cam.is_distorted:
             xcs = xp.where(front[:, :, None], xc, 1.0)
             pix = cam.project(xp.permute_dims(xcs, (0, 1, 3, 2)))  # (A, N, M, 2)
