@@ -16,7 +16,10 @@ gives the same rotation.
 
 Solvers (:mod:`gavision.solvers.rigid`): the least-squares rotor is the
 largest eigenvector of Horn's K(H), found by QCP Newton iteration (branch-free,
-batched, float32-safe); ``method="reciprocal"`` is the exact reciprocal-frame
+batched, float32-safe; below 256 problems on the CPU one batched LAPACK
+``eigh`` of K is faster and is used instead, same results to ~1e-15; the
+private keyword ``_solver="qcp" | "eigh"`` pins either path for tests);
+``method="reciprocal"`` is the exact reciprocal-frame
 construction for three pairs. Degenerate data (collinear points, parallel
 vectors) give ``success=False`` and ``status=Status.DEGENERATE``, never an
 exception.

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
-
 from ..harness import Context
 from ..peers import loop
 from . import make_3d3d, measure, peer, seed_for
@@ -48,14 +47,13 @@ def run_threed(ctx: Context, suite: str) -> None:
         out = []
         if gv is not None:
             if rot_only:
-                one = lambda s, d: gv.rotation(s, d)  # noqa: E731
                 many = lambda s, d, b="numpy": gv.rotation(s, d, backend=b)  # noqa: E731
                 name = "estimate_rotation"
             else:
-                one = lambda s, d: gv.rigid(s, d, scale=scale)  # noqa: E731
                 many = lambda s, d, b="numpy": gv.rigid(s, d, scale=scale, backend=b)  # noqa: E731
                 name = f"estimate_rigid(scale={scale})"
-            out.append(("gavision", name, one, many, True, ""))
+            # the same function serves one problem (N, 3) and a batch (B, N, 3)
+            out.append(("gavision", name, many, many, True, ""))
             out.append(("gavision (torch)", name, None,
                         lambda s, d, m=many: m(s, d, "torch"), False, ""))
         if sp is not None and not scale:

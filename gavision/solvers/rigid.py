@@ -575,7 +575,7 @@ def _qcp(h: Array, ga: Array, gb: Array, deg_tol: float) -> tuple[Array, Array, 
     hs = h / fro_safe[..., None, None]
     k16 = _horn_flat(hs, xp, c)
     c0 = _det4(_minors(k16, xp, c), xp, c)
-    c2 = xp.where(nonzero, -2.0, 0.0)
+    c2 = -2.0 * xp.astype(nonzero, h.dtype)
     c1 = -8.0 * _det3(hs)
     # upper bounds of lambda_1 = s1 + s2 +- s3: sqrt(ga gb) (Cauchy-Schwarz), sqrt(3)|H|
     norm = xp.sqrt(ga) * xp.sqrt(gb)
