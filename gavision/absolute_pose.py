@@ -166,72 +166,112 @@ def _collinear(X: Array, w: Array) -> Array:
 # refinement
 # --------------------------------------------------------------------------------------------
 def _split(X: Array) -> tuple[Array, Array, Array]:
-    """Contiguous component arrays (..., N) of points (..., N, 3)."""
-    xp = _ns(X)
-    Xt = xp.matrix_transpose(X)  # (..., 3, N)
-    # element-wise kernels on strided views are slow (torch: ~30x): copy to contiguous rows
-    if array_api_compat.is_torch_array(Xt):
-        Xt = Xt.contiguous()
-    elif array_api_compat.is_numpy_array(Xt):
-        Xt = np.ascontiguousarray(Xt)
-    return Xt[..., 0, :], Xt[..., 1, :], Xt[..., 2, :]
+    """Component arrays (..., N) of points (..., N, 3) (kept for tests and callers that hold
+    component form; :func:`_residuals` accepts them)."""
+    return X[..., 0], X[..., 1], X[..., 2]
 
 
-def _rotate(R: Array, Xs: tuple[Array, Array, Array]) -> tuple[Array, Array, Array]:
-    """Components of R X R~ for rotor components R (..., 4), via its matrix."""
-    M = K.rotor_to_matrix(R)[..., None]  # (..., 3, 3, 1) broadcasts over the points
-    x, y, z = Xs
-    return (
-        M[..., 0, 0, :] * x + M[..., 0, 1, :] * y + M[..., 0, 2, :] * z,
-        M[..., 1, 0, :] * x + M[..., 1, 1, :] * y + M[..., 1, 2, :] * z,
-        M[..., 2, 0, :] * x + M[..., 2, 1, :] * y + M[..., 2, 2, :] * z,
-    )
+def _project(cam: Camera, R: Array, t: Array, Xt: Array, cu: Array, jac: bool):
+    """Pixel residuals of the poses and, with ``jac``, their Jacobian: the one model of the
+    refinement, in component-major layout (contiguous rows of N: fast element-wise work,
+    and the normal equations become two well-shaped batched matmuls).
 
-
-def _evaluate(cam: Camera, R: Array, t: Array, Xs, us):
-    """Pixel residual components (ru, rv) of pi(R X R~ + t) - u, each (..., N), the camera
-    z and a flat tuple of intermediates from which :func:`_jacobian` builds the Jacobian."""
-    xp = _ns(t)
-    xr = _rotate(R, Xs)
-    xc = (xr[0] + t[..., 0:1], xr[1] + t[..., 1:2], xr[2] + t[..., 2:3])
-    u0, u1 = us
+    r = pi(R X R~ + t) - u, with ``cu`` = (cx, cy) - u for the pinhole (fused) and -u
+    otherwise (see :func:`_offset`). Shapes: R (B, 4), t (B, 3), Xt (B, 3, N) world points
+    by component, cu (B, 2, N). Returns ``(r (B, 2, N), z (B, N), J (B, 6, 2N) or None)``:
+    J[:, k, :N] (u rows) and J[:, k, N:] (v rows) = d r / d p_k for p = (omega, dt) and the
+    update R <- exp(-I omega / 2) R, t <- t + dt. With x_r = R X R~, d x_cam / d omega =
+    -[x_r]x, so the omega part of a row is x_r x (d r / d x_cam).
+    """
+    xp = _ns(Xt)
+    M = K.rotor_to_matrix(R)  # (B, 3, 3)
+    xr = xp.matmul(M, Xt)  # (B, 3, N): R X R~
+    xc = xr + t[..., None]
+    z = xc[..., 2, :]
+    B, n = int(Xt.shape[0]), int(Xt.shape[-1])
     if not cam.is_distorted:
-        # plain pinhole, inline (the same map as Camera.project for z != 0)
-        z = xc[2]
         iz = 1.0 / xp.where(z != 0, z, 1.0)
-        xn, yn = xc[0] * iz, xc[1] * iz
-        ru = cam.fx * xn + (cam.cx - u0)
-        rv = cam.fy * yn + (cam.cy - u1)
-        return ru, rv, z, (xr[0], xr[1], xr[2], iz, xn, yn)
-    p = cam.project(xp.stack(xc, axis=-1))
-    return p[..., 0] - u0, p[..., 1] - u1, xc[2], xr + xc
-
-
-def _jacobian(cam: Camera, cache: tuple) -> tuple[Array, Array]:
-    """Rows d pixel / d (omega, t) as two (..., 6, N) arrays (u row, v row), with omega the
-    left rotation R <- exp(-I omega / 2) R: d x_cam / d omega = -[xr]x, so the omega part
-    of a row J is xr x J."""
-    xp = _ns(cache[0])
-    if not cam.is_distorted:
-        x, y, zr, iz, xn, yn = cache
+        pn = xc[..., :2, :] * iz[..., None, :]  # normalised coordinates (B, 2, N)
+        f = xp.asarray([[cam.fx], [cam.fy]], dtype=Xt.dtype, device=_device(Xt))
+        r = pn * f + cu
+        if not jac:
+            return r, z, None
+        x, y, zr = xr[..., 0, :], xr[..., 1, :], xr[..., 2, :]
         fa, fb = cam.fx * iz, cam.fy * iz
-        # J_u = fa (1, 0, -xn), J_v = fb (0, 1, -yn)
-        zero = xp.zeros_like(fa)
-        Gu = xp.stack([-fa * xn * y, fa * (zr + xn * x), -fa * y, fa, zero, -fa * xn], axis=-2)
-        Gv = xp.stack([-fb * (yn * y + zr), fb * yn * x, fb * x, zero, fb, -fb * yn], axis=-2)
-        return Gu, Gv
-    xr3 = xp.stack(cache[:3], axis=-1)
-    _, J = cam.project(xp.stack(cache[3:], axis=-1), jacobian=True)
-    Ju, Jv = J[..., 0, :], J[..., 1, :]
-    Gu = xp.matrix_transpose(xp.concat([K.cross(xr3, Ju), Ju], axis=-1))
-    Gv = xp.matrix_transpose(xp.concat([K.cross(xr3, Jv), Jv], axis=-1))
-    return Gu, Gv
+        p, q = fa * pn[..., 0, :], fb * pn[..., 1, :]
+        zero = xp.zeros_like(iz)
+        # u row fa (1, 0, -xn) and v row fb (0, 1, -yn) of d pixel / d x_cam, crossed with x_r
+        J = xp.stack([-p * y, -(q * y + fb * zr), fa * zr + p * x, q * x, -fa * y, fb * x,
+                      fa, zero, zero, fb, -p, -q], axis=-2)  # (B, 12, N): (u, v) per parameter
+        return r, z, xp.reshape(J, (B, 6, 2 * n))
+    xcp = xp.permute_dims(xc, (0, 2, 1))  # (B, N, 3)
+    if jac:
+        pix, Jc = cam._project(xcp, xp, True, False)  # (B, N, 2), (B, N, 2, 3)
+    else:
+        pix = cam._project(xcp, xp, False, False)
+    r = xp.permute_dims(pix, (0, 2, 1)) + cu
+    if not jac:
+        return r, z, None
+    xrp = xp.permute_dims(xr, (0, 2, 1))[..., None, :]  # (B, N, 1, 3)
+    J = xp.concat([K.cross(xrp, Jc), Jc], axis=-1)  # (B, N, 2, 6)
+    return r, z, xp.reshape(xp.permute_dims(J, (0, 3, 2, 1)), (B, 6, 2 * n))
+
+
+def _offset(cam: Camera, u: Array) -> Array:
+    """The constant term ``cu`` (B, 2, N) of :func:`_project` from pixels u (B, N, 2):
+    (cx, cy) - u (pinhole) or -u."""
+    xp = _ns(u)
+    ut = xp.permute_dims(u, (0, 2, 1))
+    if cam.is_distorted:
+        return -ut
+    return xp.asarray([[cam.cx], [cam.cy]], dtype=u.dtype, device=_device(u)) - ut
+
+
+def _components(X: Array) -> Array:
+    """(B, N, 3) -> contiguous (B, 3, N)."""
+    xp = _ns(X)
+    Xt = xp.permute_dims(X, (0, 2, 1))
+    if array_api_compat.is_torch_array(Xt):
+        return Xt.contiguous()
+    return np.ascontiguousarray(Xt) if type(Xt) is np.ndarray else Xt
+
+
+def _project_batch(cam: Camera, R: Array, t: Array, X: Array, u: Array, jac: bool):
+    """:func:`_project` for any batch shape (...): R (..., 4), t (..., 3), X (..., N, 3),
+    u (..., N, 2) pixels. Returns ``(r (..., 2, N), z (..., N), J (..., 6, 2N) or None)``."""
+    xp = _ns(X, u)
+    shape = tuple(R.shape[:-1])
+    n = int(X.shape[-2])
+    B = 1
+    for d in shape:
+        B *= int(d)
+    Xt = _components(xp.reshape(xp.broadcast_to(X, shape + (n, 3)), (B, n, 3)))
+    cu = _offset(cam, xp.reshape(xp.broadcast_to(u, shape + (n, 2)), (B, n, 2)))
+    r, z, J = _project(cam, xp.reshape(R, (B, 4)), xp.reshape(t, (B, 3)), Xt, cu, jac)
+    return (xp.reshape(r, shape + (2, n)), xp.reshape(z, shape + (n,)),
+            None if J is None else xp.reshape(J, shape + (6, 2 * n)))
 
 
 def _residuals(cam: Camera, R: Array, t: Array, Xs, us, jac: bool):
-    """(ru, rv, z, (Gu, Gv) or None): :func:`_evaluate` plus, with ``jac``, :func:`_jacobian`."""
-    ru, rv, z, cache = _evaluate(cam, R, t, Xs, us)
-    return ru, rv, z, (_jacobian(cam, cache) if jac else None)
+    """Component form of :func:`_project` (for tests): Xs, us tuples of (..., N) arrays.
+
+    Returns ``(ru, rv, z, (Gu, Gv) or None)`` with Gu, Gv (..., 6, N)."""
+    xp = _ns(t)
+    n = int(Xs[0].shape[-1])
+    r, z, J = _project_batch(cam, R, t, xp.stack(list(Xs), axis=-1), xp.stack(list(us)[:2], axis=-1), jac)
+    G = None if J is None else (J[..., :n], J[..., n:])
+    return r[..., 0, :], r[..., 1, :], z, G
+
+
+def _normal_equations(r: Array, J: Array, w: Array) -> tuple[Array, Array]:
+    """Gauss-Newton H = J^T W J (B, 6, 6) and g = J^T W r (B, 6) from r (B, 2, N),
+    J (B, 6, 2N), per-point weights w (B, N): two batched matmuls."""
+    xp = _ns(r)
+    B, n = int(r.shape[0]), int(r.shape[-1])
+    WJ = xp.reshape(xp.reshape(J, (B, 6, 2, n)) * w[..., None, None, :], (B, 6, 2 * n))
+    H = xp.matmul(WJ, xp.matrix_transpose(J))
+    g = xp.matmul(WJ, xp.reshape(r, (B, 2 * n, 1)))[..., 0]
+    return H, g
 
 
 def _lm(
@@ -250,9 +290,14 @@ def _lm(
 ) -> tuple[Array, Array, Array, Array]:
     """Batched LM with Nielsen's damping update; returns (R, t, iterations, converged).
 
-    The batch is flattened; once fewer than half of the problems still iterate, the
-    converged ones are dropped from the working set (their results are stored), so a few
-    slow problems do not make the whole batch pay for their extra iterations.
+    Each trial pose is evaluated with its Jacobian and normal equations at once, so an
+    accepted step needs no second evaluation and the state carried between iterations is
+    only (R, t, cost, H, g) per problem. A problem stops when the Gauss-Newton model
+    predicts a relative decrease below the tolerance (then the trial is not even
+    evaluated), when an accepted step decreases the cost by less than that, or when the
+    step is below ``tolerance``. The batch is flattened; once fewer than half of the
+    problems still iterate, the converged ones are dropped from the working set (their
+    results are stored), so a few slow problems do not make the whole batch pay.
     """
     xp = _ns(u, X)
     e = eps(u)
@@ -265,82 +310,82 @@ def _lm(
     for d in shape:
         B *= int(d)
     eye6 = xp.eye(6, dtype=u.dtype, device=dev)
-    Xs = _split(xp.reshape(X, (B, n, 3)))
-    us = _split(xp.concat([xp.reshape(u, (B, n, 2)), xp.zeros((B, n, 1), dtype=u.dtype, device=dev)], axis=-1))[:2]
+    X = _components(xp.reshape(X, (B, n, 3)))  # (B, 3, N)
+    cu = _offset(cam, xp.reshape(u, (B, n, 2)))  # (B, 2, N)
     w_in = xp.reshape(w_in, (B, n))
     R = xp.reshape(R, (B, 4))
     t = xp.reshape(t, (B, 3))
+    l2 = loss == "l2"
 
-    def cost_of(ru: Array, rv: Array, w_in: Array) -> tuple[Array, Array]:
-        sq = ru * ru + rv * rv
-        return sq, xp.sum(w_in * robust_cost(sq, loss, loss_scale), axis=-1)
+    def evaluate(R: Array, t: Array, X: Array, cu: Array, w_in: Array):
+        r, _, J = _project(cam, R, t, X, cu, True)
+        sq = r[..., 0, :] * r[..., 0, :] + r[..., 1, :] * r[..., 1, :]
+        if l2:
+            cost, w = xp.sum(w_in * sq, axis=-1), w_in
+        else:
+            cost = xp.sum(w_in * robust_cost(sq, loss, loss_scale), axis=-1)
+            w = w_in * robust_weights(sq, loss, loss_scale)
+        H, g = _normal_equations(r, J, w)
+        return cost, H, g
 
-    ru, rv, _, cache = _evaluate(cam, R, t, Xs, us)
-    sq, cost = cost_of(ru, rv, w_in)
+    cost, H, g = evaluate(R, t, X, cu, w_in)
     lam = xp.full((B,), 1e-3, dtype=u.dtype, device=dev)
     nu = xp.full((B,), 2.0, dtype=u.dtype, device=dev)
     its = xp.zeros((B,), dtype=xp.int64, device=dev)
     done = ~xp.reshape(active, (B,)) | ~xp.isfinite(cost)
     # outputs for rows dropped from the working set; ix maps working rows to batch rows
     out_R, out_t, out_its, out_done = R, t, its, done
-    ix = xp.arange(B, device=dev)
-    compacted = False
+    ix = None
     for it in range(max_iterations):
+        nb = int(done.shape[0])
         n_left = int(xp.sum(xp.astype(~done, xp.int64)))
         if n_left == 0:
             break
-        if n_left * 2 < int(done.shape[0]) and int(done.shape[0]) > 8:
-            if not compacted:
+        if n_left * 2 < nb and nb > 8:
+            if ix is None:
                 out_R, out_t, out_its, out_done = (xp.asarray(a, copy=True) for a in (R, t, its, done))
-                compacted = True
+                ix = xp.arange(B, device=dev)
             out_R[ix], out_t[ix], out_its[ix], out_done[ix] = R, t, its, done
             keep = xp.nonzero(~done)[0]
             ix = xp.take(ix, keep, axis=0)
             sel = lambda a: xp.take(a, keep, axis=0)  # noqa: E731
-            Xs = tuple(sel(a) for a in Xs)
-            us = tuple(sel(a) for a in us)
-            w_in, R, t, ru, rv, sq = (sel(a) for a in (w_in, R, t, ru, rv, sq))
-            cost, lam, nu, its, done = (sel(a) for a in (cost, lam, nu, its, done))
-            cache = tuple(sel(a) for a in cache)
-        # the Jacobian at the current (last accepted) pose, from the cached intermediates
-        Gu, Gv = _jacobian(cam, cache)
-        w = (w_in * robust_weights(sq, loss, loss_scale))[..., None, :]
-        WGu, WGv = w * Gu, w * Gv
-        H = xp.matmul(WGu, xp.matrix_transpose(Gu)) + xp.matmul(WGv, xp.matrix_transpose(Gv))
-        g = (xp.matmul(WGu, ru[..., None]) + xp.matmul(WGv, rv[..., None]))[..., 0]
+            X, cu, w_in, R, t, cost, H, g, lam, nu, its, done = (
+                sel(a) for a in (X, cu, w_in, R, t, cost, H, g, lam, nu, its, done))
         diag = xp.linalg.diagonal(H)
         dscale = xp.max(diag, axis=-1)
         damp = lam[..., None] * diag + (1e-12 * dscale + 1e-300)[..., None]
-        A = H + damp[..., None, :] * eye6
-        delta = -xp.linalg.solve(A, g[..., None])[..., 0]
+        delta = -xp.linalg.solve(H + damp[..., None, :] * eye6, g[..., None])[..., 0]
         delta = xp.where(xp.isfinite(delta), delta, 0.0)
+        # gain-ratio denominator (Nielsen 1999): the decrease the Gauss-Newton model predicts
+        Hd = xp.matmul(H, delta[..., None])[..., 0]
+        pred = -xp.sum(delta * (2.0 * g + Hd), axis=-1)
+        its = its + xp.astype(~done, its.dtype)
+        # nothing left to gain according to the model: converged at the current pose
+        flat = (pred <= 0.01 * dec_tol * cost) & (lam < 1.0)
+        done = done | (flat & ~done) | (cost <= 0)
+        if bool(xp.all(done)):
+            break
         Rn = K.normalize(K.even_mul(_rotor_from_rotvec(delta[..., :3]), R))
         tn = t + delta[..., 3:]
-        run, rvn, _, cache_n = _evaluate(cam, Rn, tn, Xs, us)
-        sqn, costn = cost_of(run, rvn, w_in)
+        costn, Hn, gn = evaluate(Rn, tn, X, cu, w_in)
         better = (costn <= cost) & xp.isfinite(costn) & ~done
-        # gain ratio (Nielsen 1999): actual over predicted decrease of the cost
-        pred = -(2.0 * xp.sum(delta * g, axis=-1) + xp.sum(delta * xp.matmul(H, delta[..., None])[..., 0], axis=-1))
         rho = (cost - costn) / xp.where(pred > 0, pred, 1.0)
         step_rot = xp.sqrt(xp.sum(delta[..., :3] ** 2, axis=-1))
         step_t = xp.sqrt(xp.sum(delta[..., 3:] ** 2, axis=-1)) / (1.0 + xp.sqrt(xp.sum(t * t, axis=-1)))
         small_step = (step_rot < tol) & (step_t < tol)
         rel_dec = (cost - costn) / xp.where(cost > 0, cost, 1.0)
-        conv = (better & (rel_dec < dec_tol)) | small_step | (cost <= 0) | (lam > 1e12)
-        its = its + xp.astype(~done, its.dtype)
+        conv = (better & (rel_dec < dec_tol)) | small_step | (lam > 1e12)
         b1 = better[..., None]
         R = xp.where(b1, Rn, R)
         t = xp.where(b1, tn, t)
-        ru = xp.where(b1, run, ru)
-        rv = xp.where(b1, rvn, rv)
-        sq = xp.where(b1, sqn, sq)
-        cache = tuple(xp.where(b1, cn, co) for cn, co in zip(cache_n, cache))
+        H = xp.where(b1[..., None], Hn, H)
+        g = xp.where(b1, gn, g)
         cost = xp.where(better, costn, cost)
         shrink = xp.maximum(1.0 / 3.0, 1.0 - (2.0 * xp.clip(rho, 0.0, 1.0) - 1.0) ** 3)
         lam = xp.where(done, lam, xp.where(better, xp.maximum(lam * shrink, 1e-15), lam * nu))
         nu = xp.where(better | done, 2.0, nu * 2.0)
         done = done | conv
-    if compacted:
+    if ix is not None:
         out_R[ix], out_t[ix], out_its[ix], out_done[ix] = R, t, its, done
         R, t, its, done = out_R, out_t, out_its, out_done
     return (
@@ -365,8 +410,8 @@ def _finish(
 ) -> AbsolutePoseEstimate:
     """Common tail: cheirality, rmse, weights, finite check, failure clean-up."""
     xp = _ns(u, X)
-    ru, rv, zc, _ = _residuals(cam, R, t, _split(X), _split(xp.concat([u, xp.zeros_like(u[..., :1])], axis=-1))[:2], False)
-    sq = ru * ru + rv * rv
+    r, zc, _ = _project_batch(cam, R, t, X, u, False)
+    sq = r[..., 0, :] * r[..., 0, :] + r[..., 1, :] * r[..., 1, :]
     active = w_in > 0
     na = xp.sum(xp.astype(active, u.dtype), axis=-1)
     rmse = xp.sqrt(xp.sum(xp.where(active, sq, 0.0), axis=-1) / xp.where(na > 0, na, 1.0))

@@ -57,15 +57,24 @@ def test_products_against_clifford(backend, cl):
     np.testing.assert_allclose(comps(backend, A.outer(B)), comps(backend, A ^ B), atol=0)
     np.testing.assert_allclose(comps(backend, A.inner(B)), comps(backend, A | B), atol=0)
     # dual = x I^-1 and inverse, checked with clifford's product table
-    inv_I = np.einsum("ni,ikj,nj->nk", np.tile(cl.pseudoScalar.value, (1, 1)), gmt, -np.tile(cl.pseudoScalar.value, (1, 1)))
+    inv_I = np.einsum(
+        "ni,ikj,nj->nk",
+        np.tile(cl.pseudoScalar.value, (1, 1)),
+        gmt,
+        -np.tile(cl.pseudoScalar.value, (1, 1)),
+    )
     np.testing.assert_allclose(inv_I[0], [1.0] + [0] * 7, atol=0)  # I (-I) = 1
     ref_dual = np.einsum("ni,ikj,j->nk", ca, gmt, -cl.pseudoScalar.value) @ P
     np.testing.assert_allclose(comps(backend, A.dual()), ref_dual, atol=1e-14)
     cinv = comps(backend, A.inverse()) @ P.T
     one = np.zeros(8)
     one[0] = 1.0
-    np.testing.assert_allclose(np.einsum("ni,ikj,nj->nk", ca, gmt, cinv), np.tile(one, (500, 1)), atol=1e-10)
-    np.testing.assert_allclose(np.einsum("ni,ikj,nj->nk", cinv, gmt, ca), np.tile(one, (500, 1)), atol=1e-10)
+    np.testing.assert_allclose(
+        np.einsum("ni,ikj,nj->nk", ca, gmt, cinv), np.tile(one, (500, 1)), atol=1e-10
+    )
+    np.testing.assert_allclose(
+        np.einsum("ni,ikj,nj->nk", cinv, gmt, ca), np.tile(one, (500, 1)), atol=1e-10
+    )
     for i in range(20):  # cheap unary operations, element by element
         x = cl.MultiVector(ca[i])
         np.testing.assert_allclose(comps(backend, (~A)[i]), P.T @ (~x).value, atol=1e-15)
@@ -84,7 +93,9 @@ def test_basis_identities(backend):
     for b in (e1, e2, e3):
         assert (b * b).allclose(one)
     assert (I * e1).allclose(e23) and (I * e2).allclose(e31) and (I * e3).allclose(e12)
-    assert (e1 | e1).allclose(one) and (e1 | e2).allclose(0.0 * one) and (e1 ^ e1).allclose(0.0 * one)
+    assert (
+        (e1 | e1).allclose(one) and (e1 | e2).allclose(0.0 * one) and (e1 ^ e1).allclose(0.0 * one)
+    )
     x = mv(backend, random_mv(200, 3))
     It = Multivector(backend.asarray(I.components))
     assert (It * x).allclose(x * It)  # I is central
@@ -104,7 +115,14 @@ def test_vector_identities(backend):
     It = Multivector(backend.asarray(I.components))
     cross = -It * (a ^ b)
     np.testing.assert_allclose(backend.to_numpy(cross.vector), np.cross(av, bv), atol=1e-13)
-    assert np.abs(backend.to_numpy(cross.grade(0).components + cross.grade(2).components + cross.grade(3).components)).max() < 1e-13
+    assert (
+        np.abs(
+            backend.to_numpy(
+                cross.grade(0).components + cross.grade(2).components + cross.grade(3).components
+            )
+        ).max()
+        < 1e-13
+    )
     B = It * a
     np.testing.assert_allclose(backend.to_numpy(B.bivector), av, atol=0)
     assert (-It * B).allclose(a) and B.dual().allclose(a) and a.dual().allclose(-B)
@@ -116,7 +134,9 @@ def test_vector_identities(backend):
     np.testing.assert_allclose(backend.to_numpy((a | Bb).vector), want, atol=1e-12)
     # pseudoscalar of three vectors is the determinant
     np.testing.assert_allclose(
-        backend.to_numpy((a ^ b ^ c).pseudoscalar), np.linalg.det(np.stack([av, bv, cv], -1)), atol=1e-12
+        backend.to_numpy((a ^ b ^ c).pseudoscalar),
+        np.linalg.det(np.stack([av, bv, cv], -1)),
+        atol=1e-12,
     )
 
 
@@ -126,22 +146,32 @@ def test_general_identities(backend):
     assert ((x * y) * z).allclose(x * (y * z), rtol=1e-9, atol=1e-12)
     assert ((x ^ y) ^ z).allclose(x ^ (y ^ z), atol=1e-12)
     assert (~(x * y)).allclose(~y * ~x, atol=1e-12)
-    assert (x * x.inverse()).allclose(one, atol=1e-10) and (x.inverse() * x).allclose(one, atol=1e-10)
+    assert (x * x.inverse()).allclose(one, atol=1e-10) and (x.inverse() * x).allclose(
+        one, atol=1e-10
+    )
     assert (x / y).allclose(x * y.inverse())
     assert x.dual().dual().allclose(-x)
-    np.testing.assert_allclose(backend.to_numpy(x.norm()) ** 2, backend.to_numpy((x * ~x).scalar), rtol=1e-12)
+    np.testing.assert_allclose(
+        backend.to_numpy(x.norm()) ** 2, backend.to_numpy((x * ~x).scalar), rtol=1e-12
+    )
     total = x.grade(0) + x.grade(1) + x.grade(2) + x.grade(3)
     assert total.allclose(x) and np.all(backend.to_numpy(x.grade(4).components) == 0)
-    assert (x.conjugate()).allclose(x.involute().reverse()) and (x.involute() * y.involute()).allclose((x * y).involute(), atol=1e-12)
+    assert (x.conjugate()).allclose(x.involute().reverse()) and (
+        x.involute() * y.involute()
+    ).allclose((x * y).involute(), atol=1e-12)
     # scalars
     assert (2.0 * x).allclose(x + x) and (x * 2).allclose(x + x) and (x / 2.0).allclose(x * 0.5)
     w = np.linspace(1, 2, 300)
-    assert (x * backend.asarray(w)).allclose(Multivector(x.components * backend.asarray(w)[:, None]))
+    assert (x * backend.asarray(w)).allclose(
+        Multivector(x.components * backend.asarray(w)[:, None])
+    )
     assert (x + 1.0 - 1.0).allclose(x) and (1.0 - x).allclose(-x + 1.0) and (+x) is x
 
 
 def test_inverse_not_invertible(backend):
-    null = mv(backend, np.array([[1.0, 1, 0, 0, 0, 0, 0, 0], [2.0, 0, 0, 0, 0, 0, 0, 0]]))  # 1 + e1 is null
+    null = mv(
+        backend, np.array([[1.0, 1, 0, 0, 0, 0, 0, 0], [2.0, 0, 0, 0, 0, 0, 0, 0]])
+    )  # 1 + e1 is null
     with pytest.raises(NotInvertibleError, match=r"not invertible .* at index \(0,\)"):
         null.inverse()
     with pytest.raises(NotInvertibleError):
@@ -172,17 +202,27 @@ def test_reflect(backend):
 
 
 def test_rotor_bridge(backend):
-    R = Rotor.random(100, rng=3, like=backend.asarray(np.zeros(1)) if backend.name == "torch" else None)
+    R = Rotor.random(
+        100, rng=3, like=backend.asarray(np.zeros(1)) if backend.name == "torch" else None
+    )
     v = np.random.default_rng(2).normal(size=(100, 3))
     Rm = Multivector.from_rotor(R)
     sand = Rm * Multivector.from_vector(backend.asarray(v)) * ~Rm
-    np.testing.assert_allclose(backend.to_numpy(sand.vector), backend.to_numpy(R.apply(backend.asarray(v))), atol=1e-14)
-    np.testing.assert_allclose(backend.to_numpy((Rm * 3.0).to_rotor().components), backend.to_numpy(R.components), atol=1e-15)
+    np.testing.assert_allclose(
+        backend.to_numpy(sand.vector), backend.to_numpy(R.apply(backend.asarray(v))), atol=1e-14
+    )
+    np.testing.assert_allclose(
+        backend.to_numpy((Rm * 3.0).to_rotor().components),
+        backend.to_numpy(R.components),
+        atol=1e-15,
+    )
     with pytest.raises(NotUnitError, match="odd part"):
         (Rm + Multivector.from_vector(backend.asarray(v))).to_rotor()
     # rotors from the product of two unit vectors
     m, n = Multivector.from_vector([0.0, 0, 1]), Multivector.from_vector([1.0, 0, 0])
-    np.testing.assert_allclose((m * n).to_rotor().components, Rotor.from_reflections([0.0, 0, 1], [1.0, 0, 0]).components)
+    np.testing.assert_allclose(
+        (m * n).to_rotor().components, Rotor.from_reflections([0.0, 0, 1], [1.0, 0, 0]).components
+    )
 
 
 # ------------------------------------------------------------------ batches / backends
@@ -203,8 +243,15 @@ def test_broadcasting_hypothesis(s1, s2, seed):
     a, b = rng.normal(size=s1 + (8,)), rng.normal(size=s2 + (8,))
     got = (Multivector(a) * Multivector(b)).components
     assert got.shape == out_shape + (8,)
-    ab, bb = np.broadcast_to(a, out_shape + (8,)).reshape(-1, 8), np.broadcast_to(b, out_shape + (8,)).reshape(-1, 8)
-    flat = np.stack([(Multivector(x) * Multivector(y)).components for x, y in zip(ab, bb)]) if len(ab) else np.zeros((0, 8))
+    ab, bb = (
+        np.broadcast_to(a, out_shape + (8,)).reshape(-1, 8),
+        np.broadcast_to(b, out_shape + (8,)).reshape(-1, 8),
+    )
+    flat = (
+        np.stack([(Multivector(x) * Multivector(y)).components for x, y in zip(ab, bb)])
+        if len(ab)
+        else np.zeros((0, 8))
+    )
     np.testing.assert_allclose(got.reshape(-1, 8), flat, atol=1e-13)
     if torch is not None:
         gt = (Multivector(torch.as_tensor(a)) * Multivector(torch.as_tensor(b))).components
@@ -214,21 +261,32 @@ def test_broadcasting_hypothesis(s1, s2, seed):
 @pytest.mark.skipif(torch is None, reason="torch not installed")
 def test_torch_parity_mixed_and_float32():
     a, b = random_mv(50, 1), random_mv(50, 2)
-    for op in (lambda x, y: x * y, lambda x, y: x ^ y, lambda x, y: x | y, lambda x, y: x / y,
-               lambda x, y: (~x).dual() + y.inverse()):
+    for op in (
+        lambda x, y: x * y,
+        lambda x, y: x ^ y,
+        lambda x, y: x | y,
+        lambda x, y: x / y,
+        lambda x, y: (~x).dual() + y.inverse(),
+    ):
         n = op(Multivector(a), Multivector(b)).components
         t = op(Multivector(torch.as_tensor(a)), Multivector(torch.as_tensor(b))).components
         assert isinstance(t, torch.Tensor) and t.dtype == torch.float64
         np.testing.assert_allclose(t.numpy(), n, atol=1e-12)
         m = op(Multivector(a), Multivector(torch.as_tensor(b))).components  # mixed -> torch
         assert isinstance(m, torch.Tensor)
-    t32 = Multivector(torch.as_tensor(a, dtype=torch.float32)) * Multivector(torch.as_tensor(b, dtype=torch.float32))
+    t32 = Multivector(torch.as_tensor(a, dtype=torch.float32)) * Multivector(
+        torch.as_tensor(b, dtype=torch.float32)
+    )
     assert t32.components.dtype == torch.float32
-    np.testing.assert_allclose(t32.components.numpy(), (Multivector(a) * Multivector(b)).components, atol=1e-4)
+    np.testing.assert_allclose(
+        t32.components.numpy(), (Multivector(a) * Multivector(b)).components, atol=1e-4
+    )
     assert isinstance((e1 * torch.tensor(2.0)).components, torch.Tensor)
     # gradient flows through products
     x = torch.as_tensor(a[:3]).requires_grad_()
-    assert torch.autograd.gradcheck(lambda c: (Multivector(c) * Multivector(c).inverse()).components, (x,))
+    assert torch.autograd.gradcheck(
+        lambda c: (Multivector(c) * Multivector(c).inverse()).components, (x,)
+    )
 
 
 def test_accessors_and_errors(backend):
@@ -248,7 +306,9 @@ def test_accessors_and_errors(backend):
         Multivector.from_vector(backend.asarray(np.zeros(4)))
     with pytest.raises(DTypeError, match="other: expected a Multivector, got str"):
         x.gp("e1")
-    with pytest.raises(ShapeError, match=r"batch shapes do not broadcast: self \(2,\), other \(3,\)"):
+    with pytest.raises(
+        ShapeError, match=r"batch shapes do not broadcast: self \(2,\), other \(3,\)"
+    ):
         x * Multivector(backend.asarray(np.zeros((3, 8))))
     with pytest.raises(DTypeError, match="k: expected an int grade"):
         x.grade(1.5)

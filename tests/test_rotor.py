@@ -68,10 +68,14 @@ def test_quaternion_map_pinned(backend):
     q = np.array([0.1, -0.2, 0.3, 0.9])  # xyzw
     R = Rotor.from_quat(backend.asarray(q))
     qn = q / np.linalg.norm(q)
-    np.testing.assert_allclose(backend.to_numpy(R.components), [qn[3], -qn[0], -qn[1], -qn[2]], atol=1e-15)
+    np.testing.assert_allclose(
+        backend.to_numpy(R.components), [qn[3], -qn[0], -qn[1], -qn[2]], atol=1e-15
+    )
     # exp(-theta I n / 2) is the right-handed rotation by theta about n
     R90 = exp(backend.asarray([0.0, 0.0, -np.pi / 4]))  # -theta n / 2 with n = e3
-    np.testing.assert_allclose(backend.to_numpy(R90.apply(backend.asarray([1.0, 0, 0]))), [0, 1, 0], atol=1e-15)
+    np.testing.assert_allclose(
+        backend.to_numpy(R90.apply(backend.asarray([1.0, 0, 0]))), [0, 1, 0], atol=1e-15
+    )
     np.testing.assert_allclose(
         backend.to_numpy(R90.as_matrix()), S.from_rotvec([0, 0, np.pi / 2]).as_matrix(), atol=1e-15
     )
@@ -102,7 +106,9 @@ def test_composition_order(backend):
     got = backend.to_numpy((R2 * R1).apply(backend.asarray(v)))
     want = (S.from_quat(b) * S.from_quat(a)).apply(v)
     np.testing.assert_allclose(got, want, atol=1e-14)
-    np.testing.assert_allclose(got, backend.to_numpy(R2.apply(R1.apply(backend.asarray(v)))), atol=1e-14)
+    np.testing.assert_allclose(
+        got, backend.to_numpy(R2.apply(R1.apply(backend.asarray(v)))), atol=1e-14
+    )
 
 
 # ------------------------------------------------------------------ conversions vs scipy
@@ -116,40 +122,57 @@ def test_conversions_against_scipy(backend, regime):
     np.testing.assert_allclose(tn(R.as_quat(canonical=True)), s.as_quat(canonical=True), atol=1e-15)
     np.testing.assert_allclose(
         tn(R.as_quat(scalar_first=True, canonical=True)),
-        s.as_quat(canonical=True, scalar_first=True), atol=1e-15,
+        s.as_quat(canonical=True, scalar_first=True),
+        atol=1e-15,
     )
     R_wxyz = Rotor.from_quat(backend.asarray(s.as_quat(scalar_first=True)), scalar_first=True)
     np.testing.assert_allclose(tn(R_wxyz.components), tn(R.components), atol=1e-15)
     np.testing.assert_allclose(tn(R.as_matrix()), s.as_matrix(), atol=2e-15)
     np.testing.assert_allclose(tn(R.magnitude()), s.magnitude(), atol=2e-15)
     np.testing.assert_allclose(tn(R.as_rotvec()), s.as_rotvec(), atol=4e-15, rtol=1e-13)
-    np.testing.assert_allclose(tn(R.as_rotvec(degrees=True)), s.as_rotvec(degrees=True), atol=1e-12, rtol=1e-13)
+    np.testing.assert_allclose(
+        tn(R.as_rotvec(degrees=True)), s.as_rotvec(degrees=True), atol=1e-12, rtol=1e-13
+    )
     np.testing.assert_allclose(tn(R.inv().as_matrix()), s.inv().as_matrix(), atol=2e-15)
     # factories: compared up to sign
-    ok, err = same_up_to_sign(tn(Rotor.from_matrix(backend.asarray(s.as_matrix())).as_quat()), q, 2e-15)
+    ok, err = same_up_to_sign(
+        tn(Rotor.from_matrix(backend.asarray(s.as_matrix())).as_quat()), q, 2e-15
+    )
     assert ok, err
     rv = s.as_rotvec()
-    ok, err = same_up_to_sign(tn(Rotor.from_rotvec(backend.asarray(rv)).as_quat()), S.from_rotvec(rv).as_quat(), 2e-15)
+    ok, err = same_up_to_sign(
+        tn(Rotor.from_rotvec(backend.asarray(rv)).as_quat()), S.from_rotvec(rv).as_quat(), 2e-15
+    )
     assert ok, err
     ok, err = same_up_to_sign(
         tn(Rotor.from_rotvec(backend.asarray(np.degrees(rv)), degrees=True).as_quat()),
-        S.from_rotvec(rv).as_quat(), 4e-15,
+        S.from_rotvec(rv).as_quat(),
+        4e-15,
     )
     assert ok, err
     # apply / inverse apply / compose
     v = np.random.default_rng(7).normal(size=(N, 3))
     np.testing.assert_allclose(tn(R.apply(backend.asarray(v))), s.apply(v), atol=1e-14)
-    np.testing.assert_allclose(tn(R.apply(backend.asarray(v), inverse=True)), s.apply(v, inverse=True), atol=1e-14)
+    np.testing.assert_allclose(
+        tn(R.apply(backend.asarray(v), inverse=True)), s.apply(v, inverse=True), atol=1e-14
+    )
     q2 = regime_quats("uniform", N, seed=11)
     R2 = Rotor.from_quat(backend.asarray(q2))
-    np.testing.assert_allclose(tn((R2 * R).as_matrix()), (S.from_quat(q2) * s).as_matrix(), atol=4e-15)
-    np.testing.assert_allclose(tn((R * R2).as_matrix()), (s * S.from_quat(q2)).as_matrix(), atol=4e-15)
+    np.testing.assert_allclose(
+        tn((R2 * R).as_matrix()), (S.from_quat(q2) * s).as_matrix(), atol=4e-15
+    )
+    np.testing.assert_allclose(
+        tn((R * R2).as_matrix()), (s * S.from_quat(q2)).as_matrix(), atol=4e-15
+    )
 
 
 def test_from_matrix_orthogonalises_like_scipy(backend):
     s = S.from_quat(regime_quats("uniform", 2000, seed=3))
     rng = np.random.default_rng(4)
-    M = s.as_matrix() + rng.normal(size=(2000, 3, 3)) * np.where(rng.random(2000) < 0.5, 0.1, 1e-9)[:, None, None]
+    M = (
+        s.as_matrix()
+        + rng.normal(size=(2000, 3, 3)) * np.where(rng.random(2000) < 0.5, 0.1, 1e-9)[:, None, None]
+    )
     M *= rng.uniform(0.5, 2.0, size=(2000, 1, 1))  # scaled too
     M = np.where((np.linalg.det(M) > 0)[:, None, None], M, -M)
     R = Rotor.from_matrix(backend.asarray(M))
@@ -157,14 +180,20 @@ def test_from_matrix_orthogonalises_like_scipy(backend):
     assert ok, err
     # single matrix, non-orthogonal
     ok, err = same_up_to_sign(
-        backend.to_numpy(Rotor.from_matrix(backend.asarray(M[0])).as_quat()), S.from_matrix(M[0]).as_quat(), 1e-13
+        backend.to_numpy(Rotor.from_matrix(backend.asarray(M[0])).as_quat()),
+        S.from_matrix(M[0]).as_quat(),
+        1e-13,
     )
     assert ok, err
     assert Rotor.from_matrix(backend.asarray(M[0])).single
     # arbitrary (Gaussian) matrices with det > 0: the polar factor, as scipy's SVD
     G = rng.normal(size=(3000, 3, 3))
     G[np.linalg.det(G) < 0] *= -1
-    ok, err = same_up_to_sign(backend.to_numpy(Rotor.from_matrix(backend.asarray(G)).as_quat()), S.from_matrix(G).as_quat(), 1e-11)
+    ok, err = same_up_to_sign(
+        backend.to_numpy(Rotor.from_matrix(backend.asarray(G)).as_quat()),
+        S.from_matrix(G).as_quat(),
+        1e-11,
+    )
     assert ok, err
 
 
@@ -188,7 +217,9 @@ def test_from_matrix_gradient_at_repeated_singular_values():
 
 @pytest.mark.parametrize("seq", ALL_SEQS)
 def test_euler_against_scipy(backend, seq):
-    q = np.concatenate([regime_quats("uniform", 2000, seed=9), regime_quats("near_pi", 200, seed=2)])
+    q = np.concatenate(
+        [regime_quats("uniform", 2000, seed=9), regime_quats("near_pi", 200, seed=2)]
+    )
     s = S.from_quat(q)
     R = Rotor.from_quat(backend.asarray(q))
     with warnings.catch_warnings():
@@ -198,17 +229,22 @@ def test_euler_against_scipy(backend, seq):
     assert np.abs(wrap(got - want)).max() < 1e-9
     np.testing.assert_allclose(
         backend.to_numpy(R.as_euler(seq, degrees=True, suppress_warnings=True)),
-        np.degrees(backend.to_numpy(R.as_euler(seq, suppress_warnings=True))), atol=1e-9,
+        np.degrees(backend.to_numpy(R.as_euler(seq, suppress_warnings=True))),
+        atol=1e-9,
     )
     angles = np.random.default_rng(1).uniform(-np.pi, np.pi, size=(2000, 3))
     ok, err = same_up_to_sign(
         backend.to_numpy(Rotor.from_euler(seq, backend.asarray(angles)).as_quat()),
-        S.from_euler(seq, angles).as_quat(), 2e-15,
+        S.from_euler(seq, angles).as_quat(),
+        2e-15,
     )
     assert ok, err
     ok, err = same_up_to_sign(
-        backend.to_numpy(Rotor.from_euler(seq, backend.asarray(np.degrees(angles)), degrees=True).as_quat()),
-        S.from_euler(seq, angles).as_quat(), 4e-15,
+        backend.to_numpy(
+            Rotor.from_euler(seq, backend.asarray(np.degrees(angles)), degrees=True).as_quat()
+        ),
+        S.from_euler(seq, angles).as_quat(),
+        4e-15,
     )
     assert ok, err
 
@@ -225,16 +261,25 @@ def test_euler_gimbal_lock_matches_scipy(backend, seq):
     with pytest.warns(UserWarning, match="Gimbal lock detected"):
         want = s.as_euler(seq)
     assert np.abs(wrap(got - want)).max() < 1e-7
-    ok, err = same_up_to_sign(backend.to_numpy(Rotor.from_euler(seq, backend.asarray(got)).as_quat()), s.as_quat(), 1e-7)
+    ok, err = same_up_to_sign(
+        backend.to_numpy(Rotor.from_euler(seq, backend.asarray(got)).as_quat()), s.as_quat(), 1e-7
+    )
     assert ok, err
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         R.as_euler(seq, suppress_warnings=True)
-        Rotor.from_euler(seq, backend.asarray([[0.1, 0.2, 0.3]])).as_euler(seq)  # no lock: no warning
+        Rotor.from_euler(seq, backend.asarray([[0.1, 0.2, 0.3]])).as_euler(
+            seq
+        )  # no lock: no warning
 
 
 def test_euler_short_sequences_like_scipy(backend):
-    for seq, angles in [("x", 0.3), ("Y", [0.2]), ("xz", [[0.1, 0.2], [0.3, -0.4]]), ("ZX", [0.5, 0.6])]:
+    for seq, angles in [
+        ("x", 0.3),
+        ("Y", [0.2]),
+        ("xz", [[0.1, 0.2], [0.3, -0.4]]),
+        ("ZX", [0.5, 0.6]),
+    ]:
         R = Rotor.from_euler(seq, backend.asarray(angles))
         s = S.from_euler(seq, angles)
         assert R.single == s.single
@@ -248,21 +293,35 @@ def test_exp_log_round_trip(backend, regime):
     q = regime_quats(regime, N, seed=13)
     R = Rotor.from_quat(backend.asarray(q))
     B = log(R)
-    np.testing.assert_allclose(backend.to_numpy(exp(B).components), backend.to_numpy(R.components), atol=2e-15)
+    np.testing.assert_allclose(
+        backend.to_numpy(exp(B).components), backend.to_numpy(R.components), atol=2e-15
+    )
     # log of the canonical sign is -rotvec / 2 (scipy)
     np.testing.assert_allclose(
-        backend.to_numpy(log(R.canonical())), -S.from_quat(q).as_rotvec() / 2, atol=2e-15, rtol=1e-13
+        backend.to_numpy(log(R.canonical())),
+        -S.from_quat(q).as_rotvec() / 2,
+        atol=2e-15,
+        rtol=1e-13,
     )
     # log(exp(B)) = B for |B| < pi
     rng = np.random.default_rng(14)
-    b = unit(rng.normal(size=(N, 3))) * {"uniform": rng.uniform(0, np.pi - 1e-3, (N, 1)),
-                                        "identity": 10.0 ** rng.uniform(-9, -4, (N, 1)),
-                                        "near_pi": np.pi / 2 + rng.uniform(-1e-4, 1e-4, (N, 1)),
-                                        "pi": np.full((N, 1), np.pi / 2)}[regime]
-    np.testing.assert_allclose(backend.to_numpy(log(exp(backend.asarray(b)))), b, atol=4e-15, rtol=1e-13)
+    b = (
+        unit(rng.normal(size=(N, 3)))
+        * {
+            "uniform": rng.uniform(0, np.pi - 1e-3, (N, 1)),
+            "identity": 10.0 ** rng.uniform(-9, -4, (N, 1)),
+            "near_pi": np.pi / 2 + rng.uniform(-1e-4, 1e-4, (N, 1)),
+            "pi": np.full((N, 1), np.pi / 2),
+        }[regime]
+    )
+    np.testing.assert_allclose(
+        backend.to_numpy(log(exp(backend.asarray(b)))), b, atol=4e-15, rtol=1e-13
+    )
     # exp(-rotvec/2) = from_rotvec
     np.testing.assert_allclose(
-        backend.to_numpy(exp(backend.asarray(-b)).as_matrix()), S.from_rotvec(2 * b).as_matrix(), atol=4e-15
+        backend.to_numpy(exp(backend.asarray(-b)).as_matrix()),
+        S.from_rotvec(2 * b).as_matrix(),
+        atol=4e-15,
     )
 
 
@@ -270,10 +329,16 @@ def test_log_at_minus_one_and_multivector_input(backend):
     m1 = Rotor(backend.asarray([[-1.0, 0, 0, 0], [1.0, 0, 0, 0]]))
     B = backend.to_numpy(log(m1))
     np.testing.assert_allclose(B, [[0, 0, np.pi], [0, 0, 0]], atol=0)
-    np.testing.assert_allclose(backend.to_numpy(exp(backend.asarray(B)).components), [[-1, 0, 0, 0], [1, 0, 0, 0]], atol=1e-15)
+    np.testing.assert_allclose(
+        backend.to_numpy(exp(backend.asarray(B)).components),
+        [[-1, 0, 0, 0], [1, 0, 0, 0]],
+        atol=1e-15,
+    )
     Bm = Multivector.from_bivector(backend.asarray([0.1, -0.2, 0.3]))
     np.testing.assert_allclose(
-        backend.to_numpy(exp(Bm).components), backend.to_numpy(exp(backend.asarray([0.1, -0.2, 0.3])).components), atol=0
+        backend.to_numpy(exp(Bm).components),
+        backend.to_numpy(exp(backend.asarray([0.1, -0.2, 0.3])).components),
+        atol=0,
     )
     # GA definition: exp(B) = sum B^k / k!
     acc, term = Multivector.from_scalar(1.0), Multivector.from_scalar(1.0)
@@ -282,7 +347,9 @@ def test_log_at_minus_one_and_multivector_input(backend):
         term = term * Bn / k
         acc = acc + term
     got = exp(Bn).components
-    np.testing.assert_allclose(Multivector.from_rotor(Rotor(got)).components, acc.components, atol=1e-15)
+    np.testing.assert_allclose(
+        Multivector.from_rotor(Rotor(got)).components, acc.components, atol=1e-15
+    )
     assert np.allclose(log(Rotor(got)), [0.4, -0.9, 0.3], atol=1e-15)
     with pytest.raises(ShapeError, match="B: expected a pure bivector"):
         exp(Bn + 1.0)
@@ -295,9 +362,12 @@ def test_identity_random_like_scipy(backend):
     assert Rotor.identity(shape=(2, 3)).shape == (2, 3)
     np.testing.assert_array_equal(Rotor.identity(2).as_quat(), S.identity(2).as_quat())
     for seed in (0, 1, 12345):
-        np.testing.assert_allclose(Rotor.random(5, rng=seed).as_quat(), S.random(5, rng=seed).as_quat(), atol=1e-16)
+        np.testing.assert_allclose(
+            Rotor.random(5, rng=seed).as_quat(), S.random(5, rng=seed).as_quat(), atol=1e-16
+        )
     np.testing.assert_allclose(
-        Rotor.random(rng=np.random.default_rng(3)).as_quat(), S.random(rng=np.random.default_rng(3)).as_quat()
+        Rotor.random(rng=np.random.default_rng(3)).as_quat(),
+        S.random(rng=np.random.default_rng(3)).as_quat(),
     )
     assert Rotor.random(shape=(2, 2), rng=0).shape == (2, 2)
     # uniform on S^3: E[q q^T] = I / 4 and mean of |trace| statistics
@@ -321,7 +391,9 @@ def test_batch_structure(backend):
     assert R.shape == (2, 3, 4) and len(R) == 2 and not R.single
     assert R[0].shape == (3, 4) and R[0, 1].shape == (4,) and R[0, 1, 2].single
     assert R[..., 1].shape == (2, 3) and R[:, None].shape == (2, 1, 3, 4)
-    np.testing.assert_allclose(backend.to_numpy(R[1, ..., 2].as_quat()), q[1, ..., 2, :], atol=1e-16)
+    np.testing.assert_allclose(
+        backend.to_numpy(R[1, ..., 2].as_quat()), q[1, ..., 2, :], atol=1e-16
+    )
     np.testing.assert_allclose(backend.to_numpy(R[1, 2].as_quat()), s[1][2].as_quat(), atol=1e-16)
     assert [r.shape for r in R] == [(3, 4), (3, 4)]
     with pytest.raises(IndexError):
@@ -334,7 +406,9 @@ def test_batch_structure(backend):
     assert "Rotor(shape=(2, 3, 4)" in repr(R)
     cat = Rotor.concatenate([R[0, 0], single, R[1, 2]])
     assert cat.shape == (9,)
-    np.testing.assert_allclose(backend.to_numpy(cat.as_quat()), S.concatenate([s[0][0], s[0][0][0], s[1][2]]).as_quat())
+    np.testing.assert_allclose(
+        backend.to_numpy(cat.as_quat()), S.concatenate([s[0][0], s[0][0][0], s[1][2]]).as_quat()
+    )
 
 
 def test_mean_and_approx_equal_like_scipy(backend):
@@ -343,18 +417,40 @@ def test_mean_and_approx_equal_like_scipy(backend):
     R, s = Rotor.from_quat(backend.asarray(q)), S.from_quat(q)
     ok, err = same_up_to_sign(backend.to_numpy(R.mean().as_quat()), s.mean().as_quat(), 1e-12)
     assert ok, err
-    ok, err = same_up_to_sign(backend.to_numpy(R.mean(backend.asarray(w)).as_quat()), s.mean(w).as_quat(), 1e-12)
+    ok, err = same_up_to_sign(
+        backend.to_numpy(R.mean(backend.asarray(w)).as_quat()), s.mean(w).as_quat(), 1e-12
+    )
     assert ok, err
     with pytest.raises(OptionError, match="weights: must be non-negative"):
         R.mean(backend.asarray(-w))
     with pytest.raises(ShapeError, match="weights: expected a shape broadcasting to"):
         R.mean(backend.asarray(w[:3]))
-    small = S.from_rotvec(unit(np.random.default_rng(1).normal(size=(50, 3))) * np.geomspace(1e-10, 1e-6, 50)[:, None])
+    small = S.from_rotvec(
+        unit(np.random.default_rng(1).normal(size=(50, 3))) * np.geomspace(1e-10, 1e-6, 50)[:, None]
+    )
     R2 = Rotor.from_quat(backend.asarray((small * s).as_quat() * -1.0))  # other sign
     np.testing.assert_array_equal(backend.to_numpy(R.approx_equal(R2)), s.approx_equal(small * s))
     np.testing.assert_array_equal(
-        backend.to_numpy(R.approx_equal(R2, atol=1e-7, degrees=True)), s.approx_equal(small * s, atol=1e-7, degrees=True)
+        backend.to_numpy(R.approx_equal(R2, atol=1e-7, degrees=True)),
+        s.approx_equal(small * s, atol=1e-7, degrees=True),
     )
+
+
+@pytest.mark.parametrize("regime", REGIMES)
+def test_mrp_and_power_like_scipy(backend, regime):
+    q = regime_quats(regime, 2000, seed=31)
+    s, R = S.from_quat(q), Rotor.from_quat(backend.asarray(q))
+    np.testing.assert_allclose(backend.to_numpy(R.as_mrp()), s.as_mrp(), atol=2e-15)
+    ok, err = same_up_to_sign(
+        backend.to_numpy(Rotor.from_mrp(backend.asarray(s.as_mrp())).as_quat()), q, 2e-15
+    )
+    assert ok, err
+    for n in (0, 1, -1, 2, 0.5, -2.5, 3.0):
+        ok, err = same_up_to_sign(backend.to_numpy((R**n).as_quat()), (s**n).as_quat(), 1e-14)
+        assert ok, (n, err)
+    assert (R ** backend.asarray([0.5])).shape == R.shape
+    with pytest.raises(ShapeError, match="n: expected a scalar exponent"):
+        R ** np.array([1.0, 2.0])
 
 
 def test_between_and_reflections(backend):
@@ -364,11 +460,15 @@ def test_between_and_reflections(backend):
     b[:5] = -a[:5] * 3.0  # antiparallel
     b[5:10] = a[5:10] * 2.0  # parallel
     R = Rotor.between(backend.asarray(a), backend.asarray(b))
-    np.testing.assert_allclose(backend.to_numpy(R.apply(backend.asarray(unit(a)))), unit(b), atol=1e-14)
+    np.testing.assert_allclose(
+        backend.to_numpy(R.apply(backend.asarray(unit(a)))), unit(b), atol=1e-14
+    )
     # shortest arc: the angle equals the angle between a and b
     ang = np.arccos(np.clip(np.sum(unit(a) * unit(b), -1), -1, 1))
     np.testing.assert_allclose(backend.to_numpy(R.magnitude()), ang, atol=2e-7)
-    np.testing.assert_allclose(backend.to_numpy(R.magnitude())[:10], [np.pi] * 5 + [0.0] * 5, atol=1e-15)
+    np.testing.assert_allclose(
+        backend.to_numpy(R.magnitude())[:10], [np.pi] * 5 + [0.0] * 5, atol=1e-15
+    )
     # antiparallel axis: perpendicular to a, deterministic a x e_k (k = argmin |a_k|)
     axis = -backend.to_numpy(R.bivector)[:5]
     k = np.argmin(np.abs(a[:5]), axis=1)
@@ -380,7 +480,9 @@ def test_between_and_reflections(backend):
     np.testing.assert_allclose(
         backend.to_numpy(Rr.apply(backend.asarray(v))), reflect(reflect(v, n), m), atol=1e-13
     )
-    np.testing.assert_allclose(backend.to_numpy(Rr.components), backend.to_numpy(Rr.components), atol=0)
+    np.testing.assert_allclose(
+        backend.to_numpy(Rr.components), backend.to_numpy(Rr.components), atol=0
+    )
     with pytest.raises(NotUnitError, match="a: zero-length vector"):
         Rotor.between(backend.asarray([[0.0, 0, 0]]), backend.asarray([[1.0, 0, 0]]))
     with pytest.raises(NotUnitError, match="n: zero-length vector"):
@@ -409,7 +511,9 @@ def test_batch_shapes_hypothesis(shape, seed, regime):
         warnings.simplefilter("ignore")
         eul = s.as_euler("zyx")
     assert Rotor.from_euler("zyx", eul).shape == shape
-    np.testing.assert_allclose(np.abs(np.sum(Rotor.from_euler("zyx", eul).components * R.components, -1)), 1.0, atol=1e-12)
+    np.testing.assert_allclose(
+        np.abs(np.sum(Rotor.from_euler("zyx", eul).components * R.components, -1)), 1.0, atol=1e-12
+    )
     # broadcasting a (2, 1)-batch of rotors against the vectors
     R1 = Rotor.random(2, rng=seed % 1000)[(slice(None),) + (None,) * len(shape)]
     assert R1.apply(v).shape == (2,) + shape + (3,)
@@ -426,15 +530,21 @@ def test_broadcasting(backend):
     R = Rotor.from_quat(backend.asarray(regime_quats("uniform", 6, seed=1).reshape(2, 1, 3, 4)))
     v = backend.asarray(np.ones((4, 1, 3)))
     assert tuple(R.apply(v).shape) == (2, 4, 3, 3)
-    assert (R * Rotor.from_quat(backend.asarray(regime_quats("uniform", 4, seed=2).reshape(4, 1, 4)))).shape == (2, 4, 3)
-    with pytest.raises(ShapeError, match=r"batch shapes do not broadcast: rotor \(2, 1, 3\), vectors \(2, 2\)"):
+    assert (
+        R * Rotor.from_quat(backend.asarray(regime_quats("uniform", 4, seed=2).reshape(4, 1, 4)))
+    ).shape == (2, 4, 3)
+    with pytest.raises(
+        ShapeError, match=r"batch shapes do not broadcast: rotor \(2, 1, 3\), vectors \(2, 2\)"
+    ):
         R.apply(backend.asarray(np.ones((2, 2, 3))))
     with pytest.raises(ShapeError, match="batch shapes do not broadcast: self"):
         R * Rotor.identity(5)
     # single rotor on many vectors and many rotors on one vector
     Rs = Rotor.random(rng=0)
     w = np.random.default_rng(0).normal(size=(50_000, 3))  # large: the blocked numpy path
-    np.testing.assert_allclose(backend.to_numpy(Rs.apply(backend.asarray(w))), S.random(rng=0).apply(w), atol=1e-14)
+    np.testing.assert_allclose(
+        backend.to_numpy(Rs.apply(backend.asarray(w))), S.random(rng=0).apply(w), atol=1e-14
+    )
     Rm = Rotor.random(50_000, rng=1)
     np.testing.assert_allclose(Rm.apply(w[0]), S.random(50_000, rng=1).apply(w[0]), atol=1e-14)
 
@@ -446,16 +556,26 @@ def test_torch_parity_and_float32():
     v = np.random.default_rng(0).normal(size=(3000, 3))
     Rn, Rt = Rotor.from_quat(q), Rotor.from_quat(torch.as_tensor(q))
     pairs = [
-        (Rn.as_matrix(), Rt.as_matrix()), (Rn.apply(v), Rt.apply(torch.as_tensor(v))),
-        (Rn.as_rotvec(), Rt.as_rotvec()), (Rn.as_euler("xyz"), Rt.as_euler("xyz")),
-        (log(Rn), log(Rt)), (Rn.magnitude(), Rt.magnitude()),
-        (Rotor.from_matrix(Rn.as_matrix()).components, Rotor.from_matrix(Rt.as_matrix()).components),
+        (Rn.as_matrix(), Rt.as_matrix()),
+        (Rn.apply(v), Rt.apply(torch.as_tensor(v))),
+        (Rn.as_rotvec(), Rt.as_rotvec()),
+        (Rn.as_euler("xyz"), Rt.as_euler("xyz")),
+        (log(Rn), log(Rt)),
+        (Rn.magnitude(), Rt.magnitude()),
+        (
+            Rotor.from_matrix(Rn.as_matrix()).components,
+            Rotor.from_matrix(Rt.as_matrix()).components,
+        ),
     ]
     for a, b in pairs:
         assert isinstance(b, torch.Tensor) and b.dtype == torch.float64
         np.testing.assert_allclose(b.numpy(), a, atol=1e-14)
     R32 = Rotor.from_quat(torch.as_tensor(q, dtype=torch.float32))
-    for name, out in [("matrix", R32.as_matrix()), ("rotvec", R32.as_rotvec()), ("apply", R32.apply(torch.as_tensor(v, dtype=torch.float32)))]:
+    for name, out in [
+        ("matrix", R32.as_matrix()),
+        ("rotvec", R32.as_rotvec()),
+        ("apply", R32.apply(torch.as_tensor(v, dtype=torch.float32))),
+    ]:
         assert out.dtype == torch.float32, name
     np.testing.assert_allclose(R32.as_matrix().numpy(), Rn.as_matrix(), atol=2e-6)
     np.testing.assert_allclose(R32.as_rotvec().numpy(), Rn.as_rotvec(), atol=2e-5)
@@ -464,7 +584,9 @@ def test_torch_parity_and_float32():
     Rt = Rotor.from_rotvec(tiny)
     assert torch.isfinite(Rt.components).all() and Rt.components.dtype == torch.float32
     np.testing.assert_allclose(Rt.as_rotvec().numpy(), tiny.numpy(), rtol=1e-5, atol=1e-30)
-    ok, err = same_up_to_sign(Rotor.from_matrix(R32.as_matrix()).components.numpy(), Rn.components, 2e-6)
+    ok, err = same_up_to_sign(
+        Rotor.from_matrix(R32.as_matrix()).components.numpy(), Rn.components, 2e-6
+    )
     assert ok, err
     # mixed numpy rotor / torch vectors -> torch
     assert isinstance(Rn.apply(torch.as_tensor(v)), torch.Tensor)
@@ -485,10 +607,14 @@ def test_gradcheck(where):
     else:
         comps = torch.cat([torch.zeros(1, dtype=dt), -n])
         rotvec = np.pi * n
-        near = torch.cat([torch.tensor([np.sin(5e-4)], dtype=dt), -np.cos(5e-4) * n])  # angle pi - 1e-3
+        near = torch.cat(
+            [torch.tensor([np.sin(5e-4)], dtype=dt), -np.cos(5e-4) * n]
+        )  # angle pi - 1e-3
     v = torch.tensor([[0.3, -1.2, 0.5], [1.0, 2.0, -0.4]], dtype=dt)
     M = Rotor(comps).as_matrix().detach()
-    assert gradcheck(lambda c, x: Rotor(c).apply(x), (comps.clone().requires_grad_(), v.clone().requires_grad_()))
+    assert gradcheck(
+        lambda c, x: Rotor(c).apply(x), (comps.clone().requires_grad_(), v.clone().requires_grad_())
+    )
     assert gradcheck(lambda c: Rotor(c).as_matrix(), (comps.clone().requires_grad_(),))
     assert gradcheck(lambda r: Rotor.from_rotvec(r).components, (rotvec.clone().requires_grad_(),))
     assert gradcheck(lambda b: exp(b).components, ((-rotvec / 2).clone().requires_grad_(),))
@@ -512,7 +638,11 @@ def test_gradcheck(where):
         (g,) = torch.autograd.grad(Rotor(c).magnitude(), c)
         assert torch.equal(g, torch.zeros(4, dtype=dt)) and Rotor(c).magnitude().item() == 0.0
     # exactly at the point: finite gradients of as_rotvec and log
-    for f in (lambda c: Rotor(c).as_rotvec(), lambda c: log(Rotor(c)), lambda c: Rotor(c).magnitude() if where == "pi" else Rotor(c).as_rotvec()):
+    for f in (
+        lambda c: Rotor(c).as_rotvec(),
+        lambda c: log(Rotor(c)),
+        lambda c: Rotor(c).magnitude() if where == "pi" else Rotor(c).as_rotvec(),
+    ):
         c = comps.clone().requires_grad_()
         (g,) = torch.autograd.grad(f(c).sum(), c)
         assert torch.isfinite(g).all()
@@ -549,7 +679,9 @@ def test_errors(backend):
         Rotor.identity().as_euler(3)
     with pytest.raises(OptionError, match="seq: expected 1 to 3 axes"):
         Rotor.from_euler("xyzx", A([0.1, 0.2, 0.3, 0.4]))
-    with pytest.raises(ShapeError, match=r"angles: expected shape \(\.\.\., 3\) for seq 'xyz', got \(2,\)"):
+    with pytest.raises(
+        ShapeError, match=r"angles: expected shape \(\.\.\., 3\) for seq 'xyz', got \(2,\)"
+    ):
         Rotor.from_euler("xyz", A([0.1, 0.2]))
     with pytest.raises(ShapeError, match=r"vectors: expected shape \(\.\.\., 3\), got \(4,\)"):
         Rotor.identity().apply(A([1.0, 2, 3, 4]))

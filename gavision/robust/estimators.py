@@ -171,8 +171,9 @@ def _sq_reproj_gemm(cam: Any, models: Array, u: Array, X: Array) -> Array:
     return xp.permute_dims(r2, (0, 2, 1))
 
 
-def _use_gemm(x: Array) -> bool:
-    return eps(x) < 1e-10  # float64
+def _use_gemm(x: Array, models: Array | None = None) -> bool:
+    """The GEMM forms pay off for many models at once, and need float64's precision."""
+    return eps(x) < 1e-10 and (models is None or models.shape[1] >= 8)
 
 
 def _identity_like(x: Array, shape: tuple) -> Array:
@@ -206,7 +207,7 @@ class RotationEstimator:
 
     def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         src, dst = data
-        if _use_gemm(src):
+        if _use_gemm(src, models):
             return _sq_dist_gemm(models, None, None, src, dst)
         return _sq_dist_to(_transform_all(models, None, None, src), dst)
 
@@ -265,7 +266,7 @@ class RigidEstimator:
 
     def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         src, dst = data
-        if _use_gemm(src):
+        if _use_gemm(src, models):
             return _sq_dist_gemm(models[..., :4], models[..., 4:7], models[..., 7], src, dst)
         pred = _transform_all(models[..., :4], models[..., 4:7], models[..., 7], src)
         return _sq_dist_to(pred, dst)
@@ -513,7 +514,7 @@ class AbsolutePoseEstimator:
         u, _, X = data
         xp = namespace(models, X)
         cam = self.camera
-        if not cam.is_distorted and _use_gemm(X):
+        if not cam.is_distorted and _use_gemm(X, models):
             return _sq_reproj_gemm(cam, models, u, X)
         xc = _transform_all(models[..., :4], models[..., 4:7], None, X)  # (A, N, 3, M)
         z = xc[:, :, 2]

@@ -189,8 +189,8 @@ def rigid_from_three_points(src3: Array, dst3: Array) -> tuple[Array, Array, Arr
         t = mean(dst) - R mean(src) R~. ``valid`` is False for (near-)collinear
         samples on either side; their outputs are finite but meaningless.
         Both frames are right-handed by construction, so no reflection arises.
-        With noisy points this is exact for the edge p2 - p1 direction and not
-        a least-squares fit (use it as a RANSAC hypothesis).
+        With noisy points the result is close to, but not, the least-squares
+        fit (use it as a RANSAC hypothesis and refit on the inliers).
     """
     src3, dst3 = as_floats(("src3", "dst3"), src3, dst3)
     for name, x in (("src3", src3), ("dst3", dst3)):
