@@ -50,6 +50,16 @@ def _suites(only: str) -> list[str]:
     return names
 
 
+def _command_line() -> str:
+    """How this run was started, as a user would type it."""
+    prog = Path(sys.argv[0]).name if sys.argv and sys.argv[0] else "python"
+    if prog == "__main__.py":
+        prog = "python -m benchmarks"
+    elif prog == "gavision":
+        prog = "gavision"
+    return " ".join([prog, *sys.argv[1:]])
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     """Run the suites named by ``args`` and write the outputs; returns the result dict."""
     names = _suites(args.only)
@@ -75,7 +85,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     result: dict[str, Any] = {
         "schema": 1,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "command": " ".join(sys.argv),
+        "command": _command_line(),
         "config": {"mode": mode, "seed": cfg.seed, "budget_s": cfg.budget_s,
                    "min_repeats": cfg.min_repeats, "max_repeats": cfg.max_repeats,
                    "suites": names},

@@ -329,7 +329,7 @@ def _lm(
         return cost, H, g
 
     cost, H, g = evaluate(R, t, X, cu, w_in)
-    lam = xp.full((B,), 1e-3, dtype=u.dtype, device=dev)
+    lam = xp.full((B,), 1e-6, dtype=u.dtype, device=dev)
     nu = xp.full((B,), 2.0, dtype=u.dtype, device=dev)
     its = xp.zeros((B,), dtype=xp.int64, device=dev)
     done = ~xp.reshape(active, (B,)) | ~xp.isfinite(cost)

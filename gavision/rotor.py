@@ -229,6 +229,8 @@ def _k_matrix(r: list[Array]) -> list[Array]:
     (xy = b1 b2, wx = -w b1, ...), and everything is divided by |r|^2.
     """
     w, b1, b2, b3 = r
+    if isinstance(w, np.ndarray):
+        return _k_matrix_numpy(w, b1, b2, b3)
     sc = 2.0 / (w * w + b1 * b1 + b2 * b2 + b3 * b3)
     x, y, z = b1 * sc, b2 * sc, b3 * sc
     xx, yy, zz = b1 * x, b2 * y, b3 * z
@@ -238,6 +240,36 @@ def _k_matrix(r: list[Array]) -> list[Array]:
         1.0 - (yy + zz), xy + wz, xz - wy,
         xy - wz, 1.0 - (xx + zz), yz + wx,
         xz + wy, yz - wx, 1.0 - (xx + yy),
+    ]
+
+
+def _k_matrix_numpy(
+    w: np.ndarray, b1: np.ndarray, b2: np.ndarray, b3: np.ndarray
+) -> list[np.ndarray]:
+    """:func:`_k_matrix` with in-place numpy operations (same formula)."""
+    sc = np.multiply(w, w)
+    tmp = np.multiply(b1, b1)
+    sc += tmp
+    np.multiply(b2, b2, out=tmp)
+    sc += tmp
+    np.multiply(b3, b3, out=tmp)
+    sc += tmp
+    np.divide(2.0, sc, out=sc)
+    x, y, z = np.multiply(b1, sc), np.multiply(b2, sc), sc
+    np.multiply(b3, sc, out=z)
+    xx, yy, zz = np.multiply(b1, x), np.multiply(b2, y), np.multiply(b3, z)
+    xy, xz, yz = np.multiply(b1, y), np.multiply(b1, z), np.multiply(b2, z)
+    wx, wy, wz = np.multiply(w, x, out=x), np.multiply(w, y, out=y), np.multiply(w, z, out=z)
+    m00 = np.add(yy, zz)
+    np.subtract(1.0, m00, out=m00)
+    m11 = np.add(xx, zz, out=zz)
+    np.subtract(1.0, m11, out=m11)
+    m22 = np.add(xx, yy, out=yy)
+    np.subtract(1.0, m22, out=m22)
+    return [
+        m00, np.add(xy, wz), np.subtract(xz, wy),
+        np.subtract(xy, wz, out=xy), m11, np.add(yz, wx),
+        np.add(xz, wy, out=xz), np.subtract(yz, wx, out=yz), m22,
     ]
 
 

@@ -24,6 +24,28 @@ except ImportError:  # data_synth/__init__ not landed yet
 ROT_TOL_DEG = 1e-6
 
 
+@pytest.fixture(autouse=True)
+def _restore_thread_pools():
+    """The CLI pins thread pools to 1; give other test modules their pools back."""
+    import os
+
+    env = {k: os.environ.get(k) for k in harness._THREAD_ENV}
+    try:
+        import torch
+
+        n_torch = torch.get_num_threads()
+    except ImportError:
+        torch, n_torch = None, None
+    yield
+    for k, v in env.items():
+        if v is None:
+            os.environ.pop(k, None)
+        else:
+            os.environ[k] = v
+    if torch is not None:
+        torch.set_num_threads(n_torch)
+
+
 def _peer(name):
     mod = load(name)
     if not mod.AVAILABLE:

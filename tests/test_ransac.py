@@ -593,3 +593,29 @@ def test_sampler_property_random_masks():
         assert np.all(srt[:, 1:] > srt[:, :-1])
 
     check()
+
+
+def test_small_real_problems_pass_the_significance_test():
+    # honest failure must not cost real models: 10 inliers among 20 or 50 points succeed
+    from gavision.robust.estimators import robust_estimate_rigid
+
+    rng = np.random.default_rng(40)
+    for n, ratio in ((20, 0.5), (50, 0.8)):
+        parts = [_rigid_problem(rng, n, ratio, noise=0.01) for _ in range(20)]
+        src = np.stack([p[0] for p in parts])
+        dst = np.stack([p[1] for p in parts])
+        est = robust_estimate_rigid(src, dst, None, False, RansacOptions(threshold=0.05))
+        assert est.success.all(), (n, ratio)
+        np.testing.assert_array_equal(est.inliers, np.stack([p[2] for p in parts]))
+
+
+def test_ransac_score_and_min_inliers(backend):
+    x = backend.asarray(_mean_data(60, 100))
+    o = RansacOptions(threshold=1.0, significance=0.0, score="ransac", min_iterations=1,
+                      local_optimization=False)
+    res = ransac(MeanEstimator(1), (x,), o)
+    assert int(res.num_inliers) == 60 and float(res.score) == 40.0  # outliers counted
+    assert int(res.num_iterations) == _expected_iterations(60, 100, 1, 0.9999, 1, 10000)
+    res = ransac(MeanEstimator(1), (x,), o.replace(min_inliers=61))
+    assert not bool(res.success) and int(res.status) == Status.TOO_FEW_INLIERS
+    assert int(res.num_inliers) == 60  # the support is still reported

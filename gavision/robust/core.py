@@ -73,7 +73,7 @@ __all__ = [
 ]
 
 DYN_TRIALS_MULTIPLIER = 3.0
-_MIN_SHUFFLES, _MAX_SHUFFLES, _CHANCE_PAIRS = 4, 256, 20000
+_MIN_SHUFFLES, _MAX_SHUFFLES, _CHANCE_PAIRS = 2, 256, 5000
 
 
 @runtime_checkable
@@ -484,7 +484,10 @@ def ransac(
         order = np.argsort(key, axis=1, kind="stable")
         table = _prosac_table(nv, n, s, opts.max_iterations) if n >= s else None
     else:
-        order = np.argsort(~valid_np, axis=1, kind="stable")
+        if all_valid:
+            order = np.broadcast_to(np.arange(n, dtype=np.int64), (b_count, n))
+        else:
+            order = np.argsort(~valid_np, axis=1, kind="stable")
         table = None
 
     min_inl = opts.min_inliers if opts.min_inliers is not None else s + 3
@@ -575,14 +578,36 @@ def ransac(
             pb = to_b(prob)
             dat = tuple(x[pb] for x in fdata)
             models, valid = estimator.solve(dat, to_b(idx_np))
-            mflat = _tmap(lambda x: xp.reshape(x, (a, h * ncand) + tuple(x.shape[3:])), models)
-            r = sqres(dat, mflat)
+            mtot = h * ncand
+            mflat = _tmap(lambda x: xp.reshape(x, (a, mtot) + tuple(x.shape[3:])), models)
+            val_np = _np(xp.reshape(valid, (a, mtot))).astype(bool)
+            mv = max(int(val_np.sum(axis=1).max()), 1)
             w = None if w_b is None else w_b[pb]
-            cost, cnt = _score(r, w, vmask(pb), tau2, opts.score, xp)
-            ok = xp.reshape(valid, (a, h * ncand)) & xp.isfinite(cost)
-            cost = xp.where(ok, cost, xp.inf)
-            c_np = _np(cost).astype(np.float64).reshape(a, h, ncand)
-            k_np = _np(cnt).astype(np.int64).reshape(a, h, ncand)
+            ia_col = np.arange(a)[:, None]
+            if mv <= 0.75 * mtot:
+                # score only the valid candidates (padded to the largest count in the chunk);
+                # the costs are scattered back, so nothing downstream changes
+                cols = np.argsort(~val_np, axis=1, kind="stable")[:, :mv]
+                rows_b, cols_b = to_b(ia_col), to_b(cols)
+                r = sqres(dat, _tmap(lambda x: x[rows_b, cols_b], mflat))
+                cost_s, cnt_s = _score(r, w, vmask(pb), tau2, opts.score, xp)
+                cs = _np(cost_s).astype(np.float64)
+                cs = np.where(val_np[ia_col, cols] & np.isfinite(cs), cs, np.inf)
+                c_np = np.full((a, mtot), np.inf)
+                k_np = np.zeros((a, mtot), np.int64)
+                c_np[ia_col, cols] = cs
+                k_np[ia_col, cols] = _np(cnt_s).astype(np.int64)
+                rpos = np.zeros((a, mtot), np.int64)
+                rpos[ia_col, cols] = np.arange(mv)[None, :]
+            else:
+                r = sqres(dat, mflat)
+                cost, cnt = _score(r, w, vmask(pb), tau2, opts.score, xp)
+                c_np = _np(cost).astype(np.float64)
+                c_np = np.where(val_np & np.isfinite(c_np), c_np, np.inf)
+                k_np = _np(cnt).astype(np.int64)
+                rpos = np.broadcast_to(np.arange(mtot)[None, :], (a, mtot))
+            c_np = c_np.reshape(a, h, ncand)
+            k_np = k_np.reshape(a, h, ncand)
             kbest = np.argmin(c_np, axis=2)  # first minimal candidate
             hc = np.take_along_axis(c_np, kbest[..., None], 2)[..., 0]
             hk = np.take_along_axis(k_np, kbest[..., None], 2)[..., 0]
@@ -615,7 +640,7 @@ def ransac(
             new_cost = c_np[sel, frec[upd], kbest[sel, frec[upd]]]
             new_cnt = k_np[sel, frec[upd], kbest[sel, frec[upd]]]
             if opts.local_optimization:
-                r_sel = r[sel_b, col_b]
+                r_sel = r[sel_b, to_b(rpos[sel, col])]
                 dsel = tuple(x[sel_b] for x in dat)
                 new_model, new_cost, new_cnt = local_opt(
                     prob[sel], dsel, new_model, r_sel, new_cost, new_cnt
@@ -641,28 +666,35 @@ def ransac(
     def chance_rate(prob: np.ndarray, dat: tuple[Array, ...], model: Model, vp: Array | None):
         """Inlier rate of each problem's model on randomly re-paired data (all shuffles at once).
 
-        Each shuffle is a random cyclic permutation of the valid points (no fixed points);
-        the problems are tiled n_shuf times along the problem axis, so one residual call
-        scores every shuffle. The rate is (hits + 1) / (pairs + 1) (never zero).
+        The valid points are put in a random order pi once; shuffle j pairs pi_i with
+        pi_{(i + k_j) mod N_valid} for random shifts k_j in [1, N_valid) (no point is paired
+        with itself). The problems are tiled n_shuf times along the problem axis,
+        so one residual call scores every shuffle. Rate = (hits + 1) / (pairs + 1) > 0.
         """
         a = prob.shape[0]
-        u = _uniform(opts.seed, 1, np.repeat(prob, n_shuf)[:, None],
-                     np.tile(np.arange(n_shuf), a)[:, None], np.arange(n)[None, :])
-        nvr = np.repeat(nv[prob], n_shuf)[:, None]
-        keyp = np.where(np.repeat(valid_np[prob], n_shuf, axis=0), u, 2.0)
-        pos = np.argsort(keyp, axis=1, kind="stable")
-        ii = np.arange(n)[None, :]
-        nxt = np.where(ii < nvr - 1, ii + 1, 0)
-        nxt = np.where(ii < nvr, nxt, ii)
-        perm = np.empty_like(pos)
-        np.put_along_axis(perm, pos, np.take_along_axis(pos, nxt, axis=1), axis=1)
+        nvp = nv[prob]
+        u = _uniform(opts.seed, 1, prob[:, None], np.zeros((1, 1), np.int64), np.arange(n)[None, :])
+        pos = np.argsort(np.where(valid_np[prob], u, 2.0), axis=1, kind="stable")  # (a, n)
+        # shifts uniform in 1..nv-1 (independent draws: a repeated shift only repeats pairs)
+        us = _uniform(opts.seed, 2, prob[:, None], np.zeros((1, 1), np.int64),
+                      np.arange(n_shuf)[None, :])
+        m1 = np.maximum(nvp - 1, 1)[:, None]
+        shifts = 1 + np.minimum(np.floor(us * m1).astype(np.int64), m1 - 1)
+        ii = np.arange(n)[None, None, :]
+        nvr = nvp[:, None, None]
+        nxt = np.where(ii < nvr, (ii + shifts[:, :, None]) % np.maximum(nvr, 1), ii)  # (a, J, n)
+        posr = np.repeat(pos[:, None, :], n_shuf, axis=1)
+        partner = np.take_along_axis(posr, nxt, axis=2)
+        perm = np.empty_like(posr)
+        np.put_along_axis(perm, posr, partner, axis=2)
+        perm = perm.reshape(a * n_shuf, n)
         rep = to_b(np.repeat(np.arange(a), n_shuf))
         dat_r = tuple(x[rep] for x in dat)
         model_r = take(model, rep)
         vp_r = None if vp is None else vp[rep]
         _, _, kn = eval_one(breaker(dat_r, to_b(perm)), model_r, None, vp_r)
         hits = _np(kn).astype(np.int64).reshape(a, n_shuf).sum(axis=1)
-        return (hits + 1.0) / (n_shuf * np.maximum(nv[prob], 1) + 1.0)
+        return (hits + 1.0) / (n_shuf * np.maximum(nvp, 1) + 1.0)
     inl_parts = []
     model_parts = []
     if best_model is None:  # nothing was ever solved (every problem too small)

@@ -378,7 +378,6 @@ def robust_estimate_rotation(
     a, b, w, q, batch, xp = _prepare_3d(src, dst, weights, quality)
     est = RotationEstimator()
     res = ransac(est, (a, b), opts, weights=w, quality=q)
-    n = a.shape[-2]
     if res.model is None:
         comps = _identity_like(a, batch)
     else:
@@ -440,7 +439,6 @@ def robust_estimate_rigid(
     est = RigidEstimator(scale=scale)
     res = ransac(est, (a, b), opts, weights=w, quality=q)
     wf = xp.astype(res.inliers, a.dtype) if w is None else w * xp.astype(res.inliers, a.dtype)
-    n = a.shape[-2]
     flat = lambda x: xp.reshape(x, (-1,) + tuple(x.shape[len(batch):]))  # noqa: E731
     _, cond = est._lsq((flat(a), flat(b)), flat(wf))
     cond = xp.reshape(cond, batch)
@@ -458,7 +456,6 @@ def robust_estimate_rigid(
     sc = xp.where(ok, model[..., 7], 1.0)
     pred = sc[..., None, None] * K.rotor_apply(comps[..., None, :], a) + t[..., None, :]
     r = xp.linalg.vector_norm(b - pred, axis=-1)
-    del n
     return RigidEstimate(
         rotor=Rotor(comps),
         translation=t,

@@ -202,13 +202,18 @@ def p3p(bearings: Array, points3d: Array) -> tuple[Array, Array, Array]:
     return _p3p_kernel(y, X)
 
 
-def _p3p_kernel(y: Array, X: Array, relaxed: bool = False) -> tuple[Array, Array, Array]:
+def _p3p_kernel(y: Array, X: Array, relaxed: bool = False, mirror: bool = False) -> tuple[Array, ...]:
     """p3p without validation: y, X already (..., 3, 3) of one dtype and shape.
 
     ``relaxed=True`` (for initialising non-minimal solvers from noisy triplets): a pair of
     complex roots contributes its real part (noise near a double root makes real solutions
     complex) and the distance equations need not hold exactly; depths must still be
     positive. The result is an approximate pose, not a P3P solution.
+
+    ``mirror=True`` also returns the solutions for the mirrored points -X (same distances,
+    hence the same depths: only the world frame (X01, X02, n) becomes (-X01, -X02, n), i.e.
+    R_m = R Rot_n(pi)), as ``(rot, tr, valid, rot_m, tr_m)`` with the same ``valid``; at no
+    extra cost beyond the frame products.
     """
     xp = _ns(y, X)
     e = eps(y)
@@ -360,14 +365,30 @@ def _p3p_kernel(y: Array, X: Array, relaxed: bool = False) -> tuple[Array, Array
     u3 = K.cross(u1, u2)
     # R = sum_k u_k (x) r^k (camera-frame frame vectors times the reciprocal world frame)
     R0, R1, R2 = r0[..., None, None, :], r1[..., None, None, :], r2[..., None, None, :]
-    R = u1[..., :, None] * R0 + u2[..., :, None] * R1 + u3[..., :, None] * R2
-    R = xp.where(good[..., None, None], R, xp.eye(3, dtype=R.dtype, device=_device(R)))
-    rot = K.matrix_to_rotor(R)
-    tr = c0 - K.rotor_apply(rot, X0[..., None, :])
-    good = good & xp.all(xp.isfinite(rot), axis=-1) & xp.all(xp.isfinite(tr), axis=-1)
+    Rp = u1[..., :, None] * R0 + u2[..., :, None] * R1  # the in-plane part
+    Rn = u3[..., :, None] * R2
+    eye = xp.eye(3, dtype=Rp.dtype, device=_device(Rp))
+    g4 = good[..., None, None]
+    if not mirror:
+        R = xp.where(g4, Rp + Rn, eye)
+        rot = K.matrix_to_rotor(R)
+        tr = c0 - K.rotor_apply(rot, X0[..., None, :])
+        ok = xp.all(xp.isfinite(rot), axis=-1) & xp.all(xp.isfinite(tr), axis=-1)
+    else:
+        # -X: the frame vectors X01, X02 flip sign and n does not; both in one conversion
+        R = xp.stack([xp.where(g4, Rp + Rn, eye), xp.where(g4, Rn - Rp, eye)], axis=0)
+        rot = K.matrix_to_rotor(R)
+        sgn = xp.reshape(xp.asarray([1.0, -1.0], dtype=Rp.dtype, device=_device(Rp)),
+                         (2,) + (1,) * (X0.ndim + 1))
+        tr = c0 - K.rotor_apply(rot, sgn * X0[..., None, :])
+        ok = xp.all(xp.isfinite(rot), axis=-1) & xp.all(xp.isfinite(tr), axis=-1)
+        ok = ok[0] & ok[1]
+    good = good & ok
     ident = xp.concat([xp.ones_like(rot[..., :1]), xp.zeros_like(rot[..., 1:])], axis=-1)
     rot = xp.where(good[..., None], rot, ident)
     tr = xp.where(good[..., None], tr, 0.0)
+    if mirror:
+        return rot[0], tr[0], good, rot[1], tr[1]
     return rot, tr, good
 
 

@@ -98,18 +98,29 @@ def angular_cost(rotors: Array, translations: Array, bearings: Array, points3d: 
     rotors (..., C, 4), translations (..., C, 3) for C candidate poses; bearings (..., N, 3)
     unit; points3d (..., N, 3); weights (..., N). Points with non-positive depth along their
     bearing cost 2. Returns (..., C).
+
+    With x = M X + t (M the rotation matrix), ``y . x = <[M | t], [y X^T | y]>`` and
+    ``|x|^2 = |X|^2 + 2 (M^T t) . X + |t|^2`` are bilinear in (candidate, point), so both
+    come from one batched matmul each instead of per-candidate, per-point rotations. The
+    points are first centred on their (unweighted) centroid c (t -> t + M c), which keeps
+    the expansion free of cancellation for scenes far from the world origin.
     """
     xp = _ns(rotors, bearings)
-    M = K.rotor_to_matrix(rotors)[..., None]  # (..., C, 3, 3, 1)
-    X = points3d[..., None, :, :]
-    x, y, z = X[..., 0], X[..., 1], X[..., 2]  # (..., 1, N)
-    t = translations[..., None]  # (..., C, 3, 1)
-    c = [M[..., k, 0, :] * x + M[..., k, 1, :] * y + M[..., k, 2, :] * z + t[..., k, :] for k in range(3)]
-    b = bearings[..., None, :, :]
-    n2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
-    along = c[0] * b[..., 0] + c[1] * b[..., 1] + c[2] * b[..., 2]
+    M = K.rotor_to_matrix(rotors)  # (..., C, 3, 3)
+    c = xp.mean(points3d, axis=-2)  # (..., 3)
+    Xc = points3d - c[..., None, :]
+    t = translations + xp.matmul(M, c[..., None, :, None])[..., 0]  # (..., C, 3)
+    n = int(points3d.shape[-2])
+    lead = tuple(points3d.shape[:-2])
+    Q = xp.reshape(bearings[..., :, None] * Xc[..., None, :], lead + (n, 9))  # y_k X_l
+    A = xp.concat([xp.reshape(M, tuple(M.shape[:-2]) + (9,)), t], axis=-1)  # (..., C, 12)
+    along = xp.matmul(A, xp.matrix_transpose(xp.concat([Q, bearings], axis=-1)))  # (..., C, N)
+    mt = xp.matmul(xp.matrix_transpose(M), t[..., None])[..., 0]  # M^T t
+    Bn = xp.concat([2.0 * mt, xp.sum(t * t, axis=-1, keepdims=True)], axis=-1)  # (..., C, 4)
+    Xn = xp.concat([Xc, xp.ones_like(Xc[..., :1])], axis=-1)  # (..., N, 4)
+    n2 = xp.matmul(Bn, xp.matrix_transpose(Xn)) + xp.sum(Xc * Xc, axis=-1)[..., None, :]
     err = xp.where(along > 0, 1.0 - along * along / xp.where(n2 > 0, n2, 1.0), 2.0)
-    return xp.sum(weights[..., None, :] * err, axis=-1)
+    return xp.matmul(err, weights[..., :, None])[..., 0]
 
 
 _TRIANGLE_POINTS = 64  # triplets are searched among at most this many points
@@ -153,11 +164,23 @@ def _triplets(bearings: Array, points3d: Array, active: Array):
     return Y, P, None
 
 
-def _best_candidate(Y, P, usable, ys, Xs, ws):
+def _best_candidate(Y, P, usable, ys, Xs, ws, mirror=False):
+    """P3P on the triplets (Y, P) (..., T, 3, 3), all candidates scored by
+    :func:`angular_cost` on (ys, Xs, ws); returns the best ``(rotor, translation, valid,
+    cost)``. With ``mirror``, the same for the mirrored points -X (the mirror solutions
+    come from the same P3P solve), stacked on a new leading axis of 2."""
     xp = _ns(Y, P)
     bshape = tuple(P.shape[:-3])
     T = int(P.shape[-3])
-    rot, tr, val = _p3p_kernel(Y, P, relaxed=True)  # (..., T, 4, 4), (..., T, 4, 3), (..., T, 4)
+    if mirror:
+        rot, tr, val, rot_m, tr_m = _p3p_kernel(Y, P, relaxed=True, mirror=True)
+        rot, tr = xp.stack([rot, rot_m], axis=0), xp.stack([tr, tr_m], axis=0)
+        val = xp.stack([val, val], axis=0)
+        ys, ws = xp.stack([ys, ys], axis=0), xp.stack([ws, ws], axis=0)
+        Xs = xp.stack([Xs, -Xs], axis=0)
+        bshape = (2,) + bshape
+    else:
+        rot, tr, val = _p3p_kernel(Y, P, relaxed=True)  # (..., T, 4, 4), (..., T, 4, 3), (..., T, 4)
     if usable is not None:
         val = val & usable[..., None]
     rot = xp.reshape(rot, bshape + (4 * T, 4))
@@ -209,12 +232,14 @@ def p3p_hypotheses(
     if not mirror:
         res = _best_candidate(Y, P, usable, ys, Xs, ws)
         return _fallback(res, bearings, points3d, active, ys, Xs, ws)
-    # both signs in one batched call (distances, hence the triplets, are sign invariant)
+    # both signs from one P3P solve (distances, hence the triplets and depths, are sign
+    # invariant), stacked on a leading axis of 2
     st = lambda a, b: xp.stack([a, b], axis=0)  # noqa: E731
-    us = None if usable is None else st(usable, usable)
-    res = _best_candidate(st(Y, Y), st(P, -P), us, st(ys, ys), st(Xs, -Xs), st(ws, ws))
-    r, t, v, c = _fallback(res, st(bearings, bearings), st(points3d, -points3d), st(active, active),
-                           st(ys, ys), st(Xs, -Xs), st(ws, ws))
+    res = _best_candidate(Y, P, usable, ys, Xs, ws, mirror=True)
+    if n > _ENUMERATE_ALL and not bool(xp.all(res[2])):  # (rare) second pass needed
+        res = _fallback(res, st(bearings, bearings), st(points3d, -points3d), st(active, active),
+                        st(ys, ys), st(Xs, -Xs), st(ws, ws))
+    r, t, v, c = res
     return r[0], t[0], v[0], c[0], v[1], c[1]
 
 
