@@ -394,7 +394,8 @@ def guarded(ctx: Context, what: str, fn: Callable[[], Any]) -> Any:
     """Run ``fn``; on any exception log a skip line naming ``what`` and return None.
 
     Used around each peer call so that one broken or missing peer (or a gavision module that
-    has not landed yet) never stops a suite.
+    has not landed yet) never stops a suite.  Set ``GAVISION_BENCH_TRACEBACK=1`` to print
+    the traceback as well.
     """
     try:
         return fn()
@@ -402,6 +403,10 @@ def guarded(ctx: Context, what: str, fn: Callable[[], Any]) -> Any:
         ctx.skip(what, f"not importable ({exc})")
     except Exception as exc:  # noqa: BLE001 - reported, not hidden
         ctx.skip(what, f"{type(exc).__name__}: {exc}")
+        if os.environ.get("GAVISION_BENCH_TRACEBACK"):
+            import traceback
+
+            traceback.print_exc()
     return None
 
 

@@ -207,6 +207,12 @@ def markdown(result: dict) -> str:
         f"Machine: {m['cpu_model']}, {m['logical_cores']} logical cores, {m['platform']}, "
         f"Python {m['python']}.",
         "",
+        f"Command: `{result.get('command', '?')}`. Threads: BLAS "
+        f"{result['threads'].get('blas', {}).get('method', '?')} "
+        f"{result['threads'].get('blas', {}).get('pools', [])}, torch "
+        f"{result['threads'].get('torch')}, OpenCV {result['threads'].get('cv2')}, env "
+        f"OMP/OPENBLAS/MKL = {result['threads'].get('requested')}.",
+        "",
         "Versions: " + ", ".join(f"{k} {v}" for k, v in result["versions"].items()
                                    if v is not None) + ".",
         "",

@@ -193,16 +193,25 @@ def _project(cam: Camera, R: Array, t: Array, Xt: Array, cu: Array, jac: bool):
         iz = 1.0 / xp.where(z != 0, z, 1.0)
         pn = xc[..., :2, :] * iz[..., None, :]  # normalised coordinates (B, 2, N)
         f = xp.asarray([[cam.fx], [cam.fy]], dtype=Xt.dtype, device=_device(Xt))
-        r = pn * f + cu
+        pf = pn * f
+        r = pf + cu
         if not jac:
             return r, z, None
         x, y, zr = xr[..., 0, :], xr[..., 1, :], xr[..., 2, :]
-        fa, fb = cam.fx * iz, cam.fy * iz
-        p, q = fa * pn[..., 0, :], fb * pn[..., 1, :]
-        zero = xp.zeros_like(iz)
-        # u row fa (1, 0, -xn) and v row fb (0, 1, -yn) of d pixel / d x_cam, crossed with x_r
-        J = xp.stack([-p * y, -(q * y + fb * zr), fa * zr + p * x, q * x, -fa * y, fb * x,
-                      fa, zero, zero, fb, -p, -q], axis=-2)  # (B, 12, N): (u, v) per parameter
+        # u row (fa, 0, -p) and v row (0, fb, -q) of d pixel / d x_cam, crossed with x_r;
+        # written row by row into one buffer (B, 12, N): (u, v) per parameter
+        J = xp.empty((B, 12, n), dtype=Xt.dtype, device=_device(Xt))
+        J[:, 7:9, :] = 0.0
+        J[:, 6, :] = fa = cam.fx * iz
+        J[:, 9, :] = fb = cam.fy * iz
+        J[:, 10:, :] = pq = -(pf * iz[..., None, :])  # (-p, -q)
+        p, q = pq[:, 0, :], pq[:, 1, :]  # minus the p, q above
+        J[:, 0, :] = p * y
+        J[:, 1, :] = q * y - fb * zr
+        J[:, 2, :] = fa * zr - p * x
+        J[:, 3, :] = -q * x
+        J[:, 4, :] = -fa * y
+        J[:, 5, :] = fb * x
         return r, z, xp.reshape(J, (B, 6, 2 * n))
     xcp = xp.permute_dims(xc, (0, 2, 1))  # (B, N, 3)
     if jac:

@@ -44,6 +44,7 @@ def _restore_thread_pools():
             os.environ[k] = v
     if torch is not None:
         torch.set_num_threads(n_torch)
+    harness._blas_set_threads_ctypes(os.cpu_count() or 1)  # OpenBLAS's default
 
 
 def _peer(name):
@@ -391,3 +392,32 @@ def test_context_skip_is_printed_once(capsys):
     assert capsys.readouterr().err.count("skip: pycolmap") == 1
     assert harness.guarded(ctx, "broken peer", lambda: 1 / 0) is None
     assert "broken peer: ZeroDivisionError" in ctx.skipped[-1]
+
+
+def test_all_suites_tiny_run_without_skips(tmp_path):
+    """Integration: every suite runs end to end at tiny sizes; every case has gavision's
+    reference row; every peer that is installed produced a row (no skip lines other than
+    the informational kornia one); accuracies are finite."""
+    from benchmarks import runner
+
+    args = runner.add_arguments(__import__("argparse").ArgumentParser()).parse_args(
+        ["--only", "rotation,rigid,pnp,ransac,batch", "--tiny", "--out", str(tmp_path),
+         "--no-progress", "--quiet", "--no-plots"])
+    res = runner.run(args)
+    assert [s for s in res["skipped"] if "kornia has no Kabsch" not in s] == []
+    recs = res["records"]
+    assert {r["suite"] for r in recs} == {"rotation", "rigid", "pnp", "ransac", "batch"}
+    cases = {(r["suite"], r["case"]) for r in recs}
+    refs = {(r["suite"], r["case"]) for r in recs if r["reference"]}
+    assert cases == refs
+    for r in recs:
+        for k, v in r["accuracy"].items():
+            assert v is None or np.isfinite(v), (r["case"], r["library"], k)
+    libs = {r["library"] for r in recs}
+    for name in ("scipy_", "opencv_", "pycolmap_", "poselib_", "roma_", "kornia_"):
+        mod = load(name)
+        assert (mod.LIBRARY in libs) == mod.AVAILABLE, name
+    # noise-free-ish RANSAC at 0 and 50 % outliers: gavision finds every pose
+    for r in recs:
+        if r["suite"] == "ransac" and r["library"] == "gavision":
+            assert r["accuracy"]["success_rate"] == 1.0, r["case"]

@@ -319,9 +319,8 @@ def test_missing_threshold_and_bad_shapes():
 # geometric adapters
 
 
-from scipy.spatial.transform import Rotation  # noqa: E402
-
-from conftest import rotor_angle_between  # noqa: E402
+from conftest import rotor_angle_between
+from scipy.spatial.transform import Rotation
 
 KMAT = np.array([[800.0, 0.0, 320.0], [0.0, 780.0, 240.0], [0.0, 0.0, 1.0]])
 
@@ -338,7 +337,7 @@ def _rigid_problem(rng, n, outlier_ratio, batch=(), scale=1.0, noise=0.0):
     rv = rot.as_matrix().reshape(batch + (3, 3))
     dst = scale * np.einsum("...ij,...nj->...ni", rv, src) + t[..., None, :]
     dst = dst + rng.normal(size=dst.shape) * noise
-    n_out = int(round(outlier_ratio * n))
+    n_out = round(outlier_ratio * n)
     out = np.zeros(batch + (n,), bool)
     flat_out = out.reshape(-1, n)
     for row in flat_out:
@@ -414,7 +413,7 @@ def test_rigid_noisy_high_outlier_large_threshold_succeeds():
     from gavision.robust.estimators import robust_estimate_rigid
 
     rng = np.random.default_rng(13)
-    src, dst, inl, r_true, t_true = _rigid_problem(rng, 1000, 0.9, noise=0.05)
+    src, dst, inl, r_true, _t_true = _rigid_problem(rng, 1000, 0.9, noise=0.05)
     est = robust_estimate_rigid(src, dst, None, False, RansacOptions(threshold=0.3))
     assert bool(est.success)
     assert rotor_angle_between(est.rotor.components, r_true) < 0.02
@@ -463,7 +462,7 @@ def test_rigid_numpy_torch_parity_and_float32():
     from gavision.robust.estimators import robust_estimate_rigid
 
     rng = np.random.default_rng(15)
-    src, dst, inl, r_true, _ = _rigid_problem(rng, 400, 0.5, batch=(3,), noise=0.01)
+    src, dst, _inl, r_true, _ = _rigid_problem(rng, 400, 0.5, batch=(3,), noise=0.01)
     o = RansacOptions(threshold=0.05)
     en = robust_estimate_rigid(src, dst, None, False, o)
     et = robust_estimate_rigid(torch.as_tensor(src), torch.as_tensor(dst), None, False, o)
@@ -488,7 +487,7 @@ def _pnp_problem(rng, n, outlier_ratio, noise=0.0):
     u = xc[:, :2] / xc[:, 2:] * KMAT[[0, 1], [0, 1]] + KMAT[:2, 2]
     u = u + rng.normal(size=u.shape) * noise
     out = np.zeros(n, bool)
-    out[rng.permutation(n)[: int(round(outlier_ratio * n))]] = True
+    out[rng.permutation(n)[: round(outlier_ratio * n)]] = True
     u[out] = rng.uniform([0, 0], [640, 480], (out.sum(), 2))
     return u, X, ~out, _rotor_of(rot), t
 
@@ -518,7 +517,7 @@ def test_pnp_pure_noise_fails_and_default_threshold():
     assert np.mean(~est.success) >= 0.99
     assert np.all(np.isfinite(est.translation))
     # a real model at the default threshold succeeds
-    u1, X1, inl, r_true, _ = _pnp_problem(rng, 200, 0.5, noise=0.5)
+    u1, X1, _inl, r_true, _ = _pnp_problem(rng, 200, 0.5, noise=0.5)
     e1 = robust_estimate_absolute_pose(u1, X1, KMAT, RansacOptions())
     assert bool(e1.success) and rotor_angle_between(e1.rotor.components, r_true) < 1e-2
 
@@ -540,7 +539,7 @@ def test_pnp_numpy_torch_parity():
     from gavision.robust.estimators import robust_estimate_absolute_pose
 
     rng = np.random.default_rng(31)
-    u, X, inl, r_true, t_true = _pnp_problem(rng, 300, 0.5, noise=0.3)
+    u, X, _inl, r_true, _t_true = _pnp_problem(rng, 300, 0.5, noise=0.3)
     o = RansacOptions(threshold=2.0)
     en = robust_estimate_absolute_pose(u, X, KMAT, o)
     et = robust_estimate_absolute_pose(torch.as_tensor(u), torch.as_tensor(X), KMAT, o)

@@ -10,6 +10,10 @@ problem at once: the residual array of a round is (problems, H x candidates,
 N). Problems of a batch share the rounds; each stops when its own stopping rule
 fires, and later rounds only carry the unfinished ones.
 
+Only the valid candidates of a round are scored (padded to the largest count of the
+chunk), and the core scores squared residuals (``squared_residuals`` when the estimator
+offers it), so no square root is taken in the loop.
+
 Sequential semantics. Inside a round the stopping rule is applied hypothesis by
 hypothesis (running best with strict improvement, then the first hypothesis at
 which the iteration count reaches the required number), so with LO off the
@@ -50,8 +54,9 @@ margin is enormous.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Protocol, Sequence, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -64,12 +69,12 @@ Array = Any
 Model = Any  # an array, or a tuple of arrays, with the problem axes leading
 
 __all__ = [
+    "DYN_TRIALS_MULTIPLIER",
     "Estimator",
     "RansacResult",
     "ransac",
     "required_iterations",
     "sample_indices",
-    "DYN_TRIALS_MULTIPLIER",
 ]
 
 DYN_TRIALS_MULTIPLIER = 3.0
@@ -431,7 +436,6 @@ def ransac(
         return xp.reshape(x, (b_count,) + tuple(x.shape[nb:]))
 
     fdata = tuple(flat(x, f"data[{i}]") for i, x in enumerate(arrays))
-    dev = getattr(first, "device", None)
 
     def to_b(x: np.ndarray) -> Array:
         if is_torch(first):
@@ -579,7 +583,7 @@ def ransac(
             dat = tuple(x[pb] for x in fdata)
             models, valid = estimator.solve(dat, to_b(idx_np))
             mtot = h * ncand
-            mflat = _tmap(lambda x: xp.reshape(x, (a, mtot) + tuple(x.shape[3:])), models)
+            mflat = _tmap(lambda x, a=a, m=mtot: xp.reshape(x, (a, m) + tuple(x.shape[3:])), models)
             val_np = _np(xp.reshape(valid, (a, mtot))).astype(bool)
             mv = max(int(val_np.sum(axis=1).max()), 1)
             w = None if w_b is None else w_b[pb]
@@ -589,7 +593,7 @@ def ransac(
                 # the costs are scattered back, so nothing downstream changes
                 cols = np.argsort(~val_np, axis=1, kind="stable")[:, :mv]
                 rows_b, cols_b = to_b(ia_col), to_b(cols)
-                r = sqres(dat, _tmap(lambda x: x[rows_b, cols_b], mflat))
+                r = sqres(dat, _tmap(lambda x, i=rows_b, j=cols_b: x[i, j], mflat))
                 cost_s, cnt_s = _score(r, w, vmask(pb), tau2, opts.score, xp)
                 cs = _np(cost_s).astype(np.float64)
                 cs = np.where(val_np[ia_col, cols] & np.isfinite(cs), cs, np.inf)
@@ -636,7 +640,7 @@ def ransac(
             sel = ia[upd]
             col = frec[upd] * ncand + kbest[sel, frec[upd]]
             sel_b, col_b = to_b(sel), to_b(col)
-            new_model = _tmap(lambda x: x[sel_b, col_b], mflat)
+            new_model = _tmap(lambda x, i=sel_b, j=col_b: x[i, j], mflat)
             new_cost = c_np[sel, frec[upd], kbest[sel, frec[upd]]]
             new_cnt = k_np[sel, frec[upd], kbest[sel, frec[upd]]]
             if opts.local_optimization:
@@ -653,7 +657,6 @@ def ransac(
 
     # ------------------------------------------------------------- final step
     found = np.isfinite(best_cost)
-    inl_out = None
     final_cost = np.full(b_count, np.inf)
     final_cnt = np.zeros(b_count, np.int64)
     chance = np.ones(b_count)
@@ -695,6 +698,7 @@ def ransac(
         _, _, kn = eval_one(breaker(dat_r, to_b(perm)), model_r, None, vp_r)
         hits = _np(kn).astype(np.int64).reshape(a, n_shuf).sum(axis=1)
         return (hits + 1.0) / (n_shuf * np.maximum(nvp, 1) + 1.0)
+
     inl_parts = []
     model_parts = []
     if best_model is None:  # nothing was ever solved (every problem too small)

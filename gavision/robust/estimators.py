@@ -29,19 +29,18 @@ from .. import _kernels as K
 from .._backend import as_floats, broadcast_batch, check_finite, eps, namespace
 from ..errors import OptionError, ShapeError
 from ..rotor import Rotor
-from ..status import Status
 from .core import ransac
 from .options import RansacOptions
 
 Array = Any
 
 __all__ = [
-    "RotationEstimator",
-    "RigidEstimator",
     "AbsolutePoseEstimator",
-    "robust_estimate_rotation",
-    "robust_estimate_rigid",
+    "RigidEstimator",
+    "RotationEstimator",
     "robust_estimate_absolute_pose",
+    "robust_estimate_rigid",
+    "robust_estimate_rotation",
 ]
 
 
@@ -439,7 +438,7 @@ def robust_estimate_rigid(
     est = RigidEstimator(scale=scale)
     res = ransac(est, (a, b), opts, weights=w, quality=q)
     wf = xp.astype(res.inliers, a.dtype) if w is None else w * xp.astype(res.inliers, a.dtype)
-    flat = lambda x: xp.reshape(x, (-1,) + tuple(x.shape[len(batch):]))  # noqa: E731
+    flat = lambda x: xp.reshape(x, (-1,) + tuple(x.shape[len(batch):]))
     _, cond = est._lsq((flat(a), flat(b)), flat(wf))
     cond = xp.reshape(cond, batch)
     ok = res.success

@@ -12,12 +12,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 from ..errors import OptionError
 
-__all__ = ["RansacOptions", "SCORES", "SAMPLERS"]
+__all__ = ["SAMPLERS", "SCORES", "RansacOptions"]
 
 SCORES = ("msac", "ransac")
 SAMPLERS = ("uniform", "prosac")
@@ -154,7 +155,7 @@ class RansacOptions:
         )
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "RansacOptions":
+    def from_dict(cls, d: Mapping[str, Any]) -> RansacOptions:
         """Build options from a mapping; unknown keys raise :class:`OptionError` naming them.
 
         >>> RansacOptions.from_dict({"threshold": 2.0, "max_iterations": 500}).max_iterations
@@ -175,7 +176,7 @@ class RansacOptions:
             )
         return cls(**dict(d))
 
-    def replace(self, **changes: Any) -> "RansacOptions":
+    def replace(self, **changes: Any) -> RansacOptions:
         """A copy with some fields changed (validated; unknown keys raise OptionError)."""
         known = [f.name for f in dataclasses.fields(self)]
         unknown = [k for k in changes if k not in known]

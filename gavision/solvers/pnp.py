@@ -4,7 +4,7 @@ Two stages, both vectorised over any leading batch dimensions:
 
 1. :func:`p3p_hypotheses`: for N <= 6 every triplet, otherwise two well-spread
    triplets per problem (a large triangle of the world points and one of the
-   bearings, picked greedily among up to 64 evenly spread points: far from the
+   bearings, picked greedily among up to 32 evenly spread points: far from the
    centroid, far from that, largest area), each solved by the minimal P3P
    solver (relaxed: noise can turn a double root complex, its real part is
    kept). All candidates (four per triplet) are scored on up to 16 evenly
@@ -123,7 +123,7 @@ def angular_cost(rotors: Array, translations: Array, bearings: Array, points3d: 
     return xp.matmul(err, weights[..., :, None])[..., 0]
 
 
-_TRIANGLE_POINTS = 64  # triplets are searched among at most this many points
+_TRIANGLE_POINTS = 32  # triplets are searched among at most this many points
 _SCORE_POINTS = 16  # candidates are scored on at most this many (evenly spread) points
 
 
@@ -143,7 +143,7 @@ def _triplets(bearings: Array, points3d: Array, active: Array):
         P = xp.reshape(xp.take(points3d, idx, axis=-2), bshape + (T, 3, 3))
         act = xp.reshape(xp.take(active, idx, axis=-1), bshape + (T, 3))
         return Y, P, xp.all(act, axis=-1)
-    # the triangles are searched among (at most) 64 evenly spread points: cheap for large N
+    # the triangles are searched among (at most) 32 evenly spread points: cheap for large N
     sub = _subsample(n, _TRIANGLE_POINTS)
     if sub is None:
         Ps, Bs, As = points3d, bearings, active
@@ -154,11 +154,12 @@ def _triplets(bearings: Array, points3d: Array, active: Array):
         few = xp.sum(xp.astype(As, xp.int64), axis=-1) < 3
         if bool(xp.any(few)):
             Ps, Bs, As, sub = points3d, bearings, active, None
-    a0, a1, a2 = _triangle(Ps, As)
-    b0, b1, b2 = _triangle(Bs, As)
+    # both triangles (world points, bearings) in one call, stacked on a leading axis
+    i0, i1, i2 = _triangle(xp.stack([Ps, Bs], axis=0), xp.stack([As, As], axis=0))
+    ids = xp.concat([xp.stack([i0[0], i1[0], i2[0]], axis=-1), xp.stack([i0[1], i1[1], i2[1]], axis=-1)], axis=-1)
     if sub is not None:
-        a0, a1, a2, b0, b1, b2 = (si[i] for i in (a0, a1, a2, b0, b1, b2))  # back to 0..N-1
-    ids = xp.broadcast_to(xp.stack([a0, a1, a2, b0, b1, b2], axis=-1)[..., None], bshape + (6, 3))
+        ids = si[ids]  # back to 0..N-1
+    ids = xp.broadcast_to(ids[..., None], bshape + (6, 3))
     Y = xp.reshape(xp.take_along_axis(bearings, ids, axis=-2), bshape + (2, 3, 3))
     P = xp.reshape(xp.take_along_axis(points3d, ids, axis=-2), bshape + (2, 3, 3))
     return Y, P, None

@@ -215,10 +215,17 @@ def rigid_from_three_points(src3: Array, dst3: Array) -> tuple[Array, Array, Arr
 # --------------------------------------------------------------------------
 # moments
 # --------------------------------------------------------------------------
+# A problem takes the shifted (second-pass) route when sum w |a|^2 exceeds this
+# many times the centred sum w |a - abar|^2 (or the same for b): the raw
+# moments would then lose more than log10(_CANCEL) ~ 1.8 digits. Below it the
+# centred raw moments carry an error ~ sqrt(kappa_a kappa_b) eps |H| <= 64 eps |H|.
+_CANCEL = 64.0
+
+
 def weighted_moments(
     a: Array, b: Array, w: Array | None, *, center: bool
 ) -> tuple[Array, Array, Array, Array, Array, Array]:
-    """Weighted cross-covariance and norms of paired point sets, one pass.
+    """Weighted cross-covariance and norms of paired point sets.
 
     Args:
         a, b: (..., N, 3) broadcast-compatible point sets (validated).
@@ -231,41 +238,103 @@ def weighted_moments(
         G_b (...)). Without centring the means are zero and nothing is
         subtracted.
 
-    One pass over the points: every block of [a - p_a, b - p_b, 1] is
-    multiplied by its weighted transpose (a 7x7 matrix product holding H, the
-    sums of squares and the sums). The pivots p_a, p_b are the weighted means
-    of the first block of 2^15 points (so for N <= 2^15 this is the classic
-    two-pass algorithm, and beyond it the data are read once, the first block
-    twice); the residual means in the 7x7 moments correct H, G and the means
-    (shifted-data algorithm, Chan, Golub and LeVeque 1983). Offsets of any
-    size cancel before the products; the remaining cancellation costs a factor
-    1 + |abar - p|^2 / spread^2 of eps. Blocks keep the temporaries in cache.
+    One pass over the points forms the raw moments sum w a b^T, sum w a,
+    sum w b, sum w |a|^2 and sum w |b|^2 (a batched matrix product, a product
+    of the flattened points with a 0/1 matrix for the sums, a batched dot
+    product: all BLAS; blocks of 2^15 points keep long point sets in cache),
+    then centres them: H = sum w a b^T - (sum w a)(sum w b)^T / W. That is
+    exact algebra but loses a factor kappa = sum w |a|^2 / sum w |a - abar|^2
+    of eps, so the problems with kappa > 64 on either side (offsets beyond ~8
+    times the spread) are redone on the shifted data a - abar, b - bbar, the
+    residual means correcting H, G and the means (two-pass shifted-data
+    algorithm, Chan, Golub and LeVeque 1983): offsets of any size then cancel
+    before the products. Only those problems are read a second time.
     """
     # Non-finite input is reported by the caller from the (finite or not) sums;
-    # numpy must not warn on the way (inf - inf while shifting).
-    with np.errstate(invalid="ignore", over="ignore"):
+    # numpy must not warn on the way (inf - inf while centring).
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
         return _weighted_moments(a, b, w, center)
 
 
-def _pivots(xp: Any, a: Array, b: Array, w: Array | None, batch: tuple) -> tuple[Array, Array]:
-    """Weighted means of the first block (all points when N <= block), so the
-    shifted data are centred up to ~spread / sqrt(block); where the first block
-    has no weight, the point of largest weight."""
+_MASKS: dict = {}
+
+
+def _sum_mask(xp: Any, n: int, like: Array) -> Array:
+    """(3n, 3) 0/1 matrix summing the x, y, z coordinates of n flattened points."""
+    key = (id(xp), n, like.dtype, str(_device(like)))
+    m = _MASKS.get(key)
+    if m is None:
+        if len(_MASKS) > 16:
+            _MASKS.clear()
+        m = xp.asarray(np.tile(np.eye(3), (n, 1)), dtype=like.dtype, device=_device(like))
+        _MASKS[key] = m
+    return m
+
+
+def _flat(xp: Any, x: Array) -> Array:
+    return xp.reshape(x, tuple(x.shape[:-2]) + (3 * x.shape[-2],))
+
+
+def _dot(xp: Any, x: Array, y: Array) -> Array:
+    return xp.matmul(x[..., None, :], y[..., :, None])[..., 0, 0]
+
+
+def _raw_block(xp: Any, a: Array, b: Array, w: Array | None) -> list:
+    """[sum w a b^T, sum w a, sum w b, sum w |a|^2, sum w |b|^2] of one block of
+    points (leading axes broadcast). BLAS products on the flattened points: one
+    read of the data (numpy is slow on a length-3 last axis)."""
     n = a.shape[-2]
-    fa, fb = (a, b) if n <= _BLOCK else (a[..., :_BLOCK, :], b[..., :_BLOCK, :])
+    mask = _sum_mask(xp, n, a)
+    a2, b2 = _flat(xp, a), _flat(xp, b)
     if w is None:
-        return xp.mean(fa, axis=-2), xp.mean(fb, axis=-2)
-    fw = w if n <= _BLOCK else w[..., :_BLOCK]
-    ws = xp.sum(fw, axis=-1)
-    pos = ws > 0
-    inv = xp.where(pos, 1.0 / xp.where(pos, ws, 1.0), 0.0)[..., None]
-    pa = xp.matmul(fw[..., None, :], fa)[..., 0, :] * inv
-    pb = xp.matmul(fw[..., None, :], fb)[..., 0, :] * inv
-    if n > _BLOCK:
-        k = xp.broadcast_to(xp.argmax(w, axis=-1)[..., None, None], batch + (1, 3))
-        pa = xp.where(pos[..., None], pa, xp.take_along_axis(a, k, axis=-2)[..., 0, :])
-        pb = xp.where(pos[..., None], pb, xp.take_along_axis(b, k, axis=-2)[..., 0, :])
-    return pa, pb
+        wa2, wb2, wa = a2, b2, a
+    else:
+        wa = a * w[..., None]
+        wa2 = _flat(xp, wa)
+        wb2 = _flat(xp, b * w[..., None])
+    return [
+        xp.matmul(xp.matrix_transpose(wa), b),
+        xp.matmul(wa2, mask),
+        xp.matmul(wb2, mask),
+        _dot(xp, wa2, a2),
+        _dot(xp, wb2, b2),
+    ]
+
+
+def _raw_moments(xp: Any, a: Array, b: Array, w: Array | None) -> list:
+    n = a.shape[-2]
+    if n <= _BLOCK:
+        return _raw_block(xp, a, b, w)
+    acc = None
+    for lo in range(0, n, _BLOCK):
+        hi = min(lo + _BLOCK, n)
+        part = _raw_block(
+            xp, a[..., lo:hi, :], b[..., lo:hi, :], None if w is None else w[..., lo:hi]
+        )
+        acc = part if acc is None else [x + y for x, y in zip(acc, part)]
+    return acc
+
+
+def _centre(xp: Any, raw: list, wsum: Array) -> tuple:
+    """Centred moments from raw ones: H - sa sb^T / W, G - |s|^2 / W, means s / W."""
+    h, sa, sb, ga, gb = raw
+    pos = wsum > 0
+    inv = xp.where(pos, 1.0 / xp.where(pos, wsum, 1.0), 0.0)
+    ma = sa * inv[..., None]
+    mb = sb * inv[..., None]
+    h = h - ma[..., :, None] * sb[..., None, :]
+    ga = ga - xp.sum(ma * sa, axis=-1)
+    gb = gb - xp.sum(mb * sb, axis=-1)
+    return h, ma, mb, ga, gb
+
+
+def _scatter(xp: Any, base: Array, idx: Array, values: Array) -> Array:
+    """base with rows idx (along axis 0) replaced by values, out of place."""
+    if is_torch(base):
+        return base.index_put((idx,), values)
+    out = xp.asarray(base, copy=True)
+    out[idx] = values
+    return out
 
 
 def _weighted_moments(a: Array, b: Array, w: Array | None, center: bool):
@@ -275,56 +344,65 @@ def _weighted_moments(a: Array, b: Array, w: Array | None, center: bool):
     if w is not None:
         shapes.append(tuple(w.shape[:-1]))
     batch = tuple(np.broadcast_shapes(*shapes))
-    if tuple(a.shape[:-2]) != batch:
-        a = xp.broadcast_to(a, batch + (n, 3))
-    if tuple(b.shape[:-2]) != batch:
-        b = xp.broadcast_to(b, batch + (n, 3))
-    if w is not None and tuple(w.shape[:-1]) != batch:
-        w = xp.broadcast_to(w, batch + (n,))
-    if center:
-        pa, pb = _pivots(xp, a, b, w, batch)
-        ones = xp.ones(batch + (min(n, _BLOCK),), dtype=a.dtype, device=_device(a))
-    m = None
-    for lo in range(0, n, _BLOCK):
-        hi = min(lo + _BLOCK, n)
-        ab, bb = (a, b) if hi - lo == n else (a[..., lo:hi, :], b[..., lo:hi, :])
-        # rows (..., 7, B): coordinate-major, so the products run along long
-        # contiguous rows (numpy is slow on a length-3 last axis)
-        if center:
-            rows = [ab[..., i] - pa[..., i : i + 1] for i in range(3)]
-            rows += [bb[..., i] - pb[..., i : i + 1] for i in range(3)]
-            rows.append(ones[..., : hi - lo])
-        else:
-            rows = [ab[..., i] for i in range(3)] + [bb[..., i] for i in range(3)]
-        c = xp.stack(rows, axis=-2)
-        if w is None:
-            wc = c
-        else:
-            wc = c * (w if hi - lo == n else w[..., lo:hi])[..., None, :]
-        part = xp.matmul(wc, xp.matrix_transpose(c))
-        m = part if m is None else m + part
-    if m is None:  # N == 0 (rejected by callers; kept finite)
-        m = xp.zeros(batch + (7, 7), dtype=a.dtype, device=_device(a))
-    h = m[..., 0:3, 3:6]
-    ga = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    gb = m[..., 3, 3] + m[..., 4, 4] + m[..., 5, 5]
-    if center:
-        wsum = m[..., 6, 6]
-        safe = xp.where(wsum > 0, wsum, 1.0)
-        da = m[..., 0:3, 6] / safe[..., None]
-        db = m[..., 3:6, 6] / safe[..., None]
-        h = h - wsum[..., None, None] * (da[..., :, None] * db[..., None, :])
-        ga = ga - wsum * xp.sum(da * da, axis=-1)
-        gb = gb - wsum * xp.sum(db * db, axis=-1)
-        ga = xp.where(ga < 0, 0.0, ga)  # rounding; NaN stays NaN for the caller's check
-        gb = xp.where(gb < 0, 0.0, gb)
-        return h, pa + da, pb + db, wsum, ga, gb
-    zeros = xp.zeros(batch + (3,), dtype=a.dtype, device=_device(a))
+    raw = _raw_moments(xp, a, b, w)
     if w is None:
         wsum = xp.full(batch, float(n), dtype=a.dtype, device=_device(a))
     else:
         wsum = xp.sum(w, axis=-1)
-    return h, zeros, zeros, wsum, ga, gb
+    raw = [xp.broadcast_to(x, batch + tuple(x.shape[len(x.shape) - k :]))
+           for x, k in zip(raw, (2, 1, 1, 0, 0))]
+    wsum = xp.broadcast_to(wsum, batch)
+    if not center:
+        h, _, _, ga, gb = raw
+        zeros = xp.zeros(batch + (3,), dtype=a.dtype, device=_device(a))
+        return h, zeros, zeros, wsum, ga, gb
+    h, ma, mb, ga, gb = _centre(xp, raw, wsum)
+    # problems whose raw moments cancel too much: second pass on shifted data
+    need = (raw[3] > _CANCEL * ga) | (raw[4] > _CANCEL * gb)
+    if bool(xp.any(need)):
+        h, ma, mb, ga, gb = _shifted(xp, a, b, w, batch, need, (h, ma, mb, ga, gb), wsum)
+    ga = xp.where(ga < 0, 0.0, ga)  # rounding; NaN stays NaN for the caller's check
+    gb = xp.where(gb < 0, 0.0, gb)
+    return h, ma, mb, wsum, ga, gb
+
+
+def _shifted(xp: Any, a: Array, b: Array, w: Array | None, batch: tuple, need: Array,
+             first: tuple, wsum: Array) -> tuple:
+    """Redo the moments of the problems in ``need`` on data shifted by their
+    first-pass means (which are accurate: only second moments cancel)."""
+    n = a.shape[-2]
+    size = math.prod(batch)
+    flat_need = xp.reshape(need, (size,))
+    idx = xp.nonzero(flat_need)[0]
+    every = int(idx.shape[0]) == size
+
+    def pick(x: Array, tail: tuple) -> Array:
+        x = xp.reshape(xp.broadcast_to(x, batch + tail), (size,) + tail)
+        return x if every else xp.take(x, idx, axis=0)
+
+    pa, pb = pick(first[1], (3,)), pick(first[2], (3,))
+    sa_, sb_ = pick(a, (n, 3)), pick(b, (n, 3))
+    sw = None if w is None else pick(w, (n,))
+    ws = pick(wsum, ())
+    # a - p for each block of points (shifted copies stay in cache)
+    raw = None
+    for lo in range(0, n, _BLOCK):
+        hi = min(lo + _BLOCK, n)
+        full = hi - lo == n
+        ab = (sa_ if full else sa_[:, lo:hi, :]) - pa[:, None, :]
+        bb = (sb_ if full else sb_[:, lo:hi, :]) - pb[:, None, :]
+        part = _raw_block(xp, ab, bb, None if sw is None else (sw if full else sw[:, lo:hi]))
+        raw = part if raw is None else [x + y for x, y in zip(raw, part)]
+    h, da, db, ga, gb = _centre(xp, raw, ws)
+    new = (h, pa + da, pb + db, ga, gb)
+    out = []
+    for old, val, tail in zip(first, new, ((3, 3), (3,), (3,), (), ())):
+        if every:
+            out.append(xp.reshape(val, batch + tail))
+        else:
+            base = xp.reshape(xp.broadcast_to(old, batch + tail), (size,) + tail)
+            out.append(xp.reshape(_scatter(xp, base, idx, val), batch + tail))
+    return tuple(out)
 
 
 # --------------------------------------------------------------------------
