@@ -31,6 +31,7 @@ __all__ = [
     "check_last_dim",
     "check_finite",
     "broadcast_batch",
+    "as_checked",
     "to_numpy",
     "eps",
 ]
@@ -143,6 +144,18 @@ def broadcast_batch(names: Sequence[str], *shapes: tuple[int, ...]) -> tuple[int
     except ValueError:
         got = ", ".join(f"{n} {tuple(s)}" for n, s in zip(names, shapes))
         raise ShapeError(f"batch shapes do not broadcast: {got}") from None
+
+
+def as_checked(names: Sequence[str], *xs: Any, size: int = 3) -> tuple[Array, ...]:
+    """:func:`as_floats`, then check each last dimension is ``size``, that the batch
+    shapes broadcast and that every value is finite (errors name the argument)."""
+    arrs = as_floats(names, *xs)
+    for a, n in zip(arrs, names):
+        check_last_dim(a, n, size)
+    broadcast_batch(names, *(tuple(a.shape[:-1]) for a in arrs))
+    for a, n in zip(arrs, names):
+        check_finite(a, n)
+    return arrs
 
 
 def to_numpy(x: Array) -> np.ndarray:

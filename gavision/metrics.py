@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Any
 
 from . import _kernels as K
-from ._backend import as_floats, broadcast_batch, check_finite, check_last_dim, namespace
+from ._backend import as_checked, namespace
 from .rotor import Rotor
 
 Array = Any
@@ -53,12 +53,7 @@ def rotation_error(r1: Rotor | Array, r2: Rotor | Array) -> Array:
         >>> round(float(rotation_error(a, b)), 12)
         0.5
     """
-    a, b = as_floats(("r1", "r2"), _components(r1), _components(r2))
-    check_last_dim(a, "r1", 4)
-    check_last_dim(b, "r2", 4)
-    broadcast_batch(("r1", "r2"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
-    check_finite(a, "r1")
-    check_finite(b, "r2")
+    a, b = as_checked(("r1", "r2"), _components(r1), _components(r2), size=4)
     xp = namespace(a, b)
     a = a / xp.linalg.vector_norm(a, axis=-1, keepdims=True)
     b = b / xp.linalg.vector_norm(b, axis=-1, keepdims=True)
@@ -67,11 +62,6 @@ def rotation_error(r1: Rotor | Array, r2: Rotor | Array) -> Array:
 
 def translation_error(t1: Array, t2: Array) -> Array:
     """Euclidean distance |t1 - t2| between translations (..., 3), in their units."""
-    a, b = as_floats(("t1", "t2"), t1, t2)
-    check_last_dim(a, "t1", 3)
-    check_last_dim(b, "t2", 3)
-    broadcast_batch(("t1", "t2"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
-    check_finite(a, "t1")
-    check_finite(b, "t2")
+    a, b = as_checked(("t1", "t2"), t1, t2)
     xp = namespace(a, b)
     return xp.linalg.vector_norm(a - b, axis=-1)

@@ -58,6 +58,7 @@ import numpy as np
 
 from . import _kernels as K
 from ._backend import (
+    as_checked,
     as_float,
     as_floats,
     broadcast_batch,
@@ -851,12 +852,7 @@ class Rotor:
         :class:`NotUnitError`). m n = m.n + m^n rotates by twice the angle from n to m,
         in the plane of n and m (sense n -> m). Components (m.n, m x n) / (|m||n|).
         """
-        a, b = as_floats(("m", "n"), m, n)
-        check_last_dim(a, "m", 3)
-        check_last_dim(b, "n", 3)
-        broadcast_batch(("m", "n"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
-        check_finite(a, "m")
-        check_finite(b, "n")
+        a, b = as_checked(("m", "n"), m, n)
         xp = namespace(a, b)
         na = xp.sum(a * a, axis=-1)
         nb = xp.sum(b * b, axis=-1)
@@ -879,12 +875,7 @@ class Rotor:
         p = normalise(a^ x e_k), e_k the basis vector with the smallest |a^_k| (first one
         on ties), components (0, -p). Deterministic and branch-free.
         """
-        x, y = as_floats(("a", "b"), a, b)
-        check_last_dim(x, "a", 3)
-        check_last_dim(y, "b", 3)
-        broadcast_batch(("a", "b"), tuple(x.shape[:-1]), tuple(y.shape[:-1]))
-        check_finite(x, "a")
-        check_finite(y, "b")
+        x, y = as_checked(("a", "b"), a, b)
         xp = namespace(x, y)
         nx = xp.linalg.vector_norm(x, axis=-1, keepdims=True)
         ny = xp.linalg.vector_norm(y, axis=-1, keepdims=True)

@@ -27,20 +27,6 @@ from gavision.integrate import (
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Torch's 2-thread pool spins badly on the loaded 2-core machine; restore after."""
-    try:
-        import torch
-    except ImportError:  # pragma: no cover
-        yield
-        return
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
-
-
 def _sci(r: Rotor) -> SciRot:
     return SciRot.from_quat(np.asarray(Rotor(np.asarray(_np(r.components))).as_quat()))
 

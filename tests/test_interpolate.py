@@ -22,19 +22,6 @@ from gavision.interpolate import PoseSpline, RotorSpline, Slerp, lie_path, midpo
 N_ORACLE = 10_000
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    """Torch's 2-thread pool spins badly on this loaded 2-core machine (a 50k-element
-    op measured 42 ms with 2 threads, 0.09 ms with 1); restore the setting afterwards."""
-    try:
-        import torch
-    except ImportError:  # pragma: no cover
-        yield
-        return
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
 REGIMES = ["uniform", "near_identity", "near_pi", "exact_pi"]
 
 
