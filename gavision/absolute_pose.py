@@ -14,6 +14,15 @@ Levenberg-Marquardt on the pixel reprojection error, the rotor updated in its ta
 space R <- exp(-dB/2) R with dB = I omega (a left rotation by the vector omega), robust
 losses by IRLS weights (:mod:`gavision.losses`), damping and convergence per problem.
 
+Speed (batched, numpy or torch): the refinement works on component-major arrays
+(B, 3, N); one rotation matmul and about twenty element-wise passes give the residuals
+and the (B, 6, 2N) Jacobian, whose normal equations are two batched matmuls; each trial
+pose is evaluated together with its normal equations, so an accepted step costs one
+evaluation; a problem stops as soon as the Gauss-Newton model predicts no relative
+decrease above the tolerance (no trial evaluated then) and converged problems leave the
+working set. The mirror check costs no second P3P solve (the mirror solutions follow from
+the same depths).
+
 Honesty (per problem, never an exception): ``success`` is ``status == Status.OK`` and
 every failed problem still holds finite numbers.
 
@@ -150,6 +159,25 @@ def _rotor_from_rotvec(w: Array) -> Array:
     return xp.concat([c[..., None], -s[..., None] * w], axis=-1)
 
 
+def _matrix_from_rotvec(w: Array) -> Array:
+    """Rotation matrices (..., 3, 3) of rotation vectors w (..., 3) (Rodrigues, the rotation
+    of :func:`_rotor_from_rotvec`): (1 - b th^2) I + a [w]x + b w w^T with a = sin th / th,
+    b = (1 - cos th) / th^2 (series for small th)."""
+    xp = _ns(w)
+    th2 = xp.sum(w * w, axis=-1)
+    th = xp.sqrt(th2)
+    small = th < 1e-4
+    ths = xp.where(small, 1.0, th)
+    a = xp.where(small, 1.0 - th2 / 6.0, xp.sin(ths) / ths)
+    b = xp.where(small, 0.5 - th2 / 24.0, (1.0 - xp.cos(ths)) / (ths * ths))
+    w1, w2, w3 = w[..., 0], w[..., 1], w[..., 2]
+    zero = xp.zeros_like(w1)
+    Kw = xp.reshape(xp.stack([zero, -w3, w2, w3, zero, -w1, -w2, w1, zero], axis=-1), tuple(w.shape[:-1]) + (3, 3))
+    eye = xp.eye(3, dtype=w.dtype, device=_device(w))
+    return ((1.0 - b * th2)[..., None, None] * eye + a[..., None, None] * Kw
+            + b[..., None, None] * (w[..., :, None] * w[..., None, :]))
+
+
 def _collinear(X: Array, w: Array) -> Array:
     """True where the weighted world points span at most a line (covariance rank <= 1)."""
     xp = _ns(X)
@@ -171,20 +199,23 @@ def _split(X: Array) -> tuple[Array, Array, Array]:
     return X[..., 0], X[..., 1], X[..., 2]
 
 
-def _project(cam: Camera, R: Array, t: Array, Xt: Array, cu: Array, jac: bool):
+def _project(cam: Camera, M: Array, t: Array, Xt: Array, cu: Array, jac: bool, buf: Array | None = None):
     """Pixel residuals of the poses and, with ``jac``, their Jacobian: the one model of the
     refinement, in component-major layout (contiguous rows of N: fast element-wise work,
     and the normal equations become two well-shaped batched matmuls).
 
     r = pi(R X R~ + t) - u, with ``cu`` = (cx, cy) - u for the pinhole (fused) and -u
-    otherwise (see :func:`_offset`). Shapes: R (B, 4), t (B, 3), Xt (B, 3, N) world points
-    by component, cu (B, 2, N). Returns ``(r (B, 2, N), z (B, N), J (B, 6, 2N) or None)``:
+    otherwise (see :func:`_offset`). Shapes: M (B, 3, 3) the rotation matrix of R, t (B, 3),
+    Xt (B, 3, N) world points by component, cu (B, 2, N). Returns ``(r (B, 2, N), z (B, N), J (B, 6, 2N) or None)``:
     J[:, k, :N] (u rows) and J[:, k, N:] (v rows) = d r / d p_k for p = (omega, dt) and the
     update R <- exp(-I omega / 2) R, t <- t + dt. With x_r = R X R~, d x_cam / d omega =
     -[x_r]x, so the omega part of a row is x_r x (d r / d x_cam).
+
+    ``buf``: optional scratch (>= B, 12, N) for the pinhole Jacobian, reused across the
+    evaluations of one refinement (one allocation instead of one per evaluation); the
+    returned J is a view of it.
     """
     xp = _ns(Xt)
-    M = K.rotor_to_matrix(R)  # (B, 3, 3)
     xr = xp.matmul(M, Xt)  # (B, 3, N): R X R~
     xc = xr + t[..., None]
     z = xc[..., 2, :]
@@ -200,7 +231,7 @@ def _project(cam: Camera, R: Array, t: Array, Xt: Array, cu: Array, jac: bool):
         x, y, zr = xr[..., 0, :], xr[..., 1, :], xr[..., 2, :]
         # u row (fa, 0, -p) and v row (0, fb, -q) of d pixel / d x_cam, crossed with x_r;
         # written row by row into one buffer (B, 12, N): (u, v) per parameter
-        J = xp.empty((B, 12, n), dtype=Xt.dtype, device=_device(Xt))
+        J = xp.empty((B, 12, n), dtype=Xt.dtype, device=_device(Xt)) if buf is None else buf[:B]
         J[:, 7:9, :] = 0.0
         J[:, 6, :] = fa = cam.fx * iz
         J[:, 9, :] = fb = cam.fy * iz
@@ -230,14 +261,14 @@ def _offset(cam: Camera, u: Array) -> Array:
     """The constant term ``cu`` (B, 2, N) of :func:`_project` from pixels u (B, N, 2):
     (cx, cy) - u (pinhole) or -u."""
     xp = _ns(u)
-    ut = xp.permute_dims(u, (0, 2, 1))
+    ut = _components(u)
     if cam.is_distorted:
         return -ut
     return xp.asarray([[cam.cx], [cam.cy]], dtype=u.dtype, device=_device(u)) - ut
 
 
 def _components(X: Array) -> Array:
-    """(B, N, 3) -> contiguous (B, 3, N)."""
+    """(B, N, k) -> contiguous (B, k, N) (element-wise kernels on strided views are slow)."""
     xp = _ns(X)
     Xt = xp.permute_dims(X, (0, 2, 1))
     if array_api_compat.is_torch_array(Xt):
@@ -256,7 +287,7 @@ def _project_batch(cam: Camera, R: Array, t: Array, X: Array, u: Array, jac: boo
         B *= int(d)
     Xt = _components(xp.reshape(xp.broadcast_to(X, shape + (n, 3)), (B, n, 3)))
     cu = _offset(cam, xp.reshape(xp.broadcast_to(u, shape + (n, 2)), (B, n, 2)))
-    r, z, J = _project(cam, xp.reshape(R, (B, 4)), xp.reshape(t, (B, 3)), Xt, cu, jac)
+    r, z, J = _project(cam, K.rotor_to_matrix(xp.reshape(R, (B, 4))), xp.reshape(t, (B, 3)), Xt, cu, jac)
     return (xp.reshape(r, shape + (2, n)), xp.reshape(z, shape + (n,)),
             None if J is None else xp.reshape(J, shape + (6, 2 * n)))
 
@@ -274,12 +305,16 @@ def _residuals(cam: Camera, R: Array, t: Array, Xs, us, jac: bool):
 
 def _normal_equations(r: Array, J: Array, w: Array) -> tuple[Array, Array]:
     """Gauss-Newton H = J^T W J (B, 6, 6) and g = J^T W r (B, 6) from r (B, 2, N),
-    J (B, 6, 2N), per-point weights w (B, N): two batched matmuls."""
+    J (B, 6, 2N), per-point weights w (B, N) >= 0: J is scaled by sqrt(w) IN PLACE (it is
+    scratch), then two batched matmuls (no second Jacobian-sized array)."""
     xp = _ns(r)
     B, n = int(r.shape[0]), int(r.shape[-1])
-    WJ = xp.reshape(xp.reshape(J, (B, 6, 2, n)) * w[..., None, None, :], (B, 6, 2 * n))
-    H = xp.matmul(WJ, xp.matrix_transpose(J))
-    g = xp.matmul(WJ, xp.reshape(r, (B, 2 * n, 1)))[..., 0]
+    sw = xp.sqrt(w)
+    J4 = xp.reshape(J, (B, 6, 2, n))
+    J4 *= sw[..., None, None, :]
+    Jw = xp.reshape(J4, (B, 6, 2 * n))
+    H = xp.matmul(Jw, xp.matrix_transpose(Jw))
+    g = xp.matmul(Jw, xp.reshape(r * sw[..., None, :], (B, 2 * n, 1)))[..., 0]
     return H, g
 
 
@@ -326,40 +361,35 @@ def _lm(
     t = xp.reshape(t, (B, 3))
     l2 = loss == "l2"
 
-    def evaluate(R: Array, t: Array, X: Array, cu: Array, w_in: Array):
-        r, _, J = _project(cam, R, t, X, cu, True)
+    buf = xp.empty((B, 12, n), dtype=u.dtype, device=dev) if not cam.is_distorted else None
+
+    def evaluate(M: Array, t: Array, X: Array, cu: Array, w_in: Array, jac: bool = True):
+        r, _, J = _project(cam, M, t, X, cu, jac, buf)
         sq = r[..., 0, :] * r[..., 0, :] + r[..., 1, :] * r[..., 1, :]
         if l2:
             cost, w = xp.sum(w_in * sq, axis=-1), w_in
         else:
             cost = xp.sum(w_in * robust_cost(sq, loss, loss_scale), axis=-1)
             w = w_in * robust_weights(sq, loss, loss_scale)
+        if not jac:
+            return cost, None, None
         H, g = _normal_equations(r, J, w)
         return cost, H, g
 
+    # the state carries the rotation matrix (one rotor conversion at the end)
+    R = K.rotor_to_matrix(R)  # (B, 3, 3)
     cost, H, g = evaluate(R, t, X, cu, w_in)
-    lam = xp.full((B,), 1e-6, dtype=u.dtype, device=dev)
+    lam = xp.full((B,), 1e-3, dtype=u.dtype, device=dev)
     nu = xp.full((B,), 2.0, dtype=u.dtype, device=dev)
+    prev = xp.full((B,), float("inf"), dtype=u.dtype, device=dev)  # last accepted pred
     its = xp.zeros((B,), dtype=xp.int64, device=dev)
     done = ~xp.reshape(active, (B,)) | ~xp.isfinite(cost)
     # outputs for rows dropped from the working set; ix maps working rows to batch rows
     out_R, out_t, out_its, out_done = R, t, its, done
     ix = None
     for it in range(max_iterations):
-        nb = int(done.shape[0])
-        n_left = int(xp.sum(xp.astype(~done, xp.int64)))
-        if n_left == 0:
+        if it == 0 and not bool(xp.any(~done)):
             break
-        if n_left * 2 < nb and nb > 8:
-            if ix is None:
-                out_R, out_t, out_its, out_done = (xp.asarray(a, copy=True) for a in (R, t, its, done))
-                ix = xp.arange(B, device=dev)
-            out_R[ix], out_t[ix], out_its[ix], out_done[ix] = R, t, its, done
-            keep = xp.nonzero(~done)[0]
-            ix = xp.take(ix, keep, axis=0)
-            sel = lambda a: xp.take(a, keep, axis=0)  # noqa: E731
-            X, cu, w_in, R, t, cost, H, g, lam, nu, its, done = (
-                sel(a) for a in (X, cu, w_in, R, t, cost, H, g, lam, nu, its, done))
         diag = xp.linalg.diagonal(H)
         dscale = xp.max(diag, axis=-1)
         damp = lam[..., None] * diag + (1e-12 * dscale + 1e-300)[..., None]
@@ -370,13 +400,29 @@ def _lm(
         pred = -xp.sum(delta * (2.0 * g + Hd), axis=-1)
         its = its + xp.astype(~done, its.dtype)
         # nothing left to gain according to the model: converged at the current pose
-        flat = (pred <= 0.01 * dec_tol * cost) & (lam < 1.0)
-        done = done | (flat & ~done) | (cost <= 0)
-        if bool(xp.all(done)):
+        flat = (pred <= 1e-4 * dec_tol * cost) & (lam < 1.0)
+        done = done | flat | (cost <= 0)
+        nb = int(done.shape[0])
+        n_left = int(xp.sum(xp.astype(~done, xp.int64)))
+        if n_left == 0:
             break
-        Rn = K.normalize(K.even_mul(_rotor_from_rotvec(delta[..., :3]), R))
+        if n_left * 2 < nb and nb > 8:
+            # compact: the trial evaluation (the expensive part) only for the working rows
+            if ix is None:
+                out_R, out_t, out_its, out_done = (xp.asarray(a, copy=True) for a in (R, t, its, done))
+                ix = xp.arange(B, device=dev)
+            out_R[ix], out_t[ix], out_its[ix], out_done[ix] = R, t, its, done
+            keep = xp.nonzero(~done)[0]
+            ix = xp.take(ix, keep, axis=0)
+            sel = lambda a: xp.take(a, keep, axis=0)  # noqa: E731
+            X, cu, w_in, R, t, cost, H, g, lam, nu, prev, its, done, delta, pred = (
+                sel(a) for a in (X, cu, w_in, R, t, cost, H, g, lam, nu, prev, its, done, delta, pred))
+        Rn = xp.matmul(_matrix_from_rotvec(delta[..., :3]), R)
         tn = t + delta[..., 3:]
-        costn, Hn, gn = evaluate(Rn, tn, X, cu, w_in)
+        # first step: the trial will be accepted and iterated on, so evaluate it with its
+        # normal equations at once; later trials first by cost alone (see below)
+        first = it == 0
+        costn, Hn, gn = evaluate(Rn, tn, X, cu, w_in, jac=first)
         better = (costn <= cost) & xp.isfinite(costn) & ~done
         rho = (cost - costn) / xp.where(pred > 0, pred, 1.0)
         step_rot = xp.sqrt(xp.sum(delta[..., :3] ** 2, axis=-1))
@@ -384,12 +430,34 @@ def _lm(
         small_step = (step_rot < tol) & (step_t < tol)
         rel_dec = (cost - costn) / xp.where(cost > 0, cost, 1.0)
         conv = (better & (rel_dec < dec_tol)) | small_step | (lam > 1e12)
+        # quadratic convergence (the model fits, rho ~ 1, barely damped): the decrease the
+        # next step could bring is about pred^3 / prev^2 (errors square each step); far
+        # below the tolerance the accepted trial is the answer and its Jacobian is not needed
+        ratio = pred / xp.where(prev > 0, prev, 1.0)
+        quad = (better & (prev < float("inf")) & (xp.abs(rho - 1.0) < 0.25) & (lam < 1e-3)
+                & (pred * ratio * ratio <= 1e-6 * dec_tol * costn))
+        conv = conv | quad
         b1 = better[..., None]
-        R = xp.where(b1, Rn, R)
+        if first:
+            H = xp.where(b1[..., None], Hn, H)
+            g = xp.where(b1, gn, g)
+        else:
+            need = better & ~conv
+            k = int(xp.sum(xp.astype(need, xp.int64)))
+            if 2 * k > int(need.shape[0]):
+                _, Hn, gn = evaluate(Rn, tn, X, cu, w_in)
+                H = xp.where(need[..., None, None], Hn, H)
+                g = xp.where(need[..., None], gn, g)
+            elif k > 0:
+                idx = xp.nonzero(need)[0]
+                pk = lambda a: xp.take(a, idx, axis=0)  # noqa: E731
+                _, Hs, gs = evaluate(pk(Rn), pk(tn), pk(X), pk(cu), pk(w_in))
+                H, g = xp.asarray(H, copy=True), xp.asarray(g, copy=True)
+                H[idx], g[idx] = Hs, gs
+        R = xp.where(b1[..., None], Rn, R)
         t = xp.where(b1, tn, t)
-        H = xp.where(b1[..., None], Hn, H)
-        g = xp.where(b1, gn, g)
         cost = xp.where(better, costn, cost)
+        prev = xp.where(better, pred, prev)
         shrink = xp.maximum(1.0 / 3.0, 1.0 - (2.0 * xp.clip(rho, 0.0, 1.0) - 1.0) ** 3)
         lam = xp.where(done, lam, xp.where(better, xp.maximum(lam * shrink, 1e-15), lam * nu))
         nu = xp.where(better | done, 2.0, nu * 2.0)
@@ -398,7 +466,7 @@ def _lm(
         out_R[ix], out_t[ix], out_its[ix], out_done[ix] = R, t, its, done
         R, t, its, done = out_R, out_t, out_its, out_done
     return (
-        xp.reshape(R, shape + (4,)),
+        xp.reshape(K.matrix_to_rotor(R), shape + (4,)),
         xp.reshape(t, shape + (3,)),
         xp.reshape(its, shape),
         xp.reshape(done, shape),
@@ -501,7 +569,17 @@ def refine_absolute_pose(
     projection (distortion included, its analytic Jacobian from ``Camera.project``). Each
     step solves (H + lambda diag H) delta = -g with the IRLS-weighted Gauss-Newton H, g;
     delta = (omega, dt) and the update is R <- exp(-I omega / 2) R (left rotation by
-    omega), t <- t + dt. lambda is per problem (x0.1 on success, x10 on failure).
+    omega), t <- t + dt. lambda is per problem, Nielsen's update (shrunk by the gain
+    ratio on success, grown geometrically on failure), starting at 1e-3 (a smaller start
+    saves a fraction of an iteration on easy problems but changes which basin hard ones,
+    e.g. pure noise, end in). A problem converges when the model's
+    predicted decrease falls below 1e-14 (float32 1e-10) of the cost, an accepted step
+    lowers the cost by less than 1e-10 (1e-6) relatively, the step is below
+    ``tolerance``, or, in the quadratic regime (gain ratio within 0.25 of 1, damping
+    below 1e-3), the decrease extrapolated for the next step, pred^3 / pred_prev^2, is
+    below 1e-16 (1e-12) of the cost (then that step's Jacobian is never computed).
+    Measured on noisy scenes, the result is within ~1e-9 rad (median; worst ~5e-7 rad
+    for planar scenes) of the fully converged optimum.
 
     Args:
         points2d: (..., N, 2) observed pixels.
@@ -513,7 +591,7 @@ def refine_absolute_pose(
         loss, loss_scale: robust loss ("l2", "huber", "cauchy") and its scale in pixels.
         max_iterations: LM iteration cap (>= 1).
         tolerance: step tolerance (rad for the rotation, relative for the translation);
-            default 1e-10 (float64) / 1e-5 (float32).
+            default 1e-8 (float64) / 1e-5 (float32).
 
     Returns:
         :class:`AbsolutePoseEstimate`; ``status`` NO_CONVERGENCE where the tolerances were

@@ -408,3 +408,42 @@ def test_refine_accepts_rotor_and_flags_too_few_points():
     assert np.all(est.num_iterations == 0)
     with pytest.raises(OptionError, match="max_iterations"):
         refine_absolute_pose(pr.points2d, pr.points3d, pr.K, (pr.rotor, pr.translation), max_iterations=0)
+
+
+def test_matrix_rotvec_update_matches_scipy_and_rotor_form():
+    from gavision._kernels import rotor_to_matrix
+    from gavision.absolute_pose import _matrix_from_rotvec
+
+    rng = np.random.default_rng(4)
+    w = np.concatenate([rng.normal(size=(20, 3)), 1e-6 * rng.normal(size=(5, 3)), np.zeros((1, 3)),
+                        np.pi * np.eye(3), 1e-4 * np.eye(3)])
+    M = _matrix_from_rotvec(w)
+    assert np.abs(M - Rotation.from_rotvec(w).as_matrix()).max() < 1e-14
+    assert np.abs(M - rotor_to_matrix(_rotor_from_rotvec(w))).max() < 1e-14
+
+
+@pytest.mark.parametrize("offset", [0.0, 1e5])
+def test_angular_cost_matches_direct_formula(backend, offset):
+    """The bilinear (matmul) form of the angular cost against rotating every point, with
+    points far from the world origin (the centring must avoid cancellation)."""
+    from gavision._kernels import rotor_apply
+    from gavision.solvers.pnp import angular_cost
+
+    rng = np.random.default_rng(6)
+    q = Rotation.random(3 * 7, rng=rng).as_quat(scalar_first=True).reshape(3, 7, 4)
+    rot = np.concatenate([q[..., :1], -q[..., 1:]], -1)
+    c = np.array([offset, -0.5 * offset, 0.3 * offset])
+    X = rng.normal(size=(3, 16, 3)) + c
+    # candidate translations that put the points ~5 units in front (or behind, some)
+    t = rng.normal(size=(3, 7, 3)) + np.array([0.0, 0.0, 5.0]) - rotor_apply(rot, np.broadcast_to(c, (3, 7, 3)))
+    t[:, 0, 2] -= 12.0  # mostly behind the camera
+    y = rng.normal(size=(3, 16, 3)) * 0.2 + np.array([0.0, 0.0, 1.0])
+    y /= np.linalg.norm(y, axis=-1, keepdims=True)
+    w = rng.uniform(size=(3, 16))
+    xc = rotor_apply(rot[:, :, None, :], X[:, None, :, :]) + t[:, :, None, :]
+    cos = np.sum(xc * y[:, None], -1) / np.linalg.norm(xc, axis=-1)
+    ref = np.sum(w[:, None] * (1.0 - cos * np.abs(cos)), -1)
+    got = backend.to_numpy(angular_cost(*(backend.asarray(a) for a in (rot, t, y, X, w))))
+    assert np.abs(got - ref).max() < 1e-9 * (1.0 + offset * 1e-5) ** 2
+    # sin^2 in front, at least 1 behind: the candidate behind scores worst
+    assert np.all(np.argmax(got, -1) == 0)

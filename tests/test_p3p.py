@@ -158,3 +158,26 @@ def test_p3p_batch_shapes(batch, seed):
     # broadcasting: one world triangle seen in several problems
     r2, t2, v2 = p3p(y, X[:1].reshape(1, 3, 3)) if m > 1 else (r1, t1, v1)
     assert v2.shape == (m, 4)
+
+
+@pytest.mark.parametrize("relaxed", [False, True])
+def test_p3p_mirror_solutions_equal_direct_solve_of_mirrored_points(backend, relaxed):
+    """The mirror solutions (for -X) derived inside the kernel from the same depths equal an
+    independent P3P solve on -X, slot by slot, and each reprojects onto the bearings."""
+    from gavision.solvers.p3p import _p3p_kernel
+
+    rng = np.random.default_rng(21)
+    y, X, _, _ = _problems(rng, 2000)
+    yb, Xb = backend.asarray(y), backend.asarray(X)
+    r, t, v, rm, tm = _p3p_kernel(yb, Xb, relaxed=relaxed, mirror=True)
+    r0, t0, v0 = _p3p_kernel(yb, Xb, relaxed=relaxed)
+    r2, t2, v2 = _p3p_kernel(yb, -Xb, relaxed=relaxed)
+    r, t, v, rm, tm, r0, t0, v0, r2, t2, v2 = map(backend.to_numpy, (r, t, v, rm, tm, r0, t0, v0, r2, t2, v2))
+    assert np.array_equal(v, v0) and np.array_equal(v, v2)
+    assert np.allclose(r, r0, atol=1e-12) and np.allclose(t, t0, atol=1e-12)
+    # rotors are sign-canonical (scalar >= 0) in both; compare rotations and translations
+    assert rotor_angle_between(rm[v], r2[v]).max() < 1e-9
+    assert np.abs(tm[v] - t2[v]).max() < 1e-8 * (1 + np.abs(t2[v]).max())
+    if not relaxed:
+        err, _ = _candidate_bearing_error(rm, tm, y, -X)
+        assert np.all(err[v] < 1e-6)

@@ -342,7 +342,9 @@ def _p3p_kernel(y: Array, X: Array, relaxed: bool = False, mirror: bool = False)
     l2 = xp.where(good, l2, 1.0)
     A01, A02, A12 = a01[..., None], a02[..., None], a12[..., None]
     k0, k1, k2 = l0, l1, l2
-    l0, l1, l2 = _refine_depths(l0, l1, l2, A01, A02, A12, m01_, m02_, m12_, tiny)
+    # two Newton steps suffice for an initialiser (relaxed: LM follows), three for exact P3P
+    l0, l1, l2 = _refine_depths(l0, l1, l2, A01, A02, A12, m01_, m02_, m12_, tiny,
+                                iterations=2 if relaxed else 3)
     resid = _depth_residual(l0, l1, l2, A01, A02, A12, m01_, m02_, m12_) / a12s[..., None]
     if relaxed:
         res0 = _depth_residual(k0, k1, k2, A01, A02, A12, m01_, m02_, m12_) / a12s[..., None]

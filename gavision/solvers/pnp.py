@@ -9,7 +9,7 @@ Two stages, both vectorised over any leading batch dimensions:
    solver (relaxed: noise can turn a double root complex, its real part is
    kept). All candidates (four per triplet) are scored on up to 16 evenly
    spread points by the weighted angular error sum_i w_i sin^2 angle_i (points
-   behind the camera cost 2) and the best one is kept. Planar targets need no
+   behind the camera cost 1 to 2) and the best one is kept. Planar targets need no
    special case: any three points are coplanar, and the two-fold planar
    ambiguity is settled by the score. Problems left without any candidate (noise
    can remove every real solution of a triplet) get a second pass over every
@@ -36,6 +36,7 @@ poses are cam_from_world, x_cam = R X R~ + t.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from typing import Any
 
@@ -85,19 +86,20 @@ def _triangle(P: Array, active: Array) -> tuple[Array, Array, Array]:
     return i0, i1, i2
 
 
-def _subsample(n: int, m: int) -> list[int] | None:
-    """Evenly spread point indices (at most m of n), None when all are used."""
+@functools.lru_cache(maxsize=256)
+def _subsample(n: int, m: int) -> tuple[int, ...] | None:
+    """Evenly spread point indices (at most m of n), None when all are used (cached)."""
     if n <= m:
         return None
-    return sorted({int(round(k * (n - 1) / (m - 1))) for k in range(m)})
+    return tuple(sorted({int(round(k * (n - 1) / (m - 1))) for k in range(m)}))
 
 
 def angular_cost(rotors: Array, translations: Array, bearings: Array, points3d: Array, weights: Array) -> Array:
     """Weighted angular cost of poses: sum_i w_i sin^2 angle(y_i, R X_i R~ + t).
 
     rotors (..., C, 4), translations (..., C, 3) for C candidate poses; bearings (..., N, 3)
-    unit; points3d (..., N, 3); weights (..., N). Points with non-positive depth along their
-    bearing cost 2. Returns (..., C).
+    unit; points3d (..., N, 3); weights (..., N). A point with non-positive depth along its
+    bearing costs 1 + cos^2 angle (in [1, 2], more than any point in front). Returns (..., C).
 
     With x = M X + t (M the rotation matrix), ``y . x = <[M | t], [y X^T | y]>`` and
     ``|x|^2 = |X|^2 + 2 (M^T t) . X + |t|^2`` are bilinear in (candidate, point), so both
@@ -119,7 +121,9 @@ def angular_cost(rotors: Array, translations: Array, bearings: Array, points3d: 
     Bn = xp.concat([2.0 * mt, xp.sum(t * t, axis=-1, keepdims=True)], axis=-1)  # (..., C, 4)
     Xn = xp.concat([Xc, xp.ones_like(Xc[..., :1])], axis=-1)  # (..., N, 4)
     n2 = xp.matmul(Bn, xp.matrix_transpose(Xn)) + xp.sum(Xc * Xc, axis=-1)[..., None, :]
-    err = xp.where(along > 0, 1.0 - along * along / xp.where(n2 > 0, n2, 1.0), 2.0)
+    # sin^2 = 1 - cos^2 in front; behind (cos <= 0) 1 + cos^2 in [1, 2], always >= any
+    # point in front (one signed square instead of a where)
+    err = 1.0 - along * xp.abs(along) / xp.maximum(n2, _tiny(n2))
     return xp.matmul(err, weights[..., :, None])[..., 0]
 
 
@@ -271,7 +275,7 @@ def _fallback(res, bearings, points3d, active, ys, Xs, ws):
     yb, Xb, ab = pick(bearings, (n, 3)), pick(points3d, (n, 3)), pick(active, (n,))
     S = int(Xs.shape[-2])
     ysb, Xsb, wsb = pick(ys, (S, 3)), pick(Xs, (S, 3)), pick(ws, (S,))
-    pts = _subsample(n, _FALLBACK_POINTS) or list(range(n))
+    pts = _subsample(n, _FALLBACK_POINTS) or tuple(range(n))
     combos = list(itertools.combinations(pts, 3))
     idx = xp.asarray([i for cmb in combos for i in cmb], device=dev)
     F, T = int(fail.shape[0]), len(combos)
