@@ -16,9 +16,11 @@ gives the same rotation.
 
 Solvers (:mod:`gavision.solvers.rigid`): the least-squares rotor is the
 largest eigenvector of Horn's K(H), found by QCP Newton iteration (branch-free,
-batched, float32-safe; below 256 problems on the CPU one batched LAPACK
-``eigh`` of K is faster and is used instead, same results to ~1e-15; the
-private keyword ``_solver="qcp" | "eigh"`` pins either path for tests);
+batched, float32-safe), element-wise on the entries of the moments: (P,)
+arrays for a batch, Python floats for one numpy problem (the same code; it
+saves the ~1 us per numpy call that dominates small problems). The private
+keyword ``_solver="qcp" | "eigh"`` pins QCP or a batched LAPACK ``eigh`` of K
+for tests (they agree to ~1e-15);
 ``method="reciprocal"`` is the exact reciprocal-frame
 construction for three pairs. Degenerate data (collinear points, parallel
 vectors) give ``success=False`` and ``status=Status.DEGENERATE``, never an
@@ -27,15 +29,15 @@ exception.
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 from typing import Any
 
 import array_api_compat
+import numpy as np
 
 from . import _kernels as K
-from ._backend import as_float, as_floats, broadcast_batch, check_last_dim, eps
+from ._backend import as_float, as_floats, broadcast_batch, check_last_dim, eps, is_torch
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .losses import check_loss, robust_weights
 from .metrics import relative_angle
@@ -56,11 +58,9 @@ __all__ = [
 ]
 
 METHODS = ("lsq", "reciprocal")
-# private ``_solver`` option: the rotor_from_covariance method ("auto" = eigh for
-# small CPU batches, QCP otherwise; tests pin each path)
-_SOLVERS = {
-    m: functools.partial(_rigid.rotor_from_covariance, method=m) for m in ("auto", "qcp", "eigh")
-}
+# private ``_solver`` option: "auto" / "qcp" run QCP on the moment entries
+# (gavision.solvers.rigid.qcp_entries), "eigh" the batched LAPACK reference path
+_SOLVERS = ("auto", "qcp", "eigh")
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,7 +75,8 @@ class RotationEstimate:
         conditioning: (...) normalised eigengap of Horn's K in [0, 1]
             (0 = the rotor is not unique; see :mod:`gavision.solvers.rigid`).
             For ``method="reciprocal"``: |det| of the unit-normalised source frame.
-        weights: (..., N) the weights used (ones when none were given).
+        weights: (..., N) the weights used (ones when none were given: then a
+            read-only broadcast view, as is ``inliers``).
         inliers: (..., N) bool, ``weights > 0``.
         num_inliers: (...) int64, number of inliers.
         num_iterations: (...) int64, 0 for the closed forms, IRLS iterations for
@@ -156,7 +157,7 @@ def _prepare(src: Any, dst: Any, weights: Any, min_points: int, what: str):
             raise OptionError("weights: expected non-negative values, got a negative weight")
     if n < min_points:
         raise ShapeError(f"src: {what} needs at least {min_points} points, got N = {n}")
-    batch = broadcast_batch(names, *shapes)
+    batch = shapes[0] if all(x == shapes[0] for x in shapes) else broadcast_batch(names, *shapes)
     if w is not None and tuple(w.shape[:-1]) != batch:
         w = fast_namespace(w).broadcast_to(w, batch + (n,))
     return a, b, w, batch
@@ -170,11 +171,10 @@ def _check_sums(ga: Array, gb: Array) -> None:
         raise NonFiniteError("dst: contains NaN or infinity (or values whose squares overflow)")
 
 
-def _check_solver(solver: str) -> Any:
-    fn = _SOLVERS.get(solver)
-    if fn is None:
-        raise OptionError(f"_solver: expected one of {tuple(_SOLVERS)}, got {solver!r}")
-    return fn
+def _check_solver(solver: str) -> str:
+    if solver not in _SOLVERS:
+        raise OptionError(f"_solver: expected one of {_SOLVERS}, got {solver!r}")
+    return solver
 
 
 # --------------------------------------------------------------------------
@@ -214,30 +214,122 @@ def _weighted_rmse(
     return xp.sqrt(xp.where(wsum > 0, total / safe, xp.zeros_like(total)))
 
 
-def _rmse(
-    xp: Any, a: Array, b: Array, w: Array | None, comps: Array, s: Array | None, lam: Array,
-    ga: Array, gb: Array, ma: Array | None, mb: Array | None, wsum: Array,
-) -> Array:
-    """Weighted RMS residual, from the moments where that is accurate.
+def _solve(m: Any, solver: str, tol: float, grad: bool) -> tuple:
+    """Rotor entries, lambda_1 and conditioning of moment entries ``m``."""
+    size = 1 if m.scalar else math.prod(m.batch)
+    if solver == "qcp" or m.scalar or (solver == "auto" and not _rigid.use_eigh(m.ga, size)):
+        return _rigid.qcp_entries(m, tol, grad)
+    h, _, _, _, ga, gb = m.arrays()
+    comps, lam, cond = _rigid.rotor_from_covariance(h, ga, gb, method="eigh")
+    if m.scalar:
+        return comps.tolist(), float(lam), float(cond)
+    xp, size = m.xp, math.prod(m.batch)
+    return (_rigid._columns(xp, comps, size), xp.reshape(lam, (size,)),
+            xp.reshape(cond, (size,)))
 
-    sum w |b - s R a|^2 = G_b - 2 s lambda_1 + s^2 G_a (centred moments for
-    rigid problems) costs nothing, but carries an absolute error ~eps G; it
-    is used when the residual exceeds 1e8 eps G for every problem (relative
-    rmse error below ~1e-5 even with sqrt(N) growth of the summation error),
-    i.e. noisy float64 data. Otherwise (noise-free data, float32) the residuals
-    are evaluated point by point (one more blocked pass). Performance branch
-    only: both give the rmse to the stated accuracy.
+
+def _check_entries(m: Any) -> None:
+    if m.scalar:
+        ok_a, ok_b = math.isfinite(m.ga), math.isfinite(m.gb)
+    else:
+        xp = m.xp
+        ok_a, ok_b = bool(xp.all(xp.isfinite(m.ga))), bool(xp.all(xp.isfinite(m.gb)))
+    if not ok_a:
+        raise NonFiniteError("src: contains NaN or infinity (or values whose squares overflow)")
+    if not ok_b:
+        raise NonFiniteError("dst: contains NaN or infinity (or values whose squares overflow)")
+
+
+def _pack(m: Any, entries: list) -> Array:
+    """Entries -> (..., k) array of the batch shape."""
+    if m.scalar:
+        return np.array(entries)
+    xp = m.xp
+    return xp.reshape(xp.stack(entries, axis=-1), m.batch + (len(entries),))
+
+
+def _unpack(m: Any, x: Any) -> Array:
+    """A (P,) entry -> array of the batch shape (numpy scalar for one numpy problem)."""
+    if m.scalar:
+        return np.float64(x)
+    return m.xp.reshape(x, m.batch)
+
+
+def _fit(a: Array, b: Array, w: Array | None, scale: bool, solver: str, rmse: bool,
+         center: bool) -> tuple:
+    """Weighted rotation / rigid / similarity solve on moment entries.
+
+    Returns arrays of the batch shape: (components, translation or None, scale,
+    rmse or None, conditioning, finite). rmse: from the moments,
+    sum w |b - s R a|^2 = G_b - 2 s lambda_1 + s^2 G_a (centred for rigid
+    problems), which costs nothing but carries an absolute error ~eps G; it is
+    used when the residual exceeds 1e8 eps G for every problem (relative rmse
+    error below ~1e-5 even with sqrt(N) growth of the summation error), i.e.
+    noisy float64 data. Otherwise (noise-free data, float32) the residuals are
+    evaluated point by point (one more blocked pass). Performance branch only:
+    both give the rmse to the stated accuracy.
     """
-    s1 = xp.ones_like(lam) if s is None else s
-    scale = gb + s1 * s1 * ga
-    res = gb - 2.0 * s1 * lam + s1 * s1 * ga
-    if bool(xp.all(res >= 1e8 * eps(lam) * scale)):
-        pos = wsum > 0
-        return xp.sqrt(xp.where(pos, res / xp.where(pos, wsum, 1.0), 0.0))
-    return _weighted_rmse(a, b, w, comps, s, ma, mb, wsum)
+    m = _rigid.moment_entries(a, b, w, center=center)
+    _check_entries(m)
+    o = m.o
+    grad = type(a) is not np.ndarray and bool(
+        is_torch(a) and (a.requires_grad or b.requires_grad
+                         or (w is not None and w.requires_grad)))
+    e = eps(a)
+    q, lam, cond = _solve(m, solver, _rigid.degenerate_tolerance(a), grad)
+    ga, gb = m.ga, m.gb
+    if scale:
+        s = o.where(ga > 0, lam / o.where(ga > 0, ga, 1.0), 1.0)
+    else:
+        s = 1.0 if m.scalar else m.xp.ones_like(ga)
+    t = None
+    if center:
+        rm = K._k_apply(q, m.ma)  # R abar R~ on the entries (floats or (P,) arrays)
+        t = [mb - s * r for mb, r in zip(m.mb, rm)]
+    comps = _pack(m, q)
+    err = None
+    if rmse:
+        scl = gb + s * s * ga
+        res = gb - 2.0 * s * lam + s * s * ga
+        enough = res >= 1e8 * e * scl
+        if m.scalar:
+            wsum = m.wsum
+            if enough:
+                err = math.sqrt(res / wsum) if wsum > 0 else 0.0
+        elif bool(m.xp.all(enough)):
+            pos = m.wsum > 0
+            err = m.xp.sqrt(o.where(pos, res / o.where(pos, m.wsum, 1.0), 0.0))
+        if err is None:
+            arr = m.arrays()
+            err = _weighted_rmse(a, b, w, comps, None if not scale else _unpack(m, s),
+                                 arr[1] if center else None, arr[2] if center else None,
+                                 arr[3])
+        else:
+            err = _unpack(m, err)
+    if m.scalar:
+        vals = q + ([] if t is None else t) + [s, lam]
+        finite = all(map(math.isfinite, vals)) and (err is None or math.isfinite(err))
+        return comps, None if t is None else np.array(t), np.float64(s), err, np.float64(cond), finite
+    xp = m.xp
+    tt = None if t is None else _pack(m, t)
+    fin = xp.isfinite(q[0]) & xp.isfinite(q[1]) & xp.isfinite(q[2]) & xp.isfinite(q[3])
+    if t is not None:
+        fin = fin & xp.isfinite(t[0]) & xp.isfinite(t[1]) & xp.isfinite(t[2])
+    fin = xp.reshape(fin & xp.isfinite(s), m.batch)
+    if err is not None:
+        fin = fin & xp.isfinite(err)
+    return comps, tt, _unpack(m, s), err, _unpack(m, cond), fin
 
 
-def _status(xp: Any, cond: Array, nnz: Array, need: int, tol: float, finite: Array) -> Array:
+def _status(xp: Any, cond: Array, nnz: Array, need: int, tol: float, finite: Any) -> Array:
+    if type(finite) is bool:  # one numpy problem: plain Python logic
+        if not finite:
+            code = Status.NON_FINITE
+        elif int(nnz) < need:
+            code = Status.INSUFFICIENT_WEIGHT
+        else:
+            code = Status.DEGENERATE if float(cond) < tol else Status.OK
+        return np.int64(int(code))
     st = xp.where(
         cond < tol,
         xp.full(cond.shape, int(Status.DEGENERATE), dtype=xp.int64, device=_device(cond)),
@@ -247,34 +339,56 @@ def _status(xp: Any, cond: Array, nnz: Array, need: int, tol: float, finite: Arr
     return xp.where(finite, st, xp.full_like(st, int(Status.NON_FINITE)))
 
 
+def _zeros_int(xp: Any, batch: tuple, like: Array) -> Array:
+    if batch == () and xp is np:
+        return np.int64(0)
+    return xp.zeros(batch, dtype=xp.int64, device=_device(like))
+
+
+_ONE = np.ones(1)
+_TRUE = np.ones(1, dtype=bool)
+_ONE.flags.writeable = False  # so no view of them can be made writeable
+_TRUE.flags.writeable = False
+_VIEWS: dict = {}  # read-only constant views, shared (they cannot be written)
+
+
+def _constant_view(xp: Any, one: np.ndarray, like: Array, batch: tuple, n: int) -> Array:
+    """A read-only (batch..., n) view of one value (no O(batch x N) write)."""
+    if xp is np:
+        key = (one.dtype, batch, n)
+        view = _VIEWS.get(key)
+        if view is None:
+            if len(_VIEWS) > 64:
+                _VIEWS.clear()
+            view = np.ndarray(batch + (n,), dtype=one.dtype, buffer=one,
+                              strides=(0,) * (len(batch) + 1))
+            view.flags.writeable = False
+            _VIEWS[key] = view
+        return view
+    dtype = xp.bool if one.dtype == bool else like.dtype
+    return xp.broadcast_to(xp.ones((), dtype=dtype, device=_device(like)), batch + (n,))
+
+
 def _weights_out(xp: Any, w: Array | None, like: Array, batch: tuple, n: int) -> Array:
+    # without weights: a read-only broadcast view of 1.0
     if w is None:
-        return xp.ones(batch + (n,), dtype=like.dtype, device=_device(like))
+        return _constant_view(xp, _ONE, like, batch, n)
     return w
 
 
-def _rigid_core(a: Array, b: Array, w: Array | None, scale: bool, solver: Any, rmse: bool = True):
+def _rigid_core(a: Array, b: Array, w: Array | None, scale: bool, solver: str, rmse: bool = True):
     """Weighted rigid / similarity solve: (rotor, t, s, rmse or None, conditioning)."""
-    xp = fast_namespace(a, b)
-    h, ma, mb, wsum, ga, gb = _rigid.weighted_moments(a, b, w, center=True)
-    _check_sums(ga, gb)
-    comps, lam, cond = solver(h, ga, gb)
-    if scale:
-        s = xp.where(ga > 0, lam / xp.where(ga > 0, ga, xp.ones_like(ga)), xp.ones_like(ga))
-        s_arg = s
-    else:
-        s = xp.ones_like(ga)
-        s_arg = None
-    t = mb - s[..., None] * K.rotor_apply(comps, ma)
-    err = _rmse(xp, a, b, w, comps, s_arg, lam, ga, gb, ma, mb, wsum) if rmse else None
+    comps, t, s, err, cond, _ = _fit(a, b, w, scale, solver, rmse, True)
     return comps, t, s, err, cond
 
 
 def _count(xp: Any, w: Array | None, batch: tuple, n: int, like: Array) -> tuple[Array, Array]:
-    if w is None:
-        inl = xp.ones(batch + (n,), dtype=xp.bool, device=_device(like))
-    else:
-        inl = w > 0
+    if w is None:  # read-only broadcast views: no O(batch x N) pass
+        inl = _constant_view(xp, _TRUE, like, batch, n)
+        if batch == () and xp is np:
+            return inl, np.int64(n)
+        return inl, xp.full(batch, n, dtype=xp.int64, device=_device(like))
+    inl = w > 0
     return inl, xp.sum(xp.astype(inl, xp.int64), axis=-1)
 
 
@@ -353,14 +467,9 @@ def estimate_rotation(
     a, b, w, batch = _prepare(src, dst, weights, 2, "estimate_rotation(method='lsq')")
     xp = fast_namespace(a, b)
     n = a.shape[-2]
-    h, _, _, wsum, ga, gb = _rigid.weighted_moments(a, b, w, center=False)
-    _check_sums(ga, gb)
-    comps, lam, cond = solver(h, ga, gb)
-    rmse = _rmse(xp, a, b, w, comps, None, lam, ga, gb, None, None, wsum)
+    comps, _, _, rmse, cond, finite = _fit(a, b, w, False, solver, True, False)
     inl, nnz = _count(xp, w, batch, n, a)
-    finite = xp.all(xp.isfinite(comps), axis=-1) & xp.isfinite(rmse)
     st = _status(xp, cond, nnz, 2, _rigid.degenerate_tolerance(a), finite)
-    zeros = xp.zeros(batch, dtype=xp.int64, device=_device(a))
     return RotationEstimate(
         rotor=Rotor(comps),
         rmse=rmse,
@@ -370,7 +479,7 @@ def estimate_rotation(
         weights=_weights_out(xp, w, a, batch, n),
         inliers=inl,
         num_inliers=nnz,
-        num_iterations=zeros,
+        num_iterations=_zeros_int(xp, batch, a),
     )
 
 
@@ -475,10 +584,8 @@ def estimate_rigid(
     a, b, w, batch = _prepare(src, dst, weights, 3, "estimate_rigid")
     xp = fast_namespace(a, b)
     n = a.shape[-2]
-    comps, t, s, rmse, cond = _rigid_core(a, b, w, scale, solver)
+    comps, t, s, rmse, cond, finite = _fit(a, b, w, scale, solver, True, True)
     inl, nnz = _count(xp, w, batch, n, a)
-    finite = xp.all(xp.isfinite(comps), axis=-1) & xp.all(xp.isfinite(t), axis=-1)
-    finite = finite & xp.isfinite(rmse) & xp.isfinite(s)
     st = _status(xp, cond, nnz, 3, _rigid.degenerate_tolerance(a), finite)
     return RigidEstimate(
         rotor=Rotor(comps),
@@ -489,7 +596,7 @@ def estimate_rigid(
         weights=_weights_out(xp, w, a, batch, n),
         inliers=inl,
         num_inliers=nnz,
-        num_iterations=xp.zeros(batch, dtype=xp.int64, device=_device(a)),
+        num_iterations=_zeros_int(xp, batch, a),
         translation=t,
         scale=s,
     )

@@ -455,3 +455,52 @@ def test_rotation_error_matches_scipy_and_is_sign_invariant(backend):
         rotation_error(c1, np.zeros((1000, 3)))
     with pytest.raises(ShapeError, match="t1"):
         translation_error(np.zeros(2), np.zeros(3))
+
+
+@pytest.mark.parametrize("configuration", ["random", "large_offset", "collinear"])
+@pytest.mark.parametrize("noise", [0.0, 0.01])
+def test_single_problem_float_path_equals_batched(configuration, noise):
+    # one numpy problem runs the element-wise stages on Python floats: it must give
+    # what the same problem gives inside a batch (every field, every status)
+    p = data_synth.make_3d3d(6, 11, noise=noise, configuration=configuration, seed=4)
+    w = np.random.default_rng(1).uniform(0.1, 2.0, (6, 11))
+    for weights in (None, w):
+        for scale in (False, True):
+            batch = estimate_rigid(p.src, p.dst, weights, scale=scale)
+            rot = estimate_rotation(p.src, p.dst, weights)
+            for i in range(6):
+                wi = None if weights is None else weights[i]
+                one = estimate_rigid(p.src[i], p.dst[i], wi, scale=scale)
+                assert one.rotor.components.shape == (4,) and one.translation.shape == (3,)
+                assert np.shape(one.rmse) == () and np.shape(one.status) == ()
+                assert int(one.status) == int(batch.status[i])
+                scale_t = 1e6 if configuration == "large_offset" else 1.0
+                # degenerate problems: any (nearly) optimal rotor; the residual is unique
+                ok = int(one.status) == int(Status.OK)
+                np.testing.assert_allclose(one.rmse, batch.rmse[i], rtol=1e-7 if ok else 1e-5,
+                                           atol=1e-12 * scale_t)
+                # (at a near-double root the gap itself carries ~sqrt(eps))
+                np.testing.assert_allclose(one.conditioning, batch.conditioning[i],
+                                           atol=1e-9 if ok else 1e-7)
+                if ok:
+                    assert rotor_angle_between(one.rotor.components, batch.rotor.components[i]) < 1e-12
+                    np.testing.assert_allclose(one.translation, batch.translation[i], atol=1e-9 * scale_t)
+                    np.testing.assert_allclose(one.scale, batch.scale[i], rtol=1e-12)
+                r1 = estimate_rotation(p.src[i], p.dst[i], wi)
+                assert int(r1.status) == int(rot.status[i])
+                np.testing.assert_allclose(r1.rmse, rot.rmse[i], rtol=1e-7, atol=1e-12 * scale_t)
+                if int(r1.status) == int(Status.OK):
+                    assert rotor_angle_between(r1.rotor.components, rot.rotor.components[i]) < 1e-12
+
+
+def test_unweighted_outputs_are_read_only_ones():
+    p = data_synth.make_3d3d(4, 7, noise=0.01, seed=3)
+    for src, dst in ((p.src, p.dst), (p.src[0], p.dst[0])):
+        est = estimate_rigid(src, dst)
+        assert est.weights.shape == src.shape[:-1] and np.all(est.weights == 1.0)
+        assert est.inliers.shape == src.shape[:-1] and est.inliers.all()
+        with pytest.raises(ValueError):
+            est.weights[..., 0] = 2.0
+        with pytest.raises(ValueError):
+            est.weights.flags.writeable = True
+    np.testing.assert_array_equal(estimate_rigid(p.src, p.dst).num_inliers, [7] * 4)

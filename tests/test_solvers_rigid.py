@@ -274,3 +274,44 @@ def test_methods_agree_at_every_batch_size(backend, batch):
         assert tuple(out[m][0].shape) == batch + (4,)
     with pytest.raises(ValueError, match="method"):
         S.rotor_from_covariance(h, ga, gb, method="svd")
+
+
+# ---------------------------------------------------------------------------
+# moments: every accumulation path agrees with a direct two-pass reference
+# ---------------------------------------------------------------------------
+def _two_pass(a, b, w):
+    w = np.ones(a.shape[:-1]) if w is None else w
+    ws = w.sum(-1)
+    ma = np.einsum("...n,...ni->...i", w, a) / ws[..., None]
+    mb = np.einsum("...n,...ni->...i", w, b) / ws[..., None]
+    ac, bc = a - ma[..., None, :], b - mb[..., None, :]
+    h = np.einsum("...n,...ni,...nj->...ij", w, ac, bc)
+    return h, ma, mb, ws, np.einsum("...n,...ni->...", w, ac * ac), np.einsum("...n,...ni->...", w, bc * bc)
+
+
+@pytest.mark.parametrize("n", [3, 10, 11, S._ONE_GEMM_BELOW + 1, S._BLOCK + 2, S._BLOCK + 1, 2 * S._BLOCK + 576])
+@pytest.mark.parametrize("weighted", [False, True])
+def test_weighted_moments_every_path_matches_two_pass(n, weighted):
+    # one problem (7x7 product, two-point Gram, odd tails, blocks) and, for short
+    # sets, a batch mixing centred clouds and clouds 1e6 away (second pass on a subset)
+    rng = np.random.default_rng(n)
+    batch = (5,) if n < 100 else ()
+    a = rng.normal(size=batch + (n, 3))
+    b = rng.normal(size=batch + (n, 3)) + 3.0
+    if batch:
+        a[::2] += 1e6  # problems 0, 2, 4 need the shifted pass, 1 and 3 do not
+    w = rng.uniform(0.0, 2.0, batch + (n,)) if weighted else None
+    got = S.weighted_moments(a, b, w, center=True)
+    ref = _two_pass(a, b, w)
+    for x, y in zip(got, ref):
+        assert x.shape == y.shape
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-9 * np.abs(y).max())
+    if batch:  # each problem as if alone
+        for i in range(batch[0]):
+            one = S.weighted_moments(a[i], b[i], None if w is None else w[i], center=True)
+            for x, y in zip(one, got):
+                np.testing.assert_allclose(x, y[i], rtol=1e-9, atol=1e-9 * np.abs(y[i]).max())
+    raw = S.weighted_moments(a, b, w, center=False)
+    wf = np.ones(a.shape[:-1]) if w is None else w
+    np.testing.assert_allclose(raw[0], np.einsum("...n,...ni,...nj->...ij", wf, a, b), rtol=1e-12)
+    np.testing.assert_allclose(raw[4], np.einsum("...n,...ni->...", wf, a * a), rtol=1e-12)
