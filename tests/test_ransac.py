@@ -618,3 +618,116 @@ def test_ransac_score_and_min_inliers(backend):
     res = ransac(MeanEstimator(1), (x,), o.replace(min_inliers=61))
     assert not bool(res.success) and int(res.status) == Status.TOO_FEW_INLIERS
     assert int(res.num_inliers) == 60  # the support is still reported
+
+
+# --------------------------------------------------------------------------
+# speed machinery: growing rounds, blocked scoring, reuse of LO evaluations
+
+
+def test_rigid_results_independent_of_rounds_and_blocks():
+    # LO off: growing rounds and the scoring block size must not change anything
+    import gavision.robust.core as core
+    from gavision.robust.estimators import robust_estimate_rigid
+
+    rng = np.random.default_rng(50)
+    src, dst, inl, _r, _t = _rigid_problem(rng, 300, 0.75, batch=(2,), noise=0.01)
+    o = RansacOptions(threshold=0.05, local_optimization=False)
+    ref = robust_estimate_rigid(src, dst, None, False, o)
+    old = core._SCORE_BLOCK
+    try:
+        outs = []
+        for h, blk in ((1000, old), (7, old), (100, 2**10), (100, 2**30)):
+            core._SCORE_BLOCK = blk
+            outs.append(robust_estimate_rigid(src, dst, None, False,
+                                              o.replace(hypotheses_per_round=h)))
+    finally:
+        core._SCORE_BLOCK = old
+    for e in outs:
+        np.testing.assert_array_equal(e.num_iterations, ref.num_iterations)
+        np.testing.assert_array_equal(e.inliers, ref.inliers)
+        assert e.rotor.components.tobytes() == ref.rotor.components.tobytes()
+    assert (ref.inliers == inl).mean() > 0.99 and ref.success.all()
+
+
+def test_lo_reuse_is_bit_identical():
+    # the final step reuses LO's last refit / evaluation: same bits as recomputing them
+    import gavision.robust.core as core
+    from gavision.robust.estimators import robust_estimate_rigid, robust_estimate_rotation
+
+    rng = np.random.default_rng(51)
+    src, dst, *_ = _rigid_problem(rng, 400, 0.5, batch=(3,), noise=0.01)
+    o = RansacOptions(threshold=0.05)
+    try:
+        core._REUSE_LO = False
+        a = robust_estimate_rigid(src, dst, None, False, o)
+        ar = robust_estimate_rotation(src - src.mean(-2, keepdims=True),
+                                      dst - dst.mean(-2, keepdims=True), None, o)
+    finally:
+        core._REUSE_LO = True
+    b = robust_estimate_rigid(src, dst, None, False, o)
+    br = robust_estimate_rotation(src - src.mean(-2, keepdims=True),
+                                  dst - dst.mean(-2, keepdims=True), None, o)
+    for x, y in ((a, b), (ar, br)):
+        assert x.rotor.components.tobytes() == y.rotor.components.tobytes()
+        np.testing.assert_array_equal(x.inliers, y.inliers)
+        np.testing.assert_array_equal(x.num_iterations, y.num_iterations)
+        assert np.asarray(x.rmse).tobytes() == np.asarray(y.rmse).tobytes()
+    assert b.success.all()
+
+
+def test_gemm_residual_kernels_match_direct_forms(backend):
+    # the (A, M, N) GEMM forms against the direct transform (oracle), with a cache hit
+    from gavision.robust import estimators as E
+    from gavision.camera import as_camera
+
+    rng = np.random.default_rng(52)
+    a, m, n = 2, 20, 50
+    q = rng.normal(size=(a, m, 4))
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    t = rng.normal(size=(a, m, 3))
+    sc = rng.uniform(0.5, 2.0, (a, m))
+    src, dst = rng.normal(size=(a, n, 3)), rng.normal(size=(a, n, 3)) * 2 + 1
+    bq, bt, bs, bsrc, bdst = (backend.asarray(x) for x in (q, t, sc, src, dst))
+    cache = E._FeatureCache()
+    cache.set_enabled(True)  # as inside ransac(): the second pass is a cache hit
+    for _ in range(2):
+        got = backend.to_numpy(E._sq_dist_gemm(bq, bt, bs, bsrc, bdst, cache))
+        want = backend.to_numpy(E._sq_dist_to(E._transform_all(bq, bt, bs, bsrc), bdst))
+        assert got.shape == (a, m, n)
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-10)
+    cam = as_camera(KMAT)
+    X = np.c_[rng.uniform(-2, 2, (a * n, 2)), rng.uniform(-1, 8, a * n)].reshape(a, n, 3)
+    u = rng.uniform(0, 640, (a, n, 2))
+    models = backend.asarray(np.concatenate([q, t * 0.1], axis=-1))
+    bu, bX = backend.asarray(u), backend.asarray(X)
+    got = backend.to_numpy(E._sq_reproj_gemm(cam, models, bu, bX, E._FeatureCache()))
+    xc = backend.to_numpy(E._transform_all(models[..., :4], models[..., 4:7], None, bX))
+    z = xc[:, :, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        du = KMAT[0, 0] * xc[:, :, 0] / z + KMAT[0, 2] - u[:, :, None, 0]
+        dv = KMAT[1, 1] * xc[:, :, 1] / z + KMAT[1, 2] - u[:, :, None, 1]
+    want = np.where(z > 0, du * du + dv * dv, np.inf).transpose(0, 2, 1)
+    np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
+    fin = np.isfinite(want)
+    assert (~fin).any() and fin.any()
+    np.testing.assert_allclose(got[fin], want[fin], rtol=1e-8, atol=1e-8)
+
+
+def test_feature_cache_only_inside_ransac():
+    # outside ransac() nothing is cached: data modified in place is never scored stale
+    from gavision.robust.estimators import RigidEstimator
+
+    rng = np.random.default_rng(53)
+    src, dst = rng.normal(size=(1, 40, 3)), rng.normal(size=(1, 40, 3))
+    models = np.concatenate([np.tile([1.0, 0, 0, 0], (1, 10, 1)), rng.normal(size=(1, 10, 3)),
+                             np.ones((1, 10, 1))], axis=-1)
+    est = RigidEstimator()
+    r1 = est.squared_residuals((src, dst), models)
+    dst += 1.0  # in place, same array objects
+    r2 = est.squared_residuals((src, dst), models)
+    want = np.sum((src[:, None] + models[..., None, 4:7] - dst[:, None]) ** 2, axis=-1)
+    np.testing.assert_allclose(r2, want, rtol=1e-10, atol=1e-12)
+    assert not np.allclose(r1, r2)
+    # ransac() switches the cache on for its duration only
+    res = ransac(est, (src, dst), RansacOptions(threshold=0.1, significance=0.0, max_iterations=200))
+    assert res.num_iterations.min() >= 100 and not est._cache.enabled and est._cache._val is None

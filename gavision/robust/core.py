@@ -6,20 +6,31 @@ applies the stopping rule, runs local optimisation (LO) and the final
 refinement, and decides success honestly.
 
 Vectorisation. A *round* solves and scores ``H`` hypotheses of every unfinished
-problem at once: the residual array of a round is (problems, H x candidates,
-N). Problems of a batch share the rounds; each stops when its own stopping rule
-fires, and later rounds only carry the unfinished ones.
+problem at once. The first round has ``hypotheses_per_round`` hypotheses; each later
+round is 4 times larger (fewer Python-level rounds when many hypotheses remain),
+bounded by what the stopping rule can still need and by ``max_round_elements``
+(problems x H x candidates x points, shared by the active problems). Problems of a
+batch share the rounds; each stops when its own stopping rule fires, and later
+rounds only carry the unfinished ones.
 
 Only the valid candidates of a round are scored (padded to the largest count of the
 chunk), and the core scores squared residuals (``squared_residuals`` when the estimator
-offers it), so no square root is taken in the loop.
+offers it), so no square root is taken in the loop. The candidates are scored in
+blocks of about ``_SCORE_BLOCK`` residuals, so the residual temporaries stay in cache
+instead of streaming whole (problems, H x candidates, N) arrays through memory.
 
 Sequential semantics. Inside a round the stopping rule is applied hypothesis by
 hypothesis (running best with strict improvement, then the first hypothesis at
 which the iteration count reaches the required number), so with LO off the
 result and ``num_iterations`` are exactly those of sequential RANSAC on the same
-samples, whatever ``hypotheses_per_round`` is. LO runs once a round on the new
-best model.
+samples, whatever ``hypotheses_per_round`` and the block size are. LO runs once a
+round on the new best model; when LO raised its support enough, the problem stops
+at ``max(required(LO support), position of that best + 1)`` within the round (the
+later hypotheses of the round did not beat the best).
+
+Final step. The best model's residuals and, when the estimator's ``refine`` is its
+``refit``, LO's last (rejected) refit on the same inliers are reused instead of being
+recomputed (bit-identical on numpy).
 
 Sampling. Indices come from a counter-based generator (SplitMix64 of
 ``(seed, problem, hypothesis, draw)``) evaluated with numpy, then moved to the
@@ -58,6 +69,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
+import array_api_compat
 import numpy as np
 
 from .._backend import as_float, check_finite, is_torch, namespace, to_numpy
@@ -79,6 +91,9 @@ __all__ = [
 
 DYN_TRIALS_MULTIPLIER = 3.0
 _MIN_SHUFFLES, _MAX_SHUFFLES, _CHANCE_PAIRS = 2, 256, 5000
+_SCORE_BLOCK = 2**17  # residuals scored per block of a round (cache-sized temporaries)
+_LO_RTOL = 1e-9  # LO iterates while a refit lowers the cost by more than this (relative)
+_REUSE_LO = True  # final step reuses LO's last evaluations (bit-identical; off for testing)
 
 
 @runtime_checkable
@@ -108,6 +123,9 @@ class Estimator(Protocol):
         point_ndim: trailing per-point dims of ``data[0]`` (default 1: ``(..., N, d)``).
         refine(data, weights, model) -> model: final refinement on the inliers
             (defaults to no refinement); kept only if it does not lose inliers.
+        cache_features(on) -> None: called with True when :func:`ransac` starts and
+            False when it ends; an estimator may cache per-point features of the data
+            arrays (by identity) in between, since the core never modifies them.
         break_correspondences(data, permutation) -> data: the data with one side's
             points re-paired by ``permutation`` (A, N) int, used to measure the
             chance inlier rate; without it only ``min_inliers`` guards against noise.
@@ -405,6 +423,25 @@ def ransac(
     >>> float(res.model), int(res.num_inliers), bool(res.success)
     (2.0, 60, True)
     """
+    hook = getattr(estimator, "cache_features", None)
+    if callable(hook):
+        hook(True)
+    try:
+        return _ransac(estimator, data, options, weights=weights, quality=quality)
+    finally:
+        if callable(hook):
+            hook(False)
+
+
+def _ransac(
+    estimator: Estimator,
+    data: Sequence[Array] | Array,
+    options: RansacOptions | None = None,
+    *,
+    weights: Array | None = None,
+    quality: Array | None = None,
+) -> RansacResult:
+    """Body of :func:`ransac` (the wrapper sets up the estimator's feature cache)."""
     opts = RansacOptions() if options is None else options
     if not isinstance(opts, RansacOptions):
         raise OptionError(f"options: expected a RansacOptions, got {type(opts).__name__}")
@@ -505,8 +542,9 @@ def ransac(
     n_lo = np.zeros(b_count, np.int64)
     limit_now = np.full(b_count, mx_it, np.int64)  # current stopping limit per problem
 
-    hyp = max(1, min(opts.hypotheses_per_round, opts.max_round_elements // max(1, ncand * n)))
-    chunk = max(1, opts.max_round_elements // max(1, hyp * ncand * n))
+    per_hyp = max(1, ncand * n)  # residual elements of one hypothesis
+    hyp_cap = max(1, opts.max_round_elements // per_hyp)  # most hypotheses a round can hold
+    hyp = max(1, min(opts.hypotheses_per_round, hyp_cap))
 
     def take(tree: Model, idx: Array) -> Model:
         return _tmap(lambda x: x[idx], tree)
@@ -543,9 +581,20 @@ def ransac(
         return inl, wl
 
     def local_opt(prob: np.ndarray, dat, model: Model, r: Array, cost: np.ndarray, cnt: np.ndarray):
+        """LO by iterated refits; also returns what the final step can reuse.
+
+        Returns (model, cost, cnt, r, improved, rej, rejected): ``r`` the residuals of the
+        returned model (computed by ``eval_one`` where ``improved``), and for problems whose
+        LO ended on a rejected refit (``rejected``), that refit with its evaluation
+        ``rej = (model, r, cost, cnt)``: exactly what a final refinement equal to ``refit``
+        would compute from the same inliers.
+        """
         w = None if w_b is None else w_b[to_b(prob)]
         vp = vmask(to_b(prob))
         active = np.ones(prob.shape[0], bool)
+        improved = np.zeros(prob.shape[0], bool)
+        rejected = np.zeros(prob.shape[0], bool)
+        rej = None
         for _ in range(opts.local_optimization_iterations):
             _, wl = inlier_weights(r, w, vp)
             new = estimator.refit(dat, wl, model)
@@ -553,6 +602,16 @@ def ransac(
             c_np, k_np = _np(c_new).astype(np.float64), _np(k_new).astype(np.int64)
             better = active & np.isfinite(c_np) & (c_np < cost)
             n_lo[prob] += active
+            prev_cost = cost
+            rj = active & ~better
+            if rj.any():
+                if rej is None:
+                    rej = (new, r_new, c_np, k_np)
+                else:
+                    rb = to_b(rj)
+                    rej = (_twhere(rb, new, rej[0], xp), xp.where(rb[:, None], r_new, rej[1]),
+                           np.where(rj, c_np, rej[2]), np.where(rj, k_np, rej[3]))
+                rejected |= rj
             if not better.any():
                 break
             bb = to_b(better)
@@ -560,56 +619,108 @@ def ransac(
             r = xp.where(bb[:, None], r_new, r)
             cost = np.where(better, c_np, cost)
             cnt = np.where(better, k_np, cnt)
-            active = better
-        return model, cost, cnt
+            improved |= better
+            # iterate only while LO still gains meaningfully: a refit that improves the
+            # cost by a rounding-level amount is kept but not iterated on
+            active = better & (c_np < prev_cost * (1.0 - _LO_RTOL))
+            if not active.any():
+                break
+        return model, cost, cnt, r, improved, rej, rejected
+
+    # caches for the final step (bit-identical reuse of LO's last evaluations)
+    cache: dict[str, Any] = {}
+    have_r = np.zeros(b_count, bool)  # best_r holds eval_one residuals of the best model
+    have_rej = np.zeros(b_count, bool)  # rej_* hold refit(inliers(best)) and its evaluation
+    rej_cost = np.zeros(b_count)
+    rej_cnt = np.zeros(b_count, np.int64)
+
+    def store(name: str, idx_np: np.ndarray, values: Model) -> None:
+        ib = to_b(idx_np)
+        if name not in cache:
+            cache[name] = _tmap(
+                lambda v: xp.zeros((b_count,) + tuple(v.shape[1:]), dtype=v.dtype,
+                                   device=array_api_compat.device(v)),
+                values,
+            )
+
+        def f(dst: Array, v: Array) -> Array:
+            dst[ib] = v
+            return dst
+
+        cache[name] = _tmap(f, cache[name], values)
 
     # ------------------------------------------------------------------ rounds
+    h_round = hyp  # round size: starts at hypotheses_per_round, x4 each round
     while True:
         act = np.flatnonzero(~done)
         if act.size == 0:
             break
+        # the memory budget is shared by the active problems: grow the round (fewer
+        # Python-level rounds when many hypotheses remain) only as far as it allows
+        h_mem = max(hyp, opts.max_round_elements // max(1, act.size * per_hyp))
+        h_now = max(1, min(h_round, hyp_cap, h_mem))
+        chunk = max(1, opts.max_round_elements // max(1, h_now * per_hyp))
+        h_round = 4 * h_round
         for start in range(0, act.size, chunk):
             prob = act[start : start + chunk]
             a = prob.shape[0]
             t0 = n_iter[prob]
             # no more hypotheses than the stopping rule can still need
-            h = int(max(1, min(hyp, np.max(np.maximum(limit_now[prob], mn_it) - t0))))
+            h = int(max(1, min(h_now, np.max(np.maximum(limit_now[prob], mn_it) - t0))))
             tt = t0[:, None] + np.arange(h, dtype=np.int64)[None, :]
             idx_np = sample_indices(
                 opts.seed, prob.astype(np.int64), tt, order[prob], nv[prob], s,
                 None if table is None else table[prob],
             )
             pb = to_b(prob)
-            dat = tuple(x[pb] for x in fdata)
+            # all problems: the data arrays themselves (no copy, and the same objects in
+            # every round, so estimators may cache per-point features across rounds)
+            dat = fdata if a == b_count else tuple(x[pb] for x in fdata)
             models, valid = estimator.solve(dat, to_b(idx_np))
             mtot = h * ncand
             mflat = _tmap(lambda x, a=a, m=mtot: xp.reshape(x, (a, m) + tuple(x.shape[3:])), models)
             val_np = _np(xp.reshape(valid, (a, mtot))).astype(bool)
             mv = max(int(val_np.sum(axis=1).max()), 1)
             w = None if w_b is None else w_b[pb]
+            vp_c = vmask(pb)
             ia_col = np.arange(a)[:, None]
-            if mv <= 0.75 * mtot:
-                # score only the valid candidates (padded to the largest count in the chunk);
-                # the costs are scattered back, so nothing downstream changes
-                cols = np.argsort(~val_np, axis=1, kind="stable")[:, :mv]
-                rows_b, cols_b = to_b(ia_col), to_b(cols)
-                r = sqres(dat, _tmap(lambda x, i=rows_b, j=cols_b: x[i, j], mflat))
-                cost_s, cnt_s = _score(r, w, vmask(pb), tau2, opts.score, xp)
-                cs = _np(cost_s).astype(np.float64)
-                cs = np.where(val_np[ia_col, cols] & np.isfinite(cs), cs, np.inf)
+            rows_b = to_b(ia_col)
+            # score only the valid candidates (padded to the largest count in the chunk)
+            # when that saves enough; the costs are scattered back, so nothing downstream
+            # changes. Columns are scored in blocks of about _SCORE_BLOCK residuals, so the
+            # residual temporaries stay in cache instead of streaming (A, M, N) arrays.
+            cols = np.argsort(~val_np, axis=1, kind="stable")[:, :mv] if mv <= 0.75 * mtot else None
+            ncol = mtot if cols is None else mv
+            blk = max(8, _SCORE_BLOCK // max(1, a * n))
+            nblk = max(1, min(-(-ncol // blk), ncol // 8))  # blocks of >= 8 models
+            bounds = [(ncol * i) // nblk for i in range(nblk + 1)]
+            c_cols = np.empty((a, ncol))
+            k_cols = np.empty((a, ncol), np.int64)
+            r = None
+            for j0, j1 in zip(bounds[:-1], bounds[1:]):
+                if cols is None:
+                    mb = mflat if nblk == 1 else _tmap(lambda x, j0=j0, j1=j1: x[:, j0:j1], mflat)
+                else:
+                    cb = to_b(cols[:, j0:j1])
+                    mb = _tmap(lambda x, i=rows_b, j=cb: x[i, j], mflat)
+                r = sqres(dat, mb)
+                cost_s, cnt_s = _score(r, w, vp_c, tau2, opts.score, xp)
+                c_cols[:, j0:j1] = _np(cost_s)
+                k_cols[:, j0:j1] = _np(cnt_s)
+            if nblk > 1:
+                r = None  # residuals of the best are recomputed for LO (one model each)
+            if cols is None:
+                c_np = np.where(val_np & np.isfinite(c_cols), c_cols, np.inf)
+                k_np = k_cols
+                rpos = np.broadcast_to(np.arange(mtot)[None, :], (a, mtot))
+            else:
+                cs = np.where(val_np[ia_col, cols] & np.isfinite(c_cols), c_cols, np.inf)
                 c_np = np.full((a, mtot), np.inf)
                 k_np = np.zeros((a, mtot), np.int64)
                 c_np[ia_col, cols] = cs
-                k_np[ia_col, cols] = _np(cnt_s).astype(np.int64)
+                k_np[ia_col, cols] = k_cols
                 rpos = np.zeros((a, mtot), np.int64)
                 rpos[ia_col, cols] = np.arange(mv)[None, :]
-            else:
-                r = sqres(dat, mflat)
-                cost, cnt = _score(r, w, vmask(pb), tau2, opts.score, xp)
-                c_np = _np(cost).astype(np.float64)
-                c_np = np.where(val_np & np.isfinite(c_np), c_np, np.inf)
-                k_np = _np(cnt).astype(np.int64)
-                rpos = np.broadcast_to(np.arange(mtot)[None, :], (a, mtot))
             c_np = c_np.reshape(a, h, ncand)
             k_np = k_np.reshape(a, h, ncand)
             kbest = np.argmin(c_np, axis=2)  # first minimal candidate
@@ -644,16 +755,44 @@ def ransac(
             new_cost = c_np[sel, frec[upd], kbest[sel, frec[upd]]]
             new_cnt = k_np[sel, frec[upd], kbest[sel, frec[upd]]]
             if opts.local_optimization:
-                r_sel = r[sel_b, to_b(rpos[sel, col])]
                 dsel = tuple(x[sel_b] for x in dat)
-                new_model, new_cost, new_cnt = local_opt(
+                if r is not None:
+                    r_sel = r[sel_b, to_b(rpos[sel, col])]
+                else:
+                    r_sel = eval_one(dsel, new_model, None if w is None else w[sel_b],
+                                     None if vp_c is None else vp_c[sel_b])[0]
+                new_model, new_cost, new_cnt, r_lo, imp, rej, rjd = local_opt(
                     prob[sel], dsel, new_model, r_sel, new_cost, new_cnt
                 )
+                ps = prob[sel]
+                have_r[ps] = imp
+                have_rej[ps] = rjd
+                if imp.any():
+                    store("r", ps[imp], r_lo[to_b(np.flatnonzero(imp))])
+                if rjd.any():
+                    jj = np.flatnonzero(rjd)
+                    store("rej_model", ps[jj], take(rej[0], to_b(jj)))
+                    store("rej_r", ps[jj], rej[1][to_b(jj)])
+                    rej_cost[ps[jj]] = rej[2][jj]
+                    rej_cnt[ps[jj]] = rej[3][jj]
+            else:
+                have_r[prob[sel]] = False
+                have_rej[prob[sel]] = False
             best_cost[prob[sel]] = new_cost
             best_count[prob[sel]] = new_cnt
             put(prob[sel], new_model)
-            lim = required_iterations(new_cnt, nv[prob[sel]], s, opts.confidence)
-            limit_now[prob[sel]] = np.minimum(lim, mx_it).astype(np.int64)
+            lim = np.minimum(required_iterations(new_cnt, nv[prob[sel]], s, opts.confidence), mx_it)
+            limit_now[prob[sel]] = lim.astype(np.int64)
+            if opts.local_optimization:
+                # LO may have raised the support: the hypotheses of this round after the
+                # new best did not beat it, so the problem may stop as soon as the
+                # LO-updated rule allows (never before the new best was drawn)
+                ps = prob[sel]
+                lim_lo = np.maximum(mn_it, lim).astype(np.int64)
+                stop_lo = ~done[ps] & (n_iter[ps] >= lim_lo)
+                n_iter[ps] = np.where(stop_lo, np.maximum(lim_lo, t0[sel] + frec[upd] + 1),
+                                      n_iter[ps])
+                done[ps] = done[ps] | stop_lo
 
     # ------------------------------------------------------------- final step
     found = np.isfinite(best_cost)
@@ -661,6 +800,7 @@ def ransac(
     final_cnt = np.zeros(b_count, np.int64)
     chance = np.ones(b_count)
     refine = getattr(estimator, "refine", None)
+    refine_is_refit = refine is not None and refine == getattr(estimator, "refit", None)
     breaker = getattr(estimator, "break_correspondences", None)
     # re-pairings for the chance rate: about _CHANCE_PAIRS random pairs per problem
     n_shuf = int(min(_MAX_SHUFFLES, max(_MIN_SHUFFLES, math.ceil(_CHANCE_PAIRS / max(n, 1)))))
@@ -706,17 +846,26 @@ def ransac(
     for start in range(0, b_count, fchunk) if best_model is not None else []:
         prob = np.arange(start, min(b_count, start + fchunk))
         pb = to_b(prob)
-        dat = tuple(x[pb] for x in fdata)
+        dat = fdata if prob.shape[0] == b_count else tuple(x[pb] for x in fdata)
         w = None if w_b is None else w_b[pb]
         vp = vmask(pb)
         model = take(best_model, pb)
-        r, c, k = eval_one(dat, model, w, vp)
-        c_np, k_np = _np(c).astype(np.float64), _np(k).astype(np.int64)
+        cached_r = _REUSE_LO and bool(have_r[prob].all())
+        if cached_r:  # LO's last accepted evaluation of exactly this model
+            r, c_np, k_np = cache["r"][pb], best_cost[prob], best_count[prob]
+        else:
+            r, c, k = eval_one(dat, model, w, vp)
+            c_np, k_np = _np(c).astype(np.float64), _np(k).astype(np.int64)
         if refine is not None:
-            _, wl = inlier_weights(r, w, vp)
-            new = refine(dat, wl, model)
-            r2, c2, k2 = eval_one(dat, new, w, vp)
-            c2_np, k2_np = _np(c2).astype(np.float64), _np(k2).astype(np.int64)
+            if cached_r and refine_is_refit and bool(have_rej[prob].all()):
+                # LO already refitted on these very inliers (and rejected it): reuse
+                new, r2 = take(cache["rej_model"], pb), cache["rej_r"][pb]
+                c2_np, k2_np = rej_cost[prob], rej_cnt[prob]
+            else:
+                _, wl = inlier_weights(r, w, vp)
+                new = refine(dat, wl, model)
+                r2, c2, k2 = eval_one(dat, new, w, vp)
+                c2_np, k2_np = _np(c2).astype(np.float64), _np(k2).astype(np.int64)
             fin = np.ones(prob.shape[0], bool)
             for leaf in _leaves(new):
                 fin &= np.all(np.isfinite(_np(leaf).reshape(prob.shape[0], -1)), axis=1)

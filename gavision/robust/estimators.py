@@ -24,6 +24,7 @@ from __future__ import annotations
 from typing import Any
 
 import array_api_compat
+import numpy as _np
 
 from .. import _kernels as K
 from .._backend import as_floats, broadcast_batch, check_finite, eps, namespace
@@ -93,8 +94,58 @@ def _sq_dist_to(pred: Array, target: Array) -> Array:
     return xp.permute_dims(r2, (0, 2, 1))
 
 
+class _FeatureCache:
+    """One-entry cache of per-point features, keyed by the identity of the data arrays.
+
+    The RANSAC core scores a round's hypotheses in several blocks on the same data
+    arrays (it never mutates them), so the per-point features of the GEMM forms are
+    built once per round instead of once per block. Holding references to the key
+    arrays keeps their ids from being reused while cached.
+
+    Only enabled while :func:`gavision.robust.ransac` runs (it calls the estimator's
+    ``cache_features(True)`` first and ``cache_features(False)`` at the end, which also
+    drops the entry); outside it nothing is cached, so arrays modified in place between
+    direct calls of ``squared_residuals`` can never hit a stale entry.
+    """
+
+    def __init__(self) -> None:
+        self._key: tuple = ()
+        self._val: Any = None
+        self.enabled = False
+
+    def set_enabled(self, on: bool) -> None:
+        self.enabled = bool(on)
+        self._key, self._val = (), None
+
+    def get(self, arrays: tuple, build: Any) -> Any:
+        if not self.enabled:
+            return build()
+        if len(arrays) == len(self._key) and all(x is y for x, y in zip(arrays, self._key)):
+            return self._val
+        val = build()
+        self._key, self._val = tuple(arrays), val
+        return val
+
+
+def _dist_features(src: Array, dst: Array) -> tuple[Array, Array, Array]:
+    """Centroids and per-point features [|b'|^2, |a'|^2, 1, b' a'^T, b', a'] as (A, 18, N)."""
+    xp = namespace(src, dst)
+    a, n = src.shape[0], src.shape[1]
+    ca = xp.mean(src, axis=1, keepdims=True)
+    cb = xp.mean(dst, axis=1, keepdims=True)
+    ap, bp = src - ca, dst - cb
+    ones = xp.ones((a, n), dtype=src.dtype, device=_device(src))
+    a_c = [ap[..., i] for i in range(3)]
+    b_c = [bp[..., i] for i in range(3)]
+    rows = [xp.sum(bp * bp, axis=-1), xp.sum(ap * ap, axis=-1), ones]
+    rows += [b_c[i] * a_c[j] for i in range(3) for j in range(3)] + b_c + a_c
+    # stacked as (A, 18, N), contiguous: the product comes out (A, M, N) contiguous, so
+    # the core's reductions over points run along unit stride
+    return ca, cb, xp.stack(rows, axis=1)
+
+
 def _sq_dist_gemm(rotors: Array, trans: Array | None, scale: Array | None, src: Array,
-                  dst: Array) -> Array:
+                  dst: Array, cache: _FeatureCache | None = None) -> Array:
     """|dst - (s R src R~ + t)|^2 for all models by one GEMM with K = 18: (A, M, N) (a view).
 
     With both sides centred on their centroids (a' = a - abar, b' = b - bbar) and
@@ -109,15 +160,11 @@ def _sq_dist_gemm(rotors: Array, trans: Array | None, scale: Array | None, src: 
     """
     xp = namespace(rotors, src)
     a, m = rotors.shape[0], rotors.shape[1]
-    n = src.shape[1]
     dev = _device(src)
-    ca = xp.mean(src, axis=1, keepdims=True)
-    cb = xp.mean(dst, axis=1, keepdims=True)
-    ap, bp = src - ca, dst - cb
-    ones = xp.ones((a, n, 1), dtype=src.dtype, device=dev)
-    outer = xp.reshape(bp[:, :, :, None] * ap[:, :, None, :], (a, n, 9))
-    feats = xp.concat([xp.sum(bp * bp, axis=-1, keepdims=True),
-                       xp.sum(ap * ap, axis=-1, keepdims=True), ones, outer, bp, ap], axis=-1)
+    if cache is not None:
+        ca, cb, feats = cache.get((src, dst), lambda: _dist_features(src, dst))
+    else:
+        ca, cb, feats = _dist_features(src, dst)
     rm = K.rotor_to_matrix(rotors)  # (A, M, 3, 3)
     sc = xp.ones((a, m), dtype=src.dtype, device=dev) if scale is None else scale
     if trans is None:
@@ -133,12 +180,27 @@ def _sq_dist_gemm(rotors: Array, trans: Array | None, scale: Array | None, src: 
         -2.0 * tp,
         2.0 * sc[..., None] * rtt,
     ], axis=-1)  # (A, M, 18)
-    r2 = xp.matmul(feats, xp.matrix_transpose(coef))  # (A, N, M)
-    r2 = xp.clip(r2, min=0.0)
-    return xp.permute_dims(r2, (0, 2, 1))
+    r2 = xp.matmul(coef, feats)  # (A, M, N), contiguous
+    if isinstance(r2, _np.ndarray):
+        return _np.maximum(r2, 0.0, out=r2)  # in place (no temporary)
+    return xp.clip(r2, min=0.0)
 
 
-def _sq_reproj_gemm(cam: Any, models: Array, u: Array, X: Array) -> Array:
+def _reproj_features(u: Array, X: Array) -> Array:
+    """Per-point features [X, 1, u X, u, v X, v] of the reprojection GEMM as (A, 12, N).
+
+    Stacked contiguous along the point axis, so the product is (A, 3M, N) contiguous.
+    """
+    xp = namespace(u, X)
+    uu, vv = u[..., 0], u[..., 1]
+    xs = [X[..., i] for i in range(3)]
+    ones = xp.ones(tuple(X.shape[:2]), dtype=X.dtype, device=_device(X))
+    rows = xs + [ones] + [uu * c for c in xs] + [uu] + [vv * c for c in xs] + [vv]
+    return xp.stack(rows, axis=1)
+
+
+def _sq_reproj_gemm(cam: Any, models: Array, u: Array, X: Array,
+                    cache: _FeatureCache | None = None) -> Array:
     """Squared pinhole reprojection errors of all models by one GEMM (K = 12): (A, M, N).
 
     With x_c = R X + t = (x, y, z): fx x / z + cx - u = n_u / z where
@@ -150,9 +212,10 @@ def _sq_reproj_gemm(cam: Any, models: Array, u: Array, X: Array) -> Array:
     a, m = models.shape[0], models.shape[1]
     n = X.shape[1]
     dev = _device(X)
-    uu, vv = u[..., 0:1], u[..., 1:2]
-    ones = xp.ones((a, n, 1), dtype=X.dtype, device=dev)
-    feats = xp.concat([X, ones, uu * X, uu, vv * X, vv], axis=-1)  # (A, N, 12)
+    if cache is not None:
+        feats = cache.get((u, X), lambda: _reproj_features(u, X))  # (A, 12, N)
+    else:
+        feats = _reproj_features(u, X)
     rm = K.rotor_to_matrix(models[..., :4])  # (A, M, 3, 3)
     t = models[..., 4:7]
     r0, r1, r2 = rm[..., 0, :], rm[..., 1, :], rm[..., 2, :]
@@ -162,12 +225,20 @@ def _sq_reproj_gemm(cam: Any, models: Array, u: Array, X: Array) -> Array:
     cv = xp.concat([cam.fy * r1 + cam.cy * r2, cam.fy * t1 + cam.cy * t2, z4, -r2, -t2], axis=-1)
     cz = xp.concat([r2, t2, z4, z4], axis=-1)
     coef = xp.concat([cu, cv, cz], axis=1)  # (A, 3M, 12)
-    out = xp.matmul(feats, xp.matrix_transpose(coef))  # (A, N, 3M)
-    nu, nv, z = out[..., :m], out[..., m:2 * m], out[..., 2 * m:]
+    out = xp.matmul(coef, feats)  # (A, 3M, N), contiguous
+    nu, nv, z = out[:, :m], out[:, m:2 * m], out[:, 2 * m:]
     front = z > 0
+    if isinstance(out, _np.ndarray):
+        # numpy: the same operations in place (bit-identical, no temporaries)
+        _np.multiply(nu, nu, out=nu)
+        _np.multiply(nv, nv, out=nv)
+        _np.add(nu, nv, out=nu)
+        _np.multiply(z, z, out=z)
+        _np.divide(nu, z, out=nu, where=front)
+        _np.copyto(nu, _np.inf, where=~front)
+        return nu
     zs = xp.where(front, z, 1.0)
-    r2 = xp.where(front, (nu * nu + nv * nv) / (zs * zs), xp.inf)
-    return xp.permute_dims(r2, (0, 2, 1))
+    return xp.where(front, (nu * nu + nv * nv) / (zs * zs), xp.inf)
 
 
 def _use_gemm(x: Array, models: Array | None = None) -> bool:
@@ -191,6 +262,9 @@ class RotationEstimator:
     max_candidates = 1
     default_threshold = None
 
+    def __init__(self) -> None:
+        self._cache = _FeatureCache()
+
     def solve(self, data: tuple[Array, ...], idx: Array) -> tuple[Array, Array]:
         from ..solvers.rigid import rotor_from_frames
 
@@ -204,10 +278,14 @@ class RotationEstimator:
         comps, valid, _ = rotor_from_frames(frame(a2), frame(b2))
         return comps[:, :, None, :], valid[:, :, None]
 
+    def cache_features(self, on: bool) -> None:
+        """Enable (during one ransac call) or disable and drop the per-point feature cache."""
+        self._cache.set_enabled(on)
+
     def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         src, dst = data
         if _use_gemm(src, models):
-            return _sq_dist_gemm(models, None, None, src, dst)
+            return _sq_dist_gemm(models, None, None, src, dst, self._cache)
         return _sq_dist_to(_transform_all(models, None, None, src), dst)
 
     def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
@@ -238,6 +316,7 @@ class RigidEstimator:
 
     def __init__(self, scale: bool = False):
         self.scale = bool(scale)
+        self._cache = _FeatureCache()
 
     def solve(self, data: tuple[Array, ...], idx: Array) -> tuple[Array, Array]:
         from ..solvers.rigid import rigid_from_three_points
@@ -263,10 +342,15 @@ class RigidEstimator:
         model = xp.concat([comps, t, k[..., None]], axis=-1)
         return model[:, :, None, :], valid[:, :, None]
 
+    def cache_features(self, on: bool) -> None:
+        """Enable (during one ransac call) or disable and drop the per-point feature cache."""
+        self._cache.set_enabled(on)
+
     def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         src, dst = data
         if _use_gemm(src, models):
-            return _sq_dist_gemm(models[..., :4], models[..., 4:7], models[..., 7], src, dst)
+            return _sq_dist_gemm(models[..., :4], models[..., 4:7], models[..., 7], src, dst,
+                                 self._cache)
         pred = _transform_all(models[..., :4], models[..., 4:7], models[..., 7], src)
         return _sq_dist_to(pred, dst)
 
@@ -495,6 +579,7 @@ class AbsolutePoseEstimator:
         self.loss, self.loss_scale = loss, float(loss_scale)
         self.lo_max_iterations = int(lo_max_iterations)
         self.max_iterations = int(max_iterations)
+        self._cache = _FeatureCache()
         if not refine:
             self.refine = None  # type: ignore[assignment]
 
@@ -506,12 +591,16 @@ class AbsolutePoseEstimator:
         rot, tr, valid = p3p(_gather(y, idx), _gather(X, idx))
         return xp.concat([rot, tr], axis=-1), valid
 
+    def cache_features(self, on: bool) -> None:
+        """Enable (during one ransac call) or disable and drop the per-point feature cache."""
+        self._cache.set_enabled(on)
+
     def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         u, _, X = data
         xp = namespace(models, X)
         cam = self.camera
         if not cam.is_distorted and _use_gemm(X, models):
-            return _sq_reproj_gemm(cam, models, u, X)
+            return _sq_reproj_gemm(cam, models, u, X, self._cache)
         xc = _transform_all(models[..., :4], models[..., 4:7], None, X)  # (A, N, 3, M)
         z = xc[:, :, 2]
         front = z > 0  # False for NaN too

@@ -67,7 +67,9 @@ class RansacOptions:
             2000) or ``"ransac"`` (inlier counting).
         local_optimization: run LO (Chum et al. 2003): refit on the inliers of each new
             best model, iterated while the score improves (IRLS on the truncated
-            quadratic loss, whose IRLS weights are exactly the inlier indicator).
+            quadratic loss, whose IRLS weights are exactly the inlier indicator); a
+            refit that lowers the cost only by a rounding-level amount (relative 1e-9)
+            is kept but not iterated on.
         local_optimization_iterations: cap on LO refits per new best model (default 10).
         sampler: ``"uniform"`` (default) or ``"prosac"`` (Chum & Matas 2005), which
             needs per-point quality scores (larger = better), see
@@ -82,12 +84,15 @@ class RansacOptions:
             noise fails in about ``1 - significance`` of trials or more. ``0`` turns
             the test off (then only ``min_inliers`` guards against noise).
             Default 0.01.
-        hypotheses_per_round: hypotheses solved and scored per problem in one
-            vectorised round (default 100); lowered automatically so that a round's
-            residual array stays under ``max_round_elements``. With LO off, results
-            do not depend on it (the stopping rule is applied hypothesis by hypothesis).
-        max_round_elements: memory cap (array elements) of one round's residuals
-            (problems x hypotheses x candidates x points), default 2**22.
+        hypotheses_per_round: hypotheses solved and scored per problem in the first
+            vectorised round (default 100); each later round is 4 times larger, never
+            more than the stopping rule can still need, and lowered automatically so
+            that problems x hypotheses x candidates x points stays under
+            ``max_round_elements``. With LO off, results do not depend on it (the
+            stopping rule is applied hypothesis by hypothesis).
+        max_round_elements: cap (array elements) on a round's problems x hypotheses x
+            candidates x points, default 2**22 (the residuals themselves are scored in
+            smaller cache-sized blocks).
     """
 
     threshold: float | None = None
