@@ -119,7 +119,7 @@ def _product(a: Array, b: Array, table) -> Array:
 
     Evaluated with the rotor module's component-wise driver (numpy: cache-sized blocks).
     """
-    from .rotor import _ew
+    from ._kernels import _ew
 
     return _ew(lambda x, y: (_table_product(x, y, table),), (a, b), (1, 1), ((8,),))[0]
 

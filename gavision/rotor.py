@@ -33,9 +33,13 @@ angle pi as well.
 Performance
 -----------
 Conversions are written once as component-wise kernels (lists of component arrays,
-array-API operations only). torch runs them on the whole batch; numpy runs them in
-blocks of 8192 elements transposed to contiguous rows, so temporaries stay in cache
-(2-4x faster than whole-array numpy at 10^6 elements).
+array-API operations only), run by the block driver ``_kernels._ew`` that this module
+shares with the raw kernels of :mod:`gavision._kernels`: torch runs them on the whole
+batch; numpy runs single rotors on numpy scalars and batches in blocks of 8192 elements
+transposed to contiguous rows, so temporaries stay in cache (2-4x faster than
+whole-array numpy at 10^6 elements). Output-bound numpy conversions (``as_matrix``,
+``as_quat``, ``from_quat``) write each output row once, through one small BLAS product
+per block (a signed permutation, or the ten quadratic monomials of the rotor).
 
 Validation and normalisation
 ----------------------------
@@ -67,215 +71,16 @@ from ._backend import (
     is_torch,
     namespace,
 )
+
+# Component kernels (lists of component arrays) and their driver ``_ew`` live in
+# gavision._kernels (one implementation of each formula, shared with the estimators);
+# this module adds the conversions only rotors need. ``_ew`` is re-exported (algebra).
+from ._kernels import _CHUNK, _ew, _k_mul, _k_shepperd, _xp
 from .errors import DTypeError, NotUnitError, OptionError, ShapeError
 
 Array = Any
 
 __all__ = ["Rotor", "exp", "log"]
-
-
-# ----------------------------------------------------------------------------------------
-# Component-wise kernels and their driver.
-#
-# Every conversion below is written once, as a function of *lists of component arrays*
-# (e.g. a rotor is [s, b23, b31, b12], each of batch shape), using only element-wise
-# array-API operations and ``where``. The driver :func:`_ew` feeds them:
-#   * torch: component views x[..., k] of the whole batch (one call; autograd works);
-#   * numpy: blocks of _CHUNK rows, each block transposed to contiguous component rows,
-#     so that all temporaries stay in cache. At 10^6 elements this is 2-4x faster than
-#     evaluating on strided whole-array columns, with identical results.
-# ----------------------------------------------------------------------------------------
-_CHUNK = 8192
-
-
-def _prod(shape: tuple[int, ...]) -> int:
-    n = 1
-    for s in shape:
-        n *= int(s)
-    return n
-
-
-def _assemble(xp: Any, comps: Any, batch: tuple[int, ...], tail: tuple[int, ...]) -> Array:
-    if tail == ():
-        return comps if tuple(comps.shape) == batch else xp.broadcast_to(comps, batch)
-    comps = [c if tuple(c.shape) == batch else xp.broadcast_to(c, batch) for c in comps]
-    out = xp.stack(comps, axis=-1)
-    return out if len(tail) == 1 else xp.reshape(out, batch + tail)
-
-
-def _ew(
-    kernel: Any, arrays: tuple[Array, ...], tails: tuple[int, ...],
-    out_tails: tuple[tuple[int, ...], ...],
-) -> tuple[Array, ...]:
-    """Run ``kernel(comps_0, comps_1, ...)`` over the broadcast batch of ``arrays``.
-
-    ``tails[i]``: number of trailing component axes of ``arrays[i]`` (its components are
-    the flattened trailing block). The kernel returns one entry per output: a list of
-    component arrays (stacked to ``out_tails[j]``) or, for ``out_tails[j] == ()``, one
-    array. Returns the tuple of outputs, batch shape leading.
-    """
-    shapes = [tuple(a.shape[: a.ndim - t]) for a, t in zip(arrays, tails)]
-    batch = tuple(np.broadcast_shapes(*shapes))
-    sizes = [_prod(tuple(a.shape[a.ndim - t:])) for a, t in zip(arrays, tails)]
-    if any(is_torch(a) for a in arrays):
-        xp = namespace(*arrays)
-        comps = []
-        for a, s, k in zip(arrays, shapes, sizes):
-            f = xp.reshape(a, s + (k,))
-            comps.append([f[..., i] for i in range(k)])
-        res = kernel(*comps)
-        return tuple(_assemble(xp, r, batch, t) for r, t in zip(res, out_tails))
-    n = _prod(batch)
-    flats = []
-    for a, s, k in zip(arrays, shapes, sizes):
-        if s == batch:
-            flats.append(a.reshape((n, k)))
-        elif _prod(s) == 1:
-            flats.append(a.reshape((1, k)))
-        else:
-            flats.append(np.broadcast_to(a, batch + tuple(a.shape[len(s):])).reshape((n, k)))
-    outs: list[np.ndarray] = []
-    for i in range(0, n, _CHUNK) if n else [0]:
-        comps = []
-        for f in flats:
-            block = f[i:i + _CHUNK] if f.shape[0] == n else f
-            comps.append(list(np.ascontiguousarray(block.T)))
-        res = kernel(*comps)
-        if not outs:
-            for r, t in zip(res, out_tails):
-                dt = (r if t == () else r[0]).dtype
-                outs.append(np.empty((n, _prod(t)) if t else (n,), dtype=dt))
-        for o, r, t in zip(outs, res, out_tails):
-            if t == ():
-                o[i:i + _CHUNK] = r
-            else:
-                for j, c in enumerate(r):
-                    o[i:i + _CHUNK, j] = c
-    return tuple(o.reshape(batch + t) for o, t in zip(outs, out_tails))
-
-
-def _xp(*comps: Array) -> Any:
-    return namespace(*comps)
-
-
-def _k_mul(a: list[Array], b: list[Array]) -> list[Array]:
-    """Even product (w1 + I v1)(w2 + I v2) = (w1 w2 - v1.v2) + I (w1 v2 + w2 v1 - v1 x v2)."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return [
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + w2 * x1 - (y1 * z2 - z1 * y2),
-        w1 * y2 + w2 * y1 - (z1 * x2 - x1 * z2),
-        w1 * z2 + w2 * z1 - (x1 * y2 - y1 * x2),
-    ]
-
-
-def _k_apply(r: list[Array], v: list[Array], inverse: bool = False) -> list[Array]:
-    """R v R~ = v + w t + u x t with u = -b (Hamilton vector part), t = 2 u x v."""
-    w, b1, b2, b3 = r
-    if inverse:
-        b1, b2, b3 = -b1, -b2, -b3
-    if isinstance(w, np.ndarray):
-        return _k_apply_numpy(w, b1, b2, b3, *v)
-    v1, v2, v3 = v
-    t1 = 2.0 * (b3 * v2 - b2 * v3)
-    t2 = 2.0 * (b1 * v3 - b3 * v1)
-    t3 = 2.0 * (b2 * v1 - b1 * v2)
-    return [
-        v1 + w * t1 - (b2 * t3 - b3 * t2),
-        v2 + w * t2 - (b3 * t1 - b1 * t3),
-        v3 + w * t3 - (b1 * t2 - b2 * t1),
-    ]
-
-
-def _k_apply_numpy(
-    w: np.ndarray, b1: np.ndarray, b2: np.ndarray, b3: np.ndarray,
-    v1: np.ndarray, v2: np.ndarray, v3: np.ndarray,
-) -> list[np.ndarray]:
-    """:func:`_k_apply` with in-place numpy operations (same formula and rounding order
-    up to the sign of zero; about 20% faster on a block, apply being the hot path)."""
-    m = max(x.shape[0] for x in (w, v1))
-    dt = np.result_type(w, v1)
-    t1, t2, t3, tmp = (np.empty(m, dtype=dt) for _ in range(4))
-    np.multiply(b3, v2, out=t1)
-    np.multiply(b2, v3, out=tmp)
-    t1 -= tmp
-    t1 += t1
-    np.multiply(b1, v3, out=t2)
-    np.multiply(b3, v1, out=tmp)
-    t2 -= tmp
-    t2 += t2
-    np.multiply(b2, v1, out=t3)
-    np.multiply(b1, v2, out=tmp)
-    t3 -= tmp
-    t3 += t3
-    out = []
-    for vi, ti, (pa, pb), (qa, qb) in (
-        (v1, t1, (b2, t3), (b3, t2)), (v2, t2, (b3, t1), (b1, t3)), (v3, t3, (b1, t2), (b2, t1))
-    ):
-        o = np.multiply(w, ti)
-        o += vi
-        np.multiply(pa, pb, out=tmp)
-        o -= tmp
-        np.multiply(qa, qb, out=tmp)
-        o += tmp
-        out.append(o)
-    return out
-
-
-def _k_matrix(r: list[Array]) -> list[Array]:
-    """Rotation matrix (row-major 9 entries) of (not necessarily unit) rotor components.
-
-    The Hamilton formula with q = (w, -b); the signs of the vector part are folded in
-    (xy = b1 b2, wx = -w b1, ...), and everything is divided by |r|^2.
-    """
-    w, b1, b2, b3 = r
-    if isinstance(w, np.ndarray):
-        return _k_matrix_numpy(w, b1, b2, b3)
-    sc = 2.0 / (w * w + b1 * b1 + b2 * b2 + b3 * b3)
-    x, y, z = b1 * sc, b2 * sc, b3 * sc
-    xx, yy, zz = b1 * x, b2 * y, b3 * z
-    xy, xz, yz = b1 * y, b1 * z, b2 * z
-    wx, wy, wz = w * x, w * y, w * z
-    return [
-        1.0 - (yy + zz), xy + wz, xz - wy,
-        xy - wz, 1.0 - (xx + zz), yz + wx,
-        xz + wy, yz - wx, 1.0 - (xx + yy),
-    ]
-
-
-def _k_matrix_numpy(
-    w: np.ndarray, b1: np.ndarray, b2: np.ndarray, b3: np.ndarray
-) -> list[np.ndarray]:
-    """:func:`_k_matrix` with in-place numpy operations (same formula)."""
-    sc = np.multiply(w, w)
-    tmp = np.multiply(b1, b1)
-    sc += tmp
-    np.multiply(b2, b2, out=tmp)
-    sc += tmp
-    np.multiply(b3, b3, out=tmp)
-    sc += tmp
-    np.divide(2.0, sc, out=sc)
-    x, y, z = np.multiply(b1, sc), np.multiply(b2, sc), sc
-    np.multiply(b3, sc, out=z)
-    xx, yy, zz = np.multiply(b1, x), np.multiply(b2, y), np.multiply(b3, z)
-    xy, xz, yz = np.multiply(b1, y), np.multiply(b1, z), np.multiply(b2, z)
-    wx, wy, wz = np.multiply(w, x, out=x), np.multiply(w, y, out=y), np.multiply(w, z, out=z)
-    m00 = np.add(yy, zz)
-    np.subtract(1.0, m00, out=m00)
-    m11 = np.add(xx, zz, out=zz)
-    np.subtract(1.0, m11, out=m11)
-    m22 = np.add(xx, yy, out=yy)
-    np.subtract(1.0, m22, out=m22)
-    return [
-        m00, np.add(xy, wz), np.subtract(xz, wy),
-        np.subtract(xy, wz, out=xy), m11, np.add(yz, wx),
-        np.add(xz, wy, out=xz), np.subtract(yz, wx, out=yz), m22,
-    ]
-
-
-def _k_reverse(c: list[Array]) -> list[Array]:
-    return [c[0], -c[1], -c[2], -c[3]]
 
 
 def _k_canonical(c: list[Array]) -> list[Array]:
@@ -360,6 +165,44 @@ def _k_from_quat(q: list[Array], scalar_first: bool) -> tuple[list[Array], Array
     return [w * inv, x * m, y * m, z * m], n2
 
 
+# Signed permutations (rows: input component, columns: output component) for numpy
+# conversions written as one small BLAS product per block (each output row written once,
+# contiguously; numpy's strided column writes cost more than the arithmetic).
+_XYZW_TO_ROTOR = np.zeros((4, 4))
+_XYZW_TO_ROTOR[3, 0] = 1.0
+_XYZW_TO_ROTOR[0, 1] = _XYZW_TO_ROTOR[1, 2] = _XYZW_TO_ROTOR[2, 3] = -1.0
+_WXYZ_TO_ROTOR = np.diag([1.0, -1.0, -1.0, -1.0])
+_ROTOR_TO_XYZW = _XYZW_TO_ROTOR.T.copy()
+
+
+def _from_quat_numpy(q: np.ndarray, scalar_first: bool) -> tuple[np.ndarray, np.ndarray]:
+    """numpy (..., 4) quaternions -> (unit rotor components, |q|^2), as :func:`_k_from_quat`
+    (|q|^2 by one fused einsum per cache block, then scale and signed permutation by one
+    (m, 4) @ (4, 4) product written straight into the output)."""
+    f = q.reshape(-1, 4)
+    n = f.shape[0]
+    out = np.empty((n, 4))
+    n2 = np.empty(n)
+    perm = _WXYZ_TO_ROTOR if scalar_first else _XYZW_TO_ROTOR
+    for i in range(0, n, _CHUNK):
+        j = min(i + _CHUNK, n)
+        a = np.ascontiguousarray(f[i:j].T)
+        s = np.einsum("ij,ij->j", a, a, out=n2[i:j])
+        a /= np.sqrt(s)
+        np.matmul(a.T, perm, out=out[i:j])
+    return out.reshape(q.shape), n2.reshape(q.shape[:-1])
+
+
+def _permute_rows(c: np.ndarray, perm: np.ndarray) -> np.ndarray:
+    """numpy (..., 4) @ perm (a signed permutation), by cache blocks."""
+    f = c.reshape(-1, 4)
+    out = np.empty(f.shape, dtype=c.dtype)
+    p = perm.astype(c.dtype, copy=False)
+    for i in range(0, f.shape[0], _CHUNK):
+        np.matmul(f[i:i + _CHUNK], p, out=out[i:i + _CHUNK])
+    return out.reshape(c.shape)
+
+
 def _k_as_quat(c: list[Array], canonical: bool, scalar_first: bool) -> list[Array]:
     if canonical:
         c = _k_canonical(c)
@@ -404,7 +247,6 @@ def _k_from_matrix(m: list[Array], det: list[Array] | None = None) -> list[Array
     then convert"). Shepperd: the candidate 4|q_k| q with the largest |q_k| is kept
     (first one on ties, like argmax), normalised, scalar part made >= 0.
     """
-    xp = _xp(*m)
     m00, m01, m02, m10, m11, m12, m20, m21, m22 = m
     # cofactor matrix = det(M) M^-T
     c00, c01, c02 = m11 * m22 - m12 * m21, m12 * m20 - m10 * m22, m10 * m21 - m11 * m20
@@ -415,25 +257,7 @@ def _k_from_matrix(m: list[Array], det: list[Array] | None = None) -> list[Array
     m00, m01, m02 = 0.5 * m00 + h * c00, 0.5 * m01 + h * c01, 0.5 * m02 + h * c02
     m10, m11, m12 = 0.5 * m10 + h * c10, 0.5 * m11 + h * c11, 0.5 * m12 + h * c12
     m20, m21, m22 = 0.5 * m20 + h * c20, 0.5 * m21 + h * c21, 0.5 * m22 + h * c22
-    tr = m00 + m11 + m22
-    # candidates, Hamilton (w, x, y, z), each = 4 q_k q
-    cands = [
-        [1.0 + tr, m21 - m12, m02 - m20, m10 - m01],
-        [m21 - m12, 1.0 + m00 - m11 - m22, m01 + m10, m02 + m20],
-        [m02 - m20, m01 + m10, 1.0 - m00 + m11 - m22, m12 + m21],
-        [m10 - m01, m02 + m20, m12 + m21, 1.0 - m00 - m11 + m22],
-    ]
-    diag = [cands[k][k] for k in range(4)]
-    q = cands[0]
-    best = diag[0]
-    for k in (1, 2, 3):
-        take = diag[k] > best
-        best = xp.where(take, diag[k], best)
-        q = [xp.where(take, a, b) for a, b in zip(cands[k], q)]
-    w, x, y, z = q
-    f = 1.0 / xp.sqrt(w * w + x * x + y * y + z * z)
-    f = xp.where(w < 0, -f, f)
-    return [w * f, -x * f, -y * f, -z * f]
+    return _k_shepperd([m00, m01, m02, m10, m11, m12, m20, m21, m22])
 
 
 def _k_polar(m: list[Array], iterations: int = 12) -> list[Array]:
@@ -548,19 +372,20 @@ def _signs(x: Array, values: tuple[float, ...]) -> Array:
 
 def _reverse(c: Array) -> Array:
     """Reverse of even components: (s, b) -> (s, -b)."""
-    if isinstance(c, np.ndarray):  # one negation pass plus a column copy
-        out = np.negative(c)
-        out[..., 0] = c[..., 0]
-        return out
-    return c * _signs(c, (1.0, -1.0, -1.0, -1.0))
+    return K.even_reverse(c)
 
 
 def _to_xyzw(c: Array) -> Array:
-    """Rotor components -> Hamilton (x, y, z, w) = (-b1, -b2, -b3, s)."""
-    if isinstance(c, np.ndarray):  # a gather, then negate three columns in place
-        out = c[..., [1, 2, 3, 0]]
-        np.negative(out[..., 0:3], out=out[..., 0:3])
-        return out
+    """Rotor components -> Hamilton (x, y, z, w) = (-b1, -b2, -b3, s).
+
+    numpy: one (m, 4) @ (4, 4) signed permutation per cache block, which writes the
+    output once (a gather plus negation, or a column fix-up, is a second pass). A NaN or
+    infinite component (never present in a valid rotor) spreads to its whole row.
+    """
+    if type(c) is np.ndarray and c.size >= 64 and c.dtype == np.float64:
+        if c.size <= 4 * _CHUNK:  # one product: fewest calls
+            return np.matmul(c, _ROTOR_TO_XYZW)
+        return _permute_rows(c, _ROTOR_TO_XYZW)
     xp = namespace(c)
     return xp.concat([-c[..., 1:4], c[..., 0:1]], axis=-1)
 
@@ -703,9 +528,14 @@ class Rotor:
         check_last_dim(q, "quat", 4)
         xp = namespace(q)
         kern = lambda x: _k_from_quat(x, scalar_first)
+        big = type(q) is np.ndarray and q.size >= 64
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # validated below
-            c, n2 = _ew(kern, (q,), (1,), ((4,), ()))
-        if not bool(xp.all(xp.isfinite(n2) & (n2 > 0))):
+            c, n2 = _from_quat_numpy(q, scalar_first) if big else _ew(kern, (q,), (1,), ((4,), ()))
+        if big:  # two reductions, no temporaries; NaN fails both tests
+            ok = bool(n2.min() > 0) and bool(n2.max() < np.inf) if n2.size else True
+        else:
+            ok = bool(xp.all(xp.isfinite(n2) & (n2 > 0)))
+        if not ok:
             check_finite(q, "quat")
             if not bool(xp.all(n2 > 0)):
                 raise NotUnitError(
@@ -978,7 +808,7 @@ class Rotor:
 
     def as_matrix(self) -> Array:
         """Rotation matrices (..., 3, 3) with ``M @ v == R.apply(v)``."""
-        return _ew(lambda c: (_k_matrix(c),), (self.components,), (1,), ((3, 3),))[0]
+        return K.rotor_to_matrix(self.components)
 
     def as_rotvec(self, degrees: bool = False) -> Array:
         """Rotation vectors θn (..., 3), θ in [0, π] (scipy ``as_rotvec``).
@@ -1082,8 +912,7 @@ class Rotor:
         check_last_dim(v, "vectors", 3)
         broadcast_batch(("rotor", "vectors"), tuple(r.shape[:-1]), tuple(v.shape[:-1]))
         check_finite(v, "vectors")
-        kern = lambda x, y: (_k_apply(x, y, inverse),)
-        return _ew(kern, (r, v), (1, 1), ((3,),))[0]
+        return K._apply(r, v, inverse)
 
     def mean(self, weights: Array | None = None) -> Rotor:
         """Chordal L2 mean over all batch axes (scipy ``mean`` with axis=None).
