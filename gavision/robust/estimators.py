@@ -210,7 +210,6 @@ def _sq_reproj_gemm(cam: Any, models: Array, u: Array, X: Array,
     """
     xp = namespace(models, X)
     a, m = models.shape[0], models.shape[1]
-    n = X.shape[1]
     dev = _device(X)
     if cache is not None:
         feats = cache.get((u, X), lambda: _reproj_features(u, X))  # (A, 12, N)

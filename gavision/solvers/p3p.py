@@ -281,7 +281,7 @@ def _p3p_kernel(y: Array, X: Array, relaxed: bool = False, mirror: bool = False)
     conic_ok = dmax > tiny
     v = xp.where(use0[..., None], col0, xp.where(use1[..., None], col1, col2))
     v = v / xp.sqrt(xp.where(conic_ok, dmax, 1.0))[..., None]
-    v0, v1, v2 = v[..., 0], v[..., 1], v[..., 2]
+    v1, v2 = v[..., 1], v[..., 2]
     # D = C + [v]_x is rank one: its first column and first row are the lines
     lines = (
         (c00, c01 + v2, c02 - v1),  # column 0: (D00, D10, D20)
