@@ -395,6 +395,32 @@ def _count(xp: Any, w: Array | None, batch: tuple, n: int, like: Array) -> tuple
 # --------------------------------------------------------------------------
 # public entry points
 # --------------------------------------------------------------------------
+def _closed_form(
+    src: Array, dst: Array, weights: Array | None, min_points: int, name: str,
+    scale: bool, solver: str, rigid: bool,
+) -> tuple[dict[str, Any], Array, Array]:
+    """The closed-form least-squares fit shared by :func:`estimate_rotation` and
+    :func:`estimate_rigid`: the common result fields, the translation and the scale."""
+    a, b, w, batch = _prepare(src, dst, weights, min_points, name)
+    xp = fast_namespace(a, b)
+    n = a.shape[-2]
+    comps, t, s, rmse, cond, finite = _fit(a, b, w, scale, solver, True, rigid)
+    inl, nnz = _count(xp, w, batch, n, a)
+    st = _status(xp, cond, nnz, min_points, _rigid.degenerate_tolerance(a), finite)
+    fields = dict(
+        rotor=Rotor(comps),
+        rmse=rmse,
+        success=st == int(Status.OK),
+        status=st,
+        conditioning=cond,
+        weights=_weights_out(xp, w, a, batch, n),
+        inliers=inl,
+        num_inliers=nnz,
+        num_iterations=_zeros_int(xp, batch, a),
+    )
+    return fields, t, s
+
+
 def estimate_rotation(
     src: Array,
     dst: Array,
@@ -464,23 +490,10 @@ def estimate_rotation(
     solver = _check_solver(_solver)
     if method == "reciprocal":
         return _rotation_reciprocal(src, dst, weights)
-    a, b, w, batch = _prepare(src, dst, weights, 2, "estimate_rotation(method='lsq')")
-    xp = fast_namespace(a, b)
-    n = a.shape[-2]
-    comps, _, _, rmse, cond, finite = _fit(a, b, w, False, solver, True, False)
-    inl, nnz = _count(xp, w, batch, n, a)
-    st = _status(xp, cond, nnz, 2, _rigid.degenerate_tolerance(a), finite)
-    return RotationEstimate(
-        rotor=Rotor(comps),
-        rmse=rmse,
-        success=st == int(Status.OK),
-        status=st,
-        conditioning=cond,
-        weights=_weights_out(xp, w, a, batch, n),
-        inliers=inl,
-        num_inliers=nnz,
-        num_iterations=_zeros_int(xp, batch, a),
+    fields, _, _ = _closed_form(
+        src, dst, weights, 2, "estimate_rotation(method='lsq')", False, solver, False
     )
+    return RotationEstimate(**fields)
 
 
 def _rotation_reciprocal(src: Any, dst: Any, weights: Any) -> RotationEstimate:
@@ -581,25 +594,8 @@ def estimate_rigid(
 
         return robust_estimate_rigid(src, dst, weights, scale, ransac)
     solver = _check_solver(_solver)
-    a, b, w, batch = _prepare(src, dst, weights, 3, "estimate_rigid")
-    xp = fast_namespace(a, b)
-    n = a.shape[-2]
-    comps, t, s, rmse, cond, finite = _fit(a, b, w, scale, solver, True, True)
-    inl, nnz = _count(xp, w, batch, n, a)
-    st = _status(xp, cond, nnz, 3, _rigid.degenerate_tolerance(a), finite)
-    return RigidEstimate(
-        rotor=Rotor(comps),
-        rmse=rmse,
-        success=st == int(Status.OK),
-        status=st,
-        conditioning=cond,
-        weights=_weights_out(xp, w, a, batch, n),
-        inliers=inl,
-        num_inliers=nnz,
-        num_iterations=_zeros_int(xp, batch, a),
-        translation=t,
-        scale=s,
-    )
+    fields, t, s = _closed_form(src, dst, weights, 3, "estimate_rigid", scale, solver, True)
+    return RigidEstimate(**fields, translation=t, scale=s)
 
 
 def refine_rigid(
