@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,9 @@ else:
 
 BACKENDS = ["numpy"] + (["torch"] if torch is not None else [])
 
+# GAVISION_TEST_DEVICE=cuda runs every torch-backend test on that device (GPU checks).
+TORCH_DEVICE = os.environ.get("GAVISION_TEST_DEVICE", "cpu")
+
 
 class Backend:
     """Converts numpy test data to the backend under test and back."""
@@ -27,7 +32,7 @@ class Backend:
         x = np.asarray(x, dtype=np.float64)
         if self.name == "numpy":
             return x
-        return torch.as_tensor(x, dtype=getattr(torch, self.dtype))
+        return torch.as_tensor(x, dtype=getattr(torch, self.dtype), device=TORCH_DEVICE)
 
     @staticmethod
     def to_numpy(x):
