@@ -6,6 +6,14 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
+
+# Property tests are derandomised so that CI and every developer see the same examples,
+# and never fail for being slow on a loaded machine.
+settings.register_profile(
+    "gavision", derandomize=True, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "gavision"))
 
 try:
     import torch
