@@ -731,3 +731,37 @@ def test_feature_cache_only_inside_ransac():
     # ransac() switches the cache on for its duration only
     res = ransac(est, (src, dst), RansacOptions(threshold=0.1, significance=0.0, max_iterations=200))
     assert res.num_iterations.min() >= 100 and not est._cache.enabled and est._cache._val is None
+
+
+def test_single_problem_fast_paths_match_batched_forms():
+    """The one-problem numpy paths of the rigid adapter (QCP on Python floats for the
+    weighted refit, the one-model residual kernel) agree with the batched forms: the
+    refit within rounding (scale and rigid, random and far-offset data, sparse weights),
+    the residuals bit for bit."""
+    from gavision.robust import estimators as E
+
+    rng = np.random.default_rng(5)
+    for scale in (False, True):
+        est = E.RigidEstimator(scale=scale)
+        for n, off in ((3, 0.0), (50, 0.0), (1000, 1e5), (999, 3.0)):
+            src = rng.normal(size=(1, n, 3)) + off
+            q = rng.normal(size=4)
+            q /= np.linalg.norm(q)
+            dst = 1.7 * (src @ E.K.rotor_to_matrix(q).T) + rng.normal(size=3)
+            dst = dst + 1e-3 * rng.normal(size=dst.shape)
+            w = (rng.random((1, n)) < 0.7).astype(float)
+            w[0, :3] = 1.0
+            m1, c1 = est._lsq_one(src[0], dst[0], w[0])
+            # reference: the batched path on a batch of two identical problems
+            m2, c2 = est._lsq((np.repeat(src, 2, 0), np.repeat(dst, 2, 0)), np.repeat(w, 2, 0))
+            scl = 1.0 + off
+            np.testing.assert_allclose(m1[0, :4], m2[0, :4], atol=1e-12)
+            np.testing.assert_allclose(m1[0, 4:], m2[0, 4:], atol=1e-12 * scl, rtol=1e-12)
+            np.testing.assert_allclose(c1, c2[:1], atol=1e-9)
+            models = np.concatenate([m1[:, None], m2[:1, None]], axis=0)  # (2, 1, 8)
+            a2, b2 = np.repeat(src, 2, 0), np.repeat(dst, 2, 0)
+            fast = est.squared_residuals((a2, b2), models)
+            ref = E._sq_dist_to(E._transform_all(models[..., :4], models[..., 4:7],
+                                                 models[..., 7], a2), b2)
+            assert fast.shape == (2, 1, n)
+            np.testing.assert_array_equal(fast, ref)

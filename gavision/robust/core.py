@@ -353,7 +353,9 @@ def _score(r2: Array, w: Array | None, valid_pt: Array | None, tau2: float, kind
         inl = inl & valid_pt[:, None, :]
     count = xp.sum(inl, axis=-1, dtype=xp.int64)
     if kind == "msac":
-        c = xp.clip(r2, max=tau2)
+        # numpy: np.minimum is bit-identical to clip(max=) (NaN propagates in both) and
+        # skips clip's ~20 us of argument handling per call
+        c = np.minimum(r2, tau2) if type(r2) is np.ndarray else xp.clip(r2, max=tau2)
         if w is not None:
             c = c * w[:, None, :]
         elif valid_pt is not None:

@@ -86,6 +86,20 @@ def _transform_all(rotors: Array, trans: Array | None, scale: Array | None, pts:
     return xp.reshape(xp.matmul(ph, big), (a, n, 3, m))
 
 
+def _sq_dist_one(models: _np.ndarray, src: _np.ndarray, dst: _np.ndarray) -> _np.ndarray:
+    """numpy, one model per problem (models (A, 1, 8)): ``_sq_dist_to(_transform_all(...))``
+    with the same products and sums in the same order (bit-identical), fewer temporaries.
+    Returns (A, 1, N)."""
+    a, n = src.shape[0], src.shape[1]
+    rt = _np.swapaxes(K.rotor_to_matrix(models[:, 0, :4]), -1, -2) * models[:, 0, 7, None, None]
+    big = _np.concatenate([rt, models[:, 0, None, 4:7]], axis=1)  # (A, 4, 3) = [s R^T; t]
+    ph = _np.concatenate([src, _np.ones((a, n, 1), dtype=src.dtype)], axis=-1)
+    d = _np.matmul(ph, big)
+    d -= dst
+    r2 = d[:, :, 0] * d[:, :, 0] + d[:, :, 1] * d[:, :, 1] + d[:, :, 2] * d[:, :, 2]
+    return r2[:, None, :]
+
+
 def _sq_dist_to(pred: Array, target: Array) -> Array:
     """|pred - target|^2 for pred (A, N, 3, M), target (A, N, 3) -> (A, M, N) (a view)."""
     xp = namespace(pred, target)
@@ -350,6 +364,8 @@ class RigidEstimator:
         if _use_gemm(src, models):
             return _sq_dist_gemm(models[..., :4], models[..., 4:7], models[..., 7], src, dst,
                                  self._cache)
+        if type(models) is _np.ndarray and type(src) is _np.ndarray and models.shape[1] == 1:
+            return _sq_dist_one(models, src, dst)
         pred = _transform_all(models[..., :4], models[..., 4:7], models[..., 7], src)
         return _sq_dist_to(pred, dst)
 
@@ -366,6 +382,12 @@ class RigidEstimator:
         from ..solvers.rigid import rotor_from_covariance, weighted_moments
 
         src, dst = data
+        if (type(src) is _np.ndarray and type(dst) is _np.ndarray and type(w) is _np.ndarray
+                and src.ndim == 3 and src.shape[0] == 1 and dst.shape == src.shape
+                and w.shape == src.shape[:2] and src.dtype == _np.float64):
+            out = self._lsq_one(src[0], dst[0], w[0])
+            if out is not None:
+                return out
         xp = namespace(src, dst)
         h, ma, mb, _, ga, gb = weighted_moments(src, dst, w, center=True)
         comps, lam, cond = rotor_from_covariance(h, ga, gb)
@@ -375,6 +397,30 @@ class RigidEstimator:
             sc = xp.ones_like(ga)
         t = mb - sc[..., None] * K.rotor_apply(comps, ma)
         return xp.concat([comps, t, sc[..., None]], axis=-1), cond
+
+    def _lsq_one(self, src: _np.ndarray, dst: _np.ndarray,
+                 w: _np.ndarray) -> tuple[Array, Array] | None:
+        """:meth:`_lsq` of one float64 numpy problem, (N, 3) points and (N,) weights: the
+        same moments and QCP on Python floats (``moment_entries`` / ``qcp_entries``, the
+        single-problem fast path of ``rotor_from_covariance``) instead of the batched
+        arrays, ~10x fewer numpy calls. Returns ((1, 8) model, (1,) conditioning), or None
+        where the moments did not take the float path (the caller then runs the batch one)."""
+        from ..solvers.rigid import degenerate_tolerance, moment_entries, qcp_entries
+
+        m = moment_entries(src, dst, w, center=True)
+        if not m.scalar:  # not the float path (not expected for float64 numpy input)
+            return None
+        (s, b1, b2, b3), lam, cond = qcp_entries(m, degenerate_tolerance(src))
+        ga = m.ga
+        if self.scale:
+            sc = lam / ga if ga > 0 else 1.0
+        else:
+            sc = 1.0
+        comps = _np.array([[s, b1, b2, b3]])
+        ma = _np.array([m.ma])
+        t = _np.array([m.mb]) - sc * K.rotor_apply(comps, ma)
+        model = _np.concatenate([comps, t, _np.array([[sc]])], axis=-1)
+        return model, _np.array([cond])
 
     def break_correspondences(self, data: tuple[Array, ...], perm: Array) -> tuple[Array, ...]:
         return (data[0], _take_points(data[1], perm))
