@@ -161,22 +161,24 @@ class Multivector:
         return cls(xp.stack([x] + [z] * 7, axis=-1))
 
     @classmethod
-    def from_vector(cls, v: Array) -> Multivector:
-        """Vectors v1 e1 + v2 e2 + v3 e3 from (..., 3)."""
-        x = as_float(v, "v")
-        check_last_dim(x, "v", 3)
+    def _from_triple(cls, values: Array, name: str, first: int) -> Multivector:
+        """Place (..., 3) components at slots first..first+2 (1: vector, 4: bivector)."""
+        x = as_float(values, name)
+        check_last_dim(x, name, 3)
         xp = namespace(x)
         z = xp.zeros_like(x[..., :1])
-        return cls(xp.concat([z, x, z, z, z, z], axis=-1))
+        parts = [z] * first + [x] + [z] * (5 - first)
+        return cls(xp.concat(parts, axis=-1))
+
+    @classmethod
+    def from_vector(cls, v: Array) -> Multivector:
+        """Vectors v1 e1 + v2 e2 + v3 e3 from (..., 3)."""
+        return cls._from_triple(v, "v", 1)
 
     @classmethod
     def from_bivector(cls, b: Array) -> Multivector:
         """Bivectors b23 e23 + b31 e31 + b12 e12 from (..., 3) = (b23, b31, b12)."""
-        x = as_float(b, "b")
-        check_last_dim(x, "b", 3)
-        xp = namespace(x)
-        z = xp.zeros_like(x[..., :1])
-        return cls(xp.concat([z, z, z, z, x, z], axis=-1))
+        return cls._from_triple(b, "b", 4)
 
     @classmethod
     def from_pseudoscalar(cls, p: Array) -> Multivector:

@@ -268,7 +268,18 @@ def _identity_like(x: Array, shape: tuple) -> Array:
 # --------------------------------------------------------------------------------------------
 # 3D-3D estimators
 # --------------------------------------------------------------------------------------------
-class RotationEstimator:
+class _CachedFeatures:
+    """The ``cache_features`` hook shared by the built-in estimators (each owns a
+    :class:`_FeatureCache` as ``self._cache``)."""
+
+    _cache: _FeatureCache
+
+    def cache_features(self, on: bool) -> None:
+        """Enable (during one ransac call) or disable and drop the per-point feature cache."""
+        self._cache.set_enabled(on)
+
+
+class RotationEstimator(_CachedFeatures):
     """dst ~ R src R~: 2-pair minimal solver, residuals in the units of dst (data = (src, dst))."""
 
     sample_size = 2
@@ -291,10 +302,6 @@ class RotationEstimator:
         comps, valid, _ = rotor_from_frames(frame(a2), frame(b2))
         return comps[:, :, None, :], valid[:, :, None]
 
-    def cache_features(self, on: bool) -> None:
-        """Enable (during one ransac call) or disable and drop the per-point feature cache."""
-        self._cache.set_enabled(on)
-
     def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         src, dst = data
         if _use_gemm(src, models):
@@ -316,7 +323,7 @@ class RotationEstimator:
         return (data[0], _take_points(data[1], perm))
 
 
-class RigidEstimator:
+class RigidEstimator(_CachedFeatures):
     """dst ~ s R src R~ + t (s = 1 unless ``scale``): 3-pair minimal solver.
 
     Models are (..., 8) = (rotor (4), translation (3), scale (1)); data = (src, dst);
@@ -354,10 +361,6 @@ class RigidEstimator:
             valid = valid & ok
         model = xp.concat([comps, t, k[..., None]], axis=-1)
         return model[:, :, None, :], valid[:, :, None]
-
-    def cache_features(self, on: bool) -> None:
-        """Enable (during one ransac call) or disable and drop the per-point feature cache."""
-        self._cache.set_enabled(on)
 
     def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         src, dst = data
@@ -602,7 +605,7 @@ def robust_estimate_rigid(
 # --------------------------------------------------------------------------------------------
 # absolute pose
 # --------------------------------------------------------------------------------------------
-class AbsolutePoseEstimator:
+class AbsolutePoseEstimator(_CachedFeatures):
     """u_i ~ pi(R X_i R~ + t): P3P on unit bearings, residuals in pixels.
 
     data = (points2d (A, N, 2), bearings (A, N, 3), points3d (A, N, 3)); models (..., 7) =
@@ -635,10 +638,6 @@ class AbsolutePoseEstimator:
         xp = namespace(X)
         rot, tr, valid = p3p(_gather(y, idx), _gather(X, idx))
         return xp.concat([rot, tr], axis=-1), valid
-
-    def cache_features(self, on: bool) -> None:
-        """Enable (during one ransac call) or disable and drop the per-point feature cache."""
-        self._cache.set_enabled(on)
 
     def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
         u, _, X = data
