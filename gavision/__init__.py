@@ -65,6 +65,7 @@ _LAZY: dict[str, str] = {
     # robust
     "ransac": "robust",
     "RansacOptions": "robust",
+    "RansacReport": "results",
 }
 
 __all__ = [
@@ -112,6 +113,7 @@ __all__ = [
     "AbsolutePoseEstimate",
     "ransac",
     "RansacOptions",
+    "RansacReport",
 ]
 
 

@@ -49,7 +49,6 @@ every failed problem still holds finite numbers.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import array_api_compat
@@ -60,6 +59,7 @@ from ._backend import as_floats, broadcast_batch, check_finite, eps
 from .camera import Camera, as_camera
 from .errors import OptionError, ShapeError
 from .losses import check_loss, robust_cost, robust_weights
+from .results import AbsolutePoseEstimate
 from .rotor import Rotor
 from .solvers.p3p import _ns, _p3p_kernel
 from .solvers.pnp import orthogonal_iteration, p3p_hypotheses
@@ -70,37 +70,6 @@ Array = Any
 __all__ = ["AbsolutePoseEstimate", "estimate_absolute_pose", "refine_absolute_pose", "METHODS"]
 
 METHODS = ("auto", "p3p", "oi")
-
-
-@dataclass(frozen=True, eq=False)
-class AbsolutePoseEstimate:
-    """Result of :func:`estimate_absolute_pose` / :func:`refine_absolute_pose` (batch (...)).
-
-    Attributes:
-        rotor: :class:`Rotor` of shape (...): cam_from_world rotation.
-        translation: (..., 3) cam_from_world translation (world units):
-            x_cam = R X R~ + t.
-        reprojection_rmse: (...) root mean square pixel error over the points with
-            non-zero input weight, sqrt(sum |pi(x_cam) - u|^2 / count).
-        success: (...) bool, ``status == Status.OK``.
-        status: (...) int :class:`Status` codes.
-        num_iterations: (...) int: LM iterations when refined, orthogonal-iteration
-            iterations otherwise, 0 for the closed-form P3P.
-        weights: (..., N) final weights used (input weight times the robust-loss IRLS
-            weight at the solution).
-        inliers: (..., N) bool, ``weights > 0``.
-        num_inliers: (...) int.
-    """
-
-    rotor: Rotor
-    translation: Array
-    reprojection_rmse: Array
-    success: Array
-    status: Array
-    num_iterations: Array
-    weights: Array
-    inliers: Array
-    num_inliers: Array
 
 
 # --------------------------------------------------------------------------------------------

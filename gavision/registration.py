@@ -30,7 +30,6 @@ exception.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import array_api_compat
@@ -41,6 +40,7 @@ from ._backend import as_float, as_floats, broadcast_batch, check_last_dim, eps,
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .losses import check_loss, robust_weights
 from .metrics import relative_angle
+from .results import RigidEstimate, RotationEstimate
 from .rotor import Rotor
 from .solvers import rigid as _rigid
 from .solvers.rigid import fast_namespace
@@ -61,65 +61,6 @@ METHODS = ("lsq", "reciprocal")
 # private ``_solver`` option: "auto" / "qcp" run QCP on the moment entries
 # (gavision.solvers.rigid.qcp_entries), "eigh" the batched LAPACK reference path
 _SOLVERS = ("auto", "qcp", "eigh")
-
-
-@dataclass(frozen=True, eq=False)
-class RotationEstimate:
-    """Result of :func:`estimate_rotation` (batch shape ``(...)``).
-
-    Attributes:
-        rotor: :class:`Rotor` of batch shape (...), dst ~ R src R~ (scalar >= 0).
-        rmse: (...) sqrt(sum w |dst - R src R~|^2 / sum w), units of the points.
-        success: (...) bool, ``status == Status.OK``.
-        status: (...) int64 :class:`Status` codes.
-        conditioning: (...) normalised eigengap of Horn's K in [0, 1]
-            (0 = the rotor is not unique; see :mod:`gavision.solvers.rigid`).
-            For ``method="reciprocal"``: |det| of the unit-normalised source frame.
-        weights: (..., N) the weights used (ones when none were given: then a
-            read-only broadcast view, as is ``inliers``).
-        inliers: (..., N) bool, ``weights > 0``.
-        num_inliers: (...) int64, number of inliers.
-        num_iterations: (...) int64, 0 for the closed forms, IRLS iterations for
-            :func:`refine_rigid`.
-    """
-
-    rotor: Rotor
-    rmse: Array
-    success: Array
-    status: Array
-    conditioning: Array
-    weights: Array
-    inliers: Array
-    num_inliers: Array
-    num_iterations: Array
-
-
-@dataclass(frozen=True, eq=False)
-class RigidEstimate(RotationEstimate):
-    """Result of :func:`estimate_rigid` / :func:`refine_rigid`: the fields of
-    :class:`RotationEstimate` plus
-
-    Attributes:
-        translation: (..., 3) t, units of ``dst``.
-        scale: (...) s (exactly 1 when ``scale=False``).
-
-    ``rmse`` is sqrt(sum w |dst - (s R src R~ + t)|^2 / sum w).
-    """
-
-    translation: Array
-    scale: Array
-
-    def apply(self, points: Array) -> Array:
-        """s R p R~ + t for points (..., M, 3) in the source frame."""
-        comps, t, s, p = as_floats(
-            ("rotor", "translation", "scale", "points"),
-            self.rotor.components,
-            self.translation,
-            self.scale,
-            points,
-        )
-        check_last_dim(p, "points", 3)
-        return s[..., None, None] * K.rotor_apply(comps[..., None, :], p) + t[..., None, :]
 
 
 # --------------------------------------------------------------------------

@@ -7,12 +7,14 @@
 
 from __future__ import annotations
 
-from .core import Estimator, RansacResult, ransac, required_iterations, sample_indices
+from ..results import RansacReport, RansacResult
+from .core import Estimator, ransac, required_iterations, sample_indices
 from .options import RansacOptions
 
 __all__ = [
     "Estimator",
     "RansacOptions",
+    "RansacReport",
     "RansacResult",
     "ransac",
     "required_iterations",

@@ -66,7 +66,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import array_api_compat
@@ -74,6 +73,7 @@ import numpy as np
 
 from .._backend import as_float, check_finite, is_torch, namespace, to_numpy
 from ..errors import NonFiniteError, OptionError, ShapeError
+from ..results import RansacResult
 from ..status import Status
 from .options import RansacOptions
 
@@ -140,34 +140,6 @@ class Estimator(Protocol):
     def residuals(self, data: tuple[Array, ...], models: Model) -> Array: ...
 
     def refit(self, data: tuple[Array, ...], weights: Array, model: Model) -> Model: ...
-
-
-@dataclass(frozen=True, eq=False)
-class RansacResult:
-    """Result of :func:`ransac`, batch shape ``(...)`` of the data.
-
-    Attributes:
-        model: best model, (..., model dims); for a failed problem it is the best
-            candidate found (possibly meaningless, possibly non-finite if no sample
-            was valid): adapters replace it by a neutral model. ``None`` only when no
-            problem of the batch had enough valid points to draw a single sample.
-        inliers: (..., N) bool, residual <= threshold (and positive weight).
-        num_inliers: (...) int64.
-        num_iterations: (...) int64, hypotheses drawn.
-        success: (...) bool; status: (...) int64 :class:`gavision.Status` codes.
-        score: (...) final cost (MSAC: sum w min(r^2, tau^2); RANSAC: weighted outliers).
-        chance_rate: (...) estimated chance inlier rate p0 (NaN-free; 1 if unknown).
-    Arrays are on the data's backend.
-    """
-
-    model: Model
-    inliers: Array
-    num_inliers: Array
-    num_iterations: Array
-    success: Array
-    status: Array
-    score: Array
-    chance_rate: Array
 
 
 # ----------------------------------------------------------------------------
@@ -929,4 +901,5 @@ def _ransac(
         status=unflat(to_b(status)),
         score=unflat(to_b(final_cost)),
         chance_rate=unflat(to_b(chance)),
+        num_local_optimization_steps=unflat(to_b(n_lo)),
     )

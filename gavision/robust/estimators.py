@@ -29,6 +29,7 @@ import numpy as _np
 from .. import _kernels as K
 from .._backend import as_floats, broadcast_batch, check_finite, eps, namespace
 from ..errors import OptionError, ShapeError
+from ..results import AbsolutePoseEstimate, RigidEstimate, RotationEstimate
 from ..rotor import Rotor
 from .core import ransac
 from .options import RansacOptions
@@ -502,7 +503,6 @@ def robust_estimate_rotation(
         of the inlier set, weights = input weights on the inliers (0 elsewhere), inliers,
         num_inliers, num_iterations (hypotheses drawn). Failed problems hold the identity.
     """
-    from ..registration import RotationEstimate
     from ..solvers.rigid import rotor_from_covariance, weighted_moments
 
     opts = _check_options(options)
@@ -530,6 +530,7 @@ def robust_estimate_rotation(
         inliers=res.inliers,
         num_inliers=res.num_inliers,
         num_iterations=res.num_iterations,
+        ransac_report=res.report,
     )
 
 
@@ -563,7 +564,6 @@ def robust_estimate_rigid(
         ``min_inliers`` or not significant against chance; INSUFFICIENT_WEIGHT: fewer than 3
         valid points) gives identity, zero translation, scale 1 and success False.
     """
-    from ..registration import RigidEstimate
 
     opts = _check_options(options)
     a, b, w, q, batch, xp = _prepare_3d(src, dst, weights, quality)
@@ -599,6 +599,7 @@ def robust_estimate_rigid(
         inliers=res.inliers,
         num_inliers=res.num_inliers,
         num_iterations=res.num_iterations,
+        ransac_report=res.report,
     )
 
 
@@ -713,7 +714,7 @@ def robust_estimate_absolute_pose(
         num_iterations (hypotheses drawn), weights (input weight on inliers, else 0), inliers,
         num_inliers. Failed problems hold the identity and a zero translation.
     """
-    from ..absolute_pose import AbsolutePoseEstimate, _prepare
+    from ..absolute_pose import _prepare
 
     opts = _check_options(options)
     u, X, w, batch = _prepare(points2d, points3d, weights)
@@ -752,4 +753,5 @@ def robust_estimate_absolute_pose(
         weights=wf,
         inliers=res.inliers,
         num_inliers=res.num_inliers,
+        ransac_report=res.report,
     )

@@ -1,0 +1,193 @@
+"""Result types of every estimator: frozen dataclasses, the same fields for every flag setting.
+
+Arrays have the problem's batch shape ``(...)`` (or ``(..., N)`` / ``(..., 3)`` where noted)
+and come back in the input's library, device and dtype. Data-dependent failure is a
+per-problem ``success = False`` with a :class:`gavision.Status` code and finite numbers.
+
+* :class:`RotationEstimate` (``estimate_rotation``), :class:`RigidEstimate`
+  (``estimate_rigid`` / ``refine_rigid``), :class:`AbsolutePoseEstimate`
+  (``estimate_absolute_pose`` / ``refine_absolute_pose``);
+* :class:`RansacResult` (generic :func:`gavision.robust.ransac`) and
+  :class:`RansacReport`, the RANSAC diagnostics that the robust entry points attach as
+  ``ransac_report`` (``None`` when the estimate did not come from RANSAC).
+
+This module imports only the rotor value type and the backend plumbing, so every layer
+(solvers, robust, entry points) can build results without importing an entry point.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from . import _kernels as K
+from ._backend import as_floats, check_last_dim
+from .rotor import Rotor
+
+Array = Any
+Model = Any
+
+__all__ = [
+    "AbsolutePoseEstimate",
+    "RansacReport",
+    "RansacResult",
+    "RigidEstimate",
+    "RotationEstimate",
+]
+
+
+@dataclass(frozen=True, eq=False)
+class RansacReport:
+    """Diagnostics of one RANSAC run (batch shape ``(...)`` of the problems).
+
+    Attributes:
+        score: (...) final cost of the returned model (MSAC: sum_i w_i min(r_i^2, tau^2);
+            inlier counting: weighted number of outliers).
+        chance_rate: (...) p0, the model's inlier rate on randomly re-paired data
+            (1 when the estimator cannot break correspondences or the test is off).
+        num_local_optimization_steps: (...) int64, LO refits run over the whole search.
+        num_iterations: (...) int64, minimal-sample hypotheses drawn.
+    """
+
+    score: Array
+    chance_rate: Array
+    num_local_optimization_steps: Array
+    num_iterations: Array
+
+
+@dataclass(frozen=True, eq=False)
+class RansacResult:
+    """Result of :func:`gavision.robust.ransac`, batch shape ``(...)`` of the data.
+
+    Attributes:
+        model: best model, (..., model dims); for a failed problem it is the best
+            candidate found (possibly meaningless, possibly non-finite if no sample
+            was valid): adapters replace it by a neutral model. ``None`` only when no
+            problem of the batch had enough valid points to draw a single sample.
+        inliers: (..., N) bool, residual <= threshold (and positive weight).
+        num_inliers: (...) int64.
+        num_iterations: (...) int64, hypotheses drawn.
+        success: (...) bool; status: (...) int64 :class:`gavision.Status` codes.
+        score: (...) final cost (MSAC: sum w min(r^2, tau^2); RANSAC: weighted outliers).
+        chance_rate: (...) estimated chance inlier rate p0 (NaN-free; 1 if unknown).
+        num_local_optimization_steps: (...) int64, LO refits run.
+    Arrays are on the data's backend.
+    """
+
+    model: Model
+    inliers: Array
+    num_inliers: Array
+    num_iterations: Array
+    success: Array
+    status: Array
+    score: Array
+    chance_rate: Array
+    num_local_optimization_steps: Array = None
+
+    @property
+    def report(self) -> RansacReport:
+        """The diagnostics as a :class:`RansacReport` (what robust estimates carry)."""
+        return RansacReport(
+            score=self.score,
+            chance_rate=self.chance_rate,
+            num_local_optimization_steps=self.num_local_optimization_steps,
+            num_iterations=self.num_iterations,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class RotationEstimate:
+    """Result of :func:`gavision.estimate_rotation` (batch shape ``(...)``).
+
+    Attributes:
+        rotor: :class:`Rotor` of batch shape (...), dst ~ R src R~ (scalar >= 0).
+        rmse: (...) sqrt(sum w |dst - R src R~|^2 / sum w), units of the points.
+        success: (...) bool, ``status == Status.OK``.
+        status: (...) int64 :class:`Status` codes.
+        conditioning: (...) normalised eigengap of Horn's K in [0, 1]
+            (0 = the rotor is not unique; see :mod:`gavision.solvers.rigid`).
+            For ``method="reciprocal"``: |det| of the unit-normalised source frame.
+        weights: (..., N) the weights used (ones when none were given: then a
+            read-only broadcast view, as is ``inliers``).
+        inliers: (..., N) bool, ``weights > 0``.
+        num_inliers: (...) int64, number of inliers.
+        num_iterations: (...) int64, 0 for the closed forms, IRLS iterations for
+            :func:`gavision.refine_rigid`, hypotheses drawn with ``ransac=``.
+        ransac_report: :class:`RansacReport` with ``ransac=``, else ``None``
+            (keyword-only).
+    """
+
+    rotor: Rotor
+    rmse: Array
+    success: Array
+    status: Array
+    conditioning: Array
+    weights: Array
+    inliers: Array
+    num_inliers: Array
+    num_iterations: Array
+    ransac_report: RansacReport | None = field(default=None, kw_only=True)
+
+
+@dataclass(frozen=True, eq=False)
+class RigidEstimate(RotationEstimate):
+    """Result of :func:`gavision.estimate_rigid` / :func:`gavision.refine_rigid`: the
+    fields of :class:`RotationEstimate` plus
+
+    Attributes:
+        translation: (..., 3) t, units of ``dst``.
+        scale: (...) s (exactly 1 when ``scale=False``).
+
+    ``rmse`` is sqrt(sum w |dst - (s R src R~ + t)|^2 / sum w).
+    """
+
+    translation: Array
+    scale: Array
+
+    def apply(self, points: Array) -> Array:
+        """s R p R~ + t for points (..., M, 3) in the source frame."""
+        comps, t, s, p = as_floats(
+            ("rotor", "translation", "scale", "points"),
+            self.rotor.components,
+            self.translation,
+            self.scale,
+            points,
+        )
+        check_last_dim(p, "points", 3)
+        return s[..., None, None] * K.rotor_apply(comps[..., None, :], p) + t[..., None, :]
+
+
+@dataclass(frozen=True, eq=False)
+class AbsolutePoseEstimate:
+    """Result of :func:`gavision.estimate_absolute_pose` /
+    :func:`gavision.refine_absolute_pose` (batch (...)).
+
+    Attributes:
+        rotor: :class:`Rotor` of shape (...): cam_from_world rotation.
+        translation: (..., 3) cam_from_world translation (world units):
+            x_cam = R X R~ + t.
+        reprojection_rmse: (...) root mean square pixel error over the points with
+            non-zero input weight, sqrt(sum |pi(x_cam) - u|^2 / count).
+        success: (...) bool, ``status == Status.OK``.
+        status: (...) int :class:`Status` codes.
+        num_iterations: (...) int: LM iterations when refined, orthogonal-iteration
+            iterations otherwise, 0 for the closed-form P3P, hypotheses drawn with
+            ``ransac=``.
+        weights: (..., N) final weights used (input weight times the robust-loss IRLS
+            weight at the solution).
+        inliers: (..., N) bool, ``weights > 0``.
+        num_inliers: (...) int.
+        ransac_report: :class:`RansacReport` with ``ransac=``, else ``None``
+            (keyword-only).
+    """
+
+    rotor: Rotor
+    translation: Array
+    reprojection_rmse: Array
+    success: Array
+    status: Array
+    num_iterations: Array
+    weights: Array
+    inliers: Array
+    num_inliers: Array
+    ransac_report: RansacReport | None = field(default=None, kw_only=True)
