@@ -36,7 +36,7 @@ import array_api_compat
 import numpy as np
 
 from . import _kernels as K
-from ._backend import as_float, as_floats, broadcast_batch, check_last_dim, eps, is_torch
+from ._backend import as_float, broadcast_batch, eps, is_torch
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .losses import check_loss, robust_weights
 from .metrics import relative_angle
@@ -45,6 +45,7 @@ from .rotor import Rotor
 from .solvers import rigid as _rigid
 from .solvers.rigid import fast_namespace
 from .status import Status
+from .validation import correspondences, status_codes
 
 Array = Any
 
@@ -72,35 +73,10 @@ def _device(x: Array) -> Any:
 
 def _prepare(src: Any, dst: Any, weights: Any, min_points: int, what: str):
     """Convert and check shapes cheaply (finiteness of src/dst is checked on the sums)."""
-    if weights is None:
-        a, b = as_floats(("src", "dst"), src, dst)
-        w = None
-    else:
-        a, b, w = as_floats(("src", "dst", "weights"), src, dst, weights)
-    check_last_dim(a, "src", 3, min_ndim=2)
-    check_last_dim(b, "dst", 3, min_ndim=2)
-    n = a.shape[-2]
-    if b.shape[-2] != n:
-        raise ShapeError(
-            f"dst: expected the same number of points N as src ({n}), got shape {tuple(b.shape)}"
-        )
-    shapes = [tuple(a.shape[:-2]), tuple(b.shape[:-2])]
-    names = ["src", "dst"]
-    if w is not None:
-        if w.ndim < 1 or w.shape[-1] != n:
-            raise ShapeError(f"weights: expected shape (..., {n}), got {tuple(w.shape)}")
-        shapes.append(tuple(w.shape[:-1]))
-        names.append("weights")
-        xp = fast_namespace(w)
-        if not bool(xp.all((w >= 0) & (w < math.inf))):
-            if not bool(xp.all(xp.isfinite(w))):
-                raise NonFiniteError("weights: contains NaN or infinity")
-            raise OptionError("weights: expected non-negative values, got a negative weight")
-    if n < min_points:
-        raise ShapeError(f"src: {what} needs at least {min_points} points, got N = {n}")
-    batch = shapes[0] if all(x == shapes[0] for x in shapes) else broadcast_batch(names, *shapes)
-    if w is not None and tuple(w.shape[:-1]) != batch:
-        w = fast_namespace(w).broadcast_to(w, batch + (n,))
+    a, b, w, _, batch = correspondences(
+        src, dst, weights=weights, min_points=min_points, what=what, finite=False,
+        broadcast=False,
+    )
     return a, b, w, batch
 
 
@@ -263,21 +239,12 @@ def _fit(a: Array, b: Array, w: Array | None, scale: bool, solver: str, rmse: bo
 
 
 def _status(xp: Any, cond: Array, nnz: Array, need: int, tol: float, finite: Any) -> Array:
-    if type(finite) is bool:  # one numpy problem: plain Python logic
-        if not finite:
-            code = Status.NON_FINITE
-        elif int(nnz) < need:
-            code = Status.INSUFFICIENT_WEIGHT
-        else:
-            code = Status.DEGENERATE if float(cond) < tol else Status.OK
-        return np.int64(int(code))
-    st = xp.where(
-        cond < tol,
-        xp.full(cond.shape, int(Status.DEGENERATE), dtype=xp.int64, device=_device(cond)),
-        xp.full(cond.shape, int(Status.OK), dtype=xp.int64, device=_device(cond)),
-    )
-    st = xp.where(nnz < need, xp.full_like(st, int(Status.INSUFFICIENT_WEIGHT)), st)
-    return xp.where(finite, st, xp.full_like(st, int(Status.NON_FINITE)))
+    # ``finite`` is a Python bool for one numpy problem (then so is every condition)
+    return status_codes(xp, [
+        ((not finite) if type(finite) is bool else ~finite, Status.NON_FINITE),
+        (nnz < need, Status.INSUFFICIENT_WEIGHT),
+        (cond < tol, Status.DEGENERATE),
+    ], like=cond)
 
 
 def _zeros_int(xp: Any, batch: tuple, like: Array) -> Array:
@@ -459,14 +426,12 @@ def _rotation_reciprocal(src: Any, dst: Any, weights: Any) -> RotationEstimate:
     rmse = _weighted_rmse(a, b, w, comps, None, None, None, wsum)
     inl, nnz = _count(xp, w, batch, 3, a)
     finite = xp.all(xp.isfinite(comps), axis=-1) & xp.isfinite(rmse)
-    st = xp.where(
-        valid,
-        xp.full(batch, int(Status.OK), dtype=xp.int64, device=_device(a)),
-        xp.full(batch, int(Status.DEGENERATE), dtype=xp.int64, device=_device(a)),
-    )
-    st = xp.where(reflection, xp.full_like(st, int(Status.REFLECTION)), st)
-    st = xp.where(nnz < 3, xp.full_like(st, int(Status.INSUFFICIENT_WEIGHT)), st)
-    st = xp.where(finite, st, xp.full_like(st, int(Status.NON_FINITE)))
+    st = status_codes(xp, [
+        (~finite, Status.NON_FINITE),
+        (nnz < 3, Status.INSUFFICIENT_WEIGHT),
+        (reflection, Status.REFLECTION),
+        (~valid, Status.DEGENERATE),
+    ], like=a)
     return RotationEstimate(
         rotor=Rotor(comps),
         rmse=rmse,

@@ -15,12 +15,12 @@ from gavision import Status
 from gavision._kernels import even_mul
 from gavision.absolute_pose import (
     AbsolutePoseEstimate,
-    _residuals,
-    _rotor_from_rotvec,
-    _split,
     estimate_absolute_pose,
     refine_absolute_pose,
 )
+from gavision.kernels.rotvec import rotvec_to_matrix
+from gavision.optim.lm_pose import project_batch
+from gavision.rotor import Rotor
 from gavision.camera import Camera
 from gavision.errors import OptionError, ShapeError
 from gavision.solvers.p3p import p3p
@@ -145,13 +145,6 @@ def test_robust_refinement_downweights_outliers():
     assert np.median(a) < 0.3 * np.median(a_l2)
 
 
-def test_rotvec_update_matches_scipy():
-    rng = np.random.default_rng(3)
-    w = np.concatenate([rng.normal(size=(20, 3)), 1e-6 * rng.normal(size=(5, 3)), np.zeros((1, 3))])
-    q = Rotation.from_rotvec(w).as_quat(scalar_first=True)
-    assert rotor_angle_between(_rotor_from_rotvec(w), np.concatenate([q[:, :1], -q[:, 1:]], -1)).max() < 1e-14
-
-
 def test_jacobian_matches_finite_differences():
     rng = np.random.default_rng(2)
     for cam in (Camera(fx=700.0, fy=650.0, cx=300.0, cy=200.0), Camera(fx=700.0, fy=650.0, cx=300.0, cy=200.0, k1=-0.2, k2=0.05, p1=1e-3, p2=-2e-3, k3=0.01)):
@@ -160,17 +153,22 @@ def test_jacobian_matches_finite_differences():
         R = Rotation.random(2, rng=rng).as_quat(scalar_first=True)
         R = np.concatenate([R[:, :1], -R[:, 1:]], -1)
         t = rng.normal(scale=0.2, size=(2, 3))
-        Xs, us = _split(X), _split(np.concatenate([u, np.zeros_like(u[..., :1])], -1))[:2]
-        ru, rv, _, (Gu, Gv) = _residuals(cam, R, t, Xs, us, True)
+        n = X.shape[-2]
+
+        def res(R, t, jac):
+            r, _, J = project_batch(cam, R, t, X, u, jac)
+            return r[..., 0, :], r[..., 1, :], None if J is None else (J[..., :n], J[..., n:])
+
+        ru, rv, (Gu, Gv) = res(R, t, True)
         h = 1e-6
         for k in range(6):
             d = np.zeros((2, 6))
             d[:, k] = h
             # left perturbation exp(-I omega / 2) R, omega = +-h e_k (scipy rotvec convention)
-            Rp = even_mul(_rotor_from_rotvec(d[:, :3]), R)
-            rup, rvp, _, _ = _residuals(cam, Rp, t + d[:, 3:], Xs, us, False)
-            Rm_ = even_mul(_rotor_from_rotvec(-d[:, :3]), R)
-            rum, rvm, _, _ = _residuals(cam, Rm_, t - d[:, 3:], Xs, us, False)
+            Rp = even_mul(Rotor.from_rotvec(d[:, :3]).components, R)
+            rup, rvp, _ = res(Rp, t + d[:, 3:], False)
+            Rm_ = even_mul(Rotor.from_rotvec(-d[:, :3]).components, R)
+            rum, rvm, _ = res(Rm_, t - d[:, 3:], False)
             np.testing.assert_allclose((rup - rum) / (2 * h), Gu[:, k, :], rtol=1e-5, atol=1e-4)
             np.testing.assert_allclose((rvp - rvm) / (2 * h), Gv[:, k, :], rtol=1e-5, atol=1e-4)
 
@@ -412,14 +410,13 @@ def test_refine_accepts_rotor_and_flags_too_few_points():
 
 def test_matrix_rotvec_update_matches_scipy_and_rotor_form():
     from gavision._kernels import rotor_to_matrix
-    from gavision.absolute_pose import _matrix_from_rotvec
 
     rng = np.random.default_rng(4)
     w = np.concatenate([rng.normal(size=(20, 3)), 1e-6 * rng.normal(size=(5, 3)), np.zeros((1, 3)),
                         np.pi * np.eye(3), 1e-4 * np.eye(3)])
-    M = _matrix_from_rotvec(w)
+    M = rotvec_to_matrix(w)
     assert np.abs(M - Rotation.from_rotvec(w).as_matrix()).max() < 1e-14
-    assert np.abs(M - rotor_to_matrix(_rotor_from_rotvec(w))).max() < 1e-14
+    assert np.abs(M - rotor_to_matrix(Rotor.from_rotvec(w).components)).max() < 1e-14
 
 
 @pytest.mark.parametrize("offset", [0.0, 1e5])
@@ -447,3 +444,27 @@ def test_angular_cost_matches_direct_formula(backend, offset):
     assert np.abs(got - ref).max() < 1e-9 * (1.0 + offset * 1e-5) ** 2
     # sin^2 in front, at least 1 behind: the candidate behind scores worst
     assert np.all(np.argmax(got, -1) == 0)
+
+
+def test_gradient_wrt_pixels_through_refinement():
+    # the LM loop used to scale its Jacobian buffer in place, which broke autograd
+    # ("modified by an inplace operation"); gradients must now flow and match
+    # finite differences of the (converged) pose with respect to the pixels
+    torch = pytest.importorskip("torch")
+    pr = make_absolute_pose(1, 12, pixel_noise=0.5, seed=5)
+    u0 = torch.tensor(np.asarray(pr.points2d)[0], dtype=torch.float64, requires_grad=True)
+    X = torch.tensor(np.asarray(pr.points3d)[0], dtype=torch.float64)
+    K = np.asarray(pr.K)
+    est = estimate_absolute_pose(u0, X, K)
+    est.translation.sum().backward()
+    g = u0.grad.numpy()
+    assert np.all(np.isfinite(g)) and np.abs(g).max() > 0
+    h = 1e-5
+    i = 3
+    up = np.asarray(pr.points2d)[0].copy()
+    um = up.copy()
+    up[i, 0] += h
+    um[i, 0] -= h
+    tp = estimate_absolute_pose(up, np.asarray(pr.points3d)[0], K).translation.sum()
+    tm = estimate_absolute_pose(um, np.asarray(pr.points3d)[0], K).translation.sum()
+    assert abs((tp - tm) / (2 * h) - g[i, 0]) < 1e-4 * max(1.0, abs(g[i, 0]))

@@ -59,19 +59,6 @@ def test_horn_matrix_top_eigenvector_is_the_scipy_quaternion():
     assert err.max() < 1e-12
 
 
-def test_adjugate4_matches_det_times_inverse():
-    rng = np.random.default_rng(1)
-    a = rng.normal(size=(1000, 4, 4))
-    ref = np.linalg.det(a)[:, None, None] * np.linalg.inv(a)
-    np.testing.assert_allclose(S.adjugate4(a), ref, rtol=1e-9, atol=1e-9)
-    # and on the rank-3 matrix K - lambda_max I every column is parallel to the eigenvector
-    k = S.horn_matrix(rng.normal(size=(1000, 3, 3)))
-    vals, vecs = np.linalg.eigh(k)
-    adj = S.adjugate4(k - vals[:, 3, None, None] * np.eye(4))
-    col = adj[:, :, 0] / np.linalg.norm(adj[:, :, 0], axis=-1, keepdims=True)
-    assert np.abs(np.abs(np.sum(col * vecs[..., 3], -1)) - 1).max() < 1e-8
-
-
 # ---------------------------------------------------------------------------
 # QCP against eigh and SVD Kabsch, float64
 # ---------------------------------------------------------------------------

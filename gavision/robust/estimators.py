@@ -27,12 +27,26 @@ import array_api_compat
 import numpy as _np
 
 from .. import _kernels as K
-from .._backend import as_floats, broadcast_batch, check_finite, eps, namespace
-from ..errors import OptionError, ShapeError
+from .._backend import eps, namespace
+from ..errors import OptionError
+from ..camera import as_camera
+from ..losses import check_loss
+from ..solvers.p3p import p3p
+from ..solvers.rigid import (
+    degenerate_tolerance,
+    moment_entries,
+    qcp_entries,
+    rigid_from_three_points,
+    rotor_from_covariance,
+    rotor_from_frames,
+    weighted_moments,
+)
+from ..optim.lm_pose import refine_pose
 from ..results import AbsolutePoseEstimate, RigidEstimate, RotationEstimate
 from ..rotor import Rotor
 from .core import ransac
 from .options import RansacOptions
+from ..validation import correspondences
 
 Array = Any
 
@@ -291,8 +305,6 @@ class RotationEstimator(_CachedFeatures):
         self._cache = _FeatureCache()
 
     def solve(self, data: tuple[Array, ...], idx: Array) -> tuple[Array, Array]:
-        from ..solvers.rigid import rotor_from_frames
-
         src, dst = data
         a2, b2 = _gather(src, idx), _gather(dst, idx)
 
@@ -313,8 +325,6 @@ class RotationEstimator(_CachedFeatures):
         return namespace(models).sqrt(self.squared_residuals(data, models))
 
     def refit(self, data: tuple[Array, ...], w: Array, model: Array) -> Array:
-        from ..solvers.rigid import rotor_from_covariance, weighted_moments
-
         src, dst = data
         h, _, _, _, ga, gb = weighted_moments(src, dst, w, center=False)
         comps, _, _ = rotor_from_covariance(h, ga, gb)
@@ -340,8 +350,6 @@ class RigidEstimator(_CachedFeatures):
         self._cache = _FeatureCache()
 
     def solve(self, data: tuple[Array, ...], idx: Array) -> tuple[Array, Array]:
-        from ..solvers.rigid import rigid_from_three_points
-
         src, dst = data
         xp = namespace(src, dst)
         s3, d3 = _gather(src, idx), _gather(dst, idx)
@@ -383,8 +391,6 @@ class RigidEstimator(_CachedFeatures):
 
     def _lsq(self, data: tuple[Array, ...], w: Array) -> tuple[Array, Array]:
         """Weighted least squares (Horn / Umeyama by QCP): (model (A, 8), conditioning (A,))."""
-        from ..solvers.rigid import rotor_from_covariance, weighted_moments
-
         src, dst = data
         if (type(src) is _np.ndarray and type(dst) is _np.ndarray and type(w) is _np.ndarray
                 and src.ndim == 3 and src.shape[0] == 1 and dst.shape == src.shape
@@ -409,8 +415,6 @@ class RigidEstimator(_CachedFeatures):
         single-problem fast path of ``rotor_from_covariance``) instead of the batched
         arrays, ~10x fewer numpy calls. Returns ((1, 8) model, (1,) conditioning), or None
         where the moments did not take the float path (the caller then runs the batch one)."""
-        from ..solvers.rigid import degenerate_tolerance, moment_entries, qcp_entries
-
         m = moment_entries(src, dst, w, center=True)
         if not m.scalar:  # not the float path (not expected for float64 numpy input)
             return None
@@ -431,38 +435,10 @@ class RigidEstimator(_CachedFeatures):
 
 
 def _prepare_3d(src: Any, dst: Any, weights: Any, quality: Any):
-    names = ["src", "dst"] + (["weights"] if weights is not None else []) + (
-        ["quality"] if quality is not None else [])
-    extra = [x for x in (weights, quality) if x is not None]
-    arrs = as_floats(names, src, dst, *extra)
-    a, b = arrs[0], arrs[1]
-    for name, x in (("src", a), ("dst", b)):
-        if x.ndim < 2 or x.shape[-1] != 3:
-            raise ShapeError(f"{name}: expected shape (..., N, 3), got {tuple(x.shape)}")
-    if a.shape[-2] != b.shape[-2]:
-        raise ShapeError(f"src, dst: numbers of points differ ({a.shape[-2]} vs {b.shape[-2]})")
-    n = int(a.shape[-2])
-    check_finite(a, "src")
-    check_finite(b, "dst")
-    xp = namespace(a, b)
-    shapes = [tuple(a.shape[:-2]), tuple(b.shape[:-2])]
-    rest = list(arrs[2:])
-    wq = []
-    for name, x in zip(names[2:], rest):
-        if x.ndim < 1 or x.shape[-1] != n:
-            raise ShapeError(f"{name}: expected shape (..., N) with N = {n}, got {tuple(x.shape)}")
-        check_finite(x, name)
-        shapes.append(tuple(x.shape[:-1]))
-    batch = broadcast_batch(names, *shapes)
-    a = xp.broadcast_to(a, batch + (n, 3))
-    b = xp.broadcast_to(b, batch + (n, 3))
-    for x in rest:
-        wq.append(xp.broadcast_to(x, batch + (n,)))
-    w = wq[0] if weights is not None else None
-    q = wq[-1] if quality is not None else None
-    if w is not None and bool(xp.any(w < 0)):
-        raise OptionError("weights: must be non-negative")
-    return a, b, w, q, batch, xp
+    a, b, w, extra, batch = correspondences(
+        src, dst, weights=weights, per_point={"quality": quality}, min_points=0,
+    )
+    return a, b, w, extra.get("quality"), batch, namespace(a, b)
 
 
 def _check_options(options: Any) -> RansacOptions:
@@ -503,8 +479,6 @@ def robust_estimate_rotation(
         of the inlier set, weights = input weights on the inliers (0 elsewhere), inliers,
         num_inliers, num_iterations (hypotheses drawn). Failed problems hold the identity.
     """
-    from ..solvers.rigid import rotor_from_covariance, weighted_moments
-
     opts = _check_options(options)
     a, b, w, q, batch, xp = _prepare_3d(src, dst, weights, quality)
     est = RotationEstimator()
@@ -620,9 +594,6 @@ class AbsolutePoseEstimator(_CachedFeatures):
     def __init__(self, camera: Any, *, refine: bool = True, loss: str = "cauchy",
                  loss_scale: float = 1.0, lo_max_iterations: int = 10,
                  max_iterations: int = 100):
-        from ..camera import as_camera
-        from ..losses import check_loss
-
         check_loss(loss, loss_scale)
         self.camera = as_camera(camera)
         self.loss, self.loss_scale = loss, float(loss_scale)
@@ -633,8 +604,6 @@ class AbsolutePoseEstimator(_CachedFeatures):
             self.refine = None  # type: ignore[assignment]
 
     def solve(self, data: tuple[Array, ...], idx: Array) -> tuple[Array, Array]:
-        from ..solvers.p3p import p3p
-
         _, y, X = data
         xp = namespace(X)
         rot, tr, valid = p3p(_gather(y, idx), _gather(X, idx))
@@ -665,12 +634,11 @@ class AbsolutePoseEstimator(_CachedFeatures):
         return namespace(models).sqrt(self.squared_residuals(data, models))
 
     def _lm(self, data, w, model, loss, scale, iters):
-        from ..absolute_pose import refine_absolute_pose
-
+        # data and weights were validated once by the entry point: call the optimiser directly
         u, _, X = data
         xp = namespace(u, X)
-        est = refine_absolute_pose(u, X, self.camera, (model[..., :4], model[..., 4:7]),
-                                   weights=w, loss=loss, loss_scale=scale, max_iterations=iters)
+        est = refine_pose(self.camera, u, X, w, model[..., :4], model[..., 4:7], loss=loss,
+                          loss_scale=float(scale), max_iterations=int(iters))
         return xp.concat([est.rotor.components, est.translation], axis=-1)
 
     def refit(self, data: tuple[Array, ...], w: Array, model: Array) -> Array:
@@ -714,15 +682,14 @@ def robust_estimate_absolute_pose(
         num_iterations (hypotheses drawn), weights (input weight on inliers, else 0), inliers,
         num_inliers. Failed problems hold the identity and a zero translation.
     """
-    from ..absolute_pose import _prepare
-
     opts = _check_options(options)
-    u, X, w, batch = _prepare(points2d, points3d, weights)
+    u, X, w, extra, batch = correspondences(
+        points2d, points3d, names=("points2d", "points3d"), dims=(2, 3), weights=weights,
+        per_point={"quality": quality}, min_points=3, what="absolute pose",
+        default_weights=True,
+    )
     xp = namespace(u, X)
-    q = None
-    if quality is not None:
-        (q,) = as_floats(("quality",), quality)
-        q = xp.broadcast_to(xp.asarray(q, dtype=u.dtype, device=_device(u)), batch + (u.shape[-2],))
+    q = extra.get("quality")
     est = AbsolutePoseEstimator(camera, refine=refine, loss=loss, loss_scale=loss_scale)
     y = est.camera.unproject(u)
     res = ransac(est, (u, y, X), opts, weights=None if weights is None else w, quality=q)

@@ -59,7 +59,7 @@ rotor is (s, -b23, -b31, -b12) (REFERENCE section 1).
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import Any
 
 import array_api_compat
 import numpy as np
@@ -71,7 +71,6 @@ from ..errors import OptionError, ShapeError
 Array = Any
 
 __all__ = [
-    "adjugate4",
     "degenerate_tolerance",
     "fast_namespace",
     "horn_matrix",
@@ -563,65 +562,8 @@ def _shifted(xp: Any, o: Any, a: Array, b: Array, w: Array | None, batch: tuple,
 # --------------------------------------------------------------------------
 # least-squares rotor from H: QCP
 # --------------------------------------------------------------------------
-# 4x4 adjugate by 2x2 minors (the Laplace expansion along rows 0-1 / 2-3):
-# s_k = A[0,i]A[1,j] - A[0,j]A[1,i], c_k = A[2,i]A[3,j] - A[2,j]A[3,i] for the
-# pairs (i, j) below (used by :func:`adjugate4`); every adjugate entry is a
-# signed sum of three products A[p,q] m_k with m = (s_0..s_5, c_0..c_5).
-_PAIRS = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
-_ADJ_TEXT = """
-+a11c5 -a12c4 +a13c3 | -a01c5 +a02c4 -a03c3 | +a31s5 -a32s4 +a33s3 | -a21s5 +a22s4 -a23s3
--a10c5 +a12c2 -a13c1 | +a00c5 -a02c2 +a03c1 | -a30s5 +a32s2 -a33s1 | +a20s5 -a22s2 +a23s1
-+a10c4 -a11c2 +a13c0 | -a00c4 +a01c2 -a03c0 | +a30s4 -a31s2 +a33s0 | -a20s4 +a21s2 -a23s0
--a10c3 +a11c1 -a12c0 | +a00c3 -a01c1 +a02c0 | -a30s3 +a31s1 -a32s0 | +a20s3 -a21s1 +a22s0
-"""
-
-
-def _adj_tables() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    a_idx, m_idx, sign = [], [], []
-    for line in _ADJ_TEXT.strip().splitlines():
-        for entry in line.split("|"):
-            for term in entry.split():
-                sign.append(-1.0 if term[0] == "-" else 1.0)
-                a_idx.append(4 * int(term[2]) + int(term[3]))
-                m_idx.append(int(term[5]) + (6 if term[4] == "c" else 0))
-    return np.array(a_idx), np.array(m_idx), np.array(sign)
-
-
-_ADJ_A, _ADJ_M, _ADJ_SIGN = _adj_tables()
-_S_I = np.array([4 * 0 + i for i, _ in _PAIRS] + [4 * 2 + i for i, _ in _PAIRS])
-_S_J = np.array([4 * 1 + j for _, j in _PAIRS] + [4 * 3 + j for _, j in _PAIRS])
-_S_I2 = np.array([4 * 0 + j for _, j in _PAIRS] + [4 * 2 + j for _, j in _PAIRS])
-_S_J2 = np.array([4 * 1 + i for i, _ in _PAIRS] + [4 * 3 + i for i, _ in _PAIRS])
-
-
-class _Consts:
-    """The constant tables above as arrays of one library / device / dtype (cached)."""
-
-    _cache: ClassVar[dict] = {}
-
-    @classmethod
-    def get(cls, xp: Any, like: Array) -> dict:
-        key = (id(xp), _device(like), like.dtype)
-        c = cls._cache.get(key)
-        if c is None:
-            dev = _device(like)
-
-            def idx(v: np.ndarray) -> Array:
-                return xp.asarray(v, dtype=xp.int64, device=dev)
-
-            def flt(v: np.ndarray) -> Array:
-                return xp.asarray(v, dtype=like.dtype, device=dev)
-
-            c = {
-                "si": idx(_S_I), "sj": idx(_S_J), "si2": idx(_S_I2), "sj2": idx(_S_J2),
-                "adj_a": idx(_ADJ_A), "adj_m": idx(_ADJ_M), "adj_sign": flt(_ADJ_SIGN),
-                "ident": flt(np.array([1.0, 0.0, 0.0, 0.0])),
-            }
-            cls._cache[key] = c
-        return c
-
-
-def _horn_flat(h: Array, xp: Any, c: dict) -> Array:
+# Horn's matrix (the eigh reference path)
+def _horn_flat(h: Array, xp: Any) -> Array:
     # Horn's K(H) flattened (..., 16), quaternion order (w, x, y, z); built
     # element-wise (a (9 x 16) matmul goes through BLAS, which threads badly here)
     sxx, sxy, sxz = h[..., 0, 0], h[..., 0, 1], h[..., 0, 2]
@@ -642,30 +584,8 @@ def horn_matrix(h: Array) -> Array:
     """Horn's 4x4 matrix K(H) (..., 4, 4); its top eigenvector is the Hamilton quaternion
     (w, x, y, z) of the rotation maximising sum w b . (R a)."""
     xp = fast_namespace(h)
-    k16 = _horn_flat(h, xp, _Consts.get(xp, h))
+    k16 = _horn_flat(h, xp)
     return xp.reshape(k16, tuple(h.shape[:-2]) + (4, 4))
-
-
-def _minors(a16: Array, xp: Any, c: dict) -> Array:
-    """(s_0..s_5, c_0..c_5) of flattened 4x4 matrices (..., 16) -> (..., 12)."""
-    t = xp.take
-    return t(a16, c["si"], axis=-1) * t(a16, c["sj"], axis=-1) - t(a16, c["si2"], axis=-1) * t(
-        a16, c["sj2"], axis=-1
-    )
-
-
-def adjugate4(a: Array) -> Array:
-    """Adjugate of 4x4 matrices (..., 4, 4) by 2x2 minors (used by QCP; exposed for tests)."""
-    xp = fast_namespace(a)
-    c = _Consts.get(xp, a)
-    a16 = xp.reshape(a, tuple(a.shape[:-2]) + (16,))
-    return xp.reshape(_adj16(a16, _minors(a16, xp, c), xp, c), tuple(a.shape[:-2]) + (4, 4))
-
-
-def _adj16(a16: Array, m: Array, xp: Any, c: dict) -> Array:
-    terms = xp.take(a16, c["adj_a"], axis=-1) * xp.take(m, c["adj_m"], axis=-1) * c["adj_sign"]
-    terms = xp.reshape(terms, tuple(terms.shape[:-1]) + (16, 3))
-    return terms[..., 0] + terms[..., 1] + terms[..., 2]  # faster than a length-3 reduction
 
 
 class _ScalarOps:
@@ -1023,5 +943,5 @@ def _eigh(h: Array, ga: Array, gb: Array, deg_tol: float) -> tuple[Array, Array,
     cond = xp.where(cond < 1.0, cond, 1.0)
     cond = xp.where(cond > 0.0, cond, 0.0)
     nonzero = xp.any(xp.reshape(h != 0, tuple(h.shape[:-2]) + (9,)), axis=-1)
-    q = xp.where(nonzero[..., None], q, _Consts.get(xp, h)["ident"])
+    q = xp.where(nonzero[..., None], q, xp.asarray([1.0, 0.0, 0.0, 0.0], dtype=h.dtype, device=_device(h)))
     return K.rotor_from_quat_wxyz(q), lam, cond

@@ -1,0 +1,53 @@
+"""Every tuning threshold and tolerance of gavision, in one place.
+
+These are performance cut-overs (block sizes, when a batched LAPACK call beats the
+element-wise path) and numerical tolerances (convergence tests, small-angle switches).
+None changes the mathematical result beyond rounding, except where a tolerance says so.
+A module that needs one imports it from here; nothing else defines such a number.
+Measured on the project's 2-core x86-64 machine (see benchmarks/).
+"""
+
+from __future__ import annotations
+
+# ----------------------------------------------------------------- rotor kernels (kernels.rotor)
+#: rows per cache-sized block of the numpy element-wise driver ``_ew``
+ROTOR_CHUNK = 8192
+
+# ------------------------------------------------- rigid moments / QCP (kernels.moments)
+#: points per block when accumulating moments and residual sums (cache-sized temporaries)
+RIGID_BLOCK = 1 << 14
+#: Newton iterations cap for the QCP largest eigenvalue
+QCP_MAX_NEWTON = 30
+#: |centroid|^2 / spread above which moments are recomputed on shifted data (cancellation)
+MOMENT_CANCEL = 64.0
+#: points below which masked sums use a mask matrix product
+MOMENT_MASK_BELOW = 64
+#: points: one problem up to this size takes the single 7x7 moment product
+MOMENT_ONE_GEMM_BELOW = 2048
+#: batch sizes below which one batched LAPACK ``eigh`` of Horn's K beats QCP entries
+EIGH_BELOW_NUMPY = 100
+EIGH_BELOW_TORCH = 400
+
+# ------------------------------------------------------------ LM pose (optim.lm_pose)
+#: step tolerance (rad / relative translation), float64 and float32
+LM_STEP_TOL_F64, LM_STEP_TOL_F32 = 1e-8, 1e-5
+#: relative cost decrease below which an accepted step counts as converged
+LM_DECREASE_TOL_F64, LM_DECREASE_TOL_F32 = 1e-10, 1e-6
+#: initial Levenberg-Marquardt damping
+LM_INITIAL_DAMPING = 1e-3
+
+# ----------------------------------------------------------------- rotation vectors
+#: |theta| below which rotation-vector maps use their Taylor series (branch-free where)
+ROTVEC_SMALL_ANGLE = 1e-4
+
+# ---------------------------------------------------------------------- RANSAC (robust)
+#: COLMAP's dyn_num_trials_multiplier / PoseLib's dyn_num_trials_mult
+DYN_TRIALS_MULTIPLIER = 3.0
+#: residuals scored per block of a round (cache-sized temporaries)
+SCORE_BLOCK = 2**17
+#: LO iterates while a refit lowers the cost by more than this (relative)
+LO_RTOL = 1e-9
+#: re-pairings for the chance-rate test: about CHANCE_PAIRS pairs, within [MIN, MAX] shuffles
+MIN_SHUFFLES, MAX_SHUFFLES, CHANCE_PAIRS = 2, 256, 5000
+#: hypotheses per problem from which the GEMM residual forms pay off (float64 only)
+GEMM_MIN_MODELS = 8
