@@ -59,6 +59,7 @@ from .errors import OptionError, ShapeError
 from .losses import check_loss
 from .optim.lm_pose import finish_pose, lm_pose, refine_pose
 from .results import AbsolutePoseEstimate
+from .robust.estimators import robust_estimate_absolute_pose
 from .rotor import Rotor
 from .solvers.p3p import _ns, _p3p_kernel
 from .solvers.pnp import orthogonal_iteration, p3p_hypotheses
@@ -268,8 +269,6 @@ def estimate_absolute_pose(
         (True, True)
     """
     if ransac is not None:
-        from .robust.estimators import robust_estimate_absolute_pose
-
         if weights is None:
             return robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine)
         return robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine, weights=weights)

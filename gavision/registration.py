@@ -18,9 +18,9 @@ Solvers (:mod:`gavision.solvers.rigid`): the least-squares rotor is the
 largest eigenvector of Horn's K(H), found by QCP Newton iteration (branch-free,
 batched, float32-safe), element-wise on the entries of the moments: (P,)
 arrays for a batch, Python floats for one numpy problem (the same code; it
-saves the ~1 us per numpy call that dominates small problems). The private
-keyword ``_solver="qcp" | "eigh"`` pins QCP or a batched LAPACK ``eigh`` of K
-for tests (they agree to ~1e-15);
+saves the ~1 us per numpy call that dominates small problems). Tests pin QCP or a
+batched LAPACK ``eigh`` of K through the internal ``_closed_form`` (they agree to
+~1e-15);
 ``method="reciprocal"`` is the exact reciprocal-frame
 construction for three pairs. Degenerate data (collinear points, parallel
 vectors) give ``success=False`` and ``status=Status.DEGENERATE``, never an
@@ -41,6 +41,7 @@ from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .losses import check_loss, robust_weights
 from .metrics import relative_angle
 from .results import RigidEstimate, RotationEstimate
+from .robust.estimators import robust_estimate_rigid, robust_estimate_rotation
 from .rotor import Rotor
 from .solvers import rigid as _rigid
 from .solvers.rigid import fast_namespace
@@ -59,8 +60,9 @@ __all__ = [
 ]
 
 METHODS = ("lsq", "reciprocal")
-# private ``_solver`` option: "auto" / "qcp" run QCP on the moment entries
-# (gavision.solvers.rigid.qcp_entries), "eigh" the batched LAPACK reference path
+# solvers of the internal fit (:func:`_closed_form`, tests pin one): "auto" / "qcp" run QCP
+# on the moment entries (gavision.solvers.rigid.qcp_entries), "eigh" the batched LAPACK
+# reference path
 _SOLVERS = ("auto", "qcp", "eigh")
 
 
@@ -86,12 +88,6 @@ def _check_sums(ga: Array, gb: Array) -> None:
         raise NonFiniteError("src: contains NaN or infinity (or values whose squares overflow)")
     if not bool(xp.all(xp.isfinite(gb))):
         raise NonFiniteError("dst: contains NaN or infinity (or values whose squares overflow)")
-
-
-def _check_solver(solver: str) -> str:
-    if solver not in _SOLVERS:
-        raise OptionError(f"_solver: expected one of {_SOLVERS}, got {solver!r}")
-    return solver
 
 
 # --------------------------------------------------------------------------
@@ -336,7 +332,6 @@ def estimate_rotation(
     *,
     method: str = "lsq",
     ransac: Any = None,
-    _solver: str = "auto",
 ) -> RotationEstimate:
     """Rotor R with dst_i ~ R src_i R~ (a rotation about the origin, no translation).
 
@@ -392,10 +387,8 @@ def estimate_rotation(
     if method not in METHODS:
         raise OptionError(f"method: expected one of {METHODS}, got {method!r}")
     if ransac is not None:
-        from .robust.estimators import robust_estimate_rotation
-
         return robust_estimate_rotation(src, dst, weights, ransac)
-    solver = _check_solver(_solver)
+    solver = "auto"
     if method == "reciprocal":
         return _rotation_reciprocal(src, dst, weights)
     fields, _, _ = _closed_form(
@@ -452,7 +445,6 @@ def estimate_rigid(
     *,
     scale: bool = False,
     ransac: Any = None,
-    _solver: str = "auto",
 ) -> RigidEstimate:
     """Rigid motion (or similarity) with dst_i ~ s R src_i R~ + t, least squares.
 
@@ -496,10 +488,8 @@ def estimate_rigid(
     if not isinstance(scale, bool):
         raise OptionError(f"scale: expected a bool, got {scale!r}")
     if ransac is not None:
-        from .robust.estimators import robust_estimate_rigid
-
         return robust_estimate_rigid(src, dst, weights, scale, ransac)
-    solver = _check_solver(_solver)
+    solver = "auto"
     fields, t, s = _closed_form(src, dst, weights, 3, "estimate_rigid", scale, solver, True)
     return RigidEstimate(**fields, translation=t, scale=s)
 
@@ -515,7 +505,6 @@ def refine_rigid(
     scale: bool = False,
     max_iterations: int = 50,
     tolerance: float | None = None,
-    _solver: str = "auto",
 ) -> RigidEstimate:
     """Robust rigid / similarity fit by iteratively reweighted least squares.
 
@@ -564,7 +553,7 @@ def refine_rigid(
         raise OptionError(f"scale: expected a bool, got {scale!r}")
     if init is not None and not isinstance(init, RigidEstimate):
         raise DTypeError(f"init: expected a RigidEstimate or None, got {type(init).__name__}")
-    solver = _check_solver(_solver)
+    solver = "auto"
     a, b, w0, batch = _prepare(src, dst, weights, 3, "refine_rigid")
     xp = fast_namespace(a, b)
     n = a.shape[-2]

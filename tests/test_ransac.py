@@ -652,27 +652,21 @@ def test_rigid_results_independent_of_rounds_and_blocks():
 def test_lo_reuse_is_bit_identical():
     # the final step reuses LO's last refit / evaluation: same bits as recomputing them
     import gavision.robust.core as core
-    from gavision.robust.estimators import robust_estimate_rigid, robust_estimate_rotation
+    from gavision.robust.estimators import RigidEstimator, RotationEstimator
 
     rng = np.random.default_rng(51)
     src, dst, *_ = _rigid_problem(rng, 400, 0.5, batch=(3,), noise=0.01)
     o = RansacOptions(threshold=0.05)
-    try:
-        core._REUSE_LO = False
-        a = robust_estimate_rigid(src, dst, None, False, o)
-        ar = robust_estimate_rotation(src - src.mean(-2, keepdims=True),
-                                      dst - dst.mean(-2, keepdims=True), None, o)
-    finally:
-        core._REUSE_LO = True
-    b = robust_estimate_rigid(src, dst, None, False, o)
-    br = robust_estimate_rotation(src - src.mean(-2, keepdims=True),
-                                  dst - dst.mean(-2, keepdims=True), None, o)
-    for x, y in ((a, b), (ar, br)):
-        assert x.rotor.components.tobytes() == y.rotor.components.tobytes()
+    cs, cd = src - src.mean(-2, keepdims=True), dst - dst.mean(-2, keepdims=True)
+    for est, data in ((RigidEstimator(scale=False), (src, dst)), (RotationEstimator(), (cs, cd))):
+        x = core._ransac(est, data, o, reuse_lo=False)
+        y = core._ransac(est, data, o, reuse_lo=True)
+        assert np.asarray(x.model).tobytes() == np.asarray(y.model).tobytes()
         np.testing.assert_array_equal(x.inliers, y.inliers)
         np.testing.assert_array_equal(x.num_iterations, y.num_iterations)
-        assert np.asarray(x.rmse).tobytes() == np.asarray(y.rmse).tobytes()
-    assert b.success.all()
+        assert np.asarray(x.score).tobytes() == np.asarray(y.score).tobytes()
+        assert np.all(y.num_local_optimization_steps > 0)
+    assert bool(np.all(core._ransac(RigidEstimator(scale=False), (src, dst), o).success))
 
 
 def test_gemm_residual_kernels_match_direct_forms(backend):

@@ -25,6 +25,7 @@ from gavision.metrics import rotation_error, translation_error
 from gavision.registration import (
     RigidEstimate,
     RotationEstimate,
+    _closed_form,
     estimate_rigid,
     estimate_rotation,
     refine_rigid,
@@ -258,13 +259,19 @@ def test_numpy_torch_parity(backend):
     np.testing.assert_array_equal(backend.to_numpy(est.status), ref.status)
 
 
+def _fit_with(src, dst, w, scale, solver):
+    """estimate_rigid with the least-squares solver pinned ("qcp" or "eigh")."""
+    fields, t, s = _closed_form(src, dst, w, 3, "estimate_rigid", scale, solver, True)
+    return RigidEstimate(**fields, translation=t, scale=s)
+
+
 def test_torch_float32_within_1e6_rad():
     p = data_synth.make_3d3d(P, 20, noise=0.01, seed=13)
     a = torch.tensor(p.src, dtype=torch.float32)
     b = torch.tensor(p.dst, dtype=torch.float32)
     est = estimate_rigid(a, b)
     assert est.rotor.components.dtype == torch.float32 and est.translation.dtype == torch.float32
-    ref = estimate_rigid(a.double(), b.double(), _solver="eigh")
+    ref = _fit_with(a.double(), b.double(), None, False, "eigh")
     assert rotor_angle_between(est.rotor.components, ref.rotor.components).max() < 1e-6
     assert bool(est.success.all())
 
@@ -278,13 +285,14 @@ def test_torch_gradcheck_float64(solver):
     w = torch.tensor(rng.uniform(0.5, 1.5, (3, 7)), requires_grad=True)
 
     def f(s, d, ww):
-        e = estimate_rigid(s, d, ww, scale=True, _solver=solver)
+        e = _fit_with(s, d, ww, True, solver)
         return e.rotor.components, e.translation, e.scale, e.rmse
 
     assert torch.autograd.gradcheck(f, (src, dst, w), eps=1e-6, atol=1e-6)
 
     def g(s, d):
-        return estimate_rotation(s, d, _solver=solver).rotor.components
+        fields, _, _ = _closed_form(s, d, None, 2, "estimate_rotation", False, solver, False)
+        return fields["rotor"].components
 
     assert torch.autograd.gradcheck(g, (src, dst), eps=1e-6, atol=1e-6)
     out = f(src, dst, w)

@@ -73,6 +73,14 @@ import numpy as np
 
 from .._backend import as_float, check_finite, is_torch, namespace, to_numpy
 from ..errors import NonFiniteError, OptionError, ShapeError
+from ..kernels.tuning import (
+    CHANCE_PAIRS,
+    DYN_TRIALS_MULTIPLIER,
+    LO_RTOL,
+    MAX_SHUFFLES,
+    MIN_SHUFFLES,
+    SCORE_BLOCK,
+)
 from ..results import RansacResult
 from ..status import Status
 from .options import RansacOptions
@@ -89,11 +97,9 @@ __all__ = [
     "sample_indices",
 ]
 
-DYN_TRIALS_MULTIPLIER = 3.0
-_MIN_SHUFFLES, _MAX_SHUFFLES, _CHANCE_PAIRS = 2, 256, 5000
-_SCORE_BLOCK = 2**17  # residuals scored per block of a round (cache-sized temporaries)
-_LO_RTOL = 1e-9  # LO iterates while a refit lowers the cost by more than this (relative)
-_REUSE_LO = True  # final step reuses LO's last evaluations (bit-identical; off for testing)
+_MIN_SHUFFLES, _MAX_SHUFFLES, _CHANCE_PAIRS = MIN_SHUFFLES, MAX_SHUFFLES, CHANCE_PAIRS
+_SCORE_BLOCK = SCORE_BLOCK
+_LO_RTOL = LO_RTOL
 
 
 @runtime_checkable
@@ -414,8 +420,12 @@ def _ransac(
     *,
     weights: Array | None = None,
     quality: Array | None = None,
+    reuse_lo: bool = True,
 ) -> RansacResult:
-    """Body of :func:`ransac` (the wrapper sets up the estimator's feature cache)."""
+    """Body of :func:`ransac` (the wrapper sets up the estimator's feature cache).
+
+    ``reuse_lo``: the final step reuses LO's last evaluations (bit-identical to
+    recomputing them; the tests call this function with False to check that)."""
     opts = RansacOptions() if options is None else options
     if not isinstance(opts, RansacOptions):
         raise OptionError(f"options: expected a RansacOptions, got {type(opts).__name__}")
@@ -824,7 +834,7 @@ def _ransac(
         w = None if w_b is None else w_b[pb]
         vp = vmask(pb)
         model = take(best_model, pb)
-        cached_r = _REUSE_LO and bool(have_r[prob].all())
+        cached_r = reuse_lo and bool(have_r[prob].all())
         if cached_r:  # LO's last accepted evaluation of exactly this model
             r, c_np, k_np = cache["r"][pb], best_cost[prob], best_count[prob]
         else:
