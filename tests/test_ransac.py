@@ -192,7 +192,7 @@ def test_samples_distinct_valid_and_uniform():
 
 
 def test_prosac_starts_with_best_quality():
-    from gavision.robust.core import _prosac_table
+    from gavision.robust.sampling import _prosac_table
 
     n, s = 50, 3
     quality = np.random.default_rng(3).random((1, n))

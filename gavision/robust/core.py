@@ -1,4 +1,8 @@
-"""Generic, vectorised RANSAC: knows no geometry.
+"""Generic, vectorised RANSAC: the round loop and the report; knows no geometry.
+
+The pieces live beside it: :mod:`.sampling` (counter-based generator, uniform and
+PROSAC samplers), :mod:`.scoring` (MSAC, inlier counting), :mod:`.stopping` (the
+hypergeometric stopping rule, the chance-support test), :mod:`.local_optimization`.
 
 An :class:`Estimator` solves minimal samples, computes residuals and refits;
 :func:`ransac` draws samples, scores hypotheses (MSAC or inlier counting),
@@ -16,7 +20,7 @@ rounds only carry the unfinished ones.
 Only the valid candidates of a round are scored (padded to the largest count of the
 chunk), and the core scores squared residuals (``squared_residuals`` when the estimator
 offers it), so no square root is taken in the loop. The candidates are scored in
-blocks of about ``_SCORE_BLOCK`` residuals, so the residual temporaries stay in cache
+blocks of about ``SCORE_BLOCK`` residuals, so the residual temporaries stay in cache
 instead of streaming whole (problems, H x candidates, N) arrays through memory.
 
 Sequential semantics. Inside a round the stopping rule is applied hypothesis by
@@ -65,25 +69,29 @@ margin is enormous.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, Protocol, runtime_checkable
 
 import array_api_compat
 import numpy as np
 
-from .._backend import as_float, check_finite, is_torch, namespace, to_numpy
+from .._backend import as_float, check_finite, is_torch, namespace
 from ..errors import NonFiniteError, OptionError, ShapeError
 from ..kernels.tuning import (
     CHANCE_PAIRS,
     DYN_TRIALS_MULTIPLIER,
-    LO_RTOL,
     MAX_SHUFFLES,
     MIN_SHUFFLES,
     SCORE_BLOCK,
 )
 from ..results import RansacResult
 from ..status import Status
+from ._trees import _leaves, _np, _tmap, _twhere
+from .local_optimization import local_optimization
 from .options import RansacOptions
+from .sampling import _uniform, make_sampler, sample_indices
+from .scoring import make_scorer
+from .stopping import required_iterations, significant
 
 Array = Any
 Model = Any  # an array, or a tuple of arrays, with the problem axes leading
@@ -97,9 +105,6 @@ __all__ = [
     "sample_indices",
 ]
 
-_MIN_SHUFFLES, _MAX_SHUFFLES, _CHANCE_PAIRS = MIN_SHUFFLES, MAX_SHUFFLES, CHANCE_PAIRS
-_SCORE_BLOCK = SCORE_BLOCK
-_LO_RTOL = LO_RTOL
 
 
 @runtime_checkable
@@ -150,208 +155,6 @@ class Estimator(Protocol):
 
 # ----------------------------------------------------------------------------
 # model trees (an array or a tuple of arrays)
-
-
-def _tmap(fn: Callable[..., Array], *trees: Model) -> Model:
-    if isinstance(trees[0], tuple):
-        return tuple(_tmap(fn, *parts) for parts in zip(*trees))
-    return fn(*trees)
-
-
-def _leaves(tree: Model) -> list[Array]:
-    if isinstance(tree, tuple):
-        out: list[Array] = []
-        for t in tree:
-            out.extend(_leaves(t))
-        return out
-    return [tree]
-
-
-def _twhere(mask: Array, a: Model, b: Model, xp: Any) -> Model:
-    """where(mask, a, b) with mask (A,) broadcast over the model dims."""
-
-    def f(x: Array, y: Array) -> Array:
-        m = xp.reshape(mask, tuple(mask.shape) + (1,) * (x.ndim - mask.ndim))
-        return xp.where(m, x, y)
-
-    return _tmap(f, a, b)
-
-
-# ----------------------------------------------------------------------------
-# counter-based sampling (numpy, identical for every backend)
-
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_M1 = np.uint64(0xBF58476D1CE4E5B9)
-_M2 = np.uint64(0x94D049BB133111EB)
-
-
-def _mix(z: np.ndarray) -> np.ndarray:
-    z = (z ^ (z >> np.uint64(30))) * _M1
-    z = (z ^ (z >> np.uint64(27))) * _M2
-    return z ^ (z >> np.uint64(31))
-
-
-def _uniform(seed: int, stream: int, b: np.ndarray, t: np.ndarray, k: np.ndarray) -> np.ndarray:
-    """Uniform [0, 1) doubles, a hash of (seed, stream, problem b, hypothesis t, draw k)."""
-    with np.errstate(over="ignore"):
-        b, t, k = np.broadcast_arrays(
-            np.asarray(b, np.uint64), np.asarray(t, np.uint64), np.asarray(k, np.uint64)
-        )
-        h = _mix(np.atleast_1d(np.full(b.shape, seed, np.uint64)) + _GOLDEN)
-        h = _mix(h + np.uint64(stream) * _GOLDEN)
-        h = _mix(h ^ (b + _GOLDEN))
-        h = _mix(h ^ (t + _GOLDEN))
-        h = _mix(h ^ (k + _GOLDEN))
-    return (h >> np.uint64(11)).astype(np.float64) * (1.0 / 9007199254740992.0)
-
-
-def _draw_distinct(u: np.ndarray, pop: np.ndarray, k: int) -> np.ndarray:
-    """k distinct integers in [0, pop) from uniforms u (..., >=k); pop (...) >= k.
-
-    Draw j takes the r-th (0-based) value not yet chosen, r uniform in [0, pop - j),
-    found by stepping r past the earlier picks in ascending order.
-    """
-    picks: list[np.ndarray] = []
-    for j in range(k):
-        r = np.floor(u[..., j] * (pop - j)).astype(np.int64)
-        r = np.minimum(r, pop - j - 1)
-        if picks:
-            prev = np.sort(np.stack(picks, axis=-1), axis=-1)
-            for c in range(j):
-                r = r + (r >= prev[..., c])
-        picks.append(r)
-    return np.stack(picks, axis=-1) if picks else np.zeros(u.shape[:-1] + (0,), np.int64)
-
-
-def _prosac_table(nv: np.ndarray, n: int, s: int, t_n: int) -> np.ndarray:
-    """PROSAC schedule T'_m for m = s..n, per problem: (B, n - s + 1) int64.
-
-    T_m = T_N C(m, s) / C(N, s), T'_s = 1, T'_{m+1} = T'_m + ceil(T_{m+1} - T_m)
-    (Chum & Matas 2005, eq. 3-5); entries with m > N_valid are set huge.
-    """
-    m = np.arange(s, n + 1, dtype=np.float64)[None, :]
-    nvf = nv.astype(np.float64)[:, None]
-    logt = np.full((nv.shape[0], m.shape[1]), math.log(t_n))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for i in range(s):
-            logt = logt + np.log(np.maximum(m - i, 1e-300)) - np.log(np.maximum(nvf - i, 1e-300))
-    tm = np.exp(np.minimum(logt, 700.0))
-    inc = np.maximum(np.ceil(tm[:, 1:] - tm[:, :-1]), 1.0)
-    tp = np.concatenate([np.ones((nv.shape[0], 1)), 1.0 + np.cumsum(inc, axis=1)], axis=1)
-    tp = np.minimum(tp, 2.0**50)
-    tp = np.where(m <= nvf, tp, 2.0**52)
-    return tp.astype(np.int64)
-
-
-def sample_indices(
-    seed: int,
-    problems: np.ndarray,
-    hypotheses: np.ndarray,
-    order: np.ndarray,
-    num_valid: np.ndarray,
-    sample_size: int,
-    prosac: np.ndarray | None = None,
-) -> np.ndarray:
-    """Point indices of minimal samples (numpy int64, (A, H, s)).
-
-    Args:
-        seed: options.seed.
-        problems: (A,) flat problem numbers (hash input).
-        hypotheses: (A, H) 0-based hypothesis numbers within each problem.
-        order: (A, N) point indices, valid points first (PROSAC: by decreasing quality).
-        num_valid: (A,) number of valid points (>= sample_size).
-        sample_size: s.
-        prosac: optional (A, N - s + 1) PROSAC schedule T'; None = uniform.
-    """
-    s = sample_size
-    a, h = hypotheses.shape
-    u = _uniform(seed, 0, problems[:, None, None], hypotheses[:, :, None], np.arange(s)[None, None, :])
-    nv = num_valid[:, None] + np.zeros((1, h), np.int64)
-    ranks = _draw_distinct(u, nv, s)
-    if prosac is not None and s > 0:
-        t1 = hypotheses + 1
-        off = np.int64(2**53)
-        rows = np.arange(a, dtype=np.int64)[:, None]
-        flat = (prosac + rows * off).ravel()
-        cnt = np.searchsorted(flat, (t1 + rows * off).ravel(), side="left").reshape(a, h)
-        cnt = cnt - rows * prosac.shape[1]
-        m = s + cnt  # subset size n(t): smallest m with T'_m >= t
-        phase = m <= nv
-        m_safe = np.clip(m, s, None)
-        inner = _draw_distinct(u, m_safe - 1, s - 1)
-        pr = np.concatenate([inner, (m_safe - 1)[..., None]], axis=-1)
-        ranks = np.where(phase[..., None], pr, ranks)
-    return np.take_along_axis(order, ranks.reshape(a, h * s), axis=1).reshape(a, h, s)
-
-
-def required_iterations(
-    num_inliers: Any, num_points: Any, sample_size: int, confidence: float,
-    multiplier: float = DYN_TRIALS_MULTIPLIER,
-) -> np.ndarray:
-    """Hypotheses needed by the exact stopping rule (float64, inf if no all-inlier sample exists).
-
-    ``ceil(multiplier * log(1 - confidence) / log(1 - P))`` with the hypergeometric
-    ``P = prod_{i<s} (I - i) / (N - i)``; 1 when P = 1.
-    """
-    i = np.asarray(num_inliers, np.float64)
-    n = np.asarray(num_points, np.float64)
-    p = np.ones(np.broadcast_shapes(i.shape, n.shape))
-    for j in range(sample_size):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            p = p * np.clip(np.where(n - j > 0, (i - j) / np.where(n - j > 0, n - j, 1.0), 0.0), 0.0, 1.0)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        den = np.log1p(-np.minimum(p, 1.0))
-        k = np.ceil(multiplier * math.log1p(-confidence) / np.where(den < 0, den, -1.0))
-    k = np.where(p >= 1.0, 1.0, k)
-    return np.where((p <= 0.0) | ~(den < 0) & (p < 1.0), np.inf, k)
-
-
-def _chernoff_log_tail(k: np.ndarray, n: np.ndarray, p: np.ndarray) -> np.ndarray:
-    """-log of the Chernoff bound of P[Bin(n, p) >= k]: n KL(k/n || p) if k/n > p, else 0."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        q = np.clip(k / np.maximum(n, 1.0), 0.0, 1.0)
-        pc = np.clip(p, 1e-300, 1.0 - 1e-16)
-        t1 = np.where(q > 0, q * np.log(np.where(q > 0, q, 1.0) / pc), 0.0)
-        t2 = np.where(q < 1, (1 - q) * np.log(np.where(q < 1, 1 - q, 1.0) / (1 - pc)), 0.0)
-        kl = t1 + t2
-    return np.where((q > p) & (n > 0), n * kl, 0.0)
-
-
-# ----------------------------------------------------------------------------
-
-
-def _score(r2: Array, w: Array | None, valid_pt: Array | None, tau2: float, kind: str, xp: Any):
-    """(cost, count) of squared residuals r2 (A, M, N); lower cost is better.
-
-    NaN residuals make the cost NaN (the caller treats the model as invalid); infinite
-    ones are outliers. ``valid_pt`` None means every point is valid (no mask pass).
-    """
-    inl = r2 <= tau2
-    if valid_pt is not None:
-        inl = inl & valid_pt[:, None, :]
-    count = xp.sum(inl, axis=-1, dtype=xp.int64)
-    if kind == "msac":
-        # numpy: np.minimum is bit-identical to clip(max=) (NaN propagates in both) and
-        # skips clip's ~20 us of argument handling per call
-        c = np.minimum(r2, tau2) if type(r2) is np.ndarray else xp.clip(r2, max=tau2)
-        if w is not None:
-            c = c * w[:, None, :]
-        elif valid_pt is not None:
-            c = xp.where(valid_pt[:, None, :], c, 0.0)
-        cost = xp.sum(c, axis=-1)
-    else:
-        out = xp.astype(~inl, r2.dtype)
-        if w is not None:
-            out = out * w[:, None, :]
-        elif valid_pt is not None:
-            out = xp.where(valid_pt[:, None, :], out, 0.0)
-        cost = xp.sum(out, axis=-1)
-        cost = xp.where(xp.any(xp.isnan(r2), axis=-1), xp.nan, cost)
-    return cost, count
-
-
-def _np(x: Array) -> np.ndarray:
-    return np.asarray(to_numpy(x))
 
 
 def ransac(
@@ -421,11 +224,15 @@ def _ransac(
     weights: Array | None = None,
     quality: Array | None = None,
     reuse_lo: bool = True,
+    sampler: Any = None,
+    scorer: Any = None,
 ) -> RansacResult:
     """Body of :func:`ransac` (the wrapper sets up the estimator's feature cache).
 
     ``reuse_lo``: the final step reuses LO's last evaluations (bit-identical to
-    recomputing them; the tests call this function with False to check that)."""
+    recomputing them; the tests call this function with False to check that).
+    ``sampler`` / ``scorer``: objects of :mod:`.sampling` / functions of :mod:`.scoring`
+    (default: the ones named by ``options.sampler`` / ``options.score``)."""
     opts = RansacOptions() if options is None else options
     if not isinstance(opts, RansacOptions):
         raise OptionError(f"options: expected a RansacOptions, got {type(opts).__name__}")
@@ -494,26 +301,19 @@ def _ransac(
     def vmask(pb: Array) -> Array | None:
         return None if all_valid else valid_b[pb]
 
-    prosac = opts.sampler == "prosac"
-    if prosac:
+    q_np = None
+    if opts.sampler == "prosac":
         q = quality if quality is not None else weights
-        if q is None:
-            raise OptionError("sampler: 'prosac' needs quality scores (quality= or weights=)")
-        q_np = np.asarray(_np(q), dtype=np.float64)
-        if q_np.shape != batch + (n,):
-            raise ShapeError(f"quality: expected shape {batch + (n,)}, got {q_np.shape}")
-        if not np.all(np.isfinite(q_np)):
-            raise NonFiniteError("quality: contains NaN or infinity")
-        q_np = q_np.reshape(b_count, n)
-        key = np.where(valid_np, -q_np.astype(np.float64), np.inf)
-        order = np.argsort(key, axis=1, kind="stable")
-        table = _prosac_table(nv, n, s, opts.max_iterations) if n >= s else None
-    else:
-        if all_valid:
-            order = np.broadcast_to(np.arange(n, dtype=np.int64), (b_count, n))
-        else:
-            order = np.argsort(~valid_np, axis=1, kind="stable")
-        table = None
+        if q is not None:
+            q_np = np.asarray(_np(q), dtype=np.float64)
+            if q_np.shape != batch + (n,):
+                raise ShapeError(f"quality: expected shape {batch + (n,)}, got {q_np.shape}")
+            if not np.all(np.isfinite(q_np)):
+                raise NonFiniteError("quality: contains NaN or infinity")
+            q_np = q_np.reshape(b_count, n)
+    sampler = make_sampler(opts.sampler, opts.seed) if sampler is None else sampler
+    sampler.prepare(valid_np, nv, s, q_np, opts.max_iterations)
+    score_fn = make_scorer(opts.score) if scorer is None else scorer
 
     min_inl = opts.min_inliers if opts.min_inliers is not None else s + 3
     mn_it, mx_it = opts.min_iterations, opts.max_iterations
@@ -554,7 +354,7 @@ def _ransac(
 
     def eval_one(dat: tuple[Array, ...], model: Model, w: Array | None, vp: Array | None):
         r2 = sqres(dat, _tmap(lambda x: x[:, None], model))
-        cost, cnt = _score(r2, w, vp, tau2, opts.score, xp)
+        cost, cnt = score_fn(r2, w, vp, tau2, xp)
         return r2[:, 0], cost[:, 0], cnt[:, 0]
 
     def inlier_weights(r2: Array, w: Array | None, vp: Array | None) -> tuple[Array, Array]:
@@ -565,51 +365,13 @@ def _ransac(
         return inl, wl
 
     def local_opt(prob: np.ndarray, dat, model: Model, r: Array, cost: np.ndarray, cnt: np.ndarray):
-        """LO by iterated refits; also returns what the final step can reuse.
-
-        Returns (model, cost, cnt, r, improved, rej, rejected): ``r`` the residuals of the
-        returned model (computed by ``eval_one`` where ``improved``), and for problems whose
-        LO ended on a rejected refit (``rejected``), that refit with its evaluation
-        ``rej = (model, r, cost, cnt)``: exactly what a final refinement equal to ``refit``
-        would compute from the same inliers.
-        """
         w = None if w_b is None else w_b[to_b(prob)]
-        vp = vmask(to_b(prob))
-        active = np.ones(prob.shape[0], bool)
-        improved = np.zeros(prob.shape[0], bool)
-        rejected = np.zeros(prob.shape[0], bool)
-        rej = None
-        for _ in range(opts.local_optimization_iterations):
-            _, wl = inlier_weights(r, w, vp)
-            new = estimator.refit(dat, wl, model)
-            r_new, c_new, k_new = eval_one(dat, new, w, vp)
-            c_np, k_np = _np(c_new).astype(np.float64), _np(k_new).astype(np.int64)
-            better = active & np.isfinite(c_np) & (c_np < cost)
-            n_lo[prob] += active
-            prev_cost = cost
-            rj = active & ~better
-            if rj.any():
-                if rej is None:
-                    rej = (new, r_new, c_np, k_np)
-                else:
-                    rb = to_b(rj)
-                    rej = (_twhere(rb, new, rej[0], xp), xp.where(rb[:, None], r_new, rej[1]),
-                           np.where(rj, c_np, rej[2]), np.where(rj, k_np, rej[3]))
-                rejected |= rj
-            if not better.any():
-                break
-            bb = to_b(better)
-            model = _twhere(bb, new, model, xp)
-            r = xp.where(bb[:, None], r_new, r)
-            cost = np.where(better, c_np, cost)
-            cnt = np.where(better, k_np, cnt)
-            improved |= better
-            # iterate only while LO still gains meaningfully: a refit that improves the
-            # cost by a rounding-level amount is kept but not iterated on
-            active = better & (c_np < prev_cost * (1.0 - _LO_RTOL))
-            if not active.any():
-                break
-        return model, cost, cnt, r, improved, rej, rejected
+        out = local_optimization(
+            estimator.refit, eval_one, inlier_weights, dat, model, r, cost, cnt, w,
+            vmask(to_b(prob)), iterations=opts.local_optimization_iterations, xp=xp, to_b=to_b,
+        )
+        n_lo[prob] += out[-1]
+        return out[:-1]
 
     # caches for the final step (bit-identical reuse of LO's last evaluations)
     cache: dict[str, Any] = {}
@@ -652,10 +414,7 @@ def _ransac(
             # no more hypotheses than the stopping rule can still need
             h = int(max(1, min(h_now, np.max(np.maximum(limit_now[prob], mn_it) - t0))))
             tt = t0[:, None] + np.arange(h, dtype=np.int64)[None, :]
-            idx_np = sample_indices(
-                opts.seed, prob.astype(np.int64), tt, order[prob], nv[prob], s,
-                None if table is None else table[prob],
-            )
+            idx_np = sampler.draw(prob, tt)
             pb = to_b(prob)
             # all problems: the data arrays themselves (no copy, and the same objects in
             # every round, so estimators may cache per-point features across rounds)
@@ -671,11 +430,11 @@ def _ransac(
             rows_b = to_b(ia_col)
             # score only the valid candidates (padded to the largest count in the chunk)
             # when that saves enough; the costs are scattered back, so nothing downstream
-            # changes. Columns are scored in blocks of about _SCORE_BLOCK residuals, so the
+            # changes. Columns are scored in blocks of about SCORE_BLOCK residuals, so the
             # residual temporaries stay in cache instead of streaming (A, M, N) arrays.
             cols = np.argsort(~val_np, axis=1, kind="stable")[:, :mv] if mv <= 0.75 * mtot else None
             ncol = mtot if cols is None else mv
-            blk = max(8, _SCORE_BLOCK // max(1, a * n))
+            blk = max(8, SCORE_BLOCK // max(1, a * n))
             nblk = max(1, min(-(-ncol // blk), ncol // 8))  # blocks of >= 8 models
             bounds = [(ncol * i) // nblk for i in range(nblk + 1)]
             c_cols = np.empty((a, ncol))
@@ -688,7 +447,7 @@ def _ransac(
                     cb = to_b(cols[:, j0:j1])
                     mb = _tmap(lambda x, i=rows_b, j=cb: x[i, j], mflat)
                 r = sqres(dat, mb)
-                cost_s, cnt_s = _score(r, w, vp_c, tau2, opts.score, xp)
+                cost_s, cnt_s = score_fn(r, w, vp_c, tau2, xp)
                 c_cols[:, j0:j1] = _np(cost_s)
                 k_cols[:, j0:j1] = _np(cnt_s)
             if nblk > 1:
@@ -786,8 +545,8 @@ def _ransac(
     refine = getattr(estimator, "refine", None)
     refine_is_refit = refine is not None and refine == getattr(estimator, "refit", None)
     breaker = getattr(estimator, "break_correspondences", None)
-    # re-pairings for the chance rate: about _CHANCE_PAIRS random pairs per problem
-    n_shuf = int(min(_MAX_SHUFFLES, max(_MIN_SHUFFLES, math.ceil(_CHANCE_PAIRS / max(n, 1)))))
+    # re-pairings for the chance rate: about CHANCE_PAIRS random pairs per problem
+    n_shuf = int(min(MAX_SHUFFLES, max(MIN_SHUFFLES, math.ceil(CHANCE_PAIRS / max(n, 1)))))
     fchunk = max(1, opts.max_round_elements // max(1, n * (1 + n_shuf)))
 
     def chance_rate(prob: np.ndarray, dat: tuple[Array, ...], model: Model, vp: Array | None):
@@ -883,13 +642,10 @@ def _ransac(
         distinct = distinct * np.maximum(nv - i, 0) / (i + 1)
     tried = np.minimum(tried, np.maximum(distinct * ncand + n_lo, 1.0))
     if breaker is not None and opts.significance > 0:
-        lt = _chernoff_log_tail(
-            (final_cnt - s).astype(np.float64), (nv - s).astype(np.float64), chance
-        )
-        significant = lt >= np.log(tried / opts.significance)
+        sig = significant(final_cnt, nv, s, chance, tried, opts.significance)
     else:
-        significant = np.ones(b_count, bool)
-    success = found & (nv >= s) & (final_cnt >= min_inl) & significant
+        sig = np.ones(b_count, bool)
+    success = found & (nv >= s) & (final_cnt >= min_inl) & sig
     status = np.where(
         success, int(Status.OK),
         np.where(nv < s, int(Status.INSUFFICIENT_WEIGHT), int(Status.TOO_FEW_INLIERS)),
