@@ -21,6 +21,8 @@ import os
 import warnings
 from types import ModuleType
 
+from .errors import OptionError
+
 __all__ = ["get", "available", "set_num_threads", "get_num_threads", "build_info"]
 
 _UNSET = object()
@@ -71,8 +73,6 @@ def set_num_threads(n: int) -> None:
     """
     global _num_threads
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        from .errors import OptionError
-
         raise OptionError(f"num_threads must be a positive int, got {n!r}")
     _num_threads = n
     mod = get()

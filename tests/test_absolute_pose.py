@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-import types
 
 import cv2
 import numpy as np
@@ -314,9 +312,10 @@ def test_ransac_delegates(monkeypatch):
         calls["kw"] = kw
         return "delegated"
 
-    mod = types.ModuleType("gavision.robust.estimators")
-    mod.robust_estimate_absolute_pose = fake
-    monkeypatch.setitem(sys.modules, "gavision.robust.estimators", mod)
+    import gavision.absolute_pose as ap
+
+    # the entry point imports the robust adapter at top level: replace it there
+    monkeypatch.setattr(ap, "robust_estimate_absolute_pose", fake)
     opts = object()
     out = estimate_absolute_pose(np.zeros((5, 2)), np.zeros((5, 3)), np.eye(3), ransac=opts, refine=False)
     assert out == "delegated" and calls["args"][3] is opts and calls["args"][4] is False

@@ -8,8 +8,6 @@ Oracles: an SVD Kabsch / Umeyama with the reflection fix written here (batched,
 
 from __future__ import annotations
 
-import sys
-import types
 
 import numpy as np
 import pytest
@@ -417,13 +415,13 @@ def test_structural_errors():
 
 def test_ransac_keyword_delegates(monkeypatch):
     calls = []
-    fake = types.ModuleType("gavision.robust.estimators")
-    fake.robust_estimate_rotation = lambda *args: calls.append(("rotation", args)) or "rot"
-    fake.robust_estimate_rigid = lambda *args: calls.append(("rigid", args)) or "rig"
-    monkeypatch.setitem(sys.modules, "gavision.robust.estimators", fake)
-    import gavision.robust
+    import gavision.registration as reg
 
-    monkeypatch.setattr(gavision.robust, "estimators", fake, raising=False)
+    # the entry points import the robust adapters at top level: replace them there
+    monkeypatch.setattr(reg, "robust_estimate_rotation",
+                        lambda *args: calls.append(("rotation", args)) or "rot")
+    monkeypatch.setattr(reg, "robust_estimate_rigid",
+                        lambda *args: calls.append(("rigid", args)) or "rig")
     opts = object()
     a = np.zeros((5, 3))
     assert estimate_rotation(a, a, None, ransac=opts) == "rot"

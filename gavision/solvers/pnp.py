@@ -45,6 +45,7 @@ import array_api_compat
 from .. import _kernels as K
 from .._backend import eps
 from .p3p import _ns, _p3p_kernel
+from .rigid import rotor_from_covariance, weighted_moments
 
 Array = Any
 
@@ -300,8 +301,6 @@ def weighted_rotor_fit(src: Array, dst: Array, weights: Array) -> Array:
     degenerate inputs). Shapes: src, dst (..., N, 3), weights (..., N); returns rotor
     components (..., 4), scalar >= 0, always unit.
     """
-    from .rigid import rotor_from_covariance, weighted_moments
-
     h, _, _, _, ga, gb = weighted_moments(src, dst, weights, center=True)
     comps, _, _ = rotor_from_covariance(h, ga, gb)
     return comps
