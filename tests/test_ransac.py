@@ -626,22 +626,22 @@ def test_ransac_score_and_min_inliers(backend):
 
 def test_rigid_results_independent_of_rounds_and_blocks():
     # LO off: growing rounds and the scoring block size must not change anything
-    import gavision.robust.core as core
+    from gavision.kernels import tuning as core  # the block size is a tuning knob there
     from gavision.robust.estimators import robust_estimate_rigid
 
     rng = np.random.default_rng(50)
     src, dst, inl, _r, _t = _rigid_problem(rng, 300, 0.75, batch=(2,), noise=0.01)
     o = RansacOptions(threshold=0.05, local_optimization=False)
     ref = robust_estimate_rigid(src, dst, None, False, o)
-    old = core._SCORE_BLOCK
+    old = core.SCORE_BLOCK
     try:
         outs = []
         for h, blk in ((1000, old), (7, old), (100, 2**10), (100, 2**30)):
-            core._SCORE_BLOCK = blk
+            core.SCORE_BLOCK = blk
             outs.append(robust_estimate_rigid(src, dst, None, False,
                                               o.replace(hypotheses_per_round=h)))
     finally:
-        core._SCORE_BLOCK = old
+        core.SCORE_BLOCK = old
     for e in outs:
         np.testing.assert_array_equal(e.num_iterations, ref.num_iterations)
         np.testing.assert_array_equal(e.inliers, ref.inliers)

@@ -77,12 +77,12 @@ import numpy as np
 
 from .._backend import as_float, check_finite, is_torch, namespace
 from ..errors import NonFiniteError, OptionError, ShapeError
+from ..kernels import tuning
 from ..kernels.tuning import (
     CHANCE_PAIRS,
     DYN_TRIALS_MULTIPLIER,
     MAX_SHUFFLES,
     MIN_SHUFFLES,
-    SCORE_BLOCK,
 )
 from ..results import RansacResult
 from ..status import Status
@@ -434,7 +434,7 @@ def _ransac(
             # residual temporaries stay in cache instead of streaming (A, M, N) arrays.
             cols = np.argsort(~val_np, axis=1, kind="stable")[:, :mv] if mv <= 0.75 * mtot else None
             ncol = mtot if cols is None else mv
-            blk = max(8, SCORE_BLOCK // max(1, a * n))
+            blk = max(8, tuning.SCORE_BLOCK // max(1, a * n))
             nblk = max(1, min(-(-ncol // blk), ncol // 8))  # blocks of >= 8 models
             bounds = [(ncol * i) // nblk for i in range(nblk + 1)]
             c_cols = np.empty((a, ncol))
