@@ -20,8 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from . import _kernels as K
 from ._backend import as_floats, check_last_dim
+from .kernels.rigid import rigid_transform
 from .rotor import Rotor
 
 Array = Any
@@ -154,7 +154,7 @@ class RigidEstimate(RotationEstimate):
             points,
         )
         check_last_dim(p, "points", 3)
-        return s[..., None, None] * K.rotor_apply(comps[..., None, :], p) + t[..., None, :]
+        return rigid_transform(comps, t, s, p)
 
 
 @dataclass(frozen=True, eq=False)

@@ -30,6 +30,7 @@ from .. import _kernels as K
 from .._backend import eps, namespace
 from ..errors import OptionError
 from ..camera import as_camera
+from ..kernels.rigid import rigid_residuals
 from ..losses import check_loss
 from ..solvers.p3p import p3p
 from ..solvers.rigid import (
@@ -493,7 +494,7 @@ def robust_estimate_rotation(
     ok = res.success
     comps = xp.where(ok[..., None], comps, _identity_like(a, batch))
     comps = xp.where(comps[..., :1] < 0, -comps, comps)
-    r = xp.linalg.vector_norm(b - K.rotor_apply(comps[..., None, :], a), axis=-1)
+    r = rigid_residuals(comps, None, None, a, b)
     return RotationEstimate(
         rotor=Rotor(comps),
         rmse=_rms(xp, r, wf),
@@ -559,8 +560,7 @@ def robust_estimate_rigid(
     comps = comps * sign
     t = xp.where(ok[..., None], model[..., 4:7], 0.0)
     sc = xp.where(ok, model[..., 7], 1.0)
-    pred = sc[..., None, None] * K.rotor_apply(comps[..., None, :], a) + t[..., None, :]
-    r = xp.linalg.vector_norm(b - pred, axis=-1)
+    r = rigid_residuals(comps, t, sc, a, b)
     return RigidEstimate(
         rotor=Rotor(comps),
         translation=t,
