@@ -35,3 +35,17 @@ def test_import_does_not_pull_optional_dependencies():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
+
+def test_synth_face_and_extras_loader():
+    """gavision.synth reaches the generators from a checkout (top-level data_synth) or a wheel."""
+    import data_synth
+    import gavision.synth as synth
+    from gavision._extras import load_extra
+
+    assert synth.make_3d3d is data_synth.make_3d3d
+    assert load_extra("benchmarks.runner").__name__.endswith("benchmarks.runner")
+    import pytest
+
+    with pytest.raises(ValueError, match="name"):
+        load_extra("os")

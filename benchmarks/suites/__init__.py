@@ -20,10 +20,10 @@ __all__ = ["SUITES", "measure", "peer", "make_3d3d", "make_absolute_pose", "seed
 
 SUITES = ("core", "rotation", "rigid", "pnp", "ransac", "batch")
 
-try:
+try:  # installed wheel: benchmarks and data_synth both ship under gavision._extras
+    from ...data_synth import make_3d3d, make_absolute_pose
+except ImportError:  # repository checkout: top-level packages
     from data_synth import make_3d3d, make_absolute_pose
-except ImportError:  # package __init__ not there yet: the generators themselves are
-    from data_synth.problems import make_3d3d, make_absolute_pose
 
 
 def seed_for(ctx: Context, *parts: Any) -> int:
