@@ -6,21 +6,33 @@ OpenCV axes: x right, y down, z forward), in pixels::
     xn, yn = x / z, y / z                                   (normalised coordinates)
     r2     = xn^2 + yn^2
     radial = (1 + k1 r2 + k2 r2^2 + k3 r2^3) / (1 + k4 r2 + k5 r2^2 + k6 r2^3)
-    xd     = xn radial + 2 p1 xn yn + p2 (r2 + 2 xn^2)
-    yd     = yn radial + p1 (r2 + 2 yn^2) + 2 p2 xn yn
-    u, v   = fx xd + cx, fy yd + cy
+    xd     = xn radial + 2 p1 xn yn + p2 (r2 + 2 xn^2) + s1 r2 + s2 r2^2
+    yd     = yn radial + p1 (r2 + 2 yn^2) + 2 p2 xn yn + s3 r2 + s4 r2^2
+    (xt, yt, wt) = T(tau_x, tau_y) (xd, yd, 1)              (tilted sensor, a homography)
+    u, v   = fx xt / wt + cx, fy yt / wt + cy
 
-This is OpenCV's model (``cv2.projectPoints`` with ``distCoeffs = (k1, k2, p1, p2[, k3[, k4,
-k5, k6]])``; thin-prism and tilt terms are not supported) and COLMAP's ``OPENCV`` /
-``FULL_OPENCV`` models. Pixel coordinates follow whatever convention ``cx, cy`` were
+with ``T = P_z(R) R``, ``R = R_y(tau_y) R_x(tau_x)`` and ``P_z(R) = [[R22, 0, -R02],
+[0, R22, -R12], [0, 0, 1]]`` (identity for tau = 0). This is OpenCV's full model
+(``cv2.projectPoints`` with ``distCoeffs = (k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3,
+s4[, tau_x, tau_y]]]])``: 4, 5, 8, 12 or 14 coefficients; rational ``CALIB_RATIONAL_MODEL``,
+thin prism ``CALIB_THIN_PRISM_MODEL``, tilt ``CALIB_TILTED_MODEL``) and COLMAP's ``OPENCV`` /
+``FULL_OPENCV`` models (no thin prism, no tilt). Pixel coordinates follow whatever convention ``cx, cy`` were
 calibrated in (OpenCV: the centre of the top-left pixel is (0, 0); COLMAP: (0.5, 0.5)); the
 formula is the same.
 
 Parameters are stored as Python floats, so one :class:`Camera` serves numpy and torch
 inputs alike: results come back in the input's library, device and dtype.
 
+Skew: ``K[0, 1]`` is not part of the model (OpenCV's ``projectPoints`` and
+``calibrateCamera`` have none either); :meth:`Camera.from_matrix` accepts a skew up to
+``SKEW_TOLERANCE`` (1e-9) times the focal length, the rounding residue that
+``cv2.decomposeProjectionMatrix`` and RQ decompositions leave, and drops it (at most
+1e-9 x |yd| x f pixels, i.e. below 1e-6 px at f = 1000 for points inside a 90 degree field of
+view).
+
 References: Brown, "Decentering distortion of lenses", 1966 (radial-tangential model);
-OpenCV ``calib3d`` documentation (rational model ``CALIB_RATIONAL_MODEL``).
+OpenCV ``calib3d`` documentation (rational, thin-prism and tilted-sensor models; the tilt
+after Louhichi et al., "Self-calibration of Scheimpflug cameras", 2007).
 """
 
 from __future__ import annotations
@@ -28,7 +40,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 from functools import cached_property
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -37,10 +49,15 @@ from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 
 Array = Any
 
-__all__ = ["Camera", "as_camera"]
+__all__ = ["Camera", "as_camera", "SKEW_TOLERANCE"]
 
-_DIST_NAMES = ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
-_DIST_LENGTHS = (0, 4, 5, 8)
+_DIST_NAMES = (
+    "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2", "s3", "s4", "tau_x", "tau_y"
+)
+_DIST_LENGTHS = (0, 4, 5, 8, 12, 14)
+
+#: Largest |K[0, 1]| / max(|fx|, |fy|) that :meth:`Camera.from_matrix` treats as zero skew.
+SKEW_TOLERANCE = 1e-9
 
 # pycolmap model name -> (parameter names in order); f means fx = fy = f.
 _COLMAP_MODELS: dict[str, tuple[str, ...]] = {
@@ -70,13 +87,15 @@ def _tiny_depth(x: Array) -> float:
 
 @dataclass(frozen=True)
 class Camera:
-    """A pinhole camera with OpenCV radial-tangential(-rational) distortion.
+    """A pinhole camera with OpenCV's full lens distortion model (see the module docstring).
 
     Attributes:
         fx, fy: focal lengths in pixels (non-zero, finite; normally positive).
         cx, cy: principal point in pixels.
         k1, k2, k3: radial coefficients (numerator); k4, k5, k6: rational denominator.
         p1, p2: tangential (decentering) coefficients.
+        s1, s2, s3, s4: thin-prism coefficients.
+        tau_x, tau_y: sensor tilt angles in radians (OpenCV's ``tauX``, ``tauY``).
         width, height: image size in pixels, optional (``None`` when unknown).
 
     The camera is a value object: frozen, hashable, compared by value. Construct it
@@ -103,6 +122,12 @@ class Camera:
     k4: float = 0.0
     k5: float = 0.0
     k6: float = 0.0
+    s1: float = 0.0
+    s2: float = 0.0
+    s3: float = 0.0
+    s4: float = 0.0
+    tau_x: float = 0.0
+    tau_y: float = 0.0
     width: int | None = None
     height: int | None = None
 
@@ -143,9 +168,12 @@ class Camera:
 
         Args:
             K: ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`` (numpy, torch or nested lists).
-                Skew must be zero.
-            dist: ``None`` or 0, 4, 5 or 8 coefficients ``(k1, k2, p1, p2[, k3[, k4, k5, k6]])``
-                in OpenCV's order; shapes ``(k,)``, ``(1, k)`` or ``(k, 1)`` are accepted.
+                A skew ``|K[0, 1]| <= SKEW_TOLERANCE * max(|fx|, |fy|)`` (and entries below
+                the diagonal within the same relative tolerance) is rounding residue and is
+                dropped; a larger one is refused.
+            dist: ``None`` or 0, 4, 5, 8, 12 or 14 coefficients ``(k1, k2, p1, p2[, k3[, k4,
+                k5, k6[, s1, s2, s3, s4[, tau_x, tau_y]]]])`` in OpenCV's order; shapes
+                ``(k,)``, ``(1, k)`` or ``(k, 1)`` are accepted.
             width, height: image size in pixels, optional.
 
         Raises:
@@ -158,12 +186,17 @@ class Camera:
             raise ShapeError(f"K: expected shape (3, 3), got {k.shape}")
         if not np.all(np.isfinite(k)):
             raise NonFiniteError("K: contains NaN or infinity")
-        if k[2, 0] != 0 or k[2, 1] != 0 or k[2, 2] != 1 or k[1, 0] != 0:
+        tol = SKEW_TOLERANCE * max(abs(k[0, 0]), abs(k[1, 1]))
+        if (abs(k[2, 0]) > SKEW_TOLERANCE or abs(k[2, 1]) > SKEW_TOLERANCE or k[2, 2] != 1
+                or abs(k[1, 0]) > tol):
             raise OptionError(
                 f"K: expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {k.tolist()}"
             )
-        if k[0, 1] != 0:
-            raise OptionError(f"K: skew K[0, 1] must be 0 (got {k[0, 1]})")
+        if abs(k[0, 1]) > tol:
+            raise OptionError(
+                f"K: skew K[0, 1] = {k[0, 1]} exceeds SKEW_TOLERANCE * focal = {tol:.3g}; "
+                "skewed pixels are not supported"
+            )
         coeffs = _parse_dist(dist)
         return cls(
             fx=k[0, 0],
@@ -177,7 +210,7 @@ class Camera:
 
     @classmethod
     def from_pycolmap(cls, camera: Any) -> Camera:
-        """From a ``pycolmap.Camera``.
+        """From a ``pycolmap.Camera`` (or a ``poselib.Camera``, which has the same models).
 
         Supported models: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL (k), RADIAL (k1, k2), OPENCV,
         FULL_OPENCV; COLMAP's formulas for these are OpenCV's. ``cx, cy`` are copied as they
@@ -189,16 +222,40 @@ class Camera:
         """
         try:
             name = camera.model_name
+            if callable(name):  # poselib.Camera: a method, not a property
+                name = name()
             params = np.asarray(camera.params, dtype=np.float64)
         except AttributeError:
             raise DTypeError(
                 f"camera: expected a pycolmap.Camera, got {type(camera).__name__}"
             ) from None
-        names = _COLMAP_MODELS.get(str(name))
+        return cls._from_model(str(name), params, int(camera.width), int(camera.height))
+
+    @classmethod
+    def from_poselib(cls, camera: Mapping[str, Any]) -> Camera:
+        """From a PoseLib camera dict ``{"model": ..., "width": ..., "height": ...,
+        "params": [...]}``; PoseLib's models and parameter orders are COLMAP's (the same
+        models as :meth:`from_pycolmap` are supported).
+
+        Raises:
+            OptionError: an unsupported model or missing key. ShapeError: wrong number of
+            parameters.
+        """
+        missing = [k for k in ("model", "params") if k not in camera]
+        if missing:
+            raise OptionError(f"camera: PoseLib camera dict lacks key(s) {missing}")
+        name = str(camera["model"])
+        params = np.asarray(_to_numpy_float(camera["params"], "camera['params']")).reshape(-1)
+        return cls._from_model(
+            name, params, int(camera.get("width", 0) or 0), int(camera.get("height", 0) or 0)
+        )
+
+    @classmethod
+    def _from_model(cls, name: str, params: np.ndarray, w: int, h: int) -> Camera:
+        names = _COLMAP_MODELS.get(name)
         if names is None:
             raise OptionError(
-                f"camera: pycolmap model {name} is not supported; supported: "
-                + ", ".join(_COLMAP_MODELS)
+                f"camera: model {name} is not supported; supported: " + ", ".join(_COLMAP_MODELS)
             )
         if params.shape != (len(names),):
             raise ShapeError(
@@ -208,22 +265,40 @@ class Camera:
         if "f" in values:
             f = values.pop("f")
             values["fx"] = values["fy"] = f
-        w, h = int(camera.width), int(camera.height)
         return cls(**values, width=w if w > 0 else None, height=h if h > 0 else None)
+
+    def to_poselib(self) -> dict[str, Any]:
+        """A PoseLib camera dict (PINHOLE, OPENCV or FULL_OPENCV, as :meth:`to_pycolmap`);
+        width/height 0 when unknown."""
+        model, params = self._colmap_model()
+        return {"model": model, "width": self.width or 0, "height": self.height or 0,
+                "params": params}
+
+    def _colmap_model(self) -> tuple[str, list[float]]:
+        if self.is_thin_prism or self.is_tilted:
+            raise OptionError(
+                "camera: COLMAP and PoseLib have no model with thin-prism (s1..s4) or tilt "
+                "(tau_x, tau_y) terms"
+            )
+        if not self.is_distorted:
+            return "PINHOLE", [self.fx, self.fy, self.cx, self.cy]
+        if self.k3 == 0.0 and not self.is_rational:
+            return "OPENCV", [self.fx, self.fy, self.cx, self.cy, self.k1, self.k2, self.p1,
+                              self.p2]
+        return "FULL_OPENCV", [self.fx, self.fy, self.cx, self.cy] + [
+            getattr(self, n) for n in _DIST_NAMES[:8]
+        ]
 
     def to_pycolmap(self) -> Any:
         """A ``pycolmap.Camera``: PINHOLE without distortion, OPENCV when only k1, k2, p1, p2
-        are used, FULL_OPENCV otherwise. Needs pycolmap; width/height 0 when unknown."""
+        are used, FULL_OPENCV otherwise. Needs pycolmap; width/height 0 when unknown.
+
+        Raises:
+            OptionError: thin-prism or tilt coefficients (no COLMAP model has them).
+        """
         import pycolmap
 
-        if not self.is_distorted:
-            model, params = "PINHOLE", [self.fx, self.fy, self.cx, self.cy]
-        elif self.k3 == 0.0 and not self.is_rational:
-            model = "OPENCV"
-            params = [self.fx, self.fy, self.cx, self.cy, self.k1, self.k2, self.p1, self.p2]
-        else:
-            model = "FULL_OPENCV"
-            params = [self.fx, self.fy, self.cx, self.cy] + [getattr(self, n) for n in _DIST_NAMES]
+        model, params = self._colmap_model()
         cam = pycolmap.Camera.create_from_model_name(
             1, model, self.fx, self.width or 0, self.height or 0
         )
@@ -238,14 +313,36 @@ class Camera:
 
     @property
     def dist(self) -> np.ndarray:
-        """OpenCV distortion coefficients: (5,) ``(k1, k2, p1, p2, k3)``, or (8,) when any of
-        k4, k5, k6 is non-zero."""
+        """OpenCV distortion coefficients, the shortest of OpenCV's layouts that holds them:
+        (5,) ``(k1, k2, p1, p2, k3)``, (8,) with k4..k6, (12,) with s1..s4, (14,) with
+        tau_x, tau_y."""
         c = [getattr(self, n) for n in _DIST_NAMES]
-        return np.array(c if self.is_rational else c[:5])
+        n = 14 if self.is_tilted else 12 if self.is_thin_prism else 8 if self.is_rational else 5
+        return np.array(c[:n])
 
     @property
     def is_rational(self) -> bool:
         return any(getattr(self, n) != 0.0 for n in ("k4", "k5", "k6"))
+
+    @property
+    def is_thin_prism(self) -> bool:
+        return any(getattr(self, n) != 0.0 for n in ("s1", "s2", "s3", "s4"))
+
+    @property
+    def is_tilted(self) -> bool:
+        return self.tau_x != 0.0 or self.tau_y != 0.0
+
+    @cached_property
+    def tilt_matrix(self) -> np.ndarray:
+        """OpenCV's tilt homography ``T = P_z(R) R``, ``R = R_y(tau_y) R_x(tau_x)`` (3x3,
+        numpy float64; the identity without tilt)."""
+        cx, sx = math.cos(self.tau_x), math.sin(self.tau_x)
+        cy, sy = math.cos(self.tau_y), math.sin(self.tau_y)
+        rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, sx], [0.0, -sx, cx]])
+        ry = np.array([[cy, 0.0, -sy], [0.0, 1.0, 0.0], [sy, 0.0, cy]])
+        r = ry @ rx
+        pz = np.array([[r[2, 2], 0.0, -r[0, 2]], [0.0, r[2, 2], -r[1, 2]], [0.0, 0.0, 1.0]])
+        return pz @ r
 
     @property
     def is_distorted(self) -> bool:
@@ -259,7 +356,8 @@ class Camera:
 
         The smallest positive root of ``d/dr [r radial(r^2)]`` or of the rational denominator;
         beyond it the distorted radius decreases again, so far-off-axis points would
-        reproject onto the image. The small tangential terms are ignored.
+        reproject onto the image. The small tangential, thin-prism and tilt terms are
+        ignored.
         """
         P = np.polynomial.polynomial
         num = [0.0, 1.0, 0.0, self.k1, 0.0, self.k2, 0.0, self.k3]  # r a(r^2)
@@ -278,19 +376,22 @@ class Camera:
 
     # ---- distortion kernels (normalised coordinates, no validation) ----------------------
     def distort(self, xn: Array, yn: Array) -> tuple[Array, Array]:
-        """Apply the lens distortion to normalised coordinates (element-wise arrays)."""
+        """Apply the lens distortion (radial, tangential, thin prism, then the tilt) to
+        normalised coordinates (element-wise arrays); pixels are ``fx x + cx, fy y + cy``."""
         xd, yd, _ = self._distort(xn, yn, derivatives=False)
         return xd, yd
 
     def _distort(self, xn: Array, yn: Array, *, derivatives: bool) -> tuple[Array, Array, Any]:
-        r2 = xn * xn + yn * yn
-        xy = xn * yn
+        """The full map (xn, yn) -> (xt / wt, yt / wt) of the module docstring, and with
+        ``derivatives`` its 2x2 Jacobian as ``(dxx, dxy, dyx, dyy)`` (d out_x / d xn, ...)."""
         if not self.is_distorted:
             if not derivatives:
                 return xn, yn, None
             one = xn * 0.0 + 1.0
             zero = xn * 0.0
             return xn, yn, (one, zero, zero, one)
+        r2 = xn * xn + yn * yn
+        xy = xn * yn
         a = 1.0 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
         if self.is_rational:
             b = 1.0 + r2 * (self.k4 + r2 * (self.k5 + r2 * self.k6))
@@ -301,8 +402,14 @@ class Camera:
             radial = a
         xd = xn * radial + 2.0 * self.p1 * xy + self.p2 * (r2 + 2.0 * xn * xn)
         yd = yn * radial + self.p1 * (r2 + 2.0 * yn * yn) + 2.0 * self.p2 * xy
+        prism = self.is_thin_prism
+        if prism:
+            xd = xd + r2 * (self.s1 + self.s2 * r2)
+            yd = yd + r2 * (self.s3 + self.s4 * r2)
+        if self.is_tilted:
+            xt, yt, inv_w, T = self._tilt(xd, yd)
         if not derivatives:
-            return xd, yd, None
+            return (xt, yt, None) if self.is_tilted else (xd, yd, None)
         da = self.k1 + r2 * (2.0 * self.k2 + 3.0 * self.k3 * r2)
         if self.is_rational:
             db = self.k4 + r2 * (2.0 * self.k5 + 3.0 * self.k6 * r2)
@@ -311,9 +418,37 @@ class Camera:
             dradial = da
         dxx = radial + 2.0 * xn * xn * dradial + 2.0 * self.p1 * yn + 6.0 * self.p2 * xn
         dxy = 2.0 * xy * dradial + 2.0 * self.p1 * xn + 2.0 * self.p2 * yn
-        dyx = 2.0 * xy * dradial + 2.0 * self.p1 * xn + 2.0 * self.p2 * yn
+        dyx = dxy
         dyy = radial + 2.0 * yn * yn * dradial + 6.0 * self.p1 * yn + 2.0 * self.p2 * xn
-        return xd, yd, (dxx, dxy, dyx, dyy)
+        if prism:
+            gx = 2.0 * (self.s1 + 2.0 * self.s2 * r2)  # d(s1 r2 + s2 r2^2) / d r2, times 2
+            gy = 2.0 * (self.s3 + 2.0 * self.s4 * r2)
+            dxx, dxy = dxx + gx * xn, dxy + gx * yn
+            dyx, dyy = dyx + gy * xn, dyy + gy * yn
+        if not self.is_tilted:
+            return xd, yd, (dxx, dxy, dyx, dyy)
+        # chain rule through the homography: d(xt/wt)/d xd = (T00 - out_x T20) / wt, ...
+        t00 = (T[0][0] - xt * T[2][0]) * inv_w
+        t01 = (T[0][1] - xt * T[2][1]) * inv_w
+        t10 = (T[1][0] - yt * T[2][0]) * inv_w
+        t11 = (T[1][1] - yt * T[2][1]) * inv_w
+        return xt, yt, (
+            t00 * dxx + t01 * dyx,
+            t00 * dxy + t01 * dyy,
+            t10 * dxx + t11 * dyx,
+            t10 * dxy + t11 * dyy,
+        )
+
+    def _tilt(self, xd: Array, yd: Array) -> tuple[Array, Array, Array, list]:
+        """OpenCV's tilt: (T (xd, yd, 1))[:2] / (T (xd, yd, 1))[2], with 1 / w := 1 at w = 0
+        (as OpenCV). Returns (x, y, 1 / w, T as nested Python floats)."""
+        T = self.tilt_matrix.tolist()
+        w = T[2][0] * xd + T[2][1] * yd + T[2][2]
+        xp = namespace(w)
+        inv_w = 1.0 / xp.where(w == 0, 1.0, w)
+        xt = (T[0][0] * xd + T[0][1] * yd + T[0][2]) * inv_w
+        yt = (T[1][0] * xd + T[1][1] * yd + T[1][2]) * inv_w
+        return xt, yt, inv_w, T
 
     # ---- projection --------------------------------------------------------------------------
     def project(
@@ -539,8 +674,9 @@ class Camera:
 
 
 def as_camera(camera_or_K: Any, dist: Array | None = None) -> Camera:
-    """A :class:`Camera` from a Camera (returned as is), a 3x3 K (+ optional ``dist``) or a
-    ``pycolmap.Camera``.
+    """A :class:`Camera` from a Camera (returned as is), a 3x3 K (+ optional ``dist``, any
+    of OpenCV's layouts), a ``(K, dist)`` pair, a ``pycolmap.Camera`` or a PoseLib camera
+    dict.
 
     Raises:
         ShapeError: an array that is not 3x3. DTypeError: anything else.
@@ -554,10 +690,20 @@ def as_camera(camera_or_K: Any, dist: Array | None = None) -> Camera:
         if dist is not None:
             raise OptionError("dist: cannot be combined with a pycolmap.Camera")
         return Camera.from_pycolmap(camera_or_K)
+    if isinstance(camera_or_K, Mapping):
+        if dist is not None:
+            raise OptionError("dist: cannot be combined with a PoseLib camera dict")
+        return Camera.from_poselib(camera_or_K)
+    if (isinstance(camera_or_K, tuple) and len(camera_or_K) == 2
+            and np.shape(_to_numpy_float(camera_or_K[0], "K")) == (3, 3)):
+        if dist is not None:
+            raise OptionError("dist: given twice (in the (K, dist) pair and as dist=)")
+        return Camera.from_matrix(camera_or_K[0], camera_or_K[1])
     if isinstance(camera_or_K, (np.ndarray, list, tuple)) or is_torch(camera_or_K):
         return Camera.from_matrix(camera_or_K, dist)
     raise DTypeError(
-        f"camera: expected a Camera, a 3x3 intrinsic matrix or a pycolmap.Camera, got "
+        "camera: expected a Camera, a 3x3 intrinsic matrix, a (K, dist) pair, a "
+        "pycolmap.Camera or a PoseLib camera dict, got "
         f"{type(camera_or_K).__name__}"
     )
 
@@ -582,12 +728,12 @@ def _parse_dist(dist: Array | None) -> list[float]:
         d = d.reshape(-1)
     if d.ndim != 1 or d.shape[0] not in _DIST_LENGTHS:
         raise ShapeError(
-            f"dist: expected 0, 4, 5 or 8 coefficients (k1, k2, p1, p2[, k3[, k4, k5, k6]]), "
-            f"got shape {d.shape}"
+            "dist: expected 0, 4, 5, 8, 12 or 14 coefficients (k1, k2, p1, p2[, k3[, k4, k5, "
+            f"k6[, s1, s2, s3, s4[, tau_x, tau_y]]]]), got shape {d.shape}"
         )
     if not np.all(np.isfinite(d)):
         raise NonFiniteError("dist: contains NaN or infinity")
-    return d.tolist() + [0.0] * (8 - d.shape[0])
+    return d.tolist() + [0.0] * (len(_DIST_NAMES) - d.shape[0])
 
 
 def _poly_roots(coeffs: Any) -> np.ndarray:

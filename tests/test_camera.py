@@ -34,12 +34,17 @@ RATIONAL = {
     "k5": -0.02,
     "k6": 0.003,
 }
+THIN_PRISM = {**RATIONAL, "s1": 1e-3, "s2": -2e-3, "s3": 3e-3, "s4": 1e-4}
+TILTED = {**THIN_PRISM, "tau_x": 0.02, "tau_y": -0.03}
 CAMERAS = {
     "pinhole": Camera(fx=F, fy=F * 1.02, cx=318.0, cy=243.0, width=W, height=H),
     "realistic": Camera(fx=F, fy=F, cx=320.0, cy=240.0, **REALISTIC, width=W, height=H),
     "rational": Camera(fx=F, fy=490.0, cx=322.0, cy=238.0, **RATIONAL, width=W, height=H),
     "pincushion": Camera(fx=F, fy=F, cx=320.0, cy=240.0, k1=0.15, k2=0.02, width=W, height=H),
+    "thin_prism": Camera(fx=F, fy=505.0, cx=321.0, cy=241.0, **THIN_PRISM, width=W, height=H),
+    "tilted": Camera(fx=F, fy=495.0, cx=319.0, cy=239.0, **TILTED, width=W, height=H),
 }
+COLMAP_CAMERAS = [n for n in CAMERAS if n not in ("thin_prism", "tilted")]
 
 
 def image_grid(step: float = 10.0) -> np.ndarray:
@@ -284,7 +289,7 @@ def test_errors():
     with pytest.raises(ShapeError, match="dist"):
         Camera.from_matrix(K, [0.1, 0.2, 0.3])
     with pytest.raises(ShapeError, match="dist"):
-        Camera.from_matrix(K, np.zeros(14))
+        Camera.from_matrix(K, np.zeros(13))
     with pytest.raises(NonFiniteError, match="K"):
         Camera.from_matrix(np.where(np.eye(3) > 0, np.nan, K))
     with pytest.raises(NonFiniteError, match="dist"):
@@ -362,7 +367,7 @@ def test_from_pycolmap_matches_pycolmap(model, params, rng):
 
 
 @pytest.mark.skipif(pycolmap is None, reason="pycolmap not installed")
-@pytest.mark.parametrize("name", list(CAMERAS))
+@pytest.mark.parametrize("name", COLMAP_CAMERAS)
 def test_to_pycolmap_round_trip(name, rng):
     cam = CAMERAS[name]
     pc = cam.to_pycolmap()
@@ -412,3 +417,86 @@ def test_random_distortions_against_opencv(k, p, f):
     assert np.all(np.hypot(xy[conv, 0], xy[conv, 1]) < cam.max_radius)
     # the image centre always converges
     assert conv[np.argmin(np.hypot(*(pix - [321.0, 239.0]).T))]
+
+
+@pytest.mark.parametrize("n", [4, 5, 8, 12, 14])
+def test_every_opencv_dist_length_matches_cv2(n, rng):
+    K = np.array([[500.0, 0.0, 320.0], [0.0, 510.0, 240.0], [0.0, 0.0, 1.0]])
+    full = [-0.3, 0.1, 1e-3, -5e-4, -0.02, 0.1, 0.01, 0.002, 1e-3, -2e-3, 3e-3, 1e-4, 0.02, -0.03]
+    d = np.array(full[:n])
+    cam = Camera.from_matrix(K, d.reshape(1, n))
+    assert cam.dist.shape == ({4: 5}.get(n, n),)
+    np.testing.assert_array_equal(cam.dist[:n], d)
+    xy = rng.uniform(-0.6, 0.6, (300, 2))  # inside the one-to-one region of all five
+    assert np.hypot(*xy.T).max() < cam.max_radius
+    X = np.c_[xy, np.ones(300)] * rng.uniform(0.5, 20.0, (300, 1))
+    ref = cv2.projectPoints(X, np.zeros(3), np.zeros(3), K, d)[0][:, 0]
+    np.testing.assert_allclose(cam.project(X), ref, atol=1e-9)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 500, 1e-16)
+    und = cv2.undistortPoints(ref[:, None], K, d, None, None, None, crit)[:, 0]
+    ours = cam.undistort(ref)
+    np.testing.assert_allclose(ours, X[:, :2] / X[:, 2:], atol=1e-11)
+    # where OpenCV's fixed-point iteration converged (its result reprojects onto the pixel)
+    # it agrees with ours; it must converge over most of the image
+    back = cv2.projectPoints(np.c_[und, np.ones(len(und))], np.zeros(3), np.zeros(3), K, d)[0]
+    ok = np.abs(back[:, 0] - ref).max(axis=-1) < 1e-6
+    assert ok.mean() > 0.9
+    np.testing.assert_allclose(ours[ok] * 500.0, und[ok] * 500.0, atol=1e-7)
+
+
+def test_tilt_matrix_is_opencvs():
+    # the tilt homography alone (no other distortion), against cv2 on the pixel grid
+    cam = Camera(fx=F, fy=F, cx=320.0, cy=240.0, tau_x=0.1, tau_y=-0.05)
+    X = np.concatenate([image_grid(40.0) / F - 0.5, np.ones((len(image_grid(40.0)), 1))], -1)
+    ref = cv2.projectPoints(X, np.zeros(3), np.zeros(3), cam.K, cam.dist)[0][:, 0]
+    np.testing.assert_allclose(cam.project(X), ref, atol=1e-9)
+    assert cam.dist.shape == (14,) and cam.is_tilted and not cam.is_thin_prism
+    np.testing.assert_allclose(Camera(fx=1.0, fy=1.0, cx=0.0, cy=0.0).tilt_matrix, np.eye(3))
+    with pytest.raises(OptionError, match="tilt"):
+        cam.to_pycolmap()
+
+
+def test_tiny_skew_accepted_large_skew_refused():
+    K = np.array([[500.0, 0.0, 320.0], [0.0, 510.0, 240.0], [0.0, 0.0, 1.0]])
+    # what an RQ decomposition of P = K [R | t] leaves behind
+    P = K @ np.hstack([cv2.Rodrigues(np.array([0.3, -0.2, 0.1]))[0], [[0.1], [0.2], [3.0]]])
+    Kd = cv2.decomposeProjectionMatrix(P)[0]
+    Kd = Kd / Kd[2, 2]
+    assert Camera.from_matrix(Kd).K == pytest.approx(K, abs=1e-9)
+    tiny = K.copy()
+    tiny[0, 1] = 1e-14 * 500
+    assert Camera.from_matrix(tiny) == Camera.from_matrix(K)
+    big = K.copy()
+    big[0, 1] = 1e-6 * 500
+    with pytest.raises(OptionError, match="skew"):
+        Camera.from_matrix(big)
+
+
+def test_poselib_dict_and_k_dist_pair(rng):
+    K = np.array([[500.0, 0.0, 320.0], [0.0, 510.0, 240.0], [0.0, 0.0, 1.0]])
+    d = [-0.3, 0.1, 1e-3, -5e-4]
+    cam = Camera.from_matrix(K, d, width=W, height=H)
+    pl = cam.to_poselib()
+    assert pl["model"] == "OPENCV" and pl["width"] == W
+    assert as_camera(pl) == cam
+    assert as_camera((K, d)) == Camera.from_matrix(K, d)
+    assert as_camera({"model": "SIMPLE_PINHOLE", "params": [500.0, 320.0, 240.0]}) == Camera(
+        fx=500.0, fy=500.0, cx=320.0, cy=240.0
+    )
+    with pytest.raises(OptionError, match="FISHEYE"):
+        as_camera({"model": "OPENCV_FISHEYE", "params": [1.0] * 8})
+    with pytest.raises(OptionError, match="params"):
+        as_camera({"model": "PINHOLE"})
+    with pytest.raises(ShapeError, match="PINHOLE expects 4"):
+        as_camera({"model": "PINHOLE", "params": [1.0, 2.0]})
+    with pytest.raises(OptionError, match="twice"):
+        as_camera((K, d), dist=d)
+    try:
+        import poselib
+    except ImportError:  # pragma: no cover
+        return
+    # PoseLib's own projection of a camera-frame point agrees with ours
+    X = points_in_view(rng, 50, cam)
+    pc = poselib.Camera(pl["model"], pl["params"], pl["width"], pl["height"])
+    np.testing.assert_allclose(pc.project(X[:, :2] / X[:, 2:]), cam.project(X), atol=1e-9)
+    assert as_camera(pc) == cam  # a poselib.Camera object has the same model_name / params
