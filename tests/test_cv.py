@@ -1,0 +1,307 @@
+"""gavision.cv: OpenCV drop-in front ends, checked against OpenCV itself (the swap test on
+real chessboard photos, layouts, dtypes, flags, Rodrigues, projection, Umeyama) and on the
+regimes where gavision's answer must differ (pure noise, non-finite correspondences)."""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+import pytest
+
+import gavision as gv
+import gavision.cv as gcv
+from gavision.errors import NonFiniteError, OptionError, ShapeError
+
+cv2 = pytest.importorskip("cv2")
+
+DATA = pathlib.Path(__file__).resolve().parents[1] / "examples" / "data"
+K = np.array([[800.0, 0.0, 320.0], [0.0, 790.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def rot_angle(r1, r2) -> float:
+    R1, R2 = cv2.Rodrigues(np.asarray(r1, float))[0], cv2.Rodrigues(np.asarray(r2, float))[0]
+    return float(np.linalg.norm(cv2.Rodrigues(R1.T @ R2)[0]))  # arccos(trace) loses 1e-8
+
+
+def scene(rng, n=40, dist=None, noise=0.0):
+    X = rng.uniform(-1, 1, (n, 3)) + [0, 0, 6]
+    rvec, tvec = rng.normal(0, 0.3, 3), rng.normal(0, 0.3, 3)
+    u = cv2.projectPoints(X, rvec, tvec, K, dist)[0][:, 0] + rng.normal(0, noise, (n, 2))
+    return X, u, rvec, tvec
+
+
+# ---- the swap test -------------------------------------------------------------------------
+SCRIPT = '''
+import glob
+import numpy as np
+import cv2
+
+pattern = (9, 6)
+objp = np.zeros((9 * 6, 3), np.float32)
+objp[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2) * 25.0  # 25 mm squares
+obj_points, img_points = [], []
+for name in sorted(glob.glob(DATA + "/left*.jpg")):
+    gray = cv2.imread(name, cv2.IMREAD_GRAYSCALE)
+    found, corners = cv2.findChessboardCorners(gray, pattern)
+    if not found:
+        continue
+    corners = cv2.cornerSubPix(gray, corners, (11, 11), (-1, -1),
+                               (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3))
+    obj_points.append(objp)
+    img_points.append(corners)
+rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj_points, img_points, gray.shape[::-1],
+                                                 None, None)
+poses = []
+for objp_i, corners, rvec0, tvec0 in zip(obj_points, img_points, rvecs, tvecs):
+    ok, rvec, tvec = cv2.solvePnP(objp_i, corners, K, dist)
+    ok_r, rvec_r, tvec_r, inliers = cv2.solvePnPRansac(objp_i, corners, K, dist)
+    ok_g, rvec_g, tvec_g = cv2.solvePnP(objp_i, corners, K, dist, rvec0, tvec0, True)
+    rvec_lm, tvec_lm = cv2.solvePnPRefineLM(objp_i, corners, K, dist, rvec0.copy(), tvec0.copy())
+    R, _ = cv2.Rodrigues(rvec)
+    proj, _ = cv2.projectPoints(objp_i, rvec, tvec, K, dist)
+    err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - corners.reshape(-1, 2)) ** 2, 1))))
+    poses.append(dict(ok=ok, rvec=rvec, tvec=tvec, ok_r=ok_r, rvec_r=rvec_r, tvec_r=tvec_r,
+                      inliers=inliers, rvec_g=rvec_g, tvec_g=tvec_g, rvec_lm=rvec_lm,
+                      tvec_lm=tvec_lm, R=R, err=err))
+'''
+POSE_CALLS = ("solvePnPRansac", "solvePnPRefineLM", "solvePnP", "Rodrigues", "projectPoints")
+
+
+def run_script(swap: bool) -> dict:
+    src = SCRIPT
+    if swap:
+        for name in POSE_CALLS:
+            src = src.replace(f"cv2.{name}(", f"gv.cv.{name}(")
+        src = "import gavision as gv\nimport gavision.cv\n" + src
+    ns: dict = {"DATA": str(DATA)}
+    exec(compile(src, f"<swap={swap}>", "exec"), ns)
+    return ns
+
+
+@pytest.fixture(scope="module")
+def swap_runs():
+    return run_script(False), run_script(True)
+
+
+def test_swap_script_really_swaps():
+    src = SCRIPT
+    for name in POSE_CALLS:
+        src = src.replace(f"cv2.{name}(", f"gv.cv.{name}(")
+    assert src.count("gv.cv.") == 6 and "cv2.solvePnP" not in src
+    assert len(sorted(DATA.glob("left*.jpg"))) == 13
+
+
+def test_swap_gives_opencvs_poses_to_1e6(swap_runs):
+    ref, ours = swap_runs
+    assert len(ref["poses"]) == len(ours["poses"]) == 13
+    for a, b in zip(ref["poses"], ours["poses"]):
+        for key in ("rvec", "tvec", "rvec_r", "tvec_r", "rvec_g", "tvec_g", "rvec_lm", "tvec_lm"):
+            assert b[key].shape == a[key].shape == (3, 1) and b[key].dtype == np.float64
+        assert a["ok"] and b["ok"] and a["ok_r"] and b["ok_r"]
+        for r, t in (("rvec", "tvec"), ("rvec_r", "tvec_r"), ("rvec_g", "tvec_g"),
+                     ("rvec_lm", "tvec_lm")):
+            assert rot_angle(a[r], b[r]) < 1e-6, r
+            assert np.linalg.norm(a[t] - b[t]) < 1e-6 * np.linalg.norm(a[t]), t
+        assert b["inliers"].dtype == np.int32 and b["inliers"].shape == a["inliers"].shape
+        np.testing.assert_array_equal(np.sort(b["inliers"][:, 0]), np.sort(a["inliers"][:, 0]))
+        np.testing.assert_allclose(b["R"], a["R"], atol=1e-6)
+        assert abs(a["err"] - b["err"]) < 1e-5  # float32 pixels (objp is float32)
+
+
+def test_swap_is_at_least_as_close_to_the_optimum(swap_runs):
+    """Where the two differ, gavision's LM reached the lower least-squares cost."""
+    ref, ours = swap_runs
+    K, dist = ref["K"], ref["dist"]
+    for a, b, objp, corners in zip(ref["poses"], ours["poses"], ref["obj_points"],
+                                   ref["img_points"]):
+        def cost(r, t):
+            p = cv2.projectPoints(objp.astype(np.float64), r, t, K, dist)[0].reshape(-1, 2)
+            return float(np.sum((p - corners.reshape(-1, 2).astype(np.float64)) ** 2))
+        assert cost(b["rvec"], b["tvec"]) <= cost(a["rvec"], a["tvec"]) * (1 + 1e-12)
+
+
+# ---- layouts, dtypes, flags ------------------------------------------------------------
+def test_every_opencv_layout_gives_the_same_pose(rng):
+    X, u, rvec, tvec = scene(rng)
+    ref = gcv.solvePnP(X, u, K, None)
+    assert ref[0] and rot_angle(ref[1], rvec) < 1e-9
+    layouts = [
+        (X[:, None], u[:, None]),
+        (X[None], u[None]),
+        (X.astype(np.float32), u.astype(np.float32)),
+        (X.tolist(), u.tolist()),
+        (X[:, None].astype(np.float32), u[None]),
+    ]
+    for Xl, ul in layouts:
+        ok, r, t = gcv.solvePnP(Xl, ul, K.tolist(), np.zeros((1, 5)))
+        assert ok and r.shape == (3, 1) and t.shape == (3, 1) and r.dtype == np.float64
+        tol = 1e-4 if np.asarray(Xl).dtype == np.float32 or np.asarray(ul).dtype == np.float32 else 1e-10
+        assert rot_angle(r, ref[1]) < tol
+    with pytest.raises(ShapeError, match="imagePoints"):
+        gcv.solvePnP(X, u[:, :1], K, None)
+    with pytest.raises(ShapeError, match="numbers of points differ"):
+        gcv.solvePnP(X, u[:-1], K, None)
+    with pytest.raises(ShapeError, match="objectPoints"):
+        gcv.solvePnP(X.T, u, K, None)
+
+
+def test_flags_match_opencv_values_and_all_run(rng):
+    X, u, rvec, tvec = scene(rng, n=4)
+    Xp = X.copy()
+    for name, (value, _, _) in gcv.SOLVEPNP.items():
+        assert getattr(cv2, name) == value == getattr(gcv, name)
+        ok, r, t = gcv.solvePnP(X, u, K, None, flags=getattr(cv2, name))
+        assert ok and rot_angle(r, rvec) < 1e-8, name
+        assert np.allclose(t[:, 0], tvec, atol=1e-8)
+        assert gcv.solvePnP(Xp, u, K, None, flags=name)[0]
+    with pytest.raises(OptionError, match="flags"):
+        gcv.solvePnP(X, u, K, None, flags=99)
+    with pytest.raises(OptionError, match="useExtrinsicGuess"):
+        gcv.solvePnP(X, u, K, None, useExtrinsicGuess=True)
+
+
+@pytest.mark.parametrize("n_dist", [4, 5, 8, 12, 14])
+def test_full_distortion_vectors(rng, n_dist):
+    dist = np.array([-0.2, 0.05, 1e-3, -5e-4, 0.01, 0.05, 0.01, 0.001, 1e-3, -1e-3, 2e-3,
+                     1e-4, 0.01, -0.02][:n_dist])
+    X, u, rvec, tvec = scene(rng, dist=dist)
+    ok, r, t = gcv.solvePnP(X, u, K, dist.reshape(-1, 1))
+    assert ok and rot_angle(r, rvec) < 1e-9 and np.allclose(t[:, 0], tvec, atol=1e-9)
+    ok, r, t, inl = gcv.solvePnPRansac(X, u[:, None], K, dist[None])
+    assert ok and len(inl) == len(X) and rot_angle(r, rvec) < 1e-9
+
+
+def test_tiny_skew_from_decompose_projection_matrix(rng):
+    X, u, rvec, tvec = scene(rng)
+    P = K @ np.hstack([cv2.Rodrigues(rvec)[0], tvec[:, None]])
+    Kd = cv2.decomposeProjectionMatrix(P)[0]
+    ok, r, t = gcv.solvePnP(X, u, Kd / Kd[2, 2], None)
+    assert ok and rot_angle(r, rvec) < 1e-9
+
+
+# ---- RANSAC --------------------------------------------------------------------------------
+def test_ransac_with_outliers_and_nonfinite_rows(rng):
+    X, u, rvec, tvec = scene(rng, n=100, noise=0.5)
+    bad = rng.choice(100, 30, replace=False)
+    u[bad] = rng.uniform(0, 640, (30, 2))
+    X[5, 2] = np.inf  # a missing depth
+    u[7, 0] = np.nan
+    ok, r, t, inl = gcv.solvePnPRansac(X, u, K, None)
+    assert ok and inl.dtype == np.int32 and inl.shape[1] == 1
+    assert 5 not in inl and 7 not in inl
+    good = np.setdiff1d(np.arange(100), np.r_[bad, 5, 7])
+    assert set(good) <= set(inl[:, 0]) | set(bad)  # every clean point kept
+    assert len(set(inl[:, 0]) & set(bad)) <= 2  # an outlier may land within 8 px by chance
+    fin = np.isfinite(X).all(1) & np.isfinite(u).all(1)
+    ok_cv, r_cv, t_cv, inl_cv = cv2.solvePnPRansac(X[fin], u[fin], K, None)
+    assert rot_angle(r, rvec) < 5e-3 and rot_angle(r, r_cv) < 5e-3
+    with pytest.raises(NonFiniteError):
+        gcv.solvePnP(X, u, K, None)
+
+
+def test_ransac_on_pure_noise_fails_honestly(rng):
+    X = rng.uniform(-1, 1, (60, 3)) + [0, 0, 6]
+    u = rng.uniform(0, 640, (60, 2))
+    ok, r, t, inl = gcv.solvePnPRansac(X, u, K, None)
+    assert ok is False and inl is None
+    assert np.all(np.isfinite(r)) and np.all(np.isfinite(t)) and r.shape == (3, 1)
+    ok, r, t, inl = gcv.solvePnPRansac(X[:3], u[:3], K, None)
+    assert ok is False and inl is None
+
+
+def test_ransac_usac_overload(rng):
+    X, u, rvec, tvec = scene(rng, n=50)
+    params = cv2.UsacParams()
+    params.threshold, params.confidence, params.maxIterations = 2.0, 0.999, 500
+    ok, Kout, r, t, inl = gcv.solvePnPRansac(X, u, K, None, params=params)
+    ref = cv2.solvePnPRansac(X, u, K, None, params=params)
+    assert len(ref) == 5 and ok and ref[0]
+    np.testing.assert_array_equal(Kout, K)
+    # noise-free data: ours is exact; USAC's polish stops ~1e-6 rad short
+    assert rot_angle(r, rvec) < 1e-9 and rot_angle(r, ref[2]) < 1e-5 and len(inl) == 50
+
+
+def test_generic_and_refine_shapes(rng):
+    X, u, rvec, tvec = scene(rng, noise=0.3)
+    n, rvecs, tvecs, errs = gcv.solvePnPGeneric(X, u, K, None)
+    ref = cv2.solvePnPGeneric(X, u, K, None)
+    assert n == ref[0] == 1 and errs.shape == (1, 1) and errs.dtype == np.float64
+    assert rot_angle(rvecs[0], ref[1][0]) < 1e-6
+    assert abs(errs[0, 0] - ref[3][0, 0]) < 1e-6
+    r0 = rvec + 0.01
+    rc, tc = cv2.solvePnPRefineLM(X, u, K, None, r0[:, None].copy(), tvec[:, None].copy())
+    r, t = gcv.solvePnPRefineLM(X, u, K, None, r0[:, None], tvec[:, None],
+                                (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12))
+    assert r.shape == rc.shape == (3, 1) and rot_angle(r, rc) < 1e-6
+    assert np.linalg.norm(t - tc) < 1e-6 * np.linalg.norm(tc)
+    # OpenCV silently returns (3,) / (1, 3) guesses unchanged; gavision refines them
+    r1, t1 = gcv.solvePnPRefineLM(X, u, K, None, r0, tvec)
+    assert r1.shape == (3,) and rot_angle(r1, rc) < 1e-6
+    assert np.array_equal(cv2.solvePnPRefineLM(X, u, K, None, r0.copy(), tvec.copy())[0], r0)
+    X[:, :] = X[0]  # all points coincide: no pose
+    assert gcv.solvePnPGeneric(X, u, K, None) == (0, (), (), None)
+
+
+# ---- Rodrigues, projectPoints, 3D-3D ---------------------------------------------------------
+def test_rodrigues_matches_opencv(rng):
+    rs = list(rng.normal(0, 1.5, (100, 3))) + [np.zeros(3), np.array([1e-6, -2e-6, 3e-7]),
+                                               np.array([0.0, 0.0, np.pi]),
+                                               np.array([1.0, -1.0, 0.5]) / 1.5 * np.pi]
+    for r in rs:
+        R, J = gcv.Rodrigues(r)
+        Rc, Jc = cv2.Rodrigues(r)
+        np.testing.assert_allclose(R, Rc, atol=1e-15)
+        # OpenCV's closed form cancels at tiny angles (errors ~1e-11 at 2e-6 rad); ours
+        # switches to the series there
+        np.testing.assert_allclose(J, Jc, atol=1e-10)
+        h = 1e-6
+        fd = np.stack([(cv2.Rodrigues(r + h * e)[0] - cv2.Rodrigues(r - h * e)[0]).ravel()
+                       / (2 * h) for e in np.eye(3)])
+        np.testing.assert_allclose(J, fd, atol=1e-8)
+        v, Jv = gcv.Rodrigues(Rc)
+        vc, Jvc = cv2.Rodrigues(Rc)
+        assert v.shape == (3, 1) and Jv.shape == (9, 3)
+        np.testing.assert_allclose(v, vc, atol=1e-9)
+        np.testing.assert_allclose(Jv, Jvc, atol=1e-7)
+    R32, J32 = gcv.Rodrigues(np.float32([0.1, 0.2, 0.3]).reshape(3, 1))
+    assert R32.dtype == np.float32 == cv2.Rodrigues(np.float32([0.1, 0.2, 0.3]))[0].dtype
+    with pytest.raises(ShapeError, match="src"):
+        gcv.Rodrigues(np.zeros(4))
+
+
+def test_project_points_matches_opencv(rng):
+    dist = np.array([-0.2, 0.05, 1e-3, -5e-4, 0.01, 0.05, 0.01, 0.001, 1e-3, -1e-3, 2e-3, 1e-4,
+                     0.01, -0.02])
+    X, u, rvec, tvec = scene(rng, dist=dist)
+    p, J = gcv.projectPoints(X, rvec[:, None], tvec, K, dist)
+    pc, Jc = cv2.projectPoints(X, rvec, tvec, K, dist)
+    assert p.shape == pc.shape == (len(X), 1, 2)
+    np.testing.assert_allclose(p, pc, atol=1e-9)
+    np.testing.assert_allclose(J, Jc[:, :6], rtol=1e-7, atol=1e-6)
+
+
+def test_umeyama_matches_opencv(rng):
+    X = rng.normal(size=(30, 3))
+    R = cv2.Rodrigues(np.array([0.4, -0.3, 2.0]))[0]
+    Y = 1.7 * X @ R.T + [1.0, -2.0, 0.5] + rng.normal(0, 0.01, (30, 3))
+    T, s = gcv.estimateAffine3D(X, Y, force_rotation=True)
+    Tc, sc = cv2.estimateAffine3D(X, Y, force_rotation=True)
+    np.testing.assert_allclose(T, Tc, atol=1e-10)
+    assert abs(s - sc) < 1e-10 and T.shape == (3, 4) and T.dtype == np.float64
+    with pytest.raises(OptionError, match="force_rotation"):
+        gcv.estimateAffine3D(X, Y, force_rotation=False)
+    ok, T2, s2, mask = gcv.estimateRigid3D(X[:, None], Y[None], scale=True)
+    assert ok and s2 == pytest.approx(s, abs=1e-12) and mask.dtype == np.uint8
+    Yo = Y.copy()
+    Yo[:6] += 5.0
+    Yo[7, 0] = np.nan
+    ok, T3, s3, mask = gcv.estimateRigid3D(X, Yo, scale=True, ransacThreshold=0.05)
+    expected = np.ones(30, np.uint8)
+    expected[[0, 1, 2, 3, 4, 5, 7]] = 0
+    assert ok and mask.shape == (30, 1)
+    np.testing.assert_array_equal(mask[:, 0], expected)
+    assert abs(s3 - 1.7) < 0.01
+    line = np.outer(np.arange(10.0), [1.0, 2.0, 3.0])
+    ok, *_ = gcv.estimateRigid3D(line, line + 1.0)
+    assert ok is False
