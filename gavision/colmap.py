@@ -1,0 +1,402 @@
+"""pycolmap-compatible front ends: switch ``pycolmap.estimate_and_refine_absolute_pose`` to
+``gavision.colmap.estimate_and_refine_absolute_pose``.
+
+The functions take pycolmap 4.2's argument names and option objects and return its result
+types and dict keys, computed by gavision's estimators:
+
+* ``estimate_and_refine_absolute_pose(points2D, points3D, camera, estimation_options=None,
+  refinement_options=None)`` -> ``{"cam_from_world", "num_inliers", "inlier_mask"}``;
+* ``estimate_absolute_pose`` (no refinement), ``refine_absolute_pose``;
+* ``estimate_rigid3d`` / ``estimate_sim3d`` -> the transform, and the ``_robust`` variants
+  -> ``{"tgt_from_src", "num_inliers", "inlier_mask"}``.
+
+Transforms are ``pycolmap.Rigid3d`` / ``pycolmap.Sim3d`` when pycolmap is installed, else
+this module's :class:`Rigid3d` / :class:`Sim3d` (frozen; same ``rotation`` / ``translation``
+/ ``scale`` / ``matrix()`` / ``params`` reading). Conventions are COLMAP's: cam_from_world,
+``x_cam = R X + t``; ``tgt = s R src + t``; quaternions xyzw in ``params``.
+
+Failure: like pycolmap, ``None`` (the functions of this module are a compatibility layer;
+gavision's own entry points report a per-problem status instead). ``None`` means
+gavision's checks failed: degenerate data, too few inliers, support no better than
+chance (pycolmap reports success with 4 inliers on pure noise). Correspondences with NaN
+or infinite coordinates are excluded and reported as outliers (``inlier_mask`` False).
+
+Cameras: ``pycolmap.Camera``, ``poselib.Camera``, a PoseLib camera dict, a
+:class:`gavision.Camera`, a 3x3 K or a ``(K, dist)`` pair (:func:`gavision.as_camera`).
+Pixels are in the camera's own convention (COLMAP: the centre of the top-left pixel is
+(0.5, 0.5)); the projection formula does not depend on it.
+
+Options (pycolmap objects or dicts with their keys; unknown keys raise ``OptionError``):
+
+* ``AbsolutePoseEstimationOptions.ransac`` / ``RANSACOptions``: ``max_error`` ->
+  ``RansacOptions.threshold``, ``confidence``, ``min_num_trials`` / ``max_num_trials`` ->
+  ``min_iterations`` / ``max_iterations``, ``random_seed`` -> ``seed`` (-1: 0).
+  ``dyn_num_trials_multiplier`` is 3 in gavision's exact stopping rule (as COLMAP's
+  default); ``min_inlier_ratio`` and ``num_threads`` have no gavision counterpart and are
+  ignored. ``estimate_focal_length=True`` is refused.
+* ``AbsolutePoseRefinementOptions``: ``max_num_iterations`` -> LM iterations,
+  ``loss_function_scale`` -> Cauchy scale (COLMAP's loss), ``gradient_tolerance`` ignored
+  (gavision's LM has its own convergence test); ``refine_focal_length`` /
+  ``refine_extra_params`` / ``use_position_prior`` = True are refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from .camera import as_camera
+from .errors import OptionError, ShapeError
+from .rotor import Rotor
+
+Array = Any
+
+__all__ = [
+    "estimate_and_refine_absolute_pose",
+    "estimate_absolute_pose",
+    "refine_absolute_pose",
+    "estimate_rigid3d",
+    "estimate_rigid3d_robust",
+    "estimate_sim3d",
+    "estimate_sim3d_robust",
+    "Rigid3d",
+    "Sim3d",
+]
+
+_RANSAC_KEYS = {
+    "max_error": None,
+    "confidence": 0.99999,
+    "min_num_trials": 100,
+    "max_num_trials": 10000,
+    "random_seed": -1,
+    "min_inlier_ratio": 0.1,
+    "dyn_num_trials_multiplier": 3.0,
+    "num_threads": 1,
+}
+_REFINE_KEYS = {
+    "gradient_tolerance": 1.0,
+    "max_num_iterations": 100,
+    "loss_function_scale": 1.0,
+    "refine_focal_length": False,
+    "refine_extra_params": False,
+    "print_summary": False,
+    "use_position_prior": False,
+    "position_prior_in_world": None,
+    "position_prior_covariance": None,
+}
+
+
+@dataclass(frozen=True, eq=False)
+class Rigid3d:
+    """tgt_from_src rigid motion x_tgt = R x_src + t (used when pycolmap is absent).
+
+    Attributes: rotation (:class:`gavision.Rotor`, single), translation (3,) float64.
+    """
+
+    rotation: Rotor
+    translation: np.ndarray
+
+    @property
+    def params(self) -> np.ndarray:
+        """pycolmap's layout ``[qx, qy, qz, qw, tx, ty, tz]``."""
+        return np.concatenate([np.asarray(self.rotation.as_quat()), self.translation])
+
+    def matrix(self) -> np.ndarray:
+        """[R | t] (3, 4)."""
+        return np.concatenate([np.asarray(self.rotation.as_matrix()), self.translation[:, None]], 1)
+
+
+@dataclass(frozen=True, eq=False)
+class Sim3d(Rigid3d):
+    """tgt_from_src similarity x_tgt = s R x_src + t (used when pycolmap is absent)."""
+
+    scale: float = 1.0
+
+    @property
+    def params(self) -> np.ndarray:
+        """pycolmap's layout ``[s, qx, qy, qz, qw, tx, ty, tz]``."""
+        return np.concatenate([[self.scale], super().params])
+
+    def matrix(self) -> np.ndarray:
+        """[s R | t] (3, 4)."""
+        m = super().matrix()
+        m[:, :3] *= self.scale
+        return m
+
+
+def _pycolmap() -> Any:
+    try:
+        import pycolmap
+    except ImportError:
+        return None
+    return pycolmap
+
+
+def _rigid(rotor: Any, translation: Any) -> Any:
+    R = Rotor(np.asarray(rotor.components, dtype=np.float64))
+    t = np.asarray(translation, dtype=np.float64).reshape(3)
+    pc = _pycolmap()
+    if pc is None:
+        return Rigid3d(R, t)
+    return pc.Rigid3d(pc.Rotation3d(np.asarray(R.as_quat(), dtype=np.float64)), t)
+
+
+def _sim(rotor: Any, translation: Any, scale: float) -> Any:
+    R = Rotor(np.asarray(rotor.components, dtype=np.float64))
+    t = np.asarray(translation, dtype=np.float64).reshape(3)
+    pc = _pycolmap()
+    if pc is None:
+        return Sim3d(R, t, float(scale))
+    return pc.Sim3d(float(scale), pc.Rotation3d(np.asarray(R.as_quat(), dtype=np.float64)), t)
+
+
+def _pose_in(cam_from_world: Any) -> tuple[Rotor, np.ndarray]:
+    """(Rotor, t) from a pycolmap.Rigid3d, this module's Rigid3d or a (rotor, t) pair."""
+    if isinstance(cam_from_world, Rigid3d):
+        return cam_from_world.rotation, cam_from_world.translation
+    if hasattr(cam_from_world, "rotation") and hasattr(cam_from_world, "translation"):
+        q = np.asarray(cam_from_world.rotation.quat, dtype=np.float64)  # xyzw
+        return Rotor.from_quat(q), np.asarray(cam_from_world.translation, dtype=np.float64)
+    try:
+        r, t = cam_from_world
+    except (TypeError, ValueError):
+        raise OptionError(
+            "cam_from_world: expected a pycolmap.Rigid3d, a gavision.colmap.Rigid3d or a "
+            f"(rotor, translation) pair, got {type(cam_from_world).__name__}"
+        ) from None
+    return (r if isinstance(r, Rotor) else Rotor(np.asarray(r, dtype=np.float64))), np.asarray(t)
+
+
+def _as_dict(options: Any, defaults: dict, name: str) -> dict:
+    if options is None:
+        return dict(defaults)
+    if hasattr(options, "todict"):
+        options = options.todict()
+    if not isinstance(options, Mapping):
+        raise OptionError(f"{name}: expected a pycolmap options object or a dict, got "
+                          f"{type(options).__name__}")
+    unknown = [k for k in options if k not in defaults]
+    if unknown:
+        raise OptionError(f"{name}: unknown key(s) {unknown}; known: {sorted(defaults)}")
+    return {**defaults, **dict(options)}
+
+
+def _ransac_options(options: Any, name: str, default_error: float) -> Any:
+    import gavision as gv
+
+    d = _as_dict(options, _RANSAC_KEYS, name)
+    err = default_error if d["max_error"] is None else float(d["max_error"])
+    seed = int(d["random_seed"])
+    return gv.RansacOptions(
+        threshold=err,
+        confidence=float(d["confidence"]),
+        min_iterations=int(d["min_num_trials"]),
+        max_iterations=int(d["max_num_trials"]),
+        seed=seed if seed >= 0 else 0,
+    )
+
+
+def _estimation_options(options: Any) -> Any:
+    if options is not None and hasattr(options, "todict"):
+        options = options.todict()
+    d = {"estimate_focal_length": False, "ransac": None}
+    if options is not None:
+        if not isinstance(options, Mapping):
+            raise OptionError("estimation_options: expected pycolmap.AbsolutePoseEstimationOptions "
+                              f"or a dict, got {type(options).__name__}")
+        unknown = [k for k in options if k not in d]
+        if unknown:
+            raise OptionError(f"estimation_options: unknown key(s) {unknown}; known: {sorted(d)}")
+        d.update(options)
+    if d["estimate_focal_length"]:
+        raise OptionError("estimation_options.estimate_focal_length: not supported by gavision")
+    return _ransac_options(d["ransac"], "estimation_options.ransac", 12.0)
+
+
+def _refinement_options(options: Any) -> tuple[int, float]:
+    d = _as_dict(options, _REFINE_KEYS, "refinement_options")
+    for key in ("refine_focal_length", "refine_extra_params", "use_position_prior"):
+        if d[key]:
+            raise OptionError(f"refinement_options.{key}: not supported by gavision")
+    return int(d["max_num_iterations"]), float(d["loss_function_scale"])
+
+
+def _points(x: Any, k: int, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != k:
+        raise ShapeError(f"{name}: expected shape (N, {k}), got {a.shape}")
+    return a
+
+
+def _pnp_inputs(points2D: Any, points3D: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    u = _points(points2D, 2, "points2D")
+    X = _points(points3D, 3, "points3D")
+    if len(u) != len(X):
+        raise ShapeError(f"points2D, points3D: numbers of points differ ({len(u)} vs {len(X)})")
+    keep = np.isfinite(u).all(axis=1) & np.isfinite(X).all(axis=1)
+    return u, X, keep
+
+
+def _robust_pose(points2D: Any, points3D: Any, camera: Any, estimation_options: Any,
+                 refinement: tuple[int, float] | None) -> dict | None:
+    import gavision as gv
+
+    u, X, keep = _pnp_inputs(points2D, points3D)
+    opts = _estimation_options(estimation_options)
+    cam = as_camera(camera)
+    if keep.sum() < 4:
+        return None
+    est = gv.estimate_absolute_pose(u[keep], X[keep], cam, ransac=opts)
+    if not bool(est.success):
+        return None
+    inl = np.asarray(est.inliers, dtype=bool)
+    if refinement is not None:
+        # COLMAP's refinement: Cauchy loss on the RANSAC inliers
+        its, scale = refinement
+        fin = gv.refine_absolute_pose(u[keep], X[keep], cam, est, weights=inl.astype(np.float64),
+                                      loss="cauchy", loss_scale=scale, max_iterations=its)
+        if not bool(fin.success):
+            return None
+        est = fin
+    mask = np.zeros(len(u), dtype=bool)
+    mask[keep] = inl
+    return {"cam_from_world": _rigid(est.rotor, est.translation),
+            "num_inliers": int(mask.sum()), "inlier_mask": mask}
+
+
+def estimate_and_refine_absolute_pose(
+    points2D: Array,
+    points3D: Array,
+    camera: Any,
+    estimation_options: Any = None,
+    refinement_options: Any = None,
+    return_covariance: bool = False,
+) -> dict | None:
+    """pycolmap's ``estimate_and_refine_absolute_pose``: LO-RANSAC, then refinement.
+
+    gavision's RANSAC (:func:`gavision.estimate_absolute_pose` with ``ransac=``; COLMAP's
+    defaults: 12 px, confidence 0.99999, 100..10000 trials), then
+    :func:`gavision.refine_absolute_pose` minimising sum over inliers of
+    c^2 log(1 + |project(R X + t) - u|^2 / c^2) (COLMAP's Cauchy loss, c =
+    ``loss_function_scale``).
+
+    Args:
+        points2D: (N, 2) pixels. points3D: (N, 3) world points.
+        camera: see the module docstring.
+        estimation_options, refinement_options: pycolmap option objects or dicts.
+        return_covariance: must be False (not implemented).
+
+    Returns:
+        ``{"cam_from_world": Rigid3d, "num_inliers": int, "inlier_mask": (N,) bool}`` or
+        ``None`` where gavision reports failure.
+    """
+    if return_covariance:
+        raise OptionError("return_covariance: the pose covariance is not implemented")
+    return _robust_pose(points2D, points3D, camera, estimation_options,
+                        _refinement_options(refinement_options))
+
+
+def estimate_absolute_pose(
+    points2D: Array, points3D: Array, camera: Any, estimation_options: Any = None
+) -> dict | None:
+    """pycolmap's ``estimate_absolute_pose``: LO-RANSAC without the final refinement (the
+    pose is RANSAC's, after its local optimisation). Same returns as
+    :func:`estimate_and_refine_absolute_pose`."""
+    return _robust_pose(points2D, points3D, camera, estimation_options, None)
+
+
+def refine_absolute_pose(
+    cam_from_world: Any,
+    points2D: Array,
+    points3D: Array,
+    inlier_mask: Array,
+    camera: Any,
+    refinement_options: Any = None,
+    return_covariance: bool = False,
+) -> dict | None:
+    """pycolmap's ``refine_absolute_pose``: Cauchy-loss LM over the masked points from
+    ``cam_from_world`` (a Rigid3d). Returns ``{"cam_from_world": Rigid3d}`` or ``None``."""
+    import gavision as gv
+
+    if return_covariance:
+        raise OptionError("return_covariance: the pose covariance is not implemented")
+    its, scale = _refinement_options(refinement_options)
+    u, X, keep = _pnp_inputs(points2D, points3D)
+    m = np.asarray(inlier_mask, dtype=bool).reshape(-1)
+    if m.shape != (len(u),):
+        raise ShapeError(f"inlier_mask: expected {len(u)} values, got {np.shape(inlier_mask)}")
+    m = m & keep
+    u, X = np.where(keep[:, None], u, 0.0), np.where(keep[:, None], X, 1.0)
+    est = gv.refine_absolute_pose(u, X, as_camera(camera), _pose_in(cam_from_world),
+                                  weights=m.astype(np.float64), loss="cauchy", loss_scale=scale,
+                                  max_iterations=its)
+    if not bool(est.success):
+        return None
+    return {"cam_from_world": _rigid(est.rotor, est.translation)}
+
+
+def _pairs(src: Any, tgt: Any) -> tuple[np.ndarray, np.ndarray]:
+    a = _points(src, 3, "src")
+    b = _points(tgt, 3, "tgt")
+    if len(a) != len(b):
+        raise ShapeError(f"src, tgt: numbers of points differ ({len(a)} vs {len(b)})")
+    if len(a) < 3:
+        raise ShapeError(f"src, tgt: need at least 3 points, got {len(a)}")
+    return a, b
+
+
+def _closed_form(src: Any, tgt: Any, scale: bool) -> Any:
+    import gavision as gv
+
+    a, b = _pairs(src, tgt)
+    est = gv.estimate_rigid(a, b, scale=scale)
+    if not bool(est.success):
+        return None
+    if scale:
+        return _sim(est.rotor, est.translation, float(est.scale))
+    return _rigid(est.rotor, est.translation)
+
+
+def _robust(src: Any, tgt: Any, options: Any, scale: bool) -> dict | None:
+    import gavision as gv
+
+    a, b = _pairs(src, tgt)
+    opts = _ransac_options(options, "estimation_options", 4.0)  # RANSACOptions' default
+    keep = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
+    if keep.sum() < 3:
+        return None
+    est = gv.estimate_rigid(a[keep], b[keep], scale=scale, ransac=opts)
+    if not bool(est.success):
+        return None
+    mask = np.zeros(len(a), dtype=bool)
+    mask[keep] = np.asarray(est.inliers, dtype=bool)
+    T = (_sim(est.rotor, est.translation, float(est.scale)) if scale
+         else _rigid(est.rotor, est.translation))
+    return {"tgt_from_src": T, "num_inliers": int(mask.sum()), "inlier_mask": mask}
+
+
+def estimate_rigid3d(src: Array, tgt: Array) -> Any:
+    """pycolmap's ``estimate_rigid3d``: least-squares tgt_from_src, tgt ~ R src + t
+    (:func:`gavision.estimate_rigid`). ``None`` for collinear points (pycolmap also
+    returns ``None`` for coplanar ones, which have a unique answer; gavision gives it)."""
+    return _closed_form(src, tgt, False)
+
+
+def estimate_sim3d(src: Array, tgt: Array) -> Any:
+    """pycolmap's ``estimate_sim3d``: Umeyama tgt ~ s R src + t, or ``None``."""
+    return _closed_form(src, tgt, True)
+
+
+def estimate_rigid3d_robust(src: Array, tgt: Array, estimation_options: Any = None) -> dict | None:
+    """pycolmap's ``estimate_rigid3d_robust``: RANSAC (``RANSACOptions``; default
+    ``max_error`` 4 in tgt units, as pycolmap). Returns ``{"tgt_from_src", "num_inliers",
+    "inlier_mask"}`` or ``None``."""
+    return _robust(src, tgt, estimation_options, False)
+
+
+def estimate_sim3d_robust(src: Array, tgt: Array, estimation_options: Any = None) -> dict | None:
+    """pycolmap's ``estimate_sim3d_robust``: as :func:`estimate_rigid3d_robust` with a
+    scale; ``tgt_from_src`` is a Sim3d."""
+    return _robust(src, tgt, estimation_options, True)
