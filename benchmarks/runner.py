@@ -68,7 +68,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     cfg = harness.Config.for_mode(mode, seed=args.seed, threads=args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    progress = harness.Progress(len(names), enabled=not args.no_progress)
+    # redraws (\r) only on a terminal: a redirected log gets the skip lines, not the bar
+    progress = harness.Progress(len(names), enabled=not args.no_progress and sys.stderr.isatty())
     ctx = harness.Context(cfg, progress=progress)
     t0 = time.perf_counter()
     try:
