@@ -65,7 +65,11 @@ _LAZY: dict[str, str] = {
     # robust
     "ransac": "robust",
     "RansacOptions": "robust",
+    # ragged batches
+    "pad_batch": "batching",
 }
+# front-end submodules reachable as attributes (gv.cv.solvePnP) without an explicit import
+_SUBMODULES = ("cv", "colmap")
 
 __all__ = [
     "__version__",
@@ -112,10 +116,13 @@ __all__ = [
     "AbsolutePoseEstimate",
     "ransac",
     "RansacOptions",
+    "pad_batch",
 ]
 
 
 def __getattr__(name: str) -> Any:
+    if name in _SUBMODULES:
+        return importlib.import_module(f".{name}", __name__)
     mod = _LAZY.get(name)
     if mod is None:
         raise AttributeError(f"module 'gavision' has no attribute {name!r}")
