@@ -305,3 +305,23 @@ def test_umeyama_matches_opencv(rng):
     line = np.outer(np.arange(10.0), [1.0, 2.0, 3.0])
     ok, *_ = gcv.estimateRigid3D(line, line + 1.0)
     assert ok is False
+
+
+def test_real_photo_example_writes_its_pngs(tmp_path):
+    """The example pipeline end to end on the real photos (detect -> PnP + RANSAC -> PNG)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "real_photo_pnp", DATA.parent / "real_photo_pnp.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = mod.main(["--out", str(tmp_path), "--limit", "2"])
+    assert len(res["chessboard"]) == 2
+    for rec in res["chessboard"]:
+        assert rec["success"] and rec["native_success"] and rec["num_inliers"] >= 49
+        assert rec["rmse_px"] < 0.5 and rec["native_vs_cv_rad"] < 1e-9
+        img = cv2.imread(rec["png"])
+        assert img is not None and img.shape == (480, 640, 3)
+    box = res["box"]
+    assert box["success"] and box["num_inliers"] >= 0.8 * box["num_matches"] and box["rmse_px"] < 1.5
+    assert cv2.imread(box["png"]).shape == (384, 512, 3)
