@@ -169,7 +169,17 @@ def test_no_carriage_returns_when_not_a_terminal(tmp_path, capsys):
     assert main(["solve", path, "--batch", "-o", str(tmp_path / "o.json")]) == 0
     assert "\r" not in capsys.readouterr().err
     out = tmp_path / "bench"
-    assert main(["bench", "--only", "core", "--tiny", "--out", str(out), "--quiet",
+    assert main(["bench", "--only", "real", "--tiny", "--out", str(out), "--quiet",
                  "--no-plots"]) == 0
     err = capsys.readouterr().err
     assert "\r" not in err
+    # the real-photo suite ran every library on the photos
+    res = json.loads((out / "results.json").read_text())
+    libs = {r["library"] for r in res["records"]}
+    assert {"gavision", "opencv", "pycolmap", "poselib"} <= libs, (libs, res["skipped"])
+    cases = {r["case"] for r in res["records"]}
+    assert {"chessboard left01", "chessboard+25% outliers left01", "box"} <= cases
+    ref = [r for r in res["records"] if r["case"] == "chessboard left01"
+           and r["method"] == "cv.solvePnPRansac"][0]
+    assert ref["accuracy"]["rot_err_deg_median"] < 1e-4
+    assert ref["accuracy"]["reprojection_rmse_px"] < 0.5
