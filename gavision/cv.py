@@ -506,6 +506,65 @@ def Rodrigues(src: Array, dst: Any = None, jacobian: Any = None) -> tuple[np.nda
 # --------------------------------------------------------------------------------------------
 # projection
 # --------------------------------------------------------------------------------------------
+def _tilt_derivatives(cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """dT / d tau_x and dT / d tau_y of the tilt homography T = P_z(R) R, R = R_y R_x."""
+    cx, sx = math.cos(cam.tau_x), math.sin(cam.tau_x)
+    cy, sy = math.cos(cam.tau_y), math.sin(cam.tau_y)
+    rx = np.array([[1.0, 0.0, 0.0], [0.0, cx, sx], [0.0, -sx, cx]])
+    drx = np.array([[0.0, 0.0, 0.0], [0.0, -sx, cx], [0.0, -cx, -sx]])
+    ry = np.array([[cy, 0.0, -sy], [0.0, 1.0, 0.0], [sy, 0.0, cy]])
+    dry = np.array([[-sy, 0.0, -cy], [0.0, 0.0, 0.0], [cy, 0.0, -sy]])
+
+    def pz(r: np.ndarray, const: float) -> np.ndarray:
+        return np.array([[r[2, 2], 0.0, -r[0, 2]], [0.0, r[2, 2], -r[1, 2]], [0.0, 0.0, const]])
+
+    r = ry @ rx
+    out = []
+    for dr in (ry @ drx, dry @ rx):
+        out.append(pz(dr, 0.0) @ r + pz(r, 1.0) @ dr)
+    return out[0], out[1]
+
+
+def _dist_jacobian(cam: Camera, X: np.ndarray) -> np.ndarray:
+    """d (x_out, y_out) / d (k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4, tau_x, tau_y),
+    (N, 2, 14), for camera-frame points X (N, 3) (normalised output coordinates: pixels are
+    fx x_out + cx, fy y_out + cy)."""
+    z = np.where(np.abs(X[:, 2]) > 1e-150, X[:, 2], 1.0)
+    xn, yn = X[:, 0] / z, X[:, 1] / z
+    r2 = xn * xn + yn * yn
+    r4, r6 = r2 * r2, r2 * r2 * r2
+    a = 1.0 + r2 * (cam.k1 + r2 * (cam.k2 + r2 * cam.k3))
+    b = 1.0 + r2 * (cam.k4 + r2 * (cam.k5 + r2 * cam.k6))
+    b = np.where(b == 0, 1e-150, b)
+    zero = np.zeros_like(xn)
+    # columns of d (xd, yd) / d coefficient, before the tilt
+    dxd = [xn * r2 / b, xn * r4 / b, 2 * xn * yn, r2 + 2 * xn * xn, xn * r6 / b,
+           -xn * a * r2 / b**2, -xn * a * r4 / b**2, -xn * a * r6 / b**2, r2, r4, zero, zero]
+    dyd = [yn * r2 / b, yn * r4 / b, r2 + 2 * yn * yn, 2 * xn * yn, yn * r6 / b,
+           -yn * a * r2 / b**2, -yn * a * r4 / b**2, -yn * a * r6 / b**2, zero, zero, r2, r4]
+    Dx, Dy = np.stack(dxd, -1), np.stack(dyd, -1)  # (N, 12)
+    J = np.zeros((len(X), 2, 14))
+    if not cam.is_tilted:
+        J[:, 0, :12], J[:, 1, :12] = Dx, Dy
+        return J
+    xd, yd, _ = Camera(fx=1.0, fy=1.0, cx=0.0, cy=0.0, **{
+        n: getattr(cam, n) for n in ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2",
+                                     "s3", "s4")})._distort(xn, yn, derivatives=False)
+    xt, yt, inv_w, T = cam._tilt(xd, yd)
+    t00 = ((T[0][0] - xt * T[2][0]) * inv_w)[:, None]
+    t01 = ((T[0][1] - xt * T[2][1]) * inv_w)[:, None]
+    t10 = ((T[1][0] - yt * T[2][0]) * inv_w)[:, None]
+    t11 = ((T[1][1] - yt * T[2][1]) * inv_w)[:, None]
+    J[:, 0, :12] = t00 * Dx + t01 * Dy
+    J[:, 1, :12] = t10 * Dx + t11 * Dy
+    p = np.stack([xd, yd, np.ones_like(xd)], -1)  # (N, 3)
+    for k, dT in enumerate(_tilt_derivatives(cam)):
+        dp = p @ dT.T  # (N, 3)
+        J[:, 0, 12 + k] = (dp[:, 0] - xt * dp[:, 2]) * inv_w
+        J[:, 1, 12 + k] = (dp[:, 1] - yt * dp[:, 2]) * inv_w
+    return J
+
+
 def projectPoints(
     objectPoints: Array,
     rvec: Array,
@@ -521,24 +580,35 @@ def projectPoints(
     u = Camera.project(R(rvec) X + tvec) (see :mod:`gavision.camera`).
 
     Returns:
-        ``(imagePoints (N, 1, 2), jacobian (2N, 6) float64)``, imagePoints float32 for
-        float32 objectPoints and float64 otherwise (as OpenCV); the jacobian is d pixels / d
-        (rvec, tvec), rows u0, v0, u1, v1, ... as OpenCV's first six columns (its
-        remaining columns, with respect to the intrinsics and distortion, are not
-        computed). ``aspectRatio`` must be 0 (OpenCV's default: fx, fy independent).
+        ``(imagePoints (N, 1, 2), jacobian (2N, 10 + D) float64)``, imagePoints float32 for
+        float32 objectPoints and float64 otherwise (as OpenCV). The Jacobian is OpenCV's
+        layout: rows u0, v0, u1, v1, ...; columns d / d (rvec (3), tvec (3), fx, fy, cx,
+        cy, the D distortion coefficients), D = the number given (5 when none), all
+        analytic. ``aspectRatio`` must be 0 (OpenCV's default: fx, fy independent).
     """
     if aspectRatio:
         raise OptionError(f"aspectRatio: only 0 (fx and fy independent) is supported, got {aspectRatio}")
     X = _points(objectPoints, 3, "objectPoints")
     cam = _camera(cameraMatrix, distCoeffs)
+    n_dist = 5 if distCoeffs is None or np.size(distCoeffs) == 0 else int(np.size(distCoeffs))
     R, dR = _rodrigues_vec(_vec3(rvec, "rvec"))
     xc = X @ R.T + _vec3(tvec, "tvec")
     pix, Jc = cam.project(xc, jacobian=True)  # (N, 2), (N, 2, 3)
     # d x_cam / d r_i = (dR / d r_i) X
     dxdr = np.einsum("iab,nb->nai", dR.reshape(3, 3, 3), X)  # (N, 3 (a), 3 (i))
-    J = np.concatenate([Jc @ dxdr, Jc], axis=-1)  # (N, 2, 6)
+    n = len(X)
+    out = np.zeros((n, 2, 10 + n_dist))
+    out[..., :3] = Jc @ dxdr
+    out[..., 3:6] = Jc
+    xo = (pix[:, 0] - cam.cx) / cam.fx  # normalised output coordinates
+    yo = (pix[:, 1] - cam.cy) / cam.fy
+    out[:, 0, 6], out[:, 1, 7] = xo, yo
+    out[:, 0, 8], out[:, 1, 9] = 1.0, 1.0
+    Jd = _dist_jacobian(cam, xc)[..., :n_dist]
+    out[:, 0, 10:] = cam.fx * Jd[:, 0]
+    out[:, 1, 10:] = cam.fy * Jd[:, 1]
     dtype = np.float32 if np.asarray(objectPoints).dtype == np.float32 else np.float64
-    return pix.reshape(-1, 1, 2).astype(dtype), J.reshape(-1, 6)
+    return pix.reshape(-1, 1, 2).astype(dtype), out.reshape(2 * n, 10 + n_dist)
 
 
 # --------------------------------------------------------------------------------------------

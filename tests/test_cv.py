@@ -270,15 +270,20 @@ def test_rodrigues_matches_opencv(rng):
         gcv.Rodrigues(np.zeros(4))
 
 
-def test_project_points_matches_opencv(rng):
-    dist = np.array([-0.2, 0.05, 1e-3, -5e-4, 0.01, 0.05, 0.01, 0.001, 1e-3, -1e-3, 2e-3, 1e-4,
+@pytest.mark.parametrize("n_dist", [None, 4, 5, 8, 12, 14])
+def test_project_points_matches_opencv(rng, n_dist):
+    full = np.array([-0.2, 0.05, 1e-3, -5e-4, 0.01, 0.05, 0.01, 0.001, 1e-3, -1e-3, 2e-3, 1e-4,
                      0.01, -0.02])
+    dist = None if n_dist is None else full[:n_dist]
     X, u, rvec, tvec = scene(rng, dist=dist)
     p, J = gcv.projectPoints(X, rvec[:, None], tvec, K, dist)
     pc, Jc = cv2.projectPoints(X, rvec, tvec, K, dist)
-    assert p.shape == pc.shape == (len(X), 1, 2)
+    assert p.shape == pc.shape == (len(X), 1, 2) and J.shape == Jc.shape
     np.testing.assert_allclose(p, pc, atol=1e-9)
-    np.testing.assert_allclose(J, Jc[:, :6], rtol=1e-7, atol=1e-6)
+    # every column (pose, focal, principal point, each distortion coefficient) analytic
+    scale = np.abs(Jc).max(axis=0)
+    np.testing.assert_allclose(J / (1 + scale), Jc / (1 + scale), atol=1e-9)
+    assert gcv.projectPoints(X.astype(np.float32), rvec, tvec, K, dist)[0].dtype == np.float32
 
 
 def test_umeyama_matches_opencv(rng):
