@@ -68,7 +68,9 @@ def pad_batch(
         ns = set()
         for g, grp in enumerate(arrays):
             if grp[b].ndim != 2:
-                raise ShapeError(f"groups[{g}][{b}]: expected a 2-D (N, k) array, got {grp[b].shape}")
+                raise ShapeError(
+                    f"groups[{g}][{b}]: expected a 2-D (N, k) array, got {grp[b].shape}"
+                )
             ns.add(grp[b].shape[0])
         if len(ns) != 1:
             raise ShapeError(f"problem {b}: the groups have different numbers of rows {sorted(ns)}")

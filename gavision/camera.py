@@ -16,9 +16,9 @@ with ``T = P_z(R) R``, ``R = R_y(tau_y) R_x(tau_x)`` and ``P_z(R) = [[R22, 0, -R
 (``cv2.projectPoints`` with ``distCoeffs = (k1, k2, p1, p2[, k3[, k4, k5, k6[, s1, s2, s3,
 s4[, tau_x, tau_y]]]])``: 4, 5, 8, 12 or 14 coefficients; rational ``CALIB_RATIONAL_MODEL``,
 thin prism ``CALIB_THIN_PRISM_MODEL``, tilt ``CALIB_TILTED_MODEL``) and COLMAP's ``OPENCV`` /
-``FULL_OPENCV`` models (no thin prism, no tilt). Pixel coordinates follow whatever convention ``cx, cy`` were
-calibrated in (OpenCV: the centre of the top-left pixel is (0, 0); COLMAP: (0.5, 0.5)); the
-formula is the same.
+``FULL_OPENCV`` models (no thin prism, no tilt). Pixel coordinates follow whatever convention
+``cx, cy`` were calibrated in (OpenCV: the centre of the top-left pixel is (0, 0); COLMAP:
+(0.5, 0.5)); the formula is the same.
 
 Parameters are stored as Python floats, so one :class:`Camera` serves numpy and torch
 inputs alike: results come back in the input's library, device and dtype.

@@ -159,7 +159,9 @@ def _read_json(path: Path, batch: bool) -> Problems:
         parts = []
         for i, item in enumerate(doc):
             if not isinstance(item, dict):
-                raise InputError(f"{path}: problem {i}: expected an object, got {type(item).__name__}")
+                raise InputError(
+                    f"{path}: problem {i}: expected an object, got {type(item).__name__}"
+                )
             parts.append(_from_mapping(item, f"{path}: problem {i}", False))
         kinds = {p.kind for p in parts}
         if len(kinds) > 1:
@@ -174,9 +176,9 @@ def _read_json(path: Path, batch: bool) -> Problems:
             for name in ("K", "dist", "camera"):
                 vals = out.extra.get(name, [])
                 if vals:
-                    if len(vals) != len(parts) or any(not np.array_equal(np.asarray(v, dtype=object),
-                                                                          np.asarray(vals[0], dtype=object))
-                                                      for v in vals):
+                    first = np.asarray(vals[0], dtype=object)
+                    same = all(np.array_equal(np.asarray(v, dtype=object), first) for v in vals)
+                    if len(vals) != len(parts) or not same:
                         raise InputError(f"{path}: problems with different '{name}': one camera "
                                          "per file (split the file)")
                     setattr(out, name, np.asarray(vals[0], dtype=np.float64)
@@ -213,7 +215,9 @@ def _read_csv(path: Path, batch: bool) -> Problems:
             if not row or all(not c.strip() for c in row):
                 continue
             if len(row) != len(header):
-                raise InputError(f"{path}: line {line_no}: expected {len(header)} columns, got {len(row)}")
+                raise InputError(
+                    f"{path}: line {line_no}: expected {len(header)} columns, got {len(row)}"
+                )
             vals = []
             for c in idx + ([wcol] if wcol is not None else []):
                 try:

@@ -155,7 +155,8 @@ def _camera(cameraMatrix: Any, distCoeffs: Any) -> Camera:
 
 def _flag(flags: Any) -> tuple[str, str, bool]:
     if isinstance(flags, str):
-        key = flags.upper() if flags.upper().startswith("SOLVEPNP_") else "SOLVEPNP_" + flags.upper()
+        key = flags.upper()
+        key = key if key.startswith("SOLVEPNP_") else "SOLVEPNP_" + key
         if key in SOLVEPNP:
             v = SOLVEPNP[key]
             return key, v[1], v[2]
@@ -447,7 +448,8 @@ def _rodrigues_mat(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
                 d[1] = -d[1]
             if R[0, 2] < 0:
                 d[2] = -d[2]
-            if abs(d[0]) < abs(d[1]) and abs(d[0]) < abs(d[2]) and (R[1, 2] > 0) != (d[1] * d[2] > 0):
+            smallest_x = abs(d[0]) < abs(d[1]) and abs(d[0]) < abs(d[2])
+            if smallest_x and (R[1, 2] > 0) != (d[1] * d[2] > 0):
                 d[2] = -d[2]
             r = d / np.linalg.norm(d) * theta
         return r, J.T.copy()
@@ -587,7 +589,9 @@ def projectPoints(
         analytic. ``aspectRatio`` must be 0 (OpenCV's default: fx, fy independent).
     """
     if aspectRatio:
-        raise OptionError(f"aspectRatio: only 0 (fx and fy independent) is supported, got {aspectRatio}")
+        raise OptionError(
+            f"aspectRatio: only 0 (fx and fy independent) is supported, got {aspectRatio}"
+        )
     X = _points(objectPoints, 3, "objectPoints")
     cam = _camera(cameraMatrix, distCoeffs)
     n_dist = 5 if distCoeffs is None or np.size(distCoeffs) == 0 else int(np.size(distCoeffs))
@@ -614,7 +618,9 @@ def projectPoints(
 # --------------------------------------------------------------------------------------------
 # 3D-3D
 # --------------------------------------------------------------------------------------------
-def estimateAffine3D(src: Array, dst: Array, force_rotation: bool = True) -> tuple[np.ndarray, float]:
+def estimateAffine3D(
+    src: Array, dst: Array, force_rotation: bool = True
+) -> tuple[np.ndarray, float]:
     """``cv2.estimateAffine3D(src, dst, force_rotation=True)``: Umeyama similarity.
 
     Least squares dst_i ~ s R src_i + t (:func:`gavision.estimate_rigid` with
