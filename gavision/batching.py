@@ -47,6 +47,13 @@ def pad_batch(
         ``(padded, weights)``: a list with one (B, N_max, k) float64 array per group, and
         (B, N_max) float64 weights.
 
+    Known limitation (core, to be fixed): ``estimate_absolute_pose`` seeds from every P3P
+    triplet when N <= 6 but from two spread triplets when N > 6, and decides by the padded
+    N_max rather than by the number of non-zero weights; a 4- or 5-point problem padded
+    into a larger batch then tries fewer triplets and can end in a wrong minimum. Keep tiny
+    PnP problems in their own batch until then (3D-3D is unaffected: its closed forms are
+    weighted sums).
+
     Raises:
         ShapeError: empty groups, groups of different lengths B, a problem whose arrays
         disagree on N_b, or arrays that are not 2-D.

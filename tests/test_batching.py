@@ -54,3 +54,23 @@ def test_errors():
         pad_batch([np.zeros((3, 2))], weights=[np.ones(4)])
     with pytest.raises(ShapeError, match="sizes"):
         unpad(np.zeros((2, 5)), [5, 6])
+
+
+@pytest.mark.xfail(strict=True, reason="core: estimate_absolute_pose chooses 'every triplet' "
+                   "(N <= 6) or 'two spread triplets' (N > 6) by the padded N, not by the "
+                   "number of non-zero weights, so a padded 4-point problem tries 2 of its 4 "
+                   "triplets and can end in a wrong minimum; fix in absolute_pose / "
+                   "solvers.pnp (see the frontend report)")
+def test_padding_never_changes_a_small_pnp_problem():
+    rng = np.random.default_rng(12345)
+    worst = 0.0
+    for _ in range(30):
+        X = rng.uniform(-1, 1, (4, 3)) + [0, 0, 5]
+        xc = gv.Rotor.from_rotvec(rng.normal(0, 0.3, 3)).apply(X) + rng.normal(0, 0.1, 3)
+        u = xc[:, :2] / xc[:, 2:] * 800 + [320, 240] + rng.normal(0, 0.5, (4, 2))
+        (up, Xp), w = pad_batch([u, np.zeros((25, 2))], [X, np.ones((25, 3))], fill=(0.0, 1.0))
+        est = gv.estimate_absolute_pose(up, Xp, K, weights=w)
+        one = gv.estimate_absolute_pose(u, X, K)
+        if bool(est.success[0]):
+            worst = max(worst, float(est.reprojection_rmse[0]) - float(one.reprojection_rmse))
+    assert worst < 1e-6
