@@ -500,3 +500,25 @@ def test_poselib_dict_and_k_dist_pair(rng):
     pc = poselib.Camera(pl["model"], pl["params"], pl["width"], pl["height"])
     np.testing.assert_allclose(pc.project(X[:, :2] / X[:, 2:]), cam.project(X), atol=1e-9)
     assert as_camera(pc) == cam  # a poselib.Camera object has the same model_name / params
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    s=st.lists(st.floats(-5e-3, 5e-3), min_size=4, max_size=4),
+    tau=st.lists(st.floats(-0.1, 0.1), min_size=2, max_size=2),
+    k1=st.floats(-0.3, 0.3),
+)
+def test_random_thin_prism_and_tilt_against_opencv(s, tau, k1):
+    cam = Camera(fx=600.0, fy=610.0, cx=321.0, cy=239.0, k1=k1, s1=s[0], s2=s[1], s3=s[2],
+                 s4=s[3], tau_x=tau[0], tau_y=tau[1])
+    g = np.stack(np.meshgrid(np.linspace(-0.5, 0.5, 9), np.linspace(-0.4, 0.4, 7)), -1)
+    X = np.concatenate([g.reshape(-1, 2), np.ones((63, 1))], -1) * 2.0
+    ref = cv2.projectPoints(X, np.zeros(3), np.zeros(3), cam.K, cam.dist)[0][:, 0]
+    px, J = cam.project(X, jacobian=True)
+    np.testing.assert_allclose(px, ref, atol=1e-9)
+    h = 1e-6
+    fd = np.stack([(cam.project(X + h * e) - cam.project(X - h * e)) / (2 * h) for e in np.eye(3)], -1)
+    np.testing.assert_allclose(J, fd, atol=1e-5 * (1 + np.abs(J).max()))
+    xy, conv = cam.undistort(ref, return_converged=True)
+    assert conv.all()
+    np.testing.assert_allclose(xy, X[:, :2] / X[:, 2:], atol=1e-10)
