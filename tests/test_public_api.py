@@ -39,11 +39,14 @@ def test_import_does_not_pull_optional_dependencies():
 
 def test_synth_face_and_extras_loader():
     """gavision.synth reaches the generators from a checkout (top-level data_synth) or a wheel."""
-    import data_synth
     import gavision.synth as synth
     from gavision._extras import load_extra
 
-    assert synth.make_3d3d is data_synth.make_3d3d
+    # an installed wheel (or editable install) maps gavision._extras.data_synth; a bare
+    # checkout falls back to the top-level package: either way the same generator runs
+    assert synth.make_3d3d.__module__.endswith("data_synth.problems")
+    p = synth.make_3d3d(2, 5, seed=0)
+    assert p.src.shape == (2, 5, 3)
     assert load_extra("benchmarks.runner").__name__.endswith("benchmarks.runner")
     import pytest
 
