@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from numbers import Real
 from typing import Any
 
+import array_api_compat
 import numpy as np
 
 from ._backend import (
@@ -45,11 +46,13 @@ from ._backend import (
     is_torch,
     namespace,
 )
-from .errors import DTypeError, NotInvertibleError, NotUnitError
+from ._kernels import _ew
+from .errors import DTypeError, NonFiniteError, NotInvertibleError, NotUnitError, ShapeError
 
 Array = Any
 
 __all__ = [
+    "GradeError",
     "I",
     "Multivector",
     "allclose",
@@ -96,6 +99,8 @@ def _table(keep) -> list[list[tuple[int, int, int]]]:
 _GP = _table(lambda a, b: True)
 _OP = _table(lambda a, b: (a & b) == 0)
 _LC = _table(lambda a, b: (a & b) == a)  # left contraction: blade a inside blade b
+_RC = _table(lambda a, b: (a & b) == b)  # right contraction: blade b inside blade a
+_SP = _table(lambda a, b: a == b)  # scalar product <a b>_0: only equal blades meet
 
 _REV = (1.0, 1.0, 1.0, 1.0, -1.0, -1.0, -1.0, -1.0)
 _INVOL = (1.0, -1.0, -1.0, -1.0, 1.0, 1.0, 1.0, -1.0)
@@ -117,18 +122,29 @@ def _table_product(ac: list[Array], bc: list[Array], table) -> list[Array]:
 def _product(a: Array, b: Array, table) -> Array:
     """Bilinear product of component arrays (..., 8), broadcasting over the batch.
 
-    Evaluated with the rotor module's component-wise driver (numpy: cache-sized blocks).
+    Evaluated with the shared component-wise driver (numpy: cache-sized blocks).
     """
-    from ._kernels import _ew
-
     return _ew(lambda x, y: (_table_product(x, y, table),), (a, b), (1, 1), ((8,),))[0]
 
 
 def _signs(x: Array, values: tuple[float, ...]) -> Array:
-    import array_api_compat
-
     xp = namespace(x)
     return xp.asarray(values, dtype=x.dtype, device=array_api_compat.device(x))
+
+
+class GradeError(ShapeError):
+    """A multivector has non-zero parts in grades the operation does not accept
+    (e.g. :func:`gavision.exp` of something that is not a bivector)."""
+
+
+# Filled in by gavision.rotor, which sits above this module in the import graph:
+# ``Multivector.as_rotor`` builds a Rotor without algebra importing rotor.
+_ROTOR_TYPE: list[type] = []
+
+
+def _grade_tol(c: Array) -> float:
+    """Relative size below which a grade counts as absent (a few hundred eps)."""
+    return 256.0 * eps(c)
 
 
 # --------------------------------------------------------------------------- class
@@ -138,10 +154,17 @@ class Multivector:
 
     Order ``(1, e1, e2, e3, e23, e31, e12, e123)``. The constructor trusts its input;
     :meth:`from_components` validates. Operators broadcast over batch axes; mixing numpy
-    and torch operands gives torch (see :mod:`gavision._backend`).
+    and torch operands gives torch (see :mod:`gavision._backend`). ``a == b`` compares
+    values exactly (same batch shape and every component equal) and returns a bool;
+    use :meth:`allclose` for tolerances.
     """
 
     components: Array
+
+    # numpy must not broadcast ``ndarray * Multivector`` element by element into an
+    # object array: returning NotImplemented from ndarray's operators hands the
+    # operation to Multivector.__rmul__ (scaling by the array).
+    __array_ufunc__ = None
 
     # ---- construction ------------------------------------------------------
     @classmethod
@@ -154,8 +177,9 @@ class Multivector:
 
     @classmethod
     def from_scalar(cls, s: Array) -> Multivector:
-        """Scalar multivectors from (...) values."""
+        """Scalar multivectors from (...) finite values."""
         x = as_float(s, "s")
+        check_finite(x, "s")
         xp = namespace(x)
         z = xp.zeros_like(x)
         return cls(xp.stack([x] + [z] * 7, axis=-1))
@@ -165,6 +189,7 @@ class Multivector:
         """Place (..., 3) components at slots first..first+2 (1: vector, 4: bivector)."""
         x = as_float(values, name)
         check_last_dim(x, name, 3)
+        check_finite(x, name)
         xp = namespace(x)
         z = xp.zeros_like(x[..., :1])
         parts = [z] * first + [x] + [z] * (5 - first)
@@ -172,7 +197,7 @@ class Multivector:
 
     @classmethod
     def from_vector(cls, v: Array) -> Multivector:
-        """Vectors v1 e1 + v2 e2 + v3 e3 from (..., 3)."""
+        """Vectors v1 e1 + v2 e2 + v3 e3 from (..., 3) finite values."""
         return cls._from_triple(v, "v", 1)
 
     @classmethod
@@ -182,22 +207,36 @@ class Multivector:
 
     @classmethod
     def from_pseudoscalar(cls, p: Array) -> Multivector:
-        """p I from (...) values."""
+        """p I from (...) finite values."""
         x = as_float(p, "p")
+        check_finite(x, "p")
         xp = namespace(x)
         z = xp.zeros_like(x)
         return cls(xp.stack([z] * 7 + [x], axis=-1))
 
     @classmethod
     def from_rotor(cls, rotor: Any) -> Multivector:
-        """The even multivector s + b23 e23 + b31 e31 + b12 e12 of a Rotor (or (..., 4))."""
-        from .rotor import Rotor
+        """The even multivector s + b23 e23 + b31 e31 + b12 e12 of a Rotor (or (..., 4)).
 
-        c = rotor.components if isinstance(rotor, Rotor) else as_float(rotor, "rotor")
+        ``rotor``: a :class:`~gavision.Rotor` (anything with ``components`` (..., 4)) or a
+        finite (..., 4) array (s, b23, b31, b12).
+        """
+        raw = getattr(rotor, "components", rotor) if not isinstance(rotor, Multivector) else rotor
+        if isinstance(raw, Multivector):
+            raise DTypeError("rotor: expected a Rotor or (..., 4) components, got a Multivector")
+        c = as_float(raw, "rotor")
         check_last_dim(c, "rotor", 4)
+        check_finite(c, "rotor")
         xp = namespace(c)
         z = xp.zeros_like(c[..., :1])
         return cls(xp.concat([c[..., :1], z, z, z, c[..., 1:4], z], axis=-1))
+
+    def _even_odd_norms(self) -> tuple[Array, Array, Array]:
+        c = self.components
+        xp = namespace(c)
+        ev = xp.concat([c[..., 0:1], c[..., 4:7]], axis=-1)
+        od = xp.concat([c[..., 1:4], c[..., 7:8]], axis=-1)
+        return ev, xp.linalg.vector_norm(ev, axis=-1), xp.linalg.vector_norm(od, axis=-1)
 
     def to_rotor(self) -> Any:
         """The Rotor of an even multivector, normalised to unit norm.
@@ -205,19 +244,37 @@ class Multivector:
         Raises :class:`NotUnitError` if the odd part is not negligible (|odd| >
         sqrt(eps) |x|) or the even part is zero.
         """
-        from .rotor import Rotor
-
-        c = self.components
-        xp = namespace(c)
-        ev = xp.concat([c[..., 0:1], c[..., 4:7]], axis=-1)
-        od = xp.concat([c[..., 1:4], c[..., 7:8]], axis=-1)
-        ne = xp.linalg.vector_norm(ev, axis=-1)
-        no = xp.linalg.vector_norm(od, axis=-1)
-        if not bool(xp.all(no <= eps(c) ** 0.5 * (ne + no))):
+        ev, ne, no = self._even_odd_norms()
+        xp = namespace(ev)
+        if not bool(xp.all(no <= eps(ev) ** 0.5 * (ne + no))):
             raise NotUnitError("multivector: has an odd part, not a rotor")
         if not bool(xp.all(ne > 0)):
             raise NotUnitError("multivector: zero even part, not a rotor")
-        return Rotor(ev / ne[..., None])
+        return _ROTOR_TYPE[0](ev / ne[..., None])
+
+    def as_rotor(self, tol: float | None = None) -> Any:
+        """The Rotor equal to this multivector, which must already be one.
+
+        Checked: every odd component and | |x| - 1 | at most ``tol`` (default
+        sqrt(eps): 1.5e-8 in float64) for every batch element, else
+        :class:`NotUnitError` naming the first offending index. The even part is
+        returned unchanged up to the Rotor's own renormalisation (rounding).
+        Compare :meth:`to_rotor`, which normalises any even element.
+        """
+        ev, ne, no = self._even_odd_norms()
+        xp = namespace(ev)
+        t = eps(ev) ** 0.5 if tol is None else float(tol)
+        if not t >= 0:
+            raise ValueError(f"tol: expected a non-negative number, got {tol!r}")
+        check_finite(self.components, "multivector")
+        bad = (no > t) | (xp.abs(ne - 1.0) > t)
+        if bool(xp.any(bad)):
+            idx = _first_true(bad)
+            raise NotUnitError(
+                f"multivector: not a unit even element (odd part or |x| - 1 above {t:g}) "
+                f"at index {idx}"
+            )
+        return _ROTOR_TYPE[0](ev)
 
     # ---- accessors ------------------------------------------------------------
     @property
@@ -262,13 +319,33 @@ class Multivector:
         head = f"Multivector(shape={self.shape}, components (1,e1,e2,e3,e23,e31,e12,e123)="
         return f"{head}\n{self.components!r})"
 
+    def __str__(self) -> str:
+        """Blade notation, e.g. ``1 + 2 e12`` (a batch prints as a nested list)."""
+        c = np.asarray(self.components.detach().cpu() if is_torch(self.components)
+                       else self.components, dtype=float)
+        if c.ndim == 1:
+            return _blade_string(c)
+        return str(np.array([_blade_string(x) for x in c.reshape(-1, 8)],
+                            dtype=object).reshape(c.shape[:-1]).tolist())
+
+    def __eq__(self, other: object) -> bool:
+        """Exact value equality: same batch shape and every component equal."""
+        if not isinstance(other, Multivector):
+            return NotImplemented
+        a, b = self._pair(other)
+        if tuple(a.shape) != tuple(b.shape):
+            return False
+        return bool(namespace(a, b).all(a == b))
+
+    __hash__ = None  # type: ignore[assignment]  # value equality on a mutable-backed array
+
     # ---- products -----------------------------------------------------------
     def _pair(self, other: Any, name: str = "other") -> tuple[Array, Array]:
         if not isinstance(other, Multivector):
             raise DTypeError(f"{name}: expected a Multivector, got {type(other).__name__}")
         a, b = self.components, other.components
         if type(a) is not type(b) or a.dtype != b.dtype:
-            a, b = as_floats(("self", name), a, b)
+            a, b = as_floats(("self", name), _writable(a), _writable(b))
         if a.shape != b.shape:
             broadcast_batch(("self", name), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
         return a, b
@@ -287,6 +364,36 @@ class Multivector:
         """Left contraction self ⌋ other (grade s - r part for blades; a.b for vectors)."""
         a, b = self._pair(other)
         return Multivector(_product(a, b, _LC))
+
+    def left_contraction(self, other: Multivector) -> Multivector:
+        """Left contraction self ⌋ other (alias of :meth:`inner`, operator ``|``)."""
+        return self.inner(other)
+
+    def right_contraction(self, other: Multivector) -> Multivector:
+        """Right contraction self ⌊ other: grade r - s part of the product of blades of
+        grades r, s (zero when s > r); for vectors the dot product."""
+        a, b = self._pair(other)
+        return Multivector(_product(a, b, _RC))
+
+    def scalar_product(self, other: Multivector) -> Array:
+        """Scalar product <self other>_0, shape (broadcast(...)): for vectors a.b, for
+        bivectors -A.B, and <x x~>_0 = |x|^2."""
+        a, b = self._pair(other)
+        return _product(a, b, _SP)[..., 0]
+
+    def regressive(self, other: Multivector) -> Multivector:
+        """Regressive product (meet) self ∨ other = (self* ∧ other*) I with x* = x I^-1,
+        operator ``&`` (clifford's ``vee``). Two planes (bivectors) meet in their
+        common line; a line and a plane in a scalar (their oriented volume)."""
+        a, b = self._pair(other)
+        return Multivector(a).dual().outer(Multivector(b).dual()).undual()
+
+    def sandwich(self, other: Multivector) -> Multivector:
+        """self other self~ (operator ``>>``): for a unit rotor, the rotation of every
+        grade of ``other``; for a unit vector n, -(reflection) of a vector."""
+        if not isinstance(other, Multivector):
+            raise DTypeError(f"other: expected a Multivector, got {type(other).__name__}")
+        return self.gp(other).gp(self.reverse())
 
     def reverse(self) -> Multivector:
         """Reverse x~: the order of vector factors reversed; grades 2 and 3 negate."""
@@ -308,6 +415,10 @@ class Multivector:
         return Multivector(
             xp.concat([c[..., 7:8], c[..., 4:7], -c[..., 1:4], -c[..., 0:1]], axis=-1)
         )
+
+    def undual(self) -> Multivector:
+        """Inverse of :meth:`dual`: x I (so ``x.dual().undual() == x``)."""
+        return -self.dual()
 
     def norm(self) -> Array:
         """|x| = sqrt(<x x~>_0), the Euclidean norm of the 8 components, (...)."""
@@ -385,6 +496,12 @@ class Multivector:
     def __or__(self, other: Multivector) -> Multivector:
         return self.inner(other) if isinstance(other, Multivector) else NotImplemented
 
+    def __and__(self, other: Multivector) -> Multivector:
+        return self.regressive(other) if isinstance(other, Multivector) else NotImplemented
+
+    def __rshift__(self, other: Multivector) -> Multivector:
+        return self.sandwich(other) if isinstance(other, Multivector) else NotImplemented
+
     def __invert__(self) -> Multivector:
         return self.reverse()
 
@@ -425,9 +542,39 @@ def _is_scalar_like(x: Any) -> bool:
     return isinstance(x, np.ndarray) or is_torch(x)
 
 
+_NAMES = ("", "e1", "e2", "e3", "e23", "e31", "e12", "I")
+
+
+def _blade_string(c: np.ndarray) -> str:
+    terms = []
+    for v, name in zip(c, _NAMES):
+        if v == 0:
+            continue
+        mag = f"{abs(v):.8g}"
+        body = mag if not name else (name if mag == "1" else f"{mag} {name}")
+        sign = "-" if v < 0 else "+"
+        terms.append((sign, body))
+    if not terms:
+        return "0"
+    head = ("-" if terms[0][0] == "-" else "") + terms[0][1]
+    return " ".join([head] + [f"{sg} {b}" for sg, b in terms[1:]])
+
+
+def _writable(x: Array) -> Array:
+    """A copy of a read-only numpy array (the basis constants), which torch cannot wrap
+    without a warning; anything else unchanged."""
+    return np.array(x) if type(x) is np.ndarray and not x.flags.writeable else x
+
+
+def _first_true(mask: Any) -> tuple[int, ...]:
+    m = np.asarray(mask.cpu() if is_torch(mask) else mask)
+    return tuple(int(i) for i in np.argwhere(np.atleast_1d(m))[0]) if m.ndim else ()
+
+
 def _basis(k: int) -> Multivector:
     c = np.zeros(8)
     c[k] = 1.0
+    c.flags.writeable = False  # shared module constants: nobody may change e1
     return Multivector(c)
 
 
@@ -458,14 +605,18 @@ def reflect(a: Any, n: Any) -> Any:
     """
     nvec = n.vector if isinstance(n, Multivector) else n
     if isinstance(a, Multivector):
+        check_finite(a.components, "a")
         nv = as_float(nvec, "n", like=a.components if is_torch(a.components) else None)
         check_last_dim(nv, "n", 3)
+        check_finite(nv, "n")
         nm = Multivector.from_vector(nv)
         return nm.gp(a.involute()).gp(nm.inverse())
     x, m = as_floats(("a", "n"), a, nvec)
     check_last_dim(x, "a", 3)
     check_last_dim(m, "n", 3)
     broadcast_batch(("a", "n"), tuple(x.shape[:-1]), tuple(m.shape[:-1]))
+    check_finite(x, "a")
+    check_finite(m, "n")
     xp = namespace(x, m)
     mm = xp.sum(m * m, axis=-1, keepdims=True)
     if not bool(xp.all(mm > 0)):

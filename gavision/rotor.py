@@ -46,7 +46,10 @@ Validation and normalisation
 Factories validate their input once (shape, dtype, finiteness) and raise typed errors
 from :mod:`gavision.errors` naming the argument. ``from_quat`` normalises (like scipy);
 ``from_matrix`` projects non-orthogonal input onto SO(3) (like scipy). The plain
-constructor ``Rotor(components)`` trusts its input is unit.
+constructor ``Rotor(components)`` validates too: finite (``NonFiniteError``), non-zero
+(``NotUnitError``), and normalises to unit norm (like scipy's ``Rotation(quat)``), so
+every method sees the same unit rotor; composition renormalises the same way, so long
+chains of products do not drift from unit norm.
 Results keep the input's library, device and dtype (numpy input -> float64); ``identity``
 and ``random`` return numpy float64 unless ``like=`` names a torch tensor.
 """
@@ -61,6 +64,7 @@ from typing import Any
 import numpy as np
 
 from . import _kernels as K
+from . import algebra as _algebra
 from ._backend import (
     as_checked,
     as_float,
@@ -68,6 +72,7 @@ from ._backend import (
     broadcast_batch,
     check_finite,
     check_last_dim,
+    eps,
     is_torch,
     namespace,
 )
@@ -76,7 +81,8 @@ from ._backend import (
 # gavision._kernels (one implementation of each formula, shared with the estimators);
 # this module adds the conversions only rotors need. ``_ew`` is re-exported (algebra).
 from ._kernels import _CHUNK, _ew, _k_mul, _k_shepperd, _xp
-from .errors import DTypeError, NotUnitError, OptionError, ShapeError
+from .algebra import GradeError, Multivector
+from .errors import DTypeError, NonFiniteError, NotUnitError, OptionError, ShapeError
 
 Array = Any
 
@@ -390,6 +396,39 @@ def _to_xyzw(c: Array) -> Array:
     return xp.concat([-c[..., 1:4], c[..., 0:1]], axis=-1)
 
 
+def _unit_components(c: Any, name: str) -> Array:
+    """Validated unit rotor components: float (..., 4), finite, non-zero, normalised.
+
+    Components already unit to rounding (| |c|^2 - 1 | <= 8 eps) pass unchanged, so
+    exact values (e.g. exp(log(R)) == R) survive; huge or tiny finite components are
+    rescaled before squaring so that |c|^2 cannot overflow or underflow.
+    """
+    if not ((type(c) is np.ndarray and c.dtype.kind == "f") or is_torch(c)):
+        c = as_float(c, name)
+    elif is_torch(c) and not c.dtype.is_floating_point:
+        c = as_float(c, name)
+    check_last_dim(c, name, 4)
+    xp = namespace(c)
+    n2 = xp.sum(c * c, axis=-1, keepdims=True)
+    tol = 8.0 * eps(c)
+    grad = is_torch(c) and c.requires_grad
+    if c.size == 0 or (not grad and bool(xp.all(xp.abs(n2 - 1.0) <= tol))):
+        return c
+    if not bool(xp.all(xp.isfinite(n2) & (n2 > 0))):
+        check_finite(c, name)
+        big = xp.max(xp.abs(c), axis=-1, keepdims=True)
+        if not bool(xp.all(big > 0)):
+            raise NotUnitError(f"{name}: zero rotor (all four components 0) at index "
+                               f"{_first_index(big[..., 0] == 0)}")
+        c = c / big
+        n2 = xp.sum(c * c, axis=-1, keepdims=True)
+    if is_torch(c) and c.requires_grad:
+        # differentiate the normalisation itself, also where its value is the identity
+        return c / xp.sqrt(n2)
+    keep = xp.abs(n2 - 1.0) <= tol
+    return c / xp.where(keep, xp.ones_like(n2), xp.sqrt(n2))
+
+
 def _canonical_rotor(c: Array) -> Array:
     return _ew(lambda x: (_k_canonical(x),), (c,), (1,), ((4,),))[0]
 
@@ -448,7 +487,8 @@ class Rotor:
     """A batch of rotors, shape ``(...)``, components ``(..., 4) = (s, b23, b31, b12)``.
 
     Construct with the ``from_*`` factories (validated, scipy-compatible names and
-    semantics); the constructor takes raw components and trusts they are unit.
+    semantics) or from raw components (..., 4) (s, b23, b31, b12): validated (finite,
+    non-zero, last dim 4) and normalised to unit norm, as scipy normalises quaternions.
     A rotor with components of shape ``(4,)`` is *single* (like scipy's single
     Rotation): it has no ``len`` and cannot be indexed.
 
@@ -462,7 +502,23 @@ class Rotor:
 
     components: Array
 
+    __array_ufunc__ = None  # ndarray * Rotor must not build an object array
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "components", _unit_components(self.components, "components"))
+
+    @classmethod
+    def _unit(cls, c: Array) -> Rotor:
+        """Wrap components already unit by construction (skips the validating pass)."""
+        r = object.__new__(cls)
+        object.__setattr__(r, "components", c)
+        return r
+
     # ---- basic structure -------------------------------------------------
+    def __bool__(self) -> bool:
+        """Always True, as scipy's Rotation (an empty batch is still a Rotor)."""
+        return True
+
     @property
     def shape(self) -> tuple[int, ...]:
         """Batch shape ``(...)`` (the components have shape ``(..., 4)``)."""
@@ -547,7 +603,7 @@ class Rotor:
         return cls(c)
 
     @classmethod
-    def from_matrix(cls, matrix: Array) -> Rotor:
+    def from_matrix(cls, matrix: Array, *, assume_valid: bool = False) -> Rotor:
         """From rotation matrices (..., 3, 3) (scipy ``Rotation.from_matrix``).
 
         Like scipy 1.17, a matrix that is not orthogonal (``M M^T`` not close to I, with
@@ -560,6 +616,12 @@ class Rotor:
         gradients are those of "project, then convert". Conversion: Shepperd's method
         (branch-free selection of the largest candidate), scalar part made >= 0.
 
+        Each matrix is first scaled by a power of two (exact) so that its largest entry
+        lies in (1/2, 1]: the nearest rotation of s M (s > 0) is that of M, and scaled
+        input such as ``1e100 * I`` gives the identity instead of overflowing.
+        ``assume_valid``: the caller guarantees orthogonal input; the projection is
+        skipped (scipy's keyword).
+
         Raises ``ShapeError`` (not (..., 3, 3)), ``NonFiniteError``, and
         ``NotUnitError`` for a non-positive determinant (reflection or singular frame;
         scipy raises ValueError there too), naming the first offending index.
@@ -569,6 +631,7 @@ class Rotor:
             raise ShapeError(f"matrix: expected shape (..., 3, 3), got {tuple(m.shape)}")
         check_finite(m, "matrix")
         xp = namespace(m)
+        m = _rescale_pow2(m)
         det, ortho = _ew(_k_matrix_checks, (m,), (2,), ((), ()))
         if not bool(xp.all(det > 0)):
             idx = _first_index(det <= 0)
@@ -577,7 +640,7 @@ class Rotor:
                 f"at index {idx}"
             )
         c = _ew(lambda x, d: (_k_from_matrix(x, d),), (m, det), (2, 0), ((4,),))[0]
-        if not bool(xp.all(ortho)):
+        if not assume_valid and not bool(xp.all(ortho)):
 
             def project(x: list[Array]) -> tuple[list[Array]]:
                 return (_k_from_matrix(_k_polar(x)),)
@@ -720,9 +783,7 @@ class Rotor:
         s = 1.0 + xp.sum(x * y, axis=-1)
         v = K.cross(y, x)  # bivector of b^ a^ is b^ ^ a^ = I (b^ x a^)
         c = xp.concat([s[..., None], v], axis=-1)
-        from ._backend import eps as _eps
-
-        anti = s <= 4.0 * _eps(x)
+        anti = s <= 4.0 * eps(x)
         # fallback axis: a x e_k with e_k the least aligned basis vector
         ax = xp.abs(x)
         k = xp.argmin(ax, axis=-1)
@@ -744,12 +805,7 @@ class Rotor:
 
         numpy float64, or the library/device/dtype of ``like`` (a torch tensor).
         """
-        if num is not None and shape is not None:
-            raise OptionError("identity: give num or shape, not both")
-        if shape is None:
-            shp: tuple[int, ...] = () if num is None else (int(num),)
-        else:
-            shp = (int(shape),) if isinstance(shape, int) else tuple(int(s) for s in shape)
+        shp = _batch_shape_arg(num, shape, "identity")
         c = np.zeros(shp + (4,))
         c[..., 0] = 1.0
         return cls(_to_like(c, like))
@@ -758,33 +814,37 @@ class Rotor:
     def random(
         cls, num: int | None = None, rng: Any = None, *,
         shape: int | tuple[int, ...] | None = None, like: Array | None = None,
+        random_state: Any = None,
     ) -> Rotor:
         """Uniformly distributed rotors (Haar measure), like scipy ``Rotation.random``.
 
         ``rng``: None, an int seed or a ``numpy.random.Generator`` (passed to
         ``numpy.random.default_rng``). Draws normal (..., 4) samples and normalises,
         exactly as scipy does, so the same seed gives the same rotations as scipy.
-        numpy float64, or the library/device/dtype of ``like``.
+        numpy float64, or the library/device/dtype of ``like``. ``random_state``: the
+        older scipy name of ``rng`` (give one of them).
         """
-        if num is not None and shape is not None:
-            raise OptionError("random: give num or shape, not both")
-        if shape is None:
-            shp: tuple[int, ...] = () if num is None else (int(num),)
-        else:
-            shp = (int(shape),) if isinstance(shape, int) else tuple(int(s) for s in shape)
-        gen = np.random.default_rng(rng)
+        shp = _batch_shape_arg(num, shape, "random")
+        if random_state is not None:
+            if rng is not None:
+                raise OptionError("random: give rng or random_state, not both")
+            rng = random_state
+        gen = rng if isinstance(rng, np.random.RandomState) else np.random.default_rng(rng)
         q = gen.normal(size=shp + (4,))
         q /= np.linalg.norm(q, axis=-1, keepdims=True)
         c = np.empty_like(q)
         c[..., 0] = q[..., 3]
         c[..., 1:] = -q[..., :3]
-        return cls(_to_like(c, like))
+        return cls._unit(_to_like(c, like))
 
     @classmethod
     def concatenate(cls, rotors: Rotor | list[Rotor]) -> Rotor:
-        """Concatenate rotors along the first batch axis (single ones count as one)."""
+        """Concatenate rotors along the first batch axis (single ones count as one).
+
+        Always a new Rotor (a single argument is copied), as scipy.
+        """
         if isinstance(rotors, Rotor):
-            return rotors
+            return cls._unit(rotors.components * 1.0)
         rs = list(rotors)
         if not rs or not all(isinstance(r, Rotor) for r in rs):
             raise DTypeError("rotors: expected a non-empty sequence of Rotor")
@@ -850,8 +910,16 @@ class Rotor:
         return Rotor(_canonical_rotor(self.components))
 
     # ---- group operations ------------------------------------------------
-    def __mul__(self, other: Rotor) -> Rotor:
-        """Composition: (R2 * R1) applies R1 first; batch shapes broadcast."""
+    def __mul__(self, other: Any) -> Any:
+        """Composition: (R2 * R1) applies R1 first; batch shapes broadcast.
+
+        The product is renormalised (as scipy does), so long chains stay unit.
+        ``R * X`` with a :class:`~gavision.algebra.Multivector` X is the geometric
+        product of R's even multivector with X (a Multivector), so the textbook
+        sandwich ``R * x * ~R`` works.
+        """
+        if isinstance(other, Multivector):
+            return self.as_multivector().gp(other)
         if not isinstance(other, Rotor):
             return NotImplemented
         a, b = self.components, other.components
@@ -861,6 +929,35 @@ class Rotor:
             broadcast_batch(("self", "other"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
         return Rotor(_ew(lambda x, y: (_k_mul(x, y),), (a, b), (1, 1), ((4,),))[0])
 
+    def __rmul__(self, other: Any) -> Any:
+        """``X * R`` for a Multivector X: the geometric product X R (a Multivector)."""
+        if isinstance(other, Multivector):
+            return other.gp(self.as_multivector())
+        return NotImplemented
+
+    def __invert__(self) -> Rotor:
+        """~R: the reverse R~ = s - B, which is the inverse of a unit rotor."""
+        return self.inv()
+
+    def __rshift__(self, x: Any) -> Any:
+        """``R >> x``: the sandwich R x R~ (see :meth:`sandwich`)."""
+        return self.sandwich(x)
+
+    def sandwich(self, x: Any) -> Any:
+        """R x R~ for a Multivector x of any grade (rotates every grade; a Multivector),
+        or for vectors (..., 3) (same as :meth:`apply`)."""
+        if isinstance(x, Multivector):
+            m = self.as_multivector()
+            return m.gp(x).gp(m.reverse())
+        return self.apply(x)
+
+    def as_multivector(self) -> Multivector:
+        """The even multivector s + b23 e23 + b31 e31 + b12 e12, components (..., 8)."""
+        c = self.components
+        xp = namespace(c)
+        z = xp.zeros_like(c[..., :1])
+        return Multivector(xp.concat([c[..., :1], z, z, z, c[..., 1:4], z], axis=-1))
+
     def __pow__(self, n: float, modulo: None = None) -> Rotor:
         """R**n: the rotation angle scaled by n about the same axis (scipy ``__pow__``).
 
@@ -869,15 +966,19 @@ class Rotor:
         number or a 0-d / (1,) array.
         """
         if modulo is not None:
-            raise OptionError("modulo: not applicable to rotors, must be None")
+            raise NotImplementedError("modulo: not supported for rotors (scipy neither)")
+        if isinstance(n, bool):
+            raise DTypeError("n: expected a number, got bool")
         if not isinstance(n, (int, float)):
             arr = np.asarray(n.detach().cpu() if is_torch(n) else n)
             if arr.size != 1:
                 raise ShapeError(f"n: expected a scalar exponent, got shape {arr.shape}")
             n = float(arr.reshape(()))
+        if not np.isfinite(n):
+            raise NonFiniteError(f"n: expected a finite exponent, got {n}")
         if n == 0:
             c = self.components
-            return Rotor(_reverse(c) * 0.0 + _ident_like(c))
+            return Rotor._unit(_reverse(c) * 0.0 + _ident_like(c))
         if n == 1:
             return self
         if n == -1:
@@ -897,37 +998,68 @@ class Rotor:
         if not isinstance(other, Rotor):
             raise DTypeError(f"other: expected a Rotor, got {type(other).__name__}")
         if atol is None:
+            if degrees:
+                warnings.warn(
+                    "atol must be set to use the degrees flag, defaulting to 1e-8 radians.",
+                    stacklevel=2,
+                )
             atol = 1e-8
-        elif degrees:
-            atol = atol * np.pi / 180.0
+        else:
+            if isinstance(atol, bool) or not isinstance(atol, (int, float, np.floating)):
+                raise DTypeError(f"atol: expected a number, got {type(atol).__name__}")
+            if not (np.isfinite(atol) and atol >= 0):
+                raise OptionError(f"atol: expected a finite non-negative number, got {atol}")
+            if degrees:
+                atol = atol * np.pi / 180.0
         return (other * self.inv()).magnitude() < atol
 
     def apply(self, vectors: Array, inverse: bool = False) -> Array:
         """Rotate vectors: R v R~ (or R~ v R if ``inverse``); batch shapes broadcast.
 
-        vectors : (..., 3). Returns (broadcast(...), 3). Raises ``ShapeError`` for a bad
-        last dim or non-broadcasting batch shapes, ``NonFiniteError`` for NaN/inf.
+        vectors : (..., 3), or a :class:`~gavision.algebra.Multivector` of any grade
+        (returns the Multivector R x R~, or R~ x R). Returns (broadcast(...), 3).
+        Raises ``ShapeError`` for a bad last dim or non-broadcasting batch shapes,
+        ``NonFiniteError`` for NaN/inf.
         """
+        if isinstance(vectors, Multivector):
+            check_finite(vectors.components, "vectors")
+            return (self.inv() if inverse else self).sandwich(vectors)
         r, v = as_floats(("rotor", "vectors"), self.components, vectors)
         check_last_dim(v, "vectors", 3)
         broadcast_batch(("rotor", "vectors"), tuple(r.shape[:-1]), tuple(v.shape[:-1]))
         check_finite(v, "vectors")
         return K._apply(r, v, inverse)
 
-    def mean(self, weights: Array | None = None) -> Rotor:
-        """Chordal L2 mean over all batch axes (scipy ``mean`` with axis=None).
+    def mean(self, weights: Array | None = None, axis: int | tuple[int, ...] | None = None
+             ) -> Rotor:
+        """Chordal L2 mean (scipy ``mean``): over all batch axes, or those in ``axis``.
 
         The dominant eigenvector of sum_i w_i q_i q_i^T (Markley et al. 2007), computed on
         rotor components (the map to quaternions is linear and orthogonal, so identical).
-        ``weights``: (...) non-negative, broadcasting to the batch shape.
+        ``weights``: (...) finite, non-negative, broadcasting to the batch shape, not all
+        zero over a reduced set (the mean is undefined there: ``OptionError``).
+        Returns a Rotor of the batch shape with the ``axis`` dimensions removed.
         """
         c = self.components
         xp = namespace(c)
-        flat = xp.reshape(c, (-1, 4))
+        nd = len(self.shape)
+        if self.single:
+            raise ShapeError("rotors: the mean of a single rotor is itself; expected a batch")
+        if axis is None:
+            axes = tuple(range(nd))
+        else:
+            raw = (axis,) if not isinstance(axis, tuple) else axis
+            if not all(isinstance(a, (int, np.integer)) and not isinstance(a, bool) for a in raw):
+                raise DTypeError(f"axis: expected None, an int or a tuple of ints, got {axis!r}")
+            if not all(-nd <= a < nd for a in raw):
+                raise ShapeError(f"axis: {axis!r} out of range for batch shape {self.shape}")
+            axes = tuple(sorted({int(a) % nd for a in raw}))
+        keep = tuple(a for a in range(nd) if a not in axes)
         if weights is None:
-            w = None
+            w = xp.ones_like(c[..., 0])
         else:
             w = as_float(weights, "weights", like=c if is_torch(c) else None)
+            check_finite(w, "weights")
             try:
                 w = xp.broadcast_to(w, tuple(c.shape[:-1]))
             except (ValueError, RuntimeError):
@@ -936,13 +1068,20 @@ class Rotor:
                 ) from None
             if not bool(xp.all(w >= 0)):
                 raise OptionError("weights: must be non-negative")
-            w = xp.reshape(w, (-1,))
-        if flat.shape[0] == 0:
+        if any(self.shape[a] == 0 for a in axes):
             raise ShapeError("rotors: mean of an empty set is undefined")
-        fw = flat if w is None else flat * w[:, None]
-        m = xp.matmul(xp.matrix_transpose(fw), flat)
+        perm = keep + axes
+        lead = tuple(self.shape[a] for a in keep)
+        cf = xp.reshape(xp.permute_dims(c, perm + (nd,)), lead + (-1, 4))
+        wf = xp.reshape(xp.permute_dims(w, perm), lead + (-1,))
+        wsum = xp.sum(wf, axis=-1)
+        if not bool(xp.all(wsum > 0)):
+            raise OptionError("weights: all zero over a reduced set; the mean is undefined")
+        # scale weights to sum 1 first: huge finite weights must not overflow the matrix
+        fw = cf * (wf / wsum[..., None])[..., None]
+        m = xp.matmul(xp.matrix_transpose(fw), cf)
         _, vecs = xp.linalg.eigh(m)
-        return Rotor(_canonical_rotor(vecs[:, -1]))
+        return Rotor(_canonical_rotor(vecs[..., :, -1]))
 
 
 # --------------------------------------------------------------------------- exp / log
@@ -962,10 +1101,10 @@ def exp(B: Any) -> Rotor:
     """
     v = _bivector_array(B, "B")
     check_finite(v, "B")
-    return Rotor(_exp_components(v))
+    return Rotor._unit(_exp_components(v))
 
 
-def log(R: Any) -> Array:
+def log(R: Any, *, as_multivector: bool = False) -> Any:
     """Principal rotor logarithm: the bivector B (..., 3) = (b23, b31, b12) with exp(B) = R.
 
     R : :class:`Rotor` or (..., 4) unit components (s, b23, b31, b12).
@@ -976,26 +1115,36 @@ def log(R: Any) -> Array:
     undefined) returns (0, 0, π). Branch-free (|b| taken as sqrt(|b|^2 + tiny)): exact
     at the identity with the exact Jacobian, smooth at s = 0 (rotation angle π),
     finite gradients at both.
+
+    ``R`` may also be a unit even :class:`~gavision.algebra.Multivector` (checked by
+    :meth:`~gavision.algebra.Multivector.as_rotor`); then, or with ``as_multivector``,
+    the result is the bivector Multivector B (components (..., 8)) instead of (..., 3).
+    An array is validated like ``Rotor(R)``: non-finite raises ``NonFiniteError``, all
+    zero ``NotUnitError`` (zero is no rotor; it has no logarithm).
     """
-    if isinstance(R, Rotor):
+    if isinstance(R, Multivector):
+        c = R.as_rotor().components
+        as_multivector = True
+    elif isinstance(R, Rotor):
         c = R.components
     else:
-        c = as_float(R, "R")
-        check_last_dim(c, "R", 4)
-        check_finite(c, "R")
-    return _log_components(c)
+        c = _unit_components(R, "R")
+    b = _log_components(c)
+    return Multivector.from_bivector(b) if as_multivector else b
 
 
 def _bivector_array(B: Any, name: str) -> Array:
-    from .algebra import Multivector
-
     if isinstance(B, Multivector):
         c = B.components
         xp = namespace(c)
         other = xp.concat([c[..., 0:4], c[..., 7:8]], axis=-1)
-        if not bool(xp.all(other == 0)):
-            raise ShapeError(
-                f"{name}: expected a pure bivector Multivector (only grade 2 non-zero)"
+        # rounding from products (e.g. R * B * ~R) leaves tiny other grades: a tolerance
+        # relative to the whole multivector, not exact zero
+        tol = 256.0 * eps(c) * xp.linalg.vector_norm(c, axis=-1)
+        if not bool(xp.all(xp.linalg.vector_norm(other, axis=-1) <= tol)):
+            raise GradeError(
+                f"{name}: expected a pure bivector Multivector (grades 0, 1, 3 zero), got "
+                "non-zero grades other than 2"
             )
         return c[..., 4:7]
     if isinstance(B, Rotor):
@@ -1003,3 +1152,39 @@ def _bivector_array(B: Any, name: str) -> Array:
     v = as_float(B, name)
     check_last_dim(v, name, 3)
     return v
+
+
+def _batch_shape_arg(num: Any, shape: Any, fn: str) -> tuple[int, ...]:
+    """scipy's (num, shape) pair of ``identity`` / ``random``: integers only."""
+    if num is not None and shape is not None:
+        raise OptionError(f"{fn}: give num or shape, not both")
+
+    def as_int(x: Any, name: str) -> int:
+        if isinstance(x, bool) or not isinstance(x, (int, np.integer)):
+            raise ShapeError(f"{name}: expected a non-negative int, got {x!r}")
+        if x < 0:
+            raise ShapeError(f"{name}: expected a non-negative int, got {x!r}")
+        return int(x)
+
+    if shape is None:
+        return () if num is None else (as_int(num, "num"),)
+    if isinstance(shape, tuple):
+        return tuple(as_int(x, "shape") for x in shape)
+    return (as_int(shape, "shape"),)
+
+
+def _rescale_pow2(m: Array) -> Array:
+    """Matrices (..., 3, 3) scaled by 2^-k (exact) so each one's largest |entry| lies in
+    (1/2, 1]; rotation matrices (largest entry in [1/sqrt 3, 1]) are returned as is."""
+    xp = namespace(m)
+    big = xp.max(xp.abs(m), axis=(-2, -1), keepdims=True)
+    if m.size == 0 or bool(xp.all((big > 0.5) & (big <= 1.0))):
+        return m
+    safe = xp.where(big > 0, big, xp.ones_like(big))
+    k = xp.ceil(xp.log2(safe))
+    return m * xp.pow(2.0 * xp.ones_like(k), -k)
+
+
+# Multivector.as_rotor / to_rotor construct Rotors through this hook (algebra is imported
+# by this module, never the other way round).
+_algebra._ROTOR_TYPE.append(Rotor)
