@@ -35,6 +35,7 @@ import array_api_compat
 from . import _kernels as K
 from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, namespace
 from .errors import DTypeError, OptionError, ShapeError
+from .pose import Pose
 from .rotor import Rotor
 from .rotor import exp as _rotor_exp
 from .rotor import log as _rotor_log
@@ -255,9 +256,22 @@ def _check_keys(times: Any, rotors: Any, cls: str) -> tuple[Array, Array]:
     check_finite(tt, "times")
     check_finite(c, "rotors")
     xp = namespace(tt)
-    if bool(xp.any(tt[1:] - tt[:-1] <= 0)):
+    dt = tt[1:] - tt[:-1]
+    if bool(xp.any(dt <= 0)):
         raise OptionError("times: values must be in strictly increasing order")
+    lo, hi = _SPACING[str(tt.dtype).endswith("float32")]
+    if not bool(xp.all((dt >= lo) & (dt <= hi))):
+        # the cubic's coefficients carry dt^-3 .. dt^3: outside this range they over- or
+        # underflow; rescale the time axis instead
+        raise OptionError(
+            f"times: key spacing must lie within [{lo:g}, {hi:g}] (got spacings from "
+            f"{float(xp.min(dt)):g} to {float(xp.max(dt)):g}); rescale the times"
+        )
     return tt, c
+
+
+# usable key spacings (float64, float32): dt^3 and dt^-3 stay finite and normal
+_SPACING = {False: (1e-60, 1e60), True: (1e-8, 1e8)}
 
 
 def _eval_times(t: Any, keys: Array, name: str = "times") -> tuple[Array, Array, tuple[int, ...]]:
@@ -274,7 +288,8 @@ def _eval_times(t: Any, keys: Array, name: str = "times") -> tuple[Array, Array,
 
 
 def _match(x: Array, like: Array) -> Array:
-    return as_float(x, "stored", like=like)
+    """A stored array moved to the library / device / dtype of the evaluation times."""
+    return as_float(x, "times", like=like)
 
 
 class Slerp:
@@ -638,14 +653,21 @@ class PoseSpline:
     With ``rotation="slerp"`` the rate is piecewise constant and the acceleration is 0.
     """
 
-    def __init__(self, times: Any, rotors: Rotor, translations: Any, *,
+    def __init__(self, times: Any, rotors: Rotor | Pose, translations: Any = None, *,
                  rotation: str = "spline", translation: str = "cubic") -> None:
+        if isinstance(rotors, Pose):
+            if translations is not None:
+                raise OptionError("translations: give a Pose, or rotors and translations")
+            rotors, translations = rotors.rotor, rotors.translation
+        elif translations is None:
+            raise ShapeError("translations: required when rotors is a Rotor (or pass a Pose)")
         if rotation not in ("spline", "slerp"):
             raise OptionError(f"rotation: expected 'spline' or 'slerp', got {rotation!r}")
         if translation not in ("cubic", "linear"):
             raise OptionError(f"translation: expected 'cubic' or 'linear', got {translation!r}")
         tt, c = _check_keys(times, rotors, "PoseSpline")
-        tr = as_float(translations, "translations", like=tt)
+        # one library for all three (torch if any is torch)
+        tt, c, tr = as_floats(("times", "rotors", "translations"), tt, c, translations)
         check_last_dim(tr, "translations", 3, min_ndim=2)
         check_finite(tr, "translations")
         if tr.shape[-2] != tt.shape[0]:
@@ -703,6 +725,12 @@ class PoseSpline:
             rate = rate if order == 1 else 0.0 * rate
             rot = xp.reshape(rate, tuple(rate.shape[:-2]) + shape + (3,))
         return rot, vals
+
+    def pose(self, times: Any) -> Pose:
+        """The interpolated poses at ``times`` (shape S) as a :class:`~gavision.Pose`
+        of batch shape (..., *S) (same values as ``self(times)``)."""
+        rot, vals = self(times)
+        return Pose(rot, vals)
 
 
 def _natural_second_derivatives(t: Array, y: Array) -> Array:
