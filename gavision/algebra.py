@@ -382,11 +382,12 @@ class Multivector:
         return _product(a, b, _SP)[..., 0]
 
     def regressive(self, other: Multivector) -> Multivector:
-        """Regressive product (meet) self ∨ other = (self* ∧ other*) I with x* = x I^-1,
-        operator ``&`` (clifford's ``vee``). Two planes (bivectors) meet in their
-        common line; a line and a plane in a scalar (their oriented volume)."""
+        """Regressive product (meet) self ∨ other = (other* ∧ self*) I with x* = x I^-1,
+        operator ``&``; the sign convention of clifford's ``vee`` (checked against it).
+        Two planes (bivectors) meet in their common line (e23 ∨ e31 = e3); a line and a
+        plane in a scalar (their oriented volume)."""
         a, b = self._pair(other)
-        return Multivector(a).dual().outer(Multivector(b).dual()).undual()
+        return Multivector(b).dual().outer(Multivector(a).dual()).undual()
 
     def sandwich(self, other: Multivector) -> Multivector:
         """self other self~ (operator ``>>``): for a unit rotor, the rotation of every

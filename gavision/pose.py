@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from ._backend import as_float, as_floats, broadcast_batch, check_finite, is_torch, namespace
+from .algebra import _writable
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .rotor import Rotor
 
@@ -44,7 +45,7 @@ def _pair(rotor: Any, translation: Any, name: str) -> tuple[Rotor, Array]:
     """Validate (rotor, translation (..., 3)), one library, broadcast batch shapes."""
     if not isinstance(rotor, Rotor):
         raise DTypeError(f"rotor: expected a Rotor, got {type(rotor).__name__}")
-    rc, t = as_floats(("rotor", name), rotor.components, translation)
+    rc, t = as_floats(("rotor", name), _writable(rotor.components), _writable(translation))
     if t.ndim < 1 or t.shape[-1] != 3:
         raise ShapeError(f"{name}: expected shape (..., 3), got {tuple(t.shape)}")
     check_finite(t, name)
@@ -341,7 +342,7 @@ class Similarity:
 
 
 def _match_points(points: Any, like: Array) -> Array:
-    x, _ = as_floats(("points", "translation"), points, like)
+    x, _ = as_floats(("points", "translation"), _writable(points), _writable(like))
     if x.ndim < 1 or x.shape[-1] != 3:
         raise ShapeError(f"points: expected shape (..., 3), got {tuple(x.shape)}")
     if not bool(namespace(x).all(namespace(x).isfinite(x))):

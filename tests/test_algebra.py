@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gavision import DTypeError, NotInvertibleError, NotUnitError, ShapeError
+from gavision import DTypeError, NonFiniteError, NotInvertibleError, NotUnitError, ShapeError
 from gavision.algebra import I, Multivector, allclose, e1, e2, e3, e12, e23, e31, reflect
 from gavision.rotor import Rotor
 
@@ -314,3 +314,135 @@ def test_accessors_and_errors(backend):
         x.grade(1.5)
     with pytest.raises(TypeError):
         x ^ 2.0
+
+
+# ------------------------------------------------------------------ issue 11 / 12 additions
+def test_new_products_against_clifford(backend, cl):
+    """Right contraction, scalar product and regressive product against clifford."""
+    a, b = random_mv(20, 11), random_mv(20, 12)
+    ca, cb = a @ P.T, b @ P.T
+    A, B = mv(backend, a), mv(backend, b)
+    Pi = np.linalg.inv(P)
+    for i in range(20):
+        x, y = cl.MultiVector(value=ca[i]), cl.MultiVector(value=cb[i])
+        np.testing.assert_allclose(comps(backend, A[i].right_contraction(B[i])),
+                                   Pi @ (~((~y) << (~x))).value, atol=1e-12)
+        np.testing.assert_allclose(backend.to_numpy(A[i].scalar_product(B[i])),
+                                   (x * y)(0).value[0], atol=1e-12)
+        np.testing.assert_allclose(comps(backend, A[i] & B[i]), Pi @ x.vee(y).value, atol=1e-12)
+        np.testing.assert_allclose(comps(backend, A[i] >> B[i]), Pi @ (x * y * ~x).value,
+                                   atol=1e-11)
+    # the meet of the planes e23 (x = 0) and e31 (y = 0) is the z axis
+    m = e23 & e31
+    assert np.allclose(m.components, [0, 0, 0, 1, 0, 0, 0, 0])
+    assert (Multivector(np.arange(8.0)).dual().undual()).allclose(Multivector(np.arange(8.0)))
+
+
+def test_textbook_sandwich_and_rotor_interplay(backend):
+    from gavision import exp, log
+    from gavision.rotor import Rotor
+
+    R = exp(-0.3 * (I * e3))  # rotation by 0.6 rad about e3
+    x = R * e1 * ~R
+    assert isinstance(x, Multivector)
+    np.testing.assert_allclose(x.vector, [np.cos(0.6), np.sin(0.6), 0.0], atol=1e-15)
+    assert (R >> e1).allclose(x) and R.apply(e1).allclose(x)
+    np.testing.assert_allclose(R.apply([1.0, 0, 0]), x.vector, atol=1e-15)
+    # every grade rotates: the bivector e12 (plane of rotation) is invariant, e23 turns
+    assert (R >> e12).allclose(e12)
+    assert (R >> e23).allclose(Multivector.from_bivector(R.apply([1.0, 0, 0])))
+    assert (R >> I).allclose(I)
+    # Multivector * Rotor and as_multivector / as_rotor round trips
+    Rm = R.as_multivector()
+    assert (e1 * R).allclose(e1 * Rm) and (R * e1).allclose(Rm * e1)
+    np.testing.assert_array_equal(Rm.as_rotor().components, R.components)
+    with pytest.raises(NotUnitError, match="multivector: not a unit even"):
+        (Rm * 2.0).as_rotor()
+    with pytest.raises(NotUnitError, match="multivector: not a unit even"):
+        (Rm + e1 * 1e-3).as_rotor()
+    # log returns a Multivector for Multivector input (or when asked)
+    Bm = log(Rm)
+    assert isinstance(Bm, Multivector) and Bm.allclose(-0.3 * (I * e3))
+    assert log(R, as_multivector=True).allclose(Bm)
+    np.testing.assert_allclose(log(R), [0.0, 0.0, -0.3], atol=1e-16)
+    # torch rotors mix with numpy basis constants
+    if backend.name == "torch":
+        Rt = Rotor(backend.asarray(R.components))
+        xt = Rt * e1 * ~Rt
+        assert isinstance(xt.components, torch.Tensor)
+        np.testing.assert_allclose(backend.to_numpy(xt.components), x.components, atol=1e-15)
+
+
+def test_exp_grade_error_with_tolerance():
+    from gavision import exp
+    from gavision.algebra import GradeError
+
+    R = exp(Multivector.from_bivector([0.1, 0.2, 0.3]))
+    # a product's rounding leaves tiny scalar parts: accepted
+    B = R * Multivector.from_bivector([0.4, -0.2, 0.1]) * ~R
+    assert abs(B.scalar) < 1e-15
+    exp(B)
+    with pytest.raises(GradeError, match="B: expected a pure bivector"):
+        exp(e12 + 1e-6)
+    with pytest.raises(ShapeError):  # GradeError is a ShapeError (and a ValueError)
+        exp(e1)
+
+
+def test_value_semantics_ufunc_readonly_str():
+    # ndarray * Multivector scales; no object arrays
+    out = np.array(2.0) * e1
+    assert isinstance(out, Multivector) and out.allclose(e1 * 2.0)
+    out = np.float64(3.0) * e12
+    assert isinstance(out, Multivector)
+    batch = np.array([1.0, 2.0]) * e1
+    assert isinstance(batch, Multivector) and batch.shape == (2,)
+    from gavision.rotor import Rotor
+
+    Rs = np.ones(3) * Rotor.identity() if False else None  # noqa: F841 (Rotor has no scaling)
+    with pytest.raises(TypeError):
+        np.ones(3) * Rotor.identity()
+    # constants are read-only
+    with pytest.raises(ValueError):
+        e1.components[1] = 5.0
+    assert e1.components[1] == 1.0
+    # == compares values, never identity
+    assert e1 == Multivector.from_vector([1.0, 0, 0])
+    assert not (e1 == e2)
+    assert e1 != e2
+    assert not (e1 == Multivector(np.stack([e1.components] * 2)))
+    # blade notation
+    assert str(1 + 2 * e12) == "1 + 2 e12"
+    assert str(e1 - 0.5 * I) == "e1 - 0.5 I"
+    assert str(-e23) == "-e23"
+    assert str(Multivector(np.zeros(8))) == "0"
+    assert str(Multivector(np.stack([e1.components, e2.components]))) == "['e1', 'e2']"
+
+
+def test_constructors_reject_nan():
+    for fn, name in ((Multivector.from_vector, "v"), (Multivector.from_bivector, "b")):
+        with pytest.raises(NonFiniteError, match=f"^{name}:"):
+            fn([np.nan, 0.0, 0.0])
+    with pytest.raises(NonFiniteError, match="^s:"):
+        Multivector.from_scalar(np.inf)
+    with pytest.raises(NonFiniteError, match="^p:"):
+        Multivector.from_pseudoscalar(np.nan)
+    with pytest.raises(NonFiniteError, match="^rotor:"):
+        Multivector.from_rotor([np.nan, 0.0, 0.0, 0.0])
+    with pytest.raises(NonFiniteError, match="^a:"):
+        reflect([np.nan, 0.0, 0.0], [1.0, 0, 0])
+    with pytest.raises(NonFiniteError, match="^n:"):
+        reflect([1.0, 0.0, 0.0], [np.inf, 0, 0])
+    with pytest.raises(NonFiniteError, match="^a:"):
+        reflect(Multivector(np.full(8, np.nan)), [1.0, 0, 0])
+
+
+def test_algebra_does_not_import_rotor():
+    import ast
+    import pathlib
+
+    import gavision.algebra as alg
+
+    tree = ast.parse(pathlib.Path(alg.__file__).read_text())
+    mods = {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
+    mods |= {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    assert not any(m and m.endswith("rotor") for m in mods), mods
