@@ -1084,6 +1084,165 @@ class Rotor:
         return Rotor(_canonical_rotor(vecs[..., :, -1]))
 
 
+    # ---- scipy's remaining Rotation API ------------------------------------------
+    @classmethod
+    def align_vectors(
+        cls, a: Array, b: Array, weights: Array | None = None, return_sensitivity: bool = False
+    ) -> tuple[Any, ...]:
+        """The rotation C best mapping b onto a (scipy ``Rotation.align_vectors``).
+
+        Minimises sum_i w_i |a_i - C b_i|^2 (note the order: **b onto a**; with
+        :func:`gavision.estimate_rotation` it is ``estimate_rotation(b, a, w)``, the
+        batched / robust path). a, b : (3,) or (N, 3); weights (N,) non-negative, at most
+        one infinite: that pair (or a single pair) is aligned exactly by the shortest arc
+        and the others only rotate about it (scipy's "primary / secondary" rule).
+        Returns (C, rssd) or (C, rssd, sensitivity) with rssd = sqrt(sum w |a - C b|^2)
+        and scipy's sensitivity matrix (3, 3). The finite-weight optimum is Kabsch by SVD
+        of B = sum w a b^T with the reflection fix, exactly as scipy (the singular values
+        are needed for the sensitivity); it equals the smallest eigenvector of the
+        linearised-psi matrix S (see :mod:`gavision.ga_reference`).
+        """
+        x, y = as_floats(("a", "b"), a, b)
+        if x.ndim == 1:
+            x = x[None]
+        if y.ndim == 1:
+            y = y[None]
+        for name, v, orig in (("a", x, a), ("b", y, b)):
+            if v.ndim != 2 or v.shape[-1] != 3:
+                raise ShapeError(f"{name}: expected shape (3,) or (N, 3), got {tuple(np.shape(orig))}")
+        if x.shape != y.shape:
+            raise ShapeError(f"a, b: expected the same shapes, got {tuple(x.shape)} and {tuple(y.shape)}")
+        check_finite(x, "a")
+        check_finite(y, "b")
+        xp = namespace(x, y)
+        n = x.shape[0]
+        if weights is None:
+            w = xp.ones_like(x[:, 0])
+        else:
+            w = as_float(weights, "weights", like=x if is_torch(x) else None)
+            if w.ndim != 1:
+                raise ShapeError(f"weights: expected shape (N,), got {tuple(w.shape)}")
+            if n > 1 and w.shape[0] != n:
+                raise ShapeError(f"weights: expected {n} values (one per vector), got {w.shape[0]}")
+            if bool(xp.any(xp.isnan(w))):
+                raise NonFiniteError("weights: contains NaN")
+            if bool(xp.any(w < 0)):
+                raise OptionError("weights: may not contain negative values")
+        inf = (w == xp.inf) if n > 1 else xp.ones_like(w, dtype=xp.bool)
+        n_inf = int(xp.sum(xp.astype(inf, xp.int64)))
+        if n_inf > 1:
+            raise OptionError("weights: only one infinite weight is allowed")
+        if n_inf == 1 and return_sensitivity:
+            raise OptionError(
+                "return_sensitivity: no sensitivity matrix with an infinite weight or one "
+                "vector pair"
+            )
+        if n_inf == 1:
+            C, rssd = _align_primary(x, y, w, inf)
+            return C, rssd
+        B = xp.matmul(xp.matrix_transpose(w[:, None] * x), y)
+        u, sv, vh = xp.linalg.svd(B)
+        if float(xp.linalg.det(xp.matmul(u, vh))) < 0:  # reflection fix (Kabsch)
+            flip = xp.asarray([1.0, 1.0, -1.0], dtype=x.dtype)
+            if is_torch(x):
+                flip = flip.to(x.device)
+            sv = sv * flip
+            u = u * flip
+        C = cls.from_matrix(xp.matmul(u, vh))
+        ssd = xp.sum(w * xp.sum(x * x + y * y, axis=-1)) - 2.0 * xp.sum(sv)
+        rssd = xp.sqrt(xp.maximum(ssd, xp.zeros_like(ssd)))
+        if not return_sensitivity:
+            return C, rssd
+        zeta = (sv[0] + sv[1]) * (sv[1] + sv[2]) * (sv[2] + sv[0])
+        kappa = sv[0] * sv[1] + sv[1] * sv[2] + sv[2] * sv[0]
+        eye = xp.eye(3, dtype=x.dtype)
+        if is_torch(x):
+            eye = eye.to(x.device)
+        sens = xp.mean(w) / zeta * (kappa * eye + xp.matmul(B, xp.matrix_transpose(B)))
+        return C, rssd, sens
+
+    def reduce(self, left: Rotor | None = None, right: Rotor | None = None,
+               return_indices: bool = False) -> Any:
+        """The equivalent rotation with the smallest angle: q = l p r over l in ``left``
+        and r in ``right`` (rotation groups, e.g. :meth:`create_group`), maximising
+        |<q>_0| (scipy ``reduce``). Returns the Rotor, or (Rotor, left index, right
+        index) with ``return_indices`` (None for an absent side)."""
+        if left is None and right is None:
+            out = Rotor._unit(self.components * 1.0)
+            return (out, None, None) if return_indices else out
+        for name, g in (("left", left), ("right", right)):
+            if g is not None and not isinstance(g, Rotor):
+                raise DTypeError(f"{name}: expected a Rotor, got {type(g).__name__}")
+        p = self.components
+        xp = namespace(p)
+        pf = xp.reshape(p, (-1, 4))
+        ident = xp.reshape(_ident_like(p), (1, 4))
+        lc = ident if left is None else xp.reshape(as_float(left.components, "left", like=p if is_torch(p) else None), (-1, 4))
+        rc = ident if right is None else xp.reshape(as_float(right.components, "right", like=p if is_torch(p) else None), (-1, 4))
+        # all products l p r, shape (P, L, R, 4): the angle is smallest where |scalar| peaks
+        lp = _ew(lambda x, y: (_k_mul(x, y),), (lc[None, :, None, :], pf[:, None, None, :]),
+                 (1, 1), ((4,),))[0]
+        q = _ew(lambda x, y: (_k_mul(x, y),), (lp, rc[None, None, :, :]), (1, 1), ((4,),))[0]
+        score = xp.reshape(xp.abs(q[..., 0]), (pf.shape[0], -1))
+        best = xp.argmax(score, axis=-1)
+        nr = rc.shape[0]
+        qf = xp.reshape(q, (pf.shape[0], -1, 4))
+        picked = xp.take_along_axis(qf, xp.reshape(best, (-1, 1, 1)) * xp.ones_like(qf[:, :1, :], dtype=best.dtype), axis=1)[:, 0, :]
+        out = Rotor(xp.reshape(picked, tuple(p.shape)))
+        if not return_indices:
+            return out
+        li, ri = best // nr, best % nr
+        if self.single:
+            li, ri = li[0], ri[0]
+        return out, (None if left is None else li), (None if right is None else ri)
+
+    @classmethod
+    def create_group(cls, group: str, axis: str = "Z") -> Rotor:
+        """The finite rotation group ``group`` (scipy ``create_group``).
+
+        'I' (icosahedral, 60), 'O' (octahedral, 24), 'T' (tetrahedral, 12), 'Cn'
+        (cyclic, n rotations about ``axis``), 'Dn' (dihedral, 2n: Cn plus n half-turns
+        about axes perpendicular to ``axis``); ``axis`` one of x, y, z (either case).
+        T, O and I are built as the closure of two generating rotors under the
+        geometric product (T: half-turn about e3 and a third of a turn about
+        (1, 1, 1); O: a quarter turn about e3 instead; I: T's generators plus a fifth of
+        a turn about (0, 1, phi)), so the 2-fold axes of T lie on the coordinate axes, as
+        scipy's. Elements come in a fixed order.
+        """
+        if not isinstance(group, str):
+            raise OptionError(f"group: expected a string, got {type(group).__name__}")
+        if axis not in ("x", "y", "z", "X", "Y", "Z"):
+            raise OptionError(f"axis: must be one of x, y, z, X, Y, Z, got {axis!r}")
+        if group in ("I", "O", "T"):
+            symbol, order = group, 1
+        elif group[:1] in ("C", "D") and group[1:].isdigit():
+            symbol, order = group[:1], int(group[1:])
+        else:
+            raise OptionError(f"group: must be one of 'I', 'O', 'T', 'Dn', 'Cn', got {group!r}")
+        if order < 1:
+            raise OptionError(f"group: order must be positive, got {group!r}")
+        k = "xyz".index(axis.lower())
+        e = np.eye(3)
+        if symbol in ("C", "D"):
+            th = 2.0 * np.pi * np.arange(order) / order
+            rv = th[:, None] * e[k]
+            if symbol == "D":
+                ph = np.pi * np.arange(order) / order
+                # half-turn axes in the plane orthogonal to e_k: e_{k+1} cos + e_{k+2} sin
+                perp = np.cos(ph)[:, None] * e[(k + 1) % 3] + np.sin(ph)[:, None] * e[(k + 2) % 3]
+                rv = np.concatenate([rv, np.pi * perp])
+            return cls.from_rotvec(rv)
+        third = 2.0 * np.pi / 3.0 * np.ones(3) / np.sqrt(3.0)
+        gens = [np.pi * e[2], third]
+        if symbol == "O":
+            gens[0] = 0.5 * np.pi * e[2]
+        if symbol == "I":
+            phi = (1.0 + np.sqrt(5.0)) / 2.0
+            v = np.array([0.0, 1.0, phi])
+            gens.append(0.4 * np.pi * v / np.linalg.norm(v))
+        return cls(_closure(cls.from_rotvec(np.array(gens)).components))
+
+
 # --------------------------------------------------------------------------- exp / log
 def exp(B: Any) -> Rotor:
     """Rotor exponential exp(B) of a bivector B.
@@ -1152,6 +1311,52 @@ def _bivector_array(B: Any, name: str) -> Array:
     v = as_float(B, name)
     check_last_dim(v, name, 3)
     return v
+
+
+def _closure(gens: np.ndarray) -> np.ndarray:
+    """All products of the generator rotors (..., 4) (a finite group), up to sign, in
+    discovery order starting from the identity; canonical signs."""
+    elems = [np.array([1.0, 0.0, 0.0, 0.0])]
+    frontier = list(elems)
+    while frontier:
+        new = []
+        for g in gens:
+            for x in frontier:
+                y = np.asarray(K.even_mul(g, x))
+                y = y if y[0] > 0 or (y[0] == 0 and (y[1:] <= 0).all()) else -y
+                if not any(min(np.abs(y - z).max(), np.abs(y + z).max()) < 1e-9 for z in elems):
+                    elems.append(y)
+                    new.append(y)
+        frontier = new
+    return _canonical_rotor(np.array(elems))
+
+
+def _align_primary(a: Array, b: Array, w: Array, inf: Array) -> tuple[Rotor, Array]:
+    """scipy's align_vectors with one infinite weight (or a single pair): the shortest
+    arc taking the primary b onto the primary a, then the rotation about a that best
+    aligns the other pairs, phi = atan2(sum w (c x a).a_p, sum w (c.a - (c.a_p)(a.a_p)))."""
+    xp = namespace(a, b)
+    i = int(xp.argmax(xp.astype(inf, xp.int64)))
+    ap, bp = a[i], b[i]
+    if not (bool(xp.linalg.vector_norm(ap) > 0) and bool(xp.linalg.vector_norm(bp) > 0)):
+        raise NotUnitError("a, b: cannot align zero-length primary vectors")
+    ap = ap / xp.linalg.vector_norm(ap)
+    r_pri = Rotor.between(bp, ap)
+    n = a.shape[0]
+    if n == 1:
+        r = r_pri
+    else:
+        keep = xp.arange(n) != i
+        a_s, b_s, w_s = a[keep], b[keep], w[keep]
+        c = r_pri.apply(b_s)
+        sin_t = xp.sum(K.cross(c, a_s) * ap, axis=-1)
+        cos_t = xp.sum(c * a_s, axis=-1) - xp.sum(c * ap, axis=-1) * xp.sum(a_s * ap, axis=-1)
+        phi = xp.atan2(xp.sum(w_s * sin_t), xp.sum(w_s * cos_t))
+        r = Rotor.from_rotvec(phi * ap) * r_pri
+    wz = xp.where(inf, xp.zeros_like(w), w) if n > 1 and bool(w[i] == xp.inf) else (
+        w if n > 1 else xp.where(w == xp.inf, xp.zeros_like(w), w))
+    rssd = xp.sqrt(xp.sum(wz * xp.sum((a - r.apply(b)) ** 2, axis=-1)))
+    return r, rssd
 
 
 def _batch_shape_arg(num: Any, shape: Any, fn: str) -> tuple[int, ...]:
