@@ -990,8 +990,9 @@ class Rotor:
         return Rotor(_reverse(self.components))
 
     def magnitude(self) -> Array:
-        """Rotation angle in [0, π], shape (...): 2 atan2(|B|, |s|)."""
-        return _ew(lambda c: (_k_magnitude(c),), (self.components,), (1,), ((),))[0]
+        """Rotation angle in [0, π], shape (...): 2 atan2(|B|, |s|) (a numpy scalar for a
+        single numpy rotor, as scipy)."""
+        return _np_scalar(_ew(lambda c: (_k_magnitude(c),), (self.components,), (1,), ((),))[0])
 
     def approx_equal(self, other: Rotor, atol: float | None = None, degrees: bool = False) -> Array:
         """Element-wise: angle of other * self^-1 < atol (default 1e-8 rad); up to sign."""
@@ -1005,13 +1006,14 @@ class Rotor:
                 )
             atol = 1e-8
         else:
-            if isinstance(atol, bool) or not isinstance(atol, (int, float, np.floating)):
-                raise DTypeError(f"atol: expected a number, got {type(atol).__name__}")
-            if not (np.isfinite(atol) and atol >= 0):
-                raise OptionError(f"atol: expected a finite non-negative number, got {atol}")
-            if degrees:
-                atol = atol * np.pi / 180.0
-        return (other * self.inv()).magnitude() < atol
+            if isinstance(atol, bool):
+                raise DTypeError("atol: expected a number or an array, got bool")
+            a = as_float(atol, "atol", like=self.components if is_torch(self.components) else None)
+            xa = namespace(a)
+            if not bool(xa.all(xa.isfinite(a) & (a >= 0))):
+                raise OptionError(f"atol: expected finite non-negative values, got {atol!r}")
+            atol = a * (np.pi / 180.0) if degrees else a
+        return _np_scalar((other * self.inv()).magnitude() < atol)
 
     def apply(self, vectors: Array, inverse: bool = False) -> Array:
         """Rotate vectors: R v R~ (or R~ v R if ``inverse``); batch shapes broadcast.
@@ -1050,7 +1052,7 @@ class Rotor:
         else:
             raw = (axis,) if not isinstance(axis, tuple) else axis
             if not all(isinstance(a, (int, np.integer)) and not isinstance(a, bool) for a in raw):
-                raise DTypeError(f"axis: expected None, an int or a tuple of ints, got {axis!r}")
+                raise OptionError(f"axis: expected None, an int or a tuple of ints, got {axis!r}")
             if not all(-nd <= a < nd for a in raw):
                 raise ShapeError(f"axis: {axis!r} out of range for batch shape {self.shape}")
             axes = tuple(sorted({int(a) % nd for a in raw}))
@@ -1149,8 +1151,15 @@ class Rotor:
             sv = sv * flip
             u = u * flip
         C = cls.from_matrix(xp.matmul(u, vh))
+        # scipy's sign (its Shepperd branch: the component picked by the largest of
+        # M00, M11, M22, tr M is positive), so the quaternion equals scipy's, sign included
+        m = C.as_matrix()
+        pick = int(xp.argmax(xp.stack([m[0, 0], m[1, 1], m[2, 2], m[0, 0] + m[1, 1] + m[2, 2]])))
+        cc = C.components
+        if (float(cc[0]) if pick == 3 else -float(cc[1 + pick])) < 0:
+            C = Rotor._unit(-cc)
         ssd = xp.sum(w * xp.sum(x * x + y * y, axis=-1)) - 2.0 * xp.sum(sv)
-        rssd = xp.sqrt(xp.maximum(ssd, xp.zeros_like(ssd)))
+        rssd = _np_scalar(xp.sqrt(xp.maximum(ssd, xp.zeros_like(ssd))))
         if not return_sensitivity:
             return C, rssd
         zeta = (sv[0] + sv[1]) * (sv[1] + sv[2]) * (sv[2] + sv[0])
@@ -1341,8 +1350,15 @@ def _align_primary(a: Array, b: Array, w: Array, inf: Array) -> tuple[Rotor, Arr
     if not (bool(xp.linalg.vector_norm(ap) > 0) and bool(xp.linalg.vector_norm(bp) > 0)):
         raise NotUnitError("a, b: cannot align zero-length primary vectors")
     ap = ap / xp.linalg.vector_norm(ap)
-    r_pri = Rotor.between(bp, ap)
     n = a.shape[0]
+    r_pri = Rotor.between(bp, ap)
+    if n > 1 and float(xp.sum(ap * bp)) < 0:
+        # near-antiparallel primaries: the shortest arc loses accuracy (1 + cos theta
+        # cancels); any rotation taking b_p to a_p will do, because the secondary step
+        # below optimises the rotation about a_p: turn by pi about an axis orthogonal to
+        # a_p after the (small, accurate) arc from b_p to -a_p
+        flip = Rotor.between(ap, -ap)
+        r_pri = flip * Rotor.between(bp, -ap)
     if n == 1:
         r = r_pri
     else:
@@ -1355,8 +1371,13 @@ def _align_primary(a: Array, b: Array, w: Array, inf: Array) -> tuple[Rotor, Arr
         r = Rotor.from_rotvec(phi * ap) * r_pri
     wz = xp.where(inf, xp.zeros_like(w), w) if n > 1 and bool(w[i] == xp.inf) else (
         w if n > 1 else xp.where(w == xp.inf, xp.zeros_like(w), w))
-    rssd = xp.sqrt(xp.sum(wz * xp.sum((a - r.apply(b)) ** 2, axis=-1)))
+    rssd = _np_scalar(xp.sqrt(xp.sum(wz * xp.sum((a - r.apply(b)) ** 2, axis=-1))))
     return r, rssd
+
+
+def _np_scalar(x: Array) -> Array:
+    """A 0-d numpy result as a numpy scalar (what scipy returns for single rotations)."""
+    return x[()] if type(x) is np.ndarray and x.ndim == 0 else x
 
 
 def _batch_shape_arg(num: Any, shape: Any, fn: str) -> tuple[int, ...]:
