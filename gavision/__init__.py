@@ -34,6 +34,10 @@ _LAZY: dict[str, str] = {
     "e12": "algebra",
     "I": "algebra",
     "reflect": "algebra",
+    "GradeError": "algebra",
+    # rigid and similarity transforms
+    "Pose": "pose",
+    "Similarity": "pose",
     # rotors
     "exp": "rotor",
     "log": "rotor",
@@ -87,6 +91,9 @@ __all__ = [
     "e12",
     "I",
     "reflect",
+    "GradeError",
+    "Pose",
+    "Similarity",
     "exp",
     "log",
     "slerp",
@@ -130,7 +137,8 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # pragma: no cover
     from .absolute_pose import AbsolutePoseEstimate, estimate_absolute_pose, refine_absolute_pose
-    from .algebra import I, Multivector, e1, e2, e3, e12, e23, e31, reflect
+    from .algebra import GradeError, I, Multivector, e1, e2, e3, e12, e23, e31, reflect
+    from .pose import Pose, Similarity
     from .camera import Camera, as_camera
     from .integrate import (
         FrenetFrame,

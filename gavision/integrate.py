@@ -33,7 +33,15 @@ from typing import Any
 import array_api_compat
 
 from . import _kernels as K
-from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, namespace
+from ._backend import (
+    as_float,
+    as_floats,
+    broadcast_batch,
+    check_finite,
+    check_last_dim,
+    eps,
+    namespace,
+)
 from .errors import DTypeError, OptionError, ShapeError
 from .rotor import Rotor
 from .rotor import exp as _rotor_exp
@@ -472,6 +480,4 @@ def frenet_frame(points: Array, u: Any = None) -> FrenetFrame:
 
 
 def _eps(x: Array) -> float:
-    from ._backend import eps
-
     return eps(x)

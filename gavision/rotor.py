@@ -61,6 +61,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
+import array_api_compat
 import numpy as np
 
 from . import _kernels as K
@@ -365,8 +366,6 @@ def _k_euler(
 
 # --------------------------------------------------------------------------- helpers
 def _device(x: Array) -> Any:
-    import array_api_compat
-
     return array_api_compat.device(x)
 
 
@@ -409,7 +408,8 @@ def _unit_components(c: Any, name: str) -> Array:
         c = as_float(c, name)
     check_last_dim(c, name, 4)
     xp = namespace(c)
-    n2 = xp.sum(c * c, axis=-1, keepdims=True)
+    with np.errstate(over="ignore", invalid="ignore"):  # huge / NaN input handled below
+        n2 = xp.sum(c * c, axis=-1, keepdims=True)
     tol = 8.0 * eps(c)
     grad = is_torch(c) and c.requires_grad
     if c.size == 0 or (not grad and bool(xp.all(xp.abs(n2 - 1.0) <= tol))):

@@ -480,9 +480,10 @@ def test_between_and_reflections(backend):
     np.testing.assert_allclose(
         backend.to_numpy(Rr.apply(backend.asarray(v))), reflect(reflect(v, n), m), atol=1e-13
     )
-    np.testing.assert_allclose(
-        backend.to_numpy(Rr.components), backend.to_numpy(Rr.components), atol=0
-    )
+    # components are the normalised geometric product m n = m.n + I (m x n)
+    mn = np.linalg.norm(m, axis=1) * np.linalg.norm(n, axis=1)
+    expect = np.concatenate([np.sum(m * n, axis=1)[:, None], np.cross(m, n)], axis=1) / mn[:, None]
+    np.testing.assert_allclose(backend.to_numpy(Rr.components), expect, atol=1e-15)
     with pytest.raises(NotUnitError, match="a: zero-length vector"):
         Rotor.between(backend.asarray([[0.0, 0, 0]]), backend.asarray([[1.0, 0, 0]]))
     with pytest.raises(NotUnitError, match="n: zero-length vector"):
@@ -706,3 +707,141 @@ def test_rotor_angle_between_helper_agrees():
     R = Rotor.from_quat(q)
     assert rotor_angle_between(R.components, -R.components).max() < 1e-7
     assert isinstance(Backend("numpy").asarray(q), np.ndarray)
+
+
+# ------------------------------------------------------------------ issues 11 / 12
+def test_construction_validates_and_normalises(backend):
+    c = backend.asarray([[2.0, 0.0, 0.0, 2.0], [0.3, -0.1, 0.2, 0.5]])
+    R = Rotor(c)
+    np.testing.assert_allclose(np.linalg.norm(backend.to_numpy(R.components), axis=-1), 1.0,
+                               rtol=1e-15)
+    v = np.array([[0.3, -1.0, 2.0]] * 2)
+    # every method sees the same unit rotor: apply == matrix @ v == scipy
+    np.testing.assert_allclose(backend.to_numpy(R.apply(backend.asarray(v))),
+                               np.einsum("nij,nj->ni", backend.to_numpy(R.as_matrix()), v),
+                               atol=1e-14)
+    sc = S.from_quat(R.as_quat() if backend.name == "numpy" else backend.to_numpy(R.as_quat()))
+    np.testing.assert_allclose(backend.to_numpy(R.apply(backend.asarray(v))), sc.apply(v),
+                               atol=1e-14)
+    # already-unit components pass unchanged (exact round trips survive)
+    u = Rotor.random(50, rng=0).components
+    np.testing.assert_array_equal(Rotor(u).components, u)
+    # huge and tiny finite components: rescaled, not overflowed
+    np.testing.assert_allclose(Rotor(np.array([1e300, 0, 0, 1e300])).components,
+                               [2**-0.5, 0, 0, 2**-0.5], rtol=1e-15)
+    np.testing.assert_allclose(Rotor(np.array([1e-300, 0, 0, 0])).components, [1, 0, 0, 0])
+    with pytest.raises(NonFiniteError, match="components"):
+        Rotor(backend.asarray([np.nan, 0.0, 0.0, 0.0]))
+    with pytest.raises(NotUnitError, match="components: zero rotor"):
+        Rotor(backend.asarray([[1.0, 0, 0, 0], [0.0, 0, 0, 0]]))
+    with pytest.raises(ShapeError, match="components"):
+        Rotor(backend.asarray([1.0, 0, 0]))
+
+
+def test_multiplication_stability():
+    """scipy's test_multiplication_stability: 50 rounds of rs = rs * r * rs."""
+    qs = Rotor.random(10, rng=0)
+    rs = Rotor.from_rotvec(np.random.default_rng(1).normal(size=(10, 3)) * 0.5)
+    for _ in range(50):
+        rs = rs * qs * rs
+    np.testing.assert_allclose(np.linalg.norm(rs.components, axis=1), 1.0, atol=1e-14)
+
+
+def test_malformed_inputs_typed_errors():
+    R = Rotor.from_rotvec([0.1, 0.2, 0.3])
+    with pytest.raises(NonFiniteError, match="^n:"):
+        R ** np.nan
+    with pytest.raises(NonFiniteError, match="^n:"):
+        R ** np.inf
+    with pytest.raises(NotImplementedError):
+        pow(R, 1, 1)
+    with pytest.raises(OptionError, match="weights: all zero"):
+        Rotor.random(5, rng=0).mean(np.zeros(5))
+    with pytest.raises(NonFiniteError, match="weights"):
+        Rotor.random(5, rng=0).mean(np.array([1.0, np.inf, 1, 1, 1]))
+    # huge finite weights are fine (normalised before the eigenproblem)
+    m = Rotor.random(5, rng=0).mean(np.array([1e300, 1e300, 1, 1, 1]))
+    assert np.isfinite(m.components).all()
+    for bad in (2.5, True, -1, "3"):
+        with pytest.raises(ShapeError):
+            Rotor.identity(bad)
+        with pytest.raises(ShapeError):
+            Rotor.random(shape=bad)
+    with pytest.raises(OptionError, match="atol"):
+        R.approx_equal(R, atol=np.nan)
+    with pytest.raises(OptionError, match="atol"):
+        R.approx_equal(R, atol=-1.0)
+    with pytest.warns(UserWarning, match="atol must be set"):
+        R.approx_equal(R, degrees=True)
+    with pytest.raises(NotUnitError, match="R: zero rotor"):
+        log(np.zeros(4))
+    with pytest.raises(NonFiniteError, match="^R:"):
+        log(np.array([np.nan, 0, 0, 0]))
+    # scipy returns the identity for a scaled identity: normalise the scale first
+    np.testing.assert_allclose(Rotor.from_matrix(np.eye(3) * 1e100).components, [1, 0, 0, 0])
+    np.testing.assert_allclose(Rotor.from_matrix(np.eye(3) * 1e-200).components, [1, 0, 0, 0])
+    M0 = S.random(4, rng=3).as_matrix()
+    M = M0 * np.array([1e150, 1e-150, 3.0, 1.0])[:, None, None]
+    np.testing.assert_allclose(Rotor.from_matrix(M).as_matrix(), M0, atol=1e-14)
+
+
+def test_scipy_divergences_fixed():
+    assert bool(Rotor.identity()) and bool(Rotor.random(0, rng=0))
+    m = Rotor.from_rotvec([0.0, 0.0, 0.3]).magnitude()
+    assert isinstance(m, np.floating) and not isinstance(m, np.ndarray)
+    assert isinstance(Rotor.identity().approx_equal(Rotor.identity()), np.bool_)
+    r = Rotor.random(3, rng=0)
+    c = Rotor.concatenate(r)
+    assert c is not r and np.array_equal(c.components, r.components)
+    np.testing.assert_array_equal(Rotor.random(3, random_state=4).components,
+                                  Rotor.random(3, rng=4).components)
+    # mean over axes, against scipy
+    q = S.random(12, rng=5).as_quat().reshape(3, 4, 4)
+    ours = Rotor.from_quat(q).mean(axis=1)
+    theirs = S.from_quat(q).mean(axis=1)
+    assert rotor_angle_between(ours.components, Rotor.from_quat(theirs.as_quat()).components).max() < 1e-12
+    # from_matrix(assume_valid=True) skips the projection
+    M = S.random(5, rng=6).as_matrix()
+    np.testing.assert_allclose(Rotor.from_matrix(M, assume_valid=True).as_matrix(), M, atol=1e-15)
+    # align_vectors: scipy's direction (b onto a) and values
+    rng = np.random.default_rng(7)
+    b = rng.normal(size=(10, 3))
+    a = S.random(rng=8).apply(b) + 0.01 * rng.normal(size=(10, 3))
+    w = rng.uniform(size=10)
+    ours, rssd, sens = Rotor.align_vectors(a, b, w, return_sensitivity=True)
+    theirs, trssd, tsens = S.align_vectors(a, b, w, return_sensitivity=True)
+    np.testing.assert_allclose(ours.as_quat(), theirs.as_quat(), atol=1e-12)
+    np.testing.assert_allclose([rssd], [trssd], rtol=1e-10)
+    np.testing.assert_allclose(sens, tsens, rtol=1e-9)
+    import gavision as gv
+
+    est = gv.estimate_rotation(b, a, w)
+    assert rotor_angle_between(est.rotor.components, ours.components) < 1e-10
+    # groups and reduce against scipy
+    for g in ("I", "O", "T", "C5", "D4"):
+        G = Rotor.create_group(g)
+        Gs = S.create_group(g)
+        assert len(G) == len(Gs)
+        d = rotor_angle_between(G.components[:, None], Rotor.from_quat(Gs.as_quat())[None].components)
+        assert np.all(np.sort(d, axis=1)[:, 0] < 1e-12)
+    G = Rotor.create_group("O")
+    p = Rotor.random(20, rng=9)
+    red, li, ri = p.reduce(G, G, return_indices=True)
+    sred, sli, sri = S.from_quat(p.as_quat()).reduce(S.create_group("O"), S.create_group("O"),
+                                                     return_indices=True)
+    np.testing.assert_allclose(red.magnitude(), sred.magnitude(), atol=1e-12)
+
+
+def test_algebra_rotor_import_direction():
+    """algebra sits below rotor: rotor imports algebra, never the other way (issue 10)."""
+    import ast
+    import pathlib
+
+    import gavision.rotor as rot
+
+    tree = ast.parse(pathlib.Path(rot.__file__).read_text())
+    top = {n.module for n in tree.body if isinstance(n, ast.ImportFrom)}
+    assert "algebra" in top
+    nested = [n for f in ast.walk(tree) if isinstance(f, ast.FunctionDef)
+              for n in ast.walk(f) if isinstance(n, (ast.Import, ast.ImportFrom))]
+    assert not nested, [ast.dump(n) for n in nested]
