@@ -43,7 +43,7 @@ from ._backend import (
     namespace,
 )
 from .errors import DTypeError, OptionError, ShapeError
-from .rotor import Rotor
+from .rotor import Rotor, _unit_components
 from .rotor import exp as _rotor_exp
 
 Array = Any
@@ -140,10 +140,7 @@ def _initial(r0: Any, like: Array) -> Array:
         return _one_like(xp.zeros((4,), dtype=like.dtype, device=array_api_compat.device(like)))
     if not isinstance(r0, Rotor):
         raise DTypeError(f"r0: expected a gavision.Rotor or None, got {type(r0).__name__}")
-    c = as_float(r0.components, "r0", like=like)
-    check_last_dim(c, "r0", 4)
-    check_finite(c, "r0")
-    return c
+    return _unit_components(as_float(r0.components, "r0", like=like), "r0")
 
 
 def _finish(psi0: Array, c: Array, times: Array, left: bool) -> RotorTrajectory:

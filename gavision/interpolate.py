@@ -240,7 +240,8 @@ def midpoint(r0: Rotor, r1: Rotor) -> Rotor:
 # ---------------------------------------------------------------------------
 # keyed interpolators
 # ---------------------------------------------------------------------------
-def _check_keys(times: Any, rotors: Any, cls: str) -> tuple[Array, Array]:
+def _check_keys(times: Any, rotors: Any, cls: str, *, cubic: bool = False
+                ) -> tuple[Array, Array]:
     c = _components(rotors, "rotors")
     tt, c = as_floats(("times", "rotors"), times, c)
     if tt.ndim != 1:
@@ -260,7 +261,7 @@ def _check_keys(times: Any, rotors: Any, cls: str) -> tuple[Array, Array]:
     if bool(xp.any(dt <= 0)):
         raise OptionError("times: values must be in strictly increasing order")
     lo, hi = _SPACING[str(tt.dtype).endswith("float32")]
-    if not bool(xp.all((dt >= lo) & (dt <= hi))):
+    if cubic and not bool(xp.all((dt >= lo) & (dt <= hi))):
         # the cubic's coefficients carry dt^-3 .. dt^3: outside this range they over- or
         # underflow; rescale the time axis instead
         raise OptionError(
@@ -287,6 +288,17 @@ def _eval_times(t: Any, keys: Array, name: str = "times") -> tuple[Array, Array,
     return xp.reshape(tt, (-1,)), kk, shape
 
 
+def _rotations_alias(rotors: Any, rotations: Any) -> Any:
+    """``rotations=`` is scipy's keyword for the key rotors; accept either name."""
+    if rotations is None:
+        if rotors is None:
+            raise ShapeError("rotors: the key rotors are required")
+        return rotors
+    if rotors is not None:
+        raise OptionError("rotations: give rotors or rotations (scipy's name), not both")
+    return rotations
+
+
 def _match(x: Array, like: Array) -> Array:
     """A stored array moved to the library / device / dtype of the evaluation times."""
     return as_float(x, "times", like=like)
@@ -311,7 +323,9 @@ class Slerp:
     batch shape ``(..., *S)``; OptionError (a ValueError) if any t is out of range.
     """
 
-    def __init__(self, times: Any, rotors: Rotor) -> None:
+    def __init__(self, times: Any, rotors: Rotor | None = None, *,
+                 rotations: Rotor | None = None) -> None:
+        rotors = _rotations_alias(rotors, rotations)
         tt, c = _check_keys(times, rotors, "Slerp")
         self.times = tt
         self._dt = tt[1:] - tt[:-1]
@@ -512,8 +526,14 @@ class RotorSpline:
         order other than 0, 1, 2.
     """
 
-    def __init__(self, times: Any, rotors: Rotor, *, max_iter: int = 10, tol: float = 1e-9):
-        tt, c = _check_keys(times, rotors, "RotorSpline")
+    # scipy RotationSpline's class attributes (the defaults of max_iter and tol)
+    MAX_ITER = 10
+    TOL = 1e-9
+
+    def __init__(self, times: Any, rotors: Rotor | None = None, *, max_iter: int = 10,
+                 tol: float = 1e-9, rotations: Rotor | None = None):
+        rotors = _rotations_alias(rotors, rotations)
+        tt, c = _check_keys(times, rotors, "RotorSpline", cubic=True)
         xp = namespace(tt, c)
         dt = tt[1:] - tt[:-1]
         rv = _rotvec_of(_relative(c[..., :-1, :], c[..., 1:, :]))  # (..., N-1, 3)
@@ -665,7 +685,7 @@ class PoseSpline:
             raise OptionError(f"rotation: expected 'spline' or 'slerp', got {rotation!r}")
         if translation not in ("cubic", "linear"):
             raise OptionError(f"translation: expected 'cubic' or 'linear', got {translation!r}")
-        tt, c = _check_keys(times, rotors, "PoseSpline")
+        tt, c = _check_keys(times, rotors, "PoseSpline", cubic=True)
         # one library for all three (torch if any is torch)
         tt, c, tr = as_floats(("times", "rotors", "translations"), tt, c, translations)
         check_last_dim(tr, "translations", 3, min_ndim=2)

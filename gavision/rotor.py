@@ -395,6 +395,17 @@ def _to_xyzw(c: Array) -> Array:
     return xp.concat([-c[..., 1:4], c[..., 0:1]], axis=-1)
 
 
+_UNIT_TOL = {np.dtype(np.float64): 8.0 * float(np.finfo(np.float64).eps),
+             np.dtype(np.float32): 8.0 * float(np.finfo(np.float32).eps)}
+
+
+def _max_norm_deviation(c: np.ndarray) -> float:
+    """max | |c|^2 - 1 | over a numpy batch (..., 4), one fused reduction."""
+    f = c.reshape(-1, 4)
+    n2 = np.einsum("ij,ij->i", f, f)
+    return max(float(n2.max()) - 1.0, 1.0 - float(n2.min()))
+
+
 def _unit_components(c: Any, name: str) -> Array:
     """Validated unit rotor components: float (..., 4), finite, non-zero, normalised.
 
@@ -402,6 +413,16 @@ def _unit_components(c: Any, name: str) -> Array:
     exact values (e.g. exp(log(R)) == R) survive; huge or tiny finite components are
     rescaled before squaring so that |c|^2 cannot overflow or underflow.
     """
+    if type(c) is np.ndarray and c.dtype in _UNIT_TOL and c.ndim and c.shape[-1] == 4:
+        # fast path (numpy, the common case of unit input): one fused reduction
+        if c.ndim == 1:  # Python floats: overflow gives inf silently, no errstate cost
+            dev = abs(sum(v * v for v in c.tolist()) - 1.0)
+        else:
+            with np.errstate(over="ignore", invalid="ignore"):
+                dev = _max_norm_deviation(c) if c.size else 0.0
+        if dev <= _UNIT_TOL[c.dtype]:  # NaN compares False: falls through to the checks
+            return c
+
     if not ((type(c) is np.ndarray and c.dtype.kind == "f") or is_torch(c)):
         c = as_float(c, name)
     elif is_torch(c) and not c.dtype.is_floating_point:
@@ -838,11 +859,19 @@ class Rotor:
         return cls._unit(_to_like(c, like))
 
     @classmethod
-    def concatenate(cls, rotors: Rotor | list[Rotor]) -> Rotor:
+    def concatenate(cls, rotors: Rotor | list[Rotor] | None = None, *,
+                    rotations: Rotor | list[Rotor] | None = None) -> Rotor:
         """Concatenate rotors along the first batch axis (single ones count as one).
 
-        Always a new Rotor (a single argument is copied), as scipy.
+        Always a new Rotor (a single argument is copied), as scipy. ``rotations`` is
+        scipy's keyword name for ``rotors``.
         """
+        if rotations is not None:
+            if rotors is not None:
+                raise OptionError("rotations: give rotors or rotations (scipy's name), not both")
+            rotors = rotations
+        if rotors is None:
+            raise DTypeError("rotors: expected a Rotor or a non-empty sequence of Rotor")
         if isinstance(rotors, Rotor):
             return cls._unit(rotors.components * 1.0)
         rs = list(rotors)

@@ -396,9 +396,7 @@ def test_value_semantics_ufunc_readonly_str():
     assert isinstance(out, Multivector)
     batch = np.array([1.0, 2.0]) * e1
     assert isinstance(batch, Multivector) and batch.shape == (2,)
-    from gavision.rotor import Rotor
-
-    Rs = np.ones(3) * Rotor.identity() if False else None  # noqa: F841 (Rotor has no scaling)
+    # Rotor has no scaling: ndarray * Rotor is refused, not an object array
     with pytest.raises(TypeError):
         np.ones(3) * Rotor.identity()
     # constants are read-only

@@ -395,3 +395,13 @@ def test_elastic_rod_example_smoke(tmp_path):
     # the centre line has unit speed: consecutive samples ~ h apart
     steps = np.linalg.norm(np.diff(result["x"], axis=0), axis=-1)
     np.testing.assert_allclose(steps, 15 / 400, rtol=1e-3)
+
+
+def test_zero_initial_rotor_is_rejected():
+    """A zero r0 cannot be built (Rotor validates) and is rejected by name if smuggled in."""
+    from gavision import NotUnitError, integrate_angular_velocity
+
+    with pytest.raises(NotUnitError, match="components: zero rotor"):
+        Rotor(np.zeros(4))
+    with pytest.raises(NotUnitError, match="^r0: zero rotor"):
+        integrate_angular_velocity(np.zeros((3, 3)), 0.1, Rotor._unit(np.zeros(4)))

@@ -526,3 +526,74 @@ def test_rotor_spline_long_sequence_against_scipy(backend):
     assert err.max() < 1e-11
     np.testing.assert_allclose(backend.to_numpy(sp(backend.asarray(tq), 2)), ref(tq, 2),
                                atol=1e-8)
+
+
+# ------------------------------------------------------------------ issue 12 / 11
+def test_spline_extreme_spacing_and_messages():
+    import warnings
+
+    from gavision import NonFiniteError, OptionError, PoseSpline, RotorSpline, Slerp
+    from gavision.pose import Pose
+
+    R = Rotor.random(4, rng=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no RuntimeWarning may escape on valid input
+        for h in (1e-50, 1.0, 1e50):
+            t = np.arange(4.0) * h
+            sp = RotorSpline(t, R)
+            for order in (0, 1, 2):
+                out = sp(np.array([0.0, 0.5 * h, 3 * h]), order)
+                out = out.components if order == 0 else out
+                assert np.isfinite(out).all()
+            ps = PoseSpline(t, R, np.ones((4, 3)) * 1e150)
+            assert np.isfinite(ps(1.5 * h)[1]).all()
+        # identical keys and antipodal signs
+        same = Rotor(np.tile(R.components[:1], (4, 1)))
+        assert np.allclose(RotorSpline(np.arange(4.0), same)(np.linspace(0, 3, 5), 2), 0)
+        Slerp(np.array([0.0, 1e-300, 2e-300]), R[:3])(np.array([0.0, 5e-301]))
+    for h in (1e200, 1e-200):
+        with pytest.raises(OptionError, match="times: key spacing"):
+            PoseSpline(np.arange(4.0) * h, R, np.zeros((4, 3)))
+        with pytest.raises(OptionError, match="times: key spacing"):
+            RotorSpline(np.arange(4.0) * h, R)
+    # failures name the user's argument, never an internal variable
+    for obj in (RotorSpline(np.arange(4.0), R), Slerp(np.arange(4.0), R),
+                PoseSpline(np.arange(4.0), R, np.zeros((4, 3)))):
+        with pytest.raises(NonFiniteError, match="^times:"):
+            obj(np.array([0.5, np.nan]))
+    # a Pose is accepted as the keys
+    P = Pose(R, np.arange(12.0).reshape(4, 3))
+    sp = PoseSpline(np.arange(4.0), P)
+    np.testing.assert_allclose(sp.pose(np.arange(4.0)).as_matrix(), P.as_matrix(), atol=1e-12)
+
+
+def test_pose_spline_mixed_backends():
+    torch = pytest.importorskip("torch")
+    from gavision import PoseSpline
+
+    R = Rotor.random(4, rng=1)
+    t = np.arange(4.0)
+    tr = np.random.default_rng(2).normal(size=(4, 3))
+    ref_r, ref_t = PoseSpline(t, R, tr)(np.array([0.5, 2.5]))
+    for args in ((t, R, torch.tensor(tr)), (torch.tensor(t), R, tr),
+                 (t, Rotor(torch.tensor(R.components)), tr)):
+        r, x = PoseSpline(*args)(np.array([0.5, 2.5]))
+        assert isinstance(x, torch.Tensor) and isinstance(r.components, torch.Tensor)
+        np.testing.assert_allclose(x.numpy(), ref_t, atol=1e-12)
+        np.testing.assert_allclose(r.components.numpy(), ref_r.components, atol=1e-12)
+
+
+def test_scipy_keyword_names_and_class_attributes():
+    R = Rotor.random(4, rng=3)
+    t = np.arange(4.0)
+    a = Slerp(t, rotations=R)(1.5).components
+    np.testing.assert_array_equal(a, Slerp(t, R)(1.5).components)
+    np.testing.assert_array_equal(RotorSpline(t, rotations=R)(1.5).components,
+                                  RotorSpline(t, R)(1.5).components)
+    assert (RotorSpline.MAX_ITER, RotorSpline.TOL) == (SciSpline.MAX_ITER, SciSpline.TOL)
+    np.testing.assert_array_equal(Rotor.concatenate(rotations=[R, R]).components,
+                                  Rotor.concatenate([R, R]).components)
+    with pytest.raises(OptionError, match="rotations"):
+        Slerp(t, R, rotations=R)
+    with pytest.raises(ShapeError, match="rotors"):
+        Slerp(t)
