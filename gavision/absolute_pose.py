@@ -58,6 +58,7 @@ from .camera import as_camera
 from .errors import OptionError, ShapeError
 from .losses import check_loss
 from .optim.lm_pose import finish_pose, lm_pose, refine_pose
+from .pose import Pose
 from .results import AbsolutePoseEstimate
 from .robust.estimators import robust_estimate_absolute_pose
 from .rotor import Rotor
@@ -107,15 +108,19 @@ def _init_components(init: Any, xp: Any, like: Array, batch: tuple) -> tuple[Arr
     """(rotor components, translation) from an estimate, a (Rotor, t) pair or (comps, t)."""
     if isinstance(init, AbsolutePoseEstimate):
         rc, tt = init.rotor.components, init.translation
+    elif isinstance(init, Pose):
+        rc, tt = init.rotor.components, init.translation
     elif isinstance(init, (tuple, list)) and len(init) == 2:
         rc, tt = init
         rc = rc.components if isinstance(rc, Rotor) else rc
     else:
         raise OptionError(
-            "init: expected an AbsolutePoseEstimate or a (rotor, translation) pair, got "
+            "init: expected an AbsolutePoseEstimate, a Pose or a (rotor, translation) pair, got "
             f"{type(init).__name__}"
         )
     rc, tt = as_floats(("init rotor", "init translation"), rc, tt)
+    if tuple(tt.shape) == (3, 1):  # an OpenCV tvec column
+        tt = xp.reshape(tt, (3,))
     if rc.shape[-1:] != (4,) or tt.shape[-1:] != (3,):
         raise ShapeError(
             f"init: expected rotor (..., 4) and translation (..., 3), got {tuple(rc.shape)} "

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from typing import Any
+from types import SimpleNamespace
 
 import array_api_compat
 import numpy as np
@@ -40,6 +41,7 @@ from ._backend import as_float, broadcast_batch, eps, is_torch
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .losses import check_loss, robust_weights
 from .metrics import relative_angle
+from .pose import Pose, Similarity
 from .results import RigidEstimate, RotationEstimate
 from .robust.estimators import robust_estimate_rigid, robust_estimate_rotation
 from .rotor import Rotor
@@ -551,8 +553,15 @@ def refine_rigid(
         raise OptionError(f"max_iterations: expected an integer >= 1, got {max_iterations!r}")
     if not isinstance(scale, bool):
         raise OptionError(f"scale: expected a bool, got {scale!r}")
-    if init is not None and not isinstance(init, RigidEstimate):
-        raise DTypeError(f"init: expected a RigidEstimate or None, got {type(init).__name__}")
+    if isinstance(init, Similarity):
+        init = SimpleNamespace(rotor=init.rotor, translation=init.translation, scale=init.scale)
+    elif isinstance(init, Pose):
+        one = np.ones(tuple(init.translation.shape[:-1]))
+        init = SimpleNamespace(rotor=init.rotor, translation=init.translation, scale=one)
+    elif init is not None and not isinstance(init, RigidEstimate):
+        raise DTypeError(
+            f"init: expected a RigidEstimate, Pose, Similarity or None, got {type(init).__name__}"
+        )
     solver = "auto"
     a, b, w0, batch = _prepare(src, dst, weights, 3, "refine_rigid")
     xp = fast_namespace(a, b)

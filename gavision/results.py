@@ -22,6 +22,7 @@ from typing import Any
 
 from ._backend import as_floats, check_last_dim
 from .kernels.rigid import rigid_transform
+from .pose import Pose, Similarity
 from .rotor import Rotor
 
 Array = Any
@@ -156,6 +157,16 @@ class RigidEstimate(RotationEstimate):
         check_last_dim(p, "points", 3)
         return rigid_transform(comps, t, s, p)
 
+    @property
+    def pose(self) -> Pose:
+        """tgt_from_src as a :class:`~gavision.Pose` (rotor + translation; ignores ``scale``)."""
+        return Pose.from_estimate(self)
+
+    @property
+    def similarity(self) -> Similarity:
+        """tgt_from_src as a :class:`~gavision.Similarity` (scale, rotor, translation)."""
+        return Similarity.from_estimate(self)
+
 
 @dataclass(frozen=True, eq=False)
 class AbsolutePoseEstimate:
@@ -191,3 +202,13 @@ class AbsolutePoseEstimate:
     inliers: Array
     num_inliers: Array
     ransac_report: RansacReport | None = field(default=None, kw_only=True)
+
+    @property
+    def pose(self) -> Pose:
+        """cam_from_world as a :class:`~gavision.Pose`: x_cam = R X R~ + t."""
+        return Pose.from_estimate(self)
+
+    @property
+    def cam_from_world(self) -> Pose:
+        """The same :class:`~gavision.Pose` under COLMAP's name."""
+        return Pose.from_estimate(self)

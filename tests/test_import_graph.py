@@ -54,6 +54,7 @@ LAYERS: dict[str, int] = {
     "gavision.absolute_pose": 5,
     "gavision.two_view": 5,
     "gavision.pose": 2,
+    "gavision.ga_reference": 2,
     # 6: front ends
     "gavision.cli": 6,
     "gavision.cv": 6,
@@ -65,16 +66,7 @@ LAYERS: dict[str, int] = {
 }
 
 # (kind, importer, imported): exceptions in modules this restructure does not own
-KNOWN: set[tuple[str, str, str]] = {
-    # ga helper (algebra, rotor, integrate): algebra <-> rotor import each other, and a few
-    # imports of lower modules are inside functions; to be removed by that work
-    ("lazy", "gavision.algebra", "gavision.rotor"),
-    ("lazy", "gavision.algebra", "gavision._kernels"),
-    ("lazy", "gavision.rotor", "gavision.algebra"),
-    ("lazy", "gavision.rotor", "gavision._backend"),
-    ("lazy", "gavision.integrate", "gavision._backend"),
-    ("cycle", "gavision.algebra", "gavision.rotor"),
-}
+KNOWN: set[tuple[str, str, str]] = set()
 
 
 def _module_name(path: Path) -> str:
