@@ -1,0 +1,1312 @@
+"""Two-view geometry: relative pose, homography, fundamental matrix, triangulation.
+
+Conventions (cam2_from_cam1, as the rest of gavision): a point X1 in camera 1's frame is
+X2 = R X1 R~ + t in camera 2's frame; R is a :class:`Rotor`, t has unit length (the scale
+of a relative pose is unobservable). Image points are pixels (..., N, 2) seen through a
+:class:`Camera` (or 3x3 K), or bearings (..., N, 3) when ``camera1`` is None.
+
+* :func:`estimate_relative_pose`: the essential matrix E = [t]x R with x2^T E x1 = 0 on
+  normalised points, from the five-point solver (:mod:`gavision.solvers.essential5`)
+  inside :func:`gavision.robust.ransac` (MSAC, LO, exact stopping rule), or without
+  RANSAC from the five-point solver on spread subsets and the eight-point solver; the
+  cheirality test picks one of E's four decompositions; Levenberg-Marquardt minimises the
+  Sampson error on the rotor manifold x unit sphere (5 dof:
+  R <- exp(-I w / 2) R, t <- normalise(t + B b) with B a basis of t's tangent plane).
+* :func:`estimate_homography`: x2 ~ H x1, normalised 4-point / DLT in RANSAC, LM on the
+  symmetric transfer error |x2 - pi(H x1)|^2 + |x1 - pi(H^-1 x2)|^2.
+* :func:`decompose_homography`: H = R + t n^T / d (calibrated), four solutions, the
+  physically valid ones selected when points are given.
+* :func:`estimate_fundamental`: x2^T F x1 = 0 in pixels, 7-point RANSAC / 8-point.
+* :func:`triangulate_points`: optimal (Lindstrom), midpoint or linear-eigen.
+
+Honest failure of the relative pose (per problem, never an exception; finite numbers):
+
+* ``TOO_FEW_INLIERS`` / ``INSUFFICIENT_WEIGHT``: from RANSAC (support too small, not
+  significant against chance), or fewer than five usable points;
+* ``DEGENERATE``: pure rotation (a rotation alone explains >= 80 % of the inliers, so the
+  baseline direction is not observable), or a planar scene whose homography has two
+  physically valid decompositions (two exact relative poses; one visible decomposition
+  is taken as the answer);
+* ``BEHIND_CAMERA``: fewer than half of the inliers triangulate in front of both cameras.
+
+Backends: the two-view solvers run in float64 numpy (the five-point solver needs a
+non-symmetric eigen-decomposition, outside the array API); torch inputs are converted
+and the results come back in the input's library, dtype and device.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from . import _kernels as K
+from ._backend import as_float, check_finite, is_torch, to_numpy
+from .errors import OptionError, ShapeError
+from .losses import check_loss, robust_cost, robust_weights
+from .robust.core import ransac as _run_ransac
+from .robust.options import RansacOptions
+from .rotor import Rotor
+from .solvers.essential5 import relative_pose_five_point
+from .solvers.fundamental import essential_eight_point, fundamental_eight_point, fundamental_seven_point
+from .solvers.homography import decompose_homography as _decompose_h
+from .solvers.homography import homography_dlt, visible_solutions
+from .solvers.triangulate import METHODS as TRIANGULATION_METHODS
+from .solvers.triangulate import linear_eigen, midpoint, optimal, pose_from_essential, ray_depths, skew
+from .status import Status
+
+Array = Any
+
+__all__ = [
+    "RelativePoseEstimate",
+    "HomographyEstimate",
+    "HomographyDecomposition",
+    "FundamentalEstimate",
+    "Triangulation",
+    "estimate_relative_pose",
+    "refine_relative_pose",
+    "estimate_homography",
+    "decompose_homography",
+    "estimate_fundamental",
+    "triangulate_points",
+    "RelativePoseEstimator",
+    "HomographyEstimator",
+    "FundamentalEstimator",
+    "sampson_errors",
+    "PURE_ROTATION_RATIO",
+    "PLANAR_RATIO",
+]
+
+# a rotation (homography) explaining at least this share of the epipolar inliers marks a
+# pure rotation (planar scene): COLMAP's max_H_inlier_ratio
+PURE_ROTATION_RATIO = 0.8
+PLANAR_RATIO = 0.8
+_DEFAULT_PX = 1.0  # default thresholds: 1 px (OpenCV, PoseLib)
+_DEFAULT_NORMALISED = 1e-3  # normalised-plane units (bearings / K = I input)
+
+
+# --------------------------------------------------------------------------------------------
+# results
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class RelativePoseEstimate:
+    """Result of :func:`estimate_relative_pose` (batch shape (...)).
+
+    Attributes:
+        rotor: :class:`Rotor` (...): cam2_from_cam1 rotation R (X2 = R X1 R~ + t).
+        translation: (..., 3) unit translation direction t (zero on failure without model).
+        essential_matrix: (..., 3, 3) E = [t]x R (x2^T E x1 = 0 on normalised points).
+        success: (...) bool, ``status == Status.OK``.
+        status: (...) int :class:`Status` codes (see the module docstring).
+        inliers: (..., N) bool; num_inliers: (...) int.
+        num_iterations: (...) int: RANSAC hypotheses (0 without RANSAC).
+        points3d: (..., N, 3) optimally triangulated points in camera 1's frame (units of
+            |t| = 1; points without parallax come back far along their ray).
+        depths: (..., N, 2) depths of the points along the rays in cameras 1 and 2
+            (midpoint depths; non-positive = behind).
+        cost: (...) RMS Sampson error over the inliers, in the threshold's units (pixels
+            for pixel input).
+    """
+
+    rotor: Rotor
+    translation: Array
+    essential_matrix: Array
+    success: Array
+    status: Array
+    inliers: Array
+    num_inliers: Array
+    num_iterations: Array
+    points3d: Array
+    depths: Array
+    cost: Array
+
+
+@dataclass(frozen=True, eq=False)
+class HomographyEstimate:
+    """Result of :func:`estimate_homography` (batch (...)).
+
+    Attributes:
+        matrix: (..., 3, 3) H with x2 ~ H x1 (pixels), scaled so that H[2, 2] = 1 when it
+            is not near zero (as ``cv2.findHomography``), identity on failure.
+        success, status, inliers (..., N), num_inliers, num_iterations (RANSAC hypotheses).
+        cost: (...) RMS symmetric transfer error over the inliers (pixels), per direction:
+            sqrt(sum (|x2 - pi(H x1)|^2 + |x1 - pi(H^-1 x2)|^2) / (2 num_inliers)).
+    """
+
+    matrix: Array
+    success: Array
+    status: Array
+    inliers: Array
+    num_inliers: Array
+    num_iterations: Array
+    cost: Array
+
+
+@dataclass(frozen=True, eq=False)
+class HomographyDecomposition:
+    """Result of :func:`decompose_homography` (batch (...), four solution slots).
+
+    Attributes:
+        rotors: :class:`Rotor` (..., 4): R of H = R + t n^T / d.
+        translations: (..., 4, 3) t / d (d > 0 the plane's distance from camera 1).
+        normals: (..., 4, 3) unit plane normals n in camera 1's frame (n^T X1 = d).
+        valid: (..., 4) bool: all four without points; with points, the physically valid
+            ones (plane in front of both cameras for every point).
+        num_valid: (...) int.
+        rotation_only: (...) bool, H is a rotation (t = 0, n undetermined).
+    """
+
+    rotors: Rotor
+    translations: Array
+    normals: Array
+    valid: Array
+    num_valid: Array
+    rotation_only: Array
+
+
+@dataclass(frozen=True, eq=False)
+class FundamentalEstimate:
+    """Result of :func:`estimate_fundamental` (batch (...)).
+
+    Attributes:
+        matrix: (..., 3, 3) rank-2 F with x2^T F x1 = 0 (pixels), unit Frobenius norm
+            (F[2, 2] = 1 scaling is left to the OpenCV front end).
+        success, status, inliers (..., N), num_inliers, num_iterations.
+        cost: (...) RMS Sampson error over the inliers (pixels).
+    """
+
+    matrix: Array
+    success: Array
+    status: Array
+    inliers: Array
+    num_inliers: Array
+    num_iterations: Array
+    cost: Array
+
+
+@dataclass(frozen=True, eq=False)
+class Triangulation:
+    """Result of :func:`triangulate_points` (batch (..., N)).
+
+    Attributes:
+        points3d: (..., N, 3) points in camera 1's frame.
+        depths: (..., N, 2) depths z of the points in cameras 1 and 2.
+        in_front: (..., N) bool, both depths positive.
+        parallax: (..., N) angle (rad) between the two rays at the point.
+    """
+
+    points3d: Array
+    depths: Array
+    in_front: Array
+    parallax: Array
+
+
+# --------------------------------------------------------------------------------------------
+# input handling
+# --------------------------------------------------------------------------------------------
+class _Out:
+    """Converts numpy float64 results back to the inputs' library, dtype and device."""
+
+    def __init__(self, *inputs: Any):
+        self.like = next((x for x in inputs if is_torch(x)), None)
+
+    def __call__(self, x: np.ndarray) -> Array:
+        if self.like is None:
+            return x
+        import torch
+
+        if x.dtype == np.bool_ or x.dtype.kind in "iu":
+            return torch.as_tensor(x, device=self.like.device)
+        return torch.as_tensor(x, dtype=self.like.dtype, device=self.like.device)
+
+    def rotor(self, comps: np.ndarray) -> Rotor:
+        return Rotor(self(comps))
+
+
+def _np64(x: Array, name: str) -> np.ndarray:
+    a = as_float(x, name)
+    check_finite(a, name)
+    return np.asarray(to_numpy(a), dtype=np.float64)
+
+
+def _camera(camera: Any, name: str) -> Any:
+    from .camera import Camera, as_camera
+
+    if isinstance(camera, Camera):
+        return camera
+    try:
+        return as_camera(camera)
+    except ShapeError as exc:
+        raise ShapeError(f"{name}: {exc}") from None
+
+
+def _normalised(points: np.ndarray, camera: Any, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """Homogeneous normalised points (z = 1) (..., N, 3) and a validity mask (..., N)."""
+    if camera is not None:
+        if points.shape[-1] != 2:
+            raise ShapeError(f"{name}: pixels with a camera must have shape (..., N, 2), got {points.shape}")
+        xy = np.asarray(to_numpy(camera.undistort(points)), dtype=np.float64)
+        x = np.concatenate([xy, np.ones(xy.shape[:-1] + (1,))], -1)
+        return x, np.isfinite(x).all(-1)
+    if points.shape[-1] == 2:
+        return np.concatenate([points, np.ones(points.shape[:-1] + (1,))], -1), np.ones(points.shape[:-1], bool)
+    if points.shape[-1] == 3:
+        z = points[..., 2]
+        ok = z > 1e-12 * np.linalg.norm(points, axis=-1)
+        x = points / np.where(ok, z, 1.0)[..., None]
+        return np.where(ok[..., None], x, 0.0), ok
+    raise ShapeError(f"{name}: expected shape (..., N, 2) (pixels or normalised) or (..., N, 3) "
+                     f"(bearings), got {points.shape}")
+
+
+def _focal(cam1: Any, cam2: Any) -> float:
+    if cam1 is None:
+        return 1.0
+    return 0.25 * (abs(cam1.fx) + abs(cam1.fy) + abs(cam2.fx) + abs(cam2.fy))
+
+
+def _pair(points1: Any, points2: Any, min_points: int, what: str) -> tuple[np.ndarray, np.ndarray, tuple]:
+    p1 = _np64(points1, "points1")
+    p2 = _np64(points2, "points2")
+    for nm, p in (("points1", p1), ("points2", p2)):
+        if p.ndim < 2 or p.shape[-1] not in (2, 3):
+            raise ShapeError(f"{nm}: expected shape (..., N, 2) or (..., N, 3), got {p.shape}")
+    if p1.shape[-1] != p2.shape[-1]:
+        raise ShapeError(f"points1, points2: last dimensions differ ({p1.shape[-1]} vs {p2.shape[-1]})")
+    if p1.shape[-2] != p2.shape[-2]:
+        raise ShapeError(f"points1, points2: numbers of points differ ({p1.shape[-2]} vs {p2.shape[-2]})")
+    n = p1.shape[-2]
+    if n < min_points:
+        raise ShapeError(f"points1, points2: {what} needs N >= {min_points} points, got N = {n}")
+    try:
+        batch = tuple(np.broadcast_shapes(p1.shape[:-2], p2.shape[:-2]))
+    except ValueError:
+        raise ShapeError(f"batch shapes do not broadcast: points1 {p1.shape[:-2]}, "
+                         f"points2 {p2.shape[:-2]}") from None
+    d = p1.shape[-1]
+    return np.broadcast_to(p1, batch + (n, d)), np.broadcast_to(p2, batch + (n, d)), batch
+
+
+def _ransac_options(ransac_opt: Any) -> RansacOptions | None:
+    if ransac_opt is None or ransac_opt is False:
+        return None
+    if ransac_opt is True:
+        return RansacOptions()
+    if isinstance(ransac_opt, RansacOptions):
+        return ransac_opt
+    if isinstance(ransac_opt, dict):
+        return RansacOptions.from_dict(ransac_opt)
+    raise OptionError(f"ransac: expected None, True, a RansacOptions or a dict, got {type(ransac_opt).__name__}")
+
+
+def _gather(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """x (A, N, d), idx (A, H, s) -> (A, H, s, d)."""
+    return x[np.arange(x.shape[0])[:, None, None], idx]
+
+
+def _permute(x: np.ndarray, perm: np.ndarray) -> np.ndarray:
+    return x[np.arange(x.shape[0])[:, None], perm]
+
+
+# --------------------------------------------------------------------------------------------
+# Sampson error and its LM refinement on the rotor manifold x unit sphere
+# --------------------------------------------------------------------------------------------
+def sampson_errors(E: Array, x1: Array, x2: Array) -> Array:
+    """Signed Sampson errors (..., N) of x2^T E x1 = 0 for homogeneous points (z = 1):
+
+        r = x2^T E x1 / sqrt((E x1)_1^2 + (E x1)_2^2 + (E^T x2)_1^2 + (E^T x2)_2^2).
+    """
+    ex1 = np.einsum("...ij,...nj->...ni", E, x1)
+    etx2 = np.einsum("...ji,...nj->...ni", E, x2)
+    c = np.sum(x2 * ex1, -1)
+    d2 = ex1[..., 0] ** 2 + ex1[..., 1] ** 2 + etx2[..., 0] ** 2 + etx2[..., 1] ** 2
+    return c / np.sqrt(np.where(d2 > 0, d2, 1.0))
+
+
+def _sampson_jac(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray, jac: bool):
+    """Sampson residuals (A, N) and, with ``jac``, d r / d (w, b) (A, N, 5)."""
+    E = skew(t) @ R
+    ex1 = x1 @ np.swapaxes(E, -1, -2)
+    etx2 = x2 @ E
+    c = np.sum(x2 * ex1, -1)
+    d2 = ex1[..., 0] ** 2 + ex1[..., 1] ** 2 + etx2[..., 0] ** 2 + etx2[..., 1] ** 2
+    d2 = np.where(d2 > 1e-300, d2, 1e-300)
+    s = np.sqrt(d2)
+    r = c / s
+    if not jac:
+        return r, None, None
+    k = c / (s * d2)
+    # dr / dE_ij = x2_i x1_j / s - k (ex1_i [i < 2] x1_j + x2_i etx2_j [j < 2])
+    g = x2[..., :, None] * x1[..., None, :] / s[..., None, None]
+    a = np.concatenate([ex1[..., :2], np.zeros_like(ex1[..., :1])], -1)
+    b = np.concatenate([etx2[..., :2], np.zeros_like(etx2[..., :1])], -1)
+    g = g - k[..., None, None] * (a[..., :, None] * x1[..., None, :] + x2[..., :, None] * b[..., None, :])
+    # tangent basis of t
+    ax = np.where(np.abs(t[..., :1]) < 0.9, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]))
+    b1 = np.cross(ax, t)
+    b1 = b1 / np.linalg.norm(b1, axis=-1, keepdims=True)
+    b2 = np.cross(t, b1)
+    eye = np.eye(3)
+    tx = skew(t)
+    dE = [tx @ skew(np.broadcast_to(eye[j], t.shape)) @ R for j in range(3)]
+    dE += [skew(b1) @ R, skew(b2) @ R]
+    D = np.stack([m.reshape(m.shape[:-2] + (9,)) for m in dE], -1)  # (A, 9, 5)
+    J = g.reshape(g.shape[:-2] + (9,)) @ D
+    return r, J, np.stack([b1, b2], -1)
+
+
+def _rodrigues(w: np.ndarray) -> np.ndarray:
+    th2 = np.sum(w * w, -1)
+    th = np.sqrt(th2)
+    small = th < 1e-4
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0 - th2 / 6.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5 - th2 / 24.0, (1.0 - np.cos(ths)) / (ths * ths))
+    Kw = skew(w)
+    return np.eye(3) + a[..., None, None] * Kw + b[..., None, None] * (Kw @ Kw)
+
+
+def _lm_relpose(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray, w: np.ndarray,
+                loss: str, scale: float, iterations: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Levenberg-Marquardt on sum w rho(r_sampson^2) over (R, t in S^2); batched (A, ...).
+
+    Returns (R, t, iterations used (A,)).
+    """
+    A = R.shape[0]
+    lam = np.full(A, 1e-4)
+    active = np.ones(A, bool)
+    used = np.zeros(A, np.int64)
+
+    def cost_of(r: np.ndarray) -> np.ndarray:
+        return np.sum(w * robust_cost(r * r, loss, scale), -1)
+
+    r, J, B = _sampson_jac(R, t, x1, x2, True)
+    cost = cost_of(r)
+    for _ in range(iterations):
+        if not active.any():
+            break
+        wr = w * robust_weights(r * r, loss, scale)
+        H = np.swapaxes(J, -1, -2) @ (wr[..., None] * J)
+        g = np.einsum("anp,an->ap", J, wr * r)
+        dg = np.diagonal(H, axis1=-2, axis2=-1)
+        Hd = H + (lam[:, None] * np.maximum(dg, 1e-12 * (1.0 + dg.max(-1, keepdims=True))))[..., None] * np.eye(5)
+        with np.errstate(all="ignore"):
+            ok = np.isfinite(Hd).all((-2, -1)) & (np.abs(np.linalg.det(Hd)) > 1e-300)
+            step = -np.linalg.solve(np.where(ok[:, None, None], Hd, np.eye(5)), np.where(ok[:, None], g, 0.0)[..., None])[..., 0]
+        Rn = _rodrigues(step[:, :3]) @ R
+        tn = t + (B @ step[:, 3:, None])[..., 0]
+        tn = tn / np.linalg.norm(tn, axis=-1, keepdims=True)
+        rn, Jn, Bn = _sampson_jac(Rn, tn, x1, x2, True)
+        cn = cost_of(rn)
+        acc = active & ok & np.isfinite(cn) & (cn < cost)
+        R = np.where(acc[:, None, None], Rn, R)
+        t = np.where(acc[:, None], tn, t)
+        r = np.where(acc[:, None], rn, r)
+        J = np.where(acc[:, None, None], Jn, J)
+        B = np.where(acc[:, None, None], Bn, B)
+        rel = (cost - np.where(acc, cn, cost)) / np.maximum(cost, 1e-300)
+        cost = np.where(acc, cn, cost)
+        lam = np.where(acc, np.maximum(lam * 0.1, 1e-10), np.minimum(lam * 10.0, 1e10))
+        used += active
+        small_step = np.linalg.norm(step, axis=-1) < 1e-12
+        active = active & ~((acc & (rel < 1e-12)) | small_step | (lam >= 1e10) | ~ok | (cost <= 1e-30))
+    return R, t, used
+
+
+# --------------------------------------------------------------------------------------------
+# RANSAC estimators (adapters of gavision.robust.Estimator)
+# --------------------------------------------------------------------------------------------
+def _sampson_features(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    """(A, 15, N): [x2_i x1_j (9), x1 (3), x2 (3)], the per-point factors of the Sampson GEMM."""
+    outer = (x2[..., :, None] * x1[..., None, :]).reshape(x1.shape[:-1] + (9,))
+    return np.ascontiguousarray(np.swapaxes(np.concatenate([outer, x1, x2], -1), -1, -2))
+
+
+def _sq_sampson_gemm(E: np.ndarray, feats: np.ndarray) -> np.ndarray:
+    """Squared Sampson errors of matrices E (A, M, 3, 3) on features (A, 15, N): (A, M, N).
+
+    x2^T E x1, (E x1)_{1,2} and (E^T x2)_{1,2} are linear in the features: one batched GEMM.
+    """
+    A, M = E.shape[:2]
+    z3 = np.zeros((A, M, 3))
+    z9 = np.zeros((A, M, 9))
+    rows = [np.concatenate([E.reshape(A, M, 9), z3, z3], -1),
+            np.concatenate([z9, E[..., 0, :], z3], -1),
+            np.concatenate([z9, E[..., 1, :], z3], -1),
+            np.concatenate([z9, z3, E[..., :, 0]], -1),
+            np.concatenate([z9, z3, E[..., :, 1]], -1)]
+    coef = np.concatenate(rows, 1)  # (A, 5M, 15)
+    out = coef @ feats  # (A, 5M, N)
+    c, a0, a1, b0, b1 = (out[:, i * M:(i + 1) * M] for i in range(5))
+    d2 = a0 * a0 + a1 * a1 + b0 * b0 + b1 * b1
+    with np.errstate(all="ignore"):
+        r2 = c * c / d2
+    return np.where(d2 > 0, r2, np.inf)
+
+
+class _Cache:
+    def __init__(self) -> None:
+        self.key: tuple = ()
+        self.val: Any = None
+        self.on = False
+
+    def get(self, arrays: tuple, build: Any) -> Any:
+        if not self.on:
+            return build()
+        if len(arrays) == len(self.key) and all(a is b for a, b in zip(arrays, self.key)):
+            return self.val
+        self.key, self.val = tuple(arrays), build()
+        return self.val
+
+
+class RelativePoseEstimator:
+    """Essential matrix / relative pose for :func:`gavision.robust.ransac`.
+
+    data = (x1, x2) normalised homogeneous points (A, N, 3) (z = 1); models (A, ..., 12) =
+    (R row-major (9), unit t (3)); five-point minimal samples (up to 10 candidates, each
+    with the cheirality-selected decomposition); residual the Sampson error times
+    ``scale`` (the focal length: pixels); LO = 10 LM steps (least squares) on the inliers;
+    final refinement = LM with ``loss`` / ``loss_scale`` (residual units) on the inliers.
+    """
+
+    sample_size = 5
+    max_candidates = 10
+
+    def __init__(self, scale: float = 1.0, *, refine: bool = True, loss: str = "cauchy",
+                 loss_scale: float | None = None, default_threshold: float = _DEFAULT_PX,
+                 lo_iterations: int = 10, max_iterations: int = 100):
+        self.scale = float(scale)
+        self.default_threshold = float(default_threshold)
+        self.loss = loss
+        self.loss_scale = self.default_threshold if loss_scale is None else float(loss_scale)
+        check_loss(self.loss, self.loss_scale)
+        self.lo_iterations, self.max_iterations = int(lo_iterations), int(max_iterations)
+        self._cache = _Cache()
+        if not refine:
+            self.refine = None  # type: ignore[assignment]
+
+    def cache_features(self, on: bool) -> None:
+        self._cache.on = bool(on)
+        self._cache.key, self._cache.val = (), None
+
+    def solve(self, data: tuple, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x1, x2 = data
+        R, t, valid = relative_pose_five_point(_gather(x1, idx), _gather(x2, idx))
+        models = np.concatenate([R.reshape(R.shape[:-2] + (9,)), t], -1)
+        return models, valid
+
+    def squared_residuals(self, data: tuple, models: np.ndarray) -> np.ndarray:
+        x1, x2 = data
+        feats = self._cache.get((x1, x2), lambda: _sampson_features(x1, x2))
+        R = models[..., :9].reshape(models.shape[:-1] + (3, 3))
+        E = skew(models[..., 9:]) @ R
+        return _sq_sampson_gemm(E, feats) * (self.scale * self.scale)
+
+    def residuals(self, data: tuple, models: np.ndarray) -> np.ndarray:
+        return np.sqrt(self.squared_residuals(data, models))
+
+    def _lm(self, data: tuple, w: np.ndarray, model: np.ndarray, loss: str, ls: float, it: int):
+        x1, x2 = data
+        R = model[..., :9].reshape(model.shape[:-1] + (3, 3))
+        R, t, _ = _lm_relpose(R, model[..., 9:], x1, x2, w, loss, ls / self.scale, it)
+        return np.concatenate([R.reshape(R.shape[:-2] + (9,)), t], -1)
+
+    def refit(self, data: tuple, w: np.ndarray, model: np.ndarray) -> np.ndarray:
+        return self._lm(data, w, model, "l2", 1.0, self.lo_iterations)
+
+    def refine(self, data: tuple, w: np.ndarray, model: np.ndarray) -> np.ndarray:
+        return self._lm(data, w, model, self.loss, self.loss_scale, self.max_iterations)
+
+    def break_correspondences(self, data: tuple, perm: np.ndarray) -> tuple:
+        return (data[0], _permute(data[1], perm))
+
+
+def _pi(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    z = q[..., 2]
+    ok = np.abs(z) > 1e-300
+    return q[..., :2] / np.where(ok, z, 1.0)[..., None], ok
+
+
+def _sq_transfer(H: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
+    """|p2 - pi(H p1)|^2 for H (A, M, 3, 3), points (A, N, 2): (A, M, N)."""
+    q = np.einsum("amij,anj->amni", H[..., :2], p1) + H[:, :, None, :2, 2]
+    z = np.einsum("amj,anj->amn", H[..., 2, :2], p1) + H[:, :, None, 2, 2]
+    ok = z != 0
+    zs = np.where(ok, z, 1.0)
+    du = q[..., 0] / zs - p2[:, None, :, 0]
+    dv = q[..., 1] / zs - p2[:, None, :, 1]
+    return np.where(ok, du * du + dv * dv, np.inf)
+
+
+class HomographyEstimator:
+    """Homography x2 ~ H x1 (pixels) for :func:`gavision.robust.ransac`.
+
+    data = (p1, p2) (A, N, 2); models (A, ..., 9) (H row-major, unit norm); 4-point
+    normalised DLT minimal samples (invalid when three sample points are collinear in
+    either image); residual the transfer error |p2 - pi(H p1)| (pixels, as OpenCV); LO =
+    weighted normalised DLT on the inliers; final refinement = LM on the symmetric transfer
+    error over the inliers.
+    """
+
+    sample_size = 4
+    max_candidates = 1
+    default_threshold = 3.0
+
+    def __init__(self, *, refine: bool = True, max_iterations: int = 50):
+        self.max_iterations = int(max_iterations)
+        if not refine:
+            self.refine = None  # type: ignore[assignment]
+
+    def solve(self, data: tuple, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p1, p2 = data
+        s1, s2 = _gather(p1, idx), _gather(p2, idx)
+        H = homography_dlt(s1, s2)
+        valid = _not_collinear(s1) & _not_collinear(s2) & np.isfinite(H).all((-2, -1))
+        # orientation preserved: all four points on the same side (det signs agree)
+        return H.reshape(H.shape[:-2] + (1, 9)), valid[..., None]
+
+    def squared_residuals(self, data: tuple, models: np.ndarray) -> np.ndarray:
+        p1, p2 = data
+        return _sq_transfer(models.reshape(models.shape[:-1] + (3, 3)), p1, p2)
+
+    def residuals(self, data: tuple, models: np.ndarray) -> np.ndarray:
+        return np.sqrt(self.squared_residuals(data, models))
+
+    def refit(self, data: tuple, w: np.ndarray, model: np.ndarray) -> np.ndarray:
+        p1, p2 = data
+        H = homography_dlt(p1, p2, w)
+        return H.reshape(H.shape[:-2] + (9,))
+
+    def refine(self, data: tuple, w: np.ndarray, model: np.ndarray) -> np.ndarray:
+        p1, p2 = data
+        H = _lm_homography(model.reshape(model.shape[:-1] + (3, 3)), p1, p2, w, self.max_iterations)
+        return H.reshape(H.shape[:-2] + (9,))
+
+    def break_correspondences(self, data: tuple, perm: np.ndarray) -> tuple:
+        return (data[0], _permute(data[1], perm))
+
+
+def _not_collinear(s: np.ndarray) -> np.ndarray:
+    """(..., 4, 2) samples: no three of the four points collinear (relative area test)."""
+    ok = np.ones(s.shape[:-2], bool)
+    span = np.max(np.ptp(s, axis=-2), axis=-1)
+    tol = 1e-8 * np.where(span > 0, span, 1.0) ** 2
+    for i, j, k in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3)):
+        a, b = s[..., j, :] - s[..., i, :], s[..., k, :] - s[..., i, :]
+        ok &= np.abs(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]) > tol
+    return ok
+
+
+def _sym_transfer(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, jac: bool):
+    """Residuals (A, 4N) [p2 - pi(H p1); p1 - pi(H^-1 p2)] and d r / d vec(H) (A, 4N, 9)."""
+    A, N = p1.shape[:2]
+    q1 = np.concatenate([p1, np.ones((A, N, 1))], -1)
+    q2 = np.concatenate([p2, np.ones((A, N, 1))], -1)
+    Hi = np.linalg.inv(H)
+    f = q1 @ np.swapaxes(H, -1, -2)  # H p1
+    b = q2 @ np.swapaxes(Hi, -1, -2)  # H^-1 p2
+    fz = np.where(np.abs(f[..., 2]) > 1e-300, f[..., 2], 1e-300)
+    bz = np.where(np.abs(b[..., 2]) > 1e-300, b[..., 2], 1e-300)
+    pf = f[..., :2] / fz[..., None]
+    pb = b[..., :2] / bz[..., None]
+    r = np.concatenate([(pf - p2).reshape(A, 2 * N), (pb - p1).reshape(A, 2 * N)], -1)
+    if not jac:
+        return r, None
+    # forward: d pi(f)_a / d H_ij = (delta_ai - pi_a delta_2i) q1_j / f_z
+    Jf = np.zeros((A, N, 2, 3, 3))
+    for a in range(2):
+        Jf[:, :, a, a, :] = q1 / fz[..., None]
+        Jf[:, :, a, 2, :] = -pf[..., a, None] * q1 / fz[..., None]
+    # backward: d b = -H^-1 dH b, so d b / d H_ij = -Hi[:, i] b_j
+    db = -Hi[:, None, :, :, None] * b[:, :, None, None, :]  # (A, N, 3 (comp k), 3 (i), 3 (j))
+    Jb = (db[:, :, :2] - pb[..., :, None, None] * db[:, :, 2:3]) / bz[..., None, None, None]
+    J = np.concatenate([Jf.reshape(A, 2 * N, 9), Jb.reshape(A, 2 * N, 9)], 1)
+    return r, J
+
+
+def _lm_homography(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, w: np.ndarray, iterations: int) -> np.ndarray:
+    """LM on sum w (|p2 - pi(H p1)|^2 + |p1 - pi(H^-1 p2)|^2) over H (unit norm), batched."""
+    A = H.shape[0]
+    # Hartley-normalise both images so that the 9 parameters are commensurate
+    from .solvers.fundamental import hartley_normalisation
+
+    T1 = hartley_normalisation(p1, w)
+    T2 = hartley_normalisation(p2, w)
+    s1, s2 = T1[:, 0, 0], T2[:, 0, 0]
+    n1 = p1 * s1[:, None, None] + T1[:, None, :2, 2]
+    n2 = p2 * s2[:, None, None] + T2[:, None, :2, 2]
+    Hn = T2 @ H @ np.linalg.inv(T1)
+    Hn = Hn / np.linalg.norm(Hn, axis=(-2, -1), keepdims=True)
+    # residual weights that turn normalised errors back into pixels
+    N = p1.shape[1]
+    pw = np.concatenate([np.repeat(w / (s2[:, None] ** 2), 2, axis=-1),
+                         np.repeat(w / (s1[:, None] ** 2), 2, axis=-1)], -1)
+    ok0 = np.abs(np.linalg.det(Hn)) > 1e-12
+    Hn = np.where(ok0[:, None, None], Hn, np.eye(3) / np.sqrt(3.0))
+    r, J = _sym_transfer(Hn, n1, n2, True)
+    cost = np.sum(pw * r * r, -1)
+    lam = np.full(A, 1e-4)
+    active = ok0.copy()
+    for _ in range(iterations):
+        if not active.any():
+            break
+        Hm = np.swapaxes(J, -1, -2) @ (pw[..., None] * J)
+        g = np.einsum("anp,an->ap", J, pw * r)
+        h = Hn.reshape(A, 9)
+        # gauge: no step along h itself (|H| = 1)
+        Hm = Hm + h[:, :, None] * h[:, None, :] * np.trace(Hm, axis1=-2, axis2=-1)[:, None, None]
+        dg = np.diagonal(Hm, axis1=-2, axis2=-1)
+        Hd = Hm + (lam[:, None] * np.maximum(dg, 1e-12))[..., None] * np.eye(9)
+        with np.errstate(all="ignore"):
+            ok = np.isfinite(Hd).all((-2, -1)) & (np.abs(np.linalg.det(Hd)) > 1e-300)
+            step = -np.linalg.solve(np.where(ok[:, None, None], Hd, np.eye(9)), np.where(ok[:, None], g, 0.0)[..., None])[..., 0]
+        hn = h + step
+        hn = hn / np.linalg.norm(hn, axis=-1, keepdims=True)
+        Hnew = hn.reshape(A, 3, 3)
+        good = np.abs(np.linalg.det(Hnew)) > 1e-12
+        Hsafe = np.where(good[:, None, None], Hnew, Hn)
+        rn, Jn = _sym_transfer(Hsafe, n1, n2, True)
+        cn = np.sum(pw * rn * rn, -1)
+        acc = active & ok & good & np.isfinite(cn) & (cn < cost)
+        Hn = np.where(acc[:, None, None], Hnew, Hn)
+        r = np.where(acc[:, None], rn, r)
+        J = np.where(acc[:, None, None], Jn, J)
+        rel = (cost - np.where(acc, cn, cost)) / np.maximum(cost, 1e-300)
+        cost = np.where(acc, cn, cost)
+        lam = np.where(acc, np.maximum(lam * 0.1, 1e-12), np.minimum(lam * 10.0, 1e10))
+        active = active & ~((acc & (rel < 1e-12)) | (lam >= 1e10) | ~ok | (cost <= 1e-30))
+    out = np.linalg.solve(T2, Hn @ T1)
+    out = out / np.linalg.norm(out, axis=(-2, -1), keepdims=True)
+    return np.where(ok0[:, None, None], out, H)
+
+
+class FundamentalEstimator:
+    """Fundamental matrix x2^T F x1 = 0 (pixels) for :func:`gavision.robust.ransac`.
+
+    data = (p1, p2) (A, N, 2); models (A, ..., 9); seven-point minimal samples (up to 3
+    candidates); residual the Sampson error in pixels; LO / final refinement = the
+    eight-point solution reweighted by the Sampson denominators (3 rounds), which
+    minimises the Sampson error on the inliers.
+    """
+
+    sample_size = 7
+    max_candidates = 3
+    default_threshold = 1.0
+
+    def __init__(self, *, refine: bool = True):
+        self._cache = _Cache()
+        if not refine:
+            self.refine = None  # type: ignore[assignment]
+
+    def cache_features(self, on: bool) -> None:
+        self._cache.on = bool(on)
+        self._cache.key, self._cache.val = (), None
+
+    @staticmethod
+    def _h(p: np.ndarray) -> np.ndarray:
+        return np.concatenate([p, np.ones(p.shape[:-1] + (1,))], -1)
+
+    def solve(self, data: tuple, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p1, p2 = data
+        F, valid = fundamental_seven_point(_gather(p1, idx), _gather(p2, idx))
+        return F.reshape(F.shape[:-2] + (9,)), valid
+
+    def squared_residuals(self, data: tuple, models: np.ndarray) -> np.ndarray:
+        p1, p2 = data
+        feats = self._cache.get((p1, p2), lambda: _sampson_features(self._h(p1), self._h(p2)))
+        return _sq_sampson_gemm(models.reshape(models.shape[:-1] + (3, 3)), feats)
+
+    def residuals(self, data: tuple, models: np.ndarray) -> np.ndarray:
+        return np.sqrt(self.squared_residuals(data, models))
+
+    def refit(self, data: tuple, w: np.ndarray, model: np.ndarray) -> np.ndarray:
+        p1, p2 = data
+        q1, q2 = self._h(p1), self._h(p2)
+        F = model.reshape(model.shape[:-1] + (3, 3))
+        for _ in range(3):
+            ex1 = q1 @ np.swapaxes(F, -1, -2)
+            etx2 = q2 @ F
+            d2 = ex1[..., 0] ** 2 + ex1[..., 1] ** 2 + etx2[..., 0] ** 2 + etx2[..., 1] ** 2
+            med = np.median(np.where(w > 0, d2, np.nan), axis=-1) if False else None
+            wk = w / np.where(d2 > 0, d2, np.inf)
+            wk = wk / np.maximum(wk.max(-1, keepdims=True), 1e-300)
+            Fn = fundamental_eight_point(p1, p2, wk)
+            F = np.where(np.isfinite(Fn).all((-2, -1))[:, None, None], Fn, F)
+        return F.reshape(F.shape[:-2] + (9,))
+
+    refine = refit
+
+    def break_correspondences(self, data: tuple, perm: np.ndarray) -> tuple:
+        return (data[0], _permute(data[1], perm))
+
+
+# --------------------------------------------------------------------------------------------
+# relative pose
+# --------------------------------------------------------------------------------------------
+def _spread_subsets(n: int, count: int, size: int) -> np.ndarray:
+    """Deterministic, well-spread index subsets (count, size) of range(n)."""
+    if math.comb(n, size) <= count:
+        import itertools
+
+        return np.array(list(itertools.combinations(range(n), size)), np.int64)
+    rng = np.random.default_rng(12345)
+    out = [np.linspace(0, n - 1, size).round().astype(np.int64)]
+    while len(out) < count:
+        out.append(np.sort(rng.choice(n, size, replace=False)))
+    return np.stack(out)
+
+
+def _initial_pose(x1: np.ndarray, x2: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """All-inlier initialisation: five-point on spread subsets + eight-point, best Sampson cost.
+
+    Returns (R (B, 3, 3), t (B, 3), unique (B,) bool: False when N = 5 leaves several
+    cheirality-valid exact solutions).
+    """
+    B, N = x1.shape[:2]
+    subs = _spread_subsets(N, 20, 5)
+    idx = np.broadcast_to(subs, (B,) + subs.shape)
+    R5, t5, v5 = relative_pose_five_point(_gather(x1, idx), _gather(x2, idx))  # (B, S, 10, ...)
+    Rc = R5.reshape(B, -1, 3, 3)
+    tc = t5.reshape(B, -1, 3)
+    vc = v5.reshape(B, -1)
+    if N >= 8:
+        E8 = essential_eight_point(x1[..., :2], x2[..., :2], w)
+        R8, t8, _, _ = pose_from_essential(E8, x1, x2)
+        Rc = np.concatenate([Rc, R8[:, None]], 1)
+        tc = np.concatenate([tc, t8[:, None]], 1)
+        vc = np.concatenate([vc, np.isfinite(R8).all((-2, -1))[:, None]], 1)
+    E = skew(tc) @ Rc
+    r = sampson_errors(E, x1[:, None], x2[:, None])
+    cost = np.sum(w[:, None] * r * r, -1)
+    cost = np.where(vc & np.isfinite(cost), cost, np.inf)
+    k = np.argmin(cost, -1)
+    R = np.take_along_axis(Rc, k[:, None, None, None], 1)[:, 0]
+    t = np.take_along_axis(tc, k[:, None, None], 1)[:, 0]
+    found = np.isfinite(np.take_along_axis(cost, k[:, None], 1)[:, 0])
+    unique = found & ((N > 5) | (vc.sum(-1) == 1))
+    R = np.where(found[:, None, None], R, np.eye(3))
+    t = np.where(found[:, None], t, np.array([1.0, 0.0, 0.0]))
+    return R, t, unique
+
+
+def _rotation_only(x1: np.ndarray, x2: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Least-squares rotation R with x2 ~ R x1 on unit bearings (weighted Kabsch), (B, 3, 3)."""
+    b1 = x1 / np.linalg.norm(x1, axis=-1, keepdims=True)
+    b2 = x2 / np.linalg.norm(x2, axis=-1, keepdims=True)
+    Hc = np.swapaxes(b2, -1, -2) @ (w[..., None] * b1)
+    U, _, Vt = np.linalg.svd(Hc)
+    d = np.sign(np.linalg.det(U @ Vt))
+    D = np.ones(U.shape[:-1])
+    D[..., 2] = d
+    return (U * D[..., None, :]) @ Vt
+
+
+def _transfer_norm(M: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+    """|x2 - pi(M x1)| on the normalised plane (B, N) (inf where M x1 is at infinity / behind)."""
+    q = x1 @ np.swapaxes(M, -1, -2)
+    ok = q[..., 2] > 1e-12
+    p = q[..., :2] / np.where(ok, q[..., 2], 1.0)[..., None]
+    return np.where(ok, np.linalg.norm(p - x2[..., :2], axis=-1), np.inf)
+
+
+def _degeneracy(x1, x2, inl, R, t, tau_n):
+    """(pure_rotation (B,), planar_R (B,3,3), planar_t (B,3), planar_status (B,) int):
+    planar_status 0 = not planar, 1 = planar with one visible decomposition (given), 2 =
+    planar and ambiguous."""
+    w = inl.astype(np.float64)
+    cnt = np.maximum(w.sum(-1), 1.0)
+    Rr = _rotation_only(x1, x2, w)
+    rot_frac = np.sum(inl & (_transfer_norm(Rr, x1, x2) <= 2.0 * tau_n), -1) / cnt
+    pure = rot_frac >= PURE_ROTATION_RATIO
+    B = x1.shape[0]
+    pstat = np.zeros(B, np.int64)
+    Rp, tp = R.copy(), t.copy()
+    enough = inl.sum(-1) >= 4
+    if enough.any():
+        H = homography_dlt(x1[..., :2], x2[..., :2], w + 1e-300 * (w == 0))
+        h_frac = np.sum(inl & (_transfer_norm(H, x1, x2) <= 2.0 * tau_n), -1) / cnt
+        planar = enough & (h_frac >= PLANAR_RATIO) & ~pure
+        if planar.any():
+            hin = inl & (_transfer_norm(H, x1, x2) <= 2.0 * tau_n)
+            Rs, ts, ns, rot_only = _decompose_h(H)
+            vis = visible_solutions(Rs, ns, x1, x2, hin.astype(np.float64))
+            tn = np.linalg.norm(ts, axis=-1)
+            vis &= tn > 1e-9
+            nv = vis.sum(-1)
+            k = np.argmax(vis, -1)
+            Rk = np.take_along_axis(Rs, k[:, None, None, None], 1)[:, 0]
+            tk = np.take_along_axis(ts, k[:, None, None], 1)[:, 0]
+            tk = tk / np.maximum(np.linalg.norm(tk, axis=-1, keepdims=True), 1e-300)
+            one = planar & (nv == 1) & ~rot_only
+            Rp = np.where(one[:, None, None], Rk, Rp)
+            tp = np.where(one[:, None], tk, tp)
+            pstat = np.where(one, 1, np.where(planar & (nv >= 2), 2, 0))
+    return pure, Rp, tp, pstat
+
+
+def estimate_relative_pose(
+    points1: Any,
+    points2: Any,
+    camera1: Any,
+    camera2: Any = None,
+    *,
+    ransac: RansacOptions | dict | bool | None = None,
+    refine: bool = True,
+) -> RelativePoseEstimate:
+    """Relative pose (cam2_from_cam1) of two calibrated views from point correspondences.
+
+    Model: X2 = R X1 R~ + t with |t| = 1; the normalised points x = (x / z, y / z, 1)
+    satisfy x2^T E x1 = 0 with E = [t]x R.
+
+    Args:
+        points1, points2: (..., N, 2) pixels seen through ``camera1`` / ``camera2``, or,
+            with ``camera1=None``, (..., N, 3) bearings (z > 0; others are ignored) or
+            (..., N, 2) normalised image coordinates. Batch dims broadcast. N >= 5.
+        camera1: :class:`Camera`, 3x3 K or ``pycolmap.Camera``, or None (see above).
+        camera2: camera of the second view; None = ``camera1``.
+        ransac: None (all points are inliers: five-point on spread subsets and the
+            eight-point solver initialise), True / :class:`RansacOptions` / dict: five-point
+            RANSAC (MSAC + LO) through :func:`gavision.robust.ransac`. ``threshold`` is the
+            Sampson error in pixels (the normalised error times the mean focal length);
+            default 1 px (1e-3 in normalised units without a camera).
+        refine: Levenberg-Marquardt on the Sampson error over the inliers (Cauchy loss at
+            the threshold with RANSAC, least squares without), 5 dof on the rotor x unit
+            sphere.
+
+    Returns:
+        :class:`RelativePoseEstimate`. Failure is per problem (see the module docstring);
+        without any model the rotor is the identity and the translation zero.
+
+    Raises:
+        ShapeError, DTypeError, NonFiniteError, OptionError: structural misuse, naming the
+        argument.
+
+    References: Nister 2004; Stewenius, Engels & Nister 2006 (five-point); Hartley &
+    Zisserman 2004, sec. 9.6 and 11.4 (decomposition, Sampson error).
+
+    Example:
+        >>> import numpy as np, gavision as gv
+        >>> rng = np.random.default_rng(0)
+        >>> X1 = rng.uniform(-1, 1, (50, 3)) + [0, 0, 6]
+        >>> R = gv.Rotor.from_rotvec([0.0, 0.2, 0.0])
+        >>> t = np.array([1.0, 0.0, 0.0])
+        >>> X2 = R.apply(X1) + t
+        >>> est = estimate_relative_pose(X1 / X1[:, 2:], X2 / X2[:, 2:], None)
+        >>> bool(est.success), round(float(np.degrees(2 * np.arccos(min(1, abs(float(
+        ...     (R.components * est.rotor.components).sum())))))), 6)
+        (True, 0.0)
+    """
+    out = _Out(points1, points2)
+    p1, p2, batch = _pair(points1, points2, 5, "relative pose")
+    cam1 = None if camera1 is None else _camera(camera1, "camera1")
+    cam2 = cam1 if camera2 is None else _camera(camera2, "camera2")
+    if cam1 is None and camera2 is not None:
+        raise OptionError("camera2: given without camera1 (bearings need no cameras)")
+    if cam1 is not None and p1.shape[-1] != 2:
+        raise ShapeError(f"points1: pixels with a camera must have shape (..., N, 2), got {p1.shape}")
+    opts = _ransac_options(ransac)
+    x1, ok1 = _normalised(p1, cam1, "points1")
+    x2, ok2 = _normalised(p2, cam2, "points2")
+    n = p1.shape[-2]
+    B = int(np.prod(batch)) if batch else 1
+    x1 = np.ascontiguousarray(x1.reshape(B, n, 3))
+    x2 = np.ascontiguousarray(x2.reshape(B, n, 3))
+    valid = (ok1 & ok2).reshape(B, n)
+    x1 = np.where(valid[..., None], x1, np.array([0.0, 0.0, 1.0]))
+    x2 = np.where(valid[..., None], x2, np.array([0.0, 0.0, 1.0]))
+    f = _focal(cam1, cam2)
+    default_tau = _DEFAULT_PX if cam1 is not None else _DEFAULT_NORMALISED
+    tau = default_tau if opts is None or opts.threshold is None else opts.threshold
+    wv = valid.astype(np.float64)
+    status = np.full(B, int(Status.OK), np.int64)
+    if opts is not None:
+        est = RelativePoseEstimator(f, refine=refine, default_threshold=default_tau, loss_scale=tau)
+        res = _run_ransac(est, (x1, x2), opts, weights=None if valid.all() else wv)
+        inl = np.asarray(res.inliers, bool)
+        n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
+        status = np.asarray(res.status, np.int64).reshape(B)
+        inl = inl.reshape(B, n)
+        if res.model is None:
+            R, t = np.broadcast_to(np.eye(3), (B, 3, 3)).copy(), np.zeros((B, 3))
+        else:
+            m = np.asarray(res.model).reshape(B, 12)
+            R, t = m[:, :9].reshape(B, 3, 3), m[:, 9:]
+        have = np.isfinite(R).all((-2, -1)) & np.isfinite(t).all(-1) & (np.linalg.norm(t, axis=-1) > 0.5)
+    else:
+        n_it = np.zeros(B, np.int64)
+        inl = valid.copy()
+        enough = inl.sum(-1) >= 5
+        R, t, unique = _initial_pose(x1, x2, wv)
+        if refine:
+            R, t, _ = _lm_relpose(R, t, x1, x2, wv, "l2", 1.0, 100)
+        have = enough & np.isfinite(R).all((-2, -1))
+        status = np.where(~enough, int(Status.INSUFFICIENT_WEIGHT),
+                          np.where(unique, int(Status.OK), int(Status.DEGENERATE)))
+    R = np.where(have[:, None, None], R, np.eye(3))
+    t = np.where(have[:, None], t, 0.0)
+    ok = status == int(Status.OK)
+    # degeneracies of the inlier set
+    if ok.any():
+        pure, Rp, tp, pstat = _degeneracy(x1, x2, inl, R, t, tau / f)
+        repl = ok & (pstat == 1)
+        if repl.any() and refine:
+            Rq, tq, _ = _lm_relpose(Rp, tp, x1, x2, inl.astype(np.float64), "l2", 1.0, 50)
+            Rp = np.where(repl[:, None, None], Rq, Rp)
+            tp = np.where(repl[:, None], tq, tp)
+        R = np.where(repl[:, None, None], Rp, R)
+        t = np.where(repl[:, None], tp, t)
+        status = np.where(ok & (pure | (pstat == 2)), int(Status.DEGENERATE), status)
+    # cheirality of the final pose on the inliers
+    depths = ray_depths(R, t, x1, x2)
+    front = (depths[..., 0] > 0) & (depths[..., 1] > 0)
+    ninl = inl.sum(-1)
+    behind = np.sum(front & inl, -1) < 0.5 * ninl
+    status = np.where((status == int(Status.OK)) & behind, int(Status.BEHIND_CAMERA), status)
+    fin = np.isfinite(R).all((-2, -1)) & np.isfinite(t).all(-1)
+    status = np.where(~fin, int(Status.NON_FINITE), status)
+    R = np.where(fin[:, None, None], R, np.eye(3))
+    t = np.where(fin[:, None], t, 0.0)
+    E = skew(t) @ R
+    r = sampson_errors(E, x1, x2) * f
+    cost = np.sqrt(np.sum(np.where(inl, r * r, 0.0), -1) / np.maximum(ninl, 1))
+    with np.errstate(all="ignore"):
+        pts = optimal(R, t, x1, x2) if np.any(np.linalg.norm(t, axis=-1) > 0) else midpoint(R, t, x1, x2)
+    pts = np.where(np.isfinite(pts), pts, 0.0)
+    depths = np.where(np.isfinite(depths), depths, 0.0)
+    comps = K.matrix_to_rotor(R)
+    shape = lambda a, tail=(): a.reshape(batch + tail)
+    return RelativePoseEstimate(
+        rotor=out.rotor(shape(comps, (4,))),
+        translation=out(shape(t, (3,))),
+        essential_matrix=out(shape(E, (3, 3))),
+        success=out(shape(status == int(Status.OK))),
+        status=out(shape(status)),
+        inliers=out(shape(inl, (n,))),
+        num_inliers=out(shape(ninl.astype(np.int64))),
+        num_iterations=out(shape(n_it)),
+        points3d=out(shape(pts, (n, 3))),
+        depths=out(shape(depths, (n, 2))),
+        cost=out(shape(cost)),
+    )
+
+
+def refine_relative_pose(points1: Any, points2: Any, camera1: Any, init: Any, camera2: Any = None,
+                         *, loss: str = "l2", loss_scale: float = 1.0,
+                         max_iterations: int = 100) -> tuple[Rotor, Array]:
+    """LM refinement of a relative pose on the Sampson error (5 dof), batched.
+
+    Args:
+        points1, points2, camera1, camera2: as :func:`estimate_relative_pose`.
+        init: (rotor, translation): :class:`Rotor` / components (..., 4) and (..., 3).
+        loss, loss_scale: robust loss on the Sampson error (scale in pixels, or normalised
+            units without a camera).
+
+    Returns:
+        (rotor, unit translation) of the refined pose.
+    """
+    check_loss(loss, loss_scale)
+    out = _Out(points1, points2)
+    p1, p2, batch = _pair(points1, points2, 5, "relative pose")
+    cam1 = None if camera1 is None else _camera(camera1, "camera1")
+    cam2 = cam1 if camera2 is None else _camera(camera2, "camera2")
+    rot, tr = init
+    rc = _np64(rot.components if isinstance(rot, Rotor) else rot, "init")
+    tv = _np64(tr, "init")
+    x1, ok1 = _normalised(p1, cam1, "points1")
+    x2, ok2 = _normalised(p2, cam2, "points2")
+    n = p1.shape[-2]
+    B = int(np.prod(batch)) if batch else 1
+    R = np.broadcast_to(K.rotor_to_matrix(rc), batch + (3, 3)).reshape(B, 3, 3)
+    t = np.broadcast_to(tv, batch + (3,)).reshape(B, 3)
+    t = t / np.maximum(np.linalg.norm(t, axis=-1, keepdims=True), 1e-300)
+    w = (ok1 & ok2).reshape(B, n).astype(np.float64)
+    f = _focal(cam1, cam2)
+    R, t, _ = _lm_relpose(R, t, x1.reshape(B, n, 3), x2.reshape(B, n, 3), w, loss,
+                          loss_scale / f, int(max_iterations))
+    return out.rotor(K.matrix_to_rotor(R).reshape(batch + (4,))), out(t.reshape(batch + (3,)))
+
+
+# --------------------------------------------------------------------------------------------
+# homography
+# --------------------------------------------------------------------------------------------
+def estimate_homography(
+    points1: Any,
+    points2: Any,
+    *,
+    ransac: RansacOptions | dict | bool | None = None,
+    refine: bool = True,
+) -> HomographyEstimate:
+    """Homography x2 ~ H x1 between two images (pixels), batched.
+
+    Args:
+        points1, points2: (..., N, 2), N >= 4 (batch dims broadcast).
+        ransac: None (all points inliers: normalised DLT), or True / :class:`RansacOptions` /
+            dict: 4-point RANSAC (MSAC + LO) on the transfer error |x2 - pi(H x1)| in
+            pixels (default threshold 3 px, as OpenCV's ``findHomography``).
+        refine: LM on the symmetric transfer error over the inliers.
+
+    Returns:
+        :class:`HomographyEstimate`; failure (``TOO_FEW_INLIERS``, ``DEGENERATE``: the DLT
+        is singular / the points are collinear) gives the identity and success False.
+
+    Reference: Hartley & Zisserman, "Multiple View Geometry", 2nd ed., sec. 4.1-4.2, 4.8.
+    """
+    out = _Out(points1, points2)
+    p1, p2, batch = _pair(points1, points2, 4, "a homography")
+    if p1.shape[-1] != 2:
+        raise ShapeError(f"points1: expected shape (..., N, 2), got {p1.shape}")
+    opts = _ransac_options(ransac)
+    n = p1.shape[-2]
+    B = int(np.prod(batch)) if batch else 1
+    a1 = np.ascontiguousarray(p1.reshape(B, n, 2))
+    a2 = np.ascontiguousarray(p2.reshape(B, n, 2))
+    if opts is not None:
+        est = HomographyEstimator(refine=refine)
+        res = _run_ransac(est, (a1, a2), opts)
+        status = np.asarray(res.status, np.int64).reshape(B)
+        inl = np.asarray(res.inliers, bool).reshape(B, n)
+        n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
+        H = np.eye(3)[None].repeat(B, 0) if res.model is None else np.asarray(res.model).reshape(B, 3, 3)
+    else:
+        inl = np.ones((B, n), bool)
+        n_it = np.zeros(B, np.int64)
+        H = homography_dlt(a1, a2)
+        if refine:
+            H = _lm_homography(H, a1, a2, np.ones((B, n)), 50)
+        status = np.full(B, int(Status.OK), np.int64)
+    with np.errstate(all="ignore"):
+        sv = np.linalg.svd(H, compute_uv=False)
+    bad = ~np.isfinite(H).all((-2, -1)) | ~(sv[:, 2] > 1e-12 * sv[:, 0])
+    status = np.where((status == int(Status.OK)) & bad, int(Status.DEGENERATE), status)
+    ok = status == int(Status.OK)
+    H = np.where(ok[:, None, None], H, np.eye(3))
+    h22 = H[:, 2, 2]
+    big = np.abs(h22) > 1e-8 * np.linalg.norm(H, axis=(-2, -1))
+    H = H / np.where(big, h22, 1.0)[:, None, None]
+    r, _ = _sym_transfer(H, a1, a2, False)
+    r2 = (r * r).reshape(B, 2, n, 2).sum(-1).sum(1)
+    ninl = inl.sum(-1)
+    cost = np.sqrt(np.sum(np.where(inl, r2, 0.0), -1) / np.maximum(2 * ninl, 1))
+    cost = np.where(np.isfinite(cost), cost, np.inf)
+    shape = lambda a, tail=(): a.reshape(batch + tail)
+    return HomographyEstimate(
+        matrix=out(shape(H, (3, 3))),
+        success=out(shape(ok)),
+        status=out(shape(status)),
+        inliers=out(shape(inl, (n,))),
+        num_inliers=out(shape(ninl.astype(np.int64))),
+        num_iterations=out(shape(n_it)),
+        cost=out(shape(cost)),
+    )
+
+
+def decompose_homography(
+    H: Any,
+    camera1: Any = None,
+    camera2: Any = None,
+    points1: Any = None,
+    points2: Any = None,
+) -> HomographyDecomposition:
+    """Decompose a plane-induced homography into rotation, translation and plane normal.
+
+    Model: with x2 ~ H x1 in pixels and K1, K2 the intrinsics, the calibrated
+    Hc = K2^-1 H K1 ~ R + t n^T / d (X2 = R X1 R~ + t; the plane n^T X1 = d, d > 0).
+
+    Args:
+        H: (..., 3, 3) homography (any scale).
+        camera1, camera2: cameras / 3x3 K (None = identity: H is already calibrated);
+            camera2 None = camera1.
+        points1, points2: optional (..., N, 2) pixel correspondences: keep only the
+            solutions with the plane in front of both cameras for every point (as
+            ``cv2.filterHomographyDecompByVisibleRefpoints``).
+
+    Returns:
+        :class:`HomographyDecomposition` with the four solutions of
+        ``cv2.decomposeHomographyMat`` (same set; the order may differ).
+    """
+    like = [x for x in (H, points1, points2) if x is not None]
+    out = _Out(*like)
+    Hm = _np64(H, "H")
+    if Hm.ndim < 2 or Hm.shape[-2:] != (3, 3):
+        raise ShapeError(f"H: expected shape (..., 3, 3), got {Hm.shape}")
+    cam1 = None if camera1 is None else _camera(camera1, "camera1")
+    cam2 = cam1 if camera2 is None else _camera(camera2, "camera2")
+    if cam1 is not None:
+        Hm = np.linalg.inv(cam2.K) @ Hm @ cam1.K
+    if not np.all(np.abs(np.linalg.det(Hm)) > 0):
+        raise ShapeError("H: singular homography (det = 0)")
+    Rs, ts, ns, rot_only = _decompose_h(Hm)
+    batch = Hm.shape[:-2]
+    valid = np.ones(batch + (4,), bool)
+    valid = np.where(rot_only[..., None], np.arange(4) == 0, valid)
+    if (points1 is None) != (points2 is None):
+        raise OptionError("points1, points2: give both or neither")
+    if points1 is not None:
+        p1, p2, pb = _pair(points1, points2, 1, "the visibility test")
+        x1, _ = _normalised(p1, cam1, "points1")
+        x2, _ = _normalised(p2, cam2, "points2")
+        try:
+            bb = tuple(np.broadcast_shapes(batch, pb))
+        except ValueError:
+            raise ShapeError(f"batch shapes do not broadcast: H {batch}, points1 {pb}") from None
+        vis = visible_solutions(np.broadcast_to(Rs, bb + (4, 3, 3)), np.broadcast_to(ns, bb + (4, 3)),
+                                np.broadcast_to(x1, bb + x1.shape[-2:]), np.broadcast_to(x2, bb + x2.shape[-2:]))
+        valid = np.broadcast_to(valid, bb + (4,)) & vis
+        Rs, ts, ns = (np.broadcast_to(a, bb + a.shape[len(batch):]) for a in (Rs, ts, ns))
+        rot_only = np.broadcast_to(rot_only, bb)
+    comps = K.matrix_to_rotor(np.ascontiguousarray(Rs))
+    return HomographyDecomposition(
+        rotors=out.rotor(comps),
+        translations=out(np.ascontiguousarray(ts)),
+        normals=out(np.ascontiguousarray(ns)),
+        valid=out(np.ascontiguousarray(valid)),
+        num_valid=out(np.sum(valid, -1).astype(np.int64)),
+        rotation_only=out(np.ascontiguousarray(rot_only)),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# fundamental matrix
+# --------------------------------------------------------------------------------------------
+def estimate_fundamental(
+    points1: Any,
+    points2: Any,
+    *,
+    ransac: RansacOptions | dict | bool | None = None,
+    refine: bool = True,
+) -> FundamentalEstimate:
+    """Fundamental matrix x2^T F x1 = 0 (pixels, uncalibrated), batched.
+
+    Args:
+        points1, points2: (..., N, 2) pixels; N >= 7 (N = 7 without RANSAC: the seven-point
+            solver, ``DEGENERATE`` when it has several real solutions).
+        ransac: None (normalised eight-point on all points, N >= 8), or True /
+            :class:`RansacOptions` / dict: seven-point RANSAC on the Sampson error in pixels
+            (default 1 px).
+        refine: Sampson-reweighted eight-point on the inliers (minimises the Sampson error).
+
+    Returns:
+        :class:`FundamentalEstimate` (failure: zero matrix, success False).
+
+    Reference: Hartley 1997; Hartley & Zisserman 2004, sec. 11.1-11.6.
+    """
+    out = _Out(points1, points2)
+    p1, p2, batch = _pair(points1, points2, 7, "a fundamental matrix")
+    if p1.shape[-1] != 2:
+        raise ShapeError(f"points1: expected shape (..., N, 2), got {p1.shape}")
+    opts = _ransac_options(ransac)
+    n = p1.shape[-2]
+    B = int(np.prod(batch)) if batch else 1
+    a1 = np.ascontiguousarray(p1.reshape(B, n, 2))
+    a2 = np.ascontiguousarray(p2.reshape(B, n, 2))
+    est = FundamentalEstimator(refine=refine)
+    if opts is not None:
+        res = _run_ransac(est, (a1, a2), opts)
+        status = np.asarray(res.status, np.int64).reshape(B)
+        inl = np.asarray(res.inliers, bool).reshape(B, n)
+        n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
+        F = np.zeros((B, 3, 3)) if res.model is None else np.asarray(res.model).reshape(B, 3, 3)
+    else:
+        inl = np.ones((B, n), bool)
+        n_it = np.zeros(B, np.int64)
+        if n == 7:
+            Fs, v = fundamental_seven_point(a1, a2)
+            k = np.argmax(v, -1)
+            F = np.take_along_axis(Fs, k[:, None, None, None], 1)[:, 0]
+            status = np.where(v.sum(-1) == 1, int(Status.OK), int(Status.DEGENERATE))
+        else:
+            F = fundamental_eight_point(a1, a2)
+            if refine:
+                F = est.refit((a1, a2), np.ones((B, n)), F.reshape(B, 9)).reshape(B, 3, 3)
+            status = np.full(B, int(Status.OK), np.int64)
+    fin = np.isfinite(F).all((-2, -1)) & (np.linalg.norm(F, axis=(-2, -1)) > 0)
+    status = np.where((status == int(Status.OK)) & ~fin, int(Status.DEGENERATE), status)
+    ok = status == int(Status.OK)
+    F = np.where(ok[:, None, None] & fin[:, None, None], F, 0.0)
+    F = F / np.maximum(np.linalg.norm(F, axis=(-2, -1), keepdims=True), 1e-300)
+    r2 = est.squared_residuals((a1, a2), F.reshape(B, 1, 9))[:, 0]
+    ninl = inl.sum(-1)
+    cost = np.sqrt(np.sum(np.where(inl, r2, 0.0), -1) / np.maximum(ninl, 1))
+    cost = np.where(np.isfinite(cost), cost, np.inf)
+    shape = lambda a, tail=(): a.reshape(batch + tail)
+    return FundamentalEstimate(
+        matrix=out(shape(F, (3, 3))),
+        success=out(shape(ok)),
+        status=out(shape(status)),
+        inliers=out(shape(inl, (n,))),
+        num_inliers=out(shape(ninl.astype(np.int64))),
+        num_iterations=out(shape(n_it)),
+        cost=out(shape(cost)),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# triangulation
+# --------------------------------------------------------------------------------------------
+def triangulate_points(
+    points1: Any,
+    points2: Any,
+    rotor: Any,
+    translation: Any,
+    camera1: Any = None,
+    camera2: Any = None,
+    *,
+    method: str = "optimal",
+) -> Triangulation:
+    """Triangulate correspondences seen from two posed views (camera 1 at the origin).
+
+    Model: X2 = R X1 R~ + t (cam2_from_cam1); the result X1 is in camera 1's frame.
+
+    Args:
+        points1, points2: (..., N, 2) pixels through ``camera1`` / ``camera2`` (or, without
+            cameras, normalised coordinates (..., N, 2) / bearings (..., N, 3)).
+        rotor: :class:`Rotor` or components (..., 4); translation: (..., 3) (any length:
+            the points come out in its units).
+        method: ``"optimal"`` (Lindstrom niter2: the Hartley-Sturm optimum of the image
+            errors, needs points with positive z), ``"midpoint"`` or ``"linear"``
+            (linear-eigen DLT).
+
+    Returns:
+        :class:`Triangulation` (points, depths in both cameras, in_front, parallax).
+    """
+    if method not in TRIANGULATION_METHODS:
+        raise OptionError(f"method: expected one of {TRIANGULATION_METHODS}, got {method!r}")
+    comps = rotor.components if isinstance(rotor, Rotor) else rotor
+    out = _Out(points1, points2, comps, translation)
+    p1, p2, batch = _pair(points1, points2, 1, "triangulation")
+    cam1 = None if camera1 is None else _camera(camera1, "camera1")
+    cam2 = cam1 if camera2 is None else _camera(camera2, "camera2")
+    rc = _np64(comps, "rotor")
+    tv = _np64(translation, "translation")
+    if rc.shape[-1] != 4:
+        raise ShapeError(f"rotor: expected shape (..., 4), got {rc.shape}")
+    if tv.shape[-1] != 3:
+        raise ShapeError(f"translation: expected shape (..., 3), got {tv.shape}")
+    if method == "optimal" or cam1 is not None or p1.shape[-1] == 2:
+        x1, _ = _normalised(p1, cam1, "points1")
+        x2, _ = _normalised(p2, cam2, "points2")
+    else:
+        x1, x2 = p1, p2
+    try:
+        bb = tuple(np.broadcast_shapes(batch, rc.shape[:-1], tv.shape[:-1]))
+    except ValueError:
+        raise ShapeError(f"batch shapes do not broadcast: points1 {batch}, rotor {rc.shape[:-1]}, "
+                         f"translation {tv.shape[:-1]}") from None
+    R = np.broadcast_to(K.rotor_to_matrix(rc), bb + (3, 3))
+    t = np.broadcast_to(tv, bb + (3,))
+    fn = {"optimal": optimal, "midpoint": midpoint, "linear": linear_eigen}[method]
+    with np.errstate(all="ignore"):
+        X = fn(R, t, x1, x2)
+    X = np.where(np.isfinite(X), X, 0.0)
+    X2 = X @ np.swapaxes(R, -1, -2) + t[..., None, :]
+    depths = np.stack([X[..., 2], X2[..., 2]], -1)
+    c2 = -(t[..., None, :] @ R)[..., 0, :]  # camera 2's centre in camera 1: -R^T t
+    d1 = X
+    d2 = X - c2[..., None, :]
+    cosang = np.sum(d1 * d2, -1) / np.maximum(np.linalg.norm(d1, axis=-1) * np.linalg.norm(d2, axis=-1), 1e-300)
+    parallax = np.arccos(np.clip(cosang, -1.0, 1.0))
+    return Triangulation(points3d=out(X), depths=out(depths),
+                         in_front=out((depths[..., 0] > 0) & (depths[..., 1] > 0)),
+                         parallax=out(parallax))
