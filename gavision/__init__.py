@@ -62,6 +62,18 @@ _LAZY: dict[str, str] = {
     "estimate_absolute_pose": "absolute_pose",
     "refine_absolute_pose": "absolute_pose",
     "AbsolutePoseEstimate": "absolute_pose",
+    # two-view
+    "estimate_relative_pose": "two_view",
+    "refine_relative_pose": "two_view",
+    "estimate_homography": "two_view",
+    "decompose_homography": "two_view",
+    "estimate_fundamental": "two_view",
+    "triangulate_points": "two_view",
+    "RelativePoseEstimate": "two_view",
+    "HomographyEstimate": "two_view",
+    "HomographyDecomposition": "two_view",
+    "FundamentalEstimate": "two_view",
+    "Triangulation": "two_view",
     # robust
     "ransac": "robust",
     "RansacOptions": "robust",
@@ -112,6 +124,17 @@ __all__ = [
     "AbsolutePoseEstimate",
     "ransac",
     "RansacOptions",
+    "estimate_relative_pose",
+    "refine_relative_pose",
+    "estimate_homography",
+    "decompose_homography",
+    "estimate_fundamental",
+    "triangulate_points",
+    "RelativePoseEstimate",
+    "HomographyEstimate",
+    "HomographyDecomposition",
+    "FundamentalEstimate",
+    "Triangulation",
 ]
 
 
@@ -149,3 +172,16 @@ if TYPE_CHECKING:  # pragma: no cover
     )
     from .robust import RansacOptions, ransac
     from .rotor import exp, log
+    from .two_view import (
+        FundamentalEstimate,
+        HomographyDecomposition,
+        HomographyEstimate,
+        RelativePoseEstimate,
+        Triangulation,
+        decompose_homography,
+        estimate_fundamental,
+        estimate_homography,
+        estimate_relative_pose,
+        refine_relative_pose,
+        triangulate_points,
+    )

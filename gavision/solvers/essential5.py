@@ -73,11 +73,12 @@ def nullspace_basis(x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
     """(..., 4, 3, 3): a basis of the 3x3 matrices E with x2_k^T E x1_k = 0 for 5 pairs.
 
     x1, x2: (..., 5, 3) homogeneous points. The rows of the epipolar system are
-    outer(x2_k, x1_k) flattened; its null space is the last four right singular vectors.
+    outer(x2_k, x1_k) flattened; its null space is spanned by the last four columns of the
+    complete QR factorisation of the system's transpose (cheaper than an SVD).
     """
     a = (x2[..., :, :, None] * x1[..., :, None, :]).reshape(x1.shape[:-2] + (5, 9))
-    _, _, vh = np.linalg.svd(a, full_matrices=True)
-    return vh[..., 5:, :].reshape(x1.shape[:-2] + (4, 3, 3))
+    q, _ = np.linalg.qr(np.swapaxes(a, -1, -2), mode="complete")
+    return np.swapaxes(q[..., :, 5:], -1, -2).reshape(x1.shape[:-2] + (4, 3, 3))
 
 
 def _constraints(basis: np.ndarray) -> np.ndarray:

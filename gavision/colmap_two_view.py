@@ -1,0 +1,122 @@
+"""pycolmap-style two-view wrappers backed by gavision: the argument order and dictionary keys
+of ``pycolmap.estimate_relative_pose``, ``estimate_essential_matrix``,
+``estimate_fundamental_matrix`` and ``estimate_homography_matrix``.
+
+Departure: pycolmap returns ``None`` when estimation fails; these return the same
+dictionary with ``success = False`` (and the gavision ``status`` code), so callers never
+branch on the type.
+
+``cam2_from_cam1`` is a :class:`Rigid` (rotor, translation) value with
+:meth:`Rigid.to_pycolmap` (a ``pycolmap.Rigid3d``, imported only then). Options: a
+:class:`gavision.RansacOptions`, a dict of its fields, or a ``pycolmap.RANSACOptions``
+(``max_error``, ``confidence``, ``min_num_trials``, ``max_num_trials`` are read).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .errors import OptionError
+from .robust.options import RansacOptions
+from .rotor import Rotor
+
+__all__ = ["Rigid", "estimate_relative_pose", "estimate_essential_matrix",
+           "estimate_fundamental_matrix", "estimate_homography_matrix"]
+
+
+@dataclass(frozen=True, eq=False)
+class Rigid:
+    """A rigid transform tgt_from_src: x_tgt = R x_src R~ + t."""
+
+    rotor: Rotor
+    translation: np.ndarray
+
+    def to_pycolmap(self) -> Any:
+        """``pycolmap.Rigid3d`` (quaternion xyzw, translation)."""
+        import pycolmap
+
+        q = np.asarray(self.rotor.as_quat())  # scipy order xyzw
+        return pycolmap.Rigid3d(pycolmap.Rotation3d(q), np.asarray(self.translation, np.float64))
+
+    def matrix(self) -> np.ndarray:
+        """(3, 4) [R | t]."""
+        return np.concatenate([np.asarray(self.rotor.as_matrix()), np.asarray(self.translation).reshape(3, 1)], 1)
+
+
+def _options(options: Any, default_threshold: float) -> RansacOptions:
+    if options is None:
+        return RansacOptions(threshold=default_threshold, confidence=0.99999, max_iterations=10000,
+                             min_iterations=100)
+    if isinstance(options, RansacOptions):
+        return options if options.threshold is not None else options.replace(threshold=default_threshold)
+    if isinstance(options, dict):
+        o = RansacOptions.from_dict(options)
+        return o if o.threshold is not None else o.replace(threshold=default_threshold)
+    if hasattr(options, "max_error") and hasattr(options, "max_num_trials"):
+        return RansacOptions(threshold=float(options.max_error),
+                             confidence=min(float(options.confidence), 1.0 - 1e-12),
+                             min_iterations=int(options.min_num_trials),
+                             max_iterations=max(int(options.max_num_trials), int(options.min_num_trials)))
+    raise OptionError(f"options: expected a RansacOptions, a dict or a pycolmap.RANSACOptions, "
+                      f"got {type(options).__name__}")
+
+
+def _pose_dict(est: Any) -> dict[str, Any]:
+    return {
+        "cam2_from_cam1": Rigid(Rotor(np.asarray(est.rotor.components)), np.asarray(est.translation)),
+        "num_inliers": int(est.num_inliers),
+        "inlier_mask": np.asarray(est.inliers, bool),
+        "success": bool(est.success),
+        "status": int(est.status),
+    }
+
+
+def estimate_relative_pose(camera1: Any, points2D1: Any, camera2: Any, points2D2: Any,
+                           options: Any = None) -> dict[str, Any]:
+    """pycolmap's ``estimate_relative_pose(camera1, points2D1, camera2, points2D2, options)``:
+    five-point LO-RANSAC + Sampson refinement (:func:`gavision.estimate_relative_pose`).
+
+    Returns ``{"cam2_from_cam1": Rigid, "num_inliers", "inlier_mask", "success", "status"}``;
+    default threshold 4 px (COLMAP's ``max_error``).
+    """
+    from .two_view import estimate_relative_pose as _est
+
+    est = _est(points2D1, points2D2, camera1, camera2, ransac=_options(options, 4.0))
+    return _pose_dict(est)
+
+
+def estimate_essential_matrix(points2D1: Any, points2D2: Any, camera1: Any, camera2: Any,
+                              options: Any = None) -> dict[str, Any]:
+    """pycolmap's ``estimate_essential_matrix(points2D1, points2D2, camera1, camera2, options)``:
+    the dictionary of :func:`estimate_relative_pose` plus ``"E"`` (3, 3)."""
+    from .two_view import estimate_relative_pose as _est
+
+    est = _est(points2D1, points2D2, camera1, camera2, ransac=_options(options, 4.0))
+    out = _pose_dict(est)
+    out["E"] = np.asarray(est.essential_matrix, np.float64)
+    return out
+
+
+def estimate_fundamental_matrix(points2D1: Any, points2D2: Any, options: Any = None) -> dict[str, Any]:
+    """pycolmap's ``estimate_fundamental_matrix(points2D1, points2D2, options)``:
+    ``{"F", "num_inliers", "inlier_mask", "success", "status"}``."""
+    from .two_view import estimate_fundamental
+
+    est = estimate_fundamental(points2D1, points2D2, ransac=_options(options, 4.0))
+    return {"F": np.asarray(est.matrix, np.float64), "num_inliers": int(est.num_inliers),
+            "inlier_mask": np.asarray(est.inliers, bool), "success": bool(est.success),
+            "status": int(est.status)}
+
+
+def estimate_homography_matrix(points2D1: Any, points2D2: Any, options: Any = None) -> dict[str, Any]:
+    """pycolmap's ``estimate_homography_matrix(points2D1, points2D2, options)``:
+    ``{"H", "num_inliers", "inlier_mask", "success", "status"}`` (H[2, 2] = 1)."""
+    from .two_view import estimate_homography
+
+    est = estimate_homography(points2D1, points2D2, ransac=_options(options, 4.0))
+    return {"H": np.asarray(est.matrix, np.float64), "num_inliers": int(est.num_inliers),
+            "inlier_mask": np.asarray(est.inliers, bool), "success": bool(est.success),
+            "status": int(est.status)}
