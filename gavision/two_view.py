@@ -96,7 +96,8 @@ class RelativePoseEstimate:
 
     Attributes:
         rotor: :class:`Rotor` (...): cam2_from_cam1 rotation R (X2 = R X1 R~ + t).
-        translation: (..., 3) unit translation direction t (zero on failure without model).
+        translation: (..., 3) unit translation direction t (zero on failure without model
+            and for a pure rotation, where the rotor is the rotation-only fit).
         essential_matrix: (..., 3, 3) E = [t]x R (x2^T E x1 = 0 on normalised points).
         success: (...) bool, ``status == Status.OK``.
         status: (...) int :class:`Status` codes (see the module docstring).
@@ -531,7 +532,7 @@ def _pi(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _sq_transfer(H: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
     """|p2 - pi(H p1)|^2 for H (A, M, 3, 3), points (A, N, 2): (A, M, N)."""
-    q = np.einsum("amij,anj->amni", H[..., :2], p1) + H[:, :, None, :2, 2]
+    q = np.einsum("amij,anj->amni", H[..., :2, :2], p1) + H[:, :, None, :2, 2]
     z = np.einsum("amj,anj->amn", H[..., 2, :2], p1) + H[:, :, None, 2, 2]
     ok = z != 0
     zs = np.where(ok, z, 1.0)
@@ -843,7 +844,7 @@ def _degeneracy(x1, x2, inl, R, t, tau_n):
             Rp = np.where(one[:, None, None], Rk, Rp)
             tp = np.where(one[:, None], tk, tp)
             pstat = np.where(one, 1, np.where(planar & (nv >= 2), 2, 0))
-    return pure, Rp, tp, pstat
+    return pure, Rp, tp, pstat, Rr
 
 
 def estimate_relative_pose(
@@ -949,7 +950,7 @@ def estimate_relative_pose(
     ok = status == int(Status.OK)
     # degeneracies of the inlier set
     if ok.any():
-        pure, Rp, tp, pstat = _degeneracy(x1, x2, inl, R, t, tau / f)
+        pure, Rp, tp, pstat, Rr = _degeneracy(x1, x2, inl, R, t, tau / f)
         repl = ok & (pstat == 1)
         if repl.any() and refine:
             Rq, tq, _ = _lm_relpose(Rp, tp, x1, x2, inl.astype(np.float64), "l2", 1.0, 50)
@@ -958,6 +959,10 @@ def estimate_relative_pose(
         R = np.where(repl[:, None, None], Rp, R)
         t = np.where(repl[:, None], tp, t)
         status = np.where(ok & (pure | (pstat == 2)), int(Status.DEGENERATE), status)
+        # pure rotation: the rotation-only fit is the best rotation; t is unobservable (0)
+        pure_ok = ok & pure
+        R = np.where(pure_ok[:, None, None], Rr, R)
+        t = np.where(pure_ok[:, None], 0.0, t)
     # cheirality of the final pose on the inliers
     depths = ray_depths(R, t, x1, x2)
     front = (depths[..., 0] > 0) & (depths[..., 1] > 0)
