@@ -115,7 +115,8 @@ def recoverPose(E: Any, points1: Any, points2: Any, cameraMatrix: Any, R: Any = 
     mask``: the decomposition of E with the most (masked) points in front of both cameras.
 
     Returns the count of those points, R (3, 3) float64 (cam2_from_cam1), the unit t (3, 1)
-    and the (N, 1) uint8 mask (255 = inlier in front, as OpenCV), with the points at a
+    and the (N, 1) uint8 mask (the input mask's value, or 255 without one, on the inliers in
+    front; 0 elsewhere, as OpenCV), with the points at a
     triangulated distance beyond 50 (|t| = 1) excluded as OpenCV does.
     """
     from .camera import as_camera
@@ -137,7 +138,11 @@ def recoverPose(E: Any, points1: Any, points2: Any, cameraMatrix: Any, R: Any = 
     lam = ray_depths(Rm, tv, x1, x2)
     X = midpoint(Rm, tv, x1, x2)
     front = keep & (lam[:, 0] > 0) & (lam[:, 1] > 0) & (np.linalg.norm(X, axis=-1) < 50.0)
-    return int(front.sum()), Rm, tv.reshape(3, 1), _mask_out(front, 255)
+    if mask is None:
+        out = _mask_out(front, 255)
+    else:  # OpenCV keeps the caller's mask values on the points that pass
+        out = np.where(front, np.asarray(mask).reshape(-1), 0).astype(np.uint8).reshape(-1, 1)
+    return int(front.sum()), Rm, tv.reshape(3, 1), out
 
 
 def findHomography(srcPoints: Any, dstPoints: Any, method: int = 0,
