@@ -1,0 +1,445 @@
+"""Two-view geometry: relative pose (essential matrix) and homography, gavision vs OpenCV
+(findEssentialMat RANSAC / USAC_MAGSAC + recoverPose, findHomography RANSAC / USAC_MAGSAC),
+pycolmap (estimate_relative_pose, estimate_homography_matrix), PoseLib
+(estimate_relative_pose, estimate_homography) and kornia (find_fundamental,
+find_homography_dlt; no RANSAC, so only in the outlier-free cases).
+
+Cases (synthetic, K = [[500, 0, 320], [0, 520, 240]], N points in front of both cameras):
+noise 0.5 / 1 / 2 px; outliers 0-90 % at 0.5 px; a planar scene; a small baseline; and the
+real pair graf1 / graf3 (OpenCV sample data with its ground-truth homography H1to3p) matched
+with SIFT and the ratio test. Every library gets the same points, the same threshold (2 sigma,
+at least 1 px) and the same cap on RANSAC iterations.
+
+Metrics: rotation error (deg), translation-direction error (deg), success (within 2 deg and
+5 deg) against the rate each library reported, inliers, time. Homographies: the median
+transfer error against the ground-truth homography on the clean points (px).
+
+Timing: gavision solves the problems of a case in one batched call (problems_per_call = P);
+the peers are timed one call per problem and the median per-problem time is reported. Each
+call runs once (RANSAC calls cost up to seconds here; repeats would not change the ratios).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..harness import Context, Timing, guarded, summarize_errors
+
+NAME = "two_view"
+K = np.array([[500.0, 0.0, 320.0], [0.0, 520.0, 240.0], [0.0, 0.0, 1.0]])
+DATA = Path(__file__).resolve().parent.parent / "data" / "graf"
+
+
+# ------------------------------------------------------------------------------------ problems
+def _seed(ctx: Context, *parts: Any) -> int:
+    h = 0
+    for p in (ctx.config.seed, *parts):
+        for ch in str(p):
+            h = (h * 131 + ord(ch)) % (2**31 - 1)
+    return h
+
+
+def make_pair(P: int, N: int, seed: int, *, noise: float = 0.0, outliers: float = 0.0,
+              planar: bool = False, baseline: float = 1.0, angle: float = 0.15,
+              depth: float = 6.0) -> dict[str, np.ndarray]:
+    """P two-view problems: pixels u1, u2 (P, N, 2), R (P, 3, 3), unit t (P, 3),
+    clean pixels c1, c2, inlier mask (P, N)."""
+    rng = np.random.default_rng(seed)
+    from scipy.spatial.transform import Rotation as Rot
+
+    R = Rot.from_rotvec(rng.normal(size=(P, 3)) * angle).as_matrix()
+    c2 = rng.normal(size=(P, 3))
+    c2 = c2 / np.linalg.norm(c2, axis=-1, keepdims=True) * baseline
+    t = -(R @ c2[..., None])[..., 0]
+    if planar:
+        uv = rng.uniform(-0.5, 0.5, (P, N, 2)) * depth
+        X = np.concatenate([uv, np.full((P, N, 1), depth)], -1)
+        X[..., 2] += 0.3 * X[..., 0] - 0.2 * X[..., 1]
+    else:
+        X = rng.uniform(-2, 2, (P, N, 3)) + [0, 0, depth]
+    X2 = X @ np.swapaxes(R, -1, -2) + t[:, None]
+    f, c = np.array([K[0, 0], K[1, 1]]), K[:2, 2]
+    c1 = X[..., :2] / X[..., 2:] * f + c
+    c2p = X2[..., :2] / X2[..., 2:] * f + c
+    u1 = c1 + rng.normal(size=c1.shape) * noise
+    u2 = c2p + rng.normal(size=c1.shape) * noise
+    no = int(round(outliers * N))
+    inl = np.ones((P, N), bool)
+    if no:
+        u2[:, :no] = rng.uniform([0, 0], [640, 480], (P, no, 2))
+        inl[:, :no] = False
+    tn = np.linalg.norm(t, axis=-1, keepdims=True)
+    return {"u1": u1, "u2": u2, "R": R, "t": t / np.where(tn > 0, tn, 1.0), "c1": c1, "c2": c2p,
+            "inliers": inl}
+
+
+def _rot_deg(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
+    c = (np.trace(Ra @ np.swapaxes(Rb, -1, -2), axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def _dir_deg(ta: np.ndarray, tb: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(ta, axis=-1) * np.linalg.norm(tb, axis=-1)
+    c = np.sum(ta * tb, -1) / np.where(n > 0, n, 1.0)
+    return np.where(n > 0, np.degrees(np.arccos(np.clip(c, -1.0, 1.0))), 180.0)
+
+
+# ---------------------------------------------------------------------- relative pose methods
+def _gv_relpose(prob: dict, tau: float, max_it: int) -> Callable[[], tuple]:
+    import gavision as gv
+
+    opts = gv.RansacOptions(threshold=tau, max_iterations=max_it, seed=0)
+
+    def run() -> tuple:
+        est = gv.estimate_relative_pose(prob["u1"], prob["u2"], K, ransac=opts)
+        return (np.asarray(est.rotor.as_matrix()), np.asarray(est.translation),
+                np.asarray(est.success), np.asarray(est.num_inliers))
+
+    return run
+
+
+def _cv_relpose(method_name: str) -> Callable:
+    import cv2
+
+    method = getattr(cv2, method_name)
+
+    def one(u1, u2, tau, max_it):
+        E, m = cv2.findEssentialMat(u1, u2, K, method, 0.9999, tau, max_it)
+        if E is None or E.shape[0] < 3:
+            return np.eye(3), np.zeros(3), False, 0
+        n, R, t, mask = cv2.recoverPose(E[:3], u1, u2, K, mask=m)
+        return R, t.ravel(), n > 0, int(np.count_nonzero(m))
+
+    return one
+
+
+def _poselib_relpose(u1, u2, tau, max_it):
+    import poselib
+
+    cam = {"model": "PINHOLE", "width": 640, "height": 480, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+    pose, info = poselib.estimate_relative_pose(u1, u2, cam, cam,
+                                                {"max_epipolar_error": tau, "max_iterations": max_it,
+                                                 "min_iterations": min(1000, max_it)})
+    return np.asarray(pose.R), np.asarray(pose.t), info.get("num_inliers", 0) > 0, int(info.get("num_inliers", 0))
+
+
+def _pycolmap_relpose(u1, u2, tau, max_it):
+    import pycolmap
+
+    cam = pycolmap.Camera(model="PINHOLE", width=640, height=480, params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    o = pycolmap.RANSACOptions()
+    o.max_error = tau
+    o.max_num_trials = max_it
+    o.min_num_trials = min(o.min_num_trials, max_it)
+    r = pycolmap.estimate_relative_pose(cam, u1, cam, u2, o)
+    if r is None:
+        return np.eye(3), np.zeros(3), False, 0
+    rig = r["cam2_from_cam1"]
+    return np.asarray(rig.rotation.matrix()), np.asarray(rig.translation), True, int(r["num_inliers"])
+
+
+def _kornia_relpose(u1, u2, tau, max_it):
+    import torch
+    from kornia.geometry.epipolar import essential_from_fundamental, find_fundamental
+    from kornia.geometry.epipolar import motion_from_essential_choose_solution
+
+    a = torch.as_tensor(u1[None], dtype=torch.float64)
+    b = torch.as_tensor(u2[None], dtype=torch.float64)
+    Kt = torch.as_tensor(K[None], dtype=torch.float64)
+    F = find_fundamental(a, b)
+    E = essential_from_fundamental(F, Kt, Kt)
+    out = motion_from_essential_choose_solution(E, Kt, Kt, a, b)
+    R, t = out[0], out[1]
+    return R[0].numpy(), t[0].numpy().ravel(), True, u1.shape[0]
+
+
+def _relpose_accuracy(R, t, rep, ninl, prob) -> dict[str, Any]:
+    rot = _rot_deg(R, prob["R"])
+    tdir = _dir_deg(t, prob["t"])
+    acc = summarize_errors(rot, tdir, 1.0, success_rot_deg=2.0, success_trans_rel=5.0, reported=rep)
+    acc["trans_dir_err_deg_median"] = acc.pop("trans_err_median")
+    acc.pop("trans_err_rel_median", None)
+    acc["inliers_mean"] = float(np.mean(ninl))
+    return acc
+
+
+def _record(ctx: Context, case: str, library: str, method: str, params: dict, times: list[float],
+            problems_per_call: int, acc: dict, reference: bool, note: str = "") -> None:
+    ts = sorted(times)
+    med = float(np.median(ts))
+    q1, q3 = float(np.percentile(ts, 25)), float(np.percentile(ts, 75))
+    timing = Timing(median=med, q1=q1, q3=q3, min=ts[0], max=ts[-1], repeats=len(ts), number=1)
+    ctx.add(suite=NAME, case=case, library=library, method=method, params=params, timing=timing,
+            problems_per_call=problems_per_call, accuracy=acc, reference=reference, note=note)
+
+
+def _relpose_case(ctx: Context, case: str, prob: dict, tau: float, max_it: int, params: dict,
+                  kornia: bool = False) -> None:
+    P = prob["u1"].shape[0]
+    label = f"{NAME}/{case}"
+
+    def gv_go() -> None:
+        ctx.tick(f"{label}: gavision")
+        run = _gv_relpose(prob, tau, max_it)
+        t0 = time.perf_counter()
+        R, t, rep, ninl = run()
+        dt = time.perf_counter() - t0
+        _record(ctx, case, "gavision", "estimate_relative_pose (5pt MSAC+LO, Sampson LM) [batched]",
+                params, [dt], P, _relpose_accuracy(R, t, rep, ninl, prob), True)
+
+    guarded(ctx, f"{label}: gavision", gv_go)
+    peers: list[tuple[str, str, Callable]] = []
+    try:
+        import cv2  # noqa: F401
+
+        peers.append(("opencv", "findEssentialMat RANSAC + recoverPose", _cv_relpose("RANSAC")))
+        peers.append(("opencv", "findEssentialMat USAC_MAGSAC + recoverPose", _cv_relpose("USAC_MAGSAC")))
+    except ImportError as exc:
+        ctx.skip("opencv two-view", f"not installed ({exc})")
+    for lib, meth, fn, mod in (("poselib", "estimate_relative_pose", _poselib_relpose, "poselib"),
+                               ("pycolmap", "estimate_relative_pose", _pycolmap_relpose, "pycolmap")):
+        try:
+            __import__(mod)
+            peers.append((lib, meth, fn))
+        except ImportError as exc:
+            ctx.skip(f"{lib} two-view", f"not installed ({exc})")
+    if kornia:
+        try:
+            import kornia  # noqa: F401
+
+            peers.append(("kornia", "find_fundamental (8pt, all points) + motion_from_essential", _kornia_relpose))
+        except ImportError as exc:
+            ctx.skip("kornia two-view", f"not installed ({exc})")
+    for lib, meth, fn in peers:
+        def go(fn=fn, lib=lib, meth=meth) -> None:
+            ctx.tick(f"{label}: {lib} {meth}")
+            out, times = [], []
+            for i in range(P):
+                t0 = time.perf_counter()
+                out.append(fn(prob["u1"][i], prob["u2"][i], tau, max_it))
+                times.append(time.perf_counter() - t0)
+            R = np.stack([o[0] for o in out])
+            t = np.stack([np.asarray(o[1], float).reshape(3) for o in out])
+            rep = np.array([bool(o[2]) for o in out])
+            ninl = np.array([o[3] for o in out])
+            _record(ctx, case, lib, meth, params, times, 1, _relpose_accuracy(R, t, rep, ninl, prob), False)
+
+        guarded(ctx, f"{label}: {lib} {meth}", go)
+
+
+# ------------------------------------------------------------------------- homography methods
+def _transfer(H: np.ndarray, p: np.ndarray) -> np.ndarray:
+    q = np.concatenate([p, np.ones(p.shape[:-1] + (1,))], -1) @ np.swapaxes(H, -1, -2)
+    z = q[..., 2:]
+    return q[..., :2] / np.where(np.abs(z) > 1e-300, z, 1e-300)
+
+
+def _h_accuracy(Hs: np.ndarray, rep: np.ndarray, ninl: np.ndarray, Hgt: np.ndarray, pts: np.ndarray) -> dict:
+    """Median over problems of the median |pi(H x) - pi(Hgt x)| on the evaluation points (px)."""
+    e = np.array([np.median(np.linalg.norm(_transfer(H, p) - _transfer(G, p), axis=-1)) if np.isfinite(H).all()
+                  else np.inf for H, G, p in zip(Hs, Hgt, pts)])
+    e = np.where(np.isfinite(e), e, 1e6)
+    ok = e < 2.0
+    return {"transfer_err_px_median": float(np.median(e)), "transfer_err_px_p90": float(np.percentile(e, 90)),
+            "success_rate": float(np.mean(ok)), "reported_success_rate": float(np.mean(rep)),
+            "false_success_rate": float(np.mean(rep & ~ok)), "inliers_mean": float(np.mean(ninl)),
+            "num_problems": int(len(e))}
+
+
+def _h_peers(ctx: Context, with_kornia: bool) -> list[tuple[str, str, Callable]]:
+    out: list[tuple[str, str, Callable]] = []
+    try:
+        import cv2
+
+        def cvh(method):
+            def f(a, b, tau, max_it):
+                H, m = cv2.findHomography(a, b, method, tau, maxIters=max_it, confidence=0.9999)
+                if H is None:
+                    return np.eye(3), False, 0
+                return H, True, int(np.count_nonzero(m))
+
+            return f
+
+        out.append(("opencv", "findHomography RANSAC", cvh(cv2.RANSAC)))
+        out.append(("opencv", "findHomography USAC_MAGSAC", cvh(cv2.USAC_MAGSAC)))
+    except ImportError as exc:
+        ctx.skip("opencv homography", f"not installed ({exc})")
+    try:
+        import pycolmap
+
+        def pch(a, b, tau, max_it):
+            o = pycolmap.RANSACOptions()
+            o.max_error = tau
+            o.max_num_trials = max_it
+            o.min_num_trials = min(o.min_num_trials, max_it)
+            r = pycolmap.estimate_homography_matrix(a, b, o)
+            if r is None:
+                return np.eye(3), False, 0
+            return np.asarray(r["H"]), True, int(r["num_inliers"])
+
+        out.append(("pycolmap", "estimate_homography_matrix", pch))
+    except ImportError as exc:
+        ctx.skip("pycolmap homography", f"not installed ({exc})")
+    try:
+        import poselib
+
+        def plh(a, b, tau, max_it):
+            H, info = poselib.estimate_homography(a, b, {"max_reproj_error": tau, "max_iterations": max_it,
+                                                         "min_iterations": min(1000, max_it)})
+            return np.asarray(H), info.get("num_inliers", 0) > 0, int(info.get("num_inliers", 0))
+
+        out.append(("poselib", "estimate_homography", plh))
+    except ImportError as exc:
+        ctx.skip("poselib homography", f"not installed ({exc})")
+    if with_kornia:
+        try:
+            import torch
+            from kornia.geometry.homography import find_homography_dlt
+
+            def kh(a, b, tau, max_it):
+                H = find_homography_dlt(torch.as_tensor(a[None]), torch.as_tensor(b[None]))
+                return H[0].numpy(), True, a.shape[0]
+
+            out.append(("kornia", "find_homography_dlt (all points)", kh))
+        except ImportError as exc:
+            ctx.skip("kornia homography", f"not installed ({exc})")
+    return out
+
+
+def _homography_case(ctx: Context, case: str, u1: np.ndarray, u2: np.ndarray, Hgt: np.ndarray,
+                     pts: np.ndarray, tau: float, max_it: int, params: dict, kornia: bool) -> None:
+    import gavision as gv
+
+    P = u1.shape[0]
+    label = f"{NAME}/{case}"
+
+    def gv_go() -> None:
+        ctx.tick(f"{label}: gavision")
+        opts = gv.RansacOptions(threshold=tau, max_iterations=max_it, seed=0)
+        t0 = time.perf_counter()
+        est = gv.estimate_homography(u1, u2, ransac=opts)
+        dt = time.perf_counter() - t0
+        acc = _h_accuracy(np.asarray(est.matrix), np.asarray(est.success), np.asarray(est.num_inliers), Hgt, pts)
+        _record(ctx, case, "gavision", "estimate_homography (4pt MSAC+LO, symmetric-transfer LM) [batched]",
+                params, [dt], P, acc, True)
+
+    guarded(ctx, f"{label}: gavision", gv_go)
+    for lib, meth, fn in _h_peers(ctx, kornia):
+        def go(fn=fn, lib=lib, meth=meth) -> None:
+            ctx.tick(f"{label}: {lib} {meth}")
+            outs, times = [], []
+            for i in range(P):
+                t0 = time.perf_counter()
+                outs.append(fn(np.ascontiguousarray(u1[i]), np.ascontiguousarray(u2[i]), tau, max_it))
+                times.append(time.perf_counter() - t0)
+            Hs = np.stack([o[0] for o in outs])
+            acc = _h_accuracy(Hs, np.array([o[1] for o in outs]), np.array([o[2] for o in outs]), Hgt, pts)
+            _record(ctx, case, lib, meth, params, times, 1, acc, False)
+
+        guarded(ctx, f"{label}: {lib} {meth}", go)
+
+
+# --------------------------------------------------------------------------------- real pair
+def _graf_matches() -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """SIFT matches (ratio 0.8) of graf1 -> graf3 and the ground-truth H1to3p."""
+    import cv2
+
+    f1, f3, fx = DATA / "graf1.png", DATA / "graf3.png", DATA / "H1to3p.xml"
+    if not (f1.exists() and f3.exists() and fx.exists()):
+        return None
+    im1 = cv2.imread(str(f1), cv2.IMREAD_GRAYSCALE)
+    im3 = cv2.imread(str(f3), cv2.IMREAD_GRAYSCALE)
+    fs = cv2.FileStorage(str(fx), cv2.FILE_STORAGE_READ)
+    node = fs.getFirstTopLevelNode()
+    H = node.mat()
+    fs.release()
+    if H is None:  # the file is a plain 3x3 text matrix in some releases
+        H = np.loadtxt(str(fx))
+    sift = cv2.SIFT_create(nfeatures=4000)
+    k1, d1 = sift.detectAndCompute(im1, None)
+    k3, d3 = sift.detectAndCompute(im3, None)
+    m = cv2.BFMatcher().knnMatch(d1, d3, k=2)
+    good = [a for a, b in m if a.distance < 0.8 * b.distance]
+    p1 = np.array([k1[g.queryIdx].pt for g in good], np.float64)
+    p3 = np.array([k3[g.trainIdx].pt for g in good], np.float64)
+    return p1, p3, np.asarray(H, np.float64)
+
+
+def run(ctx: Context) -> None:
+    c = ctx.config
+    P = c.pick(tiny=2, quick=8, full=30)
+    N = c.pick(tiny=60, quick=200, full=500)
+    max_it = c.pick(tiny=200, quick=5000, full=10000)
+    noises = c.pick(tiny=[1.0], quick=[0.5, 1.0, 2.0], full=[0.5, 1.0, 2.0])
+    outl = c.pick(tiny=[0.5], quick=[0.0, 0.25, 0.5, 0.75, 0.9], full=[0.0, 0.25, 0.5, 0.75, 0.9])
+    for s in noises:
+        prob = make_pair(P, N, _seed(ctx, NAME, "noise", s), noise=s)
+        tau = max(1.0, 2.0 * s)
+        _relpose_case(ctx, f"relpose noise {s:g}px", prob, tau, max_it,
+                      {"P": P, "N": N, "noise_px": s, "outliers": 0.0, "threshold_px": tau}, kornia=True)
+    for o in outl:
+        prob = make_pair(P, N, _seed(ctx, NAME, "outl", o), noise=0.5, outliers=o)
+        _relpose_case(ctx, f"relpose outliers {int(round(100 * o))}%", prob, 1.0, max_it,
+                      {"P": P, "N": N, "noise_px": 0.5, "outliers": o, "threshold_px": 1.0}, kornia=o == 0.0)
+    prob = make_pair(P, N, _seed(ctx, NAME, "planar"), noise=0.5, outliers=0.25, planar=True)
+    _relpose_case(ctx, "relpose planar scene", prob, 1.0, max_it,
+                  {"P": P, "N": N, "noise_px": 0.5, "outliers": 0.25, "planar": True, "threshold_px": 1.0})
+    prob = make_pair(P, N, _seed(ctx, NAME, "small"), noise=0.5, outliers=0.25, baseline=0.25)
+    _relpose_case(ctx, "relpose small baseline (0.25 / depth 6)", prob, 1.0, max_it,
+                  {"P": P, "N": N, "noise_px": 0.5, "outliers": 0.25, "baseline": 0.25, "threshold_px": 1.0})
+    # homographies on planar scenes
+    for o in c.pick(tiny=[0.3], quick=[0.0, 0.3, 0.6], full=[0.0, 0.3, 0.6, 0.8]):
+        prob = make_pair(P, N, _seed(ctx, NAME, "H", o), noise=0.5, outliers=o, planar=True)
+        import gavision as gv
+
+        Hgt = np.asarray(gv.estimate_homography(prob["c1"], prob["c2"], refine=False).matrix)
+        _homography_case(ctx, f"homography outliers {int(round(100 * o))}%", prob["u1"], prob["u2"], Hgt,
+                         prob["c1"], 2.0, max_it, {"P": P, "N": N, "noise_px": 0.5, "outliers": o,
+                                                   "threshold_px": 2.0}, kornia=o == 0.0)
+    # the real pair
+    def real() -> None:
+        got = _graf_matches()
+        if got is None:
+            ctx.skip(f"{NAME}/graf1-graf3", f"data not found under {DATA}")
+            return
+        p1, p3, H = got
+        _homography_case(ctx, "homography real graf1-graf3 (SIFT)", p1[None], p3[None], H[None], p1[None],
+                         2.0, max_it, {"N": int(len(p1)), "threshold_px": 2.0}, kornia=False)
+
+    guarded(ctx, f"{NAME}/graf1-graf3", real)
+
+
+# ------------------------------------------------------------------------------ table helper
+def tables(path: str) -> str:
+    """Markdown tables of this suite's rows in a results.json (``python -m
+    benchmarks.suites.two_view bench-out/results.json``)."""
+    import json
+
+    recs = [r for r in json.loads(Path(path).read_text())["records"] if r["suite"] == NAME]
+    lines: list[str] = []
+    for kind, cols in (("relpose", ("rot_err_deg_median", "trans_dir_err_deg_median", "success_rate",
+                                    "reported_success_rate", "false_success_rate", "inliers_mean")),
+                       ("homography", ("transfer_err_px_median", "transfer_err_px_p90", "success_rate",
+                                       "reported_success_rate", "false_success_rate", "inliers_mean"))):
+        rows = [r for r in recs if r["case"].startswith(kind)]
+        if not rows:
+            continue
+        lines += ["", f"| case | library | method | {' | '.join(cols)} | ms / problem |",
+                  "|" + "---|" * (len(cols) + 4)]
+        for r in rows:
+            a = r["accuracy"]
+            vals = [f"{a[c]:.3g}" if isinstance(a.get(c), float) else str(a.get(c, "")) for c in cols]
+            ms = "" if r["per_problem_s"] is None else f"{1e3 * r['per_problem_s']:.1f}"
+            lines.append(f"| {r['case']} | {r['library']} | {r['method']} | {' | '.join(vals)} | {ms} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    import sys
+
+    print(tables(sys.argv[1]))
