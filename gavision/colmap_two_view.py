@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from .errors import OptionError
-from .robust.options import RansacOptions
+from .robust import RansacOptions
 from .rotor import Rotor
 
 __all__ = ["Rigid", "estimate_relative_pose", "estimate_essential_matrix",

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from .errors import OptionError, ShapeError
-from .robust.options import RansacOptions
+from .robust import RansacOptions
 
 __all__ = ["findEssentialMat", "recoverPose", "findHomography", "decomposeHomographyMat",
            "findFundamentalMat", "triangulatePoints", "RANSAC", "LMEDS", "RHO", "USAC_DEFAULT",

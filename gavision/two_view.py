@@ -46,8 +46,8 @@ from . import _kernels as K
 from ._backend import as_float, check_finite, is_torch, to_numpy
 from .errors import OptionError, ShapeError
 from .losses import check_loss, robust_cost, robust_weights
-from .robust.core import ransac as _run_ransac
-from .robust.options import RansacOptions
+from .robust import RansacOptions
+from .robust import ransac as _run_ransac
 from .rotor import Rotor
 from .solvers.essential5 import relative_pose_five_point
 from .solvers.fundamental import essential_eight_point, fundamental_eight_point, fundamental_seven_point
@@ -468,7 +468,7 @@ class RelativePoseEstimator:
     data = (x1, x2) normalised homogeneous points (A, N, 3) (z = 1); models (A, ..., 12) =
     (R row-major (9), unit t (3)); five-point minimal samples (up to 10 candidates, each
     with the cheirality-selected decomposition); residual the Sampson error times
-    ``scale`` (the focal length: pixels); LO = 10 LM steps (least squares) on the inliers;
+    ``scale`` (the focal length: pixels); LO = 4 LM steps (least squares) on the inliers;
     final refinement = LM with ``loss`` / ``loss_scale`` (residual units) on the inliers.
     """
 
@@ -477,7 +477,7 @@ class RelativePoseEstimator:
 
     def __init__(self, scale: float = 1.0, *, refine: bool = True, loss: str = "cauchy",
                  loss_scale: float | None = None, default_threshold: float = _DEFAULT_PX,
-                 lo_iterations: int = 10, max_iterations: int = 100):
+                 lo_iterations: int = 4, max_iterations: int = 100):
         self.scale = float(scale)
         self.default_threshold = float(default_threshold)
         self.loss = loss
@@ -494,7 +494,9 @@ class RelativePoseEstimator:
 
     def solve(self, data: tuple, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x1, x2 = data
-        R, t, valid = relative_pose_five_point(_gather(x1, idx), _gather(x2, idx))
+        # unpolished roots (~1e-10 relative) are ample for hypotheses; LO and the final
+        # refinement polish the winner
+        R, t, valid = relative_pose_five_point(_gather(x1, idx), _gather(x2, idx), polish=0)
         models = np.concatenate([R.reshape(R.shape[:-2] + (9,)), t], -1)
         return models, valid
 
@@ -565,7 +567,6 @@ class HomographyEstimator:
         s1, s2 = _gather(p1, idx), _gather(p2, idx)
         H = homography_dlt(s1, s2)
         valid = _not_collinear(s1) & _not_collinear(s2) & np.isfinite(H).all((-2, -1))
-        # orientation preserved: all four points on the same side (det signs agree)
         return H.reshape(H.shape[:-2] + (1, 9)), valid[..., None]
 
     def squared_residuals(self, data: tuple, models: np.ndarray) -> np.ndarray:
@@ -730,7 +731,6 @@ class FundamentalEstimator:
             ex1 = q1 @ np.swapaxes(F, -1, -2)
             etx2 = q2 @ F
             d2 = ex1[..., 0] ** 2 + ex1[..., 1] ** 2 + etx2[..., 0] ** 2 + etx2[..., 1] ** 2
-            med = np.median(np.where(w > 0, d2, np.nan), axis=-1) if False else None
             wk = w / np.where(d2 > 0, d2, np.inf)
             wk = wk / np.maximum(wk.max(-1, keepdims=True), 1e-300)
             Fn = fundamental_eight_point(p1, p2, wk)

@@ -191,11 +191,12 @@ def essential_five_point(x1: Any, x2: Any, *, polish: int = 1) -> tuple[np.ndarr
     return E, valid
 
 
-def relative_pose_five_point(x1: Any, x2: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def relative_pose_five_point(x1: Any, x2: Any, *, polish: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Relative poses (cam2_from_cam1) through five correspondences, with the cheirality test.
 
     Args:
         x1, x2: (..., 5, 3) bearings (or homogeneous normalised points with positive z).
+        polish: Gauss-Newton steps per root (:func:`essential_five_point`).
 
     Returns:
         ``(R (..., 10, 3, 3), t (..., 10, 3) unit, valid (..., 10))``: for each real root
@@ -206,6 +207,6 @@ def relative_pose_five_point(x1: Any, x2: Any) -> tuple[np.ndarray, np.ndarray, 
 
     x1 = np.asarray(x1, dtype=np.float64)
     x2 = np.asarray(x2, dtype=np.float64)
-    E, valid = essential_five_point(x1, x2)
+    E, valid = essential_five_point(x1, x2, polish=polish)
     R, t, nfront, _ = pose_from_essential(E, x1[..., None, :, :], x2[..., None, :, :])
     return R, t, valid & (nfront == 5)
