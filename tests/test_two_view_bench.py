@@ -1,0 +1,32 @@
+"""The two_view benchmark suite's cases run end to end and score every library the same way."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from benchmarks import harness
+from benchmarks.suites import two_view as suite
+
+
+def test_relpose_and_homography_cases_record_every_library():
+    ctx = harness.Context(harness.Config.for_mode("tiny"), quiet=True)
+    prob = suite.make_pair(2, 40, 1, noise=0.5, outliers=0.2)
+    assert (prob["inliers"].sum(-1) == 32).all()
+    suite._relpose_case(ctx, "relpose t", prob, 1.0, 100, {"P": 2}, kornia=True)
+    hp = suite.make_pair(2, 40, 2, noise=0.5, planar=True)
+    import gavision as gv
+
+    Hgt = np.asarray(gv.estimate_homography(hp["c1"], hp["c2"]).matrix)
+    suite._homography_case(ctx, "homography t", hp["u1"], hp["u2"], Hgt, hp["c1"], 2.0, 100, {"P": 2},
+                           kornia=True)
+    libs = {(r["case"], r["library"]) for r in ctx.records}
+    assert ("relpose t", "gavision") in libs and ("homography t", "gavision") in libs
+    assert not [s for s in ctx.skipped if "gavision" in s], ctx.skipped
+    g = next(r for r in ctx.records if r["case"] == "relpose t" and r["library"] == "gavision")
+    assert g["accuracy"]["rot_err_deg_median"] < 1.0 and g["problems_per_call"] == 2
+    h = next(r for r in ctx.records if r["case"] == "homography t" and r["library"] == "gavision")
+    assert h["accuracy"]["transfer_err_px_median"] < 1.0
+    # a wrong answer scores as wrong: the identity against a real motion
+    acc = suite._relpose_accuracy(np.broadcast_to(np.eye(3), (2, 3, 3)), prob["t"] * -1, np.ones(2, bool),
+                                  np.zeros(2), prob)
+    assert acc["success_rate"] == 0.0 and acc["false_success_rate"] == 1.0
