@@ -847,6 +847,21 @@ def _degeneracy(x1, x2, inl, R, t, tau_n):
     return pure, Rp, tp, pstat, Rr
 
 
+def _refine_on_inliers(R, t, x1, x2, valid, inl, tau_n):
+    """Cauchy-loss LM (scale tau) on the RANSAC inliers, the inliers re-evaluated, once more:
+    (R, t, inliers). Problems without inliers are left as they are."""
+    for it in (100, 50):
+        w = inl.astype(np.float64)
+        Rn, tn, _ = _lm_relpose(R, t, x1, x2, w, "cauchy", tau_n, it)
+        r = np.abs(sampson_errors(skew(tn) @ Rn, x1, x2))
+        new = valid & (r <= tau_n)
+        keep = (inl.sum(-1) >= 5) & np.isfinite(Rn).all((-2, -1)) & (new.sum(-1) >= 5)
+        R = np.where(keep[:, None, None], Rn, R)
+        t = np.where(keep[:, None], tn, t)
+        inl = np.where(keep[:, None], new, inl)
+    return R, t, inl
+
+
 def estimate_relative_pose(
     points1: Any,
     points2: Any,
@@ -923,7 +938,9 @@ def estimate_relative_pose(
     wv = valid.astype(np.float64)
     status = np.full(B, int(Status.OK), np.int64)
     if opts is not None:
-        est = RelativePoseEstimator(f, refine=refine, default_threshold=default_tau, loss_scale=tau)
+        # the final refinement runs below, not inside the core, whose rule "keep a refinement
+        # only if it loses no inlier" rejects most robust polishes of a noisy inlier set
+        est = RelativePoseEstimator(f, refine=False, default_threshold=default_tau, loss_scale=tau)
         res = _run_ransac(est, (x1, x2), opts, weights=None if valid.all() else wv)
         inl = np.asarray(res.inliers, bool)
         n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
@@ -935,6 +952,8 @@ def estimate_relative_pose(
             m = np.asarray(res.model).reshape(B, 12)
             R, t = m[:, :9].reshape(B, 3, 3), m[:, 9:]
         have = np.isfinite(R).all((-2, -1)) & np.isfinite(t).all(-1) & (np.linalg.norm(t, axis=-1) > 0.5)
+        if refine and have.any():
+            R, t, inl = _refine_on_inliers(R, t, x1, x2, valid, inl & have[:, None], tau / f)
     else:
         n_it = np.zeros(B, np.int64)
         inl = valid.copy()
@@ -1068,12 +1087,22 @@ def estimate_homography(
     a1 = np.ascontiguousarray(p1.reshape(B, n, 2))
     a2 = np.ascontiguousarray(p2.reshape(B, n, 2))
     if opts is not None:
-        est = HomographyEstimator(refine=refine)
+        est = HomographyEstimator(refine=False)  # refined below (see estimate_relative_pose)
         res = _run_ransac(est, (a1, a2), opts)
         status = np.asarray(res.status, np.int64).reshape(B)
         inl = np.asarray(res.inliers, bool).reshape(B, n)
         n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
         H = np.eye(3)[None].repeat(B, 0) if res.model is None else np.asarray(res.model).reshape(B, 3, 3)
+        tau = est.default_threshold if opts.threshold is None else opts.threshold
+        if refine:
+            for it in (50, 20):
+                ok_h = (inl.sum(-1) >= 4) & np.isfinite(H).all((-2, -1))
+                Hn = _lm_homography(np.where(ok_h[:, None, None], H, np.eye(3)), a1, a2,
+                                    inl.astype(np.float64), it)
+                new = _sq_transfer(Hn[:, None], a1, a2)[:, 0] <= tau * tau
+                keep = ok_h & np.isfinite(Hn).all((-2, -1)) & (new.sum(-1) >= 4)
+                H = np.where(keep[:, None, None], Hn, H)
+                inl = np.where(keep[:, None], new, inl)
     else:
         inl = np.ones((B, n), bool)
         n_it = np.zeros(B, np.int64)
