@@ -792,16 +792,18 @@ def _initial_pose(x1: np.ndarray, x2: np.ndarray, w: np.ndarray) -> tuple[np.nda
     return R, t, unique
 
 
-def _rotation_only(x1: np.ndarray, x2: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Least-squares rotation R with x2 ~ R x1 on unit bearings (weighted Kabsch), (B, 3, 3)."""
+def _rotation_only(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, tau_n: float) -> np.ndarray:
+    """Rotation R with x2 ~ R x1 on unit bearings, (B, 3, 3): rotation RANSAC
+    (:func:`gavision.estimate_rotation`) on the points of positive weight, since the
+    epipolar inliers of a wrong E hold outliers that would bias a least-squares fit."""
+    from .registration import estimate_rotation
+
     b1 = x1 / np.linalg.norm(x1, axis=-1, keepdims=True)
     b2 = x2 / np.linalg.norm(x2, axis=-1, keepdims=True)
-    Hc = np.swapaxes(b2, -1, -2) @ (w[..., None] * b1)
-    U, _, Vt = np.linalg.svd(Hc)
-    d = np.sign(np.linalg.det(U @ Vt))
-    D = np.ones(U.shape[:-1])
-    D[..., 2] = d
-    return (U * D[..., None, :]) @ Vt
+    opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=20, max_iterations=200,
+                         significance=0.0, min_inliers=3)
+    est = estimate_rotation(b1, b2, w, ransac=opts)
+    return np.asarray(K.rotor_to_matrix(np.asarray(est.rotor.components)))
 
 
 def _transfer_norm(M: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
@@ -818,19 +820,27 @@ def _degeneracy(x1, x2, inl, R, t, tau_n):
     planar and ambiguous."""
     w = inl.astype(np.float64)
     cnt = np.maximum(w.sum(-1), 1.0)
-    Rr = _rotation_only(x1, x2, w)
+    Rr = _rotation_only(x1, x2, w, tau_n)
     rot_frac = np.sum(inl & (_transfer_norm(Rr, x1, x2) <= 2.0 * tau_n), -1) / cnt
     pure = rot_frac >= PURE_ROTATION_RATIO
     B = x1.shape[0]
     pstat = np.zeros(B, np.int64)
     Rp, tp = R.copy(), t.copy()
-    enough = inl.sum(-1) >= 4
+    w = np.where(inl, 1.0, 0.0)
+    enough = inl.sum(-1) >= 8
     if enough.any():
-        H = homography_dlt(x1[..., :2], x2[..., :2], w + 1e-300 * (w == 0))
-        h_frac = np.sum(inl & (_transfer_norm(H, x1, x2) <= 2.0 * tau_n), -1) / cnt
-        planar = enough & (h_frac >= PLANAR_RATIO) & ~pure
+        # a robust fit: the epipolar inliers of a wrong (planar-ambiguous) E hold a few
+        # outliers that would spoil a least-squares DLT
+        opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=50, max_iterations=1000,
+                             significance=0.0, min_inliers=4)
+        hres = _run_ransac(HomographyEstimator(refine=False), (np.ascontiguousarray(x1[..., :2]),
+                           np.ascontiguousarray(x2[..., :2])), opts, weights=w)
+        H = np.asarray(hres.model).reshape(B, 3, 3) if hres.model is not None else np.tile(np.eye(3), (B, 1, 1))
+        H = np.where(np.isfinite(H).all((-2, -1))[:, None, None], H, np.eye(3))
+        hin = inl & np.asarray(hres.inliers, bool)
+        h_frac = hin.sum(-1) / cnt
+        planar = enough & (h_frac >= PLANAR_RATIO) & ~pure & np.asarray(hres.success, bool)
         if planar.any():
-            hin = inl & (_transfer_norm(H, x1, x2) <= 2.0 * tau_n)
             Rs, ts, ns, rot_only = _decompose_h(H)
             vis = visible_solutions(Rs, ns, x1, x2, hin.astype(np.float64))
             tn = np.linalg.norm(ts, axis=-1)
