@@ -77,12 +77,15 @@ __all__ = [
     "sampson_errors",
     "PURE_ROTATION_RATIO",
     "PLANAR_RATIO",
+    "REFINE_SUPPORT",
 ]
 
 # a rotation (homography) explaining at least this share of the epipolar inliers marks a
 # pure rotation (planar scene): COLMAP's max_H_inlier_ratio
 PURE_ROTATION_RATIO = 0.8
 PLANAR_RATIO = 0.8
+# the final refinement uses the points within this many thresholds of the RANSAC model
+REFINE_SUPPORT = 2.0
 _DEFAULT_PX = 1.0  # default thresholds: 1 px (OpenCV, PoseLib)
 _DEFAULT_NORMALISED = 1e-3  # normalised-plane units (bearings / K = I input)
 
@@ -858,10 +861,17 @@ def _degeneracy(x1, x2, inl, R, t, tau_n):
 
 
 def _refine_on_inliers(R, t, x1, x2, valid, inl, tau_n):
-    """Cauchy-loss LM (scale tau) on the RANSAC inliers, the inliers re-evaluated, once more:
-    (R, t, inliers). Problems without inliers are left as they are."""
+    """Cauchy-loss LM (scale tau) on the points within REFINE_SUPPORT x tau of the RANSAC
+    model, twice, the support re-evaluated in between: (R, t, inliers at tau).
+
+    A support wider than the inlier threshold keeps the tails of the true inliers' noise:
+    refining on the points within tau only would bias the pose towards the model that
+    selected them (at 0.5 px noise a 1 px threshold drops ~16 % of the true inliers).
+    Problems without inliers are left as they are."""
+    r = np.abs(sampson_errors(skew(t) @ R, x1, x2))
+    sup = valid & (r <= REFINE_SUPPORT * tau_n) & (inl.sum(-1) >= 5)[:, None]
     for it in (100, 50):
-        w = inl.astype(np.float64)
+        w = sup.astype(np.float64)
         Rn, tn, _ = _lm_relpose(R, t, x1, x2, w, "cauchy", tau_n, it)
         r = np.abs(sampson_errors(skew(tn) @ Rn, x1, x2))
         new = valid & (r <= tau_n)
@@ -869,6 +879,7 @@ def _refine_on_inliers(R, t, x1, x2, valid, inl, tau_n):
         R = np.where(keep[:, None, None], Rn, R)
         t = np.where(keep[:, None], tn, t)
         inl = np.where(keep[:, None], new, inl)
+        sup = np.where(keep[:, None], valid & (r <= REFINE_SUPPORT * tau_n), sup)
     return R, t, inl
 
 
