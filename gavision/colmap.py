@@ -52,6 +52,12 @@ import gavision as gv
 from .camera import as_camera
 from .errors import OptionError, ShapeError
 from .rotor import Rotor
+from .colmap_two_view import (  # two-view front ends
+    estimate_relative_pose,
+    estimate_essential_matrix,
+    estimate_fundamental_matrix,
+    estimate_homography_matrix,
+)
 
 Array = Any
 
@@ -65,6 +71,10 @@ __all__ = [
     "estimate_sim3d_robust",
     "Rigid3d",
     "Sim3d",
+    "estimate_relative_pose",
+    "estimate_essential_matrix",
+    "estimate_fundamental_matrix",
+    "estimate_homography_matrix",
 ]
 
 _RANSAC_KEYS = {

@@ -64,6 +64,14 @@ import gavision as gv
 from .camera import Camera
 from .errors import OptionError, ShapeError
 from .rotor import Rotor
+from .cv_two_view import (  # two-view front ends
+    findEssentialMat,
+    recoverPose,
+    findHomography,
+    decomposeHomographyMat,
+    findFundamentalMat,
+    triangulatePoints,
+)
 
 Array = Any
 
@@ -84,6 +92,12 @@ __all__ = [
     "SOLVEPNP_IPPE",
     "SOLVEPNP_IPPE_SQUARE",
     "SOLVEPNP_SQPNP",
+    "findEssentialMat",
+    "recoverPose",
+    "findHomography",
+    "decomposeHomographyMat",
+    "findFundamentalMat",
+    "triangulatePoints",
 ]
 
 # OpenCV 5's values (renumbered from 4.x: DLS and UPnP were removed); names are the contract

@@ -18,7 +18,7 @@ from ..peers import Call, load
 
 __all__ = ["SUITES", "measure", "peer", "make_3d3d", "make_absolute_pose", "seed_for"]
 
-SUITES = ("core", "rotation", "rigid", "pnp", "ransac", "batch", "real")
+SUITES = ("core", "rotation", "rigid", "pnp", "ransac", "batch", "real", "two_view")
 
 try:  # installed wheel: benchmarks and data_synth both ship under gavision._extras
     from ...data_synth import make_3d3d, make_absolute_pose
