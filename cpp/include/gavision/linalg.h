@@ -1,0 +1,171 @@
+// Fixed-size dense algebra on the stack for gavision's kernels: 3-vectors, 3x3 matrices
+// (row-major), symmetric 4x4 eigen-decomposition (cyclic Jacobi, the reference for
+// degenerate QCP problems) and a 6x6 Cholesky solve (Gauss-Newton / LM normal equations).
+// No dependencies; every function is header-only, inline and allocation-free.
+//
+// Conventions: Mat3 m(i, j) = m.a[3 * i + j]; vectors are plain arrays of double.
+#pragma once
+#include <cmath>
+#include <cstddef>
+
+namespace gv {
+namespace la {
+
+struct Vec3 {
+  double x, y, z;
+};
+
+inline Vec3 operator+(Vec3 a, Vec3 b) { return {a.x + b.x, a.y + b.y, a.z + b.z}; }
+inline Vec3 operator-(Vec3 a, Vec3 b) { return {a.x - b.x, a.y - b.y, a.z - b.z}; }
+inline Vec3 operator*(double s, Vec3 a) { return {s * a.x, s * a.y, s * a.z}; }
+inline double dot(Vec3 a, Vec3 b) { return a.x * b.x + a.y * b.y + a.z * b.z; }
+// Same operation order as gavision._kernels._k_cross (a2 b3 - a3 b2, ...).
+inline Vec3 cross(Vec3 a, Vec3 b) {
+  return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x};
+}
+inline double norm(Vec3 a) { return std::sqrt(dot(a, a)); }
+
+struct Mat3 {
+  double a[9];
+  double& operator()(int i, int j) { return a[3 * i + j]; }
+  double operator()(int i, int j) const { return a[3 * i + j]; }
+  Vec3 row(int i) const { return {a[3 * i], a[3 * i + 1], a[3 * i + 2]}; }
+  static Mat3 identity() { return {{1, 0, 0, 0, 1, 0, 0, 0, 1}}; }
+  static Mat3 from_rows(Vec3 r0, Vec3 r1, Vec3 r2) {
+    return {{r0.x, r0.y, r0.z, r1.x, r1.y, r1.z, r2.x, r2.y, r2.z}};
+  }
+};
+
+inline double det(const Mat3& m) {
+  return m.a[0] * (m.a[4] * m.a[8] - m.a[5] * m.a[7]) - m.a[1] * (m.a[3] * m.a[8] - m.a[5] * m.a[6]) +
+         m.a[2] * (m.a[3] * m.a[7] - m.a[4] * m.a[6]);
+}
+
+inline Mat3 transpose(const Mat3& m) {
+  return {{m.a[0], m.a[3], m.a[6], m.a[1], m.a[4], m.a[7], m.a[2], m.a[5], m.a[8]}};
+}
+
+inline Mat3 matmul(const Mat3& x, const Mat3& y) {
+  Mat3 r;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j)
+      r.a[3 * i + j] = x.a[3 * i] * y.a[j] + x.a[3 * i + 1] * y.a[3 + j] + x.a[3 * i + 2] * y.a[6 + j];
+  return r;
+}
+
+inline Vec3 matvec(const Mat3& m, Vec3 v) {
+  return {m.a[0] * v.x + m.a[1] * v.y + m.a[2] * v.z, m.a[3] * v.x + m.a[4] * v.y + m.a[5] * v.z,
+          m.a[6] * v.x + m.a[7] * v.y + m.a[8] * v.z};
+}
+
+// Cofactor matrix C (C_ij = (-1)^(i+j) minor_ij), so adj(M) = C^T and M^-1 = C^T / det M.
+inline Mat3 cofactor(const Mat3& m) {
+  const double* a = m.a;
+  return {{a[4] * a[8] - a[5] * a[7], a[5] * a[6] - a[3] * a[8], a[3] * a[7] - a[4] * a[6],
+           a[7] * a[2] - a[8] * a[1], a[8] * a[0] - a[6] * a[2], a[6] * a[1] - a[7] * a[0],
+           a[1] * a[5] - a[2] * a[4], a[2] * a[3] - a[0] * a[5], a[0] * a[4] - a[1] * a[3]}};
+}
+
+// M^-1; returns false (and leaves out untouched) when det M is exactly 0 or not finite.
+inline bool inverse(const Mat3& m, Mat3& out) {
+  Mat3 c = cofactor(m);
+  double d = m.a[0] * c.a[0] + m.a[1] * c.a[1] + m.a[2] * c.a[2];
+  if (!(d != 0.0) || !std::isfinite(d)) return false;
+  double inv = 1.0 / d;
+  out = transpose(c);
+  for (double& x : out.a) x *= inv;
+  return true;
+}
+
+// ---------------------------------------------------------------------------------------
+// Symmetric 4x4: eigen-decomposition by cyclic Jacobi rotations (quadratically convergent,
+// accurate to a few eps |A| for every eigenpair, repeated eigenvalues included), sorted
+// ascending like LAPACK's eigh. vecs[k] is the eigenvector (column k of numpy's eigh).
+inline void eigh4(const double A[16], double vals[4], double vecs[4][4]) {
+  double a[4][4], v[4][4];
+  for (int i = 0; i < 4; ++i)
+    for (int j = 0; j < 4; ++j) {
+      a[i][j] = A[4 * i + j];
+      v[i][j] = i == j ? 1.0 : 0.0;
+    }
+  for (int sweep = 0; sweep < 50; ++sweep) {
+    double off = 0.0, diag = 0.0;
+    for (int i = 0; i < 4; ++i) {
+      diag += a[i][i] * a[i][i];
+      for (int j = i + 1; j < 4; ++j) off += a[i][j] * a[i][j];
+    }
+    if (off <= 1e-36 * diag || off == 0.0) break;
+    for (int p = 0; p < 3; ++p)
+      for (int q = p + 1; q < 4; ++q) {
+        double apq = a[p][q];
+        if (apq == 0.0) continue;
+        double theta = (a[q][q] - a[p][p]) / (2.0 * apq);
+        double t = (theta >= 0 ? 1.0 : -1.0) / (std::fabs(theta) + std::sqrt(theta * theta + 1.0));
+        double c = 1.0 / std::sqrt(t * t + 1.0), s = t * c;
+        for (int k = 0; k < 4; ++k) {  // columns p, q
+          double akp = a[k][p], akq = a[k][q];
+          a[k][p] = c * akp - s * akq;
+          a[k][q] = s * akp + c * akq;
+        }
+        for (int k = 0; k < 4; ++k) {  // rows p, q
+          double apk = a[p][k], aqk = a[q][k];
+          a[p][k] = c * apk - s * aqk;
+          a[q][k] = s * apk + c * aqk;
+        }
+        for (int k = 0; k < 4; ++k) {
+          double vkp = v[k][p], vkq = v[k][q];
+          v[k][p] = c * vkp - s * vkq;
+          v[k][q] = s * vkp + c * vkq;
+        }
+      }
+  }
+  int order[4] = {0, 1, 2, 3};
+  for (int i = 1; i < 4; ++i)
+    for (int j = i; j > 0 && a[order[j]][order[j]] < a[order[j - 1]][order[j - 1]]; --j) {
+      int t = order[j];
+      order[j] = order[j - 1];
+      order[j - 1] = t;
+    }
+  for (int k = 0; k < 4; ++k) {
+    vals[k] = a[order[k]][order[k]];
+    for (int i = 0; i < 4; ++i) vecs[k][i] = v[i][order[k]];
+  }
+}
+
+// ---------------------------------------------------------------------------------------
+// n x n (n <= 6) symmetric positive definite solve by Cholesky, A row-major (only the lower
+// triangle is read). Returns false if A is not (numerically) positive definite.
+template <int N>
+inline bool cholesky_solve(const double A[N * N], const double b[N], double x[N]) {
+  double L[N][N];
+  for (int i = 0; i < N; ++i)
+    for (int j = 0; j <= i; ++j) {
+      double s = A[N * i + j];
+      for (int k = 0; k < j; ++k) s -= L[i][k] * L[j][k];
+      if (i == j) {
+        if (!(s > 0.0)) return false;
+        L[i][i] = std::sqrt(s);
+      } else {
+        L[i][j] = s / L[j][j];
+      }
+    }
+  double y[N];
+  for (int i = 0; i < N; ++i) {
+    double s = b[i];
+    for (int k = 0; k < i; ++k) s -= L[i][k] * y[k];
+    y[i] = s / L[i][i];
+  }
+  for (int i = N - 1; i >= 0; --i) {
+    double s = y[i];
+    for (int k = i + 1; k < N; ++k) s -= L[k][i] * x[k];
+    x[i] = s / L[i][i];
+  }
+  return true;
+}
+
+inline bool cholesky6_solve(const double A[36], const double b[6], double x[6]) {
+  return cholesky_solve<6>(A, b, x);
+}
+
+}  // namespace la
+}  // namespace gv
