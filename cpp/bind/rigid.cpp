@@ -1,0 +1,266 @@
+// Bindings of the 3D-3D kernels (gavision/rigid.h): batched over a leading axis, every
+// result field of one call returned at once. Shapes / dtypes are checked here; the Python
+// layer has validated values (weights >= 0) and broadcast the batch to (B, ...) or (1, ...).
+#include <nanobind/stl/optional.h>
+
+#include <cstdint>
+#include <optional>
+
+#include "gavision/bind.h"
+#include "gavision/parallel.h"
+#include "gavision/rigid.h"
+#include "gavision/rigid_arrays.h"
+
+namespace {
+using gv::arr::Any;
+using gv::arr::DType;
+using gv::arr::View;
+namespace rg = gv::rigid;
+
+constexpr std::int64_t kReleaseGil = 1 << 14;  // points: below, the GIL round trip costs more
+
+template <class T>
+const T* row(const View& v, std::int64_t i, std::int64_t stride) {
+  if (!v.present) return nullptr;
+  return v.data<T>() + (v.count == 1 ? 0 : i * stride);
+}
+
+template <class T>
+nb::tuple fit_batch(const View& a, const View& b, const View& w, std::int64_t B, std::int64_t n, int mode,
+                    int num_threads) {
+  auto q = gv::arr::alloc<double>({std::size_t(B), 4});
+  auto t = gv::arr::alloc<double>({std::size_t(B), 3});
+  auto s = gv::arr::alloc<double>({std::size_t(B)});
+  auto rmse = gv::arr::alloc<double>({std::size_t(B)});
+  auto cond = gv::arr::alloc<double>({std::size_t(B)});
+  auto st = gv::arr::alloc<std::int32_t>({std::size_t(B)});
+  auto nnz = gv::arr::alloc<std::int64_t>({std::size_t(B)});
+  double *pq = q.data(), *pt = t.data(), *ps = s.data(), *pr = rmse.data(), *pc = cond.data();
+  std::int32_t* pst = st.data();
+  std::int64_t* pn = nnz.data();
+  const bool f32 = a.dt == DType::F32;
+  auto body = [&](std::int64_t lo, std::int64_t hi) {
+    for (std::int64_t i = lo; i < hi; ++i) {
+      const rg::Fit f = rg::fit(row<T>(a, i, 3 * n), row<T>(b, i, 3 * n), row<T>(w, i, n), n, mode, f32);
+      for (int k = 0; k < 4; ++k) pq[4 * i + k] = f.q[k];
+      for (int k = 0; k < 3; ++k) pt[3 * i + k] = f.t[k];
+      ps[i] = f.s, pr[i] = f.rmse, pc[i] = f.cond, pst[i] = f.status, pn[i] = f.nnz;
+    }
+  };
+  if (B * n >= kReleaseGil) {
+    nb::gil_scoped_release release;
+    gv::parallel_for(B, num_threads, gv::arr::min_problems_per_thread(n), body);
+  } else {
+    body(0, B);
+  }
+  return nb::make_tuple(q, t, s, rmse, cond, st, nnz);
+}
+
+template <class T>
+nb::tuple fit_one(const View& a, const View& b, const View& w, std::int64_t n, int mode) {
+  rg::Fit f;
+  const bool f32 = a.dt == DType::F32;
+  if (n >= kReleaseGil) {
+    nb::gil_scoped_release release;
+    f = rg::fit(a.data<T>(), b.data<T>(), w.present ? w.data<T>() : nullptr, n, mode, f32);
+  } else {
+    f = rg::fit(a.data<T>(), b.data<T>(), w.present ? w.data<T>() : nullptr, n, mode, f32);
+  }
+  auto q = gv::arr::alloc<double>({4});
+  auto t = gv::arr::alloc<double>({3});
+  for (int k = 0; k < 4; ++k) q.data()[k] = f.q[k];
+  for (int k = 0; k < 3; ++k) t.data()[k] = f.t[k];
+  return nb::make_tuple(q, t, f.s, f.rmse, f.cond, int(f.status), f.nnz);
+}
+
+void check_mode(int mode) {
+  if (mode < 0 || mode > 2) throw nb::value_error("mode: expected 0 (rotation), 1 (rigid) or 2 (similarity)");
+}
+
+template <class T>
+nb::tuple refine_batch(const View& a, const View& b, const View& w, const View& iq, const View& it,
+                       const View& is, std::int64_t B, std::int64_t n, bool scale, int loss, double c,
+                       int max_iter, double tol, int num_threads) {
+  auto q = gv::arr::alloc<double>({std::size_t(B), 4});
+  auto t = gv::arr::alloc<double>({std::size_t(B), 3});
+  auto s = gv::arr::alloc<double>({std::size_t(B)});
+  auto rmse = gv::arr::alloc<double>({std::size_t(B)});
+  auto cond = gv::arr::alloc<double>({std::size_t(B)});
+  auto st = gv::arr::alloc<std::int32_t>({std::size_t(B)});
+  auto iters = gv::arr::alloc<std::int64_t>({std::size_t(B)});
+  auto ninl = gv::arr::alloc<std::int64_t>({std::size_t(B)});
+  auto wout = gv::arr::alloc<double>({std::size_t(B), std::size_t(n)});
+  auto inl = gv::arr::alloc<bool>({std::size_t(B), std::size_t(n)});
+  const bool f32 = a.dt == DType::F32;
+  double *pq = q.data(), *pt = t.data(), *ps = s.data(), *pr = rmse.data(), *pc = cond.data(), *pw = wout.data();
+  std::int32_t* pst = st.data();
+  std::int64_t *pit = iters.data(), *pni = ninl.data();
+  bool* pin = inl.data();
+  auto body = [&](std::int64_t lo, std::int64_t hi) {
+    double* sq = new double[n > 0 ? n : 1];
+    for (std::int64_t i = lo; i < hi; ++i) {
+      const double* q0 = iq.present ? row<double>(iq, i, 4) : nullptr;
+      const double* t0 = it.present ? row<double>(it, i, 3) : nullptr;
+      const double s0 = is.present ? *row<double>(is, i, 1) : 1.0;
+      const rg::Refined r = rg::refine(row<T>(a, i, 3 * n), row<T>(b, i, 3 * n), row<T>(w, i, n), n, scale, f32,
+                                       q0, t0, s0, loss, c, max_iter, tol, pw + i * n, pin + i * n, sq);
+      for (int k = 0; k < 4; ++k) pq[4 * i + k] = r.fit.q[k];
+      for (int k = 0; k < 3; ++k) pt[3 * i + k] = r.fit.t[k];
+      ps[i] = r.fit.s, pr[i] = r.fit.rmse, pc[i] = r.fit.cond, pst[i] = r.fit.status;
+      pit[i] = r.iterations, pni[i] = r.num_inliers;
+    }
+    delete[] sq;
+  };
+  if (B * n >= kReleaseGil / 8) {
+    nb::gil_scoped_release release;
+    gv::parallel_for(B, num_threads, gv::arr::min_problems_per_thread(n * 8), body);
+  } else {
+    body(0, B);
+  }
+  return nb::make_tuple(q, t, s, rmse, cond, st, iters, wout, inl, ninl);
+}
+
+template <class T>
+nb::object sq_residuals_batch(const View& a, const View& b, const View& q, const View& t, const View& s,
+                              std::int64_t B, std::int64_t n, int num_threads) {
+  auto out = gv::arr::alloc<double>({std::size_t(B), std::size_t(n)});
+  double* po = out.data();
+  auto body = [&](std::int64_t lo, std::int64_t hi) {
+    for (std::int64_t i = lo; i < hi; ++i)
+      rg::sq_residuals(row<T>(a, i, 3 * n), row<T>(b, i, 3 * n), n, row<double>(q, i, 4), row<double>(t, i, 3),
+                       s.present ? *row<double>(s, i, 1) : 1.0, po + i * n);
+  };
+  if (B * n >= kReleaseGil) {
+    nb::gil_scoped_release release;
+    gv::parallel_for(B, num_threads, gv::arr::min_problems_per_thread(n), body);
+  } else {
+    body(0, B);
+  }
+  return nb::cast(out);
+}
+
+}  // namespace
+
+GV_BIND(rigid) {
+  m.def(
+      "rigid_fit",
+      [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, int num_threads) {
+        check_mode(mode);
+        View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
+        const std::int64_t n = std::int64_t(src.shape(1));
+        if (std::int64_t(dst.shape(1)) != n) throw nb::value_error("dst: N differs from src");
+        View w = gv::arr::view_opt(weights, "weights", {n});
+        gv::arr::same_dtype({&a, &b, &w});
+        const std::int64_t B = gv::arr::batch_of({&a, &b, &w});
+        if (a.dt == DType::F32) return fit_batch<float>(a, b, w, B, n, mode, num_threads);
+        return fit_batch<double>(a, b, w, B, n, mode, num_threads);
+      },
+      nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"), nb::arg("num_threads") = 0,
+      "Weighted rotation (mode 0) / rigid (1) / similarity (2) fits of (B, N, 3) problems "
+      "(leading extent 1 broadcasts): (rotor (B,4), t (B,3), s, rmse, conditioning, status int32, "
+      "nnz int64).");
+  m.def(
+      "rigid_fit1",
+      [](const Any& src, const Any& dst, std::optional<Any> weights, int mode) {
+        check_mode(mode);
+        if (src.ndim() != 2 || src.shape(1) != 3) throw nb::value_error("src: expected shape (N, 3)");
+        const std::int64_t n = std::int64_t(src.shape(0));
+        if (dst.ndim() != 2 || std::int64_t(dst.shape(0)) != n || dst.shape(1) != 3)
+          throw nb::value_error("dst: expected shape (N, 3) like src");
+        View a, b, w;
+        a.p = src.data(), a.dt = gv::arr::dtype_of(src, "src"), a.present = true, a.count = 1;
+        b.p = dst.data(), b.dt = gv::arr::dtype_of(dst, "dst"), b.present = true, b.count = 1;
+        if (weights.has_value()) {
+          if (weights->ndim() != 1 || std::int64_t(weights->shape(0)) != n)
+            throw nb::value_error("weights: expected shape (N,)");
+          w.p = weights->data(), w.dt = gv::arr::dtype_of(*weights, "weights"), w.present = true, w.count = 1;
+        }
+        gv::arr::same_dtype({&a, &b, &w});
+        if (a.dt == DType::F32) return fit_one<float>(a, b, w, n, mode);
+        return fit_one<double>(a, b, w, n, mode);
+      },
+      nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"),
+      "One problem (N, 3): (rotor (4,), t (3,), s, rmse, conditioning, status, nnz) as Python scalars.");
+  m.def(
+      "rigid_from_frames",
+      [](const Any& fa, const Any& fb) {
+        View a = gv::arr::view(fa, "a", {3, 3}), b = gv::arr::view(fb, "b", {3, 3});
+        if (a.dt != DType::F64 || b.dt != DType::F64) throw nb::type_error("a, b: expected float64");
+        const std::int64_t B = gv::arr::batch_of({&a, &b});
+        auto q = gv::arr::alloc<double>({std::size_t(B), 4});
+        auto valid = gv::arr::alloc<bool>({std::size_t(B)});
+        auto refl = gv::arr::alloc<bool>({std::size_t(B)});
+        auto cond = gv::arr::alloc<double>({std::size_t(B)});
+        for (std::int64_t i = 0; i < B; ++i) {
+          const rg::FrameSolve r = rg::from_frames(row<double>(a, i, 9), row<double>(b, i, 9), gv::qcp::kEps64);
+          for (int k = 0; k < 4; ++k) q.data()[4 * i + k] = r.q[k];
+          valid.data()[i] = r.valid, refl.data()[i] = r.reflection;
+          cond.data()[i] = r.size_a > 0 ? std::fabs(r.det_a) / r.size_a : 0.0;
+        }
+        return nb::make_tuple(q, valid, refl, cond);
+      },
+      nb::arg("a"), nb::arg("b"),
+      "Reciprocal-frame rotors of (B, 3, 3) frame pairs: (rotor, valid, reflection, |det| / size).");
+  m.def(
+      "rigid_three_points",
+      [](const Any& p, const Any& q) {
+        View a = gv::arr::view(p, "src3", {3, 3}), b = gv::arr::view(q, "dst3", {3, 3});
+        if (a.dt != DType::F64 || b.dt != DType::F64) throw nb::type_error("src3, dst3: expected float64");
+        const std::int64_t B = gv::arr::batch_of({&a, &b});
+        auto r = gv::arr::alloc<double>({std::size_t(B), 4});
+        auto t = gv::arr::alloc<double>({std::size_t(B), 3});
+        auto valid = gv::arr::alloc<bool>({std::size_t(B)});
+        for (std::int64_t i = 0; i < B; ++i)
+          valid.data()[i] = rg::from_three_points(row<double>(a, i, 9), row<double>(b, i, 9), gv::qcp::kEps64,
+                                                  r.data() + 4 * i, t.data() + 3 * i);
+        return nb::make_tuple(r, t, valid);
+      },
+      nb::arg("src3"), nb::arg("dst3"), "Minimal rigid solver on (B, 3, 3) triples: (rotor, t, valid).");
+  m.def(
+      "rigid_refine",
+      [](const Any& src, const Any& dst, std::optional<Any> weights, std::optional<Any> init_rotor,
+         std::optional<Any> init_t, std::optional<Any> init_s, bool scale, int loss, double loss_scale,
+         int max_iterations, double tolerance, int num_threads) {
+        if (loss < 0 || loss > 2) throw nb::value_error("loss: expected 0 (l2), 1 (huber), 2 (cauchy)");
+        View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
+        const std::int64_t n = std::int64_t(src.shape(1));
+        if (std::int64_t(dst.shape(1)) != n) throw nb::value_error("dst: N differs from src");
+        View w = gv::arr::view_opt(weights, "weights", {n});
+        gv::arr::same_dtype({&a, &b, &w});
+        View iq = gv::arr::view_opt(init_rotor, "init_rotor", {4});
+        View it = gv::arr::view_opt(init_t, "init_t", {3});
+        View is = gv::arr::view_opt(init_s, "init_s", {});
+        if (iq.present != it.present || iq.present != is.present)
+          throw nb::value_error("init_rotor, init_t, init_s: give all three or none");
+        for (const View* v : {&iq, &it, &is})
+          if (v->present && v->dt != DType::F64) throw nb::type_error("init: expected float64");
+        const std::int64_t B = gv::arr::batch_of({&a, &b, &w, &iq, &it, &is});
+        if (a.dt == DType::F32)
+          return refine_batch<float>(a, b, w, iq, it, is, B, n, scale, loss, loss_scale, max_iterations,
+                                     tolerance, num_threads);
+        return refine_batch<double>(a, b, w, iq, it, is, B, n, scale, loss, loss_scale, max_iterations,
+                                    tolerance, num_threads);
+      },
+      nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("init_rotor").none(),
+      nb::arg("init_t").none(), nb::arg("init_s").none(), nb::arg("scale"), nb::arg("loss"),
+      nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("tolerance"), nb::arg("num_threads") = 0,
+      "IRLS of refine_rigid on (B, N, 3) problems: (rotor, t, s, rmse, conditioning, status, "
+      "iterations, weights (B,N), inliers (B,N), num_inliers).");
+  m.def(
+      "rigid_sq_residuals",
+      [](const Any& src, const Any& dst, const Any& rotor, const Any& t, std::optional<Any> s, int num_threads) {
+        View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
+        const std::int64_t n = std::int64_t(src.shape(1));
+        if (std::int64_t(dst.shape(1)) != n) throw nb::value_error("dst: N differs from src");
+        gv::arr::same_dtype({&a, &b});
+        View q = gv::arr::view(rotor, "rotor", {4}), tt = gv::arr::view(t, "t", {3});
+        View ss = gv::arr::view_opt(s, "s", {});
+        for (const View* v : {&q, &tt, &ss})
+          if (v->present && v->dt != DType::F64) throw nb::type_error("rotor, t, s: expected float64");
+        const std::int64_t B = gv::arr::batch_of({&a, &b, &q, &tt, &ss});
+        if (a.dt == DType::F32) return sq_residuals_batch<float>(a, b, q, tt, ss, B, n, num_threads);
+        return sq_residuals_batch<double>(a, b, q, tt, ss, B, n, num_threads);
+      },
+      nb::arg("src"), nb::arg("dst"), nb::arg("rotor"), nb::arg("t"), nb::arg("s").none(),
+      nb::arg("num_threads") = 0, "|dst - (s R src R~ + t)|^2, (B, N).");
+}

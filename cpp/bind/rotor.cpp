@@ -1,0 +1,264 @@
+// Bindings of the rotor kernels (gavision/rotor.h), batched over a leading axis of
+// C-contiguous float32 / float64 rows (computed in double, written in the input dtype).
+// A leading extent of 1 broadcasts against the batch. The Python layer flattens batch
+// axes and validates values (finite, unit where required).
+#include <nanobind/stl/optional.h>
+#include <nanobind/stl/vector.h>
+
+#include <cstdint>
+#include <vector>
+
+#include "gavision/bind.h"
+#include "gavision/parallel.h"
+#include "gavision/rigid_arrays.h"
+#include "gavision/rotor.h"
+
+namespace {
+using gv::arr::Any;
+using gv::arr::DType;
+using gv::arr::View;
+namespace ro = gv::rotor;
+
+constexpr std::int64_t kReleaseGil = 1 << 13;
+constexpr std::int64_t kPerThread = 1 << 15;
+
+template <class T, int K>
+inline void load(const View& v, std::int64_t i, double* out) {
+  const T* p = v.data<T>() + (v.count == 1 ? 0 : i * K);
+  for (int k = 0; k < K; ++k) out[k] = double(p[k]);
+}
+
+template <class F>
+void run(std::int64_t B, int num_threads, F&& body) {
+  if (B >= kReleaseGil) {
+    nb::gil_scoped_release release;
+    gv::parallel_for(B, num_threads, kPerThread, body);
+  } else {
+    body(std::int64_t(0), B);
+  }
+}
+
+// out (B, KO) of T from in1 (B|1, K1) [, in2 (B|1, K2)] by f(double* x1, double* x2, double* out)
+template <int K1, int K2, int KO, class F>
+nb::object map2(const View& x1, const View& x2, int num_threads, F f) {
+  gv::arr::same_dtype({&x1, &x2});
+  const std::int64_t B = gv::arr::batch_of({&x1, &x2});
+  auto go = [&](auto tag) -> nb::object {
+    using T = decltype(tag);
+    auto out = gv::arr::alloc<T>({std::size_t(B), std::size_t(KO)});
+    T* po = out.data();
+    run(B, num_threads, [&](std::int64_t lo, std::int64_t hi) {
+      double a[K1 > 0 ? K1 : 1], b[K2 > 0 ? K2 : 1], o[KO];
+      for (std::int64_t i = lo; i < hi; ++i) {
+        load<T, K1>(x1, i, a);
+        if (K2 > 0) load<T, K2>(x2, i, b);
+        f(a, b, o);
+        for (int k = 0; k < KO; ++k) po[i * KO + k] = T(o[k]);
+      }
+    });
+    return nb::cast(out);
+  };
+  if (x1.dt == DType::F32) return go(float());
+  return go(double());
+}
+
+template <int K1, int KO, class F>
+nb::object map1(const View& x1, int num_threads, F f) {
+  View none;
+  return map2<K1, 0, KO>(x1, none, num_threads, [&](const double* a, const double*, double* o) { f(a, o); });
+}
+
+// out (B, KO) of T and a (B,) double side output.
+template <int K1, int KO, class F>
+nb::tuple map1_aux(const View& x1, int num_threads, F f) {
+  const std::int64_t B = x1.count;
+  auto go = [&](auto tag) -> nb::tuple {
+    using T = decltype(tag);
+    auto out = gv::arr::alloc<T>({std::size_t(B), std::size_t(KO)});
+    auto aux = gv::arr::alloc<double>({std::size_t(B)});
+    T* po = out.data();
+    double* pa = aux.data();
+    run(B, num_threads, [&](std::int64_t lo, std::int64_t hi) {
+      double a[K1], o[KO];
+      for (std::int64_t i = lo; i < hi; ++i) {
+        load<T, K1>(x1, i, a);
+        pa[i] = f(a, o);
+        for (int k = 0; k < KO; ++k) po[i * KO + k] = T(o[k]);
+      }
+    });
+    return nb::make_tuple(out, aux);
+  };
+  if (x1.dt == DType::F32) return go(float());
+  return go(double());
+}
+
+std::vector<int> check_axes(const std::vector<int>& axes, std::size_t lo, std::size_t hi) {
+  if (axes.size() < lo || axes.size() > hi) throw nb::value_error("axes: bad length");
+  for (int a : axes)
+    if (a < 0 || a > 2) throw nb::value_error("axes: entries must be 0, 1 or 2");
+  return axes;
+}
+
+}  // namespace
+
+GV_BIND(rotor) {
+  m.def(
+      "rotor_mul",
+      [](const Any& a, const Any& b, int nt) {
+        return map2<4, 4, 4>(gv::arr::view(a, "a", {4}), gv::arr::view(b, "b", {4}), nt,
+                             [](const double* x, const double* y, double* o) { ro::mul(x, y, o); });
+      },
+      nb::arg("a"), nb::arg("b"), nb::arg("num_threads") = 0, "Even products a b, (B, 4).");
+  m.def(
+      "rotor_apply",
+      [](const Any& r, const Any& v, bool inverse, int nt) {
+        View vr = gv::arr::view(r, "rotor", {4}), vv = gv::arr::view(v, "vectors", {3});
+        return map2<4, 3, 3>(vr, vv, nt, [inverse](const double* x, const double* y, double* o) {
+          ro::apply(x, y, o, inverse);
+        });
+      },
+      nb::arg("rotor"), nb::arg("vectors"), nb::arg("inverse") = false, nb::arg("num_threads") = 0,
+      "R v R~ (R~ v R if inverse), (B, 3).");
+  m.def(
+      "rotor_to_matrix",
+      [](const Any& r, bool normalise, int nt) {
+        return map1<4, 9>(gv::arr::view(r, "rotor", {4}), nt,
+                          [normalise](const double* x, double* o) { ro::to_matrix(x, o, normalise); });
+      },
+      nb::arg("rotor"), nb::arg("normalise") = true, nb::arg("num_threads") = 0, "Rotation matrices (B, 9).");
+  m.def(
+      "rotor_from_matrix",
+      [](const Any& mtx, int nt) {
+        View v = gv::arr::view(mtx, "matrix", {3, 3});
+        const bool f32 = v.dt == DType::F32;
+        return map1_aux<9, 4>(v, nt, [f32](const double* x, double* o) { return ro::from_matrix(x, o, f32); });
+      },
+      nb::arg("matrix"), nb::arg("num_threads") = 0,
+      "Rotors of (B, 3, 3) matrices (polar projection of non-orthogonal ones): (rotor (B, 4), det (B,)).");
+  m.def(
+      "rotor_shepperd",
+      [](const Any& mtx, int nt) {
+        return map1<9, 4>(gv::arr::view(mtx, "matrix", {3, 3}), nt,
+                          [](const double* x, double* o) { ro::shepperd(x, o); });
+      },
+      nb::arg("matrix"), nb::arg("num_threads") = 0, "Shepperd's conversion of (B, 3, 3) matrices.");
+  m.def(
+      "rotor_from_quat",
+      [](const Any& q, bool scalar_first, int nt) {
+        return map1_aux<4, 4>(gv::arr::view(q, "quat", {4}), nt, [scalar_first](const double* x, double* o) {
+          return ro::from_quat(x, o, scalar_first);
+        });
+      },
+      nb::arg("quat"), nb::arg("scalar_first") = false, nb::arg("num_threads") = 0,
+      "Unit rotors of Hamilton quaternions: (rotor (B, 4), |q|^2 (B,)).");
+  m.def(
+      "rotor_as_quat",
+      [](const Any& r, bool canonical, bool scalar_first, int nt) {
+        return map1<4, 4>(gv::arr::view(r, "rotor", {4}), nt, [=](const double* x, double* o) {
+          ro::as_quat(x, o, canonical, scalar_first);
+        });
+      },
+      nb::arg("rotor"), nb::arg("canonical") = false, nb::arg("scalar_first") = false, nb::arg("num_threads") = 0,
+      "Hamilton quaternions (B, 4).");
+  m.def(
+      "rotor_canonical",
+      [](const Any& r, int nt) {
+        return map1<4, 4>(gv::arr::view(r, "rotor", {4}), nt, [](const double* x, double* o) { ro::canonical(x, o); });
+      },
+      nb::arg("rotor"), nb::arg("num_threads") = 0, "scipy's canonical sign (B, 4).");
+  m.def(
+      "rotor_inv",
+      [](const Any& r, int nt) {
+        return map1<4, 4>(gv::arr::view(r, "rotor", {4}), nt, [](const double* x, double* o) {
+          o[0] = x[0], o[1] = -x[1], o[2] = -x[2], o[3] = -x[3];
+        });
+      },
+      nb::arg("rotor"), nb::arg("num_threads") = 0, "Reverse R~ (B, 4).");
+  m.def(
+      "rotor_exp",
+      [](const Any& v, double scale, int nt) {
+        return map1<3, 4>(gv::arr::view(v, "bivector", {3}), nt,
+                          [scale](const double* x, double* o) { ro::exp(x, o, scale); });
+      },
+      nb::arg("bivector"), nb::arg("scale") = 1.0, nb::arg("num_threads") = 0,
+      "exp(I scale v) (B, 4); from_rotvec is scale = -1/2.");
+  m.def(
+      "rotor_log",
+      [](const Any& r, double scale, int nt) {
+        return map1<4, 3>(gv::arr::view(r, "rotor", {4}), nt,
+                          [scale](const double* x, double* o) { ro::log(x, o, scale); });
+      },
+      nb::arg("rotor"), nb::arg("scale") = 1.0, nb::arg("num_threads") = 0, "Principal log times scale (B, 3).");
+  m.def(
+      "rotor_as_rotvec",
+      [](const Any& r, double scale, int nt) {
+        return map1<4, 3>(gv::arr::view(r, "rotor", {4}), nt,
+                          [scale](const double* x, double* o) { ro::as_rotvec(x, o, scale); });
+      },
+      nb::arg("rotor"), nb::arg("scale") = -2.0, nb::arg("num_threads") = 0,
+      "Rotation vectors (B, 3): scale log(canonical R), scale = -2 (radians).");
+  m.def(
+      "rotor_magnitude",
+      [](const Any& r, int nt) {
+        View v = gv::arr::view(r, "rotor", {4});
+        auto res = map1_aux<4, 1>(v, nt, [](const double* x, double* o) {
+          o[0] = 0.0;
+          return ro::magnitude(x);
+        });
+        return res[1];
+      },
+      nb::arg("rotor"), nb::arg("num_threads") = 0, "Rotation angles in [0, pi] (B,) float64.");
+  m.def(
+      "rotor_from_euler",
+      [](const Any& angles, std::vector<int> axes, bool intrinsic, double scale, int nt) {
+        check_axes(axes, 1, 3);
+        const int n = int(axes.size());
+        View v = gv::arr::view(angles, "angles", {n});
+        int ax[3] = {axes[0], n > 1 ? axes[1] : 0, n > 2 ? axes[2] : 0};
+        auto f = [=](const double* x, double* o) { ro::from_euler(x, ax, n, intrinsic, scale, o); };
+        if (n == 1) return map1<1, 4>(v, nt, f);
+        if (n == 2) return map1<2, 4>(v, nt, f);
+        return map1<3, 4>(v, nt, f);
+      },
+      nb::arg("angles"), nb::arg("axes"), nb::arg("intrinsic"), nb::arg("scale") = 1.0, nb::arg("num_threads") = 0,
+      "Rotors of Euler angles (B, len(axes)), scipy's conventions.");
+  m.def(
+      "rotor_as_euler",
+      [](const Any& r, std::vector<int> axes, bool intrinsic, double scale, int nt) {
+        check_axes(axes, 3, 3);
+        View v = gv::arr::view(r, "rotor", {4});
+        int ax[3] = {axes[0], axes[1], axes[2]};
+        return map1_aux<4, 3>(v, nt, [=](const double* x, double* o) {
+          return ro::as_euler(x, ax, intrinsic, scale, o) ? 1.0 : 0.0;
+        });
+      },
+      nb::arg("rotor"), nb::arg("axes"), nb::arg("intrinsic"), nb::arg("scale") = 1.0, nb::arg("num_threads") = 0,
+      "Euler angles (B, 3) and (B,) 1.0 where not at gimbal lock.");
+  m.def(
+      "rotor_slerp",
+      [](const Any& r0, const Any& r1, const Any& t, int nt) {
+        View a = gv::arr::view(r0, "r0", {4}), b = gv::arr::view(r1, "r1", {4}), vt = gv::arr::view(t, "t", {});
+        gv::arr::same_dtype({&a, &b, &vt});
+        const std::int64_t B = gv::arr::batch_of({&a, &b, &vt});
+        auto go = [&](auto tag) -> nb::object {
+          using T = decltype(tag);
+          auto out = gv::arr::alloc<T>({std::size_t(B), 4});
+          T* po = out.data();
+          run(B, nt, [&](std::int64_t lo, std::int64_t hi) {
+            double x[4], y[4], tt[1], o[4];
+            for (std::int64_t i = lo; i < hi; ++i) {
+              load<T, 4>(a, i, x);
+              load<T, 4>(b, i, y);
+              load<T, 1>(vt, i, tt);
+              ro::slerp(x, y, tt[0], o);
+              for (int k = 0; k < 4; ++k) po[4 * i + k] = T(o[k]);
+            }
+          });
+          return nb::cast(out);
+        };
+        if (a.dt == DType::F32) return go(float());
+        return go(double());
+      },
+      nb::arg("r0"), nb::arg("r1"), nb::arg("t"), nb::arg("num_threads") = 0,
+      "Shortest-arc slerp R0 (R~0 R1)^t, (B, 4).");
+}

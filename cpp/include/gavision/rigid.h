@@ -1,0 +1,411 @@
+// Rotation, rigid motion and similarity from 3D-3D correspondences (tgt_from_src):
+//
+//     b_i ~ s R a_i R~ + t,   minimise sum_i w_i |b_i - (s R a_i R~ + t)|^2.
+//
+// * Moments: one pass over the points shifted by the first point (so offsets cancel before
+//   the products), centred afterwards; when that centring still loses more than a factor
+//   64 (sum w |a - p|^2 > 64 sum w |a - abar|^2) the problem is re-read shifted by its
+//   means (the two-pass shifted-data algorithm, Chan, Golub and LeVeque 1983). Partial
+//   moments about one common pivot are plain sums, so blocks merge exactly.
+// * Rotor: QCP on Horn's K (qcp.h; Horn 1987, Theobald 2005). Rigid: t = bbar - s R abar.
+//   Similarity: Umeyama's s = lambda_1 / sum w |a - abar|^2 (Umeyama 1991).
+// * Reciprocal frame (exact, three pairs): psi_X = X + b_k X a^k, X in {1, e23, e31, e12},
+//   i.e. Shepperd's method on M = B A^-1 (rotor.h); three-point rigid: frames
+//   (p2 - p1, p3 - p1, (p2 - p1) x (p3 - p1)) on both sides.
+// * refine_rigid: IRLS with the weights w_i rho'(r_i^2) of gavision.losses.
+//
+// Accumulation is in double for float and double input. Status codes follow
+// gavision.Status; a NaN anywhere gives NON_FINITE with finite outputs.
+#pragma once
+#include <cmath>
+#include <cstdint>
+
+#include "gavision/common.h"
+#include "gavision/linalg.h"
+#include "gavision/qcp.h"
+#include "gavision/rotor.h"
+
+namespace gv {
+namespace rigid {
+
+enum Mode : int { ROTATION = 0, RIGID = 1, SIMILARITY = 2 };
+constexpr double kCancel = 64.0;
+constexpr double kEps32 = 1.1920928955078125e-07;
+
+struct Moments {
+  double h[9];
+  double ma[3], mb[3];
+  double wsum, ga, gb;
+};
+
+// Raw moments of (a - pa), (b - pb): sum w (a-pa)(b-pb)^T, sum w (a-pa), sum w (b-pb),
+// sum w |a-pa|^2, sum w |b-pb|^2, sum w. out[0..8] H, [9..11] sa, [12..14] sb, [15] sqa,
+// [16] sqb, [17] W.
+template <class T, class W>
+inline void raw_sums(const T* a, const T* b, const W* w, std::int64_t n, const double* pa,
+                     const double* pb, double* out) {
+  double acc[18] = {0};
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double wi = w ? double(w[i]) : 1.0;
+    const double a0 = double(a[3 * i]) - pa[0], a1 = double(a[3 * i + 1]) - pa[1], a2 = double(a[3 * i + 2]) - pa[2];
+    const double b0 = double(b[3 * i]) - pb[0], b1 = double(b[3 * i + 1]) - pb[1], b2 = double(b[3 * i + 2]) - pb[2];
+    const double wa0 = wi * a0, wa1 = wi * a1, wa2 = wi * a2;
+    acc[0] += wa0 * b0, acc[1] += wa0 * b1, acc[2] += wa0 * b2;
+    acc[3] += wa1 * b0, acc[4] += wa1 * b1, acc[5] += wa1 * b2;
+    acc[6] += wa2 * b0, acc[7] += wa2 * b1, acc[8] += wa2 * b2;
+    acc[9] += wa0, acc[10] += wa1, acc[11] += wa2;
+    acc[12] += wi * b0, acc[13] += wi * b1, acc[14] += wi * b2;
+    acc[15] += wa0 * a0 + wa1 * a1 + wa2 * a2;
+    acc[16] += wi * (b0 * b0 + b1 * b1 + b2 * b2);
+    acc[17] += wi;
+  }
+  for (int k = 0; k < 18; ++k) out[k] = acc[k];
+}
+
+// Blocked raw sums: blocks of 4096 points summed separately then added (the error grows
+// with the block count, not with N).
+template <class T, class W>
+inline void raw_moments(const T* a, const T* b, const W* w, std::int64_t n, const double* pa,
+                        const double* pb, double* out) {
+  constexpr std::int64_t kBlock = 4096;
+  if (n <= kBlock) return raw_sums(a, b, w, n, pa, pb, out);
+  for (int k = 0; k < 18; ++k) out[k] = 0.0;
+  double part[18];
+  for (std::int64_t lo = 0; lo < n; lo += kBlock) {
+    const std::int64_t m = n - lo < kBlock ? n - lo : kBlock;
+    raw_sums(a + 3 * lo, b + 3 * lo, w ? w + lo : static_cast<const W*>(nullptr), m, pa, pb, part);
+    for (int k = 0; k < 18; ++k) out[k] += part[k];
+  }
+}
+
+// Centre raw moments about pivots pa, pb: H - s_a s_b^T / W, G - |s|^2 / W, means.
+inline void centre(const double* raw, const double* pa, const double* pb, Moments& m) {
+  const double W = raw[17];
+  const double inv = W > 0 ? 1.0 / W : 0.0;
+  double da[3], db[3];
+  for (int i = 0; i < 3; ++i) da[i] = raw[9 + i] * inv, db[i] = raw[12 + i] * inv;
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) m.h[3 * i + j] = raw[3 * i + j] - da[i] * raw[12 + j];
+  m.ga = raw[15] - (da[0] * raw[9] + da[1] * raw[10] + da[2] * raw[11]);
+  m.gb = raw[16] - (db[0] * raw[12] + db[1] * raw[13] + db[2] * raw[14]);
+  for (int i = 0; i < 3; ++i) {
+    m.ma[i] = W > 0 ? pa[i] + da[i] : 0.0;
+    m.mb[i] = W > 0 ? pb[i] + db[i] : 0.0;
+  }
+  m.wsum = W;
+}
+
+// Weighted moments (w may be null: all ones). center = false: raw moments about 0.
+template <class T, class W>
+inline Moments moments(const T* a, const T* b, const W* w, std::int64_t n, bool center) {
+  Moments m;
+  double raw[18];
+  const double zero[3] = {0, 0, 0};
+  if (!center) {
+    raw_moments(a, b, w, n, zero, zero, raw);
+    for (int k = 0; k < 9; ++k) m.h[k] = raw[k];
+    for (int k = 0; k < 3; ++k) m.ma[k] = m.mb[k] = 0.0;
+    m.ga = raw[15], m.gb = raw[16], m.wsum = raw[17];
+    return m;
+  }
+  double pa[3] = {double(a[0]), double(a[1]), double(a[2])};
+  double pb[3] = {double(b[0]), double(b[1]), double(b[2])};
+  raw_moments(a, b, w, n, pa, pb, raw);
+  centre(raw, pa, pb, m);
+  if (raw[15] > kCancel * m.ga || raw[16] > kCancel * m.gb) {
+    // the first point is far from the mean: re-read shifted by the (accurate) means
+    double qa[3] = {m.ma[0], m.ma[1], m.ma[2]}, qb[3] = {m.mb[0], m.mb[1], m.mb[2]};
+    raw_moments(a, b, w, n, qa, qb, raw);
+    centre(raw, qa, qb, m);
+  }
+  if (m.ga < 0) m.ga = 0.0;
+  if (m.gb < 0) m.gb = 0.0;
+  return m;
+}
+
+struct Fit {
+  double q[4];
+  double t[3];
+  double s;
+  double rmse;
+  double cond;
+  double lambda;
+  std::int32_t status;
+  std::int64_t nnz;
+};
+
+// sum w |(b - mb) - s R (a - ma)|^2 (centred, so offsets cancel before the rotation).
+template <class T, class W>
+inline double weighted_sq_sum(const T* a, const T* b, const W* w, std::int64_t n, const double* q,
+                              double s, const double* ma, const double* mb) {
+  double r[9];
+  rotor::to_matrix(q, r, true);
+  double total = 0.0;
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double a0 = double(a[3 * i]) - ma[0], a1 = double(a[3 * i + 1]) - ma[1], a2 = double(a[3 * i + 2]) - ma[2];
+    const double p0 = s * (a0 * r[0] + a1 * r[1] + a2 * r[2]);
+    const double p1 = s * (a0 * r[3] + a1 * r[4] + a2 * r[5]);
+    const double p2 = s * (a0 * r[6] + a1 * r[7] + a2 * r[8]);
+    const double e0 = (double(b[3 * i]) - mb[0]) - p0, e1 = (double(b[3 * i + 1]) - mb[1]) - p1,
+                 e2 = (double(b[3 * i + 2]) - mb[2]) - p2;
+    const double sq = e0 * e0 + e1 * e1 + e2 * e2;
+    total += w ? double(w[i]) * sq : sq;
+  }
+  return total;
+}
+
+template <class W>
+inline std::int64_t count_positive(const W* w, std::int64_t n) {
+  if (!w) return n;
+  std::int64_t c = 0;
+  for (std::int64_t i = 0; i < n; ++i) c += w[i] > 0;
+  return c;
+}
+
+inline bool finite_moments(const Moments& m) {
+  double acc = m.ga * 0.0 + m.gb * 0.0 + m.wsum * 0.0;
+  for (int k = 0; k < 9; ++k) acc += m.h[k] * 0.0;
+  for (int k = 0; k < 3; ++k) acc += m.ma[k] * 0.0 + m.mb[k] * 0.0;
+  return acc == 0.0;
+}
+
+// The closed-form weighted fit (gavision.registration._fit + _status).
+// f32: the input was float32 (tolerances of float32). want_rmse: compute the rmse.
+template <class T, class W>
+inline Fit fit(const T* a, const T* b, const W* w, std::int64_t n, int mode, bool f32,
+               bool want_rmse = true) {
+  Fit f;
+  const bool center = mode != ROTATION;
+  Moments m = moments(a, b, w, n, center);
+  f.nnz = count_positive(w, n);
+  const double deg_tol = qcp::degenerate_tolerance(f32);
+  if (!finite_moments(m)) {
+    f.q[0] = 1.0, f.q[1] = f.q[2] = f.q[3] = 0.0;
+    f.t[0] = f.t[1] = f.t[2] = 0.0;
+    f.s = 1.0, f.rmse = 0.0, f.cond = 0.0, f.lambda = 0.0;
+    f.status = NON_FINITE;
+    return f;
+  }
+  qcp::Result r = qcp::solve(m.h, m.ga, m.gb, deg_tol);
+  for (int k = 0; k < 4; ++k) f.q[k] = r.q[k];
+  f.lambda = r.lambda;
+  f.cond = r.cond;
+  const double s = mode == SIMILARITY ? (m.ga > 0 ? r.lambda / m.ga : 1.0) : 1.0;
+  f.s = s;
+  if (center) {
+    double rm[3];
+    rotor::apply(f.q, m.ma, rm);
+    for (int k = 0; k < 3; ++k) f.t[k] = m.mb[k] - s * rm[k];
+  } else {
+    f.t[0] = f.t[1] = f.t[2] = 0.0;
+  }
+  f.rmse = 0.0;
+  if (want_rmse) {
+    const double e = f32 ? kEps32 : qcp::kEps64;
+    const double scl = m.gb + s * s * m.ga;
+    const double res = m.gb - 2.0 * s * r.lambda + s * s * m.ga;
+    if (res >= 1e8 * e * scl) {
+      f.rmse = m.wsum > 0 ? std::sqrt(res / m.wsum) : 0.0;
+    } else {
+      const double zero[3] = {0, 0, 0};
+      const double total = weighted_sq_sum(a, b, w, n, f.q, s, center ? m.ma : zero, center ? m.mb : zero);
+      f.rmse = m.wsum > 0 ? std::sqrt(total / m.wsum) : 0.0;
+    }
+  }
+  double chk = f.s * 0.0 + f.rmse * 0.0 + f.lambda * 0.0;
+  for (int k = 0; k < 4; ++k) chk += f.q[k] * 0.0;
+  for (int k = 0; k < 3; ++k) chk += f.t[k] * 0.0;
+  const std::int64_t need = center ? 3 : 2;
+  if (!(chk == 0.0))
+    f.status = NON_FINITE;
+  else if (f.nnz < need)
+    f.status = INSUFFICIENT_WEIGHT;
+  else
+    f.status = f.cond < deg_tol ? DEGENERATE : OK;
+  return f;
+}
+
+// ---------------------------------------------------------------------------------------
+// reciprocal frame
+struct FrameSolve {
+  double q[4];
+  bool valid, reflection;
+  double det_a, size_a;
+};
+
+// Frames as rows a_k, b_k (3x3 row-major); exact rotor with b_k = R a_k R~.
+inline FrameSolve from_frames(const double* a, const double* b, double eps) {
+  using la::Vec3;
+  auto frame_det = [](const double* f, Vec3 num[3], double& det, double& size) {
+    Vec3 a1{f[0], f[1], f[2]}, a2{f[3], f[4], f[5]}, a3{f[6], f[7], f[8]};
+    num[0] = la::cross(a2, a3), num[1] = la::cross(a3, a1), num[2] = la::cross(a1, a2);
+    det = a1.x * num[0].x + a1.y * num[0].y + a1.z * num[0].z;
+    size = la::norm(a1) * la::norm(a2) * la::norm(a3);
+  };
+  FrameSolve r;
+  const double tol = 1e3 * eps;
+  Vec3 na[3], nb[3];
+  double det_b, size_b;
+  frame_det(a, na, r.det_a, r.size_a);
+  frame_det(b, nb, det_b, size_b);
+  const bool ok_a = std::fabs(r.det_a) > tol * r.size_a;
+  const bool ok_b = std::fabs(det_b) > tol * size_b;
+  r.reflection = ok_a && ok_b && ((r.det_a > 0) != (det_b > 0));
+  r.valid = ok_a && ok_b && !r.reflection;
+  double m[9];
+  if (ok_a) {
+    const double d = r.det_a;
+    double rc[3][3];
+    for (int k = 0; k < 3; ++k) rc[k][0] = na[k].x / d, rc[k][1] = na[k].y / d, rc[k][2] = na[k].z / d;
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j)
+        m[3 * i + j] = b[i] * rc[0][j] + b[3 + i] * rc[1][j] + b[6 + i] * rc[2][j];
+  } else {
+    la::Mat3 e = la::Mat3::identity();
+    for (int k = 0; k < 9; ++k) m[k] = e.a[k];
+  }
+  rotor::shepperd(m, r.q);
+  return r;
+}
+
+// Minimal rigid solver from three pairs (rows of src3, dst3). Returns validity.
+inline bool from_three_points(const double* p, const double* q, double eps, double* rot, double* t) {
+  auto frame = [](const double* x, double* f) {
+    const double d1[3] = {x[3] - x[0], x[4] - x[1], x[5] - x[2]};
+    const double d2[3] = {x[6] - x[0], x[7] - x[1], x[8] - x[2]};
+    f[0] = d1[0], f[1] = d1[1], f[2] = d1[2];
+    f[3] = d2[0], f[4] = d2[1], f[5] = d2[2];
+    f[6] = d1[1] * d2[2] - d1[2] * d2[1];
+    f[7] = d1[2] * d2[0] - d1[0] * d2[2];
+    f[8] = d1[0] * d2[1] - d1[1] * d2[0];
+  };
+  double fa[9], fb[9];
+  frame(p, fa);
+  frame(q, fb);
+  FrameSolve r = from_frames(fa, fb, eps);
+  for (int k = 0; k < 4; ++k) rot[k] = r.q[k];
+  double ca[3], cb[3], rc[3];
+  for (int k = 0; k < 3; ++k) ca[k] = ((p[k] + p[3 + k]) + p[6 + k]) / 3.0, cb[k] = ((q[k] + q[3 + k]) + q[6 + k]) / 3.0;
+  rotor::apply(rot, ca, rc);
+  for (int k = 0; k < 3; ++k) t[k] = cb[k] - rc[k];
+  return r.valid;
+}
+
+// ---------------------------------------------------------------------------------------
+// IRLS (refine_rigid)
+enum Loss : int { L2 = 0, HUBER = 1, CAUCHY = 2 };
+
+inline double robust_weight(double sq, int loss, double c) {
+  if (loss == L2) return 1.0;
+  if (loss == HUBER) {
+    const double r = std::sqrt(sq);
+    return r <= c ? 1.0 : c / (r > 0 ? r : 1.0);
+  }
+  return 1.0 / (1.0 + sq / (c * c));
+}
+
+inline double relative_angle(const double* r1, const double* r2) {
+  const double rev[4] = {r2[0], -r2[1], -r2[2], -r2[3]};
+  double rel[4];
+  rotor::mul(rev, r1, rel);
+  return 2.0 * std::atan2(std::sqrt(rel[1] * rel[1] + rel[2] * rel[2] + rel[3] * rel[3]), std::fabs(rel[0]));
+}
+
+// |b_i - (s R a_i R~ + t)|^2 for every point.
+template <class T>
+inline void sq_residuals(const T* a, const T* b, std::int64_t n, const double* q, const double* t,
+                         double s, double* sq) {
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double v[3] = {double(a[3 * i]), double(a[3 * i + 1]), double(a[3 * i + 2])};
+    double o[3];
+    rotor::apply(q, v, o);
+    const double e0 = double(b[3 * i]) - (s * o[0] + t[0]);
+    const double e1 = double(b[3 * i + 1]) - (s * o[1] + t[1]);
+    const double e2 = double(b[3 * i + 2]) - (s * o[2] + t[2]);
+    sq[i] = e0 * e0 + e1 * e1 + e2 * e2;
+  }
+}
+
+struct Refined {
+  Fit fit;  // q, t, s, rmse, cond, status (nnz: weights > 0 at the end)
+  std::int64_t iterations;
+  std::int64_t num_inliers;
+};
+
+// IRLS of gavision.registration.refine_rigid on one problem. w0: prior weights or null;
+// init_q / init_t / init_s: the start, or init_q null to start from the weighted fit.
+// Writes the final weights prior x rho'(r^2) to wk (n), the inliers (prior > 0 and
+// r <= 3 c) to inl (n); sq: n doubles of scratch.
+template <class T, class W>
+inline Refined refine(const T* a, const T* b, const W* w0, std::int64_t n, bool scale, bool f32,
+                      const double* init_q, const double* init_t, double init_s, int loss,
+                      double c, int max_iter, double tol, double* wk, bool* inl, double* sq) {
+  Refined out;
+  const int mode = scale ? SIMILARITY : RIGID;
+  const Moments m0 = moments(a, b, w0, n, true);
+  double length = std::sqrt(m0.gb / (m0.wsum > 0 ? m0.wsum : 1.0));
+  if (!(length > 0)) length = 1.0;
+  double q[4], t[3], s, cond;
+  if (init_q == nullptr) {
+    const Fit f = fit(a, b, w0, n, mode, f32, false);
+    for (int k = 0; k < 4; ++k) q[k] = f.q[k];
+    for (int k = 0; k < 3; ++k) t[k] = f.t[k];
+    s = f.s, cond = f.cond;
+  } else {
+    for (int k = 0; k < 4; ++k) q[k] = init_q[k];
+    for (int k = 0; k < 3; ++k) t[k] = init_t[k];
+    s = scale ? init_s : 1.0;
+    cond = 1.0;
+  }
+  bool active = true;
+  std::int64_t iters = 0;
+  for (int it = 0; it < max_iter && active; ++it) {
+    sq_residuals(a, b, n, q, t, s, sq);
+    for (std::int64_t i = 0; i < n; ++i) wk[i] = (w0 ? double(w0[i]) : 1.0) * robust_weight(sq[i], loss, c);
+    const Fit f = fit(a, b, static_cast<const double*>(wk), n, mode, f32, false);
+    double step = relative_angle(f.q, q);
+    const double dt0 = f.t[0] - t[0], dt1 = f.t[1] - t[1], dt2 = f.t[2] - t[2];
+    step = step + std::sqrt(dt0 * dt0 + dt1 * dt1 + dt2 * dt2) / length;
+    step = step + std::fabs(f.s - s) / (s != 0 ? std::fabs(s) : 1.0);
+    for (int k = 0; k < 4; ++k) q[k] = f.q[k];
+    for (int k = 0; k < 3; ++k) t[k] = f.t[k];
+    s = f.s, cond = f.cond;
+    ++iters;
+    active = !(step <= tol);
+  }
+  sq_residuals(a, b, n, q, t, s, sq);
+  const double lim = (3.0 * c) * (3.0 * c);
+  double wsum = 0.0, wsq = 0.0;
+  std::int64_t nnz = 0, ninl = 0;
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double p = w0 ? double(w0[i]) : 1.0;
+    wk[i] = p * robust_weight(sq[i], loss, c);
+    wsum += wk[i];
+    wsq += wk[i] * sq[i];
+    nnz += wk[i] > 0;
+    inl[i] = p > 0 && sq[i] <= lim;
+    ninl += inl[i];
+  }
+  Fit& f = out.fit;
+  for (int k = 0; k < 4; ++k) f.q[k] = q[k];
+  for (int k = 0; k < 3; ++k) f.t[k] = t[k];
+  f.s = s, f.cond = cond, f.lambda = 0.0, f.nnz = nnz;
+  f.rmse = wsum > 0 ? std::sqrt(wsq / wsum) : 0.0;
+  double chk = s * 0.0 + f.rmse * 0.0;
+  for (int k = 0; k < 4; ++k) chk += q[k] * 0.0;
+  for (int k = 0; k < 3; ++k) chk += t[k] * 0.0;
+  if (!(chk == 0.0))
+    f.status = NON_FINITE;
+  else if (nnz < 3)
+    f.status = INSUFFICIENT_WEIGHT;
+  else if (cond < qcp::degenerate_tolerance(f32))
+    f.status = DEGENERATE;
+  else
+    f.status = active ? NO_CONVERGENCE : OK;
+  out.iterations = iters;
+  out.num_inliers = ninl;
+  return out;
+}
+
+}  // namespace rigid
+}  // namespace gv
