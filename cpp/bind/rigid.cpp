@@ -1,6 +1,10 @@
 // Bindings of the 3D-3D kernels (gavision/rigid.h): batched over a leading axis, every
 // result field of one call returned at once. Shapes / dtypes are checked here; the Python
 // layer has validated values (weights >= 0) and broadcast the batch to (B, ...) or (1, ...).
+// float32 points are read as float32 and accumulated in double; `tol32` selects float32's
+// tolerances (degeneracy threshold, rmse rule) for callers whose reference path computes in
+// float32 (torch float32), while numpy float32 (promoted to float64 by the reference) keeps
+// float64's.
 #include <nanobind/stl/optional.h>
 
 #include <cstdint>
@@ -27,7 +31,7 @@ const T* row(const View& v, std::int64_t i, std::int64_t stride) {
 
 template <class T>
 nb::tuple fit_batch(const View& a, const View& b, const View& w, std::int64_t B, std::int64_t n, int mode,
-                    int num_threads) {
+                    bool f32, int num_threads) {
   auto q = gv::arr::alloc<double>({std::size_t(B), 4});
   auto t = gv::arr::alloc<double>({std::size_t(B), 3});
   auto s = gv::arr::alloc<double>({std::size_t(B)});
@@ -38,7 +42,6 @@ nb::tuple fit_batch(const View& a, const View& b, const View& w, std::int64_t B,
   double *pq = q.data(), *pt = t.data(), *ps = s.data(), *pr = rmse.data(), *pc = cond.data();
   std::int32_t* pst = st.data();
   std::int64_t* pn = nnz.data();
-  const bool f32 = a.dt == DType::F32;
   auto body = [&](std::int64_t lo, std::int64_t hi) {
     for (std::int64_t i = lo; i < hi; ++i) {
       const rg::Fit f = rg::fit(row<T>(a, i, 3 * n), row<T>(b, i, 3 * n), row<T>(w, i, n), n, mode, f32);
@@ -57,9 +60,8 @@ nb::tuple fit_batch(const View& a, const View& b, const View& w, std::int64_t B,
 }
 
 template <class T>
-nb::tuple fit_one(const View& a, const View& b, const View& w, std::int64_t n, int mode) {
+nb::tuple fit_one(const View& a, const View& b, const View& w, std::int64_t n, int mode, bool f32) {
   rg::Fit f;
-  const bool f32 = a.dt == DType::F32;
   if (n >= kReleaseGil) {
     nb::gil_scoped_release release;
     f = rg::fit(a.data<T>(), b.data<T>(), w.present ? w.data<T>() : nullptr, n, mode, f32);
@@ -80,7 +82,7 @@ void check_mode(int mode) {
 template <class T>
 nb::tuple refine_batch(const View& a, const View& b, const View& w, const View& iq, const View& it,
                        const View& is, std::int64_t B, std::int64_t n, bool scale, int loss, double c,
-                       int max_iter, double tol, int num_threads) {
+                       int max_iter, double tol, bool f32, int num_threads) {
   auto q = gv::arr::alloc<double>({std::size_t(B), 4});
   auto t = gv::arr::alloc<double>({std::size_t(B), 3});
   auto s = gv::arr::alloc<double>({std::size_t(B)});
@@ -91,7 +93,6 @@ nb::tuple refine_batch(const View& a, const View& b, const View& w, const View& 
   auto ninl = gv::arr::alloc<std::int64_t>({std::size_t(B)});
   auto wout = gv::arr::alloc<double>({std::size_t(B), std::size_t(n)});
   auto inl = gv::arr::alloc<bool>({std::size_t(B), std::size_t(n)});
-  const bool f32 = a.dt == DType::F32;
   double *pq = q.data(), *pt = t.data(), *ps = s.data(), *pr = rmse.data(), *pc = cond.data(), *pw = wout.data();
   std::int32_t* pst = st.data();
   std::int64_t *pit = iters.data(), *pni = ninl.data();
@@ -144,7 +145,7 @@ nb::object sq_residuals_batch(const View& a, const View& b, const View& q, const
 GV_BIND(rigid) {
   m.def(
       "rigid_fit",
-      [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, int num_threads) {
+      [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, bool tol32, int num_threads) {
         check_mode(mode);
         View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
         const std::int64_t n = std::int64_t(src.shape(1));
@@ -152,16 +153,17 @@ GV_BIND(rigid) {
         View w = gv::arr::view_opt(weights, "weights", {n});
         gv::arr::same_dtype({&a, &b, &w});
         const std::int64_t B = gv::arr::batch_of({&a, &b, &w});
-        if (a.dt == DType::F32) return fit_batch<float>(a, b, w, B, n, mode, num_threads);
-        return fit_batch<double>(a, b, w, B, n, mode, num_threads);
+        if (a.dt == DType::F32) return fit_batch<float>(a, b, w, B, n, mode, tol32, num_threads);
+        return fit_batch<double>(a, b, w, B, n, mode, tol32, num_threads);
       },
-      nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"), nb::arg("num_threads") = 0,
+      nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"), nb::arg("tol32") = false,
+      nb::arg("num_threads") = 0,
       "Weighted rotation (mode 0) / rigid (1) / similarity (2) fits of (B, N, 3) problems "
       "(leading extent 1 broadcasts): (rotor (B,4), t (B,3), s, rmse, conditioning, status int32, "
       "nnz int64).");
   m.def(
       "rigid_fit1",
-      [](const Any& src, const Any& dst, std::optional<Any> weights, int mode) {
+      [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, bool tol32) {
         check_mode(mode);
         if (src.ndim() != 2 || src.shape(1) != 3) throw nb::value_error("src: expected shape (N, 3)");
         const std::int64_t n = std::int64_t(src.shape(0));
@@ -176,10 +178,10 @@ GV_BIND(rigid) {
           w.p = weights->data(), w.dt = gv::arr::dtype_of(*weights, "weights"), w.present = true, w.count = 1;
         }
         gv::arr::same_dtype({&a, &b, &w});
-        if (a.dt == DType::F32) return fit_one<float>(a, b, w, n, mode);
-        return fit_one<double>(a, b, w, n, mode);
+        if (a.dt == DType::F32) return fit_one<float>(a, b, w, n, mode, tol32);
+        return fit_one<double>(a, b, w, n, mode, tol32);
       },
-      nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"),
+      nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"), nb::arg("tol32") = false,
       "One problem (N, 3): (rotor (4,), t (3,), s, rmse, conditioning, status, nnz) as Python scalars.");
   m.def(
       "rigid_from_frames",
@@ -220,7 +222,7 @@ GV_BIND(rigid) {
       "rigid_refine",
       [](const Any& src, const Any& dst, std::optional<Any> weights, std::optional<Any> init_rotor,
          std::optional<Any> init_t, std::optional<Any> init_s, bool scale, int loss, double loss_scale,
-         int max_iterations, double tolerance, int num_threads) {
+         int max_iterations, double tolerance, bool tol32, int num_threads) {
         if (loss < 0 || loss > 2) throw nb::value_error("loss: expected 0 (l2), 1 (huber), 2 (cauchy)");
         View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
         const std::int64_t n = std::int64_t(src.shape(1));
@@ -237,13 +239,14 @@ GV_BIND(rigid) {
         const std::int64_t B = gv::arr::batch_of({&a, &b, &w, &iq, &it, &is});
         if (a.dt == DType::F32)
           return refine_batch<float>(a, b, w, iq, it, is, B, n, scale, loss, loss_scale, max_iterations,
-                                     tolerance, num_threads);
+                                     tolerance, tol32, num_threads);
         return refine_batch<double>(a, b, w, iq, it, is, B, n, scale, loss, loss_scale, max_iterations,
-                                    tolerance, num_threads);
+                                    tolerance, tol32, num_threads);
       },
       nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("init_rotor").none(),
       nb::arg("init_t").none(), nb::arg("init_s").none(), nb::arg("scale"), nb::arg("loss"),
-      nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("tolerance"), nb::arg("num_threads") = 0,
+      nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("tolerance"), nb::arg("tol32") = false,
+      nb::arg("num_threads") = 0,
       "IRLS of refine_rigid on (B, N, 3) problems: (rotor, t, s, rmse, conditioning, status, "
       "iterations, weights (B,N), inliers (B,N), num_inliers).");
   m.def(

@@ -1,0 +1,392 @@
+"""Parity of the native 3D-3D kernels (cpp/include/gavision/rigid.h, qcp.h) with the
+reference path (gavision.registration / gavision.solvers.rigid on numpy), on the hard
+regimes: identity, near and exactly 180 degrees, coplanar, collinear, float32, offsets of
+1e6, masks and zero weights, NaN input; plus independent oracles (scipy) and thread
+invariance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gavision import Rotor, Status, _native
+from gavision.errors import NonFiniteError
+from gavision.solvers import rigid as R
+
+import contextlib
+import zlib
+
+from gavision import estimate_rigid, estimate_rotation, refine_rigid
+
+mod = _native.get()
+
+
+@contextlib.contextmanager
+def reference_path():
+    """Run the public functions on the reference (array-API) path, as GAVISION_NATIVE=off."""
+    saved = _native._module
+    _native._module = None
+    try:
+        yield
+    finally:
+        _native._module = saved
+
+
+def reference_estimate_rotation(a, b, w):
+    with reference_path():
+        return estimate_rotation(a, b, w)
+
+
+def reference_estimate_rigid(a, b, w, scale=False):
+    with reference_path():
+        return estimate_rigid(a, b, w, scale=scale)
+
+
+def reference_refine_rigid(*args, **kwargs):
+    with reference_path():
+        return refine_rigid(*args, **kwargs)
+pytestmark = pytest.mark.skipif(mod is None, reason="native core not built")
+
+MODES = {"rotation": 0, "rigid": 1, "similarity": 2}
+REGIMES = ["generic", "identity", "near180", "exact180", "coplanar", "offset", "weights", "masked",
+           "noisefree", "tiny_noise"]
+
+
+def _rotation(rng, regime):
+    if regime == "identity":
+        return Rotor.identity()
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    if regime == "near180":
+        return Rotor.from_rotvec((np.pi - 1e-7) * axis)
+    if regime == "exact180":
+        return Rotor(np.concatenate([[0.0], -axis]))
+    return Rotor.from_rotvec(rng.uniform(0.1, 3.0) * axis)
+
+
+def problem(rng, regime, n=20, mode="rigid"):
+    """(src, dst, weights) of one problem in a regime."""
+    a = rng.normal(size=(n, 3))
+    if regime == "coplanar":
+        a[:, 2] = 0.0
+    if regime == "collinear":
+        a = rng.normal(size=(n, 1)) * np.array([[0.3, -1.0, 2.0]])
+    rot = _rotation(rng, regime)
+    s = 1.7 if mode == "similarity" else 1.0
+    t = np.zeros(3) if mode == "rotation" else rng.normal(size=3)
+    if regime == "offset":
+        a = a + 1e6
+        t = t + np.array([1e6, -2e6, 5e5])
+    b = s * rot.apply(a) + t
+    if regime not in ("noisefree", "identity", "exact180", "collinear"):
+        sigma = 1e-9 if regime == "tiny_noise" else 1e-2
+        b = b + sigma * rng.normal(size=b.shape)
+    w = None
+    if regime == "weights":
+        w = rng.uniform(0.0, 2.0, size=n)
+    if regime == "masked":
+        w = (rng.uniform(size=n) > 0.3).astype(np.float64)
+        w[:4] = 1.0
+        b[w == 0] += 100.0  # masked points are outliers: they must not matter
+    return a, b, w
+
+
+def same_rotor(q1, q2, atol):
+    q1, q2 = np.asarray(q1, np.float64), np.asarray(q2, np.float64)
+    d = np.minimum(np.abs(q1 - q2).max(axis=-1), np.abs(q1 + q2).max(axis=-1))
+    assert np.all(d <= atol), f"rotors differ by {d.max()}"
+
+
+def reference(a, b, w, mode):
+    if mode == "rotation":
+        e = reference_estimate_rotation(a, b, w)
+        return e, np.zeros(np.shape(a)[:-2] + (3,)), np.ones(np.shape(a)[:-2])
+    e = reference_estimate_rigid(a, b, w, scale=mode == "similarity")
+    return e, e.translation, e.scale
+
+
+def check_fit(native, ref, tol=1e-12, rmse_rtol=1e-8):
+    q, t, s, rmse, cond, status, nnz = native
+    e, rt, rs = ref
+    np.testing.assert_array_equal(np.asarray(status), np.asarray(e.status))
+    np.testing.assert_array_equal(np.asarray(nnz), np.asarray(e.num_inliers))
+    ok = np.asarray(e.status) == Status.OK
+    if np.any(ok):
+        # the optimum moves by ~eps |H| / gap under rounding of H: both paths are that
+        # close to it, so the parity tolerance grows as the conditioning (gap) shrinks
+        gap = float(np.min(np.ravel(e.conditioning)[np.ravel(ok)]))
+        tol = tol * max(1.0, 0.05 / gap)
+        same_rotor(np.reshape(q, (-1, 4))[np.ravel(ok)],
+                   np.reshape(e.rotor.components, (-1, 4))[np.ravel(ok)], tol)
+        scale_t = max(1.0, float(np.max(np.abs(rt))))
+        np.testing.assert_allclose(np.reshape(t, (-1, 3))[np.ravel(ok)],
+                                   np.reshape(rt, (-1, 3))[np.ravel(ok)], rtol=0, atol=tol * scale_t * 10)
+        np.testing.assert_allclose(np.ravel(s)[np.ravel(ok)], np.ravel(rs)[np.ravel(ok)], rtol=tol)
+    np.testing.assert_allclose(np.ravel(cond), np.ravel(e.conditioning), rtol=0, atol=1e-10)
+    np.testing.assert_allclose(np.ravel(rmse), np.ravel(e.rmse), rtol=rmse_rtol, atol=1e-12)
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+@pytest.mark.parametrize("regime", REGIMES)
+def test_single_problem_parity(mode, regime):
+    rng = np.random.default_rng(zlib.crc32(f"{mode}-{regime}".encode()))
+    for n in (3, 4, 10, 100):
+        a, b, w = problem(rng, regime, n, mode)
+        if regime == "masked" and n < 6:
+            continue
+        ref = reference(a, b, w, mode)
+        check_fit(mod.rigid_fit1(a, b, w, MODES[mode]), ref)
+        batched = mod.rigid_fit(a[None], b[None], None if w is None else w[None], MODES[mode])
+        check_fit(tuple(x[0] for x in batched), ref)
+
+
+@pytest.mark.parametrize("mode", ["rigid", "similarity"])
+def test_offset_1e6_is_accurate(mode):
+    """Offsets of 1e6 cost no accuracy: the recovered motion matches the truth."""
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(50, 3)) + 1e6
+    rot = Rotor.from_rotvec([0.2, -0.4, 1.1])
+    s = 1.3 if mode == "similarity" else 1.0
+    t = np.array([3e6, -1e6, 2e5])
+    b = s * rot.apply(a) + t
+    q, tt, ss, rmse, cond, status, _ = mod.rigid_fit1(a, b, None, MODES[mode])
+    assert status == Status.OK
+    same_rotor(q, rot.canonical().components, 1e-9)
+    np.testing.assert_allclose(ss, s, rtol=1e-11)
+    assert rmse < 1e-8 * 1e6
+
+
+@pytest.mark.parametrize("mode", ["rotation", "rigid"])
+def test_collinear_is_degenerate_with_optimal_cost(mode):
+    rng = np.random.default_rng(2)
+    a, b, w = problem(rng, "collinear", 12, mode)
+    q, t, s, rmse, cond, status, _ = mod.rigid_fit1(a, b, w, MODES[mode])
+    e, _, _ = reference(a, b, w, mode)
+    assert status == e.status == Status.DEGENERATE
+    assert cond < R.degenerate_tolerance(a)
+    # a member of the optimal family: same (zero) cost as the reference's rotor
+    assert np.isfinite(q).all() and abs(np.linalg.norm(q) - 1) < 1e-12
+    assert rmse < 1e-9 and float(e.rmse) < 1e-9
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+def test_insufficient_weight(mode):
+    rng = np.random.default_rng(3)
+    a, b, _ = problem(rng, "generic", 8, mode)
+    w = np.zeros(8)
+    w[0] = 1.0
+    native = mod.rigid_fit1(a, b, w, MODES[mode])
+    check_fit(native, reference(a, b, w, mode))
+    assert native[5] == Status.INSUFFICIENT_WEIGHT
+    assert all(np.isfinite(np.asarray(x, dtype=float)).all() for x in native[:5])
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+@pytest.mark.parametrize("where", ["src", "dst", "inf"])
+def test_non_finite_input_gives_status(mode, where):
+    rng = np.random.default_rng(4)
+    a, b, _ = problem(rng, "generic", 10, mode)
+    bad = np.inf if where == "inf" else np.nan
+    (a if where == "src" else b)[3, 1] = bad
+    native = mod.rigid_fit1(a, b, None, MODES[mode])
+    assert native[5] == Status.NON_FINITE
+    assert all(np.isfinite(np.asarray(x, dtype=float)).all() for x in native[:5])
+    batched = mod.rigid_fit(np.stack([a, a * 0 + 1]), np.stack([b, b * 0 + 1]), None, MODES[mode])
+    assert batched[5][0] == Status.NON_FINITE
+    assert np.isfinite(batched[0]).all() and np.isfinite(batched[3]).all()
+    with pytest.raises(NonFiniteError):  # the public reference path refuses it up front
+        reference(a, b, None, mode)
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+@pytest.mark.parametrize("regime", ["generic", "coplanar", "offset", "weights", "masked"])
+def test_float32_numpy_parity(mode, regime):
+    """numpy float32 input: the reference promotes it to float64; the native kernel reads
+    float32 and accumulates in double, which is the same computation (1e-12 parity)."""
+    rng = np.random.default_rng(5)
+    a, b, w = problem(rng, regime, 40, mode)
+    a32, b32 = a.astype(np.float32), b.astype(np.float32)
+    w32 = None if w is None else w.astype(np.float32)
+    check_fit(mod.rigid_fit1(a32, b32, w32, MODES[mode]), reference(a32, b32, w32, mode))
+    check_fit(mod.rigid_fit(a32[None], b32[None], None if w32 is None else w32[None], MODES[mode]),
+              reference(a32[None], b32[None], None if w32 is None else w32[None], mode))
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+@pytest.mark.parametrize("regime", ["generic", "coplanar", "weights"])
+def test_float32_tolerances_match_torch_float32(mode, regime):
+    """tol32=True gives float32's tolerances (the torch float32 reference path): same status,
+    rotor within float32 accuracy of the float32 reference and 1e-9 of the float64 solution."""
+    torch = pytest.importorskip("torch")
+    rng = np.random.default_rng(15)
+    a, b, w = problem(rng, regime, 40, mode)
+    a32, b32 = a.astype(np.float32), b.astype(np.float32)
+    w32 = None if w is None else w.astype(np.float32)
+    q, t, s, rmse, cond, status, nnz = mod.rigid_fit1(a32, b32, w32, MODES[mode], tol32=True)
+    tw = None if w32 is None else torch.from_numpy(w32)
+    e, rt, rs = reference(torch.from_numpy(a32), torch.from_numpy(b32), tw, mode)
+    assert status == int(e.status)
+    same_rotor(q, e.rotor.components.numpy(), 5e-6)
+    e64, _, _ = reference(a32, b32, w32, mode)
+    same_rotor(q, e64.rotor.components, 1e-12)
+
+
+def test_rotation_matches_scipy_align_vectors():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(6)
+    a = rng.normal(size=(30, 3))
+    b = Rotor.from_rotvec([1.0, 2.0, -0.5]).apply(a) + 0.05 * rng.normal(size=(30, 3))
+    w = rng.uniform(0.1, 1.0, size=30)
+    q = mod.rigid_fit1(a, b, w, 0)[0]
+    rot, _ = Rotation.align_vectors(b, a, weights=w)
+    m = np.empty(9)
+    same_rotor(Rotor.from_matrix(rot.as_matrix()).components, q, 1e-10)
+    del m
+
+
+@settings(max_examples=25)
+@given(
+    batch=st.integers(1, 7), n=st.integers(3, 40), mode=st.sampled_from(list(MODES)),
+    weighted=st.booleans(), broadcast_src=st.booleans(), seed=st.integers(0, 2**31),
+)
+def test_batched_parity_hypothesis(batch, n, mode, weighted, broadcast_src, seed):
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(1 if broadcast_src else batch, n, 3))
+    rots = Rotor.from_rotvec(rng.normal(size=(batch, 3)))
+    b = rots[:, None].apply(np.broadcast_to(a, (batch, n, 3))) + 0.01 * rng.normal(size=(batch, n, 3))
+    if mode != "rotation":
+        b = b + rng.normal(size=(batch, 1, 3))
+    w = rng.uniform(0, 1, size=(batch, n)) if weighted else None
+    native = mod.rigid_fit(a, b, w, MODES[mode])
+    ref = reference(np.broadcast_to(a, (batch, n, 3)), b, w, mode)
+    check_fit(native, ref)
+
+
+def test_threads_give_identical_results():
+    rng = np.random.default_rng(7)
+    a = rng.normal(size=(3000, 50, 3))
+    b = a[:, :, ::-1] + 0.1 * rng.normal(size=a.shape)
+    w = rng.uniform(size=(3000, 50))
+    for mode in MODES.values():
+        one = mod.rigid_fit(a, b, w, mode, num_threads=1)
+        two = mod.rigid_fit(a, b, w, mode, num_threads=2)
+        for x, y in zip(one, two):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_large_problem_parity():
+    rng = np.random.default_rng(8)
+    a = rng.normal(size=(200_000, 3)) * 10 + 50
+    b = Rotor.from_rotvec([0.1, 0.2, 0.3]).apply(a) + [1, 2, 3] + 0.01 * rng.normal(size=a.shape)
+    check_fit(mod.rigid_fit1(a, b, None, 1), reference(a, b, None, "rigid"), tol=1e-11)
+
+
+# ------------------------------------------------------------------ reciprocal frame
+@pytest.mark.parametrize("regime", ["generic", "identity", "exact180", "near180"])
+def test_frames_and_three_points_parity(regime):
+    rng = np.random.default_rng(9)
+    p = rng.normal(size=(64, 3, 3))
+    rots = Rotor(np.stack([_rotation(rng, regime).components for _ in range(64)]))
+    t = rng.normal(size=(64, 3))
+    q = rots[:, None].apply(p) + t[:, None, :]
+    rn, tn, vn = mod.rigid_three_points(p, q)
+    rr, tr, vr = R.rigid_from_three_points(p, q)
+    np.testing.assert_array_equal(vn, vr)
+    same_rotor(rn, rr, 1e-13)
+    np.testing.assert_allclose(tn, tr, atol=1e-13)
+    same_rotor(rn, rots.components, 1e-12)  # exact at every angle, 180 degrees included
+    # frames, reflections and degenerate frames
+    fa, fb = p.copy(), rots[:, None].apply(p)
+    fb[:8] = -fb[:8]  # reflections
+    fa[8:12, 2] = fa[8:12, 0] + fa[8:12, 1]  # degenerate source frames
+    qn, valid, refl, cond = mod.rigid_from_frames(fa, fb)
+    qr, validr, reflr = R.rotor_from_frames(fa, fb)
+    np.testing.assert_array_equal(valid, validr)
+    np.testing.assert_array_equal(refl, reflr)
+    # reflections have no rotor: Shepperd's candidates of M = -R tie in exact arithmetic
+    # and rounding picks one, so only the non-reflections are compared
+    same_rotor(qn[~refl], qr[~reflr], 1e-13)
+    assert np.isfinite(qn).all()
+
+
+def test_three_points_collinear_invalid():
+    p = np.array([[0.0, 0, 0], [1, 1, 1], [2, 2, 2]])
+    r, t, v = mod.rigid_three_points(p[None], p[None] + 1)
+    assert not v[0] and np.isfinite(r).all() and np.isfinite(t).all()
+
+
+# ------------------------------------------------------------------ residuals, IRLS
+def test_sq_residuals():
+    rng = np.random.default_rng(10)
+    a = rng.normal(size=(5, 30, 3))
+    b = rng.normal(size=(5, 30, 3))
+    rots = Rotor.from_rotvec(rng.normal(size=(5, 3)))
+    t = rng.normal(size=(5, 3))
+    s = rng.uniform(0.5, 2, size=5)
+    got = mod.rigid_sq_residuals(a, b, rots.components, t, s)
+    want = np.sum((b - (s[:, None, None] * rots[:, None].apply(a) + t[:, None])) ** 2, axis=-1)
+    np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
+
+
+LOSSES = {"l2": 0, "huber": 1, "cauchy": 2}
+
+
+@pytest.mark.parametrize("loss", list(LOSSES))
+@pytest.mark.parametrize("scale", [False, True])
+@pytest.mark.parametrize("init", [False, True])
+def test_refine_parity(loss, scale, init):
+    rng = np.random.default_rng(11)
+    B, n = 6, 60
+    a = rng.normal(size=(B, n, 3))
+    rots = Rotor.from_rotvec(rng.normal(size=(B, 3)))
+    s = 1.4 if scale else 1.0
+    b = s * rots[:, None].apply(a) + rng.normal(size=(B, 1, 3)) + 0.01 * rng.normal(size=(B, n, 3))
+    b[:, :10] += rng.normal(size=(B, 10, 3))  # outliers
+    w = rng.uniform(0.5, 1.0, size=(B, n))
+    w[0, :5] = 0.0
+    start = reference_estimate_rigid(a, b, w, scale=scale) if init else None
+    e = reference_refine_rigid(a, b, start, w, loss=loss, loss_scale=0.05, scale=scale)
+    args = (None, None, None) if start is None else (
+        np.ascontiguousarray(start.rotor.components), np.ascontiguousarray(start.translation),
+        np.ascontiguousarray(np.broadcast_to(start.scale, (B,))))
+    got = mod.rigid_refine(a, b, w, *args, scale, LOSSES[loss], 0.05, 50, 1e-10)
+    q, t, ss, rmse, cond, status, iters, wout, inl, ninl = got
+    np.testing.assert_array_equal(status, e.status)
+    np.testing.assert_array_equal(inl, e.inliers)
+    np.testing.assert_array_equal(ninl, e.num_inliers)
+    assert np.all(np.abs(iters - e.num_iterations) <= 1)
+    same_rotor(q, e.rotor.components, 1e-10)
+    np.testing.assert_allclose(t, e.translation, atol=1e-10)
+    np.testing.assert_allclose(ss, e.scale, rtol=1e-10)
+    np.testing.assert_allclose(rmse, e.rmse, rtol=1e-8)
+    np.testing.assert_allclose(wout, e.weights, atol=1e-9)
+    np.testing.assert_allclose(cond, e.conditioning, atol=1e-9)
+
+
+def test_refine_threads_identical():
+    rng = np.random.default_rng(12)
+    a = rng.normal(size=(2000, 40, 3))
+    b = a + 0.05 * rng.normal(size=a.shape)
+    one = mod.rigid_refine(a, b, None, None, None, None, False, 2, 0.1, 20, 1e-10, num_threads=1)
+    two = mod.rigid_refine(a, b, None, None, None, None, False, 2, 0.1, 20, 1e-10, num_threads=2)
+    for x, y in zip(one, two):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_bad_calls_raise_python_errors():
+    a = np.zeros((2, 5, 3))
+    with pytest.raises(ValueError):
+        mod.rigid_fit(a, np.zeros((2, 4, 3)), None, 1)
+    with pytest.raises(ValueError):
+        mod.rigid_fit(a, a, None, 7)
+    with pytest.raises(TypeError):
+        mod.rigid_fit(a, a.astype(np.float32), None, 1)
+    with pytest.raises(TypeError):
+        mod.rigid_fit(a.astype(np.int64), a.astype(np.int64), None, 1)
+    with pytest.raises(ValueError):
+        mod.rigid_fit(a, np.zeros((3, 5, 3)), None, 1)
+    with pytest.raises(ValueError):
+        mod.rigid_fit1(a, a, None, 1)
