@@ -48,7 +48,7 @@ nb::object map2(const View& x1, const View& x2, int num_threads, F f) {
     auto out = gv::arr::alloc<T>({std::size_t(B), std::size_t(KO)});
     T* po = out.data();
     run(B, num_threads, [&](std::int64_t lo, std::int64_t hi) {
-      double a[K1 > 0 ? K1 : 1], b[K2 > 0 ? K2 : 1], o[KO];
+      double a[K1 < 3 ? 3 : K1] = {0}, b[K2 > 0 ? K2 : 1], o[KO];
       for (std::int64_t i = lo; i < hi; ++i) {
         load<T, K1>(x1, i, a);
         if (K2 > 0) load<T, K2>(x2, i, b);
@@ -205,7 +205,7 @@ GV_BIND(rotor) {
           o[0] = 0.0;
           return ro::magnitude(x);
         });
-        return res[1];
+        return nb::object(nb::borrow(res[1]));
       },
       nb::arg("rotor"), nb::arg("num_threads") = 0, "Rotation angles in [0, pi] (B,) float64.");
   m.def(
@@ -215,7 +215,10 @@ GV_BIND(rotor) {
         const int n = int(axes.size());
         View v = gv::arr::view(angles, "angles", {n});
         int ax[3] = {axes[0], n > 1 ? axes[1] : 0, n > 2 ? axes[2] : 0};
-        auto f = [=](const double* x, double* o) { ro::from_euler(x, ax, n, intrinsic, scale, o); };
+        auto f = [=](const double* x, double* o) {
+          double a3[3] = {x[0], n > 1 ? x[1] : 0.0, n > 2 ? x[2] : 0.0};
+          ro::from_euler(a3, ax, n, intrinsic, scale, o);
+        };
         if (n == 1) return map1<1, 4>(v, nt, f);
         if (n == 2) return map1<2, 4>(v, nt, f);
         return map1<3, 4>(v, nt, f);

@@ -1,0 +1,268 @@
+"""Parity of the native rotor kernels (cpp/include/gavision/rotor.h) with the reference
+rotor kernels (gavision._kernels, gavision.rotor, gavision.interpolate) and with scipy's
+Rotation, on the hard regimes: identity, tiny angles, near and exactly 180 degrees,
+gimbal lock, float32; plus thread invariance."""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from gavision import Rotor, _native
+from gavision import _kernels as K
+from gavision.interpolate import slerp
+
+Rotation = pytest.importorskip("scipy.spatial.transform").Rotation
+
+mod = _native.get()
+pytestmark = pytest.mark.skipif(mod is None, reason="native core not built")
+
+TOL = 1e-12
+
+
+@contextlib.contextmanager
+def reference_path():
+    """The public functions on the reference (array-API) path, as GAVISION_NATIVE=off."""
+    saved = _native._module
+    _native._module = None
+    try:
+        yield
+    finally:
+        _native._module = saved
+
+
+def hard_rotors(rng, n=200):
+    """Unit rotor components (n, 4) covering the hard regimes (both signs of the scalar)."""
+    axes = rng.normal(size=(n, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([
+        np.zeros(10), np.full(10, 1e-12), np.full(10, 1e-7), rng.uniform(0, np.pi, n - 60),
+        np.full(10, np.pi - 1e-7), np.full(10, np.pi), np.full(10, 2 * np.pi - 1e-3),
+    ])[:n]
+    c = np.concatenate([np.cos(angles / 2)[:, None], -np.sin(angles / 2)[:, None] * axes], axis=1)
+    c[::7] *= -1.0  # the other sign of the same rotations
+    c[0] = [1, 0, 0, 0]
+    c[1] = [0, 1, 0, 0]  # exactly 180 degrees about basis axes
+    c[2] = [0, 0, -1, 0]
+    c[3] = [0, 0, 0, 1]
+    return c
+
+
+def up_to_sign(a, b, atol=TOL):
+    d = np.minimum(np.abs(a - b).max(axis=-1), np.abs(a + b).max(axis=-1))
+    assert d.max() <= atol, d.max()
+
+
+def test_mul_inv_apply():
+    rng = np.random.default_rng(0)
+    a, b = hard_rotors(rng), hard_rotors(rng)[::-1].copy()
+    np.testing.assert_allclose(mod.rotor_mul(a, b), K.even_mul(a, b), atol=TOL, rtol=0)
+    np.testing.assert_allclose(mod.rotor_mul(a[:1], b), K.even_mul(a[:1], b), atol=TOL, rtol=0)
+    np.testing.assert_array_equal(mod.rotor_inv(a), K.even_reverse(a))
+    v = rng.normal(size=(200, 3)) * 10
+    for inverse in (False, True):
+        want = Rotor(a).apply(v, inverse=inverse)
+        np.testing.assert_allclose(mod.rotor_apply(a, v, inverse), want, atol=1e-11, rtol=0)
+    sc = Rotation.from_quat(Rotor(a).as_quat()).apply(v)
+    np.testing.assert_allclose(mod.rotor_apply(a, v), sc, atol=1e-11, rtol=0)
+    # one rotor on many vectors and many rotors on one vector (broadcast leading extent 1)
+    np.testing.assert_allclose(mod.rotor_apply(a[5:6], v), Rotor(a[5]).apply(v), atol=1e-11)
+    np.testing.assert_allclose(mod.rotor_apply(a, v[:1]), Rotor(a).apply(v[0]), atol=1e-11)
+
+
+def test_matrix_roundtrip_and_scipy():
+    rng = np.random.default_rng(1)
+    c = hard_rotors(rng)
+    m = mod.rotor_to_matrix(c).reshape(-1, 3, 3)
+    np.testing.assert_allclose(m, Rotor(c).as_matrix(), atol=TOL, rtol=0)
+    np.testing.assert_allclose(m, Rotation.from_quat(Rotor(c).as_quat()).as_matrix(), atol=TOL)
+    got, det = mod.rotor_from_matrix(m)
+    np.testing.assert_allclose(det, 1.0, atol=1e-13)
+    ref = Rotor.from_matrix(m).components
+    up_to_sign(got, ref)
+    up_to_sign(got, c)  # Shepperd: exact at every angle, 180 degrees included
+    assert np.all(got[:, 0] >= 0)
+    sc = Rotation.from_matrix(m).as_quat(canonical=True)
+    up_to_sign(got, Rotor.from_quat(sc).components)
+
+
+def test_from_matrix_non_orthogonal_is_projected_like_scipy():
+    rng = np.random.default_rng(2)
+    c = hard_rotors(rng, 100)
+    m = Rotor(c).as_matrix() * rng.uniform(0.5, 2.0, size=(100, 1, 1))
+    m = m + 1e-3 * rng.normal(size=m.shape)
+    got, det = mod.rotor_from_matrix(m)
+    up_to_sign(got, Rotor.from_matrix(m).components, 1e-12)
+    up_to_sign(got, Rotor.from_quat(Rotation.from_matrix(m).as_quat()).components, 1e-10)
+
+
+def test_from_matrix_reports_determinant():
+    m = np.stack([np.eye(3), -np.eye(3), np.zeros((3, 3))])
+    _, det = mod.rotor_from_matrix(m)
+    np.testing.assert_array_equal(det, [1.0, -1.0, 0.0])
+
+
+@pytest.mark.parametrize("scalar_first", [False, True])
+@pytest.mark.parametrize("canonical", [False, True])
+def test_quat(scalar_first, canonical):
+    rng = np.random.default_rng(3)
+    c = hard_rotors(rng)
+    q = mod.rotor_as_quat(c, canonical, scalar_first)
+    np.testing.assert_array_equal(q, Rotor(c).as_quat(canonical, scalar_first=scalar_first))
+    qq = rng.normal(size=(50, 4)) * 3
+    got, n2 = mod.rotor_from_quat(qq, scalar_first)
+    np.testing.assert_allclose(got, Rotor.from_quat(qq, scalar_first=scalar_first).components, atol=TOL)
+    np.testing.assert_allclose(n2, np.sum(qq * qq, axis=1), rtol=1e-15)
+    if not scalar_first:
+        np.testing.assert_allclose(mod.rotor_as_quat(got, canonical, False),
+                                   Rotation.from_quat(qq).as_quat(canonical=canonical)
+                                   if canonical else Rotation.from_quat(qq).as_quat(), atol=TOL)
+
+
+def test_canonical_and_magnitude():
+    rng = np.random.default_rng(4)
+    c = hard_rotors(rng)
+    np.testing.assert_array_equal(mod.rotor_canonical(c), Rotor(c).canonical().components)
+    np.testing.assert_allclose(mod.rotor_magnitude(c), Rotor(c).magnitude(), atol=TOL, rtol=0)
+
+
+def test_rotvec_exp_log():
+    rng = np.random.default_rng(5)
+    c = hard_rotors(rng)
+    rv = mod.rotor_as_rotvec(c)
+    np.testing.assert_allclose(rv, Rotor(c).as_rotvec(), atol=TOL, rtol=0)
+    sc = Rotation.from_quat(Rotor(c).as_quat()).as_rotvec()
+    # scipy's rotvec at exactly pi may pick -axis: compare as rotations there
+    ok = np.abs(np.linalg.norm(sc, axis=1) - np.pi) > 1e-6
+    np.testing.assert_allclose(rv[ok], sc[ok], atol=1e-11)
+    vecs = np.concatenate([rv, rng.normal(size=(50, 3)) * 1e-9, np.zeros((3, 3)),
+                           rng.normal(size=(50, 3)) * 3])
+    got = mod.rotor_exp(vecs, -0.5)
+    np.testing.assert_allclose(got, Rotor.from_rotvec(vecs).components, atol=TOL, rtol=0)
+    np.testing.assert_allclose(got, Rotor.from_quat(Rotation.from_rotvec(vecs).as_quat()).components,
+                               atol=TOL)
+    np.testing.assert_allclose(mod.rotor_exp(vecs, -0.5 * np.pi / 180), Rotor.from_rotvec(vecs, degrees=True).components,
+                               atol=TOL)
+    # tiny angles: the Taylor branch is exact to rounding
+    tiny = np.array([[1e-300, 0, 0], [0, 2e-9, -1e-9], [1e-5, 0, 0]])
+    np.testing.assert_allclose(mod.rotor_exp(tiny, -0.5),
+                               Rotor.from_quat(Rotation.from_rotvec(tiny).as_quat()).components,
+                               rtol=1e-15, atol=1e-300)
+    from gavision.rotor import exp as rexp, log as rlog
+
+    np.testing.assert_allclose(mod.rotor_log(c), rlog(Rotor(c)), atol=TOL, rtol=0)
+    np.testing.assert_allclose(mod.rotor_exp(vecs), rexp(vecs).components, atol=TOL, rtol=0)
+    np.testing.assert_allclose(mod.rotor_log(np.array([[-1.0, 0, 0, 0]])), [[0, 0, np.pi]])
+
+
+def same_angles(a, b, atol=1e-9):
+    """Angles equal modulo 2 pi (pi and -pi are the same angle; rounding picks one)."""
+    d = np.remainder(a - b + np.pi, 2 * np.pi) - np.pi
+    assert np.abs(d).max() <= atol, np.abs(d).max()
+
+
+SEQS = ["".join(p) for p in itertools.product("xyz", repeat=3) if p[0] != p[1] and p[1] != p[2]]
+
+
+@pytest.mark.parametrize("seq", SEQS + [s.upper() for s in SEQS])
+def test_euler_all_sequences(seq):
+    rng = np.random.default_rng(6)
+    axes = ["xyz".index(ch) for ch in seq.lower()]
+    intrinsic = seq.isupper()
+    ang = rng.uniform(-np.pi, np.pi, size=(300, 3))
+    ang[:20, 1] = 0.0  # gimbal lock (symmetric sequences)
+    ang[20:40, 1] = np.pi / 2 if seq[0] != seq[2] else np.pi  # gimbal lock
+    got = mod.rotor_from_euler(ang, axes, intrinsic)
+    np.testing.assert_allclose(got, Rotor.from_euler(seq, ang).components, atol=TOL, rtol=0)
+    up_to_sign(got, Rotor.from_quat(Rotation.from_euler(seq, ang).as_quat()).components)
+    out, ok = mod.rotor_as_euler(got, axes, intrinsic)
+    with pytest.warns(UserWarning):
+        want = Rotor(got).as_euler(seq)
+    same_angles(out, want)
+    with pytest.warns(UserWarning):
+        sc = Rotation.from_quat(Rotor(got).as_quat()).as_euler(seq)
+    same_angles(out, sc)
+    assert not ok[:40].all() and ok[40:].all()
+    deg = mod.rotor_as_euler(got[40:], axes, intrinsic, 180 / np.pi)[0]
+    np.testing.assert_allclose(deg, np.degrees(out[40:]), rtol=1e-15, atol=1e-12)
+
+
+@pytest.mark.parametrize("seq", ["x", "Z", "xy", "YX"])
+def test_from_euler_short_sequences(seq):
+    rng = np.random.default_rng(7)
+    ang = rng.uniform(-4, 4, size=(20, len(seq)))
+    axes = ["xyz".index(ch) for ch in seq.lower()]
+    got = mod.rotor_from_euler(ang, axes, seq.isupper())
+    np.testing.assert_allclose(got, Rotor.from_euler(seq, ang).components, atol=TOL)
+
+
+def test_slerp():
+    rng = np.random.default_rng(8)
+    a, b = hard_rotors(rng, 100), hard_rotors(rng, 100)[::-1].copy()
+    b[:10] = a[:10]  # identical endpoints
+    b[10:20] = -a[10:20]  # the same rotation, other sign
+    t = rng.uniform(-0.5, 1.5, size=100)
+    t[20:25] = 0.0
+    t[25:30] = 1.0
+    got = mod.rotor_slerp(a, b, t)
+    np.testing.assert_allclose(got, slerp(Rotor(a), Rotor(b), t).components, atol=TOL, rtol=0)
+    from scipy.spatial.transform import Slerp
+
+    tt = np.linspace(0, 1, 11)
+    key = Rotation.from_quat(Rotor(np.stack([a[50], b[50]])).as_quat())
+    sc = Slerp([0, 1], key)(tt).as_quat()
+    up_to_sign(mod.rotor_slerp(a[50:51], b[50:51], tt), Rotor.from_quat(sc).components, 1e-12)
+
+
+def test_float32_inputs_compute_in_double():
+    rng = np.random.default_rng(9)
+    c = hard_rotors(rng).astype(np.float32)
+    v = rng.normal(size=(200, 3)).astype(np.float32)
+    out = mod.rotor_apply(c, v, False)
+    assert out.dtype == np.float32
+    want = mod.rotor_apply(c.astype(np.float64), v.astype(np.float64), False)
+    np.testing.assert_allclose(out, want, rtol=0, atol=4e-6)
+    np.testing.assert_allclose(out, Rotor(c).apply(v), rtol=0, atol=4e-6)
+    assert mod.rotor_exp(v, -0.5).dtype == np.float32
+    assert mod.rotor_from_matrix(Rotor(c).as_matrix().astype(np.float32))[0].dtype == np.float32
+
+
+@settings(max_examples=20)
+@given(n=st.integers(1, 3000), seed=st.integers(0, 2**31), bcast=st.booleans())
+def test_batch_shapes_hypothesis(n, seed, bcast):
+    rng = np.random.default_rng(seed)
+    a = hard_rotors(rng, 200)[rng.integers(0, 200, size=n)]
+    b = hard_rotors(rng, 200)[rng.integers(0, 200, size=1 if bcast else n)]
+    np.testing.assert_allclose(mod.rotor_mul(a, b), K.even_mul(a, b), atol=TOL)
+    v = rng.normal(size=(n, 3))
+    np.testing.assert_allclose(mod.rotor_apply(b, v), Rotor(b).apply(v), atol=1e-11)
+
+
+def test_threads_give_identical_results():
+    rng = np.random.default_rng(10)
+    c = Rotor.random(200_000, rng=rng).components if hasattr(Rotor, "random") else None
+    c = np.ascontiguousarray(c)
+    v = rng.normal(size=(200_000, 3))
+    m = mod.rotor_to_matrix(c).reshape(-1, 3, 3)
+    for f, args in [(mod.rotor_apply, (c, v, False)), (mod.rotor_mul, (c, c[::-1].copy())),
+                    (mod.rotor_as_rotvec, (c,)), (mod.rotor_from_matrix, (m,)),
+                    (mod.rotor_as_euler, (c, [0, 1, 2], False))]:
+        one, two = f(*args, num_threads=1), f(*args, num_threads=2)
+        for x, y in zip(one if isinstance(one, tuple) else (one,), two if isinstance(two, tuple) else (two,)):
+            np.testing.assert_array_equal(x, y)
+
+
+def test_bad_calls_raise_python_errors():
+    with pytest.raises(ValueError):
+        mod.rotor_mul(np.zeros((3, 4)), np.zeros((2, 4)))
+    with pytest.raises(ValueError):
+        mod.rotor_apply(np.zeros((3, 3)), np.zeros((3, 3)))
+    with pytest.raises(TypeError):
+        mod.rotor_mul(np.zeros((3, 4), np.int32), np.zeros((3, 4), np.int32))
+    with pytest.raises(ValueError):
+        mod.rotor_from_euler(np.zeros((3, 3)), [0, 0, 5], False)
