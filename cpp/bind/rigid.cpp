@@ -14,6 +14,7 @@
 #include "gavision/parallel.h"
 #include "gavision/rigid.h"
 #include "gavision/rigid_arrays.h"
+#include "gavision/rigid_ransac.h"
 
 namespace {
 using gv::arr::Any;
@@ -140,6 +141,49 @@ nb::object sq_residuals_batch(const View& a, const View& b, const View& q, const
   return nb::cast(out);
 }
 
+template <class T>
+nb::tuple ransac_batch(const View& a, const View& b, const View& w, std::int64_t B, std::int64_t n,
+                       const gv::rigid_ransac::Options& o, int num_threads) {
+  namespace rr = gv::rigid_ransac;
+  std::vector<rr::Output> outs(std::size_t(B > 0 ? B : 1));
+  auto inl = gv::arr::alloc<bool>({std::size_t(B), std::size_t(n)});
+  struct Acc {
+    const View *va, *vb, *vw;
+    std::int64_t n;
+    const T* a(std::int64_t i) const { return row<T>(*va, i, 3 * n); }
+    const T* b(std::int64_t i) const { return row<T>(*vb, i, 3 * n); }
+    const T* w(std::int64_t i) const { return row<T>(*vw, i, n); }
+  } acc{&a, &b, &w, n};
+  const std::int64_t min_per = gv::arr::min_problems_per_thread(n * 64);
+  auto par = [&](std::int64_t count, auto&& fn) {
+    gv::parallel_for(count, num_threads, min_per, fn);
+  };
+  {
+    nb::gil_scoped_release release;
+    rr::run_batch<T, T>(B, n, o, acc, par, outs.data(), inl.data());
+  }
+  auto q = gv::arr::alloc<double>({std::size_t(B), 4});
+  auto t = gv::arr::alloc<double>({std::size_t(B), 3});
+  auto s = gv::arr::alloc<double>({std::size_t(B)});
+  auto rmse = gv::arr::alloc<double>({std::size_t(B)});
+  auto cond = gv::arr::alloc<double>({std::size_t(B)});
+  auto st = gv::arr::alloc<std::int32_t>({std::size_t(B)});
+  auto ok = gv::arr::alloc<bool>({std::size_t(B)});
+  auto ninl = gv::arr::alloc<std::int64_t>({std::size_t(B)});
+  auto nit = gv::arr::alloc<std::int64_t>({std::size_t(B)});
+  auto score = gv::arr::alloc<double>({std::size_t(B)});
+  auto chance = gv::arr::alloc<double>({std::size_t(B)});
+  for (std::int64_t i = 0; i < B; ++i) {
+    const rr::Output& r = outs[std::size_t(i)];
+    for (int k = 0; k < 4; ++k) q.data()[4 * i + k] = r.model.q[k];
+    for (int k = 0; k < 3; ++k) t.data()[3 * i + k] = r.model.t[k];
+    s.data()[i] = r.model.s, rmse.data()[i] = r.rmse, cond.data()[i] = r.conditioning;
+    st.data()[i] = r.status, ok.data()[i] = r.success, ninl.data()[i] = r.num_inliers;
+    nit.data()[i] = r.num_iterations, score.data()[i] = r.score, chance.data()[i] = r.chance_rate;
+  }
+  return nb::make_tuple(q, t, s, rmse, cond, st, ok, ninl, nit, score, chance, inl);
+}
+
 }  // namespace
 
 GV_BIND(rigid) {
@@ -249,6 +293,41 @@ GV_BIND(rigid) {
       nb::arg("num_threads") = 0,
       "IRLS of refine_rigid on (B, N, 3) problems: (rotor, t, s, rmse, conditioning, status, "
       "iterations, weights (B,N), inliers (B,N), num_inliers).");
+  m.def(
+      "rigid_ransac",
+      [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, double threshold, double confidence,
+         std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, bool msac,
+         bool local_optimization, int lo_iterations, std::int64_t min_inliers, double significance,
+         std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool tol32, int num_threads) {
+        check_mode(mode);
+        View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
+        const std::int64_t n = std::int64_t(src.shape(1));
+        if (std::int64_t(dst.shape(1)) != n) throw nb::value_error("dst: N differs from src");
+        View w = gv::arr::view_opt(weights, "weights", {n});
+        gv::arr::same_dtype({&a, &b, &w});
+        const std::int64_t B = gv::arr::batch_of({&a, &b, &w});
+        if (!(threshold > 0)) throw nb::value_error("threshold: must be positive");
+        if (min_iterations < 1 || max_iterations < min_iterations || lo_iterations < 1 ||
+            hypotheses_per_round < 1 || max_round_elements < 1)
+          throw nb::value_error("iteration options out of range");
+        gv::rigid_ransac::Options o;
+        o.mode = mode, o.threshold = threshold, o.confidence = confidence;
+        o.min_iterations = min_iterations, o.max_iterations = max_iterations, o.seed = seed;
+        o.msac = msac, o.local_optimization = local_optimization, o.lo_iterations = lo_iterations;
+        o.min_inliers = min_inliers, o.significance = significance;
+        o.hypotheses_per_round = hypotheses_per_round, o.max_round_elements = max_round_elements;
+        o.f32 = tol32;
+        if (a.dt == DType::F32) return ransac_batch<float>(a, b, w, B, n, o, num_threads);
+        return ransac_batch<double>(a, b, w, B, n, o, num_threads);
+      },
+      nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"), nb::arg("threshold"),
+      nb::arg("confidence"), nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"),
+      nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_iterations"), nb::arg("min_inliers"),
+      nb::arg("significance"), nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"),
+      nb::arg("tol32") = false, nb::arg("num_threads") = 0,
+      "RANSAC/MSAC + LO for rotation (0) / rigid (1) / similarity (2) on (B, N, 3) problems, the "
+      "loop of gavision.robust.core with the robust_estimate_* adapters: (rotor, t, s, rmse, "
+      "conditioning, status, success, num_inliers, num_iterations, score, chance_rate, inliers).");
   m.def(
       "rigid_sq_residuals",
       [](const Any& src, const Any& dst, const Any& rotor, const Any& t, std::optional<Any> s, int num_threads) {
