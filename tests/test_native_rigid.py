@@ -390,3 +390,106 @@ def test_bad_calls_raise_python_errors():
         mod.rigid_fit(a, np.zeros((3, 5, 3)), None, 1)
     with pytest.raises(ValueError):
         mod.rigid_fit1(a, a, None, 1)
+
+
+# ------------------------------------------------------------------ RANSAC (whole loop)
+def native_ransac(a, b, w, mode, o, num_threads=0):
+    return mod.rigid_ransac(
+        a, b, w, MODES[mode], o.threshold, o.confidence, o.min_iterations, o.max_iterations, o.seed,
+        o.score == "msac", o.local_optimization, o.local_optimization_iterations,
+        -1 if o.min_inliers is None else o.min_inliers, o.significance, o.hypotheses_per_round,
+        o.max_round_elements, num_threads=num_threads)
+
+
+def ransac_problem(rng, mode, B, n, outliers):
+    a = rng.normal(size=(B, n, 3))
+    rots = Rotor.from_rotvec(rng.normal(size=(B, 3)))
+    s = 1.5 if mode == "similarity" else 1.0
+    t = 0.0 if mode == "rotation" else rng.normal(size=(B, 1, 3))
+    b = s * rots[:, None].apply(a) + t + 0.01 * rng.normal(size=(B, n, 3))
+    k = int(outliers * n)
+    b[:, :k] = 3.0 * rng.normal(size=(B, k, 3))
+    return a, b
+
+
+def check_ransac(got, e, mode):
+    q, t, s, rmse, cond, status, success, ninl, nit, score, chance, inl = got
+    np.testing.assert_array_equal(inl, e.inliers)  # the same inlier sets
+    np.testing.assert_array_equal(status, e.status)
+    np.testing.assert_array_equal(success, e.success)
+    np.testing.assert_array_equal(ninl, e.num_inliers)
+    np.testing.assert_array_equal(nit, e.num_iterations)
+    same_rotor(q, e.rotor.components, 1e-12)
+    if mode != "rotation":
+        np.testing.assert_allclose(t, e.translation, atol=1e-12 * max(1.0, np.abs(e.translation).max()))
+        np.testing.assert_allclose(s, e.scale, rtol=1e-12)
+    np.testing.assert_allclose(rmse, e.rmse, rtol=1e-10, atol=1e-14)
+    ok = np.asarray(e.success)
+    np.testing.assert_allclose(cond[ok], e.conditioning[ok], atol=1e-10)
+    # failed problems: a few junk inliers, K near a double root, where the reference's eigh
+    # gap and QCP's deflated cubic both resolve the gap only to ~sqrt(eps)
+    np.testing.assert_allclose(cond[~ok], e.conditioning[~ok], atol=1e-6)
+
+
+def reference_ransac(a, b, w, mode, o):
+    with reference_path():
+        if mode == "rotation":
+            return estimate_rotation(a, b, w, ransac=o)
+        return estimate_rigid(a, b, w, scale=mode == "similarity", ransac=o)
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+@pytest.mark.parametrize("outliers", [0.0, 0.4, 0.8])
+def test_ransac_parity(mode, outliers):
+    from gavision.robust import RansacOptions
+
+    rng = np.random.default_rng(zlib.crc32(f"ransac-{mode}-{outliers}".encode()))
+    a, b = ransac_problem(rng, mode, 6, 60, outliers)
+    o = RansacOptions(threshold=0.05, seed=3)
+    check_ransac(native_ransac(a, b, None, mode, o), reference_ransac(a, b, None, mode, o), mode)
+
+
+@pytest.mark.parametrize("opts", [
+    dict(local_optimization=False), dict(score="ransac"), dict(significance=0.0, min_inliers=20),
+    dict(hypotheses_per_round=7, max_round_elements=5000), dict(min_iterations=5, max_iterations=50),
+    dict(confidence=0.5, seed=11),
+])
+def test_ransac_parity_options(opts):
+    from gavision.robust import RansacOptions
+
+    rng = np.random.default_rng(13)
+    a, b = ransac_problem(rng, "rigid", 5, 80, 0.5)
+    o = RansacOptions(threshold=0.05, **opts)
+    check_ransac(native_ransac(a, b, None, "rigid", o), reference_ransac(a, b, None, "rigid", o), "rigid")
+
+
+def test_ransac_parity_weights_pure_noise_and_too_few_points():
+    from gavision.robust import RansacOptions
+
+    rng = np.random.default_rng(14)
+    a, b = ransac_problem(rng, "rigid", 4, 50, 0.3)
+    b[1] = 3.0 * rng.normal(size=(50, 3))  # pure noise: honest failure
+    w = rng.uniform(0.2, 2.0, size=(4, 50))
+    w[:, ::3] = 0.0  # masked points are never sampled nor counted
+    o = RansacOptions(threshold=0.05)
+    got = native_ransac(a, b, w, "rigid", o)
+    check_ransac(got, reference_ransac(a, b, w, "rigid", o), "rigid")
+    assert got[5][1] == Status.TOO_FEW_INLIERS and not got[6][1]
+    w2 = np.zeros((1, 50))
+    w2[0, :2] = 1.0  # fewer valid points than a sample
+    got = native_ransac(a[:1], b[:1], w2, "rigid", o)
+    assert got[5][0] == Status.INSUFFICIENT_WEIGHT and not got[11].any()
+    np.testing.assert_array_equal(got[0][0], [1.0, 0.0, 0.0, 0.0])
+
+
+def test_ransac_large_problem_and_threads():
+    from gavision.robust import RansacOptions
+
+    rng = np.random.default_rng(15)
+    a, b = ransac_problem(rng, "rigid", 1, 1000, 0.6)
+    o = RansacOptions(threshold=0.05)
+    check_ransac(native_ransac(a, b, None, "rigid", o), reference_ransac(a, b, None, "rigid", o), "rigid")
+    a, b = ransac_problem(rng, "rigid", 64, 300, 0.5)
+    one, two = native_ransac(a, b, None, "rigid", o, 1), native_ransac(a, b, None, "rigid", o, 2)
+    for x, y in zip(one, two):
+        np.testing.assert_array_equal(x, y)

@@ -147,15 +147,45 @@ struct Problem {
   void residuals(const Model& m, double* out, const std::int64_t* perm = nullptr) const {
     double r[9];
     rotor::to_matrix(m.q, r, true);
+    for (double& x : r) x *= m.s;
     for (std::int64_t i = 0; i < n; ++i) {
       const std::int64_t j = perm ? perm[i] : i;
       const double x = double(a[3 * i]), y = double(a[3 * i + 1]), z = double(a[3 * i + 2]);
-      const double p0 = m.s * (r[0] * x + r[1] * y + r[2] * z) + m.t[0];
-      const double p1 = m.s * (r[3] * x + r[4] * y + r[5] * z) + m.t[1];
-      const double p2 = m.s * (r[6] * x + r[7] * y + r[8] * z) + m.t[2];
+      const double p0 = (r[0] * x + r[1] * y + r[2] * z) + m.t[0];
+      const double p1 = (r[3] * x + r[4] * y + r[5] * z) + m.t[1];
+      const double p2 = (r[6] * x + r[7] * y + r[8] * z) + m.t[2];
       const double e0 = double(b[3 * j]) - p0, e1 = double(b[3 * j + 1]) - p1, e2 = double(b[3 * j + 2]) - p2;
       out[i] = e0 * e0 + e1 * e1 + e2 * e2;
     }
+  }
+
+  // residuals and score of one model in one pass (the hypothesis loop's hot spot)
+  Eval score_model(const Model& m) const {
+    double r[9];
+    rotor::to_matrix(m.q, r, true);
+    for (double& x : r) x *= m.s;
+    double cost = 0.0;
+    std::int64_t cnt = 0;
+    bool nan = false;
+    const double t0 = m.t[0], t1 = m.t[1], t2 = m.t[2], tau = tau2;
+    for (std::int64_t i = 0; i < n; ++i) {
+      const double x = double(a[3 * i]), y = double(a[3 * i + 1]), z = double(a[3 * i + 2]);
+      const double e0 = double(b[3 * i]) - ((r[0] * x + r[1] * y + r[2] * z) + t0);
+      const double e1 = double(b[3 * i + 1]) - ((r[3] * x + r[4] * y + r[5] * z) + t1);
+      const double e2 = double(b[3 * i + 2]) - ((r[6] * x + r[7] * y + r[8] * z) + t2);
+      const double d = e0 * e0 + e1 * e1 + e2 * e2;
+      const bool vp = w ? w[i] > 0 : true;
+      cnt += (d <= tau) & vp;
+      if (o->msac) {
+        const double c = std::min(d, tau);  // NaN stays NaN
+        cost += w ? c * double(w[i]) : c;
+      } else {
+        nan |= d != d;
+        cost += (d <= tau && vp) ? 0.0 : (w ? double(w[i]) : 1.0);
+      }
+    }
+    if (nan) cost = std::numeric_limits<double>::quiet_NaN();
+    return {cost, cnt};
   }
 
   Eval score(const double* r) const {
@@ -295,8 +325,7 @@ void run_round(Problem<T, W>& P, State& S, std::int64_t prob_id, std::int64_t h)
     double cost = std::numeric_limits<double>::infinity();
     std::int64_t cnt = 0;
     if (valid) {
-      P.residuals(m, r2.data());
-      const Eval e = P.score(r2.data());
+      const Eval e = P.score_model(m);
       cnt = e.count;
       if (std::isfinite(e.cost)) cost = e.cost;
     }
