@@ -1,0 +1,171 @@
+"""Measure the native 3D-3D and rotor kernels against peers (not a test; prints a table).
+
+    python scripts/bench_native_rigid.py [--quick]
+
+Rigid single problems (N = 10 / 100 / 1000) vs pycolmap.estimate_rigid3d; batches
+1000 x 100 and 10^4 x 10 vs a pycolmap loop and roma batched; N = 10^6 vs one streaming
+read of src and dst; rotor ops on B = 10^6 vs scipy Rotation. Medians of repeated calls,
+one thread unless stated; compare ratios from one run only (the machine is shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+
+from gavision import Rotor, _native
+
+
+def timeit(fn, repeat=7, min_time=0.05):
+    fn()
+    n = 1
+    while True:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        dt = time.perf_counter() - t0
+        if dt >= min_time or n >= 1 << 16:
+            break
+        n *= 4
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        times.append((time.perf_counter() - t0) / n)
+    return statistics.median(times)
+
+
+def us(t):
+    return f"{t * 1e6:10.2f} us"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    rep = 3 if args.quick else 7
+    mod = _native.get()
+    print("native build:", _native.build_info())
+    rng = np.random.default_rng(0)
+    rot = Rotor.from_rotvec([0.3, -0.2, 1.0])
+    try:
+        import pycolmap
+    except ImportError:
+        pycolmap = None
+
+    print("\n## rigid single problem (us)")
+    print(f"{'N':>8} {'native':>13} {'pycolmap':>13} {'ratio':>8}")
+    for n in (10, 100, 1000):
+        a = rng.normal(size=(n, 3))
+        b = rot.apply(a) + [1, 2, 3] + 0.01 * rng.normal(size=(n, 3))
+        tn = timeit(lambda: mod.rigid_fit1(a, b, None, 1), rep)
+        tp = timeit(lambda: pycolmap.estimate_rigid3d(a, b), rep) if pycolmap else float("nan")
+        print(f"{n:>8} {us(tn)} {us(tp)} {tp / tn:8.2f}x")
+
+    print("\n## rigid batches (ms)")
+    try:
+        import roma
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        roma = None
+    for B, n in ((1000, 100), (10_000, 10)):
+        a = rng.normal(size=(B, n, 3))
+        b = np.einsum("ij,bnj->bni", rot.as_matrix(), a) + 0.01 * rng.normal(size=(B, n, 3))
+        t1 = timeit(lambda: mod.rigid_fit(a, b, None, 1, num_threads=1), rep)
+        t2 = timeit(lambda: mod.rigid_fit(a, b, None, 1, num_threads=2), rep)
+        row = f"{B}x{n}: native 1 thread {t1 * 1e3:8.3f} ms, 2 threads {t2 * 1e3:8.3f} ms"
+        if pycolmap:
+            tl = timeit(lambda: [pycolmap.estimate_rigid3d(a[i], b[i]) for i in range(B)], 3, 0.0)
+            row += f"; pycolmap loop {tl * 1e3:8.2f} ms ({tl / t1:5.1f}x)"
+        if roma:
+            ta, tb = torch.from_numpy(a), torch.from_numpy(b)
+            tr = timeit(lambda: roma.rigid_points_registration(ta, tb), 3, 0.0)
+            row += f"; roma batched {tr * 1e3:8.2f} ms ({tr / t1:5.1f}x)"
+        print(row)
+
+    print("\n## rigid N = 10^6 (ms)")
+    n = 1_000_000
+    a = rng.normal(size=(n, 3)) + 5
+    b = rot.apply(a) + 0.01 * rng.normal(size=(n, 3))
+    tn = timeit(lambda: mod.rigid_fit1(a, b, None, 1), 5, 0.0)
+    tread = timeit(lambda: (a.sum(), b.sum()), 5, 0.0)
+    print(f"native {tn * 1e3:.3f} ms; one streaming read of src and dst (numpy sum) {tread * 1e3:.3f} ms;"
+          f" ratio {tn / tread:.2f}")
+
+    print("\n## RANSAC rigid, N = 1000, threshold 0.05 (ms; native = whole loop in C++)")
+    from gavision.robust import RansacOptions
+
+    o = RansacOptions(threshold=0.05)
+    for outl in (0.0, 0.3, 0.6, 0.9):
+        a = rng.normal(size=(1, 1000, 3))
+        b = rot.apply(a) + 0.01 * rng.normal(size=(1, 1000, 3))
+        k = int(outl * 1000)
+        b[:, :k] = 3.0 * rng.normal(size=(1, k, 3))
+        args = (a, b, None, 1, o.threshold, o.confidence, o.min_iterations, o.max_iterations, o.seed,
+                True, True, 10, -1, o.significance, o.hypotheses_per_round, o.max_round_elements)
+        tn = timeit(lambda: mod.rigid_ransac(*args), 3, 0.0)
+        res = mod.rigid_ransac(*args)
+        row = f"outliers {outl:.0%}: native {tn * 1e3:8.2f} ms ({int(res[8][0])} hypotheses, {int(res[7][0])} inliers)"
+        if pycolmap:
+            po = pycolmap.RANSACOptions()
+            po.max_error = 0.05
+            tp = timeit(lambda: pycolmap.estimate_rigid3d_robust(a[0], b[0], po), 3, 0.0)
+            row += f"; pycolmap {tp * 1e3:8.2f} ms ({tp / tn:5.1f}x)"
+        print(row)
+
+    print("\n## rotor ops, B = 10^6 (ms)")
+    from scipy.spatial.transform import Rotation, Slerp  # noqa: F401
+
+    B = 1_000_000
+    c = Rotor.random(B, rng=1).components
+    q = Rotor(c).as_quat()
+    v = rng.normal(size=(B, 3))
+    sr = Rotation.from_quat(q)
+    sr2 = Rotation.from_quat(q[::-1].copy())
+    c2 = np.ascontiguousarray(c[::-1])
+    m = mod.rotor_to_matrix(c).reshape(B, 3, 3)
+    rv = mod.rotor_as_rotvec(c)
+    eul = sr.as_euler("xyz")
+    tt = rng.uniform(size=B)
+    cases = [
+        ("apply", lambda: mod.rotor_apply(c, v, False), lambda: sr.apply(v)),
+        ("compose", lambda: mod.rotor_mul(c, c2), lambda: sr * sr2),
+        ("inv", lambda: mod.rotor_inv(c), lambda: sr.inv()),
+        ("as_quat", lambda: mod.rotor_as_quat(c, False, False), lambda: sr.as_quat()),
+        ("from_quat", lambda: mod.rotor_from_quat(q, False), lambda: Rotation.from_quat(q)),
+        ("as_matrix", lambda: mod.rotor_to_matrix(c), lambda: sr.as_matrix()),
+        ("from_matrix", lambda: mod.rotor_from_matrix(m), lambda: Rotation.from_matrix(m)),
+        ("as_rotvec", lambda: mod.rotor_as_rotvec(c), lambda: sr.as_rotvec()),
+        ("from_rotvec", lambda: mod.rotor_exp(rv, -0.5), lambda: Rotation.from_rotvec(rv)),
+        ("as_euler", lambda: mod.rotor_as_euler(c, [0, 1, 2], False), lambda: sr.as_euler("xyz")),
+        ("from_euler", lambda: mod.rotor_from_euler(eul, [0, 1, 2], False), lambda: Rotation.from_euler("xyz", eul)),
+    ]
+    print(f"{'op':>12} {'native':>10} {'scipy':>10} {'speed-up':>9}")
+    for name, fn, ref in cases:
+        tn, ts = timeit(fn, 3, 0.0), timeit(ref, 3, 0.0)
+        print(f"{name:>12} {tn * 1e3:10.2f} {ts * 1e3:10.2f} {ts / tn:8.2f}x")
+    # slerp: scipy has no element-wise two-rotor slerp; R0 (R0^-1 R1)^t is its equivalent
+    tn = timeit(lambda: mod.rotor_slerp(c, c2, tt), 3, 0.0)
+    ts = timeit(lambda: sr * Rotation.from_rotvec((sr.inv() * sr2).as_rotvec() * tt[:, None]), 3, 0.0)
+    print(f"{'slerp':>12} {tn * 1e3:10.2f} {ts * 1e3:10.2f} {ts / tn:8.2f}x")
+
+    print("\n## single rotor latency (us)")
+    one_c, one_v = c[:1].copy(), v[:1].copy()
+    one = Rotation.from_quat(q[0])
+    for name, fn, ref in [
+        ("apply", lambda: mod.rotor_apply(one_c, one_v, False), lambda: one.apply(v[0])),
+        ("as_rotvec", lambda: mod.rotor_as_rotvec(one_c), lambda: one.as_rotvec()),
+        ("as_matrix", lambda: mod.rotor_to_matrix(one_c), lambda: one.as_matrix()),
+    ]:
+        tn, ts = timeit(fn, rep), timeit(ref, rep)
+        print(f"{name:>12} {us(tn)} {us(ts)} {ts / tn:8.2f}x")
+
+
+if __name__ == "__main__":
+    main()
