@@ -38,6 +38,8 @@ import numpy as np
 from . import _kernels as K
 from ._backend import as_float, broadcast_batch, eps, is_torch
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
+from .kernels import native3d
+from .kernels.dispatch import native_for
 from .losses import check_loss, robust_weights
 from .metrics import relative_angle
 from .results import RigidEstimate, RotationEstimate
@@ -296,6 +298,42 @@ def _count(xp: Any, w: Array | None, batch: tuple, n: int, like: Array) -> tuple
     return inl, xp.sum(xp.astype(inl, xp.int64), axis=-1)
 
 
+# Rotors the kernels return unit by construction skip Rotor's validating pass where the
+# Rotor type offers that (gavision.rotor.Rotor._unit).
+_rotor = getattr(Rotor, "_unit", Rotor)
+
+
+def _single_native(src: Any, dst: Any, weights: Any, min_points: int) -> Any:
+    """The native module when the call is one plain numpy float64 problem (N, 3), which
+    needs no conversion and only the checks the kernel call itself makes (shapes here,
+    finiteness from the kernel's status); None otherwise (the general path)."""
+    if (weights is None and type(src) is np.ndarray and type(dst) is np.ndarray
+            and src.ndim == 2 and src.shape == dst.shape and src.shape[1] == 3
+            and src.shape[0] >= min_points and src.dtype == np.float64
+            and dst.dtype == np.float64):
+        return native_for(src, dst)
+    return None
+
+
+def _single_fields(nat: Any, a: np.ndarray, b: np.ndarray, mode: int) -> tuple[dict, Any, Any]:
+    """Result fields of one unweighted numpy problem from one native call."""
+    q, t, s, rmse, cond, code, nnz = native3d.fit_one(nat, a, b, None, mode)
+    n = a.shape[0]
+    st = np.int64(code)
+    fields = dict(
+        rotor=_rotor(q),
+        rmse=np.float64(rmse),
+        success=st == 0,
+        status=st,
+        conditioning=np.float64(cond),
+        weights=_constant_view(np, _ONE, a, (), n),
+        inliers=_constant_view(np, _TRUE, a, (), n),
+        num_inliers=np.int64(nnz),
+        num_iterations=np.int64(0),
+    )
+    return fields, t, np.float64(s)
+
+
 # --------------------------------------------------------------------------
 # public entry points
 # --------------------------------------------------------------------------
@@ -308,11 +346,22 @@ def _closed_form(
     a, b, w, batch = _prepare(src, dst, weights, min_points, name)
     xp = fast_namespace(a, b)
     n = a.shape[-2]
-    comps, t, s, rmse, cond, finite = _fit(a, b, w, scale, solver, True, rigid)
-    inl, nnz = _count(xp, w, batch, n, a)
-    st = _status(xp, cond, nnz, min_points, _rigid.degenerate_tolerance(a), finite)
+    nat = native_for(a, b, w) if solver == "auto" else None
+    if nat is not None:  # the same fit in one native call (kernels/native3d.py)
+        mode = (native3d.SIMILARITY if scale else native3d.RIGID) if rigid else native3d.ROTATION
+        if batch == () and type(a) is np.ndarray:
+            q, tt, sc, err, cnd, code, cnt = native3d.fit_one(nat, a, b, w, mode)
+            comps, t, s, rmse, cond = q, tt, np.float64(sc), np.float64(err), np.float64(cnd)
+            st, nnz = np.int64(code), np.int64(cnt)
+        else:
+            comps, t, s, rmse, cond, st, nnz = native3d.fit(nat, a, b, w, batch, mode)
+        inl = _count(xp, w, batch, n, a)[0]
+    else:
+        comps, t, s, rmse, cond, finite = _fit(a, b, w, scale, solver, True, rigid)
+        inl, nnz = _count(xp, w, batch, n, a)
+        st = _status(xp, cond, nnz, min_points, _rigid.degenerate_tolerance(a), finite)
     fields = dict(
-        rotor=Rotor(comps),
+        rotor=_rotor(comps),
         rmse=rmse,
         success=st == int(Status.OK),
         status=st,
@@ -388,6 +437,10 @@ def estimate_rotation(
         raise OptionError(f"method: expected one of {METHODS}, got {method!r}")
     if ransac is not None:
         return robust_estimate_rotation(src, dst, weights, ransac)
+    if method == "lsq":
+        nat = _single_native(src, dst, weights, 2)
+        if nat is not None:
+            return RotationEstimate(**_single_fields(nat, src, dst, native3d.ROTATION)[0])
     solver = "auto"
     if method == "reciprocal":
         return _rotation_reciprocal(src, dst, weights)
@@ -489,9 +542,30 @@ def estimate_rigid(
         raise OptionError(f"scale: expected a bool, got {scale!r}")
     if ransac is not None:
         return robust_estimate_rigid(src, dst, weights, scale, ransac)
+    nat = _single_native(src, dst, weights, 3)
+    if nat is not None:
+        fields, t, s = _single_fields(nat, src, dst, native3d.SIMILARITY if scale else native3d.RIGID)
+        return RigidEstimate(**fields, translation=t, scale=s)
     solver = "auto"
     fields, t, s = _closed_form(src, dst, weights, 3, "estimate_rigid", scale, solver, True)
     return RigidEstimate(**fields, translation=t, scale=s)
+
+
+_LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}  # rigid::Loss in cpp/include/gavision/rigid.h
+
+
+def _refine_native(nat: Any, a: Array, b: Array, w0: Array | None, batch: tuple, init: Any,
+                   scale: bool, loss: str, loss_scale: float, max_iterations: int,
+                   tol: float) -> RigidEstimate:
+    """:func:`refine_rigid`'s IRLS by the native kernel (kernels/native3d.py), same fields."""
+    out = native3d.refine(nat, a, b, w0, batch, init, scale, _LOSS_CODES[loss],
+                          float(loss_scale), max_iterations, tol)
+    comps, t, s, rmse, cond, st, iters, w, inl, ninl = out
+    return RigidEstimate(
+        rotor=_rotor(comps), rmse=rmse, success=st == int(Status.OK), status=st,
+        conditioning=cond, weights=w, inliers=inl, num_inliers=ninl, num_iterations=iters,
+        translation=t, scale=s,
+    )
 
 
 def refine_rigid(
@@ -572,6 +646,10 @@ def refine_rigid(
     length = xp.sqrt(gb0 / xp.where(wsum0 > 0, wsum0, xp.ones_like(wsum0)))
     length = xp.where(length > 0, length, xp.ones_like(length))
     if init is None:
+        nat = native_for(a, b, w0)
+        if nat is not None:  # the whole IRLS loop, initial fit included, in one native call
+            return _refine_native(nat, a, b, w0, batch, None, scale, loss, loss_scale,
+                                  max_iterations, tol)
         comps, t, s, _, cond = _rigid_core(a, b, w0, scale, solver, rmse=False)
     else:
         comps = as_float(init.rotor.components, "init.rotor", like=a)
@@ -592,6 +670,11 @@ def refine_rigid(
     t = xp.broadcast_to(t, batch + (3,))
     s = xp.broadcast_to(s, batch)
     wprior = _weights_out(xp, w0, a, batch, n)
+    if init is not None:
+        nat = native_for(a, b, w0, comps, t, s)
+        if nat is not None:  # the whole IRLS loop in one native call
+            return _refine_native(nat, a, b, w0, batch, (comps, t, s), scale, loss, loss_scale,
+                                  max_iterations, tol)
 
     def sq_residuals(c: Array, tt: Array, ss: Array) -> Array:
         pred = ss[..., None, None] * K.rotor_apply(c[..., None, :], a) + tt[..., None, :]

@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gavision import Rotor, Status, _native
+from gavision.kernels import dispatch
 from gavision.errors import NonFiniteError
 from gavision.solvers import rigid as R
 
@@ -26,12 +27,12 @@ mod = _native.get()
 @contextlib.contextmanager
 def reference_path():
     """Run the public functions on the reference (array-API) path, as GAVISION_NATIVE=off."""
-    saved = _native._module
-    _native._module = None
+    saved = dispatch.native_enabled()
+    dispatch.set_native_enabled(False)
     try:
         yield
     finally:
-        _native._module = saved
+        dispatch.set_native_enabled(saved)
 
 
 def reference_estimate_rotation(a, b, w):
@@ -413,7 +414,11 @@ def ransac_problem(rng, mode, B, n, outliers):
 
 
 def check_ransac(got, e, mode):
-    q, t, s, rmse, cond, status, success, ninl, nit, score, chance, inl = got
+    q, t, s, rmse, cond, status, success, ninl, nit, score, chance, inl, nlo = got
+    if e.ransac_report is not None:
+        np.testing.assert_array_equal(nlo, e.ransac_report.num_local_optimization_steps)
+        np.testing.assert_allclose(chance, e.ransac_report.chance_rate, rtol=1e-12)
+        np.testing.assert_allclose(score, e.ransac_report.score, rtol=1e-9, atol=1e-15)
     np.testing.assert_array_equal(inl, e.inliers)  # the same inlier sets
     np.testing.assert_array_equal(status, e.status)
     np.testing.assert_array_equal(success, e.success)

@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from gavision import Rotor, _native
+from gavision.kernels import dispatch
 from gavision import _kernels as K
 from gavision.interpolate import slerp
 
@@ -28,12 +29,12 @@ TOL = 1e-12
 @contextlib.contextmanager
 def reference_path():
     """The public functions on the reference (array-API) path, as GAVISION_NATIVE=off."""
-    saved = _native._module
-    _native._module = None
+    saved = dispatch.native_enabled()
+    dispatch.set_native_enabled(False)
     try:
         yield
     finally:
-        _native._module = saved
+        dispatch.set_native_enabled(saved)
 
 
 def hard_rotors(rng, n=200):

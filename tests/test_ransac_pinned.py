@@ -84,7 +84,16 @@ def run():
 
 
 def test_ransac_outputs_bit_identical_to_recorded():
-    got = run()
+    # the pins are the reference (array-API) path's bits; the native RANSAC agrees with it
+    # to rounding (same inlier sets, models to 1e-12: tests/test_native_rigid.py)
+    from gavision.kernels import dispatch
+
+    saved = dispatch.native_enabled()
+    dispatch.set_native_enabled(False)
+    try:
+        got = run()
+    finally:
+        dispatch.set_native_enabled(saved)
     assert got == PINNED
 
 

@@ -173,6 +173,7 @@ nb::tuple ransac_batch(const View& a, const View& b, const View& w, std::int64_t
   auto nit = gv::arr::alloc<std::int64_t>({std::size_t(B)});
   auto score = gv::arr::alloc<double>({std::size_t(B)});
   auto chance = gv::arr::alloc<double>({std::size_t(B)});
+  auto nlo = gv::arr::alloc<std::int64_t>({std::size_t(B)});
   for (std::int64_t i = 0; i < B; ++i) {
     const rr::Output& r = outs[std::size_t(i)];
     for (int k = 0; k < 4; ++k) q.data()[4 * i + k] = r.model.q[k];
@@ -180,8 +181,9 @@ nb::tuple ransac_batch(const View& a, const View& b, const View& w, std::int64_t
     s.data()[i] = r.model.s, rmse.data()[i] = r.rmse, cond.data()[i] = r.conditioning;
     st.data()[i] = r.status, ok.data()[i] = r.success, ninl.data()[i] = r.num_inliers;
     nit.data()[i] = r.num_iterations, score.data()[i] = r.score, chance.data()[i] = r.chance_rate;
+    nlo.data()[i] = r.num_lo;
   }
-  return nb::make_tuple(q, t, s, rmse, cond, st, ok, ninl, nit, score, chance, inl);
+  return nb::make_tuple(q, t, s, rmse, cond, st, ok, ninl, nit, score, chance, inl, nlo);
 }
 
 }  // namespace
@@ -327,7 +329,8 @@ GV_BIND(rigid) {
       nb::arg("tol32") = false, nb::arg("num_threads") = 0,
       "RANSAC/MSAC + LO for rotation (0) / rigid (1) / similarity (2) on (B, N, 3) problems, the "
       "loop of gavision.robust.core with the robust_estimate_* adapters: (rotor, t, s, rmse, "
-      "conditioning, status, success, num_inliers, num_iterations, score, chance_rate, inliers).");
+      "conditioning, status, success, num_inliers, num_iterations, score, chance_rate, inliers, "
+      "num_local_optimization_steps).");
   m.def(
       "rigid_sq_residuals",
       [](const Any& src, const Any& dst, const Any& rotor, const Any& t, std::optional<Any> s, int num_threads) {

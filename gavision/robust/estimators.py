@@ -30,6 +30,8 @@ from .. import _kernels as K
 from .._backend import eps, namespace
 from ..errors import OptionError
 from ..camera import as_camera
+from ..kernels import native3d
+from ..kernels.dispatch import native_for
 from ..kernels.rigid import rigid_residuals
 from ..losses import check_loss
 from ..solvers.p3p import p3p
@@ -43,7 +45,7 @@ from ..solvers.rigid import (
     weighted_moments,
 )
 from ..optim.lm_pose import refine_pose
-from ..results import AbsolutePoseEstimate, RigidEstimate, RotationEstimate
+from ..results import AbsolutePoseEstimate, RansacReport, RigidEstimate, RotationEstimate
 from ..rotor import Rotor
 from .core import ransac
 from .options import RansacOptions
@@ -456,6 +458,23 @@ def _rms(xp: Any, r: Array, w: Array) -> Array:
     return xp.sqrt(xp.sum(w * rr, axis=-1) / xp.where(sw > 0, sw, 1.0))
 
 
+def _native_ransac_3d(a: Array, b: Array, w: Array | None, batch: tuple, mode: int,
+                      opts: RansacOptions) -> tuple | None:
+    """The whole RANSAC loop and the adapter's fields by the native kernel
+    (cpp/include/gavision/rigid_ransac.h, a port of :func:`gavision.robust.ransac` with these
+    estimators: same samples, inlier sets and models), or None where it does not apply
+    (not numpy / CPU torch, PROSAC, no threshold: the reference path handles those)."""
+    if opts.sampler != "uniform" or opts.threshold is None:
+        return None
+    nat = native_for(a, b, w)
+    if nat is None:
+        return None
+    out = native3d.ransac(nat, a, b, w, batch, mode, opts)
+    report = RansacReport(score=out[11], chance_rate=out[12], num_local_optimization_steps=out[13],
+                          num_iterations=out[8])
+    return out, report
+
+
 def robust_estimate_rotation(
     src: Array,
     dst: Array,
@@ -482,6 +501,13 @@ def robust_estimate_rotation(
     """
     opts = _check_options(options)
     a, b, w, q, batch, xp = _prepare_3d(src, dst, weights, quality)
+    nat = _native_ransac_3d(a, b, w, batch, native3d.ROTATION, opts)
+    if nat is not None:
+        (comps, _, _, rmse, cond, st, ok, ninl, nit, inl, wf, *_), report = nat
+        return RotationEstimate(
+            rotor=Rotor(comps), rmse=rmse, success=ok, status=st, conditioning=cond, weights=wf,
+            inliers=inl, num_inliers=ninl, num_iterations=nit, ransac_report=report,
+        )
     est = RotationEstimator()
     res = ransac(est, (a, b), opts, weights=w, quality=q)
     if res.model is None:
@@ -542,6 +568,14 @@ def robust_estimate_rigid(
 
     opts = _check_options(options)
     a, b, w, q, batch, xp = _prepare_3d(src, dst, weights, quality)
+    nat = _native_ransac_3d(a, b, w, batch, native3d.SIMILARITY if scale else native3d.RIGID, opts)
+    if nat is not None:
+        (comps, t, sc, rmse, cond, st, ok, ninl, nit, inl, wf, *_), report = nat
+        return RigidEstimate(
+            rotor=Rotor(comps), translation=t, scale=sc, rmse=rmse, success=ok, status=st,
+            conditioning=cond, weights=wf, inliers=inl, num_inliers=ninl, num_iterations=nit,
+            ransac_report=report,
+        )
     est = RigidEstimator(scale=scale)
     res = ransac(est, (a, b), opts, weights=w, quality=q)
     wf = xp.astype(res.inliers, a.dtype) if w is None else w * xp.astype(res.inliers, a.dtype)

@@ -289,7 +289,7 @@ struct State {
 
 struct Output {
   Model model;  // the adapter's model: success ? best (canonical sign) : identity
-  std::int64_t num_inliers = 0, num_iterations = 0;
+  std::int64_t num_inliers = 0, num_iterations = 0, num_lo = 0;
   std::int32_t status = TOO_FEW_INLIERS;
   bool success = false;
   double score = 0.0, chance_rate = 1.0, rmse = 0.0, conditioning = 0.0;
@@ -459,6 +459,7 @@ Output finish(Problem<T, W>& P, State& S, std::int64_t prob_id, bool* inl) {
   out.status = out.success ? OK : (nv < s ? INSUFFICIENT_WEIGHT : TOO_FEW_INLIERS);
   out.num_inliers = final_cnt;
   out.num_iterations = S.n_iter;
+  out.num_lo = S.n_lo;
   out.score = final_cost;
   out.chance_rate = chance;
   // adapter (robust_estimate_rotation / _rigid): weights = w on the inliers

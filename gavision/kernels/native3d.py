@@ -1,0 +1,155 @@
+"""Glue between the 3D-3D entry points and the native kernels (cpp/include/gavision/rigid.h,
+qcp.h, rigid_ransac.h): array layout in, result arrays out. No numerics here.
+
+The entry points validate (``validation.correspondences``), ask
+:func:`gavision.kernels.dispatch.native_for` for the module and, when it gives one, call
+these helpers instead of the reference kernels. Inputs are the validated arrays (numpy
+float64, or CPU torch float32 / float64 without gradient); batch axes are flattened to
+one leading axis of extent B (or 1 where an input is shared by every problem, which the
+kernels broadcast without a copy), made C-contiguous, and the outputs come back reshaped
+to the batch shape, in the input's library and dtype.
+
+A NaN or infinity in the data gives the kernel's status NON_FINITE; the public functions
+keep the reference behaviour (``NonFiniteError`` naming the argument) by checking the
+status, which costs nothing on the valid path.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ..errors import NonFiniteError
+from ..status import Status
+
+Array = Any
+
+__all__ = ["fit", "fit_one", "is_torch_input", "ransac", "refine"]
+
+ROTATION, RIGID, SIMILARITY = 0, 1, 2
+_NON_FINITE = int(Status.NON_FINITE)
+
+
+def is_torch_input(x: Array) -> bool:
+    return type(x).__module__.startswith("torch")
+
+
+def _np(x: Array) -> np.ndarray:
+    """A C-contiguous numpy view (or copy) of a numpy array or CPU tensor."""
+    if type(x) is not np.ndarray:
+        x = x.detach().numpy()
+    return x if x.flags.c_contiguous else np.ascontiguousarray(x)
+
+
+def _rows(x: Array, batch: tuple, tail: tuple) -> np.ndarray:
+    """x (..., *tail) as (count, *tail) with count = prod(batch) or 1 (shared by all)."""
+    xb = tuple(x.shape[: x.ndim - len(tail)])
+    size = math.prod(batch)
+    if xb == batch or math.prod(xb) == 1:
+        return _np(x).reshape((math.prod(xb),) + tail)
+    return _np(np.broadcast_to(_np(x), batch + tail)).reshape((size,) + tail)
+
+
+def raise_non_finite(a: Array, b: Array) -> None:
+    """The reference path's error for non-finite data (or sums that overflow)."""
+    for name, x in (("src", a), ("dst", b)):
+        if not bool(np.all(np.isfinite(_np(x)))):
+            raise NonFiniteError(f"{name}: contains NaN or infinity (or values whose squares overflow)")
+    raise NonFiniteError("src: contains NaN or infinity (or values whose squares overflow)")
+
+
+def fit_one(nat: Any, a: np.ndarray, b: np.ndarray, w: np.ndarray | None, mode: int) -> tuple:
+    """One numpy float64 problem (N, 3): (rotor (4,), t (3,), s, rmse, cond, status, nnz)."""
+    if not a.flags.c_contiguous:
+        a = np.ascontiguousarray(a)
+    if not b.flags.c_contiguous:
+        b = np.ascontiguousarray(b)
+    if w is not None and not w.flags.c_contiguous:
+        w = np.ascontiguousarray(w)
+    out = nat.rigid_fit1(a, b, w, mode)
+    if out[5] == _NON_FINITE:
+        raise_non_finite(a, b)
+    return out
+
+
+def _back(like: Array, x: np.ndarray, shape: tuple, float_out: bool = True) -> Array:
+    x = x.reshape(shape)
+    if is_torch_input(like):
+        import torch
+
+        t = torch.from_numpy(x)
+        return t.to(like.dtype) if float_out and t.is_floating_point() else t
+    return x
+
+
+def fit(nat: Any, a: Array, b: Array, w: Array | None, batch: tuple, mode: int) -> tuple:
+    """Batched closed-form fits: (rotor (..., 4), t (..., 3), s, rmse, cond, status int64,
+    nnz int64) of the batch shape, in the input's library and dtype."""
+    n = int(a.shape[-2])
+    tol32 = str(a.dtype).endswith("float32")
+    A, Bm = _rows(a, batch, (n, 3)), _rows(b, batch, (n, 3))
+    W = None if w is None else _rows(w, batch, (n,))
+    q, t, s, rmse, cond, st, nnz = nat.rigid_fit(A, Bm, W, mode, tol32)
+    if np.any(st == _NON_FINITE):
+        raise_non_finite(A, Bm)
+    return (_back(a, q, batch + (4,)), _back(a, t, batch + (3,)), _back(a, s, batch),
+            _back(a, rmse, batch), _back(a, cond, batch), _back(a, st.astype(np.int64), batch, False),
+            _back(a, nnz, batch, False))
+
+
+def refine(nat: Any, a: Array, b: Array, w: Array | None, batch: tuple, init: tuple | None,
+           scale: bool, loss: int, loss_scale: float, max_iterations: int, tol: float) -> tuple:
+    """IRLS of refine_rigid: (rotor, t, s, rmse, cond, status, iterations, weights (..., N),
+    inliers (..., N), num_inliers)."""
+    n = int(a.shape[-2])
+    tol32 = str(a.dtype).endswith("float32")
+    A, Bm = _rows(a, batch, (n, 3)), _rows(b, batch, (n, 3))
+    W = None if w is None else _rows(w, batch, (n,))
+    if init is None:
+        iq = it = isc = None
+    else:
+        iq = _rows(_f64(init[0]), batch, (4,))
+        it = _rows(_f64(init[1]), batch, (3,))
+        isc = _rows(_f64(init[2]), batch, ())
+    out = nat.rigid_refine(A, Bm, W, iq, it, isc, scale, loss, float(loss_scale),
+                           int(max_iterations), float(tol), tol32)
+    q, t, s, rmse, cond, st, iters, wout, inl, ninl = out
+    if np.any(st == _NON_FINITE):
+        raise_non_finite(A, Bm)
+    return (_back(a, q, batch + (4,)), _back(a, t, batch + (3,)), _back(a, s, batch),
+            _back(a, rmse, batch), _back(a, cond, batch), _back(a, st.astype(np.int64), batch, False),
+            _back(a, iters, batch, False), _back(a, wout, batch + (n,)), _back(a, inl, batch + (n,), False),
+            _back(a, ninl, batch, False))
+
+
+def _f64(x: Array) -> np.ndarray:
+    x = _np(x)
+    return x if x.dtype == np.float64 else x.astype(np.float64)
+
+
+def ransac(nat: Any, a: Array, b: Array, w: Array | None, batch: tuple, mode: int, opts: Any) -> tuple:
+    """The native RANSAC loop with the robust adapters' fields: (rotor, t, s, rmse, cond,
+    status, success, num_inliers, num_iterations, inliers (..., N), weights (..., N), score,
+    chance_rate, num_local_optimization_steps)."""
+    n = int(a.shape[-2])
+    tol32 = str(a.dtype).endswith("float32")
+    A, Bm = _rows(a, batch, (n, 3)), _rows(b, batch, (n, 3))
+    W = None if w is None else _rows(w, batch, (n,))
+    size = math.prod(batch)
+    if A.shape[0] != size or Bm.shape[0] != size:  # the loop reads every problem's data
+        A = np.ascontiguousarray(np.broadcast_to(A, (size, n, 3)))
+        Bm = np.ascontiguousarray(np.broadcast_to(Bm, (size, n, 3)))
+    out = nat.rigid_ransac(
+        A, Bm, W, mode, float(opts.threshold), float(opts.confidence), int(opts.min_iterations),
+        int(opts.max_iterations), int(opts.seed), opts.score == "msac", bool(opts.local_optimization),
+        int(opts.local_optimization_iterations), -1 if opts.min_inliers is None else int(opts.min_inliers),
+        float(opts.significance), int(opts.hypotheses_per_round), int(opts.max_round_elements), tol32)
+    q, t, s, rmse, cond, st, ok, ninl, nit, score, chance, inl, nlo = out
+    wf = inl.astype(A.dtype) if W is None else np.broadcast_to(W, inl.shape) * inl
+    return (_back(a, q, batch + (4,)), _back(a, t, batch + (3,)), _back(a, s, batch),
+            _back(a, rmse, batch), _back(a, cond, batch), _back(a, st.astype(np.int64), batch, False),
+            _back(a, ok, batch, False), _back(a, ninl, batch, False), _back(a, nit, batch, False),
+            _back(a, inl, batch + (n,), False), _back(a, wf, batch + (n,)),
+            _back(a, score, batch), _back(a, chance, batch), _back(a, nlo, batch, False))
