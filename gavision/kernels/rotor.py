@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from .._backend import is_torch, namespace
+from . import rotor_native
 from .tuning import ROTOR_CHUNK
 
 Array = Any
@@ -452,6 +453,9 @@ def even_mul(a: Array, b: Array) -> Array:
     (w1 + I v1)(w2 + I v2) = (w1 w2 - v1.v2) + I (w1 v2 + w2 v1 - v1 x v2).
     """
     if type(a) is np.ndarray and type(b) is np.ndarray:
+        out = rotor_native.mul(a, b)
+        if out is not None:
+            return out
         if a.size == 4 and b.size == 4 and a.dtype == b.dtype == np.float64:
             return _tiny_out(_k_mul(a.reshape(4).tolist(), b.reshape(4).tolist()), a, b)
         if a.size <= 8192 and b.size <= 8192:  # small: the kernel on (broadcasting) views
@@ -517,6 +521,9 @@ def rotor_apply(r: Array, v: Array) -> Array:
 def _apply(r: Array, v: Array, inverse: bool = False) -> Array:
     """:func:`rotor_apply`, or R~ v R for ``inverse`` (the driver behind ``Rotor.apply``)."""
     if type(r) is np.ndarray and type(v) is np.ndarray and r.ndim >= 1 and v.ndim >= 1:
+        out = rotor_native.apply(r, v, inverse)
+        if out is not None:
+            return out
         rs, vs = r.shape[:-1], v.shape[:-1]
         nr, nv = _prod(rs), _prod(vs)
         if nr == 1 and nv > 1 and len(rs) <= len(vs):
@@ -579,6 +586,10 @@ def rotor_to_matrix(r: Array) -> Array:
 
     Divides by |r|^2, so any non-zero even element gives its rotation.
     """
+    if type(r) is np.ndarray:
+        out = rotor_native.to_matrix(r)
+        if out is not None:
+            return out
     if type(r) is np.ndarray and r.ndim >= 1 and r.size > 4:
         return _matrix_numpy(r)
     return _ew(_k_matrix2, (r,), (1,), ((3, 3),))[0]
@@ -595,6 +606,10 @@ def matrix_to_rotor(m: Array) -> Array:
     the largest norm is kept (selection by ``where``), then normalised. The
     sign is made canonical (scalar >= 0).
     """
+    if type(m) is np.ndarray:
+        out = rotor_native.shepperd(m)
+        if out is not None:
+            return out
     return _ew(_k_shepperd2, (m,), (2,), ((4,),))[0]
 
 

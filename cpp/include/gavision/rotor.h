@@ -9,6 +9,15 @@
 #pragma once
 #include <cmath>
 
+// No fused multiply-add contraction here (GCC contracts a * b + c by default on the
+// AVX2/FMA build): the rotor ops then round exactly like the reference formulas and like
+// each other on the baseline and x86-64-v3 builds (tests/test_kernels.py pins numpy's
+// rotor_apply bit for bit to the torch evaluation).
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC push_options
+#pragma GCC optimize("fp-contract=off")
+#endif
+
 namespace gv {
 namespace rotor {
 
@@ -331,3 +340,7 @@ inline void slerp(const double* r0, const double* r1, double t, double* o) {
 
 }  // namespace rotor
 }  // namespace gv
+
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC pop_options
+#endif
