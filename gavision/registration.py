@@ -303,16 +303,28 @@ def _count(xp: Any, w: Array | None, batch: tuple, n: int, like: Array) -> tuple
 _rotor = getattr(Rotor, "_unit", Rotor)
 
 
+_F64 = np.dtype(np.float64)
+
+
 def _single_native(src: Any, dst: Any, weights: Any, min_points: int) -> Any:
     """The native module when the call is one plain numpy float64 problem (N, 3), which
     needs no conversion and only the checks the kernel call itself makes (shapes here,
     finiteness from the kernel's status); None otherwise (the general path)."""
+    # ``dtype is _F64``: comparing with the type np.float64 costs ~1 us a call here
     if (weights is None and type(src) is np.ndarray and type(dst) is np.ndarray
-            and src.ndim == 2 and src.shape == dst.shape and src.shape[1] == 3
-            and src.shape[0] >= min_points and src.dtype == np.float64
-            and dst.dtype == np.float64):
+            and src.dtype is _F64 and dst.dtype is _F64 and src.ndim == 2
+            and src.shape == dst.shape and src.shape[1] == 3 and src.shape[0] >= min_points):
         return native_for(src, dst)
     return None
+
+
+def _result(cls: type, fields: dict) -> Any:
+    """A frozen result built without its generated ``__init__`` (one ``object.__setattr__``
+    per field costs ~4 us for these 12 fields, a quarter of a whole N = 10 fit); only for
+    the single-problem fast path, whose fields are complete and already of the right types."""
+    obj = object.__new__(cls)
+    obj.__dict__.update(fields)
+    return obj
 
 
 def _single_fields(nat: Any, a: np.ndarray, b: np.ndarray, mode: int) -> tuple[dict, Any, Any]:
@@ -330,6 +342,7 @@ def _single_fields(nat: Any, a: np.ndarray, b: np.ndarray, mode: int) -> tuple[d
         inliers=_constant_view(np, _TRUE, a, (), n),
         num_inliers=np.int64(nnz),
         num_iterations=np.int64(0),
+        ransac_report=None,
     )
     return fields, t, np.float64(s)
 
@@ -440,7 +453,7 @@ def estimate_rotation(
     if method == "lsq":
         nat = _single_native(src, dst, weights, 2)
         if nat is not None:
-            return RotationEstimate(**_single_fields(nat, src, dst, native3d.ROTATION)[0])
+            return _result(RotationEstimate, _single_fields(nat, src, dst, native3d.ROTATION)[0])
     solver = "auto"
     if method == "reciprocal":
         return _rotation_reciprocal(src, dst, weights)
@@ -545,7 +558,8 @@ def estimate_rigid(
     nat = _single_native(src, dst, weights, 3)
     if nat is not None:
         fields, t, s = _single_fields(nat, src, dst, native3d.SIMILARITY if scale else native3d.RIGID)
-        return RigidEstimate(**fields, translation=t, scale=s)
+        fields.update(translation=t, scale=s)
+        return _result(RigidEstimate, fields)
     solver = "auto"
     fields, t, s = _closed_form(src, dst, weights, 3, "estimate_rigid", scale, solver, True)
     return RigidEstimate(**fields, translation=t, scale=s)

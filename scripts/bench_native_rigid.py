@@ -66,6 +66,18 @@ def main() -> None:
         tp = timeit(lambda: pycolmap.estimate_rigid3d(a, b), rep) if pycolmap else float("nan")
         print(f"{n:>8} {us(tn)} {us(tp)} {tp / tn:8.2f}x")
 
+    print("\n## public estimate_rigid / estimate_rotation, one problem (us)")
+    from gavision import estimate_rigid, estimate_rotation
+
+    print(f"{'N':>8} {'rigid':>13} {'rotation':>13} {'pycolmap':>13} {'rigid/pycolmap':>15}")
+    for n in (10, 100, 1000):
+        a = rng.normal(size=(n, 3))
+        b = rot.apply(a) + [1, 2, 3] + 0.01 * rng.normal(size=(n, 3))
+        tr = timeit(lambda: estimate_rigid(a, b), rep)
+        to = timeit(lambda: estimate_rotation(a, b), rep)
+        tp = timeit(lambda: pycolmap.estimate_rigid3d(a, b), rep) if pycolmap else float("nan")
+        print(f"{n:>8} {us(tr)} {us(to)} {us(tp)} {tr / tp:14.2f}x")
+
     print("\n## rigid batches (ms)")
     try:
         import roma
