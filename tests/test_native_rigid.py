@@ -498,3 +498,53 @@ def test_ransac_large_problem_and_threads():
     one, two = native_ransac(a, b, None, "rigid", o, 1), native_ransac(a, b, None, "rigid", o, 2)
     for x, y in zip(one, two):
         np.testing.assert_array_equal(x, y)
+
+
+# ------------------------------------------------------------------ public entry points
+def _both(fn, *args, **kwargs):
+    with reference_path():
+        ref = fn(*args, **kwargs)
+    return fn(*args, **kwargs), ref
+
+
+def _same_estimate(got, ref, tol=1e-12):
+    to = lambda x: np.asarray(x.detach().numpy() if hasattr(x, "detach") else x)  # noqa: E731
+    np.testing.assert_array_equal(to(got.status), to(ref.status))
+    np.testing.assert_array_equal(to(got.inliers), to(ref.inliers))
+    np.testing.assert_array_equal(to(got.num_inliers), to(ref.num_inliers))
+    np.testing.assert_array_equal(to(got.num_iterations), to(ref.num_iterations))
+    same_rotor(to(got.rotor.components).reshape(-1, 4), to(ref.rotor.components).reshape(-1, 4), tol)
+    np.testing.assert_allclose(to(got.rmse), to(ref.rmse), rtol=1e-7, atol=tol)
+    np.testing.assert_allclose(to(got.weights), to(ref.weights), atol=tol)
+    if hasattr(ref, "translation"):
+        np.testing.assert_allclose(to(got.translation), to(ref.translation), atol=tol * 10)
+        np.testing.assert_allclose(to(got.scale), to(ref.scale), rtol=tol)
+    assert type(got) is type(ref)
+
+
+@pytest.mark.parametrize("case", ["single", "batch", "weights", "broadcast", "torch64", "torch32"])
+def test_public_entry_points_native_equals_reference(case):
+    from gavision.robust import RansacOptions
+
+    rng = np.random.default_rng(16)
+    a, b = ransac_problem(rng, "similarity", 4, 40, 0.3)
+    w = rng.uniform(0.1, 1.0, size=(4, 40))
+    args = {"single": (a[0], b[0], None), "batch": (a, b, None), "weights": (a, b, w),
+            "broadcast": (a[0], b, None)}.get(case)
+    tol = 1e-12
+    if case.startswith("torch"):
+        torch = pytest.importorskip("torch")
+        dt = torch.float64 if case == "torch64" else torch.float32
+        args = (torch.as_tensor(a, dtype=dt), torch.as_tensor(b, dtype=dt), None)
+        tol = 1e-12 if case == "torch64" else 1e-4
+    for fn, kw in [(estimate_rigid, {}), (estimate_rigid, {"scale": True}), (estimate_rotation, {}),
+                   (refine_rigid, {"loss": "huber", "loss_scale": 0.05})]:
+        got, ref = _both(fn, *args, **kw) if fn is not refine_rigid else _both(
+            fn, args[0], args[1], None, args[2], **kw)
+        _same_estimate(got, ref, tol)
+    if case != "torch32":
+        o = RansacOptions(threshold=0.05)
+        got, ref = _both(estimate_rigid, *args, scale=True, ransac=o)
+        _same_estimate(got, ref, tol)
+        got, ref = _both(estimate_rotation, *args, ransac=o)
+        _same_estimate(got, ref, tol)
