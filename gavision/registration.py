@@ -300,9 +300,8 @@ def _count(xp: Any, w: Array | None, batch: tuple, n: int, like: Array) -> tuple
     return inl, xp.sum(xp.astype(inl, xp.int64), axis=-1)
 
 
-# Rotors the kernels return unit by construction skip Rotor's validating pass where the
-# Rotor type offers that (gavision.rotor.Rotor._unit).
-_rotor = getattr(Rotor, "_unit", Rotor)
+# Rotors the kernels return are unit by construction: skip Rotor's validating pass.
+_rotor = Rotor._unit
 
 
 _F64 = np.dtype(np.float64)
