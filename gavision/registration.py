@@ -305,6 +305,7 @@ _rotor = Rotor._unit
 
 
 _F64 = np.dtype(np.float64)
+_NON_FINITE = int(Status.NON_FINITE)
 
 
 def _single_native(src: Any, dst: Any, weights: Any, min_points: int) -> Any:
@@ -315,7 +316,7 @@ def _single_native(src: Any, dst: Any, weights: Any, min_points: int) -> Any:
     if (weights is None and type(src) is np.ndarray and type(dst) is np.ndarray
             and src.dtype is _F64 and dst.dtype is _F64 and src.ndim == 2
             and src.shape == dst.shape and src.shape[1] == 3 and src.shape[0] >= min_points):
-        return native_for(src, dst)
+        return native_for(src)  # dst is of the same type and dtype
     return None
 
 
@@ -329,8 +330,11 @@ def _result(cls: type, fields: dict) -> Any:
 
 
 def _single_fields(nat: Any, a: np.ndarray, b: np.ndarray, mode: int) -> tuple[dict, Any, Any]:
-    """Result fields of one unweighted numpy problem from one native call."""
-    q, t, s, rmse, cond, code, nnz = native3d.fit_one(nat, a, b, None, mode)
+    """Result fields of one unweighted numpy problem from one native call (the binding
+    copies non-contiguous input itself)."""
+    q, t, s, rmse, cond, code, nnz = nat.rigid_fit1(a, b, None, mode)
+    if code == _NON_FINITE:
+        native3d.raise_non_finite(a, b)
     n = a.shape[0]
     st = np.int64(code)
     fields = dict(
