@@ -3,7 +3,8 @@
 Rules (used by every public function):
 
 * numpy arrays, Python scalars and (nested) lists compute in float64 and come
-  back as numpy float64 arrays;
+  back as numpy float64 arrays (numpy float16 raises :class:`DTypeError`, as torch
+  float16 does);
 * torch tensors keep their device and their dtype when it is float32 or
   float64; integer/bool tensors are promoted to float64; other floating dtypes
   (float16, bfloat16) and complex inputs raise :class:`DTypeError`;
@@ -98,8 +99,12 @@ def _numpy_float(x: Any, name: str) -> np.ndarray:
             arr = np.asarray(x)
         except (ValueError, TypeError) as exc:  # ragged lists etc.
             raise DTypeError(f"{name}: cannot convert to an array ({exc})") from None
-    if arr.dtype.kind in "biuf":
+    if arr.dtype.kind in "biu" or (arr.dtype.kind == "f" and arr.dtype.itemsize >= 4):
         return np.asarray(arr, dtype=np.float64)
+    if arr.dtype.kind == "f":
+        # float16 has 3 significant digits: computing on it silently would promise an
+        # accuracy the data cannot have (torch float16 is refused the same way)
+        raise DTypeError(f"{name}: dtype {arr.dtype} is not supported; use float32 or float64")
     raise DTypeError(f"{name}: expected real numbers, got dtype {arr.dtype}")
 
 

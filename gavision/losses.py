@@ -16,6 +16,7 @@ from typing import Any
 
 from ._backend import namespace
 from .errors import OptionError
+from .validation import check_choice, check_real
 
 Array = Any
 
@@ -24,15 +25,11 @@ __all__ = ["LOSSES", "check_loss", "robust_cost", "robust_weights"]
 LOSSES = ("l2", "huber", "cauchy")
 
 
-def check_loss(loss: str, loss_scale: float) -> None:
-    if loss not in LOSSES:
-        raise OptionError(f"loss: expected one of {LOSSES}, got {loss!r}")
-    try:
-        ok = float(loss_scale) > 0.0 and float(loss_scale) < float("inf")
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise OptionError(f"loss_scale: expected a positive finite number, got {loss_scale!r}")
+def check_loss(loss: str, loss_scale: float) -> float:
+    """Check a loss name and its scale (a positive finite real, not a string or bool);
+    returns the scale as a float."""
+    check_choice("loss", loss, LOSSES)
+    return check_real("loss_scale", loss_scale)
 
 
 def robust_cost(sq: Array, loss: str, scale: float) -> Array:

@@ -4,6 +4,7 @@
   (R and -R are the same rotation), accurate near 0 and near pi:
   2 atan2(|<R2~ R1>_2|, |<R2~ R1>_0|).
 * :func:`translation_error`: Euclidean distance between translations.
+* :func:`noise_ratio`: reduced chi-square of a fit's residual against a known noise level.
 """
 
 from __future__ import annotations
@@ -16,7 +17,30 @@ from .rotor import Rotor
 
 Array = Any
 
-__all__ = ["relative_angle", "rotation_error", "translation_error"]
+__all__ = ["noise_ratio", "relative_angle", "rotation_error", "translation_error"]
+
+
+def noise_ratio(rmse: Array, num: Array, sigma: Array | None, dim: int, params: int) -> Array:
+    """Reduced chi-square chi2 / dof = rmse^2 n / (sigma^2 (dim n - params)).
+
+    ``rmse`` (...) is the root mean square residual norm over ``num`` (...) points, each
+    residual of ``dim`` coordinates with independent noise of standard deviation
+    ``sigma`` (a scalar or (...) array, the residual's units); ``params`` is the number
+    of fitted parameters. E[ratio] = 1 when the model holds and the noise is what
+    ``sigma`` says; a ratio far above 1 says the residual is not noise of that size
+    (outliers, wrong correspondences, unrelated point sets). Returns zeros (finite)
+    where ``sigma`` is None or there is no redundancy (dim n <= params).
+    """
+    xp = namespace(rmse)
+    if sigma is None:
+        return xp.zeros_like(rmse) if getattr(rmse, "ndim", 0) else xp.asarray(rmse) * 0.0
+    n = xp.astype(xp.asarray(num), rmse.dtype) if hasattr(num, "dtype") else float(num)
+    dof = dim * n - params
+    pos = dof > 0
+    safe = xp.where(pos, dof, xp.ones_like(dof) if hasattr(dof, "dtype") else 1.0)
+    out = xp.where(pos, rmse * rmse * n / (sigma * sigma * safe), xp.zeros_like(rmse))
+    return out
+
 
 
 def relative_angle(r1: Array, r2: Array) -> Array:

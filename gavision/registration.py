@@ -29,6 +29,7 @@ exception.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -39,14 +40,23 @@ from . import _kernels as K
 from ._backend import as_float, broadcast_batch, eps, is_torch
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .losses import check_loss, robust_weights
-from .metrics import relative_angle
+from .metrics import noise_ratio, relative_angle
 from .results import RigidEstimate, RotationEstimate
 from .robust.estimators import robust_estimate_rigid, robust_estimate_rotation
 from .rotor import Rotor
 from .solvers import rigid as _rigid
 from .solvers.rigid import fast_namespace
 from .status import Status
-from .validation import correspondences, status_codes
+from .validation import (
+    check_bool,
+    check_choice,
+    check_int,
+    check_noise,
+    check_tolerance,
+    correspondences,
+    scale_factors,
+    status_codes,
+)
 
 Array = Any
 
@@ -80,6 +90,14 @@ def _prepare(src: Any, dst: Any, weights: Any, min_points: int, what: str):
         broadcast=False,
     )
     return a, b, w, batch
+
+
+def _check_entries_finite(xp: Any, a: Array, b: Array) -> None:
+    # on the inputs, so a finite scene whose squares overflow is rescaled, not refused
+    if not bool(xp.all(xp.isfinite(a))):
+        raise NonFiniteError("src: contains NaN or infinity")
+    if not bool(xp.all(xp.isfinite(b))):
+        raise NonFiniteError("dst: contains NaN or infinity")
 
 
 def _check_sums(ga: Array, gb: Array) -> None:
@@ -234,13 +252,77 @@ def _fit(a: Array, b: Array, w: Array | None, scale: bool, solver: str, rmse: bo
     return comps, tt, _unpack(m, s), err, _unpack(m, cond), fin
 
 
-def _status(xp: Any, cond: Array, nnz: Array, need: int, tol: float, finite: Any) -> Array:
+def _status(xp: Any, cond: Array, nnz: Array, need: int, tol: float, finite: Any,
+            reflection: Any = False) -> Array:
     # ``finite`` is a Python bool for one numpy problem (then so is every condition)
     return status_codes(xp, [
         ((not finite) if type(finite) is bool else ~finite, Status.NON_FINITE),
         (nnz < need, Status.INSUFFICIENT_WEIGHT),
         (cond < tol, Status.DEGENERATE),
+        (reflection, Status.REFLECTION),
     ], like=cond)
+
+
+def _reflection(a: Array, b: Array, w: Array | None, center: bool, scale: bool) -> Any:
+    """Post-solve check: True where the best improper orthogonal map (a reflection)
+    explains the data markedly better than the best rotation returned.
+
+    With H = sum w (a - ma)(b - mb)^T (uncentred for rotations) and singular values
+    s1 >= s2 >= s3, the best rotation attains lambda_p = s1 + s2 + sign(det H) s3 and the
+    best reflection lambda_r = s1 + s2 - sign(det H) s3 (Umeyama 1991, section III), with
+    residuals G_a + G_b - 2 lambda (rigid) or G_b - lambda^2 / G_a (similarity). Flagged
+    where det H < 0, the reflection's residual is below a quarter of the rotation's and
+    the difference is above 1e3 eps (G_a + G_b) (so a noise-free planar scene, which a
+    reflection through its plane fits equally well, is never flagged).
+    """
+    xp = fast_namespace(a, b)
+    wcol = None if w is None else w[..., None]
+    if center:
+        ws = xp.sum(w, axis=-1) if w is not None else float(a.shape[-2])
+        wsafe = xp.where(ws > 0, ws, xp.ones_like(ws)) if w is not None else ws
+        ma = (xp.sum(a * wcol, axis=-2) if w is not None else xp.sum(a, axis=-2))
+        mb = (xp.sum(b * wcol, axis=-2) if w is not None else xp.sum(b, axis=-2))
+        if w is not None:
+            ma, mb = ma / wsafe[..., None], mb / wsafe[..., None]
+        else:
+            ma, mb = ma / wsafe, mb / wsafe
+        a = a - ma[..., None, :]
+        b = b - mb[..., None, :]
+    aw = a if w is None else a * wcol
+    h = xp.matmul(xp.matrix_transpose(aw), b)
+    det = xp.linalg.det(h)
+    neg = det < 0
+    if not bool(xp.any(neg)):
+        return False if (xp is np and neg.ndim == 0) else neg
+    ga = xp.sum(aw * a, axis=(-2, -1))
+    gb = xp.sum((b * b) if w is None else (b * b) * wcol, axis=(-2, -1))
+    sv = xp.linalg.svdvals(h)
+    lam_r = xp.sum(sv, axis=-1)
+    lam_p = lam_r - 2.0 * sv[..., 2]
+    if scale:
+        gsafe = xp.where(ga > 0, ga, xp.ones_like(ga))
+        res_p, res_r = gb - lam_p * lam_p / gsafe, gb - lam_r * lam_r / gsafe
+    else:
+        res_p, res_r = ga + gb - 2.0 * lam_p, ga + gb - 2.0 * lam_r
+    out = neg & (res_r < 0.25 * res_p) & (res_p - res_r > 1e3 * eps(a) * (ga + gb))
+    return bool(out) if (xp is np and out.ndim == 0) else out
+
+
+def _empty_fields(xp: Any, a: Array, batch: tuple, n: int) -> tuple[dict[str, Any], Array, Array]:
+    """Result fields of an empty batch (some batch dim 0): arrays of the right shapes."""
+    dev = _device(a)
+    z = xp.zeros(batch, dtype=a.dtype, device=dev)
+    zi = xp.zeros(batch, dtype=xp.int64, device=dev)
+    fields = dict(
+        rotor=Rotor(xp.zeros(batch + (4,), dtype=a.dtype, device=dev) + xp.asarray(
+            [1.0, 0.0, 0.0, 0.0], dtype=a.dtype, device=dev)),
+        rmse=z, success=xp.zeros(batch, dtype=xp.bool, device=dev), status=zi,
+        conditioning=z, weights=xp.zeros(batch + (n,), dtype=a.dtype, device=dev),
+        inliers=xp.zeros(batch + (n,), dtype=xp.bool, device=dev), num_inliers=zi,
+        num_iterations=zi,
+    )
+    return fields, xp.zeros(batch + (3,), dtype=a.dtype, device=dev), xp.ones(
+        batch, dtype=a.dtype, device=dev)
 
 
 def _zeros_int(xp: Any, batch: tuple, like: Array) -> Array:
@@ -308,9 +390,19 @@ def _closed_form(
     a, b, w, batch = _prepare(src, dst, weights, min_points, name)
     xp = fast_namespace(a, b)
     n = a.shape[-2]
+    if math.prod(batch) == 0:
+        return _empty_fields(xp, a, batch, n)
+    # scale-invariant numerics: 1e-160 or 1e150 scenes are solved as unit scenes
+    k = scale_factors(a, b)
+    if k is not None:
+        a, b = a / k[..., None, None], b / k[..., None, None]
     comps, t, s, rmse, cond, finite = _fit(a, b, w, scale, solver, True, rigid)
+    if k is not None:
+        rmse = rmse * k
+        t = None if t is None else t * k[..., None]
     inl, nnz = _count(xp, w, batch, n, a)
-    st = _status(xp, cond, nnz, min_points, _rigid.degenerate_tolerance(a), finite)
+    refl = _reflection(a, b, w, rigid, scale)
+    st = _status(xp, cond, nnz, min_points, _rigid.degenerate_tolerance(a), finite, refl)
     fields = dict(
         rotor=Rotor(comps),
         rmse=rmse,
@@ -332,6 +424,7 @@ def estimate_rotation(
     *,
     method: str = "lsq",
     ransac: Any = None,
+    noise: Any = None,
 ) -> RotationEstimate:
     """Rotor R with dst_i ~ R src_i R~ (a rotation about the origin, no translation).
 
@@ -355,6 +448,11 @@ def estimate_rotation(
         method: ``"lsq"`` (N >= 2) or ``"reciprocal"`` (N == 3).
         ransac: a :class:`gavision.robust.RansacOptions` to estimate robustly
             (delegates to ``gavision.robust.estimators.robust_estimate_rotation``).
+        noise: None, or the noise standard deviation sigma per coordinate of dst
+            (scalar or (...)): fills ``noise_ratio`` (reduced chi-square, ~1 when the
+            residual is that noise). Least squares without RANSAC cannot tell noise
+            from signal: unrelated point sets still give the best rotor, a finite rmse
+            and success=True; ``noise_ratio`` >> 1 (or RANSAC) is how to tell.
 
     Returns:
         :class:`RotationEstimate`. Failures, per problem, never raise:
@@ -366,8 +464,9 @@ def estimate_rotation(
         than 2 (lsq) or 3 (reciprocal) non-zero weights. REFLECTION
         (reciprocal only) where det(dst frame) and det(src frame) differ in
         sign; the rotor is then Shepperd's rotor of M = B A^-1 (meaningless).
-        For lsq the best proper rotation is returned even when the data are
-        a reflection (the rmse shows it).
+        For lsq the best proper rotation is returned and, where the best
+        reflection fits markedly better (det H < 0, residual below a quarter of
+        the rotation's), status REFLECTION and success=False.
 
     Raises:
         ShapeError: bad shapes, mismatched N, N < 2 (lsq) or N != 3 (reciprocal).
@@ -384,17 +483,27 @@ def estimate_rotation(
         >>> bool(est.success), round(float(est.rmse), 12)
         (True, 0.0)
     """
-    if method not in METHODS:
-        raise OptionError(f"method: expected one of {METHODS}, got {method!r}")
+    check_choice("method", method, METHODS)
     if ransac is not None:
-        return robust_estimate_rotation(src, dst, weights, ransac)
+        return _with_noise(robust_estimate_rotation(src, dst, weights, ransac), noise, 3)
     solver = "auto"
     if method == "reciprocal":
-        return _rotation_reciprocal(src, dst, weights)
+        return _with_noise(_rotation_reciprocal(src, dst, weights), noise, 3)
     fields, _, _ = _closed_form(
         src, dst, weights, 2, "estimate_rotation(method='lsq')", False, solver, False
     )
-    return RotationEstimate(**fields)
+    return _with_noise(RotationEstimate(**fields), noise, 3)
+
+
+def _with_noise(est: Any, noise: Any, params: int) -> Any:
+    """The estimate with ``noise_ratio`` filled in from ``noise=`` (unchanged without)."""
+    if noise is None:
+        return est
+    rm = est.rmse
+    sig = check_noise(noise, rm if not isinstance(rm, np.generic) else np.asarray(rm),
+                      tuple(getattr(rm, "shape", ())))
+    ratio = noise_ratio(rm, est.num_inliers, sig, 3, params)
+    return dataclasses.replace(est, noise_ratio=ratio)
 
 
 def _rotation_reciprocal(src: Any, dst: Any, weights: Any) -> RotationEstimate:
@@ -445,6 +554,7 @@ def estimate_rigid(
     *,
     scale: bool = False,
     ransac: Any = None,
+    noise: Any = None,
 ) -> RigidEstimate:
     """Rigid motion (or similarity) with dst_i ~ s R src_i R~ + t, least squares.
 
@@ -463,13 +573,18 @@ def estimate_rigid(
         scale: estimate a similarity (Umeyama) instead of a rigid motion.
         ransac: a :class:`gavision.robust.RansacOptions` to estimate robustly
             (delegates to ``gavision.robust.estimators.robust_estimate_rigid``).
+        noise: None or the per-coordinate noise sigma of dst: fills ``noise_ratio``
+            (see :func:`estimate_rotation`; least squares alone cannot tell noise
+            from signal).
 
     Returns:
         :class:`RigidEstimate` (translation in dst units, rmse in dst units).
         Per-problem failures: DEGENERATE for collinear (or coincident) points
         (the rotor about the line is not determined; the rotor returned
         attains the minimum, from an ``eigh`` of K), INSUFFICIENT_WEIGHT with
-        fewer than 3 non-zero weights. Failed problems have finite values.
+        fewer than 3 non-zero weights, REFLECTION where the best reflection
+        fits markedly better than the best rotation (which is returned).
+        Failed problems have finite values.
 
     Raises:
         ShapeError: bad shapes, mismatched N, N < 3 (too few points).
@@ -485,13 +600,13 @@ def estimate_rigid(
         >>> np.round(est.translation, 10).tolist(), round(float(est.scale), 10)
         ([1.0, 2.0, 3.0], 2.0)
     """
-    if not isinstance(scale, bool):
-        raise OptionError(f"scale: expected a bool, got {scale!r}")
+    check_bool("scale", scale)
+    params = 7 if scale else 6
     if ransac is not None:
-        return robust_estimate_rigid(src, dst, weights, scale, ransac)
+        return _with_noise(robust_estimate_rigid(src, dst, weights, scale, ransac), noise, params)
     solver = "auto"
     fields, t, s = _closed_form(src, dst, weights, 3, "estimate_rigid", scale, solver, True)
-    return RigidEstimate(**fields, translation=t, scale=s)
+    return _with_noise(RigidEstimate(**fields, translation=t, scale=s), noise, params)
 
 
 def refine_rigid(
@@ -505,6 +620,7 @@ def refine_rigid(
     scale: bool = False,
     max_iterations: int = 50,
     tolerance: float | None = None,
+    noise: Any = None,
 ) -> RigidEstimate:
     """Robust rigid / similarity fit by iteratively reweighted least squares.
 
@@ -531,6 +647,8 @@ def refine_rigid(
         max_iterations: IRLS iterations at most (>= 1).
         tolerance: step size at which a problem has converged; None means
             max(1e-10, 100 eps) (1e-10 in float64, 1.2e-5 in float32).
+        noise: None or the per-coordinate noise sigma: fills ``noise_ratio`` from the
+            final weighted rmse and the inlier count (see :func:`estimate_rotation`).
 
     Returns:
         :class:`RigidEstimate` with ``weights`` = prior x robust weights at the
@@ -546,26 +664,20 @@ def refine_rigid(
         as :func:`estimate_rigid`; OptionError for a bad loss, loss_scale,
         max_iterations or tolerance; DTypeError for an init of the wrong type.
     """
-    check_loss(loss, loss_scale)
-    if isinstance(max_iterations, bool) or not isinstance(max_iterations, int) or max_iterations < 1:
-        raise OptionError(f"max_iterations: expected an integer >= 1, got {max_iterations!r}")
-    if not isinstance(scale, bool):
-        raise OptionError(f"scale: expected a bool, got {scale!r}")
+    loss_scale = check_loss(loss, loss_scale)
+    max_iterations = check_int("max_iterations", max_iterations, 1)
+    check_bool("scale", scale)
+    tolerance = check_tolerance("tolerance", tolerance)
     if init is not None and not isinstance(init, RigidEstimate):
         raise DTypeError(f"init: expected a RigidEstimate or None, got {type(init).__name__}")
     solver = "auto"
     a, b, w0, batch = _prepare(src, dst, weights, 3, "refine_rigid")
     xp = fast_namespace(a, b)
     n = a.shape[-2]
-    if tolerance is None:
-        tol = max(1e-10, 100.0 * eps(a))
-    else:
-        try:
-            tol = float(tolerance)
-        except (TypeError, ValueError):
-            tol = -1.0
-        if not (tol > 0 and math.isfinite(tol)):
-            raise OptionError(f"tolerance: expected a positive number, got {tolerance!r}")
+    if math.prod(batch) == 0:
+        fields, t0, s0 = _empty_fields(xp, a, batch, n)
+        return RigidEstimate(**fields, translation=t0, scale=s0)
+    tol = max(1e-10, 100.0 * eps(a)) if tolerance is None else tolerance
     # length scale of the translation step: weighted RMS radius of dst
     _, _, _, wsum0, ga0, gb0 = _rigid.weighted_moments(a, b, w0, center=True)
     _check_sums(ga0, gb0)
@@ -627,7 +739,7 @@ def refine_rigid(
     finite = finite & xp.isfinite(rmse) & xp.isfinite(s)
     st = _status(xp, cond, nnz_w, 3, _rigid.degenerate_tolerance(a), finite)
     st = xp.where(active & (st == int(Status.OK)), xp.full_like(st, int(Status.NO_CONVERGENCE)), st)
-    return RigidEstimate(
+    return _with_noise(RigidEstimate(
         rotor=Rotor(comps),
         rmse=rmse,
         success=st == int(Status.OK),
@@ -639,5 +751,5 @@ def refine_rigid(
         num_iterations=iters,
         translation=t,
         scale=s,
-    )
+    ), noise, 7 if scale else 6)
 

@@ -20,7 +20,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from ._backend import as_floats, check_last_dim
+import numpy as np
+
+from ._backend import as_floats, check_last_dim, is_torch
 from .kernels.rigid import rigid_transform
 from .rotor import Rotor
 
@@ -36,6 +38,14 @@ __all__ = [
 ]
 
 
+def _zeros_like(x: Array) -> Array:
+    if is_torch(x):
+        import torch
+
+        return torch.zeros_like(x)
+    return np.zeros_like(x) if np.ndim(x) else np.float64(0.0)
+
+
 @dataclass(frozen=True, eq=False)
 class RansacReport:
     """Diagnostics of one RANSAC run (batch shape ``(...)`` of the problems).
@@ -47,12 +57,17 @@ class RansacReport:
             (1 when the estimator cannot break correspondences or the test is off).
         num_local_optimization_steps: (...) int64, LO refits run over the whole search.
         num_iterations: (...) int64, minimal-sample hypotheses drawn.
+        refined: (...) bool, which step produced the returned model: True where it is
+            the final refinement on the inliers (for PnP: the robust-loss LM, kept when
+            its robust cost over all points is not above the plain fit's), False where
+            it is the best RANSAC / LO model (refinement off, not finite, or worse).
     """
 
     score: Array
     chance_rate: Array
     num_local_optimization_steps: Array
     num_iterations: Array
+    refined: Array = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,6 +86,8 @@ class RansacResult:
         score: (...) final cost (MSAC: sum w min(r^2, tau^2); RANSAC: weighted outliers).
         chance_rate: (...) estimated chance inlier rate p0 (NaN-free; 1 if unknown).
         num_local_optimization_steps: (...) int64, LO refits run.
+        refined: (...) bool, True where ``model`` is the estimator's final ``refine``
+            (accepted when it keeps at least the inliers of the best model).
     Arrays are on the data's backend.
     """
 
@@ -83,6 +100,7 @@ class RansacResult:
     score: Array
     chance_rate: Array
     num_local_optimization_steps: Array = None
+    refined: Array = None
 
     @property
     def report(self) -> RansacReport:
@@ -92,6 +110,7 @@ class RansacResult:
             chance_rate=self.chance_rate,
             num_local_optimization_steps=self.num_local_optimization_steps,
             num_iterations=self.num_iterations,
+            refined=self.refined,
         )
 
 
@@ -115,6 +134,13 @@ class RotationEstimate:
             :func:`gavision.refine_rigid`, hypotheses drawn with ``ransac=``.
         ransac_report: :class:`RansacReport` with ``ransac=``, else ``None``
             (keyword-only).
+        noise_ratio: (...) consistency of the residual with the noise level the
+            caller passed as ``noise=`` (sigma, per coordinate, units of dst): the
+            reduced chi-square rmse^2 n / (sigma^2 (3 n - p)), n = number of inliers,
+            p = 3 (rotation), 6 (rigid), 7 (similarity). About 1 when the residuals
+            are what the noise explains; much larger when they are not (outliers,
+            wrong correspondences, pure noise). 0 when ``noise`` was not given or
+            3 n <= p (keyword-only; always finite).
     """
 
     rotor: Rotor
@@ -127,6 +153,11 @@ class RotationEstimate:
     num_inliers: Array
     num_iterations: Array
     ransac_report: RansacReport | None = field(default=None, kw_only=True)
+    noise_ratio: Array = field(default=None, kw_only=True)
+
+    def __post_init__(self) -> None:
+        if self.noise_ratio is None:
+            object.__setattr__(self, "noise_ratio", _zeros_like(self.rmse))
 
 
 @dataclass(frozen=True, eq=False)
@@ -179,6 +210,10 @@ class AbsolutePoseEstimate:
         num_inliers: (...) int.
         ransac_report: :class:`RansacReport` with ``ransac=``, else ``None``
             (keyword-only).
+        noise_ratio: (...) reduced chi-square of the reprojection error against the
+            pixel noise sigma passed as ``noise=``: rmse^2 n / (sigma^2 (2 n - 6)),
+            n = number of inliers; about 1 when the noise explains the residuals, 0
+            when ``noise`` was not given or 2 n <= 6 (keyword-only; always finite).
     """
 
     rotor: Rotor
@@ -191,3 +226,8 @@ class AbsolutePoseEstimate:
     inliers: Array
     num_inliers: Array
     ransac_report: RansacReport | None = field(default=None, kw_only=True)
+    noise_ratio: Array = field(default=None, kw_only=True)
+
+    def __post_init__(self) -> None:
+        if self.noise_ratio is None:
+            object.__setattr__(self, "noise_ratio", _zeros_like(self.reprojection_rmse))

@@ -9,6 +9,10 @@ unchecked shape, dtype or value:
   point counts, finiteness and non-negative weights, broadcasts the batch shapes, and
   raises typed errors from :mod:`gavision.errors` naming the argument;
 * :func:`as_checked` does the same for plain component arrays (``(..., size)``);
+* :func:`check_int`, :func:`check_real`, :func:`check_bool`, :func:`check_choice`,
+  :func:`check_tolerance`, :func:`check_noise` check scalar options (type, range,
+  finiteness, integer-ness, enum membership) and raise :class:`OptionError` naming the
+  option and the value it got;
 * :func:`status_codes` builds the per-problem :class:`gavision.Status` array from
   prioritised failure conditions (the first condition that holds wins, OK otherwise).
 
@@ -19,6 +23,7 @@ device) live in :mod:`gavision._backend`.
 from __future__ import annotations
 
 import math
+import numbers
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -29,7 +34,19 @@ from ._backend import as_checked, as_floats, broadcast_batch, check_finite, chec
 from .errors import NonFiniteError, OptionError, ShapeError
 from .status import Status
 
-__all__ = ["as_checked", "check_weights", "correspondences", "status_codes"]
+__all__ = [
+    "as_checked",
+    "check_bool",
+    "check_choice",
+    "check_int",
+    "check_noise",
+    "check_real",
+    "check_tolerance",
+    "check_weights",
+    "correspondences",
+    "scale_factors",
+    "status_codes",
+]
 
 Array = Any
 
@@ -39,6 +56,103 @@ def _fast_namespace(*arrays: Array) -> Any:
         if type(x) is not np.ndarray:
             return array_api_compat.array_namespace(*arrays)
     return np
+
+
+def check_int(name: str, value: Any, lo: int = 1, hi: int | None = None) -> int:
+    """An integer option in [lo, hi] (bools, floats such as 2.5 or 2.0 and strings are
+    rejected: ``max_iterations=True`` is a mistake, not 1)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Integral, np.integer)):
+        raise OptionError(f"{name}: expected an integer >= {lo}, got {value!r}")
+    v = int(value)
+    if v < lo or (hi is not None and v > hi):
+        rng = f">= {lo}" if hi is None else f"in [{lo}, {hi}]"
+        raise OptionError(f"{name}: expected an integer {rng}, got {value!r}")
+    return v
+
+
+def check_real(name: str, value: Any, *, positive: bool = True, allow_zero: bool = False) -> float:
+    """A finite real option (> 0 when ``positive``, >= 0 with ``allow_zero``); strings,
+    bools, complex, NaN and infinity raise :class:`OptionError`."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.floating, np.integer)):
+        raise OptionError(f"{name}: expected a finite real number, got {value!r}")
+    v = float(value)
+    bad = not math.isfinite(v) or (positive and (v < 0 or (v == 0 and not allow_zero)))
+    if bad:
+        want = "a finite number" if not positive else (
+            "a finite number >= 0" if allow_zero else "a positive finite number")
+        raise OptionError(f"{name}: expected {want}, got {value!r}")
+    return v
+
+
+def check_bool(name: str, value: Any) -> bool:
+    """A flag: only ``True`` / ``False`` (``refine='no'`` or ``refine=2`` is a mistake)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise OptionError(f"{name}: expected True or False, got {value!r}")
+    return bool(value)
+
+
+def check_choice(name: str, value: Any, choices: Sequence[str]) -> str:
+    """An enum option: one of ``choices`` (exact string match)."""
+    if not isinstance(value, str) or value not in choices:
+        raise OptionError(f"{name}: expected one of {tuple(choices)}, got {value!r}")
+    return value
+
+
+def check_tolerance(name: str, value: Any) -> float | None:
+    """A convergence tolerance: None (the default) or a finite number >= 0."""
+    if value is None:
+        return None
+    return check_real(name, value, positive=True, allow_zero=True)
+
+
+def check_noise(value: Any, like: Array, batch: tuple[int, ...]) -> Array | None:
+    """``noise=``: None, or the per-coordinate noise standard deviation sigma > 0 (a
+    scalar or an array broadcasting to the batch shape), in the residual's units."""
+    if value is None:
+        return None
+    (sig,) = as_floats(("noise",), value)
+    check_finite(sig, "noise")
+    xp = _fast_namespace(sig)
+    if not bool(xp.all(sig > 0)):
+        raise OptionError("noise: expected positive standard deviations, got a value <= 0")
+    try:
+        np.broadcast_shapes(tuple(sig.shape), batch)
+    except ValueError:
+        raise ShapeError(f"noise: shape {tuple(sig.shape)} does not broadcast to the batch {batch}") from None
+    if type(like) is np.ndarray:
+        return np.asarray(sig, dtype=like.dtype)
+    import torch
+
+    return torch.as_tensor(sig, dtype=like.dtype, device=like.device)
+
+
+def _magnitude(xp: Any, x: Array, axes: tuple[int, int]) -> Array:
+    # max |x| without an |x| temporary (two reductions instead of a copy)
+    return xp.maximum(xp.max(x, axis=axes), -xp.min(x, axis=axes))
+
+
+def scale_factors(*xs: Array) -> Array | None:
+    """Per-problem power-of-two scale k that brings point sets ``(..., N, d)`` (batch
+    shapes broadcasting) into the range where their squares and products neither
+    overflow nor underflow, or None when every problem is already there (the common
+    case: then nothing is copied and results are bit-identical to the unscaled solve).
+
+    Powers of two make x / k exact, so rotations, conditioning and scale ratios are
+    unchanged and lengths (translations, rmse) are recovered by one multiplication.
+    Range: max |x| in [1e-100, 1e100] for float64, [1e-12, 1e12] for float32.
+    """
+    xp = _fast_namespace(*xs)
+    lo, hi = (1e-100, 1e100) if xs[0].dtype in (np.float64,) or str(xs[0].dtype).endswith("float64") else (1e-12, 1e12)
+    m = None
+    for x in xs:
+        mx = _magnitude(xp, x, (-2, -1))
+        m = mx if m is None else xp.maximum(m, mx)
+    # NaN / infinity are left for the kernel's finiteness check (it names the argument)
+    out = xp.isfinite(m) & ((m > hi) | ((m < lo) & (m > 0)))
+    if not bool(xp.any(out)):
+        return None
+    e = xp.round(xp.log2(xp.where(out, m, xp.ones_like(m))))
+    return xp.where(out, 2.0 ** e, xp.ones_like(m))
 
 
 def check_weights(w: Array, name: str = "weights") -> None:
@@ -162,5 +276,9 @@ def status_codes(
         dev = array_api_compat.device(like)
     st = xp.full(shape, int(Status.OK), dtype=xp.int64, device=dev)
     for cond, code in reversed(list(checks)):
+        if isinstance(cond, (bool, np.bool_)):  # a scalar condition among array ones
+            if cond:
+                st = xp.full_like(st, int(code))
+            continue
         st = xp.where(cond, xp.full_like(st, int(code)), st)
     return st

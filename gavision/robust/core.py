@@ -76,7 +76,7 @@ import array_api_compat
 import numpy as np
 
 from .._backend import as_float, check_finite, is_torch, namespace
-from ..errors import NonFiniteError, OptionError, ShapeError
+from ..errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from ..kernels import tuning
 from ..kernels.tuning import (
     CHANCE_PAIRS,
@@ -233,6 +233,18 @@ def _ransac(
     recomputing them; the tests call this function with False to check that).
     ``sampler`` / ``scorer``: objects of :mod:`.sampling` / functions of :mod:`.scoring`
     (default: the ones named by ``options.sampler`` / ``options.score``)."""
+    if not all(callable(getattr(estimator, k, None)) for k in ("solve", "refit")) or not (
+        hasattr(estimator, "sample_size") and hasattr(estimator, "max_candidates")
+    ):
+        raise DTypeError(
+            "estimator: expected an Estimator (sample_size, max_candidates, solve, "
+            f"residuals or squared_residuals, refit), got {type(estimator).__name__}"
+        )
+    if not (callable(getattr(estimator, "residuals", None))
+            or callable(getattr(estimator, "squared_residuals", None))):
+        raise DTypeError(
+            f"estimator: {type(estimator).__name__} has neither residuals nor squared_residuals"
+        )
     opts = RansacOptions() if options is None else options
     if not isinstance(opts, RansacOptions):
         raise OptionError(f"options: expected a RansacOptions, got {type(opts).__name__}")
@@ -255,6 +267,8 @@ def _ransac(
     point_ndim = int(getattr(estimator, "point_ndim", 1))
     batch = tuple(first.shape[: first.ndim - 1 - point_ndim])
     n = int(first.shape[len(batch)])
+    if n == 0:
+        raise ShapeError(f"data[0]: no points (N = 0 in shape {tuple(first.shape)})")
     b_count = int(np.prod(batch)) if batch else 1
     nb = len(batch)
 
@@ -582,6 +596,7 @@ def _ransac(
         hits = _np(kn).astype(np.int64).reshape(a, n_shuf).sum(axis=1)
         return (hits + 1.0) / (n_shuf * np.maximum(nvp, 1) + 1.0)
 
+    refined = np.zeros(b_count, bool)
     inl_parts = []
     model_parts = []
     if best_model is None:  # nothing was ever solved (every problem too small)
@@ -618,6 +633,7 @@ def _ransac(
             r = xp.where(accb[:, None], r2, r)
             c_np = np.where(acc, c2_np, c_np)
             k_np = np.where(acc, k2_np, k_np)
+            refined[prob] = acc
         inl, _ = inlier_weights(r, None, vp)
         final_cost[prob] = c_np
         final_cnt[prob] = k_np
@@ -668,4 +684,5 @@ def _ransac(
         score=unflat(to_b(final_cost)),
         chance_rate=unflat(to_b(chance)),
         num_local_optimization_steps=unflat(to_b(n_lo)),
+        refined=unflat(to_b(refined)),
     )

@@ -437,7 +437,8 @@ class RigidEstimator(_CachedFeatures):
 
 def _prepare_3d(src: Any, dst: Any, weights: Any, quality: Any):
     a, b, w, extra, batch = correspondences(
-        src, dst, weights=weights, per_point={"quality": quality}, min_points=0,
+        src, dst, weights=weights, per_point={"quality": quality}, min_points=1,
+        what="RANSAC",
     )
     return a, b, w, extra.get("quality"), batch, namespace(a, b)
 

@@ -22,6 +22,7 @@ __all__ = ["SAMPLERS", "SCORES", "RansacOptions"]
 
 SCORES = ("msac", "ransac")
 SAMPLERS = ("uniform", "prosac")
+_MAX_SEED = 2**63 - 1
 
 
 def _is_int(x: Any) -> bool:
@@ -60,7 +61,7 @@ class RansacOptions:
         min_iterations: hypotheses always drawn per problem (default 100); must not
             exceed ``max_iterations``.
         max_iterations: hard cap on the hypotheses drawn per problem (default 10000).
-        seed: seed of the counter-based sampler (non-negative integer). The same
+        seed: seed of the counter-based sampler (integer in [0, 2**63 - 1]). The same
             seed gives bit-identical results on the same backend, and the same
             samples on numpy and torch.
         score: ``"msac"`` (default, cost sum_i min(r_i^2, tau^2), Torr & Zisserman
@@ -130,7 +131,11 @@ class RansacOptions:
             )
         object.__setattr__(self, "min_iterations", mn)
         object.__setattr__(self, "max_iterations", mx)
-        object.__setattr__(self, "seed", _check_int("seed", self.seed, 0))
+        seed = _check_int("seed", self.seed, 0)
+        if seed > _MAX_SEED:
+            # the counter-based sampler (and its native port) hashes the seed as a 64-bit word
+            raise OptionError(f"seed: expected an integer in [0, 2**63 - 1], got {self.seed!r}")
+        object.__setattr__(self, "seed", seed)
         if self.score not in SCORES:
             raise OptionError(f"score: expected one of {SCORES}, got {self.score!r}")
         if not isinstance(self.local_optimization, bool):
