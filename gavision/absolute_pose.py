@@ -49,22 +49,35 @@ every failed problem still holds finite numbers.
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 from typing import Any
 
 import array_api_compat
+import numpy as np
 
 from ._backend import as_floats, check_finite, eps
 from .camera import as_camera
 from .errors import OptionError, ShapeError
 from .losses import check_loss
-from .optim.lm_pose import finish_pose, lm_pose, refine_pose
+from .metrics import noise_ratio
+from .optim.lm_pose import finish_pose, lm_pose, project_batch, refine_pose
 from .results import AbsolutePoseEstimate
 from .robust.estimators import robust_estimate_absolute_pose
 from .rotor import Rotor
 from .solvers.p3p import _ns, _p3p_kernel
 from .solvers.pnp import orthogonal_iteration, p3p_hypotheses
 from .status import Status
-from .validation import correspondences, status_codes
+from .validation import (
+    check_bool,
+    check_choice,
+    check_int,
+    check_noise,
+    check_tolerance,
+    correspondences,
+    distinct_points,
+    status_codes,
+)
 
 Array = Any
 
@@ -98,6 +111,108 @@ def _collinear(X: Array, w: Array) -> Array:
     lam = xp.linalg.eigvalsh(C)
     tol = 1e-12 if eps(X) < 1e-10 else 1e-6
     return lam[..., 1] <= tol * xp.abs(lam[..., 2])
+
+
+def _degenerate(X: Array, w: Array) -> Array:
+    """Collinear (or coincident) world points, or fewer than 4 distinct ones."""
+    return _collinear(X, w) | (distinct_points(X, w) < 4)
+
+
+def _with_noise(est: AbsolutePoseEstimate, noise: Any) -> AbsolutePoseEstimate:
+    if noise is None:
+        return est
+    rm = est.reprojection_rmse
+    sig = check_noise(noise, rm if not isinstance(rm, np.generic) else np.asarray(rm),
+                      tuple(getattr(rm, "shape", ())))
+    rm_f = _ns(rm).where(_ns(rm).isfinite(rm), rm, 0.0) if hasattr(rm, "shape") else rm
+    return dataclasses.replace(est, noise_ratio=noise_ratio(rm_f, est.num_inliers, sig, 2, 6))
+
+
+_RETRY_PX = 1.0  # a refined pose with a larger pixel rmse gets a second, wider hypothesis search
+_RETRY_POINTS = 8  # that search: every triplet of this many spread points (56 triplets)
+
+
+def _wider_search(cam: Any, u: Array, X: Array, y: Array, w: Array, est: AbsolutePoseEstimate,
+                  loss: str, loss_scale: float, max_iterations: int) -> AbsolutePoseEstimate:
+    """Post-solve verification of the refined poses: a second opinion where the pixel rmse
+    is above ``_RETRY_PX``.
+
+    The initial P3P candidates are scored by an angular cost that charges every point
+    behind the camera, so a scene with some points behind the camera can start LM in the
+    wrong basin (a confident local minimum of 165 px next to an exact pose). Those problems
+    are re-seeded from every triplet of 8 spread points, scored on the pixel error itself,
+    refined again, and the new pose is kept only where its rmse is below half the old
+    one (a different minimum, not a rounding-level change)."""
+    xp = _ns(u, X)
+    rm = est.reprojection_rmse
+    bad = est.success & (rm > _RETRY_PX)
+    if not bool(xp.any(bad)):
+        return est
+    batch = tuple(bad.shape)
+    n = int(X.shape[-2])
+    B = int(np.prod(batch)) if batch else 1
+    fl = lambda a, tail: xp.reshape(a, (B,) + tail)  # noqa: E731
+    idx = xp.nonzero(fl(bad, ()))[0]
+    pick = lambda a, tail: xp.take(fl(a, tail), idx, axis=0)  # noqa: E731
+    ub, Xb, yb, wb = pick(u, (n, 2)), pick(X, (n, 3)), pick(y, (n, 3)), pick(w, (n,))
+    F = int(idx.shape[0])
+    pts = range(n) if n <= _RETRY_POINTS else sorted(
+        {int(round(k * (n - 1) / (_RETRY_POINTS - 1))) for k in range(_RETRY_POINTS)})
+    combos = list(itertools.combinations(pts, 3))
+    T = len(combos)
+    ci = xp.asarray([i for c in combos for i in c], device=_device(u))
+    Y = xp.reshape(xp.take(yb, ci, axis=-2), (F, T, 3, 3))
+    P = xp.reshape(xp.take(Xb, ci, axis=-2), (F, T, 3, 3))
+    usable = xp.all(xp.reshape(xp.take(wb > 0, ci, axis=-1), (F, T, 3)), axis=-1)
+    rot, tr, val = _p3p_kernel(Y, P, relaxed=True)
+    C = 4 * T
+    rot = xp.reshape(rot, (F, C, 4))
+    tr = xp.reshape(tr, (F, C, 3))
+    val = xp.reshape(val & usable[..., None], (F, C))
+    # invalid candidates hold NaN: evaluate the identity instead (their cost is discarded)
+    fin = xp.all(xp.isfinite(rot), axis=-1, keepdims=True) & xp.all(xp.isfinite(tr), axis=-1, keepdims=True)
+    ident = xp.asarray([1.0, 0.0, 0.0, 0.0], dtype=u.dtype, device=_device(u))
+    rot = xp.where(fin, rot, ident)
+    tr = xp.where(fin, tr, 0.0)
+    r, _, _ = project_batch(cam, rot, tr, Xb[:, None], ub[:, None], False)  # (F, C, 2, N)
+    sq = xp.sum(r * r, axis=-2)
+    big = 1e300 if eps(u) < 1e-10 else 1e30  # finite in the dtype
+    sq = xp.where(xp.isfinite(sq), xp.minimum(sq, big), big)
+    cost = xp.sum(sq * wb[:, None, :], axis=-1)
+    cost = xp.where(val, cost, xp.inf)
+    best = xp.argmin(cost, axis=-1)
+    sel = xp.arange(F, device=_device(u)) * C + best
+    R0 = xp.take(xp.reshape(rot, (F * C, 4)), sel, axis=0)
+    t0 = xp.take(xp.reshape(tr, (F * C, 3)), sel, axis=0)
+    ok0 = xp.any(val, axis=-1)
+    R0 = xp.where(ok0[:, None], R0, xp.take(fl(est.rotor.components, (4,)), idx, axis=0))
+    t0 = xp.where(ok0[:, None], t0, xp.take(fl(est.translation, (3,)), idx, axis=0))
+    R0 = R0 / xp.linalg.vector_norm(R0, axis=-1, keepdims=True)
+    R1, t1, its1, conv1 = lm_pose(cam, ub, Xb, wb, R0, t0, ok0, loss=loss, loss_scale=loss_scale,
+                                  max_iterations=max_iterations, tolerance=None)
+    st1 = xp.where(conv1, int(Status.OK), int(Status.NO_CONVERGENCE))
+    st1 = xp.astype(st1, xp.int64)
+    e1 = finish_pose(cam, ub, Xb, wb, R1, t1, st1, its1, loss, loss_scale)
+    keep = e1.success & (e1.reprojection_rmse < 0.5 * pick(rm, ()))
+    if not bool(xp.any(keep)):
+        return est
+    out = {}
+    for f in ("translation", "reprojection_rmse", "success", "status", "num_iterations",
+              "weights", "inliers", "num_inliers"):
+        old, new = getattr(est, f), getattr(e1, f)
+        tail = tuple(new.shape[1:])
+        full = xp.asarray(fl(old, tail), copy=True)
+        cur = xp.take(full, idx, axis=0)
+        kk = xp.reshape(keep, (F,) + (1,) * len(tail))
+        full[idx] = xp.where(kk, new, cur)
+        out[f] = xp.reshape(full, batch + tail)
+    comps = xp.asarray(fl(est.rotor.components, (4,)), copy=True)
+    comps[idx] = xp.where(keep[:, None], e1.rotor.components, xp.take(comps, idx, axis=0))
+    out["rotor"] = Rotor(xp.reshape(comps, batch + (4,)))
+    if batch == () and xp is np:
+        out = {k: (v if k in ("rotor", "translation", "weights", "inliers") else v[()])
+               for k, v in out.items()}
+    return dataclasses.replace(est, **out)
 
 
 # --------------------------------------------------------------------------------------------
@@ -146,6 +261,7 @@ def refine_absolute_pose(
     loss_scale: float = 1.0,
     max_iterations: int = 100,
     tolerance: float | None = None,
+    noise: Any = None,
 ) -> AbsolutePoseEstimate:
     """Levenberg-Marquardt refinement of cam_from_world poses on the pixel reprojection error.
 
@@ -175,26 +291,38 @@ def refine_absolute_pose(
         loss, loss_scale: robust loss ("l2", "huber", "cauchy") and its scale in pixels.
         max_iterations: LM iteration cap (>= 1).
         tolerance: step tolerance (rad for the rotation, relative for the translation);
-            default 1e-8 (float64) / 1e-5 (float32).
+            None (default) 1e-8 (float64) / 1e-5 (float32), else a finite number >= 0.
+        noise: None or the pixel noise sigma (per coordinate): fills ``noise_ratio``.
 
     Returns:
         :class:`AbsolutePoseEstimate`; ``status`` NO_CONVERGENCE where the tolerances were
         not met within ``max_iterations``, BEHIND_CAMERA where more than half of the weight
         lies behind the camera at the result, INSUFFICIENT_WEIGHT with fewer than 3 active
-        points.
+        points, DEGENERATE where the weighted world points are collinear or coincident or
+        fewer than 4 of them are distinct (the pose is then not unique, however small the
+        reprojection error).
 
     Raises:
         ShapeError / DTypeError / NonFiniteError / OptionError for malformed inputs.
     """
-    check_loss(loss, loss_scale)
-    if int(max_iterations) < 1:
-        raise OptionError(f"max_iterations: expected >= 1, got {max_iterations!r}")
+    loss_scale = check_loss(loss, loss_scale)
+    max_iterations = check_int("max_iterations", max_iterations, 1)
+    tolerance = check_tolerance("tolerance", tolerance)
     u, X, w, batch = _prepare(points2d, points3d, weights)
     xp = _ns(u, X)
     cam = as_camera(camera)
     R, t = _init_components(init, xp, u, batch)
-    return refine_pose(cam, u, X, w, R, t, loss=loss, loss_scale=float(loss_scale),
-                       max_iterations=int(max_iterations), tolerance=tolerance)
+    est = refine_pose(cam, u, X, w, R, t, loss=loss, loss_scale=loss_scale,
+                      max_iterations=max_iterations, tolerance=tolerance)
+    # post-solve verification: a small reprojection error proves nothing when the points
+    # cannot fix the pose (every pose on a family fits coincident or collinear points)
+    st = est.status
+    deg = _degenerate(X, w) & (st == int(Status.OK))
+    if bool(xp.any(deg)):
+        st = xp.where(deg, int(Status.DEGENERATE), st)
+        st = st if hasattr(st, "dtype") and getattr(st, "ndim", 0) else xp.astype(xp.asarray(st), xp.int64)
+        est = dataclasses.replace(est, status=st, success=st == int(Status.OK))
+    return _with_noise(est, noise)
 
 
 def estimate_absolute_pose(
@@ -209,6 +337,7 @@ def estimate_absolute_pose(
     loss: str = "l2",
     loss_scale: float = 1.0,
     max_iterations: int = 100,
+    noise: Any = None,
 ) -> AbsolutePoseEstimate:
     """Camera pose (cam_from_world) from N >= 3 pixel / world-point correspondences.
 
@@ -248,7 +377,17 @@ def estimate_absolute_pose(
             given, is passed on as ``weights=``).
         weights: (..., N) non-negative per-point weights (default 1).
         loss, loss_scale: robust loss of the refinement and its scale (pixels).
-        max_iterations: LM iteration cap.
+        max_iterations: LM iteration cap (integer >= 1).
+        noise: None or the pixel noise sigma (per coordinate): fills ``noise_ratio``,
+            the reduced chi-square of the reprojection error. Without RANSAC every point
+            is taken as an inlier, so a least-squares pose for pure noise still succeeds;
+            a ``noise_ratio`` far above 1 is how to tell.
+
+    Every option is validated on every path (``ransac=`` included).
+    A refined pose whose pixel rmse exceeds 1 px gets a second opinion (every triplet
+    of 8 spread points, scored on the pixel error, refined again; kept where it halves
+    the rmse), so a wrong basin chosen by the angular score is not reported as the
+    answer when an exact pose exists.
 
     Returns:
         :class:`AbsolutePoseEstimate`; failure modes and status codes are listed in the
@@ -268,15 +407,17 @@ def estimate_absolute_pose(
         >>> bool(est.success), bool(np.abs(est.translation).max() < 1e-8)
         (True, True)
     """
+    check_choice("method", method, METHODS)
+    check_bool("refine", refine)
+    loss_scale = check_loss(loss, loss_scale)
+    max_iterations = check_int("max_iterations", max_iterations, 1)
     if ransac is not None:
         if weights is None:
-            return robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine)
-        return robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine, weights=weights)
-    if method not in METHODS:
-        raise OptionError(f"method: expected one of {METHODS}, got {method!r}")
-    check_loss(loss, loss_scale)
-    if int(max_iterations) < 1:
-        raise OptionError(f"max_iterations: expected >= 1, got {max_iterations!r}")
+            est = robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine)
+        else:
+            est = robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine,
+                                                weights=weights)
+        return _with_noise(est, noise)
     u, X, w, batch = _prepare(points2d, points3d, weights)
     xp = _ns(u, X)
     cam = as_camera(camera)
@@ -310,7 +451,7 @@ def estimate_absolute_pose(
             (~xp.any(anyv, axis=-1), Status.BEHIND_CAMERA),
             (nval != 1, Status.DEGENERATE),
         ])
-        return finish_pose(cam, u, X, w, R, t, status, zeros_i, "l2", 1.0)
+        return _with_noise(finish_pose(cam, u, X, w, R, t, status, zeros_i, "l2", 1.0), noise)
 
     if method == "auto":
         method = "p3p" if refine else "oi"
@@ -326,7 +467,7 @@ def estimate_absolute_pose(
         R, t, its, _ = orthogonal_iteration(y, X, w, R, max_iterations=20)
     status = status_codes(xp, [
         (n_active < 4, Status.INSUFFICIENT_WEIGHT),
-        (collinear, Status.DEGENERATE),
+        (collinear | (distinct_points(X, w) < 4), Status.DEGENERATE),
         (~(valid & ~mirrored), Status.BEHIND_CAMERA),
     ])
     if refine:
@@ -338,4 +479,7 @@ def estimate_absolute_pose(
         status = xp.where(ok & ~conv, int(Status.NO_CONVERGENCE), status)
     else:
         loss, loss_scale = "l2", 1.0
-    return finish_pose(cam, u, X, w, R, t, status, its, loss, float(loss_scale))
+    est = finish_pose(cam, u, X, w, R, t, status, its, loss, float(loss_scale))
+    if refine:
+        est = _wider_search(cam, u, X, y, w, est, loss, float(loss_scale), max_iterations)
+    return _with_noise(est, noise)

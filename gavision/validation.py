@@ -44,6 +44,7 @@ __all__ = [
     "check_tolerance",
     "check_weights",
     "correspondences",
+    "distinct_points",
     "scale_factors",
     "status_codes",
 ]
@@ -153,6 +154,25 @@ def scale_factors(*xs: Array) -> Array | None:
         return None
     e = xp.round(xp.log2(xp.where(out, m, xp.ones_like(m))))
     return xp.where(out, 2.0 ** e, xp.ones_like(m))
+
+
+def distinct_points(X: Array, w: Array) -> Array:
+    """(...) int64: number of distinct points X (..., N, 3) among those of weight w > 0
+    (..., N), counted up to 4.
+
+    Number of distinct world points among those of positive weight (..., ), counted up
+    to 4 (more is never needed): three distinct points repeated any number of times still
+    leave the four-fold P3P ambiguity, so they cannot make a pose unique."""
+    xp = _fast_namespace(X)
+    # sort on a fixed generic projection; equal points are then adjacent
+    v = xp.asarray([0.5772156649, 0.7071067812, 0.4142135624], dtype=X.dtype, device=array_api_compat.device(X))
+    key = xp.where(w > 0, xp.sum(X * v, axis=-1), xp.inf)
+    order = xp.argsort(key, axis=-1)
+    Xs = xp.take_along_axis(X, xp.broadcast_to(order[..., None], tuple(order.shape) + (3,)), axis=-2)
+    act = xp.take_along_axis(w > 0, order, axis=-1)
+    step = xp.any(Xs[..., 1:, :] != Xs[..., :-1, :], axis=-1) & act[..., 1:]
+    n = xp.sum(xp.astype(step, xp.int64), axis=-1) + xp.astype(act[..., 0], xp.int64)
+    return xp.minimum(n, 4)
 
 
 def check_weights(w: Array, name: str = "weights") -> None:

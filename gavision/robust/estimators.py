@@ -21,6 +21,7 @@ Estimators (residual units = the unit of ``RansacOptions.threshold``):
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import array_api_compat
@@ -31,7 +32,8 @@ from .._backend import eps, namespace
 from ..errors import OptionError
 from ..camera import as_camera
 from ..kernels.rigid import rigid_residuals
-from ..losses import check_loss
+from ..losses import check_loss, robust_cost
+from ..status import Status
 from ..solvers.p3p import p3p
 from ..solvers.rigid import (
     degenerate_tolerance,
@@ -47,7 +49,7 @@ from ..results import AbsolutePoseEstimate, RigidEstimate, RotationEstimate
 from ..rotor import Rotor
 from .core import ransac
 from .options import RansacOptions
-from ..validation import correspondences
+from ..validation import correspondences, distinct_points
 
 Array = Any
 
@@ -653,6 +655,54 @@ class AbsolutePoseEstimator(_CachedFeatures):
         return (_take_points(u, perm), _take_points(y, perm), X)
 
 
+def _pose_cost(est: AbsolutePoseEstimator, u: Array, X: Array, w: Array, model: Array,
+               loss: str, scale: float) -> tuple[Array, Array]:
+    """Robust cost sum_i w_i rho(r_i^2) over all points and the squared residuals r_i^2
+    (a point behind the camera counts as r^2 = 1e300: finite, maximal cost)."""
+    xp = namespace(u, X)
+    sq = est.squared_residuals((u, None, X), model[..., None, :])[..., 0, :]
+    big = 1e300 if eps(u) < 1e-10 else 1e30  # finite in the dtype
+    sq = xp.where(xp.isfinite(sq), xp.minimum(sq, big), big)
+    return xp.sum(w * robust_cost(sq, loss, scale), axis=-1), sq
+
+
+def _final_refinement(est: AbsolutePoseEstimator, res: Any, u: Array, y: Array, X: Array,
+                      w: Array, tau: float, loss: str, scale: float) -> tuple[Any, Array]:
+    """Refine RANSAC's model on its inliers (LM, ``loss`` / ``scale``) and keep whichever
+    of the two has the lower robust cost over all points (the refinement wins ties); the
+    inliers are those of the kept model. Returns the updated result and the (...) mask of
+    the problems whose model is the refinement."""
+    xp = namespace(u, X)
+    bshape = tuple(res.success.shape)
+    B = int(_np.prod(bshape)) if bshape else 1
+    n = int(u.shape[-2])
+    fl = lambda a, tail: xp.reshape(a, (B,) + tail)  # noqa: E731
+    uf, yf, Xf, wf = fl(u, (n, 2)), fl(y, (n, 3)), fl(X, (n, 3)), fl(w, (n,))
+    model = fl(res.model, (7,))
+    inl = fl(res.inliers, (n,))
+    fin_m = xp.all(xp.isfinite(model), axis=-1)
+    safe = xp.where(fin_m[:, None], model, xp.asarray([1.0, 0, 0, 0, 0, 0, 0], dtype=u.dtype,
+                                                       device=_device(u)))
+    new = est._lm((uf, yf, Xf), wf * xp.astype(inl, u.dtype), safe, est.loss, est.loss_scale,
+                  est.max_iterations)
+    c_old, sq_old = _pose_cost(est, uf, Xf, wf, safe, loss, scale)
+    c_new, sq_new = _pose_cost(est, uf, Xf, wf, new, loss, scale)
+    keep = fin_m & xp.all(xp.isfinite(new), axis=-1) & xp.isfinite(c_new) & (c_new <= c_old)
+    keep = keep & fl(res.success, ())
+    model = xp.where(keep[:, None], new, model)
+    sq = xp.where(keep[:, None], sq_new, sq_old)
+    inl = xp.where(keep[:, None], (sq <= tau * tau) & (wf > 0), inl)
+    cnt = xp.sum(xp.astype(inl, xp.int64), axis=-1)
+    msac = xp.sum(wf * xp.minimum(sq, tau * tau), axis=-1)
+    out = dataclasses.replace(
+        res, model=xp.reshape(model, bshape + (7,)), inliers=xp.reshape(inl, bshape + (n,)),
+        num_inliers=xp.reshape(xp.where(keep, cnt, fl(res.num_inliers, ())), bshape),
+        score=xp.reshape(xp.where(keep, xp.astype(msac, res.score.dtype) if hasattr(res.score, "dtype")
+                                  else msac, fl(res.score, ())), bshape),
+    )
+    return out, xp.reshape(keep, bshape)
+
+
 def robust_estimate_absolute_pose(
     points2d: Array,
     points3d: Array,
@@ -691,9 +741,20 @@ def robust_estimate_absolute_pose(
     )
     xp = namespace(u, X)
     q = extra.get("quality")
-    est = AbsolutePoseEstimator(camera, refine=refine, loss=loss, loss_scale=loss_scale)
+    # the core returns the best RANSAC / LO fit; the final robust refinement is run after
+    # it (below) and accepted on the robust cost, not on the inlier count
+    est = AbsolutePoseEstimator(camera, refine=False, loss=loss, loss_scale=loss_scale)
     y = est.camera.unproject(u)
     res = ransac(est, (u, y, X), opts, weights=None if weights is None else w, quality=q)
+    tau = opts.threshold if opts.threshold is not None else est.default_threshold
+    refined = xp.zeros(batch, dtype=xp.bool, device=_device(u))
+    if refine and res.model is not None:
+        res, refined = _final_refinement(est, res, u, y, X, w, float(tau), loss, float(loss_scale))
+    # distinct support: three distinct correspondences repeated any number of times are
+    # fitted exactly by up to four poses (the P3P ambiguity), whatever the inlier count
+    few = distinct_points(X, w * xp.astype(res.inliers, u.dtype)) < 4
+    st = xp.where(res.success & few, xp.full_like(res.status, int(Status.DEGENERATE)), res.status)
+    res = dataclasses.replace(res, status=st, success=st == int(Status.OK), refined=refined)
     ok = res.success
     if res.model is None:
         model = xp.concat([_identity_like(u, batch), xp.zeros(batch + (3,), dtype=u.dtype,
