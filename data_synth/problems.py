@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import numbers
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -85,24 +86,72 @@ def _random_subsets(rng: np.random.Generator, p: int, n: int) -> np.ndarray:
     return np.argsort(rng.random((p, n)), axis=-1, kind="stable")
 
 
+# argument checks: every one raises OptionError naming the argument (never a builtin
+# int() / float() error); integral floats such as 10.0 are accepted for counts
 def _check_int(value: Any, name: str, minimum: int) -> int:
-    if isinstance(value, bool) or not float(value).is_integer() or int(value) < minimum:
+    ok = not isinstance(value, (bool, np.bool_)) and isinstance(value, (numbers.Real, np.number))
+    if ok:
+        v = float(value)
+        ok = np.isfinite(v) and v.is_integer() and int(v) >= minimum
+    if not ok:
         raise OptionError(f"{name}: expected an integer >= {minimum}, got {value!r}")
     return int(value)
 
 
-def _check_ratio(value: float, name: str) -> float:
+def _check_real(value: Any, name: str) -> float:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.number)):
+        raise OptionError(f"{name}: expected a finite real number, got {value!r}")
     v = float(value)
+    if not np.isfinite(v):
+        raise OptionError(f"{name}: expected a finite real number, got {value!r}")
+    return v
+
+
+def _check_ratio(value: float, name: str) -> float:
+    v = _check_real(value, name)
     if not 0.0 <= v <= 1.0:
         raise OptionError(f"{name}: expected a value in [0, 1], got {value!r}")
     return v
 
 
 def _check_nonneg(value: float, name: str) -> float:
-    v = float(value)
-    if not (v >= 0.0 and np.isfinite(v)):
+    v = _check_real(value, name)
+    if not v >= 0.0:
         raise OptionError(f"{name}: expected a finite value >= 0, got {value!r}")
     return v
+
+
+def _check_positive(value: float, name: str) -> float:
+    v = _check_real(value, name)
+    if not v > 0.0:
+        raise OptionError(f"{name}: expected a positive finite number, got {value!r}")
+    return v
+
+
+def _check_pair(value: Any, name: str) -> tuple[float, float]:
+    if isinstance(value, (str, bytes)) or not isinstance(value, (Sequence, np.ndarray)) or len(value) != 2:
+        raise OptionError(f"{name}: expected a pair (lo, hi) of numbers, got {value!r}")
+    return _check_real(value[0], name), _check_real(value[1], name)
+
+
+def _check_seed(value: Any) -> int:
+    return _check_int(value, "seed", 0)
+
+
+def _check_flag(value: Any, name: str, allow_none: bool = False) -> Any:
+    if (value is None and allow_none) or isinstance(value, (bool, np.bool_)):
+        return value if value is None else bool(value)
+    raise OptionError(f"{name}: expected True or False{' or None' if allow_none else ''}, got {value!r}")
+
+
+def _check_dtype(value: Any) -> np.dtype:
+    try:
+        dt = np.dtype(value)
+    except TypeError:
+        raise OptionError(f"dtype: expected a floating dtype, got {value!r}") from None
+    if dt.kind != "f":
+        raise OptionError(f"dtype: expected a floating dtype, got {dt}")
+    return dt
 
 
 # ---------------------------------------------------------------------------------------------
@@ -280,18 +329,19 @@ def make_3d3d(
         OptionError: invalid counts, ratios, ranges or configuration.
     """
     P = _check_int(num_problems, "num_problems", 1)
-    min_points = {"collinear": 2, "coplanar": 3}.get(configuration, 1)
+    min_points = {"collinear": 2, "coplanar": 3}.get(configuration, 1) if isinstance(
+        configuration, str) else 1
     N = _check_int(num_points, "num_points", min_points)
     noise = _check_nonneg(noise, "noise")
     outlier_ratio = _check_ratio(outlier_ratio, "outlier_ratio")
-    if configuration not in CONFIGURATIONS:
+    if not isinstance(configuration, str) or configuration not in CONFIGURATIONS:
         raise OptionError(f"configuration: expected one of {CONFIGURATIONS}, got {configuration!r}")
-    lo, hi = (float(v) for v in scale_range)
-    if not (0.0 < lo <= hi and np.isfinite(hi)):
+    lo, hi = _check_pair(scale_range, "scale_range")
+    if not (0.0 < lo <= hi):
         raise OptionError(f"scale_range: expected 0 < lo <= hi, got {tuple(scale_range)!r}")
-    out_dtype = np.dtype(dtype)
-    if out_dtype.kind != "f":
-        raise OptionError(f"dtype: expected a floating dtype, got {out_dtype}")
+    out_dtype = _check_dtype(dtype)
+    through_origin = _check_flag(through_origin, "through_origin", allow_none=True)
+    seed = _check_seed(seed)
     rng = np.random.default_rng(seed)
 
     # rotors
@@ -524,12 +574,20 @@ def make_absolute_pose(
     """
     P = _check_int(num_problems, "num_problems", 1)
     N = _check_int(num_points, "num_points", 1)
+    if isinstance(image_size, (str, bytes)) or not isinstance(image_size, (Sequence, np.ndarray)) \
+            or len(image_size) != 2:
+        raise OptionError(f"image_size: expected (width, height), got {image_size!r}")
     w, h = (_check_int(v, "image_size", 1) for v in image_size)
+    fx, fy = _check_positive(fx, "fx"), _check_positive(fy, "fy")
+    cx = None if cx is None else _check_real(cx, "cx")
+    cy = None if cy is None else _check_real(cy, "cy")
     pixel_noise = _check_nonneg(pixel_noise, "pixel_noise")
     outlier_ratio = _check_ratio(outlier_ratio, "outlier_ratio")
     behind_camera_ratio = _check_ratio(behind_camera_ratio, "behind_camera_ratio")
-    near, far = (float(v) for v in depth_range)
-    if not (0.0 < near <= far and np.isfinite(far)):
+    planar = _check_flag(planar, "planar")
+    seed = _check_seed(seed)
+    near, far = _check_pair(depth_range, "depth_range")
+    if not (0.0 < near <= far):
         raise OptionError(f"depth_range: expected 0 < near <= far, got {tuple(depth_range)!r}")
     m_out, m_behind = _count(outlier_ratio, N), _count(behind_camera_ratio, N)
     if m_out + m_behind > N:
