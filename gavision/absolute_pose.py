@@ -68,6 +68,7 @@ from .rotor import Rotor
 from .solvers.p3p import _ns, _p3p_kernel
 from .solvers.pnp import orthogonal_iteration, p3p_hypotheses
 from .status import Status
+from .kernels.tuning import POSE_SCALE_BOUNDS
 from .validation import (
     check_bool,
     check_choice,
@@ -76,6 +77,7 @@ from .validation import (
     check_tolerance,
     correspondences,
     distinct_points,
+    scale_factors,
     status_codes,
 )
 
@@ -116,6 +118,13 @@ def _collinear(X: Array, w: Array) -> Array:
 def _degenerate(X: Array, w: Array) -> Array:
     """Collinear (or coincident) world points, or fewer than 4 distinct ones."""
     return _collinear(X, w) | (distinct_points(X, w) < 4)
+
+
+def _unscale(est: AbsolutePoseEstimate, k: Array | None) -> AbsolutePoseEstimate:
+    """Translation back in world units after solving with X / k (k a power of two)."""
+    if k is None:
+        return est
+    return dataclasses.replace(est, translation=est.translation * k[..., None])
 
 
 def _with_noise(est: AbsolutePoseEstimate, noise: Any) -> AbsolutePoseEstimate:
@@ -312,8 +321,12 @@ def refine_absolute_pose(
     xp = _ns(u, X)
     cam = as_camera(camera)
     R, t = _init_components(init, xp, u, batch)
+    k = scale_factors(X, bounds=POSE_SCALE_BOUNDS)  # world scale: pixels are invariant to X -> X / k, t -> t / k
+    if k is not None:
+        X, t = X / k[..., None, None], t / k[..., None]
     est = refine_pose(cam, u, X, w, R, t, loss=loss, loss_scale=loss_scale,
                       max_iterations=max_iterations, tolerance=tolerance)
+    est = _unscale(est, k)
     # post-solve verification: a small reprojection error proves nothing when the points
     # cannot fix the pose (every pose on a family fits coincident or collinear points)
     st = est.status
@@ -419,8 +432,20 @@ def estimate_absolute_pose(
                                                 weights=weights)
         return _with_noise(est, noise)
     u, X, w, batch = _prepare(points2d, points3d, weights)
-    xp = _ns(u, X)
     cam = as_camera(camera)
+    # scale-invariant numerics: pixels do not change under X -> X / k, t -> t / k, so a
+    # 1e-200 or 1e200 scene is solved as a unit one (k a power of two: exact)
+    k = scale_factors(X, bounds=POSE_SCALE_BOUNDS)
+    if k is not None:
+        X = X / k[..., None, None]
+    est = _estimate(u, X, w, batch, cam, method, refine, loss, loss_scale, max_iterations)
+    return _with_noise(_unscale(est, k), noise)
+
+
+def _estimate(u: Array, X: Array, w: Array, batch: tuple, cam: Any, method: str, refine: bool,
+              loss: str, loss_scale: float, max_iterations: int) -> AbsolutePoseEstimate:
+    """Body of :func:`estimate_absolute_pose` on checked, scale-normalised arrays."""
+    xp = _ns(u, X)
     n = int(u.shape[-2])
     y = cam.unproject(u)
     dev = _device(u)
@@ -451,7 +476,7 @@ def estimate_absolute_pose(
             (~xp.any(anyv, axis=-1), Status.BEHIND_CAMERA),
             (nval != 1, Status.DEGENERATE),
         ])
-        return _with_noise(finish_pose(cam, u, X, w, R, t, status, zeros_i, "l2", 1.0), noise)
+        return finish_pose(cam, u, X, w, R, t, status, zeros_i, "l2", 1.0)
 
     if method == "auto":
         method = "p3p" if refine else "oi"
@@ -482,4 +507,4 @@ def estimate_absolute_pose(
     est = finish_pose(cam, u, X, w, R, t, status, its, loss, float(loss_scale))
     if refine:
         est = _wider_search(cam, u, X, y, w, est, loss, float(loss_scale), max_iterations)
-    return _with_noise(est, noise)
+    return est

@@ -132,7 +132,7 @@ def _magnitude(xp: Any, x: Array, axes: tuple[int, int]) -> Array:
     return xp.maximum(xp.max(x, axis=axes), -xp.min(x, axis=axes))
 
 
-def scale_factors(*xs: Array) -> Array | None:
+def scale_factors(*xs: Array, bounds: tuple[float, float] | None = None) -> Array | None:
     """Per-problem power-of-two scale k that brings point sets ``(..., N, d)`` (batch
     shapes broadcasting) into the range where their squares and products neither
     overflow nor underflow, or None when every problem is already there (the common
@@ -140,10 +140,12 @@ def scale_factors(*xs: Array) -> Array | None:
 
     Powers of two make x / k exact, so rotations, conditioning and scale ratios are
     unchanged and lengths (translations, rmse) are recovered by one multiplication.
-    Range: max |x| in [1e-100, 1e100] for float64, [1e-12, 1e12] for float32.
+    Range: max |x| in [1e-100, 1e100] for float64, [1e-12, 1e12] for float32, or
+    ``bounds`` (solvers with absolute tolerances, e.g. P3P, need a narrower one).
     """
     xp = _fast_namespace(*xs)
-    lo, hi = (1e-100, 1e100) if xs[0].dtype in (np.float64,) or str(xs[0].dtype).endswith("float64") else (1e-12, 1e12)
+    f64 = xs[0].dtype == np.float64 or str(xs[0].dtype).endswith("float64")
+    lo, hi = bounds if bounds is not None else ((1e-100, 1e100) if f64 else (1e-12, 1e12))
     m = None
     for x in xs:
         mx = _magnitude(xp, x, (-2, -1))

@@ -51,3 +51,8 @@ LO_RTOL = 1e-9
 MIN_SHUFFLES, MAX_SHUFFLES, CHANCE_PAIRS = 2, 256, 5000
 #: hypotheses per problem from which the GEMM residual forms pay off (float64 only)
 GEMM_MIN_MODELS = 8
+
+# ---------------------------------------------------------------------- scale normalisation
+#: world-point magnitudes outside this range are rescaled (by a power of two, exactly)
+#: before P3P / PnP: their depth and distance tolerances are absolute
+POSE_SCALE_BOUNDS = (1e-6, 1e6)

@@ -49,7 +49,8 @@ from ..results import AbsolutePoseEstimate, RigidEstimate, RotationEstimate
 from ..rotor import Rotor
 from .core import ransac
 from .options import RansacOptions
-from ..validation import correspondences, distinct_points
+from ..kernels.tuning import POSE_SCALE_BOUNDS
+from ..validation import correspondences, distinct_points, scale_factors
 
 Array = Any
 
@@ -741,6 +742,9 @@ def robust_estimate_absolute_pose(
     )
     xp = namespace(u, X)
     q = extra.get("quality")
+    k = scale_factors(X, bounds=POSE_SCALE_BOUNDS)  # pixels are invariant to X -> X / k, t -> t / k (k a power of 2)
+    if k is not None:
+        X = X / k[..., None, None]
     # the core returns the best RANSAC / LO fit; the final robust refinement is run after
     # it (below) and accepted on the robust cost, not on the inlier count
     est = AbsolutePoseEstimator(camera, refine=False, loss=loss, loss_scale=loss_scale)
@@ -771,10 +775,14 @@ def robust_estimate_absolute_pose(
     r = xp.where(xp.isfinite(r), r, 0.0)
     rmse = xp.sqrt(xp.sum(xp.where(res.inliers, r * r, 0.0), axis=-1)
                    / xp.where(res.num_inliers > 0, xp.astype(res.num_inliers, u.dtype), 1.0))
-    rmse = xp.where(ok, rmse, xp.where(res.num_inliers > 0, rmse, float("inf")))
+    # no inliers: the rms over every valid point instead (finite, never inf or NaN)
+    act = w > 0
+    na = xp.sum(xp.astype(act, u.dtype), axis=-1)
+    rms_all = xp.sqrt(xp.sum(xp.where(act, r * r, 0.0), axis=-1) / xp.where(na > 0, na, 1.0))
+    rmse = xp.where(res.num_inliers > 0, rmse, rms_all)
     return AbsolutePoseEstimate(
         rotor=Rotor(comps),
-        translation=t,
+        translation=t if k is None else t * k[..., None],
         reprojection_rmse=rmse,
         success=ok,
         status=res.status,

@@ -42,6 +42,8 @@ import numpy as np
 from .. import _kernels as K
 from .._backend import as_floats, check_finite, eps, namespace
 from ..errors import ShapeError
+from ..kernels.tuning import POSE_SCALE_BOUNDS
+from ..validation import scale_factors
 
 Array = Any
 
@@ -199,7 +201,13 @@ def p3p(bearings: Array, points3d: Array) -> tuple[Array, Array, Array]:
         ) from None
     y = xp.broadcast_to(y, shape)
     X = xp.broadcast_to(X, shape)
-    return _p3p_kernel(y, X)
+    # the depths scale with X: solve a 1e-200 or 1e200 triplet as a unit one (k a power of
+    # two, exact), so no intermediate square overflows or underflows
+    k = scale_factors(X, bounds=POSE_SCALE_BOUNDS)
+    if k is None:
+        return _p3p_kernel(y, X)
+    rot, tr, ok = _p3p_kernel(y, X / k[..., None, None])
+    return rot, tr * k[..., None, None], ok
 
 
 def _p3p_kernel(y: Array, X: Array, relaxed: bool = False, mirror: bool = False) -> tuple[Array, ...]:
