@@ -330,7 +330,9 @@ def refine_absolute_pose(
     # post-solve verification: a small reprojection error proves nothing when the points
     # cannot fix the pose (every pose on a family fits coincident or collinear points)
     st = est.status
-    deg = _degenerate(X, w) & (st == int(Status.OK))
+    # DEGENERATE outranks what LM saw (behind the camera, no convergence): the data cannot
+    # determine a pose at all; only too few points and non-finite numbers rank higher
+    deg = _degenerate(X, w) & (st != int(Status.INSUFFICIENT_WEIGHT)) & (st != int(Status.NON_FINITE))
     if bool(xp.any(deg)):
         st = xp.where(deg, int(Status.DEGENERATE), st)
         st = st if hasattr(st, "dtype") and getattr(st, "ndim", 0) else xp.astype(xp.asarray(st), xp.int64)

@@ -117,9 +117,11 @@ def check_noise(value: Any, like: Array, batch: tuple[int, ...]) -> Array | None
     if not bool(xp.all(sig > 0)):
         raise OptionError("noise: expected positive standard deviations, got a value <= 0")
     try:
-        np.broadcast_shapes(tuple(sig.shape), batch)
+        ok = np.broadcast_shapes(tuple(sig.shape), batch) == tuple(batch)
     except ValueError:
-        raise ShapeError(f"noise: shape {tuple(sig.shape)} does not broadcast to the batch {batch}") from None
+        ok = False
+    if not ok:
+        raise ShapeError(f"noise: shape {tuple(sig.shape)} does not broadcast to the batch {batch}")
     if type(like) is np.ndarray:
         return np.asarray(sig, dtype=like.dtype)
     import torch

@@ -1,0 +1,405 @@
+"""Issue 12: every case of the reliability report, as a test.
+
+Each test states the contract it pins: a typed error naming the argument for structural
+misuse, or success=False with a status code and finite numbers for data-dependent failure,
+never NaN or a wrong answer dressed as success.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import numpy as np
+import pytest
+
+import gavision as gv
+from data_synth import make_3d3d, make_absolute_pose
+from gavision import Status
+from gavision.errors import DTypeError, NonFiniteError, OptionError, ShapeError
+from gavision.losses import robust_cost
+from gavision.metrics import rotation_error
+from gavision.robust import RansacOptions, ransac
+from gavision.solvers.p3p import p3p
+
+torch = pytest.importorskip("torch")
+
+
+def _cloud(n=20, seed=0):
+    return np.random.default_rng(seed).normal(size=(n, 3))
+
+
+def _pnp(n=30, seed=1, **kw):
+    p = make_absolute_pose(1, n, seed=seed, **kw)
+    return p.points2d[0], p.points3d[0], p.camera, p
+
+
+# ------------------------------------------------------------------ confident wrong answers
+def test_pnp_local_minimum_is_not_reported_as_success():
+    # 25 % of the points behind the camera: the angular score once picked a 165 px basin
+    u, X, cam, p = _pnp(12, seed=11, behind_camera_ratio=0.25)
+    est = gv.estimate_absolute_pose(u, X, cam)
+    if bool(est.success):
+        assert float(est.reprojection_rmse) < 1e-6
+        assert float(rotation_error(est.rotor, p.as_rotor()[0])) < 1e-6
+        np.testing.assert_allclose(est.translation, p.translation[0], atol=1e-6)
+    else:
+        assert int(est.status) != int(Status.OK)
+
+
+@pytest.mark.parametrize("case", ["identical", "two_points", "collinear"])
+def test_refine_absolute_pose_on_degenerate_points(case):
+    u, X, cam, p = _pnp(12, seed=2)
+    if case == "identical":
+        u, X = np.repeat(u[:1], 12, 0), np.repeat(X[:1], 12, 0)
+    elif case == "two_points":
+        u, X = np.tile(u[:2], (6, 1)), np.tile(X[:2], (6, 1))
+    else:
+        c = p.points_in_cam[0]
+        d = c[1] - c[0]
+        xc = c[0] + np.linspace(0, 1, 12)[:, None] * d
+        R = p.as_rotor()[0]
+        X = R.inv().apply(xc - p.translation[0])
+        u = cam.project(xc)
+    init = (p.as_rotor()[0], p.translation[0] + 0.01)
+    est = gv.refine_absolute_pose(u, X, cam, init)
+    assert not bool(est.success)
+    assert int(est.status) == int(Status.DEGENERATE)
+    assert np.all(np.isfinite(est.translation)) and np.isfinite(float(est.reprojection_rmse))
+
+
+def test_refine_degenerate_does_not_spoil_batch_mates():
+    u, X, cam, p = _pnp(12, seed=3)
+    ub = np.stack([u, np.repeat(u[:1], 12, 0)])
+    Xb = np.stack([X, np.repeat(X[:1], 12, 0)])
+    init = (p.as_rotor()[0], p.translation[0])
+    est = gv.refine_absolute_pose(ub, Xb, cam, init)
+    assert est.success.tolist() == [True, False]
+    assert int(est.status[1]) == int(Status.DEGENERATE)
+    one = gv.refine_absolute_pose(u, X, cam, init)
+    np.testing.assert_allclose(est.translation[0], one.translation, atol=1e-12)
+
+
+def test_p3p_ambiguity_under_ransac_repeated_triplet():
+    q = make_absolute_pose(1, 3, seed=3)
+    u, X = np.tile(q.points2d[0], (14, 1)), np.tile(q.points3d[0], (14, 1))
+    est = gv.estimate_absolute_pose(u, X, q.camera, ransac=RansacOptions())
+    assert not bool(est.success)
+    assert int(est.status) == int(Status.DEGENERATE)
+    # and without RANSAC (N >= 4 path)
+    est = gv.estimate_absolute_pose(u, X, q.camera)
+    assert not bool(est.success) and int(est.status) == int(Status.DEGENERATE)
+
+
+@pytest.mark.parametrize("fn", ["rotation", "rigid", "similarity"])
+def test_reflection_is_flagged(fn):
+    src = _cloud()
+    dst = src * np.array([1.0, 1.0, -1.0])
+    if fn == "rotation":
+        est = gv.estimate_rotation(src, dst)
+    else:
+        est = gv.estimate_rigid(src, dst + 3.0, scale=fn == "similarity")
+    assert not bool(est.success)
+    assert int(est.status) == int(Status.REFLECTION)
+    # the best proper rotation is still returned (finite, unit)
+    assert abs(float(np.linalg.norm(est.rotor.components)) - 1.0) < 1e-12
+    assert float(est.rmse) > 0.5
+
+
+def test_reflection_check_has_no_false_positives():
+    for seed in range(40):
+        r = np.random.default_rng(seed)
+        src = r.normal(size=(int(r.integers(3, 30)), 3))
+        if seed % 3 == 0:
+            src[:, 2] = 0.0  # planar: a reflection through the plane fits equally well
+        q = r.normal(size=4)
+        R = gv.Rotor.from_quat(q / np.linalg.norm(q))
+        dst = R.apply(src) + r.normal(size=src.shape) * [0.0, 1e-3, 0.1][seed % 3]
+        for est in (gv.estimate_rotation(src, dst), gv.estimate_rigid(src, dst + 2.0)):
+            assert int(est.status) != int(Status.REFLECTION), seed
+
+
+def test_reflection_batch_isolated():
+    src = _cloud()
+    good = gv.Rotor.from_quat([0.0, 0.0, np.sin(0.3), np.cos(0.3)]).apply(src)
+    bad = src * np.array([1.0, -1.0, 1.0])
+    est = gv.estimate_rigid(np.stack([src, src]), np.stack([good, bad]))
+    assert est.success.tolist() == [True, False]
+    assert est.status.tolist() == [int(Status.OK), int(Status.REFLECTION)]
+
+
+# ------------------------------------------------------------------------------- options
+def _pose_args():
+    u, X, cam, p = _pnp(30, seed=1)
+    return u, X, cam
+
+
+@pytest.mark.parametrize("kw, name", [
+    (dict(method="bad"), "method"), (dict(loss="bad"), "loss"),
+    (dict(max_iterations=0), "max_iterations"), (dict(loss_scale=-1), "loss_scale"),
+])
+def test_estimate_absolute_pose_ransac_validates_options(kw, name):
+    u, X, cam = _pose_args()
+    with pytest.raises(OptionError, match=name):
+        gv.estimate_absolute_pose(u, X, cam, ransac=RansacOptions(), **kw)
+
+
+BAD_COMMON = [
+    (dict(max_iterations=2.5), "max_iterations"), (dict(max_iterations=True), "max_iterations"),
+    (dict(max_iterations="a"), "max_iterations"), (dict(max_iterations=0), "max_iterations"),
+    (dict(loss_scale="1"), "loss_scale"), (dict(loss_scale=float("nan")), "loss_scale"),
+    (dict(loss_scale=float("inf")), "loss_scale"), (dict(loss_scale=0.0), "loss_scale"),
+    (dict(loss=None), "loss"),
+]
+
+
+@pytest.mark.parametrize("kw, name", BAD_COMMON + [
+    (dict(refine="no"), "refine"), (dict(refine=2), "refine"), (dict(method=3), "method")])
+def test_estimate_absolute_pose_options(kw, name):
+    u, X, cam = _pose_args()
+    with pytest.raises(OptionError, match=name):
+        gv.estimate_absolute_pose(u, X, cam, **kw)
+
+
+@pytest.mark.parametrize("kw, name", BAD_COMMON + [
+    (dict(tolerance=-1), "tolerance"), (dict(tolerance=float("nan")), "tolerance"),
+    (dict(tolerance="1e-8"), "tolerance")])
+def test_refine_absolute_pose_options(kw, name):
+    u, X, cam = _pose_args()
+    with pytest.raises(OptionError, match=name):
+        gv.refine_absolute_pose(u, X, cam, (gv.Rotor.identity(), np.zeros(3)), **kw)
+
+
+@pytest.mark.parametrize("kw, name", BAD_COMMON + [
+    (dict(tolerance=-1), "tolerance"), (dict(tolerance=float("nan")), "tolerance"),
+    (dict(scale=1), "scale")])
+def test_refine_rigid_options(kw, name):
+    src = _cloud()
+    with pytest.raises(OptionError, match=name):
+        gv.refine_rigid(src, src, **kw)
+
+
+@pytest.mark.parametrize("kw, name", [
+    (dict(seed=2**70), "seed"), (dict(seed=-1), "seed"), (dict(seed=1.5), "seed"),
+    (dict(threshold=float("nan")), "threshold"), (dict(threshold="1"), "threshold"),
+    (dict(confidence=float("nan")), "confidence"), (dict(max_iterations=True), "max_iterations"),
+    (dict(significance=float("nan")), "significance"), (dict(score="x"), "score"),
+    (dict(local_optimization=1), "local_optimization"), (dict(sampler=None), "sampler"),
+])
+def test_ransac_options(kw, name):
+    with pytest.raises(OptionError, match=name):
+        RansacOptions(**kw)
+
+
+def test_estimate_rotation_method_and_scale_flag():
+    src = _cloud()
+    with pytest.raises(OptionError, match="method"):
+        gv.estimate_rotation(src, src, method=["lsq"])
+    with pytest.raises(OptionError, match="scale"):
+        gv.estimate_rigid(src, src, scale="yes")
+
+
+# ------------------------------------------------------------------- untyped exceptions
+@pytest.mark.parametrize("k", [1e-160, 1e-300, 1e150, 1e300])
+def test_extreme_scales_solve_like_unit_scenes(k):
+    src = _cloud()
+    R = gv.Rotor.from_quat([0.0, np.sin(0.6), 0.0, np.cos(0.6)])
+    dst = R.apply(src) + [1.0, -2.0, 0.5]
+    ref = gv.estimate_rigid(src, dst)
+    est = gv.estimate_rigid(src * k, dst * k)
+    assert bool(est.success)
+    assert float(rotation_error(est.rotor, ref.rotor)) < 1e-12
+    np.testing.assert_allclose(est.translation / k, ref.translation, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(float(est.rmse) / k, float(ref.rmse), atol=1e-12)
+    rot = gv.estimate_rotation(src * k, R.apply(src) * k)
+    assert bool(rot.success) and float(rotation_error(rot.rotor, R)) < 1e-12
+
+
+def test_torch_float32_huge_points():
+    src = torch.tensor(_cloud(), dtype=torch.float32)
+    R = gv.Rotor.from_quat([0.0, 0.0, np.sin(0.4), np.cos(0.4)])
+    dst = torch.tensor(R.apply(_cloud()), dtype=torch.float32)
+    for est in (gv.estimate_rotation(src * 1e20, dst * 1e20), gv.estimate_rigid(src * 1e20, dst * 1e20)):
+        assert bool(est.success)
+        assert float(rotation_error(gv.Rotor(est.rotor.components.double().numpy()), R)) < 1e-5
+
+
+@pytest.mark.parametrize("lib", ["numpy", "torch"])
+def test_empty_batch(lib):
+    z = np.zeros((0, 5, 3))
+    a = z if lib == "numpy" else torch.zeros((0, 5, 3), dtype=torch.float64)
+    for est in (gv.estimate_rotation(a, a), gv.estimate_rigid(a, a), gv.refine_rigid(a, a)):
+        assert tuple(est.rmse.shape) == (0,) and tuple(est.rotor.components.shape) == (0, 4)
+        assert tuple(est.weights.shape) == (0, 5)
+    u = np.zeros((0, 5, 2)) if lib == "numpy" else torch.zeros((0, 5, 2), dtype=torch.float64)
+    K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    est = gv.estimate_absolute_pose(u, a, K)
+    assert tuple(est.translation.shape) == (0, 3)
+
+
+def test_no_points_under_ransac():
+    z = np.zeros((0, 3))
+    for f in (lambda: gv.estimate_rigid(z, z, ransac=RansacOptions(threshold=1.0)),
+              lambda: gv.estimate_rotation(z, z, ransac=RansacOptions(threshold=1.0))):
+        with pytest.raises(ShapeError, match="src"):
+            f()
+
+
+def test_ransac_rejects_a_non_estimator():
+    with pytest.raises(DTypeError, match="estimator"):
+        ransac(None, (_cloud(),), RansacOptions(threshold=1.0))
+    with pytest.raises(DTypeError, match="estimator"):
+        ransac(object(), (_cloud(),), RansacOptions(threshold=1.0))
+
+
+SYNTH_BAD = [
+    ("pnp", dict(num_problems="a"), "num_problems"), ("pnp", dict(num_points="a"), "num_points"),
+    ("pnp", dict(fx="a"), "fx"), ("pnp", dict(fx=float("nan")), "fx"), ("pnp", dict(fy=-1.0), "fy"),
+    ("pnp", dict(cx="a"), "cx"), ("pnp", dict(cy=float("inf")), "cy"),
+    ("pnp", dict(image_size=("a", 2)), "image_size"), ("pnp", dict(image_size=5), "image_size"),
+    ("pnp", dict(depth_range="ab"), "depth_range"), ("pnp", dict(pixel_noise="a"), "pixel_noise"),
+    ("pnp", dict(outlier_ratio="x"), "outlier_ratio"),
+    ("pnp", dict(behind_camera_ratio=None), "behind_camera_ratio"),
+    ("pnp", dict(planar="yes"), "planar"), ("pnp", dict(seed="a"), "seed"),
+    ("3d", dict(num_problems=2.5), "num_problems"), ("3d", dict(num_points=None), "num_points"),
+    ("3d", dict(noise="a"), "noise"), ("3d", dict(outlier_ratio=[1]), "outlier_ratio"),
+    ("3d", dict(scale_range=3), "scale_range"), ("3d", dict(scale_range=("a", 1)), "scale_range"),
+    ("3d", dict(configuration=3), "configuration"), ("3d", dict(seed=1.5), "seed"),
+    ("3d", dict(dtype="abc"), "dtype"), ("3d", dict(through_origin="x"), "through_origin"),
+]
+
+
+@pytest.mark.parametrize("kind, kw, name", SYNTH_BAD)
+def test_data_synth_arguments(kind, kw, name):
+    base = dict(num_problems=1, num_points=10)
+    base.update(kw)
+    f = make_absolute_pose if kind == "pnp" else make_3d3d
+    with pytest.raises(OptionError, match=name):
+        f(**base)
+
+
+def test_infinite_weights_blame_weights():
+    src = _cloud()
+    w = np.ones(20)
+    w[3] = np.inf
+    u, X, cam = _pose_args()
+    calls = [lambda: gv.estimate_rigid(src, src, w), lambda: gv.estimate_rotation(src, src, w),
+             lambda: gv.refine_rigid(src, src, weights=w),
+             lambda: gv.estimate_rigid(src, src, w, ransac=RansacOptions(threshold=1.0)),
+             lambda: gv.estimate_absolute_pose(u[:20], X[:20], cam, weights=w)]
+    for f in calls:
+        with pytest.raises(NonFiniteError, match="^weights"):
+            f()
+
+
+def test_mixed_numpy_torch_returns_torch():
+    src = _cloud()
+    t = torch.tensor(src)
+    assert isinstance(gv.estimate_rigid(src, t).rmse, torch.Tensor)
+    assert isinstance(gv.estimate_rotation(t, src).rotor.components, torch.Tensor)
+    u, X, cam = _pose_args()
+    assert isinstance(gv.estimate_absolute_pose(u, torch.tensor(X), cam).translation, torch.Tensor)
+
+
+@pytest.mark.parametrize("lib", ["numpy", "torch"])
+def test_float16_refused_naming_the_argument(lib):
+    src = _cloud()
+    h = src.astype(np.float16) if lib == "numpy" else torch.tensor(src, dtype=torch.float16)
+    with pytest.raises(DTypeError, match="dst"):
+        gv.estimate_rigid(src, h)
+    u, X, cam = _pose_args()
+    uh = u.astype(np.float16) if lib == "numpy" else torch.tensor(u, dtype=torch.float16)
+    with pytest.raises(DTypeError, match="points2d"):
+        gv.estimate_absolute_pose(uh, X, cam)
+
+
+@pytest.mark.parametrize("k", [1e-200, 1e-100, 1e-20, 1e-8, 1e8, 1e100, 1e150])
+def test_pose_at_extreme_world_scales_no_warning(k):
+    u, X, cam, p = _pnp(8, seed=4)
+    R0, t0 = p.as_rotor()[0], p.translation[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rot, tr, ok = p3p(cam.unproject(u[:3]), X[:3] * k)
+        ests = [gv.estimate_absolute_pose(u, X * k, cam),
+                gv.estimate_absolute_pose(u, X * k, cam, ransac=RansacOptions(max_iterations=200)),
+                gv.refine_absolute_pose(u, X * k, cam, (R0, t0 * k * 1.001))]
+    assert bool(np.any(ok)) and np.all(np.isfinite(tr))
+    for est in ests:
+        assert bool(est.success)
+        assert float(rotation_error(est.rotor, R0)) < 1e-7
+        assert np.max(np.abs(est.translation / k - t0)) < 1e-6
+
+
+# ------------------------------------------------------------ final RANSAC refinement step
+def test_final_refinement_accepted_on_robust_cost():
+    p = make_absolute_pose(4, 200, pixel_noise=1.0, outlier_ratio=0.3, seed=7)
+    opts = RansacOptions(threshold=2.0)
+    est = gv.estimate_absolute_pose(p.points2d, p.points3d, p.camera, ransac=opts)
+    plain = gv.estimate_absolute_pose(p.points2d, p.points3d, p.camera, ransac=opts, refine=False)
+    assert est.ransac_report.refined is not None
+    assert est.ransac_report.refined.shape == (4,)
+    assert plain.ransac_report.refined.tolist() == [False] * 4
+
+    def cost(e):
+        xc = e.rotor[..., None].apply(p.points3d) + e.translation[:, None, :]
+        sq = np.sum((p.camera.project(xc) - p.points2d) ** 2, axis=-1)
+        return robust_cost(sq, "cauchy", 1.0).sum(-1)
+
+    c_est, c_plain = cost(est), cost(plain)
+    assert np.all(c_est <= c_plain * (1 + 1e-12))
+    r = est.ransac_report.refined
+    assert np.all(c_est[r] <= c_plain[r])  # refined problems: the robust cost decided
+    assert bool(np.all(est.success))
+    # inliers are those of the returned model
+    xc = est.rotor[..., None].apply(p.points3d) + est.translation[:, None, :]
+    res = np.linalg.norm(p.camera.project(xc) - p.points2d, axis=-1)
+    np.testing.assert_array_equal(est.inliers, res <= 2.0)
+
+
+def test_rigid_report_says_which_step():
+    prob = make_3d3d(3, 60, noise=0.01, outlier_ratio=0.3, seed=2)
+    est = gv.estimate_rigid(prob.src, prob.dst, ransac=RansacOptions(threshold=0.05))
+    assert est.ransac_report.refined.dtype == bool and est.ransac_report.refined.shape == (3,)
+
+
+# --------------------------------------------------------------------- noise consistency
+def test_noise_ratio_field_always_present_and_zero_without_noise():
+    src = _cloud()
+    u, X, cam = _pose_args()
+    ests = [gv.estimate_rotation(src, src), gv.estimate_rotation(src[:3], src[:3], method="reciprocal"),
+            gv.estimate_rigid(src, src), gv.refine_rigid(src, src),
+            gv.estimate_rigid(src, src, ransac=RansacOptions(threshold=0.1)),
+            gv.estimate_absolute_pose(u, X, cam), gv.estimate_absolute_pose(u, X, cam, refine=False),
+            gv.estimate_absolute_pose(u, X, cam, ransac=RansacOptions()),
+            gv.refine_absolute_pose(u, X, cam, (gv.Rotor.identity(), np.array([0, 0, 5.0])))]
+    for e in ests:
+        assert float(e.noise_ratio) == 0.0
+    names = {f.name for f in dataclasses.fields(ests[0])}
+    assert "noise_ratio" in names
+
+
+def test_noise_ratio_is_about_one_for_the_stated_noise_and_large_for_pure_noise():
+    sigma = 0.01
+    prob = make_3d3d(200, 50, noise=sigma, seed=3)
+    est = gv.estimate_rigid(prob.src, prob.dst, noise=sigma)
+    assert 0.95 < float(np.mean(est.noise_ratio)) < 1.05
+    assert np.all(np.isfinite(est.noise_ratio))
+    # pure noise: least squares still "succeeds" (it cannot know), the ratio says otherwise
+    rng = np.random.default_rng(0)
+    a, b = rng.normal(size=(50, 3)), rng.normal(size=(50, 3))
+    noise_fit = gv.estimate_rigid(a, b, noise=sigma)
+    assert bool(noise_fit.success)
+    assert float(noise_fit.noise_ratio) > 1e3
+    p = make_absolute_pose(100, 40, pixel_noise=1.0, seed=5)
+    pe = gv.estimate_absolute_pose(p.points2d, p.points3d, p.camera, noise=1.0)
+    assert 0.9 < float(np.mean(pe.noise_ratio)) < 1.1
+    bad = gv.estimate_absolute_pose(rng.uniform(0, 640, (40, 2)), p.points3d[0], p.camera, noise=1.0)
+    assert float(bad.noise_ratio) > 100 or not bool(bad.success)
+
+
+def test_noise_option_validated():
+    src = _cloud()
+    for bad, err in ((-1.0, OptionError), (float("nan"), NonFiniteError), ("a", DTypeError),
+                     (np.ones(3), ShapeError)):
+        with pytest.raises(err, match="noise"):
+            gv.estimate_rigid(src, src, noise=bad)
