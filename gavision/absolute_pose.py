@@ -58,7 +58,7 @@ import numpy as np
 
 from ._backend import as_floats, check_finite, eps
 from .camera import as_camera
-from .errors import OptionError, ShapeError
+from .errors import NotUnitError, OptionError, ShapeError
 from .losses import check_loss
 from .metrics import noise_ratio
 from .optim.lm_pose import finish_pose, lm_pose, project_batch, refine_pose
@@ -247,6 +247,9 @@ def _init_components(init: Any, xp: Any, like: Array, batch: tuple) -> tuple[Arr
         )
     check_finite(rc, "init rotor")
     check_finite(tt, "init translation")
+    nr = _ns(rc).linalg.vector_norm(rc, axis=-1)
+    if not bool(_ns(rc).all(nr > 0)):
+        raise NotUnitError("init rotor: found a zero rotor (components all 0); expected a unit rotor")
     rc = xp.asarray(rc, dtype=like.dtype, device=_device(like))
     tt = xp.asarray(tt, dtype=like.dtype, device=_device(like))
     try:

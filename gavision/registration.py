@@ -54,6 +54,7 @@ from .validation import (
     check_noise,
     check_tolerance,
     correspondences,
+    normalise_weights,
     scale_factors,
     status_codes,
 )
@@ -290,7 +291,9 @@ def _reflection(a: Array, b: Array, w: Array | None, center: bool, scale: bool) 
         b = b - mb[..., None, :]
     aw = a if w is None else a * wcol
     h = xp.matmul(xp.matrix_transpose(aw), b)
-    det = xp.linalg.det(h)
+    # the sign of det H only: normalise H first so the triple product cannot overflow
+    hm = xp.max(xp.reshape(xp.abs(h), tuple(h.shape[:-2]) + (9,)), axis=-1)
+    det = xp.linalg.det(h / xp.where(hm > 0, hm, xp.ones_like(hm))[..., None, None])
     neg = det < 0
     if not bool(xp.any(neg)):
         return False if (xp is np and neg.ndim == 0) else neg
@@ -396,6 +399,7 @@ def _closed_form(
     k = scale_factors(a, b)
     if k is not None:
         a, b = a / k[..., None, None], b / k[..., None, None]
+    w = normalise_weights(w)
     comps, t, s, rmse, cond, finite = _fit(a, b, w, scale, solver, True, rigid)
     if k is not None:
         rmse = rmse * k

@@ -45,6 +45,7 @@ __all__ = [
     "check_weights",
     "correspondences",
     "distinct_points",
+    "normalise_weights",
     "scale_factors",
     "status_codes",
 ]
@@ -177,6 +178,27 @@ def distinct_points(X: Array, w: Array) -> Array:
     step = xp.any(Xs[..., 1:, :] != Xs[..., :-1, :], axis=-1) & act[..., 1:]
     n = xp.sum(xp.astype(step, xp.int64), axis=-1) + xp.astype(act[..., 0], xp.int64)
     return xp.minimum(n, 4)
+
+
+def normalise_weights(w: Array | None) -> Array | None:
+    """Weights ``(..., N)`` divided per problem by a power of two near their maximum where
+    that maximum lies outside [1e-100, 1e100] (float64; [1e-12, 1e12] float32): the
+    weighted least-squares solution does not depend on the weights' overall scale, but
+    products with huge or tiny weights overflow or underflow. Unchanged (the same object)
+    otherwise."""
+    if w is None:
+        return None
+    xp = _fast_namespace(w)
+    f64 = w.dtype == np.float64 or str(w.dtype).endswith("float64")
+    lo, hi = (1e-100, 1e100) if f64 else (1e-12, 1e12)
+    m = xp.max(w, axis=-1) if w.shape[-1] else None
+    if m is None:
+        return w
+    out = (m > hi) | ((m < lo) & (m > 0))
+    if not bool(xp.any(out)):
+        return w
+    e = xp.round(xp.log2(xp.where(out, m, xp.ones_like(m))))
+    return w / xp.where(out, 2.0 ** e, xp.ones_like(m))[..., None]
 
 
 def check_weights(w: Array, name: str = "weights") -> None:

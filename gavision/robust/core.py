@@ -661,6 +661,10 @@ def _ransac(
         sig = significant(final_cnt, nv, s, chance, tried, opts.significance)
     else:
         sig = np.ones(b_count, bool)
+    # no model at all (nothing solvable): the score of "every point an outlier", the worst
+    # possible, rather than infinity (results hold finite numbers)
+    worst = w_np.sum(axis=1) * (tau2 if opts.score == "msac" else 1.0)
+    final_cost = np.where(np.isfinite(final_cost), final_cost, worst)
     success = found & (nv >= s) & (final_cnt >= min_inl) & sig
     status = np.where(
         success, int(Status.OK),
