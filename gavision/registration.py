@@ -277,6 +277,28 @@ def _reflection(a: Array, b: Array, w: Array | None, center: bool, scale: bool) 
     reflection through its plane fits equally well, is never flagged).
     """
     xp = fast_namespace(a, b)
+    # cheap gate: sign of det H from the raw moments (one batched matmul); only problems
+    # whose determinant looks negative (reflections, and near-planar scenes, where the
+    # raw-moment sign is noise) pay for the exact centred test below
+    aw = a if w is None else a * w[..., None]
+    h = xp.matmul(xp.matrix_transpose(aw), b)
+    if center:
+        # column sums as matmuls: numpy reduces a length-3 last axis slowly
+        if w is None and a.ndim == 2 and xp is np:
+            row, ws = None, float(a.shape[-2])
+            sa, sb = a.sum(axis=0)[None, :], b.sum(axis=0)[None, :]
+        elif w is None:
+            row = xp.ones((1, int(a.shape[-2])), dtype=a.dtype, device=_device(a))
+            ws = float(a.shape[-2])
+        else:
+            row = w[..., None, :]
+            ws = xp.where(xp.sum(w, axis=-1) > 0, xp.sum(w, axis=-1), 1.0)[..., None, None]
+        if row is not None:
+            sa, sb = xp.matmul(row, a), xp.matmul(row, b)  # (..., 1, 3)
+        h = h - xp.matrix_transpose(sa) * sb / ws
+    neg = _det_sign(xp, h) < 0
+    if not bool(xp.any(neg)):
+        return False if (xp is np and neg.ndim == 0) else neg
     wcol = None if w is None else w[..., None]
     if center:
         ws = xp.sum(w, axis=-1) if w is not None else float(a.shape[-2])
@@ -291,12 +313,7 @@ def _reflection(a: Array, b: Array, w: Array | None, center: bool, scale: bool) 
         b = b - mb[..., None, :]
     aw = a if w is None else a * wcol
     h = xp.matmul(xp.matrix_transpose(aw), b)
-    # the sign of det H only: normalise H first so the triple product cannot overflow
-    hm = xp.max(xp.reshape(xp.abs(h), tuple(h.shape[:-2]) + (9,)), axis=-1)
-    det = xp.linalg.det(h / xp.where(hm > 0, hm, xp.ones_like(hm))[..., None, None])
-    neg = det < 0
-    if not bool(xp.any(neg)):
-        return False if (xp is np and neg.ndim == 0) else neg
+    neg = _det_sign(xp, h) < 0
     ga = xp.sum(aw * a, axis=(-2, -1))
     gb = xp.sum((b * b) if w is None else (b * b) * wcol, axis=(-2, -1))
     sv = xp.linalg.svdvals(h)
@@ -309,6 +326,20 @@ def _reflection(a: Array, b: Array, w: Array | None, center: bool, scale: bool) 
         res_p, res_r = ga + gb - 2.0 * lam_p, ga + gb - 2.0 * lam_r
     out = neg & (res_r < 0.25 * res_p) & (res_p - res_r > 1e3 * eps(a) * (ga + gb))
     return bool(out) if (xp is np and out.ndim == 0) else out
+
+
+def _det_sign(xp: Any, h: Array) -> Array:
+    """det of (..., 3, 3) H after dividing by its largest entry (no overflow): the sign."""
+    if xp is np and h.ndim == 2:  # one problem: Python floats (numpy scalar ops cost ~1 us)
+        (a, b, c), (d, e, f), (g, k, i) = h.tolist()
+        m = max(abs(a), abs(b), abs(c), abs(d), abs(e), abs(f), abs(g), abs(k), abs(i)) or 1.0
+        a, b, c, d, e, f, g, k, i = (v / m for v in (a, b, c, d, e, f, g, k, i))
+        return np.float64(a * (e * i - f * k) - b * (d * i - f * g) + c * (d * k - e * g))
+    hm = xp.max(xp.reshape(xp.abs(h), tuple(h.shape[:-2]) + (9,)), axis=-1)
+    h = h / xp.where(hm > 0, hm, xp.ones_like(hm))[..., None, None]
+    return (h[..., 0, 0] * (h[..., 1, 1] * h[..., 2, 2] - h[..., 1, 2] * h[..., 2, 1])
+            - h[..., 0, 1] * (h[..., 1, 0] * h[..., 2, 2] - h[..., 1, 2] * h[..., 2, 0])
+            + h[..., 0, 2] * (h[..., 1, 0] * h[..., 2, 1] - h[..., 1, 1] * h[..., 2, 0]))
 
 
 def _empty_fields(xp: Any, a: Array, batch: tuple, n: int) -> tuple[dict[str, Any], Array, Array]:
