@@ -16,7 +16,9 @@ Estimators (residual units = the unit of ``RansacOptions.threshold``):
   3 pairs (``solvers.p3p.p3p`` on unit bearings, up to 4 candidates); residual the
   reprojection error in pixels through ``Camera.project`` (infinite behind the camera);
   refit = a few Levenberg-Marquardt steps on the inliers (least squares), final refinement
-  ``absolute_pose.refine_absolute_pose`` on the inliers (Cauchy, 1 px, as PoseLib).
+  ``absolute_pose.refine_absolute_pose`` on the inliers (Cauchy, 1 px, as PoseLib), run by
+  :func:`robust_estimate_absolute_pose` after the RANSAC core and kept where its robust
+  cost over all points is not above the plain fit's (``ransac_report.refined``).
 """
 
 from __future__ import annotations
@@ -724,7 +726,12 @@ def robust_estimate_absolute_pose(
         options: :class:`RansacOptions`; ``threshold`` is the reprojection error in pixels
             (default 12 px, as COLMAP / PoseLib).
         refine: final LM (``refine_absolute_pose``) on the inliers with ``loss`` /
-            ``loss_scale`` (default Cauchy, 1 px, as PoseLib).
+            ``loss_scale`` (default Cauchy, 1 px, as PoseLib), after the RANSAC core; the
+            refined pose replaces the plain least-squares fit where its robust cost
+            sum_i w_i rho(r_i^2) over all points is not larger (a refinement that moves a
+            few boundary points past the threshold is still kept when it fits better);
+            ``ransac_report.refined`` says which problems got it, and ``inliers`` are those
+            of the returned pose.
         weights, quality: (..., N) optional point weights (0 = ignored) / PROSAC quality.
 
     Returns:
@@ -732,7 +739,10 @@ def robust_estimate_absolute_pose(
         inliers (px), success, status (TOO_FEW_INLIERS: support below ``min_inliers`` or not
         significant against chance; INSUFFICIENT_WEIGHT: fewer than 3 valid points),
         num_iterations (hypotheses drawn), weights (input weight on inliers, else 0), inliers,
-        num_inliers. Failed problems hold the identity and a zero translation.
+        num_inliers. DEGENERATE where the inliers hold fewer than 4 distinct world points
+        (three correspondences repeated: the P3P ambiguity). Failed problems hold the
+        identity and a zero translation. World points far from unit scale are solved as
+        X / k (k a power of two) and the translation scaled back.
     """
     opts = _check_options(options)
     u, X, w, extra, batch = correspondences(
