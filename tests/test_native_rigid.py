@@ -414,8 +414,10 @@ def ransac_problem(rng, mode, B, n, outliers):
 
 
 def check_ransac(got, e, mode):
-    q, t, s, rmse, cond, status, success, ninl, nit, score, chance, inl, nlo = got
+    q, t, s, rmse, cond, status, success, ninl, nit, score, chance, inl, nlo, refined = got
     if e.ransac_report is not None:
+        # which step produced the model: the final refit on the inliers, or the search's
+        np.testing.assert_array_equal(refined, e.ransac_report.refined)
         np.testing.assert_array_equal(nlo, e.ransac_report.num_local_optimization_steps)
         np.testing.assert_allclose(chance, e.ransac_report.chance_rate, rtol=1e-12)
         np.testing.assert_allclose(score, e.ransac_report.score, rtol=1e-9, atol=1e-15)

@@ -16,11 +16,14 @@ Estimators (residual units = the unit of ``RansacOptions.threshold``):
   3 pairs (``solvers.p3p.p3p`` on unit bearings, up to 4 candidates); residual the
   reprojection error in pixels through ``Camera.project`` (infinite behind the camera);
   refit = a few Levenberg-Marquardt steps on the inliers (least squares), final refinement
-  ``absolute_pose.refine_absolute_pose`` on the inliers (Cauchy, 1 px, as PoseLib).
+  ``absolute_pose.refine_absolute_pose`` on the inliers (Cauchy, 1 px, as PoseLib), run by
+  :func:`robust_estimate_absolute_pose` after the RANSAC core and kept where its robust
+  cost over all points is not above the plain fit's (``ransac_report.refined``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import array_api_compat
@@ -33,7 +36,8 @@ from ..camera import as_camera
 from ..kernels import native3d
 from ..kernels.dispatch import native_for
 from ..kernels.rigid import rigid_residuals
-from ..losses import check_loss
+from ..losses import check_loss, robust_cost
+from ..status import Status
 from ..solvers.p3p import p3p
 from ..solvers.rigid import (
     degenerate_tolerance,
@@ -49,7 +53,8 @@ from ..results import AbsolutePoseEstimate, RansacReport, RigidEstimate, Rotatio
 from ..rotor import Rotor
 from .core import ransac
 from .options import RansacOptions
-from ..validation import correspondences
+from ..kernels.tuning import POSE_SCALE_BOUNDS
+from ..validation import correspondences, distinct_points, scale_factors
 
 Array = Any
 
@@ -439,7 +444,8 @@ class RigidEstimator(_CachedFeatures):
 
 def _prepare_3d(src: Any, dst: Any, weights: Any, quality: Any):
     a, b, w, extra, batch = correspondences(
-        src, dst, weights=weights, per_point={"quality": quality}, min_points=0,
+        src, dst, weights=weights, per_point={"quality": quality}, min_points=1,
+        what="RANSAC",
     )
     return a, b, w, extra.get("quality"), batch, namespace(a, b)
 
@@ -471,7 +477,7 @@ def _native_ransac_3d(a: Array, b: Array, w: Array | None, batch: tuple, mode: i
         return None
     out = native3d.ransac(nat, a, b, w, batch, mode, opts)
     report = RansacReport(score=out[11], chance_rate=out[12], num_local_optimization_steps=out[13],
-                          num_iterations=out[8])
+                          num_iterations=out[8], refined=out[14])
     return out, report
 
 
@@ -686,6 +692,54 @@ class AbsolutePoseEstimator(_CachedFeatures):
         return (_take_points(u, perm), _take_points(y, perm), X)
 
 
+def _pose_cost(est: AbsolutePoseEstimator, u: Array, X: Array, w: Array, model: Array,
+               loss: str, scale: float) -> tuple[Array, Array]:
+    """Robust cost sum_i w_i rho(r_i^2) over all points and the squared residuals r_i^2
+    (a point behind the camera counts as r^2 = 1e300: finite, maximal cost)."""
+    xp = namespace(u, X)
+    sq = est.squared_residuals((u, None, X), model[..., None, :])[..., 0, :]
+    big = 1e300 if eps(u) < 1e-10 else 1e30  # finite in the dtype
+    sq = xp.where(xp.isfinite(sq), xp.minimum(sq, big), big)
+    return xp.sum(w * robust_cost(sq, loss, scale), axis=-1), sq
+
+
+def _final_refinement(est: AbsolutePoseEstimator, res: Any, u: Array, y: Array, X: Array,
+                      w: Array, tau: float, loss: str, scale: float) -> tuple[Any, Array]:
+    """Refine RANSAC's model on its inliers (LM, ``loss`` / ``scale``) and keep whichever
+    of the two has the lower robust cost over all points (the refinement wins ties); the
+    inliers are those of the kept model. Returns the updated result and the (...) mask of
+    the problems whose model is the refinement."""
+    xp = namespace(u, X)
+    bshape = tuple(res.success.shape)
+    B = int(_np.prod(bshape)) if bshape else 1
+    n = int(u.shape[-2])
+    fl = lambda a, tail: xp.reshape(a, (B,) + tail)  # noqa: E731
+    uf, yf, Xf, wf = fl(u, (n, 2)), fl(y, (n, 3)), fl(X, (n, 3)), fl(w, (n,))
+    model = fl(res.model, (7,))
+    inl = fl(res.inliers, (n,))
+    fin_m = xp.all(xp.isfinite(model), axis=-1)
+    safe = xp.where(fin_m[:, None], model, xp.asarray([1.0, 0, 0, 0, 0, 0, 0], dtype=u.dtype,
+                                                       device=_device(u)))
+    new = est._lm((uf, yf, Xf), wf * xp.astype(inl, u.dtype), safe, est.loss, est.loss_scale,
+                  est.max_iterations)
+    c_old, sq_old = _pose_cost(est, uf, Xf, wf, safe, loss, scale)
+    c_new, sq_new = _pose_cost(est, uf, Xf, wf, new, loss, scale)
+    keep = fin_m & xp.all(xp.isfinite(new), axis=-1) & xp.isfinite(c_new) & (c_new <= c_old)
+    keep = keep & fl(res.success, ())
+    model = xp.where(keep[:, None], new, model)
+    sq = xp.where(keep[:, None], sq_new, sq_old)
+    inl = xp.where(keep[:, None], (sq <= tau * tau) & (wf > 0), inl)
+    cnt = xp.sum(xp.astype(inl, xp.int64), axis=-1)
+    msac = xp.sum(wf * xp.minimum(sq, tau * tau), axis=-1)
+    out = dataclasses.replace(
+        res, model=xp.reshape(model, bshape + (7,)), inliers=xp.reshape(inl, bshape + (n,)),
+        num_inliers=xp.reshape(xp.where(keep, cnt, fl(res.num_inliers, ())), bshape),
+        score=xp.reshape(xp.where(keep, xp.astype(msac, res.score.dtype) if hasattr(res.score, "dtype")
+                                  else msac, fl(res.score, ())), bshape),
+    )
+    return out, xp.reshape(keep, bshape)
+
+
 def robust_estimate_absolute_pose(
     points2d: Array,
     points3d: Array,
@@ -706,7 +760,12 @@ def robust_estimate_absolute_pose(
         options: :class:`RansacOptions`; ``threshold`` is the reprojection error in pixels
             (default 12 px, as COLMAP / PoseLib).
         refine: final LM (``refine_absolute_pose``) on the inliers with ``loss`` /
-            ``loss_scale`` (default Cauchy, 1 px, as PoseLib).
+            ``loss_scale`` (default Cauchy, 1 px, as PoseLib), after the RANSAC core; the
+            refined pose replaces the plain least-squares fit where its robust cost
+            sum_i w_i rho(r_i^2) over all points is not larger (a refinement that moves a
+            few boundary points past the threshold is still kept when it fits better);
+            ``ransac_report.refined`` says which problems got it, and ``inliers`` are those
+            of the returned pose.
         weights, quality: (..., N) optional point weights (0 = ignored) / PROSAC quality.
 
     Returns:
@@ -714,7 +773,10 @@ def robust_estimate_absolute_pose(
         inliers (px), success, status (TOO_FEW_INLIERS: support below ``min_inliers`` or not
         significant against chance; INSUFFICIENT_WEIGHT: fewer than 3 valid points),
         num_iterations (hypotheses drawn), weights (input weight on inliers, else 0), inliers,
-        num_inliers. Failed problems hold the identity and a zero translation.
+        num_inliers. DEGENERATE where the inliers hold fewer than 4 distinct world points
+        (three correspondences repeated: the P3P ambiguity). Failed problems hold the
+        identity and a zero translation. World points far from unit scale are solved as
+        X / k (k a power of two) and the translation scaled back.
     """
     opts = _check_options(options)
     u, X, w, extra, batch = correspondences(
@@ -724,9 +786,23 @@ def robust_estimate_absolute_pose(
     )
     xp = namespace(u, X)
     q = extra.get("quality")
-    est = AbsolutePoseEstimator(camera, refine=refine, loss=loss, loss_scale=loss_scale)
+    k = scale_factors(X, bounds=POSE_SCALE_BOUNDS)  # pixels are invariant to X -> X / k, t -> t / k (k a power of 2)
+    if k is not None:
+        X = X / k[..., None, None]
+    # the core returns the best RANSAC / LO fit; the final robust refinement is run after
+    # it (below) and accepted on the robust cost, not on the inlier count
+    est = AbsolutePoseEstimator(camera, refine=False, loss=loss, loss_scale=loss_scale)
     y = est.camera.unproject(u)
     res = ransac(est, (u, y, X), opts, weights=None if weights is None else w, quality=q)
+    tau = opts.threshold if opts.threshold is not None else est.default_threshold
+    refined = xp.zeros(batch, dtype=xp.bool, device=_device(u))
+    if refine and res.model is not None:
+        res, refined = _final_refinement(est, res, u, y, X, w, float(tau), loss, float(loss_scale))
+    # distinct support: three distinct correspondences repeated any number of times are
+    # fitted exactly by up to four poses (the P3P ambiguity), whatever the inlier count
+    few = distinct_points(X, w * xp.astype(res.inliers, u.dtype)) < 4
+    st = xp.where(res.success & few, xp.full_like(res.status, int(Status.DEGENERATE)), res.status)
+    res = dataclasses.replace(res, status=st, success=st == int(Status.OK), refined=refined)
     ok = res.success
     if res.model is None:
         model = xp.concat([_identity_like(u, batch), xp.zeros(batch + (3,), dtype=u.dtype,
@@ -743,10 +819,14 @@ def robust_estimate_absolute_pose(
     r = xp.where(xp.isfinite(r), r, 0.0)
     rmse = xp.sqrt(xp.sum(xp.where(res.inliers, r * r, 0.0), axis=-1)
                    / xp.where(res.num_inliers > 0, xp.astype(res.num_inliers, u.dtype), 1.0))
-    rmse = xp.where(ok, rmse, xp.where(res.num_inliers > 0, rmse, float("inf")))
+    # no inliers: the rms over every valid point instead (finite, never inf or NaN)
+    act = w > 0
+    na = xp.sum(xp.astype(act, u.dtype), axis=-1)
+    rms_all = xp.sqrt(xp.sum(xp.where(act, r * r, 0.0), axis=-1) / xp.where(na > 0, na, 1.0))
+    rmse = xp.where(res.num_inliers > 0, rmse, rms_all)
     return AbsolutePoseEstimate(
         rotor=Rotor(comps),
-        translation=t,
+        translation=t if k is None else t * k[..., None],
         reprojection_rmse=rmse,
         success=ok,
         status=res.status,

@@ -292,6 +292,7 @@ struct Output {
   std::int64_t num_inliers = 0, num_iterations = 0, num_lo = 0;
   std::int32_t status = TOO_FEW_INLIERS;
   bool success = false;
+  bool refined = false;  // the final refit on the inliers replaced the search's model
   double score = 0.0, chance_rate = 1.0, rmse = 0.0, conditioning = 0.0;
 };
 
@@ -405,6 +406,7 @@ Output finish(Problem<T, W>& P, State& S, std::int64_t prob_id, bool* inl) {
         model = cand;
         r.swap(r2);
         e = e2;
+        out.refined = true;
       }
     }
   } else {
