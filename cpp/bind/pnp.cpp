@@ -1,0 +1,233 @@
+// Bindings of the PnP kernels (p3p.h, pnp_lm.h, pnp_estimate.h): shapes and dtypes only.
+// Every input is C-contiguous float64 with a leading batch axis B (the Python layer
+// converts float32 to float64 and passes f32=True so the kernels use the float32
+// tolerances); every call returns all of its result fields at once.
+#include <nanobind/stl/optional.h>
+#include <nanobind/stl/tuple.h>
+
+#include <cmath>
+#include <optional>
+#include <string>
+
+#include "gavision/bind.h"
+#include "gavision/parallel.h"
+#include "gavision/pnp_estimate.h"
+
+namespace {
+
+using gv::In;
+using Arr = In<double>;
+using OptArr = std::optional<Arr>;
+
+void require(bool ok, const std::string& msg) {
+  if (!ok) throw nb::value_error(msg.c_str());
+}
+
+void check_shape(const Arr& a, const char* name, std::size_t ndim, std::initializer_list<long> dims) {
+  require(a.ndim() == ndim, std::string(name) + ": wrong number of dimensions");
+  std::size_t k = 0;
+  for (long d : dims) {
+    if (d >= 0) require(a.shape(k) == static_cast<std::size_t>(d), std::string(name) + ": wrong shape");
+    ++k;
+  }
+}
+
+gv::pnp::CameraModel camera(const Arr& cam, bool f32) {
+  require(cam.ndim() == 1 && cam.shape(0) == 13, "camera: expected 13 parameters");
+  return gv::pnp::CameraModel::from_params(cam.data(), f32);
+}
+
+// Items per thread below which a batch stays on the calling thread, and the work size
+// (problems x points) above which the GIL is released.
+constexpr std::int64_t kMinProblemsPerThread = 16;
+constexpr std::int64_t kReleaseGil = 2048;
+
+template <class F>
+void run_batch(std::int64_t B, std::int64_t work, int num_threads, F&& f) {
+  if (work >= kReleaseGil) {
+    nb::gil_scoped_release release;
+    gv::parallel_for(B, num_threads, kMinProblemsPerThread, f);
+  } else {
+    gv::parallel_for(B, 1, kMinProblemsPerThread, f);
+  }
+}
+
+struct PoseArrays {
+  std::size_t B, N;
+  double *rot, *t, *rmse, *weights;
+  int32_t* status;
+  std::int64_t *its, *ninl;
+  bool* inl;
+  PoseArrays(std::size_t B_, std::size_t N_) : B(B_), N(N_) {
+    rot = new double[B * 4]; t = new double[B * 3]; rmse = new double[B];
+    weights = new double[B * N]; status = new int32_t[B]; its = new std::int64_t[B];
+    ninl = new std::int64_t[B]; inl = new bool[B * N];
+  }
+  void put(std::size_t b, const gv::pnp::PoseOut& o) {
+    rot[4 * b] = o.rot.w; rot[4 * b + 1] = o.rot.b1; rot[4 * b + 2] = o.rot.b2; rot[4 * b + 3] = o.rot.b3;
+    t[3 * b] = o.t.x; t[3 * b + 1] = o.t.y; t[3 * b + 2] = o.t.z;
+    rmse[b] = o.rmse; status[b] = o.status; its[b] = o.iterations; ninl[b] = o.num_inliers;
+  }
+  nb::tuple release() {
+    return nb::make_tuple(gv::make_array(rot, {B, 4}), gv::make_array(t, {B, 3}), gv::make_array(rmse, {B}),
+                          gv::make_array(status, {B}), gv::make_array(its, {B}), gv::make_array(weights, {B, N}),
+                          gv::make_array(inl, {B, N}), gv::make_array(ninl, {B}));
+  }
+};
+
+gv::pnp::LMSettings lm_settings(bool f32, int loss, double scale, int max_iterations, double tolerance) {
+  gv::pnp::LMSettings s = gv::pnp::LMSettings::defaults(f32);
+  s.loss = loss;
+  s.scale = scale;
+  s.max_iterations = max_iterations;
+  if (std::isfinite(tolerance)) s.tol = tolerance;
+  return s;
+}
+
+void check_common(const Arr& u, const Arr& X, const OptArr& w, std::size_t& B, std::size_t& N) {
+  require(u.ndim() == 3 && u.shape(2) == 2, "points2d: expected (B, N, 2)");
+  B = u.shape(0);
+  N = u.shape(1);
+  check_shape(X, "points3d", 3, {static_cast<long>(B), static_cast<long>(N), 3});
+  if (w) check_shape(*w, "weights", 2, {static_cast<long>(B), static_cast<long>(N)});
+}
+
+}  // namespace
+
+GV_BIND(pnp) {
+  m.def(
+      "p3p",
+      [](Arr y, Arr X, bool relaxed, bool mirror, bool f32) {
+        require(y.ndim() == 3 && y.shape(1) == 3 && y.shape(2) == 3, "bearings: expected (B, 3, 3)");
+        const std::size_t B = y.shape(0);
+        check_shape(X, "points3d", 3, {static_cast<long>(B), 3, 3});
+        double *rot = new double[B * 16], *tr = new double[B * 12];
+        double *rotm = new double[mirror ? B * 16 : 1], *trm = new double[mirror ? B * 12 : 1];
+        bool* valid = new bool[B * 4];
+        const double *py = y.data(), *pX = X.data();
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          for (std::int64_t b = b0; b < b1; ++b) {
+            gv::pnp::P3PResult r;
+            gv::pnp::p3p_solve(py + 9 * b, pX + 9 * b, relaxed, mirror, f32, r);
+            for (int s = 0; s < 4; ++s) {
+              double* q = rot + 16 * b + 4 * s;
+              q[0] = r.rot[s].w; q[1] = r.rot[s].b1; q[2] = r.rot[s].b2; q[3] = r.rot[s].b3;
+              double* t = tr + 12 * b + 3 * s;
+              t[0] = r.tr[s].x; t[1] = r.tr[s].y; t[2] = r.tr[s].z;
+              valid[4 * b + s] = r.valid[s];
+              if (mirror) {
+                double* qm = rotm + 16 * b + 4 * s;
+                qm[0] = r.rot_m[s].w; qm[1] = r.rot_m[s].b1; qm[2] = r.rot_m[s].b2; qm[3] = r.rot_m[s].b3;
+                double* tm = trm + 12 * b + 3 * s;
+                tm[0] = r.tr_m[s].x; tm[1] = r.tr_m[s].y; tm[2] = r.tr_m[s].z;
+              }
+            }
+          }
+        };
+        run_batch(static_cast<std::int64_t>(B), static_cast<std::int64_t>(B) * 16, 0, body);
+        std::size_t Bm = mirror ? B : 0;
+        return nb::make_tuple(gv::make_array(rot, {B, 4, 4}), gv::make_array(tr, {B, 4, 3}),
+                              gv::make_array(valid, {B, 4}), gv::make_array(rotm, {Bm, 4, 4}),
+                              gv::make_array(trm, {Bm, 4, 3}));
+      },
+      nb::arg("bearings"), nb::arg("points3d"), nb::arg("relaxed") = false, nb::arg("mirror") = false,
+      nb::arg("f32") = false,
+      "P3P (Ding et al. 2023) per row: (rotors (B,4,4), translations (B,4,3), valid (B,4), "
+      "mirror rotors (B or 0,4,4), mirror translations (B or 0,4,3)).");
+
+  m.def(
+      "pnp_estimate",
+      [](Arr u, Arr X, OptArr w, OptArr y, Arr cam, bool refine, int loss, double scale, int max_iterations,
+         bool f32, int num_threads) {
+        std::size_t B, N;
+        check_common(u, X, w, B, N);
+        require(N >= 3, "points2d: need N >= 3");
+        if (y) check_shape(*y, "bearings", 3, {static_cast<long>(B), static_cast<long>(N), 3});
+        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
+        const gv::pnp::CameraModel c = camera(cam, f32);
+        const gv::pnp::LMSettings lms = lm_settings(f32, loss, scale, max_iterations, NAN);
+        PoseArrays out(B, N);
+        const double *pu = u.data(), *pX = X.data(), *pw = w ? w->data() : nullptr, *py = y ? y->data() : nullptr;
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          gv::pnp::PnPScratch scr;
+          for (std::int64_t b = b0; b < b1; ++b) {
+            const gv::pnp::PoseOut o = gv::pnp::estimate_pose(
+                c, pu + 2 * N * b, pX + 3 * N * b, pw ? pw + N * b : nullptr, py ? py + 3 * N * b : nullptr,
+                static_cast<std::int64_t>(N), refine, lms, f32, scr, out.weights + N * b, reinterpret_cast<uint8_t*>(out.inl + N * b));
+            out.put(b, o);
+          }
+        };
+        run_batch(static_cast<std::int64_t>(B), static_cast<std::int64_t>(B * N), num_threads, body);
+        return out.release();
+      },
+      nb::arg("points2d"), nb::arg("points3d"), nb::arg("weights").none(), nb::arg("bearings").none(),
+      nb::arg("camera"), nb::arg("refine"), nb::arg("loss"), nb::arg("loss_scale"), nb::arg("max_iterations"),
+      nb::arg("f32"), nb::arg("num_threads") = 0,
+      "estimate_absolute_pose (method p3p) per row: (rotor, translation, rmse, status, "
+      "num_iterations, weights, inliers, num_inliers).");
+
+  m.def(
+      "pnp_refine",
+      [](Arr u, Arr X, OptArr w, Arr rot, Arr t, Arr cam, int loss, double scale, int max_iterations,
+         double tolerance, bool f32, int num_threads) {
+        std::size_t B, N;
+        check_common(u, X, w, B, N);
+        check_shape(rot, "rotor", 2, {static_cast<long>(B), 4});
+        check_shape(t, "translation", 2, {static_cast<long>(B), 3});
+        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
+        const gv::pnp::CameraModel c = camera(cam, f32);
+        const gv::pnp::LMSettings lms = lm_settings(f32, loss, scale, max_iterations, tolerance);
+        PoseArrays out(B, N);
+        const double *pu = u.data(), *pX = X.data(), *pw = w ? w->data() : nullptr, *pr = rot.data(), *pt = t.data();
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          gv::pnp::PnPScratch scr;
+          for (std::int64_t b = b0; b < b1; ++b) {
+            const gv::pnp::Rot4 r0{pr[4 * b], pr[4 * b + 1], pr[4 * b + 2], pr[4 * b + 3]};
+            const gv::pnp::V3 t0{pt[3 * b], pt[3 * b + 1], pt[3 * b + 2]};
+            const gv::pnp::PoseOut o = gv::pnp::refine_pose(
+                c, pu + 2 * N * b, pX + 3 * N * b, pw ? pw + N * b : nullptr, static_cast<std::int64_t>(N), r0, t0,
+                lms, scr, out.weights + N * b, reinterpret_cast<uint8_t*>(out.inl + N * b));
+            out.put(b, o);
+          }
+        };
+        run_batch(static_cast<std::int64_t>(B), static_cast<std::int64_t>(B * N), num_threads, body);
+        return out.release();
+      },
+      nb::arg("points2d"), nb::arg("points3d"), nb::arg("weights").none(), nb::arg("rotor"), nb::arg("translation"),
+      nb::arg("camera"), nb::arg("loss"), nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("tolerance"),
+      nb::arg("f32"), nb::arg("num_threads") = 0,
+      "refine_absolute_pose per row: (rotor, translation, rmse, status, num_iterations, weights, "
+      "inliers, num_inliers).");
+
+  m.def(
+      "pnp_reprojection_residuals",
+      [](Arr u, Arr X, Arr rot, Arr t, Arr cam, bool f32) {
+        std::size_t B, N;
+        check_common(u, X, std::nullopt, B, N);
+        check_shape(rot, "rotor", 2, {static_cast<long>(B), 4});
+        check_shape(t, "translation", 2, {static_cast<long>(B), 3});
+        const gv::pnp::CameraModel c = camera(cam, f32);
+        double* r = new double[B * N * 2];
+        double* z = new double[B * N];
+        const double *pu = u.data(), *pX = X.data(), *pr = rot.data(), *pt = t.data();
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          for (std::int64_t b = b0; b < b1; ++b) {
+            const gv::pnp::M3 M = gv::pnp::rotor_to_matrix({pr[4 * b], pr[4 * b + 1], pr[4 * b + 2], pr[4 * b + 3]});
+            for (std::size_t i = 0; i < N; ++i) {
+              const double* Xi = pX + 3 * (N * b + i);
+              const gv::pnp::V3 xc = gv::pnp::mul(M, gv::pnp::V3{Xi[0], Xi[1], Xi[2]}) + gv::pnp::V3{pt[3 * b], pt[3 * b + 1], pt[3 * b + 2]};
+              double pu_, pv_;
+              c.project(xc.x, xc.y, xc.z, pu_, pv_, nullptr);
+              r[2 * (N * b + i)] = pu_ - pu[2 * (N * b + i)];
+              r[2 * (N * b + i) + 1] = pv_ - pu[2 * (N * b + i) + 1];
+              z[N * b + i] = xc.z;
+            }
+          }
+        };
+        run_batch(static_cast<std::int64_t>(B), static_cast<std::int64_t>(B * N), 0, body);
+        return nb::make_tuple(gv::make_array(r, {B, N, 2}), gv::make_array(z, {B, N}));
+      },
+      nb::arg("points2d"), nb::arg("points3d"), nb::arg("rotor"), nb::arg("translation"), nb::arg("camera"),
+      nb::arg("f32") = false,
+      "Reprojection residuals pi(R X R~ + t) - u (B, N, 2) and camera depths (B, N).");
+}

@@ -1,0 +1,139 @@
+// Bindings of the PnP RANSAC loop (ransac_pnp.h) and of the counter-based sampler
+// (sampler.h): shapes and dtypes only; one call per batch returns every result field.
+#include <nanobind/stl/optional.h>
+#include <nanobind/stl/tuple.h>
+
+#include <optional>
+#include <string>
+
+#include "gavision/bind.h"
+#include "gavision/parallel.h"
+#include "gavision/ransac_pnp.h"
+#include "gavision/sampler.h"
+
+namespace {
+
+using gv::In;
+using Arr = In<double>;
+using OptArr = std::optional<Arr>;
+using IArr = In<std::int64_t>;
+
+void require(bool ok, const std::string& msg) {
+  if (!ok) throw nb::value_error(msg.c_str());
+}
+
+constexpr std::int64_t kMinProblemsPerThread = 2;  // a RANSAC problem is long enough alone
+constexpr std::int64_t kReleaseGil = 256;          // problems x points
+
+}  // namespace
+
+GV_BIND(ransac) {
+  m.def(
+      "ransac_sample_indices",
+      [](std::uint64_t seed, IArr problems, IArr hypotheses, IArr order, IArr num_valid, int s,
+         std::optional<IArr> prosac) {
+        require(s >= 0 && s <= 16, "sample_size: expected 0..16");
+        require(problems.ndim() == 1, "problems: expected (A,)");
+        const std::size_t A = problems.shape(0);
+        require(hypotheses.ndim() == 2 && hypotheses.shape(0) == A, "hypotheses: expected (A, H)");
+        require(order.ndim() == 2 && order.shape(0) == A, "order: expected (A, N)");
+        require(num_valid.ndim() == 1 && num_valid.shape(0) == A, "num_valid: expected (A,)");
+        const std::size_t H = hypotheses.shape(1), N = order.shape(1);
+        std::size_t L = 0;
+        if (prosac) {
+          require(prosac->ndim() == 2 && prosac->shape(0) == A, "prosac: expected (A, L)");
+          L = prosac->shape(1);
+        }
+        for (std::size_t a = 0; a < A; ++a)
+          require(num_valid.data()[a] >= s && num_valid.data()[a] <= static_cast<std::int64_t>(N),
+                  "num_valid: expected sample_size <= num_valid <= N");
+        std::int64_t* out = new std::int64_t[A * H * static_cast<std::size_t>(s) + 1];
+        for (std::size_t a = 0; a < A; ++a)
+          for (std::size_t h = 0; h < H; ++h)
+            gv::sampler::sample(seed, problems.data()[a], hypotheses.data()[a * H + h], order.data() + a * N,
+                                num_valid.data()[a], s, prosac ? prosac->data() + a * L : nullptr,
+                                static_cast<std::int64_t>(L), out + (a * H + h) * s);
+        return gv::make_array(out, {A, H, static_cast<std::size_t>(s)});
+      },
+      nb::arg("seed"), nb::arg("problems"), nb::arg("hypotheses"), nb::arg("order"), nb::arg("num_valid"),
+      nb::arg("sample_size"), nb::arg("prosac").none(),
+      "robust.core.sample_indices, natively: (A, H, s) int64.");
+
+  m.def(
+      "ransac_uniform",
+      [](std::uint64_t seed, std::uint64_t stream, std::uint64_t b, std::uint64_t t, std::int64_t k) {
+        double* out = new double[static_cast<std::size_t>(k) + 1];
+        for (std::int64_t i = 0; i < k; ++i) out[i] = gv::sampler::uniform(seed, stream, b, t, i);
+        return gv::make_array(out, {static_cast<std::size_t>(k)});
+      },
+      nb::arg("seed"), nb::arg("stream"), nb::arg("problem"), nb::arg("hypothesis"), nb::arg("count"));
+
+  m.def(
+      "pnp_ransac",
+      [](Arr u, Arr y, Arr X, OptArr w, OptArr quality, Arr cam, double threshold, double confidence,
+         std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, bool msac,
+         bool local_optimization, int lo_iterations, bool prosac, std::int64_t min_inliers,
+         double significance, std::int64_t hypotheses_per_round, std::int64_t max_round_elements,
+         bool refine, int loss, double loss_scale, int lo_lm_iterations, int refine_iterations, bool f32,
+         int num_threads) {
+        require(u.ndim() == 3 && u.shape(2) == 2, "points2d: expected (B, N, 2)");
+        const std::size_t B = u.shape(0), N = u.shape(1);
+        require(y.ndim() == 3 && y.shape(0) == B && y.shape(1) == N && y.shape(2) == 3, "bearings: expected (B, N, 3)");
+        require(X.ndim() == 3 && X.shape(0) == B && X.shape(1) == N && X.shape(2) == 3, "points3d: expected (B, N, 3)");
+        if (w) require(w->ndim() == 2 && w->shape(0) == B && w->shape(1) == N, "weights: expected (B, N)");
+        if (quality) require(quality->ndim() == 2 && quality->shape(0) == B && quality->shape(1) == N, "quality: expected (B, N)");
+        require(!prosac || quality.has_value(), "sampler: 'prosac' needs quality scores");
+        require(cam.ndim() == 1 && cam.shape(0) == 13, "camera: expected 13 parameters");
+        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
+        const gv::pnp::CameraModel c = gv::pnp::CameraModel::from_params(cam.data(), f32);
+        gv::pnp::RansacSettings S;
+        S.threshold = threshold; S.confidence = confidence; S.min_iterations = min_iterations;
+        S.max_iterations = max_iterations; S.seed = seed; S.msac = msac;
+        S.local_optimization = local_optimization; S.lo_iterations = lo_iterations; S.prosac = prosac;
+        S.min_inliers = min_inliers; S.significance = significance;
+        S.hypotheses_per_round = hypotheses_per_round; S.max_round_elements = max_round_elements;
+        S.refine = refine; S.loss = loss; S.loss_scale = loss_scale; S.lo_lm_iterations = lo_lm_iterations;
+        S.refine_iterations = refine_iterations; S.f32 = f32;
+        double *rot = new double[B * 4], *tr = new double[B * 3], *rmse = new double[B];
+        double *score = new double[B], *chance = new double[B], *wout = new double[B * N];
+        bool *succ = new bool[B], *inl = new bool[B * N];
+        int32_t* status = new int32_t[B];
+        std::int64_t *its = new std::int64_t[B], *ninl = new std::int64_t[B];
+        const double *pu = u.data(), *py = y.data(), *pX = X.data();
+        const double *pw = w ? w->data() : nullptr, *pq = quality ? quality->data() : nullptr;
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          gv::pnp::PnPRansac R(c, S);
+          for (std::int64_t b = b0; b < b1; ++b) {
+            const gv::pnp::RansacOut o =
+                R.run(pu + 2 * N * b, py + 3 * N * b, pX + 3 * N * b, pw ? pw + N * b : nullptr,
+                      pq ? pq + N * b : nullptr, static_cast<std::int64_t>(N), b,
+                      reinterpret_cast<uint8_t*>(inl + N * b), wout + N * b);
+            rot[4 * b] = o.model.rot.w; rot[4 * b + 1] = o.model.rot.b1;
+            rot[4 * b + 2] = o.model.rot.b2; rot[4 * b + 3] = o.model.rot.b3;
+            tr[3 * b] = o.model.t.x; tr[3 * b + 1] = o.model.t.y; tr[3 * b + 2] = o.model.t.z;
+            rmse[b] = o.rmse; succ[b] = o.success; status[b] = o.status; its[b] = o.num_iterations;
+            ninl[b] = o.num_inliers; score[b] = o.score; chance[b] = o.chance_rate;
+          }
+        };
+        const std::int64_t work = static_cast<std::int64_t>(B * N);
+        if (work >= kReleaseGil) {
+          nb::gil_scoped_release release;
+          gv::parallel_for(static_cast<std::int64_t>(B), num_threads, kMinProblemsPerThread, body);
+        } else {
+          body(0, static_cast<std::int64_t>(B));
+        }
+        return nb::make_tuple(gv::make_array(rot, {B, 4}), gv::make_array(tr, {B, 3}), gv::make_array(rmse, {B}),
+                              gv::make_array(succ, {B}), gv::make_array(status, {B}), gv::make_array(its, {B}),
+                              gv::make_array(wout, {B, N}), gv::make_array(inl, {B, N}), gv::make_array(ninl, {B}),
+                              gv::make_array(score, {B}), gv::make_array(chance, {B}));
+      },
+      nb::arg("points2d"), nb::arg("bearings"), nb::arg("points3d"), nb::arg("weights").none(),
+      nb::arg("quality").none(), nb::arg("camera"), nb::arg("threshold"), nb::arg("confidence"),
+      nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("msac"),
+      nb::arg("local_optimization"), nb::arg("local_optimization_iterations"), nb::arg("prosac"),
+      nb::arg("min_inliers"), nb::arg("significance"), nb::arg("hypotheses_per_round"),
+      nb::arg("max_round_elements"), nb::arg("refine"), nb::arg("loss"), nb::arg("loss_scale"),
+      nb::arg("lo_lm_iterations"), nb::arg("refine_iterations"), nb::arg("f32"), nb::arg("num_threads") = 0,
+      "P3P-RANSAC/MSAC + LO per row: (rotor, translation, rmse, success, status, num_iterations, "
+      "weights, inliers, num_inliers, score, chance_rate).");
+}

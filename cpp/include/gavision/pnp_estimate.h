@@ -1,0 +1,368 @@
+// Non-minimal absolute pose for N >= 3 (gavision/absolute_pose.py estimate_absolute_pose
+// with method "p3p", and gavision/solvers/pnp.py p3p_hypotheses), one problem at a time.
+//
+// Initialisation: the relaxed P3P solver (p3p.h) on every triplet (N <= 6) or on two
+// spread triplets (a large triangle of the world points and one of the bearings, found
+// among up to 32 evenly spread points), every candidate scored on up to 16 evenly spread
+// points by the weighted angular cost
+//     sum_i w_i sin^2 angle(y_i, R X_i R~ + t)     (behind the camera: 1 + cos^2),
+// also for the mirrored points -X (pixels cannot tell a point from its mirror through the
+// camera centre: a much better fit of -X means the scene is behind the camera). Problems
+// whose spread triplets gave no candidate are re-solved with every triplet of 8 spread
+// points. Then Levenberg-Marquardt (pnp_lm.h). N = 3: the exact P3P, ambiguity reported.
+#pragma once
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "gavision/camera_model.h"
+#include "gavision/common.h"
+#include "gavision/p3p.h"
+#include "gavision/pnp_lm.h"
+#include "gavision/pnp_math.h"
+
+namespace gv {
+namespace pnp {
+
+// Evenly spread indices (at most m of n) as solvers/pnp.py _subsample; empty = all.
+inline std::vector<std::int64_t> subsample(std::int64_t n, std::int64_t m) {
+  std::vector<std::int64_t> out;
+  if (n <= m) return out;
+  for (std::int64_t k = 0; k < m; ++k) {
+    // Python round() of the correctly rounded quotient: ties to even (nearbyint)
+    const double q = static_cast<double>(k * (n - 1)) / static_cast<double>(m - 1);
+    out.push_back(static_cast<std::int64_t>(std::nearbyint(q)));
+  }
+  std::sort(out.begin(), out.end());
+  out.erase(std::unique(out.begin(), out.end()), out.end());
+  return out;
+}
+
+// Problem data, points interleaved as given (y may be null until unprojected).
+struct PnPData {
+  const double* u;  // (N, 2)
+  const double* X;  // (N, 3)
+  const double* w;  // (N)
+  const double* y;  // (N, 3) unit bearings
+  std::int64_t n;
+};
+
+struct Scoring {
+  std::vector<V3> y, X;
+  std::vector<double> w;
+};
+
+inline double angular_cost(Rot4 rot, V3 t, const Scoring& S, double sign, double tiny) {
+  const M3 M = rotor_to_matrix(rot);
+  const std::size_t n = S.X.size();
+  V3 c{0, 0, 0};
+  for (std::size_t i = 0; i < n; ++i) c = c + sign * S.X[i];
+  c = div(c, static_cast<double>(n));
+  const V3 tp = t + mul(M, c);
+  const V3 mt = mul_t(M, tp);
+  const double tt = dot(tp, tp);
+  double cost = 0.0;
+  for (std::size_t i = 0; i < n; ++i) {
+    const V3 Xc = sign * S.X[i] - c;
+    const V3 y = S.y[i];
+    const double along = dot(y, mul(M, Xc)) + dot(tp, y);
+    const double n2 = (2.0 * dot(mt, Xc) + tt) + dot(Xc, Xc);
+    const double err = 1.0 - along * std::fabs(along) / std::max(n2, tiny);
+    cost += err * S.w[i];
+  }
+  return cost;
+}
+
+struct Hypothesis {
+  Rot4 rot{1, 0, 0, 0};
+  V3 t{0, 0, 0};
+  bool valid = false;
+  double cost = 0.0;
+};
+
+// Best candidate of relaxed P3P over triplets; sign -1 scores (and, without the mirror
+// trick, solves) the mirrored points. With `both`, out[0] is X and out[1] is -X from one
+// solve per triplet.
+inline void best_candidate(const std::vector<std::array<std::int64_t, 3>>& trip,
+                           const std::vector<uint8_t>& usable, const PnPData& D, const Scoring& S,
+                           bool both, double solve_sign, bool f32, Hypothesis out[2]) {
+  const double tiny = f32 ? 1e-20 : 1e-30;
+  double best[2] = {INFINITY, INFINITY};
+  bool any = false;
+  bool first_set = false;
+  for (std::size_t T = 0; T < trip.size(); ++T) {
+    double yy[9], XX[9];
+    for (int k = 0; k < 3; ++k) {
+      const std::int64_t i = trip[T][k];
+      for (int c = 0; c < 3; ++c) {
+        yy[3 * k + c] = D.y[3 * i + c];
+        XX[3 * k + c] = solve_sign * D.X[3 * i + c];
+      }
+    }
+    P3PResult r;
+    p3p_solve(yy, XX, true, both, f32, r);
+    for (int s = 0; s < 4; ++s) {
+      const bool val = r.valid[s] && (usable.empty() || usable[T]);
+      if (!first_set) {  // argmin over all-inf picks the first candidate
+        out[0].rot = r.rot[s]; out[0].t = r.tr[s];
+        if (both) { out[1].rot = r.rot_m[s]; out[1].t = r.tr_m[s]; }
+        first_set = true;
+      }
+      if (!val) continue;
+      any = true;
+      for (int m = 0; m < (both ? 2 : 1); ++m) {
+        const Rot4 ro = m == 0 ? r.rot[s] : r.rot_m[s];
+        const V3 tr = m == 0 ? r.tr[s] : r.tr_m[s];
+        double c = angular_cost(ro, tr, S, m == 0 ? solve_sign : -1.0, tiny);
+        if (!std::isfinite(c)) continue;
+        if (c < best[m]) {
+          best[m] = c;
+          out[m].rot = ro;
+          out[m].t = tr;
+        }
+      }
+    }
+  }
+  for (int m = 0; m < (both ? 2 : 1); ++m) {
+    out[m].valid = any;
+    out[m].cost = any ? best[m] : 0.0;
+  }
+}
+
+// p3p_hypotheses(..., mirror=True) for one problem: out[0] for X, out[1] for -X.
+inline void p3p_hypotheses(const PnPData& D, bool f32, Hypothesis out[2]) {
+  const std::int64_t n = D.n;
+  std::vector<std::array<std::int64_t, 3>> trip;
+  std::vector<uint8_t> usable;
+  if (n <= 6) {
+    for (std::int64_t a = 0; a < n; ++a)
+      for (std::int64_t b = a + 1; b < n; ++b)
+        for (std::int64_t c = b + 1; c < n; ++c) {
+          trip.push_back({a, b, c});
+          usable.push_back(D.w[a] > 0 && D.w[b] > 0 && D.w[c] > 0);
+        }
+  } else {
+    std::vector<std::int64_t> sub = subsample(n, 32);
+    if (!sub.empty()) {
+      int cnt = 0;
+      for (auto i : sub) cnt += D.w[i] > 0;
+      if (cnt < 3) sub.clear();
+    }
+    if (sub.empty())
+      for (std::int64_t i = 0; i < n; ++i) sub.push_back(i);
+    for (int which = 0; which < 2; ++which) {
+      const double* P = which == 0 ? D.X : D.y;
+      auto pt = [&](std::int64_t j) {
+        const std::int64_t i = sub[j];
+        return V3{P[3 * i], P[3 * i + 1], P[3 * i + 2]};
+      };
+      const std::int64_t m = static_cast<std::int64_t>(sub.size());
+      double ws = 0.0;
+      V3 c{0, 0, 0};
+      for (std::int64_t j = 0; j < m; ++j) {
+        const double a = D.w[sub[j]] > 0 ? 1.0 : 0.0;
+        c = c + a * pt(j);
+        ws += a;
+      }
+      c = div(c, std::max(ws, 1.0));
+      auto argmax = [&](auto score) {
+        std::int64_t best = 0;
+        double bv = -INFINITY;
+        for (std::int64_t j = 0; j < m; ++j) {
+          const double s = D.w[sub[j]] > 0 ? score(j) : -1.0;
+          if (s > bv) { bv = s; best = j; }
+        }
+        return best;
+      };
+      auto sq3 = [](V3 d) { return d.x * d.x + d.y * d.y + d.z * d.z; };
+      const std::int64_t i0 = argmax([&](std::int64_t j) { return sq3(pt(j) - c); });
+      const V3 p0 = pt(i0);
+      const std::int64_t i1 = argmax([&](std::int64_t j) { return sq3(pt(j) - p0); });
+      const V3 e = pt(i1) - p0;
+      const std::int64_t i2 = argmax([&](std::int64_t j) { return sq3(cross(pt(j) - p0, e)); });
+      trip.push_back({sub[i0], sub[i1], sub[i2]});
+    }
+  }
+  Scoring S;
+  {
+    std::vector<std::int64_t> s16 = subsample(n, 16);
+    if (s16.empty())
+      for (std::int64_t i = 0; i < n; ++i) s16.push_back(i);
+    for (auto i : s16) {
+      S.y.push_back(V3{D.y[3 * i], D.y[3 * i + 1], D.y[3 * i + 2]});
+      S.X.push_back(V3{D.X[3 * i], D.X[3 * i + 1], D.X[3 * i + 2]});
+      S.w.push_back(D.w[i]);
+    }
+  }
+  best_candidate(trip, usable, D, S, true, 1.0, f32, out);
+  if (n > 6 && !(out[0].valid && out[1].valid)) {
+    std::vector<std::int64_t> pts = subsample(n, 8);
+    if (pts.empty())
+      for (std::int64_t i = 0; i < n; ++i) pts.push_back(i);
+    std::vector<std::array<std::int64_t, 3>> t8;
+    std::vector<uint8_t> u8;
+    const std::size_t m = pts.size();
+    for (std::size_t a = 0; a < m; ++a)
+      for (std::size_t b = a + 1; b < m; ++b)
+        for (std::size_t c = b + 1; c < m; ++c) {
+          t8.push_back({pts[a], pts[b], pts[c]});
+          u8.push_back(D.w[pts[a]] > 0 && D.w[pts[b]] > 0 && D.w[pts[c]] > 0);
+        }
+    for (int sgn = 0; sgn < 2; ++sgn) {
+      if (out[sgn].valid) continue;
+      Hypothesis h[2];
+      best_candidate(t8, u8, D, S, false, sgn == 0 ? 1.0 : -1.0, f32, h);
+      out[sgn] = h[0];
+    }
+  }
+}
+
+// absolute_pose._collinear: weighted covariance of rank <= 1.
+inline bool collinear(const PnPData& D, bool f32) {
+  double ws = 0.0;
+  V3 c{0, 0, 0};
+  for (std::int64_t i = 0; i < D.n; ++i) {
+    const double w = D.w[i];
+    c = c + V3{w * D.X[3 * i], w * D.X[3 * i + 1], w * D.X[3 * i + 2]};
+    ws += w;
+  }
+  c = div(c, ws > 0 ? ws : 1.0);
+  double C[9] = {0};
+  for (std::int64_t i = 0; i < D.n; ++i) {
+    const double w = D.w[i];
+    const double d[3] = {D.X[3 * i] - c.x, D.X[3 * i + 1] - c.y, D.X[3 * i + 2] - c.z};
+    for (int a = 0; a < 3; ++a)
+      for (int b = 0; b < 3; ++b) C[3 * a + b] += (w * d[a]) * d[b];
+  }
+  double lam[3];
+  sym3_eigvals(C, lam);
+  const double tol = f32 ? 1e-6 : 1e-12;
+  return lam[1] <= tol * std::fabs(lam[2]);
+}
+
+// Scratch of one problem in component-major layout (reused across problems of a thread).
+struct PnPScratch {
+  std::vector<double> X0, X1, X2, cu0, cu1, w, y;
+  PnPView view(const CameraModel& cam, const double* u, const double* X, const double* w_in,
+               std::int64_t n) {
+    X0.resize(n); X1.resize(n); X2.resize(n); cu0.resize(n); cu1.resize(n); w.resize(n);
+    for (std::int64_t i = 0; i < n; ++i) {
+      X0[i] = X[3 * i]; X1[i] = X[3 * i + 1]; X2[i] = X[3 * i + 2];
+      if (cam.distorted) {
+        cu0[i] = -u[2 * i]; cu1[i] = -u[2 * i + 1];
+      } else {
+        cu0[i] = cam.cx - u[2 * i]; cu1[i] = cam.cy - u[2 * i + 1];
+      }
+      w[i] = w_in ? w_in[i] : 1.0;
+    }
+    return PnPView{X0.data(), X1.data(), X2.data(), cu0.data(), cu1.data(), w.data(), n};
+  }
+};
+
+struct PoseOut {
+  Rot4 rot{1, 0, 0, 0};
+  V3 t{0, 0, 0};
+  double rmse = 0.0;
+  int32_t status = OK;
+  std::int64_t iterations = 0;
+  std::int64_t num_inliers = 0;
+};
+
+// estimate_absolute_pose(method="p3p", refine) for one problem. y: bearings (N, 3) or null
+// (then unprojected here). weights_out / inl_out: (N).
+inline PoseOut estimate_pose(const CameraModel& cam, const double* u, const double* X, const double* w,
+                             const double* y_in, std::int64_t n, bool refine, const LMSettings& lms,
+                             bool f32, PnPScratch& scr, double* weights_out, uint8_t* inl_out) {
+  PoseOut out;
+  const PnPView V = scr.view(cam, u, X, w, n);
+  const double* y = y_in;
+  if (!y) {
+    scr.y.resize(3 * n);
+    for (std::int64_t i = 0; i < n; ++i) cam.unproject(u[2 * i], u[2 * i + 1], &scr.y[3 * i]);
+    y = scr.y.data();
+  }
+  PnPData D{u, X, V.w, y, n};
+  std::int64_t n_active = 0;
+  for (std::int64_t i = 0; i < n; ++i) n_active += V.w[i] > 0;
+  const bool col = collinear(D, f32);
+  int loss = lms.loss;
+  double scale = lms.scale;
+  if (n == 3) {
+    P3PResult ex, rl;
+    p3p_solve(y, X, false, false, f32, ex);
+    int nval = 0;
+    for (int s = 0; s < 4; ++s) nval += ex.valid[s];
+    bool anyv[4];
+    const P3PResult& src = nval == 0 ? (p3p_solve(y, X, true, false, f32, rl), rl) : ex;
+    for (int s = 0; s < 4; ++s) anyv[s] = ex.valid[s] || (nval == 0 && rl.valid[s]);
+    int best = 0;
+    double bs = -INFINITY;
+    bool any = false;
+    for (int s = 0; s < 4; ++s) {
+      const double sc = anyv[s] ? std::fabs(src.rot[s].w) : -1.0;
+      any = any || anyv[s];
+      if (sc > bs) { bs = sc; best = s; }
+    }
+    out.rot = src.rot[best];
+    out.t = src.tr[best];
+    int32_t st = nval == 1 ? OK : DEGENERATE;
+    if (!any) st = BEHIND_CAMERA;
+    if (col) st = DEGENERATE;
+    if (n_active < 3) st = INSUFFICIENT_WEIGHT;
+    out.status = pnp_finish(cam, V, out.rot, out.t, out.rmse, st, L2, 1.0, weights_out, inl_out,
+                            out.num_inliers);
+    return out;
+  }
+  Hypothesis h[2];
+  p3p_hypotheses(D, f32, h);
+  double wsum = 0.0;
+  for (std::int64_t i = 0; i < n; ++i) wsum += V.w[i];
+  const double floor = (f32 ? 1e-5 : 1e-10) * wsum;
+  const bool mirrored = h[1].valid && (!h[0].valid || (h[1].cost < 0.25 * h[0].cost && h[0].cost > floor));
+  int32_t st = (h[0].valid && !mirrored) ? OK : BEHIND_CAMERA;
+  if (col) st = DEGENERATE;
+  if (n_active < 4) st = INSUFFICIENT_WEIGHT;
+  out.rot = h[0].rot;
+  out.t = h[0].t;
+  if (refine) {
+    const bool ok = st == OK;
+    M3 R = rotor_to_matrix(out.rot);
+    LMOutcome o = lm_refine(cam, V, R, out.t, ok, lms);
+    out.rot = matrix_to_rotor(R);
+    out.iterations = o.iterations;
+    if (ok && !o.converged) st = NO_CONVERGENCE;
+  } else {
+    loss = L2;
+    scale = 1.0;
+  }
+  out.status = pnp_finish(cam, V, out.rot, out.t, out.rmse, st, loss, scale, weights_out, inl_out,
+                          out.num_inliers);
+  return out;
+}
+
+// refine_absolute_pose for one problem from (rot, t).
+inline PoseOut refine_pose(const CameraModel& cam, const double* u, const double* X, const double* w,
+                           std::int64_t n, Rot4 rot0, V3 t0, const LMSettings& lms, PnPScratch& scr,
+                           double* weights_out, uint8_t* inl_out) {
+  PoseOut out;
+  const PnPView V = scr.view(cam, u, X, w, n);
+  std::int64_t n_active = 0;
+  for (std::int64_t i = 0; i < n; ++i) n_active += V.w[i] > 0;
+  const bool enough = n_active >= 3;
+  M3 R = rotor_to_matrix(normalize(rot0));
+  V3 t = t0;
+  LMOutcome o = lm_refine(cam, V, R, t, enough, lms);
+  out.rot = matrix_to_rotor(R);
+  out.t = t;
+  out.iterations = o.iterations;
+  int32_t st = o.converged ? OK : NO_CONVERGENCE;
+  if (!enough) st = INSUFFICIENT_WEIGHT;
+  out.status = pnp_finish(cam, V, out.rot, out.t, out.rmse, st, lms.loss, lms.scale, weights_out,
+                          inl_out, out.num_inliers);
+  return out;
+}
+
+}  // namespace pnp
+}  // namespace gv
