@@ -386,7 +386,8 @@ class PnPRansac {
     lm_refine(cam_, V, R, t, na >= 3, L);
     Model out{matrix_to_rotor(R), t};
     // the reference's finish: rmse over the points of positive weight must be finite
-    const double* Rm = rotor_to_matrix(out.rot).m;
+    const M3 Mo = rotor_to_matrix(out.rot);
+    const double* Rm = Mo.m;
     double ss = 0.0;
     for (std::int64_t i = 0; i < n_; ++i) {
       if (!(wl[i] > 0)) continue;

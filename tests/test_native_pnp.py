@@ -1,0 +1,288 @@
+"""Parity of the native PnP kernels (cpp/include/gavision/{p3p,pnp_lm,pnp_estimate}.h) with
+the reference path (gavision.solvers.p3p, gavision.absolute_pose) on hard regimes.
+
+Tolerances. The native kernels evaluate the reference's formulas in the same order, but
+sums (numpy's pairwise reductions and BLAS products against sequential loops) and the
+6x6 solve (LAPACK LU against Cholesky) round differently, so agreement is to a few ulps
+per operation, amplified by the conditioning:
+
+* P3P: 1e-9 on the candidates (the cubic and quadratic roots are polished by Newton's
+  method from closed forms whose rounding differs; near-degenerate triplets amplify it),
+  identical validity masks away from the validity thresholds.
+* estimate / refine: LM stops within its tolerances of the optimum (1e-8 rad on the step,
+  1e-10 relative on the cost), so two evaluations that differ by rounding may stop one step
+  apart; for N <= 6 every triplet gives an almost identical candidate and the argmin among
+  near-ties can pick another one. Most problems agree to 1e-12; all agree to 1e-7.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gavision import Status
+from gavision.absolute_pose import estimate_absolute_pose, refine_absolute_pose
+from gavision.solvers.p3p import _p3p_kernel, p3p
+
+from native_pnp_cases import DISTORTED, PINHOLE, RATIONAL, estimate, native, refine, scene
+
+
+def _rotor_diff(a, b):
+    """max |a - b| up to the sign of each rotor (..., 4)."""
+    d1 = np.abs(a - b).max(-1)
+    d2 = np.abs(a + b).max(-1)
+    return np.minimum(d1, d2)
+
+
+def _triplets(rng, B, kind):
+    from scipy.spatial.transform import Rotation
+
+    X = rng.uniform(-1, 1, (B, 3, 3)) + [0, 0, 5]
+    if kind == "near_collinear":
+        X[:, 2] = 0.5 * (X[:, 0] + X[:, 1]) + 1e-4 * rng.normal(size=(B, 3))
+    elif kind == "near_equal_bearings":
+        X[:, 2] = X[:, 1] + 1e-3 * rng.normal(size=(B, 3))
+    elif kind == "offset":
+        X = X + 1e6
+    R = Rotation.random(B, random_state=rng.integers(1 << 31)).as_matrix()
+    t = rng.normal(size=(B, 3))
+    if kind == "offset":
+        t = t - np.einsum("bij,j->bi", R, np.full(3, 1e6))
+    xc = np.einsum("bij,bkj->bki", R, X) + t[:, None]
+    xc[..., 2] = np.abs(xc[..., 2]) + 0.5
+    y = xc / np.linalg.norm(xc, axis=-1, keepdims=True)
+    return y, X
+
+
+@pytest.mark.parametrize("kind", ["random", "near_collinear", "near_equal_bearings", "offset"])
+@pytest.mark.parametrize("relaxed,mirror", [(False, False), (True, False), (True, True)])
+def test_p3p_matches_reference(kind, relaxed, mirror):
+    rng = np.random.default_rng(["random", "near_collinear", "near_equal_bearings", "offset"].index(kind))
+    y, X = _triplets(rng, 3000, kind)
+    ref = _p3p_kernel(y, X, relaxed=relaxed, mirror=mirror)
+    out = native().p3p(y, X, relaxed, mirror, False)
+    mism = ref[2] != out[2]
+    # validity is decided by thresholds (distance residual 1e-6, discriminant >= 0): only
+    # candidates on the edge may flip
+    assert mism.mean() <= (0.0 if kind in ("random", "offset") else 0.002)
+    both = ref[2] & out[2]
+    er = np.abs(ref[0] - out[0]).max(-1)[both]
+    et = (np.abs(ref[1] - out[1]).max(-1) / (1.0 + np.abs(ref[1]).max(-1)))[both]
+    if kind in ("random", "offset"):
+        assert er.max() < 1e-9 and et.max() < 1e-9
+    else:
+        # ill-conditioned triplets (world points 1e-4 off a line, bearings 1e-3 apart):
+        # the reciprocal frame divides by |X01 x X02|^2, so rounding differences grow by
+        # up to 1e8; typical candidates still agree to 1e-9
+        assert np.quantile(er, 0.99) < 1e-8 and np.quantile(et, 0.99) < 1e-8
+        assert er.max() < 1e-4 and et.max() < 1e-4
+    # invalid slots are the identity with zero translation in both
+    inv = ~out[2]
+    np.testing.assert_array_equal(out[0][inv], np.broadcast_to([1.0, 0, 0, 0], out[0][inv].shape))
+    np.testing.assert_array_equal(out[1][inv], 0.0)
+    if mirror:
+        em = np.abs(ref[3] - out[3]).max(-1)[both]
+        assert np.quantile(em, 0.99) < 1e-8 and em.max() < 1e-4
+
+
+def test_p3p_random_is_tight():
+    """On well-conditioned triplets the candidates agree to 1e-12."""
+    rng = np.random.default_rng(1)
+    y, X = _triplets(rng, 2000, "random")
+    ref = p3p(y, X)
+    out = native().p3p(y, X, False, False, False)
+    both = ref[2] & out[2]
+    err = np.abs(ref[0] - out[0]).max(-1)[both]
+    assert np.median(err) < 1e-14 and np.quantile(err, 0.99) < 1e-12
+
+
+def test_p3p_nan_gives_invalid_not_crash():
+    y = np.full((2, 3, 3), np.nan)
+    X = np.ones((2, 3, 3))
+    rot, tr, valid, _, _ = native().p3p(y, X, False, False, False)
+    assert not valid.any() and np.isfinite(rot).all() and np.isfinite(tr).all()
+
+
+def _compare_estimates(ref, out, *, tight_fraction=0.9, tight=1e-12, rmse_atol=1e-12):
+    rot, t, rmse, status, its, weights, inl, ninl = out
+    np.testing.assert_array_equal(np.asarray(ref.status), status)
+    d = _rotor_diff(np.asarray(ref.rotor.components), rot)
+    dt = np.abs(np.asarray(ref.translation) - t).max(-1) / (1.0 + np.abs(t).max(-1))
+    assert np.all(d < 1e-7) and np.all(dt < 1e-6), (d.max(), dt.max())
+    assert np.mean(d < tight) >= tight_fraction, np.quantile(d, [0.5, 0.9])
+    close = d < tight
+    np.testing.assert_allclose(np.asarray(ref.reprojection_rmse)[close], rmse[close], rtol=1e-9, atol=rmse_atol)
+    np.testing.assert_array_equal(np.asarray(ref.inliers), inl)
+    np.testing.assert_array_equal(np.asarray(ref.num_inliers), ninl)
+    np.testing.assert_allclose(np.asarray(ref.weights), weights, rtol=1e-7, atol=1e-12)
+
+
+@pytest.mark.parametrize("cam", [PINHOLE, DISTORTED, RATIONAL], ids=["pinhole", "distorted", "rational"])
+@pytest.mark.parametrize("planar", [False, True])
+@pytest.mark.parametrize("n", [4, 6, 7, 20, 100])
+def test_estimate_matches_reference(cam, planar, n):
+    rng = np.random.default_rng(n + 10 * planar)
+    u, X, _, _ = scene(rng, 40, n, cam, planar=planar)
+    ref = estimate_absolute_pose(u, X, cam)
+    _compare_estimates(ref, estimate(u, X, cam), tight_fraction=0.75 if n <= 6 else 0.9)
+
+
+@pytest.mark.parametrize("cam", [PINHOLE, DISTORTED], ids=["pinhole", "distorted"])
+def test_estimate_no_refine_and_robust_loss(cam):
+    rng = np.random.default_rng(7)
+    u, X, _, _ = scene(rng, 30, 25, cam)
+    u[:, :3] += 40.0  # a few gross errors for the robust loss
+    # no LM: the relaxed P3P pose itself (1e-10: root polishing, and undistortion for the
+    # distorted camera, round differently; see the module docstring)
+    ref = estimate_absolute_pose(u, X, cam, method="p3p", refine=False)
+    _compare_estimates(ref, estimate(u, X, cam, refine=False), tight=1e-10)
+    for loss in ("huber", "cauchy"):
+        ref = estimate_absolute_pose(u, X, cam, loss=loss, loss_scale=2.0)
+        _compare_estimates(ref, estimate(u, X, cam, loss=loss, loss_scale=2.0))
+
+
+def test_estimate_three_points_statuses():
+    rng = np.random.default_rng(3)
+    u, X, _, _ = scene(rng, 200, 3, PINHOLE, noise=0.0)
+    u2, X2, _, _ = scene(rng, 100, 3, PINHOLE, noise=2.0)
+    u, X = np.concatenate([u, u2]), np.concatenate([X, X2])
+    ref = estimate_absolute_pose(u, X, PINHOLE)
+    out = estimate(u, X, PINHOLE)
+    np.testing.assert_array_equal(np.asarray(ref.status), out[3])
+    assert len(set(out[3].tolist())) >= 2  # OK and DEGENERATE both occur
+    d = _rotor_diff(ref.rotor.components, out[0])
+    assert np.all(d < 1e-9)
+
+
+def test_estimate_masks_zero_weights_offsets_and_degenerate():
+    rng = np.random.default_rng(11)
+    u, X, _, _ = scene(rng, 30, 30, PINHOLE, offset=1e6)
+    w = rng.uniform(0.2, 2.0, (30, 30))
+    w[:, ::3] = 0.0
+    w[0, :] = 0.0
+    w[1, 3:] = 0.0  # three active points: INSUFFICIENT_WEIGHT
+    X[2] = X[2, :1] + np.linspace(0, 1, 30)[:, None] * [1.0, 2.0, 3.0]  # collinear
+    ref = estimate_absolute_pose(u, X, PINHOLE, weights=w)
+    out = estimate(u, X, PINHOLE, weights=w)
+    assert out[3][1] == Status.INSUFFICIENT_WEIGHT and out[3][2] == Status.DEGENERATE
+    # world coordinates of 1e6: R X + t cancels six digits, so pixels (and the rmse) agree
+    # to ~1e-16 * 1e6 * fx / z ~ 1e-7 px
+    _compare_estimates(ref, out, tight_fraction=0.8, rmse_atol=1e-6)
+
+
+def test_estimate_behind_camera():
+    rng = np.random.default_rng(5)
+    u, X, R, t = scene(rng, 20, 30, PINHOLE)
+    # the mirrored scene -X through the camera centre projects to the same pixels
+    Xm = -X - 2 * np.einsum("bji,bj->bi", R, t)[:, None]
+    ref = estimate_absolute_pose(u, Xm, PINHOLE)
+    out = estimate(u, Xm, PINHOLE)
+    np.testing.assert_array_equal(np.asarray(ref.status), out[3])
+    assert np.all(out[3] == Status.BEHIND_CAMERA)
+
+
+def test_estimate_float32():
+    rng = np.random.default_rng(9)
+    u, X, _, _ = scene(rng, 30, 50, PINHOLE)
+    u32, X32 = u.astype(np.float32), X.astype(np.float32)
+    ref = estimate_absolute_pose(u32, X32, PINHOLE)
+    out = estimate(u32, X32, PINHOLE)
+    np.testing.assert_array_equal(np.asarray(ref.status), out[3])
+    # the reference computes in float32, the kernel accumulates float32 input in double
+    assert np.all(_rotor_diff(ref.rotor.components.astype(np.float64), out[0]) < 2e-4)
+    ref64 = estimate_absolute_pose(u32.astype(np.float64), X32.astype(np.float64), PINHOLE)
+    assert np.all(_rotor_diff(ref64.rotor.components, out[0]) < 1e-5)
+
+
+def test_non_finite_inside_kernel_is_status_not_crash():
+    rng = np.random.default_rng(2)
+    u, X, _, _ = scene(rng, 4, 20, PINHOLE)
+    X[0, 3] = np.nan
+    u[1, 2] = np.inf
+    X[2] = 1e300  # overflows inside the kernel
+    out = estimate(u, X, PINHOLE)
+    rot, t, rmse, status = out[0], out[1], out[2], out[3]
+    assert np.isfinite(rot).all() and np.isfinite(t).all()
+    assert status[3] == Status.OK
+    assert np.all(status[:3] != Status.OK)
+    assert status[0] == Status.NON_FINITE or status[0] != Status.OK
+    ref_out = refine(u, X, PINHOLE, rot, t)
+    assert np.isfinite(ref_out[0]).all() and np.isfinite(ref_out[1]).all()
+    assert np.all(ref_out[3][:2] == Status.NON_FINITE)
+
+
+@pytest.mark.parametrize("cam", [PINHOLE, DISTORTED, RATIONAL], ids=["pinhole", "distorted", "rational"])
+@pytest.mark.parametrize("loss", ["l2", "huber", "cauchy"])
+def test_refine_matches_reference(cam, loss):
+    rng = np.random.default_rng(4)
+    u, X, R, t = scene(rng, 40, 60, cam, noise=1.0)
+    u[:, :5] += rng.normal(size=(40, 5, 2)) * 30
+    from scipy.spatial.transform import Rotation
+
+    rv = Rotation.from_matrix(R).as_rotvec() + rng.normal(size=(40, 3)) * 0.02
+    q = Rotation.from_rotvec(rv).as_quat(scalar_first=True)
+    init_r = np.concatenate([q[:, :1], -q[:, 1:]], -1)
+    init_t = t + rng.normal(size=(40, 3)) * 0.05
+    w = rng.uniform(0.0, 1.0, (40, 60))
+    for weights in (None, w):
+        ref = refine_absolute_pose(u, X, cam, (init_r, init_t), weights=weights, loss=loss, loss_scale=1.5)
+        out = refine(u, X, cam, init_r, init_t, weights=weights, loss=loss, loss_scale=1.5)
+        _compare_estimates(ref, out, tight_fraction=0.95)
+        np.testing.assert_array_equal(np.asarray(ref.num_iterations), out[4])
+
+
+def test_refine_iteration_cap_and_tolerance():
+    rng = np.random.default_rng(6)
+    u, X, R, t = scene(rng, 20, 40, PINHOLE)
+    est = estimate_absolute_pose(u, X, PINHOLE, method="p3p", refine=False)
+    for its in (1, 2, 3):
+        ref = refine_absolute_pose(u, X, PINHOLE, est, loss="l2", max_iterations=its)
+        out = refine(u, X, PINHOLE, est.rotor.components, est.translation, loss="l2", max_iterations=its)
+        _compare_estimates(ref, out, tight_fraction=1.0)
+        np.testing.assert_array_equal(np.asarray(ref.num_iterations), out[4])
+    ref = refine_absolute_pose(u, X, PINHOLE, est, tolerance=1e-3)
+    out = refine(u, X, PINHOLE, est.rotor.components, est.translation, tolerance=1e-3)
+    _compare_estimates(ref, out, tight_fraction=1.0)
+
+
+def test_residuals_match_camera_project():
+    rng = np.random.default_rng(8)
+    for cam in (PINHOLE, DISTORTED, RATIONAL):
+        u, X, R, t = scene(rng, 5, 50, cam)
+        from scipy.spatial.transform import Rotation
+
+        q = Rotation.from_matrix(R).as_quat(scalar_first=True)
+        rot = np.concatenate([q[:, :1], -q[:, 1:]], -1)
+        r, z = native().pnp_reprojection_residuals(u, X, rot, t, __import__("native_pnp_cases").camera_params(cam))
+        xc = np.einsum("bij,bkj->bki", R, X) + t[:, None]
+        np.testing.assert_allclose(r, cam.project(xc) - u, atol=1e-9)
+        np.testing.assert_allclose(z, xc[..., 2], atol=1e-12)
+
+
+@pytest.mark.parametrize("threads", [2, 3])
+def test_threads_give_identical_results(threads):
+    rng = np.random.default_rng(12)
+    u, X, _, _ = scene(rng, 200, 30, DISTORTED)
+    a = estimate(u, X, DISTORTED, threads=1)
+    b = estimate(u, X, DISTORTED, threads=threads)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_malformed_calls_raise():
+    mod = native()
+    from native_pnp_cases import camera_params
+
+    cp = camera_params(PINHOLE)
+    u = np.zeros((2, 5, 2))
+    X = np.zeros((2, 5, 3))
+    with pytest.raises((ValueError, TypeError)):
+        mod.pnp_estimate(u, X[:1], None, None, cp, True, 0, 1.0, 10, False)
+    with pytest.raises((ValueError, TypeError)):
+        mod.pnp_estimate(u, X, None, None, cp[:5], True, 0, 1.0, 10, False)
+    with pytest.raises((ValueError, TypeError)):
+        mod.pnp_estimate(u, X, None, None, cp, True, 7, 1.0, 10, False)
+    with pytest.raises((ValueError, TypeError)):
+        mod.p3p(np.zeros((2, 3, 2)), np.zeros((2, 3, 3)), False, False, False)
+    with pytest.raises((ValueError, TypeError)):
+        mod.pnp_refine(u, X, None, np.zeros((2, 3)), np.zeros((2, 3)), cp, 0, 1.0, 10, 1e-8, False)
