@@ -75,12 +75,13 @@ def refine(u, X, cam, rotor, t, *, weights=None, loss="cauchy", loss_scale=1.0,
                                f32, threads)
 
 
-def ransac(u, X, cam, opts, *, weights=None, quality=None, refine=True, threads=1):
+def ransac(u, X, cam, opts, *, weights=None, quality=None, refine=True, threads=1,
+           native_bearings=False):
     """robust_estimate_absolute_pose(u, X, cam, opts, refine) natively (batched (B, N))."""
     f32 = u.dtype == np.float32
     c = lambda a: None if a is None else np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     u64 = c(u)
-    y = np.ascontiguousarray(cam.unproject(u64))
+    y = None if native_bearings else np.ascontiguousarray(cam.unproject(u64))
     mi = opts.min_inliers if opts.min_inliers is not None else 6
     thr = 12.0 if opts.threshold is None else opts.threshold
     q = quality if quality is not None else (weights if opts.sampler == "prosac" else None)

@@ -70,7 +70,7 @@ GV_BIND(ransac) {
 
   m.def(
       "pnp_ransac",
-      [](Arr u, Arr y, Arr X, OptArr w, OptArr quality, Arr cam, double threshold, double confidence,
+      [](Arr u, OptArr y, Arr X, OptArr w, OptArr quality, Arr cam, double threshold, double confidence,
          std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, bool msac,
          bool local_optimization, int lo_iterations, bool prosac, std::int64_t min_inliers,
          double significance, std::int64_t hypotheses_per_round, std::int64_t max_round_elements,
@@ -78,7 +78,7 @@ GV_BIND(ransac) {
          int num_threads) {
         require(u.ndim() == 3 && u.shape(2) == 2, "points2d: expected (B, N, 2)");
         const std::size_t B = u.shape(0), N = u.shape(1);
-        require(y.ndim() == 3 && y.shape(0) == B && y.shape(1) == N && y.shape(2) == 3, "bearings: expected (B, N, 3)");
+        if (y) require(y->ndim() == 3 && y->shape(0) == B && y->shape(1) == N && y->shape(2) == 3, "bearings: expected (B, N, 3)");
         require(X.ndim() == 3 && X.shape(0) == B && X.shape(1) == N && X.shape(2) == 3, "points3d: expected (B, N, 3)");
         if (w) require(w->ndim() == 2 && w->shape(0) == B && w->shape(1) == N, "weights: expected (B, N)");
         if (quality) require(quality->ndim() == 2 && quality->shape(0) == B && quality->shape(1) == N, "quality: expected (B, N)");
@@ -99,13 +99,13 @@ GV_BIND(ransac) {
         bool *succ = new bool[B], *inl = new bool[B * N];
         int32_t* status = new int32_t[B];
         std::int64_t *its = new std::int64_t[B], *ninl = new std::int64_t[B];
-        const double *pu = u.data(), *py = y.data(), *pX = X.data();
+        const double *pu = u.data(), *py = y ? y->data() : nullptr, *pX = X.data();
         const double *pw = w ? w->data() : nullptr, *pq = quality ? quality->data() : nullptr;
         auto body = [&](std::int64_t b0, std::int64_t b1) {
           gv::pnp::PnPRansac R(c, S);
           for (std::int64_t b = b0; b < b1; ++b) {
             const gv::pnp::RansacOut o =
-                R.run(pu + 2 * N * b, py + 3 * N * b, pX + 3 * N * b, pw ? pw + N * b : nullptr,
+                R.run(pu + 2 * N * b, py ? py + 3 * N * b : nullptr, pX + 3 * N * b, pw ? pw + N * b : nullptr,
                       pq ? pq + N * b : nullptr, static_cast<std::int64_t>(N), b,
                       reinterpret_cast<uint8_t*>(inl + N * b), wout + N * b);
             rot[4 * b] = o.model.rot.w; rot[4 * b + 1] = o.model.rot.b1;
@@ -127,7 +127,7 @@ GV_BIND(ransac) {
                               gv::make_array(wout, {B, N}), gv::make_array(inl, {B, N}), gv::make_array(ninl, {B}),
                               gv::make_array(score, {B}), gv::make_array(chance, {B}));
       },
-      nb::arg("points2d"), nb::arg("bearings"), nb::arg("points3d"), nb::arg("weights").none(),
+      nb::arg("points2d"), nb::arg("bearings").none(), nb::arg("points3d"), nb::arg("weights").none(),
       nb::arg("quality").none(), nb::arg("camera"), nb::arg("threshold"), nb::arg("confidence"),
       nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("msac"),
       nb::arg("local_optimization"), nb::arg("local_optimization_iterations"), nb::arg("prosac"),

@@ -105,6 +105,11 @@ class PnPRansac {
                 double* weights_out) {
     n_ = n;
     load(u, X, w);
+    if (!y) {  // bearings by the camera's unprojection
+      ybuf_.resize(3 * n);
+      for (std::int64_t i = 0; i < n; ++i) cam_.unproject(u[2 * i], u[2 * i + 1], &ybuf_[3 * i]);
+      y = ybuf_.data();
+    }
     y_ = y;
     u_ = u;
     X_ = X;
@@ -301,6 +306,7 @@ class PnPRansac {
   bool has_w_ = false;
   std::vector<double> X0_, X1_, X2_, u0_, u1_, w_;
   std::vector<uint8_t> vp_;
+  std::vector<double> ybuf_;
   PnPScratch scratch_;
 
   void load(const double* u, const double* X, const double* w) {
