@@ -15,6 +15,7 @@
 // iteration gets its normal equations in a second pass (the first trial both at once).
 // Robust losses (gavision/losses.py): l2, huber, cauchy on the squared residual.
 #pragma once
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 
@@ -53,36 +54,154 @@ struct PnPView {
 };
 
 // Cost and, with H/g non-null, the normal equations (H full 6x6 row-major) at (M, t).
+// The pinhole path runs over blocks of kLanes points with one accumulator per lane (the
+// lane loops vectorise without -ffast-math); the distorted path is per point.
+constexpr int kLanes = 8;
+
+inline double lm_evaluate_pinhole(const CameraModel& cam, const PnPView& P, const M3& M, V3 t, int loss,
+                                  double scale, double* H, double* g) {
+  const double* m = M.m;
+  const std::int64_t n = P.n;
+  const double fx = cam.fx, fy = cam.fy;
+  double cacc[kLanes] = {0};
+  if (!H) {
+    std::int64_t i0 = 0;
+    for (; i0 < n; i0 += kLanes) {
+      const int L = static_cast<int>(std::min<std::int64_t>(kLanes, n - i0));
+      double sq[kLanes], w[kLanes];
+      if (L == kLanes) {
+        for (int l = 0; l < kLanes; ++l) {
+          const std::int64_t i = i0 + l;
+          const double X = P.X0[i], Y = P.X1[i], Z = P.X2[i];
+          const double xc = m[0] * X + m[1] * Y + m[2] * Z + t.x;
+          const double yc = m[3] * X + m[4] * Y + m[5] * Z + t.y;
+          const double zc = m[6] * X + m[7] * Y + m[8] * Z + t.z;
+          const double iz = 1.0 / (zc != 0 ? zc : 1.0);
+          const double ru = (xc * iz) * fx + P.cu0[i];
+          const double rv = (yc * iz) * fy + P.cu1[i];
+          sq[l] = ru * ru + rv * rv;
+          w[l] = P.w[i];
+        }
+      } else {
+        for (int l = 0; l < kLanes; ++l) {
+          sq[l] = 0.0;
+          w[l] = 0.0;
+        }
+        for (int l = 0; l < L; ++l) {
+          const std::int64_t i = i0 + l;
+          const double X = P.X0[i], Y = P.X1[i], Z = P.X2[i];
+          const double xc = m[0] * X + m[1] * Y + m[2] * Z + t.x;
+          const double yc = m[3] * X + m[4] * Y + m[5] * Z + t.y;
+          const double zc = m[6] * X + m[7] * Y + m[8] * Z + t.z;
+          const double iz = 1.0 / (zc != 0 ? zc : 1.0);
+          const double ru = (xc * iz) * fx + P.cu0[i];
+          const double rv = (yc * iz) * fy + P.cu1[i];
+          sq[l] = ru * ru + rv * rv;
+          w[l] = P.w[i];
+        }
+      }
+      if (loss == L2) {
+        for (int l = 0; l < kLanes; ++l) cacc[l] += w[l] * sq[l];
+      } else {
+        for (int l = 0; l < L; ++l) cacc[l] += w[l] * loss_cost(sq[l], loss, scale);
+      }
+    }
+    double c = 0.0;
+    for (int l = 0; l < kLanes; ++l) c += cacc[l];
+    return c;
+  }
+  double hacc[27][kLanes];
+  for (int k = 0; k < 27; ++k)
+    for (int l = 0; l < kLanes; ++l) hacc[k][l] = 0.0;
+  for (std::int64_t i0 = 0; i0 < n; i0 += kLanes) {
+    const int L = static_cast<int>(std::min<std::int64_t>(kLanes, n - i0));
+    double ju[6][kLanes], jv[6][kLanes], ru[kLanes], rv[kLanes], ww[kLanes], sq[kLanes], w[kLanes];
+    double Xb[3][kLanes], cb[2][kLanes];
+    for (int l = 0; l < kLanes; ++l) {
+      const bool in = l < L;
+      const std::int64_t i = in ? i0 + l : i0;
+      Xb[0][l] = P.X0[i]; Xb[1][l] = P.X1[i]; Xb[2][l] = P.X2[i];
+      cb[0][l] = P.cu0[i]; cb[1][l] = P.cu1[i];
+      w[l] = in ? P.w[i] : 0.0;
+    }
+    for (int l = 0; l < kLanes; ++l) {
+      const double X = Xb[0][l], Y = Xb[1][l], Z = Xb[2][l];
+      const double x = m[0] * X + m[1] * Y + m[2] * Z;
+      const double y = m[3] * X + m[4] * Y + m[5] * Z;
+      const double zr = m[6] * X + m[7] * Y + m[8] * Z;
+      const double xc = x + t.x, yc = y + t.y, zc = zr + t.z;
+      const double iz = 1.0 / (zc != 0 ? zc : 1.0);
+      const double pfu = (xc * iz) * fx, pfv = (yc * iz) * fy;
+      ru[l] = pfu + cb[0][l];
+      rv[l] = pfv + cb[1][l];
+      const double fa = fx * iz, fb = fy * iz;
+      const double p = -(pfu * iz), q = -(pfv * iz);
+      ju[0][l] = p * y;            jv[0][l] = q * y - fb * zr;
+      ju[1][l] = fa * zr - p * x;  jv[1][l] = -q * x;
+      ju[2][l] = -fa * y;          jv[2][l] = fb * x;
+      ju[3][l] = fa;               jv[3][l] = 0.0;
+      ju[4][l] = 0.0;              jv[4][l] = fb;
+      ju[5][l] = p;                jv[5][l] = q;
+      sq[l] = ru[l] * ru[l] + rv[l] * rv[l];
+    }
+    if (loss == L2) {
+      for (int l = 0; l < kLanes; ++l) {
+        cacc[l] += w[l] * sq[l];
+        ww[l] = w[l];
+      }
+    } else {
+      for (int l = 0; l < kLanes; ++l) {
+        cacc[l] += l < L ? w[l] * loss_cost(sq[l], loss, scale) : 0.0;
+        ww[l] = l < L ? w[l] * loss_weight(sq[l], loss, scale) : 0.0;
+      }
+    }
+    int k = 0;
+    for (int a = 0; a < 6; ++a) {
+      for (int b = a; b < 6; ++b) {
+        for (int l = 0; l < kLanes; ++l)
+          hacc[k][l] += ww[l] * (ju[a][l] * ju[b][l] + jv[a][l] * jv[b][l]);
+        ++k;
+      }
+    }
+    for (int a = 0; a < 6; ++a)
+      for (int l = 0; l < kLanes; ++l) hacc[21 + a][l] += ww[l] * (ju[a][l] * ru[l] + jv[a][l] * rv[l]);
+  }
+  double h[27];
+  for (int k = 0; k < 27; ++k) {
+    double s = 0.0;
+    for (int l = 0; l < kLanes; ++l) s += hacc[k][l];
+    h[k] = s;
+  }
+  int k = 0;
+  for (int a = 0; a < 6; ++a)
+    for (int b = a; b < 6; ++b) {
+      H[6 * a + b] = h[k];
+      H[6 * b + a] = h[k];
+      ++k;
+    }
+  for (int a = 0; a < 6; ++a) g[a] = h[21 + a];
+  double c = 0.0;
+  for (int l = 0; l < kLanes; ++l) c += cacc[l];
+  return c;
+}
+
 inline double lm_evaluate(const CameraModel& cam, const PnPView& P, const M3& M, V3 t, int loss,
                           double scale, double* H, double* g) {
+  if (!cam.distorted) return lm_evaluate_pinhole(cam, P, M, t, loss, scale, H, g);
   const double* m = M.m;
   const std::int64_t n = P.n;
   double cost = 0.0;
   if (!H) {
-    if (!cam.distorted) {
-      for (std::int64_t i = 0; i < n; ++i) {
-        const double X = P.X0[i], Y = P.X1[i], Z = P.X2[i];
-        const double xc = m[0] * X + m[1] * Y + m[2] * Z + t.x;
-        const double yc = m[3] * X + m[4] * Y + m[5] * Z + t.y;
-        const double zc = m[6] * X + m[7] * Y + m[8] * Z + t.z;
-        const double iz = 1.0 / (zc != 0 ? zc : 1.0);
-        const double ru = (xc * iz) * cam.fx + P.cu0[i];
-        const double rv = (yc * iz) * cam.fy + P.cu1[i];
-        const double sq = ru * ru + rv * rv;
-        cost += P.w[i] * loss_cost(sq, loss, scale);
-      }
-    } else {
-      for (std::int64_t i = 0; i < n; ++i) {
-        const double X = P.X0[i], Y = P.X1[i], Z = P.X2[i];
-        const double xc = m[0] * X + m[1] * Y + m[2] * Z + t.x;
-        const double yc = m[3] * X + m[4] * Y + m[5] * Z + t.y;
-        const double zc = m[6] * X + m[7] * Y + m[8] * Z + t.z;
-        double pu, pv;
-        cam.project(xc, yc, zc, pu, pv, nullptr);
-        const double ru = pu + P.cu0[i], rv = pv + P.cu1[i];
-        const double sq = ru * ru + rv * rv;
-        cost += P.w[i] * loss_cost(sq, loss, scale);
-      }
+    for (std::int64_t i = 0; i < n; ++i) {
+      const double X = P.X0[i], Y = P.X1[i], Z = P.X2[i];
+      const double xc = m[0] * X + m[1] * Y + m[2] * Z + t.x;
+      const double yc = m[3] * X + m[4] * Y + m[5] * Z + t.y;
+      const double zc = m[6] * X + m[7] * Y + m[8] * Z + t.z;
+      double pu, pv;
+      cam.project(xc, yc, zc, pu, pv, nullptr);
+      const double ru = pu + P.cu0[i], rv = pv + P.cu1[i];
+      const double sq = ru * ru + rv * rv;
+      cost += P.w[i] * loss_cost(sq, loss, scale);
     }
     return cost;
   }
@@ -94,30 +213,15 @@ inline double lm_evaluate(const CameraModel& cam, const PnPView& P, const M3& M,
     const double zr = m[6] * X + m[7] * Y + m[8] * Z;
     const double xc = x + t.x, yc = y + t.y, zc = zr + t.z;
     double ju[6], jv[6], ru, rv;
-    if (!cam.distorted) {
-      const double iz = 1.0 / (zc != 0 ? zc : 1.0);
-      const double pfu = (xc * iz) * cam.fx, pfv = (yc * iz) * cam.fy;
-      ru = pfu + P.cu0[i];
-      rv = pfv + P.cu1[i];
-      const double fa = cam.fx * iz, fb = cam.fy * iz;
-      const double p = -(pfu * iz), q = -(pfv * iz);
-      ju[0] = p * y;            jv[0] = q * y - fb * zr;
-      ju[1] = fa * zr - p * x;  jv[1] = -q * x;
-      ju[2] = -fa * y;          jv[2] = fb * x;
-      ju[3] = fa;               jv[3] = 0.0;
-      ju[4] = 0.0;              jv[4] = fb;
-      ju[5] = p;                jv[5] = q;
-    } else {
-      double pu, pv, Jc[6];
-      cam.project(xc, yc, zc, pu, pv, Jc);
-      ru = pu + P.cu0[i];
-      rv = pv + P.cu1[i];
-      // omega part: x_r x (row of d pixel / d x_cam)
-      ju[0] = y * Jc[2] - zr * Jc[1]; ju[1] = zr * Jc[0] - x * Jc[2]; ju[2] = x * Jc[1] - y * Jc[0];
-      jv[0] = y * Jc[5] - zr * Jc[4]; jv[1] = zr * Jc[3] - x * Jc[5]; jv[2] = x * Jc[4] - y * Jc[3];
-      ju[3] = Jc[0]; ju[4] = Jc[1]; ju[5] = Jc[2];
-      jv[3] = Jc[3]; jv[4] = Jc[4]; jv[5] = Jc[5];
-    }
+    double pu, pv, Jc[6];
+    cam.project(xc, yc, zc, pu, pv, Jc);
+    ru = pu + P.cu0[i];
+    rv = pv + P.cu1[i];
+    // omega part: x_r x (row of d pixel / d x_cam)
+    ju[0] = y * Jc[2] - zr * Jc[1]; ju[1] = zr * Jc[0] - x * Jc[2]; ju[2] = x * Jc[1] - y * Jc[0];
+    jv[0] = y * Jc[5] - zr * Jc[4]; jv[1] = zr * Jc[3] - x * Jc[5]; jv[2] = x * Jc[4] - y * Jc[3];
+    ju[3] = Jc[0]; ju[4] = Jc[1]; ju[5] = Jc[2];
+    jv[3] = Jc[3]; jv[4] = Jc[4]; jv[5] = Jc[5];
     const double sq = ru * ru + rv * rv;
     const double wi = P.w[i];
     cost += wi * loss_cost(sq, loss, scale);
