@@ -180,7 +180,11 @@ class PnPRansac {
         for (int c = 0; c < 4; ++c) {
           if (!pr.valid[c]) continue;
           std::int64_t cnt;
-          double cost = score(Model{pr.rot[c], pr.tr[c]}, cnt, nullptr);
+          // a candidate can only matter if it beats both the running best and this
+          // hypothesis' earlier candidates: the partial sums of non-negative terms may
+          // stop as soon as they reach that bound (exact, no approximation)
+          const double bound = std::min(run_best, hc);
+          double cost = score_bounded(Model{pr.rot[c], pr.tr[c]}, cnt, bound);
           if (!std::isfinite(cost)) cost = INFINITY;
           if (cost < hc) { hc = cost; hk = cnt; kb = c; }  // first minimum, as argmin
         }
@@ -375,6 +379,69 @@ class PnPRansac {
     count = cnt;
     if (any_nan) cost = NAN;
     return cost;
+  }
+
+  // The score of `score` (same terms, summed in lanes of blocks of 8 points), stopping
+  // early with a value >= bound once the partial sum reaches bound; count is valid only
+  // when the returned cost is < bound.
+  double score_bounded(const Model& m, std::int64_t& count, double bound) const {
+    if (cam_.distorted || !S_.msac) {
+      double c = score(m, count, nullptr);
+      return c;
+    }
+    const M3 M = rotor_to_matrix(m.rot);
+    const double* R = M.m;
+    const double tx = m.t.x, ty = m.t.y, tz = m.t.z;
+    const double tau2 = tau2_;
+    const std::int64_t n = n_;
+    const double fx = cam_.fx, fy = cam_.fy, cx = cam_.cx, cy = cam_.cy;
+    constexpr int L = 8;
+    constexpr std::int64_t kCheck = 64;  // points between bound checks
+    double acc[L] = {0};
+    std::int64_t cnt = 0;
+    std::int64_t i0 = 0;
+    const double* W = w_.data();
+    const uint8_t* V = vp_.data();
+    for (; i0 + L <= n; i0 += L) {
+      for (int l = 0; l < L; ++l) {
+        const std::int64_t i = i0 + l;
+        const double X = X0_[i], Y = X1_[i], Z = X2_[i];
+        const double xc = R[0] * X + R[1] * Y + R[2] * Z + tx;
+        const double yc = R[3] * X + R[4] * Y + R[5] * Z + ty;
+        const double zc = R[6] * X + R[7] * Y + R[8] * Z + tz;
+        const bool front = zc > 0;
+        const double iz = 1.0 / (front ? zc : 1.0);
+        const double du = (fx * iz) * xc + (cx - u0_[i]);
+        const double dv = (fy * iz) * yc + (cy - u1_[i]);
+        const double r2 = front ? du * du + dv * dv : INFINITY;
+        const double c = std::min(r2, tau2);
+        acc[l] += has_w_ ? c * W[i] : (V[i] ? c : 0.0);
+        cnt += (r2 <= tau2) & (V[i] != 0);
+      }
+      if (((i0 + L) % kCheck) == 0) {
+        double s = 0.0;
+        for (int l = 0; l < L; ++l) s += acc[l];
+        if (!(s < bound)) return s;  // NaN too: never an improvement
+      }
+    }
+    for (std::int64_t i = i0; i < n; ++i) {
+      const double X = X0_[i], Y = X1_[i], Z = X2_[i];
+      const double xc = R[0] * X + R[1] * Y + R[2] * Z + tx;
+      const double yc = R[3] * X + R[4] * Y + R[5] * Z + ty;
+      const double zc = R[6] * X + R[7] * Y + R[8] * Z + tz;
+      const bool front = zc > 0;
+      const double iz = 1.0 / (front ? zc : 1.0);
+      const double du = (fx * iz) * xc + (cx - u0_[i]);
+      const double dv = (fy * iz) * yc + (cy - u1_[i]);
+      const double r2 = front ? du * du + dv * dv : INFINITY;
+      const double c = std::min(r2, tau2);
+      acc[i - i0] += has_w_ ? c * W[i] : (V[i] ? c : 0.0);
+      cnt += (r2 <= tau2) & (V[i] != 0);
+    }
+    double s = 0.0;
+    for (int l = 0; l < L; ++l) s += acc[l];
+    count = cnt;
+    return s;
   }
 
   // refine_absolute_pose(u, X, camera, model, weights=wl, loss, max_iterations) and the
