@@ -56,8 +56,10 @@ import array_api_compat
 from ._backend import as_floats, check_finite, eps
 from .camera import as_camera
 from .errors import OptionError, ShapeError
+from .kernels.dispatch import native_for
 from .losses import check_loss
 from .optim.lm_pose import finish_pose, lm_pose, refine_pose
+from .optim.native_pose import native_estimate_pose, native_refine_pose
 from .results import AbsolutePoseEstimate
 from .robust.estimators import robust_estimate_absolute_pose
 from .rotor import Rotor
@@ -193,6 +195,11 @@ def refine_absolute_pose(
     xp = _ns(u, X)
     cam = as_camera(camera)
     R, t = _init_components(init, xp, u, batch)
+    nat = native_for(u, X, w, R, t)
+    if nat is not None:
+        return native_refine_pose(nat, cam, u, X, w, R, t, batch, loss=loss,
+                                  loss_scale=float(loss_scale), max_iterations=int(max_iterations),
+                                  tolerance=tolerance)
     return refine_pose(cam, u, X, w, R, t, loss=loss, loss_scale=float(loss_scale),
                        max_iterations=int(max_iterations), tolerance=tolerance)
 
@@ -278,9 +285,16 @@ def estimate_absolute_pose(
     if int(max_iterations) < 1:
         raise OptionError(f"max_iterations: expected >= 1, got {max_iterations!r}")
     u, X, w, batch = _prepare(points2d, points3d, weights)
-    xp = _ns(u, X)
     cam = as_camera(camera)
     n = int(u.shape[-2])
+    if n == 3 or method == "p3p" or (method == "auto" and refine):
+        # the native kernel runs the P3P initialisation (+ LM), and N = 3, in one call
+        nat = native_for(u, X, w)
+        if nat is not None:
+            return native_estimate_pose(nat, cam, u, X, w, batch, refine=refine and n > 3,
+                                        loss=loss, loss_scale=float(loss_scale),
+                                        max_iterations=int(max_iterations))
+    xp = _ns(u, X)
     y = cam.unproject(u)
     dev = _device(u)
     zeros_i = xp.zeros(batch, dtype=xp.int64, device=dev)

@@ -20,6 +20,22 @@ RATIONAL = Camera(fx=700.0, fy=700.0, cx=300.0, cy=250.0, k1=0.1, k2=-0.02, k3=0
                   k5=0.01, k6=0.001, p1=2e-4, p2=-3e-4)
 
 
+def reference(fn):
+    """``fn`` run on the reference (array-API) path: the native module disabled for the call."""
+    from gavision.kernels.dispatch import native_enabled, set_native_enabled
+
+    def call(*args, **kwargs):
+        before = native_enabled()
+        set_native_enabled(False)
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            set_native_enabled(before)
+
+    call.__name__ = getattr(fn, "__name__", "reference")
+    return call
+
+
 def native():
     mod = _native.get()
     assert mod is not None, "the C++ extension was not built (bash scripts/build_native.sh)"

@@ -21,10 +21,14 @@ import numpy as np
 import pytest
 
 from gavision import Status
-from gavision.absolute_pose import estimate_absolute_pose, refine_absolute_pose
+from gavision import absolute_pose
 from gavision.solvers.p3p import _p3p_kernel, p3p
 
-from native_pnp_cases import DISTORTED, PINHOLE, RATIONAL, estimate, native, refine, scene
+from native_pnp_cases import DISTORTED, PINHOLE, RATIONAL, estimate, native, reference, refine, scene
+
+# the reference path (GAVISION_NATIVE=off for the call), compared with the kernels
+estimate_absolute_pose = reference(absolute_pose.estimate_absolute_pose)
+refine_absolute_pose = reference(absolute_pose.refine_absolute_pose)
 
 
 def _rotor_diff(a, b):

@@ -15,10 +15,13 @@ import pytest
 
 from gavision import Status
 from gavision.robust import RansacOptions
-from gavision.robust.core import _prosac_table, _uniform, sample_indices
-from gavision.robust.estimators import robust_estimate_absolute_pose
+from gavision.robust.sampling import _prosac_table, _uniform, sample_indices
+from gavision.robust import estimators
 
-from native_pnp_cases import DISTORTED, PINHOLE, native, ransac, scene
+from native_pnp_cases import DISTORTED, PINHOLE, native, ransac, reference, scene
+
+# the reference path (native module disabled for the call), compared with the kernel
+robust_estimate_absolute_pose = reference(estimators.robust_estimate_absolute_pose)
 
 
 # ------------------------------------------------------------------------------ sampler
@@ -78,7 +81,7 @@ def _outliers(rng, u, frac):
 
 
 def _check(ref, out, b=0):
-    rot, t, rmse, succ, status, its, weights, inl, ninl, score, chance = out
+    rot, t, rmse, succ, status, its, weights, inl, ninl, score, chance, n_lo = out
     np.testing.assert_array_equal(np.asarray(ref.inliers), inl[b])
     assert int(ref.num_inliers) == ninl[b]
     assert int(ref.num_iterations) == its[b]
@@ -157,9 +160,9 @@ def test_ransac_batch_lo_off_matches_reference_batch():
     opts = RansacOptions(threshold=2.0, seed=9, local_optimization=False)
     ref = robust_estimate_absolute_pose(u, X, PINHOLE, opts)
     out = ransac(u, X, PINHOLE, opts)
+    fields = [f for f in ref.__dataclass_fields__ if f not in ("rotor", "ransac_report")]
     for b in range(5):
-        sub = type(ref)(*(getattr(ref, f)[b] if f != "rotor" else ref.rotor[b]
-                          for f in ref.__dataclass_fields__))
+        sub = type(ref)(rotor=ref.rotor[b], **{f: getattr(ref, f)[b] for f in fields})
         _check(sub, out, b)
 
 

@@ -98,7 +98,7 @@ GV_BIND(ransac) {
         double *score = new double[B], *chance = new double[B], *wout = new double[B * N];
         bool *succ = new bool[B], *inl = new bool[B * N];
         int32_t* status = new int32_t[B];
-        std::int64_t *its = new std::int64_t[B], *ninl = new std::int64_t[B];
+        std::int64_t *its = new std::int64_t[B], *ninl = new std::int64_t[B], *nlo = new std::int64_t[B];
         const double *pu = u.data(), *py = y ? y->data() : nullptr, *pX = X.data();
         const double *pw = w ? w->data() : nullptr, *pq = quality ? quality->data() : nullptr;
         auto body = [&](std::int64_t b0, std::int64_t b1) {
@@ -112,7 +112,7 @@ GV_BIND(ransac) {
             rot[4 * b + 2] = o.model.rot.b2; rot[4 * b + 3] = o.model.rot.b3;
             tr[3 * b] = o.model.t.x; tr[3 * b + 1] = o.model.t.y; tr[3 * b + 2] = o.model.t.z;
             rmse[b] = o.rmse; succ[b] = o.success; status[b] = o.status; its[b] = o.num_iterations;
-            ninl[b] = o.num_inliers; score[b] = o.score; chance[b] = o.chance_rate;
+            ninl[b] = o.num_inliers; score[b] = o.score; chance[b] = o.chance_rate; nlo[b] = o.num_lo;
           }
         };
         const std::int64_t work = static_cast<std::int64_t>(B * N);
@@ -125,7 +125,7 @@ GV_BIND(ransac) {
         return nb::make_tuple(gv::make_array(rot, {B, 4}), gv::make_array(tr, {B, 3}), gv::make_array(rmse, {B}),
                               gv::make_array(succ, {B}), gv::make_array(status, {B}), gv::make_array(its, {B}),
                               gv::make_array(wout, {B, N}), gv::make_array(inl, {B, N}), gv::make_array(ninl, {B}),
-                              gv::make_array(score, {B}), gv::make_array(chance, {B}));
+                              gv::make_array(score, {B}), gv::make_array(chance, {B}), gv::make_array(nlo, {B}));
       },
       nb::arg("points2d"), nb::arg("bearings").none(), nb::arg("points3d"), nb::arg("weights").none(),
       nb::arg("quality").none(), nb::arg("camera"), nb::arg("threshold"), nb::arg("confidence"),
@@ -135,5 +135,5 @@ GV_BIND(ransac) {
       nb::arg("max_round_elements"), nb::arg("refine"), nb::arg("loss"), nb::arg("loss_scale"),
       nb::arg("lo_lm_iterations"), nb::arg("refine_iterations"), nb::arg("f32"), nb::arg("num_threads") = 0,
       "P3P-RANSAC/MSAC + LO per row: (rotor, translation, rmse, success, status, num_iterations, "
-      "weights, inliers, num_inliers, score, chance_rate).");
+      "weights, inliers, num_inliers, score, chance_rate, num_local_optimization_steps).");
 }

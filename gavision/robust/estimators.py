@@ -43,6 +43,8 @@ from ..solvers.rigid import (
     weighted_moments,
 )
 from ..optim.lm_pose import refine_pose
+from ..optim.native_pose import native_ransac_pose
+from ..kernels.dispatch import native_for
 from ..results import AbsolutePoseEstimate, RigidEstimate, RotationEstimate
 from ..rotor import Rotor
 from .core import ransac
@@ -691,6 +693,18 @@ def robust_estimate_absolute_pose(
     xp = namespace(u, X)
     q = extra.get("quality")
     est = AbsolutePoseEstimator(camera, refine=refine, loss=loss, loss_scale=loss_scale)
+    wu = None if weights is None else w
+    nat = native_for(u, X, wu, q)
+    if nat is not None:
+        # the whole loop (samples identical to the reference's) and the result in one call
+        if opts.sampler == "prosac" and q is None and wu is None:
+            raise OptionError("sampler: 'prosac' needs quality scores (quality= or weights=)")
+        return native_ransac_pose(
+            nat, est.camera, u, X, wu, q if q is not None else wu, batch, opts, refine=refine,
+            loss=loss, loss_scale=float(loss_scale),
+            threshold=est.default_threshold if opts.threshold is None else opts.threshold,
+            min_inliers=est.sample_size + 3 if opts.min_inliers is None else opts.min_inliers,
+            lo_max_iterations=est.lo_max_iterations, max_iterations=est.max_iterations)
     y = est.camera.unproject(u)
     res = ransac(est, (u, y, X), opts, weights=None if weights is None else w, quality=q)
     ok = res.success

@@ -66,7 +66,7 @@ struct RansacOut {
   double rmse = 0.0;
   bool success = false;
   int32_t status = TOO_FEW_INLIERS;
-  std::int64_t num_iterations = 0, num_inliers = 0;
+  std::int64_t num_iterations = 0, num_inliers = 0, num_lo = 0;
   double score = INFINITY, chance_rate = 1.0;
 };
 
@@ -273,6 +273,7 @@ class PnPRansac {
     out.success = found && nv >= s && final_cnt >= S_.min_inliers && significant;
     out.status = out.success ? OK : (nv < s ? INSUFFICIENT_WEIGHT : TOO_FEW_INLIERS);
     out.num_iterations = n_iter;
+    out.num_lo = n_lo;
     out.num_inliers = final_cnt;
     out.score = final_cost;
     out.chance_rate = chance;
