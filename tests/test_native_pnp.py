@@ -307,3 +307,62 @@ def test_malformed_calls_raise():
         mod.p3p(np.zeros((2, 3, 2)), np.zeros((2, 3, 3)), False, False, False)
     with pytest.raises((ValueError, TypeError)):
         mod.pnp_refine(u, X, None, np.zeros((2, 3)), np.zeros((2, 3)), cp, 0, 1.0, 10, 1e-8, False)
+
+
+# ------------------------------------------------------------------ public entry points
+def _public_vs_reference(fn, *args, **kwargs):
+    nat = fn(*args, **kwargs)
+    ref = reference(fn)(*args, **kwargs)
+    return nat, ref
+
+
+@pytest.mark.parametrize("cam", [PINHOLE, DISTORTED], ids=["pinhole", "distorted"])
+def test_public_entry_points_take_the_native_path(cam):
+    rng = np.random.default_rng(13)
+    u, X, _, _ = scene(rng, 6, 40, cam)
+    nat, ref = _public_vs_reference(absolute_pose.estimate_absolute_pose, u, X, cam)
+    # bit-identical to the kernel called directly: the public call is that one kernel call
+    direct = estimate(u, X, cam, weights=np.ones(u.shape[:-1]))
+    np.testing.assert_array_equal(nat.rotor.components, direct[0])
+    np.testing.assert_array_equal(nat.translation, direct[1])
+    _compare_estimates(ref, (nat.rotor.components, nat.translation, nat.reprojection_rmse, nat.status,
+                             nat.num_iterations, nat.weights, nat.inliers, nat.num_inliers))
+    init = (ref.rotor.components, ref.translation)
+    nr, rr = _public_vs_reference(absolute_pose.refine_absolute_pose, u, X, cam, init, loss="huber")
+    direct = refine(u, X, cam, ref.rotor.components, ref.translation, weights=np.ones(u.shape[:-1]),
+                    loss="huber")
+    np.testing.assert_array_equal(nr.rotor.components, direct[0])
+    _compare_estimates(rr, (nr.rotor.components, nr.translation, nr.reprojection_rmse, nr.status,
+                            nr.num_iterations, nr.weights, nr.inliers, nr.num_inliers))
+
+
+def test_public_results_keep_library_dtype_and_shapes():
+    torch = pytest.importorskip("torch")
+    rng = np.random.default_rng(14)
+    u, X, _, _ = scene(rng, 6, 30, PINHOLE)
+    u, X = u.reshape(2, 3, 30, 2), X.reshape(2, 3, 30, 3)
+    for conv in (lambda a: a, lambda a: a.astype(np.float32), torch.from_numpy,
+                 lambda a: torch.from_numpy(a.astype(np.float32))):
+        uu, XX = conv(u), conv(X)
+        nat, ref = _public_vs_reference(absolute_pose.estimate_absolute_pose, uu, XX, PINHOLE)
+        for f in ("translation", "reprojection_rmse", "status", "num_iterations", "weights",
+                  "inliers", "num_inliers", "success"):
+            a, b = getattr(nat, f), getattr(ref, f)
+            assert type(a) is type(b) and a.dtype == b.dtype and tuple(a.shape) == tuple(b.shape), f
+        assert nat.rotor.components.dtype == ref.rotor.components.dtype
+        np.testing.assert_array_equal(np.asarray(nat.status), np.asarray(ref.status))
+        d = _rotor_diff(np.asarray(nat.rotor.components, dtype=np.float64),
+                        np.asarray(ref.rotor.components, dtype=np.float64))
+        assert d.max() < (2e-4 if nat.translation.dtype in (np.float32, torch.float32) else 1e-7)
+        init = (nat.rotor.components, nat.translation)
+        nr, rr = _public_vs_reference(absolute_pose.refine_absolute_pose, uu, XX, PINHOLE, init)
+        assert type(nr.translation) is type(rr.translation) and nr.translation.dtype == rr.translation.dtype
+        np.testing.assert_array_equal(np.asarray(nr.status), np.asarray(rr.status))
+
+
+def test_torch_with_grad_stays_on_reference():
+    torch = pytest.importorskip("torch")
+    from gavision.kernels.dispatch import native_for
+
+    x = torch.zeros(3, 3, dtype=torch.float64, requires_grad=True)
+    assert native_for(x) is None

@@ -213,3 +213,28 @@ def test_ransac_non_finite_is_status_not_crash():
     out = ransac(u, X, PINHOLE, RansacOptions(threshold=2.0, max_iterations=500), native_bearings=True)
     assert np.isfinite(out[0]).all() and np.isfinite(out[1]).all()
     assert not out[3][1] and out[3][2]
+
+
+def test_public_ransac_entry_point_is_native_and_matches():
+    from gavision import absolute_pose
+
+    rng = np.random.default_rng(50)
+    u, X, _, _ = scene(rng, 1, 150, DISTORTED)
+    u = _outliers(rng, u, 0.5)
+    opts = RansacOptions(threshold=3.0, seed=4)
+    nat = absolute_pose.estimate_absolute_pose(u[0], X[0], DISTORTED, ransac=opts)
+    ref = reference(absolute_pose.estimate_absolute_pose)(u[0], X[0], DISTORTED, ransac=opts)
+    np.testing.assert_array_equal(np.asarray(nat.inliers), np.asarray(ref.inliers))
+    assert int(nat.num_iterations) == int(ref.num_iterations)
+    assert np.abs(nat.rotor.components - ref.rotor.components).max() < 1e-12
+    for f in ("score", "chance_rate", "num_local_optimization_steps", "num_iterations"):
+        a, b = getattr(nat.ransac_report, f), getattr(ref.ransac_report, f)
+        assert a.dtype == b.dtype and a.shape == b.shape, f
+        np.testing.assert_allclose(a, b, rtol=1e-9)
+    # weights and PROSAC quality through the public call
+    w = rng.uniform(0.5, 1.5, 150)
+    o2 = RansacOptions(threshold=3.0, seed=4, sampler="prosac")
+    nat = absolute_pose.estimate_absolute_pose(u[0], X[0], DISTORTED, ransac=o2, weights=w)
+    ref = reference(absolute_pose.estimate_absolute_pose)(u[0], X[0], DISTORTED, ransac=o2, weights=w)
+    np.testing.assert_array_equal(np.asarray(nat.inliers), np.asarray(ref.inliers))
+    np.testing.assert_allclose(nat.weights, ref.weights, rtol=0, atol=0)

@@ -84,7 +84,16 @@ def run():
 
 
 def test_ransac_outputs_bit_identical_to_recorded():
-    got = run()
+    # the digests pin the reference path; the native kernels agree with it to rounding
+    # (their parity tests: tests/test_native_*.py)
+    from gavision.kernels.dispatch import native_enabled, set_native_enabled
+
+    before = native_enabled()
+    set_native_enabled(False)
+    try:
+        got = run()
+    finally:
+        set_native_enabled(before)
     assert got == PINNED
 
 

@@ -9,6 +9,7 @@
 #include <cmath>
 #include <cstdint>
 #include <limits>
+#include <utility>
 
 namespace gv {
 namespace pnp {
@@ -171,33 +172,40 @@ inline void lu_solve6(const double Ain[36], const double bin[6], double x[6]) {
   }
 }
 
-// Eigenvalues (ascending) of a symmetric 3x3 matrix (trigonometric closed form).
-inline void sym3_eigvals(const double C[9], double lam[3]) {
-  const double a = C[0], b = C[4], c = C[8], d = C[1], e = C[5], f = C[2];
-  const double p1 = d * d + e * e + f * f;
-  const double q = (a + b + c) / 3.0;
-  if (p1 == 0.0) {
-    double v[3] = {a, b, c};
-    if (v[0] > v[1]) std::swap(v[0], v[1]);
-    if (v[1] > v[2]) std::swap(v[1], v[2]);
-    if (v[0] > v[1]) std::swap(v[0], v[1]);
-    lam[0] = v[0]; lam[1] = v[1]; lam[2] = v[2];
-    return;
+// Eigenvalues (ascending) of a symmetric 3x3 matrix by cyclic Jacobi rotations: accurate to
+// a few ulps of the largest one even for (nearly) repeated eigenvalues, where the
+// trigonometric closed form loses half the digits (it decides collinearity here).
+inline void sym3_eigvals(const double Cin[9], double lam[3]) {
+  double a[3][3] = {{Cin[0], Cin[1], Cin[2]}, {Cin[3], Cin[4], Cin[5]}, {Cin[6], Cin[7], Cin[8]}};
+  for (int sweep = 0; sweep < 50; ++sweep) {
+    const double off = a[0][1] * a[0][1] + a[0][2] * a[0][2] + a[1][2] * a[1][2];
+    const double diag = a[0][0] * a[0][0] + a[1][1] * a[1][1] + a[2][2] * a[2][2];
+    if (!(off > 1e-36 * diag) || !std::isfinite(off)) break;
+    for (int p = 0; p < 2; ++p)
+      for (int q = p + 1; q < 3; ++q) {
+        const double apq = a[p][q];
+        if (apq == 0.0) continue;
+        const double theta = (a[q][q] - a[p][p]) / (2.0 * apq);
+        const double t = (theta >= 0 ? 1.0 : -1.0) / (std::fabs(theta) + std::sqrt(theta * theta + 1.0));
+        const double c = 1.0 / std::sqrt(t * t + 1.0), s = t * c;
+        for (int k = 0; k < 3; ++k) {  // A <- A J (columns p, q)
+          const double akp = a[k][p], akq = a[k][q];
+          a[k][p] = c * akp - s * akq;
+          a[k][q] = s * akp + c * akq;
+        }
+        for (int k = 0; k < 3; ++k) {  // A <- J^T A (rows p, q)
+          const double apk = a[p][k], aqk = a[q][k];
+          a[p][k] = c * apk - s * aqk;
+          a[q][k] = s * apk + c * aqk;
+        }
+        a[p][q] = a[q][p] = 0.0;
+      }
   }
-  const double p2 = (a - q) * (a - q) + (b - q) * (b - q) + (c - q) * (c - q) + 2.0 * p1;
-  const double p = std::sqrt(p2 / 6.0);
-  const double B[6] = {(a - q) / p, (b - q) / p, (c - q) / p, d / p, e / p, f / p};
-  // det(B) / 2 with B = (C - qI) / p
-  const double detB = B[0] * (B[1] * B[2] - B[4] * B[4]) - B[3] * (B[3] * B[2] - B[4] * B[5]) +
-                      B[5] * (B[3] * B[4] - B[1] * B[5]);
-  double r = detB / 2.0;
-  r = r < -1.0 ? -1.0 : (r > 1.0 ? 1.0 : r);
-  const double phi = std::acos(r) / 3.0;
-  const double l3 = q + 2.0 * p * std::cos(phi);
-  const double l1 = q + 2.0 * p * std::cos(phi + (2.0 * M_PI / 3.0));
-  lam[2] = l3;
-  lam[0] = l1;
-  lam[1] = 3.0 * q - l1 - l3;
+  double v[3] = {a[0][0], a[1][1], a[2][2]};
+  if (v[0] > v[1]) std::swap(v[0], v[1]);
+  if (v[1] > v[2]) std::swap(v[1], v[2]);
+  if (v[0] > v[1]) std::swap(v[0], v[1]);
+  lam[0] = v[0]; lam[1] = v[1]; lam[2] = v[2];
 }
 
 }  // namespace pnp
