@@ -52,6 +52,7 @@ from __future__ import annotations
 from typing import Any
 
 import array_api_compat
+import numpy as np
 
 from ._backend import as_floats, check_finite, eps
 from .camera import as_camera
@@ -84,6 +85,23 @@ def _prepare(points2d: Any, points3d: Any, weights: Any) -> tuple[Array, Array, 
         min_points=3, what="absolute pose", default_weights=True,
     )
     return u, X, w, batch
+
+
+def _prepare_plain(points2d: Any, points3d: Any) -> tuple | None:
+    """``(u, X, batch)`` when both inputs are already numpy float64 arrays with the same
+    batch shape, N >= 3 and finite values (the common single-problem call: the checks of
+    :func:`_prepare` in a few microseconds, and what it would return), else None (then
+    :func:`_prepare` runs, converts, and raises the typed errors)."""
+    u, X = points2d, points3d
+    if type(u) is not np.ndarray or type(X) is not np.ndarray:
+        return None
+    if u.dtype != np.float64 or X.dtype != np.float64 or u.ndim < 2 or u.ndim != X.ndim:
+        return None
+    if u.shape[-1] != 2 or X.shape[-1] != 3 or u.shape[:-1] != X.shape[:-1] or u.shape[-2] < 3:
+        return None
+    if not (np.isfinite(u).all() and np.isfinite(X).all()):
+        return None
+    return u, X, tuple(u.shape[:-2])
 
 
 def _device(x: Array) -> Any:
@@ -284,6 +302,16 @@ def estimate_absolute_pose(
     check_loss(loss, loss_scale)
     if int(max_iterations) < 1:
         raise OptionError(f"max_iterations: expected >= 1, got {max_iterations!r}")
+    plain = _prepare_plain(points2d, points3d) if weights is None else None
+    if plain is not None and (method == "p3p" or (method == "auto" and refine)
+                              or points2d.shape[-2] == 3):
+        nat = native_for(plain[0], plain[1])
+        if nat is not None:  # validation + one kernel call + result
+            n = int(plain[0].shape[-2])
+            return native_estimate_pose(nat, as_camera(camera), plain[0], plain[1], None, plain[2],
+                                        refine=refine and n > 3, loss=loss,
+                                        loss_scale=float(loss_scale),
+                                        max_iterations=int(max_iterations))
     u, X, w, batch = _prepare(points2d, points3d, weights)
     cam = as_camera(camera)
     n = int(u.shape[-2])

@@ -55,12 +55,12 @@ void run_batch(std::int64_t B, std::int64_t work, int num_threads, F&& f) {
 struct PoseArrays {
   std::size_t B, N;
   double *rot, *t, *rmse, *weights;
-  int32_t* status;
+  std::int64_t* status;
   std::int64_t *its, *ninl;
   bool* inl;
   PoseArrays(std::size_t B_, std::size_t N_) : B(B_), N(N_) {
     rot = new double[B * 4]; t = new double[B * 3]; rmse = new double[B];
-    weights = new double[B * N]; status = new int32_t[B]; its = new std::int64_t[B];
+    weights = new double[B * N]; status = new std::int64_t[B]; its = new std::int64_t[B];
     ninl = new std::int64_t[B]; inl = new bool[B * N];
   }
   void put(std::size_t b, const gv::pnp::PoseOut& o) {

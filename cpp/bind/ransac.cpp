@@ -97,7 +97,7 @@ GV_BIND(ransac) {
         double *rot = new double[B * 4], *tr = new double[B * 3], *rmse = new double[B];
         double *score = new double[B], *chance = new double[B], *wout = new double[B * N];
         bool *succ = new bool[B], *inl = new bool[B * N];
-        int32_t* status = new int32_t[B];
+        std::int64_t* status = new std::int64_t[B];
         std::int64_t *its = new std::int64_t[B], *ninl = new std::int64_t[B], *nlo = new std::int64_t[B];
         const double *pu = u.data(), *py = y ? y->data() : nullptr, *pX = X.data();
         const double *pw = w ? w->data() : nullptr, *pq = quality ? quality->data() : nullptr;

@@ -14,7 +14,6 @@ results come back as tensors of the input's dtype).
 
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import numpy as np
@@ -30,38 +29,50 @@ __all__ = ["camera_params", "native_estimate_pose", "native_ransac_pose", "nativ
 LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}
 
 
-@functools.lru_cache(maxsize=64)
-def _camera_params(cam: Camera) -> np.ndarray:
-    p = np.array([cam.fx, cam.fy, cam.cx, cam.cy, cam.k1, cam.k2, cam.p1, cam.p2, cam.k3,
-                  cam.k4, cam.k5, cam.k6, cam.max_radius], dtype=np.float64)
-    p.setflags(write=False)
-    return p
-
-
 def camera_params(cam: Camera) -> np.ndarray:
     """The 13 camera parameters the kernels take: fx, fy, cx, cy, k1, k2, p1, p2, k3, k4,
-    k5, k6 and ``Camera.max_radius`` (cached per camera)."""
-    return _camera_params(cam)
+    k5, k6 and ``Camera.max_radius`` (cached on the camera, a frozen value object, like
+    its ``max_radius``)."""
+    p = cam.__dict__.get("_native_params")
+    if p is None:
+        p = np.array([cam.fx, cam.fy, cam.cx, cam.cy, cam.k1, cam.k2, cam.p1, cam.p2, cam.k3,
+                      cam.k4, cam.k5, cam.k6, cam.max_radius], dtype=np.float64)
+        p.setflags(write=False)
+        cam.__dict__["_native_params"] = p
+    return p
 
 
 class _IO:
     """Conversion of one call's arrays to C-contiguous float64 (B, ...) and back."""
 
+    __slots__ = ("torch", "batch", "B", "f32")
+
     def __init__(self, like: Array, batch: tuple):
-        self.torch = type(like).__module__.startswith("torch")
-        self.batch = tuple(batch)
-        self.B = int(np.prod(self.batch)) if self.batch else 1
-        dt = str(like.dtype)
-        self.f32 = dt in ("float32", "torch.float32")
-        self.like = like
+        self.torch = type(like) is not np.ndarray
+        self.batch = batch
+        B = 1
+        for d in batch:
+            B *= int(d)
+        self.B = B
+        if self.torch:
+            import torch
+
+            self.f32 = like.dtype == torch.float32
+        else:
+            self.f32 = like.dtype == np.float32
 
     def arr(self, x: Array | None, tail: tuple) -> np.ndarray | None:
         if x is None:
             return None
         if self.torch:
             x = x.detach().numpy()
-        x = np.broadcast_to(x, self.batch + tail)
-        return np.ascontiguousarray(x.reshape((self.B,) + tail), dtype=np.float64)
+        full = self.batch + tail
+        if x.shape != full:
+            x = np.broadcast_to(x, full)
+        x = x.reshape((self.B,) + tail)
+        if x.dtype != np.float64 or not x.flags.c_contiguous:
+            x = np.ascontiguousarray(x, dtype=np.float64)
+        return x
 
     def out(self, x: np.ndarray, tail: tuple = (), floating: bool = True) -> Array:
         x = x.reshape(self.batch + tail)
@@ -76,7 +87,7 @@ class _IO:
 
 def _pose_result(io: _IO, n: int, rot, t, rmse, status, its, weights, inl, ninl,
                  report: RansacReport | None = None) -> AbsolutePoseEstimate:
-    st = io.out(status.astype(np.int64), floating=False)
+    st = io.out(status, floating=False)
     return AbsolutePoseEstimate(
         rotor=Rotor(io.out(rot, (4,))),
         translation=io.out(t, (3,)),
@@ -91,10 +102,11 @@ def _pose_result(io: _IO, n: int, rot, t, rmse, status, its, weights, inl, ninl,
     )
 
 
-def native_estimate_pose(nat: Any, cam: Camera, u: Array, X: Array, w: Array, batch: tuple, *,
+def native_estimate_pose(nat: Any, cam: Camera, u: Array, X: Array, w: Array | None, batch: tuple, *,
                          refine: bool, loss: str, loss_scale: float,
                          max_iterations: int) -> AbsolutePoseEstimate:
-    """estimate_absolute_pose with method "p3p" (and N = 3) on checked arrays."""
+    """estimate_absolute_pose with method "p3p" (and N = 3) on checked arrays (``w`` None:
+    unit weights)."""
     io = _IO(u, batch)
     n = int(u.shape[-2])
     out = nat.pnp_estimate(io.arr(u, (n, 2)), io.arr(X, (n, 3)), io.arr(w, (n,)), None,
