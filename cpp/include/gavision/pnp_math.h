@@ -177,10 +177,10 @@ inline void lu_solve6(const double Ain[36], const double bin[6], double x[6]) {
 // trigonometric closed form loses half the digits (it decides collinearity here).
 inline void sym3_eigvals(const double Cin[9], double lam[3]) {
   double a[3][3] = {{Cin[0], Cin[1], Cin[2]}, {Cin[3], Cin[4], Cin[5]}, {Cin[6], Cin[7], Cin[8]}};
-  for (int sweep = 0; sweep < 50; ++sweep) {
+  for (int sweep = 0; sweep < 12; ++sweep) {
     const double off = a[0][1] * a[0][1] + a[0][2] * a[0][2] + a[1][2] * a[1][2];
     const double diag = a[0][0] * a[0][0] + a[1][1] * a[1][1] + a[2][2] * a[2][2];
-    if (!(off > 1e-36 * diag) || !std::isfinite(off)) break;
+    if (!(off > 1e-30 * diag) || !std::isfinite(off)) break;  // off-diagonal at rounding level
     for (int p = 0; p < 2; ++p)
       for (int q = p + 1; q < 3; ++q) {
         const double apq = a[p][q];
