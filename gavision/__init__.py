@@ -34,6 +34,10 @@ _LAZY: dict[str, str] = {
     "e12": "algebra",
     "I": "algebra",
     "reflect": "algebra",
+    "GradeError": "algebra",
+    # rigid and similarity transforms
+    "Pose": "pose",
+    "Similarity": "pose",
     # rotors
     "exp": "rotor",
     "log": "rotor",
@@ -66,7 +70,11 @@ _LAZY: dict[str, str] = {
     "ransac": "robust",
     "RansacOptions": "robust",
     "RansacReport": "results",
+    # ragged batches
+    "pad_batch": "batching",
 }
+# front-end submodules reachable as attributes (gv.cv.solvePnP) without an explicit import
+_SUBMODULES = ("cv", "colmap")
 
 __all__ = [
     "__version__",
@@ -88,6 +96,9 @@ __all__ = [
     "e12",
     "I",
     "reflect",
+    "GradeError",
+    "Pose",
+    "Similarity",
     "exp",
     "log",
     "slerp",
@@ -114,10 +125,13 @@ __all__ = [
     "ransac",
     "RansacOptions",
     "RansacReport",
+    "pad_batch",
 ]
 
 
 def __getattr__(name: str) -> Any:
+    if name in _SUBMODULES:
+        return importlib.import_module(f".{name}", __name__)
     mod = _LAZY.get(name)
     if mod is None:
         raise AttributeError(f"module 'gavision' has no attribute {name!r}")
@@ -132,7 +146,8 @@ def __dir__() -> list[str]:
 
 if TYPE_CHECKING:  # pragma: no cover
     from .absolute_pose import AbsolutePoseEstimate, estimate_absolute_pose, refine_absolute_pose
-    from .algebra import I, Multivector, e1, e2, e3, e12, e23, e31, reflect
+    from .algebra import GradeError, I, Multivector, e1, e2, e3, e12, e23, e31, reflect
+    from .pose import Pose, Similarity
     from .camera import Camera, as_camera
     from .integrate import (
         FrenetFrame,
