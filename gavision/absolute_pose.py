@@ -60,7 +60,7 @@ from .errors import OptionError, ShapeError
 from .kernels.dispatch import native_for
 from .losses import check_loss
 from .optim.lm_pose import finish_pose, lm_pose, refine_pose
-from .optim.native_pose import native_estimate_pose, native_refine_pose
+from .optim.native_pose import native_camera, native_estimate_pose, native_refine_pose
 from .results import AbsolutePoseEstimate
 from .robust.estimators import robust_estimate_absolute_pose
 from .rotor import Rotor
@@ -213,7 +213,7 @@ def refine_absolute_pose(
     xp = _ns(u, X)
     cam = as_camera(camera)
     R, t = _init_components(init, xp, u, batch)
-    nat = native_for(u, X, w, R, t)
+    nat = native_for(u, X, w, R, t) if native_camera(cam) else None
     if nat is not None:
         return native_refine_pose(nat, cam, u, X, w, R, t, batch, loss=loss,
                                   loss_scale=float(loss_scale), max_iterations=int(max_iterations),
@@ -305,10 +305,11 @@ def estimate_absolute_pose(
     plain = _prepare_plain(points2d, points3d) if weights is None else None
     if plain is not None and (method == "p3p" or (method == "auto" and refine)
                               or points2d.shape[-2] == 3):
-        nat = native_for(plain[0], plain[1])
+        cam = as_camera(camera)
+        nat = native_for(plain[0], plain[1]) if native_camera(cam) else None
         if nat is not None:  # validation + one kernel call + result
             n = int(plain[0].shape[-2])
-            return native_estimate_pose(nat, as_camera(camera), plain[0], plain[1], None, plain[2],
+            return native_estimate_pose(nat, cam, plain[0], plain[1], None, plain[2],
                                         refine=refine and n > 3, loss=loss,
                                         loss_scale=float(loss_scale),
                                         max_iterations=int(max_iterations))
@@ -317,7 +318,7 @@ def estimate_absolute_pose(
     n = int(u.shape[-2])
     if n == 3 or method == "p3p" or (method == "auto" and refine):
         # the native kernel runs the P3P initialisation (+ LM), and N = 3, in one call
-        nat = native_for(u, X, w)
+        nat = native_for(u, X, w) if native_camera(cam) else None
         if nat is not None:
             return native_estimate_pose(nat, cam, u, X, w, batch, refine=refine and n > 3,
                                         loss=loss, loss_scale=float(loss_scale),

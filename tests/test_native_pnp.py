@@ -366,3 +366,14 @@ def test_torch_with_grad_stays_on_reference():
 
     x = torch.zeros(3, 3, dtype=torch.float64, requires_grad=True)
     assert native_for(x) is None
+
+
+def test_thin_prism_and_tilted_cameras_take_the_reference_path():
+    from gavision.camera import Camera
+
+    cam = Camera(fx=800.0, fy=800.0, cx=320.0, cy=240.0, k1=-0.1, s1=1e-3, s3=-1e-3)
+    rng = np.random.default_rng(15)
+    u, X, _, _ = scene(rng, 3, 30, PINHOLE)
+    nat, ref = _public_vs_reference(absolute_pose.estimate_absolute_pose, u, X, cam)
+    np.testing.assert_array_equal(nat.rotor.components, ref.rotor.components)
+    np.testing.assert_array_equal(nat.translation, ref.translation)

@@ -24,9 +24,17 @@ from ..rotor import Rotor
 
 Array = Any
 
-__all__ = ["camera_params", "native_estimate_pose", "native_ransac_pose", "native_refine_pose"]
+__all__ = ["camera_params", "native_camera", "native_estimate_pose", "native_ransac_pose",
+           "native_refine_pose"]
 
 LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}
+
+
+def native_camera(cam: Camera) -> bool:
+    """Whether the kernels implement this camera's model: pinhole with the radial,
+    tangential and rational terms (k1..k6, p1, p2); thin-prism (s1..s4) and tilted-sensor
+    (tau_x, tau_y) cameras take the reference path."""
+    return not (getattr(cam, "is_thin_prism", False) or getattr(cam, "is_tilted", False))
 
 
 def camera_params(cam: Camera) -> np.ndarray:

@@ -43,7 +43,7 @@ from ..solvers.rigid import (
     weighted_moments,
 )
 from ..optim.lm_pose import refine_pose
-from ..optim.native_pose import native_ransac_pose
+from ..optim.native_pose import native_camera, native_ransac_pose
 from ..kernels.dispatch import native_for
 from ..results import AbsolutePoseEstimate, RigidEstimate, RotationEstimate
 from ..rotor import Rotor
@@ -694,7 +694,7 @@ def robust_estimate_absolute_pose(
     q = extra.get("quality")
     est = AbsolutePoseEstimator(camera, refine=refine, loss=loss, loss_scale=loss_scale)
     wu = None if weights is None else w
-    nat = native_for(u, X, wu, q)
+    nat = native_for(u, X, wu, q) if native_camera(est.camera) else None
     if nat is not None:
         # the whole loop (samples identical to the reference's) and the result in one call
         if opts.sampler == "prosac" and q is None and wu is None:
