@@ -4,7 +4,8 @@ machine and load: compare the ratios of one run).
     python benchmarks/pnp_native.py [--quick] [--out FILE.json]
 
 Rows: single problem N = 10 / 100 / 1000 (native estimate = P3P start + LM, one native
-call through the kernel bindings, vs cv2.solvePnP SQPNP and SQPNP + solvePnPRefineLM);
+call through the kernel bindings, and the public gavision.estimate_absolute_pose on the
+same data, vs cv2.solvePnP SQPNP and SQPNP + solvePnPRefineLM);
 batch 1000 x 100 (native batched vs a Python loop of SQPNP and kornia solve_pnp_dlt
 batched); RANSAC N = 1000 at 0 / 50 / 90 % outliers (native vs poselib
 estimate_absolute_pose and pycolmap estimate_and_refine_absolute_pose at the same
@@ -88,6 +89,12 @@ def main() -> None:
         row(f"single N={n}", "native estimate (P3P + LM)", median_time(call, rep),
             float(rot_err_deg(R_from_rotor(out[0][0]), R[0])), {"its": int(out[4][0])})
         x2, x3 = np.ascontiguousarray(u[0]), np.ascontiguousarray(X[0])
+        import gavision as gv
+
+        pub = lambda: gv.estimate_absolute_pose(x2, x3, cam)  # noqa: E731
+        est = pub()
+        row(f"single N={n}", "gavision.estimate_absolute_pose", median_time(pub, rep),
+            float(rot_err_deg(R_from_rotor(np.asarray(est.rotor.components)), R[0])))
         sq = lambda: cv2.solvePnP(x3, x2, K, None, flags=cv2.SOLVEPNP_SQPNP)  # noqa: E731
         ok, rv, tv = sq()
         row(f"single N={n}", "cv2 SQPNP", median_time(sq, rep), float(rot_err_deg(cv2.Rodrigues(rv)[0], R[0])))
