@@ -62,6 +62,8 @@ from .errors import NotUnitError, OptionError, ShapeError
 from .losses import check_loss
 from .metrics import noise_ratio
 from .optim.lm_pose import finish_pose, lm_pose, project_batch, refine_pose
+from .kernels.dispatch import native_for
+from .optim.native_pose import native_camera, native_estimate_pose, native_refine_pose
 from .pose import Pose
 from .results import AbsolutePoseEstimate
 from .robust.estimators import robust_estimate_absolute_pose
@@ -98,6 +100,23 @@ def _prepare(points2d: Any, points3d: Any, weights: Any) -> tuple[Array, Array, 
         min_points=3, what="absolute pose", default_weights=True,
     )
     return u, X, w, batch
+
+
+def _prepare_plain(points2d: Any, points3d: Any) -> tuple | None:
+    """``(u, X, batch)`` when both inputs are already numpy float64 arrays with the same
+    batch shape, N >= 3 and finite values (the common single-problem call: the checks of
+    :func:`_prepare` in a few microseconds, and what it would return), else None (then
+    :func:`_prepare` runs, converts, and raises the typed errors)."""
+    u, X = points2d, points3d
+    if type(u) is not np.ndarray or type(X) is not np.ndarray:
+        return None
+    if u.dtype != np.float64 or X.dtype != np.float64 or u.ndim < 2 or u.ndim != X.ndim:
+        return None
+    if u.shape[-1] != 2 or X.shape[-1] != 3 or u.shape[:-1] != X.shape[:-1] or u.shape[-2] < 3:
+        return None
+    if not (np.isfinite(u).all() and np.isfinite(X).all()):
+        return None
+    return u, X, tuple(u.shape[:-2])
 
 
 def _device(x: Array) -> Any:
@@ -332,8 +351,14 @@ def refine_absolute_pose(
     k = scale_factors(X, bounds=POSE_SCALE_BOUNDS)  # world scale: pixels are invariant to X -> X / k, t -> t / k
     if k is not None:
         X, t = X / k[..., None, None], t / k[..., None]
-    est = refine_pose(cam, u, X, w, R, t, loss=loss, loss_scale=loss_scale,
-                      max_iterations=max_iterations, tolerance=tolerance)
+    nat = native_for(u, X, w, R, t) if native_camera(cam) else None
+    if nat is not None:  # the same LM in one native call (optim/native_pose.py)
+        est = native_refine_pose(nat, cam, u, X, w, R, t, batch, loss=loss,
+                                 loss_scale=float(loss_scale), max_iterations=int(max_iterations),
+                                 tolerance=tolerance)
+    else:
+        est = refine_pose(cam, u, X, w, R, t, loss=loss, loss_scale=loss_scale,
+                          max_iterations=max_iterations, tolerance=tolerance)
     est = _unscale(est, k)
     # post-solve verification: a small reprojection error proves nothing when the points
     # cannot fix the pose (every pose on a family fits coincident or collinear points)
@@ -457,6 +482,25 @@ def _estimate(u: Array, X: Array, w: Array, batch: tuple, cam: Any, method: str,
     """Body of :func:`estimate_absolute_pose` on checked, scale-normalised arrays."""
     xp = _ns(u, X)
     n = int(u.shape[-2])
+    if n == 3 or method == "p3p" or (method == "auto" and refine):
+        # the native kernel runs the P3P initialisation (+ LM), and N = 3, in one call
+        nat = native_for(u, X, w) if native_camera(cam) else None
+        if nat is not None:
+            est = native_estimate_pose(nat, cam, u, X, w, batch, refine=refine and n > 3,
+                                       loss=loss, loss_scale=float(loss_scale),
+                                       max_iterations=int(max_iterations))
+            if n == 3:
+                return est
+            # the same post-solve checks as the reference path below
+            few = (distinct_points(X, w) < 4) & (est.status == int(Status.OK))
+            if bool(xp.any(few)):
+                st = xp.where(few, int(Status.DEGENERATE), est.status)
+                est = dataclasses.replace(est, status=st, success=st == int(Status.OK))
+            if refine:
+                est = _wider_search(cam, u, X, cam.unproject(u), w, est, loss, float(loss_scale),
+                                    max_iterations)
+            return est
+    xp = _ns(u, X)
     y = cam.unproject(u)
     dev = _device(u)
     zeros_i = xp.zeros(batch, dtype=xp.int64, device=dev)
