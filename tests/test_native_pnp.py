@@ -197,7 +197,8 @@ def test_estimate_masks_zero_weights_offsets_and_degenerate():
     assert out[3][1] == Status.INSUFFICIENT_WEIGHT and out[3][2] == Status.DEGENERATE
     # world coordinates of 1e6: R X + t cancels six digits, so pixels (and the rmse) agree
     # to ~1e-16 * 1e6 * fx / z ~ 1e-7 px
-    _compare_estimates(ref, out, tight_fraction=0.8, rmse_atol=1e-6)
+    # (the entry point's weight normalisation changes LM's stopping point by ~1e-9 here)
+    _compare_estimates(ref, out, tight_fraction=0.8, tight=1e-8, rmse_atol=1e-6)
 
 
 def test_estimate_behind_camera():
