@@ -19,6 +19,7 @@ from ..peers import Call, load
 __all__ = ["SUITES", "measure", "peer", "make_3d3d", "make_absolute_pose", "seed_for"]
 
 SUITES = ("core", "rotation", "rigid", "pnp", "ransac", "batch")
+SUITES += ("torch_",)  # torch CPU autograd rows (benchmarks/suites/torch_.py)
 
 try:
     from data_synth import make_3d3d, make_absolute_pose
