@@ -18,9 +18,9 @@ Solvers (:mod:`gavision.solvers.rigid`): the least-squares rotor is the
 largest eigenvector of Horn's K(H), found by QCP Newton iteration (branch-free,
 batched, float32-safe), element-wise on the entries of the moments: (P,)
 arrays for a batch, Python floats for one numpy problem (the same code; it
-saves the ~1 us per numpy call that dominates small problems). The private
-keyword ``_solver="qcp" | "eigh"`` pins QCP or a batched LAPACK ``eigh`` of K
-for tests (they agree to ~1e-15);
+saves the ~1 us per numpy call that dominates small problems). Tests pin QCP or a
+batched LAPACK ``eigh`` of K through the internal ``_closed_form`` (they agree to
+~1e-15);
 ``method="reciprocal"`` is the exact reciprocal-frame
 construction for three pairs. Degenerate data (collinear points, parallel
 vectors) give ``success=False`` and ``status=Status.DEGENERATE``, never an
@@ -30,21 +30,23 @@ exception.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import array_api_compat
 import numpy as np
 
 from . import _kernels as K
-from ._backend import as_float, as_floats, broadcast_batch, check_last_dim, eps, is_torch
+from ._backend import as_float, broadcast_batch, eps, is_torch
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .losses import check_loss, robust_weights
 from .metrics import relative_angle
+from .results import RigidEstimate, RotationEstimate
+from .robust.estimators import robust_estimate_rigid, robust_estimate_rotation
 from .rotor import Rotor
 from .solvers import rigid as _rigid
 from .solvers.rigid import fast_namespace
 from .status import Status
+from .validation import correspondences, status_codes
 
 Array = Any
 
@@ -58,68 +60,10 @@ __all__ = [
 ]
 
 METHODS = ("lsq", "reciprocal")
-# private ``_solver`` option: "auto" / "qcp" run QCP on the moment entries
-# (gavision.solvers.rigid.qcp_entries), "eigh" the batched LAPACK reference path
+# solvers of the internal fit (:func:`_closed_form`, tests pin one): "auto" / "qcp" run QCP
+# on the moment entries (gavision.solvers.rigid.qcp_entries), "eigh" the batched LAPACK
+# reference path
 _SOLVERS = ("auto", "qcp", "eigh")
-
-
-@dataclass(frozen=True, eq=False)
-class RotationEstimate:
-    """Result of :func:`estimate_rotation` (batch shape ``(...)``).
-
-    Attributes:
-        rotor: :class:`Rotor` of batch shape (...), dst ~ R src R~ (scalar >= 0).
-        rmse: (...) sqrt(sum w |dst - R src R~|^2 / sum w), units of the points.
-        success: (...) bool, ``status == Status.OK``.
-        status: (...) int64 :class:`Status` codes.
-        conditioning: (...) normalised eigengap of Horn's K in [0, 1]
-            (0 = the rotor is not unique; see :mod:`gavision.solvers.rigid`).
-            For ``method="reciprocal"``: |det| of the unit-normalised source frame.
-        weights: (..., N) the weights used (ones when none were given: then a
-            read-only broadcast view, as is ``inliers``).
-        inliers: (..., N) bool, ``weights > 0``.
-        num_inliers: (...) int64, number of inliers.
-        num_iterations: (...) int64, 0 for the closed forms, IRLS iterations for
-            :func:`refine_rigid`.
-    """
-
-    rotor: Rotor
-    rmse: Array
-    success: Array
-    status: Array
-    conditioning: Array
-    weights: Array
-    inliers: Array
-    num_inliers: Array
-    num_iterations: Array
-
-
-@dataclass(frozen=True, eq=False)
-class RigidEstimate(RotationEstimate):
-    """Result of :func:`estimate_rigid` / :func:`refine_rigid`: the fields of
-    :class:`RotationEstimate` plus
-
-    Attributes:
-        translation: (..., 3) t, units of ``dst``.
-        scale: (...) s (exactly 1 when ``scale=False``).
-
-    ``rmse`` is sqrt(sum w |dst - (s R src R~ + t)|^2 / sum w).
-    """
-
-    translation: Array
-    scale: Array
-
-    def apply(self, points: Array) -> Array:
-        """s R p R~ + t for points (..., M, 3) in the source frame."""
-        comps, t, s, p = as_floats(
-            ("rotor", "translation", "scale", "points"),
-            self.rotor.components,
-            self.translation,
-            self.scale,
-            points,
-        )
-        check_last_dim(p, "points", 3)
-        return s[..., None, None] * K.rotor_apply(comps[..., None, :], p) + t[..., None, :]
 
 
 # --------------------------------------------------------------------------
@@ -131,35 +75,10 @@ def _device(x: Array) -> Any:
 
 def _prepare(src: Any, dst: Any, weights: Any, min_points: int, what: str):
     """Convert and check shapes cheaply (finiteness of src/dst is checked on the sums)."""
-    if weights is None:
-        a, b = as_floats(("src", "dst"), src, dst)
-        w = None
-    else:
-        a, b, w = as_floats(("src", "dst", "weights"), src, dst, weights)
-    check_last_dim(a, "src", 3, min_ndim=2)
-    check_last_dim(b, "dst", 3, min_ndim=2)
-    n = a.shape[-2]
-    if b.shape[-2] != n:
-        raise ShapeError(
-            f"dst: expected the same number of points N as src ({n}), got shape {tuple(b.shape)}"
-        )
-    shapes = [tuple(a.shape[:-2]), tuple(b.shape[:-2])]
-    names = ["src", "dst"]
-    if w is not None:
-        if w.ndim < 1 or w.shape[-1] != n:
-            raise ShapeError(f"weights: expected shape (..., {n}), got {tuple(w.shape)}")
-        shapes.append(tuple(w.shape[:-1]))
-        names.append("weights")
-        xp = fast_namespace(w)
-        if not bool(xp.all((w >= 0) & (w < math.inf))):
-            if not bool(xp.all(xp.isfinite(w))):
-                raise NonFiniteError("weights: contains NaN or infinity")
-            raise OptionError("weights: expected non-negative values, got a negative weight")
-    if n < min_points:
-        raise ShapeError(f"src: {what} needs at least {min_points} points, got N = {n}")
-    batch = shapes[0] if all(x == shapes[0] for x in shapes) else broadcast_batch(names, *shapes)
-    if w is not None and tuple(w.shape[:-1]) != batch:
-        w = fast_namespace(w).broadcast_to(w, batch + (n,))
+    a, b, w, _, batch = correspondences(
+        src, dst, weights=weights, min_points=min_points, what=what, finite=False,
+        broadcast=False,
+    )
     return a, b, w, batch
 
 
@@ -169,12 +88,6 @@ def _check_sums(ga: Array, gb: Array) -> None:
         raise NonFiniteError("src: contains NaN or infinity (or values whose squares overflow)")
     if not bool(xp.all(xp.isfinite(gb))):
         raise NonFiniteError("dst: contains NaN or infinity (or values whose squares overflow)")
-
-
-def _check_solver(solver: str) -> str:
-    if solver not in _SOLVERS:
-        raise OptionError(f"_solver: expected one of {_SOLVERS}, got {solver!r}")
-    return solver
 
 
 # --------------------------------------------------------------------------
@@ -322,21 +235,12 @@ def _fit(a: Array, b: Array, w: Array | None, scale: bool, solver: str, rmse: bo
 
 
 def _status(xp: Any, cond: Array, nnz: Array, need: int, tol: float, finite: Any) -> Array:
-    if type(finite) is bool:  # one numpy problem: plain Python logic
-        if not finite:
-            code = Status.NON_FINITE
-        elif int(nnz) < need:
-            code = Status.INSUFFICIENT_WEIGHT
-        else:
-            code = Status.DEGENERATE if float(cond) < tol else Status.OK
-        return np.int64(int(code))
-    st = xp.where(
-        cond < tol,
-        xp.full(cond.shape, int(Status.DEGENERATE), dtype=xp.int64, device=_device(cond)),
-        xp.full(cond.shape, int(Status.OK), dtype=xp.int64, device=_device(cond)),
-    )
-    st = xp.where(nnz < need, xp.full_like(st, int(Status.INSUFFICIENT_WEIGHT)), st)
-    return xp.where(finite, st, xp.full_like(st, int(Status.NON_FINITE)))
+    # ``finite`` is a Python bool for one numpy problem (then so is every condition)
+    return status_codes(xp, [
+        ((not finite) if type(finite) is bool else ~finite, Status.NON_FINITE),
+        (nnz < need, Status.INSUFFICIENT_WEIGHT),
+        (cond < tol, Status.DEGENERATE),
+    ], like=cond)
 
 
 def _zeros_int(xp: Any, batch: tuple, like: Array) -> Array:
@@ -428,7 +332,6 @@ def estimate_rotation(
     *,
     method: str = "lsq",
     ransac: Any = None,
-    _solver: str = "auto",
 ) -> RotationEstimate:
     """Rotor R with dst_i ~ R src_i R~ (a rotation about the origin, no translation).
 
@@ -484,10 +387,8 @@ def estimate_rotation(
     if method not in METHODS:
         raise OptionError(f"method: expected one of {METHODS}, got {method!r}")
     if ransac is not None:
-        from .robust.estimators import robust_estimate_rotation
-
         return robust_estimate_rotation(src, dst, weights, ransac)
-    solver = _check_solver(_solver)
+    solver = "auto"
     if method == "reciprocal":
         return _rotation_reciprocal(src, dst, weights)
     fields, _, _ = _closed_form(
@@ -518,14 +419,12 @@ def _rotation_reciprocal(src: Any, dst: Any, weights: Any) -> RotationEstimate:
     rmse = _weighted_rmse(a, b, w, comps, None, None, None, wsum)
     inl, nnz = _count(xp, w, batch, 3, a)
     finite = xp.all(xp.isfinite(comps), axis=-1) & xp.isfinite(rmse)
-    st = xp.where(
-        valid,
-        xp.full(batch, int(Status.OK), dtype=xp.int64, device=_device(a)),
-        xp.full(batch, int(Status.DEGENERATE), dtype=xp.int64, device=_device(a)),
-    )
-    st = xp.where(reflection, xp.full_like(st, int(Status.REFLECTION)), st)
-    st = xp.where(nnz < 3, xp.full_like(st, int(Status.INSUFFICIENT_WEIGHT)), st)
-    st = xp.where(finite, st, xp.full_like(st, int(Status.NON_FINITE)))
+    st = status_codes(xp, [
+        (~finite, Status.NON_FINITE),
+        (nnz < 3, Status.INSUFFICIENT_WEIGHT),
+        (reflection, Status.REFLECTION),
+        (~valid, Status.DEGENERATE),
+    ], like=a)
     return RotationEstimate(
         rotor=Rotor(comps),
         rmse=rmse,
@@ -546,7 +445,6 @@ def estimate_rigid(
     *,
     scale: bool = False,
     ransac: Any = None,
-    _solver: str = "auto",
 ) -> RigidEstimate:
     """Rigid motion (or similarity) with dst_i ~ s R src_i R~ + t, least squares.
 
@@ -590,10 +488,8 @@ def estimate_rigid(
     if not isinstance(scale, bool):
         raise OptionError(f"scale: expected a bool, got {scale!r}")
     if ransac is not None:
-        from .robust.estimators import robust_estimate_rigid
-
         return robust_estimate_rigid(src, dst, weights, scale, ransac)
-    solver = _check_solver(_solver)
+    solver = "auto"
     fields, t, s = _closed_form(src, dst, weights, 3, "estimate_rigid", scale, solver, True)
     return RigidEstimate(**fields, translation=t, scale=s)
 
@@ -609,7 +505,6 @@ def refine_rigid(
     scale: bool = False,
     max_iterations: int = 50,
     tolerance: float | None = None,
-    _solver: str = "auto",
 ) -> RigidEstimate:
     """Robust rigid / similarity fit by iteratively reweighted least squares.
 
@@ -658,7 +553,7 @@ def refine_rigid(
         raise OptionError(f"scale: expected a bool, got {scale!r}")
     if init is not None and not isinstance(init, RigidEstimate):
         raise DTypeError(f"init: expected a RigidEstimate or None, got {type(init).__name__}")
-    solver = _check_solver(_solver)
+    solver = "auto"
     a, b, w0, batch = _prepare(src, dst, weights, 3, "refine_rigid")
     xp = fast_namespace(a, b)
     n = a.shape[-2]

@@ -192,7 +192,7 @@ def test_samples_distinct_valid_and_uniform():
 
 
 def test_prosac_starts_with_best_quality():
-    from gavision.robust.core import _prosac_table
+    from gavision.robust.sampling import _prosac_table
 
     n, s = 50, 3
     quality = np.random.default_rng(3).random((1, n))
@@ -626,22 +626,22 @@ def test_ransac_score_and_min_inliers(backend):
 
 def test_rigid_results_independent_of_rounds_and_blocks():
     # LO off: growing rounds and the scoring block size must not change anything
-    import gavision.robust.core as core
+    from gavision.kernels import tuning as core  # the block size is a tuning knob there
     from gavision.robust.estimators import robust_estimate_rigid
 
     rng = np.random.default_rng(50)
     src, dst, inl, _r, _t = _rigid_problem(rng, 300, 0.75, batch=(2,), noise=0.01)
     o = RansacOptions(threshold=0.05, local_optimization=False)
     ref = robust_estimate_rigid(src, dst, None, False, o)
-    old = core._SCORE_BLOCK
+    old = core.SCORE_BLOCK
     try:
         outs = []
         for h, blk in ((1000, old), (7, old), (100, 2**10), (100, 2**30)):
-            core._SCORE_BLOCK = blk
+            core.SCORE_BLOCK = blk
             outs.append(robust_estimate_rigid(src, dst, None, False,
                                               o.replace(hypotheses_per_round=h)))
     finally:
-        core._SCORE_BLOCK = old
+        core.SCORE_BLOCK = old
     for e in outs:
         np.testing.assert_array_equal(e.num_iterations, ref.num_iterations)
         np.testing.assert_array_equal(e.inliers, ref.inliers)
@@ -652,27 +652,21 @@ def test_rigid_results_independent_of_rounds_and_blocks():
 def test_lo_reuse_is_bit_identical():
     # the final step reuses LO's last refit / evaluation: same bits as recomputing them
     import gavision.robust.core as core
-    from gavision.robust.estimators import robust_estimate_rigid, robust_estimate_rotation
+    from gavision.robust.estimators import RigidEstimator, RotationEstimator
 
     rng = np.random.default_rng(51)
     src, dst, *_ = _rigid_problem(rng, 400, 0.5, batch=(3,), noise=0.01)
     o = RansacOptions(threshold=0.05)
-    try:
-        core._REUSE_LO = False
-        a = robust_estimate_rigid(src, dst, None, False, o)
-        ar = robust_estimate_rotation(src - src.mean(-2, keepdims=True),
-                                      dst - dst.mean(-2, keepdims=True), None, o)
-    finally:
-        core._REUSE_LO = True
-    b = robust_estimate_rigid(src, dst, None, False, o)
-    br = robust_estimate_rotation(src - src.mean(-2, keepdims=True),
-                                  dst - dst.mean(-2, keepdims=True), None, o)
-    for x, y in ((a, b), (ar, br)):
-        assert x.rotor.components.tobytes() == y.rotor.components.tobytes()
+    cs, cd = src - src.mean(-2, keepdims=True), dst - dst.mean(-2, keepdims=True)
+    for est, data in ((RigidEstimator(scale=False), (src, dst)), (RotationEstimator(), (cs, cd))):
+        x = core._ransac(est, data, o, reuse_lo=False)
+        y = core._ransac(est, data, o, reuse_lo=True)
+        assert np.asarray(x.model).tobytes() == np.asarray(y.model).tobytes()
         np.testing.assert_array_equal(x.inliers, y.inliers)
         np.testing.assert_array_equal(x.num_iterations, y.num_iterations)
-        assert np.asarray(x.rmse).tobytes() == np.asarray(y.rmse).tobytes()
-    assert b.success.all()
+        assert np.asarray(x.score).tobytes() == np.asarray(y.score).tobytes()
+        assert np.all(y.num_local_optimization_steps > 0)
+    assert bool(np.all(core._ransac(RigidEstimator(scale=False), (src, dst), o).success))
 
 
 def test_gemm_residual_kernels_match_direct_forms(backend):
