@@ -33,7 +33,7 @@ import torch
 
 from data_synth import make_3d3d
 from gavision import autograd as ga
-from gavision.autograd._ops import rotor_to_matrix
+from gavision.optim.implicit import rotor_to_matrix
 
 
 def features(src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:

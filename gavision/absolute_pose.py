@@ -54,9 +54,10 @@ from typing import Any
 import array_api_compat
 
 from ._backend import as_floats, check_finite, eps
-from .camera import as_camera
+from .camera import Camera, as_camera
 from .errors import OptionError, ShapeError
 from .losses import check_loss
+from .optim import compiled, implicit
 from .optim.lm_pose import finish_pose, lm_pose, refine_pose
 from .results import AbsolutePoseEstimate
 from .robust.estimators import robust_estimate_absolute_pose
@@ -189,6 +190,14 @@ def refine_absolute_pose(
     check_loss(loss, loss_scale)
     if int(max_iterations) < 1:
         raise OptionError(f"max_iterations: expected >= 1, got {max_iterations!r}")
+    if isinstance(camera, Camera) and compiled.compiling(points2d, points3d, weights):
+        return compiled.refine_absolute_pose(  # torch.compile: one node
+            points2d, points3d, camera, init, weights, loss, loss_scale, max_iterations,
+            tolerance)
+    if implicit.wants_grad(points2d, points3d, weights, camera):  # implicit-function backward
+        return implicit.refine_pose_with_grad(
+            refine_absolute_pose, points2d, points3d, camera, init, weights=weights, loss=loss,
+            loss_scale=loss_scale, max_iterations=max_iterations, tolerance=tolerance)
     u, X, w, batch = _prepare(points2d, points3d, weights)
     xp = _ns(u, X)
     cam = as_camera(camera)
@@ -268,6 +277,12 @@ def estimate_absolute_pose(
         >>> bool(est.success), bool(np.abs(est.translation).max() < 1e-8)
         (True, True)
     """
+    if implicit.wants_grad(points2d, points3d, weights, camera) and (
+            refine or ransac is not None or points2d.shape[-2] == 3):  # analytic backward
+        return implicit.pose_with_grad(
+            estimate_absolute_pose, refine_absolute_pose, points2d, points3d, camera,
+            method=method, refine=refine, ransac=ransac, weights=weights, loss=loss,
+            loss_scale=loss_scale, max_iterations=max_iterations)
     if ransac is not None:
         if weights is None:
             return robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine)
@@ -339,3 +354,6 @@ def estimate_absolute_pose(
     else:
         loss, loss_scale = "l2", 1.0
     return finish_pose(cam, u, X, w, R, t, status, its, loss, float(loss_scale))
+
+
+compiled.set_forward("refine_absolute_pose", refine_absolute_pose)

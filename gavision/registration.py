@@ -40,6 +40,7 @@ from ._backend import as_float, broadcast_batch, eps, is_torch
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .losses import check_loss, robust_weights
 from .metrics import relative_angle
+from .optim import compiled, implicit
 from .results import RigidEstimate, RotationEstimate
 from .robust.estimators import robust_estimate_rigid, robust_estimate_rotation
 from .rotor import Rotor
@@ -386,6 +387,8 @@ def estimate_rotation(
     """
     if method not in METHODS:
         raise OptionError(f"method: expected one of {METHODS}, got {method!r}")
+    if method == "lsq" and implicit.wants_grad(src, dst, weights):  # analytic backward
+        return implicit.rotation_with_grad(estimate_rotation, src, dst, weights, ransac=ransac)
     if ransac is not None:
         return robust_estimate_rotation(src, dst, weights, ransac)
     solver = "auto"
@@ -487,6 +490,11 @@ def estimate_rigid(
     """
     if not isinstance(scale, bool):
         raise OptionError(f"scale: expected a bool, got {scale!r}")
+    if ransac is None and compiled.compiling(src, dst, weights):  # torch.compile: one node
+        return compiled.estimate_rigid(src, dst, weights, scale)
+    if implicit.wants_grad(src, dst, weights):  # analytic backward
+        return implicit.rigid_with_grad(estimate_rigid, src, dst, weights, scale=scale,
+                                        ransac=ransac)
     if ransac is not None:
         return robust_estimate_rigid(src, dst, weights, scale, ransac)
     solver = "auto"
@@ -553,6 +561,10 @@ def refine_rigid(
         raise OptionError(f"scale: expected a bool, got {scale!r}")
     if init is not None and not isinstance(init, RigidEstimate):
         raise DTypeError(f"init: expected a RigidEstimate or None, got {type(init).__name__}")
+    if implicit.wants_grad(src, dst, weights):  # implicit-function backward
+        return implicit.refine_rigid_with_grad(
+            refine_rigid, src, dst, init, weights, loss=loss, loss_scale=loss_scale,
+            scale=scale, max_iterations=max_iterations, tolerance=tolerance)
     solver = "auto"
     a, b, w0, batch = _prepare(src, dst, weights, 3, "refine_rigid")
     xp = fast_namespace(a, b)
@@ -641,3 +653,5 @@ def refine_rigid(
         scale=s,
     )
 
+
+compiled.set_forward("estimate_rigid", estimate_rigid)

@@ -12,6 +12,7 @@ torch = pytest.importorskip("torch")
 
 import gavision as gv  # noqa: E402
 from gavision import autograd as ga  # noqa: E402
+from gavision.optim import implicit  # noqa: E402
 from gavision.status import Status  # noqa: E402
 
 from data_synth import make_3d3d, make_absolute_pose  # noqa: E402
@@ -163,8 +164,9 @@ def test_refine_rigid_parity():
 def test_issue_snippet_pnp_gradient_equals_finite_differences():
     q = make_absolute_pose(1, 8, pixel_noise=0.5, seed=10)
     points2d, points3d, K = q.points2d[0], q.points3d[0], q.K
+    # the issue's snippet, on the public entry point
     u = torch.tensor(points2d, requires_grad=True, device=DEV)
-    ga.estimate_absolute_pose(u, torch.tensor(points3d, device=DEV), K).rotor.components.sum().backward()
+    gv.estimate_absolute_pose(u, torch.tensor(points3d, device=DEV), K).rotor.components.sum().backward()
     assert torch.isfinite(u.grad).all()
 
     def f_np(px):
@@ -206,7 +208,9 @@ def test_pnp_gradcheck(case):
 
 @pytest.mark.parametrize("loss", ["huber", "cauchy"])
 def test_refine_absolute_pose_gradcheck(loss):
-    q = make_absolute_pose(2, 8, pixel_noise=2.0, outlier_ratio=0.25, seed=12)
+    # robust weights active (noise ~ loss_scale) but no gross outliers: with them the LM
+    # stops further from the optimum than finite differences of its forward can resolve
+    q = make_absolute_pose(2, 8, pixel_noise=2.0, seed=12)
     init = gv.estimate_absolute_pose(q.points2d, q.points3d, q.K)
     u, X = t64(q.points2d), t64(q.points3d)
     w = t64(np.random.default_rng(5).uniform(0.2, 1.0, (2, 8)))
@@ -237,8 +241,14 @@ def test_pnp_parity_and_refine_false_rejected():
     got = ga.estimate_absolute_pose(t64(q.points2d), t64(q.points3d), q.K)
     for x, y in zip(pose_fields(ref), pose_fields(got)):
         assert torch.equal(x, y.detach())
+    # refine=False: the initialiser's pose is no optimum; the implicit path refuses it, so
+    # the entry point keeps the traced path (finite gradients, no error)
     with pytest.raises(gv.OptionError, match="refine"):
-        ga.estimate_absolute_pose(t64(q.points2d), t64(q.points3d), q.K, refine=False)
+        implicit.pose_with_grad(gv.estimate_absolute_pose, gv.refine_absolute_pose,
+                                t64(q.points2d), t64(q.points3d), q.K, refine=False)
+    u = t64(q.points2d)
+    gv.estimate_absolute_pose(u, t64(q.points3d), q.K, refine=False).translation.sum().backward()
+    assert torch.isfinite(u.grad).all()
 
 
 # ------------------------------------------------------------------------------------------
@@ -290,3 +300,18 @@ def test_autograd_project_matches_camera_and_gradchecks_intrinsics():
                                rtol=0, atol=1e-10)
     f = lambda X, K, d: ga.project(X, K, d)  # noqa: E731
     assert gradcheck(f, (t64(X), t64(q.K), t64(q.dist)))
+
+
+# ------------------------------------------------------------------------------------------
+# torch.func.vmap: a clear error (the estimators are batched themselves)
+# ------------------------------------------------------------------------------------------
+def test_vmap_raises_a_clear_error():
+    p = make_3d3d(3, 6, seed=18)
+    a, b = torch.tensor(p.src, device=DEV), torch.tensor(p.dst, device=DEV)
+    with pytest.raises(gv.OptionError, match="vmap"):
+        torch.func.vmap(lambda x, y: gv.estimate_rigid(x, y).rotor.components)(a, b)
+    q = make_absolute_pose(2, 8, seed=19)
+    u, X = torch.tensor(q.points2d, device=DEV), torch.tensor(q.points3d, device=DEV)
+    init = (torch.tensor([1.0, 0, 0, 0], device=DEV), torch.tensor([0.0, 0, 5], device=DEV))
+    with pytest.raises(gv.OptionError, match="stack the problems"):
+        torch.func.vmap(lambda x, y: gv.refine_absolute_pose(x, y, q.K, init).translation)(u, X)

@@ -1,0 +1,827 @@
+"""Gradients of estimators without tracing their forward pass (torch, imported lazily).
+
+The public entry points call :func:`wants_grad` on their inputs; where a torch tensor
+requires grad, they run their own forward without autograd (native / fast path, values
+unchanged) and hand the estimate to one of the ``*_with_grad`` functions here, which attach
+an analytic backward:
+
+* closed forms (rotation, rigid, similarity): the derivative of the top eigenvector psi of
+  Horn's K(H) in the rotor basis (as roma's ``special_procrustes`` differentiates its SVD),
+
+      d psi = (lambda_1 I - K)^+ dK psi,       d lambda_1 = psi^T dK psi,
+
+  with the pseudo-inverse restricted to psi's complement and regularised,
+  gap / (gap^2 + eps^2): at 180 degrees nothing is special (K has no singularity there) and
+  a zero eigengap (collinear points, ``conditioning`` 0, DEGENERATE) gives a finite
+  gradient, never NaN. The gradient reaches the inputs through the weighted moments
+  (means, H = sum w (src - mean)(dst - mean)^T, G_a), a few traced O(N) torch operations;
+  s = lambda_1 / G_a and t = mean(dst) - s R mean(src) R~.
+* iterative optima (``refine_rigid``, ``refine_absolute_pose``, the LM of
+  ``estimate_absolute_pose``, the exact P3P for N = 3): the implicit function theorem. At
+  the optimum g(theta*, x) = d f / d theta = 0, so
+
+      d theta* / d x = -H^-1 d g / d x,        H = d g / d theta (the full Hessian of f),
+
+  with theta the pose's tangent (R <- exp(-I w / 2) R, t <- t + dt, s <- s (1 + sigma)) at
+  the solution and f the cost the forward minimised, a small pure-torch function of the
+  inputs (pixels, world points, weights, intrinsics fx fy cx cy and distortion). Backward,
+  for an output cotangent y: y_theta = (d outputs / d theta)^T y, v = H^-1 y_theta,
+  x_bar = -(d g / d x)^T v; H from d backward passes over the cost's double-backward graph
+  (the problems of a batch are independent, so one pass gives one row of every problem's
+  H), inverted by the same regularised eigen-solve (a singular H gives a finite gradient).
+  Exact at an exact optimum; where the forward stopped on a tolerance the gradient carries
+  an error of the order of that tolerance.
+* RANSAC: the inlier selection is not differentiated; the gradient is that of the final
+  fit on the selected inliers (weights x inlier mask), which the returned pose is.
+
+The forward passes are callables handed in by the entry points (this module sits below
+them and imports none of them).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Any, Callable, Sequence
+
+from .._backend import is_torch
+from ..camera import Camera, _parse_dist, as_camera
+from ..errors import OptionError
+from ..rotor import Rotor
+from ..status import Status
+
+
+class _Torch:
+    """torch, imported on first use (it is an optional dependency)."""
+
+    def __getattr__(self, name: str) -> Any:
+        import torch as _t
+
+        return getattr(_t, name)
+
+
+torch = _Torch()
+Tensor = Any
+
+
+def wants_grad(*xs: Any) -> bool:
+    """True when any argument is a torch tensor that requires grad (no torch import).
+
+    Raises:
+        OptionError: an argument is a ``torch.func.vmap`` batched tensor. The estimators
+            are batched already (leading axes of any shape) and take data-dependent
+            decisions per problem (convergence, RANSAC), which vmap cannot trace: stack
+            the problems on a leading axis instead.
+    """
+    grad = False
+    for x in xs:
+        if is_torch(x):
+            if torch._C._functorch.is_batchedtensor(x):
+                raise OptionError(
+                    "torch.func.vmap is not supported by gavision's estimators: they are "
+                    "batched already; stack the problems on a leading axis instead")
+            grad = grad or x.requires_grad
+    return grad
+
+
+
+def rotor_to_matrix(q: Tensor) -> Tensor:
+    """Rotation matrices (..., 3, 3) of unit rotors q (..., 4) = (s, b23, b31, b12).
+
+    The Hamilton quaternion of the same rotation is (s, -b23, -b31, -b12) (REFERENCE 1).
+    """
+    w, x, y, z = q[..., 0], -q[..., 1], -q[..., 2], -q[..., 3]
+    rows = [
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ]
+    return torch.stack(rows, dim=-1).reshape(q.shape[:-1] + (3, 3))
+
+
+def skew(v: Tensor) -> Tensor:
+    """[v]x (..., 3, 3) with [v]x p = v x p."""
+    z = torch.zeros_like(v[..., 0])
+    return torch.stack(
+        [z, -v[..., 2], v[..., 1], v[..., 2], z, -v[..., 0], -v[..., 1], v[..., 0], z], dim=-1
+    ).reshape(v.shape[:-1] + (3, 3))
+
+
+def tangent_rotation(omega: Tensor) -> Tensor:
+    """I + [w]x + [w]x^2 / 2: the rotation by the rotation vector w, exact to second
+    order at w = 0 (all the implicit backward needs: it is only evaluated at w = 0, where
+    the first and second derivatives of Rodrigues' formula are these)."""
+    s = skew(omega)
+    eye = torch.eye(3, dtype=omega.dtype, device=omega.device)
+    return eye + s + 0.5 * (s @ s)
+
+
+def left_tangent_rotor(omega: Tensor, q: Tensor) -> Tensor:
+    """exp(-I w / 2) q to first order in w: (1 - I w / 2) q (rotor product).
+
+    With psi = w0 + I v the even product is (w1 w2 - v1.v2) + I (w1 v2 + w2 v1 - v1 x v2).
+    """
+    v1 = -0.5 * omega
+    s2, v2 = q[..., :1], q[..., 1:]
+    s = s2 - (v1 * v2).sum(-1, keepdim=True)
+    v = v2 + s2 * v1 - torch.linalg.cross(v1, v2, dim=-1)
+    return torch.cat([s, v], dim=-1)
+
+
+_D = (1.0, -1.0, -1.0, -1.0)
+
+
+def horn_rotor_basis(h: Tensor) -> Tensor:
+    """Horn's K(H) (..., 4, 4) in the rotor basis (s, b23, b31, b12): D K D with
+    D = diag(1, -1, -1, -1). H = sum w src dst^T (..., 3, 3); the top eigenvector is the rotor
+    R maximising sum w dst . (R src R~), its eigenvalue the maximum."""
+    sxx, sxy, sxz = h[..., 0, 0], h[..., 0, 1], h[..., 0, 2]
+    syx, syy, syz = h[..., 1, 0], h[..., 1, 1], h[..., 1, 2]
+    szx, szy, szz = h[..., 2, 0], h[..., 2, 1], h[..., 2, 2]
+    # off-diagonal entries of row/column 0 change sign under D; the rest do not
+    k01, k02, k03 = -(syz - szy), -(szx - sxz), -(sxy - syx)
+    k12, k13, k23 = sxy + syx, szx + sxz, syz + szy
+    k00 = sxx + syy + szz
+    k11 = sxx - syy - szz
+    k22 = syy - sxx - szz
+    k33 = szz - sxx - syy
+    return torch.stack(
+        [k00, k01, k02, k03, k01, k11, k12, k13, k02, k12, k22, k23, k03, k13, k23, k33], dim=-1
+    ).reshape(h.shape[:-2] + (4, 4))
+
+
+def regularised_solve(h: Tensor, rhs: Tensor, rel: float) -> Tensor:
+    """x = sum_k mu_k / (mu_k^2 + eps^2) (v_k . rhs) v_k for symmetric h (B, d, d) = V mu V^T.
+
+    The inverse where h is well conditioned (relative change (eps / mu)^2), a smooth
+    pseudo-inverse where an eigenvalue vanishes (a zero eigenvalue contributes nothing), so
+    a degenerate problem gets a finite gradient instead of NaN. eps = rel * max |mu|.
+    """
+    h = 0.5 * (h + h.transpose(-1, -2))
+    mu, v = torch.linalg.eigh(h)
+    big = mu.abs().amax(dim=-1, keepdim=True)
+    e = rel * torch.where(big > 0, big, torch.ones_like(big))
+    inv = mu / (mu * mu + e * e)
+    c = (v.transpose(-1, -2) @ rhs[..., None])[..., 0] * inv
+    return (v @ c[..., None])[..., 0]
+
+
+def solve_rel(dtype: torch.dtype) -> float:
+    """Regularisation of :func:`regularised_solve`: far below the gradient's own accuracy."""
+    return 1e-10 if dtype == torch.float64 else 1e-5
+
+
+def robust_rho(sq: Tensor, loss: str, scale: float) -> Tensor:
+    """rho(r^2) of :mod:`gavision.losses`, written so that its first and second
+    derivatives are finite everywhere (no sqrt of 0 on the branch that is not taken)."""
+    c2 = float(scale) ** 2
+    if loss == "l2":
+        return sq
+    if loss == "huber":
+        outer = sq > c2
+        r = torch.sqrt(torch.where(outer, sq, torch.full_like(sq, c2)))
+        return torch.where(outer, 2.0 * float(scale) * r - c2, sq)
+    if loss == "cauchy":
+        return c2 * torch.log1p(sq / c2)
+    raise ValueError(loss)
+
+
+def robust_weight(sq: Tensor, loss: str, scale: float) -> Tensor:
+    """IRLS weight rho'(r^2) of :mod:`gavision.losses`, with finite derivatives."""
+    c2 = float(scale) ** 2
+    if loss == "l2":
+        return torch.ones_like(sq)
+    if loss == "huber":
+        outer = sq > c2
+        r = torch.sqrt(torch.where(outer, sq, torch.full_like(sq, c2)))
+        return torch.where(outer, float(scale) / r, torch.ones_like(sq))
+    if loss == "cauchy":
+        return 1.0 / (1.0 + sq / c2)
+    raise ValueError(loss)
+
+
+def flatten_batch(x: Tensor, batch: tuple, tail: tuple) -> Tensor:
+    """Broadcast x to batch + tail and flatten the batch to one axis."""
+    size = 1
+    for d in batch:
+        size *= int(d)
+    return x.broadcast_to(batch + tail).reshape((size,) + tail)
+
+
+def attach(value: Any, traced: Tensor) -> Tensor:
+    """``value`` (the forward's number, exactly) carrying the gradient of ``traced``."""
+    return value + (traced - traced.detach())
+
+
+
+class ImplicitProblem:
+    """What the implicit backward needs of one batched estimator.
+
+    Attributes:
+        dim: tangent dimension d (theta has shape (B, d)).
+        outputs: the forward's solution, a tuple of (B, ...) tensors (returned as they are).
+        cost: ``cost(theta (B, d), *inputs) -> scalar``: the sum over the batch of each
+            problem's cost at the solution moved by theta.
+        outputs_at: ``outputs_at(theta) -> tuple``: the outputs at the solution moved by
+            theta, correct to first order at theta = 0.
+    """
+
+    def __init__(self, dim: int, outputs: Sequence[Tensor],
+                 cost: Callable[..., Tensor], outputs_at: Callable[[Tensor], Sequence[Tensor]]):
+        self.dim = dim
+        self.outputs = tuple(outputs)
+        self.cost = cost
+        self.outputs_at = outputs_at
+
+
+@functools.lru_cache(maxsize=None)
+def _implicit_function() -> Any:
+  class _Implicit(torch.autograd.Function):
+      @staticmethod
+      def forward(ctx: Any, problem: ImplicitProblem, *inputs: Any) -> Any:
+          ctx.problem = problem
+          ctx.is_tensor = [is_torch(x) for x in inputs]
+          ctx.save_for_backward(*[x for x in inputs if is_torch(x)])
+          return tuple(o.detach().clone() for o in problem.outputs)
+
+      @staticmethod
+      def backward(ctx: Any, *grads: Any) -> Any:
+          problem: ImplicitProblem = ctx.problem
+          saved = iter(ctx.saved_tensors)
+          inputs = [next(saved) if t else None for t in ctx.is_tensor]
+          need = ctx.needs_input_grad[1:]
+          ref = problem.outputs[0]
+          b = int(ref.shape[0])
+          with torch.enable_grad():
+              xs = [
+                  x.detach().requires_grad_(bool(n)) if is_torch(x) else x
+                  for x, n in zip(inputs, need)
+              ]
+              theta = torch.zeros((b, problem.dim), dtype=ref.dtype, device=ref.device,
+                                  requires_grad=True)
+              outs = problem.outputs_at(theta)
+              cot = [torch.zeros_like(o) if gr is None else gr for o, gr in zip(outs, grads)]
+              (y_theta,) = torch.autograd.grad(outs, theta, cot, allow_unused=False)
+              f = problem.cost(theta, *xs)
+              (g,) = torch.autograd.grad(f, theta, create_graph=True)
+              rows = [
+                  torch.autograd.grad(g[:, k].sum(), theta, retain_graph=True)[0]
+                  for k in range(problem.dim)
+              ]
+              hess = torch.stack(rows, dim=1)
+              v = regularised_solve(hess.detach(), y_theta.detach(), solve_rel(ref.dtype))
+              wanted = [x for x, n in zip(xs, need) if n and is_torch(x)]
+              got = torch.autograd.grad(g, wanted, -v, allow_unused=True) if wanted else ()
+          out: list[Any] = [None]
+          it = iter(got)
+          for x, n in zip(xs, need):
+              if n and is_torch(x):
+                  gx = next(it)
+                  out.append(torch.zeros_like(x) if gx is None else gx)
+              else:
+                  out.append(None)
+          return tuple(out)
+
+  return _Implicit
+
+
+def implicit_outputs(problem: ImplicitProblem, *inputs: Any) -> tuple[Tensor, ...]:
+    """The problem's outputs, differentiable with respect to ``inputs`` by the implicit
+    function theorem (inputs that are not tensors, or None, are passed through)."""
+    return _implicit_function().apply(problem, *inputs)
+
+
+
+@functools.lru_cache(maxsize=None)
+def _top_eigenvector() -> Any:
+  class _TopEigenvector(torch.autograd.Function):
+      """(H (B, 3, 3), psi (B, 4) the forward's unit rotor) -> (psi, lambda_1 = psi^T K psi)."""
+
+      @staticmethod
+      def forward(ctx: Any, h: Tensor, psi: Tensor) -> Any:
+          k = horn_rotor_basis(h)
+          lam = torch.einsum("bi,bij,bj->b", psi, k, psi)
+          ctx.save_for_backward(h, psi, lam)
+          return psi.clone(), lam
+
+      @staticmethod
+      def backward(ctx: Any, g_psi: Tensor | None, g_lam: Tensor | None) -> Any:
+          h, psi, lam = ctx.saved_tensors
+          k = horn_rotor_basis(h)
+          b = int(psi.shape[0])
+          eye = torch.eye(4, dtype=h.dtype, device=h.device)
+          outer = psi[:, :, None] * psi[:, None, :]
+          grad_k = torch.zeros_like(k)
+          if g_psi is not None:
+              proj = eye - outer
+              rhs = (proj @ g_psi[:, :, None])[..., 0]
+              # lambda_1 I - K is positive semi-definite with psi in its null space; lifting psi
+              # by the spectral scale leaves the other eigenpairs (the gaps) untouched
+              scale = torch.linalg.matrix_norm(k).reshape(b, 1, 1)
+              scale = torch.where(scale > 0, scale, torch.ones_like(scale))
+              a = lam[:, None, None] * eye - k + scale * outer
+              m = regularised_solve(a, rhs, solve_rel(h.dtype))
+              m = (proj @ m[:, :, None])[..., 0]
+              mk = m[:, :, None] * psi[:, None, :]
+              grad_k = grad_k + 0.5 * (mk + mk.transpose(1, 2))
+          if g_lam is not None:
+              grad_k = grad_k + g_lam[:, None, None] * outer
+          with torch.enable_grad():
+              hh = h.detach().requires_grad_(True)
+              (grad_h,) = torch.autograd.grad(horn_rotor_basis(hh), hh, grad_k)
+          return grad_h, None
+
+  return _TopEigenvector
+
+
+def _requires_grad(*xs: Any) -> bool:
+    return any(is_torch(x) and x.requires_grad for x in xs)
+
+
+def _detached(x: Any) -> Any:
+    return x.detach() if is_torch(x) else x
+
+
+def _flat_inputs(src: Tensor, dst: Tensor, weights: Any, batch: tuple):
+    n = int(src.shape[-2])
+    a = flatten_batch(src, batch, (n, 3))
+    b = flatten_batch(dst.to(src.dtype), batch, (n, 3))
+    if weights is None:
+        w = torch.ones(a.shape[:-1], dtype=a.dtype, device=a.device)
+    else:
+        w = flatten_batch(torch.as_tensor(weights, dtype=a.dtype, device=a.device), batch, (n,))
+    return a, b, w
+
+
+def _moments(a: Tensor, b: Tensor, w: Tensor, center: bool):
+    wsum = w.sum(-1)
+    safe = torch.where(wsum > 0, wsum, torch.ones_like(wsum))
+    if center:
+        ma = (w[..., None] * a).sum(-2) / safe[:, None]
+        mb = (w[..., None] * b).sum(-2) / safe[:, None]
+        a = a - ma[:, None, :]
+        b = b - mb[:, None, :]
+    else:
+        ma = mb = None
+    h = torch.einsum("bn,bni,bnj->bij", w, a, b)
+    ga = (w[..., None] * a * a).sum((-1, -2))
+    return h, ga, ma, mb, wsum
+
+
+def _rmse(a: Tensor, b: Tensor, w: Tensor, q: Tensor, t: Tensor | None, s: Tensor | None,
+          wsum: Tensor) -> Tensor:
+    pred = a @ rotor_to_matrix(q).transpose(-1, -2)
+    if s is not None:
+        pred = pred * s[:, None, None]
+    if t is not None:
+        pred = pred + t[:, None, :]
+    ms = (w * ((b - pred) ** 2).sum(-1)).sum(-1) / torch.where(wsum > 0, wsum, torch.ones_like(wsum))
+    pos = ms > 0
+    return torch.sqrt(torch.where(pos, ms, torch.ones_like(ms))) * pos
+
+
+def _closed_form_grad(est: Any, src: Tensor, dst: Tensor, weights: Any, center: bool,
+                      scale: bool, weights_used: Any = None) -> dict:
+    """The differentiable fields of a closed-form estimate ``est`` (values unchanged)."""
+    comps = est.rotor.components
+    batch = tuple(comps.shape[:-1])
+    a, b, w = _flat_inputs(src, dst, weights if weights_used is None else weights_used, batch)
+    h, ga, ma, mb, wsum = _moments(a, b, w, center)
+    psi = comps.reshape(-1, 4).detach().to(a.dtype)
+    q, lam = _top_eigenvector().apply(h, psi)
+    ok = _differentiable(est.status).reshape(-1)
+    out: dict = {}
+    s = None
+    if center:
+        if scale:
+            s = lam / torch.where(ga > 0, ga, torch.ones_like(ga))
+            s = torch.where(ga > 0, s, torch.ones_like(s))
+        rm = (ma[:, None, :] @ rotor_to_matrix(q).transpose(-1, -2))[:, 0]
+        t = mb - (rm if s is None else s[:, None] * rm)
+        out["translation"] = attach(est.translation, t.reshape(batch + (3,)))
+        if s is not None:
+            out["scale"] = attach(est.scale, s.reshape(batch))
+    else:
+        t = None
+    rm_ = _rmse(a - ma[:, None, :] if center else a, b - mb[:, None, :] if center else b,
+                w, q, None, s, wsum)
+    out["rmse"] = attach(est.rmse, rm_.reshape(batch))
+    q = torch.where(ok[:, None], q, psi)
+
+    out["rotor"] = Rotor(q.reshape(batch + (4,)))
+    if "translation" in out:
+        out["translation"] = torch.where(ok.reshape(batch + (1,)), out["translation"],
+                                         est.translation)
+    return out
+
+
+def _replace(est: Any, fields: dict) -> Any:
+    import dataclasses
+
+    return dataclasses.replace(est, **fields)
+
+
+def rotation_with_grad(forward: Callable[..., Any], src: Tensor, dst: Tensor,
+                       weights: Tensor | None = None, *, method: str = "lsq",
+                       ransac: Any = None) -> Any:
+    """Differentiable :func:`gavision.estimate_rotation` (``forward``; torch tensors).
+
+    dst_i ~ R src_i R~ in the weighted least-squares sense; the same arguments, result
+    and failure rules as :func:`gavision.estimate_rotation` (same values: the forward is
+    that function, run without autograd). Gradients of ``rotor.components`` and ``rmse``
+    reach ``src`` (..., N, 3), ``dst`` (..., N, 3) and ``weights`` (..., N) through the
+    analytic derivative of Horn's top eigenvector (module docstring). With ``ransac``, the
+    inlier selection is not differentiated: the gradient is that of the weighted fit on the
+    selected inliers (weights x inlier mask), which the returned rotor solves.
+    ``method="reciprocal"`` (three exact pairs) is an explicit formula: differentiate it
+    by tracing, with :func:`gavision.estimate_rotation` on tensors that require grad.
+    """
+    _est = forward
+    if method != "lsq":
+        raise OptionError("method: the differentiable rotation fit supports 'lsq' only, "
+                          f"got {method!r}")
+    with torch.no_grad():
+        est = _est(_detached(src), _detached(dst), _detached(weights), ransac=ransac)
+    if not _requires_grad(src, dst, weights):
+        return est
+    if ransac is not None:
+        wu = est.weights if weights is None else weights * est.inliers.to(est.weights.dtype)
+        est = _refit_closed(forward, est, src, dst, wu, center=False, scale=False)
+        fields = _closed_form_grad(est, src, dst, None, False, False, weights_used=wu)
+    else:
+        fields = _closed_form_grad(est, src, dst, weights, False, False)
+    return _replace(est, fields)
+
+
+def rigid_with_grad(forward: Callable[..., Any], src: Tensor, dst: Tensor,
+                    weights: Tensor | None = None, *, scale: bool = False,
+                    ransac: Any = None) -> Any:
+    """Differentiable :func:`gavision.estimate_rigid` (``forward``; torch tensors).
+
+    dst_i ~ s R src_i R~ + t (least squares, Umeyama scale when ``scale``); arguments,
+    result and failure rules are those of :func:`gavision.estimate_rigid`, and so are the
+    values (the forward is that function run without autograd). Gradients of
+    ``rotor.components``, ``translation``, ``scale`` and ``rmse`` reach ``src``, ``dst``
+    and ``weights`` (analytic eigenvector derivative, module docstring); problems that did
+    not succeed get a zero gradient in rotor and translation except DEGENERATE ones, whose
+    gradient is finite (regularised) and flagged by ``conditioning``. With ``ransac`` the
+    inlier selection is not differentiated: the returned pose is the weighted fit on the
+    selected inliers and its gradient is that fit's.
+    """
+    _est = forward
+    with torch.no_grad():
+        est = _est(_detached(src), _detached(dst), _detached(weights), scale=scale,
+                   ransac=ransac)
+    if not _requires_grad(src, dst, weights):
+        return est
+    if ransac is not None:
+        wu = est.weights if weights is None else weights * est.inliers.to(est.weights.dtype)
+        est = _refit_closed(forward, est, src, dst, wu, center=True, scale=scale)
+        fields = _closed_form_grad(est, src, dst, None, True, scale, weights_used=wu)
+    else:
+        fields = _closed_form_grad(est, src, dst, weights, True, scale)
+    return _replace(est, fields)
+
+
+def _refit_closed(forward: Callable[..., Any], est: Any, src: Tensor, dst: Tensor, wu: Any,
+                  center: bool, scale: bool) -> Any:
+    """RANSAC's result with its pose replaced by the weighted fit on its inliers (the model
+    the gradient describes; equal to RANSAC's final refit when the inlier set is stable)."""
+    with torch.no_grad():
+        if center:
+            fit = forward(_detached(src), _detached(dst), _detached(wu), scale=scale)
+        else:
+            fit = forward(_detached(src), _detached(dst), _detached(wu))
+    ok = est.success
+    q = torch.where(ok[..., None], fit.rotor.components, est.rotor.components)
+    fields: dict = {"rotor": type(est.rotor)(q),
+                    "rmse": torch.where(ok, fit.rmse, est.rmse)}
+    if center:
+        fields["translation"] = torch.where(ok[..., None], fit.translation, est.translation)
+        fields["scale"] = torch.where(ok, fit.scale, est.scale)
+    return _replace(est, fields)
+
+
+def refine_rigid_with_grad(forward: Callable[..., Any], src: Tensor, dst: Tensor,
+                           init: Any = None, weights: Tensor | None = None, *,
+                           loss: str = "cauchy", loss_scale: float = 1.0, scale: bool = False,
+                           max_iterations: int = 50, tolerance: float | None = None) -> Any:
+    """Differentiable :func:`gavision.refine_rigid` (``forward``; torch tensors).
+
+    The forward is :func:`gavision.refine_rigid` without autograd (same arguments, result
+    and values). Gradients of ``rotor.components``, ``translation``, ``scale`` and
+    ``rmse`` reach ``src``, ``dst`` and ``weights`` by the implicit function theorem on
+    f(R, t, s) = sum w rho(|dst - (s R src R~ + t)|^2) at the returned optimum, the pose
+    in its tangent space (R <- exp(-I w / 2) R, t <- t + dt, s <- s (1 + sigma)):
+    d theta / d x = -H^-1 d g / d x. Exact at the optimum; a problem stopped by
+    ``max_iterations`` (NO_CONVERGENCE) gets the gradient of the optimum it approached.
+    The initial estimate ``init`` is not differentiated (the optimum does not depend on it).
+    """
+    _ref = forward
+    init_d = init
+    if init is not None:
+        init_d = _replace(init, {"rotor": type(init.rotor)(_detached(init.rotor.components)),
+                                 "translation": _detached(init.translation),
+                                 "scale": _detached(init.scale)})
+    with torch.no_grad():
+        est = _ref(_detached(src), _detached(dst), init_d, _detached(weights), loss=loss,
+                   loss_scale=loss_scale, scale=scale, max_iterations=max_iterations,
+                   tolerance=tolerance)
+    if not _requires_grad(src, dst, weights):
+        return est
+    comps = est.rotor.components
+    batch = tuple(comps.shape[:-1])
+    a, b, w = _flat_inputs(src, dst, weights, batch)
+    q0 = comps.reshape(-1, 4).detach()
+    t0 = est.translation.reshape(-1, 3).detach()
+    s0 = est.scale.reshape(-1).detach()
+    m0 = rotor_to_matrix(q0)
+    dim = 7 if scale else 6
+    loss_s = float(loss_scale)
+
+    def pose_at(theta: Tensor):
+        m = tangent_rotation(theta[:, :3]) @ m0
+        t = t0 + theta[:, 3:6]
+        s = s0 * (1.0 + theta[:, 6]) if scale else s0
+        return m, t, s
+
+    def cost(theta: Tensor, a: Tensor, b: Tensor, w: Tensor) -> Tensor:
+        m, t, s = pose_at(theta)
+        pred = s[:, None, None] * (a @ m.transpose(-1, -2)) + t[:, None, :]
+        sq = ((b - pred) ** 2).sum(-1)
+        return (w * robust_rho(sq, loss, loss_s)).sum()
+
+    def outputs_at(theta: Tensor):
+        q = left_tangent_rotor(theta[:, :3], q0)
+        s = s0 * (1.0 + theta[:, 6]) if scale else s0 + 0.0 * theta[:, 0]
+        return q, t0 + theta[:, 3:6], s
+
+    problem = ImplicitProblem(dim, (q0, t0, s0), cost, outputs_at)
+    q, t, s = implicit_outputs(problem, a, b, w)
+    ok = _differentiable(est.status, converged=False).reshape(-1)
+    q = torch.where(ok[:, None], q, q0)
+    t = torch.where(ok[:, None], t, t0)
+    s = torch.where(ok, s, s0)
+    # rmse as the forward reports it: with the final weights prior x rho'(r^2)
+    pred = s[:, None, None] * (a @ rotor_to_matrix(q).transpose(-1, -2)) + t[:, None, :]
+    sq = ((b - pred) ** 2).sum(-1)
+    wf = w * robust_weight(sq, loss, loss_s)
+    wsum = wf.sum(-1)
+    ms = (wf * sq).sum(-1) / torch.where(wsum > 0, wsum, torch.ones_like(wsum))
+    pos = ms > 0
+    rm_ = torch.sqrt(torch.where(pos, ms, torch.ones_like(ms))) * pos
+
+    fields = {
+        "rotor": Rotor(q.reshape(batch + (4,))),
+        "translation": t.reshape(batch + (3,)),
+        "scale": s.reshape(batch) if scale else est.scale,
+        "rmse": attach(est.rmse, rm_.reshape(batch)),
+    }
+    return _replace(est, fields)
+
+
+def _differentiable(status: Tensor, converged: bool = True) -> Tensor:
+    """Problems whose gradient is kept: OK and DEGENERATE (finite, regularised, flagged),
+    and NO_CONVERGENCE unless ``converged`` (the iterate is close to the optimum). Others
+    (too few points or inliers, non-finite) hold placeholder values: zero gradient."""
+
+    keep = (status == int(Status.OK)) | (status == int(Status.DEGENERATE))
+    if not converged:
+        keep = keep | (status == int(Status.NO_CONVERGENCE))
+    return keep
+
+
+_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+
+
+def _intrinsics(camera: Any, dist: Any, like: Tensor) -> tuple[Any, Tensor, bool]:
+    """(Camera of floats for the forward, parameter tensor (12,) for the backward, whether any
+    intrinsic requires grad)."""
+
+    if is_torch(camera):
+        # only fx, fy, cx, cy are read (perturbing the other entries changes nothing)
+        kd = camera.detach().to(torch.float64).cpu()
+        cam = as_camera(Camera(fx=float(kd[0, 0]), fy=float(kd[1, 1]), cx=float(kd[0, 2]),
+                               cy=float(kd[1, 2])))
+        if dist is not None:
+            cam = dataclasses.replace(cam, **dict(zip(_NAMES[4:], _dist_list(dist))))
+    else:
+        cam = as_camera(_detached(camera), _detached(dist))
+    fixed = torch.tensor([getattr(cam, n) for n in _NAMES], dtype=like.dtype, device=like.device)
+    grad = False
+    parts = [fixed[:4], fixed[4:]]
+    if is_torch(camera) and not isinstance(camera, Camera):
+        k = camera.to(like.dtype)
+        parts[0] = torch.stack([k[0, 0], k[1, 1], k[0, 2], k[1, 2]])
+        grad = grad or camera.requires_grad
+    if is_torch(dist):
+        d = dist.to(like.dtype).reshape(-1)
+        parts[1] = torch.cat([d, fixed[4 + d.shape[0]:]]) if d.shape[0] < 8 else d
+        grad = grad or dist.requires_grad
+    return cam, torch.cat(parts), grad
+
+
+def _dist_list(dist: Any) -> list:
+    return _parse_dist(_detached(dist))
+
+
+def _project(xc: Tensor, k: Tensor, distorted: bool, rational: bool) -> Tensor:
+    """Pixels (..., 2) of camera-frame points (..., 3) with intrinsics k (12,)."""
+    z = xc[..., 2]
+    zs = torch.where(z.abs() > 0, z, torch.ones_like(z))
+    xn, yn = xc[..., 0] / zs, xc[..., 1] / zs
+    if distorted:
+        k1, k2, p1, p2, k3, k4, k5, k6 = (k[i] for i in range(4, 12))
+        r2 = xn * xn + yn * yn
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        if rational:
+            radial = radial / (1.0 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+        xy = xn * yn
+        xd = xn * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xn * xn)
+        yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xy
+    else:
+        xd, yd = xn, yn
+    return torch.stack([k[0] * xd + k[2], k[1] * yd + k[3]], dim=-1)
+
+
+def project(points_in_cam: Tensor, camera: Any, dist: Tensor | None = None) -> Tensor:
+    """Pixels (..., 2) of camera-frame points (..., 3), differentiable in the points and in
+    the intrinsics: :meth:`gavision.Camera.project`'s model (pinhole + OpenCV distortion,
+    module docstring of :mod:`gavision.camera`) with ``camera`` a :class:`gavision.Camera`,
+    a (3, 3) K (tensor: differentiable fx, fy, cx, cy) and ``dist`` None or 4, 5 or 8
+    OpenCV coefficients (tensor: differentiable). Points need z != 0."""
+    x = torch.as_tensor(points_in_cam)
+    if not x.is_floating_point():
+        x = x.to(torch.float64)
+    cam, k, _ = _intrinsics(camera, dist, x)
+    return _project(x, k, cam.is_distorted or is_torch(dist), cam.is_rational
+                    or is_torch(dist) and dist.numel() == 8)
+
+
+def _keep(status: Tensor) -> Tensor:
+    """Problems whose gradient is kept: OK and NO_CONVERGENCE (near the optimum); the
+    others (behind the camera, too few points, non-finite, ...) get a zero gradient."""
+
+    return (status == int(Status.OK)) | (status == int(Status.NO_CONVERGENCE))
+
+
+def _attach_pose(est: Any, points2d: Tensor, points3d: Tensor, weights: Any, camera: Any,
+                 dist: Any, loss: str, loss_scale: float, keep: Tensor | None = None) -> Any:
+    """``est`` with rotor, translation and reprojection_rmse differentiable by the implicit
+    function theorem on the (loss, weights) reprojection cost at est's pose."""
+    comps = est.rotor.components
+    batch = tuple(comps.shape[:-1])
+    like = comps
+    n = int(points2d.shape[-2])
+    u = flatten_batch(torch.as_tensor(points2d).to(like.dtype), batch, (n, 2))
+    X = flatten_batch(torch.as_tensor(points3d).to(like.dtype), batch, (n, 3))
+    w = (torch.ones(u.shape[:-1], dtype=like.dtype, device=like.device) if weights is None
+         else flatten_batch(torch.as_tensor(weights).to(like.dtype), batch, (n,)))
+    cam, k, _ = _intrinsics(camera, dist, like)
+    distorted = cam.is_distorted or is_torch(dist)
+    rational = cam.is_rational or (is_torch(dist) and dist.numel() == 8)
+    q0 = comps.reshape(-1, 4).detach()
+    t0 = est.translation.reshape(-1, 3).detach()
+    m0 = rotor_to_matrix(q0)
+    scale = float(loss_scale)
+
+    def cost(theta: Tensor, u: Tensor, X: Tensor, w: Tensor, k: Tensor) -> Tensor:
+        m = tangent_rotation(theta[:, :3]) @ m0
+        xc = X @ m.transpose(-1, -2) + (t0 + theta[:, 3:])[:, None, :]
+        r = _project(xc, k, distorted, rational) - u
+        return (w * robust_rho((r * r).sum(-1), loss, scale)).sum()
+
+    def outputs_at(theta: Tensor):
+        return left_tangent_rotor(theta[:, :3], q0), t0 + theta[:, 3:]
+
+    problem = ImplicitProblem(6, (q0, t0), cost, outputs_at)
+    q, t = implicit_outputs(problem, u, X, w, k)
+    ok = (_keep(est.status) if keep is None else keep).reshape(-1)
+    q = torch.where(ok[:, None], q, q0)
+    t = torch.where(ok[:, None], t, t0)
+    # reprojection rmse over the points with non-zero weight (as the forward reports it)
+    xc = X @ rotor_to_matrix(q).transpose(-1, -2) + t[:, None, :]
+    r = _project(xc, k, distorted, rational) - u
+    act = (w > 0).to(like.dtype)
+    cnt = act.sum(-1)
+    ms = (act * (r * r).sum(-1)).sum(-1) / torch.where(cnt > 0, cnt, torch.ones_like(cnt))
+    pos = (ms > 0) & ok
+    rm_ = torch.sqrt(torch.where(pos, ms, torch.ones_like(ms))) * pos
+
+    return dataclasses.replace(
+        est,
+        rotor=Rotor(q.reshape(batch + (4,))),
+        translation=t.reshape(batch + (3,)),
+        reprojection_rmse=attach(est.reprojection_rmse, rm_.reshape(batch)),
+    )
+
+
+def _init_detached(init: Any) -> Any:
+
+    if isinstance(init, (tuple, list)) and len(init) == 2:
+        r, t = init
+        r = Rotor(_detached(r.components)) if isinstance(r, Rotor) else _detached(r)
+        return (r, _detached(t))
+    if dataclasses.is_dataclass(init) and hasattr(init, "rotor"):
+        return (Rotor(_detached(init.rotor.components)), _detached(init.translation))
+    return init
+
+
+def refine_pose_with_grad(forward: Callable[..., Any], points2d: Tensor, points3d: Tensor,
+                          camera: Any, init: Any, *, weights: Tensor | None = None,
+                          loss: str = "cauchy", loss_scale: float = 1.0,
+                          max_iterations: int = 100, tolerance: float | None = None,
+                          dist: Tensor | None = None) -> Any:
+    """Differentiable :func:`gavision.refine_absolute_pose` (``forward``; torch tensors).
+
+    Same arguments, result and values (the forward is that function without autograd),
+    plus ``dist``: OpenCV distortion coefficients to combine with a K given as ``camera``
+    (a tensor to differentiate them). ``rotor.components``, ``translation`` and
+    ``reprojection_rmse`` are differentiable in ``points2d`` (..., N, 2) pixels,
+    ``points3d`` (..., N, 3), ``weights`` (..., N) and the intrinsics (``camera`` a (3, 3)
+    tensor K: fx, fy, cx, cy; ``dist`` a tensor), by the implicit function theorem at the
+    LM optimum of sum w rho(|pi(R X R~ + t) - u|^2) (module docstring). ``init`` is not
+    differentiated. Problems that are not OK / NO_CONVERGENCE get a zero gradient.
+    """
+    _ref = forward
+    with torch.no_grad():
+        cam, _, grad_k = _intrinsics(camera, dist, torch.as_tensor(_detached(points2d)).double())
+        est = _ref(_detached(points2d), _detached(points3d), cam, _init_detached(init),
+                   weights=_detached(weights), loss=loss, loss_scale=loss_scale,
+                   max_iterations=max_iterations, tolerance=tolerance)
+    if not (_requires_grad(points2d, points3d, weights) or grad_k):
+        return est
+    return _attach_pose(est, points2d, points3d, weights, camera, dist, loss, loss_scale)
+
+
+def pose_with_grad(forward: Callable[..., Any], refine_fn: Callable[..., Any],
+                   points2d: Tensor, points3d: Tensor, camera: Any, *, method: str = "auto",
+                   refine: bool = True, ransac: Any = None, weights: Tensor | None = None,
+                   loss: str = "l2", loss_scale: float = 1.0, max_iterations: int = 100,
+                   dist: Tensor | None = None) -> Any:
+    """Differentiable :func:`gavision.estimate_absolute_pose` (``forward``, with
+    ``refine_fn`` = :func:`gavision.refine_absolute_pose` for the RANSAC refit)."""
+    return _pose_with_grad(forward, refine_fn, points2d, points3d, camera, method=method,
+                           refine=refine, ransac=ransac, weights=weights, loss=loss,
+                           loss_scale=loss_scale, max_iterations=max_iterations, dist=dist)
+
+
+def _pose_with_grad(forward: Callable[..., Any], refine_fn: Callable[..., Any],
+                    points2d: Tensor, points3d: Tensor, camera: Any, *, method: str,
+                    refine: bool, ransac: Any, weights: Any, loss: str, loss_scale: float,
+                    max_iterations: int, dist: Any) -> Any:
+    """Body of :func:`pose_with_grad`.
+
+    Same arguments, result and values (the forward is that function without autograd),
+    plus ``dist`` as in :func:`refine_absolute_pose`. Gradients of ``rotor.components``,
+    ``translation`` and ``reprojection_rmse`` reach pixels, world points, weights and
+    intrinsics by the implicit function theorem on the cost the final pose minimises:
+
+    * N >= 4 with ``refine``: the LM's sum w rho(r^2) with ``loss`` / ``loss_scale``;
+    * N == 3: the exact P3P solution is the zero of the reprojection error, so its
+      derivative is that of the l2 cost's optimum (a 6 x 6 system of full rank);
+    * ``ransac``: the inlier selection is not differentiated. The returned pose is the
+      final refinement on the selected inliers (weights x inlier mask; the robust loss of
+      the RANSAC refinement, Cauchy at 1 px, or l2 with ``refine=False``), polished from
+      RANSAC's pose to the optimum the gradient describes (equal to RANSAC's own pose to
+      the LM tolerance when its inlier set is stable).
+
+    Raises:
+        OptionError: ``refine=False`` with N >= 4 and no RANSAC: the initialiser's pose
+            (P3P on chosen triplets, or a truncated orthogonal iteration) is not the
+            optimum of a cost, so there is no implicit gradient; refine, or differentiate
+            by tracing.
+    """
+    _est, _ref = forward, refine_fn
+    with torch.no_grad():
+        cam, _, grad_k = _intrinsics(camera, dist, torch.as_tensor(_detached(points2d)).double())
+        kw = {} if weights is None else {"weights": _detached(weights)}
+        est = _est(_detached(points2d), _detached(points3d), cam, method=method, refine=refine,
+                   ransac=ransac, loss=loss, loss_scale=loss_scale,
+                   max_iterations=max_iterations, **kw)
+    if not (_requires_grad(points2d, points3d, weights) or grad_k):
+        return est
+    n = int(est.weights.shape[-1])
+    if ransac is None and n == 3:
+        keep = (est.status == int(Status.OK)) | (est.status == int(Status.DEGENERATE))
+        return _attach_pose(est, points2d, points3d, weights, camera, dist, "l2", 1.0, keep)
+    if ransac is None:
+        if not refine:
+            raise OptionError(
+                "refine: the differentiable estimate_absolute_pose needs refine=True for "
+                "N >= 4 (the initialiser's pose is not the optimum of a cost)")
+        return _attach_pose(est, points2d, points3d, weights, camera, dist, loss, loss_scale)
+    floss, fscale = ("cauchy", 1.0) if refine else ("l2", 1.0)
+    inl = est.inliers.to(est.translation.dtype)
+    wu = inl if weights is None else weights * inl
+    with torch.no_grad():
+        fit = _ref(_detached(points2d), _detached(points3d), cam,
+                   (est.rotor.components, est.translation), weights=_detached(wu),
+                   loss=floss, loss_scale=fscale, max_iterations=max_iterations)
+    ok = est.success
+    q = torch.where(ok[..., None], fit.rotor.components, est.rotor.components)
+    est = dataclasses.replace(
+        est, rotor=type(est.rotor)(q),
+        translation=torch.where(ok[..., None], fit.translation, est.translation),
+        reprojection_rmse=torch.where(ok, fit.reprojection_rmse, est.reprojection_rmse))
+    return _attach_pose(est, points2d, points3d, wu, camera, dist, floss, fscale, keep=ok)
