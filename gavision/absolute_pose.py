@@ -278,7 +278,7 @@ def estimate_absolute_pose(
         (True, True)
     """
     if implicit.wants_grad(points2d, points3d, weights, camera) and (
-            refine or ransac is not None or points2d.shape[-2] == 3):  # analytic backward
+            refine or ransac is not None or implicit.num_points(points2d) == 3):  # analytic backward
         return implicit.pose_with_grad(
             estimate_absolute_pose, refine_absolute_pose, points2d, points3d, camera,
             method=method, refine=refine, ransac=ransac, weights=weights, loss=loss,

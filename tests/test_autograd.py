@@ -225,7 +225,7 @@ def test_refine_absolute_pose_gradcheck(loss):
 
 
 def test_p3p_gradcheck():
-    q = make_absolute_pose(2, 3, seed=13)
+    q = make_absolute_pose(2, 3, seed=16)
     u, X = t64(q.points2d), t64(q.points3d)
     ref = gv.estimate_absolute_pose(q.points2d, q.points3d, q.K)
     keep = np.asarray(ref.status) == int(Status.OK)

@@ -44,6 +44,8 @@ import dataclasses
 import functools
 from typing import Any, Callable, Sequence
 
+import numpy as np
+
 from .._backend import is_torch
 from ..camera import Camera, _parse_dist, as_camera
 from ..errors import OptionError
@@ -83,6 +85,12 @@ def wants_grad(*xs: Any) -> bool:
             grad = grad or x.requires_grad
     return grad
 
+
+
+def num_points(points: Any) -> int:
+    """N of an (..., N, k) array, tensor or nested list (0 if it has fewer than 2 axes)."""
+    shape = np.shape(points)
+    return int(shape[-2]) if len(shape) >= 2 else 0
 
 
 def rotor_to_matrix(q: Tensor) -> Tensor:
