@@ -57,6 +57,7 @@ def _rows_rigid(ctx: Context, torch: Any, B: int, N: int, dtype: Any, tag: str) 
             if grad:
                 (est.rotor.components.sum() + est.translation.sum()).backward()
             return est
+        run()  # untimed warm-up: the first backward pays torch's lazy initialisation
         return Call(run, _pose_of)
 
     measure(ctx, library="gavision (torch)", method="autograd.estimate_rigid forward",
@@ -79,6 +80,7 @@ def _rows_rigid(ctx: Context, torch: Any, B: int, N: int, dtype: Any, tag: str) 
                 with torch.no_grad():
                     r, t = roma.rigid_points_registration(a, dst)
             return r, t
+        run()  # untimed warm-up
         return Call(run, lambda o: Pose(rotor=rotor_from_matrix(_np(o[0])),
                                         translation=_np(o[1])))
 
@@ -109,6 +111,7 @@ def _rows_pnp(ctx: Context, torch: Any, B: int, N: int, dtype: Any, tag: str) ->
             if grad:
                 (est.rotor.components.sum() + est.translation.sum()).backward()
             return est
+        run()  # untimed warm-up
         return Call(run, _pose_of)
 
     measure(ctx, library="gavision (torch)", method="autograd.estimate_absolute_pose forward",
@@ -133,6 +136,7 @@ def _rows_pnp(ctx: Context, torch: Any, B: int, N: int, dtype: Any, tag: str) ->
                 with torch.no_grad():
                     P = solve_pnp_dlt(X, uu, Kt)
             return P
+        run()  # untimed warm-up
         return Call(run, lambda P: Pose(rotor=rotor_from_matrix(_np(P[..., :3])),
                                         translation=_np(P[..., 3])))
 
@@ -156,8 +160,6 @@ def _rows_rotations(ctx: Context, torch: Any, B: int, dtype: Any, tag: str) -> N
     # the same rotations for kornia: Hamilton wxyz = (s, -b23, -b31, -b12)
     wxyz = comps * torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=dtype)
     wxyz2 = comps2 * torch.tensor([1.0, -1.0, -1.0, -1.0], dtype=dtype)
-    case = f"rotations {tag} B={B}"
-    common = dict(suite=NAME, case=case, params={"B": B, "dtype": tag}, problems_per_call=B)
     try:
         import kornia.geometry.conversions as kc
         from kornia.geometry.liegroup import So3
@@ -191,6 +193,9 @@ def _rows_rotations(ctx: Context, torch: Any, B: int, dtype: Any, tag: str) -> N
                         return fn()
                 return Call(run, lambda _: None)
             return b
+        # one case per operation, so the speed-up column compares the same operation
+        common = dict(suite=NAME, case=f"rotations {tag} B={B}: {op}",
+                      params={"B": B, "dtype": tag, "op": op}, problems_per_call=B)
         measure(ctx, library="gavision (torch)", method=f"Rotor {op}", build=build(ours),
                 reference=True, **common)
         if theirs:

@@ -272,11 +272,7 @@ def _implicit_function() -> Any:
               (y_theta,) = torch.autograd.grad(outs, theta, cot, allow_unused=False)
               f = problem.cost(theta, *xs)
               (g,) = torch.autograd.grad(f, theta, create_graph=True)
-              rows = [
-                  torch.autograd.grad(g[:, k].sum(), theta, retain_graph=True)[0]
-                  for k in range(problem.dim)
-              ]
-              hess = torch.stack(rows, dim=1)
+              hess = _hessian_rows(g, theta, problem.dim)
               v = regularised_solve(hess.detach(), y_theta.detach(), solve_rel(ref.dtype))
               wanted = [x for x, n in zip(xs, need) if n and is_torch(x)]
               got = torch.autograd.grad(g, wanted, -v, allow_unused=True) if wanted else ()
@@ -291,6 +287,14 @@ def _implicit_function() -> Any:
           return tuple(out)
 
   return _Implicit
+
+
+def _hessian_rows(g: Tensor, theta: Tensor, d: int) -> Tensor:
+    """H (B, d, d) with H[b, k] = d g[b, k] / d theta[b]: d backward passes, each giving row
+    k of every problem's H (the problems are independent). (A single vmapped pass,
+    ``is_grads_batched``, measured 1.5x slower on the PnP cost.)"""
+    rows = [torch.autograd.grad(g[:, k].sum(), theta, retain_graph=True)[0] for k in range(d)]
+    return torch.stack(rows, dim=1)
 
 
 def implicit_outputs(problem: ImplicitProblem, *inputs: Any) -> tuple[Tensor, ...]:
