@@ -315,3 +315,14 @@ def test_vmap_raises_a_clear_error():
     init = (torch.tensor([1.0, 0, 0, 0], device=DEV), torch.tensor([0.0, 0, 5], device=DEV))
     with pytest.raises(gv.OptionError, match="stack the problems"):
         torch.func.vmap(lambda x, y: gv.refine_absolute_pose(x, y, q.K, init).translation)(u, X)
+
+
+def test_thin_prism_projection_and_tilt_rejected():
+    cam = gv.Camera(fx=500.0, fy=520.0, cx=320.0, cy=240.0, k1=-0.1, p1=1e-3, s1=2e-3,
+                    s2=-1e-3, s3=1e-3, s4=5e-4)
+    X = np.random.default_rng(8).uniform(-1, 1, (6, 3)) + [0, 0, 4]
+    np.testing.assert_allclose(ga.project(torch.tensor(X), cam).numpy(), cam.project(X),
+                               rtol=0, atol=1e-10)
+    tilted = gv.Camera(fx=500.0, fy=500.0, cx=320.0, cy=240.0, tau_x=0.01)
+    with pytest.raises(gv.OptionError, match="tilt"):
+        ga.project(torch.tensor(X), tilted)

@@ -25,7 +25,8 @@ from ..rotor import Rotor
 
 _FORWARD: dict[str, Callable[..., Any]] = {}
 _STATE: dict[str, Any] = {"torch": None, "ops": None}
-_CAMERA = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+_CAMERA = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6", "s1", "s2",
+           "s3", "s4", "tau_x", "tau_y")
 
 
 def set_forward(name: str, fn: Callable[..., Any]) -> None:

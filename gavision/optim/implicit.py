@@ -47,7 +47,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .._backend import is_torch
-from ..camera import Camera, _parse_dist, as_camera
+from ..camera import _DIST_NAMES, Camera, _parse_dist, as_camera
 from ..errors import OptionError
 from ..rotor import Rotor
 from ..status import Status
@@ -530,11 +530,7 @@ def refine_rigid_with_grad(forward: Callable[..., Any], src: Tensor, dst: Tensor
     The initial estimate ``init`` is not differentiated (the optimum does not depend on it).
     """
     _ref = forward
-    init_d = init
-    if init is not None:
-        init_d = _replace(init, {"rotor": type(init.rotor)(_detached(init.rotor.components)),
-                                 "translation": _detached(init.translation),
-                                 "scale": _detached(init.scale)})
+    init_d = init  # not differentiated (the optimum does not depend on it): no graph under no_grad
     with torch.no_grad():
         est = _ref(_detached(src), _detached(dst), init_d, _detached(weights), loss=loss,
                    loss_scale=loss_scale, scale=scale, max_iterations=max_iterations,
@@ -603,7 +599,8 @@ def _differentiable(status: Tensor, converged: bool = True) -> Tensor:
     return keep
 
 
-_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6")
+_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6",
+          "s1", "s2", "s3", "s4")
 
 
 def _intrinsics(camera: Any, dist: Any, like: Tensor) -> tuple[Any, Tensor, bool]:
@@ -616,7 +613,7 @@ def _intrinsics(camera: Any, dist: Any, like: Tensor) -> tuple[Any, Tensor, bool
         cam = as_camera(Camera(fx=float(kd[0, 0]), fy=float(kd[1, 1]), cx=float(kd[0, 2]),
                                cy=float(kd[1, 2])))
         if dist is not None:
-            cam = dataclasses.replace(cam, **dict(zip(_NAMES[4:], _dist_list(dist))))
+            cam = dataclasses.replace(cam, **dict(zip(_DIST_NAMES, _dist_list(dist))))
     else:
         cam = as_camera(_detached(camera), _detached(dist))
     fixed = torch.tensor([getattr(cam, n) for n in _NAMES], dtype=like.dtype, device=like.device)
@@ -628,8 +625,12 @@ def _intrinsics(camera: Any, dist: Any, like: Tensor) -> tuple[Any, Tensor, bool
         grad = grad or camera.requires_grad
     if is_torch(dist):
         d = dist.to(like.dtype).reshape(-1)
-        parts[1] = torch.cat([d, fixed[4 + d.shape[0]:]]) if d.shape[0] < 8 else d
+        d = d[:12]  # tilt (tau_x, tau_y) is rejected below
+        parts[1] = torch.cat([d, fixed[4 + d.shape[0]:]]) if d.shape[0] < 12 else d
         grad = grad or dist.requires_grad
+    if cam.tau_x != 0.0 or cam.tau_y != 0.0:
+        raise OptionError("camera: the differentiable projection does not model the tilted "
+                          "sensor (tau_x, tau_y); use a camera without tilt")
     return cam, torch.cat(parts), grad
 
 
@@ -643,7 +644,7 @@ def _project(xc: Tensor, k: Tensor, distorted: bool, rational: bool) -> Tensor:
     zs = torch.where(z.abs() > 0, z, torch.ones_like(z))
     xn, yn = xc[..., 0] / zs, xc[..., 1] / zs
     if distorted:
-        k1, k2, p1, p2, k3, k4, k5, k6 = (k[i] for i in range(4, 12))
+        k1, k2, p1, p2, k3, k4, k5, k6, s1, s2, s3, s4 = (k[i] for i in range(4, 16))
         r2 = xn * xn + yn * yn
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
         if rational:
@@ -651,6 +652,8 @@ def _project(xc: Tensor, k: Tensor, distorted: bool, rational: bool) -> Tensor:
         xy = xn * yn
         xd = xn * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xn * xn)
         yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xy
+        xd = xd + r2 * (s1 + s2 * r2)  # thin prism
+        yd = yd + r2 * (s3 + s4 * r2)
     else:
         xd, yd = xn, yn
     return torch.stack([k[0] * xd + k[2], k[1] * yd + k[3]], dim=-1)
@@ -667,7 +670,7 @@ def project(points_in_cam: Tensor, camera: Any, dist: Tensor | None = None) -> T
         x = x.to(torch.float64)
     cam, k, _ = _intrinsics(camera, dist, x)
     return _project(x, k, cam.is_distorted or is_torch(dist), cam.is_rational
-                    or is_torch(dist) and dist.numel() == 8)
+                    or is_torch(dist) and dist.numel() >= 8)
 
 
 def _keep(status: Tensor) -> Tensor:
@@ -691,7 +694,7 @@ def _attach_pose(est: Any, points2d: Tensor, points3d: Tensor, weights: Any, cam
          else flatten_batch(torch.as_tensor(weights).to(like.dtype), batch, (n,)))
     cam, k, _ = _intrinsics(camera, dist, like)
     distorted = cam.is_distorted or is_torch(dist)
-    rational = cam.is_rational or (is_torch(dist) and dist.numel() == 8)
+    rational = cam.is_rational or (is_torch(dist) and dist.numel() >= 8)
     q0 = comps.reshape(-1, 4).detach()
     t0 = est.translation.reshape(-1, 3).detach()
     m0 = rotor_to_matrix(q0)
