@@ -116,7 +116,7 @@ def estimate_rigid(src: Any, dst: Any, weights: Any, scale: bool) -> RigidEstima
     """:func:`gavision.estimate_rigid` (no RANSAC) as one custom-op node."""
     out = _STATE["ops"][0](src, dst, weights, scale)
     c, t, s, rmse, ok, st, cond, w, inl, nin, its = out
-    return RigidEstimate(rotor=Rotor(c), rmse=rmse, success=ok, status=st, conditioning=cond,
+    return RigidEstimate(rotor=Rotor._unit(c), rmse=rmse, success=ok, status=st, conditioning=cond,
                          weights=w, inliers=inl, num_inliers=nin, num_iterations=its,
                          translation=t, scale=s)
 
@@ -135,7 +135,7 @@ def refine_absolute_pose(points2d: Any, points3d: Any, camera: Camera, init: Any
     out = _STATE["ops"][1](points2d, points3d, intr, r, t, weights, loss, float(loss_scale),
                            int(max_iterations), None if tolerance is None else float(tolerance))
     c, tt, rmse, ok, st, its, w, inl, nin = out
-    return AbsolutePoseEstimate(rotor=Rotor(c), translation=tt, reprojection_rmse=rmse,
+    return AbsolutePoseEstimate(rotor=Rotor._unit(c), translation=tt, reprojection_rmse=rmse,
                                 success=ok, status=st, num_iterations=its, weights=w,
                                 inliers=inl, num_inliers=nin)
 

@@ -420,7 +420,7 @@ def _closed_form_grad(est: Any, src: Tensor, dst: Tensor, weights: Any, center: 
     out["rmse"] = attach(est.rmse, rm_.reshape(batch))
     q = torch.where(ok[:, None], q, psi)
 
-    out["rotor"] = Rotor(q.reshape(batch + (4,)))
+    out["rotor"] = Rotor._unit(q.reshape(batch + (4,)))
     if "translation" in out:
         out["translation"] = torch.where(ok.reshape(batch + (1,)), out["translation"],
                                          est.translation)
@@ -506,7 +506,7 @@ def _refit_closed(forward: Callable[..., Any], est: Any, src: Tensor, dst: Tenso
             fit = forward(_detached(src), _detached(dst), _detached(wu))
     ok = est.success
     q = torch.where(ok[..., None], fit.rotor.components, est.rotor.components)
-    fields: dict = {"rotor": type(est.rotor)(q),
+    fields: dict = {"rotor": Rotor._unit(q),
                     "rmse": torch.where(ok, fit.rmse, est.rmse)}
     if center:
         fields["translation"] = torch.where(ok[..., None], fit.translation, est.translation)
@@ -580,7 +580,7 @@ def refine_rigid_with_grad(forward: Callable[..., Any], src: Tensor, dst: Tensor
     rm_ = torch.sqrt(torch.where(pos, ms, torch.ones_like(ms))) * pos
 
     fields = {
-        "rotor": Rotor(q.reshape(batch + (4,))),
+        "rotor": Rotor._unit(q.reshape(batch + (4,))),
         "translation": t.reshape(batch + (3,)),
         "scale": s.reshape(batch) if scale else est.scale,
         "rmse": attach(est.rmse, rm_.reshape(batch)),
@@ -725,7 +725,7 @@ def _attach_pose(est: Any, points2d: Tensor, points3d: Tensor, weights: Any, cam
 
     return dataclasses.replace(
         est,
-        rotor=Rotor(q.reshape(batch + (4,))),
+        rotor=Rotor._unit(q.reshape(batch + (4,))),
         translation=t.reshape(batch + (3,)),
         reprojection_rmse=attach(est.reprojection_rmse, rm_.reshape(batch)),
     )
@@ -735,10 +735,10 @@ def _init_detached(init: Any) -> Any:
 
     if isinstance(init, (tuple, list)) and len(init) == 2:
         r, t = init
-        r = Rotor(_detached(r.components)) if isinstance(r, Rotor) else _detached(r)
+        r = Rotor._unit(_detached(r.components)) if isinstance(r, Rotor) else _detached(r)
         return (r, _detached(t))
     if dataclasses.is_dataclass(init) and hasattr(init, "rotor"):
-        return (Rotor(_detached(init.rotor.components)), _detached(init.translation))
+        return (Rotor._unit(_detached(init.rotor.components)), _detached(init.translation))
     return init
 
 
@@ -836,7 +836,7 @@ def _pose_with_grad(forward: Callable[..., Any], refine_fn: Callable[..., Any],
     ok = est.success
     q = torch.where(ok[..., None], fit.rotor.components, est.rotor.components)
     est = dataclasses.replace(
-        est, rotor=type(est.rotor)(q),
+        est, rotor=Rotor._unit(q),
         translation=torch.where(ok[..., None], fit.translation, est.translation),
         reprojection_rmse=torch.where(ok, fit.reprojection_rmse, est.reprojection_rmse))
     return _attach_pose(est, points2d, points3d, wu, camera, dist, floss, fscale, keep=ok)
