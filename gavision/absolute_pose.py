@@ -57,13 +57,14 @@ import array_api_compat
 import numpy as np
 
 from ._backend import as_floats, check_finite, eps
-from .camera import as_camera
+from .camera import Camera, as_camera
 from .errors import NotUnitError, OptionError, ShapeError
 from .losses import check_loss
 from .metrics import noise_ratio
 from .optim.lm_pose import finish_pose, lm_pose, project_batch, refine_pose
 from .kernels.dispatch import native_for
 from .optim.native_pose import native_camera, native_estimate_pose, native_refine_pose
+from .optim import compiled, implicit
 from .pose import Pose
 from .results import AbsolutePoseEstimate
 from .robust.estimators import robust_estimate_absolute_pose
@@ -344,6 +345,14 @@ def refine_absolute_pose(
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
     tolerance = check_tolerance("tolerance", tolerance)
+    if isinstance(camera, Camera) and compiled.compiling(points2d, points3d, weights):
+        return compiled.refine_absolute_pose(  # torch.compile: one node
+            points2d, points3d, camera, init, weights, loss, loss_scale, max_iterations,
+            tolerance)
+    if implicit.wants_grad(points2d, points3d, weights, camera):  # implicit-function backward
+        return implicit.refine_pose_with_grad(
+            refine_absolute_pose, points2d, points3d, camera, init, weights=weights, loss=loss,
+            loss_scale=loss_scale, max_iterations=max_iterations, tolerance=tolerance)
     u, X, w, batch = _prepare(points2d, points3d, weights)
     xp = _ns(u, X)
     cam = as_camera(camera)
@@ -459,6 +468,12 @@ def estimate_absolute_pose(
     check_bool("refine", refine)
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
+    if implicit.wants_grad(points2d, points3d, weights, camera) and (
+            refine or ransac is not None or implicit.num_points(points2d) == 3):  # analytic backward
+        return implicit.pose_with_grad(
+            estimate_absolute_pose, refine_absolute_pose, points2d, points3d, camera,
+            method=method, refine=refine, ransac=ransac, weights=weights, loss=loss,
+            loss_scale=loss_scale, max_iterations=max_iterations)
     if ransac is not None:
         if weights is None:
             est = robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine)
@@ -562,3 +577,6 @@ def _estimate(u: Array, X: Array, w: Array, batch: tuple, cam: Any, method: str,
     if refine:
         est = _wider_search(cam, u, X, y, w, est, loss, float(loss_scale), max_iterations)
     return est
+
+
+compiled.set_forward("refine_absolute_pose", refine_absolute_pose)

@@ -44,6 +44,7 @@ from .kernels import native3d
 from .kernels.dispatch import native_for
 from .losses import check_loss, robust_weights
 from .metrics import noise_ratio, relative_angle
+from .optim import compiled, implicit
 from .pose import Pose, Similarity
 from .results import RigidEstimate, RotationEstimate
 from .robust.estimators import robust_estimate_rigid, robust_estimate_rotation
@@ -615,6 +616,8 @@ def estimate_rotation(
         (True, 0.0)
     """
     check_choice("method", method, METHODS)
+    if method == "lsq" and implicit.wants_grad(src, dst, weights):  # analytic backward
+        return implicit.rotation_with_grad(estimate_rotation, src, dst, weights, ransac=ransac)
     if ransac is not None:
         return _with_noise(robust_estimate_rotation(src, dst, weights, ransac), noise, 3)
     if method == "lsq":
@@ -739,6 +742,11 @@ def estimate_rigid(
     """
     check_bool("scale", scale)
     params = 7 if scale else 6
+    if ransac is None and compiled.compiling(src, dst, weights):  # torch.compile: one node
+        return compiled.estimate_rigid(src, dst, weights, scale)
+    if implicit.wants_grad(src, dst, weights):  # analytic backward
+        return implicit.rigid_with_grad(estimate_rigid, src, dst, weights, scale=scale,
+                                        ransac=ransac)
     if ransac is not None:
         return _with_noise(robust_estimate_rigid(src, dst, weights, scale, ransac), noise, params)
     nat = _single_native(src, dst, weights, 3)
@@ -828,6 +836,10 @@ def refine_rigid(
     max_iterations = check_int("max_iterations", max_iterations, 1)
     check_bool("scale", scale)
     tolerance = check_tolerance("tolerance", tolerance)
+    if implicit.wants_grad(src, dst, weights):  # implicit-function backward
+        return implicit.refine_rigid_with_grad(
+            refine_rigid, src, dst, init, weights, loss=loss, loss_scale=loss_scale,
+            scale=scale, max_iterations=max_iterations, tolerance=tolerance)
     if isinstance(init, Similarity):
         init = SimpleNamespace(rotor=init.rotor, translation=init.translation, scale=init.scale)
     elif isinstance(init, Pose):
@@ -931,3 +943,5 @@ def refine_rigid(
         scale=s,
     ), noise, 7 if scale else 6)
 
+
+compiled.set_forward("estimate_rigid", estimate_rigid)

@@ -19,6 +19,7 @@ from ..peers import Call, load
 __all__ = ["SUITES", "measure", "peer", "make_3d3d", "make_absolute_pose", "seed_for"]
 
 SUITES = ("core", "rotation", "rigid", "pnp", "ransac", "batch", "real", "two_view")
+SUITES += ("torch_",)  # torch CPU autograd rows (benchmarks/suites/torch_.py)
 
 try:  # installed wheel: benchmarks and data_synth both ship under gavision._extras
     from ...data_synth import make_3d3d, make_absolute_pose
