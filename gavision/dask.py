@@ -61,6 +61,7 @@ import math
 import os
 import time
 import warnings
+import weakref
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -497,6 +498,11 @@ def map_estimator(name: str, *args: Any, **kwargs: Any) -> Any:
     return _lazy_result(da, packed, layout, nb)
 
 
+# lazy result -> (packed bytes array, layout): computing the packed chunks (one task each)
+# and unpacking on the client is far cheaper than one task per field and chunk
+_PACKED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def _lazy_result(da: Any, packed: Any, layout: _Layout, nb: int) -> Any:
     values = {}
     bchunks = packed.chunks[:nb]
@@ -512,7 +518,9 @@ def _lazy_result(da: Any, packed: Any, layout: _Layout, nb: int) -> Any:
             _leaf_from_bytes, lf.offset, lf.nbytes, lf.dtype.str, t,
             chunks=bchunks + tuple((d,) for d in t), dtype=lf.dtype, **kw,
         )
-    return _build(layout.tree, values)
+    result = _build(layout.tree, values)
+    _PACKED[result] = (packed, layout)
+    return result
 
 
 def compute(result: Any, **kwargs: Any) -> Any:
@@ -522,6 +530,9 @@ def compute(result: Any, **kwargs: Any) -> Any:
     ``distributed.Client`` active it runs on that cluster.
     """
     dask, _ = _dask()
+    if result in _PACKED:
+        packed, layout = _PACKED[result]
+        return layout.unpack(dask.compute(packed, **kwargs)[0])
     tree = _tree(result)
     leaves = _leaves(result, tree)
     done = dask.compute(*[a for _, a in leaves], **kwargs)
@@ -650,22 +661,31 @@ def solve_shards(estimator: str, input_dir: str | Path, output_dir: str | Path, 
     try:
         dask, _ = _dask()
         result = map_estimator(estimator, **kwargs, **options)
-        tree = _tree(result)
-        fields = {_short_name(p): a for p, a in _leaves(result, tree)}
-        writes = io.write_shards(fields, output_dir, [p.name for p in paths], fmt)
-        succ = fields["success"].sum() if "success" in fields else None
-        if client is not None:
-            done = client.compute(writes + ([succ] if succ is not None else []), sync=True)
-        else:
-            done = dask.compute(*writes, *([succ] if succ is not None else []))
-        rows = [int(x) for x in done[: len(writes)]]
-        ok = int(done[-1]) if succ is not None else 0
+        packed, layout = _PACKED[result]
+        out = Path(output_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        targets = [str(out / (p.name.rsplit(".", 1)[0] + io._EXT[fmt])) for p in paths]
+        blocks = packed.to_delayed().reshape(-1)
+        writes = [dask.delayed(_write_packed, pure=True)(t, fmt, layout, b)
+                  for t, b in zip(targets, blocks)]
+        done = client.compute(writes, sync=True) if client is not None else dask.compute(*writes)
+        rows = sum(r for r, _ in done)
+        ok = sum(k for _, k in done)
     finally:
         if owned:
             cluster = getattr(client, "cluster", None)
             client.close()
             if cluster is not None:
                 cluster.close()
-    out = Path(output_dir)
-    names = tuple(str(out / (p.name.rsplit(".", 1)[0] + io._EXT[fmt])) for p in paths)
-    return ShardSummary(estimator, sum(rows), ok, names, time.perf_counter() - t0, where)
+    return ShardSummary(estimator, rows, ok, tuple(targets), time.perf_counter() - t0, where)
+
+
+def _write_packed(path: str, fmt: str, layout: _Layout, block: np.ndarray) -> tuple[int, int]:
+    """Write one chunk's results as a shard; returns (problems, successes)."""
+    from . import io
+
+    result = layout.unpack(block)
+    fields = {_short_name(p): a for p, a in _leaves(result, layout.tree)}
+    io.write_shard(path, fields, fmt)
+    ok = int(np.count_nonzero(fields["success"])) if "success" in fields else 0
+    return int(block.shape[0]), ok

@@ -138,6 +138,13 @@ def test_result_is_the_estimators_dataclass_with_lazy_fields(rigid_data):
         assert arr.chunks[0] == (8, 8, 8), f.name
     assert res.weights.shape == (B, N) and res.rotor.components.shape == (B, 4)
     assert res.translation.chunks[1:] == ((3,),)
+    # each lazy field on its own gives what gd.compute (packed chunks) gives
+    with dask.config.set(scheduler="sync"):
+        want = gd.compute(res)
+        fields = dict(zip(leaves(res), dask.compute(*[a for _, a in gd._leaves(res, gd._tree(res))])))
+    assert list(fields) == list(leaves(want))
+    for k, v in leaves(want).items():
+        assert fields[k].dtype == v.dtype and np.array_equal(fields[k], v), k
 
 
 @pytest.mark.parametrize("name,chunks", [(n, c) for n in NAMES for c in ALIGNED] + [

@@ -18,7 +18,7 @@ from ..peers import Call, load
 
 __all__ = ["SUITES", "measure", "peer", "make_3d3d", "make_absolute_pose", "seed_for"]
 
-SUITES = ("core", "rotation", "rigid", "pnp", "ransac", "batch")
+SUITES = ("core", "rotation", "rigid", "pnp", "ransac", "batch", "dask_")
 
 try:
     from data_synth import make_3d3d, make_absolute_pose
