@@ -14,7 +14,8 @@ Formats:
   pandas; ``pyarrow.parquet.read_table`` gives the columns.
 
 Reading is lazy (:func:`read_shards` gives ``dask.array`` s with one chunk per file,
-from file headers only); :func:`write_shards` writes one file per chunk.
+from file headers only); :func:`write_shard` writes one file, and
+:func:`gavision.dask.solve_shards` one result file per input file.
 """
 
 from __future__ import annotations
@@ -30,8 +31,7 @@ import numpy as np
 
 from .errors import OptionError, ShapeError
 
-__all__ = ["FORMATS", "list_shards", "read_shard", "read_shards", "shard_info", "write_shard",
-           "write_shards"]
+__all__ = ["FORMATS", "list_shards", "read_shard", "read_shards", "shard_info", "write_shard"]
 
 FORMATS = ("npz", "parquet")
 _EXT = {"npz": ".npz", "parquet": ".parquet"}
@@ -187,33 +187,3 @@ def read_shards(directory: str | Path, format: str | None = None,
                  for r, info in zip(reads, infos)]
         out[k] = da.concatenate(parts, axis=0) if len(parts) > 1 else parts[0]
     return out, paths
-
-
-def write_shards(arrays: Mapping[str, Any], directory: str | Path, names: Sequence[str],
-                 format: str = "npz") -> list[Any]:
-    """Delayed writes of ``arrays`` (dask arrays chunked alike along axis 0), one file
-    ``directory/names[i]`` per chunk; compute them (``dask.compute(*writes)``) to write.
-
-    Each delayed returns the number of rows it wrote.
-    """
-    import dask
-
-    _check_format(format)
-    d = Path(directory)
-    d.mkdir(parents=True, exist_ok=True)
-    keys = list(arrays)
-    nchunks = {len(arrays[k].chunks[0]) for k in keys}
-    if nchunks != {len(names)}:
-        raise ShapeError(f"names: expected one name per chunk ({sorted(nchunks)}), got {len(names)}")
-    blocks = {k: [arrays[k].blocks[i] for i in range(len(names))] for k in keys}
-    writes = []
-    for i, name in enumerate(names):
-        path = d / (Path(name).name.rsplit(".", 1)[0] + _EXT[format])
-        writes.append(dask.delayed(_write_rows)(str(path), format, keys,
-                                                *[blocks[k][i] for k in keys]))
-    return writes
-
-
-def _write_rows(path: str, format: str, keys: list[str], *values: np.ndarray) -> int:
-    write_shard(path, dict(zip(keys, values)), format)
-    return int(np.shape(values[0])[0]) if values else 0

@@ -10,8 +10,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import signal
-import time
-import warnings
 
 import numpy as np
 import pytest
@@ -141,7 +139,8 @@ def test_result_is_the_estimators_dataclass_with_lazy_fields(rigid_data):
     # each lazy field on its own gives what gd.compute (packed chunks) gives
     with dask.config.set(scheduler="sync"):
         want = gd.compute(res)
-        fields = dict(zip(leaves(res), dask.compute(*[a for _, a in gd._leaves(res, gd._tree(res))])))
+        lazy = [a for _, a in gd._leaves(res, gd._tree(res))]
+        fields = dict(zip(leaves(res), dask.compute(*lazy)))
     assert list(fields) == list(leaves(want))
     for k, v in leaves(want).items():
         assert fields[k].dtype == v.dtype and np.array_equal(fields[k], v), k
