@@ -2,11 +2,16 @@
 1 and 2 worker processes (one thread each) against the in-process batched call.
 
 The inputs are persisted on the cluster first (as data read from shards on the workers
-would be), so a timed call is: build the graph (one-problem layout probe included), schedule
-one task per chunk, solve, and gather the results to the client. For each chunk size C the
-note gives the overhead per chunk, (t_dask - t_in_process) / chunks on one worker, and
-each case ends with the smallest C where one worker is within 10 % of the in-process call
-(the overhead has vanished) and the 2-worker speed-up at the largest C.
+would be) and every Dask row is warmed up once before it is timed (worker imports, first
+transfers), so a timed call is: build the graph (one-problem layout probe included),
+schedule one task per chunk, solve, and gather the results to the client.
+
+Rows per chunk size C: the in-process estimator called on C-problem slices in a loop (the
+estimator's own fixed cost per call, which any chunking pays), then Dask with 1 and 2
+workers. The 1-worker note gives the overhead per chunk against the single in-process
+call, (t_dask - t_in_process) / chunks, and Dask's own share, (t_dask - t_loop) / chunks;
+each case ends with a summary row: the smallest C where one worker is within 10 % of the
+in-process call (the overhead has vanished) and the 2-worker speed-up at the largest C.
 """
 
 from __future__ import annotations
@@ -29,10 +34,23 @@ def _pose(res: Any) -> Pose:
                 success=np.asarray(res.success))
 
 
+def _warm(call: Call) -> Call:
+    """Run once untimed: the harness times a slow call only once, from its first run."""
+    call.run()
+    return call
+
+
+def _concat(results: list) -> Pose:
+    poses = [_pose(r) for r in results]
+    return Pose(rotor=np.concatenate([p.rotor for p in poses]),
+                translation=np.concatenate([p.translation for p in poses]),
+                success=np.concatenate([p.success for p in poses]))
+
+
 def run(ctx: Context) -> None:
     try:
         import dask.array as da
-        import distributed  # noqa: F401
+        import distributed
     except ImportError as exc:
         ctx.skip("dask suite", f"dask / distributed not installed ({exc})")
         return
@@ -57,6 +75,7 @@ def run(ctx: Context) -> None:
                 lambda a, b: gd.estimate_absolute_pose(a, b, cam), "estimate_absolute_pose"),
     }
     base: dict[str, float] = {}
+    loops: dict[tuple[str, int], float] = {}
     for fam, (prob, arrays, inproc, lazy, method) in families.items():
         nb = arrays[0].shape[0]
         common = dict(suite=NAME, case=f"{fam} B={nb}", gt_rotor=prob.rotor,
@@ -65,10 +84,19 @@ def run(ctx: Context) -> None:
         if fam == "pnp":
             common["trans_scale"] = np.linalg.norm(prob.translation, axis=-1)
         rec = measure(ctx, library="gavision", method=f"{method} [in-process]",
-                      build=lambda a=arrays, f=inproc: Call(lambda: f(*a), _pose),
+                      build=lambda a=arrays, f=inproc: _warm(Call(lambda: f(*a), _pose)),
                       params={"B": nb, "N": N, "workers": 0}, reference=True, **common)
         if rec is not None and rec.get("time_s"):
             base[fam] = rec["time_s"]["median"]
+        for c in sizes[fam][1]:
+            def split(a=arrays, f=inproc, c=c, nb=nb) -> list:
+                return [f(*(x[i:i + c] for x in a)) for i in range(0, nb, c)]
+
+            rec = measure(ctx, library="gavision", method=f"{method} [in-process loop "
+                          f"chunk={c}]", build=lambda s=split: _warm(Call(s, _concat)),
+                          params={"B": nb, "N": N, "workers": 0, "chunk": c}, **common)
+            if rec is not None and rec.get("time_s"):
+                loops[(fam, c)] = rec["time_s"]["median"]
     figures: dict[tuple[str, int], dict[int, float]] = {}
     for workers in (1, 2):
         client = gd.local_client(workers, threads_per_worker=1, silence_logs=50)
@@ -83,10 +111,12 @@ def run(ctx: Context) -> None:
                 for c in chunk_sizes:
                     xs = [client.persist(da.from_array(x, chunks=(c,) + x.shape[1:]))
                           for x in arrays]
+                    distributed.wait(xs)
                     nchunks = len(xs[0].chunks[0])
 
                     def build(xs=xs, lazy=lazy) -> Call:
-                        return Call(lambda: gd.compute(lazy(*xs)), _pose)
+                        gd.compute(lazy(*xs))  # warm-up, untimed (the harness times once
+                        return Call(lambda: gd.compute(lazy(*xs)), _pose)  # if slow)
 
                     rec = measure(ctx, library="gavision", method=f"{method} [dask {workers}w "
                                   f"chunk={c}]", build=build,
@@ -95,8 +125,11 @@ def run(ctx: Context) -> None:
                     if rec is not None and rec.get("time_s") and fam in base:
                         t = rec["time_s"]["median"]
                         figures.setdefault((fam, workers), {})[c] = t
-                        rec["note"] = (f"overhead/chunk {1e3 * (t - base[fam]) / nchunks:.2f} ms "
-                                       f"vs in-process" if workers == 1 else
+                        loop_t = loops.get((fam, c))
+                        own = ("" if loop_t is None else
+                               f", Dask's own {1e3 * (t - loop_t) / nchunks:.2f} ms")
+                        rec["note"] = (f"overhead/chunk {1e3 * (t - base[fam]) / nchunks:.2f} ms"
+                                       f"{own}" if workers == 1 else
                                        f"{base[fam] / t:.2f}x the in-process throughput")
                     del xs
         finally:
