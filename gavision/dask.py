@@ -69,6 +69,9 @@ from typing import Any
 
 import numpy as np
 
+import gavision
+
+from . import io
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .status import Status
 
@@ -137,8 +140,6 @@ def _dask():
 
 
 def _function(name: str) -> Callable[..., Any]:
-    import gavision
-
     return getattr(gavision, name)
 
 
@@ -222,6 +223,11 @@ class _Layout:
         return _Layout(tree, tuple(leaves), off)
 
     def pack(self, result: Any, batch: tuple[int, ...]) -> np.ndarray:
+        if _tree(result) != self.tree:
+            raise ShapeError(
+                f"result: the estimator returned a {type(result).__name__} whose fields differ "
+                "from those probed on one problem"
+            )
         parts = []
         for leaf, (path, a) in zip(self.leaves, _leaves(result, self.tree)):
             a = np.asarray(a)
@@ -428,12 +434,13 @@ def _probe_value(x: Any, leaf_path: tuple[str, ...] | None, rng: np.random.Gener
 
 
 def _layout(name: str, slots: list, arrays: list, static: dict[str, Any], nb: int) -> _Layout:
-    """Result layout from one dummy problem (results have the same fields for every flag,
-    so ``ransac`` is dropped to keep the probe cheap)."""
+    """Result layout from one dummy problem. RANSAC runs one hypothesis there: robust
+    results may carry more fields (a report), whose shapes do not depend on the count."""
     rng = np.random.default_rng(0)
     kwargs = dict(static)
-    if "ransac" in kwargs:
-        kwargs["ransac"] = None
+    if kwargs.get("ransac") is not None:
+        kwargs["ransac"] = dataclasses.replace(kwargs["ransac"], min_iterations=1,
+                                               max_iterations=1)
     it = iter(arrays)
     for slot in slots:
         if slot[1] == "array":
@@ -634,8 +641,6 @@ def solve_shards(estimator: str, input_dir: str | Path, output_dir: str | Path, 
     Returns:
         :class:`ShardSummary`. ``gavision solve --dask ADDRESS`` calls this.
     """
-    from . import io
-
     t0 = time.perf_counter()
     if estimator not in _SPECS:
         raise OptionError(f"estimator: no Dask twin for {estimator!r}; known: {', '.join(_SPECS)}")
@@ -682,8 +687,6 @@ def solve_shards(estimator: str, input_dir: str | Path, output_dir: str | Path, 
 
 def _write_packed(path: str, fmt: str, layout: _Layout, block: np.ndarray) -> tuple[int, int]:
     """Write one chunk's results as a shard; returns (problems, successes)."""
-    from . import io
-
     result = layout.unpack(block)
     fields = {_short_name(p): a for p, a in _leaves(result, layout.tree)}
     io.write_shard(path, fields, fmt)

@@ -129,8 +129,12 @@ def test_result_is_the_estimators_dataclass_with_lazy_fields(rigid_data):
     src, dst = rigid_data
     res = gd.estimate_rigid(chunked(src, (8, 8, 8)), chunked(dst, (8, 8, 8)))
     assert type(res) is gv.RigidEstimate and type(res.rotor) is gv.Rotor
+    ref = gv.estimate_rigid(src, dst)
     for f in dataclasses.fields(res):
         v = getattr(res, f.name)
+        if getattr(ref, f.name) is None:  # an optional part (e.g. a RANSAC report) stays None
+            assert v is None, f.name
+            continue
         arr = v.components if isinstance(v, gv.Rotor) else v
         assert isinstance(arr, da.Array), f.name
         assert arr.chunks[0] == (8, 8, 8), f.name
@@ -205,7 +209,10 @@ def emulated_hook(monkeypatch):
         yield gv.RansacOptions
         return
     state = {"offset": 0}
-    ransac, uniform = core._ransac, core._uniform
+    ransac = core._ransac
+    # the counter-based generator, wherever the core keeps it (core, or robust.sampling)
+    homes = [m for m in (core, getattr(gv.robust, "sampling", None)) if hasattr(m, "_uniform")]
+    uniform = homes[0]._uniform
 
     def _ransac(estimator, data, options=None, **kw):
         state["offset"] = getattr(options, "problem_offset", 0)
@@ -215,7 +222,8 @@ def emulated_hook(monkeypatch):
         return uniform(seed, stream, np.asarray(b) + state["offset"], t, k)
 
     monkeypatch.setattr(core, "_ransac", _ransac)
-    monkeypatch.setattr(core, "_uniform", _uniform)
+    for m in homes:
+        monkeypatch.setattr(m, "_uniform", _uniform)
     yield _OffsetOptions
 
 
