@@ -65,7 +65,12 @@ _LAZY: dict[str, str] = {
     # robust
     "ransac": "robust",
     "RansacOptions": "robust",
+    "RansacReport": "results",
+    # ragged batches
+    "pad_batch": "batching",
 }
+# front-end submodules reachable as attributes (gv.cv.solvePnP) without an explicit import
+_SUBMODULES = ("cv", "colmap")
 
 __all__ = [
     "__version__",
@@ -112,10 +117,14 @@ __all__ = [
     "AbsolutePoseEstimate",
     "ransac",
     "RansacOptions",
+    "RansacReport",
+    "pad_batch",
 ]
 
 
 def __getattr__(name: str) -> Any:
+    if name in _SUBMODULES:
+        return importlib.import_module(f".{name}", __name__)
     mod = _LAZY.get(name)
     if mod is None:
         raise AttributeError(f"module 'gavision' has no attribute {name!r}")
