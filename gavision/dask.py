@@ -615,6 +615,10 @@ class ShardSummary:
     scheduler: str
 
 
+# estimator="auto": the first whose arguments are all in the shards
+_AUTO = (({"points2d", "points3d"}, "estimate_absolute_pose"), ({"src", "dst"}, "estimate_rigid"))
+
+
 def solve_shards(estimator: str, input_dir: str | Path, output_dir: str | Path, *,
                  scheduler: Any = None, format: str | None = None,
                  output_format: str | None = None, n_workers: int | None = None,
@@ -623,7 +627,9 @@ def solve_shards(estimator: str, input_dir: str | Path, output_dir: str | Path, 
 
     Reads ``input_dir`` (see :mod:`gavision.io`: one file per batch, arrays named as
     the estimator's arguments, e.g. ``src``/``dst``/``weights`` or
-    ``points2d``/``points3d``/``weights``), runs ``gavision.dask.<estimator>`` with
+    ``points2d``/``points3d``/``weights``), runs ``gavision.dask.<estimator>`` (``"auto"``:
+    ``estimate_absolute_pose`` for ``points2d``/``points3d``, ``estimate_rigid`` for
+    ``src``/``dst``) with
     ``options`` (``ransac=RansacOptions(...)``, ``camera=Camera(...)``, ``scale=True``,
     ...), and writes one result file per input file, same name, into ``output_dir``:
     one array per result field (``rotor`` (B, 4) components, ``translation``,
@@ -642,9 +648,12 @@ def solve_shards(estimator: str, input_dir: str | Path, output_dir: str | Path, 
         :class:`ShardSummary`. ``gavision solve --dask ADDRESS`` calls this.
     """
     t0 = time.perf_counter()
-    if estimator not in _SPECS:
-        raise OptionError(f"estimator: no Dask twin for {estimator!r}; known: {', '.join(_SPECS)}")
     arrays, paths = io.read_shards(input_dir, format)
+    if estimator == "auto":
+        estimator = next((e for names, e in _AUTO if names <= set(arrays)), estimator)
+    if estimator not in _SPECS:
+        raise OptionError(f"estimator: no Dask twin for {estimator!r} (arrays "
+                          f"{sorted(arrays)}); known: auto, {', '.join(_SPECS)}")
     fmt = output_format or io._format_of(paths[0])
     spec = _SPECS[estimator]
     known = {n for n, _ in spec.arrays}

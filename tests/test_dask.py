@@ -378,7 +378,8 @@ def test_solve_shards_on_the_cluster(client, tmp_path, pnp_data, fmt):
                         {"points2d": u[lo:lo + 8], "points3d": X[lo:lo + 8]})
     # npz through the cluster's client, parquet on dask's current scheduler (the same
     # cluster: a Client is the default once created)
-    summary = gd.solve_shards("estimate_absolute_pose", tmp_path / "in", tmp_path / "out",
+    summary = gd.solve_shards("estimate_absolute_pose" if fmt == "npz" else "auto",
+                              tmp_path / "in", tmp_path / "out",
                               scheduler=client if fmt == "npz" else None, camera=cam)
     want = gv.estimate_absolute_pose(u, X, cam)
     assert summary.problems == B and summary.succeeded == int(want.success.sum())
