@@ -110,7 +110,8 @@ class _Spec:
 _PAIRS = (("src", 2), ("dst", 2), ("weights", 1))
 _PNP = (("points2d", 2), ("points3d", 2), ("weights", 1))
 
-# public name in gavision -> argument spec; a new batched estimator is one line here
+# public name in gavision -> argument spec; a new batched estimator is one line here, e.g.
+# the two-view estimators: "estimate_relative_pose": _Spec((("points1", 2), ("points2", 2)))
 _SPECS: dict[str, _Spec] = {
     "estimate_rotation": _Spec(_PAIRS),
     "estimate_rigid": _Spec(_PAIRS),
@@ -260,6 +261,20 @@ def _leaf_from_bytes(block: np.ndarray, offset: int, nbytes: int, dtype: Any,
 # --------------------------------------------------------------------------
 # one chunk
 # --------------------------------------------------------------------------
+def _ransac_options(value: Any) -> Any:
+    """``ransac=`` as options or None (estimators that also take a mapping or a bool)."""
+    if value is None or value is False:
+        return None
+    if value is True:
+        return gavision.RansacOptions()
+    if isinstance(value, Mapping):
+        return gavision.RansacOptions.from_dict(value)
+    if not (dataclasses.is_dataclass(value) and not isinstance(value, type)):
+        raise OptionError(f"ransac: expected RansacOptions, a mapping, a bool or None, got "
+                          f"{type(value).__name__}")
+    return value
+
+
 def _offset_options(options: Any, offset: int) -> Any:
     """The RANSAC options of a chunk whose first flat problem is ``offset``."""
     if options is None or offset == 0:
@@ -483,6 +498,8 @@ def map_estimator(name: str, *args: Any, **kwargs: Any) -> Any:
     slots, arrays, batch, chunks0 = _inputs(da, spec, given)
     nb = len(batch)
     stride = int(math.prod(batch[1:]))
+    if "ransac" in static:
+        static["ransac"] = _ransac_options(static["ransac"])
     opts = static.get("ransac")
     if opts is not None and len(chunks0) > 1:
         _offset_options(opts, 1)  # raises at graph construction when the core lacks the hook

@@ -339,6 +339,10 @@ def test_structural_misuse_raises_typed_errors(rigid_data):
         gd.refine_rigid(chunked(src, (12, 12)), dst, (np.zeros((B, 4)), np.zeros((B, 3))))
     with pytest.raises(TypeError):
         gd.estimate_rigid(chunked(src, (12, 12)), dst, no_such_argument=1)
+    with pytest.raises(gv.OptionError, match="ransac: expected"):
+        gd.estimate_rigid(chunked(src, (24,)), dst, ransac="yes")
+    with pytest.raises(gv.OptionError, match="unknown option"):
+        gd.estimate_rigid(chunked(src, (24,)), dst, ransac={"treshold": 0.1})
     with pytest.raises(gv.ShapeError):  # the estimator's own check, at graph construction
         gd.estimate_rigid(chunked(src, (12, 12)), da.from_array(dst[..., :2]))
 
