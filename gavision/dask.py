@@ -181,13 +181,23 @@ def _leaves(obj: Any, tree: Any, path: tuple[str, ...] = ()) -> list[tuple[tuple
     return out
 
 
-def _build(tree: Any, values: Mapping[tuple[str, ...], Any], path: tuple[str, ...] = ()) -> Any:
+def _build(tree: Any, values: Mapping[tuple[str, ...], Any], path: tuple[str, ...] = (),
+           lazy: bool = False) -> Any:
+    """Rebuild a result from its leaves. ``lazy``: the leaves are dask arrays, so the
+    value objects are assembled without their constructors (a Rotor's unit check would
+    compute its components), as ``Rotor._unit`` does for components known to be unit."""
     if tree[0] == "leaf":
         return values[path]
     if tree[0] == "none":
         return None
     cls, fields = tree
-    return cls(**{name: _build(sub, values, path + (name,)) for name, sub in fields})
+    kwargs = {name: _build(sub, values, path + (name,), lazy) for name, sub in fields}
+    if not lazy:
+        return cls(**kwargs)
+    obj = object.__new__(cls)
+    for name, v in kwargs.items():
+        object.__setattr__(obj, name, v)
+    return obj
 
 
 def _short_name(path: tuple[str, ...]) -> str:
@@ -542,7 +552,7 @@ def _lazy_result(da: Any, packed: Any, layout: _Layout, nb: int) -> Any:
             _leaf_from_bytes, lf.offset, lf.nbytes, lf.dtype.str, t,
             chunks=bchunks + tuple((d,) for d in t), dtype=lf.dtype, **kw,
         )
-    result = _build(layout.tree, values)
+    result = _build(layout.tree, values, lazy=True)
     _PACKED[result] = (packed, layout)
     return result
 
