@@ -20,6 +20,7 @@ __all__ = ["SUITES", "measure", "peer", "make_3d3d", "make_absolute_pose", "seed
 
 SUITES = ("core", "rotation", "rigid", "pnp", "ransac", "batch", "real", "two_view")
 SUITES += ("torch_",)  # torch CPU autograd rows (benchmarks/suites/torch_.py)
+SUITES += ("dask_",)  # Dask throughput rows (benchmarks/suites/dask_.py)
 
 try:  # installed wheel: benchmarks and data_synth both ship under gavision._extras
     from ...data_synth import make_3d3d, make_absolute_pose
