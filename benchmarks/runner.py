@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 from . import harness, report
-from .suites import SUITES
+from .suites import DEFAULT_SUITES, SUITES
 
 __all__ = ["add_arguments", "run", "main"]
 
@@ -22,8 +22,9 @@ __all__ = ["add_arguments", "run", "main"]
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--full", action="store_true",
                    help="full sizes and repeats (default: a quick run, a few minutes)")
-    p.add_argument("--only", default=",".join(SUITES), metavar="LIST",
-                   help=f"comma-separated suites from {','.join(SUITES)} (default: all)")
+    p.add_argument("--only", default=",".join(DEFAULT_SUITES), metavar="LIST",
+                   help=f"comma-separated suites from {','.join(SUITES)} "
+                   f"(default: {','.join(DEFAULT_SUITES)})")
     p.add_argument("--out", default="bench-out", metavar="DIR",
                    help="output folder for results.json, report.md and plots "
                    "(default: ./bench-out)")

@@ -50,6 +50,7 @@ import gavision as gv
 from ._extras import load_extra
 from .camera import Camera, as_camera
 from ._version import __version__
+from .dask import solve_shards
 from .errors import GavisionError
 
 __all__ = ["main", "build_parser", "InputError", "load_problems", "solve_problems"]
@@ -428,6 +429,10 @@ def _add_solve(sub: Any) -> None:
     s.add_argument("--dist", nargs="+", type=float, default=None, metavar="C",
                    help="OpenCV distortion coefficients (4, 5, 8, 12 or 14)")
     s.add_argument("--no-progress", action="store_true", help="never draw a progress bar")
+    s.add_argument("--dask", metavar="SCHEDULER", default=None,
+                   help="INPUT is a directory of NPZ/Parquet shards solved on Dask: 'local' or "
+                   "tcp://host:8786; --output is then the results directory (docs/dask.md)")
+    s.add_argument("--workers", type=int, default=None, help="--dask local: worker processes")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -448,8 +453,28 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _solve_dask(args: argparse.Namespace) -> int:
+    """``gavision solve SHARDS --dask ...``: every shard solved on a Dask cluster."""
+    kw: dict[str, Any] = {
+        "ransac": gv.RansacOptions(threshold=args.threshold, seed=args.seed) if args.ransac
+        else None}
+    if args.K is not None:
+        fx, fy, cx, cy = args.K
+        kw["camera"] = Camera.from_matrix(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]]),
+                                          args.dist)
+    if args.scale:
+        kw["scale"] = True
+    s = solve_shards("auto", args.input, args.output, scheduler=args.dask,
+                     n_workers=args.workers, **kw)
+    print(f"{s.succeeded} of {s.problems} problems succeeded; {len(s.shards)} shards",
+          file=sys.stderr)
+    return 0
+
+
 def _solve(args: argparse.Namespace) -> int:
     try:
+        if args.dask is not None:
+            return _solve_dask(args)
         problems = load_problems(args.input, batch=args.batch)
         camera = _camera_for(problems, args)
         ransac = None

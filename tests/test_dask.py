@@ -12,6 +12,9 @@ import os
 import signal
 
 import numpy as np
+
+from gavision._native import available as native_available
+from gavision.kernels.dispatch import native_enabled, set_native_enabled
 import pytest
 
 dask = pytest.importorskip("dask")
@@ -151,8 +154,11 @@ def test_result_is_the_estimators_dataclass_with_lazy_fields(rigid_data):
 
 
 @pytest.mark.parametrize("name,chunks", [(n, c) for n in NAMES for c in ALIGNED] + [
-    pytest.param(n, UNALIGNED, marks=BATCH_DEPENDENT if n in ("estimate_rigid", "refine_rigid")
-                 else ()) for n in NAMES])
+    # the native 3D-3D kernels solve each problem on its own, so unaligned chunks are exact
+    # too (BATCH_DEPENDENT stays for the reference path, GAVISION_NATIVE=off)
+    pytest.param(n, UNALIGNED, marks=BATCH_DEPENDENT if (
+        n in ("estimate_rigid", "refine_rigid") and not native_available()) else ())
+    for n in NAMES])
 def test_cluster_equals_in_process(client, rigid_data, pnp_data, name, chunks):
     ref_fn, lazy_fn = cases(rigid_data, pnp_data)[name]
     if name not in _REFS:
@@ -233,6 +239,16 @@ def test_chunks_use_global_problem_numbers(emulated_hook):
     p = make_3d3d(24, 30, noise=0.005, outlier_ratio=0.6, seed=21)
     src, dst = p.src.reshape(6, 4, 30, 3), p.dst.reshape(6, 4, 30, 3)
     # LO on (the default), and a short run whose result hangs on the samples drawn
+    # the emulated hook patches the reference sampler: run that path (in process, "sync")
+    saved = native_enabled()
+    set_native_enabled(False)
+    try:
+        _global_numbers(emulated_hook, src, dst)
+    finally:
+        set_native_enabled(saved)
+
+
+def _global_numbers(emulated_hook, src, dst):
     for opts in (emulated_hook(threshold=0.03, seed=5),
                  emulated_hook(threshold=0.03, seed=5, min_iterations=8, max_iterations=8,
                                local_optimization=False)):
@@ -293,7 +309,9 @@ def test_overflowing_problem_is_isolated_problem_by_problem(rigid_data):
     src[3] *= 1e200
     with dask.config.set(scheduler="sync"):
         got = gd.compute(gd.estimate_rigid(chunked(src, (12, 12)), chunked(dst, (12, 12))))
-    assert got.status[3] == gv.Status.NON_FINITE and not got.success[3]
+    # the core now rescales each problem (validation.scale_factors), so the problem is
+    # solved, and fails honestly: src scaled by 1e200 against an unscaled dst
+    assert not got.success[3] and got.status[3] != gv.Status.OK
     ok = np.setdiff1d(np.arange(B), [3])
     want = gv.estimate_rigid(src[ok], dst[ok])
     assert np.array_equal(got.success[ok], want.success)
@@ -421,3 +439,22 @@ def test_worker_killed_mid_job_gives_the_same_results(client, pnp_data):
     assert_identical(gd.compute(lazy), want)
     with pytest.raises(ProcessLookupError):  # it really was killed (the nanny restarts it)
         os.kill(pids[victim], 0)
+
+
+def test_cli_solve_dask_round_trip(client, tmp_path, rigid_data):
+    """`gavision solve SHARDS --dask ADDRESS -o OUT` gives the in-process results."""
+    from gavision.cli import main
+
+    src, dst = rigid_data
+    (tmp_path / "in").mkdir()
+    for i, lo in enumerate(range(0, B, 12)):
+        gio.write_shard(tmp_path / "in" / f"part{i}.npz", {"src": src[lo:lo + 12],
+                                                             "dst": dst[lo:lo + 12]})
+    rc = main(["solve", str(tmp_path / "in"), "--dask", client.scheduler.address,
+               "--output", str(tmp_path / "out")])
+    assert rc == 0
+    got, _ = gio.read_shards(tmp_path / "out")
+    want = gv.estimate_rigid(src, dst)
+    key = next(k for k in got if "rotor" in k)
+    np.testing.assert_array_equal(np.asarray(got[key].compute(scheduler="sync")),
+                                  want.rotor.components)

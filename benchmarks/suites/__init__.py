@@ -16,11 +16,13 @@ import numpy as np
 from ..harness import Context, guarded, rotor_angle_deg, summarize_errors, translation_error
 from ..peers import Call, load
 
-__all__ = ["SUITES", "measure", "peer", "make_3d3d", "make_absolute_pose", "seed_for"]
+__all__ = ["SUITES", "DEFAULT_SUITES", "measure", "peer", "make_3d3d", "make_absolute_pose", "seed_for"]
 
 SUITES = ("core", "rotation", "rigid", "pnp", "ransac", "batch", "real", "two_view")
 SUITES += ("torch_",)  # torch CPU autograd rows (benchmarks/suites/torch_.py)
 SUITES += ("dask_",)  # Dask throughput rows (benchmarks/suites/dask_.py)
+# what a plain `gavision bench` runs; the others (real photos, two-view, torch, Dask) on --only
+DEFAULT_SUITES = ("core", "rotation", "rigid", "pnp", "ransac", "batch")
 
 try:  # installed wheel: benchmarks and data_synth both ship under gavision._extras
     from ...data_synth import make_3d3d, make_absolute_pose
