@@ -82,6 +82,9 @@ _LAZY: dict[str, str] = {
     "ransac": "robust",
     "RansacOptions": "robust",
     "RansacReport": "results",
+    # native core
+    "set_num_threads": "_native",
+    "get_num_threads": "_native",
     # ragged batches
     "pad_batch": "batching",
 }
@@ -137,6 +140,8 @@ __all__ = [
     "ransac",
     "RansacOptions",
     "RansacReport",
+    "set_num_threads",
+    "get_num_threads",
     "pad_batch",
     "estimate_relative_pose",
     "refine_relative_pose",

@@ -32,3 +32,19 @@ def test_set_num_threads_validates():
         _native.set_num_threads(0)
     _native.set_num_threads(1)
     assert _native.get_num_threads() == 1
+
+
+def test_public_set_num_threads_reaches_the_batched_kernels():
+    import gavision as gv
+    from data_synth import make_3d3d
+
+    p = make_3d3d(4096, 10, noise=0.01, seed=0)
+    one = gv.estimate_rigid(p.src, p.dst)
+    gv.set_num_threads(2)
+    try:
+        assert gv.get_num_threads() == 2 and _native.get().get_num_threads() == 2
+        two = gv.estimate_rigid(p.src, p.dst)
+    finally:
+        gv.set_num_threads(1)
+    np.testing.assert_array_equal(one.rotor.components, two.rotor.components)
+    np.testing.assert_array_equal(one.translation, two.translation)
