@@ -75,7 +75,7 @@ GV_BIND(ransac) {
          bool local_optimization, int lo_iterations, bool prosac, std::int64_t min_inliers,
          double significance, std::int64_t hypotheses_per_round, std::int64_t max_round_elements,
          bool refine, int loss, double loss_scale, int lo_lm_iterations, int refine_iterations, bool f32,
-         int num_threads) {
+         int num_threads, std::uint64_t problem_offset) {
         require(u.ndim() == 3 && u.shape(2) == 2, "points2d: expected (B, N, 2)");
         const std::size_t B = u.shape(0), N = u.shape(1);
         if (y) require(y->ndim() == 3 && y->shape(0) == B && y->shape(1) == N && y->shape(2) == 3, "bearings: expected (B, N, 3)");
@@ -93,7 +93,7 @@ GV_BIND(ransac) {
         S.min_inliers = min_inliers; S.significance = significance;
         S.hypotheses_per_round = hypotheses_per_round; S.max_round_elements = max_round_elements;
         S.refine = refine; S.loss = loss; S.loss_scale = loss_scale; S.lo_lm_iterations = lo_lm_iterations;
-        S.refine_iterations = refine_iterations; S.f32 = f32;
+        S.refine_iterations = refine_iterations; S.f32 = f32; S.problem_offset = problem_offset;
         double *rot = new double[B * 4], *tr = new double[B * 3], *rmse = new double[B];
         double *score = new double[B], *chance = new double[B], *wout = new double[B * N];
         bool *succ = new bool[B], *inl = new bool[B * N];
@@ -134,6 +134,7 @@ GV_BIND(ransac) {
       nb::arg("min_inliers"), nb::arg("significance"), nb::arg("hypotheses_per_round"),
       nb::arg("max_round_elements"), nb::arg("refine"), nb::arg("loss"), nb::arg("loss_scale"),
       nb::arg("lo_lm_iterations"), nb::arg("refine_iterations"), nb::arg("f32"), nb::arg("num_threads") = 0,
+      nb::arg("problem_offset") = 0,
       "P3P-RANSAC/MSAC + LO per row: (rotor, translation, rmse, success, status, num_iterations, "
       "weights, inliers, num_inliers, score, chance_rate, num_local_optimization_steps).");
 }

@@ -301,7 +301,8 @@ GV_BIND(rigid) {
       [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, double threshold, double confidence,
          std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, bool msac,
          bool local_optimization, int lo_iterations, std::int64_t min_inliers, double significance,
-         std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool tol32, int num_threads) {
+         std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool tol32, int num_threads,
+         std::uint64_t problem_offset) {
         check_mode(mode);
         View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
         const std::int64_t n = std::int64_t(src.shape(1));
@@ -319,7 +320,7 @@ GV_BIND(rigid) {
         o.msac = msac, o.local_optimization = local_optimization, o.lo_iterations = lo_iterations;
         o.min_inliers = min_inliers, o.significance = significance;
         o.hypotheses_per_round = hypotheses_per_round, o.max_round_elements = max_round_elements;
-        o.f32 = tol32;
+        o.f32 = tol32, o.problem_offset = problem_offset;
         if (a.dt == DType::F32) return ransac_batch<float>(a, b, w, B, n, o, num_threads);
         return ransac_batch<double>(a, b, w, B, n, o, num_threads);
       },
@@ -327,7 +328,7 @@ GV_BIND(rigid) {
       nb::arg("confidence"), nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"),
       nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_iterations"), nb::arg("min_inliers"),
       nb::arg("significance"), nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"),
-      nb::arg("tol32") = false, nb::arg("num_threads") = 0,
+      nb::arg("tol32") = false, nb::arg("num_threads") = 0, nb::arg("problem_offset") = 0,
       "RANSAC/MSAC + LO for rotation (0) / rigid (1) / similarity (2) on (B, N, 3) problems, the "
       "loop of gavision.robust.core with the robust_estimate_* adapters: (rotor, t, s, rmse, "
       "conditioning, status, success, num_inliers, num_iterations, score, chance_rate, inliers, "

@@ -145,7 +145,8 @@ def ransac(nat: Any, a: Array, b: Array, w: Array | None, batch: tuple, mode: in
         A, Bm, W, mode, float(opts.threshold), float(opts.confidence), int(opts.min_iterations),
         int(opts.max_iterations), int(opts.seed), opts.score == "msac", bool(opts.local_optimization),
         int(opts.local_optimization_iterations), -1 if opts.min_inliers is None else int(opts.min_inliers),
-        float(opts.significance), int(opts.hypotheses_per_round), int(opts.max_round_elements), tol32)
+        float(opts.significance), int(opts.hypotheses_per_round), int(opts.max_round_elements), tol32,
+        problem_offset=int(opts.problem_offset))
     q, t, s, rmse, cond, st, ok, ninl, nit, score, chance, inl, nlo, refined = out
     # no model at all: the score of "every point an outlier", as robust.core reports it
     wsum = np.full(size, float(n)) if W is None else np.broadcast_to(W, (size, n)).sum(axis=1)

@@ -154,7 +154,8 @@ def native_ransac_pose(nat: Any, cam: Camera, u: Array, X: Array, w: Array | Non
         opts.max_iterations, opts.seed, opts.score == "msac", opts.local_optimization,
         opts.local_optimization_iterations, opts.sampler == "prosac", int(min_inliers),
         opts.significance, opts.hypotheses_per_round, opts.max_round_elements, bool(refine),
-        LOSS_CODES[loss], float(loss_scale), int(lo_max_iterations), int(max_iterations), io.f32)
+        LOSS_CODES[loss], float(loss_scale), int(lo_max_iterations), int(max_iterations), io.f32,
+        problem_offset=int(opts.problem_offset))
     rot, t, rmse, succ, status, its, weights, inl, ninl, score, chance, n_lo = res
     report = RansacReport(
         score=io.out(score, floating=False),

@@ -325,7 +325,7 @@ def _ransac(
             if not np.all(np.isfinite(q_np)):
                 raise NonFiniteError("quality: contains NaN or infinity")
             q_np = q_np.reshape(b_count, n)
-    sampler = make_sampler(opts.sampler, opts.seed) if sampler is None else sampler
+    sampler = make_sampler(opts.sampler, opts.seed, opts.problem_offset) if sampler is None else sampler
     sampler.prepare(valid_np, nv, s, q_np, opts.max_iterations)
     score_fn = make_scorer(opts.score) if scorer is None else scorer
 
@@ -573,10 +573,10 @@ def _ransac(
         """
         a = prob.shape[0]
         nvp = nv[prob]
-        u = _uniform(opts.seed, 1, prob[:, None], np.zeros((1, 1), np.int64), np.arange(n)[None, :])
+        u = _uniform(opts.seed, 1, prob[:, None] + opts.problem_offset, np.zeros((1, 1), np.int64), np.arange(n)[None, :])
         pos = np.argsort(np.where(valid_np[prob], u, 2.0), axis=1, kind="stable")  # (a, n)
         # shifts uniform in 1..nv-1 (independent draws: a repeated shift only repeats pairs)
-        us = _uniform(opts.seed, 2, prob[:, None], np.zeros((1, 1), np.int64),
+        us = _uniform(opts.seed, 2, prob[:, None] + opts.problem_offset, np.zeros((1, 1), np.int64),
                       np.arange(n_shuf)[None, :])
         m1 = np.maximum(nvp - 1, 1)[:, None]
         shifts = 1 + np.minimum(np.floor(us * m1).astype(np.int64), m1 - 1)

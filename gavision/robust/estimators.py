@@ -760,14 +760,19 @@ def _native_pose_search(nat: Any, est: Any, u: Array, X: Array, wu: Array | None
         min_inliers=est.sample_size + 3 if opts.min_inliers is None else opts.min_inliers,
         lo_max_iterations=est.lo_max_iterations, max_iterations=est.max_iterations)
     xp = array_api_compat.array_namespace(u)
-    model = xp.concat([out.rotor.components, out.translation], axis=-1)
+    n = int(u.shape[-2])
+
+    def b(x: Any, tail: tuple = ()) -> Any:  # the batch shape, whatever the adapter returned
+        return xp.reshape(xp.asarray(x), batch + tail)
+
+    model = xp.concat([b(out.rotor.components, (4,)), b(out.translation, (3,))], axis=-1)
     rep = out.ransac_report
     return RansacResult(
-        model=model, inliers=out.inliers, num_inliers=out.num_inliers,
-        num_iterations=out.num_iterations, success=out.success, status=out.status,
-        score=rep.score, chance_rate=rep.chance_rate,
-        num_local_optimization_steps=rep.num_local_optimization_steps,
-        refined=xp.zeros(batch, dtype=xp.bool),
+        model=model, inliers=b(out.inliers, (n,)), num_inliers=b(out.num_inliers),
+        num_iterations=b(out.num_iterations), success=b(out.success), status=b(out.status),
+        score=b(rep.score), chance_rate=b(rep.chance_rate),
+        num_local_optimization_steps=b(rep.num_local_optimization_steps),
+        refined=xp.zeros(batch, dtype=xp.bool, device=_device(u)),
     )
 
 

@@ -64,6 +64,10 @@ class RansacOptions:
         seed: seed of the counter-based sampler (integer in [0, 2**63 - 1]). The same
             seed gives bit-identical results on the same backend, and the same
             samples on numpy and torch.
+        problem_offset: added to each problem's flat batch index before it is hashed by
+            the sampler (default 0). A slice of a batch starting at problem k solved with
+            ``problem_offset=k`` draws the samples the whole batch would draw for it
+            (``gavision.dask`` sets it per chunk).
         score: ``"msac"`` (default, cost sum_i min(r_i^2, tau^2), Torr & Zisserman
             2000) or ``"ransac"`` (inlier counting).
         local_optimization: run LO (Chum et al. 2003): refit on the inliers of each new
@@ -109,6 +113,7 @@ class RansacOptions:
     significance: float = 0.01
     hypotheses_per_round: int = 100
     max_round_elements: int = 2**22
+    problem_offset: int = 0
 
     def __post_init__(self) -> None:
         if self.threshold is not None:
@@ -131,6 +136,10 @@ class RansacOptions:
             )
         object.__setattr__(self, "min_iterations", mn)
         object.__setattr__(self, "max_iterations", mx)
+        off = _check_int("problem_offset", self.problem_offset, 0)
+        if off > 2**62:
+            raise OptionError(f"problem_offset: expected an integer in [0, 2**62], got {off!r}")
+        object.__setattr__(self, "problem_offset", off)
         seed = _check_int("seed", self.seed, 0)
         if seed > _MAX_SEED:
             # the counter-based sampler (and its native port) hashes the seed as a 64-bit word

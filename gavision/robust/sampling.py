@@ -132,8 +132,9 @@ def sample_indices(
 class UniformSampler:
     """Uniform minimal samples among the valid points (counter-based, seeded)."""
 
-    def __init__(self, seed: int):
+    def __init__(self, seed: int, problem_offset: int = 0):
         self.seed = int(seed)
+        self.problem_offset = int(problem_offset)
         self.order: np.ndarray | None = None
         self.table: np.ndarray | None = None
         self.num_valid: np.ndarray | None = None
@@ -152,7 +153,8 @@ class UniformSampler:
     def draw(self, problems: np.ndarray, hypotheses: np.ndarray) -> np.ndarray:
         """(A, H, s) point indices for flat problems (A,) and hypothesis numbers (A, H)."""
         return sample_indices(
-            self.seed, problems.astype(np.int64), hypotheses, self.order[problems],
+            self.seed, problems.astype(np.int64) + self.problem_offset, hypotheses,
+            self.order[problems],
             self.num_valid[problems], self.sample_size,
             None if self.table is None else self.table[problems],
         )
@@ -176,9 +178,9 @@ class ProsacSampler(UniformSampler):
 _SAMPLERS = {"uniform": UniformSampler, "prosac": ProsacSampler}
 
 
-def make_sampler(name: str, seed: int) -> UniformSampler:
+def make_sampler(name: str, seed: int, problem_offset: int = 0) -> UniformSampler:
     """The sampler named by ``RansacOptions.sampler`` ("uniform" or "prosac")."""
     try:
-        return _SAMPLERS[name](seed)
+        return _SAMPLERS[name](seed, problem_offset)
     except KeyError:
         raise OptionError(f"sampler: expected one of {tuple(_SAMPLERS)}, got {name!r}") from None

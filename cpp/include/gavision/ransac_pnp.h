@@ -54,6 +54,7 @@ struct RansacSettings {
   double loss_scale = 1.0;
   int refine_iterations = 100;
   bool f32 = false;
+  std::uint64_t problem_offset = 0;  // added to the problem index the sampler hashes
 };
 
 struct Model {
@@ -160,7 +161,7 @@ class PnPRansac {
       for (std::int64_t j = 0; j < h; ++j) {
         const std::int64_t tt = t0 + j;
         std::int64_t idx[3];
-        sampler::sample(S_.seed, b, tt, order.data(), nv, s, table.empty() ? nullptr : table.data(),
+        sampler::sample(S_.seed, b + std::int64_t(S_.problem_offset), tt, order.data(), nv, s, table.empty() ? nullptr : table.data(),
                         static_cast<std::int64_t>(table.size()), idx);
         double yy[9], XX[9];
         for (int k = 0; k < 3; ++k)
@@ -529,7 +530,7 @@ class PnPRansac {
         256, std::max<std::int64_t>(2, static_cast<std::int64_t>(std::ceil(5000.0 / std::max<std::int64_t>(n, 1)))));
     std::vector<double> key(n);
     for (std::int64_t i = 0; i < n; ++i)
-      key[i] = vp_[i] ? sampler::uniform(S_.seed, 1, b, 0, i) : 2.0;
+      key[i] = vp_[i] ? sampler::uniform(S_.seed, 1, b + std::int64_t(S_.problem_offset), 0, i) : 2.0;
     std::vector<std::int64_t> pos(n);
     std::iota(pos.begin(), pos.end(), 0);
     std::stable_sort(pos.begin(), pos.end(), [&](std::int64_t a, std::int64_t c) { return key[a] < key[c]; });
@@ -538,7 +539,7 @@ class PnPRansac {
     std::vector<double> pu0(n), pu1(n);
     std::int64_t hits = 0;
     for (std::int64_t j = 0; j < n_shuf; ++j) {
-      const double us = sampler::uniform(S_.seed, 2, b, 0, j);
+      const double us = sampler::uniform(S_.seed, 2, b + std::int64_t(S_.problem_offset), 0, j);
       const std::int64_t shift =
           1 + std::min(static_cast<std::int64_t>(std::floor(us * static_cast<double>(m1))), m1 - 1);
       for (std::int64_t i = 0; i < n; ++i) {

@@ -113,6 +113,7 @@ struct Options {
   std::int64_t hypotheses_per_round = 100;
   std::int64_t max_round_elements = std::int64_t(1) << 22;
   bool f32 = false;  // float32 tolerances in the refits
+  std::uint64_t problem_offset = 0;  // added to the problem index the sampler hashes
   int sample_size() const { return mode == rigid::ROTATION ? 2 : 3; }
 };
 
@@ -315,7 +316,7 @@ void run_round(Problem<T, W>& P, State& S, std::int64_t prob_id, std::int64_t h)
   Model m;
   for (std::int64_t j = 0; j < h; ++j) {
     const std::int64_t t = t0 + j;
-    for (int k = 0; k < s; ++k) u[k] = uniform(o.seed, 0, std::uint64_t(prob_id), std::uint64_t(t), std::uint64_t(k));
+    for (int k = 0; k < s; ++k) u[k] = uniform(o.seed, 0, std::uint64_t(prob_id) + o.problem_offset, std::uint64_t(t), std::uint64_t(k));
     draw_distinct(u, P.nv, s, ranks);
     for (int k = 0; k < s; ++k) idx[k] = P.order[ranks[k]];
     const bool valid = P.solve(idx, m);
@@ -428,7 +429,7 @@ Output finish(Problem<T, W>& P, State& S, std::int64_t prob_id, bool* inl) {
     std::vector<double> key(n);
     std::vector<std::int64_t> pos(n), perm(n);
     for (std::int64_t i = 0; i < n; ++i)
-      key[i] = P.valid_pt(i) ? uniform(o.seed, 1, std::uint64_t(prob_id), 0, std::uint64_t(i)) : 2.0;
+      key[i] = P.valid_pt(i) ? uniform(o.seed, 1, std::uint64_t(prob_id) + o.problem_offset, 0, std::uint64_t(i)) : 2.0;
     for (std::int64_t i = 0; i < n; ++i) pos[i] = i;
     std::stable_sort(pos.begin(), pos.end(), [&](std::int64_t x, std::int64_t y) { return key[x] < key[y]; });
     const std::int64_t m1 = std::max<std::int64_t>(nv - 1, 1);
@@ -436,7 +437,7 @@ Output finish(Problem<T, W>& P, State& S, std::int64_t prob_id, bool* inl) {
     std::int64_t hits = 0;
     std::vector<double> rr(n);
     for (std::int64_t j = 0; j < n_shuf; ++j) {
-      const double us = uniform(o.seed, 2, std::uint64_t(prob_id), 0, std::uint64_t(j));
+      const double us = uniform(o.seed, 2, std::uint64_t(prob_id) + o.problem_offset, 0, std::uint64_t(j));
       const std::int64_t shift = 1 + std::min<std::int64_t>(std::int64_t(std::floor(us * double(m1))), m1 - 1);
       for (std::int64_t i = 0; i < n; ++i) {
         const std::int64_t nxt = i < nv ? (i + shift) % nvm : i;
