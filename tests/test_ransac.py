@@ -759,3 +759,43 @@ def test_single_problem_fast_paths_match_batched_forms():
                                                  models[..., 7], a2), b2)
             assert fast.shape == (2, 1, n)
             np.testing.assert_array_equal(fast, ref)
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_problem_offset_makes_a_slice_draw_the_whole_batch_samples(native):
+    import gavision as gv
+
+    """Problems k.. of a batch solved alone with problem_offset=k give the batch's results."""
+    from data_synth import make_3d3d, make_absolute_pose
+    from gavision.kernels.dispatch import native_enabled, set_native_enabled
+
+    saved = native_enabled()
+    set_native_enabled(native)
+    try:
+        p = make_3d3d(6, 40, noise=0.005, outlier_ratio=0.5, seed=3)
+        opts = RansacOptions(threshold=0.03, seed=7)
+        whole = gv.estimate_rigid(p.src, p.dst, ransac=opts)
+        part = gv.estimate_rigid(p.src[4:], p.dst[4:], ransac=opts.replace(problem_offset=4))
+        np.testing.assert_array_equal(part.inliers, whole.inliers[4:])
+        np.testing.assert_array_equal(part.num_iterations, whole.num_iterations[4:])
+        np.testing.assert_array_equal(part.ransac_report.chance_rate,
+                                      whole.ransac_report.chance_rate[4:])
+        # the control: the sampler's draws do depend on the offset
+        from gavision.robust.sampling import make_sampler
+
+        draws = []
+        for off in (0, 4):
+            smp = make_sampler("uniform", 7, off)
+            smp.prepare(np.ones((1, 40), bool), np.array([40]), 3, None, 10)
+            draws.append(smp.draw(np.array([0]), np.arange(5)[None, :]))
+        assert not np.array_equal(draws[0], draws[1])
+        q = make_absolute_pose(4, 60, pixel_noise=0.5, outlier_ratio=0.4, seed=5)
+        po = RansacOptions(threshold=2.0, seed=1)
+        whole = gv.estimate_absolute_pose(q.points2d, q.points3d, q.K, ransac=po)
+        part = gv.estimate_absolute_pose(q.points2d[3:], q.points3d[3:], q.K,
+                                         ransac=po.replace(problem_offset=3))
+        np.testing.assert_array_equal(part.inliers, whole.inliers[3:])
+    finally:
+        set_native_enabled(saved)
+    with pytest.raises(gv.OptionError, match="problem_offset"):
+        RansacOptions(problem_offset=-1)
