@@ -158,7 +158,8 @@ def _with_noise(est: AbsolutePoseEstimate, noise: Any) -> AbsolutePoseEstimate:
     return dataclasses.replace(est, noise_ratio=noise_ratio(rm_f, est.num_inliers, sig, 2, 6))
 
 
-_RETRY_PX = 1.0  # a refined pose with a larger pixel rmse gets a second, wider hypothesis search
+_RETRY_PX = 8.0  # a refined pose with a larger pixel rmse gets a second, wider hypothesis search
+# (8 px, OpenCV's default RANSAC threshold: ordinary pixel noise never pays for the search)
 _RETRY_POINTS = 8  # that search: every triplet of this many spread points (56 triplets)
 
 
@@ -441,7 +442,7 @@ def estimate_absolute_pose(
             a ``noise_ratio`` far above 1 is how to tell.
 
     Every option is validated on every path (``ransac=`` included).
-    A refined pose whose pixel rmse exceeds 1 px gets a second opinion (every triplet
+    A refined pose whose pixel rmse exceeds 8 px gets a second opinion (every triplet
     of 8 spread points, scored on the pixel error, refined again; kept where it halves
     the rmse), so a wrong basin chosen by the angular score is not reported as the
     answer when an exact pose exists.
@@ -511,7 +512,7 @@ def _estimate(u: Array, X: Array, w: Array, batch: tuple, cam: Any, method: str,
             if bool(xp.any(few)):
                 st = xp.where(few, int(Status.DEGENERATE), est.status)
                 est = dataclasses.replace(est, status=st, success=st == int(Status.OK))
-            if refine:
+            if refine and bool(xp.any(est.success & (est.reprojection_rmse > _RETRY_PX))):
                 est = _wider_search(cam, u, X, cam.unproject(u), w, est, loss, float(loss_scale),
                                     max_iterations)
             return est

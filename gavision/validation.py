@@ -168,6 +168,20 @@ def distinct_points(X: Array, w: Array) -> Array:
     Number of distinct world points among those of positive weight (..., ), counted up
     to 4 (more is never needed): three distinct points repeated any number of times still
     leave the four-fold P3P ambiguity, so they cannot make a pose unique."""
+    if type(X) is np.ndarray and X.ndim == 2 and type(w) is np.ndarray and w.ndim == 1:
+        # one numpy problem: pick up to four distinct points greedily (no sort)
+        A = X[w > 0]
+        if A.shape[0] == 0:
+            return np.int64(0)
+        new = np.ones(A.shape[0], bool)
+        count = 0
+        while count < 4:
+            idx = int(np.argmax(new))
+            if not new[idx]:
+                break
+            count += 1
+            new &= np.any(A != A[idx], axis=1)
+        return np.int64(count)
     xp = _fast_namespace(X)
     # sort on a fixed generic projection; equal points are then adjacent
     v = xp.asarray([0.5772156649, 0.7071067812, 0.4142135624], dtype=X.dtype, device=array_api_compat.device(X))
