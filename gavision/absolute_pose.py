@@ -103,23 +103,6 @@ def _prepare(points2d: Any, points3d: Any, weights: Any) -> tuple[Array, Array, 
     return u, X, w, batch
 
 
-def _prepare_plain(points2d: Any, points3d: Any) -> tuple | None:
-    """``(u, X, batch)`` when both inputs are already numpy float64 arrays with the same
-    batch shape, N >= 3 and finite values (the common single-problem call: the checks of
-    :func:`_prepare` in a few microseconds, and what it would return), else None (then
-    :func:`_prepare` runs, converts, and raises the typed errors)."""
-    u, X = points2d, points3d
-    if type(u) is not np.ndarray or type(X) is not np.ndarray:
-        return None
-    if u.dtype != np.float64 or X.dtype != np.float64 or u.ndim < 2 or u.ndim != X.ndim:
-        return None
-    if u.shape[-1] != 2 or X.shape[-1] != 3 or u.shape[:-1] != X.shape[:-1] or u.shape[-2] < 3:
-        return None
-    if not (np.isfinite(u).all() and np.isfinite(X).all()):
-        return None
-    return u, X, tuple(u.shape[:-2])
-
-
 def _device(x: Array) -> Any:
     return array_api_compat.device(x)
 
@@ -163,7 +146,7 @@ _RETRY_PX = 8.0  # a refined pose with a larger pixel rmse gets a second, wider 
 _RETRY_POINTS = 8  # that search: every triplet of this many spread points (56 triplets)
 
 
-def _wider_search(cam: Any, u: Array, X: Array, y: Array, w: Array, est: AbsolutePoseEstimate,
+def _wider_search(cam: Any, u: Array, X: Array, w: Array, est: AbsolutePoseEstimate,
                   loss: str, loss_scale: float, max_iterations: int) -> AbsolutePoseEstimate:
     """Post-solve verification of the refined poses: a second opinion where the pixel rmse
     is above ``_RETRY_PX``.
@@ -185,7 +168,8 @@ def _wider_search(cam: Any, u: Array, X: Array, y: Array, w: Array, est: Absolut
     fl = lambda a, tail: xp.reshape(a, (B,) + tail)  # noqa: E731
     idx = xp.nonzero(fl(bad, ()))[0]
     pick = lambda a, tail: xp.take(fl(a, tail), idx, axis=0)  # noqa: E731
-    ub, Xb, yb, wb = pick(u, (n, 2)), pick(X, (n, 3)), pick(y, (n, 3)), pick(w, (n,))
+    ub, Xb, wb = pick(u, (n, 2)), pick(X, (n, 3)), pick(w, (n,))
+    yb = cam.unproject(ub)  # bearings of the retried problems only
     F = int(idx.shape[0])
     pts = range(n) if n <= _RETRY_POINTS else sorted(
         {int(round(k * (n - 1) / (_RETRY_POINTS - 1))) for k in range(_RETRY_POINTS)})
@@ -512,9 +496,8 @@ def _estimate(u: Array, X: Array, w: Array, batch: tuple, cam: Any, method: str,
             if bool(xp.any(few)):
                 st = xp.where(few, int(Status.DEGENERATE), est.status)
                 est = dataclasses.replace(est, status=st, success=st == int(Status.OK))
-            if refine and bool(xp.any(est.success & (est.reprojection_rmse > _RETRY_PX))):
-                est = _wider_search(cam, u, X, cam.unproject(u), w, est, loss, float(loss_scale),
-                                    max_iterations)
+            if refine:
+                est = _wider_search(cam, u, X, w, est, loss, float(loss_scale), max_iterations)
             return est
     xp = _ns(u, X)
     y = cam.unproject(u)
@@ -576,7 +559,7 @@ def _estimate(u: Array, X: Array, w: Array, batch: tuple, cam: Any, method: str,
         loss, loss_scale = "l2", 1.0
     est = finish_pose(cam, u, X, w, R, t, status, its, loss, float(loss_scale))
     if refine:
-        est = _wider_search(cam, u, X, y, w, est, loss, float(loss_scale), max_iterations)
+        est = _wider_search(cam, u, X, w, est, loss, float(loss_scale), max_iterations)
     return est
 
 
