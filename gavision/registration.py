@@ -160,17 +160,15 @@ def _solve(m: Any, solver: str, tol: float, grad: bool) -> tuple:
     comps, lam, cond = _rigid.rotor_from_covariance(h, ga, gb, method="eigh")
     if m.scalar:
         return comps.tolist(), float(lam), float(cond)
-    xp, size = m.xp, math.prod(m.batch)
+    xp = m.xp
     return (_rigid._columns(xp, comps, size), xp.reshape(lam, (size,)),
             xp.reshape(cond, (size,)))
 
 
 def _check_entries(m: Any) -> None:
-    if m.scalar:
-        ok_a, ok_b = math.isfinite(m.ga), math.isfinite(m.gb)
-    else:
-        xp = m.xp
-        ok_a, ok_b = bool(xp.all(xp.isfinite(m.ga))), bool(xp.all(xp.isfinite(m.gb)))
+    if not m.scalar:
+        return _check_sums(m.ga, m.gb)
+    ok_a, ok_b = math.isfinite(m.ga), math.isfinite(m.gb)
     if not ok_a:
         raise NonFiniteError("src: contains NaN or infinity (or values whose squares overflow)")
     if not ok_b:
@@ -655,11 +653,7 @@ def _rotation_reciprocal(src: Any, dst: Any, weights: Any) -> RotationEstimate:
     xp = fast_namespace(a, b)
     a = xp.broadcast_to(a, batch + (3, 3))
     b = xp.broadcast_to(b, batch + (3, 3))
-    # finiteness on the (tiny) inputs directly
-    if not bool(xp.all(xp.isfinite(a))):
-        raise NonFiniteError("src: contains NaN or infinity")
-    if not bool(xp.all(xp.isfinite(b))):
-        raise NonFiniteError("dst: contains NaN or infinity")
+    _check_entries_finite(xp, a, b)  # on the (tiny) inputs directly
     comps, valid, reflection = _rigid._rotor_from_frames(a, b)
     _num, det, size = _rigid._frame_det(a)
     pos = size > 0

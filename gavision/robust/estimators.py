@@ -842,7 +842,8 @@ def robust_estimate_absolute_pose(
         res, refined = _final_refinement(est, res, u, y, X, w, float(tau), loss, float(loss_scale))
     # distinct support: three distinct correspondences repeated any number of times are
     # fitted exactly by up to four poses (the P3P ambiguity), whatever the inlier count
-    few = distinct_points(X, w * xp.astype(res.inliers, u.dtype)) < 4
+    wf = w * xp.astype(res.inliers, u.dtype)
+    few = distinct_points(X, wf) < 4
     st = xp.where(res.success & few, xp.full_like(res.status, int(Status.DEGENERATE)), res.status)
     res = dataclasses.replace(res, status=st, success=st == int(Status.OK), refined=refined)
     ok = res.success
@@ -854,7 +855,6 @@ def robust_estimate_absolute_pose(
     comps = xp.where(ok[..., None], model[..., :4], _identity_like(u, batch))
     comps = comps * xp.where(comps[..., :1] < 0, -1.0, 1.0)
     t = xp.where(ok[..., None], model[..., 4:7], 0.0)
-    wf = w * xp.astype(res.inliers, u.dtype)
     xc = K.rotor_apply(comps[..., None, :], X) + t[..., None, :]
     xc = xp.where(xp.isfinite(xc), xc, 1.0)
     r = xp.linalg.vector_norm(est.camera.project(xc) - u, axis=-1)
