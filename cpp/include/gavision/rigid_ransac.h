@@ -32,47 +32,15 @@
 #include "gavision/common.h"
 #include "gavision/rigid.h"
 #include "gavision/rotor.h"
+#include "gavision/sampler.h"
 
 namespace gv {
 namespace rigid_ransac {
 
 // ------------------------------------------------------------------ counter-based sampler
-constexpr std::uint64_t kGolden = 0x9E3779B97F4A7C15ull;
-
-inline std::uint64_t mix(std::uint64_t z) {
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
-}
-
-// gavision.robust.core._uniform: uniform [0, 1) of (seed, stream, problem, hypothesis, draw).
-inline double uniform(std::uint64_t seed, std::uint64_t stream, std::uint64_t b, std::uint64_t t,
-                      std::uint64_t k) {
-  std::uint64_t h = mix(seed + kGolden);
-  h = mix(h + stream * kGolden);
-  h = mix(h ^ (b + kGolden));
-  h = mix(h ^ (t + kGolden));
-  h = mix(h ^ (k + kGolden));
-  return double(h >> 11) * (1.0 / 9007199254740992.0);
-}
-
-// _draw_distinct: s distinct ranks in [0, pop); draw j takes the r-th unselected value.
-inline void draw_distinct(const double* u, std::int64_t pop, int s, std::int64_t* out) {
-  std::int64_t prev[8];
-  for (int j = 0; j < s; ++j) {
-    std::int64_t r = std::int64_t(std::floor(u[j] * double(pop - j)));
-    r = std::min<std::int64_t>(r, pop - j - 1);
-    // earlier picks in ascending order (insertion into the sorted list)
-    for (int c = 0; c < j; ++c) r += r >= prev[c];
-    out[j] = r;
-    int pos = j;
-    while (pos > 0 && prev[pos - 1] > r) {
-      prev[pos] = prev[pos - 1];
-      --pos;
-    }
-    prev[pos] = r;
-  }
-}
+// the one port of gavision.robust.sampling (SplitMix64 uniforms, distinct ranks)
+using sampler::draw_distinct;
+using sampler::uniform;
 
 // required_iterations (float; inf if no all-inlier sample exists).
 inline double required_iterations(double inl, double n, int s, double confidence, double mult = 3.0) {
@@ -413,12 +381,9 @@ Output finish(Problem<T, W>& P, State& S, std::int64_t prob_id, bool* inl) {
   } else {
     for (std::int64_t i = 0; i < n; ++i) r[i] = std::numeric_limits<double>::infinity();
   }
-  std::int64_t ninl = 0;
   for (std::int64_t i = 0; i < n; ++i) {
     inl[i] = S.have_model && r[i] <= P.tau2 && P.valid_pt(i);
-    ninl += inl[i];
   }
-  (void)ninl;
   const std::int64_t final_cnt = S.have_model ? e.count : 0;
   const double final_cost = S.have_model ? e.cost : std::numeric_limits<double>::infinity();
   // chance inlier rate on re-paired data
