@@ -71,29 +71,8 @@ struct RansacOut {
   double score = INFINITY, chance_rate = 1.0;
 };
 
-inline double required_iterations(double num_inliers, double num_points, int s, double confidence) {
-  double p = 1.0;
-  for (int j = 0; j < s; ++j) {
-    const double d = num_points - j;
-    double f = d > 0 ? (num_inliers - j) / d : 0.0;
-    f = f < 0 ? 0.0 : (f > 1 ? 1.0 : f);
-    p = p * f;
-  }
-  const double den = std::log1p(-std::min(p, 1.0));
-  double k = std::ceil(3.0 * std::log1p(-confidence) / (den < 0 ? den : -1.0));
-  if (p >= 1.0) k = 1.0;
-  if ((p <= 0.0) || (!(den < 0) && (p < 1.0))) return INFINITY;
-  return k;
-}
-
-inline double chernoff_log_tail(double k, double n, double p) {
-  const double q = std::min(std::max(k / std::max(n, 1.0), 0.0), 1.0);
-  const double pc = std::min(std::max(p, 1e-300), 1.0 - 1e-16);
-  const double t1 = q > 0 ? q * std::log((q > 0 ? q : 1.0) / pc) : 0.0;
-  const double t2 = q < 1 ? (1 - q) * std::log((q < 1 ? 1 - q : 1.0) / (1 - pc)) : 0.0;
-  const double kl = t1 + t2;
-  return (q > p && n > 0) ? n * kl : 0.0;
-}
+using sampler::chernoff_log_tail;
+using sampler::required_iterations;
 
 class PnPRansac {
  public:

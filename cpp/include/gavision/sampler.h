@@ -14,6 +14,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <limits>
 #include <vector>
 
 namespace gv {
@@ -52,6 +53,32 @@ inline void draw_distinct(const double* u, std::int64_t pop, int k, std::int64_t
     while (p > 0 && sorted[p - 1] > r) { sorted[p] = sorted[p - 1]; --p; }
     sorted[p] = r;
   }
+}
+
+// robust.stopping.required_iterations: hypotheses needed by the exact (hypergeometric)
+// stopping rule times mult (float; inf if no all-inlier sample exists).
+inline double required_iterations(double inl, double n, int s, double confidence, double mult = 3.0) {
+  double p = 1.0;
+  for (int j = 0; j < s; ++j) {
+    double f = n - j > 0 ? (inl - j) / (n - j) : 0.0;
+    f = f < 0.0 ? 0.0 : (f > 1.0 ? 1.0 : f);
+    p = p * f;
+  }
+  const double den = std::log1p(-std::min(p, 1.0));
+  double k = std::ceil(mult * std::log1p(-confidence) / (den < 0 ? den : -1.0));
+  if (p >= 1.0) k = 1.0;
+  if (p <= 0.0 || (!(den < 0) && p < 1.0)) return std::numeric_limits<double>::infinity();
+  return k;
+}
+
+// robust.stopping: log of the Chernoff bound on the chance of k or more inliers of n at rate p.
+inline double chernoff_log_tail(double k, double n, double p) {
+  double q = k / std::max(n, 1.0);
+  q = q < 0.0 ? 0.0 : (q > 1.0 ? 1.0 : q);
+  double pc = p < 1e-300 ? 1e-300 : (p > 1.0 - 1e-16 ? 1.0 - 1e-16 : p);
+  const double t1 = q > 0 ? q * std::log(q / pc) : 0.0;
+  const double t2 = q < 1 ? (1 - q) * std::log((1 - q) / (1 - pc)) : 0.0;
+  return (q > p && n > 0) ? n * (t1 + t2) : 0.0;
 }
 
 // PROSAC schedule T'_m, m = s..n, for one problem with nv valid points (core._prosac_table).
