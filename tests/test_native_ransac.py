@@ -87,9 +87,12 @@ def _check(ref, out, b=0):
     assert int(ref.num_iterations) == its[b]
     assert int(ref.status) == status[b] and bool(ref.success) == succ[b]
     rc = np.asarray(ref.rotor.components)
-    assert np.abs(rc - rot[b]).max() < 1e-12
-    assert np.abs(np.asarray(ref.translation) - t[b]).max() < 1e-12 * (1 + np.abs(t[b]).max())
-    np.testing.assert_allclose(float(ref.reprojection_rmse), rmse[b], rtol=1e-10)
+    # Cross-path parity is to tolerance (issue 19), not bits: the same inlier sets and
+    # counts, models to 1e-8 (an ulp of difference in a P3P candidate, e.g. from FMA
+    # contraction in the AVX2 build, moves where LO's capped LM stops by ~1e-9).
+    assert np.abs(rc - rot[b]).max() < 1e-8
+    assert np.abs(np.asarray(ref.translation) - t[b]).max() < 1e-8 * (1 + np.abs(t[b]).max())
+    np.testing.assert_allclose(float(ref.reprojection_rmse), rmse[b], rtol=1e-8)
     np.testing.assert_array_equal(np.asarray(ref.weights), weights[b])
 
 
