@@ -304,6 +304,63 @@ def implicit_outputs(problem: ImplicitProblem, *inputs: Any) -> tuple[Tensor, ..
 
 
 
+def pow2_scale(x: Tensor) -> Tensor:
+    """2^round(log2 x) for x > 0 (1 where x is 0 or not finite): the power of two the
+    backward divides by, so that the rescaling is exact in floating point."""
+    ok = (x > 0) & torch.isfinite(x)
+    e = torch.round(torch.log2(torch.where(ok, x, torch.ones_like(x))))
+    return torch.where(ok, torch.exp2(e), torch.ones_like(x))
+
+
+def horn_adjoint(gk: Tensor) -> Tensor:
+    """The adjoint of the linear map H -> K(H) of :func:`horn_rotor_basis`: the cotangent
+    (..., 3, 3) of H for the cotangent gk (..., 4, 4) of K (closed form, no autograd)."""
+    g = gk + gk.transpose(-1, -2)
+    d0, d1, d2, d3 = (0.5 * g[..., i, i] for i in range(4))
+    e01, e02, e03 = g[..., 0, 1], g[..., 0, 2], g[..., 0, 3]
+    e12, e13, e23 = g[..., 1, 2], g[..., 1, 3], g[..., 2, 3]
+    rows = [d0 + d1 - d2 - d3, e12 - e03, e13 + e02,
+            e12 + e03, d0 - d1 + d2 - d3, e23 - e01,
+            e13 - e02, e23 + e01, d0 - d1 - d2 + d3]
+    return torch.stack(rows, dim=-1).reshape(gk.shape[:-2] + (3, 3))
+
+
+# relative regularisation of the eigenvector solve, in units of the spectrum of K / ||K||
+# (dimensionless: the same at every scene scale); the solve runs in float64
+_EIG_REL = 1e-9
+
+
+def top_eigenvector_vjp(h: Tensor, psi: Tensor, g_psi: Tensor, g_lam: Tensor) -> Tensor:
+    """Cotangent of H (B, 3, 3) for the cotangents of psi (B, 4), the top unit eigenvector of
+    K(H), and of lambda_1 = psi^T K psi (B,):
+
+        grad_K = sym(m psi^T) + g_lam psi psi^T,   (lambda_1 I - K + nu psi psi^T) m = P g_psi,
+
+    with P = I - psi psi^T and the system solved in units of nu = 2^round(log2 |K|_F) (so
+    the result is the same at every scene scale, exactly), in float64, as
+    m = (A^2 + e^2 I)^-1 A P g_psi (e = 1e-9: the eigenvalue filter mu / (mu^2 + e^2), the
+    inverse on the eigengaps, a finite pseudo-inverse at a zero gap). One 4 x 4 solve per
+    problem."""
+    dt = h.dtype
+    h64, psi64 = h.to(torch.float64), psi.to(torch.float64)
+    k = horn_rotor_basis(h64)
+    nu = pow2_scale(torch.linalg.matrix_norm(k))[:, None, None]
+    kn = k / nu
+    lam = torch.einsum("bi,bij,bj->b", psi64, kn, psi64)
+    eye = torch.eye(4, dtype=torch.float64, device=h.device)
+    outer = psi64[:, :, None] * psi64[:, None, :]
+    gp = g_psi.to(torch.float64)
+    rhs = gp - psi64 * (psi64 * gp).sum(-1, keepdim=True)
+    a = lam[:, None, None] * eye - kn + outer
+    sys_ = a @ a + (_EIG_REL * _EIG_REL) * eye
+    m = torch.linalg.solve(sys_, (a @ rhs[:, :, None]))[..., 0]
+    m = m - psi64 * (psi64 * m).sum(-1, keepdim=True)
+    m = m / nu[:, :, 0]
+    mk = m[:, :, None] * psi64[:, None, :]
+    gk = 0.5 * (mk + mk.transpose(1, 2)) + g_lam.to(torch.float64)[:, None, None] * outer
+    return horn_adjoint(gk).to(dt)
+
+
 @functools.lru_cache(maxsize=None)
 def _top_eigenvector() -> Any:
   class _TopEigenvector(torch.autograd.Function):
@@ -311,39 +368,156 @@ def _top_eigenvector() -> Any:
 
       @staticmethod
       def forward(ctx: Any, h: Tensor, psi: Tensor) -> Any:
-          k = horn_rotor_basis(h)
-          lam = torch.einsum("bi,bij,bj->b", psi, k, psi)
-          ctx.save_for_backward(h, psi, lam)
+          lam = torch.einsum("bi,bij,bj->b", psi, horn_rotor_basis(h), psi)
+          ctx.save_for_backward(h, psi)
           return psi.clone(), lam
 
       @staticmethod
       def backward(ctx: Any, g_psi: Tensor | None, g_lam: Tensor | None) -> Any:
-          h, psi, lam = ctx.saved_tensors
-          k = horn_rotor_basis(h)
-          b = int(psi.shape[0])
-          eye = torch.eye(4, dtype=h.dtype, device=h.device)
-          outer = psi[:, :, None] * psi[:, None, :]
-          grad_k = torch.zeros_like(k)
-          if g_psi is not None:
-              proj = eye - outer
-              rhs = (proj @ g_psi[:, :, None])[..., 0]
-              # lambda_1 I - K is positive semi-definite with psi in its null space; lifting psi
-              # by the spectral scale leaves the other eigenpairs (the gaps) untouched
-              scale = torch.linalg.matrix_norm(k).reshape(b, 1, 1)
-              scale = torch.where(scale > 0, scale, torch.ones_like(scale))
-              a = lam[:, None, None] * eye - k + scale * outer
-              m = regularised_solve(a, rhs, solve_rel(h.dtype))
-              m = (proj @ m[:, :, None])[..., 0]
-              mk = m[:, :, None] * psi[:, None, :]
-              grad_k = grad_k + 0.5 * (mk + mk.transpose(1, 2))
-          if g_lam is not None:
-              grad_k = grad_k + g_lam[:, None, None] * outer
-          with torch.enable_grad():
-              hh = h.detach().requires_grad_(True)
-              (grad_h,) = torch.autograd.grad(horn_rotor_basis(hh), hh, grad_k)
-          return grad_h, None
+          h, psi = ctx.saved_tensors
+          gp = torch.zeros_like(psi) if g_psi is None else g_psi
+          gl = torch.zeros_like(psi[:, 0]) if g_lam is None else g_lam
+          return top_eigenvector_vjp(h, psi, gp, gl), None
 
   return _TopEigenvector
+
+
+def _centred(a: Tensor, w: Tensor, safe: Tensor) -> tuple[Tensor, Tensor]:
+    """(a - mean_w(a), mean_w(a)) for points stored (B, 3, N), accurate at any offset: the
+    first point (a constant) is subtracted first, exactly where the points lie within a
+    factor two of each other (Sterbenz), so the mean of the differences carries no
+    cancellation."""
+    ref = a[:, :, :1].clone()
+    d = a - ref
+    md = (d @ w[:, :, None]) / safe[:, None, None]
+    return d.sub_(md), (ref + md)[..., 0]
+
+
+def _moments(a: Tensor, b: Tensor, w: Tensor, center: bool):
+    """(a_c, b_c, mean_w a, mean_w b, H = sum w a_c b_c^T, G_a = sum w |a_c|^2, W = sum w
+    made safe (1 where 0)) of points a, b (B, N, 3); a_c, b_c are returned as (B, 3, N)
+    (the points' axis last: the elementwise work then runs on contiguous rows of N, several
+    times faster than on rows of 3) and equal a, b without ``center``."""
+    wsum = w.sum(-1)
+    safe = torch.where(wsum > 0, wsum, torch.ones_like(wsum))
+    at, bt = a.transpose(1, 2).contiguous(), b.transpose(1, 2).contiguous()
+    if center:
+        ac, ma = _centred(at, w, safe)
+        bc, mb = _centred(bt, w, safe)
+    else:
+        ac, bc = at, bt
+        ma = mb = torch.zeros_like(a[:, 0, :])
+    wa = ac * w[:, None, :]
+    h = wa @ bc.transpose(1, 2)
+    ga = (wa.reshape(wa.shape[0], 1, -1) @ ac.reshape(ac.shape[0], -1, 1))[:, 0, 0]
+    return ac, bc, ma, mb, h, ga, safe
+
+
+def _closed_form_pose(h: Tensor, ga: Tensor, ma: Tensor, mb: Tensor, psi: Tensor,
+                      center: bool, scale: bool) -> tuple[Tensor, ...]:
+    """(q, t, s) from the moments, as (B,)-sized differentiable operations: q = psi (Horn's
+    eigenvector derivative), s = lambda_1 / G_a (1 without ``scale``), t = mean_b - s R mean_a."""
+    q, lam = _top_eigenvector().apply(h, psi)
+    if scale:
+        pos = ga > 0
+        s = torch.where(pos, lam / torch.where(pos, ga, torch.ones_like(ga)),
+                        torch.ones_like(lam))
+    else:
+        s = torch.ones_like(lam)
+    t = mb - s[:, None] * (rotor_to_matrix(q) @ ma[:, :, None])[..., 0] if center else None
+    return q, t, s
+
+
+@functools.lru_cache(maxsize=None)
+def _closed_form_function() -> Any:
+  class _ClosedForm(torch.autograd.Function):
+      """(a, b, w) -> (q, t, s, rmse) of a weighted Horn / Umeyama fit, the values being
+      the forward's (``values``), with a closed-form batched backward. Nothing is computed
+      in the forward (the backward recomputes the moments), so enabling gradients costs
+      the forward almost nothing. Backward, for cotangents (g_q, g_t, g_s, g_rmse):
+
+      1. the moments (exact centring, :func:`_centred`) and, on (B,)-sized tensors, their
+         cotangents (g_H, g_Ga, g_ma, g_mb) through Horn's eigenvector derivative
+         (:func:`top_eigenvector_vjp`: one 4 x 4 solve per problem);
+      2. the chain rule to the points as batched products (sum w a_c = sum w b_c = 0
+         removes the means' own dependence):
+
+             d/da_i = w_i (g_H b_ci + 2 g_Ga a_ci + g_ma / W - 2 c s R^T r_i)
+             d/db_i = w_i (g_H^T a_ci + g_mb / W + 2 c r_i)
+             d/dw_i = a_ci^T g_H b_ci + g_Ga |a_ci|^2 + (g_ma . a_ci + g_mb . b_ci) / W
+                      + c (|r_i|^2 - rmse^2)
+
+         with r_i = b_ci - s R a_ci and c = g_rmse / (2 rmse W): the rmse term is the
+         envelope theorem (the fitted pose minimises the mean square, so its own variation
+         drops out).
+
+      Problems not in ``ok`` get a zero gradient in q, t and s."""
+
+      @staticmethod
+      def forward(ctx: Any, a: Tensor, b: Tensor, w: Tensor, values: tuple, ok: Tensor,
+                  center: bool, scale: bool) -> Any:
+          psi, t, s, rmse = values
+          ctx.cfg = (center, scale)
+          ctx.save_for_backward(a, b, w, psi, s, rmse, ok)
+          outs = [psi.clone(), rmse.clone()]
+          if center:
+              outs.append(t.clone())
+          if scale:
+              outs.append(s.clone())
+          return tuple(outs)
+
+      @staticmethod
+      def backward(ctx: Any, gq: Tensor, grm: Tensor, *rest: Tensor) -> Any:
+          center, scale = ctx.cfg
+          a, b, w, psi, s0, rm0, ok = ctx.saved_tensors
+          gt = rest[0] if center else None
+          gs = rest[-1] if scale else None
+          okf = ok.to(a.dtype)
+          ac, bc, ma, mb, h, ga, safe = _moments(a, b, w, center)
+          with torch.enable_grad():
+              leaves = [x.detach().requires_grad_(True) for x in (h, ga, ma, mb)]
+              q, t, s = _closed_form_pose(*leaves, psi, center, scale)
+              outs, cots = [q], [gq * okf[:, None]]
+              if center:
+                  outs.append(t)
+                  cots.append(gt * okf[:, None])
+              if scale:
+                  outs.append(s)
+                  cots.append(gs * okf)
+              gh, gga, gma, gmb = torch.autograd.grad(outs, leaves, cots, allow_unused=True)
+          z3 = torch.zeros_like(ma)
+          gga = torch.zeros_like(ga) if gga is None else gga
+          ia = (z3 if gma is None else gma) / safe[:, None]
+          ib = (z3 if gmb is None else gmb) / safe[:, None]
+          pos = rm0 > 0
+          c = torch.where(pos, grm / torch.where(pos, 2.0 * rm0, torch.ones_like(rm0)),
+                          torch.zeros_like(rm0)) / safe
+          # with r = b_c - s R a_c expanded, each gradient is one 3 x 3 map of b_c or a_c
+          # plus scalar multiples: M1 = g_H - 2 c s R^T, M2 = g_H^T - 2 c s R
+          sm = s0[:, None, None] * rotor_to_matrix(psi)
+          c2 = (2.0 * c)[:, None, None]
+          m1 = gh - c2 * sm.transpose(1, 2)
+          na, nb, nw = ctx.needs_input_grad[:3]
+          ga_ = gb_ = gw = None
+          alpha = (2.0 * gga + 2.0 * c * s0 * s0)[:, None, None]
+          p1 = torch.baddbmm(ia[:, :, None], m1, bc)  # (B, 3, N): M1 b_c + g_ma / W
+          if nw:
+              gw = ((p1 * ac).sum(1) + (0.5 * alpha[:, :, 0]) * (ac * ac).sum(1)
+                    + ((c[:, None, None] * bc + ib[:, :, None]) * bc).sum(1)
+                    - (c * rm0 * rm0)[:, None])
+          wn = w[:, None, :]
+          if na:  # written straight into a (B, N, 3) tensor: no transposed copy later
+              p1.addcmul_(alpha.expand_as(ac), ac)
+              ga_ = torch.empty_like(a)
+              torch.mul(p1, wn, out=ga_.transpose(1, 2))
+          if nb:
+              m2 = gh.transpose(1, 2) - c2 * sm
+              q2 = torch.baddbmm(ib[:, :, None], m2, ac).addcmul_(c2.expand_as(bc), bc)
+              gb_ = torch.empty_like(b)
+              torch.mul(q2, wn, out=gb_.transpose(1, 2))
+          return ga_, gb_, gw, None, None, None, None
+
+  return _ClosedForm
 
 
 def _requires_grad(*xs: Any) -> bool:
@@ -365,65 +539,27 @@ def _flat_inputs(src: Tensor, dst: Tensor, weights: Any, batch: tuple):
     return a, b, w
 
 
-def _moments(a: Tensor, b: Tensor, w: Tensor, center: bool):
-    wsum = w.sum(-1)
-    safe = torch.where(wsum > 0, wsum, torch.ones_like(wsum))
-    if center:
-        ma = (w[..., None] * a).sum(-2) / safe[:, None]
-        mb = (w[..., None] * b).sum(-2) / safe[:, None]
-        a = a - ma[:, None, :]
-        b = b - mb[:, None, :]
-    else:
-        ma = mb = None
-    h = torch.einsum("bn,bni,bnj->bij", w, a, b)
-    ga = (w[..., None] * a * a).sum((-1, -2))
-    return h, ga, ma, mb, wsum
-
-
-def _rmse(a: Tensor, b: Tensor, w: Tensor, q: Tensor, t: Tensor | None, s: Tensor | None,
-          wsum: Tensor) -> Tensor:
-    pred = a @ rotor_to_matrix(q).transpose(-1, -2)
-    if s is not None:
-        pred = pred * s[:, None, None]
-    if t is not None:
-        pred = pred + t[:, None, :]
-    ms = (w * ((b - pred) ** 2).sum(-1)).sum(-1) / torch.where(wsum > 0, wsum, torch.ones_like(wsum))
-    pos = ms > 0
-    return torch.sqrt(torch.where(pos, ms, torch.ones_like(ms))) * pos
-
-
 def _closed_form_grad(est: Any, src: Tensor, dst: Tensor, weights: Any, center: bool,
                       scale: bool, weights_used: Any = None) -> dict:
-    """The differentiable fields of a closed-form estimate ``est`` (values unchanged)."""
+    """The differentiable fields of a closed-form estimate ``est`` (values unchanged):
+    one :func:`_closed_form_function` node over the points."""
     comps = est.rotor.components
     batch = tuple(comps.shape[:-1])
     a, b, w = _flat_inputs(src, dst, weights if weights_used is None else weights_used, batch)
-    h, ga, ma, mb, wsum = _moments(a, b, w, center)
-    psi = comps.reshape(-1, 4).detach().to(a.dtype)
-    q, lam = _top_eigenvector().apply(h, psi)
+    dt = a.dtype
+    psi = comps.reshape(-1, 4).detach().to(dt)
+    t0 = est.translation.reshape(-1, 3).detach().to(dt) if center else None
+    s0 = (est.scale.reshape(-1).detach().to(dt) if scale
+          else torch.ones_like(psi[:, 0]))
+    rm0 = est.rmse.reshape(-1).detach().to(dt)
     ok = _differentiable(est.status).reshape(-1)
-    out: dict = {}
-    s = None
+    outs = _closed_form_function().apply(a, b, w, (psi, t0, s0, rm0), ok, center, scale)
+    out: dict = {"rotor": Rotor._unit(outs[0].reshape(batch + (4,))),
+                 "rmse": outs[1].reshape(batch)}
     if center:
-        if scale:
-            s = lam / torch.where(ga > 0, ga, torch.ones_like(ga))
-            s = torch.where(ga > 0, s, torch.ones_like(s))
-        rm = (ma[:, None, :] @ rotor_to_matrix(q).transpose(-1, -2))[:, 0]
-        t = mb - (rm if s is None else s[:, None] * rm)
-        out["translation"] = attach(est.translation, t.reshape(batch + (3,)))
-        if s is not None:
-            out["scale"] = attach(est.scale, s.reshape(batch))
-    else:
-        t = None
-    rm_ = _rmse(a - ma[:, None, :] if center else a, b - mb[:, None, :] if center else b,
-                w, q, None, s, wsum)
-    out["rmse"] = attach(est.rmse, rm_.reshape(batch))
-    q = torch.where(ok[:, None], q, psi)
-
-    out["rotor"] = Rotor._unit(q.reshape(batch + (4,)))
-    if "translation" in out:
-        out["translation"] = torch.where(ok.reshape(batch + (1,)), out["translation"],
-                                         est.translation)
+        out["translation"] = outs[2].reshape(batch + (3,))
+    if scale:
+        out["scale"] = outs[-1].reshape(batch)
     return out
 
 
