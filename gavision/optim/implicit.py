@@ -174,38 +174,81 @@ def regularised_solve(h: Tensor, rhs: Tensor, rel: float) -> Tensor:
     return (v @ c[..., None])[..., 0]
 
 
-def solve_rel(dtype: torch.dtype) -> float:
-    """Regularisation of :func:`regularised_solve`: far below the gradient's own accuracy."""
-    return 1e-10 if dtype == torch.float64 else 1e-5
+def scaled_solve(h: Tensor, rhs: Tensor, dtype: Any) -> Tensor:
+    """:func:`regularised_solve` of h x = rhs made invariant to the units of each
+    coordinate: with D = diag |h| (1 where 0), x = D^-1/2 solve(D^-1/2 h D^-1/2, D^-1/2 rhs),
+    the scaled matrix having a unit diagonal whatever the scene's unit (so the relative
+    regularisation :func:`solve_rel` of ``dtype``, the inputs' dtype, is dimensionless: no
+    absolute or scene-dependent constant). Runs in float64 (d x d per problem, small)."""
+    h64, r64 = h.to(torch.float64), rhs.to(torch.float64)
+    d = torch.diagonal(h64, dim1=-2, dim2=-1).abs()
+    d = torch.where(d > 0, d, torch.ones_like(d))
+    si = torch.rsqrt(d)
+    hn = h64 * si[..., :, None] * si[..., None, :]
+    x = regularised_solve(hn, r64 * si, solve_rel(dtype)) * si
+    # a problem whose Hessian is not finite (placeholder values of a failed problem, masked
+    # out of the outputs) contributes nothing, rather than NaN through shared inputs
+    x = torch.where(torch.isfinite(x).all(-1, keepdim=True), x, torch.zeros_like(x))
+    return x.to(rhs.dtype)
 
 
-def robust_rho(sq: Tensor, loss: str, scale: float) -> Tensor:
+def solve_rel(dtype: Any) -> float:
+    """Relative regularisation of the implicit solves (of the unit-diagonal scaled
+    Hessian): far below the gradient's own accuracy in the dtype of the inputs."""
+    return 1e-10 if dtype == torch.float64 else 1e-6
+
+
+def _scale_of(scale: Any) -> Any:
+    """The loss scale as a float, or a tensor broadcasting against (B, N) (one per problem)."""
+    return scale[:, None] if is_torch(scale) else float(scale)
+
+
+def robust_rho(sq: Tensor, loss: str, scale: Any) -> Tensor:
     """rho(r^2) of :mod:`gavision.losses`, written so that its first and second
-    derivatives are finite everywhere (no sqrt of 0 on the branch that is not taken)."""
-    c2 = float(scale) ** 2
+    derivatives are finite everywhere (no sqrt of 0 on the branch that is not taken).
+    ``scale``: a float or a (B,) tensor (one per problem, e.g. in normalised units)."""
+    c = _scale_of(scale)
+    c2 = c * c
     if loss == "l2":
         return sq
     if loss == "huber":
         outer = sq > c2
-        r = torch.sqrt(torch.where(outer, sq, torch.full_like(sq, c2)))
-        return torch.where(outer, 2.0 * float(scale) * r - c2, sq)
+        r = torch.sqrt(torch.where(outer, sq, torch.ones_like(sq) * c2))
+        return torch.where(outer, 2.0 * c * r - c2, sq)
     if loss == "cauchy":
         return c2 * torch.log1p(sq / c2)
     raise ValueError(loss)
 
 
-def robust_weight(sq: Tensor, loss: str, scale: float) -> Tensor:
+def robust_weight(sq: Tensor, loss: str, scale: Any) -> Tensor:
     """IRLS weight rho'(r^2) of :mod:`gavision.losses`, with finite derivatives."""
-    c2 = float(scale) ** 2
+    c = _scale_of(scale)
+    c2 = c * c
     if loss == "l2":
         return torch.ones_like(sq)
     if loss == "huber":
         outer = sq > c2
-        r = torch.sqrt(torch.where(outer, sq, torch.full_like(sq, c2)))
-        return torch.where(outer, float(scale) / r, torch.ones_like(sq))
+        r = torch.sqrt(torch.where(outer, sq, torch.ones_like(sq) * c2))
+        return torch.where(outer, c / r, torch.ones_like(sq))
     if loss == "cauchy":
         return 1.0 / (1.0 + sq / c2)
     raise ValueError(loss)
+
+
+def scene_frame(x: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
+    """(centroid (B, 3), L (B,)) of points (B, N, 3) with weights (B, N), detached: the
+    frame the implicit backward works in, x_n = (x - centroid) / L, with L the power of two
+    nearest the weighted rms spread (an exact rescaling; the centroid is accurate at any
+    offset, :func:`_centred`). The backward's costs are written in these units, the same
+    kind of normalisation as the forward's, and mapped back exactly (constants)."""
+    with torch.no_grad():
+        xt = x.detach().transpose(1, 2).contiguous()
+        wd = w.detach()
+        wsum = wd.sum(-1)
+        safe = torch.where(wsum > 0, wsum, torch.ones_like(wsum))
+        xc, c = _centred(xt, wd, safe)
+        spread = torch.sqrt(((xc * xc).sum(1) * wd).sum(-1) / safe)
+        return c, pow2_scale(spread)
 
 
 def flatten_batch(x: Tensor, batch: tuple, tail: tuple) -> Tensor:
@@ -273,7 +316,7 @@ def _implicit_function() -> Any:
               f = problem.cost(theta, *xs)
               (g,) = torch.autograd.grad(f, theta, create_graph=True)
               hess = _hessian_rows(g, theta, problem.dim)
-              v = regularised_solve(hess.detach(), y_theta.detach(), solve_rel(ref.dtype))
+              v = scaled_solve(hess.detach(), y_theta.detach(), ref.dtype)
               wanted = [x for x, n in zip(xs, need) if n and is_torch(x)]
               got = torch.autograd.grad(g, wanted, -v, allow_unused=True) if wanted else ()
           out: list[Any] = [None]
@@ -327,7 +370,7 @@ def horn_adjoint(gk: Tensor) -> Tensor:
 
 # relative regularisation of the eigenvector solve, in units of the spectrum of K / ||K||
 # (dimensionless: the same at every scene scale); the solve runs in float64
-_EIG_REL = 1e-9
+_EIG_REL = 1e-7
 
 
 def top_eigenvector_vjp(h: Tensor, psi: Tensor, g_psi: Tensor, g_lam: Tensor) -> Tensor:
@@ -338,7 +381,7 @@ def top_eigenvector_vjp(h: Tensor, psi: Tensor, g_psi: Tensor, g_lam: Tensor) ->
 
     with P = I - psi psi^T and the system solved in units of nu = 2^round(log2 |K|_F) (so
     the result is the same at every scene scale, exactly), in float64, as
-    m = (A^2 + e^2 I)^-1 A P g_psi (e = 1e-9: the eigenvalue filter mu / (mu^2 + e^2), the
+    m = (A^2 + e^2 I)^-1 A P g_psi (e = 1e-7: the eigenvalue filter mu / (mu^2 + e^2), the
     inverse on the eigengaps, a finite pseudo-inverse at a zero gap). One 4 x 4 solve per
     problem."""
     dt = h.dtype
@@ -353,7 +396,9 @@ def top_eigenvector_vjp(h: Tensor, psi: Tensor, g_psi: Tensor, g_lam: Tensor) ->
     rhs = gp - psi64 * (psi64 * gp).sum(-1, keepdim=True)
     a = lam[:, None, None] * eye - kn + outer
     sys_ = a @ a + (_EIG_REL * _EIG_REL) * eye
-    m = torch.linalg.solve(sys_, (a @ rhs[:, :, None]))[..., 0]
+    # positive definite (smallest eigenvalue >= e^2, far above float64 rounding of A^2)
+    m = torch.linalg.solve_ex(sys_, (a @ rhs[:, :, None]))[0][..., 0]
+    m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
     m = m - psi64 * (psi64 * m).sum(-1, keepdim=True)
     m = m / nu[:, :, 0]
     mk = m[:, :, None] * psi64[:, None, :]
@@ -681,44 +726,71 @@ def refine_rigid_with_grad(forward: Callable[..., Any], src: Tensor, dst: Tensor
     s0 = est.scale.reshape(-1).detach()
     m0 = rotor_to_matrix(q0)
     dim = 7 if scale else 6
-    loss_s = float(loss_scale)
+    # normalised units: a_n = (a - ca) / la, b_n = (b - cb) / lb (lb = la without scale),
+    # so b_n = s_n R a_n + t_n with s_n = s la / lb; the cost is f / lb^2 (loss scale / lb)
+    ca, la = scene_frame(a, w)
+    cb, lb = scene_frame(b, w)
+    if not scale:
+        la = lb
+    sn0 = s0 * la / lb
+    cn = float(loss_scale) / lb
+    with torch.no_grad():
+        an0 = (a.detach() - ca[:, None, :]) / la[:, None, None]
+        bn0 = (b.detach() - cb[:, None, :]) / lb[:, None, None]
+        fit = sn0[:, None, None] * (an0 @ m0.transpose(-1, -2))
+        tn0 = (t0 - cb + s0[:, None] * (m0 @ ca[:, :, None])[..., 0]) / lb[:, None]
+        # polish t_n (the forward's t carries the rounding of |t|, large at large offsets):
+        # IRLS steps of the translation at the fixed rotation and scale (exact for l2)
+        for _ in range(2):
+            res = bn0 - fit - tn0[:, None, :]
+            wi = w.detach() * robust_weight((res * res).sum(-1), loss, cn)
+            wis = wi.sum(-1)
+            step = (wi[..., None] * res).sum(-2) / torch.where(wis > 0, wis, torch.ones_like(wis))[:, None]
+            tn0 = tn0 + step
 
     def pose_at(theta: Tensor):
         m = tangent_rotation(theta[:, :3]) @ m0
-        t = t0 + theta[:, 3:6]
-        s = s0 * (1.0 + theta[:, 6]) if scale else s0
-        return m, t, s
+        sn = sn0 * (1.0 + theta[:, 6]) if scale else sn0
+        return m, tn0 + theta[:, 3:6], sn
 
     def cost(theta: Tensor, a: Tensor, b: Tensor, w: Tensor) -> Tensor:
-        m, t, s = pose_at(theta)
-        pred = s[:, None, None] * (a @ m.transpose(-1, -2)) + t[:, None, :]
-        sq = ((b - pred) ** 2).sum(-1)
-        return (w * robust_rho(sq, loss, loss_s)).sum()
+        m, tn, sn = pose_at(theta)
+        an = (a - ca[:, None, :]) / la[:, None, None]
+        bn = (b - cb[:, None, :]) / lb[:, None, None]
+        pred = sn[:, None, None] * (an @ m.transpose(-1, -2)) + tn[:, None, :]
+        sq = ((bn - pred) ** 2).sum(-1)
+        return (w * robust_rho(sq, loss, cn)).sum()
 
     def outputs_at(theta: Tensor):
         q = left_tangent_rotor(theta[:, :3], q0)
-        s = s0 * (1.0 + theta[:, 6]) if scale else s0 + 0.0 * theta[:, 0]
-        return q, t0 + theta[:, 3:6], s
+        sn = sn0 * (1.0 + theta[:, 6]) if scale else sn0 + 0.0 * theta[:, 0]
+        return q, tn0 + theta[:, 3:6], sn
 
-    problem = ImplicitProblem(dim, (q0, t0, s0), cost, outputs_at)
-    q, t, s = implicit_outputs(problem, a, b, w)
+    problem = ImplicitProblem(dim, (q0, tn0, sn0), cost, outputs_at)
+    q, tn, sn = implicit_outputs(problem, a, b, w)
     ok = _differentiable(est.status, converged=False).reshape(-1)
     q = torch.where(ok[:, None], q, q0)
-    t = torch.where(ok[:, None], t, t0)
-    s = torch.where(ok, s, s0)
-    # rmse as the forward reports it: with the final weights prior x rho'(r^2)
-    pred = s[:, None, None] * (a @ rotor_to_matrix(q).transpose(-1, -2)) + t[:, None, :]
-    sq = ((b - pred) ** 2).sum(-1)
-    wf = w * robust_weight(sq, loss, loss_s)
+    tn = torch.where(ok[:, None], tn, tn0)
+    sn = torch.where(ok, sn, sn0)
+    m = rotor_to_matrix(q)
+    s = sn * lb / la
+    # t = cb + lb t_n - s R ca: only its gradient is taken (the value is the forward's)
+    t = attach(t0, lb[:, None] * tn - s[:, None] * (m @ ca[:, :, None])[..., 0])
+    # rmse as the forward reports it (final weights prior x rho'(r^2)), in normalised units
+    an = (a - ca[:, None, :]) / la[:, None, None]
+    bn = (b - cb[:, None, :]) / lb[:, None, None]
+    pred = sn[:, None, None] * (an @ m.transpose(-1, -2)) + tn[:, None, :]
+    sq = ((bn - pred) ** 2).sum(-1)
+    wf = w * robust_weight(sq, loss, cn)
     wsum = wf.sum(-1)
     ms = (wf * sq).sum(-1) / torch.where(wsum > 0, wsum, torch.ones_like(wsum))
     pos = ms > 0
-    rm_ = torch.sqrt(torch.where(pos, ms, torch.ones_like(ms))) * pos
+    rm_ = lb * torch.sqrt(torch.where(pos, ms, torch.ones_like(ms))) * pos
 
     fields = {
         "rotor": Rotor._unit(q.reshape(batch + (4,))),
         "translation": t.reshape(batch + (3,)),
-        "scale": s.reshape(batch) if scale else est.scale,
+        "scale": attach(s0, s).reshape(batch) if scale else est.scale,
         "rmse": attach(est.rmse, rm_.reshape(batch)),
     }
     return _replace(est, fields)
@@ -816,6 +888,35 @@ def _keep(status: Tensor) -> Tensor:
     return (status == int(Status.OK)) | (status == int(Status.NO_CONVERGENCE))
 
 
+def _polish_translation(tn: Tensor, base: Tensor, u: Tensor, w: Tensor, k: Tensor,
+                        distorted: bool, rational: bool, loss: str, scale: float,
+                        iterations: int = 2) -> Tensor:
+    """Gauss-Newton steps (IRLS weights of ``loss``) on the camera translation t_n (B, 3)
+    of sum w rho(|pi(base + t_n) - u|^2) at the fixed rotation (base = R X_n, (B, N, 3)),
+    the projection's Jacobian by forward-mode AD (three tangents). Steps that are not
+    finite (failed problems) are dropped."""
+    eye = torch.eye(3, dtype=tn.dtype, device=tn.device)
+    with torch.no_grad():
+        for _ in range(iterations):
+            xc = base + tn[:, None, :]
+
+            def proj(x: Tensor) -> Tensor:
+                return _project(x, k, distorted, rational)
+
+            cols = []
+            for j in range(3):
+                r, jc = torch.func.jvp(proj, (xc,), (eye[j].expand_as(xc),))
+                cols.append(jc)
+            r = r - u
+            jm = torch.stack(cols, dim=-1)  # (B, N, 2, 3)
+            wi = w * robust_weight((r * r).sum(-1), loss, scale)
+            hh = torch.einsum("bn,bnki,bnkj->bij", wi, jm, jm)
+            gg = torch.einsum("bn,bnki,bnk->bi", wi, jm, r)
+            step = scaled_solve(hh, gg, tn.dtype)
+            tn = tn - step
+    return tn
+
+
 def _attach_pose(est: Any, points2d: Tensor, points3d: Tensor, weights: Any, camera: Any,
                  dist: Any, loss: str, loss_scale: float, keep: Tensor | None = None) -> Any:
     """``est`` with rotor, translation and reprojection_rmse differentiable by the implicit
@@ -835,23 +936,38 @@ def _attach_pose(est: Any, points2d: Tensor, points3d: Tensor, weights: Any, cam
     t0 = est.translation.reshape(-1, 3).detach()
     m0 = rotor_to_matrix(q0)
     scale = float(loss_scale)
+    # normalised world units X_n = (X - c) / L: the camera-frame point R X + t equals
+    # L (R X_n + t_n) with t_n = (R c + t) / L, and the projection divides the scale out
+    c, L = scene_frame(X, torch.ones_like(w))
+    tn0 = (t0 + (m0 @ c[:, :, None])[..., 0]) / L[:, None]
+
+    def normalised(X: Tensor) -> Tensor:
+        return (X - c[:, None, :]) / L[:, None, None]
+
+    # t_n from the forward's t cancels |t| ~ the scene's offset: polish it at the fixed
+    # rotation (the gradient is exact at the optimum only)
+    tn0 = _polish_translation(tn0, normalised(X.detach()) @ m0.transpose(-1, -2), u.detach(),
+                              w.detach(), k.detach(), distorted, rational, loss, scale)
 
     def cost(theta: Tensor, u: Tensor, X: Tensor, w: Tensor, k: Tensor) -> Tensor:
         m = tangent_rotation(theta[:, :3]) @ m0
-        xc = X @ m.transpose(-1, -2) + (t0 + theta[:, 3:])[:, None, :]
+        xc = normalised(X) @ m.transpose(-1, -2) + (tn0 + theta[:, 3:])[:, None, :]
         r = _project(xc, k, distorted, rational) - u
         return (w * robust_rho((r * r).sum(-1), loss, scale)).sum()
 
     def outputs_at(theta: Tensor):
-        return left_tangent_rotor(theta[:, :3], q0), t0 + theta[:, 3:]
+        return left_tangent_rotor(theta[:, :3], q0), tn0 + theta[:, 3:]
 
-    problem = ImplicitProblem(6, (q0, t0), cost, outputs_at)
-    q, t = implicit_outputs(problem, u, X, w, k)
+    problem = ImplicitProblem(6, (q0, tn0), cost, outputs_at)
+    q, tn = implicit_outputs(problem, u, X, w, k)
     ok = (_keep(est.status) if keep is None else keep).reshape(-1)
     q = torch.where(ok[:, None], q, q0)
-    t = torch.where(ok[:, None], t, t0)
+    tn = torch.where(ok[:, None], tn, tn0)
+    m = rotor_to_matrix(q)
+    # t = L t_n - R c: its gradient (the value is the forward's)
+    t = attach(t0, L[:, None] * tn - (m @ c[:, :, None])[..., 0])
     # reprojection rmse over the points with non-zero weight (as the forward reports it)
-    xc = X @ rotor_to_matrix(q).transpose(-1, -2) + t[:, None, :]
+    xc = normalised(X) @ m.transpose(-1, -2) + tn[:, None, :]
     r = _project(xc, k, distorted, rational) - u
     act = (w > 0).to(like.dtype)
     cnt = act.sum(-1)
