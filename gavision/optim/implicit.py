@@ -503,6 +503,7 @@ def _closed_form_function() -> Any:
                   center: bool, scale: bool) -> Any:
           psi, t, s, rmse = values
           ctx.cfg = (center, scale)
+          ctx.set_materialize_grads(False)
           ctx.save_for_backward(a, b, w, psi, s, rmse, ok)
           outs = [psi.clone(), rmse.clone()]
           if center:
@@ -512,54 +513,59 @@ def _closed_form_function() -> Any:
           return tuple(outs)
 
       @staticmethod
-      def backward(ctx: Any, gq: Tensor, grm: Tensor, *rest: Tensor) -> Any:
+      def backward(ctx: Any, gq: Any, grm: Any, *rest: Any) -> Any:
           center, scale = ctx.cfg
           a, b, w, psi, s0, rm0, ok = ctx.saved_tensors
           gt = rest[0] if center else None
           gs = rest[-1] if scale else None
           okf = ok.to(a.dtype)
           ac, bc, ma, mb, h, ga, safe = _moments(a, b, w, center)
-          with torch.enable_grad():
-              leaves = [x.detach().requires_grad_(True) for x in (h, ga, ma, mb)]
-              q, t, s = _closed_form_pose(*leaves, psi, center, scale)
-              outs, cots = [q], [gq * okf[:, None]]
-              if center:
-                  outs.append(t)
-                  cots.append(gt * okf[:, None])
-              if scale:
-                  outs.append(s)
-                  cots.append(gs * okf)
-              gh, gga, gma, gmb = torch.autograd.grad(outs, leaves, cots, allow_unused=True)
           z3 = torch.zeros_like(ma)
-          gga = torch.zeros_like(ga) if gga is None else gga
-          ia = (z3 if gma is None else gma) / safe[:, None]
-          ib = (z3 if gmb is None else gmb) / safe[:, None]
-          pos = rm0 > 0
-          c = torch.where(pos, grm / torch.where(pos, 2.0 * rm0, torch.ones_like(rm0)),
-                          torch.zeros_like(rm0)) / safe
-          # with r = b_c - s R a_c expanded, each gradient is one 3 x 3 map of b_c or a_c
-          # plus scalar multiples: M1 = g_H - 2 c s R^T, M2 = g_H^T - 2 c s R
-          sm = s0[:, None, None] * rotor_to_matrix(psi)
-          c2 = (2.0 * c)[:, None, None]
-          m1 = gh - c2 * sm.transpose(1, 2)
+          gh, gga, gma, gmb = torch.zeros_like(h), torch.zeros_like(ga), z3, z3
+          pose = [(gq, 1), (gt, 1 if center else 0), (gs, 0)]
+          if any(g is not None for g, _ in pose):
+              with torch.enable_grad():
+                  leaves = [x.detach().requires_grad_(True) for x in (h, ga, ma, mb)]
+                  q, t, s = _closed_form_pose(*leaves, psi, center, scale)
+                  outs, cots = [], []
+                  for o, (g, vec) in zip((q, t, s), pose):
+                      if g is not None and o is not None:
+                          outs.append(o)
+                          cots.append(g * (okf[:, None] if vec else okf))
+                  got = torch.autograd.grad(outs, leaves, cots, allow_unused=True)
+              gh, gga, gma, gmb = (torch.zeros_like(x) if g is None else g
+                                   for g, x in zip(got, (h, ga, ma, mb)))
+          ia, ib = gma / safe[:, None], gmb / safe[:, None]
           na, nb, nw = ctx.needs_input_grad[:3]
-          ga_ = gb_ = gw = None
-          alpha = (2.0 * gga + 2.0 * c * s0 * s0)[:, None, None]
-          p1 = torch.baddbmm(ia[:, :, None], m1, bc)  # (B, 3, N): M1 b_c + g_ma / W
-          if nw:
-              gw = ((p1 * ac).sum(1) + (0.5 * alpha[:, :, 0]) * (ac * ac).sum(1)
-                    + ((c[:, None, None] * bc + ib[:, :, None]) * bc).sum(1)
-                    - (c * rm0 * rm0)[:, None])
           wn = w[:, None, :]
+          p1 = torch.baddbmm(ia[:, :, None], gh, bc)  # (B, 3, N): g_H b_c + g_ma / W
+          p1.addcmul_((2.0 * gga)[:, None, None].expand_as(ac), ac)
+          p2 = torch.baddbmm(ib[:, :, None], gh.transpose(1, 2), ac) if nb else None
+          gw = None
+          if nw:
+              gw = ((p1 - gga[:, None, None] * ac) * ac).sum(1) + (ib[:, :, None] * bc).sum(1)
+          if grm is not None:
+              # rmse: the residuals at the fitted pose (envelope theorem), from the points
+              sm = s0[:, None, None] * rotor_to_matrix(psi)
+              r = bc - sm @ ac
+              sq = (r * r).sum(1)
+              ms = (w * sq).sum(-1) / safe
+              pos = ms > 0
+              rm = torch.sqrt(torch.where(pos, ms, torch.ones_like(ms)))
+              c = torch.where(pos, grm / (2.0 * rm), torch.zeros_like(rm)) / safe
+              c2 = (2.0 * c)[:, None, None]
+              p1 = torch.baddbmm(p1, -c2 * sm.transpose(1, 2), r)
+              if nb:
+                  p2.addcmul_(c2.expand_as(r), r)
+              if nw:
+                  gw = gw + c[:, None] * (sq - ms[:, None])
+          ga_ = gb_ = None
           if na:  # written straight into a (B, N, 3) tensor: no transposed copy later
-              p1.addcmul_(alpha.expand_as(ac), ac)
               ga_ = torch.empty_like(a)
               torch.mul(p1, wn, out=ga_.transpose(1, 2))
           if nb:
-              m2 = gh.transpose(1, 2) - c2 * sm
-              q2 = torch.baddbmm(ib[:, :, None], m2, ac).addcmul_(c2.expand_as(bc), bc)
               gb_ = torch.empty_like(b)
-              torch.mul(q2, wn, out=gb_.transpose(1, 2))
+              torch.mul(p2, wn, out=gb_.transpose(1, 2))
           return ga_, gb_, gw, None, None, None, None
 
   return _ClosedForm
