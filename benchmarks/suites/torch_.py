@@ -13,7 +13,10 @@ Rows, float32 and float64, batches of B problems x N points (quick: 1000 x 100):
   not installed.
 
 "forward + backward" is the estimate followed by ``backward()`` of the sum of its rotor and
-translation (one scalar loss), inputs requiring grad.
+translation (one scalar loss), inputs requiring grad; "forward, inputs require grad" is the
+estimate alone on such inputs (the cost of recording the backward: target <= 1.2x the plain
+forward). Targets (issue 22, 1000 x 100, one thread): rigid forward + backward >= 1x roma's,
+PnP forward + backward >= 1.5x kornia DLT's.
 """
 
 from __future__ import annotations
@@ -50,11 +53,13 @@ def _rows_rigid(ctx: Context, torch: Any, B: int, N: int, dtype: Any, tag: str) 
                   gt_rotor=prob.rotor, gt_translation=prob.translation, problems_per_call=B,
                   success_rot_deg=None)
 
-    def ours(grad: bool) -> Call:
+    def ours(grad: bool, back: bool | None = None) -> Call:
+        back = grad if back is None else back
+
         def run():
             a = src.detach().requires_grad_(grad)
             est = ga.estimate_rigid(a, dst)
-            if grad:
+            if back:
                 (est.rotor.components.sum() + est.translation.sum()).backward()
             return est
         run()  # untimed warm-up: the first backward pays torch's lazy initialisation
@@ -62,6 +67,9 @@ def _rows_rigid(ctx: Context, torch: Any, B: int, N: int, dtype: Any, tag: str) 
 
     measure(ctx, library="gavision (torch)", method="autograd.estimate_rigid forward",
             build=lambda: ours(False), reference=True, **common)
+    measure(ctx, library="gavision (torch)",
+            method="autograd.estimate_rigid forward, inputs require grad",
+            build=lambda: ours(True, False), **common)
     measure(ctx, library="gavision (torch)", method="autograd.estimate_rigid forward+backward",
             build=lambda: ours(True), **common)
     try:
@@ -104,11 +112,13 @@ def _rows_pnp(ctx: Context, torch: Any, B: int, N: int, dtype: Any, tag: str) ->
                   trans_scale=np.linalg.norm(prob.translation, axis=-1), problems_per_call=B,
                   success_rot_deg=None)
 
-    def ours(grad: bool) -> Call:
+    def ours(grad: bool, back: bool | None = None) -> Call:
+        back = grad if back is None else back
+
         def run():
             uu = u.detach().requires_grad_(grad)
             est = ga.estimate_absolute_pose(uu, X, K)
-            if grad:
+            if back:
                 (est.rotor.components.sum() + est.translation.sum()).backward()
             return est
         run()  # untimed warm-up
@@ -116,6 +126,9 @@ def _rows_pnp(ctx: Context, torch: Any, B: int, N: int, dtype: Any, tag: str) ->
 
     measure(ctx, library="gavision (torch)", method="autograd.estimate_absolute_pose forward",
             build=lambda: ours(False), reference=True, **common)
+    measure(ctx, library="gavision (torch)",
+            method="autograd.estimate_absolute_pose forward, inputs require grad",
+            build=lambda: ours(True, False), **common)
     measure(ctx, library="gavision (torch)",
             method="autograd.estimate_absolute_pose forward+backward",
             build=lambda: ours(True), **common)

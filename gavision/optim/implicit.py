@@ -13,9 +13,12 @@ an analytic backward:
   with the pseudo-inverse restricted to psi's complement and regularised,
   gap / (gap^2 + eps^2): at 180 degrees nothing is special (K has no singularity there) and
   a zero eigengap (collinear points, ``conditioning`` 0, DEGENERATE) gives a finite
-  gradient, never NaN. The gradient reaches the inputs through the weighted moments
-  (means, H = sum w (src - mean)(dst - mean)^T, G_a), a few traced O(N) torch operations;
-  s = lambda_1 / G_a and t = mean(dst) - s R mean(src) R~.
+  gradient, never NaN. One autograd node over the points (:func:`_closed_form_function`):
+  the forward records nothing, the backward recomputes the weighted moments (means,
+  H = sum w (src - mean)(dst - mean)^T, G_a), takes their cotangents through psi, lambda_1,
+  s = lambda_1 / G_a and t = mean(dst) - s R mean(src) R~ on (B,)-sized tensors, and
+  reaches the points and weights by a few batched products (closed form); the rmse by the
+  envelope theorem.
 * iterative optima (``refine_rigid``, ``refine_absolute_pose``, the LM of
   ``estimate_absolute_pose``, the exact P3P for N = 3): the implicit function theorem. At
   the optimum g(theta*, x) = d f / d theta = 0, so
@@ -33,6 +36,20 @@ an analytic backward:
   an error of the order of that tolerance.
 * RANSAC: the inlier selection is not differentiated; the gradient is that of the final
   fit on the selected inliers (weights x inlier mask), which the returned pose is.
+
+Scale: every backward works in the units the forward normalises to. The closed forms take
+moments of exactly centred points (the first point is subtracted first, exact by
+Sterbenz at any offset) and solve the eigenvector system in units of |K|_F (a power of
+two), in float64; the implicit costs are written in x_n = (x - centroid) / L (L a power of
+two nearest the rms spread, :func:`scene_frame`) and their Hessians are solved with a unit
+diagonal (:func:`scaled_solve`), so the regularisation is dimensionless and the gradients
+are those of the metre scene rescaled, exactly, at any unit. Where the forward's translation
+carries the rounding of a large |t|, one Gauss-Newton step polishes it before the
+linearisation (:func:`_polish_translation`, PnP; IRLS steps for ``refine_rigid``).
+
+Devices: nothing here moves data to the host or synchronises except reading a tensor K
+(``camera``, four numbers, once a call: :func:`_intrinsics`); per-call constants are built
+on the inputs' device; there are no per-problem Python loops.
 
 The forward passes are callables handed in by the entry points (this module sits below
 them and imports none of them).
@@ -894,32 +911,50 @@ def _keep(status: Tensor) -> Tensor:
     return (status == int(Status.OK)) | (status == int(Status.NO_CONVERGENCE))
 
 
+def _projection_jacobian(xc: Tensor, k: Tensor, distorted: bool,
+                         rational: bool) -> tuple[Tensor, Tensor]:
+    """(pixels (..., 2), d pixels / d xc (..., 2, 3)) of camera-frame points xc (..., 3):
+    closed form for the pinhole; with distortion, the 2 x 2 Jacobian of the distortion
+    map by two reverse passes over its elementwise graph (no graph over the points kept)."""
+    z = xc[..., 2]
+    zs = torch.where(z.abs() > 0, z, torch.ones_like(z))
+    xn, yn = xc[..., 0] / zs, xc[..., 1] / zs
+    iz = 1.0 / zs
+    # d(xn, yn) / d xc: [[1/z, 0, -xn/z], [0, 1/z, -yn/z]]
+    zero = torch.zeros_like(iz)
+    dn = torch.stack([iz, zero, -xn * iz, zero, iz, -yn * iz], -1).reshape(xc.shape[:-1] + (2, 3))
+    if distorted:
+        with torch.enable_grad():
+            p = torch.stack([xn, yn], -1).detach().requires_grad_(True)
+            kk = k.detach()
+            pix = _project(torch.cat([p, torch.ones_like(p[..., :1])], -1), kk, True, rational)
+            rows = [torch.autograd.grad(pix[..., i].sum(), p, retain_graph=i == 0)[0]
+                    for i in range(2)]
+        jd = torch.stack(rows, -2)  # (..., 2, 2): d pixels / d (xn, yn)
+        return pix.detach(), jd @ dn
+    f = torch.stack([k[0], k[1]]).to(xc.dtype)
+    pix = torch.stack([k[0] * xn + k[2], k[1] * yn + k[3]], -1)
+    return pix, f[:, None] * dn
+
+
 def _polish_translation(tn: Tensor, base: Tensor, u: Tensor, w: Tensor, k: Tensor,
                         distorted: bool, rational: bool, loss: str, scale: float,
-                        iterations: int = 2) -> Tensor:
+                        iterations: int = 1) -> Tensor:
     """Gauss-Newton steps (IRLS weights of ``loss``) on the camera translation t_n (B, 3)
     of sum w rho(|pi(base + t_n) - u|^2) at the fixed rotation (base = R X_n, (B, N, 3)),
-    the projection's Jacobian by forward-mode AD (three tangents). Steps that are not
-    finite (failed problems) are dropped."""
-    eye = torch.eye(3, dtype=tn.dtype, device=tn.device)
+    with the projection's Jacobian of :func:`_projection_jacobian`. Steps that are not
+    finite (failed problems) are dropped (:func:`scaled_solve`)."""
     with torch.no_grad():
         for _ in range(iterations):
-            xc = base + tn[:, None, :]
-
-            def proj(x: Tensor) -> Tensor:
-                return _project(x, k, distorted, rational)
-
-            cols = []
-            for j in range(3):
-                r, jc = torch.func.jvp(proj, (xc,), (eye[j].expand_as(xc),))
-                cols.append(jc)
-            r = r - u
-            jm = torch.stack(cols, dim=-1)  # (B, N, 2, 3)
+            pix, jm = _projection_jacobian(base + tn[:, None, :], k, distorted, rational)
+            r = pix - u
             wi = w * robust_weight((r * r).sum(-1), loss, scale)
-            hh = torch.einsum("bn,bnki,bnkj->bij", wi, jm, jm)
-            gg = torch.einsum("bn,bnki,bnk->bi", wi, jm, r)
-            step = scaled_solve(hh, gg, tn.dtype)
-            tn = tn - step
+            b_ = jm.shape[0]
+            jf = jm.reshape(b_, -1, 3)  # (B, 2N, 3)
+            wj = jf * wi.repeat_interleave(2, dim=-1)[..., None]
+            hh = wj.transpose(1, 2) @ jf
+            gg = (wj.transpose(1, 2) @ r.reshape(b_, -1, 1))[..., 0]
+            tn = tn - scaled_solve(hh, gg, tn.dtype)
     return tn
 
 
@@ -951,13 +986,19 @@ def _attach_pose(est: Any, points2d: Tensor, points3d: Tensor, weights: Any, cam
         return (X - c[:, None, :]) / L[:, None, None]
 
     # t_n from the forward's t cancels |t| ~ the scene's offset: polish it at the fixed
-    # rotation (the gradient is exact at the optimum only)
-    tn0 = _polish_translation(tn0, normalised(X.detach()) @ m0.transpose(-1, -2), u.detach(),
-                              w.detach(), k.detach(), distorted, rational, loss, scale)
+    # rotation (the gradient is exact at the optimum only); done in the backward, once
+    polished: dict = {}
+
+    def base() -> Tensor:
+        if "tn" not in polished:
+            polished["tn"] = _polish_translation(
+                tn0, normalised(X.detach()) @ m0.transpose(-1, -2), u.detach(), w.detach(),
+                k.detach(), distorted, rational, loss, scale)
+        return polished["tn"]
 
     def cost(theta: Tensor, u: Tensor, X: Tensor, w: Tensor, k: Tensor) -> Tensor:
         m = tangent_rotation(theta[:, :3]) @ m0
-        xc = normalised(X) @ m.transpose(-1, -2) + (tn0 + theta[:, 3:])[:, None, :]
+        xc = normalised(X) @ m.transpose(-1, -2) + (base() + theta[:, 3:])[:, None, :]
         r = _project(xc, k, distorted, rational) - u
         return (w * robust_rho((r * r).sum(-1), loss, scale)).sum()
 
