@@ -18,12 +18,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-import gavision as gv  # noqa: E402
-from gavision import autograd as ga  # noqa: E402
-from gavision.errors import DTypeError  # noqa: E402
-from gavision.status import Status  # noqa: E402
-
-from data_synth import make_3d3d, make_absolute_pose  # noqa: E402
+import gavision as gv
+from data_synth import make_3d3d, make_absolute_pose
+from gavision import autograd as ga
+from gavision.errors import DTypeError
+from gavision.status import Status
 
 DEV = os.environ.get("GAVISION_TEST_DEVICE", "cpu")
 UNITS = {"um": 1e-6, "mm": 1e-3, "m": 1.0, "km": 1e3}
@@ -97,8 +96,10 @@ def test_rotation_float32_matches_float64_at_every_scale(unit):
     # nearly degenerate problem, so only the unit varies here
     a, b = _scene(UNITS[unit], 0.0)
     w = np.random.default_rng(1).uniform(0.5, 1.0, a.shape[:-1])
-    f = lambda a, b, w: (lambda e: _rot_loss(e) + e.rmse.sum() / UNITS[unit])(  # noqa: E731
-        ga.estimate_rotation(a, b, w))
+    def f(a, b, w):
+        e = ga.estimate_rotation(a, b, w)
+        return _rot_loss(e) + e.rmse.sum() / UNITS[unit]
+
     assert _agreement(f, [a, b, w]) <= TOL32
 
 
@@ -137,7 +138,7 @@ def _pnp_scene(unit, offset, seed=3):
 def test_pnp_float32_matches_float64_at_every_scale(unit, offset):
     q, X = _pnp_scene(UNITS[unit], offset)
     for what in ("rotor", "translation"):
-        def f(u, X):
+        def f(u, X, what=what):
             e = ga.estimate_absolute_pose(u, X, q.K)
             return _rot_loss(e) if what == "rotor" else e.translation.sum()
 
@@ -182,9 +183,9 @@ def test_chessboard_issue_case(unit):
     est = gv.estimate_absolute_pose(px, X, K)
     assert bool(est.success) and 250 < np.linalg.norm(est.translation) / unit < 450
     # the issue's call: estimate_absolute_pose(u32, X32.requires_grad_(), K).translation.sum()
-    f = lambda u, X: ga.estimate_absolute_pose(u, X, K).translation.sum()  # noqa: E731
+    f = lambda u, X: ga.estimate_absolute_pose(u, X, K).translation.sum()
     assert _agreement(f, [px, X]) <= TOL32
-    g = lambda u, X: _rot_loss(ga.estimate_absolute_pose(u, X, K))  # noqa: E731
+    g = lambda u, X: _rot_loss(ga.estimate_absolute_pose(u, X, K))
     assert _agreement(g, [px, X]) <= TOL32
 
 

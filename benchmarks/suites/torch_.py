@@ -42,8 +42,8 @@ def _pose_of(est: Any) -> Pose:
 
 
 def _rows_rigid(ctx: Context, torch: Any, B: int, N: int, dtype: Any, tag: str) -> None:
-    from gavision import autograd as ga
     from benchmarks.peers._convert import rotor_from_matrix
+    from gavision import autograd as ga
 
     prob = make_3d3d(B, N, noise=0.01, seed=seed_for(ctx, NAME, "rigid", B, N))
     src = torch.as_tensor(prob.src, dtype=dtype)
@@ -99,8 +99,8 @@ def _rows_rigid(ctx: Context, torch: Any, B: int, N: int, dtype: Any, tag: str) 
 
 
 def _rows_pnp(ctx: Context, torch: Any, B: int, N: int, dtype: Any, tag: str) -> None:
-    from gavision import autograd as ga
     from benchmarks.peers._convert import rotor_from_matrix
+    from gavision import autograd as ga
 
     prob = make_absolute_pose(B, N, pixel_noise=1.0, seed=seed_for(ctx, NAME, "pnp", B, N))
     u = torch.as_tensor(prob.points2d, dtype=dtype)

@@ -59,7 +59,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -302,7 +303,7 @@ class ImplicitProblem:
         self.outputs_at = outputs_at
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _implicit_function() -> Any:
   class _Implicit(torch.autograd.Function):
       @staticmethod
@@ -423,7 +424,7 @@ def top_eigenvector_vjp(h: Tensor, psi: Tensor, g_psi: Tensor, g_lam: Tensor) ->
     return horn_adjoint(gk).to(dt)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _top_eigenvector() -> Any:
   class _TopEigenvector(torch.autograd.Function):
       """(H (B, 3, 3), psi (B, 4) the forward's unit rotor) -> (psi, lambda_1 = psi^T K psi)."""
@@ -490,7 +491,7 @@ def _closed_form_pose(h: Tensor, ga: Tensor, ma: Tensor, mb: Tensor, psi: Tensor
     return q, t, s
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _closed_form_function() -> Any:
   class _ClosedForm(torch.autograd.Function):
       """(a, b, w) -> (q, t, s, rmse) of a weighted Horn / Umeyama fit, the values being
@@ -532,7 +533,7 @@ def _closed_form_function() -> Any:
       @staticmethod
       def backward(ctx: Any, gq: Any, grm: Any, *rest: Any) -> Any:
           center, scale = ctx.cfg
-          a, b, w, psi, s0, rm0, ok = ctx.saved_tensors
+          a, b, w, psi, s0, _rmse0, ok = ctx.saved_tensors
           gt = rest[0] if center else None
           gs = rest[-1] if scale else None
           okf = ok.to(a.dtype)
