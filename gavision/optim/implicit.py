@@ -959,6 +959,147 @@ def _polish_translation(tn: Tensor, base: Tensor, u: Tensor, w: Tensor, k: Tenso
     return tn
 
 
+def robust_d2(sq: Tensor, loss: str, scale: float) -> Tensor:
+    """rho''(r^2) of :func:`robust_rho` (0 for l2 and inside Huber's quadratic zone)."""
+    c = float(scale)
+    c2 = c * c
+    if loss == "l2":
+        return torch.zeros_like(sq)
+    if loss == "huber":
+        outer = sq > c2
+        r = torch.sqrt(torch.where(outer, sq, torch.ones_like(sq) * c2))
+        return torch.where(outer, -0.5 * c / (r * r * r), torch.zeros_like(sq))
+    if loss == "cauchy":
+        d = 1.0 + sq / c2
+        return -1.0 / (c2 * d * d)
+    raise ValueError(loss)
+
+
+def _pinhole_gradient(u: Tensor, X: Tensor, w: Tensor, k: Tensor, m0: Tensor, tn: Tensor,
+                      c: Tensor, L: Tensor, loss: str, scale: float):
+    """g = d f / d theta (B, 6) at theta = 0 of the pinhole reprojection cost
+    f = sum w rho(|pi(R X_n + t_n) - u|^2), traced in (u, X, w, k), and the pieces of its
+    Hessian (:func:`_pinhole_hessian`): the two residual Jacobian rows J_x, J_y (B, N, 6),
+    r (B, N, 2), rho'(r^2), r^2, p = R X_n, xc = p + t_n. Every tensor over the points is
+    contiguous with a short last axis only where unavoidable (torch's CPU kernels are
+    several times slower on strided small axes)."""
+    p = ((X - c[:, None, :]) / L[:, None, None]) @ m0.transpose(-1, -2)
+    xc = p + tn[:, None, :]
+    z = xc[..., 2]
+    zs = torch.where(z.abs() > 0, z, torch.ones_like(z))
+    iz = 1.0 / zs
+    xn, yn = xc[..., 0] * iz, xc[..., 1] * iz
+    fx, fy = k[0], k[1]
+    r0 = fx * xn + k[2] - u[..., 0]
+    r1 = fy * yn + k[3] - u[..., 1]
+    px, py, pz = p[..., 0], p[..., 1], p[..., 2]
+    # d pi / d xc rows a = (fx/z, 0, -fx xn/z), (0, fy/z, -fy yn/z); d xc / d theta =
+    # [-[p]x, I], so a row gives (-(a x p), a) = (p x a, a)
+    ax, az = fx * iz, -fx * xn * iz
+    by, bz = fy * iz, -fy * yn * iz
+    zero = torch.zeros_like(iz)
+    jr0 = torch.stack([py * az, pz * ax - px * az, -py * ax, ax, zero, az], -1)
+    jr1 = torch.stack([py * bz - pz * by, -px * bz, px * by, zero, by, bz], -1)
+    sq = r0 * r0 + r1 * r1
+    d1 = robust_weight(sq, loss, scale)
+    c1 = 2.0 * w * d1
+    g = ((c1 * r0)[:, None, :] @ jr0 + (c1 * r1)[:, None, :] @ jr1)[:, 0, :]
+    return g, (jr0, jr1, r0, r1, d1, sq, p, xc, iz, xn, yn)
+
+
+def _pinhole_hessian(w: Tensor, parts: tuple, k: Tensor, loss: str, scale: float) -> Tensor:
+    """The full Hessian (B, 6, 6) of the pinhole cost at theta = 0 (closed form):
+
+        H = sum w [2 rho' (J^T J + sum_k r_k d^2 r_k) + 4 rho'' (J^T r)(J^T r)^T],
+        sum_k r_k d^2 r_k = Jx^T M Jx + (omega block) (lam p^T + p lam^T) / 2 - (lam . p) I,
+
+    with Jx = [-[p]x, I], M = sum_k r_k d^2 pi_k / d xc^2 (pinhole: only the xz, yz, zz
+    entries) and lam = (d pi / d xc)^T r; the second-order term of R(omega) =
+    I + [omega]x + [omega]x^2 / 2 gives the omega block. Sums over the points are batched
+    matrix products."""
+    jr0, jr1, r0, r1, d1, sq, p, xc, iz, xn, yn = parts
+    c1 = 2.0 * w * d1
+    cc = c1[..., None]
+    h = jr0.transpose(1, 2) @ (jr0 * cc) + jr1.transpose(1, 2) @ (jr1 * cc)
+    gn = jr0 * r0[..., None] + jr1 * r1[..., None]
+    h = h + gn.transpose(1, 2) @ (gn * (4.0 * w * robust_d2(sq, loss, scale))[..., None])
+    a, bb = r0 * k[0], r1 * k[1]
+    iz2 = iz * iz
+    mxz, myz = -a * iz2, -bb * iz2
+    mzz = 2.0 * (a * xn + bb * yn) * iz2
+    px, py, pz = p[..., 0], p[..., 1], p[..., 2]
+    zero, one = torch.zeros_like(px), torch.ones_like(px)
+    # rows of Jx = [-[p]x, I]; Jx^T M Jx = mxz (j0 j2^T + j2 j0^T) + myz (j1 j2^T + ...) +
+    # mzz j2 j2^T
+    j0 = torch.stack([zero, pz, -py, one, zero, zero], -1)
+    j1 = torch.stack([-pz, zero, px, zero, one, zero], -1)
+    j2 = torch.stack([py, -px, zero, zero, zero, one], -1)
+    s1 = (j0 * (c1 * mxz)[..., None] + j1 * (c1 * myz)[..., None]).transpose(1, 2) @ j2
+    h = h + s1 + s1.transpose(1, 2) + (j2 * (c1 * mzz)[..., None]).transpose(1, 2) @ j2
+    fx_iz, fy_iz = k[0] * iz, k[1] * iz
+    lam = torch.stack([fx_iz * r0, fy_iz * r1, -(fx_iz * xn * r0 + fy_iz * yn * r1)], -1)
+    sl = (lam * cc).transpose(1, 2) @ p  # sum c lam p^T (B, 3, 3)
+    lp = torch.diagonal(sl, dim1=-2, dim2=-1).sum(-1)
+    eye = torch.eye(3, dtype=w.dtype, device=w.device)
+    hw = 0.5 * (sl + sl.transpose(1, 2)) - lp[:, None, None] * eye
+    return h + torch.nn.functional.pad(hw, (0, 3, 0, 3))
+
+
+class _PinholeState:
+    """What :func:`_pinhole_implicit` needs of one problem batch (plain Python object)."""
+
+    def __init__(self, q0: Tensor, tn0: Tensor, m0: Tensor, c: Tensor, L: Tensor,
+                 base: Callable[[], Tensor], loss: str, scale: float):
+        self.q0, self.tn0, self.m0, self.c, self.L = q0, tn0, m0, c, L
+        self.base, self.loss, self.scale = base, loss, scale
+
+
+@functools.lru_cache(maxsize=None)
+def _pinhole_implicit() -> Any:
+  class _PinholeImplicit(torch.autograd.Function):
+      """(u, X, w, k) -> (q, t_n) of the pinhole PnP optimum: the implicit function
+      theorem with the Hessian in closed form (:func:`_pinhole_hessian`) and one reverse
+      pass over the traced gradient g (:func:`_pinhole_gradient`) for
+      x_bar = -(d g / d x)^T H^-1 y_theta; no double-backward graph."""
+
+      @staticmethod
+      def forward(ctx: Any, u: Tensor, X: Tensor, w: Tensor, k: Tensor, st: Any) -> Any:
+          ctx.st = st
+          ctx.save_for_backward(u, X, w, k)
+          return st.q0.clone(), st.tn0.clone()
+
+      @staticmethod
+      def backward(ctx: Any, gq: Any, gt: Any) -> Any:
+          st: _PinholeState = ctx.st
+          u, X, w, k = ctx.saved_tensors
+          need = ctx.needs_input_grad[:4]
+          gq = torch.zeros_like(st.q0) if gq is None else gq
+          gt = torch.zeros_like(st.tn0) if gt is None else gt
+          with torch.enable_grad():
+              om = torch.zeros_like(st.tn0).requires_grad_(True)
+              (y_om,) = torch.autograd.grad(left_tangent_rotor(om, st.q0), om, gq)
+              xs = [x.detach().requires_grad_(bool(nd)) for x, nd in zip((u, X, w, k), need)]
+              g, parts = _pinhole_gradient(
+                  xs[0], xs[1], xs[2], xs[3], st.m0, st.base(), st.c, st.L, st.loss, st.scale)
+              with torch.no_grad():
+                  h = _pinhole_hessian(w, tuple(x.detach() for x in parts), k, st.loss,
+                                       st.scale)
+                  v = scaled_solve(h, torch.cat([y_om, gt], -1), u.dtype)
+              wanted = [x for x, nd in zip(xs, need) if nd]
+              got = iter(torch.autograd.grad(g, wanted, -v, allow_unused=True)
+                         if wanted else ())
+          out = []
+          for x, nd in zip(xs, need):
+              if nd:
+                  gx = next(got)
+                  out.append(torch.zeros_like(x) if gx is None else gx)
+              else:
+                  out.append(None)
+          return (*out, None)
+
+  return _PinholeImplicit
+
+
 def _attach_pose(est: Any, points2d: Tensor, points3d: Tensor, weights: Any, camera: Any,
                  dist: Any, loss: str, loss_scale: float, keep: Tensor | None = None) -> Any:
     """``est`` with rotor, translation and reprojection_rmse differentiable by the implicit
@@ -1006,8 +1147,12 @@ def _attach_pose(est: Any, points2d: Tensor, points3d: Tensor, weights: Any, cam
     def outputs_at(theta: Tensor):
         return left_tangent_rotor(theta[:, :3], q0), tn0 + theta[:, 3:]
 
-    problem = ImplicitProblem(6, (q0, tn0), cost, outputs_at)
-    q, tn = implicit_outputs(problem, u, X, w, k)
+    if distorted:
+        problem = ImplicitProblem(6, (q0, tn0), cost, outputs_at)
+        q, tn = implicit_outputs(problem, u, X, w, k)
+    else:  # the pinhole: closed-form Hessian, one reverse pass
+        st = _PinholeState(q0, tn0, m0, c, L, base, loss, scale)
+        q, tn = _pinhole_implicit().apply(u, X, w, k, st)
     ok = (_keep(est.status) if keep is None else keep).reshape(-1)
     q = torch.where(ok[:, None], q, q0)
     tn = torch.where(ok[:, None], tn, tn0)
