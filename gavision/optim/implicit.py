@@ -1046,47 +1046,86 @@ def _pinhole_hessian(w: Tensor, parts: tuple, k: Tensor, loss: str, scale: float
 
 
 class _PinholeState:
-    """What :func:`_pinhole_implicit` needs of one problem batch (plain Python object)."""
+    """What :func:`_pinhole_implicit` needs of one problem batch (plain Python object):
+    the forward's pose and rmse, which problems keep a gradient, the loss."""
 
-    def __init__(self, q0: Tensor, tn0: Tensor, m0: Tensor, c: Tensor, L: Tensor,
-                 base: Callable[[], Tensor], loss: str, scale: float):
-        self.q0, self.tn0, self.m0, self.c, self.L = q0, tn0, m0, c, L
-        self.base, self.loss, self.scale = base, loss, scale
+    def __init__(self, q0: Tensor, t0: Tensor, rm0: Tensor, ok: Tensor, loss: str,
+                 scale: float):
+        self.q0, self.t0, self.rm0, self.ok = q0, t0, rm0, ok
+        self.loss, self.scale = loss, scale
 
 
 @functools.lru_cache(maxsize=None)
 def _pinhole_implicit() -> Any:
   class _PinholeImplicit(torch.autograd.Function):
-      """(u, X, w, k) -> (q, t_n) of the pinhole PnP optimum: the implicit function
-      theorem with the Hessian in closed form (:func:`_pinhole_hessian`) and one reverse
-      pass over the traced gradient g (:func:`_pinhole_gradient`) for
-      x_bar = -(d g / d x)^T H^-1 y_theta; no double-backward graph."""
+      """(u, X, w, k) -> (q, t, reprojection rmse) of the pinhole PnP optimum (values: the
+      forward's). Nothing is computed in the forward; the backward works in normalised
+      world units (:func:`scene_frame`, t_n = (R c + t) / L, polished by
+      :func:`_polish_translation`), applies the implicit function theorem with the
+      Hessian in closed form (:func:`_pinhole_hessian`) and takes one reverse pass over the
+      traced gradient g (:func:`_pinhole_gradient`):
+
+          x_bar = -(d g / d x)^T H^-1 y_theta + (d rmse / d x)|_theta g_rmse,
+
+      y_theta the outputs' cotangents pulled to the tangent theta = (omega, dt_n)
+      (t = L t_n - R c, q = exp(-I omega / 2) q0), the rmse's included. Problems not in
+      ``ok`` get a zero gradient; no double-backward graph."""
 
       @staticmethod
       def forward(ctx: Any, u: Tensor, X: Tensor, w: Tensor, k: Tensor, st: Any) -> Any:
           ctx.st = st
+          ctx.set_materialize_grads(False)
           ctx.save_for_backward(u, X, w, k)
-          return st.q0.clone(), st.tn0.clone()
+          return st.q0.clone(), st.t0.clone(), st.rm0.clone()
 
       @staticmethod
-      def backward(ctx: Any, gq: Any, gt: Any) -> Any:
+      def backward(ctx: Any, gq: Any, gt: Any, grm: Any) -> Any:
           st: _PinholeState = ctx.st
           u, X, w, k = ctx.saved_tensors
           need = ctx.needs_input_grad[:4]
-          gq = torch.zeros_like(st.q0) if gq is None else gq
-          gt = torch.zeros_like(st.tn0) if gt is None else gt
+          okf = st.ok.to(u.dtype)
+          gq = torch.zeros_like(st.q0) if gq is None else gq * okf[:, None]
+          gt = torch.zeros_like(st.t0) if gt is None else gt * okf[:, None]
+          m0 = rotor_to_matrix(st.q0)
+          c, L = scene_frame(X, torch.ones_like(w))
+          with torch.no_grad():
+              tn0 = (st.t0 + (m0 @ c[:, :, None])[..., 0]) / L[:, None]
+              base = ((X - c[:, None, :]) / L[:, None, None]) @ m0.transpose(-1, -2)
+              tn = _polish_translation(tn0, base, u, w, k, False, False, st.loss, st.scale)
+              # t = L t_n - R c with R = (I + [omega]x) R0: d t / d omega = [R0 c]x
+              y_om_t = torch.linalg.cross(gt, (m0 @ c[:, :, None])[..., 0], dim=-1)
           with torch.enable_grad():
-              om = torch.zeros_like(st.tn0).requires_grad_(True)
+              om = torch.zeros_like(st.t0).requires_grad_(True)
               (y_om,) = torch.autograd.grad(left_tangent_rotor(om, st.q0), om, gq)
               xs = [x.detach().requires_grad_(bool(nd)) for x, nd in zip((u, X, w, k), need)]
-              g, parts = _pinhole_gradient(
-                  xs[0], xs[1], xs[2], xs[3], st.m0, st.base(), st.c, st.L, st.loss, st.scale)
+              g, parts = _pinhole_gradient(xs[0], xs[1], xs[2], xs[3], m0, tn, c, L,
+                                           st.loss, st.scale)
+              scalar_parts = []
+              y = torch.cat([y_om + y_om_t, L[:, None] * gt], -1)
+              if grm is not None:
+                  jr0, jr1, r0, r1 = parts[:4]
+                  act = (w > 0).to(u.dtype)
+                  cnt = act.sum(-1)
+                  cnt = torch.where(cnt > 0, cnt, torch.ones_like(cnt))
+                  ms = (act * (r0 * r0 + r1 * r1)).sum(-1) / cnt
+                  pos = ms.detach() > 0
+                  rm = torch.sqrt(torch.where(pos, ms, torch.ones_like(ms)))
+                  ge = torch.where(pos, grm * okf, torch.zeros_like(grm))
+                  with torch.no_grad():
+                      wr = (act / cnt[:, None])[:, None, :]
+                      drm = ((wr * r0.detach()[:, None, :]) @ jr0.detach()
+                             + (wr * r1.detach()[:, None, :]) @ jr1.detach())[:, 0, :]
+                      y = y + (ge / rm.detach())[:, None] * drm
+                  scalar_parts.append((ge * rm).sum())
               with torch.no_grad():
                   h = _pinhole_hessian(w, tuple(x.detach() for x in parts), k, st.loss,
                                        st.scale)
-                  v = scaled_solve(h, torch.cat([y_om, gt], -1), u.dtype)
+                  v = scaled_solve(h, y, u.dtype)
+              total = -(v * g).sum()
+              for sp in scalar_parts:
+                  total = total + sp
               wanted = [x for x, nd in zip(xs, need) if nd]
-              got = iter(torch.autograd.grad(g, wanted, -v, allow_unused=True)
+              got = iter(torch.autograd.grad(total, wanted, allow_unused=True)
                          if wanted else ())
           out = []
           for x, nd in zip(xs, need):
@@ -1117,8 +1156,17 @@ def _attach_pose(est: Any, points2d: Tensor, points3d: Tensor, weights: Any, cam
     rational = cam.is_rational or (is_torch(dist) and dist.numel() >= 8)
     q0 = comps.reshape(-1, 4).detach()
     t0 = est.translation.reshape(-1, 3).detach()
-    m0 = rotor_to_matrix(q0)
     scale = float(loss_scale)
+    ok = (_keep(est.status) if keep is None else keep).reshape(-1)
+    if not distorted:  # the pinhole: one node, closed-form Hessian, nothing in the forward
+        rm0 = est.reprojection_rmse.reshape(-1).detach().to(like.dtype)
+        q, t, rm = _pinhole_implicit().apply(u, X, w, k, _PinholeState(q0, t0, rm0, ok, loss,
+                                                                       scale))
+        return dataclasses.replace(
+            est, rotor=Rotor._unit(q.reshape(batch + (4,))),
+            translation=t.reshape(batch + (3,)),
+            reprojection_rmse=attach(est.reprojection_rmse, rm.reshape(batch)))
+    m0 = rotor_to_matrix(q0)
     # normalised world units X_n = (X - c) / L: the camera-frame point R X + t equals
     # L (R X_n + t_n) with t_n = (R c + t) / L, and the projection divides the scale out
     c, L = scene_frame(X, torch.ones_like(w))
@@ -1147,13 +1195,8 @@ def _attach_pose(est: Any, points2d: Tensor, points3d: Tensor, weights: Any, cam
     def outputs_at(theta: Tensor):
         return left_tangent_rotor(theta[:, :3], q0), tn0 + theta[:, 3:]
 
-    if distorted:
-        problem = ImplicitProblem(6, (q0, tn0), cost, outputs_at)
-        q, tn = implicit_outputs(problem, u, X, w, k)
-    else:  # the pinhole: closed-form Hessian, one reverse pass
-        st = _PinholeState(q0, tn0, m0, c, L, base, loss, scale)
-        q, tn = _pinhole_implicit().apply(u, X, w, k, st)
-    ok = (_keep(est.status) if keep is None else keep).reshape(-1)
+    problem = ImplicitProblem(6, (q0, tn0), cost, outputs_at)
+    q, tn = implicit_outputs(problem, u, X, w, k)
     q = torch.where(ok[:, None], q, q0)
     tn = torch.where(ok[:, None], tn, tn0)
     m = rotor_to_matrix(q)
