@@ -260,11 +260,10 @@ def scene_frame(x: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
     offset, :func:`_centred`). The backward's costs are written in these units, the same
     kind of normalisation as the forward's, and mapped back exactly (constants)."""
     with torch.no_grad():
-        xt = x.detach().transpose(1, 2).contiguous()
         wd = w.detach()
         wsum = wd.sum(-1)
         safe = torch.where(wsum > 0, wsum, torch.ones_like(wsum))
-        xc, c = _centred(xt, wd, safe)
+        xc, c = _centred(x.detach(), wd, safe)
         spread = torch.sqrt(((xc * xc).sum(1) * wd).sum(-1) / safe)
         return c, pow2_scale(spread)
 
@@ -446,12 +445,13 @@ def _top_eigenvector() -> Any:
 
 
 def _centred(a: Tensor, w: Tensor, safe: Tensor) -> tuple[Tensor, Tensor]:
-    """(a - mean_w(a), mean_w(a)) for points stored (B, 3, N), accurate at any offset: the
-    first point (a constant) is subtracted first, exactly where the points lie within a
-    factor two of each other (Sterbenz), so the mean of the differences carries no
-    cancellation."""
-    ref = a[:, :, :1].clone()
-    d = a - ref
+    """(a - mean_w(a) stored (B, 3, N), mean_w(a) (B, 3)) for points a (B, N, 3), accurate
+    at any offset: the first point (a constant) is subtracted first, exactly where the
+    points lie within a factor two of each other (Sterbenz), so the mean of the differences
+    carries no cancellation. The subtraction writes the transposed layout in the same pass."""
+    ref = a[:, :1, :].transpose(1, 2).clone()
+    d = torch.empty((a.shape[0], 3, a.shape[1]), dtype=a.dtype, device=a.device)
+    torch.sub(a.transpose(1, 2), ref, out=d)
     md = (d @ w[:, :, None]) / safe[:, None, None]
     return d.sub_(md), (ref + md)[..., 0]
 
@@ -463,12 +463,11 @@ def _moments(a: Tensor, b: Tensor, w: Tensor, center: bool):
     times faster than on rows of 3) and equal a, b without ``center``."""
     wsum = w.sum(-1)
     safe = torch.where(wsum > 0, wsum, torch.ones_like(wsum))
-    at, bt = a.transpose(1, 2).contiguous(), b.transpose(1, 2).contiguous()
     if center:
-        ac, ma = _centred(at, w, safe)
-        bc, mb = _centred(bt, w, safe)
+        ac, ma = _centred(a, w, safe)
+        bc, mb = _centred(b, w, safe)
     else:
-        ac, bc = at, bt
+        ac, bc = a.transpose(1, 2).contiguous(), b.transpose(1, 2).contiguous()
         ma = mb = torch.zeros_like(a[:, 0, :])
     wa = ac * w[:, None, :]
     h = wa @ bc.transpose(1, 2)
