@@ -1016,7 +1016,7 @@ def _pinhole_hessian(w: Tensor, parts: tuple, k: Tensor, loss: str, scale: float
     entries) and lam = (d pi / d xc)^T r; the second-order term of R(omega) =
     I + [omega]x + [omega]x^2 / 2 gives the omega block. Sums over the points are batched
     matrix products."""
-    jr0, jr1, r0, r1, d1, sq, p, xc, iz, xn, yn = parts
+    jr0, jr1, r0, r1, d1, sq, p, _xc, iz, xn, yn = parts
     c1 = 2.0 * w * d1
     cc = c1[..., None]
     h = jr0.transpose(1, 2) @ (jr0 * cc) + jr1.transpose(1, 2) @ (jr1 * cc)
@@ -1054,7 +1054,7 @@ class _PinholeState:
         self.loss, self.scale = loss, scale
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _pinhole_implicit() -> Any:
   class _PinholeImplicit(torch.autograd.Function):
       """(u, X, w, k) -> (q, t, reprojection rmse) of the pinhole PnP optimum (values: the
