@@ -33,7 +33,9 @@ an analytic backward:
   (the problems of a batch are independent, so one pass gives one row of every problem's
   H), inverted by the same regularised eigen-solve (a singular H gives a finite gradient).
   Exact at an exact optimum; where the forward stopped on a tolerance the gradient carries
-  an error of the order of that tolerance.
+  an error of the order of that tolerance. The pinhole PnP (no distortion) skips the
+  double-backward graph: its full Hessian is closed form (:func:`_pinhole_hessian`) and one
+  reverse pass over the traced gradient gives x_bar (:func:`_pinhole_implicit`).
 * RANSAC: the inlier selection is not differentiated; the gradient is that of the final
   fit on the selected inliers (weights x inlier mask), which the returned pose is.
 
