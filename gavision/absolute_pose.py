@@ -68,6 +68,7 @@ from .optim import compiled, implicit
 from .pose import Pose
 from .results import AbsolutePoseEstimate
 from .robust.estimators import robust_estimate_absolute_pose
+from .robust.options import as_ransac_options
 from .rotor import Rotor
 from .solvers.p3p import _ns, _p3p_kernel
 from .solvers.pnp import orthogonal_iteration, p3p_hypotheses
@@ -453,6 +454,7 @@ def estimate_absolute_pose(
     check_bool("refine", refine)
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
+    ransac = as_ransac_options(ransac)
     if implicit.wants_grad(points2d, points3d, weights, camera) and (
             refine or ransac is not None or implicit.num_points(points2d) == 3):  # analytic backward
         return implicit.pose_with_grad(

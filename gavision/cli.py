@@ -24,7 +24,12 @@ Formats (chosen by the file's extension):
 or CSV by ``--format`` or the output's extension) holds, per problem, status, success,
 the rotor (s, b23, b31, b12), the Hamilton quaternion (w, x, y, z), the rotation vector,
 translation, scale (3D-3D), RMS error, inlier count and inlier mask. A malformed file
-gives a one-line error naming the file, line and column (or the array) and exit status 2.
+gives a one-line error naming the file, line and column (or the array) and exit status 2,
+as does an ``--output`` whose directory does not exist. A NaN or infinite value is data,
+not a malformed file: without ``--ransac`` that problem alone fails (status
+``NON_FINITE``, an ``error`` naming file, line and column for CSV, also printed on
+stderr) and the others are solved; with ``--ransac`` the row is an outlier. A single
+problem's NPZ / JSON arrays may use OpenCV's (N, 1, k) or (1, N, k) layouts.
 A progress bar appears on stderr only when it is a terminal and there are many problems.
 
 ``gavision bench`` runs the benchmark harness: the repository's ``benchmarks/`` folder,
@@ -96,6 +101,13 @@ def _array(value: Any, where: str, ndim: tuple[int, ...], last: int | None) -> n
     return a
 
 
+def _opencv_layout(a: np.ndarray) -> np.ndarray:
+    """(N, k) from OpenCV's (N, 1, k) / (1, N, k) point layouts of a single problem."""
+    if a.ndim == 3 and 1 in a.shape[:2]:
+        return a.reshape(-1, a.shape[-1])
+    return a
+
+
 def _from_mapping(d: Any, where: str, batch: bool) -> Problems:
     """Problems from NPZ arrays / a JSON object."""
     keys = set(d.keys()) if hasattr(d, "keys") else set()
@@ -112,9 +124,11 @@ def _from_mapping(d: Any, where: str, batch: bool) -> Problems:
     nd = (3,) if batch else (2,)
     a = _array(d[names[0]], f"{where}: '{names[0]}'", (2, 3), lasts[0])
     b = _array(d[names[1]], f"{where}: '{names[1]}'", (2, 3), lasts[1])
+    if not batch:  # OpenCV's layouts of one problem: (N, 1, k) and (1, N, k)
+        a, b = _opencv_layout(a), _opencv_layout(b)
     for arr, name in ((a, names[0]), (b, names[1])):
         if arr.ndim not in nd:
-            hint = ("several problems (P, N, k): pass --batch" if arr.ndim == 3
+            hint = ("several problems (P, N, k) with P, N > 1: pass --batch" if arr.ndim == 3
                     else "one problem (N, k): drop --batch, or give a leading problem axis")
             raise InputError(f"{where}: '{name}' has shape {arr.shape}: {hint}")
     if a.shape[:-1] != b.shape[:-1]:
@@ -216,6 +230,7 @@ def _read_csv(path: Path, batch: bool) -> Problems:
         if batch and pcol is None:
             raise InputError(f"{path}: line 1: --batch needs a 'problem' column")
         groups: dict[Any, list[list[float]]] = {}
+        bad: dict[Any, str] = {}  # problem id -> where its first non-finite value is
         for line_no, row in enumerate(reader, start=2):
             if not row or all(not c.strip() for c in row):
                 continue
@@ -242,6 +257,11 @@ def _read_csv(path: Path, batch: bool) -> Problems:
                         f"integer id, got {row[pcol]!r}"
                     ) from None
             groups.setdefault(key, []).append(vals)
+            cols_read = idx + ([wcol] if wcol is not None else [])
+            for c, v in zip(cols_read, vals):
+                if not np.isfinite(v) and key not in bad:
+                    bad[key] = (f"{path}: line {line_no}, column {c + 1} ('{header[c]}'): "
+                                f"{row[c].strip()!r} is not finite")
     if not groups:
         raise InputError(f"{path}: no correspondences after the header")
     if not batch and len(groups) > 1:
@@ -254,7 +274,7 @@ def _read_csv(path: Path, batch: bool) -> Problems:
         seconds.append(a[:, k : k + 3])
         ws.append(a[:, k + 3] if wcol is not None else None)
         ids.append(key)
-    return Problems(kind, firsts, seconds, ws, ids)
+    return Problems(kind, firsts, seconds, ws, ids, extra={"where_non_finite": bad})
 
 
 def load_problems(path: str | Path, *, batch: bool = False) -> Problems:
@@ -266,7 +286,9 @@ def load_problems(path: str | Path, *, batch: bool = False) -> Problems:
     reader = readers.get(path.suffix.lower())
     if reader is None:
         raise InputError(f"{path}: unknown format {path.suffix!r}; expected .npz, .json or .csv")
-    return reader(path, batch)
+    out = reader(path, batch)
+    out.extra["source"] = str(path)
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -308,6 +330,12 @@ def solve_problems(p: Problems, *, camera: Any = None, ransac: Any = None, scale
     """Solve every problem; returns one record (dict of plain Python values) per problem."""
     records: list[dict | None] = [None] * len(p.first)
     keeps: list[np.ndarray | None] = [None] * len(p.first)
+    if ransac is None:
+        # without RANSAC nothing may be dropped silently: a problem holding NaN / inf fails
+        # alone (status NON_FINITE, an "error" naming where), the others are solved
+        p, failed = _split_non_finite(p)
+        for i, rec in failed.items():
+            records[i] = rec
     if ransac is not None:
         # under RANSAC a non-finite correspondence (e.g. a missing depth) is an outlier
         p = Problems(p.kind, list(p.first), list(p.second), list(p.weights), p.ids)
@@ -321,6 +349,9 @@ def solve_problems(p: Problems, *, camera: Any = None, ransac: Any = None, scale
     bar = _Bar(len(p.first), progress)
     try:
         for idx in _groups(p):
+            idx = [i for i in idx if records[i] is None]
+            if not idx:
+                continue
             a = np.stack([p.first[i] for i in idx])
             b = np.stack([p.second[i] for i in idx])
             w = None if p.weights[idx[0]] is None else np.stack([p.weights[i] for i in idx])
@@ -360,6 +391,44 @@ def solve_problems(p: Problems, *, camera: Any = None, ransac: Any = None, scale
     finally:
         bar.close()
     return [r for r in records if r is not None]
+
+
+def _where_non_finite(p: Problems, i: int, a: np.ndarray, b: np.ndarray,
+                      w: np.ndarray | None) -> str:
+    names = ("points2d", "points3d") if p.kind == "pnp" else ("src", "dst")
+    src = p.extra.get("source", "input")
+    for name, arr in zip(names + ("weights",), (a, b, w)):
+        if arr is None:
+            continue
+        bad = ~np.isfinite(arr.reshape(len(arr), -1)).all(axis=1)
+        if bad.any():
+            r = int(np.flatnonzero(bad)[0])
+            return (f"{src}: problem {p.ids[i]}: '{name}' row {r} is not finite "
+                    f"({np.asarray(arr[r]).tolist()})")
+    return f"{src}: problem {p.ids[i]}: contains NaN or infinity"  # pragma: no cover
+
+
+def _split_non_finite(p: Problems) -> tuple[Problems, dict[int, dict]]:
+    """Failed records for the problems whose arrays hold NaN / inf (and their place kept
+    by a finite stand-in, never solved)."""
+    where = p.extra.get("where_non_finite", {})
+    failed: dict[int, dict] = {}
+    q = Problems(p.kind, list(p.first), list(p.second), list(p.weights), p.ids, p.K, p.dist,
+                 p.camera, p.extra)
+    for i, (a, b, w) in enumerate(zip(p.first, p.second, p.weights)):
+        finite = np.isfinite(a).all() and np.isfinite(b).all() and (w is None or np.isfinite(w).all())
+        if finite:
+            continue
+        msg = where.get(p.ids[i]) or _where_non_finite(p, i, a, b, w)
+        n = len(a)
+        failed[i] = {
+            "problem": p.ids[i], "success": False, "status": gv.Status.NON_FINITE.name,
+            "error": msg, "rotor": [1.0, 0.0, 0.0, 0.0], "quaternion_wxyz": [1.0, 0.0, 0.0, 0.0],
+            "rotvec": [0.0, 0.0, 0.0], "translation": [0.0, 0.0, 0.0],
+            "scale": None if p.kind == "pnp" else 1.0, "rmse": 0.0, "num_inliers": 0,
+            "inliers": [False] * n,
+        }
+    return q, failed
 
 
 def _camera_for(p: Problems, args: argparse.Namespace) -> Any:
@@ -471,10 +540,21 @@ def _solve_dask(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_output(output: str) -> None:
+    if output == "-":
+        return
+    parent = Path(output).resolve().parent
+    if not parent.is_dir():
+        raise InputError(f"--output: {output}: directory {str(parent)!r} does not exist")
+    if Path(output).is_dir():
+        raise InputError(f"--output: {output} is a directory (give a file name)")
+
+
 def _solve(args: argparse.Namespace) -> int:
     try:
         if args.dask is not None:
             return _solve_dask(args)
+        _check_output(args.output)
         problems = load_problems(args.input, batch=args.batch)
         camera = _camera_for(problems, args)
         ransac = None
@@ -496,7 +576,15 @@ def _solve(args: argparse.Namespace) -> int:
     else:
         buf = io.StringIO()
         _write(records, problems.kind, fmt, buf)
-        Path(args.output).write_text(buf.getvalue())
+        try:
+            Path(args.output).write_text(buf.getvalue())
+        except OSError as exc:
+            print(f"gavision solve: error: --output: {args.output}: {exc.strerror or exc}",
+                  file=sys.stderr)
+            return 2
+    for r in records:
+        if "error" in r:
+            print(f"gavision solve: problem {r['problem']} failed: {r['error']}", file=sys.stderr)
     failed = sum(not r["success"] for r in records)
     if failed:
         print(f"gavision solve: {failed} of {len(records)} problems failed (see 'status')",

@@ -51,13 +51,9 @@ import gavision as gv
 
 from .camera import as_camera
 from .errors import OptionError, ShapeError
+from .pose import Pose, Similarity
 from .rotor import Rotor
-from .colmap_two_view import (  # two-view front ends
-    estimate_relative_pose,
-    estimate_essential_matrix,
-    estimate_fundamental_matrix,
-    estimate_homography_matrix,
-)
+from . import colmap_two_view as _two_view
 
 Array = Any
 
@@ -71,6 +67,7 @@ __all__ = [
     "estimate_sim3d_robust",
     "Rigid3d",
     "Sim3d",
+    "Rotation3d",
     "estimate_relative_pose",
     "estimate_essential_matrix",
     "estimate_fundamental_matrix",
@@ -100,42 +97,98 @@ _REFINE_KEYS = {
 }
 
 
-@dataclass(frozen=True, eq=False)
-class Rigid3d:
-    """tgt_from_src rigid motion x_tgt = R x_src + t (used when pycolmap is absent).
+class Rotation3d(Rotor):
+    """A gavision :class:`~gavision.Rotor` that also reads as ``pycolmap.Rotation3d``
+    (used when pycolmap is absent): ``quat`` (xyzw), ``matrix()``, ``inverse()``,
+    ``angle()``."""
 
-    Attributes: rotation (:class:`gavision.Rotor`, single), translation (3,) float64.
+    @property
+    def quat(self) -> np.ndarray:
+        """Hamilton quaternion, pycolmap's order xyzw (4,)."""
+        return np.asarray(self.as_quat(), dtype=np.float64)
+
+    def matrix(self) -> np.ndarray:
+        """The (3, 3) rotation matrix."""
+        return np.asarray(self.as_matrix(), dtype=np.float64)
+
+    def inverse(self) -> Rotation3d:
+        """R^-1 (the reverse rotor)."""
+        return Rotation3d(self.inv().components)
+
+    def angle(self) -> float:
+        """Rotation angle in radians, in [0, pi]."""
+        return float(np.linalg.norm(np.asarray(self.as_rotvec())))
+
+
+@dataclass(frozen=True, eq=False)
+class Rigid3d(Pose):
+    """tgt_from_src rigid motion x_tgt = R x_src R~ + t: a gavision :class:`~gavision.Pose`
+    with pycolmap's ``Rigid3d`` names (returned when pycolmap is absent).
+
+    ``rotation`` (a :class:`Rotation3d`: ``.quat`` xyzw, ``.matrix()``), ``translation``
+    (3,), ``params`` = ``[qx, qy, qz, qw, tx, ty, tz]``, ``matrix()`` = [R | t],
+    ``inverse()``; and every :class:`~gavision.Pose` method (``rotor``, ``apply``,
+    ``inv``, composition).
+
+    Examples
+    --------
+    >>> import numpy as np, gavision as gv
+    >>> T = Rigid3d(gv.Rotor.identity(), np.array([1.0, 2.0, 3.0]))
+    >>> (T.params + 0.0).tolist(), T.inverse().translation.tolist()
+    ([0.0, 0.0, 0.0, 1.0, 1.0, 2.0, 3.0], [-1.0, -2.0, -3.0])
     """
 
-    rotation: Rotor
-    translation: np.ndarray
+    @property
+    def rotation(self) -> Rotation3d:
+        """pycolmap's name for the rotor (as a :class:`Rotation3d`)."""
+        return Rotation3d(self.rotor.components)
 
     @property
     def params(self) -> np.ndarray:
         """pycolmap's layout ``[qx, qy, qz, qw, tx, ty, tz]``."""
-        return np.concatenate([np.asarray(self.rotation.as_quat()), self.translation])
+        return np.concatenate([self.rotation.quat, np.asarray(self.translation, np.float64)])
 
     def matrix(self) -> np.ndarray:
         """[R | t] (3, 4)."""
-        return np.concatenate([np.asarray(self.rotation.as_matrix()), self.translation[:, None]], 1)
+        return np.concatenate([self.rotation.matrix(),
+                               np.asarray(self.translation, np.float64).reshape(3, 1)], 1)
+
+    def inverse(self) -> Rigid3d:
+        """src_from_tgt (pycolmap's ``inverse()``)."""
+        p = self.inv()
+        return Rigid3d(p.rotor, p.translation)
 
 
 @dataclass(frozen=True, eq=False)
-class Sim3d(Rigid3d):
-    """tgt_from_src similarity x_tgt = s R x_src + t (used when pycolmap is absent)."""
+class Sim3d(Similarity):
+    """tgt_from_src similarity x_tgt = s R x_src R~ + t: a gavision
+    :class:`~gavision.Similarity` with pycolmap's ``Sim3d`` names (returned when pycolmap
+    is absent; constructor order ``(scale, rotor, translation)`` as pycolmap's).
 
-    scale: float = 1.0
+    ``rotation``, ``translation``, ``scale`` (float), ``params`` = ``[qx, qy, qz, qw, tx,
+    ty, tz, s]`` (pycolmap's layout), ``matrix()`` = [s R | t], ``inverse()``.
+    """
+
+    @property
+    def rotation(self) -> Rotation3d:
+        """pycolmap's name for the rotor (as a :class:`Rotation3d`)."""
+        return Rotation3d(self.rotor.components)
 
     @property
     def params(self) -> np.ndarray:
-        """pycolmap's layout ``[s, qx, qy, qz, qw, tx, ty, tz]``."""
-        return np.concatenate([[self.scale], super().params])
+        """pycolmap's layout ``[qx, qy, qz, qw, tx, ty, tz, s]``."""
+        return np.concatenate([self.rotation.quat, np.asarray(self.translation, np.float64),
+                               [float(self.scale)]])
 
     def matrix(self) -> np.ndarray:
         """[s R | t] (3, 4)."""
-        m = super().matrix()
-        m[:, :3] *= self.scale
-        return m
+        return np.concatenate([float(self.scale) * self.rotation.matrix(),
+                               np.asarray(self.translation, np.float64).reshape(3, 1)], 1)
+
+    def inverse(self) -> Sim3d:
+        """src_from_tgt (pycolmap's ``inverse()``)."""
+        p = self.inv()
+        return Sim3d(p.scale, p.rotor, p.translation)
 
 
 def _pycolmap() -> Any:
@@ -160,14 +213,14 @@ def _sim(rotor: Any, translation: Any, scale: float) -> Any:
     t = np.asarray(translation, dtype=np.float64).reshape(3)
     pc = _pycolmap()
     if pc is None:
-        return Sim3d(R, t, float(scale))
+        return Sim3d(float(scale), R, t)
     return pc.Sim3d(float(scale), pc.Rotation3d(np.asarray(R.as_quat(), dtype=np.float64)), t)
 
 
 def _pose_in(cam_from_world: Any) -> tuple[Rotor, np.ndarray]:
     """(Rotor, t) from a pycolmap.Rigid3d, this module's Rigid3d or a (rotor, t) pair."""
-    if isinstance(cam_from_world, Rigid3d):
-        return cam_from_world.rotation, cam_from_world.translation
+    if isinstance(cam_from_world, Pose):
+        return cam_from_world.rotor, np.asarray(cam_from_world.translation)
     if hasattr(cam_from_world, "rotation") and hasattr(cam_from_world, "translation"):
         q = np.asarray(cam_from_world.rotation.quat, dtype=np.float64)  # xyzw
         return Rotor.from_quat(q), np.asarray(cam_from_world.translation, dtype=np.float64)
@@ -402,3 +455,62 @@ def estimate_sim3d_robust(src: Array, tgt: Array, estimation_options: Any = None
     """pycolmap's ``estimate_sim3d_robust``: as :func:`estimate_rigid3d_robust` with a
     scale; ``tgt_from_src`` is a Sim3d."""
     return _robust(src, tgt, estimation_options, True)
+
+
+# --------------------------------------------------------------------------------------------
+# two-view: pycolmap's return rule on top of gavision.colmap_two_view
+# --------------------------------------------------------------------------------------------
+def _two_view_out(d: dict, pose_key: str | None, matrix_key: str | None) -> dict | None:
+    """pycolmap's dict (``None`` on failure): the transform as ``Rigid3d`` (pycolmap's or
+    this module's), ``num_inliers`` int, ``inlier_mask`` (N,) bool, and the matrix."""
+    if not bool(d["success"]):
+        return None
+    out: dict[str, Any] = {}
+    if matrix_key is not None:
+        out[matrix_key] = np.asarray(d[matrix_key], dtype=np.float64)
+    if pose_key is not None:
+        rig = d[pose_key]
+        out[pose_key] = _rigid(rig.rotor, rig.translation)
+    out["num_inliers"] = int(d["num_inliers"])
+    out["inlier_mask"] = np.asarray(d["inlier_mask"], dtype=bool)
+    return out
+
+
+def estimate_relative_pose(camera1: Any, points2D1: Array, camera2: Any, points2D2: Array,
+                           options: Any = None) -> dict | None:
+    """pycolmap's ``estimate_relative_pose(camera1, points2D1, camera2, points2D2,
+    options)``: five-point LO-RANSAC (:func:`gavision.estimate_relative_pose`; default
+    ``max_error`` 4 px).
+
+    Returns ``{"cam2_from_cam1": Rigid3d (unit t), "num_inliers": int, "inlier_mask": (N,)
+    bool}`` or ``None`` where gavision reports failure (pycolmap's types and keys; the
+    gavision status is in :func:`gavision.colmap_two_view.estimate_relative_pose`).
+    """
+    return _two_view_out(_two_view.estimate_relative_pose(camera1, points2D1, camera2,
+                                                          points2D2, options),
+                         "cam2_from_cam1", None)
+
+
+def estimate_essential_matrix(points2D1: Array, points2D2: Array, camera1: Any, camera2: Any,
+                              options: Any = None) -> dict | None:
+    """pycolmap's ``estimate_essential_matrix``: ``{"E" (3, 3), "cam2_from_cam1",
+    "num_inliers", "inlier_mask"}`` or ``None``."""
+    return _two_view_out(_two_view.estimate_essential_matrix(points2D1, points2D2, camera1,
+                                                             camera2, options),
+                         "cam2_from_cam1", "E")
+
+
+def estimate_fundamental_matrix(points2D1: Array, points2D2: Array,
+                                options: Any = None) -> dict | None:
+    """pycolmap's ``estimate_fundamental_matrix``: ``{"F" (3, 3), "num_inliers",
+    "inlier_mask"}`` or ``None``."""
+    return _two_view_out(_two_view.estimate_fundamental_matrix(points2D1, points2D2, options),
+                         None, "F")
+
+
+def estimate_homography_matrix(points2D1: Array, points2D2: Array,
+                               options: Any = None) -> dict | None:
+    """pycolmap's ``estimate_homography_matrix``: ``{"H" (3, 3), "num_inliers",
+    "inlier_mask"}`` or ``None``."""
+    return _two_view_out(_two_view.estimate_homography_matrix(points2D1, points2D2, options),
+                         None, "H")

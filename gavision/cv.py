@@ -62,6 +62,8 @@ import numpy as np
 import gavision as gv
 
 from .camera import Camera
+from .kernels.tuning import STRONG_DISTORTION_COEFFICIENT
+from .solvers.p3p import p3p
 from .errors import OptionError, ShapeError
 from .rotor import Rotor
 from .cv_two_view import (  # two-view front ends
@@ -71,6 +73,22 @@ from .cv_two_view import (  # two-view front ends
     decomposeHomographyMat,
     findFundamentalMat,
     triangulatePoints,
+)
+from .cv_two_view import (  # OpenCV's robust-method and fundamental-matrix flag values
+    FM_7POINT,
+    FM_8POINT,
+    FM_LMEDS,
+    FM_RANSAC,
+    LMEDS,
+    RANSAC,
+    RHO,
+    USAC_ACCURATE,
+    USAC_DEFAULT,
+    USAC_FAST,
+    USAC_FM_8PTS,
+    USAC_MAGSAC,
+    USAC_PARALLEL,
+    USAC_PROSAC,
 )
 
 Array = Any
@@ -92,6 +110,44 @@ __all__ = [
     "SOLVEPNP_IPPE",
     "SOLVEPNP_IPPE_SQUARE",
     "SOLVEPNP_SQPNP",
+    "SOLVEPNP_MAX_COUNT",
+    "solveP3P",
+    "solvePnPRefineVVS",
+    "undistortPoints",
+    "UsacParams",
+    "RANSAC",
+    "LMEDS",
+    "RHO",
+    "USAC_DEFAULT",
+    "USAC_PARALLEL",
+    "USAC_FM_8PTS",
+    "USAC_FAST",
+    "USAC_ACCURATE",
+    "USAC_PROSAC",
+    "USAC_MAGSAC",
+    "FM_7POINT",
+    "FM_8POINT",
+    "FM_LMEDS",
+    "FM_RANSAC",
+    "TERM_CRITERIA_COUNT",
+    "TERM_CRITERIA_MAX_ITER",
+    "TERM_CRITERIA_EPS",
+    "SAMPLING_UNIFORM",
+    "SAMPLING_PROGRESSIVE_NAPSAC",
+    "SAMPLING_NAPSAC",
+    "SAMPLING_PROSAC",
+    "SCORE_METHOD_RANSAC",
+    "SCORE_METHOD_MSAC",
+    "SCORE_METHOD_MAGSAC",
+    "SCORE_METHOD_LMEDS",
+    "LOCAL_OPTIM_NULL",
+    "LOCAL_OPTIM_INNER_LO",
+    "LOCAL_OPTIM_INNER_AND_ITER_LO",
+    "LOCAL_OPTIM_GC",
+    "LOCAL_OPTIM_SIGMA",
+    "NEIGH_FLANN_KNN",
+    "NEIGH_GRID",
+    "NEIGH_FLANN_RADIUS",
     "findEssentialMat",
     "recoverPose",
     "findHomography",
@@ -108,6 +164,18 @@ SOLVEPNP_AP3P = 3
 SOLVEPNP_IPPE = 4
 SOLVEPNP_IPPE_SQUARE = 5
 SOLVEPNP_SQPNP = 6
+SOLVEPNP_MAX_COUNT = 7
+
+# cv2.TermCriteria types and the UsacParams enums (OpenCV 5's values)
+TERM_CRITERIA_COUNT = TERM_CRITERIA_MAX_ITER = 1
+TERM_CRITERIA_EPS = 2
+SAMPLING_UNIFORM, SAMPLING_PROGRESSIVE_NAPSAC, SAMPLING_NAPSAC, SAMPLING_PROSAC = 0, 1, 2, 3
+SCORE_METHOD_RANSAC, SCORE_METHOD_MSAC, SCORE_METHOD_MAGSAC, SCORE_METHOD_LMEDS = 0, 1, 2, 3
+(LOCAL_OPTIM_NULL, LOCAL_OPTIM_INNER_LO, LOCAL_OPTIM_INNER_AND_ITER_LO, LOCAL_OPTIM_GC,
+ LOCAL_OPTIM_SIGMA) = 0, 1, 2, 3, 4
+NEIGH_FLANN_KNN, NEIGH_GRID, NEIGH_FLANN_RADIUS = 0, 1, 2
+_USAC_FLAGS = {USAC_DEFAULT, USAC_PARALLEL, USAC_FM_8PTS, USAC_FAST, USAC_ACCURATE, USAC_PROSAC,
+               USAC_MAGSAC}
 
 #: flag name -> (value, gavision method, refine): what each OpenCV flag runs here
 SOLVEPNP: dict[str, tuple[int, str, bool]] = {
@@ -218,6 +286,98 @@ def _criteria(criteria: Any, default_count: int, default_eps: float) -> tuple[in
 # --------------------------------------------------------------------------------------------
 # PnP
 # --------------------------------------------------------------------------------------------
+def _out_vec(value: np.ndarray, dst: Any, dtypes: tuple = (np.float32, np.float64)) -> np.ndarray:
+    """``value`` (3,) as OpenCV returns it: written into ``dst`` in place (and ``dst``
+    returned, its dtype kept) when ``dst`` is a writable (3, 1) array of one of ``dtypes``,
+    as OpenCV does with such an output buffer; otherwise a new (3, 1) float64 array."""
+    if (isinstance(dst, np.ndarray) and dst.shape == (3, 1) and dst.dtype in dtypes
+            and dst.flags.writeable):
+        dst[...] = np.asarray(value, dtype=np.float64).reshape(3, 1)
+        return dst
+    return _col(value)
+
+
+def _strong_distortion(cam: Camera) -> bool:
+    """Whether the LM of ``solvePnP`` starts from several hypotheses: a rational, thin-prism
+    or tilted model, or a radial / tangential coefficient above
+    ``tuning.STRONG_DISTORTION_COEFFICIENT`` in magnitude."""
+    extra = ("k4", "k5", "k6", "s1", "s2", "s3", "s4", "tau_x", "tau_y")
+    if any(float(getattr(cam, n)) != 0.0 for n in extra):
+        return True
+    return any(abs(float(getattr(cam, n))) > STRONG_DISTORTION_COEFFICIENT
+               for n in ("k1", "k2", "k3", "p1", "p2"))
+
+
+def _mirror_start(X: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The planar two-fold ambiguity's other pose: the object's best-fit plane normal n
+    (camera frame) reflected about the line of sight v to its centroid c,
+    n' = 2 (n . v) v - n, by the rotation Q about the centroid taking n to n':
+    R' = Q R, t' = c - R' c_w. (For a non-planar object only a second start.)"""
+    cw = X.mean(axis=0)
+    c = R @ cw + t
+    v = c / max(np.linalg.norm(c), 1e-300)
+    nw = np.linalg.svd(X - cw, full_matrices=False)[2][-1]
+    n = R @ nw
+    n2 = 2.0 * (n @ v) * v - n
+    axis = np.cross(n, n2)
+    s = np.linalg.norm(axis)
+    if s < 1e-12:
+        return R, t
+    Q, _ = _rodrigues_vec(axis / s * math.atan2(s, float(n @ n2)))
+    R2 = Q @ R
+    return R2, c - R2 @ cw
+
+
+def _p3p_starts(X: np.ndarray, u: np.ndarray, cam: Camera, count: int = 8,
+                seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Every valid P3P candidate of ``count`` triplets (the first spread one by area, the
+    rest seeded at random) as (R, t) pairs."""
+    n = len(X)
+    if n < 3:
+        return []
+    rng = np.random.default_rng(seed)
+    trips = [rng.choice(n, 3, replace=False) for _ in range(count)]
+    y = np.asarray(cam.unproject(u), dtype=np.float64)
+    rot, tr, ok = p3p(np.stack([y[i] for i in trips]), np.stack([X[i] for i in trips]))
+    out = []
+    for k in range(len(trips)):
+        for j in np.flatnonzero(np.asarray(ok[k])):
+            out.append((Rotor(np.asarray(rot[k, j])).as_matrix(), np.asarray(tr[k, j])))
+    return out
+
+
+def _best_of_starts(X: np.ndarray, u: np.ndarray, cam: Camera, est: Any,
+                    starts: list[tuple[np.ndarray, np.ndarray]]) -> Any:
+    """LM (l2) from each start in one batched call; the lowest reprojection RMSE among
+    the successful ones and ``est`` is returned (``est`` when none is better)."""
+    if not starts:
+        return est
+    B = len(starts)
+    Rs = np.stack([r for r, _ in starts])
+    ts = np.stack([t for _, t in starts])
+    many = gv.refine_absolute_pose(np.repeat(u[None], B, 0), np.repeat(X[None], B, 0), cam,
+                                   (Rotor.from_matrix(Rs), ts), loss="l2")
+    err = np.where(np.asarray(many.success, bool), np.asarray(many.reprojection_rmse), np.inf)
+    k = int(np.argmin(err))
+    base = float(est.reprojection_rmse) if bool(est.success) else np.inf
+    if np.isfinite(err[k]) and err[k] < base:
+        return many[k]
+    return est
+
+
+def _multi_start(X: np.ndarray, u: np.ndarray, cam: Camera, est: Any) -> Any:
+    """Strong distortion (see :func:`_strong_distortion`) has several LM basins: restart
+    LM from the P3P candidates of spread triplets and from the planar-mirror of the first
+    answer, and keep the lowest reprojection RMSE (a least-squares optimum is never
+    replaced by a worse one)."""
+    if len(X) < 4 or not _strong_distortion(cam):
+        return est
+    R0 = Rotor(np.asarray(est.rotor.components, dtype=np.float64)).as_matrix()
+    t0 = np.asarray(est.translation, dtype=np.float64)
+    starts = _p3p_starts(X, u, cam) + [_mirror_start(X, R0, t0)]
+    return _best_of_starts(X, u, cam, est, starts)
+
+
 def _solve(X: np.ndarray, u: np.ndarray, cam: Camera, flags: Any, rvec: Any, tvec: Any,
            useExtrinsicGuess: bool) -> Any:
     name, method, refine = _flag(flags)
@@ -225,7 +385,8 @@ def _solve(X: np.ndarray, u: np.ndarray, cam: Camera, flags: Any, rvec: Any, tve
         raise ShapeError(f"objectPoints: {name} needs at least 3 points, got {len(X)}")
     if useExtrinsicGuess:
         return gv.refine_absolute_pose(u, X, cam, _guess(rvec, tvec), loss="l2")
-    return gv.estimate_absolute_pose(u, X, cam, method=method, refine=refine, loss="l2")
+    est = gv.estimate_absolute_pose(u, X, cam, method=method, refine=refine, loss="l2")
+    return _multi_start(X, u, cam, est) if refine else est
 
 
 def solvePnP(
@@ -243,28 +404,82 @@ def solvePnP(
     Minimises sum_i |project(R(rvec) X_i + tvec) - u_i|^2 (pixels, distortion included)
     with gavision's global initialisation and Levenberg-Marquardt
     (:func:`gavision.estimate_absolute_pose` with ``loss="l2"``; from the guess with
-    :func:`gavision.refine_absolute_pose` when ``useExtrinsicGuess``). See the module
-    docstring for the mapping of ``flags``.
+    :func:`gavision.refine_absolute_pose` when ``useExtrinsicGuess``). With strong
+    distortion (rational, thin-prism or tilted models, or a coefficient above
+    ``tuning.STRONG_DISTORTION_COEFFICIENT``) LM also runs from the P3P candidates of
+    several triplets and the planar-mirror pose, and the lowest RMSE is kept. See the
+    module docstring for the mapping of ``flags``.
 
     Args:
         objectPoints: (N, 3), (N, 1, 3) or (1, N, 3) points in the object (world) frame.
         imagePoints: (N, 2), (N, 1, 2) or (1, N, 2) observed (distorted) pixels.
         cameraMatrix: 3x3 K. distCoeffs: None / empty / 4, 5, 8, 12 or 14 coefficients.
-        rvec, tvec: initial guess (used only with ``useExtrinsicGuess=True``).
+        rvec, tvec: initial guess (used only with ``useExtrinsicGuess=True``); (3, 1)
+            float32 / float64 arrays are overwritten with the result and returned, as
+            OpenCV does (other shapes give new (3, 1) float64 arrays).
         flags: a ``SOLVEPNP_*`` value (``cv2.SOLVEPNP_SQPNP`` works) or its name.
 
     Returns:
         ``(retval, rvec, tvec)``: ``retval`` False where gavision reports failure;
-        rvec, tvec (3, 1) float64 (cam_from_world: x_cam = R(rvec) X + tvec).
+        rvec, tvec (3, 1) (cam_from_world: x_cam = R(rvec) X + tvec).
 
     Raises:
         ShapeError: unsupported layouts, mismatched N, N < 3. NonFiniteError: NaN / inf
         (without RANSAC nothing may be excluded silently). OptionError: unknown flags.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> X = np.array([[0, 0, 5], [1, 0, 5], [0, 1, 6], [1, 1, 5.5], [0.5, 0.2, 6.5]])
+    >>> K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    >>> u = X[:, :2] / X[:, 2:] * 500 + [320, 240]
+    >>> rvec, tvec = np.zeros((3, 1)), np.zeros((3, 1))
+    >>> ok, r, t = solvePnP(X, u, K, None, rvec, tvec, True)
+    >>> ok, r is rvec, bool(np.abs(t).max() < 1e-8)
+    (True, True, True)
     """
     X, u = _pair(objectPoints, imagePoints)
     est = _solve(X, u, _camera(cameraMatrix, distCoeffs), flags, rvec, tvec, useExtrinsicGuess)
     r, t = _pose_out(est)
-    return bool(est.success), r, t
+    return bool(est.success), _out_vec(r, rvec), _out_vec(t, tvec)
+
+
+def _rms_px(X: np.ndarray, u: np.ndarray, cam: Camera, R: np.ndarray, t: np.ndarray) -> float:
+    """OpenCV's RMS per coordinate, sqrt(sum_i |e_i|^2 / (2 N)) pixels."""
+    pix = np.asarray(cam.project(X @ R.T + t), dtype=np.float64)
+    return float(np.sqrt(np.mean((pix - u) ** 2)))
+
+
+def _distinct(R1: np.ndarray, t1: np.ndarray, R0: np.ndarray, t0: np.ndarray) -> bool:
+    dr = np.linalg.norm(_rodrigues_mat(R1 @ R0.T)[0])
+    return bool(dr > 1e-6 or np.linalg.norm(t1 - t0) > 1e-6 * max(np.linalg.norm(t0), 1.0))
+
+
+def _generic_solutions(X: np.ndarray, u: np.ndarray, cam: Camera, name: str,
+                       est: Any) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The (R, t) solutions of ``solvePnPGeneric``: every P3P candidate of the first three
+    points for P3P / AP3P with 3 or 4 points (as OpenCV); for IPPE / IPPE_SQUARE the
+    least-squares optimum and the planar mirror pose (LM from the mirror when that
+    converges to a second optimum, as IPPE's second solution); otherwise gavision's one
+    solution."""
+    R0 = Rotor(np.asarray(est.rotor.components, dtype=np.float64)).as_matrix()
+    t0 = np.asarray(est.translation, dtype=np.float64)
+    sols = [(R0, t0)] if bool(est.success) else []
+    if name in ("SOLVEPNP_P3P", "SOLVEPNP_AP3P") and len(X) in (3, 4):
+        y = np.asarray(cam.unproject(u[:3]), dtype=np.float64)
+        rot, tr, ok = p3p(y, X[:3])
+        sols = [(Rotor(np.asarray(rot[j])).as_matrix(), np.asarray(tr[j]))
+                for j in np.flatnonzero(np.asarray(ok))]
+    elif name in ("SOLVEPNP_IPPE", "SOLVEPNP_IPPE_SQUARE") and sols:
+        R2, t2 = _mirror_start(X, R0, t0)
+        other = gv.refine_absolute_pose(u, X, cam, (Rotor.from_matrix(R2), t2), loss="l2")
+        Ro = Rotor(np.asarray(other.rotor.components, dtype=np.float64)).as_matrix()
+        to = np.asarray(other.translation, dtype=np.float64)
+        if bool(other.success) and _distinct(Ro, to, R0, t0):
+            sols.append((Ro, to))  # a second local optimum
+        elif _distinct(R2, t2, R0, t0):
+            sols.append((R2, t2))  # no second optimum: the mirror pose (IPPE's 2nd solution)
+    return sorted(sols, key=lambda s: _rms_px(X, u, cam, *s))
 
 
 def solvePnPGeneric(
@@ -282,21 +497,79 @@ def solvePnPGeneric(
 ) -> tuple[int, tuple, tuple, np.ndarray | None]:
     """``cv2.solvePnPGeneric``: ``(retval, rvecs, tvecs, reprojectionError)``.
 
-    gavision returns its single solution (:func:`solvePnP`), so ``retval`` is 1 with
-    tuples of one (3, 1) float64 rvec / tvec and ``reprojectionError`` (1, 1) float64
-    (OpenCV's definition, RMS per coordinate: sqrt(sum_i |e_i|^2 / (2 N)) pixels), or
-    ``(0, (), (), None)`` on failure.
-    ``rvecs``, ``tvecs``, ``reprojectionError`` in are output buffers in OpenCV and
-    ignored here.
+    All solutions, sorted by reprojection error (see :func:`_generic_solutions`): up to
+    four P3P candidates for ``SOLVEPNP_P3P`` / ``AP3P`` on 3 or 4 points, the two planar
+    optima for ``IPPE`` / ``IPPE_SQUARE`` where the second exists, one solution
+    otherwise. ``retval`` is their number; rvecs / tvecs tuples of (3, 1) float64;
+    ``reprojectionError`` (retval, 1), OpenCV's RMS per coordinate sqrt(sum_i |e_i|^2 /
+    (2 N)) pixels, float32 for float32 ``imagePoints`` and float64 otherwise (as OpenCV).
+    On failure ``(0, (), (), None)``. ``rvecs``, ``tvecs``, ``reprojectionError`` in are
+    OpenCV's output buffers and ignored.
     """
     X, u = _pair(objectPoints, imagePoints)
-    est = _solve(X, u, _camera(cameraMatrix, distCoeffs), flags, rvec, tvec, useExtrinsicGuess)
-    if not bool(est.success):
+    cam = _camera(cameraMatrix, distCoeffs)
+    name = _flag(flags)[0]
+    est = _solve(X, u, cam, flags, rvec, tvec, useExtrinsicGuess)
+    sols = [] if useExtrinsicGuess and not bool(est.success) else (
+        _generic_solutions(X, u, cam, name, est) if not useExtrinsicGuess else
+        _generic_solutions(X, u, cam, "SOLVEPNP_ITERATIVE", est))
+    if not sols:
         return 0, (), (), None
+    rv = tuple(_col(Rotor.from_matrix(R).as_rotvec()) for R, _ in sols)
+    tv = tuple(_col(t) for _, t in sols)
+    dtype = np.float32 if np.asarray(imagePoints).dtype == np.float32 else np.float64
+    err = np.array([[_rms_px(X, u, cam, R, t)] for R, t in sols], dtype=dtype)
+    return len(sols), rv, tv, err
+
+
+def solveP3P(
+    objectPoints: Array,
+    imagePoints: Array,
+    cameraMatrix: Array,
+    distCoeffs: Array | None,
+    flags: int,
+    rvecs: Any = None,
+    tvecs: Any = None,
+) -> tuple[int, tuple, tuple]:
+    """``cv2.solveP3P``: every pose of the minimal problem on 3 (or 4) points.
+
+    lambda_k y_k = R X_k + t, k = 0, 1, 2 (gavision's P3P, Ding et al. 2023, on the
+    undistorted bearings y_k); the candidates are sorted by OpenCV's RMS over all the
+    points given. ``flags`` SOLVEPNP_P3P or SOLVEPNP_AP3P (the same solver here).
+
+    Returns:
+        ``(retval, rvecs, tvecs)``: the number of solutions and tuples of (3, 1) float64.
+
+    Raises:
+        ShapeError: not 3 or 4 points (OpenCV asserts the same). OptionError: other flags.
+    """
+    X, u = _pair(objectPoints, imagePoints)
+    name = _flag(flags)[0]
+    if name not in ("SOLVEPNP_P3P", "SOLVEPNP_AP3P"):
+        raise OptionError(f"flags: solveP3P takes SOLVEPNP_P3P or SOLVEPNP_AP3P, got {flags!r}")
+    if len(X) not in (3, 4):
+        raise ShapeError(f"objectPoints: solveP3P needs 3 or 4 points, got {len(X)}")
+    cam = _camera(cameraMatrix, distCoeffs)
+    est = gv.estimate_absolute_pose(u, X, cam, method="p3p", refine=False, loss="l2")
+    sols = _generic_solutions(X, u, cam, name, est)
+    return (len(sols), tuple(_col(Rotor.from_matrix(R).as_rotvec()) for R, _ in sols),
+            tuple(_col(t) for _, t in sols))
+
+
+def _refine_in_place(objectPoints: Array, imagePoints: Array, cameraMatrix: Array,
+                     distCoeffs: Array | None, rvec: Array, tvec: Array, count: int,
+                     eps: float) -> tuple[np.ndarray, np.ndarray]:
+    X, u = _pair(objectPoints, imagePoints)
+    cam = _camera(cameraMatrix, distCoeffs)
+    est = gv.refine_absolute_pose(u, X, cam, _guess(rvec, tvec), loss="l2",
+                                  max_iterations=count, tolerance=eps)
     r, t = _pose_out(est)
-    # OpenCV's RMS is per coordinate, sqrt(sum |e_i|^2 / (2 N)); gavision's is per point
-    err = np.array([[float(est.reprojection_rmse) / math.sqrt(2.0)]], dtype=np.float64)
-    return 1, (r,), (t,), err
+    r_out, t_out = _out_vec(r, rvec), _out_vec(t, tvec)
+    if r_out is not rvec:
+        r_out = r_out.reshape(np.shape(rvec))
+    if t_out is not tvec:
+        t_out = t_out.reshape(np.shape(tvec))
+    return r_out, t_out
 
 
 def solvePnPRefineLM(
@@ -315,23 +588,52 @@ def solvePnPRefineLM(
     maxCount caps the iterations, epsilon is the step tolerance.
 
     Returns:
-        ``(rvec, tvec)`` float64 in the shapes they came in. (OpenCV 5 refines only (3, 1)
-        guesses: given (3,) or (1, 3) arrays it silently returns them unchanged; here every
-        accepted shape is refined.)
+        ``(rvec, tvec)``: (3, 1) float32 / float64 inputs are overwritten and returned (as
+        OpenCV); other accepted shapes give new float64 arrays of the input's shape.
+        (OpenCV 5 refines only (3, 1) guesses: given (3,) or (1, 3) arrays it silently
+        returns them unchanged; here every accepted shape is refined.)
         OpenCV has no success flag here; a refinement that gavision reports as failed
         (e.g. most points behind the camera) still returns its finite pose.
     """
-    X, u = _pair(objectPoints, imagePoints)
     count, eps = _criteria(criteria, 20, _FLT_EPSILON)
-    cam = _camera(cameraMatrix, distCoeffs)
-    est = gv.refine_absolute_pose(u, X, cam, _guess(rvec, tvec), loss="l2",
-                                  max_iterations=count, tolerance=eps)
-    r, t = _pose_out(est)
-    return r.reshape(np.shape(rvec)), t.reshape(np.shape(tvec))
+    return _refine_in_place(objectPoints, imagePoints, cameraMatrix, distCoeffs, rvec, tvec,
+                            count, eps)
+
+
+def solvePnPRefineVVS(
+    objectPoints: Array,
+    imagePoints: Array,
+    cameraMatrix: Array,
+    distCoeffs: Array | None,
+    rvec: Array,
+    tvec: Array,
+    criteria: Any = None,
+    VVSlambda: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``cv2.solvePnPRefineVVS``: refinement of (rvec, tvec) on the reprojection error.
+
+    OpenCV's virtual visual servoing is a damped Gauss-Newton on
+    sum_i |project(R X_i + t) - u_i|^2 (gain ``VVSlambda``); gavision runs its LM on the
+    same cost, so both converge to the same least-squares optimum and ``VVSlambda`` only
+    has to be positive. ``criteria`` and the in-place rule as :func:`solvePnPRefineLM`.
+    """
+    if not float(VVSlambda) > 0.0:
+        raise OptionError(f"VVSlambda: expected a positive gain, got {VVSlambda!r}")
+    count, eps = _criteria(criteria, 20, _FLT_EPSILON)
+    return _refine_in_place(objectPoints, imagePoints, cameraMatrix, distCoeffs, rvec, tvec,
+                            count, eps)
 
 
 def _finite_rows(X: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.flatnonzero(np.isfinite(X).all(axis=1) & np.isfinite(u).all(axis=1))
+
+
+def _ransac_flag(flags: Any) -> None:
+    """solvePnPRansac's flags: a SOLVEPNP_* flag or one of OpenCV's USAC_* methods (all run
+    gavision's RANSAC with the P3P minimal solver)."""
+    if isinstance(flags, (int, np.integer)) and not isinstance(flags, bool) and int(flags) in _USAC_FLAGS:
+        return
+    _flag(flags)
 
 
 def solvePnPRansac(
@@ -349,20 +651,26 @@ def solvePnPRansac(
     flags: int = SOLVEPNP_ITERATIVE,
     *,
     params: Any = None,
+    min_inliers: int | None = None,
 ) -> tuple:
     """``cv2.solvePnPRansac``: object pose robust to wrong correspondences.
 
     gavision's RANSAC (:func:`gavision.estimate_absolute_pose` with ``ransac=``
     ``RansacOptions(threshold=reprojectionError, confidence=confidence,
-    max_iterations=iterationsCount, min_iterations=1)``), then LM on the l2 loss over the
-    inliers; the differences from OpenCV's stopping rule and the handling of
-    non-finite correspondences (excluded, reported as outliers) are in the module
-    docstring. ``rvec``, ``tvec``, ``useExtrinsicGuess`` and ``inliers`` are accepted
-    for OpenCV's signature; the guess is not used.
+    max_iterations=iterationsCount, min_iterations=1, min_inliers=min_inliers)``), then LM
+    on the l2 loss over the inliers; the differences from OpenCV's stopping rule and the
+    handling of non-finite rows are in the module docstring.
 
-    ``params``: a ``cv2.UsacParams`` selects OpenCV's USAC overload (``threshold``,
-    ``confidence``, ``maxIterations`` are read from it); the return value then has
-    OpenCV's USAC form ``(retval, cameraMatrix, rvec, tvec, inliers)``.
+    ``flags``: any SOLVEPNP_* flag or USAC_* method (the minimal solver is always P3P).
+    ``iterationsCount <= 0`` runs one hypothesis (OpenCV accepts it). ``min_inliers``
+    (gavision's, keyword-only): the support a pose needs; default ``None`` = 4 (P3P's
+    sample + 1 verifying point), so 4 clean points are solved as by OpenCV. ``params``: a
+    ``cv2.UsacParams`` / :class:`UsacParams` (read by attribute) replaces
+    ``iterationsCount``, ``reprojectionError`` and ``confidence``, and the return gains
+    the camera matrix, as OpenCV's overload ``(retval, cameraMatrix, rvec, tvec,
+    inliers)``. With ``useExtrinsicGuess=True``, (3, 1) float64 rvec / tvec are
+    overwritten with the result (as OpenCV; the guess itself is not needed by gavision's
+    RANSAC).
 
     Returns:
         ``(retval, rvec, tvec, inliers)``: rvec, tvec (3, 1) float64; ``inliers`` (M, 1)
@@ -376,16 +684,16 @@ def solvePnPRansac(
         reprojectionError = float(params.threshold)
         confidence = float(params.confidence)
     cam = _camera(cameraMatrix, distCoeffs)
-    _flag(flags)  # validated; the minimal solver is always P3P
-    if int(iterationsCount) < 1:
-        raise OptionError(f"iterationsCount: expected >= 1, got {iterationsCount}")
+    _ransac_flag(flags)
+    iters = max(int(iterationsCount), 1)
+    conf = float(confidence) if 0.0 < float(confidence) < 1.0 else 0.99
     keep = _finite_rows(X, u)
-    zero = np.zeros((3, 1))
+    zero = np.zeros(3)
     if len(keep) < 4:
-        out: tuple = (False, zero, zero.copy(), None)
+        ok, r, t, idx = False, zero, zero, None
     else:
-        opts = gv.RansacOptions(threshold=float(reprojectionError), confidence=float(confidence),
-                                max_iterations=int(iterationsCount), min_iterations=1)
+        opts = gv.RansacOptions(threshold=float(reprojectionError), confidence=conf,
+                                max_iterations=iters, min_iterations=1, min_inliers=min_inliers)
         Xk, uk = X[keep], u[keep]
         est = gv.estimate_absolute_pose(uk, Xk, cam, ransac=opts)
         mask = np.asarray(est.inliers, dtype=bool)
@@ -395,13 +703,83 @@ def solvePnPRansac(
                                           loss="l2")
             if bool(fin.success):
                 est = fin
-        r, t = _pose_out(est)
+        r, t = (v.reshape(3) for v in _pose_out(est))
         ok = bool(est.success)
         idx = keep[mask].astype(np.int32).reshape(-1, 1) if ok else None
-        out = (ok, r, t, idx)
+    if useExtrinsicGuess:
+        r_out, t_out = _out_vec(r, rvec, (np.float64,)), _out_vec(t, tvec, (np.float64,))
+    else:
+        r_out, t_out = _col(r), _col(t)
     if params is not None:
-        return out[0], np.asarray(cameraMatrix, dtype=np.float64), out[1], out[2], out[3]
-    return out
+        return ok, np.asarray(cameraMatrix, dtype=np.float64), r_out, t_out, idx
+    return ok, r_out, t_out, idx
+
+
+class UsacParams:
+    """``cv2.UsacParams`` without OpenCV: the same attributes and defaults (OpenCV 5).
+
+    gavision reads ``threshold``, ``confidence`` and ``maxIterations``; the sampler,
+    score, local-optimisation and neighbourhood choices are OpenCV's USAC internals
+    (gavision always runs MSAC + LO with its exact stopping rule) and are kept only so that
+    scripts setting them run.
+    """
+
+    def __init__(self) -> None:
+        self.confidence = 0.99
+        self.final_polisher = 3
+        self.final_polisher_iterations = 3
+        self.isParallel = False
+        self.loIterations = 5
+        self.loMethod = LOCAL_OPTIM_INNER_LO
+        self.loSampleSize = 14
+        self.maxIterations = 5000
+        self.neighborsSearch = NEIGH_GRID
+        self.randomGeneratorState = 0
+        self.sampler = SAMPLING_UNIFORM
+        self.score = SCORE_METHOD_MSAC
+        self.threshold = 1.5
+
+
+def undistortPoints(
+    src: Array,
+    cameraMatrix: Array,
+    distCoeffs: Array | None,
+    dst: Any = None,
+    R: Array | None = None,
+    P: Array | None = None,
+) -> np.ndarray:
+    """``cv2.undistortPoints``: normalised (or re-projected) undistorted points.
+
+    x = undistort((u - c) / f) (:meth:`gavision.Camera.undistort`, Newton iterated to
+    convergence where OpenCV stops after 5 fixed-point iterations: the two agree for mild
+    distortion, gavision is the exact inverse for strong), then ``R`` (3x3 rectification)
+    applied to (x, y, 1) and ``P`` (3x3 or 3x4 new camera matrix, its left 3x3) projected:
+    p ~ P R (x, y, 1). Without ``P`` the output is on the normalised plane.
+
+    Args:
+        src: (N, 2), (N, 1, 2) or (1, N, 2) distorted pixels (float32 / float64).
+
+    Returns:
+        (N, 1, 2) points, float32 for float32 ``src`` and float64 otherwise (as OpenCV).
+        ``dst`` is OpenCV's output buffer and ignored.
+    """
+    a = _points(src, 2, "src")
+    cam = _camera(cameraMatrix, distCoeffs)
+    xy = np.asarray(cam.undistort(a), dtype=np.float64)
+    h = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+    if R is not None and np.size(R):
+        Rm = np.asarray(R, dtype=np.float64)
+        if Rm.shape != (3, 3):
+            raise ShapeError(f"R: expected a 3x3 matrix, got shape {Rm.shape}")
+        h = h @ Rm.T
+    if P is not None and np.size(P):
+        Pm = np.asarray(P, dtype=np.float64)
+        if Pm.shape not in ((3, 3), (3, 4)):
+            raise ShapeError(f"P: expected a 3x3 or 3x4 matrix, got shape {Pm.shape}")
+        h = h @ Pm[:, :3].T
+    out = h[:, :2] / h[:, 2:]
+    dtype = np.float32 if np.asarray(src).dtype == np.float32 else np.float64
+    return out.reshape(-1, 1, 2).astype(dtype)
 
 
 # --------------------------------------------------------------------------------------------

@@ -48,6 +48,7 @@ from .optim import compiled, implicit
 from .pose import Pose, Similarity
 from .results import RigidEstimate, RotationEstimate
 from .robust.estimators import robust_estimate_rigid, robust_estimate_rotation
+from .robust.options import as_ransac_options
 from .rotor import Rotor
 from .solvers import rigid as _rigid
 from .solvers.rigid import fast_namespace
@@ -614,6 +615,7 @@ def estimate_rotation(
         (True, 0.0)
     """
     check_choice("method", method, METHODS)
+    ransac = as_ransac_options(ransac)
     if method == "lsq" and implicit.wants_grad(src, dst, weights):  # analytic backward
         return implicit.rotation_with_grad(estimate_rotation, src, dst, weights, ransac=ransac)
     if ransac is not None:
@@ -736,6 +738,7 @@ def estimate_rigid(
     """
     check_bool("scale", scale)
     params = 7 if scale else 6
+    ransac = as_ransac_options(ransac)
     if ransac is None and compiled.compiling(src, dst, weights):  # torch.compile: one node
         return compiled.estimate_rigid(src, dst, weights, scale)
     if implicit.wants_grad(src, dst, weights):  # analytic backward

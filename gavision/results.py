@@ -17,12 +17,14 @@ This module imports only the rotor value type and the backend plumbing, so every
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ._backend import as_floats, check_last_dim, is_torch
+from .errors import ShapeError
 from .kernels.rigid import rigid_transform
 from .pose import Pose, Similarity
 from .rotor import Rotor
@@ -32,6 +34,7 @@ Model = Any
 
 __all__ = [
     "AbsolutePoseEstimate",
+    "BatchResult",
     "RansacReport",
     "RansacResult",
     "RigidEstimate",
@@ -47,8 +50,132 @@ def _zeros_like(x: Array) -> Array:
     return np.zeros_like(x) if np.ndim(x) else np.float64(0.0)
 
 
+def _to_numpy(x: Any) -> Any:
+    if is_torch(x):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def _index_value(value: Any, index: Any) -> Any:
+    """One field indexed on its leading (batch) axes: arrays, rotors, nested results,
+    tuples / dicts of those (model pytrees); ``None`` and plain scalars pass through."""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, BatchResult):
+        return value[index]
+    if isinstance(value, Rotor):
+        return value[index]
+    if isinstance(value, tuple):
+        return tuple(_index_value(v, index) for v in value)
+    if isinstance(value, dict):
+        return {k: _index_value(v, index) for k, v in value.items()}
+    return value[index]
+
+
+def _export_value(name: str, value: Any, out: dict[str, Any]) -> None:
+    if value is None:
+        return
+    if isinstance(value, BatchResult):
+        for k, v in value.to_dict().items():
+            out[f"{name}.{k}"] = v
+    elif isinstance(value, Rotor):
+        out[name] = _to_numpy(value.components)
+    elif isinstance(value, tuple):
+        for i, v in enumerate(value):
+            _export_value(f"{name}.{i}", v, out)
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            _export_value(f"{name}.{k}", v, out)
+    else:
+        out[name] = _to_numpy(value)
+
+
+class BatchResult:
+    """What every result of a batch of problems can do (base of all result types).
+
+    A result holds one entry per problem on the leading batch axes ``(...)`` of each
+    field (per-point fields are ``(..., N)``, vectors ``(..., 3)``, rotors batch (...)).
+
+    * ``est.shape``: the batch shape; ``len(est)``: its first axis (``TypeError`` for a
+      single problem, as numpy's 0-d arrays);
+    * ``est[i]``, ``est[2:5]``, ``est[mask]`` (a bool array of the batch shape),
+      ``est[[0, 3]]``: the same result type holding the chosen problems (every field
+      indexed on its batch axes, nested reports too);
+    * ``for e in est``: the problems of the first axis, one result each;
+    * ``est.to_dict()``: ``{field: numpy array}`` (rotors as their (..., 4) components,
+      nested reports as ``"ransac_report.score"`` ...), ``None`` fields left out;
+      ``est.to_dict(flat=True)`` for a 1-D batch gives one column of length B per
+      scalar, ``name[j]`` columns for trailing axes: ``pandas.DataFrame(est.to_dict(
+      flat=True))`` has one row per problem.
+
+    Examples
+    --------
+    >>> import numpy as np, gavision as gv
+    >>> rng = np.random.default_rng(0)
+    >>> src = rng.normal(size=(5, 10, 3))
+    >>> est = gv.estimate_rigid(src, src + 1.0)
+    >>> len(est), est.shape, est[0].shape, len(est[est.success])
+    (5, (5,), (), 5)
+    >>> sorted(est.to_dict(flat=True))[:3]
+    ['conditioning', 'inliers[0]', 'inliers[1]']
+    """
+
+    #: the field whose shape is the batch shape (every result has ``success`` or sets it)
+    _batch_field = "success"
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Batch shape ``(...)`` of the problems."""
+        return tuple(np.shape(_to_numpy(getattr(self, self._batch_field))))
+
+    def __len__(self) -> int:
+        shp = self.shape
+        if not shp:
+            raise TypeError(f"a single {type(self).__name__} (batch shape ()) has no len()")
+        return int(shp[0])
+
+    def __getitem__(self, index: Any) -> Any:
+        if not self.shape:
+            raise TypeError(f"a single {type(self).__name__} (batch shape ()) is not subscriptable")
+        if is_torch(getattr(self, self._batch_field)) and isinstance(index, np.ndarray):
+            import torch
+
+            index = torch.as_tensor(index, device=getattr(self, self._batch_field).device)
+        values = {f.name: _index_value(getattr(self, f.name), index)
+                  for f in dataclasses.fields(self) if f.init}
+        return type(self)(**values)
+
+    def __iter__(self) -> Any:
+        for i in range(len(self)):
+            yield self[i]
+
+    def to_dict(self, flat: bool = False) -> dict[str, Any]:
+        """The fields as numpy arrays (see the class docstring); ``flat=True`` needs a
+        1-D batch and splits trailing axes into ``name[j]`` columns of length B."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            _export_value(f.name, getattr(self, f.name), out)
+        if not flat:
+            return out
+        if len(self.shape) != 1:
+            raise ShapeError(
+                f"to_dict(flat=True): needs a 1-D batch, got batch shape {self.shape} "
+                "(index or reshape the problems first)"
+            )
+        b = self.shape[0]
+        cols: dict[str, Any] = {}
+        for k, v in out.items():
+            v = np.asarray(v).reshape(b, -1) if np.ndim(v) else np.full((b, 1), v)
+            if v.shape[1] == 1:
+                cols[k] = v[:, 0]
+            else:
+                for j in range(v.shape[1]):
+                    cols[f"{k}[{j}]"] = v[:, j]
+        return cols
+
+
 @dataclass(frozen=True, eq=False)
-class RansacReport:
+class RansacReport(BatchResult):
     """Diagnostics of one RANSAC run (batch shape ``(...)`` of the problems).
 
     Attributes:
@@ -64,6 +191,8 @@ class RansacReport:
             it is the best RANSAC / LO model (refinement off, not finite, or worse).
     """
 
+    _batch_field = "score"
+
     score: Array
     chance_rate: Array
     num_local_optimization_steps: Array
@@ -72,7 +201,7 @@ class RansacReport:
 
 
 @dataclass(frozen=True, eq=False)
-class RansacResult:
+class RansacResult(BatchResult):
     """Result of :func:`gavision.robust.ransac`, batch shape ``(...)`` of the data.
 
     Attributes:
@@ -116,7 +245,7 @@ class RansacResult:
 
 
 @dataclass(frozen=True, eq=False)
-class RotationEstimate:
+class RotationEstimate(BatchResult):
     """Result of :func:`gavision.estimate_rotation` (batch shape ``(...)``).
 
     Attributes:
@@ -200,7 +329,7 @@ class RigidEstimate(RotationEstimate):
 
 
 @dataclass(frozen=True, eq=False)
-class AbsolutePoseEstimate:
+class AbsolutePoseEstimate(BatchResult):
     """Result of :func:`gavision.estimate_absolute_pose` /
     :func:`gavision.refine_absolute_pose` (batch (...)).
 

@@ -48,6 +48,8 @@ from .errors import OptionError, ShapeError
 from .losses import check_loss, robust_cost, robust_weights
 from .robust import RansacOptions
 from .robust import ransac as _run_ransac
+from .robust.options import as_ransac_options
+from .results import BatchResult
 from .rotor import Rotor
 from .solvers.essential5 import relative_pose_five_point
 from .solvers.fundamental import essential_eight_point, fundamental_eight_point, fundamental_seven_point
@@ -97,7 +99,7 @@ _DEFAULT_NORMALISED = 1e-3  # normalised-plane units (bearings / K = I input)
 # results
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True, eq=False)
-class RelativePoseEstimate:
+class RelativePoseEstimate(BatchResult):
     """Result of :func:`estimate_relative_pose` (batch shape (...)).
 
     Attributes:
@@ -131,7 +133,7 @@ class RelativePoseEstimate:
 
 
 @dataclass(frozen=True, eq=False)
-class HomographyEstimate:
+class HomographyEstimate(BatchResult):
     """Result of :func:`estimate_homography` (batch (...)).
 
     Attributes:
@@ -152,7 +154,7 @@ class HomographyEstimate:
 
 
 @dataclass(frozen=True, eq=False)
-class HomographyDecomposition:
+class HomographyDecomposition(BatchResult):
     """Result of :func:`decompose_homography` (batch (...), four solution slots).
 
     Attributes:
@@ -165,6 +167,8 @@ class HomographyDecomposition:
         rotation_only: (...) bool, H is a rotation (t = 0, n undetermined).
     """
 
+    _batch_field = "num_valid"
+
     rotors: Rotor
     translations: Array
     normals: Array
@@ -174,7 +178,7 @@ class HomographyDecomposition:
 
 
 @dataclass(frozen=True, eq=False)
-class FundamentalEstimate:
+class FundamentalEstimate(BatchResult):
     """Result of :func:`estimate_fundamental` (batch (...)).
 
     Attributes:
@@ -194,7 +198,7 @@ class FundamentalEstimate:
 
 
 @dataclass(frozen=True, eq=False)
-class Triangulation:
+class Triangulation(BatchResult):
     """Result of :func:`triangulate_points` (batch (..., N)).
 
     Attributes:
@@ -203,6 +207,8 @@ class Triangulation:
         in_front: (..., N) bool, both depths positive.
         parallax: (..., N) angle (rad) between the two rays at the point.
     """
+
+    _batch_field = "in_front"
 
     points3d: Array
     depths: Array
@@ -296,15 +302,7 @@ def _pair(points1: Any, points2: Any, min_points: int, what: str) -> tuple[np.nd
 
 
 def _ransac_options(ransac_opt: Any) -> RansacOptions | None:
-    if ransac_opt is None or ransac_opt is False:
-        return None
-    if ransac_opt is True:
-        return RansacOptions()
-    if isinstance(ransac_opt, RansacOptions):
-        return ransac_opt
-    if isinstance(ransac_opt, dict):
-        return RansacOptions.from_dict(ransac_opt)
-    raise OptionError(f"ransac: expected None, True, a RansacOptions or a dict, got {type(ransac_opt).__name__}")
+    return as_ransac_options(ransac_opt)  # the one rule of every estimator
 
 
 def _gather(x: np.ndarray, idx: np.ndarray) -> np.ndarray:

@@ -268,6 +268,14 @@ def correspondences(
     a, b = arrs[0], arrs[1]
     check_last_dim(a, na, dims[0], min_ndim=2)
     check_last_dim(b, nb, dims[1], min_ndim=2)
+    # OpenCV's (N, 1, k) layout of one problem reads as a batch of N 1-point problems: take
+    # it as N points where that cannot be meant (N-point minimum, or an (N, k) partner)
+    def opencv(x: Array, other: Array) -> Array:
+        single = x.ndim == 3 and x.shape[1] == 1 and x.shape[0] > 1
+        partner = other.ndim == 2 and other.shape[0] == x.shape[0]
+        return x[:, 0] if single and (min_points > 1 or partner) else x
+
+    a, b = opencv(a, b), opencv(b, a)
     n = int(a.shape[-2])
     if b.shape[-2] != n:
         raise ShapeError(

@@ -124,8 +124,13 @@ def test_nonfinite_rows_are_outliers_under_ransac(tmp_path, capsys, rng):
     p = res["problems"][0]
     assert p["success"] and p["num_inliers"] == 39 and p["inliers"][3] is False
     assert len(p["inliers"]) == 40
-    assert main(["solve", str(tmp_path / "p.npz")]) == 2  # without RANSAC: an error
-    assert "points3d" in capsys.readouterr().err
+    # without RANSAC nothing is dropped: the problem fails alone, naming the array and row
+    assert main(["solve", str(tmp_path / "p.npz")]) == 0
+    cap = capsys.readouterr()
+    rec = json.loads(cap.out)["problems"][0]
+    assert not rec["success"] and rec["status"] == "NON_FINITE"
+    assert "'points3d' row 3 is not finite" in rec["error"] and "p.npz" in rec["error"]
+    assert "'points3d' row 3" in cap.err
 
 
 @pytest.mark.parametrize(

@@ -330,3 +330,194 @@ def test_real_photo_example_writes_its_pngs(tmp_path):
     box = res["box"]
     assert box["success"] and box["num_inliers"] >= 0.8 * box["num_matches"] and box["rmse_px"] < 1.5
     assert cv2.imread(box["png"]).shape == (384, 512, 3)
+
+
+# ---- drop-in fidelity on the chessboard photos (issue 21) -----------------------------------
+PATTERN = (9, 6)
+
+
+@pytest.fixture(scope="module")
+def boards():
+    """The 13 chessboards of examples/data: corners (54, 1, 2) float32 as OpenCV gives them,
+    object points (54, 3) float32, and OpenCV's 5-coefficient calibration."""
+    objp = np.zeros((54, 3), np.float32)
+    objp[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2) * 25.0
+    corners = []
+    for name in sorted(DATA.glob("left*.jpg")):
+        gray = cv2.imread(str(name), cv2.IMREAD_GRAYSCALE)
+        found, c = cv2.findChessboardCorners(gray, PATTERN)
+        assert found, name
+        c = cv2.cornerSubPix(gray, c, (11, 11), (-1, -1),
+                             (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3))
+        corners.append(c.reshape(-1, 1, 2))
+    rms, Kc, dist, rvecs, tvecs = cv2.calibrateCamera([objp] * len(corners), corners,
+                                                      gray.shape[::-1], None, None)
+    return dict(objp=objp, corners=corners, K=Kc, dist=dist, rvecs=rvecs, tvecs=tvecs,
+                size=gray.shape[::-1])
+
+
+def _rms(objp, corners, r, t, Kc, dist) -> float:
+    p = cv2.projectPoints(objp.astype(np.float64), r, t, Kc, dist)[0].reshape(-1, 2)
+    return float(np.sqrt(np.mean(np.sum((p - corners.reshape(-1, 2)) ** 2, axis=1))))
+
+
+SPREAD = [0, 8, 45, 53, 22]  # four board corners and one inside
+
+
+@pytest.mark.parametrize("n", [4, 5])
+@pytest.mark.parametrize("native", [True, False])
+def test_point1_ransac_solves_4_and_5_clean_points_like_opencv(boards, n, native):
+    """Four board corners (+ one inside) per photo. With 5 points both solve all 13. With
+    4, P3P's extrapolation to the 4th corner is ill-conditioned on strongly tilted views:
+    where no triplet predicts it within the 8 px threshold gavision fails, and OpenCV's
+    "success" there is a pose tens of pixels off; everywhere else both solve it, ours at
+    least as close to the full-board (54-point calibration) pose."""
+    from gavision.kernels.dispatch import native_enabled, set_native_enabled
+
+    before = native_enabled()
+    set_native_enabled(native)
+    Kc, dist = boards["K"], boards["dist"]
+    solved = 0
+    try:
+        for objp, c, r_full, t_full in zip([boards["objp"]] * 13, boards["corners"],
+                                           boards["rvecs"], boards["tvecs"]):
+            X, u = objp[SPREAD[:n]], c[SPREAD[:n]]
+            ref = cv2.solvePnPRansac(X, u, Kc, dist)
+            ok, r, t, inl = gcv.solvePnPRansac(X, u, Kc, dist)
+            assert r.shape == t.shape == (3, 1)
+            cam = gv.Camera.from_matrix(Kc, dist)
+            est = gv.estimate_absolute_pose(u, X, cam, ransac=True, refine=True)
+            if not ok:
+                assert n == 4 and inl is None and _rms(X, u, ref[1], ref[2], Kc, dist) > 8.0
+                continue
+            solved += 1
+            assert ref[0] and inl.shape == ref[3].shape == (n, 1) and inl.dtype == ref[3].dtype
+            assert rot_angle(r, r_full) < 0.03
+            assert _rms(X, u, r, t, Kc, dist) <= _rms(X, u, ref[1], ref[2], Kc, dist) + 1e-6
+            # the user's minimum is honoured; the native API solves the same problem
+            assert not gcv.solvePnPRansac(X, u, Kc, dist, min_inliers=n + 1)[0]
+            assert bool(est.success) and int(est.num_inliers) == n
+    finally:
+        set_native_enabled(before)
+    assert solved >= (13 if n == 5 else 12)
+    assert gv.RansacOptions().min_inliers is None  # documented: sample_size + 1
+
+
+def test_point1_significance_keeps_a_model_far_below_a_generous_threshold(rng):
+    """Exact data with K = I and OpenCV's default 8 (normalised!) threshold: the chance
+    rate at the threshold is near 1, at the inliers' own scale it is not."""
+    X = rng.uniform(-1, 1, (12, 3)) + [0, 0, 6]
+    r, t = rng.normal(0, 0.3, 3), rng.normal(0, 0.3, 3)
+    u = cv2.projectPoints(X, r, t, np.eye(3), None)[0]
+    ok_cv = cv2.solvePnPRansac(X, u, np.eye(3), None)[0]
+    ok, rv, tv, inl = gcv.solvePnPRansac(X, u, np.eye(3), None)
+    assert ok_cv and ok and len(inl) == 12 and rot_angle(rv, r) < 1e-8
+
+
+def test_point2_extrinsic_guess_is_written_in_place_as_opencv(boards):
+    objp, Kc, dist = boards["objp"], boards["K"], boards["dist"]
+    for c, r0, t0 in zip(boards["corners"], boards["rvecs"], boards["tvecs"]):
+        for dtype in (np.float64, np.float32):
+            rc, tc = (r0 + 0.02).astype(dtype), t0.astype(dtype) * 1.01
+            rg, tg = rc.copy(), tc.copy()
+            okc, rc2, tc2 = cv2.solvePnP(objp, c, Kc, dist, rc, tc, True)
+            okg, rg2, tg2 = gcv.solvePnP(objp, c, Kc, dist, rg, tg, True)
+            assert (rc2 is rc) and (rg2 is rg) and (tc2 is tc) and (tg2 is tg)
+            assert rg.dtype == rc.dtype == dtype and rg.shape == (3, 1)
+            tol = 1e-6 if dtype == np.float64 else 1e-5
+            assert rot_angle(rg, rc) < tol and np.linalg.norm(tg - tc) < tol * np.linalg.norm(tc) * 10
+        # (3,) guesses: OpenCV returns new (3, 1) arrays and leaves the input; so do we
+        r3, t3 = r0.ravel().copy(), t0.ravel().copy()
+        okc, rc2, _ = cv2.solvePnP(objp, c, Kc, dist, r3.copy(), t3.copy(), True)
+        okg, rg2, _ = gcv.solvePnP(objp, c, Kc, dist, r3, t3, True)
+        assert rg2.shape == rc2.shape == (3, 1) and np.array_equal(r3, r0.ravel())
+        # the refinement functions and solvePnPRansac follow the same rule
+        for fn in ("solvePnPRefineLM", "solvePnPRefineVVS"):
+            rc, tc = r0.copy() + 0.01, t0.copy()
+            rg, tg = rc.copy(), tc.copy()
+            outc = getattr(cv2, fn)(objp, c, Kc, dist, rc, tc)
+            outg = getattr(gcv, fn)(objp, c, Kc, dist, rg, tg)
+            assert outc[0] is rc and outg[0] is rg and rot_angle(rg, rc) < 1e-3
+            # OpenCV's VVS stops short of the optimum (20 damped steps); LM reaches it
+            assert _rms(objp, c, rg, tg, Kc, dist) <= _rms(objp, c, rc, tc, Kc, dist) + 1e-9
+        rc, tc = r0.copy(), t0.copy()
+        rg, tg = rc.copy(), tc.copy()
+        outc = cv2.solvePnPRansac(objp, c, Kc, dist, rc, tc, True)
+        outg = gcv.solvePnPRansac(objp, c, Kc, dist, rg, tg, True)
+        assert (outc[1] is rc) == (outg[1] is rg) is True and rot_angle(rg, rc) < 1e-5
+
+
+def test_point3_names_a_script_uses(boards):
+    names = [k for k in dir(cv2) if k.startswith(("SOLVEPNP_", "USAC_", "FM_", "SAMPLING_",
+                                                   "SCORE_METHOD_", "LOCAL_OPTIM_", "NEIGH_"))]
+    names += ["RANSAC", "LMEDS", "RHO", "TERM_CRITERIA_COUNT", "TERM_CRITERIA_EPS",
+              "TERM_CRITERIA_MAX_ITER"]
+    for name in names:
+        assert getattr(gcv, name) == getattr(cv2, name), name
+    p, q = cv2.UsacParams(), gcv.UsacParams()
+    for a in dir(p):
+        if not a.startswith("_") and not callable(getattr(p, a)):
+            assert getattr(q, a) == getattr(p, a), a
+    objp, Kc, dist = boards["objp"], boards["K"], boards["dist"]
+    c = boards["corners"][0]
+    # iterationsCount=0: OpenCV accepts it and returns a pose
+    ref = cv2.solvePnPRansac(objp, c, Kc, dist, iterationsCount=0)
+    ours = gcv.solvePnPRansac(objp, c, Kc, dist, iterationsCount=0)
+    assert ref[0] and ours[0] and rot_angle(ours[1], ref[1]) < 1e-5
+    # USAC flags in solvePnPRansac
+    assert gcv.solvePnPRansac(objp, c, Kc, dist, flags=gcv.USAC_MAGSAC)[0]
+    # undistortPoints: layouts, dtypes, R and P
+    for src in (c, c.reshape(-1, 2), c.reshape(1, -1, 2), c.astype(np.float64)):
+        ref = cv2.undistortPoints(src, Kc, dist)
+        ours = gcv.undistortPoints(src, Kc, dist)
+        assert ours.shape == ref.shape and ours.dtype == ref.dtype
+        np.testing.assert_allclose(ours, ref, atol=1e-5)
+    R = cv2.Rodrigues(np.array([0.01, -0.02, 0.005]))[0]
+    np.testing.assert_allclose(gcv.undistortPoints(c, Kc, dist, R=R, P=Kc),
+                               cv2.undistortPoints(c, Kc, dist, R=R, P=Kc), atol=1e-3)
+
+
+def test_point3_p3p_and_generic_return_every_solution(boards):
+    objp, Kc, dist = boards["objp"], boards["K"], boards["dist"]
+    for c in boards["corners"]:
+        for idx in ([0, 8, 45], [0, 8, 45, 53]):
+            X, u = objp[idx], c[idx]
+            nc, rc, tc = cv2.solveP3P(X, u, Kc, dist, cv2.SOLVEPNP_P3P)
+            ng, rg, tg = gcv.solveP3P(X, u, Kc, dist, gcv.SOLVEPNP_P3P)
+            assert ng == nc >= 1 and all(r.shape == (3, 1) for r in rg)
+            # the same set of candidates (in any order)
+            for r in rc:
+                assert min(rot_angle(r, q) for q in rg) < 1e-4
+        X, u = objp[[0, 8, 45, 53]], c[[0, 8, 45, 53]]
+        ref = cv2.solvePnPGeneric(X, u, Kc, dist, flags=cv2.SOLVEPNP_P3P)
+        ours = gcv.solvePnPGeneric(X, u, Kc, dist, flags=gcv.SOLVEPNP_P3P)
+        assert ours[0] == ref[0] and ours[3].dtype == ref[3].dtype == np.float32
+        assert ours[3].shape == ref[3].shape == (ref[0], 1)
+        assert np.all(np.diff(ours[3][:, 0]) >= 0)  # sorted, best first
+        assert rot_angle(ours[1][0], ref[1][0]) < 1e-4
+        np.testing.assert_allclose(ours[3], ref[3], rtol=0.05, atol=1e-3)
+        # a planar board under IPPE: two solutions, the first the least-squares optimum
+        ref = cv2.solvePnPGeneric(objp, c, Kc, dist, flags=cv2.SOLVEPNP_IPPE)
+        ours = gcv.solvePnPGeneric(objp, c, Kc, dist, flags=gcv.SOLVEPNP_IPPE)
+        assert ours[0] == ref[0] == 2 and ours[3].dtype == ref[3].dtype
+        assert ours[3][0, 0] <= ref[3][0, 0] * (1 + 1e-6) and ours[3][1, 0] > ours[3][0, 0]
+        assert rot_angle(ours[1][0], ref[1][0]) < 2e-2  # IPPE's closed form is not the optimum
+
+
+def test_point8_strong_distortion_reaches_the_better_minimum(boards):
+    """A 14-coefficient rational + thin-prism + tilted calibration of the same photos
+    (k2 ~ 300): LM from several starts is never worse than OpenCV on any view, and
+    better on left02 (one start alone ends in a worse local minimum there)."""
+    flags = cv2.CALIB_RATIONAL_MODEL | cv2.CALIB_THIN_PRISM_MODEL | cv2.CALIB_TILTED_MODEL
+    objp = boards["objp"]
+    rms, Kc, dist, _, _ = cv2.calibrateCamera([objp] * 13, boards["corners"], boards["size"],
+                                              None, None, flags=flags)
+    assert dist.size == 14 and np.abs(dist).max() > 10  # strong
+    gains = []
+    for c in boards["corners"]:
+        okc, rc, tc = cv2.solvePnP(objp, c, Kc, dist)
+        okg, rg, tg = gcv.solvePnP(objp, c, Kc, dist)
+        ec, eg = _rms(objp, c, rc, tc, Kc, dist), _rms(objp, c, rg, tg, Kc, dist)
+        assert okg and eg <= ec * (1 + 1e-5) + 1e-7
+        gains.append(ec - eg)
+    assert max(gains) > 0.05  # left02: 1.19 px (OpenCV) -> 1.08 px

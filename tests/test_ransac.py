@@ -238,7 +238,8 @@ def test_zero_weights_never_sampled_or_counted(backend):
 
 
 def test_too_few_points_and_too_few_inliers_fail_quietly(backend):
-    x = backend.asarray(np.stack([_mean_data(3, 100), _mean_data(40, 100)]))
+    # 2 inliers: the sample itself, no verifying point (default min_inliers = sample + 1)
+    x = backend.asarray(np.stack([_mean_data(2, 100), _mean_data(40, 100)]))
     w = np.ones((2, 100))
     res = ransac(MeanEstimator(2), (x,), RansacOptions(threshold=1.0, significance=0.0),
                  weights=backend.asarray(w))

@@ -43,6 +43,10 @@ ROTVEC_SMALL_ANGLE = 1e-4
 # ---------------------------------------------------------------------- RANSAC (robust)
 #: COLMAP's dyn_num_trials_multiplier / PoseLib's dyn_num_trials_mult
 DYN_TRIALS_MULTIPLIER = 3.0
+# RANSAC's default min_inliers is sample_size + MIN_INLIERS_BEYOND_SAMPLE: one point beyond the
+# minimal sample verifies it (P3P on 3 + 1, as OpenCV and pycolmap accept 4-point PnP); the
+# significance test against chance guards the rest (C++: rigid_ransac.h, ransac_pnp binding)
+MIN_INLIERS_BEYOND_SAMPLE = 1
 #: residuals scored per block of a round (cache-sized temporaries)
 SCORE_BLOCK = 2**17
 #: LO iterates while a refit lowers the cost by more than this (relative)
@@ -56,3 +60,7 @@ GEMM_MIN_MODELS = 8
 #: world-point magnitudes outside this range are rescaled (by a power of two, exactly)
 #: before P3P / PnP: their depth and distance tolerances are absolute
 POSE_SCALE_BOUNDS = (1e-6, 1e6)
+
+# gavision.cv.solvePnP restarts LM from several hypotheses (P3P candidates, the planar mirror)
+# for rational / thin-prism / tilted cameras or a radial / tangential coefficient above this
+STRONG_DISTORTION_COEFFICIENT = 1.0

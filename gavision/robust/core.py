@@ -82,6 +82,7 @@ from ..kernels.tuning import (
     CHANCE_PAIRS,
     DYN_TRIALS_MULTIPLIER,
     MAX_SHUFFLES,
+    MIN_INLIERS_BEYOND_SAMPLE,
     MIN_SHUFFLES,
 )
 from ..results import RansacResult
@@ -91,7 +92,7 @@ from .local_optimization import local_optimization
 from .options import RansacOptions
 from .sampling import _uniform, make_sampler, sample_indices
 from .scoring import make_scorer
-from .stopping import required_iterations, significant
+from .stopping import required_iterations, significant, tight_chance
 
 Array = Any
 Model = Any  # an array, or a tuple of arrays, with the problem axes leading
@@ -329,7 +330,7 @@ def _ransac(
     sampler.prepare(valid_np, nv, s, q_np, opts.max_iterations)
     score_fn = make_scorer(opts.score) if scorer is None else scorer
 
-    min_inl = opts.min_inliers if opts.min_inliers is not None else s + 3
+    min_inl = opts.min_inliers if opts.min_inliers is not None else s + MIN_INLIERS_BEYOND_SAMPLE
     mn_it, mx_it = opts.min_iterations, opts.max_iterations
 
     done = nv < s
@@ -555,6 +556,7 @@ def _ransac(
     found = np.isfinite(best_cost)
     final_cost = np.full(b_count, np.inf)
     final_cnt = np.zeros(b_count, np.int64)
+    rmax2 = np.zeros(b_count)  # largest squared residual among the final inliers
     chance = np.ones(b_count)
     refine = getattr(estimator, "refine", None)
     refine_is_refit = refine is not None and refine == getattr(estimator, "refit", None)
@@ -635,6 +637,7 @@ def _ransac(
             k_np = np.where(acc, k2_np, k_np)
             refined[prob] = acc
         inl, _ = inlier_weights(r, None, vp)
+        rmax2[prob] = _np(xp.max(xp.where(inl, r, xp.zeros_like(r)), axis=-1)).astype(np.float64)
         final_cost[prob] = c_np
         final_cnt[prob] = k_np
         if breaker is not None and opts.significance > 0:
@@ -658,7 +661,8 @@ def _ransac(
         distinct = distinct * np.maximum(nv - i, 0) / (i + 1)
     tried = np.minimum(tried, np.maximum(distinct * ncand + n_lo, 1.0))
     if breaker is not None and opts.significance > 0:
-        sig = significant(final_cnt, nv, s, chance, tried, opts.significance)
+        sig = significant(final_cnt, nv, s, tight_chance(chance, rmax2, tau2), tried,
+                          opts.significance)
     else:
         sig = np.ones(b_count, bool)
     # no model at all (nothing solvable): the score of "every point an outlier", the worst

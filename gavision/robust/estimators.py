@@ -60,7 +60,7 @@ from ..results import (
 from ..rotor import Rotor
 from .core import ransac
 from .options import RansacOptions
-from ..kernels.tuning import POSE_SCALE_BOUNDS
+from ..kernels.tuning import MIN_INLIERS_BEYOND_SAMPLE, POSE_SCALE_BOUNDS
 from ..validation import correspondences, distinct_points, scale_factors
 
 Array = Any
@@ -757,7 +757,8 @@ def _native_pose_search(nat: Any, est: Any, u: Array, X: Array, wu: Array | None
         nat, est.camera, u, X, wu, q if q is not None else wu, batch, opts, refine=False,
         loss=loss, loss_scale=float(loss_scale),
         threshold=est.default_threshold if opts.threshold is None else opts.threshold,
-        min_inliers=est.sample_size + 3 if opts.min_inliers is None else opts.min_inliers,
+        min_inliers=(est.sample_size + MIN_INLIERS_BEYOND_SAMPLE if opts.min_inliers is None
+                     else opts.min_inliers),
         lo_max_iterations=est.lo_max_iterations, max_iterations=est.max_iterations)
     xp = array_api_compat.array_namespace(u)
     n = int(u.shape[-2])

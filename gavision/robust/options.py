@@ -18,7 +18,7 @@ from typing import Any
 
 from ..errors import OptionError
 
-__all__ = ["SAMPLERS", "SCORES", "RansacOptions"]
+__all__ = ["SAMPLERS", "SCORES", "RansacOptions", "as_ransac_options"]
 
 SCORES = ("msac", "ransac")
 SAMPLERS = ("uniform", "prosac")
@@ -80,11 +80,18 @@ class RansacOptions:
             needs per-point quality scores (larger = better), see
             :func:`gavision.robust.ransac` ``quality``.
         min_inliers: a problem succeeds only with at least this many inliers;
-            ``None`` (default) means ``sample_size + 3`` of the estimator.
+            ``None`` (default) means ``sample_size + 1`` of the estimator (one point
+            beyond the minimal sample verifies it: 4 for PnP, 5 for homographies, 6 for
+            essential matrices, 8 for fundamental matrices, 4 for rigid motions; OpenCV
+            and pycolmap solve these sizes). ``sample_size`` itself accepts an
+            unverified minimal fit, as OpenCV's front ends do.
         significance: the support of the best model must also be unlikely under
             chance: with p0 the chance inlier rate of the model, measured on data
             whose correspondences were shuffled, success needs
-            ``P[Binomial(N - s, p0) >= num_inliers - s] <= significance / K``
+            ``P[Binomial(N - s, p0') >= num_inliers - s] <= significance / K``
+            with p0' = p0 min(1, r_max / tau) the chance rate at the inliers' own
+            scale (r_max their largest residual: a model fitting far below the
+            threshold is not refused because the threshold is generous)
             (Chernoff bound, K = hypotheses tried, a Bonferroni correction), so pure
             noise fails in about ``1 - significance`` of trials or more. ``0`` turns
             the test off (then only ``min_inliers`` guards against noise).
@@ -206,3 +213,30 @@ class RansacOptions:
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
+
+
+def as_ransac_options(value: Any) -> RansacOptions | None:
+    """The one rule for every estimator's ``ransac=`` argument.
+
+    ``None`` / ``False``: no RANSAC; ``True``: ``RansacOptions()`` (the estimator's default
+    threshold); a mapping through :meth:`RansacOptions.from_dict`; a :class:`RansacOptions`
+    (or another options object, which the estimator validates) as is. A string or a number
+    raises :class:`OptionError`.
+
+    >>> as_ransac_options(True).max_iterations, as_ransac_options(None)
+    (10000, None)
+    >>> as_ransac_options({"threshold": 2.0}).threshold
+    2.0
+    """
+    if value is None or value is False:
+        return None
+    if value is True:
+        return RansacOptions()
+    if isinstance(value, Mapping):
+        return RansacOptions.from_dict(value)
+    if not isinstance(value, (str, bytes, numbers.Number)):
+        return value
+    raise OptionError(
+        f"ransac: expected None, False, True, a RansacOptions or a mapping of its fields, got "
+        f"{type(value).__name__}"
+    )

@@ -5,7 +5,8 @@
   size s, one sample is all-inlier with P = prod_{i<s} (I - i) / (N - i), and
   k_req = ceil(m log(1 - confidence) / log(1 - P)), m = ``DYN_TRIALS_MULTIPLIER``.
 * :func:`significant`: the chance-support test: P[Bin(N - s, p0) >= I - s] <= alpha / K
-  by the Chernoff bound exp(-n KL(k/n || p0)), K the hypotheses tried (Bonferroni).
+  by the Chernoff bound exp(-n KL(k/n || p0)), K the hypotheses tried (Bonferroni),
+  with p0 taken at the inliers' own scale (:func:`tight_chance`).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import numpy as np
 
 from ..kernels.tuning import DYN_TRIALS_MULTIPLIER
 
-__all__ = ["required_iterations", "significant"]
+__all__ = ["required_iterations", "significant", "tight_chance"]
 
 
 def required_iterations(
@@ -53,9 +54,19 @@ def _chernoff_log_tail(k: np.ndarray, n: np.ndarray, p: np.ndarray) -> np.ndarra
     return np.where((q > p) & (n > 0), n * kl, 0.0)
 
 
-# ----------------------------------------------------------------------------
+def tight_chance(chance: Any, max_inlier_residual_sq: Any, threshold_sq: float) -> np.ndarray:
+    """The chance inlier rate at the support's own scale: p0 * min(1, r_max / tau).
 
-
+    ``chance`` is p0, measured at the threshold tau; r_max is the largest residual among
+    the model's inliers. Chance residuals have a density that does not vanish at 0, so
+    the chance rate within rho <= tau is at most about p0 rho / tau for 1-D residuals
+    (Sampson, point-line) and p0 (rho / tau)^2 for 2-D ones (reprojection): the linear
+    factor is the conservative one. A model whose inliers all fit far below the threshold
+    (exact data under a generous threshold, e.g. K = I with an 8 px default) is then not
+    refused for a chance rate that only the threshold's size made large.
+    """
+    ratio = np.sqrt(np.clip(np.asarray(max_inlier_residual_sq, np.float64) / threshold_sq, 0.0, 1.0))
+    return np.asarray(chance, np.float64) * ratio
 
 
 def significant(num_inliers: np.ndarray, num_valid: np.ndarray, sample_size: int,

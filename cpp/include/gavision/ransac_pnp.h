@@ -247,7 +247,11 @@ class PnPRansac {
     tried = std::min(tried, std::max(distinct * 4 + static_cast<double>(n_lo), 1.0));
     bool significant = true;
     if (S_.significance > 0) {
-      const double lt = chernoff_log_tail(static_cast<double>(final_cnt - s), static_cast<double>(nv - s), chance);
+      double rmax2 = 0.0;
+      for (std::int64_t i = 0; i < n; ++i)
+        if (inl_out[i]) rmax2 = std::max(rmax2, r2[i]);
+      const double lt = chernoff_log_tail(static_cast<double>(final_cnt - s), static_cast<double>(nv - s),
+                                          sampler::tight_chance(chance, rmax2, tau2));
       significant = lt >= std::log(tried / S_.significance);
     }
     out.success = found && nv >= s && final_cnt >= S_.min_inliers && significant;

@@ -55,7 +55,7 @@ struct Options {
   bool msac = true;
   bool local_optimization = true;
   int lo_iterations = 10;
-  std::int64_t min_inliers = -1;  // < 0: sample_size + 3
+  std::int64_t min_inliers = -1;  // < 0: sample_size + 1 (tuning.MIN_INLIERS_BEYOND_SAMPLE)
   double significance = 0.01;
   std::int64_t hypotheses_per_round = 100;
   std::int64_t max_round_elements = std::int64_t(1) << 22;
@@ -398,10 +398,13 @@ Output finish(Problem<T, W>& P, State& S, std::int64_t prob_id, bool* inl) {
   tried = std::min(tried, std::max(distinct + double(S.n_lo), 1.0));
   bool significant = true;
   if (o.significance > 0) {
-    const double lt = chernoff_log_tail(double(final_cnt - s), double(nv - s), chance);
+    double rmax2 = 0.0;
+    for (std::int64_t i = 0; i < n; ++i)
+      if (inl[i]) rmax2 = std::max(rmax2, r[i]);
+    const double lt = chernoff_log_tail(double(final_cnt - s), double(nv - s), sampler::tight_chance(chance, rmax2, P.tau2));
     significant = lt >= std::log(tried / o.significance);
   }
-  const std::int64_t min_inl = o.min_inliers >= 0 ? o.min_inliers : s + 3;
+  const std::int64_t min_inl = o.min_inliers >= 0 ? o.min_inliers : s + 1;  // tuning.MIN_INLIERS_BEYOND_SAMPLE
   out.success = found && nv >= s && final_cnt >= min_inl && significant;
   out.status = out.success ? OK : (nv < s ? INSUFFICIENT_WEIGHT : TOO_FEW_INLIERS);
   out.num_inliers = final_cnt;

@@ -81,6 +81,13 @@ inline double chernoff_log_tail(double k, double n, double p) {
   return (q > p && n > 0) ? n * (t1 + t2) : 0.0;
 }
 
+// robust.stopping.tight_chance: the chance rate at the inliers' own scale, p0 min(1, r_max / tau)
+// (squared residuals in, as the loops hold them).
+inline double tight_chance(double chance, double max_inlier_r2, double tau2) {
+  const double q = tau2 > 0 ? max_inlier_r2 / tau2 : 1.0;
+  return chance * std::sqrt(q < 0.0 ? 0.0 : (q > 1.0 ? 1.0 : q));
+}
+
 // PROSAC schedule T'_m, m = s..n, for one problem with nv valid points (core._prosac_table).
 inline std::vector<std::int64_t> prosac_table(std::int64_t nv, std::int64_t n, int s, std::int64_t t_n) {
   const std::int64_t len = n - s + 1;
