@@ -10,10 +10,18 @@ types and dict keys, computed by gavision's estimators:
 * ``estimate_rigid3d`` / ``estimate_sim3d`` -> the transform, and the ``_robust`` variants
   -> ``{"tgt_from_src", "num_inliers", "inlier_mask"}``.
 
-Transforms are ``pycolmap.Rigid3d`` / ``pycolmap.Sim3d`` when pycolmap is installed, else
-this module's :class:`Rigid3d` / :class:`Sim3d` (frozen; same ``rotation`` / ``translation``
-/ ``scale`` / ``matrix()`` / ``params`` reading). Conventions are COLMAP's: cam_from_world,
-``x_cam = R X + t``; ``tgt = s R src + t``; quaternions xyzw in ``params``.
+* ``estimate_relative_pose`` / ``estimate_essential_matrix`` / ``estimate_fundamental_matrix``
+  / ``estimate_homography_matrix`` -> pycolmap's dicts (``cam2_from_cam1``, ``E``, ``F``,
+  ``H``, ``num_inliers``, ``inlier_mask``); gavision's status-carrying versions are in
+  :mod:`gavision.colmap_two_view`.
+
+One return rule for every function: what pycolmap returns, with its keys, in pycolmap's
+types (``pycolmap.Rigid3d`` / ``pycolmap.Sim3d``) when pycolmap is installed, else this
+module's :class:`Rigid3d` / :class:`Sim3d`: a gavision :class:`~gavision.Pose` /
+:class:`~gavision.Similarity` with pycolmap's names as aliases (``rotation`` with ``quat``
+and ``matrix()``, ``translation``, ``scale``, ``params``, ``matrix()``, ``inverse()``).
+Conventions are COLMAP's: cam_from_world, ``x_cam = R X + t``; ``tgt = s R src + t``;
+quaternions xyzw in ``params``.
 
 Failure: like pycolmap, ``None`` (the functions of this module are a compatibility layer;
 gavision's own entry points report a per-problem status instead). ``None`` means
@@ -460,6 +468,12 @@ def estimate_sim3d_robust(src: Array, tgt: Array, estimation_options: Any = None
 # --------------------------------------------------------------------------------------------
 # two-view: pycolmap's return rule on top of gavision.colmap_two_view
 # --------------------------------------------------------------------------------------------
+def _too_few(points: Any, minimal: int) -> bool:
+    """pycolmap returns None (no exception) below the minimal sample."""
+    shape = np.shape(points)
+    return len(shape) >= 1 and shape[0] < minimal
+
+
 def _two_view_out(d: dict, pose_key: str | None, matrix_key: str | None) -> dict | None:
     """pycolmap's dict (``None`` on failure): the transform as ``Rigid3d`` (pycolmap's or
     this module's), ``num_inliers`` int, ``inlier_mask`` (N,) bool, and the matrix."""
@@ -486,6 +500,8 @@ def estimate_relative_pose(camera1: Any, points2D1: Array, camera2: Any, points2
     bool}`` or ``None`` where gavision reports failure (pycolmap's types and keys; the
     gavision status is in :func:`gavision.colmap_two_view.estimate_relative_pose`).
     """
+    if _too_few(points2D1, 5):
+        return None
     return _two_view_out(_two_view.estimate_relative_pose(camera1, points2D1, camera2,
                                                           points2D2, options),
                          "cam2_from_cam1", None)
@@ -495,6 +511,8 @@ def estimate_essential_matrix(points2D1: Array, points2D2: Array, camera1: Any, 
                               options: Any = None) -> dict | None:
     """pycolmap's ``estimate_essential_matrix``: ``{"E" (3, 3), "cam2_from_cam1",
     "num_inliers", "inlier_mask"}`` or ``None``."""
+    if _too_few(points2D1, 5):
+        return None
     return _two_view_out(_two_view.estimate_essential_matrix(points2D1, points2D2, camera1,
                                                              camera2, options),
                          "cam2_from_cam1", "E")
@@ -504,6 +522,8 @@ def estimate_fundamental_matrix(points2D1: Array, points2D2: Array,
                                 options: Any = None) -> dict | None:
     """pycolmap's ``estimate_fundamental_matrix``: ``{"F" (3, 3), "num_inliers",
     "inlier_mask"}`` or ``None``."""
+    if _too_few(points2D1, 7):
+        return None
     return _two_view_out(_two_view.estimate_fundamental_matrix(points2D1, points2D2, options),
                          None, "F")
 
@@ -512,5 +532,7 @@ def estimate_homography_matrix(points2D1: Array, points2D2: Array,
                                options: Any = None) -> dict | None:
     """pycolmap's ``estimate_homography_matrix``: ``{"H" (3, 3), "num_inliers",
     "inlier_mask"}`` or ``None``."""
+    if _too_few(points2D1, 4):
+        return None
     return _two_view_out(_two_view.estimate_homography_matrix(points2D1, points2D2, options),
                          None, "H")

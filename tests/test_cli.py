@@ -188,3 +188,79 @@ def test_no_carriage_returns_when_not_a_terminal(tmp_path, capsys):
            and r["method"] == "cv.solvePnPRansac"][0]
     assert ref["accuracy"]["rot_err_deg_median"] < 1e-4
     assert ref["accuracy"]["reprojection_rmse_px"] < 0.5
+
+
+# ---- issue 21, point 7 -------------------------------------------------------------------------
+def _board_csv(tmp_path, bad_line_value=None):
+    """Three problems of the first chessboard photo's corners (real data) as CSV."""
+    cv2 = pytest.importorskip("cv2")
+    from pathlib import Path
+
+    img = cv2.imread(str(Path(__file__).resolve().parents[1] / "examples/data/left01.jpg"), 0)
+    found, c = cv2.findChessboardCorners(img, (9, 6))
+    c = c.reshape(-1, 2).astype(np.float64)
+    objp = np.zeros((54, 3))
+    objp[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2) * 25.0
+    lines = ["problem,u,v,x,y,z"]
+    for p in range(3):
+        for i in range(54):
+            u = f"{c[i, 0]}"
+            if p == 1 and i == 10 and bad_line_value is not None:
+                u = bad_line_value
+            lines.append(f"{p},{u},{c[i, 1]},{objp[i, 0]},{objp[i, 1]},{objp[i, 2]}")
+    path = tmp_path / "board.csv"
+    path.write_text("\n".join(lines) + "\n")
+    return str(path), c, objp
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf", "NaN"])
+def test_non_finite_csv_value_fails_that_problem_alone_naming_file_line(tmp_path, capsys, value):
+    path, c, objp = _board_csv(tmp_path, value)
+    K = ["--K", "536", "536", "342", "235"]
+    assert main(["solve", path, "--batch", *K]) == 0
+    cap = capsys.readouterr()
+    res = json.loads(cap.out)["problems"]
+    assert [p["success"] for p in res] == [True, False, True]
+    assert res[1]["status"] == "NON_FINITE"
+    # line 1 is the header, problem 1 starts on line 56; its row 10 is line 66
+    assert f"board.csv: line 66, column 2 ('u'): '{value}' is not finite" in res[1]["error"]
+    assert "line 66" in cap.err and "problem 1" in cap.err
+    assert res[0]["rotor"] == res[2]["rotor"]  # the good problems are untouched
+    # with --ransac that row is an outlier instead
+    assert main(["solve", path, "--batch", "--ransac", *K]) == 0
+    res = json.loads(capsys.readouterr().out)["problems"]
+    assert all(p["success"] for p in res) and res[1]["inliers"][10] is False
+
+
+def test_output_into_a_missing_directory_is_a_one_line_error(tmp_path, capsys):
+    path, _, _ = _board_csv(tmp_path)
+    out = tmp_path / "missing_dir" / "out.json"
+    assert main(["solve", path, "--batch", "--K", "536", "536", "342", "235", "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "missing_dir" in err and "Traceback" not in err
+    assert main(["solve", path, "--batch", "--K", "536", "536", "342", "235", "-o",
+                 str(tmp_path)]) == 2
+    assert "is a directory" in capsys.readouterr().err
+    # as a subprocess: exit status 2, no traceback
+    proc = subprocess.run([sys.executable, "-m", "gavision.cli", "solve", path, "--batch",
+                           "--K", "536", "536", "342", "235", "-o", str(out)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+def test_npz_in_opencvs_layout_is_one_problem(tmp_path, capsys):
+    cv2 = pytest.importorskip("cv2")
+    path, c, objp = _board_csv(tmp_path)
+    K = np.array([[536.0, 0, 342], [0, 536.0, 235], [0, 0, 1]])
+    for u, X in ((c.reshape(-1, 1, 2), objp.reshape(-1, 1, 3)), (c.reshape(1, -1, 2), objp),
+                 (c.reshape(-1, 1, 2).astype(np.float32), objp.astype(np.float32))):
+        np.savez(tmp_path / "cv.npz", points2d=u, points3d=X, K=K)
+        res = solve_json(capsys, str(tmp_path / "cv.npz"))
+        assert res["num_problems"] == 1 and res["problems"][0]["success"]
+        ok, r, t = cv2.solvePnP(objp, c, K, None)
+        # the CLI minimises gavision's default Cauchy loss, OpenCV the l2: 1e-5 apart
+        np.testing.assert_allclose(res["problems"][0]["translation"], t[:, 0], rtol=1e-5)
+    # a real batch still needs --batch, with a hint that says so
+    np.savez(tmp_path / "b.npz", points2d=np.stack([c, c]), points3d=np.stack([objp, objp]), K=K)
+    assert main(["solve", str(tmp_path / "b.npz")]) == 2
+    assert "pass --batch" in capsys.readouterr().err

@@ -200,3 +200,97 @@ def test_without_pycolmap_returns_gavision_types(monkeypatch, rng):
     np.testing.assert_allclose(S.matrix(), np.c_[3.0 * np.eye(3), np.ones(3)], atol=1e-12)
     again = gcol.refine_absolute_pose(T, u, X, np.ones(30, bool), K)["cam_from_world"]
     np.testing.assert_allclose(again.matrix(), T.matrix(), atol=1e-9)
+
+
+# ---- issue 21: minimal problems and one return rule ------------------------------------------
+@pytest.mark.parametrize("n", [4, 5])
+def test_point1_four_and_five_chessboard_points_as_pycolmap(runs, n):
+    ref = runs[0]
+    camera, objp = ref["camera"], ref["objp"]
+    idx = [0, 8, 45, 53, 22][:n]
+    solved = 0
+    for pts in ref["corners_all"]:
+        theirs = pycolmap.estimate_and_refine_absolute_pose(pts[idx], objp[idx], camera)
+        mine = gcol.estimate_and_refine_absolute_pose(pts[idx], objp[idx], camera)
+        if theirs is None:
+            continue
+        if mine is None:
+            # gavision refuses where no triplet predicts the 4th corner within 12 px; pycolmap's
+            # "success" there reprojects its own 4 points tens of pixels off (left12: ~50 px)
+            P = theirs["cam_from_world"]
+            xc = objp[idx] @ np.asarray(P.rotation.matrix()).T + np.asarray(P.translation)
+            pr = np.array([camera.img_from_cam(x) for x in xc])
+            assert n == 4 and np.sqrt(np.mean(np.sum((pr - pts[idx]) ** 2, 1))) > 12.0
+            continue
+        assert set(mine) == set(theirs)
+        assert type(mine["cam_from_world"]) is type(theirs["cam_from_world"])
+        assert mine["num_inliers"] == theirs["num_inliers"] == n
+        assert mine["inlier_mask"].dtype == theirs["inlier_mask"].dtype
+        assert angle(mine["cam_from_world"], theirs["cam_from_world"]) < 0.05
+        solved += 1
+    assert solved >= 12
+
+
+def _two_view_scene(rng, K):
+    X = rng.uniform(-1, 1, (60, 3)) + [0, 0, 6]
+    R = cv2.Rodrigues(np.array([0.02, 0.15, -0.03]))[0]
+    t = np.array([-0.8, 0.05, 0.1])
+    x1 = cv2.projectPoints(X, np.zeros(3), np.zeros(3), K, None)[0].reshape(-1, 2)
+    x2 = cv2.projectPoints(X, cv2.Rodrigues(R)[0], t, K, None)[0].reshape(-1, 2)
+    return x1 + rng.normal(0, 0.3, x1.shape), x2 + rng.normal(0, 0.3, x2.shape)
+
+
+def test_point4_one_return_rule_for_every_function(runs, rng):
+    """Every gv.colmap function returns what pycolmap returns: its keys, its types
+    (pycolmap.Rigid3d / Sim3d), None on failure."""
+    K = runs[0]["K"]
+    cam = pycolmap.Camera(model="PINHOLE", width=640, height=480,
+                          params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    x1, x2 = _two_view_scene(rng, K)
+    opts = pycolmap.RANSACOptions()
+    opts.max_error = 2.0
+    cases = [
+        ("estimate_relative_pose", (cam, x1, cam, x2, opts)),
+        ("estimate_essential_matrix", (x1, x2, cam, cam, opts)),
+        ("estimate_fundamental_matrix", (x1, x2, opts)),
+        ("estimate_homography_matrix", (x1, x2, opts)),
+    ]
+    for name, args in cases:
+        theirs = getattr(pycolmap, name)(*args)
+        mine = getattr(gcol, name)(*args)
+        assert set(mine) == set(theirs), name
+        for k in theirs:
+            assert type(mine[k]) is type(theirs[k]), (name, k)
+        if "cam2_from_cam1" in theirs:
+            a, b = mine["cam2_from_cam1"], theirs["cam2_from_cam1"]
+            assert angle(a, b) < 0.01 and a.inverse().rotation.matrix().shape == (3, 3)
+        # failure as pycolmap reports it: None
+        few = tuple(a[:3] if isinstance(a, np.ndarray) else a for a in args)
+        assert getattr(pycolmap, name)(*few) is None and getattr(gcol, name)(*few) is None
+    # absolute pose and 3D-3D: None on failure
+    objp = runs[0]["objp"]
+    assert gcol.estimate_absolute_pose(x1[:3], objp[:3], cam) is None
+    line = np.outer(np.arange(10.0), [1.0, 2.0, 3.0])
+    assert gcol.estimate_rigid3d(line, line + 1) is None
+
+
+def test_point4_without_pycolmap_a_gavision_pose_with_pycolmaps_names(monkeypatch, rng, runs):
+    K = runs[0]["K"]
+    x1, x2 = _two_view_scene(rng, K)
+    monkeypatch.setitem(sys.modules, "pycolmap", None)
+    ans = gcol.estimate_relative_pose(K, x1, K, x2, {"threshold": 2.0})
+    T = ans["cam2_from_cam1"]
+    assert isinstance(T, gcol.Rigid3d) and isinstance(T, gv.Pose)
+    R = T.rotation.matrix()
+    assert R.shape == (3, 3) and np.allclose(R, T.rotor.as_matrix())
+    assert T.rotation.quat.shape == (4,) and T.params.shape == (7,)
+    np.testing.assert_allclose(T.inverse().matrix()[:, :3], R.T, atol=1e-12)
+    np.testing.assert_allclose((T * T.inverse()).translation, 0.0, atol=1e-12)
+    assert set(ans) == {"cam2_from_cam1", "num_inliers", "inlier_mask"}
+    assert gcol.estimate_relative_pose(K, x1[:3], K, x2[:3], {"threshold": 2.0}) is None
+    S = gcol.estimate_sim3d(x1[:, :1] * np.ones((1, 3)) + rng.normal(size=(60, 3)),
+                            2.0 * (x1[:, :1] * np.ones((1, 3))) + 1.0)
+    assert S is None or isinstance(S, gcol.Sim3d)
+    src = rng.normal(size=(10, 3))
+    S = gcol.estimate_sim3d(src, 3.0 * src + 1.0)
+    assert isinstance(S, gv.Similarity) and S.params.shape == (8,) and abs(S.params[-1] - 3) < 1e-12
