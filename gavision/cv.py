@@ -872,7 +872,8 @@ def _rodrigues_mat(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def Rodrigues(src: Array, dst: Any = None, jacobian: Any = None) -> tuple[np.ndarray, np.ndarray]:
     """``cv2.Rodrigues``: rotation vector <-> rotation matrix, with OpenCV's Jacobian.
 
-    A rotation vector r (3,), (3, 1) or (1, 3) gives ``(R (3, 3), J (3, 9))``,
+    A rotation vector r (3,), (3, 1), (1, 3) or OpenCV's 1x1 3-channel (1, 1, 3) gives
+    ``(R (3, 3), J (3, 9))``,
     R = exp([r]x) (the rotor exp(-I r / 2)), J[i] = d vec(R) / d r_i with vec row-major.
     A 3x3 matrix gives ``(r (3, 1), J (9, 3))`` with OpenCV's formula (the matrix is first
     projected onto SO(3)). The output dtype is the input's (float32 or float64); ``dst``
@@ -886,7 +887,7 @@ def Rodrigues(src: Array, dst: Any = None, jacobian: Any = None) -> tuple[np.nda
     if a.shape == (3, 3):
         r, J = _rodrigues_mat(a.astype(np.float64))
         return r.reshape(3, 1).astype(dtype), J.astype(dtype)
-    if a.size == 3 and a.ndim <= 2 and (a.ndim < 2 or 1 in a.shape):
+    if a.size == 3 and (a.ndim <= 2 and (a.ndim < 2 or 1 in a.shape) or a.shape == (1, 1, 3)):
         R, J = _rodrigues_vec(a.astype(np.float64).reshape(3))
         return R.astype(dtype), J.astype(dtype)
     raise ShapeError(f"src: expected a rotation vector (3,) / (3, 1) / (1, 3) or a 3x3 matrix, "
@@ -1006,29 +1007,112 @@ def projectPoints(
 # --------------------------------------------------------------------------------------------
 # 3D-3D
 # --------------------------------------------------------------------------------------------
+class _Affine3DEstimator:
+    """12-dof affine dst ~ A src + b for :func:`gavision.robust.ransac` (numpy): a 4-point
+    exact solve, residual |dst - (A src + b)| (dst units), weighted least-squares refit,
+    and re-pairing of dst for the chance rate. Models (..., 12) = [A | b] row-major."""
+
+    sample_size = 4
+    max_candidates = 1
+
+    @staticmethod
+    def _design(src: np.ndarray) -> np.ndarray:
+        return np.concatenate([src, np.ones(src.shape[:-1] + (1,))], axis=-1)
+
+    def solve(self, data: tuple, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        src, dst = data
+        rows = np.arange(src.shape[0])[:, None, None]
+        M = self._design(src[rows, idx])  # (A, H, 4, 4)
+        Y = dst[rows, idx]  # (A, H, 4, 3)
+        scale = np.abs(M).max(axis=(-2, -1), keepdims=True)
+        det = np.linalg.det(M / scale)
+        ok = np.abs(det) > 1e-9
+        Ms = np.where(ok[..., None, None], M, np.eye(4))
+        T = np.swapaxes(np.linalg.solve(Ms, Y), -1, -2)  # (A, H, 3, 4)
+        ok = ok & np.isfinite(T).all(axis=(-2, -1))
+        return T.reshape(T.shape[:-2] + (1, 12)), ok[..., None]
+
+    def residuals(self, data: tuple, models: np.ndarray) -> np.ndarray:
+        src, dst = data
+        T = models.reshape(models.shape[:-1] + (3, 4))  # (A, M, 3, 4)
+        pred = np.einsum("amij,anj->amni", T[..., :3], src) + T[:, :, None, :, 3]
+        return np.linalg.norm(pred - dst[:, None], axis=-1)
+
+    def refit(self, data: tuple, weights: np.ndarray, model: np.ndarray) -> np.ndarray:
+        src, dst = data
+        M = self._design(src) * np.sqrt(weights)[..., None]
+        Y = dst * np.sqrt(weights)[..., None]
+        out = model.copy()
+        for a in range(src.shape[0]):
+            if np.count_nonzero(weights[a]) >= 4:
+                sol, *_ = np.linalg.lstsq(M[a], Y[a], rcond=None)
+                if np.isfinite(sol).all():
+                    out[a] = sol.T.reshape(12)
+        return out
+
+    refine = refit
+
+    def break_correspondences(self, data: tuple, perm: np.ndarray) -> tuple:
+        src, dst = data
+        return src, dst[np.arange(dst.shape[0])[:, None], perm]
+
+
 def estimateAffine3D(
-    src: Array, dst: Array, force_rotation: bool = True
-) -> tuple[np.ndarray, float]:
-    """``cv2.estimateAffine3D(src, dst, force_rotation=True)``: Umeyama similarity.
+    src: Array,
+    dst: Array,
+    out: Any = None,
+    inliers: Any = None,
+    ransacThreshold: float = 3.0,
+    confidence: float = 0.99,
+    *,
+    force_rotation: bool | None = None,
+) -> tuple:
+    """``cv2.estimateAffine3D``, both of OpenCV's overloads.
 
-    Least squares dst_i ~ s R src_i + t (:func:`gavision.estimate_rigid` with
-    ``scale=True``). Returns ``(T, scale)`` with T = [R | t] (3, 4) float64 (R a rotation,
-    without the scale), as OpenCV.
-
-    Only ``force_rotation=True`` is implemented (the 12-dof affine RANSAC overload is not a
-    rotation problem; use OpenCV for it). Degenerate input (collinear points) returns
-    gavision's finite estimate; call :func:`estimateRigid3D` for a success flag.
+    * ``estimateAffine3D(src, dst[, out[, inliers[, ransacThreshold[, confidence]]]])``:
+      the 12-dof affine dst_i ~ A src_i + b by RANSAC on 4-point samples (gavision's MSAC +
+      LO, threshold on |dst_i - (A src_i + b)| in dst units, NaN / inf rows outliers), then
+      least squares on the inliers. Returns ``(retval, out (3, 4) float64 [A | b], inliers
+      (N, 1) uint8)``, retval True / False (False and a zero matrix where gavision reports failure:
+      coplanar source points, support no better than chance).
+    * ``estimateAffine3D(src, dst, force_rotation=...)`` (keyword, as OpenCV's Python
+      binding resolves it): Umeyama similarity dst_i ~ s R src_i + t
+      (:func:`gavision.estimate_rigid` with ``scale=True``); returns ``(T, scale)`` with
+      T = [R | t] (3, 4) float64 (R a rotation, without the scale). Only
+      ``force_rotation=True`` is implemented (False is the affine overload above).
 
     Raises:
-        OptionError: ``force_rotation=False``. ShapeError: layouts, mismatched N, N < 3.
+        OptionError: ``force_rotation=False``. ShapeError: layouts, mismatched N.
     """
-    if not force_rotation:
-        raise OptionError(
-            "force_rotation: only True (Umeyama similarity) is implemented; the general "
-            "12-dof affine estimate is OpenCV's cv2.estimateAffine3D"
-        )
-    ok, T, scale, _ = estimateRigid3D(src, dst, scale=True)
-    return T, scale
+    if force_rotation is not None:
+        if not force_rotation:
+            raise OptionError(
+                "force_rotation: only True (Umeyama similarity) is implemented; the general "
+                "12-dof affine estimate is estimateAffine3D(src, dst) without force_rotation"
+            )
+        ok, T, scale, _ = estimateRigid3D(src, dst, scale=True)
+        return T, scale
+    a = _points(src, 3, "src")
+    b = _points(dst, 3, "dst")
+    if len(a) != len(b):
+        raise ShapeError(f"src, dst: numbers of points differ ({len(a)} vs {len(b)})")
+    n = len(a)
+    mask = np.zeros(n, dtype=bool)
+    keep = np.flatnonzero(np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1))
+    zero = np.zeros((3, 4))
+    if len(keep) < 4:
+        return False, zero, mask.astype(np.uint8).reshape(-1, 1)
+    conf = float(confidence) if 0.0 < float(confidence) < 1.0 else 0.99
+    # with exactly 4 points nothing is left to test the sample against: accept it, as OpenCV
+    opts = gv.RansacOptions(threshold=float(ransacThreshold), confidence=conf,
+                            max_iterations=2000, min_iterations=1, min_inliers=4,
+                            significance=0.0 if len(keep) == 4 else 0.01)
+    res = gv.robust.ransac(_Affine3DEstimator(), (a[keep][None], b[keep][None]), opts)
+    if not bool(np.asarray(res.success)[0]):
+        return False, zero, mask.astype(np.uint8).reshape(-1, 1)
+    mask[keep] = np.asarray(res.inliers)[0]
+    T = np.asarray(res.model, dtype=np.float64)[0].reshape(3, 4)
+    return True, np.ascontiguousarray(T), mask.astype(np.uint8).reshape(-1, 1)
 
 
 def estimateRigid3D(
