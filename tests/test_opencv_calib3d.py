@@ -14,8 +14,8 @@ Each test keeps OpenCV's data generator (its distributions and sizes), its thres
 its pass rule (``successfulTestsCount >= 0.7 * totalTestsCount`` for the accuracy tests).
 Two things differ, on purpose: the random numbers come from numpy's seeded generator
 (cv::RNG's stream is not reproducible from Python), and the accuracy tests run
-``TRIALS`` (20) trials per method and mode instead of 1000, to keep the suite fast; the
-70 % rule is unchanged. Every test runs once with ``cv2`` and once with ``gavision.cv``
+``TRIALS`` (20; 50 on the small planar clouds) trials per method and mode instead of
+1000, to keep the suite fast; the 70 % rule is unchanged. Every test runs once with ``cv2`` and once with ``gavision.cv``
 (the ``cv`` fixture), the same calls and the same assertions.
 """
 
@@ -28,7 +28,8 @@ import gavision.cv as gcv
 
 cv2 = pytest.importorskip("cv2")
 
-TRIALS = 20
+TRIALS = 20  # per method and mode on 500-point clouds
+TRIALS_PLANAR = 50  # on the 30- and 4-point planar clouds (cheap; the 70 % rule needs them)
 METHODS = ("SOLVEPNP_ITERATIVE", "SOLVEPNP_EPNP", "SOLVEPNP_P3P", "SOLVEPNP_AP3P",
            "SOLVEPNP_IPPE", "SOLVEPNP_IPPE_SQUARE", "SOLVEPNP_SQPNP")
 
@@ -95,7 +96,7 @@ def test_solvepnp_ransac_accuracy(cv, kind, mode):
         if (not planar and name == "SOLVEPNP_IPPE") or name == "SOLVEPNP_IPPE_SQUARE":
             continue
         results = []
-        for _ in range(TRIALS):
+        for _ in range(TRIALS_PLANAR if planar else TRIALS):
             K = generate_camera_matrix(rng)
             dist = generate_dist(rng, mode)
             rvec_true, tvec_true = generate_pose(points, rng)
@@ -147,7 +148,7 @@ def test_solvepnp_accuracy(cv, kind, mode):
         eps_t, eps_r = _pnp_eps(name, planar, mode)
         opoints = points[:4] if name in ("SOLVEPNP_P3P", "SOLVEPNP_AP3P") else points
         results = []
-        for _ in range(TRIALS):
+        for _ in range(TRIALS_PLANAR if planar else TRIALS):
             K = generate_camera_matrix(rng)
             dist = generate_dist(rng, mode)
             rvec_true, tvec_true = generate_pose(points, rng)
