@@ -88,6 +88,12 @@ def _opts(threshold: float, prob: float, max_iters: int) -> RansacOptions:
                          min_iterations=min(100, int(max_iters)))
 
 
+def _exact_minimal(opts: RansacOptions, n: int, s: int) -> RansacOptions:
+    """OpenCV accepts a fit to exactly the minimal sample (nothing left to verify it): with
+    n == s points require s inliers and skip the chance test, which has no data then."""
+    return opts.replace(min_inliers=s, significance=0.0) if n <= s else opts
+
+
 def findEssentialMat(points1: Any, points2: Any, cameraMatrix: Any, method: int = RANSAC,
                      prob: float = 0.999, threshold: float = 1.0, maxIters: int = 1000,
                      mask: Any = None) -> tuple[np.ndarray, np.ndarray]:
@@ -106,7 +112,8 @@ def findEssentialMat(points1: Any, points2: Any, cameraMatrix: Any, method: int 
         raise OptionError(f"method: expected one of OpenCV's robust flags (RANSAC, LMEDS, USAC_*), got {method!r}")
     keep = _mask_in(mask, len(p1))
     idx = np.arange(len(p1)) if keep is None else np.flatnonzero(keep)
-    est = estimate_relative_pose(p1[idx], p2[idx], K, ransac=_opts(threshold, prob, maxIters))
+    est = estimate_relative_pose(p1[idx], p2[idx], K,
+                                 ransac=_exact_minimal(_opts(threshold, prob, maxIters), len(idx), 5))
     inl = np.zeros(len(p1), bool)
     if bool(est.success):
         inl[idx] = np.asarray(est.inliers)
@@ -167,7 +174,8 @@ def findHomography(srcPoints: Any, dstPoints: Any, method: int = 0,
         raise ShapeError(f"srcPoints: a homography needs at least 4 points, got {len(p1)}")
     if method != 0 and method not in _ROBUST:
         raise OptionError(f"method: expected 0 or one of OpenCV's robust flags, got {method!r}")
-    opts = None if method == 0 else _opts(ransacReprojThreshold, confidence, maxIters)
+    opts = None if method == 0 else _exact_minimal(
+        _opts(ransacReprojThreshold, confidence, maxIters), len(p1), 4)
     est = estimate_homography(p1, p2, ransac=opts)
     if not bool(est.success):
         return None, _mask_out(np.zeros(len(p1), bool))

@@ -521,3 +521,41 @@ def test_point8_strong_distortion_reaches_the_better_minimum(boards):
         assert okg and eg <= ec * (1 + 1e-5) + 1e-7
         gains.append(ec - eg)
     assert max(gains) > 0.05  # left02: 1.19 px (OpenCV) -> 1.08 px
+
+
+def test_point9_minimal_sizes_opencv_solves(rng):
+    """RANSAC no longer demands sample + 3 inliers: 4-6 point homographies, 5-7 point
+    essential matrices and 8-10 point fundamental matrices are solved as by OpenCV, and
+    maxIters=1 returns the model of that one sample."""
+    Kc = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
+    X = rng.uniform(-1, 1, (20, 3)) + [0, 0, 6]
+    R = cv2.Rodrigues(np.array([0.05, 0.2, -0.02]))[0]
+    t = np.array([-1.0, 0.1, 0.05])
+
+    def proj(P):
+        q = P @ Kc.T
+        return q[:, :2] / q[:, 2:]
+
+    p1, p2 = proj(X), proj(X @ R.T + t)
+    Xp = X.copy()
+    Xp[:, 2] = 6 + 0.3 * Xp[:, 0]  # a plane
+    q1, q2 = proj(Xp), proj(Xp @ R.T + t)
+    for n in (4, 5, 6):
+        for m in (cv2, gcv):
+            H, mask = m.findHomography(q1[:n], q2[:n], m.RANSAC, 3.0)
+            assert H is not None and int(mask.sum()) == n, (m.__name__, n)
+    for n in (5, 6, 7):
+        for m in (cv2, gcv):
+            E, mask = m.findEssentialMat(p1[:n], p2[:n], Kc, m.RANSAC, 0.999, 1.0)
+            assert np.abs(E).max() > 0 and int(mask.sum()) == n, (m.__name__, n)
+    for n in (8, 9, 10):
+        F, mask = gcv.findFundamentalMat(p1[:n], p2[:n], gcv.FM_RANSAC, 3.0, 0.99)
+        Fc, _ = cv2.findFundamentalMat(p1[:n], p2[:n], cv2.FM_RANSAC, 3.0, 0.99)
+        assert F is not None and Fc is not None and int(mask.sum()) == n
+        h1 = np.c_[p1[:n], np.ones(n)]
+        h2 = np.c_[p2[:n], np.ones(n)]
+        assert np.abs(np.sum(h2 @ (F / np.linalg.norm(F)) * h1, axis=1)).max() < 1e-6
+    Hfull = cv2.findHomography(q1, q2)[0]
+    for m in (cv2, gcv):
+        H, _ = m.findHomography(q1[:10], q2[:10], m.RANSAC, 3.0, maxIters=1)
+        assert H is not None and np.abs(H / H[2, 2] - Hfull).max() < 1e-3

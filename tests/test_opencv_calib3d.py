@@ -471,3 +471,34 @@ def test_project_points_jacobians_against_numerical(cv):
                     for e in np.eye(len(params))], axis=1)
     assert J.shape == num.shape == (40, 15)
     assert np.abs(J - num).max() < 1e-3 * (1 + np.abs(num).max())
+
+
+# ---- CV_HomographyTest (test_homography.cpp), the exact-data part ---------------------------------
+@pytest.mark.parametrize("N", [4, 5, 6, 7, 8, 10, 20, 50, 100, 303])
+def test_homography_exact(cv, N):
+    """Points U(0, 100)^2 (float32), H a rotation by U(0, 2 pi) plus a translation
+    U(0, 10)^2 (computed in float32, as OpenCV does); every method (0, RANSAC, LMEDS, RHO)
+    and the (1, N, 2) / (N, 2) layouts in every combination: |H - H_found| <= 1e-2 in the
+    L1, L2 and max norms, and the RANSAC mask all ones (values 0 / 1)."""
+    rng = np.random.default_rng(100 + N)
+    src = (rng.uniform(0, 1, (N, 2)) * 100.0).astype(np.float32)
+    fi = rng.uniform(0, 2 * np.pi)
+    tx, ty = rng.uniform(0, 1, 2) * np.sqrt(100.0)
+    H64 = np.array([[np.cos(fi), -np.sin(fi), tx], [np.sin(fi), np.cos(fi), ty], [0, 0, 1.0]])
+    H32 = H64.astype(np.float32)
+    d3 = H32 @ np.concatenate([src, np.ones((N, 1), np.float32)], 1).T
+    dst = (d3[:2] / d3[2]).T.astype(np.float32)
+    layouts = [(src.reshape(1, -1, 2), dst.reshape(1, -1, 2)), (src.reshape(1, -1, 2), dst),
+               (src, dst.reshape(1, -1, 2)), (src, dst)]
+    for method in (0, cv2.LMEDS, cv2.RHO):
+        for a, b in layouts:
+            H, _ = cv.findHomography(a, b, method)
+            assert H.shape == (3, 3)
+            for ord_ in (1, 2, np.inf):  # cv::norm of the difference
+                assert np.linalg.norm((H - H64).ravel(), ord_) <= 1e-2, (method, ord_)
+    for a, b in layouts:
+        H, mask = cv.findHomography(a, b, cv2.RANSAC, 3.0)
+        assert H.shape == (3, 3) and mask.shape == (N, 1)
+        for ord_ in (1, 2, np.inf):
+            assert np.linalg.norm((H - H64).ravel(), ord_) <= 1e-2, ("RANSAC", ord_)
+        assert np.count_nonzero(mask) == N and mask.max() <= 1
