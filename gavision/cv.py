@@ -44,9 +44,22 @@ Where gavision differs, on purpose:
   this way); the returned indices refer to the caller's arrays.
 * ``useExtrinsicGuess`` is honoured by ``solvePnP`` / ``solvePnPGeneric`` (LM from the
   guess, for every flag) and ignored by ``solvePnPRansac`` (gavision's RANSAC needs no
-  start).
-* ``solvePnPGeneric`` returns gavision's single solution (OpenCV lists up to four for
-  P3P / AP3P / IPPE); ``retval`` is the number of solutions, 0 on failure.
+  start). Output buffers follow OpenCV: a (3, 1) float32 / float64 ``rvec`` / ``tvec``
+  is overwritten with the result and returned (its dtype kept; ``solvePnPRansac`` only
+  with ``useExtrinsicGuess`` and float64, as OpenCV); other shapes give new arrays.
+* ``solvePnPGeneric`` / ``solveP3P`` list every P3P candidate (3 or 4 points) and, for
+  IPPE / IPPE_SQUARE, the least-squares optimum plus the planar-mirror pose, sorted by
+  reprojection error (float32 errors for float32 image points, as OpenCV).
+* With strong distortion (rational, thin-prism, tilted models, or a coefficient above
+  ``tuning.STRONG_DISTORTION_COEFFICIENT``) ``solvePnP`` runs LM from several starts (P3P
+  candidates of 8 triplets and the planar mirror) and keeps the lowest RMSE; OpenCV runs
+  one LM and can stop in a worse local minimum (left02 of the sample photos under a
+  14-coefficient calibration: 1.19 px OpenCV, 1.08 px here).
+* ``solvePnPRansac``: ``flags`` also takes OpenCV's ``USAC_*`` methods;
+  ``iterationsCount <= 0`` runs one hypothesis; ``min_inliers`` (keyword-only) is the
+  support a pose needs, default 4 = P3P's sample + 1 (OpenCV's minimum).
+* ``estimateAffine3D(src, dst)`` is OpenCV's 12-dof affine RANSAC overload ``(retval,
+  out, inliers)``; ``force_rotation=True`` (keyword) its Umeyama overload ``(T, scale)``.
 
 Requires nothing beyond numpy: OpenCV itself is needed only for ``cv2.UsacParams``
 objects passed as ``params=`` (read by attribute).

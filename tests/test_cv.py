@@ -559,3 +559,31 @@ def test_point9_minimal_sizes_opencv_solves(rng):
     for m in (cv2, gcv):
         H, _ = m.findHomography(q1[:10], q2[:10], m.RANSAC, 3.0, maxIters=1)
         assert H is not None and np.abs(H / H[2, 2] - Hfull).max() < 1e-3
+
+
+@pytest.mark.parametrize("native", [True, False])
+def test_point1_min_inliers_default_on_both_paths(native, boards):
+    """sample + 1 on the reference and the native RANSAC loops (PnP: C++ ransac_pnp.h,
+    3D-3D: C++ rigid_ransac.h): 4 board points solve, 3 (the bare sample) do not."""
+    from gavision.kernels.dispatch import native_enabled, set_native_enabled
+
+    before = native_enabled()
+    set_native_enabled(native)
+    try:
+        objp = boards["objp"].astype(np.float64)
+        X = objp[SPREAD[:4]] + [0.0, 0.0, 100.0]
+        R = cv2.Rodrigues(np.array([0.1, -0.2, 0.3]))[0]
+        Y = X @ R.T + [5.0, -3.0, 2.0]
+        ok = gv.estimate_rigid(X, Y, ransac={"threshold": 0.5})
+        assert bool(ok.success) and int(ok.num_inliers) == 4
+        few = gv.estimate_rigid(X[:3], Y[:3], ransac={"threshold": 0.5})
+        assert not bool(few.success) and int(few.status) == gv.Status.TOO_FEW_INLIERS
+        user = gv.estimate_rigid(X[:3], Y[:3], ransac={"threshold": 0.5, "min_inliers": 3,
+                                                       "significance": 0.0})
+        assert bool(user.success)
+        c = boards["corners"][0].reshape(-1, 2).astype(np.float64)
+        cam = gv.Camera.from_matrix(boards["K"], boards["dist"])
+        est = gv.estimate_absolute_pose(c[SPREAD[:3]], objp[SPREAD[:3]], cam, ransac=True)
+        assert not bool(est.success)
+    finally:
+        set_native_enabled(before)
