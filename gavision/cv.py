@@ -75,7 +75,7 @@ import numpy as np
 import gavision as gv
 
 from .camera import Camera
-from .kernels.tuning import STRONG_DISTORTION_COEFFICIENT
+from .kernels.tuning import MULTI_START_KEEP, STRONG_DISTORTION_COEFFICIENT
 from .solvers.p3p import p3p
 from .errors import OptionError, ShapeError
 from .rotor import Rotor
@@ -378,16 +378,35 @@ def _best_of_starts(X: np.ndarray, u: np.ndarray, cam: Camera, est: Any,
     return est
 
 
+def _closest_starts(X: np.ndarray, u: np.ndarray, cam: Camera,
+                    starts: list[tuple[np.ndarray, np.ndarray]],
+                    keep: int = MULTI_START_KEEP) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The ``keep`` starts with the lowest reprojection RMSE over all the points (points
+    behind the camera count as infinitely far), so LM runs from the few that matter."""
+    if len(starts) <= keep:
+        return starts
+    Rs = np.stack([r for r, _ in starts])
+    ts = np.stack([t for _, t in starts])
+    xc = np.einsum("bij,nj->bni", Rs, X) + ts[:, None, :]  # (B, N, 3), one projection call
+    front = np.all(xc[..., 2] > 0, axis=1)
+    xc = np.where(front[:, None, None], xc, np.array([0.0, 0.0, 1.0]))
+    pix = np.asarray(cam.project(xc.reshape(-1, 3)), dtype=np.float64).reshape(xc.shape[:2] + (2,))
+    errs = np.sqrt(np.mean(np.sum((pix - u) ** 2, axis=-1), axis=-1))
+    errs = np.where(front & np.isfinite(errs), errs, np.inf)
+    order = np.argsort(errs, kind="stable")[:keep]
+    return [starts[i] for i in order if np.isfinite(errs[i])]
+
+
 def _multi_start(X: np.ndarray, u: np.ndarray, cam: Camera, est: Any) -> Any:
     """Strong distortion (see :func:`_strong_distortion`) has several LM basins: restart
-    LM from the P3P candidates of spread triplets and from the planar-mirror of the first
-    answer, and keep the lowest reprojection RMSE (a least-squares optimum is never
-    replaced by a worse one)."""
+    LM from the ``tuning.MULTI_START_KEEP`` best P3P candidates of 8 random triplets and
+    from the planar mirror of the first answer, and keep the lowest reprojection RMSE (a
+    least-squares optimum is never replaced by a worse one)."""
     if len(X) < 4 or not _strong_distortion(cam):
         return est
     R0 = Rotor(np.asarray(est.rotor.components, dtype=np.float64)).as_matrix()
     t0 = np.asarray(est.translation, dtype=np.float64)
-    starts = _p3p_starts(X, u, cam) + [_mirror_start(X, R0, t0)]
+    starts = _closest_starts(X, u, cam, _p3p_starts(X, u, cam)) + [_mirror_start(X, R0, t0)]
     return _best_of_starts(X, u, cam, est, starts)
 
 

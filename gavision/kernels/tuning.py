@@ -64,3 +64,5 @@ POSE_SCALE_BOUNDS = (1e-6, 1e6)
 # gavision.cv.solvePnP restarts LM from several hypotheses (P3P candidates, the planar mirror)
 # for rational / thin-prism / tilted cameras or a radial / tangential coefficient above this
 STRONG_DISTORTION_COEFFICIENT = 1.0
+# ... from this many P3P candidates (the lowest reprojection RMSE of 8 triplets' candidates)
+MULTI_START_KEEP = 4
