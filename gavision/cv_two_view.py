@@ -47,13 +47,17 @@ _ROBUST = {LMEDS, RANSAC, RHO, USAC_DEFAULT, USAC_PARALLEL, USAC_FM_8PTS, USAC_F
 
 
 def _points(p: Any, name: str) -> np.ndarray:
-    """(N, 2) float64 from OpenCV's (N, 2), (N, 1, 2), (1, N, 2) or (2, N) layouts."""
+    """(N, 2) float64 from OpenCV's (N, 2), (N, 1, 2), (1, N, 2) or (2, N) layouts, or
+    homogeneous (N, 3) / (N, 1, 3) / (1, N, 3) rows (x, y, w) -> (x / w, y / w)."""
     a = np.asarray(p)
     if a.dtype.kind not in "fiu":
         raise ShapeError(f"{name}: expected real numbers, got dtype {a.dtype}")
     a = a.astype(np.float64)
-    if a.ndim == 3 and 1 in a.shape[:2] and a.shape[2] == 2:
-        a = a.reshape(-1, 2)
+    if a.ndim == 3 and 1 in a.shape[:2] and a.shape[2] in (2, 3):
+        a = a.reshape(-1, a.shape[2])
+    if a.ndim == 2 and a.shape[1] == 3:  # homogeneous (x, y, w) rows, as OpenCV accepts
+        w = a[:, 2:]
+        a = a[:, :2] / np.where(w == 0, np.nan, w)
     elif a.ndim == 2 and a.shape[1] != 2 and a.shape[0] == 2:
         a = a.T
     if a.ndim != 2 or a.shape[1] != 2:

@@ -587,3 +587,20 @@ def test_point1_min_inliers_default_on_both_paths(native, boards):
         assert not bool(est.success)
     finally:
         set_native_enabled(before)
+
+
+def test_point9_homogeneous_point_layouts_as_opencv(boards):
+    """findHomography / findFundamentalMat take homogeneous (N, 3) and (N, 1, 3) rows, as
+    OpenCV does: the board corners of photos 1 and 2 (a plane: a homography)."""
+    a = boards["corners"][0].reshape(-1, 2).astype(np.float64)
+    b = boards["corners"][1].reshape(-1, 2).astype(np.float64)
+    ah = np.c_[a * 2.0, np.full(54, 2.0)]
+    bh = np.c_[b, np.ones(54)]
+    for m in (cv2, gcv):
+        Href = m.findHomography(a, b)[0]  # each library's own (N, 2) answer
+        for x, y in ((ah, bh), (ah[:, None], bh[:, None]), (ah.astype(np.float32), b)):
+            H, _ = m.findHomography(x, y)
+            assert H.shape == (3, 3) and H.dtype == np.float64 and abs(H[2, 2] - 1) < 1e-12
+            np.testing.assert_allclose(H, Href, atol=1e-3 * np.abs(Href).max())
+        F, mask = m.findFundamentalMat(ah, bh, m.FM_RANSAC, 3.0, 0.99)
+        assert F is None or F.shape[1] == 3
