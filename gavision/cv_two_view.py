@@ -57,7 +57,10 @@ def _points(p: Any, name: str) -> np.ndarray:
         a = a.reshape(-1, a.shape[2])
     if a.ndim == 2 and a.shape[1] == 3:  # homogeneous (x, y, w) rows, as OpenCV accepts
         w = a[:, 2:]
-        a = a[:, :2] / np.where(w == 0, np.nan, w)
+        if np.any(w == 0):
+            raise ShapeError(f"{name}: homogeneous (N, 3) rows need w != 0 (points at infinity "
+                             f"in rows {np.flatnonzero(w[:, 0] == 0)[:5].tolist()}...), or pass (N, 2)")
+        a = a[:, :2] / w
     elif a.ndim == 2 and a.shape[1] != 2 and a.shape[0] == 2:
         a = a.T
     if a.ndim != 2 or a.shape[1] != 2:
