@@ -47,13 +47,20 @@ _ROBUST = {LMEDS, RANSAC, RHO, USAC_DEFAULT, USAC_PARALLEL, USAC_FM_8PTS, USAC_F
 
 
 def _points(p: Any, name: str) -> np.ndarray:
-    """(N, 2) float64 from OpenCV's (N, 2), (N, 1, 2), (1, N, 2) or (2, N) layouts."""
+    """(N, 2) float64 from OpenCV's (N, 2), (N, 1, 2), (1, N, 2) or (2, N) layouts, or
+    homogeneous (N, 3) / (N, 1, 3) / (1, N, 3) rows (x, y, w) -> (x / w, y / w)."""
     a = np.asarray(p)
     if a.dtype.kind not in "fiu":
         raise ShapeError(f"{name}: expected real numbers, got dtype {a.dtype}")
     a = a.astype(np.float64)
-    if a.ndim == 3 and 1 in a.shape[:2] and a.shape[2] == 2:
-        a = a.reshape(-1, 2)
+    if a.ndim == 3 and 1 in a.shape[:2] and a.shape[2] in (2, 3):
+        a = a.reshape(-1, a.shape[2])
+    if a.ndim == 2 and a.shape[1] == 3:  # homogeneous (x, y, w) rows, as OpenCV accepts
+        w = a[:, 2:]
+        if np.any(w == 0):
+            raise ShapeError(f"{name}: homogeneous (N, 3) rows need w != 0 (points at infinity "
+                             f"in rows {np.flatnonzero(w[:, 0] == 0)[:5].tolist()}...), or pass (N, 2)")
+        a = a[:, :2] / w
     elif a.ndim == 2 and a.shape[1] != 2 and a.shape[0] == 2:
         a = a.T
     if a.ndim != 2 or a.shape[1] != 2:
@@ -88,6 +95,12 @@ def _opts(threshold: float, prob: float, max_iters: int) -> RansacOptions:
                          min_iterations=min(100, int(max_iters)))
 
 
+def _exact_minimal(opts: RansacOptions, n: int, s: int) -> RansacOptions:
+    """OpenCV accepts a fit to exactly the minimal sample (nothing left to verify it): with
+    n == s points require s inliers and skip the chance test, which has no data then."""
+    return opts.replace(min_inliers=s, significance=0.0) if n <= s else opts
+
+
 def findEssentialMat(points1: Any, points2: Any, cameraMatrix: Any, method: int = RANSAC,
                      prob: float = 0.999, threshold: float = 1.0, maxIters: int = 1000,
                      mask: Any = None) -> tuple[np.ndarray, np.ndarray]:
@@ -106,7 +119,8 @@ def findEssentialMat(points1: Any, points2: Any, cameraMatrix: Any, method: int 
         raise OptionError(f"method: expected one of OpenCV's robust flags (RANSAC, LMEDS, USAC_*), got {method!r}")
     keep = _mask_in(mask, len(p1))
     idx = np.arange(len(p1)) if keep is None else np.flatnonzero(keep)
-    est = estimate_relative_pose(p1[idx], p2[idx], K, ransac=_opts(threshold, prob, maxIters))
+    est = estimate_relative_pose(p1[idx], p2[idx], K,
+                                 ransac=_exact_minimal(_opts(threshold, prob, maxIters), len(idx), 5))
     inl = np.zeros(len(p1), bool)
     if bool(est.success):
         inl[idx] = np.asarray(est.inliers)
@@ -167,7 +181,8 @@ def findHomography(srcPoints: Any, dstPoints: Any, method: int = 0,
         raise ShapeError(f"srcPoints: a homography needs at least 4 points, got {len(p1)}")
     if method != 0 and method not in _ROBUST:
         raise OptionError(f"method: expected 0 or one of OpenCV's robust flags, got {method!r}")
-    opts = None if method == 0 else _opts(ransacReprojThreshold, confidence, maxIters)
+    opts = None if method == 0 else _exact_minimal(
+        _opts(ransacReprojThreshold, confidence, maxIters), len(p1), 4)
     est = estimate_homography(p1, p2, ransac=opts)
     if not bool(est.success):
         return None, _mask_out(np.zeros(len(p1), bool))

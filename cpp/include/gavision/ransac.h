@@ -20,7 +20,8 @@
 // support. Final step: E::final_refit on the inliers, kept only if it keeps at least as
 // many inliers. Success needs min_inliers and a support significant against chance: p0
 // the model's inlier rate on re-paired data (datum i scored against the target of another
-// datum), P[Bin(N - s, p0) >= I - s] <= significance / K by the Chernoff bound
+// datum) at the inliers' own scale, p0' = p0 min(1, r_max / tau),
+// P[Bin(N - s, p0') >= I - s] <= significance / K by the Chernoff bound
 // exp(-n KL(k/n || p0)), K the hypotheses tried (candidates, capped by the distinct
 // samples, plus the LO refits).
 //
@@ -67,7 +68,7 @@ struct Options {
   bool local_optimization = true;
   int lo_iterations = 10;
   bool prosac = false;               // PROSAC order by decreasing quality (needs quality)
-  std::int64_t min_inliers = -1;     // < 0: sample size + 3
+  std::int64_t min_inliers = -1;     // < 0: sample size + 1
   double significance = 0.01;        // <= 0: no test against chance
   bool final_refine = true;
   std::int64_t hypotheses_per_round = 100;
@@ -312,10 +313,15 @@ Report run(const E& est, const Options& o, std::int64_t problem, typename E::Mod
   tried = std::min(tried, std::max(detail::distinct_samples(nv, s) * K + double(n_lo), 1.0));
   bool significant = true;
   if (o.significance > 0) {
-    const double lt = sampler::chernoff_log_tail(double(final_cnt - s), double(nv - s), chance);
+    // the chance rate at the inliers' own scale (robust.stopping.tight_chance)
+    double rmax2 = 0.0;
+    for (std::int64_t i = 0; i < n; ++i)
+      if (inliers[i]) rmax2 = std::max(rmax2, r2[std::size_t(i)]);
+    const double lt = sampler::chernoff_log_tail(double(final_cnt - s), double(nv - s),
+                                                 sampler::tight_chance(chance, rmax2, tau2));
     significant = lt >= std::log(tried / o.significance);
   }
-  const std::int64_t min_inl = o.min_inliers >= 0 ? o.min_inliers : s + 3;
+  const std::int64_t min_inl = o.min_inliers >= 0 ? o.min_inliers : s + 1;  // tuning.MIN_INLIERS_BEYOND_SAMPLE
   rep.success = rep.found && nv >= s && final_cnt >= min_inl && significant;
   rep.status = rep.success ? OK : (nv < s ? INSUFFICIENT_WEIGHT : TOO_FEW_INLIERS);
   rep.num_iterations = n_iter;
