@@ -87,6 +87,15 @@ _LAZY: dict[str, str] = {
     "get_num_threads": "_native",
     # ragged batches
     "pad_batch": "batching",
+    # motors (projective GA Cl(3,0,1)), lines and planes, estimation from mixed primitives
+    "Motor": "motor",
+    "MotorSpline": "motor",
+    "sclerp": "motor",
+    "Line": "primitives",
+    "Plane": "primitives",
+    "estimate_motor": "motor_estimation",
+    "refine_point_to_plane": "motor_estimation",
+    "MotorEstimate": "results",
 }
 # front-end submodules reachable as attributes (gv.cv.solvePnP) without an explicit import
 _SUBMODULES = ("cv", "colmap")
@@ -154,6 +163,14 @@ __all__ = [
     "HomographyDecomposition",
     "FundamentalEstimate",
     "Triangulation",
+    "Motor",
+    "MotorSpline",
+    "sclerp",
+    "Line",
+    "Plane",
+    "estimate_motor",
+    "refine_point_to_plane",
+    "MotorEstimate",
 ]
 
 
@@ -184,6 +201,10 @@ if TYPE_CHECKING:  # pragma: no cover
         integrate_angular_velocity,
         integrate_rotor_ode,
     )
+    from .motor import Motor, MotorSpline, sclerp
+    from .motor_estimation import estimate_motor, refine_point_to_plane
+    from .primitives import Line, Plane
+    from .results import MotorEstimate
     from .interpolate import PoseSpline, RotorSpline, Slerp, lie_path, midpoint, slerp
     from .registration import (
         RigidEstimate,

@@ -44,6 +44,7 @@ from .kernels import native3d
 from .kernels.dispatch import native_for
 from .losses import check_loss, robust_weights
 from .metrics import noise_ratio, relative_angle
+from .motor_estimation import refine_point_to_plane
 from .optim import compiled, implicit
 from .pose import Pose, Similarity
 from .results import RigidEstimate, RotationEstimate
@@ -783,6 +784,7 @@ def refine_rigid(
     max_iterations: int = 50,
     tolerance: float | None = None,
     noise: Any = None,
+    dst_normals: Array | None = None,
 ) -> RigidEstimate:
     """Robust rigid / similarity fit by iteratively reweighted least squares.
 
@@ -811,6 +813,11 @@ def refine_rigid(
             max(1e-10, 100 eps) (1e-10 in float64, 1.2e-5 in float32).
         noise: None or the per-coordinate noise sigma: fills ``noise_ratio`` from the
             final weighted rmse and the inlier count (see :func:`estimate_rotation`).
+        dst_normals: None, or (..., N, 3) normals at dst: then the cost is point-to-plane,
+            sum_i w_i rho((n_i . (R src_i R~ + t - dst_i))^2), solved by
+            :func:`gavision.motor_estimation.refine_point_to_plane` (Gauss-Newton / IRLS
+            to convergence; rigid only, ``scale=True`` raises OptionError; ``noise`` is
+            not used there).
 
     Returns:
         :class:`RigidEstimate` with ``weights`` = prior x robust weights at the
@@ -830,6 +837,12 @@ def refine_rigid(
     max_iterations = check_int("max_iterations", max_iterations, 1)
     check_bool("scale", scale)
     tolerance = check_tolerance("tolerance", tolerance)
+    if dst_normals is not None:  # point-to-plane (motor module)
+        if scale:
+            raise OptionError("scale: point-to-plane refinement (dst_normals) is rigid only")
+        return refine_point_to_plane(src, dst, dst_normals, init, weights, loss=loss,
+                                     loss_scale=loss_scale, max_iterations=max_iterations,
+                                     tolerance=tolerance)
     if implicit.wants_grad(src, dst, weights):  # implicit-function backward
         return implicit.refine_rigid_with_grad(
             refine_rigid, src, dst, init, weights, loss=loss, loss_scale=loss_scale,

@@ -32,6 +32,8 @@ Model = Any
 
 __all__ = [
     "AbsolutePoseEstimate",
+    "MotorEstimate",
+    "PrimitiveArrays",
     "RansacReport",
     "RansacResult",
     "RigidEstimate",
@@ -252,3 +254,62 @@ class AbsolutePoseEstimate:
     def cam_from_world(self) -> Pose:
         """The same :class:`~gavision.Pose` under COLMAP's name."""
         return Pose.from_estimate(self)
+
+
+@dataclass(frozen=True, eq=False)
+class PrimitiveArrays:
+    """Per-correspondence arrays of a motor problem, one entry per primitive kind.
+
+    Attributes:
+        points, lines, planes, point_to_plane: (..., N_kind) arrays (shape (..., 0) for
+            a kind that was not given).
+    """
+
+    points: Array
+    lines: Array
+    planes: Array
+    point_to_plane: Array
+
+
+@dataclass(frozen=True, eq=False)
+class MotorEstimate:
+    """Result of :func:`gavision.estimate_motor` (batch shape ``(...)``).
+
+    Attributes:
+        motor: :class:`~gavision.Motor` of batch (...), tgt_from_src (dst ~ M src M~).
+        rotor: its :class:`Rotor` (scalar >= 0); translation: (..., 3) t, so that
+            points map as R x R~ + t.
+        cost: (...) the final weighted geometric cost sum_k w_k |r_k|^2 (the robust
+            weights included), see :func:`gavision.estimate_motor` for r_k.
+        rmse: (...) sqrt(cost / sum_k w_k).
+        success: (...) bool, ``status == Status.OK``; status: (...) int64 codes.
+        conditioning: (...) smallest / largest eigenvalue of the Jacobi-scaled
+            Gauss-Newton information matrix at the solution, in [0, 1] (0: a direction
+            of motion the data do not determine, status DEGENERATE).
+        weights: :class:`PrimitiveArrays` of the final weights (prior x robust x inlier).
+        inliers: :class:`PrimitiveArrays` of bool masks (weight > 0 and residual within
+            the RANSAC threshold, or 3 loss_scale for a robust loss, else weight > 0).
+        num_inliers: (...) int64, inliers over all kinds.
+        num_iterations: (...) int64, Gauss-Newton iterations (hypotheses drawn with
+            ``ransac=``).
+        ransac_report: :class:`RansacReport` with ``ransac=``, else ``None``.
+    """
+
+    motor: Any
+    rotor: Rotor
+    translation: Array
+    cost: Array
+    rmse: Array
+    success: Array
+    status: Array
+    conditioning: Array
+    weights: PrimitiveArrays
+    inliers: PrimitiveArrays
+    num_inliers: Array
+    num_iterations: Array
+    ransac_report: RansacReport | None = field(default=None, kw_only=True)
+
+    @property
+    def pose(self) -> Pose:
+        """The same map as a :class:`~gavision.Pose`."""
+        return Pose(self.rotor, self.translation)

@@ -55,6 +55,10 @@ LAYERS: dict[str, int] = {
     "gavision.two_view": 5,
     "gavision.pose": 2,
     "gavision.ga_reference": 2,
+    "gavision.primitives": 2,
+    "gavision.motor": 2,
+    "gavision.motor_estimation": 5,
+    "gavision.pnpl": 5,
     # 6: front ends
     "gavision.cli": 6,
     "gavision.cv": 6,

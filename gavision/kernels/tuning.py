@@ -56,3 +56,12 @@ GEMM_MIN_MODELS = 8
 #: world-point magnitudes outside this range are rescaled (by a power of two, exactly)
 #: before P3P / PnP: their depth and distance tolerances are absolute
 POSE_SCALE_BOUNDS = (1e-6, 1e6)
+
+# ----------------------------------------------------------- motors (motor_estimation)
+#: normalised Gauss-Newton information (Jacobi-scaled, smallest / largest eigenvalue)
+#: below which a motor problem is DEGENERATE (a direction of motion the data do not fix)
+MOTOR_DEGENERATE_TOL = 1e-10
+#: Gauss-Newton step (rad + relative translation) at which the motor refinement stops
+MOTOR_STEP_TOL_F64, MOTOR_STEP_TOL_F32 = 1e-12, 1e-6
+#: ridge (relative to the trace) keeping the closed form's dual block invertible
+MOTOR_RIDGE = 1e-13

@@ -1,0 +1,794 @@
+"""Estimate a rigid motion (a :class:`~gavision.Motor`) from any mix of points, lines and planes.
+
+One weighted least-squares problem over whatever correspondences are given
+(:func:`estimate_motor`), a closed form exact on noise-free data, Gauss-Newton / IRLS
+refinement of the geometric cost, RANSAC over mixed minimal samples, and the
+point-to-plane ICP step (:func:`refine_point_to_plane`, reached through
+``gavision.refine_rigid(..., dst_normals=...)``).
+
+Closed form: the linearised psi of the rotor estimators, generalised to the motor
+--------------------------------------------------------------------------------
+For a unit motor M and a correspondence Y -> Y' (points, lines or planes as PGA elements,
+see :mod:`gavision.motor`), M Y M~ = Y'  <=>  Y' M - M Y = 0, which is *linear* in the
+eight motor components. With M = R + eps E (eps = e0123, R and E even elements of
+Cl(3,0)) the e0-free and the e0 parts of Y' M - M Y split into Cl(3,0) equations:
+
+* point x -> y:        (y R - R x) + 2 I E = 0                       (4 equations)
+* line (d, m) -> (d', m'):  d' R - R d = 0,  (m' R - R m) - (d' E - E d) = 0      (4 + 4)
+* plane (n, d) -> (n', d'): n' R - R n = 0,  (d' - d) R + I (n' E + E n) = 0      (4 + 4)
+
+(b psi - psi a is the seed's 4x4 matrix [[0, (b-a)^T], [b-a, -[a+b]x]] in the even
+coordinates (s, b23, b31, b12)). Stacking them with weights gives sum_k w_k |A_k m|^2 =
+m^T S m; E is eliminated exactly (E = -S_EE^-1 S_ER R, a Schur complement) and R is the
+eigenvector of the smallest eigenvalue of the reduced 4x4 matrix: exact (to rounding)
+whenever the data are exact and determine the motion. For points the relaxation loses
+nothing (|y R - R x + 2 I E| = |y - R x R~ - t| for a unit motor); for lines and planes
+the closed form is algebraic, so it is followed by Gauss-Newton on the geometric cost.
+Point-to-plane pairs have no linear form and enter only the refinement. Both src and dst
+are first centred on the mean of their anchors (points, closest points of lines and
+planes), so the closed form and the information matrix do not see large offsets.
+
+Geometric cost (what the returned motor minimises)
+--------------------------------------------------
+With x' = R x R~ + t and rho the robust loss (``loss``, ``loss_scale``):
+
+* points:           w |R x R~ + t - y|^2
+* lines (oriented, unit d):  w (|R d R~ - d'|^2 + |R m R~ + t x R d R~ - m'|^2)
+  (direction and moment errors: the moment error of a correctly oriented line is the
+  offset error, in the units of the points)
+* planes (oriented, unit n):  w (|R n R~ - n'|^2 + (d + (R n R~) . t - d')^2)
+* point-to-plane (x in src, plane (n', d') in dst):  w (n' . (R x R~ + t) - d')^2
+
+summed as sum_k w_k rho(|r_k|^2) over every correspondence k (one loss term per
+correspondence), w_k the prior weights of ``weights``. Directions are unit-free and
+distances are in the units of the points: scale the data so that one unit of distance
+error weighs like one radian, or weight the kinds. Gauss-Newton runs on
+R <- exp(omega) R, t <- t + tau (a left perturbation), with IRLS weights rho'(|r_k|^2)
+for the robust losses.
+
+Degeneracy
+----------
+A problem is DEGENERATE when the Jacobi-scaled Gauss-Newton information matrix at the
+solution has a relative smallest eigenvalue below ``MOTOR_DEGENERATE_TOL``
+(:mod:`gavision.kernels.tuning`): some motion does not change the cost to first order.
+Examples: only parallel lines (sliding along them), one or two planes, two points, planes
+whose normals are coplanar (sliding along the common direction), collinear points.
+
+Differentiability
+-----------------
+With torch inputs the whole computation (closed form through ``torch.linalg.eigh``, the
+Gauss-Newton iterations) is plain autograd through the array-API reference; gradients are
+finite when the smallest eigenvalue of the reduced matrix is simple (the problem is not
+degenerate). There is no native (C++) kernel yet: numpy runs the same reference.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, is_torch, namespace
+from .errors import DTypeError, NotUnitError, OptionError, ShapeError
+from .kernels import tuning
+from .kernels.rotor import _k_mul, rotor_apply
+from .losses import check_loss, robust_weights
+from .motor import Motor, _k_from_rt, _run
+from .primitives import Line, Plane
+from .results import MotorEstimate, PrimitiveArrays, RansacReport, RigidEstimate
+from .robust.options import RansacOptions
+from .rotor import Rotor, _exp_components
+from .status import Status
+from .validation import check_int, check_tolerance, check_weights, status_codes
+
+Array = Any
+
+__all__ = ["estimate_motor", "refine_point_to_plane"]
+
+KINDS = ("points", "lines", "planes", "point_to_plane")
+_DIMS = {"points": (3, 3), "lines": (6, 6), "planes": (4, 4), "point_to_plane": (3, 4)}
+
+
+# ----------------------------------------------------------------------- small algebra
+def _skew(xp: Any, v: Array) -> Array:
+    z = xp.zeros_like(v[..., 0])
+    r0 = xp.stack([z, -v[..., 2], v[..., 1]], axis=-1)
+    r1 = xp.stack([v[..., 2], z, -v[..., 0]], axis=-1)
+    r2 = xp.stack([-v[..., 1], v[..., 0], z], axis=-1)
+    return xp.stack([r0, r1, r2], axis=-2)
+
+
+def _cross(xp: Any, a: Array, b: Array) -> Array:
+    return xp.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
+def _dot(xp: Any, a: Array, b: Array) -> Array:
+    return xp.sum(a * b, axis=-1)
+
+
+def _eye(xp: Any, n: int, like: Array) -> Array:
+    e = xp.eye(n, dtype=like.dtype)
+    return e.to(like.device) if is_torch(like) else e
+
+
+def _seed(xp: Any, a: Array, b: Array) -> Array:
+    """psi -> b psi - psi a as a 4x4 matrix (even coords (s, b23, b31, b12) -> odd
+    coords (e1, e2, e3, I)): [[b - a, -[a + b]x], [0, (b - a)^T]]."""
+    d = b - a
+    top = xp.concat([d[..., :, None], -_skew(xp, a + b)], axis=-1)
+    bottom = xp.concat([xp.zeros_like(d[..., :1]), d], axis=-1)[..., None, :]
+    return xp.concat([top, bottom], axis=-2)
+
+
+def _blocks(xp: Any, kind: str, a: Array, b: Array) -> tuple[Array | None, Array, Array]:
+    """(P, Q, D): the rows [[P, 0], [Q, D]] acting on (R, E) of Y' M - M Y = 0."""
+    if kind == "points":
+        q = _seed(xp, a, b)
+        d = np.zeros((4, 4))
+        d[0:3, 1:4] = -2.0 * np.eye(3)
+        d[3, 0] = 2.0
+        dd = xp.broadcast_to(as_float(d, "d", like=a if is_torch(a) else None), q.shape)
+        return None, q, dd
+    if kind == "lines":
+        p = _seed(xp, a[..., :3], b[..., :3])
+        return p, _seed(xp, a[..., 3:], b[..., 3:]), -p
+    # planes: I (n' E + E n) = [[0, -(n'+n)^T], [n'+n, -[n'-n]x]] on E = (w, v)
+    n, n2 = a[..., :3], b[..., :3]
+    s = n + n2
+    top = xp.concat([xp.zeros_like(s[..., :1]), -s], axis=-1)[..., None, :]
+    low = xp.concat([s[..., :, None], -_skew(xp, n2 - n)], axis=-1)
+    dd = xp.concat([top, low], axis=-2)
+    q = (b[..., 3] - a[..., 3])[..., None, None] * _eye(xp, 4, a)
+    return _seed(xp, n, n2), q, dd
+
+
+def _gram(xp: Any, x: Array, y: Array, w: Array) -> Array:
+    return xp.sum(w[..., None, None] * xp.matmul(xp.matrix_transpose(x), y), axis=-3)
+
+
+def _closed_form(xp: Any, data: dict, like: Array) -> tuple[Array, Array]:
+    """The linearised-psi motor in the centred frames: (rotor (..., 4), translation (..., 3))."""
+    srr = ser = see = None
+    for kind, (a, b, w) in data.items():
+        if kind == "point_to_plane":
+            continue
+        p, q, d = _blocks(xp, kind, a, b)
+        rr = _gram(xp, q, q, w) + (_gram(xp, p, p, w) if p is not None else 0.0)
+        re, ee = _gram(xp, q, d, w), _gram(xp, d, d, w)
+        srr = rr if srr is None else srr + rr
+        ser = re if ser is None else ser + re
+        see = ee if see is None else see + ee
+    batch = tuple(like.shape[:-2])
+    if srr is None:  # only point-to-plane pairs: start from the identity
+        r = xp.broadcast_to(as_float(np.array([1.0, 0.0, 0.0, 0.0]), "r", like=like if is_torch(like) else None), batch + (4,))
+        return r, xp.zeros_like(r[..., 1:])
+    tr = xp.sum(xp.stack([see[..., k, k] for k in range(4)], axis=-1), axis=-1)
+    ridge = (tuning.MOTOR_RIDGE * tr + 1e-300)[..., None, None] * _eye(xp, 4, like)
+    x = xp.linalg.solve(see + ridge, xp.matrix_transpose(ser))
+    red = srr - xp.matmul(ser, x)
+    red = 0.5 * (red + xp.matrix_transpose(red))
+    _, vecs = xp.linalg.eigh(red)
+    r = vecs[..., :, 0]
+    e = -xp.matmul(x, r[..., :, None])[..., :, 0]
+    # unit motor: R / |R|, E / |R| without its component along R; t = 2 <E R~>_2
+    nr = xp.linalg.vector_norm(r, axis=-1)[..., None]
+    r, e = r / nr, e / nr
+    e = e - _dot(xp, e, r)[..., None] * r
+    rc = [r[..., 0], -r[..., 1], -r[..., 2], -r[..., 3]]
+    u = _k_mul([e[..., k] for k in range(4)], rc)
+    t = 2.0 * xp.stack(u[1:], axis=-1)
+    sign = xp.where(r[..., :1] < 0, -xp.ones_like(r[..., :1]), xp.ones_like(r[..., :1]))
+    return r * sign, t
+
+
+# ------------------------------------------------------------------ residuals, Jacobians
+def _residuals(xp: Any, kind: str, a: Array, b: Array, r: Array, t: Array,
+               jac: bool) -> tuple[Array, Array | None]:
+    """r_k (..., n, k) of the geometric cost and dr/d(omega, tau) (..., n, k, 6)."""
+    rr = r[..., None, :]
+    tt = t[..., None, :]
+    if kind == "points":
+        y = rotor_apply(rr, a)
+        res = y + tt - b
+        if not jac:
+            return res, None
+        eye = xp.broadcast_to(_eye(xp, 3, a), res.shape + (3,))
+        return res, xp.concat([-_skew(xp, y), eye], axis=-1)
+    if kind == "lines":
+        d = rotor_apply(rr, a[..., :3])
+        m = rotor_apply(rr, a[..., 3:])
+        tb = xp.broadcast_to(tt, d.shape)
+        res = xp.concat([d - b[..., :3], m + _cross(xp, tb, d) - b[..., 3:]], axis=-1)
+        if not jac:
+            return res, None
+        sd = _skew(xp, d)
+        top = xp.concat([-sd, xp.zeros_like(sd)], axis=-1)
+        low = xp.concat([-_skew(xp, m) - xp.matmul(_skew(xp, tb), sd), -sd], axis=-1)
+        return res, xp.concat([top, low], axis=-2)
+    if kind == "planes":
+        n = rotor_apply(rr, a[..., :3])
+        tb = xp.broadcast_to(tt, n.shape)
+        off = a[..., 3] + _dot(xp, n, tb) - b[..., 3]
+        res = xp.concat([n - b[..., :3], off[..., None]], axis=-1)
+        if not jac:
+            return res, None
+        sn = _skew(xp, n)
+        top = xp.concat([-sn, xp.zeros_like(sn)], axis=-1)
+        low = xp.concat([_cross(xp, n, tb), n], axis=-1)[..., None, :]
+        return res, xp.concat([top, low], axis=-2)
+    # point to plane
+    y = rotor_apply(rr, a)
+    n = b[..., :3]
+    res = (_dot(xp, n, y + tt) - b[..., 3])[..., None]
+    if not jac:
+        return res, None
+    return res, xp.concat([_cross(xp, y, n), n], axis=-1)[..., None, :]
+
+
+def _normal_equations(xp: Any, data: dict, weights: dict, r: Array, t: Array
+                      ) -> tuple[Array, Array, dict]:
+    h = g = None
+    sq = {}
+    for kind, (a, b, _) in data.items():
+        res, jac = _residuals(xp, kind, a, b, r, t, True)
+        w = weights[kind][..., None, None]
+        jt = xp.matrix_transpose(jac)
+        hk = xp.sum(w * xp.matmul(jt, jac), axis=-3)
+        gk = xp.sum(w * xp.matmul(jt, res[..., :, None]), axis=-3)[..., 0]
+        h = hk if h is None else h + hk
+        g = gk if g is None else g + gk
+        sq[kind] = xp.sum(res * res, axis=-1)
+    return h, g, sq
+
+
+def _sq_residuals(xp: Any, data: dict, r: Array, t: Array) -> dict:
+    out = {}
+    for kind, (a, b, _) in data.items():
+        res, _ = _residuals(xp, kind, a, b, r, t, False)
+        out[kind] = xp.sum(res * res, axis=-1)
+    return out
+
+
+def _conditioning(xp: Any, h: Array) -> Array:
+    """lambda_min / lambda_max of the Jacobi-scaled information matrix, in [0, 1]."""
+    diag = xp.stack([h[..., k, k] for k in range(6)], axis=-1)
+    ok = xp.all(diag > 0, axis=-1)
+    s = 1.0 / xp.sqrt(xp.where(diag > 0, diag, xp.ones_like(diag)))
+    hs = h * s[..., :, None] * s[..., None, :]
+    ev = xp.linalg.eigvalsh(0.5 * (hs + xp.matrix_transpose(hs)))
+    c = ev[..., 0] / xp.where(ev[..., -1] > 0, ev[..., -1], xp.ones_like(ev[..., -1]))
+    return xp.where(ok, xp.clip(c, 0.0, 1.0), xp.zeros_like(c))
+
+
+def _gauss_newton(xp: Any, data: dict, r: Array, t: Array, length: Array, loss: str,
+                  scale: float, max_iterations: int, tol: float
+                  ) -> tuple[Array, Array, dict, Array, Array, Array]:
+    """IRLS Gauss-Newton on the geometric cost from (r, t); returns (r, t, weights,
+    information matrix, iterations, converged)."""
+    prior = {k: v[2] for k, v in data.items()}
+    batch = tuple(r.shape[:-1])
+    iters = xp.zeros(batch, dtype=xp.int64) if not is_torch(r) else xp.zeros(batch, dtype=xp.int64, device=r.device)
+    conv = xp.zeros(batch, dtype=xp.bool) if not is_torch(r) else xp.zeros(batch, dtype=xp.bool, device=r.device)
+    weights = dict(prior)
+    if loss != "l2":
+        sq = _sq_residuals(xp, data, r, t)
+        weights = {k: prior[k] * robust_weights(sq[k], loss, scale) for k in data}
+    h = None
+    for _ in range(max_iterations):
+        h, g, sq = _normal_equations(xp, data, weights, r, t)
+        tr = xp.sum(xp.stack([h[..., k, k] for k in range(6)], axis=-1), axis=-1)
+        damp = (1e-12 * tr + 1e-300)[..., None, None] * _eye(xp, 6, r)
+        step = -xp.linalg.solve(h + damp, g[..., :, None])[..., :, 0]
+        step = xp.where(conv[..., None], xp.zeros_like(step), step)
+        dr = _exp_components(step[..., :3], -0.5)
+        r = xp.stack(_k_mul([dr[..., k] for k in range(4)], [r[..., k] for k in range(4)]), axis=-1)
+        r = r / xp.linalg.vector_norm(r, axis=-1)[..., None]
+        t = t + step[..., 3:]
+        size = xp.linalg.vector_norm(step[..., :3], axis=-1) + xp.linalg.vector_norm(step[..., 3:], axis=-1) / length
+        iters = iters + xp.astype(~conv, xp.int64)
+        conv = conv | (size <= tol)
+        if loss != "l2":
+            sq = _sq_residuals(xp, data, r, t)
+            weights = {k: prior[k] * robust_weights(sq[k], loss, scale) for k in data}
+        if bool(xp.all(conv)):
+            break
+    h, _, _ = _normal_equations(xp, data, weights, r, t)
+    return r, t, weights, h, iters, conv
+
+
+# ------------------------------------------------------------------------- validation
+def _side(value: Any, kind: str, side: int, name: str) -> Any:
+    if kind in ("lines",) and isinstance(value, Line):
+        return value.components
+    if kind in ("planes",) and isinstance(value, Plane):
+        return value.components
+    if kind == "point_to_plane" and side == 1 and isinstance(value, Plane):
+        return value.components
+    if isinstance(value, (Line, Plane)):
+        raise DTypeError(f"{name}: got a {type(value).__name__}, which does not fit {kind}")
+    return value
+
+
+def _parse(given: dict, weights: Any) -> tuple[dict, tuple[int, ...], Any]:
+    """Convert and check every given correspondence set: kind -> (src, dst, weights)."""
+    if weights is not None and not isinstance(weights, Mapping):
+        raise DTypeError("weights: expected None or a mapping {kind: (..., N_kind) weights}, "
+                         f"kind among {KINDS}; got {type(weights).__name__}")
+    weights = dict(weights or {})
+    unknown = sorted(set(weights) - set(KINDS))
+    if unknown:
+        raise OptionError(f"weights: unknown keys {unknown}; expected keys among {KINDS}")
+    names, arrays, kinds = [], [], []
+    for kind in KINDS:
+        pair = given[kind]
+        if pair is None:
+            if weights.get(kind) is not None:
+                raise OptionError(f"weights: {kind!r} weights given without {kind} correspondences")
+            continue
+        if not isinstance(pair, (tuple, list)) or len(pair) != 2:
+            raise DTypeError(f"{kind}: expected a pair (src, dst), got {type(pair).__name__}")
+        kinds.append(kind)
+        names += [f"{kind}[0]", f"{kind}[1]"]
+        arrays += [_side(pair[0], kind, 0, f"{kind}[0]"), _side(pair[1], kind, 1, f"{kind}[1]")]
+        if weights.get(kind) is not None:
+            names.append(f"weights[{kind!r}]")
+            arrays.append(weights[kind])
+    if not kinds:
+        raise ShapeError("estimate_motor: give at least one of points, lines, planes, point_to_plane")
+    conv = list(as_floats(names, *arrays))
+    data, shapes, shape_names, pos = {}, [], [], 0
+    for kind in kinds:
+        a, b = conv[pos], conv[pos + 1]
+        na, nb = names[pos], names[pos + 1]
+        pos += 2
+        da, db = _DIMS[kind]
+        check_last_dim(a, na, da, min_ndim=2)
+        check_last_dim(b, nb, db, min_ndim=2)
+        if a.shape[-2] != b.shape[-2]:
+            raise ShapeError(f"{na}, {nb}: numbers of {kind} differ ({a.shape[-2]} vs {b.shape[-2]})")
+        check_finite(a, na)
+        check_finite(b, nb)
+        w = None
+        if pos < len(names) and names[pos] == f"weights[{kind!r}]":
+            w = conv[pos]
+            pos += 1
+            if w.ndim < 1 or w.shape[-1] != a.shape[-2]:
+                raise ShapeError(f"weights[{kind!r}]: expected shape (..., {a.shape[-2]}), got {tuple(w.shape)}")
+            check_weights(w, f"weights[{kind!r}]")
+            shapes.append(tuple(w.shape[:-1]))
+            shape_names.append(f"weights[{kind!r}]")
+        a, b = _normalise(kind, a, b, na, nb)
+        data[kind] = [a, b, w]
+        shapes += [tuple(a.shape[:-2]), tuple(b.shape[:-2])]
+        shape_names += [na, nb]
+    batch = broadcast_batch(tuple(shape_names), *shapes)
+    like = conv[0]
+    xp = namespace(like)
+    out = {}
+    for kind, (a, b, w) in data.items():
+        n = a.shape[-2]
+        a = xp.broadcast_to(a, batch + tuple(a.shape[-2:]))
+        b = xp.broadcast_to(b, batch + tuple(b.shape[-2:]))
+        w = xp.ones(batch + (n,), dtype=a.dtype) if w is None else xp.broadcast_to(w, batch + (n,))
+        if is_torch(a):
+            w = w.to(a.device)
+        out[kind] = (a, b, w)
+    return out, batch, xp
+
+
+def _normalise(kind: str, a: Array, b: Array, na: str, nb: str) -> tuple[Array, Array]:
+    """Unit directions / normals (typed errors for zero ones), Plücker-orthogonal moments."""
+    if kind == "lines":
+        return Line(a).components, Line(b).components
+    if kind == "planes":
+        return Plane(a).components, Plane(b).components
+    if kind == "point_to_plane":
+        return a, Plane(b).components
+    return a, b
+
+
+def _anchors(xp: Any, kind: str, a: Array, b: Array) -> tuple[Array | None, Array | None]:
+    if kind == "points":
+        return a, b
+    if kind == "lines":
+        return _cross(xp, a[..., :3], a[..., 3:]), _cross(xp, b[..., :3], b[..., 3:])
+    if kind == "planes":
+        return a[..., :3] * a[..., 3:], b[..., :3] * b[..., 3:]
+    return a, b[..., :3] * b[..., 3:]
+
+
+def _centre(xp: Any, data: dict) -> tuple[dict, Array, Array, Array]:
+    """Shift src and dst to the (weighted) mean of their anchors; returns the shifted
+    data, the two centres and a length scale (RMS anchor radius, >= tiny)."""
+    sa, sb, sw = 0.0, 0.0, 0.0
+    for kind, (a, b, w) in data.items():
+        pa, pb = _anchors(xp, kind, a, b)
+        sa = sa + xp.sum(w[..., None] * pa, axis=-2)
+        sb = sb + xp.sum(w[..., None] * pb, axis=-2)
+        sw = sw + xp.sum(w, axis=-1)
+    sw = xp.where(sw > 0, sw, xp.ones_like(sw))
+    ca, cb = sa / sw[..., None], sb / sw[..., None]
+    out, rad = {}, 0.0
+    for kind, (a, b, w) in data.items():
+        A, B = ca[..., None, :], cb[..., None, :]
+        if kind == "points":
+            a2, b2 = a - A, b - B
+        elif kind == "lines":
+            a2 = xp.concat([a[..., :3], a[..., 3:] - _cross(xp, xp.broadcast_to(A, a[..., :3].shape), a[..., :3])], axis=-1)
+            b2 = xp.concat([b[..., :3], b[..., 3:] - _cross(xp, xp.broadcast_to(B, b[..., :3].shape), b[..., :3])], axis=-1)
+        elif kind == "planes":
+            a2 = xp.concat([a[..., :3], (a[..., 3] - _dot(xp, a[..., :3], A))[..., None]], axis=-1)
+            b2 = xp.concat([b[..., :3], (b[..., 3] - _dot(xp, b[..., :3], B))[..., None]], axis=-1)
+        else:
+            a2 = a - A
+            b2 = xp.concat([b[..., :3], (b[..., 3] - _dot(xp, b[..., :3], B))[..., None]], axis=-1)
+        out[kind] = (a2, b2, w)
+        pa, pb = _anchors(xp, kind, a2, b2)
+        rad = rad + xp.sum(w * (_dot(xp, pa, pa) + _dot(xp, pb, pb)), axis=-1)
+    length = xp.sqrt(rad / (2.0 * sw))
+    length = xp.where(length > 0, length, xp.ones_like(length))
+    return out, ca, cb, length
+
+
+# ------------------------------------------------------------------------ entry points
+def _solve(xp: Any, data: dict, loss: str, scale: float, max_iterations: int, tol: float,
+           init: tuple[Array, Array] | None = None) -> dict:
+    """Closed form (or ``init``) + refinement, in the original frames."""
+    cdata, ca, cb, length = _centre(xp, data)
+    if init is None:
+        r, t = _closed_form(xp, cdata, next(iter(cdata.values()))[0])
+    else:  # t in the centred frames: t_c = t + R ca - cb
+        r, t = init
+        t = t + rotor_apply(r, ca) - cb
+    r, t, w, h, iters, conv = _gauss_newton(xp, cdata, r, t, length, loss, scale, max_iterations, tol)
+    sq = _sq_residuals(xp, cdata, r, t)
+    sign = xp.where(r[..., :1] < 0, -xp.ones_like(r[..., :1]), xp.ones_like(r[..., :1]))
+    r = r * sign
+    t = t + cb - rotor_apply(r, ca)
+    return {"r": r, "t": t, "w": w, "h": h, "iters": iters, "conv": conv, "sq": sq}
+
+
+def _finish(xp: Any, data: dict, sol: dict, batch: tuple, loss: str, scale: float,
+            thresh: float | None, report: Any, extra_status: Any = None) -> MotorEstimate:
+    r, t, w, sq = sol["r"], sol["t"], sol["w"], sol["sq"]
+    cost = sum(xp.sum(w[k] * sq[k], axis=-1) for k in data)
+    wsum = sum(xp.sum(w[k], axis=-1) for k in data)
+    rmse = xp.sqrt(cost / xp.where(wsum > 0, wsum, xp.ones_like(wsum)))
+    cond = _conditioning(xp, sol["h"])
+    finite = xp.all(xp.isfinite(r), axis=-1) & xp.all(xp.isfinite(t), axis=-1) & xp.isfinite(cost)
+    cut = (3.0 * scale) ** 2 if thresh is None and loss != "l2" else (None if thresh is None else thresh ** 2)
+    inl = {}
+    for k in KINDS:
+        if k in data:
+            m = data[k][2] > 0
+            inl[k] = m & (sq[k] <= cut) if cut is not None else m & (w[k] > 0)
+    checks = [(~finite, Status.NON_FINITE)]
+    if extra_status is not None:
+        checks.append(extra_status)
+    checks += [(cond < tuning.MOTOR_DEGENERATE_TOL, Status.DEGENERATE), (~sol["conv"], Status.NO_CONVERGENCE)]
+    status = status_codes(xp, checks, like=cond)
+    ok = status == int(Status.OK)
+    ident = xp.zeros_like(r) + as_float(np.array([1.0, 0.0, 0.0, 0.0]), "id", like=r if is_torch(r) else None)
+    r = xp.where(finite[..., None], r, ident)
+    t = xp.where(finite[..., None], t, xp.zeros_like(t))
+    comps = _run(_k_from_rt, (r, t), 8)
+    like = r[..., :1]
+
+    def arr(d: dict, k: str, dtype: Any) -> Array:
+        if k in d:
+            return d[k]
+        z = xp.zeros(batch + (0,), dtype=dtype)
+        return z.to(r.device) if is_torch(r) else z
+
+    num = sum(xp.sum(xp.astype(inl[k], xp.int64), axis=-1) for k in inl)
+    return MotorEstimate(
+        motor=Motor._unit(comps), rotor=Rotor._unit(r), translation=t, cost=cost, rmse=rmse,
+        success=ok, status=status, conditioning=cond,
+        weights=PrimitiveArrays(*[arr(w, k, r.dtype) for k in KINDS]),
+        inliers=PrimitiveArrays(*[arr(inl, k, xp.bool) for k in KINDS]),
+        num_inliers=num, num_iterations=sol["iters"], ransac_report=report)
+
+
+def estimate_motor(
+    points: tuple[Any, Any] | None = None,
+    lines: tuple[Any, Any] | None = None,
+    planes: tuple[Any, Any] | None = None,
+    point_to_plane: tuple[Any, Any] | None = None,
+    weights: Mapping[str, Any] | None = None,
+    ransac: RansacOptions | None = None,
+    *,
+    loss: str = "l2",
+    loss_scale: float = 1.0,
+    max_iterations: int = 30,
+    tolerance: float | None = None,
+) -> MotorEstimate:
+    """The rigid motion (a :class:`~gavision.Motor`, tgt_from_src) that best maps every
+    given src primitive onto its dst counterpart, in one weighted least-squares problem.
+
+    Minimises sum_k w_k rho(|r_k|^2) over the correspondences k of every kind given (the
+    residuals r_k and the closed form that starts the refinement are stated in the module
+    docstring of :mod:`gavision.motor_estimation`): noise-free data that determine the
+    motion are fitted exactly (to rounding).
+
+    Parameters
+    ----------
+    points : (src (..., N, 3), dst (..., N, 3)), dst ~ R src R~ + t.
+    lines : (src, dst), each a :class:`~gavision.Line` of batch (..., M) or (..., M, 6)
+        Plücker arrays (d, m) (normalised here). Lines are oriented: give dst lines with
+        the orientation that src lines map to.
+    planes : (src, dst), each a :class:`~gavision.Plane` of batch (..., K) or (..., K, 4)
+        (n, d) arrays for n . x = d (normalised here); oriented like lines.
+    point_to_plane : (points (..., P, 3) in src, planes (..., P, 4) or a Plane in dst):
+        the point R x R~ + t must lie on the plane.
+    weights : None or a mapping {kind: (..., N_kind) non-negative weights}, kind among
+        "points", "lines", "planes", "point_to_plane".
+    ransac : None or :class:`~gavision.RansacOptions` (``threshold`` required, the same
+        threshold on |r_k| for every kind): RANSAC over mixed minimal samples (three
+        primitives drawn from points, lines and planes together; six point-to-plane pairs
+        when nothing else is given), then the refinement on the inliers.
+    loss, loss_scale : robust loss ("l2", "huber", "cauchy") of the IRLS refinement and
+        its scale (units of |r_k|).
+    max_iterations, tolerance : Gauss-Newton iterations at most; the step size
+        (rad + translation / RMS radius) at which a problem has converged (None: 1e-12 in
+        float64, 1e-6 in float32).
+
+    Returns
+    -------
+    :class:`~gavision.MotorEstimate` with ``motor``, ``rotor``, ``translation``, cost,
+    rmse, per-kind weights and inliers, ``success`` and ``status``: DEGENERATE when the data
+    do not determine the motion (parallel lines only, one plane, collinear points, ...),
+    NO_CONVERGENCE, NON_FINITE, TOO_FEW_INLIERS (RANSAC); failed problems carry finite
+    values (the identity where nothing finite was found).
+
+    Raises
+    ------
+    ShapeError (wrong shapes, mismatched counts, nothing given), DTypeError,
+    NonFiniteError, NotUnitError (zero direction / normal), OptionError (bad options).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Motor, Rotor, Line, Plane
+    >>> M = Motor.from_rotor_translation(Rotor.from_rotvec([0.1, -0.2, 0.3]), [1.0, 2.0, 3.0])
+    >>> L = Line.from_points([[0, 0, 0], [0, 1, 0.]], [[1, 0, 0], [0, 1, 1.]])
+    >>> P = Plane.from_normal_offset([[1, 0, 0], [0, 1, 0], [0, 0, 1.]], [1, 2, 3.])
+    >>> est = estimate_motor(lines=(L, M.apply(L)), planes=(P, M.apply(P)))
+    >>> bool(est.success), bool(np.allclose(est.translation, [1.0, 2.0, 3.0], atol=1e-12))
+    (True, True)
+    """
+    scale = check_loss(loss, loss_scale)
+    max_iterations = check_int("max_iterations", max_iterations, 1)
+    tol = check_tolerance("tolerance", tolerance)
+    if ransac is not None and not isinstance(ransac, RansacOptions):
+        raise DTypeError(f"ransac: expected None or RansacOptions, got {type(ransac).__name__}")
+    given = {"points": points, "lines": lines, "planes": planes, "point_to_plane": point_to_plane}
+    data, batch, xp = _parse(given, weights)
+    like = next(iter(data.values()))[0]
+    if tol is None:
+        tol = tuning.MOTOR_STEP_TOL_F32 if str(like.dtype).endswith("float32") else tuning.MOTOR_STEP_TOL_F64
+    if ransac is not None:
+        return _ransac(xp, data, batch, ransac, loss, scale, max_iterations, tol)
+    sol = _solve(xp, data, loss, scale, max_iterations, tol)
+    return _finish(xp, data, sol, batch, loss, scale, None, None)
+
+
+# ----------------------------------------------------------------------------- RANSAC
+def _ransac(xp: Any, data: dict, batch: tuple, opts: RansacOptions, loss: str, scale: float,
+            max_iterations: int, tol: float) -> MotorEstimate:
+    """MSAC over mixed minimal samples, then the refinement on the inliers.
+
+    Each hypothesis draws 3 distinct correspondences from the pool of points, lines and
+    planes (6 point-to-plane pairs when the pool is empty) and solves the closed form on
+    them; hypotheses are solved in vectorised rounds. The sampler is numpy's PCG64 seeded
+    with ``seed + problem_offset + problem index`` (reproducible; not the counter-based
+    sampler of :mod:`gavision.robust`). Problems of a batch run one after the other.
+    """
+    if opts.threshold is None:
+        raise OptionError("ransac.threshold: estimate_motor needs a threshold on |r_k| (units of the data)")
+    tau2 = opts.threshold ** 2
+    n_prob = int(np.prod(batch)) if batch else 1
+    flat = {k: tuple(xp.reshape(x, (n_prob,) + tuple(x.shape[len(batch):])) for x in v) for k, v in data.items()}
+    pool_kinds = [k for k in ("points", "lines", "planes") if k in data]
+    if not pool_kinds or sum(data[k][0].shape[-2] for k in pool_kinds) < 3:
+        pool_kinds, size = ["point_to_plane"], 6
+    else:
+        size = 3
+    results = []
+    for p in range(n_prob):
+        one = {k: tuple(x[p] for x in v) for k, v in flat.items()}
+        results.append(_ransac_one(xp, one, pool_kinds, size, opts, tau2, p, loss, scale, max_iterations, tol))
+    # reassemble the batch
+    def stack(key: str) -> Any:
+        return xp.reshape(xp.stack([res[key] for res in results], axis=0), batch + tuple(results[0][key].shape))
+    sol = {"r": stack("r"), "t": stack("t"), "h": stack("h"), "iters": stack("iters"),
+           "conv": stack("conv"),
+           "w": {k: stack("w_" + k) for k in data}, "sq": {k: stack("sq_" + k) for k in data}}
+    enough = stack("enough")
+    report = RansacReport(score=stack("score"), chance_rate=xp.ones_like(stack("score")),
+                          num_local_optimization_steps=xp.zeros_like(stack("hyps")),
+                          num_iterations=stack("hyps"), refined=xp.ones_like(enough))
+    data_w = {k: (v[0], v[1], sol["w"][k]) for k, v in data.items()}
+    est = _finish(xp, data_w, sol, batch, loss, scale, opts.threshold, report,
+                  (~enough, Status.TOO_FEW_INLIERS))
+    return est
+
+
+def _ransac_one(xp: Any, data: dict, pool_kinds: list, size: int, opts: RansacOptions,
+                tau2: float, p: int, loss: str, scale: float, max_iterations: int, tol: float) -> dict:
+    rng = np.random.default_rng(int(opts.seed) + int(opts.problem_offset) + p)
+    counts = [int(data[k][0].shape[-2]) for k in pool_kinds]
+    total = sum(counts)
+    offsets = np.cumsum([0] + counts)
+    like = data[next(iter(data))][0]
+    best_score, best_rt, best_inl = math.inf, None, 0
+    drawn, needed = 0, opts.max_iterations
+    n_all = sum(int(v[0].shape[-2]) for v in data.values())
+    while drawn < min(needed, opts.max_iterations):
+        h = min(opts.hypotheses_per_round, opts.max_iterations - drawn)
+        idx = np.stack([rng.choice(total, size=size, replace=False) for _ in range(h)])  # (h, size)
+        sample = {}
+        for j, k in enumerate(pool_kinds):
+            a, b, w = data[k]
+            local = idx - offsets[j]
+            inside = (local >= 0) & (local < counts[j])
+            sel = np.where(inside, local, 0)
+            if is_torch(a):
+                import torch
+
+                ti = torch.as_tensor(sel, device=a.device)
+                ws = torch.as_tensor(inside, dtype=a.dtype, device=a.device) * w[ti]
+            else:
+                ti = sel
+                ws = inside.astype(a.dtype) * w[ti]
+            sample[k] = (a[ti], b[ti], ws)
+        r, t = _hypotheses(xp, sample)
+        score, ninl = _score(xp, data, r, t, tau2)
+        sc = np.asarray(score.detach().cpu() if is_torch(score) else score)
+        ni = np.asarray(ninl.detach().cpu() if is_torch(ninl) else ninl)
+        sc = np.where(np.isfinite(sc), sc, math.inf)
+        k = int(np.argmin(sc))
+        drawn += h
+        if best_rt is None or sc[k] < best_score:
+            best_score, best_rt, best_inl = float(sc[k]), (r[k], t[k]), int(ni[k])
+            eps_in = max(best_inl / max(n_all, 1), 1e-12)
+            if eps_in >= 1.0:
+                needed = opts.min_iterations
+            else:
+                denom = math.log1p(-min(eps_in ** size, 1.0 - 1e-16))
+                needed = max(opts.min_iterations, int(math.ceil(math.log(1.0 - opts.confidence) / denom)))
+    r0, t0 = best_rt  # every round scores at least one hypothesis (finite or not)
+    # refinement on the inliers of the best hypothesis (inlier mask x prior weights)
+    sq0 = _sq_residuals(xp, {k: (v[0][None], v[1][None], v[2][None]) for k, v in data.items()}, r0[None], t0[None])
+    inl_data = {k: (v[0], v[1], v[2] * xp.astype(sq0[k][0] <= tau2, v[2].dtype)) for k, v in data.items()}
+    sol = _solve(xp, {k: (v[0][None], v[1][None], v[2][None]) for k, v in inl_data.items()},
+                 loss, scale, max_iterations, tol, init=(r0[None], t0[None]))
+    sq = _sq_residuals(xp, {k: (v[0][None], v[1][None], v[2][None]) for k, v in data.items()}, sol["r"], sol["t"])
+    # final inliers: residual within the threshold at the refined motion
+    w_final = {k: data[k][2] * xp.astype(sq[k][0] <= tau2, data[k][2].dtype) * (sol["w"][k][0] > 0) for k in data}
+    num = sum(int(xp.sum(xp.astype(w_final[k] > 0, xp.int64))) for k in data)
+    min_inl = opts.min_inliers if opts.min_inliers is not None else size + 3
+    out = {"r": sol["r"][0], "t": sol["t"][0], "h": sol["h"][0], "iters": sol["iters"][0],
+           "conv": sol["conv"][0], "score": xp.asarray(best_score, dtype=like.dtype) if not is_torch(like)
+           else xp.asarray(best_score, dtype=like.dtype, device=like.device),
+           "hyps": xp.asarray(drawn) if not is_torch(like) else xp.asarray(drawn, device=like.device),
+           "enough": xp.asarray(num >= min_inl) if not is_torch(like) else xp.asarray(num >= min_inl, device=like.device)}
+    for k in data:
+        out["w_" + k] = w_final[k]
+        out["sq_" + k] = sq[k][0]
+    return out
+
+
+def _hypotheses(xp: Any, sample: dict) -> tuple[Array, Array]:
+    """The closed form on a batch of minimal samples (centred per hypothesis)."""
+    cdata, ca, cb, _ = _centre(xp, sample)
+    r, t = _closed_form(xp, cdata, next(iter(cdata.values()))[0])
+    return r, t + cb - rotor_apply(r, ca)
+
+
+def _score(xp: Any, data: dict, r: Array, t: Array, tau2: float) -> tuple[Array, Array]:
+    """MSAC cost sum_k w_k min(|r_k|^2, tau^2) and inlier counts of hypotheses (h,)."""
+    big = {k: (v[0][None], v[1][None], v[2][None]) for k, v in data.items()}
+    sq = _sq_residuals(xp, big, r, t)
+    score = sum(xp.sum(big[k][2] * xp.minimum(sq[k], tau2), axis=-1) for k in data)
+    ninl = sum(xp.sum(xp.astype((sq[k] <= tau2) & (big[k][2] > 0), xp.int64), axis=-1) for k in data)
+    return score, ninl
+
+
+# ------------------------------------------------------------------ point-to-plane ICP step
+def refine_point_to_plane(
+    src: Any,
+    dst: Any,
+    dst_normals: Any,
+    init: Any = None,
+    weights: Any = None,
+    *,
+    loss: str = "l2",
+    loss_scale: float = 1.0,
+    max_iterations: int = 30,
+    tolerance: float | None = None,
+) -> RigidEstimate:
+    """Point-to-plane rigid fit (the inner step of point-to-plane ICP), fixed correspondences.
+
+    Minimises sum_i w_i rho((n_i . (R src_i R~ + t - dst_i))^2) over (R, t), n_i the unit
+    normal at dst_i (normalised here), by Gauss-Newton / IRLS on R <- exp(omega) R,
+    t <- t + tau, iterated to convergence (Open3D's ``TransformationEstimationPointToPlane``
+    takes one linearised step of the same cost per ICP iteration; iterating it converges to
+    this minimum).
+
+    Parameters
+    ----------
+    src, dst : (..., N, 3) corresponding points (tgt_from_src: dst ~ R src R~ + t).
+    dst_normals : (..., N, 3) normals at dst (any non-zero length).
+    init : None (start from the point-to-point closed form of src -> dst), a
+        :class:`~gavision.Pose`, a :class:`~gavision.Motor` or an estimate with ``rotor``
+        and ``translation``.
+    weights : None or (..., N) non-negative weights.
+    loss, loss_scale, max_iterations, tolerance : as :func:`estimate_motor`.
+
+    Returns
+    -------
+    :class:`~gavision.RigidEstimate` (scale 1): ``rmse`` is the weighted RMS point-to-plane
+    distance, ``conditioning`` the relative smallest eigenvalue of the Jacobi-scaled
+    information matrix (DEGENERATE below tolerance: e.g. all normals parallel, a plane or a
+    cylinder sliding on itself), ``inliers`` = weight > 0 (and residual within 3 loss_scale
+    for a robust loss), ``num_iterations`` the Gauss-Newton iterations.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> rng = np.random.default_rng(0)
+    >>> src = rng.normal(size=(50, 3)); n = rng.normal(size=(50, 3))
+    >>> R = Rotor.from_rotvec([0.1, 0.2, -0.1]); dst = R.apply(src) + [0.5, 0.0, -0.2]
+    >>> est = refine_point_to_plane(src, dst, n)
+    >>> bool(np.allclose(est.translation, [0.5, 0.0, -0.2], atol=1e-10))
+    True
+    """
+    scale = check_loss(loss, loss_scale)
+    max_iterations = check_int("max_iterations", max_iterations, 1)
+    tol = check_tolerance("tolerance", tolerance)
+    x, y, nrm = as_floats(("src", "dst", "dst_normals"), src, dst, dst_normals)
+    for a, name in ((x, "src"), (y, "dst"), (nrm, "dst_normals")):
+        check_last_dim(a, name, 3, min_ndim=2)
+        check_finite(a, name)
+    if not (x.shape[-2] == y.shape[-2] == nrm.shape[-2]):
+        raise ShapeError(f"src, dst, dst_normals: numbers of points differ ({x.shape[-2]}, "
+                         f"{y.shape[-2]}, {nrm.shape[-2]})")
+    xp = namespace(x, y, nrm)
+    ln = xp.linalg.vector_norm(nrm, axis=-1)
+    if nrm.size and not bool(xp.all(ln > 0)):
+        raise NotUnitError("dst_normals: zero normal")
+    planes = xp.concat([nrm / ln[..., None], (_dot(xp, nrm, y) / ln)[..., None]], axis=-1)
+    w = {} if weights is None else {"point_to_plane": weights}
+    data, batch, xp = _parse({"points": None, "lines": None, "planes": None,
+                              "point_to_plane": (x, planes)}, w)
+    like = data["point_to_plane"][0]
+    if tol is None:
+        tol = tuning.MOTOR_STEP_TOL_F32 if str(like.dtype).endswith("float32") else tuning.MOTOR_STEP_TOL_F64
+    if init is None:
+        pts, _, _ = _parse({"points": (x, y), "lines": None, "planes": None, "point_to_plane": None},
+                           {} if weights is None else {"points": weights})
+        cd, ca, cb, _ = _centre(xp, pts)
+        r0, t0 = _closed_form(xp, cd, like)
+        t0 = t0 + cb - rotor_apply(r0, ca)
+    else:
+        try:
+            rot, tr = init.rotor, init.translation
+        except AttributeError:
+            raise DTypeError(f"init: expected a Pose, Motor or estimate, got {type(init).__name__}") from None
+        r0, t0 = as_floats(("init.rotor", "init.translation"), rot.components, tr)
+        r0, t0 = as_float(r0, "init", like=like), as_float(t0, "init", like=like)
+        r0 = xp.broadcast_to(r0, batch + (4,))
+        t0 = xp.broadcast_to(t0, batch + (3,))
+    sol = _solve(xp, data, loss, scale, max_iterations, tol, init=(r0, t0))
+    est = _finish(xp, data, sol, batch, loss, scale, None, None)
+    n = like.shape[-2]
+    return RigidEstimate(
+        rotor=est.rotor, rmse=est.rmse, success=est.success, status=est.status,
+        conditioning=est.conditioning, weights=est.weights.point_to_plane,
+        inliers=est.inliers.point_to_plane, num_inliers=est.num_inliers,
+        num_iterations=est.num_iterations, translation=est.translation,
+        scale=xp.ones_like(est.rmse))
