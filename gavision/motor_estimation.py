@@ -30,21 +30,26 @@ planes), so the closed form and the information matrix do not see large offsets.
 
 Geometric cost (what the returned motor minimises)
 --------------------------------------------------
-With x' = R x R~ + t and rho the robust loss (``loss``, ``loss_scale``):
+Let c be the weighted mean of the src anchors (the points, the point-to-plane points, and
+the feet of the perpendiculars from the src origin to the src lines and planes). Each src
+line and plane gets the anchor p_k, the foot of the perpendicular from c onto it. With
+x' = R x R~ + t and rho the robust loss (``loss``, ``loss_scale``) the residuals are
 
-* points:           w |R x R~ + t - y|^2
-* lines (oriented, unit d):  w (|R d R~ - d'|^2 + |R m R~ + t x R d R~ - m'|^2)
-  (direction and moment errors: the moment error of a correctly oriented line is the
-  offset error, in the units of the points)
-* planes (oriented, unit n):  w (|R n R~ - n'|^2 + (d + (R n R~) . t - d')^2)
-* point-to-plane (x in src, plane (n', d') in dst):  w (n' . (R x R~ + t) - d')^2
+* points:           r = R x R~ + t - y                                      (3)
+* lines (oriented, unit d):  r = (R d R~ - d',  (R p R~ + t) x d' - m')      (3 + 3)
+  (direction error, and the perpendicular offset of the moved anchor from the dst line:
+  |x x d' - m'| is the distance of x from the line (d', m'))
+* planes (oriented, unit n): r = (R n R~ - n',  n' . (R p R~ + t) - d')      (3 + 1)
+  (normal error, and the signed distance of the moved anchor from the dst plane)
+* point-to-plane (x in src, plane (n', d') in dst):  r = n' . (R x R~ + t) - d'  (1)
 
-summed as sum_k w_k rho(|r_k|^2) over every correspondence k (one loss term per
-correspondence), w_k the prior weights of ``weights``. Directions are unit-free and
-distances are in the units of the points: scale the data so that one unit of distance
-error weighs like one radian, or weight the kinds. Gauss-Newton runs on
-R <- exp(omega) R, t <- t + tau (a left perturbation), with IRLS weights rho'(|r_k|^2)
-for the robust losses.
+and the cost is sum_k w_k rho(|r_k|^2) over every correspondence k (one loss term per
+correspondence), w_k the prior weights of ``weights``. The cost does not depend on the
+dst origin, and on the src origin only through c (which moves with the src data).
+Directions are unit-free and distances are in the units of the points: scale the data so
+that one unit of distance error weighs like one radian, or weight the kinds.
+Gauss-Newton runs on R <- exp(omega) R, t <- t + tau (a left perturbation), with IRLS
+weights rho'(|r_k|^2) for the robust losses.
 
 Degeneracy
 ----------
@@ -197,27 +202,28 @@ def _residuals(xp: Any, kind: str, a: Array, b: Array, r: Array, t: Array,
             return res, None
         eye = xp.broadcast_to(_eye(xp, 3, a), res.shape + (3,))
         return res, xp.concat([-_skew(xp, y), eye], axis=-1)
-    if kind == "lines":
+    if kind == "lines":  # direction error; offset (x x d' - m') of the moved anchor p = d x m
         d = rotor_apply(rr, a[..., :3])
-        m = rotor_apply(rr, a[..., 3:])
-        tb = xp.broadcast_to(tt, d.shape)
-        res = xp.concat([d - b[..., :3], m + _cross(xp, tb, d) - b[..., 3:]], axis=-1)
+        y = rotor_apply(rr, _cross(xp, a[..., :3], a[..., 3:]))
+        d2 = b[..., :3]
+        res = xp.concat([d - d2, _cross(xp, y + tt, d2) - b[..., 3:]], axis=-1)
         if not jac:
             return res, None
-        sd = _skew(xp, d)
+        sd, s2 = _skew(xp, d), _skew(xp, d2)
         top = xp.concat([-sd, xp.zeros_like(sd)], axis=-1)
-        low = xp.concat([-_skew(xp, m) - xp.matmul(_skew(xp, tb), sd), -sd], axis=-1)
+        low = xp.concat([xp.matmul(s2, _skew(xp, y)), -s2], axis=-1)
         return res, xp.concat([top, low], axis=-2)
-    if kind == "planes":
+    if kind == "planes":  # normal error; signed distance of the moved anchor q = d n from P'
         n = rotor_apply(rr, a[..., :3])
-        tb = xp.broadcast_to(tt, n.shape)
-        off = a[..., 3] + _dot(xp, n, tb) - b[..., 3]
-        res = xp.concat([n - b[..., :3], off[..., None]], axis=-1)
+        y = rotor_apply(rr, a[..., :3] * a[..., 3:])
+        n2 = b[..., :3]
+        off = _dot(xp, n2, y + tt) - b[..., 3]
+        res = xp.concat([n - n2, off[..., None]], axis=-1)
         if not jac:
             return res, None
         sn = _skew(xp, n)
         top = xp.concat([-sn, xp.zeros_like(sn)], axis=-1)
-        low = xp.concat([_cross(xp, n, tb), n], axis=-1)[..., None, :]
+        low = xp.concat([_cross(xp, y, n2), n2], axis=-1)[..., None, :]
         return res, xp.concat([top, low], axis=-2)
     # point to plane
     y = rotor_apply(rr, a)
@@ -295,7 +301,6 @@ def _gauss_newton(xp: Any, data: dict, r: Array, t: Array, length: Array, loss: 
             weights = {k: prior[k] * robust_weights(sq[k], loss, scale) for k in data}
         if bool(xp.all(conv)):
             break
-    h, _, _ = _normal_equations(xp, data, weights, r, t)
     return r, t, weights, h, iters, conv
 
 
@@ -400,9 +405,10 @@ def _anchors(xp: Any, kind: str, a: Array, b: Array) -> tuple[Array | None, Arra
     return a, b[..., :3] * b[..., 3:]
 
 
-def _centre(xp: Any, data: dict) -> tuple[dict, Array, Array, Array]:
-    """Shift src and dst to the (weighted) mean of their anchors; returns the shifted
-    data, the two centres and a length scale (RMS anchor radius, >= tiny)."""
+def _centre(xp: Any, data: dict, cb: Array | None = None) -> tuple[dict, Array, Array, Array]:
+    """Shift src and dst to the (weighted) mean of their anchors (dst to ``cb`` when
+    given); returns the shifted data, the two centres and a length scale (RMS anchor
+    radius, > 0)."""
     sa, sb, sw = 0.0, 0.0, 0.0
     for kind, (a, b, w) in data.items():
         pa, pb = _anchors(xp, kind, a, b)
@@ -410,7 +416,12 @@ def _centre(xp: Any, data: dict) -> tuple[dict, Array, Array, Array]:
         sb = sb + xp.sum(w[..., None] * pb, axis=-2)
         sw = sw + xp.sum(w, axis=-1)
     sw = xp.where(sw > 0, sw, xp.ones_like(sw))
-    ca, cb = sa / sw[..., None], sb / sw[..., None]
+    ca = sa / sw[..., None]
+    cb = sb / sw[..., None] if cb is None else cb
+    return _shift(xp, data, ca, cb, sw)
+
+
+def _shift(xp: Any, data: dict, ca: Array, cb: Array, sw: Array) -> tuple[dict, Array, Array, Array]:
     out, rad = {}, 0.0
     for kind, (a, b, w) in data.items():
         A, B = ca[..., None, :], cb[..., None, :]
@@ -434,20 +445,33 @@ def _centre(xp: Any, data: dict) -> tuple[dict, Array, Array, Array]:
 
 
 # ------------------------------------------------------------------------ entry points
+def _weight_sum(xp: Any, data: dict) -> Array:
+    sw = sum(xp.sum(w, axis=-1) for _, _, w in data.values())
+    return xp.where(sw > 0, sw, xp.ones_like(sw))
+
+
 def _solve(xp: Any, data: dict, loss: str, scale: float, max_iterations: int, tol: float,
            init: tuple[Array, Array] | None = None) -> dict:
     """Closed form (or ``init``) + refinement, in the original frames."""
     cdata, ca, cb, length = _centre(xp, data)
     if init is None:
         r, t = _closed_form(xp, cdata, next(iter(cdata.values()))[0])
-    else:  # t in the centred frames: t_c = t + R ca - cb
+        t = t + cb - rotor_apply(r, ca)
+    else:
         r, t = init
-        t = t + rotor_apply(r, ca) - cb
-    r, t, w, h, iters, conv = _gauss_newton(xp, cdata, r, t, length, loss, scale, max_iterations, tol)
-    sq = _sq_residuals(xp, cdata, r, t)
+    # Gauss-Newton in frames where the current motion maps the src centre onto the dst
+    # centre (translation 0): its Jacobians and the information matrix do not see the
+    # offsets of the data (a line's closest point to the origin is not where the motion
+    # takes the src line's closest point)
+    sw = _weight_sum(xp, data)
+    cdata, ca, cb, _ = _shift(xp, data, ca, rotor_apply(r, ca) + t, sw)
+    r, t, w, h, iters, conv = _gauss_newton(xp, cdata, r, xp.zeros_like(t), length, loss, scale,
+                                            max_iterations, tol)
+    t = t + cb - rotor_apply(r, ca)
+    cdata, ca, cb, _ = _shift(xp, data, ca, rotor_apply(r, ca) + t, sw)
+    h, _, sq = _normal_equations(xp, cdata, w, r, xp.zeros_like(t))
     sign = xp.where(r[..., :1] < 0, -xp.ones_like(r[..., :1]), xp.ones_like(r[..., :1]))
     r = r * sign
-    t = t + cb - rotor_apply(r, ca)
     return {"r": r, "t": t, "w": w, "h": h, "iters": iters, "conv": conv, "sq": sq}
 
 
