@@ -217,6 +217,10 @@ def _k_normalise(c: list[Array]) -> list[Array]:
     return _join(r, [x - d * y for x, y in zip(e, r)])
 
 
+def _k_motor_mul_unit(a: list[Array], b: list[Array]) -> list[Array]:
+    return _k_normalise(_k_motor_mul(a, b))
+
+
 def _run(kernel: Any, arrays: tuple[Array, ...], out: int) -> Array:
     return _ew(lambda *a: (kernel(*a),), arrays, (1,) * len(arrays), ((out,),))[0]
 
@@ -471,7 +475,9 @@ class Motor:
             a, b = as_floats(("self", "other"), a, b)
         if a.shape != b.shape:
             broadcast_batch(("self", "other"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
-        return Motor(_run(_k_motor_mul, (a, b), 8))
+        # renormalised inside the block kernel (as Rotor products are), so long chains do
+        # not drift from the unit motors, without a second validating pass
+        return Motor._unit(_run(_k_motor_mul_unit, (a, b), 8))
 
     def inv(self) -> Motor:
         """The inverse M~ = R~ + eps E~ (x -> R~ (x - t) R)."""

@@ -240,10 +240,13 @@ def _normal_equations(xp: Any, data: dict, weights: dict, r: Array, t: Array
     sq = {}
     for kind, (a, b, _) in data.items():
         res, jac = _residuals(xp, kind, a, b, r, t, True)
-        w = weights[kind][..., None, None]
-        jt = xp.matrix_transpose(jac)
-        hk = xp.sum(w * xp.matmul(jt, jac), axis=-3)
-        gk = xp.sum(w * xp.matmul(jt, res[..., :, None]), axis=-3)[..., 0]
+        n, k = res.shape[-2], res.shape[-1]
+        # one GEMM per kind: J (..., N k, 6), rows weighted by their correspondence's w
+        jf = xp.reshape(jac, tuple(jac.shape[:-3]) + (n * k, 6))
+        wf = xp.reshape(xp.broadcast_to(weights[kind][..., None], res.shape), tuple(res.shape[:-2]) + (n * k,))
+        jw = xp.matrix_transpose(jf * wf[..., None])
+        hk = xp.matmul(jw, jf)
+        gk = xp.matmul(jw, xp.reshape(res, tuple(res.shape[:-2]) + (n * k,))[..., None])[..., 0]
         h = hk if h is None else h + hk
         g = gk if g is None else g + gk
         sq[kind] = xp.sum(res * res, axis=-1)

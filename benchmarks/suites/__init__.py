@@ -21,6 +21,7 @@ __all__ = ["SUITES", "DEFAULT_SUITES", "measure", "peer", "make_3d3d", "make_abs
 SUITES = ("core", "rotation", "rigid", "pnp", "ransac", "batch", "real", "two_view")
 SUITES += ("torch_",)  # torch CPU autograd rows (benchmarks/suites/torch_.py)
 SUITES += ("dask_",)  # Dask throughput rows (benchmarks/suites/dask_.py)
+SUITES += ("motor",)  # motors, mixed-primitive estimation, point-to-plane (benchmarks/suites/motor.py)
 # what a plain `gavision bench` runs; the others (real photos, two-view, torch, Dask) on --only
 DEFAULT_SUITES = ("core", "rotation", "rigid", "pnp", "ransac", "batch")
 

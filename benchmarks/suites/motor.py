@@ -1,0 +1,168 @@
+"""Motors (issue 24): motor ops on B motions vs 4 x 4 matrices in numpy and scipy's
+``RigidTransform``; accuracy of ``estimate_motor`` on mixed correspondences; the
+point-to-plane step on the Stanford bunny vs a scipy ``least_squares`` oracle of the same
+cost (and Open3D's ``TransformationEstimationPointToPlane`` when ``import open3d`` works).
+
+Accuracy columns: ``max_diff_vs_4x4`` (the same map through 4 x 4 matrices, absolute) for
+the ops; ``max_error`` (rotor components up to sign and translation, absolute) for the
+estimators; ``diff_vs_oracle`` for the point-to-plane step.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..harness import Context
+from ..peers import Call, Pose
+from . import measure, seed_for
+
+NAME = "motor"
+BUNNY = Path(__file__).resolve().parents[1] / "data" / "bunny" / "bunny_points_normals.txt"
+
+
+def _raw(out: Any) -> Pose:
+    return Pose(rotor=None, extra={"raw": out})
+
+
+def _m44(m: Any) -> np.ndarray:
+    return np.asarray(m.as_matrix() if hasattr(m, "as_matrix") else m)
+
+
+def run(ctx: Context) -> None:
+    from scipy.spatial.transform import RigidTransform
+
+    from gavision import Line, Motor, Plane, Rotor, estimate_motor
+
+    B = ctx.config.pick(tiny=2000, quick=200_000, full=1_000_000)
+    rng = np.random.default_rng(seed_for(ctx, NAME))
+    M1 = Motor.from_rotor_translation(Rotor.from_quat(rng.normal(size=(B, 4))), rng.normal(size=(B, 3)))
+    M2 = Motor.from_rotor_translation(Rotor.from_quat(rng.normal(size=(B, 4))), rng.normal(size=(B, 3)))
+    T1, T2 = M1.as_matrix(), M2.as_matrix()
+    S1, S2 = RigidTransform.from_matrix(T1), RigidTransform.from_matrix(T2)
+    x = rng.normal(size=(B, 3))
+    biv = 0.5 * rng.normal(size=(B, 6))
+    ec = -2.0 * biv  # scipy's exp coordinates of the same motions (tests pin this)
+    params = {"B": B}
+    want = {"compose": T1 @ T2, "apply": S1.apply(x), "exp": RigidTransform.from_exp_coords(ec).as_matrix(),
+            "inv": np.linalg.inv(T1)}
+
+    def acc(op: str, conv: Any) -> Any:
+        if op == "log":  # compare exp(log(M)) with M
+            return lambda pose: {"max_diff_vs_4x4": float(np.abs(Motor.exp(pose.extra["raw"]).as_matrix() - T1).max()),
+                                 "unit": "abs"}
+        return lambda pose: {"max_diff_vs_4x4": float(np.abs(conv(pose.extra["raw"]) - want[op]).max()),
+                             "unit": "abs"}
+
+    ops = {
+        "compose": ((lambda: M1 * M2), (lambda: T1 @ T2), (lambda: S1 * S2), _m44),
+        "apply": ((lambda: M1.apply(x)),
+                  (lambda: np.matmul(T1[:, :3, :3], x[:, :, None])[:, :, 0] + T1[:, :3, 3]),
+                  (lambda: S1.apply(x)), np.asarray),
+        "exp": ((lambda: Motor.exp(biv)), None, (lambda: RigidTransform.from_exp_coords(ec)), _m44),
+        "log": ((lambda: M1.log()), None, (lambda: S1.as_exp_coords()), None),
+        "inv": ((lambda: M1.inv()), (lambda: np.linalg.inv(T1)), (lambda: S1.inv()), _m44),
+    }
+    for op, (g, n, s, conv) in ops.items():
+        measure(ctx, suite=NAME, case=f"motor {op}", library="gavision", method=f"Motor.{op}",
+                build=lambda g=g: Call(g, _raw), params=params, problems_per_call=B,
+                reference=True, accuracy=acc(op, conv))
+        if n is not None:
+            measure(ctx, suite=NAME, case=f"motor {op}", library="numpy 4x4", method=f"4x4 {op}",
+                    build=lambda n=n: Call(n, _raw), params=params, problems_per_call=B)
+        measure(ctx, suite=NAME, case=f"motor {op}", library="scipy", method=f"RigidTransform {op}",
+                build=lambda s=s: Call(s, _raw), params=params, problems_per_call=B)
+
+    _mixed(ctx, rng, Motor, Rotor, Line, Plane, estimate_motor)
+    _bunny(ctx, rng)
+
+
+def _errs(est: Any, M: Any) -> np.ndarray:
+    """Per problem: max |rotor - truth| (up to sign) and |t - truth| (absolute)."""
+    r, w = np.asarray(est.rotor.components), M.rotor.components
+    s = np.where(np.sum(r * w, -1, keepdims=True) < 0, -1.0, 1.0)
+    return np.maximum(np.abs(r * s - w).max(-1), np.abs(np.asarray(est.translation) - M.translation).max(-1))
+
+
+def _mixed(ctx: Context, rng: Any, Motor: Any, Rotor: Any, Line: Any, Plane: Any, estimate_motor: Any) -> None:
+    P = ctx.config.pick(tiny=20, quick=200, full=1000)
+    M = Motor.from_rotor_translation(Rotor.from_quat(rng.normal(size=(P, 4))), 3 * rng.normal(size=(P, 3)))
+    Mb = M[:, None]
+    x = rng.normal(size=(P, 10, 3))
+    L = Line.from_points(rng.normal(size=(P, 5, 3)), rng.normal(size=(P, 5, 3)))
+    Pl = Plane.from_normal_offset(rng.normal(size=(P, 4, 3)), rng.normal(size=(P, 4)))
+    exact = {"points": (x, Mb.apply(x)), "lines": (L, Mb.apply(L)), "planes": (Pl, Mb.apply(Pl))}
+    noisy_pts = (x, Mb.apply(x) + 0.01 * rng.normal(size=x.shape))
+    params = {"problems": P, "N_points": 10, "N_lines": 5, "N_planes": 4}
+
+    def accuracy(pose: Any) -> dict:
+        est = pose.extra["raw"]
+        e = _errs(est, M)
+        return {"max_error": float(e.max()), "median_error": float(np.median(e)),
+                "success_rate": float(np.mean(est.success))}
+
+    cases = {
+        "mixed noise-free (points+lines+planes)": dict(exact),
+        "points 1% noise + exact lines/planes": {**exact, "points": noisy_pts},
+        "points 1% noise only": {"points": noisy_pts},
+    }
+    for case, kw in cases.items():
+        measure(ctx, suite=NAME, case=case, library="gavision", method="estimate_motor",
+                build=lambda kw=kw: Call(lambda: estimate_motor(**kw), _raw),
+                params=params, problems_per_call=P, reference=True, accuracy=accuracy)
+
+
+def _bunny(ctx: Context, rng: Any) -> None:
+    from scipy.optimize import least_squares
+
+    from gavision import Motor, Rotor, refine_rigid
+
+    data = np.loadtxt(BUNNY)
+    dst, nrm = data[:, :3], data[:, 3:]
+    M = Motor.from_rotor_translation(Rotor.from_rotvec([0.05, -0.08, 0.03]), [0.01, -0.005, 0.008])
+    tang = rng.normal(size=dst.shape) * 0.002
+    tang -= np.sum(tang * nrm, -1, keepdims=True) * nrm
+    src = M.inv().apply(dst + tang + 1e-4 * rng.normal(size=(len(dst), 1)) * nrm)
+
+    def f(z: np.ndarray) -> np.ndarray:
+        return np.sum(nrm * (Rotor.from_rotvec(z[:3]).apply(src) + z[3:] - dst), -1)
+
+    oracle = least_squares(f, np.zeros(6), xtol=1e-15, ftol=1e-15, gtol=1e-15, method="lm").x
+    T_or = np.eye(4)
+    T_or[:3, :3] = Rotor.from_rotvec(oracle[:3]).as_matrix()
+    T_or[:3, 3] = oracle[3:]
+    params = {"N": len(dst)}
+
+    def acc(pose: Any) -> dict:
+        return {"diff_vs_oracle": float(np.abs(pose.extra["T"] - T_or).max()), "unit": "abs (4x4)"}
+
+    def gv_call() -> Call:
+        run = lambda: refine_rigid(src, dst, loss="l2", dst_normals=nrm)
+        return Call(run, lambda est: Pose(rotor=None, extra={"T": est.pose.as_matrix()}))
+
+    measure(ctx, suite=NAME, case="point-to-plane bunny (to convergence)", library="gavision",
+            method="refine_rigid(dst_normals=)", build=gv_call, params=params, reference=True, accuracy=acc)
+    measure(ctx, suite=NAME, case="point-to-plane bunny (to convergence)", library="scipy",
+            method="least_squares(lm) oracle",
+            build=lambda: Call(lambda: least_squares(f, np.zeros(6), method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15),
+                               lambda sol: Pose(rotor=None, extra={"T": T_or})),
+            params=params, accuracy=acc)
+    step = lambda: refine_rigid(src, dst, loss="l2", dst_normals=nrm, max_iterations=1, init=Motor.identity())
+    measure(ctx, suite=NAME, case="point-to-plane bunny (one step)", library="gavision",
+            method="refine_rigid(dst_normals=, max_iterations=1)",
+            build=lambda: Call(step, _raw), params=params, reference=True)
+    try:
+        import open3d as o3d
+    except Exception as exc:  # noqa: BLE001 (import failures of a peer are a skip)
+        ctx.skip("open3d point-to-plane", f"import open3d failed ({type(exc).__name__}: {exc})")
+        return
+    a = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src))
+    b = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(dst))
+    b.normals = o3d.utility.Vector3dVector(nrm)
+    corr = o3d.utility.Vector2iVector(np.c_[np.arange(len(src)), np.arange(len(src))])
+    est = o3d.pipelines.registration.TransformationEstimationPointToPlane()
+    measure(ctx, suite=NAME, case="point-to-plane bunny (one step)", library="open3d",
+            method="TransformationEstimationPointToPlane.compute_transformation",
+            build=lambda: Call(lambda: est.compute_transformation(a, b, corr), _raw), params=params)
