@@ -59,8 +59,10 @@ POSE_SCALE_BOUNDS = (1e-6, 1e6)
 
 # ----------------------------------------------------------- motors (motor_estimation)
 #: normalised Gauss-Newton information (Jacobi-scaled, smallest / largest eigenvalue)
-#: below which a motor problem is DEGENERATE (a direction of motion the data do not fix)
-MOTOR_DEGENERATE_TOL = 1e-10
+#: below which a motor problem is DEGENERATE: some direction of motion is determined a
+#: thousand times worse (in standard error) than the best one, e.g. a corridor's slide
+#: fixed only by fitting noise (~1e-8); well-posed mixed problems measure 1e-3 .. 0.5
+MOTOR_DEGENERATE_TOL = 1e-6
 #: Gauss-Newton step (rad + relative translation) at which the motor refinement stops
 MOTOR_STEP_TOL_F64, MOTOR_STEP_TOL_F32 = 1e-12, 1e-6
 #: ridge (relative to the trace) keeping the closed form's dual block invertible
