@@ -65,6 +65,7 @@ from .optim.lm_pose import finish_pose, lm_pose, project_batch, refine_pose
 from .kernels.dispatch import native_for
 from .optim.native_pose import native_camera, native_estimate_pose, native_refine_pose
 from .optim import compiled, implicit
+from .pnpl import estimate_absolute_pose_pnpl
 from .pose import Pose
 from .results import AbsolutePoseEstimate
 from .robust.estimators import robust_estimate_absolute_pose
@@ -380,6 +381,8 @@ def estimate_absolute_pose(
     loss_scale: float = 1.0,
     max_iterations: int = 100,
     noise: Any = None,
+    lines2d: Array | None = None,
+    lines3d: Array | None = None,
 ) -> AbsolutePoseEstimate:
     """Camera pose (cam_from_world) from N >= 3 pixel / world-point correspondences.
 
@@ -420,6 +423,12 @@ def estimate_absolute_pose(
         weights: (..., N) non-negative per-point weights (default 1).
         loss, loss_scale: robust loss of the refinement and its scale (pixels).
         max_iterations: LM iteration cap (integer >= 1).
+        lines2d, lines3d: PnPL: (..., M, 2, 2) two pixels on each image line and (..., M, 2, 3)
+            two world points on each 3D line; when given, the pose is estimated from points
+            and lines together by :func:`gavision.pnpl.estimate_absolute_pose_pnpl` (P3P
+            hypotheses, reprojection-error scoring of points and lines, object-space
+            refinement weighted to pixel units; ``ransac`` and ``weights`` are passed on,
+            ``method``, ``refine``, ``loss``, ``max_iterations`` and ``noise`` are not used).
         noise: None or the pixel noise sigma (per coordinate): fills ``noise_ratio``,
             the reduced chi-square of the reprojection error. Without RANSAC every point
             is taken as an inlier, so a least-squares pose for pure noise still succeeds;
@@ -453,6 +462,9 @@ def estimate_absolute_pose(
     check_bool("refine", refine)
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
+    if lines2d is not None or lines3d is not None:  # PnPL (pnpl module)
+        return estimate_absolute_pose_pnpl(points2d, points3d, camera, lines2d, lines3d,
+                                           ransac=ransac, weights=weights)
     if implicit.wants_grad(points2d, points3d, weights, camera) and (
             refine or ransac is not None or implicit.num_points(points2d) == 3):  # analytic backward
         return implicit.pose_with_grad(

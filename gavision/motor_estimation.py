@@ -89,7 +89,7 @@ from .validation import check_int, check_tolerance, check_weights, status_codes
 
 Array = Any
 
-__all__ = ["estimate_motor", "refine_point_to_plane"]
+__all__ = ["estimate_motor", "point_to_plane_steps", "refine_point_to_plane"]
 
 KINDS = ("points", "lines", "planes", "point_to_plane")
 _DIMS = {"points": (3, 3), "lines": (6, 6), "planes": (4, 4), "point_to_plane": (3, 4)}
@@ -725,6 +725,19 @@ def _score(xp: Any, data: dict, r: Array, t: Array, tau2: float) -> tuple[Array,
 
 
 # ------------------------------------------------------------------ point-to-plane ICP step
+def point_to_plane_steps(src: Array, planes: Array, weights: Array, rotor: Array,
+                         translation: Array, max_iterations: int = 30,
+                         tol: float = tuning.MOTOR_STEP_TOL_F64) -> tuple[Array, Array, Array]:
+    """Unvalidated least-squares point-to-plane fit for callers that validated already
+    (PnPL's reweighted refinement): src (..., P, 3), unit planes (..., P, 4), weights
+    (..., P), start (rotor (..., 4), translation (..., 3)); returns (rotor, translation,
+    Gauss-Newton iterations)."""
+    xp = namespace(src, planes)
+    sol = _solve(xp, {"point_to_plane": (src, planes, weights)}, "l2", 1.0, max_iterations, tol,
+                 init=(rotor, translation))
+    return sol["r"], sol["t"], sol["iters"]
+
+
 def refine_point_to_plane(
     src: Any,
     dst: Any,

@@ -1,0 +1,278 @@
+"""PnPL: camera pose from 2D-3D point and 2D-3D line correspondences (RANSAC + refinement).
+
+Reached through ``gavision.estimate_absolute_pose(points2d, points3d, camera,
+lines2d=..., lines3d=...)``. Pose convention: cam_from_world, x_cam = R X R~ + t.
+
+Geometry, in the plane-based (PGA) picture of :mod:`gavision.motor`
+------------------------------------------------------------------
+* an observed pixel u has the unit bearing b = unproject(u); the world point X must lie
+  on the ray (b, moment 0), i.e. on the two planes through the camera centre with unit
+  normals n1, n2 orthogonal to b;
+* an image line through the pixels u1, u2 back-projects to the plane through the camera
+  centre with normal l = b1 x b2 / |b1 x b2|; both endpoints X1, X2 of the 3D line
+  must lie on it.
+
+So every correspondence is a set of point-to-plane constraints n . (R X R~ + t) = 0, and
+the pose is the motor of :func:`gavision.motor_estimation.refine_point_to_plane` with
+weights f^2 / z^2 (z the current depth of the point, f the mean focal length), re-solved a
+few times as the depths change: then n . x_cam / z * f is the pixel distance (to first
+order, pinhole) of the projected point from the observed ray or image line, so the cost is
+the reprojection error
+
+    sum_i w_i (|pi(x_i) - u_i|^2) + sum_j w_j sum_{k=1,2} dist(pi(X_jk), image line j)^2 .
+
+Hypotheses: P3P (Ding et al. 2023, :mod:`gavision.solvers.p3p`) on three sampled points;
+scoring (MSAC, threshold in pixels, default 12 px) on point reprojection errors and on the
+RMS distance of a line's two projected endpoints from its observed image line. At least
+three points are needed (line-only minimal solvers are not implemented). Batches run one
+problem after the other (the numpy reference; no native kernel).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ._backend import as_floats, check_finite, to_numpy
+from .camera import as_camera
+from .errors import ShapeError
+from .motor_estimation import point_to_plane_steps
+from .results import AbsolutePoseEstimate, RansacReport
+from .robust.options import RansacOptions
+from .rotor import Rotor
+from .solvers.p3p import p3p
+from .status import Status
+from .validation import check_weights
+
+Array = Any
+
+__all__ = ["estimate_absolute_pose_pnpl"]
+
+_REWEIGHT = 4  # depth re-weightings of the object-space refinement
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def _ray_planes(b: np.ndarray) -> np.ndarray:
+    """Two unit normals orthogonal to each bearing b (N, 3) -> (N, 2, 3)."""
+    a = np.where(np.abs(b[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0.0, 1, 0]]))
+    n1 = _unit(np.cross(b, a))
+    return np.stack([n1, np.cross(b, n1)], axis=1)
+
+
+def _project(cam: Any, x: np.ndarray) -> np.ndarray:
+    return np.asarray(to_numpy(cam.project(x)))
+
+
+def _residuals(cam: Any, r: np.ndarray, t: np.ndarray, X: np.ndarray, u: np.ndarray,
+               L3: np.ndarray, lines_h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel errors of points (..., N) and RMS endpoint-to-line distances of lines (..., M)
+    for candidate poses r (..., 4), t (..., 3); points behind the camera score 1e6 px."""
+    R = Rotor._unit(r[..., None, :])
+    xc = R.apply(X) + t[..., None, :]
+    front = xc[..., 2] > 1e-12
+    pix = _project(cam, np.where(front[..., None], xc, np.array([0, 0, 1.0])))
+    ep = np.where(front, np.sqrt(np.sum((pix - u) ** 2, -1)), 1e6)
+    if len(L3):
+        lc = R.apply(L3.reshape(-1, 3)) + t[..., None, :]
+        lf = lc[..., 2] > 1e-12
+        lp = _project(cam, np.where(lf[..., None], lc, np.array([0, 0, 1.0])))
+        h = np.repeat(lines_h, 2, axis=0)
+        d = np.abs(np.sum(h[:, :2] * lp, -1) + h[:, 2]) / np.linalg.norm(h[:, :2], axis=-1)
+        d = np.where(lf, d, 1e6).reshape(d.shape[:-1] + (-1, 2))
+        el = np.sqrt(np.mean(d**2, -1))
+    else:
+        el = np.zeros(ep.shape[:-1] + (0,))
+    return ep, el, np.all(front, axis=-1)
+
+
+def _refine(cam: Any, f: float, r: np.ndarray, t: np.ndarray, X: np.ndarray, rays: np.ndarray,
+            L3: np.ndarray, lnorm: np.ndarray, wp: np.ndarray, wl: np.ndarray
+            ) -> tuple[np.ndarray, np.ndarray, int]:
+    src = np.concatenate([np.repeat(X, 2, axis=0), L3.reshape(-1, 3)])
+    normals = np.concatenate([rays.reshape(-1, 3), np.repeat(lnorm, 2, axis=0)])
+    planes = np.concatenate([normals, np.zeros((len(normals), 1))], axis=-1)  # n . x = 0
+    prior = np.concatenate([np.repeat(wp, 2), np.repeat(wl, 2)])
+    iters = 0
+    for _ in range(_REWEIGHT):
+        z = (Rotor._unit(r).apply(src) + t)[:, 2]
+        w = prior * (f / np.where(z > 1e-9 * f, z, 1e-9 * f)) ** 2
+        r2, t2, it = point_to_plane_steps(src, planes, w, r, t)
+        iters += int(it)
+        if not (np.all(np.isfinite(r2)) and np.all(np.isfinite(t2))):
+            break
+        r, t = np.asarray(r2), np.asarray(t2)
+    return r, t, iters
+
+
+def _image_lines(l2: np.ndarray) -> np.ndarray:
+    """Homogeneous pixel lines (M, 3) through the two observed pixels of each line."""
+    p = np.concatenate([l2, np.ones(l2.shape[:-1] + (1,))], axis=-1)
+    return np.cross(p[:, 0], p[:, 1])
+
+
+def estimate_absolute_pose_pnpl(
+    points2d: Array,
+    points3d: Array,
+    camera: Any,
+    lines2d: Array | None,
+    lines3d: Array | None,
+    *,
+    ransac: RansacOptions | None = None,
+    weights: Array | None = None,
+    line_weights: Array | None = None,
+) -> AbsolutePoseEstimate:
+    """Camera pose (cam_from_world) from points and lines (see the module docstring).
+
+    Parameters
+    ----------
+    points2d : (..., N, 2) pixels; points3d : (..., N, 3) world points; N >= 3.
+    camera : a :class:`~gavision.Camera`, a 3x3 K or anything :func:`~gavision.as_camera` takes.
+    lines2d : (..., M, 2, 2) two pixels on each image line (any two distinct pixels).
+    lines3d : (..., M, 2, 3) two distinct world points on each 3D line.
+    ransac : None (all correspondences are inliers; hypotheses from 50 seeded point
+        triplets) or :class:`~gavision.RansacOptions` (``threshold`` in pixels, default 12).
+    weights, line_weights : (..., N) and (..., M) non-negative weights.
+
+    The refinement is least squares on the inliers (RANSAC's, or all correspondences):
+    robust losses are not offered on this path.
+
+    Returns
+    -------
+    :class:`~gavision.AbsolutePoseEstimate` (``weights`` / ``inliers`` are the points';
+    ``reprojection_rmse`` over the point inliers). Fails (success False) with
+    TOO_FEW_INLIERS or BEHIND_CAMERA, finite values.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Camera, Rotor, estimate_absolute_pose
+    >>> rng = np.random.default_rng(0)
+    >>> cam = Camera(fx=500.0, fy=500.0, cx=320.0, cy=240.0)
+    >>> R, t = Rotor.from_rotvec([0.1, -0.2, 0.05]), np.array([0.2, -0.1, 5.0])
+    >>> X = rng.uniform(-1, 1, (10, 3)); L = rng.uniform(-1, 1, (4, 2, 3))
+    >>> u = np.asarray(cam.project(R.apply(X) + t)); ul = np.asarray(cam.project(R.apply(L) + t))
+    >>> est = estimate_absolute_pose(u, X, cam, lines2d=ul, lines3d=L)
+    >>> bool(est.success), bool(np.allclose(est.translation, t, atol=1e-8))
+    (True, True)
+    """
+    cam = as_camera(camera)
+    if lines2d is None or lines3d is None:
+        raise ShapeError("lines2d, lines3d: give both (or neither) for PnPL")
+    names = ("points2d", "points3d", "lines2d", "lines3d")
+    u, X, l2, l3 = as_floats(names, points2d, points3d, lines2d, lines3d)
+    if u.ndim < 2 or u.shape[-1] != 2:
+        raise ShapeError(f"points2d: expected shape (..., N, 2), got {tuple(u.shape)}")
+    if X.ndim < 2 or X.shape[-1] != 3 or X.shape[-2] != u.shape[-2]:
+        raise ShapeError(f"points3d: expected shape (..., {u.shape[-2]}, 3), got {tuple(X.shape)}")
+    if l2.ndim < 3 or tuple(l2.shape[-2:]) != (2, 2):
+        raise ShapeError(f"lines2d: expected shape (..., M, 2, 2), got {tuple(l2.shape)}")
+    if l3.ndim < 3 or tuple(l3.shape[-2:]) != (2, 3) or l3.shape[-3] != l2.shape[-3]:
+        raise ShapeError(f"lines3d: expected shape (..., {l2.shape[-3]}, 2, 3), got {tuple(l3.shape)}")
+    if u.shape[-2] < 3:
+        raise ShapeError(f"points2d, points3d: PnPL needs at least 3 points, got N = {u.shape[-2]}")
+    for a, n in zip((u, X, l2, l3), names):
+        check_finite(a, n)
+    if np.any(np.linalg.norm(to_numpy(l3)[..., 1, :] - to_numpy(l3)[..., 0, :], axis=-1) == 0):
+        raise ShapeError("lines3d: the two points of a 3D line coincide")
+    if np.any(np.linalg.norm(to_numpy(l2)[..., 1, :] - to_numpy(l2)[..., 0, :], axis=-1) == 0):
+        raise ShapeError("lines2d: the two pixels of an image line coincide")
+    wp = np.ones(u.shape[:-1]) if weights is None else np.asarray(to_numpy(weights), float)
+    wl = np.ones(l2.shape[:-2]) if line_weights is None else np.asarray(to_numpy(line_weights), float)
+    for w, n, m in ((wp, "weights", u.shape[-2]), (wl, "line_weights", l2.shape[-3])):
+        if w.ndim < 1 or w.shape[-1] != m:
+            raise ShapeError(f"{n}: expected shape (..., {m}), got {w.shape}")
+        check_weights(w, n)
+    un, Xn, l2n, l3n = (np.asarray(to_numpy(a)) for a in (u, X, l2, l3))
+    batch = np.broadcast_shapes(un.shape[:-2], Xn.shape[:-2], l2n.shape[:-3], l3n.shape[:-3],
+                                wp.shape[:-1], wl.shape[:-1])
+    N, M = un.shape[-2], l2n.shape[-3]
+    bc = lambda a, tail: np.broadcast_to(a, batch + tail).reshape((-1,) + tail)
+    flat = [bc(un, (N, 2)), bc(Xn, (N, 3)), bc(l2n, (M, 2, 2)), bc(l3n, (M, 2, 3)),
+            bc(wp, (N,)), bc(wl, (M,))]
+    outs = [_one(cam, *[f[k] for f in flat], ransac, k) for k in range(len(flat[0]))]
+    stack = lambda i, tail: np.stack([o[i] for o in outs]).reshape(batch + tail)
+    r, t = stack(0, (4,)), stack(1, (3,))
+    rmse, status, iters = stack(2, ()), stack(3, ()).astype(np.int64), stack(4, ()).astype(np.int64)
+    inl, wout = stack(5, (N,)), stack(6, (N,))
+    report = None
+    if ransac is not None:
+        hyps = stack(7, ()).astype(np.int64)
+        report = RansacReport(score=stack(8, ()), chance_rate=np.ones(batch),
+                              num_local_optimization_steps=np.zeros(batch, np.int64),
+                              num_iterations=hyps, refined=np.ones(batch, bool))
+    return AbsolutePoseEstimate(
+        rotor=Rotor._unit(r), translation=t, reprojection_rmse=rmse, success=status == int(Status.OK),
+        status=status, num_iterations=iters, weights=wout, inliers=inl,
+        num_inliers=np.sum(inl, axis=-1).astype(np.int64), ransac_report=report)
+
+
+def _one(cam: Any, u: np.ndarray, X: np.ndarray, l2: np.ndarray, l3: np.ndarray, wp: np.ndarray,
+         wl: np.ndarray, opts: RansacOptions | None, k: int) -> tuple:
+    f = 0.5 * (abs(cam.fx) + abs(cam.fy))
+    b = _unit(np.asarray(to_numpy(cam.unproject(u))))
+    e = np.asarray(to_numpy(cam.unproject(l2.reshape(-1, 2)))).reshape(-1, 2, 3)
+    lnorm = _unit(np.cross(e[:, 0], e[:, 1]))
+    rays = _ray_planes(b)
+    lines_h = _image_lines(l2)
+    tau = (opts.threshold if opts is not None and opts.threshold is not None else 12.0)
+    seed = (opts.seed + opts.problem_offset if opts is not None else 0) + k
+    rng = np.random.default_rng(seed)
+    N = len(u)
+    best = (math.inf, np.array([1.0, 0, 0, 0]), np.zeros(3))
+    drawn = 0
+    cap = opts.max_iterations if opts is not None else 50
+    need = opts.min_iterations if opts is not None else 50
+    valid_pts = np.flatnonzero(wp > 0)
+    while drawn < min(cap, max(need, 1)) and len(valid_pts) >= 3:
+        h = min(opts.hypotheses_per_round if opts is not None else 50, cap - drawn)
+        idx = np.stack([rng.choice(valid_pts, 3, replace=False) for _ in range(h)])
+        rs, ts, ok = (np.asarray(to_numpy(a)) for a in p3p(b[idx], X[idx]))
+        drawn += h
+        if not np.any(ok):
+            continue
+        rc, tc = rs[ok], ts[ok]  # (C, 4), (C, 3): every valid candidate of the round
+        ep, el, _ = _residuals(cam, rc, tc, X, u, l3, lines_h)
+        scores = (np.sum(wp * np.minimum(ep**2, tau**2), -1) + np.sum(wl * np.minimum(el**2, tau**2), -1))
+        c = int(np.argmin(scores))
+        if scores[c] < best[0]:
+            best = (float(scores[c]), rc[c], tc[c])
+            if opts is not None:
+                frac = (np.sum(ep[c] <= tau) + np.sum(el[c] <= tau)) / max(N + len(l2), 1)
+                if frac >= 1.0:
+                    need = opts.min_iterations
+                else:
+                    den = math.log1p(-min(frac**3, 1 - 1e-16))
+                    need = max(opts.min_iterations,
+                               int(math.ceil(math.log(1 - opts.confidence) / den)) if den < 0 else cap)
+    score, r, t = best
+    ep, el, _ = _residuals(cam, r, t, X, u, l3, lines_h)
+    ip = (ep <= tau) & (wp > 0) if opts is not None else wp > 0
+    il = (el <= tau) & (wl > 0) if opts is not None else wl > 0
+    iters = 0
+    if math.isfinite(score):
+        for _ in range(2 if opts is not None else 1):  # refit on the inliers, re-select once
+            r, t, it = _refine(cam, f, r, t, X, rays, l3, lnorm, wp * ip, wl * il)
+            iters += it
+            ep, el, _ = _residuals(cam, r, t, X, u, l3, lines_h)
+            if opts is not None:
+                ip, il = (ep <= tau) & (wp > 0), (el <= tau) & (wl > 0)
+    ep, el, front = _residuals(cam, r, t, X, u, l3, lines_h)
+    cnt = max(float(np.sum(ip)), 1.0)
+    rmse = float(np.sqrt(np.sum(ip * ep**2) / cnt))
+    min_inl = (opts.min_inliers if opts is not None and opts.min_inliers is not None else 6)
+    if not math.isfinite(score):
+        st = Status.DEGENERATE
+    elif not (np.all(np.isfinite(r)) and np.all(np.isfinite(t))):
+        st, r, t = Status.NON_FINITE, np.array([1.0, 0, 0, 0]), np.zeros(3)
+    elif opts is not None and int(np.sum(ip) + np.sum(il)) < min_inl:
+        st = Status.TOO_FEW_INLIERS
+    elif not np.all(((Rotor._unit(r).apply(X) + t)[:, 2] > 0) | ~ip):
+        st = Status.BEHIND_CAMERA
+    else:
+        st = Status.OK
+    return (r, t, rmse, int(st), iters, ip, wp * ip, drawn, score)
