@@ -76,6 +76,7 @@ import numpy as np
 from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, eps, is_torch, namespace
 from .errors import DTypeError, NotUnitError, OptionError, ShapeError
 from .interpolate import PoseSpline
+from .kernels import motor_native as _nat
 from .kernels.rotor import _ew, _k_apply, _k_cross, _k_mul, _xp
 from .pose import Pose, _homogeneous
 from .primitives import Line, Plane
@@ -318,7 +319,8 @@ class Motor:
     @property
     def translation(self) -> Array:
         """t (..., 3) with M(x) = R x R~ + t, t = 2 <E R~>_2."""
-        return _run(_k_translation, (self.components,), 3)
+        out = _nat.translation(self.components)
+        return out if out is not None else _run(_k_translation, (self.components,), 3)
 
     # ---- factories ---------------------------------------------------------------
     @classmethod
@@ -423,13 +425,15 @@ class Motor:
         b = as_float(bivector, "bivector")
         check_last_dim(b, "bivector", 6)
         check_finite(b, "bivector")
-        return cls._unit(_run(_k_motor_exp, (b,), 8))
+        out = _nat.exp(b)
+        return cls._unit(out if out is not None else _run(_k_motor_exp, (b,), 8))
 
     # ---- conversions -------------------------------------------------------------
     def log(self) -> Array:
         """The principal logarithm (..., 6) (b23, b31, b12, b01, b02, b03):
         exp(log(M)) = +-M (the sign with s >= 0), |(b23, b31, b12)| <= pi / 2."""
-        return _run(_k_motor_log, (self.components,), 6)
+        out = _nat.log(self.components)
+        return out if out is not None else _run(_k_motor_log, (self.components,), 6)
 
     def as_pose(self) -> Pose:
         """The same map as a :class:`~gavision.Pose` (rotor, translation)."""
@@ -477,7 +481,8 @@ class Motor:
             broadcast_batch(("self", "other"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
         # renormalised inside the block kernel (as Rotor products are), so long chains do
         # not drift from the unit motors, without a second validating pass
-        return Motor._unit(_run(_k_motor_mul_unit, (a, b), 8))
+        out = _nat.mul(a, b)
+        return Motor._unit(out if out is not None else _run(_k_motor_mul_unit, (a, b), 8))
 
     def inv(self) -> Motor:
         """The inverse M~ = R~ + eps E~ (x -> R~ (x - t) R)."""
@@ -497,18 +502,19 @@ class Motor:
             return Line._unit(self._apply(_k_apply_line, x.components, "line", 6))
         if isinstance(x, Plane):
             return Plane._unit(self._apply(_k_apply_plane, x.components, "plane", 4))
-        return self._apply(_k_apply_points, x, "points", 3)
+        return self._apply(_k_apply_points, x, "points", 3, _nat.apply)
 
     def apply_direction(self, directions: Array) -> Array:
         """R d R~ for directions (..., 3) (points at infinity: no translation)."""
         return self.rotor.apply(directions)
 
-    def _apply(self, kernel: Any, x: Any, name: str, size: int) -> Array:
+    def _apply(self, kernel: Any, x: Any, name: str, size: int, native: Any = None) -> Array:
         c, v = as_floats(("motor", name), self.components, x)
         check_last_dim(v, name, size)
         check_finite(v, name)
         broadcast_batch(("motor", name), tuple(c.shape[:-1]), tuple(v.shape[:-1]))
-        return _run(kernel, (c, v), size)
+        out = native(c, v) if native is not None else None
+        return out if out is not None else _run(kernel, (c, v), size)
 
     def __rshift__(self, x: Any) -> Any:
         return self.apply(x)

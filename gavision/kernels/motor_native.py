@@ -1,0 +1,64 @@
+"""Native (C++) evaluation of the motor component kernels (cpp/include/gavision/motor.h),
+behind the dispatch point.
+
+Each function takes numpy arrays of any batch shape (motors ``(..., 8)``, points
+``(..., 3)``, bivectors ``(..., 6)``) and returns the reference kernel's result of
+:mod:`gavision.motor` (to rounding; ``tests/test_motor_native.py``), or ``None`` when the
+native module does not take the call (not numpy float32 / float64, mixed dtypes, batch
+shapes other than "equal, or one operand a single element", native off): the caller then
+runs the reference kernel. Values are not validated here.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .rotor_native import _batch2, _mod, _rows
+
+Array = Any
+
+__all__ = ["apply", "exp", "log", "mul", "translation"]
+
+
+def _two(name: str, a: Array, b: Array, ta: int, tb: int, out: int) -> Array | None:
+    nat = _mod(a, b)
+    batch = None if nat is None or a.dtype != b.dtype else _batch2(a, 1, b, 1)
+    if batch is None:
+        return None
+    return getattr(nat, name)(_rows(a, 1), _rows(b, 1)).reshape(batch + (out,))
+
+
+def _one(name: str, a: Array, out: int) -> Array | None:
+    nat = _mod(a)
+    if nat is None:
+        return None
+    return getattr(nat, name)(_rows(a, 1)).reshape(a.shape[:-1] + (out,))
+
+
+def mul(a: Array, b: Array) -> Array | None:
+    """Renormalised motor products a b (..., 8)."""
+    return _two("motor_mul", a, b, 1, 1, 8)
+
+
+def apply(c: Array, x: Array) -> Array | None:
+    """R x R~ + t (..., 3)."""
+    return _two("motor_apply", c, x, 1, 1, 3)
+
+
+def translation(c: Array) -> Array | None:
+    return _one("motor_translation", c, 3)
+
+
+def exp(b: Array) -> Array | None:
+    return _one("motor_exp", b, 8)
+
+
+def log(c: Array) -> Array | None:
+    return _one("motor_log", c, 6)
+
+
+def available() -> bool:
+    """True when the compiled core takes float64 numpy motor calls here."""
+    return _mod(np.zeros((1, 8))) is not None
