@@ -50,6 +50,11 @@ Dual quaternions (scipy ``RigidTransform.as_dual_quat``): the real part is the H
 quaternion q_r = (s, -b23, -b31, -b12) (wxyz) and the dual part q_d = (1/2) (0, t) q_r =
 (-p, -b01, -b02, -b03) (wxyz).
 
+Native path: for numpy float32 / float64 inputs, composition, ``apply`` to points,
+``translation``, ``exp`` and ``log`` run the C++ kernels of ``cpp/include/gavision/motor.h``
+(through :mod:`gavision.kernels.motor_native`, parity-tested against the array-API
+kernels here, which serve torch and every other case).
+
 Tests tie all of this to ``clifford.pga`` (blades e0, e1, e2, e3 with e0^2 = 0) and to the
 product table of :mod:`gavision.ga_reference`.
 

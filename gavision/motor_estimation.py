@@ -64,7 +64,8 @@ Differentiability
 With torch inputs the whole computation (closed form through ``torch.linalg.eigh``, the
 Gauss-Newton iterations) is plain autograd through the array-API reference; gradients are
 finite when the smallest eigenvalue of the reduced matrix is simple (the problem is not
-degenerate). There is no native (C++) kernel yet: numpy runs the same reference.
+degenerate). The estimator has no native (C++) kernel yet: numpy runs the same reference
+(the motor value operations of :mod:`gavision.motor` do have one).
 """
 
 from __future__ import annotations

@@ -272,3 +272,13 @@ def test_primitive_errors():
         Line.from_points([0.0, 0, 0], [np.inf, 0, 0])
     with pytest.raises(NotUnitError, match="collinear"):
         Plane.from_points([0.0, 0, 0], [1.0, 0, 0], [2.0, 0, 0])
+
+
+@pytest.mark.parametrize("name", ["motor", "primitives", "motor_estimation", "pnpl"])
+def test_docstring_examples_run(name):
+    import doctest
+    import importlib
+
+    mod = importlib.import_module(f"gavision.{name}")
+    res = doctest.testmod(mod, optionflags=doctest.NORMALIZE_WHITESPACE)
+    assert res.attempted > 0 and res.failed == 0

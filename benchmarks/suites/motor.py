@@ -77,6 +77,7 @@ def run(ctx: Context) -> None:
 
     _mixed(ctx, rng, Motor, Rotor, Line, Plane, estimate_motor)
     _bunny(ctx, rng)
+    _pnpl(ctx, rng)
 
 
 def _errs(est: Any, M: Any) -> np.ndarray:
@@ -166,3 +167,58 @@ def _bunny(ctx: Context, rng: Any) -> None:
     measure(ctx, suite=NAME, case="point-to-plane bunny (one step)", library="open3d",
             method="TransformationEstimationPointToPlane.compute_transformation",
             build=lambda: Call(lambda: est.compute_transformation(a, b, corr), _raw), params=params)
+
+
+def _pnpl(ctx: Context, rng: Any) -> None:
+    """N = 100 points + 20 lines, 1 px noise, 30 % outliers: gavision vs PoseLib's PnPL."""
+    from gavision import Camera, RansacOptions, Rotor, estimate_absolute_pose
+
+    cam = Camera(fx=800.0, fy=800.0, cx=320.0, cy=240.0)
+    P = ctx.config.pick(tiny=2, quick=10, full=50)
+    probs = []
+    for _ in range(P):
+        R = Rotor.from_rotvec(rng.normal(size=3) * 0.5)
+        t = np.r_[rng.normal(size=2) * 0.5, 6.0]
+        X, L = rng.uniform(-2, 2, (100, 3)), rng.uniform(-2, 2, (20, 2, 3))
+        u = np.asarray(cam.project(R.apply(X) + t)) + rng.normal(size=(100, 2))
+        pe = np.asarray(cam.project(R.apply(L) + t))
+        s = rng.uniform(-0.3, 0.3, (20, 2, 1))
+        ul = pe + s * (pe[:, 1:] - pe[:, :1]) * np.array([1, -1])[None, :, None] + rng.normal(size=(20, 2, 2))
+        u[:30] = rng.uniform([0, 0], [640, 480], (30, 2))
+        ul[:6] = rng.uniform([0, 0], [640, 480], (6, 2, 2))
+        probs.append((R, t, u, X, ul, L))
+    gt_r = np.stack([p[0].components for p in probs])
+    gt_t = np.stack([p[1] for p in probs])
+    params = {"problems": P, "N": 100, "M_lines": 20, "noise_px": 1.0, "outliers": 0.3}
+
+    def gv_run() -> list:
+        return [estimate_absolute_pose(u, X, cam, lines2d=ul, lines3d=L, ransac=RansacOptions(threshold=4.0, seed=k))
+                for k, (_, _, u, X, ul, L) in enumerate(probs)]
+
+    def gv_conv(ests: list) -> Pose:
+        return Pose(rotor=np.stack([e.rotor.components for e in ests]),
+                    translation=np.stack([e.translation for e in ests]),
+                    success=np.array([bool(e.success) for e in ests]))
+
+    measure(ctx, suite=NAME, case="PnPL N=100 + 20 lines, 1 px, 30 % outliers", library="gavision",
+            method="estimate_absolute_pose(lines2d=, lines3d=, ransac=)", build=lambda: Call(gv_run, gv_conv),
+            params=params, problems_per_call=P, reference=True, gt_rotor=gt_r, gt_translation=gt_t)
+    try:
+        import poselib
+    except ImportError as exc:
+        ctx.skip("poselib pnpl", str(exc))
+        return
+    cd = {"model": "PINHOLE", "width": 640, "height": 480, "params": [800.0, 800.0, 320.0, 240.0]}
+
+    def pl_run() -> list:
+        return [poselib.estimate_absolute_pose_pnpl(u, X, ul[:, 0], ul[:, 1], L[:, 0], L[:, 1], cd,
+                                                    {"max_reproj_error": 4.0}, {})[0]
+                for (_, _, u, X, ul, L) in probs]
+
+    def pl_conv(poses: list) -> Pose:
+        q = np.stack([np.asarray(p.q) for p in poses])
+        return Pose(rotor=np.c_[q[:, :1], -q[:, 1:]], translation=np.stack([np.asarray(p.t) for p in poses]))
+
+    measure(ctx, suite=NAME, case="PnPL N=100 + 20 lines, 1 px, 30 % outliers", library="poselib",
+            method="estimate_absolute_pose_pnpl", build=lambda: Call(pl_run, pl_conv),
+            params=params, problems_per_call=P, gt_rotor=gt_r, gt_translation=gt_t)
