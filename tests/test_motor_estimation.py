@@ -339,3 +339,15 @@ def test_point_to_plane_hook_options_and_degeneracy(rng, backend):
         gv.refine_rigid(x, y, dst_normals=np.zeros((30, 3)))
     with pytest.raises(ShapeError, match="dst_normals"):
         gv.refine_rigid(x, y, dst_normals=nrm[:5])
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-12, 1e-6, np.pi / 2, np.pi - 1e-9, np.pi])
+def test_exact_at_hard_angles(rng, angle):
+    ax = rng.normal(size=3)
+    R = Rotor.from_rotvec(angle * ax / np.linalg.norm(ax))
+    M = Motor.from_rotor_translation(R, rng.normal(size=3))
+    pts, lns, pls = _scene(rng, M, n_pts=3, n_lines=2, n_planes=3)
+    for kw in ({"points": pts}, {"lines": lns}, {"planes": pls}, {"points": pts, "lines": lns, "planes": pls}):
+        est = gv.estimate_motor(**kw)
+        assert bool(est.success), kw.keys()
+        assert _err(est, M)[0] <= 1e-12
