@@ -77,7 +77,8 @@ import numpy as np
 
 from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, is_torch, namespace
 from .errors import DTypeError, NotUnitError, OptionError, ShapeError
-from .kernels import tuning
+from .kernels import motor_native, native3d, tuning
+from .kernels.dispatch import native_for
 from .kernels.rotor import _k_mul, rotor_apply
 from .losses import check_loss, robust_weights
 from .motor import Motor, _k_from_rt, _run
@@ -809,7 +810,11 @@ def refine_point_to_plane(
     like = data["point_to_plane"][0]
     if tol is None:
         tol = tuning.MOTOR_STEP_TOL_F32 if str(like.dtype).endswith("float32") else tuning.MOTOR_STEP_TOL_F64
-    if init is None:
+    nat3 = native_for(x, y, data["point_to_plane"][2]) if init is None else None
+    if nat3 is not None and type(x) is np.ndarray:  # the native point-to-point closed form
+        xs, _, w = data["point_to_plane"]
+        r0, t0 = native3d.fit(nat3, xs, xp.broadcast_to(y, xs.shape), w, batch, native3d.RIGID)[:2]
+    elif init is None:
         pts, _, _ = _parse({"points": (x, y), "lines": None, "planes": None, "point_to_plane": None},
                            {} if weights is None else {"points": weights})
         cd, ca, cb, _ = _centre(xp, pts)
@@ -824,9 +829,19 @@ def refine_point_to_plane(
         r0, t0 = as_float(r0, "init", like=like), as_float(t0, "init", like=like)
         r0 = xp.broadcast_to(r0, batch + (4,))
         t0 = xp.broadcast_to(t0, batch + (3,))
-    sol = _solve(xp, data, loss, scale, max_iterations, tol, init=(r0, t0))
+    nat = None
+    if loss == "l2":  # the C++ Gauss-Newton for numpy float64 (same steps, same contract)
+        xs, _, w = data["point_to_plane"]
+        nat = motor_native.point_to_plane(xs, xp.broadcast_to(y, xs.shape),
+                                          data["point_to_plane"][1][..., :3], w, r0, t0,
+                                          max_iterations, tol)
+    if nat is not None:
+        r, t, iters, conv, h, sq = nat
+        sol = {"r": r, "t": t, "w": {"point_to_plane": data["point_to_plane"][2]}, "h": h,
+               "iters": iters, "conv": conv, "sq": {"point_to_plane": sq}}
+    else:
+        sol = _solve(xp, data, loss, scale, max_iterations, tol, init=(r0, t0))
     est = _finish(xp, data, sol, batch, loss, scale, None, None)
-    n = like.shape[-2]
     return RigidEstimate(
         rotor=est.rotor, rmse=est.rmse, success=est.success, status=est.status,
         conditioning=est.conditioning, weights=est.weights.point_to_plane,

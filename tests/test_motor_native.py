@@ -45,3 +45,29 @@ def test_broadcast_float32_and_fallback(rng):
     m = Motor(a.reshape(5, 10, 8)) * Motor(a[:5].reshape(5, 1, 8))
     ref = M._run(M._k_motor_mul_unit, (a.reshape(5, 10, 8), a[:5].reshape(5, 1, 8)), 8)
     np.testing.assert_allclose(m.components, ref, atol=1e-12)
+
+
+def test_point_to_plane_parity_with_reference(rng):
+    from gavision import refine_point_to_plane
+    from gavision.kernels import dispatch
+
+    src = rng.normal(size=(3, 200, 3))
+    Mt = Motor.from_rotor_translation(Rotor.from_rotvec(0.2 * rng.normal(size=(3, 3))), rng.normal(size=(3, 3)))
+    dst = Mt[:, None].apply(src) + 0.01 * rng.normal(size=src.shape)
+    nrm = rng.normal(size=src.shape)
+    w = rng.uniform(0.5, 2.0, size=(3, 200))
+    fast = refine_point_to_plane(src, dst, nrm, weights=w)
+    dispatch.set_native_enabled(False)
+    try:
+        ref = refine_point_to_plane(src, dst, nrm, weights=w)
+    finally:
+        dispatch.set_native_enabled(True)
+    np.testing.assert_allclose(fast.rotor.components, ref.rotor.components, atol=1e-12)
+    np.testing.assert_allclose(fast.translation, ref.translation, atol=1e-12)
+    np.testing.assert_allclose(fast.rmse, ref.rmse, rtol=1e-10)
+    np.testing.assert_allclose(fast.conditioning, ref.conditioning, rtol=1e-8)
+    np.testing.assert_array_equal(fast.status, ref.status)
+    np.testing.assert_array_equal(fast.num_iterations, ref.num_iterations)
+    # a degenerate problem (all normals parallel) is DEGENERATE on both paths
+    par = np.broadcast_to([0.0, 0.0, 1.0], src.shape)
+    assert np.all(refine_point_to_plane(src, dst, par).status == 1)

@@ -3,6 +3,7 @@
 // A leading extent of 1 broadcasts against the batch. The Python layer flattens batch
 // axes and validates values (finite, unit motors).
 #include <cstdint>
+#include <string>
 
 #include "gavision/bind.h"
 #include "gavision/motor.h"
@@ -13,6 +14,7 @@ namespace {
 using gv::arr::Any;
 using gv::arr::DType;
 using gv::arr::View;
+using gv::In;
 namespace mo = gv::motor;
 
 constexpr std::int64_t kReleaseGil = 1 << 13;
@@ -92,4 +94,38 @@ GV_BIND(motor) {
         return map2<8, 0, 6>(u, none, nt, [](const double* p, const double*, double* o) { mo::log(p, o); });
       },
       nb::arg("motor"), nb::arg("num_threads") = 0, "Principal log (B, 6).");
+  m.def(
+      "motor_point_to_plane",
+      [](const In<double>& src, const In<double>& dst, const In<double>& normals, const In<double>& weights,
+         const In<double>& r0, const In<double>& t0, int max_iterations, double tol) {
+        if (src.ndim() != 3 || src.shape(2) != 3) throw nb::value_error("src: expected (B, N, 3)");
+        const std::size_t B = src.shape(0), N = src.shape(1);
+        auto same = [&](const In<double>& a, const char* name, std::size_t k) {
+          if (a.ndim() != (k ? 3u : 2u) || a.shape(0) != B || a.shape(1) != N || (k && a.shape(2) != k))
+            throw nb::value_error((std::string(name) + ": shape does not match src").c_str());
+        };
+        same(dst, "dst", 3);
+        same(normals, "normals", 3);
+        same(weights, "weights", 0);
+        if (r0.ndim() != 2 || r0.shape(0) != B || r0.shape(1) != 4) throw nb::value_error("r0: expected (B, 4)");
+        if (t0.ndim() != 2 || t0.shape(0) != B || t0.shape(1) != 3) throw nb::value_error("t0: expected (B, 3)");
+        auto r = gv::arr::alloc<double>({B, 4});
+        auto t = gv::arr::alloc<double>({B, 3});
+        auto it = gv::arr::alloc<std::int64_t>({B});
+        auto cv = gv::arr::alloc<bool>({B});
+        auto H = gv::arr::alloc<double>({B, 6, 6});
+        auto sq = gv::arr::alloc<double>({B, N});
+        {
+          nb::gil_scoped_release release;
+          for (std::size_t b = 0; b < B; ++b)
+            mo::point_to_plane(std::int64_t(N), src.data() + 3 * N * b, dst.data() + 3 * N * b,
+                               normals.data() + 3 * N * b, weights.data() + N * b, r0.data() + 4 * b,
+                               t0.data() + 3 * b, max_iterations, tol, r.data() + 4 * b, t.data() + 3 * b,
+                               it.data() + b, cv.data() + b, H.data() + 36 * b, sq.data() + N * b);
+        }
+        return nb::make_tuple(r, t, it, cv, H, sq);
+      },
+      nb::arg("src"), nb::arg("dst"), nb::arg("normals"), nb::arg("weights"), nb::arg("r0"), nb::arg("t0"),
+      nb::arg("max_iterations"), nb::arg("tol"),
+      "Point-to-plane Gauss-Newton: (rotor (B, 4), t (B, 3), iterations, converged, H (B, 6, 6), sq (B, N)).");
 }

@@ -19,7 +19,7 @@ from .rotor_native import _batch2, _mod, _rows
 
 Array = Any
 
-__all__ = ["apply", "exp", "log", "mul", "translation"]
+__all__ = ["apply", "exp", "log", "mul", "point_to_plane", "translation"]
 
 
 def _two(name: str, a: Array, b: Array, ta: int, tb: int, out: int) -> Array | None:
@@ -57,6 +57,26 @@ def exp(b: Array) -> Array | None:
 
 def log(c: Array) -> Array | None:
     return _one("motor_log", c, 6)
+
+
+def point_to_plane(src: Array, dst: Array, normals: Array, weights: Array, r0: Array,
+                   t0: Array, max_iterations: int, tol: float) -> tuple | None:
+    """Least-squares point-to-plane Gauss-Newton on float64 numpy problems (..., N, 3):
+    (rotor (..., 4), t (..., 3), iterations (...), converged (...), H (..., 6, 6),
+    squared residuals (..., N)), or None (not float64 numpy, native off)."""
+    arrs = (src, dst, normals, weights, r0, t0)
+    if any(type(a) is not np.ndarray or a.dtype != np.float64 for a in arrs):
+        return None
+    nat = _mod(*arrs)
+    if nat is None:
+        return None
+    batch, n = src.shape[:-2], src.shape[-2]
+    flat = lambda a, tail: np.ascontiguousarray(np.broadcast_to(a, batch + tail).reshape((-1,) + tail))
+    out = nat.motor_point_to_plane(flat(src, (n, 3)), flat(dst, (n, 3)), flat(normals, (n, 3)),
+                                   flat(weights, (n,)), flat(r0, (4,)), flat(t0, (3,)),
+                                   int(max_iterations), float(tol))
+    tails = ((4,), (3,), (), (), (6, 6), (n,))
+    return tuple(o.reshape(batch + tl) for o, tl in zip(out, tails))
 
 
 def available() -> bool:

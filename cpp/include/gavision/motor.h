@@ -9,7 +9,9 @@
 // (tests/test_motor_native.py) pin them to 1e-12.
 #pragma once
 #include <cmath>
+#include <cstdint>
 
+#include "gavision/linalg.h"
 #include "gavision/rotor.h"
 
 #if defined(__GNUC__) && !defined(__clang__)
@@ -116,6 +118,99 @@ inline void log(const double* c0, double* o) {
   const double ue = u[0] * e[1] + u[1] * e[2] + u[2] * e[3];
   o[0] = u[0], o[1] = u[1], o[2] = u[2];
   for (int k = 0; k < 3; ++k) o[3 + k] = -(e[k + 1] / sc + f * ue * u[k] - e[0] * sc * u[k]);
+}
+
+// Point-to-plane Gauss-Newton (gavision/motor_estimation.py, _solve with only
+// point-to-plane pairs and the l2 loss): minimises sum_i w_i (n_i . (R x_i R~ + t) - d_i)^2,
+// d_i = n_i . q_i, over R <- exp(omega) R, t <- t + tau, in frames centred on the weighted
+// src mean c (dst following the motion), stopping per problem when
+// |omega| + |tau| / L <= tol (L: the reference's RMS anchor radius). Outputs r, t, the
+// iterations, converged, the information matrix H (6 x 6) and the squared residuals at
+// the result, both evaluated in the frame where the motion maps c onto itself.
+// A step whose damped normal matrix is not positive definite is not taken (the problem is
+// then degenerate; the reference's LU step differs there, both report DEGENERATE).
+inline void point_to_plane(std::int64_t n, const double* x, const double* q, const double* nr,
+                           const double* w, const double* r0, const double* t0, int max_it,
+                           double tol, double* r, double* t, std::int64_t* iters, bool* conv,
+                           double* H, double* sq) {
+  double sw = 0, ca[3] = {0, 0, 0}, cb[3] = {0, 0, 0};
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double wi = w[i], d = nr[3 * i] * q[3 * i] + nr[3 * i + 1] * q[3 * i + 1] + nr[3 * i + 2] * q[3 * i + 2];
+    sw += wi;
+    for (int k = 0; k < 3; ++k) ca[k] += wi * x[3 * i + k], cb[k] += wi * nr[3 * i + k] * d;
+  }
+  if (!(sw > 0)) sw = 1.0;
+  for (int k = 0; k < 3; ++k) ca[k] /= sw, cb[k] /= sw;
+  double rad = 0;
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double* ni = nr + 3 * i;
+    const double d = ni[0] * (q[3 * i] - cb[0]) + ni[1] * (q[3 * i + 1] - cb[1]) + ni[2] * (q[3 * i + 2] - cb[2]);
+    const double e0 = x[3 * i] - ca[0], e1 = x[3 * i + 1] - ca[1], e2 = x[3 * i + 2] - ca[2];
+    rad += w[i] * (e0 * e0 + e1 * e1 + e2 * e2 + d * d);
+  }
+  double length = std::sqrt(rad / (2.0 * sw));
+  if (!(length > 0)) length = 1.0;
+  for (int k = 0; k < 4; ++k) r[k] = r0[k];
+  // dst centre: where the start motion takes c; t_c = 0 there
+  double rc[3], c2[3];
+  rotor::apply(r, ca, rc);
+  for (int k = 0; k < 3; ++k) c2[k] = rc[k] + t0[k];
+  double tc[3] = {0, 0, 0};
+  auto normal_eq = [&](double* h, double* g, double* s2, const double* cbf) {
+    for (int k = 0; k < 36; ++k) h[k] = 0;
+    for (int k = 0; k < 6; ++k) g[k] = 0;
+    for (std::int64_t i = 0; i < n; ++i) {
+      const double* ni = nr + 3 * i;
+      const double xc[3] = {x[3 * i] - ca[0], x[3 * i + 1] - ca[1], x[3 * i + 2] - ca[2]};
+      double y[3];
+      rotor::apply(r, xc, y);
+      const double dc = ni[0] * (q[3 * i] - cbf[0]) + ni[1] * (q[3 * i + 1] - cbf[1]) + ni[2] * (q[3 * i + 2] - cbf[2]);
+      const double res = ni[0] * (y[0] + tc[0]) + ni[1] * (y[1] + tc[1]) + ni[2] * (y[2] + tc[2]) - dc;
+      const double J[6] = {y[1] * ni[2] - y[2] * ni[1], y[2] * ni[0] - y[0] * ni[2], y[0] * ni[1] - y[1] * ni[0],
+                           ni[0], ni[1], ni[2]};
+      const double wi = w[i];
+      for (int a = 0; a < 6; ++a) {
+        g[a] += wi * J[a] * res;
+        for (int b = 0; b <= a; ++b) h[6 * a + b] += wi * J[a] * J[b];
+      }
+      if (s2) s2[i] = res * res;
+    }
+    for (int a = 0; a < 6; ++a)
+      for (int b = a + 1; b < 6; ++b) h[6 * a + b] = h[6 * b + a];
+  };
+  double h[36], g[6];
+  *iters = 0;
+  *conv = false;
+  for (int it = 0; it < max_it && !*conv; ++it) {
+    normal_eq(h, g, nullptr, c2);
+    double tr = 0;
+    for (int k = 0; k < 6; ++k) tr += h[7 * k];
+    const double damp = 1e-12 * tr + 1e-300;
+    for (int k = 0; k < 6; ++k) h[7 * k] += damp;
+    double step[6], mg[6];
+    for (int k = 0; k < 6; ++k) mg[k] = -g[k];
+    if (!la::cholesky_solve<6>(h, mg, step)) {
+      *iters += 1;
+      break;
+    }
+    double dr[4], nrm[4];
+    rotor::exp(step, dr, -0.5);
+    rotor::mul(dr, r, nrm);
+    const double inv = 1.0 / std::sqrt(nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2] + nrm[3] * nrm[3]);
+    for (int k = 0; k < 4; ++k) r[k] = nrm[k] * inv;
+    for (int k = 0; k < 3; ++k) tc[k] += step[3 + k];
+    const double size = std::sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2]) +
+                        std::sqrt(step[3] * step[3] + step[4] * step[4] + step[5] * step[5]) / length;
+    *iters += 1;
+    *conv = size <= tol;
+  }
+  // back to the original frames, then the information matrix where t_c = 0
+  rotor::apply(r, ca, rc);
+  for (int k = 0; k < 3; ++k) t[k] = tc[k] + c2[k] - rc[k];
+  for (int k = 0; k < 3; ++k) c2[k] = rc[k] + t[k], tc[k] = 0.0;
+  normal_eq(H, g, sq, c2);
+  if (r[0] < 0)
+    for (int k = 0; k < 4; ++k) r[k] = -r[k];
 }
 
 }  // namespace motor
