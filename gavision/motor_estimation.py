@@ -735,6 +735,10 @@ def point_to_plane_steps(src: Array, planes: Array, weights: Array, rotor: Array
     (..., P), start (rotor (..., 4), translation (..., 3)); returns (rotor, translation,
     Gauss-Newton iterations)."""
     xp = namespace(src, planes)
+    nat = motor_native.point_to_plane(src, planes[..., :3] * planes[..., 3:], planes[..., :3],
+                                      weights, rotor, translation, max_iterations, tol)
+    if nat is not None:  # the C++ Gauss-Newton (dst points n d lie on the planes)
+        return nat[0], nat[1], nat[2]
     sol = _solve(xp, {"point_to_plane": (src, planes, weights)}, "l2", 1.0, max_iterations, tol,
                  init=(rotor, translation))
     return sol["r"], sol["t"], sol["iters"]
