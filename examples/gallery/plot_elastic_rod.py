@@ -1,18 +1,22 @@
-"""
+r"""
 The rotor equation of a static elastic rod
 ==========================================
 
 A Kirchhoff rod under a constant internal couple ``C = I m``: its material frame along
 the arclength λ is a rotor R(λ) (e1 the tangent, e2 and e3 the section's principal axes),
-and with a linear constitutive law of stiffness map II,
+and with a linear constitutive law of stiffness map :math:`\mathbb{I}`,
 
-    dR/dλ = -1/2 R Ω_B,    Ω_B = II⁻¹ (R~ C R),    dx/dλ = R e1 R~.
+.. math::
+
+    \frac{dR}{d\lambda} = -\tfrac12 R\, \Omega_B, \qquad
+    \Omega_B = \mathbb{I}^{-1} (\tilde R C R), \qquad
+    \frac{dx}{d\lambda} = R e_1 \tilde R.
 
 This is Kirchhoff's kinetic analogy: ``R~ C R`` obeys Euler's equations of a free rigid
-body with inertia II, so the energy density ½ (R~ C R)·Ω_B is conserved along the rod.
+body with inertia :math:`\mathbb{I}`, so the energy density ½ (R~ C R)·Ω_B is conserved along the rod.
 :func:`gavision.integrate_rotor_ode` integrates the rotor equation by RK4 on the
-unnormalised even element ψ (products of even elements only), and reports how far |ψ|
-drifts from 1; the centre line is the integral of the tangent. The model and its
+unnormalised even element ψ (products of even elements only), and reports how far the
+norm of ψ drifts from 1; the centre line is the integral of the tangent. The model and its
 checks live in ``examples/elastic_rod.py`` (Doran & Lasenby, *Geometric Algebra for
 Physicists*, section 6.3); this page runs it and draws it.
 """
@@ -24,7 +28,11 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # examples/
+try:
+    HERE = Path(__file__).resolve().parent
+except NameError:  # sphinx-gallery runs the script in its own folder, without __file__
+    HERE = Path.cwd()
+sys.path.insert(0, str(HERE.parent))  # examples/
 from elastic_rod import solve_rod  # noqa: E402
 
 steps = 1000

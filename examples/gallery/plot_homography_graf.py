@@ -24,7 +24,11 @@ import numpy as np
 
 import gavision as gv
 
-DATA = Path(__file__).resolve().parents[2] / "benchmarks" / "data" / "graf"
+try:
+    HERE = Path(__file__).resolve().parent
+except NameError:  # sphinx-gallery runs the script in its own folder, without __file__
+    HERE = Path.cwd()
+DATA = HERE.parents[1] / "benchmarks" / "data" / "graf"
 scale = 0.5  # half resolution keeps SIFT fast; H is rescaled below
 img1 = cv2.imread(str(DATA / "graf1.png"), cv2.IMREAD_GRAYSCALE)
 img3 = cv2.imread(str(DATA / "graf3.png"), cv2.IMREAD_GRAYSCALE)

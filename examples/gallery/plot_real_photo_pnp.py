@@ -25,7 +25,11 @@ import numpy as np
 
 import gavision as gv
 
-DATA = Path(__file__).resolve().parents[1] / "data"
+try:
+    HERE = Path(__file__).resolve().parent
+except NameError:  # sphinx-gallery runs the script in its own folder, without __file__
+    HERE = Path.cwd()
+DATA = HERE.parent / "data"
 obj = cv2.imread(str(DATA / "box.png"), cv2.IMREAD_GRAYSCALE)
 scene = cv2.imread(str(DATA / "box_in_scene.png"), cv2.IMREAD_GRAYSCALE)
 sift = cv2.SIFT_create()

@@ -26,7 +26,11 @@ import numpy as np
 
 import gavision as gv
 
-DATA = Path(__file__).resolve().parents[1] / "data"
+try:
+    HERE = Path(__file__).resolve().parent
+except NameError:  # sphinx-gallery runs the script in its own folder, without __file__
+    HERE = Path.cwd()
+DATA = HERE.parent / "data"
 PATTERN, SQUARE_MM = (9, 6), 25.0
 board = np.zeros((PATTERN[0] * PATTERN[1], 3), np.float32)
 board[:, :2] = np.mgrid[0 : PATTERN[0], 0 : PATTERN[1]].T.reshape(-1, 2) * SQUARE_MM

@@ -1,11 +1,13 @@
-"""
+r"""
 Training through the rigid fit: learned correspondence weights (torch)
 ======================================================================
 
 A small MLP looks at each 3D-3D correspondence and outputs a weight in (0, 1); the
 weighted least-squares rigid fit
 
-    (R, t) = argmin Σ_i w_i |dst_i − (R src_i R~ + t)|²
+.. math::
+
+    (R, t) = \arg\min \sum_i w_i \left|\mathrm{dst}_i - (R\, \mathrm{src}_i \tilde R + t)\right|^2
 
 is a layer of the network (:func:`gavision.autograd.estimate_rigid`), and the loss is the
 pose error against the ground truth, ``|R − R_gt|²_F + |t − t_gt|²``, back-propagated
@@ -27,7 +29,11 @@ import torch
 from gavision import autograd as ga
 from gavision.optim.implicit import rotor_to_matrix
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # examples/
+try:
+    HERE = Path(__file__).resolve().parent
+except NameError:  # sphinx-gallery runs the script in its own folder, without __file__
+    HERE = Path.cwd()
+sys.path.insert(0, str(HERE.parent))  # examples/
 from train_weights import WeightNet, _problems, pose_loss, rotation_errors  # noqa: E402
 
 torch.manual_seed(0)

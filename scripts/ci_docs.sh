@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# Documentation CI: install the [docs] extra, then ruff, mypy, the doctests (docstrings and
+# the doctested pages) and the Sphinx build with warnings as errors (gallery included).
+# Run from anywhere: bash scripts/ci_docs.sh. Assumes gavision is importable (pip install -e
+# ., as .ci/run does, or an in-place build with PYTHONPATH set); about 4-5 minutes on 2 cores.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+export MPLBACKEND=Agg PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"
+step() { printf '\n== %s (%s)\n' "$1" "$(date +%T)"; }
+
+step "install the [docs] extra"
+if [ "${GAVISION_DOCS_SKIP_INSTALL:-0}" != 1 ]; then
+  # the extra's packages only (gavision itself is installed, or on PYTHONPATH)
+  python - <<'PY' > /tmp/gavision_docs_reqs.txt
+import tomllib
+print("\n".join(tomllib.load(open("pyproject.toml", "rb"))["project"]["optional-dependencies"]["docs"]))
+PY
+  python -m pip install -q -r /tmp/gavision_docs_reqs.txt
+fi
+
+step "ruff"
+ruff check .
+
+step "mypy"
+mypy
+
+step "doctests: docstrings"
+python -m pytest -q -p no:cacheprovider --import-mode=importlib --doctest-modules gavision
+
+step "doctests: primer, conventions, migration guides"
+python -m pytest -q -p no:cacheprovider --doctest-glob="*.md" -o doctest_optionflags=ELLIPSIS \
+  docs/primer.md docs/conventions.md docs/migration
+
+step "sphinx -W (API reference and gallery)"
+rm -rf docs/_build docs/api/generated docs/auto_examples
+python -m sphinx -W -q -b html docs docs/_build/html
+test -f docs/_build/html/index.html
+n_png=$(find docs/_build/html/_images -name 'sphx_glr_plot_*.png' | wc -l)
+echo "gallery figures: $n_png"
+test "$n_png" -ge 7
+step "docs CI passed"
