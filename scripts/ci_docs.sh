@@ -21,8 +21,10 @@ fi
 step "ruff"
 ruff check .
 
-step "mypy"
-mypy
+step "mypy (in the background, reported below)"
+mkdir -p build
+mypy > build/mypy.log 2>&1 &
+mypy_pid=$!
 
 step "doctests: docstrings"
 python -m pytest -q -p no:cacheprovider --import-mode=importlib --doctest-modules gavision
@@ -38,4 +40,8 @@ test -f docs/_build/html/index.html
 n_png=$(find docs/_build/html/_images -name 'sphx_glr_plot_*.png' | wc -l)
 echo "gallery figures: $n_png"
 test "$n_png" -ge 7
+step "mypy"
+rc=0; wait "$mypy_pid" || rc=$?
+cat build/mypy.log
+test "$rc" -eq 0
 step "docs CI passed"

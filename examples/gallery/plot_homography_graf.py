@@ -69,7 +69,8 @@ print(f"transfer error against H1to3p over the image: median {np.median(gt_err):
 
 # %%
 # The warped overlay: graf1 warped by H into graf3's frame (magenta) over graf3 (green).
-# Grey where they agree.
+# Grey where they agree: over the whole wall. The coloured fringes at the bottom are the
+# parts of graf1 that are not on the wall's plane, which no homography can map.
 warped = cv2.warpPerspective(img1, H, (img3.shape[1], img3.shape[0]))
 mask = cv2.warpPerspective(np.ones_like(img1), H, (img3.shape[1], img3.shape[0])) > 0
 overlay = np.dstack([warped, img3, warped]).astype(float) / 255
@@ -85,6 +86,8 @@ axes[1].plot(x3[inl, 0], x3[inl, 1], "g.", ms=2)
 axes[1].plot(x3[~inl, 0], x3[~inl, 1], "r.", ms=2)
 frame = transfer(H, np.array([[0, 0], [w, 0], [w, h], [0, h], [0, 0]], float))
 axes[1].plot(frame[:, 0], frame[:, 1], "y-", lw=1.5)
+axes[1].set_xlim(0, img3.shape[1] - 1)
+axes[1].set_ylim(img3.shape[0] - 1, 0)
 axes[1].set_title("graf3 with graf1's frame under H")
 axes[2].imshow(overlay)
 axes[2].set_title("warp(graf1, H) (magenta) over graf3 (green)")
