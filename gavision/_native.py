@@ -70,6 +70,14 @@ def set_num_threads(n: int) -> None:
     """Threads used by native batched kernels above their size threshold (default 1).
 
     Single problems and small batches never spawn threads.
+
+    Examples
+    --------
+    >>> import gavision as gv
+    >>> gv.set_num_threads(2)
+    >>> gv.get_num_threads()
+    2
+    >>> gv.set_num_threads(1)
     """
     global _num_threads
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:

@@ -157,6 +157,15 @@ class Multivector:
     and torch operands gives torch (see :mod:`gavision._backend`). ``a == b`` compares
     values exactly (same batch shape and every component equal) and returns a bool;
     use :meth:`allclose` for tolerances.
+
+    Examples
+    --------
+    >>> from gavision import I, e1, e2, e12
+    >>> print(e1 * e2, "|", e2 * e1, "|", e12 * e12, "|", I * e1)
+    e12 | -e12 | -1 | e23
+    >>> v = Multivector.from_vector([1.0, 2.0, 3.0])
+    >>> print(v ^ e1, "|", v | e1)
+    3 e31 - 2 e12 | 1
     """
 
     components: Array
@@ -603,6 +612,15 @@ def reflect(a: Any, n: Any) -> Any:
 
     a : (..., 3) array or Multivector;  n : (..., 3) array or vector Multivector.
     Returns the type of ``a``: (broadcast(...), 3) array or Multivector.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import e3, reflect
+    >>> np.round(reflect(np.array([1.0, 2.0, 3.0]), np.array([0.0, 0.0, 2.0])), 12) + 0.0
+    array([ 1.,  2., -3.])
+    >>> print(reflect(e3, e3))
+    -e3
     """
     nvec = n.vector if isinstance(n, Multivector) else n
     if isinstance(a, Multivector):

@@ -57,6 +57,15 @@ def pad_batch(
     Raises:
         ShapeError: empty groups, groups of different lengths B, a problem whose arrays
         disagree on N_b, or arrays that are not 2-D.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> (src, dst), w = pad_batch([np.ones((2, 3)), np.ones((3, 3))],
+    ...                           [np.ones((2, 3)), np.ones((3, 3))])
+    >>> src.shape, w
+    ((2, 3, 3), array([[1., 1., 0.],
+           [1., 1., 1.]]))
     """
     if not groups:
         raise ShapeError("groups: expected at least one sequence of arrays")

@@ -292,6 +292,15 @@ def integrate_rotor_ode(
     Raises:
         ShapeError, OptionError, NonFiniteError, DTypeError as
         :func:`integrate_angular_velocity`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> spin = lambda t, psi: np.array([0.0, 0.0, 1.0])   # constant body rate about e3
+    >>> traj = integrate_rotor_ode(spin, Rotor.identity(), np.linspace(0.0, np.pi / 2, 51))
+    >>> np.round(traj.rotors[-1].apply([1.0, 0.0, 0.0]), 8) + 0.0
+    array([0., 1., 0.])
     """
     _check_frame_method(frame, "rk4")
     left = frame == "space"
@@ -429,6 +438,15 @@ def frenet_frame(points: Array, u: Any = None) -> FrenetFrame:
     Raises:
         ShapeError (points not (..., T, 3) with T >= 5, u not (T,)), OptionError (u not
         increasing), NonFiniteError.  Straight pieces are flagged ``valid == False``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> u = np.linspace(0.0, 2 * np.pi, 201)
+    >>> helix = np.stack([np.cos(u), np.sin(u), 0.5 * u], axis=-1)   # radius 1, pitch 0.5
+    >>> fr = frenet_frame(helix, u)
+    >>> round(float(np.median(fr.curvature)), 3), round(float(np.median(fr.torsion)), 3)
+    (0.8, 0.4)
     """
     p = as_float(points, "points")
     check_last_dim(p, "points", 3, min_ndim=2)

@@ -203,6 +203,14 @@ def lie_path(r0: Rotor, r1: Rotor, t: Any) -> Rotor:
 
     Returns:
         Rotor, batch ``broadcast(B0, B1, S)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> r0, r1 = Rotor.identity(), Rotor.from_rotvec([np.pi / 2, 0.0, 0.0])
+    >>> np.round(lie_path(r0, r1, 0.5).as_rotvec(), 12) + 0.0
+    array([0.78539816, 0.        , 0.        ])
     """
     a = _components(r0, "r0")
     b = _components(r1, "r1")
@@ -226,6 +234,14 @@ def midpoint(r0: Rotor, r1: Rotor) -> Rotor:
 
     Returns:
         Rotor, batch ``broadcast(B0, B1)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> m = midpoint(Rotor.identity(), Rotor.from_rotvec([0.0, 1.0, 0.0]))
+    >>> np.round(m.as_rotvec(), 12) + 0.0
+    array([0. , 0.5, 0. ])
     """
     a = _components(r0, "r0")
     b = _components(r1, "r1")
@@ -321,6 +337,17 @@ class Slerp:
 
     Calling ``slerp_obj(t)`` with ``t`` of shape ``S`` (scalar allowed) returns a Rotor of
     batch shape ``(..., *S)``; OptionError (a ValueError) if any t is out of range.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> keys = Rotor.from_rotvec([[0.0, 0.0, 0.0], [0.0, 0.0, np.pi / 2]])
+    >>> s = Slerp([0.0, 1.0], keys)
+    >>> np.round(s(0.5).as_rotvec(), 12) + 0.0
+    array([0.        , 0.        , 0.78539816])
+    >>> s([0.0, 0.25, 1.0]).shape
+    (3,)
     """
 
     def __init__(self, times: Any, rotors: Rotor | None = None, *,
@@ -524,6 +551,17 @@ class RotorSpline:
     Raises:
         ShapeError, OptionError, NonFiniteError as :class:`Slerp`; OptionError for an
         order other than 0, 1, 2.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> keys = Rotor.from_rotvec([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 1.0]])
+    >>> spline = RotorSpline([0.0, 1.0, 2.0], keys)
+    >>> bool(np.allclose(spline([0.0, 1.0, 2.0]).as_matrix(), keys.as_matrix()))
+    True
+    >>> spline([0.5, 1.5], 1).shape    # angular rate (..., 3)
+    (2, 3)
     """
 
     # scipy RotationSpline's class attributes (the defaults of max_iter and tol)
@@ -671,6 +709,18 @@ class PoseSpline:
     ``(..., *S, 3)``); order 1 -> (body angular rate, translational velocity), each
     ``(..., *S, 3)``; order 2 -> (angular acceleration, translational acceleration).
     With ``rotation="slerp"`` the rate is piecewise constant and the acceleration is 0.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> rotors = Rotor.from_rotvec([[0.0, 0.0, 0.0], [0.0, 0.0, 0.5], [0.0, 0.0, 1.0]])
+    >>> spline = PoseSpline([0.0, 1.0, 2.0], rotors, [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0],
+    ...                                               [2.0, 0.0, 0.0]])
+    >>> R, t = spline([0.5, 1.5])
+    >>> R.shape, np.round(t, 12) + 0.0
+    ((2,), array([[0.5, 0. , 0. ],
+           [1.5, 0. , 0. ]]))
     """
 
     def __init__(self, times: Any, rotors: Rotor | Pose, translations: Any = None, *,

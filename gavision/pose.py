@@ -111,6 +111,16 @@ class Pose:
     ``P2 * P1`` composes (P1 first); ``P.inv()`` inverts (R~, -R~ t R);
     ``P.apply(x)`` / ``P >> x`` maps points (..., 3). Construction validates (finite,
     (..., 3)) and broadcasts the two batch shapes.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> P = Pose(Rotor.from_rotvec([0.0, 0.0, np.pi / 2]), [1.0, 0.0, 0.0])
+    >>> np.round(P.apply([1.0, 0.0, 0.0]), 12) + 0.0
+    array([1., 1., 0.])
+    >>> np.round((P.inv() * P).apply([3.0, 4.0, 5.0]), 12) + 0.0
+    array([3., 4., 5.])
     """
 
     rotor: Rotor
@@ -241,6 +251,16 @@ class Similarity:
     scale (...) > 0, finite; rotor and translation as in :class:`Pose`.
     Composition: (S2 S1) = (s2 s1, R2 R1, s2 R2 t1 R2~ + t2); inverse
     (1/s, R~, -R~ t R / s).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> S = Similarity(2.0, Rotor.identity(), [0.0, 0.0, 1.0])
+    >>> np.round(S.apply([1.0, 1.0, 1.0]), 12)
+    array([2., 2., 3.])
+    >>> np.round(S.inv().apply(S.apply([1.0, 1.0, 1.0])), 12)
+    array([1., 1., 1.])
     """
 
     scale: Array

@@ -1295,6 +1295,13 @@ def exp(B: Any) -> Rotor:
     exact Jacobian, and sin/cos come from tan(|B|/2). Returns a :class:`Rotor` of batch
     shape (...), in B's library / device / dtype. Raises ``ShapeError`` / ``DTypeError``
     / ``NonFiniteError`` for bad input.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> R = exp(-np.array([0.0, 0.0, np.pi / 2]) / 2)   # B = -theta n / 2
+    >>> np.round(R.apply([1.0, 0.0, 0.0]), 12) + 0.0
+    array([0., 1., 0.])
     """
     v = _bivector_array(B, "B")
     check_finite(v, "B")
@@ -1318,6 +1325,15 @@ def log(R: Any, *, as_multivector: bool = False) -> Any:
     the result is the bivector Multivector B (components (..., 8)) instead of (..., 3).
     An array is validated like ``Rotor(R)``: non-finite raises ``NonFiniteError``, all
     zero ``NotUnitError`` (zero is no rotor; it has no logarithm).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> R = Rotor.from_rotvec([0.0, 0.0, 1.0])
+    >>> np.round(log(R), 12) + 0.0
+    array([ 0. ,  0. , -0.5])
+    >>> bool(np.allclose(exp(log(R)).components, R.components))
+    True
     """
     if isinstance(R, Multivector):
         c = R.as_rotor().components

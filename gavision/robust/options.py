@@ -98,6 +98,16 @@ class RansacOptions:
         max_round_elements: cap (array elements) on a round's problems x hypotheses x
             candidates x points, default 2**22 (the residuals themselves are scored in
             smaller cache-sized blocks).
+
+    Examples
+    --------
+    >>> opts = RansacOptions(threshold=2.0, seed=0)
+    >>> opts.threshold, opts.seed
+    (2.0, 0)
+    >>> RansacOptions.from_dict({"threshold": 2.0, "treshold": 3.0})  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    gavision.errors.OptionError: ...
     """
 
     threshold: float | None = None
