@@ -493,6 +493,18 @@ def map_estimator(name: str, *args: Any, **kwargs: Any) -> Any:
             without ``RansacOptions.problem_offset``. ShapeError: an input without a batch
             axis, or batch shapes that do not broadcast. Errors of the estimator itself
             on structural misuse (probed on one problem when the graph is built).
+
+    Examples
+    --------
+    >>> import dask.array as da
+    >>> import numpy as np
+    >>> import gavision.dask as gd
+    >>> a = da.from_array(np.random.default_rng(1).normal(size=(6, 10, 3)), chunks=(3, 10, 3))
+    >>> est = gd.map_estimator("estimate_rotation", a, a)
+    >>> est.rotor.shape, bool(est.success.all().compute(scheduler="synchronous"))
+    ((6,), True)
+    >>> "estimate_rigid" in gd.estimators()
+    True
     """
     if name not in _SPECS:
         raise OptionError(f"name: no Dask twin for {name!r}; known: {', '.join(_SPECS)}")
@@ -562,6 +574,22 @@ def compute(result: Any, **kwargs: Any) -> Any:
 
     ``kwargs`` go to ``dask.compute`` (e.g. ``scheduler=``); with a
     ``distributed.Client`` active it runs on that cluster.
+
+    Examples
+    --------
+    >>> import dask.array as da
+    >>> import numpy as np
+    >>> import gavision as gv
+    >>> import gavision.dask as gd
+    >>> src = np.random.default_rng(0).normal(size=(8, 20, 3))
+    >>> dst = gv.Rotor.from_rotvec([0.1, 0.2, 0.3]).apply(src) + 1.0     # t = (1, 1, 1)
+    >>> est = gd.estimate_rigid(da.from_array(src, chunks=(4, 20, 3)),
+    ...                         da.from_array(dst, chunks=(4, 20, 3)))
+    >>> type(est).__name__, type(est.success).__name__                   # lazy fields
+    ('RigidEstimate', 'Array')
+    >>> res = gd.compute(est, scheduler="synchronous")
+    >>> bool(res.success.all()), np.round(res.translation[0], 6) + 0.0
+    (True, array([1., 1., 1.]))
     """
     dask, _ = _dask()
     if result in _PACKED:
