@@ -54,7 +54,6 @@ def _continuation_indent(line: str) -> int:
 
 def _escape_text(text: str) -> str:
     """Escape | and stray * in a run of text that holds no literal spans."""
-    text = text.replace("\\", "\\\\") if False else text  # backslashes are kept as written
     text = text.replace("|", r"\|")
     # '*' that does not open emphasis: one followed by space / digit / ')' or preceded by a
     # word character or ')' (products such as R*x, (..., *S), "*groups" in prose).
