@@ -37,6 +37,24 @@ step "sphinx -W (API reference and gallery)"
 rm -rf docs/_build docs/api/generated docs/auto_examples
 python -m sphinx -W -q -b html docs docs/_build/html
 test -f docs/_build/html/index.html
+python - <<'PY'
+# every public name has its API entry in the built site
+import importlib
+from pathlib import Path
+html = Path("docs/_build/html/api")
+missing = []
+for modname in ("gavision", "gavision.cv", "gavision.colmap", "gavision.dask"):
+    mod = importlib.import_module(modname)
+    page = (html / f"{modname}.html").read_text()
+    for name in mod.__all__:
+        obj = getattr(mod, name)
+        documented = (html / "generated" / f"{modname}.{name}.html").exists() if (
+            isinstance(obj, type) or callable(obj)) else f'id="{modname}.{name}"' in page
+        if not documented:
+            missing.append(f"{modname}.{name}")
+print(f"API reference: {'all public names present' if not missing else missing}")
+raise SystemExit(1 if missing else 0)
+PY
 n_png=$(find docs/_build/html/_images -name 'sphx_glr_plot_*.png' | wc -l)
 echo "gallery figures: $n_png"
 test "$n_png" -ge 7
