@@ -66,6 +66,12 @@ _LAZY: dict[str, str] = {
     "estimate_absolute_pose": "absolute_pose",
     "refine_absolute_pose": "absolute_pose",
     "AbsolutePoseEstimate": "absolute_pose",
+    # rigs and unknown focal length
+    "Rig": "generalized",
+    "estimate_generalized_absolute_pose": "generalized",
+    "estimate_absolute_pose_focal": "generalized",
+    "GeneralizedAbsolutePoseEstimate": "results",
+    "FocalPoseEstimate": "results",
     # two-view
     "estimate_relative_pose": "two_view",
     "refine_relative_pose": "two_view",
@@ -137,6 +143,11 @@ __all__ = [
     "estimate_absolute_pose",
     "refine_absolute_pose",
     "AbsolutePoseEstimate",
+    "Rig",
+    "estimate_generalized_absolute_pose",
+    "estimate_absolute_pose_focal",
+    "GeneralizedAbsolutePoseEstimate",
+    "FocalPoseEstimate",
     "ransac",
     "RansacOptions",
     "RansacReport",
@@ -177,6 +188,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from .algebra import GradeError, I, Multivector, e1, e2, e3, e12, e23, e31, reflect
     from .pose import Pose, Similarity
     from .camera import Camera, as_camera
+    from .generalized import Rig, estimate_absolute_pose_focal, estimate_generalized_absolute_pose
+    from .results import FocalPoseEstimate, GeneralizedAbsolutePoseEstimate
     from .integrate import (
         FrenetFrame,
         RotorTrajectory,

@@ -32,6 +32,8 @@ Model = Any
 
 __all__ = [
     "AbsolutePoseEstimate",
+    "FocalPoseEstimate",
+    "GeneralizedAbsolutePoseEstimate",
     "RansacReport",
     "RansacResult",
     "RigidEstimate",
@@ -252,3 +254,42 @@ class AbsolutePoseEstimate:
     def cam_from_world(self) -> Pose:
         """The same :class:`~gavision.Pose` under COLMAP's name."""
         return Pose.from_estimate(self)
+
+
+@dataclass(frozen=True, eq=False)
+class GeneralizedAbsolutePoseEstimate(AbsolutePoseEstimate):
+    """Result of :func:`gavision.estimate_generalized_absolute_pose`: the fields of
+    :class:`AbsolutePoseEstimate` for the rig's pose, ``rotor`` / ``translation`` being
+    rig_from_world (x_rig = R X R~ + t), and
+
+    Attributes:
+        covariance: (6, 6) covariance of the pose over (d theta, d t): the rotation
+            perturbed on the left, R <- exp(d theta) R (d theta a rotation vector, radians),
+            the translation in world units; sigma^2 (J^T J)^-1 at the optimum over the
+            inliers, sigma^2 = sum r^2 / (2 n - 6) (pixels^2). Zeros where undefined
+            (failure, 2 n <= 6).
+    """
+
+    covariance: Array = field(default=None, kw_only=True)
+
+    @property
+    def rig_from_world(self) -> Pose:
+        """The rig's pose as a :class:`~gavision.Pose`: x_rig = R X R~ + t."""
+        return Pose.from_estimate(self)
+
+
+@dataclass(frozen=True, eq=False)
+class FocalPoseEstimate(AbsolutePoseEstimate):
+    """Result of :func:`gavision.estimate_absolute_pose_focal`: the fields of
+    :class:`AbsolutePoseEstimate` (cam_from_world) and
+
+    Attributes:
+        focal: () focal length in pixels (square pixels, the given principal point).
+        covariance: (6, 6) covariance of the pose over (d theta, d t) (as
+            :class:`GeneralizedAbsolutePoseEstimate`), the focal marginalised out.
+        focal_variance: () variance of the focal (pixels^2).
+    """
+
+    covariance: Array = field(default=None, kw_only=True)
+    focal: Array = field(default=None, kw_only=True)
+    focal_variance: Array = field(default=None, kw_only=True)

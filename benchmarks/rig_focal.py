@@ -1,0 +1,118 @@
+"""Rigs and unknown focal length: gavision vs PoseLib and pycolmap, accuracy and time, one run.
+
+    PYTHONPATH=. python benchmarks/rig_focal.py [--seeds 10]
+
+Generalized absolute pose: 4 cameras, N = 200, 1 px noise, 0 / 25 / 50 / 75 % outliers,
+gavision ``estimate_generalized_absolute_pose`` vs PoseLib
+``estimate_generalized_absolute_pose`` (both 4 px threshold). Unknown focal: N = 100, 1 px,
+0 / 30 / 50 % outliers, gavision ``estimate_absolute_pose_focal`` vs pycolmap
+``estimate_and_refine_absolute_pose`` (estimate + refine focal; PoseLib has only the
+minimal ``p4pf``, no robust entry point).
+Medians over seeds: rotation error (deg), focal error (relative), time per call (ms).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+import gavision as gv  # noqa: E402
+from test_generalized import _focal_scene, _rig, _scene  # noqa: E402
+
+
+def _rot_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1))))
+
+
+def _timed(f):
+    t0 = time.perf_counter()
+    out = f()
+    return out, (time.perf_counter() - t0) * 1e3
+
+
+def rig_rows(seeds: int) -> list[str]:
+    import poselib
+
+    rows = ["| outliers | gavision rot err (deg) | PoseLib rot err | gavision ms | PoseLib ms | gavision success |",
+            "|---:|---:|---:|---:|---:|---:|"]
+    for frac in (0.0, 0.25, 0.5, 0.75):
+        ge, pe, gt, pt, gs = [], [], [], [], []
+        for seed in range(seeds):
+            rng = np.random.default_rng(1000 + seed)
+            rig = _rig(rng)
+            u, idx, X, R, t = _scene(rng, rig, 200, noise=1.0, outliers=frac)
+            est, ms = _timed(lambda: gv.estimate_generalized_absolute_pose(
+                u, idx, X, rig, ransac=gv.RansacOptions(threshold=4.0, seed=seed)))
+            ge.append(_rot_deg(np.asarray(est.rotor.as_matrix()), R))
+            gt.append(ms)
+            gs.append(bool(est.success))
+            Rj, tj = rig._matrices()
+            exts = []
+            for j in range(rig.num_cameras):
+                e = poselib.CameraPose()
+                e.R, e.t = Rj[j], tj[j]
+                exts.append(e)
+            cams = [{"model": "PINHOLE", "width": 640, "height": 480, "params": [600, 600, 320, 240]}] * rig.num_cameras
+            p2 = [u[idx == j] for j in range(rig.num_cameras)]
+            p3 = [X[idx == j] for j in range(rig.num_cameras)]
+            (pose, _), ms = _timed(lambda: poselib.estimate_generalized_absolute_pose(
+                p2, p3, exts, cams, {"max_reproj_error": 4.0}, {}))
+            pe.append(_rot_deg(pose.R, R))
+            pt.append(ms)
+        rows.append(f"| {frac:.0%} | {np.median(ge):.4f} | {np.median(pe):.4f} | {np.median(gt):.1f} | "
+                    f"{np.median(pt):.1f} | {np.mean(gs):.0%} |")
+    return rows
+
+
+def focal_rows(seeds: int) -> list[str]:
+    import pycolmap
+
+    rows = ["| outliers | gavision focal err | pycolmap focal err | gavision rot err (deg) | pycolmap rot err | gavision ms | pycolmap ms |",
+            "|---:|---:|---:|---:|---:|---:|---:|"]
+    for frac in (0.0, 0.3, 0.5):
+        gf, pf, gr, pr, gt, pt = [], [], [], [], [], []
+        for seed in range(seeds):
+            rng = np.random.default_rng(2000 + seed)
+            u, X, R, t = _focal_scene(rng, 100, noise=1.0, outliers=frac)
+            est, ms = _timed(lambda: gv.estimate_absolute_pose_focal(
+                u, X, [320, 240], ransac=gv.RansacOptions(threshold=4.0, seed=seed)))
+            gf.append(abs(float(est.focal) - 900) / 900)
+            gr.append(_rot_deg(np.asarray(est.rotor.as_matrix()), R))
+            gt.append(ms)
+            cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=640, height=480, params=[500.0, 320, 240])
+            eo = pycolmap.AbsolutePoseEstimationOptions()
+            eo.estimate_focal_length = True
+            eo.ransac.max_error = 4.0
+            ro = pycolmap.AbsolutePoseRefinementOptions()
+            ro.refine_focal_length = True
+            out, ms = _timed(lambda: pycolmap.estimate_and_refine_absolute_pose(u, X, cam, eo, ro))
+            pt.append(ms)
+            if out is None:
+                pf.append(np.inf)
+                pr.append(np.inf)
+            else:
+                pf.append(abs(cam.params[0] - 900) / 900)
+                pr.append(_rot_deg(out["cam_from_world"].rotation.matrix(), R))
+        rows.append(f"| {frac:.0%} | {np.median(gf):.2e} | {np.median(pf):.2e} | {np.median(gr):.4f} | "
+                    f"{np.median(pr):.4f} | {np.median(gt):.1f} | {np.median(pt):.1f} |")
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=10)
+    a = ap.parse_args()
+    print("Generalized absolute pose, 4 cameras, N = 200, 1 px, threshold 4 px (medians over seeds)")
+    print("\n".join(rig_rows(a.seeds)))
+    print("\nUnknown focal, N = 100, 1 px, threshold 4 px, f = 900 px")
+    print("\n".join(focal_rows(a.seeds)))
+
+
+if __name__ == "__main__":
+    main()
