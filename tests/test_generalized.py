@@ -297,3 +297,24 @@ def test_focal_covariance_monte_carlo():
     assert np.all(np.abs(np.diag(emp) / np.diag(pred)[:6] - 1) < 0.10)
     emp_f = np.var(fn)
     assert abs(emp_f / (pred[6, 6] * 900.0 ** 2) - 1) < 0.10
+
+
+def test_rig_covariance_matches_pycolmap():
+    """pycolmap's covariance of rig_from_world (l2 refinement) is ours with the rotation in
+    quaternion-tangent units (half the rotation vector): D C D, D = diag(1/2, 1/2, 1/2, 1, 1, 1)."""
+    pycolmap = pytest.importorskip("pycolmap")
+    rng = np.random.default_rng(1)
+    rig = _rig(rng)
+    u, idx, X, _, _ = _scene(rng, rig, 200, noise=1.0)
+    Rj, tj = rig._matrices()
+    cams = [pycolmap.Camera(model="PINHOLE", width=640, height=480, params=[600, 600, 320, 240]) for _ in range(4)]
+    cfr = [pycolmap.Rigid3d(pycolmap.Rotation3d(Rj[j]), tj[j]) for j in range(4)]
+    opts = pycolmap.RANSACOptions()
+    opts.max_error = 4.0
+    ref = pycolmap.AbsolutePoseRefinementOptions()
+    ref.loss_function_scale = 1e6  # effectively l2
+    out = pycolmap.estimate_and_refine_generalized_absolute_pose(u, X, idx.tolist(), cfr, cams, opts, ref,
+                                                                return_covariance=True)
+    est = gv.estimate_generalized_absolute_pose(u, idx, X, rig)
+    D = np.diag([0.5, 0.5, 0.5, 1, 1, 1])
+    np.testing.assert_allclose(np.diag(out["covariance"]), np.diag(D @ est.covariance @ D), rtol=0.05)
