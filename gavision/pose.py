@@ -26,7 +26,7 @@ True
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -108,6 +108,15 @@ class Pose:
     rotor : :class:`~gavision.Rotor`, batch shape (...).
     translation : (..., 3) array, in the rotor's library.
 
+    covariance : optional (..., 6, 6) covariance over (d theta, d t) (keyword-only): the
+        rotation perturbed on the left, R <- exp(d theta) R (d theta a rotation vector in
+        radians), the translation additively, t <- t + d t (the convention of the
+        estimators' ``covariance``). Composition and inversion propagate it to first
+        order (independent factors): for C = A * B,
+        Sigma_C = J_A Sigma_A J_A^T + J_B Sigma_B J_B^T with
+        J_A = [[I, 0], [-[R_A t_B]x, I]] and J_B = [[R_A, 0], [0, R_A]]; for the inverse
+        J = [[-R^T, 0], [-R^T [t]x, -R^T]]. ``None`` means exactly known.
+
     ``P2 * P1`` composes (P1 first); ``P.inv()`` inverts (R~, -R~ t R);
     ``P.apply(x)`` / ``P >> x`` maps points (..., 3). Construction validates (finite,
     (..., 3)) and broadcasts the two batch shapes.
@@ -115,6 +124,7 @@ class Pose:
 
     rotor: Rotor
     translation: Array
+    covariance: Array | None = field(default=None, kw_only=True)
 
     __array_ufunc__ = None
 
@@ -122,6 +132,21 @@ class Pose:
         r, t = _pair(self.rotor, self.translation, "translation")
         object.__setattr__(self, "rotor", r)
         object.__setattr__(self, "translation", t)
+        if self.covariance is not None:
+            xp = namespace(t)
+            c = as_float(self.covariance, "covariance") if not is_torch(t) else self.covariance
+            c = xp.asarray(c, dtype=t.dtype) if not is_torch(t) else c.to(t.dtype)
+            if c.ndim < 2 or tuple(c.shape[-2:]) != (6, 6):
+                raise ShapeError(f"covariance: expected shape (..., 6, 6), got {tuple(c.shape)}")
+            check_finite(c, "covariance")
+            shape = tuple(t.shape[:-1])
+            if tuple(c.shape[:-2]) != shape:
+                try:
+                    c = xp.broadcast_to(c, shape + (6, 6))
+                except (ValueError, RuntimeError):
+                    raise ShapeError(f"covariance: batch shape {tuple(c.shape[:-2])} does not match the "
+                                     f"pose's {shape}") from None
+            object.__setattr__(self, "covariance", c)
 
     # ---- structure ---------------------------------------------------------------
     @property
@@ -133,7 +158,8 @@ class Pose:
         return len(self.rotor)
 
     def __getitem__(self, index: Any) -> Pose:
-        return Pose(self.rotor[index], self.translation[_index(index)])
+        cov = None if self.covariance is None else self.covariance[_index(index)]
+        return Pose(self.rotor[index], self.translation[_index(index)], covariance=cov)
 
     def __repr__(self) -> str:
         return f"Pose(shape={self.shape},\n rotor={self.rotor.components!r},\n translation={self.translation!r})"
@@ -177,9 +203,10 @@ class Pose:
     @classmethod
     def from_estimate(cls, est: Any) -> Pose:
         """The pose of an estimate with ``rotor`` and ``translation`` fields
-        (:class:`~gavision.RigidEstimate`, :class:`~gavision.AbsolutePoseEstimate`)."""
+        (:class:`~gavision.RigidEstimate`, :class:`~gavision.AbsolutePoseEstimate`), with
+        its ``covariance`` when the estimate has one."""
         try:
-            return cls(est.rotor, est.translation)
+            return cls(est.rotor, est.translation, covariance=getattr(est, "covariance", None))
         except AttributeError:
             raise DTypeError(
                 f"est: expected a result with rotor and translation, got {type(est).__name__}"
@@ -211,12 +238,32 @@ class Pose:
         """Composition (self * other applies other first), batch shapes broadcast."""
         if not isinstance(other, Pose):
             return NotImplemented
-        return Pose(self.rotor * other.rotor, self.rotor.apply(other.translation) + self.translation)
+        tb = self.rotor.apply(other.translation)
+        cov = None
+        if self.covariance is not None or other.covariance is not None:
+            xp = namespace(tb)
+            RA = self.rotor.as_matrix()
+            ZA = xp.zeros_like(RA)
+            eye = xp.broadcast_to(xp.eye(3, dtype=RA.dtype), RA.shape)
+            cov = 0
+            if self.covariance is not None:
+                JA = _blocks(xp, eye, ZA, -_skew(xp, tb), eye)
+                cov = cov + JA @ self.covariance @ xp.matrix_transpose(JA)
+            if other.covariance is not None:
+                JB = _blocks(xp, RA, ZA, ZA, RA)
+                cov = cov + JB @ other.covariance @ xp.matrix_transpose(JB)
+        return Pose(self.rotor * other.rotor, tb + self.translation, covariance=cov)
 
     def inv(self) -> Pose:
-        """The inverse x -> R~ (x - t) R."""
+        """The inverse x -> R~ (x - t) R (its covariance propagated, see the class)."""
         r = self.rotor.inv()
-        return Pose(r, -r.apply(self.translation))
+        cov = None
+        if self.covariance is not None:
+            xp = namespace(self.translation)
+            Rt = r.as_matrix()
+            J = _blocks(xp, -Rt, xp.zeros_like(Rt), -(Rt @ _skew(xp, self.translation)), -Rt)
+            cov = J @ self.covariance @ xp.matrix_transpose(J)
+        return Pose(r, -r.apply(self.translation), covariance=cov)
 
     def apply(self, points: Array, inverse: bool = False) -> Array:
         """R x R~ + t for points (..., 3) (or R~ (x - t) R if ``inverse``)."""
@@ -339,6 +386,19 @@ class Similarity:
 
     def __rshift__(self, points: Array) -> Array:
         return self.apply(points)
+
+
+def _skew(xp: Any, v: Array) -> Array:
+    """[v]x (..., 3, 3): [v]x w = v x w."""
+    z = xp.zeros_like(v[..., 0])
+    x, y, w = v[..., 0], v[..., 1], v[..., 2]
+    return xp.stack([xp.stack([z, -w, y], axis=-1), xp.stack([w, z, -x], axis=-1),
+                     xp.stack([-y, x, z], axis=-1)], axis=-2)
+
+
+def _blocks(xp: Any, a: Array, b: Array, c: Array, d: Array) -> Array:
+    """[[a, b], [c, d]] (..., 6, 6) from four (..., 3, 3) blocks."""
+    return xp.concat([xp.concat([a, b], axis=-1), xp.concat([c, d], axis=-1)], axis=-2)
 
 
 def _match_points(points: Any, like: Array) -> Array:

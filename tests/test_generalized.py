@@ -318,3 +318,54 @@ def test_rig_covariance_matches_pycolmap():
     est = gv.estimate_generalized_absolute_pose(u, idx, X, rig)
     D = np.diag([0.5, 0.5, 0.5, 1, 1, 1])
     np.testing.assert_allclose(np.diag(out["covariance"]), np.diag(D @ est.covariance @ D), rtol=0.05)
+
+
+# ------------------------------------------------------------------------------ Pose covariance
+def _perturb(P, d):
+    """exp(d) P in the covariance's convention: R <- exp(d theta) R, t <- t + d t."""
+    return gv.Pose(gv.Rotor.from_rotvec(d[..., :3]) * P.rotor, np.asarray(P.translation) + d[..., 3:])
+
+
+def _delta(P, Q):
+    """(d theta, d t) with P = exp(d) Q."""
+    dth = np.asarray((P.rotor * Q.rotor.inv()).as_rotvec())
+    return np.concatenate([dth, np.asarray(P.translation) - np.asarray(Q.translation)], -1)
+
+
+def test_pose_covariance_propagates_through_compose_and_inverse():
+    rng = np.random.default_rng(4)
+    A = gv.Pose(gv.Rotor.from_rotvec(rng.normal(0, 1, 3)), rng.normal(0, 2, 3))
+    B = gv.Pose(gv.Rotor.from_rotvec(rng.normal(0, 1, 3)), rng.normal(0, 2, 3))
+    LA = rng.normal(0, 1e-3, (6, 6))
+    LB = rng.normal(0, 1e-3, (6, 6))
+    SA, SB = LA @ LA.T, LB @ LB.T
+    Ac = gv.Pose(A.rotor, A.translation, covariance=SA)
+    Bc = gv.Pose(B.rotor, B.translation, covariance=SB)
+    C = Ac * Bc
+    Ai = Ac.inv()
+    # Monte Carlo of the first-order rule (small covariances: linearisation exact to ~1e-3)
+    M = 20000
+    dA = rng.multivariate_normal(np.zeros(6), SA, M)
+    dB = rng.multivariate_normal(np.zeros(6), SB, M)
+    Cs = _perturb(gv.Pose(gv.Rotor(np.broadcast_to(A.rotor.components, (M, 4))), np.broadcast_to(A.translation, (M, 3))), dA) * \
+        _perturb(gv.Pose(gv.Rotor(np.broadcast_to(B.rotor.components, (M, 4))), np.broadcast_to(B.translation, (M, 3))), dB)
+    C0 = A * B
+    emp = np.cov(_delta(Cs, gv.Pose(gv.Rotor(np.broadcast_to(C0.rotor.components, (M, 4))), np.broadcast_to(C0.translation, (M, 3)))).T)
+    np.testing.assert_allclose(np.diag(emp), np.diag(C.covariance), rtol=0.05)
+    Ais = _perturb(gv.Pose(gv.Rotor(np.broadcast_to(A.rotor.components, (M, 4))), np.broadcast_to(A.translation, (M, 3))), dA).inv()
+    A0i = A.inv()
+    emp_i = np.cov(_delta(Ais, gv.Pose(gv.Rotor(np.broadcast_to(A0i.rotor.components, (M, 4))), np.broadcast_to(A0i.translation, (M, 3)))).T)
+    np.testing.assert_allclose(np.diag(emp_i), np.diag(Ai.covariance), rtol=0.05)
+    # inverse twice gives the covariance back; exact poses stay exact
+    np.testing.assert_allclose(Ai.inv().covariance, SA, rtol=1e-9, atol=1e-18)
+    assert (A * B).covariance is None
+    with pytest.raises(ShapeError, match="covariance"):
+        gv.Pose(A.rotor, A.translation, covariance=np.eye(5))
+
+
+def test_estimate_pose_carries_covariance():
+    rng = np.random.default_rng(0)
+    rig = _rig(rng, 2)
+    u, idx, X, _, _ = _scene(rng, rig, 40, noise=0.5)
+    est = gv.estimate_generalized_absolute_pose(u, idx, X, rig)
+    np.testing.assert_array_equal(est.rig_from_world.covariance, est.covariance)
