@@ -57,13 +57,13 @@ import array_api_compat
 import numpy as np
 
 from ._backend import as_floats, check_finite, eps
-from .camera import Camera, as_camera
+from .camera import Camera, as_camera, param_block
 from .errors import NotUnitError, OptionError, ShapeError
 from .losses import check_loss
 from .metrics import noise_ratio
 from .optim.lm_pose import finish_pose, lm_pose, project_batch, refine_pose
 from .kernels.dispatch import native_for
-from .optim.native_pose import native_camera, native_estimate_pose, native_refine_pose
+from .optim.native_pose import native_estimate_pose, native_refine_pose
 from .optim import compiled, implicit
 from .pose import Pose
 from .results import AbsolutePoseEstimate
@@ -96,11 +96,22 @@ METHODS = ("auto", "p3p", "oi")
 # input handling
 # --------------------------------------------------------------------------------------------
 def _prepare(points2d: Any, points3d: Any, weights: Any) -> tuple[Array, Array, Array, tuple]:
+    """Shapes, dtypes and the weights checked; the points' finiteness is left to the native
+    kernel's input pass or to :func:`_reference_inputs` (``w`` None when not given)."""
     u, X, w, _, batch = correspondences(
         points2d, points3d, names=("points2d", "points3d"), dims=(2, 3), weights=weights,
-        min_points=3, what="absolute pose", default_weights=True,
+        min_points=3, what="absolute pose", finite=False,
     )
     return u, X, w, batch
+
+
+def _reference_inputs(u: Array, X: Array, w: Array | None, batch: tuple) -> Array:
+    """The reference path's remaining input checks: finite points, unit default weights."""
+    check_finite(u, "points2d")
+    check_finite(X, "points3d")
+    if w is None:
+        w = _ns(u).ones(batch + (int(u.shape[-2]),), dtype=u.dtype, device=_device(u))
+    return w
 
 
 def _device(x: Array) -> Any:
@@ -340,19 +351,21 @@ def refine_absolute_pose(
             loss_scale=loss_scale, max_iterations=max_iterations, tolerance=tolerance)
     u, X, w, batch = _prepare(points2d, points3d, weights)
     xp = _ns(u, X)
-    cam = as_camera(camera)
     R, t = _init_components(init, xp, u, batch)
+    nat = native_for(u, X, w, R, t)
+    params = param_block(camera) if nat is not None else None
+    if params is not None:  # the whole call in one native call (optim/native_pose.py)
+        est = native_refine_pose(nat, params, u, X, w, R, t, batch, loss=loss,
+                                 loss_scale=float(loss_scale), max_iterations=int(max_iterations),
+                                 tolerance=tolerance, scale_bounds=POSE_SCALE_BOUNDS)
+        return _with_noise(est, noise)
+    w = _reference_inputs(u, X, w, batch)
+    cam = as_camera(camera)
     k = scale_factors(X, bounds=POSE_SCALE_BOUNDS)  # world scale: pixels are invariant to X -> X / k, t -> t / k
     if k is not None:
         X, t = X / k[..., None, None], t / k[..., None]
-    nat = native_for(u, X, w, R, t) if native_camera(cam) else None
-    if nat is not None:  # the same LM in one native call (optim/native_pose.py)
-        est = native_refine_pose(nat, cam, u, X, w, R, t, batch, loss=loss,
-                                 loss_scale=float(loss_scale), max_iterations=int(max_iterations),
-                                 tolerance=tolerance)
-    else:
-        est = refine_pose(cam, u, X, w, R, t, loss=loss, loss_scale=loss_scale,
-                          max_iterations=max_iterations, tolerance=tolerance)
+    est = refine_pose(cam, u, X, w, R, t, loss=loss, loss_scale=loss_scale,
+                      max_iterations=max_iterations, tolerance=tolerance)
     est = _unscale(est, k)
     # post-solve verification: a small reprojection error proves nothing when the points
     # cannot fix the pose (every pose on a family fits coincident or collinear points)
@@ -467,6 +480,19 @@ def estimate_absolute_pose(
                                                 weights=weights)
         return _with_noise(est, noise)
     u, X, w, batch = _prepare(points2d, points3d, weights)
+    n = int(u.shape[-2])
+    if n == 3 or method == "p3p" or (method == "auto" and refine):
+        # the whole call (input pass, rescaling, P3P + LM, post-solve checks, the wider
+        # search) in one native call
+        nat = native_for(u, X, w)
+        params = param_block(camera) if nat is not None else None
+        if params is not None:
+            est = native_estimate_pose(
+                nat, params, u, X, w, batch, refine=refine and n > 3, loss=loss,
+                loss_scale=float(loss_scale), max_iterations=int(max_iterations),
+                scale_bounds=POSE_SCALE_BOUNDS, retry_px=_RETRY_PX, retry_points=_RETRY_POINTS)
+            return _with_noise(est, noise)
+    w = _reference_inputs(u, X, w, batch)
     cam = as_camera(camera)
     # scale-invariant numerics: pixels do not change under X -> X / k, t -> t / k, so a
     # 1e-200 or 1e200 scene is solved as a unit one (k a power of two: exact)
@@ -482,24 +508,6 @@ def _estimate(u: Array, X: Array, w: Array, batch: tuple, cam: Any, method: str,
     """Body of :func:`estimate_absolute_pose` on checked, scale-normalised arrays."""
     xp = _ns(u, X)
     n = int(u.shape[-2])
-    if n == 3 or method == "p3p" or (method == "auto" and refine):
-        # the native kernel runs the P3P initialisation (+ LM), and N = 3, in one call
-        nat = native_for(u, X, w) if native_camera(cam) else None
-        if nat is not None:
-            est = native_estimate_pose(nat, cam, u, X, w, batch, refine=refine and n > 3,
-                                       loss=loss, loss_scale=float(loss_scale),
-                                       max_iterations=int(max_iterations))
-            if n == 3:
-                return est
-            # the same post-solve checks as the reference path below
-            few = (distinct_points(X, w) < 4) & (est.status == int(Status.OK))
-            if bool(xp.any(few)):
-                st = xp.where(few, int(Status.DEGENERATE), est.status)
-                est = dataclasses.replace(est, status=st, success=st == int(Status.OK))
-            if refine:
-                est = _wider_search(cam, u, X, w, est, loss, float(loss_scale), max_iterations)
-            return est
-    xp = _ns(u, X)
     y = cam.unproject(u)
     dev = _device(u)
     zeros_i = xp.zeros(batch, dtype=xp.int64, device=dev)

@@ -181,28 +181,13 @@ class Camera:
             NonFiniteError: NaN or infinity in ``K`` or ``dist``.
             OptionError: ``K`` has skew, its last row is not (0, 0, 1), or a zero focal length.
         """
-        k = np.asarray(_to_numpy_float(K, "K"))
-        if k.shape != (3, 3):
-            raise ShapeError(f"K: expected shape (3, 3), got {k.shape}")
-        if not np.all(np.isfinite(k)):
-            raise NonFiniteError("K: contains NaN or infinity")
-        tol = SKEW_TOLERANCE * max(abs(k[0, 0]), abs(k[1, 1]))
-        if (abs(k[2, 0]) > SKEW_TOLERANCE or abs(k[2, 1]) > SKEW_TOLERANCE or k[2, 2] != 1
-                or abs(k[1, 0]) > tol):
-            raise OptionError(
-                f"K: expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {k.tolist()}"
-            )
-        if abs(k[0, 1]) > tol:
-            raise OptionError(
-                f"K: skew K[0, 1] = {k[0, 1]} exceeds SKEW_TOLERANCE * focal = {tol:.3g}; "
-                "skewed pixels are not supported"
-            )
+        fx, fy, cx, cy = _k_entries(K)
         coeffs = _parse_dist(dist)
         return cls(
-            fx=k[0, 0],
-            fy=k[1, 1],
-            cx=k[0, 2],
-            cy=k[1, 2],
+            fx=fx,
+            fy=fy,
+            cx=cx,
+            cy=cy,
             **dict(zip(_DIST_NAMES, coeffs)),
             width=width,
             height=height,
@@ -359,6 +344,8 @@ class Camera:
         reproject onto the image. The small tangential, thin-prism and tilt terms are
         ignored.
         """
+        if not (self.k1 or self.k2 or self.k3 or self.k4 or self.k5 or self.k6):
+            return math.inf  # r radial(r^2) = r: no critical point, no pole
         P = np.polynomial.polynomial
         num = [0.0, 1.0, 0.0, self.k1, 0.0, self.k2, 0.0, self.k3]  # r a(r^2)
         den = [1.0, 0.0, self.k4, 0.0, self.k5, 0.0, self.k6]  # b(r^2)
@@ -366,6 +353,21 @@ class Camera:
         roots = np.concatenate([_poly_roots(crit), _poly_roots(den)])
         ok = (np.abs(roots.imag) <= 1e-9 * np.abs(roots)) & (roots.real > 0)
         return float(roots.real[ok].min()) if ok.any() else math.inf
+
+    @cached_property
+    def _param_block(self) -> np.ndarray | None:
+        """The native kernels' parameter block (read-only float64 (13,): fx, fy, cx, cy, k1,
+        k2, p1, p2, k3, k4, k5, k6, max_radius), built once per camera; None for the models
+        the kernels do not implement (thin prism, tilted sensor). ``max_radius`` is only
+        computed for a camera with radial distortion."""
+        if self.is_thin_prism or self.is_tilted:
+            return None
+        rad = self.max_radius if (self.k1 or self.k2 or self.k3 or self.k4 or self.k5
+                                  or self.k6) else math.inf
+        p = np.array([self.fx, self.fy, self.cx, self.cy, self.k1, self.k2, self.p1, self.p2,
+                      self.k3, self.k4, self.k5, self.k6, rad], dtype=np.float64)
+        p.setflags(write=False)
+        return p
 
     @property
     def image_size(self) -> tuple[int, int] | None:
@@ -706,6 +708,65 @@ def as_camera(camera_or_K: Any, dist: Array | None = None) -> Camera:
         "pycolmap.Camera or a PoseLib camera dict, got "
         f"{type(camera_or_K).__name__}"
     )
+
+
+def param_block(camera_or_K: Any) -> np.ndarray | None:
+    """The native kernels' camera parameter block of anything :func:`as_camera` takes
+    (same errors), parsed once: a :class:`Camera` caches it, a 3x3 K (numpy, torch or
+    nested lists, no distortion) maps to a pinhole block without building a Camera.
+    None for models the kernels do not implement (thin prism, tilted sensor)."""
+    if isinstance(camera_or_K, Camera):
+        return camera_or_K._param_block
+    if isinstance(camera_or_K, (np.ndarray, list)) or is_torch(camera_or_K):
+        fx, fy, cx, cy = _k_entries(camera_or_K)
+        if fx == 0.0 or fy == 0.0:
+            raise OptionError(f"fx, fy: focal lengths must be non-zero, got fx={fx}, fy={fy}")
+        p = np.array([fx, fy, cx, cy, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, math.inf])
+        p.setflags(write=False)
+        return p
+    return as_camera(camera_or_K)._param_block
+
+
+_MATRIX_CAMERAS: dict[tuple, Camera] = {}  # camera_from_matrix's memo (bounded, FIFO)
+_MATRIX_CAMERAS_MAX = 64
+
+
+def camera_from_matrix(K: Any, dist: Any = None) -> Camera:
+    """:meth:`Camera.from_matrix` (same checks and errors) memoised on the values of ``K``
+    and ``dist``: a front end that is handed the same K and distortion on every call (as
+    ``cv2.solvePnP``'s arguments are) parses 9 + k numbers and gets the camera built the
+    first time, with its cached parameter block and ``max_radius``."""
+    k = _to_numpy_float(K, "K")
+    d = None if dist is None else _to_numpy_float(dist, "dist")
+    key = (k.shape, k.tobytes(), None if d is None else (d.shape, d.tobytes()))
+    cam = _MATRIX_CAMERAS.get(key)
+    if cam is None:
+        cam = Camera.from_matrix(k, d)
+        if len(_MATRIX_CAMERAS) >= _MATRIX_CAMERAS_MAX:
+            _MATRIX_CAMERAS.pop(next(iter(_MATRIX_CAMERAS)), None)
+        _MATRIX_CAMERAS[key] = cam
+    return cam
+
+
+def _k_entries(K: Any) -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) of a checked 3x3 intrinsic matrix (see :meth:`Camera.from_matrix`)."""
+    k = np.asarray(_to_numpy_float(K, "K"))
+    if k.shape != (3, 3):
+        raise ShapeError(f"K: expected shape (3, 3), got {k.shape}")
+    (k00, k01, k02), (k10, k11, k12), (k20, k21, k22) = k.tolist()
+    if not all(map(math.isfinite, (k00, k01, k02, k10, k11, k12, k20, k21, k22))):
+        raise NonFiniteError("K: contains NaN or infinity")
+    tol = SKEW_TOLERANCE * max(abs(k00), abs(k11))
+    if abs(k20) > SKEW_TOLERANCE or abs(k21) > SKEW_TOLERANCE or k22 != 1 or abs(k10) > tol:
+        raise OptionError(
+            f"K: expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], got {k.tolist()}"
+        )
+    if abs(k01) > tol:
+        raise OptionError(
+            f"K: skew K[0, 1] = {k01} exceeds SKEW_TOLERANCE * focal = {tol:.3g}; "
+            "skewed pixels are not supported"
+        )
+    return k00, k11, k02, k12
 
 
 def _to_numpy_float(x: Any, name: str) -> np.ndarray:

@@ -61,7 +61,7 @@ import numpy as np
 
 import gavision as gv
 
-from .camera import Camera
+from .camera import Camera, camera_from_matrix
 from .errors import OptionError, ShapeError
 from .rotor import Rotor
 from .cv_two_view import (  # two-view front ends
@@ -166,7 +166,7 @@ def _vec3(v: Any, name: str) -> np.ndarray:
 def _camera(cameraMatrix: Any, distCoeffs: Any) -> Camera:
     if distCoeffs is not None and np.size(distCoeffs) == 0:
         distCoeffs = None
-    return Camera.from_matrix(cameraMatrix, distCoeffs)
+    return camera_from_matrix(cameraMatrix, distCoeffs)  # parsed once per (K, dist) values
 
 
 def _flag(flags: Any) -> tuple[str, str, bool]:

@@ -72,23 +72,36 @@ def scene(rng, batch, n, cam, *, noise=0.5, planar=False, offset=0.0, depth=5.0)
     return u, X, R, t
 
 
+def _arr(a):
+    """None, or a C-contiguous array in its own float dtype (the kernels take both)."""
+    return None if a is None else np.ascontiguousarray(a)
+
+
 def estimate(u, X, cam, *, weights=None, refine=True, loss="l2", loss_scale=1.0,
-             max_iterations=100, threads=1):
-    f32 = u.dtype == np.float32
-    c = lambda a: None if a is None else np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
-    return native().pnp_estimate(c(u), c(X), c(weights), None, camera_params(cam), refine,
-                                 LOSS_CODES[loss], float(loss_scale), int(max_iterations), f32,
-                                 threads)
+             max_iterations=100, threads=1, with_flags=False):
+    """The native estimate_absolute_pose call: the 8 result fields (and the input flags)."""
+    from gavision.absolute_pose import _RETRY_POINTS, _RETRY_PX
+    from gavision.kernels.tuning import POSE_SCALE_BOUNDS
+
+    out, flags = native().pnp_estimate(
+        _arr(u), _arr(X), _arr(weights), camera_params(cam), refine, LOSS_CODES[loss],
+        float(loss_scale), int(max_iterations), *POSE_SCALE_BOUNDS, _RETRY_PX, _RETRY_POINTS,
+        threads)
+    return (out, flags) if with_flags else out
 
 
 def refine(u, X, cam, rotor, t, *, weights=None, loss="cauchy", loss_scale=1.0,
-           max_iterations=100, tolerance=None, threads=1):
-    f32 = u.dtype == np.float32
-    c = lambda a: None if a is None else np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
+           max_iterations=100, tolerance=None, threads=1, with_flags=False):
+    """The native refine_absolute_pose call: the 8 result fields (and the input flags)."""
+    from gavision.kernels.tuning import POSE_SCALE_BOUNDS
+
     tol = float("nan") if tolerance is None else float(tolerance)
-    return native().pnp_refine(c(u), c(X), c(weights), c(rotor), c(t), camera_params(cam),
-                               LOSS_CODES[loss], float(loss_scale), int(max_iterations), tol,
-                               f32, threads)
+    dt = np.asarray(u).dtype
+    out, flags = native().pnp_refine(
+        _arr(u), _arr(X), _arr(weights), _arr(np.asarray(rotor, dtype=dt)),
+        _arr(np.asarray(t, dtype=dt)), camera_params(cam), LOSS_CODES[loss], float(loss_scale),
+        int(max_iterations), tol, *POSE_SCALE_BOUNDS, threads)
+    return (out, flags) if with_flags else out
 
 
 def ransac(u, X, cam, opts, *, weights=None, quality=None, refine=True, threads=1,

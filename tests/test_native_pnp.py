@@ -188,12 +188,10 @@ def test_estimate_masks_zero_weights_offsets_and_degenerate():
     w[1, 3:] = 0.0  # three active points: INSUFFICIENT_WEIGHT
     X[2] = X[2, :1] + np.linspace(0, 1, 30)[:, None] * [1.0, 2.0, 3.0]  # collinear
     ref = estimate_absolute_pose(u, X, PINHOLE, weights=w)
-    # the entry point rescales the world by a power of two first (validation.scale_factors:
-    # pixels are invariant to X -> X / k, t -> t / k); the kernel gets the same input here
-    k = scale_factors(X, bounds=POSE_SCALE_BOUNDS)
-    out = list(estimate(u, X if k is None else X / k[..., None, None], PINHOLE, weights=w))
-    if k is not None:
-        out[1] = out[1] * k[..., None]
+    # both rescale the world by a power of two first (validation.scale_factors, and the
+    # kernel's input pass: pixels are invariant to X -> X / k, t -> t / k)
+    assert scale_factors(X, bounds=POSE_SCALE_BOUNDS) is not None
+    out = estimate(u, X, PINHOLE, weights=w)
     assert out[3][1] == Status.INSUFFICIENT_WEIGHT and out[3][2] == Status.DEGENERATE
     # world coordinates of 1e6: R X + t cancels six digits, so pixels (and the rmse) agree
     # to ~1e-16 * 1e6 * fx / z ~ 1e-7 px
@@ -231,15 +229,25 @@ def test_non_finite_inside_kernel_is_status_not_crash():
     X[0, 3] = np.nan
     u[1, 2] = np.inf
     X[2] = 1e300  # overflows inside the kernel
-    out = estimate(u, X, PINHOLE)
+    out, flags = estimate(u, X, PINHOLE, with_flags=True)
+    assert flags == 3  # points2d and points3d both flagged by the input pass
     rot, t, rmse, status = out[0], out[1], out[2], out[3]
     assert np.isfinite(rot).all() and np.isfinite(t).all()
     assert status[3] == Status.OK
     assert np.all(status[:3] != Status.OK)
-    assert status[0] == Status.NON_FINITE or status[0] != Status.OK
-    ref_out = refine(u, X, PINHOLE, rot, t)
+    assert status[0] == Status.NON_FINITE and status[1] == Status.NON_FINITE
+    ref_out, rflags = refine(u, X, PINHOLE, rot, t, with_flags=True)
+    assert rflags == 3
     assert np.isfinite(ref_out[0]).all() and np.isfinite(ref_out[1]).all()
     assert np.all(ref_out[3][:2] == Status.NON_FINITE)
+    # one bad problem fails the public call with the reference path's error
+    from gavision.errors import NonFiniteError
+
+    for fn in (absolute_pose.estimate_absolute_pose, estimate_absolute_pose):
+        with pytest.raises(NonFiniteError, match="^points3d"):
+            fn(u[[0, 3]], X[[0, 3]], PINHOLE)
+        with pytest.raises(NonFiniteError, match="^points2d"):
+            fn(u[[1, 3]], X[[1, 3]], PINHOLE)
 
 
 @pytest.mark.parametrize("cam", [PINHOLE, DISTORTED, RATIONAL], ids=["pinhole", "distorted", "rational"])
@@ -307,16 +315,17 @@ def test_malformed_calls_raise():
     cp = camera_params(PINHOLE)
     u = np.zeros((2, 5, 2))
     X = np.zeros((2, 5, 3))
+    rest = (1e-6, 1e6, 8.0, 8)
     with pytest.raises((ValueError, TypeError)):
-        mod.pnp_estimate(u, X[:1], None, None, cp, True, 0, 1.0, 10, False)
+        mod.pnp_estimate(u, X[:1], None, cp, True, 0, 1.0, 10, *rest)
     with pytest.raises((ValueError, TypeError)):
-        mod.pnp_estimate(u, X, None, None, cp[:5], True, 0, 1.0, 10, False)
+        mod.pnp_estimate(u, X, None, cp[:5], True, 0, 1.0, 10, *rest)
     with pytest.raises((ValueError, TypeError)):
-        mod.pnp_estimate(u, X, None, None, cp, True, 7, 1.0, 10, False)
+        mod.pnp_estimate(u, X, None, cp, True, 7, 1.0, 10, *rest)
     with pytest.raises((ValueError, TypeError)):
         mod.p3p(np.zeros((2, 3, 2)), np.zeros((2, 3, 3)), False, False, False)
     with pytest.raises((ValueError, TypeError)):
-        mod.pnp_refine(u, X, None, np.zeros((2, 3)), np.zeros((2, 3)), cp, 0, 1.0, 10, 1e-8, False)
+        mod.pnp_refine(u, X, None, np.zeros((2, 3)), np.zeros((2, 3)), cp, 0, 1.0, 10, 1e-8, 1e-6, 1e6)
 
 
 # ------------------------------------------------------------------ public entry points

@@ -6,7 +6,10 @@
 #include <nanobind/stl/tuple.h>
 
 #include <cmath>
+#include <atomic>
 #include <optional>
+#include <type_traits>
+#include <vector>
 #include <string>
 
 #include "gavision/bind.h"
@@ -23,7 +26,8 @@ void require(bool ok, const std::string& msg) {
   if (!ok) throw nb::value_error(msg.c_str());
 }
 
-void check_shape(const Arr& a, const char* name, std::size_t ndim, std::initializer_list<long> dims) {
+template <class A>
+void check_shape(const A& a, const char* name, std::size_t ndim, std::initializer_list<long> dims) {
   require(a.ndim() == ndim, std::string(name) + ": wrong number of dimensions");
   std::size_t k = 0;
   for (long d : dims) {
@@ -52,21 +56,26 @@ void run_batch(std::int64_t B, std::int64_t work, int num_threads, F&& f) {
   }
 }
 
+// The result fields of a batch; floating fields in the input's dtype T.
+template <class T>
 struct PoseArrays {
   std::size_t B, N;
-  double *rot, *t, *rmse, *weights;
+  T *rot, *t, *rmse, *weights;
   std::int64_t* status;
   std::int64_t *its, *ninl;
   bool* inl;
   PoseArrays(std::size_t B_, std::size_t N_) : B(B_), N(N_) {
-    rot = new double[B * 4]; t = new double[B * 3]; rmse = new double[B];
-    weights = new double[B * N]; status = new std::int64_t[B]; its = new std::int64_t[B];
+    rot = new T[B * 4]; t = new T[B * 3]; rmse = new T[B];
+    weights = new T[B * N]; status = new std::int64_t[B]; its = new std::int64_t[B];
     ninl = new std::int64_t[B]; inl = new bool[B * N];
   }
-  void put(std::size_t b, const gv::pnp::PoseOut& o) {
-    rot[4 * b] = o.rot.w; rot[4 * b + 1] = o.rot.b1; rot[4 * b + 2] = o.rot.b2; rot[4 * b + 3] = o.rot.b3;
-    t[3 * b] = o.t.x; t[3 * b + 1] = o.t.y; t[3 * b + 2] = o.t.z;
-    rmse[b] = o.rmse; status[b] = o.status; its[b] = o.iterations; ninl[b] = o.num_inliers;
+  // weights_d: the problem's final weights in double (written by the kernel)
+  void put(std::size_t b, const gv::pnp::PoseOut& o, const double* weights_d) {
+    rot[4 * b] = T(o.rot.w); rot[4 * b + 1] = T(o.rot.b1); rot[4 * b + 2] = T(o.rot.b2); rot[4 * b + 3] = T(o.rot.b3);
+    t[3 * b] = T(o.t.x); t[3 * b + 1] = T(o.t.y); t[3 * b + 2] = T(o.t.z);
+    rmse[b] = T(o.rmse); status[b] = o.status; its[b] = o.iterations; ninl[b] = o.num_inliers;
+    if (weights_d != nullptr)
+      for (std::size_t i = 0; i < N; ++i) weights[N * b + i] = T(weights_d[i]);
   }
   nb::tuple release() {
     return nb::make_tuple(gv::make_array(rot, {B, 4}), gv::make_array(t, {B, 3}), gv::make_array(rmse, {B}),
@@ -84,12 +93,104 @@ gv::pnp::LMSettings lm_settings(bool f32, int loss, double scale, int max_iterat
   return s;
 }
 
-void check_common(const Arr& u, const Arr& X, const OptArr& w, std::size_t& B, std::size_t& N) {
+template <class A>
+void check_common(const A& u, const A& X, const std::optional<A>& w, std::size_t& B, std::size_t& N) {
   require(u.ndim() == 3 && u.shape(2) == 2, "points2d: expected (B, N, 2)");
   B = u.shape(0);
   N = u.shape(1);
   check_shape(X, "points3d", 3, {static_cast<long>(B), static_cast<long>(N), 3});
   if (w) check_shape(*w, "weights", 2, {static_cast<long>(B), static_cast<long>(N)});
+}
+
+// pnp_estimate / pnp_refine: the whole public call per problem (pnp_estimate.h
+// estimate_pose_call / refine_pose_call) on arrays of one floating dtype T (float32 inputs
+// use the float32 tolerances; the numerics run in double). Returns the result fields
+// (floating ones in T) and the OR of the input flags over the batch (1: points2d, 2:
+// points3d hold NaN / infinity; then the call's results are meaningless).
+template <class T>
+void bind_calls(nb::module_& m) {
+  using A = In<T>;
+  using OptA = std::optional<A>;
+  constexpr bool f32 = std::is_same<T, float>::value;
+  m.def(
+      "pnp_estimate",
+      [](A u, A X, OptA w, Arr cam, bool refine, int loss, double scale, int max_iterations, double scale_lo,
+         double scale_hi, double retry_px, std::int64_t retry_points, int num_threads) {
+        std::size_t B, N;
+        check_common(u, X, w, B, N);
+        require(N >= 3, "points2d: need N >= 3");
+        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
+        require(retry_points >= 3, "retry_points: need >= 3");
+        const gv::pnp::CameraModel c = camera(cam, f32);
+        const gv::pnp::LMSettings lms = lm_settings(f32, loss, scale, max_iterations, NAN);
+        const gv::pnp::CallSettings cs{scale_lo, scale_hi, retry_px, retry_points};
+        PoseArrays<T> out(B, N);
+        std::atomic<int> flags{0};
+        const T *pu = u.data(), *pX = X.data(), *pw = w ? w->data() : nullptr;
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          gv::pnp::PnPScratch scr;
+          std::vector<double> wd(N);
+          int fl = 0;
+          for (std::int64_t b = b0; b < b1; ++b) {
+            int f = 0;
+            const gv::pnp::PoseOut o = gv::pnp::estimate_pose_call<T>(
+                c, pu + 2 * N * b, pX + 3 * N * b, pw ? pw + N * b : nullptr, static_cast<std::int64_t>(N), refine,
+                lms, cs, f32, scr, wd.data(), reinterpret_cast<uint8_t*>(out.inl + N * b), f);
+            fl |= f;
+            out.put(b, o, wd.data());
+          }
+          flags.fetch_or(fl);
+        };
+        run_batch(static_cast<std::int64_t>(B), static_cast<std::int64_t>(B * N), num_threads, body);
+        return nb::make_tuple(out.release(), flags.load());
+      },
+      nb::arg("points2d"), nb::arg("points3d"), nb::arg("weights").none(), nb::arg("camera"), nb::arg("refine"),
+      nb::arg("loss"), nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("scale_lo"), nb::arg("scale_hi"),
+      nb::arg("retry_px"), nb::arg("retry_points"), nb::arg("num_threads") = 0,
+      "estimate_absolute_pose (method p3p, no RANSAC) per row: ((rotor, translation, rmse, status, "
+      "num_iterations, weights, inliers, num_inliers), input flags).");
+
+  m.def(
+      "pnp_refine",
+      [](A u, A X, OptA w, A rot, A t, Arr cam, int loss, double scale, int max_iterations, double tolerance,
+         double scale_lo, double scale_hi, int num_threads) {
+        std::size_t B, N;
+        check_common(u, X, w, B, N);
+        check_shape(rot, "rotor", 2, {static_cast<long>(B), 4});
+        check_shape(t, "translation", 2, {static_cast<long>(B), 3});
+        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
+        const gv::pnp::CameraModel c = camera(cam, f32);
+        const gv::pnp::LMSettings lms = lm_settings(f32, loss, scale, max_iterations, tolerance);
+        gv::pnp::CallSettings cs;
+        cs.scale_lo = scale_lo;
+        cs.scale_hi = scale_hi;
+        PoseArrays<T> out(B, N);
+        std::atomic<int> flags{0};
+        const T *pu = u.data(), *pX = X.data(), *pw = w ? w->data() : nullptr, *pr = rot.data(), *pt = t.data();
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          gv::pnp::PnPScratch scr;
+          std::vector<double> wd(N);
+          int fl = 0;
+          for (std::int64_t b = b0; b < b1; ++b) {
+            const gv::pnp::Rot4 r0{double(pr[4 * b]), double(pr[4 * b + 1]), double(pr[4 * b + 2]), double(pr[4 * b + 3])};
+            const gv::pnp::V3 t0{double(pt[3 * b]), double(pt[3 * b + 1]), double(pt[3 * b + 2])};
+            int f = 0;
+            const gv::pnp::PoseOut o = gv::pnp::refine_pose_call<T>(
+                c, pu + 2 * N * b, pX + 3 * N * b, pw ? pw + N * b : nullptr, static_cast<std::int64_t>(N), r0, t0,
+                lms, cs, f32, scr, wd.data(), reinterpret_cast<uint8_t*>(out.inl + N * b), f);
+            fl |= f;
+            out.put(b, o, wd.data());
+          }
+          flags.fetch_or(fl);
+        };
+        run_batch(static_cast<std::int64_t>(B), static_cast<std::int64_t>(B * N), num_threads, body);
+        return nb::make_tuple(out.release(), flags.load());
+      },
+      nb::arg("points2d"), nb::arg("points3d"), nb::arg("weights").none(), nb::arg("rotor"), nb::arg("translation"),
+      nb::arg("camera"), nb::arg("loss"), nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("tolerance"),
+      nb::arg("scale_lo"), nb::arg("scale_hi"), nb::arg("num_threads") = 0,
+      "refine_absolute_pose per row: ((rotor, translation, rmse, status, num_iterations, weights, "
+      "inliers, num_inliers), input flags).");
 }
 
 }  // namespace
@@ -135,75 +236,14 @@ GV_BIND(pnp) {
       "P3P (Ding et al. 2023) per row: (rotors (B,4,4), translations (B,4,3), valid (B,4), "
       "mirror rotors (B or 0,4,4), mirror translations (B or 0,4,3)).");
 
-  m.def(
-      "pnp_estimate",
-      [](Arr u, Arr X, OptArr w, OptArr y, Arr cam, bool refine, int loss, double scale, int max_iterations,
-         bool f32, int num_threads) {
-        std::size_t B, N;
-        check_common(u, X, w, B, N);
-        require(N >= 3, "points2d: need N >= 3");
-        if (y) check_shape(*y, "bearings", 3, {static_cast<long>(B), static_cast<long>(N), 3});
-        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
-        const gv::pnp::CameraModel c = camera(cam, f32);
-        const gv::pnp::LMSettings lms = lm_settings(f32, loss, scale, max_iterations, NAN);
-        PoseArrays out(B, N);
-        const double *pu = u.data(), *pX = X.data(), *pw = w ? w->data() : nullptr, *py = y ? y->data() : nullptr;
-        auto body = [&](std::int64_t b0, std::int64_t b1) {
-          gv::pnp::PnPScratch scr;
-          for (std::int64_t b = b0; b < b1; ++b) {
-            const gv::pnp::PoseOut o = gv::pnp::estimate_pose(
-                c, pu + 2 * N * b, pX + 3 * N * b, pw ? pw + N * b : nullptr, py ? py + 3 * N * b : nullptr,
-                static_cast<std::int64_t>(N), refine, lms, f32, scr, out.weights + N * b, reinterpret_cast<uint8_t*>(out.inl + N * b));
-            out.put(b, o);
-          }
-        };
-        run_batch(static_cast<std::int64_t>(B), static_cast<std::int64_t>(B * N), num_threads, body);
-        return out.release();
-      },
-      nb::arg("points2d"), nb::arg("points3d"), nb::arg("weights").none(), nb::arg("bearings").none(),
-      nb::arg("camera"), nb::arg("refine"), nb::arg("loss"), nb::arg("loss_scale"), nb::arg("max_iterations"),
-      nb::arg("f32"), nb::arg("num_threads") = 0,
-      "estimate_absolute_pose (method p3p) per row: (rotor, translation, rmse, status, "
-      "num_iterations, weights, inliers, num_inliers).");
-
-  m.def(
-      "pnp_refine",
-      [](Arr u, Arr X, OptArr w, Arr rot, Arr t, Arr cam, int loss, double scale, int max_iterations,
-         double tolerance, bool f32, int num_threads) {
-        std::size_t B, N;
-        check_common(u, X, w, B, N);
-        check_shape(rot, "rotor", 2, {static_cast<long>(B), 4});
-        check_shape(t, "translation", 2, {static_cast<long>(B), 3});
-        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
-        const gv::pnp::CameraModel c = camera(cam, f32);
-        const gv::pnp::LMSettings lms = lm_settings(f32, loss, scale, max_iterations, tolerance);
-        PoseArrays out(B, N);
-        const double *pu = u.data(), *pX = X.data(), *pw = w ? w->data() : nullptr, *pr = rot.data(), *pt = t.data();
-        auto body = [&](std::int64_t b0, std::int64_t b1) {
-          gv::pnp::PnPScratch scr;
-          for (std::int64_t b = b0; b < b1; ++b) {
-            const gv::pnp::Rot4 r0{pr[4 * b], pr[4 * b + 1], pr[4 * b + 2], pr[4 * b + 3]};
-            const gv::pnp::V3 t0{pt[3 * b], pt[3 * b + 1], pt[3 * b + 2]};
-            const gv::pnp::PoseOut o = gv::pnp::refine_pose(
-                c, pu + 2 * N * b, pX + 3 * N * b, pw ? pw + N * b : nullptr, static_cast<std::int64_t>(N), r0, t0,
-                lms, scr, out.weights + N * b, reinterpret_cast<uint8_t*>(out.inl + N * b));
-            out.put(b, o);
-          }
-        };
-        run_batch(static_cast<std::int64_t>(B), static_cast<std::int64_t>(B * N), num_threads, body);
-        return out.release();
-      },
-      nb::arg("points2d"), nb::arg("points3d"), nb::arg("weights").none(), nb::arg("rotor"), nb::arg("translation"),
-      nb::arg("camera"), nb::arg("loss"), nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("tolerance"),
-      nb::arg("f32"), nb::arg("num_threads") = 0,
-      "refine_absolute_pose per row: (rotor, translation, rmse, status, num_iterations, weights, "
-      "inliers, num_inliers).");
+  bind_calls<double>(m);
+  bind_calls<float>(m);
 
   m.def(
       "pnp_reprojection_residuals",
       [](Arr u, Arr X, Arr rot, Arr t, Arr cam, bool f32) {
         std::size_t B, N;
-        check_common(u, X, std::nullopt, B, N);
+        check_common<Arr>(u, X, std::nullopt, B, N);
         check_shape(rot, "rotor", 2, {static_cast<long>(B), 4});
         check_shape(t, "translation", 2, {static_cast<long>(B), 3});
         const gv::pnp::CameraModel c = camera(cam, f32);

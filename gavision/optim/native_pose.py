@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from ..camera import Camera
+from ..camera import Camera, param_block
+from ..errors import NonFiniteError
 from ..results import AbsolutePoseEstimate, RansacReport
 from ..rotor import Rotor
 
@@ -39,23 +40,22 @@ def native_camera(cam: Camera) -> bool:
 
 def camera_params(cam: Camera) -> np.ndarray:
     """The 13 camera parameters the kernels take: fx, fy, cx, cy, k1, k2, p1, p2, k3, k4,
-    k5, k6 and ``Camera.max_radius`` (cached on the camera, a frozen value object, like
-    its ``max_radius``)."""
-    p = cam.__dict__.get("_native_params")
-    if p is None:
+    k5, k6 and ``Camera.max_radius`` (:func:`gavision.camera.param_block`, cached on the
+    camera)."""
+    p = param_block(cam)
+    if p is None:  # thin prism / tilt: the kernels ignore those terms
         p = np.array([cam.fx, cam.fy, cam.cx, cam.cy, cam.k1, cam.k2, cam.p1, cam.p2, cam.k3,
                       cam.k4, cam.k5, cam.k6, cam.max_radius], dtype=np.float64)
-        p.setflags(write=False)
-        cam.__dict__["_native_params"] = p
     return p
 
 
 class _IO:
     """Conversion of one call's arrays to C-contiguous float64 (B, ...) and back."""
 
-    __slots__ = ("torch", "batch", "B", "f32")
+    __slots__ = ("torch", "batch", "B", "f32", "keep")
 
-    def __init__(self, like: Array, batch: tuple):
+    def __init__(self, like: Array, batch: tuple, keep_dtype: bool = False):
+        self.keep = keep_dtype  # the kernel takes float32 / float64 as given
         self.torch = type(like) is not np.ndarray
         self.batch = batch
         B = 1
@@ -78,13 +78,16 @@ class _IO:
         if x.shape != full:
             x = np.broadcast_to(x, full)
         x = x.reshape((self.B,) + tail)
-        if x.dtype != np.float64 or not x.flags.c_contiguous:
+        if self.keep:
+            if not x.flags.c_contiguous:
+                x = np.ascontiguousarray(x)
+        elif x.dtype != np.float64 or not x.flags.c_contiguous:
             x = np.ascontiguousarray(x, dtype=np.float64)
         return x
 
     def out(self, x: np.ndarray, tail: tuple = (), floating: bool = True) -> Array:
         x = x.reshape(self.batch + tail)
-        if floating and self.f32:
+        if floating and self.f32 and x.dtype != np.float32:
             x = x.astype(np.float32)
         if self.torch:
             import torch
@@ -97,7 +100,7 @@ def _pose_result(io: _IO, n: int, rot, t, rmse, status, its, weights, inl, ninl,
                  report: RansacReport | None = None) -> AbsolutePoseEstimate:
     st = io.out(status, floating=False)
     return AbsolutePoseEstimate(
-        rotor=Rotor(io.out(rot, (4,))),
+        rotor=Rotor._unit(io.out(rot, (4,))),  # unit by construction (the kernel normalises)
         translation=io.out(t, (3,)),
         reprojection_rmse=io.out(rmse),
         success=st == 0,
@@ -110,29 +113,51 @@ def _pose_result(io: _IO, n: int, rot, t, rmse, status, its, weights, inl, ninl,
     )
 
 
-def native_estimate_pose(nat: Any, cam: Camera, u: Array, X: Array, w: Array | None, batch: tuple, *,
-                         refine: bool, loss: str, loss_scale: float,
-                         max_iterations: int) -> AbsolutePoseEstimate:
-    """estimate_absolute_pose with method "p3p" (and N = 3) on checked arrays (``w`` None:
-    unit weights)."""
-    io = _IO(u, batch)
+def _raise_flags(flags: int) -> None:
+    """The kernel's input flags (NaN / infinity found in its input pass) as the error the
+    reference path's checks raise."""
+    if flags & 1:
+        raise NonFiniteError("points2d: contains NaN or infinity")
+    if flags & 2:
+        raise NonFiniteError("points3d: contains NaN or infinity")
+
+
+def native_estimate_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Array | None,
+                         batch: tuple, *, refine: bool, loss: str, loss_scale: float,
+                         max_iterations: int, scale_bounds: tuple[float, float], retry_px: float,
+                         retry_points: int) -> AbsolutePoseEstimate:
+    """estimate_absolute_pose with method "p3p" (and N = 3), the whole call in one kernel
+    call (pnp_estimate.h ``estimate_pose_call``: input pass, power-of-two rescaling into
+    ``scale_bounds``, P3P + LM, distinct-point check, the wider search above ``retry_px``)
+    on shape-checked arrays (``w`` None: unit weights; NaN / infinity raise
+    :class:`NonFiniteError` naming the argument). ``params``: the camera's parameter block."""
+    io = _IO(u, batch, keep_dtype=True)
     n = int(u.shape[-2])
-    out = nat.pnp_estimate(io.arr(u, (n, 2)), io.arr(X, (n, 3)), io.arr(w, (n,)), None,
-                           camera_params(cam), bool(refine), LOSS_CODES[loss], float(loss_scale),
-                           int(max_iterations), io.f32)
+    out, flags = nat.pnp_estimate(io.arr(u, (n, 2)), io.arr(X, (n, 3)), io.arr(w, (n,)), params,
+                                  bool(refine), LOSS_CODES[loss], float(loss_scale),
+                                  int(max_iterations), float(scale_bounds[0]),
+                                  float(scale_bounds[1]), float(retry_px), int(retry_points))
+    if flags:
+        _raise_flags(flags)
     return _pose_result(io, n, *out)
 
 
-def native_refine_pose(nat: Any, cam: Camera, u: Array, X: Array, w: Array, R: Array, t: Array,
-                       batch: tuple, *, loss: str, loss_scale: float, max_iterations: int,
-                       tolerance: float | None) -> AbsolutePoseEstimate:
-    """refine_absolute_pose on checked arrays (R rotor components (..., 4), t (..., 3))."""
-    io = _IO(u, batch)
+def native_refine_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Array | None, R: Array,
+                       t: Array, batch: tuple, *, loss: str, loss_scale: float, max_iterations: int,
+                       tolerance: float | None,
+                       scale_bounds: tuple[float, float]) -> AbsolutePoseEstimate:
+    """refine_absolute_pose, the whole call in one kernel call (pnp_estimate.h
+    ``refine_pose_call``: input pass, rescaling, LM, collinear / distinct-point checks) on
+    shape-checked arrays (R rotor components (..., 4), t (..., 3) in the points' dtype)."""
+    io = _IO(u, batch, keep_dtype=True)
     n = int(u.shape[-2])
     tol = float("nan") if tolerance is None else float(tolerance)
-    out = nat.pnp_refine(io.arr(u, (n, 2)), io.arr(X, (n, 3)), io.arr(w, (n,)), io.arr(R, (4,)),
-                         io.arr(t, (3,)), camera_params(cam), LOSS_CODES[loss], float(loss_scale),
-                         int(max_iterations), tol, io.f32)
+    out, flags = nat.pnp_refine(io.arr(u, (n, 2)), io.arr(X, (n, 3)), io.arr(w, (n,)),
+                                io.arr(R, (4,)), io.arr(t, (3,)), params, LOSS_CODES[loss],
+                                float(loss_scale), int(max_iterations), tol,
+                                float(scale_bounds[0]), float(scale_bounds[1]))
+    if flags:
+        _raise_flags(flags)
     return _pose_result(io, n, *out)
 
 

@@ -245,6 +245,8 @@ inline bool collinear(const PnPData& D, bool f32) {
 // Scratch of one problem in component-major layout (reused across problems of a thread).
 struct PnPScratch {
   std::vector<double> X0, X1, X2, cu0, cu1, w, y;
+  std::vector<double> uin, Xin, win, wtmp;  // the problem's inputs in double (load_problem)
+  std::vector<uint8_t> itmp;
   PnPView view(const CameraModel& cam, const double* u, const double* X, const double* w_in,
                std::int64_t n) {
     X0.resize(n); X1.resize(n); X2.resize(n); cu0.resize(n); cu1.resize(n); w.resize(n);
@@ -361,6 +363,223 @@ inline PoseOut refine_pose(const CameraModel& cam, const double* u, const double
   if (!enough) st = INSUFFICIENT_WEIGHT;
   out.status = pnp_finish(cam, V, out.rot, out.t, out.rmse, st, lms.loss, lms.scale, weights_out,
                           inl_out, out.num_inliers);
+  return out;
+}
+
+
+// ---- the whole public call per problem: input pass, scale, solve, post-solve checks ----
+
+// Flags of the input pass (the Python layer raises NonFiniteError naming the argument).
+enum InputFlag : int { BAD_POINTS2D = 1, BAD_POINTS3D = 2 };
+
+// The one pass over a problem's inputs: copies them into double scratch (uin (N, 2),
+// Xin (N, 3), win (N), ones without weights), flags NaN / infinity, and returns max |X|.
+template <class T>
+inline int load_problem(const T* u, const T* X, const T* w, std::int64_t n, PnPScratch& s, double& mag) {
+  s.uin.resize(2 * n);
+  s.Xin.resize(3 * n);
+  s.win.resize(n);
+  double au = 0.0, ax = 0.0, m = 0.0;
+  for (std::int64_t i = 0; i < 2 * n; ++i) {
+    const double v = static_cast<double>(u[i]);
+    s.uin[i] = v;
+    au += v * 0.0;  // NaN iff some entry is NaN / infinite
+  }
+  for (std::int64_t i = 0; i < 3 * n; ++i) {
+    const double v = static_cast<double>(X[i]);
+    s.Xin[i] = v;
+    ax += v * 0.0;
+    m = std::max(m, std::fabs(v));
+  }
+  for (std::int64_t i = 0; i < n; ++i) s.win[i] = w ? static_cast<double>(w[i]) : 1.0;
+  mag = m;
+  return (au == 0.0 ? 0 : BAD_POINTS2D) | (ax == 0.0 ? 0 : BAD_POINTS3D);
+}
+
+// validation.scale_factors for one problem: the power of two k with X / k inside
+// [lo, hi] in magnitude (1 when it already is, or when all X are 0). Exact division.
+inline double pose_scale(double mag, double lo, double hi) {
+  if (!(mag > hi) && !(mag < lo && mag > 0.0)) return 1.0;
+  return std::ldexp(1.0, static_cast<int>(std::nearbyint(std::log2(mag))));
+}
+
+// validation.distinct_points: distinct world points among those of positive weight, up to 4.
+inline int distinct_points(const double* X, const double* w, std::int64_t n) {
+  const double* rep[4];
+  int cnt = 0;
+  for (std::int64_t i = 0; i < n && cnt < 4; ++i) {
+    if (!(w[i] > 0)) continue;
+    const double* p = X + 3 * i;
+    bool fresh = true;
+    for (int r = 0; r < cnt && fresh; ++r)
+      fresh = !(p[0] == rep[r][0] && p[1] == rep[r][1] && p[2] == rep[r][2]);
+    if (fresh) rep[cnt++] = p;
+  }
+  return cnt;
+}
+
+// absolute_pose._wider_search for one refined problem: P3P on every triplet of up to
+// `points` spread points, the candidate of least weighted squared pixel error (each
+// point's term clamped to `big`, non-finite ones counted as `big`) refined by LM; the new
+// pose replaces `out` where it succeeds with less than half the rmse.
+inline void wider_search(const CameraModel& cam, const double* u, const double* X, const double* w,
+                         std::int64_t n, const LMSettings& lms, bool f32, std::int64_t points,
+                         PnPScratch& scr, PoseOut& out, double* weights_out, uint8_t* inl_out) {
+  std::vector<std::int64_t> pts = subsample(n, points);
+  if (pts.empty())
+    for (std::int64_t i = 0; i < n; ++i) pts.push_back(i);
+  const std::size_t m = pts.size();
+  std::vector<double> yb(3 * m);
+  for (std::size_t j = 0; j < m; ++j) cam.unproject(u[2 * pts[j]], u[2 * pts[j] + 1], &yb[3 * j]);
+  const PnPView V = scr.view(cam, u, X, w, n);
+  const double big = f32 ? 1e30 : 1e300;
+  auto pixel_cost = [&](Rot4 rot, V3 t) {
+    const M3 M = rotor_to_matrix(rot);
+    double c = 0.0;
+    for (std::int64_t i = 0; i < n; ++i) {
+      const V3 xc = mul(M, V3{X[3 * i], X[3 * i + 1], X[3 * i + 2]}) + t;
+      double pu, pv;
+      cam.project(xc.x, xc.y, xc.z, pu, pv, nullptr);
+      const double du = pu - u[2 * i], dv = pv - u[2 * i + 1];
+      double sq = du * du + dv * dv;
+      sq = std::isfinite(sq) ? std::min(sq, big) : big;
+      c += sq * w[i];
+    }
+    return c;
+  };
+  double best = INFINITY;
+  bool have = false, ok0 = false;
+  Rot4 R0 = out.rot;
+  V3 t0 = out.t;
+  for (std::size_t a = 0; a < m; ++a)
+    for (std::size_t b = a + 1; b < m; ++b)
+      for (std::size_t c = b + 1; c < m; ++c) {
+        const std::size_t tri[3] = {a, b, c};
+        double yy[9], XX[9];
+        bool usable = true;
+        for (int k = 0; k < 3; ++k) {
+          const std::int64_t i = pts[tri[k]];
+          usable = usable && w[i] > 0;
+          for (int d = 0; d < 3; ++d) {
+            yy[3 * k + d] = yb[3 * tri[k] + d];
+            XX[3 * k + d] = X[3 * i + d];
+          }
+        }
+        P3PResult r;
+        p3p_solve(yy, XX, true, false, f32, r);
+        for (int s = 0; s < 4; ++s) {
+          Rot4 ro = r.rot[s];
+          V3 tr = r.tr[s];
+          if (!(std::isfinite(ro.w) && std::isfinite(ro.b1) && std::isfinite(ro.b2) && std::isfinite(ro.b3) &&
+                std::isfinite(tr.x) && std::isfinite(tr.y) && std::isfinite(tr.z))) {
+            ro = identity_rotor();
+            tr = V3{0, 0, 0};
+          }
+          const bool val = r.valid[s] && usable;
+          const double cost = val ? pixel_cost(ro, tr) : INFINITY;
+          ok0 = ok0 || val;
+          if (!have || cost < best) {  // argmin: the first of the least costs
+            best = cost;
+            R0 = ro;
+            t0 = tr;
+            have = true;
+          }
+        }
+      }
+  if (!ok0) {
+    R0 = out.rot;
+    t0 = out.t;
+  }
+  M3 R = rotor_to_matrix(normalize(R0));
+  V3 t = t0;
+  const LMOutcome o = lm_refine(cam, V, R, t, ok0, lms);
+  Rot4 rot1 = matrix_to_rotor(R);
+  double rmse1 = 0.0;
+  std::int64_t ninl1 = 0;
+  scr.wtmp.resize(n);
+  scr.itmp.resize(n);
+  const int32_t st1 = pnp_finish(cam, V, rot1, t, rmse1, o.converged ? OK : NO_CONVERGENCE, lms.loss,
+                                 lms.scale, scr.wtmp.data(), scr.itmp.data(), ninl1);
+  if (st1 == OK && rmse1 < 0.5 * out.rmse) {
+    out.rot = rot1;
+    out.t = t;
+    out.rmse = rmse1;
+    out.status = st1;
+    out.iterations = o.iterations;
+    out.num_inliers = ninl1;
+    for (std::int64_t i = 0; i < n; ++i) {
+      weights_out[i] = scr.wtmp[i];
+      inl_out[i] = scr.itmp[i];
+    }
+  }
+}
+
+// Options of the public calls that are not LM settings.
+struct CallSettings {
+  double scale_lo = 1e-6, scale_hi = 1e6;  // tuning.POSE_SCALE_BOUNDS
+  double retry_px = 8.0;                   // absolute_pose._RETRY_PX
+  std::int64_t retry_points = 8;           // absolute_pose._RETRY_POINTS
+};
+
+// estimate_absolute_pose (method "p3p", no RANSAC) for one problem, the whole call: input
+// pass, power-of-two rescaling, P3P + LM, fewer than 4 distinct points -> DEGENERATE, the
+// wider search above `retry_px`, translation scaled back. `flags` gets the input flags
+// (then nothing is solved).
+template <class T>
+inline PoseOut estimate_pose_call(const CameraModel& cam, const T* u, const T* X, const T* w, std::int64_t n,
+                                  bool refine, const LMSettings& lms, const CallSettings& cs, bool f32,
+                                  PnPScratch& scr, double* weights_out, uint8_t* inl_out, int& flags) {
+  double mag = 0.0;
+  flags = load_problem(u, X, w, n, scr, mag);
+  if (flags) {
+    PoseOut bad;
+    bad.status = NON_FINITE;
+    bad.rmse = INFINITY;
+    for (std::int64_t i = 0; i < n; ++i) { weights_out[i] = 0.0; inl_out[i] = 0; }
+    return bad;
+  }
+  const double k = pose_scale(mag, cs.scale_lo, cs.scale_hi);
+  if (k != 1.0)
+    for (auto& v : scr.Xin) v /= k;
+  const double *pu = scr.uin.data(), *pX = scr.Xin.data(), *pw = scr.win.data();
+  PoseOut out = estimate_pose(cam, pu, pX, pw, nullptr, n, refine, lms, f32, scr, weights_out, inl_out);
+  if (n > 3) {
+    if (out.status == OK && distinct_points(pX, pw, n) < 4) out.status = DEGENERATE;
+    if (refine && out.status == OK && out.rmse > cs.retry_px)
+      wider_search(cam, pu, pX, pw, n, lms, f32, cs.retry_points, scr, out, weights_out, inl_out);
+  }
+  out.t = k * out.t;
+  return out;
+}
+
+// refine_absolute_pose for one problem, the whole call: input pass, rescaling (X / k,
+// t0 / k), LM, collinear or fewer than 4 distinct points -> DEGENERATE (outranking all but
+// INSUFFICIENT_WEIGHT and NON_FINITE), translation scaled back.
+template <class T>
+inline PoseOut refine_pose_call(const CameraModel& cam, const T* u, const T* X, const T* w, std::int64_t n,
+                                Rot4 rot0, V3 t0, const LMSettings& lms, const CallSettings& cs, bool f32,
+                                PnPScratch& scr, double* weights_out, uint8_t* inl_out, int& flags) {
+  double mag = 0.0;
+  flags = load_problem(u, X, w, n, scr, mag);
+  if (flags) {
+    PoseOut bad;
+    bad.status = NON_FINITE;
+    bad.rmse = INFINITY;
+    for (std::int64_t i = 0; i < n; ++i) { weights_out[i] = 0.0; inl_out[i] = 0; }
+    return bad;
+  }
+  const double k = pose_scale(mag, cs.scale_lo, cs.scale_hi);
+  if (k != 1.0) {
+    for (auto& v : scr.Xin) v /= k;
+    t0 = V3{t0.x / k, t0.y / k, t0.z / k};
+  }
+  const double *pu = scr.uin.data(), *pX = scr.Xin.data(), *pw = scr.win.data();
+  PoseOut out = refine_pose(cam, pu, pX, pw, n, rot0, t0, lms, scr, weights_out, inl_out);
+  if (out.status != INSUFFICIENT_WEIGHT && out.status != NON_FINITE) {
+    const PnPData D{pu, pX, pw, nullptr, n};
+    if (collinear(D, f32) || distinct_points(pX, pw, n) < 4) out.status = DEGENERATE;
+  }
+  out.t = k * out.t;
   return out;
 }
 
