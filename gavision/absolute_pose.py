@@ -91,6 +91,8 @@ __all__ = ["AbsolutePoseEstimate", "estimate_absolute_pose", "refine_absolute_po
 
 METHODS = ("auto", "p3p", "oi")
 
+_F64 = np.dtype(np.float64)
+
 
 # --------------------------------------------------------------------------------------------
 # input handling
@@ -98,6 +100,12 @@ METHODS = ("auto", "p3p", "oi")
 def _prepare(points2d: Any, points3d: Any, weights: Any) -> tuple[Array, Array, Array, tuple]:
     """Shapes, dtypes and the weights checked; the points' finiteness is left to the native
     kernel's input pass or to :func:`_reference_inputs` (``w`` None when not given)."""
+    if (weights is None and type(points2d) is np.ndarray and type(points3d) is np.ndarray
+            and points2d.dtype == _F64 and points3d.dtype == _F64 and points2d.ndim == 2
+            and points3d.ndim == 2 and points2d.shape[1] == 2 and points3d.shape[1] == 3
+            and points2d.shape[0] == points3d.shape[0] >= 3):
+        # one float64 numpy problem, already what correspondences() would return: O(1)
+        return points2d, points3d, None, ()
     u, X, w, _, batch = correspondences(
         points2d, points3d, names=("points2d", "points3d"), dims=(2, 3), weights=weights,
         min_points=3, what="absolute pose", finite=False,

@@ -86,7 +86,8 @@ def estimate(u, X, cam, *, weights=None, refine=True, loss="l2", loss_scale=1.0,
     out, flags = native().pnp_estimate(
         _arr(u), _arr(X), _arr(weights), camera_params(cam), refine, LOSS_CODES[loss],
         float(loss_scale), int(max_iterations), *POSE_SCALE_BOUNDS, _RETRY_PX, _RETRY_POINTS,
-        threads)
+        None, threads)
+    out = out[:4] + out[5:]  # drop success (status == OK): the fields of the reference tuple
     return (out, flags) if with_flags else out
 
 
@@ -100,7 +101,8 @@ def refine(u, X, cam, rotor, t, *, weights=None, loss="cauchy", loss_scale=1.0,
     out, flags = native().pnp_refine(
         _arr(u), _arr(X), _arr(weights), _arr(np.asarray(rotor, dtype=dt)),
         _arr(np.asarray(t, dtype=dt)), camera_params(cam), LOSS_CODES[loss], float(loss_scale),
-        int(max_iterations), tol, *POSE_SCALE_BOUNDS, threads)
+        int(max_iterations), tol, *POSE_SCALE_BOUNDS, None, threads)
+    out = out[:4] + out[5:]  # drop success (status == OK)
     return (out, flags) if with_flags else out
 
 

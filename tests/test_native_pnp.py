@@ -397,3 +397,93 @@ def test_thin_prism_and_tilted_cameras_take_the_reference_path():
     # the PnP kernels are not used; the native rotor ops inside may differ by an ulp
     np.testing.assert_allclose(nat.rotor.components, ref.rotor.components, rtol=0, atol=1e-14)
     np.testing.assert_allclose(nat.translation, ref.translation, rtol=1e-13, atol=1e-13)
+
+
+# ------------------------------------------------------- no numpy pass in a native call
+def _numpy_passes(fn, n):
+    """Calls that could pass over the points made during ``fn()``: any Python function of
+    numpy or array_api_compat (np.sum, np.any, np.linalg.*, the xp.* wrappers), any
+    ndarray method called on an array of >= n elements (x.max(), x.any(), x.astype(), ...),
+    gavision's own point-wise checks (validation.scale_factors / distinct_points /
+    check_weights, _backend.check_finite, Camera.unproject / project), and numpy ufuncs
+    called on such arrays (np.isfinite, np.abs, ... wrapped for the call)."""
+    import sys
+
+    import numpy as _np
+
+    seen = []
+    np_dir = _np.__file__.rsplit("/", 1)[0]
+    import array_api_compat
+
+    aac_dir = array_api_compat.__file__.rsplit("/", 1)[0]
+    # O(1): type tests and views
+    o1 = {"is_torch_array", "is_numpy_array", "is_array_api_obj", "is_cupy_array",
+          "is_jax_array", "is_dask_array", "is_ndonnx_array", "is_pydata_sparse_array",
+          "_is_jax_zero_gradient_array", "array_namespace", "device", "ndim", "_ndim_dispatcher", "shape", "_shape_dispatcher"}
+    views = {"reshape", "view", "transpose", "setflags", "__array__"}
+    watched = {("validation.py", "scale_factors"), ("validation.py", "distinct_points"),
+               ("validation.py", "check_weights"), ("_backend.py", "check_finite"),
+               ("camera.py", "unproject"), ("camera.py", "project"), ("camera.py", "_project")}
+
+    def big(frame):  # an argument of >= n elements (a pass over the init pose is O(B))
+        return any(isinstance(v, _np.ndarray) and v.size >= n for v in frame.f_locals.values())
+
+    def prof(frame, event, arg):
+        if event == "call":
+            f = frame.f_code.co_filename
+            name = frame.f_code.co_name
+            if (f.startswith(np_dir) or f.startswith(aac_dir)) and name not in o1 and big(frame):
+                seen.append(f"{f.rsplit('/', 1)[-1]}:{name}")
+            elif (f.rsplit("/", 1)[-1], name) in watched and big(frame):
+                seen.append(name)
+        elif event == "c_call":
+            owner = getattr(arg, "__self__", None)
+            if isinstance(owner, _np.ndarray) and owner.size >= n and arg.__name__ not in views:
+                seen.append(f"ndarray.{arg.__name__}")
+
+    # (not the ufuncs numpy's own reductions look up by name: add, multiply, maximum, ...)
+    names = ["isfinite", "isnan", "abs", "absolute", "sqrt", "square", "subtract", "divide",
+             "less", "greater", "less_equal", "greater_equal", "equal", "not_equal"]
+    saved = {k: getattr(_np, k) for k in names}
+
+    def wrap(name, f):
+        def call(*args, **kwargs):
+            if any(isinstance(a, _np.ndarray) and a.size >= n for a in args):
+                seen.append(f"np.{name}")
+            return f(*args, **kwargs)
+        return call
+
+    for k, f in saved.items():
+        setattr(_np, k, wrap(k, f))
+    sys.setprofile(prof)
+    try:
+        fn()
+    finally:
+        sys.setprofile(None)
+        for k, f in saved.items():
+            setattr(_np, k, f)
+    return seen
+
+
+@pytest.mark.parametrize("cam", [PINHOLE, DISTORTED, "K"], ids=["camera", "distorted", "K"])
+def test_native_public_call_makes_no_numpy_pass_over_the_points(cam):
+    rng = np.random.default_rng(21)
+    n = 200
+    c = PINHOLE if isinstance(cam, str) else cam
+    u, X, _, _ = scene(rng, 1, n, c)
+    u, X = u[0], X[0]
+    cam_in = c.K if isinstance(cam, str) else c
+    est = absolute_pose.estimate_absolute_pose(u, X, cam_in)  # warm (imports, caches)
+    assert bool(est.success)
+    init = (est.rotor.components, est.translation)
+    calls = {
+        "estimate": lambda: absolute_pose.estimate_absolute_pose(u, X, cam_in),
+        "estimate_no_refine": lambda: absolute_pose.estimate_absolute_pose(u, X, cam_in, method="p3p",
+                                                                    refine=False),
+        "refine": lambda: absolute_pose.refine_absolute_pose(u, X, cam_in, init),
+    }
+    for name, fn in calls.items():
+        seen = _numpy_passes(fn, n)
+        assert seen == [], (name, seen)
+    # the detector is not blind: the reference path makes such passes
+    assert _numpy_passes(lambda: estimate_absolute_pose(u, X, cam_in), n)

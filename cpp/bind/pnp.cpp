@@ -4,6 +4,7 @@
 // tolerances); every call returns all of its result fields at once.
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
 
 #include <cmath>
 #include <atomic>
@@ -56,6 +57,27 @@ void run_batch(std::int64_t B, std::int64_t work, int num_threads, F&& f) {
   }
 }
 
+// A new numpy array of shape batch + tail owning `data` (allocated with new[]).
+template <class T>
+gv::Out<T> shaped(T* data, const std::vector<std::size_t>& batch, std::initializer_list<std::size_t> tail) {
+  std::vector<std::size_t> sh(batch);
+  sh.insert(sh.end(), tail.begin(), tail.end());
+  nb::capsule owner(data, [](void* p) noexcept { delete[] static_cast<T*>(p); });
+  return gv::Out<T>(data, sh.size(), sh.data(), owner);
+}
+
+std::vector<std::size_t> batch_shape(const std::vector<std::int64_t>& batch, std::size_t B) {
+  std::vector<std::size_t> out;
+  std::size_t prod = 1;
+  for (std::int64_t d : batch) {
+    require(d >= 0, "batch: negative dimension");
+    out.push_back(static_cast<std::size_t>(d));
+    prod *= static_cast<std::size_t>(d);
+  }
+  require(prod == B, "batch: shape does not match the number of problems");
+  return out;
+}
+
 // The result fields of a batch; floating fields in the input's dtype T.
 template <class T>
 struct PoseArrays {
@@ -77,10 +99,14 @@ struct PoseArrays {
     if (weights_d != nullptr)
       for (std::size_t i = 0; i < N; ++i) weights[N * b + i] = T(weights_d[i]);
   }
-  nb::tuple release() {
-    return nb::make_tuple(gv::make_array(rot, {B, 4}), gv::make_array(t, {B, 3}), gv::make_array(rmse, {B}),
-                          gv::make_array(status, {B}), gv::make_array(its, {B}), gv::make_array(weights, {B, N}),
-                          gv::make_array(inl, {B, N}), gv::make_array(ninl, {B}));
+  // (rotor, translation, rmse, status, success, num_iterations, weights, inliers,
+  // num_inliers), each of shape batch + its tail (prod(batch) == B).
+  nb::tuple release(const std::vector<std::size_t>& batch) {
+    bool* ok = new bool[B];
+    for (std::size_t b = 0; b < B; ++b) ok[b] = status[b] == 0;
+    return nb::make_tuple(shaped(rot, batch, {4}), shaped(t, batch, {3}), shaped(rmse, batch, {}),
+                          shaped(status, batch, {}), shaped(ok, batch, {}), shaped(its, batch, {}),
+                          shaped(weights, batch, {N}), shaped(inl, batch, {N}), shaped(ninl, batch, {}));
   }
 };
 
@@ -115,9 +141,11 @@ void bind_calls(nb::module_& m) {
   m.def(
       "pnp_estimate",
       [](A u, A X, OptA w, Arr cam, bool refine, int loss, double scale, int max_iterations, double scale_lo,
-         double scale_hi, double retry_px, std::int64_t retry_points, int num_threads) {
+         double scale_hi, double retry_px, std::int64_t retry_points, std::optional<std::vector<std::int64_t>> batch,
+         int num_threads) {
         std::size_t B, N;
         check_common(u, X, w, B, N);
+        const std::vector<std::size_t> bs = batch ? batch_shape(*batch, B) : std::vector<std::size_t>{B};
         require(N >= 3, "points2d: need N >= 3");
         require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
         require(retry_points >= 3, "retry_points: need >= 3");
@@ -142,20 +170,22 @@ void bind_calls(nb::module_& m) {
           flags.fetch_or(fl);
         };
         run_batch(static_cast<std::int64_t>(B), static_cast<std::int64_t>(B * N), num_threads, body);
-        return nb::make_tuple(out.release(), flags.load());
+        return nb::make_tuple(out.release(bs), flags.load());
       },
       nb::arg("points2d"), nb::arg("points3d"), nb::arg("weights").none(), nb::arg("camera"), nb::arg("refine"),
       nb::arg("loss"), nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("scale_lo"), nb::arg("scale_hi"),
-      nb::arg("retry_px"), nb::arg("retry_points"), nb::arg("num_threads") = 0,
+      nb::arg("retry_px"), nb::arg("retry_points"), nb::arg("batch").none() = nb::none(), nb::arg("num_threads") = 0,
       "estimate_absolute_pose (method p3p, no RANSAC) per row: ((rotor, translation, rmse, status, "
-      "num_iterations, weights, inliers, num_inliers), input flags).");
+      "success, num_iterations, weights, inliers, num_inliers), each of shape batch + tail (default "
+      "(B,)), input flags).");
 
   m.def(
       "pnp_refine",
       [](A u, A X, OptA w, A rot, A t, Arr cam, int loss, double scale, int max_iterations, double tolerance,
-         double scale_lo, double scale_hi, int num_threads) {
+         double scale_lo, double scale_hi, std::optional<std::vector<std::int64_t>> batch, int num_threads) {
         std::size_t B, N;
         check_common(u, X, w, B, N);
+        const std::vector<std::size_t> bs = batch ? batch_shape(*batch, B) : std::vector<std::size_t>{B};
         check_shape(rot, "rotor", 2, {static_cast<long>(B), 4});
         check_shape(t, "translation", 2, {static_cast<long>(B), 3});
         require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
@@ -184,13 +214,13 @@ void bind_calls(nb::module_& m) {
           flags.fetch_or(fl);
         };
         run_batch(static_cast<std::int64_t>(B), static_cast<std::int64_t>(B * N), num_threads, body);
-        return nb::make_tuple(out.release(), flags.load());
+        return nb::make_tuple(out.release(bs), flags.load());
       },
       nb::arg("points2d"), nb::arg("points3d"), nb::arg("weights").none(), nb::arg("rotor"), nb::arg("translation"),
       nb::arg("camera"), nb::arg("loss"), nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("tolerance"),
-      nb::arg("scale_lo"), nb::arg("scale_hi"), nb::arg("num_threads") = 0,
-      "refine_absolute_pose per row: ((rotor, translation, rmse, status, num_iterations, weights, "
-      "inliers, num_inliers), input flags).");
+      nb::arg("scale_lo"), nb::arg("scale_hi"), nb::arg("batch").none() = nb::none(), nb::arg("num_threads") = 0,
+      "refine_absolute_pose per row: ((rotor, translation, rmse, status, success, num_iterations, "
+      "weights, inliers, num_inliers), each of shape batch + tail (default (B,)), input flags).");
 }
 
 }  // namespace

@@ -113,6 +113,20 @@ def _pose_result(io: _IO, n: int, rot, t, rmse, status, its, weights, inl, ninl,
     )
 
 
+def _call_result(torch_out: bool, out: tuple) -> AbsolutePoseEstimate:
+    """The result object from the fields a pnp_estimate / pnp_refine call returns (already
+    in the batch shape and the input's dtype; tensors sharing the arrays for torch input)."""
+    if torch_out:
+        import torch
+
+        out = tuple(torch.from_numpy(x) for x in out)
+    rot, t, rmse, status, ok, its, weights, inl, ninl = out
+    return AbsolutePoseEstimate(
+        rotor=Rotor._unit(rot),  # unit by construction (the kernel normalises)
+        translation=t, reprojection_rmse=rmse, success=ok, status=status, num_iterations=its,
+        weights=weights, inliers=inl, num_inliers=ninl)
+
+
 def _raise_flags(flags: int) -> None:
     """The kernel's input flags (NaN / infinity found in its input pass) as the error the
     reference path's checks raise."""
@@ -136,10 +150,10 @@ def native_estimate_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Ar
     out, flags = nat.pnp_estimate(io.arr(u, (n, 2)), io.arr(X, (n, 3)), io.arr(w, (n,)), params,
                                   bool(refine), LOSS_CODES[loss], float(loss_scale),
                                   int(max_iterations), float(scale_bounds[0]),
-                                  float(scale_bounds[1]), float(retry_px), int(retry_points))
+                                  float(scale_bounds[1]), float(retry_px), int(retry_points), batch)
     if flags:
         _raise_flags(flags)
-    return _pose_result(io, n, *out)
+    return _call_result(io.torch, out)
 
 
 def native_refine_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Array | None, R: Array,
@@ -155,10 +169,10 @@ def native_refine_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Arra
     out, flags = nat.pnp_refine(io.arr(u, (n, 2)), io.arr(X, (n, 3)), io.arr(w, (n,)),
                                 io.arr(R, (4,)), io.arr(t, (3,)), params, LOSS_CODES[loss],
                                 float(loss_scale), int(max_iterations), tol,
-                                float(scale_bounds[0]), float(scale_bounds[1]))
+                                float(scale_bounds[0]), float(scale_bounds[1]), batch)
     if flags:
         _raise_flags(flags)
-    return _pose_result(io, n, *out)
+    return _call_result(io.torch, out)
 
 
 def native_ransac_pose(nat: Any, cam: Camera, u: Array, X: Array, w: Array | None,
