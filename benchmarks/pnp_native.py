@@ -29,6 +29,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 from gavision import _native  # noqa: E402
 from native_pnp_cases import PINHOLE, camera_params, scene  # noqa: E402
+from gavision.absolute_pose import _RETRY_POINTS, _RETRY_PX  # noqa: E402
+from gavision.kernels.tuning import POSE_SCALE_BOUNDS  # noqa: E402
+
+# the public call's settings after the LM ones: scale bounds, wider-search gate and points
+_REST = (*POSE_SCALE_BOUNDS, _RETRY_PX, _RETRY_POINTS)
 
 
 def median_time(fn, repeat, warmup=2):
@@ -84,10 +89,10 @@ def main() -> None:
     for n in (10, 100, 1000):
         u, X, R, t = scene(rng, 1, n, cam, noise=0.5)
         u1, X1 = np.ascontiguousarray(u), np.ascontiguousarray(X)
-        call = lambda: mod.pnp_estimate(u1, X1, None, None, cp, True, 0, 1.0, 100, False, 1)  # noqa: E731
+        call = lambda: mod.pnp_estimate(u1, X1, None, cp, True, 0, 1.0, 100, *_REST, None, 1)[0]  # noqa: E731
         out = call()
         row(f"single N={n}", "native estimate (P3P + LM)", median_time(call, rep),
-            float(rot_err_deg(R_from_rotor(out[0][0]), R[0])), {"its": int(out[4][0])})
+            float(rot_err_deg(R_from_rotor(out[0][0]), R[0])), {"its": int(out[5][0])})
         x2, x3 = np.ascontiguousarray(u[0]), np.ascontiguousarray(X[0])
         import gavision as gv
 
@@ -111,11 +116,11 @@ def main() -> None:
     B, n = (200 if args.quick else 1000), 100
     u, X, R, t = scene(rng, B, n, cam, noise=0.5)
     brep = 3 if args.quick else 7
-    call = lambda: mod.pnp_estimate(u, X, None, None, cp, True, 0, 1.0, 100, False, 1)  # noqa: E731
+    call = lambda: mod.pnp_estimate(u, X, None, cp, True, 0, 1.0, 100, *_REST, None, 1)[0]  # noqa: E731
     out = call()
     err = float(np.median(rot_err_deg(R_from_rotor(out[0]), R)))
     row(f"batch {B}x{n}", "native batched (1 thread)", median_time(call, brep, 1), err)
-    call2 = lambda: mod.pnp_estimate(u, X, None, None, cp, True, 0, 1.0, 100, False, 2)  # noqa: E731
+    call2 = lambda: mod.pnp_estimate(u, X, None, cp, True, 0, 1.0, 100, *_REST, None, 2)[0]  # noqa: E731
     row(f"batch {B}x{n}", "native batched (2 threads)", median_time(call2, brep, 1), err)
     us = [np.ascontiguousarray(a) for a in u]
     Xs = [np.ascontiguousarray(a) for a in X]

@@ -41,6 +41,8 @@ Array = Any
 
 
 def is_torch(x: Any) -> bool:
+    if type(x) is np.ndarray:  # the common case, without array_api_compat's module lookups
+        return False
     return array_api_compat.is_torch_array(x)
 
 

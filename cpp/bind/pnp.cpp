@@ -156,8 +156,9 @@ void bind_calls(nb::module_& m) {
         std::atomic<int> flags{0};
         const T *pu = u.data(), *pX = X.data(), *pw = w ? w->data() : nullptr;
         auto body = [&](std::int64_t b0, std::int64_t b1) {
-          gv::pnp::PnPScratch scr;
-          std::vector<double> wd(N);
+          thread_local gv::pnp::PnPScratch scr;  // reused across calls (no allocation per call)
+          thread_local std::vector<double> wd;
+          wd.resize(N);
           int fl = 0;
           for (std::int64_t b = b0; b < b1; ++b) {
             int f = 0;
@@ -198,8 +199,9 @@ void bind_calls(nb::module_& m) {
         std::atomic<int> flags{0};
         const T *pu = u.data(), *pX = X.data(), *pw = w ? w->data() : nullptr, *pr = rot.data(), *pt = t.data();
         auto body = [&](std::int64_t b0, std::int64_t b1) {
-          gv::pnp::PnPScratch scr;
-          std::vector<double> wd(N);
+          thread_local gv::pnp::PnPScratch scr;  // reused across calls (no allocation per call)
+          thread_local std::vector<double> wd;
+          wd.resize(N);
           int fl = 0;
           for (std::int64_t b = b0; b < b1; ++b) {
             const gv::pnp::Rot4 r0{double(pr[4 * b]), double(pr[4 * b + 1]), double(pr[4 * b + 2]), double(pr[4 * b + 3])};

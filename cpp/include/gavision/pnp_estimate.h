@@ -190,6 +190,9 @@ inline void p3p_hypotheses(const PnPData& D, bool f32, Hypothesis out[2]) {
     std::vector<std::int64_t> s16 = subsample(n, 16);
     if (s16.empty())
       for (std::int64_t i = 0; i < n; ++i) s16.push_back(i);
+    S.y.reserve(s16.size());
+    S.X.reserve(s16.size());
+    S.w.reserve(s16.size());
     for (auto i : s16) {
       S.y.push_back(V3{D.y[3 * i], D.y[3 * i + 1], D.y[3 * i + 2]});
       S.X.push_back(V3{D.X[3 * i], D.X[3 * i + 1], D.X[3 * i + 2]});
@@ -281,8 +284,24 @@ inline PoseOut estimate_pose(const CameraModel& cam, const double* u, const doub
   const PnPView V = scr.view(cam, u, X, w, n);
   const double* y = y_in;
   if (!y) {
+    // bearings of the points p3p_hypotheses reads: all of them up to 32 points, else the
+    // spread subsets of 32 (triplet search), 16 (scoring) and 8 (fallback triplets)
     scr.y.resize(3 * n);
-    for (std::int64_t i = 0; i < n; ++i) cam.unproject(u[2 * i], u[2 * i + 1], &scr.y[3 * i]);
+    auto fill = [&](std::int64_t i) { cam.unproject(u[2 * i], u[2 * i + 1], &scr.y[3 * i]); };
+    bool all = n <= 32;
+    if (!all) {
+      const std::vector<std::int64_t> s32 = subsample(n, 32);
+      int cnt = 0;
+      for (auto i : s32) cnt += V.w[i] > 0;
+      all = cnt < 3;  // p3p_hypotheses then searches all points
+      if (!all) {
+        for (auto i : s32) fill(i);
+        for (auto i : subsample(n, 16)) fill(i);
+        for (auto i : subsample(n, 8)) fill(i);
+      }
+    }
+    if (all)
+      for (std::int64_t i = 0; i < n; ++i) fill(i);
     y = scr.y.data();
   }
   PnPData D{u, X, V.w, y, n};
