@@ -153,9 +153,10 @@ def test_ransac_pure_noise_and_too_few_points():
     out = ransac(u, X, PINHOLE, opts, weights=w)
     assert out[4][0] == Status.INSUFFICIENT_WEIGHT == int(ref.status)
     np.testing.assert_array_equal(out[7][0], np.asarray(ref.inliers))
-    # the kernel marks "no inliers" with rmse inf; the entry point reports the rms over the
-    # valid points instead (finite numbers on failure, tests/test_reliability.py)
-    assert np.array_equal(out[0][0], [1.0, 0, 0, 0]) and np.isinf(out[2][0])
+    # no inliers: the rms over the valid points at the identity (finite numbers on failure,
+    # tests/test_reliability.py), in the kernel as in the reference
+    assert np.array_equal(out[0][0], [1.0, 0, 0, 0])
+    np.testing.assert_allclose(out[2][0], float(ref.reprojection_rmse), rtol=1e-12)
     assert np.isfinite(float(ref.reprojection_rmse)) and not bool(ref.success)
 
 

@@ -2,8 +2,12 @@
 // (sampler.h): shapes and dtypes only; one call per batch returns every result field.
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
 
+#include <atomic>
 #include <optional>
+#include <type_traits>
+#include <vector>
 #include <string>
 
 #include "gavision/bind.h"
@@ -25,9 +29,144 @@ void require(bool ok, const std::string& msg) {
 constexpr std::int64_t kMinProblemsPerThread = 2;  // a RANSAC problem is long enough alone
 constexpr std::int64_t kReleaseGil = 256;          // problems x points
 
+
+// A new numpy array of shape batch + tail owning `data` (allocated with new[]).
+template <class T>
+gv::Out<T> shaped(T* data, const std::vector<std::size_t>& batch, std::initializer_list<std::size_t> tail) {
+  std::vector<std::size_t> sh(batch);
+  sh.insert(sh.end(), tail.begin(), tail.end());
+  nb::capsule owner(data, [](void* p) noexcept { delete[] static_cast<T*>(p); });
+  return gv::Out<T>(data, sh.size(), sh.data(), owner);
+}
+
+// pnp_ransac_call: robust_estimate_absolute_pose, the whole call per problem (input pass
+// with finiteness flags, power-of-two rescaling, RANSAC + LO, the final robust refinement,
+// distinct support, rmse, weights) on arrays of one floating dtype T. Returns (rotor,
+// translation, rmse, status, success, num_iterations, weights, inliers, num_inliers,
+// score, chance_rate, num_local_optimization_steps, refined), each of shape batch + tail,
+// and the OR of the input flags (1 points2d, 2 points3d, 4 quality hold NaN / infinity).
+template <class T>
+void bind_ransac_call(nb::module_& m) {
+  using A = In<T>;
+  using OptA = std::optional<A>;
+  constexpr bool f32 = std::is_same<T, float>::value;
+  m.def(
+      "pnp_ransac_call",
+      [](A u, A X, OptA w, OptA quality, Arr cam, double threshold, double confidence,
+         std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, bool msac,
+         bool local_optimization, int lo_iterations, bool prosac, std::int64_t min_inliers,
+         double significance, std::int64_t hypotheses_per_round, std::int64_t max_round_elements,
+         bool refine, int loss, double loss_scale, int lo_lm_iterations, int refine_iterations,
+         double scale_lo, double scale_hi, std::uint64_t problem_offset, std::vector<std::int64_t> batch,
+         int num_threads) {
+        require(u.ndim() == 3 && u.shape(2) == 2, "points2d: expected (B, N, 2)");
+        const std::size_t B = u.shape(0), N = u.shape(1);
+        require(X.ndim() == 3 && X.shape(0) == B && X.shape(1) == N && X.shape(2) == 3, "points3d: expected (B, N, 3)");
+        if (w) require(w->ndim() == 2 && w->shape(0) == B && w->shape(1) == N, "weights: expected (B, N)");
+        if (quality) require(quality->ndim() == 2 && quality->shape(0) == B && quality->shape(1) == N, "quality: expected (B, N)");
+        require(!prosac || quality.has_value(), "sampler: 'prosac' needs quality scores");
+        require(cam.ndim() == 1 && cam.shape(0) == 13, "camera: expected 13 parameters");
+        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
+        require(N >= 3, "points2d: need N >= 3");
+        std::vector<std::size_t> bs;
+        std::size_t prod = 1;
+        for (std::int64_t d : batch) {
+          require(d >= 0, "batch: negative dimension");
+          bs.push_back(static_cast<std::size_t>(d));
+          prod *= static_cast<std::size_t>(d);
+        }
+        require(prod == B, "batch: shape does not match the number of problems");
+        const gv::pnp::CameraModel c = gv::pnp::CameraModel::from_params(cam.data(), f32);
+        gv::pnp::RansacSettings S;
+        S.threshold = threshold; S.confidence = confidence; S.min_iterations = min_iterations;
+        S.max_iterations = max_iterations; S.seed = seed; S.msac = msac;
+        S.local_optimization = local_optimization; S.lo_iterations = lo_iterations; S.prosac = prosac;
+        S.min_inliers = min_inliers; S.significance = significance;
+        S.hypotheses_per_round = hypotheses_per_round; S.max_round_elements = max_round_elements;
+        S.refine = refine; S.loss = loss; S.loss_scale = loss_scale; S.lo_lm_iterations = lo_lm_iterations;
+        S.refine_iterations = refine_iterations; S.f32 = f32; S.problem_offset = problem_offset;
+        T *rot = new T[B * 4], *tr = new T[B * 3], *rmse = new T[B], *score = new T[B], *chance = new T[B];
+        T* wout = new T[B * N];
+        bool *succ = new bool[B], *inl = new bool[B * N], *refined = new bool[B];
+        std::int64_t *status = new std::int64_t[B], *its = new std::int64_t[B], *ninl = new std::int64_t[B];
+        std::int64_t* nlo = new std::int64_t[B];
+        std::atomic<int> flags{0};
+        const T *pu = u.data(), *pX = X.data(), *pw = w ? w->data() : nullptr, *pq = quality ? quality->data() : nullptr;
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          gv::pnp::PnPRansac R(c, S);
+          gv::pnp::PnPScratch scr;
+          std::vector<double> qd(N), wd(N);
+          int fl = 0;
+          for (std::int64_t b = b0; b < b1; ++b) {
+            double mag = 0.0;
+            int f = gv::pnp::load_problem<T>(pu + 2 * N * b, pX + 3 * N * b, pw ? pw + N * b : nullptr,
+                                             static_cast<std::int64_t>(N), scr, mag);
+            if (pq) {
+              double aq = 0.0;
+              for (std::size_t i = 0; i < N; ++i) {
+                qd[i] = static_cast<double>(pq[N * b + i]);
+                aq += qd[i] * 0.0;
+              }
+              if (aq != 0.0) f |= 4;
+            }
+            fl |= f;
+            gv::pnp::RansacOut o;
+            uint8_t* ib = reinterpret_cast<uint8_t*>(inl + N * b);
+            bool ref = false;
+            if (f) {
+              o.status = gv::NON_FINITE;
+              o.rmse = INFINITY;
+              for (std::size_t i = 0; i < N; ++i) { wd[i] = 0.0; ib[i] = 0; }
+            } else {
+              const double k = gv::pnp::pose_scale(mag, scale_lo, scale_hi);
+              if (k != 1.0)
+                for (auto& v : scr.Xin) v /= k;
+              o = R.run(scr.uin.data(), nullptr, scr.Xin.data(), pw ? scr.win.data() : nullptr, pq ? qd.data() : nullptr,
+                        static_cast<std::int64_t>(N), b, ib, wd.data());
+              o.model.t = k * o.model.t;
+              ref = o.refined;
+            }
+            rot[4 * b] = T(o.model.rot.w); rot[4 * b + 1] = T(o.model.rot.b1);
+            rot[4 * b + 2] = T(o.model.rot.b2); rot[4 * b + 3] = T(o.model.rot.b3);
+            tr[3 * b] = T(o.model.t.x); tr[3 * b + 1] = T(o.model.t.y); tr[3 * b + 2] = T(o.model.t.z);
+            rmse[b] = T(o.rmse); succ[b] = o.success; status[b] = o.status; its[b] = o.num_iterations;
+            ninl[b] = o.num_inliers; score[b] = T(o.score); chance[b] = T(o.chance_rate); nlo[b] = o.num_lo;
+            refined[b] = ref;
+            for (std::size_t i = 0; i < N; ++i) wout[N * b + i] = T(wd[i]);
+          }
+          flags.fetch_or(fl);
+        };
+        const std::int64_t work = static_cast<std::int64_t>(B * N);
+        if (work >= kReleaseGil) {
+          nb::gil_scoped_release release;
+          gv::parallel_for(static_cast<std::int64_t>(B), num_threads, kMinProblemsPerThread, body);
+        } else {
+          body(0, static_cast<std::int64_t>(B));
+        }
+        nb::tuple out = nb::make_tuple(
+            shaped(rot, bs, {4}), shaped(tr, bs, {3}), shaped(rmse, bs, {}), shaped(status, bs, {}),
+            shaped(succ, bs, {}), shaped(its, bs, {}), shaped(wout, bs, {N}), shaped(inl, bs, {N}),
+            shaped(ninl, bs, {}), shaped(score, bs, {}), shaped(chance, bs, {}), shaped(nlo, bs, {}),
+            shaped(refined, bs, {}));
+        return nb::make_tuple(out, flags.load());
+      },
+      nb::arg("points2d"), nb::arg("points3d"), nb::arg("weights").none(), nb::arg("quality").none(),
+      nb::arg("camera"), nb::arg("threshold"), nb::arg("confidence"), nb::arg("min_iterations"),
+      nb::arg("max_iterations"), nb::arg("seed"), nb::arg("msac"), nb::arg("local_optimization"),
+      nb::arg("local_optimization_iterations"), nb::arg("prosac"), nb::arg("min_inliers"), nb::arg("significance"),
+      nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"), nb::arg("refine"), nb::arg("loss"),
+      nb::arg("loss_scale"), nb::arg("lo_lm_iterations"), nb::arg("refine_iterations"), nb::arg("scale_lo"),
+      nb::arg("scale_hi"), nb::arg("problem_offset"), nb::arg("batch"), nb::arg("num_threads") = 0,
+      "robust_estimate_absolute_pose per row, the whole call: ((rotor, translation, rmse, status, success, "
+      "num_iterations, weights, inliers, num_inliers, score, chance_rate, num_local_optimization_steps, "
+      "refined), input flags).");
+}
+
 }  // namespace
 
 GV_BIND(ransac) {
+  bind_ransac_call<double>(m);
+  bind_ransac_call<float>(m);
   m.def(
       "ransac_sample_indices",
       [](std::uint64_t seed, IArr problems, IArr hypotheses, IArr order, IArr num_valid, int s,

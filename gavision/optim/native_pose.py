@@ -25,8 +25,8 @@ from ..rotor import Rotor
 
 Array = Any
 
-__all__ = ["camera_params", "native_camera", "native_estimate_pose", "native_ransac_pose",
-           "native_refine_pose"]
+__all__ = ["camera_params", "native_camera", "native_estimate_pose", "native_ransac_call",
+           "native_ransac_pose", "native_refine_pose"]
 
 LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}
 
@@ -203,3 +203,40 @@ def native_ransac_pose(nat: Any, cam: Camera, u: Array, X: Array, w: Array | Non
         num_iterations=io.out(its, floating=False),
     )
     return _pose_result(io, n, rot, t, rmse, status, its, weights, inl, ninl, report)
+
+
+def native_ransac_call(nat: Any, params: np.ndarray, u: Array, X: Array, w: Array | None,
+                       quality: Array | None, batch: tuple, opts: Any, *, refine: bool, loss: str,
+                       loss_scale: float, threshold: float, min_inliers: int,
+                       lo_max_iterations: int, max_iterations: int,
+                       scale_bounds: tuple[float, float]) -> AbsolutePoseEstimate:
+    """robust_estimate_absolute_pose, the whole call in one kernel call (ransac_pnp.h via
+    ``pnp_ransac_call``: input pass, rescaling into ``scale_bounds``, P3P-RANSAC/MSAC + LO,
+    the final robust refinement, distinct support, rmse and weights) on shape-checked
+    arrays (``w`` None: unweighted scoring; NaN / infinity raise :class:`NonFiniteError`
+    naming the argument)."""
+    io = _IO(u, batch, keep_dtype=True)
+    n = int(u.shape[-2])
+    out, flags = nat.pnp_ransac_call(
+        io.arr(u, (n, 2)), io.arr(X, (n, 3)), io.arr(w, (n,)), io.arr(quality, (n,)), params,
+        float(threshold), opts.confidence, opts.min_iterations, opts.max_iterations, opts.seed,
+        opts.score == "msac", opts.local_optimization, opts.local_optimization_iterations,
+        opts.sampler == "prosac", int(min_inliers), opts.significance, opts.hypotheses_per_round,
+        opts.max_round_elements, bool(refine), LOSS_CODES[loss], float(loss_scale),
+        int(lo_max_iterations), int(max_iterations), float(scale_bounds[0]),
+        float(scale_bounds[1]), int(opts.problem_offset), batch)
+    if flags:
+        _raise_flags(flags)
+        if flags & 4:
+            raise NonFiniteError("quality: contains NaN or infinity")
+    if io.torch:
+        import torch
+
+        out = tuple(torch.from_numpy(x) for x in out)
+    rot, t, rmse, status, ok, its, weights, inl, ninl, score, chance, n_lo, refined = out
+    return AbsolutePoseEstimate(
+        rotor=Rotor._unit(rot), translation=t, reprojection_rmse=rmse, success=ok,
+        status=status, num_iterations=its, weights=weights, inliers=inl, num_inliers=ninl,
+        ransac_report=RansacReport(score=score, chance_rate=chance,
+                                   num_local_optimization_steps=n_lo, num_iterations=its,
+                                   refined=refined))

@@ -30,9 +30,9 @@ import array_api_compat
 import numpy as _np
 
 from .. import _kernels as K
-from .._backend import eps, namespace
+from .._backend import check_finite, eps, namespace
 from ..errors import OptionError
-from ..camera import as_camera
+from ..camera import as_camera, param_block
 from ..kernels import native3d
 from ..kernels.dispatch import native_for
 from ..kernels.rigid import rigid_residuals
@@ -49,7 +49,7 @@ from ..solvers.rigid import (
     weighted_moments,
 )
 from ..optim.lm_pose import refine_pose
-from ..optim.native_pose import native_camera, native_ransac_pose
+from ..optim.native_pose import native_camera, native_ransac_call, native_ransac_pose
 from ..results import (
     AbsolutePoseEstimate,
     RansacReport,
@@ -627,6 +627,10 @@ def robust_estimate_rigid(
 # --------------------------------------------------------------------------------------------
 # absolute pose
 # --------------------------------------------------------------------------------------------
+_POSE_LO_ITERATIONS = 10  # AbsolutePoseEstimator's LO LM cap (lo_max_iterations)
+_POSE_MAX_ITERATIONS = 100  # and its final refinement's (max_iterations)
+
+
 class AbsolutePoseEstimator(_CachedFeatures):
     """u_i ~ pi(R X_i R~ + t): P3P on unit bearings, residuals in pixels.
 
@@ -639,8 +643,8 @@ class AbsolutePoseEstimator(_CachedFeatures):
     default_threshold = 12.0
 
     def __init__(self, camera: Any, *, refine: bool = True, loss: str = "cauchy",
-                 loss_scale: float = 1.0, lo_max_iterations: int = 10,
-                 max_iterations: int = 100):
+                 loss_scale: float = 1.0, lo_max_iterations: int = _POSE_LO_ITERATIONS,
+                 max_iterations: int = _POSE_MAX_ITERATIONS):
         check_loss(loss, loss_scale)
         self.camera = as_camera(camera)
         self.loss, self.loss_scale = loss, float(loss_scale)
@@ -815,13 +819,32 @@ def robust_estimate_absolute_pose(
         X / k (k a power of two) and the translation scaled back.
     """
     opts = _check_options(options)
-    u, X, w, extra, batch = correspondences(
+    # shapes, dtypes, weights and quality checked here; the points' finiteness by the
+    # kernel's input pass (native) or below (reference)
+    u, X, wu, extra, batch = correspondences(
         points2d, points3d, names=("points2d", "points3d"), dims=(2, 3), weights=weights,
-        per_point={"quality": quality}, min_points=3, what="absolute pose",
-        default_weights=True,
+        per_point={"quality": quality}, min_points=3, what="absolute pose", finite=False,
     )
-    xp = namespace(u, X)
     q = extra.get("quality")
+    nat = native_for(u, X, wu, q)
+    params = param_block(camera) if nat is not None else None
+    loss_scale = check_loss(loss, loss_scale)
+    if params is not None and not (opts.sampler == "prosac" and q is None and wu is None):
+        # the whole call in one kernel call (samples identical to the reference's)
+        return native_ransac_call(
+            nat, params, u, X, wu, q if q is not None else wu, batch, opts, refine=refine,
+            loss=loss, loss_scale=float(loss_scale),
+            threshold=(AbsolutePoseEstimator.default_threshold if opts.threshold is None
+                       else opts.threshold),
+            min_inliers=(AbsolutePoseEstimator.sample_size + 3 if opts.min_inliers is None
+                         else opts.min_inliers),
+            lo_max_iterations=_POSE_LO_ITERATIONS, max_iterations=_POSE_MAX_ITERATIONS,
+            scale_bounds=POSE_SCALE_BOUNDS)
+    check_finite(u, "points2d")
+    check_finite(X, "points3d")
+    xp = namespace(u, X)
+    w = wu if wu is not None else xp.ones(batch + (int(u.shape[-2]),), dtype=u.dtype,
+                                          device=_device(u))
     k = scale_factors(X, bounds=POSE_SCALE_BOUNDS)  # pixels are invariant to X -> X / k, t -> t / k (k a power of 2)
     if k is not None:
         X = X / k[..., None, None]
@@ -829,13 +852,13 @@ def robust_estimate_absolute_pose(
     # it (below) and accepted on the robust cost, not on the inlier count
     est = AbsolutePoseEstimator(camera, refine=False, loss=loss, loss_scale=loss_scale)
     y = est.camera.unproject(u)
-    wu = None if weights is None else w
     nat = native_for(u, X, wu, q) if native_camera(est.camera) else None
     if nat is not None and not (opts.sampler == "prosac" and q is None and wu is None):
-        # the RANSAC / LO loop in one kernel call (samples identical to the reference's)
+        # thin-prism / tilted cameras: the native loop (which ignores those terms) is not
+        # used for the public call; kept for the search-only parity tests
         res = _native_pose_search(nat, est, u, X, wu, q, batch, opts, loss, loss_scale)
     else:
-        res = ransac(est, (u, y, X), opts, weights=None if weights is None else w, quality=q)
+        res = ransac(est, (u, y, X), opts, weights=wu, quality=q)
     tau = opts.threshold if opts.threshold is not None else est.default_threshold
     refined = xp.zeros(batch, dtype=xp.bool, device=_device(u))
     if refine and res.model is not None:

@@ -60,6 +60,7 @@ struct RansacOut {
   int32_t status = TOO_FEW_INLIERS;
   std::int64_t num_iterations = 0, num_inliers = 0, num_lo = 0;
   double score = INFINITY, chance_rate = 1.0;
+  bool refined = false;  // the returned model is the final robust refinement
 };
 
 // The absolute-pose Estimator (ransac.h's concept) over one problem's de-interleaved data.
@@ -313,7 +314,7 @@ class PnPEstimator {
 // One problem through ransac::run, and robust_estimate_absolute_pose's result fields.
 class PnPRansac {
  public:
-  PnPRansac(const CameraModel& cam, const RansacSettings& S) : S_(S), est_(cam, S) {}
+  PnPRansac(const CameraModel& cam, const RansacSettings& S) : S_(S), cam_(cam), est_(cam, S) {}
 
   // u (N,2), y (N,3) bearings or null, X (N,3), w (N) or null, quality (N) or null; b: the
   // problem's flat index (sampler input). inl_out (N), weights_out (N).
@@ -334,11 +335,12 @@ class PnPRansac {
     o.prosac = S_.prosac;
     o.min_inliers = S_.min_inliers;
     o.significance = S_.significance;
-    o.final_refine = S_.refine;
+    o.final_refine = false;  // the final step below (estimators._final_refinement's rule)
     o.hypotheses_per_round = S_.hypotheses_per_round;
     o.max_round_elements = S_.max_round_elements;
     Model model;
-    const ransac::Report rep = ransac::run(est_, o, b, model, inl_out, quality);
+    r2_.resize(n);
+    const ransac::Report rep = ransac::run(est_, o, b, model, inl_out, quality, r2_.data());
     RansacOut out;
     out.success = rep.success;
     out.status = rep.status;
@@ -347,27 +349,96 @@ class PnPRansac {
     out.num_inliers = rep.num_inliers;
     out.score = rep.score;
     out.chance_rate = rep.chance_rate;
+    const double tau2 = S_.threshold * S_.threshold;
+    if (S_.refine && rep.success) final_step(u, X, w, n, tau2, model, inl_out, out);
+    // distinct support: three distinct correspondences repeated any number of times are
+    // fitted exactly by up to four poses (the P3P ambiguity), whatever the inlier count
+    if (out.success) {
+      wl_.resize(n);
+      for (std::int64_t i = 0; i < n; ++i) wl_[i] = inl_out[i] ? (w ? w[i] : 1.0) : 0.0;
+      if (distinct_points(X, wl_.data(), n) < 4) {
+        out.success = false;
+        out.status = DEGENERATE;
+      }
+    }
     Model pub = out.success ? model : Model{};
     if (pub.rot.w < 0) pub.rot = Rot4{-pub.rot.w, -pub.rot.b1, -pub.rot.b2, -pub.rot.b3};
     out.model = pub;
+    // rmse over the inliers at the public pose; without inliers over every valid point
     const M3 M = rotor_to_matrix(pub.rot);
-    double ss = 0.0;
+    double ss = 0.0, sa = 0.0, na = 0.0;
     for (std::int64_t i = 0; i < n; ++i) {
-      if (inl_out[i]) {
+      const double wi = w ? w[i] : 1.0;
+      if (inl_out[i] || wi > 0) {
         const double r = est_.pixel_error(M, pub.t, i);
-        ss += r * r;
+        if (inl_out[i]) ss += r * r;
+        if (wi > 0) { sa += r * r; na += 1.0; }
       }
-      weights_out[i] = inl_out[i] ? (w ? w[i] : 1.0) : 0.0;
+      weights_out[i] = inl_out[i] ? wi : 0.0;
     }
-    const std::int64_t k = rep.num_inliers;
-    const double rm = std::sqrt(ss / (k > 0 ? static_cast<double>(k) : 1.0));
-    out.rmse = out.success ? rm : (k > 0 ? rm : INFINITY);
+    const std::int64_t k = out.num_inliers;
+    out.rmse = k > 0 ? std::sqrt(ss / static_cast<double>(k)) : std::sqrt(sa / (na > 0 ? na : 1.0));
     return out;
   }
 
  private:
+  // estimators._final_refinement for one problem: LM with the robust loss from the
+  // search's model on its inliers (weights w * inlier); the refinement replaces the model
+  // where its robust cost sum_i w_i rho(r_i^2) over all points (r_i^2 clamped to a finite
+  // `big`, behind the camera counts as big) is not larger; inliers, their count and the
+  // MSAC score are then those of the refined model. u, X, w: the problem's (double) data.
+  void final_step(const double* u, const double* X, const double* w, std::int64_t n, double tau2,
+                  Model& model, uint8_t* inl, RansacOut& out) {
+    wl_.resize(n);
+    for (std::int64_t i = 0; i < n; ++i) wl_[i] = inl[i] ? (w ? w[i] : 1.0) : 0.0;
+    LMSettings L = LMSettings::defaults(S_.f32);
+    L.loss = S_.loss;
+    L.scale = S_.loss_scale;
+    L.max_iterations = S_.refine_iterations;
+    wtmp_.resize(n);
+    itmp_.resize(n);
+    const PoseOut po = refine_pose(cam_, u, X, wl_.data(), n, model.rot, model.t, L, scr_, wtmp_.data(),
+                                   itmp_.data());
+    const Model nm{po.rot, po.t};
+    const bool fin = std::isfinite(nm.rot.w) && std::isfinite(nm.rot.b1) && std::isfinite(nm.rot.b2) &&
+                     std::isfinite(nm.rot.b3) && std::isfinite(nm.t.x) && std::isfinite(nm.t.y) &&
+                     std::isfinite(nm.t.z);
+    if (!fin) return;
+    const double big = S_.f32 ? 1e30 : 1e300;
+    auto cost = [&](const double* r2) {
+      double c = 0.0;
+      for (std::int64_t i = 0; i < n; ++i) {
+        const double sq = std::isfinite(r2[i]) ? std::min(r2[i], big) : big;
+        c += (w ? w[i] : 1.0) * loss_cost(sq, S_.loss, S_.loss_scale);
+      }
+      return c;
+    };
+    const double c_old = cost(r2_.data());  // r2_: the search model's residuals (ransac::run)
+    rn_.resize(n);
+    est_.residuals(nm, rn_.data());
+    const double c_new = cost(rn_.data());
+    if (!(std::isfinite(c_new) && c_new <= c_old)) return;
+    model = nm;
+    std::int64_t cnt = 0;
+    double msac = 0.0;
+    for (std::int64_t i = 0; i < n; ++i) {
+      const double wi = w ? w[i] : 1.0;
+      const double sq = std::isfinite(rn_[i]) ? std::min(rn_[i], big) : big;
+      inl[i] = sq <= tau2 && wi > 0;
+      cnt += inl[i];
+      msac += wi * std::min(sq, tau2);
+    }
+    out.num_inliers = cnt;
+    out.score = msac;
+    out.refined = true;
+  }
+
   const RansacSettings& S_;
+  const CameraModel& cam_;
   PnPEstimator est_;
+  PnPScratch scr_;
+  std::vector<double> r2_, rn_, wl_, wtmp_;
+  std::vector<uint8_t> itmp_;
 };
 
 }  // namespace pnp
