@@ -254,18 +254,27 @@ def _wider_search(cam: Any, u: Array, X: Array, w: Array, est: AbsolutePoseEstim
 # --------------------------------------------------------------------------------------------
 def _init_components(init: Any, xp: Any, like: Array, batch: tuple) -> tuple[Array, Array]:
     """(rotor components, translation) from an estimate, a (Rotor, t) pair or (comps, t)."""
+    unit = True  # the rotor is a validated Rotor's (finite, unit): no rotor checks
     if isinstance(init, AbsolutePoseEstimate):
         rc, tt = init.rotor.components, init.translation
     elif isinstance(init, Pose):
         rc, tt = init.rotor.components, init.translation
     elif isinstance(init, (tuple, list)) and len(init) == 2:
         rc, tt = init
-        rc = rc.components if isinstance(rc, Rotor) else rc
+        unit = isinstance(rc, Rotor)
+        rc = rc.components if unit else rc
     else:
         raise OptionError(
             "init: expected an AbsolutePoseEstimate, a Pose or a (rotor, translation) pair, got "
             f"{type(init).__name__}"
         )
+    if (unit and type(rc) is np.ndarray and type(tt) is np.ndarray and type(like) is np.ndarray
+            and rc.dtype == tt.dtype == like.dtype and rc.shape == batch + (4,)
+            and tt.shape == batch + (3,)):
+        # numpy components of the problems' dtype and batch (an earlier estimate): only
+        # the translation's finiteness is left to check (O(B))
+        check_finite(tt, "init translation")
+        return rc, tt
     rc, tt = as_floats(("init rotor", "init translation"), rc, tt)
     if tuple(tt.shape) == (3, 1):  # an OpenCV tvec column
         tt = xp.reshape(tt, (3,))

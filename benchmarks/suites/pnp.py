@@ -15,7 +15,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..harness import Context
-from ..peers import loop
+from ..peers import Call, Pose, loop
 from . import make_absolute_pose, measure, peer, seed_for
 
 NAME = "pnp"
@@ -32,6 +32,9 @@ def _entries(ctx: Context, N: int) -> list[tuple[str, str, Callable | None, Call
         out.append(("gavision", "estimate_absolute_pose (auto)",
                     lambda x, X, K, d: gv.pnp(x, X, K, d),
                     lambda x, X, K, d: gv.pnp(x, X, K, d), True))
+        out.append(("gavision", "native call alone (share inside the public call)",
+                    lambda x, X, K, d: _kernel(x, X, K, d),
+                    lambda x, X, K, d: _kernel(x, X, K, d), False))
         out.append(("gavision (torch)", "estimate_absolute_pose (auto)", None,
                     lambda x, X, K, d: gv.pnp(x, X, K, d, backend="torch"), False))
         out.append(("gavision", "method=oi, refine=False",
@@ -52,6 +55,31 @@ def _entries(ctx: Context, N: int) -> list[tuple[str, str, Callable | None, Call
                     lambda x, X, K, d: ko.pnp_dlt(x, X, K),
                     lambda x, X, K, d: ko.pnp_dlt(x, X, K), False))
     return out
+
+
+def _kernel(x: np.ndarray, X: np.ndarray, K: np.ndarray, dist: Any) -> Call:
+    """The native call of estimate_absolute_pose alone (pnp_estimate on prepared arrays):
+    its time against the public call's is the share spent outside the native call."""
+    from gavision import _native
+    from gavision.absolute_pose import _RETRY_POINTS, _RETRY_PX
+    from gavision.camera import camera_from_matrix, param_block
+    from gavision.kernels.tuning import POSE_SCALE_BOUNDS
+
+    nat = _native.get()
+    if nat is None:
+        raise ImportError("the native module is not built")
+    params = param_block(camera_from_matrix(K, dist))
+    u3 = np.ascontiguousarray(np.asarray(x, dtype=np.float64).reshape(-1, *x.shape[-2:]))
+    X3 = np.ascontiguousarray(np.asarray(X, dtype=np.float64).reshape(-1, *X.shape[-2:]))
+    rest = (*POSE_SCALE_BOUNDS, _RETRY_PX, _RETRY_POINTS, tuple(x.shape[:-2]))
+
+    def run() -> Any:
+        return nat.pnp_estimate(u3, X3, None, params, True, 0, 1.0, 100, *rest)[0]
+
+    def convert(out: Any) -> Pose:
+        return Pose(rotor=out[0], translation=out[1], success=out[4], inliers=out[7])
+
+    return Call(run, convert)
 
 
 def _problems(ctx: Context, P: int, N: int, noise: float) -> Any:
