@@ -245,3 +245,79 @@ def test_public_ransac_entry_point_is_native_and_matches():
     ref = reference(absolute_pose.estimate_absolute_pose)(u[0], X[0], DISTORTED, ransac=o2, weights=w)
     np.testing.assert_array_equal(np.asarray(nat.inliers), np.asarray(ref.inliers))
     np.testing.assert_allclose(nat.weights, ref.weights, rtol=0, atol=0)
+
+
+# ------------------------------------------------------------- the public native call
+def _public_pair(*args, **kwargs):
+    nat = estimators.robust_estimate_absolute_pose(*args, **kwargs)
+    ref = robust_estimate_absolute_pose(*args, **kwargs)
+    return nat, ref
+
+
+def _same_estimate(nat, ref, *, atol=1e-8):
+    np.testing.assert_array_equal(np.asarray(nat.status), np.asarray(ref.status))
+    np.testing.assert_array_equal(np.asarray(nat.inliers), np.asarray(ref.inliers))
+    np.testing.assert_array_equal(np.asarray(nat.num_inliers), np.asarray(ref.num_inliers))
+    # (an exact fit, e.g. of three distinct correspondences repeated, makes the refinement's
+    # cost comparison a tie that rounding decides)
+    real = np.asarray(ref.status) != Status.DEGENERATE
+    np.testing.assert_array_equal(np.asarray(nat.ransac_report.refined)[real],
+                                  np.asarray(ref.ransac_report.refined)[real])
+    rn, rr = np.asarray(nat.rotor.components), np.asarray(ref.rotor.components)
+    assert np.abs(rn - rr).max() < atol
+    tn, tr = np.asarray(nat.translation), np.asarray(ref.translation)
+    assert np.all(np.abs(tn - tr).max(-1) <= atol * (1 + np.linalg.norm(tr, axis=-1)))
+    np.testing.assert_allclose(np.asarray(nat.reprojection_rmse), np.asarray(ref.reprojection_rmse),
+                               rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(np.asarray(nat.weights), np.asarray(ref.weights), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(nat.ransac_report.score),
+                               np.asarray(ref.ransac_report.score), rtol=1e-6, atol=1e-12)
+
+
+@pytest.mark.parametrize("cam", [PINHOLE, DISTORTED], ids=["pinhole", "distorted"])
+@pytest.mark.parametrize("refine", [True, False])
+def test_public_ransac_call_matches_reference(cam, refine):
+    """The whole public call (input pass, rescaling, search, final robust refinement,
+    distinct support, rmse) natively against the reference path, batched (2, 3)."""
+    rng = np.random.default_rng(41 + refine)
+    u, X, _, _ = scene(rng, 6, 70, cam)
+    X = X * 1e8  # a world of 1e8 units: both paths solve X / 2^27 (pixels are invariant)
+    u = np.stack([_outliers(rng, u[b], f) for b, f in enumerate([0.0, 0.2, 0.4, 0.5, 0.3, 0.1])])
+    X[5, 3:] = X[5, :3][np.arange(67) % 3]  # three distinct correspondences repeated
+    u[5, 3:] = u[5, :3][np.arange(67) % 3]
+    u, X = u.reshape(2, 3, 70, 2), X.reshape(2, 3, 70, 3)
+    opts = RansacOptions(threshold=3.0, seed=9)
+    nat, ref = _public_pair(u, X, cam, opts, refine)
+    assert nat.status.shape == (2, 3) and nat.weights.shape == (2, 3, 70)
+    assert np.asarray(ref.status)[1, 2] in (Status.DEGENERATE, Status.TOO_FEW_INLIERS)
+    _same_estimate(nat, ref)
+    if refine:
+        assert np.asarray(nat.ransac_report.refined).any()
+    w = rng.uniform(0.5, 2.0, (2, 3, 70))
+    w[..., ::5] = 0.0
+    nat, ref = _public_pair(u, X, cam, opts, refine, weights=w, quality=w[..., ::-1].copy())
+    _same_estimate(nat, ref)
+
+
+def test_public_ransac_call_torch_float32_and_errors():
+    torch = pytest.importorskip("torch")
+    from gavision.errors import NonFiniteError
+
+    rng = np.random.default_rng(43)
+    u, X, _, _ = scene(rng, 1, 60, PINHOLE)
+    u = _outliers(rng, u, 0.3)
+    opts = RansacOptions(threshold=3.0, seed=2)
+    ut, Xt = torch.tensor(u[0], dtype=torch.float32), torch.tensor(X[0], dtype=torch.float32)
+    nat, ref = _public_pair(ut, Xt, PINHOLE, opts)
+    assert nat.translation.dtype == torch.float32 == ref.translation.dtype
+    assert isinstance(nat.status, torch.Tensor) and nat.status.shape == ()
+    np.testing.assert_array_equal(nat.inliers.numpy(), ref.inliers.numpy())
+    assert (nat.rotor.components - ref.rotor.components).abs().max() < 1e-3
+    bad = X[0].copy()
+    bad[4, 1] = np.nan
+    for fn in (estimators.robust_estimate_absolute_pose, robust_estimate_absolute_pose):
+        with pytest.raises(NonFiniteError, match="^points3d"):
+            fn(u[0], bad, PINHOLE, opts)
+        with pytest.raises(NonFiniteError, match="^quality"):
+            fn(u[0], X[0], PINHOLE, RansacOptions(sampler="prosac"),
+               quality=np.where(np.arange(60) == 3, np.inf, 1.0))
