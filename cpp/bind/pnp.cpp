@@ -1,7 +1,8 @@
 // Bindings of the PnP kernels (p3p.h, pnp_lm.h, pnp_estimate.h): shapes and dtypes only.
-// Every input is C-contiguous float64 with a leading batch axis B (the Python layer
-// converts float32 to float64 and passes f32=True so the kernels use the float32
-// tolerances); every call returns all of its result fields at once.
+// Every input is C-contiguous with a leading batch axis B. pnp_estimate / pnp_refine take
+// float32 or float64 as given (float32: the float32 tolerances, numerics in double) and
+// return their fields in that dtype and in the batch shape; every call returns all of its
+// result fields at once.
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/tuple.h>
 #include <nanobind/stl/vector.h>

@@ -1,15 +1,20 @@
-"""The native (C++) path of the absolute-pose entry points: one kernel call per batch.
+"""The native (C++) path of the absolute-pose entry points: the whole public call in one
+kernel call per batch.
 
-The compiled kernels (``cpp/include/gavision/{p3p,pnp_lm,pnp_estimate,ransac_pnp}.h``)
-evaluate the reference formulas of :mod:`gavision.solvers.p3p`, :mod:`gavision.solvers.pnp`,
-:mod:`gavision.optim.lm_pose` and the P3P-RANSAC loop of :mod:`gavision.robust` per problem
-(the same samples for the same seed), in double precision: float32 inputs are accumulated
-in float64 with the float32 tolerances of the reference, and the results are cast back.
-
-Functions here take checked arrays (the entry points validate), the module returned by
-:func:`gavision.kernels.dispatch.native_for`, and build the same result objects as the
-reference path. numpy arrays and CPU torch tensors without gradient are accepted (torch
-results come back as tensors of the input's dtype).
+``estimate_absolute_pose`` (method "p3p", N = 3), ``refine_absolute_pose`` and
+``robust_estimate_absolute_pose`` reach :func:`native_estimate_pose`,
+:func:`native_refine_pose` and :func:`native_ransac_call` after their O(1) checks (types,
+shapes, dtypes, options). The kernels (``cpp/include/gavision/{pnp_estimate,ransac_pnp}.h``)
+then do every pass over the data: the input pass (NaN / infinity flagged, the caller raises
+:class:`NonFiniteError` naming the argument), the power-of-two rescaling of the world,
+P3P + LM or the RANSAC template with LO and the final robust refinement, the collinear /
+distinct-point checks, the wider second search, rmse, weights and statuses, and return the
+fields in the batch shape and the input's dtype (numpy float32 / float64, CPU torch
+without gradient: tensors sharing the kernel's arrays). The numerics run in double; float32
+inputs use the float32 tolerances of the reference, so both paths make the same decisions.
+The reference formulas are those of :mod:`gavision.solvers.p3p`, :mod:`gavision.solvers.pnp`,
+:mod:`gavision.optim.lm_pose` and :mod:`gavision.robust` (parity tests:
+tests/test_native_pnp.py, tests/test_native_ransac.py).
 """
 
 from __future__ import annotations

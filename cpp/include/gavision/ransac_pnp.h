@@ -4,9 +4,12 @@
 //
 // Residual r_i: the pixel reprojection error of X_i under (R, t) through the camera
 // (infinite behind the camera). Minimal solver: P3P (p3p.h, Ding et al. 2023, up to 4
-// candidates). LO: Levenberg-Marquardt (pnp_lm.h, l2) on the inliers; final step: LM with
-// the robust loss (Cauchy 1 px by default) on the inliers, kept only if it keeps at least
-// as many inliers (ransac.h states the loop, the stopping rule and the chance test).
+// candidates). LO: Levenberg-Marquardt (pnp_lm.h, l2) on the inliers (ransac.h states the
+// loop, the stopping rule and the chance test). Final step (PnPRansac::final_step, the rule
+// of gavision.robust.estimators._final_refinement): LM with the robust loss (Cauchy 1 px by
+// default) on the inliers of a successful search, kept where its robust cost over all points
+// is not larger; then distinct support (fewer than 4 distinct inlier points: DEGENERATE),
+// the rmse over the inliers (over every valid point without inliers) and the weights.
 #pragma once
 #include <algorithm>
 #include <cmath>
@@ -75,6 +78,7 @@ class PnPEstimator {
   // u (N,2) pixels, y (N,3) bearings or null (then unprojected here), X (N,3), w (N) or null
   void load(const double* u, const double* y, const double* X, const double* w, std::int64_t n) {
     n_ = n;
+    proj_ok_ = false;
     X0_.resize(n); X1_.resize(n); X2_.resize(n); u0_.resize(n); u1_.resize(n); w_.resize(n); vp_.resize(n);
     cu0_.resize(n); cu1_.resize(n); pu0_.resize(n); pu1_.resize(n);
     has_w_ = w != nullptr;
@@ -86,13 +90,14 @@ class PnPEstimator {
       cu0_[i] = cam_.distorted ? -u0_[i] : cam_.cx - u0_[i];
       cu1_[i] = cam_.distorted ? -u1_[i] : cam_.cy - u1_[i];
     }
+    // without bearings: a point is unprojected when a sample first draws it (solve)
     if (!y) {
       ybuf_.resize(3 * n);
-      for (std::int64_t i = 0; i < n; ++i) cam_.unproject(u[2 * i], u[2 * i + 1], &ybuf_[3 * i]);
-      y = ybuf_.data();
+      ydone_.assign(n, 0);
     }
     y_ = y;
     X_ = X;
+    u_ = u;
   }
 
   std::int64_t size() const { return n_; }
@@ -101,11 +106,23 @@ class PnPEstimator {
 
   int solve(const std::int64_t* idx, Model* out) const {
     double yy[9], XX[9];
-    for (int k = 0; k < 3; ++k)
-      for (int c = 0; c < 3; ++c) {
-        yy[3 * k + c] = y_[3 * idx[k] + c];
-        XX[3 * k + c] = X_[3 * idx[k] + c];
+    for (int k = 0; k < 3; ++k) {
+      const std::int64_t i = idx[k];
+      const double* yi;
+      if (y_) {
+        yi = y_ + 3 * i;
+      } else {
+        if (!ydone_[i]) {
+          cam_.unproject(u_[2 * i], u_[2 * i + 1], &ybuf_[3 * i]);
+          ydone_[i] = 1;
+        }
+        yi = &ybuf_[3 * i];
       }
+      for (int c = 0; c < 3; ++c) {
+        yy[3 * k + c] = yi[c];
+        XX[3 * k + c] = X_[3 * i + c];
+      }
+    }
     P3PResult pr;
     p3p_solve(yy, XX, false, false, S_.f32, pr);
     int k = 0;
@@ -127,13 +144,52 @@ class PnPEstimator {
     score_full(m, INFINITY, true, cnt, r2, nullptr, nullptr);
   }
 
+  // The chance test calls this ~5000 / N times with one model: the projections of the
+  // points do not depend on the pairing, so they are computed once per model (the same
+  // arithmetic as score_full, only the pixel compared with changes).
   void residuals_paired(const Model& m, const std::int64_t* partner, double* r2) const {
-    for (std::int64_t i = 0; i < n_; ++i) {
-      pu0_[i] = u0_[partner[i]];
-      pu1_[i] = u1_[partner[i]];
+    const bool same = proj_ok_ && m.rot.w == proj_m_.rot.w && m.rot.b1 == proj_m_.rot.b1 &&
+                      m.rot.b2 == proj_m_.rot.b2 && m.rot.b3 == proj_m_.rot.b3 && m.t.x == proj_m_.t.x &&
+                      m.t.y == proj_m_.t.y && m.t.z == proj_m_.t.z;
+    const bool pin = !cam_.distorted;
+    if (!same) {
+      pa0_.resize(n_);
+      pa1_.resize(n_);
+      pfront_.resize(n_);
+      const M3 M = rotor_to_matrix(m.rot);
+      const double* R = M.m;
+      for (std::int64_t i = 0; i < n_; ++i) {
+        const double X = X0_[i], Y = X1_[i], Z = X2_[i];
+        const double xc = R[0] * X + R[1] * Y + R[2] * Z + m.t.x;
+        const double yc = R[3] * X + R[4] * Y + R[5] * Z + m.t.y;
+        const double zc = R[6] * X + R[7] * Y + R[8] * Z + m.t.z;
+        const bool front = zc > 0;
+        pfront_[i] = front;
+        if (pin) {
+          const double iz = 1.0 / (front ? zc : 1.0);
+          pa0_[i] = (cam_.fx * iz) * xc;
+          pa1_[i] = (cam_.fy * iz) * yc;
+        } else if (front) {
+          cam_.project(xc, yc, zc, pa0_[i], pa1_[i], nullptr);
+        } else {
+          pa0_[i] = pa1_[i] = 0.0;
+        }
+      }
+      proj_m_ = m;
+      proj_ok_ = true;
     }
-    std::int64_t cnt;
-    score_full(m, INFINITY, true, cnt, r2, pu0_.data(), pu1_.data());
+    for (std::int64_t i = 0; i < n_; ++i) {
+      const std::int64_t p = partner[i];
+      double du, dv;
+      if (pin) {
+        du = pa0_[i] + (cam_.cx - u0_[p]);
+        dv = pa1_[i] + (cam_.cy - u1_[p]);
+      } else {
+        du = pa0_[i] - u0_[p];
+        dv = pa1_[i] - u1_[p];
+      }
+      r2[i] = pfront_[i] ? du * du + dv * dv : INFINITY;
+    }
   }
 
   bool local_refit(const double* wl, Model& m) const {
@@ -163,10 +219,15 @@ class PnPEstimator {
   const CameraModel& cam_;
   const RansacSettings& S_;
   std::int64_t n_ = 0;
-  const double *y_ = nullptr, *X_ = nullptr;
+  const double *y_ = nullptr, *X_ = nullptr, *u_ = nullptr;
   bool has_w_ = false;
-  std::vector<double> X0_, X1_, X2_, u0_, u1_, w_, cu0_, cu1_, ybuf_;
-  mutable std::vector<double> pu0_, pu1_;
+  std::vector<double> X0_, X1_, X2_, u0_, u1_, w_, cu0_, cu1_;
+  mutable std::vector<double> ybuf_;  // bearings unprojected on first use (y_ null)
+  mutable std::vector<uint8_t> ydone_;
+  mutable std::vector<double> pu0_, pu1_, pa0_, pa1_;  // pa: residuals_paired's projections
+  mutable std::vector<uint8_t> pfront_;
+  mutable Model proj_m_;
+  mutable bool proj_ok_ = false;
   std::vector<uint8_t> vp_;
 
   // Squared reprojection errors of one model, its MSAC cost (or outlier count) and inlier
