@@ -714,7 +714,17 @@ def param_block(camera_or_K: Any) -> np.ndarray | None:
     """The native kernels' camera parameter block of anything :func:`as_camera` takes
     (same errors), parsed once: a :class:`Camera` caches it, a 3x3 K (numpy, torch or
     nested lists, no distortion) maps to a pinhole block without building a Camera.
-    None for models the kernels do not implement (thin prism, tilted sensor)."""
+    None for models the kernels do not implement (thin prism, tilted sensor).
+
+    Examples
+    --------
+    >>> K = np.array([[800.0, 0, 320], [0, 810.0, 240], [0, 0, 1]])
+    >>> param_block(K)[:4].tolist()
+    [800.0, 810.0, 320.0, 240.0]
+    >>> cam = Camera(fx=800.0, fy=810.0, cx=320.0, cy=240.0, k1=-0.1)
+    >>> param_block(cam) is param_block(cam)  # built once per camera
+    True
+    """
     if isinstance(camera_or_K, Camera):
         return camera_or_K._param_block
     if isinstance(camera_or_K, (np.ndarray, list)) or is_torch(camera_or_K):
@@ -735,7 +745,14 @@ def camera_from_matrix(K: Any, dist: Any = None) -> Camera:
     """:meth:`Camera.from_matrix` (same checks and errors) memoised on the values of ``K``
     and ``dist``: a front end that is handed the same K and distortion on every call (as
     ``cv2.solvePnP``'s arguments are) parses 9 + k numbers and gets the camera built the
-    first time, with its cached parameter block and ``max_radius``."""
+    first time, with its cached parameter block and ``max_radius``.
+
+    Examples
+    --------
+    >>> K = np.array([[800.0, 0, 320], [0, 800.0, 240], [0, 0, 1]])
+    >>> camera_from_matrix(K, [-0.1, 0.01, 0, 0]) is camera_from_matrix(K.copy(), [-0.1, 0.01, 0, 0])
+    True
+    """
     k = _to_numpy_float(K, "K")
     d = None if dist is None else _to_numpy_float(dist, "dist")
     key = (k.shape, k.tobytes(), None if d is None else (d.shape, d.tobytes()))

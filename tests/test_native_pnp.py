@@ -487,3 +487,36 @@ def test_native_public_call_makes_no_numpy_pass_over_the_points(cam):
         assert seen == [], (name, seen)
     # the detector is not blind: the reference path makes such passes
     assert _numpy_passes(lambda: estimate_absolute_pose(u, X, cam_in), n)
+
+
+def test_camera_parameter_block_is_parsed_once(monkeypatch):
+    from gavision import camera as camera_mod
+    from gavision.errors import NonFiniteError, OptionError, ShapeError
+
+    cam = camera_mod.Camera(fx=800.0, fy=800.0, cx=320.0, cy=240.0, p1=1e-3)
+    p = camera_mod.param_block(cam)
+    assert p is camera_mod.param_block(cam) and not p.flags.writeable
+    assert "max_radius" not in cam.__dict__  # no radial terms: no root finding
+    dcam = camera_mod.Camera(fx=800.0, fy=800.0, cx=320.0, cy=240.0, k1=-0.3, k2=0.1)
+    assert camera_mod.param_block(dcam)[12] == dcam.max_radius
+    assert camera_mod.param_block(camera_mod.Camera(fx=1.0, fy=1.0, cx=0.0, cy=0.0, s1=0.1)) is None
+    # a 3x3 K maps to a block without building a Camera (on the native path)
+    rng = np.random.default_rng(5)
+    u, X, _, _ = scene(rng, 1, 30, PINHOLE)
+    ref = absolute_pose.estimate_absolute_pose(u[0], X[0], PINHOLE)
+
+    def no_camera(self):
+        raise AssertionError("a Camera was built")
+
+    monkeypatch.setattr(camera_mod.Camera, "__post_init__", no_camera)
+    est = absolute_pose.estimate_absolute_pose(u[0], X[0], PINHOLE.K)
+    np.testing.assert_array_equal(est.rotor.components, ref.rotor.components)
+    monkeypatch.undo()
+    # the same errors as Camera.from_matrix
+    for bad, err in ((np.eye(2), ShapeError), (np.full((3, 3), np.nan), NonFiniteError),
+                     (np.array([[1.0, 0.5, 0], [0, 1, 0], [0, 0, 1]]), OptionError),
+                     (np.diag([0.0, 1.0, 1.0]), OptionError)):
+        with pytest.raises(err):
+            camera_mod.param_block(bad)
+        with pytest.raises(err):
+            camera_mod.as_camera(bad)
