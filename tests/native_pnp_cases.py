@@ -113,7 +113,9 @@ def ransac(u, X, cam, opts, *, weights=None, quality=None, refine=True, threads=
     c = lambda a: None if a is None else np.ascontiguousarray(a, dtype=np.float64)  # noqa: E731
     u64 = c(u)
     y = None if native_bearings else np.ascontiguousarray(cam.unproject(u64))
-    mi = opts.min_inliers if opts.min_inliers is not None else 6
+    from gavision.kernels.tuning import MIN_INLIERS_BEYOND_SAMPLE
+
+    mi = opts.min_inliers if opts.min_inliers is not None else 3 + MIN_INLIERS_BEYOND_SAMPLE
     thr = 12.0 if opts.threshold is None else opts.threshold
     q = quality if quality is not None else (weights if opts.sampler == "prosac" else None)
     return native().pnp_ransac(

@@ -13,9 +13,12 @@ an analytic backward:
   with the pseudo-inverse restricted to psi's complement and regularised,
   gap / (gap^2 + eps^2): at 180 degrees nothing is special (K has no singularity there) and
   a zero eigengap (collinear points, ``conditioning`` 0, DEGENERATE) gives a finite
-  gradient, never NaN. The gradient reaches the inputs through the weighted moments
-  (means, H = sum w (src - mean)(dst - mean)^T, G_a), a few traced O(N) torch operations;
-  s = lambda_1 / G_a and t = mean(dst) - s R mean(src) R~.
+  gradient, never NaN. One autograd node over the points (:func:`_closed_form_function`):
+  the forward records nothing, the backward recomputes the weighted moments (means,
+  H = sum w (src - mean)(dst - mean)^T, G_a), takes their cotangents through psi, lambda_1,
+  s = lambda_1 / G_a and t = mean(dst) - s R mean(src) R~ on (B,)-sized tensors, and
+  reaches the points and weights by a few batched products (closed form); the rmse by the
+  envelope theorem.
 * iterative optima (``refine_rigid``, ``refine_absolute_pose``, the LM of
   ``estimate_absolute_pose``, the exact P3P for N = 3): the implicit function theorem. At
   the optimum g(theta*, x) = d f / d theta = 0, so
@@ -30,9 +33,25 @@ an analytic backward:
   (the problems of a batch are independent, so one pass gives one row of every problem's
   H), inverted by the same regularised eigen-solve (a singular H gives a finite gradient).
   Exact at an exact optimum; where the forward stopped on a tolerance the gradient carries
-  an error of the order of that tolerance.
+  an error of the order of that tolerance. The pinhole PnP (no distortion) skips the
+  double-backward graph: its full Hessian is closed form (:func:`_pinhole_hessian`) and one
+  reverse pass over the traced gradient gives x_bar (:func:`_pinhole_implicit`).
 * RANSAC: the inlier selection is not differentiated; the gradient is that of the final
   fit on the selected inliers (weights x inlier mask), which the returned pose is.
+
+Scale: every backward works in the units the forward normalises to. The closed forms take
+moments of exactly centred points (the first point is subtracted first, exact by
+Sterbenz at any offset) and solve the eigenvector system in units of |K|_F (a power of
+two), in float64; the implicit costs are written in x_n = (x - centroid) / L (L a power of
+two nearest the rms spread, :func:`scene_frame`) and their Hessians are solved with a unit
+diagonal (:func:`scaled_solve`), so the regularisation is dimensionless and the gradients
+are those of the metre scene rescaled, exactly, at any unit. Where the forward's translation
+carries the rounding of a large |t|, one Gauss-Newton step polishes it before the
+linearisation (:func:`_polish_translation`, PnP; IRLS steps for ``refine_rigid``).
+
+Devices: nothing here moves data to the host or synchronises except reading a tensor K
+(``camera``, four numbers, once a call: :func:`_intrinsics`); per-call constants are built
+on the inputs' device; there are no per-problem Python loops.
 
 The forward passes are callables handed in by the entry points (this module sits below
 them and imports none of them).
@@ -42,7 +61,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -174,38 +194,80 @@ def regularised_solve(h: Tensor, rhs: Tensor, rel: float) -> Tensor:
     return (v @ c[..., None])[..., 0]
 
 
-def solve_rel(dtype: torch.dtype) -> float:
-    """Regularisation of :func:`regularised_solve`: far below the gradient's own accuracy."""
-    return 1e-10 if dtype == torch.float64 else 1e-5
+def scaled_solve(h: Tensor, rhs: Tensor, dtype: Any) -> Tensor:
+    """:func:`regularised_solve` of h x = rhs made invariant to the units of each
+    coordinate: with D = diag |h| (1 where 0), x = D^-1/2 solve(D^-1/2 h D^-1/2, D^-1/2 rhs),
+    the scaled matrix having a unit diagonal whatever the scene's unit (so the relative
+    regularisation :func:`solve_rel` of ``dtype``, the inputs' dtype, is dimensionless: no
+    absolute or scene-dependent constant). Runs in float64 (d x d per problem, small)."""
+    h64, r64 = h.to(torch.float64), rhs.to(torch.float64)
+    d = torch.diagonal(h64, dim1=-2, dim2=-1).abs()
+    d = torch.where(d > 0, d, torch.ones_like(d))
+    si = torch.rsqrt(d)
+    hn = h64 * si[..., :, None] * si[..., None, :]
+    x = regularised_solve(hn, r64 * si, solve_rel(dtype)) * si
+    # a problem whose Hessian is not finite (placeholder values of a failed problem, masked
+    # out of the outputs) contributes nothing, rather than NaN through shared inputs
+    x = torch.where(torch.isfinite(x).all(-1, keepdim=True), x, torch.zeros_like(x))
+    return x.to(rhs.dtype)
 
 
-def robust_rho(sq: Tensor, loss: str, scale: float) -> Tensor:
+def solve_rel(dtype: Any) -> float:
+    """Relative regularisation of the implicit solves (of the unit-diagonal scaled
+    Hessian): far below the gradient's own accuracy in the dtype of the inputs."""
+    return 1e-10 if dtype == torch.float64 else 1e-6
+
+
+def _scale_of(scale: Any) -> Any:
+    """The loss scale as a float, or a tensor broadcasting against (B, N) (one per problem)."""
+    return scale[:, None] if is_torch(scale) else float(scale)
+
+
+def robust_rho(sq: Tensor, loss: str, scale: Any) -> Tensor:
     """rho(r^2) of :mod:`gavision.losses`, written so that its first and second
-    derivatives are finite everywhere (no sqrt of 0 on the branch that is not taken)."""
-    c2 = float(scale) ** 2
+    derivatives are finite everywhere (no sqrt of 0 on the branch that is not taken).
+    ``scale``: a float or a (B,) tensor (one per problem, e.g. in normalised units)."""
+    c = _scale_of(scale)
+    c2 = c * c
     if loss == "l2":
         return sq
     if loss == "huber":
         outer = sq > c2
-        r = torch.sqrt(torch.where(outer, sq, torch.full_like(sq, c2)))
-        return torch.where(outer, 2.0 * float(scale) * r - c2, sq)
+        r = torch.sqrt(torch.where(outer, sq, torch.ones_like(sq) * c2))
+        return torch.where(outer, 2.0 * c * r - c2, sq)
     if loss == "cauchy":
         return c2 * torch.log1p(sq / c2)
     raise ValueError(loss)
 
 
-def robust_weight(sq: Tensor, loss: str, scale: float) -> Tensor:
+def robust_weight(sq: Tensor, loss: str, scale: Any) -> Tensor:
     """IRLS weight rho'(r^2) of :mod:`gavision.losses`, with finite derivatives."""
-    c2 = float(scale) ** 2
+    c = _scale_of(scale)
+    c2 = c * c
     if loss == "l2":
         return torch.ones_like(sq)
     if loss == "huber":
         outer = sq > c2
-        r = torch.sqrt(torch.where(outer, sq, torch.full_like(sq, c2)))
-        return torch.where(outer, float(scale) / r, torch.ones_like(sq))
+        r = torch.sqrt(torch.where(outer, sq, torch.ones_like(sq) * c2))
+        return torch.where(outer, c / r, torch.ones_like(sq))
     if loss == "cauchy":
         return 1.0 / (1.0 + sq / c2)
     raise ValueError(loss)
+
+
+def scene_frame(x: Tensor, w: Tensor) -> tuple[Tensor, Tensor]:
+    """(centroid (B, 3), L (B,)) of points (B, N, 3) with weights (B, N), detached: the
+    frame the implicit backward works in, x_n = (x - centroid) / L, with L the power of two
+    nearest the weighted rms spread (an exact rescaling; the centroid is accurate at any
+    offset, :func:`_centred`). The backward's costs are written in these units, the same
+    kind of normalisation as the forward's, and mapped back exactly (constants)."""
+    with torch.no_grad():
+        wd = w.detach()
+        wsum = wd.sum(-1)
+        safe = torch.where(wsum > 0, wsum, torch.ones_like(wsum))
+        xc, c = _centred(x.detach(), wd, safe)
+        spread = torch.sqrt(((xc * xc).sum(1) * wd).sum(-1) / safe)
+        return c, pow2_scale(spread)
 
 
 def flatten_batch(x: Tensor, batch: tuple, tail: tuple) -> Tensor:
@@ -242,7 +304,7 @@ class ImplicitProblem:
         self.outputs_at = outputs_at
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _implicit_function() -> Any:
   class _Implicit(torch.autograd.Function):
       @staticmethod
@@ -273,7 +335,7 @@ def _implicit_function() -> Any:
               f = problem.cost(theta, *xs)
               (g,) = torch.autograd.grad(f, theta, create_graph=True)
               hess = _hessian_rows(g, theta, problem.dim)
-              v = regularised_solve(hess.detach(), y_theta.detach(), solve_rel(ref.dtype))
+              v = scaled_solve(hess.detach(), y_theta.detach(), ref.dtype)
               wanted = [x for x, n in zip(xs, need) if n and is_torch(x)]
               got = torch.autograd.grad(g, wanted, -v, allow_unused=True) if wanted else ()
           out: list[Any] = [None]
@@ -304,46 +366,228 @@ def implicit_outputs(problem: ImplicitProblem, *inputs: Any) -> tuple[Tensor, ..
 
 
 
-@functools.lru_cache(maxsize=None)
+def pow2_scale(x: Tensor) -> Tensor:
+    """2^round(log2 x) for x > 0 (1 where x is 0 or not finite): the power of two the
+    backward divides by, so that the rescaling is exact in floating point."""
+    ok = (x > 0) & torch.isfinite(x)
+    e = torch.round(torch.log2(torch.where(ok, x, torch.ones_like(x))))
+    return torch.where(ok, torch.exp2(e), torch.ones_like(x))
+
+
+def horn_adjoint(gk: Tensor) -> Tensor:
+    """The adjoint of the linear map H -> K(H) of :func:`horn_rotor_basis`: the cotangent
+    (..., 3, 3) of H for the cotangent gk (..., 4, 4) of K (closed form, no autograd)."""
+    g = gk + gk.transpose(-1, -2)
+    d0, d1, d2, d3 = (0.5 * g[..., i, i] for i in range(4))
+    e01, e02, e03 = g[..., 0, 1], g[..., 0, 2], g[..., 0, 3]
+    e12, e13, e23 = g[..., 1, 2], g[..., 1, 3], g[..., 2, 3]
+    rows = [d0 + d1 - d2 - d3, e12 - e03, e13 + e02,
+            e12 + e03, d0 - d1 + d2 - d3, e23 - e01,
+            e13 - e02, e23 + e01, d0 - d1 - d2 + d3]
+    return torch.stack(rows, dim=-1).reshape(gk.shape[:-2] + (3, 3))
+
+
+# relative regularisation of the eigenvector solve, in units of the spectrum of K / ||K||
+# (dimensionless: the same at every scene scale); the solve runs in float64
+_EIG_REL = 1e-7
+
+
+def top_eigenvector_vjp(h: Tensor, psi: Tensor, g_psi: Tensor, g_lam: Tensor) -> Tensor:
+    """Cotangent of H (B, 3, 3) for the cotangents of psi (B, 4), the top unit eigenvector of
+    K(H), and of lambda_1 = psi^T K psi (B,):
+
+        grad_K = sym(m psi^T) + g_lam psi psi^T,   (lambda_1 I - K + nu psi psi^T) m = P g_psi,
+
+    with P = I - psi psi^T and the system solved in units of nu = 2^round(log2 |K|_F) (so
+    the result is the same at every scene scale, exactly), in float64, as
+    m = (A^2 + e^2 I)^-1 A P g_psi (e = 1e-7: the eigenvalue filter mu / (mu^2 + e^2), the
+    inverse on the eigengaps, a finite pseudo-inverse at a zero gap). One 4 x 4 solve per
+    problem."""
+    dt = h.dtype
+    h64, psi64 = h.to(torch.float64), psi.to(torch.float64)
+    k = horn_rotor_basis(h64)
+    nu = pow2_scale(torch.linalg.matrix_norm(k))[:, None, None]
+    kn = k / nu
+    lam = torch.einsum("bi,bij,bj->b", psi64, kn, psi64)
+    eye = torch.eye(4, dtype=torch.float64, device=h.device)
+    outer = psi64[:, :, None] * psi64[:, None, :]
+    gp = g_psi.to(torch.float64)
+    rhs = gp - psi64 * (psi64 * gp).sum(-1, keepdim=True)
+    a = lam[:, None, None] * eye - kn + outer
+    sys_ = a @ a + (_EIG_REL * _EIG_REL) * eye
+    # positive definite (smallest eigenvalue >= e^2, far above float64 rounding of A^2)
+    m = torch.linalg.solve_ex(sys_, (a @ rhs[:, :, None]))[0][..., 0]
+    m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
+    m = m - psi64 * (psi64 * m).sum(-1, keepdim=True)
+    m = m / nu[:, :, 0]
+    mk = m[:, :, None] * psi64[:, None, :]
+    gk = 0.5 * (mk + mk.transpose(1, 2)) + g_lam.to(torch.float64)[:, None, None] * outer
+    return horn_adjoint(gk).to(dt)
+
+
+@functools.cache
 def _top_eigenvector() -> Any:
   class _TopEigenvector(torch.autograd.Function):
       """(H (B, 3, 3), psi (B, 4) the forward's unit rotor) -> (psi, lambda_1 = psi^T K psi)."""
 
       @staticmethod
       def forward(ctx: Any, h: Tensor, psi: Tensor) -> Any:
-          k = horn_rotor_basis(h)
-          lam = torch.einsum("bi,bij,bj->b", psi, k, psi)
-          ctx.save_for_backward(h, psi, lam)
+          lam = torch.einsum("bi,bij,bj->b", psi, horn_rotor_basis(h), psi)
+          ctx.save_for_backward(h, psi)
           return psi.clone(), lam
 
       @staticmethod
       def backward(ctx: Any, g_psi: Tensor | None, g_lam: Tensor | None) -> Any:
-          h, psi, lam = ctx.saved_tensors
-          k = horn_rotor_basis(h)
-          b = int(psi.shape[0])
-          eye = torch.eye(4, dtype=h.dtype, device=h.device)
-          outer = psi[:, :, None] * psi[:, None, :]
-          grad_k = torch.zeros_like(k)
-          if g_psi is not None:
-              proj = eye - outer
-              rhs = (proj @ g_psi[:, :, None])[..., 0]
-              # lambda_1 I - K is positive semi-definite with psi in its null space; lifting psi
-              # by the spectral scale leaves the other eigenpairs (the gaps) untouched
-              scale = torch.linalg.matrix_norm(k).reshape(b, 1, 1)
-              scale = torch.where(scale > 0, scale, torch.ones_like(scale))
-              a = lam[:, None, None] * eye - k + scale * outer
-              m = regularised_solve(a, rhs, solve_rel(h.dtype))
-              m = (proj @ m[:, :, None])[..., 0]
-              mk = m[:, :, None] * psi[:, None, :]
-              grad_k = grad_k + 0.5 * (mk + mk.transpose(1, 2))
-          if g_lam is not None:
-              grad_k = grad_k + g_lam[:, None, None] * outer
-          with torch.enable_grad():
-              hh = h.detach().requires_grad_(True)
-              (grad_h,) = torch.autograd.grad(horn_rotor_basis(hh), hh, grad_k)
-          return grad_h, None
+          h, psi = ctx.saved_tensors
+          gp = torch.zeros_like(psi) if g_psi is None else g_psi
+          gl = torch.zeros_like(psi[:, 0]) if g_lam is None else g_lam
+          return top_eigenvector_vjp(h, psi, gp, gl), None
 
   return _TopEigenvector
+
+
+def _centred(a: Tensor, w: Tensor, safe: Tensor) -> tuple[Tensor, Tensor]:
+    """(a - mean_w(a) stored (B, 3, N), mean_w(a) (B, 3)) for points a (B, N, 3), accurate
+    at any offset: the first point (a constant) is subtracted first, exactly where the
+    points lie within a factor two of each other (Sterbenz), so the mean of the differences
+    carries no cancellation. The subtraction writes the transposed layout in the same pass."""
+    ref = a[:, :1, :].transpose(1, 2).clone()
+    d = torch.empty((a.shape[0], 3, a.shape[1]), dtype=a.dtype, device=a.device)
+    torch.sub(a.transpose(1, 2), ref, out=d)
+    md = (d @ w[:, :, None]) / safe[:, None, None]
+    return d.sub_(md), (ref + md)[..., 0]
+
+
+def _moments(a: Tensor, b: Tensor, w: Tensor, center: bool):
+    """(a_c, b_c, mean_w a, mean_w b, H = sum w a_c b_c^T, G_a = sum w |a_c|^2, W = sum w
+    made safe (1 where 0)) of points a, b (B, N, 3); a_c, b_c are returned as (B, 3, N)
+    (the points' axis last: the elementwise work then runs on contiguous rows of N, several
+    times faster than on rows of 3) and equal a, b without ``center``."""
+    wsum = w.sum(-1)
+    safe = torch.where(wsum > 0, wsum, torch.ones_like(wsum))
+    if center:
+        ac, ma = _centred(a, w, safe)
+        bc, mb = _centred(b, w, safe)
+    else:
+        ac, bc = a.transpose(1, 2).contiguous(), b.transpose(1, 2).contiguous()
+        ma = mb = torch.zeros_like(a[:, 0, :])
+    wa = ac * w[:, None, :]
+    h = wa @ bc.transpose(1, 2)
+    ga = (wa.reshape(wa.shape[0], 1, -1) @ ac.reshape(ac.shape[0], -1, 1))[:, 0, 0]
+    return ac, bc, ma, mb, h, ga, safe
+
+
+def _closed_form_pose(h: Tensor, ga: Tensor, ma: Tensor, mb: Tensor, psi: Tensor,
+                      center: bool, scale: bool) -> tuple[Tensor, ...]:
+    """(q, t, s) from the moments, as (B,)-sized differentiable operations: q = psi (Horn's
+    eigenvector derivative), s = lambda_1 / G_a (1 without ``scale``), t = mean_b - s R mean_a."""
+    q, lam = _top_eigenvector().apply(h, psi)
+    if scale:
+        pos = ga > 0
+        s = torch.where(pos, lam / torch.where(pos, ga, torch.ones_like(ga)),
+                        torch.ones_like(lam))
+    else:
+        s = torch.ones_like(lam)
+    t = mb - s[:, None] * (rotor_to_matrix(q) @ ma[:, :, None])[..., 0] if center else None
+    return q, t, s
+
+
+@functools.cache
+def _closed_form_function() -> Any:
+  class _ClosedForm(torch.autograd.Function):
+      """(a, b, w) -> (q, t, s, rmse) of a weighted Horn / Umeyama fit, the values being
+      the forward's (``values``), with a closed-form batched backward. Nothing is computed
+      in the forward (the backward recomputes the moments), so enabling gradients costs
+      the forward almost nothing. Backward, for cotangents (g_q, g_t, g_s, g_rmse):
+
+      1. the moments (exact centring, :func:`_centred`) and, on (B,)-sized tensors, their
+         cotangents (g_H, g_Ga, g_ma, g_mb) through Horn's eigenvector derivative
+         (:func:`top_eigenvector_vjp`: one 4 x 4 solve per problem);
+      2. the chain rule to the points as batched products (sum w a_c = sum w b_c = 0
+         removes the means' own dependence):
+
+             d/da_i = w_i (g_H b_ci + 2 g_Ga a_ci + g_ma / W - 2 c s R^T r_i)
+             d/db_i = w_i (g_H^T a_ci + g_mb / W + 2 c r_i)
+             d/dw_i = a_ci^T g_H b_ci + g_Ga |a_ci|^2 + (g_ma . a_ci + g_mb . b_ci) / W
+                      + c (|r_i|^2 - rmse^2)
+
+         with r_i = b_ci - s R a_ci and c = g_rmse / (2 rmse W): the rmse term is the
+         envelope theorem (the fitted pose minimises the mean square, so its own variation
+         drops out).
+
+      Problems not in ``ok`` get a zero gradient in q, t and s."""
+
+      @staticmethod
+      def forward(ctx: Any, a: Tensor, b: Tensor, w: Tensor, values: tuple, ok: Tensor,
+                  center: bool, scale: bool) -> Any:
+          psi, t, s, rmse = values
+          ctx.cfg = (center, scale)
+          ctx.set_materialize_grads(False)
+          ctx.save_for_backward(a, b, w, psi, s, rmse, ok)
+          outs = [psi.clone(), rmse.clone()]
+          if center:
+              outs.append(t.clone())
+          if scale:
+              outs.append(s.clone())
+          return tuple(outs)
+
+      @staticmethod
+      def backward(ctx: Any, gq: Any, grm: Any, *rest: Any) -> Any:
+          center, scale = ctx.cfg
+          a, b, w, psi, s0, _rmse0, ok = ctx.saved_tensors
+          gt = rest[0] if center else None
+          gs = rest[-1] if scale else None
+          okf = ok.to(a.dtype)
+          ac, bc, ma, mb, h, ga, safe = _moments(a, b, w, center)
+          z3 = torch.zeros_like(ma)
+          gh, gga, gma, gmb = torch.zeros_like(h), torch.zeros_like(ga), z3, z3
+          pose = [(gq, 1), (gt, 1 if center else 0), (gs, 0)]
+          if any(g is not None for g, _ in pose):
+              with torch.enable_grad():
+                  leaves = [x.detach().requires_grad_(True) for x in (h, ga, ma, mb)]
+                  q, t, s = _closed_form_pose(*leaves, psi, center, scale)
+                  outs, cots = [], []
+                  for o, (g, vec) in zip((q, t, s), pose):
+                      if g is not None and o is not None:
+                          outs.append(o)
+                          cots.append(g * (okf[:, None] if vec else okf))
+                  got = torch.autograd.grad(outs, leaves, cots, allow_unused=True)
+              gh, gga, gma, gmb = (torch.zeros_like(x) if g is None else g
+                                   for g, x in zip(got, (h, ga, ma, mb)))
+          ia, ib = gma / safe[:, None], gmb / safe[:, None]
+          na, nb, nw = ctx.needs_input_grad[:3]
+          wn = w[:, None, :]
+          p1 = torch.baddbmm(ia[:, :, None], gh, bc)  # (B, 3, N): g_H b_c + g_ma / W
+          p1.addcmul_((2.0 * gga)[:, None, None].expand_as(ac), ac)
+          p2 = torch.baddbmm(ib[:, :, None], gh.transpose(1, 2), ac) if nb else None
+          gw = None
+          if nw:
+              gw = ((p1 - gga[:, None, None] * ac) * ac).sum(1) + (ib[:, :, None] * bc).sum(1)
+          if grm is not None:
+              # rmse: the residuals at the fitted pose (envelope theorem), from the points
+              sm = s0[:, None, None] * rotor_to_matrix(psi)
+              r = bc - sm @ ac
+              sq = (r * r).sum(1)
+              ms = (w * sq).sum(-1) / safe
+              pos = ms > 0
+              rm = torch.sqrt(torch.where(pos, ms, torch.ones_like(ms)))
+              c = torch.where(pos, grm / (2.0 * rm), torch.zeros_like(rm)) / safe
+              c2 = (2.0 * c)[:, None, None]
+              p1 = torch.baddbmm(p1, -c2 * sm.transpose(1, 2), r)
+              if nb:
+                  p2.addcmul_(c2.expand_as(r), r)
+              if nw:
+                  gw = gw + c[:, None] * (sq - ms[:, None])
+          ga_ = gb_ = None
+          if na:  # written straight into a (B, N, 3) tensor: no transposed copy later
+              ga_ = torch.empty_like(a)
+              torch.mul(p1, wn, out=ga_.transpose(1, 2))
+          if nb:
+              gb_ = torch.empty_like(b)
+              torch.mul(p2, wn, out=gb_.transpose(1, 2))
+          return ga_, gb_, gw, None, None, None, None
+
+  return _ClosedForm
 
 
 def _requires_grad(*xs: Any) -> bool:
@@ -365,65 +609,27 @@ def _flat_inputs(src: Tensor, dst: Tensor, weights: Any, batch: tuple):
     return a, b, w
 
 
-def _moments(a: Tensor, b: Tensor, w: Tensor, center: bool):
-    wsum = w.sum(-1)
-    safe = torch.where(wsum > 0, wsum, torch.ones_like(wsum))
-    if center:
-        ma = (w[..., None] * a).sum(-2) / safe[:, None]
-        mb = (w[..., None] * b).sum(-2) / safe[:, None]
-        a = a - ma[:, None, :]
-        b = b - mb[:, None, :]
-    else:
-        ma = mb = None
-    h = torch.einsum("bn,bni,bnj->bij", w, a, b)
-    ga = (w[..., None] * a * a).sum((-1, -2))
-    return h, ga, ma, mb, wsum
-
-
-def _rmse(a: Tensor, b: Tensor, w: Tensor, q: Tensor, t: Tensor | None, s: Tensor | None,
-          wsum: Tensor) -> Tensor:
-    pred = a @ rotor_to_matrix(q).transpose(-1, -2)
-    if s is not None:
-        pred = pred * s[:, None, None]
-    if t is not None:
-        pred = pred + t[:, None, :]
-    ms = (w * ((b - pred) ** 2).sum(-1)).sum(-1) / torch.where(wsum > 0, wsum, torch.ones_like(wsum))
-    pos = ms > 0
-    return torch.sqrt(torch.where(pos, ms, torch.ones_like(ms))) * pos
-
-
 def _closed_form_grad(est: Any, src: Tensor, dst: Tensor, weights: Any, center: bool,
                       scale: bool, weights_used: Any = None) -> dict:
-    """The differentiable fields of a closed-form estimate ``est`` (values unchanged)."""
+    """The differentiable fields of a closed-form estimate ``est`` (values unchanged):
+    one :func:`_closed_form_function` node over the points."""
     comps = est.rotor.components
     batch = tuple(comps.shape[:-1])
     a, b, w = _flat_inputs(src, dst, weights if weights_used is None else weights_used, batch)
-    h, ga, ma, mb, wsum = _moments(a, b, w, center)
-    psi = comps.reshape(-1, 4).detach().to(a.dtype)
-    q, lam = _top_eigenvector().apply(h, psi)
+    dt = a.dtype
+    psi = comps.reshape(-1, 4).detach().to(dt)
+    t0 = est.translation.reshape(-1, 3).detach().to(dt) if center else None
+    s0 = (est.scale.reshape(-1).detach().to(dt) if scale
+          else torch.ones_like(psi[:, 0]))
+    rm0 = est.rmse.reshape(-1).detach().to(dt)
     ok = _differentiable(est.status).reshape(-1)
-    out: dict = {}
-    s = None
+    outs = _closed_form_function().apply(a, b, w, (psi, t0, s0, rm0), ok, center, scale)
+    out: dict = {"rotor": Rotor._unit(outs[0].reshape(batch + (4,))),
+                 "rmse": outs[1].reshape(batch)}
     if center:
-        if scale:
-            s = lam / torch.where(ga > 0, ga, torch.ones_like(ga))
-            s = torch.where(ga > 0, s, torch.ones_like(s))
-        rm = (ma[:, None, :] @ rotor_to_matrix(q).transpose(-1, -2))[:, 0]
-        t = mb - (rm if s is None else s[:, None] * rm)
-        out["translation"] = attach(est.translation, t.reshape(batch + (3,)))
-        if s is not None:
-            out["scale"] = attach(est.scale, s.reshape(batch))
-    else:
-        t = None
-    rm_ = _rmse(a - ma[:, None, :] if center else a, b - mb[:, None, :] if center else b,
-                w, q, None, s, wsum)
-    out["rmse"] = attach(est.rmse, rm_.reshape(batch))
-    q = torch.where(ok[:, None], q, psi)
-
-    out["rotor"] = Rotor._unit(q.reshape(batch + (4,)))
-    if "translation" in out:
-        out["translation"] = torch.where(ok.reshape(batch + (1,)), out["translation"],
-                                         est.translation)
+        out["translation"] = outs[2].reshape(batch + (3,))
+    if scale:
+        out["scale"] = outs[-1].reshape(batch)
     return out
 
 
@@ -545,44 +751,71 @@ def refine_rigid_with_grad(forward: Callable[..., Any], src: Tensor, dst: Tensor
     s0 = est.scale.reshape(-1).detach()
     m0 = rotor_to_matrix(q0)
     dim = 7 if scale else 6
-    loss_s = float(loss_scale)
+    # normalised units: a_n = (a - ca) / la, b_n = (b - cb) / lb (lb = la without scale),
+    # so b_n = s_n R a_n + t_n with s_n = s la / lb; the cost is f / lb^2 (loss scale / lb)
+    ca, la = scene_frame(a, w)
+    cb, lb = scene_frame(b, w)
+    if not scale:
+        la = lb
+    sn0 = s0 * la / lb
+    cn = float(loss_scale) / lb
+    with torch.no_grad():
+        an0 = (a.detach() - ca[:, None, :]) / la[:, None, None]
+        bn0 = (b.detach() - cb[:, None, :]) / lb[:, None, None]
+        fit = sn0[:, None, None] * (an0 @ m0.transpose(-1, -2))
+        tn0 = (t0 - cb + s0[:, None] * (m0 @ ca[:, :, None])[..., 0]) / lb[:, None]
+        # polish t_n (the forward's t carries the rounding of |t|, large at large offsets):
+        # IRLS steps of the translation at the fixed rotation and scale (exact for l2)
+        for _ in range(2):
+            res = bn0 - fit - tn0[:, None, :]
+            wi = w.detach() * robust_weight((res * res).sum(-1), loss, cn)
+            wis = wi.sum(-1)
+            step = (wi[..., None] * res).sum(-2) / torch.where(wis > 0, wis, torch.ones_like(wis))[:, None]
+            tn0 = tn0 + step
 
     def pose_at(theta: Tensor):
         m = tangent_rotation(theta[:, :3]) @ m0
-        t = t0 + theta[:, 3:6]
-        s = s0 * (1.0 + theta[:, 6]) if scale else s0
-        return m, t, s
+        sn = sn0 * (1.0 + theta[:, 6]) if scale else sn0
+        return m, tn0 + theta[:, 3:6], sn
 
     def cost(theta: Tensor, a: Tensor, b: Tensor, w: Tensor) -> Tensor:
-        m, t, s = pose_at(theta)
-        pred = s[:, None, None] * (a @ m.transpose(-1, -2)) + t[:, None, :]
-        sq = ((b - pred) ** 2).sum(-1)
-        return (w * robust_rho(sq, loss, loss_s)).sum()
+        m, tn, sn = pose_at(theta)
+        an = (a - ca[:, None, :]) / la[:, None, None]
+        bn = (b - cb[:, None, :]) / lb[:, None, None]
+        pred = sn[:, None, None] * (an @ m.transpose(-1, -2)) + tn[:, None, :]
+        sq = ((bn - pred) ** 2).sum(-1)
+        return (w * robust_rho(sq, loss, cn)).sum()
 
     def outputs_at(theta: Tensor):
         q = left_tangent_rotor(theta[:, :3], q0)
-        s = s0 * (1.0 + theta[:, 6]) if scale else s0 + 0.0 * theta[:, 0]
-        return q, t0 + theta[:, 3:6], s
+        sn = sn0 * (1.0 + theta[:, 6]) if scale else sn0 + 0.0 * theta[:, 0]
+        return q, tn0 + theta[:, 3:6], sn
 
-    problem = ImplicitProblem(dim, (q0, t0, s0), cost, outputs_at)
-    q, t, s = implicit_outputs(problem, a, b, w)
+    problem = ImplicitProblem(dim, (q0, tn0, sn0), cost, outputs_at)
+    q, tn, sn = implicit_outputs(problem, a, b, w)
     ok = _differentiable(est.status, converged=False).reshape(-1)
     q = torch.where(ok[:, None], q, q0)
-    t = torch.where(ok[:, None], t, t0)
-    s = torch.where(ok, s, s0)
-    # rmse as the forward reports it: with the final weights prior x rho'(r^2)
-    pred = s[:, None, None] * (a @ rotor_to_matrix(q).transpose(-1, -2)) + t[:, None, :]
-    sq = ((b - pred) ** 2).sum(-1)
-    wf = w * robust_weight(sq, loss, loss_s)
+    tn = torch.where(ok[:, None], tn, tn0)
+    sn = torch.where(ok, sn, sn0)
+    m = rotor_to_matrix(q)
+    s = sn * lb / la
+    # t = cb + lb t_n - s R ca: only its gradient is taken (the value is the forward's)
+    t = attach(t0, lb[:, None] * tn - s[:, None] * (m @ ca[:, :, None])[..., 0])
+    # rmse as the forward reports it (final weights prior x rho'(r^2)), in normalised units
+    an = (a - ca[:, None, :]) / la[:, None, None]
+    bn = (b - cb[:, None, :]) / lb[:, None, None]
+    pred = sn[:, None, None] * (an @ m.transpose(-1, -2)) + tn[:, None, :]
+    sq = ((bn - pred) ** 2).sum(-1)
+    wf = w * robust_weight(sq, loss, cn)
     wsum = wf.sum(-1)
     ms = (wf * sq).sum(-1) / torch.where(wsum > 0, wsum, torch.ones_like(wsum))
     pos = ms > 0
-    rm_ = torch.sqrt(torch.where(pos, ms, torch.ones_like(ms))) * pos
+    rm_ = lb * torch.sqrt(torch.where(pos, ms, torch.ones_like(ms))) * pos
 
     fields = {
         "rotor": Rotor._unit(q.reshape(batch + (4,))),
         "translation": t.reshape(batch + (3,)),
-        "scale": s.reshape(batch) if scale else est.scale,
+        "scale": attach(s0, s).reshape(batch) if scale else est.scale,
         "rmse": attach(est.rmse, rm_.reshape(batch)),
     }
     return _replace(est, fields)
@@ -680,6 +913,233 @@ def _keep(status: Tensor) -> Tensor:
     return (status == int(Status.OK)) | (status == int(Status.NO_CONVERGENCE))
 
 
+def _projection_jacobian(xc: Tensor, k: Tensor, distorted: bool,
+                         rational: bool) -> tuple[Tensor, Tensor]:
+    """(pixels (..., 2), d pixels / d xc (..., 2, 3)) of camera-frame points xc (..., 3):
+    closed form for the pinhole; with distortion, the 2 x 2 Jacobian of the distortion
+    map by two reverse passes over its elementwise graph (no graph over the points kept)."""
+    z = xc[..., 2]
+    zs = torch.where(z.abs() > 0, z, torch.ones_like(z))
+    xn, yn = xc[..., 0] / zs, xc[..., 1] / zs
+    iz = 1.0 / zs
+    # d(xn, yn) / d xc: [[1/z, 0, -xn/z], [0, 1/z, -yn/z]]
+    zero = torch.zeros_like(iz)
+    dn = torch.stack([iz, zero, -xn * iz, zero, iz, -yn * iz], -1).reshape(xc.shape[:-1] + (2, 3))
+    if distorted:
+        with torch.enable_grad():
+            p = torch.stack([xn, yn], -1).detach().requires_grad_(True)
+            kk = k.detach()
+            pix = _project(torch.cat([p, torch.ones_like(p[..., :1])], -1), kk, True, rational)
+            rows = [torch.autograd.grad(pix[..., i].sum(), p, retain_graph=i == 0)[0]
+                    for i in range(2)]
+        jd = torch.stack(rows, -2)  # (..., 2, 2): d pixels / d (xn, yn)
+        return pix.detach(), jd @ dn
+    f = torch.stack([k[0], k[1]]).to(xc.dtype)
+    pix = torch.stack([k[0] * xn + k[2], k[1] * yn + k[3]], -1)
+    return pix, f[:, None] * dn
+
+
+def _polish_translation(tn: Tensor, base: Tensor, u: Tensor, w: Tensor, k: Tensor,
+                        distorted: bool, rational: bool, loss: str, scale: float,
+                        iterations: int = 1) -> Tensor:
+    """Gauss-Newton steps (IRLS weights of ``loss``) on the camera translation t_n (B, 3)
+    of sum w rho(|pi(base + t_n) - u|^2) at the fixed rotation (base = R X_n, (B, N, 3)),
+    with the projection's Jacobian of :func:`_projection_jacobian`. Steps that are not
+    finite (failed problems) are dropped (:func:`scaled_solve`)."""
+    with torch.no_grad():
+        for _ in range(iterations):
+            pix, jm = _projection_jacobian(base + tn[:, None, :], k, distorted, rational)
+            r = pix - u
+            wi = w * robust_weight((r * r).sum(-1), loss, scale)
+            b_ = jm.shape[0]
+            jf = jm.reshape(b_, -1, 3)  # (B, 2N, 3)
+            wj = jf * wi.repeat_interleave(2, dim=-1)[..., None]
+            hh = wj.transpose(1, 2) @ jf
+            gg = (wj.transpose(1, 2) @ r.reshape(b_, -1, 1))[..., 0]
+            tn = tn - scaled_solve(hh, gg, tn.dtype)
+    return tn
+
+
+def robust_d2(sq: Tensor, loss: str, scale: float) -> Tensor:
+    """rho''(r^2) of :func:`robust_rho` (0 for l2 and inside Huber's quadratic zone)."""
+    c = float(scale)
+    c2 = c * c
+    if loss == "l2":
+        return torch.zeros_like(sq)
+    if loss == "huber":
+        outer = sq > c2
+        r = torch.sqrt(torch.where(outer, sq, torch.ones_like(sq) * c2))
+        return torch.where(outer, -0.5 * c / (r * r * r), torch.zeros_like(sq))
+    if loss == "cauchy":
+        d = 1.0 + sq / c2
+        return -1.0 / (c2 * d * d)
+    raise ValueError(loss)
+
+
+def _pinhole_gradient(u: Tensor, X: Tensor, w: Tensor, k: Tensor, m0: Tensor, tn: Tensor,
+                      c: Tensor, L: Tensor, loss: str, scale: float):
+    """g = d f / d theta (B, 6) at theta = 0 of the pinhole reprojection cost
+    f = sum w rho(|pi(R X_n + t_n) - u|^2), traced in (u, X, w, k), and the pieces of its
+    Hessian (:func:`_pinhole_hessian`): the two residual Jacobian rows J_x, J_y (B, N, 6),
+    r (B, N, 2), rho'(r^2), r^2, p = R X_n, xc = p + t_n. Every tensor over the points is
+    contiguous with a short last axis only where unavoidable (torch's CPU kernels are
+    several times slower on strided small axes)."""
+    p = ((X - c[:, None, :]) / L[:, None, None]) @ m0.transpose(-1, -2)
+    xc = p + tn[:, None, :]
+    z = xc[..., 2]
+    zs = torch.where(z.abs() > 0, z, torch.ones_like(z))
+    iz = 1.0 / zs
+    xn, yn = xc[..., 0] * iz, xc[..., 1] * iz
+    fx, fy = k[0], k[1]
+    r0 = fx * xn + k[2] - u[..., 0]
+    r1 = fy * yn + k[3] - u[..., 1]
+    px, py, pz = p[..., 0], p[..., 1], p[..., 2]
+    # d pi / d xc rows a = (fx/z, 0, -fx xn/z), (0, fy/z, -fy yn/z); d xc / d theta =
+    # [-[p]x, I], so a row gives (-(a x p), a) = (p x a, a)
+    ax, az = fx * iz, -fx * xn * iz
+    by, bz = fy * iz, -fy * yn * iz
+    zero = torch.zeros_like(iz)
+    jr0 = torch.stack([py * az, pz * ax - px * az, -py * ax, ax, zero, az], -1)
+    jr1 = torch.stack([py * bz - pz * by, -px * bz, px * by, zero, by, bz], -1)
+    sq = r0 * r0 + r1 * r1
+    d1 = robust_weight(sq, loss, scale)
+    c1 = 2.0 * w * d1
+    g = ((c1 * r0)[:, None, :] @ jr0 + (c1 * r1)[:, None, :] @ jr1)[:, 0, :]
+    return g, (jr0, jr1, r0, r1, d1, sq, p, xc, iz, xn, yn)
+
+
+def _pinhole_hessian(w: Tensor, parts: tuple, k: Tensor, loss: str, scale: float) -> Tensor:
+    """The full Hessian (B, 6, 6) of the pinhole cost at theta = 0 (closed form):
+
+        H = sum w [2 rho' (J^T J + sum_k r_k d^2 r_k) + 4 rho'' (J^T r)(J^T r)^T],
+        sum_k r_k d^2 r_k = Jx^T M Jx + (omega block) (lam p^T + p lam^T) / 2 - (lam . p) I,
+
+    with Jx = [-[p]x, I], M = sum_k r_k d^2 pi_k / d xc^2 (pinhole: only the xz, yz, zz
+    entries) and lam = (d pi / d xc)^T r; the second-order term of R(omega) =
+    I + [omega]x + [omega]x^2 / 2 gives the omega block. Sums over the points are batched
+    matrix products."""
+    jr0, jr1, r0, r1, d1, sq, p, _xc, iz, xn, yn = parts
+    c1 = 2.0 * w * d1
+    cc = c1[..., None]
+    h = jr0.transpose(1, 2) @ (jr0 * cc) + jr1.transpose(1, 2) @ (jr1 * cc)
+    gn = jr0 * r0[..., None] + jr1 * r1[..., None]
+    h = h + gn.transpose(1, 2) @ (gn * (4.0 * w * robust_d2(sq, loss, scale))[..., None])
+    a, bb = r0 * k[0], r1 * k[1]
+    iz2 = iz * iz
+    mxz, myz = -a * iz2, -bb * iz2
+    mzz = 2.0 * (a * xn + bb * yn) * iz2
+    px, py, pz = p[..., 0], p[..., 1], p[..., 2]
+    zero, one = torch.zeros_like(px), torch.ones_like(px)
+    # rows of Jx = [-[p]x, I]; Jx^T M Jx = mxz (j0 j2^T + j2 j0^T) + myz (j1 j2^T + ...) +
+    # mzz j2 j2^T
+    j0 = torch.stack([zero, pz, -py, one, zero, zero], -1)
+    j1 = torch.stack([-pz, zero, px, zero, one, zero], -1)
+    j2 = torch.stack([py, -px, zero, zero, zero, one], -1)
+    s1 = (j0 * (c1 * mxz)[..., None] + j1 * (c1 * myz)[..., None]).transpose(1, 2) @ j2
+    h = h + s1 + s1.transpose(1, 2) + (j2 * (c1 * mzz)[..., None]).transpose(1, 2) @ j2
+    fx_iz, fy_iz = k[0] * iz, k[1] * iz
+    lam = torch.stack([fx_iz * r0, fy_iz * r1, -(fx_iz * xn * r0 + fy_iz * yn * r1)], -1)
+    sl = (lam * cc).transpose(1, 2) @ p  # sum c lam p^T (B, 3, 3)
+    lp = torch.diagonal(sl, dim1=-2, dim2=-1).sum(-1)
+    eye = torch.eye(3, dtype=w.dtype, device=w.device)
+    hw = 0.5 * (sl + sl.transpose(1, 2)) - lp[:, None, None] * eye
+    return h + torch.nn.functional.pad(hw, (0, 3, 0, 3))
+
+
+class _PinholeState:
+    """What :func:`_pinhole_implicit` needs of one problem batch (plain Python object):
+    the forward's pose and rmse, which problems keep a gradient, the loss."""
+
+    def __init__(self, q0: Tensor, t0: Tensor, rm0: Tensor, ok: Tensor, loss: str,
+                 scale: float):
+        self.q0, self.t0, self.rm0, self.ok = q0, t0, rm0, ok
+        self.loss, self.scale = loss, scale
+
+
+@functools.cache
+def _pinhole_implicit() -> Any:
+  class _PinholeImplicit(torch.autograd.Function):
+      """(u, X, w, k) -> (q, t, reprojection rmse) of the pinhole PnP optimum (values: the
+      forward's). Nothing is computed in the forward; the backward works in normalised
+      world units (:func:`scene_frame`, t_n = (R c + t) / L, polished by
+      :func:`_polish_translation`), applies the implicit function theorem with the
+      Hessian in closed form (:func:`_pinhole_hessian`) and takes one reverse pass over the
+      traced gradient g (:func:`_pinhole_gradient`):
+
+          x_bar = -(d g / d x)^T H^-1 y_theta + (d rmse / d x)|_theta g_rmse,
+
+      y_theta the outputs' cotangents pulled to the tangent theta = (omega, dt_n)
+      (t = L t_n - R c, q = exp(-I omega / 2) q0), the rmse's included. Problems not in
+      ``ok`` get a zero gradient; no double-backward graph."""
+
+      @staticmethod
+      def forward(ctx: Any, u: Tensor, X: Tensor, w: Tensor, k: Tensor, st: Any) -> Any:
+          ctx.st = st
+          ctx.set_materialize_grads(False)
+          ctx.save_for_backward(u, X, w, k)
+          return st.q0.clone(), st.t0.clone(), st.rm0.clone()
+
+      @staticmethod
+      def backward(ctx: Any, gq: Any, gt: Any, grm: Any) -> Any:
+          st: _PinholeState = ctx.st
+          u, X, w, k = ctx.saved_tensors
+          need = ctx.needs_input_grad[:4]
+          okf = st.ok.to(u.dtype)
+          gq = torch.zeros_like(st.q0) if gq is None else gq * okf[:, None]
+          gt = torch.zeros_like(st.t0) if gt is None else gt * okf[:, None]
+          m0 = rotor_to_matrix(st.q0)
+          c, L = scene_frame(X, torch.ones_like(w))
+          with torch.no_grad():
+              tn0 = (st.t0 + (m0 @ c[:, :, None])[..., 0]) / L[:, None]
+              base = ((X - c[:, None, :]) / L[:, None, None]) @ m0.transpose(-1, -2)
+              tn = _polish_translation(tn0, base, u, w, k, False, False, st.loss, st.scale)
+              # t = L t_n - R c with R = (I + [omega]x) R0: d t / d omega = [R0 c]x
+              y_om_t = torch.linalg.cross(gt, (m0 @ c[:, :, None])[..., 0], dim=-1)
+          with torch.enable_grad():
+              om = torch.zeros_like(st.t0).requires_grad_(True)
+              (y_om,) = torch.autograd.grad(left_tangent_rotor(om, st.q0), om, gq)
+              xs = [x.detach().requires_grad_(bool(nd)) for x, nd in zip((u, X, w, k), need)]
+              g, parts = _pinhole_gradient(xs[0], xs[1], xs[2], xs[3], m0, tn, c, L,
+                                           st.loss, st.scale)
+              scalar_parts = []
+              y = torch.cat([y_om + y_om_t, L[:, None] * gt], -1)
+              if grm is not None:
+                  jr0, jr1, r0, r1 = parts[:4]
+                  act = (w > 0).to(u.dtype)
+                  cnt = act.sum(-1)
+                  cnt = torch.where(cnt > 0, cnt, torch.ones_like(cnt))
+                  ms = (act * (r0 * r0 + r1 * r1)).sum(-1) / cnt
+                  pos = ms.detach() > 0
+                  rm = torch.sqrt(torch.where(pos, ms, torch.ones_like(ms)))
+                  ge = torch.where(pos, grm * okf, torch.zeros_like(grm))
+                  with torch.no_grad():
+                      wr = (act / cnt[:, None])[:, None, :]
+                      drm = ((wr * r0.detach()[:, None, :]) @ jr0.detach()
+                             + (wr * r1.detach()[:, None, :]) @ jr1.detach())[:, 0, :]
+                      y = y + (ge / rm.detach())[:, None] * drm
+                  scalar_parts.append((ge * rm).sum())
+              with torch.no_grad():
+                  h = _pinhole_hessian(w, tuple(x.detach() for x in parts), k, st.loss,
+                                       st.scale)
+                  v = scaled_solve(h, y, u.dtype)
+              total = -(v * g).sum()
+              for sp in scalar_parts:
+                  total = total + sp
+              wanted = [x for x, nd in zip(xs, need) if nd]
+              got = iter(torch.autograd.grad(total, wanted, allow_unused=True)
+                         if wanted else ())
+          out = []
+          for x, nd in zip(xs, need):
+              if nd:
+                  gx = next(got)
+                  out.append(torch.zeros_like(x) if gx is None else gx)
+              else:
+                  out.append(None)
+          return (*out, None)
+
+  return _PinholeImplicit
+
+
 def _attach_pose(est: Any, points2d: Tensor, points3d: Tensor, weights: Any, camera: Any,
                  dist: Any, loss: str, loss_scale: float, keep: Tensor | None = None) -> Any:
     """``est`` with rotor, translation and reprojection_rmse differentiable by the implicit
@@ -697,25 +1157,54 @@ def _attach_pose(est: Any, points2d: Tensor, points3d: Tensor, weights: Any, cam
     rational = cam.is_rational or (is_torch(dist) and dist.numel() >= 8)
     q0 = comps.reshape(-1, 4).detach()
     t0 = est.translation.reshape(-1, 3).detach()
-    m0 = rotor_to_matrix(q0)
     scale = float(loss_scale)
+    ok = (_keep(est.status) if keep is None else keep).reshape(-1)
+    if not distorted:  # the pinhole: one node, closed-form Hessian, nothing in the forward
+        rm0 = est.reprojection_rmse.reshape(-1).detach().to(like.dtype)
+        q, t, rm = _pinhole_implicit().apply(u, X, w, k, _PinholeState(q0, t0, rm0, ok, loss,
+                                                                       scale))
+        return dataclasses.replace(
+            est, rotor=Rotor._unit(q.reshape(batch + (4,))),
+            translation=t.reshape(batch + (3,)),
+            reprojection_rmse=attach(est.reprojection_rmse, rm.reshape(batch)))
+    m0 = rotor_to_matrix(q0)
+    # normalised world units X_n = (X - c) / L: the camera-frame point R X + t equals
+    # L (R X_n + t_n) with t_n = (R c + t) / L, and the projection divides the scale out
+    c, L = scene_frame(X, torch.ones_like(w))
+    tn0 = (t0 + (m0 @ c[:, :, None])[..., 0]) / L[:, None]
+
+    def normalised(X: Tensor) -> Tensor:
+        return (X - c[:, None, :]) / L[:, None, None]
+
+    # t_n from the forward's t cancels |t| ~ the scene's offset: polish it at the fixed
+    # rotation (the gradient is exact at the optimum only); done in the backward, once
+    polished: dict = {}
+
+    def base() -> Tensor:
+        if "tn" not in polished:
+            polished["tn"] = _polish_translation(
+                tn0, normalised(X.detach()) @ m0.transpose(-1, -2), u.detach(), w.detach(),
+                k.detach(), distorted, rational, loss, scale)
+        return polished["tn"]
 
     def cost(theta: Tensor, u: Tensor, X: Tensor, w: Tensor, k: Tensor) -> Tensor:
         m = tangent_rotation(theta[:, :3]) @ m0
-        xc = X @ m.transpose(-1, -2) + (t0 + theta[:, 3:])[:, None, :]
+        xc = normalised(X) @ m.transpose(-1, -2) + (base() + theta[:, 3:])[:, None, :]
         r = _project(xc, k, distorted, rational) - u
         return (w * robust_rho((r * r).sum(-1), loss, scale)).sum()
 
     def outputs_at(theta: Tensor):
-        return left_tangent_rotor(theta[:, :3], q0), t0 + theta[:, 3:]
+        return left_tangent_rotor(theta[:, :3], q0), tn0 + theta[:, 3:]
 
-    problem = ImplicitProblem(6, (q0, t0), cost, outputs_at)
-    q, t = implicit_outputs(problem, u, X, w, k)
-    ok = (_keep(est.status) if keep is None else keep).reshape(-1)
+    problem = ImplicitProblem(6, (q0, tn0), cost, outputs_at)
+    q, tn = implicit_outputs(problem, u, X, w, k)
     q = torch.where(ok[:, None], q, q0)
-    t = torch.where(ok[:, None], t, t0)
+    tn = torch.where(ok[:, None], tn, tn0)
+    m = rotor_to_matrix(q)
+    # t = L t_n - R c: its gradient (the value is the forward's)
+    t = attach(t0, L[:, None] * tn - (m @ c[:, :, None])[..., 0])
     # reprojection rmse over the points with non-zero weight (as the forward reports it)
-    xc = X @ rotor_to_matrix(q).transpose(-1, -2) + t[:, None, :]
+    xc = normalised(X) @ m.transpose(-1, -2) + tn[:, None, :]
     r = _project(xc, k, distorted, rational) - u
     act = (w > 0).to(like.dtype)
     cnt = act.sum(-1)
