@@ -23,56 +23,31 @@ from typing import Any
 
 import numpy as np
 
-from ..camera import Camera, param_block
 from ..errors import NonFiniteError
 from ..results import AbsolutePoseEstimate, RansacReport
 from ..rotor import Rotor
 
 Array = Any
 
-__all__ = ["camera_params", "native_camera", "native_estimate_pose", "native_ransac_call",
-           "native_ransac_pose", "native_refine_pose"]
+__all__ = ["native_estimate_pose", "native_ransac_call", "native_refine_pose"]
 
 LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}
 
 
-def native_camera(cam: Camera) -> bool:
-    """Whether the kernels implement this camera's model: pinhole with the radial,
-    tangential and rational terms (k1..k6, p1, p2); thin-prism (s1..s4) and tilted-sensor
-    (tau_x, tau_y) cameras take the reference path."""
-    return not (getattr(cam, "is_thin_prism", False) or getattr(cam, "is_tilted", False))
-
-
-def camera_params(cam: Camera) -> np.ndarray:
-    """The 13 camera parameters the kernels take: fx, fy, cx, cy, k1, k2, p1, p2, k3, k4,
-    k5, k6 and ``Camera.max_radius`` (:func:`gavision.camera.param_block`, cached on the
-    camera)."""
-    p = param_block(cam)
-    if p is None:  # thin prism / tilt: the kernels ignore those terms
-        p = np.array([cam.fx, cam.fy, cam.cx, cam.cy, cam.k1, cam.k2, cam.p1, cam.p2, cam.k3,
-                      cam.k4, cam.k5, cam.k6, cam.max_radius], dtype=np.float64)
-    return p
-
-
 class _IO:
-    """Conversion of one call's arrays to C-contiguous float64 (B, ...) and back."""
+    """One call's input arrays as C-contiguous (B, ...) numpy views in their own dtype (a
+    copy only for broadcast or non-contiguous input); ``torch``: the results go back as
+    tensors."""
 
-    __slots__ = ("torch", "batch", "B", "f32", "keep")
+    __slots__ = ("torch", "batch", "B")
 
-    def __init__(self, like: Array, batch: tuple, keep_dtype: bool = False):
-        self.keep = keep_dtype  # the kernel takes float32 / float64 as given
+    def __init__(self, like: Array, batch: tuple):
         self.torch = type(like) is not np.ndarray
         self.batch = batch
         B = 1
         for d in batch:
             B *= int(d)
         self.B = B
-        if self.torch:
-            import torch
-
-            self.f32 = like.dtype == torch.float32
-        else:
-            self.f32 = like.dtype == np.float32
 
     def arr(self, x: Array | None, tail: tuple) -> np.ndarray | None:
         if x is None:
@@ -83,39 +58,9 @@ class _IO:
         if x.shape != full:
             x = np.broadcast_to(x, full)
         x = x.reshape((self.B,) + tail)
-        if self.keep:
-            if not x.flags.c_contiguous:
-                x = np.ascontiguousarray(x)
-        elif x.dtype != np.float64 or not x.flags.c_contiguous:
-            x = np.ascontiguousarray(x, dtype=np.float64)
+        if not x.flags.c_contiguous:
+            x = np.ascontiguousarray(x)
         return x
-
-    def out(self, x: np.ndarray, tail: tuple = (), floating: bool = True) -> Array:
-        x = x.reshape(self.batch + tail)
-        if floating and self.f32 and x.dtype != np.float32:
-            x = x.astype(np.float32)
-        if self.torch:
-            import torch
-
-            return torch.from_numpy(np.ascontiguousarray(x))
-        return x
-
-
-def _pose_result(io: _IO, n: int, rot, t, rmse, status, its, weights, inl, ninl,
-                 report: RansacReport | None = None) -> AbsolutePoseEstimate:
-    st = io.out(status, floating=False)
-    return AbsolutePoseEstimate(
-        rotor=Rotor._unit(io.out(rot, (4,))),  # unit by construction (the kernel normalises)
-        translation=io.out(t, (3,)),
-        reprojection_rmse=io.out(rmse),
-        success=st == 0,
-        status=st,
-        num_iterations=io.out(its, floating=False),
-        weights=io.out(weights, (n,)),
-        inliers=io.out(inl, (n,), floating=False),
-        num_inliers=io.out(ninl, floating=False),
-        ransac_report=report,
-    )
 
 
 def _call_result(torch_out: bool, out: tuple) -> AbsolutePoseEstimate:
@@ -150,7 +95,7 @@ def native_estimate_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Ar
     ``scale_bounds``, P3P + LM, distinct-point check, the wider search above ``retry_px``)
     on shape-checked arrays (``w`` None: unit weights; NaN / infinity raise
     :class:`NonFiniteError` naming the argument). ``params``: the camera's parameter block."""
-    io = _IO(u, batch, keep_dtype=True)
+    io = _IO(u, batch)
     n = int(u.shape[-2])
     out, flags = nat.pnp_estimate(io.arr(u, (n, 2)), io.arr(X, (n, 3)), io.arr(w, (n,)), params,
                                   bool(refine), LOSS_CODES[loss], float(loss_scale),
@@ -168,7 +113,7 @@ def native_refine_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Arra
     """refine_absolute_pose, the whole call in one kernel call (pnp_estimate.h
     ``refine_pose_call``: input pass, rescaling, LM, collinear / distinct-point checks) on
     shape-checked arrays (R rotor components (..., 4), t (..., 3) in the points' dtype)."""
-    io = _IO(u, batch, keep_dtype=True)
+    io = _IO(u, batch)
     n = int(u.shape[-2])
     tol = float("nan") if tolerance is None else float(tolerance)
     out, flags = nat.pnp_refine(io.arr(u, (n, 2)), io.arr(X, (n, 3)), io.arr(w, (n,)),
@@ -178,36 +123,6 @@ def native_refine_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Arra
     if flags:
         _raise_flags(flags)
     return _call_result(io.torch, out)
-
-
-def native_ransac_pose(nat: Any, cam: Camera, u: Array, X: Array, w: Array | None,
-                       quality: Array | None, batch: tuple, opts: Any, *, refine: bool,
-                       loss: str, loss_scale: float, threshold: float, min_inliers: int,
-                       lo_max_iterations: int, max_iterations: int) -> AbsolutePoseEstimate:
-    """robust_estimate_absolute_pose on checked arrays: the whole P3P-RANSAC/MSAC + LO loop
-    per problem, the final robust LM and the result fields in one kernel call.
-
-    ``w``: the user's weights or None (None scores unweighted, as the reference);
-    ``quality``: PROSAC quality (already defaulted to the weights by the caller).
-    """
-    io = _IO(u, batch)
-    n = int(u.shape[-2])
-    res = nat.pnp_ransac(
-        io.arr(u, (n, 2)), None, io.arr(X, (n, 3)), io.arr(w, (n,)), io.arr(quality, (n,)),
-        camera_params(cam), float(threshold), opts.confidence, opts.min_iterations,
-        opts.max_iterations, opts.seed, opts.score == "msac", opts.local_optimization,
-        opts.local_optimization_iterations, opts.sampler == "prosac", int(min_inliers),
-        opts.significance, opts.hypotheses_per_round, opts.max_round_elements, bool(refine),
-        LOSS_CODES[loss], float(loss_scale), int(lo_max_iterations), int(max_iterations), io.f32,
-        problem_offset=int(opts.problem_offset))
-    rot, t, rmse, succ, status, its, weights, inl, ninl, score, chance, n_lo = res
-    report = RansacReport(
-        score=io.out(score, floating=False),
-        chance_rate=io.out(chance, floating=False),
-        num_local_optimization_steps=io.out(n_lo, floating=False),
-        num_iterations=io.out(its, floating=False),
-    )
-    return _pose_result(io, n, rot, t, rmse, status, its, weights, inl, ninl, report)
 
 
 def native_ransac_call(nat: Any, params: np.ndarray, u: Array, X: Array, w: Array | None,
@@ -220,7 +135,7 @@ def native_ransac_call(nat: Any, params: np.ndarray, u: Array, X: Array, w: Arra
     the final robust refinement, distinct support, rmse and weights) on shape-checked
     arrays (``w`` None: unweighted scoring; NaN / infinity raise :class:`NonFiniteError`
     naming the argument)."""
-    io = _IO(u, batch, keep_dtype=True)
+    io = _IO(u, batch)
     n = int(u.shape[-2])
     out, flags = nat.pnp_ransac_call(
         io.arr(u, (n, 2)), io.arr(X, (n, 3)), io.arr(w, (n,)), io.arr(quality, (n,)), params,

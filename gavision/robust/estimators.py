@@ -49,11 +49,10 @@ from ..solvers.rigid import (
     weighted_moments,
 )
 from ..optim.lm_pose import refine_pose
-from ..optim.native_pose import native_camera, native_ransac_call, native_ransac_pose
+from ..optim.native_pose import native_ransac_call
 from ..results import (
     AbsolutePoseEstimate,
     RansacReport,
-    RansacResult,
     RigidEstimate,
     RotationEstimate,
 )
@@ -751,36 +750,6 @@ def _final_refinement(est: AbsolutePoseEstimator, res: Any, u: Array, y: Array, 
     return out, xp.reshape(keep, bshape)
 
 
-def _native_pose_search(nat: Any, est: Any, u: Array, X: Array, wu: Array | None,
-                        q: Array | None, batch: tuple, opts: Any, loss: str,
-                        loss_scale: Any) -> RansacResult:
-    """The P3P-RANSAC/MSAC + LO search of :func:`robust_estimate_absolute_pose` by the native
-    loop (cpp/include/gavision/ransac_pnp.h), as the core's :class:`RansacResult`; the final
-    robust refinement and the checks after it run in Python for both paths."""
-    out = native_ransac_pose(
-        nat, est.camera, u, X, wu, q if q is not None else wu, batch, opts, refine=False,
-        loss=loss, loss_scale=float(loss_scale),
-        threshold=est.default_threshold if opts.threshold is None else opts.threshold,
-        min_inliers=(est.sample_size + MIN_INLIERS_BEYOND_SAMPLE if opts.min_inliers is None
-                     else opts.min_inliers),
-        lo_max_iterations=est.lo_max_iterations, max_iterations=est.max_iterations)
-    xp = array_api_compat.array_namespace(u)
-    n = int(u.shape[-2])
-
-    def b(x: Any, tail: tuple = ()) -> Any:  # the batch shape, whatever the adapter returned
-        return xp.reshape(xp.asarray(x), batch + tail)
-
-    model = xp.concat([b(out.rotor.components, (4,)), b(out.translation, (3,))], axis=-1)
-    rep = out.ransac_report
-    return RansacResult(
-        model=model, inliers=b(out.inliers, (n,)), num_inliers=b(out.num_inliers),
-        num_iterations=b(out.num_iterations), success=b(out.success), status=b(out.status),
-        score=b(rep.score), chance_rate=b(rep.chance_rate),
-        num_local_optimization_steps=b(rep.num_local_optimization_steps),
-        refined=xp.zeros(batch, dtype=xp.bool, device=_device(u)),
-    )
-
-
 def robust_estimate_absolute_pose(
     points2d: Array,
     points3d: Array,
@@ -853,13 +822,7 @@ def robust_estimate_absolute_pose(
     # it (below) and accepted on the robust cost, not on the inlier count
     est = AbsolutePoseEstimator(camera, refine=False, loss=loss, loss_scale=loss_scale)
     y = est.camera.unproject(u)
-    nat = native_for(u, X, wu, q) if native_camera(est.camera) else None
-    if nat is not None and not (opts.sampler == "prosac" and q is None and wu is None):
-        # thin-prism / tilted cameras: the native loop (which ignores those terms) is not
-        # used for the public call; kept for the search-only parity tests
-        res = _native_pose_search(nat, est, u, X, wu, q, batch, opts, loss, loss_scale)
-    else:
-        res = ransac(est, (u, y, X), opts, weights=wu, quality=q)
+    res = ransac(est, (u, y, X), opts, weights=wu, quality=q)
     tau = opts.threshold if opts.threshold is not None else est.default_threshold
     refined = xp.zeros(batch, dtype=xp.bool, device=_device(u))
     if refine and res.model is not None:
