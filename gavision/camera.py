@@ -767,7 +767,7 @@ def camera_from_matrix(K: Any, dist: Any = None) -> Camera:
 
 def _k_entries(K: Any) -> tuple[float, float, float, float]:
     """(fx, fy, cx, cy) of a checked 3x3 intrinsic matrix (see :meth:`Camera.from_matrix`)."""
-    k = np.asarray(_to_numpy_float(K, "K"))
+    k = K if type(K) is np.ndarray and K.dtype == np.float64 else _to_numpy_float(K, "K")
     if k.shape != (3, 3):
         raise ShapeError(f"K: expected shape (3, 3), got {k.shape}")
     (k00, k01, k02), (k10, k11, k12), (k20, k21, k22) = k.tolist()
