@@ -74,7 +74,7 @@ import numpy as np
 
 import gavision as gv
 
-from .camera import Camera
+from .camera import Camera, camera_from_matrix
 from .kernels.tuning import MULTI_START_KEEP, STRONG_DISTORTION_COEFFICIENT
 from .solvers.p3p import p3p
 from .errors import OptionError, ShapeError
@@ -247,7 +247,7 @@ def _vec3(v: Any, name: str) -> np.ndarray:
 def _camera(cameraMatrix: Any, distCoeffs: Any) -> Camera:
     if distCoeffs is not None and np.size(distCoeffs) == 0:
         distCoeffs = None
-    return Camera.from_matrix(cameraMatrix, distCoeffs)
+    return camera_from_matrix(cameraMatrix, distCoeffs)  # parsed once per (K, dist) values
 
 
 def _flag(flags: Any) -> tuple[str, str, bool]:
