@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 import gavision as gv
-from gavision import Line, Motor, Plane, Rotor
+from gavision import Line, Motor, Rotor
 
 ROOM = np.array([12.0, 4.0, 3.0])  # metres, box [0, 12] x [0, 4] x [0, 3]
 # the six surfaces as (normal, offset): n . x = d, normals pointing into the room

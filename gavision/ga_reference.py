@@ -233,7 +233,6 @@ def pga_gp(a: Any, b: Any) -> Array:
 def pga_reverse(a: Any) -> Array:
     """Reverse: grade k flips sign when k(k-1)/2 is odd (grades 2 and 3)."""
     x = as_float(a, "a")
-    xp = namespace(x)
     sign = np.where((PGA_GRADES * (PGA_GRADES - 1) // 2) % 2 == 1, -1.0, 1.0)
     return x * as_float(sign, "sign", like=x if is_torch(x) else None)
 

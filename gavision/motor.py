@@ -79,7 +79,7 @@ from typing import Any
 import numpy as np
 
 from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, eps, is_torch, namespace
-from .errors import DTypeError, NotUnitError, OptionError, ShapeError
+from .errors import DTypeError, NotUnitError
 from .interpolate import PoseSpline
 from .kernels import motor_native as _nat
 from .kernels.rotor import _ew, _k_apply, _k_cross, _k_mul, _xp

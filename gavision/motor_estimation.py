@@ -504,7 +504,6 @@ def _finish(xp: Any, data: dict, sol: dict, batch: tuple, loss: str, scale: floa
     r = xp.where(finite[..., None], r, ident)
     t = xp.where(finite[..., None], t, xp.zeros_like(t))
     comps = _run(_k_from_rt, (r, t), 8)
-    like = r[..., :1]
 
     def arr(d: dict, k: str, dtype: Any) -> Array:
         if k in d:

@@ -18,11 +18,11 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
-import gavision as gv
-from data_synth import make_3d3d, make_absolute_pose
-from gavision import autograd as ga
-from gavision.errors import DTypeError
-from gavision.status import Status
+import gavision as gv  # noqa: E402
+from data_synth import make_3d3d, make_absolute_pose  # noqa: E402
+from gavision import autograd as ga  # noqa: E402
+from gavision.errors import DTypeError  # noqa: E402
+from gavision.status import Status  # noqa: E402
 
 DEV = os.environ.get("GAVISION_TEST_DEVICE", "cpu")
 UNITS = {"um": 1e-6, "mm": 1e-3, "m": 1.0, "km": 1e3}

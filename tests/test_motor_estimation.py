@@ -309,7 +309,6 @@ def test_point_to_plane_matches_open3d(rng):
     o3d = pytest.importorskip("open3d")
     src, dst, nrm, _ = _bunny_problem(rng)
     est = gv.refine_rigid(src, dst, loss="l2", dst_normals=nrm)
-    a = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src))
     b = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(dst))
     b.normals = o3d.utility.Vector3dVector(nrm)
     corr = o3d.utility.Vector2iVector(np.c_[np.arange(len(src)), np.arange(len(src))])
