@@ -32,7 +32,7 @@ EXCLUDED: dict[str, tuple[str, str, list[str]]] = {
         ["test_rotation_spline::test_xp_errors"],
     ),
     "scipy private helpers": (
-        "skip", "tests scipy's private spline helpers, imported from scipy (not gavision)",
+        "skip", "tests scipy's private spline helpers (vendored in _scipy_helpers.py), not gavision",
         ["test_rotation_spline::test_angular_rate_to_rotvec_conversions",
          "test_rotation_spline::test_angular_rate_nonlinear_term",
          "test_rotation_spline::test_create_block_3_diagonal_matrix"],

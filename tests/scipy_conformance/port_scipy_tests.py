@@ -4,7 +4,8 @@
 
 Copies scipy/spatial/transform/tests/test_rotation.py, test_rotation_spline.py and
 test_rotation_groups.py here, changing only the import lines (scipy's classes ->
-``_shim``'s names for gavision's). The test bodies are scipy's, unmodified;
+``_shim``'s names for gavision's; scipy's private test helpers -> the vendored
+``_scipy_helpers``). The test bodies are scipy's, unmodified;
 exclusions live in conftest.py, by category.
 """
 
@@ -33,8 +34,12 @@ SUBS = [
      "from ._shim import xp_backend"),
     (r"^\s+make_xp_test_case,\n", ""),
     (r"^\s+make_xp_pytest_marks,\n", ""),
-    (r"^(from scipy\._lib\._array_api import \()$",
-     r"from ._shim import make_xp_test_case, make_xp_pytest_marks\n\1"),
+    (r"^from scipy\._lib\._array_api import \($",
+     "from ._shim import make_xp_test_case, make_xp_pytest_marks\nfrom ._scipy_helpers import ("),
+    # scipy's private modules move between releases: their helpers are vendored
+    (r"^import scipy\._lib\.array_api_extra as xpx$", "from ._scipy_helpers import xpx"),
+    (r"^from scipy\.spatial\.transform\._rotation_spline import \($",
+     "from ._scipy_helpers import ("),
 ]
 
 

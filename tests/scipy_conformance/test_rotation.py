@@ -16,7 +16,7 @@ from itertools import permutations, product
 from contextlib import contextmanager
 import warnings
 from ._shim import make_xp_test_case, make_xp_pytest_marks
-from scipy._lib._array_api import (
+from ._scipy_helpers import (
     xp_assert_equal,
     array_namespace,
     is_numpy,
@@ -27,7 +27,7 @@ from scipy._lib._array_api import (
     xp_default_dtype,
     xp_device_type,
 )
-import scipy._lib.array_api_extra as xpx
+from ._scipy_helpers import xpx
 
 import pickle
 import copy

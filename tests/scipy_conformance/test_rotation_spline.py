@@ -7,7 +7,7 @@ import numpy as np
 from numpy.testing import assert_allclose
 import pytest
 from ._shim import Rotation, RotationSpline
-from scipy.spatial.transform._rotation_spline import (
+from ._scipy_helpers import (
     _angular_rate_to_rotvec_dot_matrix,
     _rotvec_dot_to_angular_rate_matrix,
     _matrix_vector_product_of_stacks,
