@@ -81,6 +81,7 @@ from .validation import (
     check_tolerance,
     correspondences,
     distinct_points,
+    follow_torch,
     scale_factors,
     status_codes,
 )
@@ -330,6 +331,9 @@ def refine_absolute_pose(
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
     tolerance = check_tolerance("tolerance", tolerance)
+    # mixed inputs: a torch init or K with numpy points gives torch results
+    points2d, points3d, weights = follow_torch(
+        ("points2d", "points3d", "weights"), (points2d, points3d, weights), init, camera)
     if isinstance(camera, Camera) and compiled.compiling(points2d, points3d, weights):
         return compiled.refine_absolute_pose(  # torch.compile: one node
             points2d, points3d, camera, init, weights, loss, loss_scale, max_iterations,
@@ -453,6 +457,8 @@ def estimate_absolute_pose(
     check_bool("refine", refine)
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
+    points2d, points3d, weights = follow_torch(  # mixed inputs: a torch K gives torch results
+        ("points2d", "points3d", "weights"), (points2d, points3d, weights), camera)
     if implicit.wants_grad(points2d, points3d, weights, camera) and (
             refine or ransac is not None or implicit.num_points(points2d) == 3):  # analytic backward
         return implicit.pose_with_grad(

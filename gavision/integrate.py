@@ -40,6 +40,7 @@ from ._backend import (
     check_finite,
     check_last_dim,
     eps,
+    is_torch,
     namespace,
 )
 from .errors import DTypeError, OptionError, ShapeError
@@ -143,6 +144,15 @@ def _initial(r0: Any, like: Array) -> Array:
     return _unit_components(as_float(r0.components, "r0", like=like), "r0")
 
 
+def _with_torch_of(name: str, x: Any, *others: Any) -> Array:
+    """``x`` converted; onto torch (device, float64 if any tensor is) when ``x`` or any of
+    ``others`` is a tensor: the mixed-input rule of :mod:`gavision._backend`."""
+    tensors = [o for o in others if is_torch(o)]
+    if not tensors or is_torch(x):
+        return as_float(x, name)
+    return as_floats((name,) + ("like",) * len(tensors), x, *tensors)[0]
+
+
 def _finish(psi0: Array, c: Array, times: Array, left: bool) -> RotorTrajectory:
     xp = namespace(psi0, c)
     psi0b = psi0[..., None, :]
@@ -205,10 +215,12 @@ def integrate_angular_velocity(
     left = frame == "space"
     if (dt is None) == (times is None):
         raise ShapeError("dt, times: give exactly one of them")
+    # mixed inputs: a torch r0 / dt / times with numpy samples gives torch rotors
+    r0c = r0.components if isinstance(r0, Rotor) else None
     if callable(omega):
         if times is None:
             raise ShapeError("times: required when omega is a callable")
-        tt = as_float(times, "times")
+        tt = _with_torch_of("times", times, r0c)
         if tt.ndim < 1 or tt.shape[-1] < 2:
             raise ShapeError(f"times: expected shape (..., T+1) with T >= 1, got {tuple(tt.shape)}")
         check_finite(tt, "times")
@@ -225,7 +237,7 @@ def integrate_angular_velocity(
         xp = namespace(tt)
         sample_times = tt
     else:
-        w = as_float(omega, "omega")
+        w = _with_torch_of("omega", omega, r0c, dt, times)
         check_last_dim(w, "omega", 3, min_ndim=2)
         check_finite(w, "omega")
         nsteps = w.shape[-2]

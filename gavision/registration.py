@@ -53,6 +53,7 @@ from .solvers import rigid as _rigid
 from .solvers.rigid import fast_namespace
 from .status import Status
 from .validation import (
+    follow_torch,
     check_bool,
     check_choice,
     check_int,
@@ -830,6 +831,8 @@ def refine_rigid(
     max_iterations = check_int("max_iterations", max_iterations, 1)
     check_bool("scale", scale)
     tolerance = check_tolerance("tolerance", tolerance)
+    # mixed inputs: a torch init with numpy points gives torch results, like torch points
+    src, dst, weights = follow_torch(("src", "dst", "weights"), (src, dst, weights), init)
     if implicit.wants_grad(src, dst, weights):  # implicit-function backward
         return implicit.refine_rigid_with_grad(
             refine_rigid, src, dst, init, weights, loss=loss, loss_scale=loss_scale,

@@ -1072,6 +1072,8 @@ class Rotor:
         Returns a Rotor of the batch shape with the ``axis`` dimensions removed.
         """
         c = self.components
+        if weights is not None and is_torch(weights) and not is_torch(c):
+            c = as_floats(("rotors", "weights"), c, weights)[0]  # mixed: torch wins
         xp = namespace(c)
         nd = len(self.shape)
         if self.single:

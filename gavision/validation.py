@@ -13,6 +13,9 @@ unchecked shape, dtype or value:
   :func:`check_tolerance`, :func:`check_noise` check scalar options (type, range,
   finiteness, integer-ness, enum membership) and raise :class:`OptionError` naming the
   option and the value it got;
+* :func:`follow_torch` applies the mixed-input rule to arguments that are not converted
+  together (an ``init`` estimate, rotors, a torch ``K``): any torch tensor among them moves
+  the numpy arrays onto torch;
 * :func:`status_codes` builds the per-problem :class:`gavision.Status` array from
   prioritised failure conditions (the first condition that holds wins, OK otherwise).
 
@@ -30,7 +33,15 @@ from typing import Any
 import array_api_compat
 import numpy as np
 
-from ._backend import as_checked, as_floats, broadcast_batch, check_finite, check_last_dim
+from ._backend import (
+    as_checked,
+    as_float,
+    as_floats,
+    broadcast_batch,
+    check_finite,
+    check_last_dim,
+    is_torch,
+)
 from .errors import NonFiniteError, OptionError, ShapeError
 from .status import Status
 
@@ -45,6 +56,7 @@ __all__ = [
     "check_weights",
     "correspondences",
     "distinct_points",
+    "follow_torch",
     "normalise_weights",
     "scale_factors",
     "status_codes",
@@ -58,6 +70,53 @@ def _fast_namespace(*arrays: Array) -> Any:
         if type(x) is not np.ndarray:
             return array_api_compat.array_namespace(*arrays)
     return np
+
+
+def _tensors_in(obj: Any, depth: int = 0) -> list:
+    """The torch tensors held by an argument: a tensor, a Rotor / Multivector (its
+    components), an estimate or other dataclass (its fields), a tuple or list."""
+    if obj is None or depth > 3:
+        return []
+    if is_torch(obj):
+        return [obj]
+    if isinstance(obj, (np.ndarray, np.generic, numbers.Number, str)):
+        return []
+    comps = getattr(obj, "components", None)
+    if comps is not None and not callable(comps):
+        return _tensors_in(comps, depth + 1)
+    if isinstance(obj, (tuple, list)):
+        return [t for x in obj for t in _tensors_in(x, depth + 1)]
+    fields = getattr(obj, "__dataclass_fields__", None)
+    if fields is not None:
+        return [t for f in fields for t in _tensors_in(getattr(obj, f, None), depth + 1)]
+    return []
+
+
+def follow_torch(names: Sequence[str], arrays: Sequence[Any], *others: Any) -> tuple:
+    """The mixed-input rule for arguments that are not converted together.
+
+    If any of ``arrays`` or ``others`` (an ``init`` estimate, a Rotor, a (rotor,
+    translation) pair, a torch ``K``...) holds a torch tensor, the numpy / list entries of
+    ``arrays`` become torch tensors on that tensor's device, in float64 if any of those
+    tensors is float64 and float32 otherwise (the rule of :func:`gavision._backend.as_floats`);
+    torch entries and None are returned unchanged. Without a tensor, ``arrays`` come back
+    as they are. So a torch ``init`` with numpy points gives torch results, like torch
+    points would.
+    """
+    arrays = tuple(arrays)
+    tensors = [t for x in (*arrays, *others) for t in _tensors_in(x)]
+    if not tensors or all(x is None or is_torch(x) for x in arrays):
+        return arrays
+    import torch
+
+    floating = [t.dtype for t in tensors if t.dtype.is_floating_point]
+    for t, n in zip(arrays, names):  # float16 / bfloat16 / complex refused by name
+        if is_torch(t):
+            as_float(t, n)
+    dtype = torch.float32 if floating and torch.float64 not in floating else torch.float64
+    like = torch.empty((), dtype=dtype, device=tensors[0].device)
+    return tuple(x if x is None or is_torch(x) else as_float(x, n, like=like)
+                 for x, n in zip(arrays, names))
 
 
 def check_int(name: str, value: Any, lo: int = 1, hi: int | None = None) -> int:
@@ -101,10 +160,11 @@ def check_choice(name: str, value: Any, choices: Sequence[str]) -> str:
 
 
 def check_tolerance(name: str, value: Any) -> float | None:
-    """A convergence tolerance: None (the default) or a finite number >= 0."""
+    """A convergence tolerance: None (the default) or a finite number > 0 (a zero step is
+    not reached in floating point: 0 would only ever mean "run max_iterations")."""
     if value is None:
         return None
-    return check_real(name, value, positive=True, allow_zero=True)
+    return check_real(name, value, positive=True, allow_zero=False)
 
 
 def check_noise(value: Any, like: Array, batch: tuple[int, ...]) -> Array | None:

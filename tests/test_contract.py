@@ -36,7 +36,12 @@ from gavision.errors import GavisionError
 from gavision.robust import RansacOptions, ransac
 from gavision.robust.estimators import RigidEstimator, RotationEstimator
 
-torch = pytest.importorskip("torch")
+try:  # torch is an extra: without it the torch kinds / tests drop out, the rest still runs
+    import torch
+except ImportError:
+    torch = None
+TORCH_KINDS = {"torch", "torch_f16", "torch_f32"}
+needs_torch = pytest.mark.skipif(torch is None, reason="torch not installed")
 
 CASES = {"n": 0}
 EXAMPLES = 60
@@ -50,7 +55,7 @@ def teardown_module(module):  # the count the closing note of issue 12 reports
 
 # ---------------------------------------------------------------------------- the contract
 def _np(x):
-    if isinstance(x, torch.Tensor):
+    if torch is not None and isinstance(x, torch.Tensor):
         return x.detach().cpu().numpy()
     return np.asarray(x)
 
@@ -111,6 +116,8 @@ def _pose_problem(n, seed):
 ARRAY_KINDS = ["valid", "nan", "inf", "lastdim", "ndim1", "n_mismatch", "string", "ragged",
                "complex", "float16", "torch_f16", "none", "scalar", "int", "bool", "torch",
                "torch_f32", "scale", "zeros", "repeat", "collinear", "list"]
+if torch is None:
+    ARRAY_KINDS = [k for k in ARRAY_KINDS if k not in TORCH_KINDS]
 STRUCTURAL = {"nan", "inf", "lastdim", "ndim1", "n_mismatch", "string", "ragged", "complex",
               "float16", "torch_f16", "none", "scalar"}
 
@@ -169,6 +176,8 @@ def corrupt(x, kind, draw):
 
 WEIGHT_KINDS = ["none", "valid", "nan", "inf", "negative", "length", "string", "zeros",
                 "one_nonzero", "torch", "float16", "huge"]
+if torch is None:
+    WEIGHT_KINDS = [k for k in WEIGHT_KINDS if k not in TORCH_KINDS]
 
 
 def weights_of(n, kind, draw):
@@ -214,7 +223,7 @@ BAD_OPTIONS = {
 
 
 def _wants_torch(*args):
-    return any(isinstance(a, torch.Tensor) for a in args)
+    return torch is not None and any(isinstance(a, torch.Tensor) for a in args)
 
 
 def _is_torch_result(res, field):
@@ -508,7 +517,8 @@ def test_rotor_factories(data):
     fac, size, name = draw(st.sampled_from([("from_quat", (4,), "quat"),
                                             ("from_rotvec", (3,), "rotvec"),
                                             ("from_matrix", (3, 3), "matrix")]))
-    kind = draw(st.sampled_from(["shape", "string", "float16", "torch_f16", "complex", "ragged"]))
+    kind = draw(st.sampled_from(["shape", "string", "float16", "complex", "ragged"]
+                                + (["torch_f16"] if torch is not None else [])))
     x = np.zeros(size) + 0.1
     if kind == "shape":
         x = np.zeros(size[:-1] + (size[-1] + 1,))
@@ -530,3 +540,153 @@ def test_rotor_factories(data):
 def test_camera_intrinsics(field, val):
     kw = {"fx": 500.0, "fy": 500.0, "cx": 320.0, "cy": 240.0, field: val}
     assert outcome(lambda: Camera(**kw), (field,)) is None
+
+
+# ------------------------------------------------------------------ the mixed-input rule
+# THE RULE (gavision._backend, README "numpy and torch"): no torch tensor among a call's array
+# arguments (points, weights, init estimates / rotors, K, times) -> every array field of the
+# result is numpy, floating fields float64. Any torch tensor -> every array field is a torch
+# tensor on that tensor's device; floating fields float64 if any torch input is float64, else
+# float32 (numpy inputs never decide the dtype); integer fields int64, masks bool; the shapes
+# are those of the all-numpy call (one problem: shape ()).
+def _leaves(res, prefix=""):
+    if isinstance(res, (gv.Rotor, gv.Multivector)):
+        yield prefix + "components", res.components
+    elif isinstance(res, (np.ndarray, np.generic)) or (torch is not None
+                                                        and isinstance(res, torch.Tensor)):
+        yield prefix or "value", res
+    elif dataclasses.is_dataclass(res):
+        for f in dataclasses.fields(res):
+            v = getattr(res, f.name)
+            if v is not None and f.name != "model":
+                yield from _leaves(v, prefix + f.name + ".")
+    elif isinstance(res, (tuple, list)):
+        for i, v in enumerate(res):
+            yield from _leaves(v, f"{prefix}{i}.")
+
+
+def _layout(res):
+    return {n: tuple(v.shape) for n, v in _leaves(res)}
+
+
+def _assert_rule(res, want, ref_layout):
+    """want: None (numpy float64) or the torch float dtype every floating field must have."""
+    got = dict(_leaves(res))
+    assert got, "no array fields"
+    assert _layout(res) == ref_layout, "shapes differ from the all-numpy call"
+    for n, v in got.items():
+        if want is None:
+            assert isinstance(v, (np.ndarray, np.generic)), f"{n}: {type(v).__name__}, not numpy"
+            if v.dtype.kind == "f":
+                assert v.dtype == np.float64, f"{n}: {v.dtype}"
+        else:
+            assert isinstance(v, torch.Tensor), f"{n}: {type(v).__name__}, not torch"
+            if v.dtype.is_floating_point:
+                assert v.dtype == want, f"{n}: {v.dtype}, expected {want}"
+
+
+_RNG = np.random.default_rng(23)
+_SRC = _RNG.normal(size=(12, 3))
+_R0 = gv.Rotor.from_quat([0.3, -0.2, 0.5, 0.8] / np.linalg.norm([0.3, -0.2, 0.5, 0.8]))
+_DST = _R0.apply(_SRC) + np.array([1.0, -2.0, 0.5]) + 0.01 * _RNG.normal(size=(12, 3))
+_POSE = make_absolute_pose(2, 15, pixel_noise=0.5, seed=23)
+_U, _X = _POSE.points2d[0], _POSE.points3d[0]
+# a batch of four: ordinary, collinear, mirrored (REFLECTION), zero weight
+_BSRC = np.stack([_SRC] * 4)
+_BDST = np.stack([_DST] * 4)
+_BSRC[1] = np.outer(np.arange(12.0), [1.0, 2.0, 3.0])
+_BDST[1] = _BSRC[1] + 1.0
+_BDST[2] = _SRC * np.array([1.0, 1.0, -1.0]) + 1.0
+_BW = np.ones((4, 12))
+_BW[3] = 0.0
+_Q5, _Q3, _Q4 = (_RNG.normal(size=(k, 4)) for k in (5, 3, 4))
+
+
+def _ransac_opts():
+    return RansacOptions(threshold=0.1, seed=1, max_iterations=200)
+
+
+# name -> f(main, other, extra): main/other/extra convert the call's arrays by role; "extra"
+# is the argument that is easy to forget (weights, an init estimate, K, a rotor)
+MIXED = {
+    "estimate_rigid": lambda m, o, e: gv.estimate_rigid(m(_SRC), o(_DST), e(np.ones(12))),
+    "estimate_rigid.scale": lambda m, o, e: gv.estimate_rigid(m(_SRC), o(_DST), e(np.ones(12)),
+                                                              scale=True),
+    "estimate_rigid.ransac": lambda m, o, e: gv.estimate_rigid(m(_SRC), o(_DST), e(np.ones(12)),
+                                                               ransac=_ransac_opts()),
+    "estimate_rigid.degenerate_batch": lambda m, o, e: gv.estimate_rigid(m(_BSRC), o(_BDST), e(_BW)),
+    "estimate_rigid.degenerate_batch.ransac": lambda m, o, e: gv.estimate_rigid(
+        m(_BSRC), o(_BDST), e(_BW), ransac=_ransac_opts()),
+    "estimate_rotation": lambda m, o, e: gv.estimate_rotation(m(_SRC), o(_DST), e(np.ones(12))),
+    "refine_rigid": lambda m, o, e: gv.refine_rigid(
+        m(_SRC), o(_DST), gv.estimate_rigid(e(_SRC), e(_DST))),
+    "refine_rigid.degenerate_batch": lambda m, o, e: gv.refine_rigid(m(_BSRC), o(_BDST), None,
+                                                                     e(_BW)),
+    "estimate_absolute_pose": lambda m, o, e: gv.estimate_absolute_pose(m(_U), o(_X), e(_POSE.K)),
+    "estimate_absolute_pose.batch": lambda m, o, e: gv.estimate_absolute_pose(
+        m(_POSE.points2d), o(_POSE.points3d), e(_POSE.K)),
+    "estimate_absolute_pose.ransac": lambda m, o, e: gv.estimate_absolute_pose(
+        m(_U), o(_X), _POSE.K, weights=e(np.ones(15)), ransac=RansacOptions(threshold=4.0, seed=2)),
+    "refine_absolute_pose": lambda m, o, e: gv.refine_absolute_pose(
+        m(_U), o(_X), _POSE.K, gv.estimate_absolute_pose(e(_U), e(_X), _POSE.K)),
+    "Rotor.mean": lambda m, o, e: gv.Rotor(m(_Q5)).mean(weights=e(np.ones(5))),
+    "Rotor.between": lambda m, o, e: gv.Rotor.between(m(_SRC), o(_DST)),
+    "Rotor.apply": lambda m, o, e: gv.Rotor(e(_R0.components)).apply(m(_SRC)),
+    "Rotor.mul": lambda m, o, e: gv.Rotor(m(_Q3)) * gv.Rotor(e(_R0.components)),
+    "Rotor.from_rotvec": lambda m, o, e: gv.Rotor.from_rotvec(m(_SRC)),
+    "Slerp": lambda m, o, e: gv.Slerp(m(np.arange(4.0)), gv.Rotor(e(_Q4)))(
+        o(np.array([0.5, 2.5]))),
+    "RotorSpline": lambda m, o, e: gv.RotorSpline(m(np.arange(4.0)),
+                                                  gv.Rotor(e(_Q4)))(
+        o(np.array([0.5, 2.5]))),
+    "integrate_angular_velocity": lambda m, o, e: gv.integrate_angular_velocity(
+        m(_SRC[:5]), 0.1, gv.Rotor(e(_R0.components))),
+    "Camera.project": lambda m, o, e: Camera.from_matrix(_POSE.K).project(m(_X)),
+    "Camera.unproject": lambda m, o, e: Camera.from_matrix(_POSE.K).unproject(m(_U)),
+}
+# torch float32 + numpy: float32 torch results everywhere
+VARIANTS = ["numpy", "torch64", "torch32_main", "torch64_extra"]
+
+
+def _convert(variant):
+    ident = lambda x: x  # noqa: E731
+    t64 = lambda x: torch.tensor(np.asarray(x), dtype=torch.float64)  # noqa: E731
+    t32 = lambda x: torch.tensor(np.asarray(x), dtype=torch.float32)  # noqa: E731
+    return {"numpy": ((ident, ident, ident), None),
+            "torch64": ((t64, t64, t64), "f64"),
+            "torch32_main": ((t32, ident, ident), "f32"),
+            "torch64_extra": ((ident, ident, t64), "f64")}[variant]
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+@pytest.mark.parametrize("entry", sorted(MIXED))
+def test_mixed_input_rule(entry, variant):
+    if variant != "numpy" and torch is None:
+        pytest.skip("torch not installed")
+    ref = MIXED[entry](*_convert("numpy")[0])
+    (m, o, e), want = _convert(variant)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        res = MIXED[entry](m, o, e)
+    if variant == "torch64_extra" and entry in ("Rotor.between", "Rotor.from_rotvec",
+                                                "Camera.project", "Camera.unproject"):
+        want = None  # these take no "extra" argument: all numpy
+    dtype = {None: None, "f64": getattr(torch, "float64", None),
+             "f32": getattr(torch, "float32", None)}[want]
+    _assert_rule(res, dtype, _layout(ref))
+    # the numbers do not depend on the library (float32: to float32 accuracy)
+    tol = 2e-3 if want == "f32" else 1e-7
+    for (n, a), (_, b) in zip(_leaves(res), _leaves(ref)):
+        a = _np(a)
+        if a.dtype.kind == "f" and "ransac_report" not in n and "noise" not in n:
+            np.testing.assert_allclose(a, b, rtol=tol, atol=tol, err_msg=n)
+
+
+def test_mixed_rule_degenerate_batch_statuses():
+    # the batch of four keeps its per-problem verdicts under every library
+    for variant in ["numpy"] + (["torch64", "torch32_main"] if torch is not None else []):
+        (m, o, e), _ = _convert(variant)
+        est = gv.estimate_rigid(m(_BSRC), o(_BDST), e(_BW))
+        st = [Status(int(s)) for s in _np(est.status)]
+        assert st == [Status.OK, Status.DEGENERATE, Status.REFLECTION,
+                      Status.INSUFFICIENT_WEIGHT], (variant, st)

@@ -29,7 +29,11 @@ from gavision.registration import (
     refine_rigid,
 )
 
-torch = pytest.importorskip("torch")
+try:  # torch is an extra: torch tests skip one by one, the numpy ones still run
+    import torch
+except ImportError:
+    torch = None
+needs_torch = pytest.mark.skipif(torch is None, reason="torch not installed")
 
 P = 10_000
 CONFIGS = ["random", "coplanar", "near_pi", "exact_pi", "large_offset"]
@@ -263,6 +267,7 @@ def _fit_with(src, dst, w, scale, solver):
     return RigidEstimate(**fields, translation=t, scale=s)
 
 
+@needs_torch
 def test_torch_float32_within_1e6_rad():
     p = data_synth.make_3d3d(P, 20, noise=0.01, seed=13)
     a = torch.tensor(p.src, dtype=torch.float32)
@@ -274,6 +279,7 @@ def test_torch_float32_within_1e6_rad():
     assert bool(est.success.all())
 
 
+@needs_torch
 @pytest.mark.parametrize("solver", ["qcp", "eigh"])
 def test_torch_gradcheck_float64(solver):
     rng = np.random.default_rng(14)
@@ -302,7 +308,7 @@ def test_torch_gradcheck_float64(solver):
 @given(
     shapes=st.lists(st.sampled_from([(), (1,), (3,), (2, 1), (1, 4), (2, 4)]), min_size=3, max_size=3),
     n=st.integers(3, 7),
-    use_torch=st.booleans(),
+    use_torch=st.booleans() if torch is not None else st.just(False),
 )
 def test_batch_shapes_broadcast(shapes, n, use_torch):
     sa, sb, sw = shapes
@@ -405,8 +411,9 @@ def test_structural_errors():
         estimate_rigid(a, bad, np.ones(5))
     with pytest.raises(NonFiniteError, match="weights"):
         estimate_rigid(a, a, np.array([1.0, np.nan, 1, 1, 1]))
-    with pytest.raises(NonFiniteError, match="src"):
-        estimate_rigid(torch.full((5, 3), float("nan")), a)
+    if torch is not None:
+        with pytest.raises(NonFiniteError, match="src"):
+            estimate_rigid(torch.full((5, 3), float("nan")), a)
     with pytest.raises(TypeError, match="src"):
         estimate_rigid([["a", "b", "c"]] * 3, a[:3])
     with pytest.raises(OptionError, match="scale"):

@@ -22,7 +22,12 @@ from gavision.metrics import rotation_error
 from gavision.robust import RansacOptions, ransac
 from gavision.solvers.p3p import p3p
 
-torch = pytest.importorskip("torch")
+try:  # torch is an extra: torch-only tests skip one by one, the numpy ones still run
+    import torch
+except ImportError:
+    torch = None
+needs_torch = pytest.mark.skipif(torch is None, reason="torch not installed")
+LIBS = ["numpy", pytest.param("torch", marks=needs_torch)]
 
 
 def _cloud(n=20, seed=0):
@@ -215,6 +220,7 @@ def test_extreme_scales_solve_like_unit_scenes(k):
     assert bool(rot.success) and float(rotation_error(rot.rotor, R)) < 1e-12
 
 
+@needs_torch
 def test_torch_float32_huge_points():
     src = torch.tensor(_cloud(), dtype=torch.float32)
     R = gv.Rotor.from_quat([0.0, 0.0, np.sin(0.4), np.cos(0.4)])
@@ -224,7 +230,7 @@ def test_torch_float32_huge_points():
         assert float(rotation_error(gv.Rotor(est.rotor.components.double().numpy()), R)) < 1e-5
 
 
-@pytest.mark.parametrize("lib", ["numpy", "torch"])
+@pytest.mark.parametrize("lib", LIBS)
 def test_empty_batch(lib):
     z = np.zeros((0, 5, 3))
     a = z if lib == "numpy" else torch.zeros((0, 5, 3), dtype=torch.float64)
@@ -292,6 +298,7 @@ def test_infinite_weights_blame_weights():
             f()
 
 
+@needs_torch
 def test_mixed_numpy_torch_returns_torch():
     src = _cloud()
     t = torch.tensor(src)
@@ -301,7 +308,7 @@ def test_mixed_numpy_torch_returns_torch():
     assert isinstance(gv.estimate_absolute_pose(u, torch.tensor(X), cam).translation, torch.Tensor)
 
 
-@pytest.mark.parametrize("lib", ["numpy", "torch"])
+@pytest.mark.parametrize("lib", LIBS)
 def test_float16_refused_naming_the_argument(lib):
     src = _cloud()
     h = src.astype(np.float16) if lib == "numpy" else torch.tensor(src, dtype=torch.float16)

@@ -16,7 +16,11 @@ import data_synth
 from gavision import _kernels as K
 from gavision.solvers import rigid as S
 
-torch = pytest.importorskip("torch")
+try:  # torch is an extra: torch tests skip one by one, the numpy ones still run
+    import torch
+except ImportError:
+    torch = None
+needs_torch = pytest.mark.skipif(torch is None, reason="torch not installed")
 
 P = 10_000  # problems per configuration
 
@@ -124,6 +128,7 @@ def test_zero_covariance_gives_identity(method):
 # ---------------------------------------------------------------------------
 # float32
 # ---------------------------------------------------------------------------
+@needs_torch
 @pytest.mark.parametrize("configuration", ["random", "coplanar", "near_pi", "exact_pi"])
 @pytest.mark.parametrize("magnitude", [1.0, 1e-15, 1e15])
 def test_qcp_float32_within_1e6_rad_of_optimum(configuration, magnitude):
@@ -142,6 +147,7 @@ def test_qcp_float32_within_1e6_rad_of_optimum(configuration, magnitude):
     np.testing.assert_allclose(cond.numpy(), cond_ref, atol=1e-3)
 
 
+@needs_torch
 @pytest.mark.parametrize("method", ["qcp", "eigh"])
 def test_float32_tiny_values(method):
     # |H|^4 of these points underflows float32: the scaling by |H|_F is what saves it

@@ -89,7 +89,8 @@ class _IO:
         if self.torch:
             import torch
 
-            return torch.from_numpy(np.ascontiguousarray(x))
+            # not np.ascontiguousarray: it turns a 0-d array (one problem) into shape (1,)
+            return torch.from_numpy(x if x.flags.c_contiguous else x.copy())
         return x
 
 
@@ -158,8 +159,8 @@ def native_ransac_pose(nat: Any, cam: Camera, u: Array, X: Array, w: Array | Non
         problem_offset=int(opts.problem_offset))
     rot, t, rmse, succ, status, its, weights, inl, ninl, score, chance, n_lo = res
     report = RansacReport(
-        score=io.out(score, floating=False),
-        chance_rate=io.out(chance, floating=False),
+        score=io.out(score),  # floating fields in the data's dtype (the mixed-input rule)
+        chance_rate=io.out(chance),
         num_local_optimization_steps=io.out(n_lo, floating=False),
         num_iterations=io.out(its, floating=False),
     )

@@ -465,6 +465,17 @@ def _check_options(options: Any) -> RansacOptions:
     raise OptionError(f"ransac: expected a RansacOptions (or a dict), got {type(options).__name__}")
 
 
+def _report_like(rep: RansacReport, like: Array) -> RansacReport:
+    """The report's floating fields (score, chance_rate) in the dtype of the result's
+    floating fields (float32 for float32 torch data: the mixed-input rule)."""
+    dt = getattr(like, "dtype", None)
+    if rep is None or dt is None or getattr(rep.score, "dtype", dt) == dt:
+        return rep
+    xp = namespace(like)
+    return dataclasses.replace(rep, score=xp.astype(rep.score, dt),
+                               chance_rate=xp.astype(rep.chance_rate, dt))
+
+
 def _rms(xp: Any, r: Array, w: Array) -> Array:
     sw = xp.sum(w, axis=-1)
     rr = xp.where(w > 0, r * r, 0.0)
@@ -544,7 +555,7 @@ def robust_estimate_rotation(
         inliers=res.inliers,
         num_inliers=res.num_inliers,
         num_iterations=res.num_iterations,
-        ransac_report=res.report,
+        ransac_report=_report_like(res.report, wf),
     )
 
 
@@ -620,7 +631,7 @@ def robust_estimate_rigid(
         inliers=res.inliers,
         num_inliers=res.num_inliers,
         num_iterations=res.num_iterations,
-        ransac_report=res.report,
+        ransac_report=_report_like(res.report, wf),
     )
 
 
@@ -876,5 +887,5 @@ def robust_estimate_absolute_pose(
         weights=wf,
         inliers=res.inliers,
         num_inliers=res.num_inliers,
-        ransac_report=res.report,
+        ransac_report=_report_like(res.report, wf),
     )
