@@ -38,6 +38,7 @@ after Louhichi et al., "Self-calibration of Scheimpflug cameras", 2007).
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, fields
 from functools import cached_property
 from typing import Any, Mapping
@@ -46,6 +47,7 @@ import numpy as np
 
 from ._backend import as_float, check_finite, check_last_dim, is_torch, namespace
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
+from .validation import check_bool, check_int, check_real
 
 Array = Any
 
@@ -137,12 +139,16 @@ class Camera:
             if f.name in ("width", "height"):
                 if value is None:
                     continue
-                if isinstance(value, bool) or not float(value).is_integer() or value <= 0:
+                if (isinstance(value, (bool, np.bool_))
+                        or not isinstance(value, (numbers.Real, np.integer, np.floating))
+                        or not math.isfinite(float(value)) or not float(value).is_integer()
+                        or value <= 0):
                     raise OptionError(
                         f"{f.name}: expected a positive integer or None, got {value!r}"
                     )
                 object.__setattr__(self, f.name, int(value))
                 continue
+            _refuse_half(value, f.name)
             try:
                 fv = float(value)
             except (TypeError, ValueError):
@@ -563,11 +569,13 @@ class Camera:
         Raises:
             ShapeError: last dimension is not 2. NonFiniteError: NaN or infinity.
         """
+        max_iterations = check_int("max_iterations", max_iterations, 0)
+        if tolerance_px is not None:
+            tolerance_px = check_real("tolerance_px", tolerance_px, positive=True, allow_zero=True)
+        return_converged = check_bool("return_converged", return_converged)
         p = as_float(pixels, "pixels")
         check_last_dim(p, "pixels", 2)
         check_finite(p, "pixels")
-        if int(max_iterations) < 0:
-            raise OptionError(f"max_iterations: expected >= 0, got {max_iterations}")
         xp = namespace(p)
         xd = (p[..., 0] - self.cx) / self.fx
         yd = (p[..., 1] - self.cy) / self.fy
@@ -664,11 +672,15 @@ class Camera:
             with ``converged`` (...) bool (False where undistortion did not reach the
             tolerance; the bearing is then the best finite estimate).
         """
+        return_converged = check_bool("return_converged", return_converged)
         xy, conv = self.undistort(
             pixels, max_iterations=max_iterations, tolerance_px=tolerance_px, return_converged=True
         )
         xp = namespace(xy)
-        v = xp.concat([xy, xp.ones_like(xy[..., :1])], axis=-1)
+        # scaled by max(|xn|, |yn|, 1) first: pixels near 1e300 would overflow |v|^2 to inf
+        # and give a zero bearing (the direction is exact either way)
+        m = xp.maximum(xp.max(xp.abs(xy), axis=-1, keepdims=True), xp.ones_like(xy[..., :1]))
+        v = xp.concat([xy / m, 1.0 / m], axis=-1)
         v = v / xp.linalg.vector_norm(v, axis=-1, keepdims=True)
         return (v, conv) if return_converged else v
 
@@ -708,8 +720,20 @@ def as_camera(camera_or_K: Any, dist: Array | None = None) -> Camera:
     )
 
 
+def _refuse_half(x: Any, name: str) -> None:
+    """float16 / bfloat16 (numpy or torch) is refused as the array inputs refuse it."""
+    dt = getattr(x, "dtype", None)
+    if dt is None:
+        return
+    if is_torch(x):
+        as_float(x, name)  # raises DTypeError for float16, bfloat16 and complex
+    elif np.dtype(dt).kind == "f" and np.dtype(dt).itemsize < 4:
+        raise DTypeError(f"{name}: dtype {dt} is not supported; use float32 or float64")
+
+
 def _to_numpy_float(x: Any, name: str) -> np.ndarray:
     if is_torch(x):
+        as_float(x, name)  # float16 / bfloat16 / complex refused here, by name
         x = x.detach().cpu().numpy()
     try:
         arr = np.asarray(x)
@@ -717,6 +741,7 @@ def _to_numpy_float(x: Any, name: str) -> np.ndarray:
         raise DTypeError(f"{name}: cannot convert to an array ({exc})") from None
     if arr.dtype.kind not in "biuf":
         raise DTypeError(f"{name}: expected real numbers, got dtype {arr.dtype}")
+    _refuse_half(arr, name)
     return arr.astype(np.float64)
 
 

@@ -35,6 +35,7 @@ import array_api_compat
 from . import _kernels as K
 from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, namespace
 from .errors import DTypeError, OptionError, ShapeError
+from .validation import check_int, check_real
 from .pose import Pose
 from .rotor import Rotor
 from .rotor import exp as _rotor_exp
@@ -515,7 +516,8 @@ class RotorSpline:
     Args:
         times: key times ``(N,)``, N >= 2, strictly increasing (seconds).
         rotors: Rotor of batch shape ``(..., N)``.
-        max_iter, tol: fixed-point iteration controls (scipy: 10, 1e-9).
+        max_iter, tol: fixed-point iteration controls (scipy: 10, 1e-9): an integer >= 1 and
+            a positive finite number (OptionError otherwise).
 
     Call ``spline(t, order=0)``: t of shape ``S``; order 0 -> Rotor ``(..., *S)``,
     1 -> angular rate ``(..., *S, 3)`` rad/s, 2 -> angular acceleration ``(..., *S, 3)``.
@@ -532,6 +534,8 @@ class RotorSpline:
 
     def __init__(self, times: Any, rotors: Rotor | None = None, *, max_iter: int = 10,
                  tol: float = 1e-9, rotations: Rotor | None = None):
+        max_iter = check_int("max_iter", max_iter, 1)
+        tol = check_real("tol", tol, positive=True, allow_zero=False)
         rotors = _rotations_alias(rotors, rotations)
         tt, c = _check_keys(times, rotors, "RotorSpline", cubic=True)
         xp = namespace(tt, c)

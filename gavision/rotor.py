@@ -423,10 +423,11 @@ def _unit_components(c: Any, name: str) -> Array:
         if dev <= _UNIT_TOL[c.dtype]:  # NaN compares False: falls through to the checks
             return c
 
-    if not ((type(c) is np.ndarray and c.dtype.kind == "f") or is_torch(c)):
-        c = as_float(c, name)
-    elif is_torch(c) and not c.dtype.is_floating_point:
-        c = as_float(c, name)
+    if not ((type(c) is np.ndarray and c.dtype.kind == "f" and c.dtype.itemsize >= 4)
+            or is_torch(c)):
+        c = as_float(c, name)  # numpy float16 refused here
+    elif is_torch(c) and (not c.dtype.is_floating_point or c.dtype.itemsize < 4):
+        c = as_float(c, name)  # torch float16 / bfloat16 refused as numpy float16 is
     check_last_dim(c, name, 4)
     xp = namespace(c)
     with np.errstate(over="ignore", invalid="ignore"):  # huge / NaN input handled below
@@ -850,7 +851,17 @@ class Rotor:
             if rng is not None:
                 raise OptionError("random: give rng or random_state, not both")
             rng = random_state
-        gen = rng if isinstance(rng, np.random.RandomState) else np.random.default_rng(rng)
+        name = "rng" if random_state is None else "random_state"
+        if like is not None:
+            as_float(like, "like")  # float16 / bfloat16 / complex refused by name
+        if isinstance(rng, (bool, np.bool_, float, complex, str, bytes)):
+            raise OptionError(f"{name}: expected None, an int seed, a numpy Generator or "
+                              f"RandomState, got {rng!r}")
+        try:
+            gen = rng if isinstance(rng, np.random.RandomState) else np.random.default_rng(rng)
+        except (TypeError, ValueError) as exc:
+            raise OptionError(f"{name}: expected None, an int seed, a numpy Generator or "
+                              f"RandomState, got {rng!r} ({exc})") from None
         q = gen.normal(size=shp + (4,))
         q /= np.linalg.norm(q, axis=-1, keepdims=True)
         c = np.empty_like(q)

@@ -20,6 +20,7 @@ from gavision.errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from gavision.losses import robust_cost
 from gavision.metrics import rotation_error
 from gavision.robust import RansacOptions, ransac
+from gavision.camera import Camera
 from gavision.solvers.p3p import p3p
 
 try:  # torch is an extra: torch-only tests skip one by one, the numpy ones still run
@@ -410,3 +411,97 @@ def test_noise_option_validated():
                      (np.ones(3), ShapeError)):
         with pytest.raises(err, match="noise"):
             gv.estimate_rigid(src, src, noise=bad)
+
+
+# ---------------------------------------------------------------- issue 23: every option
+_CAM = Camera.from_matrix(np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]),
+                          [0.1, 0.01, 0.0, 0.0, 0.0])
+_PX = np.array([[100.0, 200.0], [320.0, 240.0]])
+_BAD_NEWTON = [("max_iterations", v) for v in (2.5, "a", None, -1, True)] + [
+    ("tolerance_px", v) for v in (-1.0, float("nan"), float("inf"), "x")] + [
+    ("return_converged", v) for v in ("yes", 2, None)]
+
+
+@pytest.mark.parametrize("method", ["unproject", "undistort"])
+@pytest.mark.parametrize("option, value", _BAD_NEWTON)
+def test_camera_newton_options_typed(method, option, value):
+    with pytest.raises(OptionError, match=option):
+        getattr(_CAM, method)(_PX, **{option: value})
+
+
+@pytest.mark.parametrize("method", ["unproject", "undistort"])
+def test_camera_newton_options_valid_edges(method):
+    # max_iterations=0 is the undistorted first guess; tolerance 0 asks for rounding level
+    a = getattr(_CAM, method)(_PX, max_iterations=0)
+    b = getattr(_CAM, method)(_PX, tolerance_px=0.0, max_iterations=np.int64(30))
+    assert np.all(np.isfinite(a)) and np.all(np.isfinite(b))
+
+
+@pytest.mark.parametrize("option, value", [("max_iter", v) for v in (2.5, "a", None, 0, True)]
+                         + [("tol", v) for v in (-1.0, 0.0, float("nan"), float("inf"), "x", None)])
+def test_rotor_spline_options_typed(option, value):
+    R = gv.Rotor.random(4, rng=0)
+    with pytest.raises(OptionError, match=option):
+        gv.RotorSpline(np.arange(4.0), R, **{option: value})
+
+
+@pytest.mark.parametrize("kw", ["rng", "random_state"])
+@pytest.mark.parametrize("value", ["a", 1.5, object(), True, -1, [1.5]])
+def test_rotor_random_rng_typed(kw, value):
+    with pytest.raises(OptionError, match=kw):
+        gv.Rotor.random(2, **{kw: value})
+
+
+def test_rotor_random_rng_accepts_seeds_and_generators():
+    a = gv.Rotor.random(3, rng=np.random.default_rng(5)).components
+    b = gv.Rotor.random(3, rng=5).components
+    np.testing.assert_allclose(a, b, atol=1e-15)
+    assert gv.Rotor.random(3, random_state=np.random.RandomState(1)).shape == (3,)
+
+
+@pytest.mark.parametrize("field", ["width", "height"])
+@pytest.mark.parametrize("value", ["a", 2.5, -1, 0, float("nan"), float("inf"), True, [640]])
+def test_camera_size_typed(field, value):
+    with pytest.raises(OptionError, match=field):
+        Camera(500.0, 500.0, 320.0, 240.0, **{field: value})
+
+
+@pytest.mark.parametrize("tol", [0, 0.0, -1e-3, float("nan"), "x"])
+def test_refine_tolerance_must_be_positive(tol):
+    src = _cloud()
+    with pytest.raises(OptionError, match="tolerance"):
+        gv.refine_rigid(src, src + 1.0, tolerance=tol)
+    u, X, cam = _pose_args()
+    with pytest.raises(OptionError, match="tolerance"):
+        gv.refine_absolute_pose(u, X, cam, (gv.Rotor.identity(), np.array([0, 0, 5.0])),
+                                tolerance=tol)
+
+
+_HALF = ["numpy_f16"] + ([] if torch is None else ["torch_f16", "torch_bf16"])
+
+
+def _half(x, kind):
+    if kind == "numpy_f16":
+        return np.asarray(x, dtype=np.float16)
+    return torch.tensor(np.asarray(x), dtype=torch.float16 if kind == "torch_f16"
+                        else torch.bfloat16)
+
+
+@pytest.mark.parametrize("kind", _HALF)
+def test_half_precision_cameras_and_rotors_refused(kind):
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    with pytest.raises(DTypeError, match="K"):
+        Camera.from_matrix(_half(K, kind))
+    with pytest.raises(DTypeError, match="dist"):
+        Camera.from_matrix(K, _half(np.zeros(5), kind))
+    with pytest.raises(DTypeError, match="fx"):
+        Camera(_half(500.0, kind), 500.0, 320.0, 240.0)
+    with pytest.raises(DTypeError):
+        gv.as_camera(_half(K, kind))
+    with pytest.raises(DTypeError, match="pixels"):
+        _CAM.unproject(_half(_PX, kind))
+    for make in (gv.Rotor, gv.Rotor.from_quat):
+        with pytest.raises(DTypeError):
+            make(_half([1.0, 0.0, 0.0, 0.0], kind))
+    with pytest.raises(DTypeError, match="like"):
+        gv.Rotor.random(2, like=_half(np.zeros(1), kind))
