@@ -302,9 +302,9 @@ class Camera:
         Raises:
             OptionError: thin-prism or tilt coefficients (no COLMAP model has them).
         """
+        model, params = self._colmap_model()  # OptionError first, with or without pycolmap
         import pycolmap
 
-        model, params = self._colmap_model()
         cam = pycolmap.Camera.create_from_model_name(
             1, model, self.fx, self.width or 0, self.height or 0
         )

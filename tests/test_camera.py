@@ -47,6 +47,14 @@ CAMERAS = {
 COLMAP_CAMERAS = [n for n in CAMERAS if n not in ("thin_prism", "tilted")]
 
 
+def _cv_undistort(src, K, dist, crit):
+    """cv2.undistortPoints with a termination criterion: OpenCV 5 takes it as the 7th
+    argument, OpenCV 4 calls that overload undistortPointsIter."""
+    if hasattr(cv2, "undistortPointsIter"):
+        return cv2.undistortPointsIter(src, K, dist, None, None, crit)
+    return cv2.undistortPoints(src, K, dist, None, None, None, crit)
+
+
 def image_grid(step: float = 10.0) -> np.ndarray:
     """Pixels covering the whole image including its border."""
     u, v = np.meshgrid(np.arange(0.0, W + 1e-9, step), np.arange(0.0, H + 1e-9, step))
@@ -83,7 +91,7 @@ def test_undistort_matches_opencv_over_whole_image(name, backend):
     xy = backend.to_numpy(xy)
     assert bool(backend.to_numpy(conv).all())
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 500, 1e-16)
-    ref = cv2.undistortPoints(pix[:, None], cam.K, cam.dist, None, None, None, crit)[:, 0]
+    ref = _cv_undistort(pix[:, None], cam.K, cam.dist, crit)[:, 0]
     # differences measured in pixels of the undistorted image
     assert np.max(np.abs(xy - ref) * [cam.fx, cam.fy]) < 1e-6
     # and forward projection of the result gives back the pixel (our own criterion)
@@ -433,7 +441,7 @@ def test_every_opencv_dist_length_matches_cv2(n, rng):
     ref = cv2.projectPoints(X, np.zeros(3), np.zeros(3), K, d)[0][:, 0]
     np.testing.assert_allclose(cam.project(X), ref, atol=1e-9)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 500, 1e-16)
-    und = cv2.undistortPoints(ref[:, None], K, d, None, None, None, crit)[:, 0]
+    und = _cv_undistort(ref[:, None], K, d, crit)[:, 0]
     ours = cam.undistort(ref)
     np.testing.assert_allclose(ours, X[:, :2] / X[:, 2:], atol=1e-11)
     # where OpenCV's fixed-point iteration converged (its result reprojects onto the pixel)

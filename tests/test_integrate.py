@@ -383,6 +383,7 @@ def test_frenet_derivatives_exact_on_quartics_and_straight_line():
 # elastic rod example
 # ---------------------------------------------------------------------------
 def test_elastic_rod_example_smoke(tmp_path):
+    pytest.importorskip("matplotlib")  # the example draws its figure
     spec = importlib.util.spec_from_file_location("elastic_rod", ROOT / "examples" / "elastic_rod.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)

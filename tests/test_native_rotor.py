@@ -23,6 +23,18 @@ Rotation = pytest.importorskip("scipy.spatial.transform").Rotation
 mod = _native.get()
 pytestmark = pytest.mark.skipif(mod is None, reason="native core not built")
 
+
+# scipy < 1.17 (the newest on Python 3.10 is 1.15) has neither N-d Rotation batches nor the
+# from_matrix / Euler behaviour gavision follows: those oracle comparisons need scipy >= 1.17
+try:
+    import scipy as _scipy_version_probe
+
+    _SCIPY_VERSION = tuple(int(x) for x in _scipy_version_probe.__version__.split(".")[:2])
+except ImportError:
+    _SCIPY_VERSION = (0, 0)
+needs_scipy_117 = pytest.mark.skipif(_SCIPY_VERSION < (1, 17),
+                                     reason="oracle needs scipy >= 1.17 behaviour")
+
 TOL = 1e-12
 
 
@@ -92,6 +104,7 @@ def test_matrix_roundtrip_and_scipy():
     up_to_sign(got, Rotor.from_quat(sc).components)
 
 
+@needs_scipy_117
 def test_from_matrix_non_orthogonal_is_projected_like_scipy():
     rng = np.random.default_rng(2)
     c = hard_rotors(rng, 100)

@@ -24,6 +24,18 @@ try:
 except ImportError:  # pragma: no cover
     torch = None
 
+
+# scipy < 1.17 (the newest on Python 3.10 is 1.15) has neither N-d Rotation batches nor the
+# from_matrix / Euler behaviour gavision follows: those oracle comparisons need scipy >= 1.17
+try:
+    import scipy as _scipy_version_probe
+
+    _SCIPY_VERSION = tuple(int(x) for x in _scipy_version_probe.__version__.split(".")[:2])
+except ImportError:
+    _SCIPY_VERSION = (0, 0)
+needs_scipy_117 = pytest.mark.skipif(_SCIPY_VERSION < (1, 17),
+                                     reason="oracle needs scipy >= 1.17 behaviour")
+
 N = 10_000
 REGIMES = ["uniform", "identity", "near_pi", "pi"]
 SEQS = ["xyz", "xzy", "yxz", "yzx", "zxy", "zyx", "xyx", "xzx", "yxy", "yzy", "zxz", "zyz"]
@@ -166,6 +178,7 @@ def test_conversions_against_scipy(backend, regime):
     )
 
 
+@needs_scipy_117
 def test_from_matrix_orthogonalises_like_scipy(backend):
     s = S.from_quat(regime_quats("uniform", 2000, seed=3))
     rng = np.random.default_rng(4)
@@ -273,6 +286,7 @@ def test_euler_gimbal_lock_matches_scipy(backend, seq):
         )  # no lock: no warning
 
 
+@needs_scipy_117
 def test_euler_short_sequences_like_scipy(backend):
     for seq, angles in [
         ("x", 0.3),
@@ -384,6 +398,7 @@ def test_identity_random_like_scipy(backend):
         assert Rotor.identity(like=like).components.dtype == torch.float32
 
 
+@needs_scipy_117
 def test_batch_structure(backend):
     q = regime_quats("uniform", 24, seed=2).reshape(2, 3, 4, 4)
     R = Rotor.from_quat(backend.asarray(q))
@@ -494,6 +509,7 @@ def test_between_and_reflections(backend):
 batch_shapes = st.lists(st.integers(1, 3), min_size=0, max_size=3).map(tuple)
 
 
+@needs_scipy_117
 @settings(max_examples=25, deadline=None)
 @given(shape=batch_shapes, seed=st.integers(0, 2**31 - 1), regime=st.sampled_from(REGIMES))
 def test_batch_shapes_hypothesis(shape, seed, regime):
@@ -785,6 +801,7 @@ def test_malformed_inputs_typed_errors():
     np.testing.assert_allclose(Rotor.from_matrix(M).as_matrix(), M0, atol=1e-14)
 
 
+@needs_scipy_117
 def test_scipy_divergences_fixed():
     assert bool(Rotor.identity()) and bool(Rotor.random(0, rng=0))
     m = Rotor.from_rotvec([0.0, 0.0, 0.3]).magnitude()

@@ -51,6 +51,9 @@ LO_RTOL = 1e-9
 MIN_SHUFFLES, MAX_SHUFFLES, CHANCE_PAIRS = 2, 256, 5000
 #: hypotheses per problem from which the GEMM residual forms pay off (float64 only)
 GEMM_MIN_MODELS = 8
+#: RANSAC thresholds tau allowed: tau^2 (the MSAC cap, compared with squared residuals)
+#: must be a normal float64; outside, RansacOptions raises OptionError (rescale the data)
+RANSAC_THRESHOLD_BOUNDS = (1e-150, 1e150)
 
 # ---------------------------------------------------------------------- scale normalisation
 #: world-point magnitudes outside this range are rescaled (by a power of two, exactly)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..errors import OptionError
+from ..kernels.tuning import RANSAC_THRESHOLD_BOUNDS
 
 __all__ = ["SAMPLERS", "SCORES", "RansacOptions"]
 
@@ -55,7 +56,9 @@ class RansacOptions:
             pixels for PnP (reprojection error ``|Camera.project(R X R~ + t) - x|``).
             ``None`` (default) takes the estimator's default: 12 px for PnP (as
             COLMAP and PoseLib); 3D-3D has no unit-free default, so ``None`` there
-            raises :class:`OptionError` when the estimator runs.
+            raises :class:`OptionError` when the estimator runs. Limited to
+            ``kernels.tuning.RANSAC_THRESHOLD_BOUNDS`` (1e-150 .. 1e150: tau^2 must be a
+            normal float64); rescale scenes beyond that.
         confidence: probability in (0, 1) that at least one all-inlier sample was
             drawn when the stopping rule fires (default 0.9999, as PoseLib).
         min_iterations: hypotheses always drawn per problem (default 100); must not
@@ -121,6 +124,13 @@ class RansacOptions:
             if not (t > 0.0 and math.isfinite(t)):
                 raise OptionError(
                     f"threshold: expected a positive finite residual (not squared), got {self.threshold!r}"
+                )
+            lo, hi = RANSAC_THRESHOLD_BOUNDS
+            if not (lo <= t <= hi):
+                raise OptionError(
+                    f"threshold: expected a value in [{lo:g}, {hi:g}] (its square is compared "
+                    f"with squared residuals and must be a normal float), got {self.threshold!r}; "
+                    "rescale the data"
                 )
             object.__setattr__(self, "threshold", t)
         c = _check_float("confidence", self.confidence)
