@@ -34,6 +34,8 @@ from numbers import Real
 from typing import Any
 
 import array_api_compat
+import math
+
 import numpy as np
 
 from ._backend import (
@@ -47,7 +49,14 @@ from ._backend import (
     namespace,
 )
 from ._kernels import _ew
-from .errors import DTypeError, NonFiniteError, NotInvertibleError, NotUnitError, ShapeError
+from .errors import (
+    DTypeError,
+    NonFiniteError,
+    NotInvertibleError,
+    NotUnitError,
+    OptionError,
+    ShapeError,
+)
 
 Array = Any
 
@@ -157,6 +166,16 @@ class Multivector:
     and torch operands gives torch (see :mod:`gavision._backend`). ``a == b`` compares
     values exactly (same batch shape and every component equal) and returns a bool;
     use :meth:`allclose` for tolerances.
+
+    Non-finite values and zero divisors: scalars given as operands of ``+``, ``-``, ``*``,
+    ``/`` must be finite (:class:`NonFiniteError`); NaN / infinity already inside the
+    components propagate through the ring operations (``+``, ``-``, ``gp``, ``^``, ``|``)
+    by IEEE rules, as in numpy arrays (the constructor trusts its input; use
+    :meth:`from_components` to check). Division is multiplication by the inverse: ``x / 0`` and ``x / y`` with a null ``y`` raise :class:`NotInvertibleError`
+    (never inf / NaN). The paths that divide by a norm (:meth:`inverse`, :meth:`to_rotor`,
+    :meth:`as_rotor`, :func:`reflect`) refuse NaN / infinity with
+    :class:`NonFiniteError` and are scale-free: they work on x / max|x_i|, so elements
+    near 1e300 or 1e-300 give the right answer instead of overflow.
     """
 
     components: Array
@@ -244,7 +263,14 @@ class Multivector:
         Raises :class:`NotUnitError` if the odd part is not negligible (|odd| >
         sqrt(eps) |x|) or the even part is zero.
         """
-        ev, ne, no = self._even_odd_norms()
+        check_finite(self.components, "multivector")
+        c0 = self.components
+        if math.prod(c0.shape):  # scale-free: |x|^2 of a 1e200 element overflows
+            xp0 = namespace(c0)
+            k = xp0.max(xp0.abs(c0), axis=-1, keepdims=True)
+            if bool(xp0.all(k > 0)):
+                c0 = c0 / k
+        ev, ne, no = Multivector(c0)._even_odd_norms()
         xp = namespace(ev)
         if not bool(xp.all(no <= eps(ev) ** 0.5 * (ne + no))):
             raise NotUnitError("multivector: has an odd part, not a rotor")
@@ -265,7 +291,7 @@ class Multivector:
         xp = namespace(ev)
         t = eps(ev) ** 0.5 if tol is None else float(tol)
         if not t >= 0:
-            raise ValueError(f"tol: expected a non-negative number, got {tol!r}")
+            raise OptionError(f"tol: expected a non-negative number, got {tol!r}")
         check_finite(self.components, "multivector")
         bad = (no > t) | (xp.abs(ne - 1.0) > t)
         if bool(xp.any(bad)):
@@ -434,6 +460,18 @@ class Multivector:
         a^2 + b^2 <= (16 eps |x|^2)^2 for some element (null elements such as 1 + e1,
         zero), naming the first index.
         """
+        check_finite(self.components, "multivector")
+        # x^-1 = (x / k)^-1 / k with k = max |x_i|: the quartic a^2 + b^2 of a 1e100 or 1e-100
+        # element would overflow / underflow and call an invertible element singular
+        c0 = self.components
+        xp0 = namespace(c0)
+        k = xp0.max(xp0.abs(c0), axis=-1, keepdims=True) if math.prod(c0.shape) else None
+        if k is not None:
+            k = xp0.where(k > 0, k, xp0.ones_like(k))
+            return Multivector(Multivector(c0 / k)._inverse_unscaled().components / k)
+        return self._inverse_unscaled()
+
+    def _inverse_unscaled(self) -> Multivector:
         xc = self.conjugate()
         n = _product(self.components, xc.components, _GP)
         a, b = n[..., 0], n[..., 7]
@@ -453,6 +491,10 @@ class Multivector:
         center = xp.stack([a, z, z, z, z, z, z, -b], axis=-1) / d[..., None]
         return Multivector(_product(xc.components, center, _GP))
 
+    def reflect(self, n: Any) -> Multivector:
+        """This multivector reflected in the plane orthogonal to ``n``: :func:`reflect`."""
+        return reflect(self, n)
+
     def allclose(self, other: Multivector, rtol: float = 1e-9, atol: float = 1e-12) -> bool:
         """True if all components agree: |a - b| <= atol + rtol |b| (numpy semantics)."""
         a, b = self._pair(other)
@@ -463,8 +505,11 @@ class Multivector:
     def _scalar_factor(self, s: Any, name: str) -> Array | float:
         """A Python number, or a (...) array broadcasting over the batch (as (..., 1))."""
         if isinstance(s, Real) and not isinstance(s, bool):
+            if not math.isfinite(float(s)):
+                raise NonFiniteError(f"{name}: scalar factor must be finite, got {float(s)}")
             return float(s)
         x = as_float(s, name, like=self.components if is_torch(self.components) else None)
+        check_finite(x, name)
         return x[..., None]
 
     def __mul__(self, other: Any) -> Multivector:
@@ -488,7 +533,13 @@ class Multivector:
             return self.gp(other.inverse())
         if _is_scalar_like(other):
             f = self._scalar_factor(other, "other")
-            return Multivector(self.components / f)
+            xp = namespace(self.components) if isinstance(f, float) else namespace(f)
+            if not bool(xp.all(xp.asarray(f) != 0)):  # 0 has no inverse (as x / Multivector(0))
+                raise NotInvertibleError("other: division by zero")
+            c = self.components
+            if not isinstance(f, float) and is_torch(f) and not is_torch(c):
+                c = as_float(c, "self", like=f)
+            return Multivector(c / f)
         return NotImplemented
 
     def __xor__(self, other: Multivector) -> Multivector:
@@ -610,6 +661,7 @@ def reflect(a: Any, n: Any) -> Any:
         nv = as_float(nvec, "n", like=a.components if is_torch(a.components) else None)
         check_last_dim(nv, "n", 3)
         check_finite(nv, "n")
+        nv = _unit_scale(nv, "n")
         nm = Multivector.from_vector(nv)
         return nm.gp(a.involute()).gp(nm.inverse())
     x, m = as_floats(("a", "n"), a, nvec)
@@ -619,7 +671,19 @@ def reflect(a: Any, n: Any) -> Any:
     check_finite(x, "a")
     check_finite(m, "n")
     xp = namespace(x, m)
+    m = _unit_scale(m, "n")
     mm = xp.sum(m * m, axis=-1, keepdims=True)
-    if not bool(xp.all(mm > 0)):
-        raise NotInvertibleError("n: zero-length normal vector")
     return x - (2.0 * xp.sum(x * m, axis=-1, keepdims=True) / mm) * m
+
+
+def _unit_scale(m: Any, name: str) -> Any:
+    """``m / max|m_k|`` (exact direction, length in [1, sqrt 3]): the reflection does not
+    depend on the normal's length, and |n|^2 of a 1e200 or 1e-200 normal would overflow
+    or underflow. A zero normal raises :class:`NotInvertibleError`."""
+    xp = namespace(m)
+    if not math.prod(m.shape):
+        return m
+    big = xp.max(xp.abs(m), axis=-1, keepdims=True)
+    if not bool(xp.all(big > 0)):
+        raise NotInvertibleError(f"{name}: zero-length normal vector")
+    return m / big

@@ -62,6 +62,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import array_api_compat
+import math
+
 import numpy as np
 
 from . import _kernels as K
@@ -459,8 +461,27 @@ def _log_components(c: Array, scale: float = 1.0) -> Array:
     return _ew(lambda x: (_k_log(x, scale),), (c,), (1,), ((3,),))[0]
 
 
-def _exp_components(v: Array, scale: float = 1.0) -> Array:
-    return _ew(lambda x: (_k_exp(x, scale),), (v,), (1,), ((4,),))[0]
+def _exp_components(v: Array, scale: float = 1.0, big: float = 1e150) -> Array:
+    """Components of exp(scale * v) (v = (b23, b31, b12)). Bivectors with a component
+    above ``big`` (|B|^2 would overflow) take |B| from the max-scaled components and
+    cos / sin of it from the library (exact argument reduction): the right rotor, not NaN."""
+    xp = namespace(v)
+    m = xp.max(xp.abs(v), axis=-1, keepdims=True) if v.shape[-1] and math.prod(v.shape) else None
+    if m is None or not bool(xp.any(m * abs(scale) > big)):
+        return _ew(lambda x: (_k_exp(x, scale),), (v,), (1,), ((4,),))[0]
+    huge = m * abs(scale) > big
+    one = xp.ones_like(m)
+    u = v / xp.where(huge, m, one)
+    nu = xp.linalg.vector_norm(u, axis=-1, keepdims=True)
+    with np.errstate(over="ignore"):
+        theta = m * (nu * abs(scale))
+    if not bool(xp.all(xp.isfinite(theta))):
+        raise NonFiniteError("B: the bivector's norm overflows float (|B| > 1.8e308)")
+    sign = 1.0 if scale >= 0 else -1.0
+    comps_big = xp.concat([xp.cos(theta), (sign * xp.sin(theta)) * (u / xp.where(nu > 0, nu, one))],
+                          axis=-1)
+    small = _ew(lambda x: (_k_exp(x, scale),), (xp.where(huge, 0.0 * v, v),), (1,), ((4,),))[0]
+    return xp.where(huge, comps_big, small)
 
 
 def _ident_like(c: Array) -> Array:
@@ -792,6 +813,15 @@ class Rotor:
         """
         x, y = as_checked(("a", "b"), a, b)
         xp = namespace(x, y)
+        # only the directions matter: divide by max |component| first, so lengths near
+        # 1e300 (whose squares overflow) or 1e-300 (underflow) give the right rotor
+        for name, v in (("a", x), ("b", y)):
+            if math.prod(v.shape) and not bool(xp.all(xp.max(xp.abs(v), axis=-1) > 0)):
+                raise NotUnitError(f"{name}: zero-length vector at index "
+                                   f"{_first_index(xp.max(xp.abs(v), axis=-1) == 0)}")
+        if math.prod(x.shape) and math.prod(y.shape):
+            x = x / xp.max(xp.abs(x), axis=-1, keepdims=True)
+            y = y / xp.max(xp.abs(y), axis=-1, keepdims=True)
         nx = xp.linalg.vector_norm(x, axis=-1, keepdims=True)
         ny = xp.linalg.vector_norm(y, axis=-1, keepdims=True)
         for name, nn in (("a", nx), ("b", ny)):
@@ -1350,8 +1380,9 @@ def _bivector_array(B: Any, name: str) -> Array:
         other = xp.concat([c[..., 0:4], c[..., 7:8]], axis=-1)
         # rounding from products (e.g. R * B * ~R) leaves tiny other grades: a tolerance
         # relative to the whole multivector, not exact zero
-        tol = 256.0 * eps(c) * xp.linalg.vector_norm(c, axis=-1)
-        if not bool(xp.all(xp.linalg.vector_norm(other, axis=-1) <= tol)):
+        # max-abs (not the norm, whose square overflows for |B| near 1e300): same scale
+        tol = 1024.0 * eps(c) * xp.max(xp.abs(c), axis=-1)
+        if not bool(xp.all(xp.max(xp.abs(other), axis=-1) <= tol)):
             raise GradeError(
                 f"{name}: expected a pure bivector Multivector (grades 0, 1, 3 zero), got "
                 "non-zero grades other than 2"
