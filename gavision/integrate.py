@@ -157,7 +157,10 @@ def _finish(psi0: Array, c: Array, times: Array, left: bool) -> RotorTrajectory:
     xp = namespace(psi0, c)
     psi0b = psi0[..., None, :]
     tail = K.even_mul(c, psi0b) if left else K.even_mul(psi0b, c)
-    head = psi0b + 0.0 * tail[..., :1, :]
+    # r0 broadcast to the batch (an explicit shape: with T = 0 steps, tail[..., :1, :] is
+    # empty and would broadcast the head away; the docstring promises T + 1 rotors)
+    lead = broadcast_batch(("r0", "omega"), tuple(psi0b.shape[:-2]), tuple(tail.shape[:-2]))
+    head = xp.broadcast_to(psi0b, lead + (1, 4))
     psi = xp.concat([head, tail], axis=-2)
     norm = xp.linalg.vector_norm(psi, axis=-1)
     return RotorTrajectory(Rotor(psi / norm[..., None]), norm - 1.0, times)
@@ -257,7 +260,8 @@ def integrate_angular_velocity(
             xp = namespace(w, h)
             broadcast_batch(("omega (..., T)", "dt"), tuple(w.shape[:-1]), tuple(h.shape))
             h = h + 0.0 * w[..., 0]
-            zero = 0.0 * h[..., :1]
+            zero = xp.zeros(tuple(h.shape[:-1]) + (1,), dtype=h.dtype,
+                            device=array_api_compat.device(h))
             sample_times = xp.concat([zero, xp.cumulative_sum(h, axis=-1)], axis=-1)
         w0 = w_mid = w1 = w
     xp = namespace(w0, h)

@@ -38,7 +38,7 @@ import array_api_compat
 import numpy as np
 
 from . import _kernels as K
-from ._backend import as_float, broadcast_batch, eps, is_torch
+from ._backend import as_float, broadcast_batch, check_finite, eps, is_torch
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .kernels import native3d
 from .kernels.dispatch import native_for
@@ -846,6 +846,10 @@ def refine_rigid(
         raise DTypeError(
             f"init: expected a RigidEstimate, Pose, Similarity or None, got {type(init).__name__}"
         )
+    if init is not None:  # a NaN start would otherwise be iterated into a "converged" fit
+        for name, v in (("init.rotor", init.rotor.components),
+                        ("init.translation", init.translation), ("init.scale", init.scale)):
+            check_finite(as_float(v, name), name)
     solver = "auto"
     a, b, w0, batch = _prepare(src, dst, weights, 3, "refine_rigid")
     xp = fast_namespace(a, b)
@@ -862,9 +866,9 @@ def refine_rigid(
     if init is None:
         nat = native_for(a, b, w0)
         if nat is not None:  # the whole IRLS loop, initial fit included, in one native call
-            return _with_noise(_refine_native(nat, a, b, w0, batch, None, scale, loss,
-                                              loss_scale, max_iterations, tol),
-                               noise, 7 if scale else 6)
+            return _with_noise(_refine_reflection(_refine_native(
+                nat, a, b, w0, batch, None, scale, loss, loss_scale, max_iterations, tol),
+                a, b, scale), noise, 7 if scale else 6)
         comps, t, s, _, cond = _rigid_core(a, b, w0, scale, solver, rmse=False)
     else:
         comps = as_float(init.rotor.components, "init.rotor", like=a)
@@ -888,9 +892,9 @@ def refine_rigid(
     if init is not None:
         nat = native_for(a, b, w0, comps, t, s)
         if nat is not None:  # the whole IRLS loop in one native call
-            return _with_noise(_refine_native(nat, a, b, w0, batch, (comps, t, s), scale, loss,
-                                              loss_scale, max_iterations, tol),
-                               noise, 7 if scale else 6)
+            return _with_noise(_refine_reflection(_refine_native(
+                nat, a, b, w0, batch, (comps, t, s), scale, loss, loss_scale, max_iterations,
+                tol), a, b, scale), noise, 7 if scale else 6)
 
     def sq_residuals(c: Array, tt: Array, ss: Array) -> Array:
         pred = ss[..., None, None] * K.rotor_apply(c[..., None, :], a) + tt[..., None, :]
@@ -926,7 +930,7 @@ def refine_rigid(
     finite = finite & xp.isfinite(rmse) & xp.isfinite(s)
     st = _status(xp, cond, nnz_w, 3, _rigid.degenerate_tolerance(a), finite)
     st = xp.where(active & (st == int(Status.OK)), xp.full_like(st, int(Status.NO_CONVERGENCE)), st)
-    return _with_noise(RigidEstimate(
+    return _with_noise(_refine_reflection(RigidEstimate(
         rotor=Rotor(comps),
         rmse=rmse,
         success=st == int(Status.OK),
@@ -938,7 +942,24 @@ def refine_rigid(
         num_iterations=iters,
         translation=t,
         scale=s,
-    ), noise, 7 if scale else 6)
+    ), a, b, scale), noise, 7 if scale else 6)
+
+
+def _refine_reflection(est: RigidEstimate, a: Array, b: Array, scale: bool) -> RigidEstimate:
+    """refine_rigid's post-solve reflection check, as :func:`estimate_rigid`'s: where the
+    best reflection explains the final weighted problem markedly better than the rotation
+    found, status REFLECTION and success=False (IRLS cannot leave the rotations)."""
+    st = est.status
+    xp = fast_namespace(a, b)
+    refl = _reflection(a, b, est.weights, True, scale)
+    # REFLECTION outranks NO_CONVERGENCE: IRLS started from a rotation may wander
+    # without converging on mirrored data; the reflection is the reason
+    movable = (st == int(Status.OK)) | (st == int(Status.NO_CONVERGENCE))
+    if not bool(xp.any(xp.asarray(refl) & movable)):
+        return est
+    st = xp.where(xp.asarray(refl) & movable, xp.full_like(xp.asarray(st), int(Status.REFLECTION)),
+                  st)
+    return dataclasses.replace(est, status=st, success=st == int(Status.OK))
 
 
 compiled.set_forward("estimate_rigid", estimate_rigid)

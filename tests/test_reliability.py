@@ -505,3 +505,185 @@ def test_half_precision_cameras_and_rotors_refused(kind):
             make(_half([1.0, 0.0, 0.0, 0.0], kind))
     with pytest.raises(DTypeError, match="like"):
         gv.Rotor.random(2, like=_half(np.zeros(1), kind))
+
+
+# ----------------------------------------------------- issue 23: extreme magnitudes
+@pytest.mark.parametrize("k", [1e-200, 1e200, 1e300])
+def test_reflect_is_scale_free_in_the_normal(k):
+    a = np.array([[1.0, 2.0, 3.0], [-4.0, 0.5, 2.0]])
+    n = np.array([0.3, -1.0, 0.2])
+    want = a - 2.0 * (a @ n)[:, None] * n / (n @ n)
+    np.testing.assert_allclose(gv.reflect(a, n * k), want, atol=1e-14)
+    mv = gv.Multivector.from_vector(a)
+    got = mv.reflect(gv.Multivector.from_vector(n * k))
+    np.testing.assert_allclose(got.vector, want, atol=1e-14)
+    np.testing.assert_allclose(got.components[..., [0, 4, 5, 6, 7]], 0.0, atol=1e-14)
+
+
+@pytest.mark.parametrize("k", [1e-300, 1e200, 1e300, 1e307])
+def test_between_is_scale_free(k):
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    R = gv.Rotor.between(a * k, b * k)
+    np.testing.assert_allclose(R.components, gv.Rotor.between(a, b).components, atol=1e-14)
+    bn = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    np.testing.assert_allclose(R.apply(a / np.linalg.norm(a, axis=-1, keepdims=True)), bn,
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize("norm", [2.0**540, 2.0**997, 2.0**1023])
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_exp_of_huge_bivectors(norm, axis):
+    # cos / sin of a huge float are exact numbers (exact argument reduction): the rotor is
+    # (cos |B|, B^ sin |B|), unit and finite, never NaN. Axis-aligned powers of two make
+    # |B| exact: beyond 1/eps any rounding of |B| moves the angle by more than 2 pi (the
+    # answer is then that of the rounded |B|, as for np.cos of a huge float)
+    d = np.zeros(3)
+    d[axis] = 1.0
+    want = np.concatenate([[np.cos(norm)], d * np.sin(norm)])
+    for B in (d * norm, -d * norm, gv.Multivector.from_bivector(d * norm)):
+        sign = -1.0 if isinstance(B, np.ndarray) and B[axis] < 0 else 1.0
+        c = gv.exp(B).components
+        np.testing.assert_allclose(c, want * np.array([1.0, sign, sign, sign]), atol=1e-12)
+    # from_rotvec(r) = exp(-r / 2): r = -2 |B| d
+    r = gv.Rotor.from_rotvec(-d * norm)  # angle |r| / 2 = norm / 2, exact
+    np.testing.assert_allclose(r.components, [np.cos(norm / 2)] + list(d * np.sin(norm / 2)),
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize("k", [1e200, 1e300])
+@pytest.mark.parametrize("native", [True, False], ids=["native", "reference"])
+def test_estimate_rigid_on_scaled_scenes(k, native):
+    from gavision.kernels import dispatch
+
+    src = _cloud()
+    R = gv.Rotor.from_quat([0.2, 0.4, -0.1, 0.9] / np.linalg.norm([0.2, 0.4, -0.1, 0.9]))
+    dst = R.apply(src) + np.array([1.0, -2.0, 0.5])
+    saved = dispatch.native_enabled()
+    dispatch.set_native_enabled(native)
+    try:
+        for scale in (False, True):
+            e = gv.estimate_rigid(src * k, dst * k, scale=scale)
+            assert bool(e.success)
+            assert rotation_error(e.rotor.components, R.components) < 1e-9
+            np.testing.assert_allclose(e.translation / k, [1.0, -2.0, 0.5], atol=1e-9)
+            assert np.isfinite(e.rmse / k)
+    finally:
+        dispatch.set_native_enabled(saved)
+
+
+@pytest.mark.parametrize("tau", [1e151, 1e300, 1e-151, 1e-300])
+def test_ransac_threshold_beyond_squaring_range_is_typed(tau):
+    with pytest.raises(OptionError, match="threshold"):
+        RansacOptions(threshold=tau)
+    src = _cloud()
+    with pytest.raises(OptionError, match="threshold"):
+        gv.estimate_rigid(src, src, ransac={"threshold": tau})
+
+
+def test_ransac_threshold_at_the_bounds_works():
+    src = _cloud()
+    # a threshold that accepts any model is no evidence: the chance-rate test says so
+    # (success=False with a status, finite fields), never an OverflowError
+    e = gv.estimate_rigid(src, src + 1.0, ransac=RansacOptions(threshold=1e150, seed=1))
+    assert np.all(np.isfinite(e.translation)) and int(e.num_inliers) == 20
+    assert bool(e.success) == (int(e.status) == int(Status.OK))
+    k = 2.0**-480  # a scene at 1e-145 with a threshold at the lower bound: it completes
+    e = gv.estimate_rigid(src * k, (src + 1.0) * k, ransac=RansacOptions(threshold=1e-150, seed=1))
+    assert np.all(np.isfinite(e.translation)) and np.all(np.isfinite(e.rmse))
+    assert bool(e.success) == (int(e.status) == int(Status.OK))
+
+
+@pytest.mark.parametrize("p", [1e200, 1e300, 1e308, -1e308])
+def test_unproject_huge_pixels_gives_unit_bearings(p):
+    for dist in (None, [0.1, 0.01, 0.0, 0.0, 0.0]):
+        cam = Camera.from_matrix(np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]), dist)
+        v, conv = cam.unproject(np.array([[p, p], [p, 0.0]]), return_converged=True)
+        assert np.all(np.isfinite(v))
+        np.testing.assert_allclose(np.linalg.norm(v, axis=-1), 1.0, atol=1e-15)
+        np.testing.assert_allclose(v[0, :2], np.sign(p) * np.sqrt(0.5), atol=1e-12)
+        if dist is None:
+            assert np.all(conv)
+
+
+# ----------------------------------------- issue 23: wrong inputs that were accepted
+@pytest.mark.parametrize("field", ["translation", "scale"])  # a Rotor refuses NaN itself
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_refine_rigid_refuses_non_finite_init(field, bad):
+    src = _cloud()
+    e0 = gv.estimate_rigid(src, src + 1.0)
+    if field == "scale":
+        init = dataclasses.replace(e0, scale=np.array(bad))
+    else:
+        init = dataclasses.replace(e0, translation=np.array([bad, 0.0, 0.0]))
+    with pytest.raises(NonFiniteError, match=f"init.{field}"):
+        gv.refine_rigid(src, src + 1.0, init, scale=True)
+
+
+@pytest.mark.parametrize("native", [True, False], ids=["native", "reference"])
+def test_refine_rigid_flags_reflections_like_estimate_rigid(native):
+    from gavision.kernels import dispatch
+
+    src = _cloud()
+    mirror = np.array([1.0, 1.0, -1.0])
+    saved = dispatch.native_enabled()
+    dispatch.set_native_enabled(native)
+    try:
+        for scale in (False, True):
+            for init in (None, gv.estimate_rigid(src, src + 1.0)):
+                e = gv.refine_rigid(src, src * mirror + np.array([1.0, 2.0, 3.0]), init,
+                                    scale=scale)
+                assert not bool(e.success) and int(e.status) == int(Status.REFLECTION)
+            # a proper motion is not flagged; a batch mixes both
+            R = gv.Rotor.from_quat([0.1, 0.2, 0.3, 0.9] / np.linalg.norm([0.1, 0.2, 0.3, 0.9]))
+            good = R.apply(src) + 1.0
+            assert bool(gv.refine_rigid(src, good, scale=scale).success)
+            b = gv.refine_rigid(np.stack([src, src]), np.stack([good, src * mirror]), scale=scale)
+            assert [Status(int(s)) for s in b.status] == [Status.OK, Status.REFLECTION]
+    finally:
+        dispatch.set_native_enabled(saved)
+
+
+@pytest.mark.parametrize("method", ["rk4", "exp"])
+@pytest.mark.parametrize("lib", LIBS)
+def test_integrate_zero_samples_returns_the_initial_rotor(method, lib):
+    w = np.zeros((0, 3)) if lib == "numpy" else torch.zeros((0, 3), dtype=torch.float64)
+    r0 = gv.Rotor.from_quat([0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)])
+    res = gv.integrate_angular_velocity(w, 0.1, r0, method=method)
+    assert res.rotors.shape == (1,) and tuple(res.times.shape) == (1,)
+    np.testing.assert_allclose(_np_of(res.rotors.components)[0], r0.components, atol=1e-15)
+    assert float(_np_of(res.times)[0]) == 0.0
+    b = gv.integrate_angular_velocity(np.zeros((2, 0, 3)), 0.1, method=method)
+    assert b.rotors.shape == (2, 1) and tuple(b.norm_drift.shape) == (2, 1)
+
+
+def _np_of(x):
+    return x.detach().cpu().numpy() if torch is not None and isinstance(x, torch.Tensor) \
+        else np.asarray(x)
+
+
+def test_multivector_non_finite_and_zero_division_semantics():
+    x = gv.e1 * 2.0 + gv.e12 + 1.0
+    for k in (1e-200, 1.0, 1e200):  # inverse is scale-free
+        y = x * k
+        np.testing.assert_allclose((y.inverse() * y).components, [1.0] + [0.0] * 7, atol=1e-12)
+        np.testing.assert_allclose(((gv.e12 + 1.0) * k).to_rotor().components,
+                                   [np.sqrt(0.5), 0, 0, np.sqrt(0.5)], atol=1e-15)
+    nan = x * 1.0
+    nan = gv.Multivector(nan.components * np.array([1, 1, 1, 1, 1, 1, 1, np.nan]))
+    for f in (lambda: nan.inverse(), lambda: nan.to_rotor(), lambda: nan.as_rotor(),
+              lambda: x.reflect(gv.e1 * float("nan")),
+              lambda: gv.reflect(x, np.array([float("nan"), 0.0, 0.0]))):
+        with pytest.raises(NonFiniteError):
+            f()
+    # ring operations propagate NaN as numpy does (no check, no warning)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert np.isnan((nan + x).components[7]) and np.isnan((nan * x).components).any()
+    for f in (lambda: x / 0.0, lambda: x / np.zeros(1), lambda: x / (gv.e1 + 1.0),
+              lambda: (gv.e1 + 1.0).inverse(), lambda: x.reflect(gv.e1 * 0.0)):
+        with pytest.raises(gv.NotInvertibleError):
+            f()
+    for f in (lambda: x * float("inf"), lambda: x / float("nan"), lambda: x + float("nan")):
+        with pytest.raises(NonFiniteError):
+            f()
