@@ -687,3 +687,16 @@ def test_multivector_non_finite_and_zero_division_semantics():
     for f in (lambda: x * float("inf"), lambda: x / float("nan"), lambda: x + float("nan")):
         with pytest.raises(NonFiniteError):
             f()
+
+
+# ---------------------------------------------------------- issue 23: big-batch load
+@pytest.mark.parametrize("batch, use_ransac", [(200_000, False), (20_000, True)])
+def test_big_batches_add_at_most_twice_the_outputs(batch, use_ransac):
+    # the full-size row (10^6 x 10, 10^5 RANSAC) is benchmarks/load_memory.py --full; the
+    # bound per call does not depend on the batch size (temporaries are per chunk or O(B)
+    # with the outputs' constant), so a fifth of it checks the same rule
+    from benchmarks.load_memory import measure
+
+    m = measure(batch, use_ransac)
+    assert m["all_success"]
+    assert m["peak_added_bytes"] <= 2.0 * m["output_bytes"], m
