@@ -11,6 +11,17 @@ Rules (used by every public function):
 * when numpy and torch inputs are mixed, the numpy ones are moved to the
   torch tensor's device and dtype (float64 wins over float32).
 
+The rule for results (every public entry point, every field; tests/test_contract.py
+``test_mixed_input_rule`` checks it call by call): a call whose array arguments (points,
+weights, an ``init`` estimate or (rotor, translation) pair, rotors, a torch ``K``, times,
+dt, r0) hold no torch tensor returns numpy, floating fields float64. A call with any torch
+tensor among them returns torch tensors in every array field, on that tensor's device;
+floating fields (``ransac_report`` included) are float64 if any torch input is float64,
+else float32 (numpy inputs never decide the dtype); integer fields int64, masks bool. The
+shapes are those of the all-numpy call (one problem: shape ()). Arguments converted apart
+from the points (``init``, ``K``, ``r0``) follow it through
+:func:`gavision.validation.follow_torch`.
+
 Algorithms obtain the namespace with :func:`namespace` and then only use
 array-API functions on it (``xp.stack``, ``xp.where``, ``xp.sum``, ...).
 """

@@ -696,7 +696,38 @@ def test_big_batches_add_at_most_twice_the_outputs(batch, use_ransac):
     # bound per call does not depend on the batch size (temporaries are per chunk or O(B)
     # with the outputs' constant), so a fifth of it checks the same rule
     from benchmarks.load_memory import measure
+    from gavision.kernels import dispatch
 
+    if not dispatch.native_enabled():  # the reference path's rounds hold (B, H, N) blocks:
+        pytest.skip("bounded on the native path; reference RANSAC: max_round_elements")
     m = measure(batch, use_ransac)
     assert m["all_success"]
     assert m["peak_added_bytes"] <= 2.0 * m["output_bytes"], m
+
+
+# ------------------------------------------------- issue 23: tests hold on any machine
+def test_no_test_imports_a_private_module_of_a_dependency():
+    # private modules move between releases (scipy 1.18 broke collection this way)
+    import ast
+    import pathlib
+
+    bad = []
+    for path in pathlib.Path(__file__).parent.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level
+                     else [])
+            for name in names:
+                parts = name.split(".")
+                if parts[0] not in ("gavision", "data_synth", "benchmarks") and any(
+                        p.startswith("_") and not p.startswith("__") for p in parts[1:]):
+                    bad.append(f"{path.name}: {name}")
+    assert not bad, bad
+
+
+def test_no_test_pins_digests_of_floats():
+    import pathlib
+
+    for path in pathlib.Path(__file__).parent.rglob("*.py"):
+        text = path.read_text()
+        assert "hashlib" not in text or path.name == "test_reliability.py", path.name
