@@ -59,6 +59,7 @@ from .status import Status
 from .camera import Camera, as_camera
 from .solvers.fundamental import hartley_normalisation
 from .registration import estimate_rotation
+from .validation import follow_torch
 
 Array = Any
 
@@ -935,6 +936,8 @@ def estimate_relative_pose(
         ...     (R.components * est.rotor.components).sum())))))), 6)
         (True, 0.0)
     """
+    # mixed inputs: a torch K with numpy points gives torch results (gavision._backend)
+    points1, points2 = follow_torch(("points1", "points2"), (points1, points2), camera1, camera2)
     out = _Out(points1, points2)
     p1, p2, batch = _pair(points1, points2, 5, "relative pose")
     cam1 = None if camera1 is None else _camera(camera1, "camera1")

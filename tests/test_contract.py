@@ -606,6 +606,19 @@ def _ransac_opts():
     return RansacOptions(threshold=0.1, seed=1, max_iterations=200)
 
 
+def _two_view(n=30, seed=23):
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-2, 2, (n, 3)) + np.array([0.0, 0.0, 6.0])
+    R = gv.Rotor.from_rotvec([0.05, -0.1, 0.08])
+    X2 = R.apply(X) + np.array([0.8, 0.1, -0.1])
+    px = lambda Y: Y[:, :2] / Y[:, 2:] * 500.0 + np.array([320.0, 240.0])  # noqa: E731
+    return px(X) + 0.1 * rng.normal(size=(n, 2)), px(X2) + 0.1 * rng.normal(size=(n, 2)), R
+
+
+_U1, _U2, _R2 = _two_view()
+_K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
+
+
 # name -> f(main, other, extra): main/other/extra convert the call's arrays by role; "extra"
 # is the argument that is easy to forget (weights, an init estimate, K, a rotor)
 MIXED = {
@@ -641,6 +654,16 @@ MIXED = {
         o(np.array([0.5, 2.5]))),
     "integrate_angular_velocity": lambda m, o, e: gv.integrate_angular_velocity(
         m(_SRC[:5]), 0.1, gv.Rotor(e(_R0.components))),
+    "estimate_rotation.ransac": lambda m, o, e: gv.estimate_rotation(
+        m(_SRC - _SRC.mean(0)), o(_DST - _DST.mean(0)), e(np.ones(12)), ransac=_ransac_opts()),
+    "estimate_relative_pose": lambda m, o, e: gv.estimate_relative_pose(m(_U1), o(_U2), e(_K)),
+    "estimate_homography": lambda m, o, e: gv.estimate_homography(m(_U1), o(_U2)),
+    "estimate_fundamental": lambda m, o, e: gv.estimate_fundamental(m(_U1), o(_U2)),
+    "triangulate_points": lambda m, o, e: gv.triangulate_points(
+        m(_U1), o(_U2), gv.Rotor(e(_R2.components)), e(np.array([0.8, 0.1, -0.1])), _K, _K),
+    "slerp": lambda m, o, e: gv.slerp(gv.Rotor(m(_Q4[0])), gv.Rotor(o(_Q4[1])),
+                                      e(np.array([0.25, 0.5]))),
+    "log": lambda m, o, e: gv.log(gv.Rotor(m(_Q4))),
     "Camera.project": lambda m, o, e: Camera.from_matrix(_POSE.K).project(m(_X)),
     "Camera.unproject": lambda m, o, e: Camera.from_matrix(_POSE.K).unproject(m(_U)),
 }
@@ -669,7 +692,8 @@ def test_mixed_input_rule(entry, variant):
         warnings.simplefilter("error")
         res = MIXED[entry](m, o, e)
     if variant == "torch64_extra" and entry in ("Rotor.between", "Rotor.from_rotvec",
-                                                "Camera.project", "Camera.unproject"):
+                                                "Camera.project", "Camera.unproject", "log",
+                                                "estimate_homography", "estimate_fundamental"):
         want = None  # these take no "extra" argument: all numpy
     dtype = {None: None, "f64": getattr(torch, "float64", None),
              "f32": getattr(torch, "float32", None)}[want]
