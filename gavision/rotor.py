@@ -465,10 +465,18 @@ def _exp_components(v: Array, scale: float = 1.0, big: float = 1e150) -> Array:
     """Components of exp(scale * v) (v = (b23, b31, b12)). Bivectors with a component
     above ``big`` (|B|^2 would overflow) take |B| from the max-scaled components and
     cos / sin of it from the library (exact argument reduction): the right rotor, not NaN."""
-    xp = namespace(v)
-    m = xp.max(xp.abs(v), axis=-1, keepdims=True) if v.shape[-1] and math.prod(v.shape) else None
-    if m is None or not bool(xp.any(m * abs(scale) > big)):
+    # gate: one full reduction (a per-row max over the length-3 axis is slow in numpy)
+    if type(v) is np.ndarray and v.ndim == 1:
+        vmax = max(abs(x) for x in v.tolist()) if v.size else 0.0
+    elif math.prod(v.shape):
+        xp = namespace(v)
+        vmax = float(xp.max(xp.abs(v)))
+    else:
+        vmax = 0.0
+    if not vmax * abs(scale) > big:  # NaN compares False: the kernel's own checks handle it
         return _ew(lambda x: (_k_exp(x, scale),), (v,), (1,), ((4,),))[0]
+    xp = namespace(v)
+    m = xp.max(xp.abs(v), axis=-1, keepdims=True)
     huge = m * abs(scale) > big
     one = xp.ones_like(m)
     u = v / xp.where(huge, m, one)
@@ -813,17 +821,20 @@ class Rotor:
         """
         x, y = as_checked(("a", "b"), a, b)
         xp = namespace(x, y)
-        # only the directions matter: divide by max |component| first, so lengths near
-        # 1e300 (whose squares overflow) or 1e-300 (underflow) give the right rotor
-        for name, v in (("a", x), ("b", y)):
-            if math.prod(v.shape) and not bool(xp.all(xp.max(xp.abs(v), axis=-1) > 0)):
-                raise NotUnitError(f"{name}: zero-length vector at index "
-                                   f"{_first_index(xp.max(xp.abs(v), axis=-1) == 0)}")
-        if math.prod(x.shape) and math.prod(y.shape):
-            x = x / xp.max(xp.abs(x), axis=-1, keepdims=True)
-            y = y / xp.max(xp.abs(y), axis=-1, keepdims=True)
-        nx = xp.linalg.vector_norm(x, axis=-1, keepdims=True)
-        ny = xp.linalg.vector_norm(y, axis=-1, keepdims=True)
+        with np.errstate(over="ignore", under="ignore"):
+            nx = xp.linalg.vector_norm(x, axis=-1, keepdims=True)
+            ny = xp.linalg.vector_norm(y, axis=-1, keepdims=True)
+        tiny = 1e-150 if x.dtype == getattr(xp, "float64", None) else 1e-18
+        if math.prod(x.shape) and math.prod(y.shape) and not bool(
+                xp.all(xp.isfinite(nx) & (nx > tiny)) and xp.all(xp.isfinite(ny) & (ny > tiny))):
+            # only the directions matter: divide by max |component| first, so lengths near
+            # 1e300 (whose squares overflow) or 1e-300 (underflow) give the right rotor
+            mx = xp.max(xp.abs(x), axis=-1, keepdims=True)
+            my = xp.max(xp.abs(y), axis=-1, keepdims=True)
+            x = x / xp.where(mx > 0, mx, xp.ones_like(mx))
+            y = y / xp.where(my > 0, my, xp.ones_like(my))
+            nx = xp.linalg.vector_norm(x, axis=-1, keepdims=True)
+            ny = xp.linalg.vector_norm(y, axis=-1, keepdims=True)
         for name, nn in (("a", nx), ("b", ny)):
             if not bool(xp.all(nn > 0)):
                 raise NotUnitError(
