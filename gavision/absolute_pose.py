@@ -83,6 +83,7 @@ from .validation import (
     check_tolerance,
     correspondences,
     distinct_points,
+    follow_torch,
     scale_factors,
     status_codes,
 )
@@ -360,6 +361,9 @@ def refine_absolute_pose(
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
     tolerance = check_tolerance("tolerance", tolerance)
+    # mixed inputs: a torch init or K with numpy points gives torch results
+    points2d, points3d, weights = follow_torch(
+        ("points2d", "points3d", "weights"), (points2d, points3d, weights), init, camera)
     if isinstance(camera, Camera) and compiled.compiling(points2d, points3d, weights):
         return compiled.refine_absolute_pose(  # torch.compile: one node
             points2d, points3d, camera, init, weights, loss, loss_scale, max_iterations,
@@ -493,6 +497,8 @@ def estimate_absolute_pose(
     check_bool("refine", refine)
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
+    points2d, points3d, weights = follow_torch(  # mixed inputs: a torch K gives torch results
+        ("points2d", "points3d", "weights"), (points2d, points3d, weights), camera)
     if lines2d is not None or lines3d is not None:  # PnPL (pnpl module)
         return estimate_absolute_pose_pnpl(points2d, points3d, camera, lines2d, lines3d,
                                            ransac=ransac, weights=weights)

@@ -40,6 +40,7 @@ from ._backend import (
     check_finite,
     check_last_dim,
     eps,
+    is_torch,
     namespace,
 )
 from .errors import DTypeError, OptionError, ShapeError
@@ -143,11 +144,23 @@ def _initial(r0: Any, like: Array) -> Array:
     return _unit_components(as_float(r0.components, "r0", like=like), "r0")
 
 
+def _with_torch_of(name: str, x: Any, *others: Any) -> Array:
+    """``x`` converted; onto torch (device, float64 if any tensor is) when ``x`` or any of
+    ``others`` is a tensor: the mixed-input rule of :mod:`gavision._backend`."""
+    tensors = [o for o in others if is_torch(o)]
+    if not tensors or is_torch(x):
+        return as_float(x, name)
+    return as_floats((name,) + ("like",) * len(tensors), x, *tensors)[0]
+
+
 def _finish(psi0: Array, c: Array, times: Array, left: bool) -> RotorTrajectory:
     xp = namespace(psi0, c)
     psi0b = psi0[..., None, :]
     tail = K.even_mul(c, psi0b) if left else K.even_mul(psi0b, c)
-    head = psi0b + 0.0 * tail[..., :1, :]
+    # r0 broadcast to the batch (an explicit shape: with T = 0 steps, tail[..., :1, :] is
+    # empty and would broadcast the head away; the docstring promises T + 1 rotors)
+    lead = broadcast_batch(("r0", "omega"), tuple(psi0b.shape[:-2]), tuple(tail.shape[:-2]))
+    head = xp.broadcast_to(psi0b, lead + (1, 4))
     psi = xp.concat([head, tail], axis=-2)
     norm = xp.linalg.vector_norm(psi, axis=-1)
     return RotorTrajectory(Rotor(psi / norm[..., None]), norm - 1.0, times)
@@ -205,10 +218,12 @@ def integrate_angular_velocity(
     left = frame == "space"
     if (dt is None) == (times is None):
         raise ShapeError("dt, times: give exactly one of them")
+    # mixed inputs: a torch r0 / dt / times with numpy samples gives torch rotors
+    r0c = r0.components if isinstance(r0, Rotor) else None
     if callable(omega):
         if times is None:
             raise ShapeError("times: required when omega is a callable")
-        tt = as_float(times, "times")
+        tt = _with_torch_of("times", times, r0c)
         if tt.ndim < 1 or tt.shape[-1] < 2:
             raise ShapeError(f"times: expected shape (..., T+1) with T >= 1, got {tuple(tt.shape)}")
         check_finite(tt, "times")
@@ -225,7 +240,7 @@ def integrate_angular_velocity(
         xp = namespace(tt)
         sample_times = tt
     else:
-        w = as_float(omega, "omega")
+        w = _with_torch_of("omega", omega, r0c, dt, times)
         check_last_dim(w, "omega", 3, min_ndim=2)
         check_finite(w, "omega")
         nsteps = w.shape[-2]
@@ -245,7 +260,8 @@ def integrate_angular_velocity(
             xp = namespace(w, h)
             broadcast_batch(("omega (..., T)", "dt"), tuple(w.shape[:-1]), tuple(h.shape))
             h = h + 0.0 * w[..., 0]
-            zero = 0.0 * h[..., :1]
+            zero = xp.zeros(tuple(h.shape[:-1]) + (1,), dtype=h.dtype,
+                            device=array_api_compat.device(h))
             sample_times = xp.concat([zero, xp.cumulative_sum(h, axis=-1)], axis=-1)
         w0 = w_mid = w1 = w
     xp = namespace(w0, h)
