@@ -693,7 +693,7 @@ def solvePnPRansac(
     on the l2 loss over the inliers; the differences from OpenCV's stopping rule and the
     handling of non-finite rows are in the module docstring.
 
-    ``flags``: any SOLVEPNP_* flag or USAC_* method (the minimal solver is always P3P).
+    ``flags``: any ``SOLVEPNP_*`` flag or ``USAC_*`` method (the minimal solver is always P3P).
     ``iterationsCount <= 0`` runs one hypothesis (OpenCV accepts it). ``min_inliers``
     (gavision's, keyword-only): the support a pose needs; default ``None`` = 4 (P3P's
     sample + 1 verifying point), so 4 clean points are solved as by OpenCV. ``params``: a
