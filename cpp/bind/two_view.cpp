@@ -1,0 +1,257 @@
+// Bindings of the two-view solvers (essential5.h, fundamental.h, homography.h,
+// triangulate.h): shapes and dtypes only. Every function takes (B, ...) C-contiguous
+// float32 / float64 arrays (a leading extent of 1 broadcasts against B; one dtype per call;
+// float32 is read as float32 and computed in float64) and returns float64 numpy arrays.
+#include <nanobind/stl/optional.h>
+#include <nanobind/stl/tuple.h>
+
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "gavision/bind.h"
+#include "gavision/essential5.h"
+#include "gavision/fundamental.h"
+#include "gavision/homography.h"
+#include "gavision/parallel.h"
+#include "gavision/rigid_arrays.h"
+#include "gavision/triangulate.h"
+
+namespace {
+
+using gv::arr::Any;
+using gv::arr::DType;
+using gv::arr::View;
+using gv::la::Mat3;
+using gv::la::Vec3;
+
+template <class T>
+const T* at(const View& v, std::int64_t b, std::int64_t block) {
+  return v.data<T>() + (v.count == 1 ? 0 : b * block);
+}
+
+// weights as double (float32 weights converted once)
+struct Weights {
+  std::vector<double> buf;
+  const double* p = nullptr;
+  std::int64_t count = 0;
+  Weights(const View& w, std::int64_t total) {
+    if (!w.present) return;
+    count = w.count;
+    if (w.dt == DType::F64) {
+      p = w.data<double>();
+    } else {
+      buf.resize(std::size_t(total));
+      for (std::int64_t i = 0; i < total; ++i) buf[std::size_t(i)] = double(w.data<float>()[i]);
+      p = buf.data();
+    }
+  }
+  const double* row(std::int64_t b, std::int64_t n) const {
+    if (!p) return nullptr;
+    return p + (count == 1 ? 0 : b * n);
+  }
+};
+
+void put(double* o, const Mat3& m) {
+  for (int i = 0; i < 9; ++i) o[i] = m.a[i];
+}
+void put(double* o, Vec3 v) { o[0] = v.x, o[1] = v.y, o[2] = v.z; }
+
+template <class T>
+nb::tuple five_point(const View& a, const View& b, std::int64_t B, bool poses, int polish) {
+  using gv::essential5::MAX_SOLUTIONS;
+  const std::size_t SB = std::size_t(B), K = MAX_SOLUTIONS;
+  auto M = gv::arr::alloc<double>({SB, K, 3, 3});
+  auto tt = gv::arr::alloc<double>({SB, K, 3});
+  auto ok = gv::arr::alloc<bool>({SB, K});
+  for (std::int64_t i = 0; i < B; ++i) {
+    Mat3 Ms[MAX_SOLUTIONS];
+    Vec3 ts[MAX_SOLUTIONS];
+    int n = poses ? gv::essential5::relative_poses(at<T>(a, i, 15), at<T>(b, i, 15), Ms, ts, polish)
+                  : gv::essential5::solve(at<T>(a, i, 15), at<T>(b, i, 15), Ms, polish);
+    for (int k = 0; k < MAX_SOLUTIONS; ++k) {
+      double* m = M.data() + (i * K + k) * 9;
+      double* t = tt.data() + (i * K + k) * 3;
+      bool v = k < n;
+      ok.data()[i * K + k] = v;
+      if (v) {
+        put(m, Ms[k]);
+        put(t, poses ? ts[k] : Vec3{0, 0, 0});
+      } else {
+        for (int j = 0; j < 9; ++j) m[j] = 0.0;
+        for (int j = 0; j < 3; ++j) t[j] = 0.0;
+      }
+    }
+  }
+  if (poses) return nb::make_tuple(M, tt, ok);
+  return nb::make_tuple(M, ok);
+}
+
+// kind 0: fundamental eight-point, 1: essential eight-point, 2: homography DLT
+template <class T>
+nb::tuple linear_fit(const View& a, const View& b, const View& w, std::int64_t B, std::int64_t n, int kind) {
+  const std::size_t SB = std::size_t(B);
+  Weights W(w, w.present ? w.count * n : 0);
+  auto M = gv::arr::alloc<double>({SB, 3, 3});
+  auto ok = gv::arr::alloc<bool>({SB});
+  for (std::int64_t i = 0; i < B; ++i) {
+    Mat3 X;
+    const T *p = at<T>(a, i, 2 * n), *q = at<T>(b, i, 2 * n);
+    const double* wi = W.row(i, n);
+    bool good = kind == 0   ? gv::fundamental::eight_point(p, q, wi, n, X)
+                : kind == 1 ? gv::fundamental::essential_eight_point(p, q, wi, n, X)
+                            : gv::homography::dlt(p, q, wi, n, X);
+    if (!good) X = Mat3{{0, 0, 0, 0, 0, 0, 0, 0, 0}};
+    put(M.data() + 9 * i, X);
+    ok.data()[i] = good;
+  }
+  return nb::make_tuple(M, ok);
+}
+
+template <class T>
+nb::tuple seven_point(const View& a, const View& b, std::int64_t B) {
+  const std::size_t SB = std::size_t(B);
+  auto M = gv::arr::alloc<double>({SB, 3, 3, 3});
+  auto ok = gv::arr::alloc<bool>({SB, 3});
+  for (std::int64_t i = 0; i < B; ++i) {
+    Mat3 Fs[3];
+    int n = gv::fundamental::seven_point(at<T>(a, i, 14), at<T>(b, i, 14), Fs);
+    for (int k = 0; k < 3; ++k) {
+      ok.data()[3 * i + k] = k < n;
+      put(M.data() + 27 * i + 9 * k, k < n ? Fs[k] : Mat3{{0, 0, 0, 0, 0, 0, 0, 0, 0}});
+    }
+  }
+  return nb::make_tuple(M, ok);
+}
+
+template <class T>
+Vec3 vec(const T* p) {
+  return {double(p[0]), double(p[1]), double(p[2])};
+}
+
+template <class T>
+Mat3 mat(const T* p) {
+  Mat3 m;
+  for (int i = 0; i < 9; ++i) m.a[i] = double(p[i]);
+  return m;
+}
+
+template <class T>
+gv::Out<double> triangulate_batch(const View& R, const View& t, const View& a, const View& b, std::int64_t B,
+                                  std::int64_t n, int method) {
+  auto X = gv::arr::alloc<double>({std::size_t(B), std::size_t(n), 3});
+  for (std::int64_t i = 0; i < B; ++i) {
+    Mat3 Rm = mat(at<T>(R, i, 9));
+    Vec3 tv = vec(at<T>(t, i, 3));
+    const T *p = at<T>(a, i, 3 * n), *q = at<T>(b, i, 3 * n);
+    for (std::int64_t k = 0; k < n; ++k) {
+      Vec3 x = gv::triangulate::triangulate(method, Rm, tv, vec(p + 3 * k), vec(q + 3 * k));
+      if (!(std::isfinite(x.x) && std::isfinite(x.y) && std::isfinite(x.z))) x = {0, 0, 0};
+      put(X.data() + 3 * (i * n + k), x);
+    }
+  }
+  return X;
+}
+
+template <class T>
+nb::tuple pose_batch(const View& E, const View& a, const View& b, std::int64_t B, std::int64_t n) {
+  const std::size_t SB = std::size_t(B), SN = std::size_t(n);
+  auto R = gv::arr::alloc<double>({SB, 3, 3});
+  auto t = gv::arr::alloc<double>({SB, 3});
+  auto nf = gv::arr::alloc<std::int64_t>({SB});
+  auto d = gv::arr::alloc<double>({SB, SN, 2});
+  std::vector<Vec3> x1(SN), x2(SN);
+  for (std::int64_t i = 0; i < B; ++i) {
+    const T *p = at<T>(a, i, 3 * n), *q = at<T>(b, i, 3 * n);
+    for (std::int64_t k = 0; k < n; ++k) x1[k] = vec(p + 3 * k), x2[k] = vec(q + 3 * k);
+    Mat3 Rm;
+    Vec3 tv;
+    int c = gv::triangulate::pose_from_essential(mat(at<T>(E, i, 9)), x1.data(), x2.data(), int(n), Rm, tv);
+    put(R.data() + 9 * i, Rm);
+    put(t.data() + 3 * i, tv);
+    nf.data()[i] = c < 0 ? 0 : c;
+    for (std::int64_t k = 0; k < n; ++k) {
+      double l1 = 0, l2 = 0;
+      if (c >= 0) gv::triangulate::ray_depths(Rm, tv, x1[k], x2[k], l1, l2);
+      d.data()[2 * (i * n + k)] = l1;
+      d.data()[2 * (i * n + k) + 1] = l2;
+    }
+  }
+  return nb::make_tuple(R, t, nf, d);
+}
+
+std::int64_t pair_n(const Any& a, const Any& b, const char* what) {
+  if (a.ndim() != 3 || b.ndim() != 3 || a.shape(1) != b.shape(1))
+    throw nb::value_error((std::string(what) + ": points1, points2 must be (B, N, d) with one N").c_str());
+  return std::int64_t(a.shape(1));
+}
+
+}  // namespace
+
+GV_BIND(two_view) {
+  m.def(
+      "tv_essential5",
+      [](const Any& x1, const Any& x2, bool poses, int polish) {
+        View a = gv::arr::view(x1, "x1", {5, 3}), b = gv::arr::view(x2, "x2", {5, 3});
+        gv::arr::same_dtype({&a, &b});
+        const std::int64_t B = gv::arr::batch_of({&a, &b});
+        if (a.dt == DType::F32) return five_point<float>(a, b, B, poses, polish);
+        return five_point<double>(a, b, B, poses, polish);
+      },
+      nb::arg("x1"), nb::arg("x2"), nb::arg("poses") = false, nb::arg("polish") = 1,
+      "Five-point solver on (B, 5, 3) rays: (E (B, 10, 3, 3), valid (B, 10)), or with poses=True "
+      "(R (B, 10, 3, 3), t (B, 10, 3), valid): solutions first, invalid slots zero.");
+  m.def(
+      "tv_linear_fit",
+      [](const Any& p1, const Any& p2, std::optional<Any> weights, int kind) {
+        if (kind < 0 || kind > 2) throw nb::value_error("kind: expected 0 (F 8pt), 1 (E 8pt) or 2 (H DLT)");
+        const std::int64_t n = pair_n(p1, p2, "tv_linear_fit");
+        View a = gv::arr::view(p1, "p1", {n, 2}), b = gv::arr::view(p2, "p2", {n, 2});
+        View w = gv::arr::view_opt(weights, "weights", {n});
+        gv::arr::same_dtype({&a, &b});
+        const std::int64_t B = gv::arr::batch_of({&a, &b, &w});
+        if (n < (kind == 2 ? 4 : 8)) throw nb::value_error("p1: too few points");
+        if (a.dt == DType::F32) return linear_fit<float>(a, b, w, B, n, kind);
+        return linear_fit<double>(a, b, w, B, n, kind);
+      },
+      nb::arg("p1"), nb::arg("p2"), nb::arg("weights").none(), nb::arg("kind"),
+      "Normalised eight-point F (kind 0), eight-point E on normalised points (1) or DLT "
+      "homography (2) of (B, N, 2) points: (matrix (B, 3, 3) unit norm, ok (B,)).");
+  m.def(
+      "tv_fundamental7",
+      [](const Any& p1, const Any& p2) {
+        View a = gv::arr::view(p1, "p1", {7, 2}), b = gv::arr::view(p2, "p2", {7, 2});
+        gv::arr::same_dtype({&a, &b});
+        const std::int64_t B = gv::arr::batch_of({&a, &b});
+        if (a.dt == DType::F32) return seven_point<float>(a, b, B);
+        return seven_point<double>(a, b, B);
+      },
+      nb::arg("p1"), nb::arg("p2"), "Seven-point F of (B, 7, 2): (F (B, 3, 3, 3), valid (B, 3)).");
+  m.def(
+      "tv_triangulate",
+      [](const Any& R, const Any& t, const Any& x1, const Any& x2, int method) {
+        if (method < 0 || method > 2) throw nb::value_error("method: expected 0 (optimal), 1 (midpoint), 2 (linear)");
+        const std::int64_t n = pair_n(x1, x2, "tv_triangulate");
+        View r = gv::arr::view(R, "R", {3, 3}), tv = gv::arr::view(t, "t", {3});
+        View a = gv::arr::view(x1, "x1", {n, 3}), b = gv::arr::view(x2, "x2", {n, 3});
+        gv::arr::same_dtype({&r, &tv, &a, &b});
+        const std::int64_t B = gv::arr::batch_of({&r, &tv, &a, &b});
+        if (a.dt == DType::F32) return triangulate_batch<float>(r, tv, a, b, B, n, method);
+        return triangulate_batch<double>(r, tv, a, b, B, n, method);
+      },
+      nb::arg("R"), nb::arg("t"), nb::arg("x1"), nb::arg("x2"), nb::arg("method"),
+      "Two-view triangulation of (B, N, 3) rays: points (B, N, 3) in camera 1.");
+  m.def(
+      "tv_pose_from_essential",
+      [](const Any& E, const Any& x1, const Any& x2) {
+        const std::int64_t n = pair_n(x1, x2, "tv_pose_from_essential");
+        View e = gv::arr::view(E, "E", {3, 3});
+        View a = gv::arr::view(x1, "x1", {n, 3}), b = gv::arr::view(x2, "x2", {n, 3});
+        gv::arr::same_dtype({&e, &a, &b});
+        const std::int64_t B = gv::arr::batch_of({&e, &a, &b});
+        if (a.dt == DType::F32) return pose_batch<float>(e, a, b, B, n);
+        return pose_batch<double>(e, a, b, B, n);
+      },
+      nb::arg("E"), nb::arg("x1"), nb::arg("x2"),
+      "Cheirality-selected decomposition of E (B, 3, 3): (R, t unit, num_in_front, depths (B, N, 2)).");
+}

@@ -1,0 +1,293 @@
+// Small dense helpers shared by the two-view solvers (essential5.h, fundamental.h,
+// homography.h, triangulate.h, two_view_ransac.h): null spaces by Gauss-Jordan elimination
+// with full pivoting, symmetric eigen-decomposition by cyclic Jacobi rotations (n <= 9),
+// Hartley normalisation and the skew matrix. Header-only, allocation-free, row-major.
+//
+// Null space. For A (R x C), R < C, Gauss-Jordan elimination with full pivoting brings A to
+// [I | B] up to a column permutation P; the C - R columns of P [-B; I] span ker A, which
+// modified Gram-Schmidt then orthonormalises (the five-point and seven-point solvers only
+// need a basis; orthonormal keeps their polynomial coefficients well scaled).
+#pragma once
+#include <cmath>
+#include <cstddef>
+
+#include "gavision/common.h"
+#include "gavision/linalg.h"
+
+namespace gv {
+namespace tv {
+
+using la::Mat3;
+using la::Vec3;
+
+inline Mat3 skew(Vec3 t) { return {{0.0, -t.z, t.y, t.z, 0.0, -t.x, -t.y, t.x, 0.0}}; }
+
+inline Vec3 normalised(Vec3 v) {
+  double n = la::norm(v);
+  return n > 0 ? (1.0 / n) * v : v;
+}
+
+inline double frob(const Mat3& m) {
+  double s = 0.0;
+  for (double x : m.a) s += x * x;
+  return std::sqrt(s);
+}
+
+inline void scale_unit(Mat3& m) {
+  double n = frob(m);
+  if (n > 0)
+    for (double& x : m.a) x /= n;
+}
+
+// Orthonormal basis (K = C - P rows of length C) of ker A, A (R x C) row-major (destroyed),
+// for A of rank P (P = R: full row rank; P < R: the R - P dependent rows are left out by
+// the pivoting). Returns the number of pivots found (numerically) zero: the basis is exact
+// only when it is 0.
+template <int R, int C, int P = R>
+inline int null_space(double* A, double* basis) {
+  static_assert(P <= R && P < C, "null_space: P pivot steps on R x C");
+  constexpr int K = C - P;
+  int colperm[C];
+  for (int j = 0; j < C; ++j) colperm[j] = j;
+  double amax = 0.0;
+  for (int i = 0; i < R * C; ++i) amax = std::fmax(amax, std::fabs(A[i]));
+  const double tol = 1e-13 * (amax > 0 ? amax : 1.0);
+  int deficient = 0;
+  for (int k = 0; k < P; ++k) {
+    int pi = k, pj = k;
+    double best = -1.0;
+    for (int i = k; i < R; ++i)
+      for (int j = k; j < C; ++j) {
+        double v = std::fabs(A[i * C + j]);
+        if (v > best) { best = v; pi = i; pj = j; }
+      }
+    if (pi != k)
+      for (int j = 0; j < C; ++j) { double t = A[k * C + j]; A[k * C + j] = A[pi * C + j]; A[pi * C + j] = t; }
+    if (pj != k) {
+      for (int i = 0; i < R; ++i) { double t = A[i * C + k]; A[i * C + k] = A[i * C + pj]; A[i * C + pj] = t; }
+      int t = colperm[k]; colperm[k] = colperm[pj]; colperm[pj] = t;
+    }
+    double p = A[k * C + k];
+    if (!(std::fabs(p) > tol)) { ++deficient; p = tol; A[k * C + k] = p; }
+    double inv = 1.0 / p;
+    for (int j = k; j < C; ++j) A[k * C + j] *= inv;
+    for (int i = 0; i < R; ++i) {
+      if (i == k) continue;
+      double f = A[i * C + k];
+      if (f == 0.0) continue;
+      for (int j = k; j < C; ++j) A[i * C + j] -= f * A[k * C + j];
+    }
+  }
+  // basis vector q: free column R + q set to 1, pivot variables -B
+  for (int q = 0; q < K; ++q) {
+    double v[C];
+    for (int j = 0; j < C; ++j) v[j] = 0.0;
+    for (int i = 0; i < P; ++i) v[colperm[i]] = -A[i * C + P + q];
+    v[colperm[P + q]] = 1.0;
+    for (int j = 0; j < C; ++j) basis[q * C + j] = v[j];
+  }
+  for (int q = 0; q < K; ++q) {  // modified Gram-Schmidt
+    double* b = basis + q * C;
+    for (int p = 0; p < q; ++p) {
+      const double* a = basis + p * C;
+      double d = 0.0;
+      for (int j = 0; j < C; ++j) d += a[j] * b[j];
+      for (int j = 0; j < C; ++j) b[j] -= d * a[j];
+    }
+    double n = 0.0;
+    for (int j = 0; j < C; ++j) n += b[j] * b[j];
+    n = std::sqrt(n);
+    if (n > 0)
+      for (int j = 0; j < C; ++j) b[j] /= n;
+  }
+  return deficient;
+}
+
+// Symmetric N x N eigen-decomposition by cyclic Jacobi (ascending eigenvalues; vecs row k
+// is the eigenvector of vals[k], numpy's eigh column k). Only `A`'s values are read.
+template <int N>
+inline void eigh(const double* A, double* vals, double* vecs) {
+  double a[N][N], v[N][N];
+  for (int i = 0; i < N; ++i)
+    for (int j = 0; j < N; ++j) {
+      a[i][j] = 0.5 * (A[N * i + j] + A[N * j + i]);
+      v[i][j] = i == j ? 1.0 : 0.0;
+    }
+  for (int sweep = 0; sweep < 60; ++sweep) {
+    double off = 0.0, diag = 0.0;
+    for (int i = 0; i < N; ++i) {
+      diag += a[i][i] * a[i][i];
+      for (int j = i + 1; j < N; ++j) off += a[i][j] * a[i][j];
+    }
+    if (off == 0.0 || off <= 1e-40 * diag) break;
+    for (int p = 0; p < N - 1; ++p)
+      for (int q = p + 1; q < N; ++q) {
+        double apq = a[p][q];
+        if (apq == 0.0) continue;
+        double theta = (a[q][q] - a[p][p]) / (2.0 * apq);
+        double t = (theta >= 0 ? 1.0 : -1.0) / (std::fabs(theta) + std::sqrt(theta * theta + 1.0));
+        double c = 1.0 / std::sqrt(t * t + 1.0), s = t * c;
+        for (int k = 0; k < N; ++k) {
+          double akp = a[k][p], akq = a[k][q];
+          a[k][p] = c * akp - s * akq;
+          a[k][q] = s * akp + c * akq;
+        }
+        for (int k = 0; k < N; ++k) {
+          double apk = a[p][k], aqk = a[q][k];
+          a[p][k] = c * apk - s * aqk;
+          a[q][k] = s * apk + c * aqk;
+        }
+        for (int k = 0; k < N; ++k) {
+          double vkp = v[k][p], vkq = v[k][q];
+          v[k][p] = c * vkp - s * vkq;
+          v[k][q] = s * vkp + c * vkq;
+        }
+      }
+  }
+  int order[N];
+  for (int i = 0; i < N; ++i) order[i] = i;
+  for (int i = 1; i < N; ++i)
+    for (int j = i; j > 0 && a[order[j]][order[j]] < a[order[j - 1]][order[j - 1]]; --j) {
+      int t = order[j]; order[j] = order[j - 1]; order[j - 1] = t;
+    }
+  for (int k = 0; k < N; ++k) {
+    vals[k] = a[order[k]][order[k]];
+    for (int i = 0; i < N; ++i) vecs[k * N + i] = v[i][order[k]];
+  }
+}
+
+// Smallest eigenvector of a symmetric N x N matrix.
+template <int N>
+inline void smallest_eigenvector(const double* A, double* out) {
+  double vals[N], vecs[N * N];
+  eigh<N>(A, vals, vecs);
+  for (int i = 0; i < N; ++i) out[i] = vecs[i];
+}
+
+// Hartley normalisation of 2D points p (n, 2) with optional weights w (n) (null = ones):
+// T = [[s, 0, -s cx], [0, s, -s cy], [0, 0, 1]], c the weighted centroid, s = sqrt 2 / mean
+// distance to c (as gavision.solvers.fundamental.hartley_normalisation).
+struct Similarity2 {
+  double s = 1.0, cx = 0.0, cy = 0.0;  // x' = s (x - c)
+  Mat3 matrix() const { return {{s, 0.0, -s * cx, 0.0, s, -s * cy, 0.0, 0.0, 1.0}}; }
+  Mat3 inverse() const { return {{1.0 / s, 0.0, cx, 0.0, 1.0 / s, cy, 0.0, 0.0, 1.0}}; }
+};
+
+template <class T>
+inline Similarity2 hartley(const T* p, const double* w, std::ptrdiff_t n, std::ptrdiff_t stride = 2) {
+  double sw = 0.0, cx = 0.0, cy = 0.0;
+  for (std::ptrdiff_t i = 0; i < n; ++i) {
+    double wi = w ? w[i] : 1.0;
+    sw += wi;
+    cx += wi * double(p[stride * i]);
+    cy += wi * double(p[stride * i + 1]);
+  }
+  sw = std::fmax(sw, 1e-300);
+  cx /= sw;
+  cy /= sw;
+  double d = 0.0;
+  for (std::ptrdiff_t i = 0; i < n; ++i) {
+    double wi = w ? w[i] : 1.0;
+    double dx = double(p[stride * i]) - cx, dy = double(p[stride * i + 1]) - cy;
+    d += wi * std::sqrt(dx * dx + dy * dy);
+  }
+  d /= sw;
+  Similarity2 out;
+  out.s = std::sqrt(2.0) / (d > 0 ? d : 1.0);
+  out.cx = cx;
+  out.cy = cy;
+  return out;
+}
+
+// ---------------------------------------------------------------------------------------
+// Real roots of a polynomial c[0] + c[1] x + ... + c[D] x^D (D <= 10) by the derivative
+// cascade: the real roots of p^(k) split the line into intervals where p^(k-1) is monotone,
+// so each sign change there holds exactly one root, found by safeguarded Newton (bisection
+// whenever Newton leaves the bracket). Roots of even multiplicity (no sign change) are not
+// reported; the search interval is Fujiwara's bound 2 max |c_{D-i} / c_D|^(1/i). Returns the number
+// of roots written to `roots` (ascending). The derivatives' roots (interval ends only) are
+// found to 1e-11 relative, p's to 1e-15.
+inline double poly_eval(const double* c, int d, double x) {
+  double v = c[d];
+  for (int i = d - 1; i >= 0; --i) v = v * x + c[i];
+  return v;
+}
+
+// Safeguarded Newton in [lo, hi] (p(lo) has the sign of flo, p(hi) the other): a Newton
+// step is taken only when it stays inside the bracket and shrinks faster than bisection
+// (Numerical Recipes' rtsafe rule); otherwise the bracket is halved.
+inline double bracket_root(const double* c, const double* dc, int d, double lo, double hi, double flo,
+                           double tol = 1e-15) {
+  double x = 0.5 * (lo + hi), dxold = hi - lo, dx = dxold;
+  for (int it = 0; it < 200; ++it) {
+    double f = poly_eval(c, d, x), df = poly_eval(dc, d - 1, x);
+    if (f == 0.0) return x;
+    if ((f < 0) == (flo < 0)) lo = x; else hi = x;
+    double xn;
+    double newton = df != 0.0 ? x - f / df : lo;
+    if (df == 0.0 || !(newton > lo && newton < hi) || std::fabs(2.0 * f) > std::fabs(dxold * df)) {
+      dxold = dx;
+      dx = 0.5 * (hi - lo);
+      xn = lo + dx;
+    } else {
+      dxold = dx;
+      dx = f / df;
+      xn = newton;
+    }
+    if (std::fabs(xn - x) <= tol * (1.0 + std::fabs(x)) || hi - lo <= tol * (1.0 + std::fabs(x))) return xn;
+    x = xn;
+  }
+  return x;
+}
+
+inline int real_roots(const double* coef, int D, double* roots) {
+  constexpr int MD = 10;
+  double c[MD + 1][MD + 1];  // c[k]: coefficients of p^(k) / k!-like scaled derivative
+  while (D > 0 && coef[D] == 0.0) --D;
+  if (D <= 0) return 0;
+  double bound = 0.0;  // Fujiwara: every root within 2 max_i |c_{D-i} / c_D|^(1/i)
+  for (int i = 1; i <= D; ++i) bound = std::fmax(bound, std::pow(std::fabs(coef[D - i] / coef[D]), 1.0 / i));
+  bound = 2.0 * bound * (1.0 + 1e-12) + 1e-300;
+  if (!std::isfinite(bound)) return 0;
+  for (int i = 0; i <= D; ++i) c[0][i] = coef[i] / coef[D];
+  for (int k = 1; k < D; ++k)  // derivative (scaled by 1 / (D - k + 1), sign kept)
+    for (int i = 0; i <= D - k; ++i) c[k][i] = c[k - 1][i + 1] * double(i + 1) / double(D - k + 1);
+  double r[MD + 2];
+  int nr = 0;
+  // p^(D-1) is linear: one root
+  {
+    const double* l = c[D - 1];
+    r[0] = -l[0] / l[1];
+    nr = 1;
+  }
+  for (int k = D - 2; k >= 0; --k) {
+    const int d = D - k;
+    double dc[MD + 1];
+    for (int i = 0; i < d; ++i) dc[i] = c[k][i + 1] * double(i + 1);
+    double pts[MD + 3];
+    int np = 0;
+    pts[np++] = -bound;
+    for (int i = 0; i < nr; ++i) pts[np++] = std::fmin(bound, std::fmax(-bound, r[i]));
+    pts[np++] = bound;
+    int nn = 0;
+    double out[MD + 2];
+    double flo = poly_eval(c[k], d, pts[0]);
+    for (int i = 0; i + 1 < np; ++i) {
+      double fhi = poly_eval(c[k], d, pts[i + 1]);
+      if (flo == 0.0) {
+        if (nn == 0 || out[nn - 1] != pts[i]) out[nn++] = pts[i];
+      } else if ((flo < 0) != (fhi < 0) && fhi != 0.0) {
+        out[nn++] = bracket_root(c[k], dc, d, pts[i], pts[i + 1], flo, k == 0 ? 1e-15 : 1e-11);
+      }
+      flo = fhi;
+    }
+    if (flo == 0.0 && (nn == 0 || out[nn - 1] != pts[np - 1])) out[nn++] = pts[np - 1];
+    nr = nn;
+    for (int i = 0; i < nr; ++i) r[i] = out[i];
+  }
+  for (int i = 0; i < nr; ++i) roots[i] = r[i];
+  return nr;
+}
+
+}  // namespace tv
+}  // namespace gv

@@ -1,0 +1,196 @@
+"""Parity of the native two-view solvers (cpp/include/gavision/{essential5, fundamental,
+homography, triangulate}.h, bound in cpp/bind/two_view.cpp) with the numpy solvers of
+gavision.solvers, on noise-free, noisy, near-degenerate and float32 inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from gavision import _native
+from gavision.solvers import essential5 as e5
+from gavision.solvers import fundamental as fm
+from gavision.solvers import homography as hm
+from gavision.solvers import triangulate as tr
+
+nat = _native.get()
+pytestmark = pytest.mark.skipif(nat is None or not hasattr(nat, "tv_essential5"),
+                                reason="native module not built")
+
+
+def _scene(seed: int, B: int = 60, N: int = 20, noise: float = 0.0, depth_spread: float = 1.0,
+           baseline: float = 1.0):
+    rng = np.random.default_rng(seed)
+    R = Rotation.from_rotvec(rng.normal(size=(B, 3)) * 0.3).as_matrix()
+    t = rng.normal(size=(B, 3))
+    t = baseline * t / np.linalg.norm(t, axis=-1, keepdims=True)
+    X = rng.uniform(-1, 1, (B, N, 3)) * [1.0, 1.0, depth_spread] + [0.0, 0.0, 5.0]
+    X2 = np.einsum("bij,bnj->bni", R, X) + t[:, None]
+    x1 = X / X[..., 2:]
+    x2 = X2 / X2[..., 2:]
+    if noise:
+        x1[..., :2] += rng.normal(scale=noise, size=x1[..., :2].shape)
+        x2[..., :2] += rng.normal(scale=noise, size=x2[..., :2].shape)
+    return R, t / np.maximum(np.linalg.norm(t, axis=-1, keepdims=True), 1e-300), x1, x2
+
+
+def _c(a):
+    return np.ascontiguousarray(a)
+
+
+def _essential_residual(E, x1, x2):
+    """max over the solutions of |x2^T E x1|, |det E| and |2 E E^T E - tr(E E^T) E| (unit E)."""
+    epi = np.abs(np.einsum("...ni,...ij,...nj->...n", x2[..., None, :, :], E, x1[..., None, :, :])).max(-1)
+    EEt = E @ np.swapaxes(E, -1, -2)
+    tr_ = np.trace(EEt, axis1=-2, axis2=-1)[..., None, None]
+    trace = np.abs(2 * EEt @ E - tr_ * E).max((-2, -1))
+    return np.maximum(np.maximum(epi, np.abs(np.linalg.det(E))), trace)
+
+
+def _match_sets(A, va, Bm, vb, tol):
+    """Every valid matrix of one set has a valid partner (up to sign) in the other."""
+    d = np.minimum(np.linalg.norm(A[..., :, None, :, :] - Bm[..., None, :, :, :], axis=(-2, -1)),
+                   np.linalg.norm(A[..., :, None, :, :] + Bm[..., None, :, :, :], axis=(-2, -1)))
+    d = np.where(va[..., :, None] & vb[..., None, :], d, np.inf)
+    ab = np.where(va, d.min(-1), 0.0)
+    ba = np.where(vb, d.min(-2), 0.0)
+    return max(ab.max(), ba.max()) <= tol
+
+
+@pytest.mark.parametrize("noise", [0.0, 1e-3])
+def test_five_point_matches_reference(noise):
+    R, t, x1, x2 = _scene(1, noise=noise)
+    a, b = _c(x1[:, :5]), _c(x2[:, :5])
+    En, vn = nat.tv_essential5(a, b, False, 1)
+    Ep, vp = e5.essential_five_point(a, b)
+    assert np.mean(vn.sum(-1) == vp.sum(-1)) >= 0.97  # a root pair at the realness cut may differ
+    same = vn.sum(-1) == vp.sum(-1)
+    assert _match_sets(En[same], vn[same], Ep[same], vp[same], 1e-6)
+    res = _essential_residual(En, a / np.linalg.norm(a, axis=-1, keepdims=True),
+                              b / np.linalg.norm(b, axis=-1, keepdims=True))
+    assert np.where(vn, res, 0.0).max() < 1e-8
+
+
+def test_five_point_poses_contain_ground_truth():
+    R, t, x1, x2 = _scene(2)
+    Rn, tn, vn = nat.tv_essential5(_c(x1[:, :5]), _c(x2[:, :5]), True, 1)
+    err = np.linalg.norm(Rn - R[:, None], axis=(-2, -1)) + np.linalg.norm(tn - t[:, None], axis=-1)
+    assert np.where(vn, err, np.inf).min(-1).max() < 1e-8
+    Rp, tp, vp = e5.relative_pose_five_point(x1[:, :5], x2[:, :5])
+    assert np.array_equal(vn.sum(-1), vp.sum(-1))
+
+
+def test_five_point_near_degenerate():
+    # nearly planar points and a tiny baseline: the solutions still satisfy the constraints
+    R, t, x1, x2 = _scene(3, depth_spread=1e-3, baseline=1e-2)
+    a, b = _c(x1[:, :5]), _c(x2[:, :5])
+    En, vn = nat.tv_essential5(a, b, False, 1)
+    assert vn.any(-1).mean() > 0.9
+    na = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    nb = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    rn = np.where(vn, _essential_residual(En, na, nb), 0.0).max(-1)
+    Ep, vp = e5.essential_five_point(a, b)
+    rp = np.where(vp, _essential_residual(Ep, na, nb), 0.0).max(-1)
+    # ill-conditioned roots lose digits in both paths; the native ones are no worse
+    assert rn.max() <= max(rp.max(), 1e-6)
+    assert np.quantile(rn, 0.9) < 1e-5
+    # exactly repeated points: no solution, no exception, finite output
+    rep = np.repeat(a[:, :1], 5, axis=1)
+    En, vn = nat.tv_essential5(_c(rep), _c(rep), False, 1)
+    assert not vn.any() and np.isfinite(En).all()
+
+
+def test_five_point_float32():
+    R, t, x1, x2 = _scene(4)
+    a, b = x1[:, :5].astype(np.float32), x2[:, :5].astype(np.float32)
+    En, vn = nat.tv_essential5(_c(a), _c(b), False, 1)
+    Ep, vp = e5.essential_five_point(a.astype(np.float64), b.astype(np.float64))
+    same = vn.sum(-1) == vp.sum(-1)
+    assert same.mean() >= 0.95
+    assert _match_sets(En[same], vn[same], Ep[same], vp[same], 1e-6)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("noise", [0.0, 1e-3])
+def test_eight_point_and_dlt_match_reference(noise, dtype):
+    R, t, x1, x2 = _scene(5, noise=noise)
+    p1, p2 = x1[..., :2].astype(dtype), x2[..., :2].astype(dtype)
+    q1, q2 = p1.astype(np.float64), p2.astype(np.float64)
+    w = np.random.default_rng(0).uniform(0.2, 1.0, p1.shape[:-1]).astype(dtype)
+    for kind, ref in ((0, fm.fundamental_eight_point), (1, fm.essential_eight_point)):
+        for ww in (None, w):
+            M, ok = nat.tv_linear_fit(_c(p1), _c(p2), None if ww is None else _c(ww), kind)
+            P = ref(q1, q2, None if ww is None else ww.astype(np.float64))
+            s = np.sign(np.sum(M * P, axis=(-2, -1)))
+            assert ok.all()
+            assert np.abs(M - s[:, None, None] * P).max() < 1e-8
+    rng = np.random.default_rng(6)
+    H = rng.normal(size=(40, 3, 3)) * 0.1 + np.eye(3)
+    s1 = rng.uniform(0, 640, (40, 12, 2))
+    q = np.concatenate([s1, np.ones((40, 12, 1))], -1) @ np.swapaxes(H, -1, -2)
+    s2 = q[..., :2] / q[..., 2:] + rng.normal(scale=noise * 500, size=s1.shape)
+    s1, s2 = s1.astype(dtype), s2.astype(dtype)
+    for n in (4, 12):
+        Hn, ok = nat.tv_linear_fit(_c(s1[:, :n]), _c(s2[:, :n]), None, 2)
+        Hp = hm.homography_dlt(s1[:, :n].astype(np.float64), s2[:, :n].astype(np.float64))
+        assert ok.all() and np.abs(Hn - Hp).max() < 1e-6
+
+
+def test_eight_point_near_degenerate_cost():
+    # near-planar scene: F is ill-determined; the native F is as good an algebraic
+    # minimiser as the reference's (same Hartley-normalised cost up to rounding)
+    R, t, x1, x2 = _scene(7, depth_spread=1e-4)
+    p1, p2 = _c(x1[..., :2]), _c(x2[..., :2])
+    M, ok = nat.tv_linear_fit(p1, p2, None, 0)
+    P = fm.fundamental_eight_point(p1, p2)
+
+    def cost(F):
+        return np.abs(np.einsum("bni,bij,bnj->bn", x2, F, x1)).max(-1)
+
+    assert ok.all()
+    assert np.all(cost(M) <= 10 * cost(P) + 1e-9)
+
+
+@pytest.mark.parametrize("noise", [0.0, 1e-3])
+def test_seven_point_matches_reference(noise):
+    R, t, x1, x2 = _scene(8, noise=noise)
+    p1, p2 = _c(x1[:, :7, :2]), _c(x2[:, :7, :2])
+    Fn, vn = nat.tv_fundamental7(p1, p2)
+    Fp, vp = fm.fundamental_seven_point(p1, p2)
+    same = vn.sum(-1) == vp.sum(-1)
+    assert same.mean() >= 0.97
+    assert _match_sets(Fn[same], vn[same], Fp[same], vp[same], 1e-6)
+    # float32 input read as float32
+    Fn32, vn32 = nat.tv_fundamental7(p1.astype(np.float32), p2.astype(np.float32))
+    Fp32, vp32 = fm.fundamental_seven_point(p1.astype(np.float32).astype(np.float64),
+                                            p2.astype(np.float32).astype(np.float64))
+    same = vn32.sum(-1) == vp32.sum(-1)
+    assert _match_sets(Fn32[same], vn32[same], Fp32[same], vp32[same], 1e-6)
+
+
+@pytest.mark.parametrize("noise", [0.0, 1e-3])
+def test_triangulation_and_decomposition_match_reference(noise):
+    R, t, x1, x2 = _scene(9, noise=noise)
+    for m, fn in enumerate((tr.optimal, tr.midpoint, tr.linear_eigen)):
+        Xn = nat.tv_triangulate(_c(R), _c(t), _c(x1), _c(x2), m)
+        Xp = fn(R, t, x1, x2)
+        assert np.abs(Xn - Xp).max() < 1e-8 * max(1.0, np.abs(Xp).max())
+    E = tr.skew(t) @ R
+    Rn, tn, nf, dn = nat.tv_pose_from_essential(_c(E), _c(x1), _c(x2))
+    Rp, tp, nfp, dp = tr.pose_from_essential(E, x1, x2)
+    assert np.array_equal(nf, nfp)
+    assert np.abs(Rn - Rp).max() < 1e-8 and np.abs(tn - tp).max() < 1e-8
+    assert np.abs(dn - dp).max() < 1e-6 * np.abs(dp).max()
+    # float32 rays
+    X32 = nat.tv_triangulate(*(np.ascontiguousarray(a, np.float32) for a in (R, t, x1, x2)), 1)
+    assert np.abs(X32 - tr.midpoint(R, t, x1, x2)).max() < 1e-3
+
+
+def test_bindings_reject_bad_shapes():
+    with pytest.raises(ValueError):
+        nat.tv_essential5(np.zeros((2, 4, 3)), np.zeros((2, 4, 3)), False, 1)
+    with pytest.raises(ValueError):
+        nat.tv_linear_fit(np.zeros((1, 5, 2)), np.zeros((1, 5, 2)), None, 0)
+    with pytest.raises(TypeError):
+        nat.tv_linear_fit(np.zeros((1, 9, 2)), np.zeros((1, 9, 2), np.float32), None, 0)
