@@ -194,3 +194,38 @@ def test_bindings_reject_bad_shapes():
         nat.tv_linear_fit(np.zeros((1, 5, 2)), np.zeros((1, 5, 2)), None, 0)
     with pytest.raises(TypeError):
         nat.tv_linear_fit(np.zeros((1, 9, 2)), np.zeros((1, 9, 2), np.float32), None, 0)
+
+
+@pytest.mark.parametrize("loss", [0, 2])
+def test_sampson_lm_matches_reference(loss):
+    from gavision.two_view import _lm_relpose
+
+    R, t, x1, x2 = _scene(10, N=40, noise=2e-3)
+    rng = np.random.default_rng(1)
+    w = (rng.uniform(size=x1.shape[:-1]) > 0.1).astype(np.float64)
+    # start from a perturbed pose
+    R0 = Rotation.from_rotvec(rng.normal(scale=0.02, size=(len(R), 3))).as_matrix() @ R
+    t0 = t + rng.normal(scale=0.05, size=t.shape)
+    t0 /= np.linalg.norm(t0, axis=-1, keepdims=True)
+    name = {0: "l2", 2: "cauchy"}[loss]
+    Rn, tn, used = nat.tv_lm_relpose(_c(R0), _c(t0), _c(x1), _c(x2), _c(w), loss, 2e-3, 100)
+    Rp, tp, _ = _lm_relpose(R0, t0, x1, x2, w, name, 2e-3, 100)
+    assert np.abs(Rn - Rp).max() < 1e-7 and np.abs(tn - tp).max() < 1e-7
+    assert (used > 0).all()
+
+
+def test_homography_lm_matches_reference():
+    from gavision.two_view import _lm_homography
+
+    rng = np.random.default_rng(11)
+    B, N = 20, 30
+    H = rng.normal(size=(B, 3, 3)) * [[0.1, 0.1, 20.0], [0.1, 0.1, 20.0], [1e-4, 1e-4, 0.1]] + np.eye(3)
+    s1 = rng.uniform(0, 640, (B, N, 2))
+    q = np.concatenate([s1, np.ones((B, N, 1))], -1) @ np.swapaxes(H, -1, -2)
+    s2 = q[..., :2] / q[..., 2:] + rng.normal(scale=0.5, size=s1.shape)
+    w = np.ones((B, N))
+    H0 = hm.homography_dlt(s1, s2)
+    Hn = nat.tv_lm_homography(_c(H0), _c(s1), _c(s2), _c(w), 50)
+    Hp = _lm_homography(H0, s1, s2, w, 50)
+    s = np.sign(np.sum(Hn * Hp, axis=(-2, -1)))
+    assert np.abs(Hn - s[:, None, None] * Hp).max() < 1e-7

@@ -16,6 +16,7 @@
 #include "gavision/parallel.h"
 #include "gavision/rigid_arrays.h"
 #include "gavision/triangulate.h"
+#include "gavision/two_view_ransac.h"
 
 namespace {
 
@@ -180,6 +181,23 @@ nb::tuple pose_batch(const View& E, const View& a, const View& b, std::int64_t B
   return nb::make_tuple(R, t, nf, d);
 }
 
+nb::tuple lm_relpose_batch(const double* R0, const double* t0, const double* x1, const double* x2,
+                           const double* w, std::int64_t B, std::int64_t n, int loss, double scale, int iters) {
+  auto R = gv::arr::alloc<double>({std::size_t(B), 3, 3});
+  auto t = gv::arr::alloc<double>({std::size_t(B), 3});
+  auto used = gv::arr::alloc<std::int64_t>({std::size_t(B)});
+  for (std::int64_t b = 0; b < B; ++b) {
+    gv::two_view::RelativePoseEstimator est(x1 + 3 * n * b, x2 + 3 * n * b, n, 1.0);
+    gv::two_view::RelPose m;
+    m.R = mat(R0 + 9 * b);
+    m.t = vec(t0 + 3 * b);
+    used.data()[b] = est.lm(m, w ? w + n * b : nullptr, loss, scale, iters);
+    put(R.data() + 9 * b, m.R);
+    put(t.data() + 3 * b, m.t);
+  }
+  return nb::make_tuple(R, t, used);
+}
+
 std::int64_t pair_n(const Any& a, const Any& b, const char* what) {
   if (a.ndim() != 3 || b.ndim() != 3 || a.shape(1) != b.shape(1))
     throw nb::value_error((std::string(what) + ": points1, points2 must be (B, N, d) with one N").c_str());
@@ -254,4 +272,42 @@ GV_BIND(two_view) {
       },
       nb::arg("E"), nb::arg("x1"), nb::arg("x2"),
       "Cheirality-selected decomposition of E (B, 3, 3): (R, t unit, num_in_front, depths (B, N, 2)).");
+  m.def(
+      "tv_lm_relpose",
+      [](gv::In<double> R, gv::In<double> t, gv::In<double> x1, gv::In<double> x2, std::optional<gv::In<double>> w,
+         int loss, double loss_scale, int iterations) {
+        if (x1.ndim() != 3 || x1.shape(2) != 3) throw nb::value_error("x1: expected (B, N, 3)");
+        const std::size_t B = x1.shape(0), N = x1.shape(1);
+        if (x2.ndim() != 3 || x2.shape(0) != B || x2.shape(1) != N || x2.shape(2) != 3)
+          throw nb::value_error("x2: expected (B, N, 3) like x1");
+        if (R.ndim() != 3 || R.shape(0) != B || R.shape(1) != 3 || R.shape(2) != 3) throw nb::value_error("R: expected (B, 3, 3)");
+        if (t.ndim() != 2 || t.shape(0) != B || t.shape(1) != 3) throw nb::value_error("t: expected (B, 3)");
+        if (w && (w->ndim() != 2 || w->shape(0) != B || w->shape(1) != N)) throw nb::value_error("w: expected (B, N)");
+        if (loss < 0 || loss > 2) throw nb::value_error("loss: expected 0, 1 or 2");
+        return lm_relpose_batch(R.data(), t.data(), x1.data(), x2.data(), w ? w->data() : nullptr,
+                                std::int64_t(B), std::int64_t(N), loss, loss_scale, iterations);
+      },
+      nb::arg("R"), nb::arg("t"), nb::arg("x1"), nb::arg("x2"), nb::arg("weights").none(), nb::arg("loss"),
+      nb::arg("loss_scale"), nb::arg("iterations"),
+      "Sampson LM on rotor x unit sphere (normalised units): (R (B, 3, 3), t (B, 3), iterations (B,)).");
+  m.def(
+      "tv_lm_homography",
+      [](gv::In<double> H, gv::In<double> p1, gv::In<double> p2, gv::In<double> w, int iterations) {
+        if (p1.ndim() != 3 || p1.shape(2) != 2) throw nb::value_error("p1: expected (B, N, 2)");
+        const std::size_t B = p1.shape(0), N = p1.shape(1);
+        if (p2.ndim() != 3 || p2.shape(0) != B || p2.shape(1) != N || p2.shape(2) != 2)
+          throw nb::value_error("p2: expected (B, N, 2) like p1");
+        if (H.ndim() != 3 || H.shape(0) != B || H.shape(1) != 3 || H.shape(2) != 3) throw nb::value_error("H: expected (B, 3, 3)");
+        if (w.ndim() != 2 || w.shape(0) != B || w.shape(1) != N) throw nb::value_error("w: expected (B, N)");
+        auto out = gv::arr::alloc<double>({B, 3, 3});
+        for (std::size_t b = 0; b < B; ++b) {
+          gv::two_view::HomographyEstimator est(p1.data() + 2 * N * b, p2.data() + 2 * N * b, std::int64_t(N));
+          Mat3 M = mat(H.data() + 9 * b);
+          est.lm(M, w.data() + N * b, iterations);
+          put(out.data() + 9 * b, M);
+        }
+        return out;
+      },
+      nb::arg("H"), nb::arg("p1"), nb::arg("p2"), nb::arg("weights"), nb::arg("iterations"),
+      "LM on the symmetric transfer error: H (B, 3, 3) unit norm.");
 }

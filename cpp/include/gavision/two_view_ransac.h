@@ -1,0 +1,402 @@
+// Two-view estimators for the RANSAC template: relative pose (essential matrix) and
+// homography. Each estimator holds one problem's data and offers the pieces a RANSAC loop
+// needs: minimal solve -> up to K models, squared residuals, LO refit on the inliers,
+// final refinement, sample degeneracy. The numerics are those of gavision/two_view.py
+// (RelativePoseEstimator, HomographyEstimator, _lm_relpose, _lm_homography).
+//
+// Relative pose. Data: normalised homogeneous points x1, x2 (z = 1), cam2_from_cam1
+// X2 = R X1 + t, |t| = 1. Residual: the Sampson error of x2^T E x1 = 0, E = [t]x R,
+//     r = x2^T E x1 / sqrt((E x1)_1^2 + (E x1)_2^2 + (E^T x2)_1^2 + (E^T x2)_2^2),
+// times `scale` (the focal length: pixels). Minimal solver: five-point (essential5.h) with
+// the cheirality-selected decomposition. Refinement: Levenberg-Marquardt on
+// sum w_i rho(r_i^2) over 5 dof, R <- exp([w]x) R (rotor manifold; the rotation of the
+// rotor exp(-I w / 2)), t <- normalise(t + b1 d1 + b2 d2) (b1, b2 a basis of t's tangent
+// plane); LO = a few least-squares steps on the inliers, final = Cauchy loss.
+//
+// Homography. Data: pixels p1, p2, x2 ~ H x1. Residual: the transfer error
+// |p2 - pi(H p1)|^2 (as OpenCV). Minimal solver: four-point normalised DLT (homography.h),
+// samples with three collinear points rejected. LO: the weighted DLT on the inliers.
+// Final: LM on the symmetric transfer error |p2 - pi(H p1)|^2 + |p1 - pi(H^-1 p2)|^2 in
+// Hartley-normalised coordinates (9 parameters with a gauge term h h^T tr(J^T J) holding
+// |H| = 1; residual weights 1 / s^2 turn the normalised errors back into pixels).
+#pragma once
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "gavision/common.h"
+#include "gavision/essential5.h"
+#include "gavision/homography.h"
+#include "gavision/linalg.h"
+#include "gavision/pnp_lm.h"
+#include "gavision/triangulate.h"
+#include "gavision/two_view_common.h"
+
+namespace gv {
+namespace two_view {
+
+using la::Mat3;
+using la::Vec3;
+using pnp::loss_cost;
+using pnp::loss_weight;
+
+// R exp: I + a K + b K^2 with K = [w]x (series below |w| = 1e-4), as two_view._rodrigues
+inline Mat3 rodrigues(const double* w) {
+  double th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+  double th = std::sqrt(th2);
+  double a, b;
+  if (th < 1e-4) {
+    a = 1.0 - th2 / 6.0;
+    b = 0.5 - th2 / 24.0;
+  } else {
+    a = std::sin(th) / th;
+    b = (1.0 - std::cos(th)) / th2;
+  }
+  Mat3 K = tv::skew({w[0], w[1], w[2]});
+  Mat3 K2 = la::matmul(K, K);
+  Mat3 out = Mat3::identity();
+  for (int i = 0; i < 9; ++i) out.a[i] += a * K.a[i] + b * K2.a[i];
+  return out;
+}
+
+// ------------------------------------------------------------------ relative pose
+struct RelPose {
+  Mat3 R = Mat3::identity();
+  Vec3 t = {0, 0, 0};
+};
+
+struct Sampson {
+  // r and, with g, dr / dE (9, row-major)
+  static inline double eval(const Mat3& E, Vec3 x1, Vec3 x2, double* g) {
+    Vec3 ex1 = la::matvec(E, x1);
+    Vec3 etx2 = {E.a[0] * x2.x + E.a[3] * x2.y + E.a[6] * x2.z, E.a[1] * x2.x + E.a[4] * x2.y + E.a[7] * x2.z,
+                 E.a[2] * x2.x + E.a[5] * x2.y + E.a[8] * x2.z};
+    double c = la::dot(x2, ex1);
+    double d2 = ex1.x * ex1.x + ex1.y * ex1.y + etx2.x * etx2.x + etx2.y * etx2.y;
+    if (g) d2 = d2 > 1e-300 ? d2 : 1e-300;
+    double s = std::sqrt(d2);
+    double r = d2 > 0 ? c / s : INFINITY;
+    if (!g) return r;
+    double k = c / (s * d2);
+    double X2[3] = {x2.x, x2.y, x2.z}, X1[3] = {x1.x, x1.y, x1.z};
+    double A[3] = {ex1.x, ex1.y, 0.0}, Bv[3] = {etx2.x, etx2.y, 0.0};
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) g[3 * i + j] = X2[i] * X1[j] / s - k * (A[i] * X1[j] + X2[i] * Bv[j]);
+    return r;
+  }
+};
+
+inline Mat3 essential(const RelPose& m) { return la::matmul(tv::skew(m.t), m.R); }
+
+class RelativePoseEstimator {
+ public:
+  static constexpr int sample_size = 5;
+  static constexpr int max_models = essential5::MAX_SOLUTIONS;
+  using Model = RelPose;
+
+  // x1, x2: (n, 3) normalised homogeneous points (z = 1); scale: residual units per
+  // normalised unit (the focal length for pixel thresholds).
+  RelativePoseEstimator(const double* x1, const double* x2, std::int64_t n, double scale)
+      : x1_(x1), x2_(x2), n_(n), scale_(scale) {}
+
+  std::int64_t size() const { return n_; }
+  Vec3 p1(std::int64_t i) const { return {x1_[3 * i], x1_[3 * i + 1], x1_[3 * i + 2]}; }
+  Vec3 p2(std::int64_t i) const { return {x2_[3 * i], x2_[3 * i + 1], x2_[3 * i + 2]}; }
+
+  int minimal(const std::int64_t* idx, Model* out) const {
+    double a[15], b[15];
+    for (int k = 0; k < 5; ++k)
+      for (int d = 0; d < 3; ++d) {
+        a[3 * k + d] = x1_[3 * idx[k] + d];
+        b[3 * k + d] = x2_[3 * idx[k] + d];
+      }
+    Mat3 Rs[max_models];
+    Vec3 ts[max_models];
+    int n = essential5::relative_poses(a, b, Rs, ts, 0);
+    for (int i = 0; i < n; ++i) out[i] = {Rs[i], ts[i]};
+    return n;
+  }
+
+  // squared residuals (units of scale) for every point
+  void sq_residuals(const Model& m, double* r2) const {
+    Mat3 E = essential(m);
+    const double s2 = scale_ * scale_;
+    for (std::int64_t i = 0; i < n_; ++i) {
+      double r = Sampson::eval(E, p1(i), p2(i), nullptr);
+      r2[i] = std::isfinite(r) ? r * r * s2 : INFINITY;
+    }
+  }
+
+  double sq_residual(const Model& m, std::int64_t i) const {
+    double r = Sampson::eval(essential(m), p1(i), p2(i), nullptr);
+    return std::isfinite(r) ? r * r * scale_ * scale_ : INFINITY;
+  }
+
+  // Levenberg-Marquardt on sum w_i rho(r_i^2) (normalised units; loss_scale in the
+  // residual's units). Returns the number of iterations run.
+  int lm(Model& m, const double* w, int loss, double loss_scale, int iterations) const {
+    const double c = loss_scale / scale_;
+    double lam = 1e-4;
+    Model cur = m;
+    double cost = cost_of(cur, w, loss, c);
+    if (!std::isfinite(cost)) return 0;
+    int used = 0;
+    for (int it = 0; it < iterations; ++it) {
+      ++used;
+      double H[25] = {}, g[5] = {};
+      Vec3 b1, b2;
+      normal_equations(cur, w, loss, c, H, g, b1, b2);
+      double dmax = 0.0;
+      for (int i = 0; i < 5; ++i) dmax = std::fmax(dmax, H[6 * i]);
+      double Hd[25];
+      for (int i = 0; i < 25; ++i) Hd[i] = H[i];
+      for (int i = 0; i < 5; ++i) Hd[6 * i] += lam * std::fmax(H[6 * i], 1e-12 * (1.0 + dmax));
+      double mg[5] = {-g[0], -g[1], -g[2], -g[3], -g[4]}, step[5];
+      if (!la::cholesky_solve<5>(Hd, mg, step) || !all_finite(step, 5)) break;
+      Model nm;
+      nm.R = la::matmul(rodrigues(step), cur.R);
+      nm.t = tv::normalised(cur.t + step[3] * b1 + step[4] * b2);
+      double cn = cost_of(nm, w, loss, c);
+      double sn = std::sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2] + step[3] * step[3] +
+                            step[4] * step[4]);
+      bool acc = std::isfinite(cn) && cn < cost;
+      double rel = acc ? (cost - cn) / std::fmax(cost, 1e-300) : 0.0;
+      if (acc) {
+        cur = nm;
+        cost = cn;
+        lam = std::fmax(lam * 0.1, 1e-10);
+      } else {
+        lam = std::fmin(lam * 10.0, 1e10);
+      }
+      if ((acc && rel < 1e-12) || sn < 1e-12 || lam >= 1e10 || cost <= 1e-30) break;
+    }
+    m = cur;
+    return used;
+  }
+
+  // cost sum w rho(r^2) in normalised units (c: loss scale in normalised units)
+  double cost_of(const Model& m, const double* w, int loss, double c) const {
+    Mat3 E = essential(m);
+    double s = 0.0;
+    for (std::int64_t i = 0; i < n_; ++i) {
+      double wi = w ? w[i] : 1.0;
+      if (wi == 0.0) continue;
+      double r = Sampson::eval(E, p1(i), p2(i), nullptr);
+      if (!std::isfinite(r)) r = 1e150;
+      s += wi * loss_cost(r * r, loss, c);
+    }
+    return s;
+  }
+
+ private:
+  void normal_equations(const Model& m, const double* w, int loss, double c, double* H, double* g, Vec3& b1,
+                        Vec3& b2) const {
+    Vec3 t = m.t;
+    Vec3 ax = std::fabs(t.x) < 0.9 ? Vec3{1, 0, 0} : Vec3{0, 1, 0};
+    b1 = tv::normalised(la::cross(ax, t));
+    b2 = la::cross(t, b1);
+    Mat3 tx = tv::skew(t);
+    Mat3 D[5];
+    const Vec3 e[3] = {{1, 0, 0}, {0, 1, 0}, {0, 0, 1}};
+    for (int j = 0; j < 3; ++j) D[j] = la::matmul(la::matmul(tx, tv::skew(e[j])), m.R);
+    D[3] = la::matmul(tv::skew(b1), m.R);
+    D[4] = la::matmul(tv::skew(b2), m.R);
+    Mat3 E = la::matmul(tx, m.R);
+    for (std::int64_t i = 0; i < n_; ++i) {
+      double wi = w ? w[i] : 1.0;
+      if (wi == 0.0) continue;
+      double gr[9];
+      double r = Sampson::eval(E, p1(i), p2(i), gr);
+      double wr = wi * loss_weight(r * r, loss, c);
+      double J[5];
+      for (int p = 0; p < 5; ++p) {
+        double acc = 0.0;
+        for (int q = 0; q < 9; ++q) acc += gr[q] * D[p].a[q];
+        J[p] = acc;
+      }
+      for (int p = 0; p < 5; ++p) {
+        g[p] += wr * J[p] * r;
+        for (int q = 0; q <= p; ++q) H[5 * p + q] += wr * J[p] * J[q];
+      }
+    }
+    for (int p = 0; p < 5; ++p)
+      for (int q = p + 1; q < 5; ++q) H[5 * p + q] = H[5 * q + p];
+  }
+
+  const double *x1_, *x2_;
+  std::int64_t n_;
+  double scale_;
+};
+
+// ------------------------------------------------------------------ homography
+inline bool transfer_both(const Mat3& H, const Mat3& Hi, double x, double y, double u, double v, double* r) {
+  double fx = H.a[0] * x + H.a[1] * y + H.a[2], fy = H.a[3] * x + H.a[4] * y + H.a[5],
+         fz = H.a[6] * x + H.a[7] * y + H.a[8];
+  double bx = Hi.a[0] * u + Hi.a[1] * v + Hi.a[2], by = Hi.a[3] * u + Hi.a[4] * v + Hi.a[5],
+         bz = Hi.a[6] * u + Hi.a[7] * v + Hi.a[8];
+  if (std::fabs(fz) <= 1e-300) fz = 1e-300;
+  if (std::fabs(bz) <= 1e-300) bz = 1e-300;
+  r[0] = fx / fz - u;
+  r[1] = fy / fz - v;
+  r[2] = bx / bz - x;
+  r[3] = by / bz - y;
+  return true;
+}
+
+class HomographyEstimator {
+ public:
+  static constexpr int sample_size = 4;
+  static constexpr int max_models = 1;
+  using Model = Mat3;
+
+  HomographyEstimator(const double* p1, const double* p2, std::int64_t n) : p1_(p1), p2_(p2), n_(n) {}
+  std::int64_t size() const { return n_; }
+
+  bool degenerate(const std::int64_t* idx) const {
+    double a[8], b[8];
+    gather(idx, a, b);
+    return !homography::not_collinear(a) || !homography::not_collinear(b);
+  }
+
+  int minimal(const std::int64_t* idx, Model* out) const {
+    double a[8], b[8];
+    gather(idx, a, b);
+    if (!homography::not_collinear(a) || !homography::not_collinear(b)) return 0;
+    Mat3 H;
+    if (!homography::dlt(a, b, nullptr, 4, H)) return 0;
+    out[0] = H;
+    return 1;
+  }
+
+  void sq_residuals(const Model& H, double* r2) const {
+    for (std::int64_t i = 0; i < n_; ++i)
+      r2[i] = homography::transfer_sq(H, p1_[2 * i], p1_[2 * i + 1], p2_[2 * i], p2_[2 * i + 1]);
+  }
+  double sq_residual(const Model& H, std::int64_t i) const {
+    return homography::transfer_sq(H, p1_[2 * i], p1_[2 * i + 1], p2_[2 * i], p2_[2 * i + 1]);
+  }
+
+  // LO: weighted DLT on the points of positive weight
+  bool refit(Model& H, const double* w) const {
+    std::int64_t cnt = 0;
+    for (std::int64_t i = 0; i < n_; ++i) cnt += w[i] > 0;
+    if (cnt < 4) return false;
+    Mat3 Hn;
+    if (!homography::dlt(p1_, p2_, w, n_, Hn)) return false;
+    H = Hn;
+    return true;
+  }
+
+  // LM on the symmetric transfer error over the points of positive weight.
+  int lm(Model& H, const double* w, int iterations) const {
+    tv::Similarity2 T1 = tv::hartley(p1_, w, n_), T2 = tv::hartley(p2_, w, n_);
+    Mat3 T1i = T1.inverse();
+    Mat3 Hn = la::matmul(la::matmul(T2.matrix(), H), T1i);
+    tv::scale_unit(Hn);
+    if (!(std::fabs(la::det(Hn)) > 1e-12)) return 0;
+    const double wf = 1.0 / (T2.s * T2.s), wb = 1.0 / (T1.s * T1.s);
+    auto cost_of = [&](const Mat3& M) -> double {
+      Mat3 Mi;
+      if (!la::inverse(M, Mi)) return INFINITY;
+      double s = 0.0;
+      for (std::int64_t i = 0; i < n_; ++i) {
+        double wi = w ? w[i] : 1.0;
+        if (wi == 0.0) continue;
+        double r[4];
+        transfer_both(M, Mi, T1.s * (p1_[2 * i] - T1.cx), T1.s * (p1_[2 * i + 1] - T1.cy),
+                      T2.s * (p2_[2 * i] - T2.cx), T2.s * (p2_[2 * i + 1] - T2.cy), r);
+        s += wi * (wf * (r[0] * r[0] + r[1] * r[1]) + wb * (r[2] * r[2] + r[3] * r[3]));
+      }
+      return s;
+    };
+    double cost = cost_of(Hn);
+    double lam = 1e-4;
+    int used = 0;
+    for (int it = 0; it < iterations && std::isfinite(cost); ++it) {
+      ++used;
+      double Hm[81] = {}, g[9] = {};
+      Mat3 Hi;
+      if (!la::inverse(Hn, Hi)) break;
+      for (std::int64_t i = 0; i < n_; ++i) {
+        double wi = w ? w[i] : 1.0;
+        if (wi == 0.0) continue;
+        double x = T1.s * (p1_[2 * i] - T1.cx), y = T1.s * (p1_[2 * i + 1] - T1.cy);
+        double u = T2.s * (p2_[2 * i] - T2.cx), v = T2.s * (p2_[2 * i + 1] - T2.cy);
+        double q1[3] = {x, y, 1.0}, q2[3] = {u, v, 1.0};
+        double f[3], b[3];
+        for (int k = 0; k < 3; ++k) {
+          f[k] = Hn.a[3 * k] * q1[0] + Hn.a[3 * k + 1] * q1[1] + Hn.a[3 * k + 2];
+          b[k] = Hi.a[3 * k] * q2[0] + Hi.a[3 * k + 1] * q2[1] + Hi.a[3 * k + 2];
+        }
+        double fz = std::fabs(f[2]) > 1e-300 ? f[2] : 1e-300, bz = std::fabs(b[2]) > 1e-300 ? b[2] : 1e-300;
+        double pf[2] = {f[0] / fz, f[1] / fz}, pb[2] = {b[0] / bz, b[1] / bz};
+        double r[4] = {pf[0] - u, pf[1] - v, pb[0] - x, pb[1] - y};
+        double J[4][9] = {};
+        for (int a = 0; a < 2; ++a)
+          for (int j = 0; j < 3; ++j) {
+            J[a][3 * a + j] = q1[j] / fz;
+            J[a][6 + j] = -pf[a] * q1[j] / fz;
+          }
+        // backward: d b_k / d H_ij = -Hi[k, i] b_j
+        for (int i2 = 0; i2 < 3; ++i2)
+          for (int j = 0; j < 3; ++j) {
+            double db0 = -Hi.a[i2] * b[j], db1 = -Hi.a[3 + i2] * b[j], db2 = -Hi.a[6 + i2] * b[j];
+            J[2][3 * i2 + j] = (db0 - pb[0] * db2) / bz;
+            J[3][3 * i2 + j] = (db1 - pb[1] * db2) / bz;
+          }
+        const double rw[4] = {wi * wf, wi * wf, wi * wb, wi * wb};
+        for (int a = 0; a < 4; ++a)
+          for (int p = 0; p < 9; ++p) {
+            g[p] += rw[a] * J[a][p] * r[a];
+            for (int q = 0; q <= p; ++q) Hm[9 * p + q] += rw[a] * J[a][p] * J[a][q];
+          }
+      }
+      for (int p = 0; p < 9; ++p)
+        for (int q = p + 1; q < 9; ++q) Hm[9 * p + q] = Hm[9 * q + p];
+      double tr = 0.0;
+      for (int p = 0; p < 9; ++p) tr += Hm[10 * p];
+      for (int p = 0; p < 9; ++p)
+        for (int q = 0; q < 9; ++q) Hm[9 * p + q] += Hn.a[p] * Hn.a[q] * tr;
+      double Hd[81];
+      for (int i = 0; i < 81; ++i) Hd[i] = Hm[i];
+      for (int p = 0; p < 9; ++p) Hd[10 * p] += lam * std::fmax(Hm[10 * p], 1e-12);
+      double mg[9], step[9];
+      for (int p = 0; p < 9; ++p) mg[p] = -g[p];
+      if (!la::cholesky_solve<9>(Hd, mg, step) || !all_finite(step, 9)) break;
+      Mat3 Hnew;
+      for (int p = 0; p < 9; ++p) Hnew.a[p] = Hn.a[p] + step[p];
+      tv::scale_unit(Hnew);
+      bool good = std::fabs(la::det(Hnew)) > 1e-12;
+      double cn = good ? cost_of(Hnew) : INFINITY;
+      bool acc = good && std::isfinite(cn) && cn < cost;
+      double rel = acc ? (cost - cn) / std::fmax(cost, 1e-300) : 0.0;
+      if (acc) {
+        Hn = Hnew;
+        cost = cn;
+        lam = std::fmax(lam * 0.1, 1e-12);
+      } else {
+        lam = std::fmin(lam * 10.0, 1e10);
+      }
+      if ((acc && rel < 1e-12) || lam >= 1e10 || cost <= 1e-30) break;
+    }
+    Mat3 out = la::matmul(la::matmul(T2.inverse(), Hn), T1.matrix());
+    tv::scale_unit(out);
+    if (all_finite(out.a, 9)) H = out;
+    return used;
+  }
+
+ private:
+  void gather(const std::int64_t* idx, double* a, double* b) const {
+    for (int k = 0; k < 4; ++k) {
+      a[2 * k] = p1_[2 * idx[k]];
+      a[2 * k + 1] = p1_[2 * idx[k] + 1];
+      b[2 * k] = p2_[2 * idx[k]];
+      b[2 * k + 1] = p2_[2 * idx[k] + 1];
+    }
+  }
+  const double *p1_, *p2_;
+  std::int64_t n_;
+};
+
+}  // namespace two_view
+}  // namespace gv
