@@ -59,6 +59,7 @@ from .status import Status
 from .camera import Camera, as_camera
 from .solvers.fundamental import hartley_normalisation
 from .registration import estimate_rotation
+from .kernels.dispatch import native_for
 
 Array = Any
 
@@ -316,6 +317,49 @@ def _permute(x: np.ndarray, perm: np.ndarray) -> np.ndarray:
     return x[np.arange(x.shape[0])[:, None], perm]
 
 
+def _native_path(*inputs: Any) -> Any:
+    """The native module for the solvers of one call, or None (the numpy reference).
+
+    The solvers run in float64 on the converted arrays; the reference path stays for
+    inputs the native module must not see (torch with gradients or off the CPU) and when
+    native kernels are disabled (``GAVISION_NATIVE=off``, ``set_native_enabled(False)``)."""
+    for x in inputs:
+        if is_torch(x) and native_for(x) is None:
+            return None
+    return native_for(np.zeros(1))
+
+
+def _five_point(nat: Any, s1: np.ndarray, s2: np.ndarray, polish: int):
+    """relative_pose_five_point on samples (..., 5, 3), natively when ``nat`` is given."""
+    if nat is None:
+        return relative_pose_five_point(s1, s2, polish=polish)
+    lead = s1.shape[:-2]
+    R, t, v = nat.tv_essential5(np.ascontiguousarray(s1.reshape(-1, 5, 3)),
+                                np.ascontiguousarray(s2.reshape(-1, 5, 3)), True, polish)
+    return R.reshape(lead + (10, 3, 3)), t.reshape(lead + (10, 3)), v.reshape(lead + (10,))
+
+
+def _seven_point(nat: Any, s1: np.ndarray, s2: np.ndarray):
+    """fundamental_seven_point on samples (..., 7, 2), natively when ``nat`` is given."""
+    if nat is None:
+        return fundamental_seven_point(s1, s2)
+    lead = s1.shape[:-2]
+    F, v = nat.tv_fundamental7(np.ascontiguousarray(s1.reshape(-1, 7, 2)), np.ascontiguousarray(s2.reshape(-1, 7, 2)))
+    return F.reshape(lead + (3, 3, 3)), v.reshape(lead + (3,))
+
+
+def _dlt(nat: Any, s1: np.ndarray, s2: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """homography_dlt on (..., N, 2), natively when ``nat`` is given."""
+    if nat is None:
+        return homography_dlt(s1, s2, w)
+    lead, n = s1.shape[:-2], s1.shape[-2]
+    ww = None if w is None else np.ascontiguousarray(np.broadcast_to(w, lead + (n,)).reshape(-1, n))
+    H, ok = nat.tv_linear_fit(np.ascontiguousarray(s1.reshape(-1, n, 2)), np.ascontiguousarray(s2.reshape(-1, n, 2)),
+                              ww, 2)
+    H = np.where(ok[:, None, None], H, np.nan)
+    return H.reshape(lead + (3, 3))
+
+
 # --------------------------------------------------------------------------------------------
 # Sampson error and its LM refinement on the rotor manifold x unit sphere
 # --------------------------------------------------------------------------------------------
@@ -482,7 +526,8 @@ class RelativePoseEstimator:
 
     def __init__(self, scale: float = 1.0, *, refine: bool = True, loss: str = "cauchy",
                  loss_scale: float | None = None, default_threshold: float = _DEFAULT_PX,
-                 lo_iterations: int = 4, max_iterations: int = 100):
+                 lo_iterations: int = 4, max_iterations: int = 100, native: Any = None):
+        self.native = native
         self.scale = float(scale)
         self.default_threshold = float(default_threshold)
         self.loss = loss
@@ -501,7 +546,7 @@ class RelativePoseEstimator:
         x1, x2 = data
         # unpolished roots (~1e-10 relative) are ample for hypotheses; LO and the final
         # refinement polish the winner
-        R, t, valid = relative_pose_five_point(_gather(x1, idx), _gather(x2, idx), polish=0)
+        R, t, valid = _five_point(self.native, _gather(x1, idx), _gather(x2, idx), 0)
         models = np.concatenate([R.reshape(R.shape[:-2] + (9,)), t], -1)
         return models, valid
 
@@ -562,7 +607,8 @@ class HomographyEstimator:
     max_candidates = 1
     default_threshold = 3.0
 
-    def __init__(self, *, refine: bool = True, max_iterations: int = 50):
+    def __init__(self, *, refine: bool = True, max_iterations: int = 50, native: Any = None):
+        self.native = native
         self.max_iterations = int(max_iterations)
         if not refine:
             self.refine = None  # type: ignore[assignment]
@@ -570,7 +616,7 @@ class HomographyEstimator:
     def solve(self, data: tuple, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p1, p2 = data
         s1, s2 = _gather(p1, idx), _gather(p2, idx)
-        H = homography_dlt(s1, s2)
+        H = _dlt(self.native, s1, s2)
         valid = _not_collinear(s1) & _not_collinear(s2) & np.isfinite(H).all((-2, -1))
         return H.reshape(H.shape[:-2] + (1, 9)), valid[..., None]
 
@@ -583,7 +629,7 @@ class HomographyEstimator:
 
     def refit(self, data: tuple, w: np.ndarray, model: np.ndarray) -> np.ndarray:
         p1, p2 = data
-        H = homography_dlt(p1, p2, w)
+        H = _dlt(self.native, p1, p2, w)
         return H.reshape(H.shape[:-2] + (9,))
 
     def refine(self, data: tuple, w: np.ndarray, model: np.ndarray) -> np.ndarray:
@@ -701,7 +747,8 @@ class FundamentalEstimator:
     max_candidates = 3
     default_threshold = 1.0
 
-    def __init__(self, *, refine: bool = True):
+    def __init__(self, *, refine: bool = True, native: Any = None):
+        self.native = native
         self._cache = _Cache()
         if not refine:
             self.refine = None  # type: ignore[assignment]
@@ -716,7 +763,7 @@ class FundamentalEstimator:
 
     def solve(self, data: tuple, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p1, p2 = data
-        F, valid = fundamental_seven_point(_gather(p1, idx), _gather(p2, idx))
+        F, valid = _seven_point(self.native, _gather(p1, idx), _gather(p2, idx))
         return F.reshape(F.shape[:-2] + (9,)), valid
 
     def squared_residuals(self, data: tuple, models: np.ndarray) -> np.ndarray:
@@ -763,7 +810,8 @@ def _spread_subsets(n: int, count: int, size: int) -> np.ndarray:
     return np.stack(out)
 
 
-def _initial_pose(x1: np.ndarray, x2: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _initial_pose(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, nat: Any = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """All-inlier initialisation: five-point on spread subsets + eight-point, best Sampson cost.
 
     Returns (R (B, 3, 3), t (B, 3), unique (B,) bool: False when N = 5 leaves several
@@ -772,7 +820,7 @@ def _initial_pose(x1: np.ndarray, x2: np.ndarray, w: np.ndarray) -> tuple[np.nda
     B, N = x1.shape[:2]
     subs = _spread_subsets(N, 20, 5)
     idx = np.broadcast_to(subs, (B,) + subs.shape)
-    R5, t5, v5 = relative_pose_five_point(_gather(x1, idx), _gather(x2, idx))  # (B, S, 10, ...)
+    R5, t5, v5 = _five_point(nat, _gather(x1, idx), _gather(x2, idx), 1)  # (B, S, 10, ...)
     Rc = R5.reshape(B, -1, 3, 3)
     tc = t5.reshape(B, -1, 3)
     vc = v5.reshape(B, -1)
@@ -817,7 +865,7 @@ def _transfer_norm(M: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
     return np.where(ok, np.linalg.norm(p - x2[..., :2], axis=-1), np.inf)
 
 
-def _degeneracy(x1, x2, inl, R, t, tau_n):
+def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None):
     """(pure_rotation (B,), planar_R (B,3,3), planar_t (B,3), planar_status (B,) int):
     planar_status 0 = not planar, 1 = planar with one visible decomposition (given), 2 =
     planar and ambiguous."""
@@ -836,7 +884,7 @@ def _degeneracy(x1, x2, inl, R, t, tau_n):
         # outliers that would spoil a least-squares DLT
         opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=50, max_iterations=1000,
                              significance=0.0, min_inliers=4)
-        hres = _run_ransac(HomographyEstimator(refine=False), (np.ascontiguousarray(x1[..., :2]),
+        hres = _run_ransac(HomographyEstimator(refine=False, native=nat), (np.ascontiguousarray(x1[..., :2]),
                            np.ascontiguousarray(x2[..., :2])), opts, weights=w)
         H = np.asarray(hres.model).reshape(B, 3, 3) if hres.model is not None else np.tile(np.eye(3), (B, 1, 1))
         H = np.where(np.isfinite(H).all((-2, -1))[:, None, None], H, np.eye(3))
@@ -936,6 +984,7 @@ def estimate_relative_pose(
         (True, 0.0)
     """
     out = _Out(points1, points2)
+    nat = _native_path(points1, points2)
     p1, p2, batch = _pair(points1, points2, 5, "relative pose")
     cam1 = None if camera1 is None else _camera(camera1, "camera1")
     cam2 = cam1 if camera2 is None else _camera(camera2, "camera2")
@@ -961,7 +1010,7 @@ def estimate_relative_pose(
     if opts is not None:
         # the final refinement runs below, not inside the core, whose rule "keep a refinement
         # only if it loses no inlier" rejects most robust polishes of a noisy inlier set
-        est = RelativePoseEstimator(f, refine=False, default_threshold=default_tau, loss_scale=tau)
+        est = RelativePoseEstimator(f, refine=False, default_threshold=default_tau, loss_scale=tau, native=nat)
         res = _run_ransac(est, (x1, x2), opts, weights=None if valid.all() else wv)
         inl = np.asarray(res.inliers, bool)
         n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
@@ -979,7 +1028,7 @@ def estimate_relative_pose(
         n_it = np.zeros(B, np.int64)
         inl = valid.copy()
         enough = inl.sum(-1) >= 5
-        R, t, unique = _initial_pose(x1, x2, wv)
+        R, t, unique = _initial_pose(x1, x2, wv, nat)
         if refine:
             R, t, _ = _lm_relpose(R, t, x1, x2, wv, "l2", 1.0, 100)
         have = enough & np.isfinite(R).all((-2, -1))
@@ -990,7 +1039,7 @@ def estimate_relative_pose(
     ok = status == int(Status.OK)
     # degeneracies of the inlier set
     if ok.any():
-        pure, Rp, tp, pstat, Rr = _degeneracy(x1, x2, inl, R, t, tau / f)
+        pure, Rp, tp, pstat, Rr = _degeneracy(x1, x2, inl, R, t, tau / f, nat)
         repl = ok & (pstat == 1)
         if repl.any() and refine:
             Rq, tq, _ = _lm_relpose(Rp, tp, x1, x2, inl.astype(np.float64), "l2", 1.0, 50)
@@ -1099,6 +1148,7 @@ def estimate_homography(
     Reference: Hartley & Zisserman, "Multiple View Geometry", 2nd ed., sec. 4.1-4.2, 4.8.
     """
     out = _Out(points1, points2)
+    nat = _native_path(points1, points2)
     p1, p2, batch = _pair(points1, points2, 4, "a homography")
     if p1.shape[-1] != 2:
         raise ShapeError(f"points1: expected shape (..., N, 2), got {p1.shape}")
@@ -1108,7 +1158,7 @@ def estimate_homography(
     a1 = np.ascontiguousarray(p1.reshape(B, n, 2))
     a2 = np.ascontiguousarray(p2.reshape(B, n, 2))
     if opts is not None:
-        est = HomographyEstimator(refine=False)  # refined below (see estimate_relative_pose)
+        est = HomographyEstimator(refine=False, native=nat)  # refined below (see estimate_relative_pose)
         res = _run_ransac(est, (a1, a2), opts)
         status = np.asarray(res.status, np.int64).reshape(B)
         inl = np.asarray(res.inliers, bool).reshape(B, n)
@@ -1127,7 +1177,7 @@ def estimate_homography(
     else:
         inl = np.ones((B, n), bool)
         n_it = np.zeros(B, np.int64)
-        H = homography_dlt(a1, a2)
+        H = _dlt(nat, a1, a2)
         if refine:
             H = _lm_homography(H, a1, a2, np.ones((B, n)), 50)
         status = np.full(B, int(Status.OK), np.int64)
@@ -1248,6 +1298,7 @@ def estimate_fundamental(
     Reference: Hartley 1997; Hartley & Zisserman 2004, sec. 11.1-11.6.
     """
     out = _Out(points1, points2)
+    nat = _native_path(points1, points2)
     p1, p2, batch = _pair(points1, points2, 7, "a fundamental matrix")
     if p1.shape[-1] != 2:
         raise ShapeError(f"points1: expected shape (..., N, 2), got {p1.shape}")
@@ -1256,7 +1307,7 @@ def estimate_fundamental(
     B = int(np.prod(batch)) if batch else 1
     a1 = np.ascontiguousarray(p1.reshape(B, n, 2))
     a2 = np.ascontiguousarray(p2.reshape(B, n, 2))
-    est = FundamentalEstimator(refine=refine)
+    est = FundamentalEstimator(refine=refine, native=nat)
     if opts is not None:
         res = _run_ransac(est, (a1, a2), opts)
         status = np.asarray(res.status, np.int64).reshape(B)
@@ -1267,7 +1318,7 @@ def estimate_fundamental(
         inl = np.ones((B, n), bool)
         n_it = np.zeros(B, np.int64)
         if n == 7:
-            Fs, v = fundamental_seven_point(a1, a2)
+            Fs, v = _seven_point(nat, a1, a2)
             k = np.argmax(v, -1)
             F = np.take_along_axis(Fs, k[:, None, None, None], 1)[:, 0]
             status = np.where(v.sum(-1) == 1, int(Status.OK), int(Status.DEGENERATE))
@@ -1351,9 +1402,17 @@ def triangulate_points(
                          f"translation {tv.shape[:-1]}") from None
     R = np.broadcast_to(K.rotor_to_matrix(rc), bb + (3, 3))
     t = np.broadcast_to(tv, bb + (3,))
-    fn = {"optimal": optimal, "midpoint": midpoint, "linear": linear_eigen}[method]
-    with np.errstate(all="ignore"):
-        X = fn(R, t, x1, x2)
+    nat = _native_path(points1, points2, comps, translation)
+    if nat is not None:
+        n = x1.shape[-2]
+        Bn = int(np.prod(bb)) if bb else 1
+        flat = lambda a, tail: np.ascontiguousarray(np.broadcast_to(a, bb + tail).reshape((Bn,) + tail))
+        X = nat.tv_triangulate(flat(R, (3, 3)), flat(t, (3,)), flat(x1, (n, 3)), flat(x2, (n, 3)),
+                               TRIANGULATION_METHODS.index(method)).reshape(bb + (n, 3))
+    else:
+        fn = {"optimal": optimal, "midpoint": midpoint, "linear": linear_eigen}[method]
+        with np.errstate(all="ignore"):
+            X = fn(R, t, x1, x2)
     X = np.where(np.isfinite(X), X, 0.0)
     X2 = X @ np.swapaxes(R, -1, -2) + t[..., None, :]
     depths = np.stack([X[..., 2], X2[..., 2]], -1)

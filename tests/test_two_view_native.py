@@ -229,3 +229,55 @@ def test_homography_lm_matches_reference():
     Hp = _lm_homography(H0, s1, s2, w, 50)
     s = np.sign(np.sum(Hn * Hp, axis=(-2, -1)))
     assert np.abs(Hn - s[:, None, None] * Hp).max() < 1e-7
+
+
+def _both(fn):
+    from gavision.kernels.dispatch import set_native_enabled
+
+    a = fn()
+    set_native_enabled(False)
+    try:
+        b = fn()
+    finally:
+        set_native_enabled(True)
+    return a, b
+
+
+def _outlier_pair(seed, N=120, frac=0.3, planar=False):
+    rng = np.random.default_rng(seed)
+    K = np.array([[800.0, 0, 320], [0, 800, 240], [0, 0, 1]])
+    R = Rotation.from_rotvec([0.05, -0.1, 0.02]).as_matrix()
+    t = np.array([1.0, 0.1, 0.05])
+    X = rng.uniform(-2, 2, (N, 3)) + [0, 0, 8]
+    if planar:
+        X[:, 2] = 8 + 0.3 * X[:, 0]
+    X2 = X @ R.T + t
+    u1 = X @ K.T
+    u2 = X2 @ K.T
+    u1 = u1[:, :2] / u1[:, 2:] + rng.normal(scale=0.3, size=(N, 2))
+    u2 = u2[:, :2] / u2[:, 2:] + rng.normal(scale=0.3, size=(N, 2))
+    bad = rng.uniform(size=N) < frac
+    u2[bad] = rng.uniform(0, 640, (bad.sum(), 2))
+    return K, R, t, u1, u2
+
+
+def test_entry_points_native_matches_reference():
+    import gavision as gv
+    from gavision import two_view as tvm
+
+    K, R, t, u1, u2 = _outlier_pair(12)
+    opts = gv.RansacOptions(seed=3)
+    a, b = _both(lambda: tvm.estimate_relative_pose(u1, u2, K, ransac=opts))
+    assert bool(a.success) == bool(b.success)
+    assert abs(abs(float(np.sum(np.asarray(a.rotor.components) * np.asarray(b.rotor.components)))) - 1) < 1e-10
+    assert np.abs(np.asarray(a.translation) - np.asarray(b.translation)).max() < 1e-6
+    assert np.mean(np.asarray(a.inliers) == np.asarray(b.inliers)) > 0.99
+    a, b = _both(lambda: tvm.estimate_homography(u1, u2, ransac=opts))
+    assert np.array_equal(np.asarray(a.status), np.asarray(b.status))
+    a, b = _both(lambda: tvm.estimate_fundamental(u1, u2, ransac=opts))
+    assert bool(a.success) == bool(b.success)
+    Fa, Fb = np.asarray(a.matrix), np.asarray(b.matrix)
+    assert min(np.abs(Fa - Fb).max(), np.abs(Fa + Fb).max()) < 1e-6
+    for m in ("optimal", "midpoint", "linear"):
+        a, b = _both(lambda: tvm.triangulate_points(u1, u2, gv.Rotor.from_matrix(R), t, K, method=m))
+        assert np.abs(np.asarray(a.points3d) - np.asarray(b.points3d)).max() < 1e-8
