@@ -329,6 +329,14 @@ def _native_path(*inputs: Any) -> Any:
     return native_for(np.zeros(1))
 
 
+def _native_ransac_args(opts: RansacOptions, tau: float) -> tuple:
+    """The RansacOptions fields of the native two-view RANSAC calls (cpp/bind/two_view.cpp)."""
+    return (float(tau), float(opts.confidence), int(opts.min_iterations), int(opts.max_iterations),
+            int(opts.seed), int(opts.problem_offset), opts.score == "msac", bool(opts.local_optimization),
+            int(opts.local_optimization_iterations), -1 if opts.min_inliers is None else int(opts.min_inliers),
+            float(opts.significance), int(opts.hypotheses_per_round), int(opts.max_round_elements))
+
+
 def _five_point(nat: Any, s1: np.ndarray, s2: np.ndarray, polish: int):
     """relative_pose_five_point on samples (..., 5, 3), natively when ``nat`` is given."""
     if nat is None:
@@ -884,13 +892,19 @@ def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None):
         # outliers that would spoil a least-squares DLT
         opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=50, max_iterations=1000,
                              significance=0.0, min_inliers=4)
-        hres = _run_ransac(HomographyEstimator(refine=False, native=nat), (np.ascontiguousarray(x1[..., :2]),
-                           np.ascontiguousarray(x2[..., :2])), opts, weights=w)
-        H = np.asarray(hres.model).reshape(B, 3, 3) if hres.model is not None else np.tile(np.eye(3), (B, 1, 1))
+        h1, h2 = np.ascontiguousarray(x1[..., :2]), np.ascontiguousarray(x2[..., :2])
+        if nat is not None:
+            H, _, hstat, hinl, *_ = nat.tv_homography_ransac(h1, h2, np.ascontiguousarray(w),
+                                                             *_native_ransac_args(opts, opts.threshold), False)
+            hsucc = hstat == int(Status.OK)
+        else:
+            hres = _run_ransac(HomographyEstimator(refine=False), (h1, h2), opts, weights=w)
+            H = np.asarray(hres.model).reshape(B, 3, 3) if hres.model is not None else np.tile(np.eye(3), (B, 1, 1))
+            hinl, hsucc = np.asarray(hres.inliers, bool), np.asarray(hres.success, bool)
         H = np.where(np.isfinite(H).all((-2, -1))[:, None, None], H, np.eye(3))
-        hin = inl & np.asarray(hres.inliers, bool)
+        hin = inl & hinl
         h_frac = hin.sum(-1) / cnt
-        planar = enough & (h_frac >= PLANAR_RATIO) & ~pure & np.asarray(hres.success, bool)
+        planar = enough & (h_frac >= PLANAR_RATIO) & ~pure & hsucc
         if planar.any():
             Rs, ts, ns, rot_only = _decompose_h(H)
             vis = visible_solutions(Rs, ns, x1, x2, hin.astype(np.float64))
@@ -1010,20 +1024,28 @@ def estimate_relative_pose(
     if opts is not None:
         # the final refinement runs below, not inside the core, whose rule "keep a refinement
         # only if it loses no inlier" rejects most robust polishes of a noisy inlier set
-        est = RelativePoseEstimator(f, refine=False, default_threshold=default_tau, loss_scale=tau, native=nat)
-        res = _run_ransac(est, (x1, x2), opts, weights=None if valid.all() else wv)
-        inl = np.asarray(res.inliers, bool)
-        n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
-        status = np.asarray(res.status, np.int64).reshape(B)
-        inl = inl.reshape(B, n)
-        if res.model is None:
-            R, t = np.broadcast_to(np.eye(3), (B, 3, 3)).copy(), np.zeros((B, 3))
+        if nat is not None and opts.sampler == "uniform":
+            # the whole search (ransac.h) and _refine_on_inliers in one native call
+            R, t, have, status, inl, n_it, *_ = nat.tv_relpose_ransac(
+                x1, x2, None if valid.all() else wv, float(f), *_native_ransac_args(opts, tau), bool(refine),
+                REFINE_SUPPORT, 4)
+            R = np.where(have[:, None, None], R, np.eye(3))
+            t = np.where(have[:, None], t, 0.0)
         else:
-            m = np.asarray(res.model).reshape(B, 12)
-            R, t = m[:, :9].reshape(B, 3, 3), m[:, 9:]
-        have = np.isfinite(R).all((-2, -1)) & np.isfinite(t).all(-1) & (np.linalg.norm(t, axis=-1) > 0.5)
-        if refine and have.any():
-            R, t, inl = _refine_on_inliers(R, t, x1, x2, valid, inl & have[:, None], tau / f)
+            est = RelativePoseEstimator(f, refine=False, default_threshold=default_tau, loss_scale=tau, native=nat)
+            res = _run_ransac(est, (x1, x2), opts, weights=None if valid.all() else wv)
+            inl = np.asarray(res.inliers, bool)
+            n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
+            status = np.asarray(res.status, np.int64).reshape(B)
+            inl = inl.reshape(B, n)
+            if res.model is None:
+                R, t = np.broadcast_to(np.eye(3), (B, 3, 3)).copy(), np.zeros((B, 3))
+            else:
+                m = np.asarray(res.model).reshape(B, 12)
+                R, t = m[:, :9].reshape(B, 3, 3), m[:, 9:]
+            have = np.isfinite(R).all((-2, -1)) & np.isfinite(t).all(-1) & (np.linalg.norm(t, axis=-1) > 0.5)
+            if refine and have.any():
+                R, t, inl = _refine_on_inliers(R, t, x1, x2, valid, inl & have[:, None], tau / f)
     else:
         n_it = np.zeros(B, np.int64)
         inl = valid.copy()
@@ -1159,13 +1181,19 @@ def estimate_homography(
     a2 = np.ascontiguousarray(p2.reshape(B, n, 2))
     if opts is not None:
         est = HomographyEstimator(refine=False, native=nat)  # refined below (see estimate_relative_pose)
-        res = _run_ransac(est, (a1, a2), opts)
-        status = np.asarray(res.status, np.int64).reshape(B)
-        inl = np.asarray(res.inliers, bool).reshape(B, n)
-        n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
-        H = np.eye(3)[None].repeat(B, 0) if res.model is None else np.asarray(res.model).reshape(B, 3, 3)
         tau = est.default_threshold if opts.threshold is None else opts.threshold
-        if refine:
+        if nat is not None and opts.sampler == "uniform":
+            # the search (ransac.h) and the two LM passes below in one native call
+            H, have, status, inl, n_it, *_ = nat.tv_homography_ransac(a1, a2, None, *_native_ransac_args(opts, tau),
+                                                                      bool(refine))
+            H = np.where(have[:, None, None], H, np.eye(3))
+        else:
+            res = _run_ransac(est, (a1, a2), opts)
+            status = np.asarray(res.status, np.int64).reshape(B)
+            inl = np.asarray(res.inliers, bool).reshape(B, n)
+            n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
+            H = np.eye(3)[None].repeat(B, 0) if res.model is None else np.asarray(res.model).reshape(B, 3, 3)
+        if refine and (nat is None or opts.sampler != "uniform"):
             for it in (50, 20):
                 ok_h = (inl.sum(-1) >= 4) & np.isfinite(H).all((-2, -1))
                 Hn = _lm_homography(np.where(ok_h[:, None, None], H, np.eye(3)), a1, a2,

@@ -198,6 +198,29 @@ nb::tuple lm_relpose_batch(const double* R0, const double* t0, const double* x1,
   return nb::make_tuple(R, t, used);
 }
 
+gv::ransac::Options ransac_options(double threshold, double confidence, std::int64_t min_iterations,
+                                   std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset,
+                                   bool msac, bool local_optimization, int lo_rounds, std::int64_t min_inliers,
+                                   double significance, std::int64_t hypotheses_per_round,
+                                   std::int64_t max_round_elements) {
+  gv::ransac::Options o;
+  o.threshold = threshold;
+  o.confidence = confidence;
+  o.min_iterations = min_iterations;
+  o.max_iterations = max_iterations;
+  o.seed = seed;
+  o.problem_offset = problem_offset;
+  o.msac = msac;
+  o.local_optimization = local_optimization;
+  o.lo_iterations = lo_rounds;
+  o.min_inliers = min_inliers;
+  o.significance = significance;
+  o.final_refine = false;
+  o.hypotheses_per_round = hypotheses_per_round;
+  o.max_round_elements = max_round_elements;
+  return o;
+}
+
 std::int64_t pair_n(const Any& a, const Any& b, const char* what) {
   if (a.ndim() != 3 || b.ndim() != 3 || a.shape(1) != b.shape(1))
     throw nb::value_error((std::string(what) + ": points1, points2 must be (B, N, d) with one N").c_str());
@@ -310,4 +333,111 @@ GV_BIND(two_view) {
       },
       nb::arg("H"), nb::arg("p1"), nb::arg("p2"), nb::arg("weights"), nb::arg("iterations"),
       "LM on the symmetric transfer error: H (B, 3, 3) unit norm.");
+  m.def(
+      "tv_relpose_ransac",
+      [](gv::In<double> x1, gv::In<double> x2, std::optional<gv::In<double>> w, double focal, double threshold,
+         double confidence, std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed,
+         std::uint64_t problem_offset, bool msac, bool local_optimization, int lo_rounds, std::int64_t min_inliers,
+         double significance, std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine,
+         double support_factor, int lo_lm_iterations, int num_threads) {
+        if (x1.ndim() != 3 || x1.shape(2) != 3) throw nb::value_error("x1: expected (B, N, 3)");
+        const std::size_t B = x1.shape(0), N = x1.shape(1);
+        if (x2.ndim() != 3 || x2.shape(0) != B || x2.shape(1) != N || x2.shape(2) != 3)
+          throw nb::value_error("x2: expected (B, N, 3) like x1");
+        if (w && (w->ndim() != 2 || w->shape(0) != B || w->shape(1) != N)) throw nb::value_error("weights: expected (B, N)");
+        if (!(threshold > 0) || !(focal > 0)) throw nb::value_error("threshold, focal: expected > 0");
+        const gv::ransac::Options o = ransac_options(threshold, confidence, min_iterations, max_iterations, seed,
+                                                     problem_offset, msac, local_optimization, lo_rounds, min_inliers,
+                                                     significance, hypotheses_per_round, max_round_elements);
+        auto R = gv::arr::alloc<double>({B, 3, 3});
+        auto t = gv::arr::alloc<double>({B, 3});
+        auto have = gv::arr::alloc<bool>({B});
+        auto st = gv::arr::alloc<std::int64_t>({B});
+        auto inl = gv::arr::alloc<bool>({B, N});
+        auto its = gv::arr::alloc<std::int64_t>({B});
+        auto nlo = gv::arr::alloc<std::int64_t>({B});
+        auto score = gv::arr::alloc<double>({B});
+        auto chance = gv::arr::alloc<double>({B});
+        const double *p1 = x1.data(), *p2 = x2.data(), *pw = w ? w->data() : nullptr;
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          for (std::int64_t b = b0; b < b1; ++b) {
+            auto* im = reinterpret_cast<std::uint8_t*>(inl.data() + N * b);
+            gv::two_view::RelPoseOut r = gv::two_view::relpose_ransac(
+                p1 + 3 * N * b, p2 + 3 * N * b, pw ? pw + N * b : nullptr, std::int64_t(N), focal, o, b, refine,
+                support_factor, lo_lm_iterations, im);
+            put(R.data() + 9 * b, r.model.R);
+            put(t.data() + 3 * b, r.model.t);
+            have.data()[b] = r.have;
+            st.data()[b] = r.report.status;
+            its.data()[b] = r.report.num_iterations;
+            nlo.data()[b] = r.report.num_lo;
+            score.data()[b] = r.report.score;
+            chance.data()[b] = r.report.chance_rate;
+          }
+        };
+        {
+          nb::gil_scoped_release release;
+          gv::parallel_for(std::int64_t(B), num_threads, 2, body);
+        }
+        return nb::make_tuple(R, t, have, st, inl, its, nlo, score, chance);
+      },
+      nb::arg("x1"), nb::arg("x2"), nb::arg("weights").none(), nb::arg("focal"), nb::arg("threshold"),
+      nb::arg("confidence"), nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"),
+      nb::arg("problem_offset"), nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_rounds"),
+      nb::arg("min_inliers"), nb::arg("significance"), nb::arg("hypotheses_per_round"),
+      nb::arg("max_round_elements"), nb::arg("refine"), nb::arg("support_factor"), nb::arg("lo_lm_iterations"),
+      nb::arg("num_threads") = 0,
+      "Five-point RANSAC/MSAC + LO (ransac.h) and the final Sampson LM per problem on (B, N, 3) "
+      "normalised points: (R, t, have_model, status, inliers, num_iterations, num_lo, score, chance_rate).");
+  m.def(
+      "tv_homography_ransac",
+      [](gv::In<double> p1, gv::In<double> p2, std::optional<gv::In<double>> w, double threshold, double confidence,
+         std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset,
+         bool msac, bool local_optimization, int lo_rounds, std::int64_t min_inliers, double significance,
+         std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int num_threads) {
+        if (p1.ndim() != 3 || p1.shape(2) != 2) throw nb::value_error("p1: expected (B, N, 2)");
+        const std::size_t B = p1.shape(0), N = p1.shape(1);
+        if (p2.ndim() != 3 || p2.shape(0) != B || p2.shape(1) != N || p2.shape(2) != 2)
+          throw nb::value_error("p2: expected (B, N, 2) like p1");
+        if (w && (w->ndim() != 2 || w->shape(0) != B || w->shape(1) != N)) throw nb::value_error("weights: expected (B, N)");
+        if (!(threshold > 0)) throw nb::value_error("threshold: expected > 0");
+        const gv::ransac::Options o = ransac_options(threshold, confidence, min_iterations, max_iterations, seed,
+                                                     problem_offset, msac, local_optimization, lo_rounds, min_inliers,
+                                                     significance, hypotheses_per_round, max_round_elements);
+        auto H = gv::arr::alloc<double>({B, 3, 3});
+        auto st = gv::arr::alloc<std::int64_t>({B});
+        auto have = gv::arr::alloc<bool>({B});
+        auto inl = gv::arr::alloc<bool>({B, N});
+        auto its = gv::arr::alloc<std::int64_t>({B});
+        auto nlo = gv::arr::alloc<std::int64_t>({B});
+        auto score = gv::arr::alloc<double>({B});
+        auto chance = gv::arr::alloc<double>({B});
+        const double *a = p1.data(), *c = p2.data(), *pw = w ? w->data() : nullptr;
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          for (std::int64_t b = b0; b < b1; ++b) {
+            auto* im = reinterpret_cast<std::uint8_t*>(inl.data() + N * b);
+            gv::two_view::HomographyOut r = gv::two_view::homography_ransac(
+                a + 2 * N * b, c + 2 * N * b, pw ? pw + N * b : nullptr, std::int64_t(N), o, b, refine, im);
+            put(H.data() + 9 * b, r.H);
+            st.data()[b] = r.report.status;
+            have.data()[b] = r.report.have_model;
+            its.data()[b] = r.report.num_iterations;
+            nlo.data()[b] = r.report.num_lo;
+            score.data()[b] = r.report.score;
+            chance.data()[b] = r.report.chance_rate;
+          }
+        };
+        {
+          nb::gil_scoped_release release;
+          gv::parallel_for(std::int64_t(B), num_threads, 2, body);
+        }
+        return nb::make_tuple(H, have, st, inl, its, nlo, score, chance);
+      },
+      nb::arg("p1"), nb::arg("p2"), nb::arg("weights").none(), nb::arg("threshold"), nb::arg("confidence"),
+      nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("problem_offset"),
+      nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_rounds"), nb::arg("min_inliers"),
+      nb::arg("significance"), nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"), nb::arg("refine"),
+      nb::arg("num_threads") = 0,
+      "Four-point RANSAC/MSAC + LO (weighted DLT) and the symmetric-transfer LM per problem on (B, N, 2) "
+      "pixels: (H, have_model, status, inliers, num_iterations, num_lo, score, chance_rate).");
 }

@@ -29,6 +29,7 @@
 #include "gavision/homography.h"
 #include "gavision/linalg.h"
 #include "gavision/pnp_lm.h"
+#include "gavision/ransac.h"
 #include "gavision/triangulate.h"
 #include "gavision/two_view_common.h"
 
@@ -96,8 +97,53 @@ class RelativePoseEstimator {
 
   // x1, x2: (n, 3) normalised homogeneous points (z = 1); scale: residual units per
   // normalised unit (the focal length for pixel thresholds).
-  RelativePoseEstimator(const double* x1, const double* x2, std::int64_t n, double scale)
-      : x1_(x1), x2_(x2), n_(n), scale_(scale) {}
+  static constexpr int kSampleSize = sample_size;
+  static constexpr int kMaxModels = max_models;
+
+  RelativePoseEstimator(const double* x1, const double* x2, std::int64_t n, double scale,
+                        const double* w = nullptr, int lo_iterations = 4)
+      : x1_(x1), x2_(x2), w_(w), n_(n), scale_(scale), lo_iterations_(lo_iterations) {}
+
+  // ---- the Estimator concept of ransac.h (residuals squared, in units of scale)
+  bool valid(std::int64_t i) const { return !w_ || w_[i] > 0; }
+  double weight(std::int64_t i) const { return w_ ? w_[i] : 1.0; }
+  int solve(const std::int64_t* idx, Model* out) const { return minimal(idx, out); }
+  double score(const Model& m, double tau2, bool msac, double bound, std::int64_t* count) const {
+    const Mat3 E = essential(m);
+    const double s2 = scale_ * scale_;
+    double cost = 0.0;
+    std::int64_t cnt = 0;
+    for (std::int64_t i = 0; i < n_; ++i) {
+      if (!valid(i)) continue;
+      double r = Sampson::eval(E, p1(i), p2(i), nullptr);
+      double r2 = std::isfinite(r) ? r * r * s2 : INFINITY;
+      const bool inl = r2 <= tau2;
+      cnt += inl;
+      cost += weight(i) * (msac ? (r2 < tau2 ? r2 : tau2) : (inl ? 0.0 : 1.0));
+      if (cost >= bound) return cost;
+    }
+    *count = cnt;
+    return cost;
+  }
+  void residuals(const Model& m, double* r2) const { sq_residuals(m, r2); }
+  void residuals_paired(const Model& m, const std::int64_t* partner, double* r2) const {
+    const Mat3 E = essential(m);
+    const double s2 = scale_ * scale_;
+    for (std::int64_t i = 0; i < n_; ++i) {
+      double r = Sampson::eval(E, p1(i), p2(partner[i]), nullptr);
+      r2[i] = std::isfinite(r) ? r * r * s2 : INFINITY;
+    }
+  }
+  // LO: a few least-squares LM steps on the inliers (as two_view.RelativePoseEstimator.refit)
+  bool local_refit(const double* w, Model& m) const {
+    Model c = m;
+    lm(c, w, pnp::L2, scale_, lo_iterations_);
+    if (!all_finite(c.R.a, 9)) return false;
+    m = c;
+    return true;
+  }
+  // the final robust refinement runs after the search (refine_on_inliers)
+  bool final_refit(const double*, Model&) const { return false; }
 
   std::int64_t size() const { return n_; }
   Vec3 p1(std::int64_t i) const { return {x1_[3 * i], x1_[3 * i + 1], x1_[3 * i + 2]}; }
@@ -223,9 +269,10 @@ class RelativePoseEstimator {
       for (int q = p + 1; q < 5; ++q) H[5 * p + q] = H[5 * q + p];
   }
 
-  const double *x1_, *x2_;
+  const double *x1_, *x2_, *w_;
   std::int64_t n_;
   double scale_;
+  int lo_iterations_;
 };
 
 // ------------------------------------------------------------------ homography
@@ -249,8 +296,40 @@ class HomographyEstimator {
   static constexpr int max_models = 1;
   using Model = Mat3;
 
-  HomographyEstimator(const double* p1, const double* p2, std::int64_t n) : p1_(p1), p2_(p2), n_(n) {}
+  static constexpr int kSampleSize = sample_size;
+  static constexpr int kMaxModels = max_models;
+
+  HomographyEstimator(const double* p1, const double* p2, std::int64_t n, const double* w = nullptr)
+      : p1_(p1), p2_(p2), w_(w), n_(n) {}
   std::int64_t size() const { return n_; }
+
+  // ---- the Estimator concept of ransac.h (squared transfer errors, pixels^2)
+  bool valid(std::int64_t i) const { return !w_ || w_[i] > 0; }
+  double weight(std::int64_t i) const { return w_ ? w_[i] : 1.0; }
+  int solve(const std::int64_t* idx, Model* out) const { return minimal(idx, out); }
+  double score(const Model& H, double tau2, bool msac, double bound, std::int64_t* count) const {
+    double cost = 0.0;
+    std::int64_t cnt = 0;
+    for (std::int64_t i = 0; i < n_; ++i) {
+      if (!valid(i)) continue;
+      double r2 = sq_residual(H, i);
+      const bool inl = r2 <= tau2;
+      cnt += inl;
+      cost += weight(i) * (msac ? (r2 < tau2 ? r2 : tau2) : (inl ? 0.0 : 1.0));
+      if (cost >= bound) return cost;
+    }
+    *count = cnt;
+    return cost;
+  }
+  void residuals(const Model& H, double* r2) const { sq_residuals(H, r2); }
+  void residuals_paired(const Model& H, const std::int64_t* partner, double* r2) const {
+    for (std::int64_t i = 0; i < n_; ++i) {
+      const std::int64_t j = partner[i];
+      r2[i] = homography::transfer_sq(H, p1_[2 * i], p1_[2 * i + 1], p2_[2 * j], p2_[2 * j + 1]);
+    }
+  }
+  bool local_refit(const double* w, Model& H) const { return refit(H, w); }
+  bool final_refit(const double*, Model&) const { return false; }
 
   bool degenerate(const std::int64_t* idx) const {
     double a[8], b[8];
@@ -394,9 +473,103 @@ class HomographyEstimator {
       b[2 * k + 1] = p2_[2 * idx[k] + 1];
     }
   }
-  const double *p1_, *p2_;
+  const double *p1_, *p2_, *w_;
   std::int64_t n_;
 };
+
+// ------------------------------------------------------------------ robust drivers
+// One relative-pose problem: ransac::run with the five-point estimator, then the final
+// refinement of two_view._refine_on_inliers: Cauchy LM (scale tau) on the points within
+// support_factor x tau of the model, twice (100 then 50 iterations), the support
+// re-evaluated in between, each kept only with >= 5 inliers at tau.
+struct RelPoseOut {
+  RelPose model;
+  bool have = false;
+  ransac::Report report;
+};
+
+inline RelPoseOut relpose_ransac(const double* x1, const double* x2, const double* w, std::int64_t n,
+                                 double focal, const ransac::Options& o, std::int64_t problem, bool refine,
+                                 double support_factor, int lo_iterations, std::uint8_t* inl) {
+  RelativePoseEstimator est(x1, x2, n, focal, w, lo_iterations);
+  RelPoseOut out;
+  RelPose m;
+  m.t = {0, 0, 0};
+  out.report = ransac::run(est, o, problem, m, inl);
+  if (!out.report.have_model) {
+    m = RelPose{};
+    m.t = {0, 0, 0};
+  }
+  out.have = out.report.have_model && all_finite(m.R.a, 9) && std::isfinite(m.t.x + m.t.y + m.t.z) &&
+             la::norm(m.t) > 0.5;
+  if (refine && out.have) {
+    const double tau = o.threshold;
+    std::vector<double> sup(static_cast<std::size_t>(n));
+    std::int64_t ninl = 0;
+    for (std::int64_t i = 0; i < n; ++i) ninl += inl[i];
+    auto support = [&](const RelPose& mm) {
+      for (std::int64_t i = 0; i < n; ++i)
+        sup[std::size_t(i)] = (est.valid(i) && std::sqrt(est.sq_residual(mm, i)) <= support_factor * tau) ? 1.0 : 0.0;
+    };
+    support(m);
+    const int iters[2] = {100, 50};
+    for (int pass = 0; pass < 2 && ninl >= 5; ++pass) {
+      RelPose c = m;
+      est.lm(c, sup.data(), pnp::CAUCHY, tau, iters[pass]);
+      if (!all_finite(c.R.a, 9)) continue;
+      std::int64_t cnt = 0;
+      for (std::int64_t i = 0; i < n; ++i) cnt += est.valid(i) && std::sqrt(est.sq_residual(c, i)) <= tau;
+      if (cnt < 5) continue;
+      m = c;
+      ninl = cnt;
+      for (std::int64_t i = 0; i < n; ++i) inl[i] = est.valid(i) && std::sqrt(est.sq_residual(c, i)) <= tau;
+      support(m);
+    }
+  }
+  out.model = m;
+  return out;
+}
+
+// One homography problem: ransac::run with the four-point estimator (LO = weighted DLT),
+// then LM on the symmetric transfer error over the inliers, twice (50 then 20 iterations),
+// the inliers re-evaluated at tau in between, each kept only with >= 4 inliers.
+struct HomographyOut {
+  Mat3 H = Mat3::identity();
+  ransac::Report report;
+};
+
+inline HomographyOut homography_ransac(const double* p1, const double* p2, const double* w, std::int64_t n,
+                                       const ransac::Options& o, std::int64_t problem, bool refine,
+                                       std::uint8_t* inl) {
+  HomographyEstimator est(p1, p2, n, w);
+  HomographyOut out;
+  Mat3 H = Mat3::identity();
+  out.report = ransac::run(est, o, problem, H, inl);
+  if (!out.report.have_model) H = Mat3::identity();
+  if (refine) {
+    const double tau2 = o.threshold * o.threshold;
+    std::vector<double> wl(static_cast<std::size_t>(n));
+    const int iters[2] = {50, 20};
+    for (int pass = 0; pass < 2; ++pass) {
+      std::int64_t ninl = 0;
+      for (std::int64_t i = 0; i < n; ++i) {
+        wl[std::size_t(i)] = inl[i] ? 1.0 : 0.0;
+        ninl += inl[i];
+      }
+      if (ninl < 4 || !all_finite(H.a, 9)) continue;
+      Mat3 Hn = H;
+      est.lm(Hn, wl.data(), iters[pass]);
+      if (!all_finite(Hn.a, 9)) continue;
+      std::int64_t cnt = 0;
+      for (std::int64_t i = 0; i < n; ++i) cnt += est.sq_residual(Hn, i) <= tau2;
+      if (cnt < 4) continue;
+      H = Hn;
+      for (std::int64_t i = 0; i < n; ++i) inl[i] = est.sq_residual(Hn, i) <= tau2;
+    }
+  }
+  out.H = H;
+  return out;
+}
 
 }  // namespace two_view
 }  // namespace gv
