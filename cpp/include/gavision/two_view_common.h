@@ -217,11 +217,16 @@ inline double poly_eval(const double* c, int d, double x) {
 // step is taken only when it stays inside the bracket and shrinks faster than bisection
 // (Numerical Recipes' rtsafe rule); otherwise the bracket is halved.
 inline double bracket_root(const double* c, const double* dc, int d, double lo, double hi, double flo,
-                           double tol = 1e-15) {
-  double x = 0.5 * (lo + hi), dxold = hi - lo, dx = dxold;
+                           double tol, double x0) {
+  double x = x0, dxold = 2.0 * (hi - lo), dx = dxold;
   for (int it = 0; it < 200; ++it) {
-    double f = poly_eval(c, d, x), df = poly_eval(dc, d - 1, x);
-    if (f == 0.0) return x;
+    double f = c[d], fa = std::fabs(c[d]), ax = std::fabs(x);  // p(x) and its rounding scale
+    for (int i = d - 1; i >= 0; --i) {
+      f = f * x + c[i];
+      fa = fa * ax + std::fabs(c[i]);
+    }
+    double df = poly_eval(dc, d - 1, x);
+    if (std::fabs(f) <= 4e-16 * d * fa) return x;  // p(x) is zero to rounding
     if ((f < 0) == (flo < 0)) lo = x; else hi = x;
     double xn;
     double newton = df != 0.0 ? x - f / df : lo;
@@ -277,7 +282,10 @@ inline int real_roots(const double* coef, int D, double* roots) {
       if (flo == 0.0) {
         if (nn == 0 || out[nn - 1] != pts[i]) out[nn++] = pts[i];
       } else if ((flo < 0) != (fhi < 0) && fhi != 0.0) {
-        out[nn++] = bracket_root(c[k], dc, d, pts[i], pts[i + 1], flo, k == 0 ? 1e-15 : 1e-11);
+        // outside the derivative's roots p^(k) is monotone and convex (Gauss-Lucas): Newton
+        // from the outer end converges monotonically; inner intervals start at the midpoint
+        const double x0 = i == 0 && np > 2 ? pts[0] : (i + 2 == np && np > 2 ? pts[np - 1] : 0.5 * (pts[i] + pts[i + 1]));
+        out[nn++] = bracket_root(c[k], dc, d, pts[i], pts[i + 1], flo, k == 0 ? 1e-15 : 1e-11, x0);
       }
       flo = fhi;
     }

@@ -60,6 +60,34 @@ inline Mat3 rodrigues(const double* w) {
   return out;
 }
 
+constexpr int kLanes = 8;
+
+// MSAC cost sum w min(r2, tau2) (or the weighted outlier count) of one block and its inlier
+// count, in four lanes so that GCC vectorises it without -ffast-math.
+inline double accumulate(const double* r2, const double* w, std::int64_t len, double tau2, bool msac,
+                         std::int64_t* count) {
+  double acc[4] = {0, 0, 0, 0};
+  std::int64_t kc[4] = {0, 0, 0, 0};
+  std::int64_t k = 0;
+  for (; k + 4 <= len; k += 4)
+    for (int l = 0; l < 4; ++l) {
+      const double r = r2[k + l], wl = w[k + l];
+      const std::int64_t inl = (r <= tau2) & (wl > 0);
+      kc[l] += inl;
+      acc[l] += msac ? wl * (r < tau2 ? r : tau2) : (inl ? 0.0 : wl);
+    }
+  double c = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+  std::int64_t cnt = (kc[0] + kc[1]) + (kc[2] + kc[3]);
+  for (; k < len; ++k) {
+    const double r = r2[k], wl = w[k];
+    const std::int64_t inl = (r <= tau2) & (wl > 0);
+    cnt += inl;
+    c += msac ? wl * (r < tau2 ? r : tau2) : (inl ? 0.0 : wl);
+  }
+  *count = cnt;
+  return c;
+}
+
 // ------------------------------------------------------------------ relative pose
 struct RelPose {
   Mat3 R = Mat3::identity();
@@ -102,7 +130,49 @@ class RelativePoseEstimator {
 
   RelativePoseEstimator(const double* x1, const double* x2, std::int64_t n, double scale,
                         const double* w = nullptr, int lo_iterations = 4)
-      : x1_(x1), x2_(x2), w_(w), n_(n), scale_(scale), lo_iterations_(lo_iterations) {}
+      : x1_(x1), x2_(x2), w_(w), n_(n), scale_(scale), lo_iterations_(lo_iterations) {
+    // de-interleaved copies for the scoring loops (they vectorise without -ffast-math)
+    for (auto* v : {&ax_, &ay_, &az_, &bx_, &by_, &bz_, &wt_}) v->resize(std::size_t(n));
+    for (std::int64_t i = 0; i < n; ++i) {
+      ax_[i] = x1[3 * i], ay_[i] = x1[3 * i + 1], az_[i] = x1[3 * i + 2];
+      bx_[i] = x2[3 * i], by_[i] = x2[3 * i + 1], bz_[i] = x2[3 * i + 2];
+      wt_[i] = w ? (w[i] > 0 ? w[i] : 0.0) : 1.0;
+    }
+  }
+
+  // squared Sampson errors (units of scale) of points [i0, i0 + len), point 2 of datum i
+  // taken from partner[i] when partner is given
+  void block_sq(const Mat3& E, std::int64_t i0, std::int64_t len, double* out,
+                const std::int64_t* partner = nullptr) const {
+    const double e00 = E.a[0], e01 = E.a[1], e02 = E.a[2], e10 = E.a[3], e11 = E.a[4], e12 = E.a[5];
+    const double e20 = E.a[6], e21 = E.a[7], e22 = E.a[8], s2 = scale_ * scale_;
+    const double *X = ax_.data() + i0, *Y = ay_.data() + i0, *Z = az_.data() + i0;
+    const double *U = bx_.data() + i0, *V = by_.data() + i0, *Z2 = bz_.data() + i0;
+    std::vector<double> pu, pv, pz;
+    if (partner) {  // gather the re-paired targets once (keeps the loop below branch-free)
+      pu.resize(std::size_t(len)), pv.resize(std::size_t(len)), pz.resize(std::size_t(len));
+      for (std::int64_t k = 0; k < len; ++k) {
+        const std::int64_t j = partner[i0 + k];
+        pu[k] = bx_[j], pv[k] = by_[j], pz[k] = bz_[j];
+      }
+      U = pu.data(), V = pv.data(), Z2 = pz.data();
+    }
+    auto one = [&](std::int64_t k) {
+      const double u = U[k], v = V[k], z2 = Z2[k];
+      const double x = X[k], y = Y[k], z = Z[k];
+      const double ex0 = e00 * x + e01 * y + e02 * z, ex1 = e10 * x + e11 * y + e12 * z;
+      const double ex2 = e20 * x + e21 * y + e22 * z;
+      const double ey0 = e00 * u + e10 * v + e20 * z2, ey1 = e01 * u + e11 * v + e21 * z2;
+      const double c = u * ex0 + v * ex1 + z2 * ex2;
+      const double d2 = ex0 * ex0 + ex1 * ex1 + ey0 * ey0 + ey1 * ey1;
+      const double q = c * c / (d2 > 0 ? d2 : 1.0) * s2;
+      out[k] = d2 > 0 ? q : INFINITY;
+    };
+    std::int64_t k0 = 0;
+    for (; k0 + kLanes <= len; k0 += kLanes)  // fixed-length lanes: GCC vectorises them
+      for (int l = 0; l < kLanes; ++l) one(k0 + l);
+    for (; k0 < len; ++k0) one(k0);
+  }
 
   // ---- the Estimator concept of ransac.h (residuals squared, in units of scale)
   bool valid(std::int64_t i) const { return !w_ || w_[i] > 0; }
@@ -110,29 +180,24 @@ class RelativePoseEstimator {
   int solve(const std::int64_t* idx, Model* out) const { return minimal(idx, out); }
   double score(const Model& m, double tau2, bool msac, double bound, std::int64_t* count) const {
     const Mat3 E = essential(m);
-    const double s2 = scale_ * scale_;
     double cost = 0.0;
     std::int64_t cnt = 0;
-    for (std::int64_t i = 0; i < n_; ++i) {
-      if (!valid(i)) continue;
-      double r = Sampson::eval(E, p1(i), p2(i), nullptr);
-      double r2 = std::isfinite(r) ? r * r * s2 : INFINITY;
-      const bool inl = r2 <= tau2;
-      cnt += inl;
-      cost += weight(i) * (msac ? (r2 < tau2 ? r2 : tau2) : (inl ? 0.0 : 1.0));
+    constexpr std::int64_t L = 128;
+    double r2[L];
+    for (std::int64_t i0 = 0; i0 < n_; i0 += L) {
+      const std::int64_t len = std::min<std::int64_t>(L, n_ - i0);
+      block_sq(E, i0, len, r2);
+      std::int64_t k2 = 0;
+      cost += accumulate(r2, wt_.data() + i0, len, tau2, msac, &k2);
+      cnt += k2;
       if (cost >= bound) return cost;
     }
     *count = cnt;
     return cost;
   }
-  void residuals(const Model& m, double* r2) const { sq_residuals(m, r2); }
+  void residuals(const Model& m, double* r2) const { block_sq(essential(m), 0, n_, r2); }
   void residuals_paired(const Model& m, const std::int64_t* partner, double* r2) const {
-    const Mat3 E = essential(m);
-    const double s2 = scale_ * scale_;
-    for (std::int64_t i = 0; i < n_; ++i) {
-      double r = Sampson::eval(E, p1(i), p2(partner[i]), nullptr);
-      r2[i] = std::isfinite(r) ? r * r * s2 : INFINITY;
-    }
+    block_sq(essential(m), 0, n_, r2, partner);
   }
   // LO: a few least-squares LM steps on the inliers (as two_view.RelativePoseEstimator.refit)
   bool local_refit(const double* w, Model& m) const {
@@ -273,6 +338,7 @@ class RelativePoseEstimator {
   std::int64_t n_;
   double scale_;
   int lo_iterations_;
+  std::vector<double> ax_, ay_, az_, bx_, by_, bz_, wt_;
 };
 
 // ------------------------------------------------------------------ homography
@@ -300,7 +366,39 @@ class HomographyEstimator {
   static constexpr int kMaxModels = max_models;
 
   HomographyEstimator(const double* p1, const double* p2, std::int64_t n, const double* w = nullptr)
-      : p1_(p1), p2_(p2), w_(w), n_(n) {}
+      : p1_(p1), p2_(p2), w_(w), n_(n) {
+    for (auto* v : {&ax_, &ay_, &bx_, &by_, &wt_}) v->resize(std::size_t(n));
+    for (std::int64_t i = 0; i < n; ++i) {
+      ax_[i] = p1[2 * i], ay_[i] = p1[2 * i + 1], bx_[i] = p2[2 * i], by_[i] = p2[2 * i + 1];
+      wt_[i] = w ? (w[i] > 0 ? w[i] : 0.0) : 1.0;
+    }
+  }
+
+  void block_sq(const Mat3& H, std::int64_t i0, std::int64_t len, double* out,
+                const std::int64_t* partner = nullptr) const {
+    const double h00 = H.a[0], h01 = H.a[1], h02 = H.a[2], h10 = H.a[3], h11 = H.a[4], h12 = H.a[5];
+    const double h20 = H.a[6], h21 = H.a[7], h22 = H.a[8];
+    const double *X = ax_.data() + i0, *Y = ay_.data() + i0;
+    const double *U = bx_.data() + i0, *V = by_.data() + i0;
+    std::vector<double> pu, pv;
+    if (partner) {
+      pu.resize(std::size_t(len)), pv.resize(std::size_t(len));
+      for (std::int64_t k = 0; k < len; ++k) pu[k] = bx_[partner[i0 + k]], pv[k] = by_[partner[i0 + k]];
+      U = pu.data(), V = pv.data();
+    }
+    auto one = [&](std::int64_t k) {
+      const double x = X[k], y = Y[k];
+      const double qx = h00 * x + h01 * y + h02, qy = h10 * x + h11 * y + h12, qz = h20 * x + h21 * y + h22;
+      const double zi = 1.0 / (qz != 0.0 ? qz : 1.0);
+      const double du = qx * zi - U[k], dv = qy * zi - V[k];
+      const double q = du * du + dv * dv;
+      out[k] = qz != 0.0 ? q : INFINITY;
+    };
+    std::int64_t k0 = 0;
+    for (; k0 + kLanes <= len; k0 += kLanes)
+      for (int l = 0; l < kLanes; ++l) one(k0 + l);
+    for (; k0 < len; ++k0) one(k0);
+  }
   std::int64_t size() const { return n_; }
 
   // ---- the Estimator concept of ransac.h (squared transfer errors, pixels^2)
@@ -310,23 +408,22 @@ class HomographyEstimator {
   double score(const Model& H, double tau2, bool msac, double bound, std::int64_t* count) const {
     double cost = 0.0;
     std::int64_t cnt = 0;
-    for (std::int64_t i = 0; i < n_; ++i) {
-      if (!valid(i)) continue;
-      double r2 = sq_residual(H, i);
-      const bool inl = r2 <= tau2;
-      cnt += inl;
-      cost += weight(i) * (msac ? (r2 < tau2 ? r2 : tau2) : (inl ? 0.0 : 1.0));
+    constexpr std::int64_t L = 128;
+    double r2[L];
+    for (std::int64_t i0 = 0; i0 < n_; i0 += L) {
+      const std::int64_t len = std::min<std::int64_t>(L, n_ - i0);
+      block_sq(H, i0, len, r2);
+      std::int64_t k2 = 0;
+      cost += accumulate(r2, wt_.data() + i0, len, tau2, msac, &k2);
+      cnt += k2;
       if (cost >= bound) return cost;
     }
     *count = cnt;
     return cost;
   }
-  void residuals(const Model& H, double* r2) const { sq_residuals(H, r2); }
+  void residuals(const Model& H, double* r2) const { block_sq(H, 0, n_, r2); }
   void residuals_paired(const Model& H, const std::int64_t* partner, double* r2) const {
-    for (std::int64_t i = 0; i < n_; ++i) {
-      const std::int64_t j = partner[i];
-      r2[i] = homography::transfer_sq(H, p1_[2 * i], p1_[2 * i + 1], p2_[2 * j], p2_[2 * j + 1]);
-    }
+    block_sq(H, 0, n_, r2, partner);
   }
   bool local_refit(const double* w, Model& H) const { return refit(H, w); }
   bool final_refit(const double*, Model&) const { return false; }
@@ -475,6 +572,7 @@ class HomographyEstimator {
   }
   const double *p1_, *p2_, *w_;
   std::int64_t n_;
+  std::vector<double> ax_, ay_, bx_, by_, wt_;
 };
 
 // ------------------------------------------------------------------ robust drivers
