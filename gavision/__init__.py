@@ -78,6 +78,8 @@ _LAZY: dict[str, str] = {
     "HomographyDecomposition": "two_view",
     "FundamentalEstimate": "two_view",
     "Triangulation": "two_view",
+    "estimate_two_view_geometry": "two_view",
+    "TwoViewGeometry": "two_view",
     # robust
     "ransac": "robust",
     "RansacOptions": "robust",
@@ -154,6 +156,8 @@ __all__ = [
     "HomographyDecomposition",
     "FundamentalEstimate",
     "Triangulation",
+    "estimate_two_view_geometry",
+    "TwoViewGeometry",
 ]
 
 
@@ -200,10 +204,12 @@ if TYPE_CHECKING:  # pragma: no cover
         HomographyEstimate,
         RelativePoseEstimate,
         Triangulation,
+        TwoViewGeometry,
         decompose_homography,
         estimate_fundamental,
         estimate_homography,
         estimate_relative_pose,
+        estimate_two_view_geometry,
         refine_relative_pose,
         triangulate_points,
     )

@@ -7,6 +7,10 @@ per-problem ``success = False`` with a :class:`gavision.Status` code and finite 
 * :class:`RotationEstimate` (``estimate_rotation``), :class:`RigidEstimate`
   (``estimate_rigid`` / ``refine_rigid``), :class:`AbsolutePoseEstimate`
   (``estimate_absolute_pose`` / ``refine_absolute_pose``);
+* two-view: :class:`RelativePoseEstimate`, :class:`HomographyEstimate`,
+  :class:`HomographyDecomposition`, :class:`FundamentalEstimate`, :class:`Triangulation`
+  (historically defined in :mod:`gavision.two_view`, which re-exports them) and
+  :class:`TwoViewGeometry` (``estimate_two_view_geometry``);
 * :class:`RansacResult` (generic :func:`gavision.robust.ransac`) and
   :class:`RansacReport`, the RANSAC diagnostics that the robust entry points attach as
   ``ransac_report`` (``None`` when the estimate did not come from RANSAC).
@@ -32,6 +36,12 @@ Model = Any
 
 __all__ = [
     "AbsolutePoseEstimate",
+    "FundamentalEstimate",
+    "HomographyDecomposition",
+    "HomographyEstimate",
+    "RelativePoseEstimate",
+    "Triangulation",
+    "TwoViewGeometry",
     "RansacReport",
     "RansacResult",
     "RigidEstimate",
@@ -252,3 +262,155 @@ class AbsolutePoseEstimate:
     def cam_from_world(self) -> Pose:
         """The same :class:`~gavision.Pose` under COLMAP's name."""
         return Pose.from_estimate(self)
+
+
+@dataclass(frozen=True, eq=False)
+class RelativePoseEstimate:
+    """Result of :func:`estimate_relative_pose` (batch shape (...)).
+
+    Attributes:
+        rotor: :class:`Rotor` (...): cam2_from_cam1 rotation R (X2 = R X1 R~ + t).
+        translation: (..., 3) unit translation direction t (zero on failure without model
+            and for a pure rotation, where the rotor is the rotation-only fit).
+        essential_matrix: (..., 3, 3) E = [t]x R (x2^T E x1 = 0 on normalised points).
+        success: (...) bool, ``status == Status.OK``.
+        status: (...) int :class:`Status` codes (see the module docstring).
+        inliers: (..., N) bool; num_inliers: (...) int.
+        num_iterations: (...) int: RANSAC hypotheses (0 without RANSAC).
+        points3d: (..., N, 3) optimally triangulated points in camera 1's frame (units of
+            |t| = 1; points without parallax come back far along their ray).
+        depths: (..., N, 2) depths of the points along the rays in cameras 1 and 2
+            (midpoint depths; non-positive = behind).
+        cost: (...) RMS Sampson error over the inliers, in the threshold's units (pixels
+            for pixel input).
+    """
+
+    rotor: Rotor
+    translation: Array
+    essential_matrix: Array
+    success: Array
+    status: Array
+    inliers: Array
+    num_inliers: Array
+    num_iterations: Array
+    points3d: Array
+    depths: Array
+    cost: Array
+
+
+@dataclass(frozen=True, eq=False)
+class HomographyEstimate:
+    """Result of :func:`estimate_homography` (batch (...)).
+
+    Attributes:
+        matrix: (..., 3, 3) H with x2 ~ H x1 (pixels), scaled so that H[2, 2] = 1 when it
+            is not near zero (as ``cv2.findHomography``), identity on failure.
+        success, status, inliers (..., N), num_inliers, num_iterations (RANSAC hypotheses).
+        cost: (...) RMS symmetric transfer error over the inliers (pixels), per direction:
+            sqrt(sum (|x2 - pi(H x1)|^2 + |x1 - pi(H^-1 x2)|^2) / (2 num_inliers)).
+    """
+
+    matrix: Array
+    success: Array
+    status: Array
+    inliers: Array
+    num_inliers: Array
+    num_iterations: Array
+    cost: Array
+
+
+@dataclass(frozen=True, eq=False)
+class HomographyDecomposition:
+    """Result of :func:`decompose_homography` (batch (...), four solution slots).
+
+    Attributes:
+        rotors: :class:`Rotor` (..., 4): R of H = R + t n^T / d.
+        translations: (..., 4, 3) t / d (d > 0 the plane's distance from camera 1).
+        normals: (..., 4, 3) unit plane normals n in camera 1's frame (n^T X1 = d).
+        valid: (..., 4) bool: all four without points; with points, the physically valid
+            ones (plane in front of both cameras for every point).
+        num_valid: (...) int.
+        rotation_only: (...) bool, H is a rotation (t = 0, n undetermined).
+    """
+
+    rotors: Rotor
+    translations: Array
+    normals: Array
+    valid: Array
+    num_valid: Array
+    rotation_only: Array
+
+
+@dataclass(frozen=True, eq=False)
+class FundamentalEstimate:
+    """Result of :func:`estimate_fundamental` (batch (...)).
+
+    Attributes:
+        matrix: (..., 3, 3) rank-2 F with x2^T F x1 = 0 (pixels), unit Frobenius norm
+            (F[2, 2] = 1 scaling is left to the OpenCV front end).
+        success, status, inliers (..., N), num_inliers, num_iterations.
+        cost: (...) RMS Sampson error over the inliers (pixels).
+    """
+
+    matrix: Array
+    success: Array
+    status: Array
+    inliers: Array
+    num_inliers: Array
+    num_iterations: Array
+    cost: Array
+
+
+@dataclass(frozen=True, eq=False)
+class Triangulation:
+    """Result of :func:`triangulate_points` (batch (..., N)).
+
+    Attributes:
+        points3d: (..., N, 3) points in camera 1's frame.
+        depths: (..., N, 2) depths z of the points in cameras 1 and 2.
+        in_front: (..., N) bool, both depths positive.
+        parallax: (..., N) angle (rad) between the two rays at the point.
+    """
+
+    points3d: Array
+    depths: Array
+    in_front: Array
+    parallax: Array
+
+@dataclass(frozen=True, eq=False)
+class TwoViewGeometry:
+    """Result of :func:`gavision.two_view.estimate_two_view_geometry` (batch shape (...)).
+
+    The configuration follows pycolmap's ``TwoViewGeometryConfiguration`` (the integer
+    codes of :data:`gavision.two_view.CONFIGURATIONS`): ``DEGENERATE`` (no model has enough
+    support), ``CALIBRATED`` (E, with cameras), ``UNCALIBRATED`` (F, without cameras),
+    ``PLANAR`` (the homography explains at least ``PLANAR_RATIO`` of the epipolar inliers
+    with parallax: relative pose defined), ``PANORAMIC`` (a pure rotation: the rotation is
+    defined, the translation is not) and ``PLANAR_OR_PANORAMIC`` (H dominates without
+    cameras, so the two cannot be told apart).
+
+    Attributes:
+        config: (...) int configuration code.
+        E: (..., 3, 3) essential matrix (zero without cameras or without a model).
+        F: (..., 3, 3) fundamental matrix in pixels (F = K2^-T E K1^-1 with cameras).
+        H: (..., 3, 3) homography x2 ~ H x1 in pixels (identity without a model).
+        inliers_epipolar: (..., N) bool, inliers of E (or F); inliers_homography: (..., N).
+        num_inliers_epipolar, num_inliers_homography: (...) int.
+        rotor: :class:`Rotor` (...): cam2_from_cam1 rotation where defined (CALIBRATED,
+            PLANAR, PANORAMIC), identity otherwise.
+        translation: (..., 3) unit translation where defined (CALIBRATED, PLANAR), zero
+            otherwise (PANORAMIC: undefined).
+        pose_defined: (...) bool, rotation and translation both defined.
+    """
+
+    config: Array
+    E: Array
+    F: Array
+    H: Array
+    inliers_epipolar: Array
+    inliers_homography: Array
+    num_inliers_epipolar: Array
+    num_inliers_homography: Array
+    rotor: Rotor
+    translation: Array
+    pose_defined: Array

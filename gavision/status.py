@@ -19,3 +19,4 @@ class Status(IntEnum):
     TOO_FEW_INLIERS = 5  # RANSAC found no model with enough support
     BEHIND_CAMERA = 6  # all / most points have non-positive depth
     NON_FINITE = 7  # the solve produced NaN/inf (never reported as success)
+    PURE_ROTATION = 8  # two views related by a rotation alone: rotation found, translation undefined

@@ -23,10 +23,12 @@ Honest failure of the relative pose (per problem, never an exception; finite num
 
 * ``TOO_FEW_INLIERS`` / ``INSUFFICIENT_WEIGHT``: from RANSAC (support too small, not
   significant against chance), or fewer than five usable points;
-* ``DEGENERATE``: pure rotation (a rotation alone explains >= 80 % of the inliers, so the
-  baseline direction is not observable), or a planar scene whose homography has two
-  physically valid decompositions (two exact relative poses; one visible decomposition
-  is taken as the answer);
+* ``PURE_ROTATION``: a rotation alone explains >= 80 % of the inliers (zero baseline):
+  the rotor is the rotation-only fit and is right, the translation is unobservable and
+  reported as zero (``success`` is False because the relative pose is not defined);
+* ``DEGENERATE``: a planar scene whose homography has two physically valid
+  decompositions (two exact relative poses; one visible decomposition is taken as the
+  answer);
 * ``BEHIND_CAMERA``: fewer than half of the inliers triangulate in front of both cameras.
 
 Backends: the two-view solvers run in float64 numpy (the five-point solver needs a
@@ -37,7 +39,6 @@ and the results come back in the input's library, dtype and device.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -60,6 +61,8 @@ from .camera import Camera, as_camera
 from .solvers.fundamental import hartley_normalisation
 from .registration import estimate_rotation
 from .kernels.dispatch import native_for
+from .results import (FundamentalEstimate, HomographyDecomposition, HomographyEstimate, RelativePoseEstimate,
+                      Triangulation, TwoViewGeometry)
 
 Array = Any
 
@@ -79,6 +82,9 @@ __all__ = [
     "HomographyEstimator",
     "FundamentalEstimator",
     "sampson_errors",
+    "estimate_two_view_geometry",
+    "TwoViewGeometry",
+    "CONFIGURATIONS",
     "PURE_ROTATION_RATIO",
     "PLANAR_RATIO",
     "REFINE_SUPPORT",
@@ -90,125 +96,11 @@ PURE_ROTATION_RATIO = 0.8
 PLANAR_RATIO = 0.8
 # the final refinement uses the points within this many thresholds of the RANSAC model
 REFINE_SUPPORT = 2.0
+# pycolmap's TwoViewGeometryConfiguration codes (the subset estimate_two_view_geometry reports)
+CONFIGURATIONS = {"UNDEFINED": 0, "DEGENERATE": 1, "CALIBRATED": 2, "UNCALIBRATED": 3, "PLANAR": 4,
+                  "PANORAMIC": 5, "PLANAR_OR_PANORAMIC": 6}
 _DEFAULT_PX = 1.0  # default thresholds: 1 px (OpenCV, PoseLib)
 _DEFAULT_NORMALISED = 1e-3  # normalised-plane units (bearings / K = I input)
-
-
-# --------------------------------------------------------------------------------------------
-# results
-# --------------------------------------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class RelativePoseEstimate:
-    """Result of :func:`estimate_relative_pose` (batch shape (...)).
-
-    Attributes:
-        rotor: :class:`Rotor` (...): cam2_from_cam1 rotation R (X2 = R X1 R~ + t).
-        translation: (..., 3) unit translation direction t (zero on failure without model
-            and for a pure rotation, where the rotor is the rotation-only fit).
-        essential_matrix: (..., 3, 3) E = [t]x R (x2^T E x1 = 0 on normalised points).
-        success: (...) bool, ``status == Status.OK``.
-        status: (...) int :class:`Status` codes (see the module docstring).
-        inliers: (..., N) bool; num_inliers: (...) int.
-        num_iterations: (...) int: RANSAC hypotheses (0 without RANSAC).
-        points3d: (..., N, 3) optimally triangulated points in camera 1's frame (units of
-            |t| = 1; points without parallax come back far along their ray).
-        depths: (..., N, 2) depths of the points along the rays in cameras 1 and 2
-            (midpoint depths; non-positive = behind).
-        cost: (...) RMS Sampson error over the inliers, in the threshold's units (pixels
-            for pixel input).
-    """
-
-    rotor: Rotor
-    translation: Array
-    essential_matrix: Array
-    success: Array
-    status: Array
-    inliers: Array
-    num_inliers: Array
-    num_iterations: Array
-    points3d: Array
-    depths: Array
-    cost: Array
-
-
-@dataclass(frozen=True, eq=False)
-class HomographyEstimate:
-    """Result of :func:`estimate_homography` (batch (...)).
-
-    Attributes:
-        matrix: (..., 3, 3) H with x2 ~ H x1 (pixels), scaled so that H[2, 2] = 1 when it
-            is not near zero (as ``cv2.findHomography``), identity on failure.
-        success, status, inliers (..., N), num_inliers, num_iterations (RANSAC hypotheses).
-        cost: (...) RMS symmetric transfer error over the inliers (pixels), per direction:
-            sqrt(sum (|x2 - pi(H x1)|^2 + |x1 - pi(H^-1 x2)|^2) / (2 num_inliers)).
-    """
-
-    matrix: Array
-    success: Array
-    status: Array
-    inliers: Array
-    num_inliers: Array
-    num_iterations: Array
-    cost: Array
-
-
-@dataclass(frozen=True, eq=False)
-class HomographyDecomposition:
-    """Result of :func:`decompose_homography` (batch (...), four solution slots).
-
-    Attributes:
-        rotors: :class:`Rotor` (..., 4): R of H = R + t n^T / d.
-        translations: (..., 4, 3) t / d (d > 0 the plane's distance from camera 1).
-        normals: (..., 4, 3) unit plane normals n in camera 1's frame (n^T X1 = d).
-        valid: (..., 4) bool: all four without points; with points, the physically valid
-            ones (plane in front of both cameras for every point).
-        num_valid: (...) int.
-        rotation_only: (...) bool, H is a rotation (t = 0, n undetermined).
-    """
-
-    rotors: Rotor
-    translations: Array
-    normals: Array
-    valid: Array
-    num_valid: Array
-    rotation_only: Array
-
-
-@dataclass(frozen=True, eq=False)
-class FundamentalEstimate:
-    """Result of :func:`estimate_fundamental` (batch (...)).
-
-    Attributes:
-        matrix: (..., 3, 3) rank-2 F with x2^T F x1 = 0 (pixels), unit Frobenius norm
-            (F[2, 2] = 1 scaling is left to the OpenCV front end).
-        success, status, inliers (..., N), num_inliers, num_iterations.
-        cost: (...) RMS Sampson error over the inliers (pixels).
-    """
-
-    matrix: Array
-    success: Array
-    status: Array
-    inliers: Array
-    num_inliers: Array
-    num_iterations: Array
-    cost: Array
-
-
-@dataclass(frozen=True, eq=False)
-class Triangulation:
-    """Result of :func:`triangulate_points` (batch (..., N)).
-
-    Attributes:
-        points3d: (..., N, 3) points in camera 1's frame.
-        depths: (..., N, 2) depths z of the points in cameras 1 and 2.
-        in_front: (..., N) bool, both depths positive.
-        parallax: (..., N) angle (rad) between the two rays at the point.
-    """
-
-    points3d: Array
-    depths: Array
-    in_front: Array
-    parallax: Array
 
 
 # --------------------------------------------------------------------------------------------
@@ -1069,7 +961,8 @@ def estimate_relative_pose(
             tp = np.where(repl[:, None], tq, tp)
         R = np.where(repl[:, None, None], Rp, R)
         t = np.where(repl[:, None], tp, t)
-        status = np.where(ok & (pure | (pstat == 2)), int(Status.DEGENERATE), status)
+        status = np.where(ok & pure, int(Status.PURE_ROTATION),
+                          np.where(ok & (pstat == 2), int(Status.DEGENERATE), status))
         # pure rotation: the rotation-only fit is the best rotation; t is unobservable (0)
         pure_ok = ok & pure
         R = np.where(pure_ok[:, None, None], Rr, R)
@@ -1452,3 +1345,137 @@ def triangulate_points(
     return Triangulation(points3d=out(X), depths=out(depths),
                          in_front=out((depths[..., 0] > 0) & (depths[..., 1] > 0)),
                          parallax=out(parallax))
+
+
+# --------------------------------------------------------------------------------------------
+# model selection
+# --------------------------------------------------------------------------------------------
+def estimate_two_view_geometry(
+    points1: Any,
+    points2: Any,
+    camera1: Any = None,
+    camera2: Any = None,
+    *,
+    ransac: RansacOptions | dict | bool | None = True,
+    homography_threshold: float = 3.0,
+) -> TwoViewGeometry:
+    """Fit the epipolar model (E with cameras, F without) and a homography, and decide which
+    two-view configuration holds (as pycolmap's ``estimate_two_view_geometry``).
+
+    Model selection (COLMAP's rule, ``max_H_inlier_ratio`` = :data:`PLANAR_RATIO`):
+
+    * with cameras, E from :func:`estimate_relative_pose` (five-point RANSAC, which also
+      tests for a pure rotation) and H from :func:`estimate_homography`:
+      ``PANORAMIC`` when the views differ by a rotation alone (status ``PURE_ROTATION``, or
+      no epipolar model and a calibrated H = K2^-1 H K1 that is a rotation); ``PLANAR`` when
+      H explains at least ``PLANAR_RATIO`` of the E inliers and the pose has parallax;
+      ``CALIBRATED`` otherwise; ``PLANAR`` from the decomposition of H when E failed on a
+      plane; ``DEGENERATE`` when no model has support;
+    * without cameras, F from :func:`estimate_fundamental` (seven-point RANSAC):
+      ``UNCALIBRATED``, or ``PLANAR_OR_PANORAMIC`` when H explains ``PLANAR_RATIO`` of the
+      F inliers (a plane and a pure rotation cannot be told apart without intrinsics).
+
+    Args:
+        points1, points2: (..., N, 2) pixels (N >= 8), batch dims broadcast.
+        camera1, camera2: :class:`Camera` / 3x3 K (camera2 None = camera1), or both None.
+        ransac: options of the E / F search (True: defaults; thresholds in pixels).
+        homography_threshold: transfer-error threshold (pixels) of the homography search.
+
+    Returns:
+        :class:`TwoViewGeometry`: ``config`` (codes of :data:`CONFIGURATIONS`), the models,
+        their inliers and the relative pose where it is defined.
+
+    Example:
+        >>> import numpy as np, gavision as gv
+        >>> rng = np.random.default_rng(0)
+        >>> K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+        >>> X = rng.uniform(-1, 1, (100, 3)) + [0, 0, 5]
+        >>> R = gv.Rotor.from_rotvec([0.0, 0.1, 0.0])
+        >>> u1 = X @ K.T; u1 = u1[:, :2] / u1[:, 2:]
+        >>> u2 = R.apply(X) @ K.T; u2 = u2[:, :2] / u2[:, 2:]          # no translation
+        >>> geo = estimate_two_view_geometry(u1, u2, K)
+        >>> int(geo.config) == CONFIGURATIONS["PANORAMIC"], bool(geo.pose_defined)
+        (True, False)
+    """
+    opts = _ransac_options(ransac) or RansacOptions()
+    hopts = RansacOptions(**{**{f: getattr(opts, f) for f in opts.__dataclass_fields__},
+                             "threshold": float(homography_threshold)})
+    out = _Out(points1, points2)
+    p1, p2, batch = _pair(points1, points2, 8, "two-view geometry")
+    if p1.shape[-1] != 2:
+        raise ShapeError(f"points1: expected pixels of shape (..., N, 2), got {p1.shape}")
+    if camera1 is None and camera2 is not None:
+        raise OptionError("camera2: given without camera1")
+    n = p1.shape[-2]
+    B = int(np.prod(batch)) if batch else 1
+    hm = estimate_homography(p1, p2, ransac=hopts)
+    Hm = np.asarray(hm.matrix).reshape(B, 3, 3)
+    hin = np.asarray(hm.inliers, bool).reshape(B, n)
+    hok = np.asarray(hm.success, bool).reshape(B)
+    nH = hin.sum(-1)
+    code = CONFIGURATIONS
+    config = np.full(B, code["DEGENERATE"], np.int64)
+    R = np.broadcast_to(np.eye(3), (B, 3, 3)).copy()
+    t = np.zeros((B, 3))
+    defined = np.zeros(B, bool)
+    if camera1 is not None:
+        cam1 = _camera(camera1, "camera1")
+        cam2 = cam1 if camera2 is None else _camera(camera2, "camera2")
+        rp = estimate_relative_pose(p1, p2, cam1, cam2, ransac=opts)
+        st = np.asarray(rp.status, np.int64).reshape(B)
+        ein = np.asarray(rp.inliers, bool).reshape(B, n)
+        E = np.asarray(rp.essential_matrix).reshape(B, 3, 3)
+        Rr = np.asarray(K.rotor_to_matrix(np.asarray(rp.rotor.components))).reshape(B, 3, 3)
+        tr = np.asarray(rp.translation).reshape(B, 3)
+        K1i, K2i = np.linalg.inv(cam1.K), np.linalg.inv(cam2.K)
+        F = K2i.T @ E @ K1i
+        nE = ein.sum(-1)
+        ok = st == int(Status.OK)
+        pure = st == int(Status.PURE_ROTATION)
+        planar_amb = st == int(Status.DEGENERATE)
+        # a calibrated H that is a rotation (no parallax at all): panoramic
+        Hc = K2i @ Hm @ cam1.K
+        sv = np.linalg.svd(Hc, compute_uv=False)
+        h_rot = hok & (sv[:, 0] - sv[:, 2] <= 1e-2 * sv[:, 1])
+        h_dom = nH >= PLANAR_RATIO * np.maximum(nE, 1)
+        config = np.where(ok, np.where(h_dom & hok, code["PLANAR"], code["CALIBRATED"]), config)
+        config = np.where(pure | (~ok & ~planar_amb & h_rot), code["PANORAMIC"], config)
+        config = np.where(planar_amb | (~ok & ~pure & hok & ~h_rot), code["PLANAR"], config)
+        R = np.where((ok | pure | planar_amb)[:, None, None], Rr, R)
+        t = np.where(ok[:, None], tr, 0.0)
+        defined = ok
+        if (~ok & ~pure & hok & ~h_rot & ~planar_amb).any() or (~ok & h_rot & ~pure).any():
+            # E failed, H holds: the rotation of H (panoramic) or its visible decomposition
+            dec = decompose_homography(Hm, cam1, cam2, p1.reshape(B, n, 2), p2.reshape(B, n, 2))
+            Rd = np.asarray(K.rotor_to_matrix(np.asarray(dec.rotors.components))).reshape(B, 4, 3, 3)
+            vd = np.asarray(dec.valid, bool).reshape(B, 4)
+            k = np.argmax(vd, -1)
+            Rk = np.take_along_axis(Rd, k[:, None, None, None], 1)[:, 0]
+            use = ~ok & ~pure & ~planar_amb & hok & vd.any(-1)
+            R = np.where(use[:, None, None], Rk, R)
+        ein = np.where((config == code["DEGENERATE"])[:, None], False, ein)
+    else:
+        fm = estimate_fundamental(p1, p2, ransac=opts)
+        F = np.asarray(fm.matrix).reshape(B, 3, 3)
+        ein = np.asarray(fm.inliers, bool).reshape(B, n)
+        fok = np.asarray(fm.success, bool).reshape(B)
+        E = np.zeros((B, 3, 3))
+        nE = ein.sum(-1)
+        h_dom = hok & (nH >= PLANAR_RATIO * np.maximum(nE, 1))
+        config = np.where(fok, code["UNCALIBRATED"], config)
+        config = np.where(h_dom | (~fok & hok), code["PLANAR_OR_PANORAMIC"], config)
+    comps = K.matrix_to_rotor(R)
+    shape = lambda a, tail=(): a.reshape(batch + tail)
+    return TwoViewGeometry(
+        config=out(shape(config)),
+        E=out(shape(E, (3, 3))),
+        F=out(shape(F, (3, 3))),
+        H=out(shape(Hm, (3, 3))),
+        inliers_epipolar=out(shape(ein, (n,))),
+        inliers_homography=out(shape(hin, (n,))),
+        num_inliers_epipolar=out(shape(ein.sum(-1).astype(np.int64))),
+        num_inliers_homography=out(shape(nH.astype(np.int64))),
+        rotor=out.rotor(shape(comps, (4,))),
+        translation=out(shape(t, (3,))),
+        pose_defined=out(shape(defined)),
+    )

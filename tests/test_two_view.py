@@ -247,7 +247,7 @@ def test_relative_pose_pure_rotation_fails_honestly():
     for r in (None, gv.RansacOptions(threshold=1.0)):
         est = gv.estimate_relative_pose(u1, u2, K, ransac=r)
         assert not est.success.any()
-        assert (est.status == Status.DEGENERATE).all()
+        assert (est.status == Status.PURE_ROTATION).all()
         assert np.isfinite(est.rotor.components).all() and np.isfinite(est.translation).all()
         # the rotation is still right
         assert rot_err_deg(est.rotor, R).max() < 0.3
