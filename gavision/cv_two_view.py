@@ -22,11 +22,10 @@ from typing import Any
 import numpy as np
 
 from .errors import OptionError, ShapeError
+from .status import Status
 from .robust import RansacOptions
 from .two_view import estimate_relative_pose
 from .camera import as_camera
-from .solvers.triangulate import midpoint, pose_from_essential
-from .solvers.triangulate import ray_depths
 from .two_view import estimate_homography
 from .rotor import Rotor
 from .two_view import decompose_homography
@@ -88,27 +87,45 @@ def _opts(threshold: float, prob: float, max_iters: int) -> RansacOptions:
                          min_iterations=min(100, int(max_iters)))
 
 
-def findEssentialMat(points1: Any, points2: Any, cameraMatrix: Any, method: int = RANSAC,
-                     prob: float = 0.999, threshold: float = 1.0, maxIters: int = 1000,
-                     mask: Any = None) -> tuple[np.ndarray, np.ndarray]:
-    """``cv2.findEssentialMat(points1, points2, cameraMatrix[, method[, prob[, threshold[,
-    maxIters[, mask]]]]]) -> retval, mask``: the essential matrix E (x2^T E x1 = 0 on
-    normalised points) by five-point RANSAC, (3, 3) float64 (unit Frobenius norm), and the
-    (N, 1) uint8 inlier mask.
+def _is_matrix3(x: Any) -> bool:
+    return x is not None and not np.isscalar(x) and np.shape(x) == (3, 3)
 
-    ``threshold`` is OpenCV's (pixels; here the Sampson error); ``method`` any of OpenCV's
-    robust flags. A failed estimate gives a zero E and a zero mask.
-    """
 
-    p1, p2 = _points(points1, "points1"), _points(points2, "points2")
-    K = _matrix(cameraMatrix, "cameraMatrix")
+def _focal_pp(focal: Any, pp: Any) -> np.ndarray:
+    """K = [[f, 0, ppx], [0, f, ppy], [0, 0, 1]] of OpenCV's ``focal=, pp=`` overloads."""
+    if np.ndim(focal) != 0:
+        raise OptionError(f"focal: expected a number, got shape {np.shape(focal)}")
+    f = float(focal)
+    c = np.asarray(pp, np.float64).reshape(-1)
+    if c.size != 2:
+        raise ShapeError(f"pp: expected a point (x, y), got shape {np.shape(pp)}")
+    if not (np.isfinite(f) and f != 0):
+        raise OptionError(f"focal: expected a finite non-zero focal length, got {focal!r}")
+    return np.array([[f, 0.0, c[0]], [0.0, f, c[1]], [0.0, 0.0, 1.0]])
+
+
+def _dist(d: Any, name: str) -> np.ndarray | None:
+    if d is None:
+        return None
+    a = np.asarray(d, np.float64).reshape(-1)
+    if a.size not in (0, 4, 5, 8, 12, 14):
+        raise ShapeError(f"{name}: expected 4, 5, 8, 12 or 14 distortion coefficients, got {a.size}")
+    return a if a.size else None
+
+
+def _essential(p1: np.ndarray, p2: np.ndarray, cam1: Any, cam2: Any, method: int, prob: float,
+               threshold: float, maxIters: int, mask: Any) -> tuple[np.ndarray, np.ndarray]:
     if method not in _ROBUST:
         raise OptionError(f"method: expected one of OpenCV's robust flags (RANSAC, LMEDS, USAC_*), got {method!r}")
+    if len(p1) != len(p2):
+        raise ShapeError(f"points1, points2: numbers of points differ ({len(p1)} vs {len(p2)})")
     keep = _mask_in(mask, len(p1))
     idx = np.arange(len(p1)) if keep is None else np.flatnonzero(keep)
-    est = estimate_relative_pose(p1[idx], p2[idx], K, ransac=_opts(threshold, prob, maxIters))
+    est = estimate_relative_pose(p1[idx], p2[idx], cam1, cam2, ransac=_opts(threshold, prob, maxIters))
     inl = np.zeros(len(p1), bool)
-    if bool(est.success):
+    # a planar scene with two visible decompositions (status DEGENERATE) still has the
+    # search's model: OpenCV returns its model there too
+    if bool(est.success) or (int(est.status) == int(Status.DEGENERATE) and np.linalg.norm(est.translation) > 0):
         inl[idx] = np.asarray(est.inliers)
         E = np.asarray(est.essential_matrix, np.float64)
         E = E / np.linalg.norm(E)
@@ -117,37 +134,171 @@ def findEssentialMat(points1: Any, points2: Any, cameraMatrix: Any, method: int 
     return E, _mask_out(inl)
 
 
-def recoverPose(E: Any, points1: Any, points2: Any, cameraMatrix: Any, R: Any = None,
-                t: Any = None, mask: Any = None) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
-    """``cv2.recoverPose(E, points1, points2, cameraMatrix[, R[, t[, mask]]]) -> retval, R, t,
-    mask``: the decomposition of E with the most (masked) points in front of both cameras.
+def findEssentialMat(points1: Any, points2: Any, *args: Any, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV 5's ``findEssentialMat`` overloads, E (x2^T E x1 = 0 on normalised points) by
+    five-point RANSAC: (3, 3) float64 with unit Frobenius norm, and the (N, 1) uint8 mask.
 
-    Returns the count of those points, R (3, 3) float64 (cam2_from_cam1), the unit t (3, 1)
-    and the (N, 1) uint8 mask (the input mask's value, or 255 without one, on the inliers in
-    front; 0 elsewhere, as OpenCV), with the points at a
-    triangulated distance beyond 50 (|t| = 1) excluded as OpenCV does.
+    * ``findEssentialMat(points1, points2, cameraMatrix[, method[, prob[, threshold[,
+      maxIters[, mask]]]]]) -> retval, mask``;
+    * ``findEssentialMat(points1, points2[, focal[, pp[, method[, prob[, threshold[,
+      maxIters[, mask]]]]]]])``: K = [[focal, 0, pp_x], [0, focal, pp_y], [0, 0, 1]]
+      (defaults focal = 1, pp = (0, 0), as OpenCV);
+    * ``findEssentialMat(points1, points2, cameraMatrix1, distCoeffs1, cameraMatrix2,
+      distCoeffs2[, method[, prob[, threshold[, mask]]]])``: two cameras with OpenCV
+      distortion; the points are undistorted and the threshold is the Sampson error in
+      pixels of the mean focal length.
+
+    ``threshold`` is OpenCV's (pixels; here the Sampson error); ``method`` any of OpenCV's
+    robust flags. A failed estimate gives a zero E and a zero mask; a planar scene whose
+    homography has two visible decompositions (gavision's ``DEGENERATE``) returns the
+    search's E, as OpenCV does.
     """
 
-    Em = _matrix(E, "E")
     p1, p2 = _points(points1, "points1"), _points(points2, "points2")
+    two = ("cameraMatrix1" in kwargs or "distCoeffs1" in kwargs
+           or (len(args) >= 4 and _is_matrix3(args[0]) and _is_matrix3(args[2])))
+    if two:
+        names = ("cameraMatrix1", "distCoeffs1", "cameraMatrix2", "distCoeffs2", "method", "prob",
+                 "threshold", "mask")
+        defaults = (None, None, None, None, RANSAC, 0.999, 1.0, None)
+        v = _bind(names, defaults, args, kwargs, "findEssentialMat")
+        cam1 = as_camera(_matrix(v["cameraMatrix1"], "cameraMatrix1"), _dist(v["distCoeffs1"], "distCoeffs1"))
+        cam2 = as_camera(_matrix(v["cameraMatrix2"], "cameraMatrix2"), _dist(v["distCoeffs2"], "distCoeffs2"))
+        return _essential(p1, p2, cam1, cam2, v["method"], v["prob"], v["threshold"], 1000, v["mask"])
+    if (args and np.ndim(args[0]) >= 2) or "cameraMatrix" in kwargs:
+        names = ("cameraMatrix", "method", "prob", "threshold", "maxIters", "mask")
+        defaults = (None, RANSAC, 0.999, 1.0, 1000, None)
+        v = _bind(names, defaults, args, kwargs, "findEssentialMat")
+        K = _matrix(v["cameraMatrix"], "cameraMatrix")
+    else:
+        names = ("focal", "pp", "method", "prob", "threshold", "maxIters", "mask")
+        defaults = (1.0, (0.0, 0.0), RANSAC, 0.999, 1.0, 1000, None)
+        v = _bind(names, defaults, args, kwargs, "findEssentialMat")
+        K = _focal_pp(v["focal"], v["pp"])
+    return _essential(p1, p2, K, None, v["method"], v["prob"], v["threshold"], v["maxIters"], v["mask"])
+
+
+def _bind(names: tuple, defaults: tuple, args: tuple, kwargs: dict, fn: str) -> dict:
+    """OpenCV-style positional-or-keyword binding of one overload's arguments."""
+    if len(args) > len(names):
+        raise OptionError(f"{fn}: at most {len(names)} arguments after the points, got {len(args)}")
+    v = dict(zip(names, defaults))
+    v.update(zip(names, args))
+    for k, x in kwargs.items():
+        if k not in v:
+            raise OptionError(f"{fn}: unknown argument {k!r} for this overload (expected one of {names})")
+        if names.index(k) < len(args):
+            raise OptionError(f"{fn}: argument {k!r} given twice")
+        v[k] = x
+    return v
+
+
+def _recover(Em: np.ndarray, x1: np.ndarray, x2: np.ndarray, mask: Any, dist: float
+             ) -> tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """recoverPose on normalised homogeneous points, OpenCV's rule: of the four (R, t) of
+    E = U diag(1, 1, 0) V^T ((R1, t), (R2, t), (R1, -t), (R2, -t)), the one with the most
+    masked points whose linear (DLT) triangulation has 0 < depth < dist in both cameras.
+    Returns (count, R, t (3, 1), mask (N, 1) uint8, good (N,), Q (4, N) homogeneous points)."""
+    n = len(x1)
+    keep = _mask_in(mask, n)
+    keep = np.ones(n, bool) if keep is None else keep
+    if not np.linalg.norm(Em) > 0:  # no essential matrix (a failed estimate): nothing in front
+        return 0, np.eye(3), np.zeros((3, 1)), np.zeros((n, 1), np.uint8), np.zeros(n, bool), np.zeros((4, n))
+    U, _, Vt = np.linalg.svd(Em)
+    U = U * np.sign(np.linalg.det(U))
+    Vt = Vt * np.sign(np.linalg.det(Vt))
+    W = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    R1, R2, u3 = U @ W @ Vt, U @ W.T @ Vt, U[:, 2]
+    P0 = np.concatenate([np.eye(3), np.zeros((3, 1))], 1)
+    best = None
+    for Rm, tv in ((R1, u3), (R2, u3), (R1, -u3), (R2, -u3)):
+        Q = triangulatePoints(P0, np.concatenate([Rm, tv.reshape(3, 1)], 1), x1[:, :2].T, x2[:, :2].T)
+        with np.errstate(all="ignore"):
+            X = Q[:3] / Q[3]
+        z2 = Rm[2] @ X + tv[2]
+        good = keep & (Q[2] * Q[3] > 0) & (X[2] < dist) & (z2 > 0) & (z2 < dist)
+        if best is None or good.sum() > best[0].sum():
+            best = (good, Rm, tv, Q)
+    good, Rm, tv, Q = best
+    if mask is None:
+        out = _mask_out(good, 255)
+    else:  # OpenCV keeps the caller's mask values on the points that pass
+        out = np.where(good, np.asarray(mask).reshape(-1), 0).astype(np.uint8).reshape(-1, 1)
+    return int(good.sum()), Rm, tv.reshape(3, 1).copy(), out, good, Q
+
+
+def recoverPose(*args: Any, **kwargs: Any) -> tuple:
+    """OpenCV 5's ``recoverPose`` overloads: the decomposition of E (cam2_from_cam1) with
+    the most (masked) points in front of both cameras.
+
+    * ``recoverPose(E, points1, points2, cameraMatrix[, R[, t[, mask]]]) -> retval, R, t, mask``;
+    * ``recoverPose(E, points1, points2[, R[, t[, focal[, pp[, mask]]]]])``: K from focal, pp;
+    * ``recoverPose(E, points1, points2, cameraMatrix, distanceThresh=d[, R[, t[, mask[,
+      triangulatedPoints]]]]) -> retval, R, t, mask, triangulatedPoints`` (4 x N float64
+      homogeneous points in camera 1, linear triangulation on the normalised points); as
+      with cv2, a lone positional fifth argument selects the first form, not this one;
+    * ``recoverPose(points1, points2, cameraMatrix1, distCoeffs1, cameraMatrix2, distCoeffs2[,
+      E[, R[, t[, method[, prob[, threshold[, mask]]]]]]]) -> retval, E, R, t, mask``: E by
+      :func:`findEssentialMat` (two cameras with distortion), then the decomposition.
+
+    retval counts the points in front of both cameras and closer than distanceThresh (50
+    in the overloads without it, in units of |t| = 1, as OpenCV) in both; R (3, 3) and the
+    unit t (3, 1) are float64; the (N, 1) uint8 mask holds the input mask's value (255
+    without one) on those points and 0 elsewhere, as OpenCV.
+    """
+    if not args:
+        raise OptionError("recoverPose: expected E, points1, points2, ... or points1, points2, cameraMatrix1, ...")
+    if not _is_matrix3(args[0]) and "E" not in kwargs:
+        # recoverPose(points1, points2, cameraMatrix1, distCoeffs1, cameraMatrix2, distCoeffs2, ...)
+        if len(args) < 2:
+            raise OptionError("recoverPose: expected points1, points2, cameraMatrix1, distCoeffs1, ...")
+        names = ("cameraMatrix1", "distCoeffs1", "cameraMatrix2", "distCoeffs2", "E", "R", "t", "method",
+                 "prob", "threshold", "mask")
+        defaults = (None, None, None, None, None, None, None, RANSAC, 0.999, 1.0, None)
+        v = _bind(names, defaults, args[2:], kwargs, "recoverPose")
+        p1, p2 = _points(args[0], "points1"), _points(args[1], "points2")
+        cam1 = as_camera(_matrix(v["cameraMatrix1"], "cameraMatrix1"), _dist(v["distCoeffs1"], "distCoeffs1"))
+        cam2 = as_camera(_matrix(v["cameraMatrix2"], "cameraMatrix2"), _dist(v["distCoeffs2"], "distCoeffs2"))
+        E, emask = _essential(p1, p2, cam1, cam2, v["method"], v["prob"], v["threshold"], 1000, v["mask"])
+        x1 = np.concatenate([np.asarray(cam1.undistort(p1)), np.ones((len(p1), 1))], -1)
+        x2 = np.concatenate([np.asarray(cam2.undistort(p2)), np.ones((len(p2), 1))], -1)
+        cnt, Rm, tv, out, _, _ = _recover(E, x1, x2, emask, 50.0)
+        return cnt, E, Rm, tv, out
+    names3 = ("E", "points1", "points2")
+    head = dict(zip(names3, args[:3]))
+    for k in names3:
+        if k in kwargs:
+            head[k] = kwargs.pop(k)
+    if len(head) < 3:
+        raise OptionError("recoverPose: expected E, points1, points2")
+    rest = args[3:]
+    Em = _matrix(head["E"], "E")
+    p1, p2 = _points(head["points1"], "points1"), _points(head["points2"], "points2")
     if len(p1) != len(p2):
         raise ShapeError(f"points1, points2: numbers of points differ ({len(p1)} vs {len(p2)})")
-    cam = as_camera(_matrix(cameraMatrix, "cameraMatrix"))
+    # as cv2's overload resolution: the distanceThresh form by keyword, or positionally
+    # only with more arguments than (cameraMatrix, R, t, mask)
+    with_thresh = "distanceThresh" in kwargs or len(rest) > 4
+    if with_thresh:
+        names = ("cameraMatrix", "distanceThresh", "R", "t", "mask", "triangulatedPoints")
+        v = _bind(names, (None, 50.0, None, None, None, None), rest, kwargs, "recoverPose")
+        K = _matrix(v["cameraMatrix"], "cameraMatrix")
+    elif (rest and np.ndim(rest[0]) >= 2 and "focal" not in kwargs and "pp" not in kwargs) or "cameraMatrix" in kwargs:
+        names = ("cameraMatrix", "R", "t", "mask")
+        v = _bind(names, (None, None, None, None), rest, kwargs, "recoverPose")
+        K = _matrix(v["cameraMatrix"], "cameraMatrix")
+    else:
+        names = ("R", "t", "focal", "pp", "mask")
+        v = _bind(names, (None, None, 1.0, (0.0, 0.0), None), rest, kwargs, "recoverPose")
+        K = _focal_pp(v["focal"], v["pp"])
+    cam = as_camera(K)
     x1 = np.concatenate([np.asarray(cam.undistort(p1)), np.ones((len(p1), 1))], -1)
     x2 = np.concatenate([np.asarray(cam.undistort(p2)), np.ones((len(p2), 1))], -1)
-    keep = _mask_in(mask, len(p1))
-    keep = np.ones(len(p1), bool) if keep is None else keep
-    w = keep
-    Rm, tv, _, depths = pose_from_essential(Em, x1[w], x2[w])
-
-    lam = ray_depths(Rm, tv, x1, x2)
-    X = midpoint(Rm, tv, x1, x2)
-    front = keep & (lam[:, 0] > 0) & (lam[:, 1] > 0) & (np.linalg.norm(X, axis=-1) < 50.0)
-    if mask is None:
-        out = _mask_out(front, 255)
-    else:  # OpenCV keeps the caller's mask values on the points that pass
-        out = np.where(front, np.asarray(mask).reshape(-1), 0).astype(np.uint8).reshape(-1, 1)
-    return int(front.sum()), Rm, tv.reshape(3, 1), out
+    dist = float(v["distanceThresh"]) if with_thresh else 50.0
+    cnt, Rm, tv, out, _, Q = _recover(Em, x1, x2, v["mask"], dist)
+    if with_thresh:
+        return cnt, Rm, tv, out, Q
+    return cnt, Rm, tv, out
 
 
 def findHomography(srcPoints: Any, dstPoints: Any, method: int = 0,

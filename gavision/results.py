@@ -39,13 +39,13 @@ __all__ = [
     "FundamentalEstimate",
     "HomographyDecomposition",
     "HomographyEstimate",
-    "RelativePoseEstimate",
-    "Triangulation",
-    "TwoViewGeometry",
     "RansacReport",
     "RansacResult",
+    "RelativePoseEstimate",
     "RigidEstimate",
     "RotationEstimate",
+    "Triangulation",
+    "TwoViewGeometry",
 ]
 
 
