@@ -57,6 +57,7 @@ from .colmap_two_view import (  # two-view front ends
     estimate_essential_matrix,
     estimate_fundamental_matrix,
     estimate_homography_matrix,
+    estimate_two_view_geometry,
 )
 
 Array = Any
@@ -75,6 +76,7 @@ __all__ = [
     "estimate_essential_matrix",
     "estimate_fundamental_matrix",
     "estimate_homography_matrix",
+    "estimate_two_view_geometry",
 ]
 
 _RANSAC_KEYS = {

@@ -25,9 +25,11 @@ from .rotor import Rotor
 from .two_view import estimate_relative_pose as _est
 from .two_view import estimate_fundamental
 from .two_view import estimate_homography
+from .two_view import CONFIGURATIONS
+from .two_view import estimate_two_view_geometry as _geometry
 
 __all__ = ["Rigid", "estimate_relative_pose", "estimate_essential_matrix",
-           "estimate_fundamental_matrix", "estimate_homography_matrix"]
+           "estimate_fundamental_matrix", "estimate_homography_matrix", "estimate_two_view_geometry"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,3 +121,55 @@ def estimate_homography_matrix(points2D1: Any, points2D2: Any, options: Any = No
     return {"H": np.asarray(est.matrix, np.float64), "num_inliers": int(est.num_inliers),
             "inlier_mask": np.asarray(est.inliers, bool), "success": bool(est.success),
             "status": int(est.status)}
+
+
+_CONFIG_NAMES = {v: k for k, v in CONFIGURATIONS.items()}
+
+
+def estimate_two_view_geometry(camera1: Any, points1: Any, camera2: Any, points2: Any,
+                               matches: Any = None, options: Any = None) -> dict[str, Any]:
+    """pycolmap's ``estimate_two_view_geometry(camera1, points1, camera2, points2, matches,
+    options)``: E, F and H with the configuration that holds
+    (:func:`gavision.estimate_two_view_geometry`).
+
+    Args:
+        camera1, camera2: cameras (``pycolmap.Camera``, :class:`gavision.Camera` or 3x3 K).
+        points1, points2: (N1, 2), (N2, 2) pixels.
+        matches: (M, 2) integer index pairs into points1 / points2 (None: row i with row i).
+        options: a ``pycolmap.TwoViewGeometryOptions`` (its ``ransac.max_error`` etc. are
+            read), a ``pycolmap.RANSACOptions``, a :class:`gavision.RansacOptions` or a dict;
+            default threshold 4 px (COLMAP's ``max_error``).
+
+    Returns:
+        ``{"config": int (pycolmap's TwoViewGeometryConfiguration value), "config_name",
+        "E", "F", "H", "cam2_from_cam1": Rigid (identity rotation / zero translation where
+        undefined), "inlier_matches": (K, 2) int64 (the epipolar inliers; the homography
+        inliers for PLANAR_OR_PANORAMIC), "pose_defined", "success"}``; ``success`` is False
+        for DEGENERATE (pycolmap then reports config DEGENERATE as well).
+    """
+    p1 = np.asarray(points1, np.float64)
+    p2 = np.asarray(points2, np.float64)
+    if matches is None:
+        m = np.stack([np.arange(len(p1)), np.arange(len(p1))], -1)
+        if len(p1) != len(p2):
+            raise OptionError(f"points1, points2: {len(p1)} vs {len(p2)} points need matches")
+    else:
+        m = np.asarray(matches).astype(np.int64).reshape(-1, 2)
+        if m.size and (m.min() < 0 or m[:, 0].max() >= len(p1) or m[:, 1].max() >= len(p2)):
+            raise OptionError("matches: index out of range of points1 / points2")
+    ransac = getattr(options, "ransac", options)
+    geo = _geometry(p1[m[:, 0]], p2[m[:, 1]], camera1, camera2, ransac=_options(ransac, 4.0))
+    code = int(geo.config)
+    inl = np.asarray(geo.inliers_homography if code == CONFIGURATIONS["PLANAR_OR_PANORAMIC"]
+                     else geo.inliers_epipolar, bool)
+    return {
+        "config": code,
+        "config_name": _CONFIG_NAMES[code],
+        "E": np.asarray(geo.E, np.float64),
+        "F": np.asarray(geo.F, np.float64),
+        "H": np.asarray(geo.H, np.float64),
+        "cam2_from_cam1": Rigid(Rotor(np.asarray(geo.rotor.components)), np.asarray(geo.translation)),
+        "inlier_matches": m[inl],
+        "pose_defined": bool(geo.pose_defined),
+        "success": code != CONFIGURATIONS["DEGENERATE"],
+    }

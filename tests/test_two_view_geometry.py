@@ -112,3 +112,25 @@ def test_batched_and_bad_input():
         gv.estimate_two_view_geometry(u1[..., :5, :], u2[..., :5, :], K)
     with pytest.raises(gv.OptionError):
         gv.estimate_two_view_geometry(u1, u2, None, K)
+
+
+@pytest.mark.parametrize("kind", ["general", "rotation", "planar"])
+def test_colmap_front_end_against_pycolmap(kind):
+    pycolmap = pytest.importorskip("pycolmap")
+    u1, u2, R, t = scene(7, baseline=0.0 if kind == "rotation" else 1.0, planar=kind == "planar", outliers=0.2)
+    cam = pycolmap.Camera(model="PINHOLE", width=640, height=480, params=[600.0, 600.0, 320.0, 240.0])
+    cam.has_prior_focal_length = True  # else pycolmap treats the pair as uncalibrated
+    ours = gv.colmap.estimate_two_view_geometry(cam, u1, cam, u2)
+    ident = np.stack([np.arange(120), np.arange(120)], -1).astype(np.uint32)
+    theirs = pycolmap.estimate_two_view_geometry(cam, u1, cam, u2, ident)
+    # pycolmap stops at PLANAR_OR_PANORAMIC with cameras; gavision tells the two apart
+    expected = {"general": C["CALIBRATED"], "rotation": C["PANORAMIC"], "planar": C["PLANAR"]}[kind]
+    assert ours["config"] == expected
+    assert int(theirs.config) == expected or (int(theirs.config) == C["PLANAR_OR_PANORAMIC"] and kind != "general")
+    assert ours["inlier_matches"].shape[1] == 2 and ours["E"].shape == (3, 3)
+    if kind != "planar" or ours["pose_defined"]:
+        assert rot_err_deg(ours["cam2_from_cam1"].rotor, R) < 1.5
+    # matches select the rows
+    m = np.stack([np.arange(120)[::-1], np.arange(120)[::-1]], -1)
+    again = gv.colmap.estimate_two_view_geometry(cam, u1, cam, u2, matches=m)
+    assert again["config"] == ours["config"]
