@@ -5,8 +5,10 @@ pycolmap (estimate_relative_pose, estimate_homography_matrix), PoseLib
 find_homography_dlt; no RANSAC, so only in the outlier-free cases).
 
 Cases (synthetic, K = [[500, 0, 320], [0, 520, 240]], N points in front of both cameras):
-noise 0.5 / 1 / 2 px; outliers 0-90 % at 0.5 px; a planar scene; a small baseline; and the
-real pair graf1 / graf3 (OpenCV sample data with its ground-truth homography H1to3p) matched
+noise 0.5 / 1 / 2 px; outliers 0-90 % at 0.5 px; N = 1000 at 50 % outliers; a planar scene; a
+pure rotation (baseline 0: the translation is undefined, an honest estimator reports failure
+with the right rotation); a small baseline; the 13 real chessboard stereo pairs of OpenCV's
+samples against stereoCalibrate; and the real pair graf1 / graf3 (OpenCV sample data with its ground-truth homography H1to3p) matched
 with SIFT and the ratio test. Every library gets the same points, the same threshold (2 sigma,
 at least 1 px) and the same cap on RANSAC iterations.
 
@@ -392,7 +394,23 @@ def run(ctx: Context) -> None:
     prob = make_pair(P, N, _seed(ctx, NAME, "small"), noise=0.5, outliers=0.25, baseline=0.25)
     _relpose_case(ctx, "relpose small baseline (0.25 / depth 6)", prob, 1.0, max_it,
                   {"P": P, "N": N, "noise_px": 0.5, "outliers": 0.25, "baseline": 0.25, "threshold_px": 1.0})
+    # the hard regimes the two-view issue targets: N = 1000 at 50 % outliers (time), a pure
+    # rotation (no translation: an honest answer reports failure with the right rotation)
+    P1k = c.pick(tiny=1, quick=3, full=10)
+    prob = make_pair(P1k, 1000, _seed(ctx, NAME, "n1000"), noise=0.5, outliers=0.5)
+    _relpose_case(ctx, "relpose N=1000 outliers 50%", prob, 1.0, max_it,
+                  {"P": P1k, "N": 1000, "noise_px": 0.5, "outliers": 0.5, "threshold_px": 1.0})
+    prob = make_pair(P, N, _seed(ctx, NAME, "rot"), noise=0.5, outliers=0.25, baseline=0.0)
+    _relpose_case(ctx, "relpose pure rotation (baseline 0)", prob, 1.0, max_it,
+                  {"P": P, "N": N, "noise_px": 0.5, "outliers": 0.25, "baseline": 0.0, "threshold_px": 1.0})
+    guarded(ctx, f"{NAME}/chessboard stereo", lambda: _chessboard_case(ctx, max_it))
     # homographies on planar scenes
+    prob = make_pair(P1k, 1000, _seed(ctx, NAME, "H1000"), noise=0.5, outliers=0.5, planar=True)
+    import gavision as gv
+
+    Hgt = np.asarray(gv.estimate_homography(prob["c1"], prob["c2"], refine=False).matrix)
+    _homography_case(ctx, "homography N=1000 outliers 50%", prob["u1"], prob["u2"], Hgt, prob["c1"], 2.0,
+                     max_it, {"P": P1k, "N": 1000, "noise_px": 0.5, "outliers": 0.5, "threshold_px": 2.0})
     for o in c.pick(tiny=[0.3], quick=[0.0, 0.3, 0.6], full=[0.0, 0.3, 0.6, 0.8]):
         prob = make_pair(P, N, _seed(ctx, NAME, "H", o), noise=0.5, outliers=o, planar=True)
         import gavision as gv
@@ -412,6 +430,55 @@ def run(ctx: Context) -> None:
                          2.0, max_it, {"N": int(len(p1)), "threshold_px": 2.0}, kornia=False)
 
     guarded(ctx, f"{NAME}/graf1-graf3", real)
+
+
+# ---------------------------------------------------------------------- real stereo pairs
+OPENCV_DATA = Path("/usr/share/doc/opencv-doc/examples/data")
+
+
+def _chessboard_case(ctx: Context, max_it: int) -> None:
+    """The 13 chessboard stereo pairs of OpenCV's samples (left/rightNN.jpg, 9 x 6 corners):
+    each camera calibrated by cv2.calibrateCamera, the rig's rotation by stereoCalibrate
+    (the reference); the corners are undistorted and re-projected through the suite's K so
+    that every library sees the same pinhole problem."""
+    import cv2
+
+    if not (OPENCV_DATA / "left01.jpg").exists():
+        ctx.skip(f"{NAME}/chessboard stereo", f"opencv-doc data not found under {OPENCV_DATA}")
+        return
+    obj = np.zeros((54, 3), np.float32)
+    obj[:, :2] = np.mgrid[0:9, 0:6].T.reshape(-1, 2) * 25.0
+    L, Rr, size = [], [], None
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-3)
+    for k in range(1, 15):
+        got = []
+        for side in ("left", "right"):
+            img = cv2.imread(str(OPENCV_DATA / f"{side}{k:02d}.jpg"), cv2.IMREAD_GRAYSCALE)
+            ok, cc = (False, None) if img is None else cv2.findChessboardCorners(img, (9, 6))
+            if not ok:
+                break
+            got.append(cv2.cornerSubPix(img, cc, (11, 11), (-1, -1), crit))
+            size = img.shape[::-1]
+        if len(got) == 2:
+            L.append(got[0])
+            Rr.append(got[1])
+    objs = [obj] * len(L)
+    _, K1, d1, _, _ = cv2.calibrateCamera(objs, L, size, None, None)
+    _, K2, d2, _, _ = cv2.calibrateCamera(objs, Rr, size, None, None)
+    out = cv2.stereoCalibrate(objs, L, Rr, K1, d1, K2, d2, size, flags=cv2.CALIB_FIX_INTRINSIC)
+    Rrig, trig = out[5], out[6].reshape(3)
+
+    def reproject(c, Kc, dc):
+        x = cv2.undistortPoints(c, Kc, dc).reshape(-1, 2)
+        return x * [K[0, 0], K[1, 1]] + K[:2, 2]
+
+    u1 = np.stack([reproject(c, K1, d1) for c in L])
+    u2 = np.stack([reproject(c, K2, d2) for c in Rr])
+    P = len(L)
+    prob = {"u1": u1, "u2": u2, "R": np.repeat(Rrig[None], P, 0),
+            "t": np.repeat((trig / np.linalg.norm(trig))[None], P, 0)}
+    _relpose_case(ctx, f"relpose real chessboard stereo ({P} pairs, vs stereoCalibrate)", prob, 1.0, max_it,
+                  {"P": P, "N": 54, "threshold_px": 1.0, "real": True})
 
 
 # ------------------------------------------------------------------------------ table helper
