@@ -30,3 +30,16 @@ def test_relpose_and_homography_cases_record_every_library():
     acc = suite._relpose_accuracy(np.broadcast_to(np.eye(3), (2, 3, 3)), prob["t"] * -1, np.ones(2, bool),
                                   np.zeros(2), prob)
     assert acc["success_rate"] == 0.0 and acc["false_success_rate"] == 1.0
+
+
+def test_chessboard_stereo_case_against_stereo_calibrate():
+    import pytest
+
+    pytest.importorskip("cv2")
+    if not (suite.OPENCV_DATA / "left01.jpg").exists():
+        pytest.skip("opencv-doc sample data not installed")
+    ctx = harness.Context(harness.Config.for_mode("tiny"), quiet=True)
+    suite._chessboard_case(ctx, 200)
+    g = [r for r in ctx.records if r["library"] == "gavision" and "chessboard" in r["case"]]
+    assert g and g[0]["accuracy"]["rot_err_deg_median"] < 0.5
+    assert g[0]["problems_per_call"] >= 10

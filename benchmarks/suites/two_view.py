@@ -410,7 +410,7 @@ def run(ctx: Context) -> None:
 
     Hgt = np.asarray(gv.estimate_homography(prob["c1"], prob["c2"], refine=False).matrix)
     _homography_case(ctx, "homography N=1000 outliers 50%", prob["u1"], prob["u2"], Hgt, prob["c1"], 2.0,
-                     max_it, {"P": P1k, "N": 1000, "noise_px": 0.5, "outliers": 0.5, "threshold_px": 2.0})
+                     max_it, {"P": P1k, "N": 1000, "noise_px": 0.5, "outliers": 0.5, "threshold_px": 2.0}, kornia=False)
     for o in c.pick(tiny=[0.3], quick=[0.0, 0.3, 0.6], full=[0.0, 0.3, 0.6, 0.8]):
         prob = make_pair(P, N, _seed(ctx, NAME, "H", o), noise=0.5, outliers=o, planar=True)
         import gavision as gv
