@@ -200,13 +200,12 @@ inline Similarity2 hartley(const T* p, const double* w, std::ptrdiff_t n, std::p
 }
 
 // ---------------------------------------------------------------------------------------
-// Real roots of a polynomial c[0] + c[1] x + ... + c[D] x^D (D <= 10) by the derivative
-// cascade: the real roots of p^(k) split the line into intervals where p^(k-1) is monotone,
-// so each sign change there holds exactly one root, found by safeguarded Newton (bisection
-// whenever Newton leaves the bracket). Roots of even multiplicity (no sign change) are not
-// reported; the search interval is Fujiwara's bound 2 max |c_{D-i} / c_D|^(1/i). Returns the number
-// of roots written to `roots` (ascending). The derivatives' roots (interval ends only) are
-// found to 1e-11 relative, p's to 1e-15.
+// Real roots of a polynomial c[0] + c[1] x + ... + c[D] x^D (D <= 10): Sturm's theorem
+// (the number of sign changes of the Sturm sequence p, p', -rem(., .), ... drops by the
+// number of distinct real roots across an interval) isolates each root by bisection of
+// Fujiwara's bound [-B, B], B = 2 max |c_{D-i} / c_D|^(1/i); safeguarded Newton then
+// converges inside each isolating interval. A cluster of roots closer than rounding comes
+// out once. Returns the number of roots written to `roots` (ascending).
 inline double poly_eval(const double* c, int d, double x) {
   double v = c[d];
   for (int i = d - 1; i >= 0; --i) v = v * x + c[i];
@@ -247,53 +246,87 @@ inline double bracket_root(const double* c, const double* dc, int d, double lo, 
 
 inline int real_roots(const double* coef, int D, double* roots) {
   constexpr int MD = 10;
-  double c[MD + 1][MD + 1];  // c[k]: coefficients of p^(k) / k!-like scaled derivative
   while (D > 0 && coef[D] == 0.0) --D;
-  if (D <= 0) return 0;
+  if (D <= 0 || D > MD) return 0;
   double bound = 0.0;  // Fujiwara: every root within 2 max_i |c_{D-i} / c_D|^(1/i)
   for (int i = 1; i <= D; ++i) bound = std::fmax(bound, std::pow(std::fabs(coef[D - i] / coef[D]), 1.0 / i));
   bound = 2.0 * bound * (1.0 + 1e-12) + 1e-300;
   if (!std::isfinite(bound)) return 0;
-  for (int i = 0; i <= D; ++i) c[0][i] = coef[i] / coef[D];
-  for (int k = 1; k < D; ++k)  // derivative (scaled by 1 / (D - k + 1), sign kept)
-    for (int i = 0; i <= D - k; ++i) c[k][i] = c[k - 1][i + 1] * double(i + 1) / double(D - k + 1);
-  double r[MD + 2];
-  int nr = 0;
-  // p^(D-1) is linear: one root
-  {
-    const double* l = c[D - 1];
-    r[0] = -l[0] / l[1];
-    nr = 1;
-  }
-  for (int k = D - 2; k >= 0; --k) {
-    const int d = D - k;
-    double dc[MD + 1];
-    for (int i = 0; i < d; ++i) dc[i] = c[k][i + 1] * double(i + 1);
-    double pts[MD + 3];
-    int np = 0;
-    pts[np++] = -bound;
-    for (int i = 0; i < nr; ++i) pts[np++] = std::fmin(bound, std::fmax(-bound, r[i]));
-    pts[np++] = bound;
-    int nn = 0;
-    double out[MD + 2];
-    double flo = poly_eval(c[k], d, pts[0]);
-    for (int i = 0; i + 1 < np; ++i) {
-      double fhi = poly_eval(c[k], d, pts[i + 1]);
-      if (flo == 0.0) {
-        if (nn == 0 || out[nn - 1] != pts[i]) out[nn++] = pts[i];
-      } else if ((flo < 0) != (fhi < 0) && fhi != 0.0) {
-        // outside the derivative's roots p^(k) is monotone and convex (Gauss-Lucas): Newton
-        // from the outer end converges monotonically; inner intervals start at the midpoint
-        const double x0 = i == 0 && np > 2 ? pts[0] : (i + 2 == np && np > 2 ? pts[np - 1] : 0.5 * (pts[i] + pts[i + 1]));
-        out[nn++] = bracket_root(c[k], dc, d, pts[i], pts[i + 1], flo, k == 0 ? 1e-15 : 1e-11, x0);
-      }
-      flo = fhi;
+  // Sturm sequence s_0 = p, s_1 = p', s_{k+1} = -rem(s_{k-1}, s_k), each scaled to a unit
+  // leading coefficient (positive scaling keeps the sign changes)
+  double S[MD + 1][MD + 1];
+  int deg[MD + 1];
+  for (int i = 0; i <= D; ++i) S[0][i] = coef[i] / std::fabs(coef[D]);
+  deg[0] = D;
+  for (int i = 0; i < D; ++i) S[1][i] = S[0][i + 1] * double(i + 1) / double(D);
+  deg[1] = D - 1;
+  int m = 2;
+  for (; m <= D; ++m) {
+    double r[MD + 1];
+    const int da = deg[m - 2], db = deg[m - 1];
+    for (int i = 0; i <= da; ++i) r[i] = S[m - 2][i];
+    const double* q = S[m - 1];
+    for (int k = da - db; k >= 0; --k) {  // r <- r - (r_top / q_top) x^k q
+      const double f = r[k + db] / q[db];
+      for (int i = 0; i <= db; ++i) r[k + i] -= f * q[i];
+      r[k + db] = 0.0;
     }
-    if (flo == 0.0 && (nn == 0 || out[nn - 1] != pts[np - 1])) out[nn++] = pts[np - 1];
-    nr = nn;
-    for (int i = 0; i < nr; ++i) r[i] = out[i];
+    int dr = db - 1;
+    double mx = 0.0;
+    for (int i = 0; i <= dr; ++i) mx = std::fmax(mx, std::fabs(r[i]));
+    double sc = 0.0;
+    for (int i = 0; i <= db; ++i) sc = std::fmax(sc, std::fabs(q[i]));
+    while (dr > 0 && std::fabs(r[dr]) <= 1e-14 * sc) --dr;
+    if (!(mx > 1e-14 * sc)) break;  // a common factor (multiple root): stop the sequence
+    const double lead = std::fabs(r[dr]) > 0 ? std::fabs(r[dr]) : mx;
+    for (int i = 0; i <= dr; ++i) S[m][i] = -r[i] / lead;
+    deg[m] = dr;
+    if (dr == 0) { ++m; break; }
   }
-  for (int i = 0; i < nr; ++i) roots[i] = r[i];
+  const int ns = m;
+  auto changes = [&](double x) {
+    int c = 0;
+    double prev = 0.0;
+    for (int k = 0; k < ns; ++k) {
+      double v = poly_eval(S[k], deg[k], x);
+      if (v == 0.0) continue;
+      if (prev != 0.0 && ((v < 0) != (prev < 0))) ++c;
+      prev = v;
+    }
+    return c;
+  };
+  double dc[MD + 1];
+  for (int i = 0; i < D; ++i) dc[i] = S[0][i + 1] * double(i + 1);
+  struct Iv { double lo, hi; int clo, chi, depth; };
+  Iv stack[64];
+  int top = 0, nr = 0;
+  stack[top++] = {-bound, bound, changes(-bound), changes(bound), 0};
+  while (top > 0 && nr < MD) {
+    Iv iv = stack[--top];
+    const int cnt = iv.clo - iv.chi;
+    if (cnt <= 0) continue;
+    if (cnt == 1) {
+      const double flo = poly_eval(S[0], D, iv.lo), fhi = poly_eval(S[0], D, iv.hi);
+      if (flo == 0.0) { roots[nr++] = iv.lo; continue; }
+      if ((flo < 0) != (fhi < 0)) {
+        const double x0 = 0.5 * (iv.lo + iv.hi);
+        roots[nr++] = bracket_root(S[0], dc, D, iv.lo, iv.hi, flo, 1e-15, x0);
+        continue;
+      }
+    }
+    const double mid = 0.5 * (iv.lo + iv.hi);
+    if (iv.depth >= 60 || !(mid > iv.lo && mid < iv.hi)) {  // a cluster narrower than rounding
+      roots[nr++] = mid;
+      continue;
+    }
+    const int cm = changes(mid);
+    if (top + 2 > 64) continue;
+    stack[top++] = {mid, iv.hi, cm, iv.chi, iv.depth + 1};
+    stack[top++] = {iv.lo, mid, iv.clo, cm, iv.depth + 1};
+  }
+  // ascending order
+  for (int i = 1; i < nr; ++i)
+    for (int j = i; j > 0 && roots[j] < roots[j - 1]; --j) { double t = roots[j]; roots[j] = roots[j - 1]; roots[j - 1] = t; }
   return nr;
 }
 
