@@ -91,6 +91,17 @@ def _dir_deg(ta: np.ndarray, tb: np.ndarray) -> np.ndarray:
     return np.where(n > 0, np.degrees(np.arccos(np.clip(c, -1.0, 1.0))), 180.0)
 
 
+def _warm_up() -> None:
+    """One small untimed two-view call first: gavision's lazy imports and the native module
+    load once per process (the peers' medians over their per-problem calls exclude theirs)."""
+    import gavision as gv
+
+    w = make_pair(1, 30, 0, noise=0.5)
+    opts = gv.RansacOptions(threshold=1.0, max_iterations=50, min_iterations=10)
+    gv.estimate_relative_pose(w["u1"], w["u2"], K, ransac=opts)
+    gv.estimate_homography(w["u1"], w["u2"], ransac=opts)
+
+
 # ---------------------------------------------------------------------- relative pose methods
 def _gv_relpose(prob: dict, tau: float, max_it: int) -> Callable[[], tuple]:
     import gavision as gv
@@ -188,6 +199,7 @@ def _relpose_case(ctx: Context, case: str, prob: dict, tau: float, max_it: int, 
     def gv_go() -> None:
         ctx.tick(f"{label}: gavision")
         run = _gv_relpose(prob, tau, max_it)
+        _warm_up()
         t0 = time.perf_counter()
         R, t, rep, ninl = run()
         dt = time.perf_counter() - t0
@@ -323,6 +335,7 @@ def _homography_case(ctx: Context, case: str, u1: np.ndarray, u2: np.ndarray, Hg
     def gv_go() -> None:
         ctx.tick(f"{label}: gavision")
         opts = gv.RansacOptions(threshold=tau, max_iterations=max_it, seed=0)
+        _warm_up()
         t0 = time.perf_counter()
         est = gv.estimate_homography(u1, u2, ransac=opts)
         dt = time.perf_counter() - t0
