@@ -66,6 +66,12 @@ _LAZY: dict[str, str] = {
     "estimate_absolute_pose": "absolute_pose",
     "refine_absolute_pose": "absolute_pose",
     "AbsolutePoseEstimate": "absolute_pose",
+    # rigs and unknown focal length
+    "Rig": "generalized",
+    "estimate_generalized_absolute_pose": "generalized",
+    "estimate_absolute_pose_focal": "generalized",
+    "GeneralizedAbsolutePoseEstimate": "results",
+    "FocalPoseEstimate": "results",
     # two-view
     "estimate_relative_pose": "two_view",
     "refine_relative_pose": "two_view",
@@ -89,6 +95,15 @@ _LAZY: dict[str, str] = {
     "get_num_threads": "_native",
     # ragged batches
     "pad_batch": "batching",
+    # motors (projective GA Cl(3,0,1)), lines and planes, estimation from mixed primitives
+    "Motor": "motor",
+    "MotorSpline": "motor",
+    "sclerp": "motor",
+    "Line": "primitives",
+    "Plane": "primitives",
+    "estimate_motor": "motor_estimation",
+    "refine_point_to_plane": "motor_estimation",
+    "MotorEstimate": "results",
 }
 # front-end submodules reachable as attributes (gv.cv.solvePnP) without an explicit import
 _SUBMODULES = ("cv", "colmap")
@@ -139,6 +154,11 @@ __all__ = [
     "estimate_absolute_pose",
     "refine_absolute_pose",
     "AbsolutePoseEstimate",
+    "Rig",
+    "estimate_generalized_absolute_pose",
+    "estimate_absolute_pose_focal",
+    "GeneralizedAbsolutePoseEstimate",
+    "FocalPoseEstimate",
     "ransac",
     "RansacOptions",
     "RansacReport",
@@ -158,6 +178,14 @@ __all__ = [
     "Triangulation",
     "estimate_two_view_geometry",
     "TwoViewGeometry",
+    "Motor",
+    "MotorSpline",
+    "sclerp",
+    "Line",
+    "Plane",
+    "estimate_motor",
+    "refine_point_to_plane",
+    "MotorEstimate",
 ]
 
 
@@ -181,6 +209,8 @@ if TYPE_CHECKING:  # pragma: no cover
     from .algebra import GradeError, I, Multivector, e1, e2, e3, e12, e23, e31, reflect
     from .pose import Pose, Similarity
     from .camera import Camera, as_camera
+    from .generalized import Rig, estimate_absolute_pose_focal, estimate_generalized_absolute_pose
+    from .results import FocalPoseEstimate, GeneralizedAbsolutePoseEstimate
     from .integrate import (
         FrenetFrame,
         RotorTrajectory,
@@ -188,6 +218,10 @@ if TYPE_CHECKING:  # pragma: no cover
         integrate_angular_velocity,
         integrate_rotor_ode,
     )
+    from .motor import Motor, MotorSpline, sclerp
+    from .motor_estimation import estimate_motor, refine_point_to_plane
+    from .primitives import Line, Plane
+    from .results import MotorEstimate
     from .interpolate import PoseSpline, RotorSpline, Slerp, lie_path, midpoint, slerp
     from .registration import (
         RigidEstimate,

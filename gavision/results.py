@@ -21,12 +21,14 @@ This module imports only the rotor value type and the backend plumbing, so every
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ._backend import as_floats, check_last_dim, is_torch
+from .errors import ShapeError
 from .kernels.rigid import rigid_transform
 from .pose import Pose, Similarity
 from .rotor import Rotor
@@ -36,9 +38,14 @@ Model = Any
 
 __all__ = [
     "AbsolutePoseEstimate",
+    "BatchResult",
+    "FocalPoseEstimate",
     "FundamentalEstimate",
+    "GeneralizedAbsolutePoseEstimate",
     "HomographyDecomposition",
     "HomographyEstimate",
+    "MotorEstimate",
+    "PrimitiveArrays",
     "RansacReport",
     "RansacResult",
     "RelativePoseEstimate",
@@ -57,8 +64,132 @@ def _zeros_like(x: Array) -> Array:
     return np.zeros_like(x) if np.ndim(x) else np.float64(0.0)
 
 
+def _to_numpy(x: Any) -> Any:
+    if is_torch(x):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def _index_value(value: Any, index: Any) -> Any:
+    """One field indexed on its leading (batch) axes: arrays, rotors, nested results,
+    tuples / dicts of those (model pytrees); ``None`` and plain scalars pass through."""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, BatchResult):
+        return value[index]
+    if isinstance(value, Rotor):
+        return value[index]
+    if isinstance(value, tuple):
+        return tuple(_index_value(v, index) for v in value)
+    if isinstance(value, dict):
+        return {k: _index_value(v, index) for k, v in value.items()}
+    return value[index]
+
+
+def _export_value(name: str, value: Any, out: dict[str, Any]) -> None:
+    if value is None:
+        return
+    if isinstance(value, BatchResult):
+        for k, v in value.to_dict().items():
+            out[f"{name}.{k}"] = v
+    elif isinstance(value, Rotor):
+        out[name] = _to_numpy(value.components)
+    elif isinstance(value, tuple):
+        for i, v in enumerate(value):
+            _export_value(f"{name}.{i}", v, out)
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            _export_value(f"{name}.{k}", v, out)
+    else:
+        out[name] = _to_numpy(value)
+
+
+class BatchResult:
+    """What every result of a batch of problems can do (base of all result types).
+
+    A result holds one entry per problem on the leading batch axes ``(...)`` of each
+    field (per-point fields are ``(..., N)``, vectors ``(..., 3)``, rotors batch (...)).
+
+    * ``est.shape``: the batch shape; ``len(est)``: its first axis (``TypeError`` for a
+      single problem, as numpy's 0-d arrays);
+    * ``est[i]``, ``est[2:5]``, ``est[mask]`` (a bool array of the batch shape),
+      ``est[[0, 3]]``: the same result type holding the chosen problems (every field
+      indexed on its batch axes, nested reports too);
+    * ``for e in est``: the problems of the first axis, one result each;
+    * ``est.to_dict()``: ``{field: numpy array}`` (rotors as their (..., 4) components,
+      nested reports as ``"ransac_report.score"`` ...), ``None`` fields left out;
+      ``est.to_dict(flat=True)`` for a 1-D batch gives one column of length B per
+      scalar, ``name[j]`` columns for trailing axes: ``pandas.DataFrame(est.to_dict(
+      flat=True))`` has one row per problem.
+
+    Examples
+    --------
+    >>> import numpy as np, gavision as gv
+    >>> rng = np.random.default_rng(0)
+    >>> src = rng.normal(size=(5, 10, 3))
+    >>> est = gv.estimate_rigid(src, src + 1.0)
+    >>> len(est), est.shape, est[0].shape, len(est[est.success])
+    (5, (5,), (), 5)
+    >>> sorted(est.to_dict(flat=True))[:3]
+    ['conditioning', 'inliers[0]', 'inliers[1]']
+    """
+
+    #: the field whose shape is the batch shape (every result has ``success`` or sets it)
+    _batch_field = "success"
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Batch shape ``(...)`` of the problems."""
+        return tuple(np.shape(_to_numpy(getattr(self, self._batch_field))))
+
+    def __len__(self) -> int:
+        shp = self.shape
+        if not shp:
+            raise TypeError(f"a single {type(self).__name__} (batch shape ()) has no len()")
+        return int(shp[0])
+
+    def __getitem__(self, index: Any) -> Any:
+        if not self.shape:
+            raise TypeError(f"a single {type(self).__name__} (batch shape ()) is not subscriptable")
+        if is_torch(getattr(self, self._batch_field)) and isinstance(index, np.ndarray):
+            import torch
+
+            index = torch.as_tensor(index, device=getattr(self, self._batch_field).device)
+        values = {f.name: _index_value(getattr(self, f.name), index)
+                  for f in dataclasses.fields(self) if f.init}
+        return type(self)(**values)
+
+    def __iter__(self) -> Any:
+        for i in range(len(self)):
+            yield self[i]
+
+    def to_dict(self, flat: bool = False) -> dict[str, Any]:
+        """The fields as numpy arrays (see the class docstring); ``flat=True`` needs a
+        1-D batch and splits trailing axes into ``name[j]`` columns of length B."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            _export_value(f.name, getattr(self, f.name), out)
+        if not flat:
+            return out
+        if len(self.shape) != 1:
+            raise ShapeError(
+                f"to_dict(flat=True): needs a 1-D batch, got batch shape {self.shape} "
+                "(index or reshape the problems first)"
+            )
+        b = self.shape[0]
+        cols: dict[str, Any] = {}
+        for k, v in out.items():
+            v = np.asarray(v).reshape(b, -1) if np.ndim(v) else np.full((b, 1), v)
+            if v.shape[1] == 1:
+                cols[k] = v[:, 0]
+            else:
+                for j in range(v.shape[1]):
+                    cols[f"{k}[{j}]"] = v[:, j]
+        return cols
+
+
 @dataclass(frozen=True, eq=False)
-class RansacReport:
+class RansacReport(BatchResult):
     """Diagnostics of one RANSAC run (batch shape ``(...)`` of the problems).
 
     Attributes:
@@ -74,6 +205,8 @@ class RansacReport:
             it is the best RANSAC / LO model (refinement off, not finite, or worse).
     """
 
+    _batch_field = "score"
+
     score: Array
     chance_rate: Array
     num_local_optimization_steps: Array
@@ -82,7 +215,7 @@ class RansacReport:
 
 
 @dataclass(frozen=True, eq=False)
-class RansacResult:
+class RansacResult(BatchResult):
     """Result of :func:`gavision.robust.ransac`, batch shape ``(...)`` of the data.
 
     Attributes:
@@ -126,7 +259,7 @@ class RansacResult:
 
 
 @dataclass(frozen=True, eq=False)
-class RotationEstimate:
+class RotationEstimate(BatchResult):
     """Result of :func:`gavision.estimate_rotation` (batch shape ``(...)``).
 
     Attributes:
@@ -210,7 +343,7 @@ class RigidEstimate(RotationEstimate):
 
 
 @dataclass(frozen=True, eq=False)
-class AbsolutePoseEstimate:
+class AbsolutePoseEstimate(BatchResult):
     """Result of :func:`gavision.estimate_absolute_pose` /
     :func:`gavision.refine_absolute_pose` (batch (...)).
 
@@ -265,7 +398,105 @@ class AbsolutePoseEstimate:
 
 
 @dataclass(frozen=True, eq=False)
-class RelativePoseEstimate:
+class PrimitiveArrays:
+    """Per-correspondence arrays of a motor problem, one entry per primitive kind.
+
+    Attributes:
+        points, lines, planes, point_to_plane: (..., N_kind) arrays (shape (..., 0) for
+            a kind that was not given).
+    """
+
+    points: Array
+    lines: Array
+    planes: Array
+    point_to_plane: Array
+
+
+@dataclass(frozen=True, eq=False)
+class MotorEstimate:
+    """Result of :func:`gavision.estimate_motor` (batch shape ``(...)``).
+
+    Attributes:
+        motor: :class:`~gavision.Motor` of batch (...), tgt_from_src (dst ~ M src M~).
+        rotor: its :class:`Rotor` (scalar >= 0); translation: (..., 3) t, so that
+            points map as R x R~ + t.
+        cost: (...) the final weighted geometric cost sum_k w_k |r_k|^2 (the robust
+            weights included), see :func:`gavision.estimate_motor` for r_k.
+        rmse: (...) sqrt(cost / sum_k w_k).
+        success: (...) bool, ``status == Status.OK``; status: (...) int64 codes.
+        conditioning: (...) smallest / largest eigenvalue of the Jacobi-scaled
+            Gauss-Newton information matrix at the solution, in [0, 1] (0: a direction
+            of motion the data do not determine, status DEGENERATE).
+        weights: :class:`PrimitiveArrays` of the final weights (prior x robust x inlier).
+        inliers: :class:`PrimitiveArrays` of bool masks (weight > 0 and residual within
+            the RANSAC threshold, or 3 loss_scale for a robust loss, else weight > 0).
+        num_inliers: (...) int64, inliers over all kinds.
+        num_iterations: (...) int64, Gauss-Newton iterations (hypotheses drawn with
+            ``ransac=``).
+        ransac_report: :class:`RansacReport` with ``ransac=``, else ``None``.
+    """
+
+    motor: Any
+    rotor: Rotor
+    translation: Array
+    cost: Array
+    rmse: Array
+    success: Array
+    status: Array
+    conditioning: Array
+    weights: PrimitiveArrays
+    inliers: PrimitiveArrays
+    num_inliers: Array
+    num_iterations: Array
+    ransac_report: RansacReport | None = field(default=None, kw_only=True)
+
+    @property
+    def pose(self) -> Pose:
+        """The same map as a :class:`~gavision.Pose`."""
+        return Pose(self.rotor, self.translation)
+
+
+@dataclass(frozen=True, eq=False)
+class GeneralizedAbsolutePoseEstimate(AbsolutePoseEstimate):
+    """Result of :func:`gavision.estimate_generalized_absolute_pose`: the fields of
+    :class:`AbsolutePoseEstimate` for the rig's pose, ``rotor`` / ``translation`` being
+    rig_from_world (x_rig = R X R~ + t), and
+
+    Attributes:
+        covariance: (6, 6) covariance of the pose over (d theta, d t): the rotation
+            perturbed on the left, R <- exp(d theta) R (d theta a rotation vector, radians),
+            the translation in world units; sigma^2 (J^T J)^-1 at the optimum over the
+            inliers, sigma^2 = sum r^2 / (2 n - 6) (pixels^2). Zeros where undefined
+            (failure, 2 n <= 6).
+    """
+
+    covariance: Array = field(default=None, kw_only=True)
+
+    @property
+    def rig_from_world(self) -> Pose:
+        """The rig's pose as a :class:`~gavision.Pose`: x_rig = R X R~ + t."""
+        return Pose.from_estimate(self)
+
+
+@dataclass(frozen=True, eq=False)
+class FocalPoseEstimate(AbsolutePoseEstimate):
+    """Result of :func:`gavision.estimate_absolute_pose_focal`: the fields of
+    :class:`AbsolutePoseEstimate` (cam_from_world) and
+
+    Attributes:
+        focal: () focal length in pixels (square pixels, the given principal point).
+        covariance: (6, 6) covariance of the pose over (d theta, d t) (as
+            :class:`GeneralizedAbsolutePoseEstimate`), the focal marginalised out.
+        focal_variance: () variance of the focal (pixels^2).
+    """
+
+    covariance: Array = field(default=None, kw_only=True)
+    focal: Array = field(default=None, kw_only=True)
+    focal_variance: Array = field(default=None, kw_only=True)
+
+
+@dataclass(frozen=True, eq=False)
+class RelativePoseEstimate(BatchResult):
     """Result of :func:`estimate_relative_pose` (batch shape (...)).
 
     Attributes:
@@ -299,7 +530,7 @@ class RelativePoseEstimate:
 
 
 @dataclass(frozen=True, eq=False)
-class HomographyEstimate:
+class HomographyEstimate(BatchResult):
     """Result of :func:`estimate_homography` (batch (...)).
 
     Attributes:
@@ -320,7 +551,7 @@ class HomographyEstimate:
 
 
 @dataclass(frozen=True, eq=False)
-class HomographyDecomposition:
+class HomographyDecomposition(BatchResult):
     """Result of :func:`decompose_homography` (batch (...), four solution slots).
 
     Attributes:
@@ -333,6 +564,8 @@ class HomographyDecomposition:
         rotation_only: (...) bool, H is a rotation (t = 0, n undetermined).
     """
 
+    _batch_field = "num_valid"
+
     rotors: Rotor
     translations: Array
     normals: Array
@@ -342,7 +575,7 @@ class HomographyDecomposition:
 
 
 @dataclass(frozen=True, eq=False)
-class FundamentalEstimate:
+class FundamentalEstimate(BatchResult):
     """Result of :func:`estimate_fundamental` (batch (...)).
 
     Attributes:
@@ -362,7 +595,7 @@ class FundamentalEstimate:
 
 
 @dataclass(frozen=True, eq=False)
-class Triangulation:
+class Triangulation(BatchResult):
     """Result of :func:`triangulate_points` (batch (..., N)).
 
     Attributes:
@@ -372,13 +605,16 @@ class Triangulation:
         parallax: (..., N) angle (rad) between the two rays at the point.
     """
 
+    _batch_field = "in_front"
+
     points3d: Array
     depths: Array
     in_front: Array
     parallax: Array
 
+
 @dataclass(frozen=True, eq=False)
-class TwoViewGeometry:
+class TwoViewGeometry(BatchResult):
     """Result of :func:`gavision.two_view.estimate_two_view_geometry` (batch shape (...)).
 
     The configuration follows pycolmap's ``TwoViewGeometryConfiguration`` (the integer
@@ -402,6 +638,8 @@ class TwoViewGeometry:
             otherwise (PANORAMIC: undefined).
         pose_defined: (...) bool, rotation and translation both defined.
     """
+
+    _batch_field = "config"
 
     config: Array
     E: Array

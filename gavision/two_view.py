@@ -49,6 +49,7 @@ from .errors import OptionError, ShapeError
 from .losses import check_loss, robust_cost, robust_weights
 from .robust import RansacOptions
 from .robust import ransac as _run_ransac
+from .robust.options import as_ransac_options
 from .rotor import Rotor
 from .solvers.essential5 import relative_pose_five_point
 from .solvers.fundamental import essential_eight_point, fundamental_eight_point, fundamental_seven_point
@@ -189,15 +190,7 @@ def _pair(points1: Any, points2: Any, min_points: int, what: str) -> tuple[np.nd
 
 
 def _ransac_options(ransac_opt: Any) -> RansacOptions | None:
-    if ransac_opt is None or ransac_opt is False:
-        return None
-    if ransac_opt is True:
-        return RansacOptions()
-    if isinstance(ransac_opt, RansacOptions):
-        return ransac_opt
-    if isinstance(ransac_opt, dict):
-        return RansacOptions.from_dict(ransac_opt)
-    raise OptionError(f"ransac: expected None, True, a RansacOptions or a dict, got {type(ransac_opt).__name__}")
+    return as_ransac_options(ransac_opt)  # the one rule of every estimator
 
 
 def _gather(x: np.ndarray, idx: np.ndarray) -> np.ndarray:

@@ -129,7 +129,8 @@ def test_colmap_front_end_against_pycolmap(kind):
     assert int(theirs.config) == expected or (int(theirs.config) == C["PLANAR_OR_PANORAMIC"] and kind != "general")
     assert ours["inlier_matches"].shape[1] == 2 and ours["E"].shape == (3, 3)
     if kind != "planar" or ours["pose_defined"]:
-        assert rot_err_deg(ours["cam2_from_cam1"].rotor, R) < 1.5
+        Rm = np.asarray(ours["cam2_from_cam1"].rotation.matrix())  # a pycolmap.Rigid3d
+        assert np.degrees(np.arccos(np.clip((np.trace(Rm.T @ R) - 1) / 2, -1, 1))) < 1.5
     # matches select the rows
     m = np.stack([np.arange(120)[::-1], np.arange(120)[::-1]], -1)
     again = gv.colmap.estimate_two_view_geometry(cam, u1, cam, u2, matches=m)

@@ -43,6 +43,10 @@ ROTVEC_SMALL_ANGLE = 1e-4
 # ---------------------------------------------------------------------- RANSAC (robust)
 #: COLMAP's dyn_num_trials_multiplier / PoseLib's dyn_num_trials_mult
 DYN_TRIALS_MULTIPLIER = 3.0
+# RANSAC's default min_inliers is sample_size + MIN_INLIERS_BEYOND_SAMPLE: one point beyond the
+# minimal sample verifies it (P3P on 3 + 1, as OpenCV and pycolmap accept 4-point PnP); the
+# significance test against chance guards the rest (C++: rigid_ransac.h, ransac_pnp binding)
+MIN_INLIERS_BEYOND_SAMPLE = 1
 #: residuals scored per block of a round (cache-sized temporaries)
 SCORE_BLOCK = 2**17
 #: LO iterates while a refit lowers the cost by more than this (relative)
@@ -56,3 +60,19 @@ GEMM_MIN_MODELS = 8
 #: world-point magnitudes outside this range are rescaled (by a power of two, exactly)
 #: before P3P / PnP: their depth and distance tolerances are absolute
 POSE_SCALE_BOUNDS = (1e-6, 1e6)
+
+# gavision.cv.solvePnP restarts LM from several hypotheses (P3P candidates, the planar mirror)
+# for rational / thin-prism / tilted cameras or a radial / tangential coefficient above this
+STRONG_DISTORTION_COEFFICIENT = 1.0
+# ... from this many P3P candidates (the lowest reprojection RMSE of 8 triplets' candidates)
+MULTI_START_KEEP = 4
+# ----------------------------------------------------------- motors (motor_estimation)
+#: normalised Gauss-Newton information (Jacobi-scaled, smallest / largest eigenvalue)
+#: below which a motor problem is DEGENERATE: some direction of motion is determined a
+#: thousand times worse (in standard error) than the best one, e.g. a corridor's slide
+#: fixed only by fitting noise (~1e-8); well-posed mixed problems measure 1e-3 .. 0.5
+MOTOR_DEGENERATE_TOL = 1e-6
+#: Gauss-Newton step (rad + relative translation) at which the motor refinement stops
+MOTOR_STEP_TOL_F64, MOTOR_STEP_TOL_F32 = 1e-12, 1e-6
+#: ridge (relative to the trace) keeping the closed form's dual block invertible
+MOTOR_RIDGE = 1e-13
