@@ -80,6 +80,7 @@ __all__ = [
     "estimate_essential_matrix",
     "estimate_fundamental_matrix",
     "estimate_homography_matrix",
+    "estimate_two_view_geometry",
 ]
 
 _RANSAC_KEYS = {
@@ -536,3 +537,17 @@ def estimate_homography_matrix(points2D1: Array, points2D2: Array,
         return None
     return _two_view_out(_two_view.estimate_homography_matrix(points2D1, points2D2, options),
                          None, "H")
+
+
+def estimate_two_view_geometry(camera1: Any, points1: Array, camera2: Any, points2: Array,
+                               matches: Any = None, options: Any = None) -> dict:
+    """pycolmap's ``estimate_two_view_geometry(camera1, points1, camera2, points2, matches,
+    options)``: E, F, H and the configuration that holds
+    (:func:`gavision.colmap_two_view.estimate_two_view_geometry`). Always a dict, as
+    pycolmap always returns a ``TwoViewGeometry`` (``config`` DEGENERATE on failure):
+    ``{"config", "config_name", "E", "F", "H", "cam2_from_cam1": Rigid3d, "inlier_matches",
+    "pose_defined", "success"}``."""
+    d = dict(_two_view.estimate_two_view_geometry(camera1, points1, camera2, points2, matches, options))
+    rig = d["cam2_from_cam1"]
+    d["cam2_from_cam1"] = _rigid(rig.rotor, rig.translation)
+    return d

@@ -23,10 +23,12 @@ Honest failure of the relative pose (per problem, never an exception; finite num
 
 * ``TOO_FEW_INLIERS`` / ``INSUFFICIENT_WEIGHT``: from RANSAC (support too small, not
   significant against chance), or fewer than five usable points;
-* ``DEGENERATE``: pure rotation (a rotation alone explains >= 80 % of the inliers, so the
-  baseline direction is not observable), or a planar scene whose homography has two
-  physically valid decompositions (two exact relative poses; one visible decomposition
-  is taken as the answer);
+* ``PURE_ROTATION``: a rotation alone explains >= 80 % of the inliers (zero baseline):
+  the rotor is the rotation-only fit and is right, the translation is unobservable and
+  reported as zero (``success`` is False because the relative pose is not defined);
+* ``DEGENERATE``: a planar scene whose homography has two physically valid
+  decompositions (two exact relative poses; one visible decomposition is taken as the
+  answer);
 * ``BEHIND_CAMERA``: fewer than half of the inliers triangulate in front of both cameras.
 
 Backends: the two-view solvers run in float64 numpy (the five-point solver needs a
@@ -37,7 +39,6 @@ and the results come back in the input's library, dtype and device.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -49,7 +50,6 @@ from .losses import check_loss, robust_cost, robust_weights
 from .robust import RansacOptions
 from .robust import ransac as _run_ransac
 from .robust.options import as_ransac_options
-from .results import BatchResult
 from .rotor import Rotor
 from .solvers.essential5 import relative_pose_five_point
 from .solvers.fundamental import essential_eight_point, fundamental_eight_point, fundamental_seven_point
@@ -61,6 +61,9 @@ from .status import Status
 from .camera import Camera, as_camera
 from .solvers.fundamental import hartley_normalisation
 from .registration import estimate_rotation
+from .kernels.dispatch import native_for
+from .results import (FundamentalEstimate, HomographyDecomposition, HomographyEstimate, RelativePoseEstimate,
+                      Triangulation, TwoViewGeometry)
 from .validation import follow_torch
 
 Array = Any
@@ -81,6 +84,9 @@ __all__ = [
     "HomographyEstimator",
     "FundamentalEstimator",
     "sampson_errors",
+    "estimate_two_view_geometry",
+    "TwoViewGeometry",
+    "CONFIGURATIONS",
     "PURE_ROTATION_RATIO",
     "PLANAR_RATIO",
     "REFINE_SUPPORT",
@@ -92,129 +98,11 @@ PURE_ROTATION_RATIO = 0.8
 PLANAR_RATIO = 0.8
 # the final refinement uses the points within this many thresholds of the RANSAC model
 REFINE_SUPPORT = 2.0
+# pycolmap's TwoViewGeometryConfiguration codes (the subset estimate_two_view_geometry reports)
+CONFIGURATIONS = {"UNDEFINED": 0, "DEGENERATE": 1, "CALIBRATED": 2, "UNCALIBRATED": 3, "PLANAR": 4,
+                  "PANORAMIC": 5, "PLANAR_OR_PANORAMIC": 6}
 _DEFAULT_PX = 1.0  # default thresholds: 1 px (OpenCV, PoseLib)
 _DEFAULT_NORMALISED = 1e-3  # normalised-plane units (bearings / K = I input)
-
-
-# --------------------------------------------------------------------------------------------
-# results
-# --------------------------------------------------------------------------------------------
-@dataclass(frozen=True, eq=False)
-class RelativePoseEstimate(BatchResult):
-    """Result of :func:`estimate_relative_pose` (batch shape (...)).
-
-    Attributes:
-        rotor: :class:`Rotor` (...): cam2_from_cam1 rotation R (X2 = R X1 R~ + t).
-        translation: (..., 3) unit translation direction t (zero on failure without model
-            and for a pure rotation, where the rotor is the rotation-only fit).
-        essential_matrix: (..., 3, 3) E = [t]x R (x2^T E x1 = 0 on normalised points).
-        success: (...) bool, ``status == Status.OK``.
-        status: (...) int :class:`Status` codes (see the module docstring).
-        inliers: (..., N) bool; num_inliers: (...) int.
-        num_iterations: (...) int: RANSAC hypotheses (0 without RANSAC).
-        points3d: (..., N, 3) optimally triangulated points in camera 1's frame (units of
-            |t| = 1; points without parallax come back far along their ray).
-        depths: (..., N, 2) depths of the points along the rays in cameras 1 and 2
-            (midpoint depths; non-positive = behind).
-        cost: (...) RMS Sampson error over the inliers, in the threshold's units (pixels
-            for pixel input).
-    """
-
-    rotor: Rotor
-    translation: Array
-    essential_matrix: Array
-    success: Array
-    status: Array
-    inliers: Array
-    num_inliers: Array
-    num_iterations: Array
-    points3d: Array
-    depths: Array
-    cost: Array
-
-
-@dataclass(frozen=True, eq=False)
-class HomographyEstimate(BatchResult):
-    """Result of :func:`estimate_homography` (batch (...)).
-
-    Attributes:
-        matrix: (..., 3, 3) H with x2 ~ H x1 (pixels), scaled so that H[2, 2] = 1 when it
-            is not near zero (as ``cv2.findHomography``), identity on failure.
-        success, status, inliers (..., N), num_inliers, num_iterations (RANSAC hypotheses).
-        cost: (...) RMS symmetric transfer error over the inliers (pixels), per direction:
-            sqrt(sum (|x2 - pi(H x1)|^2 + |x1 - pi(H^-1 x2)|^2) / (2 num_inliers)).
-    """
-
-    matrix: Array
-    success: Array
-    status: Array
-    inliers: Array
-    num_inliers: Array
-    num_iterations: Array
-    cost: Array
-
-
-@dataclass(frozen=True, eq=False)
-class HomographyDecomposition(BatchResult):
-    """Result of :func:`decompose_homography` (batch (...), four solution slots).
-
-    Attributes:
-        rotors: :class:`Rotor` (..., 4): R of H = R + t n^T / d.
-        translations: (..., 4, 3) t / d (d > 0 the plane's distance from camera 1).
-        normals: (..., 4, 3) unit plane normals n in camera 1's frame (n^T X1 = d).
-        valid: (..., 4) bool: all four without points; with points, the physically valid
-            ones (plane in front of both cameras for every point).
-        num_valid: (...) int.
-        rotation_only: (...) bool, H is a rotation (t = 0, n undetermined).
-    """
-
-    _batch_field = "num_valid"
-
-    rotors: Rotor
-    translations: Array
-    normals: Array
-    valid: Array
-    num_valid: Array
-    rotation_only: Array
-
-
-@dataclass(frozen=True, eq=False)
-class FundamentalEstimate(BatchResult):
-    """Result of :func:`estimate_fundamental` (batch (...)).
-
-    Attributes:
-        matrix: (..., 3, 3) rank-2 F with x2^T F x1 = 0 (pixels), unit Frobenius norm
-            (F[2, 2] = 1 scaling is left to the OpenCV front end).
-        success, status, inliers (..., N), num_inliers, num_iterations.
-        cost: (...) RMS Sampson error over the inliers (pixels).
-    """
-
-    matrix: Array
-    success: Array
-    status: Array
-    inliers: Array
-    num_inliers: Array
-    num_iterations: Array
-    cost: Array
-
-
-@dataclass(frozen=True, eq=False)
-class Triangulation(BatchResult):
-    """Result of :func:`triangulate_points` (batch (..., N)).
-
-    Attributes:
-        points3d: (..., N, 3) points in camera 1's frame.
-        depths: (..., N, 2) depths z of the points in cameras 1 and 2.
-        in_front: (..., N) bool, both depths positive.
-        parallax: (..., N) angle (rad) between the two rays at the point.
-    """
-
-    _batch_field = "in_front"
-
-    points3d: Array
-    depths: Array
-    in_front: Array
-    parallax: Array
 
 
 # --------------------------------------------------------------------------------------------
@@ -313,6 +201,57 @@ def _gather(x: np.ndarray, idx: np.ndarray) -> np.ndarray:
 
 def _permute(x: np.ndarray, perm: np.ndarray) -> np.ndarray:
     return x[np.arange(x.shape[0])[:, None], perm]
+
+
+def _native_path(*inputs: Any) -> Any:
+    """The native module for the solvers of one call, or None (the numpy reference).
+
+    The solvers run in float64 on the converted arrays; the reference path stays for
+    inputs the native module must not see (torch with gradients or off the CPU) and when
+    native kernels are disabled (``GAVISION_NATIVE=off``, ``set_native_enabled(False)``)."""
+    for x in inputs:
+        if is_torch(x) and native_for(x) is None:
+            return None
+    return native_for(np.zeros(1))
+
+
+def _native_ransac_args(opts: RansacOptions, tau: float) -> tuple:
+    """The RansacOptions fields of the native two-view RANSAC calls (cpp/bind/two_view.cpp)."""
+    return (float(tau), float(opts.confidence), int(opts.min_iterations), int(opts.max_iterations),
+            int(opts.seed), int(opts.problem_offset), opts.score == "msac", bool(opts.local_optimization),
+            int(opts.local_optimization_iterations), -1 if opts.min_inliers is None else int(opts.min_inliers),
+            float(opts.significance), int(opts.hypotheses_per_round), int(opts.max_round_elements))
+
+
+def _five_point(nat: Any, s1: np.ndarray, s2: np.ndarray, polish: int):
+    """relative_pose_five_point on samples (..., 5, 3), natively when ``nat`` is given."""
+    if nat is None:
+        return relative_pose_five_point(s1, s2, polish=polish)
+    lead = s1.shape[:-2]
+    R, t, v = nat.tv_essential5(np.ascontiguousarray(s1.reshape(-1, 5, 3)),
+                                np.ascontiguousarray(s2.reshape(-1, 5, 3)), True, polish)
+    return R.reshape(lead + (10, 3, 3)), t.reshape(lead + (10, 3)), v.reshape(lead + (10,))
+
+
+def _seven_point(nat: Any, s1: np.ndarray, s2: np.ndarray):
+    """fundamental_seven_point on samples (..., 7, 2), natively when ``nat`` is given."""
+    if nat is None:
+        return fundamental_seven_point(s1, s2)
+    lead = s1.shape[:-2]
+    F, v = nat.tv_fundamental7(np.ascontiguousarray(s1.reshape(-1, 7, 2)), np.ascontiguousarray(s2.reshape(-1, 7, 2)))
+    return F.reshape(lead + (3, 3, 3)), v.reshape(lead + (3,))
+
+
+def _dlt(nat: Any, s1: np.ndarray, s2: np.ndarray, w: np.ndarray | None = None) -> np.ndarray:
+    """homography_dlt on (..., N, 2), natively when ``nat`` is given."""
+    if nat is None:
+        return homography_dlt(s1, s2, w)
+    lead, n = s1.shape[:-2], s1.shape[-2]
+    ww = None if w is None else np.ascontiguousarray(np.broadcast_to(w, lead + (n,)).reshape(-1, n))
+    H, ok = nat.tv_linear_fit(np.ascontiguousarray(s1.reshape(-1, n, 2)), np.ascontiguousarray(s2.reshape(-1, n, 2)),
+                              ww, 2)
+    H = np.where(ok[:, None, None], H, np.nan)
+    return H.reshape(lead + (3, 3))
 
 
 # --------------------------------------------------------------------------------------------
@@ -481,7 +420,8 @@ class RelativePoseEstimator:
 
     def __init__(self, scale: float = 1.0, *, refine: bool = True, loss: str = "cauchy",
                  loss_scale: float | None = None, default_threshold: float = _DEFAULT_PX,
-                 lo_iterations: int = 4, max_iterations: int = 100):
+                 lo_iterations: int = 4, max_iterations: int = 100, native: Any = None):
+        self.native = native
         self.scale = float(scale)
         self.default_threshold = float(default_threshold)
         self.loss = loss
@@ -500,7 +440,7 @@ class RelativePoseEstimator:
         x1, x2 = data
         # unpolished roots (~1e-10 relative) are ample for hypotheses; LO and the final
         # refinement polish the winner
-        R, t, valid = relative_pose_five_point(_gather(x1, idx), _gather(x2, idx), polish=0)
+        R, t, valid = _five_point(self.native, _gather(x1, idx), _gather(x2, idx), 0)
         models = np.concatenate([R.reshape(R.shape[:-2] + (9,)), t], -1)
         return models, valid
 
@@ -561,7 +501,8 @@ class HomographyEstimator:
     max_candidates = 1
     default_threshold = 3.0
 
-    def __init__(self, *, refine: bool = True, max_iterations: int = 50):
+    def __init__(self, *, refine: bool = True, max_iterations: int = 50, native: Any = None):
+        self.native = native
         self.max_iterations = int(max_iterations)
         if not refine:
             self.refine = None  # type: ignore[assignment]
@@ -569,7 +510,7 @@ class HomographyEstimator:
     def solve(self, data: tuple, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p1, p2 = data
         s1, s2 = _gather(p1, idx), _gather(p2, idx)
-        H = homography_dlt(s1, s2)
+        H = _dlt(self.native, s1, s2)
         valid = _not_collinear(s1) & _not_collinear(s2) & np.isfinite(H).all((-2, -1))
         return H.reshape(H.shape[:-2] + (1, 9)), valid[..., None]
 
@@ -582,7 +523,7 @@ class HomographyEstimator:
 
     def refit(self, data: tuple, w: np.ndarray, model: np.ndarray) -> np.ndarray:
         p1, p2 = data
-        H = homography_dlt(p1, p2, w)
+        H = _dlt(self.native, p1, p2, w)
         return H.reshape(H.shape[:-2] + (9,))
 
     def refine(self, data: tuple, w: np.ndarray, model: np.ndarray) -> np.ndarray:
@@ -700,7 +641,8 @@ class FundamentalEstimator:
     max_candidates = 3
     default_threshold = 1.0
 
-    def __init__(self, *, refine: bool = True):
+    def __init__(self, *, refine: bool = True, native: Any = None):
+        self.native = native
         self._cache = _Cache()
         if not refine:
             self.refine = None  # type: ignore[assignment]
@@ -715,7 +657,7 @@ class FundamentalEstimator:
 
     def solve(self, data: tuple, idx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p1, p2 = data
-        F, valid = fundamental_seven_point(_gather(p1, idx), _gather(p2, idx))
+        F, valid = _seven_point(self.native, _gather(p1, idx), _gather(p2, idx))
         return F.reshape(F.shape[:-2] + (9,)), valid
 
     def squared_residuals(self, data: tuple, models: np.ndarray) -> np.ndarray:
@@ -762,7 +704,8 @@ def _spread_subsets(n: int, count: int, size: int) -> np.ndarray:
     return np.stack(out)
 
 
-def _initial_pose(x1: np.ndarray, x2: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _initial_pose(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, nat: Any = None
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """All-inlier initialisation: five-point on spread subsets + eight-point, best Sampson cost.
 
     Returns (R (B, 3, 3), t (B, 3), unique (B,) bool: False when N = 5 leaves several
@@ -771,7 +714,7 @@ def _initial_pose(x1: np.ndarray, x2: np.ndarray, w: np.ndarray) -> tuple[np.nda
     B, N = x1.shape[:2]
     subs = _spread_subsets(N, 20, 5)
     idx = np.broadcast_to(subs, (B,) + subs.shape)
-    R5, t5, v5 = relative_pose_five_point(_gather(x1, idx), _gather(x2, idx))  # (B, S, 10, ...)
+    R5, t5, v5 = _five_point(nat, _gather(x1, idx), _gather(x2, idx), 1)  # (B, S, 10, ...)
     Rc = R5.reshape(B, -1, 3, 3)
     tc = t5.reshape(B, -1, 3)
     vc = v5.reshape(B, -1)
@@ -816,7 +759,7 @@ def _transfer_norm(M: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
     return np.where(ok, np.linalg.norm(p - x2[..., :2], axis=-1), np.inf)
 
 
-def _degeneracy(x1, x2, inl, R, t, tau_n):
+def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None):
     """(pure_rotation (B,), planar_R (B,3,3), planar_t (B,3), planar_status (B,) int):
     planar_status 0 = not planar, 1 = planar with one visible decomposition (given), 2 =
     planar and ambiguous."""
@@ -835,13 +778,19 @@ def _degeneracy(x1, x2, inl, R, t, tau_n):
         # outliers that would spoil a least-squares DLT
         opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=50, max_iterations=1000,
                              significance=0.0, min_inliers=4)
-        hres = _run_ransac(HomographyEstimator(refine=False), (np.ascontiguousarray(x1[..., :2]),
-                           np.ascontiguousarray(x2[..., :2])), opts, weights=w)
-        H = np.asarray(hres.model).reshape(B, 3, 3) if hres.model is not None else np.tile(np.eye(3), (B, 1, 1))
+        h1, h2 = np.ascontiguousarray(x1[..., :2]), np.ascontiguousarray(x2[..., :2])
+        if nat is not None:
+            H, _, hstat, hinl, *_ = nat.tv_homography_ransac(h1, h2, np.ascontiguousarray(w),
+                                                             *_native_ransac_args(opts, opts.threshold), False)
+            hsucc = hstat == int(Status.OK)
+        else:
+            hres = _run_ransac(HomographyEstimator(refine=False), (h1, h2), opts, weights=w)
+            H = np.asarray(hres.model).reshape(B, 3, 3) if hres.model is not None else np.tile(np.eye(3), (B, 1, 1))
+            hinl, hsucc = np.asarray(hres.inliers, bool), np.asarray(hres.success, bool)
         H = np.where(np.isfinite(H).all((-2, -1))[:, None, None], H, np.eye(3))
-        hin = inl & np.asarray(hres.inliers, bool)
+        hin = inl & hinl
         h_frac = hin.sum(-1) / cnt
-        planar = enough & (h_frac >= PLANAR_RATIO) & ~pure & np.asarray(hres.success, bool)
+        planar = enough & (h_frac >= PLANAR_RATIO) & ~pure & hsucc
         if planar.any():
             Rs, ts, ns, rot_only = _decompose_h(H)
             vis = visible_solutions(Rs, ns, x1, x2, hin.astype(np.float64))
@@ -937,6 +886,7 @@ def estimate_relative_pose(
     # mixed inputs: a torch K with numpy points gives torch results (gavision._backend)
     points1, points2 = follow_torch(("points1", "points2"), (points1, points2), camera1, camera2)
     out = _Out(points1, points2)
+    nat = _native_path(points1, points2)
     p1, p2, batch = _pair(points1, points2, 5, "relative pose")
     cam1 = None if camera1 is None else _camera(camera1, "camera1")
     cam2 = cam1 if camera2 is None else _camera(camera2, "camera2")
@@ -962,25 +912,33 @@ def estimate_relative_pose(
     if opts is not None:
         # the final refinement runs below, not inside the core, whose rule "keep a refinement
         # only if it loses no inlier" rejects most robust polishes of a noisy inlier set
-        est = RelativePoseEstimator(f, refine=False, default_threshold=default_tau, loss_scale=tau)
-        res = _run_ransac(est, (x1, x2), opts, weights=None if valid.all() else wv)
-        inl = np.asarray(res.inliers, bool)
-        n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
-        status = np.asarray(res.status, np.int64).reshape(B)
-        inl = inl.reshape(B, n)
-        if res.model is None:
-            R, t = np.broadcast_to(np.eye(3), (B, 3, 3)).copy(), np.zeros((B, 3))
+        if nat is not None and opts.sampler == "uniform":
+            # the whole search (ransac.h) and _refine_on_inliers in one native call
+            R, t, have, status, inl, n_it, *_ = nat.tv_relpose_ransac(
+                x1, x2, None if valid.all() else wv, float(f), *_native_ransac_args(opts, tau), bool(refine),
+                REFINE_SUPPORT, 4)
+            R = np.where(have[:, None, None], R, np.eye(3))
+            t = np.where(have[:, None], t, 0.0)
         else:
-            m = np.asarray(res.model).reshape(B, 12)
-            R, t = m[:, :9].reshape(B, 3, 3), m[:, 9:]
-        have = np.isfinite(R).all((-2, -1)) & np.isfinite(t).all(-1) & (np.linalg.norm(t, axis=-1) > 0.5)
-        if refine and have.any():
-            R, t, inl = _refine_on_inliers(R, t, x1, x2, valid, inl & have[:, None], tau / f)
+            est = RelativePoseEstimator(f, refine=False, default_threshold=default_tau, loss_scale=tau, native=nat)
+            res = _run_ransac(est, (x1, x2), opts, weights=None if valid.all() else wv)
+            inl = np.asarray(res.inliers, bool)
+            n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
+            status = np.asarray(res.status, np.int64).reshape(B)
+            inl = inl.reshape(B, n)
+            if res.model is None:
+                R, t = np.broadcast_to(np.eye(3), (B, 3, 3)).copy(), np.zeros((B, 3))
+            else:
+                m = np.asarray(res.model).reshape(B, 12)
+                R, t = m[:, :9].reshape(B, 3, 3), m[:, 9:]
+            have = np.isfinite(R).all((-2, -1)) & np.isfinite(t).all(-1) & (np.linalg.norm(t, axis=-1) > 0.5)
+            if refine and have.any():
+                R, t, inl = _refine_on_inliers(R, t, x1, x2, valid, inl & have[:, None], tau / f)
     else:
         n_it = np.zeros(B, np.int64)
         inl = valid.copy()
         enough = inl.sum(-1) >= 5
-        R, t, unique = _initial_pose(x1, x2, wv)
+        R, t, unique = _initial_pose(x1, x2, wv, nat)
         if refine:
             R, t, _ = _lm_relpose(R, t, x1, x2, wv, "l2", 1.0, 100)
         have = enough & np.isfinite(R).all((-2, -1))
@@ -991,7 +949,7 @@ def estimate_relative_pose(
     ok = status == int(Status.OK)
     # degeneracies of the inlier set
     if ok.any():
-        pure, Rp, tp, pstat, Rr = _degeneracy(x1, x2, inl, R, t, tau / f)
+        pure, Rp, tp, pstat, Rr = _degeneracy(x1, x2, inl, R, t, tau / f, nat)
         repl = ok & (pstat == 1)
         if repl.any() and refine:
             Rq, tq, _ = _lm_relpose(Rp, tp, x1, x2, inl.astype(np.float64), "l2", 1.0, 50)
@@ -999,7 +957,8 @@ def estimate_relative_pose(
             tp = np.where(repl[:, None], tq, tp)
         R = np.where(repl[:, None, None], Rp, R)
         t = np.where(repl[:, None], tp, t)
-        status = np.where(ok & (pure | (pstat == 2)), int(Status.DEGENERATE), status)
+        status = np.where(ok & pure, int(Status.PURE_ROTATION),
+                          np.where(ok & (pstat == 2), int(Status.DEGENERATE), status))
         # pure rotation: the rotation-only fit is the best rotation; t is unobservable (0)
         pure_ok = ok & pure
         R = np.where(pure_ok[:, None, None], Rr, R)
@@ -1100,6 +1059,7 @@ def estimate_homography(
     Reference: Hartley & Zisserman, "Multiple View Geometry", 2nd ed., sec. 4.1-4.2, 4.8.
     """
     out = _Out(points1, points2)
+    nat = _native_path(points1, points2)
     p1, p2, batch = _pair(points1, points2, 4, "a homography")
     if p1.shape[-1] != 2:
         raise ShapeError(f"points1: expected shape (..., N, 2), got {p1.shape}")
@@ -1109,14 +1069,20 @@ def estimate_homography(
     a1 = np.ascontiguousarray(p1.reshape(B, n, 2))
     a2 = np.ascontiguousarray(p2.reshape(B, n, 2))
     if opts is not None:
-        est = HomographyEstimator(refine=False)  # refined below (see estimate_relative_pose)
-        res = _run_ransac(est, (a1, a2), opts)
-        status = np.asarray(res.status, np.int64).reshape(B)
-        inl = np.asarray(res.inliers, bool).reshape(B, n)
-        n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
-        H = np.eye(3)[None].repeat(B, 0) if res.model is None else np.asarray(res.model).reshape(B, 3, 3)
+        est = HomographyEstimator(refine=False, native=nat)  # refined below (see estimate_relative_pose)
         tau = est.default_threshold if opts.threshold is None else opts.threshold
-        if refine:
+        if nat is not None and opts.sampler == "uniform":
+            # the search (ransac.h) and the two LM passes below in one native call
+            H, have, status, inl, n_it, *_ = nat.tv_homography_ransac(a1, a2, None, *_native_ransac_args(opts, tau),
+                                                                      bool(refine))
+            H = np.where(have[:, None, None], H, np.eye(3))
+        else:
+            res = _run_ransac(est, (a1, a2), opts)
+            status = np.asarray(res.status, np.int64).reshape(B)
+            inl = np.asarray(res.inliers, bool).reshape(B, n)
+            n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
+            H = np.eye(3)[None].repeat(B, 0) if res.model is None else np.asarray(res.model).reshape(B, 3, 3)
+        if refine and (nat is None or opts.sampler != "uniform"):
             for it in (50, 20):
                 ok_h = (inl.sum(-1) >= 4) & np.isfinite(H).all((-2, -1))
                 Hn = _lm_homography(np.where(ok_h[:, None, None], H, np.eye(3)), a1, a2,
@@ -1128,7 +1094,7 @@ def estimate_homography(
     else:
         inl = np.ones((B, n), bool)
         n_it = np.zeros(B, np.int64)
-        H = homography_dlt(a1, a2)
+        H = _dlt(nat, a1, a2)
         if refine:
             H = _lm_homography(H, a1, a2, np.ones((B, n)), 50)
         status = np.full(B, int(Status.OK), np.int64)
@@ -1249,6 +1215,7 @@ def estimate_fundamental(
     Reference: Hartley 1997; Hartley & Zisserman 2004, sec. 11.1-11.6.
     """
     out = _Out(points1, points2)
+    nat = _native_path(points1, points2)
     p1, p2, batch = _pair(points1, points2, 7, "a fundamental matrix")
     if p1.shape[-1] != 2:
         raise ShapeError(f"points1: expected shape (..., N, 2), got {p1.shape}")
@@ -1257,7 +1224,7 @@ def estimate_fundamental(
     B = int(np.prod(batch)) if batch else 1
     a1 = np.ascontiguousarray(p1.reshape(B, n, 2))
     a2 = np.ascontiguousarray(p2.reshape(B, n, 2))
-    est = FundamentalEstimator(refine=refine)
+    est = FundamentalEstimator(refine=refine, native=nat)
     if opts is not None:
         res = _run_ransac(est, (a1, a2), opts)
         status = np.asarray(res.status, np.int64).reshape(B)
@@ -1268,7 +1235,7 @@ def estimate_fundamental(
         inl = np.ones((B, n), bool)
         n_it = np.zeros(B, np.int64)
         if n == 7:
-            Fs, v = fundamental_seven_point(a1, a2)
+            Fs, v = _seven_point(nat, a1, a2)
             k = np.argmax(v, -1)
             F = np.take_along_axis(Fs, k[:, None, None, None], 1)[:, 0]
             status = np.where(v.sum(-1) == 1, int(Status.OK), int(Status.DEGENERATE))
@@ -1352,9 +1319,17 @@ def triangulate_points(
                          f"translation {tv.shape[:-1]}") from None
     R = np.broadcast_to(K.rotor_to_matrix(rc), bb + (3, 3))
     t = np.broadcast_to(tv, bb + (3,))
-    fn = {"optimal": optimal, "midpoint": midpoint, "linear": linear_eigen}[method]
-    with np.errstate(all="ignore"):
-        X = fn(R, t, x1, x2)
+    nat = _native_path(points1, points2, comps, translation)
+    if nat is not None:
+        n = x1.shape[-2]
+        Bn = int(np.prod(bb)) if bb else 1
+        flat = lambda a, tail: np.ascontiguousarray(np.broadcast_to(a, bb + tail).reshape((Bn,) + tail))
+        X = nat.tv_triangulate(flat(R, (3, 3)), flat(t, (3,)), flat(x1, (n, 3)), flat(x2, (n, 3)),
+                               TRIANGULATION_METHODS.index(method)).reshape(bb + (n, 3))
+    else:
+        fn = {"optimal": optimal, "midpoint": midpoint, "linear": linear_eigen}[method]
+        with np.errstate(all="ignore"):
+            X = fn(R, t, x1, x2)
     X = np.where(np.isfinite(X), X, 0.0)
     X2 = X @ np.swapaxes(R, -1, -2) + t[..., None, :]
     depths = np.stack([X[..., 2], X2[..., 2]], -1)
@@ -1366,3 +1341,137 @@ def triangulate_points(
     return Triangulation(points3d=out(X), depths=out(depths),
                          in_front=out((depths[..., 0] > 0) & (depths[..., 1] > 0)),
                          parallax=out(parallax))
+
+
+# --------------------------------------------------------------------------------------------
+# model selection
+# --------------------------------------------------------------------------------------------
+def estimate_two_view_geometry(
+    points1: Any,
+    points2: Any,
+    camera1: Any = None,
+    camera2: Any = None,
+    *,
+    ransac: RansacOptions | dict | bool | None = True,
+    homography_threshold: float = 3.0,
+) -> TwoViewGeometry:
+    """Fit the epipolar model (E with cameras, F without) and a homography, and decide which
+    two-view configuration holds (as pycolmap's ``estimate_two_view_geometry``).
+
+    Model selection (COLMAP's rule, ``max_H_inlier_ratio`` = :data:`PLANAR_RATIO`):
+
+    * with cameras, E from :func:`estimate_relative_pose` (five-point RANSAC, which also
+      tests for a pure rotation) and H from :func:`estimate_homography`:
+      ``PANORAMIC`` when the views differ by a rotation alone (status ``PURE_ROTATION``, or
+      no epipolar model and a calibrated H = K2^-1 H K1 that is a rotation); ``PLANAR`` when
+      H explains at least ``PLANAR_RATIO`` of the E inliers and the pose has parallax;
+      ``CALIBRATED`` otherwise; ``PLANAR`` from the decomposition of H when E failed on a
+      plane; ``DEGENERATE`` when no model has support;
+    * without cameras, F from :func:`estimate_fundamental` (seven-point RANSAC):
+      ``UNCALIBRATED``, or ``PLANAR_OR_PANORAMIC`` when H explains ``PLANAR_RATIO`` of the
+      F inliers (a plane and a pure rotation cannot be told apart without intrinsics).
+
+    Args:
+        points1, points2: (..., N, 2) pixels (N >= 8), batch dims broadcast.
+        camera1, camera2: :class:`Camera` / 3x3 K (camera2 None = camera1), or both None.
+        ransac: options of the E / F search (True: defaults; thresholds in pixels).
+        homography_threshold: transfer-error threshold (pixels) of the homography search.
+
+    Returns:
+        :class:`TwoViewGeometry`: ``config`` (codes of :data:`CONFIGURATIONS`), the models,
+        their inliers and the relative pose where it is defined.
+
+    Example:
+        >>> import numpy as np, gavision as gv
+        >>> rng = np.random.default_rng(0)
+        >>> K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+        >>> X = rng.uniform(-1, 1, (100, 3)) + [0, 0, 5]
+        >>> R = gv.Rotor.from_rotvec([0.0, 0.1, 0.0])
+        >>> u1 = X @ K.T; u1 = u1[:, :2] / u1[:, 2:]
+        >>> u2 = R.apply(X) @ K.T; u2 = u2[:, :2] / u2[:, 2:]          # no translation
+        >>> geo = estimate_two_view_geometry(u1, u2, K)
+        >>> int(geo.config) == CONFIGURATIONS["PANORAMIC"], bool(geo.pose_defined)
+        (True, False)
+    """
+    opts = _ransac_options(ransac) or RansacOptions()
+    hopts = RansacOptions(**{**{f: getattr(opts, f) for f in opts.__dataclass_fields__},
+                             "threshold": float(homography_threshold)})
+    out = _Out(points1, points2)
+    p1, p2, batch = _pair(points1, points2, 8, "two-view geometry")
+    if p1.shape[-1] != 2:
+        raise ShapeError(f"points1: expected pixels of shape (..., N, 2), got {p1.shape}")
+    if camera1 is None and camera2 is not None:
+        raise OptionError("camera2: given without camera1")
+    n = p1.shape[-2]
+    B = int(np.prod(batch)) if batch else 1
+    hm = estimate_homography(p1, p2, ransac=hopts)
+    Hm = np.asarray(hm.matrix).reshape(B, 3, 3)
+    hin = np.asarray(hm.inliers, bool).reshape(B, n)
+    hok = np.asarray(hm.success, bool).reshape(B)
+    nH = hin.sum(-1)
+    code = CONFIGURATIONS
+    config = np.full(B, code["DEGENERATE"], np.int64)
+    R = np.broadcast_to(np.eye(3), (B, 3, 3)).copy()
+    t = np.zeros((B, 3))
+    defined = np.zeros(B, bool)
+    if camera1 is not None:
+        cam1 = _camera(camera1, "camera1")
+        cam2 = cam1 if camera2 is None else _camera(camera2, "camera2")
+        rp = estimate_relative_pose(p1, p2, cam1, cam2, ransac=opts)
+        st = np.asarray(rp.status, np.int64).reshape(B)
+        ein = np.asarray(rp.inliers, bool).reshape(B, n)
+        E = np.asarray(rp.essential_matrix).reshape(B, 3, 3)
+        Rr = np.asarray(K.rotor_to_matrix(np.asarray(rp.rotor.components))).reshape(B, 3, 3)
+        tr = np.asarray(rp.translation).reshape(B, 3)
+        K1i, K2i = np.linalg.inv(cam1.K), np.linalg.inv(cam2.K)
+        F = K2i.T @ E @ K1i
+        nE = ein.sum(-1)
+        ok = st == int(Status.OK)
+        pure = st == int(Status.PURE_ROTATION)
+        planar_amb = st == int(Status.DEGENERATE)
+        # a calibrated H that is a rotation (no parallax at all): panoramic
+        Hc = K2i @ Hm @ cam1.K
+        sv = np.linalg.svd(Hc, compute_uv=False)
+        h_rot = hok & (sv[:, 0] - sv[:, 2] <= 1e-2 * sv[:, 1])
+        h_dom = nH >= PLANAR_RATIO * np.maximum(nE, 1)
+        config = np.where(ok, np.where(h_dom & hok, code["PLANAR"], code["CALIBRATED"]), config)
+        config = np.where(pure | (~ok & ~planar_amb & h_rot), code["PANORAMIC"], config)
+        config = np.where(planar_amb | (~ok & ~pure & hok & ~h_rot), code["PLANAR"], config)
+        R = np.where((ok | pure | planar_amb)[:, None, None], Rr, R)
+        t = np.where(ok[:, None], tr, 0.0)
+        defined = ok
+        if (~ok & ~pure & hok & ~h_rot & ~planar_amb).any() or (~ok & h_rot & ~pure).any():
+            # E failed, H holds: the rotation of H (panoramic) or its visible decomposition
+            dec = decompose_homography(Hm, cam1, cam2, p1.reshape(B, n, 2), p2.reshape(B, n, 2))
+            Rd = np.asarray(K.rotor_to_matrix(np.asarray(dec.rotors.components))).reshape(B, 4, 3, 3)
+            vd = np.asarray(dec.valid, bool).reshape(B, 4)
+            k = np.argmax(vd, -1)
+            Rk = np.take_along_axis(Rd, k[:, None, None, None], 1)[:, 0]
+            use = ~ok & ~pure & ~planar_amb & hok & vd.any(-1)
+            R = np.where(use[:, None, None], Rk, R)
+        ein = np.where((config == code["DEGENERATE"])[:, None], False, ein)
+    else:
+        fm = estimate_fundamental(p1, p2, ransac=opts)
+        F = np.asarray(fm.matrix).reshape(B, 3, 3)
+        ein = np.asarray(fm.inliers, bool).reshape(B, n)
+        fok = np.asarray(fm.success, bool).reshape(B)
+        E = np.zeros((B, 3, 3))
+        nE = ein.sum(-1)
+        h_dom = hok & (nH >= PLANAR_RATIO * np.maximum(nE, 1))
+        config = np.where(fok, code["UNCALIBRATED"], config)
+        config = np.where(h_dom | (~fok & hok), code["PLANAR_OR_PANORAMIC"], config)
+    comps = K.matrix_to_rotor(R)
+    shape = lambda a, tail=(): a.reshape(batch + tail)
+    return TwoViewGeometry(
+        config=out(shape(config)),
+        E=out(shape(E, (3, 3))),
+        F=out(shape(F, (3, 3))),
+        H=out(shape(Hm, (3, 3))),
+        inliers_epipolar=out(shape(ein, (n,))),
+        inliers_homography=out(shape(hin, (n,))),
+        num_inliers_epipolar=out(shape(ein.sum(-1).astype(np.int64))),
+        num_inliers_homography=out(shape(nH.astype(np.int64))),
+        rotor=out.rotor(shape(comps, (4,))),
+        translation=out(shape(t, (3,))),
+        pose_defined=out(shape(defined)),
+    )

@@ -1,0 +1,673 @@
+// Two-view estimators for the RANSAC template: relative pose (essential matrix) and
+// homography. Each estimator holds one problem's data and offers the pieces a RANSAC loop
+// needs: minimal solve -> up to K models, squared residuals, LO refit on the inliers,
+// final refinement, sample degeneracy. The numerics are those of gavision/two_view.py
+// (RelativePoseEstimator, HomographyEstimator, _lm_relpose, _lm_homography).
+//
+// Relative pose. Data: normalised homogeneous points x1, x2 (z = 1), cam2_from_cam1
+// X2 = R X1 + t, |t| = 1. Residual: the Sampson error of x2^T E x1 = 0, E = [t]x R,
+//     r = x2^T E x1 / sqrt((E x1)_1^2 + (E x1)_2^2 + (E^T x2)_1^2 + (E^T x2)_2^2),
+// times `scale` (the focal length: pixels). Minimal solver: five-point (essential5.h) with
+// the cheirality-selected decomposition. Refinement: Levenberg-Marquardt on
+// sum w_i rho(r_i^2) over 5 dof, R <- exp([w]x) R (rotor manifold; the rotation of the
+// rotor exp(-I w / 2)), t <- normalise(t + b1 d1 + b2 d2) (b1, b2 a basis of t's tangent
+// plane); LO = a few least-squares steps on the inliers, final = Cauchy loss.
+//
+// Homography. Data: pixels p1, p2, x2 ~ H x1. Residual: the transfer error
+// |p2 - pi(H p1)|^2 (as OpenCV). Minimal solver: four-point normalised DLT (homography.h),
+// samples with three collinear points rejected. LO: the weighted DLT on the inliers.
+// Final: LM on the symmetric transfer error |p2 - pi(H p1)|^2 + |p1 - pi(H^-1 p2)|^2 in
+// Hartley-normalised coordinates (9 parameters with a gauge term h h^T tr(J^T J) holding
+// |H| = 1; residual weights 1 / s^2 turn the normalised errors back into pixels).
+#pragma once
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "gavision/common.h"
+#include "gavision/essential5.h"
+#include "gavision/homography.h"
+#include "gavision/linalg.h"
+#include "gavision/pnp_lm.h"
+#include "gavision/ransac.h"
+#include "gavision/triangulate.h"
+#include "gavision/two_view_common.h"
+
+namespace gv {
+namespace two_view {
+
+using la::Mat3;
+using la::Vec3;
+using pnp::loss_cost;
+using pnp::loss_weight;
+
+// R exp: I + a K + b K^2 with K = [w]x (series below |w| = 1e-4), as two_view._rodrigues
+inline Mat3 rodrigues(const double* w) {
+  double th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+  double th = std::sqrt(th2);
+  double a, b;
+  if (th < 1e-4) {
+    a = 1.0 - th2 / 6.0;
+    b = 0.5 - th2 / 24.0;
+  } else {
+    a = std::sin(th) / th;
+    b = (1.0 - std::cos(th)) / th2;
+  }
+  Mat3 K = tv::skew({w[0], w[1], w[2]});
+  Mat3 K2 = la::matmul(K, K);
+  Mat3 out = Mat3::identity();
+  for (int i = 0; i < 9; ++i) out.a[i] += a * K.a[i] + b * K2.a[i];
+  return out;
+}
+
+constexpr int kLanes = 8;
+
+// MSAC cost sum w min(r2, tau2) (or the weighted outlier count) of one block and its inlier
+// count, in four lanes so that GCC vectorises it without -ffast-math.
+inline double accumulate(const double* r2, const double* w, std::int64_t len, double tau2, bool msac,
+                         std::int64_t* count) {
+  double acc[4] = {0, 0, 0, 0};
+  std::int64_t kc[4] = {0, 0, 0, 0};
+  std::int64_t k = 0;
+  for (; k + 4 <= len; k += 4)
+    for (int l = 0; l < 4; ++l) {
+      const double r = r2[k + l], wl = w[k + l];
+      const std::int64_t inl = (r <= tau2) & (wl > 0);
+      kc[l] += inl;
+      acc[l] += msac ? wl * (r < tau2 ? r : tau2) : (inl ? 0.0 : wl);
+    }
+  double c = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+  std::int64_t cnt = (kc[0] + kc[1]) + (kc[2] + kc[3]);
+  for (; k < len; ++k) {
+    const double r = r2[k], wl = w[k];
+    const std::int64_t inl = (r <= tau2) & (wl > 0);
+    cnt += inl;
+    c += msac ? wl * (r < tau2 ? r : tau2) : (inl ? 0.0 : wl);
+  }
+  *count = cnt;
+  return c;
+}
+
+// ------------------------------------------------------------------ relative pose
+struct RelPose {
+  Mat3 R = Mat3::identity();
+  Vec3 t = {0, 0, 0};
+};
+
+struct Sampson {
+  // r and, with g, dr / dE (9, row-major)
+  static inline double eval(const Mat3& E, Vec3 x1, Vec3 x2, double* g) {
+    Vec3 ex1 = la::matvec(E, x1);
+    Vec3 etx2 = {E.a[0] * x2.x + E.a[3] * x2.y + E.a[6] * x2.z, E.a[1] * x2.x + E.a[4] * x2.y + E.a[7] * x2.z,
+                 E.a[2] * x2.x + E.a[5] * x2.y + E.a[8] * x2.z};
+    double c = la::dot(x2, ex1);
+    double d2 = ex1.x * ex1.x + ex1.y * ex1.y + etx2.x * etx2.x + etx2.y * etx2.y;
+    if (g) d2 = d2 > 1e-300 ? d2 : 1e-300;
+    double s = std::sqrt(d2);
+    double r = d2 > 0 ? c / s : INFINITY;
+    if (!g) return r;
+    double k = c / (s * d2);
+    double X2[3] = {x2.x, x2.y, x2.z}, X1[3] = {x1.x, x1.y, x1.z};
+    double A[3] = {ex1.x, ex1.y, 0.0}, Bv[3] = {etx2.x, etx2.y, 0.0};
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) g[3 * i + j] = X2[i] * X1[j] / s - k * (A[i] * X1[j] + X2[i] * Bv[j]);
+    return r;
+  }
+};
+
+inline Mat3 essential(const RelPose& m) { return la::matmul(tv::skew(m.t), m.R); }
+
+class RelativePoseEstimator {
+ public:
+  static constexpr int sample_size = 5;
+  static constexpr int max_models = essential5::MAX_SOLUTIONS;
+  using Model = RelPose;
+
+  // x1, x2: (n, 3) normalised homogeneous points (z = 1); scale: residual units per
+  // normalised unit (the focal length for pixel thresholds).
+  static constexpr int kSampleSize = sample_size;
+  static constexpr int kMaxModels = max_models;
+
+  RelativePoseEstimator(const double* x1, const double* x2, std::int64_t n, double scale,
+                        const double* w = nullptr, int lo_iterations = 4)
+      : x1_(x1), x2_(x2), w_(w), n_(n), scale_(scale), lo_iterations_(lo_iterations) {
+    // de-interleaved copies for the scoring loops (they vectorise without -ffast-math)
+    for (auto* v : {&ax_, &ay_, &az_, &bx_, &by_, &bz_, &wt_}) v->resize(std::size_t(n));
+    for (std::int64_t i = 0; i < n; ++i) {
+      ax_[i] = x1[3 * i], ay_[i] = x1[3 * i + 1], az_[i] = x1[3 * i + 2];
+      bx_[i] = x2[3 * i], by_[i] = x2[3 * i + 1], bz_[i] = x2[3 * i + 2];
+      wt_[i] = w ? (w[i] > 0 ? w[i] : 0.0) : 1.0;
+    }
+  }
+
+  // squared Sampson errors (units of scale) of points [i0, i0 + len), point 2 of datum i
+  // taken from partner[i] when partner is given
+  void block_sq(const Mat3& E, std::int64_t i0, std::int64_t len, double* out,
+                const std::int64_t* partner = nullptr) const {
+    const double e00 = E.a[0], e01 = E.a[1], e02 = E.a[2], e10 = E.a[3], e11 = E.a[4], e12 = E.a[5];
+    const double e20 = E.a[6], e21 = E.a[7], e22 = E.a[8], s2 = scale_ * scale_;
+    const double *X = ax_.data() + i0, *Y = ay_.data() + i0, *Z = az_.data() + i0;
+    const double *U = bx_.data() + i0, *V = by_.data() + i0, *Z2 = bz_.data() + i0;
+    std::vector<double> pu, pv, pz;
+    if (partner) {  // gather the re-paired targets once (keeps the loop below branch-free)
+      pu.resize(std::size_t(len)), pv.resize(std::size_t(len)), pz.resize(std::size_t(len));
+      for (std::int64_t k = 0; k < len; ++k) {
+        const std::int64_t j = partner[i0 + k];
+        pu[k] = bx_[j], pv[k] = by_[j], pz[k] = bz_[j];
+      }
+      U = pu.data(), V = pv.data(), Z2 = pz.data();
+    }
+    auto one = [&](std::int64_t k) {
+      const double u = U[k], v = V[k], z2 = Z2[k];
+      const double x = X[k], y = Y[k], z = Z[k];
+      const double ex0 = e00 * x + e01 * y + e02 * z, ex1 = e10 * x + e11 * y + e12 * z;
+      const double ex2 = e20 * x + e21 * y + e22 * z;
+      const double ey0 = e00 * u + e10 * v + e20 * z2, ey1 = e01 * u + e11 * v + e21 * z2;
+      const double c = u * ex0 + v * ex1 + z2 * ex2;
+      const double d2 = ex0 * ex0 + ex1 * ex1 + ey0 * ey0 + ey1 * ey1;
+      const double q = c * c / (d2 > 0 ? d2 : 1.0) * s2;
+      out[k] = d2 > 0 ? q : INFINITY;
+    };
+    std::int64_t k0 = 0;
+    for (; k0 + kLanes <= len; k0 += kLanes)  // fixed-length lanes: GCC vectorises them
+      for (int l = 0; l < kLanes; ++l) one(k0 + l);
+    for (; k0 < len; ++k0) one(k0);
+  }
+
+  // ---- the Estimator concept of ransac.h (residuals squared, in units of scale)
+  bool valid(std::int64_t i) const { return !w_ || w_[i] > 0; }
+  double weight(std::int64_t i) const { return w_ ? w_[i] : 1.0; }
+  int solve(const std::int64_t* idx, Model* out) const { return minimal(idx, out); }
+  double score(const Model& m, double tau2, bool msac, double bound, std::int64_t* count) const {
+    const Mat3 E = essential(m);
+    double cost = 0.0;
+    std::int64_t cnt = 0;
+    constexpr std::int64_t L = 128;
+    double r2[L];
+    for (std::int64_t i0 = 0; i0 < n_; i0 += L) {
+      const std::int64_t len = std::min<std::int64_t>(L, n_ - i0);
+      block_sq(E, i0, len, r2);
+      std::int64_t k2 = 0;
+      cost += accumulate(r2, wt_.data() + i0, len, tau2, msac, &k2);
+      cnt += k2;
+      if (cost >= bound) return cost;
+    }
+    *count = cnt;
+    return cost;
+  }
+  void residuals(const Model& m, double* r2) const { block_sq(essential(m), 0, n_, r2); }
+  void residuals_paired(const Model& m, const std::int64_t* partner, double* r2) const {
+    block_sq(essential(m), 0, n_, r2, partner);
+  }
+  // LO: a few least-squares LM steps on the inliers (as two_view.RelativePoseEstimator.refit)
+  bool local_refit(const double* w, Model& m) const {
+    Model c = m;
+    lm(c, w, pnp::L2, scale_, lo_iterations_);
+    if (!all_finite(c.R.a, 9)) return false;
+    m = c;
+    return true;
+  }
+  // the final robust refinement runs after the search (refine_on_inliers)
+  bool final_refit(const double*, Model&) const { return false; }
+
+  std::int64_t size() const { return n_; }
+  Vec3 p1(std::int64_t i) const { return {x1_[3 * i], x1_[3 * i + 1], x1_[3 * i + 2]}; }
+  Vec3 p2(std::int64_t i) const { return {x2_[3 * i], x2_[3 * i + 1], x2_[3 * i + 2]}; }
+
+  int minimal(const std::int64_t* idx, Model* out) const {
+    double a[15], b[15];
+    for (int k = 0; k < 5; ++k)
+      for (int d = 0; d < 3; ++d) {
+        a[3 * k + d] = x1_[3 * idx[k] + d];
+        b[3 * k + d] = x2_[3 * idx[k] + d];
+      }
+    Mat3 Rs[max_models];
+    Vec3 ts[max_models];
+    int n = essential5::relative_poses(a, b, Rs, ts, 0);
+    for (int i = 0; i < n; ++i) out[i] = {Rs[i], ts[i]};
+    return n;
+  }
+
+  // squared residuals (units of scale) for every point
+  void sq_residuals(const Model& m, double* r2) const {
+    Mat3 E = essential(m);
+    const double s2 = scale_ * scale_;
+    for (std::int64_t i = 0; i < n_; ++i) {
+      double r = Sampson::eval(E, p1(i), p2(i), nullptr);
+      r2[i] = std::isfinite(r) ? r * r * s2 : INFINITY;
+    }
+  }
+
+  double sq_residual(const Model& m, std::int64_t i) const {
+    double r = Sampson::eval(essential(m), p1(i), p2(i), nullptr);
+    return std::isfinite(r) ? r * r * scale_ * scale_ : INFINITY;
+  }
+
+  // Levenberg-Marquardt on sum w_i rho(r_i^2) (normalised units; loss_scale in the
+  // residual's units). Returns the number of iterations run.
+  int lm(Model& m, const double* w, int loss, double loss_scale, int iterations) const {
+    const double c = loss_scale / scale_;
+    double lam = 1e-4;
+    Model cur = m;
+    double cost = cost_of(cur, w, loss, c);
+    if (!std::isfinite(cost)) return 0;
+    int used = 0;
+    for (int it = 0; it < iterations; ++it) {
+      ++used;
+      double H[25] = {}, g[5] = {};
+      Vec3 b1, b2;
+      normal_equations(cur, w, loss, c, H, g, b1, b2);
+      double dmax = 0.0;
+      for (int i = 0; i < 5; ++i) dmax = std::fmax(dmax, H[6 * i]);
+      double Hd[25];
+      for (int i = 0; i < 25; ++i) Hd[i] = H[i];
+      for (int i = 0; i < 5; ++i) Hd[6 * i] += lam * std::fmax(H[6 * i], 1e-12 * (1.0 + dmax));
+      double mg[5] = {-g[0], -g[1], -g[2], -g[3], -g[4]}, step[5];
+      if (!la::cholesky_solve<5>(Hd, mg, step) || !all_finite(step, 5)) break;
+      Model nm;
+      nm.R = la::matmul(rodrigues(step), cur.R);
+      nm.t = tv::normalised(cur.t + step[3] * b1 + step[4] * b2);
+      double cn = cost_of(nm, w, loss, c);
+      double sn = std::sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2] + step[3] * step[3] +
+                            step[4] * step[4]);
+      bool acc = std::isfinite(cn) && cn < cost;
+      double rel = acc ? (cost - cn) / std::fmax(cost, 1e-300) : 0.0;
+      if (acc) {
+        cur = nm;
+        cost = cn;
+        lam = std::fmax(lam * 0.1, 1e-10);
+      } else {
+        lam = std::fmin(lam * 10.0, 1e10);
+      }
+      if ((acc && rel < 1e-12) || sn < 1e-12 || lam >= 1e10 || cost <= 1e-30) break;
+    }
+    m = cur;
+    return used;
+  }
+
+  // cost sum w rho(r^2) in normalised units (c: loss scale in normalised units)
+  double cost_of(const Model& m, const double* w, int loss, double c) const {
+    Mat3 E = essential(m);
+    double s = 0.0;
+    for (std::int64_t i = 0; i < n_; ++i) {
+      double wi = w ? w[i] : 1.0;
+      if (wi == 0.0) continue;
+      double r = Sampson::eval(E, p1(i), p2(i), nullptr);
+      if (!std::isfinite(r)) r = 1e150;
+      s += wi * loss_cost(r * r, loss, c);
+    }
+    return s;
+  }
+
+ private:
+  void normal_equations(const Model& m, const double* w, int loss, double c, double* H, double* g, Vec3& b1,
+                        Vec3& b2) const {
+    Vec3 t = m.t;
+    Vec3 ax = std::fabs(t.x) < 0.9 ? Vec3{1, 0, 0} : Vec3{0, 1, 0};
+    b1 = tv::normalised(la::cross(ax, t));
+    b2 = la::cross(t, b1);
+    Mat3 tx = tv::skew(t);
+    Mat3 D[5];
+    const Vec3 e[3] = {{1, 0, 0}, {0, 1, 0}, {0, 0, 1}};
+    for (int j = 0; j < 3; ++j) D[j] = la::matmul(la::matmul(tx, tv::skew(e[j])), m.R);
+    D[3] = la::matmul(tv::skew(b1), m.R);
+    D[4] = la::matmul(tv::skew(b2), m.R);
+    Mat3 E = la::matmul(tx, m.R);
+    for (std::int64_t i = 0; i < n_; ++i) {
+      double wi = w ? w[i] : 1.0;
+      if (wi == 0.0) continue;
+      double gr[9];
+      double r = Sampson::eval(E, p1(i), p2(i), gr);
+      double wr = wi * loss_weight(r * r, loss, c);
+      double J[5];
+      for (int p = 0; p < 5; ++p) {
+        double acc = 0.0;
+        for (int q = 0; q < 9; ++q) acc += gr[q] * D[p].a[q];
+        J[p] = acc;
+      }
+      for (int p = 0; p < 5; ++p) {
+        g[p] += wr * J[p] * r;
+        for (int q = 0; q <= p; ++q) H[5 * p + q] += wr * J[p] * J[q];
+      }
+    }
+    for (int p = 0; p < 5; ++p)
+      for (int q = p + 1; q < 5; ++q) H[5 * p + q] = H[5 * q + p];
+  }
+
+  const double *x1_, *x2_, *w_;
+  std::int64_t n_;
+  double scale_;
+  int lo_iterations_;
+  std::vector<double> ax_, ay_, az_, bx_, by_, bz_, wt_;
+};
+
+// ------------------------------------------------------------------ homography
+inline bool transfer_both(const Mat3& H, const Mat3& Hi, double x, double y, double u, double v, double* r) {
+  double fx = H.a[0] * x + H.a[1] * y + H.a[2], fy = H.a[3] * x + H.a[4] * y + H.a[5],
+         fz = H.a[6] * x + H.a[7] * y + H.a[8];
+  double bx = Hi.a[0] * u + Hi.a[1] * v + Hi.a[2], by = Hi.a[3] * u + Hi.a[4] * v + Hi.a[5],
+         bz = Hi.a[6] * u + Hi.a[7] * v + Hi.a[8];
+  if (std::fabs(fz) <= 1e-300) fz = 1e-300;
+  if (std::fabs(bz) <= 1e-300) bz = 1e-300;
+  r[0] = fx / fz - u;
+  r[1] = fy / fz - v;
+  r[2] = bx / bz - x;
+  r[3] = by / bz - y;
+  return true;
+}
+
+class HomographyEstimator {
+ public:
+  static constexpr int sample_size = 4;
+  static constexpr int max_models = 1;
+  using Model = Mat3;
+
+  static constexpr int kSampleSize = sample_size;
+  static constexpr int kMaxModels = max_models;
+
+  HomographyEstimator(const double* p1, const double* p2, std::int64_t n, const double* w = nullptr)
+      : p1_(p1), p2_(p2), w_(w), n_(n) {
+    for (auto* v : {&ax_, &ay_, &bx_, &by_, &wt_}) v->resize(std::size_t(n));
+    for (std::int64_t i = 0; i < n; ++i) {
+      ax_[i] = p1[2 * i], ay_[i] = p1[2 * i + 1], bx_[i] = p2[2 * i], by_[i] = p2[2 * i + 1];
+      wt_[i] = w ? (w[i] > 0 ? w[i] : 0.0) : 1.0;
+    }
+  }
+
+  void block_sq(const Mat3& H, std::int64_t i0, std::int64_t len, double* out,
+                const std::int64_t* partner = nullptr) const {
+    const double h00 = H.a[0], h01 = H.a[1], h02 = H.a[2], h10 = H.a[3], h11 = H.a[4], h12 = H.a[5];
+    const double h20 = H.a[6], h21 = H.a[7], h22 = H.a[8];
+    const double *X = ax_.data() + i0, *Y = ay_.data() + i0;
+    const double *U = bx_.data() + i0, *V = by_.data() + i0;
+    std::vector<double> pu, pv;
+    if (partner) {
+      pu.resize(std::size_t(len)), pv.resize(std::size_t(len));
+      for (std::int64_t k = 0; k < len; ++k) pu[k] = bx_[partner[i0 + k]], pv[k] = by_[partner[i0 + k]];
+      U = pu.data(), V = pv.data();
+    }
+    auto one = [&](std::int64_t k) {
+      const double x = X[k], y = Y[k];
+      const double qx = h00 * x + h01 * y + h02, qy = h10 * x + h11 * y + h12, qz = h20 * x + h21 * y + h22;
+      const double zi = 1.0 / (qz != 0.0 ? qz : 1.0);
+      const double du = qx * zi - U[k], dv = qy * zi - V[k];
+      const double q = du * du + dv * dv;
+      out[k] = qz != 0.0 ? q : INFINITY;
+    };
+    std::int64_t k0 = 0;
+    for (; k0 + kLanes <= len; k0 += kLanes)
+      for (int l = 0; l < kLanes; ++l) one(k0 + l);
+    for (; k0 < len; ++k0) one(k0);
+  }
+  std::int64_t size() const { return n_; }
+
+  // ---- the Estimator concept of ransac.h (squared transfer errors, pixels^2)
+  bool valid(std::int64_t i) const { return !w_ || w_[i] > 0; }
+  double weight(std::int64_t i) const { return w_ ? w_[i] : 1.0; }
+  int solve(const std::int64_t* idx, Model* out) const { return minimal(idx, out); }
+  double score(const Model& H, double tau2, bool msac, double bound, std::int64_t* count) const {
+    double cost = 0.0;
+    std::int64_t cnt = 0;
+    constexpr std::int64_t L = 128;
+    double r2[L];
+    for (std::int64_t i0 = 0; i0 < n_; i0 += L) {
+      const std::int64_t len = std::min<std::int64_t>(L, n_ - i0);
+      block_sq(H, i0, len, r2);
+      std::int64_t k2 = 0;
+      cost += accumulate(r2, wt_.data() + i0, len, tau2, msac, &k2);
+      cnt += k2;
+      if (cost >= bound) return cost;
+    }
+    *count = cnt;
+    return cost;
+  }
+  void residuals(const Model& H, double* r2) const { block_sq(H, 0, n_, r2); }
+  void residuals_paired(const Model& H, const std::int64_t* partner, double* r2) const {
+    block_sq(H, 0, n_, r2, partner);
+  }
+  bool local_refit(const double* w, Model& H) const { return refit(H, w); }
+  bool final_refit(const double*, Model&) const { return false; }
+
+  bool degenerate(const std::int64_t* idx) const {
+    double a[8], b[8];
+    gather(idx, a, b);
+    return !homography::not_collinear(a) || !homography::not_collinear(b);
+  }
+
+  int minimal(const std::int64_t* idx, Model* out) const {
+    double a[8], b[8];
+    gather(idx, a, b);
+    if (!homography::not_collinear(a) || !homography::not_collinear(b)) return 0;
+    Mat3 H;
+    if (!homography::dlt(a, b, nullptr, 4, H)) return 0;
+    out[0] = H;
+    return 1;
+  }
+
+  void sq_residuals(const Model& H, double* r2) const {
+    for (std::int64_t i = 0; i < n_; ++i)
+      r2[i] = homography::transfer_sq(H, p1_[2 * i], p1_[2 * i + 1], p2_[2 * i], p2_[2 * i + 1]);
+  }
+  double sq_residual(const Model& H, std::int64_t i) const {
+    return homography::transfer_sq(H, p1_[2 * i], p1_[2 * i + 1], p2_[2 * i], p2_[2 * i + 1]);
+  }
+
+  // LO: weighted DLT on the points of positive weight
+  bool refit(Model& H, const double* w) const {
+    std::int64_t cnt = 0;
+    for (std::int64_t i = 0; i < n_; ++i) cnt += w[i] > 0;
+    if (cnt < 4) return false;
+    Mat3 Hn;
+    if (!homography::dlt(p1_, p2_, w, n_, Hn)) return false;
+    H = Hn;
+    return true;
+  }
+
+  // LM on the symmetric transfer error over the points of positive weight.
+  int lm(Model& H, const double* w, int iterations) const {
+    tv::Similarity2 T1 = tv::hartley(p1_, w, n_), T2 = tv::hartley(p2_, w, n_);
+    Mat3 T1i = T1.inverse();
+    Mat3 Hn = la::matmul(la::matmul(T2.matrix(), H), T1i);
+    tv::scale_unit(Hn);
+    if (!(std::fabs(la::det(Hn)) > 1e-12)) return 0;
+    const double wf = 1.0 / (T2.s * T2.s), wb = 1.0 / (T1.s * T1.s);
+    auto cost_of = [&](const Mat3& M) -> double {
+      Mat3 Mi;
+      if (!la::inverse(M, Mi)) return INFINITY;
+      double s = 0.0;
+      for (std::int64_t i = 0; i < n_; ++i) {
+        double wi = w ? w[i] : 1.0;
+        if (wi == 0.0) continue;
+        double r[4];
+        transfer_both(M, Mi, T1.s * (p1_[2 * i] - T1.cx), T1.s * (p1_[2 * i + 1] - T1.cy),
+                      T2.s * (p2_[2 * i] - T2.cx), T2.s * (p2_[2 * i + 1] - T2.cy), r);
+        s += wi * (wf * (r[0] * r[0] + r[1] * r[1]) + wb * (r[2] * r[2] + r[3] * r[3]));
+      }
+      return s;
+    };
+    double cost = cost_of(Hn);
+    double lam = 1e-4;
+    int used = 0;
+    for (int it = 0; it < iterations && std::isfinite(cost); ++it) {
+      ++used;
+      double Hm[81] = {}, g[9] = {};
+      Mat3 Hi;
+      if (!la::inverse(Hn, Hi)) break;
+      for (std::int64_t i = 0; i < n_; ++i) {
+        double wi = w ? w[i] : 1.0;
+        if (wi == 0.0) continue;
+        double x = T1.s * (p1_[2 * i] - T1.cx), y = T1.s * (p1_[2 * i + 1] - T1.cy);
+        double u = T2.s * (p2_[2 * i] - T2.cx), v = T2.s * (p2_[2 * i + 1] - T2.cy);
+        double q1[3] = {x, y, 1.0}, q2[3] = {u, v, 1.0};
+        double f[3], b[3];
+        for (int k = 0; k < 3; ++k) {
+          f[k] = Hn.a[3 * k] * q1[0] + Hn.a[3 * k + 1] * q1[1] + Hn.a[3 * k + 2];
+          b[k] = Hi.a[3 * k] * q2[0] + Hi.a[3 * k + 1] * q2[1] + Hi.a[3 * k + 2];
+        }
+        double fz = std::fabs(f[2]) > 1e-300 ? f[2] : 1e-300, bz = std::fabs(b[2]) > 1e-300 ? b[2] : 1e-300;
+        double pf[2] = {f[0] / fz, f[1] / fz}, pb[2] = {b[0] / bz, b[1] / bz};
+        double r[4] = {pf[0] - u, pf[1] - v, pb[0] - x, pb[1] - y};
+        double J[4][9] = {};
+        for (int a = 0; a < 2; ++a)
+          for (int j = 0; j < 3; ++j) {
+            J[a][3 * a + j] = q1[j] / fz;
+            J[a][6 + j] = -pf[a] * q1[j] / fz;
+          }
+        // backward: d b_k / d H_ij = -Hi[k, i] b_j
+        for (int i2 = 0; i2 < 3; ++i2)
+          for (int j = 0; j < 3; ++j) {
+            double db0 = -Hi.a[i2] * b[j], db1 = -Hi.a[3 + i2] * b[j], db2 = -Hi.a[6 + i2] * b[j];
+            J[2][3 * i2 + j] = (db0 - pb[0] * db2) / bz;
+            J[3][3 * i2 + j] = (db1 - pb[1] * db2) / bz;
+          }
+        const double rw[4] = {wi * wf, wi * wf, wi * wb, wi * wb};
+        for (int a = 0; a < 4; ++a)
+          for (int p = 0; p < 9; ++p) {
+            g[p] += rw[a] * J[a][p] * r[a];
+            for (int q = 0; q <= p; ++q) Hm[9 * p + q] += rw[a] * J[a][p] * J[a][q];
+          }
+      }
+      for (int p = 0; p < 9; ++p)
+        for (int q = p + 1; q < 9; ++q) Hm[9 * p + q] = Hm[9 * q + p];
+      double tr = 0.0;
+      for (int p = 0; p < 9; ++p) tr += Hm[10 * p];
+      for (int p = 0; p < 9; ++p)
+        for (int q = 0; q < 9; ++q) Hm[9 * p + q] += Hn.a[p] * Hn.a[q] * tr;
+      double Hd[81];
+      for (int i = 0; i < 81; ++i) Hd[i] = Hm[i];
+      for (int p = 0; p < 9; ++p) Hd[10 * p] += lam * std::fmax(Hm[10 * p], 1e-12);
+      double mg[9], step[9];
+      for (int p = 0; p < 9; ++p) mg[p] = -g[p];
+      if (!la::cholesky_solve<9>(Hd, mg, step) || !all_finite(step, 9)) break;
+      Mat3 Hnew;
+      for (int p = 0; p < 9; ++p) Hnew.a[p] = Hn.a[p] + step[p];
+      tv::scale_unit(Hnew);
+      bool good = std::fabs(la::det(Hnew)) > 1e-12;
+      double cn = good ? cost_of(Hnew) : INFINITY;
+      bool acc = good && std::isfinite(cn) && cn < cost;
+      double rel = acc ? (cost - cn) / std::fmax(cost, 1e-300) : 0.0;
+      if (acc) {
+        Hn = Hnew;
+        cost = cn;
+        lam = std::fmax(lam * 0.1, 1e-12);
+      } else {
+        lam = std::fmin(lam * 10.0, 1e10);
+      }
+      if ((acc && rel < 1e-12) || lam >= 1e10 || cost <= 1e-30) break;
+    }
+    Mat3 out = la::matmul(la::matmul(T2.inverse(), Hn), T1.matrix());
+    tv::scale_unit(out);
+    if (all_finite(out.a, 9)) H = out;
+    return used;
+  }
+
+ private:
+  void gather(const std::int64_t* idx, double* a, double* b) const {
+    for (int k = 0; k < 4; ++k) {
+      a[2 * k] = p1_[2 * idx[k]];
+      a[2 * k + 1] = p1_[2 * idx[k] + 1];
+      b[2 * k] = p2_[2 * idx[k]];
+      b[2 * k + 1] = p2_[2 * idx[k] + 1];
+    }
+  }
+  const double *p1_, *p2_, *w_;
+  std::int64_t n_;
+  std::vector<double> ax_, ay_, bx_, by_, wt_;
+};
+
+// ------------------------------------------------------------------ robust drivers
+// One relative-pose problem: ransac::run with the five-point estimator, then the final
+// refinement of two_view._refine_on_inliers: Cauchy LM (scale tau) on the points within
+// support_factor x tau of the model, twice (100 then 50 iterations), the support
+// re-evaluated in between, each kept only with >= 5 inliers at tau.
+struct RelPoseOut {
+  RelPose model;
+  bool have = false;
+  ransac::Report report;
+};
+
+inline RelPoseOut relpose_ransac(const double* x1, const double* x2, const double* w, std::int64_t n,
+                                 double focal, const ransac::Options& o, std::int64_t problem, bool refine,
+                                 double support_factor, int lo_iterations, std::uint8_t* inl) {
+  RelativePoseEstimator est(x1, x2, n, focal, w, lo_iterations);
+  RelPoseOut out;
+  RelPose m;
+  m.t = {0, 0, 0};
+  out.report = ransac::run(est, o, problem, m, inl);
+  if (!out.report.have_model) {
+    m = RelPose{};
+    m.t = {0, 0, 0};
+  }
+  out.have = out.report.have_model && all_finite(m.R.a, 9) && std::isfinite(m.t.x + m.t.y + m.t.z) &&
+             la::norm(m.t) > 0.5;
+  if (refine && out.have) {
+    const double tau = o.threshold;
+    std::vector<double> sup(static_cast<std::size_t>(n));
+    std::int64_t ninl = 0;
+    for (std::int64_t i = 0; i < n; ++i) ninl += inl[i];
+    auto support = [&](const RelPose& mm) {
+      for (std::int64_t i = 0; i < n; ++i)
+        sup[std::size_t(i)] = (est.valid(i) && std::sqrt(est.sq_residual(mm, i)) <= support_factor * tau) ? 1.0 : 0.0;
+    };
+    support(m);
+    const int iters[2] = {100, 50};
+    for (int pass = 0; pass < 2 && ninl >= 5; ++pass) {
+      RelPose c = m;
+      est.lm(c, sup.data(), pnp::CAUCHY, tau, iters[pass]);
+      if (!all_finite(c.R.a, 9)) continue;
+      std::int64_t cnt = 0;
+      for (std::int64_t i = 0; i < n; ++i) cnt += est.valid(i) && std::sqrt(est.sq_residual(c, i)) <= tau;
+      if (cnt < 5) continue;
+      m = c;
+      ninl = cnt;
+      for (std::int64_t i = 0; i < n; ++i) inl[i] = est.valid(i) && std::sqrt(est.sq_residual(c, i)) <= tau;
+      support(m);
+    }
+  }
+  out.model = m;
+  return out;
+}
+
+// One homography problem: ransac::run with the four-point estimator (LO = weighted DLT),
+// then LM on the symmetric transfer error over the inliers, twice (50 then 20 iterations),
+// the inliers re-evaluated at tau in between, each kept only with >= 4 inliers.
+struct HomographyOut {
+  Mat3 H = Mat3::identity();
+  ransac::Report report;
+};
+
+inline HomographyOut homography_ransac(const double* p1, const double* p2, const double* w, std::int64_t n,
+                                       const ransac::Options& o, std::int64_t problem, bool refine,
+                                       std::uint8_t* inl) {
+  HomographyEstimator est(p1, p2, n, w);
+  HomographyOut out;
+  Mat3 H = Mat3::identity();
+  out.report = ransac::run(est, o, problem, H, inl);
+  if (!out.report.have_model) H = Mat3::identity();
+  if (refine) {
+    const double tau2 = o.threshold * o.threshold;
+    std::vector<double> wl(static_cast<std::size_t>(n));
+    const int iters[2] = {50, 20};
+    for (int pass = 0; pass < 2; ++pass) {
+      std::int64_t ninl = 0;
+      for (std::int64_t i = 0; i < n; ++i) {
+        wl[std::size_t(i)] = inl[i] ? 1.0 : 0.0;
+        ninl += inl[i];
+      }
+      if (ninl < 4 || !all_finite(H.a, 9)) continue;
+      Mat3 Hn = H;
+      est.lm(Hn, wl.data(), iters[pass]);
+      if (!all_finite(Hn.a, 9)) continue;
+      std::int64_t cnt = 0;
+      for (std::int64_t i = 0; i < n; ++i) cnt += est.sq_residual(Hn, i) <= tau2;
+      if (cnt < 4) continue;
+      H = Hn;
+      for (std::int64_t i = 0; i < n; ++i) inl[i] = est.sq_residual(Hn, i) <= tau2;
+    }
+  }
+  out.H = H;
+  return out;
+}
+
+}  // namespace two_view
+}  // namespace gv
