@@ -17,6 +17,7 @@ enum Status : int32_t {
   TOO_FEW_INLIERS = 5,
   BEHIND_CAMERA = 6,
   NON_FINITE = 7,
+  PURE_ROTATION = 8,
 };
 
 inline bool all_finite(const double* x, std::ptrdiff_t n) {
