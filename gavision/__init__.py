@@ -70,6 +70,7 @@ _LAZY: dict[str, str] = {
     "Rig": "generalized",
     "estimate_generalized_absolute_pose": "generalized",
     "estimate_absolute_pose_focal": "generalized",
+    "absolute_pose_covariance": "generalized",
     "GeneralizedAbsolutePoseEstimate": "results",
     "FocalPoseEstimate": "results",
     # two-view
@@ -157,6 +158,7 @@ __all__ = [
     "Rig",
     "estimate_generalized_absolute_pose",
     "estimate_absolute_pose_focal",
+    "absolute_pose_covariance",
     "GeneralizedAbsolutePoseEstimate",
     "FocalPoseEstimate",
     "ransac",
@@ -209,7 +211,12 @@ if TYPE_CHECKING:  # pragma: no cover
     from .algebra import GradeError, I, Multivector, e1, e2, e3, e12, e23, e31, reflect
     from .pose import Pose, Similarity
     from .camera import Camera, as_camera
-    from .generalized import Rig, estimate_absolute_pose_focal, estimate_generalized_absolute_pose
+    from .generalized import (
+        Rig,
+        absolute_pose_covariance,
+        estimate_absolute_pose_focal,
+        estimate_generalized_absolute_pose,
+    )
     from .results import FocalPoseEstimate, GeneralizedAbsolutePoseEstimate
     from .integrate import (
         FrenetFrame,

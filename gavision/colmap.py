@@ -68,6 +68,8 @@ Array = Any
 __all__ = [
     "estimate_and_refine_absolute_pose",
     "estimate_absolute_pose",
+    "estimate_generalized_absolute_pose",
+    "estimate_and_refine_generalized_absolute_pose",
     "refine_absolute_pose",
     "estimate_rigid3d",
     "estimate_rigid3d_robust",
@@ -356,16 +358,32 @@ def estimate_and_refine_absolute_pose(
         points2D: (N, 2) pixels. points3D: (N, 3) world points.
         camera: see the module docstring.
         estimation_options, refinement_options: pycolmap option objects or dicts.
-        return_covariance: must be False (not implemented).
+        return_covariance: also return ``"covariance"`` (6, 6) of cam_from_world, in
+            pycolmap's units (rotation in the quaternion tangent: half of gavision's
+            rotation vector; see :func:`gavision.absolute_pose_covariance`).
 
     Returns:
-        ``{"cam_from_world": Rigid3d, "num_inliers": int, "inlier_mask": (N,) bool}`` or
-        ``None`` where gavision reports failure.
+        ``{"cam_from_world": Rigid3d, "num_inliers": int, "inlier_mask": (N,) bool}`` (and
+        ``"covariance"``) or ``None`` where gavision reports failure.
     """
-    if return_covariance:
-        raise OptionError("return_covariance: the pose covariance is not implemented")
-    return _robust_pose(points2D, points3D, camera, estimation_options,
-                        _refinement_options(refinement_options))
+    out = _robust_pose(points2D, points3D, camera, estimation_options,
+                       _refinement_options(refinement_options))
+    if return_covariance and out is not None:
+        u, X, keep = _pnp_inputs(points2D, points3D)
+        C = gv.absolute_pose_covariance(np.where(keep[:, None], u, 0.0), np.where(keep[:, None], X, 1.0),
+                                        as_camera(camera), gv.Pose(*_pose_in(out["cam_from_world"])),
+                                        weights=out["inlier_mask"].astype(np.float64))
+        out["covariance"] = _colmap_covariance(C)
+    return out
+
+
+def _colmap_covariance(C: np.ndarray) -> np.ndarray:
+    """gavision's (d theta, d t) covariance in pycolmap's units: the rotation block in the
+    quaternion tangent (half the rotation vector), D C D with D = diag(1/2, 1/2, 1/2, 1, 1, 1).
+    One departure kept: the residual variance is the unbiased sum r^2 / (2 n - 6), where
+    pycolmap divides by 2 n (its values are (2 n - 6) / (2 n) of these)."""
+    D = np.diag([0.5, 0.5, 0.5, 1.0, 1.0, 1.0])
+    return D @ C @ D
 
 
 def estimate_absolute_pose(
@@ -375,6 +393,67 @@ def estimate_absolute_pose(
     pose is RANSAC's, after its local optimisation). Same returns as
     :func:`estimate_and_refine_absolute_pose`."""
     return _robust_pose(points2D, points3D, camera, estimation_options, None)
+
+
+def _rig_inputs(points2D, points3D, camera_idxs, cams_from_rig, cameras):
+    u, X, keep = _pnp_inputs(points2D, points3D)
+    idx = np.asarray(camera_idxs)
+    if idx.shape != (len(u),):
+        raise ShapeError(f"camera_idxs: expected {len(u)} indices, got shape {idx.shape}")
+    cams, exts = list(cameras), list(cams_from_rig)
+    if len(cams) != len(exts):
+        raise ShapeError(f"cams_from_rig, cameras: numbers differ ({len(exts)} vs {len(cams)})")
+    rig = gv.Rig.from_pairs([(c, gv.Pose(*_pose_in(e))) for c, e in zip(cams, exts)])
+    return u, X, keep, idx, rig
+
+
+def _robust_rig(points2D, points3D, camera_idxs, cams_from_rig, cameras, estimation_options,
+                refine: bool, return_covariance: bool) -> dict | None:
+    u, X, keep, idx, rig = _rig_inputs(points2D, points3D, camera_idxs, cams_from_rig, cameras)
+    opts = _ransac_options(estimation_options, "estimation_options", 12.0)
+    if keep.sum() < 4:
+        return None
+    est = gv.estimate_generalized_absolute_pose(u[keep], idx[keep], X[keep], rig, ransac=opts,
+                                                refine=refine)
+    if not bool(est.success):
+        return None
+    mask = np.zeros(len(u), dtype=bool)
+    mask[keep] = np.asarray(est.inliers, dtype=bool)
+    out = {"rig_from_world": _rigid(est.rotor, est.translation), "num_inliers": int(mask.sum()),
+           "inlier_mask": mask}
+    if return_covariance:
+        out["covariance"] = _colmap_covariance(np.asarray(est.covariance))
+    return out
+
+
+def estimate_and_refine_generalized_absolute_pose(
+    points2D: Array, points3D: Array, camera_idxs: Any, cams_from_rig: Any, cameras: Any,
+    estimation_options: Any = None, refinement_options: Any = None, return_covariance: bool = False,
+) -> dict | None:
+    """pycolmap's ``estimate_and_refine_generalized_absolute_pose``: the pose of a camera rig.
+
+    :func:`gavision.estimate_generalized_absolute_pose` (generalized P3P, RANSAC with
+    pycolmap's ``RANSACOptions`` fields, LM over all cameras); ``camera_idxs`` (N,) the
+    camera of each point, ``cams_from_rig`` the cameras' ``Rigid3d`` extrinsics,
+    ``cameras`` anything :func:`gavision.as_camera` takes (pycolmap cameras included).
+
+    Returns:
+        ``{"rig_from_world": Rigid3d, "num_inliers": int, "inlier_mask": (N,) bool}`` (and
+        ``"covariance"`` (6, 6) in pycolmap's units with ``return_covariance``) or ``None``.
+    """
+    _refinement_options(refinement_options)  # validated; gavision's LM uses its own defaults
+    return _robust_rig(points2D, points3D, camera_idxs, cams_from_rig, cameras, estimation_options,
+                       True, return_covariance)
+
+
+def estimate_generalized_absolute_pose(
+    points2D: Array, points3D: Array, camera_idxs: Any, cams_from_rig: Any, cameras: Any,
+    estimation_options: Any = None,
+) -> dict | None:
+    """pycolmap's ``estimate_generalized_absolute_pose``: RANSAC (with its LO) without the
+    final refinement. Same returns as :func:`estimate_and_refine_generalized_absolute_pose`."""
+    return _robust_rig(points2D, points3D, camera_idxs, cams_from_rig, cameras, estimation_options,
+                       False, False)
 
 
 def refine_absolute_pose(

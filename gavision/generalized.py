@@ -66,6 +66,7 @@ __all__ = [
     "as_rig",
     "estimate_generalized_absolute_pose",
     "estimate_absolute_pose_focal",
+    "absolute_pose_covariance",
 ]
 
 _DEFAULT_THRESHOLD = 12.0  # px, as COLMAP / PoseLib
@@ -878,3 +879,54 @@ def _focal_result(est, X, x, R, t, f, w, status, report, need) -> FocalPoseEstim
         np.asarray(int(status)), np.asarray(report.num_iterations if report is not None else 0),
         np.where(inl, w, 0.0), inl, np.asarray(k), ransac_report=report,
         covariance=cov7[:6, :6], focal=np.asarray(f), focal_variance=np.asarray(cov7[6, 6] * f * f))
+
+
+# ------------------------------------------------------------------------------ covariance
+def absolute_pose_covariance(points2d: Any, points3d: Any, camera: Any, pose: Any,
+                             weights: Any = None) -> np.ndarray:
+    """Covariance (6, 6) of a cam_from_world pose over (d theta, d t), from its data.
+
+    sigma^2 (J^T W J)^-1 at ``pose`` (the rotation perturbed on the left, R <- exp(d theta)
+    R, d theta in radians; the translation in world units), J the Jacobian of the pixel
+    residuals pi(R X_i R~ + t) - u_i, W the weights (default all ones; zero excludes a
+    point, e.g. an outlier), sigma^2 = sum w r^2 / (2 n - 6). The convention of
+    :attr:`GeneralizedAbsolutePoseEstimate.covariance`; zeros where undefined (fewer than
+    four weighted points, a singular J^T W J).
+
+    Args:
+        points2d: (N, 2) pixels. points3d: (N, 3) world points.
+        camera: anything :func:`gavision.as_camera` takes.
+        pose: a :class:`~gavision.Pose`, or an estimate with ``rotor`` / ``translation``.
+        weights: optional (N,) non-negative weights (an estimate's ``inliers`` or ``weights``).
+
+    Example:
+        >>> import numpy as np, gavision as gv
+        >>> rng = np.random.default_rng(0)
+        >>> X = rng.uniform(-1, 1, (50, 3)) + [0, 0, 5]
+        >>> K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+        >>> u = 600 * X[:, :2] / X[:, 2:] + [320, 240] + rng.normal(0, 1, (50, 2))
+        >>> est = gv.estimate_absolute_pose(u, X, K)
+        >>> C = gv.absolute_pose_covariance(u, X, K, est)
+        >>> C.shape, bool(np.all(np.linalg.eigvalsh(C) > 0))
+        ((6, 6), True)
+    """
+    u = _np_float(points2d, "points2d", (2,))
+    X = _np_float(points3d, "points3d", (3,))
+    if X.shape[0] != u.shape[0]:
+        raise ShapeError(f"points3d: numbers of points differ ({X.shape[0]} vs {u.shape[0]} in points2d)")
+    p = pose if isinstance(pose, Pose) else Pose.from_estimate(pose)
+    if p.shape != ():
+        raise ShapeError(f"pose: expected one pose, got a batch of shape {p.shape}")
+    w = np.ones(u.shape[0]) if weights is None else np.asarray(weights, dtype=np.float64).reshape(-1)
+    if w.shape != (u.shape[0],) or not np.all(np.isfinite(w)) or np.any(w < 0):
+        raise ShapeError(f"weights: expected {u.shape[0]} finite non-negative values, got shape {np.shape(weights)}")
+    rig = Rig.from_pairs([(camera, np.eye(4))])
+    m = _RigModel(rig, np.zeros(u.shape[0], np.int64))
+    R = np.asarray(rotor_to_matrix(np.asarray(p.rotor.components, dtype=np.float64)))
+    t = np.asarray(p.translation, dtype=np.float64)
+    _, _, r, J, _, _, _ = _lm_rig(m, X, u, w, R[None], t[None], "l2", 1.0, 0)
+    w2 = np.repeat(w, 2)
+    H = np.einsum("bmi,bmj->bij", J * w2[None, :, None], J)
+    ss = np.sum(w2 * r[0] ** 2)
+    k = int(np.sum(w > 0))
+    return _covariance(H, np.asarray(ss)[None], np.asarray(k)[None], 6)[0]

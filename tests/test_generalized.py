@@ -317,7 +317,8 @@ def test_rig_covariance_matches_pycolmap():
                                                                 return_covariance=True)
     est = gv.estimate_generalized_absolute_pose(u, idx, X, rig)
     D = np.diag([0.5, 0.5, 0.5, 1, 1, 1])
-    np.testing.assert_allclose(np.diag(out["covariance"]), np.diag(D @ est.covariance @ D), rtol=0.05)
+    dof = (2 * 200 - 6) / (2 * 200)  # pycolmap divides the residual by 2 n, gavision by 2 n - 6
+    np.testing.assert_allclose(np.diag(out["covariance"]), dof * np.diag(D @ est.covariance @ D), rtol=0.01)
 
 
 # ------------------------------------------------------------------------------ Pose covariance
@@ -369,3 +370,58 @@ def test_estimate_pose_carries_covariance():
     u, idx, X, _, _ = _scene(rng, rig, 40, noise=0.5)
     est = gv.estimate_generalized_absolute_pose(u, idx, X, rig)
     np.testing.assert_array_equal(est.rig_from_world.covariance, est.covariance)
+
+
+def test_absolute_pose_covariance_matches_pycolmap_and_monte_carlo():
+    pycolmap = pytest.importorskip("pycolmap")
+    rng = np.random.default_rng(0)
+    n = 80
+    X = rng.uniform(-1, 1, (n, 3)) + [0, 0, 5]
+    u0 = 600 * X[:, :2] / X[:, 2:] + [320, 240]
+    u = u0 + rng.normal(0, 1, (n, 2))
+    cam = pycolmap.Camera(model="PINHOLE", width=640, height=480, params=[600, 600, 320, 240])
+    ref = pycolmap.AbsolutePoseRefinementOptions()
+    ref.loss_function_scale = 1e6
+    out = pycolmap.estimate_and_refine_absolute_pose(u, X, cam, refinement_options=ref, return_covariance=True)
+    est = gv.estimate_absolute_pose(u, X, K)
+    C = gv.absolute_pose_covariance(u, X, K, est)
+    D = np.diag([0.5, 0.5, 0.5, 1, 1, 1])
+    np.testing.assert_allclose(np.diag(out["covariance"]), (2 * n - 6) / (2 * n) * np.diag(D @ C @ D), rtol=0.01)
+    # the front end returns the same, in pycolmap's units
+    mine = gv.colmap.estimate_and_refine_absolute_pose(u, X, K, refinement_options={"loss_function_scale": 1e6},
+                                                      return_covariance=True)
+    # (gavision's sigma^2 is the unbiased sum r^2 / (2 n - 6); pycolmap's divides by 2 n)
+    np.testing.assert_allclose((2 * n - 6) / (2 * n) * np.diag(mine["covariance"]), np.diag(out["covariance"]),
+                               rtol=0.02)
+    # Monte Carlo over the pixel noise
+    draws = 1000
+    ests = gv.estimate_absolute_pose(u0 + rng.normal(0, 1, (draws, n, 2)), np.broadcast_to(X, (draws, n, 3)), K)
+    truth = gv.Rotor.identity()
+    dth = np.asarray((ests.rotor * truth.inv()).as_rotvec())
+    emp = np.cov(np.concatenate([dth, np.asarray(ests.translation)], -1).T)
+    assert np.all(np.abs(np.diag(emp) / np.diag(C) - 1) < 0.2)
+
+
+def test_colmap_generalized_front_end_matches_pycolmap():
+    pycolmap = pytest.importorskip("pycolmap")
+    rng = np.random.default_rng(8)
+    rig = _rig(rng)
+    u, idx, X, R, t = _scene(rng, rig, 200, noise=1.0, outliers=0.3)
+    Rj, tj = rig._matrices()
+    cams = [pycolmap.Camera(model="PINHOLE", width=640, height=480, params=[600, 600, 320, 240]) for _ in range(4)]
+    cfr = [pycolmap.Rigid3d(pycolmap.Rotation3d(Rj[j]), tj[j]) for j in range(4)]
+    opts = pycolmap.RANSACOptions()
+    opts.max_error = 4.0
+    ref = pycolmap.estimate_and_refine_generalized_absolute_pose(u, X, idx.tolist(), cfr, cams, opts)
+    mine = gv.colmap.estimate_and_refine_generalized_absolute_pose(u, X, idx, cfr, cams, opts, return_covariance=True)
+    assert isinstance(mine["rig_from_world"], pycolmap.Rigid3d)
+    Rm = mine["rig_from_world"].rotation.matrix()
+    assert _rot_err(Rm, R) < 0.3 and _rot_err(ref["rig_from_world"].rotation.matrix(), R) < 0.3
+    assert abs(mine["num_inliers"] - ref["num_inliers"]) <= 5
+    assert mine["covariance"].shape == (6, 6)
+    noise = rng.uniform([0, 0], [640, 480], u.shape)
+    assert gv.colmap.estimate_generalized_absolute_pose(noise, idx, X, cfr, cams, {"max_error": 2.0}) is None
+
+
+def _rot_err(Ra, Rb):
+    return float(np.degrees(np.arccos(np.clip((np.trace(Ra.T @ Rb) - 1) / 2, -1, 1))))
