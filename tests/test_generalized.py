@@ -420,7 +420,7 @@ def test_colmap_generalized_front_end_matches_pycolmap():
     assert abs(mine["num_inliers"] - ref["num_inliers"]) <= 5
     assert mine["covariance"].shape == (6, 6)
     noise = rng.uniform([0, 0], [640, 480], u.shape)
-    assert gv.colmap.estimate_generalized_absolute_pose(noise, idx, X, cfr, cams, {"max_error": 2.0}) is None
+    assert gv.colmap.estimate_generalized_absolute_pose(noise, X, idx, cfr, cams, {"max_error": 2.0}) is None
 
 
 def _rot_err(Ra, Rb):
