@@ -179,8 +179,8 @@ def test_options_mapping_and_errors(rng):
         gcol.estimate_absolute_pose(u, X, K, {"estimate_focal_length": True})
     with pytest.raises(OptionError, match="refine_focal_length"):
         gcol.estimate_and_refine_absolute_pose(u, X, K, None, {"refine_focal_length": True})
-    with pytest.raises(OptionError, match="covariance"):
-        gcol.estimate_and_refine_absolute_pose(u, X, K, return_covariance=True)
+    cov = gcol.estimate_and_refine_absolute_pose(u, X, K, return_covariance=True)["covariance"]
+    assert cov.shape == (6, 6) and np.all(np.linalg.eigvalsh(cov) > 0)
     with pytest.raises(ShapeError, match="points2D"):
         gcol.estimate_absolute_pose(u[:, :1], X, K)
 
