@@ -58,6 +58,7 @@ from .validation import (
     check_int,
     check_noise,
     check_tolerance,
+    check_weights,
     correspondences,
     normalise_weights,
     scale_factors,
@@ -419,52 +420,149 @@ def _count(xp: Any, w: Array | None, batch: tuple, n: int, like: Array) -> tuple
 _rotor = Rotor._unit
 
 
-_F64 = np.dtype(np.float64)
 _NON_FINITE = int(Status.NON_FINITE)
-
-
-def _single_native(src: Any, dst: Any, weights: Any, min_points: int) -> Any:
-    """The native module when the call is one plain numpy float64 problem (N, 3), which
-    needs no conversion and only the checks the kernel call itself makes (shapes here,
-    finiteness from the kernel's status); None otherwise (the general path)."""
-    # ``dtype is _F64``: comparing with the type np.float64 costs ~1 us a call here
-    if (weights is None and type(src) is np.ndarray and type(dst) is np.ndarray
-            and src.dtype is _F64 and dst.dtype is _F64 and src.ndim == 2
-            and src.shape == dst.shape and src.shape[1] == 3 and src.shape[0] >= min_points):
-        return native_for(src)  # dst is of the same type and dtype
-    return None
+_NP_FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
 
 
 def _result(cls: type, fields: dict) -> Any:
     """A frozen result built without its generated ``__init__`` (one ``object.__setattr__``
     per field costs ~4 us for these 12 fields, a quarter of a whole N = 10 fit); only for
-    the single-problem fast path, whose fields are complete and already of the right types."""
+    the native fast path, whose fields are complete and already of the right types."""
     obj = object.__new__(cls)
     obj.__dict__.update(fields)
     return obj
 
 
-def _single_fields(nat: Any, a: np.ndarray, b: np.ndarray, mode: int) -> tuple[dict, Any, Any]:
-    """Result fields of one unweighted numpy problem from one native call (the binding
-    copies non-contiguous input itself)."""
-    q, t, s, rmse, cond, code, nnz = nat.rigid_fit1(a, b, None, mode)
-    if code == _NON_FINITE:
-        native3d.raise_non_finite(a, b)
-    n = a.shape[0]
-    st = np.int64(code)
+def _lead(shape: tuple, tail: int, batch: tuple) -> int | None:
+    """Rows of an operand of batch ``shape[:-tail]`` in a call of batch ``batch``: its
+    element count when it equals ``batch`` (or is one element, shared), else None."""
+    lead = shape[: len(shape) - tail]
+    if lead == batch:
+        return math.prod(lead)
+    return 1 if math.prod(lead) == 1 and len(lead) <= len(batch) else None
+
+
+def _native_call(src: Any, dst: Any, weights: Any, min_points: int) -> tuple | None:
+    """The inputs of the native fast path, or None when the call must take the general
+    path (which then converts, checks and raises as the reference does).
+
+    O(1): types, dtypes, ndim, shapes, contiguity; every pass over the data (finiteness,
+    weight checks, magnitudes, the fit) happens inside the one native call. Returns
+    ``(nat, a, b, w, batch, like)`` with numpy views ``a``, ``b``, ``w`` (CPU tensors
+    through ``.numpy()``) and ``like`` the torch tensor to convert results back to, or
+    None for numpy input.
+    """
+    ts = type(src)
+    like = None
+    if ts is np.ndarray:
+        if type(dst) is not np.ndarray or (weights is not None and type(weights) is not np.ndarray):
+            return None
+        a, b, w = src, dst, weights
+    elif ts.__module__.startswith("torch"):
+        if type(dst) is not ts or (weights is not None and type(weights) is not ts):
+            return None
+        for x in (src, dst, weights):
+            if x is not None and (x.device.type != "cpu" or x.requires_grad):
+                return None
+        if not (src.dtype == dst.dtype and str(src.dtype) in ("torch.float32", "torch.float64")):
+            return None
+        like = src
+        a, b = src.numpy(), dst.numpy()
+        w = None if weights is None else weights.numpy()
+    else:
+        return None
+    dt = a.dtype
+    if dt not in _NP_FLOATS or b.dtype != dt or (w is not None and w.dtype != dt):
+        return None
+    sa, sb = a.shape, b.shape
+    if len(sa) < 2 or len(sb) < 2 or sa[-1] != 3 or sb[-1] != 3:
+        return None
+    n = sa[-2]
+    if sb[-2] != n or n < min_points or (w is not None and (w.ndim < 1 or w.shape[-1] != n)):
+        return None
+    ba, bb = sa[:-2], sb[:-2]
+    batch = ba if len(ba) >= len(bb) else bb
+    if w is not None and w.ndim - 1 > len(batch):
+        batch = w.shape[:-1]
+    if math.prod(batch) == 0 or _lead(sa, 2, batch) is None or _lead(sb, 2, batch) is None or (
+            w is not None and _lead(w.shape, 1, batch) is None):
+        return None
+    nat = native_for(a)
+    if nat is None:
+        return None
+    if not a.flags.c_contiguous:
+        a = np.ascontiguousarray(a)
+    if not b.flags.c_contiguous:
+        b = np.ascontiguousarray(b)
+    if w is not None and not w.flags.c_contiguous:
+        w = np.ascontiguousarray(w)
+    return nat, a, b, w, batch, like
+
+
+def _native_failed(a: np.ndarray, b: np.ndarray, w: np.ndarray | None, bad_weights: bool) -> None:
+    """Raise the reference path's error for data the kernel reported as invalid."""
+    if bad_weights and w is not None:
+        check_weights(w)  # raises OptionError / NonFiniteError naming ``weights``
+    native3d.raise_non_finite(a, b)
+
+
+def _native_estimate(call: tuple, mode: int, cls: type) -> Any:
+    """estimate_rotation / estimate_rigid (least squares) by one native call
+    (``rigid::estimate``: the checks, the rescaling, the fit, the reflection check and the
+    statuses), the result built from its outputs with no pass over the points."""
+    nat, a, b, w, batch, like = call
+    n = a.shape[-2]
+    if batch == () and like is None:  # one numpy problem: Python scalars back
+        q, t, s, rmse, cond, code, nnz, pos, kw, bad = nat.rigid_estimate1(a, b, w, mode)
+        if bad or code == _NON_FINITE:
+            _native_failed(a, b, w, bad)
+        st = np.int64(code)
+        if w is None:
+            wout, inl = _constant_view(np, _ONE, a, (), n), _constant_view(np, _TRUE, a, (), n)
+        else:
+            wout, inl = (w if kw == 1.0 else w / kw), pos
+        fields = dict(
+            rotor=_rotor(q), rmse=np.float64(rmse), success=st == 0, status=st,
+            conditioning=np.float64(cond), weights=wout, inliers=inl, num_inliers=np.int64(nnz),
+            num_iterations=np.int64(0), ransac_report=None, noise_ratio=np.float64(0.0),
+        )
+        if cls is RigidEstimate:
+            fields.update(translation=t, scale=np.float64(s))
+        return _result(cls, fields)
+    A = a.reshape((_lead(a.shape, 2, batch), n, 3))
+    Bm = b.reshape((_lead(b.shape, 2, batch), n, 3))
+    W = None if w is None else w.reshape((_lead(w.shape, 1, batch), n))
+    tol32 = like is not None and str(like.dtype) == "torch.float32"
+    q, t, s, rmse, cond, st, nnz, pos, kw, flags = nat.rigid_estimate(A, Bm, W, mode, tol32)
+    if flags & 3:  # 1: bad weights, 2: some problem NON_FINITE
+        _native_failed(A, Bm, W, bool(flags & 1))
+    wshape = batch + (n,)
+    if W is None:
+        wout = _constant_view(np, _ONE, a, batch, n)
+        inl = _constant_view(np, _TRUE, a, batch, n)
+    else:
+        wout = np.broadcast_to(w, wshape)
+        if flags & 4:  # some weights were rescaled by a power of two
+            wout = wout / kw.reshape(batch)[..., None]
+        if pos.shape[0] == math.prod(batch):
+            inl = pos.reshape(wshape)
+        else:  # one weight vector shared by every problem
+            inl = np.broadcast_to(pos.reshape(n), wshape)
+    st = st.reshape(batch)
+    nnz = nnz.reshape(batch)
     fields = dict(
-        rotor=_rotor(q),
-        rmse=np.float64(rmse),
-        success=st == 0,
-        status=st,
-        conditioning=np.float64(cond),
-        weights=_constant_view(np, _ONE, a, (), n),
-        inliers=_constant_view(np, _TRUE, a, (), n),
-        num_inliers=np.int64(nnz),
-        num_iterations=np.int64(0),
-        ransac_report=None,
+        rotor=q.reshape(batch + (4,)), rmse=rmse.reshape(batch), success=None, status=st,
+        conditioning=cond.reshape(batch), weights=wout, inliers=inl, num_inliers=nnz,
+        num_iterations=np.zeros(batch, dtype=np.int64), ransac_report=None,
     )
-    return fields, t, np.float64(s)
+    if cls is RigidEstimate:
+        fields.update(translation=t.reshape(batch + (3,)), scale=s.reshape(batch))
+    if like is not None:
+        fields = _to_torch(fields, like)
+    fields["success"] = fields["status"] == 0
+    fields["rotor"] = _rotor(fields["rotor"])
+    fields["noise_ratio"] = _zeros_like_field(fields["rmse"])
+    return _result(cls, fields)
 
 
 def _with_reflection(xp: Any, st: Any, refl: Any) -> Any:
@@ -477,20 +575,26 @@ def _with_reflection(xp: Any, st: Any, refl: Any) -> Any:
     return xp.where(refl & ok, xp.full_like(st, int(Status.REFLECTION)), st)
 
 
-def _single_estimate(nat: Any, a: np.ndarray, b: np.ndarray, mode: int, cls: type) -> Any:
-    """One plain numpy problem by one native call, with the same post-solve checks as the
-    general path; None when the scene needs rescaling first (then the general path runs)."""
-    if scale_factors(a, b) is not None:
-        return None
-    fields, t, s = _single_fields(nat, a, b, mode)
-    rigid = mode != native3d.ROTATION
-    if _reflection(a, b, None, rigid, mode == native3d.SIMILARITY) and fields["status"] == 0:
-        st = np.int64(int(Status.REFLECTION))
-        fields.update(status=st, success=st == 0)
-    fields["noise_ratio"] = np.float64(0.0)
-    if cls is RigidEstimate:
-        fields.update(translation=t, scale=s)
-    return _result(cls, fields)
+def _zeros_like_field(x: Any) -> Any:
+    if type(x) is np.ndarray:
+        return np.zeros(x.shape)
+    return x.new_zeros(x.shape)
+
+
+def _to_torch(fields: dict, like: Any) -> dict:
+    """Numpy kernel outputs -> tensors of the input's dtype (bool / int64 kept)."""
+    import torch
+
+    out = {}
+    for k, v in fields.items():
+        if v is None or not isinstance(v, np.ndarray):
+            out[k] = v
+            continue
+        if not v.flags.writeable or v.strides and 0 in v.strides:
+            v = np.ascontiguousarray(v) if v.dtype == bool else np.array(v)
+        x = torch.from_numpy(v)
+        out[k] = x.to(like.dtype) if x.is_floating_point() else x
+    return out
 
 
 # --------------------------------------------------------------------------
@@ -619,11 +723,9 @@ def estimate_rotation(
     if ransac is not None:
         return _with_noise(robust_estimate_rotation(src, dst, weights, ransac), noise, 3)
     if method == "lsq":
-        nat = _single_native(src, dst, weights, 2)
-        if nat is not None:
-            fast = _single_estimate(nat, src, dst, native3d.ROTATION, RotationEstimate)
-            if fast is not None:
-                return _with_noise(fast, noise, 3)
+        call = _native_call(src, dst, weights, 2)
+        if call is not None:
+            return _with_noise(_native_estimate(call, native3d.ROTATION, RotationEstimate), noise, 3)
     solver = "auto"
     if method == "reciprocal":
         return _with_noise(_rotation_reciprocal(src, dst, weights), noise, 3)
@@ -743,12 +845,10 @@ def estimate_rigid(
                                         ransac=ransac)
     if ransac is not None:
         return _with_noise(robust_estimate_rigid(src, dst, weights, scale, ransac), noise, params)
-    nat = _single_native(src, dst, weights, 3)
-    if nat is not None:
-        fast = _single_estimate(nat, src, dst, native3d.SIMILARITY if scale else native3d.RIGID,
-                                RigidEstimate)
-        if fast is not None:
-            return _with_noise(fast, noise, params)
+    call = _native_call(src, dst, weights, 3)
+    if call is not None:
+        mode = native3d.SIMILARITY if scale else native3d.RIGID
+        return _with_noise(_native_estimate(call, mode, RigidEstimate), noise, params)
     solver = "auto"
     fields, t, s = _closed_form(src, dst, weights, 3, "estimate_rigid", scale, solver, True)
     return _with_noise(RigidEstimate(**fields, translation=t, scale=s), noise, params)
@@ -851,17 +951,13 @@ def refine_rigid(
         fields, t0, s0 = _empty_fields(xp, a, batch, n)
         return RigidEstimate(**fields, translation=t0, scale=s0)
     tol = max(1e-10, 100.0 * eps(a)) if tolerance is None else tolerance
-    # length scale of the translation step: weighted RMS radius of dst
-    _, _, _, wsum0, ga0, gb0 = _rigid.weighted_moments(a, b, w0, center=True)
-    _check_sums(ga0, gb0)
-    length = xp.sqrt(gb0 / xp.where(wsum0 > 0, wsum0, xp.ones_like(wsum0)))
-    length = xp.where(length > 0, length, xp.ones_like(length))
     if init is None:
         nat = native_for(a, b, w0)
         if nat is not None:  # the whole IRLS loop, initial fit included, in one native call
             return _with_noise(_refine_native(nat, a, b, w0, batch, None, scale, loss,
                                               loss_scale, max_iterations, tol),
                                noise, 7 if scale else 6)
+    if init is None:
         comps, t, s, _, cond = _rigid_core(a, b, w0, scale, solver, rmse=False)
     else:
         comps = as_float(init.rotor.components, "init.rotor", like=a)
@@ -888,6 +984,11 @@ def refine_rigid(
             return _with_noise(_refine_native(nat, a, b, w0, batch, (comps, t, s), scale, loss,
                                               loss_scale, max_iterations, tol),
                                noise, 7 if scale else 6)
+    # length scale of the translation step: weighted RMS radius of dst
+    _, _, _, wsum0, ga0, gb0 = _rigid.weighted_moments(a, b, w0, center=True)
+    _check_sums(ga0, gb0)
+    length = xp.sqrt(gb0 / xp.where(wsum0 > 0, wsum0, xp.ones_like(wsum0)))
+    length = xp.where(length > 0, length, xp.ones_like(length))
 
     def sq_residuals(c: Array, tt: Array, ss: Array) -> Array:
         pred = ss[..., None, None] * K.rotor_apply(c[..., None, :], a) + tt[..., None, :]

@@ -550,3 +550,152 @@ def test_public_entry_points_native_equals_reference(case):
         _same_estimate(got, ref, tol)
         got, ref = _both(estimate_rotation, *args, ransac=o)
         _same_estimate(got, ref, tol)
+
+
+# --------------------------------------------------------------------------------------
+# the public native entry point (rigid::estimate): one call does every pass over the data
+def _public(mode, a, b, w):
+    if mode == "rotation":
+        return estimate_rotation(a, b, w)
+    return estimate_rigid(a, b, w, scale=mode == "similarity")
+
+
+def _hard_problem(rng, regime, mode, n=30):
+    if regime in ("huge", "tiny", "heavy_weights", "reflection", "collinear"):
+        a, b, w = problem(rng, "generic", n, mode)
+        if regime == "huge":
+            a, b = a * 2.0**400 * 1.3, b * 2.0**400 * 1.3
+        elif regime == "tiny":
+            a, b = a * 1e-130, b * 1e-130
+        elif regime == "heavy_weights":
+            w = rng.uniform(0.5, 2.0, size=n) * 1e150
+        elif regime == "reflection":
+            b = b * np.array([1.0, 1.0, -1.0])
+        else:
+            a, b, w = problem(rng, "collinear", n, mode)
+        return a, b, w
+    return problem(rng, regime, n, mode)
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+@pytest.mark.parametrize("regime", REGIMES + ["collinear", "huge", "tiny", "heavy_weights", "reflection"])
+@pytest.mark.parametrize("batched", [False, True])
+def test_public_native_estimate_parity(mode, regime, batched):
+    rng = np.random.default_rng(zlib.crc32(f"{mode}{regime}".encode()))
+    a, b, w = _hard_problem(rng, regime, mode)
+    if batched:
+        a2, b2, w2 = _hard_problem(rng, regime, mode)
+        a, b = np.stack([a, a2]), np.stack([b, b2])
+        w = None if w is None else np.stack([w, w2])
+    got = _public(mode, a, b, w)
+    with reference_path():
+        ref = _public(mode, a, b, w)
+    np.testing.assert_array_equal(np.asarray(got.status), np.asarray(ref.status))
+    np.testing.assert_array_equal(np.asarray(got.num_inliers), np.asarray(ref.num_inliers))
+    np.testing.assert_array_equal(np.asarray(got.inliers), np.asarray(ref.inliers))
+    np.testing.assert_allclose(np.asarray(got.weights), np.asarray(ref.weights), rtol=1e-15)
+    assert np.shape(got.rmse) == np.shape(ref.rmse) and type(got.rmse) is type(ref.rmse)
+    ok = np.ravel(np.asarray(ref.status) == Status.OK)
+    if ok.any():
+        gap = float(np.min(np.ravel(ref.conditioning)[ok]))
+        tol = 1e-11 * max(1.0, 0.05 / gap)
+        same_rotor(np.reshape(got.rotor.components, (-1, 4))[ok],
+                   np.reshape(ref.rotor.components, (-1, 4))[ok], tol)
+        if mode != "rotation":
+            size = float(np.max(np.abs(b)))
+            np.testing.assert_allclose(np.reshape(got.translation, (-1, 3))[ok],
+                                       np.reshape(ref.translation, (-1, 3))[ok], rtol=0, atol=tol * size * 10)
+            np.testing.assert_allclose(np.ravel(got.scale)[ok], np.ravel(ref.scale)[ok], rtol=tol)
+    # noise-free data: both rmse are rounding noise, ~eps times the data's size
+    np.testing.assert_allclose(np.ravel(got.rmse), np.ravel(ref.rmse), rtol=1e-6,
+                               atol=1e-12 * float(np.max(np.abs(b))))
+    np.testing.assert_allclose(np.ravel(got.conditioning), np.ravel(ref.conditioning), rtol=0, atol=1e-10)
+
+
+def test_public_native_reflection_flagged():
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(50, 3))
+    b = Rotor.from_rotvec([0.2, 0.5, -0.1]).apply(a) * np.array([1.0, -1.0, 1.0]) + 2.0
+    for scale in (False, True):
+        est = estimate_rigid(a, b, scale=scale)
+        assert int(est.status) == Status.REFLECTION and not bool(est.success)
+    assert int(estimate_rotation(a, -a).status) == Status.REFLECTION
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_public_native_bad_data_raises_like_reference(batched):
+    from gavision.errors import OptionError
+
+    rng = np.random.default_rng(4)
+    a = rng.normal(size=(2, 10, 3) if batched else (10, 3))
+    b = a + 1.0
+    w = np.ones(a.shape[:-1])
+    wn = w.copy()
+    wn[..., 3] = -1.0
+    with pytest.raises(OptionError, match="weights"):
+        estimate_rigid(a, b, wn)
+    wn[..., 3] = np.nan
+    with pytest.raises(NonFiniteError, match="weights"):
+        estimate_rigid(a, b, wn)
+    for name in ("src", "dst"):
+        x = a.copy()
+        x[..., 2, 1] = np.nan
+        args = (x, b) if name == "src" else (a, x)
+        with pytest.raises(NonFiniteError, match=name):
+            estimate_rigid(*args, w)
+        with pytest.raises(NonFiniteError, match=name):
+            estimate_rotation(*args)
+
+
+class _Counter:
+    """Counts calls into numpy's reductions (functions and the ndarray methods' helpers)."""
+
+    NAMES = ("sum", "max", "min", "amax", "amin", "any", "all", "mean", "isfinite", "abs")
+
+    def __init__(self, monkeypatch):
+        from numpy._core import _methods
+
+        self.calls = []
+        for name in self.NAMES:
+            if hasattr(np, name) and not isinstance(getattr(np, name), np.ufunc):
+                monkeypatch.setattr(np, name, self._wrap(name, getattr(np, name)))
+        for name in ("umr_sum", "umr_maximum", "umr_minimum", "umr_any", "umr_all", "umr_prod"):
+            monkeypatch.setattr(_methods, name, self._wrap(name, getattr(_methods, name)))
+        for name in ("svd", "svdvals", "eigh", "det", "norm"):
+            monkeypatch.setattr(np.linalg, name, self._wrap("linalg." + name, getattr(np.linalg, name)))
+
+    def _wrap(self, name, fn):
+        def counted(*args, **kwargs):
+            self.calls.append(name)
+            return fn(*args, **kwargs)
+        return counted
+
+
+@pytest.mark.parametrize("case", ["single", "single_weights", "batch", "batch_weights", "rotation",
+                                  "similarity"])
+def test_public_native_call_makes_no_numpy_pass_over_points(case, monkeypatch):
+    """A native-path estimate_rigid / estimate_rotation reads the points only in C++: no
+    numpy reduction runs and no array of the points' size is allocated in Python."""
+    import tracemalloc
+
+    rng = np.random.default_rng(5)
+    shape = (20, 5000, 3) if case.startswith("batch") else (100_000, 3)
+    a = rng.normal(size=shape)
+    b = Rotor.from_rotvec([0.1, 0.2, 0.3]).apply(a) + 1.0 + 0.01 * rng.normal(size=shape)
+    w = rng.uniform(0.5, 1.0, size=shape[:-1]) if case.endswith("weights") else None
+    fn = {"rotation": lambda: estimate_rotation(a, b, w),
+          "similarity": lambda: estimate_rigid(a, b, w, scale=True)}.get(case, lambda: estimate_rigid(a, b, w))
+    fn()  # warm caches (constant views, imports)
+    counter = _Counter(monkeypatch)
+    tracemalloc.start()
+    try:
+        est = fn()
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    monkeypatch.undo()
+    assert counter.calls == [], counter.calls
+    npts = int(np.prod(shape[:-1]))
+    # a numpy pass would allocate >= one byte a point (a mask) and usually 8-24 (temporaries)
+    assert peak < npts // 4, peak
+    assert bool(np.all(est.success))

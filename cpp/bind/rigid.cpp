@@ -7,6 +7,7 @@
 // float64's.
 #include <nanobind/stl/optional.h>
 
+#include <atomic>
 #include <cstdint>
 #include <optional>
 
@@ -74,6 +75,83 @@ nb::tuple fit_one(const View& a, const View& b, const View& w, std::int64_t n, i
   for (int k = 0; k < 4; ++k) q.data()[k] = f.q[k];
   for (int k = 0; k < 3; ++k) t.data()[k] = f.t[k];
   return nb::make_tuple(q, t, f.s, f.rmse, f.cond, int(f.status), f.nnz);
+}
+
+// Flags of a whole estimate_batch call, so the caller tests one int, not B statuses.
+constexpr int kBadWeights = 1, kNonFinite = 2, kRescaledWeights = 4;
+
+// The public estimate (rigid::estimate) of (B, N, 3) problems: every result field.
+template <class T>
+nb::tuple estimate_batch(const View& a, const View& b, const View& w, std::int64_t B, std::int64_t n, int mode,
+                         bool f32, int num_threads) {
+  auto q = gv::arr::alloc<double>({std::size_t(B), 4});
+  auto t = gv::arr::alloc<double>({std::size_t(B), 3});
+  auto s = gv::arr::alloc<double>({std::size_t(B)});
+  auto rmse = gv::arr::alloc<double>({std::size_t(B)});
+  auto cond = gv::arr::alloc<double>({std::size_t(B)});
+  auto st = gv::arr::alloc<std::int64_t>({std::size_t(B)});
+  auto nnz = gv::arr::alloc<std::int64_t>({std::size_t(B)});
+  auto kw = gv::arr::alloc<double>({std::size_t(B)});
+  // w > 0 per point, only with weights of their own per problem (else the caller shares one)
+  const bool per_problem = w.present && w.count == B;
+  nb::object inl = nb::none();
+  bool* pin = nullptr;
+  if (w.present) {
+    auto x = gv::arr::alloc<bool>({std::size_t(per_problem ? B : 1), std::size_t(n)});
+    pin = x.data();
+    inl = nb::cast(x);
+  }
+  double *pq = q.data(), *pt = t.data(), *ps = s.data(), *pr = rmse.data(), *pc = cond.data(), *pk = kw.data();
+  std::int64_t *pst = st.data(), *pn = nnz.data();
+  std::atomic<int> flags{0};
+  auto body = [&](std::int64_t lo, std::int64_t hi) {
+    for (std::int64_t i = lo; i < hi; ++i) {
+      bool* pos = pin && (per_problem || i == 0) ? pin + (per_problem ? i * n : 0) : nullptr;
+      const rg::Estimate e = rg::estimate(row<T>(a, i, 3 * n), row<T>(b, i, 3 * n), row<T>(w, i, n), n, mode, f32, pos);
+      const rg::Fit& f = e.fit;
+      for (int k = 0; k < 4; ++k) pq[4 * i + k] = f.q[k];
+      for (int k = 0; k < 3; ++k) pt[3 * i + k] = f.t[k];
+      ps[i] = f.s, pr[i] = f.rmse, pc[i] = f.cond, pst[i] = f.status, pn[i] = f.nnz, pk[i] = e.kw;
+      const int fl = (e.bad_weights ? kBadWeights : 0) | (f.status == gv::NON_FINITE ? kNonFinite : 0) |
+                     (e.kw != 1.0 ? kRescaledWeights : 0);
+      if (fl) flags.fetch_or(fl, std::memory_order_relaxed);
+    }
+  };
+  if (B * n >= kReleaseGil) {
+    nb::gil_scoped_release release;
+    gv::parallel_for(B, num_threads, gv::arr::min_problems_per_thread(n), body);
+  } else {
+    body(0, B);
+  }
+  return nb::make_tuple(q, t, s, rmse, cond, st, nnz, inl, kw, flags.load());
+}
+
+template <class T>
+nb::tuple estimate_one(const Any& src, const Any& dst, const std::optional<Any>& weights, std::int64_t n, int mode,
+                       bool f32) {
+  const T* pw = weights.has_value() ? static_cast<const T*>(weights->data()) : nullptr;
+  nb::object inl = nb::none();
+  bool* pin = nullptr;
+  if (pw) {
+    auto x = gv::arr::alloc<bool>({std::size_t(n)});
+    pin = x.data();
+    inl = nb::cast(x);
+  }
+  rg::Estimate e;
+  const T* pa = static_cast<const T*>(src.data());
+  const T* pb = static_cast<const T*>(dst.data());
+  if (n >= kReleaseGil) {
+    nb::gil_scoped_release release;
+    e = rg::estimate(pa, pb, pw, n, mode, f32, pin);
+  } else {
+    e = rg::estimate(pa, pb, pw, n, mode, f32, pin);
+  }
+  const rg::Fit& f = e.fit;
+  auto q = gv::arr::alloc<double>({4});
+  auto t = gv::arr::alloc<double>({3});
+  for (int k = 0; k < 4; ++k) q.data()[k] = f.q[k];
+  for (int k = 0; k < 3; ++k) t.data()[k] = f.t[k];
+  return nb::make_tuple(q, t, f.s, f.rmse, f.cond, int(f.status), f.nnz, inl, e.kw, e.bad_weights);
 }
 
 void check_mode(int mode) {
@@ -230,6 +308,47 @@ GV_BIND(rigid) {
       },
       nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"), nb::arg("tol32") = false,
       "One problem (N, 3): (rotor (4,), t (3,), s, rmse, conditioning, status, nnz) as Python scalars.");
+  m.def(
+      "rigid_estimate",
+      [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, bool tol32, int num_threads) {
+        check_mode(mode);
+        View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
+        const std::int64_t n = std::int64_t(src.shape(1));
+        if (std::int64_t(dst.shape(1)) != n) throw nb::value_error("dst: N differs from src");
+        View w = gv::arr::view_opt(weights, "weights", {n});
+        gv::arr::same_dtype({&a, &b, &w});
+        const std::int64_t B = gv::arr::batch_of({&a, &b, &w});
+        if (a.dt == DType::F32) return estimate_batch<float>(a, b, w, B, n, mode, tol32, num_threads);
+        return estimate_batch<double>(a, b, w, B, n, mode, tol32, num_threads);
+      },
+      nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"), nb::arg("tol32") = false,
+      nb::arg("num_threads") = 0,
+      "The public estimate_rotation (mode 0) / estimate_rigid (1, 2 with scale) of (B, N, 3) "
+      "problems (leading extent 1 broadcasts), input checks, rescaling and the reflection check "
+      "included: (rotor (B,4), t (B,3), s, rmse, conditioning, status int64, nnz int64, w > 0 "
+      "(B or 1, N) or None, weight divisor kw (B,), flags: 1 a weight is negative / NaN / inf, "
+      "2 some status is NON_FINITE, 4 some weights were rescaled).");
+  m.def(
+      "rigid_estimate1",
+      [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, bool tol32) {
+        check_mode(mode);
+        if (src.ndim() != 2 || src.shape(1) != 3) throw nb::value_error("src: expected shape (N, 3)");
+        const std::int64_t n = std::int64_t(src.shape(0));
+        if (dst.ndim() != 2 || std::int64_t(dst.shape(0)) != n || dst.shape(1) != 3)
+          throw nb::value_error("dst: expected shape (N, 3) like src");
+        const DType dt = gv::arr::dtype_of(src, "src");
+        if (gv::arr::dtype_of(dst, "dst") != dt) throw nb::type_error("inputs must share one dtype");
+        if (weights.has_value()) {
+          if (weights->ndim() != 1 || std::int64_t(weights->shape(0)) != n)
+            throw nb::value_error("weights: expected shape (N,)");
+          if (gv::arr::dtype_of(*weights, "weights") != dt) throw nb::type_error("inputs must share one dtype");
+        }
+        if (dt == DType::F32) return estimate_one<float>(src, dst, weights, n, mode, tol32);
+        return estimate_one<double>(src, dst, weights, n, mode, tol32);
+      },
+      nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"), nb::arg("tol32") = false,
+      "One problem (N, 3) of rigid_estimate: (rotor (4,), t (3,), s, rmse, conditioning, status, nnz, "
+      "w > 0 (N,) or None, kw, bad_weights) with Python scalars.");
   m.def(
       "rigid_from_frames",
       [](const Any& fa, const Any& fb) {

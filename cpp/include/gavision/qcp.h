@@ -71,22 +71,63 @@ inline double smallest_gap(double lam, double c2, double c1) {
   return g > 0 ? g : 0.0;
 }
 
+// Coefficients of K(H / sqrt(G_a G_b))'s characteristic polynomial l^4 + c2 l^2 + c1 l + c0.
+struct Poly {
+  double h[9];              // H / norm
+  double m00, m11, m22, m01, m02, m12;  // entries of (H / norm)^T (H / norm)
+  double fro2, c2, c1, c0;
+  double norm;              // sqrt(G_a) sqrt(G_b)
+  bool pos;                 // norm > 0
+};
+
+inline Poly poly(const double* hin, double ga, double gb) {
+  Poly P;
+  P.norm = std::sqrt(ga) * std::sqrt(gb);
+  P.pos = P.norm > 0;
+  const double inv = 1.0 / (P.pos ? P.norm : 1.0);
+  for (int k = 0; k < 9; ++k) P.h[k] = hin[k] * inv;
+  const double h00 = P.h[0], h01 = P.h[1], h02 = P.h[2], h10 = P.h[3], h11 = P.h[4], h12 = P.h[5],
+               h20 = P.h[6], h21 = P.h[7], h22 = P.h[8];
+  P.m00 = h00 * h00 + h10 * h10 + h20 * h20;
+  P.m11 = h01 * h01 + h11 * h11 + h21 * h21;
+  P.m22 = h02 * h02 + h12 * h12 + h22 * h22;
+  P.m01 = h00 * h01 + h10 * h11 + h20 * h21;
+  P.m02 = h00 * h02 + h10 * h12 + h20 * h22;
+  P.m12 = h01 * h02 + h11 * h12 + h21 * h22;
+  P.fro2 = P.m00 + P.m11 + P.m22;
+  P.c2 = -2.0 * P.fro2;
+  P.c1 = -8.0 * (h00 * (h11 * h22 - h12 * h21) - h01 * (h10 * h22 - h12 * h20) +
+                 h02 * (h10 * h21 - h11 * h20));
+  P.c0 = 2.0 * (P.m00 * P.m00 + P.m11 * P.m11 + P.m22 * P.m22 +
+                2.0 * (P.m01 * P.m01 + P.m02 * P.m02 + P.m12 * P.m12)) -
+         P.fro2 * P.fro2;
+  return P;
+}
+
+// Newton's start: an upper bound of every |root| (1 after the scaling, or sqrt(3 |H|_F^2)).
+inline double newton_start(const Poly& P, double tol) {
+  const double fro3 = std::sqrt(3.0 * P.fro2);
+  return ((P.pos && fro3 > 1.0) ? 1.0 : fro3) * (1.0 + 2.0 * tol);
+}
+
+// -lambda_4 (units of H), minus K(H)'s smallest eigenvalue: the largest root of p(-mu),
+// by the same Newton iteration from the same bound. Equals s1 + s2 + s3 when det H < 0
+// (the best reflection's attained value).
+inline double smallest_root_magnitude(const double* hin, double ga, double gb) {
+  const Poly P = poly(hin, ga, gb);
+  const double tol = 4.0 * kEps64;
+  return newton_lambda(P.c2, -P.c1, P.c0, newton_start(P, tol), tol) * P.norm;
+}
+
 // h: H row-major (9), ga = sum w |a|^2, gb = sum w |b|^2 (centred for rigid problems).
 inline Result solve(const double* hin, double ga, double gb, double deg_tol) {
   const double tol = 4.0 * kEps64;
-  const double norm = std::sqrt(ga) * std::sqrt(gb);
-  const bool pos = norm > 0;
-  const double inv = 1.0 / (pos ? norm : 1.0);
-  const double h00 = hin[0] * inv, h01 = hin[1] * inv, h02 = hin[2] * inv, h10 = hin[3] * inv,
-               h11 = hin[4] * inv, h12 = hin[5] * inv, h20 = hin[6] * inv, h21 = hin[7] * inv,
-               h22 = hin[8] * inv;
-  const double m00 = h00 * h00 + h10 * h10 + h20 * h20;
-  const double m11 = h01 * h01 + h11 * h11 + h21 * h21;
-  const double m22 = h02 * h02 + h12 * h12 + h22 * h22;
-  const double m01 = h00 * h01 + h10 * h11 + h20 * h21;
-  const double m02 = h00 * h02 + h10 * h12 + h20 * h22;
-  const double m12 = h01 * h02 + h11 * h12 + h21 * h22;
-  const double fro2 = m00 + m11 + m22;
+  const Poly P = poly(hin, ga, gb);
+  const double norm = P.norm;
+  const bool pos = P.pos;
+  const double h00 = P.h[0], h01 = P.h[1], h02 = P.h[2], h10 = P.h[3], h11 = P.h[4], h12 = P.h[5],
+               h20 = P.h[6], h21 = P.h[7], h22 = P.h[8];
+  const double fro2 = P.fro2;
   const bool nonzero = fro2 > 0;
   const double k00 = h00 + h11 + h22;
   const double k11 = h00 - h11 - h22;
@@ -94,13 +135,8 @@ inline Result solve(const double* hin, double ga, double gb, double deg_tol) {
   const double k33 = h22 - h00 - h11;
   const double k01 = h12 - h21, k02 = h20 - h02, k03 = h01 - h10;
   const double k12 = h01 + h10, k13 = h20 + h02, k23 = h12 + h21;
-  const double c2 = -2.0 * fro2;
-  const double c1 = -8.0 * (h00 * (h11 * h22 - h12 * h21) - h01 * (h10 * h22 - h12 * h20) +
-                            h02 * (h10 * h21 - h11 * h20));
-  const double c0 = 2.0 * (m00 * m00 + m11 * m11 + m22 * m22 + 2.0 * (m01 * m01 + m02 * m02 + m12 * m12)) -
-                    fro2 * fro2;
-  const double fro3 = std::sqrt(3.0 * fro2);
-  const double lam0 = ((pos && fro3 > 1.0) ? 1.0 : fro3) * (1.0 + 2.0 * tol);
+  const double c2 = P.c2, c1 = P.c1, c0 = P.c0;
+  const double lam0 = newton_start(P, tol);
   const double lam = newton_lambda(c2, c1, c0, lam0, tol);
   const double a00 = k00 - lam, a11 = k11 - lam, a22 = k22 - lam, a33 = k33 - lam;
   const double s01 = a00 * a11 - k01 * k01, s02 = a00 * k12 - k02 * k01, s03 = a00 * k13 - k03 * k01;

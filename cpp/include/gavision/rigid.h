@@ -38,44 +38,166 @@ struct Moments {
   double wsum, ga, gb;
 };
 
-// Raw moments of (a - pa), (b - pb): sum w (a-pa)(b-pb)^T, sum w (a-pa), sum w (b-pb),
-// sum w |a-pa|^2, sum w |b-pb|^2, sum w. out[0..8] H, [9..11] sa, [12..14] sb, [15] sqa,
-// [16] sqb, [17] W.
-template <class T, class W>
-inline void raw_sums(const T* a, const T* b, const W* w, std::int64_t n, const double* pa,
-                     const double* pb, double* out) {
-  double acc[18] = {0};
-  for (std::int64_t i = 0; i < n; ++i) {
-    const double wi = w ? double(w[i]) : 1.0;
-    const double a0 = double(a[3 * i]) - pa[0], a1 = double(a[3 * i + 1]) - pa[1], a2 = double(a[3 * i + 2]) - pa[2];
-    const double b0 = double(b[3 * i]) - pb[0], b1 = double(b[3 * i + 1]) - pb[1], b2 = double(b[3 * i + 2]) - pb[2];
-    const double wa0 = wi * a0, wa1 = wi * a1, wa2 = wi * a2;
+// ---------------------------------------------------------------------------------------
+// One pass over the points. Points are read kLanes at a time, de-interleaved into one
+// vector per coordinate (converted to double, shifted by the pivot, optionally multiplied
+// by an exact power of two), and accumulated into kLanes independent partial sums per
+// moment held in vector registers (GCC vector extensions: ymm with AVX, xmm otherwise),
+// so the loop is vectorised without -ffast-math (nothing is reassociated: the lanes are
+// separate sums, added in a fixed order at the end). Blocks of kBlock points are summed
+// separately and added (every block's partial moments are about the same pivot, so the
+// merge is exact); the summation error grows with the block count, not with N. The same
+// pass records what the input checks need: max |x| of src and dst (the power-of-two
+// rescaling), and for weights the minimum, the maximum, the count of positive ones and a
+// NaN probe (sum w * 0).
+#if defined(__AVX__)
+constexpr int kLanes = 4;
+#else
+constexpr int kLanes = 2;
+#endif
+typedef double vd __attribute__((vector_size(8 * kLanes)));
+constexpr std::int64_t kBlock = 4096;
+
+struct Scan {
+  double amax = 0.0, bmax = 0.0;  // max |a|, max |b| of the raw input (NaN ignored)
+  double wmin = 0.0, wmax = 0.0;  // of the weights (0, 0 without weights)
+  double wprobe = 0.0;            // sum w * 0: NaN iff some weight is NaN or infinite
+  std::int64_t nnz = 0;           // weights > 0 (n without weights)
+};
+
+inline vd splat(double x) {
+  vd v;
+  for (int l = 0; l < kLanes; ++l) v[l] = x;
+  return v;
+}
+template <class T>
+inline vd strided(const T* p, int stride) {
+  vd v;
+  for (int l = 0; l < kLanes; ++l) v[l] = double(p[stride * l]);
+  return v;
+}
+inline double lane_sum(vd v) {
+  if (kLanes == 4) return (v[0] + v[1]) + (v[2 % kLanes] + v[3 % kLanes]);
+  return v[0] + v[1];
+}
+inline vd vabs(vd x) { return x < 0 ? -x : x; }
+inline vd vmax(vd x, vd m) { return x > m ? x : m; }
+inline double lane_max(vd v) {
+  double m = v[0];
+  for (int l = 1; l < kLanes; ++l) m = v[l] > m ? v[l] : m;
+  return m;
+}
+
+// ONES: no weights and sa = sw = 1 (the common case: w_i = 1, and the products fold away).
+template <class T, class W, bool SCAN, bool ONES>
+inline void pass_block(const T* a, const T* b, const W* w, std::int64_t m, const double* pa,
+                       const double* pb, double sa_in, double sw_in, double* out, Scan* scan,
+                       bool* positive) {
+  const vd sa = splat(ONES ? 1.0 : sa_in), sw = splat(ONES ? 1.0 : sw_in);
+  const vd pa0 = splat(pa[0]), pa1 = splat(pa[1]), pa2 = splat(pa[2]);
+  const vd pb0 = splat(pb[0]), pb1 = splat(pb[1]), pb2 = splat(pb[2]);
+  const vd zero = splat(0.0), one = splat(1.0);
+  vd acc[18];
+  for (int k = 0; k < 18; ++k) acc[k] = zero;
+  vd am = zero, bm = zero, wn = zero, wx = zero, wp = zero, nz = zero;
+  // the tail (fewer than kLanes points) is padded with points that add nothing: the
+  // pivots (unweighted, unit scaling: shifted, they are exactly zero) or weight zero
+  T ta[3 * kLanes], tb[3 * kLanes];
+  W tw[kLanes];
+  for (std::int64_t i = 0; i < m; i += kLanes) {
+    const T* p = a + 3 * i;
+    const T* q = b + 3 * i;
+    const W* r = w ? w + i : nullptr;
+    if (m - i < kLanes) {
+      const int rem = int(m - i);
+      for (int l = 0; l < kLanes; ++l)
+        for (int c = 0; c < 3; ++c) {
+          ta[3 * l + c] = l < rem ? p[3 * l + c] : (ONES ? T(pa[c]) : T(0));
+          tb[3 * l + c] = l < rem ? q[3 * l + c] : (ONES ? T(pb[c]) : T(0));
+        }
+      for (int l = 0; l < kLanes; ++l) tw[l] = l < rem ? (w ? r[l] : W(1)) : W(0);
+      p = ta, q = tb, r = tw;
+    }
+    vd x0 = strided(p, 3), x1 = strided(p + 1, 3), x2 = strided(p + 2, 3);
+    vd y0 = strided(q, 3), y1 = strided(q + 1, 3), y2 = strided(q + 2, 3);
+    vd ww = one;
+    if (!ONES) ww = r ? strided(r, 1) : one;
+    if (SCAN) {
+      am = vmax(vmax(vmax(vabs(x0), vabs(x1)), vabs(x2)), am);
+      bm = vmax(vmax(vmax(vabs(y0), vabs(y1)), vabs(y2)), bm);
+      if (!ONES && w) {
+        wn = ww < wn ? ww : wn;
+        wx = ww > wx ? ww : wx;
+        wp += ww * 0.0;
+        nz += ww > 0 ? one : zero;
+        if (positive) {
+          const int rem = m - i < kLanes ? int(m - i) : kLanes;
+          for (int l = 0; l < rem; ++l) positive[i + l] = ww[l] > 0;
+        }
+      }
+    }
+    const vd a0 = x0 * sa - pa0, a1 = x1 * sa - pa1, a2 = x2 * sa - pa2;
+    const vd b0 = y0 * sa - pb0, b1 = y1 * sa - pb1, b2 = y2 * sa - pb2;
+    const vd wi = ONES ? one : ww * sw;
+    const vd wa0 = wi * a0, wa1 = wi * a1, wa2 = wi * a2;
     acc[0] += wa0 * b0, acc[1] += wa0 * b1, acc[2] += wa0 * b2;
     acc[3] += wa1 * b0, acc[4] += wa1 * b1, acc[5] += wa1 * b2;
     acc[6] += wa2 * b0, acc[7] += wa2 * b1, acc[8] += wa2 * b2;
     acc[9] += wa0, acc[10] += wa1, acc[11] += wa2;
     acc[12] += wi * b0, acc[13] += wi * b1, acc[14] += wi * b2;
-    acc[15] += wa0 * a0 + wa1 * a1 + wa2 * a2;
-    acc[16] += wi * (b0 * b0 + b1 * b1 + b2 * b2);
-    acc[17] += wi;
+    acc[15] += (wa0 * a0 + wa1 * a1) + wa2 * a2;
+    acc[16] += wi * ((b0 * b0 + b1 * b1) + b2 * b2);
+    if (!ONES) acc[17] += wi;
   }
-  for (int k = 0; k < 18; ++k) out[k] = acc[k];
+  for (int k = 0; k < 18; ++k) out[k] = lane_sum(acc[k]);
+  if (ONES) out[17] = double(m);
+  if (SCAN) {
+    const double amx = lane_max(am), bmx = lane_max(bm);
+    scan->amax = amx > scan->amax ? amx : scan->amax;
+    scan->bmax = bmx > scan->bmax ? bmx : scan->bmax;
+    for (int l = 0; l < kLanes; ++l) {
+      scan->wmin = wn[l] < scan->wmin ? wn[l] : scan->wmin;
+      scan->wmax = wx[l] > scan->wmax ? wx[l] : scan->wmax;
+      scan->wprobe += wp[l];
+      scan->nnz += std::int64_t(nz[l]);
+    }
+  }
 }
 
-// Blocked raw sums: blocks of 4096 points summed separately then added (the error grows
-// with the block count, not with N).
+template <class T, class W>
+inline void pass_any(const T* a, const T* b, const W* w, std::int64_t m, const double* pa, const double* pb,
+                     double sa, double sw, double* out, Scan* scan, bool* positive) {
+  const bool ones = !w && sa == 1.0 && sw == 1.0;
+  if (scan) {
+    if (ones) pass_block<T, W, true, true>(a, b, w, m, pa, pb, sa, sw, out, scan, positive);
+    else pass_block<T, W, true, false>(a, b, w, m, pa, pb, sa, sw, out, scan, positive);
+  } else {
+    if (ones) pass_block<T, W, false, true>(a, b, w, m, pa, pb, sa, sw, out, scan, positive);
+    else pass_block<T, W, false, false>(a, b, w, m, pa, pb, sa, sw, out, scan, positive);
+  }
+}
+
+// Raw moments of (sa a - pa), (sa b - pb) with weights sw w: out[0..8] H = sum w a b^T,
+// [9..11] sum w a, [12..14] sum w b, [15] sum w |a|^2, [16] sum w |b|^2, [17] sum w.
+// scan (optional) collects the input checks; positive (optional, n) gets w > 0.
 template <class T, class W>
 inline void raw_moments(const T* a, const T* b, const W* w, std::int64_t n, const double* pa,
-                        const double* pb, double* out) {
-  constexpr std::int64_t kBlock = 4096;
-  if (n <= kBlock) return raw_sums(a, b, w, n, pa, pb, out);
-  for (int k = 0; k < 18; ++k) out[k] = 0.0;
-  double part[18];
-  for (std::int64_t lo = 0; lo < n; lo += kBlock) {
-    const std::int64_t m = n - lo < kBlock ? n - lo : kBlock;
-    raw_sums(a + 3 * lo, b + 3 * lo, w ? w + lo : static_cast<const W*>(nullptr), m, pa, pb, part);
-    for (int k = 0; k < 18; ++k) out[k] += part[k];
+                        const double* pb, double* out, double sa = 1.0, double sw = 1.0,
+                        Scan* scan = nullptr, bool* positive = nullptr) {
+  if (scan) *scan = Scan{};
+  if (n <= kBlock) {
+    pass_any(a, b, w, n, pa, pb, sa, sw, out, scan, positive);
+  } else {
+    for (int k = 0; k < 18; ++k) out[k] = 0.0;
+    double part[18];
+    for (std::int64_t lo = 0; lo < n; lo += kBlock) {
+      const std::int64_t m = n - lo < kBlock ? n - lo : kBlock;
+      const W* wl = w ? w + lo : static_cast<const W*>(nullptr);
+      pass_any(a + 3 * lo, b + 3 * lo, wl, m, pa, pb, sa, sw, part, scan, positive ? positive + lo : nullptr);
+      for (int k = 0; k < 18; ++k) out[k] += part[k];
+    }
   }
+  if (scan && !w) scan->nnz = n;
 }
 
 // Centre raw moments about pivots pa, pb: H - s_a s_b^T / W, G - |s|^2 / W, means.
@@ -95,27 +217,30 @@ inline void centre(const double* raw, const double* pa, const double* pb, Moment
   m.wsum = W;
 }
 
-// Weighted moments (w may be null: all ones). center = false: raw moments about 0.
+// Weighted moments of (sa a, sa b) with weights sw w (w may be null: all ones).
+// center = false: raw moments about 0. scan / positive: as raw_moments (first pass only).
 template <class T, class W>
-inline Moments moments(const T* a, const T* b, const W* w, std::int64_t n, bool center) {
+inline Moments moments(const T* a, const T* b, const W* w, std::int64_t n, bool center,
+                       double sa = 1.0, double sw = 1.0, Scan* scan = nullptr,
+                       bool* positive = nullptr) {
   Moments m;
   double raw[18];
   const double zero[3] = {0, 0, 0};
-  if (!center) {
-    raw_moments(a, b, w, n, zero, zero, raw);
+  if (!center || n == 0) {
+    raw_moments(a, b, w, n, zero, zero, raw, sa, sw, scan, positive);
     for (int k = 0; k < 9; ++k) m.h[k] = raw[k];
     for (int k = 0; k < 3; ++k) m.ma[k] = m.mb[k] = 0.0;
     m.ga = raw[15], m.gb = raw[16], m.wsum = raw[17];
     return m;
   }
-  double pa[3] = {double(a[0]), double(a[1]), double(a[2])};
-  double pb[3] = {double(b[0]), double(b[1]), double(b[2])};
-  raw_moments(a, b, w, n, pa, pb, raw);
+  double pa[3] = {double(a[0]) * sa, double(a[1]) * sa, double(a[2]) * sa};
+  double pb[3] = {double(b[0]) * sa, double(b[1]) * sa, double(b[2]) * sa};
+  raw_moments(a, b, w, n, pa, pb, raw, sa, sw, scan, positive);
   centre(raw, pa, pb, m);
   if (raw[15] > kCancel * m.ga || raw[16] > kCancel * m.gb) {
     // the first point is far from the mean: re-read shifted by the (accurate) means
     double qa[3] = {m.ma[0], m.ma[1], m.ma[2]}, qb[3] = {m.mb[0], m.mb[1], m.mb[2]};
-    raw_moments(a, b, w, n, qa, qb, raw);
+    raw_moments(a, b, w, n, qa, qb, raw, sa, sw);
     centre(raw, qa, qb, m);
   }
   if (m.ga < 0) m.ga = 0.0;
@@ -134,24 +259,41 @@ struct Fit {
   std::int64_t nnz;
 };
 
-// sum w |(b - mb) - s R (a - ma)|^2 (centred, so offsets cancel before the rotation).
+// sum w |(b - mb) - s R (a - ma)|^2 of (sa a, sa b) with weights sw w (centred, so
+// offsets cancel before the rotation); the same lane layout as pass_block.
 template <class T, class W>
 inline double weighted_sq_sum(const T* a, const T* b, const W* w, std::int64_t n, const double* q,
-                              double s, const double* ma, const double* mb) {
+                              double s, const double* ma, const double* mb, double sa = 1.0,
+                              double sw = 1.0) {
   double r[9];
   rotor::to_matrix(q, r, true);
-  double total = 0.0;
-  for (std::int64_t i = 0; i < n; ++i) {
-    const double a0 = double(a[3 * i]) - ma[0], a1 = double(a[3 * i + 1]) - ma[1], a2 = double(a[3 * i + 2]) - ma[2];
-    const double p0 = s * (a0 * r[0] + a1 * r[1] + a2 * r[2]);
-    const double p1 = s * (a0 * r[3] + a1 * r[4] + a2 * r[5]);
-    const double p2 = s * (a0 * r[6] + a1 * r[7] + a2 * r[8]);
-    const double e0 = (double(b[3 * i]) - mb[0]) - p0, e1 = (double(b[3 * i + 1]) - mb[1]) - p1,
-                 e2 = (double(b[3 * i + 2]) - mb[2]) - p2;
-    const double sq = e0 * e0 + e1 * e1 + e2 * e2;
-    total += w ? double(w[i]) * sq : sq;
+  for (double& x : r) x *= s;
+  vd rv[9];
+  for (int k = 0; k < 9; ++k) rv[k] = splat(r[k]);
+  const vd va = splat(sa), vw = splat(sw), ma0 = splat(ma[0]), ma1 = splat(ma[1]), ma2 = splat(ma[2]);
+  const vd mb0 = splat(mb[0]), mb1 = splat(mb[1]), mb2 = splat(mb[2]);
+  vd tot = splat(0.0);
+  T ta[3 * kLanes], tb[3 * kLanes];
+  W tw[kLanes];
+  for (std::int64_t i = 0; i < n; i += kLanes) {
+    const T* p = a + 3 * i;
+    const T* qq = b + 3 * i;
+    const W* pw = w ? w + i : nullptr;
+    if (n - i < kLanes) {  // tail: padded with weight-zero points
+      const int rem = int(n - i);
+      for (int l = 0; l < kLanes; ++l)
+        for (int c = 0; c < 3; ++c) ta[3 * l + c] = l < rem ? p[3 * l + c] : T(0), tb[3 * l + c] = l < rem ? qq[3 * l + c] : T(0);
+      for (int l = 0; l < kLanes; ++l) tw[l] = l < rem ? (w ? pw[l] : W(1)) : W(0);
+      p = ta, qq = tb, pw = tw;
+    }
+    const vd ww = pw ? strided(pw, 1) : splat(1.0);
+    const vd a0 = strided(p, 3) * va - ma0, a1 = strided(p + 1, 3) * va - ma1, a2 = strided(p + 2, 3) * va - ma2;
+    const vd e0 = (strided(qq, 3) * va - mb0) - (a0 * rv[0] + a1 * rv[1] + a2 * rv[2]);
+    const vd e1 = (strided(qq + 1, 3) * va - mb1) - (a0 * rv[3] + a1 * rv[4] + a2 * rv[5]);
+    const vd e2 = (strided(qq + 2, 3) * va - mb2) - (a0 * rv[6] + a1 * rv[7] + a2 * rv[8]);
+    tot += (ww * vw) * ((e0 * e0 + e1 * e1) + e2 * e2);
   }
-  return total;
+  return lane_sum(tot);
 }
 
 template <class W>
@@ -169,21 +311,55 @@ inline bool finite_moments(const Moments& m) {
   return acc == 0.0;
 }
 
-// The closed-form weighted fit (gavision.registration._fit + _status).
-// f32: the input was float32 (tolerances of float32). want_rmse: compute the rmse.
+inline void fill_failed(Fit& f) {
+  f.q[0] = 1.0, f.q[1] = f.q[2] = f.q[3] = 0.0;
+  f.t[0] = f.t[1] = f.t[2] = 0.0;
+  f.s = 1.0, f.rmse = 0.0, f.cond = 0.0, f.lambda = 0.0;
+  f.status = NON_FINITE;
+}
+
+// Post-solve reflection check of gavision.registration._reflection, from the QCP
+// quantities (no SVD, no pass over the points). With H's singular values s1 >= s2 >= s3
+// and det H < 0, the best rotation attains lambda_p = s1 + s2 - s3 (QCP's lambda_1) and the
+// best reflection lambda_r = s1 + s2 + s3 = -lambda_4, minus the smallest root of K's
+// characteristic polynomial (Umeyama 1991, section III): Newton on p(-mu) from the same
+// upper bound. Flagged where the reflection's residual is below a quarter of the
+// rotation's and the difference exceeds 1e3 eps (G_a + G_b).
+inline bool reflection(const double* h, double ga, double gb, double lam_p, bool similarity, double eps) {
+  double mx = 0.0;
+  for (int k = 0; k < 9; ++k) mx = std::fabs(h[k]) > mx ? std::fabs(h[k]) : mx;
+  if (!(mx > 0)) return false;
+  const double norm = std::sqrt(ga) * std::sqrt(gb);
+  if (!(norm > 0)) return false;
+  double g[9];
+  const double inv = 1.0 / mx;
+  for (int k = 0; k < 9; ++k) g[k] = h[k] * inv;
+  const double det = g[0] * (g[4] * g[8] - g[5] * g[7]) - g[1] * (g[3] * g[8] - g[5] * g[6]) +
+                     g[2] * (g[3] * g[7] - g[4] * g[6]);
+  if (!(det < 0)) return false;
+  const double lam_r = qcp::smallest_root_magnitude(h, ga, gb);
+  double res_p, res_r;
+  if (similarity) {
+    const double gs = ga > 0 ? ga : 1.0;
+    res_p = gb - lam_p * lam_p / gs, res_r = gb - lam_r * lam_r / gs;
+  } else {
+    res_p = ga + gb - 2.0 * lam_p, res_r = ga + gb - 2.0 * lam_r;
+  }
+  return (res_r < 0.25 * res_p) && (res_p - res_r > 1e3 * eps * (ga + gb));
+}
+
+// Solve from moments m of (sa a, sa b) / (sw w) (the closed-form weighted fit,
+// gavision.registration._fit + _status; with check_reflection also _reflection).
 template <class T, class W>
-inline Fit fit(const T* a, const T* b, const W* w, std::int64_t n, int mode, bool f32,
-               bool want_rmse = true) {
+inline Fit solve_moments(const Moments& m, const T* a, const T* b, const W* w, std::int64_t n, int mode,
+                         bool f32, bool want_rmse, std::int64_t nnz, bool check_reflection,
+                         double sa = 1.0, double sw = 1.0) {
   Fit f;
   const bool center = mode != ROTATION;
-  Moments m = moments(a, b, w, n, center);
-  f.nnz = count_positive(w, n);
+  f.nnz = nnz;
   const double deg_tol = qcp::degenerate_tolerance(f32);
   if (!finite_moments(m)) {
-    f.q[0] = 1.0, f.q[1] = f.q[2] = f.q[3] = 0.0;
-    f.t[0] = f.t[1] = f.t[2] = 0.0;
-    f.s = 1.0, f.rmse = 0.0, f.cond = 0.0, f.lambda = 0.0;
-    f.status = NON_FINITE;
+    fill_failed(f);
     return f;
   }
   qcp::Result r = qcp::solve(m.h, m.ga, m.gb, deg_tol);
@@ -199,16 +375,17 @@ inline Fit fit(const T* a, const T* b, const W* w, std::int64_t n, int mode, boo
   } else {
     f.t[0] = f.t[1] = f.t[2] = 0.0;
   }
+  const double e = f32 ? kEps32 : qcp::kEps64;
   f.rmse = 0.0;
   if (want_rmse) {
-    const double e = f32 ? kEps32 : qcp::kEps64;
     const double scl = m.gb + s * s * m.ga;
     const double res = m.gb - 2.0 * s * r.lambda + s * s * m.ga;
     if (res >= 1e8 * e * scl) {
       f.rmse = m.wsum > 0 ? std::sqrt(res / m.wsum) : 0.0;
     } else {
       const double zero[3] = {0, 0, 0};
-      const double total = weighted_sq_sum(a, b, w, n, f.q, s, center ? m.ma : zero, center ? m.mb : zero);
+      const double total =
+          weighted_sq_sum(a, b, w, n, f.q, s, center ? m.ma : zero, center ? m.mb : zero, sa, sw);
       f.rmse = m.wsum > 0 ? std::sqrt(total / m.wsum) : 0.0;
     }
   }
@@ -220,9 +397,63 @@ inline Fit fit(const T* a, const T* b, const W* w, std::int64_t n, int mode, boo
     f.status = NON_FINITE;
   else if (f.nnz < need)
     f.status = INSUFFICIENT_WEIGHT;
+  else if (f.cond < deg_tol)
+    f.status = DEGENERATE;
+  else if (check_reflection && reflection(m.h, m.ga, m.gb, r.lambda, mode == SIMILARITY, e))
+    f.status = REFLECTION;
   else
-    f.status = f.cond < deg_tol ? DEGENERATE : OK;
+    f.status = OK;
   return f;
+}
+
+// The closed-form weighted fit on already checked data (RANSAC refits, IRLS steps).
+template <class T, class W>
+inline Fit fit(const T* a, const T* b, const W* w, std::int64_t n, int mode, bool f32,
+               bool want_rmse = true) {
+  const Moments m = moments(a, b, w, n, mode != ROTATION);
+  return solve_moments(m, a, b, w, n, mode, f32, want_rmse, count_positive(w, n), false);
+}
+
+// Everything the public estimate_rotation / estimate_rigid does with the data, in one
+// pass in the common case: the fit, the input checks (finiteness, negative weights), the
+// exact power-of-two rescaling of points whose max |x| leaves [1e-100, 1e100] ([1e-12,
+// 1e12] with f32; gavision.validation.scale_factors) and of weights whose maximum does
+// (normalise_weights) -- a second pass only then --, the reflection check and the statuses.
+// kw: the weights' divisor (1 unless rescaled); bad_weights: a weight is negative, NaN or
+// infinite (the caller raises). positive (optional, n): w > 0.
+struct Estimate {
+  Fit fit;
+  double kw = 1.0;
+  bool bad_weights = false;
+};
+
+inline double pow2_near(double m) { return std::ldexp(1.0, int(std::nearbyint(std::log2(m)))); }
+
+template <class T, class W>
+inline Estimate estimate(const T* a, const T* b, const W* w, std::int64_t n, int mode, bool f32,
+                         bool* positive = nullptr) {
+  Estimate out;
+  const bool center = mode != ROTATION;
+  Scan sc;
+  Moments m = moments(a, b, w, n, center, 1.0, 1.0, &sc, positive);
+  if (w && (sc.wmin < 0 || !(sc.wprobe == 0.0))) {
+    out.bad_weights = true;
+    fill_failed(out.fit);
+    return out;
+  }
+  const double lo = f32 ? 1e-12 : 1e-100, hi = f32 ? 1e12 : 1e100;
+  const double mx = sc.amax > sc.bmax ? sc.amax : sc.bmax;
+  double k = 1.0;
+  if (std::isfinite(mx) && (mx > hi || (mx < lo && mx > 0))) k = pow2_near(mx);
+  if (w && (sc.wmax > hi || (sc.wmax < lo && sc.wmax > 0))) out.kw = pow2_near(sc.wmax);
+  const double sa = 1.0 / k, sw = 1.0 / out.kw;
+  if (k != 1.0 || out.kw != 1.0) m = moments(a, b, w, n, center, sa, sw);
+  out.fit = solve_moments(m, a, b, w, n, mode, f32, true, sc.nnz, true, sa, sw);
+  if (k != 1.0 && out.fit.status != NON_FINITE) {
+    for (double& x : out.fit.t) x *= k;
+    out.fit.rmse *= k;
+  }
+  return out;
 }
 
 // ---------------------------------------------------------------------------------------
