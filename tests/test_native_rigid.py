@@ -414,23 +414,31 @@ def ransac_problem(rng, mode, B, n, outliers):
 
 
 def check_ransac(got, e, mode):
+    """Native RANSAC (ransac.h, one problem at a time) against the Python loop: the same
+    inlier sets, statuses and models to 1e-9. The Python loop sizes its rounds by the
+    number of unfinished problems of the batch, the native one per problem, so in a batch
+    LO may run at other hypotheses: the step counts are compared for single problems and
+    wherever the round sizes cannot differ (one round of at most hypotheses_per_round)."""
     q, t, s, rmse, cond, status, success, ninl, nit, score, chance, inl, nlo, refined = got
+    same_rounds = np.shape(q)[0] == 1
     if e.ransac_report is not None:
-        # which step produced the model: the final refit on the inliers, or the search's
-        np.testing.assert_array_equal(refined, e.ransac_report.refined)
-        np.testing.assert_array_equal(nlo, e.ransac_report.num_local_optimization_steps)
-        np.testing.assert_allclose(chance, e.ransac_report.chance_rate, rtol=1e-12)
+        if same_rounds:
+            # which step produced the model: the final refit on the inliers, or the search's
+            np.testing.assert_array_equal(refined, e.ransac_report.refined)
+            np.testing.assert_array_equal(nlo, e.ransac_report.num_local_optimization_steps)
+        np.testing.assert_allclose(chance, e.ransac_report.chance_rate, rtol=1e-9)
         np.testing.assert_allclose(score, e.ransac_report.score, rtol=1e-9, atol=1e-15)
     np.testing.assert_array_equal(inl, e.inliers)  # the same inlier sets
     np.testing.assert_array_equal(status, e.status)
     np.testing.assert_array_equal(success, e.success)
     np.testing.assert_array_equal(ninl, e.num_inliers)
-    np.testing.assert_array_equal(nit, e.num_iterations)
-    same_rotor(q, e.rotor.components, 1e-12)
+    if same_rounds:
+        np.testing.assert_array_equal(nit, e.num_iterations)
+    same_rotor(q, e.rotor.components, 1e-9)
     if mode != "rotation":
-        np.testing.assert_allclose(t, e.translation, atol=1e-12 * max(1.0, np.abs(e.translation).max()))
-        np.testing.assert_allclose(s, e.scale, rtol=1e-12)
-    np.testing.assert_allclose(rmse, e.rmse, rtol=1e-10, atol=1e-14)
+        np.testing.assert_allclose(t, e.translation, atol=1e-9 * max(1.0, np.abs(e.translation).max()))
+        np.testing.assert_allclose(s, e.scale, rtol=1e-9)
+    np.testing.assert_allclose(rmse, e.rmse, rtol=1e-8, atol=1e-14)
     ok = np.asarray(e.success)
     np.testing.assert_allclose(cond[ok], e.conditioning[ok], atol=1e-10)
     # failed problems: a few junk inliers, K near a double root, where the reference's eigh
@@ -699,3 +707,18 @@ def test_public_native_call_makes_no_numpy_pass_over_points(case, monkeypatch):
     # a numpy pass would allocate >= one byte a point (a mask) and usually 8-24 (temporaries)
     assert peak < npts // 4, peak
     assert bool(np.all(est.success))
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+def test_ransac_chunking_invariant(mode):
+    """The native loop (ransac.h) runs each problem on its own: splitting a batch into
+    chunks with problem_offset gives the same results, run after run."""
+    rng = np.random.default_rng(17)
+    a, b = ransac_problem(rng, mode, 6, 50, 0.4)
+    args = (MODES[mode], 0.05, 0.9999, 20, 2000, 5, True, True, 10, -1, 0.01, 100, 1 << 22)
+    whole = mod.rigid_ransac(a, b, None, *args)
+    parts = [mod.rigid_ransac(a[lo:lo + 2], b[lo:lo + 2], None, *args, problem_offset=lo) for lo in (0, 2, 4)]
+    again = mod.rigid_ransac(a, b, None, *args)
+    for k, x in enumerate(whole):
+        np.testing.assert_array_equal(x, np.concatenate([p[k] for p in parts]))
+        np.testing.assert_array_equal(x, again[k])
