@@ -84,6 +84,8 @@ from ._backend import (
 from ._kernels import _CHUNK, _ew, _k_mul, _k_shepperd, _xp
 from .algebra import GradeError, Multivector
 from .errors import DTypeError, NonFiniteError, NotUnitError, OptionError, ShapeError
+from . import _native
+from .kernels.dispatch import native_enabled
 
 Array = Any
 
@@ -399,6 +401,19 @@ _UNIT_TOL = {np.dtype(np.float64): 8.0 * float(np.finfo(np.float64).eps),
              np.dtype(np.float32): 8.0 * float(np.finfo(np.float32).eps)}
 
 
+_F64 = np.dtype(np.float64)
+
+
+def _nat(x: Array) -> Any:
+    """The native module for a numpy float32 / float64 array (cpp/bind/rotor.cpp: any batch
+    shape in, the same batch shape out), else None (the reference kernels)."""
+    if type(x) is np.ndarray and x.dtype in _UNIT_TOL and x.ndim and native_enabled():
+        return _native.get()
+    return None
+
+
+
+
 def _max_norm_deviation(c: np.ndarray) -> float:
     """max | |c|^2 - 1 | over a numpy batch (..., 4), one fused reduction."""
     f = c.reshape(-1, 4)
@@ -603,6 +618,12 @@ class Rotor:
         """
         q = as_float(quat, "quat")
         check_last_dim(q, "quat", 4)
+        nat = _nat(q)
+        if nat is not None and q.size:
+            c, n2 = nat.rotor_from_quat(q, scalar_first)
+            lo, hi = (n2, n2) if n2.ndim == 0 else (n2.min(), n2.max())
+            if lo > 0 and hi < np.inf:  # NaN fails both: the checks below
+                return cls._unit(c)
         xp = namespace(q)
         kern = lambda x: _k_from_quat(x, scalar_first)
         big = type(q) is np.ndarray and q.size >= 64
@@ -650,6 +671,13 @@ class Rotor:
         m = as_float(matrix, "matrix")
         if m.ndim < 2 or tuple(m.shape[-2:]) != (3, 3):
             raise ShapeError(f"matrix: expected shape (..., 3, 3), got {tuple(m.shape)}")
+        nat = None if assume_valid else _nat(m)
+        if nat is not None and m.size:
+            c, det = nat.rotor_from_matrix(m)
+            lo, hi = (det, det) if det.ndim == 0 else (det.min(), det.max())
+            # NaN / inf input fails both; far-from-unit scales take the rescaling path below
+            if 1e-150 < lo and hi < 1e150:
+                return cls._unit(c)
         check_finite(m, "matrix")
         xp = namespace(m)
         m = _rescale_pow2(m)
@@ -683,8 +711,14 @@ class Rotor:
         """
         r = as_float(rotvec, "rotvec")
         check_last_dim(r, "rotvec", 3)
-        check_finite(r, "rotvec")
         scale = -0.5 * (np.pi / 180.0) if degrees else -0.5
+        nat = _nat(r)
+        if nat is not None:
+            c = nat.rotor_exp(r, scale)
+            # cos(theta / 2) is NaN exactly where the input is NaN or infinite
+            if np.isfinite(np.add.reduce(c[..., 0], axis=None)):
+                return cls._unit(c)
+        check_finite(r, "rotvec")
         return cls(_exp_components(r, scale))
 
     @classmethod
@@ -717,8 +751,13 @@ class Rotor:
                 f"angles: expected shape (..., {len(axes)}) for seq {seq!r}, "
                 f"got {tuple(a.shape)}"
             )
-        check_finite(a, "angles")
         scale = np.pi / 180.0 if degrees else 1.0
+        nat = _nat(a)
+        if nat is not None:
+            c = nat.rotor_from_euler(a, axes, intrinsic, scale)
+            if np.isfinite(np.add.reduce(c[..., 0], axis=None)):  # NaN / inf angles: NaN
+                return cls._unit(c)
+        check_finite(a, "angles")
         kern = lambda x: (_k_from_euler(x, axes, intrinsic, scale),)
         return cls(_ew(kern, (a,), (1,), ((4,),))[0])
 
@@ -890,6 +929,9 @@ class Rotor:
         x, y, z being positive, as scipy).
         """
         c = self.components
+        nat = _nat(c)
+        if nat is not None:
+            return nat.rotor_as_quat(c, canonical, scalar_first)
         if not canonical:
             return _reverse(c) if scalar_first else _to_xyzw(c)
         kern = lambda x: (_k_as_quat(x, canonical, scalar_first),)
@@ -897,7 +939,11 @@ class Rotor:
 
     def as_matrix(self) -> Array:
         """Rotation matrices (..., 3, 3) with ``M @ v == R.apply(v)``."""
-        return K.rotor_to_matrix(self.components)
+        c = self.components
+        nat = _nat(c)
+        if nat is not None:
+            return nat.rotor_to_matrix(c).reshape(c.shape[:-1] + (3, 3))
+        return K.rotor_to_matrix(c)
 
     def as_rotvec(self, degrees: bool = False) -> Array:
         """Rotation vectors θn (..., 3), θ in [0, π] (scipy ``as_rotvec``).
@@ -906,6 +952,10 @@ class Rotor:
         breaks at θ = π exactly). Branch-free, finite gradients at θ = 0.
         """
         f = -2.0 * 180.0 / np.pi if degrees else -2.0
+        c = self.components
+        nat = _nat(c)
+        if nat is not None:
+            return nat.rotor_as_rotvec(c, f)
         kern = lambda c: (_k_log(_k_canonical(c), f),)
         return _ew(kern, (self.components,), (1,), ((3,),))[0]
 
@@ -924,8 +974,15 @@ class Rotor:
         axes, intrinsic = _normalise_seq(seq, allow_short=False)
         f = 180.0 / np.pi if degrees else 1.0
 
+        c = self.components
+        nat = _nat(c)
+        if nat is not None:
+            out, ok = nat.rotor_as_euler(c, axes, intrinsic, f)
+            if not suppress_warnings and not bool((ok if ok.ndim == 0 else ok.min()) > 0):
+                warnings.warn(_GIMBAL_MSG, UserWarning, stacklevel=2)
+            return out
         kern = lambda c: _k_euler(c, axes, intrinsic, f)
-        out, ok = _ew(kern, (self.components,), (1,), ((3,), ()))
+        out, ok = _ew(kern, (c,), (1,), ((3,), ()))
         if not suppress_warnings and not bool(namespace(ok).all(ok)):
             warnings.warn(_GIMBAL_MSG, UserWarning, stacklevel=2)
         return out
@@ -955,7 +1012,12 @@ class Rotor:
         if type(a) is not type(b) or a.dtype != b.dtype:
             a, b = as_floats(("self", "other"), a, b)
         if a.shape != b.shape:
-            broadcast_batch(("self", "other"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
+            batch = broadcast_batch(("self", "other"), tuple(a.shape[:-1]), tuple(b.shape[:-1]))
+        else:
+            batch = tuple(a.shape[:-1])
+        nat = _nat(a)
+        if nat is not None and (a.shape == b.shape or a.size == 4 or b.size == 4):
+            return Rotor._unit(nat.rotor_mul(a, b, normalise=True).reshape(batch + (4,)))
         return Rotor(_ew(lambda x, y: (_k_mul(x, y),), (a, b), (1, 1), ((4,),))[0])
 
     def __rmul__(self, other: Any) -> Any:
@@ -1015,13 +1077,22 @@ class Rotor:
         return Rotor(_exp_components(self.as_rotvec(), -0.5 * n))
 
     def inv(self) -> Rotor:
-        """Inverse rotation: the reverse R~ = s - B."""
-        return Rotor(_reverse(self.components))
+        """Inverse rotation: the reverse R~ = s - B (unit, as R is: not re-validated)."""
+        c = self.components
+        nat = _nat(c)
+        if nat is not None:
+            return Rotor._unit(nat.rotor_inv(c))
+        return Rotor._unit(_reverse(c))
 
     def magnitude(self) -> Array:
         """Rotation angle in [0, π], shape (...): 2 atan2(|B|, |s|) (a numpy scalar for a
         single numpy rotor, as scipy)."""
-        return _np_scalar(_ew(lambda c: (_k_magnitude(c),), (self.components,), (1,), ((),))[0])
+        c = self.components
+        nat = _nat(c)
+        if nat is not None:
+            m = nat.rotor_magnitude(c)
+            return _np_scalar(m if c.dtype == np.float64 else m.astype(c.dtype))
+        return _np_scalar(_ew(lambda c: (_k_magnitude(c),), (c,), (1,), ((),))[0])
 
     def approx_equal(self, other: Rotor, atol: float | None = None, degrees: bool = False) -> Array:
         """Element-wise: angle of other * self^-1 < atol (default 1e-8 rad); up to sign."""
@@ -1055,7 +1126,16 @@ class Rotor:
         if isinstance(vectors, Multivector):
             check_finite(vectors.components, "vectors")
             return (self.inv() if inverse else self).sandwich(vectors)
-        r, v = as_floats(("rotor", "vectors"), self.components, vectors)
+        c = self.components
+        nat = _nat(c)
+        # float64 only: numpy float32 input is computed in float64 (as_floats), as below
+        if (nat is not None and type(vectors) is np.ndarray and vectors.dtype == c.dtype == _F64
+                and vectors.ndim and vectors.shape[-1] == 3
+                and (c.ndim == 1 or vectors.ndim == 1 or c.shape[:-1] == vectors.shape[:-1])):
+            out = nat.rotor_apply(c, vectors, inverse)
+            if np.isfinite(np.add.reduce(out, axis=None)):  # NaN / inf vectors: the checks below
+                return out
+        r, v = as_floats(("rotor", "vectors"), c, vectors)
         check_last_dim(v, "vectors", 3)
         broadcast_batch(("rotor", "vectors"), tuple(r.shape[:-1]), tuple(v.shape[:-1]))
         check_finite(v, "vectors")

@@ -267,3 +267,73 @@ def test_bad_calls_raise_python_errors():
         mod.rotor_mul(np.zeros((3, 4), np.int32), np.zeros((3, 4), np.int32))
     with pytest.raises(ValueError):
         mod.rotor_from_euler(np.zeros((3, 3)), [0, 0, 5], False)
+
+
+# ------------------------------------------------------------------ public Rotor methods
+def _both(fn):
+    with reference_path():
+        ref = fn()
+    return fn(), ref
+
+
+def _close(got, ref, atol):
+    if isinstance(got, Rotor):
+        assert isinstance(ref, Rotor) and got.shape == ref.shape
+        up_to_sign(np.reshape(got.components, (-1, 4)), np.reshape(ref.components, (-1, 4)), atol)
+        return
+    assert np.shape(got) == np.shape(ref) and np.asarray(got).dtype == np.asarray(ref).dtype
+    np.testing.assert_allclose(got, ref, atol=atol, rtol=0)
+
+
+@pytest.mark.parametrize("shape", [(), (7,), (2, 3)])
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_public_rotor_methods_native_equal_reference(shape, dtype):
+    """Every Rotor method on numpy goes to the native kernels; the reference (array-API)
+    path gives the same values on the hard regimes (identity, tiny angles, 180 degrees)."""
+    rng = np.random.default_rng(21)
+    n = int(np.prod(shape)) if shape else 1
+    c = hard_rotors(rng)[rng.choice(200, size=n, replace=False)].astype(dtype)
+    c2 = hard_rotors(rng)[rng.choice(200, size=n, replace=False)].astype(dtype)
+    R, R2 = Rotor(c.reshape(shape + (4,))), Rotor(c2.reshape(shape + (4,)))
+    v = rng.normal(size=shape + (3,)).astype(dtype)
+    tol = 1e-12 if dtype == np.float64 else 2e-6
+    q = R.as_quat()
+    cases = [
+        lambda: R.as_quat(), lambda: R.as_quat(canonical=True, scalar_first=True),
+        lambda: R.as_matrix(), lambda: R.as_rotvec(), lambda: R.as_rotvec(degrees=True),
+        lambda: R.magnitude(), lambda: R.inv(), lambda: R * R2, lambda: R.apply(v),
+        lambda: R.apply(v, inverse=True), lambda: Rotor.from_quat(q),
+        lambda: Rotor.from_rotvec(R.as_rotvec()), lambda: Rotor.from_matrix(R.as_matrix()),
+        lambda: Rotor.from_matrix(2.0 * R.as_matrix() + 0.01), lambda: Rotor.from_euler("zyx", R.as_euler(
+            "zyx", suppress_warnings=True)),
+    ]
+    for fn in cases:
+        got, ref = _both(fn)
+        _close(got, ref, tol if dtype == np.float64 else 2e-5)
+    with pytest.warns(UserWarning):  # gimbal lock is reported on the native path too
+        Rotor.from_euler("xyz", [0.3, np.pi / 2, 0.1]).as_euler("xyz")
+
+
+def test_public_rotor_native_bad_input_raises():
+    from gavision.errors import NonFiniteError, NotUnitError
+
+    with pytest.raises(NonFiniteError):
+        Rotor.from_rotvec(np.array([[0.0, np.nan, 1.0]]))
+    with pytest.raises(NonFiniteError):
+        Rotor.from_quat(np.array([0.0, np.inf, 0.0, 1.0]))
+    with pytest.raises(NotUnitError):
+        Rotor.from_quat(np.zeros(4))
+    with pytest.raises(NonFiniteError):
+        Rotor.from_euler("xyz", [0.1, np.nan, 0.2])
+    with pytest.raises(NonFiniteError):
+        Rotor.identity().apply(np.array([np.inf, 0.0, 0.0]))
+    with pytest.raises(NotUnitError):
+        Rotor.from_matrix(-np.eye(3))
+    with pytest.raises(NonFiniteError):
+        Rotor.from_matrix(np.full((3, 3), np.nan))
+    # a long chain of compositions stays unit (renormalised like the reference)
+    R = Rotor.from_rotvec([0.1, 0.2, 0.3])
+    acc = Rotor.identity()
+    for _ in range(2000):
+        acc = acc * R
+    assert abs(float(np.sum(acc.components ** 2)) - 1.0) < 1e-14

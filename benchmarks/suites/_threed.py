@@ -5,7 +5,9 @@ from __future__ import annotations
 from typing import Any, Callable
 
 from ..harness import Context
-from ..peers import loop
+import numpy as np
+
+from ..peers import Call, loop
 from . import make_3d3d, measure, peer, seed_for
 
 NOISE = 0.01  # world units on points in [-1, 1]^3: a realistic QCP/Newton workload
@@ -19,6 +21,28 @@ def _sizes(ctx: Context) -> list[int]:
 def _batches(ctx: Context) -> list[tuple[int, int]]:
     return ctx.config.pick(tiny=[(20, 10)], quick=[(200, 100), (1000, 10)],
                            full=[(1000, 100), (10_000, 10)])
+
+
+def native_share(ctx: Context, public: dict, suite: str, case: str, src: Any, dst: Any, mode: int,
+                 N: int, P: int) -> None:
+    """The native call alone (``rigid_estimate1``, what the public call wraps), recorded with
+    the share of the public call's time spent outside it (validation, result assembly)."""
+    from gavision import _native
+
+    nat = _native.get()
+    if nat is None or public.get("time_s") is None:
+        return
+    pairs = [(np.ascontiguousarray(s), np.ascontiguousarray(d)) for s, d in zip(src, dst)]
+    rec = measure(ctx, suite=suite, case=case, library="gavision",
+                  method="native call alone (rigid_estimate1)",
+                  build=lambda: Call(lambda: [nat.rigid_estimate1(s, d, None, mode) for s, d in pairs],
+                                     lambda raw: None),
+                  params={"N": N, "B": 1, "noise": NOISE, "problems": P}, problems_per_call=P)
+    if rec is not None and rec.get("time_s") is not None:
+        tp, tn = public["time_s"]["median"], rec["time_s"]["median"]
+        share = max(0.0, 1.0 - tn / tp) if tp > 0 else 0.0
+        public["outside_native_share"] = share
+        rec["note"] = f"public call {tp / P * 1e6:.2f} us, of which {share:.0%} outside the native call"
 
 
 def run_threed(ctx: Context, suite: str) -> None:
@@ -83,11 +107,13 @@ def run_threed(ctx: Context, suite: str) -> None:
             for lib, method, one, _many, ref, note in entries(scale):
                 if one is None:
                     continue
-                measure(ctx, suite=suite, case=case, library=lib, method=method,
-                        build=lambda one=one: loop([one(s, d) for s, d in zip(src, dst)]),
-                        params={"N": N, "B": 1, "noise": NOISE, "problems": P},
-                        gt_rotor=gt_r, gt_translation=gt_t, problems_per_call=P,
-                        reference=ref, note=note, success_rot_deg=None)
+                rec = measure(ctx, suite=suite, case=case, library=lib, method=method,
+                              build=lambda one=one: loop([one(s, d) for s, d in zip(src, dst)]),
+                              params={"N": N, "B": 1, "noise": NOISE, "problems": P},
+                              gt_rotor=gt_r, gt_translation=gt_t, problems_per_call=P,
+                              reference=ref, note=note, success_rot_deg=None)
+                if lib == "gavision" and rec is not None:
+                    native_share(ctx, rec, suite, case, src, dst, 0 if rot_only else (2 if scale else 1), N, P)
             if bound and N == max(sizes) and npy is not None:
                 measure(ctx, suite=suite, case=case, library="numpy",
                         method="sum over src and dst (memory-read bound)",

@@ -45,7 +45,7 @@ nb::object map2(const View& x1, const View& x2, int num_threads, F f) {
   const std::int64_t B = gv::arr::batch_of({&x1, &x2});
   auto go = [&](auto tag) -> nb::object {
     using T = decltype(tag);
-    auto out = gv::arr::alloc<T>({std::size_t(B), std::size_t(KO)});
+    auto out = gv::arr::alloc_shape<T>(gv::arr::out_shape({&x1, &x2}, B, {std::size_t(KO)}));
     T* po = out.data();
     run(B, num_threads, [&](std::int64_t lo, std::int64_t hi) {
       double a[K1 < 3 ? 3 : K1] = {0}, b[K2 > 0 ? K2 : 1], o[KO];
@@ -74,8 +74,8 @@ nb::tuple map1_aux(const View& x1, int num_threads, F f) {
   const std::int64_t B = x1.count;
   auto go = [&](auto tag) -> nb::tuple {
     using T = decltype(tag);
-    auto out = gv::arr::alloc<T>({std::size_t(B), std::size_t(KO)});
-    auto aux = gv::arr::alloc<double>({std::size_t(B)});
+    auto out = gv::arr::alloc_shape<T>(gv::arr::out_shape({&x1}, B, {std::size_t(KO)}));
+    auto aux = gv::arr::alloc_shape<double>(gv::arr::out_shape({&x1}, B, {}));
     T* po = out.data();
     double* pa = aux.data();
     run(B, num_threads, [&](std::int64_t lo, std::int64_t hi) {
@@ -104,15 +104,20 @@ std::vector<int> check_axes(const std::vector<int>& axes, std::size_t lo, std::s
 GV_BIND(rotor) {
   m.def(
       "rotor_mul",
-      [](const Any& a, const Any& b, int nt) {
-        return map2<4, 4, 4>(gv::arr::view(a, "a", {4}), gv::arr::view(b, "b", {4}), nt,
-                             [](const double* x, const double* y, double* o) { ro::mul(x, y, o); });
+      [](const Any& a, const Any& b, int nt, bool normalise) {
+        return map2<4, 4, 4>(gv::arr::view_rows(a, "a", {4}), gv::arr::view_rows(b, "b", {4}), nt,
+                             [normalise](const double* x, const double* y, double* o) {
+                               ro::mul(x, y, o);
+                               if (normalise) ro::renormalise(o);
+                             });
       },
-      nb::arg("a"), nb::arg("b"), nb::arg("num_threads") = 0, "Even products a b, (B, 4).");
+      nb::arg("a"), nb::arg("b"), nb::arg("num_threads") = 0, nb::arg("normalise") = false,
+      "Even products a b, (B, 4); normalise: divided by |a b| where that is not 1 to 8 eps "
+      "(Rotor composition, so long chains stay unit).");
   m.def(
       "rotor_apply",
       [](const Any& r, const Any& v, bool inverse, int nt) {
-        View vr = gv::arr::view(r, "rotor", {4}), vv = gv::arr::view(v, "vectors", {3});
+        View vr = gv::arr::view_rows(r, "rotor", {4}), vv = gv::arr::view_rows(v, "vectors", {3});
         return map2<4, 3, 3>(vr, vv, nt, [inverse](const double* x, const double* y, double* o) {
           ro::apply(x, y, o, inverse);
         });
@@ -122,14 +127,14 @@ GV_BIND(rotor) {
   m.def(
       "rotor_to_matrix",
       [](const Any& r, bool normalise, int nt) {
-        return map1<4, 9>(gv::arr::view(r, "rotor", {4}), nt,
+        return map1<4, 9>(gv::arr::view_rows(r, "rotor", {4}), nt,
                           [normalise](const double* x, double* o) { ro::to_matrix(x, o, normalise); });
       },
       nb::arg("rotor"), nb::arg("normalise") = true, nb::arg("num_threads") = 0, "Rotation matrices (B, 9).");
   m.def(
       "rotor_from_matrix",
       [](const Any& mtx, int nt) {
-        View v = gv::arr::view(mtx, "matrix", {3, 3});
+        View v = gv::arr::view_rows(mtx, "matrix", {3, 3});
         const bool f32 = v.dt == DType::F32;
         return map1_aux<9, 4>(v, nt, [f32](const double* x, double* o) { return ro::from_matrix(x, o, f32); });
       },
@@ -138,14 +143,14 @@ GV_BIND(rotor) {
   m.def(
       "rotor_shepperd",
       [](const Any& mtx, int nt) {
-        return map1<9, 4>(gv::arr::view(mtx, "matrix", {3, 3}), nt,
+        return map1<9, 4>(gv::arr::view_rows(mtx, "matrix", {3, 3}), nt,
                           [](const double* x, double* o) { ro::shepperd(x, o); });
       },
       nb::arg("matrix"), nb::arg("num_threads") = 0, "Shepperd's conversion of (B, 3, 3) matrices.");
   m.def(
       "rotor_from_quat",
       [](const Any& q, bool scalar_first, int nt) {
-        return map1_aux<4, 4>(gv::arr::view(q, "quat", {4}), nt, [scalar_first](const double* x, double* o) {
+        return map1_aux<4, 4>(gv::arr::view_rows(q, "quat", {4}), nt, [scalar_first](const double* x, double* o) {
           return ro::from_quat(x, o, scalar_first);
         });
       },
@@ -154,7 +159,7 @@ GV_BIND(rotor) {
   m.def(
       "rotor_as_quat",
       [](const Any& r, bool canonical, bool scalar_first, int nt) {
-        return map1<4, 4>(gv::arr::view(r, "rotor", {4}), nt, [=](const double* x, double* o) {
+        return map1<4, 4>(gv::arr::view_rows(r, "rotor", {4}), nt, [=](const double* x, double* o) {
           ro::as_quat(x, o, canonical, scalar_first);
         });
       },
@@ -163,13 +168,13 @@ GV_BIND(rotor) {
   m.def(
       "rotor_canonical",
       [](const Any& r, int nt) {
-        return map1<4, 4>(gv::arr::view(r, "rotor", {4}), nt, [](const double* x, double* o) { ro::canonical(x, o); });
+        return map1<4, 4>(gv::arr::view_rows(r, "rotor", {4}), nt, [](const double* x, double* o) { ro::canonical(x, o); });
       },
       nb::arg("rotor"), nb::arg("num_threads") = 0, "scipy's canonical sign (B, 4).");
   m.def(
       "rotor_inv",
       [](const Any& r, int nt) {
-        return map1<4, 4>(gv::arr::view(r, "rotor", {4}), nt, [](const double* x, double* o) {
+        return map1<4, 4>(gv::arr::view_rows(r, "rotor", {4}), nt, [](const double* x, double* o) {
           o[0] = x[0], o[1] = -x[1], o[2] = -x[2], o[3] = -x[3];
         });
       },
@@ -177,7 +182,7 @@ GV_BIND(rotor) {
   m.def(
       "rotor_exp",
       [](const Any& v, double scale, int nt) {
-        return map1<3, 4>(gv::arr::view(v, "bivector", {3}), nt,
+        return map1<3, 4>(gv::arr::view_rows(v, "bivector", {3}), nt,
                           [scale](const double* x, double* o) { ro::exp(x, o, scale); });
       },
       nb::arg("bivector"), nb::arg("scale") = 1.0, nb::arg("num_threads") = 0,
@@ -185,14 +190,14 @@ GV_BIND(rotor) {
   m.def(
       "rotor_log",
       [](const Any& r, double scale, int nt) {
-        return map1<4, 3>(gv::arr::view(r, "rotor", {4}), nt,
+        return map1<4, 3>(gv::arr::view_rows(r, "rotor", {4}), nt,
                           [scale](const double* x, double* o) { ro::log(x, o, scale); });
       },
       nb::arg("rotor"), nb::arg("scale") = 1.0, nb::arg("num_threads") = 0, "Principal log times scale (B, 3).");
   m.def(
       "rotor_as_rotvec",
       [](const Any& r, double scale, int nt) {
-        return map1<4, 3>(gv::arr::view(r, "rotor", {4}), nt,
+        return map1<4, 3>(gv::arr::view_rows(r, "rotor", {4}), nt,
                           [scale](const double* x, double* o) { ro::as_rotvec(x, o, scale); });
       },
       nb::arg("rotor"), nb::arg("scale") = -2.0, nb::arg("num_threads") = 0,
@@ -200,7 +205,7 @@ GV_BIND(rotor) {
   m.def(
       "rotor_magnitude",
       [](const Any& r, int nt) {
-        View v = gv::arr::view(r, "rotor", {4});
+        View v = gv::arr::view_rows(r, "rotor", {4});
         auto res = map1_aux<4, 1>(v, nt, [](const double* x, double* o) {
           o[0] = 0.0;
           return ro::magnitude(x);
@@ -213,7 +218,7 @@ GV_BIND(rotor) {
       [](const Any& angles, std::vector<int> axes, bool intrinsic, double scale, int nt) {
         check_axes(axes, 1, 3);
         const int n = int(axes.size());
-        View v = gv::arr::view(angles, "angles", {n});
+        View v = gv::arr::view_rows(angles, "angles", {n});
         int ax[3] = {axes[0], n > 1 ? axes[1] : 0, n > 2 ? axes[2] : 0};
         auto f = [=](const double* x, double* o) {
           double a3[3] = {x[0], n > 1 ? x[1] : 0.0, n > 2 ? x[2] : 0.0};
@@ -229,7 +234,7 @@ GV_BIND(rotor) {
       "rotor_as_euler",
       [](const Any& r, std::vector<int> axes, bool intrinsic, double scale, int nt) {
         check_axes(axes, 3, 3);
-        View v = gv::arr::view(r, "rotor", {4});
+        View v = gv::arr::view_rows(r, "rotor", {4});
         int ax[3] = {axes[0], axes[1], axes[2]};
         return map1_aux<4, 3>(v, nt, [=](const double* x, double* o) {
           return ro::as_euler(x, ax, intrinsic, scale, o) ? 1.0 : 0.0;
@@ -240,7 +245,7 @@ GV_BIND(rotor) {
   m.def(
       "rotor_slerp",
       [](const Any& r0, const Any& r1, const Any& t, int nt) {
-        View a = gv::arr::view(r0, "r0", {4}), b = gv::arr::view(r1, "r1", {4}), vt = gv::arr::view(t, "t", {});
+        View a = gv::arr::view_rows(r0, "r0", {4}), b = gv::arr::view_rows(r1, "r1", {4}), vt = gv::arr::view_rows(t, "t", {});
         gv::arr::same_dtype({&a, &b, &vt});
         const std::int64_t B = gv::arr::batch_of({&a, &b, &vt});
         auto go = [&](auto tag) -> nb::object {

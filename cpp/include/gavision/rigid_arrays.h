@@ -6,6 +6,7 @@
 #include <initializer_list>
 #include <optional>
 #include <string>
+#include <vector>
 
 #include "gavision/bind.h"
 
@@ -21,6 +22,8 @@ struct View {
   DType dt = DType::F64;
   std::int64_t count = 0;  // leading (batch) extent
   bool present = false;
+  int nlead = -1;          // view_rows: the batch shape's rank (-1: a plain (count, ...) view)
+  std::size_t lead[16] = {};
   template <class T>
   const T* data() const { return static_cast<const T*>(p); }
 };
@@ -50,6 +53,56 @@ inline View view(const Any& x, const char* name, std::initializer_list<std::int6
   v.count = std::int64_t(x.shape(0));
   v.present = true;
   return v;
+}
+
+// x of shape (..., tail...) with any number (0 to 16) of batch axes, viewed as (count,
+// tail...) rows, count = prod(batch); the batch shape is kept for the outputs (out_shape).
+inline View view_rows(const Any& x, const char* name, std::initializer_list<std::int64_t> tail) {
+  View v;
+  const std::size_t nt = tail.size();
+  if (x.ndim() < nt || x.ndim() > nt + 16)
+    throw nb::value_error((std::string(name) + ": expected at least " + std::to_string(nt) + " dimensions").c_str());
+  const std::size_t nl = x.ndim() - nt;
+  std::size_t k = nl;
+  for (std::int64_t t : tail) {
+    if (t >= 0 && std::int64_t(x.shape(k)) != t)
+      throw nb::value_error((std::string(name) + ": axis " + std::to_string(k) + " must have length " +
+                             std::to_string(t) + ", got " + std::to_string(x.shape(k))).c_str());
+    ++k;
+  }
+  std::int64_t count = 1;
+  for (std::size_t i = 0; i < nl; ++i) v.lead[i] = x.shape(i), count *= std::int64_t(x.shape(i));
+  v.nlead = int(nl);
+  v.p = x.data();
+  v.dt = dtype_of(x, name);
+  v.count = count;
+  v.present = true;
+  return v;
+}
+
+// Output shape: the batch shape of the view with count B (a view_rows view; else (B,)),
+// then tail.
+inline std::vector<std::size_t> out_shape(std::initializer_list<const View*> vs, std::int64_t B,
+                                          std::initializer_list<std::size_t> tail) {
+  std::vector<std::size_t> sh;
+  const View* src = nullptr;
+  for (const View* v : vs)
+    if (v->present && v->count == B && (!src || v->nlead > src->nlead)) src = v;
+  if (src && src->nlead >= 0)
+    sh.assign(src->lead, src->lead + src->nlead);
+  else
+    sh.push_back(std::size_t(B));
+  sh.insert(sh.end(), tail.begin(), tail.end());
+  return sh;
+}
+
+template <class T>
+inline Out<T> alloc_shape(const std::vector<std::size_t>& shape) {
+  std::size_t n = 1;
+  for (auto s : shape) n *= s;
+  T* data = new T[n > 0 ? n : 1];
+  nb::capsule owner(data, [](void* p) noexcept { delete[] static_cast<T*>(p); });
+  return Out<T>(data, shape.size(), shape.data(), owner);
 }
 
 inline View view_opt(const std::optional<Any>& x, const char* name, std::initializer_list<std::int64_t> tail) {

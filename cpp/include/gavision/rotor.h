@@ -34,6 +34,16 @@ inline void mul(const double* a, const double* b, double* o) {
   o[0] = r0, o[1] = r1, o[2] = r2, o[3] = r3;
 }
 
+// c / |c| where | |c|^2 - 1 | > 8 eps (gavision.rotor._unit_components: components unit to
+// rounding pass unchanged, so exact values survive).
+inline void renormalise(double* c) {
+  const double n2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2] + c[3] * c[3];
+  if (std::fabs(n2 - 1.0) > 8.0 * 2.220446049250313e-16 && n2 > 0) {
+    const double inv = 1.0 / std::sqrt(n2);
+    for (int k = 0; k < 4; ++k) c[k] *= inv;
+  }
+}
+
 // R v R~ (R~ v R if inverse) for unit R: v + w t + u x t with u = -b, t = 2 u x v.
 inline void apply(const double* r, const double* v, double* o, bool inverse = false) {
   const double w = r[0];
