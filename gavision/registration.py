@@ -41,7 +41,8 @@ from . import _kernels as K
 from ._backend import as_float, broadcast_batch, eps, is_torch
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .kernels import native3d
-from .kernels.dispatch import native_for
+from . import _native
+from .kernels.dispatch import native_enabled, native_for
 from .losses import check_loss, robust_weights
 from .metrics import noise_ratio, relative_angle
 from .optim import compiled, implicit
@@ -288,17 +289,13 @@ def _reflection(a: Array, b: Array, w: Array | None, center: bool, scale: bool) 
     h = xp.matmul(xp.matrix_transpose(aw), b)
     if center:
         # column sums as matmuls: numpy reduces a length-3 last axis slowly
-        if w is None and a.ndim == 2 and b.ndim == 2 and xp is np:
-            row, ws = None, float(a.shape[-2])
-            sa, sb = a.sum(axis=0)[None, :], b.sum(axis=0)[None, :]
-        elif w is None:
+        if w is None:
             row = xp.ones((1, int(a.shape[-2])), dtype=a.dtype, device=_device(a))
             ws = float(a.shape[-2])
         else:
             row = w[..., None, :]
             ws = xp.where(xp.sum(w, axis=-1) > 0, xp.sum(w, axis=-1), 1.0)[..., None, None]
-        if row is not None:
-            sa, sb = xp.matmul(row, a), xp.matmul(row, b)  # (..., 1, 3)
+        sa, sb = xp.matmul(row, a), xp.matmul(row, b)  # (..., 1, 3)
         h = h - xp.matrix_transpose(sa) * sb / ws
     neg = _det_sign(xp, h) < 0
     if not bool(xp.any(neg)):
@@ -334,11 +331,6 @@ def _reflection(a: Array, b: Array, w: Array | None, center: bool, scale: bool) 
 
 def _det_sign(xp: Any, h: Array) -> Array:
     """det of (..., 3, 3) H after dividing by its largest entry (no overflow): the sign."""
-    if xp is np and h.ndim == 2:  # one problem: Python floats (numpy scalar ops cost ~1 us)
-        (a, b, c), (d, e, f), (g, k, i) = h.tolist()
-        m = max(abs(a), abs(b), abs(c), abs(d), abs(e), abs(f), abs(g), abs(k), abs(i)) or 1.0
-        a, b, c, d, e, f, g, k, i = (v / m for v in (a, b, c, d, e, f, g, k, i))
-        return np.float64(a * (e * i - f * k) - b * (d * i - f * g) + c * (d * k - e * g))
     hm = xp.max(xp.reshape(xp.abs(h), tuple(h.shape[:-2]) + (9,)), axis=-1)
     h = h / xp.where(hm > 0, hm, xp.ones_like(hm))[..., None, None]
     return (h[..., 0, 0] * (h[..., 1, 1] * h[..., 2, 2] - h[..., 1, 2] * h[..., 2, 1])
@@ -422,6 +414,9 @@ _rotor = Rotor._unit
 
 _NON_FINITE = int(Status.NON_FINITE)
 _NP_FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
+# fields every single-problem least-squares estimate shares (immutable numpy scalars)
+_SINGLE_CONSTANTS = {"num_iterations": np.int64(0), "ransac_report": None,
+                     "noise_ratio": np.float64(0.0)}
 
 
 def _result(cls: type, fields: dict) -> Any:
@@ -453,6 +448,12 @@ def _native_call(src: Any, dst: Any, weights: Any, min_points: int) -> tuple | N
     None for numpy input.
     """
     ts = type(src)
+    if (ts is np.ndarray and type(dst) is np.ndarray and weights is None and src.ndim == 2
+            and src.shape == dst.shape and src.shape[1] == 3 and src.shape[0] >= min_points
+            and src.dtype in _NP_FLOATS and dst.dtype == src.dtype and native_enabled()):
+        # one plain numpy problem (the binding copies non-contiguous input itself)
+        nat = _native.get()
+        return None if nat is None else (nat, src, dst, None, (), None)
     like = None
     if ts is np.ndarray:
         if type(dst) is not np.ndarray or (weights is not None and type(weights) is not np.ndarray):
@@ -487,7 +488,7 @@ def _native_call(src: Any, dst: Any, weights: Any, min_points: int) -> tuple | N
     if math.prod(batch) == 0 or _lead(sa, 2, batch) is None or _lead(sb, 2, batch) is None or (
             w is not None and _lead(w.shape, 1, batch) is None):
         return None
-    nat = native_for(a)
+    nat = _native.get() if native_enabled() else None
     if nat is None:
         return None
     if not a.flags.c_contiguous:
@@ -512,23 +513,24 @@ def _native_estimate(call: tuple, mode: int, cls: type) -> Any:
     statuses), the result built from its outputs with no pass over the points."""
     nat, a, b, w, batch, like = call
     n = a.shape[-2]
-    if batch == () and like is None:  # one numpy problem: Python scalars back
-        q, t, s, rmse, cond, code, nnz, pos, kw, bad = nat.rigid_estimate1(a, b, w, mode)
-        if bad or code == _NON_FINITE:
+    if batch == () and like is None:  # one numpy problem: numpy scalars back
+        q, t, fv, iv, pos, kw, bad = nat.rigid_estimate1(a, b, w, mode)
+        iv = iv.view(np.int64)  # nanobind's int64 arrays index to np.longlong scalars
+        st = iv[0]  # numpy scalars: indexing is cheaper than np.int64(x) or unpacking
+        if bad or st == _NON_FINITE:
             _native_failed(a, b, w, bad)
-        st = np.int64(code)
         if w is None:
             wout, inl = _constant_view(np, _ONE, a, (), n), _constant_view(np, _TRUE, a, (), n)
         else:
             wout, inl = (w if kw == 1.0 else w / kw), pos
-        fields = dict(
-            rotor=_rotor(q), rmse=np.float64(rmse), success=st == 0, status=st,
-            conditioning=np.float64(cond), weights=wout, inliers=inl, num_inliers=np.int64(nnz),
-            num_iterations=np.int64(0), ransac_report=None, noise_ratio=np.float64(0.0),
-        )
+        obj = object.__new__(cls)
+        d = obj.__dict__
+        d.update(_SINGLE_CONSTANTS)
+        d["rotor"], d["rmse"], d["success"], d["status"] = _rotor(q), fv[1], st == 0, st
+        d["conditioning"], d["weights"], d["inliers"], d["num_inliers"] = fv[2], wout, inl, iv[1]
         if cls is RigidEstimate:
-            fields.update(translation=t, scale=np.float64(s))
-        return _result(cls, fields)
+            d["translation"], d["scale"] = t, fv[0]
+        return obj
     A = a.reshape((_lead(a.shape, 2, batch), n, 3))
     Bm = b.reshape((_lead(b.shape, 2, batch), n, 3))
     W = None if w is None else w.reshape((_lead(w.shape, 1, batch), n))
@@ -838,6 +840,11 @@ def estimate_rigid(
     """
     check_bool("scale", scale)
     params = 7 if scale else 6
+    if ransac is None and type(src) is np.ndarray:  # numpy: no gradients, no compilation
+        call = _native_call(src, dst, weights, 3)
+        if call is not None:
+            mode = native3d.SIMILARITY if scale else native3d.RIGID
+            return _with_noise(_native_estimate(call, mode, RigidEstimate), noise, params)
     if ransac is None and compiled.compiling(src, dst, weights):  # torch.compile: one node
         return compiled.estimate_rigid(src, dst, weights, scale)
     if implicit.wants_grad(src, dst, weights):  # analytic backward

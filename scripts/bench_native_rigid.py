@@ -69,16 +69,18 @@ def main() -> None:
     print("\n## public estimate_rigid / estimate_rotation, one problem (us)")
     from gavision import estimate_rigid, estimate_rotation
 
-    print(f"{'N':>8} {'rigid':>13} {'rotation':>13} {'pycolmap':>13} {'rigid/pycolmap':>15}")
+    print(f"{'N':>8} {'rigid':>13} {'native call':>13} {'outside':>8} {'rotation':>13} {'pycolmap':>13}"
+          f" {'rigid/pycolmap':>15}")
     for n in (10, 100, 1000):
         a = rng.normal(size=(n, 3))
         b = rot.apply(a) + [1, 2, 3] + 0.01 * rng.normal(size=(n, 3))
         tr = timeit(lambda: estimate_rigid(a, b), rep)
+        tk = timeit(lambda: mod.rigid_estimate1(a, b, None, 1), rep)
         to = timeit(lambda: estimate_rotation(a, b), rep)
         tp = timeit(lambda: pycolmap.estimate_rigid3d(a, b), rep) if pycolmap else float("nan")
-        print(f"{n:>8} {us(tr)} {us(to)} {us(tp)} {tr / tp:14.2f}x")
+        print(f"{n:>8} {us(tr)} {us(tk)} {max(0.0, 1 - tk / tr):7.0%} {us(to)} {us(tp)} {tr / tp:14.2f}x")
 
-    print("\n## rigid batches (ms)")
+    print("\n## public estimate_rigid batches (ms)")
     try:
         import roma
         import torch
@@ -89,9 +91,8 @@ def main() -> None:
     for B, n in ((1000, 100), (10_000, 10)):
         a = rng.normal(size=(B, n, 3))
         b = np.einsum("ij,bnj->bni", rot.as_matrix(), a) + 0.01 * rng.normal(size=(B, n, 3))
-        t1 = timeit(lambda: mod.rigid_fit(a, b, None, 1, num_threads=1), rep)
-        t2 = timeit(lambda: mod.rigid_fit(a, b, None, 1, num_threads=2), rep)
-        row = f"{B}x{n}: native 1 thread {t1 * 1e3:8.3f} ms, 2 threads {t2 * 1e3:8.3f} ms"
+        t1 = timeit(lambda: estimate_rigid(a, b), rep, 0.0)
+        row = f"{B}x{n}: estimate_rigid {t1 * 1e3:8.3f} ms"
         if pycolmap:
             tl = timeit(lambda: [pycolmap.estimate_rigid3d(a[i], b[i]) for i in range(B)], 3, 0.0)
             row += f"; pycolmap loop {tl * 1e3:8.2f} ms ({tl / t1:5.1f}x)"
@@ -101,14 +102,14 @@ def main() -> None:
             row += f"; roma batched {tr * 1e3:8.2f} ms ({tr / t1:5.1f}x)"
         print(row)
 
-    print("\n## rigid N = 10^6 (ms)")
+    print("\n## public estimate_rigid N = 10^6 (ms)")
     n = 1_000_000
     a = rng.normal(size=(n, 3)) + 5
     b = rot.apply(a) + 0.01 * rng.normal(size=(n, 3))
-    tn = timeit(lambda: mod.rigid_fit1(a, b, None, 1), 5, 0.0)
+    tn = timeit(lambda: estimate_rigid(a, b), 5, 0.0)
     tread = timeit(lambda: (a.sum(), b.sum()), 5, 0.0)
-    print(f"native {tn * 1e3:.3f} ms; one streaming read of src and dst (numpy sum) {tread * 1e3:.3f} ms;"
-          f" ratio {tn / tread:.2f}")
+    print(f"estimate_rigid {tn * 1e3:.3f} ms; one streaming read of src and dst (numpy sum) "
+          f"{tread * 1e3:.3f} ms; ratio {tn / tread:.2f}")
 
     print("\n## RANSAC rigid, N = 1000, threshold 0.05 (ms; native = whole loop in C++)")
     from gavision.robust import RansacOptions
@@ -131,52 +132,43 @@ def main() -> None:
             row += f"; pycolmap {tp * 1e3:8.2f} ms ({tp / tn:5.1f}x)"
         print(row)
 
-    print("\n## rotor ops, B = 10^6 (ms)")
-    from scipy.spatial.transform import Rotation, Slerp  # noqa: F401
+    print("\n## public Rotor methods vs scipy Rotation: B = 10^6 (ms) and one rotor (us)")
+    from scipy.spatial.transform import Rotation
 
-    B = 1_000_000
-    c = Rotor.random(B, rng=1).components
-    q = Rotor(c).as_quat()
-    v = rng.normal(size=(B, 3))
-    sr = Rotation.from_quat(q)
-    sr2 = Rotation.from_quat(q[::-1].copy())
-    c2 = np.ascontiguousarray(c[::-1])
-    m = mod.rotor_to_matrix(c).reshape(B, 3, 3)
-    rv = mod.rotor_as_rotvec(c)
-    eul = sr.as_euler("xyz")
-    tt = rng.uniform(size=B)
-    cases = [
-        ("apply", lambda: mod.rotor_apply(c, v, False), lambda: sr.apply(v)),
-        ("compose", lambda: mod.rotor_mul(c, c2), lambda: sr * sr2),
-        ("inv", lambda: mod.rotor_inv(c), lambda: sr.inv()),
-        ("as_quat", lambda: mod.rotor_as_quat(c, False, False), lambda: sr.as_quat()),
-        ("from_quat", lambda: mod.rotor_from_quat(q, False), lambda: Rotation.from_quat(q)),
-        ("as_matrix", lambda: mod.rotor_to_matrix(c), lambda: sr.as_matrix()),
-        ("from_matrix", lambda: mod.rotor_from_matrix(m), lambda: Rotation.from_matrix(m)),
-        ("as_rotvec", lambda: mod.rotor_as_rotvec(c), lambda: sr.as_rotvec()),
-        ("from_rotvec", lambda: mod.rotor_exp(rv, -0.5), lambda: Rotation.from_rotvec(rv)),
-        ("as_euler", lambda: mod.rotor_as_euler(c, [0, 1, 2], False), lambda: sr.as_euler("xyz")),
-        ("from_euler", lambda: mod.rotor_from_euler(eul, [0, 1, 2], False), lambda: Rotation.from_euler("xyz", eul)),
-    ]
-    print(f"{'op':>12} {'native':>10} {'scipy':>10} {'speed-up':>9}")
-    for name, fn, ref in cases:
-        tn, ts = timeit(fn, 3, 0.0), timeit(ref, 3, 0.0)
-        print(f"{name:>12} {tn * 1e3:10.2f} {ts * 1e3:10.2f} {ts / tn:8.2f}x")
-    # slerp: scipy has no element-wise two-rotor slerp; R0 (R0^-1 R1)^t is its equivalent
-    tn = timeit(lambda: mod.rotor_slerp(c, c2, tt), 3, 0.0)
-    ts = timeit(lambda: sr * Rotation.from_rotvec((sr.inv() * sr2).as_rotvec() * tt[:, None]), 3, 0.0)
-    print(f"{'slerp':>12} {tn * 1e3:10.2f} {ts * 1e3:10.2f} {ts / tn:8.2f}x")
+    from gavision.interpolate import slerp
 
-    print("\n## single rotor latency (us)")
-    one_c, one_v = c[:1].copy(), v[:1].copy()
-    one = Rotation.from_quat(q[0])
-    for name, fn, ref in [
-        ("apply", lambda: mod.rotor_apply(one_c, one_v, False), lambda: one.apply(v[0])),
-        ("as_rotvec", lambda: mod.rotor_as_rotvec(one_c), lambda: one.as_rotvec()),
-        ("as_matrix", lambda: mod.rotor_to_matrix(one_c), lambda: one.as_matrix()),
-    ]:
-        tn, ts = timeit(fn, rep), timeit(ref, rep)
-        print(f"{name:>12} {us(tn)} {us(ts)} {ts / tn:8.2f}x")
+    for B in (1_000_000, 1):
+        R = Rotor.random(B, rng=1) if B > 1 else Rotor.random(rng=1)
+        R2 = Rotor.random(B, rng=2) if B > 1 else Rotor.random(rng=2)
+        q, q2 = R.as_quat(), R2.as_quat()
+        S, S2 = Rotation.from_quat(q), Rotation.from_quat(q2)
+        v = rng.normal(size=(B, 3) if B > 1 else 3)
+        m, rv, eul = R.as_matrix(), R.as_rotvec(), R.as_euler("xyz")
+        tt = rng.uniform(size=B) if B > 1 else 0.3
+        ts = tt[:, None] if B > 1 else tt
+        cases = [
+            ("apply", lambda: R.apply(v), lambda: S.apply(v)),
+            ("compose", lambda: R * R2, lambda: S * S2),
+            ("inv", lambda: R.inv(), lambda: S.inv()),
+            ("as_quat", lambda: R.as_quat(), lambda: S.as_quat()),
+            ("from_quat", lambda: Rotor.from_quat(q), lambda: Rotation.from_quat(q)),
+            ("as_matrix", lambda: R.as_matrix(), lambda: S.as_matrix()),
+            ("from_matrix", lambda: Rotor.from_matrix(m), lambda: Rotation.from_matrix(m)),
+            ("as_rotvec", lambda: R.as_rotvec(), lambda: S.as_rotvec()),
+            ("from_rotvec", lambda: Rotor.from_rotvec(rv), lambda: Rotation.from_rotvec(rv)),
+            ("as_euler", lambda: R.as_euler("xyz"), lambda: S.as_euler("xyz")),
+            ("from_euler", lambda: Rotor.from_euler("xyz", eul), lambda: Rotation.from_euler("xyz", eul)),
+            ("magnitude", lambda: R.magnitude(), lambda: S.magnitude()),
+            # scipy has no element-wise two-rotor slerp; R0 (R0^-1 R1)^t is its equivalent
+            ("slerp", lambda: slerp(R, R2, tt), lambda: S * Rotation.from_rotvec((S.inv() * S2).as_rotvec() * ts)),
+        ]
+        unit, k = ("ms", 1e3) if B > 1 else ("us", 1e6)
+        print(f"B = {B}: {'op':>12} {'gavision':>10} {'scipy':>10} ({unit}) {'speed-up':>9}")
+        for name, fn, ref in cases:
+            big = B > 1
+            tn = timeit(fn, 3, 0.0) if big else timeit(fn, rep)
+            tsc = timeit(ref, 3, 0.0) if big else timeit(ref, rep)
+            print(f"{'':>8} {name:>12} {tn * k:10.2f} {tsc * k:10.2f}      {tsc / tn:8.2f}x")
 
 
 if __name__ == "__main__":

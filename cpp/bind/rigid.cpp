@@ -149,9 +149,13 @@ nb::tuple estimate_one(const Any& src, const Any& dst, const std::optional<Any>&
   const rg::Fit& f = e.fit;
   auto q = gv::arr::alloc<double>({4});
   auto t = gv::arr::alloc<double>({3});
+  auto fv = gv::arr::alloc<double>({3});
+  auto iv = gv::arr::alloc<std::int64_t>({2});
   for (int k = 0; k < 4; ++k) q.data()[k] = f.q[k];
   for (int k = 0; k < 3; ++k) t.data()[k] = f.t[k];
-  return nb::make_tuple(q, t, f.s, f.rmse, f.cond, int(f.status), f.nnz, inl, e.kw, e.bad_weights);
+  fv.data()[0] = f.s, fv.data()[1] = f.rmse, fv.data()[2] = f.cond;
+  iv.data()[0] = f.status, iv.data()[1] = f.nnz;
+  return nb::make_tuple(q, t, fv, iv, inl, e.kw, e.bad_weights);
 }
 
 void check_mode(int mode) {
@@ -347,8 +351,8 @@ GV_BIND(rigid) {
         return estimate_one<double>(src, dst, weights, n, mode, tol32);
       },
       nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"), nb::arg("tol32") = false,
-      "One problem (N, 3) of rigid_estimate: (rotor (4,), t (3,), s, rmse, conditioning, status, nnz, "
-      "w > 0 (N,) or None, kw, bad_weights) with Python scalars.");
+      "One problem (N, 3) of rigid_estimate: (rotor (4,), t (3,), [s, rmse, conditioning] float64, "
+      "[status, nnz] int64, w > 0 (N,) or None, kw, bad_weights).");
   m.def(
       "rigid_from_frames",
       [](const Any& fa, const Any& fb) {

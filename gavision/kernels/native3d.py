@@ -1,7 +1,11 @@
 """Glue between the 3D-3D entry points and the native kernels (cpp/include/gavision/rigid.h,
 qcp.h, rigid_ransac.h): array layout in, result arrays out. No numerics here.
 
-The entry points validate (``validation.correspondences``), ask
+The least-squares ``estimate_rotation`` / ``estimate_rigid`` on numpy or CPU torch input
+call ``rigid_estimate`` / ``rigid_estimate1`` directly from ``registration`` (one native call
+does the checks, rescaling, fit, reflection test and statuses). The helpers here serve the
+general path (inputs converted by ``validation.correspondences``), ``refine_rigid`` and
+RANSAC. Those entry points validate (``validation.correspondences``), ask
 :func:`gavision.kernels.dispatch.native_for` for the module and, when it gives one, call
 these helpers instead of the reference kernels. Inputs are the validated arrays (numpy
 float64, or CPU torch float32 / float64 without gradient); batch axes are flattened to

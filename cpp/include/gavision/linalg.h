@@ -1,9 +1,10 @@
-// Fixed-size dense algebra on the stack for gavision's kernels: 3-vectors, 3x3 matrices
-// (row-major), symmetric 4x4 eigen-decomposition (cyclic Jacobi, the reference for
-// degenerate QCP problems) and a 6x6 Cholesky solve (Gauss-Newton / LM normal equations).
-// No dependencies; every function is header-only, inline and allocation-free.
-//
-// Conventions: Mat3 m(i, j) = m.a[3 * i + j]; vectors are plain arrays of double.
+// Fixed-size dense algebra on the stack for gavision's kernels: 3-vectors, the symmetric
+// 4x4 eigen-decomposition (cyclic Jacobi, the reference for degenerate QCP problems) and
+// an n x n (n <= 6) Cholesky solve (Gauss-Newton / LM normal equations). Rotor <-> matrix
+// conversions (Shepperd) live in rotor.h. No dependencies; header-only, allocation-free.
+// (Unused 3x3 helpers -- Mat3, det, transpose, matmul, matvec, cofactor, inverse, and the
+// cholesky6_solve wrapper -- were removed; pnp_math.h still has its own V3 / M3 /
+// cholesky_solve6, to be merged here by the PnP family.)
 #pragma once
 #include <cmath>
 #include <cstddef>
@@ -24,58 +25,6 @@ inline Vec3 cross(Vec3 a, Vec3 b) {
   return {a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x};
 }
 inline double norm(Vec3 a) { return std::sqrt(dot(a, a)); }
-
-struct Mat3 {
-  double a[9];
-  double& operator()(int i, int j) { return a[3 * i + j]; }
-  double operator()(int i, int j) const { return a[3 * i + j]; }
-  Vec3 row(int i) const { return {a[3 * i], a[3 * i + 1], a[3 * i + 2]}; }
-  static Mat3 identity() { return {{1, 0, 0, 0, 1, 0, 0, 0, 1}}; }
-  static Mat3 from_rows(Vec3 r0, Vec3 r1, Vec3 r2) {
-    return {{r0.x, r0.y, r0.z, r1.x, r1.y, r1.z, r2.x, r2.y, r2.z}};
-  }
-};
-
-inline double det(const Mat3& m) {
-  return m.a[0] * (m.a[4] * m.a[8] - m.a[5] * m.a[7]) - m.a[1] * (m.a[3] * m.a[8] - m.a[5] * m.a[6]) +
-         m.a[2] * (m.a[3] * m.a[7] - m.a[4] * m.a[6]);
-}
-
-inline Mat3 transpose(const Mat3& m) {
-  return {{m.a[0], m.a[3], m.a[6], m.a[1], m.a[4], m.a[7], m.a[2], m.a[5], m.a[8]}};
-}
-
-inline Mat3 matmul(const Mat3& x, const Mat3& y) {
-  Mat3 r;
-  for (int i = 0; i < 3; ++i)
-    for (int j = 0; j < 3; ++j)
-      r.a[3 * i + j] = x.a[3 * i] * y.a[j] + x.a[3 * i + 1] * y.a[3 + j] + x.a[3 * i + 2] * y.a[6 + j];
-  return r;
-}
-
-inline Vec3 matvec(const Mat3& m, Vec3 v) {
-  return {m.a[0] * v.x + m.a[1] * v.y + m.a[2] * v.z, m.a[3] * v.x + m.a[4] * v.y + m.a[5] * v.z,
-          m.a[6] * v.x + m.a[7] * v.y + m.a[8] * v.z};
-}
-
-// Cofactor matrix C (C_ij = (-1)^(i+j) minor_ij), so adj(M) = C^T and M^-1 = C^T / det M.
-inline Mat3 cofactor(const Mat3& m) {
-  const double* a = m.a;
-  return {{a[4] * a[8] - a[5] * a[7], a[5] * a[6] - a[3] * a[8], a[3] * a[7] - a[4] * a[6],
-           a[7] * a[2] - a[8] * a[1], a[8] * a[0] - a[6] * a[2], a[6] * a[1] - a[7] * a[0],
-           a[1] * a[5] - a[2] * a[4], a[2] * a[3] - a[0] * a[5], a[0] * a[4] - a[1] * a[3]}};
-}
-
-// M^-1; returns false (and leaves out untouched) when det M is exactly 0 or not finite.
-inline bool inverse(const Mat3& m, Mat3& out) {
-  Mat3 c = cofactor(m);
-  double d = m.a[0] * c.a[0] + m.a[1] * c.a[1] + m.a[2] * c.a[2];
-  if (!(d != 0.0) || !std::isfinite(d)) return false;
-  double inv = 1.0 / d;
-  out = transpose(c);
-  for (double& x : out.a) x *= inv;
-  return true;
-}
 
 // ---------------------------------------------------------------------------------------
 // Symmetric 4x4: eigen-decomposition by cyclic Jacobi rotations (quadratically convergent,
@@ -161,10 +110,6 @@ inline bool cholesky_solve(const double A[N * N], const double b[N], double x[N]
     x[i] = s / L[i][i];
   }
   return true;
-}
-
-inline bool cholesky6_solve(const double A[36], const double b[6], double x[6]) {
-  return cholesky_solve<6>(A, b, x);
 }
 
 }  // namespace la

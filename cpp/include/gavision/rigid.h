@@ -14,8 +14,15 @@
 //   (p2 - p1, p3 - p1, (p2 - p1) x (p3 - p1)) on both sides.
 // * refine_rigid: IRLS with the weights w_i rho'(r_i^2) of gavision.losses.
 //
-// Accumulation is in double for float and double input. Status codes follow
-// gavision.Status; a NaN anywhere gives NON_FINITE with finite outputs.
+// * estimate(): the whole public estimate_rotation / estimate_rigid on one problem --
+//   input checks, power-of-two rescaling, moments, QCP, reflection check (from K's
+//   smallest root, qcp.h), rmse, statuses -- in one pass over the points in the common
+//   case (a second only for out-of-range magnitudes, a far first point, or noise-free
+//   data whose rmse the moments cannot resolve).
+//
+// Accumulation is in double for float and double input (four / two vector lanes, see
+// pass_block). Status codes follow gavision.Status; a NaN anywhere gives NON_FINITE with
+// finite outputs.
 #pragma once
 #include <cmath>
 #include <cstdint>
@@ -492,8 +499,7 @@ inline FrameSolve from_frames(const double* a, const double* b, double eps) {
       for (int j = 0; j < 3; ++j)
         m[3 * i + j] = b[i] * rc[0][j] + b[3 + i] * rc[1][j] + b[6 + i] * rc[2][j];
   } else {
-    la::Mat3 e = la::Mat3::identity();
-    for (int k = 0; k < 9; ++k) m[k] = e.a[k];
+    for (int k = 0; k < 9; ++k) m[k] = (k % 4 == 0) ? 1.0 : 0.0;  // the identity
   }
   rotor::shepperd(m, r.q);
   return r;
