@@ -35,6 +35,7 @@ import array_api_compat
 from . import _kernels as K
 from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, namespace
 from .errors import DTypeError, OptionError, ShapeError
+from .kernels import rotor_native
 from .pose import Pose
 from .rotor import Rotor
 from .rotor import exp as _rotor_exp
@@ -185,6 +186,10 @@ def slerp(r0: Rotor, r1: Rotor, t: Any, *, outer: bool = False) -> Rotor:
         tt = xp.reshape(tt, tuple(tt.shape) + (1,) * len(batch))
     else:
         broadcast_batch(("r0, r1", "t"), batch, tuple(tt.shape))
+        # numpy: the native kernel (None: not eligible); a scalar t as one element
+        out = rotor_native.slerp(a, b, tt.reshape(1) if tt.ndim == 0 else tt)
+        if out is not None:
+            return Rotor._unit(out)
     q = _relative(a, b)
     return Rotor(K.even_mul(a, _rotor_pow(q, tt)))
 

@@ -495,8 +495,15 @@ def _to_like(arr: np.ndarray, like: Array | None) -> Array:
     return as_float(arr, "like", like=like if is_torch(like) else None)
 
 
-def _normalise_seq(seq: Any, *, allow_short: bool) -> tuple[list[int], bool]:
+_SEQS: dict = {}  # (seq, allow_short) -> (axes, intrinsic) of sequences already validated
+
+
+def _normalise_seq(seq: Any, *, allow_short: bool) -> tuple[tuple[int, ...], bool]:
     """Validate an Euler sequence; returns (axes indices, intrinsic)."""
+    if type(seq) is str:
+        hit = _SEQS.get((seq, allow_short))
+        if hit is not None:
+            return hit
     if not isinstance(seq, str):
         raise OptionError(f"seq: expected a string such as 'xyz' or 'ZYX', got {seq!r}")
     n = len(seq)
@@ -514,7 +521,10 @@ def _normalise_seq(seq: Any, *, allow_short: bool) -> tuple[list[int], bool]:
         )
     if any(seq[i] == seq[i + 1] for i in range(n - 1)):
         raise OptionError(f"seq: consecutive axes must differ, got {seq!r}")
-    return ["xyz".index(ch) for ch in seq.lower()], intrinsic
+    out = tuple("xyz".index(ch) for ch in seq.lower()), intrinsic
+    if type(seq) is str and len(_SEQS) < 256:
+        _SEQS[(seq, allow_short)] = out
+    return out
 
 
 # --------------------------------------------------------------------------- Rotor
