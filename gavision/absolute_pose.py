@@ -57,17 +57,19 @@ import array_api_compat
 import numpy as np
 
 from ._backend import as_floats, check_finite, eps
-from .camera import Camera, as_camera
+from .camera import Camera, as_camera, param_block
 from .errors import NotUnitError, OptionError, ShapeError
 from .losses import check_loss
 from .metrics import noise_ratio
 from .optim.lm_pose import finish_pose, lm_pose, project_batch, refine_pose
 from .kernels.dispatch import native_for
-from .optim.native_pose import native_camera, native_estimate_pose, native_refine_pose
+from .optim.native_pose import native_estimate_pose, native_refine_pose
 from .optim import compiled, implicit
+from .pnpl import estimate_absolute_pose_pnpl
 from .pose import Pose
 from .results import AbsolutePoseEstimate
 from .robust.estimators import robust_estimate_absolute_pose
+from .robust.options import as_ransac_options
 from .rotor import Rotor
 from .solvers.p3p import _ns, _p3p_kernel
 from .solvers.pnp import orthogonal_iteration, p3p_hypotheses
@@ -81,6 +83,7 @@ from .validation import (
     check_tolerance,
     correspondences,
     distinct_points,
+    follow_torch,
     scale_factors,
     status_codes,
 )
@@ -91,16 +94,35 @@ __all__ = ["AbsolutePoseEstimate", "estimate_absolute_pose", "refine_absolute_po
 
 METHODS = ("auto", "p3p", "oi")
 
+_F64 = np.dtype(np.float64)
+
 
 # --------------------------------------------------------------------------------------------
 # input handling
 # --------------------------------------------------------------------------------------------
 def _prepare(points2d: Any, points3d: Any, weights: Any) -> tuple[Array, Array, Array, tuple]:
+    """Shapes, dtypes and the weights checked; the points' finiteness is left to the native
+    kernel's input pass or to :func:`_reference_inputs` (``w`` None when not given)."""
+    if (weights is None and type(points2d) is np.ndarray and type(points3d) is np.ndarray
+            and points2d.dtype == _F64 and points3d.dtype == _F64 and points2d.ndim == 2
+            and points3d.ndim == 2 and points2d.shape[1] == 2 and points3d.shape[1] == 3
+            and points2d.shape[0] == points3d.shape[0] >= 3):
+        # one float64 numpy problem, already what correspondences() would return: O(1)
+        return points2d, points3d, None, ()
     u, X, w, _, batch = correspondences(
         points2d, points3d, names=("points2d", "points3d"), dims=(2, 3), weights=weights,
-        min_points=3, what="absolute pose", default_weights=True,
+        min_points=3, what="absolute pose", finite=False,
     )
     return u, X, w, batch
+
+
+def _reference_inputs(u: Array, X: Array, w: Array | None, batch: tuple) -> Array:
+    """The reference path's remaining input checks: finite points, unit default weights."""
+    check_finite(u, "points2d")
+    check_finite(X, "points3d")
+    if w is None:
+        w = _ns(u).ones(batch + (int(u.shape[-2]),), dtype=u.dtype, device=_device(u))
+    return w
 
 
 def _device(x: Array) -> Any:
@@ -235,18 +257,27 @@ def _wider_search(cam: Any, u: Array, X: Array, w: Array, est: AbsolutePoseEstim
 # --------------------------------------------------------------------------------------------
 def _init_components(init: Any, xp: Any, like: Array, batch: tuple) -> tuple[Array, Array]:
     """(rotor components, translation) from an estimate, a (Rotor, t) pair or (comps, t)."""
+    unit = True  # the rotor is a validated Rotor's (finite, unit): no rotor checks
     if isinstance(init, AbsolutePoseEstimate):
         rc, tt = init.rotor.components, init.translation
     elif isinstance(init, Pose):
         rc, tt = init.rotor.components, init.translation
     elif isinstance(init, (tuple, list)) and len(init) == 2:
         rc, tt = init
-        rc = rc.components if isinstance(rc, Rotor) else rc
+        unit = isinstance(rc, Rotor)
+        rc = rc.components if unit else rc
     else:
         raise OptionError(
             "init: expected an AbsolutePoseEstimate, a Pose or a (rotor, translation) pair, got "
             f"{type(init).__name__}"
         )
+    if (unit and type(rc) is np.ndarray and type(tt) is np.ndarray and type(like) is np.ndarray
+            and rc.dtype == tt.dtype == like.dtype and rc.shape == batch + (4,)
+            and tt.shape == batch + (3,)):
+        # numpy components of the problems' dtype and batch (an earlier estimate): only
+        # the translation's finiteness is left to check (O(B))
+        check_finite(tt, "init translation")
+        return rc, tt
     rc, tt = as_floats(("init rotor", "init translation"), rc, tt)
     if tuple(tt.shape) == (3, 1):  # an OpenCV tvec column
         tt = xp.reshape(tt, (3,))
@@ -330,6 +361,9 @@ def refine_absolute_pose(
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
     tolerance = check_tolerance("tolerance", tolerance)
+    # mixed inputs: a torch init or K with numpy points gives torch results
+    points2d, points3d, weights = follow_torch(
+        ("points2d", "points3d", "weights"), (points2d, points3d, weights), init, camera)
     if isinstance(camera, Camera) and compiled.compiling(points2d, points3d, weights):
         return compiled.refine_absolute_pose(  # torch.compile: one node
             points2d, points3d, camera, init, weights, loss, loss_scale, max_iterations,
@@ -340,19 +374,21 @@ def refine_absolute_pose(
             loss_scale=loss_scale, max_iterations=max_iterations, tolerance=tolerance)
     u, X, w, batch = _prepare(points2d, points3d, weights)
     xp = _ns(u, X)
-    cam = as_camera(camera)
     R, t = _init_components(init, xp, u, batch)
+    nat = native_for(u, X, w, R, t)
+    params = param_block(camera) if nat is not None else None
+    if params is not None:  # the whole call in one native call (optim/native_pose.py)
+        est = native_refine_pose(nat, params, u, X, w, R, t, batch, loss=loss,
+                                 loss_scale=float(loss_scale), max_iterations=int(max_iterations),
+                                 tolerance=tolerance, scale_bounds=POSE_SCALE_BOUNDS)
+        return _with_noise(est, noise)
+    w = _reference_inputs(u, X, w, batch)
+    cam = as_camera(camera)
     k = scale_factors(X, bounds=POSE_SCALE_BOUNDS)  # world scale: pixels are invariant to X -> X / k, t -> t / k
     if k is not None:
         X, t = X / k[..., None, None], t / k[..., None]
-    nat = native_for(u, X, w, R, t) if native_camera(cam) else None
-    if nat is not None:  # the same LM in one native call (optim/native_pose.py)
-        est = native_refine_pose(nat, cam, u, X, w, R, t, batch, loss=loss,
-                                 loss_scale=float(loss_scale), max_iterations=int(max_iterations),
-                                 tolerance=tolerance)
-    else:
-        est = refine_pose(cam, u, X, w, R, t, loss=loss, loss_scale=loss_scale,
-                          max_iterations=max_iterations, tolerance=tolerance)
+    est = refine_pose(cam, u, X, w, R, t, loss=loss, loss_scale=loss_scale,
+                      max_iterations=max_iterations, tolerance=tolerance)
     est = _unscale(est, k)
     # post-solve verification: a small reprojection error proves nothing when the points
     # cannot fix the pose (every pose on a family fits coincident or collinear points)
@@ -380,6 +416,8 @@ def estimate_absolute_pose(
     loss_scale: float = 1.0,
     max_iterations: int = 100,
     noise: Any = None,
+    lines2d: Array | None = None,
+    lines3d: Array | None = None,
 ) -> AbsolutePoseEstimate:
     """Camera pose (cam_from_world) from N >= 3 pixel / world-point correspondences.
 
@@ -420,6 +458,12 @@ def estimate_absolute_pose(
         weights: (..., N) non-negative per-point weights (default 1).
         loss, loss_scale: robust loss of the refinement and its scale (pixels).
         max_iterations: LM iteration cap (integer >= 1).
+        lines2d, lines3d: PnPL: (..., M, 2, 2) two pixels on each image line and (..., M, 2, 3)
+            two world points on each 3D line; when given, the pose is estimated from points
+            and lines together by :func:`gavision.pnpl.estimate_absolute_pose_pnpl` (P3P
+            hypotheses, reprojection-error scoring of points and lines, object-space
+            refinement weighted to pixel units; ``ransac`` and ``weights`` are passed on,
+            ``method``, ``refine``, ``loss``, ``max_iterations`` and ``noise`` are not used).
         noise: None or the pixel noise sigma (per coordinate): fills ``noise_ratio``,
             the reduced chi-square of the reprojection error. Without RANSAC every point
             is taken as an inlier, so a least-squares pose for pure noise still succeeds;
@@ -453,6 +497,12 @@ def estimate_absolute_pose(
     check_bool("refine", refine)
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
+    points2d, points3d, weights = follow_torch(  # mixed inputs: a torch K gives torch results
+        ("points2d", "points3d", "weights"), (points2d, points3d, weights), camera)
+    if lines2d is not None or lines3d is not None:  # PnPL (pnpl module)
+        return estimate_absolute_pose_pnpl(points2d, points3d, camera, lines2d, lines3d,
+                                           ransac=ransac, weights=weights)
+    ransac = as_ransac_options(ransac)
     if implicit.wants_grad(points2d, points3d, weights, camera) and (
             refine or ransac is not None or implicit.num_points(points2d) == 3):  # analytic backward
         return implicit.pose_with_grad(
@@ -467,6 +517,19 @@ def estimate_absolute_pose(
                                                 weights=weights)
         return _with_noise(est, noise)
     u, X, w, batch = _prepare(points2d, points3d, weights)
+    n = int(u.shape[-2])
+    if n == 3 or method == "p3p" or (method == "auto" and refine):
+        # the whole call (input pass, rescaling, P3P + LM, post-solve checks, the wider
+        # search) in one native call
+        nat = native_for(u, X, w)
+        params = param_block(camera) if nat is not None else None
+        if params is not None:
+            est = native_estimate_pose(
+                nat, params, u, X, w, batch, refine=refine and n > 3, loss=loss,
+                loss_scale=float(loss_scale), max_iterations=int(max_iterations),
+                scale_bounds=POSE_SCALE_BOUNDS, retry_px=_RETRY_PX, retry_points=_RETRY_POINTS)
+            return _with_noise(est, noise)
+    w = _reference_inputs(u, X, w, batch)
     cam = as_camera(camera)
     # scale-invariant numerics: pixels do not change under X -> X / k, t -> t / k, so a
     # 1e-200 or 1e200 scene is solved as a unit one (k a power of two: exact)
@@ -482,24 +545,6 @@ def _estimate(u: Array, X: Array, w: Array, batch: tuple, cam: Any, method: str,
     """Body of :func:`estimate_absolute_pose` on checked, scale-normalised arrays."""
     xp = _ns(u, X)
     n = int(u.shape[-2])
-    if n == 3 or method == "p3p" or (method == "auto" and refine):
-        # the native kernel runs the P3P initialisation (+ LM), and N = 3, in one call
-        nat = native_for(u, X, w) if native_camera(cam) else None
-        if nat is not None:
-            est = native_estimate_pose(nat, cam, u, X, w, batch, refine=refine and n > 3,
-                                       loss=loss, loss_scale=float(loss_scale),
-                                       max_iterations=int(max_iterations))
-            if n == 3:
-                return est
-            # the same post-solve checks as the reference path below
-            few = (distinct_points(X, w) < 4) & (est.status == int(Status.OK))
-            if bool(xp.any(few)):
-                st = xp.where(few, int(Status.DEGENERATE), est.status)
-                est = dataclasses.replace(est, status=st, success=st == int(Status.OK))
-            if refine:
-                est = _wider_search(cam, u, X, w, est, loss, float(loss_scale), max_iterations)
-            return est
-    xp = _ns(u, X)
     y = cam.unproject(u)
     dev = _device(u)
     zeros_i = xp.zeros(batch, dtype=xp.int64, device=dev)

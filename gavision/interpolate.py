@@ -36,6 +36,7 @@ from . import _kernels as K
 from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, namespace
 from .errors import DTypeError, OptionError, ShapeError
 from .kernels import rotor_native
+from .validation import check_int, check_real
 from .pose import Pose
 from .rotor import Rotor
 from .rotor import exp as _rotor_exp
@@ -208,6 +209,14 @@ def lie_path(r0: Rotor, r1: Rotor, t: Any) -> Rotor:
 
     Returns:
         Rotor, batch ``broadcast(B0, B1, S)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> r0, r1 = Rotor.identity(), Rotor.from_rotvec([np.pi / 2, 0.0, 0.0])
+    >>> np.round(lie_path(r0, r1, 0.5).as_rotvec(), 12) + 0.0
+    array([0.78539816, 0.        , 0.        ])
     """
     a = _components(r0, "r0")
     b = _components(r1, "r1")
@@ -231,6 +240,14 @@ def midpoint(r0: Rotor, r1: Rotor) -> Rotor:
 
     Returns:
         Rotor, batch ``broadcast(B0, B1)``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> m = midpoint(Rotor.identity(), Rotor.from_rotvec([0.0, 1.0, 0.0]))
+    >>> np.round(m.as_rotvec(), 12) + 0.0
+    array([0. , 0.5, 0. ])
     """
     a = _components(r0, "r0")
     b = _components(r1, "r1")
@@ -326,6 +343,17 @@ class Slerp:
 
     Calling ``slerp_obj(t)`` with ``t`` of shape ``S`` (scalar allowed) returns a Rotor of
     batch shape ``(..., *S)``; OptionError (a ValueError) if any t is out of range.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> keys = Rotor.from_rotvec([[0.0, 0.0, 0.0], [0.0, 0.0, np.pi / 2]])
+    >>> s = Slerp([0.0, 1.0], keys)
+    >>> np.round(s(0.5).as_rotvec(), 12) + 0.0
+    array([0.        , 0.        , 0.78539816])
+    >>> s([0.0, 0.25, 1.0]).shape
+    (3,)
     """
 
     def __init__(self, times: Any, rotors: Rotor | None = None, *,
@@ -520,7 +548,8 @@ class RotorSpline:
     Args:
         times: key times ``(N,)``, N >= 2, strictly increasing (seconds).
         rotors: Rotor of batch shape ``(..., N)``.
-        max_iter, tol: fixed-point iteration controls (scipy: 10, 1e-9).
+        max_iter, tol: fixed-point iteration controls (scipy: 10, 1e-9): an integer >= 1 and
+            a positive finite number (OptionError otherwise).
 
     Call ``spline(t, order=0)``: t of shape ``S``; order 0 -> Rotor ``(..., *S)``,
     1 -> angular rate ``(..., *S, 3)`` rad/s, 2 -> angular acceleration ``(..., *S, 3)``.
@@ -529,6 +558,17 @@ class RotorSpline:
     Raises:
         ShapeError, OptionError, NonFiniteError as :class:`Slerp`; OptionError for an
         order other than 0, 1, 2.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> keys = Rotor.from_rotvec([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 1.0]])
+    >>> spline = RotorSpline([0.0, 1.0, 2.0], keys)
+    >>> bool(np.allclose(spline([0.0, 1.0, 2.0]).as_matrix(), keys.as_matrix()))
+    True
+    >>> spline([0.5, 1.5], 1).shape    # angular rate (..., 3)
+    (2, 3)
     """
 
     # scipy RotationSpline's class attributes (the defaults of max_iter and tol)
@@ -537,6 +577,8 @@ class RotorSpline:
 
     def __init__(self, times: Any, rotors: Rotor | None = None, *, max_iter: int = 10,
                  tol: float = 1e-9, rotations: Rotor | None = None):
+        max_iter = check_int("max_iter", max_iter, 1)
+        tol = check_real("tol", tol, positive=True, allow_zero=False)
         rotors = _rotations_alias(rotors, rotations)
         tt, c = _check_keys(times, rotors, "RotorSpline", cubic=True)
         xp = namespace(tt, c)
@@ -676,6 +718,18 @@ class PoseSpline:
     ``(..., *S, 3)``); order 1 -> (body angular rate, translational velocity), each
     ``(..., *S, 3)``; order 2 -> (angular acceleration, translational acceleration).
     With ``rotation="slerp"`` the rate is piecewise constant and the acceleration is 0.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Rotor
+    >>> rotors = Rotor.from_rotvec([[0.0, 0.0, 0.0], [0.0, 0.0, 0.5], [0.0, 0.0, 1.0]])
+    >>> spline = PoseSpline([0.0, 1.0, 2.0], rotors, [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0],
+    ...                                               [2.0, 0.0, 0.0]])
+    >>> R, t = spline([0.5, 1.5])
+    >>> R.shape, np.round(t, 12) + 0.0
+    ((2,), array([[0.5, 0. , 0. ],
+           [1.5, 0. , 0. ]]))
     """
 
     def __init__(self, times: Any, rotors: Rotor | Pose, translations: Any = None, *,

@@ -38,22 +38,25 @@ import array_api_compat
 import numpy as np
 
 from . import _kernels as K
-from ._backend import as_float, broadcast_batch, eps, is_torch
+from ._backend import as_float, broadcast_batch, check_finite, eps, is_torch
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .kernels import native3d
 from . import _native
 from .kernels.dispatch import native_enabled, native_for
 from .losses import check_loss, robust_weights
 from .metrics import noise_ratio, relative_angle
+from .motor_estimation import refine_point_to_plane
 from .optim import compiled, implicit
 from .pose import Pose, Similarity
 from .results import RigidEstimate, RotationEstimate
 from .robust.estimators import robust_estimate_rigid, robust_estimate_rotation
+from .robust.options import as_ransac_options
 from .rotor import Rotor
 from .solvers import rigid as _rigid
 from .solvers.rigid import fast_namespace
 from .status import Status
 from .validation import (
+    follow_torch,
     check_bool,
     check_choice,
     check_int,
@@ -720,6 +723,7 @@ def estimate_rotation(
         (True, 0.0)
     """
     check_choice("method", method, METHODS)
+    ransac = as_ransac_options(ransac)
     if method == "lsq" and implicit.wants_grad(src, dst, weights):  # analytic backward
         return implicit.rotation_with_grad(estimate_rotation, src, dst, weights, ransac=ransac)
     if ransac is not None:
@@ -840,6 +844,7 @@ def estimate_rigid(
     """
     check_bool("scale", scale)
     params = 7 if scale else 6
+    ransac = as_ransac_options(ransac)
     if ransac is None and type(src) is np.ndarray:  # numpy: no gradients, no compilation
         call = _native_call(src, dst, weights, 3)
         if call is not None:
@@ -890,6 +895,7 @@ def refine_rigid(
     max_iterations: int = 50,
     tolerance: float | None = None,
     noise: Any = None,
+    dst_normals: Array | None = None,
 ) -> RigidEstimate:
     """Robust rigid / similarity fit by iteratively reweighted least squares.
 
@@ -918,6 +924,11 @@ def refine_rigid(
             max(1e-10, 100 eps) (1e-10 in float64, 1.2e-5 in float32).
         noise: None or the per-coordinate noise sigma: fills ``noise_ratio`` from the
             final weighted rmse and the inlier count (see :func:`estimate_rotation`).
+        dst_normals: None, or (..., N, 3) normals at dst: then the cost is point-to-plane,
+            sum_i w_i rho((n_i . (R src_i R~ + t - dst_i))^2), solved by
+            :func:`gavision.motor_estimation.refine_point_to_plane` (Gauss-Newton / IRLS
+            to convergence; rigid only, ``scale=True`` raises OptionError; ``noise`` is
+            not used there).
 
     Returns:
         :class:`RigidEstimate` with ``weights`` = prior x robust weights at the
@@ -937,6 +948,14 @@ def refine_rigid(
     max_iterations = check_int("max_iterations", max_iterations, 1)
     check_bool("scale", scale)
     tolerance = check_tolerance("tolerance", tolerance)
+    # mixed inputs: a torch init with numpy points gives torch results, like torch points
+    src, dst, weights = follow_torch(("src", "dst", "weights"), (src, dst, weights), init)
+    if dst_normals is not None:  # point-to-plane (motor module)
+        if scale:
+            raise OptionError("scale: point-to-plane refinement (dst_normals) is rigid only")
+        return refine_point_to_plane(src, dst, dst_normals, init, weights, loss=loss,
+                                     loss_scale=loss_scale, max_iterations=max_iterations,
+                                     tolerance=tolerance)
     if implicit.wants_grad(src, dst, weights):  # implicit-function backward
         return implicit.refine_rigid_with_grad(
             refine_rigid, src, dst, init, weights, loss=loss, loss_scale=loss_scale,
@@ -950,6 +969,10 @@ def refine_rigid(
         raise DTypeError(
             f"init: expected a RigidEstimate, Pose, Similarity or None, got {type(init).__name__}"
         )
+    if init is not None:  # a NaN start would otherwise be iterated into a "converged" fit
+        for name, v in (("init.rotor", init.rotor.components),
+                        ("init.translation", init.translation), ("init.scale", init.scale)):
+            check_finite(as_float(v, name), name)
     solver = "auto"
     a, b, w0, batch = _prepare(src, dst, weights, 3, "refine_rigid")
     xp = fast_namespace(a, b)
@@ -961,9 +984,9 @@ def refine_rigid(
     if init is None:
         nat = native_for(a, b, w0)
         if nat is not None:  # the whole IRLS loop, initial fit included, in one native call
-            return _with_noise(_refine_native(nat, a, b, w0, batch, None, scale, loss,
-                                              loss_scale, max_iterations, tol),
-                               noise, 7 if scale else 6)
+            return _with_noise(_refine_reflection(_refine_native(
+                nat, a, b, w0, batch, None, scale, loss, loss_scale, max_iterations, tol),
+                a, b, scale), noise, 7 if scale else 6)
     if init is None:
         comps, t, s, _, cond = _rigid_core(a, b, w0, scale, solver, rmse=False)
     else:
@@ -988,9 +1011,9 @@ def refine_rigid(
     if init is not None:
         nat = native_for(a, b, w0, comps, t, s)
         if nat is not None:  # the whole IRLS loop in one native call
-            return _with_noise(_refine_native(nat, a, b, w0, batch, (comps, t, s), scale, loss,
-                                              loss_scale, max_iterations, tol),
-                               noise, 7 if scale else 6)
+            return _with_noise(_refine_reflection(_refine_native(
+                nat, a, b, w0, batch, (comps, t, s), scale, loss, loss_scale, max_iterations,
+                tol), a, b, scale), noise, 7 if scale else 6)
     # length scale of the translation step: weighted RMS radius of dst
     _, _, _, wsum0, ga0, gb0 = _rigid.weighted_moments(a, b, w0, center=True)
     _check_sums(ga0, gb0)
@@ -1031,7 +1054,7 @@ def refine_rigid(
     finite = finite & xp.isfinite(rmse) & xp.isfinite(s)
     st = _status(xp, cond, nnz_w, 3, _rigid.degenerate_tolerance(a), finite)
     st = xp.where(active & (st == int(Status.OK)), xp.full_like(st, int(Status.NO_CONVERGENCE)), st)
-    return _with_noise(RigidEstimate(
+    return _with_noise(_refine_reflection(RigidEstimate(
         rotor=Rotor(comps),
         rmse=rmse,
         success=st == int(Status.OK),
@@ -1043,7 +1066,24 @@ def refine_rigid(
         num_iterations=iters,
         translation=t,
         scale=s,
-    ), noise, 7 if scale else 6)
+    ), a, b, scale), noise, 7 if scale else 6)
+
+
+def _refine_reflection(est: RigidEstimate, a: Array, b: Array, scale: bool) -> RigidEstimate:
+    """refine_rigid's post-solve reflection check, as :func:`estimate_rigid`'s: where the
+    best reflection explains the final weighted problem markedly better than the rotation
+    found, status REFLECTION and success=False (IRLS cannot leave the rotations)."""
+    st = est.status
+    xp = fast_namespace(a, b)
+    refl = _reflection(a, b, est.weights, True, scale)
+    # REFLECTION outranks NO_CONVERGENCE: IRLS started from a rotation may wander
+    # without converging on mirrored data; the reflection is the reason
+    movable = (st == int(Status.OK)) | (st == int(Status.NO_CONVERGENCE))
+    if not bool(xp.any(xp.asarray(refl) & movable)):
+        return est
+    st = xp.where(xp.asarray(refl) & movable, xp.full_like(xp.asarray(st), int(Status.REFLECTION)),
+                  st)
+    return dataclasses.replace(est, status=st, success=st == int(Status.OK))
 
 
 compiled.set_forward("estimate_rigid", estimate_rigid)

@@ -7,6 +7,10 @@ per-problem ``success = False`` with a :class:`gavision.Status` code and finite 
 * :class:`RotationEstimate` (``estimate_rotation``), :class:`RigidEstimate`
   (``estimate_rigid`` / ``refine_rigid``), :class:`AbsolutePoseEstimate`
   (``estimate_absolute_pose`` / ``refine_absolute_pose``);
+* two-view: :class:`RelativePoseEstimate`, :class:`HomographyEstimate`,
+  :class:`HomographyDecomposition`, :class:`FundamentalEstimate`, :class:`Triangulation`
+  (historically defined in :mod:`gavision.two_view`, which re-exports them) and
+  :class:`TwoViewGeometry` (``estimate_two_view_geometry``);
 * :class:`RansacResult` (generic :func:`gavision.robust.ransac`) and
   :class:`RansacReport`, the RANSAC diagnostics that the robust entry points attach as
   ``ransac_report`` (``None`` when the estimate did not come from RANSAC).
@@ -17,12 +21,14 @@ This module imports only the rotor value type and the backend plumbing, so every
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ._backend import as_floats, check_last_dim, is_torch
+from .errors import ShapeError
 from .kernels.rigid import rigid_transform
 from .pose import Pose, Similarity
 from .rotor import Rotor
@@ -32,10 +38,21 @@ Model = Any
 
 __all__ = [
     "AbsolutePoseEstimate",
+    "BatchResult",
+    "FocalPoseEstimate",
+    "FundamentalEstimate",
+    "GeneralizedAbsolutePoseEstimate",
+    "HomographyDecomposition",
+    "HomographyEstimate",
+    "MotorEstimate",
+    "PrimitiveArrays",
     "RansacReport",
     "RansacResult",
+    "RelativePoseEstimate",
     "RigidEstimate",
     "RotationEstimate",
+    "Triangulation",
+    "TwoViewGeometry",
 ]
 
 
@@ -47,8 +64,132 @@ def _zeros_like(x: Array) -> Array:
     return np.zeros_like(x) if np.ndim(x) else np.float64(0.0)
 
 
+def _to_numpy(x: Any) -> Any:
+    if is_torch(x):
+        return x.detach().cpu().numpy()
+    return np.asarray(x)
+
+
+def _index_value(value: Any, index: Any) -> Any:
+    """One field indexed on its leading (batch) axes: arrays, rotors, nested results,
+    tuples / dicts of those (model pytrees); ``None`` and plain scalars pass through."""
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    if isinstance(value, BatchResult):
+        return value[index]
+    if isinstance(value, Rotor):
+        return value[index]
+    if isinstance(value, tuple):
+        return tuple(_index_value(v, index) for v in value)
+    if isinstance(value, dict):
+        return {k: _index_value(v, index) for k, v in value.items()}
+    return value[index]
+
+
+def _export_value(name: str, value: Any, out: dict[str, Any]) -> None:
+    if value is None:
+        return
+    if isinstance(value, BatchResult):
+        for k, v in value.to_dict().items():
+            out[f"{name}.{k}"] = v
+    elif isinstance(value, Rotor):
+        out[name] = _to_numpy(value.components)
+    elif isinstance(value, tuple):
+        for i, v in enumerate(value):
+            _export_value(f"{name}.{i}", v, out)
+    elif isinstance(value, dict):
+        for k, v in value.items():
+            _export_value(f"{name}.{k}", v, out)
+    else:
+        out[name] = _to_numpy(value)
+
+
+class BatchResult:
+    """What every result of a batch of problems can do (base of all result types).
+
+    A result holds one entry per problem on the leading batch axes ``(...)`` of each
+    field (per-point fields are ``(..., N)``, vectors ``(..., 3)``, rotors batch (...)).
+
+    * ``est.shape``: the batch shape; ``len(est)``: its first axis (``TypeError`` for a
+      single problem, as numpy's 0-d arrays);
+    * ``est[i]``, ``est[2:5]``, ``est[mask]`` (a bool array of the batch shape),
+      ``est[[0, 3]]``: the same result type holding the chosen problems (every field
+      indexed on its batch axes, nested reports too);
+    * ``for e in est``: the problems of the first axis, one result each;
+    * ``est.to_dict()``: ``{field: numpy array}`` (rotors as their (..., 4) components,
+      nested reports as ``"ransac_report.score"`` ...), ``None`` fields left out;
+      ``est.to_dict(flat=True)`` for a 1-D batch gives one column of length B per
+      scalar, ``name[j]`` columns for trailing axes: ``pandas.DataFrame(est.to_dict(
+      flat=True))`` has one row per problem.
+
+    Examples
+    --------
+    >>> import numpy as np, gavision as gv
+    >>> rng = np.random.default_rng(0)
+    >>> src = rng.normal(size=(5, 10, 3))
+    >>> est = gv.estimate_rigid(src, src + 1.0)
+    >>> len(est), est.shape, est[0].shape, len(est[est.success])
+    (5, (5,), (), 5)
+    >>> sorted(est.to_dict(flat=True))[:3]
+    ['conditioning', 'inliers[0]', 'inliers[1]']
+    """
+
+    #: the field whose shape is the batch shape (every result has ``success`` or sets it)
+    _batch_field = "success"
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Batch shape ``(...)`` of the problems."""
+        return tuple(np.shape(_to_numpy(getattr(self, self._batch_field))))
+
+    def __len__(self) -> int:
+        shp = self.shape
+        if not shp:
+            raise TypeError(f"a single {type(self).__name__} (batch shape ()) has no len()")
+        return int(shp[0])
+
+    def __getitem__(self, index: Any) -> Any:
+        if not self.shape:
+            raise TypeError(f"a single {type(self).__name__} (batch shape ()) is not subscriptable")
+        if is_torch(getattr(self, self._batch_field)) and isinstance(index, np.ndarray):
+            import torch
+
+            index = torch.as_tensor(index, device=getattr(self, self._batch_field).device)
+        values = {f.name: _index_value(getattr(self, f.name), index)
+                  for f in dataclasses.fields(self) if f.init}
+        return type(self)(**values)
+
+    def __iter__(self) -> Any:
+        for i in range(len(self)):
+            yield self[i]
+
+    def to_dict(self, flat: bool = False) -> dict[str, Any]:
+        """The fields as numpy arrays (see the class docstring); ``flat=True`` needs a
+        1-D batch and splits trailing axes into ``name[j]`` columns of length B."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            _export_value(f.name, getattr(self, f.name), out)
+        if not flat:
+            return out
+        if len(self.shape) != 1:
+            raise ShapeError(
+                f"to_dict(flat=True): needs a 1-D batch, got batch shape {self.shape} "
+                "(index or reshape the problems first)"
+            )
+        b = self.shape[0]
+        cols: dict[str, Any] = {}
+        for k, v in out.items():
+            v = np.asarray(v).reshape(b, -1) if np.ndim(v) else np.full((b, 1), v)
+            if v.shape[1] == 1:
+                cols[k] = v[:, 0]
+            else:
+                for j in range(v.shape[1]):
+                    cols[f"{k}[{j}]"] = v[:, j]
+        return cols
+
+
 @dataclass(frozen=True, eq=False)
-class RansacReport:
+class RansacReport(BatchResult):
     """Diagnostics of one RANSAC run (batch shape ``(...)`` of the problems).
 
     Attributes:
@@ -64,6 +205,8 @@ class RansacReport:
             it is the best RANSAC / LO model (refinement off, not finite, or worse).
     """
 
+    _batch_field = "score"
+
     score: Array
     chance_rate: Array
     num_local_optimization_steps: Array
@@ -72,7 +215,7 @@ class RansacReport:
 
 
 @dataclass(frozen=True, eq=False)
-class RansacResult:
+class RansacResult(BatchResult):
     """Result of :func:`gavision.robust.ransac`, batch shape ``(...)`` of the data.
 
     Attributes:
@@ -116,7 +259,7 @@ class RansacResult:
 
 
 @dataclass(frozen=True, eq=False)
-class RotationEstimate:
+class RotationEstimate(BatchResult):
     """Result of :func:`gavision.estimate_rotation` (batch shape ``(...)``).
 
     Attributes:
@@ -200,7 +343,7 @@ class RigidEstimate(RotationEstimate):
 
 
 @dataclass(frozen=True, eq=False)
-class AbsolutePoseEstimate:
+class AbsolutePoseEstimate(BatchResult):
     """Result of :func:`gavision.estimate_absolute_pose` /
     :func:`gavision.refine_absolute_pose` (batch (...)).
 
@@ -252,3 +395,260 @@ class AbsolutePoseEstimate:
     def cam_from_world(self) -> Pose:
         """The same :class:`~gavision.Pose` under COLMAP's name."""
         return Pose.from_estimate(self)
+
+
+@dataclass(frozen=True, eq=False)
+class PrimitiveArrays:
+    """Per-correspondence arrays of a motor problem, one entry per primitive kind.
+
+    Attributes:
+        points, lines, planes, point_to_plane: (..., N_kind) arrays (shape (..., 0) for
+            a kind that was not given).
+    """
+
+    points: Array
+    lines: Array
+    planes: Array
+    point_to_plane: Array
+
+
+@dataclass(frozen=True, eq=False)
+class MotorEstimate:
+    """Result of :func:`gavision.estimate_motor` (batch shape ``(...)``).
+
+    Attributes:
+        motor: :class:`~gavision.Motor` of batch (...), tgt_from_src (dst ~ M src M~).
+        rotor: its :class:`Rotor` (scalar >= 0); translation: (..., 3) t, so that
+            points map as R x R~ + t.
+        cost: (...) the final weighted geometric cost sum_k w_k |r_k|^2 (the robust
+            weights included), see :func:`gavision.estimate_motor` for r_k.
+        rmse: (...) sqrt(cost / sum_k w_k).
+        success: (...) bool, ``status == Status.OK``; status: (...) int64 codes.
+        conditioning: (...) smallest / largest eigenvalue of the Jacobi-scaled
+            Gauss-Newton information matrix at the solution, in [0, 1] (0: a direction
+            of motion the data do not determine, status DEGENERATE).
+        weights: :class:`PrimitiveArrays` of the final weights (prior x robust x inlier).
+        inliers: :class:`PrimitiveArrays` of bool masks (weight > 0 and residual within
+            the RANSAC threshold, or 3 loss_scale for a robust loss, else weight > 0).
+        num_inliers: (...) int64, inliers over all kinds.
+        num_iterations: (...) int64, Gauss-Newton iterations (hypotheses drawn with
+            ``ransac=``).
+        ransac_report: :class:`RansacReport` with ``ransac=``, else ``None``.
+    """
+
+    motor: Any
+    rotor: Rotor
+    translation: Array
+    cost: Array
+    rmse: Array
+    success: Array
+    status: Array
+    conditioning: Array
+    weights: PrimitiveArrays
+    inliers: PrimitiveArrays
+    num_inliers: Array
+    num_iterations: Array
+    ransac_report: RansacReport | None = field(default=None, kw_only=True)
+
+    @property
+    def pose(self) -> Pose:
+        """The same map as a :class:`~gavision.Pose`."""
+        return Pose(self.rotor, self.translation)
+
+
+@dataclass(frozen=True, eq=False)
+class GeneralizedAbsolutePoseEstimate(AbsolutePoseEstimate):
+    """Result of :func:`gavision.estimate_generalized_absolute_pose`: the fields of
+    :class:`AbsolutePoseEstimate` for the rig's pose, ``rotor`` / ``translation`` being
+    rig_from_world (x_rig = R X R~ + t), and
+
+    Attributes:
+        covariance: (6, 6) covariance of the pose over (d theta, d t): the rotation
+            perturbed on the left, R <- exp(d theta) R (d theta a rotation vector, radians),
+            the translation in world units; sigma^2 (J^T J)^-1 at the optimum over the
+            inliers, sigma^2 = sum r^2 / (2 n - 6) (pixels^2). Zeros where undefined
+            (failure, 2 n <= 6).
+    """
+
+    covariance: Array = field(default=None, kw_only=True)
+
+    @property
+    def rig_from_world(self) -> Pose:
+        """The rig's pose as a :class:`~gavision.Pose`: x_rig = R X R~ + t."""
+        return Pose.from_estimate(self)
+
+
+@dataclass(frozen=True, eq=False)
+class FocalPoseEstimate(AbsolutePoseEstimate):
+    """Result of :func:`gavision.estimate_absolute_pose_focal`: the fields of
+    :class:`AbsolutePoseEstimate` (cam_from_world) and
+
+    Attributes:
+        focal: () focal length in pixels (square pixels, the given principal point).
+        covariance: (6, 6) covariance of the pose over (d theta, d t) (as
+            :class:`GeneralizedAbsolutePoseEstimate`), the focal marginalised out.
+        focal_variance: () variance of the focal (pixels^2).
+    """
+
+    covariance: Array = field(default=None, kw_only=True)
+    focal: Array = field(default=None, kw_only=True)
+    focal_variance: Array = field(default=None, kw_only=True)
+
+
+@dataclass(frozen=True, eq=False)
+class RelativePoseEstimate(BatchResult):
+    """Result of :func:`estimate_relative_pose` (batch shape (...)).
+
+    Attributes:
+        rotor: :class:`Rotor` (...): cam2_from_cam1 rotation R (X2 = R X1 R~ + t).
+        translation: (..., 3) unit translation direction t (zero on failure without model
+            and for a pure rotation, where the rotor is the rotation-only fit).
+        essential_matrix: (..., 3, 3) E = [t]x R (x2^T E x1 = 0 on normalised points).
+        success: (...) bool, ``status == Status.OK``.
+        status: (...) int :class:`Status` codes (see the module docstring).
+        inliers: (..., N) bool; num_inliers: (...) int.
+        num_iterations: (...) int: RANSAC hypotheses (0 without RANSAC).
+        points3d: (..., N, 3) optimally triangulated points in camera 1's frame (units of
+            |t| = 1; points without parallax come back far along their ray).
+        depths: (..., N, 2) depths of the points along the rays in cameras 1 and 2
+            (midpoint depths; non-positive = behind).
+        cost: (...) RMS Sampson error over the inliers, in the threshold's units (pixels
+            for pixel input).
+    """
+
+    rotor: Rotor
+    translation: Array
+    essential_matrix: Array
+    success: Array
+    status: Array
+    inliers: Array
+    num_inliers: Array
+    num_iterations: Array
+    points3d: Array
+    depths: Array
+    cost: Array
+
+
+@dataclass(frozen=True, eq=False)
+class HomographyEstimate(BatchResult):
+    """Result of :func:`estimate_homography` (batch (...)).
+
+    Attributes:
+        matrix: (..., 3, 3) H with x2 ~ H x1 (pixels), scaled so that H[2, 2] = 1 when it
+            is not near zero (as ``cv2.findHomography``), identity on failure.
+        success, status, inliers (..., N), num_inliers, num_iterations (RANSAC hypotheses).
+        cost: (...) RMS symmetric transfer error over the inliers (pixels), per direction:
+            sqrt(sum (|x2 - pi(H x1)|^2 + |x1 - pi(H^-1 x2)|^2) / (2 num_inliers)).
+    """
+
+    matrix: Array
+    success: Array
+    status: Array
+    inliers: Array
+    num_inliers: Array
+    num_iterations: Array
+    cost: Array
+
+
+@dataclass(frozen=True, eq=False)
+class HomographyDecomposition(BatchResult):
+    """Result of :func:`decompose_homography` (batch (...), four solution slots).
+
+    Attributes:
+        rotors: :class:`Rotor` (..., 4): R of H = R + t n^T / d.
+        translations: (..., 4, 3) t / d (d > 0 the plane's distance from camera 1).
+        normals: (..., 4, 3) unit plane normals n in camera 1's frame (n^T X1 = d).
+        valid: (..., 4) bool: all four without points; with points, the physically valid
+            ones (plane in front of both cameras for every point).
+        num_valid: (...) int.
+        rotation_only: (...) bool, H is a rotation (t = 0, n undetermined).
+    """
+
+    _batch_field = "num_valid"
+
+    rotors: Rotor
+    translations: Array
+    normals: Array
+    valid: Array
+    num_valid: Array
+    rotation_only: Array
+
+
+@dataclass(frozen=True, eq=False)
+class FundamentalEstimate(BatchResult):
+    """Result of :func:`estimate_fundamental` (batch (...)).
+
+    Attributes:
+        matrix: (..., 3, 3) rank-2 F with x2^T F x1 = 0 (pixels), unit Frobenius norm
+            (F[2, 2] = 1 scaling is left to the OpenCV front end).
+        success, status, inliers (..., N), num_inliers, num_iterations.
+        cost: (...) RMS Sampson error over the inliers (pixels).
+    """
+
+    matrix: Array
+    success: Array
+    status: Array
+    inliers: Array
+    num_inliers: Array
+    num_iterations: Array
+    cost: Array
+
+
+@dataclass(frozen=True, eq=False)
+class Triangulation(BatchResult):
+    """Result of :func:`triangulate_points` (batch (..., N)).
+
+    Attributes:
+        points3d: (..., N, 3) points in camera 1's frame.
+        depths: (..., N, 2) depths z of the points in cameras 1 and 2.
+        in_front: (..., N) bool, both depths positive.
+        parallax: (..., N) angle (rad) between the two rays at the point.
+    """
+
+    _batch_field = "in_front"
+
+    points3d: Array
+    depths: Array
+    in_front: Array
+    parallax: Array
+
+
+@dataclass(frozen=True, eq=False)
+class TwoViewGeometry(BatchResult):
+    """Result of :func:`gavision.two_view.estimate_two_view_geometry` (batch shape (...)).
+
+    The configuration follows pycolmap's ``TwoViewGeometryConfiguration`` (the integer
+    codes of :data:`gavision.two_view.CONFIGURATIONS`): ``DEGENERATE`` (no model has enough
+    support), ``CALIBRATED`` (E, with cameras), ``UNCALIBRATED`` (F, without cameras),
+    ``PLANAR`` (the homography explains at least ``PLANAR_RATIO`` of the epipolar inliers
+    with parallax: relative pose defined), ``PANORAMIC`` (a pure rotation: the rotation is
+    defined, the translation is not) and ``PLANAR_OR_PANORAMIC`` (H dominates without
+    cameras, so the two cannot be told apart).
+
+    Attributes:
+        config: (...) int configuration code.
+        E: (..., 3, 3) essential matrix (zero without cameras or without a model).
+        F: (..., 3, 3) fundamental matrix in pixels (F = K2^-T E K1^-1 with cameras).
+        H: (..., 3, 3) homography x2 ~ H x1 in pixels (identity without a model).
+        inliers_epipolar: (..., N) bool, inliers of E (or F); inliers_homography: (..., N).
+        num_inliers_epipolar, num_inliers_homography: (...) int.
+        rotor: :class:`Rotor` (...): cam2_from_cam1 rotation where defined (CALIBRATED,
+            PLANAR, PANORAMIC), identity otherwise.
+        translation: (..., 3) unit translation where defined (CALIBRATED, PLANAR), zero
+            otherwise (PANORAMIC: undefined).
+        pose_defined: (...) bool, rotation and translation both defined.
+    """
+
+    _batch_field = "config"
+
+    config: Array
+    E: Array
+    F: Array
+    H: Array
+    inliers_epipolar: Array
+    inliers_homography: Array
+    num_inliers_epipolar: Array
+    num_inliers_homography: Array
+    rotor: Rotor
+    translation: Array
+    pose_defined: Array

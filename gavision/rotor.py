@@ -62,6 +62,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import array_api_compat
+import math
+
 import numpy as np
 
 from . import _kernels as K
@@ -438,10 +440,11 @@ def _unit_components(c: Any, name: str) -> Array:
         if dev <= _UNIT_TOL[c.dtype]:  # NaN compares False: falls through to the checks
             return c
 
-    if not ((type(c) is np.ndarray and c.dtype.kind == "f") or is_torch(c)):
-        c = as_float(c, name)
-    elif is_torch(c) and not c.dtype.is_floating_point:
-        c = as_float(c, name)
+    if not ((type(c) is np.ndarray and c.dtype.kind == "f" and c.dtype.itemsize >= 4)
+            or is_torch(c)):
+        c = as_float(c, name)  # numpy float16 refused here
+    elif is_torch(c) and (not c.dtype.is_floating_point or c.dtype.itemsize < 4):
+        c = as_float(c, name)  # torch float16 / bfloat16 refused as numpy float16 is
     check_last_dim(c, name, 4)
     xp = namespace(c)
     with np.errstate(over="ignore", invalid="ignore"):  # huge / NaN input handled below
@@ -473,8 +476,35 @@ def _log_components(c: Array, scale: float = 1.0) -> Array:
     return _ew(lambda x: (_k_log(x, scale),), (c,), (1,), ((3,),))[0]
 
 
-def _exp_components(v: Array, scale: float = 1.0) -> Array:
-    return _ew(lambda x: (_k_exp(x, scale),), (v,), (1,), ((4,),))[0]
+def _exp_components(v: Array, scale: float = 1.0, big: float = 1e150) -> Array:
+    """Components of exp(scale * v) (v = (b23, b31, b12)). Bivectors with a component
+    above ``big`` (|B|^2 would overflow) take |B| from the max-scaled components and
+    cos / sin of it from the library (exact argument reduction): the right rotor, not NaN."""
+    # gate: one full reduction (a per-row max over the length-3 axis is slow in numpy)
+    if type(v) is np.ndarray and v.ndim == 1:
+        vmax = max(abs(x) for x in v.tolist()) if v.size else 0.0
+    elif math.prod(v.shape):
+        xp = namespace(v)
+        vmax = float(xp.max(xp.abs(v)))
+    else:
+        vmax = 0.0
+    if not vmax * abs(scale) > big:  # NaN compares False: the kernel's own checks handle it
+        return _ew(lambda x: (_k_exp(x, scale),), (v,), (1,), ((4,),))[0]
+    xp = namespace(v)
+    m = xp.max(xp.abs(v), axis=-1, keepdims=True)
+    huge = m * abs(scale) > big
+    one = xp.ones_like(m)
+    u = v / xp.where(huge, m, one)
+    nu = xp.linalg.vector_norm(u, axis=-1, keepdims=True)
+    with np.errstate(over="ignore"):
+        theta = m * (nu * abs(scale))
+    if not bool(xp.all(xp.isfinite(theta))):
+        raise NonFiniteError("B: the bivector's norm overflows float (|B| > 1.8e308)")
+    sign = 1.0 if scale >= 0 else -1.0
+    comps_big = xp.concat([xp.cos(theta), (sign * xp.sin(theta)) * (u / xp.where(nu > 0, nu, one))],
+                          axis=-1)
+    small = _ew(lambda x: (_k_exp(x, scale),), (xp.where(huge, 0.0 * v, v),), (1,), ((4,),))[0]
+    return xp.where(huge, comps_big, small)
 
 
 def _ident_like(c: Array) -> Array:
@@ -840,8 +870,20 @@ class Rotor:
         """
         x, y = as_checked(("a", "b"), a, b)
         xp = namespace(x, y)
-        nx = xp.linalg.vector_norm(x, axis=-1, keepdims=True)
-        ny = xp.linalg.vector_norm(y, axis=-1, keepdims=True)
+        with np.errstate(over="ignore", under="ignore"):
+            nx = xp.linalg.vector_norm(x, axis=-1, keepdims=True)
+            ny = xp.linalg.vector_norm(y, axis=-1, keepdims=True)
+        tiny = 1e-150 if x.dtype == getattr(xp, "float64", None) else 1e-18
+        if math.prod(x.shape) and math.prod(y.shape) and not bool(
+                xp.all(xp.isfinite(nx) & (nx > tiny)) and xp.all(xp.isfinite(ny) & (ny > tiny))):
+            # only the directions matter: divide by max |component| first, so lengths near
+            # 1e300 (whose squares overflow) or 1e-300 (underflow) give the right rotor
+            mx = xp.max(xp.abs(x), axis=-1, keepdims=True)
+            my = xp.max(xp.abs(y), axis=-1, keepdims=True)
+            x = x / xp.where(mx > 0, mx, xp.ones_like(mx))
+            y = y / xp.where(my > 0, my, xp.ones_like(my))
+            nx = xp.linalg.vector_norm(x, axis=-1, keepdims=True)
+            ny = xp.linalg.vector_norm(y, axis=-1, keepdims=True)
         for name, nn in (("a", nx), ("b", ny)):
             if not bool(xp.all(nn > 0)):
                 raise NotUnitError(
@@ -899,7 +941,17 @@ class Rotor:
             if rng is not None:
                 raise OptionError("random: give rng or random_state, not both")
             rng = random_state
-        gen = rng if isinstance(rng, np.random.RandomState) else np.random.default_rng(rng)
+        name = "rng" if random_state is None else "random_state"
+        if like is not None:
+            as_float(like, "like")  # float16 / bfloat16 / complex refused by name
+        if isinstance(rng, (bool, np.bool_, float, complex, str, bytes)):
+            raise OptionError(f"{name}: expected None, an int seed, a numpy Generator or "
+                              f"RandomState, got {rng!r}")
+        try:
+            gen = rng if isinstance(rng, np.random.RandomState) else np.random.default_rng(rng)
+        except (TypeError, ValueError) as exc:
+            raise OptionError(f"{name}: expected None, an int seed, a numpy Generator or "
+                              f"RandomState, got {rng!r} ({exc})") from None
         q = gen.normal(size=shp + (4,))
         q /= np.linalg.norm(q, axis=-1, keepdims=True)
         c = np.empty_like(q)
@@ -1162,6 +1214,8 @@ class Rotor:
         Returns a Rotor of the batch shape with the ``axis`` dimensions removed.
         """
         c = self.components
+        if weights is not None and is_torch(weights) and not is_torch(c):
+            c = as_floats(("rotors", "weights"), c, weights)[0]  # mixed: torch wins
         xp = namespace(c)
         nd = len(self.shape)
         if self.single:
@@ -1385,6 +1439,13 @@ def exp(B: Any) -> Rotor:
     exact Jacobian, and sin/cos come from tan(|B|/2). Returns a :class:`Rotor` of batch
     shape (...), in B's library / device / dtype. Raises ``ShapeError`` / ``DTypeError``
     / ``NonFiniteError`` for bad input.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> R = exp(-np.array([0.0, 0.0, np.pi / 2]) / 2)   # B = -theta n / 2
+    >>> np.round(R.apply([1.0, 0.0, 0.0]), 12) + 0.0
+    array([0., 1., 0.])
     """
     v = _bivector_array(B, "B")
     check_finite(v, "B")
@@ -1408,6 +1469,15 @@ def log(R: Any, *, as_multivector: bool = False) -> Any:
     the result is the bivector Multivector B (components (..., 8)) instead of (..., 3).
     An array is validated like ``Rotor(R)``: non-finite raises ``NonFiniteError``, all
     zero ``NotUnitError`` (zero is no rotor; it has no logarithm).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> R = Rotor.from_rotvec([0.0, 0.0, 1.0])
+    >>> np.round(log(R), 12) + 0.0
+    array([ 0. ,  0. , -0.5])
+    >>> bool(np.allclose(exp(log(R)).components, R.components))
+    True
     """
     if isinstance(R, Multivector):
         c = R.as_rotor().components
@@ -1427,8 +1497,9 @@ def _bivector_array(B: Any, name: str) -> Array:
         other = xp.concat([c[..., 0:4], c[..., 7:8]], axis=-1)
         # rounding from products (e.g. R * B * ~R) leaves tiny other grades: a tolerance
         # relative to the whole multivector, not exact zero
-        tol = 256.0 * eps(c) * xp.linalg.vector_norm(c, axis=-1)
-        if not bool(xp.all(xp.linalg.vector_norm(other, axis=-1) <= tol)):
+        # max-abs (not the norm, whose square overflows for |B| near 1e300): same scale
+        tol = 1024.0 * eps(c) * xp.max(xp.abs(c), axis=-1)
+        if not bool(xp.all(xp.max(xp.abs(other), axis=-1) <= tol)):
             raise GradeError(
                 f"{name}: expected a pure bivector Multivector (grades 0, 1, 3 zero), got "
                 "non-zero grades other than 2"

@@ -188,12 +188,10 @@ def test_estimate_masks_zero_weights_offsets_and_degenerate():
     w[1, 3:] = 0.0  # three active points: INSUFFICIENT_WEIGHT
     X[2] = X[2, :1] + np.linspace(0, 1, 30)[:, None] * [1.0, 2.0, 3.0]  # collinear
     ref = estimate_absolute_pose(u, X, PINHOLE, weights=w)
-    # the entry point rescales the world by a power of two first (validation.scale_factors:
-    # pixels are invariant to X -> X / k, t -> t / k); the kernel gets the same input here
-    k = scale_factors(X, bounds=POSE_SCALE_BOUNDS)
-    out = list(estimate(u, X if k is None else X / k[..., None, None], PINHOLE, weights=w))
-    if k is not None:
-        out[1] = out[1] * k[..., None]
+    # both rescale the world by a power of two first (validation.scale_factors, and the
+    # kernel's input pass: pixels are invariant to X -> X / k, t -> t / k)
+    assert scale_factors(X, bounds=POSE_SCALE_BOUNDS) is not None
+    out = estimate(u, X, PINHOLE, weights=w)
     assert out[3][1] == Status.INSUFFICIENT_WEIGHT and out[3][2] == Status.DEGENERATE
     # world coordinates of 1e6: R X + t cancels six digits, so pixels (and the rmse) agree
     # to ~1e-16 * 1e6 * fx / z ~ 1e-7 px
@@ -231,15 +229,25 @@ def test_non_finite_inside_kernel_is_status_not_crash():
     X[0, 3] = np.nan
     u[1, 2] = np.inf
     X[2] = 1e300  # overflows inside the kernel
-    out = estimate(u, X, PINHOLE)
+    out, flags = estimate(u, X, PINHOLE, with_flags=True)
+    assert flags == 3  # points2d and points3d both flagged by the input pass
     rot, t, rmse, status = out[0], out[1], out[2], out[3]
     assert np.isfinite(rot).all() and np.isfinite(t).all()
     assert status[3] == Status.OK
     assert np.all(status[:3] != Status.OK)
-    assert status[0] == Status.NON_FINITE or status[0] != Status.OK
-    ref_out = refine(u, X, PINHOLE, rot, t)
+    assert status[0] == Status.NON_FINITE and status[1] == Status.NON_FINITE
+    ref_out, rflags = refine(u, X, PINHOLE, rot, t, with_flags=True)
+    assert rflags == 3
     assert np.isfinite(ref_out[0]).all() and np.isfinite(ref_out[1]).all()
     assert np.all(ref_out[3][:2] == Status.NON_FINITE)
+    # one bad problem fails the public call with the reference path's error
+    from gavision.errors import NonFiniteError
+
+    for fn in (absolute_pose.estimate_absolute_pose, estimate_absolute_pose):
+        with pytest.raises(NonFiniteError, match="^points3d"):
+            fn(u[[0, 3]], X[[0, 3]], PINHOLE)
+        with pytest.raises(NonFiniteError, match="^points2d"):
+            fn(u[[1, 3]], X[[1, 3]], PINHOLE)
 
 
 @pytest.mark.parametrize("cam", [PINHOLE, DISTORTED, RATIONAL], ids=["pinhole", "distorted", "rational"])
@@ -307,16 +315,17 @@ def test_malformed_calls_raise():
     cp = camera_params(PINHOLE)
     u = np.zeros((2, 5, 2))
     X = np.zeros((2, 5, 3))
+    rest = (1e-6, 1e6, 8.0, 8)
     with pytest.raises((ValueError, TypeError)):
-        mod.pnp_estimate(u, X[:1], None, None, cp, True, 0, 1.0, 10, False)
+        mod.pnp_estimate(u, X[:1], None, cp, True, 0, 1.0, 10, *rest)
     with pytest.raises((ValueError, TypeError)):
-        mod.pnp_estimate(u, X, None, None, cp[:5], True, 0, 1.0, 10, False)
+        mod.pnp_estimate(u, X, None, cp[:5], True, 0, 1.0, 10, *rest)
     with pytest.raises((ValueError, TypeError)):
-        mod.pnp_estimate(u, X, None, None, cp, True, 7, 1.0, 10, False)
+        mod.pnp_estimate(u, X, None, cp, True, 7, 1.0, 10, *rest)
     with pytest.raises((ValueError, TypeError)):
         mod.p3p(np.zeros((2, 3, 2)), np.zeros((2, 3, 3)), False, False, False)
     with pytest.raises((ValueError, TypeError)):
-        mod.pnp_refine(u, X, None, np.zeros((2, 3)), np.zeros((2, 3)), cp, 0, 1.0, 10, 1e-8, False)
+        mod.pnp_refine(u, X, None, np.zeros((2, 3)), np.zeros((2, 3)), cp, 0, 1.0, 10, 1e-8, 1e-6, 1e6)
 
 
 # ------------------------------------------------------------------ public entry points
@@ -388,3 +397,126 @@ def test_thin_prism_and_tilted_cameras_take_the_reference_path():
     # the PnP kernels are not used; the native rotor ops inside may differ by an ulp
     np.testing.assert_allclose(nat.rotor.components, ref.rotor.components, rtol=0, atol=1e-14)
     np.testing.assert_allclose(nat.translation, ref.translation, rtol=1e-13, atol=1e-13)
+
+
+# ------------------------------------------------------- no numpy pass in a native call
+def _numpy_passes(fn, n):
+    """Calls that could pass over the points made during ``fn()``: any Python function of
+    numpy or array_api_compat (np.sum, np.any, np.linalg.*, the xp.* wrappers), any
+    ndarray method called on an array of >= n elements (x.max(), x.any(), x.astype(), ...),
+    gavision's own point-wise checks (validation.scale_factors / distinct_points /
+    check_weights, _backend.check_finite, Camera.unproject / project), and numpy ufuncs
+    called on such arrays (np.isfinite, np.abs, ... wrapped for the call)."""
+    import sys
+
+    import numpy as _np
+
+    seen = []
+    np_dir = _np.__file__.rsplit("/", 1)[0]
+    import array_api_compat
+
+    aac_dir = array_api_compat.__file__.rsplit("/", 1)[0]
+    # O(1): type tests and views
+    o1 = {"is_torch_array", "is_numpy_array", "is_array_api_obj", "is_cupy_array",
+          "is_jax_array", "is_dask_array", "is_ndonnx_array", "is_pydata_sparse_array",
+          "_is_jax_zero_gradient_array", "array_namespace", "device", "ndim", "_ndim_dispatcher", "shape", "_shape_dispatcher"}
+    views = {"reshape", "view", "transpose", "setflags", "__array__"}
+    watched = {("validation.py", "scale_factors"), ("validation.py", "distinct_points"),
+               ("validation.py", "check_weights"), ("_backend.py", "check_finite"),
+               ("camera.py", "unproject"), ("camera.py", "project"), ("camera.py", "_project")}
+
+    def big(frame):  # an argument of >= n elements (a pass over the init pose is O(B))
+        return any(isinstance(v, _np.ndarray) and v.size >= n for v in frame.f_locals.values())
+
+    def prof(frame, event, arg):
+        if event == "call":
+            f = frame.f_code.co_filename
+            name = frame.f_code.co_name
+            if (f.startswith(np_dir) or f.startswith(aac_dir)) and name not in o1 and big(frame):
+                seen.append(f"{f.rsplit('/', 1)[-1]}:{name}")
+            elif (f.rsplit("/", 1)[-1], name) in watched and big(frame):
+                seen.append(name)
+        elif event == "c_call":
+            owner = getattr(arg, "__self__", None)
+            if isinstance(owner, _np.ndarray) and owner.size >= n and arg.__name__ not in views:
+                seen.append(f"ndarray.{arg.__name__}")
+
+    # (not the ufuncs numpy's own reductions look up by name: add, multiply, maximum, ...)
+    names = ["isfinite", "isnan", "abs", "absolute", "sqrt", "square", "subtract", "divide",
+             "less", "greater", "less_equal", "greater_equal", "equal", "not_equal"]
+    saved = {k: getattr(_np, k) for k in names}
+
+    def wrap(name, f):
+        def call(*args, **kwargs):
+            if any(isinstance(a, _np.ndarray) and a.size >= n for a in args):
+                seen.append(f"np.{name}")
+            return f(*args, **kwargs)
+        return call
+
+    for k, f in saved.items():
+        setattr(_np, k, wrap(k, f))
+    sys.setprofile(prof)
+    try:
+        fn()
+    finally:
+        sys.setprofile(None)
+        for k, f in saved.items():
+            setattr(_np, k, f)
+    return seen
+
+
+@pytest.mark.parametrize("cam", [PINHOLE, DISTORTED, "K"], ids=["camera", "distorted", "K"])
+def test_native_public_call_makes_no_numpy_pass_over_the_points(cam):
+    rng = np.random.default_rng(21)
+    n = 200
+    c = PINHOLE if isinstance(cam, str) else cam
+    u, X, _, _ = scene(rng, 1, n, c)
+    u, X = u[0], X[0]
+    cam_in = c.K if isinstance(cam, str) else c
+    est = absolute_pose.estimate_absolute_pose(u, X, cam_in)  # warm (imports, caches)
+    assert bool(est.success)
+    init = (est.rotor.components, est.translation)
+    calls = {
+        "estimate": lambda: absolute_pose.estimate_absolute_pose(u, X, cam_in),
+        "estimate_no_refine": lambda: absolute_pose.estimate_absolute_pose(u, X, cam_in, method="p3p",
+                                                                    refine=False),
+        "refine": lambda: absolute_pose.refine_absolute_pose(u, X, cam_in, init),
+    }
+    for name, fn in calls.items():
+        seen = _numpy_passes(fn, n)
+        assert seen == [], (name, seen)
+    # the detector is not blind: the reference path makes such passes
+    assert _numpy_passes(lambda: estimate_absolute_pose(u, X, cam_in), n)
+
+
+def test_camera_parameter_block_is_parsed_once(monkeypatch):
+    from gavision import camera as camera_mod
+    from gavision.errors import NonFiniteError, OptionError, ShapeError
+
+    cam = camera_mod.Camera(fx=800.0, fy=800.0, cx=320.0, cy=240.0, p1=1e-3)
+    p = camera_mod.param_block(cam)
+    assert p is camera_mod.param_block(cam) and not p.flags.writeable
+    assert "max_radius" not in cam.__dict__  # no radial terms: no root finding
+    dcam = camera_mod.Camera(fx=800.0, fy=800.0, cx=320.0, cy=240.0, k1=-0.3, k2=0.1)
+    assert camera_mod.param_block(dcam)[12] == dcam.max_radius
+    assert camera_mod.param_block(camera_mod.Camera(fx=1.0, fy=1.0, cx=0.0, cy=0.0, s1=0.1)) is None
+    # a 3x3 K maps to a block without building a Camera (on the native path)
+    rng = np.random.default_rng(5)
+    u, X, _, _ = scene(rng, 1, 30, PINHOLE)
+    ref = absolute_pose.estimate_absolute_pose(u[0], X[0], PINHOLE)
+
+    def no_camera(self):
+        raise AssertionError("a Camera was built")
+
+    monkeypatch.setattr(camera_mod.Camera, "__post_init__", no_camera)
+    est = absolute_pose.estimate_absolute_pose(u[0], X[0], PINHOLE.K)
+    np.testing.assert_array_equal(est.rotor.components, ref.rotor.components)
+    monkeypatch.undo()
+    # the same errors as Camera.from_matrix
+    for bad, err in ((np.eye(2), ShapeError), (np.full((3, 3), np.nan), NonFiniteError),
+                     (np.array([[1.0, 0.5, 0], [0, 1, 0], [0, 0, 1]]), OptionError),
+                     (np.diag([0.0, 1.0, 1.0]), OptionError)):
+        with pytest.raises(err):
+            camera_mod.param_block(bad)
+        with pytest.raises(err):
+            camera_mod.as_camera(bad)

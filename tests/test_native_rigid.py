@@ -656,19 +656,16 @@ def test_public_native_bad_data_raises_like_reference(batched):
 
 
 class _Counter:
-    """Counts calls into numpy's reductions (functions and the ndarray methods' helpers)."""
+    """Counts calls into numpy's reduction functions and numpy.linalg (ndarray methods and
+    ufuncs cannot be patched: the allocation bound below catches their temporaries)."""
 
-    NAMES = ("sum", "max", "min", "amax", "amin", "any", "all", "mean", "isfinite", "abs")
+    NAMES = ("sum", "max", "min", "amax", "amin", "any", "all", "mean", "einsum", "matmul")
 
     def __init__(self, monkeypatch):
-        from numpy._core import _methods
-
         self.calls = []
         for name in self.NAMES:
             if hasattr(np, name) and not isinstance(getattr(np, name), np.ufunc):
                 monkeypatch.setattr(np, name, self._wrap(name, getattr(np, name)))
-        for name in ("umr_sum", "umr_maximum", "umr_minimum", "umr_any", "umr_all", "umr_prod"):
-            monkeypatch.setattr(_methods, name, self._wrap(name, getattr(_methods, name)))
         for name in ("svd", "svdvals", "eigh", "det", "norm"):
             monkeypatch.setattr(np.linalg, name, self._wrap("linalg." + name, getattr(np.linalg, name)))
 

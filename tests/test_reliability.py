@@ -20,9 +20,15 @@ from gavision.errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from gavision.losses import robust_cost
 from gavision.metrics import rotation_error
 from gavision.robust import RansacOptions, ransac
+from gavision.camera import Camera
 from gavision.solvers.p3p import p3p
 
-torch = pytest.importorskip("torch")
+try:  # torch is an extra: torch-only tests skip one by one, the numpy ones still run
+    import torch
+except ImportError:
+    torch = None
+needs_torch = pytest.mark.skipif(torch is None, reason="torch not installed")
+LIBS = ["numpy", pytest.param("torch", marks=needs_torch)]
 
 
 def _cloud(n=20, seed=0):
@@ -215,6 +221,7 @@ def test_extreme_scales_solve_like_unit_scenes(k):
     assert bool(rot.success) and float(rotation_error(rot.rotor, R)) < 1e-12
 
 
+@needs_torch
 def test_torch_float32_huge_points():
     src = torch.tensor(_cloud(), dtype=torch.float32)
     R = gv.Rotor.from_quat([0.0, 0.0, np.sin(0.4), np.cos(0.4)])
@@ -224,7 +231,7 @@ def test_torch_float32_huge_points():
         assert float(rotation_error(gv.Rotor(est.rotor.components.double().numpy()), R)) < 1e-5
 
 
-@pytest.mark.parametrize("lib", ["numpy", "torch"])
+@pytest.mark.parametrize("lib", LIBS)
 def test_empty_batch(lib):
     z = np.zeros((0, 5, 3))
     a = z if lib == "numpy" else torch.zeros((0, 5, 3), dtype=torch.float64)
@@ -292,6 +299,7 @@ def test_infinite_weights_blame_weights():
             f()
 
 
+@needs_torch
 def test_mixed_numpy_torch_returns_torch():
     src = _cloud()
     t = torch.tensor(src)
@@ -301,7 +309,7 @@ def test_mixed_numpy_torch_returns_torch():
     assert isinstance(gv.estimate_absolute_pose(u, torch.tensor(X), cam).translation, torch.Tensor)
 
 
-@pytest.mark.parametrize("lib", ["numpy", "torch"])
+@pytest.mark.parametrize("lib", LIBS)
 def test_float16_refused_naming_the_argument(lib):
     src = _cloud()
     h = src.astype(np.float16) if lib == "numpy" else torch.tensor(src, dtype=torch.float16)
@@ -403,3 +411,323 @@ def test_noise_option_validated():
                      (np.ones(3), ShapeError)):
         with pytest.raises(err, match="noise"):
             gv.estimate_rigid(src, src, noise=bad)
+
+
+# ---------------------------------------------------------------- issue 23: every option
+_CAM = Camera.from_matrix(np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]),
+                          [0.1, 0.01, 0.0, 0.0, 0.0])
+_PX = np.array([[100.0, 200.0], [320.0, 240.0]])
+_BAD_NEWTON = [("max_iterations", v) for v in (2.5, "a", None, -1, True)] + [
+    ("tolerance_px", v) for v in (-1.0, float("nan"), float("inf"), "x")] + [
+    ("return_converged", v) for v in ("yes", 2, None)]
+
+
+@pytest.mark.parametrize("method", ["unproject", "undistort"])
+@pytest.mark.parametrize("option, value", _BAD_NEWTON)
+def test_camera_newton_options_typed(method, option, value):
+    with pytest.raises(OptionError, match=option):
+        getattr(_CAM, method)(_PX, **{option: value})
+
+
+@pytest.mark.parametrize("method", ["unproject", "undistort"])
+def test_camera_newton_options_valid_edges(method):
+    # max_iterations=0 is the undistorted first guess; tolerance 0 asks for rounding level
+    a = getattr(_CAM, method)(_PX, max_iterations=0)
+    b = getattr(_CAM, method)(_PX, tolerance_px=0.0, max_iterations=np.int64(30))
+    assert np.all(np.isfinite(a)) and np.all(np.isfinite(b))
+
+
+@pytest.mark.parametrize("option, value", [("max_iter", v) for v in (2.5, "a", None, 0, True)]
+                         + [("tol", v) for v in (-1.0, 0.0, float("nan"), float("inf"), "x", None)])
+def test_rotor_spline_options_typed(option, value):
+    R = gv.Rotor.random(4, rng=0)
+    with pytest.raises(OptionError, match=option):
+        gv.RotorSpline(np.arange(4.0), R, **{option: value})
+
+
+@pytest.mark.parametrize("kw", ["rng", "random_state"])
+@pytest.mark.parametrize("value", ["a", 1.5, object(), True, -1, [1.5]])
+def test_rotor_random_rng_typed(kw, value):
+    with pytest.raises(OptionError, match=kw):
+        gv.Rotor.random(2, **{kw: value})
+
+
+def test_rotor_random_rng_accepts_seeds_and_generators():
+    a = gv.Rotor.random(3, rng=np.random.default_rng(5)).components
+    b = gv.Rotor.random(3, rng=5).components
+    np.testing.assert_allclose(a, b, atol=1e-15)
+    assert gv.Rotor.random(3, random_state=np.random.RandomState(1)).shape == (3,)
+
+
+@pytest.mark.parametrize("field", ["width", "height"])
+@pytest.mark.parametrize("value", ["a", 2.5, -1, 0, float("nan"), float("inf"), True, [640]])
+def test_camera_size_typed(field, value):
+    with pytest.raises(OptionError, match=field):
+        Camera(500.0, 500.0, 320.0, 240.0, **{field: value})
+
+
+@pytest.mark.parametrize("tol", [0, 0.0, -1e-3, float("nan"), "x"])
+def test_refine_tolerance_must_be_positive(tol):
+    src = _cloud()
+    with pytest.raises(OptionError, match="tolerance"):
+        gv.refine_rigid(src, src + 1.0, tolerance=tol)
+    u, X, cam = _pose_args()
+    with pytest.raises(OptionError, match="tolerance"):
+        gv.refine_absolute_pose(u, X, cam, (gv.Rotor.identity(), np.array([0, 0, 5.0])),
+                                tolerance=tol)
+
+
+_HALF = ["numpy_f16"] + ([] if torch is None else ["torch_f16", "torch_bf16"])
+
+
+def _half(x, kind):
+    if kind == "numpy_f16":
+        return np.asarray(x, dtype=np.float16)
+    return torch.tensor(np.asarray(x), dtype=torch.float16 if kind == "torch_f16"
+                        else torch.bfloat16)
+
+
+@pytest.mark.parametrize("kind", _HALF)
+def test_half_precision_cameras_and_rotors_refused(kind):
+    K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+    with pytest.raises(DTypeError, match="K"):
+        Camera.from_matrix(_half(K, kind))
+    with pytest.raises(DTypeError, match="dist"):
+        Camera.from_matrix(K, _half(np.zeros(5), kind))
+    with pytest.raises(DTypeError, match="fx"):
+        Camera(_half(500.0, kind), 500.0, 320.0, 240.0)
+    with pytest.raises(DTypeError):
+        gv.as_camera(_half(K, kind))
+    with pytest.raises(DTypeError, match="pixels"):
+        _CAM.unproject(_half(_PX, kind))
+    for make in (gv.Rotor, gv.Rotor.from_quat):
+        with pytest.raises(DTypeError):
+            make(_half([1.0, 0.0, 0.0, 0.0], kind))
+    with pytest.raises(DTypeError, match="like"):
+        gv.Rotor.random(2, like=_half(np.zeros(1), kind))
+
+
+# ----------------------------------------------------- issue 23: extreme magnitudes
+@pytest.mark.parametrize("k", [1e-200, 1e200, 1e300])
+def test_reflect_is_scale_free_in_the_normal(k):
+    a = np.array([[1.0, 2.0, 3.0], [-4.0, 0.5, 2.0]])
+    n = np.array([0.3, -1.0, 0.2])
+    want = a - 2.0 * (a @ n)[:, None] * n / (n @ n)
+    np.testing.assert_allclose(gv.reflect(a, n * k), want, atol=1e-14)
+    mv = gv.Multivector.from_vector(a)
+    got = mv.reflect(gv.Multivector.from_vector(n * k))
+    np.testing.assert_allclose(got.vector, want, atol=1e-14)
+    np.testing.assert_allclose(got.components[..., [0, 4, 5, 6, 7]], 0.0, atol=1e-14)
+
+
+@pytest.mark.parametrize("k", [1e-300, 1e200, 1e300, 1e307])
+def test_between_is_scale_free(k):
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    R = gv.Rotor.between(a * k, b * k)
+    np.testing.assert_allclose(R.components, gv.Rotor.between(a, b).components, atol=1e-14)
+    bn = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    np.testing.assert_allclose(R.apply(a / np.linalg.norm(a, axis=-1, keepdims=True)), bn,
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize("norm", [2.0**540, 2.0**997, 2.0**1023])
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_exp_of_huge_bivectors(norm, axis):
+    # cos / sin of a huge float are exact numbers (exact argument reduction): the rotor is
+    # (cos |B|, B^ sin |B|), unit and finite, never NaN. Axis-aligned powers of two make
+    # |B| exact: beyond 1/eps any rounding of |B| moves the angle by more than 2 pi (the
+    # answer is then that of the rounded |B|, as for np.cos of a huge float)
+    d = np.zeros(3)
+    d[axis] = 1.0
+    want = np.concatenate([[np.cos(norm)], d * np.sin(norm)])
+    for B in (d * norm, -d * norm, gv.Multivector.from_bivector(d * norm)):
+        sign = -1.0 if isinstance(B, np.ndarray) and B[axis] < 0 else 1.0
+        c = gv.exp(B).components
+        np.testing.assert_allclose(c, want * np.array([1.0, sign, sign, sign]), atol=1e-12)
+    # from_rotvec(r) = exp(-r / 2): r = -2 |B| d
+    r = gv.Rotor.from_rotvec(-d * norm)  # angle |r| / 2 = norm / 2, exact
+    np.testing.assert_allclose(r.components, [np.cos(norm / 2)] + list(d * np.sin(norm / 2)),
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize("k", [1e200, 1e300])
+@pytest.mark.parametrize("native", [True, False], ids=["native", "reference"])
+def test_estimate_rigid_on_scaled_scenes(k, native):
+    from gavision.kernels import dispatch
+
+    src = _cloud()
+    R = gv.Rotor.from_quat([0.2, 0.4, -0.1, 0.9] / np.linalg.norm([0.2, 0.4, -0.1, 0.9]))
+    dst = R.apply(src) + np.array([1.0, -2.0, 0.5])
+    saved = dispatch.native_enabled()
+    dispatch.set_native_enabled(native)
+    try:
+        for scale in (False, True):
+            e = gv.estimate_rigid(src * k, dst * k, scale=scale)
+            assert bool(e.success)
+            assert rotation_error(e.rotor.components, R.components) < 1e-9
+            np.testing.assert_allclose(e.translation / k, [1.0, -2.0, 0.5], atol=1e-9)
+            assert np.isfinite(e.rmse / k)
+    finally:
+        dispatch.set_native_enabled(saved)
+
+
+@pytest.mark.parametrize("tau", [1e151, 1e300, 1e-151, 1e-300])
+def test_ransac_threshold_beyond_squaring_range_is_typed(tau):
+    with pytest.raises(OptionError, match="threshold"):
+        RansacOptions(threshold=tau)
+    src = _cloud()
+    with pytest.raises(OptionError, match="threshold"):
+        gv.estimate_rigid(src, src, ransac={"threshold": tau})
+
+
+def test_ransac_threshold_at_the_bounds_works():
+    src = _cloud()
+    # a threshold that accepts any model is no evidence: the chance-rate test says so
+    # (success=False with a status, finite fields), never an OverflowError
+    e = gv.estimate_rigid(src, src + 1.0, ransac=RansacOptions(threshold=1e150, seed=1))
+    assert np.all(np.isfinite(e.translation)) and int(e.num_inliers) == 20
+    assert bool(e.success) == (int(e.status) == int(Status.OK))
+    k = 2.0**-480  # a scene at 1e-145 with a threshold at the lower bound: it completes
+    e = gv.estimate_rigid(src * k, (src + 1.0) * k, ransac=RansacOptions(threshold=1e-150, seed=1))
+    assert np.all(np.isfinite(e.translation)) and np.all(np.isfinite(e.rmse))
+    assert bool(e.success) == (int(e.status) == int(Status.OK))
+
+
+@pytest.mark.parametrize("p", [1e200, 1e300, 1e308, -1e308])
+def test_unproject_huge_pixels_gives_unit_bearings(p):
+    for dist in (None, [0.1, 0.01, 0.0, 0.0, 0.0]):
+        cam = Camera.from_matrix(np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]]), dist)
+        v, conv = cam.unproject(np.array([[p, p], [p, 0.0]]), return_converged=True)
+        assert np.all(np.isfinite(v))
+        np.testing.assert_allclose(np.linalg.norm(v, axis=-1), 1.0, atol=1e-15)
+        np.testing.assert_allclose(v[0, :2], np.sign(p) * np.sqrt(0.5), atol=1e-12)
+        if dist is None:
+            assert np.all(conv)
+
+
+# ----------------------------------------- issue 23: wrong inputs that were accepted
+@pytest.mark.parametrize("field", ["translation", "scale"])  # a Rotor refuses NaN itself
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_refine_rigid_refuses_non_finite_init(field, bad):
+    src = _cloud()
+    e0 = gv.estimate_rigid(src, src + 1.0)
+    if field == "scale":
+        init = dataclasses.replace(e0, scale=np.array(bad))
+    else:
+        init = dataclasses.replace(e0, translation=np.array([bad, 0.0, 0.0]))
+    with pytest.raises(NonFiniteError, match=f"init.{field}"):
+        gv.refine_rigid(src, src + 1.0, init, scale=True)
+
+
+@pytest.mark.parametrize("native", [True, False], ids=["native", "reference"])
+def test_refine_rigid_flags_reflections_like_estimate_rigid(native):
+    from gavision.kernels import dispatch
+
+    src = _cloud()
+    mirror = np.array([1.0, 1.0, -1.0])
+    saved = dispatch.native_enabled()
+    dispatch.set_native_enabled(native)
+    try:
+        for scale in (False, True):
+            for init in (None, gv.estimate_rigid(src, src + 1.0)):
+                e = gv.refine_rigid(src, src * mirror + np.array([1.0, 2.0, 3.0]), init,
+                                    scale=scale)
+                assert not bool(e.success) and int(e.status) == int(Status.REFLECTION)
+            # a proper motion is not flagged; a batch mixes both
+            R = gv.Rotor.from_quat([0.1, 0.2, 0.3, 0.9] / np.linalg.norm([0.1, 0.2, 0.3, 0.9]))
+            good = R.apply(src) + 1.0
+            assert bool(gv.refine_rigid(src, good, scale=scale).success)
+            b = gv.refine_rigid(np.stack([src, src]), np.stack([good, src * mirror]), scale=scale)
+            assert [Status(int(s)) for s in b.status] == [Status.OK, Status.REFLECTION]
+    finally:
+        dispatch.set_native_enabled(saved)
+
+
+@pytest.mark.parametrize("method", ["rk4", "exp"])
+@pytest.mark.parametrize("lib", LIBS)
+def test_integrate_zero_samples_returns_the_initial_rotor(method, lib):
+    w = np.zeros((0, 3)) if lib == "numpy" else torch.zeros((0, 3), dtype=torch.float64)
+    r0 = gv.Rotor.from_quat([0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)])
+    res = gv.integrate_angular_velocity(w, 0.1, r0, method=method)
+    assert res.rotors.shape == (1,) and tuple(res.times.shape) == (1,)
+    np.testing.assert_allclose(_np_of(res.rotors.components)[0], r0.components, atol=1e-15)
+    assert float(_np_of(res.times)[0]) == 0.0
+    b = gv.integrate_angular_velocity(np.zeros((2, 0, 3)), 0.1, method=method)
+    assert b.rotors.shape == (2, 1) and tuple(b.norm_drift.shape) == (2, 1)
+
+
+def _np_of(x):
+    return x.detach().cpu().numpy() if torch is not None and isinstance(x, torch.Tensor) \
+        else np.asarray(x)
+
+
+def test_multivector_non_finite_and_zero_division_semantics():
+    x = gv.e1 * 2.0 + gv.e12 + 1.0
+    for k in (1e-200, 1.0, 1e200):  # inverse is scale-free
+        y = x * k
+        np.testing.assert_allclose((y.inverse() * y).components, [1.0] + [0.0] * 7, atol=1e-12)
+        np.testing.assert_allclose(((gv.e12 + 1.0) * k).to_rotor().components,
+                                   [np.sqrt(0.5), 0, 0, np.sqrt(0.5)], atol=1e-15)
+    nan = x * 1.0
+    nan = gv.Multivector(nan.components * np.array([1, 1, 1, 1, 1, 1, 1, np.nan]))
+    for f in (lambda: nan.inverse(), lambda: nan.to_rotor(), lambda: nan.as_rotor(),
+              lambda: x.reflect(gv.e1 * float("nan")),
+              lambda: gv.reflect(x, np.array([float("nan"), 0.0, 0.0]))):
+        with pytest.raises(NonFiniteError):
+            f()
+    # ring operations propagate NaN as numpy does (no check, no warning)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert np.isnan((nan + x).components[7]) and np.isnan((nan * x).components).any()
+    for f in (lambda: x / 0.0, lambda: x / np.zeros(1), lambda: x / (gv.e1 + 1.0),
+              lambda: (gv.e1 + 1.0).inverse(), lambda: x.reflect(gv.e1 * 0.0)):
+        with pytest.raises(gv.NotInvertibleError):
+            f()
+    for f in (lambda: x * float("inf"), lambda: x / float("nan"), lambda: x + float("nan")):
+        with pytest.raises(NonFiniteError):
+            f()
+
+
+# ---------------------------------------------------------- issue 23: big-batch load
+@pytest.mark.parametrize("batch, use_ransac", [(200_000, False), (20_000, True)])
+def test_big_batches_add_at_most_twice_the_outputs(batch, use_ransac):
+    # the full-size row (10^6 x 10, 10^5 RANSAC) is benchmarks/load_memory.py --full; the
+    # bound per call does not depend on the batch size (temporaries are per chunk or O(B)
+    # with the outputs' constant), so a fifth of it checks the same rule
+    from benchmarks.load_memory import measure
+    from gavision.kernels import dispatch
+
+    if not dispatch.native_enabled():  # the reference path's rounds hold (B, H, N) blocks:
+        pytest.skip("bounded on the native path; reference RANSAC: max_round_elements")
+    m = measure(batch, use_ransac)
+    assert m["all_success"]
+    assert m["peak_added_bytes"] <= 2.0 * m["output_bytes"], m
+
+
+# ------------------------------------------------- issue 23: tests hold on any machine
+def test_no_test_imports_a_private_module_of_a_dependency():
+    # private modules move between releases (scipy 1.18 broke collection this way)
+    import ast
+    import pathlib
+
+    bad = []
+    for path in pathlib.Path(__file__).parent.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level
+                     else [])
+            for name in names:
+                parts = name.split(".")
+                if parts[0] not in ("gavision", "data_synth", "benchmarks") and any(
+                        p.startswith("_") and not p.startswith("__") for p in parts[1:]):
+                    bad.append(f"{path.name}: {name}")
+    assert not bad, bad
+
+
+def test_no_test_pins_digests_of_floats():
+    import pathlib
+
+    for path in pathlib.Path(__file__).parent.rglob("*.py"):
+        text = path.read_text()
+        assert "hashlib" not in text or path.name == "test_reliability.py", path.name

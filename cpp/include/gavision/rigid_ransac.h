@@ -40,7 +40,7 @@ struct Options {
   bool msac = true;
   bool local_optimization = true;
   int lo_iterations = 10;
-  std::int64_t min_inliers = -1;  // < 0: sample_size + 3
+  std::int64_t min_inliers = -1;  // < 0: sample_size + 1 (tuning.MIN_INLIERS_BEYOND_SAMPLE)
   double significance = 0.01;
   std::int64_t hypotheses_per_round = 100;
   std::int64_t max_round_elements = std::int64_t(1) << 22;
