@@ -35,6 +35,7 @@ import array_api_compat
 from . import _kernels as K
 from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, namespace
 from .errors import DTypeError, OptionError, ShapeError
+from .kernels import rotor_native
 from .validation import check_int, check_real
 from .pose import Pose
 from .rotor import Rotor
@@ -186,6 +187,10 @@ def slerp(r0: Rotor, r1: Rotor, t: Any, *, outer: bool = False) -> Rotor:
         tt = xp.reshape(tt, tuple(tt.shape) + (1,) * len(batch))
     else:
         broadcast_batch(("r0, r1", "t"), batch, tuple(tt.shape))
+        # numpy: the native kernel (None: not eligible); a scalar t as one element
+        out = rotor_native.slerp(a, b, tt.reshape(1) if tt.ndim == 0 else tt)
+        if out is not None:
+            return Rotor._unit(out)
     q = _relative(a, b)
     return Rotor(K.even_mul(a, _rotor_pow(q, tt)))
 
