@@ -25,7 +25,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from gavision import _kernels as _K
+from gavision.kernels import rotor as _K
 from gavision.camera import Camera
 from gavision.errors import OptionError
 from gavision.rotor import Rotor

@@ -48,7 +48,7 @@ from ._backend import (
     is_torch,
     namespace,
 )
-from ._kernels import _ew
+from .kernels.rotor import _ew
 from .errors import (
     DTypeError,
     NonFiniteError,

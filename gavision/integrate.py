@@ -32,7 +32,7 @@ from typing import Any
 
 import array_api_compat
 
-from . import _kernels as K
+from .kernels import rotor as K
 from ._backend import (
     as_float,
     as_floats,

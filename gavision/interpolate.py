@@ -1,6 +1,6 @@
 """Rotor interpolation: slerp, the Lie path, Slerp / RotorSpline objects, pose splines.
 
-Conventions (see ``shared/REFERENCE.md`` section 1): rotor components
+Conventions (see ``docs/conventions.md``): rotor components
 ``(..., 4) = (s, b23, b31, b12)``; R = exp(-theta I n / 2) rotates by +theta about n,
 identical to ``scipy.spatial.transform.Rotation.from_rotvec(theta n)``; composition
 ``R2 * R1`` applies R1 first.  A rotation vector ``rotvec = theta n`` corresponds to the
@@ -32,7 +32,7 @@ from typing import Any
 
 import array_api_compat
 
-from . import _kernels as K
+from .kernels import rotor as K
 from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, namespace
 from .errors import DTypeError, OptionError, ShapeError
 from .kernels import rotor_native

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from . import _kernels as K
+from .kernels import rotor as K
 from ._backend import as_checked, namespace
 from .rotor import Rotor
 

@@ -1,6 +1,6 @@
 """3D-3D registration: rotation, rigid motion and similarity from correspondences.
 
-All entry points solve (tgt_from_src, REFERENCE section 1)
+All entry points solve (tgt_from_src, docs/conventions.md)
 
     dst_i ~ s R src_i R~ + t
 
@@ -37,7 +37,7 @@ from types import SimpleNamespace
 import array_api_compat
 import numpy as np
 
-from . import _kernels as K
+from .kernels import rotor as K
 from ._backend import as_float, broadcast_batch, check_finite, eps, is_torch
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .kernels import native3d
@@ -676,7 +676,7 @@ def estimate_rotation(
 
     ``method="reciprocal"``: exactly three pairs, the exact reciprocal-frame
     solution psi_X = X + dst_k X src^k with the best of X in {1, e23, e31, e12}
-    (REFERENCE section 2): exact for noise-free data at every angle including
+    (docs/primer.md): exact for noise-free data at every angle including
     180 degrees; with noise it is not the least-squares rotor.
 
     Args:

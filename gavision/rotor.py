@@ -33,8 +33,8 @@ angle pi as well.
 Performance
 -----------
 Conversions are written once as component-wise kernels (lists of component arrays,
-array-API operations only), run by the block driver ``_kernels._ew`` that this module
-shares with the raw kernels of :mod:`gavision._kernels`: torch runs them on the whole
+array-API operations only), run by the block driver ``kernels.rotor._ew`` that this module
+shares with the raw kernels of :mod:`gavision.kernels.rotor`: torch runs them on the whole
 batch; numpy runs single rotors on numpy scalars and batches in blocks of 8192 elements
 transposed to contiguous rows, so temporaries stay in cache (2-4x faster than
 whole-array numpy at 10^6 elements). Output-bound numpy conversions (``as_matrix``,
@@ -66,7 +66,7 @@ import math
 
 import numpy as np
 
-from . import _kernels as K
+from .kernels import rotor as K
 from . import algebra as _algebra
 from ._backend import (
     as_checked,
@@ -81,9 +81,9 @@ from ._backend import (
 )
 
 # Component kernels (lists of component arrays) and their driver ``_ew`` live in
-# gavision._kernels (one implementation of each formula, shared with the estimators);
+# gavision.kernels.rotor (one implementation of each formula, shared with the estimators);
 # this module adds the conversions only rotors need. ``_ew`` is re-exported (algebra).
-from ._kernels import _CHUNK, _ew, _k_mul, _k_shepperd, _xp
+from .kernels.rotor import _CHUNK, _ew, _k_mul, _k_shepperd, _xp
 from .algebra import GradeError, Multivector
 from .errors import DTypeError, NonFiniteError, NotUnitError, OptionError, ShapeError
 from . import _native

@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from . import _kernels as K
+from .kernels import rotor as K
 from ._backend import as_float, check_finite, is_torch, to_numpy
 from .errors import OptionError, ShapeError
 from .losses import check_loss, robust_cost, robust_weights

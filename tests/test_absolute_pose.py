@@ -10,7 +10,7 @@ from scipy.spatial.transform import Rotation
 
 from data_synth import make_absolute_pose
 from gavision import Status
-from gavision._kernels import even_mul
+from gavision.kernels.rotor import even_mul
 from gavision.absolute_pose import (
     AbsolutePoseEstimate,
     estimate_absolute_pose,
@@ -339,7 +339,7 @@ def test_ransac_end_to_end_with_outliers():
 @pytest.mark.parametrize("planar", [False, True])
 def test_huge_world_offset(planar):
     """World coordinates far from the origin (1e5): only differences enter P3P and LM."""
-    from gavision._kernels import rotor_apply
+    from gavision.kernels.rotor import rotor_apply
 
     pr = make_absolute_pose(30, 20, planar=planar, seed=97)
     c = np.array([1e5, -5e4, 3e4])
@@ -408,7 +408,7 @@ def test_refine_accepts_rotor_and_flags_too_few_points():
 
 
 def test_matrix_rotvec_update_matches_scipy_and_rotor_form():
-    from gavision._kernels import rotor_to_matrix
+    from gavision.kernels.rotor import rotor_to_matrix
 
     rng = np.random.default_rng(4)
     w = np.concatenate([rng.normal(size=(20, 3)), 1e-6 * rng.normal(size=(5, 3)), np.zeros((1, 3)),
@@ -422,7 +422,7 @@ def test_matrix_rotvec_update_matches_scipy_and_rotor_form():
 def test_angular_cost_matches_direct_formula(backend, offset):
     """The bilinear (matmul) form of the angular cost against rotating every point, with
     points far from the world origin (the centring must avoid cancellation)."""
-    from gavision._kernels import rotor_apply
+    from gavision.kernels.rotor import rotor_apply
     from gavision.solvers.pnp import angular_cost
 
     rng = np.random.default_rng(6)

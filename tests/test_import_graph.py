@@ -33,7 +33,6 @@ LAYERS: dict[str, int] = {
     "gavision._native": 0,
     # 1: kernels (reference formulas, dispatch, tuning)
     "gavision.kernels": 1,
-    "gavision._kernels": 1,
     # 2: value types and checks built on the kernels
     "gavision.algebra": 2,
     "gavision.rotor": 2,

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation as SciRot
 
 from gavision import OptionError, Rotor, ShapeError
-from gavision import _kernels as K
+from gavision.kernels import rotor as K
 from gavision.integrate import (
     FrenetFrame,
     RotorTrajectory,

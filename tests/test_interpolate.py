@@ -355,7 +355,7 @@ def _fd_rate(spline, t, h):
     rm = np.where(np.sum(rm * r, -1, keepdims=True) < 0, -rm, rm)
     d = (rp - rm) / (2 * h)
     rr = Rotor(r).inv().components
-    from gavision import _kernels as K
+    from gavision.kernels import rotor as K
 
     return -2.0 * K.even_mul(rr, d)[..., 1:]
 

@@ -1,4 +1,4 @@
-"""Raw rotor kernels of gavision._kernels against independent oracles.
+"""Raw rotor kernels of gavision.kernels.rotor against independent oracles.
 
 Oracles: scipy Rotation (matrices, rotations, composition), numpy's cross, and plain
 whole-array reference formulas. Every batch regime of the block driver ``_ew`` is hit:
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation as S
 
-from gavision import _kernels as K
+from gavision.kernels import rotor as K
 
 SIZES = [(), (1,), (1, 1), (7,), (3, 5), (2 * K._CHUNK + 17,), (0,)]
 

@@ -63,7 +63,7 @@ def _triplets(rng, B, kind):
 
 def _truth_error(rot, valid, R):
     """Per problem, the smallest rotation-matrix error of the valid candidates (inf if none)."""
-    from gavision._kernels import rotor_to_matrix
+    from gavision.kernels.rotor import rotor_to_matrix
 
     M = rotor_to_matrix(rot)  # (B, 4, 3, 3)
     e = np.abs(M - R[:, None]).max(axis=(-1, -2))

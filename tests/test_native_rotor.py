@@ -1,5 +1,5 @@
 """Parity of the native rotor kernels (cpp/include/gavision/rotor.h) with the reference
-rotor kernels (gavision._kernels, gavision.rotor, gavision.interpolate) and with scipy's
+rotor kernels (gavision.kernels.rotor, gavision.rotor, gavision.interpolate) and with scipy's
 Rotation, on the hard regimes: identity, tiny angles, near and exactly 180 degrees,
 gimbal lock, float32; plus thread invariance."""
 
@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from gavision import Rotor, _native
 from gavision.kernels import dispatch
-from gavision import _kernels as K
+from gavision.kernels import rotor as K
 from gavision.interpolate import slerp
 
 Rotation = pytest.importorskip("scipy.spatial.transform").Rotation

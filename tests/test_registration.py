@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 import data_synth
 from gavision import NonFiniteError, OptionError, ShapeError, Status
-from gavision import _kernels as K
+from gavision.kernels import rotor as K
 from gavision.metrics import rotation_error, translation_error
 from gavision.registration import (
     RigidEstimate,

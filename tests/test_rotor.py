@@ -95,7 +95,7 @@ def test_quaternion_map_pinned(backend):
 
 def test_lecture_identification_is_not_hamilton():
     """i = e23, j = -e31, k = e12 is an algebra isomorphism but does not give scipy's
-    rotation matrices; i <-> -e23, j <-> -e31, k <-> -e12 does (REFERENCE section 1)."""
+    rotation matrices; i <-> -e23, j <-> -e31, k <-> -e12 does (docs/conventions.md)."""
     one = Multivector.from_scalar(1.0)
     for i, j, k in [(e23, -e31, e12), (-e23, -e31, -e12)]:
         for u in (i, j, k):

@@ -13,7 +13,7 @@ from conftest import rotor_angle_between
 from scipy.spatial.transform import Rotation
 
 import data_synth
-from gavision import _kernels as K
+from gavision.kernels import rotor as K
 from gavision.solvers import rigid as S
 
 try:  # torch is an extra: torch tests skip one by one, the numpy ones still run

@@ -4,7 +4,7 @@ Independent of gavision's own kernels on purpose: the adapters are oracles for g
 they must not share its conversion code.
 
 gavision rotor components: (s, b23, b31, b12).  Hamilton quaternion q = (w, x, y, z) of the
-same rotation matrix: (w, x, y, z) = (s, -b23, -b31, -b12)  (REFERENCE.md section 1).
+same rotation matrix: (w, x, y, z) = (s, -b23, -b31, -b12)  (docs/conventions.md).
 """
 
 from __future__ import annotations

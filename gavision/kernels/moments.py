@@ -38,7 +38,7 @@ double root, so the computed gap is ~sqrt(eps) rather than 0; the threshold
 they) take their rotor from ``eigh`` of K (one member of the optimal family).
 
 Rotor components are (s, b23, b31, b12); the Hamilton quaternion of the rotor is
-(s, -b23, -b31, -b12) (REFERENCE section 1). No validation here: the entry points
+(s, -b23, -b31, -b12) (docs/conventions.md). No validation here: the entry points
 validate once (:mod:`gavision.validation`). The tuning thresholds are in
 :mod:`gavision.kernels.tuning`.
 """

@@ -3,7 +3,7 @@
 Rotor / even-element components are ``(..., 4) = (s, b23, b31, b12)``, i.e.
 psi = s + b23 e23 + b31 e31 + b12 e12 = s + I v with v = (b23, b31, b12)
 (because I e1 = e23, I e2 = e31, I e3 = e12).  The Hamilton quaternion with
-the same rotation matrix is q = (s, -b23, -b31, -b12) (REFERENCE section 1).
+the same rotation matrix is q = (s, -b23, -b31, -b12) (docs/conventions.md).
 
 These functions do no validation; the public layer validates once.
 

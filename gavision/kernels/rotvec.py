@@ -5,7 +5,7 @@ For w = theta n (..., 3), theta = |w|:
     rotvec_to_matrix(w) = (1 - b theta^2) I + a [w]x + b w w^T,
     a = sin(theta) / theta,  b = (1 - cos(theta)) / theta^2      (Rodrigues),
 
-the rotation matrix of the rotor exp(-I w / 2) (REFERENCE section 1). One small-angle
+the rotation matrix of the rotor exp(-I w / 2) (docs/conventions.md). One small-angle
 strategy: below ``tuning.ROTVEC_SMALL_ANGLE`` the coefficients are their Taylor series
 to second order (a = 1 - theta^2/6, b = 1/2 - theta^2/24; the truncation error theta^4/120
 is below float64 rounding there), selected with ``where`` on a safe denominator, so the

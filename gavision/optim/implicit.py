@@ -116,7 +116,7 @@ def num_points(points: Any) -> int:
 def rotor_to_matrix(q: Tensor) -> Tensor:
     """Rotation matrices (..., 3, 3) of unit rotors q (..., 4) = (s, b23, b31, b12).
 
-    The Hamilton quaternion of the same rotation is (s, -b23, -b31, -b12) (REFERENCE 1).
+    The Hamilton quaternion of the same rotation is (s, -b23, -b31, -b12) (docs/conventions.md).
     """
     w, x, y, z = q[..., 0], -q[..., 1], -q[..., 2], -q[..., 3]
     rows = [

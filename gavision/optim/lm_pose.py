@@ -21,7 +21,7 @@ from typing import Any
 import array_api_compat
 import numpy as np
 
-from .. import _kernels as K
+from ..kernels import rotor as K
 from .._backend import eps
 from ..camera import Camera
 from ..kernels.rotvec import rotvec_to_matrix

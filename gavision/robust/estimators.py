@@ -4,7 +4,7 @@ robust entry points that ``registration`` and ``absolute_pose`` delegate to.
 Estimators (residual units = the unit of ``RansacOptions.threshold``):
 
 * :class:`RotationEstimator`: dst_i ~ R src_i R~ (directions or centred points). Minimal
-  sample 2 pairs: the reciprocal frame of (a1, a2, a1 x a2) (REFERENCE section 2, exact for
+  sample 2 pairs: the reciprocal frame of (a1, a2, a1 x a2) (docs/primer.md, exact for
   exact data); residual |dst_i - R src_i R~| (units of dst); refit = weighted least-squares
   rotor (QCP on Horn's K).
 * :class:`RigidEstimator`: dst_i ~ s R src_i R~ + t. Minimal sample 3 pairs
@@ -29,7 +29,7 @@ from typing import Any
 import array_api_compat
 import numpy as _np
 
-from .. import _kernels as K
+from ..kernels import rotor as K
 from .._backend import check_finite, eps, namespace
 from ..errors import OptionError
 from ..camera import as_camera, param_block

@@ -24,7 +24,7 @@ slots at once and the invalid ones are masked (no Python branch on data):
 * each candidate's depths are polished by Newton's method on the three
   distance equations (closed-form 3x3 inverse);
 * the rotor is recovered from the reciprocal frame of
-  (X_0 - X_1, X_0 - X_2, their cross product) (REFERENCE section 2) and
+  (X_0 - X_1, X_0 - X_2, their cross product) (docs/primer.md) and
   converted by the branch-free Shepperd kernel.
 
 A candidate is valid when its quadratic has real roots, all three depths are
@@ -39,7 +39,7 @@ from typing import Any
 import array_api_compat
 import numpy as np
 
-from .. import _kernels as K
+from ..kernels import rotor as K
 from .._backend import as_floats, check_finite, eps, namespace
 from ..errors import ShapeError
 from ..kernels.tuning import POSE_SCALE_BOUNDS

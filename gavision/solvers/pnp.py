@@ -27,7 +27,7 @@ Two stages, both vectorised over any leading batch dimensions:
    t(R) = (sum_i w_i (I - V_i))^-1 sum_i w_i (V_i - I) R X_i R~ with the
    weighted least-squares rotor that maps the X_i onto their projections
    q_i = V_i (R X_i R~ + t) on the lines of sight (Horn / Davenport q-method,
-   REFERENCE section 2, solved by QCP from :mod:`gavision.solvers.rigid`).
+   docs/primer.md, solved by QCP from :mod:`gavision.solvers.rigid`).
    E never increases.
 
 Bearings are unit vectors in the camera frame; points are world coordinates;
@@ -42,7 +42,7 @@ from typing import Any
 
 import array_api_compat
 
-from .. import _kernels as K
+from ..kernels import rotor as K
 from .._backend import eps
 from .p3p import _ns, _p3p_kernel
 from .rigid import rotor_from_covariance, weighted_moments

@@ -15,7 +15,7 @@ Two solvers live here, both branch-free and batched over leading axes:
 
   With M = sum_k b_k (a^k)^T (= B A^-1) the sum is sum_ij M_ij e_i X e_j, so
   the four choices X in {1, e23, e31, e12} give exactly the four candidates of
-  Shepperd's method on M; the largest one is kept (``_kernels.matrix_to_rotor``)
+  Shepperd's method on M; the largest one is kept (``kernels.rotor.matrix_to_rotor``)
   so the error stays near machine precision at every angle, exactly 180 degrees
   included (X = 1 alone gives psi = 4 cos(theta/2) R, which vanishes at pi).
   det M < 0 means a reflection: no rotor exists.
@@ -24,14 +24,14 @@ Two solvers live here, both branch-free and batched over leading axes:
   :mod:`gavision.kernels.moments`, re-exported here as the solver API.
 
 Rotor components are (s, b23, b31, b12); the Hamilton quaternion of the
-rotor is (s, -b23, -b31, -b12) (REFERENCE section 1).
+rotor is (s, -b23, -b31, -b12) (docs/conventions.md).
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from .. import _kernels as K
+from ..kernels import rotor as K
 from .._backend import as_floats, eps
 from ..errors import ShapeError
 from ..kernels.moments import (  # noqa: F401  (re-exported: the least-squares solver API)

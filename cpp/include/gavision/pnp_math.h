@@ -3,7 +3,7 @@
 // 6x6 Cholesky solve on the stack. Kept separate from linalg.h (owned by the rigid
 // kernels) so the two families never conflict.
 //
-// Conventions (REFERENCE.md section 1): rotor components (w, b23, b31, b12); the Hamilton
+// Conventions (docs/conventions.md): rotor components (w, b23, b31, b12); the Hamilton
 // quaternion of the same rotation is (w, -b23, -b31, -b12); x_cam = R X R~ + t.
 #pragma once
 #include <cmath>

@@ -1,6 +1,6 @@
 // Rotors of Cl(3,0): even elements psi = s + b23 e23 + b31 e31 + b12 e12 stored as
 // (s, b23, b31, b12). With v = (b23, b31, b12), psi = s + I v, and the Hamilton quaternion
-// of the same rotation matrix is q = (s, -v) (gavision REFERENCE section 1). A unit rotor R
+// of the same rotation matrix is q = (s, -v) (docs/conventions.md). A unit rotor R
 // rotates a vector by the sandwich a -> R a R~.
 //
 // Every function mirrors the component kernel of the same name in gavision/_kernels.py and
