@@ -11,8 +11,8 @@ import pytest
 
 cv2 = pytest.importorskip("cv2")
 
-import gavision as gv
-from gavision import cv as gcv
+import gavision as gv  # noqa: E402
+from gavision import cv as gcv  # noqa: E402
 
 DATA = Path("/usr/share/doc/opencv-doc/examples/data")
 PAIRS = ("01", "02", "03", "04", "06", "07")
