@@ -212,8 +212,7 @@ class _RigModel:
         self.tj = tj[cam_idx]  # (N, 3)
         self.groups = [(c, np.nonzero(cam_idx == c)[0]) for c in range(rig.num_cameras)]
         self.groups = [(c, g) for c, g in self.groups if g.size]
-        self.pinhole = all(not rig.cameras[c].distorted for c, _ in self.groups) if all(
-            hasattr(rig.cameras[c], "distorted") for c, _ in self.groups) else False
+        self.pinhole = all(not rig.cameras[c].is_distorted for c, _ in self.groups)
         K = np.stack([np.asarray(rig.cameras[c].K, dtype=np.float64) for c in cam_idx]) if len(cam_idx) else np.zeros((0, 3, 3))
         self.f = np.stack([K[:, 0, 0], K[:, 1, 1]], -1)
         self.pp = K[:, :2, 2]
@@ -237,7 +236,7 @@ class _RigModel:
                 Jc = np.einsum("nab,...nbc->...nac", A, Jn)
         else:
             u = np.empty(xc.shape[:-1] + (2,))
-            Jc = np.empty(xc.shape[:-1] + (2, 3)) if jacobian else None
+            Jc = np.empty(xc.shape[:-1] + (2, 3))
             for c, g in self.groups:
                 sub = xc[..., g, :]
                 zsafe = np.where(sub[..., 2:] > 0, sub, np.concatenate([sub[..., :2], np.ones_like(sub[..., 2:])], -1))
