@@ -703,6 +703,8 @@ def test_mixed_input_rule(entry, variant):
     for (n, a), (_, b) in zip(_leaves(res), _leaves(ref)):
         a = _np(a)
         if a.dtype.kind == "f" and "ransac_report" not in n and "noise" not in n:
+            if n.endswith("rotor.components"):  # R and -R are one rotation (a 180 deg turn
+                b = np.where(np.sum(a * b, -1, keepdims=True) < 0, -b, b)  # flips with rounding)
             np.testing.assert_allclose(a, b, rtol=tol, atol=tol, err_msg=n)
 
 

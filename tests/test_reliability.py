@@ -696,9 +696,11 @@ def test_big_batches_add_at_most_twice_the_outputs(batch, use_ransac):
     # bound per call does not depend on the batch size (temporaries are per chunk or O(B)
     # with the outputs' constant), so a fifth of it checks the same rule
     from benchmarks.load_memory import measure
+    from gavision import _native
     from gavision.kernels import dispatch
 
-    if not dispatch.native_enabled():  # the reference path's rounds hold (B, H, N) blocks:
+    # the reference path's rounds hold (B, H, N) blocks (also under GAVISION_NATIVE=off):
+    if not dispatch.native_enabled() or _native.get() is None:
         pytest.skip("bounded on the native path; reference RANSAC: max_round_elements")
     m = measure(batch, use_ransac)
     assert m["all_success"]
