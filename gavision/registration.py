@@ -521,7 +521,8 @@ def _native_estimate(call: tuple, mode: int, cls: type) -> Any:
         iv = iv.view(np.int64)  # nanobind's int64 arrays index to np.longlong scalars
         st = iv[0]  # numpy scalars: indexing is cheaper than np.int64(x) or unpacking
         if bad or st == _NON_FINITE:
-            _native_failed(a, b, w, bad)
+            _native_failed(a, b, w, bad)  # raises for NaN / inf data; else data-dependent:
+            fv = np.where(np.isfinite(fv), fv, np.finfo(np.float64).max)  # finite numbers
         if w is None:
             wout, inl = _constant_view(np, _ONE, a, (), n), _constant_view(np, _TRUE, a, (), n)
         else:
@@ -540,7 +541,9 @@ def _native_estimate(call: tuple, mode: int, cls: type) -> Any:
     tol32 = like is not None and str(like.dtype) == "torch.float32"
     q, t, s, rmse, cond, st, nnz, pos, kw, flags = nat.rigid_estimate(A, Bm, W, mode, tol32)
     if flags & 3:  # 1: bad weights, 2: some problem NON_FINITE
-        _native_failed(A, Bm, W, bool(flags & 1))
+        _native_failed(A, Bm, W, bool(flags & 1))  # raises for NaN / inf data; an overflowing
+        big = np.finfo(rmse.dtype).max  # result (finite data) keeps NON_FINITE, finite numbers
+        rmse, s = (np.where(np.isfinite(x), x, big) for x in (rmse, s))
     wshape = batch + (n,)
     if W is None:
         wout = _constant_view(np, _ONE, a, batch, n)
@@ -876,6 +879,9 @@ def _refine_native(nat: Any, a: Array, b: Array, w0: Array | None, batch: tuple,
     out = native3d.refine(nat, a, b, w0, batch, init, scale, _LOSS_CODES[loss],
                           float(loss_scale), max_iterations, tol)
     comps, t, s, rmse, cond, st, iters, w, inl, ninl = out
+    wn = w.numpy() if hasattr(w, "numpy") else np.asarray(w)
+    if not np.isfinite(wn).all():  # a NaN / inf point poisons its IRLS weight: the
+        native3d.raise_non_finite(a, b)  # reference path's NonFiniteError, naming the array
     return RigidEstimate(
         rotor=_rotor(comps), rmse=rmse, success=st == int(Status.OK), status=st,
         conditioning=cond, weights=w, inliers=inl, num_inliers=ninl, num_iterations=iters,

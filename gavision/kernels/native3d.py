@@ -57,11 +57,12 @@ def _rows(x: Array, batch: tuple, tail: tuple) -> np.ndarray:
 
 
 def raise_non_finite(a: Array, b: Array) -> None:
-    """The reference path's error for non-finite data (or sums that overflow)."""
+    """The reference path's error for non-finite data. Finite data whose result does not
+    fit in floating point (e.g. a similarity scale near the float range) is data-dependent:
+    nothing is raised and the problem keeps its NON_FINITE status, as on the reference path."""
     for name, x in (("src", a), ("dst", b)):
         if not bool(np.all(np.isfinite(_np(x)))):
-            raise NonFiniteError(f"{name}: contains NaN or infinity (or values whose squares overflow)")
-    raise NonFiniteError("src: contains NaN or infinity (or values whose squares overflow)")
+            raise NonFiniteError(f"{name}: contains NaN or infinity")
 
 
 def fit_one(nat: Any, a: np.ndarray, b: np.ndarray, w: np.ndarray | None, mode: int) -> tuple:
