@@ -730,6 +730,6 @@ def test_no_test_imports_a_private_module_of_a_dependency():
 def test_no_test_pins_digests_of_floats():
     import pathlib
 
+    banned = "hash" + "lib"  # spelled apart so that this file does not match itself
     for path in pathlib.Path(__file__).parent.rglob("*.py"):
-        text = path.read_text()
-        assert "hashlib" not in text or path.name == "test_reliability.py", path.name
+        assert banned not in path.read_text(), path.name
