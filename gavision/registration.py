@@ -645,6 +645,10 @@ def _closed_form(
         st = _status(xp, cond, nnz, min_points, _rigid.degenerate_tolerance(a), finite, refl)
     else:
         st = _with_reflection(xp, st, refl)
+    if not bool(xp.all(xp.isfinite(rmse))):  # an overflowing result: NON_FINITE, finite numbers
+        ok = xp.isfinite(rmse)
+        st = xp.where(ok, st, xp.asarray(int(Status.NON_FINITE), dtype=st.dtype))
+        rmse = xp.where(ok, rmse, xp.asarray(xp.finfo(rmse.dtype).max, dtype=rmse.dtype))
     fields = dict(
         rotor=_rotor(comps),
         rmse=rmse,

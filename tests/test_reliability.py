@@ -733,3 +733,36 @@ def test_no_test_pins_digests_of_floats():
     banned = "hash" + "lib"  # spelled apart so that this file does not match itself
     for path in pathlib.Path(__file__).parent.rglob("*.py"):
         assert banned not in path.read_text(), path.name
+
+
+# ------------------------------- native 3D-3D: found by hypothesis 6.100 on the 3.10 leg
+def test_refine_rigid_refuses_nan_and_inf_points():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(5, 3))
+    dst = src + 1.0
+    for bad in (np.nan, np.inf):
+        for which in ("src", "dst"):
+            a, b = src.copy(), dst.copy()
+            (a if which == "src" else b)[0, 0] = bad
+            with pytest.raises(NonFiniteError, match=which):
+                gv.refine_rigid(a, b)
+
+
+def test_overflowing_similarity_is_a_per_problem_status_with_finite_numbers():
+    rng = np.random.default_rng(0)
+    src = rng.normal(size=(3, 3))
+    dst = src @ np.eye(3) + rng.normal(size=3)
+    # scale 1e160: the rmse overflows (the reference path's arithmetic warns on the way;
+    # the native path computes it after the power-of-two rescaling and does not)
+    with np.errstate(over="ignore"):
+        one = gv.estimate_rigid(src * 1e-160, dst, scale=True)
+        batch = gv.estimate_rigid(np.stack([src * 1e-160, src]), np.stack([dst, dst]), scale=True)
+    # a similarity of scale 1e160 is representable: solved (OK) or, where an intermediate
+    # overflows, NON_FINITE per problem (the native path); never an exception, never inf / NaN
+    ok_or_nf = {int(gv.Status.OK), int(gv.Status.NON_FINITE)}
+    assert int(one.status) in ok_or_nf and int(np.asarray(batch.status)[0]) in ok_or_nf
+    assert int(np.asarray(batch.status)[1]) == int(gv.Status.OK)
+    for est in (one, batch):
+        np.testing.assert_array_equal(np.asarray(est.success), np.asarray(est.status) == 0)
+        for f in (est.rmse, est.scale, est.translation, est.rotor.components):
+            assert np.all(np.isfinite(np.asarray(f)))
