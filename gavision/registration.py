@@ -42,7 +42,9 @@ from ._backend import as_float, broadcast_batch, check_finite, eps, is_torch
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
 from .kernels import native3d
 from . import _native
+from .kernels import dispatch as _dispatch
 from .kernels.dispatch import native_enabled, native_for
+from .kernels.rigid import COVARIANCE_DIM, rigid_covariance
 from .losses import check_loss, robust_weights
 from .metrics import noise_ratio, relative_angle
 from .motor_estimation import refine_point_to_plane
@@ -419,7 +421,7 @@ _NON_FINITE = int(Status.NON_FINITE)
 _NP_FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
 # fields every single-problem least-squares estimate shares (immutable numpy scalars)
 _SINGLE_CONSTANTS = {"num_iterations": np.int64(0), "ransac_report": None,
-                     "noise_ratio": np.float64(0.0)}
+                     "noise_ratio": np.float64(0.0), "covariance": None}
 
 
 def _result(cls: type, fields: dict) -> Any:
@@ -503,6 +505,75 @@ def _native_call(src: Any, dst: Any, weights: Any, min_points: int) -> tuple | N
     return nat, a, b, w, batch, like
 
 
+_ND = np.ndarray
+_EMPTY = np.empty
+_NEW = object.__new__
+_KINDS = ("rotation", "rigid", "similarity")  # by native mode
+_OUT_LEN = tuple(10 + COVARIANCE_DIM[k] ** 2 for k in _KINDS)  # out with the covariance
+# numpy scalars of the int fields, shared (immutable): status codes and small counts
+_STATUS = tuple(np.int64(k) for k in range(64))
+_SUCCESS = (np.True_,) + (np.False_,) * 63
+_COUNTS = tuple(np.int64(k) for k in range(1025))
+_UNWEIGHTED: dict = {}  # n -> read-only (weights, inliers) views of one problem
+
+
+def _unweighted(n: int) -> tuple:
+    v = _UNWEIGHTED.get(n)
+    if v is None:
+        if len(_UNWEIGHTED) > 256:
+            _UNWEIGHTED.clear()
+        v = _UNWEIGHTED[n] = (_constant_view(np, _ONE, None, (), n),
+                              _constant_view(np, _TRUE, None, (), n))
+    return v
+
+
+def _single(src: Any, dst: Any, weights: Any, mode: int, cls: type, cov: bool) -> Any:
+    """One numpy (N, 3) problem by one native call (``rigid_estimate1``), or None when the
+    inputs do not have that exact structure (C-contiguous float32 / float64 of one dtype,
+    (N, 3) twice, N large enough, weights (N,)): then the general path converts or raises.
+
+    O(1) in Python: the binding does the structural checks in C++ and writes every float
+    field into one preallocated array, whose views become the rotor, translation and
+    scalars; the int fields are shared numpy scalars; the result is filled through its
+    ``__dict__`` (no generated ``__init__``, no validation of kernel output).
+    """
+    nat = _native.get()
+    if nat is None:
+        return None
+    out = _EMPTY(_OUT_LEN[mode] if cov else 10)
+    r = nat.rigid_estimate1(src, dst, weights, mode, out)
+    if r is None:
+        return None
+    st, nnz, pos, kw, bad = r
+    if bad or st == _NON_FINITE:
+        _native_failed(src, dst, weights, bad)  # raises for NaN / inf data; else data-
+        out[7:] = np.where(np.isfinite(out[7:]), out[7:], np.finfo(np.float64).max)  # dependent
+    if weights is None:
+        wout, inl = _unweighted(src.shape[0])
+    else:
+        wout, inl = (weights if kw == 1.0 else weights / kw), pos
+    obj = _NEW(cls)
+    rot = _NEW(Rotor)
+    rot.__dict__["components"] = out[:4]
+    d = obj.__dict__
+    d["rotor"] = rot
+    d["rmse"] = out[8]
+    d["success"] = _SUCCESS[st]
+    d["status"] = _STATUS[st]
+    d["conditioning"] = out[9]
+    d["weights"] = wout
+    d["inliers"] = inl
+    d["num_inliers"] = _COUNTS[nnz] if nnz < 1025 else np.int64(nnz)
+    d.update(_SINGLE_CONSTANTS)
+    if cov:
+        k = COVARIANCE_DIM[_KINDS[mode]]
+        d["covariance"] = out[10:].reshape(k, k)
+    if cls is RigidEstimate:
+        d["translation"] = out[4:7]
+        d["scale"] = out[7]
+    return obj
+
+
 def _native_failed(a: np.ndarray, b: np.ndarray, w: np.ndarray | None, bad_weights: bool) -> None:
     """Raise the reference path's error for data the kernel reported as invalid."""
     if bad_weights and w is not None:
@@ -510,36 +581,23 @@ def _native_failed(a: np.ndarray, b: np.ndarray, w: np.ndarray | None, bad_weigh
     native3d.raise_non_finite(a, b)
 
 
-def _native_estimate(call: tuple, mode: int, cls: type) -> Any:
+def _native_estimate(call: tuple, mode: int, cls: type, cov: bool = False) -> Any:
     """estimate_rotation / estimate_rigid (least squares) by one native call
     (``rigid::estimate``: the checks, the rescaling, the fit, the reflection check and the
     statuses), the result built from its outputs with no pass over the points."""
     nat, a, b, w, batch, like = call
     n = a.shape[-2]
     if batch == () and like is None:  # one numpy problem: numpy scalars back
-        q, t, fv, iv, pos, kw, bad = nat.rigid_estimate1(a, b, w, mode)
-        iv = iv.view(np.int64)  # nanobind's int64 arrays index to np.longlong scalars
-        st = iv[0]  # numpy scalars: indexing is cheaper than np.int64(x) or unpacking
-        if bad or st == _NON_FINITE:
-            _native_failed(a, b, w, bad)  # raises for NaN / inf data; else data-dependent:
-            fv = np.where(np.isfinite(fv), fv, np.finfo(np.float64).max)  # finite numbers
-        if w is None:
-            wout, inl = _constant_view(np, _ONE, a, (), n), _constant_view(np, _TRUE, a, (), n)
-        else:
-            wout, inl = (w if kw == 1.0 else w / kw), pos
-        obj = object.__new__(cls)
-        d = obj.__dict__
-        d.update(_SINGLE_CONSTANTS)
-        d["rotor"], d["rmse"], d["success"], d["status"] = _rotor(q), fv[1], st == 0, st
-        d["conditioning"], d["weights"], d["inliers"], d["num_inliers"] = fv[2], wout, inl, iv[1]
-        if cls is RigidEstimate:
-            d["translation"], d["scale"] = t, fv[0]
-        return obj
+        one = _single(np.ascontiguousarray(a), np.ascontiguousarray(b),
+                      None if w is None else np.ascontiguousarray(w), mode, cls, cov)
+        if one is not None:
+            return one
     A = a.reshape((_lead(a.shape, 2, batch), n, 3))
     Bm = b.reshape((_lead(b.shape, 2, batch), n, 3))
     W = None if w is None else w.reshape((_lead(w.shape, 1, batch), n))
     tol32 = like is not None and str(like.dtype) == "torch.float32"
-    q, t, s, rmse, cond, st, nnz, pos, kw, flags = nat.rigid_estimate(A, Bm, W, mode, tol32)
+    q, t, s, rmse, cond, st, nnz, pos, kw, flags, cv = nat.rigid_estimate(A, Bm, W, mode, tol32,
+                                                                          covariance=cov)
     if flags & 3:  # 1: bad weights, 2: some problem NON_FINITE
         _native_failed(A, Bm, W, bool(flags & 1))  # raises for NaN / inf data; an overflowing
         big = np.finfo(rmse.dtype).max  # result (finite data) keeps NON_FINITE, finite numbers
@@ -562,6 +620,7 @@ def _native_estimate(call: tuple, mode: int, cls: type) -> Any:
         rotor=q.reshape(batch + (4,)), rmse=rmse.reshape(batch), success=None, status=st,
         conditioning=cond.reshape(batch), weights=wout, inliers=inl, num_inliers=nnz,
         num_iterations=np.zeros(batch, dtype=np.int64), ransac_report=None,
+        covariance=None if cv is None else cv.reshape(batch + cv.shape[1:]),
     )
     if cls is RigidEstimate:
         fields.update(translation=t.reshape(batch + (3,)), scale=s.reshape(batch))
@@ -671,6 +730,7 @@ def estimate_rotation(
     method: str = "lsq",
     ransac: Any = None,
     noise: Any = None,
+    return_covariance: bool = False,
 ) -> RotationEstimate:
     """Rotor R with dst_i ~ R src_i R~ (a rotation about the origin, no translation).
 
@@ -729,23 +789,37 @@ def estimate_rotation(
         >>> bool(est.success), round(float(est.rmse), 12)
         (True, 0.0)
     """
+    if (ransac is None and type(src) is _ND and type(dst) is _ND and method == "lsq"
+            and _dispatch._ENABLED and (weights is None or type(weights) is _ND)
+            and (return_covariance is False or return_covariance is True)):
+        # one numpy problem: O(1) Python around one native call
+        est = _single(src, dst, weights, 0, RotationEstimate, return_covariance)
+        if est is not None:
+            return est if noise is None else _with_noise(est, noise, 3)
     check_choice("method", method, METHODS)
+    check_bool("return_covariance", return_covariance)
+    cov = return_covariance
     ransac = as_ransac_options(ransac)
     if method == "lsq" and implicit.wants_grad(src, dst, weights):  # analytic backward
-        return implicit.rotation_with_grad(estimate_rotation, src, dst, weights, ransac=ransac)
+        est = implicit.rotation_with_grad(estimate_rotation, src, dst, weights, ransac=ransac)
+        return _with_covariance(est, src, dst, "rotation") if cov else est
     if ransac is not None:
-        return _with_noise(robust_estimate_rotation(src, dst, weights, ransac), noise, 3)
+        est = _with_noise(robust_estimate_rotation(src, dst, weights, ransac), noise, 3)
+        return _with_covariance(est, src, dst, "rotation") if cov else est
     if method == "lsq":
         call = _native_call(src, dst, weights, 2)
         if call is not None:
-            return _with_noise(_native_estimate(call, native3d.ROTATION, RotationEstimate), noise, 3)
+            return _with_noise(_native_estimate(call, native3d.ROTATION, RotationEstimate, cov),
+                               noise, 3)
     solver = "auto"
     if method == "reciprocal":
-        return _with_noise(_rotation_reciprocal(src, dst, weights), noise, 3)
+        est = _with_noise(_rotation_reciprocal(src, dst, weights), noise, 3)
+        return _with_covariance(est, src, dst, "rotation") if cov else est
     fields, _, _ = _closed_form(
         src, dst, weights, 2, "estimate_rotation(method='lsq')", False, solver, False
     )
-    return _with_noise(RotationEstimate(**fields), noise, 3)
+    est = _with_noise(RotationEstimate(**fields), noise, 3)
+    return _with_covariance(est, src, dst, "rotation") if cov else est
 
 
 def _with_noise(est: Any, noise: Any, params: int) -> Any:
@@ -757,6 +831,27 @@ def _with_noise(est: Any, noise: Any, params: int) -> Any:
                       tuple(getattr(rm, "shape", ())))
     ratio = noise_ratio(rm, est.num_inliers, sig, 3, params)
     return dataclasses.replace(est, noise_ratio=ratio)
+
+
+def _with_covariance(est: Any, src: Any, dst: Any, kind: str) -> Any:
+    """The estimate with ``covariance`` filled in by the reference formula
+    (:func:`gavision.kernels.rigid.rigid_covariance`) at its rotor, translation, scale and
+    final weights (``est.weights``: the inliers' weights after RANSAC, the IRLS weights
+    after :func:`refine_rigid`); zeros for failed problems."""
+    a, b = as_float(src, "src"), as_float(dst, "dst")
+    like = est.rotor.components
+    xp = fast_namespace(like)
+    if fast_namespace(a, b) is not xp or a.dtype != like.dtype:
+        a, b = (xp.asarray(x, dtype=like.dtype) for x in (a, b))
+    t = getattr(est, "translation", None)
+    sc = getattr(est, "scale", None)
+    w = est.weights
+    batch = tuple(like.shape[:-1])
+    cv = rigid_covariance(est.rotor.components, None if t is None else xp.asarray(t),
+                          None if sc is None else xp.asarray(sc), a, b,
+                          xp.asarray(w, dtype=a.dtype), kind, xp.asarray(est.success))
+    cv = xp.reshape(cv, batch + tuple(cv.shape[-2:]))
+    return dataclasses.replace(est, covariance=cv)
 
 
 def _rotation_reciprocal(src: Any, dst: Any, weights: Any) -> RotationEstimate:
@@ -804,6 +899,7 @@ def estimate_rigid(
     scale: bool = False,
     ransac: Any = None,
     noise: Any = None,
+    return_covariance: bool = False,
 ) -> RigidEstimate:
     """Rigid motion (or similarity) with dst_i ~ s R src_i R~ + t, least squares.
 
@@ -849,28 +945,41 @@ def estimate_rigid(
         >>> np.round(est.translation, 10).tolist(), round(float(est.scale), 10)
         ([1.0, 2.0, 3.0], 2.0)
     """
+    if (ransac is None and type(src) is _ND and type(dst) is _ND and _dispatch._ENABLED
+            and (weights is None or type(weights) is _ND) and (scale is False or scale is True)
+            and (return_covariance is False or return_covariance is True)):
+        # one numpy problem: O(1) Python around one native call (no gradients, no compiling)
+        est = _single(src, dst, weights, 2 if scale else 1, RigidEstimate, return_covariance)
+        if est is not None:
+            return est if noise is None else _with_noise(est, noise, 7 if scale else 6)
     check_bool("scale", scale)
+    check_bool("return_covariance", return_covariance)
+    cov = return_covariance
     params = 7 if scale else 6
     ransac = as_ransac_options(ransac)
     if ransac is None and type(src) is np.ndarray:  # numpy: no gradients, no compilation
         call = _native_call(src, dst, weights, 3)
         if call is not None:
             mode = native3d.SIMILARITY if scale else native3d.RIGID
-            return _with_noise(_native_estimate(call, mode, RigidEstimate), noise, params)
-    if ransac is None and compiled.compiling(src, dst, weights):  # torch.compile: one node
+            return _with_noise(_native_estimate(call, mode, RigidEstimate, cov), noise, params)
+    kind = "similarity" if scale else "rigid"
+    if ransac is None and compiled.compiling(src, dst, weights) and not cov:  # one node
         return compiled.estimate_rigid(src, dst, weights, scale)
     if implicit.wants_grad(src, dst, weights):  # analytic backward
-        return implicit.rigid_with_grad(estimate_rigid, src, dst, weights, scale=scale,
-                                        ransac=ransac)
+        est = implicit.rigid_with_grad(estimate_rigid, src, dst, weights, scale=scale,
+                                       ransac=ransac)
+        return _with_covariance(est, src, dst, kind) if cov else est
     if ransac is not None:
-        return _with_noise(robust_estimate_rigid(src, dst, weights, scale, ransac), noise, params)
+        est = _with_noise(robust_estimate_rigid(src, dst, weights, scale, ransac), noise, params)
+        return _with_covariance(est, src, dst, kind) if cov else est
     call = _native_call(src, dst, weights, 3)
     if call is not None:
         mode = native3d.SIMILARITY if scale else native3d.RIGID
-        return _with_noise(_native_estimate(call, mode, RigidEstimate), noise, params)
+        return _with_noise(_native_estimate(call, mode, RigidEstimate, cov), noise, params)
     solver = "auto"
     fields, t, s = _closed_form(src, dst, weights, 3, "estimate_rigid", scale, solver, True)
-    return _with_noise(RigidEstimate(**fields, translation=t, scale=s), noise, params)
+    est = _with_noise(RigidEstimate(**fields, translation=t, scale=s), noise, params)
+    return _with_covariance(est, src, dst, kind) if cov else est
 
 
 _LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}  # rigid::Loss in cpp/include/gavision/rigid.h

@@ -285,6 +285,15 @@ class RotationEstimate(BatchResult):
             are what the noise explains; much larger when they are not (outliers,
             wrong correspondences, pure noise). 0 when ``noise`` was not given or
             3 n <= p (keyword-only; always finite).
+        covariance: (..., d, d) with ``return_covariance=True``, else ``None``
+            (keyword-only): sigma^2 (J^T W J)^-1 at the estimate over the tangent
+            coordinates (d theta, d t[, d sigma]) of rotor x translation (x log-scale):
+            R <- exp(d theta) R (radians, dst frame; the convention of
+            :func:`gavision.absolute_pose_covariance`), t <- t + d t (units of dst),
+            s <- s exp(d sigma); d = 3 (rotation), 6 (rigid), 7 (similarity, log-scale
+            last); J the Jacobian of s R src_i R~ + t, W the final weights, sigma^2 =
+            sum w r^2 / (3 n - d) with n the points of positive weight. Zeros for failed
+            problems, 3 n <= d or a singular J^T W J.
     """
 
     rotor: Rotor
@@ -298,6 +307,7 @@ class RotationEstimate(BatchResult):
     num_iterations: Array
     ransac_report: RansacReport | None = field(default=None, kw_only=True)
     noise_ratio: Array = field(default=None, kw_only=True)
+    covariance: Array | None = field(default=None, kw_only=True)
 
     def __post_init__(self) -> None:
         if self.noise_ratio is None:

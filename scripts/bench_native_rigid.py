@@ -75,7 +75,7 @@ def main() -> None:
         a = rng.normal(size=(n, 3))
         b = rot.apply(a) + [1, 2, 3] + 0.01 * rng.normal(size=(n, 3))
         tr = timeit(lambda: estimate_rigid(a, b), rep)
-        tk = timeit(lambda: mod.rigid_estimate1(a, b, None, 1), rep)
+        tk = timeit(lambda: mod.rigid_estimate1(a, b, None, 1, np.empty(10)), rep)
         to = timeit(lambda: estimate_rotation(a, b), rep)
         tp = timeit(lambda: pycolmap.estimate_rigid3d(a, b), rep) if pycolmap else float("nan")
         print(f"{n:>8} {us(tr)} {us(tk)} {max(0.0, 1 - tk / tr):7.0%} {us(to)} {us(tp)} {tr / tp:14.2f}x")

@@ -35,7 +35,7 @@ def native_share(ctx: Context, public: dict, suite: str, case: str, src: Any, ds
     pairs = [(np.ascontiguousarray(s), np.ascontiguousarray(d)) for s, d in zip(src, dst)]
     rec = measure(ctx, suite=suite, case=case, library="gavision",
                   method="native call alone (rigid_estimate1)",
-                  build=lambda: Call(lambda: [nat.rigid_estimate1(s, d, None, mode) for s, d in pairs],
+                  build=lambda: Call(lambda: [nat.rigid_estimate1(s, d, None, mode, np.empty(10)) for s, d in pairs],
                                      lambda raw: None),
                   params={"N": N, "B": 1, "noise": NOISE, "problems": P}, problems_per_call=P)
     if rec is not None and rec.get("time_s") is not None:

@@ -83,7 +83,15 @@ constexpr int kBadWeights = 1, kNonFinite = 2, kRescaledWeights = 4;
 // The public estimate (rigid::estimate) of (B, N, 3) problems: every result field.
 template <class T>
 nb::tuple estimate_batch(const View& a, const View& b, const View& w, std::int64_t B, std::int64_t n, int mode,
-                         bool f32, int num_threads) {
+                         bool f32, int num_threads, bool with_cov) {
+  const std::size_t d = mode == 0 ? 3 : (mode == 1 ? 6 : 7);
+  nb::object cov_out = nb::none();
+  double* pcov = nullptr;
+  if (with_cov) {
+    auto x = gv::arr::alloc<double>({std::size_t(B), d, d});
+    pcov = x.data();
+    cov_out = nb::cast(x);
+  }
   auto q = gv::arr::alloc<double>({std::size_t(B), 4});
   auto t = gv::arr::alloc<double>({std::size_t(B), 3});
   auto s = gv::arr::alloc<double>({std::size_t(B)});
@@ -107,7 +115,8 @@ nb::tuple estimate_batch(const View& a, const View& b, const View& w, std::int64
   auto body = [&](std::int64_t lo, std::int64_t hi) {
     for (std::int64_t i = lo; i < hi; ++i) {
       bool* pos = pin && (per_problem || i == 0) ? pin + (per_problem ? i * n : 0) : nullptr;
-      const rg::Estimate e = rg::estimate(row<T>(a, i, 3 * n), row<T>(b, i, 3 * n), row<T>(w, i, n), n, mode, f32, pos);
+      const rg::Estimate e = rg::estimate(row<T>(a, i, 3 * n), row<T>(b, i, 3 * n), row<T>(w, i, n), n, mode, f32, pos,
+                                          pcov ? pcov + std::size_t(i) * d * d : nullptr);
       const rg::Fit& f = e.fit;
       for (int k = 0; k < 4; ++k) pq[4 * i + k] = f.q[k];
       for (int k = 0; k < 3; ++k) pt[3 * i + k] = f.t[k];
@@ -123,39 +132,35 @@ nb::tuple estimate_batch(const View& a, const View& b, const View& w, std::int64
   } else {
     body(0, B);
   }
-  return nb::make_tuple(q, t, s, rmse, cond, st, nnz, inl, kw, flags.load());
+  return nb::make_tuple(q, t, s, rmse, cond, st, nnz, inl, kw, flags.load(), cov_out);
 }
 
+// One problem of rigid::estimate into caller-allocated outputs (no array is created here:
+// exporting a new numpy array costs about as much as the whole N = 10 fit).
+// out (10 + d*d,): q[4], t[3], s, rmse, cond, then the row-major d x d covariance
+// (d = 3 / 6 / 7 for rotation / rigid / similarity) when out is long enough for it.
 template <class T>
-nb::tuple estimate_one(const Any& src, const Any& dst, const std::optional<Any>& weights, std::int64_t n, int mode,
-                       bool f32) {
-  const T* pw = weights.has_value() ? static_cast<const T*>(weights->data()) : nullptr;
+nb::tuple estimate_into(const T* pa, const T* pb, const T* pw, std::int64_t n, int mode, bool f32, double* po,
+                        bool with_cov) {
   nb::object inl = nb::none();
   bool* pin = nullptr;
-  if (pw) {
+  if (pw) {  // allocated here, not by the caller, so Python allocates nothing of size N
     auto x = gv::arr::alloc<bool>({std::size_t(n)});
     pin = x.data();
     inl = nb::cast(x);
   }
   rg::Estimate e;
-  const T* pa = static_cast<const T*>(src.data());
-  const T* pb = static_cast<const T*>(dst.data());
   if (n >= kReleaseGil) {
     nb::gil_scoped_release release;
-    e = rg::estimate(pa, pb, pw, n, mode, f32, pin);
+    e = rg::estimate(pa, pb, pw, n, mode, f32, pin, with_cov ? po + 10 : nullptr);
   } else {
-    e = rg::estimate(pa, pb, pw, n, mode, f32, pin);
+    e = rg::estimate(pa, pb, pw, n, mode, f32, pin, with_cov ? po + 10 : nullptr);
   }
   const rg::Fit& f = e.fit;
-  auto q = gv::arr::alloc<double>({4});
-  auto t = gv::arr::alloc<double>({3});
-  auto fv = gv::arr::alloc<double>({3});
-  auto iv = gv::arr::alloc<std::int64_t>({2});
-  for (int k = 0; k < 4; ++k) q.data()[k] = f.q[k];
-  for (int k = 0; k < 3; ++k) t.data()[k] = f.t[k];
-  fv.data()[0] = f.s, fv.data()[1] = f.rmse, fv.data()[2] = f.cond;
-  iv.data()[0] = f.status, iv.data()[1] = f.nnz;
-  return nb::make_tuple(q, t, fv, iv, inl, e.kw, e.bad_weights);
+  for (int k = 0; k < 4; ++k) po[k] = f.q[k];
+  for (int k = 0; k < 3; ++k) po[4 + k] = f.t[k];
+  po[7] = f.s, po[8] = f.rmse, po[9] = f.cond;
+  return nb::make_tuple(int(f.status), f.nnz, inl, e.kw, e.bad_weights);
 }
 
 void check_mode(int mode) {
@@ -314,7 +319,8 @@ GV_BIND(rigid) {
       "One problem (N, 3): (rotor (4,), t (3,), s, rmse, conditioning, status, nnz) as Python scalars.");
   m.def(
       "rigid_estimate",
-      [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, bool tol32, int num_threads) {
+      [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, bool tol32, int num_threads,
+         bool covariance) {
         check_mode(mode);
         View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
         const std::int64_t n = std::int64_t(src.shape(1));
@@ -322,37 +328,55 @@ GV_BIND(rigid) {
         View w = gv::arr::view_opt(weights, "weights", {n});
         gv::arr::same_dtype({&a, &b, &w});
         const std::int64_t B = gv::arr::batch_of({&a, &b, &w});
-        if (a.dt == DType::F32) return estimate_batch<float>(a, b, w, B, n, mode, tol32, num_threads);
-        return estimate_batch<double>(a, b, w, B, n, mode, tol32, num_threads);
+        if (a.dt == DType::F32) return estimate_batch<float>(a, b, w, B, n, mode, tol32, num_threads, covariance);
+        return estimate_batch<double>(a, b, w, B, n, mode, tol32, num_threads, covariance);
       },
       nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"), nb::arg("tol32") = false,
-      nb::arg("num_threads") = 0,
+      nb::arg("num_threads") = 0, nb::arg("covariance") = false,
       "The public estimate_rotation (mode 0) / estimate_rigid (1, 2 with scale) of (B, N, 3) "
       "problems (leading extent 1 broadcasts), input checks, rescaling and the reflection check "
       "included: (rotor (B,4), t (B,3), s, rmse, conditioning, status int64, nnz int64, w > 0 "
       "(B or 1, N) or None, weight divisor kw (B,), flags: 1 a weight is negative / NaN / inf, "
-      "2 some status is NON_FINITE, 4 some weights were rescaled).");
+      "2 some status is NON_FINITE, 4 some weights were rescaled), covariance (B, d, d) or None "
+      "(d = 3 / 6 / 7, rigid::covariance, with covariance=True).");
   m.def(
       "rigid_estimate1",
-      [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, bool tol32) {
+      [](nb::handle src, nb::handle dst, nb::handle weights, int mode, nb::handle out, bool tol32) -> nb::object {
+        // Structure the fast path cannot take gives None (the caller's general path then
+        // converts or raises its typed error); a call that fits costs no Python-side check.
         check_mode(mode);
-        if (src.ndim() != 2 || src.shape(1) != 3) throw nb::value_error("src: expected shape (N, 3)");
-        const std::int64_t n = std::int64_t(src.shape(0));
-        if (dst.ndim() != 2 || std::int64_t(dst.shape(0)) != n || dst.shape(1) != 3)
-          throw nb::value_error("dst: expected shape (N, 3) like src");
-        const DType dt = gv::arr::dtype_of(src, "src");
-        if (gv::arr::dtype_of(dst, "dst") != dt) throw nb::type_error("inputs must share one dtype");
-        if (weights.has_value()) {
-          if (weights->ndim() != 1 || std::int64_t(weights->shape(0)) != n)
-            throw nb::value_error("weights: expected shape (N,)");
-          if (gv::arr::dtype_of(*weights, "weights") != dt) throw nb::type_error("inputs must share one dtype");
-        }
-        if (dt == DType::F32) return estimate_one<float>(src, dst, weights, n, mode, tol32);
-        return estimate_one<double>(src, dst, weights, n, mode, tol32);
+        using F = nb::ndarray<nb::ro, nb::c_contig, nb::device::cpu>;
+        using O = nb::ndarray<double, nb::c_contig, nb::device::cpu, nb::ndim<1>>;
+        F a, b, w;
+        O o;
+        if (!nb::try_cast(src, a, false) || !nb::try_cast(dst, b, false) || !nb::try_cast(out, o, false))
+          return nb::none();
+        if (a.ndim() != 2 || a.shape(1) != 3 || b.ndim() != 2 || b.shape(0) != a.shape(0) || b.shape(1) != 3)
+          return nb::none();
+        const std::int64_t n = std::int64_t(a.shape(0));
+        if (n < (mode == 0 ? 2 : 3) || o.shape(0) < 10) return nb::none();
+        const bool f64 = a.dtype() == nb::dtype<double>();
+        if (!(f64 || a.dtype() == nb::dtype<float>()) || b.dtype() != a.dtype()) return nb::none();
+        const bool has_w = !weights.is_none();
+        if (has_w && (!nb::try_cast(weights, w, false) || w.ndim() != 1 || std::int64_t(w.shape(0)) != n ||
+                      w.dtype() != a.dtype()))
+          return nb::none();
+        const std::size_t d = mode == 0 ? 3 : (mode == 1 ? 6 : 7);
+        const bool with_cov = o.shape(0) >= 10 + d * d;
+        if (f64)
+          return estimate_into<double>(static_cast<const double*>(a.data()), static_cast<const double*>(b.data()),
+                                       has_w ? static_cast<const double*>(w.data()) : nullptr, n, mode, tol32,
+                                       o.data(), with_cov);
+        return estimate_into<float>(static_cast<const float*>(a.data()), static_cast<const float*>(b.data()),
+                                    has_w ? static_cast<const float*>(w.data()) : nullptr, n, mode, tol32, o.data(),
+                                    with_cov);
       },
-      nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"), nb::arg("tol32") = false,
-      "One problem (N, 3) of rigid_estimate: (rotor (4,), t (3,), [s, rmse, conditioning] float64, "
-      "[status, nnz] int64, w > 0 (N,) or None, kw, bad_weights).");
+      nb::arg("src"), nb::arg("dst"), nb::arg("weights").none(), nb::arg("mode"), nb::arg("out"),
+      nb::arg("tol32") = false,
+      "One C-contiguous (N, 3) problem of rigid_estimate, written into out (float64, >= 10): "
+      "[q (4), t (3), s, rmse, conditioning] (then the d x d covariance when out holds it) and "
+      "returns (status, nnz, w > 0 (N,) or None, kw, bad_weights), "
+      "or None when the arguments do not have that structure (nothing is converted).");
   m.def(
       "rigid_from_frames",
       [](const Any& fa, const Any& fb) {

@@ -163,6 +163,40 @@ inline bool cholesky_solve(const double A[N * N], const double b[N], double x[N]
   return true;
 }
 
+// Inverse of an n x n symmetric positive definite A (row-major) by Cholesky. Returns false
+// (inv untouched) where a pivot is not above rel_tol times its diagonal entry (A singular
+// to that relative precision).
+template <int N>
+inline bool cholesky_inverse(const double A[N * N], double inv[N * N], double rel_tol) {
+  double L[N][N];
+  for (int i = 0; i < N; ++i)
+    for (int j = 0; j <= i; ++j) {
+      double s = A[N * i + j];
+      for (int k = 0; k < j; ++k) s -= L[i][k] * L[j][k];
+      if (i == j) {
+        if (!(s > rel_tol * A[N * i + i]) || !(s > 0.0)) return false;
+        L[i][i] = std::sqrt(s);
+      } else {
+        L[i][j] = s / L[j][j];
+      }
+    }
+  // inv = L^-T L^-1: first M = L^-1 (lower triangular), then M^T M
+  double M[N][N] = {};
+  for (int c = 0; c < N; ++c)
+    for (int i = c; i < N; ++i) {
+      double s = i == c ? 1.0 : 0.0;
+      for (int k = c; k < i; ++k) s -= L[i][k] * M[k][c];
+      M[i][c] = s / L[i][i];
+    }
+  for (int i = 0; i < N; ++i)
+    for (int j = 0; j <= i; ++j) {
+      double s = 0.0;
+      for (int k = i; k < N; ++k) s += M[k][i] * M[k][j];
+      inv[N * i + j] = inv[N * j + i] = s;
+    }
+  return true;
+}
+
 inline bool cholesky6_solve(const double A[36], const double b[6], double x[6]) {
   return cholesky_solve<6>(A, b, x);
 }

@@ -437,8 +437,13 @@ struct Estimate {
 inline double pow2_near(double m) { return std::ldexp(1.0, int(std::nearbyint(std::log2(m)))); }
 
 template <class T, class W>
+inline void covariance(const T* a, const W* w, std::int64_t n, int mode, const Moments& m, const Fit& f,
+                       double sa, double sw, double* cov);
+
+// cov (optional, d x d): covariance() of the fit (one more pass over src).
+template <class T, class W>
 inline Estimate estimate(const T* a, const T* b, const W* w, std::int64_t n, int mode, bool f32,
-                         bool* positive = nullptr) {
+                         bool* positive = nullptr, double* cov = nullptr) {
   Estimate out;
   const bool center = mode != ROTATION;
   Scan sc;
@@ -446,6 +451,8 @@ inline Estimate estimate(const T* a, const T* b, const W* w, std::int64_t n, int
   if (w && (sc.wmin < 0 || !(sc.wprobe == 0.0))) {
     out.bad_weights = true;
     fill_failed(out.fit);
+    if (cov)
+      for (int k = 0, d = mode == ROTATION ? 3 : (mode == RIGID ? 6 : 7); k < d * d; ++k) cov[k] = 0.0;
     return out;
   }
   const double lo = f32 ? 1e-12 : 1e-100, hi = f32 ? 1e12 : 1e100;
@@ -456,11 +463,93 @@ inline Estimate estimate(const T* a, const T* b, const W* w, std::int64_t n, int
   const double sa = 1.0 / k, sw = 1.0 / out.kw;
   if (k != 1.0 || out.kw != 1.0) m = moments(a, b, w, n, center, sa, sw);
   out.fit = solve_moments(m, a, b, w, n, mode, f32, true, sc.nnz, true, sa, sw);
+  if (cov) covariance(a, w, n, mode, m, out.fit, sa, sw, cov);
   if (k != 1.0 && out.fit.status != NON_FINITE) {
     for (double& x : out.fit.t) x *= k;
     out.fit.rmse *= k;
   }
   return out;
+}
+
+// ---------------------------------------------------------------------------------------
+// Covariance of a fit over the tangent coordinates (dtheta, dt[, dsigma]): R <- exp(dtheta) R
+// (dtheta in radians, dst frame, the convention of generalized.absolute_pose_covariance),
+// t <- t + dt (units of dst), s <- s exp(dsigma) (similarity: the log-scale last). With
+// p_i = s R a_i R~ and J_i = d(s R a_i R~ + t)/d(dtheta, dt, dsigma) = [-[p_i]x, I, p_i],
+//
+//     C = sigma^2 (sum_i w_i J_i^T J_i)^-1,   sigma^2 = sum_i w_i r_i^2 / (3 nnz - d),
+//
+// d = 3 (rotation: dtheta only, p_i = R a_i R~), 6 (rigid), 7 (similarity). J^T W J is
+// closed form in W = sum w, g = sum w p = s R (W abar) and P = sum w p p^T
+// = s^2 R (S + W abar abar^T) R^T (S = sum w (a - abar)(a - abar)^T; uncentred for a
+// rotation): blocks tr(P) I - P (theta theta), [g]x (theta t), W I (t t), tr(P)
+// (sigma sigma), g^T (sigma t), 0 (sigma theta). S takes one more pass over src (only when
+// the caller asks for the covariance). Zeros unless the fit's status is OK, 3 nnz > d
+// and J^T W J is positive definite to 1e-12 relative. Inputs: the moments m and fit f of
+// (sa a, sa b) / (sw w) (before the translation is scaled back by k = 1 / sa); the output is
+// in the caller's units.
+template <class T, class W>
+inline void covariance(const T* a, const W* w, std::int64_t n, int mode, const Moments& m, const Fit& f,
+                       double sa, double sw, double* cov) {
+  const int d = mode == ROTATION ? 3 : (mode == RIGID ? 6 : 7);
+  for (int k = 0; k < d * d; ++k) cov[k] = 0.0;
+  const double dof = 3.0 * double(f.nnz) - d;
+  if (f.status != OK || !(dof > 0) || !(m.wsum > 0)) return;
+  const bool center = mode != ROTATION;
+  const double c0[3] = {center ? m.ma[0] : 0.0, center ? m.ma[1] : 0.0, center ? m.ma[2] : 0.0};
+  double S[6] = {0, 0, 0, 0, 0, 0};  // xx, yy, zz, xy, xz, yz
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double wi = w ? double(w[i]) * sw : 1.0;
+    const double x = double(a[3 * i]) * sa - c0[0], y = double(a[3 * i + 1]) * sa - c0[1],
+                 z = double(a[3 * i + 2]) * sa - c0[2];
+    const double wx = wi * x, wy = wi * y;
+    S[0] += wx * x, S[1] += wy * y, S[2] += wi * z * z, S[3] += wx * y, S[4] += wx * z, S[5] += wy * z;
+  }
+  const double Wt = m.wsum;
+  double raw[9] = {S[0], S[3], S[4], S[3], S[1], S[5], S[4], S[5], S[2]};
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) raw[3 * i + j] += Wt * c0[i] * c0[j];
+  double r[9];
+  rotor::to_matrix(f.q, r, true);
+  const double s = f.s;
+  double RS[9], P[9];
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) RS[3 * i + j] = r[3 * i] * raw[j] + r[3 * i + 1] * raw[3 + j] + r[3 * i + 2] * raw[6 + j];
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j)
+      P[3 * i + j] = s * s * (RS[3 * i] * r[3 * j] + RS[3 * i + 1] * r[3 * j + 1] + RS[3 * i + 2] * r[3 * j + 2]);
+  double g[3];
+  for (int i = 0; i < 3; ++i) g[i] = s * Wt * (r[3 * i] * c0[0] + r[3 * i + 1] * c0[1] + r[3 * i + 2] * c0[2]);
+  const double trP = P[0] + P[4] + P[8];
+  double A[49] = {};
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j) A[d * i + j] = (i == j ? trP : 0.0) - P[3 * i + j];
+  if (center) {
+    const double gx[9] = {0, -g[2], g[1], g[2], 0, -g[0], -g[1], g[0], 0};  // [g]x
+    for (int i = 0; i < 3; ++i)
+      for (int j = 0; j < 3; ++j) A[d * i + 3 + j] = gx[3 * i + j], A[d * (3 + j) + i] = gx[3 * i + j];
+    for (int i = 0; i < 3; ++i) A[d * (3 + i) + 3 + i] = Wt;
+  }
+  if (mode == SIMILARITY) {
+    A[48] = trP;
+    for (int i = 0; i < 3; ++i) A[d * 6 + 3 + i] = A[d * (3 + i) + 6] = g[i];
+  }
+  double inv[49];
+  bool ok;
+  if (d == 3)
+    ok = la::cholesky_inverse<3>(A, inv, 1e-12);
+  else if (d == 6)
+    ok = la::cholesky_inverse<6>(A, inv, 1e-12);
+  else
+    ok = la::cholesky_inverse<7>(A, inv, 1e-12);
+  if (!ok) return;
+  const double sigma2 = f.rmse * f.rmse * Wt / dof;
+  const double k = 1.0 / sa;  // translation entries back to the caller's units
+  for (int i = 0; i < d; ++i)
+    for (int j = 0; j < d; ++j) {
+      const double ui = (i >= 3 && i < 6) ? k : 1.0, uj = (j >= 3 && j < 6) ? k : 1.0;
+      cov[d * i + j] = sigma2 * inv[d * i + j] * ui * uj;
+    }
 }
 
 // ---------------------------------------------------------------------------------------
