@@ -759,6 +759,9 @@ def estimate_rotation(
             residual is that noise). Least squares without RANSAC cannot tell noise
             from signal: unrelated point sets still give the best rotor, a finite rmse
             and success=True; ``noise_ratio`` >> 1 (or RANSAC) is how to tell.
+        return_covariance: fill ``covariance`` (..., 3, 3) over d theta (R <- exp(d theta)
+            R, radians): sigma^2 (J^T W J)^-1, sigma^2 = sum w r^2 / (3 n - 3); see
+            :class:`RotationEstimate` (one more pass over src, hence opt-in).
 
     Returns:
         :class:`RotationEstimate`. Failures, per problem, never raise:
@@ -797,8 +800,7 @@ def estimate_rotation(
         if est is not None:
             return est if noise is None else _with_noise(est, noise, 3)
     check_choice("method", method, METHODS)
-    check_bool("return_covariance", return_covariance)
-    cov = return_covariance
+    cov = check_bool("return_covariance", return_covariance)
     ransac = as_ransac_options(ransac)
     if method == "lsq" and implicit.wants_grad(src, dst, weights):  # analytic backward
         est = implicit.rotation_with_grad(estimate_rotation, src, dst, weights, ransac=ransac)
@@ -921,6 +923,11 @@ def estimate_rigid(
         noise: None or the per-coordinate noise sigma of dst: fills ``noise_ratio``
             (see :func:`estimate_rotation`; least squares alone cannot tell noise
             from signal).
+        return_covariance: fill ``covariance`` (..., 6, 6) (similarity: (..., 7, 7),
+            log-scale last) over (d theta, d t[, d sigma]): sigma^2 (J^T W J)^-1 at the
+            estimate, sigma^2 = sum w r^2 / (3 n - d), in closed form from the moments
+            (one more pass over src, hence opt-in); see :class:`RigidEstimate`. With
+            ``ransac=`` it is that of the final inliers' weights.
 
     Returns:
         :class:`RigidEstimate` (translation in dst units, rmse in dst units).
@@ -953,8 +960,7 @@ def estimate_rigid(
         if est is not None:
             return est if noise is None else _with_noise(est, noise, 7 if scale else 6)
     check_bool("scale", scale)
-    check_bool("return_covariance", return_covariance)
-    cov = return_covariance
+    cov = check_bool("return_covariance", return_covariance)
     params = 7 if scale else 6
     ransac = as_ransac_options(ransac)
     if ransac is None and type(src) is np.ndarray:  # numpy: no gradients, no compilation
@@ -992,9 +998,6 @@ def _refine_native(nat: Any, a: Array, b: Array, w0: Array | None, batch: tuple,
     out = native3d.refine(nat, a, b, w0, batch, init, scale, _LOSS_CODES[loss],
                           float(loss_scale), max_iterations, tol)
     comps, t, s, rmse, cond, st, iters, w, inl, ninl = out
-    wn = w.numpy() if hasattr(w, "numpy") else np.asarray(w)
-    if not np.isfinite(wn).all():  # a NaN / inf point poisons its IRLS weight: the
-        native3d.raise_non_finite(a, b)  # reference path's NonFiniteError, naming the array
     return RigidEstimate(
         rotor=_rotor(comps), rmse=rmse, success=st == int(Status.OK), status=st,
         conditioning=cond, weights=w, inliers=inl, num_inliers=ninl, num_iterations=iters,
@@ -1015,6 +1018,7 @@ def refine_rigid(
     tolerance: float | None = None,
     noise: Any = None,
     dst_normals: Array | None = None,
+    return_covariance: bool = False,
 ) -> RigidEstimate:
     """Robust rigid / similarity fit by iteratively reweighted least squares.
 
@@ -1048,6 +1052,8 @@ def refine_rigid(
             :func:`gavision.motor_estimation.refine_point_to_plane` (Gauss-Newton / IRLS
             to convergence; rigid only, ``scale=True`` raises OptionError; ``noise`` is
             not used there).
+        return_covariance: fill ``covariance`` as :func:`estimate_rigid` does, with the
+            final weights (prior x robust) as W (point-to-point only).
 
     Returns:
         :class:`RigidEstimate` with ``weights`` = prior x robust weights at the
@@ -1063,6 +1069,12 @@ def refine_rigid(
         as :func:`estimate_rigid`; OptionError for a bad loss, loss_scale,
         max_iterations or tolerance; DTypeError for an init of the wrong type.
     """
+    if check_bool("return_covariance", return_covariance):
+        if dst_normals is not None:
+            raise OptionError("return_covariance: not available for point-to-plane (dst_normals)")
+        est = refine_rigid(src, dst, init, weights, loss=loss, loss_scale=loss_scale, scale=scale,
+                           max_iterations=max_iterations, tolerance=tolerance, noise=noise)
+        return _with_covariance(est, src, dst, "similarity" if scale is True else "rigid")
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
     check_bool("scale", scale)

@@ -354,7 +354,8 @@ def test_refine_parity(loss, scale, init):
         np.ascontiguousarray(start.rotor.components), np.ascontiguousarray(start.translation),
         np.ascontiguousarray(np.broadcast_to(start.scale, (B,))))
     got = mod.rigid_refine(a, b, w, *args, scale, LOSSES[loss], 0.05, 50, 1e-10)
-    q, t, ss, rmse, cond, status, iters, wout, inl, ninl = got
+    q, t, ss, rmse, cond, status, iters, wout, inl, ninl, nonfinite = got
+    assert nonfinite is False  # finite input: no NaN / inf final weight
     np.testing.assert_array_equal(status, e.status)
     np.testing.assert_array_equal(inl, e.inliers)
     np.testing.assert_array_equal(ninl, e.num_inliers)
@@ -719,3 +720,16 @@ def test_ransac_chunking_invariant(mode):
     for k, x in enumerate(whole):
         np.testing.assert_array_equal(x, np.concatenate([p[k] for p in parts]))
         np.testing.assert_array_equal(x, again[k])
+
+
+def test_refine_reports_non_finite_weights_from_the_kernel():
+    """rigid_refine flags NaN / inf points from its own weight pass (the caller raises
+    without scanning the (B, N) weights in Python)."""
+    rng = np.random.default_rng(9)
+    a = rng.normal(size=(3, 20, 3))
+    b = a + 1.0
+    assert mod.rigid_refine(a, b, None, None, None, None, False, 2, 0.1, 20, 1e-10)[-1] is False
+    a[1, 4, 2] = np.nan
+    assert mod.rigid_refine(a, b, None, None, None, None, False, 2, 0.1, 20, 1e-10)[-1] is True
+    with pytest.raises(NonFiniteError, match="src"):
+        refine_rigid(a, b)

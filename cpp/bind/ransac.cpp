@@ -59,13 +59,14 @@ void bind_ransac_call(nb::module_& m) {
          bool refine, int loss, double loss_scale, int lo_lm_iterations, int refine_iterations,
          double scale_lo, double scale_hi, std::uint64_t problem_offset, std::vector<std::int64_t> batch,
          int num_threads) {
-        require(u.ndim() == 3 && u.shape(2) == 2, "points2d: expected (B, N, 2)");
+        gv::check_shape(u, "points2d", {-1, -1, 2}, "(B, N, 2)");
         const std::size_t B = u.shape(0), N = u.shape(1);
-        require(X.ndim() == 3 && X.shape(0) == B && X.shape(1) == N && X.shape(2) == 3, "points3d: expected (B, N, 3)");
-        if (w) require(w->ndim() == 2 && w->shape(0) == B && w->shape(1) == N, "weights: expected (B, N)");
-        if (quality) require(quality->ndim() == 2 && quality->shape(0) == B && quality->shape(1) == N, "quality: expected (B, N)");
+        const std::int64_t nB = std::int64_t(B), nN = std::int64_t(N);
+        gv::check_shape(X, "points3d", {nB, nN, 3}, "(B, N, 3)");
+        gv::check_shape(w, "weights", {nB, nN}, "(B, N)");
+        gv::check_shape(quality, "quality", {nB, nN}, "(B, N)");
         require(!prosac || quality.has_value(), "sampler: 'prosac' needs quality scores");
-        require(cam.ndim() == 1 && cam.shape(0) == 13, "camera: expected 13 parameters");
+        gv::check_shape(cam, "camera", {13}, "13 parameters");
         require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
         require(N >= 3, "points2d: need N >= 3");
         std::vector<std::size_t> bs;
@@ -172,15 +173,15 @@ GV_BIND(ransac) {
       [](std::uint64_t seed, IArr problems, IArr hypotheses, IArr order, IArr num_valid, int s,
          std::optional<IArr> prosac) {
         require(s >= 0 && s <= 16, "sample_size: expected 0..16");
-        require(problems.ndim() == 1, "problems: expected (A,)");
+        gv::check_shape(problems, "problems", {-1}, "(A,)");
         const std::size_t A = problems.shape(0);
-        require(hypotheses.ndim() == 2 && hypotheses.shape(0) == A, "hypotheses: expected (A, H)");
-        require(order.ndim() == 2 && order.shape(0) == A, "order: expected (A, N)");
-        require(num_valid.ndim() == 1 && num_valid.shape(0) == A, "num_valid: expected (A,)");
+        gv::check_shape(hypotheses, "hypotheses", {std::int64_t(A), -1}, "(A, H)");
+        gv::check_shape(order, "order", {std::int64_t(A), -1}, "(A, N)");
+        gv::check_shape(num_valid, "num_valid", {std::int64_t(A)}, "(A,)");
         const std::size_t H = hypotheses.shape(1), N = order.shape(1);
         std::size_t L = 0;
         if (prosac) {
-          require(prosac->ndim() == 2 && prosac->shape(0) == A, "prosac: expected (A, L)");
+          gv::check_shape(*prosac, "prosac", {std::int64_t(A), -1}, "(A, L)");
           L = prosac->shape(1);
         }
         for (std::size_t a = 0; a < A; ++a)
@@ -215,14 +216,15 @@ GV_BIND(ransac) {
          double significance, std::int64_t hypotheses_per_round, std::int64_t max_round_elements,
          bool refine, int loss, double loss_scale, int lo_lm_iterations, int refine_iterations, bool f32,
          int num_threads, std::uint64_t problem_offset) {
-        require(u.ndim() == 3 && u.shape(2) == 2, "points2d: expected (B, N, 2)");
+        gv::check_shape(u, "points2d", {-1, -1, 2}, "(B, N, 2)");
         const std::size_t B = u.shape(0), N = u.shape(1);
-        if (y) require(y->ndim() == 3 && y->shape(0) == B && y->shape(1) == N && y->shape(2) == 3, "bearings: expected (B, N, 3)");
-        require(X.ndim() == 3 && X.shape(0) == B && X.shape(1) == N && X.shape(2) == 3, "points3d: expected (B, N, 3)");
-        if (w) require(w->ndim() == 2 && w->shape(0) == B && w->shape(1) == N, "weights: expected (B, N)");
-        if (quality) require(quality->ndim() == 2 && quality->shape(0) == B && quality->shape(1) == N, "quality: expected (B, N)");
+        const std::int64_t nB = std::int64_t(B), nN = std::int64_t(N);
+        gv::check_shape(y, "bearings", {nB, nN, 3}, "(B, N, 3)");
+        gv::check_shape(X, "points3d", {nB, nN, 3}, "(B, N, 3)");
+        gv::check_shape(w, "weights", {nB, nN}, "(B, N)");
+        gv::check_shape(quality, "quality", {nB, nN}, "(B, N)");
         require(!prosac || quality.has_value(), "sampler: 'prosac' needs quality scores");
-        require(cam.ndim() == 1 && cam.shape(0) == 13, "camera: expected 13 parameters");
+        gv::check_shape(cam, "camera", {13}, "13 parameters");
         require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
         const gv::pnp::CameraModel c = gv::pnp::CameraModel::from_params(cam.data(), f32);
         gv::pnp::RansacSettings S;

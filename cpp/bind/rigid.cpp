@@ -185,6 +185,7 @@ nb::tuple refine_batch(const View& a, const View& b, const View& w, const View& 
   std::int32_t* pst = st.data();
   std::int64_t *pit = iters.data(), *pni = ninl.data();
   bool* pin = inl.data();
+  std::atomic<bool> nonfinite{false};
   auto body = [&](std::int64_t lo, std::int64_t hi) {
     double* sq = new double[n > 0 ? n : 1];
     for (std::int64_t i = lo; i < hi; ++i) {
@@ -197,6 +198,7 @@ nb::tuple refine_batch(const View& a, const View& b, const View& w, const View& 
       for (int k = 0; k < 3; ++k) pt[3 * i + k] = r.fit.t[k];
       ps[i] = r.fit.s, pr[i] = r.fit.rmse, pc[i] = r.fit.cond, pst[i] = r.fit.status;
       pit[i] = r.iterations, pni[i] = r.num_inliers;
+      if (r.nonfinite_weights) nonfinite.store(true, std::memory_order_relaxed);
     }
     delete[] sq;
   };
@@ -206,7 +208,7 @@ nb::tuple refine_batch(const View& a, const View& b, const View& w, const View& 
   } else {
     body(0, B);
   }
-  return nb::make_tuple(q, t, s, rmse, cond, st, iters, wout, inl, ninl);
+  return nb::make_tuple(q, t, s, rmse, cond, st, iters, wout, inl, ninl, nonfinite.load());
 }
 
 template <class T>
@@ -281,12 +283,9 @@ GV_BIND(rigid) {
       "rigid_fit",
       [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, bool tol32, int num_threads) {
         check_mode(mode);
-        View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
-        const std::int64_t n = std::int64_t(src.shape(1));
-        if (std::int64_t(dst.shape(1)) != n) throw nb::value_error("dst: N differs from src");
-        View w = gv::arr::view_opt(weights, "weights", {n});
-        gv::arr::same_dtype({&a, &b, &w});
-        const std::int64_t B = gv::arr::batch_of({&a, &b, &w});
+        const gv::arr::Pairs p = gv::arr::pairs(src, dst, weights);
+        const View &a = p.a, &b = p.b, &w = p.w;
+        const std::int64_t n = p.n, B = p.B;
         if (a.dt == DType::F32) return fit_batch<float>(a, b, w, B, n, mode, tol32, num_threads);
         return fit_batch<double>(a, b, w, B, n, mode, tol32, num_threads);
       },
@@ -322,12 +321,9 @@ GV_BIND(rigid) {
       [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, bool tol32, int num_threads,
          bool covariance) {
         check_mode(mode);
-        View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
-        const std::int64_t n = std::int64_t(src.shape(1));
-        if (std::int64_t(dst.shape(1)) != n) throw nb::value_error("dst: N differs from src");
-        View w = gv::arr::view_opt(weights, "weights", {n});
-        gv::arr::same_dtype({&a, &b, &w});
-        const std::int64_t B = gv::arr::batch_of({&a, &b, &w});
+        const gv::arr::Pairs p = gv::arr::pairs(src, dst, weights);
+        const View &a = p.a, &b = p.b, &w = p.w;
+        const std::int64_t n = p.n, B = p.B;
         if (a.dt == DType::F32) return estimate_batch<float>(a, b, w, B, n, mode, tol32, num_threads, covariance);
         return estimate_batch<double>(a, b, w, B, n, mode, tol32, num_threads, covariance);
       },
@@ -351,15 +347,13 @@ GV_BIND(rigid) {
         O o;
         if (!nb::try_cast(src, a, false) || !nb::try_cast(dst, b, false) || !nb::try_cast(out, o, false))
           return nb::none();
-        if (a.ndim() != 2 || a.shape(1) != 3 || b.ndim() != 2 || b.shape(0) != a.shape(0) || b.shape(1) != 3)
-          return nb::none();
-        const std::int64_t n = std::int64_t(a.shape(0));
+        const std::int64_t n = a.ndim() == 2 ? std::int64_t(a.shape(0)) : -1;
+        if (!gv::has_shape(a, {n, 3}) || !gv::has_shape(b, {n, 3})) return nb::none();
         if (n < (mode == 0 ? 2 : 3) || o.shape(0) < 10) return nb::none();
         const bool f64 = a.dtype() == nb::dtype<double>();
         if (!(f64 || a.dtype() == nb::dtype<float>()) || b.dtype() != a.dtype()) return nb::none();
         const bool has_w = !weights.is_none();
-        if (has_w && (!nb::try_cast(weights, w, false) || w.ndim() != 1 || std::int64_t(w.shape(0)) != n ||
-                      w.dtype() != a.dtype()))
+        if (has_w && (!nb::try_cast(weights, w, false) || !gv::has_shape(w, {n}) || w.dtype() != a.dtype()))
           return nb::none();
         const std::size_t d = mode == 0 ? 3 : (mode == 1 ? 6 : 7);
         const bool with_cov = o.shape(0) >= 10 + d * d;
@@ -418,11 +412,9 @@ GV_BIND(rigid) {
          std::optional<Any> init_t, std::optional<Any> init_s, bool scale, int loss, double loss_scale,
          int max_iterations, double tolerance, bool tol32, int num_threads) {
         if (loss < 0 || loss > 2) throw nb::value_error("loss: expected 0 (l2), 1 (huber), 2 (cauchy)");
-        View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
-        const std::int64_t n = std::int64_t(src.shape(1));
-        if (std::int64_t(dst.shape(1)) != n) throw nb::value_error("dst: N differs from src");
-        View w = gv::arr::view_opt(weights, "weights", {n});
-        gv::arr::same_dtype({&a, &b, &w});
+        const gv::arr::Pairs p = gv::arr::pairs(src, dst, weights);
+        const View &a = p.a, &b = p.b, &w = p.w;
+        const std::int64_t n = p.n;
         View iq = gv::arr::view_opt(init_rotor, "init_rotor", {4});
         View it = gv::arr::view_opt(init_t, "init_t", {3});
         View is = gv::arr::view_opt(init_s, "init_s", {});
@@ -442,7 +434,8 @@ GV_BIND(rigid) {
       nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("tolerance"), nb::arg("tol32") = false,
       nb::arg("num_threads") = 0,
       "IRLS of refine_rigid on (B, N, 3) problems: (rotor, t, s, rmse, conditioning, status, "
-      "iterations, weights (B,N), inliers (B,N), num_inliers).");
+      "iterations, weights (B,N), inliers (B,N), num_inliers, any final weight NaN / inf (the "
+      "input held NaN / inf: the caller raises)).");
   m.def(
       "rigid_ransac",
       [](const Any& src, const Any& dst, std::optional<Any> weights, int mode, double threshold, double confidence,
@@ -451,12 +444,9 @@ GV_BIND(rigid) {
          std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool tol32, int num_threads,
          std::uint64_t problem_offset) {
         check_mode(mode);
-        View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
-        const std::int64_t n = std::int64_t(src.shape(1));
-        if (std::int64_t(dst.shape(1)) != n) throw nb::value_error("dst: N differs from src");
-        View w = gv::arr::view_opt(weights, "weights", {n});
-        gv::arr::same_dtype({&a, &b, &w});
-        const std::int64_t B = gv::arr::batch_of({&a, &b, &w});
+        const gv::arr::Pairs p = gv::arr::pairs(src, dst, weights);
+        const View &a = p.a, &b = p.b, &w = p.w;
+        const std::int64_t n = p.n, B = p.B;
         if (!(threshold > 0)) throw nb::value_error("threshold: must be positive");
         if (min_iterations < 1 || max_iterations < min_iterations || lo_iterations < 1 ||
             hypotheses_per_round < 1 || max_round_elements < 1)
@@ -483,10 +473,9 @@ GV_BIND(rigid) {
   m.def(
       "rigid_sq_residuals",
       [](const Any& src, const Any& dst, const Any& rotor, const Any& t, std::optional<Any> s, int num_threads) {
-        View a = gv::arr::view(src, "src", {-1, 3}), b = gv::arr::view(dst, "dst", {-1, 3});
-        const std::int64_t n = std::int64_t(src.shape(1));
-        if (std::int64_t(dst.shape(1)) != n) throw nb::value_error("dst: N differs from src");
-        gv::arr::same_dtype({&a, &b});
+        const gv::arr::Pairs p = gv::arr::pairs(src, dst, std::nullopt);
+        const View &a = p.a, &b = p.b;
+        const std::int64_t n = p.n;
         View q = gv::arr::view(rotor, "rotor", {4}), tt = gv::arr::view(t, "t", {3});
         View ss = gv::arr::view_opt(s, "s", {});
         for (const View* v : {&q, &tt, &ss})

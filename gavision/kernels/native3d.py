@@ -120,8 +120,8 @@ def refine(nat: Any, a: Array, b: Array, w: Array | None, batch: tuple, init: tu
         isc = _rows(_f64(init[2]), batch, ())
     out = nat.rigid_refine(A, Bm, W, iq, it, isc, scale, loss, float(loss_scale),
                            int(max_iterations), float(tol), tol32)
-    q, t, s, rmse, cond, st, iters, wout, inl, ninl = out
-    if np.any(st == _NON_FINITE):
+    q, t, s, rmse, cond, st, iters, wout, inl, ninl, nonfinite = out
+    if nonfinite or np.any(st == _NON_FINITE):  # NaN / inf points poison their IRLS weights
         raise_non_finite(A, Bm)
     return (_back(a, q, batch + (4,)), _back(a, t, batch + (3,)), _back(a, s, batch),
             _back(a, rmse, batch), _back(a, cond, batch), _back(a, st.astype(np.int64), batch, False),

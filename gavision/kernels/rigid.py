@@ -68,6 +68,17 @@ def rigid_covariance(comps: Array, t: Array | None, s: Array | None, src: Array,
     False, 3 n <= d, or J^T W J is singular (smallest eigenvalue below 1e-12 times the
     largest). The definition, assembled point by point: the reference of the closed form
     in ``cpp/include/gavision/rigid.h`` (``covariance``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> a = rng.normal(size=(20, 3))
+    >>> b = a + [1.0, 0.0, 0.0] + 0.01 * rng.normal(size=(20, 3))
+    >>> q, t = np.array([1.0, 0.0, 0.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    >>> c = rigid_covariance(q, t, None, a, b, None, "rigid", np.asarray(True))
+    >>> c.shape, bool(np.all(np.linalg.eigvalsh(c) > 0))
+    ((6, 6), True)
     """
     xp = _ns(src, dst)
     d = COVARIANCE_DIM[kind]
@@ -75,8 +86,9 @@ def rigid_covariance(comps: Array, t: Array | None, s: Array | None, src: Array,
     if s is not None and kind == "similarity":
         p = s[..., None, None] * p
     shape = tuple(p.shape[:-1])
-    z = xp.zeros(shape, dtype=p.dtype)
-    one = xp.ones(shape, dtype=p.dtype)
+    dev = array_api_compat.device(p)
+    z = xp.zeros(shape, dtype=p.dtype, device=dev)
+    one = xp.ones(shape, dtype=p.dtype, device=dev)
     # rows of J_i: d pred_k / d(dtheta, dt, dsigma); d(dtheta x p)/d dtheta = -[p]x
     p0, p1, p2 = p[..., 0], p[..., 1], p[..., 2]
     rows = [[z, p2, -p1], [-p2, z, p0], [p1, -p0, z]]
@@ -89,7 +101,7 @@ def rigid_covariance(comps: Array, t: Array | None, s: Array | None, src: Array,
     pred = p if t is None or kind == "rotation" else p + t[..., None, :]
     r = dst - pred
     sq = xp.sum(r * r, axis=-1)
-    wb = xp.ones(shape, dtype=p.dtype) if w is None else xp.broadcast_to(w, shape)
+    wb = one if w is None else xp.broadcast_to(w, shape)
     rss = xp.sum(wb * sq, axis=-1)
     nnz = xp.sum(xp.astype(wb > 0, p.dtype), axis=-1)
     jw = jac * wb[..., None, None]
@@ -97,7 +109,7 @@ def rigid_covariance(comps: Array, t: Array | None, s: Array | None, src: Array,
     dof = 3.0 * nnz - d
     ev = xp.linalg.eigvalsh(a)
     good = ok & (dof > 0) & (ev[..., 0] > _SINGULAR * ev[..., -1])
-    eye_d = xp.eye(d, dtype=p.dtype)
+    eye_d = xp.eye(d, dtype=p.dtype, device=dev)
     safe = xp.where(good[..., None, None], a, eye_d)
     sigma2 = rss / xp.where(dof > 0, dof, xp.ones_like(dof))
     cov = xp.linalg.inv(safe) * sigma2[..., None, None]

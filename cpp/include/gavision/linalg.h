@@ -133,22 +133,30 @@ inline void eigh4(const double A[16], double vals[4], double vecs[4][4]) {
 }
 
 // ---------------------------------------------------------------------------------------
-// n x n (n <= 6) symmetric positive definite solve by Cholesky, A row-major (only the lower
+// n x n (small n) symmetric positive definite solve by Cholesky, A row-major (only the lower
 // triangle is read). Returns false if A is not (numerically) positive definite.
+// Lower Cholesky factor L of A; false where a pivot is not above rel_tol times its diagonal
+// entry of A (rel_tol = 0: not positive).
 template <int N>
-inline bool cholesky_solve(const double A[N * N], const double b[N], double x[N]) {
-  double L[N][N];
+inline bool cholesky_factor(const double A[N * N], double L[N][N], double rel_tol = 0.0) {
   for (int i = 0; i < N; ++i)
     for (int j = 0; j <= i; ++j) {
       double s = A[N * i + j];
       for (int k = 0; k < j; ++k) s -= L[i][k] * L[j][k];
       if (i == j) {
-        if (!(s > 0.0)) return false;
+        if (!(s > 0.0) || !(s > rel_tol * A[N * i + i])) return false;
         L[i][i] = std::sqrt(s);
       } else {
         L[i][j] = s / L[j][j];
       }
     }
+  return true;
+}
+
+template <int N>
+inline bool cholesky_solve(const double A[N * N], const double b[N], double x[N]) {
+  double L[N][N];
+  if (!cholesky_factor<N>(A, L)) return false;
   double y[N];
   for (int i = 0; i < N; ++i) {
     double s = b[i];
@@ -169,17 +177,7 @@ inline bool cholesky_solve(const double A[N * N], const double b[N], double x[N]
 template <int N>
 inline bool cholesky_inverse(const double A[N * N], double inv[N * N], double rel_tol) {
   double L[N][N];
-  for (int i = 0; i < N; ++i)
-    for (int j = 0; j <= i; ++j) {
-      double s = A[N * i + j];
-      for (int k = 0; k < j; ++k) s -= L[i][k] * L[j][k];
-      if (i == j) {
-        if (!(s > rel_tol * A[N * i + i]) || !(s > 0.0)) return false;
-        L[i][i] = std::sqrt(s);
-      } else {
-        L[i][j] = s / L[j][j];
-      }
-    }
+  if (!cholesky_factor<N>(A, L, rel_tol)) return false;
   // inv = L^-T L^-1: first M = L^-1 (lower triangular), then M^T M
   double M[N][N] = {};
   for (int c = 0; c < N; ++c)

@@ -656,6 +656,7 @@ struct Refined {
   Fit fit;  // q, t, s, rmse, cond, status (nnz: weights > 0 at the end)
   std::int64_t iterations;
   std::int64_t num_inliers;
+  bool nonfinite_weights = false;  // a final weight is NaN / inf (NaN / inf points)
 };
 
 // IRLS of gavision.registration.refine_rigid on one problem. w0: prior weights or null;
@@ -701,11 +702,12 @@ inline Refined refine(const T* a, const T* b, const W* w0, std::int64_t n, bool 
   }
   sq_residuals(a, b, n, q, t, s, sq);
   const double lim = (3.0 * c) * (3.0 * c);
-  double wsum = 0.0, wsq = 0.0;
+  double wsum = 0.0, wsq = 0.0, probe = 0.0;
   std::int64_t nnz = 0, ninl = 0;
   for (std::int64_t i = 0; i < n; ++i) {
     const double p = w0 ? double(w0[i]) : 1.0;
     wk[i] = p * robust_weight(sq[i], loss, c);
+    probe += wk[i] * 0.0;  // NaN once any weight is NaN / inf
     wsum += wk[i];
     wsq += wk[i] * sq[i];
     nnz += wk[i] > 0;
@@ -730,6 +732,7 @@ inline Refined refine(const T* a, const T* b, const W* w0, std::int64_t n, bool 
     f.status = active ? NO_CONVERGENCE : OK;
   out.iterations = iters;
   out.num_inliers = ninl;
+  out.nonfinite_weights = !(probe == 0.0);
   return out;
 }
 

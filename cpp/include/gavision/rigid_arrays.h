@@ -98,11 +98,7 @@ inline std::vector<std::size_t> out_shape(std::initializer_list<const View*> vs,
 
 template <class T>
 inline Out<T> alloc_shape(const std::vector<std::size_t>& shape) {
-  std::size_t n = 1;
-  for (auto s : shape) n *= s;
-  T* data = new T[n > 0 ? n : 1];
-  nb::capsule owner(data, [](void* p) noexcept { delete[] static_cast<T*>(p); });
-  return Out<T>(data, shape.size(), shape.data(), owner);
+  return alloc_array<T>(shape.size(), shape.data());
 }
 
 inline View view_opt(const std::optional<Any>& x, const char* name, std::initializer_list<std::int64_t> tail) {
@@ -132,11 +128,26 @@ inline void same_dtype(std::initializer_list<const View*> vs) {
   }
 }
 
+// Correspondences (B|1, N, 3) twice and optional weights (B|1, N) of one dtype: the
+// checks every batched 3D-3D binding starts with.
+struct Pairs {
+  View a, b, w;
+  std::int64_t n = 0, B = 0;
+};
+inline Pairs pairs(const Any& src, const Any& dst, const std::optional<Any>& weights) {
+  Pairs p;
+  p.a = view(src, "src", {-1, 3}), p.b = view(dst, "dst", {-1, 3});
+  p.n = std::int64_t(src.shape(1));
+  if (std::int64_t(dst.shape(1)) != p.n) throw nb::value_error("dst: N differs from src");
+  p.w = view_opt(weights, "weights", {p.n});
+  same_dtype({&p.a, &p.b, &p.w});
+  p.B = batch_of({&p.a, &p.b, &p.w});
+  return p;
+}
+
 template <class T>
 inline Out<T> alloc(std::initializer_list<std::size_t> shape) {
-  std::size_t n = 1;
-  for (auto s : shape) n *= s;
-  return make_array<T>(new T[n > 0 ? n : 1], shape);
+  return alloc_array<T>(shape.size(), shape.begin());
 }
 
 // Threads only pay above ~2^16 points per thread on this kind of machine.
