@@ -41,11 +41,15 @@ Options (pycolmap objects or dicts with their keys; unknown keys raise ``OptionE
   ``min_iterations`` / ``max_iterations``, ``random_seed`` -> ``seed`` (-1: 0).
   ``dyn_num_trials_multiplier`` is 3 in gavision's exact stopping rule (as COLMAP's
   default); ``min_inlier_ratio`` and ``num_threads`` have no gavision counterpart and are
-  ignored. ``estimate_focal_length=True`` is refused.
+  ignored. ``estimate_focal_length=True`` (absolute pose, undistorted cameras) runs
+  :func:`gavision.estimate_absolute_pose_focal` at the camera's principal point, writes the
+  focal into a ``pycolmap.Camera`` passed in (as pycolmap does) and adds ``"focal_length"``
+  to the returned dict.
 * ``AbsolutePoseRefinementOptions``: ``max_num_iterations`` -> LM iterations,
   ``loss_function_scale`` -> Cauchy scale (COLMAP's loss), ``gradient_tolerance`` ignored
-  (gavision's LM has its own convergence test); ``refine_focal_length`` /
-  ``refine_extra_params`` / ``use_position_prior`` = True are refused.
+  (gavision's LM has its own convergence test); ``refine_focal_length`` = True only with
+  ``estimate_focal_length`` (LM over pose and focal); ``refine_extra_params`` /
+  ``use_position_prior`` = True are refused.
 """
 
 from __future__ import annotations
@@ -272,7 +276,14 @@ def _ransac_options(options: Any, name: str, default_error: float) -> Any:
     )
 
 
-def _estimation_options(options: Any) -> Any:
+def _focal_flag(options: Any, key: str) -> bool:
+    """The boolean ``key`` of a pycolmap options object or dict (False when absent)."""
+    if options is not None and hasattr(options, "todict"):
+        options = options.todict()
+    return bool(options.get(key, False)) if isinstance(options, Mapping) else False
+
+
+def _estimation_options(options: Any, allow_focal: bool = False) -> Any:
     if options is not None and hasattr(options, "todict"):
         options = options.todict()
     d = {"estimate_focal_length": False, "ransac": None}
@@ -284,15 +295,15 @@ def _estimation_options(options: Any) -> Any:
         if unknown:
             raise OptionError(f"estimation_options: unknown key(s) {unknown}; known: {sorted(d)}")
         d.update(options)
-    if d["estimate_focal_length"]:
-        raise OptionError("estimation_options.estimate_focal_length: not supported by gavision")
+    if d["estimate_focal_length"] and not allow_focal:
+        raise OptionError("estimation_options.estimate_focal_length: not supported by gavision here")
     return _ransac_options(d["ransac"], "estimation_options.ransac", 12.0)
 
 
-def _refinement_options(options: Any) -> tuple[int, float]:
+def _refinement_options(options: Any, allow_focal: bool = False) -> tuple[int, float]:
     d = _as_dict(options, _REFINE_KEYS, "refinement_options")
     for key in ("refine_focal_length", "refine_extra_params", "use_position_prior"):
-        if d[key]:
+        if d[key] and not (allow_focal and key == "refine_focal_length"):
             raise OptionError(f"refinement_options.{key}: not supported by gavision")
     return int(d["max_num_iterations"]), float(d["loss_function_scale"])
 
@@ -314,10 +325,16 @@ def _pnp_inputs(points2D: Any, points3D: Any) -> tuple[np.ndarray, np.ndarray, n
 
 
 def _robust_pose(points2D: Any, points3D: Any, camera: Any, estimation_options: Any,
-                 refinement: tuple[int, float] | None) -> dict | None:
+                 refinement: tuple[int, float] | None, refine_focal: bool = False) -> dict | None:
     u, X, keep = _pnp_inputs(points2D, points3D)
-    opts = _estimation_options(estimation_options)
+    focal = _focal_flag(estimation_options, "estimate_focal_length")
+    opts = _estimation_options(estimation_options, allow_focal=True)
     cam = as_camera(camera)
+    if refine_focal and not focal:
+        raise OptionError("refinement_options.refine_focal_length: supported together with "
+                          "estimation_options.estimate_focal_length only")
+    if focal:
+        return _robust_focal_pose(u, X, keep, camera, cam, opts, refinement, refine_focal)
     if keep.sum() < 4:
         return None
     est = gv.estimate_absolute_pose(u[keep], X[keep], cam, ransac=opts)
@@ -336,6 +353,44 @@ def _robust_pose(points2D: Any, points3D: Any, camera: Any, estimation_options: 
     mask[keep] = inl
     return {"cam_from_world": _rigid(est.rotor, est.translation),
             "num_inliers": int(mask.sum()), "inlier_mask": mask}
+
+
+def _robust_focal_pose(u: np.ndarray, X: np.ndarray, keep: np.ndarray, camera: Any, cam: Any, opts: Any,
+                       refinement: tuple[int, float] | None, refine_focal: bool) -> dict | None:
+    """``estimate_focal_length=True``: :func:`gavision.estimate_absolute_pose_focal` (square
+    pixels at the camera's principal point), then COLMAP's Cauchy refinement of the pose
+    and, with ``refine_focal_length``, of the focal. The focal is written into a
+    ``pycolmap.Camera`` passed in (as pycolmap does) and returned as ``"focal_length"``."""
+    if cam.is_distorted:
+        raise OptionError("estimation_options.estimate_focal_length: needs an undistorted camera")
+    if keep.sum() < 6:
+        return None
+    its, scale = refinement if refinement is not None else (100, 1.0)
+    est = gv.estimate_absolute_pose_focal(u[keep], X[keep], [cam.cx, cam.cy], ransac=opts,
+                                          refine=refinement is not None and refine_focal,
+                                          loss="cauchy", loss_scale=scale, max_iterations=its)
+    if not bool(est.success):
+        return None
+    f = float(est.focal)
+    inl = np.asarray(est.inliers, dtype=bool)
+    if refinement is not None and not refine_focal:
+        # the pose refined at the estimated focal
+        fixed = gv.Camera(fx=f, fy=f, cx=cam.cx, cy=cam.cy)
+        fin = gv.refine_absolute_pose(u[keep], X[keep], fixed, est, weights=inl.astype(np.float64),
+                                      loss="cauchy", loss_scale=scale, max_iterations=its)
+        if not bool(fin.success):
+            return None
+        est = fin
+    if hasattr(camera, "focal_length") and hasattr(camera, "focal_length_idxs"):
+        try:
+            camera.focal_length = f
+        except (AttributeError, TypeError, ValueError):
+            camera.focal_length_x = f
+            camera.focal_length_y = f
+    mask = np.zeros(len(u), dtype=bool)
+    mask[keep] = inl
+    return {"cam_from_world": _rigid(est.rotor, est.translation),
+            "num_inliers": int(mask.sum()), "inlier_mask": mask, "focal_length": f}
 
 
 def estimate_and_refine_absolute_pose(
@@ -367,11 +422,15 @@ def estimate_and_refine_absolute_pose(
         ``"covariance"``) or ``None`` where gavision reports failure.
     """
     out = _robust_pose(points2D, points3D, camera, estimation_options,
-                       _refinement_options(refinement_options))
+                       _refinement_options(refinement_options, allow_focal=True),
+                       _focal_flag(refinement_options, "refine_focal_length"))
     if return_covariance and out is not None:
         u, X, keep = _pnp_inputs(points2D, points3D)
+        cam = as_camera(camera)
+        if "focal_length" in out:
+            cam = gv.Camera(fx=out["focal_length"], fy=out["focal_length"], cx=cam.cx, cy=cam.cy)
         C = gv.absolute_pose_covariance(np.where(keep[:, None], u, 0.0), np.where(keep[:, None], X, 1.0),
-                                        as_camera(camera), gv.Pose(*_pose_in(out["cam_from_world"])),
+                                        cam, gv.Pose(*_pose_in(out["cam_from_world"])),
                                         weights=out["inlier_mask"].astype(np.float64))
         out["covariance"] = _colmap_covariance(C)
     return out

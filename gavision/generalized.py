@@ -43,17 +43,19 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 
-from .camera import Camera, as_camera
+from .camera import Camera, as_camera, param_block
 from .errors import DTypeError, OptionError, ShapeError
+from .kernels.dispatch import native_for
 from .kernels.rotor import matrix_to_rotor, rotor_to_matrix
 from .kernels.rotvec import rotvec_to_matrix
 from .losses import check_loss, robust_weights
 from .pose import Pose
-from .results import FocalPoseEstimate, GeneralizedAbsolutePoseEstimate
+from .results import FocalPoseEstimate, GeneralizedAbsolutePoseEstimate, RansacReport
 from .robust.core import ransac as _ransac
 from .robust.options import RansacOptions, as_ransac_options
 from .rotor import Rotor
@@ -132,6 +134,17 @@ class Rig:
         return (np.asarray(rotor_to_matrix(np.asarray(self.cam_from_rig.rotor.components))),
                 np.asarray(self.cam_from_rig.translation, dtype=np.float64))
 
+    @cached_property
+    def _native_blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(params (C, 13), cam_from_rig rotors (C, 4), translations (C, 3)) for the native
+        kernels, built once per rig; None when a camera model has no native block."""
+        blocks = [param_block(c) for c in self.cameras]
+        if any(b is None for b in blocks):
+            return None
+        return (np.ascontiguousarray(np.stack(blocks), dtype=np.float64),
+                np.ascontiguousarray(np.asarray(self.cam_from_rig.rotor.components, dtype=np.float64)),
+                np.ascontiguousarray(np.asarray(self.cam_from_rig.translation, dtype=np.float64)))
+
 
 def as_rig(rig: Any) -> Rig:
     """A :class:`Rig` from a Rig or a sequence of ``(camera, cam_from_rig)`` pairs."""
@@ -161,17 +174,19 @@ def _as_pose(x: Any, name: str) -> Pose:
 
 
 # ------------------------------------------------------------------------------ helpers
-def _np_float(x: Any, name: str, tail: tuple[int, ...]) -> np.ndarray:
+def _np_float(x: Any, name: str, tail: tuple[int, ...], check: bool = True) -> np.ndarray:
+    """float64 C-contiguous (N, *tail) array; ``check`` False leaves the finiteness test
+    to the native call (which reports it by a flag: no numpy pass over the points)."""
     if hasattr(x, "detach") and hasattr(x, "cpu"):
         x = x.detach().cpu().numpy()
     a = np.asarray(x)
     if a.dtype.kind not in "fiu" or a.dtype == np.float16:
         raise DTypeError(f"{name}: expected a float32/float64 (or integer) array, got dtype {a.dtype}")
-    a = a.astype(np.float64)
     if a.ndim != len(tail) + 1 or tuple(a.shape[1:]) != tail:
         want = "(N, " + ", ".join(map(str, tail)) + ")"
         raise ShapeError(f"{name}: expected shape {want}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if check and not np.all(np.isfinite(a)):
         raise ShapeError(f"{name}: contains NaN or infinity")
     return a
 
@@ -436,8 +451,14 @@ def estimate_generalized_absolute_pose(
         (True, True)
     """
     r = as_rig(rig)
-    u = _np_float(points2d, "points2d", (2,))
-    X = _np_float(points3d, "points3d", (3,))
+    opts = _options(ransac)
+    loss = loss if loss is not None else "l2"
+    scale = check_loss(loss, loss_scale)
+    iters = check_int("max_iterations", max_iterations, lo=0)
+    blocks = r._native_blocks
+    nat = native_for(np.zeros(1)) if blocks is not None and (opts is None or opts.sampler == "uniform") else None
+    u = _np_float(points2d, "points2d", (2,), check=nat is None)
+    X = _np_float(points3d, "points3d", (3,), check=nat is None)
     ci = np.asarray(camera_index.detach().cpu().numpy() if hasattr(camera_index, "detach") else camera_index)
     if ci.dtype.kind not in "iu":
         raise DTypeError(f"camera_index: expected integers, got dtype {ci.dtype}")
@@ -445,12 +466,11 @@ def estimate_generalized_absolute_pose(
         raise ShapeError(f"camera_index: expected shape ({u.shape[0]},) (one per point), got {ci.shape}")
     if X.shape[0] != u.shape[0]:
         raise ShapeError(f"points3d: numbers of points differ ({X.shape[0]} vs {u.shape[0]} in points2d)")
+    if nat is not None:
+        return _rig_native(nat, blocks, u, np.ascontiguousarray(ci, dtype=np.int64), X, r, opts, refine, loss,
+                           scale, iters)
     if ci.size and (ci.min() < 0 or ci.max() >= r.num_cameras):
         raise ShapeError(f"camera_index: values must lie in [0, {r.num_cameras}), got [{ci.min()}, {ci.max()}]")
-    opts = _options(ransac)
-    loss = loss if loss is not None else "l2"
-    scale = check_loss(loss, loss_scale)
-    iters = check_int("max_iterations", max_iterations, lo=0)
     n = u.shape[0]
     m = _RigModel(r, ci.astype(np.int64))
     o, d = m.bearings(u)
@@ -462,7 +482,7 @@ def estimate_generalized_absolute_pose(
     if opts is not None:
         tau = opts.threshold if opts.threshold is not None else _DEFAULT_THRESHOLD
         res = _ransac(est, (X[None],), opts.replace(threshold=tau))
-        report = res.report
+        report = _scalar_report(res.report)
         inl = np.asarray(res.inliers)[0]
         R0, t0 = (np.asarray(res.model[0])[0], np.asarray(res.model[1])[0]) if res.model is not None else (np.eye(3), np.zeros(3))
         ok = bool(np.asarray(res.success).reshape(-1)[0])
@@ -486,6 +506,44 @@ def estimate_generalized_absolute_pose(
             else:
                 R0, t0 = Rf, tf
     return _rig_result(m, est, X, u, R0, t0, w, status, report)
+
+
+_LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}  # cpp/include/gavision/pnp_lm.h Loss
+
+
+def _rig_native(nat: Any, blocks: tuple, u: np.ndarray, ci: np.ndarray, X: np.ndarray, rig: Rig,
+                opts: RansacOptions | None, refine: bool, loss: str, scale: float,
+                iters: int) -> GeneralizedAbsolutePoseEstimate:
+    """The whole call for one problem in C++ (cpp/include/gavision/generalized_ransac.h)."""
+    params, rot, trans = blocks
+    o = opts if opts is not None else RansacOptions()
+    tau = o.threshold if o.threshold is not None else _DEFAULT_THRESHOLD
+    (flags, comps, t, rmse, status, its, w, inl, k, cov, score, chance, n_lo, refined) = nat.rig_estimate(
+        u, ci, X, params, rot, trans, opts is not None, float(tau), float(o.confidence), int(o.min_iterations),
+        int(o.max_iterations), int(o.seed), int(o.problem_offset), o.score == "msac", bool(o.local_optimization),
+        int(o.local_optimization_iterations), -1 if o.min_inliers is None else int(o.min_inliers),
+        float(o.significance), int(o.hypotheses_per_round), int(o.max_round_elements), bool(refine),
+        _LOSS_CODES[loss], float(scale), int(iters))
+    if flags:
+        if flags & 1:
+            raise ShapeError("points2d: contains NaN or infinity")
+        if flags & 2:
+            raise ShapeError("points3d: contains NaN or infinity")
+        raise ShapeError(f"camera_index: values must lie in [0, {rig.num_cameras}), got [{ci.min()}, {ci.max()}]")
+    report = None
+    if opts is not None:
+        report = RansacReport(np.asarray(score), np.asarray(chance), np.asarray(n_lo, dtype=np.int64),
+                              np.asarray(its, dtype=np.int64), refined=np.asarray(bool(refined)))
+    return GeneralizedAbsolutePoseEstimate(
+        Rotor._unit(comps), t, np.asarray(rmse), np.asarray(status == 0), np.asarray(status),
+        np.asarray(its if opts is not None else 0), w, inl, np.asarray(k), ransac_report=report, covariance=cov)
+
+
+def _scalar_report(rep: RansacReport) -> RansacReport:
+    """The core's report of one problem (fields of shape (1,)) with scalar fields."""
+    return RansacReport(*(np.asarray(getattr(rep, k)).reshape(()) for k in
+                          ("score", "chance_rate", "num_local_optimization_steps", "num_iterations")),
+                        refined=None if rep.refined is None else np.asarray(rep.refined).reshape(()))
 
 
 def _collinear(X: np.ndarray) -> bool:
@@ -546,6 +604,7 @@ def _rig_result(m, est, X, u, R, t, w, status, report) -> GeneralizedAbsolutePos
     ok = status == Status.OK and np.all(np.isfinite(R)) and np.all(np.isfinite(t))
     if not ok:
         R, t = np.eye(3), np.zeros(3)
+        cov = np.zeros((6, 6))
         if status == Status.OK:
             status = Status.NON_FINITE
     comps = np.asarray(matrix_to_rotor(R))
@@ -621,7 +680,7 @@ def estimate_absolute_pose_focal(
     if opts is not None:
         tau = opts.threshold if opts.threshold is not None else _DEFAULT_THRESHOLD
         res = _ransac(est, (X[None],), opts.replace(threshold=tau))
-        report = res.report
+        report = _scalar_report(res.report)
         inl = np.asarray(res.inliers)[0]
         mdl = tuple(np.asarray(a)[0] for a in res.model)
         if not bool(np.asarray(res.success).reshape(-1)[0]):

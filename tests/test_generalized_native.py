@@ -1,0 +1,172 @@
+"""Native rig kernels (cpp/include/gavision/gp3p.h, generalized_ransac.h) against the numpy
+reference of gavision.generalized / gavision.solvers.gp3p (run with native kernels off):
+same statuses, same inlier sets on well-separated data, poses to tolerance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import gavision as gv
+from gavision import _native
+from gavision.errors import ShapeError
+from gavision.kernels.dispatch import set_native_enabled
+from gavision.kernels.rotvec import rotvec_to_matrix
+from gavision.solvers.gp3p import gp3p
+from gavision.status import Status
+
+from test_generalized import _rig, _scene
+
+nat = _native.get()
+pytestmark = pytest.mark.skipif(nat is None or not hasattr(nat, "rig_estimate"),
+                                reason="native module without the rig kernels")
+
+
+def _reference(fn):
+    set_native_enabled(False)
+    try:
+        return fn()
+    finally:
+        set_native_enabled(True)
+
+
+def _rotor_close(a, b, tol):
+    a, b = np.asarray(a), np.asarray(b)
+    return min(np.abs(a - b).max(), np.abs(a + b).max()) < tol
+
+
+# ------------------------------------------------------------------------------ gP3P
+@pytest.mark.parametrize("central", [False, True])
+def test_native_gp3p_matches_reference_candidates(central):
+    rng = np.random.default_rng(11 + central)
+    B = 500
+    R = rotvec_to_matrix(rng.normal(0, 1.5, (B, 3)))
+    t = rng.normal(size=(B, 3))
+    X = rng.uniform(-2, 2, (B, 3, 3)) + [0, 0, 8]
+    o = np.broadcast_to(rng.normal(size=(B, 1, 3)), (B, 3, 3)).copy() if central else rng.normal(0, 0.5, (B, 3, 3))
+    d = np.einsum("bij,bkj->bki", R, X) + t[:, None] - o
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    rn, tn, vn = nat.gp3p_solve(np.ascontiguousarray(o), np.ascontiguousarray(d), np.ascontiguousarray(X))
+    rr, tr, vr = gp3p(o, d, X)
+    # the ground truth is among the native candidates
+    Rm = np.asarray(gv.Rotor(rn).as_matrix())
+    err = np.abs(Rm - R[:, None]).max((-1, -2)) + np.abs(tn - t[:, None]).max(-1)
+    assert np.mean(np.where(vn, err, np.inf).min(-1) < 1e-8) >= 0.995
+    # every reference candidate has a native twin (rare near-double roots aside)
+    matched = total = 0
+    for b in range(B):
+        for s in np.nonzero(vr[b])[0]:
+            total += 1
+            dq = np.minimum(np.abs(rn[b] - rr[b, s]).max(-1), np.abs(rn[b] + rr[b, s]).max(-1))
+            dt = np.abs(tn[b] - tr[b, s]).max(-1)
+            matched += bool(np.any(vn[b] & (dq < 1e-7) & (dt < 1e-6 * (1 + np.abs(tr[b, s]).max()))))
+    assert matched >= 0.99 * total
+    assert np.sum(vn) <= np.sum(vr) * 1.01 + 5
+    # invalid slots are finite placeholders
+    assert np.all(np.isfinite(rn)) and np.all(np.isfinite(tn))
+
+
+def test_native_gp3p_degenerate_sample():
+    X = np.array([[[0.0, 0, 5], [1, 0, 5], [2, 0, 5]]])
+    o = np.zeros((1, 3, 3))
+    d = X / np.linalg.norm(X, axis=-1, keepdims=True)
+    _, _, ok = nat.gp3p_solve(o, np.ascontiguousarray(d), X)
+    assert not ok.any()
+
+
+# ------------------------------------------------------------------------------ whole call
+def _both(*args, **kw):
+    est = gv.estimate_generalized_absolute_pose(*args, **kw)
+    ref = _reference(lambda: gv.estimate_generalized_absolute_pose(*args, **kw))
+    return est, ref
+
+
+@pytest.mark.parametrize("ransac", [None, True])
+def test_native_rig_exact_data_matches_reference(ransac):
+    for seed in range(3):
+        rng = np.random.default_rng(50 + seed)
+        rig = _rig(rng)
+        u, idx, X, R, t = _scene(rng, rig, 80)
+        est, ref = _both(u, idx, X, rig, ransac=ransac)
+        assert bool(est.success) and bool(ref.success)
+        assert np.abs(np.asarray(est.rotor.as_matrix()) - R).max() < 1e-9
+        assert np.abs(np.asarray(est.translation) - t).max() < 1e-8
+        assert _rotor_close(est.rotor.components, ref.rotor.components, 1e-8)
+        assert np.abs(np.asarray(est.translation) - np.asarray(ref.translation)).max() < 1e-8
+        assert np.array_equal(np.asarray(est.inliers), np.asarray(ref.inliers))
+        assert float(est.reprojection_rmse) < 1e-7
+
+
+@pytest.mark.parametrize("frac", [0.0, 0.3, 0.6])
+def test_native_rig_ransac_matches_reference(frac):
+    for seed in range(3):
+        rng = np.random.default_rng(70 + seed)
+        rig = _rig(rng)
+        u, idx, X, R, t = _scene(rng, rig, 150, noise=0.5, outliers=frac)
+        opts = gv.RansacOptions(threshold=4.0, seed=seed)
+        est, ref = _both(u, idx, X, rig, ransac=opts)
+        assert int(est.status) == int(ref.status) == 0
+        assert np.array_equal(np.asarray(est.inliers), np.asarray(ref.inliers))
+        assert _rotor_close(est.rotor.components, ref.rotor.components, 1e-7)
+        assert np.abs(np.asarray(est.translation) - np.asarray(ref.translation)).max() < 1e-6
+        assert abs(float(est.reprojection_rmse) - float(ref.reprojection_rmse)) < 1e-6
+        C, Cr = np.asarray(est.covariance), np.asarray(ref.covariance)
+        assert np.abs(C - Cr).max() <= 1e-5 * np.abs(Cr).max()
+        assert int(est.num_inliers) == int(ref.num_inliers)
+        rep, rr = est.ransac_report, ref.ransac_report
+        assert np.shape(rep.score) == np.shape(rr.score) == ()
+        assert int(rep.num_iterations) == int(rr.num_iterations)
+        assert abs(float(rep.chance_rate) - float(rr.chance_rate)) <= 1e-9
+
+
+def test_native_rig_robust_loss_matches_reference():
+    rng = np.random.default_rng(5)
+    rig = _rig(rng)
+    u, idx, X, R, t = _scene(rng, rig, 120, noise=1.0)
+    for loss in ("huber", "cauchy"):
+        est, ref = _both(u, idx, X, rig, loss=loss, loss_scale=2.0)
+        assert bool(est.success) and bool(ref.success)
+        assert _rotor_close(est.rotor.components, ref.rotor.components, 1e-7)
+        assert np.abs(np.asarray(est.translation) - np.asarray(ref.translation)).max() < 1e-6
+
+
+def test_native_rig_failures_match_reference():
+    rng = np.random.default_rng(9)
+    rig = _rig(rng)
+    u, idx, X, R, t = _scene(rng, rig, 60)
+    # collinear world points
+    Xc = np.outer(np.linspace(-1, 1, 60), [1.0, 0.5, 0.2]) + [0, 0, 6]
+    est, ref = _both(u, idx, Xc, rig)
+    assert int(est.status) == int(ref.status) == Status.DEGENERATE
+    assert not bool(est.success) and np.all(np.isfinite(est.rotor.components))
+    # too few points
+    est, ref = _both(u[:2], idx[:2], X[:2], rig, ransac=True)
+    assert int(est.status) == int(ref.status) == Status.INSUFFICIENT_WEIGHT
+    est, ref = _both(u[:3], idx[:3], X[:3], rig, ransac=True)
+    assert int(est.status) == int(ref.status) == Status.TOO_FEW_INLIERS
+    est, ref = _both(u[:3], idx[:3], X[:3], rig)
+    assert int(est.status) == int(ref.status) == Status.DEGENERATE
+    # pure noise: honest failure on both paths
+    noise = rng.uniform([0, 0], [640, 480], (60, 2))
+    est, ref = _both(noise, idx, X, rig, ransac=gv.RansacOptions(threshold=2.0))
+    assert not bool(est.success) and not bool(ref.success)
+    assert int(est.status) == int(ref.status)
+    assert np.all(np.asarray(est.covariance) == 0) and np.all(np.isfinite(np.asarray(est.translation)))
+
+
+def test_native_rig_bad_input_raises():
+    rng = np.random.default_rng(2)
+    rig = _rig(rng)
+    u, idx, X, R, t = _scene(rng, rig, 30)
+    bad = u.copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(ShapeError, match="points2d"):
+        gv.estimate_generalized_absolute_pose(bad, idx, X, rig)
+    badX = X.copy()
+    badX[0, 2] = np.inf
+    with pytest.raises(ShapeError, match="points3d"):
+        gv.estimate_generalized_absolute_pose(u, idx, badX, rig)
+    with pytest.raises(ShapeError, match="camera_index"):
+        gv.estimate_generalized_absolute_pose(u, np.where(idx == 0, 7, idx), X, rig)
+    with pytest.raises(ShapeError, match="camera_index"):
+        gv.estimate_generalized_absolute_pose(u, -np.ones_like(idx), X, rig)
