@@ -175,8 +175,8 @@ def test_options_mapping_and_errors(rng):
     assert loose["num_inliers"] == 30 and tight["num_inliers"] == 27
     with pytest.raises(OptionError, match="max_eror"):
         gcol.estimate_absolute_pose(u, X, K, {"ransac": {"max_eror": 2.0}})
-    with pytest.raises(OptionError, match="estimate_focal_length"):
-        gcol.estimate_absolute_pose(u, X, K, {"estimate_focal_length": True})
+    # estimate_focal_length is supported (tests/test_colmap_focal.py); refining the focal
+    # without estimating it is not
     with pytest.raises(OptionError, match="refine_focal_length"):
         gcol.estimate_and_refine_absolute_pose(u, X, K, None, {"refine_focal_length": True})
     cov = gcol.estimate_and_refine_absolute_pose(u, X, K, return_covariance=True)["covariance"]

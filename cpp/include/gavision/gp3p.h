@@ -14,21 +14,23 @@
 //
 // Elimination: (1,2) - (1,3) gives lambda_1 L = -Q (L linear, Q quadratic in lambda_2,
 // lambda_3); substituted into (1,2) it gives F(lambda_2, lambda_3) = 0 of degree 4; the
-// (2,3) equation G = 0 is quadratic. Their resultant in lambda_2 (the 6 x 6 Sylvester
-// determinant) has degree <= 8 in lambda_3 (Bézout). It is evaluated at 16 points on the
-// circle |lambda_3| = rho (a depth scale of the sample; 9 evaluations, the others are
-// conjugates) and its coefficients recovered exactly by the DFT. Real roots: Sturm
-// sequence bisection + safeguarded Newton (the reference takes the eigenvalues of the
-// companion matrix, and also keeps nearly real complex pairs, |Im| <= 1e-3 |root|; both
-// then polish by Newton, so they agree except on such near-double roots). Each real root
-// gives lambda_2 (the root of G that zeroes F), lambda_1 = -Q / L, three Newton steps on the
-// three quadrics, and the pose by the three-point rigid solver on the frames (p2 - p1,
-// p3 - p1, cross). Up to 8 candidates; a central rig (all origins equal) is the ordinary
-// P3P and is handled by the same equations.
+// (2,3) equation G = 0 is quadratic and monic in lambda_2. Their resultant in lambda_2 is
+// R(lambda_3) = F(r1) F(r2) over the roots r1, r2 of G: with F mod G = alpha lambda_2 + beta,
+//     R = alpha^2 G0 - alpha beta G1 + beta^2    (G = lambda_2^2 + G1 lambda_2 + G0),
+// a polynomial of degree <= 8 (Bézout), formed here by exact polynomial arithmetic in
+// x = lambda_3 / rho (rho a depth scale of the sample). The numpy reference evaluates the
+// same polynomial as the 6 x 6 Sylvester determinant at 16 points of |x| = 1 and recovers
+// it by the DFT. Real roots x > 0 (positive depth): Sturm-sequence bisection (geometric on
+// wide brackets) + safeguarded Newton (the reference takes the eigenvalues of the companion
+// matrix, and also keeps nearly real complex pairs, |Im| <= 1e-3 |root|; both then polish
+// by Newton, so they agree except on such near-double roots). Each root gives lambda_2
+// (the root of G that zeroes F), lambda_1 = -Q / L, three Newton steps on the three
+// quadrics, and the pose by the three-point rigid solver on the frames (p2 - p1, p3 - p1,
+// cross). Up to 8 candidates; a central rig (all origins equal) is the ordinary P3P and is
+// handled by the same equations.
 #pragma once
 #include <algorithm>
 #include <cmath>
-#include <complex>
 #include <cstdint>
 
 #include "gavision/pnp_math.h"
@@ -41,6 +43,25 @@ using pnp::Rot4;
 using pnp::V3;
 
 constexpr int kMaxSolutions = 8;
+
+// A complex number with plain arithmetic (std::complex's operator* goes through the
+// Annex G NaN/inf recovery, __muldc3, ten times slower without -ffast-math).
+struct Cx {
+  double re = 0.0, im = 0.0;
+  Cx() = default;
+  constexpr Cx(double r, double i = 0.0) : re(r), im(i) {}
+};
+inline Cx operator+(Cx a, Cx b) { return {a.re + b.re, a.im + b.im}; }
+inline Cx operator-(Cx a, Cx b) { return {a.re - b.re, a.im - b.im}; }
+inline Cx operator-(Cx a) { return {-a.re, -a.im}; }
+inline Cx operator*(Cx a, Cx b) { return {a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re}; }
+inline Cx& operator+=(Cx& a, Cx b) { a.re += b.re; a.im += b.im; return a; }
+inline Cx& operator-=(Cx& a, Cx b) { a.re -= b.re; a.im -= b.im; return a; }
+inline double norm2(Cx a) { return a.re * a.re + a.im * a.im; }
+inline Cx inverse(Cx a) {
+  const double n = norm2(a);
+  return {a.re / n, -a.im / n};
+}
 
 // li^2 + lj^2 + a li lj + b li + c lj + e  (unit directions)
 struct Quadric {
@@ -84,22 +105,46 @@ inline void polys(const Quadric& q12, const Quadric& q13, const Quadric& q23, T 
   G[2] = l3 * l3 + T(q23.c) * l3 + T(q23.e);
 }
 
+// A polynomial of degree <= 8 in one variable, coefficients lowest first (products are
+// truncated at degree 8: the resultant's terms never exceed it).
+struct XPoly {
+  double c[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};
+  static XPoly constant(double v) { XPoly p; p.c[0] = v; return p; }
+  static XPoly monomial(double v, int k) { XPoly p; p.c[k] = v; return p; }
+};
+inline XPoly operator+(const XPoly& a, const XPoly& b) { XPoly r; for (int k = 0; k < 9; ++k) r.c[k] = a.c[k] + b.c[k]; return r; }
+inline XPoly operator-(const XPoly& a, const XPoly& b) { XPoly r; for (int k = 0; k < 9; ++k) r.c[k] = a.c[k] - b.c[k]; return r; }
+inline XPoly operator*(double s, const XPoly& a) { XPoly r; for (int k = 0; k < 9; ++k) r.c[k] = s * a.c[k]; return r; }
+inline XPoly operator*(const XPoly& a, const XPoly& b) {
+  int da = 8, db = 8;
+  while (da > 0 && a.c[da] == 0.0) --da;
+  while (db > 0 && b.c[db] == 0.0) --db;
+  XPoly r;
+  for (int i = 0; i <= da; ++i)
+    for (int j = 0; j <= db && i + j <= 8; ++j) r.c[i + j] += a.c[i] * b.c[j];
+  return r;
+}
+
 // Determinant of a complex 6 x 6 matrix (row-major), partial pivoting.
-inline std::complex<double> det6(std::complex<double> A[36]) {
-  std::complex<double> det(1.0, 0.0);
+inline Cx det6(Cx A[36]) {
+  Cx det(1.0, 0.0);
   for (int c = 0; c < 6; ++c) {
     int p = c;
-    for (int r = c + 1; r < 6; ++r)
-      if (std::abs(A[6 * r + c]) > std::abs(A[6 * p + c])) p = r;
-    if (A[6 * p + c] == std::complex<double>(0.0, 0.0)) return {0.0, 0.0};
+    double best = norm2(A[6 * c + c]);
+    for (int r = c + 1; r < 6; ++r) {
+      const double v = norm2(A[6 * r + c]);
+      if (v > best) { best = v; p = r; }
+    }
+    if (!(best > 0.0)) return {0.0, 0.0};
     if (p != c) {
-      for (int k = 0; k < 6; ++k) std::swap(A[6 * c + k], A[6 * p + k]);
+      for (int k = c; k < 6; ++k) std::swap(A[6 * c + k], A[6 * p + k]);
       det = -det;
     }
-    const std::complex<double> piv = A[6 * c + c];
-    det *= piv;
+    const Cx piv = A[6 * c + c];
+    det = det * piv;
+    const Cx ip = inverse(piv);
     for (int r = c + 1; r < 6; ++r) {
-      const std::complex<double> f = A[6 * r + c] / piv;
+      const Cx f = A[6 * r + c] * ip;
       for (int k = c + 1; k < 6; ++k) A[6 * r + k] -= f * A[6 * c + k];
     }
   }
@@ -114,8 +159,9 @@ inline double horner(const double* c, int n, double x) {
 }
 
 // Real roots of c[0] + c[1] x + ... + c[n] x^n (c[n] != 0, n <= 8) by Sturm-sequence
-// bisection and safeguarded Newton; returns their number (distinct roots, ascending).
-inline int real_roots(const double* c, int n, double* roots) {
+// bisection and safeguarded Newton; returns their number (distinct roots, ascending);
+// `positive`: only the roots in (0, bound].
+inline int real_roots(const double* c, int n, double* roots, bool positive = false) {
   if (n <= 0) return 0;
   // Sturm chain, coefficients lowest first; seq[k] of degree deg[k]
   double seq[10][9];
@@ -159,17 +205,22 @@ inline int real_roots(const double* c, int n, double* roots) {
     }
     return cnt;
   };
+  // Fujiwara's bound on |root|: 2 max_k |c_{n-k} / c_n|^(1/k) (the constant term halved)
   double bound = 0.0;
-  for (int k = 0; k < n; ++k) bound = std::max(bound, std::fabs(c[k] / c[n]));
-  bound = 1.0 + bound;
+  for (int k = 1; k <= n; ++k) {
+    const double q = std::fabs(c[n - k] / c[n]) * (k == n ? 0.5 : 1.0);
+    bound = std::max(bound, std::pow(q, 1.0 / k));
+  }
+  bound = 2.0 * bound * (1.0 + 1e-12) + 1e-300;
   if (!std::isfinite(bound)) return 0;
+  const double lo = positive ? 0.0 : -bound;
   struct Iv {
     double a, b;
     int va, vb;
   };
   Iv stack[64];
   int sp = 0, found = 0;
-  stack[sp++] = {-bound, bound, changes(-bound), changes(bound)};
+  stack[sp++] = {lo, bound, changes(lo), changes(bound)};
   while (sp > 0 && found < n) {
     const Iv iv = stack[--sp];
     const int cnt = iv.va - iv.vb;
@@ -189,8 +240,16 @@ inline int real_roots(const double* c, int n, double* roots) {
           x = 0.5 * (a + b);
         }
       } else {
+        // shrink a wide positive bracket geometrically first (Newton from far away gains
+        // only a factor (1 - 1/n) a step on a degree-n polynomial)
+        while (a >= 0 && b > 8.0 * a && b > 1e-300) {
+          const double m = a > 0 ? std::sqrt(a * b) : 0.125 * b;
+          const double fm = horner(c, n, m);
+          if (fm == 0.0) { a = b = m; break; }
+          if ((fm < 0) == (fa < 0)) { a = m; fa = fm; } else { b = m; }
+        }
         x = 0.5 * (a + b);
-        for (int it = 0; it < 100; ++it) {
+        for (int it = 0; it < 100 && a < b; ++it) {
           const double fx = horner(c, n, x);
           if (fx == 0.0) break;
           if ((fx < 0) == (fa < 0)) { a = x; fa = fx; } else { b = x; }
@@ -208,11 +267,12 @@ inline int real_roots(const double* c, int n, double* roots) {
       roots[found++] = x;
       continue;
     }
-    if (w <= 1e-13 * std::max(1.0, std::fabs(iv.a)) || sp >= 62) {
+    if (w <= 1e-13 * std::max(1e-300, std::fabs(iv.b)) || sp >= 62) {
       roots[found++] = 0.5 * (iv.a + iv.b);  // a cluster of roots: one representative
       continue;
     }
-    const double m = 0.5 * (iv.a + iv.b);
+    const double m = (iv.a >= 0 && iv.b > 8.0 * iv.a) ? (iv.a > 0 ? std::sqrt(iv.a * iv.b) : 0.125 * iv.b)
+                                                       : 0.5 * (iv.a + iv.b);
     const int vm = changes(m);
     // push the right half first so the roots come out ascending
     stack[sp++] = {m, iv.b, vm, iv.vb};
@@ -274,31 +334,33 @@ inline int solve(const V3* o, const V3* d, const V3* X, Rot4* rots, V3* ts) {
   if (!(std::isfinite(rho) && rho > 0)) rho = 1.0;
 
   // resultant at lambda_3 = rho w^k, k = 0..8 (the others are the conjugates)
-  constexpr double kTwoPi = 6.283185307179586476925286766559;
-  std::complex<double> vals[9];
-  for (int k = 0; k <= 8; ++k) {
-    const double ang = kTwoPi * k / 16.0;
-    const std::complex<double> z(rho * std::cos(ang), rho * std::sin(ang));
-    std::complex<double> F[5], G[3], L[2], Q[3];
-    polys(q12, q13, q23, z, F, G, L, Q);
-    std::complex<double> S[36];
-    for (int i = 0; i < 36; ++i) S[i] = 0.0;
-    for (int r = 0; r < 2; ++r)
-      for (int j = 0; j < 5; ++j) S[6 * r + r + j] = F[j];
-    for (int r = 0; r < 4; ++r)
-      for (int j = 0; j < 3; ++j) S[6 * (2 + r) + r + j] = G[j];
-    vals[k] = det6(S);
+  // the resultant in closed form, as a polynomial in x = lambda_3 / rho (coefficients lowest
+  // first): F mod G = alpha l2 + beta (G is monic in l2), Res = alpha^2 G0 - alpha beta G1 + beta^2
+  using P = XPoly;
+  const P x = P::monomial(rho, 1);  // lambda_3
+  const P L0 = P::constant(q12.b - q13.b) - q13.a * x, L1 = P::constant(q12.a);
+  const P Q0 = P::constant(q12.e - q13.e) - q13.c * x - x * x, Q1 = P::constant(q12.c), Q2 = P::constant(1.0);
+  const P A0 = P::constant(q12.b), A1 = P::constant(q12.a);
+  const P B0 = P::constant(q12.e), B1 = P::constant(q12.c), B2 = P::constant(1.0);
+  const P G0 = x * x + q23.c * x + P::constant(q23.e), G1 = q23.a * x + P::constant(q23.b);
+  // F = Q^2 - Q L A + L^2 Bp, coefficients of l2^0..l2^4
+  const P QL0 = Q0 * L0, QL1 = Q0 * L1 + Q1 * L0, QL2 = Q1 * L1 + Q2 * L0, QL3 = Q2 * L1;
+  const P LL0 = L0 * L0, LL1 = 2.0 * (L0 * L1), LL2 = L1 * L1;
+  P F[5];
+  F[0] = Q0 * Q0 - QL0 * A0 + LL0 * B0;
+  F[1] = 2.0 * (Q0 * Q1) - (QL0 * A1 + QL1 * A0) + (LL0 * B1 + LL1 * B0);
+  F[2] = (2.0 * (Q0 * Q2) + Q1 * Q1) - (QL1 * A1 + QL2 * A0) + (LL0 * B2 + LL1 * B1 + LL2 * B0);
+  F[3] = 2.0 * (Q1 * Q2) - (QL2 * A1 + QL3 * A0) + (LL1 * B2 + LL2 * B1);
+  F[4] = Q2 * Q2 - QL3 * A1 + LL2 * B2;
+  for (int j = 4; j >= 2; --j) {
+    F[j - 1] = F[j - 1] - F[j] * G1;
+    F[j - 2] = F[j - 2] - F[j] * G0;
   }
-  // c_m = (1/16) sum_k v_k w^-km, real for a real polynomial
+  const P res = F[1] * F[1] * G0 - F[1] * F[0] * G1 + F[0] * F[0];
   double cf[9];
   double cmax = 0.0;
   for (int m = 0; m <= 8; ++m) {
-    double acc = vals[0].real() + ((m % 2) ? -vals[8].real() : vals[8].real());
-    for (int k = 1; k < 8; ++k) {
-      const double ang = -kTwoPi * double(k * m) / 16.0;
-      acc += 2.0 * (vals[k].real() * std::cos(ang) - vals[k].imag() * std::sin(ang));
-    }
-    cf[m] = acc / 16.0;
+    cf[m] = res.c[m];
     cmax = std::max(cmax, std::fabs(cf[m]));
   }
   if (!(cmax > 0) || !std::isfinite(cmax)) return 0;
@@ -306,7 +368,7 @@ inline int solve(const V3* o, const V3* d, const V3* X, Rot4* rots, V3* ts) {
   int deg = 8;
   while (deg > 0 && std::fabs(cf[deg]) < 1e-13) --deg;
   double xr[8];
-  const int nr = real_roots(cf, deg, xr);
+  const int nr = real_roots(cf, deg, xr, true);  // lambda_3 = rho x > 0
 
   int count = 0;
   const Quadric qs[3] = {q12, q13, q23};
