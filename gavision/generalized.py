@@ -511,32 +511,42 @@ def estimate_generalized_absolute_pose(
 _LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}  # cpp/include/gavision/pnp_lm.h Loss
 
 
+def _native_report(ran: bool, score: float, chance: float, n_lo: int, its: int, refined: bool) -> RansacReport | None:
+    """The RANSAC report of a native call (None where RANSAC did not run)."""
+    if not ran:
+        return None
+    return RansacReport(np.asarray(score), np.asarray(chance), np.asarray(n_lo, dtype=np.int64),
+                        np.asarray(its, dtype=np.int64), refined=np.asarray(bool(refined)))
+
+
+def _native_ransac_args(opts: RansacOptions | None) -> tuple:
+    """The RansacOptions fields of the native rig / focal calls (cpp/bind/generalized.cpp)."""
+    o = opts if opts is not None else RansacOptions()
+    tau = o.threshold if o.threshold is not None else _DEFAULT_THRESHOLD
+    return (opts is not None, float(tau), float(o.confidence), int(o.min_iterations), int(o.max_iterations),
+            int(o.seed), int(o.problem_offset), o.score == "msac", bool(o.local_optimization),
+            int(o.local_optimization_iterations), -1 if o.min_inliers is None else int(o.min_inliers),
+            float(o.significance), int(o.hypotheses_per_round), int(o.max_round_elements))
+
+
 def _rig_native(nat: Any, blocks: tuple, u: np.ndarray, ci: np.ndarray, X: np.ndarray, rig: Rig,
                 opts: RansacOptions | None, refine: bool, loss: str, scale: float,
                 iters: int) -> GeneralizedAbsolutePoseEstimate:
     """The whole call for one problem in C++ (cpp/include/gavision/generalized_ransac.h)."""
     params, rot, trans = blocks
-    o = opts if opts is not None else RansacOptions()
-    tau = o.threshold if o.threshold is not None else _DEFAULT_THRESHOLD
-    (flags, comps, t, rmse, status, its, w, inl, k, cov, score, chance, n_lo, refined) = nat.rig_estimate(
-        u, ci, X, params, rot, trans, opts is not None, float(tau), float(o.confidence), int(o.min_iterations),
-        int(o.max_iterations), int(o.seed), int(o.problem_offset), o.score == "msac", bool(o.local_optimization),
-        int(o.local_optimization_iterations), -1 if o.min_inliers is None else int(o.min_inliers),
-        float(o.significance), int(o.hypotheses_per_round), int(o.max_round_elements), bool(refine),
-        _LOSS_CODES[loss], float(scale), int(iters))
+    (flags, comps, t, rmse, status, its, w, inl, k, cov, score, chance, n_lo, refined, ran) = nat.rig_estimate(
+        u, ci, X, params, rot, trans, *_native_ransac_args(opts), bool(refine), _LOSS_CODES[loss], float(scale),
+        int(iters))
     if flags:
         if flags & 1:
             raise ShapeError("points2d: contains NaN or infinity")
         if flags & 2:
             raise ShapeError("points3d: contains NaN or infinity")
         raise ShapeError(f"camera_index: values must lie in [0, {rig.num_cameras}), got [{ci.min()}, {ci.max()}]")
-    report = None
-    if opts is not None:
-        report = RansacReport(np.asarray(score), np.asarray(chance), np.asarray(n_lo, dtype=np.int64),
-                              np.asarray(its, dtype=np.int64), refined=np.asarray(bool(refined)))
+    report = _native_report(ran, score, chance, n_lo, its, refined)
     return GeneralizedAbsolutePoseEstimate(
         Rotor._unit(comps), t, np.asarray(rmse), np.asarray(status == 0), np.asarray(status),
-        np.asarray(its if opts is not None else 0), w, inl, np.asarray(k), ransac_report=report, covariance=cov)
+        np.asarray(its if ran else 0), w, inl, np.asarray(k), ransac_report=report, covariance=cov)
 
 
 def _scalar_report(rep: RansacReport) -> RansacReport:
@@ -657,17 +667,20 @@ def estimate_absolute_pose_focal(
         >>> bool(est.success), round(float(est.focal), 6)
         (True, 800.0)
     """
-    u = _np_float(points2d, "points2d", (2,))
-    X = _np_float(points3d, "points3d", (3,))
+    opts = _options(ransac)
+    loss = loss if loss is not None else "l2"
+    scale = check_loss(loss, loss_scale)
+    iters = check_int("max_iterations", max_iterations, lo=0)
+    nat = native_for(np.zeros(1)) if opts is None or opts.sampler == "uniform" else None
+    u = _np_float(points2d, "points2d", (2,), check=nat is None)
+    X = _np_float(points3d, "points3d", (3,), check=nat is None)
     pp = np.asarray(principal_point, dtype=np.float64).reshape(-1)
     if pp.shape != (2,) or not np.all(np.isfinite(pp)):
         raise ShapeError(f"principal_point: expected 2 finite numbers, got shape {np.shape(principal_point)}")
     if X.shape[0] != u.shape[0]:
         raise ShapeError(f"points3d: numbers of points differ ({X.shape[0]} vs {u.shape[0]} in points2d)")
-    opts = _options(ransac)
-    loss = loss if loss is not None else "l2"
-    scale = check_loss(loss, loss_scale)
-    iters = check_int("max_iterations", max_iterations, lo=0)
+    if nat is not None:
+        return _focal_native(nat, u, X, pp, opts, refine, loss, scale, iters)
     n = u.shape[0]
     xn = u - pp
     planar = _planar(X)
@@ -704,6 +717,22 @@ def estimate_absolute_pose_focal(
             else:
                 R0, t0, f0 = Rn[0], tn[0], fn[0]
     return _focal_result(est, X, xn, R0, t0, float(f0), w, status, report, need)
+
+
+def _focal_native(nat: Any, u: np.ndarray, X: np.ndarray, pp: np.ndarray, opts: RansacOptions | None,
+                  refine: bool, loss: str, scale: float, iters: int) -> FocalPoseEstimate:
+    """The whole call for one problem in C++ (cpp/include/gavision/focal_ransac.h)."""
+    (flags, comps, t, f, rmse, status, its, w, inl, k, cov, fvar, score, chance, n_lo, refined,
+     ran) = nat.focal_estimate(u, X, float(pp[0]), float(pp[1]), *_native_ransac_args(opts), bool(refine),
+                               _LOSS_CODES[loss], float(scale), int(iters))
+    if flags & 1:
+        raise ShapeError("points2d: contains NaN or infinity")
+    if flags & 2:
+        raise ShapeError("points3d: contains NaN or infinity")
+    return FocalPoseEstimate(
+        Rotor._unit(comps), t, np.asarray(rmse), np.asarray(status == 0), np.asarray(status),
+        np.asarray(its if ran else 0), w, inl, np.asarray(k), ransac_report=_native_report(ran, score, chance, n_lo, its, refined),
+        covariance=cov, focal=np.asarray(f), focal_variance=np.asarray(fvar))
 
 
 def _planar(X: np.ndarray) -> bool:

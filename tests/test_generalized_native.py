@@ -15,7 +15,7 @@ from gavision.kernels.rotvec import rotvec_to_matrix
 from gavision.solvers.gp3p import gp3p
 from gavision.status import Status
 
-from test_generalized import _rig, _scene
+from test_generalized import _focal_scene, _rig, _scene
 
 nat = _native.get()
 pytestmark = pytest.mark.skipif(nat is None or not hasattr(nat, "rig_estimate"),
@@ -170,3 +170,66 @@ def test_native_rig_bad_input_raises():
         gv.estimate_generalized_absolute_pose(u, np.where(idx == 0, 7, idx), X, rig)
     with pytest.raises(ShapeError, match="camera_index"):
         gv.estimate_generalized_absolute_pose(u, -np.ones_like(idx), X, rig)
+
+
+# ------------------------------------------------------------------------------ focal
+def _focal_both(*args, **kw):
+    est = gv.estimate_absolute_pose_focal(*args, **kw)
+    ref = _reference(lambda: gv.estimate_absolute_pose_focal(*args, **kw))
+    return est, ref
+
+
+def _same_focal(est, ref, tol_pose, tol_f):
+    assert int(est.status) == int(ref.status)
+    assert np.array_equal(np.asarray(est.inliers), np.asarray(ref.inliers))
+    assert _rotor_close(est.rotor.components, ref.rotor.components, tol_pose)
+    assert np.abs(np.asarray(est.translation) - np.asarray(ref.translation)).max() < tol_pose * 10
+    assert abs(float(est.focal) - float(ref.focal)) <= tol_f * max(float(ref.focal), 1.0)
+
+
+@pytest.mark.parametrize("planar", [False, True])
+@pytest.mark.parametrize("ransac", [None, True])
+def test_native_focal_exact_data_matches_reference(planar, ransac):
+    for seed in range(3):
+        rng = np.random.default_rng(400 + seed)
+        u, X, R, t = _focal_scene(rng, 50, f=850.0, planar=planar)
+        est, ref = _focal_both(u, X, [320, 240], ransac=ransac)
+        assert bool(est.success) and bool(ref.success)
+        assert abs(float(est.focal) - 850.0) < 1e-7
+        assert np.abs(np.asarray(est.rotor.as_matrix()) - R).max() < 1e-9
+        assert np.abs(np.asarray(est.translation) - t).max() < 1e-8
+        _same_focal(est, ref, 1e-8, 1e-10)
+
+
+@pytest.mark.parametrize("planar", [False, True])
+@pytest.mark.parametrize("frac", [0.0, 0.3])
+def test_native_focal_ransac_matches_reference(planar, frac):
+    for seed in range(2):
+        rng = np.random.default_rng(500 + seed)
+        u, X, R, t = _focal_scene(rng, 100, f=900.0, planar=planar, noise=1.0, outliers=frac)
+        opts = gv.RansacOptions(threshold=4.0, seed=seed)
+        est, ref = _focal_both(u, X, [320, 240], ransac=opts)
+        assert int(est.status) == 0
+        _same_focal(est, ref, 1e-7, 1e-8)
+        C, Cr = np.asarray(est.covariance), np.asarray(ref.covariance)
+        assert np.abs(C - Cr).max() <= 1e-5 * np.abs(Cr).max()
+        assert abs(float(est.focal_variance) - float(ref.focal_variance)) <= 1e-5 * float(ref.focal_variance)
+        assert int(est.ransac_report.num_iterations) == int(ref.ransac_report.num_iterations)
+
+
+def test_native_focal_failures_and_bad_input():
+    rng = np.random.default_rng(3)
+    u, X, R, t = _focal_scene(rng, 40)
+    est, ref = _focal_both(u[:5], X[:5], [320, 240])
+    assert int(est.status) == int(ref.status) == Status.INSUFFICIENT_WEIGHT
+    Xc = np.outer(np.linspace(-1, 1, 40), [1.0, 0.5, 0.2]) + [0, 0, 6]
+    est, ref = _focal_both(u, Xc, [320, 240], ransac=True)
+    assert int(est.status) == int(ref.status) == Status.DEGENERATE and est.ransac_report is None
+    noise = rng.uniform([0, 0], [640, 480], (40, 2))
+    est, ref = _focal_both(noise, X, [320, 240], ransac=gv.RansacOptions(threshold=2.0))
+    assert not bool(est.success) and not bool(ref.success) and int(est.status) == int(ref.status)
+    assert float(est.focal) == 0.0 and np.all(np.asarray(est.covariance) == 0)
+    bad = u.copy()
+    bad[0, 1] = np.inf
+    with pytest.raises(ShapeError, match="points2d"):
+        gv.estimate_absolute_pose_focal(bad, X, [320, 240])

@@ -6,6 +6,7 @@
 #include <string>
 
 #include "gavision/bind.h"
+#include "gavision/focal_ransac.h"
 #include "gavision/generalized_ransac.h"
 
 namespace {
@@ -128,7 +129,7 @@ GV_BIND(generalized) {
         return nb::make_tuple(flags, gv::make_array(rot, {4}), gv::make_array(t, {3}), r.rmse, int(r.status),
                               r.num_iterations, gv::make_array(weights, {N}), gv::make_array(inl, {N}),
                               r.num_inliers, gv::make_array(cov, {6, 6}), r.score, r.chance_rate, r.num_lo,
-                              r.refined);
+                              r.refined, r.ran);
       },
       nb::arg("points2d"), nb::arg("camera_index"), nb::arg("points3d"), nb::arg("params"), nb::arg("rig_rot"),
       nb::arg("rig_t"), nb::arg("use_ransac"), nb::arg("threshold"), nb::arg("confidence"),
@@ -138,5 +139,70 @@ GV_BIND(generalized) {
       nb::arg("loss"), nb::arg("loss_scale"), nb::arg("max_iterations_lm"),
       "estimate_generalized_absolute_pose for one problem (generalized_ransac.h): (flags, rotor (4,), "
       "translation (3,), rmse, status, num_iterations, weights (N,), inliers (N,), "
-      "num_inliers, covariance (6, 6), score, chance_rate, num_lo, refined).");
+      "num_inliers, covariance (6, 6), score, chance_rate, num_lo, refined, ran).");
+
+  m.def(
+      "focal_estimate",
+      [](In<double> u, In<double> X, double cx, double cy, bool use_ransac, double threshold, double confidence,
+         std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset,
+         bool msac, bool lo, int lo_iterations, std::int64_t min_inliers, double significance,
+         std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int loss, double loss_scale,
+         int iterations) {
+        require(u.ndim() == 2 && u.shape(1) == 2, "points2d: expected (N, 2)");
+        const std::size_t N = u.shape(0);
+        require(X.ndim() == 2 && X.shape(0) == N && X.shape(1) == 3, "points3d: expected (N, 3)");
+        int flags = 0;
+        if (!gv::all_finite(u.data(), std::ptrdiff_t(2 * N))) flags |= 1;
+        if (!gv::all_finite(X.data(), std::ptrdiff_t(3 * N))) flags |= 2;
+        gv::focal::Settings S;
+        S.use_ransac = use_ransac;
+        S.ransac.threshold = threshold;
+        S.ransac.confidence = confidence;
+        S.ransac.min_iterations = min_iterations;
+        S.ransac.max_iterations = max_iterations;
+        S.ransac.seed = seed;
+        S.ransac.problem_offset = problem_offset;
+        S.ransac.msac = msac;
+        S.ransac.local_optimization = lo;
+        S.ransac.lo_iterations = lo_iterations;
+        S.ransac.min_inliers = min_inliers;
+        S.ransac.significance = significance;
+        S.ransac.hypotheses_per_round = hypotheses_per_round;
+        S.ransac.max_round_elements = max_round_elements;
+        S.ransac.final_refine = true;
+        S.refine = refine;
+        S.loss = loss;
+        S.loss_scale = loss_scale;
+        S.max_iterations = iterations;
+        double* weights = new double[N > 0 ? N : 1];
+        bool* inl = new bool[N > 0 ? N : 1];
+        double* cov = new double[36];
+        double* rot = new double[4];
+        double* t = new double[3];
+        gv::focal::Result r;
+        if (flags) {
+          for (std::size_t i = 0; i < N; ++i) { weights[i] = 0.0; inl[i] = false; }
+        } else {
+          nb::gil_scoped_release release;
+          std::vector<std::uint8_t> in8(N);
+          r = gv::focal::estimate(u.data(), X.data(), std::int64_t(N), cx, cy, S, weights, in8.data());
+          for (std::size_t i = 0; i < N; ++i) inl[i] = in8[i] != 0;
+        }
+        for (int k = 0; k < 36; ++k) cov[k] = r.cov[k];
+        rot[0] = r.rot.w; rot[1] = r.rot.b1; rot[2] = r.rot.b2; rot[3] = r.rot.b3;
+        t[0] = r.t.x; t[1] = r.t.y; t[2] = r.t.z;
+        return nb::make_tuple(flags, gv::make_array(rot, {4}), gv::make_array(t, {3}), r.f, r.rmse, int(r.status),
+                              r.num_iterations, gv::make_array(weights, {N}), gv::make_array(inl, {N}),
+                              r.num_inliers, gv::make_array(cov, {6, 6}), r.focal_variance, r.score, r.chance_rate,
+                              r.num_lo, r.refined, r.ran);
+      },
+      nb::arg("points2d"), nb::arg("points3d"), nb::arg("cx"), nb::arg("cy"), nb::arg("use_ransac"),
+      nb::arg("threshold"), nb::arg("confidence"), nb::arg("min_iterations"), nb::arg("max_iterations"),
+      nb::arg("seed"), nb::arg("problem_offset"), nb::arg("msac"), nb::arg("local_optimization"),
+      nb::arg("lo_iterations"), nb::arg("min_inliers"), nb::arg("significance"), nb::arg("hypotheses_per_round"),
+      nb::arg("max_round_elements"), nb::arg("refine"), nb::arg("loss"), nb::arg("loss_scale"),
+      nb::arg("max_iterations_lm"),
+      "estimate_absolute_pose_focal for one problem (focal_ransac.h): (flags, rotor (4,), "
+      "translation (3,), focal, rmse, status, num_iterations, weights (N,), inliers (N,), "
+      "num_inliers, covariance (6, 6), focal_variance, score, chance_rate, num_lo, refined, ran).");
 }

@@ -442,7 +442,6 @@ inline Result estimate(const double* u, const std::int64_t* cam, const double* X
     weights_out[i] = 0.0;
     inliers_out[i] = 0;
   }
-  out.ran = S.use_ransac;
   if (n < 3 || collinear(X, n)) {
     out.status = n < 4 ? INSUFFICIENT_WEIGHT : DEGENERATE;
     out.rmse = INFINITY;
@@ -456,6 +455,7 @@ inline Result estimate(const double* u, const std::int64_t* cam, const double* X
   std::int32_t status = OK;
   const double tau = S.ransac.threshold;
   if (S.use_ransac) {
+    out.ran = true;
     std::vector<std::uint8_t> inl(n);
     const ransac::Report rep = ransac::run(est, S.ransac, 0, m0, inl.data());
     out.num_iterations = rep.num_iterations;
