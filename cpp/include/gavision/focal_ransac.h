@@ -47,34 +47,35 @@ struct Model {
   double f = 1.0;
 };
 
-// Null vector (unit) of a rank-(n - 1) m x n matrix A (m >= n - 1, row-major, n <= 12) by
-// Gaussian elimination with complete pivoting on its first n - 1 pivots.
+// Null vector (unit) of a rank-(n - 1) (n - 1) x n or n x n matrix A (row-major, n <= 12):
+// Gaussian elimination with partial (row) pivoting on the first n - 1 columns, the last
+// unknown set to 1 (in Hartley-normalised DLT coordinates it is the depth of the centroid,
+// never zero for points in front of the camera). A square A (noisy data, full rank) has its
+// last row dropped by the pivoting: the sample's hypothesis, refined later.
 inline bool null_vector(double* A, int m, int n, double* v) {
-  int col[12];
-  for (int j = 0; j < n; ++j) col[j] = j;
   for (int k = 0; k < n - 1; ++k) {
-    int pr = k, pc = k;
-    double best = 0.0;
-    for (int r = k; r < m; ++r)
-      for (int c = k; c < n; ++c)
-        if (std::fabs(A[n * r + col[c]]) > best) { best = std::fabs(A[n * r + col[c]]); pr = r; pc = c; }
-    if (!(best > 0.0) || !std::isfinite(best)) return false;
-    if (pr != k)
-      for (int c = 0; c < n; ++c) std::swap(A[n * k + c], A[n * pr + c]);
-    std::swap(col[k], col[pc]);
-    const double piv = A[n * k + col[k]];
+    int p = k;
+    double best = std::fabs(A[n * k + k]);
     for (int r = k + 1; r < m; ++r) {
-      const double fct = A[n * r + col[k]] / piv;
+      const double a = std::fabs(A[n * r + k]);
+      if (a > best) { best = a; p = r; }
+    }
+    if (!(best > 0.0) || !std::isfinite(best)) return false;
+    if (p != k)
+      for (int c = k; c < n; ++c) std::swap(A[n * k + c], A[n * p + c]);
+    const double ip = 1.0 / A[n * k + k];
+    for (int r = k + 1; r < m; ++r) {
+      const double fct = A[n * r + k] * ip;
       if (fct == 0.0) continue;
-      for (int c = k; c < n; ++c) A[n * r + col[c]] -= fct * A[n * k + col[c]];
+      for (int c = k + 1; c < n; ++c) A[n * r + c] -= fct * A[n * k + c];
     }
   }
   double x[12];
-  x[col[n - 1]] = 1.0;
+  x[n - 1] = 1.0;
   for (int k = n - 2; k >= 0; --k) {
     double s = 0.0;
-    for (int c = k + 1; c < n; ++c) s += A[n * k + col[c]] * x[col[c]];
-    x[col[k]] = -s / A[n * k + col[k]];
+    for (int c = k + 1; c < n; ++c) s += A[n * k + c] * x[c];
+    x[k] = -s / A[n * k + k];
   }
   double nn = 0.0;
   for (int j = 0; j < n; ++j) nn += x[j] * x[j];
@@ -82,6 +83,35 @@ inline bool null_vector(double* A, int m, int n, double* v) {
   if (!(nn > 0) || !std::isfinite(nn)) return false;
   for (int j = 0; j < n; ++j) v[j] = x[j] / nn;
   return true;
+}
+
+// Orthogonal polar factor of M (det M > 0): scaled Newton (Higham 1986), as rotor::polar,
+// stopped once an iteration changes no entry by more than 1e-15.
+inline void polar(const double* m_in, double* m) {
+  for (int i = 0; i < 9; ++i) m[i] = m_in[i];
+  for (int it = 0; it < 12; ++it) {
+    const double m00 = m[0], m01 = m[1], m02 = m[2], m10 = m[3], m11 = m[4], m12 = m[5],
+                 m20 = m[6], m21 = m[7], m22 = m[8];
+    const double cof[9] = {m11 * m22 - m12 * m21, m12 * m20 - m10 * m22, m10 * m21 - m11 * m20,
+                           m21 * m02 - m22 * m01, m22 * m00 - m20 * m02, m20 * m01 - m21 * m00,
+                           m01 * m12 - m02 * m11, m02 * m10 - m00 * m12, m00 * m11 - m01 * m10};
+    const double det = m00 * cof[0] + m01 * cof[1] + m02 * cof[2];
+    double inv_t[9], nm = 0.0, ni = 0.0;
+    for (int k = 0; k < 9; ++k) {
+      inv_t[k] = cof[k] / det;
+      nm += m[k] * m[k];
+      ni += inv_t[k] * inv_t[k];
+    }
+    const double g = std::sqrt(std::sqrt(ni / nm));
+    const double hg = 0.5 * g, hi = 0.5 / g;
+    double change = 0.0;
+    for (int k = 0; k < 9; ++k) {
+      const double nv = hg * m[k] + hi * inv_t[k];
+      change = std::max(change, std::fabs(nv - m[k]));
+      m[k] = nv;
+    }
+    if (!(change > 1e-15)) break;
+  }
 }
 
 // The right singular vector of the smallest singular value of an m x n A (n <= 12): the
@@ -163,7 +193,7 @@ inline bool finite_model(const M3& R, const V3& t, double f) {
 // Polar factor (det > 0) and the mean singular value tr(R^T M) / 3.
 inline bool project_so3(const M3& M, M3& R, double& sv) {
   if (!(rotor::det3(M.m) > 0)) return false;
-  rotor::polar(M.m, R.m);
+  polar(M.m, R.m);
   sv = 0.0;
   for (int k = 0; k < 9; ++k) sv += R.m[k] * M.m[k];
   sv /= 3.0;
@@ -175,11 +205,20 @@ inline bool from_dlt(const double* const* X, const double* const* x, int m, Mode
   double sx, mx[2], sX, mX[3];
   normaliser(x, m, 2, sx, mx);
   normaliser(X, m, 3, sX, mX);
-  std::vector<double> A(std::size_t(2 * m) * 12, 0.0);
+  double Abuf[144];
+  std::vector<double> Avec;
+  double* Ap = Abuf;
+  if (m > 6) {
+    Avec.assign(std::size_t(2 * m) * 12, 0.0);
+    Ap = Avec.data();
+  } else {
+    std::fill(Abuf, Abuf + 144, 0.0);
+  }
+  double* const A = Ap;
   for (int i = 0; i < m; ++i) {
     const double Xh[4] = {sX * (X[i][0] - mX[0]), sX * (X[i][1] - mX[1]), sX * (X[i][2] - mX[2]), 1.0};
     const double xh0 = sx * (x[i][0] - mx[0]), xh1 = sx * (x[i][1] - mx[1]);
-    double* r1 = &A[std::size_t(24 * i)];
+    double* r1 = A + std::size_t(24 * i);
     double* r2 = r1 + 12;
     for (int k = 0; k < 4; ++k) {
       r1[k] = Xh[k];
@@ -189,7 +228,7 @@ inline bool from_dlt(const double* const* X, const double* const* x, int m, Mode
     }
   }
   double v[12];
-  const bool ok = m == 6 ? null_vector(A.data(), 12, 12, v) : smallest_right_vector(A.data(), 2 * m, 12, v);
+  const bool ok = m == 6 ? null_vector(A, 12, 12, v) : smallest_right_vector(A, 2 * m, 12, v);
   if (!ok) return false;
   // P = Tx^-1 Pn TX, Tx^-1 = [[1/sx, 0, mx0], [0, 1/sx, mx1], [0, 0, 1]], TX = [sX I, -sX mX; 0 1]
   double Pn[12], P[12];
