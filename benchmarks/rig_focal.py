@@ -8,7 +8,10 @@ gavision ``estimate_generalized_absolute_pose`` vs PoseLib
 0 / 30 / 50 % outliers, gavision ``estimate_absolute_pose_focal`` vs pycolmap
 ``estimate_and_refine_absolute_pose`` (estimate + refine focal; PoseLib has only the
 minimal ``p4pf``, no robust entry point).
-Medians over seeds: rotation error (deg), focal error (relative), time per call (ms).
+Medians over seeds: rotation error (deg), focal error (relative), time per call (ms) of
+the native path (numpy input, the default) and of the array-API reference path (the same
+call with native kernels off) in the same run; ratios are gavision / peer time. One
+warm-up call per case before timing.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import gavision as gv  # noqa: E402
+from gavision.kernels.dispatch import set_native_enabled  # noqa: E402
 from test_generalized import _focal_scene, _rig, _scene  # noqa: E402
 
 
@@ -36,19 +40,31 @@ def _timed(f):
     return out, (time.perf_counter() - t0) * 1e3
 
 
+def _reference_ms(f) -> float:
+    set_native_enabled(False)
+    try:
+        return _timed(f)[1]
+    finally:
+        set_native_enabled(True)
+
+
 def rig_rows(seeds: int) -> list[str]:
     import poselib
 
-    rows = ["| outliers | gavision rot err (deg) | PoseLib rot err | gavision ms | PoseLib ms | gavision success |",
-            "|---:|---:|---:|---:|---:|---:|"]
+    rows = ["| outliers | gavision rot err (deg) | PoseLib rot err | gavision ms | reference ms | PoseLib ms "
+            "| gavision / PoseLib time | gavision success |",
+            "|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for frac in (0.0, 0.25, 0.5, 0.75):
-        ge, pe, gt, pt, gs = [], [], [], [], []
+        ge, pe, gt, rt, pt, gs = [], [], [], [], [], []
         for seed in range(seeds):
             rng = np.random.default_rng(1000 + seed)
             rig = _rig(rng)
             u, idx, X, R, t = _scene(rng, rig, 200, noise=1.0, outliers=frac)
-            est, ms = _timed(lambda: gv.estimate_generalized_absolute_pose(
-                u, idx, X, rig, ransac=gv.RansacOptions(threshold=4.0, seed=seed)))
+            call = lambda: gv.estimate_generalized_absolute_pose(  # noqa: E731
+                u, idx, X, rig, ransac=gv.RansacOptions(threshold=4.0, seed=seed))
+            call()
+            est, ms = _timed(call)
+            rt.append(_reference_ms(call))
             ge.append(_rot_deg(np.asarray(est.rotor.as_matrix()), R))
             gt.append(ms)
             gs.append(bool(est.success))
@@ -61,27 +77,34 @@ def rig_rows(seeds: int) -> list[str]:
             cams = [{"model": "PINHOLE", "width": 640, "height": 480, "params": [600, 600, 320, 240]}] * rig.num_cameras
             p2 = [u[idx == j] for j in range(rig.num_cameras)]
             p3 = [X[idx == j] for j in range(rig.num_cameras)]
-            (pose, _), ms = _timed(lambda: poselib.estimate_generalized_absolute_pose(
-                p2, p3, exts, cams, {"max_reproj_error": 4.0}, {}))
+            pcall = lambda: poselib.estimate_generalized_absolute_pose(  # noqa: E731
+                p2, p3, exts, cams, {"max_reproj_error": 4.0}, {})
+            pcall()
+            (pose, _), ms = _timed(pcall)
             pe.append(_rot_deg(pose.R, R))
             pt.append(ms)
         rows.append(f"| {frac:.0%} | {np.median(ge):.4f} | {np.median(pe):.4f} | {np.median(gt):.1f} | "
-                    f"{np.median(pt):.1f} | {np.mean(gs):.0%} |")
+                    f"{np.median(rt):.1f} | {np.median(pt):.1f} | {np.median(gt) / np.median(pt):.2f} | "
+                    f"{np.mean(gs):.0%} |")
     return rows
 
 
 def focal_rows(seeds: int) -> list[str]:
     import pycolmap
 
-    rows = ["| outliers | gavision focal err | pycolmap focal err | gavision rot err (deg) | pycolmap rot err | gavision ms | pycolmap ms |",
-            "|---:|---:|---:|---:|---:|---:|---:|"]
+    rows = ["| outliers | gavision focal err | pycolmap focal err | gavision rot err (deg) | pycolmap rot err "
+            "| gavision ms | reference ms | pycolmap ms | gavision / pycolmap time |",
+            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for frac in (0.0, 0.3, 0.5):
-        gf, pf, gr, pr, gt, pt = [], [], [], [], [], []
+        gf, pf, gr, pr, gt, rt, pt = [], [], [], [], [], [], []
         for seed in range(seeds):
             rng = np.random.default_rng(2000 + seed)
             u, X, R, t = _focal_scene(rng, 100, noise=1.0, outliers=frac)
-            est, ms = _timed(lambda: gv.estimate_absolute_pose_focal(
-                u, X, [320, 240], ransac=gv.RansacOptions(threshold=4.0, seed=seed)))
+            call = lambda: gv.estimate_absolute_pose_focal(  # noqa: E731
+                u, X, [320, 240], ransac=gv.RansacOptions(threshold=4.0, seed=seed))
+            call()
+            est, ms = _timed(call)
+            rt.append(_reference_ms(call))
             gf.append(abs(float(est.focal) - 900) / 900)
             gr.append(_rot_deg(np.asarray(est.rotor.as_matrix()), R))
             gt.append(ms)
@@ -91,6 +114,8 @@ def focal_rows(seeds: int) -> list[str]:
             eo.ransac.max_error = 4.0
             ro = pycolmap.AbsolutePoseRefinementOptions()
             ro.refine_focal_length = True
+            warm = pycolmap.Camera(model="SIMPLE_PINHOLE", width=640, height=480, params=[500.0, 320, 240])
+            pycolmap.estimate_and_refine_absolute_pose(u, X, warm, eo, ro)  # warm-up
             out, ms = _timed(lambda: pycolmap.estimate_and_refine_absolute_pose(u, X, cam, eo, ro))
             pt.append(ms)
             if out is None:
@@ -100,7 +125,8 @@ def focal_rows(seeds: int) -> list[str]:
                 pf.append(abs(cam.params[0] - 900) / 900)
                 pr.append(_rot_deg(out["cam_from_world"].rotation.matrix(), R))
         rows.append(f"| {frac:.0%} | {np.median(gf):.2e} | {np.median(pf):.2e} | {np.median(gr):.4f} | "
-                    f"{np.median(pr):.4f} | {np.median(gt):.1f} | {np.median(pt):.1f} |")
+                    f"{np.median(pr):.4f} | {np.median(gt):.1f} | {np.median(rt):.1f} | {np.median(pt):.1f} | "
+                    f"{np.median(gt) / np.median(pt):.2f} |")
     return rows
 
 

@@ -34,8 +34,19 @@ radians), the translation in the scene's units, from sigma^2 (J^T W J)^-1 at the
 sigma^2 = sum w r^2 / (2 n - p) the residual variance (p parameters; 6, or 7 with the
 focal). The focal result also has ``focal_variance`` (the focal's marginal variance).
 
-Both estimators run on numpy (float64); torch inputs are converted and the results come
-back as numpy (no gradients through these estimators yet).
+Native path. On numpy (and CPU torch without gradients) input each estimator is one C++
+call per problem (``cpp/include/gavision/generalized_ransac.h`` with ``gp3p.h``, and
+``focal_ransac.h``, through the one RANSAC template ``ransac.h``): input checks, rays, the
+minimal solver, MSAC with the counter-based sampler (the same samples as the reference),
+LO, the final LM, statuses, rmse and covariance. The numpy code below is the reference and
+oracle (``GAVISION_NATIVE=off`` / ``set_native_enabled(False)``, or a PROSAC sampler); the
+two agree to tolerance (tests/test_generalized_native.py): same statuses and inlier sets,
+poses to ~1e-8 on clean data. Departures of the native minimal solvers, both polished
+afterwards: gP3P takes the real roots of the octic by Sturm bisection (the reference's
+companion-matrix eigenvalues also keep nearly real complex pairs), and the six-point
+(four-point planar) DLT of a minimal sample takes the null vector by elimination instead of
+the SVD's least-squares one. Results come back as numpy (no gradients through these
+estimators yet).
 """
 
 from __future__ import annotations

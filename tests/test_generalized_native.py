@@ -233,3 +233,61 @@ def test_native_focal_failures_and_bad_input():
     bad[0, 1] = np.inf
     with pytest.raises(ShapeError, match="points2d"):
         gv.estimate_absolute_pose_focal(bad, X, [320, 240])
+
+
+# ------------------------------------------------------------------------------ hard regimes
+def _central_rig(num=3):
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    pairs = []
+    for j in range(num):
+        T = np.eye(4)
+        T[:3, :3] = rotvec_to_matrix(np.array([0.0, 0.3 * j, 0.0]))
+        pairs.append((K, T))  # every camera centre at the rig origin
+    return gv.Rig.from_pairs(pairs)
+
+
+@pytest.mark.parametrize("case", ["central", "half_turn", "far_offset", "float32"])
+def test_native_rig_hard_regimes_match_reference(case):
+    rng = np.random.default_rng({"central": 1, "half_turn": 2, "far_offset": 3, "float32": 4}[case])
+    rig = _central_rig() if case == "central" else _rig(rng)
+    u, idx, X, R, t = _scene(rng, rig, 100, noise=0.3)
+    if case == "half_turn":  # rig_from_world a rotation by pi: re-express the same scene
+        F = rotvec_to_matrix(np.array([0.0, 0.0, np.pi]))
+        X, R = X @ F.T, R @ F.T  # R X = (R F^T)(F X)
+    if case == "far_offset":
+        off = np.array([1e4, -2e4, 5e3])
+        X, t = X + off, t - R @ off
+    if case == "float32":
+        u, X = u.astype(np.float32), X.astype(np.float32)
+    est, ref = _both(u, idx, X, rig, ransac=gv.RansacOptions(threshold=3.0))
+    assert bool(est.success) and bool(ref.success)
+    assert np.array_equal(np.asarray(est.inliers), np.asarray(ref.inliers))
+    tol = 1e-6 if case != "far_offset" else 1e-5
+    assert _rotor_close(est.rotor.components, ref.rotor.components, tol)
+    scale_t = 1 + np.abs(np.asarray(ref.translation)).max()
+    assert np.abs(np.asarray(est.translation) - np.asarray(ref.translation)).max() < tol * scale_t
+    Re = np.asarray(est.rotor.as_matrix())
+    assert np.degrees(np.arccos(np.clip((np.trace(Re.T @ R) - 1) / 2, -1, 1))) < 0.1
+
+
+def test_native_public_calls_make_no_numpy_pass_over_the_points():
+    from test_native_pnp import _numpy_passes
+
+    rng = np.random.default_rng(8)
+    rig = _rig(rng)
+    n = 200
+    u, idx, X, R, t = _scene(rng, rig, n, noise=0.5, outliers=0.2)
+    uf, Xf, _, _ = _focal_scene(rng, n, noise=0.5)
+    calls = {
+        "rig": lambda: gv.estimate_generalized_absolute_pose(u, idx, X, rig, ransac=True),
+        "rig_ls": lambda: gv.estimate_generalized_absolute_pose(u, idx, X, rig),
+        "focal": lambda: gv.estimate_absolute_pose_focal(uf, Xf, [320, 240], ransac=True),
+    }
+    for name, fn in calls.items():
+        assert bool(fn().success)  # warm (imports, the rig's cached blocks)
+        assert _numpy_passes(fn, n) == [], name
+    set_native_enabled(False)
+    try:  # the detector is not blind: the reference path makes such passes
+        assert _numpy_passes(calls["rig"], n)
+    finally:
+        set_native_enabled(True)
