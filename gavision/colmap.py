@@ -380,7 +380,9 @@ def _robust_focal_pose(u: np.ndarray, X: np.ndarray, keep: np.ndarray, camera: A
                                       loss="cauchy", loss_scale=scale, max_iterations=its)
         if not bool(fin.success):
             return None
-        est = fin
+        pose: Any = fin
+    else:
+        pose = est
     if hasattr(camera, "focal_length") and hasattr(camera, "focal_length_idxs"):
         try:
             camera.focal_length = f
@@ -389,7 +391,7 @@ def _robust_focal_pose(u: np.ndarray, X: np.ndarray, keep: np.ndarray, camera: A
             camera.focal_length_y = f
     mask = np.zeros(len(u), dtype=bool)
     mask[keep] = inl
-    return {"cam_from_world": _rigid(est.rotor, est.translation),
+    return {"cam_from_world": _rigid(pose.rotor, pose.translation),
             "num_inliers": int(mask.sum()), "inlier_mask": mask, "focal_length": f}
 
 

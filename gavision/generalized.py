@@ -152,7 +152,7 @@ class Rig:
         blocks = [param_block(c) for c in self.cameras]
         if any(b is None for b in blocks):
             return None
-        return (np.ascontiguousarray(np.stack(blocks), dtype=np.float64),
+        return (np.ascontiguousarray(np.stack([b for b in blocks if b is not None]), dtype=np.float64),
                 np.ascontiguousarray(np.asarray(self.cam_from_rig.rotor.components, dtype=np.float64)),
                 np.ascontiguousarray(np.asarray(self.cam_from_rig.translation, dtype=np.float64)))
 
@@ -477,7 +477,7 @@ def estimate_generalized_absolute_pose(
         raise ShapeError(f"camera_index: expected shape ({u.shape[0]},) (one per point), got {ci.shape}")
     if X.shape[0] != u.shape[0]:
         raise ShapeError(f"points3d: numbers of points differ ({X.shape[0]} vs {u.shape[0]} in points2d)")
-    if nat is not None:
+    if nat is not None and blocks is not None:
         return _rig_native(nat, blocks, u, np.ascontiguousarray(ci, dtype=np.int64), X, r, opts, refine, loss,
                            scale, iters)
     if ci.size and (ci.min() < 0 or ci.max() >= r.num_cameras):
@@ -540,7 +540,7 @@ def _native_ransac_args(opts: RansacOptions | None) -> tuple:
             float(o.significance), int(o.hypotheses_per_round), int(o.max_round_elements))
 
 
-def _rig_native(nat: Any, blocks: tuple, u: np.ndarray, ci: np.ndarray, X: np.ndarray, rig: Rig,
+def _rig_native(nat: Any, blocks: tuple[np.ndarray, np.ndarray, np.ndarray], u: np.ndarray, ci: np.ndarray, X: np.ndarray, rig: Rig,
                 opts: RansacOptions | None, refine: bool, loss: str, scale: float,
                 iters: int) -> GeneralizedAbsolutePoseEstimate:
     """The whole call for one problem in C++ (cpp/include/gavision/generalized_ransac.h)."""
@@ -562,9 +562,11 @@ def _rig_native(nat: Any, blocks: tuple, u: np.ndarray, ci: np.ndarray, X: np.nd
 
 def _scalar_report(rep: RansacReport) -> RansacReport:
     """The core's report of one problem (fields of shape (1,)) with scalar fields."""
-    return RansacReport(*(np.asarray(getattr(rep, k)).reshape(()) for k in
-                          ("score", "chance_rate", "num_local_optimization_steps", "num_iterations")),
-                        refined=None if rep.refined is None else np.asarray(rep.refined).reshape(()))
+    def one(x: Any) -> np.ndarray:
+        return np.asarray(x).reshape(())
+
+    return RansacReport(one(rep.score), one(rep.chance_rate), one(rep.num_local_optimization_steps),
+                        one(rep.num_iterations), refined=None if rep.refined is None else one(rep.refined))
 
 
 def _collinear(X: np.ndarray) -> bool:
