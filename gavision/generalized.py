@@ -846,7 +846,8 @@ def _focal_from_homography(X: np.ndarray, x: np.ndarray, frame: np.ndarray, orig
     wa = np.abs(den) / np.maximum(np.abs(den) + np.abs(den2), 1e-300)
     f2 = np.where((f2a > 0) & (wa >= 0.5), f2a, np.where(f2b > 0, f2b, f2a))
     f = np.sqrt(np.maximum(f2, 0.0))
-    Kinv = np.stack([1 / np.maximum(f, 1e-300), 1 / np.maximum(f, 1e-300), np.ones_like(f)], -1)
+    fs = np.where(f2 > 0, f, 1.0)  # safe where invalid (f2 <= 0): no overflow, result unused
+    Kinv = np.stack([1 / fs, 1 / fs, np.ones_like(f)], -1)
     r1 = h1 * Kinv
     r2 = h2 * Kinv
     c = 0.5 * (np.linalg.norm(r1, axis=-1) + np.linalg.norm(r2, axis=-1))

@@ -291,3 +291,46 @@ def test_native_public_calls_make_no_numpy_pass_over_the_points():
         assert _numpy_passes(calls["rig"], n)
     finally:
         set_native_enabled(True)
+
+
+# ------------------------------------------------------------------------------ properties
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_unit = st.floats(-1.0, 1.0, allow_nan=False)
+
+
+@settings(max_examples=60)
+@given(rv=st.tuples(_unit, _unit, _unit), angle=st.floats(0.0, np.pi), spread=st.sampled_from([0.0, 1e-3, 0.5, 3.0]),
+       offset=st.sampled_from([0.0, 1e3, 1e5]), seed=st.integers(0, 2**31 - 1))
+def test_native_gp3p_properties(rv, angle, spread, offset, seed):
+    """Every native candidate puts the three points on their rays at positive depth (no
+    spurious solution), over rotations up to pi, central to wide rigs and far scenes; on a
+    well-conditioned sample the ground truth is among them."""
+    rng = np.random.default_rng(seed)
+    axis = np.asarray(rv, dtype=np.float64)
+    axis = axis / n if (n := np.linalg.norm(axis)) > 1e-6 else np.array([0.0, 0.0, 1.0])
+    R = rotvec_to_matrix(angle * axis)
+    X = rng.uniform(-2, 2, (3, 3)) + [0, 0, 8] + offset
+    t = -R @ (np.array([0.0, 0.0, 0.0]) + offset) + rng.normal(0, 0.3, 3)
+    o = rng.normal(0, spread, (3, 3)) if spread > 0 else np.zeros((3, 3))
+    d = X @ R.T + t - o
+    assume_ok = np.all(np.linalg.norm(d, axis=-1) > 1e-6)
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    rot, tt, ok = nat.gp3p_solve(o[None], np.ascontiguousarray(d[None]), np.ascontiguousarray(X[None]))
+    rot, tt, ok = rot[0], tt[0], ok[0]
+    assert np.all(np.isfinite(rot)) and np.all(np.isfinite(tt))
+    assert np.allclose(np.linalg.norm(rot, axis=-1), 1.0, atol=1e-12)
+    Rm = np.asarray(gv.Rotor(rot).as_matrix())
+    scale = 1.0 + np.abs(X).max()
+    for s in np.nonzero(ok)[0]:
+        res = X @ Rm[s].T + tt[s] - o
+        along = np.sum(res * d, -1)
+        perp = np.linalg.norm(res - along[:, None] * d, axis=-1)
+        assert np.all(along > 0)
+        assert perp.max() < 1e-6 * scale
+    # the ground truth, where the sample is well conditioned (triangle and rays not degenerate)
+    tri = np.linalg.norm(np.cross(X[1] - X[0], X[2] - X[0])) / np.linalg.norm(X[1] - X[0]) ** 2
+    if assume_ok and tri > 0.05 and offset == 0.0:
+        err = np.abs(Rm - R).max((-1, -2)) + np.abs(tt - t).max(-1) / scale
+        assert np.any(ok & (err < 1e-6))
