@@ -451,9 +451,12 @@ class FocalData {
     n_ = n;
     X_ = X;
     xc_.resize(std::size_t(2 * n));
+    for (auto* v : {&X0_, &X1_, &X2_, &x0_, &x1_}) v->resize(std::size_t(n));
     for (std::int64_t i = 0; i < n; ++i) {
       xc_[2 * i] = u[2 * i] - cx;
       xc_[2 * i + 1] = u[2 * i + 1] - cy;
+      X0_[i] = X[3 * i]; X1_[i] = X[3 * i + 1]; X2_[i] = X[3 * i + 2];
+      x0_[i] = xc_[2 * i]; x1_[i] = xc_[2 * i + 1];
     }
   }
   std::int64_t size() const { return n_; }
@@ -477,6 +480,7 @@ class FocalData {
 
   double score(const Model& m, double tau2, bool msac, double bound, std::int64_t* count) const {
     const M3 R = pnp::rotor_to_matrix(m.rot);
+    if (msac) return score_lanes(R, m.t, m.f, tau2, bound, count);
     double cost = 0.0;
     std::int64_t cnt = 0;
     bool nan = false;
@@ -495,6 +499,42 @@ class FocalData {
     *count = cnt;
     return nan ? NAN : cost;
   }
+  // The MSAC score summed in 8 lanes over the de-interleaved points (the lane loop
+  // vectorises without -ffast-math), stopping with a value >= bound once the partial sum
+  // reaches it (count is then unused). Same terms as point_r2.
+  double score_lanes(const M3& M, const V3& t, double f, double tau2, double bound, std::int64_t* count) const {
+    constexpr int L = 8;
+    const double* R = M.m;
+    double acc[L] = {0};
+    std::int64_t cnt = 0;
+    auto term = [&](std::int64_t i, double& a) {
+      const double X = X0_[i], Y = X1_[i], Z = X2_[i];
+      const double xc = R[0] * X + R[1] * Y + R[2] * Z + t.x;
+      const double yc = R[3] * X + R[4] * Y + R[5] * Z + t.y;
+      const double zc = R[6] * X + R[7] * Y + R[8] * Z + t.z;
+      const bool front = zc > 0;
+      const double fz = f / (front ? zc : 1.0);
+      const double du = fz * xc - x0_[i], dv = fz * yc - x1_[i];
+      const double r2 = front ? du * du + dv * dv : INFINITY;
+      a += std::min(r2, tau2);
+      cnt += r2 <= tau2;
+    };
+    std::int64_t i0 = 0;
+    for (; i0 + L <= n_; i0 += L) {
+      for (int l = 0; l < L; ++l) term(i0 + l, acc[l]);
+      if (((i0 + L) % 64) == 0) {
+        double s = 0.0;
+        for (int l = 0; l < L; ++l) s += acc[l];
+        if (!(s < bound)) return s;
+      }
+    }
+    for (std::int64_t i = i0; i < n_; ++i) term(i, acc[i - i0]);
+    double s = 0.0;
+    for (int l = 0; l < L; ++l) s += acc[l];
+    *count = cnt;
+    return s;
+  }
+
   void residuals(const Model& m, double* r2) const {
     const M3 R = pnp::rotor_to_matrix(m.rot);
     for (std::int64_t i = 0; i < n_; ++i) r2[i] = point_r2(R, m.t, m.f, i, i);
@@ -607,7 +647,7 @@ class FocalData {
  private:
   std::int64_t n_ = 0;
   const double* X_ = nullptr;
-  std::vector<double> xc_;
+  std::vector<double> xc_, X0_, X1_, X2_, x0_, x1_;
 };
 
 // The Estimator of ransac.h: six-point DLT (kPlanar false) or four-point homography.
