@@ -34,8 +34,19 @@ radians), the translation in the scene's units, from sigma^2 (J^T W J)^-1 at the
 sigma^2 = sum w r^2 / (2 n - p) the residual variance (p parameters; 6, or 7 with the
 focal). The focal result also has ``focal_variance`` (the focal's marginal variance).
 
-Both estimators run on numpy (float64); torch inputs are converted and the results come
-back as numpy (no gradients through these estimators yet).
+Native path. On numpy (and CPU torch without gradients) input each estimator is one C++
+call per problem (``cpp/include/gavision/generalized_ransac.h`` with ``gp3p.h``, and
+``focal_ransac.h``, through the one RANSAC template ``ransac.h``): input checks, rays, the
+minimal solver, MSAC with the counter-based sampler (the same samples as the reference),
+LO, the final LM, statuses, rmse and covariance. The numpy code below is the reference and
+oracle (``GAVISION_NATIVE=off`` / ``set_native_enabled(False)``, or a PROSAC sampler); the
+two agree to tolerance (tests/test_generalized_native.py): same statuses and inlier sets,
+poses to ~1e-8 on clean data. Departures of the native minimal solvers, both polished
+afterwards: gP3P takes the real roots of the octic by Sturm bisection (the reference's
+companion-matrix eigenvalues also keep nearly real complex pairs), and the six-point
+(four-point planar) DLT of a minimal sample takes the null vector by elimination instead of
+the SVD's least-squares one. Results come back as numpy (no gradients through these
+estimators yet).
 """
 
 from __future__ import annotations
@@ -43,17 +54,19 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 
-from .camera import Camera, as_camera
+from .camera import Camera, as_camera, param_block
 from .errors import DTypeError, OptionError, ShapeError
+from .kernels.dispatch import native_for
 from .kernels.rotor import matrix_to_rotor, rotor_to_matrix
 from .kernels.rotvec import rotvec_to_matrix
 from .losses import check_loss, robust_weights
 from .pose import Pose
-from .results import FocalPoseEstimate, GeneralizedAbsolutePoseEstimate
+from .results import FocalPoseEstimate, GeneralizedAbsolutePoseEstimate, RansacReport
 from .robust.core import ransac as _ransac
 from .robust.options import RansacOptions, as_ransac_options
 from .rotor import Rotor
@@ -132,6 +145,17 @@ class Rig:
         return (np.asarray(rotor_to_matrix(np.asarray(self.cam_from_rig.rotor.components))),
                 np.asarray(self.cam_from_rig.translation, dtype=np.float64))
 
+    @cached_property
+    def _native_blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(params (C, 13), cam_from_rig rotors (C, 4), translations (C, 3)) for the native
+        kernels, built once per rig; None when a camera model has no native block."""
+        blocks = [param_block(c) for c in self.cameras]
+        if any(b is None for b in blocks):
+            return None
+        return (np.ascontiguousarray(np.stack([b for b in blocks if b is not None]), dtype=np.float64),
+                np.ascontiguousarray(np.asarray(self.cam_from_rig.rotor.components, dtype=np.float64)),
+                np.ascontiguousarray(np.asarray(self.cam_from_rig.translation, dtype=np.float64)))
+
 
 def as_rig(rig: Any) -> Rig:
     """A :class:`Rig` from a Rig or a sequence of ``(camera, cam_from_rig)`` pairs."""
@@ -161,17 +185,19 @@ def _as_pose(x: Any, name: str) -> Pose:
 
 
 # ------------------------------------------------------------------------------ helpers
-def _np_float(x: Any, name: str, tail: tuple[int, ...]) -> np.ndarray:
+def _np_float(x: Any, name: str, tail: tuple[int, ...], check: bool = True) -> np.ndarray:
+    """float64 C-contiguous (N, *tail) array; ``check`` False leaves the finiteness test
+    to the native call (which reports it by a flag: no numpy pass over the points)."""
     if hasattr(x, "detach") and hasattr(x, "cpu"):
         x = x.detach().cpu().numpy()
     a = np.asarray(x)
     if a.dtype.kind not in "fiu" or a.dtype == np.float16:
         raise DTypeError(f"{name}: expected a float32/float64 (or integer) array, got dtype {a.dtype}")
-    a = a.astype(np.float64)
     if a.ndim != len(tail) + 1 or tuple(a.shape[1:]) != tail:
         want = "(N, " + ", ".join(map(str, tail)) + ")"
         raise ShapeError(f"{name}: expected shape {want}, got {a.shape}")
-    if not np.all(np.isfinite(a)):
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    if check and not np.all(np.isfinite(a)):
         raise ShapeError(f"{name}: contains NaN or infinity")
     return a
 
@@ -436,8 +462,14 @@ def estimate_generalized_absolute_pose(
         (True, True)
     """
     r = as_rig(rig)
-    u = _np_float(points2d, "points2d", (2,))
-    X = _np_float(points3d, "points3d", (3,))
+    opts = _options(ransac)
+    loss = loss if loss is not None else "l2"
+    scale = check_loss(loss, loss_scale)
+    iters = check_int("max_iterations", max_iterations, lo=0)
+    blocks = r._native_blocks
+    nat = native_for(np.zeros(1)) if blocks is not None and (opts is None or opts.sampler == "uniform") else None
+    u = _np_float(points2d, "points2d", (2,), check=nat is None)
+    X = _np_float(points3d, "points3d", (3,), check=nat is None)
     ci = np.asarray(camera_index.detach().cpu().numpy() if hasattr(camera_index, "detach") else camera_index)
     if ci.dtype.kind not in "iu":
         raise DTypeError(f"camera_index: expected integers, got dtype {ci.dtype}")
@@ -445,12 +477,11 @@ def estimate_generalized_absolute_pose(
         raise ShapeError(f"camera_index: expected shape ({u.shape[0]},) (one per point), got {ci.shape}")
     if X.shape[0] != u.shape[0]:
         raise ShapeError(f"points3d: numbers of points differ ({X.shape[0]} vs {u.shape[0]} in points2d)")
+    if nat is not None and blocks is not None:
+        return _rig_native(nat, blocks, u, np.ascontiguousarray(ci, dtype=np.int64), X, r, opts, refine, loss,
+                           scale, iters)
     if ci.size and (ci.min() < 0 or ci.max() >= r.num_cameras):
         raise ShapeError(f"camera_index: values must lie in [0, {r.num_cameras}), got [{ci.min()}, {ci.max()}]")
-    opts = _options(ransac)
-    loss = loss if loss is not None else "l2"
-    scale = check_loss(loss, loss_scale)
-    iters = check_int("max_iterations", max_iterations, lo=0)
     n = u.shape[0]
     m = _RigModel(r, ci.astype(np.int64))
     o, d = m.bearings(u)
@@ -462,7 +493,7 @@ def estimate_generalized_absolute_pose(
     if opts is not None:
         tau = opts.threshold if opts.threshold is not None else _DEFAULT_THRESHOLD
         res = _ransac(est, (X[None],), opts.replace(threshold=tau))
-        report = res.report
+        report = _scalar_report(res.report)
         inl = np.asarray(res.inliers)[0]
         R0, t0 = (np.asarray(res.model[0])[0], np.asarray(res.model[1])[0]) if res.model is not None else (np.eye(3), np.zeros(3))
         ok = bool(np.asarray(res.success).reshape(-1)[0])
@@ -486,6 +517,56 @@ def estimate_generalized_absolute_pose(
             else:
                 R0, t0 = Rf, tf
     return _rig_result(m, est, X, u, R0, t0, w, status, report)
+
+
+_LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}  # cpp/include/gavision/pnp_lm.h Loss
+
+
+def _native_report(ran: bool, score: float, chance: float, n_lo: int, its: int, refined: bool) -> RansacReport | None:
+    """The RANSAC report of a native call (None where RANSAC did not run)."""
+    if not ran:
+        return None
+    return RansacReport(np.asarray(score), np.asarray(chance), np.asarray(n_lo, dtype=np.int64),
+                        np.asarray(its, dtype=np.int64), refined=np.asarray(bool(refined)))
+
+
+def _native_ransac_args(opts: RansacOptions | None) -> tuple:
+    """The RansacOptions fields of the native rig / focal calls (cpp/bind/generalized.cpp)."""
+    o = opts if opts is not None else RansacOptions()
+    tau = o.threshold if o.threshold is not None else _DEFAULT_THRESHOLD
+    return (opts is not None, float(tau), float(o.confidence), int(o.min_iterations), int(o.max_iterations),
+            int(o.seed), int(o.problem_offset), o.score == "msac", bool(o.local_optimization),
+            int(o.local_optimization_iterations), -1 if o.min_inliers is None else int(o.min_inliers),
+            float(o.significance), int(o.hypotheses_per_round), int(o.max_round_elements))
+
+
+def _rig_native(nat: Any, blocks: tuple[np.ndarray, np.ndarray, np.ndarray], u: np.ndarray, ci: np.ndarray, X: np.ndarray, rig: Rig,
+                opts: RansacOptions | None, refine: bool, loss: str, scale: float,
+                iters: int) -> GeneralizedAbsolutePoseEstimate:
+    """The whole call for one problem in C++ (cpp/include/gavision/generalized_ransac.h)."""
+    params, rot, trans = blocks
+    (flags, comps, t, rmse, status, its, w, inl, k, cov, score, chance, n_lo, refined, ran) = nat.rig_estimate(
+        u, ci, X, params, rot, trans, *_native_ransac_args(opts), bool(refine), _LOSS_CODES[loss], float(scale),
+        int(iters))
+    if flags:
+        if flags & 1:
+            raise ShapeError("points2d: contains NaN or infinity")
+        if flags & 2:
+            raise ShapeError("points3d: contains NaN or infinity")
+        raise ShapeError(f"camera_index: values must lie in [0, {rig.num_cameras}), got [{ci.min()}, {ci.max()}]")
+    report = _native_report(ran, score, chance, n_lo, its, refined)
+    return GeneralizedAbsolutePoseEstimate(
+        Rotor._unit(comps), t, np.asarray(rmse), np.asarray(status == 0), np.asarray(status),
+        np.asarray(its if ran else 0), w, inl, np.asarray(k), ransac_report=report, covariance=cov)
+
+
+def _scalar_report(rep: RansacReport) -> RansacReport:
+    """The core's report of one problem (fields of shape (1,)) with scalar fields."""
+    def one(x: Any) -> np.ndarray:
+        return np.asarray(x).reshape(())
+
+    return RansacReport(one(rep.score), one(rep.chance_rate), one(rep.num_local_optimization_steps),
+                        one(rep.num_iterations), refined=None if rep.refined is None else one(rep.refined))
 
 
 def _collinear(X: np.ndarray) -> bool:
@@ -546,6 +627,7 @@ def _rig_result(m, est, X, u, R, t, w, status, report) -> GeneralizedAbsolutePos
     ok = status == Status.OK and np.all(np.isfinite(R)) and np.all(np.isfinite(t))
     if not ok:
         R, t = np.eye(3), np.zeros(3)
+        cov = np.zeros((6, 6))
         if status == Status.OK:
             status = Status.NON_FINITE
     comps = np.asarray(matrix_to_rotor(R))
@@ -598,17 +680,20 @@ def estimate_absolute_pose_focal(
         >>> bool(est.success), round(float(est.focal), 6)
         (True, 800.0)
     """
-    u = _np_float(points2d, "points2d", (2,))
-    X = _np_float(points3d, "points3d", (3,))
+    opts = _options(ransac)
+    loss = loss if loss is not None else "l2"
+    scale = check_loss(loss, loss_scale)
+    iters = check_int("max_iterations", max_iterations, lo=0)
+    nat = native_for(np.zeros(1)) if opts is None or opts.sampler == "uniform" else None
+    u = _np_float(points2d, "points2d", (2,), check=nat is None)
+    X = _np_float(points3d, "points3d", (3,), check=nat is None)
     pp = np.asarray(principal_point, dtype=np.float64).reshape(-1)
     if pp.shape != (2,) or not np.all(np.isfinite(pp)):
         raise ShapeError(f"principal_point: expected 2 finite numbers, got shape {np.shape(principal_point)}")
     if X.shape[0] != u.shape[0]:
         raise ShapeError(f"points3d: numbers of points differ ({X.shape[0]} vs {u.shape[0]} in points2d)")
-    opts = _options(ransac)
-    loss = loss if loss is not None else "l2"
-    scale = check_loss(loss, loss_scale)
-    iters = check_int("max_iterations", max_iterations, lo=0)
+    if nat is not None:
+        return _focal_native(nat, u, X, pp, opts, refine, loss, scale, iters)
     n = u.shape[0]
     xn = u - pp
     planar = _planar(X)
@@ -621,7 +706,7 @@ def estimate_absolute_pose_focal(
     if opts is not None:
         tau = opts.threshold if opts.threshold is not None else _DEFAULT_THRESHOLD
         res = _ransac(est, (X[None],), opts.replace(threshold=tau))
-        report = res.report
+        report = _scalar_report(res.report)
         inl = np.asarray(res.inliers)[0]
         mdl = tuple(np.asarray(a)[0] for a in res.model)
         if not bool(np.asarray(res.success).reshape(-1)[0]):
@@ -645,6 +730,22 @@ def estimate_absolute_pose_focal(
             else:
                 R0, t0, f0 = Rn[0], tn[0], fn[0]
     return _focal_result(est, X, xn, R0, t0, float(f0), w, status, report, need)
+
+
+def _focal_native(nat: Any, u: np.ndarray, X: np.ndarray, pp: np.ndarray, opts: RansacOptions | None,
+                  refine: bool, loss: str, scale: float, iters: int) -> FocalPoseEstimate:
+    """The whole call for one problem in C++ (cpp/include/gavision/focal_ransac.h)."""
+    (flags, comps, t, f, rmse, status, its, w, inl, k, cov, fvar, score, chance, n_lo, refined,
+     ran) = nat.focal_estimate(u, X, float(pp[0]), float(pp[1]), *_native_ransac_args(opts), bool(refine),
+                               _LOSS_CODES[loss], float(scale), int(iters))
+    if flags & 1:
+        raise ShapeError("points2d: contains NaN or infinity")
+    if flags & 2:
+        raise ShapeError("points3d: contains NaN or infinity")
+    return FocalPoseEstimate(
+        Rotor._unit(comps), t, np.asarray(rmse), np.asarray(status == 0), np.asarray(status),
+        np.asarray(its if ran else 0), w, inl, np.asarray(k), ransac_report=_native_report(ran, score, chance, n_lo, its, refined),
+        covariance=cov, focal=np.asarray(f), focal_variance=np.asarray(fvar))
 
 
 def _planar(X: np.ndarray) -> bool:
@@ -745,7 +846,8 @@ def _focal_from_homography(X: np.ndarray, x: np.ndarray, frame: np.ndarray, orig
     wa = np.abs(den) / np.maximum(np.abs(den) + np.abs(den2), 1e-300)
     f2 = np.where((f2a > 0) & (wa >= 0.5), f2a, np.where(f2b > 0, f2b, f2a))
     f = np.sqrt(np.maximum(f2, 0.0))
-    Kinv = np.stack([1 / np.maximum(f, 1e-300), 1 / np.maximum(f, 1e-300), np.ones_like(f)], -1)
+    fs = np.where(f2 > 0, f, 1.0)  # safe where invalid (f2 <= 0): no overflow, result unused
+    Kinv = np.stack([1 / fs, 1 / fs, np.ones_like(f)], -1)
     r1 = h1 * Kinv
     r2 = h2 * Kinv
     c = 0.5 * (np.linalg.norm(r1, axis=-1) + np.linalg.norm(r2, axis=-1))
