@@ -514,6 +514,16 @@ class RelativePoseEstimate(BatchResult):
             (midpoint depths; non-positive = behind).
         cost: (...) RMS Sampson error over the inliers, in the threshold's units (pixels
             for pixel input).
+        covariance: (..., 6, 6) covariance of the pose over (d theta, d t): the rotation
+            perturbed on the left, R <- exp(d theta) R (d theta a rotation vector,
+            radians), d t the change of the unit translation (|t| = 1 units);
+            sigma^2 T (J^T J)^-1 T^T at the returned pose over its inliers, J (n, 5) the
+            Jacobian of the Sampson residuals in the 5-dof tangent basis (d theta, b1, b2)
+            of rotor x unit sphere, T = diag(I_3, [b1 b2]) (6 x 5), sigma^2 = sum r^2 /
+            (n - 5). Rank 5: the direction (0, t) (the unobserved scale of t) has zero
+            variance. Zeros where undefined (failure, pure rotation, n <= 5). With RANSAC,
+            sigma^2 comes from the inliers at the threshold and is low by the truncation
+            of the noise (about 0.77 x at a 2-sigma threshold).
     """
 
     rotor: Rotor
@@ -527,6 +537,7 @@ class RelativePoseEstimate(BatchResult):
     points3d: Array
     depths: Array
     cost: Array
+    covariance: Array = field(default=None, kw_only=True)
 
 
 @dataclass(frozen=True, eq=False)

@@ -62,6 +62,7 @@ from .camera import Camera, as_camera
 from .solvers.fundamental import hartley_normalisation
 from .registration import estimate_rotation
 from .kernels.dispatch import native_for
+from .kernels.tuning import COVARIANCE_MAX_CONDITION
 from .results import (FundamentalEstimate, HomographyDecomposition, HomographyEstimate, RelativePoseEstimate,
                       Triangulation, TwoViewGeometry)
 from .validation import follow_torch
@@ -301,6 +302,38 @@ def _sampson_jac(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray, j
     return r, J, np.stack([b1, b2], -1)
 
 
+def _relpose_covariance(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray,
+                        w: np.ndarray) -> np.ndarray:
+    """Covariance (B, 6, 6) of cam2_from_cam1 over (d theta, d t) from the Sampson residuals.
+
+    C = T (sigma^2 (J^T W J)^-1) T^T with J (N, 5) the Jacobian of the Sampson residuals
+    r_i in the LM's tangent coordinates (R <- exp([d theta]x) R, t <- normalise(t + b1 d1 +
+    b2 d2)), T = diag(I_3, [b1 b2]) (6 x 5) and sigma^2 = sum w r^2 / (n - 5) over the n
+    points of positive weight. The translation block lies in t's tangent plane: C (0, t) = 0
+    (|t| = 1 is a convention, not observed), so C has rank 5. Zeros where undefined
+    (n <= 5, a singular J^T W J, t = 0)."""
+    B = R.shape[0]
+    good = np.linalg.norm(t, axis=-1) > 0.5
+    ts = np.where(good[:, None], t, np.array([1.0, 0.0, 0.0]))
+    r, J, Bt = _sampson_jac(R, ts, x1, x2, True)
+    r = np.where(np.isfinite(r), r, 0.0)
+    J = np.where(np.isfinite(J), J, 0.0)
+    H = np.swapaxes(J, -1, -2) @ (w[..., None] * J)
+    n = np.sum(w > 0, -1)
+    s2 = np.sum(w * r * r, -1) / np.maximum(n - 5, 1)
+    ok = good & (n > 5) & np.isfinite(H).all((-2, -1))
+    Hs = np.where(ok[:, None, None], H, np.eye(5))
+    with np.errstate(all="ignore"):
+        ok &= np.linalg.cond(Hs) < COVARIANCE_MAX_CONDITION
+        Hi = np.linalg.inv(np.where(ok[:, None, None], Hs, np.eye(5)))
+    T = np.zeros((B, 6, 5))
+    T[:, :3, :3] = np.eye(3)
+    T[:, 3:, 3:] = Bt
+    C = s2[:, None, None] * (T @ Hi @ np.swapaxes(T, -1, -2))
+    C = 0.5 * (C + np.swapaxes(C, -1, -2))
+    return np.where((ok & np.isfinite(C).all((-2, -1)))[:, None, None], C, 0.0)
+
+
 def _rodrigues(w: np.ndarray) -> np.ndarray:
     th2 = np.sum(w * w, -1)
     th = np.sqrt(th2)
@@ -535,6 +568,25 @@ class HomographyEstimator:
         return (data[0], _permute(data[1], perm))
 
 
+def _refine_homography(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, inl: np.ndarray,
+                       tau: float, nat: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    """The final refinement after a homography RANSAC (as two_view_ransac.h
+    homography_ransac): symmetric-transfer LM on the inliers, twice (50 then 20
+    iterations), the inliers re-evaluated at tau in between, each pass kept only with >= 4
+    inliers. The LM runs natively when ``nat`` is given. Returns (H (B, 3, 3), inliers (B, N))."""
+    p1, p2 = np.ascontiguousarray(p1, np.float64), np.ascontiguousarray(p2, np.float64)
+    for it in (50, 20):
+        ok_h = (inl.sum(-1) >= 4) & np.isfinite(H).all((-2, -1))
+        H0 = np.ascontiguousarray(np.where(ok_h[:, None, None], H, np.eye(3)))
+        w = np.ascontiguousarray(inl, np.float64)
+        Hn = nat.tv_lm_homography(H0, p1, p2, w, it) if nat is not None else _lm_homography(H0, p1, p2, w, it)
+        new = _sq_transfer(Hn[:, None], p1, p2)[:, 0] <= tau * tau
+        keep = ok_h & np.isfinite(Hn).all((-2, -1)) & (new.sum(-1) >= 4)
+        H = np.where(keep[:, None, None], Hn, H)
+        inl = np.where(keep[:, None], new, inl)
+    return H, inl
+
+
 def _not_collinear(s: np.ndarray) -> np.ndarray:
     """(..., 4, 2) samples: no three of the four points collinear (relative area test)."""
     ok = np.ones(s.shape[:-2], bool)
@@ -762,7 +814,13 @@ def _transfer_norm(M: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
 def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None):
     """(pure_rotation (B,), planar_R (B,3,3), planar_t (B,3), planar_status (B,) int):
     planar_status 0 = not planar, 1 = planar with one visible decomposition (given), 2 =
-    planar and ambiguous."""
+    planar and ambiguous (given: the visible decomposition nearest to R in rotation).
+
+    The planar pose comes from the decomposition of the homography refined on its inliers
+    (symmetric transfer LM): on a plane the Sampson cost of E is weakly conditioned along
+    the path between the two planar interpretations, H is not. Two visible
+    decompositions are the planar two-fold ambiguity (Longuet-Higgins 1986; Negahdaripour
+    1990): both E fit every point of the plane, no data term can choose."""
     w = inl.astype(np.float64)
     cnt = np.maximum(w.sum(-1), 1.0)
     Rr = _rotation_only(x1, x2, w, tau_n)
@@ -792,18 +850,26 @@ def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None):
         h_frac = hin.sum(-1) / cnt
         planar = enough & (h_frac >= PLANAR_RATIO) & ~pure & hsucc
         if planar.any():
+            pi = np.nonzero(planar)[0]
+            Hr, hr = _refine_homography(H[pi], h1[pi], h2[pi], hinl[pi], opts.threshold, nat)
+            H, hinl = H.copy(), hinl.copy()
+            H[pi], hinl[pi] = Hr, hr
+            hin = inl & hinl
             Rs, ts, ns, rot_only = _decompose_h(H)
             vis = visible_solutions(Rs, ns, x1, x2, hin.astype(np.float64))
             tn = np.linalg.norm(ts, axis=-1)
             vis &= tn > 1e-9
             nv = vis.sum(-1)
-            k = np.argmax(vis, -1)
+            # the visible decomposition nearest to R (the only one where nv == 1)
+            near = np.trace(Rs @ np.swapaxes(R, -1, -2)[:, None], axis1=-2, axis2=-1)
+            k = np.argmax(np.where(vis, near, -np.inf), -1)
             Rk = np.take_along_axis(Rs, k[:, None, None, None], 1)[:, 0]
             tk = np.take_along_axis(ts, k[:, None, None], 1)[:, 0]
             tk = tk / np.maximum(np.linalg.norm(tk, axis=-1, keepdims=True), 1e-300)
             one = planar & (nv == 1) & ~rot_only
-            Rp = np.where(one[:, None, None], Rk, Rp)
-            tp = np.where(one[:, None], tk, tp)
+            given = planar & (nv >= 1) & ~rot_only
+            Rp = np.where(given[:, None, None], Rk, Rp)
+            tp = np.where(given[:, None], tk, tp)
             pstat = np.where(one, 1, np.where(planar & (nv >= 2), 2, 0))
     return pure, Rp, tp, pstat, Rr
 
@@ -950,11 +1016,7 @@ def estimate_relative_pose(
     # degeneracies of the inlier set
     if ok.any():
         pure, Rp, tp, pstat, Rr = _degeneracy(x1, x2, inl, R, t, tau / f, nat)
-        repl = ok & (pstat == 1)
-        if repl.any() and refine:
-            Rq, tq, _ = _lm_relpose(Rp, tp, x1, x2, inl.astype(np.float64), "l2", 1.0, 50)
-            Rp = np.where(repl[:, None, None], Rq, Rp)
-            tp = np.where(repl[:, None], tq, tp)
+        repl = ok & (pstat >= 1)
         R = np.where(repl[:, None, None], Rp, R)
         t = np.where(repl[:, None], tp, t)
         status = np.where(ok & pure, int(Status.PURE_ROTATION),
@@ -980,6 +1042,8 @@ def estimate_relative_pose(
         pts = optimal(R, t, x1, x2) if np.any(np.linalg.norm(t, axis=-1) > 0) else midpoint(R, t, x1, x2)
     pts = np.where(np.isfinite(pts), pts, 0.0)
     depths = np.where(np.isfinite(depths), depths, 0.0)
+    cov = _relpose_covariance(R, t, x1, x2, inl.astype(np.float64))
+    cov = np.where((status == int(Status.OK))[:, None, None], cov, 0.0)
     comps = K.matrix_to_rotor(R)
     shape = lambda a, tail=(): a.reshape(batch + tail)
     return RelativePoseEstimate(
@@ -994,6 +1058,7 @@ def estimate_relative_pose(
         points3d=out(shape(pts, (n, 3))),
         depths=out(shape(depths, (n, 2))),
         cost=out(shape(cost)),
+        covariance=out(shape(cov, (6, 6))),
     )
 
 
@@ -1083,14 +1148,7 @@ def estimate_homography(
             n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
             H = np.eye(3)[None].repeat(B, 0) if res.model is None else np.asarray(res.model).reshape(B, 3, 3)
         if refine and (nat is None or opts.sampler != "uniform"):
-            for it in (50, 20):
-                ok_h = (inl.sum(-1) >= 4) & np.isfinite(H).all((-2, -1))
-                Hn = _lm_homography(np.where(ok_h[:, None, None], H, np.eye(3)), a1, a2,
-                                    inl.astype(np.float64), it)
-                new = _sq_transfer(Hn[:, None], a1, a2)[:, 0] <= tau * tau
-                keep = ok_h & np.isfinite(Hn).all((-2, -1)) & (new.sum(-1) >= 4)
-                H = np.where(keep[:, None, None], Hn, H)
-                inl = np.where(keep[:, None], new, inl)
+            H, inl = _refine_homography(H, a1, a2, inl, tau)
     else:
         inl = np.ones((B, n), bool)
         n_it = np.zeros(B, np.int64)

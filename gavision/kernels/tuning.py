@@ -79,3 +79,7 @@ MOTOR_DEGENERATE_TOL = 1e-6
 MOTOR_STEP_TOL_F64, MOTOR_STEP_TOL_F32 = 1e-12, 1e-6
 #: ridge (relative to the trace) keeping the closed form's dual block invertible
 MOTOR_RIDGE = 1e-13
+# ----------------------------------------------------------- relative pose (two_view)
+#: condition number of the Sampson normal equations J^T J (5 x 5) above which the
+#: relative-pose covariance is reported as undefined (zeros)
+COVARIANCE_MAX_CONDITION = 1e14
