@@ -15,8 +15,8 @@
 // * the real eigenvalues of M are the x of the solutions. Here they are the real roots of
 //   M's characteristic polynomial (Householder reduction to Hessenberg form, then the
 //   Hessenberg determinant recurrence), found by the derivative cascade of
-//   two_view_common.h; each eigenvector is the null vector of M - x I (Gauss-Jordan, full
-//   pivoting) and (x, y, z) = (v6, v7, v8) / v9;
+//   two_view_common.h; at each root, the six eliminated cubics with a factor x are linear
+//   in (y^2, yz, z^2, y, z, 1), whose 6 x 6 null vector gives (y, z) (yz_at);
 // * one Gauss-Newton step on the ten cubics polishes every root (kept only if it lowers
 //   the residual), E = x X + y Y + z Z + W scaled to unit Frobenius norm.
 // relative_pose_five_point then keeps, per E, the decomposition with all five points in
@@ -269,6 +269,40 @@ inline void polish(const double* A, double* xyz) {
     for (int i = 0; i < 3; ++i) xyz[i] = nx[i];
 }
 
+// (y, z) of the solution with first coordinate x (a real eigenvalue of the action matrix).
+// The six cubics with a factor x (x^3, x^2 y, x y^2, x^2 z, x y z, x z^2 = -G_i b) are, at
+// fixed x, linear in m = (y^2, y z, z^2, y, z, 1): A6(x) m = 0 (6 x 6, singular at a
+// root); its null vector (Gauss-Jordan, full pivoting) gives y = m3 / m5, z = m4 / m5.
+// This replaces the 10 x 10 null vector of M - x I (a third of the cost per root).
+inline bool yz_at(const double* G, double x, double* xyz) {
+  // rows of G (the cubic monomials of kExp[0..9]) and the LHS monomial's place in m
+  constexpr int rows[6] = {0, 1, 2, 4, 5, 7};
+  // LHS x^3 -> 1 (x^3), x^2 y -> y (x^2), x y^2 -> y^2 (x), x^2 z -> z (x^2), x y z -> yz (x), x z^2 -> z^2 (x)
+  constexpr int lhs_col[6] = {5, 3, 0, 4, 1, 2};
+  const double x2 = x * x;
+  const double lhs_coef[6] = {x2 * x, x2, x, x2, x, x};
+  double A[36];
+  for (int k = 0; k < 6; ++k) {
+    const double* g = G + 10 * rows[k];
+    double* a = A + 6 * k;
+    // b = [x^2, xy, y^2, xz, yz, z^2, x, y, z, 1] in the monomials m
+    a[0] = g[2];
+    a[1] = g[4];
+    a[2] = g[5];
+    a[3] = g[1] * x + g[7];
+    a[4] = g[3] * x + g[8];
+    a[5] = g[0] * x2 + g[6] * x + g[9];
+    a[lhs_col[k]] += lhs_coef[k];
+  }
+  double v[6];
+  tv::null_space<6, 6, 5>(A, v);
+  if (!(std::fabs(v[5]) > 1e-12 * (std::fabs(v[3]) + std::fabs(v[4]) + std::fabs(v[5])))) return false;
+  xyz[0] = x;
+  xyz[1] = v[3] / v[5];
+  xyz[2] = v[4] / v[5];
+  return std::isfinite(xyz[1]) && std::isfinite(xyz[2]);
+}
+
 // All essential matrices through five correspondences x1, x2 (5 x 3 each, any non-zero
 // scale per point, element type T). Writes up to 10 unit-norm E (row-major 3 x 3) and
 // returns their number.
@@ -308,13 +342,8 @@ inline int solve(const T* x1, const T* x2, Mat3* Es, int polish_steps = 1) {
   int nr = tv::real_roots(coef, 10, roots);
   int count = 0;
   for (int r = 0; r < nr; ++r) {
-    double B[100];
-    for (int i = 0; i < 100; ++i) B[i] = M[i];
-    for (int i = 0; i < 10; ++i) B[11 * i] -= roots[r];
-    double v[10];
-    tv::null_space<10, 10, 9>(B, v);
-    if (!(std::fabs(v[9]) > 1e-12)) continue;
-    double xyz[3] = {v[6] / v[9], v[7] / v[9], v[8] / v[9]};
+    double xyz[3];
+    if (!yz_at(G, roots[r], xyz)) continue;
     if (!(std::isfinite(xyz[0]) && std::isfinite(xyz[1]) && std::isfinite(xyz[2]))) continue;
     for (int s = 0; s < polish_steps; ++s) polish(A, xyz);
     Mat3 E;
