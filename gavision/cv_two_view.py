@@ -47,13 +47,16 @@ _ROBUST = {LMEDS, RANSAC, RHO, USAC_DEFAULT, USAC_PARALLEL, USAC_FM_8PTS, USAC_F
 
 def _points(p: Any, name: str) -> np.ndarray:
     """(N, 2) float64 from OpenCV's (N, 2), (N, 1, 2), (1, N, 2) or (2, N) layouts, or
-    homogeneous (N, 3) / (N, 1, 3) / (1, N, 3) rows (x, y, w) -> (x / w, y / w)."""
+    homogeneous (N, 3) / (N, 1, 3) / (1, N, 3) rows or (3, N) columns (x, y, w) -> (x / w,
+    y / w) (a (3, 3) array is read as three rows, as OpenCV reads it)."""
     a = np.asarray(p)
     if a.dtype.kind not in "fiu":
         raise ShapeError(f"{name}: expected real numbers, got dtype {a.dtype}")
     a = a.astype(np.float64)
     if a.ndim == 3 and 1 in a.shape[:2] and a.shape[2] in (2, 3):
         a = a.reshape(-1, a.shape[2])
+    if a.ndim == 2 and a.shape[0] == 3 and a.shape[1] not in (2, 3):  # 3 x N homogeneous columns
+        a = a.T
     if a.ndim == 2 and a.shape[1] == 3:  # homogeneous (x, y, w) rows, as OpenCV accepts
         w = a[:, 2:]
         if np.any(w == 0):
@@ -63,7 +66,8 @@ def _points(p: Any, name: str) -> np.ndarray:
     elif a.ndim == 2 and a.shape[1] != 2 and a.shape[0] == 2:
         a = a.T
     if a.ndim != 2 or a.shape[1] != 2:
-        raise ShapeError(f"{name}: expected (N, 2), (N, 1, 2) or (2, N) points, got {np.shape(p)}")
+        raise ShapeError(f"{name}: expected (N, 2), (N, 1, 2), (2, N) or homogeneous (N, 3) / (3, N) points, "
+                         f"got {np.shape(p)}")
     return np.ascontiguousarray(a)
 
 
@@ -83,15 +87,42 @@ def _mask_in(mask: Any, n: int) -> np.ndarray | None:
     return m != 0
 
 
-def _mask_out(inl: np.ndarray, value: int = 1) -> np.ndarray:
-    return (np.asarray(inl, bool).reshape(-1, 1) * value).astype(np.uint8)
+def _mask_out(inl: np.ndarray, value: int = 1, dst: Any = None, rows: bool = True) -> np.ndarray:
+    """The (N, 1) uint8 mask OpenCV returns; a preallocated uint8 ``dst`` of shape (N, 1)
+    (or (1, N) where ``rows``, as cv2 keeps it for findEssentialMat / findFundamentalMat) is
+    overwritten and returned, as cv2 does with an output array of the right type and size."""
+    m = (np.asarray(inl, bool).reshape(-1, 1) * value).astype(np.uint8)
+    n = len(m)
+    if (isinstance(dst, np.ndarray) and dst.dtype == np.uint8 and dst.flags.writeable
+            and dst.flags.c_contiguous and (dst.shape == (n, 1) or (rows and dst.shape == (1, n)))):
+        dst.reshape(-1)[:] = m.reshape(-1)
+        return dst
+    return m
+
+
+def _confidence(prob: Any) -> float:
+    """OpenCV's rule (``findFundamentalMat``): a confidence outside (DBL_EPSILON, 1 -
+    DBL_EPSILON), e.g. 0 or 1, is replaced by 0.99."""
+    c = float(prob)
+    eps = float(np.finfo(np.float64).eps)
+    return c if eps <= c <= 1.0 - eps else 0.99
 
 
 def _opts(threshold: float, prob: float, max_iters: int) -> RansacOptions:
     # OpenCV runs no fixed minimum of trials; gavision keeps its default minimum unless the cap is lower
-    return RansacOptions(threshold=float(threshold), confidence=min(float(prob), 1.0 - 1e-12),
-                         max_iterations=int(max_iters),
-                         min_iterations=min(100, int(max_iters)))
+    iters = max(int(max_iters), 1)
+    return RansacOptions(threshold=float(threshold), confidence=_confidence(prob),
+                         max_iterations=iters, min_iterations=min(100, iters))
+
+
+def _is_params(x: Any) -> bool:
+    """A ``cv2.UsacParams`` / ``gavision.cv.UsacParams`` (read by attribute)."""
+    return (x is not None and not isinstance(x, (np.ndarray, list, tuple, int, float, np.number))
+            and all(hasattr(x, a) for a in ("threshold", "confidence", "maxIterations")))
+
+
+def _params_opts(params: Any) -> tuple[float, float, int]:
+    return float(params.threshold), float(params.confidence), int(params.maxIterations)
 
 
 def _is_matrix3(x: Any) -> bool:
@@ -128,24 +159,26 @@ def _dist(d: Any, name: str) -> np.ndarray | None:
 
 def _essential(p1: np.ndarray, p2: np.ndarray, cam1: Any, cam2: Any, method: int, prob: float,
                threshold: float, maxIters: int, mask: Any) -> tuple[np.ndarray, np.ndarray]:
+    """E by five-point RANSAC on every point; ``mask`` is output-only (OpenCV ignores its
+    values) and, when a preallocated uint8 array of the right size, is written in place."""
     if method not in _ROBUST:
         raise OptionError(f"method: expected one of OpenCV's robust flags (RANSAC, LMEDS, USAC_*), got {method!r}")
     if len(p1) != len(p2):
         raise ShapeError(f"points1, points2: numbers of points differ ({len(p1)} vs {len(p2)})")
-    keep = _mask_in(mask, len(p1))
-    idx = np.arange(len(p1)) if keep is None else np.flatnonzero(keep)
-    est = estimate_relative_pose(p1[idx], p2[idx], cam1, cam2,
-                                 ransac=_exact_minimal(_opts(threshold, prob, maxIters), len(idx), 5))
+    if len(p1) < 5:
+        raise ShapeError(f"points1: an essential matrix needs at least 5 points, got {len(p1)}")
+    est = estimate_relative_pose(p1, p2, cam1, cam2,
+                                 ransac=_exact_minimal(_opts(threshold, prob, maxIters), len(p1), 5))
     inl = np.zeros(len(p1), bool)
     # a planar scene with two visible decompositions (status DEGENERATE) still has the
     # search's model: OpenCV returns its model there too
     if bool(est.success) or (int(est.status) == int(Status.DEGENERATE) and np.linalg.norm(est.translation) > 0):
-        inl[idx] = np.asarray(est.inliers)
+        inl = np.asarray(est.inliers, bool).copy()
         E = np.asarray(est.essential_matrix, np.float64)
         E = E / np.linalg.norm(E)
     else:
         E = np.zeros((3, 3))
-    return E, _mask_out(inl)
+    return E, _mask_out(inl, 1, mask)
 
 
 def findEssentialMat(points1: Any, points2: Any, *args: Any, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -160,7 +193,13 @@ def findEssentialMat(points1: Any, points2: Any, *args: Any, **kwargs: Any) -> t
     * ``findEssentialMat(points1, points2, cameraMatrix1, distCoeffs1, cameraMatrix2,
       distCoeffs2[, method[, prob[, threshold[, mask]]]])``: two cameras with OpenCV
       distortion; the points are undistorted and the threshold is the Sampson error in
-      pixels of the mean focal length.
+      pixels of the mean focal length;
+    * ``findEssentialMat(points1, points2, cameraMatrix1, cameraMatrix2, dist_coeff1,
+      dist_coeff2, params[, mask])``: the same with a ``UsacParams`` (``cv2.UsacParams`` or
+      :class:`gavision.cv.UsacParams`; its threshold, confidence and maxIterations are used).
+
+    ``mask`` is output-only, as in OpenCV (its values are ignored; a preallocated (N, 1) or
+    (1, N) uint8 array is written in place). A ``prob`` outside (0, 1) becomes 0.99.
 
     ``threshold`` is OpenCV's (pixels; here the Sampson error); ``method`` any of OpenCV's
     robust flags. A failed estimate gives a zero E and a zero mask; a planar scene whose
@@ -169,6 +208,15 @@ def findEssentialMat(points1: Any, points2: Any, *args: Any, **kwargs: Any) -> t
     """
 
     p1, p2 = _points(points1, "points1"), _points(points2, "points2")
+    if "params" in kwargs or any(_is_params(a) for a in args):
+        names = ("cameraMatrix1", "cameraMatrix2", "dist_coeff1", "dist_coeff2", "params", "mask")
+        v = _bind(names, (None, None, None, None, None, None), args, kwargs, "findEssentialMat")
+        if not _is_params(v["params"]):
+            raise OptionError(f"params: expected a UsacParams, got {type(v['params']).__name__}")
+        cam1 = as_camera(_matrix(v["cameraMatrix1"], "cameraMatrix1"), _dist(v["dist_coeff1"], "dist_coeff1"))
+        cam2 = as_camera(_matrix(v["cameraMatrix2"], "cameraMatrix2"), _dist(v["dist_coeff2"], "dist_coeff2"))
+        thr, conf, iters = _params_opts(v["params"])
+        return _essential(p1, p2, cam1, cam2, USAC_DEFAULT, conf, thr, iters, v["mask"])
     two = ("cameraMatrix1" in kwargs or "distCoeffs1" in kwargs
            or (len(args) >= 4 and _is_matrix3(args[0]) and _is_matrix3(args[2])))
     if two:
@@ -236,9 +284,21 @@ def _recover(Em: np.ndarray, x1: np.ndarray, x2: np.ndarray, mask: Any, dist: fl
     good, Rm, tv, Q = best
     if mask is None:
         out = _mask_out(good, 255)
-    else:  # OpenCV keeps the caller's mask values on the points that pass
-        out = np.where(good, np.asarray(mask).reshape(-1), 0).astype(np.uint8).reshape(-1, 1)
+    else:  # OpenCV keeps the caller's mask values on the points that pass (in place for (N, 1) uint8)
+        vals = np.where(good, np.asarray(mask).reshape(-1), 0).astype(np.uint8)
+        out = _mask_out(vals != 0, 1, mask, rows=False)
+        out.reshape(-1)[:] = vals
     return int(good.sum()), Rm, tv.reshape(3, 1).copy(), out, good, Q
+
+
+def _into(value: np.ndarray, dst: Any) -> np.ndarray:
+    """``value`` written into a preallocated float64 output of its shape (cv2 writes such
+    an R / t / E argument in place and returns it), else ``value`` itself."""
+    if (isinstance(dst, np.ndarray) and dst.shape == value.shape and dst.dtype == np.float64
+            and dst.flags.writeable):
+        dst[...] = value
+        return dst
+    return value
 
 
 def recoverPose(*args: Any, **kwargs: Any) -> tuple:
@@ -258,7 +318,9 @@ def recoverPose(*args: Any, **kwargs: Any) -> tuple:
     retval counts the points in front of both cameras and closer than distanceThresh (50
     in the overloads without it, in units of |t| = 1, as OpenCV) in both; R (3, 3) and the
     unit t (3, 1) are float64; the (N, 1) uint8 mask holds the input mask's value (255
-    without one) on those points and 0 elsewhere, as OpenCV.
+    without one) on those points and 0 elsewhere, as OpenCV. Preallocated outputs are
+    written in place as by cv2: float64 ``R`` (3, 3), ``t`` (3, 1), ``E`` (3, 3),
+    ``triangulatedPoints`` (4, N) and a (N, 1) uint8 ``mask``.
     """
     if not args:
         raise OptionError("recoverPose: expected E, points1, points2, ... or points1, points2, cameraMatrix1, ...")
@@ -277,7 +339,7 @@ def recoverPose(*args: Any, **kwargs: Any) -> tuple:
         x1 = np.concatenate([np.asarray(cam1.undistort(p1)), np.ones((len(p1), 1))], -1)
         x2 = np.concatenate([np.asarray(cam2.undistort(p2)), np.ones((len(p2), 1))], -1)
         cnt, Rm, tv, out, _, _ = _recover(E, x1, x2, emask, 50.0)
-        return cnt, E, Rm, tv, out
+        return cnt, _into(E, v["E"]), _into(Rm, v["R"]), _into(tv, v["t"]), out
     names3 = ("E", "points1", "points2")
     head = dict(zip(names3, args[:3]))
     for k in names3:
@@ -310,21 +372,122 @@ def recoverPose(*args: Any, **kwargs: Any) -> tuple:
     x2 = np.concatenate([np.asarray(cam.undistort(p2)), np.ones((len(p2), 1))], -1)
     dist = float(v["distanceThresh"]) if with_thresh else 50.0
     cnt, Rm, tv, out, _, Q = _recover(Em, x1, x2, v["mask"], dist)
+    Rm, tv = _into(Rm, v["R"]), _into(tv, v["t"])
     if with_thresh:
-        return cnt, Rm, tv, out, Q
+        return cnt, Rm, tv, out, _into(Q, v["triangulatedPoints"])
     return cnt, Rm, tv, out
 
 
-def findHomography(srcPoints: Any, dstPoints: Any, method: int = 0,
-                   ransacReprojThreshold: float = 3.0, mask: Any = None, maxIters: int = 2000,
-                   confidence: float = 0.995) -> tuple[np.ndarray | None, np.ndarray | None]:
+def _similarity(p: np.ndarray) -> np.ndarray:
+    """Hartley's normalisation: centroid to the origin, mean distance sqrt(2)."""
+    c = p.mean(0)
+    d = np.mean(np.linalg.norm(p - c, axis=1))
+    k = np.sqrt(2.0) / d if d > 0 else 1.0
+    return np.array([[k, 0.0, -k * c[0]], [0.0, k, -k * c[1]], [0.0, 0.0, 1.0]])
+
+
+def _forward_errors(H: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
+    """|x2 - pi(H x1)| per correspondence (OpenCV's reprojection error; inf behind the
+    line at infinity)."""
+    q = p1 @ H[:, :2].T + H[:, 2]
+    with np.errstate(all="ignore"):
+        e = np.linalg.norm(q[:, :2] / q[:, 2:] - p2, axis=1)
+    return np.where(np.isfinite(e), e, np.inf)
+
+
+def _refine_forward(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, keep: np.ndarray,
+                    iterations: int = 20) -> np.ndarray:
+    """OpenCV's homography refinement: Levenberg-Marquardt on the forward transfer error
+    sum_i |x2_i - pi(H x1_i)|^2 over the points in ``keep`` (the symmetric error that
+    gavision's estimator refines treats both images alike; OpenCV's cost, and what its
+    tests measure, is the error in the second image only). Hartley-normalised
+    coordinates (the optimum is the same up to the similarity), H on the unit sphere with
+    steps in its tangent space. Returns H with H[2, 2] = 1 (when not near 0), or the
+    input when there are fewer than 4 points or H is not finite."""
+    idx = np.flatnonzero(keep)
+    if len(idx) < 4 or not np.isfinite(H).all():
+        return H
+    a, b = p1[idx], p2[idx]
+    T1, T2 = _similarity(a), _similarity(b)
+    x1 = np.column_stack([a @ T1[:2, :2].T + T1[:2, 2], np.ones(len(a))])
+    x2 = b @ T2[:2, :2].T + T2[:2, 2]
+    Hn = T2 @ H @ np.linalg.inv(T1)
+    h = Hn.ravel() / np.linalg.norm(Hn)
+
+    def residual(hv: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        q = x1 @ hv.reshape(3, 3).T
+        with np.errstate(all="ignore"):
+            r = (q[:, :2] / q[:, 2:] - x2).ravel()
+        c = float(r @ r)
+        return r, q, c if np.isfinite(c) else np.inf
+
+    r, q, cost = residual(h)
+    lam = 1e-3
+    for _ in range(iterations):
+        basis = np.linalg.svd(h[None, :])[2][1:].T  # (9, 8): the tangent space at h
+        iw = 1.0 / q[:, 2]
+        u, v = q[:, 0] * iw, q[:, 1] * iw
+        J = np.zeros((len(q), 2, 9))
+        J[:, 0, 0:3] = x1 * iw[:, None]
+        J[:, 0, 6:9] = -x1 * (u * iw)[:, None]
+        J[:, 1, 3:6] = x1 * iw[:, None]
+        J[:, 1, 6:9] = -x1 * (v * iw)[:, None]
+        Jt = J.reshape(-1, 9) @ basis
+        A, g = Jt.T @ Jt, Jt.T @ r
+        improved = False
+        for _ in range(10):
+            try:
+                d = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            hc = h + basis @ d
+            hc = hc / np.linalg.norm(hc)
+            rc, qc, cc = residual(hc)
+            if cc < cost:
+                improved = True
+                done = cost - cc <= 1e-14 * max(cost, 1e-300)
+                h, r, q, cost = hc, rc, qc, cc
+                lam = max(lam / 10.0, 1e-12)
+                break
+            lam *= 10.0
+        if not improved or done:
+            break
+    Hr = np.linalg.inv(T2) @ h.reshape(3, 3) @ T1
+    if not np.isfinite(Hr).all():
+        return H
+    return Hr / Hr[2, 2] if abs(Hr[2, 2]) > 1e-8 * np.linalg.norm(Hr) else Hr / np.linalg.norm(Hr)
+
+
+def findHomography(srcPoints: Any, dstPoints: Any, method: Any = 0,
+                   ransacReprojThreshold: Any = 3.0, mask: Any = None, maxIters: int = 2000,
+                   confidence: float = 0.995, *, params: Any = None
+                   ) -> tuple[np.ndarray | None, np.ndarray | None]:
     """``cv2.findHomography(srcPoints, dstPoints[, method[, ransacReprojThreshold[, mask[,
-    maxIters[, confidence]]]]]) -> retval, mask``: H (3, 3) float64 with H[2, 2] = 1 and the
-    (N, 1) uint8 mask. ``method=0``: least squares on all points (DLT + LM on the symmetric
-    transfer error); a robust flag: 4-point RANSAC with the transfer-error threshold. A
-    failed estimate gives ``(None, zero mask)`` (OpenCV returns an empty matrix).
+    maxIters[, confidence]]]]]) -> retval, mask`` and ``cv2.findHomography(srcPoints,
+    dstPoints, params[, mask])`` (a ``UsacParams``): H (3, 3) float64 with H[2, 2] = 1 and
+    the (N, 1) uint8 mask, x2 ~ H x1 in pixels.
+
+    ``method=0``: DLT on all points, then OpenCV's refinement: Levenberg-Marquardt on the
+    forward transfer error sum |x2 - pi(H x1)|^2. A robust flag (RANSAC, LMEDS, RHO,
+    USAC_*): gavision's 4-point RANSAC (MSAC + LO) with the transfer-error threshold, the
+    same forward refinement on its inliers, and the mask of the points whose forward error
+    under the returned H is at most the threshold. ``mask`` is output-only (a
+    preallocated (N, 1) uint8 array is written in place); a ``confidence`` outside (0, 1)
+    becomes 0.99. Points: (N, 2) / (N, 1, 2) / (1, N, 2) / (2, N), or homogeneous (N, 3)
+    / (3, N). A failed estimate gives ``(None, zero mask)`` (OpenCV returns an empty
+    matrix).
     """
 
+    if _is_params(method) or params is not None:
+        if params is None:
+            params = method
+            if isinstance(ransacReprojThreshold, np.ndarray):  # findHomography(src, dst, params, mask)
+                mask = ransacReprojThreshold
+        if not _is_params(params):
+            raise OptionError(f"params: expected a UsacParams, got {type(params).__name__}")
+        ransacReprojThreshold, confidence, maxIters = _params_opts(params)
+        method = USAC_DEFAULT
     p1, p2 = _points(srcPoints, "srcPoints"), _points(dstPoints, "dstPoints")
     if len(p1) != len(p2):
         raise ShapeError(f"srcPoints, dstPoints: numbers of points differ ({len(p1)} vs {len(p2)})")
@@ -332,12 +495,19 @@ def findHomography(srcPoints: Any, dstPoints: Any, method: int = 0,
         raise ShapeError(f"srcPoints: a homography needs at least 4 points, got {len(p1)}")
     if method != 0 and method not in _ROBUST:
         raise OptionError(f"method: expected 0 or one of OpenCV's robust flags, got {method!r}")
-    opts = None if method == 0 else _exact_minimal(
-        _opts(ransacReprojThreshold, confidence, maxIters), len(p1), 4)
+    thr = float(ransacReprojThreshold)
+    if method != 0 and not thr > 0:
+        thr = 3.0  # OpenCV's rule for a non-positive threshold
+    opts = None if method == 0 else _exact_minimal(_opts(thr, confidence, maxIters), len(p1), 4)
     est = estimate_homography(p1, p2, ransac=opts)
     if not bool(est.success):
-        return None, _mask_out(np.zeros(len(p1), bool))
-    return np.asarray(est.matrix, np.float64), _mask_out(np.asarray(est.inliers))
+        return None, _mask_out(np.zeros(len(p1), bool), 1, mask, rows=False)
+    H = np.asarray(est.matrix, np.float64)
+    inl = np.asarray(est.inliers, bool)
+    H = _refine_forward(H, p1, p2, inl)
+    if method != 0:
+        inl = _forward_errors(H, p1, p2) <= thr
+    return H, _mask_out(inl, 1, mask, rows=False)
 
 
 def decomposeHomographyMat(H: Any, K: Any) -> tuple[int, tuple, tuple, tuple]:
@@ -355,43 +525,85 @@ def decomposeHomographyMat(H: Any, K: Any) -> tuple[int, tuple, tuple, tuple]:
     return len(keep), rots, trans, norms
 
 
-def findFundamentalMat(points1: Any, points2: Any, method: int = FM_RANSAC,
-                       ransacReprojThreshold: float = 3.0, confidence: float = 0.99,
-                       maxIters: int = 1000, mask: Any = None
+def _sampson_distance(F: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
+    """|x2^T F x1| / sqrt((F x1)_1^2 + (F x1)_2^2 + (F^T x2)_1^2 + (F^T x2)_2^2) in pixels."""
+    h1 = np.column_stack([p1, np.ones(len(p1))])
+    h2 = np.column_stack([p2, np.ones(len(p2))])
+    l2, l1 = h1 @ F.T, h2 @ F
+    with np.errstate(all="ignore"):
+        d = np.abs(np.sum(h2 * l2, 1)) / np.sqrt(l1[:, 0] ** 2 + l1[:, 1] ** 2 + l2[:, 0] ** 2 + l2[:, 1] ** 2)
+    return np.where(np.isfinite(d), d, np.inf)
+
+
+def _scaled_f(F: np.ndarray) -> np.ndarray:
+    return F / F[2, 2] if abs(F[2, 2]) > 1e-12 * np.linalg.norm(F) else F / np.linalg.norm(F)
+
+
+def findFundamentalMat(points1: Any, points2: Any, method: Any = FM_RANSAC,
+                       ransacReprojThreshold: Any = 3.0, confidence: float = 0.99,
+                       maxIters: Any = 1000, mask: Any = None, *, params: Any = None
                        ) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """``cv2.findFundamentalMat(points1, points2[, method[, ransacReprojThreshold[,
-    confidence[, maxIters[, mask]]]]]) -> retval, mask``: F (3, 3) float64 with F[2, 2] = 1
-    (when not near zero) and the (N, 1) uint8 mask. ``FM_8POINT``: normalised eight-point on
-    all points; ``FM_7POINT`` (7 points): all solutions stacked (3k, 3); robust flags:
-    seven-point RANSAC on the Sampson error. Failure: ``(None, zero mask)``.
+    """``cv2.findFundamentalMat(points1, points2, method, ransacReprojThreshold, confidence,
+    maxIters[, mask])``, ``(points1, points2[, method[, ransacReprojThreshold[, confidence[,
+    mask]]]])`` and ``(points1, points2, params[, mask])`` (a ``UsacParams``) -> retval,
+    mask: F (x2^T F x1 = 0, pixels), (3, 3) float64 with F[2, 2] = 1 (when not near zero),
+    and the (N, 1) uint8 mask.
+
+    OpenCV's method rules: ``FM_8POINT`` (exactly): normalised eight-point on all points,
+    mask all ones; 7 points with any non-USAC method: the seven-point solver, every real
+    solution stacked (3k, 3); otherwise (``FM_RANSAC``, ``FM_LMEDS``, either or-ed with
+    ``FM_7POINT`` / ``FM_8POINT``, ``FM_7POINT`` with N != 7, ``USAC_*``): seven-point
+    RANSAC on the Sampson distance in pixels (gavision's MSAC + LO for every robust flag),
+    the mask being the points within the threshold of the returned F. A threshold <= 0
+    becomes 3 and a confidence outside (0, 1) 0.99, as in OpenCV. ``mask`` is output-only
+    (a preallocated (N, 1) or (1, N) uint8 array is written in place). Points: (N, 2) /
+    (N, 1, 2) / (1, N, 2) / (2, N), or homogeneous (N, 3) / (3, N). Failure: ``(None,
+    zero mask)`` (OpenCV: an empty matrix).
     """
 
+    if _is_params(method) or params is not None:
+        if params is None:
+            params = method
+            if isinstance(ransacReprojThreshold, np.ndarray):  # findFundamentalMat(p1, p2, params, mask)
+                mask = ransacReprojThreshold
+        if not _is_params(params):
+            raise OptionError(f"params: expected a UsacParams, got {type(params).__name__}")
+        ransacReprojThreshold, confidence, maxIters = _params_opts(params)
+        method = USAC_DEFAULT
+    if maxIters is not None and not np.isscalar(maxIters):  # (p1, p2, method, thr, confidence, mask)
+        mask, maxIters = maxIters, 1000
     p1, p2 = _points(points1, "points1"), _points(points2, "points2")
-    if len(p1) != len(p2):
-        raise ShapeError(f"points1, points2: numbers of points differ ({len(p1)} vs {len(p2)})")
-
-    def scaled(F: np.ndarray) -> np.ndarray:
-        return F / F[2, 2] if abs(F[2, 2]) > 1e-12 * np.linalg.norm(F) else F / np.linalg.norm(F)
-
-    if method == FM_7POINT:
-        if len(p1) != 7:
-            raise ShapeError(f"points1: FM_7POINT needs exactly 7 points, got {len(p1)}")
+    n = len(p1)
+    if n != len(p2):
+        raise ShapeError(f"points1, points2: numbers of points differ ({n} vs {len(p2)})")
+    if n < 7:
+        raise ShapeError(f"points1: a fundamental matrix needs at least 7 points, got {n}")
+    if isinstance(method, bool) or not isinstance(method, (int, np.integer)):
+        raise OptionError(f"method: expected an OpenCV flag (FM_*, RANSAC, LMEDS, USAC_*), got {method!r}")
+    method = int(method)
+    usac = method in _ROBUST and method >= USAC_DEFAULT
+    if not usac and (method <= 0 or method & ~(FM_7POINT | FM_8POINT | FM_LMEDS | FM_RANSAC)
+                     or (method & FM_LMEDS and method & FM_RANSAC)):
+        raise OptionError(f"method: expected FM_7POINT, FM_8POINT, FM_LMEDS, FM_RANSAC (or-ed with "
+                          f"FM_8POINT) or a USAC_* flag, got {method!r}")
+    if not usac and n == 7:
         Fs, v = fundamental_seven_point(p1, p2)
-        sols = [scaled(Fs[i]) for i in np.flatnonzero(v)]
+        sols = [_scaled_f(Fs[i]) for i in np.flatnonzero(v)]
         if not sols:
-            return None, _mask_out(np.zeros(7, bool))
-        return np.concatenate(sols, 0), _mask_out(np.ones(7, bool))
+            return None, _mask_out(np.zeros(7, bool), 1, mask)
+        return np.concatenate(sols, 0), _mask_out(np.ones(7, bool), 1, mask)
     if method == FM_8POINT:
-        if len(p1) < 8:
-            raise ShapeError(f"points1: FM_8POINT needs at least 8 points, got {len(p1)}")
         est = estimate_fundamental(p1, p2, ransac=None)
-    elif method in _ROBUST:
-        est = estimate_fundamental(p1, p2, ransac=_opts(ransacReprojThreshold, confidence, maxIters))
-    else:
-        raise OptionError(f"method: expected FM_7POINT, FM_8POINT or a robust flag, got {method!r}")
+        if not bool(est.success):
+            return None, _mask_out(np.zeros(n, bool), 1, mask)
+        return _scaled_f(np.asarray(est.matrix, np.float64)), _mask_out(np.ones(n, bool), 1, mask)
+    thr = float(ransacReprojThreshold)
+    thr = thr if thr > 0 else 3.0
+    est = estimate_fundamental(p1, p2, ransac=_exact_minimal(_opts(thr, confidence, maxIters), n, 7))
     if not bool(est.success):
-        return None, _mask_out(np.zeros(len(p1), bool))
-    return scaled(np.asarray(est.matrix, np.float64)), _mask_out(np.asarray(est.inliers))
+        return None, _mask_out(np.zeros(n, bool), 1, mask)
+    F = _scaled_f(np.asarray(est.matrix, np.float64))
+    return F, _mask_out(_sampson_distance(F, p1, p2) <= thr, 1, mask)
 
 
 def triangulatePoints(projMatr1: Any, projMatr2: Any, projPoints1: Any, projPoints2: Any
