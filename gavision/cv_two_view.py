@@ -535,6 +535,28 @@ def _sampson_distance(F: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarr
     return np.where(np.isfinite(d), d, np.inf)
 
 
+def _seven_point_degenerate(p1: np.ndarray, p2: np.ndarray) -> bool:
+    """True when seven matches do not determine F: the 7 x 9 system x2^T F x1 = 0 (on
+    Hartley-normalised points) has a null space of dimension > 2, or det(a F1 + b F2)
+    vanishes on the whole pencil of its two null vectors (e.g. three matches sharing one
+    point of an image, which must then be the epipole, or x2 = x1 everywhere). OpenCV
+    returns no matrix for such data; gavision's seven-point solver would return roots of a
+    cubic that is zero up to rounding."""
+    T1, T2 = _similarity(p1), _similarity(p2)
+    a = p1 @ T1[:2, :2].T + T1[:2, 2]
+    b = p2 @ T2[:2, :2].T + T2[:2, 2]
+    h1 = np.column_stack([a, np.ones(len(a))])
+    h2 = np.column_stack([b, np.ones(len(b))])
+    A = (h2[:, :, None] * h1[:, None, :]).reshape(len(a), 9)
+    _, sv, vt = np.linalg.svd(A)
+    if not np.isfinite(sv).all() or sv[min(6, len(sv) - 1)] <= 1e-10 * sv[0]:
+        return True
+    F1, F2 = vt[-1].reshape(3, 3), vt[-2].reshape(3, 3)
+    th = np.linspace(0.0, np.pi, 7, endpoint=False)
+    dets = [abs(np.linalg.det(np.cos(t) * F1 + np.sin(t) * F2)) for t in th]
+    return max(dets) <= 1e-10
+
+
 def _scaled_f(F: np.ndarray) -> np.ndarray:
     return F / F[2, 2] if abs(F[2, 2]) > 1e-12 * np.linalg.norm(F) else F / np.linalg.norm(F)
 
@@ -551,7 +573,8 @@ def findFundamentalMat(points1: Any, points2: Any, method: Any = FM_RANSAC,
 
     OpenCV's method rules: ``FM_8POINT`` (exactly): normalised eight-point on all points,
     mask all ones; 7 points with any non-USAC method: the seven-point solver, every real
-    solution stacked (3k, 3); otherwise (``FM_RANSAC``, ``FM_LMEDS``, either or-ed with
+    solution stacked (3k, 3) (none when the seven matches do not determine F, e.g. three
+    of them share one point of an image, as OpenCV); otherwise (``FM_RANSAC``, ``FM_LMEDS``, either or-ed with
     ``FM_7POINT`` / ``FM_8POINT``, ``FM_7POINT`` with N != 7, ``USAC_*``): seven-point
     RANSAC on the Sampson distance in pixels (gavision's MSAC + LO for every robust flag),
     the mask being the points within the threshold of the returned F. A threshold <= 0
@@ -586,6 +609,8 @@ def findFundamentalMat(points1: Any, points2: Any, method: Any = FM_RANSAC,
                      or (method & FM_LMEDS and method & FM_RANSAC)):
         raise OptionError(f"method: expected FM_7POINT, FM_8POINT, FM_LMEDS, FM_RANSAC (or-ed with "
                           f"FM_8POINT) or a USAC_* flag, got {method!r}")
+    if n == 7 and _seven_point_degenerate(p1, p2):
+        return None, _mask_out(np.zeros(7, bool), 1, mask)
     if not usac and n == 7:
         Fs, v = fundamental_seven_point(p1, p2)
         sols = [_scaled_f(Fs[i]) for i in np.flatnonzero(v)]

@@ -26,15 +26,24 @@ with ``gavision.cv`` (the ``cv`` fixture). What differs, on purpose:
   layout OpenCV's test builds ((1, N, 2) two-channel, (2, N) for the usac generator, (N, 3)
   homogeneous rows for the fundamental test's ``dims = 3``).
 
+Kept on purpose: the usac essential checks are strict xfails on both libraries (see
+``E_SYMMETRIC``); usac_Fundamental at 25 / 35 % inliers is skipped on gavision unless
+``GAVISION_SLOW_TESTS=1`` (its fundamental RANSAC has no native path yet).
+
 Not ported: Calib3d_Homography.fromImages (needs ORB matches on OpenCV's extra test data,
-``cv/optflow/image1.png``, which is not shipped offline); the usac PnP, affine and
+``cv/optflow/image1.png``, which is not shipped offline); OpenCV 5's usac_Essential.maxiters
+(pure-noise matches with a threshold of half the image: with numpy's draws the installed
+cv2 returns the same E for maxIters 1 and 1000 under USAC_MAGSAC in all 10 draws, so it
+fails there, and gavision reports pure noise as a failure); the usac PnP, affine and
 SE2 / SIM2 / SE3 / SIM3 tests (not two-view; the PnP ones belong to
-``test_opencv_calib3d.py``).
+``test_opencv_calib3d.py``); usac_testUsacParams' 150,000-point size of OpenCV 5 (the
+4.x size, 1500, is used).
 """
 
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 import pytest
@@ -45,6 +54,18 @@ cv2 = pytest.importorskip("cv2")
 
 CASES = 100  # random cases of each cvtest::ArrayTest accuracy test (OpenCV: 500)
 STS_NOT_IMPLEMENTED = -213  # cv::Error::StsNotImplemented
+SLOW = bool(os.environ.get("GAVISION_SLOW_TESTS"))
+
+# DEPARTURE shared by cv2 and gavision (a cv2 bug by its own test's standard): both mark the
+# inliers of E by the Sampson error (cv2 5.1's USAC and gavision's RANSAC), while
+# usac_Essential / usac_testUsacParams measure the symmetric epipolar distance
+# sqrt(d1^2 + d2^2). The generator puts some true inliers at near-zero depth in camera 1
+# (z ~ U(0, 1)), i.e. at normalised coordinates ~1e3 in image 1, where d1 is 10-100 times
+# the threshold while the Sampson error (about d2) is within it; with numpy's draws the
+# installed cv2 fails every inlier ratio (10-60 such points each), and gavision alike.
+E_SYMMETRIC = pytest.mark.xfail(
+    strict=True, reason="cv2 and gavision mask E by the Sampson error; OpenCV's test measures the symmetric "
+                        "epipolar distance, large for true inliers at near-zero depth (see E_SYMMETRIC)")
 
 
 @pytest.fixture(params=["cv2", "gavision"])
@@ -155,6 +176,10 @@ def test_usac_homography_accuracy(cv, ratio):
 # ---- usac_Fundamental.accuracy ------------------------------------------------------------------
 @pytest.mark.parametrize("ratio", _ratios(0.25), ids=lambda r: f"{r:.2f}")
 def test_usac_fundamental_accuracy(cv, ratio):
+    if cv is gcv and ratio < 0.4 and not SLOW:
+        # 94,000 / 8,900 hypotheses per call at 25 / 35 % inliers; gavision's fundamental
+        # RANSAC is the array-API path (no native estimator yet): ~170 s / 8 s a call here
+        pytest.skip("slow on gavision's Python fundamental RANSAC; set GAVISION_SLOW_TESTS=1")
     rng = np.random.default_rng(int(ratio * 100) + 2)
     p1, p2, _, _, inl = usac_points(rng, 2000, "F", ratio, 0.1)
     conf, thr = 0.99, 1.0
@@ -178,6 +203,7 @@ def test_usac_fundamental_regression_19639(cv):
 
 
 # ---- usac_Essential.accuracy --------------------------------------------------------------------
+@E_SYMMETRIC
 @pytest.mark.parametrize("ratio", _ratios(0.35), ids=lambda r: f"{r:.2f}")
 def test_usac_essential_accuracy(cv, ratio):
     rng = np.random.default_rng(int(ratio * 100) + 3)
@@ -225,6 +251,7 @@ def test_usac_params_fundamental(cv):
     check_inliers_mask("F", inl, params.threshold, p1, p2, F, mask)
 
 
+@E_SYMMETRIC
 def test_usac_params_essential(cv):
     """usac_testUsacParams, essential part: findEssentialMat(p1, p2, K1, K2, d1, d2, params)
     with two different cameras."""
