@@ -167,8 +167,11 @@ def _essential(p1: np.ndarray, p2: np.ndarray, cam1: Any, cam2: Any, method: int
         raise ShapeError(f"points1, points2: numbers of points differ ({len(p1)} vs {len(p2)})")
     if len(p1) < 5:
         raise ShapeError(f"points1: an essential matrix needs at least 5 points, got {len(p1)}")
-    est = estimate_relative_pose(p1, p2, cam1, cam2,
-                                 ransac=_exact_minimal(_opts(threshold, prob, maxIters), len(p1), 5))
+    opts = _exact_minimal(_opts(threshold, prob, maxIters), len(p1), 5)
+    est = estimate_relative_pose(p1, p2, cam1, cam2, ransac=opts)
+    rescaled = None
+    if int(est.status) == int(Status.PURE_ROTATION):
+        est, rescaled = _at_data_scale(est, p1, p2, cam1, cam2, opts)
     inl = np.zeros(len(p1), bool)
     # a planar scene with two visible decompositions (status DEGENERATE) still has the
     # search's model: OpenCV returns its model there too
@@ -176,9 +179,40 @@ def _essential(p1: np.ndarray, p2: np.ndarray, cam1: Any, cam2: Any, method: int
         inl = np.asarray(est.inliers, bool).copy()
         E = np.asarray(est.essential_matrix, np.float64)
         E = E / np.linalg.norm(E)
+        if rescaled is not None:  # the mask at the caller's threshold, not the rerun's
+            inl = rescaled(E) <= float(opts.threshold)
     else:
         E = np.zeros((3, 3))
     return E, _mask_out(inl, 1, mask)
+
+
+def _at_data_scale(est: Any, p1: np.ndarray, p2: np.ndarray, cam1: Any, cam2: Any,
+                   opts: RansacOptions) -> tuple[Any, Any]:
+    """A PURE_ROTATION verdict reached at a threshold far above the data's residuals
+    (exact matches with OpenCV's default 1 px and K = I, i.e. a threshold of a whole
+    focal length, where a rotation alone also fits every match within the threshold) is
+    re-examined at tighter thresholds tau / 10, tau / 100, ... (down to 1e-6 tau): the
+    first search that keeps the same support (every match the rotation-only verdict
+    counted) and is no longer rotation-only wins; the search stops as soon as the support
+    shrinks. A genuine pure rotation stays rotation-only down to its noise scale and then
+    loses support, so it still fails honestly. Returns ``(estimate, None)`` when nothing
+    changed, else the new estimate and the function E -> Sampson errors in pixels of
+    every match (the mask at the caller's threshold)."""
+    need = int(est.num_inliers)
+    if need < 6:
+        return est, None
+    tau = float(opts.threshold)
+    for k in range(1, 7):
+        again = estimate_relative_pose(p1, p2, cam1, cam2, ransac=opts.replace(threshold=tau * 10.0 ** -k))
+        if int(again.num_inliers) < need:
+            break
+        if bool(again.success):
+            c1 = as_camera(np.eye(3) if cam1 is None else cam1)
+            c2 = c1 if cam2 is None else as_camera(cam2)
+            x1, x2 = np.asarray(c1.undistort(p1), np.float64), np.asarray(c2.undistort(p2), np.float64)
+            f = 0.25 * (abs(c1.fx) + abs(c1.fy) + abs(c2.fx) + abs(c2.fy))
+            return again, lambda Em: _sampson_distance(Em, x1, x2) * f
+    return est, None
 
 
 def findEssentialMat(points1: Any, points2: Any, *args: Any, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
