@@ -65,6 +65,7 @@ from .kernels.dispatch import native_for
 from .results import (FundamentalEstimate, HomographyDecomposition, HomographyEstimate, RelativePoseEstimate,
                       Triangulation, TwoViewGeometry)
 from .validation import follow_torch
+from .optim import implicit_two_view
 
 Array = Any
 
@@ -885,6 +886,13 @@ def estimate_relative_pose(
     """
     # mixed inputs: a torch K with numpy points gives torch results (gavision._backend)
     points1, points2 = follow_torch(("points1", "points2"), (points1, points2), camera1, camera2)
+    if implicit_two_view.wants_grad(points1, points2):  # implicit-function backward (torch)
+        gopts = _ransac_options(ransac)
+        gtau = (_DEFAULT_PX if camera1 is not None else _DEFAULT_NORMALISED) \
+            if gopts is None or gopts.threshold is None else gopts.threshold
+        return implicit_two_view.relative_pose_with_grad(
+            estimate_relative_pose, _lm_relpose, points1, points2, camera1, camera2,
+            ransac=gopts, refine=refine, threshold=gtau, support=REFINE_SUPPORT)
     out = _Out(points1, points2)
     nat = _native_path(points1, points2)
     p1, p2, batch = _pair(points1, points2, 5, "relative pose")
@@ -1058,6 +1066,10 @@ def estimate_homography(
 
     Reference: Hartley & Zisserman, "Multiple View Geometry", 2nd ed., sec. 4.1-4.2, 4.8.
     """
+    if implicit_two_view.wants_grad(points1, points2):  # implicit-function backward (torch)
+        return implicit_two_view.homography_with_grad(
+            estimate_homography, _lm_homography, points1, points2,
+            ransac=_ransac_options(ransac), refine=refine)
     out = _Out(points1, points2)
     nat = _native_path(points1, points2)
     p1, p2, batch = _pair(points1, points2, 4, "a homography")

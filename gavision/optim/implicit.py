@@ -425,27 +425,6 @@ def top_eigenvector_vjp(h: Tensor, psi: Tensor, g_psi: Tensor, g_lam: Tensor) ->
     return horn_adjoint(gk).to(dt)
 
 
-@functools.cache
-def _top_eigenvector() -> Any:
-  class _TopEigenvector(torch.autograd.Function):
-      """(H (B, 3, 3), psi (B, 4) the forward's unit rotor) -> (psi, lambda_1 = psi^T K psi)."""
-
-      @staticmethod
-      def forward(ctx: Any, h: Tensor, psi: Tensor) -> Any:
-          lam = torch.einsum("bi,bij,bj->b", psi, horn_rotor_basis(h), psi)
-          ctx.save_for_backward(h, psi)
-          return psi.clone(), lam
-
-      @staticmethod
-      def backward(ctx: Any, g_psi: Tensor | None, g_lam: Tensor | None) -> Any:
-          h, psi = ctx.saved_tensors
-          gp = torch.zeros_like(psi) if g_psi is None else g_psi
-          gl = torch.zeros_like(psi[:, 0]) if g_lam is None else g_lam
-          return top_eigenvector_vjp(h, psi, gp, gl), None
-
-  return _TopEigenvector
-
-
 def _centred(a: Tensor, w: Tensor, safe: Tensor) -> tuple[Tensor, Tensor]:
     """(a - mean_w(a) stored (B, 3, N), mean_w(a) (B, 3)) for points a (B, N, 3), accurate
     at any offset: the first point (a constant) is subtracted first, exactly where the
@@ -458,38 +437,94 @@ def _centred(a: Tensor, w: Tensor, safe: Tensor) -> tuple[Tensor, Tensor]:
     return d.sub_(md), (ref + md)[..., 0]
 
 
-def _moments(a: Tensor, b: Tensor, w: Tensor, center: bool):
-    """(a_c, b_c, mean_w a, mean_w b, H = sum w a_c b_c^T, G_a = sum w |a_c|^2, W = sum w
-    made safe (1 where 0)) of points a, b (B, N, 3); a_c, b_c are returned as (B, 3, N)
-    (the points' axis last: the elementwise work then runs on contiguous rows of N, several
-    times faster than on rows of 3) and equal a, b without ``center``."""
-    wsum = w.sum(-1)
-    safe = torch.where(wsum > 0, wsum, torch.ones_like(wsum))
-    if center:
-        ac, ma = _centred(a, w, safe)
-        bc, mb = _centred(b, w, safe)
+def _moments(a: Tensor, b: Tensor, w: Tensor | None, center: bool):
+    """(d_a, d_b, mean_w a, mean_w b, H = sum w a_c b_c^T, G_a = sum w |a_c|^2, W = sum w
+    made safe (1 where 0), o_a, o_b) of points a, b (B, N, 3) with weights w (B, N) (None:
+    all 1), where a_c = a - mean_w a. d_a = a - o_a, d_b = b - o_b are returned as
+    (B, 3, N) (the points' axis last: the elementwise work then runs on contiguous rows of
+    N, several times faster than on rows of 3), o the first point with ``center`` (exact
+    by Sterbenz where the points lie within a factor two of each other, so the sums below
+    carry the cancellation of (mean - first point) only, never of the offset) and 0
+    without. One pass over each point set to subtract, one product for H and G_a:
+
+        H = sum w d_a d_b^T - S_a S_b^T / W,   G_a = sum w |d_a|^2 - |S_a|^2 / W,
+
+    with S = sum w d (B, 3); mean = o + S / W. The last two outputs are S_a / W, S_b / W
+    (0 without ``center``: then a_c = a)."""
+    bsz, n = a.shape[0], a.shape[1]
+    z = torch.zeros((bsz, 3, 1), dtype=a.dtype, device=a.device)
+    oa = a[:, :1, :].transpose(1, 2) if center else z
+    ob = b[:, :1, :].transpose(1, 2) if center else z
+    # written in the transposed layout by the subtraction itself (a plain a^T - o would
+    # keep a's strides, making every later product several times slower)
+    da = torch.empty((bsz, 3, n), dtype=a.dtype, device=a.device)
+    db = torch.empty((bsz, 3, n), dtype=b.dtype, device=b.device)
+    torch.sub(a.transpose(1, 2), oa, out=da)
+    torch.sub(b.transpose(1, 2), ob, out=db)
+    if w is None:
+        wsum = torch.full((bsz,), float(n), dtype=a.dtype, device=a.device)
+        wda = da
     else:
-        ac, bc = a.transpose(1, 2).contiguous(), b.transpose(1, 2).contiguous()
-        ma = mb = torch.zeros_like(a[:, 0, :])
-    wa = ac * w[:, None, :]
-    h = wa @ bc.transpose(1, 2)
-    ga = (wa.reshape(wa.shape[0], 1, -1) @ ac.reshape(ac.shape[0], -1, 1))[:, 0, 0]
-    return ac, bc, ma, mb, h, ga, safe
+        wsum = w.sum(-1)
+        wda = da * w[:, None, :]
+    safe = torch.where(wsum > 0, wsum, torch.ones_like(wsum))
+    h = wda @ db.transpose(1, 2)
+    gaa = (wda.reshape(bsz, 1, -1) @ da.reshape(bsz, -1, 1))[:, 0, 0]
+    if center:
+        sa = wda.sum(-1)
+        sb = db.sum(-1) if w is None else (db @ w[:, :, None])[..., 0]
+        ma_, mb_ = sa / safe[:, None], sb / safe[:, None]
+        h = h - sa[:, :, None] * mb_[:, None, :]
+        gaa = gaa - (sa * ma_).sum(-1)
+    else:  # about the origin: a_c = a
+        ma_ = mb_ = oa[..., 0]
+    return da, db, oa[..., 0] + ma_, ob[..., 0] + mb_, h, gaa, safe, ma_, mb_
 
 
-def _closed_form_pose(h: Tensor, ga: Tensor, ma: Tensor, mb: Tensor, psi: Tensor,
-                      center: bool, scale: bool) -> tuple[Tensor, ...]:
-    """(q, t, s) from the moments, as (B,)-sized differentiable operations: q = psi (Horn's
-    eigenvector derivative), s = lambda_1 / G_a (1 without ``scale``), t = mean_b - s R mean_a."""
-    q, lam = _top_eigenvector().apply(h, psi)
+def rotor_to_matrix_vjp(q: Tensor, g: Tensor) -> Tensor:
+    """Cotangent (B, 4) of the rotor q (B, 4) for the cotangent g (B, 3, 3) of
+    :func:`rotor_to_matrix` (q) (the polynomial map, closed form)."""
+    w, x, y, z = q[..., 0], -q[..., 1], -q[..., 2], -q[..., 3]
+    g00, g01, g02 = g[..., 0, 0], g[..., 0, 1], g[..., 0, 2]
+    g10, g11, g12 = g[..., 1, 0], g[..., 1, 1], g[..., 1, 2]
+    g20, g21, g22 = g[..., 2, 0], g[..., 2, 1], g[..., 2, 2]
+    a01, a02, a12 = g10 - g01, g02 - g20, g21 - g12
+    s01, s02, s12 = g01 + g10, g02 + g20, g12 + g21
+    dw = z * a01 + y * a02 + x * a12
+    dx = y * s01 + z * s02 + w * a12 - 2.0 * x * (g11 + g22)
+    dy = x * s01 + z * s12 + w * a02 - 2.0 * y * (g00 + g22)
+    dz = x * s02 + y * s12 + w * a01 - 2.0 * z * (g00 + g11)
+    return 2.0 * torch.stack([dw, -dx, -dy, -dz], -1)
+
+
+def closed_form_vjp(h: Tensor, ga: Tensor, ma: Tensor, psi: Tensor, s: Tensor, gq: Any,
+                    gt: Any, gs: Any, center: bool, scale: bool) -> tuple[Tensor, ...]:
+    """Cotangents (g_H, g_Ga, g_ma, g_mb) of the moments for the cotangents of
+    q = psi (the top eigenvector of K(H)), t = mb - s R(q) ma (``center``) and
+    s = lambda_1 / G_a (``scale``) (None: zero), in closed form on (B,)-sized tensors:
+
+        g_mb = g_t,  g_ma = -s R^T g_t,  g_s' = g_s - (R ma) . g_t,
+        g_q' = g_q + (d R / d q)^T (-s g_t ma^T),
+        g_lambda = g_s' / G_a,  g_Ga = -g_s' s / G_a,
+
+    then (g_q', g_lambda) through :func:`top_eigenvector_vjp`."""
+    zb = torch.zeros_like(ga)
+    gq_ = torch.zeros_like(psi) if gq is None else gq
+    gma = gmb = torch.zeros_like(ma)
+    gs_ = zb if gs is None or not scale else gs
+    if center and gt is not None:
+        m = rotor_to_matrix(psi)
+        gmb = gt
+        gma = -s[:, None] * (m.transpose(1, 2) @ gt[:, :, None])[..., 0]
+        gs_ = gs_ - ((m @ ma[:, :, None])[..., 0] * gt).sum(-1)
+        gq_ = gq_ + rotor_to_matrix_vjp(psi, -s[:, None, None] * gt[:, :, None] * ma[:, None, :])
+    glam, gga = zb, zb
     if scale:
         pos = ga > 0
-        s = torch.where(pos, lam / torch.where(pos, ga, torch.ones_like(ga)),
-                        torch.ones_like(lam))
-    else:
-        s = torch.ones_like(lam)
-    t = mb - s[:, None] * (rotor_to_matrix(q) @ ma[:, :, None])[..., 0] if center else None
-    return q, t, s
+        inv = 1.0 / torch.where(pos, ga, torch.ones_like(ga))
+        glam = torch.where(pos, gs_ * inv, zb)
+        gga = torch.where(pos, -gs_ * s * inv, zb)
+    return top_eigenvector_vjp(h, psi, gq_, glam), gga, gma, gmb
 
 
 @functools.cache
@@ -498,27 +533,31 @@ def _closed_form_function() -> Any:
       """(a, b, w) -> (q, t, s, rmse) of a weighted Horn / Umeyama fit, the values being
       the forward's (``values``), with a closed-form batched backward. Nothing is computed
       in the forward (the backward recomputes the moments), so enabling gradients costs
-      the forward almost nothing. Backward, for cotangents (g_q, g_t, g_s, g_rmse):
+      the forward almost nothing. ``w`` None means unit weights. Backward, for cotangents
+      (g_q, g_t, g_s, g_rmse):
 
-      1. the moments (exact centring, :func:`_centred`) and, on (B,)-sized tensors, their
-         cotangents (g_H, g_Ga, g_ma, g_mb) through Horn's eigenvector derivative
-         (:func:`top_eigenvector_vjp`: one 4 x 4 solve per problem);
-      2. the chain rule to the points as batched products (sum w a_c = sum w b_c = 0
-         removes the means' own dependence):
+      1. the moments (:func:`_moments`: one subtraction and one product a point set) and,
+         on (B,)-sized tensors, their cotangents (g_H, g_Ga, g_ma, g_mb) in closed form
+         (:func:`closed_form_vjp`; Horn's eigenvector derivative, one 4 x 4 solve a
+         problem, :func:`top_eigenvector_vjp`);
+      2. the chain rule to the points (sum w a_c = sum w b_c = 0 removes the means' own
+         dependence):
 
              d/da_i = w_i (g_H b_ci + 2 g_Ga a_ci + g_ma / W - 2 c s R^T r_i)
              d/db_i = w_i (g_H^T a_ci + g_mb / W + 2 c r_i)
              d/dw_i = a_ci^T g_H b_ci + g_Ga |a_ci|^2 + (g_ma . a_ci + g_mb . b_ci) / W
                       + c (|r_i|^2 - rmse^2)
 
-         with r_i = b_ci - s R a_ci and c = g_rmse / (2 rmse W): the rmse term is the
-         envelope theorem (the fitted pose minimises the mean square, so its own variation
-         drops out).
+         with r_i = b_ci - s R a_ci and c = g_rmse / (2 rmse W) (the rmse term is the
+         envelope theorem: the fitted pose minimises the mean square, so its own variation
+         drops out; rmse is the forward's). Being affine in (a_ci, b_ci), the point
+         gradients are one batched 3 x 3 product and one scaled add on the shifted points
+         d = a - o (a_c = d - S / W), written straight into (B, N, 3) tensors.
 
       Problems not in ``ok`` get a zero gradient in q, t and s."""
 
       @staticmethod
-      def forward(ctx: Any, a: Tensor, b: Tensor, w: Tensor, values: tuple, ok: Tensor,
+      def forward(ctx: Any, a: Tensor, b: Tensor, w: Any, values: tuple, ok: Tensor,
                   center: bool, scale: bool) -> Any:
           psi, t, s, rmse = values
           ctx.cfg = (center, scale)
@@ -534,60 +573,70 @@ def _closed_form_function() -> Any:
       @staticmethod
       def backward(ctx: Any, gq: Any, grm: Any, *rest: Any) -> Any:
           center, scale = ctx.cfg
-          a, b, w, psi, s0, _rmse0, ok = ctx.saved_tensors
+          a, b, w, psi, s0, rm0, ok = ctx.saved_tensors
           gt = rest[0] if center else None
           gs = rest[-1] if scale else None
           okf = ok.to(a.dtype)
-          ac, bc, ma, mb, h, ga, safe = _moments(a, b, w, center)
-          z3 = torch.zeros_like(ma)
-          gh, gga, gma, gmb = torch.zeros_like(h), torch.zeros_like(ga), z3, z3
-          pose = [(gq, 1), (gt, 1 if center else 0), (gs, 0)]
-          if any(g is not None for g, _ in pose):
-              with torch.enable_grad():
-                  leaves = [x.detach().requires_grad_(True) for x in (h, ga, ma, mb)]
-                  q, t, s = _closed_form_pose(*leaves, psi, center, scale)
-                  outs, cots = [], []
-                  for o, (g, vec) in zip((q, t, s), pose):
-                      if g is not None and o is not None:
-                          outs.append(o)
-                          cots.append(g * (okf[:, None] if vec else okf))
-                  got = torch.autograd.grad(outs, leaves, cots, allow_unused=True)
-              gh, gga, gma, gmb = (torch.zeros_like(x) if g is None else g
-                                   for g, x in zip(got, (h, ga, ma, mb)))
-          ia, ib = gma / safe[:, None], gmb / safe[:, None]
+          gq = None if gq is None else gq * okf[:, None]
+          gt = None if gt is None else gt * okf[:, None]
+          gs = None if gs is None else gs * okf
+          da, db, ma, mb, h, ga, safe, sa, sb = _moments(a, b, w, center)
+          if gq is None and gt is None and gs is None:
+              gh = torch.zeros_like(h)
+              gga = torch.zeros_like(ga)
+              gma = gmb = torch.zeros_like(ma)
+          else:
+              gh, gga, gma, gmb = closed_form_vjp(h, ga, ma, psi, s0, gq, gt, gs, center,
+                                                  scale)
           na, nb, nw = ctx.needs_input_grad[:3]
-          wn = w[:, None, :]
-          p1 = torch.baddbmm(ia[:, :, None], gh, bc)  # (B, 3, N): g_H b_c + g_ma / W
-          p1.addcmul_((2.0 * gga)[:, None, None].expand_as(ac), ac)
-          p2 = torch.baddbmm(ib[:, :, None], gh.transpose(1, 2), ac) if nb else None
-          gw = None
-          if nw:
-              gw = ((p1 - gga[:, None, None] * ac) * ac).sum(1) + (ib[:, :, None] * bc).sum(1)
+          # d/da = w (A d_b + alpha d_a + k_a), d/db = w (A' d_a + beta d_b + k_b), with
+          # the rmse's c folded in (a_c = d_a - sa, b_c = d_b - sb)
+          amat, bmat = gh, gh.transpose(1, 2)
+          alpha = 2.0 * gga
+          beta = torch.zeros_like(gga)
+          c = None
           if grm is not None:
-              # rmse: the residuals at the fitted pose (envelope theorem), from the points
+              pos = rm0 > 0
+              c = torch.where(pos, grm / (2.0 * torch.where(pos, rm0, torch.ones_like(rm0))),
+                              torch.zeros_like(rm0)) / safe
               sm = s0[:, None, None] * rotor_to_matrix(psi)
-              r = bc - sm @ ac
-              sq = (r * r).sum(1)
-              ms = (w * sq).sum(-1) / safe
-              pos = ms > 0
-              rm = torch.sqrt(torch.where(pos, ms, torch.ones_like(ms)))
-              c = torch.where(pos, grm / (2.0 * rm), torch.zeros_like(rm)) / safe
               c2 = (2.0 * c)[:, None, None]
-              p1 = torch.baddbmm(p1, -c2 * sm.transpose(1, 2), r)
-              if nb:
-                  p2.addcmul_(c2.expand_as(r), r)
-              if nw:
-                  gw = gw + c[:, None] * (sq - ms[:, None])
-          ga_ = gb_ = None
-          if na:  # written straight into a (B, N, 3) tensor: no transposed copy later
-              ga_ = torch.empty_like(a)
-              torch.mul(p1, wn, out=ga_.transpose(1, 2))
+              amat = amat - c2 * sm.transpose(1, 2)
+              bmat = bmat - c2 * sm
+              alpha = alpha + 2.0 * c * s0 * s0
+              beta = 2.0 * c
+          ka = gma / safe[:, None] - (amat @ sb[:, :, None])[..., 0] - alpha[:, None] * sa
+          kb = gmb / safe[:, None] - (bmat @ sa[:, :, None])[..., 0] - beta[:, None] * sb
+          ga_ = gb_ = gw = None
+          if na:
+              p = torch.baddbmm(ka[:, :, None], amat, db).addcmul_(alpha[:, None, None], da)
+              ga_ = _to_points(p, w, a)
           if nb:
-              gb_ = torch.empty_like(b)
-              torch.mul(p2, wn, out=gb_.transpose(1, 2))
+              p = torch.baddbmm(kb[:, :, None], bmat, da)
+              if grm is not None:
+                  p.addcmul_(beta[:, None, None], db)
+              gb_ = _to_points(p, w, b)
+          if nw:
+              ac = da - sa[:, :, None]
+              bc = db - sb[:, :, None]
+              gw = ((gh @ bc) * ac).sum(1) + gga[:, None] * (ac * ac).sum(1) \
+                  + ((gma[:, :, None] * ac).sum(1) + (gmb[:, :, None] * bc).sum(1)) / safe[:, None]
+              if c is not None:
+                  r = bc - (s0[:, None, None] * rotor_to_matrix(psi)) @ ac
+                  gw = gw + c[:, None] * ((r * r).sum(1) - (rm0 * rm0)[:, None])
           return ga_, gb_, gw, None, None, None, None
 
   return _ClosedForm
+
+
+def _to_points(p: Tensor, w: Any, like: Tensor) -> Tensor:
+    """p (B, 3, N) times w (B, N) (None: 1) written into a (B, N, 3) tensor like ``like``."""
+    out = torch.empty_like(like)
+    if w is None:
+        out.transpose(1, 2).copy_(p)
+    else:
+        torch.mul(p, w[:, None, :], out=out.transpose(1, 2))
+    return out
 
 
 def _requires_grad(*xs: Any) -> bool:
@@ -598,12 +647,13 @@ def _detached(x: Any) -> Any:
     return x.detach() if is_torch(x) else x
 
 
-def _flat_inputs(src: Tensor, dst: Tensor, weights: Any, batch: tuple):
+def _flat_inputs(src: Tensor, dst: Tensor, weights: Any, batch: tuple, ones: bool = True):
+    """(a, b, w) flattened to one batch axis; w None for no weights unless ``ones``."""
     n = int(src.shape[-2])
     a = flatten_batch(src, batch, (n, 3))
     b = flatten_batch(dst.to(src.dtype), batch, (n, 3))
     if weights is None:
-        w = torch.ones(a.shape[:-1], dtype=a.dtype, device=a.device)
+        w = torch.ones(a.shape[:-1], dtype=a.dtype, device=a.device) if ones else None
     else:
         w = flatten_batch(torch.as_tensor(weights, dtype=a.dtype, device=a.device), batch, (n,))
     return a, b, w
@@ -615,7 +665,8 @@ def _closed_form_grad(est: Any, src: Tensor, dst: Tensor, weights: Any, center: 
     one :func:`_closed_form_function` node over the points."""
     comps = est.rotor.components
     batch = tuple(comps.shape[:-1])
-    a, b, w = _flat_inputs(src, dst, weights if weights_used is None else weights_used, batch)
+    a, b, w = _flat_inputs(src, dst, weights if weights_used is None else weights_used, batch,
+                           ones=False)
     dt = a.dtype
     psi = comps.reshape(-1, 4).detach().to(dt)
     t0 = est.translation.reshape(-1, 3).detach().to(dt) if center else None
