@@ -79,6 +79,36 @@ def _detached(x: Any) -> Any:
     return x.detach() if is_torch(x) else x
 
 
+def _as64(x: Any) -> Any:
+    """x detached, as float64 when a floating torch tensor: the forward runs in float64
+    anyway, and its float64 model (not one rounded to the inputs' float32) is the optimum
+    the backward linearises about."""
+    if is_torch(x):
+        x = x.detach()
+        return x.to(torch.float64) if x.is_floating_point() else x
+    return x
+
+
+def _dtype_of(*xs: Any) -> Any:
+    for x in xs:
+        if is_torch(x) and x.is_floating_point():
+            return x.dtype
+    return torch.float64
+
+
+def _cast(est: Any, dtype: Any) -> Any:
+    """``est`` with every floating tensor field (rotors included) cast to ``dtype``
+    (differentiably)."""
+    fields = {}
+    for f in dataclasses.fields(est):
+        v = getattr(est, f.name)
+        if isinstance(v, Rotor):
+            fields[f.name] = Rotor._unit(v.components.to(dtype))
+        elif is_torch(v) and v.is_floating_point():
+            fields[f.name] = v.to(dtype)
+    return dataclasses.replace(est, **fields)
+
+
 def _need_refine(refine: bool, what: str) -> None:
     if not refine:
         raise OptionError(
@@ -158,7 +188,7 @@ def relative_pose_with_grad(forward: Callable[..., Any], lm: Callable[..., Any],
     """
     _need_refine(refine, "estimate_relative_pose")
     with torch.no_grad():
-        est = forward(_detached(points1), _detached(points2), camera1, camera2,
+        est = forward(_as64(points1), _as64(points2), camera1, camera2,
                       ransac=ransac, refine=refine)
     comps = est.rotor.components
     batch = tuple(comps.shape[:-1])
@@ -243,9 +273,10 @@ def relative_pose_with_grad(forward: Callable[..., Any], lm: Callable[..., Any],
     Ev = torch.where(okb[..., None, None],
                      (skew(t0) @ m0).reshape(batch + (3, 3)).to(like.dtype),
                      est.essential_matrix)
-    return dataclasses.replace(
+    return _cast(dataclasses.replace(
         est, rotor=Rotor._unit(out(qv, q, (4,))), translation=out(tv, t, (3,)),
-        essential_matrix=out(Ev, E, (3, 3)), cost=out(est.cost, cost_, ()))
+        essential_matrix=out(Ev, E, (3, 3)), cost=out(est.cost, cost_, ())),
+        _dtype_of(points1, points2))
 
 
 def _matrix_to_rotor_like(m: Tensor, q_ref: Tensor) -> Tensor:
@@ -299,7 +330,7 @@ def homography_with_grad(forward: Callable[..., Any], lm: Callable[..., Any], po
     """
     _need_refine(refine, "estimate_homography")
     with torch.no_grad():
-        est = forward(_detached(points1), _detached(points2), ransac=ransac, refine=refine)
+        est = forward(_as64(points1), _as64(points2), ransac=ransac, refine=refine)
     batch = tuple(est.matrix.shape[:-2])
     n = int(est.inliers.shape[-1])
     p1 = flatten_batch(torch.as_tensor(points1), batch, (n, 2))
@@ -355,6 +386,7 @@ def homography_with_grad(forward: Callable[..., Any], lm: Callable[..., Any], po
     okb = ok.reshape(batch)
     Hv = torch.where(okb[..., None, None], H0.reshape(batch + (3, 3)).to(like.dtype), like)
     Ht = H.reshape(batch + (3, 3)).to(like.dtype)
-    return dataclasses.replace(
+    return _cast(dataclasses.replace(
         est, matrix=torch.where(okb[..., None, None], attach(Hv, Ht), Hv),
-        cost=torch.where(okb, attach(est.cost, cost_.reshape(batch).to(like.dtype)), est.cost))
+        cost=torch.where(okb, attach(est.cost, cost_.reshape(batch).to(like.dtype)), est.cost)),
+        _dtype_of(points1, points2))
