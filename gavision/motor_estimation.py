@@ -76,7 +76,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, is_torch, namespace
-from .errors import DTypeError, NotUnitError, OptionError, ShapeError
+from .errors import DTypeError, NonFiniteError, NotUnitError, OptionError, ShapeError
 from .kernels import motor_native, native3d, tuning
 from .kernels.dispatch import native_for
 from .kernels.rotor import _k_mul, rotor_apply
@@ -94,6 +94,7 @@ Array = Any
 __all__ = ["estimate_motor", "point_to_plane_steps", "refine_point_to_plane"]
 
 KINDS = ("points", "lines", "planes", "point_to_plane")
+_OK = int(Status.OK)
 _DIMS = {"points": (3, 3), "lines": (6, 6), "planes": (4, 4), "point_to_plane": (3, 4)}
 
 
@@ -743,6 +744,68 @@ def point_to_plane_steps(src: Array, planes: Array, weights: Array, rotor: Array
     return sol["r"], sol["t"], sol["iters"]
 
 
+def _refine_point_to_plane_native(src: Any, dst: Any, nrm: Any, init: Any, weights: Any,
+                                  loss: str, scale: float, max_iterations: int,
+                                  tol: float | None) -> RigidEstimate | None:
+    """refine_point_to_plane on float64 numpy data as O(1) structure checks around one
+    native call (cpp/include/gavision/point_to_plane.h does the value checks, the start, the
+    iterations and the statuses); None when the call is not native (the reference runs)."""
+    arrs = (src, dst, nrm) if weights is None else (src, dst, nrm, weights)
+    if any(type(a) is not np.ndarray or a.dtype != np.float64 for a in arrs):
+        return None
+    r0 = t0 = None
+    if init is not None:
+        rot, tr = getattr(init, "rotor", None), getattr(init, "translation", None)
+        r0 = getattr(rot, "components", None)
+        if not (type(r0) is np.ndarray and type(tr) is np.ndarray and r0.dtype == tr.dtype == np.float64
+                and r0.ndim >= 1 and r0.shape[-1] == 4 and tr.ndim >= 1 and tr.shape[-1] == 3):
+            return None
+        t0 = tr
+    nat = native_for(*arrs)
+    if nat is None:
+        return None
+    for a, name in ((src, "src"), (dst, "dst"), (nrm, "dst_normals")):
+        check_last_dim(a, name, 3, min_ndim=2)
+    n = src.shape[-2]
+    if not (n == dst.shape[-2] == nrm.shape[-2]):
+        raise ShapeError(f"src, dst, dst_normals: numbers of points differ ({n}, "
+                         f"{dst.shape[-2]}, {nrm.shape[-2]})")
+    names, shapes = ["src", "dst", "dst_normals"], [src.shape[:-2], dst.shape[:-2], nrm.shape[:-2]]
+    if weights is not None:
+        if weights.ndim < 1 or weights.shape[-1] != n:
+            raise ShapeError(f"weights['point_to_plane']: expected shape (..., {n}), got {tuple(weights.shape)}")
+        names.append("weights")
+        shapes.append(weights.shape[:-1])
+    batch = shapes[0] if all(sh == shapes[0] for sh in shapes) else broadcast_batch(names, *shapes)
+    if init is not None and broadcast_batch(("init.rotor", "init.translation", "data"), r0.shape[:-1],
+                                            t0.shape[:-1], batch) != batch:
+        return None  # the reference reports the mismatch
+    if tol is None:
+        tol = tuning.MOTOR_STEP_TOL_F64
+    out = motor_native.refine_point_to_plane(
+        nat, src, dst, nrm, weights, None if init is None else (r0, t0), batch, loss, scale,
+        max_iterations, tol, tuning.MOTOR_DEGENERATE_TOL)
+    flags = out[-1]
+    if flags:
+        for bit, err, msg in ((motor_native.SRC_NONFINITE, NonFiniteError, "src: contains NaN or infinity"),
+                              (motor_native.DST_NONFINITE, NonFiniteError, "dst: contains NaN or infinity"),
+                              (motor_native.NORMALS_NONFINITE, NonFiniteError,
+                               "dst_normals: contains NaN or infinity"),
+                              (motor_native.ZERO_NORMAL, NotUnitError, "dst_normals: zero normal"),
+                              (motor_native.WEIGHTS_NONFINITE, NonFiniteError,
+                               "weights['point_to_plane']: contains NaN or infinity"),
+                              (motor_native.WEIGHTS_NEGATIVE, OptionError,
+                               "weights['point_to_plane']: expected non-negative values, got a negative weight")):
+            if flags & bit:
+                raise err(msg)
+    F, I, w, inl = out[:4]
+    st = I[..., 0]
+    return RigidEstimate(
+        rotor=Rotor._unit(F[..., 0:4]), rmse=F[..., 7], success=st == _OK, status=st,
+        conditioning=F[..., 8], weights=w, inliers=inl, num_inliers=I[..., 2], num_iterations=I[..., 1],
+        translation=F[..., 4:7], scale=F[..., 9], noise_ratio=F[..., 10])
+
+
 def refine_point_to_plane(
     src: Any,
     dst: Any,
@@ -795,6 +858,10 @@ def refine_point_to_plane(
     scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
     tol = check_tolerance("tolerance", tolerance)
+    fast = _refine_point_to_plane_native(src, dst, dst_normals, init, weights, loss, scale,
+                                         max_iterations, tol)
+    if fast is not None:
+        return fast
     x, y, nrm = as_floats(("src", "dst", "dst_normals"), src, dst, dst_normals)
     for a, name in ((x, "src"), (y, "dst"), (nrm, "dst_normals")):
         check_last_dim(a, name, 3, min_ndim=2)

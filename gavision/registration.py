@@ -954,18 +954,21 @@ def refine_rigid(
         as :func:`estimate_rigid`; OptionError for a bad loss, loss_scale,
         max_iterations or tolerance; DTypeError for an init of the wrong type.
     """
+    if dst_normals is not None:  # point-to-plane (motor module; it checks the options)
+        check_bool("scale", scale)
+        if scale:
+            raise OptionError("scale: point-to-plane refinement (dst_normals) is rigid only")
+        if init is not None:  # a torch init with numpy points gives torch results
+            src, dst, weights = follow_torch(("src", "dst", "weights"), (src, dst, weights), init)
+        return refine_point_to_plane(src, dst, dst_normals, init, weights, loss=loss,
+                                     loss_scale=loss_scale, max_iterations=max_iterations,
+                                     tolerance=tolerance)
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
     check_bool("scale", scale)
     tolerance = check_tolerance("tolerance", tolerance)
     # mixed inputs: a torch init with numpy points gives torch results, like torch points
     src, dst, weights = follow_torch(("src", "dst", "weights"), (src, dst, weights), init)
-    if dst_normals is not None:  # point-to-plane (motor module)
-        if scale:
-            raise OptionError("scale: point-to-plane refinement (dst_normals) is rigid only")
-        return refine_point_to_plane(src, dst, dst_normals, init, weights, loss=loss,
-                                     loss_scale=loss_scale, max_iterations=max_iterations,
-                                     tolerance=tolerance)
     if implicit.wants_grad(src, dst, weights):  # implicit-function backward
         return implicit.refine_rigid_with_grad(
             refine_rigid, src, dst, init, weights, loss=loss, loss_scale=loss_scale,

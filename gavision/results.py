@@ -83,6 +83,9 @@ def _index_value(value: Any, index: Any) -> Any:
         return tuple(_index_value(v, index) for v in value)
     if isinstance(value, dict):
         return {k: _index_value(v, index) for k, v in value.items()}
+    if isinstance(value, PrimitiveArrays):
+        return PrimitiveArrays(*[_index_value(getattr(value, f.name), index)
+                                 for f in dataclasses.fields(value)])
     return value[index]
 
 
@@ -92,8 +95,11 @@ def _export_value(name: str, value: Any, out: dict[str, Any]) -> None:
     if isinstance(value, BatchResult):
         for k, v in value.to_dict().items():
             out[f"{name}.{k}"] = v
-    elif isinstance(value, Rotor):
-        out[name] = _to_numpy(value.components)
+    elif isinstance(value, Rotor) or (hasattr(value, "components") and hasattr(value, "log")):
+        out[name] = _to_numpy(value.components)  # a Rotor or a Motor
+    elif isinstance(value, PrimitiveArrays):
+        for f in dataclasses.fields(value):
+            out[f"{name}.{f.name}"] = _to_numpy(getattr(value, f.name))
     elif isinstance(value, tuple):
         for i, v in enumerate(value):
             _export_value(f"{name}.{i}", v, out)
@@ -413,8 +419,10 @@ class PrimitiveArrays:
 
 
 @dataclass(frozen=True, eq=False)
-class MotorEstimate:
-    """Result of :func:`gavision.estimate_motor` (batch shape ``(...)``).
+class MotorEstimate(BatchResult):
+    """Result of :func:`gavision.estimate_motor` (batch shape ``(...)``), a
+    :class:`BatchResult` (indexing, ``len``, iteration, ``to_dict``: the motor as its
+    (..., 8) components, ``weights.points`` ... per kind).
 
     Attributes:
         motor: :class:`~gavision.Motor` of batch (...), tgt_from_src (dst ~ M src M~).

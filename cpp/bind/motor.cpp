@@ -2,12 +2,17 @@
 // C-contiguous float32 / float64 rows (computed in double, written in the input dtype).
 // A leading extent of 1 broadcasts against the batch. The Python layer flattens batch
 // axes and validates values (finite, unit motors).
+#include <nanobind/stl/optional.h>
+
 #include <cstdint>
+#include <optional>
 #include <string>
+#include <vector>
 
 #include "gavision/bind.h"
 #include "gavision/motor.h"
 #include "gavision/parallel.h"
+#include "gavision/point_to_plane.h"
 #include "gavision/rigid_arrays.h"
 
 namespace {
@@ -128,4 +133,71 @@ GV_BIND(motor) {
       nb::arg("src"), nb::arg("dst"), nb::arg("normals"), nb::arg("weights"), nb::arg("r0"), nb::arg("t0"),
       nb::arg("max_iterations"), nb::arg("tol"),
       "Point-to-plane Gauss-Newton: (rotor (B, 4), t (B, 3), iterations, converged, H (B, 6, 6), sq (B, N)).");
+
+  m.def(
+      "motor_refine_point_to_plane",
+      [](const In<double>& src, const In<double>& dst, const In<double>& normals,
+         const std::optional<In<double>>& weights, const std::optional<In<double>>& r0,
+         const std::optional<In<double>>& t0, int loss, double scale, int max_iterations, double tol,
+         double degenerate_tol) {
+        // every array: a leading extent B or 1 (shared by every problem)
+        auto lead = [](const In<double>& a, const char* name, std::size_t nd, std::size_t k1, std::size_t k2) {
+          if (a.ndim() != nd || a.shape(1) != k1 || (nd == 3 && a.shape(2) != k2))
+            throw nb::value_error((std::string(name) + ": unexpected shape").c_str());
+          return std::size_t(a.shape(0));
+        };
+        if (src.ndim() != 3 || src.shape(2) != 3) throw nb::value_error("src: expected (B, N, 3)");
+        const std::size_t N = src.shape(1);
+        std::vector<std::size_t> counts = {lead(src, "src", 3, N, 3), lead(dst, "dst", 3, N, 3),
+                                           lead(normals, "normals", 3, N, 3)};
+        if (weights) counts.push_back(lead(*weights, "weights", 2, N, 0));
+        if (r0.has_value() != t0.has_value()) throw nb::value_error("r0, t0: give both or neither");
+        if (r0) counts.push_back(lead(*r0, "r0", 2, 4, 0)), counts.push_back(lead(*t0, "t0", 2, 3, 0));
+        std::size_t B = 1;
+        for (std::size_t c : counts)
+          if (c != 1) {
+            if (B != 1 && c != B) throw nb::value_error("leading extents differ");
+            B = c;
+          }
+        for (std::size_t c : counts)
+          if (c == 0) B = 0;
+        auto at = [&](const In<double>& a, std::size_t b, std::size_t row) {
+          return a.data() + (a.shape(0) == 1 ? 0 : b * row);
+        };
+        // few outputs (each array costs a Python allocation): F (B, 11) = rotor, t, rmse,
+        // conditioning, scale 1, noise ratio 0; I (B, 3) = status, iterations, inliers
+        auto F = gv::arr::alloc<double>({B, 11});
+        auto I = gv::arr::alloc<std::int64_t>({B, 3});
+        auto wo = gv::arr::alloc<double>({B, N});
+        auto inl = gv::arr::alloc<bool>({B, N});
+        thread_local std::vector<double> sq;
+        sq.resize(N);
+        int flags = 0;
+        {
+          nb::gil_scoped_release release;
+          thread_local gv::p2pl::Work wk;  // scratch kept between calls (no allocation per call)
+          thread_local std::vector<double> dq;
+          for (std::size_t b = 0; b < B && !flags; ++b) {
+            const gv::p2pl::Result res = gv::p2pl::refine(
+                std::int64_t(N), at(src, b, 3 * N), at(dst, b, 3 * N), at(normals, b, 3 * N),
+                weights ? at(*weights, b, N) : static_cast<const double*>(nullptr),
+                r0 ? at(*r0, b, 4) : nullptr, t0 ? at(*t0, b, 3) : nullptr, loss, scale, max_iterations,
+                tol, degenerate_tol, sq.data(), wo.data() + N * b, inl.data() + N * b, wk, dq);
+            flags |= res.flags;
+            double* f = F.data() + 11 * b;
+            for (int k = 0; k < 4; ++k) f[k] = res.r[k];
+            for (int k = 0; k < 3; ++k) f[4 + k] = res.t[k];
+            f[7] = res.rmse, f[8] = res.cond, f[9] = 1.0, f[10] = 0.0;
+            std::int64_t* o = I.data() + 3 * b;
+            o[0] = res.status, o[1] = res.iters, o[2] = res.num_inliers;
+          }
+        }
+        return nb::make_tuple(F, I, wo, inl, flags);
+      },
+      nb::arg("src"), nb::arg("dst"), nb::arg("normals"), nb::arg("weights").none(), nb::arg("r0").none(),
+      nb::arg("t0").none(), nb::arg("loss"), nb::arg("scale"), nb::arg("max_iterations"), nb::arg("tol"),
+      nb::arg("degenerate_tol"),
+      "The whole point-to-plane refinement (gavision/point_to_plane.h): (F (B, 11) = rotor, t, rmse, "
+      "conditioning, 1, 0; I (B, 3) = status, iterations, num_inliers; weights (B, N); inliers (B, N); "
+      "input flags).");
 }

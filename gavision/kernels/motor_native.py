@@ -11,6 +11,7 @@ runs the reference kernel. Values are not validated here.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -19,7 +20,12 @@ from .rotor_native import _batch2, _mod, _rows
 
 Array = Any
 
-__all__ = ["apply", "exp", "log", "mul", "point_to_plane", "translation"]
+__all__ = ["apply", "exp", "log", "mul", "point_to_plane", "refine_point_to_plane", "translation"]
+
+LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}
+# input flags of motor_refine_point_to_plane (cpp/include/gavision/point_to_plane.h)
+SRC_NONFINITE, DST_NONFINITE, NORMALS_NONFINITE, ZERO_NORMAL = 1, 2, 4, 8
+WEIGHTS_NONFINITE, WEIGHTS_NEGATIVE = 16, 32
 
 
 def _two(name: str, a: Array, b: Array, ta: int, tb: int, out: int) -> Array | None:
@@ -77,6 +83,38 @@ def point_to_plane(src: Array, dst: Array, normals: Array, weights: Array, r0: A
                                    int(max_iterations), float(tol))
     tails = ((4,), (3,), (), (), (6, 6), (n,))
     return tuple(o.reshape(batch + tl) for o, tl in zip(out, tails))
+
+
+def _lead(x: np.ndarray, batch: tuple, tail: tuple) -> np.ndarray:
+    """x (..., *tail) as C-contiguous rows (count, *tail), count = prod(batch) or 1."""
+    xb = x.shape[: x.ndim - len(tail)]
+    if xb != batch and math.prod(xb) != 1:
+        x = np.broadcast_to(x, batch + tail)
+        xb = batch
+    if not x.flags.c_contiguous:
+        x = np.ascontiguousarray(x)
+    return x.reshape((math.prod(xb),) + tail)
+
+
+def refine_point_to_plane(nat: Any, src: np.ndarray, dst: np.ndarray, normals: np.ndarray,
+                          weights: np.ndarray | None, init: tuple | None, batch: tuple, loss: str,
+                          scale: float, max_iterations: int, tol: float, degenerate_tol: float) -> tuple:
+    """The whole point-to-plane refinement in one native call on float64 numpy arrays
+    checked in structure (values are checked in C++): (F (..., 11) = rotor, t, rmse,
+    conditioning, 1, 0; I (..., 3) = status, iterations, num_inliers; weights (..., N);
+    inliers (..., N); input flags)."""
+    n = src.shape[-2]
+    r0 = t0 = None
+    if init is not None:
+        r0, t0 = _lead(init[0], batch, (4,)), _lead(init[1], batch, (3,))
+    F, I, w, inl, flags = nat.motor_refine_point_to_plane(
+        _lead(src, batch, (n, 3)), _lead(dst, batch, (n, 3)), _lead(normals, batch, (n, 3)),
+        None if weights is None else _lead(weights, batch, (n,)), r0, t0, LOSS_CODES[loss],
+        float(scale), int(max_iterations), float(tol), float(degenerate_tol))
+    if batch == ():
+        return F[0], I[0], w[0], inl[0], flags
+    return (F.reshape(batch + (11,)), I.reshape(batch + (3,)), w.reshape(batch + (n,)),
+            inl.reshape(batch + (n,)), flags)
 
 
 def available() -> bool:
