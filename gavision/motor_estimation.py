@@ -777,8 +777,9 @@ def _refine_point_to_plane_native(src: Any, dst: Any, nrm: Any, init: Any, weigh
         names.append("weights")
         shapes.append(weights.shape[:-1])
     batch = shapes[0] if all(sh == shapes[0] for sh in shapes) else broadcast_batch(names, *shapes)
-    if init is not None and broadcast_batch(("init.rotor", "init.translation", "data"), r0.shape[:-1],
-                                            t0.shape[:-1], batch) != batch:
+    if init is not None and not (r0.shape[:-1] in ((), batch) and t0.shape[:-1] in ((), batch)) and \
+            broadcast_batch(("init.rotor", "init.translation", "data"), r0.shape[:-1], t0.shape[:-1],
+                            batch) != batch:
         return None  # the reference reports the mismatch
     if tol is None:
         tol = tuning.MOTOR_STEP_TOL_F64

@@ -305,8 +305,27 @@ def test_point_to_plane_on_the_bunny_matches_scipy_oracle(rng):
     np.testing.assert_allclose(direct.translation, est.translation, atol=1e-13)
 
 
+def _open3d():
+    """open3d, skipping without it; open3d-cpu 0.20 imports its plotly viewer (which needs
+    ``dash``) at start: without dash that viewer alone gets a stub module first."""
+    import importlib.util
+    import sys
+    import types
+
+    class _Stub(types.ModuleType):
+        def __getattr__(self, key):
+            if key.startswith("__"):
+                raise AttributeError(key)
+            return type(key, (), {})
+
+    if importlib.util.find_spec("open3d") is not None and importlib.util.find_spec("dash") is None:
+        for name in ("dash", "dash.html", "dash.dcc"):
+            sys.modules.setdefault(name, _Stub(name))
+    return pytest.importorskip("open3d")
+
+
 def test_point_to_plane_matches_open3d(rng):
-    o3d = pytest.importorskip("open3d")
+    o3d = _open3d()
     src, dst, nrm, _ = _bunny_problem(rng)
     est = gv.refine_rigid(src, dst, loss="l2", dst_normals=nrm)
     b = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(dst))

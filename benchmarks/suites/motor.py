@@ -150,15 +150,41 @@ def _bunny(ctx: Context, rng: Any) -> None:
             build=lambda: Call(lambda: least_squares(f, np.zeros(6), method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15),
                                lambda sol: Pose(rotor=None, extra={"T": T_or})),
             params=params, accuracy=acc)
-    step = lambda: refine_rigid(src, dst, loss="l2", dst_normals=nrm, max_iterations=1, init=Motor.identity())
+    ident = Motor.identity()
+    step = lambda: refine_rigid(src, dst, loss="l2", dst_normals=nrm, max_iterations=1, init=ident)
     measure(ctx, suite=NAME, case="point-to-plane bunny (one step)", library="gavision",
             method="refine_rigid(dst_normals=, max_iterations=1)",
             build=lambda: Call(step, _raw), params=params, reference=True)
-    try:
-        import open3d as o3d
-    except Exception as exc:  # noqa: BLE001 (import failures of a peer are a skip)
-        ctx.skip("open3d point-to-plane", f"import open3d failed ({type(exc).__name__}: {exc})")
+    # ten Gauss-Newton steps on fixed correspondences (tolerance below reach: all ten run)
+    ten = lambda: refine_rigid(src, dst, loss="l2", dst_normals=nrm, max_iterations=10, tolerance=1e-300,
+                               init=ident)
+    measure(ctx, suite=NAME, case="point-to-plane bunny (10 steps)", library="gavision",
+            method="refine_rigid(dst_normals=, max_iterations=10)",
+            build=lambda: Call(ten, lambda est: Pose(rotor=None, extra={"T": est.pose.as_matrix()})),
+            params=params, reference=True, accuracy=acc)
+    lib = _open3d_equivalent(ctx)
+    if lib is not None:
+        import ctypes
+
+        ptr = lambda a: a.ctypes.data_as(ctypes.c_void_p)
+        s_, d_, n_ = (np.ascontiguousarray(a) for a in (src, dst, nrm))
+        T = np.zeros((4, 4))
+
+        def o3d_steps(k: int) -> Call:
+            run = lambda: lib.o3d_like_steps(ptr(s_), ptr(d_), ptr(n_), ctypes.c_int64(len(s_)), k, ptr(T))
+            return Call(run, lambda _: Pose(rotor=None, extra={"T": T.copy()}))
+
+        method = "C++ equivalent of TransformationEstimationPointToPlane (+ source.Transform)"
+        measure(ctx, suite=NAME, case="point-to-plane bunny (one step)", library="open3d-equivalent",
+                method=method, build=lambda: o3d_steps(1), params=params,
+                note="Open3D's step re-implemented in C++ (open3d does not install here)")
+        measure(ctx, suite=NAME, case="point-to-plane bunny (10 steps)", library="open3d-equivalent",
+                method=method, build=lambda: o3d_steps(10), params=params, accuracy=acc,
+                note="Open3D's step re-implemented in C++ (open3d does not install here)")
+    o3d = _import_open3d(ctx)
+    if o3d is None:
         return
+    o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     a = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src))
     b = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(dst))
     b.normals = o3d.utility.Vector3dVector(nrm)
@@ -167,6 +193,70 @@ def _bunny(ctx: Context, rng: Any) -> None:
     measure(ctx, suite=NAME, case="point-to-plane bunny (one step)", library="open3d",
             method="TransformationEstimationPointToPlane.compute_transformation",
             build=lambda: Call(lambda: est.compute_transformation(a, b, corr), _raw), params=params)
+
+    def o3d_ten() -> Any:
+        moved = o3d.geometry.PointCloud(a)
+        T = np.eye(4)
+        for _ in range(10):  # Open3D's ICP loop on fixed correspondences
+            U = est.compute_transformation(moved, b, corr)
+            moved.transform(U)
+            T = U @ T
+        return T
+
+    measure(ctx, suite=NAME, case="point-to-plane bunny (10 steps)", library="open3d",
+            method="10 x (compute_transformation + PointCloud.transform)",
+            build=lambda: Call(o3d_ten, lambda T: Pose(rotor=None, extra={"T": T})), params=params, accuracy=acc)
+
+
+def _import_open3d(ctx: Context) -> Any:
+    """open3d, or None (a skip line). open3d-cpu 0.20 imports its plotly viewer at start,
+    which needs ``dash``; without dash the viewer alone gets a stub module first (the
+    registration code does not use it; a failed import cannot be retried, the compiled
+    module stays registered)."""
+    import importlib.util
+    import sys
+    import types
+
+    class _Stub(types.ModuleType):
+        def __getattr__(self, key: str) -> Any:
+            if key.startswith("__"):
+                raise AttributeError(key)
+            return type(key, (), {})
+
+    try:
+        if importlib.util.find_spec("open3d") is not None and importlib.util.find_spec("dash") is None:
+            for name in ("dash", "dash.html", "dash.dcc"):
+                sys.modules.setdefault(name, _Stub(name))
+        import open3d
+        return open3d
+    except Exception as exc:  # noqa: BLE001 (import failures of a peer are a skip)
+        ctx.skip("open3d point-to-plane", f"import open3d failed ({type(exc).__name__}: {exc})")
+        return None
+
+
+def _open3d_equivalent(ctx: Context) -> Any:
+    """The C++ stand-in for Open3D's point-to-plane step (open3d_point_to_plane_equivalent.cpp),
+    compiled -O3 into a temporary directory, or None (skip line) without a compiler."""
+    import ctypes
+    import shutil
+    import subprocess
+    import tempfile
+
+    source = Path(__file__).with_name("open3d_point_to_plane_equivalent.cpp")
+    cxx = shutil.which("c++") or shutil.which("g++") or shutil.which("clang++")
+    if cxx is None or not source.exists():
+        ctx.skip("open3d-equivalent point-to-plane", "no C++ compiler or source")
+        return None
+    out = Path(tempfile.mkdtemp(prefix="gv_o3d_")) / "o3d_equiv.so"
+    try:
+        subprocess.run([cxx, "-O3", "-std=c++17", "-shared", "-fPIC", str(source), "-o", str(out)],
+                       check=True, capture_output=True, timeout=120)
+    except (subprocess.SubprocessError, OSError) as exc:
+        ctx.skip("open3d-equivalent point-to-plane", f"compile failed ({exc})")
+        return None
+    lib = ctypes.CDLL(str(out))
+    lib.o3d_like_steps.restype = None
+    return lib
 
 
 def _pnpl(ctx: Context, rng: Any) -> None:

@@ -107,6 +107,26 @@ void o3d_like_step(const double* src, const double* dst, const double* nrm, std:
   step(src, dst, nrm, n, k, T);
 }
 
+// k steps on fixed correspondences, the source transformed after each (Open3D's ICP loop
+// without the correspondence search); the accumulated 4 x 4 into T.
+void o3d_like_steps(const double* src, const double* dst, const double* nrm, std::int64_t n, int k, double* T) {
+  L2Loss kern;
+  std::vector<double> work(src, src + 3 * n);
+  double U[16], A[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1}, C[16];
+  for (int s = 0; s < k; ++s) {
+    step(work.data(), dst, nrm, n, kern, U);
+    transform(work.data(), n, U);
+    for (int i = 0; i < 4; ++i)
+      for (int j = 0; j < 4; ++j) {
+        double v = 0;
+        for (int m = 0; m < 4; ++m) v += U[4 * i + m] * A[4 * m + j];
+        C[4 * i + j] = v;
+      }
+    std::copy(C, C + 16, A);
+  }
+  std::copy(A, A + 16, T);
+}
+
 // Median wall time (ns) of `reps` steps (each on a fresh copy of src when with_transform).
 double o3d_like_time(const double* src, const double* dst, const double* nrm, std::int64_t n, int reps,
                      int with_transform) {
