@@ -73,14 +73,14 @@ True
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, eps, is_torch, namespace
-from .errors import DTypeError, NotUnitError
-from .interpolate import PoseSpline
+from .errors import DTypeError, NotUnitError, OptionError, ShapeError
 from .kernels import motor_native as _nat
 from .kernels.rotor import _ew, _k_apply, _k_cross, _k_mul, _xp
 from .pose import Pose, _homogeneous
@@ -536,23 +536,207 @@ def sclerp(m0: Motor, m1: Motor, tau: Array) -> Motor:
     return m0 * Motor.exp(t[..., None] * rel)
 
 
+_SERIES_TERMS = 30  # ad-series terms: |ad_theta| <= pi for principal logs, pi^30 / 31! ~ 1e-19
+
+
+def _cross3(a: Array, b: Array) -> Array:
+    xp = namespace(a, b)
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return xp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=-1)
+
+
+def _ad(a: Array, b: Array) -> Array:
+    """ad_a(b) = a b - b a of bivectors (..., 6) (Motor.exp(a) = sum a^n / n!), in
+    components: -2 (u_a x u_b, u_a x v_b + v_a x u_b), u = b[:3], v = b[3:]
+    (tests/test_motor.py ties it to the motor product)."""
+    xp = namespace(a, b)
+    ua, va, ub, vb = a[..., :3], a[..., 3:], b[..., :3], b[..., 3:]
+    return -2.0 * xp.concat([_cross3(ua, ub), _cross3(ua, vb) + _cross3(va, ub)], axis=-1)
+
+
+def _series(n: int) -> float:
+    """c_n = (-1)^n / (n + 1)! of the right Jacobian J(theta) = sum c_n ad_theta^n."""
+    return (-1.0) ** n / math.factorial(n + 1)
+
+
+def _jac_apply(theta: Array, w: Array) -> Array:
+    """J(theta) w, the body velocity M~ dM/dt of M = exp(theta(t)) with w = dtheta/dt."""
+    out, u = w * _series(0), w
+    for n in range(1, _SERIES_TERMS):
+        u = _ad(theta, u)
+        out = out + _series(n) * u
+    return out
+
+
+def _jac_dot(theta: Array, w: Array) -> Array:
+    """(d/de J(theta + e w)) w: the extra body acceleration of exp(theta(t)),
+    d/dt (J(theta) dtheta/dt) = J(theta) theta'' + _jac_dot(theta, theta')."""
+    K = _SERIES_TERMS
+    u = [w]  # u_j = ad_theta^j w
+    for _ in range(1, K):
+        u.append(_ad(theta, u[-1]))
+    z = [_ad(w, uj) for uj in u]  # ad_w ad_theta^j w
+    # sum_n c_n sum_m ad_theta^m z_{n-1-m}, by Horner over m
+    acc = None
+    for m in range(K - 2, -1, -1):  # y_{K-1} is an empty sum
+        y = sum(_series(n) * z[n - 1 - m] for n in range(m + 1, K))
+        acc = y if acc is None else y + _ad(theta, acc)
+    return acc
+
+
+def _jac_matrix(theta: Array) -> Array:
+    """J(theta) as a (..., 6, 6) matrix (columns: J applied to the basis)."""
+    xp = namespace(theta)
+    eye = xp.eye(6, dtype=theta.dtype)
+    if is_torch(theta):
+        eye = eye.to(theta.device)
+    cols = _jac_apply(xp.broadcast_to(theta[..., None, :], tuple(theta.shape[:-1]) + (6, 6)),
+                      xp.broadcast_to(eye, tuple(theta.shape[:-1]) + (6, 6)))
+    return xp.matrix_transpose(cols)
+
+
 class MotorSpline:
-    """A C^2 motor curve through keyframes: M(t) with M(times[k]) = motors[k].
+    """A C^2 constant-screw motor curve through keyframes: M(t) with M(times[k]) = motors[k].
 
-    The rotation follows :class:`~gavision.RotorSpline` (C^2 on SO(3), as scipy's
-    ``RotationSpline``) and the translation a natural cubic spline (C^2), on the same key
-    times (:class:`~gavision.PoseSpline`); between two keyframes that share one screw
-    axis use :func:`sclerp` for the constant-screw path instead.
+    On each interval [t_k, t_{k+1}] (h_k = t_{k+1} - t_k, s = t - t_k)
 
-    times: (N,) strictly increasing; motors: Motor of batch (..., N). ``spline(t)`` with t
-    of shape S returns a Motor of batch (..., *S).
+        M(t) = M_k exp(theta_k(s)),   theta_k a cubic in the bivectors (the Lie algebra),
+        theta_k(0) = 0, theta_k(h_k) = Delta_k = log(M_k~ M_{k+1}),
+
+    so every interval is a screw motion with a polynomially varying screw, and with
+    theta_k linear it is exactly :func:`sclerp` (one constant screw). The body velocity
+    Omega = M~ dM/dt = J(theta) theta' (J(theta) = sum_n (-1)^n ad_theta^n / (n + 1)!,
+    ad_a(b) = a b - b a) and the body acceleration dOmega/dt = J(theta) theta'' +
+    (dJ[theta'])theta' are continuous at every key (C^2), with zero acceleration at the
+    two ends (natural end conditions). The key velocities solve a block-tridiagonal
+    system (the cubic-spline equations carried by J(Delta_k)); its one nonlinear term
+    (dJ[theta'])theta' is iterated to convergence, as scipy's ``RotationSpline`` does
+    for rotations. Two keyframes give exactly the constant screw (ScLERP); keyframes on
+    one screw axis with uniform motion along it too.
+
+    Parameters
+    ----------
+    times : (N,) strictly increasing, N >= 2.
+    motors : :class:`Motor` of batch (..., N) (the keys, tgt_from_src at each time).
+
+    ``spline(t)`` with t of shape S in [times[0], times[-1]] returns a Motor of batch
+    (..., *S); ``spline(t, order=1)`` the body velocity Omega (..., *S, 6) and
+    ``order=2`` its derivative, bivectors in the convention of :meth:`Motor.exp`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from gavision import Motor, Rotor, sclerp
+    >>> m0 = Motor.identity()
+    >>> m1 = Motor.from_rotor_translation(Rotor.from_rotvec([0.0, 0.0, 1.0]), [1.0, 0.0, 2.0])
+    >>> keys = Motor(np.stack([m0.components, m1.components]))
+    >>> sp = MotorSpline([0.0, 2.0], keys)
+    >>> bool(np.allclose(sp(0.5).as_matrix(), sclerp(m0, m1, 0.25).as_matrix(), atol=1e-12))
+    True
     """
 
-    def __init__(self, times: Any, motors: Motor) -> None:
+    def __init__(self, times: Any, motors: Motor, *, max_iterations: int = 50) -> None:
         if not isinstance(motors, Motor):
             raise DTypeError(f"motors: expected a Motor, got {type(motors).__name__}")
-        self._spline = PoseSpline(times, motors.rotor, motors.translation)
+        c = motors.components
+        tt = as_float(times, "times", like=c if is_torch(c) else None)
+        check_finite(tt, "times")
+        xp = namespace(c)
+        if tt.ndim != 1 or tt.shape[0] < 2:
+            raise ShapeError(f"times: expected shape (N,) with N >= 2, got {tuple(tt.shape)}")
+        if c.ndim < 2 or c.shape[-2] != tt.shape[0]:
+            raise ShapeError(f"motors: expected batch (..., {tt.shape[0]}) to match times, "
+                             f"got batch {tuple(c.shape[:-1])}")
+        h = tt[1:] - tt[:-1]
+        if not bool(xp.all(h > 0)):
+            raise ShapeError("times: must be strictly increasing")
+        self.times = tt
+        self._keys = c
+        n = tt.shape[0]
+        m0, m1 = Motor._unit(c[..., :-1, :]), Motor._unit(c[..., 1:, :])
+        delta = (m0.inv() * m1).log()  # (..., N-1, 6)
+        jac = _jac_matrix(delta)  # J(Delta_k)
+        ainv = xp.linalg.inv(jac)  # A_k = J(Delta_k)^-1
+        hh = h[:, None]
+        xi = xp.broadcast_to(xp.concat([delta / hh, delta[..., -1:, :] / hh[-1:]], axis=-2),
+                             tuple(delta.shape[:-2]) + (n, 6))
+        eye = xp.eye(6, dtype=c.dtype)
+        if is_torch(c):
+            eye = eye.to(c.device)
+        scale = float(xp.max(xp.abs(delta))) / float(xp.min(h)) + 1.0
+        for _ in range(max_iterations):
+            w = xp.matmul(ainv, xi[..., 1:, :, None])[..., 0]  # theta_k'(h_k)
+            dj = _jac_dot(delta, w)
+            new = self._solve(xp, delta, jac, ainv, h, dj, eye)
+            step = float(xp.max(xp.abs(new - xi)))
+            xi = new
+            if step <= 1e-14 * scale:
+                break
+        self._delta, self._xi0 = delta, xi[..., :-1, :]
+        self._w = xp.matmul(ainv, xi[..., 1:, :, None])[..., 0]
 
-    def __call__(self, t: Any) -> Motor:
-        r, tr = self._spline(t)
-        return Motor.from_rotor_translation(r, tr)
+    @staticmethod
+    def _solve(xp: Any, delta: Array, jac: Array, ainv: Array, h: Array, dj: Array, eye: Array) -> Array:
+        """Block Thomas solve of the C^2 + natural-end equations for the key velocities."""
+        n = int(h.shape[0]) + 1
+        hf = [float(v) for v in h]
+        lower, diag, upper, rhs = [None], [], [], []
+        for k in range(n):
+            if k == 0:
+                diag.append(4.0 / hf[0] * eye)
+                rhs.append(6.0 * delta[..., 0, :] / hf[0] ** 2)
+            elif k == n - 1:
+                lower.append(2.0 / hf[k - 1] * jac[..., k - 1, :, :])
+                diag.append(4.0 / hf[k - 1] * eye)
+                rhs.append(6.0 * delta[..., k - 1, :] / hf[k - 1] ** 2 - dj[..., k - 1, :])
+            else:
+                lower.append(2.0 / hf[k - 1] * jac[..., k - 1, :, :])
+                diag.append((4.0 / hf[k - 1] + 4.0 / hf[k]) * eye)
+                rhs.append(6.0 * delta[..., k, :] / hf[k] ** 2 + 6.0 * delta[..., k - 1, :] / hf[k - 1] ** 2
+                           - dj[..., k - 1, :])
+            if k < n - 1:
+                upper.append(2.0 / hf[k] * ainv[..., k, :, :])
+        bs, rs = [diag[0]], [rhs[0]]
+        for k in range(1, n):
+            m = xp.matmul(lower[k], xp.linalg.inv(bs[-1]))
+            bs.append(diag[k] - xp.matmul(m, upper[k - 1]))
+            rs.append(rhs[k] - xp.matmul(m, rs[-1][..., None])[..., 0])
+        out = [xp.linalg.solve(bs[-1], rs[-1][..., None])[..., 0]]
+        for k in range(n - 2, -1, -1):
+            v = rs[k] - xp.matmul(upper[k], out[0][..., None])[..., 0]
+            out.insert(0, xp.linalg.solve(bs[k], v[..., None])[..., 0])
+        return xp.stack(out, axis=-2)
+
+    def __call__(self, t: Any, order: int = 0) -> Any:
+        if order not in (0, 1, 2):
+            raise OptionError(f"order: must be 0, 1 or 2, got {order!r}")
+        tt = as_float(t, "t", like=self.times if is_torch(self.times) else None)
+        check_finite(tt, "t")
+        xp = namespace(self.times)
+        shape = tuple(tt.shape)
+        tf = xp.reshape(tt, (-1,))
+        keys = self.times
+        if bool(xp.any((tf < keys[0]) | (tf > keys[-1]))):
+            raise OptionError(f"t: must be within [{float(keys[0])}, {float(keys[-1])}], both inclusive")
+        idx = xp.clip(xp.searchsorted(keys, tf, side="right") - 1, 0, keys.shape[0] - 2)
+        h = xp.take(keys[1:] - keys[:-1], idx)[:, None]
+        s = (tf - xp.take(keys, idx))[:, None]
+        d = xp.take(self._delta, idx, axis=-2)
+        v0 = xp.take(self._xi0, idx, axis=-2)
+        v1 = xp.take(self._w, idx, axis=-2)
+        # Hermite cubic: theta(0) = 0, theta'(0) = v0, theta(h) = d, theta'(h) = v1
+        c2 = 3.0 * d / h**2 - (2.0 * v0 + v1) / h
+        c3 = (v0 + v1) / h**2 - 2.0 * d / h**3
+        theta = v0 * s + c2 * s**2 + c3 * s**3
+        lead = tuple(self._keys.shape[:-2])
+        if order == 0:
+            base = xp.take(self._keys, idx, axis=-2)
+            comps = (Motor._unit(base) * Motor.exp(theta)).components
+            return Motor._unit(xp.reshape(comps, lead + shape + (8,)))
+        dtheta = v0 + 2.0 * c2 * s + 3.0 * c3 * s**2
+        if order == 1:
+            out = _jac_apply(theta, dtheta)
+        else:
+            out = _jac_apply(theta, 2.0 * c2 + 6.0 * c3 * s) + _jac_dot(theta, dtheta)
+        return xp.reshape(out, lead + shape + (6,))

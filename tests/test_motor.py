@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 import gavision as gv
 from gavision import Line, Motor, Plane, Pose, Rotor
 from gavision import ga_reference as G
-from gavision.errors import NonFiniteError, NotUnitError, ShapeError
+from gavision.errors import DTypeError, NonFiniteError, NotUnitError, OptionError, ShapeError
 
 
 def _motors(rng, shape, scale=3.0):
@@ -210,19 +210,89 @@ def test_normalised_at_construction(rng):
         Motor(np.r_[np.nan, np.zeros(7)])
 
 
-def test_motor_spline_is_c2_and_interpolates(rng):
-    times = np.array([0.0, 1.0, 2.5, 3.0, 4.0])
+def test_lie_bracket_is_the_motor_commutator(rng):
+    from gavision import motor as M
+
+    a, b = rng.normal(size=(20, 6)), rng.normal(size=(20, 6))
+    x, y = (np.concatenate([np.zeros((20, 1)), v, np.zeros((20, 1))], -1) for v in (a, b))
+    want = (M._run(M._k_motor_mul, (x, y), 8) - M._run(M._k_motor_mul, (y, x), 8))[:, 1:7]
+    np.testing.assert_allclose(M._ad(a, b), want, atol=1e-13)
+    # the body velocity M~ dM/dt of M = exp(a + t w) is J(a) w (central differences)
+    w, h = rng.normal(size=(20, 6)), 1e-6
+    dm = (Motor.exp(a + h * w).components - Motor.exp(a - h * w).components) / (2 * h)
+    m0 = Motor.exp(a).components * np.array([1, -1, -1, -1, -1, -1, -1, 1.0])  # reverse
+    np.testing.assert_allclose(M._run(M._k_motor_mul, (m0, dm), 8)[:, 1:7], M._jac_apply(a, w), atol=1e-8)
+    # the acceleration term against differences of J along a line
+    jd = (M._jac_apply(a + h * w, w) - M._jac_apply(a - h * w, w)) / (2 * h)
+    np.testing.assert_allclose(M._jac_dot(a, w), jd, atol=1e-8)
+
+
+def _second_differences(sp, tk, h=1e-4):
+    T = np.asarray(sp(np.array([tk - 2 * h, tk - h, tk, tk + h, tk + 2 * h])).as_matrix())
+    d1 = ((T[2] - T[1]) / h, (T[3] - T[2]) / h)
+    d2 = ((T[2] - 2 * T[1] + T[0]) / h**2, (T[4] - 2 * T[3] + T[2]) / h**2)
+    return d1, d2
+
+
+@pytest.mark.parametrize("uniform", [False, True])
+def test_motor_spline_is_c2_and_interpolates(rng, uniform):
+    times = np.arange(5.0) if uniform else np.array([0.0, 1.0, 2.5, 3.0, 4.0])
     keys = _motors(rng, (5,), scale=1.0)
     sp = gv.MotorSpline(times, keys)
     _same_motor(sp(times).components, keys.components, atol=1e-10)
-    # C^2: second differences of the translation are continuous across a key
-    h = 1e-4
     for k in (1, 2, 3):
-        tk = times[k]
-        tr = sp(np.array([tk - 2 * h, tk - h, tk, tk + h, tk + 2 * h])).translation
-        left = (tr[2] - 2 * tr[1] + tr[0]) / h**2
-        right = (tr[4] - 2 * tr[3] + tr[2]) / h**2
-        np.testing.assert_allclose(left, right, atol=1e-3 * (1 + np.abs(left).max()))
+        # the whole 4 x 4 (rotation and translation) has continuous first and second
+        # differences across a key (one-sided stencils: O(h) apart)
+        (l1, r1), (l2, r2) = _second_differences(sp, times[k])
+        np.testing.assert_allclose(l1, r1, atol=1e-2 * (1 + np.abs(l1).max()))
+        np.testing.assert_allclose(l2, r2, atol=3e-3 * (1 + np.abs(l2).max()))
+        # and the analytic body velocity / acceleration agree from both sides
+        e = 1e-10
+        for order in (1, 2):
+            lo, hi = sp(np.array([times[k] - e]), order), sp(np.array([times[k] + e]), order)
+            np.testing.assert_allclose(lo, hi, atol=1e-6 * (1 + np.abs(lo).max()))
+    np.testing.assert_allclose(sp(times[[0, -1]], 2), 0.0, atol=1e-9)  # natural ends
+    # the analytic velocity is the derivative of the curve
+    t, h = 1.7, 1e-6
+    m = sp(np.array([t - h, t, t + h]))
+    from gavision import motor as M
+
+    rev = m.components[1] * np.array([1, -1, -1, -1, -1, -1, -1, 1.0])
+    om = M._run(M._k_motor_mul, (rev, (m.components[2] - m.components[0]) / (2 * h)), 8)[1:7]
+    np.testing.assert_allclose(sp(np.array([t]), 1)[0], om, atol=1e-7)
+
+
+def test_motor_spline_is_sclerp_on_one_screw(rng):
+    m0, m1 = _motors(rng, (), scale=2.0), _motors(rng, (), scale=2.0)
+    keys = Motor(np.stack([m0.components, m1.components]))
+    tau = np.linspace(0.0, 1.0, 11)
+    sp = gv.MotorSpline([1.0, 4.0], keys)
+    np.testing.assert_allclose(sp(1.0 + 3.0 * tau).as_matrix(), gv.sclerp(m0, m1, tau).as_matrix(), atol=1e-12)
+    # uniform keys on one screw (M0 exp(k B)): the spline is that screw motion
+    B = 0.4 * rng.normal(size=6)
+    chain = Motor(np.stack([(m0 * Motor.exp(k * B)).components for k in range(5)]))
+    sp = gv.MotorSpline(np.arange(5.0) * 0.5, chain)
+    s = np.linspace(0.0, 2.0, 17)
+    want = Motor(np.stack([(m0 * Motor.exp(2.0 * si * B)).components for si in s]))
+    np.testing.assert_allclose(sp(s).as_matrix(), want.as_matrix(), atol=1e-10)
+
+
+def test_motor_spline_batch_torch_and_errors(rng, backend):
+    keys = _motors(rng, (3, 4), scale=1.0)
+    sp = gv.MotorSpline(backend.asarray(np.array([0.0, 1.0, 2.0, 4.0])),
+                        Motor(backend.asarray(keys.components)))
+    out = sp(backend.asarray(np.array([[0.5, 1.5], [2.0, 3.0]])))
+    assert out.shape == (3, 2, 2)
+    one = gv.MotorSpline(np.array([0.0, 1.0, 2.0, 4.0]), keys[1])
+    _same_motor(out.components[1], one(np.array([[0.5, 1.5], [2.0, 3.0]])).components, atol=1e-10)
+    with pytest.raises(OptionError, match="within"):
+        one(np.array([5.0]))
+    with pytest.raises(ShapeError, match="increasing"):
+        gv.MotorSpline(np.array([0.0, 2.0, 1.0, 3.0]), keys[0])
+    with pytest.raises(ShapeError, match="motors"):
+        gv.MotorSpline(np.array([0.0, 1.0, 2.0]), keys[0])
+    with pytest.raises(DTypeError):
+        gv.MotorSpline(np.array([0.0, 1.0]), keys[0, :2].components)
 
 
 # ------------------------------------------------------------------------- primitives
