@@ -64,8 +64,10 @@ Differentiability
 With torch inputs the whole computation (closed form through ``torch.linalg.eigh``, the
 Gauss-Newton iterations) is plain autograd through the array-API reference; gradients are
 finite when the smallest eigenvalue of the reduced matrix is simple (the problem is not
-degenerate). The estimator has no native (C++) kernel yet: numpy runs the same reference
-(the motor value operations of :mod:`gavision.motor` do have one).
+degenerate). float64 numpy input (numpy float32 is converted to float64, as everywhere)
+runs the same steps in one native call (cpp/include/gavision/motor_estimate.h; the
+point-to-plane refinement in cpp/include/gavision/point_to_plane.h), tied to this
+reference to tolerance; ``ransac=`` still runs the reference loop.
 """
 
 from __future__ import annotations
@@ -600,8 +602,33 @@ def estimate_motor(
         tol = tuning.MOTOR_STEP_TOL_F32 if str(like.dtype).endswith("float32") else tuning.MOTOR_STEP_TOL_F64
     if ransac is not None:
         return _ransac(xp, data, batch, ransac, loss, scale, max_iterations, tol)
+    fast = _estimate_native(data, batch, loss, scale, max_iterations, tol)
+    if fast is not None:
+        return fast
     sol = _solve(xp, data, loss, scale, max_iterations, tol)
     return _finish(xp, data, sol, batch, loss, scale, None, None)
+
+
+def _estimate_native(data: dict, batch: tuple, loss: str, scale: float, max_iterations: int,
+                     tol: float) -> MotorEstimate | None:
+    """The closed form, the refinement and the statuses of :func:`estimate_motor` in one
+    native call (cpp/include/gavision/motor_estimate.h) for float64 numpy data; None when
+    the call is not native (the reference runs)."""
+    arrs = [x for v in data.values() for x in v]
+    if any(type(a) is not np.ndarray or a.dtype != np.float64 for a in arrs):
+        return None
+    nat = native_for(*arrs)
+    if nat is None or math.prod(batch) == 0:
+        return None
+    F, I, wo, io = motor_native.estimate_motor(
+        nat, [data.get(k) for k in KINDS], batch, loss, scale, max_iterations, tol, tuning.MOTOR_RIDGE,
+        tuning.MOTOR_DEGENERATE_TOL)
+    r, t, st = F[..., 0:4], F[..., 4:7], I[..., 0]
+    return MotorEstimate(
+        motor=Motor._unit(_run(_k_from_rt, (r, t), 8)), rotor=Rotor._unit(r), translation=t,
+        cost=F[..., 7], rmse=F[..., 8], success=st == _OK, status=st, conditioning=F[..., 9],
+        weights=PrimitiveArrays(*wo), inliers=PrimitiveArrays(*io), num_inliers=I[..., 2],
+        num_iterations=I[..., 1], ransac_report=None)
 
 
 # ----------------------------------------------------------------------------- RANSAC

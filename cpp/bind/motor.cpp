@@ -3,6 +3,7 @@
 // A leading extent of 1 broadcasts against the batch. The Python layer flattens batch
 // axes and validates values (finite, unit motors).
 #include <nanobind/stl/optional.h>
+#include <nanobind/stl/vector.h>
 
 #include <cstdint>
 #include <optional>
@@ -11,6 +12,7 @@
 
 #include "gavision/bind.h"
 #include "gavision/motor.h"
+#include "gavision/motor_estimate.h"
 #include "gavision/parallel.h"
 #include "gavision/point_to_plane.h"
 #include "gavision/rigid_arrays.h"
@@ -200,4 +202,78 @@ GV_BIND(motor) {
       "The whole point-to-plane refinement (gavision/point_to_plane.h): (F (B, 11) = rotor, t, rmse, "
       "conditioning, 1, 0; I (B, 3) = status, iterations, num_inliers; weights (B, N); inliers (B, N); "
       "input flags).");
+
+  m.def(
+      "motor_estimate",
+      [](const std::vector<std::optional<In<double>>>& arrays, std::size_t B, int loss, double scale,
+         int max_iterations, double tol, double ridge_tol, double degenerate_tol) {
+        // arrays: 12 entries, (src, dst, weights) of points, lines, planes, point_to_plane,
+        // each None or (B | 1, N_kind, dim) / (B | 1, N_kind); the Python layer checked them
+        if (arrays.size() != 12) throw nb::value_error("arrays: expected 12 entries");
+        namespace me = gv::motor_est;
+        std::size_t n[4] = {0, 0, 0, 0};
+        for (int k = 0; k < 4; ++k) {
+          const auto& a = arrays[3 * k];
+          const auto& b = arrays[3 * k + 1];
+          const auto& w = arrays[3 * k + 2];
+          if (!a) continue;
+          if (!b || a->ndim() != 3 || b->ndim() != 3 || a->shape(2) != std::size_t(me::kDimA[k]) ||
+              b->shape(2) != std::size_t(me::kDimB[k]) || a->shape(1) != b->shape(1))
+            throw nb::value_error("arrays: inconsistent shapes");
+          n[k] = a->shape(1);
+          for (const auto* x : {&*a, &*b})
+            if (x->shape(0) != 1 && x->shape(0) != B) throw nb::value_error("arrays: leading extent");
+          if (w && (w->ndim() != 2 || w->shape(1) != n[k] || (w->shape(0) != 1 && w->shape(0) != B)))
+            throw nb::value_error("arrays: weights shape");
+        }
+        auto F = gv::arr::alloc<double>({B, 10});
+        auto I = gv::arr::alloc<std::int64_t>({B, 3});
+        std::vector<nb::object> wo, io;
+        std::vector<double*> wp(4);
+        std::vector<bool*> ip(4);
+        for (int k = 0; k < 4; ++k) {
+          auto wa = gv::arr::alloc<double>({B, n[k]});
+          auto ia = gv::arr::alloc<bool>({B, n[k]});
+          wp[k] = wa.data(), ip[k] = ia.data();
+          wo.push_back(nb::cast(wa)), io.push_back(nb::cast(ia));
+        }
+        {
+          nb::gil_scoped_release release;
+          std::vector<double> sq(n[0] + n[1] + n[2] + n[3] + 1);
+          for (std::size_t b = 0; b < B; ++b) {
+            me::Set sets[4];
+            std::size_t off = 0;
+            for (int k = 0; k < 4; ++k) {
+              me::Set& st = sets[k];
+              st.n = std::int64_t(n[k]);
+              if (n[k]) {
+                const auto& a = *arrays[3 * k];
+                const auto& d = *arrays[3 * k + 1];
+                st.a = a.data() + (a.shape(0) == 1 ? 0 : b * n[k] * me::kDimA[k]);
+                st.b = d.data() + (d.shape(0) == 1 ? 0 : b * n[k] * me::kDimB[k]);
+                if (arrays[3 * k + 2]) {
+                  const auto& w = *arrays[3 * k + 2];
+                  st.w = w.data() + (w.shape(0) == 1 ? 0 : b * n[k]);
+                }
+              }
+              st.w_out = wp[k] + b * n[k];
+              st.inl_out = ip[k] + b * n[k];
+              st.sq = sq.data() + off;
+              off += n[k];
+            }
+            const me::Result res = me::estimate(sets, loss, scale, max_iterations, tol, ridge_tol, degenerate_tol);
+            double* f = F.data() + 10 * b;
+            for (int k = 0; k < 4; ++k) f[k] = res.r[k];
+            for (int k = 0; k < 3; ++k) f[4 + k] = res.t[k];
+            f[7] = res.cost, f[8] = res.rmse, f[9] = res.cond;
+            std::int64_t* o = I.data() + 3 * b;
+            o[0] = res.status, o[1] = res.iters, o[2] = res.num_inliers;
+          }
+        }
+        return nb::make_tuple(F, I, wo, io);
+      },
+      nb::arg("arrays"), nb::arg("B"), nb::arg("loss"), nb::arg("scale"), nb::arg("max_iterations"),
+      nb::arg("tol"), nb::arg("ridge_tol"), nb::arg("degenerate_tol"),
+      "estimate_motor without RANSAC (gavision/motor_estimate.h): (F (B, 10) = rotor, t, cost, rmse, "
+      "conditioning; I (B, 3) = status, iterations, num_inliers; weights per kind; inliers per kind).");
 }

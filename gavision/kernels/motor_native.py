@@ -20,7 +20,8 @@ from .rotor_native import _batch2, _mod, _rows
 
 Array = Any
 
-__all__ = ["apply", "exp", "log", "mul", "point_to_plane", "refine_point_to_plane", "translation"]
+__all__ = ["apply", "estimate_motor", "exp", "log", "mul", "point_to_plane", "refine_point_to_plane",
+           "translation"]
 
 LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}
 # input flags of motor_refine_point_to_plane (cpp/include/gavision/point_to_plane.h)
@@ -115,6 +116,36 @@ def refine_point_to_plane(nat: Any, src: np.ndarray, dst: np.ndarray, normals: n
         return F[0], I[0], w[0], inl[0], flags
     return (F.reshape(batch + (11,)), I.reshape(batch + (3,)), w.reshape(batch + (n,)),
             inl.reshape(batch + (n,)), flags)
+
+
+def _rows_of(x: np.ndarray, batch: tuple, tail: tuple) -> np.ndarray:
+    """(count, *tail) rows of x (batch + tail), count 1 when x is one broadcast problem."""
+    nb = len(batch)
+    if nb and all(st == 0 for st in x.strides[:nb]):
+        x = x[(0,) * nb]
+        return np.ascontiguousarray(x).reshape((1,) + tail)
+    return np.ascontiguousarray(x).reshape((math.prod(batch),) + tail)
+
+
+def estimate_motor(nat: Any, sets: list, batch: tuple, loss: str, scale: float, max_iterations: int,
+                   tol: float, ridge_tol: float, degenerate_tol: float) -> tuple:
+    """estimate_motor (no RANSAC) in one native call. sets: for points, lines, planes,
+    point_to_plane, None or (src, dst, weights) float64 numpy of the batch shape (checked,
+    lines / planes normalised). Returns (F (..., 10) = rotor, t, cost, rmse, conditioning;
+    I (..., 3) = status, iterations, num_inliers; [weights per kind]; [inliers per kind])."""
+    arrays: list = []
+    for st in sets:
+        if st is None:
+            arrays += [None, None, None]
+            continue
+        a, b, w = st
+        n = a.shape[-2]
+        arrays += [_rows_of(a, batch, (n, a.shape[-1])), _rows_of(b, batch, (n, b.shape[-1])),
+                   _rows_of(w, batch, (n,))]
+    F, I, wo, io = nat.motor_estimate(arrays, math.prod(batch), LOSS_CODES[loss], float(scale),
+                                      int(max_iterations), float(tol), float(ridge_tol), float(degenerate_tol))
+    rs = lambda x: x.reshape(batch + x.shape[1:])
+    return rs(F), rs(I), [rs(x) for x in wo], [rs(x) for x in io]
 
 
 def available() -> bool:
