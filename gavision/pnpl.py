@@ -21,11 +21,16 @@ the reprojection error
 
     sum_i w_i (|pi(x_i) - u_i|^2) + sum_j w_j sum_{k=1,2} dist(pi(X_jk), image line j)^2 .
 
-Hypotheses: P3P (Ding et al. 2023, :mod:`gavision.solvers.p3p`) on three sampled points;
-scoring (MSAC, threshold in pixels, default 12 px) on point reprojection errors and on the
-RMS distance of a line's two projected endpoints from its observed image line. At least
-three points are needed (line-only minimal solvers are not implemented). Batches run one
-problem after the other (the numpy reference; no native kernel).
+Hypotheses: P3P (Ding et al. 2023; the C++ solver of cpp/include/gavision/p3p.h for
+numpy, :mod:`gavision.solvers.p3p` otherwise) on three points drawn by the counter-based
+sampler of :mod:`gavision.robust.sampling` (problem k + ``problem_offset``, hypothesis j:
+the same triplets however the problems are batched); scoring (MSAC, threshold in pixels,
+default 12 px) on point reprojection errors and on the RMS distance of a line's two
+projected endpoints from its observed image line, first over every other point, then in
+full only for the candidates whose partial cost does not already exceed a full one (MSAC
+terms are non-negative: the same best candidate). At least three points are needed
+(line-only minimal solvers are not implemented). Batches run one problem after the other;
+the refinement runs in the C++ point-to-plane Gauss-Newton.
 """
 
 from __future__ import annotations
@@ -38,9 +43,11 @@ import numpy as np
 from ._backend import as_floats, check_finite, to_numpy
 from .camera import as_camera
 from .errors import ShapeError
+from .kernels.dispatch import native_for
 from .motor_estimation import point_to_plane_steps
 from .results import AbsolutePoseEstimate, RansacReport
 from .robust.options import RansacOptions
+from .robust.sampling import UniformSampler
 from .rotor import Rotor
 from .solvers.p3p import p3p
 from .status import Status
@@ -65,26 +72,30 @@ def _ray_planes(b: np.ndarray) -> np.ndarray:
 
 
 def _project(cam: Any, x: np.ndarray) -> np.ndarray:
+    if not cam.is_distorted:  # pinhole: u = fx x / z + cx, v = fy y / z + cy (as cam.project)
+        inv = 1.0 / x[..., 2]
+        return np.stack([cam.fx * x[..., 0] * inv + cam.cx, cam.fy * x[..., 1] * inv + cam.cy], axis=-1)
     return np.asarray(to_numpy(cam.project(x)))
 
 
 def _residuals(cam: Any, r: np.ndarray, t: np.ndarray, X: np.ndarray, u: np.ndarray,
                L3: np.ndarray, lines_h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pixel errors of points (..., N) and RMS endpoint-to-line distances of lines (..., M)
-    for candidate poses r (..., 4), t (..., 3); points behind the camera score 1e6 px."""
-    R = Rotor._unit(r[..., None, :])
-    xc = R.apply(X) + t[..., None, :]
+    """Squared pixel errors of points (..., N) and mean squared endpoint-to-line distances
+    of lines (..., M) for candidate poses r (..., 4), t (..., 3); points behind the camera
+    score (1e6 px)^2."""
+    Rm = np.asarray(to_numpy(Rotor._unit(r).as_matrix()))  # (..., 3, 3): one matmul per candidate
+    xc = np.swapaxes(Rm @ X.T, -1, -2) + t[..., None, :]
     front = xc[..., 2] > 1e-12
     pix = _project(cam, np.where(front[..., None], xc, np.array([0, 0, 1.0])))
-    ep = np.where(front, np.sqrt(np.sum((pix - u) ** 2, -1)), 1e6)
+    ep = np.where(front, np.sum((pix - u) ** 2, -1), 1e12)
     if len(L3):
-        lc = R.apply(L3.reshape(-1, 3)) + t[..., None, :]
+        lc = np.swapaxes(Rm @ L3.reshape(-1, 3).T, -1, -2) + t[..., None, :]
         lf = lc[..., 2] > 1e-12
         lp = _project(cam, np.where(lf[..., None], lc, np.array([0, 0, 1.0])))
         h = np.repeat(lines_h, 2, axis=0)
-        d = np.abs(np.sum(h[:, :2] * lp, -1) + h[:, 2]) / np.linalg.norm(h[:, :2], axis=-1)
-        d = np.where(lf, d, 1e6).reshape(d.shape[:-1] + (-1, 2))
-        el = np.sqrt(np.mean(d**2, -1))
+        d2 = (np.sum(h[:, :2] * lp, -1) + h[:, 2]) ** 2 / np.sum(h[:, :2] ** 2, -1)
+        d2 = np.where(lf, d2, 1e12).reshape(d2.shape[:-1] + (-1, 2))
+        el = np.mean(d2, -1)
     else:
         el = np.zeros(ep.shape[:-1] + (0,))
     return ep, el, np.all(front, axis=-1)
@@ -99,7 +110,7 @@ def _refine(cam: Any, f: float, r: np.ndarray, t: np.ndarray, X: np.ndarray, ray
     prior = np.concatenate([np.repeat(wp, 2), np.repeat(wl, 2)])
     iters = 0
     for _ in range(_REWEIGHT):
-        z = (Rotor._unit(r).apply(src) + t)[:, 2]
+        z = src @ np.asarray(to_numpy(Rotor._unit(r).as_matrix()))[2] + t[2]  # depths: row 3 of R
         w = prior * (f / np.where(z > 1e-9 * f, z, 1e-9 * f)) ** 2
         r2, t2, it = point_to_plane_steps(src, planes, w, r, t)
         iters += int(it)
@@ -220,29 +231,48 @@ def _one(cam: Any, u: np.ndarray, X: np.ndarray, l2: np.ndarray, l3: np.ndarray,
     rays = _ray_planes(b)
     lines_h = _image_lines(l2)
     tau = (opts.threshold if opts is not None and opts.threshold is not None else 12.0)
-    seed = (opts.seed + opts.problem_offset if opts is not None else 0) + k
-    rng = np.random.default_rng(seed)
+    # counter-based samples (gavision.robust.sampling): problem k + problem_offset,
+    # hypothesis j -> the same triplets on every backend and batching
+    sampler = UniformSampler(opts.seed if opts is not None else 0, opts.problem_offset if opts is not None else 0)
     N = len(u)
     best = (math.inf, np.array([1.0, 0, 0, 0]), np.zeros(3))
     drawn = 0
     cap = opts.max_iterations if opts is not None else 50
     need = opts.min_iterations if opts is not None else 50
-    valid_pts = np.flatnonzero(wp > 0)
-    while drawn < min(cap, max(need, 1)) and len(valid_pts) >= 3:
+    valid = wp > 0
+    nvalid = int(np.sum(valid))
+    sub = np.arange(0, N, 2)  # the scoring subset (every other point)
+    if nvalid >= 3:
+        sampler.prepare(valid[None], np.array([nvalid], np.int64), 3, None, cap)
+    while drawn < min(cap, max(need, 1)) and nvalid >= 3:
         h = min(opts.hypotheses_per_round if opts is not None else 50, cap - drawn)
-        idx = np.stack([rng.choice(valid_pts, 3, replace=False) for _ in range(h)])
-        rs, ts, ok = (np.asarray(to_numpy(a)) for a in p3p(b[idx], X[idx]))
+        idx = sampler.draw(np.array([k], np.int64), np.arange(drawn, drawn + h, dtype=np.int64)[None])[0]
+        nat = native_for(b, X)
+        if nat is not None:  # the C++ P3P of the same paper (cpp/include/gavision/p3p.h)
+            rs, ts, ok = nat.p3p(np.ascontiguousarray(b[idx]), np.ascontiguousarray(X[idx]))[:3]
+        else:
+            rs, ts, ok = (np.asarray(to_numpy(a)) for a in p3p(b[idx], X[idx]))
         drawn += h
         if not np.any(ok):
             continue
         rc, tc = rs[ok], ts[ok]  # (C, 4), (C, 3): every valid candidate of the round
-        ep, el, _ = _residuals(cam, rc, tc, X, u, l3, lines_h)
-        scores = (np.sum(wp * np.minimum(ep**2, tau**2), -1) + np.sum(wl * np.minimum(el**2, tau**2), -1))
-        c = int(np.argmin(scores))
-        if scores[c] < best[0]:
-            best = (float(scores[c]), rc[c], tc[c])
+        # MSAC terms are >= 0, so a candidate whose score over a subset of the points already
+        # exceeds a full score cannot be the best: score the subset first, then in full only
+        # the candidates still in the running (the same argmin as scoring all in full)
+        ep_s, _, _ = _residuals(cam, rc, tc, X[sub], u[sub], l3[:0], lines_h[:0])
+        part = np.sum(wp[sub] * np.minimum(ep_s, tau**2), -1)
+        c0 = int(np.argmin(part))
+        ep0, el0, _ = _residuals(cam, rc[c0], tc[c0], X, u, l3, lines_h)
+        full0 = float(np.sum(wp * np.minimum(ep0, tau**2)) + np.sum(wl * np.minimum(el0, tau**2)))
+        keep = np.flatnonzero(part <= full0)
+        ep, el, _ = _residuals(cam, rc[keep], tc[keep], X, u, l3, lines_h)
+        scores = (np.sum(wp * np.minimum(ep, tau**2), -1) + np.sum(wl * np.minimum(el, tau**2), -1))
+        j = int(np.argmin(scores))
+        c = int(keep[j])
+        if scores[j] < best[0]:
+            best = (float(scores[j]), rc[c], tc[c])
             if opts is not None:
-                frac = (np.sum(ep[c] <= tau) + np.sum(el[c] <= tau)) / max(N + len(l2), 1)
+                frac = (np.sum(ep[j] <= tau**2) + np.sum(el[j] <= tau**2)) / max(N + len(l2), 1)
                 if frac >= 1.0:
                     need = opts.min_iterations
                 else:
@@ -251,8 +281,8 @@ def _one(cam: Any, u: np.ndarray, X: np.ndarray, l2: np.ndarray, l3: np.ndarray,
                                int(math.ceil(math.log(1 - opts.confidence) / den)) if den < 0 else cap)
     score, r, t = best
     ep, el, _ = _residuals(cam, r, t, X, u, l3, lines_h)
-    ip = (ep <= tau) & (wp > 0) if opts is not None else wp > 0
-    il = (el <= tau) & (wl > 0) if opts is not None else wl > 0
+    ip = (ep <= tau**2) & (wp > 0) if opts is not None else wp > 0
+    il = (el <= tau**2) & (wl > 0) if opts is not None else wl > 0
     iters = 0
     if math.isfinite(score):
         for _ in range(2 if opts is not None else 1):  # refit on the inliers, re-select once
@@ -260,10 +290,10 @@ def _one(cam: Any, u: np.ndarray, X: np.ndarray, l2: np.ndarray, l3: np.ndarray,
             iters += it
             ep, el, _ = _residuals(cam, r, t, X, u, l3, lines_h)
             if opts is not None:
-                ip, il = (ep <= tau) & (wp > 0), (el <= tau) & (wl > 0)
+                ip, il = (ep <= tau**2) & (wp > 0), (el <= tau**2) & (wl > 0)
     ep, el, front = _residuals(cam, r, t, X, u, l3, lines_h)
     cnt = max(float(np.sum(ip)), 1.0)
-    rmse = float(np.sqrt(np.sum(ip * ep**2) / cnt))
+    rmse = float(np.sqrt(np.sum(ip * ep) / cnt))
     min_inl = (opts.min_inliers if opts is not None and opts.min_inliers is not None else 6)
     if not math.isfinite(score):
         st = Status.DEGENERATE

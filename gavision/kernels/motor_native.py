@@ -78,7 +78,12 @@ def point_to_plane(src: Array, dst: Array, normals: Array, weights: Array, r0: A
     if nat is None:
         return None
     batch, n = src.shape[:-2], src.shape[-2]
-    flat = lambda a, tail: np.ascontiguousarray(np.broadcast_to(a, batch + tail).reshape((-1,) + tail))
+
+    def flat(a: np.ndarray, tail: tuple) -> np.ndarray:
+        if a.shape == batch + tail and a.flags.c_contiguous:  # the common case: no copy
+            return a.reshape((-1,) + tail)
+        return np.ascontiguousarray(np.broadcast_to(a, batch + tail).reshape((-1,) + tail))
+
     out = nat.motor_point_to_plane(flat(src, (n, 3)), flat(dst, (n, 3)), flat(normals, (n, 3)),
                                    flat(weights, (n,)), flat(r0, (4,)), flat(t0, (3,)),
                                    int(max_iterations), float(tol))
