@@ -6,6 +6,7 @@
 #include <nanobind/stl/vector.h>
 
 #include <cstdint>
+#include <type_traits>
 #include <vector>
 
 #include "gavision/bind.h"
@@ -22,9 +23,11 @@ namespace ro = gv::rotor;
 constexpr std::int64_t kReleaseGil = 1 << 13;
 constexpr std::int64_t kPerThread = 1 << 15;
 
+// Row i of a (count, K) view: the stride is 0 for a broadcast (count 1) operand, so the
+// element loop has no branch.
 template <class T, int K>
-inline void load(const View& v, std::int64_t i, double* out) {
-  const T* p = v.data<T>() + (v.count == 1 ? 0 : i * K);
+inline void load(const T* p, std::int64_t stride, std::int64_t i, double* out) {
+  p += i * stride;
   for (int k = 0; k < K; ++k) out[k] = double(p[k]);
 }
 
@@ -49,9 +52,12 @@ nb::object map2(const View& x1, const View& x2, int num_threads, F f) {
     T* po = out.data();
     run(B, num_threads, [&](std::int64_t lo, std::int64_t hi) {
       double a[K1 < 3 ? 3 : K1] = {0}, b[K2 > 0 ? K2 : 1], o[KO];
+      const T* p1 = x1.data<T>();
+      const T* p2 = x2.present ? x2.data<T>() : nullptr;
+      const std::int64_t s1 = x1.count == 1 ? 0 : K1, s2 = x2.count == 1 ? 0 : K2;
       for (std::int64_t i = lo; i < hi; ++i) {
-        load<T, K1>(x1, i, a);
-        if (K2 > 0) load<T, K2>(x2, i, b);
+        load<T, K1>(p1, s1, i, a);
+        if (K2 > 0) load<T, K2>(p2, s2, i, b);
         f(a, b, o);
         for (int k = 0; k < KO; ++k) po[i * KO + k] = T(o[k]);
       }
@@ -80,8 +86,10 @@ nb::tuple map1_aux(const View& x1, int num_threads, F f) {
     double* pa = aux.data();
     run(B, num_threads, [&](std::int64_t lo, std::int64_t hi) {
       double a[K1], o[KO];
+      const T* p1 = x1.data<T>();
+      const std::int64_t s1 = x1.count == 1 ? 0 : K1;
       for (std::int64_t i = lo; i < hi; ++i) {
-        load<T, K1>(x1, i, a);
+        load<T, K1>(p1, s1, i, a);
         pa[i] = f(a, o);
         for (int k = 0; k < KO; ++k) po[i * KO + k] = T(o[k]);
       }
@@ -159,9 +167,18 @@ GV_BIND(rotor) {
   m.def(
       "rotor_as_quat",
       [](const Any& r, bool canonical, bool scalar_first, int nt) {
-        return map1<4, 4>(gv::arr::view_rows(r, "rotor", {4}), nt, [=](const double* x, double* o) {
-          ro::as_quat(x, o, canonical, scalar_first);
-        });
+        const View v = gv::arr::view_rows(r, "rotor", {4});
+        // the flags as constants of the element loop (a flag tested per element made this
+        // permutation 4x slower than a copy)
+        auto with = [&](auto canon, auto first) {
+          using C = decltype(canon);
+          using S = decltype(first);
+          return map1<4, 4>(v, nt, [](const double* x, double* o) { ro::as_quat(x, o, C::value, S::value); });
+        };
+        using T_ = std::true_type;
+        using F_ = std::false_type;
+        if (canonical) return scalar_first ? with(T_(), T_()) : with(T_(), F_());
+        return scalar_first ? with(F_(), T_()) : with(F_(), F_());
       },
       nb::arg("rotor"), nb::arg("canonical") = false, nb::arg("scalar_first") = false, nb::arg("num_threads") = 0,
       "Hamilton quaternions (B, 4).");
@@ -254,10 +271,11 @@ GV_BIND(rotor) {
           T* po = out.data();
           run(B, nt, [&](std::int64_t lo, std::int64_t hi) {
             double x[4], y[4], tt[1], o[4];
+            const std::int64_t sa = a.count == 1 ? 0 : 4, sb = b.count == 1 ? 0 : 4, st = vt.count == 1 ? 0 : 1;
             for (std::int64_t i = lo; i < hi; ++i) {
-              load<T, 4>(a, i, x);
-              load<T, 4>(b, i, y);
-              load<T, 1>(vt, i, tt);
+              load<T, 4>(a.data<T>(), sa, i, x);
+              load<T, 4>(b.data<T>(), sb, i, y);
+              load<T, 1>(vt.data<T>(), st, i, tt);
               ro::slerp(x, y, tt[0], o);
               for (int k = 0; k < 4; ++k) po[4 * i + k] = T(o[k]);
             }
