@@ -6,6 +6,12 @@ Departure: pycolmap returns ``None`` when estimation fails; these return the sam
 dictionary with ``success = False`` (and the gavision ``status`` code), so callers never
 branch on the type.
 
+Relative pose / essential matrix: a PURE_ROTATION verdict that only a generous
+``max_error`` causes (a rotation alone fits every match within it while the translation is
+plain at the data's own scale; pycolmap has no such test) is re-examined at tighter
+thresholds that keep the same support, and the pose returned with its inliers at
+``max_error``; genuine pure rotations still fail.
+
 ``cam2_from_cam1`` is a :class:`Rigid` (rotor, translation) value with
 :meth:`Rigid.to_pycolmap` (a ``pycolmap.Rigid3d``, imported only then). Options: a
 :class:`gavision.RansacOptions`, a dict of its fields, or a ``pycolmap.RANSACOptions``
@@ -19,7 +25,9 @@ from typing import Any
 
 import numpy as np
 
+from .cv_two_view import _at_data_scale
 from .errors import OptionError
+from .status import Status
 from .robust import RansacOptions
 from .rotor import Rotor
 from .two_view import estimate_relative_pose as _est
@@ -69,14 +77,35 @@ def _options(options: Any, default_threshold: float) -> RansacOptions:
                       f"got {type(options).__name__}")
 
 
-def _pose_dict(est: Any) -> dict[str, Any]:
+def _pose_dict(est: Any, inliers: Any = None) -> dict[str, Any]:
+    inl = np.asarray(est.inliers if inliers is None else inliers, bool)
     return {
         "cam2_from_cam1": Rigid(Rotor(np.asarray(est.rotor.components)), np.asarray(est.translation)),
-        "num_inliers": int(est.num_inliers),
-        "inlier_mask": np.asarray(est.inliers, bool),
+        "num_inliers": int(inl.sum()),
+        "inlier_mask": inl,
         "success": bool(est.success),
         "status": int(est.status),
     }
+
+
+def _relative(points2D1: Any, points2D2: Any, camera1: Any, camera2: Any, options: Any
+              ) -> tuple[Any, np.ndarray]:
+    """gavision's relative pose with pycolmap's threshold; a PURE_ROTATION verdict reached
+    only because max_error is generous (a rotation alone also fits every match within it,
+    while the translation is plain at the data's own scale; pycolmap has no such test) is
+    re-examined at tighter thresholds keeping the same support (see
+    ``cv_two_view._at_data_scale``). Returns the estimate and its inlier mask at the
+    caller's threshold."""
+    opts = _options(options, 4.0)
+    est = _est(points2D1, points2D2, camera1, camera2, ransac=opts)
+    inl = np.asarray(est.inliers, bool)
+    if int(est.status) == int(Status.PURE_ROTATION):
+        p1 = np.asarray(points2D1, np.float64).reshape(-1, 2)
+        p2 = np.asarray(points2D2, np.float64).reshape(-1, 2)
+        est, sampson = _at_data_scale(est, p1, p2, camera1, camera2, opts)
+        if sampson is not None:
+            inl = sampson(np.asarray(est.essential_matrix, np.float64)) <= float(opts.threshold or 4.0)
+    return est, inl
 
 
 def estimate_relative_pose(camera1: Any, points2D1: Any, camera2: Any, points2D2: Any,
@@ -88,8 +117,8 @@ def estimate_relative_pose(camera1: Any, points2D1: Any, camera2: Any, points2D2
     default threshold 4 px (COLMAP's ``max_error``).
     """
 
-    est = _est(points2D1, points2D2, camera1, camera2, ransac=_options(options, 4.0))
-    return _pose_dict(est)
+    est, inl = _relative(points2D1, points2D2, camera1, camera2, options)
+    return _pose_dict(est, inl)
 
 
 def estimate_essential_matrix(points2D1: Any, points2D2: Any, camera1: Any, camera2: Any,
@@ -97,8 +126,8 @@ def estimate_essential_matrix(points2D1: Any, points2D2: Any, camera1: Any, came
     """pycolmap's ``estimate_essential_matrix(points2D1, points2D2, camera1, camera2, options)``:
     the dictionary of :func:`estimate_relative_pose` plus ``"E"`` (3, 3)."""
 
-    est = _est(points2D1, points2D2, camera1, camera2, ransac=_options(options, 4.0))
-    out = _pose_dict(est)
+    est, inl = _relative(points2D1, points2D2, camera1, camera2, options)
+    out = _pose_dict(est, inl)
     out["E"] = np.asarray(est.essential_matrix, np.float64)
     return out
 

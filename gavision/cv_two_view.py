@@ -3,16 +3,29 @@ return values and dtypes of OpenCV 5's ``calib3d``).
 
 ``findEssentialMat``, ``recoverPose``, ``findHomography``, ``decomposeHomographyMat``,
 ``findFundamentalMat`` and ``triangulatePoints`` accept what OpenCV accepts ((N, 2), (N, 1,
-2) or (2, N) point arrays, float32 or float64) and return what OpenCV returns: float64
-matrices, (N, 1) uint8 masks (1 = inlier; ``recoverPose`` uses 255 like OpenCV), column
-vectors for translations and normals. Every robust ``method`` (RANSAC, LMEDS, USAC_*)
-runs gavision's MSAC + LO with OpenCV's threshold, confidence and iteration cap; the
-method constants are OpenCV's integer values, so ``cv2.RANSAC`` can be passed directly.
+2), (1, N, 2) or (2, N) point arrays, homogeneous (N, 3) rows or (3, N) columns, float32
+or float64) and return what OpenCV returns: float64 matrices (homographies and fundamental
+matrices with h33 = 1), (N, 1) uint8 masks (1 = inlier; ``recoverPose`` uses 255 like
+OpenCV), column vectors for translations and normals. Every robust ``method`` (RANSAC,
+LMEDS, RHO, USAC_*) and a ``UsacParams`` (``cv2.UsacParams`` or
+``gavision.cv.UsacParams``, read by attribute) runs gavision's MSAC + LO with OpenCV's
+threshold, confidence and iteration cap; the method constants are OpenCV's integer
+values, so ``cv2.RANSAC`` can be passed directly. As in OpenCV: a confidence outside (0,
+1) becomes 0.99, a ``mask`` argument of the ``find*`` functions is output-only,
+preallocated outputs of the right type and size are written in place and returned,
+RANSAC accepts the minimal sizes (4 matches for H, 5 for E, 7 for F) and ``maxIters=1``
+(the model of that one sample), and the homography is refined on the forward transfer
+error |x2 - pi(H x1)| that OpenCV minimises. Masks are the matches within the threshold of
+the returned model (forward error for H, Sampson distance for F; E: RANSAC's inliers,
+Sampson error in pixels of the mean focal length).
 
 Departures (honest failure): where gavision reports a failed estimate, the functions return
 what OpenCV returns for "nothing found": ``None`` matrices and an all-zero mask
 (``findHomography``, ``findFundamentalMat``), a zero essential matrix (``findEssentialMat``),
-retval 0 (``recoverPose``).
+retval 0 (``recoverPose``); OpenCV returns models for some of these (pure noise, pure
+rotations). ``LMEDS`` runs the same MSAC search with the given threshold (OpenCV's
+least-median search ignores it). ``findEssentialMat`` returns one E where OpenCV stacks
+every five-point solution when given exactly 5 matches.
 """
 
 from __future__ import annotations
