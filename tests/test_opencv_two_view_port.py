@@ -27,7 +27,7 @@ with ``gavision.cv`` (the ``cv`` fixture). What differs, on purpose:
   homogeneous rows for the fundamental test's ``dims = 3``).
 
 Kept on purpose: the usac essential checks are strict xfails on both libraries (see
-``E_SYMMETRIC``); usac_Fundamental at 25 / 35 % inliers is skipped on gavision unless
+``E_SYMMETRIC``); usac_Fundamental at 25 / 35 / 45 % inliers is skipped on gavision unless
 ``GAVISION_SLOW_TESTS=1`` (its fundamental RANSAC has no native path yet).
 
 Not ported: Calib3d_Homography.fromImages (needs ORB matches on OpenCV's extra test data,
@@ -176,9 +176,10 @@ def test_usac_homography_accuracy(cv, ratio):
 # ---- usac_Fundamental.accuracy ------------------------------------------------------------------
 @pytest.mark.parametrize("ratio", _ratios(0.25), ids=lambda r: f"{r:.2f}")
 def test_usac_fundamental_accuracy(cv, ratio):
-    if cv is gcv and ratio < 0.4 and not SLOW:
-        # 94,000 / 8,900 hypotheses per call at 25 / 35 % inliers; gavision's fundamental
-        # RANSAC is the array-API path (no native estimator yet): ~170 s / 8 s a call here
+    if cv is gcv and ratio < 0.5 and not SLOW:
+        # 94,000 / 8,900 / 1,500 hypotheses per call at 25 / 35 / 45 % inliers; gavision's
+        # fundamental RANSAC is the array-API path (no native estimator yet): ~170 / 8 / 4 s
+        # a call here, six flags each
         pytest.skip("slow on gavision's Python fundamental RANSAC; set GAVISION_SLOW_TESTS=1")
     rng = np.random.default_rng(int(ratio * 100) + 2)
     p1, p2, _, _, inl = usac_points(rng, 2000, "F", ratio, 0.1)
