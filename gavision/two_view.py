@@ -863,7 +863,11 @@ def estimate_relative_pose(
 
     Returns:
         :class:`RelativePoseEstimate`. Failure is per problem (see the module docstring);
-        without any model the rotor is the identity and the translation zero.
+        without any model the rotor is the identity and the translation zero. With torch
+        points that require grad, ``rotor``, ``translation``, ``essential_matrix`` and
+        ``cost`` are differentiable in the points (implicit function theorem at the
+        Sampson refinement's optimum, :mod:`gavision.optim.implicit_two_view`; needs
+        ``refine=True``).
 
     Raises:
         ShapeError, DTypeError, NonFiniteError, OptionError: structural misuse, naming the
@@ -1062,7 +1066,10 @@ def estimate_homography(
 
     Returns:
         :class:`HomographyEstimate`; failure (``TOO_FEW_INLIERS``, ``DEGENERATE``: the DLT
-        is singular / the points are collinear) gives the identity and success False.
+        is singular / the points are collinear) gives the identity and success False. With
+        torch points that require grad, ``matrix`` and ``cost`` are differentiable in the
+        points (implicit function theorem at the transfer-error refinement's optimum,
+        :mod:`gavision.optim.implicit_two_view`; needs ``refine=True``).
 
     Reference: Hartley & Zisserman, "Multiple View Geometry", 2nd ed., sec. 4.1-4.2, 4.8.
     """

@@ -228,3 +228,13 @@ def test_homography_failed_problem_gets_zero_finite_gradient():
     (e.matrix.sum() + e.cost.sum()).backward()
     assert torch.isfinite(a.grad).all()
     assert float(a.grad[1].abs().max()) == 0.0 and float(a.grad[0].abs().max()) > 0.0
+
+
+@pytest.mark.parametrize("half", ["float16", "bfloat16"])
+def test_half_precision_refused_by_name(half):
+    x1, x2 = _two_views(1, 10, seed=11)
+    a = torch.tensor(_pixels(x1), dtype=getattr(torch, half), requires_grad=True)
+    with pytest.raises(gv.errors.DTypeError, match="points1"):
+        gv.estimate_relative_pose(a, torch.tensor(_pixels(x2), dtype=getattr(torch, half)), K)
+    with pytest.raises(gv.errors.DTypeError, match="points1"):
+        gv.estimate_homography(a, torch.tensor(_pixels(x2), dtype=getattr(torch, half)))

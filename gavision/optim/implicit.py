@@ -40,16 +40,17 @@ an analytic backward:
   fit on the selected inliers (weights x inlier mask), which the returned pose is.
 
 Scale: every backward works in the units the forward normalises to. The closed forms take
-moments of exactly centred points (the first point is subtracted first, exact by
-Sterbenz at any offset) and solve the eigenvector system in units of |K|_F (a power of
-two), in float64; the implicit costs are written in x_n = (x - centroid) / L (L a power of
+moments of points shifted by their first point (exact by Sterbenz at any offset; the sums
+then carry only the cancellation of the mean's distance from that point, never of the
+offset) and solve the eigenvector system in units of |K|_F (a power of two), in float64; the implicit costs are written in x_n = (x - centroid) / L (L a power of
 two nearest the rms spread, :func:`scene_frame`) and their Hessians are solved with a unit
 diagonal (:func:`scaled_solve`), so the regularisation is dimensionless and the gradients
 are those of the metre scene rescaled, exactly, at any unit. Where the forward's translation
 carries the rounding of a large |t|, one Gauss-Newton step polishes it before the
 linearisation (:func:`_polish_translation`, PnP; IRLS steps for ``refine_rigid``).
 
-Devices: nothing here moves data to the host or synchronises except reading a tensor K
+Devices: nothing here moves data to the host or synchronises (tests/test_torch_host_sync.py
+records every backward's synchronisations without a GPU: none) except reading a tensor K
 (``camera``, four numbers, once a call: :func:`_intrinsics`); per-call constants are built
 on the inputs' device; there are no per-problem Python loops.
 

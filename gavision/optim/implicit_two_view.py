@@ -85,7 +85,8 @@ def _as64(x: Any) -> Any:
     the backward linearises about."""
     if is_torch(x):
         x = x.detach()
-        return x.to(torch.float64) if x.is_floating_point() else x
+        # float32 only: other dtypes (float16 / bfloat16 refused by name) reach the forward
+        return x.to(torch.float64) if x.dtype == torch.float32 else x
     return x
 
 
@@ -198,8 +199,9 @@ def relative_pose_with_grad(forward: Callable[..., Any], lm: Callable[..., Any],
     p2 = flatten_batch(torch.as_tensor(points2), batch, (n, d2))
     cam1 = None if camera1 is None else as_camera(_detached(camera1))
     cam2 = cam1 if camera2 is None else as_camera(_detached(camera2))
-    f = 1.0 if cam1 is None else 0.25 * (abs(cam1.fx) + abs(cam1.fy) + abs(cam2.fx)
-                                          + abs(cam2.fy))
+    f = 1.0
+    if cam1 is not None and cam2 is not None:  # (camera2 without camera1 was refused)
+        f = 0.25 * (abs(cam1.fx) + abs(cam1.fy) + abs(cam2.fx) + abs(cam2.fy))
     with torch.no_grad():
         x1d, ok1 = _normalised_points(p1.detach(), cam1)
         x2d, ok2 = _normalised_points(p2.detach(), cam2)
