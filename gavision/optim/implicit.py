@@ -409,15 +409,16 @@ def top_eigenvector_vjp(h: Tensor, psi: Tensor, g_psi: Tensor, g_lam: Tensor) ->
     k = horn_rotor_basis(h64)
     nu = pow2_scale(torch.linalg.matrix_norm(k))[:, None, None]
     kn = k / nu
-    lam = torch.einsum("bi,bij,bj->b", psi64, kn, psi64)
-    eye = torch.eye(4, dtype=torch.float64, device=h.device)
     outer = psi64[:, :, None] * psi64[:, None, :]
+    lam = (kn * outer).sum((1, 2))
+    eye = torch.eye(4, dtype=torch.float64, device=h.device)
     gp = g_psi.to(torch.float64)
     rhs = gp - psi64 * (psi64 * gp).sum(-1, keepdim=True)
     a = lam[:, None, None] * eye - kn + outer
-    sys_ = a @ a + (_EIG_REL * _EIG_REL) * eye
+    # 4 x 4 products elementwise (a batched matmul of tiny matrices costs several times more)
+    sys_ = (a[:, :, :, None] * a[:, None, :, :]).sum(2) + (_EIG_REL * _EIG_REL) * eye
     # positive definite (smallest eigenvalue >= e^2, far above float64 rounding of A^2)
-    m = torch.linalg.solve_ex(sys_, (a @ rhs[:, :, None]))[0][..., 0]
+    m = torch.linalg.solve_ex(sys_, (a * rhs[:, None, :]).sum(-1, keepdim=True))[0][..., 0]
     m = torch.where(torch.isfinite(m), m, torch.zeros_like(m))
     m = m - psi64 * (psi64 * m).sum(-1, keepdim=True)
     m = m / nu[:, :, 0]
