@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import os
 import traceback
 
 import pytest
@@ -37,6 +38,7 @@ import gavision as gv  # noqa: E402
 from data_synth import make_3d3d, make_absolute_pose  # noqa: E402
 from gavision.kernels import dispatch  # noqa: E402
 
+_PKG = os.path.dirname(os.path.abspath(gv.__file__)) + os.sep
 _METHODS = ("item", "__bool__", "__int__", "__float__", "__index__", "tolist", "numpy", "cpu",
             "nonzero")
 
@@ -71,9 +73,9 @@ def recorded_syncs():
 
     def wrap(name, orig):
         def f(self, *args, **kwargs):
-            frames = [fr for fr in traceback.extract_stack()[:-1] if "/gavision/" in fr.filename]
+            frames = [fr for fr in traceback.extract_stack()[:-1] if fr.filename.startswith(_PKG)]
             if frames:
-                mod = frames[-1].filename.split("/gavision/")[-1].removesuffix(".py")
+                mod = frames[-1].filename[len(_PKG):].removesuffix(".py").replace(os.sep, "/")
                 hits[(mod, frames[-1].name)] += 1
             return orig(self, *args, **kwargs)
         return f
