@@ -77,7 +77,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, is_torch, namespace
+from ._backend import (as_float, as_floats, broadcast_batch, check_finite, check_last_dim, is_torch, namespace,
+                       to_numpy)
 from .errors import DTypeError, NonFiniteError, NotUnitError, OptionError, ShapeError
 from .kernels import motor_native, native3d, tuning
 from .kernels.dispatch import native_for
@@ -87,6 +88,7 @@ from .motor import Motor, _k_from_rt, _run
 from .primitives import Line, Plane
 from .results import MotorEstimate, PrimitiveArrays, RansacReport, RigidEstimate
 from .robust.options import RansacOptions
+from .robust.sampling import UniformSampler
 from .rotor import Rotor, _exp_components
 from .status import Status
 from .validation import check_int, check_tolerance, check_weights, status_codes
@@ -638,9 +640,11 @@ def _ransac(xp: Any, data: dict, batch: tuple, opts: RansacOptions, loss: str, s
 
     Each hypothesis draws 3 distinct correspondences from the pool of points, lines and
     planes (6 point-to-plane pairs when the pool is empty) and solves the closed form on
-    them; hypotheses are solved in vectorised rounds. The sampler is numpy's PCG64 seeded
-    with ``seed + problem_offset + problem index`` (reproducible; not the counter-based
-    sampler of :mod:`gavision.robust`). Problems of a batch run one after the other.
+    them; hypotheses are solved in vectorised rounds. Samples come from the counter-based
+    sampler of :mod:`gavision.robust.sampling` (hashing seed, problem index +
+    ``problem_offset`` and hypothesis number: reproducible and independent of batching),
+    among the correspondences of positive weight. Problems of a batch run one after the
+    other.
     """
     if opts.threshold is None:
         raise OptionError("ransac.threshold: estimate_motor needs a threshold on |r_k| (units of the data)")
@@ -674,17 +678,24 @@ def _ransac(xp: Any, data: dict, batch: tuple, opts: RansacOptions, loss: str, s
 
 def _ransac_one(xp: Any, data: dict, pool_kinds: list, size: int, opts: RansacOptions,
                 tau2: float, p: int, loss: str, scale: float, max_iterations: int, tol: float) -> dict:
-    rng = np.random.default_rng(int(opts.seed) + int(opts.problem_offset) + p)
     counts = [int(data[k][0].shape[-2]) for k in pool_kinds]
     total = sum(counts)
     offsets = np.cumsum([0] + counts)
+    # counter-based samples (gavision.robust.sampling) over the pool's positive-weight
+    # correspondences: problem p + problem_offset, hypothesis j -> the same samples on
+    # every backend and however the problems are batched
+    pool_w = np.concatenate([np.asarray(to_numpy(data[k][2])).reshape(-1) for k in pool_kinds])
+    valid = pool_w > 0
+    sampler = UniformSampler(int(opts.seed), int(opts.problem_offset) + p)  # row 0 is problem p
+    sampler.prepare(valid[None], np.array([max(int(valid.sum()), size)], np.int64), size, None,
+                    opts.max_iterations)
     like = data[next(iter(data))][0]
     best_score, best_rt, best_inl = math.inf, None, 0
     drawn, needed = 0, opts.max_iterations
     n_all = sum(int(v[0].shape[-2]) for v in data.values())
     while drawn < min(needed, opts.max_iterations):
         h = min(opts.hypotheses_per_round, opts.max_iterations - drawn)
-        idx = np.stack([rng.choice(total, size=size, replace=False) for _ in range(h)])  # (h, size)
+        idx = sampler.draw(np.zeros(1, np.int64), np.arange(drawn, drawn + h, dtype=np.int64)[None])[0]
         sample = {}
         for j, k in enumerate(pool_kinds):
             a, b, w = data[k]

@@ -233,7 +233,8 @@ def _one(cam: Any, u: np.ndarray, X: np.ndarray, l2: np.ndarray, l3: np.ndarray,
     tau = (opts.threshold if opts is not None and opts.threshold is not None else 12.0)
     # counter-based samples (gavision.robust.sampling): problem k + problem_offset,
     # hypothesis j -> the same triplets on every backend and batching
-    sampler = UniformSampler(opts.seed if opts is not None else 0, opts.problem_offset if opts is not None else 0)
+    sampler = UniformSampler(opts.seed if opts is not None else 0,
+                             (opts.problem_offset if opts is not None else 0) + k)  # row 0 is problem k
     N = len(u)
     best = (math.inf, np.array([1.0, 0, 0, 0]), np.zeros(3))
     drawn = 0
@@ -246,7 +247,7 @@ def _one(cam: Any, u: np.ndarray, X: np.ndarray, l2: np.ndarray, l3: np.ndarray,
         sampler.prepare(valid[None], np.array([nvalid], np.int64), 3, None, cap)
     while drawn < min(cap, max(need, 1)) and nvalid >= 3:
         h = min(opts.hypotheses_per_round if opts is not None else 50, cap - drawn)
-        idx = sampler.draw(np.array([k], np.int64), np.arange(drawn, drawn + h, dtype=np.int64)[None])[0]
+        idx = sampler.draw(np.zeros(1, np.int64), np.arange(drawn, drawn + h, dtype=np.int64)[None])[0]
         nat = native_for(b, X)
         if nat is not None:  # the C++ P3P of the same paper (cpp/include/gavision/p3p.h)
             rs, ts, ok = nat.p3p(np.ascontiguousarray(b[idx]), np.ascontiguousarray(X[idx]))[:3]

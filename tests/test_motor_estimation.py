@@ -369,3 +369,22 @@ def test_exact_at_hard_angles(rng, angle):
         est = gv.estimate_motor(**kw)
         assert bool(est.success), kw.keys()
         assert _err(est, M)[0] <= 1e-12
+
+
+def test_ransac_samples_are_counter_based(rng):
+    """Problem k of a batch is problem 0 with problem_offset k (samples hash seed, problem
+    and hypothesis), and zero-weight correspondences are never sampled."""
+    M = _motor(rng, (3,))
+    pts, lns, pls = _scene(rng, M, n_pts=12, shape=(3,))
+    x, y = pts[0], pts[1].copy()
+    y[:, :3] += 5.0
+    w = np.ones((3, 12))
+    w[:, 3] = 0.0
+    opts = RansacOptions(threshold=0.01, seed=11)
+    batch = gv.estimate_motor(points=(x, y), lines=lns, weights={"points": w}, ransac=opts)
+    for k in range(3):
+        one = gv.estimate_motor(points=(x[k], y[k]), lines=(lns[0][k], lns[1][k]), weights={"points": w[k]},
+                                ransac=RansacOptions(threshold=0.01, seed=11, problem_offset=k))
+        np.testing.assert_allclose(batch.translation[k], one.translation, atol=1e-12)
+        np.testing.assert_array_equal(batch.inliers.points[k], one.inliers.points)
+    assert np.all(batch.success) and not np.any(batch.inliers.points[:, :4])

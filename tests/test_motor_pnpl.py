@@ -87,3 +87,25 @@ def test_errors_and_failure(rng):
                                     ransac=RansacOptions(threshold=1.0, min_inliers=20, max_iterations=200))
     assert not bool(est.success) and int(est.status) in (Status.TOO_FEW_INLIERS, Status.BEHIND_CAMERA)
     assert np.all(np.isfinite(est.translation))
+
+
+def test_pnpl_batch_matches_problem_by_problem_and_offsets():
+    """Counter-based samples: problem k of a batch is problem 0 with problem_offset k."""
+    from gavision import Camera, RansacOptions, Rotor, estimate_absolute_pose
+
+    rng = np.random.default_rng(3)
+    cam = Camera(fx=800.0, fy=800.0, cx=320.0, cy=240.0)
+    R = Rotor.from_rotvec(rng.normal(size=(3, 3)) * 0.3)
+    t = np.c_[rng.normal(size=(3, 2)) * 0.3, np.full(3, 6.0)]
+    X, L = rng.uniform(-2, 2, (3, 30, 3)), rng.uniform(-2, 2, (3, 6, 2, 3))
+    u = np.asarray(cam.project(R[:, None].apply(X) + t[:, None])) + 0.5 * rng.normal(size=(3, 30, 2))
+    ul = np.asarray(cam.project(R[:, None, None].apply(L) + t[:, None, None]))
+    u[:, :5] = rng.uniform([0, 0], [640, 480], (3, 5, 2))
+    opts = RansacOptions(threshold=4.0, seed=7)
+    batch = estimate_absolute_pose(u, X, cam, lines2d=ul, lines3d=L, ransac=opts)
+    for k in range(3):
+        one = estimate_absolute_pose(u[k], X[k], cam, lines2d=ul[k], lines3d=L[k],
+                                     ransac=RansacOptions(threshold=4.0, seed=7, problem_offset=k))
+        np.testing.assert_allclose(batch.translation[k], one.translation, atol=1e-12)
+        np.testing.assert_array_equal(batch.inliers[k], one.inliers)
+    assert np.all(batch.success) and not np.any(batch.inliers[:, :5])
