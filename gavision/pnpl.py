@@ -116,7 +116,11 @@ def _refine(cam: Any, f: float, r: np.ndarray, t: np.ndarray, X: np.ndarray, ray
         iters += int(it)
         if not (np.all(np.isfinite(r2)) and np.all(np.isfinite(t2))):
             break
-        r, t = np.asarray(r2), np.asarray(t2)
+        r2, t2 = np.asarray(r2), np.asarray(t2)
+        moved = max(float(np.max(np.abs(r2 - r))), float(np.max(np.abs(t2 - t))) / (1.0 + float(np.max(np.abs(t)))))
+        r, t = r2, t2
+        if moved <= 1e-12:  # the depths (hence the weights) no longer change
+            break
     return r, t, iters
 
 

@@ -1,7 +1,10 @@
 """Motors (issue 24): motor ops on B motions vs 4 x 4 matrices in numpy and scipy's
 ``RigidTransform``; accuracy of ``estimate_motor`` on mixed correspondences; the
 point-to-plane step on the Stanford bunny vs a scipy ``least_squares`` oracle of the same
-cost (and Open3D's ``TransformationEstimationPointToPlane`` when ``import open3d`` works).
+cost, Open3D's ``TransformationEstimationPointToPlane`` (open3d-cpu; its plotly viewer's
+``dash`` dependency is stubbed when missing) and a C++ re-implementation of Open3D's step
+(``open3d_point_to_plane_equivalent.cpp``, compiled here: a lower bound of its per-step
+cost where open3d does not import); PnPL vs PoseLib.
 
 Accuracy columns: ``max_diff_vs_4x4`` (the same map through 4 x 4 matrices, absolute) for
 the ops; ``max_error`` (rotor components up to sign and translation, absolute) for the
