@@ -789,8 +789,12 @@ def _refine_point_to_plane_native(src: Any, dst: Any, nrm: Any, init: Any, weigh
     native call (cpp/include/gavision/point_to_plane.h does the value checks, the start, the
     iterations and the statuses); None when the call is not native (the reference runs)."""
     arrs = (src, dst, nrm) if weights is None else (src, dst, nrm, weights)
-    if any(type(a) is not np.ndarray or a.dtype != np.float64 for a in arrs):
+    if any(type(a) is not np.ndarray or a.dtype not in (np.float64, np.float32) for a in arrs):
         return None
+    if any(a.dtype == np.float32 for a in arrs):  # numpy computes in float64 (as_floats' rule)
+        arrs = tuple(a.astype(np.float64) for a in arrs)
+        src, dst, nrm = arrs[:3]
+        weights = arrs[3] if weights is not None else None
     r0 = t0 = None
     if init is not None:
         rot, tr = getattr(init, "rotor", None), getattr(init, "translation", None)
@@ -863,7 +867,10 @@ def refine_point_to_plane(
     normal at dst_i (normalised here), by Gauss-Newton / IRLS on R <- exp(omega) R,
     t <- t + tau, iterated to convergence (Open3D's ``TransformationEstimationPointToPlane``
     takes one linearised step of the same cost per ICP iteration; iterating it converges to
-    this minimum).
+    this minimum). On numpy data the whole call (value checks, the point-to-point start,
+    the iterations with one pass over the points each, the conditioning and the statuses)
+    is one native call (cpp/include/gavision/point_to_plane.h); torch runs this module's
+    array-API reference, which it matches to tolerance.
 
     Parameters
     ----------

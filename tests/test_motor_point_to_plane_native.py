@@ -96,14 +96,15 @@ def test_degenerate_and_no_convergence(rng):
     assert np.all(fast.status == int(gv.Status.NO_CONVERGENCE))
 
 
-def test_empty_batch_and_float32_falls_back(rng):
+def test_empty_batch_and_float32(rng):
     src = np.zeros((0, 5, 3))
     est = refine_point_to_plane(src, src, src + 1.0)
     assert est.rotor.components.shape == (0, 4) and est.status.shape == (0,)
     a, b, n, _ = _problem(rng, ())
-    e32 = refine_point_to_plane(a.astype(np.float32), b.astype(np.float32), n.astype(np.float32))
-    e64 = refine_point_to_plane(a, b, n)
-    np.testing.assert_allclose(e32.translation, e64.translation, atol=1e-4)
+    a32, b32, n32 = a.astype(np.float32), b.astype(np.float32), n.astype(np.float32)
+    fast, ref = _both(a32, b32, n32)  # numpy float32 computes in float64 on both paths
+    _same(fast, ref)
+    np.testing.assert_allclose(fast.translation, refine_point_to_plane(a, b, n).translation, atol=1e-4)
 
 
 def test_errors_name_the_argument(rng):
