@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from ._backend import as_floats, check_finite, to_numpy
-from .camera import as_camera
+from .camera import as_camera, param_block
 from .errors import ShapeError
 from .kernels.dispatch import native_for
 from .motor_estimation import point_to_plane_steps
@@ -83,6 +83,10 @@ def _residuals(cam: Any, r: np.ndarray, t: np.ndarray, X: np.ndarray, u: np.ndar
     """Squared pixel errors of points (..., N) and mean squared endpoint-to-line distances
     of lines (..., M) for candidate poses r (..., 4), t (..., 3); points behind the camera
     score (1e6 px)^2."""
+    nat = native_for(X)
+    blk = param_block(cam) if nat is not None else None
+    if blk is not None:  # the C++ projection of every candidate (cpp/include/gavision/pnp_math.h)
+        return _residuals_native(nat, blk, r, t, X, u, L3, lines_h)
     Rm = np.asarray(to_numpy(Rotor._unit(r).as_matrix()))  # (..., 3, 3): one matmul per candidate
     xc = np.swapaxes(Rm @ X.T, -1, -2) + t[..., None, :]
     front = xc[..., 2] > 1e-12
@@ -99,6 +103,30 @@ def _residuals(cam: Any, r: np.ndarray, t: np.ndarray, X: np.ndarray, u: np.ndar
     else:
         el = np.zeros(ep.shape[:-1] + (0,))
     return ep, el, np.all(front, axis=-1)
+
+
+def _residuals_native(nat: Any, blk: np.ndarray, r: np.ndarray, t: np.ndarray, X: np.ndarray,
+                      u: np.ndarray, L3: np.ndarray, lines_h: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """_residuals with the projections of points and line endpoints in one native call."""
+    lead = r.shape[:-1]
+    rr, tt = np.ascontiguousarray(r.reshape(-1, 4)), np.ascontiguousarray(t.reshape(-1, 3))
+    c, n = len(rr), len(X)
+    pts = np.concatenate([X, L3.reshape(-1, 3)])
+    tgt = np.concatenate([u, np.zeros((len(pts) - n, 2))])  # endpoints: residual = pixel
+    res, z = nat.pnp_reprojection_residuals(np.ascontiguousarray(np.broadcast_to(tgt, (c,) + tgt.shape)),
+                                            np.ascontiguousarray(np.broadcast_to(pts, (c,) + pts.shape)),
+                                            rr, tt, blk)
+    front = z > 1e-12
+    ep = np.where(front[:, :n], np.sum(res[:, :n] ** 2, -1), 1e12)
+    if len(L3):
+        h = np.repeat(lines_h, 2, axis=0)
+        d2 = (np.sum(h[:, :2] * res[:, n:], -1) + h[:, 2]) ** 2 / np.sum(h[:, :2] ** 2, -1)
+        el = np.mean(np.where(front[:, n:], d2, 1e12).reshape(c, -1, 2), -1)
+    else:
+        el = np.zeros((c, 0))
+    return (ep.reshape(lead + (n,)), el.reshape(lead + (el.shape[-1],)),
+            np.all(front[:, :n], axis=-1).reshape(lead))
 
 
 def _refine(cam: Any, f: float, r: np.ndarray, t: np.ndarray, X: np.ndarray, rays: np.ndarray,

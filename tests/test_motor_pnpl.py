@@ -109,3 +109,30 @@ def test_pnpl_batch_matches_problem_by_problem_and_offsets():
         np.testing.assert_allclose(batch.translation[k], one.translation, atol=1e-12)
         np.testing.assert_array_equal(batch.inliers[k], one.inliers)
     assert np.all(batch.success) and not np.any(batch.inliers[:, :5])
+
+
+def test_pnpl_native_and_reference_agree():
+    """The native pieces (P3P, projections, point-to-plane Gauss-Newton) against the numpy /
+    array-API reference (native off): the same inliers and poses to tolerance."""
+    from gavision import Camera, RansacOptions, Rotor, estimate_absolute_pose
+    from gavision.kernels import dispatch
+
+    rng = np.random.default_rng(4)
+    cam = Camera(fx=700.0, fy=720.0, cx=320.0, cy=240.0, k1=-0.05, p1=1e-3)  # distorted
+    R, t = Rotor.from_rotvec([0.2, -0.1, 0.3]), np.array([0.1, -0.2, 6.0])
+    X, L = rng.uniform(-2, 2, (60, 3)), rng.uniform(-2, 2, (10, 2, 3))
+    u = np.asarray(cam.project(R.apply(X) + t)) + 0.5 * rng.normal(size=(60, 2))
+    ul = np.asarray(cam.project(R.apply(L) + t)) + 0.5 * rng.normal(size=(10, 2, 2))
+    u[:12] = rng.uniform([0, 0], [640, 480], (12, 2))
+    opts = RansacOptions(threshold=3.0, seed=2)
+    fast = estimate_absolute_pose(u, X, cam, lines2d=ul, lines3d=L, ransac=opts)
+    dispatch.set_native_enabled(False)
+    try:
+        ref = estimate_absolute_pose(u, X, cam, lines2d=ul, lines3d=L, ransac=opts)
+    finally:
+        dispatch.set_native_enabled(True)
+    assert bool(fast.success) and bool(ref.success)
+    np.testing.assert_array_equal(fast.inliers, ref.inliers)
+    np.testing.assert_allclose(fast.translation, ref.translation, atol=1e-8)
+    assert fast.rotor.approx_equal(ref.rotor, atol=1e-9)
+    assert not np.any(fast.inliers[:12])
