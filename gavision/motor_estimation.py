@@ -679,7 +679,6 @@ def _ransac(xp: Any, data: dict, batch: tuple, opts: RansacOptions, loss: str, s
 def _ransac_one(xp: Any, data: dict, pool_kinds: list, size: int, opts: RansacOptions,
                 tau2: float, p: int, loss: str, scale: float, max_iterations: int, tol: float) -> dict:
     counts = [int(data[k][0].shape[-2]) for k in pool_kinds]
-    total = sum(counts)
     offsets = np.cumsum([0] + counts)
     # counter-based samples (gavision.robust.sampling) over the pool's positive-weight
     # correspondences: problem p + problem_offset, hypothesis j -> the same samples on
