@@ -616,15 +616,21 @@ def _estimate_native(data: dict, batch: tuple, loss: str, scale: float, max_iter
     """The closed form, the refinement and the statuses of :func:`estimate_motor` in one
     native call (cpp/include/gavision/motor_estimate.h) for float64 numpy data; None when
     the call is not native (the reference runs)."""
-    arrs = [x for v in data.values() for x in v]
-    if any(type(a) is not np.ndarray or a.dtype != np.float64 for a in arrs):
+    arrs = tuple(x for v in data.values() for x in v)
+    view = _numpy_view(arrs)
+    if view is None or any(a.dtype != np.float64 for a in view[0]):
         return None
-    nat = native_for(*arrs)
+    nat = native_for(*view[0])
     if nat is None or math.prod(batch) == 0:
         return None
+    it = iter(view[0])
+    sets = {k: (next(it), next(it), next(it)) for k in data}
     F, I, wo, io = motor_native.estimate_motor(
-        nat, [data.get(k) for k in KINDS], batch, loss, scale, max_iterations, tol, tuning.MOTOR_RIDGE,
+        nat, [sets.get(k) for k in KINDS], batch, loss, scale, max_iterations, tol, tuning.MOTOR_RIDGE,
         tuning.MOTOR_DEGENERATE_TOL)
+    if view[1]:
+        F, I = _as_torch(F), _as_torch(I)
+        wo, io = [_as_torch(x) for x in wo], [_as_torch(x) for x in io]
     r, t, st = F[..., 0:4], F[..., 4:7], I[..., 0]
     return MotorEstimate(
         motor=Motor._unit(_run(_k_from_rt, (r, t), 8)), rotor=Rotor._unit(r), translation=t,
@@ -781,6 +787,24 @@ def point_to_plane_steps(src: Array, planes: Array, weights: Array, rotor: Array
     return sol["r"], sol["t"], sol["iters"]
 
 
+def _numpy_view(arrs: tuple) -> tuple[tuple, bool] | None:
+    """numpy views of CPU float64 torch tensors without gradient (the native path's torch
+    inputs), or the numpy arrays themselves; None when the call is not native here."""
+    if all(type(a) is np.ndarray for a in arrs):
+        return arrs, False
+    if not all(type(a).__module__.startswith("torch") for a in arrs):
+        return None
+    if any(str(a.dtype) != "torch.float64" for a in arrs) or native_for(*arrs) is None:
+        return None  # float32 torch, CUDA or gradients: the reference
+    return tuple(a.detach().numpy() for a in arrs), True
+
+
+def _as_torch(x: Any) -> Any:
+    import torch
+
+    return torch.from_numpy(np.ascontiguousarray(x))
+
+
 def _refine_point_to_plane_native(src: Any, dst: Any, nrm: Any, init: Any, weights: Any,
                                   loss: str, scale: float, max_iterations: int,
                                   tol: float | None) -> RigidEstimate | None:
@@ -788,20 +812,27 @@ def _refine_point_to_plane_native(src: Any, dst: Any, nrm: Any, init: Any, weigh
     native call (cpp/include/gavision/point_to_plane.h does the value checks, the start, the
     iterations and the statuses); None when the call is not native (the reference runs)."""
     arrs = (src, dst, nrm) if weights is None else (src, dst, nrm, weights)
-    if any(type(a) is not np.ndarray or a.dtype not in (np.float64, np.float32) for a in arrs):
+    view = _numpy_view(arrs)
+    if view is None:
+        return None
+    arrs, torch_out = view
+    if any(a.dtype not in (np.float64, np.float32) for a in arrs):
         return None
     if any(a.dtype == np.float32 for a in arrs):  # numpy computes in float64 (as_floats' rule)
         arrs = tuple(a.astype(np.float64) for a in arrs)
-        src, dst, nrm = arrs[:3]
-        weights = arrs[3] if weights is not None else None
+    src, dst, nrm = arrs[:3]
+    weights = arrs[3] if weights is not None else None
     r0 = t0 = None
     if init is not None:
         rot, tr = getattr(init, "rotor", None), getattr(init, "translation", None)
         r0 = getattr(rot, "components", None)
-        if not (type(r0) is np.ndarray and type(tr) is np.ndarray and r0.dtype == tr.dtype == np.float64
-                and r0.ndim >= 1 and r0.shape[-1] == 4 and tr.ndim >= 1 and tr.shape[-1] == 3):
+        iv = None if r0 is None or tr is None else _numpy_view((r0, tr))
+        if iv is None or iv[1] != torch_out:
+            return None  # mixed libraries follow the reference's rule
+        r0, t0 = iv[0]
+        if not (r0.dtype == t0.dtype == np.float64 and r0.ndim >= 1 and r0.shape[-1] == 4
+                and t0.ndim >= 1 and t0.shape[-1] == 3):
             return None
-        t0 = tr
     nat = native_for(*arrs)
     if nat is None:
         return None
@@ -841,6 +872,8 @@ def _refine_point_to_plane_native(src: Any, dst: Any, nrm: Any, init: Any, weigh
             if flags & bit:
                 raise err(msg)
     F, I, w, inl = out[:4]
+    if torch_out:
+        F, I, w, inl = (_as_torch(x) for x in (F, I, w, inl))
     st = I[..., 0]
     return RigidEstimate(
         rotor=Rotor._unit(F[..., 0:4]), rmse=F[..., 7], success=st == _OK, status=st,

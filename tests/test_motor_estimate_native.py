@@ -126,7 +126,7 @@ def test_exact_and_broadcast_and_degenerate(rng):
     assert int(fast.status) == Status.DEGENERATE == int(ref.status)
 
 
-def test_torch_runs_the_reference_and_agrees(rng):
+def test_torch_cpu_agrees_and_gradients_take_the_reference(rng):
     torch = pytest.importorskip("torch")
     M = _motor(rng)
     sc = _scene(rng, M, noise=0.01)
@@ -135,8 +135,14 @@ def test_torch_runs_the_reference_and_agrees(rng):
     fast = gv.estimate_motor(points=(x, y), lines=(L0, L1))
     tt = gv.estimate_motor(points=(torch.from_numpy(x), torch.from_numpy(y)),
                            lines=(torch.from_numpy(L0.components), torch.from_numpy(L1.components)))
-    assert isinstance(tt.translation, torch.Tensor)
+    assert isinstance(tt.translation, torch.Tensor) and isinstance(tt.weights.points, torch.Tensor)
     np.testing.assert_allclose(tt.translation.numpy(), fast.translation, atol=1e-9)
+    xg = torch.from_numpy(x).requires_grad_(True)  # gradients: the autograd reference
+    tg = gv.estimate_motor(points=(xg, torch.from_numpy(y)), lines=(torch.from_numpy(L0.components),
+                                                                    torch.from_numpy(L1.components)))
+    tg.translation.sum().backward()
+    assert xg.grad is not None and bool(torch.all(torch.isfinite(xg.grad)))
+    np.testing.assert_allclose(tg.translation.detach().numpy(), fast.translation, atol=1e-9)
 
 
 @settings(max_examples=25, deadline=None)

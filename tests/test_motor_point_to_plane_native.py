@@ -184,6 +184,20 @@ def test_no_numpy_pass_over_the_points(rng):
     assert peak_ref > 8 * n  # the measure sees a numpy pass
 
 
+def test_torch_cpu_float64_is_native_and_matches_the_reference(rng):
+    torch = pytest.importorskip("torch")
+    src, dst, nrm, M = _problem(rng, (2,))
+    ts = [torch.from_numpy(a) for a in (src, dst, nrm)]
+    fast, ref = _both(*ts, loss="huber", loss_scale=0.02)
+    assert isinstance(fast.translation, torch.Tensor) and isinstance(fast.weights, torch.Tensor)
+    np.testing.assert_allclose(fast.translation.numpy(), ref.translation.numpy(), atol=1e-10)
+    np.testing.assert_array_equal(fast.status.numpy(), ref.status.numpy())
+    np.testing.assert_array_equal(fast.inliers.numpy(), ref.inliers.numpy())
+    init = Motor(torch.from_numpy(M.components))
+    a = refine_point_to_plane(*ts, init=init)
+    np.testing.assert_allclose(a.translation.numpy(), refine_point_to_plane(src, dst, nrm).translation, atol=1e-9)
+
+
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(3, 40), angle=st.sampled_from([0.0, 1e-7, 0.5, 3.1415]),
        loss=st.sampled_from(["l2", "huber", "cauchy"]))
