@@ -112,10 +112,22 @@ def _mixed(ctx: Context, rng: Any, Motor: Any, Rotor: Any, Line: Any, Plane: Any
         "points 1% noise + exact lines/planes": {**exact, "points": noisy_pts},
         "points 1% noise only": {"points": noisy_pts},
     }
+    from gavision.kernels import dispatch
+
+    def reference_path(kw: dict) -> Any:  # the array-API reference (what torch runs)
+        dispatch.set_native_enabled(False)
+        try:
+            return estimate_motor(**kw)
+        finally:
+            dispatch.set_native_enabled(True)
+
     for case, kw in cases.items():
         measure(ctx, suite=NAME, case=case, library="gavision", method="estimate_motor",
                 build=lambda kw=kw: Call(lambda: estimate_motor(**kw), _raw),
                 params=params, problems_per_call=P, reference=True, accuracy=accuracy)
+        measure(ctx, suite=NAME, case=case, library="gavision (reference path)",
+                method="estimate_motor, native off", build=lambda kw=kw: Call(lambda: reference_path(kw), _raw),
+                params=params, problems_per_call=P, accuracy=accuracy)
 
 
 def _bunny(ctx: Context, rng: Any) -> None:
