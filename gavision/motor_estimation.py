@@ -77,7 +77,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ._backend import as_float, as_floats, broadcast_batch, check_finite, check_last_dim, is_torch, namespace
+from ._backend import (as_float, as_floats, broadcast_batch, check_finite, check_last_dim, is_torch, namespace,
+                       to_numpy)
 from .errors import DTypeError, NonFiniteError, NotUnitError, OptionError, ShapeError
 from .kernels import motor_native, native3d, tuning
 from .kernels.dispatch import native_for
@@ -87,6 +88,7 @@ from .motor import Motor, _k_from_rt, _run
 from .primitives import Line, Plane
 from .results import MotorEstimate, PrimitiveArrays, RansacReport, RigidEstimate
 from .robust.options import RansacOptions
+from .robust.sampling import UniformSampler
 from .rotor import Rotor, _exp_components
 from .status import Status
 from .validation import check_int, check_tolerance, check_weights, status_codes
@@ -614,15 +616,21 @@ def _estimate_native(data: dict, batch: tuple, loss: str, scale: float, max_iter
     """The closed form, the refinement and the statuses of :func:`estimate_motor` in one
     native call (cpp/include/gavision/motor_estimate.h) for float64 numpy data; None when
     the call is not native (the reference runs)."""
-    arrs = [x for v in data.values() for x in v]
-    if any(type(a) is not np.ndarray or a.dtype != np.float64 for a in arrs):
+    arrs = tuple(x for v in data.values() for x in v)
+    view = _numpy_view(arrs)
+    if view is None or any(a.dtype != np.float64 for a in view[0]):
         return None
-    nat = native_for(*arrs)
+    nat = native_for(*view[0])
     if nat is None or math.prod(batch) == 0:
         return None
+    it = iter(view[0])
+    sets = {k: (next(it), next(it), next(it)) for k in data}
     F, I, wo, io = motor_native.estimate_motor(
-        nat, [data.get(k) for k in KINDS], batch, loss, scale, max_iterations, tol, tuning.MOTOR_RIDGE,
+        nat, [sets.get(k) for k in KINDS], batch, loss, scale, max_iterations, tol, tuning.MOTOR_RIDGE,
         tuning.MOTOR_DEGENERATE_TOL)
+    if view[1]:
+        F, I = _as_torch(F), _as_torch(I)
+        wo, io = [_as_torch(x) for x in wo], [_as_torch(x) for x in io]
     r, t, st = F[..., 0:4], F[..., 4:7], I[..., 0]
     return MotorEstimate(
         motor=Motor._unit(_run(_k_from_rt, (r, t), 8)), rotor=Rotor._unit(r), translation=t,
@@ -638,9 +646,11 @@ def _ransac(xp: Any, data: dict, batch: tuple, opts: RansacOptions, loss: str, s
 
     Each hypothesis draws 3 distinct correspondences from the pool of points, lines and
     planes (6 point-to-plane pairs when the pool is empty) and solves the closed form on
-    them; hypotheses are solved in vectorised rounds. The sampler is numpy's PCG64 seeded
-    with ``seed + problem_offset + problem index`` (reproducible; not the counter-based
-    sampler of :mod:`gavision.robust`). Problems of a batch run one after the other.
+    them; hypotheses are solved in vectorised rounds. Samples come from the counter-based
+    sampler of :mod:`gavision.robust.sampling` (hashing seed, problem index +
+    ``problem_offset`` and hypothesis number: reproducible and independent of batching),
+    among the correspondences of positive weight. Problems of a batch run one after the
+    other.
     """
     if opts.threshold is None:
         raise OptionError("ransac.threshold: estimate_motor needs a threshold on |r_k| (units of the data)")
@@ -674,17 +684,23 @@ def _ransac(xp: Any, data: dict, batch: tuple, opts: RansacOptions, loss: str, s
 
 def _ransac_one(xp: Any, data: dict, pool_kinds: list, size: int, opts: RansacOptions,
                 tau2: float, p: int, loss: str, scale: float, max_iterations: int, tol: float) -> dict:
-    rng = np.random.default_rng(int(opts.seed) + int(opts.problem_offset) + p)
     counts = [int(data[k][0].shape[-2]) for k in pool_kinds]
-    total = sum(counts)
     offsets = np.cumsum([0] + counts)
+    # counter-based samples (gavision.robust.sampling) over the pool's positive-weight
+    # correspondences: problem p + problem_offset, hypothesis j -> the same samples on
+    # every backend and however the problems are batched
+    pool_w = np.concatenate([np.asarray(to_numpy(data[k][2])).reshape(-1) for k in pool_kinds])
+    valid = pool_w > 0
+    sampler = UniformSampler(int(opts.seed), int(opts.problem_offset) + p)  # row 0 is problem p
+    sampler.prepare(valid[None], np.array([max(int(valid.sum()), size)], np.int64), size, None,
+                    opts.max_iterations)
     like = data[next(iter(data))][0]
     best_score, best_rt, best_inl = math.inf, None, 0
     drawn, needed = 0, opts.max_iterations
     n_all = sum(int(v[0].shape[-2]) for v in data.values())
     while drawn < min(needed, opts.max_iterations):
         h = min(opts.hypotheses_per_round, opts.max_iterations - drawn)
-        idx = np.stack([rng.choice(total, size=size, replace=False) for _ in range(h)])  # (h, size)
+        idx = sampler.draw(np.zeros(1, np.int64), np.arange(drawn, drawn + h, dtype=np.int64)[None])[0]
         sample = {}
         for j, k in enumerate(pool_kinds):
             a, b, w = data[k]
@@ -771,6 +787,24 @@ def point_to_plane_steps(src: Array, planes: Array, weights: Array, rotor: Array
     return sol["r"], sol["t"], sol["iters"]
 
 
+def _numpy_view(arrs: tuple) -> tuple[tuple, bool] | None:
+    """numpy views of CPU float64 torch tensors without gradient (the native path's torch
+    inputs), or the numpy arrays themselves; None when the call is not native here."""
+    if all(type(a) is np.ndarray for a in arrs):
+        return arrs, False
+    if not all(type(a).__module__.startswith("torch") for a in arrs):
+        return None
+    if any(str(a.dtype) != "torch.float64" for a in arrs) or native_for(*arrs) is None:
+        return None  # float32 torch, CUDA or gradients: the reference
+    return tuple(a.detach().numpy() for a in arrs), True
+
+
+def _as_torch(x: Any) -> Any:
+    import torch
+
+    return torch.from_numpy(np.ascontiguousarray(x))
+
+
 def _refine_point_to_plane_native(src: Any, dst: Any, nrm: Any, init: Any, weights: Any,
                                   loss: str, scale: float, max_iterations: int,
                                   tol: float | None) -> RigidEstimate | None:
@@ -778,16 +812,27 @@ def _refine_point_to_plane_native(src: Any, dst: Any, nrm: Any, init: Any, weigh
     native call (cpp/include/gavision/point_to_plane.h does the value checks, the start, the
     iterations and the statuses); None when the call is not native (the reference runs)."""
     arrs = (src, dst, nrm) if weights is None else (src, dst, nrm, weights)
-    if any(type(a) is not np.ndarray or a.dtype != np.float64 for a in arrs):
+    view = _numpy_view(arrs)
+    if view is None:
         return None
+    arrs, torch_out = view
+    if any(a.dtype not in (np.float64, np.float32) for a in arrs):
+        return None
+    if any(a.dtype == np.float32 for a in arrs):  # numpy computes in float64 (as_floats' rule)
+        arrs = tuple(a.astype(np.float64) for a in arrs)
+    src, dst, nrm = arrs[:3]
+    weights = arrs[3] if weights is not None else None
     r0 = t0 = None
     if init is not None:
         rot, tr = getattr(init, "rotor", None), getattr(init, "translation", None)
         r0 = getattr(rot, "components", None)
-        if not (type(r0) is np.ndarray and type(tr) is np.ndarray and r0.dtype == tr.dtype == np.float64
-                and r0.ndim >= 1 and r0.shape[-1] == 4 and tr.ndim >= 1 and tr.shape[-1] == 3):
+        iv = None if r0 is None or tr is None else _numpy_view((r0, tr))
+        if iv is None or iv[1] != torch_out:
+            return None  # mixed libraries follow the reference's rule
+        r0, t0 = iv[0]
+        if not (r0.dtype == t0.dtype == np.float64 and r0.ndim >= 1 and r0.shape[-1] == 4
+                and t0.ndim >= 1 and t0.shape[-1] == 3):
             return None
-        t0 = tr
     nat = native_for(*arrs)
     if nat is None:
         return None
@@ -827,6 +872,8 @@ def _refine_point_to_plane_native(src: Any, dst: Any, nrm: Any, init: Any, weigh
             if flags & bit:
                 raise err(msg)
     F, I, w, inl = out[:4]
+    if torch_out:
+        F, I, w, inl = (_as_torch(x) for x in (F, I, w, inl))
     st = I[..., 0]
     return RigidEstimate(
         rotor=Rotor._unit(F[..., 0:4]), rmse=F[..., 7], success=st == _OK, status=st,
@@ -852,7 +899,10 @@ def refine_point_to_plane(
     normal at dst_i (normalised here), by Gauss-Newton / IRLS on R <- exp(omega) R,
     t <- t + tau, iterated to convergence (Open3D's ``TransformationEstimationPointToPlane``
     takes one linearised step of the same cost per ICP iteration; iterating it converges to
-    this minimum).
+    this minimum). On numpy data the whole call (value checks, the point-to-point start,
+    the iterations with one pass over the points each, the conditioning and the statuses)
+    is one native call (cpp/include/gavision/point_to_plane.h); torch runs this module's
+    array-API reference, which it matches to tolerance.
 
     Parameters
     ----------

@@ -96,14 +96,15 @@ def test_degenerate_and_no_convergence(rng):
     assert np.all(fast.status == int(gv.Status.NO_CONVERGENCE))
 
 
-def test_empty_batch_and_float32_falls_back(rng):
+def test_empty_batch_and_float32(rng):
     src = np.zeros((0, 5, 3))
     est = refine_point_to_plane(src, src, src + 1.0)
     assert est.rotor.components.shape == (0, 4) and est.status.shape == (0,)
     a, b, n, _ = _problem(rng, ())
-    e32 = refine_point_to_plane(a.astype(np.float32), b.astype(np.float32), n.astype(np.float32))
-    e64 = refine_point_to_plane(a, b, n)
-    np.testing.assert_allclose(e32.translation, e64.translation, atol=1e-4)
+    a32, b32, n32 = a.astype(np.float32), b.astype(np.float32), n.astype(np.float32)
+    fast, ref = _both(a32, b32, n32)  # numpy float32 computes in float64 on both paths
+    _same(fast, ref)
+    np.testing.assert_allclose(fast.translation, refine_point_to_plane(a, b, n).translation, atol=1e-4)
 
 
 def test_errors_name_the_argument(rng):
@@ -181,6 +182,20 @@ def test_no_numpy_pass_over_the_points(rng):
     finally:
         dispatch.set_native_enabled(True)
     assert peak_ref > 8 * n  # the measure sees a numpy pass
+
+
+def test_torch_cpu_float64_is_native_and_matches_the_reference(rng):
+    torch = pytest.importorskip("torch")
+    src, dst, nrm, M = _problem(rng, (2,))
+    ts = [torch.from_numpy(a) for a in (src, dst, nrm)]
+    fast, ref = _both(*ts, loss="huber", loss_scale=0.02)
+    assert isinstance(fast.translation, torch.Tensor) and isinstance(fast.weights, torch.Tensor)
+    np.testing.assert_allclose(fast.translation.numpy(), ref.translation.numpy(), atol=1e-10)
+    np.testing.assert_array_equal(fast.status.numpy(), ref.status.numpy())
+    np.testing.assert_array_equal(fast.inliers.numpy(), ref.inliers.numpy())
+    init = Motor(torch.from_numpy(M.components))
+    a = refine_point_to_plane(*ts, init=init)
+    np.testing.assert_allclose(a.translation.numpy(), refine_point_to_plane(src, dst, nrm).translation, atol=1e-9)
 
 
 @settings(max_examples=25, deadline=None)

@@ -1,7 +1,10 @@
 """Motors (issue 24): motor ops on B motions vs 4 x 4 matrices in numpy and scipy's
 ``RigidTransform``; accuracy of ``estimate_motor`` on mixed correspondences; the
 point-to-plane step on the Stanford bunny vs a scipy ``least_squares`` oracle of the same
-cost (and Open3D's ``TransformationEstimationPointToPlane`` when ``import open3d`` works).
+cost, Open3D's ``TransformationEstimationPointToPlane`` (open3d-cpu; its plotly viewer's
+``dash`` dependency is stubbed when missing) and a C++ re-implementation of Open3D's step
+(``open3d_point_to_plane_equivalent.cpp``, compiled here: a lower bound of its per-step
+cost where open3d does not import); PnPL vs PoseLib.
 
 Accuracy columns: ``max_diff_vs_4x4`` (the same map through 4 x 4 matrices, absolute) for
 the ops; ``max_error`` (rotor components up to sign and translation, absolute) for the
@@ -109,10 +112,22 @@ def _mixed(ctx: Context, rng: Any, Motor: Any, Rotor: Any, Line: Any, Plane: Any
         "points 1% noise + exact lines/planes": {**exact, "points": noisy_pts},
         "points 1% noise only": {"points": noisy_pts},
     }
+    from gavision.kernels import dispatch
+
+    def reference_path(kw: dict) -> Any:  # the array-API reference (what torch runs)
+        dispatch.set_native_enabled(False)
+        try:
+            return estimate_motor(**kw)
+        finally:
+            dispatch.set_native_enabled(True)
+
     for case, kw in cases.items():
         measure(ctx, suite=NAME, case=case, library="gavision", method="estimate_motor",
                 build=lambda kw=kw: Call(lambda: estimate_motor(**kw), _raw),
                 params=params, problems_per_call=P, reference=True, accuracy=accuracy)
+        measure(ctx, suite=NAME, case=case, library="gavision (reference path)",
+                method="estimate_motor, native off", build=lambda kw=kw: Call(lambda: reference_path(kw), _raw),
+                params=params, problems_per_call=P, accuracy=accuracy)
 
 
 def _bunny(ctx: Context, rng: Any) -> None:
