@@ -26,9 +26,12 @@ Honest failure of the relative pose (per problem, never an exception; finite num
 * ``PURE_ROTATION``: a rotation alone explains >= 80 % of the inliers (zero baseline):
   the rotor is the rotation-only fit and is right, the translation is unobservable and
   reported as zero (``success`` is False because the relative pose is not defined);
-* ``DEGENERATE``: a planar scene whose homography has two physically valid
-  decompositions (two exact relative poses; one visible decomposition is taken as the
-  answer);
+* ``DEGENERATE``: a planar scene whose homography has two physically valid (visible)
+  decompositions: two relative poses fit every point of the plane exactly (the planar
+  two-fold ambiguity, Longuet-Higgins 1986), so no data term can choose; the pose
+  returned is the visible decomposition nearest to the five-point RANSAC pose. A planar
+  scene with one visible decomposition is solved (``OK``) with the pose of that
+  decomposition of the homography refined on its inliers;
 * ``BEHIND_CAMERA``: fewer than half of the inliers triangulate in front of both cameras.
 
 Backends: the two-view solvers run in float64 numpy (the five-point solver needs a
