@@ -800,7 +800,9 @@ def _rotation_only(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, tau_n: float) 
 
     b1 = x1 / np.linalg.norm(x1, axis=-1, keepdims=True)
     b2 = x2 / np.linalg.norm(x2, axis=-1, keepdims=True)
-    opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=20, max_iterations=200,
+    # PURE_ROTATION needs >= PURE_ROTATION_RATIO of the inliers: a 2-point sample is all
+    # inliers with probability >= 0.64, 50 samples miss one with probability < 1e-22
+    opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=20, max_iterations=50,
                          significance=0.0, min_inliers=3)
     est = estimate_rotation(b1, b2, w, ransac=opts)
     return np.asarray(K.rotor_to_matrix(np.asarray(est.rotor.components)))
@@ -837,7 +839,10 @@ def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None):
     if enough.any():
         # a robust fit: the epipolar inliers of a wrong (planar-ambiguous) E hold a few
         # outliers that would spoil a least-squares DLT
-        opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=50, max_iterations=1000,
+        # the test needs a plane holding >= PLANAR_RATIO of the inliers: then a 4-point
+        # sample is all-plane with probability >= 0.8^4 = 0.41, and 100 samples miss one
+        # with probability < 1e-22 (a cap of 1000 cost up to 30 % of a call at N = 1000)
+        opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=50, max_iterations=100,
                              significance=0.0, min_inliers=4)
         h1, h2 = np.ascontiguousarray(x1[..., :2]), np.ascontiguousarray(x2[..., :2])
         if nat is not None:
