@@ -18,6 +18,11 @@ find_package(nanobind CONFIG REQUIRED)
 find_package(Threads REQUIRED)
 
 file(GLOB GAVISION_BIND_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/cpp/bind/*.cpp")
+# The two-view scoring loops (two_view_ransac.h block_sq / accumulate) vectorise only when
+# GCC may if-convert their selects (about 10x faster scoring); IEEE results are unchanged,
+# only floating-point exception flags may differ. Other translation units keep the default.
+set_source_files_properties("${CMAKE_CURRENT_SOURCE_DIR}/cpp/bind/two_view.cpp" PROPERTIES
+                            COMPILE_OPTIONS "-fno-trapping-math")
 
 function(gavision_native name)
   nanobind_add_module(${name} NB_STATIC ${GAVISION_BIND_SOURCES})
