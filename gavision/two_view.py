@@ -26,9 +26,12 @@ Honest failure of the relative pose (per problem, never an exception; finite num
 * ``PURE_ROTATION``: a rotation alone explains >= 80 % of the inliers (zero baseline):
   the rotor is the rotation-only fit and is right, the translation is unobservable and
   reported as zero (``success`` is False because the relative pose is not defined);
-* ``DEGENERATE``: a planar scene whose homography has two physically valid
-  decompositions (two exact relative poses; one visible decomposition is taken as the
-  answer);
+* ``DEGENERATE``: a planar scene whose homography has two physically valid (visible)
+  decompositions: two relative poses fit every point of the plane exactly (the planar
+  two-fold ambiguity, Longuet-Higgins 1986), so no data term can choose; the pose
+  returned is the visible decomposition nearest to the five-point RANSAC pose. A planar
+  scene with one visible decomposition is solved (``OK``) with the pose of that
+  decomposition of the homography refined on its inliers;
 * ``BEHIND_CAMERA``: fewer than half of the inliers triangulate in front of both cameras.
 
 Backends: the two-view solvers run in float64 numpy (the five-point solver needs a
@@ -798,7 +801,9 @@ def _rotation_only(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, tau_n: float) 
 
     b1 = x1 / np.linalg.norm(x1, axis=-1, keepdims=True)
     b2 = x2 / np.linalg.norm(x2, axis=-1, keepdims=True)
-    opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=20, max_iterations=200,
+    # PURE_ROTATION needs >= PURE_ROTATION_RATIO of the inliers: a 2-point sample is all
+    # inliers with probability >= 0.64, 50 samples miss one with probability < 1e-22
+    opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=20, max_iterations=50,
                          significance=0.0, min_inliers=3)
     est = estimate_rotation(b1, b2, w, ransac=opts)
     return np.asarray(K.rotor_to_matrix(np.asarray(est.rotor.components)))
@@ -835,7 +840,10 @@ def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None):
     if enough.any():
         # a robust fit: the epipolar inliers of a wrong (planar-ambiguous) E hold a few
         # outliers that would spoil a least-squares DLT
-        opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=50, max_iterations=1000,
+        # the test needs a plane holding >= PLANAR_RATIO of the inliers: then a 4-point
+        # sample is all-plane with probability >= 0.8^4 = 0.41, and 100 samples miss one
+        # with probability < 1e-22 (a cap of 1000 cost up to 30 % of a call at N = 1000)
+        opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=50, max_iterations=100,
                              significance=0.0, min_inliers=4)
         h1, h2 = np.ascontiguousarray(x1[..., :2]), np.ascontiguousarray(x2[..., :2])
         if nat is not None:
