@@ -249,8 +249,10 @@ def test_focal_exact(planar):
 
 def test_focal_noise_outliers_against_pycolmap():
     pycolmap = pytest.importorskip("pycolmap")
+    # 20 seeds, pycolmap's RANSAC seeded too: over 5 unseeded draws pycolmap's median
+    # moved by 10 % from run to run, enough to flip a 1.25x comparison.
     fe, pe = [], []
-    for seed in range(5):
+    for seed in range(20):
         rng = np.random.default_rng(40 + seed)
         u, X, R, t = _focal_scene(rng, 100, noise=1.0, outliers=0.3)
         est = gv.estimate_absolute_pose_focal(u, X, [320, 240], ransac=gv.RansacOptions(threshold=4.0, seed=seed))
@@ -260,6 +262,7 @@ def test_focal_noise_outliers_against_pycolmap():
         eo = pycolmap.AbsolutePoseEstimationOptions()
         eo.estimate_focal_length = True
         eo.ransac.max_error = 4.0
+        eo.ransac.random_seed = seed
         ro = pycolmap.AbsolutePoseRefinementOptions()
         ro.refine_focal_length = True
         out = pycolmap.estimate_and_refine_absolute_pose(u, X, cam, eo, ro)
