@@ -7,7 +7,7 @@ return values and dtypes of OpenCV 5's ``calib3d``).
 or float64) and return what OpenCV returns: float64 matrices (homographies and fundamental
 matrices with h33 = 1), (N, 1) uint8 masks (1 = inlier; ``recoverPose`` uses 255 like
 OpenCV), column vectors for translations and normals. Every robust ``method`` (RANSAC,
-LMEDS, RHO, USAC_*) and a ``UsacParams`` (``cv2.UsacParams`` or
+LMEDS, RHO, ``USAC_*``) and a ``UsacParams`` (``cv2.UsacParams`` or
 ``gavision.cv.UsacParams``, read by attribute) runs gavision's MSAC + LO with OpenCV's
 threshold, confidence and iteration cap; the method constants are OpenCV's integer
 values, so ``cv2.RANSAC`` can be passed directly. As in OpenCV: a confidence outside (0,
@@ -516,8 +516,8 @@ def findHomography(srcPoints: Any, dstPoints: Any, method: Any = 0,
     the (N, 1) uint8 mask, x2 ~ H x1 in pixels.
 
     ``method=0``: DLT on all points, then OpenCV's refinement: Levenberg-Marquardt on the
-    forward transfer error sum |x2 - pi(H x1)|^2. A robust flag (RANSAC, LMEDS, RHO,
-    USAC_*): gavision's 4-point RANSAC (MSAC + LO) with the transfer-error threshold, the
+    forward transfer error sum |x2 - pi(H x1)|^2. A robust flag (``RANSAC``, ``LMEDS``, ``RHO``,
+    ``USAC_*``): gavision's 4-point RANSAC (MSAC + LO) with the transfer-error threshold, the
     same forward refinement on its inliers, and the mask of the points whose forward error
     under the returned H is at most the threshold. ``mask`` is output-only (a
     preallocated (N, 1) uint8 array is written in place); a ``confidence`` outside (0, 1)
