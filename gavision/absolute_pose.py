@@ -61,7 +61,7 @@ from .camera import Camera, as_camera, param_block
 from .errors import NotUnitError, OptionError, ShapeError
 from .losses import check_loss
 from .metrics import noise_ratio
-from .optim.lm_pose import finish_pose, lm_pose, project_batch, refine_pose
+from .optim.lm_pose import finish_pose, lm_pose, pose_covariance, project_batch, refine_pose
 from .kernels.dispatch import native_for
 from .optim.native_pose import native_estimate_pose, native_refine_pose
 from .optim import compiled, implicit
@@ -161,6 +161,24 @@ def _with_noise(est: AbsolutePoseEstimate, noise: Any) -> AbsolutePoseEstimate:
                       tuple(getattr(rm, "shape", ())))
     rm_f = _ns(rm).where(_ns(rm).isfinite(rm), rm, 0.0) if hasattr(rm, "shape") else rm
     return dataclasses.replace(est, noise_ratio=noise_ratio(rm_f, est.num_inliers, sig, 2, 6))
+
+
+def _with_covariance(est: AbsolutePoseEstimate, camera: Any, u: Array, X: Array,
+                     k: Array | None = None) -> AbsolutePoseEstimate:
+    """``covariance`` by the array-API formula (:func:`gavision.optim.lm_pose.pose_covariance`)
+    at the estimate's pose and final weights: the reference path's (and the RANSAC and
+    autograd paths') covariance; the native calls return the kernel's. ``X`` is the world
+    divided by ``k`` (None: 1) as it was solved; the covariance comes back in world units
+    (translation rows and columns times k), as the kernel's."""
+    t = est.translation if k is None else est.translation / k[..., None]
+    cov = pose_covariance(as_camera(camera), u, X, est.weights, est.rotor.components, t,
+                          est.success)
+    if k is not None:
+        xp = _ns(cov)
+        one = xp.ones_like(k)
+        s = xp.stack([one, one, one, k, k, k], axis=-1)
+        cov = cov * s[..., :, None] * s[..., None, :]
+    return dataclasses.replace(est, covariance=cov)
 
 
 _RETRY_PX = 8.0  # a refined pose with a larger pixel rmse gets a second, wider hypothesis search
@@ -315,6 +333,7 @@ def refine_absolute_pose(
     max_iterations: int = 100,
     tolerance: float | None = None,
     noise: Any = None,
+    return_covariance: bool = False,
 ) -> AbsolutePoseEstimate:
     """Levenberg-Marquardt refinement of cam_from_world poses on the pixel reprojection error.
 
@@ -346,6 +365,11 @@ def refine_absolute_pose(
         tolerance: step tolerance (rad for the rotation, relative for the translation);
             None (default) 1e-8 (float64) / 1e-5 (float32), else a finite number >= 0.
         noise: None or the pixel noise sigma (per coordinate): fills ``noise_ratio``.
+        return_covariance: also fill ``covariance`` (..., 6, 6) over (d theta, d t):
+            sigma^2 (J^T W J)^-1 at the result, W its final ``weights``, sigma^2 =
+            sum W |r|^2 / (2 n - 6) (see :class:`AbsolutePoseEstimate`; natively one more
+            pass over the points and a 6 x 6 eigendecomposition per problem, so off by
+            default).
 
     Returns:
         :class:`AbsolutePoseEstimate`; ``status`` NO_CONVERGENCE where the tolerances were
@@ -361,17 +385,20 @@ def refine_absolute_pose(
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
     tolerance = check_tolerance("tolerance", tolerance)
+    check_bool("return_covariance", return_covariance)
     # mixed inputs: a torch init or K with numpy points gives torch results
     points2d, points3d, weights = follow_torch(
         ("points2d", "points3d", "weights"), (points2d, points3d, weights), init, camera)
     if isinstance(camera, Camera) and compiled.compiling(points2d, points3d, weights):
-        return compiled.refine_absolute_pose(  # torch.compile: one node
+        est = compiled.refine_absolute_pose(  # torch.compile: one node
             points2d, points3d, camera, init, weights, loss, loss_scale, max_iterations,
             tolerance)
+        return _with_covariance(est, camera, *_prepare(points2d, points3d, None)[:2]) if return_covariance else est
     if implicit.wants_grad(points2d, points3d, weights, camera):  # implicit-function backward
-        return implicit.refine_pose_with_grad(
+        est = implicit.refine_pose_with_grad(
             refine_absolute_pose, points2d, points3d, camera, init, weights=weights, loss=loss,
             loss_scale=loss_scale, max_iterations=max_iterations, tolerance=tolerance)
+        return _with_covariance(est, camera, *_prepare(points2d, points3d, None)[:2]) if return_covariance else est
     u, X, w, batch = _prepare(points2d, points3d, weights)
     xp = _ns(u, X)
     R, t = _init_components(init, xp, u, batch)
@@ -380,7 +407,8 @@ def refine_absolute_pose(
     if params is not None:  # the whole call in one native call (optim/native_pose.py)
         est = native_refine_pose(nat, params, u, X, w, R, t, batch, loss=loss,
                                  loss_scale=float(loss_scale), max_iterations=int(max_iterations),
-                                 tolerance=tolerance, scale_bounds=POSE_SCALE_BOUNDS)
+                                 tolerance=tolerance, scale_bounds=POSE_SCALE_BOUNDS,
+                                 covariance=return_covariance)
         return _with_noise(est, noise)
     w = _reference_inputs(u, X, w, batch)
     cam = as_camera(camera)
@@ -400,6 +428,8 @@ def refine_absolute_pose(
         st = xp.where(deg, int(Status.DEGENERATE), st)
         st = st if hasattr(st, "dtype") and getattr(st, "ndim", 0) else xp.astype(xp.asarray(st), xp.int64)
         est = dataclasses.replace(est, status=st, success=st == int(Status.OK))
+    if return_covariance:
+        est = _with_covariance(est, cam, u, X, k)
     return _with_noise(est, noise)
 
 
@@ -418,6 +448,7 @@ def estimate_absolute_pose(
     noise: Any = None,
     lines2d: Array | None = None,
     lines3d: Array | None = None,
+    return_covariance: bool = False,
 ) -> AbsolutePoseEstimate:
     """Camera pose (cam_from_world) from N >= 3 pixel / world-point correspondences.
 
@@ -464,6 +495,8 @@ def estimate_absolute_pose(
             hypotheses, reprojection-error scoring of points and lines, object-space
             refinement weighted to pixel units; ``ransac`` and ``weights`` are passed on,
             ``method``, ``refine``, ``loss``, ``max_iterations`` and ``noise`` are not used).
+        return_covariance: also fill ``covariance`` (..., 6, 6) over (d theta, d t) at
+            the returned pose (see :func:`refine_absolute_pose`; not with ``lines2d``).
         noise: None or the pixel noise sigma (per coordinate): fills ``noise_ratio``,
             the reduced chi-square of the reprojection error. Without RANSAC every point
             is taken as an inlier, so a least-squares pose for pure noise still succeeds;
@@ -495,26 +528,36 @@ def estimate_absolute_pose(
     """
     check_choice("method", method, METHODS)
     check_bool("refine", refine)
+    check_bool("return_covariance", return_covariance)
     loss_scale = check_loss(loss, loss_scale)
     max_iterations = check_int("max_iterations", max_iterations, 1)
-    points2d, points3d, weights = follow_torch(  # mixed inputs: a torch K gives torch results
-        ("points2d", "points3d", "weights"), (points2d, points3d, weights), camera)
+    # numpy points with a numpy K or a Camera hold no tensor: the mixed-input rule and the
+    # gradient test have nothing to do (O(1) either way; this skips their object walks)
+    plain = (type(points2d) is np.ndarray and type(points3d) is np.ndarray
+             and (weights is None or type(weights) is np.ndarray)
+             and (type(camera) is np.ndarray or isinstance(camera, Camera)))
+    if not plain:
+        points2d, points3d, weights = follow_torch(  # mixed inputs: a torch K gives torch results
+            ("points2d", "points3d", "weights"), (points2d, points3d, weights), camera)
     if lines2d is not None or lines3d is not None:  # PnPL (pnpl module)
         return estimate_absolute_pose_pnpl(points2d, points3d, camera, lines2d, lines3d,
                                            ransac=ransac, weights=weights)
     ransac = as_ransac_options(ransac)
-    if implicit.wants_grad(points2d, points3d, weights, camera) and (
+    if not plain and implicit.wants_grad(points2d, points3d, weights, camera) and (
             refine or ransac is not None or implicit.num_points(points2d) == 3):  # analytic backward
-        return implicit.pose_with_grad(
+        est = implicit.pose_with_grad(
             estimate_absolute_pose, refine_absolute_pose, points2d, points3d, camera,
             method=method, refine=refine, ransac=ransac, weights=weights, loss=loss,
             loss_scale=loss_scale, max_iterations=max_iterations)
+        return _with_covariance(est, camera, *_prepare(points2d, points3d, None)[:2]) if return_covariance else est
     if ransac is not None:
         if weights is None:
             est = robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine)
         else:
             est = robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine,
                                                 weights=weights)
+        if return_covariance:
+            est = _with_covariance(est, camera, *_prepare(points2d, points3d, None)[:2])
         return _with_noise(est, noise)
     u, X, w, batch = _prepare(points2d, points3d, weights)
     n = int(u.shape[-2])
@@ -527,7 +570,8 @@ def estimate_absolute_pose(
             est = native_estimate_pose(
                 nat, params, u, X, w, batch, refine=refine and n > 3, loss=loss,
                 loss_scale=float(loss_scale), max_iterations=int(max_iterations),
-                scale_bounds=POSE_SCALE_BOUNDS, retry_px=_RETRY_PX, retry_points=_RETRY_POINTS)
+                scale_bounds=POSE_SCALE_BOUNDS, retry_px=_RETRY_PX, retry_points=_RETRY_POINTS,
+                covariance=return_covariance)
             return _with_noise(est, noise)
     w = _reference_inputs(u, X, w, batch)
     cam = as_camera(camera)
@@ -537,7 +581,10 @@ def estimate_absolute_pose(
     if k is not None:
         X = X / k[..., None, None]
     est = _estimate(u, X, w, batch, cam, method, refine, loss, loss_scale, max_iterations)
-    return _with_noise(_unscale(est, k), noise)
+    est = _unscale(est, k)
+    if return_covariance:
+        est = _with_covariance(est, cam, u, X, k)
+    return _with_noise(est, noise)
 
 
 def _estimate(u: Array, X: Array, w: Array, batch: tuple, cam: Any, method: str, refine: bool,

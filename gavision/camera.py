@@ -739,14 +739,27 @@ def param_block(camera_or_K: Any) -> np.ndarray | None:
     """
     if isinstance(camera_or_K, Camera):
         return camera_or_K._param_block
+    key = None
+    if type(camera_or_K) is np.ndarray and camera_or_K.dtype == np.float64 and camera_or_K.shape == (3, 3):
+        key = camera_or_K.tobytes()  # the values decide the block (and every check on it)
+        p = _K_BLOCKS.get(key)
+        if p is not None:
+            return p
     if isinstance(camera_or_K, (np.ndarray, list)) or is_torch(camera_or_K):
         fx, fy, cx, cy = _k_entries(camera_or_K)
         if fx == 0.0 or fy == 0.0:
             raise OptionError(f"fx, fy: focal lengths must be non-zero, got fx={fx}, fy={fy}")
         p = np.array([fx, fy, cx, cy, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, math.inf])
         p.setflags(write=False)
+        if key is not None:
+            if len(_K_BLOCKS) >= _MATRIX_CAMERAS_MAX:
+                _K_BLOCKS.pop(next(iter(_K_BLOCKS)), None)
+            _K_BLOCKS[key] = p
         return p
     return as_camera(camera_or_K)._param_block
+
+
+_K_BLOCKS: dict[bytes, np.ndarray] = {}  # param_block's memo of float64 3x3 K values (bounded, FIFO)
 
 
 _MATRIX_CAMERAS: dict[tuple, Camera] = {}  # camera_from_matrix's memo (bounded, FIFO)

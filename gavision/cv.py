@@ -78,6 +78,7 @@ from .camera import Camera, camera_from_matrix
 from .kernels.tuning import MULTI_START_KEEP, STRONG_DISTORTION_COEFFICIENT
 from .solvers.p3p import p3p
 from .errors import OptionError, ShapeError
+from .robust.estimators import robust_estimate_absolute_pose
 from .rotor import Rotor
 from .cv_two_view import (  # two-view front ends
     findEssentialMat,
@@ -689,9 +690,10 @@ def solvePnPRansac(
 
     gavision's RANSAC (:func:`gavision.estimate_absolute_pose` with ``ransac=``
     ``RansacOptions(threshold=reprojectionError, confidence=confidence,
-    max_iterations=iterationsCount, min_iterations=1, min_inliers=min_inliers)``), then LM
-    on the l2 loss over the inliers; the differences from OpenCV's stopping rule and the
-    handling of non-finite rows are in the module docstring.
+    max_iterations=iterationsCount, min_iterations=1, min_inliers=min_inliers)``) whose
+    final refinement is LM on the l2 loss over the inliers, as OpenCV's (one native call;
+    ``inliers`` are those of the refined pose); the differences from OpenCV's stopping rule
+    and the handling of non-finite rows are in the module docstring.
 
     ``flags``: any ``SOLVEPNP_*`` flag or ``USAC_*`` method (the minimal solver is always P3P).
     ``iterationsCount <= 0`` runs one hypothesis (OpenCV accepts it). ``min_inliers``
@@ -727,14 +729,10 @@ def solvePnPRansac(
         opts = gv.RansacOptions(threshold=float(reprojectionError), confidence=conf,
                                 max_iterations=iters, min_iterations=1, min_inliers=min_inliers)
         Xk, uk = X[keep], u[keep]
-        est = gv.estimate_absolute_pose(uk, Xk, cam, ransac=opts)
+        # one native call: RANSAC + LO and, as OpenCV's final step, least squares on the
+        # inliers (the RANSAC's final refinement with loss "l2")
+        est = robust_estimate_absolute_pose(uk, Xk, cam, opts, True, loss="l2")
         mask = np.asarray(est.inliers, dtype=bool)
-        if bool(est.success):
-            # OpenCV's final step: least squares on the inliers
-            fin = gv.refine_absolute_pose(uk, Xk, cam, est, weights=mask.astype(np.float64),
-                                          loss="l2")
-            if bool(fin.success):
-                est = fin
         r, t = (v.reshape(3) for v in _pose_out(est))
         ok = bool(est.success)
         idx = keep[mask].astype(np.int32).reshape(-1, 1) if ok else None

@@ -368,6 +368,13 @@ class AbsolutePoseEstimate(BatchResult):
             pixel noise sigma passed as ``noise=``: rmse^2 n / (sigma^2 (2 n - 6)),
             n = number of inliers; about 1 when the noise explains the residuals, 0
             when ``noise`` was not given or 2 n <= 6 (keyword-only; always finite).
+        covariance: (..., 6, 6) covariance of the cam_from_world pose over (d theta, d t)
+            with ``return_covariance=True`` (else None; keyword-only): the rotation
+            perturbed on the left, R <- exp(d theta) R (d theta a rotation vector in
+            radians), the translation in world units; sigma^2 (J^T W J)^-1 at the pose
+            with W = ``weights`` and sigma^2 = sum W |r|^2 / (2 n - 6), n = num_inliers
+            (as :func:`gavision.absolute_pose_covariance`); zeros for failed problems and
+            where undefined (2 n <= 6, J^T W J singular).
     """
 
     rotor: Rotor
@@ -381,6 +388,7 @@ class AbsolutePoseEstimate(BatchResult):
     num_inliers: Array
     ransac_report: RansacReport | None = field(default=None, kw_only=True)
     noise_ratio: Array = field(default=None, kw_only=True)
+    covariance: Array = field(default=None, kw_only=True)
 
     def __post_init__(self) -> None:
         if self.noise_ratio is None:

@@ -47,6 +47,12 @@ def camera_params(cam: Camera) -> np.ndarray:
                      cam.k4, cam.k5, cam.k6, cam.max_radius], dtype=np.float64)
 
 
+def camera_params_full(cam: Camera) -> np.ndarray:
+    """The 26-number block of a thin-prism / tilted camera (Camera._param_block's layout)."""
+    return np.concatenate([camera_params(cam), [cam.s1, cam.s2, cam.s3, cam.s4],
+                           cam.tilt_matrix.reshape(-1)])
+
+
 def scene(rng, batch, n, cam, *, noise=0.5, planar=False, offset=0.0, depth=5.0):
     """(pixels (B, N, 2), world points (B, N, 3), R (B, 3, 3), t (B, 3)): points in front
     of the camera (z in depth +- 1), a random pose, Gaussian pixel noise."""
@@ -87,7 +93,7 @@ def estimate(u, X, cam, *, weights=None, refine=True, loss="l2", loss_scale=1.0,
         _arr(u), _arr(X), _arr(weights), camera_params(cam), refine, LOSS_CODES[loss],
         float(loss_scale), int(max_iterations), *POSE_SCALE_BOUNDS, _RETRY_PX, _RETRY_POINTS,
         None, threads)
-    out = out[:4] + out[5:]  # drop success (status == OK): the fields of the reference tuple
+    out = out[:4] + out[5:9]  # drop success (status == OK) and the covariance: the reference tuple
     return (out, flags) if with_flags else out
 
 
@@ -102,7 +108,7 @@ def refine(u, X, cam, rotor, t, *, weights=None, loss="cauchy", loss_scale=1.0,
         _arr(u), _arr(X), _arr(weights), _arr(np.asarray(rotor, dtype=dt)),
         _arr(np.asarray(t, dtype=dt)), camera_params(cam), LOSS_CODES[loss], float(loss_scale),
         int(max_iterations), tol, *POSE_SCALE_BOUNDS, None, threads)
-    out = out[:4] + out[5:]  # drop success (status == OK)
+    out = out[:4] + out[5:9]  # drop success (status == OK) and the covariance
     return (out, flags) if with_flags else out
 
 

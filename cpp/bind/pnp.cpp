@@ -87,10 +87,12 @@ struct PoseArrays {
   std::int64_t* status;
   std::int64_t *its, *ninl;
   bool* inl;
-  PoseArrays(std::size_t B_, std::size_t N_) : B(B_), N(N_) {
+  T* cov;  // (B, 6, 6) when the covariance was asked for, else null
+  PoseArrays(std::size_t B_, std::size_t N_, bool want_cov = false) : B(B_), N(N_) {
     rot = new T[B * 4]; t = new T[B * 3]; rmse = new T[B];
     weights = new T[B * N]; status = new std::int64_t[B]; its = new std::int64_t[B];
     ninl = new std::int64_t[B]; inl = new bool[B * N];
+    cov = want_cov ? new T[B * 36] : nullptr;
   }
   // weights_d: the problem's final weights in double (written by the kernel)
   void put(std::size_t b, const gv::pnp::PoseOut& o, const double* weights_d) {
@@ -99,15 +101,18 @@ struct PoseArrays {
     rmse[b] = T(o.rmse); status[b] = o.status; its[b] = o.iterations; ninl[b] = o.num_inliers;
     if (weights_d != nullptr)
       for (std::size_t i = 0; i < N; ++i) weights[N * b + i] = T(weights_d[i]);
+    if (cov)
+      for (int k = 0; k < 36; ++k) cov[36 * b + k] = T(o.cov[k]);
   }
   // (rotor, translation, rmse, status, success, num_iterations, weights, inliers,
-  // num_inliers), each of shape batch + its tail (prod(batch) == B).
+  // num_inliers, covariance or None), each of shape batch + its tail (prod(batch) == B).
   nb::tuple release(const std::vector<std::size_t>& batch) {
     bool* ok = new bool[B];
     for (std::size_t b = 0; b < B; ++b) ok[b] = status[b] == 0;
+    nb::object c = cov ? nb::cast(shaped(cov, batch, {6, 6})) : nb::object(nb::none());
     return nb::make_tuple(shaped(rot, batch, {4}), shaped(t, batch, {3}), shaped(rmse, batch, {}),
                           shaped(status, batch, {}), shaped(ok, batch, {}), shaped(its, batch, {}),
-                          shaped(weights, batch, {N}), shaped(inl, batch, {N}), shaped(ninl, batch, {}));
+                          shaped(weights, batch, {N}), shaped(inl, batch, {N}), shaped(ninl, batch, {}), c);
   }
 };
 
@@ -143,7 +148,7 @@ void bind_calls(nb::module_& m) {
       "pnp_estimate",
       [](A u, A X, OptA w, Arr cam, bool refine, int loss, double scale, int max_iterations, double scale_lo,
          double scale_hi, double retry_px, std::int64_t retry_points, std::optional<std::vector<std::int64_t>> batch,
-         int num_threads) {
+         int num_threads, bool covariance) {
         std::size_t B, N;
         check_common(u, X, w, B, N);
         const std::vector<std::size_t> bs = batch ? batch_shape(*batch, B) : std::vector<std::size_t>{B};
@@ -153,7 +158,7 @@ void bind_calls(nb::module_& m) {
         const gv::pnp::CameraModel c = camera(cam, f32);
         const gv::pnp::LMSettings lms = lm_settings(f32, loss, scale, max_iterations, NAN);
         const gv::pnp::CallSettings cs{scale_lo, scale_hi, retry_px, retry_points};
-        PoseArrays<T> out(B, N);
+        PoseArrays<T> out(B, N, covariance);
         std::atomic<int> flags{0};
         const T *pu = u.data(), *pX = X.data(), *pw = w ? w->data() : nullptr;
         auto body = [&](std::int64_t b0, std::int64_t b1) {
@@ -165,7 +170,7 @@ void bind_calls(nb::module_& m) {
             int f = 0;
             const gv::pnp::PoseOut o = gv::pnp::estimate_pose_call<T>(
                 c, pu + 2 * N * b, pX + 3 * N * b, pw ? pw + N * b : nullptr, static_cast<std::int64_t>(N), refine,
-                lms, cs, f32, scr, wd.data(), reinterpret_cast<uint8_t*>(out.inl + N * b), f);
+                lms, cs, f32, scr, wd.data(), reinterpret_cast<uint8_t*>(out.inl + N * b), f, covariance);
             fl |= f;
             out.put(b, o, wd.data());
           }
@@ -177,14 +182,16 @@ void bind_calls(nb::module_& m) {
       nb::arg("points2d"), nb::arg("points3d"), nb::arg("weights").none(), nb::arg("camera"), nb::arg("refine"),
       nb::arg("loss"), nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("scale_lo"), nb::arg("scale_hi"),
       nb::arg("retry_px"), nb::arg("retry_points"), nb::arg("batch").none() = nb::none(), nb::arg("num_threads") = 0,
+      nb::arg("covariance") = false,
       "estimate_absolute_pose (method p3p, no RANSAC) per row: ((rotor, translation, rmse, status, "
-      "success, num_iterations, weights, inliers, num_inliers), each of shape batch + tail (default "
-      "(B,)), input flags).");
+      "success, num_iterations, weights, inliers, num_inliers, covariance (6, 6) or None), each of "
+      "shape batch + tail (default (B,)), input flags).");
 
   m.def(
       "pnp_refine",
       [](A u, A X, OptA w, A rot, A t, Arr cam, int loss, double scale, int max_iterations, double tolerance,
-         double scale_lo, double scale_hi, std::optional<std::vector<std::int64_t>> batch, int num_threads) {
+         double scale_lo, double scale_hi, std::optional<std::vector<std::int64_t>> batch, int num_threads,
+         bool covariance) {
         std::size_t B, N;
         check_common(u, X, w, B, N);
         const std::vector<std::size_t> bs = batch ? batch_shape(*batch, B) : std::vector<std::size_t>{B};
@@ -196,7 +203,7 @@ void bind_calls(nb::module_& m) {
         gv::pnp::CallSettings cs;
         cs.scale_lo = scale_lo;
         cs.scale_hi = scale_hi;
-        PoseArrays<T> out(B, N);
+        PoseArrays<T> out(B, N, covariance);
         std::atomic<int> flags{0};
         const T *pu = u.data(), *pX = X.data(), *pw = w ? w->data() : nullptr, *pr = rot.data(), *pt = t.data();
         auto body = [&](std::int64_t b0, std::int64_t b1) {
@@ -210,7 +217,7 @@ void bind_calls(nb::module_& m) {
             int f = 0;
             const gv::pnp::PoseOut o = gv::pnp::refine_pose_call<T>(
                 c, pu + 2 * N * b, pX + 3 * N * b, pw ? pw + N * b : nullptr, static_cast<std::int64_t>(N), r0, t0,
-                lms, cs, f32, scr, wd.data(), reinterpret_cast<uint8_t*>(out.inl + N * b), f);
+                lms, cs, f32, scr, wd.data(), reinterpret_cast<uint8_t*>(out.inl + N * b), f, covariance);
             fl |= f;
             out.put(b, o, wd.data());
           }
@@ -222,8 +229,10 @@ void bind_calls(nb::module_& m) {
       nb::arg("points2d"), nb::arg("points3d"), nb::arg("weights").none(), nb::arg("rotor"), nb::arg("translation"),
       nb::arg("camera"), nb::arg("loss"), nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("tolerance"),
       nb::arg("scale_lo"), nb::arg("scale_hi"), nb::arg("batch").none() = nb::none(), nb::arg("num_threads") = 0,
+      nb::arg("covariance") = false,
       "refine_absolute_pose per row: ((rotor, translation, rmse, status, success, num_iterations, "
-      "weights, inliers, num_inliers), each of shape batch + tail (default (B,)), input flags).");
+      "weights, inliers, num_inliers, covariance (6, 6) or None), each of shape batch + tail "
+      "(default (B,)), input flags).");
 }
 
 }  // namespace

@@ -37,7 +37,7 @@ from ..results import AbsolutePoseEstimate
 from ..rotor import Rotor
 from ..status import Status
 
-__all__ = ["finish_pose", "lm_pose", "project_batch", "refine_pose"]
+__all__ = ["finish_pose", "lm_pose", "pose_covariance", "project_batch", "refine_pose"]
 
 Array = Any
 
@@ -413,3 +413,42 @@ def refine_pose(
     status = xp.where(conv, int(Status.OK), int(Status.NO_CONVERGENCE))
     status = xp.where(enough, status, int(Status.INSUFFICIENT_WEIGHT))
     return finish_pose(cam, u, X, w, R, t, status, its, loss, float(loss_scale))
+
+
+def pose_covariance(cam: Camera, u: Array, X: Array, w: Array, R: Array, t: Array, ok: Array) -> Array:
+    """Covariance (..., 6, 6) of cam_from_world poses over (d theta, d t), the formula of
+    :func:`gavision.generalized.absolute_pose_covariance`: sigma^2 (J^T W J)^-1 with J the
+    Jacobian of the pixel residuals at (R, t) (rotation perturbed on the left,
+    R <- exp(d theta) R, d theta in radians; translation in the units of X), W the final
+    per-point weights ``w`` (..., N) (an estimate's ``weights``), sigma^2 =
+    sum W |r|^2 / (2 n - 6) over the n points with W > 0. Zeros where ``ok`` is False or
+    the covariance is undefined (2 n <= 6, J^T W J not positive definite or with a
+    condition number of 1e14 or more). Unvalidated arrays of one batch shape (...)."""
+    xp = _ns(u, X)
+    shape = tuple(R.shape[:-1])
+    n = int(X.shape[-2])
+    B = 1
+    for d in shape:
+        B *= int(d)
+    r, _, J = project_batch(cam, R, t, X, u, True)
+    r = xp.reshape(r, (B, 2, n))
+    wb = xp.reshape(xp.broadcast_to(w, shape + (n,)), (B, n))
+    fin_r = xp.isfinite(r[:, 0, :]) & xp.isfinite(r[:, 1, :])
+    wb = xp.where(fin_r, wb, 0.0)
+    r = xp.where(fin_r[:, None, :], r, 0.0)
+    J = xp.reshape(J, (B, 6, 2 * n))
+    J = xp.where(xp.isfinite(J), J, 0.0)
+    H, _ = _normal_equations(r, J, wb)
+    ss = xp.sum(wb * xp.sum(r * r, axis=-2), axis=-1)
+    cnt = xp.sum(xp.astype(wb > 0, u.dtype), axis=-1)
+    dof = 2.0 * cnt - 6.0
+    eye = xp.eye(6, dtype=u.dtype, device=_device(u))
+    finite = xp.all(xp.isfinite(xp.reshape(H, (B, 36))), axis=-1)
+    lam, V = xp.linalg.eigh(xp.where(finite[:, None, None], H, eye))
+    good = (xp.reshape(ok, (B,)) & finite & (dof > 0) & (lam[:, 0] > 0)
+            & (lam[:, -1] < 1e14 * lam[:, 0]))
+    inv_lam = 1.0 / xp.where(good[:, None], lam, 1.0)
+    inv = xp.matmul(V * inv_lam[:, None, :], xp.matrix_transpose(V))
+    cov = inv * (ss / xp.where(dof > 0, dof, 1.0))[:, None, None]
+    cov = xp.where(good[:, None, None], cov, 0.0)
+    return xp.reshape(cov, shape + (6, 6))

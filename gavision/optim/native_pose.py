@@ -69,12 +69,12 @@ def _call_result(torch_out: bool, out: tuple) -> AbsolutePoseEstimate:
     if torch_out:
         import torch
 
-        out = tuple(torch.from_numpy(x) for x in out)
-    rot, t, rmse, status, ok, its, weights, inl, ninl = out
+        out = tuple(None if x is None else torch.from_numpy(x) for x in out)
+    rot, t, rmse, status, ok, its, weights, inl, ninl, cov = out
     return AbsolutePoseEstimate(
         rotor=Rotor._unit(rot),  # unit by construction (the kernel normalises)
         translation=t, reprojection_rmse=rmse, success=ok, status=status, num_iterations=its,
-        weights=weights, inliers=inl, num_inliers=ninl)
+        weights=weights, inliers=inl, num_inliers=ninl, covariance=cov)
 
 
 def _raise_flags(flags: int) -> None:
@@ -89,18 +89,20 @@ def _raise_flags(flags: int) -> None:
 def native_estimate_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Array | None,
                          batch: tuple, *, refine: bool, loss: str, loss_scale: float,
                          max_iterations: int, scale_bounds: tuple[float, float], retry_px: float,
-                         retry_points: int) -> AbsolutePoseEstimate:
+                         retry_points: int, covariance: bool = False) -> AbsolutePoseEstimate:
     """estimate_absolute_pose with method "p3p" (and N = 3), the whole call in one kernel
     call (pnp_estimate.h ``estimate_pose_call``: input pass, power-of-two rescaling into
     ``scale_bounds``, P3P + LM, distinct-point check, the wider search above ``retry_px``)
     on shape-checked arrays (``w`` None: unit weights; NaN / infinity raise
-    :class:`NonFiniteError` naming the argument). ``params``: the camera's parameter block."""
+    :class:`NonFiniteError` naming the argument). ``params``: the camera's parameter block;
+    ``covariance``: also the kernel's pose covariance (pnp_estimate.h ``pose_covariance``)."""
     io = _IO(u, batch)
     n = int(u.shape[-2])
     out, flags = nat.pnp_estimate(io.arr(u, (n, 2)), io.arr(X, (n, 3)), io.arr(w, (n,)), params,
                                   bool(refine), LOSS_CODES[loss], float(loss_scale),
                                   int(max_iterations), float(scale_bounds[0]),
-                                  float(scale_bounds[1]), float(retry_px), int(retry_points), batch)
+                                  float(scale_bounds[1]), float(retry_px), int(retry_points), batch,
+                                  covariance=bool(covariance))
     if flags:
         _raise_flags(flags)
     return _call_result(io.torch, out)
@@ -108,8 +110,8 @@ def native_estimate_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Ar
 
 def native_refine_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Array | None, R: Array,
                        t: Array, batch: tuple, *, loss: str, loss_scale: float, max_iterations: int,
-                       tolerance: float | None,
-                       scale_bounds: tuple[float, float]) -> AbsolutePoseEstimate:
+                       tolerance: float | None, scale_bounds: tuple[float, float],
+                       covariance: bool = False) -> AbsolutePoseEstimate:
     """refine_absolute_pose, the whole call in one kernel call (pnp_estimate.h
     ``refine_pose_call``: input pass, rescaling, LM, collinear / distinct-point checks) on
     shape-checked arrays (R rotor components (..., 4), t (..., 3) in the points' dtype)."""
@@ -119,7 +121,8 @@ def native_refine_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Arra
     out, flags = nat.pnp_refine(io.arr(u, (n, 2)), io.arr(X, (n, 3)), io.arr(w, (n,)),
                                 io.arr(R, (4,)), io.arr(t, (3,)), params, LOSS_CODES[loss],
                                 float(loss_scale), int(max_iterations), tol,
-                                float(scale_bounds[0]), float(scale_bounds[1]), batch)
+                                float(scale_bounds[0]), float(scale_bounds[1]), batch,
+                                covariance=bool(covariance))
     if flags:
         _raise_flags(flags)
     return _call_result(io.torch, out)

@@ -727,7 +727,8 @@ def _pose_cost(est: AbsolutePoseEstimator, u: Array, X: Array, w: Array, model: 
 def _final_refinement(est: AbsolutePoseEstimator, res: Any, u: Array, y: Array, X: Array,
                       w: Array, tau: float, loss: str, scale: float) -> tuple[Any, Array]:
     """Refine RANSAC's model on its inliers (LM, ``loss`` / ``scale``) and keep whichever
-    of the two has the lower robust cost over all points (the refinement wins ties); the
+    of the two has the lower robust cost over all points (for ``"l2"`` over the inliers
+    the refinement fitted; the refinement wins ties); the
     inliers are those of the kept model. Returns the updated result and the (...) mask of
     the problems whose model is the refinement."""
     xp = namespace(u, X)
@@ -743,8 +744,11 @@ def _final_refinement(est: AbsolutePoseEstimator, res: Any, u: Array, y: Array, 
                                                        device=_device(u)))
     new = est._lm((uf, yf, Xf), wf * xp.astype(inl, u.dtype), safe, est.loss, est.loss_scale,
                   est.max_iterations)
-    c_old, sq_old = _pose_cost(est, uf, Xf, wf, safe, loss, scale)
-    c_new, sq_new = _pose_cost(est, uf, Xf, wf, new, loss, scale)
+    # least squares ("l2", OpenCV's final step) is compared on the inliers it fitted: an l2
+    # sum over the outliers measures only how far they are; robust losses over all points
+    wc = wf * xp.astype(inl, u.dtype) if loss == "l2" else wf
+    c_old, sq_old = _pose_cost(est, uf, Xf, wc, safe, loss, scale)
+    c_new, sq_new = _pose_cost(est, uf, Xf, wc, new, loss, scale)
     keep = fin_m & xp.all(xp.isfinite(new), axis=-1) & xp.isfinite(c_new) & (c_new <= c_old)
     keep = keep & fl(res.success, ())
     model = xp.where(keep[:, None], new, model)

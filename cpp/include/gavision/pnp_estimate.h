@@ -264,6 +264,11 @@ struct PnPScratch {
     }
     return PnPView{X0.data(), X1.data(), X2.data(), cu0.data(), cu1.data(), w.data(), n};
   }
+  // the view the last call of view() built
+  PnPView last() const {
+    return PnPView{X0.data(), X1.data(), X2.data(), cu0.data(), cu1.data(), w.data(),
+                   static_cast<std::int64_t>(X0.size())};
+  }
 };
 
 struct PoseOut {
@@ -273,7 +278,54 @@ struct PoseOut {
   int32_t status = OK;
   std::int64_t iterations = 0;
   std::int64_t num_inliers = 0;
+  double cov[36] = {0};  // pose_covariance, when asked for (zeros otherwise)
 };
+
+// Covariance (6x6, row-major) of the pose (rot, t) fitted to the view V, over (d theta, d t)
+// with the rotation perturbed on the left, R <- exp(d theta) R (d theta a rotation vector,
+// radians), and the translation in the view's world units: the formula of
+// gavision.generalized.absolute_pose_covariance,
+//     sigma^2 (J^T W J)^-1,   sigma^2 = sum_i W_i |r_i|^2 / (2 n - 6),
+// J the pixel residuals' Jacobian, W_i = w_i rho'(|r_i|^2) the final IRLS weights of `loss`
+// and n the number of points with W_i > 0. Zeros where undefined (2 n <= 6, J^T W J not
+// positive definite or with a condition number of 1e14 or more).
+inline void pose_covariance(const CameraModel& cam, const PnPView& V, Rot4 rot, V3 t, int loss, double scale,
+                            double cov[36]) {
+  for (int k = 0; k < 36; ++k) cov[k] = 0.0;
+  const M3 M = rotor_to_matrix(rot);
+  double H[36], g[6];
+  lm_evaluate(cam, V, M, t, loss, scale, H, g);
+  double ss = 0.0;
+  std::int64_t cnt = 0;
+  for (std::int64_t i = 0; i < V.n; ++i) {
+    const V3 xc = mul(M, V3{V.X0[i], V.X1[i], V.X2[i]}) + t;
+    double pu, pv;
+    if (!cam.distorted) {
+      const double iz = 1.0 / (xc.z + static_cast<double>(xc.z == 0));
+      pu = (xc.x * iz) * cam.fx;
+      pv = (xc.y * iz) * cam.fy;
+    } else {
+      cam.project(xc.x, xc.y, xc.z, pu, pv, nullptr);
+    }
+    const double ru = pu + V.cu0[i], rv = pv + V.cu1[i];
+    const double sq = ru * ru + rv * rv;
+    const double wf = V.w[i] * loss_weight(std::isfinite(sq) ? sq : 0.0, loss, scale);
+    if (std::isfinite(sq)) ss += wf * sq;
+    cnt += wf > 0;
+  }
+  const double dof = 2.0 * static_cast<double>(cnt) - 6.0;
+  double inv[36];
+  if (!(dof > 0) || !std::isfinite(ss) || !sym6_inverse(H, 1e14, inv)) return;
+  const double s2 = ss / dof;
+  for (int k = 0; k < 36; ++k) cov[k] = inv[k] * s2;
+}
+
+// The covariance of a pose solved in world units X / k, in the caller's units (t = k t').
+inline void unscale_covariance(double cov[36], double k) {
+  if (k == 1.0) return;
+  for (int a = 0; a < 6; ++a)
+    for (int b = 0; b < 6; ++b) cov[6 * a + b] *= (a >= 3 ? k : 1.0) * (b >= 3 ? k : 1.0);
+}
 
 // estimate_absolute_pose(method="p3p", refine) for one problem. y: bearings (N, 3) or null
 // (then unprojected here). weights_out / inl_out: (N).
@@ -547,7 +599,8 @@ struct CallSettings {
 template <class T>
 inline PoseOut estimate_pose_call(const CameraModel& cam, const T* u, const T* X, const T* w, std::int64_t n,
                                   bool refine, const LMSettings& lms, const CallSettings& cs, bool f32,
-                                  PnPScratch& scr, double* weights_out, uint8_t* inl_out, int& flags) {
+                                  PnPScratch& scr, double* weights_out, uint8_t* inl_out, int& flags,
+                                  bool want_cov = false) {
   double mag = 0.0;
   flags = load_problem(u, X, w, n, scr, mag);
   if (flags) {
@@ -566,6 +619,11 @@ inline PoseOut estimate_pose_call(const CameraModel& cam, const T* u, const T* X
     if (out.status == OK && distinct_points(pX, pw, n) < 4) out.status = DEGENERATE;
     if (refine && out.status == OK && out.rmse > cs.retry_px)
       wider_search(cam, pu, pX, pw, n, lms, f32, cs.retry_points, scr, out, weights_out, inl_out);
+    if (want_cov && out.status == OK) {
+      scr.view(cam, pu, pX, pw, n);  // (wider_search may have rebuilt it; same data)
+      pose_covariance(cam, scr.last(), out.rot, out.t, refine ? lms.loss : L2, refine ? lms.scale : 1.0, out.cov);
+      unscale_covariance(out.cov, k);
+    }
   }
   out.t = k * out.t;
   return out;
@@ -577,7 +635,8 @@ inline PoseOut estimate_pose_call(const CameraModel& cam, const T* u, const T* X
 template <class T>
 inline PoseOut refine_pose_call(const CameraModel& cam, const T* u, const T* X, const T* w, std::int64_t n,
                                 Rot4 rot0, V3 t0, const LMSettings& lms, const CallSettings& cs, bool f32,
-                                PnPScratch& scr, double* weights_out, uint8_t* inl_out, int& flags) {
+                                PnPScratch& scr, double* weights_out, uint8_t* inl_out, int& flags,
+                                bool want_cov = false) {
   double mag = 0.0;
   flags = load_problem(u, X, w, n, scr, mag);
   if (flags) {
@@ -597,6 +656,10 @@ inline PoseOut refine_pose_call(const CameraModel& cam, const T* u, const T* X, 
   if (out.status != INSUFFICIENT_WEIGHT && out.status != NON_FINITE) {
     const PnPData D{pu, pX, pw, nullptr, n};
     if (collinear(D, f32) || distinct_points(pX, pw, n) < 4) out.status = DEGENERATE;
+  }
+  if (want_cov && out.status == OK) {
+    pose_covariance(cam, scr.last(), out.rot, out.t, lms.loss, lms.scale, out.cov);
+    unscale_covariance(out.cov, k);
   }
   out.t = k * out.t;
   return out;

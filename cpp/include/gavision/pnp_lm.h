@@ -11,8 +11,9 @@
 // grown by nu (doubling) on failure. Stopping rules as the reference: predicted decrease
 // below 1e-4 dec_tol of the cost, relative decrease below dec_tol, step below tol, or the
 // quadratic-regime extrapolation pred^3 / pred_prev^2 below 1e-6 dec_tol of the cost.
-// Each trial is evaluated by its cost (one pass); an accepted trial that does not end the
-// iteration gets its normal equations in a second pass (the first trial both at once).
+// Each trial is evaluated in one pass over the points that gives its cost, J^T W r and
+// J^T W J together (an accepted step costs one pass; the normal equations at the returned
+// pose come out with it, LMOutcome::H, for the covariance). No allocation.
 // Robust losses (gavision/losses.py): l2, huber, cauchy on the squared residual.
 #pragma once
 #include <algorithm>
@@ -53,195 +54,222 @@ struct PnPView {
   std::int64_t n;
 };
 
-// Cost and, with H/g non-null, the normal equations (H full 6x6 row-major) at (M, t).
-// The pinhole path runs over blocks of kLanes points with one accumulator per lane (the
-// lane loops vectorise without -ffast-math); the distorted path is per point.
-constexpr int kLanes = 8;
+// Cost, gradient g = J^T W r and the symmetric Gauss-Newton matrix H = J^T W J (full 6x6
+// row-major) at (M, t), all in one pass over the points. W holds the IRLS weights
+// w_i rho'(r_i^2) at (M, t). The points run in blocks of kLanes with one accumulator per
+// lane (the lane loops vectorise without -ffast-math; the final lane sum is a fixed tree,
+// so a result does not depend on the batch or the thread).
+constexpr int kLanes = 4;
 
+// Accumulator slots of the pinhole kernel: 20 entries of H (H[3][4] is identically 0 for a
+// pinhole: the u residual does not depend on t_y nor the v residual on t_x), g, the cost.
+namespace slot {
+enum : int {
+  H00, H01, H02, H05, H11, H12, H15, H22, H25, H55,  // rotation x rotation, x t_z
+  H03, H13, H23, H35, H33,                            // with t_x (u row only)
+  H04, H14, H24, H45, H44,                            // with t_y (v row only)
+  G0, G1, G2, G3, G4, G5, COST, COUNT
+};
+}
+
+inline void lm_store(const double (&h)[slot::COUNT], double* H, double* g) {
+  using namespace slot;
+  const double v[6][6] = {
+      {h[H00], h[H01], h[H02], h[H03], h[H04], h[H05]},
+      {h[H01], h[H11], h[H12], h[H13], h[H14], h[H15]},
+      {h[H02], h[H12], h[H22], h[H23], h[H24], h[H25]},
+      {h[H03], h[H13], h[H23], h[H33], 0.0, h[H35]},
+      {h[H04], h[H14], h[H24], 0.0, h[H44], h[H45]},
+      {h[H05], h[H15], h[H25], h[H35], h[H45], h[H55]},
+  };
+  for (int a = 0; a < 6; ++a)
+    for (int b = 0; b < 6; ++b) H[6 * a + b] = v[a][b];
+  g[0] = h[G0]; g[1] = h[G1]; g[2] = h[G2]; g[3] = h[G3]; g[4] = h[G4]; g[5] = h[G5];
+}
+
+// Pinhole without distortion: r = (fx xc / zc + cx - u, fy yc / zc + cy - v). With
+// x_r = M X, (x, y, zr) its components, a = 1 / zc, p = -fx a xc / zc, q = -fy a yc / zc:
+//   J_u = (p y, fx a zr - p x, -fx a y, fx a, 0, p),  J_v = (q y - fy a zr, -q x, fy a x, 0, fy a, q).
+struct PinholeBlock {
+  double m[9], tx, ty, tz, fx, fy;
+};
+
+// One block of kLanes points into the lane accumulators (no control flow: the lane loops
+// vectorise).
+template <bool kL2>
+inline void pinhole_block(const PinholeBlock& C, const double* __restrict Xb, const double* __restrict Yb,
+                          const double* __restrict Zb, const double* __restrict c0, const double* __restrict c1,
+                          const double* __restrict wb, int loss, double scale, double (&acc)[slot::COUNT][kLanes]) {
+  using namespace slot;
+  double ru[kLanes], rv[kLanes], sq[kLanes], ww[kLanes];
+  double x[kLanes], y[kLanes], zr[kLanes], fa[kLanes], fb[kLanes], p[kLanes], q[kLanes];
+  for (int l = 0; l < kLanes; ++l) {
+    x[l] = C.m[0] * Xb[l] + C.m[1] * Yb[l] + C.m[2] * Zb[l];
+    y[l] = C.m[3] * Xb[l] + C.m[4] * Yb[l] + C.m[5] * Zb[l];
+    zr[l] = C.m[6] * Xb[l] + C.m[7] * Yb[l] + C.m[8] * Zb[l];
+    const double zc = zr[l] + C.tz;
+    // 1 / zc, and 1 where zc == 0, without control flow (zc + 0 == zc exactly)
+    const double iz = 1.0 / (zc + static_cast<double>(zc == 0));
+    const double pfu = ((x[l] + C.tx) * iz) * C.fx, pfv = ((y[l] + C.ty) * iz) * C.fy;
+    ru[l] = pfu + c0[l];
+    rv[l] = pfv + c1[l];
+    fa[l] = C.fx * iz;
+    fb[l] = C.fy * iz;
+    p[l] = -(pfu * iz);
+    q[l] = -(pfv * iz);
+    sq[l] = ru[l] * ru[l] + rv[l] * rv[l];
+  }
+  if (kL2) {
+    for (int l = 0; l < kLanes; ++l) {
+      acc[COST][l] += wb[l] * sq[l];
+      ww[l] = wb[l];
+    }
+  } else {
+    for (int l = 0; l < kLanes; ++l) {
+      acc[COST][l] += wb[l] * loss_cost(sq[l], loss, scale);
+      ww[l] = wb[l] * loss_weight(sq[l], loss, scale);
+    }
+  }
+  for (int l = 0; l < kLanes; ++l) {
+    const double u0 = p[l] * y[l], u1 = fa[l] * zr[l] - p[l] * x[l], u2 = -fa[l] * y[l];
+    const double u3 = fa[l], u5 = p[l];
+    const double v0 = q[l] * y[l] - fb[l] * zr[l], v1 = -q[l] * x[l], v2 = fb[l] * x[l];
+    const double v4 = fb[l], v5 = q[l];
+    const double a0 = ww[l] * u0, a1 = ww[l] * u1, a2 = ww[l] * u2, a3 = ww[l] * u3, a5 = ww[l] * u5;
+    const double b0 = ww[l] * v0, b1 = ww[l] * v1, b2 = ww[l] * v2, b4 = ww[l] * v4, b5 = ww[l] * v5;
+    acc[H00][l] += a0 * u0 + b0 * v0;
+    acc[H01][l] += a0 * u1 + b0 * v1;
+    acc[H02][l] += a0 * u2 + b0 * v2;
+    acc[H05][l] += a0 * u5 + b0 * v5;
+    acc[H11][l] += a1 * u1 + b1 * v1;
+    acc[H12][l] += a1 * u2 + b1 * v2;
+    acc[H15][l] += a1 * u5 + b1 * v5;
+    acc[H22][l] += a2 * u2 + b2 * v2;
+    acc[H25][l] += a2 * u5 + b2 * v5;
+    acc[H55][l] += a5 * u5 + b5 * v5;
+    acc[H03][l] += a0 * u3;
+    acc[H13][l] += a1 * u3;
+    acc[H23][l] += a2 * u3;
+    acc[H35][l] += a3 * u5;
+    acc[H33][l] += a3 * u3;
+    acc[H04][l] += b0 * v4;
+    acc[H14][l] += b1 * v4;
+    acc[H24][l] += b2 * v4;
+    acc[H45][l] += b4 * v5;
+    acc[H44][l] += b4 * v4;
+    acc[G0][l] += a0 * ru[l] + b0 * rv[l];
+    acc[G1][l] += a1 * ru[l] + b1 * rv[l];
+    acc[G2][l] += a2 * ru[l] + b2 * rv[l];
+    acc[G3][l] += a3 * ru[l];
+    acc[G4][l] += b4 * rv[l];
+    acc[G5][l] += a5 * ru[l] + b5 * rv[l];
+  }
+}
+
+// Pinhole without distortion: r = (fx xc / zc + cx - u, fy yc / zc + cy - v). With
+// x_r = M X, (x, y, zr) its components, a = 1 / zc, p = -fx a xc / zc, q = -fy a yc / zc:
+//   J_u = (p y, fx a zr - p x, -fx a y, fx a, 0, p),  J_v = (q y - fy a zr, -q x, fy a x, 0, fy a, q).
+template <bool kL2>
 inline double lm_evaluate_pinhole(const CameraModel& cam, const PnPView& P, const M3& M, V3 t, int loss,
                                   double scale, double* H, double* g) {
+  using namespace slot;
+  PinholeBlock C;
+  for (int k = 0; k < 9; ++k) C.m[k] = M.m[k];
+  C.tx = t.x; C.ty = t.y; C.tz = t.z; C.fx = cam.fx; C.fy = cam.fy;
+  const std::int64_t n = P.n;
+  double acc[COUNT][kLanes];
+  for (int k = 0; k < COUNT; ++k)
+    for (int l = 0; l < kLanes; ++l) acc[k][l] = 0.0;
+  std::int64_t i0 = 0;
+  for (; i0 + kLanes <= n; i0 += kLanes)
+    pinhole_block<kL2>(C, P.X0 + i0, P.X1 + i0, P.X2 + i0, P.cu0 + i0, P.cu1 + i0, P.w + i0, loss, scale, acc);
+  if (i0 < n) {  // the tail: padded with the block's first point at weight 0
+    double Xb[kLanes], Yb[kLanes], Zb[kLanes], c0[kLanes], c1[kLanes], wb[kLanes];
+    for (int l = 0; l < kLanes; ++l) {
+      const bool in = i0 + l < n;
+      const std::int64_t i = in ? i0 + l : i0;
+      Xb[l] = P.X0[i]; Yb[l] = P.X1[i]; Zb[l] = P.X2[i];
+      c0[l] = P.cu0[i]; c1[l] = P.cu1[i]; wb[l] = in ? P.w[i] : 0.0;
+    }
+    pinhole_block<kL2>(C, Xb, Yb, Zb, c0, c1, wb, loss, scale, acc);
+  }
+  double h[COUNT];
+  for (int k = 0; k < COUNT; ++k) h[k] = (acc[k][0] + acc[k][1]) + (acc[k][2] + acc[k][3]);
+  lm_store(h, H, g);
+  return h[COST];
+}
+
+// Any camera model: the projection and its Jacobian d pixel / d x_cam per point
+// (CameraModel::project), then J = (x_r x Jc_row, Jc_row) for each residual row, in the
+// same blocked, lane-accumulated layout.
+template <bool kL2>
+inline double lm_evaluate_camera(const CameraModel& cam, const PnPView& P, const M3& M, V3 t, int loss,
+                                 double scale, double* H, double* g) {
   const double* m = M.m;
   const std::int64_t n = P.n;
-  const double fx = cam.fx, fy = cam.fy;
-  double cacc[kLanes] = {0};
-  if (!H) {
-    std::int64_t i0 = 0;
-    for (; i0 < n; i0 += kLanes) {
-      const int L = static_cast<int>(std::min<std::int64_t>(kLanes, n - i0));
-      double sq[kLanes], w[kLanes];
-      if (L == kLanes) {
-        for (int l = 0; l < kLanes; ++l) {
-          const std::int64_t i = i0 + l;
-          const double X = P.X0[i], Y = P.X1[i], Z = P.X2[i];
-          const double xc = m[0] * X + m[1] * Y + m[2] * Z + t.x;
-          const double yc = m[3] * X + m[4] * Y + m[5] * Z + t.y;
-          const double zc = m[6] * X + m[7] * Y + m[8] * Z + t.z;
-          const double iz = 1.0 / (zc != 0 ? zc : 1.0);
-          const double ru = (xc * iz) * fx + P.cu0[i];
-          const double rv = (yc * iz) * fy + P.cu1[i];
-          sq[l] = ru * ru + rv * rv;
-          w[l] = P.w[i];
-        }
-      } else {
-        for (int l = 0; l < kLanes; ++l) {
-          sq[l] = 0.0;
-          w[l] = 0.0;
-        }
-        for (int l = 0; l < L; ++l) {
-          const std::int64_t i = i0 + l;
-          const double X = P.X0[i], Y = P.X1[i], Z = P.X2[i];
-          const double xc = m[0] * X + m[1] * Y + m[2] * Z + t.x;
-          const double yc = m[3] * X + m[4] * Y + m[5] * Z + t.y;
-          const double zc = m[6] * X + m[7] * Y + m[8] * Z + t.z;
-          const double iz = 1.0 / (zc != 0 ? zc : 1.0);
-          const double ru = (xc * iz) * fx + P.cu0[i];
-          const double rv = (yc * iz) * fy + P.cu1[i];
-          sq[l] = ru * ru + rv * rv;
-          w[l] = P.w[i];
-        }
-      }
-      if (loss == L2) {
-        for (int l = 0; l < kLanes; ++l) cacc[l] += w[l] * sq[l];
-      } else {
-        for (int l = 0; l < L; ++l) cacc[l] += w[l] * loss_cost(sq[l], loss, scale);
-      }
-    }
-    double c = 0.0;
-    for (int l = 0; l < kLanes; ++l) c += cacc[l];
-    return c;
-  }
-  double hacc[27][kLanes];
-  for (int k = 0; k < 27; ++k)
-    for (int l = 0; l < kLanes; ++l) hacc[k][l] = 0.0;
+  constexpr int K = 28;  // 21 of H (upper triangle), 6 of g, the cost
+  double acc[K][kLanes];
+  for (int k = 0; k < K; ++k)
+    for (int l = 0; l < kLanes; ++l) acc[k][l] = 0.0;
   for (std::int64_t i0 = 0; i0 < n; i0 += kLanes) {
-    const int L = static_cast<int>(std::min<std::int64_t>(kLanes, n - i0));
-    double ju[6][kLanes], jv[6][kLanes], ru[kLanes], rv[kLanes], ww[kLanes], sq[kLanes], w[kLanes];
-    double Xb[3][kLanes], cb[2][kLanes];
+    double ju[6][kLanes], jv[6][kLanes], ru[kLanes], rv[kLanes], ww[kLanes], sq[kLanes];
     for (int l = 0; l < kLanes; ++l) {
-      const bool in = l < L;
+      const bool in = i0 + l < n;
       const std::int64_t i = in ? i0 + l : i0;
-      Xb[0][l] = P.X0[i]; Xb[1][l] = P.X1[i]; Xb[2][l] = P.X2[i];
-      cb[0][l] = P.cu0[i]; cb[1][l] = P.cu1[i];
-      w[l] = in ? P.w[i] : 0.0;
-    }
-    for (int l = 0; l < kLanes; ++l) {
-      const double X = Xb[0][l], Y = Xb[1][l], Z = Xb[2][l];
+      const double X = P.X0[i], Y = P.X1[i], Z = P.X2[i];
       const double x = m[0] * X + m[1] * Y + m[2] * Z;
       const double y = m[3] * X + m[4] * Y + m[5] * Z;
       const double zr = m[6] * X + m[7] * Y + m[8] * Z;
-      const double xc = x + t.x, yc = y + t.y, zc = zr + t.z;
-      const double iz = 1.0 / (zc != 0 ? zc : 1.0);
-      const double pfu = (xc * iz) * fx, pfv = (yc * iz) * fy;
-      ru[l] = pfu + cb[0][l];
-      rv[l] = pfv + cb[1][l];
-      const double fa = fx * iz, fb = fy * iz;
-      const double p = -(pfu * iz), q = -(pfv * iz);
-      ju[0][l] = p * y;            jv[0][l] = q * y - fb * zr;
-      ju[1][l] = fa * zr - p * x;  jv[1][l] = -q * x;
-      ju[2][l] = -fa * y;          jv[2][l] = fb * x;
-      ju[3][l] = fa;               jv[3][l] = 0.0;
-      ju[4][l] = 0.0;              jv[4][l] = fb;
-      ju[5][l] = p;                jv[5][l] = q;
+      double pu, pv, Jc[6];
+      cam.project(x + t.x, y + t.y, zr + t.z, pu, pv, Jc);
+      ru[l] = pu + P.cu0[i];
+      rv[l] = pv + P.cu1[i];
+      ju[0][l] = y * Jc[2] - zr * Jc[1]; ju[1][l] = zr * Jc[0] - x * Jc[2]; ju[2][l] = x * Jc[1] - y * Jc[0];
+      jv[0][l] = y * Jc[5] - zr * Jc[4]; jv[1][l] = zr * Jc[3] - x * Jc[5]; jv[2][l] = x * Jc[4] - y * Jc[3];
+      ju[3][l] = Jc[0]; ju[4][l] = Jc[1]; ju[5][l] = Jc[2];
+      jv[3][l] = Jc[3]; jv[4][l] = Jc[4]; jv[5][l] = Jc[5];
       sq[l] = ru[l] * ru[l] + rv[l] * rv[l];
-    }
-    if (loss == L2) {
-      for (int l = 0; l < kLanes; ++l) {
-        cacc[l] += w[l] * sq[l];
-        ww[l] = w[l];
-      }
-    } else {
-      for (int l = 0; l < kLanes; ++l) {
-        cacc[l] += l < L ? w[l] * loss_cost(sq[l], loss, scale) : 0.0;
-        ww[l] = l < L ? w[l] * loss_weight(sq[l], loss, scale) : 0.0;
+      const double wi = in ? P.w[i] : 0.0;
+      if (kL2) {
+        acc[27][l] += wi * sq[l];
+        ww[l] = wi;
+      } else {
+        acc[27][l] += in ? wi * loss_cost(sq[l], loss, scale) : 0.0;
+        ww[l] = in ? wi * loss_weight(sq[l], loss, scale) : 0.0;
       }
     }
     int k = 0;
     for (int a = 0; a < 6; ++a) {
-      for (int b = a; b < 6; ++b) {
-        for (int l = 0; l < kLanes; ++l)
-          hacc[k][l] += ww[l] * (ju[a][l] * ju[b][l] + jv[a][l] * jv[b][l]);
-        ++k;
+      double wa[kLanes], wb[kLanes];
+      for (int l = 0; l < kLanes; ++l) {
+        wa[l] = ww[l] * ju[a][l];
+        wb[l] = ww[l] * jv[a][l];
       }
+      for (int b = a; b < 6; ++b, ++k)
+        for (int l = 0; l < kLanes; ++l) acc[k][l] += wa[l] * ju[b][l] + wb[l] * jv[b][l];
+      for (int l = 0; l < kLanes; ++l) acc[21 + a][l] += wa[l] * ru[l] + wb[l] * rv[l];
     }
-    for (int a = 0; a < 6; ++a)
-      for (int l = 0; l < kLanes; ++l) hacc[21 + a][l] += ww[l] * (ju[a][l] * ru[l] + jv[a][l] * rv[l]);
   }
-  double h[27];
-  for (int k = 0; k < 27; ++k) {
-    double s = 0.0;
-    for (int l = 0; l < kLanes; ++l) s += hacc[k][l];
-    h[k] = s;
-  }
+  double h[K];
+  for (int k = 0; k < K; ++k) h[k] = (acc[k][0] + acc[k][1]) + (acc[k][2] + acc[k][3]);
   int k = 0;
   for (int a = 0; a < 6; ++a)
-    for (int b = a; b < 6; ++b) {
+    for (int b = a; b < 6; ++b, ++k) {
       H[6 * a + b] = h[k];
       H[6 * b + a] = h[k];
-      ++k;
     }
   for (int a = 0; a < 6; ++a) g[a] = h[21 + a];
-  double c = 0.0;
-  for (int l = 0; l < kLanes; ++l) c += cacc[l];
-  return c;
+  return h[27];
 }
 
+// Cost, g and H at (M, t) in one pass (the pinhole case specialised).
 inline double lm_evaluate(const CameraModel& cam, const PnPView& P, const M3& M, V3 t, int loss,
                           double scale, double* H, double* g) {
-  if (!cam.distorted) return lm_evaluate_pinhole(cam, P, M, t, loss, scale, H, g);
-  const double* m = M.m;
-  const std::int64_t n = P.n;
-  double cost = 0.0;
-  if (!H) {
-    for (std::int64_t i = 0; i < n; ++i) {
-      const double X = P.X0[i], Y = P.X1[i], Z = P.X2[i];
-      const double xc = m[0] * X + m[1] * Y + m[2] * Z + t.x;
-      const double yc = m[3] * X + m[4] * Y + m[5] * Z + t.y;
-      const double zc = m[6] * X + m[7] * Y + m[8] * Z + t.z;
-      double pu, pv;
-      cam.project(xc, yc, zc, pu, pv, nullptr);
-      const double ru = pu + P.cu0[i], rv = pv + P.cu1[i];
-      const double sq = ru * ru + rv * rv;
-      cost += P.w[i] * loss_cost(sq, loss, scale);
-    }
-    return cost;
-  }
-  double h[21] = {0}, gg[6] = {0};
-  for (std::int64_t i = 0; i < n; ++i) {
-    const double X = P.X0[i], Y = P.X1[i], Z = P.X2[i];
-    const double x = m[0] * X + m[1] * Y + m[2] * Z;
-    const double y = m[3] * X + m[4] * Y + m[5] * Z;
-    const double zr = m[6] * X + m[7] * Y + m[8] * Z;
-    const double xc = x + t.x, yc = y + t.y, zc = zr + t.z;
-    double ju[6], jv[6], ru, rv;
-    double pu, pv, Jc[6];
-    cam.project(xc, yc, zc, pu, pv, Jc);
-    ru = pu + P.cu0[i];
-    rv = pv + P.cu1[i];
-    // omega part: x_r x (row of d pixel / d x_cam)
-    ju[0] = y * Jc[2] - zr * Jc[1]; ju[1] = zr * Jc[0] - x * Jc[2]; ju[2] = x * Jc[1] - y * Jc[0];
-    jv[0] = y * Jc[5] - zr * Jc[4]; jv[1] = zr * Jc[3] - x * Jc[5]; jv[2] = x * Jc[4] - y * Jc[3];
-    ju[3] = Jc[0]; ju[4] = Jc[1]; ju[5] = Jc[2];
-    jv[3] = Jc[3]; jv[4] = Jc[4]; jv[5] = Jc[5];
-    const double sq = ru * ru + rv * rv;
-    const double wi = P.w[i];
-    cost += wi * loss_cost(sq, loss, scale);
-    const double ww = loss == L2 ? wi : wi * loss_weight(sq, loss, scale);
-    int k = 0;
-    for (int a = 0; a < 6; ++a) {
-      const double wa = ww * ju[a], wb = ww * jv[a];
-      for (int b = a; b < 6; ++b) h[k++] += wa * ju[b] + wb * jv[b];
-      gg[a] += wa * ru + wb * rv;
-    }
-  }
-  int k = 0;
-  for (int a = 0; a < 6; ++a)
-    for (int b = a; b < 6; ++b) {
-      H[6 * a + b] = h[k];
-      H[6 * b + a] = h[k];
-      ++k;
-    }
-  for (int a = 0; a < 6; ++a) g[a] = gg[a];
-  return cost;
+  if (!cam.distorted)
+    return loss == L2 ? lm_evaluate_pinhole<true>(cam, P, M, t, loss, scale, H, g)
+                      : lm_evaluate_pinhole<false>(cam, P, M, t, loss, scale, H, g);
+  return loss == L2 ? lm_evaluate_camera<true>(cam, P, M, t, loss, scale, H, g)
+                    : lm_evaluate_camera<false>(cam, P, M, t, loss, scale, H, g);
 }
 
 struct LMSettings {
@@ -261,6 +289,7 @@ struct LMSettings {
 struct LMOutcome {
   std::int64_t iterations = 0;
   bool converged = false;
+  double H[36];  // J^T W J at the returned pose (W: the IRLS weights there)
 };
 
 // LM from (M, t) (updated in place). `active` false: nothing is done (converged stays as
@@ -299,9 +328,8 @@ inline LMOutcome lm_refine(const CameraModel& cam, const PnPView& P, M3& R, V3& 
     }
     const M3 Rn = mul(matrix_from_rotvec(delta[0], delta[1], delta[2]), R);
     const V3 tn{t.x + delta[3], t.y + delta[4], t.z + delta[5]};
-    const bool first = it == 0;
     double Hn[36], gn[6];
-    const double costn = lm_evaluate(cam, P, Rn, tn, S.loss, S.scale, first ? Hn : nullptr, gn);
+    const double costn = lm_evaluate(cam, P, Rn, tn, S.loss, S.scale, Hn, gn);
     const bool better = (costn <= cost) && std::isfinite(costn);
     const double rho = (cost - costn) / (pred > 0 ? pred : 1.0);
     const double step_rot = std::sqrt(delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2]);
@@ -315,12 +343,8 @@ inline LMOutcome lm_refine(const CameraModel& cam, const PnPView& P, M3& R, V3& 
                       (pred * ratio * ratio <= 1e-6 * S.dec_tol * costn);
     conv = conv || quad;
     if (better) {
-      if (first) {
-        for (int k = 0; k < 36; ++k) H[k] = Hn[k];
-        for (int a = 0; a < 6; ++a) g[a] = gn[a];
-      } else if (!conv) {
-        lm_evaluate(cam, P, Rn, tn, S.loss, S.scale, H, g);
-      }
+      for (int k = 0; k < 36; ++k) H[k] = Hn[k];
+      for (int a = 0; a < 6; ++a) g[a] = gn[a];
       R = Rn;
       t = tn;
       cost = costn;
@@ -338,6 +362,7 @@ inline LMOutcome lm_refine(const CameraModel& cam, const PnPView& P, M3& R, V3& 
   }
   out.iterations = its;
   out.converged = done;
+  for (int k = 0; k < 36; ++k) out.H[k] = H[k];
   return out;
 }
 

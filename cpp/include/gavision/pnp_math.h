@@ -6,6 +6,7 @@
 // Conventions (docs/conventions.md): rotor components (w, b23, b31, b12); the Hamilton
 // quaternion of the same rotation is (w, -b23, -b31, -b12); x_cam = R X R~ + t.
 #pragma once
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <limits>
@@ -170,6 +171,64 @@ inline void lu_solve6(const double Ain[36], const double bin[6], double x[6]) {
     for (int k = i + 1; k < 6; ++k) s -= A[6 * i + k] * x[k];
     x[i] = s / A[6 * i + i];
   }
+}
+
+// Inverse of a symmetric 6x6 matrix by cyclic Jacobi rotations (A = V diag(lam) V^T,
+// A^-1 = V diag(1 / lam) V^T). Returns false (inv untouched) when A is not finite, not
+// positive definite, or its condition number lam_max / lam_min is not below max_cond
+// (numpy.linalg.cond's 2-norm condition number for a symmetric positive definite A).
+inline bool sym6_inverse(const double Ain[36], double max_cond, double inv[36]) {
+  double a[6][6], v[6][6];
+  for (int i = 0; i < 6; ++i)
+    for (int j = 0; j < 6; ++j) {
+      a[i][j] = Ain[6 * i + j];
+      v[i][j] = i == j ? 1.0 : 0.0;
+      if (!std::isfinite(a[i][j])) return false;
+    }
+  for (int sweep = 0; sweep < 50; ++sweep) {
+    double off = 0.0, diag = 0.0;
+    for (int p = 0; p < 6; ++p) {
+      diag += a[p][p] * a[p][p];
+      for (int q = p + 1; q < 6; ++q) off += a[p][q] * a[p][q];
+    }
+    if (!(off > 1e-32 * diag)) break;
+    for (int p = 0; p < 5; ++p)
+      for (int q = p + 1; q < 6; ++q) {
+        const double apq = a[p][q];
+        if (apq == 0.0) continue;
+        const double theta = (a[q][q] - a[p][p]) / (2.0 * apq);
+        const double t = (theta >= 0 ? 1.0 : -1.0) / (std::fabs(theta) + std::sqrt(theta * theta + 1.0));
+        const double c = 1.0 / std::sqrt(t * t + 1.0), s = t * c;
+        for (int k = 0; k < 6; ++k) {
+          const double akp = a[k][p], akq = a[k][q];
+          a[k][p] = c * akp - s * akq;
+          a[k][q] = s * akp + c * akq;
+        }
+        for (int k = 0; k < 6; ++k) {
+          const double apk = a[p][k], aqk = a[q][k];
+          a[p][k] = c * apk - s * aqk;
+          a[q][k] = s * apk + c * aqk;
+        }
+        for (int k = 0; k < 6; ++k) {
+          const double vkp = v[k][p], vkq = v[k][q];
+          v[k][p] = c * vkp - s * vkq;
+          v[k][q] = s * vkp + c * vkq;
+        }
+      }
+  }
+  double lo = INFINITY, hi = 0.0;
+  for (int p = 0; p < 6; ++p) {
+    lo = std::min(lo, a[p][p]);
+    hi = std::max(hi, a[p][p]);
+  }
+  if (!(lo > 0.0) || !(hi < max_cond * lo)) return false;
+  for (int i = 0; i < 6; ++i)
+    for (int j = 0; j < 6; ++j) {
+      double s = 0.0;
+      for (int k = 0; k < 6; ++k) s += v[i][k] * v[j][k] / a[k][k];
+      inv[6 * i + j] = s;
+    }
+  return true;
 }
 
 // Eigenvalues (ascending) of a symmetric 3x3 matrix by cyclic Jacobi rotations: accurate to

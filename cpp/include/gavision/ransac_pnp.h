@@ -446,7 +446,8 @@ class PnPRansac {
   // estimators._final_refinement for one problem: LM with the robust loss from the
   // search's model on its inliers (weights w * inlier); the refinement replaces the model
   // where its robust cost sum_i w_i rho(r_i^2) over all points (r_i^2 clamped to a finite
-  // `big`, behind the camera counts as big) is not larger; inliers, their count and the
+  // `big`, behind the camera counts as big; for l2 over the inliers) is not larger;
+  // inliers, their count and the
   // MSAC score are then those of the refined model. u, X, w: the problem's (double) data.
   void final_step(const double* u, const double* X, const double* w, std::int64_t n, double tau2,
                   Model& model, uint8_t* inl, RansacOut& out) {
@@ -466,11 +467,15 @@ class PnPRansac {
                      std::isfinite(nm.t.z);
     if (!fin) return;
     const double big = S_.f32 ? 1e30 : 1e300;
+    // l2 (OpenCV's final step) is compared on the inliers it fitted (wl_); robust losses
+    // over all points
+    const bool on_inliers = S_.loss == L2;
     auto cost = [&](const double* r2) {
       double c = 0.0;
       for (std::int64_t i = 0; i < n; ++i) {
         const double sq = std::isfinite(r2[i]) ? std::min(r2[i], big) : big;
-        c += (w ? w[i] : 1.0) * loss_cost(sq, S_.loss, S_.loss_scale);
+        const double wi = on_inliers ? wl_[i] : (w ? w[i] : 1.0);
+        c += wi * loss_cost(sq, S_.loss, S_.loss_scale);
       }
       return c;
     };
