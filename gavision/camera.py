@@ -361,17 +361,19 @@ class Camera:
         return float(roots.real[ok].min()) if ok.any() else math.inf
 
     @cached_property
-    def _param_block(self) -> np.ndarray | None:
-        """The native kernels' parameter block (read-only float64 (13,): fx, fy, cx, cy, k1,
-        k2, p1, p2, k3, k4, k5, k6, max_radius), built once per camera; None for the models
-        the kernels do not implement (thin prism, tilted sensor). ``max_radius`` is only
-        computed for a camera with radial distortion."""
-        if self.is_thin_prism or self.is_tilted:
-            return None
+    def _param_block(self) -> np.ndarray:
+        """The native kernels' parameter block (read-only float64), built once per camera:
+        (13,) fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6, max_radius; with thin-prism or
+        tilt terms (26,), followed by s1, s2, s3, s4 and the 9 entries of
+        :attr:`tilt_matrix` (row-major; the kernels' camera_model.h). ``max_radius`` is
+        only computed for a camera with radial distortion."""
         rad = self.max_radius if (self.k1 or self.k2 or self.k3 or self.k4 or self.k5
                                   or self.k6) else math.inf
-        p = np.array([self.fx, self.fy, self.cx, self.cy, self.k1, self.k2, self.p1, self.p2,
-                      self.k3, self.k4, self.k5, self.k6, rad], dtype=np.float64)
+        c = [self.fx, self.fy, self.cx, self.cy, self.k1, self.k2, self.p1, self.p2,
+             self.k3, self.k4, self.k5, self.k6, rad]
+        if self.is_thin_prism or self.is_tilted:
+            c += [self.s1, self.s2, self.s3, self.s4] + self.tilt_matrix.reshape(-1).tolist()
+        p = np.array(c, dtype=np.float64)
         p.setflags(write=False)
         return p
 
@@ -722,11 +724,11 @@ def as_camera(camera_or_K: Any, dist: Array | None = None) -> Camera:
     )
 
 
-def param_block(camera_or_K: Any) -> np.ndarray | None:
+def param_block(camera_or_K: Any) -> np.ndarray:
     """The native kernels' camera parameter block of anything :func:`as_camera` takes
     (same errors), parsed once: a :class:`Camera` caches it, a 3x3 K (numpy, torch or
     nested lists, no distortion) maps to a pinhole block without building a Camera.
-    None for models the kernels do not implement (thin prism, tilted sensor).
+    Every model of :class:`Camera` has one (13 numbers, 26 with thin-prism or tilt terms).
 
     Examples
     --------

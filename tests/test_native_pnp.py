@@ -514,7 +514,10 @@ def test_camera_parameter_block_is_parsed_once(monkeypatch):
     assert "max_radius" not in cam.__dict__  # no radial terms: no root finding
     dcam = camera_mod.Camera(fx=800.0, fy=800.0, cx=320.0, cy=240.0, k1=-0.3, k2=0.1)
     assert camera_mod.param_block(dcam)[12] == dcam.max_radius
-    assert camera_mod.param_block(camera_mod.Camera(fx=1.0, fy=1.0, cx=0.0, cy=0.0, s1=0.1)) is None
+    full = camera_mod.Camera(fx=1.0, fy=1.0, cx=0.0, cy=0.0, s1=0.1, tau_x=0.01)
+    pf = camera_mod.param_block(full)
+    assert pf.shape == (26,) and pf[13] == 0.1
+    np.testing.assert_array_equal(pf[17:].reshape(3, 3), full.tilt_matrix)
     # a 3x3 K maps to a block without building a Camera (on the native path)
     rng = np.random.default_rng(5)
     u, X, _, _ = scene(rng, 1, 30, PINHOLE)

@@ -39,8 +39,10 @@ void check_shape(const A& a, const char* name, std::size_t ndim, std::initialize
 }
 
 gv::pnp::CameraModel camera(const Arr& cam, bool f32) {
-  require(cam.ndim() == 1 && cam.shape(0) == 13, "camera: expected 13 parameters");
-  return gv::pnp::CameraModel::from_params(cam.data(), f32);
+  using CM = gv::pnp::CameraModel;
+  const int size = cam.ndim() == 1 ? static_cast<int>(cam.shape(0)) : -1;
+  require(size == CM::kBasic || size == CM::kFull, "camera: expected 13 or 26 parameters");
+  return CM::from_params(cam.data(), f32, size);
 }
 
 // Items per thread below which a batch stays on the calling thread, and the work size

@@ -65,7 +65,7 @@ void bind_ransac_call(nb::module_& m) {
         if (w) require(w->ndim() == 2 && w->shape(0) == B && w->shape(1) == N, "weights: expected (B, N)");
         if (quality) require(quality->ndim() == 2 && quality->shape(0) == B && quality->shape(1) == N, "quality: expected (B, N)");
         require(!prosac || quality.has_value(), "sampler: 'prosac' needs quality scores");
-        require(cam.ndim() == 1 && cam.shape(0) == 13, "camera: expected 13 parameters");
+        require(cam.ndim() == 1 && (cam.shape(0) == 13 || cam.shape(0) == 26), "camera: expected 13 or 26 parameters");
         require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
         require(N >= 3, "points2d: need N >= 3");
         std::vector<std::size_t> bs;
@@ -76,7 +76,7 @@ void bind_ransac_call(nb::module_& m) {
           prod *= static_cast<std::size_t>(d);
         }
         require(prod == B, "batch: shape does not match the number of problems");
-        const gv::pnp::CameraModel c = gv::pnp::CameraModel::from_params(cam.data(), f32);
+        const gv::pnp::CameraModel c = gv::pnp::CameraModel::from_params(cam.data(), f32, static_cast<int>(cam.shape(0)));
         gv::pnp::RansacSettings S;
         S.threshold = threshold; S.confidence = confidence; S.min_iterations = min_iterations;
         S.max_iterations = max_iterations; S.seed = seed; S.msac = msac;
@@ -222,9 +222,9 @@ GV_BIND(ransac) {
         if (w) require(w->ndim() == 2 && w->shape(0) == B && w->shape(1) == N, "weights: expected (B, N)");
         if (quality) require(quality->ndim() == 2 && quality->shape(0) == B && quality->shape(1) == N, "quality: expected (B, N)");
         require(!prosac || quality.has_value(), "sampler: 'prosac' needs quality scores");
-        require(cam.ndim() == 1 && cam.shape(0) == 13, "camera: expected 13 parameters");
+        require(cam.ndim() == 1 && (cam.shape(0) == 13 || cam.shape(0) == 26), "camera: expected 13 or 26 parameters");
         require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
-        const gv::pnp::CameraModel c = gv::pnp::CameraModel::from_params(cam.data(), f32);
+        const gv::pnp::CameraModel c = gv::pnp::CameraModel::from_params(cam.data(), f32, static_cast<int>(cam.shape(0)));
         gv::pnp::RansacSettings S;
         S.threshold = threshold; S.confidence = confidence; S.min_iterations = min_iterations;
         S.max_iterations = max_iterations; S.seed = seed; S.msac = msac;

@@ -1,16 +1,18 @@
-// Pinhole camera with OpenCV radial-tangential(-rational) distortion: the model of
-// gavision/camera.py, evaluated per point in double precision.
+// Pinhole camera with OpenCV's full lens distortion (radial-tangential, rational, thin
+// prism, tilted sensor): the model of gavision/camera.py, evaluated per point in double.
 //
 //   xn, yn = x / z, y / z,   r2 = xn^2 + yn^2
 //   radial = (1 + k1 r2 + k2 r2^2 + k3 r2^3) / (1 + k4 r2 + k5 r2^2 + k6 r2^3)
-//   xd = xn radial + 2 p1 xn yn + p2 (r2 + 2 xn^2)
-//   yd = yn radial + p1 (r2 + 2 yn^2) + 2 p2 xn yn
-//   u, v = fx xd + cx, fy yd + cy
+//   xd = xn radial + 2 p1 xn yn + p2 (r2 + 2 xn^2) + s1 r2 + s2 r2^2
+//   yd = yn radial + p1 (r2 + 2 yn^2) + 2 p2 xn yn + s3 r2 + s4 r2^2
+//   (xt, yt, wt) = T (xd, yd, 1)     (tilt homography T = Camera.tilt_matrix; 1 / wt := 1 at wt = 0)
+//   u, v = fx xt / wt + cx, fy yt / wt + cy
 //
-// Brown, "Decentering distortion of lenses", 1966; OpenCV calib3d (CALIB_RATIONAL_MODEL).
-// As in camera.py: |z| <= tiny counts as z = 0 (1/z := 1), normalised coordinates are
-// clamped to +-bound (1e12; float32 inputs 1e3) and the Jacobian is that of the clamped map;
-// `f32` selects the float32 constants so both backends make the same decisions.
+// Brown, "Decentering distortion of lenses", 1966; OpenCV calib3d (CALIB_RATIONAL_MODEL,
+// CALIB_THIN_PRISM_MODEL, CALIB_TILTED_MODEL). The 14-coefficient model of
+// cv2.projectPoints. As in camera.py: |z| <= tiny counts as z = 0 (1/z := 1), normalised
+// coordinates are clamped to +-bound (1e12; float32 inputs 1e3) and the Jacobian is that of
+// the clamped map; `f32` selects the float32 constants so both backends decide alike.
 #pragma once
 #include <algorithm>
 #include <cmath>
@@ -22,24 +24,39 @@ struct CameraModel {
   double fx = 1, fy = 1, cx = 0, cy = 0;
   double k1 = 0, k2 = 0, p1 = 0, p2 = 0, k3 = 0, k4 = 0, k5 = 0, k6 = 0;
   double max_radius = INFINITY;  // Camera.max_radius (computed in Python)
-  bool distorted = false, rational = false, f32 = false;
+  double s1 = 0, s2 = 0, s3 = 0, s4 = 0;               // thin prism
+  double T[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};           // tilt homography (row-major)
+  bool distorted = false, rational = false, prism = false, tilted = false, f32 = false;
 
-  // params: fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6, max_radius
-  static CameraModel from_params(const double* p, bool f32) {
+  // Sizes of the parameter block (camera.py Camera._param_block).
+  static constexpr int kBasic = 13, kFull = 26;
+
+  // params (size kBasic or kFull): fx, fy, cx, cy, k1, k2, p1, p2, k3, k4, k5, k6,
+  // max_radius[, s1, s2, s3, s4, T00, T01, T02, T10, T11, T12, T20, T21, T22]
+  static CameraModel from_params(const double* p, bool f32, int size = kBasic) {
     CameraModel c;
     c.fx = p[0]; c.fy = p[1]; c.cx = p[2]; c.cy = p[3];
     c.k1 = p[4]; c.k2 = p[5]; c.p1 = p[6]; c.p2 = p[7];
     c.k3 = p[8]; c.k4 = p[9]; c.k5 = p[10]; c.k6 = p[11];
     c.max_radius = p[12];
+    if (size >= kFull) {
+      c.s1 = p[13]; c.s2 = p[14]; c.s3 = p[15]; c.s4 = p[16];
+      for (int k = 0; k < 9; ++k) c.T[k] = p[17 + k];
+    }
     c.rational = c.k4 != 0.0 || c.k5 != 0.0 || c.k6 != 0.0;
-    c.distorted = c.rational || c.k1 != 0.0 || c.k2 != 0.0 || c.p1 != 0.0 || c.p2 != 0.0 || c.k3 != 0.0;
+    c.prism = c.s1 != 0.0 || c.s2 != 0.0 || c.s3 != 0.0 || c.s4 != 0.0;
+    const double I[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+    for (int k = 0; k < 9; ++k) c.tilted = c.tilted || c.T[k] != I[k];
+    c.distorted = c.rational || c.prism || c.tilted || c.k1 != 0.0 || c.k2 != 0.0 || c.p1 != 0.0 ||
+                  c.p2 != 0.0 || c.k3 != 0.0;
     c.f32 = f32;
     return c;
   }
   double bound() const { return f32 ? 1e3 : 1e12; }
   double tiny_depth() const { return f32 ? 1e-10 : 1e-150; }
 
-  // distortion of normalised coordinates; with d != nullptr also (dxx, dxy, dyx, dyy)
+  // distortion (then the tilt) of normalised coordinates; with d != nullptr also its
+  // Jacobian (dxx, dxy, dyx, dyy)
   void distort(double xn, double yn, double& xd, double& yd, double* d) const {
     const double r2 = xn * xn + yn * yn;
     const double xy = xn * yn;
@@ -59,7 +76,21 @@ struct CameraModel {
     }
     xd = xn * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xn * xn);
     yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xy;
-    if (!d) return;
+    if (prism) {
+      xd += r2 * (s1 + s2 * r2);
+      yd += r2 * (s3 + s4 * r2);
+    }
+    double xt = xd, yt = yd, inv_w = 1.0;
+    if (tilted) {
+      const double wt = T[6] * xd + T[7] * yd + T[8];
+      inv_w = 1.0 / (wt == 0 ? 1.0 : wt);
+      xt = (T[0] * xd + T[1] * yd + T[2]) * inv_w;
+      yt = (T[3] * xd + T[4] * yd + T[5]) * inv_w;
+    }
+    if (!d) {
+      xd = xt; yd = yt;
+      return;
+    }
     const double da = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2);
     double dradial;
     if (rational) {
@@ -72,6 +103,19 @@ struct CameraModel {
     d[1] = 2.0 * xy * dradial + 2.0 * p1 * xn + 2.0 * p2 * yn;
     d[2] = 2.0 * xy * dradial + 2.0 * p1 * xn + 2.0 * p2 * yn;
     d[3] = radial + 2.0 * yn * yn * dradial + 6.0 * p1 * yn + 2.0 * p2 * xn;
+    if (prism) {  // d(s1 r2 + s2 r2^2) / d xn = 2 xn (s1 + 2 s2 r2), ...
+      const double gx = 2.0 * (s1 + 2.0 * s2 * r2), gy = 2.0 * (s3 + 2.0 * s4 * r2);
+      d[0] += gx * xn; d[1] += gx * yn;
+      d[2] += gy * xn; d[3] += gy * yn;
+    }
+    if (tilted) {  // chain rule through the homography: d(xt/wt)/d xd = (T00 - xt T20) / wt, ...
+      const double t00 = (T[0] - xt * T[6]) * inv_w, t01 = (T[1] - xt * T[7]) * inv_w;
+      const double t10 = (T[3] - yt * T[6]) * inv_w, t11 = (T[4] - yt * T[7]) * inv_w;
+      const double a = d[0], b = d[1], c = d[2], e = d[3];
+      d[0] = t00 * a + t01 * c; d[1] = t00 * b + t01 * e;
+      d[2] = t10 * a + t11 * c; d[3] = t10 * b + t11 * e;
+    }
+    xd = xt; yd = yt;
   }
 
   // Camera._project of one camera-frame point: pixel (pu, pv) and, with J != nullptr,

@@ -49,30 +49,51 @@ struct PnPData {
   std::int64_t n;
 };
 
+// The scoring points (at most kScore, evenly spread), component-major and zero-padded to
+// kScore (padding has weight 0), with their centroid.
+constexpr int kScore = 16;
 struct Scoring {
-  std::vector<V3> y, X;
-  std::vector<double> w;
+  int n = 0;
+  double y0[kScore] = {0}, y1[kScore] = {0}, y2[kScore] = {0};
+  double X0[kScore] = {0}, X1[kScore] = {0}, X2[kScore] = {0}, w[kScore] = {0};
+  V3 c{0, 0, 0};  // mean of X over the n points
+  void add(const double* y, const double* X, double wi) {
+    y0[n] = y[0]; y1[n] = y[1]; y2[n] = y[2];
+    X0[n] = X[0]; X1[n] = X[1]; X2[n] = X[2];
+    w[n] = wi;
+    ++n;
+  }
+  void finish() {
+    V3 s{0, 0, 0};
+    for (int i = 0; i < n; ++i) s = s + V3{X0[i], X1[i], X2[i]};
+    c = div(s, static_cast<double>(n));
+  }
 };
 
+// sum_i w_i (1 - cos|cos| angle(y_i, R (sign X_i) R~ + t)) over the scoring points, in
+// kLanes-wide lanes (the points' terms are independent; the lane sums are added last).
 inline double angular_cost(Rot4 rot, V3 t, const Scoring& S, double sign, double tiny) {
   const M3 M = rotor_to_matrix(rot);
-  const std::size_t n = S.X.size();
-  V3 c{0, 0, 0};
-  for (std::size_t i = 0; i < n; ++i) c = c + sign * S.X[i];
-  c = div(c, static_cast<double>(n));
+  const V3 c = sign * S.c;
   const V3 tp = t + mul(M, c);
   const V3 mt = mul_t(M, tp);
   const double tt = dot(tp, tp);
-  double cost = 0.0;
-  for (std::size_t i = 0; i < n; ++i) {
-    const V3 Xc = sign * S.X[i] - c;
-    const V3 y = S.y[i];
-    const double along = dot(y, mul(M, Xc)) + dot(tp, y);
-    const double n2 = (2.0 * dot(mt, Xc) + tt) + dot(Xc, Xc);
-    const double err = 1.0 - along * std::fabs(along) / std::max(n2, tiny);
-    cost += err * S.w[i];
+  const double* m = M.m;
+  double acc[kLanes] = {0};
+  for (int i0 = 0; i0 < kScore; i0 += kLanes) {
+    for (int l = 0; l < kLanes; ++l) {
+      const int i = i0 + l;
+      const double a = sign * S.X0[i] - c.x, b = sign * S.X1[i] - c.y, d = sign * S.X2[i] - c.z;
+      const double mx = m[0] * a + m[1] * b + m[2] * d;
+      const double my = m[3] * a + m[4] * b + m[5] * d;
+      const double mz = m[6] * a + m[7] * b + m[8] * d;
+      const double along = (S.y0[i] * mx + S.y1[i] * my + S.y2[i] * mz) + (tp.x * S.y0[i] + tp.y * S.y1[i] + tp.z * S.y2[i]);
+      const double n2 = (2.0 * (mt.x * a + mt.y * b + mt.z * d) + tt) + (a * a + b * b + d * d);
+      const double err = 1.0 - along * std::fabs(along) / std::max(n2, tiny);
+      acc[l] += err * S.w[i];
+    }
   }
-  return cost;
+  return (acc[0] + acc[1]) + (acc[2] + acc[3]);
 }
 
 struct Hypothesis {
@@ -187,17 +208,11 @@ inline void p3p_hypotheses(const PnPData& D, bool f32, Hypothesis out[2]) {
   }
   Scoring S;
   {
-    std::vector<std::int64_t> s16 = subsample(n, 16);
+    std::vector<std::int64_t> s16 = subsample(n, kScore);
     if (s16.empty())
       for (std::int64_t i = 0; i < n; ++i) s16.push_back(i);
-    S.y.reserve(s16.size());
-    S.X.reserve(s16.size());
-    S.w.reserve(s16.size());
-    for (auto i : s16) {
-      S.y.push_back(V3{D.y[3 * i], D.y[3 * i + 1], D.y[3 * i + 2]});
-      S.X.push_back(V3{D.X[3 * i], D.X[3 * i + 1], D.X[3 * i + 2]});
-      S.w.push_back(D.w[i]);
-    }
+    for (auto i : s16) S.add(D.y + 3 * i, D.X + 3 * i, D.w[i]);
+    S.finish();
   }
   best_candidate(trip, usable, D, S, true, 1.0, f32, out);
   if (n > 6 && !(out[0].valid && out[1].valid)) {
