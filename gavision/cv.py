@@ -75,7 +75,8 @@ import numpy as np
 import gavision as gv
 
 from .camera import Camera, camera_from_matrix
-from .kernels.tuning import MULTI_START_KEEP, STRONG_DISTORTION_COEFFICIENT
+from .kernels.dispatch import native_for
+from .kernels.tuning import MULTI_START_KEEP, POSE_SCALE_BOUNDS, STRONG_DISTORTION_COEFFICIENT
 from .solvers.p3p import p3p
 from .errors import OptionError, ShapeError
 from .robust.estimators import robust_estimate_absolute_pose
@@ -350,9 +351,17 @@ def _p3p_starts(X: np.ndarray, u: np.ndarray, cam: Camera, count: int = 8,
     if n < 3:
         return []
     rng = np.random.default_rng(seed)
-    trips = [rng.choice(n, 3, replace=False) for _ in range(count)]
-    y = np.asarray(cam.unproject(u), dtype=np.float64)
-    rot, tr, ok = p3p(np.stack([y[i] for i in trips]), np.stack([X[i] for i in trips]))
+    trips = np.stack([rng.choice(n, 3, replace=False) for _ in range(count)])
+    rows = np.unique(trips)  # unproject only the pixels the triplets use
+    y = np.zeros((n, 3))
+    y[rows] = np.asarray(cam.unproject(u[rows]), dtype=np.float64)
+    Y, P = np.ascontiguousarray(y[trips]), np.ascontiguousarray(X[trips], dtype=np.float64)
+    nat = native_for(Y, P)
+    lo, hi = POSE_SCALE_BOUNDS
+    if nat is not None and lo <= np.abs(P).max() <= hi:  # the kernel solves unscaled triplets
+        rot, tr, ok = nat.p3p(Y, P, False, False, False)[:3]
+    else:
+        rot, tr, ok = p3p(Y, P)
     out = []
     for k in range(len(trips)):
         for j in np.flatnonzero(np.asarray(ok[k])):
