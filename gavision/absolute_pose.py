@@ -181,6 +181,16 @@ def _with_covariance(est: AbsolutePoseEstimate, camera: Any, u: Array, X: Array,
     return dataclasses.replace(est, covariance=cov)
 
 
+def _covariance_if(est: AbsolutePoseEstimate, wanted: bool, camera: Any, points2d: Any,
+                   points3d: Any) -> AbsolutePoseEstimate:
+    """:func:`_with_covariance` on the checked points when ``wanted`` (the paths that do
+    not get the covariance from the native call: RANSAC, autograd, torch.compile)."""
+    if not wanted:
+        return est
+    u, X, _, _ = _prepare(points2d, points3d, None)
+    return _with_covariance(est, camera, u, X)
+
+
 _RETRY_PX = 8.0  # a refined pose with a larger pixel rmse gets a second, wider hypothesis search
 # (8 px, OpenCV's default RANSAC threshold: ordinary pixel noise never pays for the search)
 _RETRY_POINTS = 8  # that search: every triplet of this many spread points (56 triplets)
@@ -393,12 +403,12 @@ def refine_absolute_pose(
         est = compiled.refine_absolute_pose(  # torch.compile: one node
             points2d, points3d, camera, init, weights, loss, loss_scale, max_iterations,
             tolerance)
-        return _with_covariance(est, camera, *_prepare(points2d, points3d, None)[:2]) if return_covariance else est
+        return _covariance_if(est, return_covariance, camera, points2d, points3d)
     if implicit.wants_grad(points2d, points3d, weights, camera):  # implicit-function backward
         est = implicit.refine_pose_with_grad(
             refine_absolute_pose, points2d, points3d, camera, init, weights=weights, loss=loss,
             loss_scale=loss_scale, max_iterations=max_iterations, tolerance=tolerance)
-        return _with_covariance(est, camera, *_prepare(points2d, points3d, None)[:2]) if return_covariance else est
+        return _covariance_if(est, return_covariance, camera, points2d, points3d)
     u, X, w, batch = _prepare(points2d, points3d, weights)
     xp = _ns(u, X)
     R, t = _init_components(init, xp, u, batch)
@@ -549,15 +559,14 @@ def estimate_absolute_pose(
             estimate_absolute_pose, refine_absolute_pose, points2d, points3d, camera,
             method=method, refine=refine, ransac=ransac, weights=weights, loss=loss,
             loss_scale=loss_scale, max_iterations=max_iterations)
-        return _with_covariance(est, camera, *_prepare(points2d, points3d, None)[:2]) if return_covariance else est
+        return _covariance_if(est, return_covariance, camera, points2d, points3d)
     if ransac is not None:
         if weights is None:
             est = robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine)
         else:
             est = robust_estimate_absolute_pose(points2d, points3d, camera, ransac, refine,
                                                 weights=weights)
-        if return_covariance:
-            est = _with_covariance(est, camera, *_prepare(points2d, points3d, None)[:2])
+        est = _covariance_if(est, return_covariance, camera, points2d, points3d)
         return _with_noise(est, noise)
     u, X, w, batch = _prepare(points2d, points3d, weights)
     n = int(u.shape[-2])
