@@ -670,6 +670,27 @@ def _finite_rows(X: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.flatnonzero(np.isfinite(X).all(axis=1) & np.isfinite(u).all(axis=1))
 
 
+_RANSAC_OPTIONS: dict[tuple, Any] = {}  # solvePnPRansac's memo (RansacOptions are frozen)
+
+
+def _ransac_options(threshold: float, confidence: float, iters: int, min_inliers: Any) -> Any:
+    """``gv.RansacOptions`` of solvePnPRansac's arguments, validated and built once per
+    distinct argument tuple (a tracking loop passes the same ones on every call)."""
+    key = (threshold, confidence, iters, type(min_inliers), min_inliers)  # True is not 1
+    try:
+        opts = _RANSAC_OPTIONS.get(key)
+    except TypeError:  # unhashable min_inliers: RansacOptions says what is wrong
+        return gv.RansacOptions(threshold=threshold, confidence=confidence, max_iterations=iters,
+                                min_iterations=1, min_inliers=min_inliers)
+    if opts is None:
+        opts = gv.RansacOptions(threshold=threshold, confidence=confidence, max_iterations=iters,
+                                min_iterations=1, min_inliers=min_inliers)
+        if len(_RANSAC_OPTIONS) >= 64:
+            _RANSAC_OPTIONS.pop(next(iter(_RANSAC_OPTIONS)))
+        _RANSAC_OPTIONS[key] = opts
+    return opts
+
+
 def _ransac_flag(flags: Any) -> None:
     """solvePnPRansac's flags: a SOLVEPNP_* flag or one of OpenCV's USAC_* methods (all run
     gavision's RANSAC with the P3P minimal solver)."""
@@ -735,9 +756,8 @@ def solvePnPRansac(
     if len(keep) < 4:
         ok, r, t, idx = False, zero, zero, None
     else:
-        opts = gv.RansacOptions(threshold=float(reprojectionError), confidence=conf,
-                                max_iterations=iters, min_iterations=1, min_inliers=min_inliers)
-        Xk, uk = X[keep], u[keep]
+        opts = _ransac_options(float(reprojectionError), conf, iters, min_inliers)
+        Xk, uk = (X, u) if len(keep) == len(X) else (X[keep], u[keep])
         # one native call: RANSAC + LO and, as OpenCV's final step, least squares on the
         # inliers (the RANSAC's final refinement with loss "l2")
         est = robust_estimate_absolute_pose(uk, Xk, cam, opts, True, loss="l2")
