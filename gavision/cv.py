@@ -75,9 +75,11 @@ import numpy as np
 import gavision as gv
 
 from .camera import Camera, camera_from_matrix
-from .kernels.tuning import MULTI_START_KEEP, STRONG_DISTORTION_COEFFICIENT
+from .kernels.dispatch import native_for
+from .kernels.tuning import MULTI_START_KEEP, POSE_SCALE_BOUNDS, STRONG_DISTORTION_COEFFICIENT
 from .solvers.p3p import p3p
 from .errors import OptionError, ShapeError
+from .robust.estimators import robust_estimate_absolute_pose
 from .rotor import Rotor
 from .cv_two_view import (  # two-view front ends
     findEssentialMat,
@@ -349,9 +351,17 @@ def _p3p_starts(X: np.ndarray, u: np.ndarray, cam: Camera, count: int = 8,
     if n < 3:
         return []
     rng = np.random.default_rng(seed)
-    trips = [rng.choice(n, 3, replace=False) for _ in range(count)]
-    y = np.asarray(cam.unproject(u), dtype=np.float64)
-    rot, tr, ok = p3p(np.stack([y[i] for i in trips]), np.stack([X[i] for i in trips]))
+    trips = np.stack([rng.choice(n, 3, replace=False) for _ in range(count)])
+    rows = np.unique(trips)  # unproject only the pixels the triplets use
+    y = np.zeros((n, 3))
+    y[rows] = np.asarray(cam.unproject(u[rows]), dtype=np.float64)
+    Y, P = np.ascontiguousarray(y[trips]), np.ascontiguousarray(X[trips], dtype=np.float64)
+    nat = native_for(Y, P)
+    lo, hi = POSE_SCALE_BOUNDS
+    if nat is not None and lo <= np.abs(P).max() <= hi:  # the kernel solves unscaled triplets
+        rot, tr, ok = nat.p3p(Y, P, False, False, False)[:3]
+    else:
+        rot, tr, ok = p3p(Y, P)
     out = []
     for k in range(len(trips)):
         for j in np.flatnonzero(np.asarray(ok[k])):
@@ -660,6 +670,27 @@ def _finite_rows(X: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.flatnonzero(np.isfinite(X).all(axis=1) & np.isfinite(u).all(axis=1))
 
 
+_RANSAC_OPTIONS: dict[tuple, Any] = {}  # solvePnPRansac's memo (RansacOptions are frozen)
+
+
+def _ransac_options(threshold: float, confidence: float, iters: int, min_inliers: Any) -> Any:
+    """``gv.RansacOptions`` of solvePnPRansac's arguments, validated and built once per
+    distinct argument tuple (a tracking loop passes the same ones on every call)."""
+    key = (threshold, confidence, iters, type(min_inliers), min_inliers)  # True is not 1
+    try:
+        opts = _RANSAC_OPTIONS.get(key)
+    except TypeError:  # unhashable min_inliers: RansacOptions says what is wrong
+        return gv.RansacOptions(threshold=threshold, confidence=confidence, max_iterations=iters,
+                                min_iterations=1, min_inliers=min_inliers)
+    if opts is None:
+        opts = gv.RansacOptions(threshold=threshold, confidence=confidence, max_iterations=iters,
+                                min_iterations=1, min_inliers=min_inliers)
+        if len(_RANSAC_OPTIONS) >= 64:
+            _RANSAC_OPTIONS.pop(next(iter(_RANSAC_OPTIONS)))
+        _RANSAC_OPTIONS[key] = opts
+    return opts
+
+
 def _ransac_flag(flags: Any) -> None:
     """solvePnPRansac's flags: a SOLVEPNP_* flag or one of OpenCV's USAC_* methods (all run
     gavision's RANSAC with the P3P minimal solver)."""
@@ -689,9 +720,10 @@ def solvePnPRansac(
 
     gavision's RANSAC (:func:`gavision.estimate_absolute_pose` with ``ransac=``
     ``RansacOptions(threshold=reprojectionError, confidence=confidence,
-    max_iterations=iterationsCount, min_iterations=1, min_inliers=min_inliers)``), then LM
-    on the l2 loss over the inliers; the differences from OpenCV's stopping rule and the
-    handling of non-finite rows are in the module docstring.
+    max_iterations=iterationsCount, min_iterations=1, min_inliers=min_inliers)``) whose
+    final refinement is LM on the l2 loss over the inliers, as OpenCV's (one native call;
+    ``inliers`` are those of the refined pose); the differences from OpenCV's stopping rule
+    and the handling of non-finite rows are in the module docstring.
 
     ``flags``: any ``SOLVEPNP_*`` flag or ``USAC_*`` method (the minimal solver is always P3P).
     ``iterationsCount <= 0`` runs one hypothesis (OpenCV accepts it). ``min_inliers``
@@ -724,17 +756,12 @@ def solvePnPRansac(
     if len(keep) < 4:
         ok, r, t, idx = False, zero, zero, None
     else:
-        opts = gv.RansacOptions(threshold=float(reprojectionError), confidence=conf,
-                                max_iterations=iters, min_iterations=1, min_inliers=min_inliers)
-        Xk, uk = X[keep], u[keep]
-        est = gv.estimate_absolute_pose(uk, Xk, cam, ransac=opts)
+        opts = _ransac_options(float(reprojectionError), conf, iters, min_inliers)
+        Xk, uk = (X, u) if len(keep) == len(X) else (X[keep], u[keep])
+        # one native call: RANSAC + LO and, as OpenCV's final step, least squares on the
+        # inliers (the RANSAC's final refinement with loss "l2")
+        est = robust_estimate_absolute_pose(uk, Xk, cam, opts, True, loss="l2")
         mask = np.asarray(est.inliers, dtype=bool)
-        if bool(est.success):
-            # OpenCV's final step: least squares on the inliers
-            fin = gv.refine_absolute_pose(uk, Xk, cam, est, weights=mask.astype(np.float64),
-                                          loss="l2")
-            if bool(fin.success):
-                est = fin
         r, t = (v.reshape(3) for v in _pose_out(est))
         ok = bool(est.success)
         idx = keep[mask].astype(np.int32).reshape(-1, 1) if ok else None

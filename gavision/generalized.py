@@ -153,9 +153,10 @@ class Rig:
     @cached_property
     def _native_blocks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """(params (C, 13), cam_from_rig rotors (C, 4), translations (C, 3)) for the native
-        kernels, built once per rig; None when a camera model has no native block."""
+        kernels, built once per rig; None (the reference path) when a camera's block is not
+        the 13-number one (thin-prism / tilt cameras: 26 numbers, not in the rig kernel)."""
         blocks = [param_block(c) for c in self.cameras]
-        if any(b is None for b in blocks):
+        if any(b is None or b.shape != (13,) for b in blocks):
             return None
         return (np.ascontiguousarray(np.stack([b for b in blocks if b is not None]), dtype=np.float64),
                 np.ascontiguousarray(np.asarray(self.cam_from_rig.rotor.components, dtype=np.float64)),
