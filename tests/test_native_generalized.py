@@ -361,3 +361,30 @@ def test_native_rig_distorted_cameras_match_reference():
     assert np.abs(np.asarray(est.rotor.as_matrix()) - R).max() < 1e-8
     assert _rotor_close(est.rotor.components, ref.rotor.components, 1e-8)
     assert np.abs(np.asarray(est.translation) - np.asarray(ref.translation)).max() < 1e-8
+
+
+def test_rig_with_thin_prism_camera_takes_the_reference_path():
+    """A thin-prism camera has a 26-number parameter block, which the rig kernel does not
+    read: the call falls back to the reference path and still recovers the pose."""
+    rng = np.random.default_rng(32)
+    base = _rig(rng)
+    cams = [gv.Camera(fx=600.0, fy=600.0, cx=320.0, cy=240.0, k1=-0.05, s1=2e-3, s3=-1e-3),
+            gv.Camera(fx=600.0, fy=600.0, cx=320.0, cy=240.0)] * 2
+    rig = gv.Rig.from_pairs([(cams[j], gv.Pose(base.cam_from_rig.rotor[j], base.cam_from_rig.translation[j]))
+                             for j in range(4)])
+    assert rig._native_blocks is None
+    R = rotvec_to_matrix(rng.normal(0, 0.5, 3))
+    t = rng.normal(0, 1.0, 3)
+    n = 80
+    idx = rng.integers(0, 4, n)
+    Rj, tj = rig._matrices()
+    xc = rng.uniform([-2, -1.5, 4], [2, 1.5, 10], (n, 3))
+    X = (np.einsum("nji,nj->ni", Rj[idx], xc - tj[idx]) - t) @ R
+    u = np.empty((n, 2))
+    for j in range(4):
+        g = idx == j
+        u[g] = np.asarray(rig.cameras[j].project(xc[g]))
+    est = gv.estimate_generalized_absolute_pose(u, idx, X, rig)
+    assert bool(est.success)
+    assert np.abs(np.asarray(est.rotor.as_matrix()) - R).max() < 1e-8
+    assert np.abs(np.asarray(est.translation) - t).max() < 1e-8
