@@ -1310,7 +1310,14 @@ def estimate_fundamental(
     a1 = np.ascontiguousarray(p1.reshape(B, n, 2))
     a2 = np.ascontiguousarray(p2.reshape(B, n, 2))
     est = FundamentalEstimator(refine=refine, native=nat)
-    if opts is not None:
+    cost_nat = None
+    if opts is not None and nat is not None and opts.sampler == "uniform":
+        # the search, LO and the final refit (ransac.h, two_view_ransac.h) in one native call
+        tau = est.default_threshold if opts.threshold is None else opts.threshold
+        F, have, status, inl, n_it, *_, cost_nat = nat.tv_fundamental_ransac(
+            a1, a2, None, *_native_ransac_args(opts, tau), bool(refine))
+        F = np.where(have[:, None, None], F, 0.0)
+    elif opts is not None:
         res = _run_ransac(est, (a1, a2), opts)
         status = np.asarray(res.status, np.int64).reshape(B)
         inl = np.asarray(res.inliers, bool).reshape(B, n)
@@ -1334,9 +1341,12 @@ def estimate_fundamental(
     ok = status == int(Status.OK)
     F = np.where(ok[:, None, None] & fin[:, None, None], F, 0.0)
     F = F / np.maximum(np.linalg.norm(F, axis=(-2, -1), keepdims=True), 1e-300)
-    r2 = est.squared_residuals((a1, a2), F.reshape(B, 1, 9))[:, 0]
     ninl = inl.sum(-1)
-    cost = np.sqrt(np.sum(np.where(inl, r2, 0.0), -1) / np.maximum(ninl, 1))
+    if cost_nat is None:
+        r2 = est.squared_residuals((a1, a2), F.reshape(B, 1, 9))[:, 0]
+        cost = np.sqrt(np.sum(np.where(inl, r2, 0.0), -1) / np.maximum(ninl, 1))
+    else:  # the Sampson error is scale-free; a zeroed F has infinite residuals
+        cost = np.where(ok & fin, cost_nat, np.where(ninl > 0, np.inf, 0.0))
     cost = np.where(np.isfinite(cost), cost, np.inf)
     shape = lambda a, tail=(): a.reshape(batch + tail)
     return FundamentalEstimate(

@@ -440,4 +440,58 @@ GV_BIND(two_view) {
       nb::arg("num_threads") = 0,
       "Four-point RANSAC/MSAC + LO (weighted DLT) and the symmetric-transfer LM per problem on (B, N, 2) "
       "pixels: (H, have_model, status, inliers, num_iterations, num_lo, score, chance_rate).");
+  m.def(
+      "tv_fundamental_ransac",
+      [](gv::In<double> p1, gv::In<double> p2, std::optional<gv::In<double>> w, double threshold, double confidence,
+         std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset,
+         bool msac, bool local_optimization, int lo_rounds, std::int64_t min_inliers, double significance,
+         std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int num_threads) {
+        if (p1.ndim() != 3 || p1.shape(2) != 2) throw nb::value_error("p1: expected (B, N, 2)");
+        const std::size_t B = p1.shape(0), N = p1.shape(1);
+        if (p2.ndim() != 3 || p2.shape(0) != B || p2.shape(1) != N || p2.shape(2) != 2)
+          throw nb::value_error("p2: expected (B, N, 2) like p1");
+        if (w && (w->ndim() != 2 || w->shape(0) != B || w->shape(1) != N)) throw nb::value_error("weights: expected (B, N)");
+        if (!(threshold > 0)) throw nb::value_error("threshold: expected > 0");
+        gv::ransac::Options o = ransac_options(threshold, confidence, min_iterations, max_iterations, seed,
+                                               problem_offset, msac, local_optimization, lo_rounds, min_inliers,
+                                               significance, hypotheses_per_round, max_round_elements);
+        o.final_refine = refine;  // the final refit runs inside ransac::run (as the Python core)
+        auto F = gv::arr::alloc<double>({B, 3, 3});
+        auto st = gv::arr::alloc<std::int64_t>({B});
+        auto have = gv::arr::alloc<bool>({B});
+        auto inl = gv::arr::alloc<bool>({B, N});
+        auto its = gv::arr::alloc<std::int64_t>({B});
+        auto nlo = gv::arr::alloc<std::int64_t>({B});
+        auto score = gv::arr::alloc<double>({B});
+        auto chance = gv::arr::alloc<double>({B});
+        auto cost = gv::arr::alloc<double>({B});
+        const double *a = p1.data(), *c = p2.data(), *pw = w ? w->data() : nullptr;
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          for (std::int64_t b = b0; b < b1; ++b) {
+            auto* im = reinterpret_cast<std::uint8_t*>(inl.data() + N * b);
+            gv::two_view::FundamentalOut r = gv::two_view::fundamental_ransac(
+                a + 2 * N * b, c + 2 * N * b, pw ? pw + N * b : nullptr, std::int64_t(N), o, b, refine, im);
+            put(F.data() + 9 * b, r.F);
+            st.data()[b] = r.report.status;
+            have.data()[b] = r.report.have_model;
+            its.data()[b] = r.report.num_iterations;
+            nlo.data()[b] = r.report.num_lo;
+            score.data()[b] = r.report.score;
+            chance.data()[b] = r.report.chance_rate;
+            cost.data()[b] = r.cost;
+          }
+        };
+        {
+          nb::gil_scoped_release release;
+          gv::parallel_for(std::int64_t(B), num_threads, 2, body);
+        }
+        return nb::make_tuple(F, have, st, inl, its, nlo, score, chance, cost);
+      },
+      nb::arg("p1"), nb::arg("p2"), nb::arg("weights").none(), nb::arg("threshold"), nb::arg("confidence"),
+      nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("problem_offset"),
+      nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_rounds"), nb::arg("min_inliers"),
+      nb::arg("significance"), nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"), nb::arg("refine"),
+      nb::arg("num_threads") = 0,
+      "Seven-point RANSAC/MSAC + LO (Sampson-reweighted eight-point) and the final refit per problem on "
+      "(B, N, 2) pixels: (F, have_model, status, inliers, num_iterations, num_lo, score, chance_rate, cost).");
 }

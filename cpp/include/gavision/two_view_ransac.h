@@ -19,6 +19,15 @@
 // Final: LM on the symmetric transfer error |p2 - pi(H p1)|^2 + |p1 - pi(H^-1 p2)|^2 in
 // Hartley-normalised coordinates (9 parameters with a gauge term h h^T tr(J^T J) holding
 // |H| = 1; residual weights 1 / s^2 turn the normalised errors back into pixels).
+//
+// Fundamental matrix. Data: pixels p1, p2, x2^T F x1 = 0 (x = (p, 1)). Residual: the
+// Sampson error r^2 = (x2^T F x1)^2 / ((F x1)_1^2 + (F x1)_2^2 + (F^T x2)_1^2 + (F^T x2)_2^2)
+// (pixels^2; infinite where the denominator vanishes). Minimal solver: seven-point
+// (fundamental.h, up to 3 candidates). LO and final refinement (two_view.py
+// FundamentalEstimator.refit): three rounds of the normalised eight-point fit with the
+// weights w_i / d2_i (d2_i the Sampson denominator at the current F, scaled to max 1), the
+// iteratively reweighted least squares that minimises the Sampson error on the inliers
+// (Hartley & Zisserman 2004, sec. 11.4.3).
 #pragma once
 #include <cmath>
 #include <cstdint>
@@ -26,6 +35,7 @@
 
 #include "gavision/common.h"
 #include "gavision/essential5.h"
+#include "gavision/fundamental.h"
 #include "gavision/homography.h"
 #include "gavision/linalg.h"
 #include "gavision/pnp_lm.h"
@@ -574,6 +584,151 @@ class HomographyEstimator {
   std::int64_t n_;
   std::vector<double> ax_, ay_, bx_, by_, wt_;
 };
+
+// ------------------------------------------------------------------ fundamental matrix
+class FundamentalEstimator {
+ public:
+  using Model = Mat3;
+  static constexpr int kSampleSize = 7;
+  static constexpr int kMaxModels = 3;
+
+  // p1, p2: (n, 2) pixels; w (n) or null; refine: the final refit runs (else none).
+  FundamentalEstimator(const double* p1, const double* p2, std::int64_t n, const double* w = nullptr,
+                       bool refine = true)
+      : p1_(p1), p2_(p2), w_(w), n_(n), refine_(refine) {
+    for (auto* v : {&ax_, &ay_, &bx_, &by_, &wt_}) v->resize(std::size_t(n));
+    for (std::int64_t i = 0; i < n; ++i) {
+      ax_[i] = p1[2 * i], ay_[i] = p1[2 * i + 1], bx_[i] = p2[2 * i], by_[i] = p2[2 * i + 1];
+      wt_[i] = w ? (w[i] > 0 ? w[i] : 0.0) : 1.0;
+    }
+  }
+
+  // squared Sampson errors of points [i0, i0 + len) (target of datum i from partner[i]);
+  // with d2 also the Sampson denominators
+  void block_sq(const Mat3& F, std::int64_t i0, std::int64_t len, double* out, const std::int64_t* partner = nullptr,
+                double* den = nullptr) const {
+    const double f00 = F.a[0], f01 = F.a[1], f02 = F.a[2], f10 = F.a[3], f11 = F.a[4], f12 = F.a[5];
+    const double f20 = F.a[6], f21 = F.a[7], f22 = F.a[8];
+    const double *X = ax_.data() + i0, *Y = ay_.data() + i0;
+    const double *U = bx_.data() + i0, *V = by_.data() + i0;
+    std::vector<double> pu, pv;
+    if (partner) {
+      pu.resize(std::size_t(len)), pv.resize(std::size_t(len));
+      for (std::int64_t k = 0; k < len; ++k) pu[k] = bx_[partner[i0 + k]], pv[k] = by_[partner[i0 + k]];
+      U = pu.data(), V = pv.data();
+    }
+    auto one = [&](std::int64_t k) {
+      const double x = X[k], y = Y[k], u = U[k], v = V[k];
+      const double ex0 = f00 * x + f01 * y + f02, ex1 = f10 * x + f11 * y + f12, ex2 = f20 * x + f21 * y + f22;
+      const double ey0 = f00 * u + f10 * v + f20, ey1 = f01 * u + f11 * v + f21;
+      const double c = u * ex0 + v * ex1 + ex2;
+      const double d2 = ex0 * ex0 + ex1 * ex1 + ey0 * ey0 + ey1 * ey1;
+      const double q = c * c / (d2 > 0 ? d2 : 1.0);
+      out[k] = d2 > 0 ? q : INFINITY;
+      if (den) den[k] = d2;
+    };
+    std::int64_t k0 = 0;
+    if (den) {
+      for (; k0 < len; ++k0) one(k0);
+      return;
+    }
+    for (; k0 + kLanes <= len; k0 += kLanes)
+      for (int l = 0; l < kLanes; ++l) one(k0 + l);
+    for (; k0 < len; ++k0) one(k0);
+  }
+
+  // ---- the Estimator concept of ransac.h (squared Sampson errors, pixels^2)
+  std::int64_t size() const { return n_; }
+  bool valid(std::int64_t i) const { return !w_ || w_[i] > 0; }
+  double weight(std::int64_t i) const { return w_ ? w_[i] : 1.0; }
+  int solve(const std::int64_t* idx, Model* out) const {
+    double a[14], b[14];
+    for (int k = 0; k < 7; ++k) {
+      a[2 * k] = p1_[2 * idx[k]], a[2 * k + 1] = p1_[2 * idx[k] + 1];
+      b[2 * k] = p2_[2 * idx[k]], b[2 * k + 1] = p2_[2 * idx[k] + 1];
+    }
+    return fundamental::seven_point(a, b, out);
+  }
+  double score(const Model& F, double tau2, bool msac, double bound, std::int64_t* count) const {
+    double cost = 0.0;
+    std::int64_t cnt = 0;
+    constexpr std::int64_t L = 128;
+    double r2[L];
+    for (std::int64_t i0 = 0; i0 < n_; i0 += L) {
+      const std::int64_t len = std::min<std::int64_t>(L, n_ - i0);
+      block_sq(F, i0, len, r2);
+      std::int64_t k2 = 0;
+      cost += accumulate(r2, wt_.data() + i0, len, tau2, msac, &k2);
+      cnt += k2;
+      if (cost >= bound) return cost;
+    }
+    *count = cnt;
+    return cost;
+  }
+  void residuals(const Model& F, double* r2) const { block_sq(F, 0, n_, r2); }
+  void residuals_paired(const Model& F, const std::int64_t* partner, double* r2) const {
+    block_sq(F, 0, n_, r2, partner);
+  }
+  bool local_refit(const double* w, Model& F) const { return refit(w, F); }
+  bool final_refit(const double* w, Model& F) const { return refine_ && refit(w, F); }
+
+  // three rounds of the eight-point fit weighted by w_i / d2_i (scaled to max 1); a round
+  // whose fit is not finite keeps the previous F (as FundamentalEstimator.refit)
+  bool refit(const double* w, Model& F) const {
+    const std::size_t nn = static_cast<std::size_t>(n_);
+    std::vector<double> r2(nn), d2(nn), wk(nn);
+    Mat3 cur = F;
+    for (int round = 0; round < 3; ++round) {
+      block_sq(cur, 0, n_, r2.data(), nullptr, d2.data());
+      double mx = 0.0;
+      for (std::int64_t i = 0; i < n_; ++i) {
+        const double v = d2[std::size_t(i)] > 0 ? w[i] / d2[std::size_t(i)] : 0.0;
+        wk[std::size_t(i)] = v;
+        mx = std::fmax(mx, v);
+      }
+      mx = std::fmax(mx, 1e-300);
+      for (auto& v : wk) v /= mx;
+      Mat3 Fn;
+      if (fundamental::eight_point(p1_, p2_, wk.data(), n_, Fn)) cur = Fn;
+    }
+    if (!all_finite(cur.a, 9)) return false;
+    F = cur;
+    return true;
+  }
+
+ private:
+  const double *p1_, *p2_, *w_;
+  std::int64_t n_;
+  bool refine_;
+  std::vector<double> ax_, ay_, bx_, by_, wt_;
+};
+
+// One fundamental-matrix problem: ransac::run with the seven-point estimator (LO and, with
+// refine, the final refit = the Sampson-reweighted eight-point). cost: the RMS Sampson
+// error of the inliers (pixels).
+struct FundamentalOut {
+  Mat3 F = Mat3{{0, 0, 0, 0, 0, 0, 0, 0, 0}};
+  ransac::Report report;
+  double cost = 0.0;
+};
+
+inline FundamentalOut fundamental_ransac(const double* p1, const double* p2, const double* w, std::int64_t n,
+                                         const ransac::Options& o, std::int64_t problem, bool refine,
+                                         std::uint8_t* inl) {
+  FundamentalEstimator est(p1, p2, n, w, refine);
+  FundamentalOut out;
+  Mat3 F = Mat3{{0, 0, 0, 0, 0, 0, 0, 0, 0}};
+  std::vector<double> r2(static_cast<std::size_t>(std::max<std::int64_t>(n, 0)));
+  out.report = ransac::run(est, o, problem, F, inl, nullptr, r2.data());
+  if (!out.report.have_model) F = Mat3{{0, 0, 0, 0, 0, 0, 0, 0, 0}};
+  double s = 0.0;
+  std::int64_t k = 0;
+  for (std::int64_t i = 0; i < n; ++i)
+    if (inl[i]) s += r2[std::size_t(i)], ++k;
+  out.cost = std::sqrt(s / double(std::max<std::int64_t>(k, 1)));
+  out.F = F;
+  return out;
+}
 
 // ------------------------------------------------------------------ robust drivers
 // One relative-pose problem: ransac::run with the five-point estimator, then the final
