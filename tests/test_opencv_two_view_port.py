@@ -27,8 +27,8 @@ with ``gavision.cv`` (the ``cv`` fixture). What differs, on purpose:
   homogeneous rows for the fundamental test's ``dims = 3``).
 
 Kept on purpose: the usac essential checks are strict xfails on both libraries (see
-``E_SYMMETRIC``); usac_Fundamental at 25 / 35 / 45 % inliers is skipped on gavision unless
-``GAVISION_SLOW_TESTS=1`` (its fundamental RANSAC has no native path yet).
+``E_SYMMETRIC``); usac_Fundamental at 25 % inliers runs one USAC flag on gavision (gv.cv maps the
+USAC flags alike; ``GAVISION_SLOW_TESTS=1`` runs all six).
 
 Not ported: Calib3d_Homography.fromImages (needs ORB matches on OpenCV's extra test data,
 ``cv/optflow/image1.png``, which is not shipped offline); OpenCV 5's usac_Essential.maxiters
@@ -176,16 +176,18 @@ def test_usac_homography_accuracy(cv, ratio):
 # ---- usac_Fundamental.accuracy ------------------------------------------------------------------
 @pytest.mark.parametrize("ratio", _ratios(0.25), ids=lambda r: f"{r:.2f}")
 def test_usac_fundamental_accuracy(cv, ratio):
-    if cv is gcv and ratio < 0.5 and not SLOW:
-        # 94,000 / 8,900 / 1,500 hypotheses per call at 25 / 35 / 45 % inliers; gavision's
-        # fundamental RANSAC is the array-API path (no native estimator yet): ~170 / 8 / 4 s
-        # a call here, six flags each
-        pytest.skip("slow on gavision's Python fundamental RANSAC; set GAVISION_SLOW_TESTS=1")
+    flags = (cv2.USAC_DEFAULT, cv2.USAC_FM_8PTS, cv2.USAC_ACCURATE, cv2.USAC_PROSAC, cv2.USAC_FAST,
+             cv2.USAC_MAGSAC)
+    if cv is gcv and ratio < 0.3 and not SLOW:
+        # 94,000 hypotheses per call at 25 % inliers (about 2.5 s a call for gavision's native
+        # seven-point RANSAC on N = 2000 here): gv.cv maps every USAC flag to the same
+        # estimate_fundamental call, so one flag stands for the five with this maxIters
+        # (GAVISION_SLOW_TESTS=1 runs all six)
+        flags = (cv2.USAC_DEFAULT,)
     rng = np.random.default_rng(int(ratio * 100) + 2)
     p1, p2, _, _, inl = usac_points(rng, 2000, "F", ratio, 0.1)
     conf, thr = 0.99, 1.0
-    for flag in (cv2.USAC_DEFAULT, cv2.USAC_FM_8PTS, cv2.USAC_ACCURATE, cv2.USAC_PROSAC, cv2.USAC_FAST,
-                 cv2.USAC_MAGSAC):
+    for flag in flags:
         s = 8 if flag == cv2.USAC_FM_8PTS else 7
         max_iters = 1.25 * math.log(1 - conf) / math.log(1 - ratio ** s)
         F, mask = cv.findFundamentalMat(p1, p2, flag, thr, conf, int(max_iters))
