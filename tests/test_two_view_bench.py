@@ -32,6 +32,22 @@ def test_relpose_and_homography_cases_record_every_library():
     assert acc["success_rate"] == 0.0 and acc["false_success_rate"] == 1.0
 
 
+def test_fundamental_case_records_every_library():
+    ctx = harness.Context(harness.Config.for_mode("tiny"), quiet=True)
+    prob = suite.make_pair(2, 80, 3, noise=0.5, outliers=0.2)
+    suite._fundamental_case(ctx, "fundamental t", prob, 1.0, 500, {"P": 2})
+    assert not [s for s in ctx.skipped if "gavision" in s], ctx.skipped
+    g = next(r for r in ctx.records if r["case"] == "fundamental t" and r["library"] == "gavision")
+    assert g["accuracy"]["sampson_err_px_median"] < 0.5 and g["problems_per_call"] == 2
+    # a wrong answer scores as wrong: F of another scene
+    import gavision as gv
+
+    other = suite.make_pair(2, 80, 4)
+    F = np.asarray(gv.estimate_fundamental(other["c1"], other["c2"]).matrix)
+    acc = suite._f_accuracy(F, np.ones(2, bool), np.zeros(2), prob)
+    assert acc["success_rate"] == 0.0 and acc["false_success_rate"] == 1.0
+
+
 def test_chessboard_stereo_case_against_stereo_calibrate():
     import pytest
 

@@ -359,6 +359,92 @@ def _homography_case(ctx: Context, case: str, u1: np.ndarray, u2: np.ndarray, Hg
         guarded(ctx, f"{label}: {lib} {meth}", go)
 
 
+# --------------------------------------------------------------------------- fundamental matrix
+def _f_accuracy(Fs: np.ndarray, rep: np.ndarray, ninl: np.ndarray, prob: dict) -> dict:
+    """Median over problems of the median Sampson error (px) of F on the noise-free
+    projections of the true inliers; a problem counts as solved below 1 px."""
+    errs = []
+    for F, c1, c2, m in zip(Fs, prob["c1"], prob["c2"], prob["inliers"]):
+        if F is None or not np.isfinite(F).all() or not np.any(F):
+            errs.append(np.inf)
+            continue
+        x1 = np.concatenate([c1[m], np.ones((int(m.sum()), 1))], -1)
+        x2 = np.concatenate([c2[m], np.ones((int(m.sum()), 1))], -1)
+        l2, l1 = x1 @ F.T, x2 @ F
+        r = np.abs(np.sum(x2 * l2, -1)) / np.sqrt(l2[:, 0] ** 2 + l2[:, 1] ** 2 + l1[:, 0] ** 2 + l1[:, 1] ** 2)
+        errs.append(float(np.median(r)))
+    e = np.where(np.isfinite(errs), errs, 1e6)
+    ok = e < 1.0
+    return {"sampson_err_px_median": float(np.median(e)), "sampson_err_px_p90": float(np.percentile(e, 90)),
+            "success_rate": float(np.mean(ok)), "reported_success_rate": float(np.mean(rep)),
+            "false_success_rate": float(np.mean(rep & ~ok)), "inliers_mean": float(np.mean(ninl)),
+            "num_problems": int(len(e))}
+
+
+def _f_peers(ctx: Context) -> list[tuple[str, str, Callable]]:
+    out: list[tuple[str, str, Callable]] = []
+    try:
+        import cv2
+
+        def cvf(flag):
+            def f(a, b, tau, max_it):
+                F, m = cv2.findFundamentalMat(a, b, flag, tau, 0.9999, max_it)
+                F = None if F is None else np.asarray(F[:3], np.float64)
+                return F, F is not None, 0 if m is None else int(np.count_nonzero(m))
+            return f
+
+        out.append(("opencv", "findFundamentalMat USAC_MAGSAC", cvf(cv2.USAC_MAGSAC)))
+        out.append(("opencv", "findFundamentalMat FM_RANSAC", cvf(cv2.FM_RANSAC)))
+    except ImportError as exc:
+        ctx.skip("opencv fundamental", f"not installed ({exc})")
+    try:
+        import poselib
+
+        def plf(a, b, tau, max_it):
+            F, info = poselib.estimate_fundamental(a, b, {"max_epipolar_error": tau, "max_iterations": max_it,
+                                                         "min_iterations": min(1000, max_it)})
+            return np.asarray(F), info.get("num_inliers", 0) > 0, int(info.get("num_inliers", 0))
+
+        out.append(("poselib", "estimate_fundamental", plf))
+    except ImportError as exc:
+        ctx.skip("poselib fundamental", f"not installed ({exc})")
+    return out
+
+
+def _fundamental_case(ctx: Context, case: str, prob: dict, tau: float, max_it: int, params: dict) -> None:
+    import gavision as gv
+
+    u1, u2 = prob["u1"], prob["u2"]
+    P = u1.shape[0]
+    label = f"{NAME}/{case}"
+
+    def gv_go() -> None:
+        ctx.tick(f"{label}: gavision")
+        opts = gv.RansacOptions(threshold=tau, max_iterations=max_it, seed=0)
+        _warm_up()
+        t0 = time.perf_counter()
+        est = gv.estimate_fundamental(u1, u2, ransac=opts)
+        dt = time.perf_counter() - t0
+        acc = _f_accuracy(np.asarray(est.matrix), np.asarray(est.success), np.asarray(est.num_inliers), prob)
+        _record(ctx, case, "gavision", "estimate_fundamental (7pt MSAC+LO, Sampson-reweighted 8pt) [batched]",
+                params, [dt], P, acc, True)
+
+    guarded(ctx, f"{label}: gavision", gv_go)
+    for lib, meth, fn in _f_peers(ctx):
+        def go(fn=fn, lib=lib, meth=meth) -> None:
+            ctx.tick(f"{label}: {lib} {meth}")
+            outs, times = [], []
+            for i in range(P):
+                t0 = time.perf_counter()
+                outs.append(fn(np.ascontiguousarray(u1[i]), np.ascontiguousarray(u2[i]), tau, max_it))
+                times.append(time.perf_counter() - t0)
+            acc = _f_accuracy([o[0] for o in outs], np.array([o[1] for o in outs]), np.array([o[2] for o in outs]),
+                              prob)
+            _record(ctx, case, lib, meth, params, times, 1, acc, False)
+
+        guarded(ctx, f"{label}: {lib} {meth}", go)
+
+
 # --------------------------------------------------------------------------------- real pair
 def _graf_matches() -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """SIFT matches (ratio 0.8) of graf1 -> graf3 and the ground-truth H1to3p."""
@@ -417,6 +503,11 @@ def run(ctx: Context) -> None:
     _relpose_case(ctx, "relpose pure rotation (baseline 0)", prob, 1.0, max_it,
                   {"P": P, "N": N, "noise_px": 0.5, "outliers": 0.25, "baseline": 0.0, "threshold_px": 1.0})
     guarded(ctx, f"{NAME}/chessboard stereo", lambda: _chessboard_case(ctx, max_it))
+    # fundamental matrices (uncalibrated), N = 1000
+    for o in (0.25, 0.5):
+        prob = make_pair(P1k, 1000, _seed(ctx, NAME, "F1000", o), noise=0.5, outliers=o)
+        _fundamental_case(ctx, f"fundamental N=1000 outliers {int(round(100 * o))}%", prob, 1.0, max_it,
+                          {"P": P1k, "N": 1000, "noise_px": 0.5, "outliers": o, "threshold_px": 1.0})
     # homographies on planar scenes
     prob = make_pair(P1k, 1000, _seed(ctx, NAME, "H1000"), noise=0.5, outliers=0.5, planar=True)
     import gavision as gv
