@@ -1297,7 +1297,23 @@ def estimate_fundamental(
     Returns:
         :class:`FundamentalEstimate` (failure: zero matrix, success False).
 
+    On the CPU (numpy, torch without gradients; uniform sampler) the RANSAC search, LO and
+    the final refit run in one native call for the whole batch (``two_view_ransac.h``
+    ``FundamentalEstimator`` through ``ransac.h``); elsewhere the array-API reference path
+    (:mod:`gavision.robust`) runs the same algorithm on the same samples.
+
     Reference: Hartley 1997; Hartley & Zisserman 2004, sec. 11.1-11.6.
+
+    Examples:
+        >>> import numpy as np
+        >>> rng = np.random.default_rng(0)
+        >>> X = rng.uniform(-1, 1, (60, 3)) + [0, 0, 5]
+        >>> K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+        >>> u1 = X @ K.T; u1 = u1[:, :2] / u1[:, 2:]
+        >>> u2 = (X + [0.5, 0, 0]) @ K.T; u2 = u2[:, :2] / u2[:, 2:]
+        >>> est = estimate_fundamental(u1, u2, ransac=True)
+        >>> bool(est.success), int(est.num_inliers), float(est.cost) < 1e-6
+        (True, 60, True)
     """
     out = _Out(points1, points2)
     nat = _native_path(points1, points2)
