@@ -158,3 +158,53 @@ def test_native_call_is_used(monkeypatch):
     monkeypatch.setattr(tvm, "_run_ransac", lambda *a, **k: (_ for _ in ()).throw(AssertionError("Python core")))
     r = tvm.estimate_fundamental(u1, u2, ransac=gv.RansacOptions(seed=0))
     assert bool(r.success)
+
+
+def test_torch_cpu_input_takes_the_native_path():
+    torch = pytest.importorskip("torch")
+    u1, u2, _, _ = _pair(16, frac=0.3, noise=0.5)
+    opts = gv.RansacOptions(seed=2)
+    a = tvm.estimate_fundamental(u1, u2, ransac=opts)
+    b = tvm.estimate_fundamental(torch.from_numpy(u1), torch.from_numpy(u2), ransac=opts)
+    assert isinstance(b.matrix, torch.Tensor)
+    assert np.array_equal(np.asarray(a.inliers), b.inliers.numpy())
+    assert _fdiff(a.matrix, b.matrix.numpy()) < 1e-12
+
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=st.integers(0, 10_000), frac=st.sampled_from([0.0, 0.3, 0.6, 1.0]),
+       noise=st.sampled_from([0.0, 0.3, 2.0]), planar=st.booleans())
+def test_property_native_matches_reference(seed, frac, noise, planar):
+    if planar and noise == 0 and 0 < frac < 1:
+        # an exact plane plus outliers: every F = [e2]x H through one outlier ties, and the
+        # eight-point refits are ill-conditioned (a 3-dimensional near-null space): the
+        # answer is arbitrary on either path (see test_exact_plane_has_no_solution)
+        noise = 0.3
+    u1, u2, _, _ = _pair(seed, N=60, frac=frac, noise=noise, planar=planar)
+    opts = gv.RansacOptions(seed=seed, max_iterations=300)
+    a, b = _both(lambda: tvm.estimate_fundamental(u1, u2, ransac=opts))
+    assert np.array_equal(np.asarray(a.status), np.asarray(b.status))
+    if bool(a.success):
+        # near-ties at the threshold may flip a point; the models agree to tolerance
+        assert np.mean(np.asarray(a.inliers) == np.asarray(b.inliers)) >= 0.95
+        assert _fdiff(a.matrix, b.matrix) < 1e-6
+    else:
+        assert np.all(np.asarray(a.matrix) == 0) and np.all(np.asarray(b.matrix) == 0)
+
+
+def test_exact_plane_has_no_solution():
+    # noise-free coplanar points: the seven-point system is rank-deficient (the F family
+    # [e2]x H), so neither solver returns a candidate and both paths report failure
+    from gavision.solvers.fundamental import fundamental_seven_point
+
+    u1, u2, _, _ = _pair(17, N=40, planar=True)
+    _, v = fundamental_seven_point(u1[:7], u2[:7])
+    _, vn = nat.tv_fundamental7(np.ascontiguousarray(u1[None, :7]), np.ascontiguousarray(u2[None, :7]))
+    assert not v.any() and not vn.any()
+    a, b = _both(lambda: tvm.estimate_fundamental(u1, u2, ransac=gv.RansacOptions(seed=1, max_iterations=200)))
+    _same(a, b, 0.0)
+    assert not bool(a.success) and int(a.status) == int(Status.TOO_FEW_INLIERS)

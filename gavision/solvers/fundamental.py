@@ -142,5 +142,9 @@ def fundamental_seven_point(p1: Any, p2: Any) -> tuple[np.ndarray, np.ndarray]:
     F = a[..., :, None, None] * F1[..., None, :, :] + (1.0 - a)[..., :, None, None] * F2[..., None, :, :]
     F = np.swapaxes(T2, -1, -2)[..., None, :, :] @ F @ T1[..., None, :, :]
     F = _unit(F)
-    valid = real & np.all(np.isfinite(F), axis=(-2, -1))
+    # a rank-deficient system (null space of dimension > 2: coincident points, or all seven
+    # on a plane seen without noise, where F = [e2]x H for every e2) has no seven-point
+    # solution; the rule of fundamental.h's pivoted null space (relative tolerance 1e-13)
+    full = s[..., 6] > 1e-13 * s[..., 0]
+    valid = real & full[..., None] & np.all(np.isfinite(F), axis=(-2, -1))
     return np.where(valid[..., None, None], F, 0.0), valid
