@@ -7,7 +7,9 @@ find_homography_dlt; no RANSAC, so only in the outlier-free cases).
 Cases (synthetic, K = [[500, 0, 320], [0, 520, 240]], N points in front of both cameras):
 noise 0.5 / 1 / 2 px; outliers 0-90 % at 0.5 px; N = 1000 at 50 % outliers; a planar scene; a
 pure rotation (baseline 0: the translation is undefined, an honest estimator reports failure
-with the right rotation); a small baseline; the 13 real chessboard stereo pairs of OpenCV's
+with the right rotation); a small baseline; the fundamental matrix at N = 1000 with 25 / 50 %
+outliers (against findFundamentalMat USAC_MAGSAC / FM_RANSAC and PoseLib
+estimate_fundamental; scored by the Sampson error of F on the noise-free true matches); the 13 real chessboard stereo pairs of OpenCV's
 samples against stereoCalibrate; and the real pair graf1 / graf3 (OpenCV sample data with its ground-truth homography H1to3p) matched
 with SIFT and the ratio test. Every library gets the same points, the same threshold (2 sigma,
 at least 1 px) and the same cap on RANSAC iterations.
