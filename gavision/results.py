@@ -514,6 +514,50 @@ class FocalPoseEstimate(AbsolutePoseEstimate):
 
 
 @dataclass(frozen=True, eq=False)
+class GeneralizedRelativePoseEstimate(BatchResult):
+    """Result of :func:`gavision.estimate_generalized_relative_pose` (batch shape (...)).
+
+    Attributes:
+        rotor: :class:`Rotor` (...): rig2_from_rig1 rotation R.
+        translation: (..., 3) rig2_from_rig1 translation t in the rig's metric units
+            (X_rig2 = R X_rig1 R~ + t); zero on failure.
+        cost: (...) RMS Sampson error over the inliers (pixels: the normalised-plane
+            error times the mean focal of the match's two cameras).
+        success: (...) bool, ``status == Status.OK``.
+        status: (...) int :class:`Status` codes (DEGENERATE where the metric scale is
+            unobservable, see the estimator).
+        num_iterations: (...) int: RANSAC hypotheses.
+        weights: (..., N) final weights (1 on the inliers, 0 elsewhere).
+        inliers: (..., N) bool; num_inliers: (...) int.
+        ransac_report: :class:`RansacReport` (keyword-only).
+        covariance: (..., 6, 6) covariance of rig2_from_rig1 over (d theta, d t): the
+            rotation perturbed on the left, R <- exp(d theta) R (d theta a rotation
+            vector, radians), t <- t + d t (rig units); sigma^2 (J^T J)^-1 at the optimum
+            over the inliers, J (n, 6) the Jacobian of the pixel Sampson residuals,
+            sigma^2 = sum r^2 / (n - 6). Zeros where undefined (failure, n <= 6, a
+            singular J^T J). The convention of
+            :attr:`GeneralizedAbsolutePoseEstimate.covariance`.
+    """
+
+    rotor: Rotor
+    translation: Array
+    cost: Array
+    success: Array
+    status: Array
+    num_iterations: Array
+    weights: Array
+    inliers: Array
+    num_inliers: Array
+    ransac_report: RansacReport | None = field(default=None, kw_only=True)
+    covariance: Array = field(default=None, kw_only=True)
+
+    @property
+    def rig2_from_rig1(self) -> Pose:
+        """The motion as a :class:`~gavision.Pose`: X_rig2 = R X_rig1 R~ + t."""
+        return Pose.from_estimate(self)
+
+
+@dataclass(frozen=True, eq=False)
 class RelativePoseEstimate(BatchResult):
     """Result of :func:`estimate_relative_pose` (batch shape (...)).
 

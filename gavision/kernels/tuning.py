@@ -83,3 +83,14 @@ MOTOR_RIDGE = 1e-13
 #: condition number of the Sampson normal equations J^T J (5 x 5) above which the
 #: relative-pose covariance is reported as undefined (zeros)
 COVARIANCE_MAX_CONDITION = 1e14
+
+# ----------------------------------------------------------- generalized relative pose
+#: camera-centre spread (relative to |t| + spread) below which a rig counts as central
+#: (one centre per position: the metric scale is unobservable)
+GENREL_CENTRAL_TOL = 1e-9
+#: condition number of the Sampson normal equations (translation columns scaled by the
+#: rig's size + |t|) above which the scale is reported unobservable (DEGENERATE)
+GENREL_MAX_CONDITION = 1e12
+#: largest standard deviation of the translation, relative to |t| + the rig's size, that
+#: still counts as a metric estimate (above it: DEGENERATE, the scale unobservable)
+GENREL_MAX_SCALE_STD = 0.5
