@@ -73,6 +73,10 @@ _LAZY: dict[str, str] = {
     "absolute_pose_covariance": "generalized",
     "GeneralizedAbsolutePoseEstimate": "results",
     "FocalPoseEstimate": "results",
+    # generalized relative pose (a rig at two positions)
+    "estimate_generalized_relative_pose": "generalized_relative",
+    "pairwise_matches_to_arrays": "generalized_relative",
+    "GeneralizedRelativePoseEstimate": "results",
     # two-view
     "estimate_relative_pose": "two_view",
     "refine_relative_pose": "two_view",
@@ -161,6 +165,9 @@ __all__ = [
     "absolute_pose_covariance",
     "GeneralizedAbsolutePoseEstimate",
     "FocalPoseEstimate",
+    "estimate_generalized_relative_pose",
+    "pairwise_matches_to_arrays",
+    "GeneralizedRelativePoseEstimate",
     "ransac",
     "RansacOptions",
     "RansacReport",
@@ -218,6 +225,8 @@ if TYPE_CHECKING:  # pragma: no cover
         estimate_generalized_absolute_pose,
     )
     from .results import FocalPoseEstimate, GeneralizedAbsolutePoseEstimate
+    from .generalized_relative import estimate_generalized_relative_pose, pairwise_matches_to_arrays
+    from .results import GeneralizedRelativePoseEstimate
     from .integrate import (
         FrenetFrame,
         RotorTrajectory,

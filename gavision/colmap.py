@@ -74,6 +74,7 @@ __all__ = [
     "estimate_absolute_pose",
     "estimate_generalized_absolute_pose",
     "estimate_and_refine_generalized_absolute_pose",
+    "estimate_generalized_relative_pose",
     "refine_absolute_pose",
     "estimate_rigid3d",
     "estimate_rigid3d_robust",
@@ -515,6 +516,42 @@ def estimate_generalized_absolute_pose(
     final refinement. Same returns as :func:`estimate_and_refine_generalized_absolute_pose`."""
     return _robust_rig(points2D, points3D, camera_idxs, cams_from_rig, cameras, estimation_options,
                        False, False)
+
+
+def estimate_generalized_relative_pose(
+    points2D1: Array, points2D2: Array, camera_idxs1: Any, camera_idxs2: Any, cams_from_rig: Any,
+    cameras: Any, estimation_options: Any = None,
+) -> dict | None:
+    """pycolmap's ``estimate_generalized_relative_pose``: the motion of a camera rig.
+
+    :func:`gavision.estimate_generalized_relative_pose` (5 + 1 point samples, MSAC on the
+    pixel Sampson error with pycolmap's ``RANSACOptions`` fields, default ``max_error``
+    4 px as pycolmap's, LM over all inliers); match k joins ``points2D1[k]`` of camera
+    ``camera_idxs1[k]`` at position 1 to ``points2D2[k]`` of camera ``camera_idxs2[k]`` at
+    position 2 of the same rig (``cams_from_rig`` Rigid3d extrinsics, ``cameras``).
+
+    Returns:
+        ``{"rig2_from_rig1": Rigid3d (metric t), "num_inliers": int, "inlier_mask": (N,)
+        bool}`` or ``None`` where gavision reports failure (unobservable scale included).
+    """
+    u1 = np.asarray(points2D1, dtype=np.float64)
+    u2 = np.asarray(points2D2, dtype=np.float64)
+    i1 = np.asarray(list(camera_idxs1) if not hasattr(camera_idxs1, "shape") else camera_idxs1)
+    i2 = np.asarray(list(camera_idxs2) if not hasattr(camera_idxs2, "shape") else camera_idxs2)
+    cams, exts = list(cameras), list(cams_from_rig)
+    if len(cams) != len(exts):
+        raise ShapeError(f"cams_from_rig, cameras: numbers differ ({len(exts)} vs {len(cams)})")
+    rig = gv.Rig.from_pairs([(c, gv.Pose(*_pose_in(e))) for c, e in zip(cams, exts)])
+    opts = _ransac_options(estimation_options, "estimation_options", 4.0)
+    if _too_few(u1, 6):
+        return None
+    est = gv.estimate_generalized_relative_pose(u1, i1.astype(np.int64), u2, i2.astype(np.int64), rig,
+                                                ransac=opts)
+    if not bool(est.success):
+        return None
+    mask = np.asarray(est.inliers, dtype=bool)
+    return {"rig2_from_rig1": _rigid(est.rotor, est.translation), "num_inliers": int(mask.sum()),
+            "inlier_mask": mask}
 
 
 def refine_absolute_pose(

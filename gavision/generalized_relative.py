@@ -40,8 +40,10 @@ Scale. t is metric when the rays are not all through one point per rig position.
 whose used cameras share one centre in both positions is a central camera (the scale is
 unobservable whatever the pairs: use :func:`gavision.estimate_relative_pose`); matches of a
 single camera pair and, with same-camera matches only, a pure translation leave it
-unobservable too. These give ``success=False`` with ``Status.DEGENERATE`` (rotor and
-rotation-consistent inliers still reported, translation zero).
+unobservable too. These give ``success=False`` with ``Status.DEGENERATE`` and a zero
+translation: the central rig, the single pair and a pair-less sample set are detected
+before RANSAC (identity rotor); a scale-free refinement after it (rotor and inliers of
+the estimate still reported).
 """
 
 from __future__ import annotations
@@ -256,8 +258,8 @@ class _GenRelEstimator:
     max_candidates = MAX_SOLUTIONS
     default_threshold = 1.0
 
-    def __init__(self, view1) -> None:
-        self.view1 = view1
+    def __init__(self, view1, tau: float) -> None:
+        self.view1, self.tau = view1, float(tau)
         u1 = view1[0]
         self.d1 = u1 / np.linalg.norm(u1, axis=-1, keepdims=True)
 
@@ -293,13 +295,24 @@ class _GenRelEstimator:
         return np.sqrt(self.squared_residuals(data, models))
 
     def _fit(self, data, weights, model, iterations):
+        """LM from ``model`` over the matches within sqrt(5) tau of it with the truncated
+        loss at tau (PoseLib's LO): one Gauss-Newton / LM step, then the inliers
+        re-selected, ``iterations`` times. ``weights`` (the core's inlier mask) unused."""
         R, t = model
         w = np.asarray(weights)
         v2 = self._view2(data[0])
         Rn, tn = R.copy(), t.copy()
         for a in range(R.shape[0]):  # one problem in practice
-            (Ra, ta), *_ = _lm_rel(self.view1, tuple(x[a] for x in v2), w[a][None], R[a][None], t[a][None],
-                                   "l2", 1.0, iterations)
+            va = tuple(x[a] for x in v2)
+            r = _sampson(R[a], t[a], self.view1, va)
+            near = np.isfinite(r) & (r * r <= tuning.GENREL_LO_WIDEN * self.tau * self.tau)
+            Ra, ta = R[a][None], t[a][None]
+            for _ in range(iterations):  # truncated loss: re-select r <= tau every step
+                rr = _sampson(Ra[0], ta[0], self.view1, va)
+                wa = (near & (rr * rr <= self.tau * self.tau)).astype(np.float64)
+                if wa.sum() < _SAMPLE:
+                    break
+                (Ra, ta), *_ = _lm_rel(self.view1, va, wa[None], Ra, ta, "l2", 1.0, 1)
             Rn[a], tn[a] = Ra[0], ta[0]
         return Rn, tn
 
@@ -307,7 +320,7 @@ class _GenRelEstimator:
         return self._fit(data, weights, model, 10)
 
     def refine(self, data, weights, model):
-        return self._fit(data, weights, model, 50)
+        return self._fit(data, weights, model, 25)
 
     def break_correspondences(self, data, perm):
         return (np.take_along_axis(data[0], np.asarray(perm)[..., None], axis=1),)
@@ -358,9 +371,10 @@ def estimate_generalized_relative_pose(
         ``covariance`` (6, 6) over (d theta, d t) (R <- exp(d theta) R), ``ransac_report``.
         Fewer than six matches: INSUFFICIENT_WEIGHT; the metric scale unobservable
         (one centre per rig position, a single camera pair, no pair with five matches,
-        or a singular / scale-free refinement such as a pure translation seen by
-        same-camera matches only): DEGENERATE, with the rotor and inliers still
-        reported and the translation zero; no support: TOO_FEW_INLIERS. Never NaN.
+        detected before RANSAC, identity rotor; or a singular / scale-free refinement
+        such as a pure translation seen by same-camera matches only, rotor and inliers
+        still reported): DEGENERATE with a zero translation; no support:
+        TOO_FEW_INLIERS. Never NaN.
 
     Raises:
         ShapeError: malformed arrays, mismatched N, a camera index out of range, a
@@ -409,7 +423,11 @@ def estimate_generalized_relative_pose(
     sampler = _PairSampler(pair, opts.seed, opts.problem_offset)
     if not sampler.usable:  # one camera pair, or no pair with five matches: no scale
         return _failure(n, Status.DEGENERATE, None, np.eye(3), np.zeros(n, bool))
-    est = _GenRelEstimator(view1)
+    span = _spread(c1) + _spread(c2)
+    if span <= tuning.GENREL_CENTRAL_TOL * max(1.0, float(np.abs(c1).max()), float(np.abs(c2).max())):
+        # one centre per rig position: a central camera, the scale is unobservable
+        return _failure(n, Status.DEGENERATE, None, np.eye(3), np.zeros(n, bool))
+    est = _GenRelEstimator(view1, tau)
     res = _ransac(est, (V2[None],), opts.replace(threshold=tau, sampler="uniform"),
                   weights=finite.astype(np.float64)[None], sampler=sampler)
     report = _scalar_report(res.report)
@@ -419,14 +437,71 @@ def estimate_generalized_relative_pose(
         return _failure(n, st if st != Status.OK else Status.TOO_FEW_INLIERS, report, np.eye(3), inl)
     R0, t0 = np.asarray(res.model[0])[0], np.asarray(res.model[1])[0]
     view2 = est._view2(V2)
+    R0, t0 = _multistart(est, sampler, V2, R0, t0, tau, int(opts.max_iterations))
+    e0 = np.abs(_sampson(R0, t0, view1, view2))
+    inl = (e0 <= tau) & finite
     if refine and iters > 0:
-        (Rn, tn), *_ = _lm_rel(view1, view2, inl.astype(np.float64)[None], R0[None], t0[None], loss, lscale, iters)
-        if np.all(np.isfinite(Rn)) and np.all(np.isfinite(tn)):
+        # a robust fit over the widened set (wide basin), then LM on the inliers,
+        # re-selecting them at the threshold, until the set is stable
+        Rw, tw = est.refine((V2[None],), inl.astype(np.float64)[None], (R0[None], t0[None]))
+        if np.all(np.isfinite(Rw)) and np.all(np.isfinite(tw)):
+            ew = np.abs(_sampson(Rw[0], tw[0], view1, view2))
+            if np.sum((ew <= tau) & finite) >= _SAMPLE:
+                R0, t0, inl = Rw[0], tw[0], (ew <= tau) & finite
+        for _ in range(tuning.GENREL_FINAL_ROUNDS):
+            (Rn, tn), *_ = _lm_rel(view1, view2, inl.astype(np.float64)[None], R0[None], t0[None], loss, lscale,
+                                   iters)
+            if not (np.all(np.isfinite(Rn)) and np.all(np.isfinite(tn))):
+                break
             e = np.abs(_sampson(Rn[0], tn[0], view1, view2))
             new = (e <= tau) & finite
-            if new.sum() >= inl.sum():
-                R0, t0, inl = Rn[0], tn[0], new
+            if new.sum() < _SAMPLE:
+                break
+            same = bool(np.array_equal(new, inl))
+            R0, t0, inl = Rn[0], tn[0], new
+            if same:
+                break
     return _result(R0, t0, inl, view1, view2, c1, c2, report)
+
+
+def _msac(est: _GenRelEstimator, V2: np.ndarray, R: np.ndarray, t: np.ndarray, tau: float) -> np.ndarray:
+    """MSAC costs sum min(r^2, tau^2) of models R (M, 3, 3), t (M, 3)."""
+    return np.sum(np.minimum(est.squared_residuals((V2[None],), (R[None], t[None]))[0], tau * tau), -1)
+
+
+def _multistart(est: _GenRelEstimator, sampler: _PairSampler, V2: np.ndarray, R0: np.ndarray, t0: np.ndarray,
+                tau: float, max_iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """LO from the best raw hypotheses of RANSAC's first samples, kept if it lowers the
+    MSAC cost of RANSAC's model.
+
+    The truncated cost of this problem has several basins near the optimum (a noisy
+    scale from a single sixth match) and the raw score of a hypothesis ranks them
+    poorly, so local optimisation from the one best hypothesis (what the core does once a
+    round) often stops in a worse basin than from the third best. The samples are the
+    first ones of the same counter-based sampler: no new randomness."""
+    h = min(tuning.GENREL_MULTISTART_SAMPLES, max_iterations)
+    idx = sampler.draw(np.zeros(1, np.int64), np.arange(h, dtype=np.int64)[None])
+    (R, t), valid = est.solve((V2[None],), idx)
+    R, t, valid = R.reshape(-1, 3, 3), t.reshape(-1, 3), valid.reshape(-1)
+    if not np.any(valid):
+        return R0, t0
+    R, t = R[valid], t[valid]
+    cost = _msac(est, V2, R, t, tau)
+    top = np.argsort(cost, kind="stable")[: tuning.GENREL_MULTISTART_TOP]
+    Rl, tl = R[top], t[top]
+    ones = np.ones((1, V2.shape[0]))
+    for _ in range(2):
+        for k in range(Rl.shape[0]):
+            a, b = est.refit((V2[None],), ones, (Rl[k][None], tl[k][None]))
+            Rl[k], tl[k] = a[0], b[0]
+    ok = np.all(np.isfinite(Rl), (-1, -2)) & np.all(np.isfinite(tl), -1)
+    if not np.any(ok):
+        return R0, t0
+    Rl, tl = Rl[ok], tl[ok]
+    cl = _msac(est, V2, Rl, tl, tau)
+    c0 = _msac(est, V2, R0[None], t0[None], tau)[0]
+    b = int(np.argmin(cl))
+    return (Rl[b], tl[b]) if cl[b] < c0 else (R0, t0)
 
 
 def _failure(n: int, status: Status, report: RansacReport | None, R: np.ndarray,

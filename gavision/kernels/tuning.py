@@ -85,8 +85,9 @@ MOTOR_RIDGE = 1e-13
 COVARIANCE_MAX_CONDITION = 1e14
 
 # ----------------------------------------------------------- generalized relative pose
-#: camera-centre spread (relative to |t| + spread) below which a rig counts as central
-#: (one centre per position: the metric scale is unobservable)
+#: camera-centre spread (relative to the largest centre coordinate, at least 1, before
+#: RANSAC; to |t| + spread after it) below which a rig counts as central (one centre per
+#: position: the metric scale is unobservable)
 GENREL_CENTRAL_TOL = 1e-9
 #: condition number of the Sampson normal equations (translation columns scaled by the
 #: rig's size + |t|) above which the scale is reported unobservable (DEGENERATE)
@@ -94,3 +95,12 @@ GENREL_MAX_CONDITION = 1e12
 #: largest standard deviation of the translation, relative to |t| + the rig's size, that
 #: still counts as a metric estimate (above it: DEGENERATE, the scale unobservable)
 GENREL_MAX_SCALE_STD = 0.5
+#: rounds of (LM on the inliers, re-select the inliers) after RANSAC
+GENREL_FINAL_ROUNDS = 5
+#: LO / refinement of the generalized relative pose fit the matches with r^2 <= this x tau^2
+#: (PoseLib's relaxed inlier set) with the truncated loss at tau
+GENREL_LO_WIDEN = 5.0
+#: after RANSAC, LO from the GENREL_MULTISTART_TOP best raw hypotheses of its first
+#: GENREL_MULTISTART_SAMPLES samples (kept when it lowers the MSAC cost)
+GENREL_MULTISTART_SAMPLES = 200
+GENREL_MULTISTART_TOP = 8
