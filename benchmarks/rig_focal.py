@@ -7,7 +7,10 @@ gavision ``estimate_generalized_absolute_pose`` vs PoseLib
 ``estimate_generalized_absolute_pose`` (both 4 px threshold). Unknown focal: N = 100, 1 px,
 0 / 30 / 50 % outliers, gavision ``estimate_absolute_pose_focal`` vs pycolmap
 ``estimate_and_refine_absolute_pose`` (estimate + refine focal; PoseLib has only the
-minimal ``p4pf``, no robust entry point).
+minimal ``p4pf``, no robust entry point). Generalized relative pose: 3 cameras, N = 150
+matches (cross-camera included), 1 px noise, 0 / 25 / 50 % outliers, threshold 2 px Sampson,
+gavision ``estimate_generalized_relative_pose`` (Python reference only) vs PoseLib
+``estimate_generalized_relative_pose``: rotation (deg) and metric translation errors.
 Medians over seeds: rotation error (deg), focal error (relative), time per call (ms) of
 the native path (numpy input, the default) and of the array-API reference path (the same
 call with native kernels off) in the same run; ratios are gavision / peer time. One
@@ -28,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 import gavision as gv  # noqa: E402
 from gavision.kernels.dispatch import set_native_enabled  # noqa: E402
 from test_generalized import _focal_scene, _rig, _scene  # noqa: E402
+import test_generalized_relative as _grel  # noqa: E402
 
 
 def _rot_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
@@ -130,14 +134,55 @@ def focal_rows(seeds: int) -> list[str]:
     return rows
 
 
+def relrig_rows(seeds: int) -> list[str]:
+    from scipy.spatial.transform import Rotation
+
+    rows = ["| outliers | gavision rot err (deg) | PoseLib rot err | gavision t err | PoseLib t err "
+            "| gavision ms | PoseLib ms | gavision / PoseLib time | gavision success |",
+            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for frac in (0.0, 0.25, 0.5):
+        ge, pe, gte, pte, gt, pt, gs = [], [], [], [], [], [], []
+        for seed in range(seeds):
+            rng = np.random.default_rng(100 + seed)
+            rig = _grel._rig(rng, 3)
+            R, t = _grel._motion(rng)
+            p1, i1, p2, i2 = _grel._scene(rng, rig, R, t, n=150, noise=1.0, outliers=frac)
+            call = lambda: gv.estimate_generalized_relative_pose(  # noqa: E731
+                p1, i1, p2, i2, rig, ransac=gv.RansacOptions(threshold=2.0, seed=seed))
+            est, ms = _timed(call)
+            ge.append(_rot_deg(np.asarray(est.rotor.as_matrix()), R))
+            gte.append(float(np.linalg.norm(np.asarray(est.translation) - t)))
+            gt.append(ms)
+            gs.append(bool(est.success))
+            poselib, matches, exts, cams = _grel._poselib_inputs(rig, p1, i1, p2, i2)
+            pcall = lambda: poselib.estimate_generalized_relative_pose(  # noqa: E731
+                matches, exts, cams, exts, cams, {"max_epipolar_error": 2.0, "seed": seed}, {})
+            pcall()
+            (pose, _), ms = _timed(pcall)
+            pe.append(_rot_deg(Rotation.from_quat(pose.q, scalar_first=True).as_matrix(), R))
+            pte.append(float(np.linalg.norm(np.asarray(pose.t) - t)))
+            pt.append(ms)
+        rows.append(f"| {frac:.0%} | {np.median(ge):.4f} | {np.median(pe):.4f} | {np.median(gte):.4f} | "
+                    f"{np.median(pte):.4f} | {np.median(gt):.1f} | {np.median(pt):.1f} | "
+                    f"{np.median(gt) / np.median(pt):.2f} | {np.mean(gs):.0%} |")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--only", choices=("relrig",), default=None, help="run only the generalized relative pose rows")
     a = ap.parse_args()
+    if a.only == "relrig":
+        print("Generalized relative pose, 3 cameras, N = 150, 1 px, threshold 2 px (medians over seeds)")
+        print("\n".join(relrig_rows(a.seeds)))
+        return
     print("Generalized absolute pose, 4 cameras, N = 200, 1 px, threshold 4 px (medians over seeds)")
     print("\n".join(rig_rows(a.seeds)))
     print("\nUnknown focal, N = 100, 1 px, threshold 4 px, f = 900 px")
     print("\n".join(focal_rows(a.seeds)))
+    print("\nGeneralized relative pose, 3 cameras, N = 150, 1 px, threshold 2 px")
+    print("\n".join(relrig_rows(a.seeds)))
 
 
 if __name__ == "__main__":

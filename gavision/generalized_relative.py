@@ -32,9 +32,15 @@ kept when gamma > 0 (the five points in front, the sign the five-point cheiralit
 The samples come from :class:`_PairSampler` (counter-based, seeded: the pair with
 probability proportional to its matches, five of its matches, one of the other matches).
 MSAC (the generic RANSAC core of :mod:`gavision.robust`, exact stopping rule with the
-six-point hypergeometric, LO and the chance test against re-paired matches), then
-Levenberg-Marquardt on rotor x translation, R <- exp(d theta) R, t <- t + d t, over all
-inliers (the analytic Jacobian of r). The Python reference only: no C++ kernel yet.
+six-point hypergeometric, the chance test against re-paired matches) with PoseLib's LO
+(the matches within sqrt(5) tau, truncated loss at tau, Gauss-Newton / LM steps with the
+inliers re-selected each step). The truncated cost has several basins near the optimum
+(the scale comes from one sixth match) that a hypothesis's raw score ranks poorly, so LO
+also starts from the 8 best raw hypotheses of the first 200 samples (:func:`_multistart`,
+the same seeded samples), keeping the lowest MSAC cost. Then Levenberg-Marquardt on
+rotor x translation, R <- exp(d theta) R, t <- t + d t, over the inliers (the analytic
+Jacobian of r), re-selecting them until the set is stable. The Python reference only:
+no C++ kernel yet (numpy input runs this code too).
 
 Scale. t is metric when the rays are not all through one point per rig position. A rig
 whose used cameras share one centre in both positions is a central camera (the scale is
@@ -152,6 +158,13 @@ def _rays(rig: Rig, ci: np.ndarray, pixels: np.ndarray):
 
 
 # ------------------------------------------------------------------------------ residual
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b over the last axis (broadcast); np.cross's axis handling costs more here."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+
+
 def _sampson(R, t, view1, view2, jac: bool = False):
     """Pixel Sampson errors r (..., N) of rig2_from_rig1 (R (..., 3, 3), t (..., 3));
     ``view1 = (u1, c1, A1, s)`` (N, ...) and ``view2 = (u2, c2, A2)`` broadcastable to
@@ -162,8 +175,8 @@ def _sampson(R, t, view1, view2, jac: bool = False):
     p = (Rb @ c1[..., None])[..., 0]  # R c1
     v = (Rb @ u1[..., None])[..., 0]  # R u1
     b = p + t[..., None, :] - c2
-    n = np.cross(b, v)
-    m = np.cross(u2, b)
+    n = _cross(b, v)
+    m = _cross(u2, b)
     Rtm = (np.swapaxes(Rb, -1, -2) @ m[..., None])[..., 0]
     P1, P2 = A1[..., :2, :], A2[..., :2, :]
     l1 = (P1 @ Rtm[..., None])[..., 0]
@@ -180,14 +193,14 @@ def _sampson(R, t, view1, view2, jac: bool = False):
     for k in range(6):
         if k < 3:
             w = eye[k]
-            db = np.cross(w, p)
-            dv = np.cross(w, v)
-            dRtm = (np.swapaxes(Rb, -1, -2) @ (np.cross(u2, db) - np.cross(w, m))[..., None])[..., 0]
-            dn = np.cross(db, v) + np.cross(b, dv)
+            db = _cross(w, p)
+            dv = _cross(w, v)
+            dRtm = (np.swapaxes(Rb, -1, -2) @ (_cross(u2, db) - _cross(w, m))[..., None])[..., 0]
+            dn = _cross(db, v) + _cross(b, dv)
         else:
             db = np.broadcast_to(eye[k - 3], b.shape)
-            dRtm = (np.swapaxes(Rb, -1, -2) @ np.cross(u2, db)[..., None])[..., 0]
-            dn = np.cross(db, v)
+            dRtm = (np.swapaxes(Rb, -1, -2) @ _cross(u2, db)[..., None])[..., 0]
+            dn = _cross(db, v)
         de = np.sum(u2 * dn, -1)
         dD = 2.0 * (np.sum(l1 * (P1 @ dRtm[..., None])[..., 0], -1) + np.sum(l2 * (P2 @ dn[..., None])[..., 0], -1))
         with np.errstate(all="ignore"):
@@ -276,7 +289,7 @@ class _GenRelEstimator:
         R, t5, valid = relative_pose_five_point(d1[..., :5, :], d2[..., :5, :])  # (A, H, S, ...)
         Rc = lambda x: np.einsum("...sij,...j->...si", R, x)  # noqa: E731
         a = c2[..., None, 0, :] - Rc(c1[..., 0, :])
-        w = np.cross(d2[..., None, 5, :], Rc(d1[..., 5, :]))
+        w = _cross(d2[..., None, 5, :], Rc(d1[..., 5, :]))
         num = np.sum(w * (c2[..., None, 5, :] - Rc(c1[..., 5, :]) - a), -1)
         den = np.sum(w * t5, -1)
         with np.errstate(all="ignore"):
@@ -490,10 +503,9 @@ def _multistart(est: _GenRelEstimator, sampler: _PairSampler, V2: np.ndarray, R0
     top = np.argsort(cost, kind="stable")[: tuning.GENREL_MULTISTART_TOP]
     Rl, tl = R[top], t[top]
     ones = np.ones((1, V2.shape[0]))
-    for _ in range(2):
-        for k in range(Rl.shape[0]):
-            a, b = est.refit((V2[None],), ones, (Rl[k][None], tl[k][None]))
-            Rl[k], tl[k] = a[0], b[0]
+    for k in range(Rl.shape[0]):
+        a, b = est.refit((V2[None],), ones, (Rl[k][None], tl[k][None]))
+        Rl[k], tl[k] = a[0], b[0]
     ok = np.all(np.isfinite(Rl), (-1, -2)) & np.all(np.isfinite(tl), -1)
     if not np.any(ok):
         return R0, t0

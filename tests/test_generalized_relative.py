@@ -340,3 +340,22 @@ def test_covariance_matches_monte_carlo_scale():
     emp = np.std(np.asarray(ts), 0)
     pred = np.sqrt(np.diagonal(np.mean(covs, 0))[3:])
     assert np.all(emp < 2.0 * pred) and np.all(emp > 0.5 * pred), (emp, pred)
+
+
+def test_pair_sampler_structure_and_seed():
+    """Five distinct matches of one pair (with >= 5 matches), the sixth from another pair;
+    the same seed gives the same samples, another seed other ones."""
+    rng = np.random.default_rng(15)
+    pair = rng.integers(0, 5, 80)
+    pair[pair == 4] = 3  # pair 4 empty
+    pair[:3] = 9  # a pair with three matches: never the five-match pair
+    s = GR._PairSampler(pair, seed=2)
+    idx = s.draw(np.zeros(1, np.int64), np.arange(500)[None])[0]
+    assert idx.shape == (500, 6)
+    five = pair[idx[:, :5]]
+    assert np.all(five == five[:, :1])
+    assert np.all(five[:, 0] != 9)
+    assert np.all(pair[idx[:, 5]] != five[:, 0])
+    assert all(len(set(row[:5])) == 5 for row in idx.tolist())
+    assert np.array_equal(idx, GR._PairSampler(pair, seed=2).draw(np.zeros(1, np.int64), np.arange(500)[None])[0])
+    assert not np.array_equal(idx, GR._PairSampler(pair, seed=3).draw(np.zeros(1, np.int64), np.arange(500)[None])[0])
