@@ -312,7 +312,6 @@ class _GenRelEstimator:
         loss at tau (PoseLib's LO): one Gauss-Newton / LM step, then the inliers
         re-selected, ``iterations`` times. ``weights`` (the core's inlier mask) unused."""
         R, t = model
-        w = np.asarray(weights)
         v2 = self._view2(data[0])
         Rn, tn = R.copy(), t.copy()
         for a in range(R.shape[0]):  # one problem in practice

@@ -67,7 +67,10 @@ def _scene(rng, rig, R, t, n=200, noise=0.0, outliers=0.0, cross=True):
         u1, v1 = _project(rig, i, X1)
         u2, v2 = _project(rig, j, X2)
         keep = v1 & v2
-        i1.append(i[keep]); i2.append(j[keep]); p1.append(u1[keep]); p2.append(u2[keep])
+        i1.append(i[keep])
+        i2.append(j[keep])
+        p1.append(u1[keep])
+        p2.append(u2[keep])
         count += int(keep.sum())
     i1, i2, p1, p2 = (np.concatenate(a)[:n] for a in (i1, i2, p1, p2))
     p1 = p1 + rng.normal(0, noise, p1.shape)
