@@ -58,6 +58,8 @@ LAYERS: dict[str, int] = {
     "gavision.motor": 2,
     "gavision.motor_estimation": 5,
     "gavision.pnpl": 5,
+    "gavision.generalized": 5,
+    "gavision.generalized_relative": 5,
     # 6: front ends
     "gavision.cli": 6,
     "gavision.cv": 6,
