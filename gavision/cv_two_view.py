@@ -138,6 +138,21 @@ def _params_opts(params: Any) -> tuple[float, float, int]:
     return float(params.threshold), float(params.confidence), int(params.maxIterations)
 
 
+def _params_form(method: Any, params: Any, third: Any, mask: Any
+                 ) -> tuple[int, float, float, int, Any]:
+    """The ``(p1, p2, params[, mask])`` form of findHomography / findFundamentalMat (``params``
+    passed as ``method``, the mask then in the third slot) or ``params=``: (USAC_DEFAULT,
+    threshold, confidence, maxIters, mask) from the ``UsacParams``."""
+    if params is None:
+        params = method
+        if isinstance(third, np.ndarray):  # f(p1, p2, params, mask)
+            mask = third
+    if not _is_params(params):
+        raise OptionError(f"params: expected a UsacParams, got {type(params).__name__}")
+    thr, confidence, max_iters = _params_opts(params)
+    return USAC_DEFAULT, thr, confidence, max_iters, mask
+
+
 def _is_matrix3(x: Any) -> bool:
     return x is not None and not np.isscalar(x) and np.shape(x) == (3, 3)
 
@@ -527,14 +542,8 @@ def findHomography(srcPoints: Any, dstPoints: Any, method: Any = 0,
     """
 
     if _is_params(method) or params is not None:
-        if params is None:
-            params = method
-            if isinstance(ransacReprojThreshold, np.ndarray):  # findHomography(src, dst, params, mask)
-                mask = ransacReprojThreshold
-        if not _is_params(params):
-            raise OptionError(f"params: expected a UsacParams, got {type(params).__name__}")
-        ransacReprojThreshold, confidence, maxIters = _params_opts(params)
-        method = USAC_DEFAULT
+        method, ransacReprojThreshold, confidence, maxIters, mask = _params_form(
+            method, params, ransacReprojThreshold, mask)
     p1, p2 = _points(srcPoints, "srcPoints"), _points(dstPoints, "dstPoints")
     if len(p1) != len(p2):
         raise ShapeError(f"srcPoints, dstPoints: numbers of points differ ({len(p1)} vs {len(p2)})")
@@ -632,14 +641,8 @@ def findFundamentalMat(points1: Any, points2: Any, method: Any = FM_RANSAC,
     """
 
     if _is_params(method) or params is not None:
-        if params is None:
-            params = method
-            if isinstance(ransacReprojThreshold, np.ndarray):  # findFundamentalMat(p1, p2, params, mask)
-                mask = ransacReprojThreshold
-        if not _is_params(params):
-            raise OptionError(f"params: expected a UsacParams, got {type(params).__name__}")
-        ransacReprojThreshold, confidence, maxIters = _params_opts(params)
-        method = USAC_DEFAULT
+        method, ransacReprojThreshold, confidence, maxIters, mask = _params_form(
+            method, params, ransacReprojThreshold, mask)
     if maxIters is not None and not np.isscalar(maxIters):  # (p1, p2, method, thr, confidence, mask)
         mask, maxIters = maxIters, 1000
     p1, p2 = _points(points1, "points1"), _points(points2, "points2")

@@ -4,6 +4,7 @@
 
 #include <cstdint>
 #include <string>
+#include <vector>
 
 #include "gavision/bind.h"
 #include "gavision/focal_ransac.h"
@@ -15,6 +16,85 @@ using gv::In;
 
 void require(bool ok, const std::string& msg) {
   if (!ok) throw nb::value_error(msg.c_str());
+}
+
+// The checks and options both estimate calls share: points2d (N, 2) and points3d (N, 3),
+// their structural flags (1: points2d, 2: points3d not finite; the caller raises), and the
+// Settings (rig:: or focal::) from the RANSAC and refinement arguments.
+std::size_t check_points(const In<double>& u, const In<double>& X) {
+  require(u.ndim() == 2 && u.shape(1) == 2, "points2d: expected (N, 2)");
+  const std::size_t N = u.shape(0);
+  require(X.ndim() == 2 && X.shape(0) == N && X.shape(1) == 3, "points3d: expected (N, 3)");
+  return N;
+}
+
+int finite_flags(const In<double>& u, const In<double>& X, std::size_t N) {
+  int flags = 0;
+  if (!gv::all_finite(u.data(), std::ptrdiff_t(2 * N))) flags |= 1;
+  if (!gv::all_finite(X.data(), std::ptrdiff_t(3 * N))) flags |= 2;
+  return flags;
+}
+
+template <class Settings>
+Settings estimate_settings(bool use_ransac, double threshold, double confidence, std::int64_t min_iterations,
+                           std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset, bool msac,
+                           bool lo, int lo_iterations, std::int64_t min_inliers, double significance,
+                           std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int loss,
+                           double loss_scale, int iterations) {
+  Settings S;
+  S.use_ransac = use_ransac;
+  S.ransac.threshold = threshold;
+  S.ransac.confidence = confidence;
+  S.ransac.min_iterations = min_iterations;
+  S.ransac.max_iterations = max_iterations;
+  S.ransac.seed = seed;
+  S.ransac.problem_offset = problem_offset;
+  S.ransac.msac = msac;
+  S.ransac.local_optimization = lo;
+  S.ransac.lo_iterations = lo_iterations;
+  S.ransac.min_inliers = min_inliers;
+  S.ransac.significance = significance;
+  S.ransac.hypotheses_per_round = hypotheses_per_round;
+  S.ransac.max_round_elements = max_round_elements;
+  S.ransac.final_refine = true;
+  S.refine = refine;
+  S.loss = loss;
+  S.loss_scale = loss_scale;
+  S.max_iterations = iterations;
+  return S;
+}
+
+// One estimate call's result and its arrays: run(weights, inliers) fills weights (N) and
+// inliers (N) and returns the Result (GIL released); with structural flags it does not run
+// (zeros, a default Result).
+template <class Result>
+struct Outputs {
+  Result r;
+  gv::Out<double> rot, t, weights, cov;
+  gv::Out<bool> inliers;
+};
+
+template <class Result, class Run>
+Outputs<Result> run_estimate(std::size_t N, int flags, const Run& run) {
+  double* weights = new double[N > 0 ? N : 1];
+  bool* inl = new bool[N > 0 ? N : 1];
+  Result r;
+  if (flags) {
+    for (std::size_t i = 0; i < N; ++i) { weights[i] = 0.0; inl[i] = false; }
+  } else {
+    nb::gil_scoped_release release;
+    std::vector<std::uint8_t> in8(N);
+    r = run(weights, in8.data());
+    for (std::size_t i = 0; i < N; ++i) inl[i] = in8[i] != 0;
+  }
+  double* cov = new double[36];
+  double* rot = new double[4];
+  double* t = new double[3];
+  for (int k = 0; k < 36; ++k) cov[k] = r.cov[k];
+  rot[0] = r.rot.w; rot[1] = r.rot.b1; rot[2] = r.rot.b2; rot[3] = r.rot.b3;
+  t[0] = r.t.x; t[1] = r.t.y; t[2] = r.t.z;
+  return Outputs<Result>{r, gv::make_array(rot, {4}), gv::make_array(t, {3}), gv::make_array(weights, {N}),
+                         gv::make_array(cov, {6, 6}), gv::make_array(inl, {N})};
 }
 
 }  // namespace
@@ -73,63 +153,28 @@ GV_BIND(generalized) {
          std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset, bool msac, bool lo,
          int lo_iterations, std::int64_t min_inliers, double significance, std::int64_t hypotheses_per_round,
          std::int64_t max_round_elements, bool refine, int loss, double loss_scale, int iterations) {
-        require(u.ndim() == 2 && u.shape(1) == 2, "points2d: expected (N, 2)");
-        const std::size_t N = u.shape(0);
+        const std::size_t N = check_points(u, X);
         require(cam.ndim() == 1 && cam.shape(0) == N, "camera_index: expected (N,)");
-        require(X.ndim() == 2 && X.shape(0) == N && X.shape(1) == 3, "points3d: expected (N, 3)");
         require(params.ndim() == 2 && params.shape(1) == 13, "params: expected (C, 13)");
         const std::size_t C = params.shape(0);
         require(rig_rot.ndim() == 2 && rig_rot.shape(0) == C && rig_rot.shape(1) == 4, "rig_rot: expected (C, 4)");
         require(rig_t.ndim() == 2 && rig_t.shape(0) == C && rig_t.shape(1) == 3, "rig_t: expected (C, 3)");
         // structural flags (1: points2d, 2: points3d not finite, 4: a camera index out of
         // range): the caller raises; nothing else runs
-        int flags = 0;
-        if (!gv::all_finite(u.data(), std::ptrdiff_t(2 * N))) flags |= 1;
-        if (!gv::all_finite(X.data(), std::ptrdiff_t(3 * N))) flags |= 2;
+        int flags = finite_flags(u, X, N);
         for (std::size_t i = 0; i < N; ++i)
           if (cam.data()[i] < 0 || std::size_t(cam.data()[i]) >= C) flags |= 4;
-        gv::rig::Settings S;
-        S.use_ransac = use_ransac;
-        S.ransac.threshold = threshold;
-        S.ransac.confidence = confidence;
-        S.ransac.min_iterations = min_iterations;
-        S.ransac.max_iterations = max_iterations;
-        S.ransac.seed = seed;
-        S.ransac.problem_offset = problem_offset;
-        S.ransac.msac = msac;
-        S.ransac.local_optimization = lo;
-        S.ransac.lo_iterations = lo_iterations;
-        S.ransac.min_inliers = min_inliers;
-        S.ransac.significance = significance;
-        S.ransac.hypotheses_per_round = hypotheses_per_round;
-        S.ransac.max_round_elements = max_round_elements;
-        S.ransac.final_refine = true;
-        S.refine = refine;
-        S.loss = loss;
-        S.loss_scale = loss_scale;
-        S.max_iterations = iterations;
-        double* weights = new double[N > 0 ? N : 1];
-        bool* inl = new bool[N > 0 ? N : 1];
-        double* cov = new double[36];
-        double* rot = new double[4];
-        double* t = new double[3];
-        gv::rig::Result r;
-        if (flags) {
-          for (std::size_t i = 0; i < N; ++i) { weights[i] = 0.0; inl[i] = false; }
-        } else {
-          nb::gil_scoped_release release;
-          std::vector<std::uint8_t> in8(N);
-          r = gv::rig::estimate(u.data(), cam.data(), X.data(), std::int64_t(N), params.data(), rig_rot.data(),
-                                rig_t.data(), std::int64_t(C), S, weights, in8.data());
-          for (std::size_t i = 0; i < N; ++i) inl[i] = in8[i] != 0;
-        }
-        for (int k = 0; k < 36; ++k) cov[k] = r.cov[k];
-        rot[0] = r.rot.w; rot[1] = r.rot.b1; rot[2] = r.rot.b2; rot[3] = r.rot.b3;
-        t[0] = r.t.x; t[1] = r.t.y; t[2] = r.t.z;
-        return nb::make_tuple(flags, gv::make_array(rot, {4}), gv::make_array(t, {3}), r.rmse, int(r.status),
-                              r.num_iterations, gv::make_array(weights, {N}), gv::make_array(inl, {N}),
-                              r.num_inliers, gv::make_array(cov, {6, 6}), r.score, r.chance_rate, r.num_lo,
-                              r.refined, r.ran);
+        const auto S = estimate_settings<gv::rig::Settings>(
+            use_ransac, threshold, confidence, min_iterations, max_iterations, seed, problem_offset, msac, lo,
+            lo_iterations, min_inliers, significance, hypotheses_per_round, max_round_elements, refine, loss,
+            loss_scale, iterations);
+        const auto o = run_estimate<gv::rig::Result>(N, flags, [&](double* weights, std::uint8_t* in8) {
+          return gv::rig::estimate(u.data(), cam.data(), X.data(), std::int64_t(N), params.data(), rig_rot.data(),
+                                   rig_t.data(), std::int64_t(C), S, weights, in8);
+        });
+        const auto& r = o.r;
+        return nb::make_tuple(flags, o.rot, o.t, r.rmse, int(r.status), r.num_iterations, o.weights, o.inliers,
+                              r.num_inliers, o.cov, r.score, r.chance_rate, r.num_lo, r.refined, r.ran);
       },
       nb::arg("points2d"), nb::arg("camera_index"), nb::arg("points3d"), nb::arg("params"), nb::arg("rig_rot"),
       nb::arg("rig_t"), nb::arg("use_ransac"), nb::arg("threshold"), nb::arg("confidence"),
@@ -148,53 +193,19 @@ GV_BIND(generalized) {
          bool msac, bool lo, int lo_iterations, std::int64_t min_inliers, double significance,
          std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int loss, double loss_scale,
          int iterations) {
-        require(u.ndim() == 2 && u.shape(1) == 2, "points2d: expected (N, 2)");
-        const std::size_t N = u.shape(0);
-        require(X.ndim() == 2 && X.shape(0) == N && X.shape(1) == 3, "points3d: expected (N, 3)");
-        int flags = 0;
-        if (!gv::all_finite(u.data(), std::ptrdiff_t(2 * N))) flags |= 1;
-        if (!gv::all_finite(X.data(), std::ptrdiff_t(3 * N))) flags |= 2;
-        gv::focal::Settings S;
-        S.use_ransac = use_ransac;
-        S.ransac.threshold = threshold;
-        S.ransac.confidence = confidence;
-        S.ransac.min_iterations = min_iterations;
-        S.ransac.max_iterations = max_iterations;
-        S.ransac.seed = seed;
-        S.ransac.problem_offset = problem_offset;
-        S.ransac.msac = msac;
-        S.ransac.local_optimization = lo;
-        S.ransac.lo_iterations = lo_iterations;
-        S.ransac.min_inliers = min_inliers;
-        S.ransac.significance = significance;
-        S.ransac.hypotheses_per_round = hypotheses_per_round;
-        S.ransac.max_round_elements = max_round_elements;
-        S.ransac.final_refine = true;
-        S.refine = refine;
-        S.loss = loss;
-        S.loss_scale = loss_scale;
-        S.max_iterations = iterations;
-        double* weights = new double[N > 0 ? N : 1];
-        bool* inl = new bool[N > 0 ? N : 1];
-        double* cov = new double[36];
-        double* rot = new double[4];
-        double* t = new double[3];
-        gv::focal::Result r;
-        if (flags) {
-          for (std::size_t i = 0; i < N; ++i) { weights[i] = 0.0; inl[i] = false; }
-        } else {
-          nb::gil_scoped_release release;
-          std::vector<std::uint8_t> in8(N);
-          r = gv::focal::estimate(u.data(), X.data(), std::int64_t(N), cx, cy, S, weights, in8.data());
-          for (std::size_t i = 0; i < N; ++i) inl[i] = in8[i] != 0;
-        }
-        for (int k = 0; k < 36; ++k) cov[k] = r.cov[k];
-        rot[0] = r.rot.w; rot[1] = r.rot.b1; rot[2] = r.rot.b2; rot[3] = r.rot.b3;
-        t[0] = r.t.x; t[1] = r.t.y; t[2] = r.t.z;
-        return nb::make_tuple(flags, gv::make_array(rot, {4}), gv::make_array(t, {3}), r.f, r.rmse, int(r.status),
-                              r.num_iterations, gv::make_array(weights, {N}), gv::make_array(inl, {N}),
-                              r.num_inliers, gv::make_array(cov, {6, 6}), r.focal_variance, r.score, r.chance_rate,
-                              r.num_lo, r.refined, r.ran);
+        const std::size_t N = check_points(u, X);
+        const int flags = finite_flags(u, X, N);
+        const auto S = estimate_settings<gv::focal::Settings>(
+            use_ransac, threshold, confidence, min_iterations, max_iterations, seed, problem_offset, msac, lo,
+            lo_iterations, min_inliers, significance, hypotheses_per_round, max_round_elements, refine, loss,
+            loss_scale, iterations);
+        const auto o = run_estimate<gv::focal::Result>(N, flags, [&](double* weights, std::uint8_t* in8) {
+          return gv::focal::estimate(u.data(), X.data(), std::int64_t(N), cx, cy, S, weights, in8);
+        });
+        const auto& r = o.r;
+        return nb::make_tuple(flags, o.rot, o.t, r.f, r.rmse, int(r.status), r.num_iterations, o.weights, o.inliers,
+                              r.num_inliers, o.cov, r.focal_variance, r.score, r.chance_rate, r.num_lo, r.refined,
+                              r.ran);
       },
       nb::arg("points2d"), nb::arg("points3d"), nb::arg("cx"), nb::arg("cy"), nb::arg("use_ransac"),
       nb::arg("threshold"), nb::arg("confidence"), nb::arg("min_iterations"), nb::arg("max_iterations"),

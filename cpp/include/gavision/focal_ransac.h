@@ -35,6 +35,7 @@
 
 #include "gavision/common.h"
 #include "gavision/generalized_ransac.h"
+#include "gavision/linalg.h"
 #include "gavision/pnp_lm.h"
 #include "gavision/pnp_math.h"
 #include "gavision/ransac.h"
@@ -59,65 +60,16 @@ struct Model {
 // never zero for points in front of the camera). A square A (noisy data, full rank) has its
 // last row dropped by the pivoting: the sample's hypothesis, refined later.
 inline bool null_vector(double* A, int m, int n, double* v) {
-  for (int k = 0; k < n - 1; ++k) {
-    int p = k;
-    double best = std::fabs(A[n * k + k]);
-    for (int r = k + 1; r < m; ++r) {
-      const double a = std::fabs(A[n * r + k]);
-      if (a > best) { best = a; p = r; }
-    }
-    if (!(best > 0.0) || !std::isfinite(best)) return false;
-    if (p != k)
-      for (int c = k; c < n; ++c) std::swap(A[n * k + c], A[n * p + c]);
-    const double ip = 1.0 / A[n * k + k];
-    for (int r = k + 1; r < m; ++r) {
-      const double fct = A[n * r + k] * ip;
-      if (fct == 0.0) continue;
-      for (int c = k + 1; c < n; ++c) A[n * r + c] -= fct * A[n * k + c];
-    }
-  }
+  if (!la::eliminate(A, m, n, n - 1)) return false;
   double x[12];
   x[n - 1] = 1.0;
-  for (int k = n - 2; k >= 0; --k) {
-    double s = 0.0;
-    for (int c = k + 1; c < n; ++c) s += A[n * k + c] * x[c];
-    x[k] = -s / A[n * k + k];
-  }
+  la::back_substitute(A, n, n - 1, x);
   double nn = 0.0;
   for (int j = 0; j < n; ++j) nn += x[j] * x[j];
   nn = std::sqrt(nn);
   if (!(nn > 0) || !std::isfinite(nn)) return false;
   for (int j = 0; j < n; ++j) v[j] = x[j] / nn;
   return true;
-}
-
-// Orthogonal polar factor of M (det M > 0): scaled Newton (Higham 1986), as rotor::polar,
-// stopped once an iteration changes no entry by more than 1e-15.
-inline void polar(const double* m_in, double* m) {
-  for (int i = 0; i < 9; ++i) m[i] = m_in[i];
-  for (int it = 0; it < 12; ++it) {
-    const double m00 = m[0], m01 = m[1], m02 = m[2], m10 = m[3], m11 = m[4], m12 = m[5],
-                 m20 = m[6], m21 = m[7], m22 = m[8];
-    const double cof[9] = {m11 * m22 - m12 * m21, m12 * m20 - m10 * m22, m10 * m21 - m11 * m20,
-                           m21 * m02 - m22 * m01, m22 * m00 - m20 * m02, m20 * m01 - m21 * m00,
-                           m01 * m12 - m02 * m11, m02 * m10 - m00 * m12, m00 * m11 - m01 * m10};
-    const double det = m00 * cof[0] + m01 * cof[1] + m02 * cof[2];
-    double inv_t[9], nm = 0.0, ni = 0.0;
-    for (int k = 0; k < 9; ++k) {
-      inv_t[k] = cof[k] / det;
-      nm += m[k] * m[k];
-      ni += inv_t[k] * inv_t[k];
-    }
-    const double g = std::sqrt(std::sqrt(ni / nm));
-    const double hg = 0.5 * g, hi = 0.5 / g;
-    double change = 0.0;
-    for (int k = 0; k < 9; ++k) {
-      const double nv = hg * m[k] + hi * inv_t[k];
-      change = std::max(change, std::fabs(nv - m[k]));
-      m[k] = nv;
-    }
-    if (!(change > 1e-15)) break;
-  }
 }
 
 // The right singular vector of the smallest singular value of an m x n A (n <= 12): the
@@ -132,40 +84,8 @@ inline bool smallest_right_vector(const double* A, int m, int n, double* v) {
     }
   for (int i = 0; i < n; ++i)
     for (int j = 0; j < i; ++j) AtA[n * i + j] = AtA[n * j + i];
-  // cyclic Jacobi (n <= 12)
-  double V[144] = {0};
-  for (int i = 0; i < n; ++i) V[n * i + i] = 1.0;
-  for (int sweep = 0; sweep < 60; ++sweep) {
-    double off = 0.0, diag = 0.0;
-    for (int p = 0; p < n; ++p) {
-      diag += AtA[n * p + p] * AtA[n * p + p];
-      for (int q = p + 1; q < n; ++q) off += AtA[n * p + q] * AtA[n * p + q];
-    }
-    if (!(off > 1e-34 * diag) || !std::isfinite(off)) break;
-    for (int p = 0; p < n - 1; ++p)
-      for (int q = p + 1; q < n; ++q) {
-        const double apq = AtA[n * p + q];
-        if (apq == 0.0) continue;
-        const double theta = (AtA[n * q + q] - AtA[n * p + p]) / (2.0 * apq);
-        const double t = (theta >= 0 ? 1.0 : -1.0) / (std::fabs(theta) + std::sqrt(theta * theta + 1.0));
-        const double c = 1.0 / std::sqrt(t * t + 1.0), s = t * c;
-        for (int k = 0; k < n; ++k) {
-          const double akp = AtA[n * k + p], akq = AtA[n * k + q];
-          AtA[n * k + p] = c * akp - s * akq;
-          AtA[n * k + q] = s * akp + c * akq;
-        }
-        for (int k = 0; k < n; ++k) {
-          const double apk = AtA[n * p + k], aqk = AtA[n * q + k];
-          AtA[n * p + k] = c * apk - s * aqk;
-          AtA[n * q + k] = s * apk + c * aqk;
-        }
-        for (int k = 0; k < n; ++k) {
-          const double vkp = V[n * k + p], vkq = V[n * k + q];
-          V[n * k + p] = c * vkp - s * vkq;
-          V[n * k + q] = s * vkp + c * vkq;
-        }
-      }
-  }
+  double V[144];
+  la::jacobi_eig(AtA, n, V, 60, 1e-34);
   int best = 0;
   for (int i = 1; i < n; ++i)
     if (AtA[n * i + i] < AtA[n * best + best]) best = i;
@@ -199,7 +119,7 @@ inline bool finite_model(const M3& R, const V3& t, double f) {
 // Polar factor (det > 0) and the mean singular value tr(R^T M) / 3.
 inline bool project_so3(const M3& M, M3& R, double& sv) {
   if (!(rotor::det3(M.m) > 0)) return false;
-  polar(M.m, R.m);
+  rotor::polar(M.m, R.m, 1e-15);  // scaled Newton, stopped once a step changes nothing
   sv = 0.0;
   for (int k = 0; k < 9; ++k) sv += R.m[k] * M.m[k];
   sv /= 3.0;
@@ -270,33 +190,12 @@ inline bool from_five(const double* const* X, const double* const* x, Model& out
   double sx, mx[2], sX, mX[3];
   dlt_rows(X, x, 5, A, sx, mx, sX, mX);
   constexpr int n = 12, m = 10;
-  for (int k = 0; k < m; ++k) {
-    int p = k;
-    double best = std::fabs(A[n * k + k]);
-    for (int r = k + 1; r < m; ++r) {
-      const double a = std::fabs(A[n * r + k]);
-      if (a > best) { best = a; p = r; }
-    }
-    if (!(best > 0.0) || !std::isfinite(best)) return false;
-    if (p != k)
-      for (int c = k; c < n; ++c) std::swap(A[n * k + c], A[n * p + c]);
-    const double ip = 1.0 / A[n * k + k];
-    for (int r = k + 1; r < m; ++r) {
-      const double fct = A[n * r + k] * ip;
-      if (fct == 0.0) continue;
-      for (int c = k + 1; c < n; ++c) A[n * r + c] -= fct * A[n * k + c];
-    }
-  }
+  if (!la::eliminate(A, m, n, m)) return false;
   double v[2][12];
   for (int q = 0; q < 2; ++q) {
-    double* xq = v[q];
-    xq[10] = q == 0 ? 1.0 : 0.0;
-    xq[11] = q == 0 ? 0.0 : 1.0;
-    for (int k = m - 1; k >= 0; --k) {
-      double s = 0.0;
-      for (int c = k + 1; c < n; ++c) s += A[n * k + c] * xq[c];
-      xq[k] = -s / A[n * k + k];
-    }
+    v[q][10] = q == 0 ? 1.0 : 0.0;
+    v[q][11] = q == 0 ? 0.0 : 1.0;
+    la::back_substitute(A, n, m, v[q]);
   }
   // Gram-Schmidt
   double n0 = 0.0;
@@ -480,16 +379,8 @@ inline bool from_homography(const double* const* X, const double* const* x, int 
 // Planarity (generalized._planar): the centred points' smallest singular value at most
 // 1e-9 of the largest, the normal's spread computed from the points; also the frame.
 inline bool planar(const double* X, std::int64_t n, Plane& pl) {
-  double m[3] = {0, 0, 0};
-  for (std::int64_t i = 0; i < n; ++i)
-    for (int k = 0; k < 3; ++k) m[k] += X[3 * i + k];
-  for (int k = 0; k < 3; ++k) m[k] /= double(std::max<std::int64_t>(n, 1));
-  double C[9] = {0};
-  for (std::int64_t i = 0; i < n; ++i) {
-    const double p[3] = {X[3 * i] - m[0], X[3 * i + 1] - m[1], X[3 * i + 2] - m[2]};
-    for (int a = 0; a < 3; ++a)
-      for (int b = 0; b < 3; ++b) C[3 * a + b] += p[a] * p[b];
-  }
+  double m[3], C[9];
+  rig::centred_scatter(X, n, m, C);
   double lam[3], V[9];
   rig::sym_eig(C, 3, lam, V);
   int ord[3] = {0, 1, 2};
@@ -510,69 +401,7 @@ inline bool planar(const double* X, std::int64_t n, Plane& pl) {
   return n >= 3 && std::sqrt(s2) <= 1e-9 * std::max(s0, 1e-300);
 }
 
-// Solve A x = b for a 7 x 7 system: Cholesky, else Gaussian elimination with pivoting.
-inline void solve7(const double* Ain, const double* bin, double* x) {
-  constexpr int N = 7;
-  double L[N * N];
-  bool chol = true;
-  for (int i = 0; i < N && chol; ++i)
-    for (int j = 0; j <= i; ++j) {
-      double s = Ain[N * i + j];
-      for (int k = 0; k < j; ++k) s -= L[N * i + k] * L[N * j + k];
-      if (i == j) {
-        if (!(s > 0.0) || !std::isfinite(s)) { chol = false; break; }
-        L[N * i + i] = std::sqrt(s);
-      } else {
-        L[N * i + j] = s / L[N * j + j];
-      }
-    }
-  if (chol) {
-    double y[N];
-    for (int i = 0; i < N; ++i) {
-      double s = bin[i];
-      for (int k = 0; k < i; ++k) s -= L[N * i + k] * y[k];
-      y[i] = s / L[N * i + i];
-    }
-    for (int i = N - 1; i >= 0; --i) {
-      double s = y[i];
-      for (int k = i + 1; k < N; ++k) s -= L[N * k + i] * x[k];
-      x[i] = s / L[N * i + i];
-    }
-    return;
-  }
-  double A[N * N], b[N];
-  for (int i = 0; i < N * N; ++i) A[i] = Ain[i];
-  for (int i = 0; i < N; ++i) b[i] = bin[i];
-  for (int c = 0; c < N; ++c) {
-    int p = c;
-    for (int r = c + 1; r < N; ++r)
-      if (std::fabs(A[N * r + c]) > std::fabs(A[N * p + c])) p = r;
-    if (p != c) {
-      for (int k = 0; k < N; ++k) std::swap(A[N * c + k], A[N * p + k]);
-      std::swap(b[c], b[p]);
-    }
-    const double piv = A[N * c + c];
-    for (int r = c + 1; r < N; ++r) {
-      const double fct = A[N * r + c] / piv;
-      for (int k = c; k < N; ++k) A[N * r + k] -= fct * A[N * c + k];
-      b[r] -= fct * b[c];
-    }
-  }
-  for (int i = N - 1; i >= 0; --i) {
-    double s = b[i];
-    for (int k = i + 1; k < N; ++k) s -= A[N * i + k] * x[k];
-    x[i] = s / A[N * i + i];
-  }
-}
-
-struct Settings {
-  bool use_ransac = true;
-  ransac::Options ransac;
-  bool refine = true;
-  int loss = pnp::L2;
-  double loss_scale = 1.0;
-  int max_iterations = 100;
-};
+struct Settings : rig::EstimateSettings {};
 
 // The data of one problem and everything but the minimal solver (shared by both samplers).
 class FocalData {
@@ -611,23 +440,7 @@ class FocalData {
   double score(const Model& m, double tau2, bool msac, double bound, std::int64_t* count) const {
     const M3 R = pnp::rotor_to_matrix(m.rot);
     if (msac) return score_lanes(R, m.t, m.f, tau2, bound, count);
-    double cost = 0.0;
-    std::int64_t cnt = 0;
-    bool nan = false;
-    for (std::int64_t i = 0; i < n_; ++i) {
-      const double r2 = point_r2(R, m.t, m.f, i, i);
-      const bool inl = r2 <= tau2;
-      cnt += inl;
-      if (msac) {
-        cost += std::min(r2, tau2);
-      } else {
-        cost += inl ? 0.0 : 1.0;
-        nan |= std::isnan(r2);
-      }
-      if (msac && ((i + 1) % 64) == 0 && !(cost < bound)) return cost;
-    }
-    *count = cnt;
-    return nan ? NAN : cost;
+    return rig::score_r2(n_, [&](std::int64_t i) { return point_r2(R, m.t, m.f, i, i); }, tau2, false, bound, count);
   }
   // The MSAC score summed in 8 lanes over the de-interleaved points (the lane loop
   // vectorises without -ffast-math), stopping with a value >= bound once the partial sum
@@ -675,10 +488,7 @@ class FocalData {
   }
   void errors(const Model& m, double* e) const {
     residuals(m, e);
-    for (std::int64_t i = 0; i < n_; ++i) {
-      const double r = std::sqrt(e[i]);
-      e[i] = std::isfinite(r) ? r : INFINITY;
-    }
+    rig::r2_to_errors(n_, e);
   }
 
   // IRLS cost and normal equations (7 x 7) over (d theta, d t, d log f); behind the
@@ -706,70 +516,23 @@ class FocalData {
         const double wc = wi * pnp::loss_weight(sq, loss, scale);
         cost += wc * sq;
         ss += sq;
-        int k = 0;
-        for (int p = 0; p < 7; ++p) {
-          gg[p] += row[p] * wc * e[a];
-          for (int q = p; q < 7; ++q) h[k++] += wc * row[p] * row[q];
-        }
+        rig::accumulate<7>(row, wc, e[a], h, gg);
       }
     }
-    int k = 0;
-    for (int p = 0; p < 7; ++p)
-      for (int q = p; q < 7; ++q) {
-        H[7 * p + q] = h[k];
-        H[7 * q + p] = h[k];
-        ++k;
-      }
-    for (int p = 0; p < 7; ++p) g[p] = gg[p];
+    rig::unpack<7>(h, gg, H, g);
     if (ss_out) *ss_out = ss;
     return cost;
   }
 
-  // LM (the reference's _lm rules, as rig::RigEstimator::lm); false when not finite.
+  // LM (the reference's _lm rules: rig::lm_pose over 7 parameters); false when not finite.
   bool lm(const Model& m0, const double* w, int loss, double scale, int iters, Model& out) const {
     M3 R = pnp::rotor_to_matrix(pnp::normalize(m0.rot));
     V3 t = m0.t;
     double f = m0.f;
-    double H[49], g[7];
-    double cost = evaluate(R, t, f, w, loss, scale, H, g);
-    double lam = 1e-4;
-    for (int it = 0; it < iters; ++it) {
-      double A[49], delta[7];
-      bool fin = true;
-      for (int e = 0; e < 49; ++e) A[e] = H[e];
-      for (int p = 0; p < 7; ++p) A[8 * p] += lam * std::max(H[8 * p], 1e-12);
-      for (int e = 0; e < 49; ++e) fin = fin && std::isfinite(A[e]);
-      if (fin) {
-        solve7(A, g, delta);
-        for (int p = 0; p < 7; ++p) delta[p] = -delta[p];
-      } else {
-        for (int p = 0; p < 7; ++p) delta[p] = 0.0;
-      }
-      const M3 Rn = pnp::mul(pnp::matrix_from_rotvec(delta[0], delta[1], delta[2]), R);
-      const V3 tn{t.x + delta[3], t.y + delta[4], t.z + delta[5]};
-      const double fn = f * std::exp(delta[6]);
-      double H2[49], g2[7];
-      const double c2 = evaluate(Rn, tn, fn, w, loss, scale, H2, g2);
-      const bool better = std::isfinite(c2) && c2 <= cost;
-      const double rel = (cost - c2) / std::max(cost, 1e-300);
-      if (better) {
-        R = Rn;
-        t = tn;
-        f = fn;
-        for (int e = 0; e < 49; ++e) H[e] = H2[e];
-        for (int p = 0; p < 7; ++p) g[p] = g2[p];
-        cost = c2;
-      }
-      double dmax = 0.0, smax = 0.0;
-      for (int p = 0; p < 7; ++p) dmax = std::max(dmax, std::fabs(delta[p]));
-      for (int e = 0; e < 9; ++e) smax = std::max(smax, std::fabs(R.m[e]));
-      smax = std::max({smax, std::fabs(t.x), std::fabs(t.y), std::fabs(t.z), std::fabs(f)});
-      const bool small = dmax < 1e-12 * (1.0 + smax);
-      const bool conv = (better && rel < 1e-12) || small || (!better && lam > 1e8);
-      lam = better ? std::max(lam / 10.0, 1e-12) : lam * 10.0;
-      if (conv) break;
-    }
-    if (!finite_model(R, t, f)) return false;
+    const auto eval = [&](const M3& Rk, const V3& tk, double fk, double* H, double* g) {
+      return evaluate(Rk, tk, fk, w, loss, scale, H, g);
+    };
+    if (!rig::lm_pose<7>(R, t, f, iters, eval)) return false;
     out = Model{pnp::matrix_to_rotor(R), t, f};
     return true;
   }
@@ -817,15 +580,9 @@ class FocalEstimator {
   const Plane& pl_;
 };
 
-struct Result {
-  Rot4 rot{1, 0, 0, 0};
-  V3 t{0, 0, 0};
-  double f = 0.0, rmse = INFINITY, focal_variance = 0.0;
-  std::int32_t status = OK;
-  std::int64_t num_iterations = 0, num_inliers = 0, num_lo = 0;
-  double score = INFINITY, chance_rate = 1.0;
-  bool refined = false, ran = false;  // ran: RANSAC ran (the report exists)
-  double cov[36] = {0};
+// rig's Result (the pose block of the covariance) with the focal length and its variance.
+struct Result : rig::Result {
+  double f = 0.0, focal_variance = 0.0;
 };
 
 // estimate_absolute_pose_focal for one problem (after the Python structural checks): u (N,2)
@@ -833,10 +590,7 @@ struct Result {
 inline Result estimate(const double* u, const double* X, std::int64_t n, double cx, double cy, const Settings& S,
                        double* weights_out, std::uint8_t* inliers_out) {
   Result out;
-  for (std::int64_t i = 0; i < n; ++i) {
-    weights_out[i] = 0.0;
-    inliers_out[i] = 0;
-  }
+  rig::clear_outputs(n, weights_out, inliers_out);
   Plane pl;
   const bool plane = planar(X, n, pl);
   const std::int64_t need = plane ? 4 : 6;
@@ -851,7 +605,6 @@ inline Result estimate(const double* u, const double* X, std::int64_t n, double 
   std::int32_t status = OK;
   const double tau = S.ransac.threshold;
   if (S.use_ransac) {
-    out.ran = true;
     std::vector<std::uint8_t> inl(static_cast<std::size_t>(n));
     ransac::Report rep;
     if (plane) {
@@ -861,12 +614,7 @@ inline Result estimate(const double* u, const double* X, std::int64_t n, double 
       FocalEstimator<false> est(D, pl);
       rep = ransac::run(est, S.ransac, 0, m0, inl.data());
     }
-    out.num_iterations = rep.num_iterations;
-    out.num_lo = rep.num_lo;
-    out.score = rep.score;
-    out.chance_rate = rep.chance_rate;
-    out.refined = rep.refined;
-    if (!rep.success) status = rep.status;
+    status = rig::take_report(rep, out);
     if (!rep.have_model) m0 = Model{};
     for (std::int64_t i = 0; i < n; ++i) w[std::size_t(i)] = inl[std::size_t(i)] ? 1.0 : 0.0;
   } else {
@@ -884,38 +632,17 @@ inline Result estimate(const double* u, const double* X, std::int64_t n, double 
   if (S.refine && status == OK && S.max_iterations > 0) {
     Model mf;
     if (D.lm(m0, w.data(), S.loss, S.loss_scale, S.max_iterations, mf) && mf.f > 0) {
-      if (S.use_ransac) {
-        D.errors(mf, e.data());
-        std::int64_t c_new = 0, c_old = 0;
-        for (std::int64_t i = 0; i < n; ++i) {
-          c_new += e[std::size_t(i)] <= tau;
-          c_old += w[std::size_t(i)] > 0;
-        }
-        if (c_new >= c_old) {
-          m0 = mf;
-          for (std::int64_t i = 0; i < n; ++i) w[std::size_t(i)] = e[std::size_t(i)] <= tau ? 1.0 : 0.0;
-        }
-      } else {
-        m0 = mf;
-      }
+      if (S.use_ransac) D.errors(mf, e.data());
+      if (rig::accept_refit(S.use_ransac, n, e.data(), tau, w.data())) m0 = mf;
     }
   }
   D.errors(m0, e.data());
-  std::int64_t k = 0;
-  double ss = 0.0;
   std::vector<double> wi(static_cast<std::size_t>(n));
-  for (std::int64_t i = 0; i < n; ++i) {
-    const bool in = w[std::size_t(i)] > 0 && std::isfinite(e[std::size_t(i)]);
-    inliers_out[i] = in;
-    wi[std::size_t(i)] = in ? 1.0 : 0.0;
-    weights_out[i] = in ? w[std::size_t(i)] : 0.0;
-    k += in;
-    if (in) ss += e[std::size_t(i)] * e[std::size_t(i)];
-  }
+  const rig::InlierSummary sum = rig::summarise(n, w.data(), e.data(), inliers_out, weights_out, wi.data());
+  const std::int64_t k = sum.k;
   if (status == OK && k < need) status = S.use_ransac ? TOO_FEW_INLIERS : DEGENERATE;
   if (status == OK && !(std::isfinite(m0.f) && m0.f > 0)) status = DEGENERATE;
-  out.rmse = k ? std::sqrt(ss / double(k)) : INFINITY;
-  if (!std::isfinite(out.rmse)) out.rmse = INFINITY;
+  out.rmse = sum.rmse;
   out.num_inliers = k;
   const M3 R = pnp::rotor_to_matrix(m0.rot);
   if (status == OK && !finite_model(R, m0.t, 1.0)) status = NON_FINITE;
@@ -927,9 +654,7 @@ inline Result estimate(const double* u, const double* X, std::int64_t n, double 
     for (int r = 0; r < 6; ++r)
       for (int c = 0; c < 6; ++c) out.cov[6 * r + c] = cov7[7 * r + c];
     out.focal_variance = cov7[48] * m0.f * m0.f;
-    Rot4 r = m0.rot;
-    if (r.w < 0) r = Rot4{-r.w, -r.b1, -r.b2, -r.b3};
-    out.rot = r;
+    out.rot = rig::positive_w(m0.rot);
     out.t = m0.t;
     out.f = m0.f;
   }

@@ -29,6 +29,7 @@
 #include "gavision/camera_model.h"
 #include "gavision/common.h"
 #include "gavision/gp3p.h"
+#include "gavision/linalg.h"
 #include "gavision/pnp_lm.h"
 #include "gavision/pnp_math.h"
 #include "gavision/ransac.h"
@@ -51,39 +52,7 @@ struct Model {
 inline void sym_eig(const double* Ain, int n, double* lam, double* V) {
   double A[64];
   for (int i = 0; i < n * n; ++i) A[i] = Ain[i];
-  for (int i = 0; i < n * n; ++i) V[i] = 0.0;
-  for (int i = 0; i < n; ++i) V[n * i + i] = 1.0;
-  for (int sweep = 0; sweep < 50; ++sweep) {
-    double off = 0.0, diag = 0.0;
-    for (int p = 0; p < n; ++p) {
-      diag += A[n * p + p] * A[n * p + p];
-      for (int q = p + 1; q < n; ++q) off += A[n * p + q] * A[n * p + q];
-    }
-    if (!(off > 1e-32 * diag) || !std::isfinite(off)) break;
-    for (int p = 0; p < n - 1; ++p)
-      for (int q = p + 1; q < n; ++q) {
-        const double apq = A[n * p + q];
-        if (apq == 0.0) continue;
-        const double theta = (A[n * q + q] - A[n * p + p]) / (2.0 * apq);
-        const double t = (theta >= 0 ? 1.0 : -1.0) / (std::fabs(theta) + std::sqrt(theta * theta + 1.0));
-        const double c = 1.0 / std::sqrt(t * t + 1.0), s = t * c;
-        for (int k = 0; k < n; ++k) {
-          const double akp = A[n * k + p], akq = A[n * k + q];
-          A[n * k + p] = c * akp - s * akq;
-          A[n * k + q] = s * akp + c * akq;
-        }
-        for (int k = 0; k < n; ++k) {
-          const double apk = A[n * p + k], aqk = A[n * q + k];
-          A[n * p + k] = c * apk - s * aqk;
-          A[n * q + k] = s * apk + c * aqk;
-        }
-        for (int k = 0; k < n; ++k) {
-          const double vkp = V[n * k + p], vkq = V[n * k + q];
-          V[n * k + p] = c * vkp - s * vkq;
-          V[n * k + q] = s * vkp + c * vkq;
-        }
-      }
-  }
+  la::jacobi_eig(A, n, V, 50, 1e-32);
   for (int i = 0; i < n; ++i) lam[i] = A[n * i + i];
 }
 
@@ -112,22 +81,29 @@ inline void covariance(const double* H, int n, double ss, std::int64_t k, double
     }
 }
 
+// The mean m (3) of n points X (n, 3) (0 for n = 0) and their centred scatter C (3 x 3)
+// = sum (X_i - m)(X_i - m)^T.
+inline void centred_scatter(const double* X, std::int64_t n, double* m, double* C) {
+  for (int k = 0; k < 3; ++k) m[k] = 0.0;
+  for (std::int64_t i = 0; i < n; ++i)
+    for (int k = 0; k < 3; ++k) m[k] += X[3 * i + k];
+  for (int k = 0; k < 3; ++k) m[k] /= double(std::max<std::int64_t>(n, 1));
+  for (int k = 0; k < 9; ++k) C[k] = 0.0;
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double p[3] = {X[3 * i] - m[0], X[3 * i + 1] - m[1], X[3 * i + 2] - m[2]};
+    for (int a = 0; a < 3; ++a)
+      for (int b = 0; b < 3; ++b) C[3 * a + b] += p[a] * p[b];
+  }
+}
+
 // generalized._collinear: the centred points' second singular value below 1e-10 of the
 // first (also fewer than two distinct points). The spread off the principal axis is
 // computed from the points themselves (not from the eigenvalues of the scatter, which
 // would lose it below 1e-8 relative).
 inline bool collinear(const double* X, std::int64_t n) {
   if (n < 2) return true;
-  double m[3] = {0, 0, 0};
-  for (std::int64_t i = 0; i < n; ++i)
-    for (int k = 0; k < 3; ++k) m[k] += X[3 * i + k];
-  for (int k = 0; k < 3; ++k) m[k] /= double(n);
-  double C[9] = {0};
-  for (std::int64_t i = 0; i < n; ++i) {
-    const double p[3] = {X[3 * i] - m[0], X[3 * i + 1] - m[1], X[3 * i + 2] - m[2]};
-    for (int a = 0; a < 3; ++a)
-      for (int b = 0; b < 3; ++b) C[3 * a + b] += p[a] * p[b];
-  }
+  double m[3], C[9];
+  centred_scatter(X, n, m, C);
   double lam[3], V[9];
   sym_eig(C, 3, lam, V);
   int k0 = 0;
@@ -149,14 +125,193 @@ inline bool collinear(const double* X, std::int64_t n) {
   return !(s1 > 1e-10 * std::max(s0, 1e-300));
 }
 
-struct Settings {
+// One residual component e (weight wc, Jacobian row of P entries) into the packed upper
+// triangle h (P (P + 1) / 2 entries) of J^T W J and into g = J^T W r.
+template <int P>
+inline void accumulate(const double* row, double wc, double e, double* h, double* g) {
+  int k = 0;
+  for (int p = 0; p < P; ++p) {
+    g[p] += row[p] * wc * e;
+    for (int q = p; q < P; ++q) h[k++] += wc * row[p] * row[q];
+  }
+}
+
+// The packed upper triangle h and gg as the full symmetric H (P x P) and g (P).
+template <int P>
+inline void unpack(const double* h, const double* gg, double* H, double* g) {
+  int k = 0;
+  for (int p = 0; p < P; ++p)
+    for (int q = p; q < P; ++q) {
+      H[P * p + q] = h[k];
+      H[P * q + p] = h[k];
+      ++k;
+    }
+  for (int p = 0; p < P; ++p) g[p] = gg[p];
+}
+
+// The LM of the header comment on (R, t) and, with P = 7, a focal length f (the seventh
+// parameter d log f: f <- f exp(d log f)); with P = 6, f is carried unchanged.
+// eval(R, t, f, H, g) returns the weighted cost and writes the normal equations (P x P, P).
+// (R, t, f) updated in place; false when the result is not finite.
+template <int P, class Eval>
+inline bool lm_pose(M3& R, V3& t, double& f, int iters, const Eval& eval) {
+  static_assert(P == 6 || P == 7, "lm_pose: (d theta, d t) or (d theta, d t, d log f)");
+  double H[P * P], g[P];
+  double cost = eval(R, t, f, H, g);
+  double lam = 1e-4;
+  for (int it = 0; it < iters; ++it) {
+    double A[P * P], delta[P];
+    bool fin = true;
+    for (int e = 0; e < P * P; ++e) A[e] = H[e];
+    for (int p = 0; p < P; ++p) A[(P + 1) * p] += lam * std::max(H[(P + 1) * p], 1e-12);
+    for (int e = 0; e < P * P; ++e) fin = fin && std::isfinite(A[e]);
+    if (fin) {
+      la::normal_solve<P>(A, g, delta);
+      for (int p = 0; p < P; ++p) delta[p] = -delta[p];
+    } else {
+      for (int p = 0; p < P; ++p) delta[p] = 0.0;
+    }
+    const M3 Rn = pnp::mul(pnp::matrix_from_rotvec(delta[0], delta[1], delta[2]), R);
+    const V3 tn{t.x + delta[3], t.y + delta[4], t.z + delta[5]};
+    const double fn = P > 6 ? f * std::exp(delta[P - 1]) : f;
+    double H2[P * P], g2[P];
+    const double c2 = eval(Rn, tn, fn, H2, g2);
+    const bool better = std::isfinite(c2) && c2 <= cost;
+    const double rel = (cost - c2) / std::max(cost, 1e-300);
+    if (better) {
+      R = Rn;
+      t = tn;
+      f = fn;
+      for (int e = 0; e < P * P; ++e) H[e] = H2[e];
+      for (int p = 0; p < P; ++p) g[p] = g2[p];
+      cost = c2;
+    }
+    double dmax = 0.0, smax = 0.0;
+    for (int p = 0; p < P; ++p) dmax = std::max(dmax, std::fabs(delta[p]));
+    for (int e = 0; e < 9; ++e) smax = std::max(smax, std::fabs(R.m[e]));
+    smax = std::max({smax, std::fabs(t.x), std::fabs(t.y), std::fabs(t.z)});
+    if (P > 6) smax = std::max(smax, std::fabs(f));
+    const bool small = dmax < 1e-12 * (1.0 + smax);
+    const bool conv = (better && rel < 1e-12) || small || (!better && lam > 1e8);
+    lam = better ? std::max(lam / 10.0, 1e-12) : lam * 10.0;
+    if (conv) break;
+  }
+  bool fin = std::isfinite(t.x) && std::isfinite(t.y) && std::isfinite(t.z) && (P == 6 || std::isfinite(f));
+  for (int e = 0; e < 9; ++e) fin = fin && std::isfinite(R.m[e]);
+  return fin;
+}
+
+// ransac.h's score over n squared residuals r2(i): MSAC sum min(r2, tau2), returned early
+// (a value >= bound) at a multiple of 64 points once it reaches bound; else the RANSAC
+// outlier count (NaN when a residual is NaN). *count: the points with r2 <= tau2.
+template <class R2>
+inline double score_r2(std::int64_t n, const R2& r2_of, double tau2, bool msac, double bound,
+                       std::int64_t* count) {
+  constexpr std::int64_t kCheck = 64;
+  double cost = 0.0;
+  std::int64_t cnt = 0;
+  bool nan = false;
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double r2 = r2_of(i);
+    const bool inl = r2 <= tau2;
+    cnt += inl;
+    if (msac) {
+      cost += std::min(r2, tau2);
+    } else {
+      cost += inl ? 0.0 : 1.0;
+      nan |= std::isnan(r2);
+    }
+    if (msac && ((i + 1) % kCheck) == 0 && !(cost < bound)) return cost;
+  }
+  *count = cnt;
+  return nan ? NAN : cost;
+}
+
+// Squared residuals (n) in place -> pixel errors, inf where not finite.
+inline void r2_to_errors(std::int64_t n, double* e) {
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double r = std::sqrt(e[i]);
+    e[i] = std::isfinite(r) ? r : INFINITY;
+  }
+}
+
+// The RANSAC report's fields of a Result (num_iterations, num_lo, score, chance_rate,
+// refined, ran); returns the status it implies (OK on success).
+template <class Result>
+inline std::int32_t take_report(const ransac::Report& rep, Result& out) {
+  out.ran = true;
+  out.num_iterations = rep.num_iterations;
+  out.num_lo = rep.num_lo;
+  out.score = rep.score;
+  out.chance_rate = rep.chance_rate;
+  out.refined = rep.refined;
+  return rep.success ? std::int32_t(OK) : rep.status;
+}
+
+// The final refit's acceptance (the reference's rule): with RANSAC it is kept when it has at
+// least as many points within tau (e: its pixel errors) as w has positive weights, and w
+// becomes those points; without RANSAC (e unused) it is always kept.
+inline bool accept_refit(bool use_ransac, std::int64_t n, const double* e, double tau, double* w) {
+  if (!use_ransac) return true;
+  std::int64_t c_new = 0, c_old = 0;
+  for (std::int64_t i = 0; i < n; ++i) {
+    c_new += e[i] <= tau;
+    c_old += w[i] > 0;
+  }
+  if (c_new < c_old) return false;
+  for (std::int64_t i = 0; i < n; ++i) w[i] = e[i] <= tau ? 1.0 : 0.0;
+  return true;
+}
+
+// The reported inliers at the final model: weight w > 0 and a finite pixel error e. Writes
+// inliers_out, weights_out and wi (1 on an inlier, else 0).
+struct InlierSummary {
+  std::int64_t k = 0, behind = 0, weighted = 0;  // inliers, weighted points behind / all
+  double rmse = INFINITY;
+};
+inline InlierSummary summarise(std::int64_t n, const double* w, const double* e, std::uint8_t* inliers_out,
+                               double* weights_out, double* wi) {
+  InlierSummary s;
+  double ss = 0.0;
+  for (std::int64_t i = 0; i < n; ++i) {
+    const bool fin = std::isfinite(e[i]);
+    const bool in = w[i] > 0 && fin;
+    inliers_out[i] = in;
+    wi[i] = in ? 1.0 : 0.0;
+    weights_out[i] = in ? w[i] : 0.0;
+    s.k += in;
+    s.weighted += w[i] > 0;
+    s.behind += (!fin) && w[i] > 0;
+    if (in) ss += e[i] * e[i];
+  }
+  s.rmse = s.k ? std::sqrt(ss / double(s.k)) : INFINITY;
+  if (!std::isfinite(s.rmse)) s.rmse = INFINITY;
+  return s;
+}
+
+// weights_out (n) and inliers_out (n) to 0 (what a problem that does not run reports).
+inline void clear_outputs(std::int64_t n, double* weights_out, std::uint8_t* inliers_out) {
+  for (std::int64_t i = 0; i < n; ++i) {
+    weights_out[i] = 0.0;
+    inliers_out[i] = 0;
+  }
+}
+
+// The rotor with w >= 0 (the reported sign).
+inline Rot4 positive_w(Rot4 r) { return r.w < 0 ? Rot4{-r.w, -r.b1, -r.b2, -r.b3} : r; }
+
+// The options of an estimate call (also focal_ransac.h's): RANSAC, then the final refit.
+struct EstimateSettings {
   bool use_ransac = true;
   ransac::Options ransac;
-  int lo_lm_iterations = 10, final_lm_iterations = 100;
   bool refine = true;
   int loss = pnp::L2;
   double loss_scale = 1.0;
   int max_iterations = 100;
+};
+
+struct Settings : EstimateSettings {
+  int lo_lm_iterations = 10, final_lm_iterations = 100;
 };
 
 // The rig Estimator (ransac.h's concept). Residuals squared, in pixels^2.
@@ -221,24 +376,7 @@ class RigEstimator {
 
   double score(const Model& m, double tau2, bool msac, double bound, std::int64_t* count) const {
     compose(m);
-    constexpr std::int64_t kCheck = 64;
-    double cost = 0.0;
-    std::int64_t cnt = 0;
-    bool nan = false;
-    for (std::int64_t i = 0; i < n_; ++i) {
-      const double r2 = point_r2(i, i);
-      const bool inl = r2 <= tau2;
-      cnt += inl;
-      if (msac) {
-        cost += std::min(r2, tau2);
-      } else {
-        cost += inl ? 0.0 : 1.0;
-        nan |= std::isnan(r2);
-      }
-      if (msac && ((i + 1) % kCheck) == 0 && !(cost < bound)) return cost;
-    }
-    *count = cnt;
-    return nan ? NAN : cost;
+    return score_r2(n_, [&](std::int64_t i) { return point_r2(i, i); }, tau2, msac, bound, count);
   }
 
   void residuals(const Model& m, double* r2) const {
@@ -292,21 +430,10 @@ class RigEstimator {
         const double wc = wi * pnp::loss_weight(sq, loss, scale);
         cost += wc * sq;
         ss += sq;
-        int k = 0;
-        for (int p = 0; p < 6; ++p) {
-          gg[p] += row[p] * wc * e[a];
-          for (int q = p; q < 6; ++q) h[k++] += wc * row[p] * row[q];
-        }
+        accumulate<6>(row, wc, e[a], h, gg);
       }
     }
-    int k = 0;
-    for (int p = 0; p < 6; ++p)
-      for (int q = p; q < 6; ++q) {
-        H[6 * p + q] = h[k];
-        H[6 * q + p] = h[k];
-        ++k;
-      }
-    for (int p = 0; p < 6; ++p) g[p] = gg[p];
+    unpack<6>(h, gg, H, g);
     if (ss_out) *ss_out = ss;
     return cost;
   }
@@ -315,49 +442,11 @@ class RigEstimator {
   bool lm(const Model& m0, const double* w, int loss, double scale, int iters, Model& out) const {
     M3 R = pnp::rotor_to_matrix(pnp::normalize(m0.rot));
     V3 t = m0.t;
-    double H[36], g[6];
-    double cost = evaluate(R, t, w, loss, scale, H, g);
-    double lam = 1e-4;
-    for (int it = 0; it < iters; ++it) {
-      double A[36], rhs[6], delta[6];
-      for (int e = 0; e < 36; ++e) A[e] = H[e];
-      bool fin = true;
-      for (int p = 0; p < 6; ++p) {
-        A[7 * p] += lam * std::max(H[7 * p], 1e-12);
-        rhs[p] = g[p];
-      }
-      for (int e = 0; e < 36; ++e) fin = fin && std::isfinite(A[e]);
-      if (fin) {
-        if (!pnp::cholesky_solve6(A, rhs, delta)) pnp::lu_solve6(A, rhs, delta);
-        for (int p = 0; p < 6; ++p) delta[p] = -delta[p];
-      } else {
-        for (int p = 0; p < 6; ++p) delta[p] = 0.0;
-      }
-      const M3 Rn = pnp::mul(pnp::matrix_from_rotvec(delta[0], delta[1], delta[2]), R);
-      const V3 tn{t.x + delta[3], t.y + delta[4], t.z + delta[5]};
-      double H2[36], g2[6];
-      const double c2 = evaluate(Rn, tn, w, loss, scale, H2, g2);
-      const bool better = std::isfinite(c2) && c2 <= cost;
-      const double rel = (cost - c2) / std::max(cost, 1e-300);
-      if (better) {
-        R = Rn;
-        t = tn;
-        for (int e = 0; e < 36; ++e) H[e] = H2[e];
-        for (int p = 0; p < 6; ++p) g[p] = g2[p];
-        cost = c2;
-      }
-      double dmax = 0.0, smax = 0.0;
-      for (int p = 0; p < 6; ++p) dmax = std::max(dmax, std::fabs(delta[p]));
-      for (int e = 0; e < 9; ++e) smax = std::max(smax, std::fabs(R.m[e]));
-      smax = std::max({smax, std::fabs(t.x), std::fabs(t.y), std::fabs(t.z)});
-      const bool small = dmax < 1e-12 * (1.0 + smax);
-      const bool conv = (better && rel < 1e-12) || small || (!better && lam > 1e8);
-      lam = better ? std::max(lam / 10.0, 1e-12) : lam * 10.0;
-      if (conv) break;
-    }
-    bool fin = std::isfinite(t.x) && std::isfinite(t.y) && std::isfinite(t.z);
-    for (int e = 0; e < 9; ++e) fin = fin && std::isfinite(R.m[e]);
-    if (!fin) return false;
+    double f = 1.0;
+    const auto eval = [&](const M3& Rk, const V3& tk, double, double* H, double* g) {
+      return evaluate(Rk, tk, w, loss, scale, H, g);
+    };
+    if (!lm_pose<6>(R, t, f, iters, eval)) return false;
     out = Model{pnp::matrix_to_rotor(R), t};
     return true;
   }
@@ -365,10 +454,7 @@ class RigEstimator {
   // pixel error (inf behind the camera or not finite) of every point under m
   void errors(const Model& m, double* e) const {
     residuals(m, e);
-    for (std::int64_t i = 0; i < n_; ++i) {
-      const double r = std::sqrt(e[i]);
-      e[i] = std::isfinite(r) ? r : INFINITY;
-    }
+    r2_to_errors(n_, e);
   }
 
   bool pinhole() const { return pinhole_; }
@@ -421,6 +507,7 @@ class RigEstimator {
   }
 };
 
+// The result of an estimate call for one problem (also focal_ransac.h's, which adds f).
 struct Result {
   Rot4 rot{1, 0, 0, 0};
   V3 t{0, 0, 0};
@@ -438,10 +525,7 @@ inline Result estimate(const double* u, const std::int64_t* cam, const double* X
                        const double* rig_rot, const double* rig_t, std::int64_t C, const Settings& S,
                        double* weights_out, std::uint8_t* inliers_out) {
   Result out;
-  for (std::int64_t i = 0; i < n; ++i) {
-    weights_out[i] = 0.0;
-    inliers_out[i] = 0;
-  }
+  clear_outputs(n, weights_out, inliers_out);
   if (n < 3 || collinear(X, n)) {
     out.status = n < 4 ? INSUFFICIENT_WEIGHT : DEGENERATE;
     out.rmse = INFINITY;
@@ -455,15 +539,9 @@ inline Result estimate(const double* u, const std::int64_t* cam, const double* X
   std::int32_t status = OK;
   const double tau = S.ransac.threshold;
   if (S.use_ransac) {
-    out.ran = true;
     std::vector<std::uint8_t> inl(n);
     const ransac::Report rep = ransac::run(est, S.ransac, 0, m0, inl.data());
-    out.num_iterations = rep.num_iterations;
-    out.num_lo = rep.num_lo;
-    out.score = rep.score;
-    out.chance_rate = rep.chance_rate;
-    out.refined = rep.refined;
-    if (!rep.success) status = rep.status;
+    status = take_report(rep, out);
     if (!rep.have_model) m0 = Model{};
     for (std::int64_t i = 0; i < n; ++i) w[i] = inl[i] ? 1.0 : 0.0;
   } else {
@@ -508,42 +586,18 @@ inline Result estimate(const double* u, const std::int64_t* cam, const double* X
   if (S.refine && status == OK && S.max_iterations > 0) {
     Model mf;
     if (est.lm(m0, w.data(), S.loss, S.loss_scale, S.max_iterations, mf)) {
-      if (S.use_ransac) {
-        est.errors(mf, e.data());
-        std::int64_t c_new = 0, c_old = 0;
-        for (std::int64_t i = 0; i < n; ++i) {
-          c_new += e[i] <= tau;
-          c_old += w[i] > 0;
-        }
-        if (c_new >= c_old) {
-          m0 = mf;
-          for (std::int64_t i = 0; i < n; ++i) w[i] = e[i] <= tau ? 1.0 : 0.0;
-        }
-      } else {
-        m0 = mf;
-      }
+      if (S.use_ransac) est.errors(mf, e.data());
+      if (accept_refit(S.use_ransac, n, e.data(), tau, w.data())) m0 = mf;
     }
   }
   // the result at m0: inliers, statuses, rmse, covariance
   est.errors(m0, e.data());
-  std::int64_t k = 0, behind = 0, nw = 0;
-  double ss = 0.0;
   std::vector<double> wi(n);
-  for (std::int64_t i = 0; i < n; ++i) {
-    const bool fin = std::isfinite(e[i]);
-    const bool in = w[i] > 0 && fin;
-    inliers_out[i] = in;
-    wi[i] = in ? 1.0 : 0.0;
-    weights_out[i] = in ? w[i] : 0.0;
-    k += in;
-    nw += w[i] > 0;
-    behind += (!fin) && w[i] > 0;
-    if (in) ss += e[i] * e[i];
-  }
+  const InlierSummary sum = summarise(n, w.data(), e.data(), inliers_out, weights_out, wi.data());
+  const std::int64_t k = sum.k;
   if (status == OK && k < 4) status = S.use_ransac ? TOO_FEW_INLIERS : DEGENERATE;
-  if (status == OK && behind * 2 > nw) status = BEHIND_CAMERA;
-  out.rmse = k ? std::sqrt(ss / double(k)) : INFINITY;
-  if (!std::isfinite(out.rmse)) out.rmse = INFINITY;
+  if (status == OK && sum.behind * 2 > sum.weighted) status = BEHIND_CAMERA;
+  out.rmse = sum.rmse;
   out.num_inliers = k;
   const M3 R = pnp::rotor_to_matrix(m0.rot);
   bool fin = std::isfinite(m0.t.x) && std::isfinite(m0.t.y) && std::isfinite(m0.t.z);
@@ -554,9 +608,7 @@ inline Result estimate(const double* u, const std::int64_t* cam, const double* X
     double H[36], g[6], ssq = 0.0;
     est.evaluate(R, m0.t, wi.data(), pnp::L2, 1.0, H, g, &ssq);
     covariance(H, 6, ssq, k, out.cov);
-    Rot4 r = m0.rot;
-    if (r.w < 0) r = Rot4{-r.w, -r.b1, -r.b2, -r.b3};
-    out.rot = r;
+    out.rot = positive_w(m0.rot);
     out.t = m0.t;
   }
   return out;

@@ -1,12 +1,14 @@
 // Fixed-size dense algebra on the stack for gavision's kernels: 3-vectors, 3x3 matrices
 // (row-major), symmetric 4x4 eigen-decomposition (cyclic Jacobi, the reference for
-// degenerate QCP problems) and a 6x6 Cholesky solve (Gauss-Newton / LM normal equations).
+// degenerate QCP problems), Cholesky / LU solves (Gauss-Newton / LM normal equations),
+// Gaussian elimination for null spaces and an n x n cyclic Jacobi (n <= 12).
 // No dependencies; every function is header-only, inline and allocation-free.
 //
 // Conventions: Mat3 m(i, j) = m.a[3 * i + j]; vectors are plain arrays of double.
 #pragma once
 #include <cmath>
 #include <cstddef>
+#include <utility>
 
 namespace gv {
 namespace la {
@@ -197,6 +199,116 @@ inline bool cholesky_inverse(const double A[N * N], double inv[N * N], double re
 
 inline bool cholesky6_solve(const double A[36], const double b[6], double x[6]) {
   return cholesky_solve<6>(A, b, x);
+}
+
+// ---------------------------------------------------------------------------------------
+// x = A^-1 b (n x n, row-major) by Gaussian elimination with partial (row) pivoting; no
+// check of the pivots (a singular A gives inf / NaN).
+template <int N>
+inline void lu_solve(const double Ain[N * N], const double bin[N], double x[N]) {
+  double A[N * N], b[N];
+  for (int i = 0; i < N * N; ++i) A[i] = Ain[i];
+  for (int i = 0; i < N; ++i) b[i] = bin[i];
+  for (int c = 0; c < N; ++c) {
+    int p = c;
+    for (int r = c + 1; r < N; ++r)
+      if (std::fabs(A[N * r + c]) > std::fabs(A[N * p + c])) p = r;
+    if (p != c) {
+      for (int k = 0; k < N; ++k) std::swap(A[N * c + k], A[N * p + k]);
+      std::swap(b[c], b[p]);
+    }
+    const double piv = A[N * c + c];
+    for (int r = c + 1; r < N; ++r) {
+      const double fct = A[N * r + c] / piv;
+      for (int k = c; k < N; ++k) A[N * r + k] -= fct * A[N * c + k];
+      b[r] -= fct * b[c];
+    }
+  }
+  for (int i = N - 1; i >= 0; --i) {
+    double s = b[i];
+    for (int k = i + 1; k < N; ++k) s -= A[N * i + k] * x[k];
+    x[i] = s / A[N * i + i];
+  }
+}
+
+// Normal equations A x = b of LM: Cholesky, else (A not positive definite) lu_solve.
+template <int N>
+inline void normal_solve(const double A[N * N], const double b[N], double x[N]) {
+  if (!cholesky_solve<N>(A, b, x)) lu_solve<N>(A, b, x);
+}
+
+// Forward elimination with partial (row) pivoting of the first `cols` columns of an m x n
+// A (row-major, in place): A becomes upper trapezoidal there. False where a pivot is zero
+// or not finite (the columns are dependent).
+inline bool eliminate(double* A, int m, int n, int cols) {
+  for (int k = 0; k < cols; ++k) {
+    int p = k;
+    double best = std::fabs(A[n * k + k]);
+    for (int r = k + 1; r < m; ++r) {
+      const double a = std::fabs(A[n * r + k]);
+      if (a > best) { best = a; p = r; }
+    }
+    if (!(best > 0.0) || !std::isfinite(best)) return false;
+    if (p != k)
+      for (int c = k; c < n; ++c) std::swap(A[n * k + c], A[n * p + c]);
+    const double ip = 1.0 / A[n * k + k];
+    for (int r = k + 1; r < m; ++r) {
+      const double fct = A[n * r + k] * ip;
+      if (fct == 0.0) continue;
+      for (int c = k + 1; c < n; ++c) A[n * r + c] -= fct * A[n * k + c];
+    }
+  }
+  return true;
+}
+
+// Back substitution on the upper trapezoidal rows 0..cols-1 of an eliminated m x n A:
+// given x[cols..n-1], solves rows cols-1..0 of A x = 0 for x[0..cols-1].
+inline void back_substitute(const double* A, int n, int cols, double* x) {
+  for (int k = cols - 1; k >= 0; --k) {
+    double s = 0.0;
+    for (int c = k + 1; c < n; ++c) s += A[n * k + c] * x[c];
+    x[k] = -s / A[n * k + k];
+  }
+}
+
+// Cyclic Jacobi eigen-decomposition of a symmetric n x n A (row-major, in place; n <= 12):
+// on return A's diagonal holds the eigenvalues (unsorted) and V's columns the eigenvectors
+// (V[n * r + c], set here). Sweeps stop once the squared off-diagonal mass is at most
+// rel_tol times the squared diagonal one (or not finite), at most max_sweeps of them.
+inline void jacobi_eig(double* A, int n, double* V, int max_sweeps, double rel_tol) {
+  for (int i = 0; i < n * n; ++i) V[i] = 0.0;
+  for (int i = 0; i < n; ++i) V[n * i + i] = 1.0;
+  for (int sweep = 0; sweep < max_sweeps; ++sweep) {
+    double off = 0.0, diag = 0.0;
+    for (int p = 0; p < n; ++p) {
+      diag += A[n * p + p] * A[n * p + p];
+      for (int q = p + 1; q < n; ++q) off += A[n * p + q] * A[n * p + q];
+    }
+    if (!(off > rel_tol * diag) || !std::isfinite(off)) break;
+    for (int p = 0; p < n - 1; ++p)
+      for (int q = p + 1; q < n; ++q) {
+        const double apq = A[n * p + q];
+        if (apq == 0.0) continue;
+        const double theta = (A[n * q + q] - A[n * p + p]) / (2.0 * apq);
+        const double t = (theta >= 0 ? 1.0 : -1.0) / (std::fabs(theta) + std::sqrt(theta * theta + 1.0));
+        const double c = 1.0 / std::sqrt(t * t + 1.0), s = t * c;
+        for (int k = 0; k < n; ++k) {
+          const double akp = A[n * k + p], akq = A[n * k + q];
+          A[n * k + p] = c * akp - s * akq;
+          A[n * k + q] = s * akp + c * akq;
+        }
+        for (int k = 0; k < n; ++k) {
+          const double apk = A[n * p + k], aqk = A[n * q + k];
+          A[n * p + k] = c * apk - s * aqk;
+          A[n * q + k] = s * apk + c * aqk;
+        }
+        for (int k = 0; k < n; ++k) {
+          const double vkp = V[n * k + p], vkq = V[n * k + q];
+          V[n * k + p] = c * vkp - s * vkq;
+          V[n * k + q] = s * vkp + c * vkq;
+        }
+      }
+  }
 }
 
 }  // namespace la

@@ -120,6 +120,36 @@ inline void log(const double* c0, double* o) {
   for (int k = 0; k < 3; ++k) o[3 + k] = -(e[k + 1] / sc + f * ue * u[k] - e[0] * sc * u[k]);
 }
 
+// One damped Gauss-Newton step of the centred motion fits (point_to_plane below,
+// motor_estimate.h, point_to_plane.h): H += (1e-12 tr H + 1e-300) I in place, (omega, tau) =
+// -H^-1 g by Cholesky, then R <- exp(omega) R (the rotor exp(-omega / 2), renormalised) and
+// t_c <- t_c + tau. False (nothing moved) when the damped H is not positive definite; else
+// *size = |omega| + |tau| / length, the reference's step size.
+inline bool gn_step(double* H, const double* g, double* r, double* tc, double length, double* size) {
+  double tr = 0;
+  for (int k = 0; k < 6; ++k) tr += H[7 * k];
+  const double damp = 1e-12 * tr + 1e-300;
+  for (int k = 0; k < 6; ++k) H[7 * k] += damp;
+  double step[6], mg[6];
+  for (int k = 0; k < 6; ++k) mg[k] = -g[k];
+  if (!la::cholesky_solve<6>(H, mg, step)) return false;
+  double dr[4], nrm[4];
+  rotor::exp(step, dr, -0.5);
+  rotor::mul(dr, r, nrm);
+  const double inv = 1.0 / std::sqrt(nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2] + nrm[3] * nrm[3]);
+  for (int k = 0; k < 4; ++k) r[k] = nrm[k] * inv;
+  for (int k = 0; k < 3; ++k) tc[k] += step[3 + k];
+  *size = std::sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2]) +
+          std::sqrt(step[3] * step[3] + step[4] * step[4] + step[5] * step[5]) / length;
+  return true;
+}
+
+// Back from the frames centred on ca (src) and c2 (dst): t = t_c + c2 - R ca R~; rc = R ca R~.
+inline void uncentre(const double* r, const double* ca, const double* c2, const double* tc, double* t, double* rc) {
+  rotor::apply(r, ca, rc);
+  for (int k = 0; k < 3; ++k) t[k] = tc[k] + c2[k] - rc[k];
+}
+
 // Point-to-plane Gauss-Newton (gavision/motor_estimation.py, _solve with only
 // point-to-plane pairs and the l2 loss): minimises sum_i w_i (n_i . (R x_i R~ + t) - d_i)^2,
 // d_i = n_i . q_i, over R <- exp(omega) R, t <- t + tau, in frames centred on the weighted
@@ -183,30 +213,13 @@ inline void point_to_plane(std::int64_t n, const double* x, const double* q, con
   *conv = false;
   for (int it = 0; it < max_it && !*conv; ++it) {
     normal_eq(h, g, nullptr, c2);
-    double tr = 0;
-    for (int k = 0; k < 6; ++k) tr += h[7 * k];
-    const double damp = 1e-12 * tr + 1e-300;
-    for (int k = 0; k < 6; ++k) h[7 * k] += damp;
-    double step[6], mg[6];
-    for (int k = 0; k < 6; ++k) mg[k] = -g[k];
-    if (!la::cholesky_solve<6>(h, mg, step)) {
-      *iters += 1;
-      break;
-    }
-    double dr[4], nrm[4];
-    rotor::exp(step, dr, -0.5);
-    rotor::mul(dr, r, nrm);
-    const double inv = 1.0 / std::sqrt(nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2] + nrm[3] * nrm[3]);
-    for (int k = 0; k < 4; ++k) r[k] = nrm[k] * inv;
-    for (int k = 0; k < 3; ++k) tc[k] += step[3 + k];
-    const double size = std::sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2]) +
-                        std::sqrt(step[3] * step[3] + step[4] * step[4] + step[5] * step[5]) / length;
+    double size;
     *iters += 1;
+    if (!gn_step(h, g, r, tc, length, &size)) break;
     *conv = size <= tol;
   }
   // back to the original frames, then the information matrix where t_c = 0
-  rotor::apply(r, ca, rc);
-  for (int k = 0; k < 3; ++k) t[k] = tc[k] + c2[k] - rc[k];
+  uncentre(r, ca, c2, tc, t, rc);
   for (int k = 0; k < 3; ++k) c2[k] = rc[k] + t[k], tc[k] = 0.0;
   normal_eq(H, g, sq, c2);
   if (r[0] < 0)

@@ -370,30 +370,16 @@ inline Result estimate(const Set* sets, int loss, double scale, int max_it, doub
   rotor::to_matrix(r, R, true);
   normal_equations(sets, ca, c2, R, tc, loss, scale, H, g, false);
   for (int it = 0; it < max_it; ++it) {
-    double tr = 0;
-    for (int k = 0; k < 6; ++k) tr += H[7 * k];
-    const double damp = 1e-12 * tr + 1e-300;
-    for (int k = 0; k < 6; ++k) H[7 * k] += damp;
-    double step[6], mg[6];
-    for (int k = 0; k < 6; ++k) mg[k] = -g[k];
+    double size;
     res.iters += 1;
-    if (!la::cholesky_solve<6>(H, mg, step)) break;
-    double dr[4], nrm[4];
-    rotor::exp(step, dr, -0.5);
-    rotor::mul(dr, r, nrm);
-    const double inv = 1.0 / std::sqrt(nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2] + nrm[3] * nrm[3]);
-    for (int k = 0; k < 4; ++k) r[k] = nrm[k] * inv;
-    for (int k = 0; k < 3; ++k) tc[k] += step[3 + k];
-    const double size = std::sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2]) +
-                        std::sqrt(step[3] * step[3] + step[4] * step[4] + step[5] * step[5]) / length;
+    if (!motor::gn_step(H, g, r, tc, length, &size)) break;
     res.conv = size <= tol;
     rotor::to_matrix(r, R, true);
     if (res.conv || it + 1 == max_it) break;
     normal_equations(sets, ca, c2, R, tc, loss, scale, H, g, false);
   }
   // 4. back to the original frames; H, residuals and weights where t_c = 0
-  rotor::apply(r, ca, rc);
-  for (int k = 0; k < 3; ++k) t[k] = tc[k] + c2[k] - rc[k];
+  motor::uncentre(r, ca, c2, tc, t, rc);
   for (int k = 0; k < 3; ++k) c2[k] = rc[k] + t[k], tc[k] = 0.0;
   normal_equations(sets, ca, c2, R, tc, loss, scale, H, g, true);
   if (r[0] < 0)
@@ -415,22 +401,7 @@ inline Result estimate(const Set* sets, int loss, double scale, int max_it, doub
   res.num_inliers = ninl;
   res.rmse = std::sqrt(cost / (ws > 0 ? ws : 1.0));
   res.cond = p2pl::conditioning(H);
-  double chk = cost * 0.0;
-  for (int k = 0; k < 4; ++k) chk += r[k] * 0.0;
-  for (int k = 0; k < 3; ++k) chk += t[k] * 0.0;
-  if (!(chk == 0.0)) {
-    res.status = NON_FINITE;
-    r[0] = 1.0, r[1] = r[2] = r[3] = 0.0;
-    t[0] = t[1] = t[2] = 0.0;
-  } else if (res.cond < degenerate_tol) {
-    res.status = DEGENERATE;
-  } else if (!res.conv) {
-    res.status = NO_CONVERGENCE;
-  } else {
-    res.status = OK;
-  }
-  for (int k = 0; k < 4; ++k) res.r[k] = r[k];
-  for (int k = 0; k < 3; ++k) res.t[k] = t[k];
+  res.status = p2pl::finish(cost, res.cond, degenerate_tol, res.conv, r, t, res.r, res.t);
   return res;
 }
 

@@ -22,6 +22,7 @@
 
 #include "gavision/common.h"
 #include "gavision/linalg.h"
+#include "gavision/motor.h"
 #include "gavision/rigid.h"
 #include "gavision/rotor.h"
 
@@ -50,36 +51,11 @@ struct Result {
 // Eigenvalues (ascending) of a symmetric N x N matrix by cyclic Jacobi rotations.
 template <int N>
 inline void eigvalsh(const double* A, double* vals) {
-  double a[N][N];
+  double a[N * N], V[N * N];
   for (int i = 0; i < N; ++i)
-    for (int j = 0; j < N; ++j) a[i][j] = 0.5 * (A[N * i + j] + A[N * j + i]);
-  for (int sweep = 0; sweep < 60; ++sweep) {
-    double off = 0.0, diag = 0.0;
-    for (int i = 0; i < N; ++i) {
-      diag += a[i][i] * a[i][i];
-      for (int j = i + 1; j < N; ++j) off += a[i][j] * a[i][j];
-    }
-    if (off <= 1e-36 * diag || off == 0.0) break;
-    for (int p = 0; p < N - 1; ++p)
-      for (int q = p + 1; q < N; ++q) {
-        const double apq = a[p][q];
-        if (apq == 0.0) continue;
-        const double theta = (a[q][q] - a[p][p]) / (2.0 * apq);
-        const double t = (theta >= 0 ? 1.0 : -1.0) / (std::fabs(theta) + std::sqrt(theta * theta + 1.0));
-        const double c = 1.0 / std::sqrt(t * t + 1.0), s = t * c;
-        for (int k = 0; k < N; ++k) {
-          const double akp = a[k][p], akq = a[k][q];
-          a[k][p] = c * akp - s * akq;
-          a[k][q] = s * akp + c * akq;
-        }
-        for (int k = 0; k < N; ++k) {
-          const double apk = a[p][k], aqk = a[q][k];
-          a[p][k] = c * apk - s * aqk;
-          a[q][k] = s * apk + c * aqk;
-        }
-      }
-  }
-  for (int i = 0; i < N; ++i) vals[i] = a[i][i];
+    for (int j = 0; j < N; ++j) a[N * i + j] = 0.5 * (A[N * i + j] + A[N * j + i]);
+  la::jacobi_eig(a, N, V, 60, 1e-36);
+  for (int i = 0; i < N; ++i) vals[i] = a[N * i + i];
   for (int i = 1; i < N; ++i)
     for (int j = i; j > 0 && vals[j] < vals[j - 1]; --j) {
       const double x = vals[j];
@@ -104,6 +80,29 @@ inline double conditioning(const double* h) {
 }
 
 // The per-problem working copy: centred src (3), unit normals (3), offsets d_i - n_i . c2,
+// The status of a finished fit (the reference's order): NON_FINITE where the cost, r or t
+// is not finite (r, t then the identity), DEGENERATE where cond < degenerate_tol,
+// NO_CONVERGENCE, else OK; r (4) and t (3) copied to r_out, t_out.
+inline std::int32_t finish(double cost, double cond, double degenerate_tol, bool conv, double* r, double* t,
+                           double* r_out, double* t_out) {
+  double chk = cost * 0.0;
+  for (int k = 0; k < 4; ++k) chk += r[k] * 0.0;
+  for (int k = 0; k < 3; ++k) chk += t[k] * 0.0;
+  std::int32_t status = OK;
+  if (!(chk == 0.0)) {
+    status = NON_FINITE;
+    r[0] = 1.0, r[1] = r[2] = r[3] = 0.0;
+    t[0] = t[1] = t[2] = 0.0;
+  } else if (cond < degenerate_tol) {
+    status = DEGENERATE;
+  } else if (!conv) {
+    status = NO_CONVERGENCE;
+  }
+  for (int k = 0; k < 4; ++k) r_out[k] = r[k];
+  for (int k = 0; k < 3; ++k) t_out[k] = t[k];
+  return status;
+}
+
 // prior weights, as structure of arrays padded to a multiple of kLanes with weight 0.
 struct Work {
   std::vector<double> buf;
@@ -317,33 +316,17 @@ inline Result refine(std::int64_t n, const T* x, const T* q, const T* nr, const 
   run(R, last ? sq_out : nullptr, last ? w_out : nullptr, s);
   for (int it = 0; it < max_it; ++it) {
     full(s, H);
-    double tr = 0;
-    for (int k = 0; k < 6; ++k) tr += H[7 * k];
-    const double damp = 1e-12 * tr + 1e-300;
-    for (int k = 0; k < 6; ++k) H[7 * k] += damp;
-    double step[6], mg[6];
-    for (int k = 0; k < 6; ++k) mg[k] = -s.g[k];
     res.iters += 1;
-    const bool solved = la::cholesky_solve<6>(H, mg, step);
-    if (solved) {
-      double dr[4], nrm[4];
-      rotor::exp(step, dr, -0.5);
-      rotor::mul(dr, r, nrm);
-      const double inv = 1.0 / std::sqrt(nrm[0] * nrm[0] + nrm[1] * nrm[1] + nrm[2] * nrm[2] + nrm[3] * nrm[3]);
-      for (int k = 0; k < 4; ++k) r[k] = nrm[k] * inv;
-      for (int k = 0; k < 3; ++k) tc[k] += step[3 + k];
-      const double size = std::sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2]) +
-                          std::sqrt(step[3] * step[3] + step[4] * step[4] + step[5] * step[5]) / length;
-      res.conv = size <= tol;
-    }
+    double size;
+    const bool solved = motor::gn_step(H, s.g, r, tc, length, &size);
+    if (solved) res.conv = size <= tol;
     last = !solved || res.conv || it + 1 == max_it;
     rotor::to_matrix(r, R, true);
     run(R, last ? sq_out : nullptr, last ? w_out : nullptr, s);
     if (last) break;
   }
   full(s, H);
-  rotor::apply(r, ca, rc);
-  for (int k = 0; k < 3; ++k) t[k] = tc[k] + c2[k] - rc[k];
+  motor::uncentre(r, ca, c2, tc, t, rc);
   if (r[0] < 0)
     for (int k = 0; k < 4; ++k) r[k] = -r[k];
   double cost = 0, ws = 0;
@@ -359,22 +342,7 @@ inline Result refine(std::int64_t n, const T* x, const T* q, const T* nr, const 
   res.num_inliers = ninl;
   res.rmse = std::sqrt(cost / (ws > 0 ? ws : 1.0));
   res.cond = conditioning(H);
-  double chk = cost * 0.0;
-  for (int k = 0; k < 4; ++k) chk += r[k] * 0.0;
-  for (int k = 0; k < 3; ++k) chk += t[k] * 0.0;
-  if (!(chk == 0.0)) {
-    res.status = NON_FINITE;
-    r[0] = 1.0, r[1] = r[2] = r[3] = 0.0;
-    t[0] = t[1] = t[2] = 0.0;
-  } else if (res.cond < degenerate_tol) {
-    res.status = DEGENERATE;
-  } else if (!res.conv) {
-    res.status = NO_CONVERGENCE;
-  } else {
-    res.status = OK;
-  }
-  for (int k = 0; k < 4; ++k) res.r[k] = r[k];
-  for (int k = 0; k < 3; ++k) res.t[k] = t[k];
+  res.status = finish(cost, res.cond, degenerate_tol, res.conv, r, t, res.r, res.t);
   return res;
 }
 

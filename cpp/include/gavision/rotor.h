@@ -127,8 +127,9 @@ inline void from_matrix_step(const double* m, double d, double* o) {
   shepperd(p, o);
 }
 
-// Orthogonal polar factor of M (det M > 0) by 12 scaled Newton steps (Higham 1986).
-inline void polar(const double* m_in, double* m) {
+// Orthogonal polar factor of M (det M > 0) by 12 scaled Newton steps (Higham 1986); with
+// stop >= 0, fewer: the steps end once one changes no entry by more than stop.
+inline void polar(const double* m_in, double* m, double stop = -1.0) {
   for (int i = 0; i < 9; ++i) m[i] = m_in[i];
   for (int it = 0; it < 12; ++it) {
     const double m00 = m[0], m01 = m[1], m02 = m[2], m10 = m[3], m11 = m[4], m12 = m[5],
@@ -145,7 +146,13 @@ inline void polar(const double* m_in, double* m) {
     }
     const double g = std::sqrt(std::sqrt(ni / nm));
     const double hg = 0.5 * g, hi = 0.5 / g;
-    for (int k = 0; k < 9; ++k) m[k] = hg * m[k] + hi * inv_t[k];
+    double change = 0.0;
+    for (int k = 0; k < 9; ++k) {
+      const double nv = hg * m[k] + hi * inv_t[k];
+      change = std::fmax(change, std::fabs(nv - m[k]));
+      m[k] = nv;
+    }
+    if (stop >= 0.0 && !(change > stop)) break;
   }
 }
 
