@@ -119,7 +119,7 @@ inline bool finite_model(const M3& R, const V3& t, double f) {
 // Polar factor (det > 0) and the mean singular value tr(R^T M) / 3.
 inline bool project_so3(const M3& M, M3& R, double& sv) {
   if (!(rotor::det3(M.m) > 0)) return false;
-  rotor::polar(M.m, R.m, 1e-15);  // scaled Newton, stopped once a step changes nothing
+  rotor::polar(M.m, R.m, 1e-15);  // stopped once a step moves no entry by more than 1e-15
   sv = 0.0;
   for (int k = 0; k < 9; ++k) sv += R.m[k] * M.m[k];
   sv /= 3.0;
