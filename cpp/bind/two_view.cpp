@@ -58,6 +58,56 @@ void put(double* o, const Mat3& m) {
 }
 void put(double* o, Vec3 v) { o[0] = v.x, o[1] = v.y, o[2] = v.z; }
 
+// One problem's output of the (B, N, 2) pixel-pair RANSAC bindings (homography, fundamental).
+struct PairOut {
+  Mat3 M;
+  gv::ransac::Report report;
+  double cost;
+};
+
+// The shared body of those bindings: shape checks of p1 / p2 / weights, the outputs and the
+// batch loop (GIL released); solve(p1_b, p2_b, w_b, N, b, inliers_b) runs problem b. Returns
+// (M, have_model, status, inliers, num_iterations, num_lo, score, chance_rate[, cost]).
+template <class Solve>
+nb::tuple pair_ransac(gv::In<double> p1, gv::In<double> p2, const std::optional<gv::In<double>>& w, int num_threads,
+                      bool with_cost, Solve solve) {
+  if (p1.ndim() != 3 || p1.shape(2) != 2) throw nb::value_error("p1: expected (B, N, 2)");
+  const std::size_t B = p1.shape(0), N = p1.shape(1);
+  if (p2.ndim() != 3 || p2.shape(0) != B || p2.shape(1) != N || p2.shape(2) != 2)
+    throw nb::value_error("p2: expected (B, N, 2) like p1");
+  if (w && (w->ndim() != 2 || w->shape(0) != B || w->shape(1) != N)) throw nb::value_error("weights: expected (B, N)");
+  auto M = gv::arr::alloc<double>({B, 3, 3});
+  auto st = gv::arr::alloc<std::int64_t>({B});
+  auto have = gv::arr::alloc<bool>({B});
+  auto inl = gv::arr::alloc<bool>({B, N});
+  auto its = gv::arr::alloc<std::int64_t>({B});
+  auto nlo = gv::arr::alloc<std::int64_t>({B});
+  auto score = gv::arr::alloc<double>({B});
+  auto chance = gv::arr::alloc<double>({B});
+  auto cost = gv::arr::alloc<double>({B});
+  const double *a = p1.data(), *c = p2.data(), *pw = w ? w->data() : nullptr;
+  auto body = [&](std::int64_t b0, std::int64_t b1) {
+    for (std::int64_t b = b0; b < b1; ++b) {
+      auto* im = reinterpret_cast<std::uint8_t*>(inl.data() + N * b);
+      const PairOut r = solve(a + 2 * N * b, c + 2 * N * b, pw ? pw + N * b : nullptr, std::int64_t(N), b, im);
+      put(M.data() + 9 * b, r.M);
+      st.data()[b] = r.report.status;
+      have.data()[b] = r.report.have_model;
+      its.data()[b] = r.report.num_iterations;
+      nlo.data()[b] = r.report.num_lo;
+      score.data()[b] = r.report.score;
+      chance.data()[b] = r.report.chance_rate;
+      cost.data()[b] = r.cost;
+    }
+  };
+  {
+    nb::gil_scoped_release release;
+    gv::parallel_for(std::int64_t(B), num_threads, 2, body);
+  }
+  if (with_cost) return nb::make_tuple(M, have, st, inl, its, nlo, score, chance, cost);
+  return nb::make_tuple(M, have, st, inl, its, nlo, score, chance);
+}
+
 template <class T>
 nb::tuple five_point(const View& a, const View& b, std::int64_t B, bool poses, int polish) {
   using gv::essential5::MAX_SOLUTIONS;
@@ -395,43 +445,16 @@ GV_BIND(two_view) {
          std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset,
          bool msac, bool local_optimization, int lo_rounds, std::int64_t min_inliers, double significance,
          std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int num_threads) {
-        if (p1.ndim() != 3 || p1.shape(2) != 2) throw nb::value_error("p1: expected (B, N, 2)");
-        const std::size_t B = p1.shape(0), N = p1.shape(1);
-        if (p2.ndim() != 3 || p2.shape(0) != B || p2.shape(1) != N || p2.shape(2) != 2)
-          throw nb::value_error("p2: expected (B, N, 2) like p1");
-        if (w && (w->ndim() != 2 || w->shape(0) != B || w->shape(1) != N)) throw nb::value_error("weights: expected (B, N)");
         if (!(threshold > 0)) throw nb::value_error("threshold: expected > 0");
         const gv::ransac::Options o = ransac_options(threshold, confidence, min_iterations, max_iterations, seed,
                                                      problem_offset, msac, local_optimization, lo_rounds, min_inliers,
                                                      significance, hypotheses_per_round, max_round_elements);
-        auto H = gv::arr::alloc<double>({B, 3, 3});
-        auto st = gv::arr::alloc<std::int64_t>({B});
-        auto have = gv::arr::alloc<bool>({B});
-        auto inl = gv::arr::alloc<bool>({B, N});
-        auto its = gv::arr::alloc<std::int64_t>({B});
-        auto nlo = gv::arr::alloc<std::int64_t>({B});
-        auto score = gv::arr::alloc<double>({B});
-        auto chance = gv::arr::alloc<double>({B});
-        const double *a = p1.data(), *c = p2.data(), *pw = w ? w->data() : nullptr;
-        auto body = [&](std::int64_t b0, std::int64_t b1) {
-          for (std::int64_t b = b0; b < b1; ++b) {
-            auto* im = reinterpret_cast<std::uint8_t*>(inl.data() + N * b);
-            gv::two_view::HomographyOut r = gv::two_view::homography_ransac(
-                a + 2 * N * b, c + 2 * N * b, pw ? pw + N * b : nullptr, std::int64_t(N), o, b, refine, im);
-            put(H.data() + 9 * b, r.H);
-            st.data()[b] = r.report.status;
-            have.data()[b] = r.report.have_model;
-            its.data()[b] = r.report.num_iterations;
-            nlo.data()[b] = r.report.num_lo;
-            score.data()[b] = r.report.score;
-            chance.data()[b] = r.report.chance_rate;
-          }
-        };
-        {
-          nb::gil_scoped_release release;
-          gv::parallel_for(std::int64_t(B), num_threads, 2, body);
-        }
-        return nb::make_tuple(H, have, st, inl, its, nlo, score, chance);
+        return pair_ransac(p1, p2, w, num_threads, false,
+                           [&](const double* a, const double* c, const double* pw, std::int64_t n, std::int64_t b,
+                               std::uint8_t* im) {
+                             gv::two_view::HomographyOut r = gv::two_view::homography_ransac(a, c, pw, n, o, b, refine, im);
+                             return PairOut{r.H, r.report, 0.0};
+                           });
       },
       nb::arg("p1"), nb::arg("p2"), nb::arg("weights").none(), nb::arg("threshold"), nb::arg("confidence"),
       nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("problem_offset"),
@@ -446,46 +469,17 @@ GV_BIND(two_view) {
          std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset,
          bool msac, bool local_optimization, int lo_rounds, std::int64_t min_inliers, double significance,
          std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int num_threads) {
-        if (p1.ndim() != 3 || p1.shape(2) != 2) throw nb::value_error("p1: expected (B, N, 2)");
-        const std::size_t B = p1.shape(0), N = p1.shape(1);
-        if (p2.ndim() != 3 || p2.shape(0) != B || p2.shape(1) != N || p2.shape(2) != 2)
-          throw nb::value_error("p2: expected (B, N, 2) like p1");
-        if (w && (w->ndim() != 2 || w->shape(0) != B || w->shape(1) != N)) throw nb::value_error("weights: expected (B, N)");
         if (!(threshold > 0)) throw nb::value_error("threshold: expected > 0");
         gv::ransac::Options o = ransac_options(threshold, confidence, min_iterations, max_iterations, seed,
                                                problem_offset, msac, local_optimization, lo_rounds, min_inliers,
                                                significance, hypotheses_per_round, max_round_elements);
         o.final_refine = refine;  // the final refit runs inside ransac::run (as the Python core)
-        auto F = gv::arr::alloc<double>({B, 3, 3});
-        auto st = gv::arr::alloc<std::int64_t>({B});
-        auto have = gv::arr::alloc<bool>({B});
-        auto inl = gv::arr::alloc<bool>({B, N});
-        auto its = gv::arr::alloc<std::int64_t>({B});
-        auto nlo = gv::arr::alloc<std::int64_t>({B});
-        auto score = gv::arr::alloc<double>({B});
-        auto chance = gv::arr::alloc<double>({B});
-        auto cost = gv::arr::alloc<double>({B});
-        const double *a = p1.data(), *c = p2.data(), *pw = w ? w->data() : nullptr;
-        auto body = [&](std::int64_t b0, std::int64_t b1) {
-          for (std::int64_t b = b0; b < b1; ++b) {
-            auto* im = reinterpret_cast<std::uint8_t*>(inl.data() + N * b);
-            gv::two_view::FundamentalOut r = gv::two_view::fundamental_ransac(
-                a + 2 * N * b, c + 2 * N * b, pw ? pw + N * b : nullptr, std::int64_t(N), o, b, refine, im);
-            put(F.data() + 9 * b, r.F);
-            st.data()[b] = r.report.status;
-            have.data()[b] = r.report.have_model;
-            its.data()[b] = r.report.num_iterations;
-            nlo.data()[b] = r.report.num_lo;
-            score.data()[b] = r.report.score;
-            chance.data()[b] = r.report.chance_rate;
-            cost.data()[b] = r.cost;
-          }
-        };
-        {
-          nb::gil_scoped_release release;
-          gv::parallel_for(std::int64_t(B), num_threads, 2, body);
-        }
-        return nb::make_tuple(F, have, st, inl, its, nlo, score, chance, cost);
+        return pair_ransac(p1, p2, w, num_threads, true,
+                           [&](const double* a, const double* c, const double* pw, std::int64_t n, std::int64_t b,
+                               std::uint8_t* im) {
+                             gv::two_view::FundamentalOut r = gv::two_view::fundamental_ransac(a, c, pw, n, o, b, refine, im);
+                             return PairOut{r.F, r.report, r.cost};
+                           });
       },
       nb::arg("p1"), nb::arg("p2"), nb::arg("weights").none(), nb::arg("threshold"), nb::arg("confidence"),
       nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("problem_offset"),

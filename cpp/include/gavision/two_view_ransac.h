@@ -98,6 +98,29 @@ inline double accumulate(const double* r2, const double* w, std::int64_t len, do
   return c;
 }
 
+// The bounded MSAC score of a 3 x 3 two-view model M (E, H or F) over blocks of 128 points:
+// est.block_sq(M, i0, len, r2) gives a block's squared residuals, accumulate its cost and
+// inlier count; it returns as soon as the cost reaches bound (count then left unset, as
+// ransac.h's Estimator concept allows).
+template <class Est>
+inline double block_score(const Est& est, const Mat3& M, const double* wt, std::int64_t n, double tau2,
+                          bool msac, double bound, std::int64_t* count) {
+  double cost = 0.0;
+  std::int64_t cnt = 0;
+  constexpr std::int64_t L = 128;
+  double r2[L];
+  for (std::int64_t i0 = 0; i0 < n; i0 += L) {
+    const std::int64_t len = std::min<std::int64_t>(L, n - i0);
+    est.block_sq(M, i0, len, r2);
+    std::int64_t k2 = 0;
+    cost += accumulate(r2, wt + i0, len, tau2, msac, &k2);
+    cnt += k2;
+    if (cost >= bound) return cost;
+  }
+  *count = cnt;
+  return cost;
+}
+
 // ------------------------------------------------------------------ relative pose
 struct RelPose {
   Mat3 R = Mat3::identity();
@@ -189,21 +212,7 @@ class RelativePoseEstimator {
   double weight(std::int64_t i) const { return w_ ? w_[i] : 1.0; }
   int solve(const std::int64_t* idx, Model* out) const { return minimal(idx, out); }
   double score(const Model& m, double tau2, bool msac, double bound, std::int64_t* count) const {
-    const Mat3 E = essential(m);
-    double cost = 0.0;
-    std::int64_t cnt = 0;
-    constexpr std::int64_t L = 128;
-    double r2[L];
-    for (std::int64_t i0 = 0; i0 < n_; i0 += L) {
-      const std::int64_t len = std::min<std::int64_t>(L, n_ - i0);
-      block_sq(E, i0, len, r2);
-      std::int64_t k2 = 0;
-      cost += accumulate(r2, wt_.data() + i0, len, tau2, msac, &k2);
-      cnt += k2;
-      if (cost >= bound) return cost;
-    }
-    *count = cnt;
-    return cost;
+    return block_score(*this, essential(m), wt_.data(), n_, tau2, msac, bound, count);
   }
   void residuals(const Model& m, double* r2) const { block_sq(essential(m), 0, n_, r2); }
   void residuals_paired(const Model& m, const std::int64_t* partner, double* r2) const {
@@ -416,20 +425,7 @@ class HomographyEstimator {
   double weight(std::int64_t i) const { return w_ ? w_[i] : 1.0; }
   int solve(const std::int64_t* idx, Model* out) const { return minimal(idx, out); }
   double score(const Model& H, double tau2, bool msac, double bound, std::int64_t* count) const {
-    double cost = 0.0;
-    std::int64_t cnt = 0;
-    constexpr std::int64_t L = 128;
-    double r2[L];
-    for (std::int64_t i0 = 0; i0 < n_; i0 += L) {
-      const std::int64_t len = std::min<std::int64_t>(L, n_ - i0);
-      block_sq(H, i0, len, r2);
-      std::int64_t k2 = 0;
-      cost += accumulate(r2, wt_.data() + i0, len, tau2, msac, &k2);
-      cnt += k2;
-      if (cost >= bound) return cost;
-    }
-    *count = cnt;
-    return cost;
+    return block_score(*this, H, wt_.data(), n_, tau2, msac, bound, count);
   }
   void residuals(const Model& H, double* r2) const { block_sq(H, 0, n_, r2); }
   void residuals_paired(const Model& H, const std::int64_t* partner, double* r2) const {
@@ -650,20 +646,7 @@ class FundamentalEstimator {
     return fundamental::seven_point(a, b, out);
   }
   double score(const Model& F, double tau2, bool msac, double bound, std::int64_t* count) const {
-    double cost = 0.0;
-    std::int64_t cnt = 0;
-    constexpr std::int64_t L = 128;
-    double r2[L];
-    for (std::int64_t i0 = 0; i0 < n_; i0 += L) {
-      const std::int64_t len = std::min<std::int64_t>(L, n_ - i0);
-      block_sq(F, i0, len, r2);
-      std::int64_t k2 = 0;
-      cost += accumulate(r2, wt_.data() + i0, len, tau2, msac, &k2);
-      cnt += k2;
-      if (cost >= bound) return cost;
-    }
-    *count = cnt;
-    return cost;
+    return block_score(*this, F, wt_.data(), n_, tau2, msac, bound, count);
   }
   void residuals(const Model& F, double* r2) const { block_sq(F, 0, n_, r2); }
   void residuals_paired(const Model& F, const std::int64_t* partner, double* r2) const {
