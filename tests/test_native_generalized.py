@@ -336,16 +336,11 @@ def test_native_gp3p_properties(rv, angle, spread, offset, seed):
         assert np.any(ok & (err < 1e-6))
 
 
-def test_native_rig_distorted_cameras_match_reference():
-    rng = np.random.default_rng(31)
-    base = _rig(rng)
-    cams = [gv.Camera(fx=600.0, fy=600.0, cx=320.0, cy=240.0, k1=-0.08, k2=0.01, p1=1e-3),
-            gv.Camera(fx=600.0, fy=600.0, cx=320.0, cy=240.0)] * 2
-    pairs = [(cams[j], gv.Pose(base.cam_from_rig.rotor[j], base.cam_from_rig.translation[j])) for j in range(4)]
-    rig = gv.Rig.from_pairs(pairs)
+def _projected_rig_scene(rng, rig, n):
+    """n points seen by the rig's 4 cameras through their own models (distortion included):
+    (pixels, camera index, world points, R, t) of rig_from_world (R, t)."""
     R = rotvec_to_matrix(rng.normal(0, 0.5, 3))
     t = rng.normal(0, 1.0, 3)
-    n = 120
     idx = rng.integers(0, 4, n)
     Rj, tj = rig._matrices()
     xc = rng.uniform([-2, -1.5, 4], [2, 1.5, 10], (n, 3))
@@ -354,6 +349,17 @@ def test_native_rig_distorted_cameras_match_reference():
     for j in range(4):
         g = idx == j
         u[g] = np.asarray(rig.cameras[j].project(xc[g]))
+    return u, idx, X, R, t
+
+
+def test_native_rig_distorted_cameras_match_reference():
+    rng = np.random.default_rng(31)
+    base = _rig(rng)
+    cams = [gv.Camera(fx=600.0, fy=600.0, cx=320.0, cy=240.0, k1=-0.08, k2=0.01, p1=1e-3),
+            gv.Camera(fx=600.0, fy=600.0, cx=320.0, cy=240.0)] * 2
+    pairs = [(cams[j], gv.Pose(base.cam_from_rig.rotor[j], base.cam_from_rig.translation[j])) for j in range(4)]
+    rig = gv.Rig.from_pairs(pairs)
+    u, idx, X, R, t = _projected_rig_scene(rng, rig, 120)
     u[:20] = rng.uniform([0, 0], [640, 480], (20, 2))
     est, ref = _both(u, idx, X, rig, ransac=gv.RansacOptions(threshold=2.0))
     assert bool(est.success) and bool(ref.success)
@@ -373,17 +379,7 @@ def test_rig_with_thin_prism_camera_takes_the_reference_path():
     rig = gv.Rig.from_pairs([(cams[j], gv.Pose(base.cam_from_rig.rotor[j], base.cam_from_rig.translation[j]))
                              for j in range(4)])
     assert rig._native_blocks is None
-    R = rotvec_to_matrix(rng.normal(0, 0.5, 3))
-    t = rng.normal(0, 1.0, 3)
-    n = 80
-    idx = rng.integers(0, 4, n)
-    Rj, tj = rig._matrices()
-    xc = rng.uniform([-2, -1.5, 4], [2, 1.5, 10], (n, 3))
-    X = (np.einsum("nji,nj->ni", Rj[idx], xc - tj[idx]) - t) @ R
-    u = np.empty((n, 2))
-    for j in range(4):
-        g = idx == j
-        u[g] = np.asarray(rig.cameras[j].project(xc[g]))
+    u, idx, X, R, t = _projected_rig_scene(rng, rig, 80)
     est = gv.estimate_generalized_absolute_pose(u, idx, X, rig)
     assert bool(est.success)
     assert np.abs(np.asarray(est.rotor.as_matrix()) - R).max() < 1e-8
