@@ -42,8 +42,8 @@ from .camera import as_camera
 from .two_view import estimate_homography
 from .rotor import Rotor
 from .two_view import decompose_homography
-from .solvers.fundamental import fundamental_seven_point
-from .two_view import estimate_fundamental
+from .solvers.fundamental import fundamental_seven_point, hartley_normalisation
+from .two_view import estimate_fundamental, sampson_errors
 
 __all__ = ["findEssentialMat", "recoverPose", "findHomography", "decomposeHomographyMat",
            "findFundamentalMat", "triangulatePoints", "RANSAC", "LMEDS", "RHO", "USAC_DEFAULT",
@@ -440,14 +440,6 @@ def recoverPose(*args: Any, **kwargs: Any) -> tuple:
     return cnt, Rm, tv, out
 
 
-def _similarity(p: np.ndarray) -> np.ndarray:
-    """Hartley's normalisation: centroid to the origin, mean distance sqrt(2)."""
-    c = p.mean(0)
-    d = np.mean(np.linalg.norm(p - c, axis=1))
-    k = np.sqrt(2.0) / d if d > 0 else 1.0
-    return np.array([[k, 0.0, -k * c[0]], [0.0, k, -k * c[1]], [0.0, 0.0, 1.0]])
-
-
 def _forward_errors(H: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
     """|x2 - pi(H x1)| per correspondence (OpenCV's reprojection error; inf behind the
     line at infinity)."""
@@ -470,7 +462,7 @@ def _refine_forward(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, keep: np.ndar
     if len(idx) < 4 or not np.isfinite(H).all():
         return H
     a, b = p1[idx], p2[idx]
-    T1, T2 = _similarity(a), _similarity(b)
+    T1, T2 = hartley_normalisation(a), hartley_normalisation(b)
     x1 = np.column_stack([a @ T1[:2, :2].T + T1[:2, 2], np.ones(len(a))])
     x2 = b @ T2[:2, :2].T + T2[:2, 2]
     Hn = T2 @ H @ np.linalg.inv(T1)
@@ -582,12 +574,11 @@ def decomposeHomographyMat(H: Any, K: Any) -> tuple[int, tuple, tuple, tuple]:
 
 
 def _sampson_distance(F: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
-    """|x2^T F x1| / sqrt((F x1)_1^2 + (F x1)_2^2 + (F^T x2)_1^2 + (F^T x2)_2^2) in pixels."""
-    h1 = np.column_stack([p1, np.ones(len(p1))])
-    h2 = np.column_stack([p2, np.ones(len(p2))])
-    l2, l1 = h1 @ F.T, h2 @ F
+    """|Sampson error| of x2^T F x1 = 0 in pixels (:func:`gavision.two_view.sampson_errors`
+    on the homogeneous points); inf where it is not finite."""
     with np.errstate(all="ignore"):
-        d = np.abs(np.sum(h2 * l2, 1)) / np.sqrt(l1[:, 0] ** 2 + l1[:, 1] ** 2 + l2[:, 0] ** 2 + l2[:, 1] ** 2)
+        d = np.abs(sampson_errors(F, np.column_stack([p1, np.ones(len(p1))]),
+                                  np.column_stack([p2, np.ones(len(p2))])))
     return np.where(np.isfinite(d), d, np.inf)
 
 
@@ -598,7 +589,7 @@ def _seven_point_degenerate(p1: np.ndarray, p2: np.ndarray) -> bool:
     point of an image, which must then be the epipole, or x2 = x1 everywhere). OpenCV
     returns no matrix for such data; gavision's seven-point solver would return roots of a
     cubic that is zero up to rounding."""
-    T1, T2 = _similarity(p1), _similarity(p2)
+    T1, T2 = hartley_normalisation(p1), hartley_normalisation(p2)
     a = p1 @ T1[:2, :2].T + T1[:2, 2]
     b = p2 @ T2[:2, :2].T + T2[:2, 2]
     h1 = np.column_stack([a, np.ones(len(a))])
