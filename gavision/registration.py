@@ -581,6 +581,21 @@ def _native_failed(a: np.ndarray, b: np.ndarray, w: np.ndarray | None, bad_weigh
     native3d.raise_non_finite(a, b)
 
 
+def _native_call_converted(src: Any, dst: Any, weights: Any, min_points: int, what: str
+                           ) -> tuple | None:
+    """:func:`_native_call` on inputs it does not take as given (lists, integer or mixed
+    dtypes) after the general path's conversion and shape checks (``correspondences``,
+    which raises the typed errors): such a call gets the one native call a numpy float
+    caller gets, not the reference path with numpy passes around a kernel. None where the
+    converted inputs still do not fit (a device tensor, broadcasting it cannot express):
+    the reference path."""
+    call = _native_call(src, dst, weights, min_points)
+    if call is not None or not native_enabled():
+        return call
+    a, b, w, _ = _prepare(src, dst, weights, min_points, what)
+    return _native_call(a, b, w, min_points)
+
+
 def _native_estimate(call: tuple, mode: int, cls: type, cov: bool = False) -> Any:
     """estimate_rotation / estimate_rigid (least squares) by one native call
     (``rigid::estimate``: the checks, the rescaling, the fit, the reflection check and the
@@ -632,16 +647,6 @@ def _native_estimate(call: tuple, mode: int, cls: type, cov: bool = False) -> An
     return _result(cls, fields)
 
 
-def _with_reflection(xp: Any, st: Any, refl: Any) -> Any:
-    """Native status codes with the post-solve reflection check (:func:`_reflection`) added."""
-    if refl is False:
-        return st
-    ok = st == int(Status.OK)
-    if isinstance(st, np.generic):
-        return np.int64(int(Status.REFLECTION)) if (bool(refl) and bool(ok)) else st
-    return xp.where(refl & ok, xp.full_like(st, int(Status.REFLECTION)), st)
-
-
 def _zeros_like_field(x: Any) -> Any:
     if type(x) is np.ndarray:
         return np.zeros(x.shape)
@@ -683,27 +688,13 @@ def _closed_form(
     if k is not None:
         a, b = a / k[..., None, None], b / k[..., None, None]
     w = normalise_weights(w)
-    nat = native_for(a, b, w) if solver == "auto" else None
-    if nat is not None:  # the same fit in one native call (kernels/native3d.py)
-        mode = (native3d.SIMILARITY if scale else native3d.RIGID) if rigid else native3d.ROTATION
-        if batch == () and type(a) is np.ndarray:
-            q, tt, sc, err, cnd, code, cnt = native3d.fit_one(nat, a, b, w, mode)
-            comps, t, s, rmse, cond = q, tt, np.float64(sc), np.float64(err), np.float64(cnd)
-            st, nnz = np.int64(code), np.int64(cnt)
-        else:
-            comps, t, s, rmse, cond, st, nnz = native3d.fit(nat, a, b, w, batch, mode)
-        inl = _count(xp, w, batch, n, a)[0]
-    else:
-        comps, t, s, rmse, cond, finite = _fit(a, b, w, scale, solver, True, rigid)
-        inl, nnz = _count(xp, w, batch, n, a)
+    comps, t, s, rmse, cond, finite = _fit(a, b, w, scale, solver, True, rigid)
+    inl, nnz = _count(xp, w, batch, n, a)
     if k is not None:
         rmse = rmse * k
         t = None if t is None else t * k[..., None]
     refl = _reflection(a, b, w, rigid, scale)
-    if nat is None:
-        st = _status(xp, cond, nnz, min_points, _rigid.degenerate_tolerance(a), finite, refl)
-    else:
-        st = _with_reflection(xp, st, refl)
+    st = _status(xp, cond, nnz, min_points, _rigid.degenerate_tolerance(a), finite, refl)
     if not bool(xp.all(xp.isfinite(rmse))):  # an overflowing result: NON_FINITE, finite numbers
         ok = xp.isfinite(rmse)
         st = xp.where(ok, st, xp.asarray(int(Status.NON_FINITE), dtype=st.dtype))
@@ -809,7 +800,7 @@ def estimate_rotation(
         est = _with_noise(robust_estimate_rotation(src, dst, weights, ransac), noise, 3)
         return _with_covariance(est, src, dst, "rotation") if cov else est
     if method == "lsq":
-        call = _native_call(src, dst, weights, 2)
+        call = _native_call_converted(src, dst, weights, 2, "estimate_rotation(method='lsq')")
         if call is not None:
             return _with_noise(_native_estimate(call, native3d.ROTATION, RotationEstimate, cov),
                                noise, 3)
@@ -978,7 +969,7 @@ def estimate_rigid(
     if ransac is not None:
         est = _with_noise(robust_estimate_rigid(src, dst, weights, scale, ransac), noise, params)
         return _with_covariance(est, src, dst, kind) if cov else est
-    call = _native_call(src, dst, weights, 3)
+    call = _native_call_converted(src, dst, weights, 3, "estimate_rigid")
     if call is not None:
         mode = native3d.SIMILARITY if scale else native3d.RIGID
         return _with_noise(_native_estimate(call, mode, RigidEstimate, cov), noise, params)

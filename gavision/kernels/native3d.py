@@ -30,7 +30,7 @@ from ..status import Status
 
 Array = Any
 
-__all__ = ["fit", "fit_one", "is_torch_input", "ransac", "refine"]
+__all__ = ["fit", "is_torch_input", "ransac", "refine"]
 
 ROTATION, RIGID, SIMILARITY = 0, 1, 2
 _NON_FINITE = int(Status.NON_FINITE)
@@ -63,20 +63,6 @@ def raise_non_finite(a: Array, b: Array) -> None:
     for name, x in (("src", a), ("dst", b)):
         if not bool(np.all(np.isfinite(_np(x)))):
             raise NonFiniteError(f"{name}: contains NaN or infinity")
-
-
-def fit_one(nat: Any, a: np.ndarray, b: np.ndarray, w: np.ndarray | None, mode: int) -> tuple:
-    """One numpy float64 problem (N, 3): (rotor (4,), t (3,), s, rmse, cond, status, nnz)."""
-    if not a.flags.c_contiguous:
-        a = np.ascontiguousarray(a)
-    if not b.flags.c_contiguous:
-        b = np.ascontiguousarray(b)
-    if w is not None and not w.flags.c_contiguous:
-        w = np.ascontiguousarray(w)
-    out = nat.rigid_fit1(a, b, w, mode)
-    if out[5] == _NON_FINITE:
-        raise_non_finite(a, b)
-    return out
 
 
 def _back(like: Array, x: np.ndarray, shape: tuple, float_out: bool = True) -> Array:
