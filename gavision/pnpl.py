@@ -237,6 +237,10 @@ def estimate_absolute_pose_pnpl(
     bc = lambda a, tail: np.broadcast_to(a, batch + tail).reshape((-1,) + tail)
     flat = [bc(un, (N, 2)), bc(Xn, (N, 3)), bc(l2n, (M, 2, 2)), bc(l3n, (M, 2, 3)),
             bc(wp, (N,)), bc(wl, (M,))]
+    nat = native_for(un, Xn, l2n, l3n) if un.dtype == np.float64 else None
+    if (nat is not None and hasattr(nat, "pnpl_ransac") and M > 0
+            and (ransac is None or ransac.sampler == "uniform")):
+        return _native_call(nat, cam, flat, batch, N, M, ransac)
     outs = [_one(cam, *[f[k] for f in flat], ransac, k) for k in range(len(flat[0]))]
     stack = lambda i, tail: np.stack([o[i] for o in outs]).reshape(batch + tail)
     r, t = stack(0, (4,)), stack(1, (3,))
@@ -252,6 +256,45 @@ def estimate_absolute_pose_pnpl(
         rotor=Rotor._unit(r), translation=t, reprojection_rmse=rmse, success=status == int(Status.OK),
         status=status, num_iterations=iters, weights=wout, inliers=inl,
         num_inliers=np.sum(inl, axis=-1).astype(np.int64), ransac_report=report)
+
+
+def _native_call(nat: Any, cam: Any, flat: list, batch: tuple, N: int, M: int,
+                 opts: RansacOptions | None) -> AbsolutePoseEstimate:
+    """The whole batch in one call of the C++ PnPL RANSAC (cpp/include/gavision/pnpl_ransac.h):
+    mixed minimal samples (P3P, P2P1L, P1P2L, P3L), MSAC over points and lines, LO and the
+    final Levenberg-Marquardt over points and lines."""
+    u, X, l2, l3, wp, wl = flat
+    B = len(u)
+    b = _unit(np.asarray(to_numpy(cam.unproject(u.reshape(-1, 2))))).reshape(B, N, 3)
+    e = np.asarray(to_numpy(cam.unproject(l2.reshape(-1, 2)))).reshape(B, M, 2, 3)
+    lnorm = _unit(np.cross(e[:, :, 0], e[:, :, 1]))
+    p = np.concatenate([l2, np.ones(l2.shape[:-1] + (1,))], axis=-1)
+    lines_h = np.cross(p[:, :, 0], p[:, :, 1])
+    c = np.ascontiguousarray
+    robust = opts is not None
+    o = opts if robust else RansacOptions()
+    tau = o.threshold if robust and o.threshold is not None else 12.0
+    rot, t, rmse, status, inl, hyps, nlo, iters, score, chance, refined = nat.pnpl_ransac(
+        c(u), c(b), c(X), c(wp, dtype=np.float64), c(lines_h), c(lnorm), c(l3), c(wl, dtype=np.float64),
+        param_block(cam), robust, float(tau), float(o.confidence),
+        int(o.min_iterations) if robust else 50, int(o.max_iterations) if robust else 50,
+        int(o.seed), int(o.problem_offset), o.score == "msac", bool(o.local_optimization),
+        int(o.local_optimization_iterations),
+        int(o.min_inliers) if robust and o.min_inliers is not None else 6,
+        float(o.significance), int(o.hypotheses_per_round), int(o.max_round_elements), 50)
+    ip = inl[:, :N].astype(bool)
+    shp = lambda a, tail=(): np.asarray(a).reshape(batch + tail)
+    status = status.astype(np.int64)
+    report = None
+    if robust:
+        report = RansacReport(score=shp(score), chance_rate=shp(chance),
+                              num_local_optimization_steps=shp(nlo), num_iterations=shp(hyps),
+                              refined=shp(refined))
+    return AbsolutePoseEstimate(
+        rotor=Rotor._unit(shp(rot, (4,))), translation=shp(t, (3,)), reprojection_rmse=shp(rmse),
+        success=shp(status == int(Status.OK)), status=shp(status), num_iterations=shp(iters),
+        weights=shp(wp * ip, (N,)), inliers=shp(ip, (N,)), num_inliers=shp(np.sum(ip, -1).astype(np.int64)),
+        ransac_report=report)
 
 
 def _one(cam: Any, u: np.ndarray, X: np.ndarray, l2: np.ndarray, l3: np.ndarray, wp: np.ndarray,
