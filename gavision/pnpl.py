@@ -28,9 +28,18 @@ the same triplets however the problems are batched); scoring (MSAC, threshold in
 default 12 px) on point reprojection errors and on the RMS distance of a line's two
 projected endpoints from its observed image line, first over every other point, then in
 full only for the candidates whose partial cost does not already exceed a full one (MSAC
-terms are non-negative: the same best candidate). At least three points are needed
-(line-only minimal solvers are not implemented). Batches run one problem after the other;
-the refinement runs in the C++ point-to-plane Gauss-Newton.
+terms are non-negative: the same best candidate). This reference path needs three points
+(fewer: DEGENERATE); batches run one problem after the other; the refinement runs in the
+C++ point-to-plane Gauss-Newton where the extension is built.
+
+The numpy CPU path runs instead the C++ PnPL RANSAC (cpp/include/gavision/pnpl_ransac.h),
+one call for the batch: minimal samples of three correspondences drawn from points and
+lines together, solved by P3P (3 points) or by the mixed solvers P2P1L, P1P2L and P3L (three
+linear equations in the entries of R reduced to one octic; lines only are solved), the same
+MSAC residuals and threshold, LO, and a final Levenberg-Marquardt on the rotor manifold over
+the exact cost above (pixel reprojection of points, pixel distance of both projected line
+endpoints from the observed image line) on the inliers; the stopping rule and the test of
+the support against chance of gavision.robust (``RansacOptions.significance``).
 """
 
 from __future__ import annotations
@@ -173,7 +182,8 @@ def estimate_absolute_pose_pnpl(
 
     Parameters
     ----------
-    points2d : (..., N, 2) pixels; points3d : (..., N, 3) world points; N >= 3.
+    points2d : (..., N, 2) pixels; points3d : (..., N, 3) world points; N + M >= 3 (N may
+        be 0 on the native path; the reference path needs N >= 3, else DEGENERATE).
     camera : a :class:`~gavision.Camera`, a 3x3 K or anything :func:`~gavision.as_camera` takes.
     lines2d : (..., M, 2, 2) two pixels on each image line (any two distinct pixels).
     lines3d : (..., M, 2, 3) two distinct world points on each 3D line.
@@ -216,8 +226,9 @@ def estimate_absolute_pose_pnpl(
         raise ShapeError(f"lines2d: expected shape (..., M, 2, 2), got {tuple(l2.shape)}")
     if l3.ndim < 3 or tuple(l3.shape[-2:]) != (2, 3) or l3.shape[-3] != l2.shape[-3]:
         raise ShapeError(f"lines3d: expected shape (..., {l2.shape[-3]}, 2, 3), got {tuple(l3.shape)}")
-    if u.shape[-2] < 3:
-        raise ShapeError(f"points2d, points3d: PnPL needs at least 3 points, got N = {u.shape[-2]}")
+    if u.shape[-2] + l2.shape[-3] < 3:
+        raise ShapeError("points2d, lines2d: PnPL needs at least 3 correspondences (points + lines), "
+                         f"got N = {u.shape[-2]}, M = {l2.shape[-3]}")
     for a, n in zip((u, X, l2, l3), names):
         check_finite(a, n)
     if np.any(np.linalg.norm(to_numpy(l3)[..., 1, :] - to_numpy(l3)[..., 0, :], axis=-1) == 0):
@@ -234,11 +245,12 @@ def estimate_absolute_pose_pnpl(
     batch = np.broadcast_shapes(un.shape[:-2], Xn.shape[:-2], l2n.shape[:-3], l3n.shape[:-3],
                                 wp.shape[:-1], wl.shape[:-1])
     N, M = un.shape[-2], l2n.shape[-3]
-    bc = lambda a, tail: np.broadcast_to(a, batch + tail).reshape((-1,) + tail)
+    nb = math.prod(batch)
+    bc = lambda a, tail: np.broadcast_to(a, batch + tail).reshape((nb,) + tail)
     flat = [bc(un, (N, 2)), bc(Xn, (N, 3)), bc(l2n, (M, 2, 2)), bc(l3n, (M, 2, 3)),
             bc(wp, (N,)), bc(wl, (M,))]
     nat = native_for(un, Xn, l2n, l3n) if un.dtype == np.float64 else None
-    if (nat is not None and hasattr(nat, "pnpl_ransac") and M > 0
+    if (nat is not None and hasattr(nat, "pnpl_ransac")
             and (ransac is None or ransac.sampler == "uniform")):
         return _native_call(nat, cam, flat, batch, N, M, ransac)
     outs = [_one(cam, *[f[k] for f in flat], ransac, k) for k in range(len(flat[0]))]

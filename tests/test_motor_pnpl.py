@@ -75,7 +75,7 @@ def test_errors_and_failure(rng):
     with pytest.raises(ShapeError, match="both"):
         gv.estimate_absolute_pose(u, X, CAM, lines2d=ul)
     with pytest.raises(ShapeError, match="at least 3"):
-        gv.estimate_absolute_pose(u[:2], X[:2], CAM, lines2d=ul, lines3d=L)
+        gv.estimate_absolute_pose(u[:1], X[:1], CAM, lines2d=ul[:1], lines3d=L[:1])
     L2 = L.copy()
     L2[0, 1] = L2[0, 0]
     with pytest.raises(ShapeError, match="coincide"):
@@ -112,8 +112,8 @@ def test_pnpl_batch_matches_problem_by_problem_and_offsets():
 
 
 def test_pnpl_native_and_reference_agree():
-    """The native pieces (P3P, projections, point-to-plane Gauss-Newton) against the numpy /
-    array-API reference (native off): the same inliers and poses to tolerance."""
+    """The native PnPL RANSAC against the numpy / array-API reference (native off): the
+    same inliers, poses to the tolerance the two refinement costs allow."""
     from gavision import Camera, RansacOptions, Rotor, estimate_absolute_pose
     from gavision.kernels import dispatch
 
@@ -133,6 +133,8 @@ def test_pnpl_native_and_reference_agree():
         dispatch.set_native_enabled(True)
     assert bool(fast.success) and bool(ref.success)
     np.testing.assert_array_equal(fast.inliers, ref.inliers)
-    np.testing.assert_allclose(fast.translation, ref.translation, atol=1e-8)
-    assert fast.rotor.approx_equal(ref.rotor, atol=1e-9)
+    # native: exact reprojection LM; reference: depth-reweighted point-to-plane (a first-order
+    # pixel cost): the same optimum to the noise's second order
+    np.testing.assert_allclose(fast.translation, ref.translation, atol=2e-3)
+    assert fast.rotor.approx_equal(ref.rotor, atol=2e-4)
     assert not np.any(fast.inliers[:12])
