@@ -161,6 +161,97 @@ def _refine(cam: Any, f: float, r: np.ndarray, t: np.ndarray, X: np.ndarray, ray
     return r, t, iters
 
 
+def _axis_angle(n: np.ndarray, c: float, s: float) -> np.ndarray:
+    """Rot_n(theta) = n n^T + cos(theta) (I - n n^T) + sin(theta) [n]x."""
+    K = np.array([[0, -n[2], n[1]], [n[2], 0, -n[0]], [-n[1], n[0], 0]])
+    return np.outer(n, n) + c * (np.eye(3) - np.outer(n, n)) + s * K
+
+
+def _orth(a: np.ndarray) -> np.ndarray:
+    e = np.eye(3)[0] if abs(a[0]) < 0.6 else (np.eye(3)[1] if abs(a[1]) < 0.6 else np.eye(3)[2])
+    return _unit(np.cross(a, e))
+
+
+def _rotations_from_linear(a1: np.ndarray, c1: np.ndarray, G2: np.ndarray, G3: np.ndarray) -> list:
+    """Every rotation R with a1 . R c1 = 0, <G2, R> = 0 and <G3, R> = 0 (the numpy twin of
+    cpp/include/gavision/pnpl_ransac.h rotations_from_linear, same reduction, np.roots for
+    the octic): R = Rot_a1(alpha) Rot_e1(beta) R0 with R0 c1 = e1 orthogonal to a1; with
+    s = tan(alpha / 2) the two equations are p_k1 cos(beta) + p_k2 sin(beta) + p_k0 = 0,
+    whose Cramer solution on the unit circle gives an octic in s. Returns a list of (3, 3).
+    """
+    G2, G3 = G2 / np.linalg.norm(G2), G3 / np.linalg.norm(G3)
+    e1 = _orth(a1)
+    ax = np.cross(c1, e1)
+    sn, cs = float(np.linalg.norm(ax)), float(c1 @ e1)
+    R0 = _axis_angle(ax / sn, cs, sn) if sn > 1e-12 else (np.eye(3) if cs > 0 else _axis_angle(_orth(c1), -1.0, 0.0))
+    A = [np.outer(a1, a1), np.eye(3) - np.outer(a1, a1), _axis_angle(a1, 0.0, 1.0) - np.outer(a1, a1)]
+    Bm = [np.outer(e1, e1), np.eye(3) - np.outer(e1, e1), _axis_angle(e1, 0.0, 1.0) - np.outer(e1, e1)]
+    C = np.array([[[np.sum(G * (A[i] @ Bm[j] @ R0)) for j in range(3)] for i in range(3)] for G in (G2, G3)])
+    P = [[np.polynomial.Polynomial([C[k, 0, j] + C[k, 1, j], 2 * C[k, 2, j], C[k, 0, j] - C[k, 1, j]])
+          for j in range(3)] for k in range(2)]
+    a, b, c, d, e, f = P[0][1], P[0][2], P[0][0], P[1][1], P[1][2], P[1][0]
+    Nc, Ns, D = b * f - c * e, c * d - a * f, a * e - b * d
+    poly = Nc**2 + Ns**2 - D**2
+    co = poly.coef
+    co = co[: int(np.max(np.flatnonzero(np.abs(co) > 1e-14 * np.max(np.abs(co))))) + 1] if np.any(co) else co[:1]
+    out = []
+    for r in np.roots(co[::-1]) if len(co) > 1 else []:
+        if abs(r.imag) > 1e-6 * (1 + abs(r)):
+            continue
+        s_ = float(r.real)
+        # polish the root of the octic by Newton
+        for _ in range(3):
+            dv = np.polynomial.Polynomial(co).deriv()(s_)
+            if dv != 0:
+                s_ -= np.polynomial.Polynomial(co)(s_) / dv
+        Dv = D(s_)
+        if abs(Dv) <= 1e-300:
+            continue
+        cb, sb = Nc(s_) / Dv, Ns(s_) / Dv
+        h = np.hypot(cb, sb)
+        ca, sa = (1 - s_**2) / (1 + s_**2), 2 * s_ / (1 + s_**2)
+        out.append(_axis_angle(a1, ca, sa) @ _axis_angle(e1, cb / h, sb / h) @ R0)
+    return out
+
+
+def _mixed_minimal(kind: int, b: np.ndarray, X: np.ndarray, ln: np.ndarray, L3: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The mixed minimal solvers of the native PnPL RANSAC, in numpy (the reference of the
+    parity tests; equations in cpp/include/gavision/pnpl_ransac.h): kind 1 P2P1L (bearings /
+    points rows 0-1, line 0), 2 P1P2L (point 0, lines 0-1), 3 P3L. ln: unit normals of the
+    lines' back-projected planes, L3 (L, 2, 3) two points on each 3D line. Returns rotors
+    (K, 4) and translations (K, 3) with positive depths."""
+    d = _unit(L3[:, 1] - L3[:, 0])
+    P = L3[:, 0]
+    Rs, ts = [], []
+    if kind == 1:
+        v, n = X[1] - X[0], _unit(np.cross(b[0], b[1]))
+        bn2, bn1 = np.cross(b[1], n), np.cross(b[0], n)
+        m = bn2 / (bn2 @ b[0])
+        G3 = np.outer(ln[0], P[0] - X[0]) - (ln[0] @ b[0]) * np.outer(m, v)
+        for R in _rotations_from_linear(n, _unit(v), np.outer(ln[0], d[0]), G3):
+            l1, l2 = -(bn2 @ (R @ v)) / (bn2 @ b[0]), (bn1 @ (R @ v)) / (bn1 @ b[1])
+            if l1 > 0 and l2 > 0:
+                Rs.append(R); ts.append(l1 * b[0] - R @ X[0])
+    elif kind == 2:
+        ab, bb = ln[0] @ b[0], ln[1] @ b[0]
+        G3 = bb * np.outer(ln[0], P[0] - X[0]) - ab * np.outer(ln[1], P[1] - X[0])
+        for R in _rotations_from_linear(ln[0], d[0], np.outer(ln[1], d[1]), G3):
+            ea, eb = ln[0] @ (R @ (P[0] - X[0])), ln[1] @ (R @ (P[1] - X[0]))
+            lam = -(ab * ea + bb * eb) / (ab**2 + bb**2)
+            if lam > 0:
+                Rs.append(R); ts.append(lam * b[0] - R @ X[0])
+    else:
+        for R in _rotations_from_linear(ln[0], d[0], np.outer(ln[1], d[1]), np.outer(ln[2], d[2])):
+            t = np.linalg.solve(ln, -np.einsum("kj,kj->k", ln, P @ R.T))
+            if np.all(((0.5 * (L3[:, 0] + L3[:, 1])) @ R.T + t)[:, 2] > 0):
+                Rs.append(R); ts.append(t)
+    if not Rs:
+        return np.zeros((0, 4)), np.zeros((0, 3))
+    r = np.asarray(Rotor.from_matrix(np.stack(Rs)).components)
+    return r * np.where(r[:, :1] < 0, -1.0, 1.0), np.stack(ts)
+
+
 def _image_lines(l2: np.ndarray) -> np.ndarray:
     """Homogeneous pixel lines (M, 3) through the two observed pixels of each line."""
     p = np.concatenate([l2, np.ones(l2.shape[:-1] + (1,))], axis=-1)

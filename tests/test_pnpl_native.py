@@ -280,3 +280,30 @@ def test_lines_only_scene_is_solved():
         dispatch.set_native_enabled(True)
     assert not bool(ref.success) and int(ref.status) == int(Status.DEGENERATE)
     assert np.all(np.isfinite(ref.translation))
+
+
+@settings(max_examples=40, deadline=None)
+@given(kind=st.sampled_from([1, 2, 3]), seed=st.integers(0, 2**31 - 1), noise=st.sampled_from([0.0, 1e-3]))
+def test_minimal_solvers_native_vs_numpy_reference(kind, seed, noise):
+    """The C++ mixed solvers (Sturm roots) against the numpy twin (companion-matrix roots):
+    the same candidate set to tolerance, also on perturbed (non-exact) samples."""
+    from gavision.pnpl import _mixed_minimal
+
+    rng = np.random.default_rng(seed)
+    R, t = Rotor.from_rotvec(rng.normal(size=3)), np.r_[rng.normal(size=2) * 0.5, 6.0]
+    X, L = rng.uniform(-2, 2, (3, 3)), rng.uniform(-2, 2, (3, 2, 3))
+    Rm = np.asarray(R.as_matrix())
+    b = _unit(X @ Rm.T + t + noise * rng.normal(size=(3, 3)))
+    e = L @ Rm.T + t
+    ln = _unit(np.cross(e[:, 0], e[:, 1]) + noise * rng.normal(size=(3, 3)))
+    c = np.ascontiguousarray
+    rn, tn = nat.pnpl_minimal(kind, c(b[: 3 - kind]), c(X[: 3 - kind]), c(ln[:kind]), c(L[:kind]))
+    rr, tr = _mixed_minimal(kind, b[: 3 - kind], X[: 3 - kind], ln[:kind], L[:kind])
+    # well-separated real roots: each reference candidate has a native twin and vice versa
+    # (a near-double root may be kept by one root finder only: compare the matched ones)
+    def match(r1, t1, r2, t2):
+        return [float(np.min(np.abs(r2 - a).max(1) + np.abs(t2 - b_).max(1))) if len(r2) else np.inf
+                for a, b_ in zip(r1, t1)]
+    m1, m2 = match(rr, tr, rn, tn), match(rn, tn, rr, tr)
+    assert sum(x < 1e-6 for x in m1) >= len(m1) - 1 and sum(x < 1e-6 for x in m2) >= len(m2) - 1
+    assert _best(rn, tn, R, t) < (1e-6 if noise == 0 else np.inf)
