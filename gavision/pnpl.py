@@ -232,7 +232,8 @@ def _mixed_minimal(kind: int, b: np.ndarray, X: np.ndarray, ln: np.ndarray, L3: 
         for R in _rotations_from_linear(n, _unit(v), np.outer(ln[0], d[0]), G3):
             l1, l2 = -(bn2 @ (R @ v)) / (bn2 @ b[0]), (bn1 @ (R @ v)) / (bn1 @ b[1])
             if l1 > 0 and l2 > 0:
-                Rs.append(R); ts.append(l1 * b[0] - R @ X[0])
+                Rs.append(R)
+                ts.append(l1 * b[0] - R @ X[0])
     elif kind == 2:
         ab, bb = ln[0] @ b[0], ln[1] @ b[0]
         G3 = bb * np.outer(ln[0], P[0] - X[0]) - ab * np.outer(ln[1], P[1] - X[0])
@@ -240,12 +241,14 @@ def _mixed_minimal(kind: int, b: np.ndarray, X: np.ndarray, ln: np.ndarray, L3: 
             ea, eb = ln[0] @ (R @ (P[0] - X[0])), ln[1] @ (R @ (P[1] - X[0]))
             lam = -(ab * ea + bb * eb) / (ab**2 + bb**2)
             if lam > 0:
-                Rs.append(R); ts.append(lam * b[0] - R @ X[0])
+                Rs.append(R)
+                ts.append(lam * b[0] - R @ X[0])
     else:
         for R in _rotations_from_linear(ln[0], d[0], np.outer(ln[1], d[1]), np.outer(ln[2], d[2])):
             t = np.linalg.solve(ln, -np.einsum("kj,kj->k", ln, P @ R.T))
             if np.all(((0.5 * (L3[:, 0] + L3[:, 1])) @ R.T + t)[:, 2] > 0):
-                Rs.append(R); ts.append(t)
+                Rs.append(R)
+                ts.append(t)
     if not Rs:
         return np.zeros((0, 4)), np.zeros((0, 3))
     r = np.asarray(Rotor.from_matrix(np.stack(Rs)).components)
