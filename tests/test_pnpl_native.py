@@ -307,3 +307,24 @@ def test_minimal_solvers_native_vs_numpy_reference(kind, seed, noise):
     m1, m2 = match(rr, tr, rn, tn), match(rn, tn, rr, tr)
     assert sum(x < 1e-6 for x in m1) >= len(m1) - 1 and sum(x < 1e-6 for x in m2) >= len(m2) - 1
     assert _best(rn, tn, R, t) < (1e-6 if noise == 0 else np.inf)
+
+
+@pytest.mark.parametrize("spread", [0.05, 0.01, 0.0])
+def test_lines_only_nearly_parallel(spread):
+    """Lines only, their directions within ~spread rad of one direction, exact data: solved
+    exactly while they are not parallel; exactly parallel lines do not fix the pose
+    (rotation about and translation along the common direction): DEGENERATE, finite."""
+    rng = np.random.default_rng(9)
+    R, t = Rotor.from_rotvec([0.1, 0.3, -0.2]), np.array([0.1, -0.2, 6.0])
+    d = _unit(np.array([1.0, 0.2, 0.1]) + spread * rng.normal(size=(12, 3)))
+    P = rng.uniform(-2, 2, (12, 3))
+    L = np.stack([P, P + d], axis=1)
+    ul = np.asarray(CAM.project(R.apply(L) + t))
+    est = gv.estimate_absolute_pose(np.zeros((0, 2)), np.zeros((0, 3)), CAM, lines2d=ul, lines3d=L,
+                                    ransac=RansacOptions(threshold=2.0, seed=0))
+    assert np.all(np.isfinite(est.translation)) and np.all(np.isfinite(est.rotor.components))
+    if spread > 0:
+        a, dd = _err(est, R, t)
+        assert bool(est.success) and a < 1e-8 and dd < 1e-8
+    else:
+        assert not bool(est.success) and int(est.status) == int(Status.DEGENERATE)
