@@ -36,9 +36,12 @@ The numpy CPU path runs instead the C++ PnPL RANSAC (cpp/include/gavision/pnpl_r
 one call for the batch: minimal samples of three correspondences drawn from points and
 lines together, solved by P3P (3 points) or by the mixed solvers P2P1L, P1P2L and P3L (three
 linear equations in the entries of R reduced to one octic; lines only are solved), the same
-MSAC residuals and threshold, LO, and a final Levenberg-Marquardt on the rotor manifold over
-the exact cost above (pixel reprojection of points, pixel distance of both projected line
-endpoints from the observed image line) on the inliers; the stopping rule and the test of
+MSAC residuals and threshold, LO, and a final Levenberg-Marquardt on the rotor manifold on
+the inliers over the exact pixel cost: reprojection errors of the points and, for each
+line, the distances of its two observed pixels from the projected 3D line (the
+maximum-likelihood cost for noise on the observed pixels, as PoseLib's; the reference's
+refinement uses the projected endpoints' distances from the observed line instead, equal
+on exact data); the stopping rule and the test of
 the support against chance of gavision.robust (``RansacOptions.significance``).
 """
 
@@ -67,6 +70,9 @@ Array = Any
 __all__ = ["estimate_absolute_pose_pnpl"]
 
 _REWEIGHT = 4  # depth re-weightings of the object-space refinement
+# native LM line cost: the observed pixels' distances from the projected line (True) or the
+# projected endpoints' distances from the observed line (False, the reference's)
+_OBSERVED_LINE_COST = True
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -387,7 +393,8 @@ def _native_call(nat: Any, cam: Any, flat: list, batch: tuple, N: int, M: int,
         int(o.seed), int(o.problem_offset), o.score == "msac", bool(o.local_optimization),
         int(o.local_optimization_iterations),
         int(o.min_inliers) if robust and o.min_inliers is not None else 6,
-        float(o.significance), int(o.hypotheses_per_round), int(o.max_round_elements), 50)
+        float(o.significance), int(o.hypotheses_per_round), int(o.max_round_elements), 50,
+        c(l2) if _OBSERVED_LINE_COST else None)
     ip = inl[:, :N].astype(bool)
     shp = lambda a, tail=(): np.asarray(a).reshape(batch + tail)
     status = status.astype(np.int64)

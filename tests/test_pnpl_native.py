@@ -119,22 +119,22 @@ def test_noise_free_exact_native():
 
 
 def test_refinement_matches_scipy_least_squares():
-    """The final LM minimises sum_i |pi(x_i) - u_i|^2 + sum_j sum_k dist(pi(X_jk), line_j)^2:
-    the same optimum as scipy.optimize.least_squares on that cost (all data inliers)."""
+    """The final LM minimises sum_i |pi(x_i) - u_i|^2 + sum_j sum_k dist(o_jk, pi(line_j))^2
+    (o_jk the observed pixels, pi(line_j) the projected 3D line): the same optimum as
+    scipy.optimize.least_squares on that cost (all data inliers)."""
     from scipy.optimize import least_squares
 
     rng = np.random.default_rng(1)
     R, t = Rotor.from_rotvec([0.2, 0.1, -0.3]), np.array([0.1, 0.2, 6.0])
     u, X, ul, L = _scene(rng, R, t, 30, 10, noise=1.0)
-    p = np.concatenate([ul, np.ones((10, 2, 1))], axis=-1)
-    h = np.cross(p[:, 0], p[:, 1])
-    h = h / np.linalg.norm(h[:, :2], axis=-1, keepdims=True)
-
     def res(x):
         Rx, tx = Rotor.from_rotvec(x[:3]), x[3:]
         rp = (np.asarray(CAM.project(Rx.apply(X) + tx)) - u).ravel()
         pe = np.asarray(CAM.project(Rx.apply(L) + tx))
-        rl = (np.sum(pe * h[:, None, :2], -1) + h[:, None, 2]).ravel()
+        pe = np.concatenate([pe, np.ones((10, 2, 1))], axis=-1)
+        h = np.cross(pe[:, 0], pe[:, 1])
+        h = h / np.linalg.norm(h[:, :2], axis=-1, keepdims=True)
+        rl = (np.sum(ul * h[:, None, :2], -1) + h[:, None, 2]).ravel()
         return np.concatenate([rp, rl])
 
     x0 = np.r_[np.asarray(R.as_rotvec()), t]

@@ -1,9 +1,11 @@
 // Binding of the PnPL RANSAC (pnpl_ransac.h) and its mixed minimal solvers: shapes and
 // dtypes only. Every input is C-contiguous float64 with a leading batch axis B; one call
 // runs every problem.
+#include <nanobind/stl/optional.h>
 #include <nanobind/stl/tuple.h>
 
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -38,7 +40,7 @@ GV_BIND(pnpl) {
          double confidence, std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed,
          std::uint64_t problem_offset, bool msac, bool local_optimization, int lo_iterations,
          std::int64_t min_inliers, double significance, std::int64_t hypotheses_per_round,
-         std::int64_t max_round_elements, int refine_iterations, int num_threads) {
+         std::int64_t max_round_elements, int refine_iterations, std::optional<Arr> lines2d, int num_threads) {
         gv::check_shape(u, "points2d", {-1, -1, 2}, "(B, N, 2)");
         const std::int64_t B = std::int64_t(u.shape(0)), N = std::int64_t(u.shape(1));
         gv::check_shape(b, "bearings", {B, N, 3}, "(B, N, 3)");
@@ -49,6 +51,7 @@ GV_BIND(pnpl) {
         gv::check_shape(ln, "line_normals", {B, M, 3}, "(B, M, 3)");
         gv::check_shape(L3, "lines3d", {B, M, 2, 3}, "(B, M, 2, 3)");
         gv::check_shape(wl, "line_weights", {B, M}, "(B, M)");
+        gv::check_shape(lines2d, "lines2d", {B, M, 2, 2}, "(B, M, 2, 2)");
         require(threshold > 0, "threshold: expected > 0");
         require(min_iterations >= 0 && max_iterations >= 1, "max_iterations: expected >= 1");
         const gv::pnp::CameraModel c = pnpl_camera(cam);
@@ -68,6 +71,8 @@ GV_BIND(pnpl) {
         S.max_round_elements = max_round_elements;
         S.refine_iterations = refine_iterations;
         S.robust = robust;
+        S.observed_line_cost = lines2d.has_value();
+        const double* pl2 = lines2d ? lines2d->data() : nullptr;
         const std::size_t sB[1] = {std::size_t(B)}, sR[2] = {std::size_t(B), 4}, sT[2] = {std::size_t(B), 3},
                           sI[2] = {std::size_t(B), std::size_t(N + M)};
         auto rot = gv::alloc_array<double>(2, sR);
@@ -94,7 +99,7 @@ GV_BIND(pnpl) {
           for (std::int64_t k = b0; k < b1; ++k) {
             const gv::pnpl::Out o = R.run(pu + 2 * N * k, pb + 3 * N * k, pX + 3 * N * k, pw + N * k, N,
                                           plh + 3 * M * k, pln + 3 * M * k, pL + 6 * M * k, pwl + M * k, M, k,
-                                          o_inl + (N + M) * k);
+                                          o_inl + (N + M) * k, pl2 ? pl2 + 4 * M * k : nullptr);
             o_rot[4 * k] = o.model.rot.w; o_rot[4 * k + 1] = o.model.rot.b1;
             o_rot[4 * k + 2] = o.model.rot.b2; o_rot[4 * k + 3] = o.model.rot.b3;
             o_t[3 * k] = o.model.t.x; o_t[3 * k + 1] = o.model.t.y; o_t[3 * k + 2] = o.model.t.z;
@@ -115,7 +120,8 @@ GV_BIND(pnpl) {
       nb::arg("threshold"), nb::arg("confidence"), nb::arg("min_iterations"), nb::arg("max_iterations"),
       nb::arg("seed"), nb::arg("problem_offset"), nb::arg("msac"), nb::arg("local_optimization"),
       nb::arg("lo_iterations"), nb::arg("min_inliers"), nb::arg("significance"), nb::arg("hypotheses_per_round"),
-      nb::arg("max_round_elements"), nb::arg("refine_iterations"), nb::arg("num_threads") = 0,
+      nb::arg("max_round_elements"), nb::arg("refine_iterations"), nb::arg("lines2d").none() = nb::none(),
+      nb::arg("num_threads") = 0,
       "PnPL RANSAC per problem (pnpl_ransac.h): (rotor (B,4), translation (B,3), rmse, status, inliers "
       "(B, N+M) points then lines, hypotheses, lo steps, lm iterations, score, chance_rate, refined).");
 

@@ -47,8 +47,14 @@
 //
 // LO and the final step: Levenberg-Marquardt (PnPLLM below) on the rotor manifold over the
 // inliers (R <- exp(-I omega / 2) R, t <- t + dt, the update of pnp_lm.h), minimising
-//     sum_i w_i |pi(x_i) - u_i|^2 + sum_j w_lj (d(P_j)^2 + d(Q_j)^2)
-// (the cost of pnpl.py's refinement), analytic Jacobian through CameraModel::project.
+//     sum_i w_i |pi(x_i) - u_i|^2 + sum_j w_lj sum_{k=1,2} e_jk^2,
+// with the observed pixels given (Settings::observed_line_cost, what pnpl.py passes)
+//     e_jk = g_j . (o_jk, 1) / |(g_j0, g_j1)|,  g_j = (pi(P_j), 1) x (pi(Q_j), 1):
+// the distance of observed pixel o_jk from the projected 3D line (the maximum-likelihood
+// cost for pixel noise on the observations, as PoseLib's line refinement); otherwise
+//     e_jk = d(P_j), d(Q_j)  (the projected endpoints from the observed line: the MSAC
+// residual, and the cost of pnpl.py's reference refinement). Analytic Jacobian through
+// CameraModel::project.
 #pragma once
 #include <algorithm>
 #include <cmath>
@@ -215,6 +221,7 @@ struct Model {
 struct LineDatum {
   V3 l, P, Q, d;
   double h0, h1, h2;
+  double o[4] = {0, 0, 0, 0};  // the two observed pixels (u1, v1, u2, v2)
 };
 
 inline Model make_model(const M3& R, V3 t) {
@@ -309,12 +316,15 @@ struct Settings {
   std::int64_t hypotheses_per_round = 100, max_round_elements = 1 << 22;
   int lo_lm_iterations = 10, refine_iterations = 50;
   bool robust = true;  // false: every datum of positive weight is an inlier (ransac=None)
+  // LM line cost: false, the projected endpoints' distances from the observed image line
+  // (the MSAC residual); true, the observed pixels' distances from the projected line
+  bool observed_line_cost = false;
 };
 
 // Levenberg-Marquardt over points and lines (see the header comment).
 class PnPLLM {
  public:
-  PnPLLM(const CameraModel& cam) : cam_(cam) {}
+  PnPLLM(const CameraModel& cam, bool observed_cost = false) : cam_(cam), observed_cost_(observed_cost) {}
 
   // cost, and with H / g the Gauss-Newton normal equations (omega, t)
   template <class Data>
@@ -322,16 +332,16 @@ class PnPLLM {
     double cost = 0.0;
     if (H) for (int k = 0; k < 36; ++k) H[k] = 0.0;
     if (g) for (int k = 0; k < 6; ++k) g[k] = 0.0;
-    auto add = [&](double w, double r, V3 xr, V3 gr) {
+    auto add2 = [&](double w, double r, V3 jw, V3 gr) {
       cost += w * r * r;
       if (!H) return;
-      const V3 jw = pnp::cross(xr, gr);
       const double J[6] = {jw.x, jw.y, jw.z, gr.x, gr.y, gr.z};
       for (int a = 0; a < 6; ++a) {
         g[a] += w * J[a] * r;
         for (int b = 0; b <= a; ++b) H[6 * a + b] += w * J[a] * J[b];
       }
     };
+    auto add = [&](double w, double r, V3 xr, V3 gr) { add2(w, r, pnp::cross(xr, gr), gr); };
     double Jp[6];
     for (std::int64_t i = 0; i < D.n; ++i) {
       if (!(wp[i] > 0)) continue;
@@ -344,6 +354,30 @@ class PnPLLM {
     for (std::int64_t j = 0; j < D.m; ++j) {
       if (!(wl[j] > 0)) continue;
       const LineDatum& L = D.L[j];
+      if (observed_cost_) {
+        // the observed pixels o_k against the projected line h = (p1, 1) x (p2, 1):
+        // r_k = h . (o_k, 1) / |h_{0,1}|, dr / dh = ((o_k, 1) - r_k (h0, h1, 0) / s) / s
+        const V3 xa = pnp::mul(R, L.P), xb = pnp::mul(R, L.Q), ca = xa + t, cb = xb + t;
+        double Ja[6], Jb[6], x1, y1, x2, y2;
+        cam_.project(ca.x, ca.y, ca.z, x1, y1, H ? Ja : nullptr);
+        cam_.project(cb.x, cb.y, cb.z, x2, y2, H ? Jb : nullptr);
+        const double h[3] = {y1 - y2, x2 - x1, x1 * y2 - y1 * x2};
+        const double sn = std::hypot(h[0], h[1]);
+        if (!(sn > 0)) continue;
+        for (int k = 0; k < 2; ++k) {
+          const double ou = L.o[2 * k], ov = L.o[2 * k + 1];
+          const double r = (h[0] * ou + h[1] * ov + h[2]) / sn;
+          if (!H) { cost += wl[j] * r * r; continue; }
+          const double dh[3] = {(ou - r * h[0] / sn) / sn, (ov - r * h[1] / sn) / sn, 1.0 / sn};
+          // dh / d(x1, y1, x2, y2): (0, -1, y2), (1, 0, -x2), (0, 1, -y1), (-1, 0, x1)
+          const double g1x = -dh[1] + dh[2] * y2, g1y = dh[0] - dh[2] * x2;
+          const double g2x = dh[1] - dh[2] * y1, g2y = -dh[0] + dh[2] * x1;
+          const V3 ga{g1x * Ja[0] + g1y * Ja[3], g1x * Ja[1] + g1y * Ja[4], g1x * Ja[2] + g1y * Ja[5]};
+          const V3 gb{g2x * Jb[0] + g2y * Jb[3], g2x * Jb[1] + g2y * Jb[4], g2x * Jb[2] + g2y * Jb[5]};
+          add2(wl[j], r, pnp::cross(xa, ga) + pnp::cross(xb, gb), ga + gb);
+        }
+        continue;
+      }
       for (int e = 0; e < 2; ++e) {
         const V3 xr = pnp::mul(R, e ? L.Q : L.P), xc = xr + t;
         double pu, pv;
@@ -409,6 +443,7 @@ class PnPLLM {
 
  private:
   const CameraModel& cam_;
+  bool observed_cost_;
 };
 
 // The PnPL Estimator (ransac.h's concept) over one problem.
@@ -425,12 +460,13 @@ class PnPLEstimator {
     std::vector<LineDatum> L;
   };
 
-  PnPLEstimator(const CameraModel& cam, const Settings& S) : cam_(cam), S_(S), lm_(cam) {}
+  PnPLEstimator(const CameraModel& cam, const Settings& S) : cam_(cam), S_(S), lm_(cam, S.observed_line_cost) {}
 
   // u (n,2) pixels, b (n,3) bearings, X (n,3); lh (m,3) image lines (normalised here), ln
   // (m,3) plane normals, L3 (m,2,3) endpoints; wp (n), wl (m) weights.
   void load(const double* u, const double* b, const double* X, const double* wp, std::int64_t n,
-            const double* lh, const double* ln, const double* L3, const double* wl, std::int64_t m) {
+            const double* lh, const double* ln, const double* L3, const double* wl, std::int64_t m,
+            const double* l2 = nullptr) {
     D_.n = n; D_.m = m; D_.u = u;
     D_.b.resize(n); D_.X.resize(n); D_.L.resize(m);
     w_.resize(n + m);
@@ -448,6 +484,8 @@ class PnPLEstimator {
       Ld.P = V3{L3[6 * j], L3[6 * j + 1], L3[6 * j + 2]};
       Ld.Q = V3{L3[6 * j + 3], L3[6 * j + 4], L3[6 * j + 5]};
       Ld.d = unit(Ld.Q - Ld.P);
+      if (l2)
+        for (int q = 0; q < 4; ++q) Ld.o[q] = l2[4 * j + q];
       w_[n + j] = (s > 0) ? wl[j] : 0.0;
     }
   }
@@ -593,8 +631,8 @@ class PnPLRansac {
 
   Out run(const double* u, const double* b, const double* X, const double* wp, std::int64_t n,
           const double* lh, const double* ln, const double* L3, const double* wl, std::int64_t m,
-          std::int64_t problem, std::uint8_t* inl) {
-    est_.load(u, b, X, wp, n, lh, ln, L3, wl, m);
+          std::int64_t problem, std::uint8_t* inl, const double* l2 = nullptr) {
+    est_.load(u, b, X, wp, n, lh, ln, L3, wl, m, l2);
     const std::int64_t N = n + m;
     ransac::Options o;
     o.threshold = S_.robust ? S_.threshold : 1e150;
