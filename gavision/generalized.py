@@ -20,16 +20,15 @@ pixels and a known principal point (PoseLib's p4pf setting):
 
     u_i ~= f (x_i / z_i, y_i / z_i) + pp,   (x_i, y_i, z_i) = R X_i R~ + t.
 
-Samples: the normalised DLT (Hartley & Zisserman, 2nd ed., section 7.1) gives the 3 x 4
+Samples: the minimal four-point P4Pf (:mod:`gavision.solvers.p4pf`; Larsson, Kukelova,
+Oskarsson & Astrom, ICCV 2017, the problem of Bujnak, Kukelova & Pajdla, CVPR 2008): up to
+eight (R, t, fx, fy) from three quadrics, of which the candidate of least aspect error
+|fx / fy - 1| with the sample in front is the hypothesis. Without RANSAC the normalised DLT
+(Hartley & Zisserman, 2nd ed., section 7.1) fits all points (at least six): the 3 x 4
 projection matrix, whose left 3 x 3 block is f-scaled rows of R (rows 1 and 2 scaled by f,
 row 3 by 1, up to a common scale); f is the ratio of the row norms and R, t follow by the
-SVD projection onto SO(3). A RANSAC sample has five non-planar points: their 10 x 12 DLT
-leaves a pencil P = cos(theta) P1 + sin(theta) P2 (Triggs, ICCV 1999), and theta is the
-root of one of the four constraints of K = diag(f, f, 1) (rows orthogonal, equal first two
-norms) that best satisfies all four (:func:`_focal_from_five`; not the minimal P4Pf of
-Bujnak et al. 2008 / PoseLib's p4pf, a Gröbner-basis solver: one more point a sample).
-Without RANSAC the DLT fits all points (at least six). A planar scene
-(points on a plane, detected on the whole set) uses the four-point homography
+SVD projection onto SO(3). A planar scene (points on a plane, detected on the whole set;
+P4Pf is singular there) uses the four-point homography
 H ~ K [r1 r2 t] instead, f^2 from the orthogonality r1 . r2 = 0 (or |r1| = |r2| when that
 is ill-conditioned; Zhang 2000, with one unknown). LM then refines (R, t, f).
 
@@ -47,10 +46,11 @@ LO, the final LM, statuses, rmse and covariance. The numpy code below is the ref
 oracle (``GAVISION_NATIVE=off`` / ``set_native_enabled(False)``, or a PROSAC sampler); the
 two agree to tolerance (tests/test_generalized_native.py): same statuses and inlier sets,
 poses to ~1e-8 on clean data. Departures of the native minimal solvers, both polished
-afterwards: gP3P takes the real roots of the octic by Sturm bisection (the reference's
-companion-matrix eigenvalues also keep nearly real complex pairs), and the DLT null spaces
-of minimal samples come from elimination (the same spaces as the reference's SVD; the
-planar four-point sample's exactly, and the six-point fit drops its last equation). Results come back as numpy (no gradients through these
+afterwards: gP3P and P4Pf take the real roots of their octics by Sturm bisection (the
+reference's companion-matrix eigenvalues also keep nearly real complex pairs), and the DLT
+null spaces of minimal samples come from elimination (the same spaces as the reference's
+SVD; the planar four-point sample's exactly, and the six-point fit drops its last
+equation). Results come back as numpy (no gradients through these
 estimators yet).
 """
 
@@ -76,6 +76,7 @@ from .robust.core import ransac as _ransac
 from .robust.options import RansacOptions, as_ransac_options
 from .rotor import Rotor
 from .solvers.gp3p import MAX_SOLUTIONS, gp3p
+from .solvers.p4pf import p4pf_best
 from .status import Status
 from .validation import check_int
 
@@ -659,9 +660,9 @@ def estimate_absolute_pose_focal(
     """Camera pose and focal length (square pixels, known principal point) from 2D-3D points.
 
     Solves u_i ~= f (x_i / z_i, y_i / z_i) + pp with (x_i, y_i, z_i) = R X_i R~ + t
-    (cam_from_world) for (R, t, f): hypotheses from five points (the DLT pencil constrained
-    by K = diag(f, f, 1); non-planar scenes) or the four-point homography with f from
-    r1 . r2 = 0 (planar scenes), MSAC RANSAC with
+    (cam_from_world) for (R, t, f): hypotheses from four points (the minimal P4Pf,
+    :mod:`gavision.solvers.p4pf`; non-planar scenes) or the four-point homography with f
+    from r1 . r2 = 0 (planar scenes), MSAC RANSAC with
     ``ransac=`` (pixels, default 12 px), then LM on (rotor, t, log f) with ``loss``
     (default "l2", on the inliers with ``ransac=``).
 
@@ -839,70 +840,6 @@ def _focal_from_dlt(X: np.ndarray, x: np.ndarray):
     return _focal_from_projection(_dlt_null_space(X, x, 1)[..., 0, :, :])
 
 
-def _five_point_cost(M: np.ndarray) -> np.ndarray:
-    """How far M (..., 3, 3) is from diag(f, f, 1) R (times a scale): the cosines between
-    its rows and the relative difference of the first two row norms, squared and summed."""
-    m1, m2, m3 = M[..., 0, :], M[..., 1, :], M[..., 2, :]
-    q1, q2, q3 = (np.maximum(np.sum(m * m, -1), 1e-300) for m in (m1, m2, m3))
-    c13 = np.sum(m1 * m3, -1) ** 2 / (q1 * q3)
-    c23 = np.sum(m2 * m3, -1) ** 2 / (q2 * q3)
-    c12 = np.sum(m1 * m2, -1) ** 2 / (q1 * q2)
-    c4 = ((q1 - q2) / (q1 + q2)) ** 2
-    return c13 + c23 + c12 + c4
-
-
-def _five_point_angles(M1: np.ndarray, M2: np.ndarray):
-    """Candidate (cos, sin) (..., 8) of M = cos M1 + sin M2 that zero one of the four
-    constraints of K = diag(f, f, 1) (m1.m3, m2.m3, m1.m2, |m1|^2 - |m2|^2, each a
-    quadratic form a c^2 + b c s + d s^2 in (c, s)), and their validity."""
-    def form(g):  # g(Pi, Pj) bilinear -> (a, b, d)
-        return g(M1, M1), g(M1, M2) + g(M2, M1), g(M2, M2)
-
-    def dot(i, j):
-        return lambda A, B: np.sum(A[..., i, :] * B[..., j, :], -1)
-
-    forms = [form(dot(0, 2)), form(dot(1, 2)), form(dot(0, 1)),
-             form(lambda A, B: np.sum(A[..., 0, :] * B[..., 0, :], -1) - np.sum(A[..., 1, :] * B[..., 1, :], -1))]
-    cs, ss, ok = [], [], []
-    for a, b, d in forms:
-        # roots of d tau^2 + b tau + a (tau = s / c), or of a sigma^2 + b sigma + d (sigma = c / s)
-        use_tau = np.abs(d) >= np.abs(a)
-        lead = np.where(use_tau, d, a)
-        const = np.where(use_tau, a, d)
-        disc = b * b - 4.0 * lead * const
-        sq = np.sqrt(np.maximum(disc, 0.0))
-        lead_safe = np.where(lead != 0, lead, 1.0)
-        for sgn in (1.0, -1.0):
-            r = (-b + sgn * sq) / (2.0 * lead_safe)
-            nrm = 1.0 / np.sqrt(1.0 + r * r)
-            cs.append(np.where(use_tau, nrm, r * nrm))
-            ss.append(np.where(use_tau, r * nrm, nrm))
-            ok.append((disc >= 0) & (lead != 0) & np.isfinite(r))
-    return np.stack(cs, -1), np.stack(ss, -1), np.stack(ok, -1)
-
-
-def _focal_from_five(X: np.ndarray, x: np.ndarray):
-    """(R, t, f, valid) from five non-planar points (..., 5, 3) / centred pixels (..., 5, 2).
-
-    The 10 x 12 DLT leaves a two-dimensional null space P = cos(theta) P1 + sin(theta) P2
-    (Triggs, "Camera pose and calibration from 4 or 5 known 3D points", ICCV 1999, uses the
-    same space). Each of the four constraints of K = diag(f, f, 1) on the left 3 x 3 block
-    (rows orthogonal, the first two of equal norm) is a quadratic in (cos, sin); of their up
-    to eight roots the one with the lowest :func:`_five_point_cost` is kept (all four hold
-    on exact data)."""
-    B = _dlt_null_space(X, x, 2)  # (..., 2, 3, 4)
-    P1, P2 = B[..., 0, :, :], B[..., 1, :, :]
-    c, s, ok = _five_point_angles(P1[..., :3, :3], P2[..., :3, :3])
-    M = c[..., None, None] * P1[..., None, :3, :3] + s[..., None, None] * P2[..., None, :3, :3]
-    cost = np.where(ok, _five_point_cost(M), np.inf)
-    k = np.argmin(cost, -1)
-    ck = np.take_along_axis(c, k[..., None], -1)[..., 0]
-    sk = np.take_along_axis(s, k[..., None], -1)[..., 0]
-    P = ck[..., None, None] * P1 + sk[..., None, None] * P2
-    R, t, f, valid = _focal_from_projection(P)
-    return R, t, f, valid & np.isfinite(np.min(cost, -1))
-
-
 def _focal_from_homography(X: np.ndarray, x: np.ndarray, frame: np.ndarray, origin: np.ndarray):
     """(R, t, f, valid) for planar points: H ~ K [r1 r2 t] in the plane's frame."""
     P2 = np.einsum("ij,...nj->...ni", frame[:2], X - origin)  # plane coordinates
@@ -947,8 +884,8 @@ def _focal_from_homography(X: np.ndarray, x: np.ndarray, frame: np.ndarray, orig
 
 
 class _FocalEstimator:
-    """RANSAC Estimator for (R, t, f): five-point DLT null space (:func:`_focal_from_five`), or
-    the four-point homography on a plane.
+    """RANSAC Estimator for (R, t, f): the minimal P4Pf (:func:`gavision.solvers.p4pf.p4pf_best`),
+    or the four-point homography on a plane.
     ``data = (X (A, N, 3),)``; the centred pixels are fixed per point."""
 
     max_candidates = 1
@@ -956,7 +893,7 @@ class _FocalEstimator:
 
     def __init__(self, X: np.ndarray, x: np.ndarray, planar: bool) -> None:
         self.x, self.planar = x, planar
-        self.sample_size = 4 if planar else 5
+        self.sample_size = 4
         if planar:
             c = X - X.mean(0)
             _, _, Vt = np.linalg.svd(c)
@@ -971,7 +908,7 @@ class _FocalEstimator:
         if self.planar:
             R, t, f, v = _focal_from_homography(X, self.x[i], self.frame, self.origin)
         else:
-            R, t, f, v = _focal_from_five(X, self.x[i])
+            R, t, f, v = p4pf_best(self.x[i], X)
         return (R[..., None, :, :], t[..., None, :], f[..., None]), v[..., None]
 
     def residuals(self, data, models):

@@ -5,24 +5,19 @@
 //
 //     u_i - pp ~= f (x_i / z_i, y_i / z_i),   (x_i, y_i, z_i) = R X_i R~ + t  (cam_from_world).
 //
-// Hypotheses. Non-planar scenes: the normalised DLT (Hartley & Zisserman, 2nd ed., 7.1)
-// gives the 3 x 4 projection P ~ diag(f, f, 1) [R | t]. A minimal sample has five points:
-// the 10 x 12 DLT leaves a two-dimensional null space P(theta) = cos(theta) P1 + sin(theta)
-// P2 (Triggs, "Camera pose and calibration from 4 or 5 known 3D points", ICCV 1999). Each
-// constraint of K = diag(f, f, 1) on the left block (rows orthogonal, the first two of
-// equal norm) is a quadratic in (cos, sin); of the up to eight roots the one of least
-// five_cost (squared row cosines plus the squared relative norm difference) is kept. The
-// call without RANSAC fits all points (least squares). The left block has rows
-// f r1, f r2, r3 times a common scale c, so f = (|row 1| + |row 2|) / (2 |row 3|), c =
-// |row 3|, R the polar factor of diag(1/f, 1/f, 1) M sign(det M) / c and t the last column
-// likewise, divided by the mean singular value. Planar scenes (the smallest singular value
-// of the centred points below 1e-9 of the largest): the four-point homography H ~ K [r1 r2 t]
-// in the plane's frame, f^2 from r1 . r2 = 0 (or |r1| = |r2| when that is ill-conditioned;
-// Zhang 2000 with one unknown). Minimal samples: null spaces by Gaussian elimination with
-// partial pivoting; more points: the smallest eigenvector of A^T A by Jacobi. This is a
-// five-point (four on a plane) near-linear solver, not the minimal P4Pf (Bujnak, Kukelova
-// & Pajdla 2008; Larsson et al. 2017 in PoseLib), which needs a Gröbner-basis elimination
-// template (one more point a sample: at 50 % outliers ~2x the hypotheses of P4Pf).
+// Hypotheses. Non-planar scenes: the minimal four-point P4Pf of p4pf.h (Larsson, Kukelova,
+// Oskarsson & Astrom, ICCV 2017, section 4; Bujnak, Kukelova & Pajdla, CVPR 2008): up to
+// eight (R, t, fx, fy), of which the candidate of least aspect error with the sample in
+// front is the hypothesis (f = (fx + fy) / 2). The call without RANSAC fits all points by
+// the normalised DLT (Hartley & Zisserman, 2nd ed., 7.1): P ~ diag(f, f, 1) [R | t], whose
+// left block has rows f r1, f r2, r3 times a common scale c, so f = (|row 1| + |row 2|) /
+// (2 |row 3|), c = |row 3|, R the polar factor of diag(1/f, 1/f, 1) M sign(det M) / c and
+// t the last column likewise, divided by the mean singular value. Planar scenes (the
+// smallest singular value of the centred points below 1e-9 of the largest; P4Pf's A is
+// singular there): the four-point homography H ~ K [r1 r2 t] in the plane's frame, f^2
+// from r1 . r2 = 0 (or |r1| = |r2| when that is ill-conditioned; Zhang 2000 with one
+// unknown). Null spaces of the homography's minimal samples by Gaussian elimination with
+// partial pivoting; more points: the smallest eigenvector of A^T A by Jacobi.
 // Refinement: LM over (d theta, d t, d log f) with the rules of generalized_ransac.h's LM
 // (the numpy reference's _lm); LO 10 and final 100 iterations (l2, on the inliers).
 // Covariance: sigma^2 (J^T J)^-1 over the 7 parameters at the reported pose, sigma^2 =
@@ -36,6 +31,7 @@
 #include "gavision/common.h"
 #include "gavision/generalized_ransac.h"
 #include "gavision/linalg.h"
+#include "gavision/p4pf.h"
 #include "gavision/pnp_lm.h"
 #include "gavision/pnp_math.h"
 #include "gavision/ransac.h"
@@ -166,94 +162,6 @@ inline void dlt_rows(const double* const* X, const double* const* x, int m, doub
       r2[8 + k] = -xh1 * Xh[k];
     }
   }
-}
-
-// generalized._five_point_cost of the left 3 x 3 block of P (12, row-major).
-inline double five_cost(const double* P) {
-  const double* m1 = P;
-  const double* m2 = P + 4;
-  const double* m3 = P + 8;
-  auto dot3 = [](const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; };
-  const double q1 = std::max(dot3(m1, m1), 1e-300), q2 = std::max(dot3(m2, m2), 1e-300),
-               q3 = std::max(dot3(m3, m3), 1e-300);
-  const double d13 = dot3(m1, m3), d23 = dot3(m2, m3), d12 = dot3(m1, m2);
-  const double c4 = (q1 - q2) / (q1 + q2);
-  return d13 * d13 / (q1 * q3) + d23 * d23 / (q2 * q3) + d12 * d12 / (q1 * q2) + c4 * c4;
-}
-
-// Five non-planar points -> (R, t, f): the two-dimensional null space of the 10 x 12 DLT
-// (elimination, then Gram-Schmidt), P = c P1 + s P2 with (c, s) the root of one of the
-// four constraints of K = diag(f, f, 1) of least five_cost (generalized._focal_from_five;
-// Triggs, ICCV 1999, uses the same space).
-inline bool from_five(const double* const* X, const double* const* x, Model& out) {
-  double A[120];
-  double sx, mx[2], sX, mX[3];
-  dlt_rows(X, x, 5, A, sx, mx, sX, mX);
-  constexpr int n = 12, m = 10;
-  if (!la::eliminate(A, m, n, m)) return false;
-  double v[2][12];
-  for (int q = 0; q < 2; ++q) {
-    v[q][10] = q == 0 ? 1.0 : 0.0;
-    v[q][11] = q == 0 ? 0.0 : 1.0;
-    la::back_substitute(A, n, m, v[q]);
-  }
-  // Gram-Schmidt
-  double n0 = 0.0;
-  for (int j = 0; j < n; ++j) n0 += v[0][j] * v[0][j];
-  n0 = std::sqrt(n0);
-  if (!(n0 > 0) || !std::isfinite(n0)) return false;
-  for (int j = 0; j < n; ++j) v[0][j] /= n0;
-  double d = 0.0;
-  for (int j = 0; j < n; ++j) d += v[0][j] * v[1][j];
-  double n1 = 0.0;
-  for (int j = 0; j < n; ++j) {
-    v[1][j] -= d * v[0][j];
-    n1 += v[1][j] * v[1][j];
-  }
-  n1 = std::sqrt(n1);
-  if (!(n1 > 0) || !std::isfinite(n1)) return false;
-  for (int j = 0; j < n; ++j) v[1][j] /= n1;
-  double P1[12], P2[12];
-  denormalise(v[0], sx, mx, sX, mX, P1);
-  denormalise(v[1], sx, mx, sX, mX, P2);
-  // each constraint a c^2 + b c s + d s^2 = 0 (generalized._five_point_angles): m1.m3,
-  // m2.m3, m1.m2, |m1|^2 - |m2|^2 of M = c M1 + s M2; the root of least five_cost
-  auto row = [](const double* P, int r) { return P + 4 * r; };
-  auto dot3 = [](const double* a, const double* b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; };
-  double forms[4][3];
-  const int pairs[3][2] = {{0, 2}, {1, 2}, {0, 1}};
-  for (int q = 0; q < 3; ++q) {
-    const int i = pairs[q][0], j = pairs[q][1];
-    forms[q][0] = dot3(row(P1, i), row(P1, j));
-    forms[q][1] = dot3(row(P1, i), row(P2, j)) + dot3(row(P2, i), row(P1, j));
-    forms[q][2] = dot3(row(P2, i), row(P2, j));
-  }
-  forms[3][0] = dot3(row(P1, 0), row(P1, 0)) - dot3(row(P1, 1), row(P1, 1));
-  forms[3][1] = 2.0 * (dot3(row(P1, 0), row(P2, 0)) - dot3(row(P1, 1), row(P2, 1)));
-  forms[3][2] = dot3(row(P2, 0), row(P2, 0)) - dot3(row(P2, 1), row(P2, 1));
-  double best = INFINITY, bc = 1.0, bs = 0.0;
-  for (int q = 0; q < 4; ++q) {
-    const double a = forms[q][0], b = forms[q][1], d = forms[q][2];
-    const bool use_tau = std::fabs(d) >= std::fabs(a);
-    const double lead = use_tau ? d : a, cst = use_tau ? a : d;
-    const double disc = b * b - 4.0 * lead * cst;
-    if (!(disc >= 0) || lead == 0.0) continue;
-    const double sq = std::sqrt(disc);
-    for (double sgn : {1.0, -1.0}) {
-      const double r = (-b + sgn * sq) / (2.0 * lead);
-      if (!std::isfinite(r)) continue;
-      const double nrm = 1.0 / std::sqrt(1.0 + r * r);
-      const double c = use_tau ? nrm : r * nrm, s = use_tau ? r * nrm : nrm;
-      double P[12];
-      for (int k = 0; k < 12; ++k) P[k] = c * P1[k] + s * P2[k];
-      const double fc = five_cost(P);
-      if (fc < best) { best = fc; bc = c; bs = s; }  // the first minimum, as argmin
-    }
-  }
-  if (!std::isfinite(best)) return false;
-  double P[12];
-  for (int k = 0; k < 12; ++k) P[k] = bc * P1[k] + bs * P2[k];
-  return from_projection(P, out);
 }
 
 // Normalised DLT on m >= 6 points (X world, x centred pixels) -> (R, t, f).
@@ -543,12 +451,12 @@ class FocalData {
   std::vector<double> xc_, X0_, X1_, X2_, x0_, x1_;
 };
 
-// The Estimator of ransac.h: five-point DLT null space (kPlanar false) or four-point homography.
+// The Estimator of ransac.h: P4Pf (kPlanar false) or the four-point homography.
 template <bool kPlanar>
 class FocalEstimator {
  public:
   using Model = focal::Model;
-  static constexpr int kSampleSize = kPlanar ? 4 : 5;
+  static constexpr int kSampleSize = 4;
   static constexpr int kMaxModels = 1;
 
   FocalEstimator(const FocalData& D, const Plane& pl) : D_(D), pl_(pl) {}
@@ -562,8 +470,11 @@ class FocalEstimator {
       X[k] = D_.X(idx[k]);
       x[k] = D_.x(idx[k]);
     }
-    const bool ok = kPlanar ? from_homography(X, x, kSampleSize, pl_, out[0]) : from_five(X, x, out[0]);
-    return ok ? 1 : 0;
+    if (kPlanar) return from_homography(X, x, kSampleSize, pl_, out[0]) ? 1 : 0;
+    p4pf::Solution s;
+    if (!p4pf::best(x, X, s)) return 0;
+    out[0] = Model{pnp::matrix_to_rotor(s.R), s.t, s.f};
+    return 1;
   }
   double score(const Model& m, double tau2, bool msac, double bound, std::int64_t* count) const {
     return D_.score(m, tau2, msac, bound, count);
