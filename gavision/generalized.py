@@ -908,7 +908,8 @@ class _FocalEstimator:
         if self.planar:
             R, t, f, v = _focal_from_homography(X, self.x[i], self.frame, self.origin)
         else:
-            R, t, f, v = p4pf_best(self.x[i], X)
+            # minimal samples: P4Pf; all points (the call without RANSAC): the DLT, as in C++
+            R, t, f, v = p4pf_best(self.x[i], X) if i.shape[-1] == 4 else _focal_from_dlt(X, self.x[i])
         return (R[..., None, :, :], t[..., None, :], f[..., None]), v[..., None]
 
     def residuals(self, data, models):
