@@ -168,11 +168,69 @@ def relrig_rows(seeds: int) -> list[str]:
     return rows
 
 
+def p4pf_rows(problems: int) -> list[str]:
+    """The minimal solver alone: gavision's P4Pf (native batch, native one problem a call,
+    the array-API reference batch) against PoseLib's ``p4pf(x, X, filter_solutions=True)``
+    on noise-free problems (points in a 2 m cube in front of the camera): share of problems whose
+    best candidate is exact to 1e-10 / 1e-6 (pose entries and relative focal) and time per
+    problem."""
+    import poselib
+
+    from gavision import _native
+    from gavision.kernels.rotvec import rotvec_to_matrix
+    from gavision.solvers.p4pf import p4pf_best
+
+    nat = _native.get()
+    rows = ["| regime | solver | exact 1e-10 | within 1e-6 | us per problem |", "|---|---|---:|---:|---:|"]
+    rng = np.random.default_rng(7)
+    for name, f0, depth, thick in (("generic", 800.0, 5.0, 1.0), ("near-planar (5 %)", 800.0, 5.0, 0.05),
+                                    ("narrow FOV", 8000.0, 60.0, 1.0)):
+        R0 = rotvec_to_matrix(rng.normal(0, 1.5, (problems, 3)))
+        t0 = rng.normal(size=(problems, 3))
+        Xc = rng.uniform(-1, 1, (problems, 4, 3))
+        Xc[..., 2] = Xc[..., 2] * thick + depth
+        X = np.ascontiguousarray(np.einsum("bji,bnj->bni", R0, Xc - t0[:, None]))
+        x = np.ascontiguousarray(f0 * Xc[..., :2] / Xc[..., 2:])
+
+        def err(R, t, f, b=slice(None)):
+            return np.maximum(np.maximum(np.abs(f - f0) / f0, np.abs(R - R0[b]).max((-1, -2))),
+                              np.abs(t - t0[b]).max(-1) / np.linalg.norm(t0[b], axis=-1))
+
+        results = {}
+        (Rb, tb, fb, _, okb), ms = _timed(lambda: nat.p4pf_solve(x, X, True))
+        results["gavision native (batch)"] = (np.where(okb[:, 0], err(Rb[:, 0], tb[:, 0], fb[:, 0]), np.inf), ms)
+        x1, X1 = x[:1].copy(), X[:1].copy()
+        _, ms1 = _timed(lambda: [nat.p4pf_solve(x1, X1, True) for _ in range(problems)])
+        results["gavision native (one a call)"] = (results["gavision native (batch)"][0], ms1)
+        (Rr, tr, fr, okr), msr = _timed(lambda: p4pf_best(x, X))
+        results["gavision reference (numpy batch)"] = (np.where(okr, err(Rr, tr, fr), np.inf), msr)
+        pe = np.full(problems, np.inf)
+        t_start = time.perf_counter()
+        out = [poselib.p4pf(x[b], X[b], True) for b in range(problems)]
+        msp = (time.perf_counter() - t_start) * 1e3
+        for b, (poses, fs) in enumerate(out):
+            if fs:
+                pe[b] = err(poses[0].R, poses[0].t, fs[0], b)
+        results["PoseLib p4pf (one a call)"] = (pe, msp)
+        for solver, (e, ms) in results.items():
+            rows.append(f"| {name} | {solver} | {np.mean(e < 1e-10):.1%} | {np.mean(e < 1e-6):.1%} | "
+                        f"{1e3 * ms / problems:.2f} |")
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
-    ap.add_argument("--only", choices=("relrig",), default=None, help="run only the generalized relative pose rows")
+    ap.add_argument("--only", choices=("relrig", "focal"), default=None,
+                    help="run only the generalized relative pose rows, or only the unknown-focal rows")
+    ap.add_argument("--p4pf-problems", type=int, default=2000, help="problems of the P4Pf minimal-solver table")
     a = ap.parse_args()
+    if a.only == "focal":
+        print("Unknown focal, N = 100, 1 px, threshold 4 px, f = 900 px")
+        print("\n".join(focal_rows(a.seeds)))
+        print(f"\nP4Pf minimal solver, {a.p4pf_problems} noise-free problems a regime")
+        print("\n".join(p4pf_rows(a.p4pf_problems)))
+        return
     if a.only == "relrig":
         print("Generalized relative pose, 3 cameras, N = 150, 1 px, threshold 2 px (medians over seeds)")
         print("\n".join(relrig_rows(a.seeds)))
@@ -181,6 +239,8 @@ def main() -> None:
     print("\n".join(rig_rows(a.seeds)))
     print("\nUnknown focal, N = 100, 1 px, threshold 4 px, f = 900 px")
     print("\n".join(focal_rows(a.seeds)))
+    print(f"\nP4Pf minimal solver, {a.p4pf_problems} noise-free problems a regime")
+    print("\n".join(p4pf_rows(a.p4pf_problems)))
     print("\nGeneralized relative pose, 3 cameras, N = 150, 1 px, threshold 2 px")
     print("\n".join(relrig_rows(a.seeds)))
 
