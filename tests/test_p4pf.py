@@ -185,3 +185,37 @@ def test_native_planar_and_bad_shapes():
     assert not ok.any() and np.all(np.isfinite(R)) and np.all(f == 0)
     with pytest.raises(ValueError, match="points3d"):
         nat.p4pf_solve(np.ascontiguousarray(x), np.ascontiguousarray(X[:, :3]), True)
+
+
+# ------------------------------------------------------------------------------ estimator
+def _scene(rng, n, f, depth, thick=1.0, outliers=0.0):
+    R = rotvec_to_matrix(rng.normal(0, 0.5, 3))
+    t = rng.normal(0, 1.0, 3)
+    Xc = rng.uniform(-1, 1, (n, 3)) * [1, 1, thick] + [0, 0, depth]
+    X = (Xc - t) @ R  # world points whose camera coordinates are the cube in front
+    xc = X @ R.T + t
+    u = f * xc[:, :2] / xc[:, 2:] + [320, 240]
+    k = int(round(outliers * n))
+    u[:k] = rng.uniform([0, 0], [640, 480], (k, 2))
+    return u, X, R, t
+
+
+@pytest.mark.parametrize("native", [True, False])
+@pytest.mark.parametrize("case", [(900.0, 4.0), (150.0, 1.5), (8000.0, 60.0)], ids=["normal", "wide", "narrow"])
+def test_estimator_exact_to_1e10_on_noise_free_data(native, case):
+    import gavision as gv
+    from gavision.kernels.dispatch import set_native_enabled
+    if native and not has_native:
+        pytest.skip("no native module")
+    f0, depth = case
+    rng = np.random.default_rng(int(f0))
+    u, X, R, t = _scene(rng, 60, f0, depth, outliers=0.3)
+    set_native_enabled(native)
+    try:
+        est = gv.estimate_absolute_pose_focal(u, X, [320, 240], ransac=gv.RansacOptions(threshold=2.0, seed=1))
+    finally:
+        set_native_enabled(True)
+    assert bool(est.success) and int(est.num_inliers) == 42
+    assert abs(float(est.focal) - f0) <= 1e-10 * f0
+    assert np.abs(np.asarray(est.rotor.as_matrix()) - R).max() <= 1e-10
+    assert np.abs(np.asarray(est.translation) - t).max() <= 1e-10 * np.linalg.norm(t)
