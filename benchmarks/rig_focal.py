@@ -1,13 +1,16 @@
 """Rigs and unknown focal length: gavision vs PoseLib and pycolmap, accuracy and time, one run.
 
-    PYTHONPATH=. python benchmarks/rig_focal.py [--seeds 10]
+    PYTHONPATH=. python benchmarks/rig_focal.py [--seeds 10] [--only focal|relrig] [--p4pf-problems 2000]
 
 Generalized absolute pose: 4 cameras, N = 200, 1 px noise, 0 / 25 / 50 / 75 % outliers,
 gavision ``estimate_generalized_absolute_pose`` vs PoseLib
 ``estimate_generalized_absolute_pose`` (both 4 px threshold). Unknown focal: N = 100, 1 px,
 0 / 30 / 50 % outliers, gavision ``estimate_absolute_pose_focal`` vs pycolmap
 ``estimate_and_refine_absolute_pose`` (estimate + refine focal; PoseLib has only the
-minimal ``p4pf``, no robust entry point). Generalized relative pose: 3 cameras, N = 150
+minimal ``p4pf``, no robust entry point; it is compared with gavision's P4Pf in the
+minimal-solver table: share of noise-free problems exact to 1e-10 / 1e-6 and time per
+problem), with the ML bound (LM on exactly the true inliers) and the number of hypotheses
+gavision's RANSAC drew. Generalized relative pose: 3 cameras, N = 150
 matches (cross-camera included), 1 px noise, 0 / 25 / 50 % outliers, threshold 2 px Sampson,
 gavision ``estimate_generalized_relative_pose`` (Python reference only) vs PoseLib
 ``estimate_generalized_relative_pose``: rotation (deg) and metric translation errors.
@@ -96,11 +99,12 @@ def rig_rows(seeds: int) -> list[str]:
 def focal_rows(seeds: int) -> list[str]:
     import pycolmap
 
-    rows = ["| outliers | gavision focal err | pycolmap focal err | gavision rot err (deg) | pycolmap rot err "
-            "| gavision ms | reference ms | pycolmap ms | gavision / pycolmap time |",
-            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    rows = ["| outliers | gavision focal err | pycolmap focal err | ML on the true inliers focal err "
+            "| gavision rot err (deg) | pycolmap rot err "
+            "| gavision ms | reference ms | pycolmap ms | gavision / pycolmap time | gavision hypotheses |",
+            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for frac in (0.0, 0.3, 0.5):
-        gf, pf, gr, pr, gt, rt, pt = [], [], [], [], [], [], []
+        gf, pf, of, gr, pr, gt, rt, pt, hy = [], [], [], [], [], [], [], [], []
         for seed in range(seeds):
             rng = np.random.default_rng(2000 + seed)
             u, X, R, t = _focal_scene(rng, 100, noise=1.0, outliers=frac)
@@ -110,6 +114,11 @@ def focal_rows(seeds: int) -> list[str]:
             est, ms = _timed(call)
             rt.append(_reference_ms(call))
             gf.append(abs(float(est.focal) - 900) / 900)
+            hy.append(int(est.ransac_report.num_iterations))
+            # the bound: LM (no RANSAC) on exactly the true inliers (_focal_scene puts the
+            # outliers first)
+            k = int(round(frac * 100))
+            of.append(abs(float(gv.estimate_absolute_pose_focal(u[k:], X[k:], [320, 240]).focal) - 900) / 900)
             gr.append(_rot_deg(np.asarray(est.rotor.as_matrix()), R))
             gt.append(ms)
             cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=640, height=480, params=[500.0, 320, 240])
@@ -128,9 +137,9 @@ def focal_rows(seeds: int) -> list[str]:
             else:
                 pf.append(abs(cam.params[0] - 900) / 900)
                 pr.append(_rot_deg(out["cam_from_world"].rotation.matrix(), R))
-        rows.append(f"| {frac:.0%} | {np.median(gf):.2e} | {np.median(pf):.2e} | {np.median(gr):.4f} | "
-                    f"{np.median(pr):.4f} | {np.median(gt):.1f} | {np.median(rt):.1f} | {np.median(pt):.1f} | "
-                    f"{np.median(gt) / np.median(pt):.2f} |")
+        rows.append(f"| {frac:.0%} | {np.median(gf):.2e} | {np.median(pf):.2e} | {np.median(of):.2e} | "
+                    f"{np.median(gr):.4f} | {np.median(pr):.4f} | {np.median(gt):.1f} | {np.median(rt):.1f} | "
+                    f"{np.median(pt):.1f} | {np.median(gt) / np.median(pt):.2f} | {int(np.median(hy))} |")
     return rows
 
 

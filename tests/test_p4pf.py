@@ -219,3 +219,14 @@ def test_estimator_exact_to_1e10_on_noise_free_data(native, case):
     assert abs(float(est.focal) - f0) <= 1e-10 * f0
     assert np.abs(np.asarray(est.rotor.as_matrix()) - R).max() <= 1e-10
     assert np.abs(np.asarray(est.translation) - t).max() <= 1e-10 * np.linalg.norm(t)
+
+
+def test_pixel_at_principal_point_is_an_invalid_sample():
+    # this formulation needs one equation on p3 per point; a pixel at (0, 0) gives none
+    X = np.array([[0.0, 0.0, 5.0], [1, 0, 6], [0, 1, 4], [1, 1, 7]])
+    x = 800.0 * X[:, :2] / X[:, 2:]
+    R, t, f, ok = p4pf_best(x, X)
+    assert not bool(ok) and float(f) == 0.0 and np.all(np.isfinite(R))
+    if has_native:
+        Rn, tn, fn, an, okn = nat.p4pf_solve(x[None], X[None], True)
+        assert not okn.any() and np.all(np.isfinite(Rn))

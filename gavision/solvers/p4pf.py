@@ -18,7 +18,8 @@ f0 = mean |x_k|:
   transpose) and c = (c1, c2, c3, 1) (an affine chart of P^3);
 * for each point one of x_k p3 . X~_k = p1 . X~_k or y_k p3 . X~_k = p2 . X~_k (the one of
   larger |x_k| or |y_k|) is linear in p3 given c: A p3 = B c, so p3 = G c, G = A^-1 B
-  (A is singular when the points are coplanar: planar scenes need the homography);
+  (A is singular when the points are coplanar, planar scenes need the homography, and
+  when a pixel is exactly the principal point, x_k = y_k = 0: such samples are invalid);
 * the rows of the left 3 x 3 block of diag(fx, fy, 1) R are orthogonal:
   p1 . p2 = p1 . p3 = p2 . p3 = 0, three quadrics in (c1, c2, c3).
 
@@ -265,7 +266,7 @@ def p4pf(points2d: Array, points3d: Array) -> tuple[Array, Array, Array, Array]:
     Examples:
         >>> import numpy as np
         >>> from gavision.solvers.p4pf import p4pf
-        >>> X = np.array([[0., 0, 5], [1, 0, 6], [0, 1, 4], [1, 1, 7]])
+        >>> X = np.array([[0.2, 0.1, 5], [1, 0, 6], [0, 1, 4], [1, 1, 7]])
         >>> x = 700.0 * X[:, :2] / X[:, 2:]
         >>> R, t, f, asp, ok = p4pf(x, X)
         >>> i = int(np.argmin(np.where(ok, asp, np.inf)))
@@ -348,7 +349,7 @@ def p4pf_best(points2d: Array, points3d: Array) -> tuple[Array, Array, Array, Ar
     Examples:
         >>> import numpy as np
         >>> from gavision.solvers.p4pf import p4pf_best
-        >>> X = np.array([[0., 0, 5], [1, 0, 6], [0, 1, 4], [1, 1, 7]])
+        >>> X = np.array([[0.2, 0.1, 5], [1, 0, 6], [0, 1, 4], [1, 1, 7]])
         >>> R, t, f, ok = p4pf_best(800.0 * X[:, :2] / X[:, 2:], X)
         >>> bool(ok), round(float(f), 6)
         (True, 800.0)

@@ -13,7 +13,8 @@
 //     complete Householder QR of the transposed 4 x 8 system (LAPACK's reflector
 //     convention, so numpy's qr gives the same basis), c = (c1, c2, c3, 1);
 //   * per point x_k p3.X~ = p1.X~ or y_k p3.X~ = p2.X~ (larger |x_k| or |y_k|): A p3 = B c,
-//     p3 = G c (A singular for coplanar points: planar scenes take the homography);
+//     p3 = G c (A singular for coplanar points, planar scenes take the homography, and for
+//     a pixel exactly at the principal point: such samples give no solution);
 //   * p1.p2 = p1.p3 = p2.p3 = 0 on the left 3 x 3 blocks: three quadrics in (c1, c2, c3),
 //     each scaled to unit norm.
 // Three quadrics (E3Q3 idea of Kukelova, Heller & Pajdla, CVPR 2016; own elimination):
