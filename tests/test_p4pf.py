@@ -230,3 +230,22 @@ def test_pixel_at_principal_point_is_an_invalid_sample():
     if has_native:
         Rn, tn, fn, an, okn = nat.p4pf_solve(x[None], X[None], True)
         assert not okn.any() and np.all(np.isfinite(Rn))
+
+
+@given(st.integers(0, 2**31 - 1), st.floats(1.5, 4.3), st.sampled_from(["random", "identity", "half_turn"]))
+def test_best_candidate_recovers_pose_over_focals_and_rotations(seed, log_f, rot):
+    rng = np.random.default_rng(seed)
+    f0 = 10.0**log_f  # 30 px .. 20000 px
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    angle = {"random": rng.uniform(0, np.pi), "identity": 0.0, "half_turn": np.pi}[rot]
+    R0 = rotvec_to_matrix(angle * axis)
+    t0 = rng.normal(size=3)
+    depth = max(2.0, 1e-3 * f0)  # keep the image about 800 px wide: narrow FOV for large f
+    Xc = rng.uniform(-1, 1, (4, 3)) + [0, 0, depth]
+    X = (Xc - t0) @ R0
+    x = f0 * Xc[:, :2] / Xc[:, 2:]
+    R, t, f, ok = p4pf_best(x, X)
+    assert bool(ok)
+    assert abs(float(f) - f0) <= 1e-6 * f0
+    assert np.abs(R - R0).max() <= 1e-6 and np.abs(t - t0).max() <= 1e-6 * (1 + np.linalg.norm(t0))
