@@ -40,6 +40,10 @@ has fx = fy; :func:`p4pf_best` keeps the candidate of least aspect error
 max(|fx / fy - 1|, |fy / fx - 1|) below 1 with the four points in front (the filter of
 PoseLib's ``p4pf``).
 
+This is gavision's own implementation (no code taken from PoseLib); the per-point choice
+of equation, the scaling by f0 and the aspect filter are the choices PoseLib's ``p4pf.cc``
+(BSD-3, Viktor Larsson) also makes.
+
 Everything is written against the array API (numpy, torch) and vectorised over leading
 batch dimensions.
 """

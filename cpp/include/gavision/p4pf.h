@@ -7,7 +7,9 @@
 // Formulation of Larsson, Kukelova, Oskarsson & Astrom, "Making minimal solvers for
 // absolute pose estimation compact and robust", ICCV 2017, section 4 (the problem of
 // Bujnak, Kukelova & Pajdla, CVPR 2008); this is gavision's own implementation of it (no
-// code taken from PoseLib). P = [p1; p2; p3] ~ diag(fx, fy, 1) [R | t], pixels scaled by
+// code taken from PoseLib; the per-point choice of equation, the pixel scaling by f0 and the
+// aspect filter are the choices PoseLib's p4pf.cc, BSD-3, Viktor Larsson, also makes; the
+// three-quadrics elimination is this file's own). P = [p1; p2; p3] ~ diag(fx, fy, 1) [R | t], pixels scaled by
 // f0 = mean |x_k|, X~ = (X, 1):
 //   * y_k p1.X~ - x_k p2.X~ = 0: (p1, p2) = N c, N (8 x 4) the last four columns of the
 //     complete Householder QR of the transposed 4 x 8 system (LAPACK's reflector
@@ -47,9 +49,9 @@ using pnp::V3;
 constexpr int kMaxSolutions = 8;
 
 struct Solution {
-  M3 R;
-  V3 t;
-  double f, aspect;
+  M3 R = pnp::identity3();
+  V3 t{0.0, 0.0, 0.0};
+  double f = 0.0, aspect = INFINITY;
 };
 
 // A X = B (n x n, m right-hand sides, row-major), partial pivoting; det out. false when
