@@ -25,9 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from .cv_two_view import _at_data_scale
 from .errors import OptionError
-from .status import Status
 from .robust import RansacOptions
 from .rotor import Rotor
 from .two_view import estimate_relative_pose as _est
@@ -90,22 +88,13 @@ def _pose_dict(est: Any, inliers: Any = None) -> dict[str, Any]:
 
 def _relative(points2D1: Any, points2D2: Any, camera1: Any, camera2: Any, options: Any
               ) -> tuple[Any, np.ndarray]:
-    """gavision's relative pose with pycolmap's threshold; a PURE_ROTATION verdict reached
-    only because max_error is generous (a rotation alone also fits every match within it,
-    while the translation is plain at the data's own scale; pycolmap has no such test) is
-    re-examined at tighter thresholds keeping the same support (see
-    ``cv_two_view._at_data_scale``). Returns the estimate and its inlier mask at the
-    caller's threshold."""
+    """gavision's relative pose with pycolmap's threshold (the pure-rotation test of the
+    core measures the rotation-only model at the data's own scale, so a generous
+    ``max_error`` does not turn exact data into PURE_ROTATION). Returns the estimate and
+    its inlier mask at the caller's threshold."""
     opts = _options(options, 4.0)
     est = _est(points2D1, points2D2, camera1, camera2, ransac=opts)
-    inl = np.asarray(est.inliers, bool)
-    if int(est.status) == int(Status.PURE_ROTATION):
-        p1 = np.asarray(points2D1, np.float64).reshape(-1, 2)
-        p2 = np.asarray(points2D2, np.float64).reshape(-1, 2)
-        est, sampson = _at_data_scale(est, p1, p2, camera1, camera2, opts)
-        if sampson is not None:
-            inl = sampson(np.asarray(est.essential_matrix, np.float64)) <= float(opts.threshold or 4.0)
-    return est, inl
+    return est, np.asarray(est.inliers, bool)
 
 
 def estimate_relative_pose(camera1: Any, points2D1: Any, camera2: Any, points2D2: Any,

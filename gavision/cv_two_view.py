@@ -197,9 +197,6 @@ def _essential(p1: np.ndarray, p2: np.ndarray, cam1: Any, cam2: Any, method: int
         raise ShapeError(f"points1: an essential matrix needs at least 5 points, got {len(p1)}")
     opts = _exact_minimal(_opts(threshold, prob, maxIters), len(p1), 5)
     est = estimate_relative_pose(p1, p2, cam1, cam2, ransac=opts)
-    rescaled = None
-    if int(est.status) == int(Status.PURE_ROTATION):
-        est, rescaled = _at_data_scale(est, p1, p2, cam1, cam2, opts)
     inl = np.zeros(len(p1), bool)
     # a planar scene with two visible decompositions (status DEGENERATE) still has the
     # search's model: OpenCV returns its model there too
@@ -207,40 +204,9 @@ def _essential(p1: np.ndarray, p2: np.ndarray, cam1: Any, cam2: Any, method: int
         inl = np.asarray(est.inliers, bool).copy()
         E = np.asarray(est.essential_matrix, np.float64)
         E = E / np.linalg.norm(E)
-        if rescaled is not None:  # the mask at the caller's threshold, not the rerun's
-            inl = rescaled(E) <= float(opts.threshold)
     else:
         E = np.zeros((3, 3))
     return E, _mask_out(inl, 1, mask)
-
-
-def _at_data_scale(est: Any, p1: np.ndarray, p2: np.ndarray, cam1: Any, cam2: Any,
-                   opts: RansacOptions) -> tuple[Any, Any]:
-    """A PURE_ROTATION verdict reached at a threshold far above the data's residuals
-    (exact matches with OpenCV's default 1 px and K = I, i.e. a threshold of a whole
-    focal length, where a rotation alone also fits every match within the threshold) is
-    re-examined at tighter thresholds tau / 10, tau / 100, ... (down to 1e-6 tau): the
-    first search that keeps the same support (every match the rotation-only verdict
-    counted) and is no longer rotation-only wins; the search stops as soon as the support
-    shrinks. A genuine pure rotation stays rotation-only down to its noise scale and then
-    loses support, so it still fails honestly. Returns ``(estimate, None)`` when nothing
-    changed, else the new estimate and the function E -> Sampson errors in pixels of
-    every match (the mask at the caller's threshold)."""
-    need = int(est.num_inliers)
-    if need < 6:
-        return est, None
-    tau = float(opts.threshold)
-    for k in range(1, 7):
-        again = estimate_relative_pose(p1, p2, cam1, cam2, ransac=opts.replace(threshold=tau * 10.0 ** -k))
-        if int(again.num_inliers) < need:
-            break
-        if bool(again.success):
-            c1 = as_camera(np.eye(3) if cam1 is None else cam1)
-            c2 = c1 if cam2 is None else as_camera(cam2)
-            x1, x2 = np.asarray(c1.undistort(p1), np.float64), np.asarray(c2.undistort(p2), np.float64)
-            f = 0.25 * (abs(c1.fx) + abs(c1.fy) + abs(c2.fx) + abs(c2.fy))
-            return again, lambda Em: _sampson_distance(Em, x1, x2) * f
-    return est, None
 
 
 def findEssentialMat(points1: Any, points2: Any, *args: Any, **kwargs: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -440,79 +406,6 @@ def recoverPose(*args: Any, **kwargs: Any) -> tuple:
     return cnt, Rm, tv, out
 
 
-def _forward_errors(H: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
-    """|x2 - pi(H x1)| per correspondence (OpenCV's reprojection error; inf behind the
-    line at infinity)."""
-    q = p1 @ H[:, :2].T + H[:, 2]
-    with np.errstate(all="ignore"):
-        e = np.linalg.norm(q[:, :2] / q[:, 2:] - p2, axis=1)
-    return np.where(np.isfinite(e), e, np.inf)
-
-
-def _refine_forward(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, keep: np.ndarray,
-                    iterations: int = 20) -> np.ndarray:
-    """OpenCV's homography refinement: Levenberg-Marquardt on the forward transfer error
-    sum_i |x2_i - pi(H x1_i)|^2 over the points in ``keep`` (the symmetric error that
-    gavision's estimator refines treats both images alike; OpenCV's cost, and what its
-    tests measure, is the error in the second image only). Hartley-normalised
-    coordinates (the optimum is the same up to the similarity), H on the unit sphere with
-    steps in its tangent space. Returns H with H[2, 2] = 1 (when not near 0), or the
-    input when there are fewer than 4 points or H is not finite."""
-    idx = np.flatnonzero(keep)
-    if len(idx) < 4 or not np.isfinite(H).all():
-        return H
-    a, b = p1[idx], p2[idx]
-    T1, T2 = hartley_normalisation(a), hartley_normalisation(b)
-    x1 = np.column_stack([a @ T1[:2, :2].T + T1[:2, 2], np.ones(len(a))])
-    x2 = b @ T2[:2, :2].T + T2[:2, 2]
-    Hn = T2 @ H @ np.linalg.inv(T1)
-    h = Hn.ravel() / np.linalg.norm(Hn)
-
-    def residual(hv: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-        q = x1 @ hv.reshape(3, 3).T
-        with np.errstate(all="ignore"):
-            r = (q[:, :2] / q[:, 2:] - x2).ravel()
-        c = float(r @ r)
-        return r, q, c if np.isfinite(c) else np.inf
-
-    r, q, cost = residual(h)
-    lam = 1e-3
-    for _ in range(iterations):
-        basis = np.linalg.svd(h[None, :])[2][1:].T  # (9, 8): the tangent space at h
-        iw = 1.0 / q[:, 2]
-        u, v = q[:, 0] * iw, q[:, 1] * iw
-        J = np.zeros((len(q), 2, 9))
-        J[:, 0, 0:3] = x1 * iw[:, None]
-        J[:, 0, 6:9] = -x1 * (u * iw)[:, None]
-        J[:, 1, 3:6] = x1 * iw[:, None]
-        J[:, 1, 6:9] = -x1 * (v * iw)[:, None]
-        Jt = J.reshape(-1, 9) @ basis
-        A, g = Jt.T @ Jt, Jt.T @ r
-        improved = False
-        for _ in range(10):
-            try:
-                d = np.linalg.solve(A + lam * np.diag(np.diag(A) + 1e-12), -g)
-            except np.linalg.LinAlgError:
-                lam *= 10.0
-                continue
-            hc = h + basis @ d
-            hc = hc / np.linalg.norm(hc)
-            rc, qc, cc = residual(hc)
-            if cc < cost:
-                improved = True
-                done = cost - cc <= 1e-14 * max(cost, 1e-300)
-                h, r, q, cost = hc, rc, qc, cc
-                lam = max(lam / 10.0, 1e-12)
-                break
-            lam *= 10.0
-        if not improved or done:
-            break
-    Hr = np.linalg.inv(T2) @ h.reshape(3, 3) @ T1
-    if not np.isfinite(Hr).all():
-        return H
-    return Hr / Hr[2, 2] if abs(Hr[2, 2]) > 1e-8 * np.linalg.norm(Hr) else Hr / np.linalg.norm(Hr)
-
-
 def findHomography(srcPoints: Any, dstPoints: Any, method: Any = 0,
                    ransacReprojThreshold: Any = 3.0, mask: Any = None, maxIters: int = 2000,
                    confidence: float = 0.995, *, params: Any = None
@@ -547,14 +440,13 @@ def findHomography(srcPoints: Any, dstPoints: Any, method: Any = 0,
     if method != 0 and not thr > 0:
         thr = 3.0  # OpenCV's rule for a non-positive threshold
     opts = None if method == 0 else _exact_minimal(_opts(thr, confidence, maxIters), len(p1), 4)
-    est = estimate_homography(p1, p2, ransac=opts)
+    # OpenCV's refinement: LM on the forward transfer error, in the core; the inliers are
+    # the points whose forward error under the returned H is within the threshold
+    est = estimate_homography(p1, p2, ransac=opts, refine_error="forward")
     if not bool(est.success):
         return None, _mask_out(np.zeros(len(p1), bool), 1, mask, rows=False)
     H = np.asarray(est.matrix, np.float64)
     inl = np.asarray(est.inliers, bool)
-    H = _refine_forward(H, p1, p2, inl)
-    if method != 0:
-        inl = _forward_errors(H, p1, p2) <= thr
     return H, _mask_out(inl, 1, mask, rows=False)
 
 

@@ -23,7 +23,10 @@ Honest failure of the relative pose (per problem, never an exception; finite num
 
 * ``TOO_FEW_INLIERS`` / ``INSUFFICIENT_WEIGHT``: from RANSAC (support too small, not
   significant against chance), or fewer than five usable points;
-* ``PURE_ROTATION``: a rotation alone explains >= 80 % of the inliers (zero baseline):
+* ``PURE_ROTATION``: a rotation alone explains >= 80 % of the inliers at the data's own
+  residual scale (that of the full model's Sampson errors, not the caller's threshold,
+  so exact data with a generous threshold keeps its baseline; the planar test below too;
+  zero baseline):
   the rotor is the rotation-only fit and is right, the translation is unobservable and
   reported as zero (``success`` is False because the relative pose is not defined);
 * ``DEGENERATE``: a planar scene whose homography has two physically valid (visible)
@@ -48,7 +51,7 @@ import numpy as np
 
 from .kernels import rotor as K
 from ._backend import as_float, check_finite, is_torch, to_numpy
-from .errors import OptionError, ShapeError
+from .errors import NonFiniteError, OptionError, ShapeError
 from .losses import check_loss, robust_cost, robust_weights
 from .robust import RansacOptions
 from .robust import ransac as _run_ransac
@@ -65,7 +68,12 @@ from .camera import Camera, as_camera
 from .solvers.fundamental import hartley_normalisation
 from .registration import estimate_rotation
 from .kernels.dispatch import native_for
-from .kernels.tuning import COVARIANCE_MAX_CONDITION
+from .kernels.tuning import (COVARIANCE_MAX_CONDITION, DATA_SCALE_FACTOR, DATA_SCALE_FLOOR,
+                             FUNDAMENTAL_PARALLAX_HYPOTHESES, FUNDAMENTAL_PARALLAX_LO_ITERATIONS,
+                             FUNDAMENTAL_PARALLAX_MIN_POINTS,
+                             FUNDAMENTAL_PLANE_H_FACTOR, FUNDAMENTAL_PLANE_RATIO)
+from .robust.sampling import sample_indices
+from .robust.stopping import required_iterations
 from .results import (FundamentalEstimate, HomographyDecomposition, HomographyEstimate, RelativePoseEstimate,
                       Triangulation, TwoViewGeometry)
 from .validation import follow_torch
@@ -132,9 +140,10 @@ class _Out:
         return Rotor(self(comps))
 
 
-def _np64(x: Array, name: str) -> np.ndarray:
+def _np64(x: Array, name: str, finite: bool = True) -> np.ndarray:
     a = as_float(x, name)
-    check_finite(a, name)
+    if finite:
+        check_finite(a, name)
     return np.asarray(to_numpy(a), dtype=np.float64)
 
 
@@ -173,9 +182,12 @@ def _focal(cam1: Any, cam2: Any) -> float:
     return 0.25 * (abs(cam1.fx) + abs(cam1.fy) + abs(cam2.fx) + abs(cam2.fy))
 
 
-def _pair(points1: Any, points2: Any, min_points: int, what: str) -> tuple[np.ndarray, np.ndarray, tuple]:
-    p1 = _np64(points1, "points1")
-    p2 = _np64(points2, "points2")
+def _pair(points1: Any, points2: Any, min_points: int, what: str, finite: bool = True
+          ) -> tuple[np.ndarray, np.ndarray, tuple]:
+    """The two point arrays checked and broadcast; ``finite=False`` leaves the NaN /
+    infinity check to the native call's input pass (:func:`_raise_non_finite`)."""
+    p1 = _np64(points1, "points1", finite)
+    p2 = _np64(points2, "points2", finite)
     for nm, p in (("points1", p1), ("points2", p2)):
         if p.ndim < 2 or p.shape[-1] not in (2, 3):
             raise ShapeError(f"{nm}: expected shape (..., N, 2) or (..., N, 3), got {p.shape}")
@@ -191,8 +203,17 @@ def _pair(points1: Any, points2: Any, min_points: int, what: str) -> tuple[np.nd
     except ValueError:
         raise ShapeError(f"batch shapes do not broadcast: points1 {p1.shape[:-2]}, "
                          f"points2 {p2.shape[:-2]}") from None
-    d = p1.shape[-1]
-    return np.broadcast_to(p1, batch + (n, d)), np.broadcast_to(p2, batch + (n, d)), batch
+    full = batch + (n, p1.shape[-1])
+    bc = lambda p: p if p.shape == full else np.broadcast_to(p, full)  # noqa: E731
+    return bc(p1), bc(p2), batch
+
+
+def _raise_non_finite(bad: np.ndarray) -> None:
+    """NonFiniteError naming the argument flagged by a native pair binding's input pass
+    (``bad`` (B,): 1 points1, 2 points2, 3 both; O(B))."""
+    if bad.any():
+        name = "points1" if (bad & 1).any() else "points2"
+        raise NonFiniteError(f"{name}: contains NaN or infinite values")
 
 
 def _ransac_options(ransac_opt: Any) -> RansacOptions | None:
@@ -573,17 +594,19 @@ class HomographyEstimator:
 
 
 def _refine_homography(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, inl: np.ndarray,
-                       tau: float, nat: Any = None) -> tuple[np.ndarray, np.ndarray]:
+                       tau: float, nat: Any = None, symmetric: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """The final refinement after a homography RANSAC (as two_view_ransac.h
-    homography_ransac): symmetric-transfer LM on the inliers, twice (50 then 20
-    iterations), the inliers re-evaluated at tau in between, each pass kept only with >= 4
-    inliers. The LM runs natively when ``nat`` is given. Returns (H (B, 3, 3), inliers (B, N))."""
+    homography_ransac): symmetric- (or, ``symmetric=False``, forward-) transfer LM on the
+    inliers, twice (50 then 20 iterations), the inliers re-evaluated at tau in between,
+    each pass kept only with >= 4 inliers. The LM runs natively when ``nat`` is given.
+    Returns (H (B, 3, 3), inliers (B, N))."""
     p1, p2 = np.ascontiguousarray(p1, np.float64), np.ascontiguousarray(p2, np.float64)
     for it in (50, 20):
         ok_h = (inl.sum(-1) >= 4) & np.isfinite(H).all((-2, -1))
         H0 = np.ascontiguousarray(np.where(ok_h[:, None, None], H, np.eye(3)))
         w = np.ascontiguousarray(inl, np.float64)
-        Hn = nat.tv_lm_homography(H0, p1, p2, w, it) if nat is not None else _lm_homography(H0, p1, p2, w, it)
+        Hn = (nat.tv_lm_homography(H0, p1, p2, w, it, symmetric) if nat is not None
+              else _lm_homography(H0, p1, p2, w, it, symmetric))
         new = _sq_transfer(Hn[:, None], p1, p2)[:, 0] <= tau * tau
         keep = ok_h & np.isfinite(Hn).all((-2, -1)) & (new.sum(-1) >= 4)
         H = np.where(keep[:, None, None], Hn, H)
@@ -629,8 +652,11 @@ def _sym_transfer(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, jac: bool):
     return r, J
 
 
-def _lm_homography(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, w: np.ndarray, iterations: int) -> np.ndarray:
-    """LM on sum w (|p2 - pi(H p1)|^2 + |p1 - pi(H^-1 p2)|^2) over H (unit norm), batched."""
+def _lm_homography(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, w: np.ndarray, iterations: int,
+                   symmetric: bool = True) -> np.ndarray:
+    """LM on sum w (|p2 - pi(H p1)|^2 + |p1 - pi(H^-1 p2)|^2) over H (unit norm), batched;
+    with ``symmetric=False`` on the forward transfer error sum w |p2 - pi(H p1)|^2 alone
+    (OpenCV's ``findHomography`` refinement): the backward residuals get weight 0."""
     A = H.shape[0]
     # Hartley-normalise both images so that the 9 parameters are commensurate
 
@@ -644,10 +670,17 @@ def _lm_homography(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, w: np.ndarray,
     # residual weights that turn normalised errors back into pixels
     N = p1.shape[1]
     pw = np.concatenate([np.repeat(w / (s2[:, None] ** 2), 2, axis=-1),
-                         np.repeat(w / (s1[:, None] ** 2), 2, axis=-1)], -1)
+                         np.repeat(w / (s1[:, None] ** 2) * float(symmetric), 2, axis=-1)], -1)
     ok0 = np.abs(np.linalg.det(Hn)) > 1e-12
     Hn = np.where(ok0[:, None, None], Hn, np.eye(3) / np.sqrt(3.0))
-    r, J = _sym_transfer(Hn, n1, n2, True)
+
+    def residuals(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r, J = _sym_transfer(M, n1, n2, True)
+        if not symmetric:  # the backward terms do not enter (nor their overflow)
+            r[:, 2 * N:], J[:, 2 * N:] = 0.0, 0.0
+        return r, J
+
+    r, J = residuals(Hn)
     cost = np.sum(pw * r * r, -1)
     lam = np.full(A, 1e-4)
     active = ok0.copy()
@@ -669,7 +702,7 @@ def _lm_homography(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, w: np.ndarray,
         Hnew = hn.reshape(A, 3, 3)
         good = np.abs(np.linalg.det(Hnew)) > 1e-12
         Hsafe = np.where(good[:, None, None], Hnew, Hn)
-        rn, Jn = _sym_transfer(Hsafe, n1, n2, True)
+        rn, Jn = residuals(Hsafe)
         cn = np.sum(pw * rn * rn, -1)
         acc = active & ok & good & np.isfinite(cn) & (cn < cost)
         Hn = np.where(acc[:, None, None], Hnew, Hn)
@@ -794,19 +827,38 @@ def _initial_pose(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, nat: Any = None
     return R, t, unique
 
 
-def _rotation_only(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, tau_n: float) -> np.ndarray:
+def _rotation_only(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, thr: float) -> np.ndarray:
     """Rotation R with x2 ~ R x1 on unit bearings, (B, 3, 3): rotation RANSAC
-    (:func:`gavision.estimate_rotation`) on the points of positive weight, since the
-    epipolar inliers of a wrong E hold outliers that would bias a least-squares fit."""
+    (:func:`gavision.estimate_rotation`) at threshold ``thr`` on the points of positive
+    weight, since the epipolar inliers of a wrong E hold outliers that would bias a
+    least-squares fit."""
 
     b1 = x1 / np.linalg.norm(x1, axis=-1, keepdims=True)
     b2 = x2 / np.linalg.norm(x2, axis=-1, keepdims=True)
     # PURE_ROTATION needs >= PURE_ROTATION_RATIO of the inliers: a 2-point sample is all
     # inliers with probability >= 0.64, 50 samples miss one with probability < 1e-22
-    opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=20, max_iterations=50,
+    opts = RansacOptions(threshold=float(thr), min_iterations=20, max_iterations=50,
                          significance=0.0, min_inliers=3)
     est = estimate_rotation(b1, b2, w, ransac=opts)
     return np.asarray(K.rotor_to_matrix(np.asarray(est.rotor.components)))
+
+
+def _data_scale(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray, inl: np.ndarray,
+                tau_n: float) -> np.ndarray:
+    """The threshold (B,) at which the degeneracy tests measure the rotation-only and the
+    homography models against the full one: the data's own residual scale under (R, t),
+    DATA_SCALE_FACTOR x 1.4826 median |Sampson error| over the inliers, rounded down to a
+    power of two, at least DATA_SCALE_FLOOR and at most 2 tau_n (normalised units). Exact
+    data with a generous threshold is then measured at its own (tiny) scale, where any
+    baseline and any depth relief show."""
+    r = np.abs(sampson_errors(skew(t) @ R, x1, x2))
+    r = np.where(inl & np.isfinite(r), r, np.nan)
+    has = np.isfinite(r).any(-1)
+    with np.errstate(all="ignore"):
+        med = np.nanmedian(np.where(has[:, None], r, 0.0), -1)
+    s = DATA_SCALE_FACTOR * 1.4826 * np.where(has & np.isfinite(med), med, np.inf)
+    s = np.minimum(np.maximum(s, DATA_SCALE_FLOOR), 2.0 * tau_n)
+    return np.exp2(np.floor(np.log2(s)))
 
 
 def _transfer_norm(M: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
@@ -818,9 +870,32 @@ def _transfer_norm(M: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
 
 
 def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None):
-    """(pure_rotation (B,), planar_R (B,3,3), planar_t (B,3), planar_status (B,) int):
-    planar_status 0 = not planar, 1 = planar with one visible decomposition (given), 2 =
-    planar and ambiguous (given: the visible decomposition nearest to R in rotation).
+    """(pure_rotation (B,), planar_R (B,3,3), planar_t (B,3), planar_status (B,) int,
+    rotation-only R (B,3,3)): planar_status 0 = not planar, 1 = planar with one visible
+    decomposition (given), 2 = planar and ambiguous (given: the visible decomposition
+    nearest to R in rotation).
+
+    Both tests run at the data's own scale (:func:`_data_scale`, one pass per distinct
+    scale), not at the caller's threshold: a rotation alone, or one homography, explains
+    every match of a generous threshold. The rotation reported for a pure rotation is
+    fitted within the caller's threshold (2 tau_n), as its inliers are."""
+    tau_d = _data_scale(R, t, x1, x2, inl, tau_n)
+    B = x1.shape[0]
+    pure, pstat = np.zeros(B, bool), np.zeros(B, np.int64)
+    Rp, tp, Rr = R.copy(), t.copy(), np.empty_like(R)
+    for td in np.unique(tau_d):
+        sel = np.flatnonzero(tau_d == td)
+        pure[sel], Rp[sel], tp[sel], pstat[sel], Rr[sel] = _degeneracy_at(
+            x1[sel], x2[sel], inl[sel], R[sel], t[sel], float(td), nat)
+    wide = pure & (tau_d < 2.0 * tau_n)
+    if wide.any():
+        iw = np.flatnonzero(wide)
+        Rr[iw] = _rotation_only(x1[iw], x2[iw], inl[iw].astype(np.float64), 2.0 * tau_n)
+    return pure, Rp, tp, pstat, Rr
+
+
+def _degeneracy_at(x1, x2, inl, R, t, thr, nat=None):
+    """:func:`_degeneracy` at one threshold ``thr`` (normalised units).
 
     The planar pose comes from the decomposition of the homography refined on its inliers
     (symmetric transfer LM): on a plane the Sampson cost of E is weakly conditioned along
@@ -829,8 +904,8 @@ def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None):
     1990): both E fit every point of the plane, no data term can choose."""
     w = inl.astype(np.float64)
     cnt = np.maximum(w.sum(-1), 1.0)
-    Rr = _rotation_only(x1, x2, w, tau_n)
-    rot_frac = np.sum(inl & (_transfer_norm(Rr, x1, x2) <= 2.0 * tau_n), -1) / cnt
+    Rr = _rotation_only(x1, x2, w, thr)
+    rot_frac = np.sum(inl & (_transfer_norm(Rr, x1, x2) <= thr), -1) / cnt
     pure = rot_frac >= PURE_ROTATION_RATIO
     B = x1.shape[0]
     pstat = np.zeros(B, np.int64)
@@ -843,7 +918,7 @@ def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None):
         # the test needs a plane holding >= PLANAR_RATIO of the inliers: then a 4-point
         # sample is all-plane with probability >= 0.8^4 = 0.41, and 100 samples miss one
         # with probability < 1e-22 (a cap of 1000 cost up to 30 % of a call at N = 1000)
-        opts = RansacOptions(threshold=2.0 * tau_n, min_iterations=50, max_iterations=100,
+        opts = RansacOptions(threshold=thr, min_iterations=50, max_iterations=100,
                              significance=0.0, min_inliers=4)
         h1, h2 = np.ascontiguousarray(x1[..., :2]), np.ascontiguousarray(x2[..., :2])
         if nat is not None:
@@ -1127,6 +1202,7 @@ def estimate_homography(
     *,
     ransac: RansacOptions | dict | bool | None = None,
     refine: bool = True,
+    refine_error: str = "symmetric",
 ) -> HomographyEstimate:
     """Homography x2 ~ H x1 between two images (pixels), batched.
 
@@ -1135,38 +1211,68 @@ def estimate_homography(
         ransac: None (all points inliers: normalised DLT), or True / :class:`RansacOptions` /
             dict: 4-point RANSAC (MSAC + LO) on the transfer error |x2 - pi(H x1)| in
             pixels (default threshold 3 px, as OpenCV's ``findHomography``).
-        refine: LM on the symmetric transfer error over the inliers.
+        refine: Levenberg-Marquardt over the inliers on the error ``refine_error``.
+        refine_error: ``"symmetric"`` (default): sum |x2 - pi(H x1)|^2 + |x1 - pi(H^-1 x2)|^2,
+            both images alike; ``"forward"``: sum |x2 - pi(H x1)|^2, the error in the second
+            image only (OpenCV's ``findHomography`` refinement, and the RANSAC residual).
+            ``cost`` is the RMS of that error over the inliers, per image coordinate pair.
 
     Returns:
         :class:`HomographyEstimate`; failure (``TOO_FEW_INLIERS``, ``DEGENERATE``: the DLT
         is singular / the points are collinear) gives the identity and success False. With
         torch points that require grad, ``matrix`` and ``cost`` are differentiable in the
         points (implicit function theorem at the transfer-error refinement's optimum,
-        :mod:`gavision.optim.implicit_two_view`; needs ``refine=True``).
+        :mod:`gavision.optim.implicit_two_view`; needs ``refine=True`` and
+        ``refine_error="symmetric"``).
+
+    Raises:
+        ShapeError, DTypeError, NonFiniteError, OptionError: structural misuse, naming the
+        argument (e.g. an unknown ``refine_error``).
 
     Reference: Hartley & Zisserman, "Multiple View Geometry", 2nd ed., sec. 4.1-4.2, 4.8.
+
+    Examples:
+        >>> import numpy as np
+        >>> rng = np.random.default_rng(0)
+        >>> H = np.array([[1.1, 0.05, 3.0], [-0.02, 0.95, -2.0], [1e-4, 2e-4, 1.0]])
+        >>> p1 = rng.uniform(0, 500, (40, 2))
+        >>> q = np.column_stack([p1, np.ones(40)]) @ H.T
+        >>> p2 = q[:, :2] / q[:, 2:] + rng.normal(0, 0.3, (40, 2))
+        >>> est = estimate_homography(p1, p2, ransac=True, refine_error="forward")
+        >>> bool(est.success), int(est.num_inliers), bool(np.abs(est.matrix - H).max() < 0.05)
+        (True, 40, True)
     """
+    if refine_error not in ("symmetric", "forward"):
+        raise OptionError(f"refine_error: expected 'symmetric' or 'forward', got {refine_error!r}")
+    symmetric = refine_error == "symmetric"
     if implicit_two_view.wants_grad(points1, points2):  # implicit-function backward (torch)
+        if not symmetric:
+            raise OptionError("refine_error: the implicit backward differentiates the symmetric "
+                              "transfer optimum; got 'forward' with points that require grad")
         return implicit_two_view.homography_with_grad(
             estimate_homography, _lm_homography, points1, points2,
             ransac=_ransac_options(ransac), refine=refine)
     out = _Out(points1, points2)
     nat = _native_path(points1, points2)
-    p1, p2, batch = _pair(points1, points2, 4, "a homography")
+    opts = _ransac_options(ransac)
+    in_native = nat is not None and opts is not None and opts.sampler == "uniform"
+    p1, p2, batch = _pair(points1, points2, 4, "a homography", finite=not in_native)
     if p1.shape[-1] != 2:
         raise ShapeError(f"points1: expected shape (..., N, 2), got {p1.shape}")
-    opts = _ransac_options(ransac)
     n = p1.shape[-2]
     B = int(np.prod(batch)) if batch else 1
     a1 = np.ascontiguousarray(p1.reshape(B, n, 2))
     a2 = np.ascontiguousarray(p2.reshape(B, n, 2))
+    cost_nat = ninl_nat = None
     if opts is not None:
         est = HomographyEstimator(refine=False, native=nat)  # refined below (see estimate_relative_pose)
         tau = est.default_threshold if opts.threshold is None else opts.threshold
-        if nat is not None and opts.sampler == "uniform":
-            # the search (ransac.h) and the two LM passes below in one native call
-            H, have, status, inl, n_it, *_ = nat.tv_homography_ransac(a1, a2, None, *_native_ransac_args(opts, tau),
-                                                                      bool(refine))
+        if in_native:
+            # the input check, the search (ransac.h), the two LM passes below, the cost and
+            # the counts in one native call
+            H, have, status, inl, n_it, _, _, _, cost_nat, ninl_nat, bad = nat.tv_homography_ransac(
+                a1, a2, None, *_native_ransac_args(opts, tau), bool(refine), symmetric=symmetric)
+            _raise_non_finite(bad)
             H = np.where(have[:, None, None], H, np.eye(3))
         else:
             res = _run_ransac(est, (a1, a2), opts)
@@ -1175,13 +1281,15 @@ def estimate_homography(
             n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
             H = np.eye(3)[None].repeat(B, 0) if res.model is None else np.asarray(res.model).reshape(B, 3, 3)
         if refine and (nat is None or opts.sampler != "uniform"):
-            H, inl = _refine_homography(H, a1, a2, inl, tau)
+            H, inl = _refine_homography(H, a1, a2, inl, tau, symmetric=symmetric)
     else:
         inl = np.ones((B, n), bool)
         n_it = np.zeros(B, np.int64)
         H = _dlt(nat, a1, a2)
         if refine:
-            H = _lm_homography(H, a1, a2, np.ones((B, n)), 50)
+            w1 = np.ones((B, n))
+            H = (nat.tv_lm_homography(np.ascontiguousarray(H), a1, a2, w1, 50, symmetric) if nat is not None
+                 else _lm_homography(H, a1, a2, w1, 50, symmetric))
         status = np.full(B, int(Status.OK), np.int64)
     with np.errstate(all="ignore"):
         sv = np.linalg.svd(H, compute_uv=False)
@@ -1192,10 +1300,14 @@ def estimate_homography(
     h22 = H[:, 2, 2]
     big = np.abs(h22) > 1e-8 * np.linalg.norm(H, axis=(-2, -1))
     H = H / np.where(big, h22, 1.0)[:, None, None]
-    r, _ = _sym_transfer(H, a1, a2, False)
-    r2 = (r * r).reshape(B, 2, n, 2).sum(-1).sum(1)
-    ninl = inl.sum(-1)
-    cost = np.sqrt(np.sum(np.where(inl, r2, 0.0), -1) / np.maximum(2 * ninl, 1))
+    if cost_nat is not None and ok.all():  # the native call measured both (no pass here)
+        ninl, cost = ninl_nat, cost_nat
+    else:
+        r, _ = _sym_transfer(H, a1, a2, False)
+        r2 = (r * r).reshape(B, 2, n, 2).sum(-1)
+        r2 = r2.sum(1) if symmetric else r2[:, 0]
+        ninl = inl.sum(-1)
+        cost = np.sqrt(np.sum(np.where(inl, r2, 0.0), -1) / np.maximum((2 if symmetric else 1) * ninl, 1))
     cost = np.where(np.isfinite(cost), cost, np.inf)
     shape = lambda a, tail=(): a.reshape(batch + tail)
     return HomographyEstimate(
@@ -1277,12 +1389,136 @@ def decompose_homography(
 # --------------------------------------------------------------------------------------------
 # fundamental matrix
 # --------------------------------------------------------------------------------------------
+def _plane_args(on: bool) -> dict:
+    """The plane-check constants of the native fundamental RANSAC (kernels/tuning.py)."""
+    return dict(plane_ratio=FUNDAMENTAL_PLANE_RATIO if on else 0.0, plane_h_factor=FUNDAMENTAL_PLANE_H_FACTOR,
+                plane_min_hypotheses=FUNDAMENTAL_PARALLAX_HYPOTHESES[0],
+                plane_max_hypotheses=FUNDAMENTAL_PARALLAX_HYPOTHESES[1],
+                plane_min_parallax=FUNDAMENTAL_PARALLAX_MIN_POINTS,
+                plane_lo_iterations=FUNDAMENTAL_PARALLAX_LO_ITERATIONS)
+
+
+def _plane_check(est: FundamentalEstimator, a1: np.ndarray, a2: np.ndarray, F: np.ndarray, inl: np.ndarray,
+                 status: np.ndarray, tau: float, opts: RansacOptions
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The plane check after the seven-point search, the reference of two_view_ransac.h
+    ``plane_check`` (DEGENSAC, Chum, Werner & Matas 2005), on (B, N, 2) pixels, F (B, 3, 3),
+    inliers (B, N), status (B,).
+
+    When one homography H (four-point RANSAC among the F inliers, transfer threshold
+    FUNDAMENTAL_PLANE_H_FACTOR x tau) holds at least FUNDAMENTAL_PLANE_RATIO of them, most
+    seven-point samples held 5 of 7 points on H and their F is arbitrary off the plane. F
+    is then recovered by plane and parallax: F = [e']x H with e' = l_i x l_j, l = (H x) x
+    x' (the line through the transferred point and its match), for two points H does not
+    explain (the counter-based sampler, the exact stopping rule on their support), MSAC on
+    the Sampson error over all points, each new best refined by the least-squares epipole
+    of its off-plane inliers' lines (LO), the Sampson-reweighted eight-point refit kept when
+    it keeps at least as many inliers; the larger support of this F and the search's wins (the MSAC cost
+    on ties: on a noisy plane the arbitrary F overfits the plane's noise). With fewer
+    than FUNDAMENTAL_PARALLAX_MIN_POINTS off-plane inliers the scene is a plane and F is
+    undefined: ``DEGENERATE``. Returns (F, inliers, status)."""
+    B, n = inl.shape
+    run = (status == int(Status.OK)) & (inl.sum(-1) >= 8)
+    if not run.any():
+        return F, inl, status
+    hopts = opts.replace(threshold=FUNDAMENTAL_PLANE_H_FACTOR * tau, min_iterations=50, max_iterations=100,
+                         significance=0.0, min_inliers=4, sampler="uniform")
+    hres = _run_ransac(HomographyEstimator(refine=False), (a1, a2), hopts, weights=inl.astype(np.float64))
+    if hres.model is None:
+        return F, inl, status
+    H = np.asarray(hres.model).reshape(B, 3, 3)
+    hinl = np.asarray(hres.inliers, bool).reshape(B, n)
+    hok = (np.asarray(hres.status).reshape(B) == int(Status.OK)) & np.isfinite(H).all((-2, -1))
+    dom = run & hok & (np.sum(inl & hinl, -1) >= FUNDAMENTAL_PLANE_RATIO * inl.sum(-1))
+    F, inl, status = F.copy(), inl.copy(), status.copy()
+    tau2 = tau * tau
+    t_min, t_max = FUNDAMENTAL_PARALLAX_HYPOTHESES
+    ones = np.ones((n, 1))
+
+    def msac(b: int, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # M (T, 3, 3) -> cost (T,), r2 (T, N)
+        r2 = est.squared_residuals((a1[b:b + 1], a2[b:b + 1]), M.reshape(1, -1, 9))[0]
+        c = np.fmin(r2, tau2).sum(-1)
+        return np.where(np.isnan(c), np.inf, c), r2
+
+    for b in np.flatnonzero(dom):
+        off = ~hinl[b]
+        M_off = int(off.sum())
+        search_cost = float(msac(b, F[b][None])[0][0])
+        best, best_cost = F[b], search_cost
+        if M_off >= 2:
+            order = np.argsort(~off, kind="stable")
+            idx = sample_indices(opts.seed, np.array([b + opts.problem_offset]), np.arange(t_max)[None],
+                                 order[None], np.array([M_off]), 2)[0]
+            q = np.hstack([a1[b], ones]) @ H[b].T  # pi(H x_i) and l_i = q_i x x'_i (0 at infinity)
+            qok = q[:, 2] != 0
+            q = np.where(qok[:, None], q / np.where(qok, q[:, 2], 1.0)[:, None], 0.0)
+            lines = np.cross(q, np.hstack([a2[b], ones]))
+            e = np.cross(lines[idx[:, 0]], lines[idx[:, 1]])
+            en = np.linalg.norm(e, axis=-1)
+            good = (en > 0) & np.isfinite(en)
+            Fc = skew(e / np.where(good, en, 1.0)[:, None]) @ H[b]
+            fn = np.linalg.norm(Fc, axis=(-2, -1), keepdims=True)
+            Fc = Fc / np.where(fn > 0, fn, 1.0)
+            good &= np.isfinite(Fc).all((-2, -1))
+            cost, r2 = msac(b, np.where(good[:, None, None], Fc, 0.0))
+            cost = np.where(good, cost, np.inf)
+            eu = e / np.where(good, en, 1.0)[:, None]
+            Fpp, pp_cost, pp_supp = None, np.inf, 0
+            for t in range(t_max):  # the sequential rule of the C++ loop
+                if cost[t] < pp_cost:
+                    Fl, c, rl, ue = Fc[t], float(cost[t]), r2[t], eu[t]
+                    # LO: the epipole by reweighted least squares, the distance of x'_i to
+                    # the line through q_i and e': (l_i . e')^2 / |e'_xy - q_i e'_z|^2
+                    for _ in range(FUNDAMENTAL_PARALLAX_LO_ITERATIONS):
+                        d = ue[None, :2] - q[:, :2] * ue[2]
+                        d2 = np.sum(d * d, -1)
+                        use = off & (rl <= tau2) & qok & (d2 > 0) & np.isfinite(d2)
+                        if use.sum() < 2:
+                            break
+                        lu = lines[use]
+                        ev = np.linalg.eigh((lu / d2[use, None]).T @ lu)[1][:, 0]
+                        Fn = skew(ev) @ H[b]
+                        Fn = Fn / np.linalg.norm(Fn)
+                        if not np.isfinite(Fn).all():
+                            break
+                        cn, rn = msac(b, Fn[None])
+                        if not cn[0] < c:
+                            break
+                        Fl, c, rl, ue = Fn, float(cn[0]), rn[0], ev
+                    Fpp, pp_cost, pp_supp = Fl, c, int(np.sum(off & (rl <= tau2)))
+                need = (float(required_iterations(pp_supp, M_off, 2, opts.confidence)) if Fpp is not None
+                        else np.inf)
+                if t + 1 >= max(t_min, min(need, t_max)):
+                    break
+            if Fpp is not None:
+                _, rt = msac(b, Fpp[None])
+                kp = int(np.sum(rt[0] <= tau2))
+                wf = (rt[0] <= tau2).astype(np.float64)
+                Fr = est.refit((a1[b:b + 1], a2[b:b + 1]), wf[None], Fpp.reshape(1, 9)).reshape(3, 3)
+                if np.isfinite(Fr).all():  # kept when it keeps at least as many inliers
+                    cr, rr = msac(b, Fr[None])
+                    kr = int(np.sum(rr[0] <= tau2))
+                    if kr >= kp:
+                        Fpp, pp_cost, kp = Fr, float(cr[0]), kr
+                # the larger support wins (the MSAC cost on ties): on a noisy plane the
+                # arbitrary F of a degenerate sample overfits the plane's noise
+                ks = int(np.sum(msac(b, F[b][None])[1][0] <= tau2))
+                if kp > ks or (kp == ks and pp_cost < search_cost):
+                    best, best_cost = Fpp, pp_cost
+        F[b] = best
+        inl[b] = msac(b, best[None])[1][0] <= tau2
+        if np.sum(inl[b] & off) < FUNDAMENTAL_PARALLAX_MIN_POINTS:
+            status[b] = int(Status.DEGENERATE)
+    return F, inl, status
+
+
 def estimate_fundamental(
     points1: Any,
     points2: Any,
     *,
     ransac: RansacOptions | dict | bool | None = None,
     refine: bool = True,
+    plane_check: bool = True,
 ) -> FundamentalEstimate:
     """Fundamental matrix x2^T F x1 = 0 (pixels, uncalibrated), batched.
 
@@ -1293,6 +1529,11 @@ def estimate_fundamental(
             :class:`RansacOptions` / dict: seven-point RANSAC on the Sampson error in pixels
             (default 1 px).
         refine: Sampson-reweighted eight-point on the inliers (minimises the Sampson error).
+        plane_check: with RANSAC, the DEGENSAC plane check (Chum, Werner & Matas 2005):
+            when one homography holds >= 5/7 of the inliers, F is recovered by plane and
+            parallax, F = [e']x H with the epipole from the points off the plane; with
+            fewer than ``FUNDAMENTAL_PARALLAX_MIN_POINTS`` (8) off-plane inliers the status
+            is ``DEGENERATE`` (a plane leaves F undefined).
 
     Returns:
         :class:`FundamentalEstimate` (failure: zero matrix, success False).
@@ -1317,28 +1558,34 @@ def estimate_fundamental(
     """
     out = _Out(points1, points2)
     nat = _native_path(points1, points2)
-    p1, p2, batch = _pair(points1, points2, 7, "a fundamental matrix")
+    opts = _ransac_options(ransac)
+    in_native = nat is not None and opts is not None and opts.sampler == "uniform"
+    p1, p2, batch = _pair(points1, points2, 7, "a fundamental matrix", finite=not in_native)
     if p1.shape[-1] != 2:
         raise ShapeError(f"points1: expected shape (..., N, 2), got {p1.shape}")
-    opts = _ransac_options(ransac)
     n = p1.shape[-2]
     B = int(np.prod(batch)) if batch else 1
     a1 = np.ascontiguousarray(p1.reshape(B, n, 2))
     a2 = np.ascontiguousarray(p2.reshape(B, n, 2))
     est = FundamentalEstimator(refine=refine, native=nat)
-    cost_nat = None
-    if opts is not None and nat is not None and opts.sampler == "uniform":
-        # the search, LO and the final refit (ransac.h, two_view_ransac.h) in one native call
+    cost_nat = ninl_nat = None
+    if in_native:
+        # the input check, the search, LO, the final refit, the cost and the counts
+        # (ransac.h, two_view_ransac.h) in one native call: no pass over the points here
         tau = est.default_threshold if opts.threshold is None else opts.threshold
-        F, have, status, inl, n_it, *_, cost_nat = nat.tv_fundamental_ransac(
-            a1, a2, None, *_native_ransac_args(opts, tau), bool(refine))
+        F, have, status, inl, n_it, _, _, _, cost_nat, ninl_nat, bad = nat.tv_fundamental_ransac(
+            a1, a2, None, *_native_ransac_args(opts, tau), bool(refine), **_plane_args(plane_check))
+        _raise_non_finite(bad)
         F = np.where(have[:, None, None], F, 0.0)
     elif opts is not None:
+        tau = est.default_threshold if opts.threshold is None else opts.threshold
         res = _run_ransac(est, (a1, a2), opts)
         status = np.asarray(res.status, np.int64).reshape(B)
         inl = np.asarray(res.inliers, bool).reshape(B, n)
         n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
         F = np.zeros((B, 3, 3)) if res.model is None else np.asarray(res.model).reshape(B, 3, 3)
+        if plane_check:
+            F, inl, status = _plane_check(est, a1, a2, F, inl, status, tau, opts)
     else:
         inl = np.ones((B, n), bool)
         n_it = np.zeros(B, np.int64)
@@ -1357,7 +1604,7 @@ def estimate_fundamental(
     ok = status == int(Status.OK)
     F = np.where(ok[:, None, None] & fin[:, None, None], F, 0.0)
     F = F / np.maximum(np.linalg.norm(F, axis=(-2, -1), keepdims=True), 1e-300)
-    ninl = inl.sum(-1)
+    ninl = inl.sum(-1) if ninl_nat is None else ninl_nat
     if cost_nat is None:
         r2 = est.squared_residuals((a1, a2), F.reshape(B, 1, 9))[:, 0]
         cost = np.sqrt(np.sum(np.where(inl, r2, 0.0), -1) / np.maximum(ninl, 1))

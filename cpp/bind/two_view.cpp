@@ -67,10 +67,13 @@ struct PairOut {
 
 // The shared body of those bindings: shape checks of p1 / p2 / weights, the outputs and the
 // batch loop (GIL released); solve(p1_b, p2_b, w_b, N, b, inliers_b) runs problem b. Returns
-// (M, have_model, status, inliers, num_iterations, num_lo, score, chance_rate[, cost]).
+// (M, have_model, status, inliers, num_iterations, num_lo, score, chance_rate, cost,
+// num_inliers, bad): the caller makes no pass over the points. bad (B,) int64: 1 when p1,
+// 2 when p2 of the problem holds NaN / infinity (the problem is not run; the Python layer
+// raises NonFiniteError naming the argument).
 template <class Solve>
 nb::tuple pair_ransac(gv::In<double> p1, gv::In<double> p2, const std::optional<gv::In<double>>& w, int num_threads,
-                      bool with_cost, Solve solve) {
+                      Solve solve) {
   if (p1.ndim() != 3 || p1.shape(2) != 2) throw nb::value_error("p1: expected (B, N, 2)");
   const std::size_t B = p1.shape(0), N = p1.shape(1);
   if (p2.ndim() != 3 || p2.shape(0) != B || p2.shape(1) != N || p2.shape(2) != 2)
@@ -85,10 +88,24 @@ nb::tuple pair_ransac(gv::In<double> p1, gv::In<double> p2, const std::optional<
   auto score = gv::arr::alloc<double>({B});
   auto chance = gv::arr::alloc<double>({B});
   auto cost = gv::arr::alloc<double>({B});
+  auto ninl = gv::arr::alloc<std::int64_t>({B});
+  auto bad = gv::arr::alloc<std::int64_t>({B});
   const double *a = p1.data(), *c = p2.data(), *pw = w ? w->data() : nullptr;
   auto body = [&](std::int64_t b0, std::int64_t b1) {
     for (std::int64_t b = b0; b < b1; ++b) {
       auto* im = reinterpret_cast<std::uint8_t*>(inl.data() + N * b);
+      double fa = 0.0, fc = 0.0;  // NaN iff some entry is NaN / infinite
+      for (std::size_t i = 0; i < 2 * N; ++i) fa += a[2 * N * b + i] * 0.0, fc += c[2 * N * b + i] * 0.0;
+      bad.data()[b] = (fa == 0.0 ? 0 : 1) | (fc == 0.0 ? 0 : 2);
+      if (bad.data()[b]) {
+        for (std::size_t i = 0; i < N; ++i) im[i] = 0;
+        put(M.data() + 9 * b, Mat3::identity());
+        st.data()[b] = gv::NON_FINITE;
+        have.data()[b] = false;
+        its.data()[b] = nlo.data()[b] = ninl.data()[b] = 0;
+        score.data()[b] = chance.data()[b] = cost.data()[b] = 0.0;
+        continue;
+      }
       const PairOut r = solve(a + 2 * N * b, c + 2 * N * b, pw ? pw + N * b : nullptr, std::int64_t(N), b, im);
       put(M.data() + 9 * b, r.M);
       st.data()[b] = r.report.status;
@@ -98,14 +115,16 @@ nb::tuple pair_ransac(gv::In<double> p1, gv::In<double> p2, const std::optional<
       score.data()[b] = r.report.score;
       chance.data()[b] = r.report.chance_rate;
       cost.data()[b] = r.cost;
+      std::int64_t k = 0;
+      for (std::size_t i = 0; i < N; ++i) k += im[i] != 0;
+      ninl.data()[b] = k;
     }
   };
   {
     nb::gil_scoped_release release;
     gv::parallel_for(std::int64_t(B), num_threads, 2, body);
   }
-  if (with_cost) return nb::make_tuple(M, have, st, inl, its, nlo, score, chance, cost);
-  return nb::make_tuple(M, have, st, inl, its, nlo, score, chance);
+  return nb::make_tuple(M, have, st, inl, its, nlo, score, chance, cost, ninl, bad);
 }
 
 template <class T>
@@ -365,7 +384,7 @@ GV_BIND(two_view) {
       "Sampson LM on rotor x unit sphere (normalised units): (R (B, 3, 3), t (B, 3), iterations (B,)).");
   m.def(
       "tv_lm_homography",
-      [](gv::In<double> H, gv::In<double> p1, gv::In<double> p2, gv::In<double> w, int iterations) {
+      [](gv::In<double> H, gv::In<double> p1, gv::In<double> p2, gv::In<double> w, int iterations, bool symmetric) {
         if (p1.ndim() != 3 || p1.shape(2) != 2) throw nb::value_error("p1: expected (B, N, 2)");
         const std::size_t B = p1.shape(0), N = p1.shape(1);
         if (p2.ndim() != 3 || p2.shape(0) != B || p2.shape(1) != N || p2.shape(2) != 2)
@@ -376,13 +395,14 @@ GV_BIND(two_view) {
         for (std::size_t b = 0; b < B; ++b) {
           gv::two_view::HomographyEstimator est(p1.data() + 2 * N * b, p2.data() + 2 * N * b, std::int64_t(N));
           Mat3 M = mat(H.data() + 9 * b);
-          est.lm(M, w.data() + N * b, iterations);
+          est.lm(M, w.data() + N * b, iterations, symmetric);
           put(out.data() + 9 * b, M);
         }
         return out;
       },
       nb::arg("H"), nb::arg("p1"), nb::arg("p2"), nb::arg("weights"), nb::arg("iterations"),
-      "LM on the symmetric transfer error: H (B, 3, 3) unit norm.");
+      nb::arg("symmetric") = true,
+      "LM on the symmetric (or, symmetric=False, the forward) transfer error: H (B, 3, 3) unit norm.");
   m.def(
       "tv_relpose_ransac",
       [](gv::In<double> x1, gv::In<double> x2, std::optional<gv::In<double>> w, double focal, double threshold,
@@ -444,40 +464,49 @@ GV_BIND(two_view) {
       [](gv::In<double> p1, gv::In<double> p2, std::optional<gv::In<double>> w, double threshold, double confidence,
          std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset,
          bool msac, bool local_optimization, int lo_rounds, std::int64_t min_inliers, double significance,
-         std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int num_threads) {
+         std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int num_threads,
+         bool symmetric) {
         if (!(threshold > 0)) throw nb::value_error("threshold: expected > 0");
         const gv::ransac::Options o = ransac_options(threshold, confidence, min_iterations, max_iterations, seed,
                                                      problem_offset, msac, local_optimization, lo_rounds, min_inliers,
                                                      significance, hypotheses_per_round, max_round_elements);
-        return pair_ransac(p1, p2, w, num_threads, false,
+        return pair_ransac(p1, p2, w, num_threads,
                            [&](const double* a, const double* c, const double* pw, std::int64_t n, std::int64_t b,
                                std::uint8_t* im) {
-                             gv::two_view::HomographyOut r = gv::two_view::homography_ransac(a, c, pw, n, o, b, refine, im);
-                             return PairOut{r.H, r.report, 0.0};
+                             gv::two_view::HomographyOut r = gv::two_view::homography_ransac(a, c, pw, n, o, b, refine, im, symmetric);
+                             return PairOut{r.H, r.report, r.cost};
                            });
       },
       nb::arg("p1"), nb::arg("p2"), nb::arg("weights").none(), nb::arg("threshold"), nb::arg("confidence"),
       nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("problem_offset"),
       nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_rounds"), nb::arg("min_inliers"),
       nb::arg("significance"), nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"), nb::arg("refine"),
-      nb::arg("num_threads") = 0,
-      "Four-point RANSAC/MSAC + LO (weighted DLT) and the symmetric-transfer LM per problem on (B, N, 2) "
-      "pixels: (H, have_model, status, inliers, num_iterations, num_lo, score, chance_rate).");
+      nb::arg("num_threads") = 0, nb::arg("symmetric") = true,
+      "Four-point RANSAC/MSAC + LO (weighted DLT) and the symmetric- (or forward-) transfer LM per problem on (B, N, 2) "
+      "pixels: (H, have_model, status, inliers, num_iterations, num_lo, score, chance_rate, cost, num_inliers); "
+      "cost: the RMS transfer error of the refined objective over the inliers (pixels).");
   m.def(
       "tv_fundamental_ransac",
       [](gv::In<double> p1, gv::In<double> p2, std::optional<gv::In<double>> w, double threshold, double confidence,
          std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset,
          bool msac, bool local_optimization, int lo_rounds, std::int64_t min_inliers, double significance,
-         std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int num_threads) {
+         std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int num_threads,
+         double plane_ratio, double plane_h_factor, std::int64_t plane_min_hypotheses,
+         std::int64_t plane_max_hypotheses, std::int64_t plane_min_parallax, int plane_lo_iterations) {
         if (!(threshold > 0)) throw nb::value_error("threshold: expected > 0");
+        gv::two_view::PlaneCheck pc;
+        pc.ratio = plane_ratio, pc.h_factor = plane_h_factor, pc.min_hyp = plane_min_hypotheses;
+        pc.max_hyp = plane_max_hypotheses, pc.min_parallax = plane_min_parallax;
+        pc.lo_iterations = plane_lo_iterations;
+        const gv::two_view::PlaneCheck* pcp = plane_ratio > 0 ? &pc : nullptr;
         gv::ransac::Options o = ransac_options(threshold, confidence, min_iterations, max_iterations, seed,
                                                problem_offset, msac, local_optimization, lo_rounds, min_inliers,
                                                significance, hypotheses_per_round, max_round_elements);
         o.final_refine = refine;  // the final refit runs inside ransac::run (as the Python core)
-        return pair_ransac(p1, p2, w, num_threads, true,
+        return pair_ransac(p1, p2, w, num_threads,
                            [&](const double* a, const double* c, const double* pw, std::int64_t n, std::int64_t b,
                                std::uint8_t* im) {
-                             gv::two_view::FundamentalOut r = gv::two_view::fundamental_ransac(a, c, pw, n, o, b, refine, im);
+                             gv::two_view::FundamentalOut r = gv::two_view::fundamental_ransac(a, c, pw, n, o, b, refine, im, pcp);
                              return PairOut{r.F, r.report, r.cost};
                            });
       },
@@ -485,7 +514,11 @@ GV_BIND(two_view) {
       nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("problem_offset"),
       nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_rounds"), nb::arg("min_inliers"),
       nb::arg("significance"), nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"), nb::arg("refine"),
-      nb::arg("num_threads") = 0,
-      "Seven-point RANSAC/MSAC + LO (Sampson-reweighted eight-point) and the final refit per problem on "
-      "(B, N, 2) pixels: (F, have_model, status, inliers, num_iterations, num_lo, score, chance_rate, cost).");
+      nb::arg("num_threads") = 0, nb::arg("plane_ratio") = 0.0, nb::arg("plane_h_factor") = 2.0,
+      nb::arg("plane_min_hypotheses") = 20, nb::arg("plane_max_hypotheses") = 500,
+      nb::arg("plane_min_parallax") = 8, nb::arg("plane_lo_iterations") = 10,
+      "Seven-point RANSAC/MSAC + LO (Sampson-reweighted eight-point), the final refit and, with "
+      "plane_ratio > 0, the plane check (DEGENSAC plane and parallax, two_view_ransac.h plane_check) per problem on "
+      "(B, N, 2) pixels: (F, have_model, status, inliers, num_iterations, num_lo, score, chance_rate, cost, "
+      "num_inliers).");
 }

@@ -104,3 +104,34 @@ GENREL_LO_WIDEN = 5.0
 #: GENREL_MULTISTART_SAMPLES samples (kept when it lowers the MSAC cost)
 GENREL_MULTISTART_SAMPLES = 200
 GENREL_MULTISTART_TOP = 8
+
+# ----------------------------------------------------------- two-view degeneracy tests
+#: the pure-rotation and planar tests of two_view._degeneracy measure the rotation-only and
+#: the homography models at the data's own scale: a match counts for them when its
+#: transfer error is within this many robust scales (1.4826 x the median |Sampson error|
+#: of the full model on its inliers, rounded down to a power of two), capped at twice the
+#: caller's threshold. For a genuine rotation / plane with image noise sigma the transfer
+#: error is Rayleigh with scale sqrt(2) sigma and the Sampson error half-normal with scale
+#: sigma: 8 scales rounded down (>= 4 sigma) hold 98 % of the matches, above
+#: PURE_ROTATION_RATIO and PLANAR_RATIO (0.8)
+DATA_SCALE_FACTOR = 8.0
+#: smallest such threshold (normalised image units): exact data stays exact
+DATA_SCALE_FLOOR = 1e-9
+
+# ----------------------------------------------------------- fundamental-matrix plane check
+#: the plane check after the seven-point search (two_view_ransac.h plane_check, DEGENSAC,
+#: Chum, Werner & Matas 2005) runs when one homography holds at least this share of the F
+#: inliers: then a seven-point sample holds 5 of 7 points on the plane with probability
+#: >= 0.65, and its F is arbitrary off the plane
+FUNDAMENTAL_PLANE_RATIO = 5.0 / 7.0
+#: the homography's transfer threshold, in multiples of the F (Sampson) threshold
+FUNDAMENTAL_PLANE_H_FACTOR = 2.0
+#: two-point epipole hypotheses of the plane-and-parallax search (the exact stopping
+#: rule on the off-plane support decides in between)
+FUNDAMENTAL_PARALLAX_HYPOTHESES = (20, 500)
+#: off-plane inliers (two sampled + six confirming) below which a dominant plane leaves F
+#: undefined (DEGENERATE): six chance matches of random points to the epipolar lines of
+#: one of 500 hypotheses are improbable (< 1e-4 at 1 px in a 640 px image with 50 outliers)
+FUNDAMENTAL_PARALLAX_MIN_POINTS = 8
+#: least-squares epipole refits (LO) of each new best plane-and-parallax hypothesis
+FUNDAMENTAL_PARALLAX_LO_ITERATIONS = 10

@@ -16,7 +16,8 @@
 // Homography. Data: pixels p1, p2, x2 ~ H x1. Residual: the transfer error
 // |p2 - pi(H p1)|^2 (as OpenCV). Minimal solver: four-point normalised DLT (homography.h),
 // samples with three collinear points rejected. LO: the weighted DLT on the inliers.
-// Final: LM on the symmetric transfer error |p2 - pi(H p1)|^2 + |p1 - pi(H^-1 p2)|^2 in
+// Final: LM on the symmetric transfer error |p2 - pi(H p1)|^2 + |p1 - pi(H^-1 p2)|^2 (or
+// the forward one |p2 - pi(H p1)|^2 alone, refine_error="forward") in
 // Hartley-normalised coordinates (9 parameters with a gauge term h h^T tr(J^T J) holding
 // |H| = 1; residual weights 1 / s^2 turn the normalised errors back into pixels).
 //
@@ -469,17 +470,19 @@ class HomographyEstimator {
     return true;
   }
 
-  // LM on the symmetric transfer error over the points of positive weight.
-  int lm(Model& H, const double* w, int iterations) const {
+  // LM over the points of positive weight on the symmetric transfer error
+  // sum w (|p2 - pi(H p1)|^2 + |p1 - pi(H^-1 p2)|^2), or with symmetric = false on the
+  // forward transfer error sum w |p2 - pi(H p1)|^2 (OpenCV's findHomography refinement).
+  int lm(Model& H, const double* w, int iterations, bool symmetric = true) const {
     tv::Similarity2 T1 = tv::hartley(p1_, w, n_), T2 = tv::hartley(p2_, w, n_);
     Mat3 T1i = T1.inverse();
     Mat3 Hn = la::matmul(la::matmul(T2.matrix(), H), T1i);
     tv::scale_unit(Hn);
     if (!(std::fabs(la::det(Hn)) > 1e-12)) return 0;
-    const double wf = 1.0 / (T2.s * T2.s), wb = 1.0 / (T1.s * T1.s);
+    const double wf = 1.0 / (T2.s * T2.s), wb = symmetric ? 1.0 / (T1.s * T1.s) : 0.0;
     auto cost_of = [&](const Mat3& M) -> double {
-      Mat3 Mi;
-      if (!la::inverse(M, Mi)) return INFINITY;
+      Mat3 Mi = Mat3::identity();
+      if (symmetric && !la::inverse(M, Mi)) return INFINITY;
       double s = 0.0;
       for (std::int64_t i = 0; i < n_; ++i) {
         double wi = w ? w[i] : 1.0;
@@ -497,8 +500,8 @@ class HomographyEstimator {
     for (int it = 0; it < iterations && std::isfinite(cost); ++it) {
       ++used;
       double Hm[81] = {}, g[9] = {};
-      Mat3 Hi;
-      if (!la::inverse(Hn, Hi)) break;
+      Mat3 Hi = Mat3::identity();
+      if (symmetric && !la::inverse(Hn, Hi)) break;
       for (std::int64_t i = 0; i < n_; ++i) {
         double wi = w ? w[i] : 1.0;
         if (wi == 0.0) continue;
@@ -527,7 +530,7 @@ class HomographyEstimator {
             J[3][3 * i2 + j] = (db1 - pb[1] * db2) / bz;
           }
         const double rw[4] = {wi * wf, wi * wf, wi * wb, wi * wb};
-        for (int a = 0; a < 4; ++a)
+        for (int a = 0; a < (symmetric ? 4 : 2); ++a)
           for (int p = 0; p < 9; ++p) {
             g[p] += rw[a] * J[a][p] * r[a];
             for (int q = 0; q <= p; ++q) Hm[9 * p + q] += rw[a] * J[a][p] * J[a][q];
@@ -695,15 +698,180 @@ struct FundamentalOut {
   double cost = 0.0;
 };
 
+// Constants of the plane check (gavision/kernels/tuning.py, FUNDAMENTAL_PLANE_*).
+struct PlaneCheck {
+  double ratio = 5.0 / 7.0;      // plane share of the F inliers that triggers the check
+  double h_factor = 2.0;         // homography transfer threshold / F threshold
+  std::int64_t min_hyp = 20, max_hyp = 500;  // parallax hypotheses (exact stopping rule between)
+  std::int64_t min_parallax = 8;             // off-plane inliers that confirm an epipole
+  int lo_iterations = 10;                    // least-squares epipole refits on a new best
+};
+
+// MSAC cost sum w min(r^2, tau^2) of F over all points (inf when NaN); r2 filled.
+inline double fundamental_msac(const FundamentalEstimator& est, const Mat3& F, double tau2, double* r2) {
+  est.residuals(F, r2);
+  double c = 0.0;
+  for (std::int64_t i = 0; i < est.size(); ++i)
+    if (est.valid(i)) c += est.weight(i) * std::fmin(r2[i], tau2);
+  return std::isnan(c) ? INFINITY : c;
+}
+
+// The plane check after the seven-point search (Chum, Werner & Matas, "Two-view geometry
+// estimation unaffected by a dominant plane", CVPR 2005, DEGENSAC): when one homography
+// H (four-point RANSAC among the F inliers, transfer threshold h_factor tau) holds at
+// least `ratio` of the F inliers, most seven-point samples held 5 of 7 points on H and
+// their F is arbitrary off the plane. F is then recovered by plane and parallax: F =
+// [e']x H with the epipole e' = l_i x l_j, l = (H x) x x' the line through the
+// transferred point and its match, from two points off the plane (sampler.h samples
+// among the points H does not explain, the exact stopping rule on their support), MSAC
+// on the Sampson error over all points, each new best refined by LO (the epipole by
+// reweighted least squares: the distance of x' to the line through pi(H x) and e', over
+// the off-plane inliers, while the cost drops), then the
+// Sampson-reweighted eight-point refit (kept when it keeps at least as many inliers);
+// the larger support of this F and the search's wins (the MSAC cost on ties). Without min_parallax off-plane
+// inliers confirming it the scene is a plane and F undefined: DEGENERATE.
+// Returns true when the check ran (dominant plane); F, inl, r2 updated; status set.
+inline bool plane_check(const double* p1, const double* p2, const double* w, std::int64_t n,
+                        const FundamentalEstimator& est, const ransac::Options& o, std::int64_t problem,
+                        const PlaneCheck& pc, Mat3& F, std::uint8_t* inl, double* r2, std::int32_t& status) {
+  const std::size_t nn = static_cast<std::size_t>(n);
+  std::vector<double> wf(nn);
+  std::int64_t nin = 0;
+  for (std::int64_t i = 0; i < n; ++i) wf[std::size_t(i)] = inl[i] ? 1.0 : 0.0, nin += inl[i] != 0;
+  if (nin < 8) return false;
+  HomographyEstimator hest(p1, p2, n, wf.data());
+  ransac::Options oh = o;
+  oh.threshold = pc.h_factor * o.threshold;
+  oh.min_iterations = 50, oh.max_iterations = 100, oh.significance = 0.0, oh.min_inliers = 4;
+  oh.final_refine = false, oh.prosac = false;
+  Mat3 H = Mat3::identity();
+  std::vector<std::uint8_t> hinl(nn);
+  const ransac::Report hr = ransac::run(hest, oh, problem, H, hinl.data());
+  if (hr.status != OK || !all_finite(H.a, 9)) return false;
+  std::int64_t nh = 0;
+  for (std::int64_t i = 0; i < n; ++i) nh += inl[i] && hinl[std::size_t(i)];
+  if (double(nh) < pc.ratio * double(nin)) return false;
+  // plane and parallax: candidates are the valid points H does not explain
+  std::vector<std::int64_t> order;
+  std::vector<std::uint8_t> off(nn);
+  for (std::int64_t i = 0; i < n; ++i) {
+    off[std::size_t(i)] = est.valid(i) && !hinl[std::size_t(i)];
+    if (off[std::size_t(i)]) order.push_back(i);
+  }
+  const std::int64_t M = std::int64_t(order.size());
+  const double tau2 = o.threshold * o.threshold;
+  // q_i = pi(H x_i) and the lines l_i = q_i x x'_i (0 where H x_i is at infinity)
+  std::vector<Vec3> lines(nn), qs(nn);
+  for (std::int64_t i = 0; i < n; ++i) {
+    Vec3 q = la::matvec(H, Vec3{p1[2 * i], p1[2 * i + 1], 1.0});
+    q = q.z != 0.0 ? Vec3{q.x / q.z, q.y / q.z, 1.0} : Vec3{0, 0, 0};
+    qs[std::size_t(i)] = q;
+    lines[std::size_t(i)] = la::cross(q, Vec3{p2[2 * i], p2[2 * i + 1], 1.0});
+  }
+  Mat3 best = F;
+  double best_cost = fundamental_msac(est, F, tau2, r2);
+  const double search_cost = best_cost;
+  bool have_pp = false;
+  Mat3 Fpp = F;
+  double pp_cost = INFINITY;
+  std::int64_t pp_support = 0;
+  std::vector<double> rt(nn), lo_r(nn);
+  for (std::int64_t t = 0; M >= 2 && t < pc.max_hyp; ++t) {
+    std::int64_t idx[2];
+    sampler::sample(o.seed, problem + std::int64_t(o.problem_offset), t, order.data(), M, 2, nullptr, 0, idx);
+    const Vec3 e = la::cross(lines[std::size_t(idx[0])], lines[std::size_t(idx[1])]);
+    const double en = la::norm(e);
+    if (en > 0 && std::isfinite(en)) {
+      Vec3 u = {e.x / en, e.y / en, e.z / en};
+      Mat3 S = {{0, -u.z, u.y, u.z, 0, -u.x, -u.y, u.x, 0}};
+      Mat3 Fc = la::matmul(S, H);
+      tv::scale_unit(Fc);
+      double c = all_finite(Fc.a, 9) ? fundamental_msac(est, Fc, tau2, rt.data()) : INFINITY;
+      if (c < pp_cost) {
+        // LO: the epipole by reweighted least squares over the off-plane inliers,
+        // minimising the distance of x'_i to the line through q_i and e', i.e.
+        // (l_i . e')^2 / |e'_xy - q_i e'_z|^2 (weights from the current e'), F = [e']x H,
+        // while the cost drops
+        for (int it = 0; it < pc.lo_iterations; ++it) {
+          double A[9] = {};
+          std::int64_t k = 0;
+          for (std::int64_t i = 0; i < n; ++i) {
+            if (!(off[std::size_t(i)] && rt[std::size_t(i)] <= tau2)) continue;
+            const Vec3 l = lines[std::size_t(i)], q = qs[std::size_t(i)];
+            const double dx = u.x - q.x * u.z, dy = u.y - q.y * u.z, d2 = dx * dx + dy * dy;
+            if (q.z == 0.0 || !(d2 > 0) || !std::isfinite(d2)) continue;
+            const double v[3] = {l.x, l.y, l.z};
+            for (int a = 0; a < 3; ++a)
+              for (int b2 = 0; b2 < 3; ++b2) A[3 * a + b2] += v[a] * v[b2] / d2;
+            ++k;
+          }
+          if (k < 2) break;
+          double ev[3];
+          tv::smallest_eigenvector<3>(A, ev);
+          Mat3 Sl = {{0, -ev[2], ev[1], ev[2], 0, -ev[0], -ev[1], ev[0], 0}};
+          Mat3 Fl = la::matmul(Sl, H);
+          tv::scale_unit(Fl);
+          if (!all_finite(Fl.a, 9)) break;
+          const double cl = fundamental_msac(est, Fl, tau2, lo_r.data());
+          if (!(cl < c)) break;
+          c = cl, Fc = Fl, u = Vec3{ev[0], ev[1], ev[2]};
+          std::swap(rt, lo_r);
+        }
+        pp_cost = c, Fpp = Fc, have_pp = true;
+        pp_support = 0;
+        for (std::int64_t i = 0; i < n; ++i) pp_support += off[std::size_t(i)] && rt[std::size_t(i)] <= tau2;
+      }
+    }
+    const double need = have_pp ? sampler::required_iterations(double(pp_support), double(M), 2, o.confidence)
+                                : INFINITY;
+    const double k = double(t + 1);
+    if (k >= std::fmax(double(pc.min_hyp), std::fmin(need, double(pc.max_hyp)))) break;
+  }
+  if (have_pp) {
+    auto support_of = [&](const Mat3& M, double* cost) {
+      const double c = fundamental_msac(est, M, tau2, rt.data());
+      if (cost) *cost = c;
+      std::int64_t k = 0;
+      for (std::int64_t i = 0; i < n; ++i) k += est.valid(i) && rt[std::size_t(i)] <= tau2;
+      return k;
+    };
+    // the Sampson-reweighted eight-point refit on its inliers, kept when it keeps at least
+    // as many inliers (as ransac.h's final refit)
+    std::int64_t kp = support_of(Fpp, nullptr);
+    for (std::int64_t i = 0; i < n; ++i) wf[std::size_t(i)] = est.valid(i) && rt[std::size_t(i)] <= tau2 ? 1.0 : 0.0;
+    Mat3 Fr = Fpp;
+    if (est.refit(wf.data(), Fr)) {
+      double cr = 0.0;
+      const std::int64_t kr = support_of(Fr, &cr);
+      if (kr >= kp) Fpp = Fr, pp_cost = cr, kp = kr;
+    }
+    // the larger support wins (the MSAC cost on ties): on a noisy plane the arbitrary F of
+    // a degenerate sample overfits the plane's noise and can cost less than the true F
+    const std::int64_t ks = support_of(F, nullptr);
+    if (kp > ks || (kp == ks && pp_cost < search_cost)) best = Fpp, best_cost = pp_cost;
+  }
+  F = best;
+  fundamental_msac(est, F, tau2, r2);
+  std::int64_t support = 0;
+  for (std::int64_t i = 0; i < n; ++i) {
+    inl[i] = est.valid(i) && r2[i] <= tau2;
+    support += inl[i] && off[std::size_t(i)];
+  }
+  if (support < pc.min_parallax) status = DEGENERATE;
+  return true;
+}
+
 inline FundamentalOut fundamental_ransac(const double* p1, const double* p2, const double* w, std::int64_t n,
                                          const ransac::Options& o, std::int64_t problem, bool refine,
-                                         std::uint8_t* inl) {
+                                         std::uint8_t* inl, const PlaneCheck* plane = nullptr) {
   FundamentalEstimator est(p1, p2, n, w, refine);
   FundamentalOut out;
   Mat3 F = Mat3{{0, 0, 0, 0, 0, 0, 0, 0, 0}};
   std::vector<double> r2(static_cast<std::size_t>(std::max<std::int64_t>(n, 0)));
   out.report = ransac::run(est, o, problem, F, inl, nullptr, r2.data());
   if (!out.report.have_model) F = Mat3{{0, 0, 0, 0, 0, 0, 0, 0, 0}};
+  if (plane && out.report.status == OK && out.report.have_model)
+    plane_check(p1, p2, w, n, est, o, problem, *plane, F, inl, r2.data(), out.report.status);
   double s = 0.0;
   std::int64_t k = 0;
   for (std::int64_t i = 0; i < n; ++i)
@@ -766,17 +934,41 @@ inline RelPoseOut relpose_ransac(const double* x1, const double* x2, const doubl
   return out;
 }
 
+// RMS transfer error of H over the points with inl[i] != 0 (pixels), as
+// two_view.estimate_homography: symmetric sqrt(sum (ef + eb) / (2 n)), forward
+// sqrt(sum ef / n); inf when not finite, 0 without inliers.
+inline double homography_cost(const Mat3& H, const double* p1, const double* p2, std::int64_t n,
+                              const std::uint8_t* inl, bool symmetric) {
+  Mat3 Hi = Mat3::identity();
+  if (symmetric && !la::inverse(H, Hi)) return INFINITY;
+  double s = 0.0;
+  std::int64_t k = 0;
+  for (std::int64_t i = 0; i < n; ++i) {
+    if (!inl[i]) continue;
+    double r[4];
+    transfer_both(H, Hi, p1[2 * i], p1[2 * i + 1], p2[2 * i], p2[2 * i + 1], r);
+    s += r[0] * r[0] + r[1] * r[1] + (symmetric ? r[2] * r[2] + r[3] * r[3] : 0.0);
+    ++k;
+  }
+  const double c = std::sqrt(s / double(std::max<std::int64_t>((symmetric ? 2 : 1) * k, 1)));
+  return std::isfinite(c) ? c : INFINITY;
+}
+
 // One homography problem: ransac::run with the four-point estimator (LO = weighted DLT),
-// then LM on the symmetric transfer error over the inliers, twice (50 then 20 iterations),
-// the inliers re-evaluated at tau in between, each kept only with >= 4 inliers.
+// then LM over the inliers on the symmetric (symmetric = true) or the forward transfer
+// error, twice (50 then 20 iterations), the inliers re-evaluated at tau in between, each
+// kept only with >= 4 inliers.
 struct HomographyOut {
   Mat3 H = Mat3::identity();
   ransac::Report report;
+  // RMS transfer error over the inliers (pixels): sqrt(sum (ef + eb) / 2 n) for the
+  // symmetric objective, sqrt(sum ef / n) for the forward one
+  double cost = 0.0;
 };
 
 inline HomographyOut homography_ransac(const double* p1, const double* p2, const double* w, std::int64_t n,
                                        const ransac::Options& o, std::int64_t problem, bool refine,
-                                       std::uint8_t* inl) {
+                                       std::uint8_t* inl, bool symmetric = true) {
   HomographyEstimator est(p1, p2, n, w);
   HomographyOut out;
   Mat3 H = Mat3::identity();
@@ -794,7 +986,7 @@ inline HomographyOut homography_ransac(const double* p1, const double* p2, const
       }
       if (ninl < 4 || !all_finite(H.a, 9)) continue;
       Mat3 Hn = H;
-      est.lm(Hn, wl.data(), iters[pass]);
+      est.lm(Hn, wl.data(), iters[pass], symmetric);
       if (!all_finite(Hn.a, 9)) continue;
       std::int64_t cnt = 0;
       for (std::int64_t i = 0; i < n; ++i) cnt += est.sq_residual(Hn, i) <= tau2;
@@ -804,6 +996,7 @@ inline HomographyOut homography_ransac(const double* p1, const double* p2, const
     }
   }
   out.H = H;
+  out.cost = homography_cost(H, p1, p2, n, inl, symmetric);
   return out;
 }
 
