@@ -71,7 +71,8 @@ from .kernels.dispatch import native_for
 from .kernels.tuning import (COVARIANCE_MAX_CONDITION, DATA_SCALE_FACTOR, DATA_SCALE_FLOOR,
                              FUNDAMENTAL_PARALLAX_HYPOTHESES, FUNDAMENTAL_PARALLAX_LO_ITERATIONS,
                              FUNDAMENTAL_PARALLAX_MIN_POINTS,
-                             FUNDAMENTAL_PLANE_H_FACTOR, FUNDAMENTAL_PLANE_RATIO)
+                             FUNDAMENTAL_PLANE_H_FACTOR, FUNDAMENTAL_PLANE_RATIO,
+                             FUNDAMENTAL_PLANE_SCALE_FLOOR)
 from .robust.sampling import sample_indices
 from .robust.stopping import required_iterations
 from .results import (FundamentalEstimate, HomographyDecomposition, HomographyEstimate, RelativePoseEstimate,
@@ -876,21 +877,24 @@ def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None):
     nearest to R in rotation).
 
     Both tests run at the data's own scale (:func:`_data_scale`, one pass per distinct
-    scale), not at the caller's threshold: a rotation alone, or one homography, explains
-    every match of a generous threshold. The rotation reported for a pure rotation is
-    fitted within the caller's threshold (2 tau_n), as its inliers are."""
+    scale, over the whole batch with the other problems' inliers cleared, so that every
+    problem keeps its sampler stream), not at the caller's threshold: a rotation alone, or
+    one homography, explains every match of a generous threshold. The rotation reported
+    for a pure rotation is fitted within the caller's threshold (2 tau_n), as its inliers
+    are."""
     tau_d = _data_scale(R, t, x1, x2, inl, tau_n)
     B = x1.shape[0]
     pure, pstat = np.zeros(B, bool), np.zeros(B, np.int64)
     Rp, tp, Rr = R.copy(), t.copy(), np.empty_like(R)
     for td in np.unique(tau_d):
-        sel = np.flatnonzero(tau_d == td)
-        pure[sel], Rp[sel], tp[sel], pstat[sel], Rr[sel] = _degeneracy_at(
-            x1[sel], x2[sel], inl[sel], R[sel], t[sel], float(td), nat)
+        g = tau_d == td
+        out = _degeneracy_at(x1, x2, inl & g[:, None], R, t, float(td), nat)
+        for dst, src in zip((pure, Rp, tp, pstat, Rr), out):
+            dst[g] = src[g]
     wide = pure & (tau_d < 2.0 * tau_n)
     if wide.any():
-        iw = np.flatnonzero(wide)
-        Rr[iw] = _rotation_only(x1[iw], x2[iw], inl[iw].astype(np.float64), 2.0 * tau_n)
+        Rw = _rotation_only(x1, x2, (inl & wide[:, None]).astype(np.float64), 2.0 * tau_n)
+        Rr[wide] = Rw[wide]
     return pure, Rp, tp, pstat, Rr
 
 
@@ -1239,8 +1243,8 @@ def estimate_homography(
         >>> q = np.column_stack([p1, np.ones(40)]) @ H.T
         >>> p2 = q[:, :2] / q[:, 2:] + rng.normal(0, 0.3, (40, 2))
         >>> est = estimate_homography(p1, p2, ransac=True, refine_error="forward")
-        >>> bool(est.success), int(est.num_inliers), bool(np.abs(est.matrix - H).max() < 0.05)
-        (True, 40, True)
+        >>> bool(est.success), int(est.num_inliers), round(float(est.cost), 1)  # RMS |x2 - pi(H x1)|, px
+        (True, 40, 0.4)
     """
     if refine_error not in ("symmetric", "forward"):
         raise OptionError(f"refine_error: expected 'symmetric' or 'forward', got {refine_error!r}")
@@ -1395,7 +1399,8 @@ def _plane_args(on: bool) -> dict:
                 plane_min_hypotheses=FUNDAMENTAL_PARALLAX_HYPOTHESES[0],
                 plane_max_hypotheses=FUNDAMENTAL_PARALLAX_HYPOTHESES[1],
                 plane_min_parallax=FUNDAMENTAL_PARALLAX_MIN_POINTS,
-                plane_lo_iterations=FUNDAMENTAL_PARALLAX_LO_ITERATIONS)
+                plane_lo_iterations=FUNDAMENTAL_PARALLAX_LO_ITERATIONS,
+                plane_scale_factor=DATA_SCALE_FACTOR, plane_scale_floor=FUNDAMENTAL_PLANE_SCALE_FLOOR)
 
 
 def _plane_check(est: FundamentalEstimator, a1: np.ndarray, a2: np.ndarray, F: np.ndarray, inl: np.ndarray,
@@ -1405,8 +1410,12 @@ def _plane_check(est: FundamentalEstimator, a1: np.ndarray, a2: np.ndarray, F: n
     ``plane_check`` (DEGENSAC, Chum, Werner & Matas 2005), on (B, N, 2) pixels, F (B, 3, 3),
     inliers (B, N), status (B,).
 
-    When one homography H (four-point RANSAC among the F inliers, transfer threshold
-    FUNDAMENTAL_PLANE_H_FACTOR x tau) holds at least FUNDAMENTAL_PLANE_RATIO of them, most
+    When one homography H (four-point RANSAC among the F inliers, transfer threshold at the
+    data's own scale as :func:`_data_scale`: DATA_SCALE_FACTOR x 1.4826 x the median
+    Sampson error of F over its inliers, rounded down to a power of two, in
+    [FUNDAMENTAL_PLANE_SCALE_FLOOR, FUNDAMENTAL_PLANE_H_FACTOR x tau]; exact data is
+    measured at its own scale, where the depth relief shows) holds at least
+    FUNDAMENTAL_PLANE_RATIO of them, most
     seven-point samples held 5 of 7 points on H and their F is arbitrary off the plane. F
     is then recovered by plane and parallax: F = [e']x H with e' = l_i x l_j, l = (H x) x
     x' (the line through the transferred point and its match), for two points H does not
@@ -1421,14 +1430,25 @@ def _plane_check(est: FundamentalEstimator, a1: np.ndarray, a2: np.ndarray, F: n
     run = (status == int(Status.OK)) & (inl.sum(-1) >= 8)
     if not run.any():
         return F, inl, status
-    hopts = opts.replace(threshold=FUNDAMENTAL_PLANE_H_FACTOR * tau, min_iterations=50, max_iterations=100,
-                         significance=0.0, min_inliers=4, sampler="uniform")
-    hres = _run_ransac(HomographyEstimator(refine=False), (a1, a2), hopts, weights=inl.astype(np.float64))
-    if hres.model is None:
-        return F, inl, status
-    H = np.asarray(hres.model).reshape(B, 3, 3)
-    hinl = np.asarray(hres.inliers, bool).reshape(B, n)
-    hok = (np.asarray(hres.status).reshape(B) == int(Status.OK)) & np.isfinite(H).all((-2, -1))
+    # the homography threshold at the data's own scale (as _data_scale, in pixels)
+    r = np.sqrt(est.squared_residuals((a1, a2), F.reshape(B, 1, 9))[:, 0])
+    with np.errstate(all="ignore"):
+        med = np.nanmedian(np.where(inl, r, np.nan), -1)
+    hs = DATA_SCALE_FACTOR * 1.4826 * np.where(np.isfinite(med), med, np.inf)
+    hs = np.minimum(np.maximum(hs, FUNDAMENTAL_PLANE_SCALE_FLOOR), FUNDAMENTAL_PLANE_H_FACTOR * tau)
+    hs = np.exp2(np.floor(np.log2(hs)))
+    H, hinl, hok = np.tile(np.eye(3), (B, 1, 1)), np.zeros((B, n), bool), np.zeros(B, bool)
+    for thr in np.unique(hs[run]):  # the whole batch each time: every problem keeps its stream
+        g = run & (hs == thr)
+        hopts = opts.replace(threshold=float(thr), min_iterations=50, max_iterations=100,
+                             significance=0.0, min_inliers=4, sampler="uniform")
+        hres = _run_ransac(HomographyEstimator(refine=False), (a1, a2), hopts,
+                           weights=(inl & g[:, None]).astype(np.float64))
+        if hres.model is None:
+            continue
+        Hg = np.asarray(hres.model).reshape(B, 3, 3)
+        H[g], hinl[g] = Hg[g], np.asarray(hres.inliers, bool).reshape(B, n)[g]
+        hok[g] = ((np.asarray(hres.status).reshape(B) == int(Status.OK)) & np.isfinite(Hg).all((-2, -1)))[g]
     dom = run & hok & (np.sum(inl & hinl, -1) >= FUNDAMENTAL_PLANE_RATIO * inl.sum(-1))
     F, inl, status = F.copy(), inl.copy(), status.copy()
     tau2 = tau * tau

@@ -492,12 +492,14 @@ GV_BIND(two_view) {
          bool msac, bool local_optimization, int lo_rounds, std::int64_t min_inliers, double significance,
          std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int num_threads,
          double plane_ratio, double plane_h_factor, std::int64_t plane_min_hypotheses,
-         std::int64_t plane_max_hypotheses, std::int64_t plane_min_parallax, int plane_lo_iterations) {
+         std::int64_t plane_max_hypotheses, std::int64_t plane_min_parallax, int plane_lo_iterations,
+         double plane_scale_factor, double plane_scale_floor) {
         if (!(threshold > 0)) throw nb::value_error("threshold: expected > 0");
         gv::two_view::PlaneCheck pc;
         pc.ratio = plane_ratio, pc.h_factor = plane_h_factor, pc.min_hyp = plane_min_hypotheses;
         pc.max_hyp = plane_max_hypotheses, pc.min_parallax = plane_min_parallax;
-        pc.lo_iterations = plane_lo_iterations;
+        pc.lo_iterations = plane_lo_iterations, pc.scale_factor = plane_scale_factor;
+        pc.scale_floor = plane_scale_floor;
         const gv::two_view::PlaneCheck* pcp = plane_ratio > 0 ? &pc : nullptr;
         gv::ransac::Options o = ransac_options(threshold, confidence, min_iterations, max_iterations, seed,
                                                problem_offset, msac, local_optimization, lo_rounds, min_inliers,
@@ -517,6 +519,7 @@ GV_BIND(two_view) {
       nb::arg("num_threads") = 0, nb::arg("plane_ratio") = 0.0, nb::arg("plane_h_factor") = 2.0,
       nb::arg("plane_min_hypotheses") = 20, nb::arg("plane_max_hypotheses") = 500,
       nb::arg("plane_min_parallax") = 8, nb::arg("plane_lo_iterations") = 10,
+      nb::arg("plane_scale_factor") = 8.0, nb::arg("plane_scale_floor") = 1e-6,
       "Seven-point RANSAC/MSAC + LO (Sampson-reweighted eight-point), the final refit and, with "
       "plane_ratio > 0, the plane check (DEGENSAC plane and parallax, two_view_ransac.h plane_check) per problem on "
       "(B, N, 2) pixels: (F, have_model, status, inliers, num_iterations, num_lo, score, chance_rate, cost, "

@@ -135,3 +135,6 @@ FUNDAMENTAL_PARALLAX_HYPOTHESES = (20, 500)
 FUNDAMENTAL_PARALLAX_MIN_POINTS = 8
 #: least-squares epipole refits (LO) of each new best plane-and-parallax hypothesis
 FUNDAMENTAL_PARALLAX_LO_ITERATIONS = 10
+#: smallest homography threshold of the plane check (pixels; its data-scale rule is that
+#: of DATA_SCALE_FACTOR): exact data stays exact
+FUNDAMENTAL_PLANE_SCALE_FLOOR = 1e-6

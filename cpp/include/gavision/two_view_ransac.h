@@ -705,6 +705,7 @@ struct PlaneCheck {
   std::int64_t min_hyp = 20, max_hyp = 500;  // parallax hypotheses (exact stopping rule between)
   std::int64_t min_parallax = 8;             // off-plane inliers that confirm an epipole
   int lo_iterations = 10;                    // least-squares epipole refits on a new best
+  double scale_factor = 8.0, scale_floor = 1e-6;  // the data's own scale (pixels)
 };
 
 // MSAC cost sum w min(r^2, tau^2) of F over all points (inf when NaN); r2 filled.
@@ -718,7 +719,8 @@ inline double fundamental_msac(const FundamentalEstimator& est, const Mat3& F, d
 
 // The plane check after the seven-point search (Chum, Werner & Matas, "Two-view geometry
 // estimation unaffected by a dominant plane", CVPR 2005, DEGENSAC): when one homography
-// H (four-point RANSAC among the F inliers, transfer threshold h_factor tau) holds at
+// H (four-point RANSAC among the F inliers, transfer threshold at the data's own scale,
+// at most h_factor tau) holds at
 // least `ratio` of the F inliers, most seven-point samples held 5 of 7 points on H and
 // their F is arbitrary off the plane. F is then recovered by plane and parallax: F =
 // [e']x H with the epipole e' = l_i x l_j, l = (H x) x x' the line through the
@@ -739,9 +741,25 @@ inline bool plane_check(const double* p1, const double* p2, const double* w, std
   std::int64_t nin = 0;
   for (std::int64_t i = 0; i < n; ++i) wf[std::size_t(i)] = inl[i] ? 1.0 : 0.0, nin += inl[i] != 0;
   if (nin < 8) return false;
+  // the homography threshold at the data's own scale (as two_view._data_scale): factor x
+  // 1.4826 x the median Sampson error of F over its inliers, rounded down to a power of
+  // two, within [floor, h_factor tau]; exact data is measured at its own scale, where the
+  // depth relief shows
+  const double tau2 = o.threshold * o.threshold;
+  fundamental_msac(est, F, tau2, r2);
+  std::vector<double> rs;
+  for (std::int64_t i = 0; i < n; ++i)
+    if (inl[i]) rs.push_back(std::sqrt(r2[i]));
+  const std::size_t h = rs.size() / 2;
+  std::nth_element(rs.begin(), rs.begin() + std::ptrdiff_t(h), rs.end());
+  double med = rs[h];
+  if (rs.size() % 2 == 0) med = 0.5 * (*std::max_element(rs.begin(), rs.begin() + std::ptrdiff_t(h)) + med);
+  double hs = pc.scale_factor * 1.4826 * (std::isfinite(med) ? med : INFINITY);
+  hs = std::fmin(std::fmax(hs, pc.scale_floor), pc.h_factor * o.threshold);
+  hs = std::exp2(std::floor(std::log2(hs)));
   HomographyEstimator hest(p1, p2, n, wf.data());
   ransac::Options oh = o;
-  oh.threshold = pc.h_factor * o.threshold;
+  oh.threshold = hs;
   oh.min_iterations = 50, oh.max_iterations = 100, oh.significance = 0.0, oh.min_inliers = 4;
   oh.final_refine = false, oh.prosac = false;
   Mat3 H = Mat3::identity();
@@ -759,7 +777,6 @@ inline bool plane_check(const double* p1, const double* p2, const double* w, std
     if (off[std::size_t(i)]) order.push_back(i);
   }
   const std::int64_t M = std::int64_t(order.size());
-  const double tau2 = o.threshold * o.threshold;
   // q_i = pi(H x_i) and the lines l_i = q_i x x'_i (0 where H x_i is at infinity)
   std::vector<Vec3> lines(nn), qs(nn);
   for (std::int64_t i = 0; i < n; ++i) {
