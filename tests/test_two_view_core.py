@@ -104,6 +104,10 @@ def test_refine_error_is_checked():
     _, p1, p2 = _homography_scene(7)
     with pytest.raises(OptionError, match="refine_error"):
         gv.estimate_homography(p1, p2, refine_error="backward")
+    torch = pytest.importorskip("torch")
+    t1 = torch.tensor(p1, requires_grad=True)
+    with pytest.raises(OptionError, match="refine_error"):  # no implicit backward for it yet
+        gv.estimate_homography(t1, torch.tensor(p2), refine_error="forward")
 
 
 def test_find_homography_uses_the_forward_refinement():
@@ -323,3 +327,38 @@ def test_plane_check_native_matches_reference(case):
     sgn = np.sign(np.sum(Fa * Fb, axis=(-2, -1)))[:, None, None]
     np.testing.assert_allclose(Fa, Fb * np.where(sgn == 0, 1, sgn), atol=1e-7)
     np.testing.assert_allclose(np.asarray(a.cost), np.asarray(b.cost), rtol=1e-6, atol=1e-9)
+
+
+# ------------------------------------------------------------------ properties
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), noise=st.sampled_from([0.0, 1e-6, 0.3, 2.0]))
+def test_forward_refinement_never_loses_on_the_forward_error(seed, noise):
+    """Exact data, near-exact data and 2 px noise: the forward refinement's forward cost
+    is at most the symmetric refinement's (both from the same DLT start)."""
+    _, p1, p2 = _homography_scene(seed, n=30, noise=noise)
+    fw = gv.estimate_homography(p1, p2, refine_error="forward")
+    sy = gv.estimate_homography(p1, p2)
+    c_fw = np.sum(_forward(np.asarray(fw.matrix), p1, p2) ** 2)
+    c_sy = np.sum(_forward(np.asarray(sy.matrix), p1, p2) ** 2)
+    assert c_fw <= c_sy * (1 + 1e-9) + 1e-18
+
+
+@settings(max_examples=8, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), baseline=st.sampled_from([0.0, 0.05, 0.3, 1.0]),
+       threshold=st.sampled_from([1e-3, 0.1, 1.0]))
+def test_exact_data_pure_rotation_iff_zero_baseline(seed, baseline, threshold):
+    """Exact matches, K = I, any threshold up to a focal length: PURE_ROTATION exactly
+    when the baseline is zero, and the rotation is the ground truth's either way."""
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-1, 1, (60, 3)) + [0, 0, 5]
+    R = Rotation.from_rotvec(rng.normal(size=3) * 0.1)
+    d = rng.normal(size=3)
+    X2 = R.apply(X) + baseline * d / np.linalg.norm(d)
+    est = gv.estimate_relative_pose(_proj(X), _proj(X2), np.eye(3), ransac=dict(threshold=threshold, seed=seed))
+    want = gv.Status.PURE_ROTATION if baseline == 0 else gv.Status.OK
+    assert int(est.status) == int(want), gv.Status(int(est.status))
+    assert _angle(est, R) < 1e-5
