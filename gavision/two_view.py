@@ -844,6 +844,17 @@ def _rotation_only(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, thr: float) ->
     return np.asarray(K.rotor_to_matrix(np.asarray(est.rotor.components)))
 
 
+def _masked_median(r: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Median of r (B, N) over mask per row (the mean of the two middle values for an even
+    count, as np.median; inf for an empty row), one sort for the batch."""
+    k = mask.sum(-1)
+    srt = np.sort(np.where(mask, r, np.inf), -1)
+    lo = np.take_along_axis(srt, np.maximum((k - 1) // 2, 0)[:, None], -1)[:, 0]
+    hi = np.take_along_axis(srt, np.minimum(k // 2, r.shape[-1] - 1)[:, None], -1)[:, 0]
+    with np.errstate(invalid="ignore"):
+        return np.where(k > 0, 0.5 * (lo + hi), np.inf)
+
+
 def _data_scale(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray, inl: np.ndarray,
                 tau_n: float) -> np.ndarray:
     """The threshold (B,) at which the degeneracy tests measure the rotation-only and the
@@ -853,11 +864,8 @@ def _data_scale(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray, in
     data with a generous threshold is then measured at its own (tiny) scale, where any
     baseline and any depth relief show."""
     r = np.abs(sampson_errors(skew(t) @ R, x1, x2))
-    r = np.where(inl & np.isfinite(r), r, np.nan)
-    has = np.isfinite(r).any(-1)
-    with np.errstate(all="ignore"):
-        med = np.nanmedian(np.where(has[:, None], r, 0.0), -1)
-    s = DATA_SCALE_FACTOR * 1.4826 * np.where(has & np.isfinite(med), med, np.inf)
+    med = _masked_median(r, inl & np.isfinite(r))
+    s = DATA_SCALE_FACTOR * 1.4826 * np.where(np.isfinite(med), med, np.inf)
     s = np.minimum(np.maximum(s, DATA_SCALE_FLOOR), 2.0 * tau_n)
     return np.exp2(np.floor(np.log2(s)))
 
@@ -1432,8 +1440,7 @@ def _plane_check(est: FundamentalEstimator, a1: np.ndarray, a2: np.ndarray, F: n
         return F, inl, status
     # the homography threshold at the data's own scale (as _data_scale, in pixels)
     r = np.sqrt(est.squared_residuals((a1, a2), F.reshape(B, 1, 9))[:, 0])
-    with np.errstate(all="ignore"):
-        med = np.nanmedian(np.where(inl, r, np.nan), -1)
+    med = _masked_median(r, inl)
     hs = DATA_SCALE_FACTOR * 1.4826 * np.where(np.isfinite(med), med, np.inf)
     hs = np.minimum(np.maximum(hs, FUNDAMENTAL_PLANE_SCALE_FLOOR), FUNDAMENTAL_PLANE_H_FACTOR * tau)
     hs = np.exp2(np.floor(np.log2(hs)))

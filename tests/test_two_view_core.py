@@ -362,3 +362,15 @@ def test_exact_data_pure_rotation_iff_zero_baseline(seed, baseline, threshold):
     want = gv.Status.PURE_ROTATION if baseline == 0 else gv.Status.OK
     assert int(est.status) == int(want), gv.Status(int(est.status))
     assert _angle(est, R) < 1e-5
+
+
+def test_masked_median_matches_numpy():
+    from gavision.two_view import _masked_median
+
+    rng = np.random.default_rng(0)
+    r = rng.random((40, 31))
+    m = rng.random((40, 31)) < 0.6
+    m[3], m[4] = False, False
+    m[4, 7] = True
+    want = np.array([np.median(r[i][m[i]]) if m[i].any() else np.inf for i in range(40)])
+    np.testing.assert_array_equal(_masked_median(r, m), want)
