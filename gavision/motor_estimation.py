@@ -67,7 +67,10 @@ finite when the smallest eigenvalue of the reduced matrix is simple (the problem
 degenerate). float64 numpy input (numpy float32 is converted to float64, as everywhere)
 runs the same steps in one native call (cpp/include/gavision/motor_estimate.h; the
 point-to-plane refinement in cpp/include/gavision/point_to_plane.h), tied to this
-reference to tolerance; ``ransac=`` still runs the reference loop.
+reference to tolerance; ``ransac=`` runs :func:`gavision.robust.ransac` with the
+:class:`~gavision.robust.estimators.MotorEstimator` adapter (the reference), natively the
+same loop (cpp/include/gavision/ransac.h) with the estimator of
+cpp/include/gavision/motor_ransac.h, one call for the batch.
 """
 
 from __future__ import annotations
@@ -87,8 +90,9 @@ from .losses import check_loss, robust_weights
 from .motor import Motor, _k_from_rt, _run
 from .primitives import Line, Plane
 from .results import MotorEstimate, PrimitiveArrays, RansacReport, RigidEstimate
+from .robust.core import ransac as robust_ransac
+from .robust.estimators import MotorEstimator
 from .robust.options import RansacOptions
-from .robust.sampling import UniformSampler
 from .rotor import Rotor, _exp_components
 from .status import Status
 from .validation import check_int, check_tolerance, check_weights, status_codes
@@ -499,9 +503,7 @@ def _finish(xp: Any, data: dict, sol: dict, batch: tuple, loss: str, scale: floa
         if k in data:
             m = data[k][2] > 0
             inl[k] = m & (sq[k] <= cut) if cut is not None else m & (w[k] > 0)
-    checks = [(~finite, Status.NON_FINITE)]
-    if extra_status is not None:
-        checks.append(extra_status)
+    checks = [(~finite, Status.NON_FINITE)] + list(extra_status or [])
     checks += [(cond < tuning.MOTOR_DEGENERATE_TOL, Status.DEGENERATE), (~sol["conv"], Status.NO_CONVERGENCE)]
     status = status_codes(xp, checks, like=cond)
     ok = status == int(Status.OK)
@@ -640,117 +642,142 @@ def _estimate_native(data: dict, batch: tuple, loss: str, scale: float, max_iter
 
 
 # ----------------------------------------------------------------------------- RANSAC
+def _pool(data: dict) -> tuple[list, int]:
+    """The kinds RANSAC samples from and the sample size: three correspondences among the
+    points, lines and planes; six point-to-plane pairs when those are fewer than three."""
+    kinds = [k for k in ("points", "lines", "planes") if k in data]
+    if "point_to_plane" in data and sum(int(data[k][0].shape[-2]) for k in kinds) < 3:
+        return ["point_to_plane"], 6
+    return kinds, 3
+
+
+def _pack(xp: Any, data: dict, kinds: list) -> tuple[Array, Array, Array]:
+    """src, dst (..., N, 6) zero-padded and weights (..., N) of the pool, kind by kind."""
+    def pad(x: Array) -> Array:
+        z = xp.zeros(tuple(x.shape[:-1]) + (6 - x.shape[-1],), dtype=x.dtype)
+        return xp.concat([x, z.to(x.device) if is_torch(x) else z], axis=-1)
+
+    src = [pad(data[k][0]) for k in kinds]
+    dst = [pad(data[k][1]) for k in kinds]
+    w = [data[k][2] for k in kinds]
+    cat = (lambda xs, ax: xs[0]) if len(kinds) == 1 else (lambda xs, ax: xp.concat(xs, axis=ax))
+    return cat(src, -2), cat(dst, -2), cat(w, -1)
+
+
 def _ransac(xp: Any, data: dict, batch: tuple, opts: RansacOptions, loss: str, scale: float,
             max_iterations: int, tol: float) -> MotorEstimate:
-    """MSAC over mixed minimal samples, then the refinement on the inliers.
+    """RANSAC over mixed minimal samples (:func:`gavision.robust.ransac` with
+    :class:`~gavision.robust.estimators.MotorEstimator`), then the refinement on the inliers.
 
-    Each hypothesis draws 3 distinct correspondences from the pool of points, lines and
-    planes (6 point-to-plane pairs when the pool is empty) and solves the closed form on
-    them; hypotheses are solved in vectorised rounds. Samples come from the counter-based
-    sampler of :mod:`gavision.robust.sampling` (hashing seed, problem index +
-    ``problem_offset`` and hypothesis number: reproducible and independent of batching),
-    among the correspondences of positive weight. Problems of a batch run one after the
-    other.
+    The pool is the points, lines and planes (samples of three, the closed form on each)
+    or, when those are fewer than three, the point-to-plane pairs (samples of six, the
+    closed form then Gauss-Newton); LO refits are least-squares refinements on the
+    inliers. The correspondences outside the pool are not scored in the search. Final
+    step (the same in the native call): the inliers of the search's motor (pool: its
+    inlier mask; other kinds: |r_k| <= threshold there) start the refinement with
+    ``loss``; the final inliers are those within the threshold at the refined motor
+    (and of positive refinement weight); TOO_FEW_INLIERS when they are fewer than
+    ``min_inliers`` (default sample size + 1) or the search failed (RANSAC's tests,
+    the chance test included); INSUFFICIENT_WEIGHT when the pool has fewer
+    positive-weight correspondences than a sample. The search runs in the frames centred
+    on the weighted means of the anchors (of every kind), where the residuals of lines and
+    planes take their anchors (the feet of the perpendiculars from the centre), as the
+    refinement's do.
     """
     if opts.threshold is None:
         raise OptionError("ransac.threshold: estimate_motor needs a threshold on |r_k| (units of the data)")
-    tau2 = opts.threshold ** 2
-    n_prob = int(np.prod(batch)) if batch else 1
-    flat = {k: tuple(xp.reshape(x, (n_prob,) + tuple(x.shape[len(batch):])) for x in v) for k, v in data.items()}
-    pool_kinds = [k for k in ("points", "lines", "planes") if k in data]
-    if not pool_kinds or sum(data[k][0].shape[-2] for k in pool_kinds) < 3:
-        pool_kinds, size = ["point_to_plane"], 6
+    tau2 = float(opts.threshold) ** 2
+    pool, size = _pool(data)
+    fast = _ransac_native(data, batch, pool, size, opts, loss, scale, max_iterations, tol)
+    if fast is not None:
+        return fast
+
+    def hypotheses(sample: dict) -> tuple[Array, Array]:
+        if size == 6:  # point-to-plane pairs have no closed form: Gauss-Newton from it
+            sol = _solve(xp, sample, "l2", 1.0, max_iterations, tol)
+            return sol["r"], sol["t"]
+        return _hypotheses(xp, sample)
+
+    def sq_residuals(kind: str, a: Array, b: Array, r: Array, t: Array) -> Array:
+        res, _ = _residuals(xp, kind, a, b, r, t, False)
+        return xp.sum(res * res, axis=-1)
+
+    def refit(sets: dict, r: Array, t: Array) -> tuple[Array, Array]:
+        sol = _solve(xp, sets, "l2", 1.0, max_iterations, tol, init=(r, t))
+        return sol["r"], sol["t"]
+
+    counts = tuple(int(data[k][0].shape[-2]) for k in pool)
+    est = MotorEstimator(tuple(pool), counts, size, hypotheses, sq_residuals, refit)
+    # the search runs in frames centred on the anchors' means (residuals of lines and planes
+    # take their anchors there, as the refinement's do), its motor is mapped back after it
+    cdata, ca, cb, _ = _centre(xp, data)
+    src, dst, w = _pack(xp, cdata, pool)
+    res = robust_ransac(est, (src, dst), opts, weights=w)
+    like = src
+    if res.model is None:  # nothing was solvable: start the refinement from the identity
+        model = xp.zeros(batch + (7,), dtype=like.dtype)
+        model = model.to(like.device) if is_torch(like) else model
+        model = model + as_float(np.array([1.0, 0, 0, 0, 0, 0, 0]), "id", like=like if is_torch(like) else None)
     else:
-        size = 3
-    results = []
-    for p in range(n_prob):
-        one = {k: tuple(x[p] for x in v) for k, v in flat.items()}
-        results.append(_ransac_one(xp, one, pool_kinds, size, opts, tau2, p, loss, scale, max_iterations, tol))
-    # reassemble the batch
-    def stack(key: str) -> Any:
-        return xp.reshape(xp.stack([res[key] for res in results], axis=0), batch + tuple(results[0][key].shape))
-    sol = {"r": stack("r"), "t": stack("t"), "h": stack("h"), "iters": stack("iters"),
-           "conv": stack("conv"),
-           "w": {k: stack("w_" + k) for k in data}, "sq": {k: stack("sq_" + k) for k in data}}
-    enough = stack("enough")
-    report = RansacReport(score=stack("score"), chance_rate=xp.ones_like(stack("score")),
-                          num_local_optimization_steps=xp.zeros_like(stack("hyps")),
-                          num_iterations=stack("hyps"), refined=xp.ones_like(enough))
-    data_w = {k: (v[0], v[1], sol["w"][k]) for k, v in data.items()}
-    est = _finish(xp, data_w, sol, batch, loss, scale, opts.threshold, report,
-                  (~enough, Status.TOO_FEW_INLIERS))
-    return est
+        model = res.model
+    r0, t0 = model[..., :4], model[..., 4:]
+    sq0 = _sq_residuals(xp, cdata, r0, t0)
+    t0 = t0 + cb - rotor_apply(r0, ca)
+    inl_data, lo = {}, 0
+    for k in KINDS:
+        if k not in data:
+            continue
+        a, b, wk = data[k]
+        if k in pool:
+            m = res.inliers[..., lo:lo + a.shape[-2]]
+            lo += a.shape[-2]
+        else:
+            m = sq0[k] <= tau2
+        inl_data[k] = (a, b, wk * xp.astype(m, wk.dtype))
+    sol = _solve(xp, inl_data, loss, scale, max_iterations, tol, init=(r0, t0))
+    sq = sol["sq"]  # the geometric cost's residuals at the refined motor (anchors as there)
+    w_final = {k: data[k][2] * xp.astype((sq[k] <= tau2) & (sol["w"][k] > 0), data[k][2].dtype) for k in data}
+    num = sum(xp.sum(xp.astype(w_final[k] > 0, xp.int64), axis=-1) for k in data)
+    min_inl = opts.min_inliers if opts.min_inliers is not None else size + tuning.MIN_INLIERS_BEYOND_SAMPLE
+    sol = dict(sol, w=w_final, sq=sq)
+    report = RansacReport(score=res.score, chance_rate=res.chance_rate,
+                          num_local_optimization_steps=res.num_local_optimization_steps,
+                          num_iterations=res.num_iterations, refined=xp.ones_like(res.success))
+    data_w = {k: (v[0], v[1], w_final[k]) for k, v in data.items()}
+    extra = [(res.status == int(Status.INSUFFICIENT_WEIGHT), Status.INSUFFICIENT_WEIGHT),
+             (~res.success | (num < min_inl), Status.TOO_FEW_INLIERS)]
+    return _finish(xp, data_w, sol, batch, loss, scale, opts.threshold, report, extra)
 
 
-def _ransac_one(xp: Any, data: dict, pool_kinds: list, size: int, opts: RansacOptions,
-                tau2: float, p: int, loss: str, scale: float, max_iterations: int, tol: float) -> dict:
-    counts = [int(data[k][0].shape[-2]) for k in pool_kinds]
-    offsets = np.cumsum([0] + counts)
-    # counter-based samples (gavision.robust.sampling) over the pool's positive-weight
-    # correspondences: problem p + problem_offset, hypothesis j -> the same samples on
-    # every backend and however the problems are batched
-    pool_w = np.concatenate([np.asarray(to_numpy(data[k][2])).reshape(-1) for k in pool_kinds])
-    valid = pool_w > 0
-    sampler = UniformSampler(int(opts.seed), int(opts.problem_offset) + p)  # row 0 is problem p
-    sampler.prepare(valid[None], np.array([max(int(valid.sum()), size)], np.int64), size, None,
-                    opts.max_iterations)
-    like = data[next(iter(data))][0]
-    best_score, best_rt, best_inl = math.inf, None, 0
-    drawn, needed = 0, opts.max_iterations
-    n_all = sum(int(v[0].shape[-2]) for v in data.values())
-    while drawn < min(needed, opts.max_iterations):
-        h = min(opts.hypotheses_per_round, opts.max_iterations - drawn)
-        idx = sampler.draw(np.zeros(1, np.int64), np.arange(drawn, drawn + h, dtype=np.int64)[None])[0]
-        sample = {}
-        for j, k in enumerate(pool_kinds):
-            a, b, w = data[k]
-            local = idx - offsets[j]
-            inside = (local >= 0) & (local < counts[j])
-            sel = np.where(inside, local, 0)
-            if is_torch(a):
-                import torch
-
-                ti = torch.as_tensor(sel, device=a.device)
-                ws = torch.as_tensor(inside, dtype=a.dtype, device=a.device) * w[ti]
-            else:
-                ti = sel
-                ws = inside.astype(a.dtype) * w[ti]
-            sample[k] = (a[ti], b[ti], ws)
-        r, t = _hypotheses(xp, sample)
-        score, ninl = _score(xp, data, r, t, tau2)
-        sc = np.asarray(score.detach().cpu() if is_torch(score) else score)
-        ni = np.asarray(ninl.detach().cpu() if is_torch(ninl) else ninl)
-        sc = np.where(np.isfinite(sc), sc, math.inf)
-        k = int(np.argmin(sc))
-        drawn += h
-        if best_rt is None or sc[k] < best_score:
-            best_score, best_rt, best_inl = float(sc[k]), (r[k], t[k]), int(ni[k])
-            eps_in = max(best_inl / max(n_all, 1), 1e-12)
-            if eps_in >= 1.0:
-                needed = opts.min_iterations
-            else:
-                denom = math.log1p(-min(eps_in ** size, 1.0 - 1e-16))
-                needed = max(opts.min_iterations, int(math.ceil(math.log(1.0 - opts.confidence) / denom)))
-    r0, t0 = best_rt  # every round scores at least one hypothesis (finite or not)
-    # refinement on the inliers of the best hypothesis (inlier mask x prior weights)
-    sq0 = _sq_residuals(xp, {k: (v[0][None], v[1][None], v[2][None]) for k, v in data.items()}, r0[None], t0[None])
-    inl_data = {k: (v[0], v[1], v[2] * xp.astype(sq0[k][0] <= tau2, v[2].dtype)) for k, v in data.items()}
-    sol = _solve(xp, {k: (v[0][None], v[1][None], v[2][None]) for k, v in inl_data.items()},
-                 loss, scale, max_iterations, tol, init=(r0[None], t0[None]))
-    sq = _sq_residuals(xp, {k: (v[0][None], v[1][None], v[2][None]) for k, v in data.items()}, sol["r"], sol["t"])
-    # final inliers: residual within the threshold at the refined motion
-    w_final = {k: data[k][2] * xp.astype(sq[k][0] <= tau2, data[k][2].dtype) * (sol["w"][k][0] > 0) for k in data}
-    num = sum(int(xp.sum(xp.astype(w_final[k] > 0, xp.int64))) for k in data)
-    min_inl = opts.min_inliers if opts.min_inliers is not None else size + 3
-    out = {"r": sol["r"][0], "t": sol["t"][0], "h": sol["h"][0], "iters": sol["iters"][0],
-           "conv": sol["conv"][0], "score": xp.asarray(best_score, dtype=like.dtype) if not is_torch(like)
-           else xp.asarray(best_score, dtype=like.dtype, device=like.device),
-           "hyps": xp.asarray(drawn) if not is_torch(like) else xp.asarray(drawn, device=like.device),
-           "enough": xp.asarray(num >= min_inl) if not is_torch(like) else xp.asarray(num >= min_inl, device=like.device)}
-    for k in data:
-        out["w_" + k] = w_final[k]
-        out["sq_" + k] = sq[k][0]
-    return out
+def _ransac_native(data: dict, batch: tuple, pool: list, size: int, opts: RansacOptions, loss: str,
+                   scale: float, max_iterations: int, tol: float) -> MotorEstimate | None:
+    """:func:`_ransac` in one native call (cpp/include/gavision/motor_ransac.h on ransac.h)
+    for float64 numpy data and the uniform sampler; None when the call is not native."""
+    if opts.sampler != "uniform":
+        return None
+    arrs = tuple(x for v in data.values() for x in v)
+    view = _numpy_view(arrs)
+    if view is None or any(a.dtype != np.float64 for a in view[0]):
+        return None
+    nat = native_for(*view[0])
+    if nat is None or math.prod(batch) == 0 or sum(int(data[k][0].shape[-2]) for k in pool) == 0:
+        return None
+    it = iter(view[0])
+    sets = {k: (next(it), next(it), next(it)) for k in data}
+    F, I, wo, io = motor_native.ransac_motor(
+        nat, [sets.get(k) for k in KINDS], batch, pool == ["point_to_plane"], opts, loss, scale,
+        max_iterations, tol, tuning.MOTOR_RIDGE, tuning.MOTOR_DEGENERATE_TOL)
+    if view[1]:
+        F, I = _as_torch(F), _as_torch(I)
+        wo, io = [_as_torch(x) for x in wo], [_as_torch(x) for x in io]
+    r, t, st = F[..., 0:4], F[..., 4:7], I[..., 0]
+    report = RansacReport(score=F[..., 10], chance_rate=F[..., 11], num_local_optimization_steps=I[..., 4],
+                          num_iterations=I[..., 3], refined=st == st)
+    return MotorEstimate(
+        motor=Motor._unit(_run(_k_from_rt, (r, t), 8)), rotor=Rotor._unit(r), translation=t,
+        cost=F[..., 7], rmse=F[..., 8], success=st == _OK, status=st, conditioning=F[..., 9],
+        weights=PrimitiveArrays(*wo), inliers=PrimitiveArrays(*io), num_inliers=I[..., 2],
+        num_iterations=I[..., 1], ransac_report=report)
 
 
 def _hypotheses(xp: Any, sample: dict) -> tuple[Array, Array]:
@@ -758,15 +785,6 @@ def _hypotheses(xp: Any, sample: dict) -> tuple[Array, Array]:
     cdata, ca, cb, _ = _centre(xp, sample)
     r, t = _closed_form(xp, cdata, next(iter(cdata.values()))[0])
     return r, t + cb - rotor_apply(r, ca)
-
-
-def _score(xp: Any, data: dict, r: Array, t: Array, tau2: float) -> tuple[Array, Array]:
-    """MSAC cost sum_k w_k min(|r_k|^2, tau^2) and inlier counts of hypotheses (h,)."""
-    big = {k: (v[0][None], v[1][None], v[2][None]) for k, v in data.items()}
-    sq = _sq_residuals(xp, big, r, t)
-    score = sum(xp.sum(big[k][2] * xp.minimum(sq[k], tau2), axis=-1) for k in data)
-    ninl = sum(xp.sum(xp.astype((sq[k] <= tau2) & (big[k][2] > 0), xp.int64), axis=-1) for k in data)
-    return score, ninl
 
 
 # ------------------------------------------------------------------ point-to-plane ICP step

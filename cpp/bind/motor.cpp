@@ -13,6 +13,7 @@
 #include "gavision/bind.h"
 #include "gavision/motor.h"
 #include "gavision/motor_estimate.h"
+#include "gavision/motor_ransac.h"
 #include "gavision/parallel.h"
 #include "gavision/point_to_plane.h"
 #include "gavision/rigid_arrays.h"
@@ -276,4 +277,106 @@ GV_BIND(motor) {
       nb::arg("tol"), nb::arg("ridge_tol"), nb::arg("degenerate_tol"),
       "estimate_motor without RANSAC (gavision/motor_estimate.h): (F (B, 10) = rotor, t, cost, rmse, "
       "conditioning; I (B, 3) = status, iterations, num_inliers; weights per kind; inliers per kind).");
+
+  m.def(
+      "motor_ransac",
+      [](const std::vector<std::optional<In<double>>>& arrays, std::size_t B, bool p2p_pool, double threshold,
+         double confidence, std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed,
+         std::uint64_t problem_offset, bool msac, bool local_optimization, int lo_iterations,
+         std::int64_t min_inliers, double significance, std::int64_t hypotheses_per_round,
+         std::int64_t max_round_elements, int loss, double scale, int max_it, double tol, double ridge_tol,
+         double degenerate_tol) {
+        // arrays: as motor_estimate's (12 entries, (B | 1, N_kind, dim)); the Python layer
+        // checked them. Problems run one after the other, each on its own (ransac.h).
+        if (arrays.size() != 12) throw nb::value_error("arrays: expected 12 entries");
+        namespace me = gv::motor_est;
+        namespace mr = gv::motor_ransac;
+        std::size_t n[4] = {0, 0, 0, 0};
+        for (int k = 0; k < 4; ++k) {
+          const auto& a = arrays[3 * k];
+          const auto& b = arrays[3 * k + 1];
+          const auto& w = arrays[3 * k + 2];
+          if (!a) continue;
+          if (!b || a->ndim() != 3 || b->ndim() != 3 || a->shape(2) != std::size_t(me::kDimA[k]) ||
+              b->shape(2) != std::size_t(me::kDimB[k]) || a->shape(1) != b->shape(1))
+            throw nb::value_error("arrays: inconsistent shapes");
+          n[k] = a->shape(1);
+          for (const auto* x : {&*a, &*b})
+            if (x->shape(0) != 1 && x->shape(0) != B) throw nb::value_error("arrays: leading extent");
+          if (w && (w->ndim() != 2 || w->shape(1) != n[k] || (w->shape(0) != 1 && w->shape(0) != B)))
+            throw nb::value_error("arrays: weights shape");
+        }
+        int pool[4], npool = 0;
+        if (p2p_pool) {
+          pool[npool++] = me::P2PL;
+        } else {
+          for (int k = 0; k < 3; ++k)
+            if (arrays[3 * k]) pool[npool++] = k;
+        }
+        if (npool == 0) throw nb::value_error("arrays: empty pool");
+        gv::ransac::Options o;
+        o.threshold = threshold, o.confidence = confidence, o.min_iterations = min_iterations;
+        o.max_iterations = max_iterations, o.seed = seed, o.problem_offset = problem_offset, o.msac = msac;
+        o.local_optimization = local_optimization, o.lo_iterations = lo_iterations, o.min_inliers = min_inliers;
+        o.significance = significance, o.hypotheses_per_round = hypotheses_per_round;
+        o.max_round_elements = max_round_elements;
+        mr::Refine rf;
+        rf.loss = loss, rf.scale = scale, rf.max_iterations = max_it, rf.tol = tol, rf.ridge = ridge_tol;
+        rf.degenerate_tol = degenerate_tol;
+        // F (B, 12) = rotor, t, cost, rmse, conditioning, score, chance rate;
+        // I (B, 5) = status, iterations, num_inliers, RANSAC iterations, LO steps
+        auto F = gv::arr::alloc<double>({B, 12});
+        auto I = gv::arr::alloc<std::int64_t>({B, 5});
+        std::vector<nb::object> wo, io;
+        std::vector<double*> wp(4);
+        std::vector<bool*> ip(4);
+        for (int k = 0; k < 4; ++k) {
+          auto wa = gv::arr::alloc<double>({B, n[k]});
+          auto ia = gv::arr::alloc<bool>({B, n[k]});
+          wp[k] = wa.data(), ip[k] = ia.data();
+          wo.push_back(nb::cast(wa)), io.push_back(nb::cast(ia));
+        }
+        {
+          nb::gil_scoped_release release;
+          std::vector<double> sq(n[0] + n[1] + n[2] + n[3] + 1);
+          for (std::size_t b = 0; b < B; ++b) {
+            me::Set sets[4];
+            std::size_t off = 0;
+            for (int k = 0; k < 4; ++k) {
+              me::Set& st = sets[k];
+              st.n = std::int64_t(n[k]);
+              if (n[k]) {
+                const auto& a = *arrays[3 * k];
+                const auto& d = *arrays[3 * k + 1];
+                st.a = a.data() + (a.shape(0) == 1 ? 0 : b * n[k] * me::kDimA[k]);
+                st.b = d.data() + (d.shape(0) == 1 ? 0 : b * n[k] * me::kDimB[k]);
+                if (arrays[3 * k + 2]) {
+                  const auto& w = *arrays[3 * k + 2];
+                  st.w = w.data() + (w.shape(0) == 1 ? 0 : b * n[k]);
+                }
+              }
+              st.w_out = wp[k] + b * n[k];
+              st.inl_out = ip[k] + b * n[k];
+              st.sq = sq.data() + off;
+              off += n[k];
+            }
+            const mr::Output res = mr::run_one(sets, pool, npool, o, rf, std::int64_t(b));
+            double* f = F.data() + 12 * b;
+            for (int k = 0; k < 4; ++k) f[k] = res.r[k];
+            for (int k = 0; k < 3; ++k) f[4 + k] = res.t[k];
+            f[7] = res.cost, f[8] = res.rmse, f[9] = res.cond, f[10] = res.score, f[11] = res.chance_rate;
+            std::int64_t* q = I.data() + 5 * b;
+            q[0] = res.status, q[1] = res.iters, q[2] = res.num_inliers, q[3] = res.num_iterations, q[4] = res.num_lo;
+          }
+        }
+        return nb::make_tuple(F, I, wo, io);
+      },
+      nb::arg("arrays"), nb::arg("B"), nb::arg("p2p_pool"), nb::arg("threshold"), nb::arg("confidence"),
+      nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("problem_offset"),
+      nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_iterations"), nb::arg("min_inliers"),
+      nb::arg("significance"), nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"), nb::arg("loss"),
+      nb::arg("scale"), nb::arg("max_it"), nb::arg("tol"), nb::arg("ridge_tol"), nb::arg("degenerate_tol"),
+      "estimate_motor(ransac=) (gavision/motor_ransac.h on ransac.h): (F (B, 12) = rotor, t, cost, rmse, "
+      "conditioning, score, chance rate; I (B, 5) = status, iterations, num_inliers, RANSAC iterations, LO "
+      "steps; weights per kind; inliers per kind).");
 }

@@ -20,8 +20,8 @@ from .rotor_native import _batch2, _mod, _rows
 
 Array = Any
 
-__all__ = ["apply", "estimate_motor", "exp", "log", "mul", "point_to_plane", "refine_point_to_plane",
-           "translation"]
+__all__ = ["apply", "estimate_motor", "exp", "log", "mul", "point_to_plane", "ransac_motor",
+           "refine_point_to_plane", "translation"]
 
 LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}
 # input flags of motor_refine_point_to_plane (cpp/include/gavision/point_to_plane.h)
@@ -149,6 +149,36 @@ def estimate_motor(nat: Any, sets: list, batch: tuple, loss: str, scale: float, 
                    _rows_of(w, batch, (n,))]
     F, I, wo, io = nat.motor_estimate(arrays, math.prod(batch), LOSS_CODES[loss], float(scale),
                                       int(max_iterations), float(tol), float(ridge_tol), float(degenerate_tol))
+    rs = lambda x: x.reshape(batch + x.shape[1:])
+    return rs(F), rs(I), [rs(x) for x in wo], [rs(x) for x in io]
+
+
+def _set_arrays(sets: list, batch: tuple) -> list:
+    arrays: list = []
+    for st in sets:
+        if st is None:
+            arrays += [None, None, None]
+            continue
+        a, b, w = st
+        n = a.shape[-2]
+        arrays += [_rows_of(a, batch, (n, a.shape[-1])), _rows_of(b, batch, (n, b.shape[-1])),
+                   _rows_of(w, batch, (n,))]
+    return arrays
+
+
+def ransac_motor(nat: Any, sets: list, batch: tuple, p2p_pool: bool, opts: Any, loss: str, scale: float,
+                 max_iterations: int, tol: float, ridge_tol: float, degenerate_tol: float) -> tuple:
+    """estimate_motor(ransac=opts) in one native call (sets as :func:`estimate_motor`'s;
+    ``p2p_pool``: sample the point-to-plane pairs). Returns (F (..., 12) = rotor, t, cost,
+    rmse, conditioning, score, chance rate; I (..., 5) = status, iterations, num_inliers,
+    RANSAC iterations, LO steps; [weights per kind]; [inliers per kind])."""
+    F, I, wo, io = nat.motor_ransac(
+        _set_arrays(sets, batch), math.prod(batch), bool(p2p_pool), float(opts.threshold),
+        float(opts.confidence), int(opts.min_iterations), int(opts.max_iterations), int(opts.seed),
+        int(opts.problem_offset), opts.score == "msac", bool(opts.local_optimization),
+        int(opts.local_optimization_iterations), -1 if opts.min_inliers is None else int(opts.min_inliers),
+        float(opts.significance), int(opts.hypotheses_per_round), int(opts.max_round_elements),
+        LOSS_CODES[loss], float(scale), int(max_iterations), float(tol), float(ridge_tol), float(degenerate_tol))
     rs = lambda x: x.reshape(batch + x.shape[1:])
     return rs(F), rs(I), [rs(x) for x in wo], [rs(x) for x in io]
 

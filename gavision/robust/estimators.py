@@ -66,6 +66,7 @@ Array = Any
 
 __all__ = [
     "AbsolutePoseEstimator",
+    "MotorEstimator",
     "RigidEstimator",
     "RotationEstimator",
     "robust_estimate_absolute_pose",
@@ -880,3 +881,76 @@ def robust_estimate_absolute_pose(
         num_inliers=res.num_inliers,
         ransac_report=_report_like(res.report, wf),
     )
+
+
+class MotorEstimator:
+    """Motors (tgt_from_src) from mixed points, lines and planes, or point-to-plane pairs.
+
+    ``data = (src (A, N, 6), dst (A, N, 6))``: the correspondences of each kind of
+    ``kinds`` in one contiguous segment of ``counts`` rows, in the layouts of
+    :func:`gavision.estimate_motor` (points (3), Plücker lines (d, m) (6), planes
+    (n, d) (4), point-to-plane: point (3) -> plane (4)), zero-padded to 6 columns.
+    Models are (..., 7) = (rotor (4), translation (3)). A residual is |r_k| of the
+    correspondence's geometric cost (:mod:`gavision.motor_estimation`), the same
+    threshold for every kind. The formulas are the entry point's (imports flow downward):
+
+    * ``hypotheses(sample) -> (rotors (B, 4), translations (B, 3))`` on a minimal-sample
+      mapping kind -> (src (B, s, dA), dst (B, s, dB), weights (B, s)), weight 0 where a
+      sample member is of another kind;
+    * ``sq_residuals(kind, src, dst, rotors, translations) -> (..., M, n)``: squared
+      residuals of src / dst (..., 1, n, d) under models (..., M, 4), (..., M, 3);
+    * ``refit(sets, rotors, translations) -> (rotors, translations)``: the weighted
+      least-squares refinement from the given motors, sets as ``sample``.
+
+    Re-pairing for the chance test pairs datum i with the dst row of datum j read in the
+    layout of i's kind (the cpp/include/gavision/motor_ransac.h estimator does the same).
+    """
+
+    max_candidates = 1
+    default_threshold = None
+    DIMS = {"points": (3, 3), "lines": (6, 6), "planes": (4, 4), "point_to_plane": (3, 4)}
+
+    def __init__(self, kinds: tuple, counts: tuple, sample_size: int, hypotheses: Any,
+                 sq_residuals: Any, refit: Any):
+        self.sample_size = int(sample_size)
+        self.hypotheses, self.sq_residuals, self.refit_fn = hypotheses, sq_residuals, refit
+        self.segments, lo = [], 0
+        for kind, n in zip(kinds, counts):
+            self.segments.append((kind, lo, lo + int(n)) + self.DIMS[kind])
+            lo += int(n)
+
+    def solve(self, data: tuple[Array, ...], idx: Array) -> tuple[Array, Array]:
+        src, dst = data
+        xp = namespace(src, dst)
+        a, h, s = (int(v) for v in idx.shape)
+        s3, d3 = _gather(src, idx), _gather(dst, idx)
+        sample = {}
+        for kind, lo, hi, da, db in self.segments:
+            inside = xp.astype((idx >= lo) & (idx < hi), src.dtype)
+            sample[kind] = (xp.reshape(s3[..., :da], (a * h, s, da)), xp.reshape(d3[..., :db], (a * h, s, db)),
+                            xp.reshape(inside, (a * h, s)))
+        r, t = self.hypotheses(sample)
+        model = xp.reshape(xp.concat([r, t], axis=-1), (a, h, 1, 7))
+        return model, xp.all(xp.isfinite(model), axis=-1)
+
+    def squared_residuals(self, data: tuple[Array, ...], models: Array) -> Array:
+        src, dst = data
+        xp = namespace(src, models)
+        parts = [self.sq_residuals(kind, src[:, None, lo:hi, :da], dst[:, None, lo:hi, :db],
+                                   models[..., :4], models[..., 4:])
+                 for kind, lo, hi, da, db in self.segments]
+        return parts[0] if len(parts) == 1 else xp.concat(parts, axis=-1)
+
+    def residuals(self, data: tuple[Array, ...], models: Array) -> Array:
+        return namespace(models).sqrt(self.squared_residuals(data, models))
+
+    def refit(self, data: tuple[Array, ...], w: Array, model: Array) -> Array:
+        src, dst = data
+        xp = namespace(src, model)
+        sets = {kind: (src[:, lo:hi, :da], dst[:, lo:hi, :db], w[:, lo:hi])
+                for kind, lo, hi, da, db in self.segments}
+        r, t = self.refit_fn(sets, model[..., :4], model[..., 4:])
+        return xp.concat([r, t], axis=-1)
+
+    def break_correspondences(self, data: tuple[Array, ...], perm: Array) -> tuple[Array, ...]:
+        return (data[0], _take_points(data[1], perm))

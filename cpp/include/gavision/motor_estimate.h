@@ -235,7 +235,8 @@ inline double robust(int loss, double sq, double scale) {
   return 1.0;
 }
 
-// residual (up to 6) and Jacobian rows (6 each) of one centred correspondence at (R, t)
+// residual (up to 6) and Jacobian rows (6 each; J null: residual only) of one centred
+// correspondence at (R, t)
 inline int residual(int kind, const double* a, const double* b, const double* R, const double* t, double* res,
                     double* J) {
   auto rot = [&](const double* x, double* y) {
@@ -246,11 +247,13 @@ inline int residual(int kind, const double* a, const double* b, const double* R,
     for (int i = 0; i < 3; ++i)
       for (int j = 0; j < 3; ++j) rows[stride * i + col + j] = s * sk[3 * i + j];
   };
-  for (int k = 0; k < 36; ++k) J[k] = 0.0;
+  if (J)
+    for (int k = 0; k < 36; ++k) J[k] = 0.0;
   if (kind == POINTS) {
     double y[3];
     rot(a, y);
     for (int k = 0; k < 3; ++k) res[k] = y[k] + t[k] - b[k];
+    if (!J) return 3;
     skew_rows(y, -1.0, J, 6, 0);
     J[3] = J[10] = J[17] = 1.0;
     return 3;
@@ -263,6 +266,7 @@ inline int residual(int kind, const double* a, const double* b, const double* R,
     for (int k = 0; k < 3; ++k) yt[k] = y[k] + t[k];
     cross(yt, b, c);
     for (int k = 0; k < 3; ++k) res[k] = d[k] - b[k], res[3 + k] = c[k] - b[3 + k];
+    if (!J) return 6;
     skew_rows(d, -1.0, J, 6, 0);
     // low = [[d2]x [y]x, -[d2]x]
     const double* d2 = b;
@@ -284,6 +288,7 @@ inline int residual(int kind, const double* a, const double* b, const double* R,
     rot(q, y);
     for (int k = 0; k < 3; ++k) yt[k] = y[k] + t[k], res[k] = n[k] - b[k];
     res[3] = dot3(b, yt) - b[3];
+    if (!J) return 4;
     skew_rows(n, -1.0, J, 6, 0);
     cross(y, b, c);
     for (int k = 0; k < 3; ++k) J[18 + k] = c[k], J[21 + k] = b[k];
@@ -293,6 +298,7 @@ inline int residual(int kind, const double* a, const double* b, const double* R,
   rot(a, y);
   for (int k = 0; k < 3; ++k) yt[k] = y[k] + t[k];
   res[0] = dot3(b, yt) - b[3];
+  if (!J) return 1;
   cross(y, b, c);
   for (int k = 0; k < 3; ++k) J[k] = c[k], J[3 + k] = b[k];
   return 1;
@@ -328,8 +334,10 @@ inline void normal_equations(const Set* sets, const double* ca, const double* c2
     for (int y = x + 1; y < 6; ++y) H[6 * x + y] = H[6 * y + x];
 }
 
+// r_init / t_init (both or neither): start the refinement there instead of at the closed
+// form (the reference's _solve(..., init=)).
 inline Result estimate(const Set* sets, int loss, double scale, int max_it, double tol, double ridge_tol,
-                       double degenerate_tol) {
+                       double degenerate_tol, const double* r_init = nullptr, const double* t_init = nullptr) {
   Result res;
   // 1. centres and the RMS anchor radius
   double sa[3] = {0, 0, 0}, sb[3] = {0, 0, 0}, sw = 0;
@@ -360,9 +368,14 @@ inline Result estimate(const Set* sets, int loss, double scale, int max_it, doub
   if (!(length > 0)) length = 1.0;
   // 2. closed form in the centred frames, back to the original ones
   double r[4], t[3], rc[3];
-  if (!closed_form(sets, ca, cb, ridge_tol, r, t)) r[0] = 1, r[1] = r[2] = r[3] = 0, t[0] = t[1] = t[2] = 0;
-  rotor::apply(r, ca, rc);
-  for (int k = 0; k < 3; ++k) t[k] = t[k] + cb[k] - rc[k];
+  if (r_init) {
+    for (int k = 0; k < 4; ++k) r[k] = r_init[k];
+    for (int k = 0; k < 3; ++k) t[k] = t_init[k];
+  } else {
+    if (!closed_form(sets, ca, cb, ridge_tol, r, t)) r[0] = 1, r[1] = r[2] = r[3] = 0, t[0] = t[1] = t[2] = 0;
+    rotor::apply(r, ca, rc);
+    for (int k = 0; k < 3; ++k) t[k] = t[k] + cb[k] - rc[k];
+  }
   // 3. Gauss-Newton in the frames centred on ca and c2 = R ca + t
   double c2[3], tc[3] = {0, 0, 0}, R[9], H[36], g[6];
   rotor::apply(r, ca, rc);
