@@ -878,17 +878,7 @@ def _refine_point_to_plane_native(src: Any, dst: Any, nrm: Any, init: Any, weigh
         max_iterations, tol, tuning.MOTOR_DEGENERATE_TOL)
     flags = out[-1]
     if flags:
-        for bit, err, msg in ((motor_native.SRC_NONFINITE, NonFiniteError, "src: contains NaN or infinity"),
-                              (motor_native.DST_NONFINITE, NonFiniteError, "dst: contains NaN or infinity"),
-                              (motor_native.NORMALS_NONFINITE, NonFiniteError,
-                               "dst_normals: contains NaN or infinity"),
-                              (motor_native.ZERO_NORMAL, NotUnitError, "dst_normals: zero normal"),
-                              (motor_native.WEIGHTS_NONFINITE, NonFiniteError,
-                               "weights['point_to_plane']: contains NaN or infinity"),
-                              (motor_native.WEIGHTS_NEGATIVE, OptionError,
-                               "weights['point_to_plane']: expected non-negative values, got a negative weight")):
-            if flags & bit:
-                raise err(msg)
+        _raise_flags(flags)
     F, I, w, inl = out[:4]
     if torch_out:
         F, I, w, inl = (_as_torch(x) for x in (F, I, w, inl))
@@ -897,6 +887,80 @@ def _refine_point_to_plane_native(src: Any, dst: Any, nrm: Any, init: Any, weigh
         rotor=Rotor._unit(F[..., 0:4]), rmse=F[..., 7], success=st == _OK, status=st,
         conditioning=F[..., 8], weights=w, inliers=inl, num_inliers=I[..., 2], num_iterations=I[..., 1],
         translation=F[..., 4:7], scale=F[..., 9], noise_ratio=F[..., 10])
+
+
+_ND = np.ndarray
+_F64 = np.dtype(np.float64)
+_P2P_OPTIONS: dict = {}  # (loss, loss_scale, max_iterations, tolerance) -> validated values
+_STATUS = tuple(np.int64(k) for k in range(64))
+_SUCCESS = (np.True_,) + (np.False_,) * 63
+_FLAG_ERRORS = ((motor_native.SRC_NONFINITE, NonFiniteError, "src: contains NaN or infinity"),
+                (motor_native.DST_NONFINITE, NonFiniteError, "dst: contains NaN or infinity"),
+                (motor_native.NORMALS_NONFINITE, NonFiniteError, "dst_normals: contains NaN or infinity"),
+                (motor_native.ZERO_NORMAL, NotUnitError, "dst_normals: zero normal"),
+                (motor_native.WEIGHTS_NONFINITE, NonFiniteError,
+                 "weights['point_to_plane']: contains NaN or infinity"),
+                (motor_native.WEIGHTS_NEGATIVE, OptionError,
+                 "weights['point_to_plane']: expected non-negative values, got a negative weight"))
+
+
+def _raise_flags(flags: int) -> None:
+    for bit, err, msg in _FLAG_ERRORS:
+        if flags & bit:
+            raise err(msg)
+
+
+def _p2p_single(src: np.ndarray, dst: np.ndarray, nrm: np.ndarray, init: Any, weights: Any, loss: str,
+                scale: float, max_iterations: int, tol: float | None) -> RigidEstimate | None:
+    """refine_point_to_plane of one (N, 3) float64 numpy problem in O(1) Python: the binding
+    (motor_refine_point_to_plane1) checks the structure (None when it does not fit: the
+    general path runs), the C++ does every pass; the result is filled through ``__dict__``
+    from views of one output array (no generated ``__init__``, no re-validation)."""
+    if weights is not None and type(weights) is not _ND:
+        return None
+    if init is None:
+        c = None
+    elif type(init) is Motor:
+        c = init.components
+    else:
+        rot, tr = getattr(init, "rotor", None), getattr(init, "translation", None)
+        rc = getattr(rot, "components", None)
+        if type(rc) is not _ND or type(tr) is not _ND or rc.shape != (4,) or tr.shape != (3,):
+            return None
+        c = np.concatenate([rc, tr])
+    if c is not None and (type(c) is not _ND or c.dtype != _F64):
+        return None
+    nat = native_for(src)
+    if nat is None:
+        return None
+    out = np.empty(11)
+    r = nat.motor_refine_point_to_plane1(
+        src, dst, nrm, weights, c, motor_native.LOSS_CODES[loss], scale, max_iterations,
+        tuning.MOTOR_STEP_TOL_F64 if tol is None else tol, tuning.MOTOR_DEGENERATE_TOL, out)
+    if r is None:
+        return None
+    st, iters, ninl, flags, w, inl = r
+    if flags:
+        _raise_flags(flags)
+    obj = object.__new__(RigidEstimate)
+    rot = object.__new__(Rotor)
+    rot.__dict__["components"] = out[:4]
+    d = obj.__dict__
+    d["rotor"] = rot
+    d["rmse"] = out[7]
+    d["success"] = _SUCCESS[st]
+    d["status"] = _STATUS[st]
+    d["conditioning"] = out[8]
+    d["weights"] = w
+    d["inliers"] = inl
+    d["num_inliers"] = np.int64(ninl)
+    d["num_iterations"] = np.int64(iters)
+    d["ransac_report"] = None
+    d["noise_ratio"] = out[10]
+    d["covariance"] = None
+    d["translation"] = out[4:7]
+    d["scale"] = out[9]
+    return obj
 
 
 def refine_point_to_plane(
@@ -951,9 +1015,21 @@ def refine_point_to_plane(
     >>> bool(np.allclose(est.translation, [0.5, 0.0, -0.2], atol=1e-10))
     True
     """
-    scale = check_loss(loss, loss_scale)
-    max_iterations = check_int("max_iterations", max_iterations, 1)
-    tol = check_tolerance("tolerance", tolerance)
+    key = (loss, loss_scale, max_iterations, tolerance)
+    try:
+        opts = _P2P_OPTIONS.get(key)
+    except TypeError:  # unhashable arguments: validated below (and refused there)
+        key, opts = None, None
+    if opts is None:
+        opts = (check_loss(loss, loss_scale), check_int("max_iterations", max_iterations, 1),
+                check_tolerance("tolerance", tolerance))
+        if key is not None and len(_P2P_OPTIONS) < 64:
+            _P2P_OPTIONS[key] = opts
+    scale, max_iterations, tol = opts
+    if type(src) is _ND and type(dst) is _ND and type(dst_normals) is _ND:
+        fast = _p2p_single(src, dst, dst_normals, init, weights, loss, scale, max_iterations, tol)
+        if fast is not None:
+            return fast
     fast = _refine_point_to_plane_native(src, dst, dst_normals, init, weights, loss, scale,
                                          max_iterations, tol)
     if fast is not None:

@@ -1070,7 +1070,11 @@ def refine_rigid(
         check_bool("scale", scale)
         if scale:
             raise OptionError("scale: point-to-plane refinement (dst_normals) is rigid only")
-        if init is not None:  # a torch init with numpy points gives torch results
+        if init is not None and not (type(getattr(init, "components", None)) is np.ndarray
+                                     and type(src) is np.ndarray and type(dst) is np.ndarray
+                                     and (weights is None or type(weights) is np.ndarray)):
+            # a torch init with numpy points gives torch results (an all-numpy call, e.g. a
+            # Motor init, has nothing to follow)
             src, dst, weights = follow_torch(("src", "dst", "weights"), (src, dst, weights), init)
         return refine_point_to_plane(src, dst, dst_normals, init, weights, loss=loss,
                                      loss_scale=loss_scale, max_iterations=max_iterations,

@@ -210,3 +210,52 @@ def test_parity_property(seed, n, angle, loss):
     s = np.where(np.sum(fast.rotor.components * ref.rotor.components, -1, keepdims=True) < 0, -1.0, 1.0)
     np.testing.assert_allclose((fast.rotor.components * s)[ok], ref.rotor.components[ok], atol=1e-8)
     np.testing.assert_allclose(fast.translation[ok], ref.translation[ok], atol=1e-7)
+
+
+@pytest.mark.parametrize("init_kind", ["none", "motor", "pose", "estimate"])
+def test_single_problem_fast_path_matches_batch_and_reference(rng, init_kind):
+    """One (N, 3) float64 problem takes motor_refine_point_to_plane1 (O(1) Python); it
+    agrees with the same problem in a batch of one (the batched binding), with the
+    reference, and with inputs the fast path does not take (float32, non-contiguous)."""
+    src, dst, nrm, M = _problem(rng, n=120, angle=0.2)
+    w = rng.uniform(0.5, 2.0, size=120)
+    start = Motor.from_rotor_translation(Rotor.from_rotvec([0.01, -0.02, 0.0]), [0.01, 0.0, 0.02]) * M
+    init = {"none": None, "motor": start, "pose": start.as_pose(),
+            "estimate": refine_point_to_plane(src, dst, nrm, max_iterations=1)}[init_kind]
+    for kw in ({}, {"weights": w}, {"loss": "cauchy", "loss_scale": 0.05}, {"max_iterations": 1}):
+        one = refine_point_to_plane(src, dst, nrm, init, **kw)
+        b = refine_point_to_plane(src[None], dst[None], nrm[None], init,
+                                  **{k: (v[None] if k == "weights" else v) for k, v in kw.items()})
+        _same(one, b[0], atol=1e-13, rmse_atol=1e-15)
+        assert type(one.rmse) is type(b[0].rmse) and one.rotor.components.shape == (4,)
+        dispatch.set_native_enabled(False)
+        try:
+            ref = refine_point_to_plane(src, dst, nrm, init, **kw)
+        finally:
+            dispatch.set_native_enabled(True)
+        _same(one, ref)
+        other = refine_point_to_plane(np.asfortranarray(src), dst, nrm.astype(np.float32), init, **kw)
+        _same(one, other, atol=1e-12)
+    step = gv.refine_rigid(src, dst, init=start, loss="l2", dst_normals=nrm, max_iterations=1)
+    assert int(step.num_iterations) == 1 and np.all(np.isfinite(step.translation))
+
+
+def test_single_problem_fast_path_errors_and_cached_options(rng):
+    src, dst, nrm, _ = _problem(rng, n=20)
+    bad = src.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(NonFiniteError, match="src"):
+        refine_point_to_plane(bad, dst, nrm)
+    zero = nrm.copy()
+    zero[2] = 0.0
+    with pytest.raises(NotUnitError, match="dst_normals"):
+        refine_point_to_plane(src, dst, zero)
+    with pytest.raises(OptionError, match="weights"):
+        refine_point_to_plane(src, dst, nrm, weights=-np.ones(20))
+    for _ in range(2):  # a refused option is refused every time (never cached)
+        with pytest.raises(OptionError):
+            refine_point_to_plane(src, dst, nrm, loss="nope")
+        with pytest.raises(OptionError):
+            refine_point_to_plane(src, dst, nrm, max_iterations=0)
+    with pytest.raises(ShapeError, match="numbers of points"):
+        refine_point_to_plane(src, dst[:-1], nrm)

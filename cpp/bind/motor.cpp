@@ -205,6 +205,64 @@ GV_BIND(motor) {
       "input flags).");
 
   m.def(
+      "motor_refine_point_to_plane1",
+      [](nb::handle src_h, nb::handle dst_h, nb::handle nrm_h, nb::handle w_h, nb::handle init_h, int loss,
+         double scale, int max_iterations, double tol, double degenerate_tol,
+         nb::ndarray<double, nb::c_contig, nb::device::cpu, nb::shape<11>> out) -> nb::object {
+        // One problem: src, dst, normals (N, 3) C-contiguous float64, weights (N) or None,
+        // init None, a motor (8) or rotor + translation (7). Anything else: None (the general
+        // path converts or raises). out (11) = rotor, t, rmse, conditioning, 1, 0.
+        using A2 = In<double, nb::shape<-1, 3>>;
+        using A1 = In<double, nb::ndim<1>>;
+        A2 src, dst, nrm;
+        if (!nb::try_cast(src_h, src, false) || !nb::try_cast(dst_h, dst, false) || !nb::try_cast(nrm_h, nrm, false))
+          return nb::none();
+        const std::size_t N = src.shape(0);
+        if (dst.shape(0) != N || nrm.shape(0) != N) return nb::none();
+        A1 w, init;
+        const double* wp = nullptr;
+        if (!w_h.is_none()) {
+          if (!nb::try_cast(w_h, w, false) || w.shape(0) != N) return nb::none();
+          wp = w.data();
+        }
+        double r0[4], t0[3];
+        bool have_init = false;
+        if (!init_h.is_none()) {
+          if (!nb::try_cast(init_h, init, false) || (init.shape(0) != 8 && init.shape(0) != 7)) return nb::none();
+          const double* c = init.data();
+          for (int k = 0; k < 4; ++k) r0[k] = c[k];
+          if (init.shape(0) == 8)
+            mo::translation(c, t0);
+          else
+            for (int k = 0; k < 3; ++k) t0[k] = c[4 + k];
+          have_init = true;
+        }
+        auto wo = gv::arr::alloc<double>({N});
+        auto inl = gv::arr::alloc<bool>({N});
+        thread_local std::vector<double> sq;
+        sq.resize(N);
+        gv::p2pl::Result res;
+        {
+          nb::gil_scoped_release release;
+          thread_local gv::p2pl::Work wk;
+          thread_local std::vector<double> dq;
+          res = gv::p2pl::refine(std::int64_t(N), src.data(), dst.data(), nrm.data(), wp, have_init ? r0 : nullptr,
+                                 have_init ? t0 : nullptr, loss, scale, max_iterations, tol, degenerate_tol,
+                                 sq.data(), wo.data(), inl.data(), wk, dq);
+        }
+        double* f = out.data();
+        for (int k = 0; k < 4; ++k) f[k] = res.r[k];
+        for (int k = 0; k < 3; ++k) f[4 + k] = res.t[k];
+        f[7] = res.rmse, f[8] = res.cond, f[9] = 1.0, f[10] = 0.0;
+        return nb::make_tuple(res.status, res.iters, res.num_inliers, res.flags, wo, inl);
+      },
+      nb::arg("src"), nb::arg("dst"), nb::arg("normals"), nb::arg("weights").none(), nb::arg("init").none(),
+      nb::arg("loss"), nb::arg("scale"), nb::arg("max_iterations"), nb::arg("tol"), nb::arg("degenerate_tol"),
+      nb::arg("out"),
+      "motor_refine_point_to_plane for one (N, 3) float64 problem, fields in out (11): (status, iterations, "
+      "num_inliers, input flags, weights (N), inliers (N)), or None for other structures.");
+
+  m.def(
       "motor_estimate",
       [](const std::vector<std::optional<In<double>>>& arrays, std::size_t B, int loss, double scale,
          int max_iterations, double tol, double ridge_tol, double degenerate_tol) {
