@@ -59,6 +59,25 @@ solution has a relative smallest eigenvalue below ``MOTOR_DEGENERATE_TOL``
 Examples: only parallel lines (sliding along them), one or two planes, two points, planes
 whose normals are coplanar (sliding along the common direction), collinear points.
 
+Robust estimation
+-----------------
+``ransac=`` runs the one RANSAC loop of gavision (:func:`gavision.robust.ransac` with the
+:class:`~gavision.robust.estimators.MotorEstimator` adapter; natively ransac.h with the
+estimator of cpp/include/gavision/motor_ransac.h, one call for the batch, the same
+samples, inlier sets and motors to tolerance). The pool is the points, lines and planes
+(samples of 3 drawn among all of them, the closed form on each; a sample of 2 non-parallel
+lines plus anything determines the motion, 3 parallel lines or 3 planes with coplanar
+normals do not and lose to better samples), or the point-to-plane pairs when those are
+fewer than 3 (samples of 6, Gauss-Newton from the identity: small motions only). A datum
+is an inlier when its |r_k| (the geometric residual above, anchors taken from the centre
+c of all the data) is at most the threshold, the same for every kind; MSAC scores
+sum_k w_k min(|r_k|^2, tau^2) over the pool; LO and the final step refine on the inliers
+(kinds outside the pool join the final step by the same threshold). The test against
+chance re-pairs data across the pool. Statuses: INSUFFICIENT_WEIGHT (fewer positive-weight
+pool data than a sample), TOO_FEW_INLIERS (RANSAC's tests, or fewer than ``min_inliers``,
+default sample size + 1, within the threshold after the refinement), then DEGENERATE /
+NO_CONVERGENCE of the refinement.
+
 Differentiability
 -----------------
 With torch inputs the whole computation (closed form through ``torch.linalg.eigh``, the
@@ -561,9 +580,12 @@ def estimate_motor(
     weights : None or a mapping {kind: (..., N_kind) non-negative weights}, kind among
         "points", "lines", "planes", "point_to_plane".
     ransac : None or :class:`~gavision.RansacOptions` (``threshold`` required, the same
-        threshold on |r_k| for every kind): RANSAC over mixed minimal samples (three
-        primitives drawn from points, lines and planes together; six point-to-plane pairs
-        when nothing else is given), then the refinement on the inliers.
+        threshold on |r_k| for every kind): :func:`gavision.robust.ransac` (natively the
+        same loop, cpp/include/gavision/ransac.h) over mixed minimal samples (three
+        correspondences drawn from the points, lines and planes together, solved by the
+        closed form; six point-to-plane pairs when fewer than three of those are given),
+        MSAC scoring, LO, the test against chance, then the refinement with ``loss`` on
+        the inliers (module docstring, "Robust estimation").
     loss, loss_scale : robust loss ("l2", "huber", "cauchy") of the IRLS refinement and
         its scale (units of |r_k|).
     max_iterations, tolerance : Gauss-Newton iterations at most; the step size

@@ -184,3 +184,23 @@ def test_typed_errors_both_paths(rng):
                 gv.estimate_motor(points=(x, x), ransac=RansacOptions())
         finally:
             dispatch.set_native_enabled(True)
+
+
+def test_torch_reference_and_float64_torch_native(rng):
+    torch = pytest.importorskip("torch")
+    M = _motor(rng)
+    sc = _scene(rng, M, n=(24, 6, 0, 0), outliers=0.5)
+    x, y = sc["points"]
+    L, L2 = sc["lines"][0].components, sc["lines"][1]
+    opts = RansacOptions(threshold=0.01, seed=7, max_iterations=500)
+    ref = gv.estimate_motor(points=(x, y), lines=(L, L2), ransac=opts)
+    t64 = gv.estimate_motor(points=(torch.from_numpy(x), torch.from_numpy(y)),
+                            lines=(torch.from_numpy(L), torch.from_numpy(L2)), ransac=opts)
+    assert isinstance(t64.translation, torch.Tensor)  # CPU float64 torch: the native call
+    np.testing.assert_allclose(t64.translation.numpy(), ref.translation, atol=1e-12)
+    t32 = gv.estimate_motor(points=(torch.from_numpy(x).float(), torch.from_numpy(y).float()),
+                            lines=(torch.from_numpy(L).float(), torch.from_numpy(L2).float()), ransac=opts)
+    assert t32.translation.dtype == torch.float32  # the array-API reference in float32
+    np.testing.assert_array_equal(t32.inliers.points.numpy(), np.asarray(ref.inliers.points))
+    np.testing.assert_array_equal(t32.status.numpy(), np.asarray(ref.status))
+    np.testing.assert_allclose(t32.translation.numpy(), ref.translation, atol=1e-3)

@@ -128,6 +128,37 @@ def _mixed(ctx: Context, rng: Any, Motor: Any, Rotor: Any, Line: Any, Plane: Any
         measure(ctx, suite=NAME, case=case, library="gavision (reference path)",
                 method="estimate_motor, native off", build=lambda kw=kw: Call(lambda: reference_path(kw), _raw),
                 params=params, problems_per_call=P, accuracy=accuracy)
+    # RANSAC over mixed minimal samples: 50 % of every kind replaced by random correspondences
+    from gavision import RansacOptions
+
+    Pr = ctx.config.pick(tiny=4, quick=20, full=50)
+    xr = rng.normal(size=(Pr, 40, 3))
+    yr = Mb[:Pr].apply(xr) + 1e-3 * rng.normal(size=xr.shape)
+    yr[:, :20] = 3.0 * rng.normal(size=(Pr, 20, 3))
+    Lr = Line.from_points(rng.normal(size=(Pr, 10, 3)), rng.normal(size=(Pr, 10, 3)))
+    Lr2 = Mb[:Pr].apply(Lr).components.copy()
+    Lr2[:, :5] = Line.from_points(rng.normal(size=(Pr, 5, 3)), rng.normal(size=(Pr, 5, 3))).components
+    Pr1 = Plane.from_normal_offset(rng.normal(size=(Pr, 8, 3)), rng.normal(size=(Pr, 8)))
+    Pr2 = Mb[:Pr].apply(Pr1).components.copy()
+    Pr2[:, :4] = Plane.from_normal_offset(rng.normal(size=(Pr, 4, 3)), rng.normal(size=(Pr, 4))).components
+    rkw = {"points": (xr, yr), "lines": (Lr, Lr2), "planes": (Pr1, Pr2),
+           "ransac": RansacOptions(threshold=0.01, seed=seed_for(ctx, NAME))}
+    Msub = Motor._unit(M.components[:Pr])
+
+    def r_accuracy(pose: Any) -> dict:
+        est = pose.extra["raw"]
+        e = _errs(est, Msub)
+        return {"max_error": float(e.max()), "median_error": float(np.median(e)),
+                "success_rate": float(np.mean(est.success))}
+
+    rparams = {"problems": Pr, "N_points": 40, "N_lines": 10, "N_planes": 8, "outliers": 0.5}
+    rcase = "RANSAC mixed, 50% outliers"
+    measure(ctx, suite=NAME, case=rcase, library="gavision", method="estimate_motor(ransac=)",
+            build=lambda: Call(lambda: estimate_motor(**rkw), _raw), params=rparams, problems_per_call=Pr,
+            reference=True, accuracy=r_accuracy)
+    measure(ctx, suite=NAME, case=rcase, library="gavision (reference path)",
+            method="estimate_motor(ransac=), native off", build=lambda: Call(lambda: reference_path(rkw), _raw),
+            params=rparams, problems_per_call=Pr, accuracy=r_accuracy)
 
 
 def _bunny(ctx: Context, rng: Any) -> None:

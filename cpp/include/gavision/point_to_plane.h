@@ -128,13 +128,23 @@ struct Sums {
 
 inline int tri(int a, int b) { return a * 6 - a * (a - 1) / 2 + (b - a); }  // a <= b
 
+// Centring done by the first pass (pass 2 of the data): src centred on ca in place, offsets of the dst
+// frame centred on c2 from dq; rad accumulates sum w (|x - ca|^2 + (d_i - n_i . cb)^2).
+struct Centring {
+  const double* dq;
+  const double *ca, *cb, *c2;
+  double rad = 0.0;
+};
+
 // One pass at (R (row-major 3 x 3), tc): H, g with IRLS weights at this iterate; with
-// sq_out / w_out also the squared residuals and the weights (first n entries).
-template <int LOSS>
-inline void pass(const Work& wk, const double* R, const double* tc, double scale, Sums& s,
-                 double* sq_out, double* w_out) {
+// sq_out / w_out also the squared residuals and the weights (first n entries). With
+// CENTRE it first centres each block in place (the first pass: one read of the data less).
+template <int LOSS, bool CENTRE = false>
+inline void pass(Work& wk, const double* R, const double* tc, double scale, Sums& s,
+                 double* sq_out, double* w_out, Centring* cen = nullptr) {
   vd acc[27];
   for (auto& v : acc) v = splat(0.0);
+  vd rad_acc = splat(0.0);
   vd rm[9];
   for (int k = 0; k < 9; ++k) rm[k] = splat(R[k]);
   const vd t0 = splat(tc[0]), t1 = splat(tc[1]), t2 = splat(tc[2]);
@@ -149,6 +159,18 @@ inline void pass(const Work& wk, const double* R, const double* tc, double scale
     __builtin_memcpy(&n2, wk.nr[2] + i, sizeof(vd));
     __builtin_memcpy(&dd, wk.d + i, sizeof(vd));
     __builtin_memcpy(&ww, wk.w + i, sizeof(vd));
+    if constexpr (CENTRE) {
+      x0 = x0 - splat(cen->ca[0]), x1 = x1 - splat(cen->ca[1]), x2 = x2 - splat(cen->ca[2]);
+      vd di;
+      __builtin_memcpy(&di, cen->dq + i, sizeof(vd));
+      const vd dc = di - (n0 * splat(cen->cb[0]) + n1 * splat(cen->cb[1]) + n2 * splat(cen->cb[2]));
+      dd = di - (n0 * splat(cen->c2[0]) + n1 * splat(cen->c2[1]) + n2 * splat(cen->c2[2]));
+      __builtin_memcpy(wk.x[0] + i, &x0, sizeof(vd));
+      __builtin_memcpy(wk.x[1] + i, &x1, sizeof(vd));
+      __builtin_memcpy(wk.x[2] + i, &x2, sizeof(vd));
+      __builtin_memcpy(wk.d + i, &dd, sizeof(vd));
+      rad_acc += ww * (x0 * x0 + x1 * x1 + x2 * x2 + dc * dc);
+    }
     const vd y0 = x0 * rm[0] + x1 * rm[1] + x2 * rm[2];
     const vd y1 = x0 * rm[3] + x1 * rm[4] + x2 * rm[5];
     const vd y2 = x0 * rm[6] + x1 * rm[7] + x2 * rm[8];
@@ -174,6 +196,7 @@ inline void pass(const Work& wk, const double* R, const double* tc, double scale
   }
   for (int k = 0; k < 21; ++k) s.h[k] = lane_sum(acc[k]);
   for (int k = 0; k < 6; ++k) s.g[k] = lane_sum(acc[21 + k]);
+  if constexpr (CENTRE) cen->rad = lane_sum(rad_acc);
 }
 
 inline void full(const Sums& s, double* H) {
@@ -254,26 +277,6 @@ inline bool prepare(std::int64_t n, const T* x, const T* q, const T* nr, const T
   return true;
 }
 
-// Pass 2: centre the src on ca (in place), the offsets d_i - n_i . c2 of the dst frame
-// centred on c2, and sum w (|x - ca|^2 + (d_i - n_i . cb)^2) for the RMS radius.
-inline double centre(Work& wk, const std::vector<double>& dq, const double* ca, const double* cb,
-                     const double* c2) {
-  vd rad = splat(0.0);
-  const vd ca0 = splat(ca[0]), ca1 = splat(ca[1]), ca2 = splat(ca[2]);
-  const vd cb0 = splat(cb[0]), cb1 = splat(cb[1]), cb2 = splat(cb[2]);
-  const vd c20 = splat(c2[0]), c21 = splat(c2[1]), c22 = splat(c2[2]);
-  for (std::int64_t i = 0; i < wk.np; i += kLanes) {
-    const vd e0 = load(wk.x[0] + i) - ca0, e1 = load(wk.x[1] + i) - ca1, e2 = load(wk.x[2] + i) - ca2;
-    const vd n0 = load(wk.nr[0] + i), n1 = load(wk.nr[1] + i), n2 = load(wk.nr[2] + i);
-    const vd di = load(dq.data() + i);
-    const vd dc = di - (n0 * cb0 + n1 * cb1 + n2 * cb2);
-    store(wk.x[0] + i, e0), store(wk.x[1] + i, e1), store(wk.x[2] + i, e2);
-    store(wk.d + i, di - (n0 * c20 + n1 * c21 + n2 * c22));
-    rad += load(wk.w + i) * (e0 * e0 + e1 * e1 + e2 * e2 + dc * dc);
-  }
-  return lane_sum(rad);
-}
-
 // The whole refinement of one problem. init (r0, t0) or null (then the weighted
 // point-to-point closed form of rigid.h starts it). sq_out, w_out, inl_out: (n).
 template <class T>
@@ -299,21 +302,30 @@ inline Result refine(std::int64_t n, const T* x, const T* q, const T* nr, const 
   double rc[3], c2[3], tc[3] = {0, 0, 0};
   rotor::apply(r, ca, rc);
   for (int k = 0; k < 3; ++k) c2[k] = rc[k] + t[k];
-  double length = std::sqrt(centre(wk, dq, ca, cb, c2) / (2.0 * sw));
-  if (!(length > 0)) length = 1.0;
-  auto run = [&](const double* R, double* sq, double* wo, Sums& s) {
-    if (loss == CAUCHY)
+  auto run = [&](const double* R, double* sq, double* wo, Sums& s, Centring* cen) {
+    if (cen) {  // the first pass also centres the data
+      if (loss == CAUCHY)
+        pass<CAUCHY, true>(wk, R, tc, scale, s, sq, wo, cen);
+      else if (loss == HUBER)
+        pass<HUBER, true>(wk, R, tc, scale, s, sq, wo, cen);
+      else
+        pass<L2, true>(wk, R, tc, scale, s, sq, wo, cen);
+    } else if (loss == CAUCHY) {
       pass<CAUCHY>(wk, R, tc, scale, s, sq, wo);
-    else if (loss == HUBER)
+    } else if (loss == HUBER) {
       pass<HUBER>(wk, R, tc, scale, s, sq, wo);
-    else
+    } else {
       pass<L2>(wk, R, tc, scale, s, sq, wo);
+    }
   };
   double R[9], H[36];
   Sums s;
   rotor::to_matrix(r, R, true);
   bool last = max_it <= 0;
-  run(R, last ? sq_out : nullptr, last ? w_out : nullptr, s);
+  Centring cen{dq.data(), ca, cb, c2};
+  run(R, last ? sq_out : nullptr, last ? w_out : nullptr, s, &cen);
+  double length = std::sqrt(cen.rad / (2.0 * sw));
+  if (!(length > 0)) length = 1.0;
   for (int it = 0; it < max_it; ++it) {
     full(s, H);
     res.iters += 1;
@@ -322,7 +334,7 @@ inline Result refine(std::int64_t n, const T* x, const T* q, const T* nr, const 
     if (solved) res.conv = size <= tol;
     last = !solved || res.conv || it + 1 == max_it;
     rotor::to_matrix(r, R, true);
-    run(R, last ? sq_out : nullptr, last ? w_out : nullptr, s);
+    run(R, last ? sq_out : nullptr, last ? w_out : nullptr, s, nullptr);
     if (last) break;
   }
   full(s, H);
