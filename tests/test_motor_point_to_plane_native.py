@@ -236,6 +236,10 @@ def test_single_problem_fast_path_matches_batch_and_reference(rng, init_kind):
         _same(one, ref)
         other = refine_point_to_plane(np.asfortranarray(src), dst, nrm.astype(np.float32), init, **kw)
         _same(one, other, atol=1e-12)
+        packed = np.concatenate([dst, nrm], axis=-1)  # column slices (strided rows)
+        sl = refine_point_to_plane(src, packed[:, :3], packed[:, 3:], init,
+                                   **{k: (np.repeat(v, 2)[::2] if k == "weights" else v) for k, v in kw.items()})
+        _same(one, sl, atol=1e-15, rmse_atol=1e-16)
     step = gv.refine_rigid(src, dst, init=start, loss="l2", dst_normals=nrm, max_iterations=1)
     assert int(step.num_iterations) == 1 and np.all(np.isfinite(step.translation))
 

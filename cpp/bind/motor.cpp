@@ -209,26 +209,47 @@ GV_BIND(motor) {
       [](nb::handle src_h, nb::handle dst_h, nb::handle nrm_h, nb::handle w_h, nb::handle init_h, int loss,
          double scale, int max_iterations, double tol, double degenerate_tol,
          nb::ndarray<double, nb::c_contig, nb::device::cpu, nb::shape<11>> out) -> nb::object {
-        // One problem: src, dst, normals (N, 3) C-contiguous float64, weights (N) or None,
+        // One problem: src, dst, normals (N, 3) float64, weights (N) or None,
         // init None, a motor (8) or rotor + translation (7). Anything else: None (the general
         // path converts or raises). out (11) = rotor, t, rmse, conditioning, 1, 0.
-        using A2 = In<double, nb::shape<-1, 3>>;
-        using A1 = In<double, nb::ndim<1>>;
+        // (N, 3) rows of any strides (column slices of an (N, 6) array are common): rows that
+        // are not packed are copied once into scratch here
+        using A2 = nb::ndarray<const double, nb::shape<-1, 3>, nb::device::cpu>;
+        using A1 = nb::ndarray<const double, nb::ndim<1>, nb::device::cpu>;
         A2 src, dst, nrm;
         if (!nb::try_cast(src_h, src, false) || !nb::try_cast(dst_h, dst, false) || !nb::try_cast(nrm_h, nrm, false))
           return nb::none();
         const std::size_t N = src.shape(0);
         if (dst.shape(0) != N || nrm.shape(0) != N) return nb::none();
+        thread_local std::vector<double> packed[4];
+        auto rows = [&](const A2& a, std::vector<double>& buf) -> const double* {
+          if (N == 0 || (a.stride(0) == 3 && a.stride(1) == 1)) return a.data();
+          buf.resize(3 * N);
+          const double* p = a.data();
+          const std::int64_t s0 = a.stride(0), s1 = a.stride(1);
+          for (std::size_t i = 0; i < N; ++i)
+            for (int c = 0; c < 3; ++c) buf[3 * i + c] = p[std::int64_t(i) * s0 + c * s1];
+          return buf.data();
+        };
+        const double* xs = rows(src, packed[0]);
+        const double* qs = rows(dst, packed[1]);
+        const double* ns = rows(nrm, packed[2]);
         A1 w, init;
         const double* wp = nullptr;
         if (!w_h.is_none()) {
           if (!nb::try_cast(w_h, w, false) || w.shape(0) != N) return nb::none();
           wp = w.data();
+          if (N && w.stride(0) != 1) {
+            packed[3].resize(N);
+            for (std::size_t i = 0; i < N; ++i) packed[3][i] = wp[std::int64_t(i) * w.stride(0)];
+            wp = packed[3].data();
+          }
         }
         double r0[4], t0[3];
         bool have_init = false;
         if (!init_h.is_none()) {
-          if (!nb::try_cast(init_h, init, false) || (init.shape(0) != 8 && init.shape(0) != 7)) return nb::none();
+          if (!nb::try_cast(init_h, init, false) || (init.shape(0) != 8 && init.shape(0) != 7) || init.stride(0) != 1)
+            return nb::none();
           const double* c = init.data();
           for (int k = 0; k < 4; ++k) r0[k] = c[k];
           if (init.shape(0) == 8)
@@ -246,7 +267,7 @@ GV_BIND(motor) {
           nb::gil_scoped_release release;
           thread_local gv::p2pl::Work wk;
           thread_local std::vector<double> dq;
-          res = gv::p2pl::refine(std::int64_t(N), src.data(), dst.data(), nrm.data(), wp, have_init ? r0 : nullptr,
+          res = gv::p2pl::refine(std::int64_t(N), xs, qs, ns, wp, have_init ? r0 : nullptr,
                                  have_init ? t0 : nullptr, loss, scale, max_iterations, tol, degenerate_tol,
                                  sq.data(), wo.data(), inl.data(), wk, dq);
         }
