@@ -99,8 +99,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ._backend import (as_float, as_floats, broadcast_batch, check_finite, check_last_dim, is_torch, namespace,
-                       to_numpy)
+from ._backend import (as_float, as_floats, broadcast_batch, check_finite, check_last_dim, is_torch, namespace)
 from .errors import DTypeError, NonFiniteError, NotUnitError, OptionError, ShapeError
 from .kernels import motor_native, native3d, tuning
 from .kernels.dispatch import native_for
