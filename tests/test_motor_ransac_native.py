@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import gavision as gv
 from gavision import Line, Motor, Plane, RansacOptions, Rotor, Status
@@ -204,3 +206,24 @@ def test_torch_reference_and_float64_torch_native(rng):
     np.testing.assert_array_equal(t32.inliers.points.numpy(), np.asarray(ref.inliers.points))
     np.testing.assert_array_equal(t32.status.numpy(), np.asarray(ref.status))
     np.testing.assert_allclose(t32.translation.numpy(), ref.translation, atol=1e-3)
+
+
+@settings(max_examples=12, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.tuples(st.integers(0, 12), st.integers(0, 6), st.integers(0, 6)),
+       outliers=st.sampled_from([0.0, 0.3, 0.6]), offset=st.sampled_from([0.0, 1e3]))
+def test_parity_property(seed, n, outliers, offset):
+    """Random mixes (some too small to sample), outlier rates and far-off data: the same
+    statuses, inlier sets and reports on both paths, motors to tolerance."""
+    rng = np.random.default_rng(seed)
+    M = _motor(rng)
+    sc = _scene(rng, M, n=n + (0,), outliers=outliers)
+    if not sc:
+        return
+    if offset:  # the whole scene moved far from the origin (the search centres on the data)
+        T = Motor.from_rotor_translation(Rotor.identity(), [offset, -offset, 0.5 * offset])
+        wrap = {"points": np.asarray, "lines": Line, "planes": Plane}
+        lift = lambda k, x: x if isinstance(x, (Line, Plane)) else wrap[k](x)
+        sc = {k: (T.apply(lift(k, a)), T.apply(lift(k, b))) for k, (a, b) in sc.items()}
+        sc = {k: tuple(getattr(x, "components", x) for x in v) for k, v in sc.items()}
+    fast, ref = _both(**sc, ransac=RansacOptions(threshold=0.01, seed=seed % 1000, max_iterations=400))
+    _same(fast, ref, atol=1e-7)
