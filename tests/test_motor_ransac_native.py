@@ -227,3 +227,20 @@ def test_parity_property(seed, n, outliers, offset):
         sc = {k: tuple(getattr(x, "components", x) for x in v) for k, v in sc.items()}
     fast, ref = _both(**sc, ransac=RansacOptions(threshold=0.01, seed=seed % 1000, max_iterations=400))
     _same(fast, ref, atol=1e-7)
+
+
+def test_threads_do_not_change_results(rng):
+    Ms = [_motor(rng) for _ in range(4)]
+    scenes = [_scene(rng, M, n=(16, 0, 6, 0), outliers=0.4) for M in Ms]
+    pts = (np.stack([s["points"][0] for s in scenes]), np.stack([s["points"][1] for s in scenes]))
+    pls = (np.stack([s["planes"][0].components for s in scenes]), np.stack([s["planes"][1] for s in scenes]))
+    opts = RansacOptions(threshold=0.01, seed=4)
+    one = gv.estimate_motor(points=pts, planes=pls, ransac=opts)
+    gv.set_num_threads(2)
+    try:
+        two = gv.estimate_motor(points=pts, planes=pls, ransac=opts)
+    finally:
+        gv.set_num_threads(1)
+    np.testing.assert_array_equal(one.motor.components, two.motor.components)
+    np.testing.assert_array_equal(one.inliers.points, two.inliers.points)
+    np.testing.assert_array_equal(one.status, two.status)

@@ -415,10 +415,11 @@ GV_BIND(motor) {
           wp[k] = wa.data(), ip[k] = ia.data();
           wo.push_back(nb::cast(wa)), io.push_back(nb::cast(ia));
         }
-        {
-          nb::gil_scoped_release release;
+        // problems are independent (each samples by its own index): threads, when
+        // gavision.set_num_threads allows them, never change the results
+        auto body = [&](std::int64_t lo, std::int64_t hi) {
           std::vector<double> sq(n[0] + n[1] + n[2] + n[3] + 1);
-          for (std::size_t b = 0; b < B; ++b) {
+          for (std::size_t b = std::size_t(lo); b < std::size_t(hi); ++b) {
             me::Set sets[4];
             std::size_t off = 0;
             for (int k = 0; k < 4; ++k) {
@@ -447,6 +448,10 @@ GV_BIND(motor) {
             std::int64_t* q = I.data() + 5 * b;
             q[0] = res.status, q[1] = res.iters, q[2] = res.num_inliers, q[3] = res.num_iterations, q[4] = res.num_lo;
           }
+        };
+        {
+          nb::gil_scoped_release release;
+          gv::parallel_for(std::int64_t(B), 0, 2, body);
         }
         return nb::make_tuple(F, I, wo, io);
       },
