@@ -13,6 +13,7 @@
 #include "gavision/bind.h"
 #include "gavision/motor.h"
 #include "gavision/motor_estimate.h"
+#include "gavision/motor_ransac.h"
 #include "gavision/parallel.h"
 #include "gavision/point_to_plane.h"
 #include "gavision/rigid_arrays.h"
@@ -204,6 +205,85 @@ GV_BIND(motor) {
       "input flags).");
 
   m.def(
+      "motor_refine_point_to_plane1",
+      [](nb::handle src_h, nb::handle dst_h, nb::handle nrm_h, nb::handle w_h, nb::handle init_h, int loss,
+         double scale, int max_iterations, double tol, double degenerate_tol,
+         nb::ndarray<double, nb::c_contig, nb::device::cpu, nb::shape<11>> out) -> nb::object {
+        // One problem: src, dst, normals (N, 3) float64, weights (N) or None,
+        // init None, a motor (8) or rotor + translation (7). Anything else: None (the general
+        // path converts or raises). out (11) = rotor, t, rmse, conditioning, 1, 0.
+        // (N, 3) rows of any strides (column slices of an (N, 6) array are common): rows that
+        // are not packed are copied once into scratch here
+        using A2 = nb::ndarray<const double, nb::shape<-1, 3>, nb::device::cpu>;
+        using A1 = nb::ndarray<const double, nb::ndim<1>, nb::device::cpu>;
+        A2 src, dst, nrm;
+        if (!nb::try_cast(src_h, src, false) || !nb::try_cast(dst_h, dst, false) || !nb::try_cast(nrm_h, nrm, false))
+          return nb::none();
+        const std::size_t N = src.shape(0);
+        if (dst.shape(0) != N || nrm.shape(0) != N) return nb::none();
+        thread_local std::vector<double> packed[4];
+        auto rows = [&](const A2& a, std::vector<double>& buf) -> const double* {
+          if (N == 0 || (a.stride(0) == 3 && a.stride(1) == 1)) return a.data();
+          buf.resize(3 * N);
+          const double* p = a.data();
+          const std::int64_t s0 = a.stride(0), s1 = a.stride(1);
+          for (std::size_t i = 0; i < N; ++i)
+            for (int c = 0; c < 3; ++c) buf[3 * i + c] = p[std::int64_t(i) * s0 + c * s1];
+          return buf.data();
+        };
+        const double* xs = rows(src, packed[0]);
+        const double* qs = rows(dst, packed[1]);
+        const double* ns = rows(nrm, packed[2]);
+        A1 w, init;
+        const double* wp = nullptr;
+        if (!w_h.is_none()) {
+          if (!nb::try_cast(w_h, w, false) || w.shape(0) != N) return nb::none();
+          wp = w.data();
+          if (N && w.stride(0) != 1) {
+            packed[3].resize(N);
+            for (std::size_t i = 0; i < N; ++i) packed[3][i] = wp[std::int64_t(i) * w.stride(0)];
+            wp = packed[3].data();
+          }
+        }
+        double r0[4], t0[3];
+        bool have_init = false;
+        if (!init_h.is_none()) {
+          if (!nb::try_cast(init_h, init, false) || (init.shape(0) != 8 && init.shape(0) != 7) || init.stride(0) != 1)
+            return nb::none();
+          const double* c = init.data();
+          for (int k = 0; k < 4; ++k) r0[k] = c[k];
+          if (init.shape(0) == 8)
+            mo::translation(c, t0);
+          else
+            for (int k = 0; k < 3; ++k) t0[k] = c[4 + k];
+          have_init = true;
+        }
+        auto wo = gv::arr::alloc<double>({N});
+        auto inl = gv::arr::alloc<bool>({N});
+        thread_local std::vector<double> sq;
+        sq.resize(N);
+        gv::p2pl::Result res;
+        {
+          nb::gil_scoped_release release;
+          thread_local gv::p2pl::Work wk;
+          thread_local std::vector<double> dq;
+          res = gv::p2pl::refine(std::int64_t(N), xs, qs, ns, wp, have_init ? r0 : nullptr,
+                                 have_init ? t0 : nullptr, loss, scale, max_iterations, tol, degenerate_tol,
+                                 sq.data(), wo.data(), inl.data(), wk, dq);
+        }
+        double* f = out.data();
+        for (int k = 0; k < 4; ++k) f[k] = res.r[k];
+        for (int k = 0; k < 3; ++k) f[4 + k] = res.t[k];
+        f[7] = res.rmse, f[8] = res.cond, f[9] = 1.0, f[10] = 0.0;
+        return nb::make_tuple(res.status, res.iters, res.num_inliers, res.flags, wo, inl);
+      },
+      nb::arg("src"), nb::arg("dst"), nb::arg("normals"), nb::arg("weights").none(), nb::arg("init").none(),
+      nb::arg("loss"), nb::arg("scale"), nb::arg("max_iterations"), nb::arg("tol"), nb::arg("degenerate_tol"),
+      nb::arg("out"),
+      "motor_refine_point_to_plane for one (N, 3) float64 problem, fields in out (11): (status, iterations, "
+      "num_inliers, input flags, weights (N), inliers (N)), or None for other structures.");
+
+  m.def(
       "motor_estimate",
       [](const std::vector<std::optional<In<double>>>& arrays, std::size_t B, int loss, double scale,
          int max_iterations, double tol, double ridge_tol, double degenerate_tol) {
@@ -276,4 +356,111 @@ GV_BIND(motor) {
       nb::arg("tol"), nb::arg("ridge_tol"), nb::arg("degenerate_tol"),
       "estimate_motor without RANSAC (gavision/motor_estimate.h): (F (B, 10) = rotor, t, cost, rmse, "
       "conditioning; I (B, 3) = status, iterations, num_inliers; weights per kind; inliers per kind).");
+
+  m.def(
+      "motor_ransac",
+      [](const std::vector<std::optional<In<double>>>& arrays, std::size_t B, bool p2p_pool, double threshold,
+         double confidence, std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed,
+         std::uint64_t problem_offset, bool msac, bool local_optimization, int lo_iterations,
+         std::int64_t min_inliers, double significance, std::int64_t hypotheses_per_round,
+         std::int64_t max_round_elements, int loss, double scale, int max_it, double tol, double ridge_tol,
+         double degenerate_tol) {
+        // arrays: as motor_estimate's (12 entries, (B | 1, N_kind, dim)); the Python layer
+        // checked them. Problems run one after the other, each on its own (ransac.h).
+        if (arrays.size() != 12) throw nb::value_error("arrays: expected 12 entries");
+        namespace me = gv::motor_est;
+        namespace mr = gv::motor_ransac;
+        std::size_t n[4] = {0, 0, 0, 0};
+        for (int k = 0; k < 4; ++k) {
+          const auto& a = arrays[3 * k];
+          const auto& b = arrays[3 * k + 1];
+          const auto& w = arrays[3 * k + 2];
+          if (!a) continue;
+          if (!b || a->ndim() != 3 || b->ndim() != 3 || a->shape(2) != std::size_t(me::kDimA[k]) ||
+              b->shape(2) != std::size_t(me::kDimB[k]) || a->shape(1) != b->shape(1))
+            throw nb::value_error("arrays: inconsistent shapes");
+          n[k] = a->shape(1);
+          for (const auto* x : {&*a, &*b})
+            if (x->shape(0) != 1 && x->shape(0) != B) throw nb::value_error("arrays: leading extent");
+          if (w && (w->ndim() != 2 || w->shape(1) != n[k] || (w->shape(0) != 1 && w->shape(0) != B)))
+            throw nb::value_error("arrays: weights shape");
+        }
+        int pool[4], npool = 0;
+        if (p2p_pool) {
+          pool[npool++] = me::P2PL;
+        } else {
+          for (int k = 0; k < 3; ++k)
+            if (arrays[3 * k]) pool[npool++] = k;
+        }
+        if (npool == 0) throw nb::value_error("arrays: empty pool");
+        gv::ransac::Options o;
+        o.threshold = threshold, o.confidence = confidence, o.min_iterations = min_iterations;
+        o.max_iterations = max_iterations, o.seed = seed, o.problem_offset = problem_offset, o.msac = msac;
+        o.local_optimization = local_optimization, o.lo_iterations = lo_iterations, o.min_inliers = min_inliers;
+        o.significance = significance, o.hypotheses_per_round = hypotheses_per_round;
+        o.max_round_elements = max_round_elements;
+        mr::Refine rf;
+        rf.loss = loss, rf.scale = scale, rf.max_iterations = max_it, rf.tol = tol, rf.ridge = ridge_tol;
+        rf.degenerate_tol = degenerate_tol;
+        // F (B, 12) = rotor, t, cost, rmse, conditioning, score, chance rate;
+        // I (B, 5) = status, iterations, num_inliers, RANSAC iterations, LO steps
+        auto F = gv::arr::alloc<double>({B, 12});
+        auto I = gv::arr::alloc<std::int64_t>({B, 5});
+        std::vector<nb::object> wo, io;
+        std::vector<double*> wp(4);
+        std::vector<bool*> ip(4);
+        for (int k = 0; k < 4; ++k) {
+          auto wa = gv::arr::alloc<double>({B, n[k]});
+          auto ia = gv::arr::alloc<bool>({B, n[k]});
+          wp[k] = wa.data(), ip[k] = ia.data();
+          wo.push_back(nb::cast(wa)), io.push_back(nb::cast(ia));
+        }
+        // problems are independent (each samples by its own index): threads, when
+        // gavision.set_num_threads allows them, never change the results
+        auto body = [&](std::int64_t lo, std::int64_t hi) {
+          std::vector<double> sq(n[0] + n[1] + n[2] + n[3] + 1);
+          for (std::size_t b = std::size_t(lo); b < std::size_t(hi); ++b) {
+            me::Set sets[4];
+            std::size_t off = 0;
+            for (int k = 0; k < 4; ++k) {
+              me::Set& st = sets[k];
+              st.n = std::int64_t(n[k]);
+              if (n[k]) {
+                const auto& a = *arrays[3 * k];
+                const auto& d = *arrays[3 * k + 1];
+                st.a = a.data() + (a.shape(0) == 1 ? 0 : b * n[k] * me::kDimA[k]);
+                st.b = d.data() + (d.shape(0) == 1 ? 0 : b * n[k] * me::kDimB[k]);
+                if (arrays[3 * k + 2]) {
+                  const auto& w = *arrays[3 * k + 2];
+                  st.w = w.data() + (w.shape(0) == 1 ? 0 : b * n[k]);
+                }
+              }
+              st.w_out = wp[k] + b * n[k];
+              st.inl_out = ip[k] + b * n[k];
+              st.sq = sq.data() + off;
+              off += n[k];
+            }
+            const mr::Output res = mr::run_one(sets, pool, npool, o, rf, std::int64_t(b));
+            double* f = F.data() + 12 * b;
+            for (int k = 0; k < 4; ++k) f[k] = res.r[k];
+            for (int k = 0; k < 3; ++k) f[4 + k] = res.t[k];
+            f[7] = res.cost, f[8] = res.rmse, f[9] = res.cond, f[10] = res.score, f[11] = res.chance_rate;
+            std::int64_t* q = I.data() + 5 * b;
+            q[0] = res.status, q[1] = res.iters, q[2] = res.num_inliers, q[3] = res.num_iterations, q[4] = res.num_lo;
+          }
+        };
+        {
+          nb::gil_scoped_release release;
+          gv::parallel_for(std::int64_t(B), 0, 2, body);
+        }
+        return nb::make_tuple(F, I, wo, io);
+      },
+      nb::arg("arrays"), nb::arg("B"), nb::arg("p2p_pool"), nb::arg("threshold"), nb::arg("confidence"),
+      nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("problem_offset"),
+      nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_iterations"), nb::arg("min_inliers"),
+      nb::arg("significance"), nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"), nb::arg("loss"),
+      nb::arg("scale"), nb::arg("max_it"), nb::arg("tol"), nb::arg("ridge_tol"), nb::arg("degenerate_tol"),
+      "estimate_motor(ransac=) (gavision/motor_ransac.h on ransac.h): (F (B, 12) = rotor, t, cost, rmse, "
+      "conditioning, score, chance rate; I (B, 5) = status, iterations, num_inliers, RANSAC iterations, LO "
+      "steps; weights per kind; inliers per kind).");
 }
