@@ -58,12 +58,12 @@ import numpy as np
 
 from ._backend import as_floats, check_finite, eps
 from .camera import Camera, as_camera, param_block
-from .errors import NotUnitError, OptionError, ShapeError
+from .errors import GavisionError, NotUnitError, OptionError, ShapeError
 from .losses import check_loss
 from .metrics import noise_ratio
 from .optim.lm_pose import finish_pose, lm_pose, pose_covariance, project_batch, refine_pose
 from .kernels.dispatch import native_for
-from .optim.native_pose import native_estimate_pose, native_refine_pose
+from .optim.native_pose import LOSS_CODES, native_estimate_pose, raise_input_flags, native_refine_pose
 from .optim import compiled, implicit
 from .pnpl import estimate_absolute_pose_pnpl
 from .pose import Pose
@@ -189,6 +189,132 @@ def _covariance_if(est: AbsolutePoseEstimate, wanted: bool, camera: Any, points2
         return est
     u, X, _, _ = _prepare(points2d, points3d, None)
     return _with_covariance(est, camera, u, X)
+
+
+# --------------------------------------------------------------------------------------------
+# the one-problem native call: options parsed once per distinct set, outputs in one block
+# --------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class _EstimateOptions:
+    """The checked options of an :func:`estimate_absolute_pose` call, built once per
+    distinct option set (:func:`_estimate_options`). ``native``: the call is the one
+    native call for every N (method "p3p", or "auto" with ``refine``); ``args``: the
+    option arguments of ``pnp_estimate1`` after the camera block."""
+
+    method: str
+    refine: bool
+    loss: str
+    loss_scale: float
+    max_iterations: int
+    covariance: bool
+    native: bool
+    args: tuple
+
+
+_OPTIONS: dict = {}  # (values and their types) -> _EstimateOptions (bounded)
+_OPTIONS_MAX = 256
+
+
+def _estimate_options(method: Any, refine: Any, loss: Any, loss_scale: Any, max_iterations: Any,
+                      return_covariance: Any) -> _EstimateOptions:
+    """The options of :func:`estimate_absolute_pose` checked (typed errors naming the
+    option) and converted once; later calls with the same values of the same types get
+    the cached object (the types are part of the key: ``True`` and ``1`` hash alike)."""
+    key = (method, refine, loss, loss_scale, max_iterations, return_covariance, type(method),
+           type(refine), type(loss), type(loss_scale), type(max_iterations), type(return_covariance))
+    try:
+        o = _OPTIONS.get(key)
+    except TypeError:  # an unhashable option: checked (and rejected) below
+        o, key = None, None
+    if o is not None:
+        return o
+    check_choice("method", method, METHODS)
+    check_bool("refine", refine)
+    check_bool("return_covariance", return_covariance)
+    scale = check_loss(loss, loss_scale)
+    its = check_int("max_iterations", max_iterations, 1)
+    refine, cov = bool(refine), bool(return_covariance)
+    o = _EstimateOptions(
+        method=method, refine=refine, loss=loss, loss_scale=scale, max_iterations=its,
+        covariance=cov, native=method == "p3p" or (method == "auto" and refine),
+        args=(refine, LOSS_CODES[loss], scale, its, float(POSE_SCALE_BOUNDS[0]),
+              float(POSE_SCALE_BOUNDS[1]), float(_RETRY_PX), int(_RETRY_POINTS)))
+    if key is not None:
+        if len(_OPTIONS) >= _OPTIONS_MAX:
+            _OPTIONS.clear()
+        _OPTIONS[key] = o
+    return o
+
+
+_ND = np.ndarray
+_EMPTY = np.empty
+_NEW = object.__new__
+_BOOL = np.dtype(bool)
+# numpy scalars of the int fields, shared (immutable): status codes, small counts
+_STATUS = tuple(np.int64(k) for k in range(64))
+_SUCCESS = (np.True_,) + (np.False_,) * 63
+_COUNTS = tuple(np.int64(k) for k in range(1025))
+_ZERO = np.float64(0.0)
+
+
+def _count(k: int) -> np.int64:
+    return _COUNTS[k] if k < 1025 else np.int64(k)
+
+
+def _camera_block(camera: Any) -> np.ndarray | None:
+    """The camera's native parameter block where it is a :class:`Camera` or a numpy 3x3 K
+    that :func:`param_block` accepts, else None (the general path then converts, checks
+    and raises in its own order)."""
+    if isinstance(camera, Camera):
+        return camera._param_block
+    if type(camera) is _ND:
+        try:
+            return param_block(camera)
+        except GavisionError:
+            return None
+    return None
+
+
+def _single(u: Any, X: Any, params: np.ndarray, o: _EstimateOptions) -> AbsolutePoseEstimate | None:
+    """One unweighted numpy (N, 2) / (N, 3) problem of :func:`estimate_absolute_pose` by one
+    native call (``pnp_estimate1``), or None when the points do not have exactly that
+    structure (C-contiguous float32 / float64 of one dtype, N >= 3): the general path then
+    converts or raises.
+
+    O(1) in Python: the binding checks the structure in C++ and writes every float field
+    into one preallocated float64 block (rotor, translation, rmse, weights, covariance)
+    and the inlier mask into a preallocated bool array, whose views become the result's
+    fields; the int fields are shared numpy scalars; the result is filled through its
+    ``__dict__`` (no generated ``__init__``, no validation of kernel output)."""
+    nat = native_for(u) if u.ndim == 2 else None
+    if nat is None:
+        return None
+    n = u.shape[0]
+    out = _EMPTY(8 + n + 36 if o.covariance else 8 + n)
+    inl = _EMPTY(n, _BOOL)
+    r = nat.pnp_estimate1(u, X, None, params, *o.args, out, inl, o.covariance)
+    if r is None:
+        return None
+    st, its, ninl, flags = r
+    if flags:
+        raise_input_flags(flags)
+    rot = _NEW(Rotor)
+    rot.__dict__["components"] = out[:4]  # unit by construction (the kernel normalises)
+    est = _NEW(AbsolutePoseEstimate)
+    d = est.__dict__
+    d["rotor"] = rot
+    d["translation"] = out[4:7]
+    d["reprojection_rmse"] = out[7]
+    d["success"] = _SUCCESS[st]
+    d["status"] = _STATUS[st]
+    d["num_iterations"] = _count(its)
+    d["weights"] = out[8:8 + n]
+    d["inliers"] = inl
+    d["num_inliers"] = _count(ninl)
+    d["ransac_report"] = None
+    d["noise_ratio"] = _ZERO
+    d["covariance"] = out[8 + n:].reshape(6, 6) if o.covariance else None  # zeros if failed
+    return est
 
 
 _RETRY_PX = 8.0  # a refined pose with a larger pixel rmse gets a second, wider hypothesis search
@@ -536,11 +662,14 @@ def estimate_absolute_pose(
         >>> bool(est.success), bool(np.abs(est.translation).max() < 1e-8)
         (True, True)
     """
-    check_choice("method", method, METHODS)
-    check_bool("refine", refine)
-    check_bool("return_covariance", return_covariance)
-    loss_scale = check_loss(loss, loss_scale)
-    max_iterations = check_int("max_iterations", max_iterations, 1)
+    o = _estimate_options(method, refine, loss, loss_scale, max_iterations, return_covariance)
+    if (o.native and ransac is None and lines2d is None and lines3d is None and weights is None
+            and type(points2d) is _ND and type(points3d) is _ND):
+        params = _camera_block(camera)
+        est = None if params is None else _single(points2d, points3d, params, o)
+        if est is not None:  # one unweighted numpy problem: one native call, O(1) around it
+            return est if noise is None else _with_noise(est, noise)
+    loss_scale, max_iterations = o.loss_scale, o.max_iterations
     # numpy points with a numpy K or a Camera hold no tensor: the mixed-input rule and the
     # gradient test have nothing to do (O(1) either way; this skips their object walks)
     plain = (type(points2d) is np.ndarray and type(points3d) is np.ndarray

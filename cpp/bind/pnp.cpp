@@ -237,9 +237,87 @@ void bind_calls(nb::module_& m) {
       "(default (B,)), input flags).");
 }
 
+// One (N, 2) / (N, 3) problem of estimate_pose_call into caller-allocated outputs (no
+// array is created here: exporting ten new numpy arrays cost more than the N = 100 solve).
+// out (8 + N [+ 36]) float64: rotor (4), translation (3), rmse, the final weights (N), then
+// the row-major 6 x 6 covariance when asked for; inl (N) bool. The numerics use float64's
+// tolerances (the reference promotes numpy float32 to float64).
+constexpr std::int64_t kReleaseGilOne = 4096;  // points: below, the GIL round trip costs more
+
+template <class T>
+nb::tuple estimate_into(const T* pu, const T* pX, const T* pw, std::int64_t n, const gv::pnp::CameraModel& c,
+                        bool refine, const gv::pnp::LMSettings& lms, const gv::pnp::CallSettings& cs, double* po,
+                        bool* pin, bool cov) {
+  thread_local gv::pnp::PnPScratch scr;
+  int f = 0;
+  gv::pnp::PoseOut o;
+  auto solve = [&] {
+    o = gv::pnp::estimate_pose_call<T>(c, pu, pX, pw, n, refine, lms, cs, false, scr, po + 8,
+                                       reinterpret_cast<uint8_t*>(pin), f, cov);
+  };
+  if (n >= kReleaseGilOne) {
+    nb::gil_scoped_release release;
+    solve();
+  } else {
+    solve();
+  }
+  po[0] = o.rot.w; po[1] = o.rot.b1; po[2] = o.rot.b2; po[3] = o.rot.b3;
+  po[4] = o.t.x; po[5] = o.t.y; po[6] = o.t.z; po[7] = o.rmse;
+  if (cov)
+    for (int k = 0; k < 36; ++k) po[8 + n + k] = o.cov[k];
+  return nb::make_tuple(int(o.status), o.iterations, o.num_inliers, f);
+}
+
 }  // namespace
 
 GV_BIND(pnp) {
+  m.def(
+      "pnp_estimate1",
+      [](nb::handle u_, nb::handle X_, nb::handle w_, const Arr& cam, bool refine, int loss, double scale,
+         int max_iterations, double scale_lo, double scale_hi, double retry_px, std::int64_t retry_points,
+         nb::handle out_, nb::handle inl_, bool covariance) -> nb::object {
+        // Structure this path does not take gives None (the caller's general path then
+        // converts or raises its typed error); options are checked as pnp_estimate does.
+        using F = nb::ndarray<nb::ro, nb::c_contig, nb::device::cpu>;
+        using O = nb::ndarray<double, nb::c_contig, nb::device::cpu, nb::ndim<1>>;
+        using B = nb::ndarray<bool, nb::c_contig, nb::device::cpu, nb::ndim<1>>;
+        F u, X, w;
+        O out;
+        B inl;
+        if (!nb::try_cast(u_, u, false) || !nb::try_cast(X_, X, false) || !nb::try_cast(out_, out, false) ||
+            !nb::try_cast(inl_, inl, false))
+          return nb::none();
+        const std::int64_t n = u.ndim() == 2 ? std::int64_t(u.shape(0)) : -1;
+        if (n < 3 || !gv::has_shape(u, {n, 2}) || !gv::has_shape(X, {n, 3})) return nb::none();
+        const bool f64 = u.dtype() == nb::dtype<double>();
+        if (!(f64 || u.dtype() == nb::dtype<float>()) || X.dtype() != u.dtype()) return nb::none();
+        const bool has_w = !w_.is_none();
+        if (has_w && (!nb::try_cast(w_, w, false) || !gv::has_shape(w, {n}) || w.dtype() != u.dtype()))
+          return nb::none();
+        if (std::int64_t(out.shape(0)) != 8 + n + (covariance ? 36 : 0) || std::int64_t(inl.shape(0)) != n)
+          return nb::none();
+        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
+        require(retry_points >= 3, "retry_points: need >= 3");
+        const gv::pnp::CameraModel c = camera(cam, false);
+        const gv::pnp::LMSettings lms = lm_settings(false, loss, scale, max_iterations, NAN);
+        const gv::pnp::CallSettings cs{scale_lo, scale_hi, retry_px, retry_points};
+        if (f64)
+          return estimate_into<double>(static_cast<const double*>(u.data()), static_cast<const double*>(X.data()),
+                                       has_w ? static_cast<const double*>(w.data()) : nullptr, n, c, refine, lms,
+                                       cs, out.data(), inl.data(), covariance);
+        return estimate_into<float>(static_cast<const float*>(u.data()), static_cast<const float*>(X.data()),
+                                    has_w ? static_cast<const float*>(w.data()) : nullptr, n, c, refine, lms, cs,
+                                    out.data(), inl.data(), covariance);
+      },
+      nb::arg("points2d"), nb::arg("points3d"), nb::arg("weights").none(), nb::arg("camera"), nb::arg("refine"),
+      nb::arg("loss"), nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("scale_lo"), nb::arg("scale_hi"),
+      nb::arg("retry_px"), nb::arg("retry_points"), nb::arg("out"), nb::arg("inliers"),
+      nb::arg("covariance") = false,
+      "One C-contiguous (N, 2) / (N, 3) problem of pnp_estimate (float64 tolerances), written into "
+      "out (float64, 8 + N [+ 36]): [rotor (4), translation (3), rmse, weights (N), covariance (36) "
+      "when asked for] and inliers (bool, N); returns (status, num_iterations, num_inliers, input "
+      "flags), or None when the arguments do not have that structure (nothing is converted).");
+
   m.def(
       "p3p",
       [](Arr y, Arr X, bool relaxed, bool mirror, bool f32) {

@@ -29,7 +29,8 @@ from ..rotor import Rotor
 
 Array = Any
 
-__all__ = ["native_estimate_pose", "native_ransac_call", "native_refine_pose"]
+__all__ = ["LOSS_CODES", "native_estimate_pose", "native_ransac_call", "native_refine_pose",
+           "raise_input_flags"]
 
 LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}
 
@@ -77,7 +78,7 @@ def _call_result(torch_out: bool, out: tuple) -> AbsolutePoseEstimate:
         weights=weights, inliers=inl, num_inliers=ninl, covariance=cov)
 
 
-def _raise_flags(flags: int) -> None:
+def raise_input_flags(flags: int) -> None:
     """The kernel's input flags (NaN / infinity found in its input pass) as the error the
     reference path's checks raise."""
     if flags & 1:
@@ -104,7 +105,7 @@ def native_estimate_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Ar
                                   float(scale_bounds[1]), float(retry_px), int(retry_points), batch,
                                   covariance=bool(covariance))
     if flags:
-        _raise_flags(flags)
+        raise_input_flags(flags)
     return _call_result(io.torch, out)
 
 
@@ -124,7 +125,7 @@ def native_refine_pose(nat: Any, params: np.ndarray, u: Array, X: Array, w: Arra
                                 float(scale_bounds[0]), float(scale_bounds[1]), batch,
                                 covariance=bool(covariance))
     if flags:
-        _raise_flags(flags)
+        raise_input_flags(flags)
     return _call_result(io.torch, out)
 
 
@@ -149,7 +150,7 @@ def native_ransac_call(nat: Any, params: np.ndarray, u: Array, X: Array, w: Arra
         int(lo_max_iterations), int(max_iterations), float(scale_bounds[0]),
         float(scale_bounds[1]), int(opts.problem_offset), batch)
     if flags:
-        _raise_flags(flags)
+        raise_input_flags(flags)
         if flags & 4:
             raise NonFiniteError("quality: contains NaN or infinity")
     if io.torch:
