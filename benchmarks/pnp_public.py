@@ -52,7 +52,11 @@ def rot_err(a, b):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--only14", action="store_true", help="only the 14-coefficient row")
     args = ap.parse_args()
+    if args.only14:
+        fourteen_coefficients()
+        return
     import cv2
     import poselib
     import pycolmap
@@ -138,6 +142,45 @@ def main() -> None:
     print(f"chessboard photos ({len(rows)}): gv.cv.solvePnP {a:.0f} us vs cv2 ITERATIVE {b:.0f} us "
           f"-> {a / b:.2f}; gv.cv.solvePnPRansac {c:.0f} us vs cv2.solvePnPRansac {d:.0f} us "
           f"-> {c / d:.2f}")
+
+    fourteen_coefficients()
+
+
+def fourteen_coefficients() -> None:
+    """gavision.cv.solvePnP against cv2.solvePnP (ITERATIVE, SQPNP) on left02 with OpenCV's
+    14-coefficient camera (rational, thin prism, tilt: calibrateCamera over every photo)."""
+    import cv2
+    from scipy.spatial.transform import Rotation
+
+    from benchmarks.suites import real
+
+    cv2.setNumThreads(1)
+    gv.set_num_threads(1)
+    info14, rows14 = real._chessboard(99)
+    size = info14["size"]
+    flags14 = cv2.CALIB_RATIONAL_MODEL | cv2.CALIB_THIN_PRISM_MODEL | cv2.CALIB_TILTED_MODEL
+    obj32 = info14["objp"].astype(np.float32)
+    _, K14, d14, rv14, tv14 = cv2.calibrateCamera(
+        [obj32] * len(rows14), [r[1].astype(np.float32) for r in rows14], size, None, None,
+        flags=flags14)
+    d14 = d14.ravel()
+    objp = info14["objp"]
+    k = [r[0] for r in rows14].index("left02")
+    u2 = rows14[k][1].copy()
+    truth = rv14[k].ravel()
+    g14 = cpu_us(lambda: gcv.solvePnP(objp, u2, K14, d14), 50)
+    c14 = cpu_us(lambda: cv2.solvePnP(objp, u2, K14, d14, flags=cv2.SOLVEPNP_ITERATIVE), 50)
+    s14 = cpu_us(lambda: cv2.solvePnP(objp, u2, K14, d14, flags=cv2.SOLVEPNP_SQPNP), 50)
+    errs = []
+    for r in (gcv.solvePnP(objp, u2, K14, d14)[1],
+              cv2.solvePnP(objp, u2, K14, d14, flags=cv2.SOLVEPNP_ITERATIVE)[1],
+              cv2.solvePnP(objp, u2, K14, d14, flags=cv2.SOLVEPNP_SQPNP)[1]):
+        a_ = Rotation.from_rotvec(np.ravel(r)) * Rotation.from_rotvec(truth).inv()
+        errs.append(np.degrees(a_.magnitude()))
+    print(f"14-coefficient camera, left02 (N={len(u2)}, {len(d14)} coefficients): gv.cv.solvePnP "
+          f"{g14:.0f} us vs cv2 ITERATIVE {c14:.0f} us -> {g14 / c14:.2f} (SQPNP {s14:.0f} us -> "
+          f"{g14 / s14:.2f}); rot diff to the calibration's pose: gv {errs[0]:.1e}, ITERATIVE "
+          f"{errs[1]:.1e}, SQPNP {errs[2]:.1e} deg")
 
 
 if __name__ == "__main__":

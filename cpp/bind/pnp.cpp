@@ -60,12 +60,12 @@ void run_batch(std::int64_t B, std::int64_t work, int num_threads, F&& f) {
   }
 }
 
-// A new numpy array of shape batch + tail owning `data` (allocated with new[]).
+// A new numpy array of shape batch + tail owning `data` (from gv::alloc_buffer).
 template <class T>
 gv::Out<T> shaped(T* data, const std::vector<std::size_t>& batch, std::initializer_list<std::size_t> tail) {
   std::vector<std::size_t> sh(batch);
   sh.insert(sh.end(), tail.begin(), tail.end());
-  nb::capsule owner(data, [](void* p) noexcept { delete[] static_cast<T*>(p); });
+  nb::capsule owner(data, [](void* p) noexcept { std::free(p); });
   return gv::Out<T>(data, sh.size(), sh.data(), owner);
 }
 
@@ -91,10 +91,12 @@ struct PoseArrays {
   bool* inl;
   T* cov;  // (B, 6, 6) when the covariance was asked for, else null
   PoseArrays(std::size_t B_, std::size_t N_, bool want_cov = false) : B(B_), N(N_) {
-    rot = new T[B * 4]; t = new T[B * 3]; rmse = new T[B];
-    weights = new T[B * N]; status = new std::int64_t[B]; its = new std::int64_t[B];
-    ninl = new std::int64_t[B]; inl = new bool[B * N];
-    cov = want_cov ? new T[B * 36] : nullptr;
+    // malloc'd as numpy allocates (gv::alloc_buffer): no fresh zero-filled pages per call
+    rot = gv::alloc_buffer<T>(B * 4); t = gv::alloc_buffer<T>(B * 3); rmse = gv::alloc_buffer<T>(B);
+    weights = gv::alloc_buffer<T>(B * N); status = gv::alloc_buffer<std::int64_t>(B);
+    its = gv::alloc_buffer<std::int64_t>(B); ninl = gv::alloc_buffer<std::int64_t>(B);
+    inl = gv::alloc_buffer<bool>(B * N);
+    cov = want_cov ? gv::alloc_buffer<T>(B * 36) : nullptr;
   }
   // weights_d: the problem's final weights in double (written by the kernel)
   void put(std::size_t b, const gv::pnp::PoseOut& o, const double* weights_d) {
@@ -109,7 +111,7 @@ struct PoseArrays {
   // (rotor, translation, rmse, status, success, num_iterations, weights, inliers,
   // num_inliers, covariance or None), each of shape batch + its tail (prod(batch) == B).
   nb::tuple release(const std::vector<std::size_t>& batch) {
-    bool* ok = new bool[B];
+    bool* ok = gv::alloc_buffer<bool>(B);
     for (std::size_t b = 0; b < B; ++b) ok[b] = status[b] == 0;
     nb::object c = cov ? nb::cast(shaped(cov, batch, {6, 6})) : nb::object(nb::none());
     return nb::make_tuple(shaped(rot, batch, {4}), shaped(t, batch, {3}), shaped(rmse, batch, {}),

@@ -36,10 +36,7 @@ namespace p3p_detail {
 inline double safe(double x, double tiny) {
   return std::fabs(x) < tiny ? (x < 0 ? -tiny : tiny) : x;
 }
-inline double cbrt_signed(double x) {
-  const double s = x > 0 ? 1.0 : (x < 0 ? -1.0 : 0.0);
-  return s * std::pow(std::fabs(x), 1.0 / 3.0);
-}
+inline double cbrt_signed(double x) { return std::cbrt(x); }  // odd: sign(x) |x|^(1/3)
 
 inline double cubic_root(double c2, double c1, double c0, double tiny) {
   const double a = c1 - c2 * c2 / 3.0;

@@ -26,18 +26,34 @@
 namespace gv {
 namespace pnp {
 
-// Evenly spread indices (at most m of n) as solvers/pnp.py _subsample; empty = all.
-inline std::vector<std::int64_t> subsample(std::int64_t n, std::int64_t m) {
-  std::vector<std::int64_t> out;
-  if (n <= m) return out;
+// Evenly spread indices (at most m of n) as solvers/pnp.py _subsample, into `out` (its
+// capacity reused across problems); empty = all. The indices are non-decreasing in k, so
+// removing repeats keeps them sorted.
+inline void subsample(std::int64_t n, std::int64_t m, std::vector<std::int64_t>& out) {
+  out.clear();
+  if (n <= m) return;
   for (std::int64_t k = 0; k < m; ++k) {
     // Python round() of the correctly rounded quotient: ties to even (nearbyint)
     const double q = static_cast<double>(k * (n - 1)) / static_cast<double>(m - 1);
-    out.push_back(static_cast<std::int64_t>(std::nearbyint(q)));
+    const auto i = static_cast<std::int64_t>(std::nearbyint(q));
+    if (out.empty() || out.back() != i) out.push_back(i);
   }
-  std::sort(out.begin(), out.end());
-  out.erase(std::unique(out.begin(), out.end()), out.end());
+}
+inline std::vector<std::int64_t> subsample(std::int64_t n, std::int64_t m) {
+  std::vector<std::int64_t> out;
+  subsample(n, m, out);
   return out;
+}
+
+// Index buffers of the hypothesis search, reused across the problems of a thread.
+struct SearchScratch {
+  std::vector<std::int64_t> sub, s16;
+  std::vector<std::array<std::int64_t, 3>> trip;
+  std::vector<uint8_t> usable;
+};
+inline SearchScratch& search_scratch() {
+  thread_local SearchScratch s;
+  return s;
 }
 
 // Problem data, points interleaved as given (y may be null until unprojected).
@@ -155,8 +171,11 @@ inline void best_candidate(const std::vector<std::array<std::int64_t, 3>>& trip,
 // p3p_hypotheses(..., mirror=True) for one problem: out[0] for X, out[1] for -X.
 inline void p3p_hypotheses(const PnPData& D, bool f32, Hypothesis out[2]) {
   const std::int64_t n = D.n;
-  std::vector<std::array<std::int64_t, 3>> trip;
-  std::vector<uint8_t> usable;
+  SearchScratch& ss = search_scratch();
+  std::vector<std::array<std::int64_t, 3>>& trip = ss.trip;
+  std::vector<uint8_t>& usable = ss.usable;
+  trip.clear();
+  usable.clear();
   if (n <= 6) {
     for (std::int64_t a = 0; a < n; ++a)
       for (std::int64_t b = a + 1; b < n; ++b)
@@ -165,7 +184,8 @@ inline void p3p_hypotheses(const PnPData& D, bool f32, Hypothesis out[2]) {
           usable.push_back(D.w[a] > 0 && D.w[b] > 0 && D.w[c] > 0);
         }
   } else {
-    std::vector<std::int64_t> sub = subsample(n, 32);
+    std::vector<std::int64_t>& sub = ss.sub;
+    subsample(n, 32, sub);
     if (!sub.empty()) {
       int cnt = 0;
       for (auto i : sub) cnt += D.w[i] > 0;
@@ -208,7 +228,8 @@ inline void p3p_hypotheses(const PnPData& D, bool f32, Hypothesis out[2]) {
   }
   Scoring S;
   {
-    std::vector<std::int64_t> s16 = subsample(n, kScore);
+    std::vector<std::int64_t>& s16 = ss.s16;
+    subsample(n, kScore, s16);
     if (s16.empty())
       for (std::int64_t i = 0; i < n; ++i) s16.push_back(i);
     for (auto i : s16) S.add(D.y + 3 * i, D.X + 3 * i, D.w[i]);
@@ -237,23 +258,47 @@ inline void p3p_hypotheses(const PnPData& D, bool f32, Hypothesis out[2]) {
   }
 }
 
-// absolute_pose._collinear: weighted covariance of rank <= 1.
+// absolute_pose._collinear: weighted covariance of rank <= 1. Two passes (the weighted
+// centroid, then the six distinct entries of sum_i w_i d_i d_i^T) in kLanes-wide lanes.
 inline bool collinear(const PnPData& D, bool f32) {
-  double ws = 0.0;
-  V3 c{0, 0, 0};
-  for (std::int64_t i = 0; i < D.n; ++i) {
-    const double w = D.w[i];
-    c = c + V3{w * D.X[3 * i], w * D.X[3 * i + 1], w * D.X[3 * i + 2]};
-    ws += w;
+  const std::int64_t n = D.n;
+  const double *X = D.X, *W = D.w;
+  double s[4][kLanes] = {};  // w, w x, w y, w z
+  std::int64_t i0 = 0;
+  for (; i0 + kLanes <= n; i0 += kLanes)
+    for (int l = 0; l < kLanes; ++l) {
+      const std::int64_t i = i0 + l;
+      const double w = W[i];
+      s[0][l] += w;
+      s[1][l] += w * X[3 * i];
+      s[2][l] += w * X[3 * i + 1];
+      s[3][l] += w * X[3 * i + 2];
+    }
+  for (std::int64_t i = i0; i < n; ++i) {
+    const double w = W[i];
+    s[0][0] += w;
+    s[1][0] += w * X[3 * i];
+    s[2][0] += w * X[3 * i + 1];
+    s[3][0] += w * X[3 * i + 2];
   }
-  c = div(c, ws > 0 ? ws : 1.0);
-  double C[9] = {0};
-  for (std::int64_t i = 0; i < D.n; ++i) {
-    const double w = D.w[i];
-    const double d[3] = {D.X[3 * i] - c.x, D.X[3 * i + 1] - c.y, D.X[3 * i + 2] - c.z};
-    for (int a = 0; a < 3; ++a)
-      for (int b = 0; b < 3; ++b) C[3 * a + b] += (w * d[a]) * d[b];
-  }
+  double t[4];
+  for (int k = 0; k < 4; ++k) t[k] = (s[k][0] + s[k][1]) + (s[k][2] + s[k][3]);
+  const double ws = t[0] > 0 ? t[0] : 1.0;
+  const double cx = t[1] / ws, cy = t[2] / ws, cz = t[3] / ws;
+  double q[6][kLanes] = {};  // xx, xy, xz, yy, yz, zz
+  auto add = [&](std::int64_t i, int l) {
+    const double w = W[i];
+    const double dx = X[3 * i] - cx, dy = X[3 * i + 1] - cy, dz = X[3 * i + 2] - cz;
+    const double wx = w * dx, wy = w * dy, wz = w * dz;
+    q[0][l] += wx * dx; q[1][l] += wx * dy; q[2][l] += wx * dz;
+    q[3][l] += wy * dy; q[4][l] += wy * dz; q[5][l] += wz * dz;
+  };
+  for (i0 = 0; i0 + kLanes <= n; i0 += kLanes)
+    for (int l = 0; l < kLanes; ++l) add(i0 + l, l);
+  for (std::int64_t i = i0; i < n; ++i) add(i, 0);
+  double e[6];
+  for (int k = 0; k < 6; ++k) e[k] = (q[k][0] + q[k][1]) + (q[k][2] + q[k][3]);
+  const double C[9] = {e[0], e[1], e[2], e[1], e[3], e[4], e[2], e[4], e[5]};
   double lam[3];
   sym3_eigvals(C, lam);
   const double tol = f32 ? 1e-6 : 1e-12;
@@ -268,15 +313,19 @@ struct PnPScratch {
   PnPView view(const CameraModel& cam, const double* u, const double* X, const double* w_in,
                std::int64_t n) {
     X0.resize(n); X1.resize(n); X2.resize(n); cu0.resize(n); cu1.resize(n); w.resize(n);
+    double *x0 = X0.data(), *x1 = X1.data(), *x2 = X2.data(), *c0 = cu0.data(), *c1 = cu1.data();
     for (std::int64_t i = 0; i < n; ++i) {
-      X0[i] = X[3 * i]; X1[i] = X[3 * i + 1]; X2[i] = X[3 * i + 2];
-      if (cam.distorted) {
-        cu0[i] = -u[2 * i]; cu1[i] = -u[2 * i + 1];
-      } else {
-        cu0[i] = cam.cx - u[2 * i]; cu1[i] = cam.cy - u[2 * i + 1];
-      }
-      w[i] = w_in ? w_in[i] : 1.0;
+      x0[i] = X[3 * i]; x1[i] = X[3 * i + 1]; x2[i] = X[3 * i + 2];
     }
+    // the residual's constant term: (cx, cy) - u for a pinhole (0 - u is exactly -u)
+    const double ox = cam.distorted ? 0.0 : cam.cx, oy = cam.distorted ? 0.0 : cam.cy;
+    for (std::int64_t i = 0; i < n; ++i) {
+      c0[i] = ox - u[2 * i]; c1[i] = oy - u[2 * i + 1];
+    }
+    if (w_in)
+      std::copy(w_in, w_in + n, w.begin());
+    else
+      std::fill(w.begin(), w.end(), 1.0);
     return PnPView{X0.data(), X1.data(), X2.data(), cu0.data(), cu1.data(), w.data(), n};
   }
   // the view the last call of view() built
@@ -357,14 +406,17 @@ inline PoseOut estimate_pose(const CameraModel& cam, const double* u, const doub
     auto fill = [&](std::int64_t i) { cam.unproject(u[2 * i], u[2 * i + 1], &scr.y[3 * i]); };
     bool all = n <= 32;
     if (!all) {
-      const std::vector<std::int64_t> s32 = subsample(n, 32);
+      std::vector<std::int64_t>& idx = search_scratch().sub;
+      subsample(n, 32, idx);
       int cnt = 0;
-      for (auto i : s32) cnt += V.w[i] > 0;
+      for (auto i : idx) cnt += V.w[i] > 0;
       all = cnt < 3;  // p3p_hypotheses then searches all points
       if (!all) {
-        for (auto i : s32) fill(i);
-        for (auto i : subsample(n, 16)) fill(i);
-        for (auto i : subsample(n, 8)) fill(i);
+        for (auto i : idx) fill(i);
+        for (std::int64_t m : {16, 8}) {
+          subsample(n, m, idx);
+          for (auto i : idx) fill(i);
+        }
       }
     }
     if (all)

@@ -22,6 +22,7 @@
 
 #include "gavision/camera_model.h"
 #include "gavision/common.h"
+#include "gavision/linalg.h"
 #include "gavision/pnp_math.h"
 
 namespace gv {
@@ -311,7 +312,7 @@ inline LMOutcome lm_refine(const CameraModel& cam, const PnPView& P, M3& R, V3& 
       A[7 * a] += lam * H[7 * a] + (1e-12 * dscale + 1e-300);
       rhs[a] = g[a];
     }
-    if (!cholesky_solve6(A, rhs, delta)) lu_solve6(A, rhs, delta);
+    la::normal_solve<6>(A, rhs, delta);  // Cholesky, else (not positive definite) LU
     for (int a = 0; a < 6; ++a) delta[a] = std::isfinite(delta[a]) ? -delta[a] : 0.0;
     double pred = 0.0;
     for (int a = 0; a < 6; ++a) {
@@ -374,16 +375,17 @@ inline int32_t pnp_finish(const CameraModel& cam, const PnPView& P, Rot4& rot, V
                           uint8_t* inl_out, std::int64_t& num_inliers) {
   const M3 M = rotor_to_matrix(rot);
   const double* m = M.m;
-  double ssum = 0.0, na = 0.0, wsum = 0.0, wbehind = 0.0;
   const std::int64_t n = P.n;
-  for (std::int64_t i = 0; i < n; ++i) {
+  // sums in kLanes lanes (squared error and count over w > 0, weight, weight behind)
+  double acc[4][kLanes] = {};
+  auto point = [&](std::int64_t i, int l) {
     const double X = P.X0[i], Y = P.X1[i], Z = P.X2[i];
     const double xc = m[0] * X + m[1] * Y + m[2] * Z + t.x;
     const double yc = m[3] * X + m[4] * Y + m[5] * Z + t.y;
     const double zc = m[6] * X + m[7] * Y + m[8] * Z + t.z;
     double ru, rv;
     if (!cam.distorted) {
-      const double iz = 1.0 / (zc != 0 ? zc : 1.0);
+      const double iz = 1.0 / (zc + static_cast<double>(zc == 0));  // 1 where zc == 0
       ru = (xc * iz) * cam.fx + P.cu0[i];
       rv = (yc * iz) * cam.fy + P.cu1[i];
     } else {
@@ -394,11 +396,20 @@ inline int32_t pnp_finish(const CameraModel& cam, const PnPView& P, Rot4& rot, V
     }
     const double sq = ru * ru + rv * rv;
     const double wi = P.w[i];
-    if (wi > 0) { ssum += sq; na += 1.0; }
-    wsum += wi;
-    if (!(zc > 0)) wbehind += wi;
+    const bool act = wi > 0;
+    acc[0][l] += act ? sq : 0.0;
+    acc[1][l] += act ? 1.0 : 0.0;
+    acc[2][l] += wi;
+    acc[3][l] += zc > 0 ? 0.0 : wi;
     weights_out[i] = sq;  // temporarily
-  }
+  };
+  std::int64_t i0 = 0;
+  for (; i0 + kLanes <= n; i0 += kLanes)
+    for (int l = 0; l < kLanes; ++l) point(i0 + l, l);
+  for (std::int64_t i = i0; i < n; ++i) point(i, 0);
+  double h[4];
+  for (int k = 0; k < 4; ++k) h[k] = (acc[k][0] + acc[k][1]) + (acc[k][2] + acc[k][3]);
+  const double ssum = h[0], na = h[1], wsum = h[2], wbehind = h[3];
   rmse = std::sqrt(ssum / (na > 0 ? na : 1.0));
   if (status == OK && wbehind > 0.5 * wsum) status = BEHIND_CAMERA;
   const bool fin = std::isfinite(rot.w) && std::isfinite(rot.b1) && std::isfinite(rot.b2) &&
@@ -411,13 +422,22 @@ inline int32_t pnp_finish(const CameraModel& cam, const PnPView& P, Rot4& rot, V
     rmse = INFINITY;
   }
   num_inliers = 0;
-  for (std::int64_t i = 0; i < n; ++i) {
-    double sq = weights_out[i];
-    if (!std::isfinite(sq)) sq = 0.0;
-    const double wf = P.w[i] * loss_weight(sq, loss, scale);
-    weights_out[i] = wf;
-    inl_out[i] = wf > 0;
-    num_inliers += wf > 0;
+  if (loss == L2) {  // rho' = 1: the final weights are the input weights
+    for (std::int64_t i = 0; i < n; ++i) {
+      const double wf = P.w[i];
+      weights_out[i] = wf;
+      inl_out[i] = wf > 0;
+      num_inliers += wf > 0;
+    }
+  } else {
+    for (std::int64_t i = 0; i < n; ++i) {
+      double sq = weights_out[i];
+      if (!std::isfinite(sq)) sq = 0.0;
+      const double wf = P.w[i] * loss_weight(sq, loss, scale);
+      weights_out[i] = wf;
+      inl_out[i] = wf > 0;
+      num_inliers += wf > 0;
+    }
   }
   if (rot.w < 0) rot = Rot4{-rot.w, -rot.b1, -rot.b2, -rot.b3};
   return status;
