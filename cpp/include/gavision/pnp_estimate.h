@@ -258,44 +258,39 @@ inline void p3p_hypotheses(const PnPData& D, bool f32, Hypothesis out[2]) {
   }
 }
 
-// absolute_pose._collinear: weighted covariance of rank <= 1. Two passes (the weighted
-// centroid, then the six distinct entries of sum_i w_i d_i d_i^T) in kLanes-wide lanes.
-inline bool collinear(const PnPData& D, bool f32) {
-  const std::int64_t n = D.n;
-  const double *X = D.X, *W = D.w;
+// absolute_pose._collinear: weighted covariance of rank <= 1. Two passes over the
+// component-major view (the weighted centroid, then the six distinct entries of
+// sum_i w_i d_i d_i^T) in kLanes-wide lanes (both loops vectorise).
+inline bool collinear(const PnPView& V, bool f32) {
+  const std::int64_t n = V.n;
+  const double *X0 = V.X0, *X1 = V.X1, *X2 = V.X2, *W = V.w;
   double s[4][kLanes] = {};  // w, w x, w y, w z
+  auto first = [&](std::int64_t i, int l) {
+    const double w = W[i];
+    s[0][l] += w;
+    s[1][l] += w * X0[i];
+    s[2][l] += w * X1[i];
+    s[3][l] += w * X2[i];
+  };
   std::int64_t i0 = 0;
   for (; i0 + kLanes <= n; i0 += kLanes)
-    for (int l = 0; l < kLanes; ++l) {
-      const std::int64_t i = i0 + l;
-      const double w = W[i];
-      s[0][l] += w;
-      s[1][l] += w * X[3 * i];
-      s[2][l] += w * X[3 * i + 1];
-      s[3][l] += w * X[3 * i + 2];
-    }
-  for (std::int64_t i = i0; i < n; ++i) {
-    const double w = W[i];
-    s[0][0] += w;
-    s[1][0] += w * X[3 * i];
-    s[2][0] += w * X[3 * i + 1];
-    s[3][0] += w * X[3 * i + 2];
-  }
+    for (int l = 0; l < kLanes; ++l) first(i0 + l, l);
+  for (std::int64_t i = i0; i < n; ++i) first(i, 0);
   double t[4];
   for (int k = 0; k < 4; ++k) t[k] = (s[k][0] + s[k][1]) + (s[k][2] + s[k][3]);
   const double ws = t[0] > 0 ? t[0] : 1.0;
   const double cx = t[1] / ws, cy = t[2] / ws, cz = t[3] / ws;
   double q[6][kLanes] = {};  // xx, xy, xz, yy, yz, zz
-  auto add = [&](std::int64_t i, int l) {
+  auto second = [&](std::int64_t i, int l) {
     const double w = W[i];
-    const double dx = X[3 * i] - cx, dy = X[3 * i + 1] - cy, dz = X[3 * i + 2] - cz;
+    const double dx = X0[i] - cx, dy = X1[i] - cy, dz = X2[i] - cz;
     const double wx = w * dx, wy = w * dy, wz = w * dz;
     q[0][l] += wx * dx; q[1][l] += wx * dy; q[2][l] += wx * dz;
     q[3][l] += wy * dy; q[4][l] += wy * dz; q[5][l] += wz * dz;
   };
   for (i0 = 0; i0 + kLanes <= n; i0 += kLanes)
-    for (int l = 0; l < kLanes; ++l) add(i0 + l, l);
-  for (std::int64_t i = i0; i < n; ++i) add(i, 0);
+    for (int l = 0; l < kLanes; ++l) second(i0 + l, l);
+  for (std::int64_t i = i0; i < n; ++i) second(i, 0);
   double e[6];
   for (int k = 0; k < 6; ++k) e[k] = (q[k][0] + q[k][1]) + (q[k][2] + q[k][3]);
   const double C[9] = {e[0], e[1], e[2], e[1], e[3], e[4], e[2], e[4], e[5]};
@@ -426,7 +421,7 @@ inline PoseOut estimate_pose(const CameraModel& cam, const double* u, const doub
   PnPData D{u, X, V.w, y, n};
   std::int64_t n_active = 0;
   for (std::int64_t i = 0; i < n; ++i) n_active += V.w[i] > 0;
-  const bool col = collinear(D, f32);
+  const bool col = collinear(V, f32);
   int loss = lms.loss;
   double scale = lms.scale;
   if (n == 3) {
@@ -517,21 +512,46 @@ inline int load_problem(const T* u, const T* X, const T* w, std::int64_t n, PnPS
   s.uin.resize(2 * n);
   s.Xin.resize(3 * n);
   s.win.resize(n);
-  double au = 0.0, ax = 0.0, m = 0.0;
-  for (std::int64_t i = 0; i < 2 * n; ++i) {
+  // NaN / infinity found as v * 0 != 0, the magnitude as a max, in kLanes lanes (the
+  // loops vectorise; the max does not depend on the order)
+  double au[kLanes] = {}, ax[kLanes] = {}, mx[kLanes] = {};
+  double* pu = s.uin.data();
+  double* pX = s.Xin.data();
+  const std::int64_t nu = 2 * n, nx = 3 * n;
+  std::int64_t i = 0;
+  for (; i + kLanes <= nu; i += kLanes)
+    for (int l = 0; l < kLanes; ++l) {
+      const double v = static_cast<double>(u[i + l]);
+      pu[i + l] = v;
+      au[l] += v * 0.0;
+    }
+  for (; i < nu; ++i) {
     const double v = static_cast<double>(u[i]);
-    s.uin[i] = v;
-    au += v * 0.0;  // NaN iff some entry is NaN / infinite
+    pu[i] = v;
+    au[0] += v * 0.0;
   }
-  for (std::int64_t i = 0; i < 3 * n; ++i) {
+  for (i = 0; i + kLanes <= nx; i += kLanes)
+    for (int l = 0; l < kLanes; ++l) {
+      const double v = static_cast<double>(X[i + l]);
+      pX[i + l] = v;
+      ax[l] += v * 0.0;
+      const double a = std::fabs(v);
+      mx[l] = a > mx[l] ? a : mx[l];
+    }
+  for (; i < nx; ++i) {
     const double v = static_cast<double>(X[i]);
-    s.Xin[i] = v;
-    ax += v * 0.0;
-    m = std::max(m, std::fabs(v));
+    pX[i] = v;
+    ax[0] += v * 0.0;
+    mx[0] = std::max(mx[0], std::fabs(v));
   }
-  for (std::int64_t i = 0; i < n; ++i) s.win[i] = w ? static_cast<double>(w[i]) : 1.0;
+  if (w)
+    for (std::int64_t j = 0; j < n; ++j) s.win[j] = static_cast<double>(w[j]);
+  else
+    std::fill(s.win.begin(), s.win.end(), 1.0);
+  const double m = std::max(std::max(mx[0], mx[1]), std::max(mx[2], mx[3]));
+  const double au_s = (au[0] + au[1]) + (au[2] + au[3]), ax_s = (ax[0] + ax[1]) + (ax[2] + ax[3]);
   mag = m;
-  return (au == 0.0 ? 0 : BAD_POINTS2D) | (ax == 0.0 ? 0 : BAD_POINTS3D);
+  return (au_s == 0.0 ? 0 : BAD_POINTS2D) | (ax_s == 0.0 ? 0 : BAD_POINTS3D);
 }
 
 // validation.scale_factors for one problem: the power of two k with X / k inside
@@ -721,8 +741,7 @@ inline PoseOut refine_pose_call(const CameraModel& cam, const T* u, const T* X, 
   const double *pu = scr.uin.data(), *pX = scr.Xin.data(), *pw = scr.win.data();
   PoseOut out = refine_pose(cam, pu, pX, pw, n, rot0, t0, lms, scr, weights_out, inl_out);
   if (out.status != INSUFFICIENT_WEIGHT && out.status != NON_FINITE) {
-    const PnPData D{pu, pX, pw, nullptr, n};
-    if (collinear(D, f32) || distinct_points(pX, pw, n) < 4) out.status = DEGENERATE;
+    if (collinear(scr.last(), f32) || distinct_points(pX, pw, n) < 4) out.status = DEGENERATE;
   }
   if (want_cov && out.status == OK) {
     pose_covariance(cam, scr.last(), out.rot, out.t, lms.loss, lms.scale, out.cov);

@@ -376,14 +376,24 @@ inline int32_t pnp_finish(const CameraModel& cam, const PnPView& P, Rot4& rot, V
   const M3 M = rotor_to_matrix(rot);
   const double* m = M.m;
   const std::int64_t n = P.n;
-  // sums in kLanes lanes (squared error and count over w > 0, weight, weight behind)
+  // sums in kLanes lanes (squared error and count over w > 0, weight, weight behind); the
+  // pinhole loop has no call and no branch, so it vectorises
   double acc[4][kLanes] = {};
-  auto point = [&](std::int64_t i, int l) {
+  auto point = [&](std::int64_t i, int l, double ru, double rv, double zc) {
+    const double sq = ru * ru + rv * rv;
+    const double wi = P.w[i];
+    const bool act = wi > 0;
+    acc[0][l] += act ? sq : 0.0;
+    acc[1][l] += act ? 1.0 : 0.0;
+    acc[2][l] += wi;
+    acc[3][l] += zc > 0 ? 0.0 : wi;
+    weights_out[i] = sq;  // temporarily
+  };
+  auto camera = [&](std::int64_t i, double& ru, double& rv, double& zc) {
     const double X = P.X0[i], Y = P.X1[i], Z = P.X2[i];
     const double xc = m[0] * X + m[1] * Y + m[2] * Z + t.x;
     const double yc = m[3] * X + m[4] * Y + m[5] * Z + t.y;
-    const double zc = m[6] * X + m[7] * Y + m[8] * Z + t.z;
-    double ru, rv;
+    zc = m[6] * X + m[7] * Y + m[8] * Z + t.z;
     if (!cam.distorted) {
       const double iz = 1.0 / (zc + static_cast<double>(zc == 0));  // 1 where zc == 0
       ru = (xc * iz) * cam.fx + P.cu0[i];
@@ -394,19 +404,33 @@ inline int32_t pnp_finish(const CameraModel& cam, const PnPView& P, Rot4& rot, V
       ru = pu + P.cu0[i];
       rv = pv + P.cu1[i];
     }
-    const double sq = ru * ru + rv * rv;
-    const double wi = P.w[i];
-    const bool act = wi > 0;
-    acc[0][l] += act ? sq : 0.0;
-    acc[1][l] += act ? 1.0 : 0.0;
-    acc[2][l] += wi;
-    acc[3][l] += zc > 0 ? 0.0 : wi;
-    weights_out[i] = sq;  // temporarily
   };
   std::int64_t i0 = 0;
-  for (; i0 + kLanes <= n; i0 += kLanes)
-    for (int l = 0; l < kLanes; ++l) point(i0 + l, l);
-  for (std::int64_t i = i0; i < n; ++i) point(i, 0);
+  if (!cam.distorted) {
+    const double fx = cam.fx, fy = cam.fy;
+    for (; i0 + kLanes <= n; i0 += kLanes)
+      for (int l = 0; l < kLanes; ++l) {
+        const std::int64_t i = i0 + l;
+        const double X = P.X0[i], Y = P.X1[i], Z = P.X2[i];
+        const double xc = m[0] * X + m[1] * Y + m[2] * Z + t.x;
+        const double yc = m[3] * X + m[4] * Y + m[5] * Z + t.y;
+        const double zc = m[6] * X + m[7] * Y + m[8] * Z + t.z;
+        const double iz = 1.0 / (zc + static_cast<double>(zc == 0));
+        point(i, l, (xc * iz) * fx + P.cu0[i], (yc * iz) * fy + P.cu1[i], zc);
+      }
+  } else {
+    for (; i0 + kLanes <= n; i0 += kLanes)
+      for (int l = 0; l < kLanes; ++l) {
+        double ru, rv, zc;
+        camera(i0 + l, ru, rv, zc);
+        point(i0 + l, l, ru, rv, zc);
+      }
+  }
+  for (std::int64_t i = i0; i < n; ++i) {
+    double ru, rv, zc;
+    camera(i, ru, rv, zc);
+    point(i, 0, ru, rv, zc);
+  }
   double h[4];
   for (int k = 0; k < 4; ++k) h[k] = (acc[k][0] + acc[k][1]) + (acc[k][2] + acc[k][3]);
   const double ssum = h[0], na = h[1], wsum = h[2], wbehind = h[3];
