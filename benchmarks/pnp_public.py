@@ -27,9 +27,8 @@ sys.path.insert(0, str(ROOT / "tests"))
 import gavision as gv  # noqa: E402
 from gavision import _native  # noqa: E402
 from gavision import cv as gcv  # noqa: E402
-from gavision.absolute_pose import _RETRY_POINTS, _RETRY_PX  # noqa: E402
+from gavision.absolute_pose import _estimate_options  # noqa: E402
 from gavision.camera import param_block  # noqa: E402
-from gavision.kernels.tuning import POSE_SCALE_BOUNDS  # noqa: E402
 from native_pnp_cases import PINHOLE, scene  # noqa: E402
 
 
@@ -68,14 +67,16 @@ def main() -> None:
     rng = np.random.default_rng(0)
     cam, K = PINHOLE, PINHOLE.K
     cp = param_block(cam)
-    rest = (*POSE_SCALE_BOUNDS, _RETRY_PX, _RETRY_POINTS)
 
     # single N = 100
     u, X, R, t = scene(rng, 1, 100, cam, noise=0.5)
     u1, X1 = u[0].copy(), X[0].copy()
     pub = cpu_us(lambda: gv.estimate_absolute_pose(u1, X1, cam), 300 if not q else 100)
     pubK = cpu_us(lambda: gv.estimate_absolute_pose(u1, X1, K), 300 if not q else 100)
-    ker = cpu_us(lambda: nat.pnp_estimate(u, X, None, cp, True, 0, 1.0, 100, *rest), 300 if not q else 100)
+    o = _estimate_options("auto", True, "l2", 1.0, 100, False)
+    buf, inl = np.empty(8 + 100), np.empty(100, bool)  # the one-problem call's outputs
+    ker = cpu_us(lambda: nat.pnp_estimate1(u1, X1, None, cp, *o.args, buf, inl, False),
+                 300 if not q else 100)
     sq = cpu_us(lambda: cv2.solvePnP(X1, u1, K, None, flags=cv2.SOLVEPNP_SQPNP), 300 if not q else 100)
     est = gv.estimate_absolute_pose(u1, X1, cam)
     _, rv, _ = cv2.solvePnP(X1, u1, K, None, flags=cv2.SOLVEPNP_SQPNP)

@@ -73,6 +73,24 @@ def _kernel(x: np.ndarray, X: np.ndarray, K: np.ndarray, dist: Any) -> Call:
     X3 = np.ascontiguousarray(np.asarray(X, dtype=np.float64).reshape(-1, *X.shape[-2:]))
     rest = (*POSE_SCALE_BOUNDS, _RETRY_PX, _RETRY_POINTS, tuple(x.shape[:-2]))
 
+    if x.ndim == 2:  # one problem: the one-problem call the public function makes
+        from gavision.absolute_pose import _estimate_options
+
+        o = _estimate_options("auto", True, "l2", 1.0, 100, False)
+        u1, X1 = u3[0], X3[0]
+        n = u1.shape[0]
+
+        def run1() -> Any:
+            out, inl = np.empty(8 + n), np.empty(n, bool)
+            st = nat.pnp_estimate1(u1, X1, None, params, *o.args, out, inl, False)[0]
+            return out, inl, st
+
+        def convert1(r: Any) -> Pose:
+            out, inl, st = r
+            return Pose(rotor=out[:4], translation=out[4:7], success=np.bool_(st == 0), inliers=inl)
+
+        return Call(run1, convert1)
+
     def run() -> Any:
         return nat.pnp_estimate(u3, X3, None, params, True, 0, 1.0, 100, *rest)[0]
 
