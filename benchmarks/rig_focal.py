@@ -9,7 +9,7 @@ gavision ``estimate_generalized_absolute_pose`` vs PoseLib
 ``estimate_and_refine_absolute_pose`` (estimate + refine focal; PoseLib has only the
 minimal ``p4pf``, no robust entry point). Generalized relative pose: 3 cameras, N = 150
 matches (cross-camera included), 1 px noise, 0 / 25 / 50 % outliers, threshold 2 px Sampson,
-gavision ``estimate_generalized_relative_pose`` (Python reference only) vs PoseLib
+gavision ``estimate_generalized_relative_pose`` (native, and its numpy reference) vs PoseLib
 ``estimate_generalized_relative_pose``: rotation (deg) and metric translation errors.
 Medians over seeds: rotation error (deg), focal error (relative), time per call (ms) of
 the native path (numpy input, the default) and of the array-API reference path (the same
@@ -138,10 +138,10 @@ def relrig_rows(seeds: int) -> list[str]:
     from scipy.spatial.transform import Rotation
 
     rows = ["| outliers | gavision rot err (deg) | PoseLib rot err | gavision t err | PoseLib t err "
-            "| gavision ms | PoseLib ms | gavision / PoseLib time | gavision success |",
-            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+            "| gavision ms | reference ms | PoseLib ms | gavision / PoseLib time | gavision success |",
+            "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for frac in (0.0, 0.25, 0.5):
-        ge, pe, gte, pte, gt, pt, gs = [], [], [], [], [], [], []
+        ge, pe, gte, pte, gt, rt, pt, gs = [], [], [], [], [], [], [], []
         for seed in range(seeds):
             rng = np.random.default_rng(100 + seed)
             rig = _grel._rig(rng, 3)
@@ -149,10 +149,12 @@ def relrig_rows(seeds: int) -> list[str]:
             p1, i1, p2, i2 = _grel._scene(rng, rig, R, t, n=150, noise=1.0, outliers=frac)
             call = lambda: gv.estimate_generalized_relative_pose(  # noqa: E731
                 p1, i1, p2, i2, rig, ransac=gv.RansacOptions(threshold=2.0, seed=seed))
+            call()
             est, ms = _timed(call)
             ge.append(_rot_deg(np.asarray(est.rotor.as_matrix()), R))
             gte.append(float(np.linalg.norm(np.asarray(est.translation) - t)))
             gt.append(ms)
+            rt.append(_reference_ms(call) if seed < 3 else np.nan)  # the numpy path: 3 seeds
             gs.append(bool(est.success))
             poselib, matches, exts, cams = _grel._poselib_inputs(rig, p1, i1, p2, i2)
             pcall = lambda: poselib.estimate_generalized_relative_pose(  # noqa: E731
@@ -163,7 +165,7 @@ def relrig_rows(seeds: int) -> list[str]:
             pte.append(float(np.linalg.norm(np.asarray(pose.t) - t)))
             pt.append(ms)
         rows.append(f"| {frac:.0%} | {np.median(ge):.4f} | {np.median(pe):.4f} | {np.median(gte):.4f} | "
-                    f"{np.median(pte):.4f} | {np.median(gt):.1f} | {np.median(pt):.1f} | "
+                    f"{np.median(pte):.4f} | {np.median(gt):.2f} | {np.nanmedian(rt):.1f} | {np.median(pt):.2f} | "
                     f"{np.median(gt) / np.median(pt):.2f} | {np.mean(gs):.0%} |")
     return rows
 

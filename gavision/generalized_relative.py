@@ -61,8 +61,10 @@ from typing import Any
 import numpy as np
 
 from .errors import DTypeError, ShapeError
-from .generalized import Rig, _covariance, _lm, _np_float, _options, _scalar_report, as_rig
+from .generalized import (_LOSS_CODES, Rig, _covariance, _lm, _native_report, _np_float, _options, _scalar_report,
+                          as_rig)
 from .kernels import tuning
+from .kernels.dispatch import native_for
 from .kernels.rotor import matrix_to_rotor
 from .kernels.rotvec import rotvec_to_matrix
 from .losses import check_loss
@@ -424,6 +426,10 @@ def estimate_generalized_relative_pose(
     ci1 = _camera_index(camera_index_1, n, r1, "camera_index_1")
     ci2 = _camera_index(camera_index_2, n, r2, "camera_index_2")
     tau = float(opts.threshold) if opts.threshold is not None else _GenRelEstimator.default_threshold
+    b1, b2 = r1._native_blocks, r2._native_blocks
+    nat = native_for(np.zeros(1)) if b1 is not None and b2 is not None else None
+    if nat is not None and hasattr(nat, "genrel_estimate"):
+        return _genrel_native(nat, b1, b2, x1, ci1, x2, ci2, opts, tau, refine, loss, lscale, iters)
     if n < _SAMPLE:
         return _failure(n, Status.INSUFFICIENT_WEIGHT, None, np.eye(3), np.zeros(n, bool))
     u1, c1, A1, f1 = _rays(r1, ci1, x1)
@@ -474,6 +480,28 @@ def estimate_generalized_relative_pose(
             if same:
                 break
     return _result(R0, t0, inl, view1, view2, c1, c2, report)
+
+
+def _genrel_native(nat: Any, b1: tuple, b2: tuple, x1: np.ndarray, ci1: np.ndarray, x2: np.ndarray,
+                   ci2: np.ndarray, opts: RansacOptions, tau: float, refine: bool, loss: str, lscale: float,
+                   iters: int) -> GeneralizedRelativePoseEstimate:
+    """The whole call for one problem in C++ (cpp/include/gavision/generalized_relative.h)."""
+    o = opts
+    (comps, t, rmse, status, its, w, inl, k, cov, score, chance, n_lo, refined, ran) = nat.genrel_estimate(
+        np.ascontiguousarray(x1, dtype=np.float64), np.ascontiguousarray(ci1, dtype=np.int64),
+        np.ascontiguousarray(x2, dtype=np.float64), np.ascontiguousarray(ci2, dtype=np.int64), *b1, *b2,
+        tau, float(o.confidence), int(o.min_iterations), int(o.max_iterations), int(o.seed),
+        int(o.problem_offset), o.score == "msac", bool(o.local_optimization), int(o.local_optimization_iterations),
+        -1 if o.min_inliers is None else int(o.min_inliers), float(o.significance), int(o.hypotheses_per_round),
+        int(o.max_round_elements), bool(refine), _LOSS_CODES[loss], float(lscale), int(iters),
+        float(tuning.GENREL_CENTRAL_TOL), float(tuning.GENREL_MAX_CONDITION), float(tuning.GENREL_MAX_SCALE_STD),
+        float(tuning.GENREL_LO_WIDEN), int(tuning.GENREL_FINAL_ROUNDS), int(tuning.GENREL_MULTISTART_SAMPLES),
+        int(tuning.GENREL_MULTISTART_TOP))
+    report = _native_report(ran, score, chance, n_lo, its, refined)
+    ok = status == int(Status.OK)
+    return GeneralizedRelativePoseEstimate(
+        Rotor._unit(comps), t, np.asarray(rmse if ok else np.inf), np.asarray(ok), np.asarray(status),
+        np.asarray(its if ran else 0), w, inl, np.asarray(k), ransac_report=report, covariance=cov)
 
 
 def _msac(est: _GenRelEstimator, V2: np.ndarray, R: np.ndarray, t: np.ndarray, tau: float) -> np.ndarray:

@@ -43,6 +43,8 @@
 //       r_i^2 of datum i against the target of datum partner[i] (the chance test)
 //   bool local_refit(const double* w, Model& m) const;    LO: refit from m on weights w
 //   bool final_refit(const double* w, Model& m) const;    final refinement (false: none)
+//   optional: void draw_sample(uint64 seed, uint64 problem, int64 t, int64* idx) const;
+//       the estimator's own sampler (replaces sampler::sample; PROSAC does not apply)
 // Both refits return false when they produce nothing usable (the model is then ignored).
 #pragma once
 #include <algorithm>
@@ -50,6 +52,8 @@
 #include <cstdint>
 #include <limits>
 #include <numeric>
+#include <type_traits>
+#include <utility>
 #include <vector>
 
 #include "gavision/common.h"
@@ -110,6 +114,15 @@ double score_residuals(const E& est, const double* r2, double tau2, bool msac, s
   *count = cnt;
   return nan ? std::numeric_limits<double>::quiet_NaN() : cost;
 }
+
+// An Estimator may draw its own minimal samples (a structured sampler, e.g. the camera-pair
+// sampler of generalized_relative.h): void draw_sample(seed, problem, hypothesis, idx) const.
+template <class E, class = void>
+struct has_draw_sample : std::false_type {};
+template <class E>
+struct has_draw_sample<E, std::void_t<decltype(std::declval<const E&>().draw_sample(
+                              std::uint64_t(), std::uint64_t(), std::int64_t(), static_cast<std::int64_t*>(nullptr)))>>
+    : std::true_type {};
 
 inline double distinct_samples(std::int64_t nv, int s) {
   double d = 1.0;
@@ -182,8 +195,12 @@ Report run(const E& est, const Options& o, std::int64_t problem, typename E::Mod
     for (std::int64_t j = 0; j < h; ++j) {
       const std::int64_t t = t0 + j;
       std::int64_t idx[16];
-      sampler::sample(o.seed, std::int64_t(pid), t, order.data(), nv, s, table.empty() ? nullptr : table.data(),
-                      std::int64_t(table.size()), idx);
+      if constexpr (detail::has_draw_sample<E>::value) {
+        est.draw_sample(o.seed, pid, t, idx);
+      } else {
+        sampler::sample(o.seed, std::int64_t(pid), t, order.data(), nv, s, table.empty() ? nullptr : table.data(),
+                        std::int64_t(table.size()), idx);
+      }
       const int k = est.solve(idx, cand);
       if (k > 0 && !rep.have_model) {  // a placeholder until some candidate scores
         best = cand[0];
