@@ -36,11 +36,14 @@ six-point hypergeometric, the chance test against re-paired matches) with PoseLi
 (the matches within sqrt(5) tau, truncated loss at tau, Gauss-Newton / LM steps with the
 inliers re-selected each step). The truncated cost has several basins near the optimum
 (the scale comes from one sixth match) that a hypothesis's raw score ranks poorly, so LO
-also starts from the 8 best raw hypotheses of the first 200 samples (:func:`_multistart`,
+also starts from the 8 best raw hypotheses among RANSAC's samples (:func:`_multistart`,
 the same seeded samples), keeping the lowest MSAC cost. Then Levenberg-Marquardt on
 rotor x translation, R <- exp(d theta) R, t <- t + d t, over the inliers (the analytic
-Jacobian of r), re-selecting them until the set is stable. The Python reference only:
-no C++ kernel yet (numpy input runs this code too).
+Jacobian of r), re-selecting them until the set is stable. On the CPU (numpy input, a
+rig of 13-number camera blocks) the whole call is one native call
+(``cpp/include/gavision/generalized_relative.h``, ``genrel_estimate``); this module is
+the reference (native kernels off), the two agree to tolerance
+(``tests/test_generalized_relative_native.py``).
 
 Scale. t is metric when the rays are not all through one point per rig position. A rig
 whose used cameras share one centre in both positions is a central camera (the scale is
@@ -455,7 +458,7 @@ def estimate_generalized_relative_pose(
         return _failure(n, st if st != Status.OK else Status.TOO_FEW_INLIERS, report, np.eye(3), inl)
     R0, t0 = np.asarray(res.model[0])[0], np.asarray(res.model[1])[0]
     view2 = est._view2(V2)
-    R0, t0 = _multistart(est, sampler, V2, R0, t0, tau, int(opts.max_iterations))
+    R0, t0 = _multistart(est, sampler, V2, R0, t0, tau, int(report.num_iterations))
     e0 = np.abs(_sampson(R0, t0, view1, view2))
     inl = (e0 <= tau) & finite
     if refine and iters > 0:
@@ -510,23 +513,32 @@ def _msac(est: _GenRelEstimator, V2: np.ndarray, R: np.ndarray, t: np.ndarray, t
 
 
 def _multistart(est: _GenRelEstimator, sampler: _PairSampler, V2: np.ndarray, R0: np.ndarray, t0: np.ndarray,
-                tau: float, max_iterations: int) -> tuple[np.ndarray, np.ndarray]:
-    """LO from the best raw hypotheses of RANSAC's first samples, kept if it lowers the
-    MSAC cost of RANSAC's model.
+                tau: float, num_iterations: int) -> tuple[np.ndarray, np.ndarray]:
+    """LO from the best raw hypotheses among RANSAC's samples, kept if it lowers the MSAC
+    cost of RANSAC's model.
 
     The truncated cost of this problem has several basins near the optimum (a noisy
     scale from a single sixth match) and the raw score of a hypothesis ranks them
-    poorly, so local optimisation from the one best hypothesis (what the core does once a
-    round) often stops in a worse basin than from the third best. The samples are the
-    first ones of the same counter-based sampler: no new randomness."""
-    h = min(tuning.GENREL_MULTISTART_SAMPLES, max_iterations)
-    idx = sampler.draw(np.zeros(1, np.int64), np.arange(h, dtype=np.int64)[None])
-    (R, t), valid = est.solve((V2[None],), idx)
-    R, t, valid = R.reshape(-1, 3, 3), t.reshape(-1, 3), valid.reshape(-1)
-    if not np.any(valid):
+    poorly, so local optimisation from the one best hypothesis of a round (what the core
+    does) often stops in a worse basin than from another good one (PoseLib runs LO on
+    every new best instead). The candidates are those of the first min(num_iterations,
+    GENREL_MULTISTART_SAMPLES) samples of the same counter-based sampler, i.e. the
+    samples RANSAC drew (no new randomness; the native kernel records them instead of
+    solving them again): the GENREL_MULTISTART_TOP lowest MSAC costs (stable order),
+    each refit (10 LO steps)."""
+    h = min(tuning.GENREL_MULTISTART_SAMPLES, int(num_iterations))
+    Rs, ts, cs = [], [], []
+    for a in range(0, h, 1000):  # chunks bound the memory of the batched solver
+        idx = sampler.draw(np.zeros(1, np.int64), np.arange(a, min(h, a + 1000), dtype=np.int64)[None])
+        (R, t), valid = est.solve((V2[None],), idx)
+        R, t, valid = R.reshape(-1, 3, 3), t.reshape(-1, 3), valid.reshape(-1)
+        if np.any(valid):
+            Rs.append(R[valid])
+            ts.append(t[valid])
+            cs.append(_msac(est, V2, R[valid], t[valid], tau))
+    if not Rs:
         return R0, t0
-    R, t = R[valid], t[valid]
-    cost = _msac(est, V2, R, t, tau)
+    R, t, cost = np.concatenate(Rs), np.concatenate(ts), np.concatenate(cs)
     top = np.argsort(cost, kind="stable")[: tuning.GENREL_MULTISTART_TOP]
     Rl, tl = R[top], t[top]
     ones = np.ones((1, V2.shape[0]))

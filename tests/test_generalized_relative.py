@@ -177,12 +177,13 @@ def _poselib_inputs(rig, p1, i1, p2, i2):
     return poselib, matches, exts, cams
 
 
-@pytest.mark.parametrize("outliers,bound", [(0.0, 1.2), (0.25, 1.2), (0.5, 1.35)])
+@pytest.mark.parametrize("outliers,bound", [(0.0, 1.15), (0.25, 1.15), (0.5, 1.15)])
 def test_accuracy_vs_poselib(outliers, bound):
     """Median rotation / translation errors over seeded problems <= bound x PoseLib's.
 
-    The target is 1.2 x; at 50 % outliers this set measures 1.29 x (rotation) and 1.25 x
-    (translation), 1.13 x / 1.26 x over 16 problems: a known gap, bounded here."""
+    The target is 1 x. This set of 8 measures 0.85 / 0.95 (0 %), 0.96 / 0.99 (25 %) and
+    0.84 / 1.01 (50 %) x PoseLib's (rotation / translation); 32 problems: 0.95 / 0.97,
+    0.91 / 0.99, 1.01 / 0.83. The bound leaves room for other CPUs' rounding."""
     from scipy.spatial.transform import Rotation
 
     errs, perrs = [], []

@@ -100,7 +100,7 @@ GENREL_FINAL_ROUNDS = 5
 #: LO / refinement of the generalized relative pose fit the matches with r^2 <= this x tau^2
 #: (PoseLib's relaxed inlier set) with the truncated loss at tau
 GENREL_LO_WIDEN = 5.0
-#: after RANSAC, LO from the GENREL_MULTISTART_TOP best raw hypotheses of its first
-#: GENREL_MULTISTART_SAMPLES samples (kept when it lowers the MSAC cost)
-GENREL_MULTISTART_SAMPLES = 200
+#: after RANSAC, LO from the GENREL_MULTISTART_TOP best raw hypotheses of its samples (at
+#: most its first GENREL_MULTISTART_SAMPLES; kept when it lowers the MSAC cost)
+GENREL_MULTISTART_SAMPLES = 100000
 GENREL_MULTISTART_TOP = 8

@@ -8,15 +8,18 @@
 // camera centres in the rig frames. Unknown rig2_from_rig1 (R, t). With b = R c_i + t - c_j
 // the rays meet iff e = u2 . (b x R u1) = 0; the residual is the pixel Sampson error
 //     r = s e / sqrt(|P l1|^2 + |P l2|^2),  l2 = A_j (b x R u1),  l1 = A_i R~ (u2 x b),
-// P the first two rows, s the mean focal of the two cameras. Minimal sample (own sampler,
+// P the first two rows, s the mean focal of the two cameras. Scoring evaluates it as the
+// Sampson error of the camera pair's E_c = [t_c]x R_c (R_c = A_j R A_i~, t_c = A_j b) on the
+// z = 1 points: e = x2^T E_c x1, l2 = E_c x1, |P l1| = |P E_c^T x2| (the same r). Minimal sample (own sampler,
 // draw_sample: the counter-based camera-pair sampler of the numpy _PairSampler, stream 25):
 // five matches of one camera pair -> essential5.h's five-point solver on the rig-frame
 // directions gives R and t5 (unit), t = a + gamma t5, a = c_j - R c_i; the sixth match of
 // another pair fixes gamma = w . (c_j' - R c_i' - a) / (w . t5), w = u2' x R u1' (kept when
 // gamma > 0). LO (local_refit, 10 steps) / final_refit (25 steps): PoseLib's, the matches
 // within sqrt(GENREL_LO_WIDEN) tau of the start, truncated at tau, re-selected before each
-// single LM step. After RANSAC: LO from the GENREL_MULTISTART_TOP best raw hypotheses of the
-// first GENREL_MULTISTART_SAMPLES samples (kept when it lowers the MSAC cost), the final
+// single LM step. After RANSAC: LO from the GENREL_MULTISTART_TOP best raw hypotheses among
+// the candidates of RANSAC's samples (recorded while it runs, at most its first
+// GENREL_MULTISTART_SAMPLES samples; kept when it lowers the MSAC cost), the final
 // refine (25 steps), then up to GENREL_FINAL_ROUNDS LM runs (generalized_ransac.h lm_pose,
 // loss and iterations of the call) re-selecting the inliers at tau until they are stable.
 // Covariance sigma^2 (J^T J)^-1 over the inliers, sigma^2 = sum r^2 / (k - 6); the scale is
@@ -104,12 +107,12 @@ class Estimator {
     tau2_ = tau * tau;
     widen_ = lo_widen;
     u1_.resize(n); u2_.resize(n); d1_.resize(n); d2_.resize(n); c1_.resize(n); c2_.resize(n);
-    A1_.resize(n); A2_.resize(n); s_.resize(n); valid_.resize(n);
+    A1_.resize(n); A2_.resize(n); s_.resize(n); valid_.resize(n); x1n_.resize(n); x2n_.resize(n); pix_.resize(n);
     std::vector<std::int64_t> pair(n);
     const std::int64_t C2 = std::int64_t(r2.cams.size());
     for (std::int64_t i = 0; i < n; ++i) {
       const std::int64_t a = ci1[i], b = ci2[i];
-      V3 u[2];
+      V3 u[2], xs[2];
       bool fin = true;
       for (int v = 0; v < 2; ++v) {
         const RigData& R = v ? r2 : r1;
@@ -119,10 +122,13 @@ class Estimator {
         R.cams[cam].unproject(px[0], px[1], y);
         const double z = y[2];
         const V3 x = z > 0 ? V3{y[0] / z, y[1] / z, 1.0} : V3{NAN, NAN, NAN};
+        xs[v] = x;
         u[v] = pnp::mul_t(R.A[cam], x);
         fin = fin && std::isfinite(u[v].x) && std::isfinite(u[v].y) && std::isfinite(u[v].z);
       }
       valid_[i] = fin;
+      x1n_[i] = fin ? xs[0] : V3{0, 0, 0};
+      x2n_[i] = fin ? xs[1] : V3{0, 0, 0};
       u1_[i] = fin ? u[0] : V3{0, 0, 0};
       u2_[i] = fin ? u[1] : V3{0, 0, 0};
       const double n1 = std::sqrt(pnp::dot(u1_[i], u1_[i])), n2 = std::sqrt(pnp::dot(u2_[i], u2_[i]));
@@ -134,6 +140,20 @@ class Estimator {
       A2_[i] = r2.A[b];
       s_[i] = 0.5 * (r1.focal[a] + r2.focal[b]);
       pair[i] = a * C2 + b;
+    }
+    // the camera pairs present (for the per-pair essential matrices of score)
+    pairs_.clear();
+    {
+      std::vector<std::int64_t> slot(std::size_t(std::int64_t(r1.cams.size()) * C2), -1);
+      for (std::int64_t i = 0; i < n; ++i) {
+        std::int64_t& q = slot[std::size_t(pair[i])];
+        if (q < 0) {
+          q = std::int64_t(pairs_.size());
+          pairs_.push_back(PairGeom{r1.A[ci1[i]], r1.c[ci1[i]], r2.A[ci2[i]], r2.c[ci2[i]]});
+        }
+        pix_[i] = std::int32_t(q);
+      }
+      E_.resize(pairs_.size());
     }
     // _PairSampler: the matches ordered by pair (stable), the pairs' starts and counts, the
     // cumulative weights (count where count >= 5 and another pair has a match, else 0)
@@ -163,6 +183,7 @@ class Estimator {
 
   // _PairSampler.draw for one (problem, hypothesis)
   void draw_sample(std::uint64_t seed, std::uint64_t problem, std::int64_t t, std::int64_t* idx) const {
+    current_t_ = t;
     double u[7];
     for (int k = 0; k < 7; ++k) u[k] = sampler::uniform(seed, kStream, problem, std::uint64_t(t), std::uint64_t(k));
     const double target = u[0] * cum_.back();
@@ -199,8 +220,33 @@ class Estimator {
       const double gamma = num / den;
       if (!(std::isfinite(gamma) && gamma > 0 && std::fabs(den) > 1e-12 * std::sqrt(pnp::dot(w, w)))) continue;
       out[m++] = Model{R, a + gamma * t5};
+      if (record_) seen_.push_back(Seen{out[m - 1], current_t_});
     }
     return m;
+  }
+
+  // The candidates of every minimal sample solved while recording is on, with the index
+  // of their hypothesis (the multistart of estimate: no second solve of the samples).
+  struct Seen {
+    Model m;
+    std::int64_t t;
+  };
+  void set_recording(bool on) const {
+    record_ = on;
+    if (on) seen_.clear();
+  }
+  const std::vector<Seen>& seen() const { return seen_; }
+
+  // MSAC cost sum min(r^2, tau^2) over every match (invalid ones count tau^2), through
+  // the per-pair essential matrices; returns early (a value >= bound) once it reaches bound
+  double msac(const Model& m, double tau2, double bound = INFINITY) const {
+    compose(m);
+    double c = 0.0;
+    for (std::int64_t i = 0; i < n_; ++i) {
+      c += valid_[i] ? std::min(fast_r2(i), tau2) : tau2;
+      if ((i & 31) == 31 && !(c < bound)) return c;
+    }
+    return c;
   }
 
   // squared pixel Sampson error of view 1 of match i against view 2 of match p (inf where
@@ -211,14 +257,16 @@ class Estimator {
     return std::isfinite(q) ? q : INFINITY;
   }
 
-  // ransac.h's score over the valid matches (the invalid ones weigh 0, as in its LO scorer)
+  // ransac.h's score over the valid matches (the invalid ones weigh 0, as in its LO scorer),
+  // through the essential matrix of each camera pair (compose; the same r as residual)
   double score(const Model& m, double tau2, bool msac, double bound, std::int64_t* count) const {
     constexpr std::int64_t kCheck = 64;
+    compose(m);
     double cost = 0.0;
     std::int64_t cnt = 0;
     for (std::int64_t i = 0; i < n_; ++i) {
       if (!valid_[i]) continue;
-      const double r2 = r2_pair(m.R, m.t, i, i);
+      const double r2 = fast_r2(i);
       const bool inl = r2 <= tau2;
       cnt += inl;
       cost += msac ? std::min(r2, tau2) : (inl ? 0.0 : 1.0);
@@ -228,7 +276,8 @@ class Estimator {
     return cost;
   }
   void residuals(const Model& m, double* r2) const {
-    for (std::int64_t i = 0; i < n_; ++i) r2[i] = r2_pair(m.R, m.t, i, i);
+    compose(m);
+    for (std::int64_t i = 0; i < n_; ++i) r2[i] = valid_[i] ? fast_r2(i) : INFINITY;
   }
   void residuals_paired(const Model& m, const std::int64_t* partner, double* r2) const {
     for (std::int64_t i = 0; i < n_; ++i) r2[i] = r2_pair(m.R, m.t, i, partner[i]);
@@ -304,6 +353,55 @@ class Estimator {
   std::vector<std::uint8_t> valid_;
   std::vector<std::int64_t> order_, start_, count_;
   std::vector<double> cum_;
+  mutable std::int64_t current_t_ = -1;
+  mutable bool record_ = false;
+  mutable std::vector<Seen> seen_;
+  struct PairGeom {
+    M3 A1;
+    V3 c1;
+    M3 A2;
+    V3 c2;
+  };
+  std::vector<V3> x1n_, x2n_;        // z = 1 normalised points (0 where invalid)
+  std::vector<std::int32_t> pix_;    // the match's index into pairs_
+  std::vector<PairGeom> pairs_;
+  mutable std::vector<M3> E_;        // per pair: E_c = [t_c]x R_c of the composed model
+
+  // E_c = [t_c]x R_c per camera pair, R_c = A_j R A_i~, t_c = A_j (R c_i + t - c_j): then
+  // e = x2^T E_c x1, l2 = E_c x1 and |P l1| = |P (E_c^T x2)| (the rows of residual)
+  void compose(const Model& m) const {
+    for (std::size_t q = 0; q < pairs_.size(); ++q) {
+      const PairGeom& g = pairs_[q];
+      M3 Rc = pnp::mul(g.A2, pnp::mul(m.R, M3{{g.A1.m[0], g.A1.m[3], g.A1.m[6], g.A1.m[1], g.A1.m[4], g.A1.m[7],
+                                               g.A1.m[2], g.A1.m[5], g.A1.m[8]}}));
+      const V3 tc = pnp::mul(g.A2, pnp::mul(m.R, g.c1) + m.t - g.c2);
+      M3& E = E_[q];
+      for (int c = 0; c < 3; ++c) {
+        const V3 col{Rc.m[c], Rc.m[3 + c], Rc.m[6 + c]};
+        const V3 ec = pnp::cross(tc, col);
+        E.m[c] = ec.x;
+        E.m[3 + c] = ec.y;
+        E.m[6 + c] = ec.z;
+      }
+    }
+  }
+
+  // squared pixel Sampson error of a valid match i under the composed model (inf where
+  // not finite)
+  double fast_r2(std::int64_t i) const {
+    const double* E = E_[std::size_t(pix_[i])].m;
+    const V3 a = x1n_[i], b = x2n_[i];
+    const double l0 = E[0] * a.x + E[1] * a.y + E[2] * a.z;
+    const double l1 = E[3] * a.x + E[4] * a.y + E[5] * a.z;
+    const double l2 = E[6] * a.x + E[7] * a.y + E[8] * a.z;
+    const double m0 = E[0] * b.x + E[3] * b.y + E[6] * b.z;
+    const double m1 = E[1] * b.x + E[4] * b.y + E[7] * b.z;
+    const double e = b.x * l0 + b.y * l1 + b.z * l2;
+    const double D = l0 * l0 + l1 * l1 + m0 * m0 + m1 * m1;
+    const double s = s_[i];
+    const double r2 = s * s * e * e / D;
+    return std::isfinite(r2) ? r2 : INFINITY;
+  }
 
   // r (and, with J, dr / d(d theta, d t)) of view 1 of match i against view 2 of match p
   // (numpy _sampson)
@@ -383,12 +481,6 @@ inline double spread(const std::vector<V3>& c, const std::uint8_t* mask) {
   return best;
 }
 
-// MSAC cost sum min(r^2, tau^2) over every match (invalid ones count tau^2)
-inline double msac_cost(const Estimator& est, const Model& m, double tau2) {
-  double c = 0.0;
-  for (std::int64_t i = 0; i < est.size(); ++i) c += std::min(est.r2_pair(m.R, m.t, i, i), tau2);
-  return c;
-}
 
 inline std::int64_t select(const Estimator& est, const Model& m, double tau2, std::uint8_t* inl) {
   std::int64_t k = 0;
@@ -443,44 +535,44 @@ inline Result estimate(const double* x1, const std::int64_t* ci1, const double* 
     const double span = spread(est.c1(), nullptr) + spread(est.c2(), nullptr);
     if (span <= S.tune.central_tol * cmax) return fail(DEGENERATE, m0, false);
   }
+  est.set_recording(true);
   const ransac::Report rep = ransac::run(est, S.ransac, 0, m0, inl.data());
+  est.set_recording(false);
   const std::int32_t rst = rig::take_report(rep, out);
   if (!rep.have_model || !rep.success) return fail(rst != OK ? rst : TOO_FEW_INLIERS, Model{}, true);
 
-  // LO from the best raw hypotheses of the first samples (numpy _multistart)
+  // LO from the best raw hypotheses among RANSAC's samples (numpy _multistart): the
+  // multistart_top lowest MSAC costs among the candidates of its first
+  // min(num_iterations, multistart_samples) samples (stable order), each refit (10 steps),
+  // the lowest refit kept if it lowers the MSAC cost of RANSAC's model
   {
-    const std::int64_t h = std::min<std::int64_t>(S.tune.multistart_samples, S.ransac.max_iterations);
-    std::vector<Model> cands;
-    std::vector<double> costs;
-    Model buf[essential5::MAX_SOLUTIONS];
-    const std::uint64_t pid = S.ransac.problem_offset;
-    for (std::int64_t t = 0; t < h; ++t) {
-      std::int64_t idx[kSample];
-      est.draw_sample(S.ransac.seed, pid, t, idx);
-      const int k = est.solve(idx, buf);
-      for (int c = 0; c < k; ++c) {
-        cands.push_back(buf[c]);
-        costs.push_back(msac_cost(est, buf[c], tau2));
+    est.set_recording(false);
+    const std::int64_t h = std::min<std::int64_t>(S.tune.multistart_samples, rep.num_iterations);
+    const std::size_t top = std::size_t(std::max(S.tune.multistart_top, 0));
+    std::vector<std::pair<double, std::size_t>> best;  // (cost, position), sorted, at most top
+    const auto& seen = est.seen();
+    for (std::size_t q = 0; q < seen.size() && top > 0; ++q) {
+      if (seen[q].t >= h) continue;
+      const double bound = best.size() < top ? INFINITY : best.back().first;
+      const double c = est.msac(seen[q].m, tau2, bound);
+      if (!(c < bound)) continue;
+      const auto pos = std::upper_bound(best.begin(), best.end(), std::make_pair(c, q),
+                                        [](const auto& a, const auto& b) { return a.first < b.first; });
+      best.insert(pos, std::make_pair(c, q));
+      if (best.size() > top) best.pop_back();
+    }
+    double bc = INFINITY;
+    Model bm;
+    for (const auto& [c0, q] : best) {
+      Model m = seen[q].m;
+      if (!est.truncated_fit(m, 10)) continue;
+      const double c = est.msac(m, tau2);
+      if (c < bc) {
+        bc = c;
+        bm = m;
       }
     }
-    if (!cands.empty()) {
-      std::vector<std::size_t> ord(cands.size());
-      std::iota(ord.begin(), ord.end(), std::size_t(0));
-      std::stable_sort(ord.begin(), ord.end(), [&](std::size_t a, std::size_t b) { return costs[a] < costs[b]; });
-      const std::size_t top = std::min<std::size_t>(ord.size(), std::size_t(std::max(S.tune.multistart_top, 0)));
-      double best = INFINITY;
-      Model bm;
-      for (std::size_t q = 0; q < top; ++q) {
-        Model m = cands[ord[q]];
-        if (!est.truncated_fit(m, 10)) continue;
-        const double c = msac_cost(est, m, tau2);
-        if (c < best) {
-          best = c;
-          bm = m;
-        }
-      }
-      if (best < msac_cost(est, m0, tau2)) m0 = bm;
-    }
+    if (bc < est.msac(m0, tau2)) m0 = bm;
   }
   std::int64_t k = select(est, m0, tau2, inl.data());
   if (S.refine && S.max_iterations > 0) {
