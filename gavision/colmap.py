@@ -470,13 +470,22 @@ def _rig_inputs(points2D, points3D, camera_idxs, cams_from_rig, cameras):
 
 
 def _robust_rig(points2D, points3D, camera_idxs, cams_from_rig, cameras, estimation_options,
-                refine: bool, return_covariance: bool) -> dict | None:
+                refinement: tuple[int, float] | None, return_covariance: bool) -> dict | None:
+    """RANSAC, then (``refinement = (max_num_iterations, loss_function_scale)``) COLMAP's
+    refinement: LM with the Cauchy loss at that scale on the RANSAC inliers, none where
+    ``refinement`` is None or ``max_num_iterations`` is 0."""
     u, X, keep, idx, rig = _rig_inputs(points2D, points3D, camera_idxs, cams_from_rig, cameras)
     opts = _ransac_options(estimation_options, "estimation_options", 12.0)
     if keep.sum() < 4:
         return None
+    its, scale = refinement if refinement is not None else (0, 1.0)
+    if its < 0:
+        raise OptionError(f"refinement_options.max_num_iterations: expected >= 0, got {its}")
+    if not (np.isfinite(scale) and scale > 0):
+        raise OptionError(f"refinement_options.loss_function_scale: expected a positive number, got {scale}")
     est = gv.estimate_generalized_absolute_pose(u[keep], idx[keep], X[keep], rig, ransac=opts,
-                                                refine=refine)
+                                                refine=its > 0, loss="cauchy", loss_scale=scale,
+                                                max_iterations=max(its, 0))
     if not bool(est.success):
         return None
     mask = np.zeros(len(u), dtype=bool)
@@ -499,13 +508,20 @@ def estimate_and_refine_generalized_absolute_pose(
     camera of each point, ``cams_from_rig`` the cameras' ``Rigid3d`` extrinsics,
     ``cameras`` anything :func:`gavision.as_camera` takes (pycolmap cameras included).
 
+    ``refinement_options`` (``AbsolutePoseRefinementOptions`` or a dict of its keys) as
+    COLMAP's ``RefineGeneralizedAbsolutePose``: Levenberg-Marquardt over (rotor, t) on the
+    RANSAC inliers minimising sum rho(|r|^2) with the Cauchy loss of scale
+    ``loss_function_scale`` (pixels), at most ``max_num_iterations`` iterations (0: the
+    RANSAC pose, unrefined); ``gradient_tolerance`` is not used (gavision's LM stops on a
+    relative cost decrease or step below 1e-12); ``refine_focal_length`` /
+    ``refine_extra_params`` / ``use_position_prior`` = True raise ``OptionError``.
+
     Returns:
         ``{"rig_from_world": Rigid3d, "num_inliers": int, "inlier_mask": (N,) bool}`` (and
         ``"covariance"`` (6, 6) in pycolmap's units with ``return_covariance``) or ``None``.
     """
-    _refinement_options(refinement_options)  # validated; gavision's LM uses its own defaults
     return _robust_rig(points2D, points3D, camera_idxs, cams_from_rig, cameras, estimation_options,
-                       True, return_covariance)
+                       _refinement_options(refinement_options), return_covariance)
 
 
 def estimate_generalized_absolute_pose(
@@ -515,7 +531,7 @@ def estimate_generalized_absolute_pose(
     """pycolmap's ``estimate_generalized_absolute_pose``: RANSAC (with its LO) without the
     final refinement. Same returns as :func:`estimate_and_refine_generalized_absolute_pose`."""
     return _robust_rig(points2D, points3D, camera_idxs, cams_from_rig, cameras, estimation_options,
-                       False, False)
+                       None, False)
 
 
 def estimate_generalized_relative_pose(

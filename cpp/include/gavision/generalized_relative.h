@@ -302,12 +302,40 @@ class Estimator {
         k += in;
       }
       if (k < kSample) break;
-      if (!lm(R, t, w.data(), pnp::L2, 1.0, 1)) break;
+      // a rejected step leaves the state, hence the next weights, unchanged: every later
+      // step would be the same no-op
+      if (!one_step(R, t, w.data())) break;
     }
     bool fin = std::isfinite(t.x) && std::isfinite(t.y) && std::isfinite(t.z);
     for (double v : R.m) fin = fin && std::isfinite(v);
     if (!fin) return false;
     m = Model{R, t};
+    return true;
+  }
+
+  // One iteration of lm(R, t, w, L2, 1, 1) (generalized_ransac.h lm_pose from lambda 1e-4),
+  // the trial scored without its Jacobian: true when the step is taken.
+  bool one_step(M3& R, V3& t, const double* w) const {
+    double H[36], g[6], A[36], delta[6];
+    const double cost = evaluate(R, t, w, pnp::L2, 1.0, H, g);
+    bool fin = true;
+    for (int e = 0; e < 36; ++e) A[e] = H[e];
+    for (int p = 0; p < 6; ++p) A[7 * p] += 1e-4 * std::max(H[7 * p], 1e-12);
+    for (int e = 0; e < 36; ++e) fin = fin && std::isfinite(A[e]);
+    if (!fin) return false;
+    la::normal_solve<6>(A, g, delta);
+    const M3 Rn = pnp::mul(pnp::matrix_from_rotvec(-delta[0], -delta[1], -delta[2]), R);
+    const V3 tn{t.x - delta[3], t.y - delta[4], t.z - delta[5]};
+    compose(Model{Rn, tn});
+    double c2 = 0.0;
+    for (std::int64_t i = 0; i < n_; ++i) {
+      if (!(w[i] > 0)) continue;
+      const double q = fast_r2(i);
+      if (std::isfinite(q)) c2 += w[i] * q;  // non-finite rows contribute nothing (evaluate)
+    }
+    if (!(std::isfinite(c2) && c2 <= cost)) return false;
+    R = Rn;
+    t = tn;
     return true;
   }
 
