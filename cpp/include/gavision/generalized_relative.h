@@ -291,13 +291,16 @@ class Estimator {
   bool truncated_fit(Model& m, int iterations) const {
     std::vector<std::uint8_t> near(n_);
     std::vector<double> w(n_);
-    for (std::int64_t i = 0; i < n_; ++i) near[i] = r2_pair(m.R, m.t, i, i) <= widen_ * tau2_;
+    std::vector<double> r2(n_);
+    residuals(m, r2.data());
+    for (std::int64_t i = 0; i < n_; ++i) near[i] = r2[i] <= widen_ * tau2_;
     M3 R = m.R;
     V3 t = m.t;
     for (int it = 0; it < iterations; ++it) {
       std::int64_t k = 0;
+      residuals(Model{R, t}, r2.data());
       for (std::int64_t i = 0; i < n_; ++i) {
-        const bool in = near[i] && r2_pair(R, t, i, i) <= tau2_;
+        const bool in = near[i] && r2[i] <= tau2_;
         w[i] = in ? 1.0 : 0.0;
         k += in;
       }
@@ -511,9 +514,11 @@ inline double spread(const std::vector<V3>& c, const std::uint8_t* mask) {
 
 
 inline std::int64_t select(const Estimator& est, const Model& m, double tau2, std::uint8_t* inl) {
+  std::vector<double> r2(std::size_t(est.size()));
+  est.residuals(m, r2.data());
   std::int64_t k = 0;
   for (std::int64_t i = 0; i < est.size(); ++i) {
-    inl[i] = est.valid(i) && est.r2_pair(m.R, m.t, i, i) <= tau2;
+    inl[i] = est.valid(i) && r2[std::size_t(i)] <= tau2;
     k += inl[i];
   }
   return k;
