@@ -49,7 +49,10 @@ Options (pycolmap objects or dicts with their keys; unknown keys raise ``OptionE
   ``loss_function_scale`` -> Cauchy scale (COLMAP's loss), ``gradient_tolerance`` ignored
   (gavision's LM has its own convergence test); ``refine_focal_length`` = True only with
   ``estimate_focal_length`` (LM over pose and focal); ``refine_extra_params`` /
-  ``use_position_prior`` = True are refused.
+  ``use_position_prior`` = True are refused. ``estimate_and_refine_generalized_absolute_pose``
+  honours the same keys (``max_num_iterations`` = 0: the RANSAC pose; Cauchy LM over the
+  rig's inliers); its loss acts on each pixel component where Ceres' acts on each point's
+  squared error (poses agree to ~3e-8 at l2, to ~4e-3 of t at Cauchy scale 1 px).
 """
 
 from __future__ import annotations
