@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings, strategies as st
 
 import gavision as gv
 from gavision import _native
@@ -132,3 +133,22 @@ def test_native_matches_reference_unobservable_scale():
     a, b = _both(p1[:5], i1[:5], p2[:5], i2[:5], rig)
     _same(a, b, 1e-12)
     assert int(a.status) == Status.INSUFFICIENT_WEIGHT
+
+
+
+@settings(max_examples=4, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), C=st.integers(2, 4), angle=st.sampled_from([1e-9, 1e-4, 0.1, 0.5]),
+       cross=st.booleans())
+def test_native_matches_reference_property(seed, C, angle, cross):
+    """Exact data over rig sizes, near-identity to large rotations, with and without
+    cross-camera matches: the same status; on success both the truth to 1e-8."""
+    rng = np.random.default_rng(seed)
+    rig = _rig(rng, C)
+    R, t = _motion(rng, angle=angle)
+    p1, i1, p2, i2 = _scene(rng, rig, R, t, n=40, cross=cross)
+    a, b = _both(p1, i1, p2, i2, rig, ransac={"seed": seed % 1000})
+    assert int(a.status) == int(b.status)
+    if bool(a.success):
+        for x in (a, b):
+            assert np.abs(np.asarray(x.translation) - t).max() < 1e-8
+            assert np.abs(np.asarray(x.rotor.as_matrix()) - R).max() < 1e-8
