@@ -101,6 +101,7 @@ GENREL_FINAL_ROUNDS = 5
 #: (PoseLib's relaxed inlier set) with the truncated loss at tau
 GENREL_LO_WIDEN = 5.0
 #: after RANSAC, LO from the GENREL_MULTISTART_TOP best raw hypotheses of its samples (at
-#: most its first GENREL_MULTISTART_SAMPLES; kept when it lowers the MSAC cost)
-GENREL_MULTISTART_SAMPLES = 100000
+#: most its first GENREL_MULTISTART_SAMPLES, which bounds the candidates the native kernel
+#: records: about 100 bytes each, up to 10 a sample; kept when it lowers the MSAC cost)
+GENREL_MULTISTART_SAMPLES = 20000
 GENREL_MULTISTART_TOP = 8

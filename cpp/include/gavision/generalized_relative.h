@@ -220,7 +220,7 @@ class Estimator {
       const double gamma = num / den;
       if (!(std::isfinite(gamma) && gamma > 0 && std::fabs(den) > 1e-12 * std::sqrt(pnp::dot(w, w)))) continue;
       out[m++] = Model{R, a + gamma * t5};
-      if (record_) seen_.push_back(Seen{out[m - 1], current_t_});
+      if (record_ && current_t_ < record_limit_) seen_.push_back(Seen{out[m - 1], current_t_});
     }
     return m;
   }
@@ -231,9 +231,12 @@ class Estimator {
     Model m;
     std::int64_t t;
   };
-  void set_recording(bool on) const {
+  void set_recording(bool on, std::int64_t limit = 0) const {
     record_ = on;
-    if (on) seen_.clear();
+    if (on) {
+      seen_.clear();
+      record_limit_ = limit;
+    }
   }
   const std::vector<Seen>& seen() const { return seen_; }
 
@@ -386,6 +389,7 @@ class Estimator {
   std::vector<double> cum_;
   mutable std::int64_t current_t_ = -1;
   mutable bool record_ = false;
+  mutable std::int64_t record_limit_ = 0;  // hypotheses t >= it are not recorded
   mutable std::vector<Seen> seen_;
   struct PairGeom {
     M3 A1;
@@ -568,7 +572,7 @@ inline Result estimate(const double* x1, const std::int64_t* ci1, const double* 
     const double span = spread(est.c1(), nullptr) + spread(est.c2(), nullptr);
     if (span <= S.tune.central_tol * cmax) return fail(DEGENERATE, m0, false);
   }
-  est.set_recording(true);
+  est.set_recording(true, S.tune.multistart_samples);
   const ransac::Report rep = ransac::run(est, S.ransac, 0, m0, inl.data());
   est.set_recording(false);
   const std::int32_t rst = rig::take_report(rep, out);
