@@ -152,3 +152,15 @@ def test_native_matches_reference_property(seed, C, angle, cross):
         for x in (a, b):
             assert np.abs(np.asarray(x.translation) - t).max() < 1e-8
             assert np.abs(np.asarray(x.rotor.as_matrix()) - R).max() < 1e-8
+
+
+@pytest.mark.parametrize("extra", [{"score": "ransac"}, {"local_optimization": False},
+                                   {"problem_offset": 7, "min_inliers": 50}])
+def test_native_matches_reference_options(extra):
+    rng = np.random.default_rng(31)
+    rig = _rig(rng, 3)
+    R, t = _motion(rng)
+    p1, i1, p2, i2 = _scene(rng, rig, R, t, n=120, noise=1.0, outliers=0.3)
+    a, b = _both(p1, i1, p2, i2, rig, ransac={"seed": 2, "threshold": 2.0, **extra})
+    _same(a, b, 1e-7)
+    assert bool(a.success) and int(a.num_iterations) == int(b.num_iterations)
