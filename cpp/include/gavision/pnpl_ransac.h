@@ -65,6 +65,7 @@
 #include "gavision/camera_model.h"
 #include "gavision/common.h"
 #include "gavision/gp3p.h"
+#include "gavision/linalg.h"
 #include "gavision/p3p.h"
 #include "gavision/pnp_math.h"
 #include "gavision/ransac.h"
@@ -410,7 +411,7 @@ class PnPLLM {
         A[7 * a] += lambda * H[7 * a] + 1e-12 * dmax;
         rhs[a] = -g[a];
       }
-      if (!pnp::cholesky_solve6(A, rhs, dx)) pnp::lu_solve6(A, rhs, dx);
+      la::normal_solve<6>(A, rhs, dx);  // Cholesky, else (not positive definite) LU
       bool fin = true;
       for (double v : dx) fin = fin && std::isfinite(v);
       if (!fin) break;
