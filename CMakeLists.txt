@@ -23,6 +23,12 @@ file(GLOB GAVISION_BIND_SOURCES CONFIGURE_DEPENDS "${CMAKE_CURRENT_SOURCE_DIR}/c
 # only floating-point exception flags may differ. Other translation units keep the default.
 set_source_files_properties("${CMAKE_CURRENT_SOURCE_DIR}/cpp/bind/two_view.cpp" PROPERTIES
                             COMPILE_OPTIONS "-fno-trapping-math")
+# The rotor batch loops (cpp/bind/rotor.cpp): no FMA contraction by flag instead of rotor.h's
+# `#pragma GCC optimize` (which stops inlining into the loops; GV_FP_CONTRACT_OFF drops it),
+# and the same if-conversion licence, so exp's vectorised sincos and the selects vectorise.
+set_source_files_properties("${CMAKE_CURRENT_SOURCE_DIR}/cpp/bind/rotor.cpp" PROPERTIES
+                            COMPILE_OPTIONS "-ffp-contract=off;-fno-trapping-math"
+                            COMPILE_DEFINITIONS "GV_FP_CONTRACT_OFF=1")
 
 function(gavision_native name)
   nanobind_add_module(${name} NB_STATIC ${GAVISION_BIND_SOURCES})

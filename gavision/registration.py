@@ -540,6 +540,8 @@ def _single(src: Any, dst: Any, weights: Any, mode: int, cls: type, cov: bool) -
     nat = _native.get()
     if nat is None:
         return None
+    if type(src) is _ND and src.ndim == 3 and src.shape[0] == 1:
+        return _single_batch1(nat, src, dst, weights, mode, cls, cov)
     out = _EMPTY(_OUT_LEN[mode] if cov else 10)
     r = nat.rigid_estimate1(src, dst, weights, mode, out)
     if r is None:
@@ -571,6 +573,71 @@ def _single(src: Any, dst: Any, weights: Any, mode: int, cls: type, cov: bool) -
     if cls is RigidEstimate:
         d["translation"] = out[4:7]
         d["scale"] = out[7]
+    return obj
+
+
+def _frozen(x: np.ndarray) -> np.ndarray:
+    x.flags.writeable = False
+    return x
+
+
+# read-only (1,) arrays shared by batch-of-one results (as the constant weight views)
+_STATUS1 = tuple(_frozen(np.array([k], dtype=np.int64)) for k in range(64))
+_SUCCESS1 = (_frozen(np.array([True])),) + (_frozen(np.array([False])),) * 63
+_COUNTS1 = tuple(_frozen(np.array([k], dtype=np.int64)) for k in range(1025))
+_ZERO1_I = _frozen(np.zeros(1, dtype=np.int64))
+_ZERO1_F = _frozen(np.zeros(1))
+
+
+def _single_batch1(nat: Any, src: np.ndarray, dst: np.ndarray, weights: Any, mode: int,
+                   cls: type, cov: bool) -> Any:
+    """A batch of one problem, src and dst (1, N, 3) (weights None or (1, N)), by the
+    single-problem binding: the fields of the batched call (batch shape (1,), arrays, not
+    scalars; the int fields and noise_ratio shared read-only arrays, as the constant
+    weight views) without its per-field allocations and reshapes, or None when the inputs
+    do not have exactly that structure (the general path then takes them)."""
+    if type(dst) is not _ND or dst.shape != src.shape or (weights is not None and (
+            type(weights) is not _ND or weights.shape != src.shape[:2])):
+        return None
+    n = src.shape[1]
+    a, b = src.reshape(n, 3), dst.reshape(n, 3)  # views of C-contiguous input (else None)
+    w = None if weights is None else weights.reshape(n)
+    out = _EMPTY(_OUT_LEN[mode] if cov else 10)
+    r = nat.rigid_estimate1(a, b, w, mode, out)
+    if r is None:
+        return None
+    st, nnz, pos, kw, bad = r
+    if bad or st == _NON_FINITE:
+        _native_failed(src, dst, weights, bad)  # raises for NaN / inf data
+        out[7:] = np.where(np.isfinite(out[7:]), out[7:], np.finfo(np.float64).max)
+    if weights is None:
+        wout = _constant_view(np, _ONE, None, (1,), n)
+        inl = _constant_view(np, _TRUE, None, (1,), n)
+    else:
+        wout, inl = (weights if kw == 1.0 else weights / kw), pos.reshape(1, n)
+    o2 = out[None]  # (1, len): every float field a view of it
+    obj = _NEW(cls)
+    rot = _NEW(Rotor)
+    rot.__dict__["components"] = o2[:, :4]
+    d = obj.__dict__
+    d["rotor"] = rot
+    d["rmse"] = out[8:9]
+    d["success"] = _SUCCESS1[st]
+    d["status"] = _STATUS1[st]
+    d["conditioning"] = out[9:10]
+    d["weights"] = wout
+    d["inliers"] = inl
+    d["num_inliers"] = _COUNTS1[nnz] if nnz < 1025 else np.array([nnz], dtype=np.int64)
+    d["num_iterations"] = _ZERO1_I
+    d["ransac_report"] = None
+    d["noise_ratio"] = _ZERO1_F
+    d["covariance"] = None
+    if cov:
+        k = COVARIANCE_DIM[_KINDS[mode]]
+        d["covariance"] = out[10:].reshape(1, k, k)
+    if cls is RigidEstimate:
+        d["translation"] = o2[:, 4:7]
+        d["scale"] = out[7:8]
     return obj
 
 
@@ -954,10 +1021,11 @@ def estimate_rigid(
     cov = check_bool("return_covariance", return_covariance)
     params = 7 if scale else 6
     ransac = as_ransac_options(ransac)
-    if ransac is None and type(src) is np.ndarray:  # numpy: no gradients, no compilation
-        call = _native_call(src, dst, weights, 3)
+    mode = native3d.SIMILARITY if scale else native3d.RIGID
+    numpy_in = type(src) is _ND and type(dst) is _ND and (weights is None or type(weights) is _ND)
+    if ransac is None and numpy_in:  # numpy: no gradients, no compilation; one native try
+        call = _native_call_converted(src, dst, weights, 3, "estimate_rigid")
         if call is not None:
-            mode = native3d.SIMILARITY if scale else native3d.RIGID
             return _with_noise(_native_estimate(call, mode, RigidEstimate, cov), noise, params)
     kind = "similarity" if scale else "rigid"
     if ransac is None and compiled.compiling(src, dst, weights) and not cov:  # one node
@@ -969,9 +1037,8 @@ def estimate_rigid(
     if ransac is not None:
         est = _with_noise(robust_estimate_rigid(src, dst, weights, scale, ransac), noise, params)
         return _with_covariance(est, src, dst, kind) if cov else est
-    call = _native_call_converted(src, dst, weights, 3, "estimate_rigid")
+    call = None if numpy_in else _native_call_converted(src, dst, weights, 3, "estimate_rigid")
     if call is not None:
-        mode = native3d.SIMILARITY if scale else native3d.RIGID
         return _with_noise(_native_estimate(call, mode, RigidEstimate, cov), noise, params)
     solver = "auto"
     fields, t, s = _closed_form(src, dst, weights, 3, "estimate_rigid", scale, solver, True)

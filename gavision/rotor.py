@@ -754,9 +754,10 @@ class Rotor:
         scale = -0.5 * (np.pi / 180.0) if degrees else -0.5
         nat = _nat(r)
         if nat is not None:
-            c = nat.rotor_exp(r, scale)
-            # cos(theta / 2) is NaN exactly where the input is NaN or infinite
-            if np.isfinite(np.add.reduce(c[..., 0], axis=None)):
+            c, nonfinite = nat.rotor_exp_checked(r, scale)
+            # rows whose angle is NaN / inf (bad input, or |rotvec|^2 overflowing): the
+            # reference path raises or rescales
+            if not nonfinite:
                 return cls._unit(c)
         check_finite(r, "rotvec")
         return cls(_exp_components(r, scale))

@@ -17,6 +17,7 @@ from gavision.errors import NonFiniteError
 from gavision.solvers import rigid as R
 
 import contextlib
+import dataclasses
 import zlib
 
 from gavision import estimate_rigid, estimate_rotation, refine_rigid
@@ -678,14 +679,14 @@ class _Counter:
 
 
 @pytest.mark.parametrize("case", ["single", "single_weights", "batch", "batch_weights", "rotation",
-                                  "similarity"])
+                                  "similarity", "one_batch", "one_weights"])
 def test_public_native_call_makes_no_numpy_pass_over_points(case, monkeypatch):
     """A native-path estimate_rigid / estimate_rotation reads the points only in C++: no
     numpy reduction runs and no array of the points' size is allocated in Python."""
     import tracemalloc
 
     rng = np.random.default_rng(5)
-    shape = (20, 5000, 3) if case.startswith("batch") else (100_000, 3)
+    shape = {"batch": (20, 5000, 3), "one": (1, 100_000, 3)}.get(case.split("_")[0], (100_000, 3))
     a = rng.normal(size=shape)
     b = Rotor.from_rotvec([0.1, 0.2, 0.3]).apply(a) + 1.0 + 0.01 * rng.normal(size=shape)
     w = rng.uniform(0.5, 1.0, size=shape[:-1]) if case.endswith("weights") else None
@@ -733,3 +734,81 @@ def test_refine_reports_non_finite_weights_from_the_kernel():
     assert mod.rigid_refine(a, b, None, None, None, None, False, 2, 0.1, 20, 1e-10)[-1] is True
     with pytest.raises(NonFiniteError, match="src"):
         refine_rigid(a, b)
+
+
+def _fields(est):
+    names = [f.name for f in dataclasses.fields(est)]
+    return {k: getattr(est, k) for k in names}
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+@pytest.mark.parametrize("weighted", [False, True])
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("cov", [False, True])
+def test_batch_of_one_equals_general_batch_path(mode, weighted, dtype, cov):
+    """A (1, N, 3) batch takes the single-problem binding (registration._single_batch1): the
+    same fields, shapes, dtypes and values (to rounding) as the general batched call, of
+    which it is the first row, and as the reference path."""
+    rng = np.random.default_rng(zlib.crc32(f"{mode}{weighted}".encode()))
+    a, b, w = problem(rng, "generic", 12, mode)
+    w = rng.uniform(0.2, 2.0, size=12) if weighted else None
+    a1, b1 = a[None].astype(dtype), b[None].astype(dtype)
+    w1 = None if w is None else w[None].astype(dtype)
+    a2, b2 = np.concatenate([a1, a1[:, ::-1]]), np.concatenate([b1, b1[:, ::-1]])
+    w2 = None if w is None else np.concatenate([w1, w1[:, ::-1]])
+    def pub(a, b, w):
+        if mode == "rotation":
+            return estimate_rotation(a, b, w, return_covariance=cov)
+        return estimate_rigid(a, b, w, scale=mode == "similarity", return_covariance=cov)
+
+    one, two = pub(a1, b1, w1), pub(a2, b2, w2)
+    with reference_path():
+        ref = pub(a1, b1, w1)
+    f1, f2, fr = _fields(one), _fields(two), _fields(ref)
+    assert type(one) is type(two) and f1.keys() == f2.keys()
+    for k, v in f1.items():
+        v2 = f2[k]
+        if v2 is None:
+            assert v is None, k
+            continue
+        if k == "rotor":
+            v, v2 = v.components, v2.components
+            assert type(one.rotor) is Rotor and one.rotor.shape == (1,)
+        x, y = np.asarray(v), np.asarray(v2)[:1]
+        assert type(v) is np.ndarray, (k, type(v))
+        assert x.shape == y.shape and x.dtype == y.dtype, (k, x.shape, y.shape, x.dtype, y.dtype)
+        if x.dtype == bool or x.dtype.kind == "i":
+            np.testing.assert_array_equal(x, y, err_msg=k)
+        else:
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=k)
+        xr = np.asarray(fr[k].components if k == "rotor" else fr[k])
+        assert xr.shape == x.shape, (k, xr.shape, x.shape)
+    np.testing.assert_array_equal(one.status, ref.status)
+    same_rotor(one.rotor.components.reshape(-1, 4), np.asarray(ref.rotor.components).reshape(-1, 4),
+               1e-6 if dtype == np.float32 else 1e-10)
+
+
+def test_batch_of_one_bad_input_and_structure_fall_back():
+    """Structure the batch-of-one path does not take (non-contiguous, broadcast weights,
+    N too small, mixed dtypes) reaches the general path, with its results and errors."""
+    from gavision.errors import OptionError, ShapeError
+
+    rng = np.random.default_rng(9)
+    a = rng.normal(size=(1, 10, 3))
+    b = Rotor.from_rotvec([0.3, -0.2, 0.1]).apply(a) + 1.0
+    base = estimate_rigid(a, b)
+    for args in [(a[:, ::-1], b[:, ::-1]), (a, b, np.ones(10)), (a.astype(np.float32), b),
+                 (np.asfortranarray(a), b)]:
+        est = estimate_rigid(*args)
+        assert est.rotor.shape == (1,) and bool(est.success[0])
+        same_rotor(est.rotor.components.reshape(-1, 4), base.rotor.components.reshape(-1, 4), 1e-6)
+    with pytest.raises(ShapeError):
+        estimate_rigid(a[:, :2], b[:, :2])
+    x = a.copy()
+    x[0, 3, 1] = np.nan
+    with pytest.raises(NonFiniteError, match="src"):
+        estimate_rigid(x, b)
+    w = np.ones((1, 10))
+    w[0, 2] = -1.0
+    with pytest.raises(OptionError, match="weights"):
+        estimate_rigid(a, b, w)

@@ -350,3 +350,119 @@ def test_public_rotor_native_bad_input_raises():
     for _ in range(2000):
         acc = acc * R
     assert abs(float(np.sum(acc.components ** 2)) - 1.0) < 1e-14
+
+
+def _ulp_distance(a, b):
+    """|a - b| in units in the last place (float64 bit patterns ordered as integers, the
+    difference taken in int64; +0 and -0 are the same point). Only for a close to b."""
+    def ordered(x):
+        i = np.ascontiguousarray(x, dtype=np.float64).view(np.int64)
+        return np.where(i < 0, np.int64(-(2**63)) - i, i)
+    np.testing.assert_allclose(a, b, rtol=1e-14, atol=1e-300)  # (no int64 overflow below)
+    return np.abs(ordered(a) - ordered(b))
+
+
+def test_sincos_ulp():
+    """gv::vmath::sincos (the vectorised sin / cos of rotor exp) is within 2 ulp of numpy's
+    (glibc's) sin / cos over its whole range: small, tiny and subnormal arguments, near
+    multiples of pi / 2 (cancellation in the reduction), up to 8.2e5; beyond it (and for
+    inf / NaN) it reports the argument out of range for the scalar fallback."""
+    rng = np.random.default_rng(11)
+    lim = 524288.0 * np.pi / 2
+    k = rng.integers(-300_000, 300_000, size=50_000).astype(np.float64)
+    x = np.concatenate([
+        rng.uniform(-4, 4, 100_000), rng.uniform(-1e5, 1e5, 50_000), rng.uniform(-lim, lim, 50_000),
+        np.ldexp(rng.uniform(0.5, 1.0, 50_000), rng.integers(-1074, 0, 50_000)),
+        k * (np.pi / 2), np.nextafter(k * (np.pi / 2), np.inf), k * (np.pi / 2) + rng.normal(size=k.size) * 1e-9,
+        [0.0, -0.0, 5e-324, np.pi / 4, -np.pi / 4, np.pi, lim, -lim],
+    ])
+    s, c, ok = mod.vmath_sincos(x)
+    assert ok.all()
+    assert _ulp_distance(s, np.sin(x)).max() <= 2
+    assert _ulp_distance(c, np.cos(x)).max() <= 2
+    out = np.array([np.nextafter(lim, np.inf), 1e6, -1e10, 1e300, np.inf, -np.inf, np.nan])
+    assert not mod.vmath_sincos(out)[2].any()
+
+
+def _rotvec_cases(rng):
+    axes = rng.normal(size=(4100, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    ang = np.concatenate([
+        np.zeros(100), np.full(100, 1e-300), np.full(100, 1e-9), np.full(100, 1.9999e-4),
+        np.full(100, 2.0001e-4), rng.uniform(0, 2 * np.pi, 2000), np.full(100, np.pi),
+        np.full(100, 2 * np.pi), np.full(100, 2 * np.pi - 1e-9), rng.uniform(-100, 100, 900),
+        np.full(100, 4 * np.pi), np.full(100, 1e5), np.full(100, 1.6e6), np.full(100, 1e12),
+    ])
+    return axes[: ang.size] * ang[:, None]
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_from_rotvec_vectorised_parity(dtype):
+    """Rotor.from_rotvec on the native path (vectorised sincos, scalar fallback beyond its
+    range) equals the reference path and scipy to rounding over the hard regimes: zero and
+    tiny angles (both sides of the Taylor cut), pi, 2 pi, many turns, huge angles (absolute
+    error ~ eps |theta|, the rounding of theta itself)."""
+    rng = np.random.default_rng(12)
+    rv = _rotvec_cases(rng)
+    rng.shuffle(rv)  # fallback rows spread over blocks and block edges
+    x = rv.astype(dtype)
+    got = Rotor.from_rotvec(x)  # (numpy float32 input is computed and returned in float64)
+    with reference_path():
+        ref = Rotor.from_rotvec(x)
+    theta = np.linalg.norm(x.astype(np.float64), axis=1)
+    tol = 4 * np.finfo(np.float64).eps * np.maximum(1.0, theta)[:, None]
+    eps = np.finfo(dtype).eps
+    d = np.abs(got.components.astype(np.float64) - ref.components.astype(np.float64))
+    assert (d <= tol).all(), float((d / tol).max())
+    sc = Rotor.from_quat(Rotation.from_rotvec(x.astype(np.float64)).as_quat()).components
+    ds = np.minimum(np.abs(got.components - sc), np.abs(got.components + sc))
+    assert (ds <= tol).all(), float((ds / tol).max())
+    # the kernel alone, exactly at the block edges (256 rows a block), with fallbacks
+    for n in (1, 255, 256, 257, 1000):
+        v = rv[:n].astype(dtype).copy()
+        v[n - 1] = [3e6, 0, 0]
+        c, bad = mod.rotor_exp_checked(v, -0.5)
+        assert bad == 0 and c.dtype == dtype
+        with reference_path():
+            r = Rotor.from_rotvec(v).components
+        np.testing.assert_allclose(c, r, rtol=0, atol=4 * eps * 3e6)
+        np.testing.assert_allclose(c[n - 1], [np.cos(1.5e6), -np.sin(1.5e6), 0, 0], rtol=0,
+                                   atol=4 * eps)
+
+
+def test_from_rotvec_non_finite_and_overflow():
+    """NaN / inf rotation vectors raise as on the reference path; components whose square
+    overflows (|rotvec| > 1e154) take the reference path's rescaled angle (not NaN)."""
+    from gavision.errors import NonFiniteError
+
+    for bad in ([np.nan, 0, 0], [0, np.inf, 0]):
+        v = np.zeros((300, 3))
+        v[257] = bad
+        with pytest.raises(NonFiniteError, match="rotvec"):
+            Rotor.from_rotvec(v)
+        c, n = mod.rotor_exp_checked(v, -0.5)
+        assert n == 1 and np.isnan(c[257]).any() and np.isfinite(np.delete(c, 257, axis=0)).all()
+    v = np.array([[1e200, 0.0, 0.0], [0.1, 0.2, 0.3]])
+    got = Rotor.from_rotvec(v)
+    assert np.isfinite(got.components).all()
+    np.testing.assert_allclose(np.linalg.norm(got.components, axis=1), 1.0, rtol=1e-15)
+    np.testing.assert_allclose(got.components[1], Rotor.from_rotvec(v[1]).components, rtol=1e-15)
+
+
+def test_exp_threads_identical():
+    v = np.random.default_rng(13).normal(size=(70_000, 3)) * 3
+    c1, _ = mod.rotor_exp_checked(v, -0.5, num_threads=1)
+    c2, _ = mod.rotor_exp_checked(v, -0.5, num_threads=2)
+    np.testing.assert_array_equal(c1, c2)
+
+
+def test_atan2_ulp():
+    """gv::vmath::atan2 (rotor log / as_rotvec / magnitude) is within 2 ulp of numpy's
+    arctan2 over every quadrant, ratios from 2^-200 to 2^200, signed zeros."""
+    rng = np.random.default_rng(14)
+    y = np.concatenate([rng.normal(size=200_000), np.ldexp(rng.normal(size=100_000), rng.integers(-100, 100, 100_000)),
+                        np.abs(rng.normal(size=50_000)) * 1e-8, [0.0, -0.0, 0.0, -0.0, 1.0, -1.0, 0.0]])
+    x = np.concatenate([rng.normal(size=200_000), np.ldexp(rng.normal(size=100_000), rng.integers(-100, 100, 100_000)),
+                        rng.normal(size=50_000), [1.0, 1.0, -1.0, -1.0, 0.0, -0.0, -0.0]])
+    got = mod.vmath_atan2(y, x)
+    assert _ulp_distance(got, np.arctan2(y, x)).max() <= 2

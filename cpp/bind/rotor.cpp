@@ -1,10 +1,14 @@
 // Bindings of the rotor kernels (gavision/rotor.h), batched over a leading axis of
 // C-contiguous float32 / float64 rows (computed in double, written in the input dtype).
 // A leading extent of 1 broadcasts against the batch. The Python layer flattens batch
-// axes and validates values (finite, unit where required).
+// axes and validates values (finite, unit where required). Compiled with
+// -ffp-contract=off -fno-trapping-math and GV_FP_CONTRACT_OFF (CMakeLists.txt): the rotor
+// ops inline into the element loops (rotor.h) and their selects if-convert, so the loops
+// vectorise; IEEE results are unchanged (only exception flags may differ).
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/vector.h>
 
+#include <atomic>
 #include <cstdint>
 #include <type_traits>
 #include <vector>
@@ -51,16 +55,26 @@ nb::object map2(const View& x1, const View& x2, int num_threads, F f) {
     auto out = gv::arr::alloc_shape<T>(gv::arr::out_shape({&x1, &x2}, B, {std::size_t(KO)}));
     T* po = out.data();
     run(B, num_threads, [&](std::int64_t lo, std::int64_t hi) {
-      double a[K1 < 3 ? 3 : K1] = {0}, b[K2 > 0 ? K2 : 1], o[KO];
       const T* p1 = x1.data<T>();
       const T* p2 = x2.present ? x2.data<T>() : nullptr;
       const std::int64_t s1 = x1.count == 1 ? 0 : K1, s2 = x2.count == 1 ? 0 : K2;
-      for (std::int64_t i = lo; i < hi; ++i) {
-        load<T, K1>(p1, s1, i, a);
-        if (K2 > 0) load<T, K2>(p2, s2, i, b);
-        f(a, b, o);
-        for (int k = 0; k < KO; ++k) po[i * KO + k] = T(o[k]);
-      }
+      // strides as constants where nothing broadcasts (the common case), so the element
+      // loop vectorises; a broadcast operand keeps its runtime stride 0
+      auto loop = [&](auto full) {
+        constexpr bool kFull = decltype(full)::value;
+        const std::int64_t t1 = kFull ? K1 : s1, t2 = kFull ? K2 : s2;
+        for (std::int64_t i = lo; i < hi; ++i) {
+          double a[K1 < 3 ? 3 : K1] = {0}, b[K2 > 0 ? K2 : 1], o[KO];
+          load<T, K1>(p1, t1, i, a);
+          if (K2 > 0) load<T, K2>(p2, t2, i, b);
+          f(a, b, o);
+          for (int k = 0; k < KO; ++k) po[i * KO + k] = T(o[k]);
+        }
+      };
+      if (s1 == K1 && (K2 == 0 || s2 == K2))
+        loop(std::true_type());
+      else
+        loop(std::false_type());
     });
     return nb::cast(out);
   };
@@ -87,7 +101,7 @@ nb::tuple map1_aux(const View& x1, int num_threads, F f) {
     run(B, num_threads, [&](std::int64_t lo, std::int64_t hi) {
       double a[K1], o[KO];
       const T* p1 = x1.data<T>();
-      const std::int64_t s1 = x1.count == 1 ? 0 : K1;
+      constexpr std::int64_t s1 = K1;  // count == B: one operand never broadcasts
       for (std::int64_t i = lo; i < hi; ++i) {
         load<T, K1>(p1, s1, i, a);
         pa[i] = f(a, o);
@@ -97,6 +111,26 @@ nb::tuple map1_aux(const View& x1, int num_threads, F f) {
     return nb::make_tuple(out, aux);
   };
   if (x1.dt == DType::F32) return go(float());
+  return go(double());
+}
+
+// exp(I scale v) over rows by ro::exp_rows (vectorised sincos), split across threads;
+// (out, count of rows whose angle is not finite).
+nb::tuple exp_call(const Any& vin, double scale, int num_threads) {
+  const View v = gv::arr::view_rows(vin, "bivector", {3});
+  const std::int64_t B = v.count;
+  auto go = [&](auto tag) -> nb::tuple {
+    using T = decltype(tag);
+    auto out = gv::arr::alloc_shape<T>(gv::arr::out_shape({&v}, B, {4}));
+    T* po = out.data();
+    const T* pi = v.data<T>();
+    std::atomic<std::int64_t> bad{0};
+    run(B, num_threads, [&](std::int64_t lo, std::int64_t hi) {
+      bad += ro::exp_rows(pi + 3 * lo, po + 4 * lo, hi - lo, scale);
+    });
+    return nb::make_tuple(out, std::int64_t(bad.load()));
+  };
+  if (v.dt == DType::F32) return go(float());
   return go(double());
 }
 
@@ -199,11 +233,46 @@ GV_BIND(rotor) {
   m.def(
       "rotor_exp",
       [](const Any& v, double scale, int nt) {
-        return map1<3, 4>(gv::arr::view_rows(v, "bivector", {3}), nt,
-                          [scale](const double* x, double* o) { ro::exp(x, o, scale); });
+        nb::tuple r = exp_call(v, scale, nt);
+        return nb::object(nb::borrow(r[0]));  // a new reference, taken while r holds it
       },
       nb::arg("bivector"), nb::arg("scale") = 1.0, nb::arg("num_threads") = 0,
       "exp(I scale v) (B, 4); from_rotvec is scale = -1/2.");
+  m.def(
+      "rotor_exp_checked",
+      [](const Any& v, double scale, int nt) { return exp_call(v, scale, nt); },
+      nb::arg("bivector"), nb::arg("scale") = 1.0, nb::arg("num_threads") = 0,
+      "(exp(I scale v) (B, 4), number of rows whose angle |scale v| is not finite: NaN / inf "
+      "input or overflow; their rows are NaN).");
+  m.def(
+      "vmath_sincos",
+      [](const Any& x) {
+        const View v = gv::arr::view_rows(x, "x", {});
+        if (v.dt != DType::F64) throw nb::type_error("x: expected float64");
+        auto s = gv::arr::alloc_shape<double>(gv::arr::out_shape({&v}, v.count, {}));
+        auto c = gv::arr::alloc_shape<double>(gv::arr::out_shape({&v}, v.count, {}));
+        auto ok = gv::arr::alloc_shape<bool>(gv::arr::out_shape({&v}, v.count, {}));
+        const double* px = v.data<double>();
+        for (std::int64_t i = 0; i < v.count; ++i) {
+          gv::vmath::sincos(px[i], s.data()[i], c.data()[i]);
+          ok.data()[i] = gv::vmath::sincos_in_range(px[i]);
+        }
+        return nb::make_tuple(s, c, ok);
+      },
+      nb::arg("x"),
+      "gv::vmath::sincos of float64 x (any shape), for its accuracy test: (sin, cos, in_range); "
+      "sin / cos are unspecified where in_range is False.");
+  m.def(
+      "vmath_atan2",
+      [](const Any& y, const Any& x) {
+        const View vy = gv::arr::view_rows(y, "y", {}), vx = gv::arr::view_rows(x, "x", {});
+        if (vy.dt != DType::F64 || vx.dt != DType::F64) throw nb::type_error("y, x: expected float64");
+        if (vy.count != vx.count) throw nb::value_error("y, x: expected the same size");
+        auto o = gv::arr::alloc<double>({std::size_t(vy.count)});
+        for (std::int64_t i = 0; i < vy.count; ++i) o.data()[i] = gv::vmath::atan2(vy.data<double>()[i], vx.data<double>()[i]);
+        return o;
+      },
+      nb::arg("y"), nb::arg("x"), "gv::vmath::atan2 of float64 y, x (n,), for its accuracy test.");
   m.def(
       "rotor_log",
       [](const Any& r, double scale, int nt) {

@@ -80,57 +80,26 @@ inline bool inverse(const Mat3& m, Mat3& out) {
 }
 
 // ---------------------------------------------------------------------------------------
-// Symmetric 4x4: eigen-decomposition by cyclic Jacobi rotations (quadratically convergent,
-// accurate to a few eps |A| for every eigenpair, repeated eigenvalues included), sorted
-// ascending like LAPACK's eigh. vecs[k] is the eigenvector (column k of numpy's eigh).
+// Symmetric 4x4: eigen-decomposition by cyclic Jacobi rotations (jacobi_eig below;
+// quadratically convergent, accurate to a few eps |A| for every eigenpair, repeated
+// eigenvalues included), sorted ascending like LAPACK's eigh. vecs[k] is the eigenvector
+// (column k of numpy's eigh).
+inline void jacobi_eig(double* A, int n, double* V, int max_sweeps, double rel_tol);
+
 inline void eigh4(const double A[16], double vals[4], double vecs[4][4]) {
-  double a[4][4], v[4][4];
-  for (int i = 0; i < 4; ++i)
-    for (int j = 0; j < 4; ++j) {
-      a[i][j] = A[4 * i + j];
-      v[i][j] = i == j ? 1.0 : 0.0;
-    }
-  for (int sweep = 0; sweep < 50; ++sweep) {
-    double off = 0.0, diag = 0.0;
-    for (int i = 0; i < 4; ++i) {
-      diag += a[i][i] * a[i][i];
-      for (int j = i + 1; j < 4; ++j) off += a[i][j] * a[i][j];
-    }
-    if (off <= 1e-36 * diag || off == 0.0) break;
-    for (int p = 0; p < 3; ++p)
-      for (int q = p + 1; q < 4; ++q) {
-        double apq = a[p][q];
-        if (apq == 0.0) continue;
-        double theta = (a[q][q] - a[p][p]) / (2.0 * apq);
-        double t = (theta >= 0 ? 1.0 : -1.0) / (std::fabs(theta) + std::sqrt(theta * theta + 1.0));
-        double c = 1.0 / std::sqrt(t * t + 1.0), s = t * c;
-        for (int k = 0; k < 4; ++k) {  // columns p, q
-          double akp = a[k][p], akq = a[k][q];
-          a[k][p] = c * akp - s * akq;
-          a[k][q] = s * akp + c * akq;
-        }
-        for (int k = 0; k < 4; ++k) {  // rows p, q
-          double apk = a[p][k], aqk = a[q][k];
-          a[p][k] = c * apk - s * aqk;
-          a[q][k] = s * apk + c * aqk;
-        }
-        for (int k = 0; k < 4; ++k) {
-          double vkp = v[k][p], vkq = v[k][q];
-          v[k][p] = c * vkp - s * vkq;
-          v[k][q] = s * vkp + c * vkq;
-        }
-      }
-  }
+  double a[16], v[16];
+  for (int i = 0; i < 16; ++i) a[i] = A[i];
+  jacobi_eig(a, 4, v, 50, 1e-36);
   int order[4] = {0, 1, 2, 3};
   for (int i = 1; i < 4; ++i)
-    for (int j = i; j > 0 && a[order[j]][order[j]] < a[order[j - 1]][order[j - 1]]; --j) {
-      int t = order[j];
+    for (int j = i; j > 0 && a[5 * order[j]] < a[5 * order[j - 1]]; --j) {
+      const int t = order[j];
       order[j] = order[j - 1];
       order[j - 1] = t;
     }
   for (int k = 0; k < 4; ++k) {
-    vals[k] = a[order[k]][order[k]];
-    for (int i = 0; i < 4; ++i) vecs[k][i] = v[i][order[k]];
+    vals[k] = a[5 * order[k]];
+    for (int i = 0; i < 4; ++i) vecs[k][i] = v[4 * i + order[k]];
   }
 }
 

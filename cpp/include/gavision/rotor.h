@@ -8,12 +8,19 @@
 // native and the reference paths agree to rounding; the parity tests pin them to 1e-12.
 #pragma once
 #include <cmath>
+#include <cstdint>
+
+#include "gavision/vmath.h"
 
 // No fused multiply-add contraction here (GCC contracts a * b + c by default on the
 // AVX2/FMA build): the rotor ops then round exactly like the reference formulas and like
-// each other on the baseline and x86-64-v3 builds (tests/test_kernels.py pins numpy's
-// rotor_apply bit for bit to the torch evaluation).
-#if defined(__GNUC__) && !defined(__clang__)
+// each other on the baseline and x86-64-v3 builds. A translation unit compiled with
+// -ffp-contract=off says so with GV_FP_CONTRACT_OFF (CMakeLists.txt: cpp/bind/rotor.cpp)
+// and gets these functions without the pragma: GCC does not inline a function whose
+// optimize attributes differ from its caller's, so under the pragma every rotor op in a
+// batch loop was an out-of-line call and no loop vectorised.
+#if defined(__GNUC__) && !defined(__clang__) && !defined(GV_FP_CONTRACT_OFF)
+#define GV_ROTOR_PRAGMA 1
 #pragma GCC push_options
 #pragma GCC optimize("fp-contract=off")
 #endif
@@ -178,23 +185,80 @@ inline void canonical(const double* c, double* o) {
   o[0] = f * s, o[1] = f * b1, o[2] = f * b2, o[3] = f * b3;
 }
 
-// exp(I w) = cos|w| + I w sin|w| / |w| for w = scale * v. Below |w|^2 = 1e-8 the Taylor
-// series (relative error < |w|^6 / 5040 < 1e-27) replaces sin t / t, exact at 0.
+// exp(I w) = cos|w| + I w sin|w| / |w| for w = scale * v, given t2 = |w|^2, t = |w| and
+// (c, sn) = (cos t, sin t). Below |w|^2 = 1e-8 the Taylor series (relative error
+// < |w|^6 / 5040 < 1e-27) replaces sin t / t, exact at 0. Branch-free (selects).
+inline void exp_finish(const double* v, double t2, double t, double c, double sn, double scale,
+                       double* o) {
+  const bool small = t2 < 1e-8;
+  // both branches evaluated, then selected (a select of values GCC if-converts; an
+  // operation inside one arm it may not speculate)
+  const double ct = 1.0 - t2 * (0.5 - t2 * (1.0 / 24.0));
+  const double st = 1.0 - t2 * (1.0 / 6.0 - t2 * (1.0 / 120.0));
+  const double q = sn / (t > 0.0 ? t : 1.0);
+  const double cs = small ? ct : c;
+  const double sinc = (small ? st : q) * scale;
+  o[0] = cs, o[1] = v[0] * sinc, o[2] = v[1] * sinc, o[3] = v[2] * sinc;
+}
+
+inline double exp_t2(const double* v, double scale) {
+  return (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) * (scale * scale);
+}
+
+// exp(I scale v) of one bivector with the library's sin / cos (exact argument reduction
+// at any magnitude).
 inline void exp(const double* v, double* o, double scale = 1.0) {
-  const double v1 = v[0], v2 = v[1], v3 = v[2];
-  double t2 = v1 * v1 + v2 * v2 + v3 * v3;
-  if (scale != 1.0) t2 = t2 * (scale * scale);
-  double c, sinc;
-  if (t2 < 1e-8) {
-    c = 1.0 - t2 * (0.5 - t2 * (1.0 / 24.0));
-    sinc = 1.0 - t2 * (1.0 / 6.0 - t2 * (1.0 / 120.0));
-  } else {
+  const double t2 = exp_t2(v, scale), t = std::sqrt(t2);
+  exp_finish(v, t2, t, std::cos(t), std::sin(t), scale, o);
+}
+
+// One block of exp_rows in double: y (m, 4) from x (m, 3), t = |scale x| into tb. The
+// loop vectorises (gv::vmath::sincos; with -fno-trapping-math, see CMakeLists.txt).
+inline void exp_block(const double* x, double* y, double* tb, std::int64_t m, double scale) {
+  const double sc2 = scale * scale;
+  for (std::int64_t j = 0; j < m; ++j) {
+    const double v[3] = {x[3 * j], x[3 * j + 1], x[3 * j + 2]};
+    const double t2 = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]) * sc2;  // = exp_t2
     const double t = std::sqrt(t2);
-    c = std::cos(t);
-    sinc = std::sin(t) / t;
+    double c, sn;
+    vmath::sincos(t, sn, c);
+    exp_finish(v, t2, t, c, sn, scale, y + 4 * j);
+    tb[j] = t;
   }
-  sinc *= scale;
-  o[0] = c, o[1] = v1 * sinc, o[2] = v2 * sinc, o[3] = v3 * sinc;
+}
+
+// exp over rows: out (n, 4) from in (n, 3) (T float or double, computed in double) by
+// blocks of exp_block (float blocks converted to double first: a mixed-width loop does not
+// vectorise); the rare elements outside the polynomial's range (t > 8.2e5, inf, NaN) are
+// redone by exp() in a scalar pass. Returns the number of rows whose t is not finite (NaN
+// or inf input, |scale v|^2 overflowing).
+template <class T>
+std::int64_t exp_rows(const T* in, T* out, std::int64_t n, double scale) {
+  constexpr std::int64_t kBlock = 256;
+  constexpr bool kDouble = sizeof(T) == sizeof(double);
+  double tb[kBlock], xb[kDouble ? 1 : 3 * kBlock], yb[kDouble ? 1 : 4 * kBlock];
+  std::int64_t bad = 0;
+  for (std::int64_t b0 = 0; b0 < n; b0 += kBlock) {
+    const std::int64_t m = n - b0 < kBlock ? n - b0 : kBlock;
+    const T* x = in + 3 * b0;
+    T* y = out + 4 * b0;
+    if constexpr (kDouble) {
+      exp_block(x, y, tb, m, scale);
+    } else {
+      for (std::int64_t j = 0; j < 3 * m; ++j) xb[j] = double(x[j]);
+      exp_block(xb, yb, tb, m, scale);
+      for (std::int64_t j = 0; j < 4 * m; ++j) y[j] = T(yb[j]);
+    }
+    for (std::int64_t j = 0; j < m; ++j) {
+      if (vmath::sincos_in_range(tb[j])) continue;
+      const double v[3] = {double(x[3 * j]), double(x[3 * j + 1]), double(x[3 * j + 2])};
+      double o[4];
+      exp(v, o, scale);
+      bad += std::isfinite(tb[j]) ? 0 : 1;
+      for (int k = 0; k < 4; ++k) y[4 * j + k] = T(o[k]);
+    }
+  }
+  return bad;
 }
 
 // Principal log of unit components times scale: phi u with c = cos phi + I u sin phi,
@@ -203,7 +267,7 @@ inline void log(const double* c, double* o, double scale = 1.0) {
   const double s = c[0], b1 = c[1], b2 = c[2], b3 = c[3];
   const double n2 = b1 * b1 + b2 * b2 + b3 * b3;
   const double n = std::sqrt(n2 + 1e-300);  // as the reference: atan2(n, s)/n -> 1/s at 0
-  double f = std::atan2(n, s) / n;
+  double f = vmath::atan2(n, s) / n;  // vectorisable, <= 2 ulp of std::atan2
   if (scale != 1.0) f = f * scale;
   o[0] = b1 * f, o[1] = b2 * f;
   o[2] = (n2 == 0 && s < 0) ? kPi * scale : b3 * f;
@@ -218,7 +282,7 @@ inline void as_rotvec(const double* c, double* o, double scale = -2.0) {
 
 inline double magnitude(const double* c) {
   const double n2 = c[1] * c[1] + c[2] * c[2] + c[3] * c[3];
-  return 2.0 * std::atan2(n2 > 0 ? std::sqrt(n2) : 0.0, std::fabs(c[0]));
+  return 2.0 * vmath::atan2(n2 > 0 ? std::sqrt(n2) : 0.0, std::fabs(c[0]));
 }
 
 // Hamilton quaternion (xyzw, or wxyz if scalar_first) -> unit rotor; returns |q|^2.
@@ -358,6 +422,7 @@ inline void slerp(const double* r0, const double* r1, double t, double* o) {
 }  // namespace rotor
 }  // namespace gv
 
-#if defined(__GNUC__) && !defined(__clang__)
+#ifdef GV_ROTOR_PRAGMA
+#undef GV_ROTOR_PRAGMA
 #pragma GCC pop_options
 #endif
