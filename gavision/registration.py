@@ -422,6 +422,7 @@ _NP_FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
 # fields every single-problem least-squares estimate shares (immutable numpy scalars)
 _SINGLE_CONSTANTS = {"num_iterations": np.int64(0), "ransac_report": None,
                      "noise_ratio": np.float64(0.0), "covariance": None}
+_I0, _F0 = _SINGLE_CONSTANTS["num_iterations"], _SINGLE_CONSTANTS["noise_ratio"]
 
 
 def _result(cls: type, fields: dict) -> Any:
@@ -540,8 +541,10 @@ def _single(src: Any, dst: Any, weights: Any, mode: int, cls: type, cov: bool) -
     nat = _native.get()
     if nat is None:
         return None
-    if type(src) is _ND and src.ndim == 3 and src.shape[0] == 1:
-        return _single_batch1(nat, src, dst, weights, mode, cls, cov)
+    if src.ndim != 2:  # (callers pass numpy arrays)
+        if src.ndim == 3 and src.shape[0] == 1:
+            return _single_batch1(nat, src, dst, weights, mode, cls, cov)
+        return None
     out = _EMPTY(_OUT_LEN[mode] if cov else 10)
     r = nat.rigid_estimate1(src, dst, weights, mode, out)
     if r is None:
@@ -551,28 +554,25 @@ def _single(src: Any, dst: Any, weights: Any, mode: int, cls: type, cov: bool) -
         _native_failed(src, dst, weights, bad)  # raises for NaN / inf data; else data-
         out[7:] = np.where(np.isfinite(out[7:]), out[7:], np.finfo(np.float64).max)  # dependent
     if weights is None:
-        wout, inl = _unweighted(src.shape[0])
+        wout, inl = _UNWEIGHTED.get(src.shape[0]) or _unweighted(src.shape[0])
     else:
         wout, inl = (weights if kw == 1.0 else weights / kw), pos
-    obj = _NEW(cls)
     rot = _NEW(Rotor)
     rot.__dict__["components"] = out[:4]
-    d = obj.__dict__
-    d["rotor"] = rot
-    d["rmse"] = out[8]
-    d["success"] = _SUCCESS[st]
-    d["status"] = _STATUS[st]
-    d["conditioning"] = out[9]
-    d["weights"] = wout
-    d["inliers"] = inl
-    d["num_inliers"] = _COUNTS[nnz] if nnz < 1025 else np.int64(nnz)
-    d.update(_SINGLE_CONSTANTS)
+    obj = _NEW(cls)
+    # one dict display and one C-level update (each STORE_SUBSCR costs a bytecode round)
+    fields = {"rotor": rot, "rmse": out[8], "success": _SUCCESS[st], "status": _STATUS[st],
+              "conditioning": out[9], "weights": wout, "inliers": inl,
+              "num_inliers": _COUNTS[nnz] if nnz < 1025 else np.int64(nnz),
+              "num_iterations": _I0, "ransac_report": None, "noise_ratio": _F0,
+              "covariance": None}
+    if cls is RigidEstimate:
+        fields["translation"] = out[4:7]
+        fields["scale"] = out[7]
     if cov:
         k = COVARIANCE_DIM[_KINDS[mode]]
-        d["covariance"] = out[10:].reshape(k, k)
-    if cls is RigidEstimate:
-        d["translation"] = out[4:7]
-        d["scale"] = out[7]
+        fields["covariance"] = out[10:].reshape(k, k)
+    obj.__dict__.update(fields)
     return obj
 
 
