@@ -7,18 +7,29 @@
 // Method (Stewenius, Engels & Nister, "Recent developments on direct relative orientation",
 // ISPRS J. Photogramm. 2006; Nister, "An efficient solution to the five-point relative pose
 // problem", PAMI 2004), as gavision/solvers/essential5.py:
-// * the five epipolar rows span a 4-dimensional null space E = x X + y Y + z Z + W
-//   (orthonormal basis, two_view_common.h null_space);
-// * det E = 0 and 2 E E^T E - tr(E E^T) E = 0 are ten cubics in (x, y, z) over 20 monomials;
-//   eliminating the ten cubic monomials (one 10 x 10 solve, G = C3^-1 D) gives the action
-//   matrix M of multiplication by x on b = [x^2, xy, y^2, xz, yz, z^2, x, y, z, 1]: M b = x b;
-// * the real eigenvalues of M are the x of the solutions. Here they are the real roots of
-//   M's characteristic polynomial (Householder reduction to Hessenberg form, then the
-//   Hessenberg determinant recurrence), found by the derivative cascade of
-//   two_view_common.h; at each root, the six eliminated cubics with a factor x are linear
-//   in (y^2, yz, z^2, y, z, 1), whose 6 x 6 null vector gives (y, z) (yz_at);
-// * one Gauss-Newton step on the ten cubics polishes every root (kept only if it lowers
-//   the residual), E = x X + y Y + z Z + W scaled to unit Frobenius norm.
+// * the five epipolar rows span a 4-dimensional null space (orthonormal basis,
+//   two_view_common.h null_space), re-mixed by a fixed generic orthogonal 4 x 4 matrix so
+//   that the chart E = x X + y Y + z Z + W is well conditioned for structured motions;
+// * det E = 0 and 2 E E^T E - tr(E E^T) E = 0 are ten cubics in (x, y, z) over 20 monomials,
+//   taken in Nister's column order (kExp): the ten eliminated monomials
+//   x^3, y^3, x^2 y, x y^2, x^2 z, x^2, y^2 z, y^2, x y z, x y first, then
+//   b = [x z^2, x z, x, y z^2, y z, y, z^3, z^2, z, 1]; one 10 x 10 elimination
+//   (G = C^-1 D) gives m_r + G_r b = 0 for every eliminated monomial m_r;
+// * hiding z: the row differences <x^2 z> - z <x^2>, <y^2 z> - z <y^2>, <x y z> - z <x y>
+//   cancel their leading monomial and are three equations B(z) [x, y, 1]^T = 0 whose
+//   coefficients are polynomials in z of degree (3, 3, 4); det B(z) = 0 is the degree-10
+//   polynomial of Nister's paper (his eq. 14), built here by polynomial products of the
+//   cofactor expansion;
+// * its real roots come from Sturm-sequence isolation and safeguarded Newton
+//   (two_view_common.h real_roots: no eigen-solve, no action matrix), each refined by one
+//   Newton step on det B(z) evaluated from B(z) itself; at each root, [x, y, 1] is the null
+//   vector of the 3 x 3 B(z) (the largest cross product of two rows);
+// * when Nister's elimination is ill-conditioned (min / max pivot < kFallbackPivotRatio:
+//   near-planar points with a tiny baseline), the Stewenius action matrix of
+//   multiplication by x on the same ten cubics (as gavision/solvers/essential5.py; its
+//   characteristic polynomial's real roots by the same Sturm isolation) gives the roots;
+// * optionally Gauss-Newton steps on the ten cubics polish each root (kept only if they
+//   lower the residual), E = x X + y Y + z Z + W scaled to unit Frobenius norm.
 // relative_pose_five_point then keeps, per E, the decomposition with all five points in
 // front of both cameras (triangulate.h).
 #pragma once
@@ -35,55 +46,54 @@ using la::Vec3;
 
 constexpr int MAX_SOLUTIONS = 10;
 
-// the 20 monomials: 10 cubics, then the quotient basis b (exponents of x, y, z)
-constexpr int kExp[20][3] = {{3, 0, 0}, {2, 1, 0}, {1, 2, 0}, {0, 3, 0}, {2, 0, 1}, {1, 1, 1}, {0, 2, 1},
-                             {1, 0, 2}, {0, 1, 2}, {0, 0, 3}, {2, 0, 0}, {1, 1, 0}, {0, 2, 0}, {1, 0, 1},
-                             {0, 1, 1}, {0, 0, 2}, {1, 0, 0}, {0, 1, 0}, {0, 0, 1}, {0, 0, 0}};
-// linear monomials x, y, z, 1 as indices into kExp
-constexpr int kLin[4] = {16, 17, 18, 19};
+// The 20 monomials of degree <= 3 (exponents of x, y, z) in Nister's column order: the ten
+// eliminated ones x^3, y^3, x^2 y, x y^2, x^2 z, x^2, y^2 z, y^2, x y z, x y, then
+// b = [x z^2, x z, x, y z^2, y z, y, z^3, z^2, z, 1].
+constexpr int kExp[20][3] = {{3, 0, 0}, {0, 3, 0}, {2, 1, 0}, {1, 2, 0}, {2, 0, 1}, {2, 0, 0}, {0, 2, 1},
+                             {0, 2, 0}, {1, 1, 1}, {1, 1, 0}, {1, 0, 2}, {1, 0, 1}, {1, 0, 0}, {0, 1, 2},
+                             {0, 1, 1}, {0, 1, 0}, {0, 0, 3}, {0, 0, 2}, {0, 0, 1}, {0, 0, 0}};
+// the quadratic polynomials' monomials (entries of E E^T and of the 2 x 2 minors)
+constexpr int kQuad[10][3] = {{2, 0, 0}, {1, 1, 0}, {0, 2, 0}, {1, 0, 1}, {0, 1, 1},
+                              {0, 0, 2}, {1, 0, 0}, {0, 1, 0}, {0, 0, 1}, {0, 0, 0}};
+// the linear ones x, y, z, 1
+constexpr int kLinExp[4][3] = {{1, 0, 0}, {0, 1, 0}, {0, 0, 1}, {0, 0, 0}};
 
-inline int mono_index(int a, int b, int c) {
-  for (int i = 0; i < 20; ++i)
-    if (kExp[i][0] == a && kExp[i][1] == b && kExp[i][2] == c) return i;
+template <int M>
+constexpr int find_mono(const int (&list)[M][3], int a, int b, int c) {
+  for (int i = 0; i < M; ++i)
+    if (list[i][0] == a && list[i][1] == b && list[i][2] == c) return i;
   return -1;
 }
 
+// product tables, computed at compile time so that the products below unroll with
+// constant indices
 struct Tables {
-  int ll[4][4];  // linear x linear -> index into the quadratic basis (kExp[10..19]) minus 10
-  int ql[10][4];  // basis x linear -> index into all 20
-  Tables() {
+  int ll[4][4];   // linear x linear -> index into kQuad
+  int ql[10][4];  // quadratic x linear -> index into kExp
+  constexpr Tables() : ll(), ql() {
     for (int i = 0; i < 4; ++i)
-      for (int j = 0; j < 4; ++j) {
-        const int* a = kExp[kLin[i]];
-        const int* b = kExp[kLin[j]];
-        ll[i][j] = mono_index(a[0] + b[0], a[1] + b[1], a[2] + b[2]) - 10;
-      }
+      for (int j = 0; j < 4; ++j)
+        ll[i][j] = find_mono(kQuad, kLinExp[i][0] + kLinExp[j][0], kLinExp[i][1] + kLinExp[j][1],
+                             kLinExp[i][2] + kLinExp[j][2]);
     for (int i = 0; i < 10; ++i)
-      for (int j = 0; j < 4; ++j) {
-        const int* a = kExp[10 + i];
-        const int* b = kExp[kLin[j]];
-        ql[i][j] = mono_index(a[0] + b[0], a[1] + b[1], a[2] + b[2]);
-      }
+      for (int j = 0; j < 4; ++j)
+        ql[i][j] = find_mono(kExp, kQuad[i][0] + kLinExp[j][0], kQuad[i][1] + kLinExp[j][1],
+                             kQuad[i][2] + kLinExp[j][2]);
   }
 };
 
-inline const Tables& tables() {
-  static const Tables t;
-  return t;
-}
+inline constexpr Tables kTables{};
 
 // p (linear, 4) * q (linear, 4) -> out (quadratic, 10), accumulated with factor s
 inline void mul_ll(const double* p, const double* q, double* out, double s = 1.0) {
-  const Tables& T = tables();
   for (int i = 0; i < 4; ++i)
-    for (int j = 0; j < 4; ++j) out[T.ll[i][j]] += s * p[i] * q[j];
+    for (int j = 0; j < 4; ++j) out[kTables.ll[i][j]] += s * p[i] * q[j];
 }
 
 // p (quadratic, 10) * q (linear, 4) -> out (cubic, 20), accumulated with factor s
 inline void mul_ql(const double* p, const double* q, double* out, double s = 1.0) {
-  const Tables& T = tables();
   for (int i = 0; i < 10; ++i)
-    for (int j = 0; j < 4; ++j) out[T.ql[i][j]] += s * p[i] * q[j];
+    for (int j = 0; j < 4; ++j) out[kTables.ql[i][j]] += s * p[i] * q[j];
 }
 
 // The ten cubics (10 x 20) of the essential constraints for E = x X + y Y + z Z + W,
@@ -121,9 +131,11 @@ inline void constraints(const double* basis, double* A) {
     }
 }
 
-// Solve C3 G = D (10 x 10, 10 right-hand sides) by Gaussian elimination with partial
-// pivoting; false when C3 is singular (a degenerate sample).
-inline bool eliminate(const double* A, double* G) {
+// Solve C G = D (10 x 10, 10 right-hand sides; A = [C | D], 10 x 20) by Gaussian
+// elimination with partial pivoting; false when C is singular (a degenerate sample).
+// pivot_ratio (optional): min |pivot| / max |pivot|, a cheap conditioning indicator of C.
+inline bool eliminate(const double* A, double* G, double* pivot_ratio = nullptr) {
+  double pmin = INFINITY, pmax = 0.0;
   double a[10][20];
   for (int i = 0; i < 10; ++i)
     for (int j = 0; j < 20; ++j) a[i][j] = A[20 * i + j];
@@ -132,6 +144,8 @@ inline bool eliminate(const double* A, double* G) {
     for (int i = k + 1; i < 10; ++i)
       if (std::fabs(a[i][k]) > std::fabs(a[p][k])) p = i;
     if (!(std::fabs(a[p][k]) > 0.0) || !std::isfinite(a[p][k])) return false;
+    pmin = std::fmin(pmin, std::fabs(a[p][k]));
+    pmax = std::fmax(pmax, std::fabs(a[p][k]));
     if (p != k)
       for (int j = 0; j < 20; ++j) { double t = a[k][j]; a[k][j] = a[p][j]; a[p][j] = t; }
     double inv = 1.0 / a[k][k];
@@ -147,60 +161,8 @@ inline bool eliminate(const double* A, double* G) {
       G[10 * i + j] = a[i][10 + j];
       if (!std::isfinite(G[10 * i + j])) return false;
     }
+  if (pivot_ratio) *pivot_ratio = pmin / pmax;
   return true;
-}
-
-// Characteristic polynomial det(lambda I - M) (coefficients c[0..10], c[10] = 1) of a
-// 10 x 10 matrix: Householder reduction to upper Hessenberg form, then
-// p_k = (l - h_kk) p_{k-1} - sum_{i<k} h_ik (prod_{j=i+1..k} h_{j,j-1}) p_{i-1}.
-inline void charpoly10(const double* Min, double* coef) {
-  constexpr int n = 10;
-  double h[n][n];
-  for (int i = 0; i < n; ++i)
-    for (int j = 0; j < n; ++j) h[i][j] = Min[n * i + j];
-  for (int k = 0; k < n - 2; ++k) {
-    double alpha = 0.0;
-    for (int i = k + 1; i < n; ++i) alpha += h[i][k] * h[i][k];
-    alpha = std::sqrt(alpha);
-    if (alpha == 0.0) continue;
-    if (h[k + 1][k] > 0) alpha = -alpha;
-    double v[n] = {};
-    for (int i = k + 1; i < n; ++i) v[i] = h[i][k];
-    v[k + 1] -= alpha;
-    double vv = 0.0;
-    for (int i = k + 1; i < n; ++i) vv += v[i] * v[i];
-    if (vv == 0.0) continue;
-    // H <- (I - 2 v v^T / vv) H (I - 2 v v^T / vv)
-    for (int j = 0; j < n; ++j) {
-      double s = 0.0;
-      for (int i = k + 1; i < n; ++i) s += v[i] * h[i][j];
-      s *= 2.0 / vv;
-      for (int i = k + 1; i < n; ++i) h[i][j] -= s * v[i];
-    }
-    for (int i = 0; i < n; ++i) {
-      double s = 0.0;
-      for (int j = k + 1; j < n; ++j) s += h[i][j] * v[j];
-      s *= 2.0 / vv;
-      for (int j = k + 1; j < n; ++j) h[i][j] -= s * v[j];
-    }
-  }
-  double p[n + 1][n + 1] = {};  // p[k]: coefficients (low -> high) of p_k
-  p[0][0] = 1.0;
-  for (int k = 1; k <= n; ++k) {
-    const double hkk = h[k - 1][k - 1];
-    for (int d = 0; d < k; ++d) {
-      p[k][d + 1] += p[k - 1][d];
-      p[k][d] -= hkk * p[k - 1][d];
-    }
-    double prod = 1.0;
-    for (int i = k - 1; i >= 1; --i) {
-      prod *= h[i][i - 1];  // h_{i+1, i} in 1-based indexing
-      const double f = h[i - 1][k - 1] * prod;
-      if (f == 0.0) continue;
-      for (int d = 0; d < i; ++d) p[k][d] -= f * p[i - 1][d];
-    }
-  }
-  for (int d = 0; d <= n; ++d) coef[d] = p[n][d];
 }
 
 // values (20) and gradients (20 x 3) of the monomials at (x, y, z)
@@ -269,7 +231,190 @@ inline void polish(const double* A, double* xyz) {
     for (int i = 0; i < 3; ++i) xyz[i] = nx[i];
 }
 
-// (y, z) of the solution with first coordinate x (a real eigenvalue of the action matrix).
+// c (degree da + db) = a (degree da) * b (degree db), coefficients low -> high
+inline void poly_mul(const double* a, int da, const double* b, int db, double* c) {
+  for (int i = 0; i <= da + db; ++i) c[i] = 0.0;
+  for (int i = 0; i <= da; ++i)
+    for (int j = 0; j <= db; ++j) c[i + j] += a[i] * b[j];
+}
+
+// The hidden-variable matrix B(z) (3 x 3, entries polynomials in z of degree 3, 3, 4 by
+// column) from the eliminated rows G (10 x 10, Nister order): row i is <e> - z <f> with
+// (e, f) = (x^2 z, x^2), (y^2 z, y^2), (x y z, x y). Column x gathers b's x z^2, x z, x;
+// column y its y z^2, y z, y; column 1 its z^3, z^2, z, 1. P[i][c] has 5 coefficients
+// (low -> high; the unused top one is 0 for c < 2).
+inline void hidden_matrix(const double* G, double P[3][3][5]) {
+  for (int i = 0; i < 3; ++i) {
+    const double* e = G + 10 * (4 + 2 * i);
+    const double* f = G + 10 * (5 + 2 * i);
+    for (int c = 0; c < 2; ++c) {  // x (b 0..2) and y (b 3..5)
+      const int o = 3 * c;
+      P[i][c][0] = e[o + 2];
+      P[i][c][1] = e[o + 1] - f[o + 2];
+      P[i][c][2] = e[o] - f[o + 1];
+      P[i][c][3] = -f[o];
+      P[i][c][4] = 0.0;
+    }
+    P[i][2][0] = e[9];
+    P[i][2][1] = e[8] - f[9];
+    P[i][2][2] = e[7] - f[8];
+    P[i][2][3] = e[6] - f[7];
+    P[i][2][4] = -f[6];
+  }
+}
+
+// det B(z): the degree-10 polynomial (11 coefficients, low -> high) by the cofactor
+// expansion along the first row.
+inline void hidden_det(const double P[3][3][5], double* coef) {
+  constexpr int dg[3] = {3, 3, 4};
+  double m[3][8];  // minors of row 0: m[c] = det of rows 1, 2 without column c
+  for (int c = 0; c < 3; ++c) {
+    const int j = c == 0 ? 1 : 0, k = c == 2 ? 1 : 2;
+    double u[8], v[8];
+    poly_mul(P[1][j], dg[j], P[2][k], dg[k], u);
+    poly_mul(P[1][k], dg[k], P[2][j], dg[j], v);
+    for (int d = 0; d <= dg[j] + dg[k]; ++d) m[c][d] = u[d] - v[d];
+    for (int d = dg[j] + dg[k] + 1; d < 8; ++d) m[c][d] = 0.0;
+  }
+  for (int d = 0; d <= 10; ++d) coef[d] = 0.0;
+  for (int c = 0; c < 3; ++c) {
+    const int dm = 10 - dg[c];
+    double t[11];
+    poly_mul(P[0][c], dg[c], m[c], dm, t);
+    const double s = c == 1 ? -1.0 : 1.0;
+    for (int d = 0; d <= 10; ++d) coef[d] += s * t[d];
+  }
+}
+
+// Newton steps on f(z) = det B(z) evaluated from B(z) itself (not from the expanded
+// coefficients, which lose digits to cancellation): f' = tr(adj B(z) B'(z)) (Jacobi).
+inline double refine_z(const double P[3][3][5], double z, int steps) {
+  for (int it = 0; it < steps; ++it) {
+    double M[3][3], D[3][3];
+    for (int i = 0; i < 3; ++i)
+      for (int c = 0; c < 3; ++c) {
+        const double* q = P[i][c];
+        const int d = c < 2 ? 3 : 4;
+        double v = q[d], dv = 0.0;
+        for (int k = d - 1; k >= 0; --k) { dv = dv * z + v; v = v * z + q[k]; }
+        M[i][c] = v;
+        D[i][c] = dv;
+      }
+    double adj[3][3];  // adj[c][i] = cofactor (i, c)
+    for (int i = 0; i < 3; ++i)
+      for (int c = 0; c < 3; ++c) {
+        const int i1 = (i + 1) % 3, i2 = (i + 2) % 3, c1 = (c + 1) % 3, c2 = (c + 2) % 3;
+        adj[c][i] = M[i1][c1] * M[i2][c2] - M[i1][c2] * M[i2][c1];
+      }
+    const double f = M[0][0] * adj[0][0] + M[0][1] * adj[1][0] + M[0][2] * adj[2][0];
+    double df = 0.0;
+    for (int i = 0; i < 3; ++i)
+      for (int c = 0; c < 3; ++c) df += adj[c][i] * D[i][c];
+    if (!(std::fabs(df) > 0.0)) break;
+    const double zn = z - f / df;
+    if (!std::isfinite(zn)) break;
+    z = zn;
+  }
+  return z;
+}
+
+// (x, y) at a root z of det B(z): [x, y, 1] spans the null space of B(z), taken as the
+// largest cross product of two of its rows. False when B(z) has rank < 2 or the null
+// vector has no finite (x, y).
+inline bool xy_at(const double P[3][3][5], double z, double* xyz) {
+  double M[3][3];
+  for (int i = 0; i < 3; ++i)
+    for (int c = 0; c < 3; ++c) M[i][c] = tv::poly_eval(P[i][c], c < 2 ? 3 : 4, z);
+  double best = -1.0, v[3] = {0, 0, 0};
+  for (int r = 0; r < 3; ++r) {
+    const double* a = M[r];
+    const double* b = M[(r + 1) % 3];
+    const double w[3] = {a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]};
+    const double n = w[0] * w[0] + w[1] * w[1] + w[2] * w[2];
+    if (n > best) { best = n; v[0] = w[0]; v[1] = w[1]; v[2] = w[2]; }
+  }
+  if (!(best > 0.0) || !(std::fabs(v[2]) > 1e-12 * std::sqrt(best))) return false;
+  xyz[0] = v[0] / v[2];
+  xyz[1] = v[1] / v[2];
+  xyz[2] = z;
+  return std::isfinite(xyz[0]) && std::isfinite(xyz[1]);
+}
+
+// ---- fallback: the Stewenius action matrix (as gavision/solvers/essential5.py), used when
+// the elimination of Nister's block (which includes the quadratics x^2, y^2, x y) is
+// ill-conditioned (near-planar scenes with a tiny baseline: measured median constraint
+// residual 1e-4 on the hidden-variable path vs 6e-11 on this one). The cubic block of the
+// Stewenius order stays well conditioned there.
+// Stewenius' order: the ten cubics, then b = [x^2, xy, y^2, xz, yz, z^2, x, y, z, 1]
+constexpr int kStew[20][3] = {{3, 0, 0}, {2, 1, 0}, {1, 2, 0}, {0, 3, 0}, {2, 0, 1}, {1, 1, 1}, {0, 2, 1},
+                              {1, 0, 2}, {0, 1, 2}, {0, 0, 3}, {2, 0, 0}, {1, 1, 0}, {0, 2, 0}, {1, 0, 1},
+                              {0, 1, 1}, {0, 0, 2}, {1, 0, 0}, {0, 1, 0}, {0, 0, 1}, {0, 0, 0}};
+struct StewPerm {
+  int p[20];  // column j of the Stewenius order as an index into kExp
+  constexpr StewPerm() : p() {
+    for (int j = 0; j < 20; ++j) p[j] = find_mono(kExp, kStew[j][0], kStew[j][1], kStew[j][2]);
+  }
+};
+inline constexpr StewPerm kStewPerm{};
+// below this min / max pivot ratio of Nister's elimination the fallback runs (generic
+// samples measured at 1e-2 .. 0.3, the ill-conditioned ones at 1e-7 .. 2e-4)
+constexpr double kFallbackPivotRatio = 1e-3;
+
+// Characteristic polynomial det(lambda I - M) (coefficients c[0..10], c[10] = 1) of a
+// 10 x 10 matrix: Householder reduction to upper Hessenberg form, then
+// p_k = (l - h_kk) p_{k-1} - sum_{i<k} h_ik (prod_{j=i+1..k} h_{j,j-1}) p_{i-1}.
+inline void charpoly10(const double* Min, double* coef) {
+  constexpr int n = 10;
+  double h[n][n];
+  for (int i = 0; i < n; ++i)
+    for (int j = 0; j < n; ++j) h[i][j] = Min[n * i + j];
+  for (int k = 0; k < n - 2; ++k) {
+    double alpha = 0.0;
+    for (int i = k + 1; i < n; ++i) alpha += h[i][k] * h[i][k];
+    alpha = std::sqrt(alpha);
+    if (alpha == 0.0) continue;
+    if (h[k + 1][k] > 0) alpha = -alpha;
+    double v[n] = {};
+    for (int i = k + 1; i < n; ++i) v[i] = h[i][k];
+    v[k + 1] -= alpha;
+    double vv = 0.0;
+    for (int i = k + 1; i < n; ++i) vv += v[i] * v[i];
+    if (vv == 0.0) continue;
+    // H <- (I - 2 v v^T / vv) H (I - 2 v v^T / vv)
+    for (int j = 0; j < n; ++j) {
+      double s = 0.0;
+      for (int i = k + 1; i < n; ++i) s += v[i] * h[i][j];
+      s *= 2.0 / vv;
+      for (int i = k + 1; i < n; ++i) h[i][j] -= s * v[i];
+    }
+    for (int i = 0; i < n; ++i) {
+      double s = 0.0;
+      for (int j = k + 1; j < n; ++j) s += h[i][j] * v[j];
+      s *= 2.0 / vv;
+      for (int j = k + 1; j < n; ++j) h[i][j] -= s * v[j];
+    }
+  }
+  double p[n + 1][n + 1] = {};  // p[k]: coefficients (low -> high) of p_k
+  p[0][0] = 1.0;
+  for (int k = 1; k <= n; ++k) {
+    const double hkk = h[k - 1][k - 1];
+    for (int d = 0; d < k; ++d) {
+      p[k][d + 1] += p[k - 1][d];
+      p[k][d] -= hkk * p[k - 1][d];
+    }
+    double prod = 1.0;
+    for (int i = k - 1; i >= 1; --i) {
+      prod *= h[i][i - 1];  // h_{i+1, i} in 1-based indexing
+      const double f = h[i - 1][k - 1] * prod;
+      if (f == 0.0) continue;
+      for (int d = 0; d < i; ++d) p[k][d] -= f * p[i - 1][d];
+    }
+  }
+  for (int d = 0; d <= n; ++d) coef[d] = p[n][d];
+}
+
+// Fallback path: (y, z) of the solution with first coordinate x (a real eigenvalue of the
+// action matrix), G eliminated in the Stewenius order kStew.
 // The six cubics with a factor x (x^3, x^2 y, x y^2, x^2 z, x y z, x z^2 = -G_i b) are, at
 // fixed x, linear in m = (y^2, y z, z^2, y, z, 1): A6(x) m = 0 (6 x 6, singular at a
 // root); its null vector (Gauss-Jordan, full pivoting) gives y = m3 / m5, z = m4 / m5.
@@ -303,6 +448,30 @@ inline bool yz_at(const double* G, double x, double* xyz) {
   return std::isfinite(xyz[1]) && std::isfinite(xyz[2]);
 }
 
+// x roots of the fallback: the real eigenvalues of the action matrix of multiplication by x
+// (roots of its characteristic polynomial); (x, y, z) written to xyz (3 per root).
+inline int action_solutions(const double* A, double* xyz) {
+  double As[200];
+  for (int r = 0; r < 10; ++r)
+    for (int j = 0; j < 20; ++j) As[20 * r + j] = A[20 * r + kStewPerm.p[j]];
+  double G[100];
+  if (!eliminate(As, G)) return 0;
+  double M[100] = {};
+  const int act_cubic[6][2] = {{0, 0}, {1, 1}, {2, 2}, {3, 4}, {4, 5}, {5, 7}};
+  const int act_basis[4][2] = {{6, 0}, {7, 1}, {8, 3}, {9, 6}};
+  for (auto& ic : act_cubic)
+    for (int j = 0; j < 10; ++j) M[10 * ic[0] + j] = -G[10 * ic[1] + j];
+  for (auto& ij : act_basis) M[10 * ij[0] + ij[1]] = 1.0;
+  double coef[11];
+  charpoly10(M, coef);
+  double roots[10];
+  const int nr = tv::real_roots(coef, 10, roots);
+  int count = 0;
+  for (int r = 0; r < nr; ++r)
+    if (yz_at(G, roots[r], xyz + 3 * count)) ++count;
+  return count;
+}
+
 // All essential matrices through five correspondences x1, x2 (5 x 3 each, any non-zero
 // scale per point, element type T). Writes up to 10 unit-norm E (row-major 3 x 3) and
 // returns their number.
@@ -326,25 +495,45 @@ inline int solve(const T* x1, const T* x2, Mat3* Es, int polish_steps = 1) {
   }
   double basis[4 * 9];
   if (tv::null_space<5, 9>(rows, basis) != 0) return 0;
+  // Re-mix the orthonormal basis by a fixed generic 4 x 4 orthogonal matrix (the Q of a
+  // seeded Gaussian matrix). The affine chart W + x X + y Y + z Z misses every E orthogonal
+  // to W and is ill-conditioned near them; the pivoted null space gives a W tied to the
+  // coordinate axes, so structured motions (forward: E with zero third row and column)
+  // sit near that complement. Measured (noise-free, 4000 problems): forward motion 0.988 ->
+  // 1.000 of the ground truths found to 1e-4, the other regimes within 1 %.
+  {
+    constexpr double Q[16] = {-0.27198917008034473, 0.91417563888314579, 0.21754656299593678, 0.20731204875803041,
+                              -0.71255282058048874, -0.097773964044835071, -0.66660807488555629, 0.1958121659527865,
+                              -0.28693367853545837, 0.12775206584680221, 0.0091062250101214964, -0.94935006739350347,
+                              0.57962007674329663, 0.37202494929698671, -0.71289848091582608, -0.13196120507397927};
+    double nb[36];
+    for (int r = 0; r < 4; ++r)
+      for (int i = 0; i < 9; ++i)
+        nb[9 * r + i] = Q[4 * r] * basis[i] + Q[4 * r + 1] * basis[9 + i] + Q[4 * r + 2] * basis[18 + i] +
+                        Q[4 * r + 3] * basis[27 + i];
+    for (int i = 0; i < 36; ++i) basis[i] = nb[i];
+  }
   double A[200];
   constraints(basis, A);
-  double G[100];
-  if (!eliminate(A, G)) return 0;
-  double M[100] = {};
-  const int act_cubic[6][2] = {{0, 0}, {1, 1}, {2, 2}, {3, 4}, {4, 5}, {5, 7}};
-  const int act_basis[4][2] = {{6, 0}, {7, 1}, {8, 3}, {9, 6}};
-  for (auto& ic : act_cubic)
-    for (int j = 0; j < 10; ++j) M[10 * ic[0] + j] = -G[10 * ic[1] + j];
-  for (auto& ij : act_basis) M[10 * ij[0] + ij[1]] = 1.0;
-  double coef[11];
-  charpoly10(M, coef);
-  double roots[10];
-  int nr = tv::real_roots(coef, 10, roots);
+  double G[100], ratio = 0.0;
+  const bool nister = eliminate(A, G, &ratio) && ratio >= kFallbackPivotRatio;
+  double sols[3 * MAX_SOLUTIONS];
+  int nsol = 0;
+  if (nister) {
+    double P[3][3][5];
+    hidden_matrix(G, P);
+    double coef[11];
+    hidden_det(P, coef);
+    double roots[10];
+    const int nr = tv::real_roots(coef, 10, roots);
+    for (int r = 0; r < nr; ++r)
+      if (xy_at(P, refine_z(P, roots[r], 1), sols + 3 * nsol)) ++nsol;
+  } else {
+    nsol = action_solutions(A, sols);
+  }
   int count = 0;
-  for (int r = 0; r < nr; ++r) {
-    double xyz[3];
-    if (!yz_at(G, roots[r], xyz)) continue;
-    if (!(std::isfinite(xyz[0]) && std::isfinite(xyz[1]) && std::isfinite(xyz[2]))) continue;
+  for (int r = 0; r < nsol; ++r) {
+    double* xyz = sols + 3 * r;
     for (int s = 0; s < polish_steps; ++s) polish(A, xyz);
     Mat3 E;
     for (int i = 0; i < 9; ++i) E.a[i] = xyz[0] * basis[i] + xyz[1] * basis[9 + i] + xyz[2] * basis[18 + i] + basis[27 + i];

@@ -203,9 +203,12 @@ inline Similarity2 hartley(const T* p, const double* w, std::ptrdiff_t n, std::p
 // Real roots of a polynomial c[0] + c[1] x + ... + c[D] x^D (D <= 10): Sturm's theorem
 // (the number of sign changes of the Sturm sequence p, p', -rem(., .), ... drops by the
 // number of distinct real roots across an interval) isolates each root by bisection of
-// Fujiwara's bound [-B, B], B = 2 max |c_{D-i} / c_D|^(1/i); safeguarded Newton then
-// converges inside each isolating interval. A cluster of roots closer than rounding comes
-// out once. Returns the number of roots written to `roots` (ascending).
+// Cauchy's bound [-B, B], B = 1 + max |c_i / c_D|; safeguarded Newton then converges inside
+// each isolating interval. In the generic case every remainder drops the degree by one, so
+// s_{k-1} = (a_k x + b_k) s_k - c_k s_{k+1} (c_k > 0) and the whole sequence is evaluated
+// from three numbers a level, bottom up (O(D) a point); otherwise the sequence is kept as
+// full polynomials. A cluster of roots closer than rounding comes out once. Returns the
+// number of roots written to `roots` (ascending).
 inline double poly_eval(const double* c, int d, double x) {
   double v = c[d];
   for (int i = d - 1; i >= 0; --i) v = v * x + c[i];
@@ -248,26 +251,30 @@ inline int real_roots(const double* coef, int D, double* roots) {
   constexpr int MD = 10;
   while (D > 0 && coef[D] == 0.0) --D;
   if (D <= 0 || D > MD) return 0;
-  double bound = 0.0;  // Fujiwara: every root within 2 max_i |c_{D-i} / c_D|^(1/i)
-  for (int i = 1; i <= D; ++i) bound = std::fmax(bound, std::pow(std::fabs(coef[D - i] / coef[D]), 1.0 / i));
-  bound = 2.0 * bound * (1.0 + 1e-12) + 1e-300;
-  if (!std::isfinite(bound)) return 0;
-  // Sturm sequence s_0 = p, s_1 = p', s_{k+1} = -rem(s_{k-1}, s_k), each scaled to a unit
-  // leading coefficient (positive scaling keeps the sign changes)
-  double S[MD + 1][MD + 1];
+  double S[MD + 1][MD + 1];  // the Sturm sequence, s_0 = p / |c_D|, s_1 = p' / (D |c_D|)
   int deg[MD + 1];
+  double bound = 0.0;
   for (int i = 0; i <= D; ++i) S[0][i] = coef[i] / std::fabs(coef[D]);
+  for (int i = 0; i < D; ++i) bound = std::fmax(bound, std::fabs(S[0][i]));
+  bound = (1.0 + bound) * (1.0 + 1e-12);
+  if (!std::isfinite(bound)) return 0;
   deg[0] = D;
   for (int i = 0; i < D; ++i) S[1][i] = S[0][i + 1] * double(i + 1) / double(D);
   deg[1] = D - 1;
+  // s_{k+1} = -rem(s_{k-1}, s_k), scaled to a unit leading coefficient (positive scaling
+  // keeps the sign changes); the quotient a x + b is kept while the degree drops by one
+  double qa[MD + 1], qb[MD + 1], qc[MD + 1];
+  bool generic = D >= 2;
   int m = 2;
   for (; m <= D; ++m) {
     double r[MD + 1];
     const int da = deg[m - 2], db = deg[m - 1];
     for (int i = 0; i <= da; ++i) r[i] = S[m - 2][i];
     const double* q = S[m - 1];
+    double quo[MD + 1];
     for (int k = da - db; k >= 0; --k) {  // r <- r - (r_top / q_top) x^k q
       const double f = r[k + db] / q[db];
+      quo[k] = f;
       for (int i = 0; i <= db; ++i) r[k + i] -= f * q[i];
       r[k + db] = 0.0;
     }
@@ -277,21 +284,33 @@ inline int real_roots(const double* coef, int D, double* roots) {
     double sc = 0.0;
     for (int i = 0; i <= db; ++i) sc = std::fmax(sc, std::fabs(q[i]));
     while (dr > 0 && std::fabs(r[dr]) <= 1e-14 * sc) --dr;
-    if (!(mx > 1e-14 * sc)) break;  // a common factor (multiple root): stop the sequence
+    if (!(mx > 1e-14 * sc)) { generic = false; break; }  // a common factor (multiple root)
     const double lead = std::fabs(r[dr]) > 0 ? std::fabs(r[dr]) : mx;
     for (int i = 0; i <= dr; ++i) S[m][i] = -r[i] / lead;
     deg[m] = dr;
+    if (da - db != 1 || dr != db - 1) generic = false;
+    qa[m - 1] = quo[1];
+    qb[m - 1] = quo[0];
+    qc[m - 1] = lead;
     if (dr == 0) { ++m; break; }
   }
   const int ns = m;
+  if (ns != D + 1) generic = false;
   auto changes = [&](double x) {
+    double v[MD + 1];
+    if (generic) {
+      v[D] = S[D][0];
+      v[D - 1] = S[D - 1][0] + x * S[D - 1][1];
+      for (int k = D - 1; k >= 1; --k) v[k - 1] = (qa[k] * x + qb[k]) * v[k] - qc[k] * v[k + 1];
+    } else {
+      for (int k = 0; k < ns; ++k) v[k] = poly_eval(S[k], deg[k], x);
+    }
     int c = 0;
     double prev = 0.0;
     for (int k = 0; k < ns; ++k) {
-      double v = poly_eval(S[k], deg[k], x);
-      if (v == 0.0) continue;
-      if (prev != 0.0 && ((v < 0) != (prev < 0))) ++c;
-      prev = v;
+      if (v[k] == 0.0) continue;
+      if (prev != 0.0 && ((v[k] < 0) != (prev < 0))) ++c;
+      prev = v[k];
     }
     return c;
   };
@@ -315,7 +334,7 @@ inline int real_roots(const double* coef, int D, double* roots) {
       }
     }
     const double mid = 0.5 * (iv.lo + iv.hi);
-    if (iv.depth >= 60 || !(mid > iv.lo && mid < iv.hi)) {  // a cluster narrower than rounding
+    if (iv.depth >= 80 || !(mid > iv.lo && mid < iv.hi)) {  // a cluster narrower than rounding
       roots[nr++] = mid;
       continue;
     }
