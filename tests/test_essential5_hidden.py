@@ -97,3 +97,20 @@ def test_pure_rotation_and_repeated_points_are_finite():
     rep = np.repeat(x1[:, :1], 5, axis=1)
     En, vn = nat.tv_essential5(np.ascontiguousarray(rep), np.ascontiguousarray(rep), False, 1)
     assert not vn.any() and np.isfinite(En).all()
+
+
+def test_relpose_ransac_half_outliers_recovers_truth():
+    # 50 % outliers, 0.5 px noise (benchmarks.suites.two_view.make_pair): with LO on every
+    # new raw record (ransac.h lo_each_record) the search reaches the true basin
+    import gavision as gv
+    from benchmarks.suites import two_view as bt
+
+    prob = bt.make_pair(12, 200, 1309, noise=0.5, outliers=0.5)
+    opts = gv.RansacOptions(threshold=1.0, max_iterations=5000, seed=0)
+    est = gv.estimate_relative_pose(prob["u1"], prob["u2"], bt.K, ransac=opts)
+    err = bt._rot_deg(np.asarray(est.rotor.as_matrix()), prob["R"])
+    assert np.asarray(est.success).all()
+    assert np.median(err) < 0.3 and np.mean(err < 1.0) >= 0.9
+    # the reported inliers are mostly true inliers
+    inl = np.asarray(est.inliers)
+    assert (inl & prob["inliers"]).sum() >= 0.9 * inl.sum()

@@ -73,6 +73,10 @@ struct Options {
   bool final_refine = true;
   std::int64_t hypotheses_per_round = 100;
   std::int64_t max_round_elements = std::int64_t(1) << 22;
+  // PoseLib's LO trigger (opt-in): one hypothesis a round, LO on every candidate whose raw
+  // cost beats the best raw cost so far (not the best LO'd cost), the LO'd model kept only
+  // when it beats the best LO'd cost
+  bool lo_each_record = false;
 };
 
 struct Report {
@@ -160,7 +164,7 @@ Report run(const E& est, const Options& o, std::int64_t problem, typename E::Mod
   const std::int64_t hyp = std::max<std::int64_t>(1, std::min(o.hypotheses_per_round, hyp_cap));
   const std::int64_t h_mem = std::max(hyp, o.max_round_elements / per_hyp);
   std::int64_t h_round = hyp, limit_now = mx, n_iter = 0, n_lo = 0, best_count = 0;
-  double best_cost = INFINITY;
+  double best_cost = INFINITY, best_raw_cost = INFINITY;
   bool done = nv < s;
   Model best{};
   Model cand[K > 0 ? K : 1];
@@ -170,11 +174,12 @@ Report run(const E& est, const Options& o, std::int64_t problem, typename E::Mod
   };
 
   while (!done) {
-    const std::int64_t h_now = std::max<std::int64_t>(1, std::min({h_round, hyp_cap, h_mem}));
+    const std::int64_t h_now =
+        o.lo_each_record ? 1 : std::max<std::int64_t>(1, std::min({h_round, hyp_cap, h_mem}));
     h_round = std::min<std::int64_t>(4 * h_round, std::int64_t(1) << 40);
     const std::int64_t t0 = n_iter;
     const std::int64_t h = std::max<std::int64_t>(1, std::min(h_now, std::max(limit_now, mn) - t0));
-    double run_best = best_cost;
+    double run_best = o.lo_each_record ? best_raw_cost : best_cost;
     std::int64_t rec_cnt = best_count, rec_j = -1, jstop = h - 1;
     double rec_cost = INFINITY;
     Model rec_model{};
@@ -205,7 +210,9 @@ Report run(const E& est, const Options& o, std::int64_t problem, typename E::Mod
         rec_cost = hc;
         rec_j = j;
       }
-      const double req = sampler::required_iterations(double(rec_cnt), double(nv), s, o.confidence);
+      const double req =
+          sampler::required_iterations(double(o.lo_each_record ? std::max(rec_cnt, best_count) : rec_cnt),
+                                       double(nv), s, o.confidence);
       const double limit = std::max(double(mn), std::min(req, double(mx)));
       if (double(t + 1) >= limit) {
         any_stop = true;
@@ -216,6 +223,7 @@ Report run(const E& est, const Options& o, std::int64_t problem, typename E::Mod
     n_iter = t0 + jstop + 1;
     done = any_stop;
     if (rec_j < 0) continue;
+    if (o.lo_each_record) best_raw_cost = rec_cost;
     Model nm = rec_model;
     double ncost = rec_cost;
     std::int64_t ncnt = rec_cnt;
@@ -239,11 +247,14 @@ Report run(const E& est, const Options& o, std::int64_t problem, typename E::Mod
         if (!(e2 < prev * (1.0 - 1e-9))) break;
       }
     }
-    best_cost = ncost;
-    best_count = ncnt;
-    best = nm;
+    if (!o.lo_each_record || ncost < best_cost) {
+      best_cost = ncost;
+      best_count = ncnt;
+      best = nm;
+    }
     rep.have_model = true;
-    const double lim = std::min(sampler::required_iterations(double(ncnt), double(nv), s, o.confidence), double(mx));
+    const double lim =
+        std::min(sampler::required_iterations(double(best_count), double(nv), s, o.confidence), double(mx));
     limit_now = std::int64_t(lim);
     if (o.local_optimization) {
       const std::int64_t lim_lo = std::max(mn, std::int64_t(lim));

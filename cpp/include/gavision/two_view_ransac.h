@@ -731,7 +731,13 @@ inline RelPoseOut relpose_ransac(const double* x1, const double* x2, const doubl
   RelPoseOut out;
   RelPose m;
   m.t = {0, 0, 0};
-  out.report = ransac::run(est, o, problem, m, inl);
+  // PoseLib's LO trigger (ransac.h lo_each_record): LO on every candidate whose raw MSAC
+  // cost beats the best raw cost so far. Measured (benchmarks/relpose_diag.py, 30 problems,
+  // N = 200, 50 % outliers): median rotation error 0.149 -> 0.121 deg (PoseLib 0.147,
+  // oracle 0.111), time 0.82x PoseLib's in the same run; 75 % outliers unchanged.
+  ransac::Options ol = o;
+  ol.lo_each_record = true;
+  out.report = ransac::run(est, ol, problem, m, inl);
   if (!out.report.have_model) {
     m = RelPose{};
     m.t = {0, 0, 0};
