@@ -79,7 +79,9 @@ def test_relative_pose_gradcheck_normalised_points():
     a = torch.tensor(x1, requires_grad=True)
     b = torch.tensor(x2, requires_grad=True)
     f = lambda a, b: _rel_fields(gv.estimate_relative_pose(a, b, None), cost=False)  # noqa: E731
-    assert torch.autograd.gradcheck(f, (a, b), eps=1e-6, atol=1e-5, rtol=1e-3)
+    # eps 1e-5: the forward is converged to ~1e-10, which at eps 1e-6 puts ~1e-4 of noise
+    # into the central differences (truncation error at 1e-5 is ~1e-10)
+    assert torch.autograd.gradcheck(f, (a, b), eps=1e-5, atol=1e-5, rtol=1e-3)
 
 
 @pytest.mark.parametrize("camera", ["K", "distorted"])

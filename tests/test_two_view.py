@@ -60,8 +60,9 @@ def rot_err_deg(rotor, R):
 
 
 def t_err_deg(t_est, t):
-    c = np.sum(np.asarray(t_est).reshape(-1, 3) * t.reshape(-1, 3), -1)
-    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+    # atan2(|a x b|, a . b): arccos of the dot product has a floor of sqrt(2 eps) ~ 1.2e-6 deg
+    a, b = np.asarray(t_est).reshape(-1, 3), t.reshape(-1, 3)
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.sum(a * b, -1)))
 
 
 def normalised(u):
