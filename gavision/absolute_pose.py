@@ -222,10 +222,11 @@ def _estimate_options(method: Any, refine: Any, loss: Any, loss_scale: Any, max_
     the cached object (the types are part of the key: ``True`` and ``1`` hash alike)."""
     key = (method, refine, loss, loss_scale, max_iterations, return_covariance, type(method),
            type(refine), type(loss), type(loss_scale), type(max_iterations), type(return_covariance))
+    k: tuple | None = key
     try:
         o = _OPTIONS.get(key)
     except TypeError:  # an unhashable option: checked (and rejected) below
-        o, key = None, None
+        o, k = None, None
     if o is not None:
         return o
     check_choice("method", method, METHODS)
@@ -239,10 +240,10 @@ def _estimate_options(method: Any, refine: Any, loss: Any, loss_scale: Any, max_
         covariance=cov, native=method == "p3p" or (method == "auto" and refine),
         args=(refine, LOSS_CODES[loss], scale, its, float(POSE_SCALE_BOUNDS[0]),
               float(POSE_SCALE_BOUNDS[1]), float(_RETRY_PX), int(_RETRY_POINTS)))
-    if key is not None:
+    if k is not None:
         if len(_OPTIONS) >= _OPTIONS_MAX:
             _OPTIONS.clear()
-        _OPTIONS[key] = o
+        _OPTIONS[k] = o
     return o
 
 

@@ -431,7 +431,7 @@ def estimate_generalized_relative_pose(
     tau = float(opts.threshold) if opts.threshold is not None else _GenRelEstimator.default_threshold
     b1, b2 = r1._native_blocks, r2._native_blocks
     nat = native_for(np.zeros(1)) if b1 is not None and b2 is not None else None
-    if nat is not None and hasattr(nat, "genrel_estimate"):
+    if nat is not None and b1 is not None and b2 is not None and hasattr(nat, "genrel_estimate"):
         return _genrel_native(nat, b1, b2, x1, ci1, x2, ci2, opts, tau, refine, loss, lscale, iters)
     if n < _SAMPLE:
         return _failure(n, Status.INSUFFICIENT_WEIGHT, None, np.eye(3), np.zeros(n, bool))

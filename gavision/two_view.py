@@ -1467,7 +1467,7 @@ def _plane_check(est: FundamentalEstimator, a1: np.ndarray, a2: np.ndarray, F: n
         c = np.fmin(r2, tau2).sum(-1)
         return np.where(np.isnan(c), np.inf, c), r2
 
-    for b in np.flatnonzero(dom):
+    for b in map(int, np.flatnonzero(dom)):
         off = ~hinl[b]
         M_off = int(off.sum())
         search_cost = float(msac(b, F[b][None])[0][0])
@@ -1596,7 +1596,7 @@ def estimate_fundamental(
     a2 = np.ascontiguousarray(p2.reshape(B, n, 2))
     est = FundamentalEstimator(refine=refine, native=nat)
     cost_nat = ninl_nat = None
-    if in_native:
+    if in_native and opts is not None:
         # the input check, the search, LO, the final refit, the cost and the counts
         # (ransac.h, two_view_ransac.h) in one native call: no pass over the points here
         tau = est.default_threshold if opts.threshold is None else opts.threshold

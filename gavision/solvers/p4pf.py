@@ -121,7 +121,7 @@ def _quadric_values(xp: Any, C: Array, v: Array) -> tuple[Array, Array]:
     return F, J
 
 
-def _octic(xp: Any, C: Array) -> tuple[list, list]:
+def _octic(xp: Any, C: Array) -> tuple[Any, list]:
     """The resultant det M(z) (9 coefficients, lowest first) and M(z) (3 x 3 lists of
     polynomials) of three quadrics C (..., 3, 10) with z hidden."""
     Q = xp.stack([C[..., 0], C[..., 1], C[..., 3]], -1)  # (..., 3 eq, [x^2, xy, y^2])
@@ -193,7 +193,7 @@ def three_quadrics(coeffs: Array) -> tuple[Array, Array]:
     scores = xp.stack(scores, -1)
     k = xp.argmax(scores, axis=-1)
     sel = [(k == q) for q in range(3)]
-    C = sum(xp.where(sel[q][..., None, None], Cs[q], 0.0) for q in range(3))
+    C = xp.where(sel[0][..., None, None], Cs[0], xp.where(sel[1][..., None, None], Cs[1], xp.where(sel[2][..., None, None], Cs[2], 0.0)))
     det, M = _octic(xp, C)
     coef = xp.stack(det, -1)  # (..., 9) lowest first
     scale = xp.max(xp.abs(coef), axis=-1, keepdims=True)
@@ -217,7 +217,7 @@ def three_quadrics(coeffs: Array) -> tuple[Array, Array]:
     crosses = [xp.linalg.cross(rows[a], rows[b]) for a, b in ((0, 1), (0, 2), (1, 2))]
     w = xp.stack([xp.abs(cr[..., 2]) for cr in crosses], -1)
     kb = xp.argmax(w, axis=-1)
-    v = sum(xp.where((kb == q)[..., None], crosses[q], 0.0) for q in range(3))
+    v = xp.where((kb == 0)[..., None], crosses[0], xp.where((kb == 1)[..., None], crosses[1], crosses[2]))
     den = xp.where(v[..., 2] != 0, v[..., 2], 1.0)
     sol = xp.stack([v[..., 0] / den, v[..., 1] / den, z], -1)
     # two Newton steps on the three quadrics
@@ -253,7 +253,7 @@ def _householder_null(xp: Any, Mt: Array) -> Array:
     return Q[..., :, 4:]
 
 
-def p4pf(points2d: Array, points3d: Array) -> tuple[Array, Array, Array, Array]:
+def p4pf(points2d: Array, points3d: Array) -> tuple[Array, Array, Array, Array, Array]:
     """Every (R, t, f) of the minimal unknown-focal pose problem on four points.
 
     Args:
