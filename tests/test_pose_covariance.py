@@ -99,11 +99,12 @@ def test_ransac_and_torch_paths():
 
 @pytest.mark.parametrize("planar", [False, True])
 def test_monte_carlo(planar):
-    """1000 noise draws on one scene: the empirical covariance of the estimated poses'
-    (d theta, d t), d theta the left rotation vector R_est R_true^T, matches the mean
-    predicted covariance within 20 % on every diagonal entry."""
+    """2000 noise draws on one scene (issue 25's check): the empirical covariance of the
+    estimated poses' (d theta, d t), d theta the left rotation vector R_est R_true^T, matches
+    the mean predicted covariance within 10 % on every diagonal entry (a variance estimate
+    from 2000 draws has a relative standard error of 3.2 %)."""
     rng = np.random.default_rng(11 + planar)
-    n, draws, sigma = 40, 1000, 1.0
+    n, draws, sigma = 40, 2000, 1.0
     u0, X, R, t = scene(rng, 1, n, PINHOLE, noise=0.0, planar=planar)
     u = u0 + rng.normal(size=(draws, n, 2)) * sigma
     Xb = np.broadcast_to(X, (draws, n, 3))
@@ -115,4 +116,4 @@ def test_monte_carlo(planar):
     emp = np.cov(d.T)
     pred = est.covariance.mean(0)
     ratio = np.diag(emp) / np.diag(pred)
-    assert np.all(np.abs(ratio - 1) < 0.2), ratio
+    assert np.all(np.abs(ratio - 1) < 0.1), ratio
