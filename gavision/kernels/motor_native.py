@@ -138,15 +138,7 @@ def estimate_motor(nat: Any, sets: list, batch: tuple, loss: str, scale: float, 
     point_to_plane, None or (src, dst, weights) float64 numpy of the batch shape (checked,
     lines / planes normalised). Returns (F (..., 10) = rotor, t, cost, rmse, conditioning;
     I (..., 3) = status, iterations, num_inliers; [weights per kind]; [inliers per kind])."""
-    arrays: list = []
-    for st in sets:
-        if st is None:
-            arrays += [None, None, None]
-            continue
-        a, b, w = st
-        n = a.shape[-2]
-        arrays += [_rows_of(a, batch, (n, a.shape[-1])), _rows_of(b, batch, (n, b.shape[-1])),
-                   _rows_of(w, batch, (n,))]
+    arrays = _set_arrays(sets, batch)
     F, I, wo, io = nat.motor_estimate(arrays, math.prod(batch), LOSS_CODES[loss], float(scale),
                                       int(max_iterations), float(tol), float(ridge_tol), float(degenerate_tol))
     rs = lambda x: x.reshape(batch + x.shape[1:])
@@ -154,6 +146,7 @@ def estimate_motor(nat: Any, sets: list, batch: tuple, loss: str, scale: float, 
 
 
 def _set_arrays(sets: list, batch: tuple) -> list:
+    """The binding's flat list: (src, dst, weights) rows per kind, three Nones for a kind not given."""
     arrays: list = []
     for st in sets:
         if st is None:
