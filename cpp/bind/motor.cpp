@@ -28,6 +28,70 @@ namespace mo = gv::motor;
 constexpr std::int64_t kReleaseGil = 1 << 13;
 constexpr std::int64_t kPerThread = 1 << 15;
 
+// The 12 entries (src, dst, weights of points, lines, planes, point_to_plane) of
+// motor_estimate / motor_ransac, each None or (B | 1, N_kind, dim) / (B | 1, N_kind):
+// checked once, then viewed per problem as motor_estimate.h's Sets.
+struct MotorSets {
+  using Arrays = std::vector<std::optional<In<double>>>;
+  const Arrays& arrays;
+  std::size_t B;
+  std::size_t n[4] = {0, 0, 0, 0};
+
+  MotorSets(const Arrays& a_in, std::size_t batch) : arrays(a_in), B(batch) {
+    namespace me = gv::motor_est;
+    if (arrays.size() != 12) throw nb::value_error("arrays: expected 12 entries");
+    for (int k = 0; k < 4; ++k) {
+      const auto& a = arrays[3 * k];
+      const auto& b = arrays[3 * k + 1];
+      const auto& w = arrays[3 * k + 2];
+      if (!a) continue;
+      if (!b || a->ndim() != 3 || b->ndim() != 3 || a->shape(2) != std::size_t(me::kDimA[k]) ||
+          b->shape(2) != std::size_t(me::kDimB[k]) || a->shape(1) != b->shape(1))
+        throw nb::value_error("arrays: inconsistent shapes");
+      n[k] = a->shape(1);
+      for (const auto* x : {&*a, &*b})
+        if (x->shape(0) != 1 && x->shape(0) != B) throw nb::value_error("arrays: leading extent");
+      if (w && (w->ndim() != 2 || w->shape(1) != n[k] || (w->shape(0) != 1 && w->shape(0) != B)))
+        throw nb::value_error("arrays: weights shape");
+    }
+  }
+
+  // the (B, N_kind) output weights and inlier masks of every kind
+  void alloc_outputs(std::vector<nb::object>& wo, std::vector<nb::object>& io, double* wp[4], bool* ip[4]) const {
+    for (int k = 0; k < 4; ++k) {
+      auto wa = gv::arr::alloc<double>({B, n[k]});
+      auto ia = gv::arr::alloc<bool>({B, n[k]});
+      wp[k] = wa.data(), ip[k] = ia.data();
+      wo.push_back(nb::cast(wa)), io.push_back(nb::cast(ia));
+    }
+  }
+
+  // problem b's Sets; sq: scratch of n[0] + ... + n[3] doubles
+  void problem(std::size_t b, double* const wp[4], bool* const ip[4], double* sq,
+               gv::motor_est::Set sets[4]) const {
+    namespace me = gv::motor_est;
+    std::size_t off = 0;
+    for (int k = 0; k < 4; ++k) {
+      me::Set& st = sets[k];
+      st.n = std::int64_t(n[k]);
+      if (n[k]) {
+        const auto& a = *arrays[3 * k];
+        const auto& d = *arrays[3 * k + 1];
+        st.a = a.data() + (a.shape(0) == 1 ? 0 : b * n[k] * me::kDimA[k]);
+        st.b = d.data() + (d.shape(0) == 1 ? 0 : b * n[k] * me::kDimB[k]);
+        if (arrays[3 * k + 2]) {
+          const auto& w = *arrays[3 * k + 2];
+          st.w = w.data() + (w.shape(0) == 1 ? 0 : b * n[k]);
+        }
+      }
+      st.w_out = wp[k] + b * n[k];
+      st.inl_out = ip[k] + b * n[k];
+      st.sq = sq + off;
+      off += n[k];
+    }
+  }
+};
+
 template <class T, int K>
 inline void load(const View& v, std::int64_t i, double* out) {
   const T* p = v.data<T>() + (v.count == 1 ? 0 : i * K);
@@ -289,58 +353,21 @@ GV_BIND(motor) {
          int max_iterations, double tol, double ridge_tol, double degenerate_tol) {
         // arrays: 12 entries, (src, dst, weights) of points, lines, planes, point_to_plane,
         // each None or (B | 1, N_kind, dim) / (B | 1, N_kind); the Python layer checked them
-        if (arrays.size() != 12) throw nb::value_error("arrays: expected 12 entries");
         namespace me = gv::motor_est;
-        std::size_t n[4] = {0, 0, 0, 0};
-        for (int k = 0; k < 4; ++k) {
-          const auto& a = arrays[3 * k];
-          const auto& b = arrays[3 * k + 1];
-          const auto& w = arrays[3 * k + 2];
-          if (!a) continue;
-          if (!b || a->ndim() != 3 || b->ndim() != 3 || a->shape(2) != std::size_t(me::kDimA[k]) ||
-              b->shape(2) != std::size_t(me::kDimB[k]) || a->shape(1) != b->shape(1))
-            throw nb::value_error("arrays: inconsistent shapes");
-          n[k] = a->shape(1);
-          for (const auto* x : {&*a, &*b})
-            if (x->shape(0) != 1 && x->shape(0) != B) throw nb::value_error("arrays: leading extent");
-          if (w && (w->ndim() != 2 || w->shape(1) != n[k] || (w->shape(0) != 1 && w->shape(0) != B)))
-            throw nb::value_error("arrays: weights shape");
-        }
+        const MotorSets sets_in(arrays, B);
+        const std::size_t* n = sets_in.n;
         auto F = gv::arr::alloc<double>({B, 10});
         auto I = gv::arr::alloc<std::int64_t>({B, 3});
         std::vector<nb::object> wo, io;
-        std::vector<double*> wp(4);
-        std::vector<bool*> ip(4);
-        for (int k = 0; k < 4; ++k) {
-          auto wa = gv::arr::alloc<double>({B, n[k]});
-          auto ia = gv::arr::alloc<bool>({B, n[k]});
-          wp[k] = wa.data(), ip[k] = ia.data();
-          wo.push_back(nb::cast(wa)), io.push_back(nb::cast(ia));
-        }
+        double* wp[4];
+        bool* ip[4];
+        sets_in.alloc_outputs(wo, io, wp, ip);
         {
           nb::gil_scoped_release release;
           std::vector<double> sq(n[0] + n[1] + n[2] + n[3] + 1);
           for (std::size_t b = 0; b < B; ++b) {
             me::Set sets[4];
-            std::size_t off = 0;
-            for (int k = 0; k < 4; ++k) {
-              me::Set& st = sets[k];
-              st.n = std::int64_t(n[k]);
-              if (n[k]) {
-                const auto& a = *arrays[3 * k];
-                const auto& d = *arrays[3 * k + 1];
-                st.a = a.data() + (a.shape(0) == 1 ? 0 : b * n[k] * me::kDimA[k]);
-                st.b = d.data() + (d.shape(0) == 1 ? 0 : b * n[k] * me::kDimB[k]);
-                if (arrays[3 * k + 2]) {
-                  const auto& w = *arrays[3 * k + 2];
-                  st.w = w.data() + (w.shape(0) == 1 ? 0 : b * n[k]);
-                }
-              }
-              st.w_out = wp[k] + b * n[k];
-              st.inl_out = ip[k] + b * n[k];
-              st.sq = sq.data() + off;
-              off += n[k];
-            }
+            sets_in.problem(b, wp, ip, sq.data(), sets);
             const me::Result res = me::estimate(sets, loss, scale, max_iterations, tol, ridge_tol, degenerate_tol);
             double* f = F.data() + 10 * b;
             for (int k = 0; k < 4; ++k) f[k] = res.r[k];
@@ -367,24 +394,10 @@ GV_BIND(motor) {
          double degenerate_tol) {
         // arrays: as motor_estimate's (12 entries, (B | 1, N_kind, dim)); the Python layer
         // checked them. Problems run one after the other, each on its own (ransac.h).
-        if (arrays.size() != 12) throw nb::value_error("arrays: expected 12 entries");
         namespace me = gv::motor_est;
         namespace mr = gv::motor_ransac;
-        std::size_t n[4] = {0, 0, 0, 0};
-        for (int k = 0; k < 4; ++k) {
-          const auto& a = arrays[3 * k];
-          const auto& b = arrays[3 * k + 1];
-          const auto& w = arrays[3 * k + 2];
-          if (!a) continue;
-          if (!b || a->ndim() != 3 || b->ndim() != 3 || a->shape(2) != std::size_t(me::kDimA[k]) ||
-              b->shape(2) != std::size_t(me::kDimB[k]) || a->shape(1) != b->shape(1))
-            throw nb::value_error("arrays: inconsistent shapes");
-          n[k] = a->shape(1);
-          for (const auto* x : {&*a, &*b})
-            if (x->shape(0) != 1 && x->shape(0) != B) throw nb::value_error("arrays: leading extent");
-          if (w && (w->ndim() != 2 || w->shape(1) != n[k] || (w->shape(0) != 1 && w->shape(0) != B)))
-            throw nb::value_error("arrays: weights shape");
-        }
+        const MotorSets sets_in(arrays, B);
+        const std::size_t* n = sets_in.n;
         int pool[4], npool = 0;
         if (p2p_pool) {
           pool[npool++] = me::P2PL;
@@ -407,39 +420,16 @@ GV_BIND(motor) {
         auto F = gv::arr::alloc<double>({B, 12});
         auto I = gv::arr::alloc<std::int64_t>({B, 5});
         std::vector<nb::object> wo, io;
-        std::vector<double*> wp(4);
-        std::vector<bool*> ip(4);
-        for (int k = 0; k < 4; ++k) {
-          auto wa = gv::arr::alloc<double>({B, n[k]});
-          auto ia = gv::arr::alloc<bool>({B, n[k]});
-          wp[k] = wa.data(), ip[k] = ia.data();
-          wo.push_back(nb::cast(wa)), io.push_back(nb::cast(ia));
-        }
+        double* wp[4];
+        bool* ip[4];
+        sets_in.alloc_outputs(wo, io, wp, ip);
         // problems are independent (each samples by its own index): threads, when
         // gavision.set_num_threads allows them, never change the results
         auto body = [&](std::int64_t lo, std::int64_t hi) {
           std::vector<double> sq(n[0] + n[1] + n[2] + n[3] + 1);
           for (std::size_t b = std::size_t(lo); b < std::size_t(hi); ++b) {
             me::Set sets[4];
-            std::size_t off = 0;
-            for (int k = 0; k < 4; ++k) {
-              me::Set& st = sets[k];
-              st.n = std::int64_t(n[k]);
-              if (n[k]) {
-                const auto& a = *arrays[3 * k];
-                const auto& d = *arrays[3 * k + 1];
-                st.a = a.data() + (a.shape(0) == 1 ? 0 : b * n[k] * me::kDimA[k]);
-                st.b = d.data() + (d.shape(0) == 1 ? 0 : b * n[k] * me::kDimB[k]);
-                if (arrays[3 * k + 2]) {
-                  const auto& w = *arrays[3 * k + 2];
-                  st.w = w.data() + (w.shape(0) == 1 ? 0 : b * n[k]);
-                }
-              }
-              st.w_out = wp[k] + b * n[k];
-              st.inl_out = ip[k] + b * n[k];
-              st.sq = sq.data() + off;
-              off += n[k];
-            }
+            sets_in.problem(b, wp, ip, sq.data(), sets);
             const mr::Output res = mr::run_one(sets, pool, npool, o, rf, std::int64_t(b));
             double* f = F.data() + 12 * b;
             for (int k = 0; k < 4; ++k) f[k] = res.r[k];
