@@ -43,20 +43,9 @@ Settings estimate_settings(bool use_ransac, double threshold, double confidence,
                            double loss_scale, int iterations) {
   Settings S;
   S.use_ransac = use_ransac;
-  S.ransac.threshold = threshold;
-  S.ransac.confidence = confidence;
-  S.ransac.min_iterations = min_iterations;
-  S.ransac.max_iterations = max_iterations;
-  S.ransac.seed = seed;
-  S.ransac.problem_offset = problem_offset;
-  S.ransac.msac = msac;
-  S.ransac.local_optimization = lo;
-  S.ransac.lo_iterations = lo_iterations;
-  S.ransac.min_inliers = min_inliers;
-  S.ransac.significance = significance;
-  S.ransac.hypotheses_per_round = hypotheses_per_round;
-  S.ransac.max_round_elements = max_round_elements;
-  S.ransac.final_refine = true;
+  S.ransac = gv::ransac::make_options(threshold, confidence, min_iterations, max_iterations, seed, problem_offset,
+                                      msac, lo, lo_iterations, min_inliers, significance, hypotheses_per_round,
+                                      max_round_elements);
   S.refine = refine;
   S.loss = loss;
   S.loss_scale = loss_scale;

@@ -406,12 +406,9 @@ GV_BIND(motor) {
             if (arrays[3 * k]) pool[npool++] = k;
         }
         if (npool == 0) throw nb::value_error("arrays: empty pool");
-        gv::ransac::Options o;
-        o.threshold = threshold, o.confidence = confidence, o.min_iterations = min_iterations;
-        o.max_iterations = max_iterations, o.seed = seed, o.problem_offset = problem_offset, o.msac = msac;
-        o.local_optimization = local_optimization, o.lo_iterations = lo_iterations, o.min_inliers = min_inliers;
-        o.significance = significance, o.hypotheses_per_round = hypotheses_per_round;
-        o.max_round_elements = max_round_elements;
+        const gv::ransac::Options o = gv::ransac::make_options(
+            threshold, confidence, min_iterations, max_iterations, seed, problem_offset, msac, local_optimization,
+            lo_iterations, min_inliers, significance, hypotheses_per_round, max_round_elements);
         mr::Refine rf;
         rf.loss = loss, rf.scale = scale, rf.max_iterations = max_it, rf.tol = tol, rf.ridge = ridge_tol;
         rf.degenerate_tol = degenerate_tol;

@@ -272,21 +272,10 @@ gv::ransac::Options ransac_options(double threshold, double confidence, std::int
                                    bool msac, bool local_optimization, int lo_rounds, std::int64_t min_inliers,
                                    double significance, std::int64_t hypotheses_per_round,
                                    std::int64_t max_round_elements) {
-  gv::ransac::Options o;
-  o.threshold = threshold;
-  o.confidence = confidence;
-  o.min_iterations = min_iterations;
-  o.max_iterations = max_iterations;
-  o.seed = seed;
-  o.problem_offset = problem_offset;
-  o.msac = msac;
-  o.local_optimization = local_optimization;
-  o.lo_iterations = lo_rounds;
-  o.min_inliers = min_inliers;
-  o.significance = significance;
+  gv::ransac::Options o = gv::ransac::make_options(threshold, confidence, min_iterations, max_iterations, seed,
+                                                   problem_offset, msac, local_optimization, lo_rounds, min_inliers,
+                                                   significance, hypotheses_per_round, max_round_elements);
   o.final_refine = false;
-  o.hypotheses_per_round = hypotheses_per_round;
-  o.max_round_elements = max_round_elements;
   return o;
 }
 

@@ -83,6 +83,29 @@ struct Options {
   bool lo_each_record = false;
 };
 
+// Options from the fields of the Python layer's RansacOptions, in the order every binding
+// receives them (gavision.two_view._native_ransac_args and its siblings)
+inline Options make_options(double threshold, double confidence, std::int64_t min_iterations,
+                            std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset, bool msac,
+                            bool local_optimization, int lo_iterations, std::int64_t min_inliers, double significance,
+                            std::int64_t hypotheses_per_round, std::int64_t max_round_elements) {
+  Options o;
+  o.threshold = threshold;
+  o.confidence = confidence;
+  o.min_iterations = min_iterations;
+  o.max_iterations = max_iterations;
+  o.seed = seed;
+  o.problem_offset = problem_offset;
+  o.msac = msac;
+  o.local_optimization = local_optimization;
+  o.lo_iterations = lo_iterations;
+  o.min_inliers = min_inliers;
+  o.significance = significance;
+  o.hypotheses_per_round = hypotheses_per_round;
+  o.max_round_elements = max_round_elements;
+  return o;
+}
+
 struct Report {
   bool success = false;
   std::int32_t status = TOO_FEW_INLIERS;
