@@ -59,3 +59,44 @@ def test_chessboard_stereo_case_against_stereo_calibrate():
     g = [r for r in ctx.records if r["library"] == "gavision" and "chessboard" in r["case"]]
     assert g and g[0]["accuracy"]["rot_err_deg_median"] < 0.5
     assert g[0]["problems_per_call"] >= 10
+
+
+def test_motorcycle_case_against_the_rectified_ground_truth():
+    """Middlebury Motorcycle (scikit-image): R = I, t = -x; every library in the same run,
+    gavision's OpenCV drop-ins included; the matches follow the ground-truth disparities."""
+    import pytest
+
+    pytest.importorskip("cv2")
+    pytest.importorskip("skimage")
+    got = suite.motorcycle_matches()
+    assert got is not None and 900 <= len(got["u1"]) <= 1200
+    assert got["agrees"].mean() > 0.7  # SIFT + ratio test: most matches on the true disparity
+    again = suite.motorcycle_matches()  # deterministic
+    np.testing.assert_array_equal(got["u1"], again["u1"])
+    ctx = harness.Context(harness.Config.for_mode("tiny"), quiet=True)
+    suite._motorcycle_case(ctx, 200)
+    rows = {(r["library"], r["method"]): r for r in ctx.records}
+    g = rows[next(k for k in rows if k[0] == "gavision" and k[1].startswith("estimate_relative_pose"))]
+    assert g["accuracy"]["rot_err_deg_median"] < 0.5 and g["accuracy"]["trans_dir_err_deg_median"] < 2.0
+    assert any(k[1].startswith("cv.findEssentialMat") for k in rows)
+    assert g["accuracy"]["inliers_mean"] > 0.7 * len(got["u1"])
+    # the truth's sign is checked: the opposite baseline scores as wrong
+    acc = suite._relpose_accuracy(np.eye(3)[None], np.array([[1.0, 0.0, 0.0]]), np.ones(1, bool), np.zeros(1),
+                                  {"R": np.eye(3)[None], "t": np.array([[-1.0, 0.0, 0.0]])})
+    assert acc["success_rate"] == 0.0
+
+
+def test_motorcycle_is_skipped_with_a_note_without_skimage(monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_skimage(name, *a, **k):
+        if name == "skimage" or name.startswith("skimage."):
+            raise ImportError("no skimage")
+        return real_import(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_skimage)
+    ctx = harness.Context(harness.Config.for_mode("tiny"), quiet=True)
+    suite._motorcycle_case(ctx, 10)
+    assert not ctx.records and any("scikit-image" in s for s in ctx.skipped)

@@ -10,8 +10,14 @@ pure rotation (baseline 0: the translation is undefined, an honest estimator rep
 with the right rotation); a small baseline; the fundamental matrix at N = 1000 with 25 / 50 %
 outliers (against findFundamentalMat USAC_MAGSAC / FM_RANSAC and PoseLib
 estimate_fundamental; scored by the Sampson error of F on the noise-free true matches); the 13 real chessboard stereo pairs of OpenCV's
-samples against stereoCalibrate; and the real pair graf1 / graf3 (OpenCV sample data with its ground-truth homography H1to3p) matched
-with SIFT and the ratio test. Every library gets the same points, the same threshold (2 sigma,
+samples against stereoCalibrate; the rectified Middlebury 2014 Motorcycle pair of scikit-image
+(``skimage.data.stereo_motorcycle()``, 4x down-sampled; skipped with a note without scikit-image):
+1060 SIFT matches (ratio test 0.8, deterministic), K = [[994.978, 0, 311.193], [0, 994.978,
+254.877], [0, 0, 1]] from skimage's docstring with the right view shifted by doffs = 31.086 px
+so both views share K, ground truth R = I and unit t = (-1, 0, 0) (the right camera sits at
++x: X2 = X1 - (b, 0, 0)), with gavision's OpenCV drop-ins (gv.cv.findEssentialMat +
+recoverPose) as a row of their own, as on the chessboard pairs; and the real pair graf1 / graf3
+(OpenCV sample data with its ground-truth homography H1to3p) matched with SIFT and the ratio test. Every library gets the same points, the same threshold (2 sigma,
 at least 1 px) and the same cap on RANSAC iterations.
 
 Metrics: rotation error (deg), translation-direction error (deg), success (within 2 deg and
@@ -105,7 +111,7 @@ def _warm_up() -> None:
 
 
 # ---------------------------------------------------------------------- relative pose methods
-def _gv_relpose(prob: dict, tau: float, max_it: int) -> Callable[[], tuple]:
+def _gv_relpose(prob: dict, tau: float, max_it: int, K: np.ndarray = K) -> Callable[[], tuple]:
     import gavision as gv
 
     opts = gv.RansacOptions(threshold=tau, max_iterations=max_it, seed=0)
@@ -123,7 +129,7 @@ def _cv_relpose(method_name: str) -> Callable:
 
     method = getattr(cv2, method_name)
 
-    def one(u1, u2, tau, max_it):
+    def one(u1, u2, tau, max_it, K=K, size=(640, 480)):
         E, m = cv2.findEssentialMat(u1, u2, K, method, 0.9999, tau, max_it)
         if E is None or E.shape[0] < 3:
             return np.eye(3), np.zeros(3), False, 0
@@ -133,20 +139,32 @@ def _cv_relpose(method_name: str) -> Callable:
     return one
 
 
-def _poselib_relpose(u1, u2, tau, max_it):
+def _gvcv_relpose(u1, u2, tau, max_it, K=K, size=(640, 480)):
+    """gavision's OpenCV drop-ins, called as a cv2 pipeline calls them."""
+    import gavision as gv
+
+    E, m = gv.cv.findEssentialMat(u1, u2, K, gv.cv.RANSAC, 0.9999, tau, max_it)
+    if E is None or E.shape[0] < 3:
+        return np.eye(3), np.zeros(3), False, 0
+    n, R, t, mask = gv.cv.recoverPose(E[:3], u1, u2, K, mask=m)
+    return R, np.asarray(t).ravel(), n > 0, int(np.count_nonzero(m))
+
+
+def _poselib_relpose(u1, u2, tau, max_it, K=K, size=(640, 480)):
     import poselib
 
-    cam = {"model": "PINHOLE", "width": 640, "height": 480, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+    cam = {"model": "PINHOLE", "width": size[0], "height": size[1], "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
     pose, info = poselib.estimate_relative_pose(u1, u2, cam, cam,
                                                 {"max_epipolar_error": tau, "max_iterations": max_it,
                                                  "min_iterations": min(1000, max_it)})
     return np.asarray(pose.R), np.asarray(pose.t), info.get("num_inliers", 0) > 0, int(info.get("num_inliers", 0))
 
 
-def _pycolmap_relpose(u1, u2, tau, max_it):
+def _pycolmap_relpose(u1, u2, tau, max_it, K=K, size=(640, 480)):
     import pycolmap
 
-    cam = pycolmap.Camera(model="PINHOLE", width=640, height=480, params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
+    cam = pycolmap.Camera(model="PINHOLE", width=size[0], height=size[1],
+                          params=[K[0, 0], K[1, 1], K[0, 2], K[1, 2]])
     o = pycolmap.RANSACOptions()
     o.max_error = tau
     o.max_num_trials = max_it
@@ -158,7 +176,7 @@ def _pycolmap_relpose(u1, u2, tau, max_it):
     return np.asarray(rig.rotation.matrix()), np.asarray(rig.translation), True, int(r["num_inliers"])
 
 
-def _kornia_relpose(u1, u2, tau, max_it):
+def _kornia_relpose(u1, u2, tau, max_it, K=K, size=(640, 480)):
     import torch
     from kornia.geometry.epipolar import essential_from_fundamental, find_fundamental
     from kornia.geometry.epipolar import motion_from_essential_choose_solution
@@ -194,22 +212,28 @@ def _record(ctx: Context, case: str, library: str, method: str, params: dict, ti
 
 
 def _relpose_case(ctx: Context, case: str, prob: dict, tau: float, max_it: int, params: dict,
-                  kornia: bool = False) -> None:
+                  kornia: bool = False, *, camera: np.ndarray = K, size: tuple[int, int] = (640, 480),
+                  cv_front: bool = False, note: str = "") -> None:
+    """One relative-pose case: gavision batched, then each peer one call per problem, all
+    through the pinhole ``camera`` (3x3 K) of a ``size`` = (width, height) image;
+    ``cv_front`` adds gavision's OpenCV drop-ins (gv.cv.findEssentialMat + recoverPose)."""
     P = prob["u1"].shape[0]
     label = f"{NAME}/{case}"
 
     def gv_go() -> None:
         ctx.tick(f"{label}: gavision")
-        run = _gv_relpose(prob, tau, max_it)
+        run = _gv_relpose(prob, tau, max_it, camera)
         _warm_up()
         t0 = time.perf_counter()
         R, t, rep, ninl = run()
         dt = time.perf_counter() - t0
         _record(ctx, case, "gavision", "estimate_relative_pose (5pt MSAC+LO, Sampson LM) [batched]",
-                params, [dt], P, _relpose_accuracy(R, t, rep, ninl, prob), True)
+                params, [dt], P, _relpose_accuracy(R, t, rep, ninl, prob), True, note)
 
     guarded(ctx, f"{label}: gavision", gv_go)
     peers: list[tuple[str, str, Callable]] = []
+    if cv_front:
+        peers.append(("gavision", "cv.findEssentialMat RANSAC + cv.recoverPose", _gvcv_relpose))
     try:
         import cv2  # noqa: F401
 
@@ -237,13 +261,14 @@ def _relpose_case(ctx: Context, case: str, prob: dict, tau: float, max_it: int, 
             out, times = [], []
             for i in range(P):
                 t0 = time.perf_counter()
-                out.append(fn(prob["u1"][i], prob["u2"][i], tau, max_it))
+                out.append(fn(prob["u1"][i], prob["u2"][i], tau, max_it, K=camera, size=size))
                 times.append(time.perf_counter() - t0)
             R = np.stack([o[0] for o in out])
             t = np.stack([np.asarray(o[1], float).reshape(3) for o in out])
             rep = np.array([bool(o[2]) for o in out])
             ninl = np.array([o[3] for o in out])
-            _record(ctx, case, lib, meth, params, times, 1, _relpose_accuracy(R, t, rep, ninl, prob), False)
+            _record(ctx, case, lib, meth, params, times, 1, _relpose_accuracy(R, t, rep, ninl, prob), False,
+                    note)
 
         guarded(ctx, f"{label}: {lib} {meth}", go)
 
@@ -505,6 +530,7 @@ def run(ctx: Context) -> None:
     _relpose_case(ctx, "relpose pure rotation (baseline 0)", prob, 1.0, max_it,
                   {"P": P, "N": N, "noise_px": 0.5, "outliers": 0.25, "baseline": 0.0, "threshold_px": 1.0})
     guarded(ctx, f"{NAME}/chessboard stereo", lambda: _chessboard_case(ctx, max_it))
+    guarded(ctx, f"{NAME}/motorcycle", lambda: _motorcycle_case(ctx, max_it))
     # fundamental matrices (uncalibrated), N = 1000
     for o in (0.25, 0.5):
         prob = make_pair(P1k, 1000, _seed(ctx, NAME, "F1000", o), noise=0.5, outliers=o)
@@ -584,7 +610,68 @@ def _chessboard_case(ctx: Context, max_it: int) -> None:
     prob = {"u1": u1, "u2": u2, "R": np.repeat(Rrig[None], P, 0),
             "t": np.repeat((trig / np.linalg.norm(trig))[None], P, 0)}
     _relpose_case(ctx, f"relpose real chessboard stereo ({P} pairs, vs stereoCalibrate)", prob, 1.0, max_it,
-                  {"P": P, "N": 54, "threshold_px": 1.0, "real": True})
+                  {"P": P, "N": 54, "threshold_px": 1.0, "real": True}, cv_front=True)
+
+
+# Middlebury 2014 "Motorcycle" as scikit-image ships it (down-sampled 4x; calibration from
+# skimage.data.stereo_motorcycle's docstring): focal 994.978 px, principal point
+# (311.193, 254.877) in the left view, the right view's principal point doffs = 31.086 px
+# further along x, baseline 193.001 mm. Rectified: R = I; the right camera sits at +x of the
+# left one, so X2 = X1 - (b, 0, 0) and the unit t of cam2_from_cam1 is (-1, 0, 0).
+MOTORCYCLE_K = np.array([[994.978, 0.0, 311.193], [0.0, 994.978, 254.877], [0.0, 0.0, 1.0]])
+MOTORCYCLE_DOFFS = 31.086
+MOTORCYCLE_SIZE = (741, 500)
+
+
+def motorcycle_matches() -> dict[str, Any] | None:
+    """SIFT matches of the Middlebury Motorcycle pair (cv2.SIFT_create() defaults, brute
+    force L2, Lowe's ratio test at 0.8; deterministic: no random step), the right view's
+    pixels shifted by -doffs so that both views share ``MOTORCYCLE_K``. Returns None when
+    scikit-image or its data are missing. ``agrees``: the matches whose x-disparity is
+    within 2 px of the ground-truth disparity map at the left keypoint and whose rows
+    differ by < 2 px (missing disparities are inf in skimage's file: those count as
+    unknown, not as agreeing)."""
+    try:
+        from skimage import data as skdata
+    except ImportError:
+        return None
+    import cv2
+
+    left, right, disp = skdata.stereo_motorcycle()
+    g1 = cv2.cvtColor(left, cv2.COLOR_RGB2GRAY)
+    g2 = cv2.cvtColor(right, cv2.COLOR_RGB2GRAY)
+    sift = cv2.SIFT_create()
+    k1, d1 = sift.detectAndCompute(g1, None)
+    k2, d2 = sift.detectAndCompute(g2, None)
+    good = [a for a, b in cv2.BFMatcher().knnMatch(d1, d2, k=2) if a.distance < 0.8 * b.distance]
+    p1 = np.array([k1[g.queryIdx].pt for g in good], np.float64)
+    p2 = np.array([k2[g.trainIdx].pt for g in good], np.float64)
+    h, w = disp.shape
+    ix = np.clip(np.rint(p1[:, 0]).astype(int), 0, w - 1)
+    iy = np.clip(np.rint(p1[:, 1]).astype(int), 0, h - 1)
+    d = np.asarray(disp, np.float64)[iy, ix]
+    known = np.isfinite(d)
+    agrees = known & (np.abs(p1[:, 0] - p2[:, 0] - np.where(known, d, 0.0)) < 2.0) \
+        & (np.abs(p1[:, 1] - p2[:, 1]) < 2.0)
+    p2 = p2 - [MOTORCYCLE_DOFFS, 0.0]
+    return {"u1": p1, "u2": p2, "agrees": agrees, "known": known}
+
+
+def _motorcycle_case(ctx: Context, max_it: int) -> None:
+    got = motorcycle_matches()
+    if got is None:
+        ctx.skip(f"{NAME}/motorcycle", "scikit-image not installed (pip install gavision[bench])")
+        return
+    N = int(len(got["u1"]))
+    prob = {"u1": got["u1"][None], "u2": got["u2"][None], "R": np.eye(3)[None],
+            "t": np.array([[-1.0, 0.0, 0.0]])}
+    note = (f"Middlebury 2014 Motorcycle (skimage, 4x down-sampled), {N} SIFT matches, "
+            f"{int(got['agrees'].sum())} within 2 px of the ground-truth disparity "
+            f"({int(got['known'].sum())} with a disparity); K = [[994.978, 0, 311.193], "
+            f"[0, 994.978, 254.877]], right view shifted by doffs 31.086 px; truth R = I, t = -x")
+    _relpose_case(ctx, "relpose real motorcycle (SIFT, R = I, t = -x)", prob, 1.0, max_it,
+                  {"P": 1, "N": N, "threshold_px": 1.0, "real": True}, camera=MOTORCYCLE_K,
+                  size=MOTORCYCLE_SIZE, cv_front=True, note=note)
 
 
 # ------------------------------------------------------------------------------ table helper
