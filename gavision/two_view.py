@@ -72,7 +72,7 @@ from .kernels.tuning import (COVARIANCE_MAX_CONDITION, DATA_SCALE_FACTOR, DATA_S
                              FUNDAMENTAL_PARALLAX_HYPOTHESES, FUNDAMENTAL_PARALLAX_LO_ITERATIONS,
                              FUNDAMENTAL_PARALLAX_MIN_POINTS,
                              FUNDAMENTAL_PLANE_H_FACTOR, FUNDAMENTAL_PLANE_RATIO,
-                             FUNDAMENTAL_PLANE_SCALE_FLOOR)
+                             FUNDAMENTAL_PLANE_SCALE_FLOOR, FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS)
 from .robust.sampling import sample_indices
 from .robust.stopping import required_iterations
 from .results import (FundamentalEstimate, HomographyDecomposition, HomographyEstimate, RelativePoseEstimate,
@@ -1234,8 +1234,8 @@ def estimate_homography(
         is singular / the points are collinear) gives the identity and success False. With
         torch points that require grad, ``matrix`` and ``cost`` are differentiable in the
         points (implicit function theorem at the transfer-error refinement's optimum,
-        :mod:`gavision.optim.implicit_two_view`; needs ``refine=True`` and
-        ``refine_error="symmetric"``).
+        :mod:`gavision.optim.implicit_two_view`, at the optimum of the ``refine_error``
+        cost; needs ``refine=True``).
 
     Raises:
         ShapeError, DTypeError, NonFiniteError, OptionError: structural misuse, naming the
@@ -1258,12 +1258,9 @@ def estimate_homography(
         raise OptionError(f"refine_error: expected 'symmetric' or 'forward', got {refine_error!r}")
     symmetric = refine_error == "symmetric"
     if implicit_two_view.wants_grad(points1, points2):  # implicit-function backward (torch)
-        if not symmetric:
-            raise OptionError("refine_error: the implicit backward differentiates the symmetric "
-                              "transfer optimum; got 'forward' with points that require grad")
         return implicit_two_view.homography_with_grad(
             estimate_homography, _lm_homography, points1, points2,
-            ransac=_ransac_options(ransac), refine=refine)
+            ransac=_ransac_options(ransac), refine=refine, symmetric=symmetric)
     out = _Out(points1, points2)
     nat = _native_path(points1, points2)
     opts = _ransac_options(ransac)
@@ -1539,6 +1536,44 @@ def _plane_check(est: FundamentalEstimator, a1: np.ndarray, a2: np.ndarray, F: n
     return F, inl, status
 
 
+def _plane_check_all(nat: Any, est: FundamentalEstimator, a1: np.ndarray, a2: np.ndarray, F: np.ndarray,
+                     status: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The plane check of the all-inlier F (``estimate_fundamental(ransac=None)``): every
+    point an inlier of the eight-point F (B, 3, 3) on (B, N, 2) pixels, the check of
+    :func:`_plane_check` (two_view_ransac.h ``plane_check``, natively when ``nat`` is given)
+    at the Sampson threshold tau = max(the default 1 px, FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS
+    x 1.4826 x the median Sampson error of F), rounded up to a power of two, with the
+    default :class:`RansacOptions` (seed 0) for its homography and epipole samples. On a
+    dominant plane (one homography holds >= FUNDAMENTAL_PLANE_RATIO of the points) F is
+    recovered by plane and parallax when at least FUNDAMENTAL_PARALLAX_MIN_POINTS points
+    off the plane confirm it, else the status is ``DEGENERATE``. Returns (F, status)."""
+    B, n = a1.shape[:2]
+    run = (status == int(Status.OK)) & np.isfinite(F).all((-2, -1))
+    if not run.any():
+        return F, status
+    with np.errstate(all="ignore"):
+        r = np.sqrt(est.squared_residuals((a1, a2), np.where(run[:, None, None], F, 0.0).reshape(B, 1, 9))[:, 0])
+        med = _masked_median(r, np.isfinite(r))
+        tau = np.maximum(est.default_threshold,
+                         FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS * 1.4826 * np.where(np.isfinite(med), med, 0.0))
+        tau = np.exp2(np.ceil(np.log2(tau)))
+    opts = RansacOptions()
+    if nat is not None:
+        Fo, _, st = nat.tv_fundamental_plane_check(
+            a1, a2, np.ascontiguousarray(np.where(run[:, None, None], F, 0.0)), np.ascontiguousarray(tau),
+            *_native_ransac_args(opts, 1.0)[1:], est.refine is not None,
+            **_plane_args(True))[:3]
+        return np.where(run[:, None, None], Fo, F), np.where(run, st, status)
+    F, status = F.copy(), status.copy()
+    every = np.ones((B, n), bool)
+    for thr in np.unique(tau[run]):  # the whole batch each time: every problem keeps its stream
+        g = run & (tau == thr)
+        Fg, _, sg = _plane_check(est, a1, a2, F, every, np.where(g, status, int(Status.DEGENERATE)),
+                                 float(thr), opts)
+        F[g], status[g] = Fg[g], sg[g]
+    return F, status
+
+
 def estimate_fundamental(
     points1: Any,
     points2: Any,
@@ -1556,11 +1591,16 @@ def estimate_fundamental(
             :class:`RansacOptions` / dict: seven-point RANSAC on the Sampson error in pixels
             (default 1 px).
         refine: Sampson-reweighted eight-point on the inliers (minimises the Sampson error).
-        plane_check: with RANSAC, the DEGENSAC plane check (Chum, Werner & Matas 2005):
-            when one homography holds >= 5/7 of the inliers, F is recovered by plane and
+        plane_check: the DEGENSAC plane check (Chum, Werner & Matas 2005): when one
+            homography holds >= 5/7 of the inliers, F is recovered by plane and
             parallax, F = [e']x H with the epipole from the points off the plane; with
             fewer than ``FUNDAMENTAL_PARALLAX_MIN_POINTS`` (8) off-plane inliers the status
-            is ``DEGENERATE`` (a plane leaves F undefined).
+            is ``DEGENERATE`` (a plane leaves F undefined). Without RANSAC (N >= 8) every
+            point is an inlier of the eight-point F and the check runs at the Sampson
+            threshold max(1 px, 3 x 1.4826 x its median Sampson error), rounded up to a
+            power of two (``FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS``), its homography and
+            epipole samples drawn with the default :class:`RansacOptions` (seed 0); the
+            inliers stay all True.
 
     Returns:
         :class:`FundamentalEstimate` (failure: zero matrix, success False).
@@ -1626,6 +1666,8 @@ def estimate_fundamental(
             if refine:
                 F = est.refit((a1, a2), np.ones((B, n)), F.reshape(B, 9)).reshape(B, 3, 3)
             status = np.full(B, int(Status.OK), np.int64)
+            if plane_check:  # a dominant plane: plane and parallax, or DEGENERATE
+                F, status = _plane_check_all(nat, est, a1, a2, F, status)
     fin = np.isfinite(F).all((-2, -1)) & (np.linalg.norm(F, axis=(-2, -1)) > 0)
     status = np.where((status == int(Status.OK)) & ~fin, int(Status.DEGENERATE), status)
     ok = status == int(Status.OK)

@@ -197,6 +197,61 @@ def test_homography_ransac_matches_central_differences():
     assert float(b.grad[0, :7].abs().max()) == 0.0
 
 
+# refine_error="forward": the implicit backward at the forward-transfer optimum
+def _forward_h(**kw):
+    return lambda a, b: (lambda e: (e.matrix, e.cost))(  # noqa: E731
+        gv.estimate_homography(a, b, refine_error="forward", **kw))
+
+
+def test_forward_homography_gradcheck():
+    """gradcheck in float64. The forward-transfer LM stops at a relative cost decrease of
+    1e-12, which leaves up to ~1e-11 of |H| in H (6e-12 measured on this scene against
+    scipy's least_squares polished to 1e-15); central differences at eps = 1e-4 px then
+    carry ~1e-7 absolute noise, so eps = 1e-2 px: well above that noise, and small enough
+    for the truncation error (O(eps^2), ~5e-6 relative here) to stay inside rtol."""
+    p1, p2 = _plane_pair(2, 8, noise=0.3, seed=17)
+    a = torch.tensor(p1, requires_grad=True)
+    b = torch.tensor(p2, requires_grad=True)
+    assert torch.autograd.gradcheck(_forward_h(), (a, b), eps=1e-2, atol=1e-6, rtol=1e-3)
+
+
+def test_forward_homography_matches_central_differences_of_the_forward():
+    """The finite-difference oracle is the non-differentiable forward itself (numpy / native
+    LM on sum |x2 - pi(H x1)|^2); the symmetric optimum's Jacobian differs from it at this
+    noise, so the test tells the two costs apart."""
+    p1, p2 = _plane_pair(1, 12, noise=1.0, seed=18)
+    assert _jacobian_error(_forward_h(), (p1, p2), 1e-2) <= 1e-4
+    sym = lambda a, b: (lambda e: (e.matrix, e.cost))(gv.estimate_homography(a, b))  # noqa: E731
+    a, b = torch.tensor(p1, requires_grad=True), torch.tensor(p2, requires_grad=True)
+    jf = torch.autograd.functional.jacobian(lambda x, y: _forward_h()(x, y)[0], (a, b))
+    js = torch.autograd.functional.jacobian(lambda x, y: sym(x, y)[0], (a, b))
+    rel = float((jf[0] - js[0]).norm() / js[0].norm())
+    assert rel > 1e-3  # different costs, different optima, different derivatives
+    e = gv.estimate_homography(torch.tensor(p1), b, refine_error="forward")
+    e.cost.sum().backward()
+    assert torch.isfinite(b.grad).all() and float(b.grad.abs().max()) > 0
+
+
+def test_forward_homography_ransac_matches_central_differences():
+    p1, p2 = _plane_pair(1, 30, noise=0.3, seed=19)
+    p2[:, :7] += np.random.default_rng(19).uniform(40, 80, (1, 7, 2))
+    opts = {"seed": 2}
+    assert _jacobian_error(_forward_h(ransac=opts), (p1, p2), 1e-2) <= 1e-4
+    b = torch.tensor(p2, requires_grad=True)
+    e = gv.estimate_homography(torch.tensor(p1), b, ransac=opts, refine_error="forward")
+    assert not bool(e.inliers[0, :7].any())
+    e.matrix.sum().backward()
+    assert float(b.grad[0, :7].abs().max()) == 0.0
+
+
+def test_forward_homography_values_equal_the_forward():
+    p1, p2 = _plane_pair(2, 15, noise=0.5, seed=20)
+    ref = gv.estimate_homography(p1, p2, refine_error="forward")
+    e = gv.estimate_homography(torch.tensor(p1, requires_grad=True), torch.tensor(p2), refine_error="forward")
+    np.testing.assert_allclose(e.matrix.detach().numpy(), ref.matrix, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(e.cost.detach().numpy(), ref.cost, rtol=1e-9)
+
+
 @pytest.mark.parametrize("unit", [1e-3, 1.0, 1e3])
 # offsets in image widths (at 1e3 widths the forward itself reports DEGENERATE)
 @pytest.mark.parametrize("offset", [0.0, 100.0])

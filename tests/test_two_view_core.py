@@ -106,8 +106,8 @@ def test_refine_error_is_checked():
         gv.estimate_homography(p1, p2, refine_error="backward")
     torch = pytest.importorskip("torch")
     t1 = torch.tensor(p1, requires_grad=True)
-    with pytest.raises(OptionError, match="refine_error"):  # no implicit backward for it yet
-        gv.estimate_homography(t1, torch.tensor(p2), refine_error="forward")
+    with pytest.raises(OptionError, match="refine_error"):  # checked before the torch hand-over
+        gv.estimate_homography(t1, torch.tensor(p2), refine_error="backward")
 
 
 def test_find_homography_uses_the_forward_refinement():

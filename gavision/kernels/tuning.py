@@ -139,3 +139,7 @@ FUNDAMENTAL_PARALLAX_LO_ITERATIONS = 10
 #: smallest homography threshold of the plane check (pixels; its data-scale rule is that
 #: of DATA_SCALE_FACTOR): exact data stays exact
 FUNDAMENTAL_PLANE_SCALE_FLOOR = 1e-6
+#: the plane check of the all-inlier fundamental matrix (estimate_fundamental(ransac=None)):
+#: its Sampson threshold is max(the default 1 px, this many robust sigmas, 1.4826 x the
+#: median Sampson error of the eight-point F over all points), rounded up to a power of two
+FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS = 3.0

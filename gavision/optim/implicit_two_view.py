@@ -23,7 +23,8 @@ the generic :func:`gavision.optim.implicit.implicit_outputs`), solved with a uni
   by ``lm`` (equal to RANSAC's own refinement to the LM tolerance when its support is
   stable). Pixels reach the normalised points through the camera: (u - c) / f for a
   pinhole, and through the inverse of the distortion map's 2 x 2 Jacobian otherwise.
-* Homography: f = sum_i w_i (|x2 - pi(H x1)|^2 + |x1 - pi(H^-1 x2)|^2) in pixels, written in
+* Homography: f = sum_i w_i (|x2 - pi(H x1)|^2 + |x1 - pi(H^-1 x2)|^2) in pixels
+  (``refine_error="symmetric"``; with ``"forward"`` f = sum_i w_i |x2 - pi(H x1)|^2), written in
   Hartley-normalised coordinates (n = T x, T constant: a chart, the optimum does not depend
   on it) with the pixel weights 1 / s^2 of each image, theta (8 dof) on the sphere
   |H_n| = 1 (the tangent basis of vec H_n). Without RANSAC w = 1 (the forward's LM); with
@@ -324,15 +325,19 @@ def _transfer(Hm: Tensor, n1: Tensor, n2: Tensor) -> tuple[Tensor, Tensor]:
 
 
 def homography_with_grad(forward: Callable[..., Any], lm: Callable[..., Any], points1: Tensor,
-                         points2: Tensor, *, ransac: Any, refine: bool) -> Any:
+                         points2: Tensor, *, ransac: Any, refine: bool, symmetric: bool = True) -> Any:
     """Differentiable :func:`gavision.estimate_homography` (``forward``; module docstring).
 
-    ``lm(H, p1, p2, w, iterations) -> H`` is the forward's LM on the symmetric transfer
-    error (numpy pixels), used to polish RANSAC's model on its inliers.
+    ``lm(H, p1, p2, w, iterations, symmetric) -> H`` is the forward's LM on the transfer
+    error (numpy pixels), used to polish RANSAC's model on its inliers. ``symmetric=False``
+    (``refine_error="forward"``): the cost is sum_i w_i |x2 - pi(H x1)|^2 alone (the
+    backward terms get weight 0 in f, its Hessian and ``cost``, the RMS over the inliers of
+    that error per point), the optimum the forward-transfer LM returns.
     """
     _need_refine(refine, "estimate_homography")
     with torch.no_grad():
-        est = forward(_as64(points1), _as64(points2), ransac=ransac, refine=refine)
+        est = forward(_as64(points1), _as64(points2), ransac=ransac, refine=refine,
+                      refine_error="symmetric" if symmetric else "forward")
     batch = tuple(est.matrix.shape[:-2])
     n = int(est.inliers.shape[-1])
     p1 = flatten_batch(torch.as_tensor(points1), batch, (n, 2))
@@ -347,7 +352,7 @@ def homography_with_grad(forward: Callable[..., Any], lm: Callable[..., Any], po
     a2 = p2.detach().to(torch.float64).cpu().numpy()
     wn = w.cpu().numpy()
     if ransac is not None:
-        Hn = torch.as_tensor(lm(H0.cpu().numpy(), a1, a2, wn, 50), device=dev)
+        Hn = torch.as_tensor(lm(H0.cpu().numpy(), a1, a2, wn, 50, symmetric), device=dev)
         good = ok & torch.isfinite(Hn).all(-1).all(-1)
         Hn = Hn / torch.where(Hn[:, 2:, 2:].abs() > 1e-8, Hn[:, 2:, 2:],
                               torch.ones_like(Hn[:, 2:, 2:]))
@@ -368,7 +373,8 @@ def homography_with_grad(forward: Callable[..., Any], lm: Callable[..., Any], po
 
     def cost(theta: Tensor, p1: Tensor, p2: Tensor) -> Tensor:
         ef, eb = _transfer(hn_at(theta), normalised(p1, T1), normalised(p2, T2))
-        return (w * (ef / (s2 * s2)[:, None] + eb / (s1 * s1)[:, None])).sum()
+        back = eb / (s1 * s1)[:, None] if symmetric else torch.zeros_like(eb)
+        return (w * (ef / (s2 * s2)[:, None] + back)).sum()
 
     def pixels(hn: Tensor) -> Tensor:
         hp = T2i @ hn @ T1
@@ -381,7 +387,8 @@ def homography_with_grad(forward: Callable[..., Any], lm: Callable[..., Any], po
     H = torch.where(ok[:, None, None], H, H0)
     ef, eb = _transfer(H, p1.to(torch.float64), p2.to(torch.float64))
     ninl = inl.sum(-1).clamp(min=1).to(torch.float64)
-    ms = torch.where(inl, ef + eb, torch.zeros_like(ef)).sum(-1) / (2.0 * ninl)
+    ms = (torch.where(inl, ef + eb, torch.zeros_like(ef)).sum(-1) / (2.0 * ninl) if symmetric
+          else torch.where(inl, ef, torch.zeros_like(ef)).sum(-1) / ninl)
     pos = (ms > 0) & ok
     cost_ = torch.sqrt(torch.where(pos, ms, torch.ones_like(ms))) * pos
     like = est.matrix
