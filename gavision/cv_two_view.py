@@ -416,7 +416,8 @@ def findHomography(srcPoints: Any, dstPoints: Any, method: Any = 0,
     the (N, 1) uint8 mask, x2 ~ H x1 in pixels.
 
     ``method=0``: DLT on all points, then OpenCV's refinement: Levenberg-Marquardt on the
-    forward transfer error sum |x2 - pi(H x1)|^2. A robust flag (``RANSAC``, ``LMEDS``, ``RHO``,
+    forward transfer error sum |x2 - pi(H x1)|^2; the mask, as cv2's, marks the points whose
+    forward error under H is at most ``ransacReprojThreshold``. A robust flag (``RANSAC``, ``LMEDS``, ``RHO``,
     ``USAC_*``): gavision's 4-point RANSAC (MSAC + LO) with the transfer-error threshold, the
     same forward refinement on its inliers, and the mask of the points whose forward error
     under the returned H is at most the threshold. ``mask`` is output-only (a
@@ -437,8 +438,8 @@ def findHomography(srcPoints: Any, dstPoints: Any, method: Any = 0,
     if method != 0 and method not in _ROBUST:
         raise OptionError(f"method: expected 0 or one of OpenCV's robust flags, got {method!r}")
     thr = float(ransacReprojThreshold)
-    if method != 0 and not thr > 0:
-        thr = 3.0  # OpenCV's rule for a non-positive threshold
+    if not thr > 0:
+        thr = 3.0  # OpenCV's rule for a non-positive threshold (method 0's mask too)
     opts = None if method == 0 else _exact_minimal(_opts(thr, confidence, maxIters), len(p1), 4)
     # OpenCV's refinement: LM on the forward transfer error, in the core; the inliers are
     # the points whose forward error under the returned H is within the threshold
@@ -447,6 +448,10 @@ def findHomography(srcPoints: Any, dstPoints: Any, method: Any = 0,
         return None, _mask_out(np.zeros(len(p1), bool), 1, mask, rows=False)
     H = np.asarray(est.matrix, np.float64)
     inl = np.asarray(est.inliers, bool)
+    if method == 0:  # as cv2: the mask of the points within the threshold under H, not all ones
+        q = np.concatenate([p1, np.ones((len(p1), 1))], 1) @ H.T
+        with np.errstate(all="ignore"):
+            inl = np.linalg.norm(q[:, :2] / q[:, 2:] - p2, axis=1) <= thr
     return H, _mask_out(inl, 1, mask, rows=False)
 
 
@@ -510,8 +515,9 @@ def findFundamentalMat(points1: Any, points2: Any, method: Any = FM_RANSAC,
     mask: F (x2^T F x1 = 0, pixels), (3, 3) float64 with F[2, 2] = 1 (when not near zero),
     and the (N, 1) uint8 mask.
 
-    OpenCV's method rules: ``FM_8POINT`` (exactly): normalised eight-point on all points,
-    mask all ones; 7 points with any non-USAC method: the seven-point solver, every real
+    OpenCV's method rules: ``FM_8POINT`` (exactly): normalised eight-point on all points
+    (linear: neither the Sampson-reweighted refit nor the plane check of
+    :func:`gavision.estimate_fundamental`, as cv2), mask all ones; 7 points with any non-USAC method: the seven-point solver, every real
     solution stacked (3k, 3) (none when the seven matches do not determine F, e.g. three
     of them share one point of an image, as OpenCV); otherwise (``FM_RANSAC``, ``FM_LMEDS``, either or-ed with
     ``FM_7POINT`` / ``FM_8POINT``, ``FM_7POINT`` with N != 7, ``USAC_*``): seven-point
@@ -550,8 +556,8 @@ def findFundamentalMat(points1: Any, points2: Any, method: Any = FM_RANSAC,
         if not sols:
             return None, _mask_out(np.zeros(7, bool), 1, mask)
         return np.concatenate(sols, 0), _mask_out(np.ones(7, bool), 1, mask)
-    if method == FM_8POINT:
-        est = estimate_fundamental(p1, p2, ransac=None)
+    if method == FM_8POINT:  # cv2's: the linear eight-point alone (no Sampson refit, no plane test)
+        est = estimate_fundamental(p1, p2, ransac=None, refine=False, plane_check=False)
         if not bool(est.success):
             return None, _mask_out(np.zeros(n, bool), 1, mask)
         return _scaled_f(np.asarray(est.matrix, np.float64)), _mask_out(np.ones(n, bool), 1, mask)

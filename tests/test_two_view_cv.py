@@ -308,3 +308,36 @@ def test_homography_refinement_minimises_the_forward_error():
         H, _ = gcv.findHomography(p1, p2, method, 10.0)
         Hc, _ = cv2.findHomography(p1, p2, method, 10.0)
         assert cost(H) <= cost(Hc) * (1 + 1e-6), method
+
+
+# ---- issue 20 item 4: divergences from cv2 found on the real pairs ---------------------------
+def test_find_homography_method0_mask_is_cv2s(stereo):
+    """cv2.findHomography(method=0) marks the points within ransacReprojThreshold (3 px
+    when <= 0) under the returned H, not every point: the same mask as cv2 on each pair."""
+    L, Rt, *_ = stereo
+    for p1, p2 in zip(L, Rt):
+        for args in ((), (0,), (0, 1.0), (0, 0.0), (0, -2.0), (0, 0.5)):
+            H, m = gcv.findHomography(p1, p2, *args)
+            Hc, mc = cv2.findHomography(p1, p2, *args)
+            assert np.abs(H - Hc).max() < 1e-5 * np.abs(Hc).max()
+            # the same H up to LM noise: a point within 1e-6 px of the threshold may differ
+            thr = args[1] if len(args) > 1 and args[1] > 0 else 3.0
+            q = np.c_[p1, np.ones(len(p1))] @ Hc.T
+            e = np.linalg.norm(q[:, :2] / q[:, 2:] - p2, axis=1)
+            near = np.abs(e - thr) < 1e-6
+            assert np.array_equal(m.ravel()[~near], mc.ravel()[~near])
+    assert any(not cv2.findHomography(p1, p2)[1].all() for p1, p2 in zip(L, Rt))  # the check can fail
+
+
+def test_fm_8point_is_cv2s_linear_eight_point(stereo):
+    """FM_8POINT is the plain normalised eight-point, as cv2 (no Sampson refit, no plane
+    test: the chessboard is a plane, where gavision's own estimate_fundamental may report
+    DEGENERATE): the same F as cv2 to 1e-8 on every pair, at N = 54 and at N = 8."""
+    L, Rt, *_ = stereo
+    for p1, p2 in zip(L, Rt):
+        for k in (54, 8):
+            F, m = gcv.findFundamentalMat(p1[:k], p2[:k], cv2.FM_8POINT)
+            Fc, mc = cv2.findFundamentalMat(p1[:k], p2[:k], cv2.FM_8POINT)
+            assert F is not None and F.shape == Fc.shape == (3, 3)
+            assert np.abs(F - Fc).max() < 1e-8 * np.abs(Fc).max()
+            assert np.array_equal(m, mc)
