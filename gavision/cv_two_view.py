@@ -301,8 +301,13 @@ def _recover(Em: np.ndarray, x1: np.ndarray, x2: np.ndarray, mask: Any, dist: fl
     R1, R2, u3 = U @ W @ Vt, U @ W.T @ Vt, U[:, 2]
     P0 = np.concatenate([np.eye(3), np.zeros((3, 1))], 1)
     best = None
-    for Rm, tv in ((R1, u3), (R2, u3), (R1, -u3), (R2, -u3)):
-        Q = triangulatePoints(P0, np.concatenate([Rm, tv.reshape(3, 1)], 1), x1[:, :2].T, x2[:, :2].T)
+    # the DLT point of (R, -t) is that of (R, t) with w negated ([R | -t] (X, -w) = [R | t]
+    # (X, w)), then signed to w >= 0 as triangulatePoints: two SVD passes for four candidates
+    flip = np.array([1.0, 1.0, 1.0, -1.0])[:, None]
+    Qs = [triangulatePoints(P0, np.concatenate([Rm, u3.reshape(3, 1)], 1), x1[:, :2].T, x2[:, :2].T)
+          for Rm in (R1, R2)]
+    Qs += [np.where(Q[3] > 0, -1.0, 1.0) * (Q * flip) for Q in Qs]
+    for Rm, tv, Q in ((R1, u3, Qs[0]), (R2, u3, Qs[1]), (R1, -u3, Qs[2]), (R2, -u3, Qs[3])):
         with np.errstate(all="ignore"):
             X = Q[:3] / Q[3]
         z2 = Rm[2] @ X + tv[2]
