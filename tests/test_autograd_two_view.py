@@ -255,7 +255,8 @@ def test_forward_homography_values_equal_the_forward():
 @pytest.mark.parametrize("unit", [1e-3, 1.0, 1e3])
 # offsets in image widths (at 1e3 widths the forward itself reports DEGENERATE)
 @pytest.mark.parametrize("offset", [0.0, 100.0])
-def test_homography_float32_matches_float64(unit, offset):
+@pytest.mark.parametrize("refine_error", ["symmetric", "forward"])
+def test_homography_float32_matches_float64(unit, offset, refine_error):
     if unit == 1e3 and offset > 0:
         # the forward's singular-value test runs on the pixel-unit H, whose entries then
         # span more than 1e12: it reports DEGENERATE in float64 too (a forward limit)
@@ -266,7 +267,7 @@ def test_homography_float32_matches_float64(unit, offset):
     for dt in (torch.float32, torch.float64):
         a = torch.tensor(p1, dtype=dt, requires_grad=True)
         b = torch.tensor(p2, dtype=dt, requires_grad=True)
-        e = gv.estimate_homography(a, b)
+        e = gv.estimate_homography(a, b, refine_error=refine_error)
         assert bool(e.success.all())
         (e.matrix[..., :2, :].sum() + e.cost.sum() / unit).backward()
         grads[dt] = (a.grad, b.grad)

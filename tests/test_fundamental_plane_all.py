@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation as Rot
 
 import gavision as gv
@@ -142,3 +144,23 @@ def test_native_matches_reference_on_a_batch():
         np.testing.assert_allclose(np.abs(np.asarray(one.matrix)), np.abs(Fn[b]), atol=1e-8)
     assert list(np.asarray(nat.status)[[0, 2]]) == [int(Status.DEGENERATE)] * 2
     assert bool(nat.success[1]) and bool(nat.success[3])
+
+
+@settings(max_examples=12, deadline=None, derandomize=True)
+@given(seed=st.integers(0, 2**31 - 1), n_off=st.sampled_from([0, 3]),
+                  tilt=st.floats(-0.6, 0.6), noise=st.sampled_from([0.0, 0.3]))
+def test_property_planes_are_degenerate_native_and_reference(seed, n_off, tilt, noise):
+    """Any tilted plane (with at most 3 points off it), exact or noisy: no confident F,
+    and the native and reference paths agree on the status."""
+    rng = np.random.default_rng(seed)
+    uv = rng.uniform(-2, 2, (100, 2))
+    Xp = np.c_[uv, 6 + tilt * uv[:, 0] + 0.5 * tilt * uv[:, 1]]
+    Xo = rng.uniform(-2, 2, (n_off, 3)) + [0, 0, 6]
+    X = np.r_[Xp, Xo]
+    R = Rot.from_rotvec(rng.normal(size=3) * 0.1).as_matrix()
+    t = rng.normal(size=3)
+    t /= np.linalg.norm(t)
+    u1 = _project(X) + rng.normal(size=(len(X), 2)) * noise
+    u2 = _project(X @ R.T + t) + rng.normal(size=(len(X), 2)) * noise
+    nat, ref = _both(lambda: gv.estimate_fundamental(u1, u2))
+    assert int(nat.status) == int(ref.status) == int(Status.DEGENERATE)
