@@ -677,7 +677,8 @@ def _motorcycle_case(ctx: Context, max_it: int) -> None:
 # ------------------------------------------------------------------------------ table helper
 def tables(path: str) -> str:
     """Markdown tables of this suite's rows in a results.json (``python -m
-    benchmarks.suites.two_view bench-out/results.json``)."""
+    benchmarks.suites.two_view bench-out/results.json`` prints them and writes
+    ``bench-out/two_view_tables.md``)."""
     import json
 
     recs = [r for r in json.loads(Path(path).read_text())["records"] if r["suite"] == NAME]
@@ -702,4 +703,6 @@ def tables(path: str) -> str:
 if __name__ == "__main__":  # pragma: no cover
     import sys
 
-    print(tables(sys.argv[1]))
+    md = tables(sys.argv[1])
+    (Path(sys.argv[1]).parent / "two_view_tables.md").write_text(md + "\n")  # beside results.json
+    print(md)
