@@ -531,7 +531,10 @@ def findFundamentalMat(points1: Any, points2: Any, method: Any = FM_RANSAC,
     becomes 3 and a confidence outside (0, 1) 0.99, as in OpenCV. ``mask`` is output-only
     (a preallocated (N, 1) or (1, N) uint8 array is written in place). Points: (N, 2) /
     (N, 1, 2) / (1, N, 2) / (2, N), or homogeneous (N, 3) / (3, N). Failure: ``(None,
-    zero mask)`` (OpenCV: an empty matrix).
+    zero mask)`` (OpenCV: an empty matrix). The robust flags run gavision's DEGENSAC plane
+    check: on a scene whose inliers one homography explains (a plane, F undefined) the
+    result is that failure where cv2's ``FM_RANSAC`` / ``FM_LMEDS`` return an arbitrary F
+    (3 of OpenCV's 13 chessboard stereo pairs at 3 px); ``FM_8POINT`` never checks, as cv2.
     """
 
     if _is_params(method) or params is not None:
