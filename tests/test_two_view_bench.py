@@ -73,6 +73,18 @@ def test_motorcycle_case_against_the_rectified_ground_truth():
     assert got["agrees"].mean() > 0.7  # SIFT + ratio test: most matches on the true disparity
     again = suite.motorcycle_matches()  # deterministic
     np.testing.assert_array_equal(got["u1"], again["u1"])
+    # the shift by doffs is the right view's own camera: K2 = K1 with cx + doffs on the
+    # unshifted pixels gives the same pose
+    import gavision as gv
+
+    K2 = suite.MOTORCYCLE_K.copy()
+    K2[0, 2] += suite.MOTORCYCLE_DOFFS
+    opts = gv.RansacOptions(threshold=1.0, seed=0)
+    one = gv.estimate_relative_pose(got["u1"], got["u2"], suite.MOTORCYCLE_K, ransac=opts)
+    two = gv.estimate_relative_pose(got["u1"], got["u2"] + [suite.MOTORCYCLE_DOFFS, 0.0], suite.MOTORCYCLE_K, K2,
+                                    ransac=opts)
+    np.testing.assert_allclose(np.asarray(two.translation), np.asarray(one.translation), atol=1e-8)
+    assert float(np.asarray(one.translation)[0]) < -0.99  # t along -x
     ctx = harness.Context(harness.Config.for_mode("tiny"), quiet=True)
     suite._motorcycle_case(ctx, 200)
     rows = {(r["library"], r["method"]): r for r in ctx.records}
