@@ -665,10 +665,21 @@ def _motorcycle_case(ctx: Context, max_it: int) -> None:
     N = int(len(got["u1"]))
     prob = {"u1": got["u1"][None], "u2": got["u2"][None], "R": np.eye(3)[None],
             "t": np.array([[-1.0, 0.0, 0.0]])}
+    # the truth's own fit: the Sampson error of F = K^-T [t]x K^-1 (R = I, t = -x) on the
+    # matches that agree with the disparity map (px): errors below it are not resolved
+    Ki = np.linalg.inv(MOTORCYCLE_K)
+    F = Ki.T @ np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]) @ Ki
+    a = got["agrees"]
+    x1 = np.c_[got["u1"][a], np.ones(int(a.sum()))]
+    x2 = np.c_[got["u2"][a], np.ones(int(a.sum()))]
+    l2, l1 = x1 @ F.T, x2 @ F
+    gt_err = float(np.median(np.abs(np.sum(x2 * l2, 1)) / np.sqrt(l2[:, 0] ** 2 + l2[:, 1] ** 2 + l1[:, 0] ** 2
+                                                                  + l1[:, 1] ** 2)))
     note = (f"Middlebury 2014 Motorcycle (skimage, 4x down-sampled), {N} SIFT matches, "
-            f"{int(got['agrees'].sum())} within 2 px of the ground-truth disparity "
-            f"({int(got['known'].sum())} with a disparity); K = [[994.978, 0, 311.193], "
-            f"[0, 994.978, 254.877]], right view shifted by doffs 31.086 px; truth R = I, t = -x")
+            f"{int(a.sum())} within 2 px of the ground-truth disparity "
+            f"({int(got['known'].sum())} with a disparity; the truth's median Sampson error on them "
+            f"{gt_err:.3f} px); K = [[994.978, 0, 311.193], [0, 994.978, 254.877]], right view shifted by "
+            f"doffs 31.086 px; truth R = I, t = -x")
     _relpose_case(ctx, "relpose real motorcycle (SIFT, R = I, t = -x)", prob, 1.0, max_it,
                   {"P": 1, "N": N, "threshold_px": 1.0, "real": True}, camera=MOTORCYCLE_K,
                   size=MOTORCYCLE_SIZE, cv_front=True, note=note)
