@@ -64,7 +64,7 @@ from .solvers.homography import homography_dlt, visible_solutions
 from .solvers.triangulate import METHODS as TRIANGULATION_METHODS
 from .solvers.triangulate import linear_eigen, midpoint, optimal, pose_from_essential, ray_depths, skew
 from .status import Status
-from .camera import Camera, as_camera
+from .camera import Camera, as_camera, param_block
 from .solvers.fundamental import hartley_normalisation
 from .registration import estimate_rotation
 from .kernels.dispatch import native_for
@@ -117,6 +117,14 @@ CONFIGURATIONS = {"UNDEFINED": 0, "DEGENERATE": 1, "CALIBRATED": 2, "UNCALIBRATE
                   "PANORAMIC": 5, "PLANAR_OR_PANORAMIC": 6}
 _DEFAULT_PX = 1.0  # default thresholds: 1 px (OpenCV, PoseLib)
 _DEFAULT_NORMALISED = 1e-3  # normalised-plane units (bearings / K = I input)
+# the internal RANSAC runs of the degeneracy tests (threshold set per problem):
+# PURE_ROTATION needs >= PURE_ROTATION_RATIO of the inliers: a 2-point sample is all
+# inliers with probability >= 0.64, 50 samples miss one with probability < 1e-22
+_ROTATION_ONLY_OPTIONS = dict(min_iterations=20, max_iterations=50, significance=0.0, min_inliers=3)
+# the planar test needs a plane holding >= PLANAR_RATIO of the inliers: then a 4-point
+# sample is all-plane with probability >= 0.8^4 = 0.41, and 100 samples miss one with
+# probability < 1e-22 (a cap of 1000 cost up to 30 % of a call at N = 1000)
+_PLANE_OPTIONS = dict(min_iterations=50, max_iterations=100, significance=0.0, min_inliers=4)
 
 
 # --------------------------------------------------------------------------------------------
@@ -836,10 +844,7 @@ def _rotation_only(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, thr: float) ->
 
     b1 = x1 / np.linalg.norm(x1, axis=-1, keepdims=True)
     b2 = x2 / np.linalg.norm(x2, axis=-1, keepdims=True)
-    # PURE_ROTATION needs >= PURE_ROTATION_RATIO of the inliers: a 2-point sample is all
-    # inliers with probability >= 0.64, 50 samples miss one with probability < 1e-22
-    opts = RansacOptions(threshold=float(thr), min_iterations=20, max_iterations=50,
-                         significance=0.0, min_inliers=3)
+    opts = RansacOptions(threshold=float(thr), **_ROTATION_ONLY_OPTIONS)
     est = estimate_rotation(b1, b2, w, ransac=opts)
     return np.asarray(K.rotor_to_matrix(np.asarray(est.rotor.components)))
 
@@ -927,11 +932,7 @@ def _degeneracy_at(x1, x2, inl, R, t, thr, nat=None):
     if enough.any():
         # a robust fit: the epipolar inliers of a wrong (planar-ambiguous) E hold a few
         # outliers that would spoil a least-squares DLT
-        # the test needs a plane holding >= PLANAR_RATIO of the inliers: then a 4-point
-        # sample is all-plane with probability >= 0.8^4 = 0.41, and 100 samples miss one
-        # with probability < 1e-22 (a cap of 1000 cost up to 30 % of a call at N = 1000)
-        opts = RansacOptions(threshold=thr, min_iterations=50, max_iterations=100,
-                             significance=0.0, min_inliers=4)
+        opts = RansacOptions(threshold=thr, **_PLANE_OPTIONS)
         h1, h2 = np.ascontiguousarray(x1[..., :2]), np.ascontiguousarray(x2[..., :2])
         if nat is not None:
             H, _, hstat, hinl, *_ = nat.tv_homography_ransac(h1, h2, np.ascontiguousarray(w),
@@ -1060,6 +1061,9 @@ def estimate_relative_pose(
             ransac=gopts, refine=refine, threshold=gtau, support=REFINE_SUPPORT)
     out = _Out(points1, points2)
     nat = _native_path(points1, points2)
+    opts = _ransac_options(ransac)
+    if nat is not None and (opts is None or opts.sampler == "uniform"):
+        return _relpose_native(nat, out, points1, points2, camera1, camera2, opts, refine)
     p1, p2, batch = _pair(points1, points2, 5, "relative pose")
     cam1 = None if camera1 is None else _camera(camera1, "camera1")
     cam2 = cam1 if camera2 is None else _camera(camera2, "camera2")
@@ -1067,7 +1071,6 @@ def estimate_relative_pose(
         raise OptionError("camera2: given without camera1 (bearings need no cameras)")
     if cam1 is not None and p1.shape[-1] != 2:
         raise ShapeError(f"points1: pixels with a camera must have shape (..., N, 2), got {p1.shape}")
-    opts = _ransac_options(ransac)
     x1, ok1 = _normalised(p1, cam1, "points1")
     x2, ok2 = _normalised(p2, cam2, "points2")
     n = p1.shape[-2]
@@ -1085,28 +1088,20 @@ def estimate_relative_pose(
     if opts is not None:
         # the final refinement runs below, not inside the core, whose rule "keep a refinement
         # only if it loses no inlier" rejects most robust polishes of a noisy inlier set
-        if nat is not None and opts.sampler == "uniform":
-            # the whole search (ransac.h) and _refine_on_inliers in one native call
-            R, t, have, status, inl, n_it, *_ = nat.tv_relpose_ransac(
-                x1, x2, None if valid.all() else wv, float(f), *_native_ransac_args(opts, tau), bool(refine),
-                REFINE_SUPPORT, 4)
-            R = np.where(have[:, None, None], R, np.eye(3))
-            t = np.where(have[:, None], t, 0.0)
+        est = RelativePoseEstimator(f, refine=False, default_threshold=default_tau, loss_scale=tau, native=nat)
+        res = _run_ransac(est, (x1, x2), opts, weights=None if valid.all() else wv)
+        inl = np.asarray(res.inliers, bool)
+        n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
+        status = np.asarray(res.status, np.int64).reshape(B)
+        inl = inl.reshape(B, n)
+        if res.model is None:
+            R, t = np.broadcast_to(np.eye(3), (B, 3, 3)).copy(), np.zeros((B, 3))
         else:
-            est = RelativePoseEstimator(f, refine=False, default_threshold=default_tau, loss_scale=tau, native=nat)
-            res = _run_ransac(est, (x1, x2), opts, weights=None if valid.all() else wv)
-            inl = np.asarray(res.inliers, bool)
-            n_it = np.asarray(res.num_iterations, np.int64).reshape(B)
-            status = np.asarray(res.status, np.int64).reshape(B)
-            inl = inl.reshape(B, n)
-            if res.model is None:
-                R, t = np.broadcast_to(np.eye(3), (B, 3, 3)).copy(), np.zeros((B, 3))
-            else:
-                m = np.asarray(res.model).reshape(B, 12)
-                R, t = m[:, :9].reshape(B, 3, 3), m[:, 9:]
-            have = np.isfinite(R).all((-2, -1)) & np.isfinite(t).all(-1) & (np.linalg.norm(t, axis=-1) > 0.5)
-            if refine and have.any():
-                R, t, inl = _refine_on_inliers(R, t, x1, x2, valid, inl & have[:, None], tau / f)
+            m = np.asarray(res.model).reshape(B, 12)
+            R, t = m[:, :9].reshape(B, 3, 3), m[:, 9:]
+        have = np.isfinite(R).all((-2, -1)) & np.isfinite(t).all(-1) & (np.linalg.norm(t, axis=-1) > 0.5)
+        if refine and have.any():
+            R, t, inl = _refine_on_inliers(R, t, x1, x2, valid, inl & have[:, None], tau / f)
     else:
         n_it = np.zeros(B, np.int64)
         inl = valid.copy()
@@ -1117,12 +1112,22 @@ def estimate_relative_pose(
         have = enough & np.isfinite(R).all((-2, -1))
         status = np.where(~enough, int(Status.INSUFFICIENT_WEIGHT),
                           np.where(unique, int(Status.OK), int(Status.DEGENERATE)))
+    return _finish(out, batch, x1, x2, inl, R, t, have, status, n_it, tau / f, f, nat)
+
+
+def _finish(out: _Out, batch: tuple, x1: np.ndarray, x2: np.ndarray, inl: np.ndarray, R: np.ndarray,
+            t: np.ndarray, have: np.ndarray, status: np.ndarray, n_it: np.ndarray, tau_n: float, f: float,
+            nat: Any) -> RelativePoseEstimate:
+    """The reference of everything after the search (relpose_finish.h natively): the
+    degeneracy tests, cheirality, cost, triangulation and covariance of (B, ...) problems
+    (x1, x2 (B, N, 3) normalised, invalid points (0, 0, 1) outside ``inl``)."""
+    n = x1.shape[-2]
     R = np.where(have[:, None, None], R, np.eye(3))
     t = np.where(have[:, None], t, 0.0)
     ok = status == int(Status.OK)
     # degeneracies of the inlier set
     if ok.any():
-        pure, Rp, tp, pstat, Rr = _degeneracy(x1, x2, inl, R, t, tau / f, nat)
+        pure, Rp, tp, pstat, Rr = _degeneracy(x1, x2, inl, R, t, tau_n, nat)
         repl = ok & (pstat >= 1)
         R = np.where(repl[:, None, None], Rp, R)
         t = np.where(repl[:, None], tp, t)
@@ -1145,8 +1150,9 @@ def estimate_relative_pose(
     E = skew(t) @ R
     r = sampson_errors(E, x1, x2) * f
     cost = np.sqrt(np.sum(np.where(inl, r * r, 0.0), -1) / np.maximum(ninl, 1))
-    with np.errstate(all="ignore"):
-        pts = optimal(R, t, x1, x2) if np.any(np.linalg.norm(t, axis=-1) > 0) else midpoint(R, t, x1, x2)
+    with np.errstate(all="ignore"):  # optimal where t != 0, midpoint (depth 0) for t = 0
+        moving = (np.linalg.norm(t, axis=-1) > 0)[:, None, None]
+        pts = np.where(moving, optimal(R, t, x1, x2), midpoint(R, t, x1, x2))
     pts = np.where(np.isfinite(pts), pts, 0.0)
     depths = np.where(np.isfinite(depths), depths, 0.0)
     cov = _relpose_covariance(R, t, x1, x2, inl.astype(np.float64))
@@ -1161,6 +1167,98 @@ def estimate_relative_pose(
         status=out(shape(status)),
         inliers=out(shape(inl, (n,))),
         num_inliers=out(shape(ninl.astype(np.int64))),
+        num_iterations=out(shape(n_it)),
+        points3d=out(shape(pts, (n, 3))),
+        depths=out(shape(depths, (n, 2))),
+        cost=out(shape(cost)),
+        covariance=out(shape(cov, (6, 6))),
+    )
+
+
+def _native_rows(p: np.ndarray, B: int, n: int) -> np.ndarray:
+    """(B or 1, N, d) rows of a checked, broadcast point array for the native call: a view
+    when the batch is not broadcast or is one problem seen B times (a copy only for a
+    partial broadcast)."""
+    lead = p.ndim - 2
+    if lead and B > 1 and not any(p.strides[:lead]):
+        return p[(0,) * lead][None]
+    return p.reshape(B, n, p.shape[-1])
+
+
+def _camera_block(camera: Any, name: str) -> np.ndarray:
+    """camera.param_block of a camera argument, errors naming it."""
+    try:
+        return param_block(camera)
+    except ShapeError as exc:
+        raise ShapeError(f"{name}: {exc}") from None
+
+
+# the finish constants and the internal RANSAC runs' fields of the native relative pose
+_FINISH = [PURE_ROTATION_RATIO, PLANAR_RATIO, DATA_SCALE_FACTOR, DATA_SCALE_FLOOR, COVARIANCE_MAX_CONDITION]
+
+
+def _fields(extra: dict) -> list[float]:
+    return [float(v) for v in _native_ransac_args(RansacOptions(threshold=1.0, **extra), 1.0)[1:]]
+
+
+_ROTATION_FIELDS = _fields(_ROTATION_ONLY_OPTIONS)
+_NO_RANSAC = RansacOptions()  # the option fields the binding parses when it runs no RANSAC
+_PLANE_FIELDS = _fields(_PLANE_OPTIONS)
+
+
+def _subsets(n: int) -> np.ndarray:
+    """_spread_subsets(n, 20, 5) of the all-inlier start, once per n (read-only)."""
+    s = _SUBSETS.get(n)
+    if s is None:
+        s = np.ascontiguousarray(_spread_subsets(n, 20, 5), np.int64)
+        s.setflags(write=False)
+        if len(_SUBSETS) >= 64:
+            _SUBSETS.pop(next(iter(_SUBSETS)))
+        _SUBSETS[n] = s
+    return s
+
+
+_SUBSETS: dict[int, np.ndarray] = {}
+
+
+def _relpose_native(nat: Any, out: _Out, points1: Any, points2: Any, camera1: Any, camera2: Any,
+                    opts: RansacOptions | None, refine: bool) -> RelativePoseEstimate:
+    """estimate_relative_pose as one native call (cpp/include/gavision/relpose_finish.h):
+    the input pass (finiteness, unprojection), the search (RANSAC and the final
+    refinement, or without RANSAC the all-inlier start and LM), the degeneracy tests,
+    cheirality, cost, triangulation and covariance per problem; O(1) Python around it
+    (the reference: the rest of estimate_relative_pose)."""
+    p1, p2, batch = _pair(points1, points2, 5, "relative pose", finite=False)
+    if camera1 is None and camera2 is not None:
+        raise OptionError("camera2: given without camera1 (bearings need no cameras)")
+    k1 = k2 = None
+    if camera1 is not None:
+        if p1.shape[-1] != 2:
+            raise ShapeError(f"points1: pixels with a camera must have shape (..., N, 2), got {p1.shape}")
+        k1 = _camera_block(camera1, "camera1")
+        k2 = k1 if camera2 is None else _camera_block(camera2, "camera2")
+        f = 0.25 * (abs(float(k1[0])) + abs(float(k1[1])) + abs(float(k2[0])) + abs(float(k2[1])))
+        mode, tau = 0, _DEFAULT_PX
+    else:
+        f = 1.0
+        mode, tau = (1 if p1.shape[-1] == 2 else 2), _DEFAULT_NORMALISED
+    tau = tau if opts is None or opts.threshold is None else opts.threshold
+    n = p1.shape[-2]
+    B = math.prod(batch)
+    (rot, t, E, ok, status, inl, ninl, n_it, pts, depths, cost, cov, bad) = nat.tv_relpose_estimate(
+        _native_rows(p1, B, n), _native_rows(p2, B, n), mode, k1, k2, float(f),
+        *_native_ransac_args(_NO_RANSAC if opts is None else opts, tau), bool(refine), REFINE_SUPPORT, 4, _FINISH,
+        _ROTATION_FIELDS, _PLANE_FIELDS, None if opts is not None else _subsets(n))
+    _raise_non_finite(bad)
+    shape = lambda a, tail=(): a.reshape(batch + tail)  # noqa: E731
+    return RelativePoseEstimate(
+        rotor=Rotor._unit(out(shape(rot, (4,)))),
+        translation=out(shape(t, (3,))),
+        essential_matrix=out(shape(E, (3, 3))),
+        success=out(shape(ok)),
+        status=out(shape(status)),
+        inliers=out(shape(inl, (n,))),
+        num_inliers=out(shape(ninl)),
         num_iterations=out(shape(n_it)),
         points3d=out(shape(pts, (n, 3))),
         depths=out(shape(depths, (n, 2))),

@@ -4,6 +4,7 @@
 // float32 is read as float32 and computed in float64) and returns float64 numpy arrays.
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/tuple.h>
+#include <nanobind/stl/vector.h>
 
 #include <optional>
 #include <string>
@@ -14,6 +15,7 @@
 #include "gavision/fundamental.h"
 #include "gavision/homography.h"
 #include "gavision/parallel.h"
+#include "gavision/relpose_finish.h"
 #include "gavision/rigid_arrays.h"
 #include "gavision/triangulate.h"
 #include "gavision/two_view_ransac.h"
@@ -285,6 +287,36 @@ std::int64_t pair_n(const Any& a, const Any& b, const char* what) {
   return std::int64_t(a.shape(1));
 }
 
+// The RansacOptions fields after the threshold (confidence, min_iterations, max_iterations,
+// seed, problem_offset, msac, local_optimization, lo_rounds, min_inliers, significance,
+// hypotheses_per_round, max_round_elements) of an internal RANSAC run of the relative-pose
+// finish (two_view._DEGENERACY_*_ARGS).
+gv::ransac::Options finish_ransac(const std::vector<double>& f, const char* what) {
+  if (f.size() != 12) throw nb::value_error((std::string(what) + ": expected 12 RansacOptions fields").c_str());
+  return gv::ransac::make_options(1.0, f[0], std::int64_t(f[1]), std::int64_t(f[2]), std::uint64_t(f[3]),
+                                  std::uint64_t(f[4]), f[5] != 0, f[6] != 0, int(f[7]), std::int64_t(f[8]), f[9],
+                                  std::int64_t(f[10]), std::int64_t(f[11]));
+}
+
+gv::rigid_ransac::Options rotation_options(const gv::ransac::Options& r) {
+  gv::rigid_ransac::Options o;
+  o.mode = gv::rigid::ROTATION;
+  o.confidence = r.confidence, o.min_iterations = r.min_iterations, o.max_iterations = r.max_iterations;
+  o.seed = r.seed, o.problem_offset = r.problem_offset, o.msac = r.msac;
+  o.local_optimization = r.local_optimization, o.lo_iterations = r.lo_iterations;
+  o.min_inliers = r.min_inliers, o.significance = r.significance;
+  o.hypotheses_per_round = r.hypotheses_per_round, o.max_round_elements = r.max_round_elements;
+  return o;
+}
+
+// One camera's parameter block (camera.param_block: 13 or 26 numbers) or null.
+std::optional<gv::pnp::CameraModel> camera_of(const std::optional<gv::In<double>>& c, const char* what) {
+  if (!c) return std::nullopt;
+  if (c->ndim() != 1 || (c->shape(0) != gv::pnp::CameraModel::kBasic && c->shape(0) != gv::pnp::CameraModel::kFull))
+    throw nb::value_error((std::string(what) + ": expected a parameter block of 13 or 26 numbers").c_str());
+  return gv::pnp::CameraModel::from_params(c->data(), false, int(c->shape(0)));
+}
+
 }  // namespace
 
 GV_BIND(two_view) {
@@ -513,4 +545,137 @@ GV_BIND(two_view) {
       "plane_ratio > 0, the plane check (DEGENSAC plane and parallax, two_view_ransac.h plane_check) per problem on "
       "(B, N, 2) pixels: (F, have_model, status, inliers, num_iterations, num_lo, score, chance_rate, cost, "
       "num_inliers).");
+
+  m.def(
+      "tv_relpose_estimate",
+      [](gv::In<double> p1, gv::In<double> p2, int mode, std::optional<gv::In<double>> cam1,
+         std::optional<gv::In<double>> cam2, double focal, double threshold, double confidence,
+         std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset,
+         bool msac, bool local_optimization, int lo_rounds, std::int64_t min_inliers, double significance,
+         std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, double support_factor,
+         int lo_lm_iterations, const std::vector<double>& finish, const std::vector<double>& rotation_fields,
+         const std::vector<double>& homography_fields, std::optional<gv::In<std::int64_t>> subsets, int num_threads) {
+        namespace rp = gv::relpose;
+        if (mode < rp::PIXELS || mode > rp::BEARINGS) throw nb::value_error("mode: expected 0, 1 or 2");
+        const std::size_t d = mode == rp::BEARINGS ? 3 : 2;
+        if (p1.ndim() != 3 || p1.shape(2) != d) throw nb::value_error("p1: expected (B or 1, N, d)");
+        if (p2.ndim() != 3 || p2.shape(1) != p1.shape(1) || p2.shape(2) != d)
+          throw nb::value_error("p2: expected (B or 1, N, d) like p1");
+        const std::size_t B1 = p1.shape(0), B2 = p2.shape(0), N = p1.shape(1);
+        if (B1 != B2 && B1 != 1 && B2 != 1) throw nb::value_error("p1, p2: batch extents differ");
+        const std::size_t B = std::max(B1, B2);
+        const auto c1 = camera_of(cam1, "cam1"), c2 = camera_of(cam2, "cam2");
+        if (mode == rp::PIXELS && (!c1 || !c2)) throw nb::value_error("cam1, cam2: required for pixels");
+        if (!(threshold > 0) || !(focal > 0)) throw nb::value_error("threshold, focal: expected > 0");
+        if (finish.size() != 5) throw nb::value_error("finish: expected 5 constants");
+        // subsets (S, 5): no RANSAC (every valid point an inlier; relpose::initial_pose)
+        if (subsets && (subsets->ndim() != 2 || subsets->shape(1) != 5 || subsets->shape(0) < 1))
+          throw nb::value_error("subsets: expected (S, 5) point indices");
+        if (subsets)
+          for (std::size_t k = 0; k < 5 * subsets->shape(0); ++k)
+            if (subsets->data()[k] < 0 || std::size_t(subsets->data()[k]) >= p1.shape(1))
+              throw nb::value_error("subsets: index out of range");
+        const std::int64_t* subs = subsets ? subsets->data() : nullptr;
+        const int nsub = subsets ? int(subsets->shape(0)) : 0;
+        rp::FinishOptions fo;
+        fo.pure_ratio = finish[0], fo.planar_ratio = finish[1], fo.scale_factor = finish[2];
+        fo.scale_floor = finish[3], fo.max_condition = finish[4];
+        fo.rotation = rotation_options(finish_ransac(rotation_fields, "rotation_fields"));
+        fo.homography = finish_ransac(homography_fields, "homography_fields");
+        const gv::ransac::Options o = ransac_options(threshold, confidence, min_iterations, max_iterations, seed,
+                                                     problem_offset, msac, local_optimization, lo_rounds, min_inliers,
+                                                     significance, hypotheses_per_round, max_round_elements);
+        auto rot = gv::arr::alloc<double>({B, 4});
+        auto t = gv::arr::alloc<double>({B, 3});
+        auto E = gv::arr::alloc<double>({B, 3, 3});
+        auto ok = gv::arr::alloc<bool>({B});
+        auto st = gv::arr::alloc<std::int64_t>({B});
+        auto inl = gv::arr::alloc<bool>({B, N});
+        auto ninl = gv::arr::alloc<std::int64_t>({B});
+        auto its = gv::arr::alloc<std::int64_t>({B});
+        auto X = gv::arr::alloc<double>({B, N, 3});
+        auto dep = gv::arr::alloc<double>({B, N, 2});
+        auto cost = gv::arr::alloc<double>({B});
+        auto cov = gv::arr::alloc<double>({B, 6, 6});
+        auto bad = gv::arr::alloc<std::int64_t>({B});
+        const double *a = p1.data(), *c = p2.data();
+        const gv::pnp::CameraModel* k1 = c1 ? &*c1 : nullptr;
+        const gv::pnp::CameraModel* k2 = c2 ? &*c2 : nullptr;
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          std::vector<double> x1(3 * N), x2(3 * N), valid(N);
+          for (std::int64_t b = b0; b < b1; ++b) {
+            const double* q1 = a + (B1 == 1 ? 0 : b * std::int64_t(d * N));
+            const double* q2 = c + (B2 == 1 ? 0 : b * std::int64_t(d * N));
+            double fa = 0.0, fc = 0.0;  // NaN iff some entry is NaN / infinite
+            for (std::size_t i = 0; i < d * N; ++i) fa += q1[i] * 0.0, fc += q2[i] * 0.0;
+            bad.data()[b] = (fa == 0.0 ? 0 : 1) | (fc == 0.0 ? 0 : 2);
+            auto* im = reinterpret_cast<std::uint8_t*>(inl.data() + N * b);
+            double* xb = X.data() + 3 * N * b;
+            double* db = dep.data() + 2 * N * b;
+            if (bad.data()[b]) {  // not run: the Python layer raises NonFiniteError
+              for (std::size_t i = 0; i < N; ++i) im[i] = 0;
+              for (std::size_t i = 0; i < 3 * N; ++i) xb[i] = 0.0;
+              for (std::size_t i = 0; i < 2 * N; ++i) db[i] = 0.0;
+              rp::Result r;
+              r.status = gv::NON_FINITE;
+              put(E.data() + 9 * b, r.E);
+              put(t.data() + 3 * b, r.t);
+              for (int k = 0; k < 4; ++k) rot.data()[4 * b + k] = r.rotor[k];
+              for (int k = 0; k < 36; ++k) cov.data()[36 * b + k] = 0.0;
+              ok.data()[b] = false, st.data()[b] = gv::NON_FINITE, ninl.data()[b] = its.data()[b] = 0;
+              cost.data()[b] = 0.0;
+              continue;
+            }
+            bool all_valid = true;
+            for (std::size_t i = 0; i < N; ++i) {
+              const bool v1 = rp::normalise_point(mode, q1 + d * i, k1, &x1[3 * i]);
+              const bool v2 = rp::normalise_point(mode, q2 + d * i, k2, &x2[3 * i]);
+              const bool v = v1 && v2;
+              if (!v) x1[3 * i] = x1[3 * i + 1] = x2[3 * i] = x2[3 * i + 1] = 0.0;
+              valid[i] = v ? 1.0 : 0.0;
+              all_valid = all_valid && v;
+            }
+            const double* wv = all_valid ? nullptr : valid.data();
+            const rp::Data dd{x1.data(), x2.data(), wv, std::int64_t(N)};
+            gv::two_view::RelPoseOut s;
+            if (subs) {
+              for (std::size_t i = 0; i < N; ++i) im[i] = valid[i] > 0;
+              s.report.status = rp::initial_pose(dd, subs, nsub, refine, s.model.R, s.model.t, s.have);
+              s.report.num_iterations = 0;
+            } else {
+              s = gv::two_view::relpose_ransac(x1.data(), x2.data(), wv, std::int64_t(N), focal, o, b, refine,
+                                               support_factor, lo_lm_iterations, im);
+            }
+            const rp::Result r = rp::finish(dd, s.model.R, s.model.t, s.have, s.report.status, im, threshold / focal,
+                                            focal, fo, b, xb, db);
+            for (int k = 0; k < 4; ++k) rot.data()[4 * b + k] = r.rotor[k];
+            put(t.data() + 3 * b, r.t);
+            put(E.data() + 9 * b, r.E);
+            for (int k = 0; k < 36; ++k) cov.data()[36 * b + k] = r.cov[k];
+            ok.data()[b] = r.status == gv::OK;
+            st.data()[b] = r.status;
+            ninl.data()[b] = r.num_inliers;
+            its.data()[b] = s.report.num_iterations;
+            cost.data()[b] = r.cost;
+          }
+        };
+        {
+          nb::gil_scoped_release release;
+          gv::parallel_for(std::int64_t(B), num_threads, 2, body);
+        }
+        return nb::make_tuple(rot, t, E, ok, st, inl, ninl, its, X, dep, cost, cov, bad);
+      },
+      nb::arg("p1"), nb::arg("p2"), nb::arg("mode"), nb::arg("cam1").none(), nb::arg("cam2").none(),
+      nb::arg("focal"), nb::arg("threshold"), nb::arg("confidence"), nb::arg("min_iterations"),
+      nb::arg("max_iterations"), nb::arg("seed"), nb::arg("problem_offset"), nb::arg("msac"),
+      nb::arg("local_optimization"), nb::arg("lo_rounds"), nb::arg("min_inliers"), nb::arg("significance"),
+      nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"), nb::arg("refine"), nb::arg("support_factor"),
+      nb::arg("lo_lm_iterations"), nb::arg("finish"), nb::arg("rotation_fields"), nb::arg("homography_fields"),
+      nb::arg("subsets").none() = nb::none(), nb::arg("num_threads") = 0,
+      "The whole relative-pose call per problem (relpose_finish.h): the input pass (NaN / infinity flagged in "
+      "bad: 1 p1, 2 p2; unprojection: mode 0 pixels through cam1 / cam2 parameter blocks, 1 normalised (N, 2), "
+      "2 bearings (N, 3)), five-point RANSAC + LO and the final Sampson LM (or, with subsets (S, 5), the "
+      "all-inlier five-point / eight-point start and least-squares LM), the degeneracy tests, cheirality, "
+      "cost, triangulation, covariance: (rotor (B, 4), t, E, success, status, inliers, num_inliers, "
+      "num_iterations, points3d (B, N, 3), depths (B, N, 2), cost, covariance (B, 6, 6), bad).");
 }
