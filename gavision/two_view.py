@@ -37,7 +37,12 @@ Honest failure of the relative pose (per problem, never an exception; finite num
   decomposition of the homography refined on its inliers;
 * ``BEHIND_CAMERA``: fewer than half of the inliers triangulate in front of both cameras.
 
-Backends: the two-view solvers run in float64 numpy (the five-point solver needs a
+Backends: on the CPU (numpy, CPU torch without gradients) :func:`estimate_relative_pose`
+is one native call (``tv_relpose_estimate``, cpp/include/gavision/relpose_finish.h: the
+input pass and unprojection, the search, the degeneracy tests, cheirality, cost,
+triangulation and covariance per problem); the numpy reference below it (``_run_ransac``,
+``_initial_pose``, ``_finish``) is the oracle and the path with native kernels off. The
+two-view solvers of the reference run in float64 numpy (the five-point solver needs a
 non-symmetric eigen-decomposition, outside the array API); torch inputs are converted
 and the results come back in the input's library, dtype and device.
 """
@@ -120,11 +125,11 @@ _DEFAULT_NORMALISED = 1e-3  # normalised-plane units (bearings / K = I input)
 # the internal RANSAC runs of the degeneracy tests (threshold set per problem):
 # PURE_ROTATION needs >= PURE_ROTATION_RATIO of the inliers: a 2-point sample is all
 # inliers with probability >= 0.64, 50 samples miss one with probability < 1e-22
-_ROTATION_ONLY_OPTIONS = dict(min_iterations=20, max_iterations=50, significance=0.0, min_inliers=3)
+_ROTATION_ONLY_OPTIONS: dict[str, Any] = dict(min_iterations=20, max_iterations=50, significance=0.0, min_inliers=3)
 # the planar test needs a plane holding >= PLANAR_RATIO of the inliers: then a 4-point
 # sample is all-plane with probability >= 0.8^4 = 0.41, and 100 samples miss one with
 # probability < 1e-22 (a cap of 1000 cost up to 30 % of a call at N = 1000)
-_PLANE_OPTIONS = dict(min_iterations=50, max_iterations=100, significance=0.0, min_inliers=4)
+_PLANE_OPTIONS: dict[str, Any] = dict(min_iterations=50, max_iterations=100, significance=0.0, min_inliers=4)
 
 
 # --------------------------------------------------------------------------------------------
