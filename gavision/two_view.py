@@ -841,7 +841,8 @@ def _initial_pose(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, nat: Any = None
     return R, t, unique
 
 
-def _rotation_only(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, thr: float) -> np.ndarray:
+def _rotation_only(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, thr: float, seed: int = 0,
+                   offset: int = 0) -> np.ndarray:
     """Rotation R with x2 ~ R x1 on unit bearings, (B, 3, 3): rotation RANSAC
     (:func:`gavision.estimate_rotation`) at threshold ``thr`` on the points of positive
     weight, since the epipolar inliers of a wrong E hold outliers that would bias a
@@ -849,7 +850,7 @@ def _rotation_only(x1: np.ndarray, x2: np.ndarray, w: np.ndarray, thr: float) ->
 
     b1 = x1 / np.linalg.norm(x1, axis=-1, keepdims=True)
     b2 = x2 / np.linalg.norm(x2, axis=-1, keepdims=True)
-    opts = RansacOptions(threshold=float(thr), **_ROTATION_ONLY_OPTIONS)
+    opts = RansacOptions(threshold=float(thr), seed=seed, problem_offset=offset, **_ROTATION_ONLY_OPTIONS)
     est = estimate_rotation(b1, b2, w, ransac=opts)
     return np.asarray(K.rotor_to_matrix(np.asarray(est.rotor.components)))
 
@@ -888,7 +889,7 @@ def _transfer_norm(M: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
     return np.where(ok, np.linalg.norm(p - x2[..., :2], axis=-1), np.inf)
 
 
-def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None):
+def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None, seed=0, offset=0):
     """(pure_rotation (B,), planar_R (B,3,3), planar_t (B,3), planar_status (B,) int,
     rotation-only R (B,3,3)): planar_status 0 = not planar, 1 = planar with one visible
     decomposition (given), 2 = planar and ambiguous (given: the visible decomposition
@@ -906,17 +907,17 @@ def _degeneracy(x1, x2, inl, R, t, tau_n, nat=None):
     Rp, tp, Rr = R.copy(), t.copy(), np.empty_like(R)
     for td in np.unique(tau_d):
         g = tau_d == td
-        out = _degeneracy_at(x1, x2, inl & g[:, None], R, t, float(td), nat)
+        out = _degeneracy_at(x1, x2, inl & g[:, None], R, t, float(td), nat, seed, offset)
         for dst, src in zip((pure, Rp, tp, pstat, Rr), out):
             dst[g] = src[g]
     wide = pure & (tau_d < 2.0 * tau_n)
     if wide.any():
-        Rw = _rotation_only(x1, x2, (inl & wide[:, None]).astype(np.float64), 2.0 * tau_n)
+        Rw = _rotation_only(x1, x2, (inl & wide[:, None]).astype(np.float64), 2.0 * tau_n, seed, offset)
         Rr[wide] = Rw[wide]
     return pure, Rp, tp, pstat, Rr
 
 
-def _degeneracy_at(x1, x2, inl, R, t, thr, nat=None):
+def _degeneracy_at(x1, x2, inl, R, t, thr, nat=None, seed=0, offset=0):
     """:func:`_degeneracy` at one threshold ``thr`` (normalised units).
 
     The planar pose comes from the decomposition of the homography refined on its inliers
@@ -926,7 +927,7 @@ def _degeneracy_at(x1, x2, inl, R, t, thr, nat=None):
     1990): both E fit every point of the plane, no data term can choose."""
     w = inl.astype(np.float64)
     cnt = np.maximum(w.sum(-1), 1.0)
-    Rr = _rotation_only(x1, x2, w, thr)
+    Rr = _rotation_only(x1, x2, w, thr, seed, offset)
     rot_frac = np.sum(inl & (_transfer_norm(Rr, x1, x2) <= thr), -1) / cnt
     pure = rot_frac >= PURE_ROTATION_RATIO
     B = x1.shape[0]
@@ -937,7 +938,7 @@ def _degeneracy_at(x1, x2, inl, R, t, thr, nat=None):
     if enough.any():
         # a robust fit: the epipolar inliers of a wrong (planar-ambiguous) E hold a few
         # outliers that would spoil a least-squares DLT
-        opts = RansacOptions(threshold=thr, **_PLANE_OPTIONS)
+        opts = RansacOptions(threshold=thr, seed=seed, problem_offset=offset, **_PLANE_OPTIONS)
         h1, h2 = np.ascontiguousarray(x1[..., :2]), np.ascontiguousarray(x2[..., :2])
         if nat is not None:
             H, _, hstat, hinl, *_ = nat.tv_homography_ransac(h1, h2, np.ascontiguousarray(w),
@@ -1117,22 +1118,25 @@ def estimate_relative_pose(
         have = enough & np.isfinite(R).all((-2, -1))
         status = np.where(~enough, int(Status.INSUFFICIENT_WEIGHT),
                           np.where(unique, int(Status.OK), int(Status.DEGENERATE)))
-    return _finish(out, batch, x1, x2, inl, R, t, have, status, n_it, tau / f, f, nat)
+    return _finish(out, batch, x1, x2, inl, R, t, have, status, n_it, tau / f, f, nat,
+                   0 if opts is None else opts.seed, 0 if opts is None else opts.problem_offset)
 
 
 def _finish(out: _Out, batch: tuple, x1: np.ndarray, x2: np.ndarray, inl: np.ndarray, R: np.ndarray,
             t: np.ndarray, have: np.ndarray, status: np.ndarray, n_it: np.ndarray, tau_n: float, f: float,
-            nat: Any) -> RelativePoseEstimate:
+            nat: Any, seed: int = 0, offset: int = 0) -> RelativePoseEstimate:
     """The reference of everything after the search (relpose_finish.h natively): the
     degeneracy tests, cheirality, cost, triangulation and covariance of (B, ...) problems
-    (x1, x2 (B, N, 3) normalised, invalid points (0, 0, 1) outside ``inl``)."""
+    (x1, x2 (B, N, 3) normalised, invalid points (0, 0, 1) outside ``inl``). The internal
+    RANSAC runs of the degeneracy tests draw from the caller's ``seed`` and
+    ``problem_offset`` (problem b hashes b + offset), so Dask chunkings agree."""
     n = x1.shape[-2]
     R = np.where(have[:, None, None], R, np.eye(3))
     t = np.where(have[:, None], t, 0.0)
     ok = status == int(Status.OK)
     # degeneracies of the inlier set
     if ok.any():
-        pure, Rp, tp, pstat, Rr = _degeneracy(x1, x2, inl, R, t, tau_n, nat)
+        pure, Rp, tp, pstat, Rr = _degeneracy(x1, x2, inl, R, t, tau_n, nat, seed, offset)
         repl = ok & (pstat >= 1)
         R = np.where(repl[:, None, None], Rp, R)
         t = np.where(repl[:, None], tp, t)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as hst
 
 import gavision as gv
 from gavision import Status
@@ -76,7 +78,8 @@ def _native_search_then_reference_finish(u1, u2, opts, tau):
     f = 0.25 * (2 * K[0, 0] + 2 * K[1, 1])
     R, t, have, st, inl, n_it, *_ = nat.tv_relpose_ransac(x1, x2, None, f, *tvm._native_ransac_args(opts, tau), True,
                                                            tvm.REFINE_SUPPORT, 4)
-    return tvm._finish(tvm._Out(u1), (x1.shape[0],), x1, x2, inl, R, t, have, st, n_it, tau / f, f, nat)
+    return tvm._finish(tvm._Out(u1), (x1.shape[0],), x1, x2, inl, R, t, have, st, n_it, tau / f, f, nat,
+                       opts.seed, opts.problem_offset)
 
 
 def _same_rotor(a, b, tol):
@@ -105,6 +108,40 @@ def test_finish_matches_the_reference_on_the_same_search(case):
     scale = np.abs(cov_b).max(axis=(-2, -1), keepdims=True) + 1e-300
     assert np.all(np.abs(cov_a - cov_b) <= 1e-6 * scale + 1e-20)  # exact data: sigma^2 ~ 1e-30
     np.testing.assert_array_equal(cov_a == 0, cov_b == 0)
+
+
+@needs_native
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=hst.integers(0, 2**16), n=hst.integers(8, 60), noise=hst.sampled_from([0.0, 0.3, 1.0]),
+       outliers=hst.sampled_from([0.0, 0.3, 0.6]), planar=hst.booleans(),
+       baseline=hst.sampled_from([0.0, 1e-3, 0.1, 1.0]), thr=hst.sampled_from([0.5, 1.0, 8.0]))
+def test_finish_matches_the_reference_property(seed, n, noise, outliers, planar, baseline, thr):
+    """Any scene (pure noise included: 60 % outliers of 8 points): the same statuses and
+    inlier sets as the reference finish on the same search, poses to 1e-9."""
+    u1, u2, *_ = make_pair(2, n, seed, noise=noise, outliers=outliers, planar=planar, baseline=baseline)
+    opts = gv.RansacOptions(threshold=thr, seed=seed, problem_offset=seed % 7)
+    a = gv.estimate_relative_pose(u1, u2, K, ransac=opts)
+    b = _native_search_then_reference_finish(u1, u2, opts, thr)
+    np.testing.assert_array_equal(a.status, b.status)
+    np.testing.assert_array_equal(a.inliers, b.inliers)
+    assert _same_rotor(a.rotor, b.rotor, 1e-9)
+    np.testing.assert_allclose(a.translation, b.translation, atol=1e-8)
+    assert np.all(np.isfinite(np.asarray(a.points3d))) and np.all(np.isfinite(np.asarray(a.covariance)))
+
+
+@needs_native
+@pytest.mark.parametrize("path", ["native", "reference"])
+def test_results_do_not_depend_on_the_chunking(path):
+    """problem_offset: two chunks of a batch give the whole batch's results bit for bit
+    (the degeneracy tests' RANSAC runs hash the global problem index too)."""
+    run = (lambda f: f()) if path == "native" else _reference
+    u1, u2, *_ = make_pair(6, 60, 41, noise=0.3, outliers=0.2, planar=True)
+    whole = run(lambda: gv.estimate_relative_pose(u1, u2, K, ransac=gv.RansacOptions(threshold=1.0, seed=9)))
+    parts = [run(lambda k=k: gv.estimate_relative_pose(
+        u1[k:k + 3], u2[k:k + 3], K, ransac=gv.RansacOptions(threshold=1.0, seed=9, problem_offset=k))) for k in (0, 3)]
+    for field in ("status", "inliers", "translation", "points3d", "covariance"):
+        np.testing.assert_array_equal(getattr(whole, field), np.concatenate([getattr(p, field) for p in parts]))
+    np.testing.assert_array_equal(whole.rotor.components, np.concatenate([p.rotor.components for p in parts]))
 
 
 def test_the_regimes_give_the_statuses_the_geometry_says():

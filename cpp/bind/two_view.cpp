@@ -290,7 +290,8 @@ std::int64_t pair_n(const Any& a, const Any& b, const char* what) {
 // The RansacOptions fields after the threshold (confidence, min_iterations, max_iterations,
 // seed, problem_offset, msac, local_optimization, lo_rounds, min_inliers, significance,
 // hypotheses_per_round, max_round_elements) of an internal RANSAC run of the relative-pose
-// finish (two_view._DEGENERACY_*_ARGS).
+// finish (two_view._ROTATION_FIELDS / _PLANE_FIELDS; seed and problem offset replaced by the
+// call's).
 gv::ransac::Options finish_ransac(const std::vector<double>& f, const char* what) {
   if (f.size() != 12) throw nb::value_error((std::string(what) + ": expected 12 RansacOptions fields").c_str());
   return gv::ransac::make_options(1.0, f[0], std::int64_t(f[1]), std::int64_t(f[2]), std::uint64_t(f[3]),
@@ -582,6 +583,9 @@ GV_BIND(two_view) {
         fo.scale_floor = finish[3], fo.max_condition = finish[4];
         fo.rotation = rotation_options(finish_ransac(rotation_fields, "rotation_fields"));
         fo.homography = finish_ransac(homography_fields, "homography_fields");
+        // the degeneracy tests' RANSAC runs draw from the call's seed and problem offset
+        fo.rotation.seed = fo.homography.seed = seed;
+        fo.rotation.problem_offset = fo.homography.problem_offset = problem_offset;
         const gv::ransac::Options o = ransac_options(threshold, confidence, min_iterations, max_iterations, seed,
                                                      problem_offset, msac, local_optimization, lo_rounds, min_inliers,
                                                      significance, hypotheses_per_round, max_round_elements);
