@@ -310,7 +310,7 @@ def test_batch_shapes_and_broadcasting():
 
 # ------------------------------------------------------------------ no numpy pass
 @needs_native
-@pytest.mark.parametrize("kind", ["K", "bearings"])
+@pytest.mark.parametrize("kind", ["K", "bearings", "no_ransac"])
 def test_native_public_call_makes_no_numpy_pass_over_the_points(kind):
     from test_native_pnp import _numpy_passes
 
@@ -320,6 +320,10 @@ def test_native_public_call_makes_no_numpy_pass_over_the_points(kind):
     if kind == "bearings":
         u1, u2 = np.ascontiguousarray(_x(u1)), np.ascontiguousarray(_x(u2))
         fn = lambda: gv.estimate_relative_pose(u1, u2, None, ransac=dict(threshold=2e-3))  # noqa: E731
+    elif kind == "no_ransac":
+        u1, u2, *_ = make_pair(1, n, 15, noise=0.5)
+        u1, u2 = u1[0], u2[0]
+        fn = lambda: gv.estimate_relative_pose(u1, u2, K)  # noqa: E731
     else:
         fn = lambda: gv.estimate_relative_pose(u1, u2, K, ransac=True)  # noqa: E731
     assert bool(fn().success)  # warm (imports, caches)

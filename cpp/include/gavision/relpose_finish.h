@@ -231,7 +231,7 @@ inline Degeneracy degeneracy_at(const Data& d, const std::uint8_t* inl, const Ma
   std::int64_t k_rot = 0;
   for (std::int64_t i = 0; i < n; ++i) k_rot += inl[i] && transfer_norm(out.Rr, d.p1(i), d.p2(i)) <= thr;
   out.pure = double(k_rot) / cnt >= fo.pure_ratio;
-  if (nin < 8) return out;
+  if (nin < 8 || out.pure) return out;  // a pure rotation is never planar: the plane test decides nothing
   // a robust fit: the epipolar inliers of a wrong (planar-ambiguous) E hold a few outliers
   std::vector<double> h1(2 * sn), h2(2 * sn);
   for (std::size_t i = 0; i < sn; ++i) {
