@@ -319,9 +319,9 @@ class RelativePoseEstimator {
     return s;
   }
 
-  // H = sum w rho'(r^2) J J^T, g = sum w rho'(r^2) r J (J = d r / d (w, b) in the LM's tangent
-  // coordinates, b1, b2 the basis of t's tangent plane): the LM's normal equations, and the
-  // Jacobian of the pose covariance (relpose_finish.h)
+  // H += sum w rho'(r^2) J J^T, g += sum w rho'(r^2) r J (J = d r / d (w, b) in the LM's
+  // tangent coordinates, b1, b2 the basis of t's tangent plane; H, g zeroed by the caller):
+  // the LM's normal equations, and the Jacobian of the pose covariance (relpose_finish.h)
   void normal_equations(const Model& m, const double* w, int loss, double c, double* H, double* g, Vec3& b1,
                         Vec3& b2) const {
     Vec3 t = m.t;
