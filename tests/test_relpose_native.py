@@ -95,6 +95,8 @@ def test_finish_matches_the_reference_on_the_same_search(case):
     a = gv.estimate_relative_pose(u1, u2, K, ransac=opts)
     b = _native_search_then_reference_finish(u1, u2, opts, thr)
     np.testing.assert_array_equal(a.status, b.status)
+    if case.startswith("planar"):  # both outcomes: one visible decomposition (solved) and the ambiguity
+        assert {int(Status.OK), int(Status.DEGENERATE)} <= set(np.asarray(a.status).tolist())
     np.testing.assert_array_equal(a.inliers, b.inliers)
     np.testing.assert_array_equal(a.num_inliers, b.num_inliers)
     np.testing.assert_array_equal(a.num_iterations, b.num_iterations)
