@@ -299,6 +299,16 @@ def _single(u: Any, X: Any, params: np.ndarray, o: _EstimateOptions) -> Absolute
     st, its, ninl, flags = r
     if flags:
         raise_input_flags(flags)
+    return _result_from_block(out, inl, n, st, its, ninl, o.covariance)
+
+
+def _result_from_block(out: np.ndarray, inl: np.ndarray, n: int, st: int, its: int, ninl: int,
+                       covariance: bool) -> AbsolutePoseEstimate:
+    """The result of a one-problem native call (``pnp_estimate1``, ``pnp_refine1``,
+    ``pnp_multi_start1``) from its float64 block ``out`` (rotor (4), translation (3),
+    rmse, weights (n)[, covariance (36)]) and inlier mask: views of the block, shared numpy
+    scalars for the int fields, filled through ``__dict__`` (no validation of kernel
+    output: the rotor is unit by construction)."""
     rot = _NEW(Rotor)
     rot.__dict__["components"] = out[:4]  # unit by construction (the kernel normalises)
     est = _NEW(AbsolutePoseEstimate)
@@ -314,7 +324,7 @@ def _single(u: Any, X: Any, params: np.ndarray, o: _EstimateOptions) -> Absolute
     d["num_inliers"] = _count(ninl)
     d["ransac_report"] = None
     d["noise_ratio"] = _ZERO
-    d["covariance"] = out[8 + n:].reshape(6, 6) if o.covariance else None  # zeros if failed
+    d["covariance"] = out[8 + n:].reshape(6, 6) if covariance else None  # zeros if failed
     return est
 
 
@@ -458,6 +468,91 @@ def _init_components(init: Any, xp: Any, like: Array, batch: tuple) -> tuple[Arr
     return rc, tt
 
 
+@dataclasses.dataclass(frozen=True)
+class _RefineOptions:
+    """The checked options of a :func:`refine_absolute_pose` call, built once per distinct
+    option set (:func:`_refine_options`); ``args``: the option arguments of
+    ``pnp_refine1`` after the camera block."""
+
+    loss: str
+    loss_scale: float
+    max_iterations: int
+    tolerance: float | None
+    covariance: bool
+    args: tuple
+
+
+_REFINE_OPTIONS: dict = {}  # (values and their types) -> _RefineOptions (bounded)
+
+
+def _refine_options(loss: Any, loss_scale: Any, max_iterations: Any, tolerance: Any,
+                    return_covariance: Any) -> _RefineOptions:
+    """The options of :func:`refine_absolute_pose` checked (typed errors naming the option)
+    and converted once; later calls with the same values of the same types get the cached
+    object (as :func:`_estimate_options`)."""
+    key = (loss, loss_scale, max_iterations, tolerance, return_covariance, type(loss),
+           type(loss_scale), type(max_iterations), type(tolerance), type(return_covariance))
+    k: tuple | None = key
+    try:
+        o = _REFINE_OPTIONS.get(key)
+    except TypeError:  # an unhashable option: checked (and rejected) below
+        o, k = None, None
+    if o is not None:
+        return o
+    scale = check_loss(loss, loss_scale)
+    its = check_int("max_iterations", max_iterations, 1)
+    tol = check_tolerance("tolerance", tolerance)
+    check_bool("return_covariance", return_covariance)
+    o = _RefineOptions(
+        loss=loss, loss_scale=scale, max_iterations=its, tolerance=tol,
+        covariance=bool(return_covariance),
+        args=(LOSS_CODES[loss], float(scale), int(its), float("nan") if tol is None else float(tol),
+              float(POSE_SCALE_BOUNDS[0]), float(POSE_SCALE_BOUNDS[1])))
+    if k is not None:
+        if len(_REFINE_OPTIONS) >= _OPTIONS_MAX:
+            _REFINE_OPTIONS.clear()
+        _REFINE_OPTIONS[k] = o
+    return o
+
+
+def _numpy_init(init: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """(rotor components, translation) of an init that holds plain numpy arrays (an
+    estimate, a Pose, a (Rotor or components, translation) pair), else None. O(1): the
+    native call checks shapes, dtype and finiteness (and returns None where the general
+    path must convert or raise)."""
+    if isinstance(init, (AbsolutePoseEstimate, Pose)):
+        rc, tt = init.rotor.components, init.translation
+    elif isinstance(init, (tuple, list)) and len(init) == 2:
+        rc, tt = init
+        if isinstance(rc, Rotor):
+            rc = rc.components
+    else:
+        return None
+    return (rc, tt) if type(rc) is _ND and type(tt) is _ND else None
+
+
+def _refine_single(u: Any, X: Any, params: np.ndarray, init: tuple[np.ndarray, np.ndarray],
+                   o: _RefineOptions) -> AbsolutePoseEstimate | None:
+    """One unweighted numpy float64 (N, 2) / (N, 3) problem of :func:`refine_absolute_pose`
+    by one native call (``pnp_refine1``: input pass, rescaling, LM, collinear / distinct
+    checks, statuses, covariance), or None when the arguments do not have exactly that
+    structure (the general path then converts or raises). O(1) in Python, as
+    :func:`_single`."""
+    nat = native_for(u) if u.ndim == 2 else None
+    if nat is None:
+        return None
+    n = u.shape[0]
+    out = _EMPTY(8 + n + 36 if o.covariance else 8 + n)
+    inl = _EMPTY(n, _BOOL)
+    r = nat.pnp_refine1(u, X, init[0], init[1], params, *o.args, out, inl, o.covariance)
+    if r is None:
+        return None
+    st, its, ninl, flags = r
+    if flags:
+        raise_input_flags(flags)
+    return _result_from_block(out, inl, n, st, its, ninl, o.covariance)
+
+
 def refine_absolute_pose(
     points2d: Array,
     points3d: Array,
@@ -519,10 +614,14 @@ def refine_absolute_pose(
     Raises:
         ShapeError / DTypeError / NonFiniteError / OptionError for malformed inputs.
     """
-    loss_scale = check_loss(loss, loss_scale)
-    max_iterations = check_int("max_iterations", max_iterations, 1)
-    tolerance = check_tolerance("tolerance", tolerance)
-    check_bool("return_covariance", return_covariance)
+    o = _refine_options(loss, loss_scale, max_iterations, tolerance, return_covariance)
+    if weights is None and type(points2d) is _ND and type(points3d) is _ND:
+        params = _camera_block(camera)
+        rt = None if params is None else _numpy_init(init)
+        est = None if rt is None else _refine_single(points2d, points3d, params, rt, o)
+        if est is not None:  # one unweighted numpy problem: one native call, O(1) around it
+            return est if noise is None else _with_noise(est, noise)
+    loss_scale, max_iterations, tolerance = o.loss_scale, o.max_iterations, o.tolerance
     # mixed inputs: a torch init or K with numpy points gives torch results
     points2d, points3d, weights = follow_torch(
         ("points2d", "points3d", "weights"), (points2d, points3d, weights), init, camera)

@@ -47,6 +47,7 @@ import numpy as np
 
 from ._backend import as_float, check_finite, check_last_dim, is_torch, namespace
 from .errors import DTypeError, NonFiniteError, OptionError, ShapeError
+from .kernels.dispatch import native_for
 from .validation import check_bool, check_int, check_real
 
 Array = Any
@@ -499,10 +500,30 @@ class Camera:
         """
         X = as_float(points_in_cam, "points_in_cam")
         check_last_dim(X, "points_in_cam", 3)
+        nat = native_for(X) if type(X) is np.ndarray else None
+        if nat is not None:  # numpy (float64 after as_float): camera_model.h, one pass
+            return self._project_native(nat, X, bool(jacobian), bool(return_valid))
         check_finite(X, "points_in_cam")
         xp = namespace(X)
         with np.errstate(over="ignore"):  # x / z may overflow to inf: clamped just below
             return self._project(X, xp, jacobian, return_valid)
+
+    def _project_native(self, nat: Any, X: np.ndarray, jacobian: bool, return_valid: bool) -> Any:
+        """:meth:`project` of a numpy float64 array by the native camera model
+        (``camera_model.h`` ``project`` / ``project_valid``, the one used by P3P, LM and
+        RANSAC scoring): the points are viewed as (M, 3) rows (a copy only when not
+        C-contiguous), the outputs reshaped to the batch shape."""
+        batch = X.shape[:-1]
+        rows = np.ascontiguousarray(X).reshape(-1, 3)
+        pix, J, valid, bad = nat.camera_project(rows, self._param_block, jacobian, return_valid)
+        if bad:
+            raise NonFiniteError("points_in_cam: contains NaN or infinity")
+        out: list[Any] = [pix.reshape(batch + (2,))]
+        if jacobian:
+            out.append(J.reshape(batch + (2, 3)))
+        if return_valid:
+            out.append(valid.reshape(batch))
+        return out[0] if len(out) == 1 else tuple(out)
 
     def _project(self, X: Array, xp: Any, jacobian: bool, return_valid: bool) -> Any:
         x, y, z = X[..., 0], X[..., 1], X[..., 2]
@@ -579,6 +600,10 @@ class Camera:
         return_converged = check_bool("return_converged", return_converged)
         p = as_float(pixels, "pixels")
         check_last_dim(p, "pixels", 2)
+        nat = native_for(p) if type(p) is np.ndarray else None
+        if nat is not None:  # numpy (float64 after as_float): camera_model.h, one pass
+            return self._undistort_native(nat, p, False, int(max_iterations), tolerance_px,
+                                          return_converged)
         check_finite(p, "pixels")
         xp = namespace(p)
         xd = (p[..., 0] - self.cx) / self.fx
@@ -595,6 +620,22 @@ class Camera:
             return self._undistort(
                 xp, p, xd, yd, int(max_iterations), float(tolerance_px), return_converged
             )
+
+    def _undistort_native(self, nat: Any, p: np.ndarray, bearings: bool, max_iterations: int,
+                          tolerance_px: float | None, return_converged: bool) -> Any:
+        """:meth:`undistort` (``bearings`` False) or :meth:`unproject` (True) of a numpy
+        float64 array by the native camera model (``camera_model.h``
+        ``undistort_checked`` / ``unproject_checked``: the same safeguarded Newton,
+        tolerance and ``converged`` rule, per point)."""
+        batch = p.shape[:-1]
+        rows = np.ascontiguousarray(p).reshape(-1, 2)
+        tol = math.nan if tolerance_px is None else float(tolerance_px)
+        v, conv, bad = nat.camera_unproject(rows, self._param_block, max_iterations, tol, bearings,
+                                            return_converged)
+        if bad:
+            raise NonFiniteError("pixels: contains NaN or infinity")
+        v = v.reshape(batch + ((3,) if bearings else (2,)))
+        return (v, conv.reshape(batch)) if return_converged else v
 
     def _undistort(
         self,
@@ -677,6 +718,18 @@ class Camera:
             tolerance; the bearing is then the best finite estimate).
         """
         return_converged = check_bool("return_converged", return_converged)
+        nat = native_for(pixels) if type(pixels) is np.ndarray else None
+        if nat is not None:
+            # numpy (float64 after as_float): the native model's unproject, one pass, the
+            # same checks as undistort's
+            max_iterations = check_int("max_iterations", max_iterations, 0)
+            if tolerance_px is not None:
+                tolerance_px = check_real("tolerance_px", tolerance_px, positive=True,
+                                          allow_zero=True)
+            p = as_float(pixels, "pixels")
+            check_last_dim(p, "pixels", 2)
+            return self._undistort_native(nat, p, True, int(max_iterations), tolerance_px,
+                                          return_converged)
         xy, conv = self.undistort(
             pixels, max_iterations=max_iterations, tolerance_px=tolerance_px, return_converged=True
         )

@@ -75,7 +75,9 @@ import numpy as np
 import gavision as gv
 
 from .camera import Camera, camera_from_matrix
+from .absolute_pose import _result_from_block
 from .kernels.dispatch import native_for
+from .optim.native_pose import LOSS_CODES, raise_input_flags
 from .kernels.tuning import MULTI_START_KEEP, POSE_SCALE_BOUNDS, STRONG_DISTORTION_COEFFICIENT
 from .solvers.p3p import p3p
 from .errors import OptionError, ShapeError
@@ -312,7 +314,23 @@ def _out_vec(value: np.ndarray, dst: Any, dtypes: tuple = (np.float32, np.float6
     return _col(value)
 
 
+_STRONG: dict[int, tuple[Camera, bool]] = {}  # _strong_distortion's memo by camera identity
+
+
 def _strong_distortion(cam: Camera) -> bool:
+    """:func:`_is_strong_distortion`, memoised per camera object (the cameras of the
+    front ends come from ``camera_from_matrix``'s memo: one object per (K, dist))."""
+    hit = _STRONG.get(id(cam))
+    if hit is not None and hit[0] is cam:
+        return hit[1]
+    flag = _is_strong_distortion(cam)
+    if len(_STRONG) >= 64:
+        _STRONG.pop(next(iter(_STRONG)))
+    _STRONG[id(cam)] = (cam, flag)
+    return flag
+
+
+def _is_strong_distortion(cam: Camera) -> bool:
     """Whether the LM of ``solvePnP`` starts from several hypotheses: a rational, thin-prism
     or tilted model, or a radial / tangential coefficient above
     ``tuning.STRONG_DISTORTION_COEFFICIENT`` in magnitude."""
@@ -343,15 +361,34 @@ def _mirror_start(X: np.ndarray, R: np.ndarray, t: np.ndarray) -> tuple[np.ndarr
     return R2, c - R2 @ cw
 
 
+_TRIPLETS: dict[tuple[int, int, int], np.ndarray] = {}  # _triplets' memo (bounded)
+
+
+def _triplets(n: int, count: int = 8, seed: int = 0) -> np.ndarray:
+    """``count`` random triplets of distinct indices below ``n`` (``count`` draws of
+    ``default_rng(seed).choice(n, 3, replace=False)``), (count, 3) int64, read-only and
+    built once per (n, count, seed): the multi-start's triplets depend on nothing else."""
+    key = (n, count, seed)
+    trips = _TRIPLETS.get(key)
+    if trips is None:
+        rng = np.random.default_rng(seed)
+        trips = np.ascontiguousarray(
+            np.stack([rng.choice(n, 3, replace=False) for _ in range(count)]), dtype=np.int64)
+        trips.setflags(write=False)
+        if len(_TRIPLETS) >= 256:
+            _TRIPLETS.pop(next(iter(_TRIPLETS)))
+        _TRIPLETS[key] = trips
+    return trips
+
+
 def _p3p_starts(X: np.ndarray, u: np.ndarray, cam: Camera, count: int = 8,
                 seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Every valid P3P candidate of ``count`` triplets (the first spread one by area, the
-    rest seeded at random) as (R, t) pairs."""
+    """Every valid P3P candidate of the ``count`` triplets of :func:`_triplets` as (R, t)
+    pairs."""
     n = len(X)
     if n < 3:
         return []
-    rng = np.random.default_rng(seed)
-    trips = np.stack([rng.choice(n, 3, replace=False) for _ in range(count)])
+    trips = _triplets(n, count, seed)
     rows = np.unique(trips)  # unproject only the pixels the triplets use
     y = np.zeros((n, 3))
     y[rows] = np.asarray(cam.unproject(u[rows]), dtype=np.float64)
@@ -411,7 +448,46 @@ def _multi_start(X: np.ndarray, u: np.ndarray, cam: Camera, est: Any) -> Any:
     """Strong distortion (see :func:`_strong_distortion`) has several LM basins: restart
     LM from the ``tuning.MULTI_START_KEEP`` best P3P candidates of 8 random triplets and
     from the planar mirror of the first answer, and keep the lowest reprojection RMSE (a
-    least-squares optimum is never replaced by a worse one)."""
+    least-squares optimum is never replaced by a worse one).
+
+    One native call (``pnp_multi_start1``, ``cpp/include/gavision/pnp_multistart.h``) on
+    numpy float64 points and a one-problem ``est``; :func:`_multi_start_reference` (the
+    Python, the oracle of the parity tests) otherwise."""
+    if len(X) < 4 or not _strong_distortion(cam):
+        return est
+    nat = native_for(u, X)
+    if nat is not None:
+        r = _multi_start_native(nat, X, u, cam, est)
+        if r is not None:
+            return r
+    return _multi_start_reference(X, u, cam, est)
+
+
+def _multi_start_native(nat: Any, X: np.ndarray, u: np.ndarray, cam: Camera, est: Any) -> Any:
+    """:func:`_multi_start` in one native call, O(1) Python around it: the starts, LM from
+    each and the ranking run in C++, the chosen optimum comes back in one float64 block
+    (``absolute_pose._result_from_block``); None when the arguments do not have that
+    structure (a batched ``est``, non-float64 arrays)."""
+    rc, tt = est.rotor.components, est.translation
+    if type(rc) is not np.ndarray or type(tt) is not np.ndarray:
+        return None
+    n = len(X)
+    base = float(est.reprojection_rmse) if bool(est.success) else math.inf
+    out, inl = np.empty(8 + n), np.empty(n, dtype=bool)
+    lo, hi = POSE_SCALE_BOUNDS
+    r = nat.pnp_multi_start1(u, X, cam._param_block, _triplets(n), MULTI_START_KEEP, rc, tt, base,
+                             LOSS_CODES["l2"], 1.0, 100, math.nan, float(lo), float(hi), out, inl)
+    if r is None:
+        return None
+    chosen, st, its, ninl, _, flags = r
+    if flags:
+        raise_input_flags(flags)
+    return _result_from_block(out, inl, n, st, its, ninl, False) if chosen else est
+
+
+def _multi_start_reference(X: np.ndarray, u: np.ndarray, cam: Camera, est: Any) -> Any:
+    """The array-API reference of :func:`_multi_start` (P3P starts, ranking, batched
+    :func:`gavision.refine_absolute_pose`)."""
     if len(X) < 4 or not _strong_distortion(cam):
         return est
     R0 = Rotor(np.asarray(est.rotor.components, dtype=np.float64)).as_matrix()

@@ -151,6 +151,19 @@ struct CameraModel {
   }
 
   void undistort(double xd, double yd, double& x, double& y, int max_iterations = 20) const {
+    undistort_checked(xd, yd, x, y, max_iterations, -1.0);
+  }
+
+  // Camera.undistort of one point with its arguments: tol_px < 0 selects the default
+  // tolerance (1e-9 px; float32 1e-3 px). Returns Camera.undistort's `converged`: the
+  // final residual finite and within the tolerance (plus 16 ulps of the pixel offset) and,
+  // where the radial distortion folds, |(x, y)| below max_radius.
+  bool undistort_checked(double xd, double yd, double& x, double& y, int max_iterations,
+                         double tol_px) const {
+    if (!distorted) {
+      x = xd; y = yd;
+      return true;
+    }
     const double bd = bound();
     const double sx = std::fabs(fx), sy = std::fabs(fy);
     auto residual = [&](double a, double b, double& ex, double& ey) {
@@ -163,7 +176,7 @@ struct CameraModel {
     x = clip(xd); y = clip(yd);
     double ex, ey;
     double err = residual(x, y, ex, ey);
-    const double tol_px = f32 ? 1e-3 : 1e-9;
+    if (tol_px < 0) tol_px = f32 ? 1e-3 : 1e-9;
     const double ulp = 16.0 * (f32 ? 1.2e-7 : 2.3e-16);
     const double t = tol_px + ulp * (sx * std::fabs(xd) + sy * std::fabs(yd));
     const double tol2 = t * t;
@@ -192,6 +205,33 @@ struct CameraModel {
       }
       if (better) { x = nx; y = ny; ex = nex; ey = ney; err = nerr; }
     }
+    bool conv = std::isfinite(err) && err <= tol2;
+    if (std::isfinite(max_radius)) conv = conv && x * x + y * y < max_radius * max_radius;
+    return conv;
+  }
+
+  // Camera.unproject of one pixel with its arguments (see undistort_checked): the unit
+  // bearing normalise((x, y, 1)), scaled by max(|x|, |y|, 1) first so that huge
+  // coordinates do not overflow |v|^2. Returns `converged`.
+  bool unproject_checked(double u, double v, double* bearing, int max_iterations, double tol_px) const {
+    double x, y;
+    const bool conv = undistort_checked((u - cx) / fx, (v - cy) / fy, x, y, max_iterations, tol_px);
+    const double m = std::max(std::max(std::fabs(x), std::fabs(y)), 1.0);
+    const double a = x / m, b = y / m, c = 1.0 / m;
+    const double n = std::sqrt(a * a + b * b + c * c);
+    bearing[0] = a / n; bearing[1] = b / n; bearing[2] = c / n;
+    return conv;
+  }
+
+  // Camera.project's `valid` of one camera-frame point: z > tiny, neither normalised
+  // coordinate clamped, and inside max_radius where the radial distortion folds.
+  bool project_valid(double x, double y, double z) const {
+    const bool nz = std::fabs(z) > tiny_depth();
+    const double zs = nz ? z : 1.0;
+    const double xr = x / zs, yr = y / zs, bd = bound();
+    bool ok = z > tiny_depth() && std::fabs(xr) < bd && std::fabs(yr) < bd;
+    if (ok && std::isfinite(max_radius)) ok = xr * xr + yr * yr < max_radius * max_radius;
+    return ok;
   }
 };
 
