@@ -67,6 +67,7 @@ objects passed as ``params=`` (read by attribute).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -78,7 +79,13 @@ from .camera import Camera, camera_from_matrix
 from .absolute_pose import _result_from_block
 from .kernels.dispatch import native_for
 from .optim.native_pose import LOSS_CODES, raise_input_flags
-from .kernels.tuning import MULTI_START_KEEP, POSE_SCALE_BOUNDS, STRONG_DISTORTION_COEFFICIENT
+from .kernels.tuning import (
+    MULTI_START_KEEP,
+    MULTI_START_SCREEN_ITERATIONS,
+    MULTI_START_SCREEN_MARGIN,
+    POSE_SCALE_BOUNDS,
+    STRONG_DISTORTION_COEFFICIENT,
+)
 from .solvers.p3p import p3p
 from .errors import OptionError, ShapeError
 from .robust.estimators import robust_estimate_absolute_pose
@@ -407,21 +414,41 @@ def _p3p_starts(X: np.ndarray, u: np.ndarray, cam: Camera, count: int = 8,
 
 
 def _best_of_starts(X: np.ndarray, u: np.ndarray, cam: Camera, est: Any,
-                    starts: list[tuple[np.ndarray, np.ndarray]]) -> Any:
-    """LM (l2) from each start in one batched call; the lowest reprojection RMSE among
-    the successful ones and ``est`` is returned (``est`` when none is better)."""
+                    starts: list[tuple[np.ndarray, np.ndarray]], max_iterations: int = 100) -> Any:
+    """LM (l2) from each start, screened: ``tuning.MULTI_START_SCREEN_ITERATIONS``
+    iterations from every start in one batched call, then LM from the screened poses of
+    the unconverged starts (status NO_CONVERGENCE) whose rmse is within
+    ``tuning.MULTI_START_SCREEN_MARGIN`` of the lowest screened rmse (over the starts that
+    are OK or unconverged), for the rest of ``max_iterations``. The lowest reprojection
+    RMSE among the successful ones and ``est`` is returned (``est`` when none is
+    better)."""
     if not starts:
         return est
     B = len(starts)
     Rs = np.stack([r for r, _ in starts])
     ts = np.stack([t for _, t in starts])
-    many = gv.refine_absolute_pose(np.repeat(u[None], B, 0), np.repeat(X[None], B, 0), cam,
-                                   (Rotor.from_matrix(Rs), ts), loss="l2")
-    err = np.where(np.asarray(many.success, bool), np.asarray(many.reprojection_rmse), np.inf)
+    U, W = np.repeat(u[None], B, 0), np.repeat(X[None], B, 0)
+    screen = min(MULTI_START_SCREEN_ITERATIONS, max_iterations)
+    many = gv.refine_absolute_pose(U, W, cam, (Rotor.from_matrix(Rs), ts), loss="l2",
+                                   max_iterations=screen)
+    st = np.asarray(many.status)
+    rm = np.asarray(many.reprojection_rmse)
+    open_ = st == int(gv.Status.NO_CONVERGENCE)
+    scr = np.where((st == int(gv.Status.OK)) | open_, rm, np.inf)
+    go = np.flatnonzero(open_ & (scr <= MULTI_START_SCREEN_MARGIN * scr.min()))
+    results = [many[k] for k in range(B)]
+    if go.size and max_iterations > screen:
+        more = gv.refine_absolute_pose(U[go], W[go], cam,
+                                       (many.rotor.components[go], many.translation[go]),
+                                       loss="l2", max_iterations=max_iterations - screen)
+        for j, k in enumerate(go.tolist()):
+            e = more[j]
+            results[k] = dataclasses.replace(e, num_iterations=e.num_iterations + screen)
+    err = np.array([float(e.reprojection_rmse) if bool(e.success) else np.inf for e in results])
     k = int(np.argmin(err))
     base = float(est.reprojection_rmse) if bool(est.success) else np.inf
     if np.isfinite(err[k]) and err[k] < base:
-        return many[k]
+        return results[k]
     return est
 
 
@@ -448,7 +475,12 @@ def _multi_start(X: np.ndarray, u: np.ndarray, cam: Camera, est: Any) -> Any:
     """Strong distortion (see :func:`_strong_distortion`) has several LM basins: restart
     LM from the ``tuning.MULTI_START_KEEP`` best P3P candidates of 8 random triplets and
     from the planar mirror of the first answer, and keep the lowest reprojection RMSE (a
-    least-squares optimum is never replaced by a worse one).
+    least-squares optimum is never replaced by a worse one). LM is screened (see
+    :func:`_best_of_starts`): every start gets ``tuning.MULTI_START_SCREEN_ITERATIONS``
+    iterations, and only the unconverged starts within ``tuning.MULTI_START_SCREEN_MARGIN``
+    of the best screened rmse run on to the full cap (on the 14-coefficient chessboard
+    calibration's left02 the winning start leads the others by more than 10 % after 15
+    iterations; their full runs took 30-93 iterations).
 
     One native call (``pnp_multi_start1``, ``cpp/include/gavision/pnp_multistart.h``) on
     numpy float64 points and a one-problem ``est``; :func:`_multi_start_reference` (the
@@ -476,7 +508,8 @@ def _multi_start_native(nat: Any, X: np.ndarray, u: np.ndarray, cam: Camera, est
     out, inl = np.empty(8 + n), np.empty(n, dtype=bool)
     lo, hi = POSE_SCALE_BOUNDS
     r = nat.pnp_multi_start1(u, X, cam._param_block, _triplets(n), MULTI_START_KEEP, rc, tt, base,
-                             LOSS_CODES["l2"], 1.0, 100, math.nan, float(lo), float(hi), out, inl)
+                             LOSS_CODES["l2"], 1.0, 100, math.nan, MULTI_START_SCREEN_ITERATIONS,
+                             float(MULTI_START_SCREEN_MARGIN), float(lo), float(hi), out, inl)
     if r is None:
         return None
     chosen, st, its, ninl, _, flags = r
@@ -525,7 +558,8 @@ def solvePnP(
     :func:`gavision.refine_absolute_pose` when ``useExtrinsicGuess``). With strong
     distortion (rational, thin-prism or tilted models, or a coefficient above
     ``tuning.STRONG_DISTORTION_COEFFICIENT``) LM also runs from the P3P candidates of
-    several triplets and the planar-mirror pose, and the lowest RMSE is kept. See the
+    several triplets and the planar-mirror pose (screened: see :func:`_multi_start`), and
+    the lowest RMSE is kept. See the
     module docstring for the mapping of ``flags``.
 
     Args:

@@ -123,8 +123,8 @@ GV_BIND(pnp_front) {
   m.def(
       "pnp_multi_start1",
       [](nb::handle u_, nb::handle X_, const Arr& cam, nb::handle trips_, int keep, const Arr& rot0, const Arr& t0,
-         double base_rmse, int loss, double scale, int max_iterations, double tolerance, double scale_lo,
-         double scale_hi, nb::handle out_, nb::handle inl_) -> nb::object {
+         double base_rmse, int loss, double scale, int max_iterations, double tolerance, int screen_iterations,
+         double margin, double scale_lo, double scale_hi, nb::handle out_, nb::handle inl_) -> nb::object {
         F u, X;
         I trips;
         O out;
@@ -139,6 +139,7 @@ GV_BIND(pnp_front) {
         gv::check_shape(rot0, "rotor", {4}, "(4,)");
         gv::check_shape(t0, "translation", {3}, "(3,)");
         require(keep >= 0, "keep: expected >= 0");
+        require(screen_iterations >= 1, "screen_iterations: expected >= 1");
         const std::int64_t T = std::int64_t(trips.shape(0));
         const std::int64_t* tp = trips.data();
         for (std::int64_t k = 0; k < 3 * T; ++k) require(tp[k] >= 0 && tp[k] < n, "triplets: index out of range");
@@ -153,17 +154,19 @@ GV_BIND(pnp_front) {
         double* po = out.data();
         const gv::pnp::MultiStartOut r = gv::pnp::multi_start_call<double>(
             c, static_cast<const double*>(u.data()), static_cast<const double*>(X.data()), n, tp, T, keep,
-            gv::pnp::Rot4{pr[0], pr[1], pr[2], pr[3]}, gv::pnp::V3{pt[0], pt[1], pt[2]}, base_rmse, lms, cs, scr,
+            gv::pnp::Rot4{pr[0], pr[1], pr[2], pr[3]}, gv::pnp::V3{pt[0], pt[1], pt[2]}, base_rmse, lms,
+            screen_iterations, margin, cs, scr,
             po + 8, reinterpret_cast<uint8_t*>(inl.data()), f);
         if (r.chosen) put_pose(po, r.pose);
         return nb::make_tuple(r.chosen, int(r.pose.status), r.pose.iterations, r.pose.num_inliers, r.starts, f);
       },
       nb::arg("points2d"), nb::arg("points3d"), nb::arg("camera"), nb::arg("triplets"), nb::arg("keep"),
       nb::arg("rotor"), nb::arg("translation"), nb::arg("base_rmse"), nb::arg("loss"), nb::arg("loss_scale"),
-      nb::arg("max_iterations"), nb::arg("tolerance"), nb::arg("scale_lo"), nb::arg("scale_hi"), nb::arg("out"),
-      nb::arg("inliers"),
+      nb::arg("max_iterations"), nb::arg("tolerance"), nb::arg("screen_iterations"), nb::arg("margin"),
+      nb::arg("scale_lo"), nb::arg("scale_hi"), nb::arg("out"), nb::arg("inliers"),
       "gavision.cv._multi_start for one unweighted C-contiguous float64 (N, 2) / (N, 3) problem: P3P "
-      "on the triplets (T, 3) int64, LM from the `keep` best candidates and the planar mirror of "
+      "on the triplets (T, 3) int64, LM (screened: screen_iterations from every start, the rest "
+      "from those within `margin` of the best) from the `keep` best candidates and the planar mirror of "
       "(rotor, translation), the lowest rmse kept where below base_rmse (inf: the first answer "
       "failed). Writes out (8 + N: rotor, translation, rmse, weights) and inliers (N) when a start "
       "is chosen; returns (chosen, status, num_iterations, num_inliers, LM starts run, input flags), "

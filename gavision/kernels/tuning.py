@@ -69,6 +69,10 @@ POSE_SCALE_BOUNDS = (1e-6, 1e6)
 STRONG_DISTORTION_COEFFICIENT = 1.0
 # ... from this many P3P candidates (the lowest reprojection RMSE of 8 triplets' candidates)
 MULTI_START_KEEP = 4
+# ... screened: LM runs this many iterations from every start, and only the unconverged
+# starts whose rmse is within this factor of the best one go on to the full iteration cap
+MULTI_START_SCREEN_ITERATIONS = 15
+MULTI_START_SCREEN_MARGIN = 1.1
 # ----------------------------------------------------------- motors (motor_estimation)
 #: normalised Gauss-Newton information (Jacobi-scaled, smallest / largest eigenvalue)
 #: below which a motor problem is DEGENERATE: some direction of motion is determined a

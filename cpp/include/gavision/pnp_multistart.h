@@ -12,8 +12,11 @@
 //     to n' = 2 (n . v) v - n gives R' = Q R0, t' = c - R' c_w (the start itself when
 //     |n x n'| < 1e-12);
 // LM (pnp_lm.h lm_refine, refine_absolute_pose's settings and statuses) runs from each start,
-// and the lowest RMSE of the successful ones replaces the first answer only where it is
-// below the first answer's RMSE (a least-squares optimum is never replaced by a worse one).
+// screened: `screen_iterations` iterations from every start, then, for the rest of the
+// iteration cap, from the screened poses of the unconverged starts whose rmse is within the
+// factor `margin` of the lowest screened rmse (over the starts that are OK or unconverged);
+// the lowest RMSE of the successful ones replaces the first answer only where it is below
+// the first answer's RMSE (a least-squares optimum is never replaced by a worse one).
 // Everything runs on the world divided by the power of two k of refine_pose_call (pixels do
 // not change under X -> X / k, t -> t / k); translations come back in world units.
 #pragma once
@@ -98,9 +101,12 @@ struct MultiStartOut {
 template <class T>
 inline MultiStartOut multi_start_call(const CameraModel& cam, const T* u_in, const T* X_in, std::int64_t n,
                                       const std::int64_t* trips, std::int64_t T_, int keep, Rot4 rot0, V3 t0,
-                                      double base_rmse, const LMSettings& lms, const CallSettings& cs,
-                                      PnPScratch& scr, double* weights_out, uint8_t* inl_out, int& flags) {
+                                      double base_rmse, const LMSettings& lms, int screen_iterations,
+                                      double margin, const CallSettings& cs, PnPScratch& scr,
+                                      double* weights_out, uint8_t* inl_out, int& flags) {
   MultiStartOut res;
+  scr.wtmp.resize(n);
+  scr.itmp.resize(n);
   double mag = 0.0;
   flags = load_problem(u_in, X_in, static_cast<const T*>(nullptr), n, scr, mag);
   if (flags || n < 4) return res;
@@ -168,27 +174,53 @@ inline MultiStartOut multi_start_call(const CameraModel& cam, const T* u_in, con
     sR.push_back(Rm);
     st.push_back(tm);
   }
-  // LM from each start (refine_pose: the statuses of refine_absolute_pose), the lowest
-  // rmse of the successful ones
-  scr.wtmp.resize(n);
-  scr.itmp.resize(n);
-  double best = INFINITY;
-  PoseOut bestp;
-  for (std::size_t s = 0; s < sR.size(); ++s) {
-    const PoseOut o = refine_pose(cam, u, X, w, n, matrix_to_rotor(sR[s]), st[s], lms, scr, scr.wtmp.data(),
-                                  scr.itmp.data());
+  // LM from each start (refine_pose: the statuses of refine_absolute_pose), screened:
+  // `screen` iterations from every start, then the rest of the iteration cap from the
+  // unconverged starts within `margin` of the lowest screened rmse; the lowest rmse of the
+  // successful ones wins
+  const std::size_t S = sR.size();
+  const int screen = std::min(screen_iterations, lms.max_iterations);
+  LMSettings lmA = lms;
+  lmA.max_iterations = screen;
+  std::vector<PoseOut> po(S);
+  std::vector<double> sc(S);
+  double best_sc = INFINITY;
+  for (std::size_t s = 0; s < S; ++s) {
+    po[s] = refine_pose(cam, u, X, w, n, matrix_to_rotor(sR[s]), st[s], lmA, scr, scr.wtmp.data(), scr.itmp.data());
     ++res.starts;
-    const double e = o.status == OK ? o.rmse : INFINITY;
+    sc[s] = (po[s].status == OK || po[s].status == NO_CONVERGENCE) ? po[s].rmse : INFINITY;
+    best_sc = std::min(best_sc, sc[s]);
+  }
+  if (lms.max_iterations > screen) {
+    LMSettings lmB = lms;
+    lmB.max_iterations = lms.max_iterations - screen;
+    for (std::size_t s = 0; s < S; ++s) {
+      if (po[s].status != NO_CONVERGENCE || !(sc[s] <= margin * best_sc)) continue;
+      const std::int64_t its = po[s].iterations;
+      po[s] = refine_pose(cam, u, X, w, n, po[s].rot, po[s].t, lmB, scr, scr.wtmp.data(), scr.itmp.data());
+      po[s].iterations += its;
+      ++res.starts;
+    }
+  }
+  double best = INFINITY;
+  std::size_t bi = 0;
+  for (std::size_t s = 0; s < S; ++s) {
+    const double e = po[s].status == OK ? po[s].rmse : INFINITY;
     if (e < best) {  // argmin: the first of the least
       best = e;
-      bestp = o;
-      std::copy(scr.wtmp.begin(), scr.wtmp.end(), weights_out);
-      std::copy(scr.itmp.begin(), scr.itmp.end(), inl_out);
+      bi = s;
     }
   }
   if (std::isfinite(best) && best < base_rmse) {
     res.chosen = true;
-    res.pose = bestp;
+    res.pose = po[bi];
+    // the winner's final weights and inlier mask: pnp_finish at its (final) pose again, as
+    // its refine_pose wrote them before later starts reused the scratch
+    Rot4 r = po[bi].rot;
+    V3 tt = po[bi].t;
+    double rm = 0.0;
+    std::int64_t ni = 0;
+    pnp_finish(cam, scr.view(cam, u, X, w, n), r, tt, rm, OK, lms.loss, lms.scale, weights_out, inl_out, ni);
     res.pose.t = k * res.pose.t;
   }
   return res;
