@@ -220,6 +220,9 @@ def test_bad_input_raises_typed_errors_on_the_native_path():
         cam.unproject(px)
     with pytest.raises(NonFiniteError, match="pixels"):
         cam.undistort(px)
+    # huge but finite values are not mistaken for NaN (x + y would overflow)
+    assert np.all(np.isfinite(cam.project(np.array([[1e308, 1e308, 1e308]]))))
+    assert np.all(np.isfinite(cam.unproject(np.array([[1e308, 1e308]]))))
     with pytest.raises(ShapeError, match="points_in_cam"):
         cam.project(np.ones((5, 2)))
     with pytest.raises(ShapeError, match="pixels"):

@@ -54,7 +54,7 @@ GV_BIND(camera) {
         run(static_cast<std::int64_t>(M), [&] {
           for (std::size_t i = 0; i < M; ++i) {
             const double x = px[3 * i], y = px[3 * i + 1], z = px[3 * i + 2];
-            bad += (x + y + z) * 0.0;  // NaN on any NaN / infinity
+            bad += x * 0.0 + y * 0.0 + z * 0.0;  // NaN on any NaN / infinity (not on overflow)
             c.project(x, y, z, pix[2 * i], pix[2 * i + 1], J ? J + 6 * i : nullptr);
             if (ok) ok[i] = c.project_valid(x, y, z);
           }
@@ -89,7 +89,7 @@ GV_BIND(camera) {
         run(static_cast<std::int64_t>(M), [&] {
           for (std::size_t i = 0; i < M; ++i) {
             const double u = p[2 * i], v = p[2 * i + 1];
-            bad += (u + v) * 0.0;
+            bad += u * 0.0 + v * 0.0;
             bool ok;
             if (bearings) {
               ok = c.unproject_checked(u, v, out + 3 * i, max_iterations, tol);
