@@ -173,7 +173,7 @@ def test_refine_single_matches_batched_native_and_reference(cam, loss):
                                                      (init[0].components[None], init[1][None]), loss=loss)
         ref = reference(absolute_pose.refine_absolute_pose)(ub, Xb, cam_in, init, loss=loss)
         _same(one, batched[0], rot_deg=1e-9, rel_t=1e-12, rmse_rel=1e-12)
-        _same(one, ref, rot_deg=1e-6, rel_t=1e-7, rmse_rel=1e-7)
+        _same(one, ref)
         assert int(one.num_iterations) == int(batched[0].num_iterations)
         np.testing.assert_allclose(one.weights, ref.weights, rtol=1e-6, atol=1e-9)
         # every init form
