@@ -227,3 +227,46 @@ def test_bad_input_raises_typed_errors_on_the_native_path():
         cam.project(np.ones((5, 2)))
     with pytest.raises(ShapeError, match="pixels"):
         cam.unproject(np.ones((5, 3)))
+
+
+# ------------------------------------------------------------ property: any camera, any point
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_coef = st.floats(-2.0, 2.0, allow_nan=False, width=64)
+_small = st.floats(-0.05, 0.05, allow_nan=False, width=64)
+
+
+@settings(max_examples=60, deadline=None)
+@given(k=st.lists(_coef, min_size=6, max_size=6), p=st.lists(_small, min_size=6, max_size=6),
+       tau=st.lists(st.floats(-0.1, 0.1, allow_nan=False), min_size=2, max_size=2),
+       seed=st.integers(0, 2**31 - 1))
+def test_property_native_matches_reference_for_any_camera(k, p, tau, seed):
+    cam = Camera(fx=600.0, fy=620.0, cx=320.0, cy=240.0, k1=k[0], k2=k[1], k3=k[2], k4=abs(k[3]),
+                 k5=abs(k[4]), k6=abs(k[5]), p1=p[0], p2=p[1], s1=p[2], s2=p[3], s3=p[4], s4=p[5],
+                 tau_x=tau[0], tau_y=tau[1])
+    rng = np.random.default_rng(seed)
+    X = points(rng, cam, 120)
+    nat = cam.project(X, jacobian=True, return_valid=True)
+    ref = reference(lambda: cam.project(X, jacobian=True, return_valid=True))
+    np.testing.assert_array_equal(nat[2], ref[2])
+    ok = ref[2]
+    if ok.any():
+        s = np.abs(ref[0][ok]).max() + 1.0
+        np.testing.assert_allclose(nat[0][ok], ref[0][ok], rtol=1e-11, atol=1e-11 * s)
+        js = np.abs(ref[1][ok]).max() + 1.0
+        np.testing.assert_allclose(nat[1][ok], ref[1][ok], rtol=1e-9, atol=1e-11 * js)
+    px = nat[0][ok]
+    y, c = cam.unproject(px, return_converged=True)
+    yr, cr = reference(lambda: cam.unproject(px, return_converged=True))
+    assert (c == cr).mean() >= 0.95
+    # Where tangential / prism / tilt terms fold the map inside max_radius (which only
+    # counts the radial terms) a pixel has several preimages, and the two Newton paths may
+    # end on different ones (the reference backtracks batch-wide, the kernel per point):
+    # both are exact solutions, and they coincide on most points.
+    both = c & cr
+    for v in (y[both], yr[both]):
+        back = cam.project(v)
+        assert np.all(np.abs(back - px[both]) <= 1e-6 + 1e-12 * np.abs(px[both]))
+    if both.any():
+        assert np.mean(np.abs(y[both] - yr[both]).max(-1) < 1e-8) >= 0.8
