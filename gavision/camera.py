@@ -23,6 +23,15 @@ thin prism ``CALIB_THIN_PRISM_MODEL``, tilt ``CALIB_TILTED_MODEL``) and COLMAP's
 Parameters are stored as Python floats, so one :class:`Camera` serves numpy and torch
 inputs alike: results come back in the input's library, device and dtype.
 
+Two implementations, one model: numpy input to :meth:`Camera.project`,
+:meth:`Camera.undistort` and :meth:`Camera.unproject` runs the compiled model
+(``cpp/include/gavision/camera_model.h``, the one P3P, LM and RANSAC scoring use; one pass
+over the points with the NaN check, the camera's cached parameter block); torch input, and
+numpy with the native module disabled (``GAVISION_NATIVE=off``), runs the array-API code
+below, the oracle of the parity tests (tests/test_camera_native.py: pixels, Jacobians and
+``valid`` to ~1e-12 relative; undistortion to the same tolerance and ``converged`` rule,
+per point where the reference decides its backtracking batch-wide).
+
 Skew: ``K[0, 1]`` is not part of the model (OpenCV's ``projectPoints`` and
 ``calibrateCamera`` have none either); :meth:`Camera.from_matrix` accepts a skew up to
 ``SKEW_TOLERANCE`` (1e-9) times the focal length, the rounding residue that
