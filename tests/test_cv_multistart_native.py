@@ -246,3 +246,17 @@ def test_multi_start_makes_no_numpy_pass_over_the_points(strong_boards):
     gcv._multi_start(X, u, cam, est)  # warm (triplets, strong-distortion memo)
     assert _numpy_passes(lambda: gcv._multi_start(X, u, cam, est), 54) == []
     assert _numpy_passes(lambda: gcv._multi_start_reference(X, u, cam, est), 54)
+
+
+def test_screening_keeps_the_unscreened_optimum_on_the_photos(strong_boards, monkeypatch):
+    """The screened multi-start (tuning.MULTI_START_SCREEN_ITERATIONS) reaches the same
+    optimum as LM from every start to the full cap on all 13 photos of the 14-coefficient
+    calibration (on left02 the full runs take 30-93 iterations)."""
+    X, corners, cam = strong_boards
+    firsts = [gv.estimate_absolute_pose(u, X, cam, loss="l2") for u in corners]
+    screened = [gcv._multi_start(X, u, cam, e) for u, e in zip(corners, firsts)]
+    monkeypatch.setattr(gcv, "MULTI_START_SCREEN_ITERATIONS", 100)
+    for u, e, s in zip(corners, firsts, screened):
+        full = gcv._multi_start(X, u, cam, e)
+        assert float(s.reprojection_rmse) <= float(full.reprojection_rmse) * (1 + 1e-7)
+        assert _angle(s.rotor.components, full.rotor.components) < 1e-4
