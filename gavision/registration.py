@@ -417,12 +417,7 @@ def _count(xp: Any, w: Array | None, batch: tuple, n: int, like: Array) -> tuple
 _rotor = Rotor._unit
 
 
-_NON_FINITE = int(Status.NON_FINITE)
 _NP_FLOATS = (np.dtype(np.float64), np.dtype(np.float32))
-# fields every single-problem least-squares estimate shares (immutable numpy scalars)
-_SINGLE_CONSTANTS = {"num_iterations": np.int64(0), "ransac_report": None,
-                     "noise_ratio": np.float64(0.0), "covariance": None}
-_I0, _F0 = _SINGLE_CONSTANTS["num_iterations"], _SINGLE_CONSTANTS["noise_ratio"]
 
 
 def _result(cls: type, fields: dict) -> Any:
@@ -507,73 +502,19 @@ def _native_call(src: Any, dst: Any, weights: Any, min_points: int) -> tuple | N
 
 
 _ND = np.ndarray
-_EMPTY = np.empty
-_NEW = object.__new__
 _KINDS = ("rotation", "rigid", "similarity")  # by native mode
-_OUT_LEN = tuple(10 + COVARIANCE_DIM[k] ** 2 for k in _KINDS)  # out with the covariance
-# numpy scalars of the int fields, shared (immutable): status codes and small counts
-_STATUS = tuple(np.int64(k) for k in range(64))
-_SUCCESS = (np.True_,) + (np.False_,) * 63
-_COUNTS = tuple(np.int64(k) for k in range(1025))
 _UNWEIGHTED: dict = {}  # n -> read-only (weights, inliers) views of one problem
+_UNWEIGHTED1: dict = {}  # n -> the same of a (1, n) batch of one
 
 
-def _unweighted(n: int) -> tuple:
-    v = _UNWEIGHTED.get(n)
+def _unweighted_views(cache: dict, batch: tuple, n: int) -> tuple:
+    v = cache.get(n)
     if v is None:
-        if len(_UNWEIGHTED) > 256:
-            _UNWEIGHTED.clear()
-        v = _UNWEIGHTED[n] = (_constant_view(np, _ONE, None, (), n),
-                              _constant_view(np, _TRUE, None, (), n))
+        if len(cache) > 256:
+            cache.clear()
+        v = cache[n] = (_constant_view(np, _ONE, None, batch, n),
+                        _constant_view(np, _TRUE, None, batch, n))
     return v
-
-
-def _single(src: Any, dst: Any, weights: Any, mode: int, cls: type, cov: bool) -> Any:
-    """One numpy (N, 3) problem by one native call (``rigid_estimate1``), or None when the
-    inputs do not have that exact structure (C-contiguous float32 / float64 of one dtype,
-    (N, 3) twice, N large enough, weights (N,)): then the general path converts or raises.
-
-    O(1) in Python: the binding does the structural checks in C++ and writes every float
-    field into one preallocated array, whose views become the rotor, translation and
-    scalars; the int fields are shared numpy scalars; the result is filled through its
-    ``__dict__`` (no generated ``__init__``, no validation of kernel output).
-    """
-    nat = _native.get()
-    if nat is None:
-        return None
-    if src.ndim != 2:  # (callers pass numpy arrays)
-        if src.ndim == 3 and src.shape[0] == 1:
-            return _single_batch1(nat, src, dst, weights, mode, cls, cov)
-        return None
-    out = _EMPTY(_OUT_LEN[mode] if cov else 10)
-    r = nat.rigid_estimate1(src, dst, weights, mode, out)
-    if r is None:
-        return None
-    st, nnz, pos, kw, bad = r
-    if bad or st == _NON_FINITE:
-        _native_failed(src, dst, weights, bad)  # raises for NaN / inf data; else data-
-        out[7:] = np.where(np.isfinite(out[7:]), out[7:], np.finfo(np.float64).max)  # dependent
-    if weights is None:
-        wout, inl = _UNWEIGHTED.get(src.shape[0]) or _unweighted(src.shape[0])
-    else:
-        wout, inl = (weights if kw == 1.0 else weights / kw), pos
-    rot = _NEW(Rotor)
-    rot.__dict__["components"] = out[:4]
-    obj = _NEW(cls)
-    # one dict display and one C-level update (each STORE_SUBSCR costs a bytecode round)
-    fields = {"rotor": rot, "rmse": out[8], "success": _SUCCESS[st], "status": _STATUS[st],
-              "conditioning": out[9], "weights": wout, "inliers": inl,
-              "num_inliers": _COUNTS[nnz] if nnz < 1025 else np.int64(nnz),
-              "num_iterations": _I0, "ransac_report": None, "noise_ratio": _F0,
-              "covariance": None}
-    if cls is RigidEstimate:
-        fields["translation"] = out[4:7]
-        fields["scale"] = out[7]
-    if cov:
-        k = COVARIANCE_DIM[_KINDS[mode]]
-        fields["covariance"] = out[10:].reshape(k, k)
-    obj.__dict__.update(fields)
-    return obj
 
 
 def _frozen(x: np.ndarray) -> np.ndarray:
@@ -581,64 +522,64 @@ def _frozen(x: np.ndarray) -> np.ndarray:
     return x
 
 
-# read-only (1,) arrays shared by batch-of-one results (as the constant weight views)
-_STATUS1 = tuple(_frozen(np.array([k], dtype=np.int64)) for k in range(64))
-_SUCCESS1 = (_frozen(np.array([True])),) + (_frozen(np.array([False])),) * 63
-_COUNTS1 = tuple(_frozen(np.array([k], dtype=np.int64)) for k in range(1025))
-_ZERO1_I = _frozen(np.zeros(1, dtype=np.int64))
-_ZERO1_F = _frozen(np.zeros(1))
+def _single_layouts() -> tuple:
+    """What ``rigid_single`` builds the two result layouts from (cpp/bind/rigid_single.cpp):
+    np.empty shapes of the output block (10 floats [q (4), t (3), s, rmse, conditioning],
+    then the d x d covariance), the keys that cut it into fields, the covariance shapes, and
+    the shared values of the int fields (immutable numpy scalars for one (N, 3) problem;
+    read-only (1,) arrays for a (1, N, 3) batch, as the constant weight views)."""
+    dims = [COVARIANCE_DIM[k] for k in _KINDS]
+    scalar = ((10,) + tuple(10 + d * d for d in dims),
+              (slice(0, 4), slice(4, 7), 7, 8, 9, slice(10, None)),
+              tuple((d, d) for d in dims),
+              tuple(np.int64(k) for k in range(64)),
+              (np.True_,) + (np.False_,) * 63,
+              tuple(np.int64(k) for k in range(1025)),
+              np.int64, np.int64(0), np.float64(0.0),
+              _UNWEIGHTED, lambda n: _unweighted_views(_UNWEIGHTED, (), n))
+    all_ = slice(None)
+    one = ((1, 10),) + tuple((1, 10 + d * d) for d in dims)
+    batch = (one,
+             ((all_, slice(0, 4)), (all_, slice(4, 7)), (all_, 7), (all_, 8), (all_, 9),
+              (0, slice(10, None))),
+             tuple((1, d, d) for d in dims),
+             tuple(_frozen(np.array([k], dtype=np.int64)) for k in range(64)),
+             (_frozen(np.array([True])),) + (_frozen(np.array([False])),) * 63,
+             tuple(_frozen(np.array([k], dtype=np.int64)) for k in range(1025)),
+             lambda k: np.array([k], dtype=np.int64), _frozen(np.zeros(1, dtype=np.int64)),
+             _frozen(np.zeros(1)),
+             _UNWEIGHTED1, lambda n: _unweighted_views(_UNWEIGHTED1, (1,), n))
+    return scalar, batch
 
 
-def _single_batch1(nat: Any, src: np.ndarray, dst: np.ndarray, weights: Any, mode: int,
-                   cls: type, cov: bool) -> Any:
-    """A batch of one problem, src and dst (1, N, 3) (weights None or (1, N)), by the
-    single-problem binding: the fields of the batched call (batch shape (1,), arrays, not
-    scalars; the int fields and noise_ratio shared read-only arrays, as the constant
-    weight views) without its per-field allocations and reshapes, or None when the inputs
-    do not have exactly that structure (the general path then takes them)."""
-    if type(dst) is not _ND or dst.shape != src.shape or (weights is not None and (
-            type(weights) is not _ND or weights.shape != src.shape[:2])):
+_SINGLE: list = [None, None]  # [native module, its rigid_single once set up]
+
+
+def _single_fn(nat: Any) -> Any:
+    nat.rigid_single_setup(Rotor, RotationEstimate, RigidEstimate, _native_failed, np.empty,
+                           *_single_layouts())
+    _SINGLE[:] = [nat, nat.rigid_single]
+    return _SINGLE[1]
+
+
+def _single(src: Any, dst: Any, weights: Any, mode: int, cov: bool) -> Any:
+    """One numpy problem, src and dst (N, 3) (weights None or (N,)) or a batch of one
+    (1, N, 3) (weights None or (1, N)), by one native call that also builds the result
+    (``rigid_single``), or None when the inputs do not have that exact structure
+    (C-contiguous float32 / float64 of one dtype, N large enough): then the general path
+    converts or raises. Callers pass numpy arrays (or None weights).
+
+    O(1) in Python: the binding checks the structure, fits, and fills the result's
+    ``__dict__`` from one float64 output array (views: rotor components, translation;
+    numpy scalars or (1,) views: scale, rmse, conditioning) and shared int values; a
+    (1, N, 3) batch gets the batched call's (1,)-shaped fields. NaN / inf data raise the
+    reference path's typed error (``_native_failed``).
+    """
+    nat = _native.get()
+    if nat is None:
         return None
-    n = src.shape[1]
-    a, b = src.reshape(n, 3), dst.reshape(n, 3)  # views of C-contiguous input (else None)
-    w = None if weights is None else weights.reshape(n)
-    out = _EMPTY(_OUT_LEN[mode] if cov else 10)
-    r = nat.rigid_estimate1(a, b, w, mode, out)
-    if r is None:
-        return None
-    st, nnz, pos, kw, bad = r
-    if bad or st == _NON_FINITE:
-        _native_failed(src, dst, weights, bad)  # raises for NaN / inf data
-        out[7:] = np.where(np.isfinite(out[7:]), out[7:], np.finfo(np.float64).max)
-    if weights is None:
-        wout = _constant_view(np, _ONE, None, (1,), n)
-        inl = _constant_view(np, _TRUE, None, (1,), n)
-    else:
-        wout, inl = (weights if kw == 1.0 else weights / kw), pos.reshape(1, n)
-    o2 = out[None]  # (1, len): every float field a view of it
-    obj = _NEW(cls)
-    rot = _NEW(Rotor)
-    rot.__dict__["components"] = o2[:, :4]
-    d = obj.__dict__
-    d["rotor"] = rot
-    d["rmse"] = out[8:9]
-    d["success"] = _SUCCESS1[st]
-    d["status"] = _STATUS1[st]
-    d["conditioning"] = out[9:10]
-    d["weights"] = wout
-    d["inliers"] = inl
-    d["num_inliers"] = _COUNTS1[nnz] if nnz < 1025 else np.array([nnz], dtype=np.int64)
-    d["num_iterations"] = _ZERO1_I
-    d["ransac_report"] = None
-    d["noise_ratio"] = _ZERO1_F
-    d["covariance"] = None
-    if cov:
-        k = COVARIANCE_DIM[_KINDS[mode]]
-        d["covariance"] = out[10:].reshape(1, k, k)
-    if cls is RigidEstimate:
-        d["translation"] = o2[:, 4:7]
-        d["scale"] = out[7:8]
-    return obj
+    fn = _SINGLE[1] if _SINGLE[0] is nat else _single_fn(nat)
+    return fn(src, dst, weights, mode, cov)
 
 
 def _native_failed(a: np.ndarray, b: np.ndarray, w: np.ndarray | None, bad_weights: bool) -> None:
@@ -671,7 +612,7 @@ def _native_estimate(call: tuple, mode: int, cls: type, cov: bool = False) -> An
     n = a.shape[-2]
     if batch == () and like is None:  # one numpy problem: numpy scalars back
         one = _single(np.ascontiguousarray(a), np.ascontiguousarray(b),
-                      None if w is None else np.ascontiguousarray(w), mode, cls, cov)
+                      None if w is None else np.ascontiguousarray(w), mode, cov)
         if one is not None:
             return one
     A = a.reshape((_lead(a.shape, 2, batch), n, 3))
@@ -854,7 +795,7 @@ def estimate_rotation(
             and _dispatch._ENABLED and (weights is None or type(weights) is _ND)
             and (return_covariance is False or return_covariance is True)):
         # one numpy problem: O(1) Python around one native call
-        est = _single(src, dst, weights, 0, RotationEstimate, return_covariance)
+        est = _single(src, dst, weights, 0, return_covariance)
         if est is not None:
             return est if noise is None else _with_noise(est, noise, 3)
     check_choice("method", method, METHODS)
@@ -1014,7 +955,7 @@ def estimate_rigid(
             and (weights is None or type(weights) is _ND) and (scale is False or scale is True)
             and (return_covariance is False or return_covariance is True)):
         # one numpy problem: O(1) Python around one native call (no gradients, no compiling)
-        est = _single(src, dst, weights, 2 if scale else 1, RigidEstimate, return_covariance)
+        est = _single(src, dst, weights, 2 if scale else 1, return_covariance)
         if est is not None:
             return est if noise is None else _with_noise(est, noise, 7 if scale else 6)
     check_bool("scale", scale)

@@ -746,7 +746,7 @@ def _fields(est):
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 @pytest.mark.parametrize("cov", [False, True])
 def test_batch_of_one_equals_general_batch_path(mode, weighted, dtype, cov):
-    """A (1, N, 3) batch takes the single-problem binding (registration._single_batch1): the
+    """A (1, N, 3) batch takes the single-problem binding (registration._single, rigid_single): the
     same fields, shapes, dtypes and values (to rounding) as the general batched call, of
     which it is the first row, and as the reference path."""
     rng = np.random.default_rng(zlib.crc32(f"{mode}{weighted}".encode()))
@@ -812,3 +812,100 @@ def test_batch_of_one_bad_input_and_structure_fall_back():
     w[0, 2] = -1.0
     with pytest.raises(OptionError, match="weights"):
         estimate_rigid(a, b, w)
+
+
+@pytest.mark.parametrize("mode", list(MODES))
+@pytest.mark.parametrize("weighted", [False, True, "tiny"])
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("cov", [False, True])
+def test_single_problem_result_built_natively_equals_general_path(mode, weighted, dtype, cov):
+    """One (N, 3) problem: the result rigid_single builds in C++ (registration._single) has
+    the general batched call's first row in every field, of the same types (numpy scalars
+    for the batch-shaped fields), dtypes and values (to rounding), the reference path's
+    shapes and status, and behaves as a frozen dataclass (replace, no assignment)."""
+    rng = np.random.default_rng(zlib.crc32(f"single{mode}{weighted}{dtype}".encode()))
+    a, b, _ = problem(rng, "generic", 11, mode)
+    w = None
+    if weighted:  # "tiny": weights the kernel rescales by a power of two
+        w = rng.uniform(0.2, 2.0, size=11) * (1e-200 if weighted == "tiny" else 1.0)
+    a, b = a.astype(dtype), b.astype(dtype)
+    w = None if w is None or (weighted == "tiny" and dtype == np.float32) else w.astype(dtype)
+
+    def pub(a, b, w):
+        if mode == "rotation":
+            return estimate_rotation(a, b, w, return_covariance=cov)
+        return estimate_rigid(a, b, w, scale=mode == "similarity", return_covariance=cov)
+
+    one = pub(a, b, w)
+    two = pub(np.stack([a, a[::-1]]), np.stack([b, b[::-1]]), None if w is None else np.stack([w, w[::-1]]))
+    with reference_path():
+        ref = pub(a, b, w)
+    assert type(one) is type(two) is type(ref)
+    f1, f2, fr = _fields(one), _fields(two), _fields(ref)
+    assert list(one.__dict__) == list(f1), "fields stored in declaration order"
+    for k, v in f1.items():
+        if f2[k] is None:
+            assert v is None and fr[k] is None, k
+            continue
+        if k == "rotor":
+            assert type(v) is Rotor and v.shape == ()
+            v, v2, vr = v.components, f2[k].components[0], fr[k].components
+        else:
+            v2, vr = f2[k][0], fr[k]
+        # numpy scalars of the same dtype (the batched call's int64 rows may be longlong)
+        assert type(v) is type(v2) or (isinstance(v, np.generic) and isinstance(v2, np.generic)), (k, type(v))
+        x, y = np.asarray(v), np.asarray(v2)
+        assert x.shape == y.shape == np.shape(vr) and x.dtype == y.dtype, (k, x.shape, y.shape, x.dtype)
+        if x.dtype == bool or x.dtype.kind == "i":
+            np.testing.assert_array_equal(x, y, err_msg=k)
+        else:
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12, err_msg=k)
+    if w is not None:  # the weights used: w, or w over the power of two the kernel scaled by
+        k = w[0] / one.weights[0]
+        assert k == 1.0 if weighted is True else k == 2.0 ** np.round(np.log2(k)) and k < 1e-150
+        np.testing.assert_allclose(one.weights * k, w, rtol=1e-15, atol=0)
+        np.testing.assert_array_equal(one.inliers, w > 0)
+    assert int(one.status) == int(ref.status) == int(Status.OK)
+    same_rotor(one.rotor.components[None], np.asarray(ref.rotor.components)[None],
+               1e-6 if dtype == np.float32 else 1e-10)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        one.rmse = 0.0
+    assert dataclasses.replace(one, noise_ratio=np.float64(2.0)).noise_ratio == 2.0
+
+
+def test_single_problem_structure_it_does_not_take_returns_none():
+    """rigid_single gives None (the general path then converts or raises) for structure it
+    does not take, and the public call still answers through the general path."""
+    from gavision import registration
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(10, 3))
+    b = Rotor.from_rotvec([0.3, -0.2, 0.1]).apply(a) + 1.0
+    base = estimate_rigid(a, b)
+    assert registration._single(a, b, None, 1, False) is not None
+    for args in [(a[::-1], b[::-1], None), (a.astype(np.float32), b, None), (a, b, np.ones(9)),
+                 (a, b, np.ones(10, dtype=np.float32)), (a[:2], b[:2], None), (np.asfortranarray(a), b, None),
+                 (a[None, None], b[None, None], None), (np.stack([a, a]), np.stack([b, b]), None)]:
+        assert registration._single(*args, 1, False) is None
+    for args in [(a[::-1], b[::-1]), (a.astype(np.float32), b), (np.asfortranarray(a), b)]:
+        est = estimate_rigid(*args)
+        assert est.rotor.shape == () and bool(est.success)
+        same_rotor(est.rotor.components[None], base.rotor.components[None], 1e-6)
+    with pytest.raises(ValueError, match="mode"):
+        _native.get().rigid_single(a, b, None, 3, False)
+
+
+def test_single_problem_overflow_keeps_finite_numbers():
+    """Finite data whose fit overflows: NON_FINITE with finite numbers (no NaN dressed as a
+    result), as the general path reports it; NaN data raise naming the argument."""
+    a = np.array([[1e308, 0, 0], [-1e308, 0, 0], [0, 1e308, 0], [0, 0, -1e308]])
+    est, ref = estimate_rigid(a, a[::-1].copy(), scale=True), None
+    with reference_path():
+        ref = estimate_rigid(a, a[::-1].copy(), scale=True)
+    assert int(est.status) == int(ref.status)
+    for k in ("rmse", "scale", "conditioning"):
+        assert np.isfinite(getattr(est, k)), k
+    x = a.copy()
+    x[1, 1] = np.inf
+    with pytest.raises(NonFiniteError, match="src"):
+        estimate_rigid(x, a)
