@@ -210,6 +210,44 @@ def set_threads(n: int) -> dict[str, Any]:
 
 
 # --------------------------------------------------------------------------------------------
+# allocator
+# --------------------------------------------------------------------------------------------
+MALLOC_POLICIES = ("fresh", "warm")
+
+
+def set_malloc_policy(policy: str) -> dict[str, Any]:
+    """Make every library's large outputs land in pages of the same kind (glibc ``mallopt``).
+
+    With glibc's defaults a block above the (dynamic, at most 32 MiB) mmap threshold is a
+    fresh mapping, first-touched page by page on write, unless an earlier free left a hole
+    large enough in the heap: whether a 72 MB output (10^6 rotation matrices) costs its page
+    faults then depends on what ran before. scipy's ``Rotation.as_matrix`` writes into a
+    Cython array (plain ``malloc``, no huge-page advice): 18k faults a call on fresh pages
+    (8x its time on warm ones), where numpy and gavision outputs advise huge pages.
+
+    ``"fresh"``: every block of 1 MiB or more is a new mapping and is unmapped on free (the
+    cost a caller who keeps each result pays). ``"warm"``: every block comes from the heap,
+    which is never trimmed, so a freed output's pages serve the next call (a loop that drops
+    its results). Set it before the first large allocation; returns what was applied
+    (``{"policy": None}`` off glibc)."""
+    if policy not in MALLOC_POLICIES:
+        raise ValueError(f"malloc policy: expected one of {MALLOC_POLICIES}, got {policy!r}")
+    import ctypes
+    import ctypes.util
+
+    m_trim_threshold, m_mmap_threshold = -1, -3  # glibc malloc.h
+    # (mmap threshold, trim threshold); either setting also stops glibc's dynamic threshold
+    mmap_t, trim_t = {"fresh": (1 << 20, 1 << 20), "warm": (1 << 30, (1 << 31) - 1)}[policy]
+    try:
+        mallopt = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").mallopt
+    except (OSError, AttributeError):
+        return {"policy": None}
+    mallopt.argtypes = [ctypes.c_int, ctypes.c_int]
+    ok = bool(mallopt(m_mmap_threshold, mmap_t)) and bool(mallopt(m_trim_threshold, trim_t))
+    return {"policy": policy if ok else None, "mmap_threshold": mmap_t, "trim_threshold": trim_t}
+
+
+# --------------------------------------------------------------------------------------------
 # machine and versions
 # --------------------------------------------------------------------------------------------
 def _cpu_model() -> str:
