@@ -34,6 +34,9 @@ def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
                    help="seed of every generated problem set")
     p.add_argument("--threads", type=int, default=1,
                    help="threads per library (BLAS, torch, OpenCV); default 1")
+    p.add_argument("--alloc", choices=harness.MALLOC_POLICIES, default="warm",
+                   help="output pages of every library (harness.set_malloc_policy): warm (freed "
+                   "outputs' pages serve the next call; default) or fresh (each a new mapping)")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--quiet", action="store_true", help="do not print the tables")
@@ -66,6 +69,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     names = _suites(args.only)
     mode = "tiny" if args.tiny else ("full" if args.full else "quick")
     threads = harness.set_threads(args.threads)
+    malloc = harness.set_malloc_policy(getattr(args, "alloc", "warm"))  # before large outputs
     cfg = harness.Config.for_mode(mode, seed=args.seed, threads=args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -92,6 +96,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                    "min_repeats": cfg.min_repeats, "max_repeats": cfg.max_repeats,
                    "suites": names},
         "threads": threads,
+        "malloc": malloc,
         "machine": harness.machine_info(),
         "versions": harness.library_versions(),
         "elapsed_s": time.perf_counter() - t0,

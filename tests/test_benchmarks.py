@@ -421,3 +421,17 @@ def test_all_suites_tiny_run_without_skips(tmp_path):
     for r in recs:
         if r["suite"] == "ransac" and r["library"] == "gavision":
             assert r["accuracy"]["success_rate"] == 1.0, r["case"]
+
+
+def test_set_malloc_policy_applies_and_rejects_unknown():
+    """The allocator policy of the benchmark process: applied (glibc) or reported as not
+    applied; an unknown policy raises naming the choices. Results are unaffected."""
+    from benchmarks import harness
+
+    with pytest.raises(ValueError, match="fresh"):
+        harness.set_malloc_policy("hot")
+    for policy in ("fresh", "warm"):
+        rec = harness.set_malloc_policy(policy)
+        assert rec["policy"] in (policy, None)
+        x = np.ones((300_000, 3))  # a block above the fresh threshold: still a working array
+        assert float(x.sum()) == 900_000.0
