@@ -169,11 +169,8 @@ GV_BIND(rotor) {
   m.def(
       "rotor_to_matrix",
       [](const Any& r, bool normalise, int nt) {
-        // the flag fixed per loop, not tested per element: the loop with the division
-        // then runs as fast as the one without (it took 2.2x as long, 10^6 rotors)
-        const View v = gv::arr::view_rows(r, "rotor", {4});
-        if (normalise) return map1<4, 9>(v, nt, [](const double* x, double* o) { ro::to_matrix(x, o, true); });
-        return map1<4, 9>(v, nt, [](const double* x, double* o) { ro::to_matrix(x, o, false); });
+        return map1<4, 9>(gv::arr::view_rows(r, "rotor", {4}), nt,
+                          [normalise](const double* x, double* o) { ro::to_matrix(x, o, normalise); });
       },
       nb::arg("rotor"), nb::arg("normalise") = true, nb::arg("num_threads") = 0, "Rotation matrices (B, 9).");
   m.def(
