@@ -3,6 +3,13 @@
 Goal (issue 2): beat scipy's throughput on every op, and by >= 2x on apply and composition.
 Accuracy: the largest difference from scipy's output (degrees for rotations, absolute for
 matrices, vectors and rotation vectors).
+
+Output pages: the runner fixes the allocator policy for every library (``--alloc``, default
+``warm``: freed outputs' pages serve the next call; ``harness.set_malloc_policy``). With
+glibc's defaults a 10^6-op output (72 MB for matrices) landed in warm heap pages or in a
+fresh mapping depending on what ran before, and scipy's ``as_matrix`` (a Cython array
+without huge-page advice) costs ~8x on fresh pages: 6 ms here against 57 ms back to back.
+``benchmarks/interleaved.py`` times both policies.
 """
 
 from __future__ import annotations
