@@ -29,6 +29,11 @@ set_source_files_properties("${CMAKE_CURRENT_SOURCE_DIR}/cpp/bind/two_view.cpp" 
 set_source_files_properties("${CMAKE_CURRENT_SOURCE_DIR}/cpp/bind/rotor.cpp" PROPERTIES
                             COMPILE_OPTIONS "-ffp-contract=off;-fno-trapping-math"
                             COMPILE_DEFINITIONS "GV_FP_CONTRACT_OFF=1")
+# The motor batch loops (cpp/bind/motor.cpp, the only includer of motor.h): the same rule, so
+# the motor and rotor ops inline into them.
+set_source_files_properties("${CMAKE_CURRENT_SOURCE_DIR}/cpp/bind/motor.cpp" PROPERTIES
+                            COMPILE_OPTIONS "-ffp-contract=off;-fno-trapping-math"
+                            COMPILE_DEFINITIONS "GV_FP_CONTRACT_OFF=1")
 
 function(gavision_native name)
   nanobind_add_module(${name} NB_STATIC ${GAVISION_BIND_SOURCES})

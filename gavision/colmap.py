@@ -51,8 +51,9 @@ Options (pycolmap objects or dicts with their keys; unknown keys raise ``OptionE
   ``estimate_focal_length`` (LM over pose and focal); ``refine_extra_params`` /
   ``use_position_prior`` = True are refused. ``estimate_and_refine_generalized_absolute_pose``
   honours the same keys (``max_num_iterations`` = 0: the RANSAC pose; Cauchy LM over the
-  rig's inliers); its loss acts on each pixel component where Ceres' acts on each point's
-  squared error (poses agree to ~3e-8 at l2, to ~4e-3 of t at Cauchy scale 1 px).
+  rig's inliers); its loss acts, as Ceres' does, on each point's squared pixel error (one
+  two-row residual block), so the refined poses agree with pycolmap's to ~1e-7 at l2 and
+  at Cauchy scales (tests/test_colmap_generalized.py).
 """
 
 from __future__ import annotations

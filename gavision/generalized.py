@@ -332,18 +332,21 @@ class _GeneralizedEstimator:
 
 
 # ------------------------------------------------------------------------------ LM
-def _lm(residual_jacobian, update, state, weights, loss, scale, iterations, p):
+def _lm(residual_jacobian, update, state, weights, loss, scale, iterations, p, block=1):
     """Levenberg-Marquardt with IRLS robust weights, batched over the leading axis.
 
     ``residual_jacobian(state) -> (r (B, M), J (B, M, p))``; ``update(state, delta) ->
-    state``. Returns (state, final r, final J, converged (B,), iterations (B,)).
+    state``. The loss acts on the squared norm of each ``block`` of consecutive residuals
+    (2: a point's pixel error, Ceres' residual block; 1: each residual). Returns (state,
+    final r, final J, converged (B,), iterations (B,)).
     """
     r, J = residual_jacobian(state)
     B = r.shape[0]
 
     def cost_of(rr, ww):
         sq = rr * rr
-        w = ww * robust_weights(sq, loss, scale)
+        sq_block = sq if block == 1 else np.repeat(sq.reshape(sq.shape[0], -1, block).sum(-1), block, axis=-1)
+        w = ww * robust_weights(sq_block, loss, scale)
         return np.sum(np.where(ww > 0, w * sq, 0.0), -1), w
 
     cost, w = cost_of(r, weights)
@@ -405,7 +408,8 @@ def _lm_rig(m: _RigModel, X, u, weights, R, t, loss, scale, iterations):
         return (rotvec_to_matrix(delta[:, :3]) @ Rs, ts + delta[:, 3:])
 
     w2 = np.repeat(wb, 2, axis=-1)
-    (Rn, tn), r, J, w, conv, its = _lm(rj, upd, (Rb, tb), w2, loss, scale, iterations, 6)
+    # the loss on each point's squared pixel error (generalized_ransac.h evaluate)
+    (Rn, tn), r, J, w, conv, its = _lm(rj, upd, (Rb, tb), w2, loss, scale, iterations, 6, block=2)
     return Rn.reshape(R.shape), tn.reshape(t.shape), r, J, w, conv, its
 
 
@@ -438,7 +442,9 @@ def estimate_generalized_absolute_pose(
             candidate of spread triplets), True or a :class:`RansacOptions`.
         refine: run the final LM (default True).
         loss, loss_scale: robust loss of the final LM ("l2", "huber", "cauchy"; scale in
-            pixels); default "l2", on the inliers with ``ransac=`` (the maximum-likelihood
+            pixels), rho(|e_i|^2) on each point's squared pixel error (one weight for
+            both components, as Ceres' loss on COLMAP's two-row residual block); default
+            "l2", on the inliers with ``ransac=`` (the maximum-likelihood
             pose for Gaussian pixel noise once the outliers are out; a Cauchy 1 px loss
             at 1 px noise gave 1.4x the rotation error in benchmarks/rig_focal.py).
         max_iterations: LM iterations.

@@ -7,12 +7,14 @@
 #include <vector>
 
 #include "gavision/bind.h"
+#include "gavision/bind_rig.h"
 #include "gavision/focal_ransac.h"
 #include "gavision/generalized_ransac.h"
 
 namespace {
 
 using gv::In;
+using gv::bind_rig::run_estimate;
 
 void require(bool ok, const std::string& msg) {
   if (!ok) throw nb::value_error(msg.c_str());
@@ -51,39 +53,6 @@ Settings estimate_settings(bool use_ransac, double threshold, double confidence,
   S.loss_scale = loss_scale;
   S.max_iterations = iterations;
   return S;
-}
-
-// One estimate call's result and its arrays: run(weights, inliers) fills weights (N) and
-// inliers (N) and returns the Result (GIL released); with structural flags it does not run
-// (zeros, a default Result).
-template <class Result>
-struct Outputs {
-  Result r;
-  gv::Out<double> rot, t, weights, cov;
-  gv::Out<bool> inliers;
-};
-
-template <class Result, class Run>
-Outputs<Result> run_estimate(std::size_t N, int flags, const Run& run) {
-  double* weights = new double[N > 0 ? N : 1];
-  bool* inl = new bool[N > 0 ? N : 1];
-  Result r;
-  if (flags) {
-    for (std::size_t i = 0; i < N; ++i) { weights[i] = 0.0; inl[i] = false; }
-  } else {
-    nb::gil_scoped_release release;
-    std::vector<std::uint8_t> in8(N);
-    r = run(weights, in8.data());
-    for (std::size_t i = 0; i < N; ++i) inl[i] = in8[i] != 0;
-  }
-  double* cov = new double[36];
-  double* rot = new double[4];
-  double* t = new double[3];
-  for (int k = 0; k < 36; ++k) cov[k] = r.cov[k];
-  rot[0] = r.rot.w; rot[1] = r.rot.b1; rot[2] = r.rot.b2; rot[3] = r.rot.b3;
-  t[0] = r.t.x; t[1] = r.t.y; t[2] = r.t.z;
-  return Outputs<Result>{r, gv::make_array(rot, {4}), gv::make_array(t, {3}), gv::make_array(weights, {N}),
-                         gv::make_array(cov, {6, 6}), gv::make_array(inl, {N})};
 }
 
 }  // namespace

@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "gavision/bind.h"
+#include "gavision/bind_rig.h"
 #include "gavision/generalized_relative.h"
 
 namespace {
@@ -64,29 +65,16 @@ GV_BIND(generalized_relative) {
         S.tune.final_rounds = final_rounds;
         S.tune.multistart_samples = multistart_samples;
         S.tune.multistart_top = multistart_top;
-        double* weights = new double[N > 0 ? N : 1];
-        bool* inl = new bool[N > 0 ? N : 1];
-        gv::genrel::Result r;
-        {
-          nb::gil_scoped_release release;
+        const auto o = gv::bind_rig::run_estimate<gv::genrel::Result>(N, 0, [&](double* weights, std::uint8_t* in8) {
           gv::genrel::RigData r1, r2;
           r1.load(params1.data(), rot1.data(), t1.data(), C1);
           r2.load(params2.data(), rot2.data(), t2.data(), C2);
-          std::vector<std::uint8_t> in8(N > 0 ? N : 1);
-          r = gv::genrel::estimate(x1.data(), ci1.data(), x2.data(), ci2.data(), std::int64_t(N), r1, r2, S, weights,
-                                   in8.data());
-          for (std::size_t i = 0; i < N; ++i) inl[i] = in8[i] != 0;
-        }
-        double* cov = new double[36];
-        double* rot = new double[4];
-        double* t = new double[3];
-        for (int k = 0; k < 36; ++k) cov[k] = r.cov[k];
-        rot[0] = r.rot.w; rot[1] = r.rot.b1; rot[2] = r.rot.b2; rot[3] = r.rot.b3;
-        t[0] = r.t.x; t[1] = r.t.y; t[2] = r.t.z;
-        return nb::make_tuple(gv::make_array(rot, {4}), gv::make_array(t, {3}), r.rmse, int(r.status),
-                              r.num_iterations, gv::make_array(weights, {N}), gv::make_array(inl, {N}),
-                              r.num_inliers, gv::make_array(cov, {6, 6}), r.score, r.chance_rate, r.num_lo,
-                              r.refined, r.ran);
+          return gv::genrel::estimate(x1.data(), ci1.data(), x2.data(), ci2.data(), std::int64_t(N), r1, r2, S,
+                                      weights, in8);
+        });
+        const auto& r = o.r;
+        return nb::make_tuple(o.rot, o.t, r.rmse, int(r.status), r.num_iterations, o.weights, o.inliers,
+                              r.num_inliers, o.cov, r.score, r.chance_rate, r.num_lo, r.refined, r.ran);
       },
       nb::arg("points2d_1"), nb::arg("camera_index_1"), nb::arg("points2d_2"), nb::arg("camera_index_2"),
       nb::arg("params1"), nb::arg("rig_rot1"), nb::arg("rig_t1"), nb::arg("params2"), nb::arg("rig_rot2"),

@@ -514,7 +514,6 @@ inline Result estimate(const double* u, const double* X, std::int64_t n, double 
   std::vector<double> w(static_cast<std::size_t>(n), 1.0), e(static_cast<std::size_t>(n));
   Model m0;
   std::int32_t status = OK;
-  const double tau = S.ransac.threshold;
   if (S.use_ransac) {
     std::vector<std::uint8_t> inl(static_cast<std::size_t>(n));
     ransac::Report rep;
@@ -540,33 +539,25 @@ inline Result estimate(const double* u, const double* X, std::int64_t n, double 
       return out;
     }
   }
-  if (S.refine && status == OK && S.max_iterations > 0) {
-    Model mf;
-    if (D.lm(m0, w.data(), S.loss, S.loss_scale, S.max_iterations, mf) && mf.f > 0) {
-      if (S.use_ransac) D.errors(mf, e.data());
-      if (rig::accept_refit(S.use_ransac, n, e.data(), tau, w.data())) m0 = mf;
+  // the final LM (a fit with f <= 0 is dropped) and the result at m0 (rig::finish)
+  struct Refit {
+    const FocalData& D;
+    bool lm(const Model& m, const double* wt, int loss, double scale, int iters, Model& mf) const {
+      return D.lm(m, wt, loss, scale, iters, mf) && mf.f > 0;
     }
-  }
-  D.errors(m0, e.data());
-  std::vector<double> wi(static_cast<std::size_t>(n));
-  const rig::InlierSummary sum = rig::summarise(n, w.data(), e.data(), inliers_out, weights_out, wi.data());
-  const std::int64_t k = sum.k;
-  if (status == OK && k < need) status = S.use_ransac ? TOO_FEW_INLIERS : DEGENERATE;
-  if (status == OK && !(std::isfinite(m0.f) && m0.f > 0)) status = DEGENERATE;
-  out.rmse = sum.rmse;
-  out.num_inliers = k;
-  const M3 R = pnp::rotor_to_matrix(m0.rot);
-  if (status == OK && !finite_model(R, m0.t, 1.0)) status = NON_FINITE;
-  out.status = status;
-  if (status == OK) {
-    double H[49], g[7], ssq = 0.0, cov7[49];
-    D.evaluate(R, m0.t, m0.f, wi.data(), pnp::L2, 1.0, H, g, &ssq);
-    rig::covariance(H, 7, ssq, k, cov7);
+    void errors(const Model& m, double* err) const { D.errors(m, err); }
+  };
+  double cov7[49];
+  const std::int32_t st = rig::finish<7>(
+      Refit{D}, S, n, need, status, m0, w.data(), e.data(), inliers_out, weights_out, out, cov7,
+      [](const Model& m, const rig::InlierSummary&) { return std::isfinite(m.f) && m.f > 0 ? OK : DEGENERATE; },
+      [&](const M3& R, const Model& m, const double* wi, double* H, double* g, double* ssq) {
+        D.evaluate(R, m.t, m.f, wi, pnp::L2, 1.0, H, g, ssq);
+      });
+  if (st == OK) {
     for (int r = 0; r < 6; ++r)
       for (int c = 0; c < 6; ++c) out.cov[6 * r + c] = cov7[7 * r + c];
     out.focal_variance = cov7[48] * m0.f * m0.f;
-    out.rot = rig::positive_w(m0.rot);
-    out.t = m0.t;
     out.f = m0.f;
   }
   return out;

@@ -300,6 +300,62 @@ inline void clear_outputs(std::int64_t n, double* weights_out, std::uint8_t* inl
 // The rotor with w >= 0 (the reported sign).
 inline Rot4 positive_w(Rot4 r) { return r.w < 0 ? Rot4{-r.w, -r.b1, -r.b2, -r.b3} : r; }
 
+// The result of an estimate call for one problem (also focal_ransac.h's, which adds f, and
+// generalized_relative.h's).
+struct Result {
+  Rot4 rot{1, 0, 0, 0};
+  V3 t{0, 0, 0};
+  double rmse = INFINITY;
+  std::int32_t status = OK;
+  std::int64_t num_iterations = 0, num_inliers = 0, num_lo = 0;
+  double score = INFINITY, chance_rate = 1.0;
+  bool refined = false, ran = false;  // ran: RANSAC ran (the report exists)
+  double cov[36] = {0};
+};
+
+// The tail of rig::estimate and focal::estimate after the search (status so far, model m0,
+// weights w (N) from RANSAC or all ones): the final LM from m0 with the call's loss, kept
+// where accept_refit allows (D.lm returns false for an unusable fit); the inliers, weights
+// and rmse at m0 (summarise; e (N) scratch); fewer than `need` inliers: TOO_FEW_INLIERS
+// (RANSAC) or DEGENERATE; then extra(m0, summary) (the estimator's own status rule, OK to
+// pass) and NON_FINITE for a non-finite model; on OK, hessian(R, m0, wi, H, g, &ssq) (the
+// L2 normal equations over the P parameters at the inliers' weights wi) gives
+// cov = sigma^2 H^-1 (P x P, rig::covariance) and out.rot / out.t. Returns the status (also
+// in out.status).
+template <int P, class Data, class Model, class Settings, class Res, class Extra, class Hessian>
+inline std::int32_t finish(const Data& D, const Settings& S, std::int64_t n, std::int64_t need, std::int32_t status,
+                           Model& m0, double* w, double* e, std::uint8_t* inliers_out, double* weights_out, Res& out,
+                           double* cov, const Extra& extra, const Hessian& hessian) {
+  if (S.refine && status == OK && S.max_iterations > 0) {
+    Model mf;
+    if (D.lm(m0, w, S.loss, S.loss_scale, S.max_iterations, mf)) {
+      if (S.use_ransac) D.errors(mf, e);
+      if (accept_refit(S.use_ransac, n, e, S.ransac.threshold, w)) m0 = mf;
+    }
+  }
+  D.errors(m0, e);
+  std::vector<double> wi(static_cast<std::size_t>(n));
+  const InlierSummary sum = summarise(n, w, e, inliers_out, weights_out, wi.data());
+  const std::int64_t k = sum.k;
+  if (status == OK && k < need) status = S.use_ransac ? TOO_FEW_INLIERS : DEGENERATE;
+  if (status == OK) status = extra(m0, sum);
+  out.rmse = sum.rmse;
+  out.num_inliers = k;
+  const M3 R = pnp::rotor_to_matrix(m0.rot);
+  bool fin = std::isfinite(m0.t.x) && std::isfinite(m0.t.y) && std::isfinite(m0.t.z);
+  for (int q = 0; q < 9; ++q) fin = fin && std::isfinite(R.m[q]);
+  if (status == OK && !fin) status = NON_FINITE;
+  out.status = status;
+  if (status == OK) {
+    double H[P * P], g[P], ssq = 0.0;
+    hessian(R, m0, wi.data(), H, g, &ssq);
+    covariance(H, P, ssq, k, cov);
+    out.rot = positive_w(m0.rot);
+    out.t = m0.t;
+  }
+  return status;
+}
+
 // The options of an estimate call (also focal_ransac.h's): RANSAC, then the final refit.
 struct EstimateSettings {
   bool use_ransac = true;
@@ -422,14 +478,16 @@ class RigEstimator {
       double pu, pv, Jp[6];
       cams_[j].project(xc.x, xc.y, xc.z, pu, pv, Jp);
       const double e[2] = {pu - u0_[i], pv - u1_[i]};
+      // the loss acts on the point's squared pixel error |e|^2 (one weight for both rows),
+      // as Ceres' loss on COLMAP's / PoseLib's two-row residual block
+      const double sq = e[0] * e[0] + e[1] * e[1];
+      const double wc = wi * pnp::loss_weight(sq, loss, scale);
+      cost += wc * sq;
+      ss += sq;
       for (int a = 0; a < 2; ++a) {
         const V3 ga = pnp::mul_t(Rc_[j], V3{Jp[3 * a], Jp[3 * a + 1], Jp[3 * a + 2]});
         const V3 gt = pnp::cross(xr, ga);
         const double row[6] = {gt.x, gt.y, gt.z, ga.x, ga.y, ga.z};
-        const double sq = e[a] * e[a];
-        const double wc = wi * pnp::loss_weight(sq, loss, scale);
-        cost += wc * sq;
-        ss += sq;
         accumulate<6>(row, wc, e[a], h, gg);
       }
     }
@@ -507,18 +565,6 @@ class RigEstimator {
   }
 };
 
-// The result of an estimate call for one problem (also focal_ransac.h's, which adds f).
-struct Result {
-  Rot4 rot{1, 0, 0, 0};
-  V3 t{0, 0, 0};
-  double rmse = INFINITY;
-  std::int32_t status = OK;
-  std::int64_t num_iterations = 0, num_inliers = 0, num_lo = 0;
-  double score = INFINITY, chance_rate = 1.0;
-  bool refined = false, ran = false;  // ran: RANSAC ran (the report exists)
-  double cov[36] = {0};
-};
-
 // estimate_generalized_absolute_pose for one problem (after the Python structural checks).
 // weights_out (N), inliers_out (N).
 inline Result estimate(const double* u, const std::int64_t* cam, const double* X, std::int64_t n, const double* params,
@@ -537,7 +583,6 @@ inline Result estimate(const double* u, const std::int64_t* cam, const double* X
   std::vector<double> w(n, 1.0), e(n);
   Model m0;
   std::int32_t status = OK;
-  const double tau = S.ransac.threshold;
   if (S.use_ransac) {
     std::vector<std::uint8_t> inl(n);
     const ransac::Report rep = ransac::run(est, S.ransac, 0, m0, inl.data());
@@ -583,34 +628,13 @@ inline Result estimate(const double* u, const std::int64_t* cam, const double* X
       return out;
     }
   }
-  if (S.refine && status == OK && S.max_iterations > 0) {
-    Model mf;
-    if (est.lm(m0, w.data(), S.loss, S.loss_scale, S.max_iterations, mf)) {
-      if (S.use_ransac) est.errors(mf, e.data());
-      if (accept_refit(S.use_ransac, n, e.data(), tau, w.data())) m0 = mf;
-    }
-  }
-  // the result at m0: inliers, statuses, rmse, covariance
-  est.errors(m0, e.data());
-  std::vector<double> wi(n);
-  const InlierSummary sum = summarise(n, w.data(), e.data(), inliers_out, weights_out, wi.data());
-  const std::int64_t k = sum.k;
-  if (status == OK && k < 4) status = S.use_ransac ? TOO_FEW_INLIERS : DEGENERATE;
-  if (status == OK && sum.behind * 2 > sum.weighted) status = BEHIND_CAMERA;
-  out.rmse = sum.rmse;
-  out.num_inliers = k;
-  const M3 R = pnp::rotor_to_matrix(m0.rot);
-  bool fin = std::isfinite(m0.t.x) && std::isfinite(m0.t.y) && std::isfinite(m0.t.z);
-  for (int q = 0; q < 9; ++q) fin = fin && std::isfinite(R.m[q]);
-  if (status == OK && !fin) status = NON_FINITE;
-  out.status = status;
-  if (status == OK) {
-    double H[36], g[6], ssq = 0.0;
-    est.evaluate(R, m0.t, wi.data(), pnp::L2, 1.0, H, g, &ssq);
-    covariance(H, 6, ssq, k, out.cov);
-    out.rot = positive_w(m0.rot);
-    out.t = m0.t;
-  }
+  // the final LM and the result at m0: inliers, statuses, rmse, covariance
+  finish<6>(
+      est, S, n, 4, status, m0, w.data(), e.data(), inliers_out, weights_out, out, out.cov,
+      [](const Model&, const InlierSummary& sum) { return sum.behind * 2 > sum.weighted ? BEHIND_CAMERA : OK; },
+      [&](const M3& R, const Model& m, const double* wi, double* H, double* g, double* ssq) {
+        est.evaluate(R, m.t, wi, pnp::L2, 1.0, H, g, ssq);
+      });
   return out;
 }
 

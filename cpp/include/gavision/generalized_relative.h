@@ -13,7 +13,7 @@
 // z = 1 points: e = x2^T E_c x1, l2 = E_c x1, |P l1| = |P E_c^T x2| (the same r). Minimal sample (own sampler,
 // draw_sample: the counter-based camera-pair sampler of the numpy _PairSampler, stream 25):
 // five matches of one camera pair -> essential5.h's five-point solver on the rig-frame
-// directions gives R and t5 (unit), t = a + gamma t5, a = c_j - R c_i; the sixth match of
+// directions (roots unpolished) gives R and t5 (unit), t = a + gamma t5, a = c_j - R c_i; the sixth match of
 // another pair fixes gamma = w . (c_j' - R c_i' - a) / (w . t5), w = u2' x R u1' (kept when
 // gamma > 0). LO (local_refit, 10 steps) / final_refit (25 steps): PoseLib's, the matches
 // within sqrt(GENREL_LO_WIDEN) tau of the start, truncated at tau, re-selected before each
@@ -31,6 +31,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <iterator>
 #include <numeric>
 #include <vector>
 
@@ -172,6 +173,8 @@ class Estimator {
       cum_.push_back(acc);
       k = e;
     }
+    n_invalid_ = 0;
+    for (std::int64_t i = 0; i < n; ++i) n_invalid_ += !valid_[i];
     return !cum_.empty() && cum_.back() > 0;
   }
 
@@ -206,7 +209,10 @@ class Estimator {
     }
     la::Mat3 Rs[essential5::MAX_SOLUTIONS];
     la::Vec3 ts[essential5::MAX_SOLUTIONS];
-    const int k = essential5::relative_poses(a1, a2, Rs, ts);
+    // no Gauss-Newton polish of the roots (polish_steps 0): every hypothesis RANSAC keeps is
+    // refitted (LO, multistart, final LM), and the polish was a sixth of the call's time
+    // (callgrind, 50 % outliers) with the same samples, inliers and iterations
+    const int k = essential5::relative_poses(a1, a2, Rs, ts, 0);
     const std::int64_t i0 = idx[0], i5 = idx[5];
     int m = 0;
     for (int c = 0; c < k; ++c) {
@@ -225,20 +231,37 @@ class Estimator {
     return m;
   }
 
+  // score's value for the next recorded candidate not yet scored, when m is that candidate
+  // (ransac.h scores a sample's candidates in order, right after solve)
+  void note_score(const Model& m, double value) const {
+    if (!record_ || scored_ >= seen_.size()) return;
+    Seen& q = seen_[scored_];
+    if (std::equal(std::begin(m.R.m), std::end(m.R.m), std::begin(q.m.R.m)) && m.t.x == q.m.t.x &&
+        m.t.y == q.m.t.y && m.t.z == q.m.t.z) {
+      q.lower = value;
+      ++scored_;
+    }
+  }
+
   // The candidates of every minimal sample solved while recording is on, with the index
   // of their hypothesis (the multistart of estimate: no second solve of the samples).
+  // lower: a lower bound on the candidate's cost over the valid matches (score's value;
+  // -inf until scored), so that the multistart rescores only candidates that can rank.
   struct Seen {
     Model m;
     std::int64_t t;
+    double lower = -INFINITY;
   };
   void set_recording(bool on, std::int64_t limit = 0) const {
     record_ = on;
     if (on) {
       seen_.clear();
+      scored_ = 0;
       record_limit_ = limit;
     }
   }
   const std::vector<Seen>& seen() const { return seen_; }
+  std::int64_t num_invalid() const { return n_invalid_; }
 
   // MSAC cost sum min(r^2, tau^2) over every match (invalid ones count tau^2), through
   // the per-pair essential matrices; returns early (a value >= bound) once it reaches bound
@@ -262,19 +285,27 @@ class Estimator {
 
   // ransac.h's score over the valid matches (the invalid ones weigh 0, as in its LO scorer),
   // through the essential matrix of each camera pair (compose; the same r as residual)
+  // A candidate of the sample being recorded (set_recording) keeps the returned value: its
+  // exact cost, or the partial sum (a lower bound) where the scan stopped at bound.
   double score(const Model& m, double tau2, bool msac, double bound, std::int64_t* count) const {
-    constexpr std::int64_t kCheck = 64;
+    constexpr std::int64_t kCheck = 16;
     compose(m);
     double cost = 0.0;
     std::int64_t cnt = 0;
+    bool stopped = false;
     for (std::int64_t i = 0; i < n_; ++i) {
       if (!valid_[i]) continue;
       const double r2 = fast_r2(i);
       const bool inl = r2 <= tau2;
       cnt += inl;
       cost += msac ? std::min(r2, tau2) : (inl ? 0.0 : 1.0);
-      if (msac && ((i + 1) % kCheck) == 0 && !(cost < bound)) return cost;
+      if (msac && ((i + 1) % kCheck) == 0 && !(cost < bound)) {
+        stopped = true;
+        break;
+      }
     }
+    note_score(m, msac ? cost : -INFINITY);
+    if (stopped) return cost;
     *count = cnt;
     return cost;
   }
@@ -301,7 +332,7 @@ class Estimator {
     V3 t = m.t;
     for (int it = 0; it < iterations; ++it) {
       std::int64_t k = 0;
-      residuals(Model{R, t}, r2.data());
+      if (it > 0) residuals(Model{R, t}, r2.data());  // the first: those of m, above
       for (std::int64_t i = 0; i < n_; ++i) {
         const bool in = near[i] && r2[i] <= tau2_;
         w[i] = in ? 1.0 : 0.0;
@@ -391,6 +422,8 @@ class Estimator {
   mutable bool record_ = false;
   mutable std::int64_t record_limit_ = 0;  // hypotheses t >= it are not recorded
   mutable std::vector<Seen> seen_;
+  mutable std::size_t scored_ = 0;   // seen_[0, scored_) carry score's value
+  std::int64_t n_invalid_ = 0;
   struct PairGeom {
     M3 A1;
     V3 c1;
@@ -485,16 +518,7 @@ class Estimator {
   }
 };
 
-struct Result {
-  Rot4 rot{1, 0, 0, 0};
-  V3 t{0, 0, 0};
-  double rmse = INFINITY;
-  std::int32_t status = OK;
-  std::int64_t num_iterations = 0, num_inliers = 0, num_lo = 0;
-  double score = INFINITY, chance_rate = 1.0;
-  bool refined = false, ran = false;
-  double cov[36] = {0};
-};
+using Result = rig::Result;  // the rig estimate's fields (generalized_ransac.h)
 
 // max distance of the points from their mean (numpy _spread); mask null: all
 inline double spread(const std::vector<V3>& c, const std::uint8_t* mask) {
@@ -588,9 +612,13 @@ inline Result estimate(const double* x1, const std::int64_t* ci1, const double* 
     const std::size_t top = std::size_t(std::max(S.tune.multistart_top, 0));
     std::vector<std::pair<double, std::size_t>> best;  // (cost, position), sorted, at most top
     const auto& seen = est.seen();
+    // msac = the valid matches' cost + tau^2 a non-finite match: a candidate whose recorded
+    // lower bound already exceeds bound (with a margin far above rounding) is not rescored
+    const double invalid_cost = double(est.num_invalid()) * tau2;
     for (std::size_t q = 0; q < seen.size() && top > 0; ++q) {
       if (seen[q].t >= h) continue;
       const double bound = best.size() < top ? INFINITY : best.back().first;
+      if (seen[q].lower + invalid_cost > bound * (1.0 + 1e-9)) continue;
       const double c = est.msac(seen[q].m, tau2, bound);
       if (!(c < bound)) continue;
       const auto pos = std::upper_bound(best.begin(), best.end(), std::make_pair(c, q),

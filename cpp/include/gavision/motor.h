@@ -14,10 +14,11 @@
 #include "gavision/linalg.h"
 #include "gavision/rotor.h"
 
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC push_options
-#pragma GCC optimize("fp-contract=off")
-#endif
+// No `#pragma GCC optimize("fp-contract=off")` here: GCC does not inline a function whose
+// optimize attributes differ from its caller's, so under it every motor op in a batch loop of
+// cpp/bind/motor.cpp was an out-of-line call (and, while rotor.h kept its own pragma, every
+// rotor op inside one). cpp/bind/motor.cpp is compiled with -ffp-contract=off and
+// GV_FP_CONTRACT_OFF instead (CMakeLists.txt), as cpp/bind/rotor.cpp is.
 
 namespace gv {
 namespace motor {
@@ -229,6 +230,3 @@ inline void point_to_plane(std::int64_t n, const double* x, const double* q, con
 }  // namespace motor
 }  // namespace gv
 
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC pop_options
-#endif
