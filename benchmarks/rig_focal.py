@@ -17,7 +17,8 @@ gavision ``estimate_generalized_relative_pose`` (native, and its numpy reference
 Medians over seeds: rotation error (deg), focal error (relative), time per call (ms) of
 the native path (numpy input, the default) and of the array-API reference path (the same
 call with native kernels off) in the same run; ratios are gavision / peer time. One
-warm-up call per case before timing.
+warm-up call per case before timing; the generalized relative pose rows keep the best of
+``--repeats`` (3) calls per problem for gavision and PoseLib alike.
 """
 
 from __future__ import annotations
@@ -45,6 +46,16 @@ def _timed(f):
     t0 = time.perf_counter()
     out = f()
     return out, (time.perf_counter() - t0) * 1e3
+
+
+def _best_ms(f, repeats: int):
+    """The call's output and its best time of `repeats` calls (ms): the least disturbed
+    by other processes on a shared machine."""
+    out, best = None, np.inf
+    for _ in range(max(repeats, 1)):
+        out, ms = _timed(f)
+        best = min(best, ms)
+    return out, best
 
 
 def _reference_ms(f) -> float:
@@ -143,7 +154,7 @@ def focal_rows(seeds: int) -> list[str]:
     return rows
 
 
-def relrig_rows(seeds: int) -> list[str]:
+def relrig_rows(seeds: int, repeats: int = 3) -> list[str]:
     from scipy.spatial.transform import Rotation
 
     rows = ["| outliers | gavision rot err (deg) | PoseLib rot err | gavision t err | PoseLib t err "
@@ -159,7 +170,7 @@ def relrig_rows(seeds: int) -> list[str]:
             call = lambda: gv.estimate_generalized_relative_pose(  # noqa: E731
                 p1, i1, p2, i2, rig, ransac=gv.RansacOptions(threshold=2.0, seed=seed))
             call()
-            est, ms = _timed(call)
+            est, ms = _best_ms(call, repeats)
             ge.append(_rot_deg(np.asarray(est.rotor.as_matrix()), R))
             gte.append(float(np.linalg.norm(np.asarray(est.translation) - t)))
             gt.append(ms)
@@ -169,7 +180,7 @@ def relrig_rows(seeds: int) -> list[str]:
             pcall = lambda: poselib.estimate_generalized_relative_pose(  # noqa: E731
                 matches, exts, cams, exts, cams, {"max_epipolar_error": 2.0, "seed": seed}, {})
             pcall()
-            (pose, _), ms = _timed(pcall)
+            (pose, _), ms = _best_ms(pcall, repeats)
             pe.append(_rot_deg(Rotation.from_quat(pose.q, scalar_first=True).as_matrix(), R))
             pte.append(float(np.linalg.norm(np.asarray(pose.t) - t)))
             pt.append(ms)
@@ -235,6 +246,8 @@ def main() -> None:
     ap.add_argument("--only", choices=("relrig", "focal"), default=None,
                     help="run only the generalized relative pose rows, or only the unknown-focal rows")
     ap.add_argument("--p4pf-problems", type=int, default=2000, help="problems of the P4Pf minimal-solver table")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="generalized relative pose: calls timed per problem and library (the best is kept)")
     a = ap.parse_args()
     if a.only == "focal":
         print("Unknown focal, N = 100, 1 px, threshold 4 px, f = 900 px")
@@ -244,7 +257,7 @@ def main() -> None:
         return
     if a.only == "relrig":
         print("Generalized relative pose, 3 cameras, N = 150, 1 px, threshold 2 px (medians over seeds)")
-        print("\n".join(relrig_rows(a.seeds)))
+        print("\n".join(relrig_rows(a.seeds, a.repeats)))
         return
     print("Generalized absolute pose, 4 cameras, N = 200, 1 px, threshold 4 px (medians over seeds)")
     print("\n".join(rig_rows(a.seeds)))
@@ -253,7 +266,7 @@ def main() -> None:
     print(f"\nP4Pf minimal solver, {a.p4pf_problems} noise-free problems a regime")
     print("\n".join(p4pf_rows(a.p4pf_problems)))
     print("\nGeneralized relative pose, 3 cameras, N = 150, 1 px, threshold 2 px")
-    print("\n".join(relrig_rows(a.seeds)))
+    print("\n".join(relrig_rows(a.seeds, a.repeats)))
 
 
 if __name__ == "__main__":

@@ -19,7 +19,8 @@
 // within sqrt(GENREL_LO_WIDEN) tau of the start, truncated at tau, re-selected before each
 // single LM step. After RANSAC: LO from the GENREL_MULTISTART_TOP best raw hypotheses among
 // the candidates of RANSAC's samples (recorded while it runs, at most its first
-// GENREL_MULTISTART_SAMPLES samples; kept when it lowers the MSAC cost), the final
+// GENREL_MULTISTART_SAMPLES samples, each with the lower bound its RANSAC score gave, so
+// that only candidates that can still rank are rescored; kept when it lowers the MSAC cost), the final
 // refine (25 steps), then up to GENREL_FINAL_ROUNDS LM runs (generalized_ransac.h lm_pose,
 // loss and iterations of the call) re-selecting the inliers at tau until they are stable.
 // Covariance sigma^2 (J^T J)^-1 over the inliers, sigma^2 = sum r^2 / (k - 6); the scale is
