@@ -69,7 +69,7 @@ from .errors import DTypeError, OptionError, ShapeError
 from .kernels.dispatch import native_for
 from .kernels.rotor import matrix_to_rotor, rotor_to_matrix
 from .kernels.rotvec import rotvec_to_matrix
-from .losses import check_loss, robust_weights
+from .losses import check_loss, robust_cost, robust_weights
 from .pose import Pose
 from .results import FocalPoseEstimate, GeneralizedAbsolutePoseEstimate, RansacReport
 from .robust.core import ransac as _ransac
@@ -336,18 +336,22 @@ def _lm(residual_jacobian, update, state, weights, loss, scale, iterations, p, b
     """Levenberg-Marquardt with IRLS robust weights, batched over the leading axis.
 
     ``residual_jacobian(state) -> (r (B, M), J (B, M, p))``; ``update(state, delta) ->
-    state``. The loss acts on the squared norm of each ``block`` of consecutive residuals
-    (2: a point's pixel error, Ceres' residual block; 1: each residual). Returns (state,
+    state``. The loss acts on the squared norm s of each ``block`` of consecutive residuals
+    (2: a point's pixel error, Ceres' residual block; 1: each residual): IRLS steps with
+    the weights rho'(s), accepted when sum w rho(s) does not increase. Returns (state,
     final r, final J, converged (B,), iterations (B,)).
     """
     r, J = residual_jacobian(state)
     B = r.shape[0]
 
     def cost_of(rr, ww):
+        # the robust cost sum ww rho(s) over the blocks (each of a block's rows carries
+        # rho / block), on which steps are accepted; the IRLS weights rho'(s)
         sq = rr * rr
         sq_block = sq if block == 1 else np.repeat(sq.reshape(sq.shape[0], -1, block).sum(-1), block, axis=-1)
         w = ww * robust_weights(sq_block, loss, scale)
-        return np.sum(np.where(ww > 0, w * sq, 0.0), -1), w
+        rho = sq if loss == "l2" else robust_cost(sq_block, loss, scale) / block
+        return np.sum(np.where(ww > 0, ww * rho, 0.0), -1), w
 
     cost, w = cost_of(r, weights)
     lam = np.full(B, 1e-4)

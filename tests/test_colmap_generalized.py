@@ -129,7 +129,9 @@ def test_cauchy_per_point_matches_pycolmap_with_near_outliers(scale):
 def test_reference_lm_block_loss():
     """generalized._lm with block=2 gives both rows of a point the weight of the point's
     squared norm, rho'(s) = 1 / (1 + s / c^2), s = r_2k^2 + r_2k+1^2; block=1 weighs each
-    row by its own square; at l2 the two are one fit."""
+    row by its own square; at l2 the two are one fit; with Cauchy each converges to a
+    stationary point of its own robust cost (steps accepted on sum rho, not on the IRLS
+    surrogate sum rho'(s) s, which stalled the block=2 fit at its start)."""
     from gavision.generalized import _lm
 
     rng = np.random.default_rng(0)
@@ -151,6 +153,22 @@ def test_reference_lm_block_loss():
         s = r[0] ** 2 if block == 1 else np.repeat((r[0] ** 2).reshape(-1, 2).sum(-1), 2)
         assert np.allclose(w[0], 1.0 / (1.0 + s / 0.25), rtol=1e-14)
     assert not np.allclose(1.0 / (1.0 + r[0] ** 2 / 0.25), w[0], rtol=1e-3)
+    # to convergence each is a stationary point of its own robust cost sum rho(s),
+    # rho(s) = c^2 log(1 + s / c^2), and the lower of the two on it
+    x = {}
+    for block in (1, 2):
+        (xb,), r, _, _, conv, _ = _lm(rj, upd, start, np.ones((1, 40)), "cauchy", 0.5, 200, 2, block=block)
+        assert conv[0]
+        s = r[0] ** 2 if block == 1 else np.repeat((r[0] ** 2).reshape(-1, 2).sum(-1), 2)
+        assert np.abs(A[0].T @ (r[0] / (1.0 + s / 0.25))).max() < 1e-4  # ~1 at the start
+        x[block] = xb[0]
+
+    def rho_cost(xv, block):
+        rr = A[0] @ xv - y[0]
+        return float(np.sum(0.25 * np.log1p((rr * rr).reshape(-1, block).sum(-1) / 0.25)))
+
+    assert np.abs(x[1] - x[2]).max() > 1e-3
+    assert rho_cost(x[2], 2) < rho_cost(x[1], 2) and rho_cost(x[1], 1) < rho_cost(x[2], 1)
 
 
 def test_refinement_iterations_and_off():

@@ -422,7 +422,7 @@ class FocalData {
         const double row[7] = {gt.x, gt.y, gt.z, Jp[a].x, Jp[a].y, Jp[a].z, Jf[a]};
         const double sq = e[a] * e[a];
         const double wc = wi * pnp::loss_weight(sq, loss, scale);
-        cost += wc * sq;
+        cost += wi * pnp::loss_cost(sq, loss, scale);  // sum w rho(e^2): what LM accepts on
         ss += sq;
         rig::accumulate<7>(row, wc, e[a], h, gg);
       }

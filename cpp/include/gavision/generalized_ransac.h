@@ -482,7 +482,7 @@ class RigEstimator {
       // as Ceres' loss on COLMAP's / PoseLib's two-row residual block
       const double sq = e[0] * e[0] + e[1] * e[1];
       const double wc = wi * pnp::loss_weight(sq, loss, scale);
-      cost += wc * sq;
+      cost += wi * pnp::loss_cost(sq, loss, scale);  // sum w rho(|e|^2): what LM accepts on
       ss += sq;
       for (int a = 0; a < 2; ++a) {
         const V3 ga = pnp::mul_t(Rc_[j], V3{Jp[3 * a], Jp[3 * a + 1], Jp[3 * a + 2]});

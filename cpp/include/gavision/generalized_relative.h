@@ -392,7 +392,7 @@ class Estimator {
       if (!fin) continue;
       const double sq = r * r;
       const double wc = w[i] * pnp::loss_weight(sq, loss, scale);
-      cost += wc * sq;
+      cost += w[i] * pnp::loss_cost(sq, loss, scale);  // sum w rho(r^2): what LM accepts on
       sq_all += w[i] * sq;
       rig::accumulate<6>(J, wc, r, h, gg);
     }
