@@ -6,7 +6,11 @@ median ratio to the oracle, and, for the worst gavision problems, the MSAC cost
 sum min(r^2, tau^2) (Sampson, pixels) of gavision's and PoseLib's final models under the same
 scoring: a gavision cost above PoseLib's is a search / LO failure, not a scoring one.
 
-    PYTHONPATH=$PWD python benchmarks/relpose_diag.py [--P 30] [--N 200] [--outliers 0.5,0.75]
+With --detail, per rate: the hypotheses drawn (gavision, PoseLib) and PoseLib's LO calls, the
+MSAC costs of both final models and of the truth over every problem (how many times gavision's
+is above PoseLib's / the truth's), and the Jaccard index of each inlier set with the true one.
+
+    PYTHONPATH=$PWD python benchmarks/relpose_diag.py [--P 30] [--N 200] [--outliers 0.5,0.75] [--detail]
 """
 from __future__ import annotations
 
@@ -28,12 +32,59 @@ def _sampson_px(R, t, x1, x2, f):
     return np.abs(c) / np.sqrt(d) * f
 
 
+def _poselib(u1, u2, tau, max_it):
+    """benchmarks.suites.two_view._poselib_relpose (the same options) plus PoseLib's info."""
+    import poselib
+
+    K = bt.K
+    cam = {"model": "PINHOLE", "width": 640, "height": 480, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+    pose, info = poselib.estimate_relative_pose(u1, u2, cam, cam,
+                                                {"max_epipolar_error": tau, "max_iterations": max_it,
+                                                 "min_iterations": min(1000, max_it)})
+    return np.asarray(pose.R), np.asarray(pose.t), info.get("num_inliers", 0) > 0, int(info.get("num_inliers", 0)), info
+
+
+def _msac(r: np.ndarray, tau: float = 1.0) -> float:
+    return float(np.minimum(r ** 2, tau * tau).sum())
+
+
+def _detail(est, pl, prob, x1, x2, f, Rg, tg) -> None:
+    """Search diagnosis on every problem: hypotheses drawn (gavision, PoseLib) and LO calls
+    (PoseLib), the MSAC cost (Sampson, 1 px) of both final models and of the truth, the
+    problems where gavision's cost is above PoseLib's (a search / LO loss) or below it, and
+    the Jaccard index of each inlier set (within 1 px) with the true inliers."""
+    P = len(pl)
+    cg, cp, ct, jg, jp = (np.empty(P) for _ in range(5))
+    it_p = np.array([p[4]["iterations"] for p in pl]) if len(pl[0]) > 4 else np.zeros(P)
+    lo_p = np.array([p[4]["refinements"] for p in pl]) if len(pl[0]) > 4 else np.zeros(P)
+    for i in range(P):
+        rg = _sampson_px(Rg[i], tg[i], x1[i], x2[i], f)
+        rp = _sampson_px(pl[i][0], pl[i][1], x1[i], x2[i], f)
+        rt = _sampson_px(prob["R"][i], prob["t"][i], x1[i], x2[i], f)
+        cg[i], cp[i], ct[i] = _msac(rg), _msac(rp), _msac(rt)
+        tr = prob["inliers"][i]
+        jg[i] = ((rg < 1) & tr).sum() / max(((rg < 1) | tr).sum(), 1)
+        jp[i] = ((rp < 1) & tr).sum() / max(((rp < 1) | tr).sum(), 1)
+    it_g = np.asarray(est.num_iterations)
+    worse = cg > cp * (1 + 1e-3) + 1e-9
+    better = cp > cg * (1 + 1e-3) + 1e-9
+    print(f"  iterations: gavision median {np.median(it_g):.0f} (min {it_g.min()}), poselib median "
+          f"{np.median(it_p):.0f} (LO calls median {np.median(lo_p):.0f})")
+    print(f"  MSAC cost (1 px): gavision median {np.median(cg):.2f}, poselib {np.median(cp):.2f}, "
+          f"truth {np.median(ct):.2f}; gavision above poselib on {worse.sum()} / {P}, below on "
+          f"{better.sum()} / {P}; gavision above the truth on {(cg > ct * (1 + 1e-3)).sum()} / {P}")
+    print(f"  inlier-set Jaccard with the truth: gavision median {np.median(jg):.3f} mean {jg.mean():.3f}, "
+          f"poselib median {np.median(jp):.3f} mean {jp.mean():.3f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--P", type=int, default=30)
     ap.add_argument("--N", type=int, default=200)
     ap.add_argument("--outliers", default="0.5,0.75")
     ap.add_argument("--worst", type=int, default=5)
+    ap.add_argument("--detail", action="store_true",
+                    help="iteration counts, MSAC cost and inlier sets against PoseLib on every problem")
     a = ap.parse_args()
     K, f = bt.K, bt.K[0, 0]
     cam = tvm._camera(K, "camera")
@@ -42,7 +93,7 @@ def main() -> None:
         opts = gv.RansacOptions(threshold=1.0, max_iterations=5000, seed=0)
         est = gv.estimate_relative_pose(prob["u1"], prob["u2"], K, ransac=opts)
         Rg, tg = np.asarray(est.rotor.as_matrix()), np.asarray(est.translation)
-        pl = [bt._poselib_relpose(prob["u1"][i], prob["u2"][i], 1.0, 5000) for i in range(a.P)]
+        pl = [_poselib(prob["u1"][i], prob["u2"][i], 1.0, 5000) for i in range(a.P)]
         Rp = np.array([p[0] for p in pl])
         x1, _ = tvm._normalised(prob["u1"], cam, "points1")
         x2, _ = tvm._normalised(prob["u2"], cam, "points2")
@@ -55,6 +106,8 @@ def main() -> None:
             print(f"  {name:9s} median {np.median(e):.4f}  mean {e.mean():.4f}  max {e.max():.3f}  "
                   f"median / oracle {np.median(e / np.maximum(eo, 1e-12)):.2f}")
         eg = bt._rot_deg(Rg, prob["R"])
+        if a.detail:
+            _detail(est, pl, prob, x1, x2, f, Rg, tg)
         for i in np.argsort(-eg)[:a.worst]:
             rg = _sampson_px(Rg[i], tg[i], x1[i], x2[i], f)
             rp = _sampson_px(pl[i][0], pl[i][1], x1[i], x2[i], f)

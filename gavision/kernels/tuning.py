@@ -106,6 +106,19 @@ GENREL_LO_WIDEN = 5.0
 GENREL_MULTISTART_SAMPLES = 20000
 GENREL_MULTISTART_TOP = 8
 
+# ----------------------------------------------------------- relative-pose search (native)
+#: the native relative-pose LO (cpp/include/gavision/two_view_ransac.h RelPoseSearch, whose
+#: defaults are these values): PoseLib's, the points with r^2 <= RELPOSE_LO_WIDEN x tau^2 of
+#: the start, then RELPOSE_LO_STEPS Levenberg-Marquardt iterations on the truncated loss
+#: sum min(r^2, tau^2) over them (<= 0: the least-squares LO of the reference path)
+RELPOSE_LO_WIDEN = 5.0
+RELPOSE_LO_STEPS = 25
+#: after the search, LO from the RELPOSE_MULTISTART_TOP candidates of lowest raw MSAC cost
+#: among every minimal sample's, the lowest refit kept when it lowers the search's cost
+#: (0: none). The search LOs only raw-cost records; at 75 % outliers the candidates that
+#: refit into the true basin are measured ranked 2nd-7th (benchmarks/relpose_diag.py)
+RELPOSE_MULTISTART_TOP = 8
+
 # ----------------------------------------------------------- two-view degeneracy tests
 #: the pure-rotation and planar tests of two_view._degeneracy measure the rotation-only and
 #: the homography models at the data's own scale: a match counts for them when its

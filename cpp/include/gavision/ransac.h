@@ -45,6 +45,10 @@
 //   bool final_refit(const double* w, Model& m) const;    final refinement (false: none)
 //   optional: void draw_sample(uint64 seed, uint64 problem, int64 t, int64* idx) const;
 //       the estimator's own sampler (replaces sampler::sample; PROSAC does not apply)
+//   optional: int multistart(Model& best, double& cost, double tau2, bool msac) const;
+//       after the search (with local_optimization), refits of candidates the estimator
+//       recorded while scoring; replaces best / cost by a refit of lower cost, returns the
+//       refits run (added to the LO count of the chance test)
 // Both refits return false when they produce nothing usable (the model is then ignored).
 #pragma once
 #include <algorithm>
@@ -149,6 +153,17 @@ struct has_draw_sample : std::false_type {};
 template <class E>
 struct has_draw_sample<E, std::void_t<decltype(std::declval<const E&>().draw_sample(
                               std::uint64_t(), std::uint64_t(), std::int64_t(), static_cast<std::int64_t*>(nullptr)))>>
+    : std::true_type {};
+
+// An Estimator may refit, after the search, candidates it recorded while scoring (a
+// multistart LO): int multistart(Model& best, double& cost, double tau2, bool msac) const
+// replaces best and cost when one of its refits has a lower cost, and returns the number of
+// refits it ran (counted as LO hypotheses by the chance test).
+template <class E, class = void>
+struct has_multistart : std::false_type {};
+template <class E>
+struct has_multistart<E, std::void_t<decltype(std::declval<const E&>().multistart(
+                             std::declval<typename E::Model&>(), std::declval<double&>(), double(), bool()))>>
     : std::true_type {};
 
 inline double distinct_samples(std::int64_t nv, int s) {
@@ -305,6 +320,9 @@ Report run(const E& est, const Options& o, std::int64_t problem, typename E::Mod
     }
   }
 
+  if constexpr (detail::has_multistart<E>::value) {
+    if (o.local_optimization && std::isfinite(best_cost)) n_lo += est.multistart(best, best_cost, tau2, o.msac);
+  }
   rep.found = std::isfinite(best_cost);
   std::int64_t final_cnt = 0;
   double final_cost = INFINITY;

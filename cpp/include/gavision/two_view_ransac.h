@@ -11,7 +11,9 @@
 // the cheirality-selected decomposition. Refinement: Levenberg-Marquardt on
 // sum w_i rho(r_i^2) over 5 dof, R <- exp([w]x) R (rotor manifold; the rotation of the
 // rotor exp(-I w / 2)), t <- normalise(t + b1 d1 + b2 d2) (b1, b2 a basis of t's tangent
-// plane); LO = a few least-squares steps on the inliers, final = Cauchy loss.
+// plane); LO = a few least-squares steps on the inliers (relpose_ransac: PoseLib's
+// truncated-loss LO on the points within sqrt(5) tau, then a multistart LO over the lowest
+// raw candidates, RelPoseSearch), final = Cauchy loss.
 //
 // Homography. Data: pixels p1, p2, x2 ~ H x1. Residual: the transfer error
 // |p2 - pi(H p1)|^2 (as OpenCV). Minimal solver: four-point normalised DLT (homography.h),
@@ -30,8 +32,10 @@
 // iteratively reweighted least squares that minimises the Sampson error on the inliers
 // (Hartley & Zisserman 2004, sec. 11.4.3).
 #pragma once
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <utility>
 #include <vector>
 
 #include "gavision/common.h"
@@ -213,19 +217,163 @@ class RelativePoseEstimator {
   double weight(std::int64_t i) const { return w_ ? w_[i] : 1.0; }
   int solve(const std::int64_t* idx, Model* out) const { return minimal(idx, out); }
   double score(const Model& m, double tau2, bool msac, double bound, std::int64_t* count) const {
-    return block_score(*this, essential(m), wt_.data(), n_, tau2, msac, bound, count);
+    if (top_k_ <= 0 || !msac) return block_score(*this, essential(m), wt_.data(), n_, tau2, msac, bound, count);
+    // recording for multistart: scored exactly up to the k-th lowest recorded cost
+    const double kb = top_.size() < std::size_t(top_k_) ? INFINITY : top_.back().first;
+    const double c = block_score(*this, essential(m), wt_.data(), n_, tau2, msac, std::fmax(bound, kb), count);
+    if (c < kb) {
+      auto pos = std::upper_bound(top_.begin(), top_.end(), c,
+                                  [](double v, const std::pair<double, Model>& e) { return v < e.first; });
+      top_.insert(pos, std::make_pair(c, m));
+      if (top_.size() > std::size_t(top_k_)) top_.pop_back();
+    }
+    return c;
+  }
+
+  // Multistart LO (ransac.h has_multistart), on after set_multistart(k, rounds): score()
+  // records the k candidates of lowest raw MSAC cost among every minimal sample's; after the
+  // search each is refit as ransac.h's LO does (local_refit on its inliers, at most `rounds`
+  // times while the cost drops) and the lowest refit replaces the search's model when its
+  // cost is lower. The search LOs only raw-cost records, and at high outlier rates a noisy
+  // all-inlier sample's candidate is rarely one: measured on benchmarks/relpose_diag.py
+  // (75 % outliers), the candidates that refit into the true basin ranked 2nd-7th by raw
+  // cost while the record went to a nearby local minimum.
+  void set_multistart(int k, int rounds) {
+    top_k_ = k;
+    ms_rounds_ = rounds;
+    top_.clear();
+    top_.reserve(std::size_t(std::max(k, 0) + 1));
+  }
+  int multistart(Model& best, double& cost, double tau2, bool msac) const {
+    int refits = 0;
+    std::vector<double> r2(static_cast<std::size_t>(n_)), rn(static_cast<std::size_t>(n_)),
+        w(static_cast<std::size_t>(n_));
+    for (const auto& entry : top_) {
+      Model m = entry.second;
+      residuals(m, r2.data());
+      std::int64_t cnt = 0;
+      double c = ransac::detail::score_residuals(*this, r2.data(), tau2, msac, &cnt);
+      for (int it = 0; it < ms_rounds_; ++it) {
+        for (std::int64_t i = 0; i < n_; ++i) w[std::size_t(i)] = (r2[std::size_t(i)] <= tau2 && valid(i)) ? weight(i) : 0.0;
+        Model lm = m;
+        const bool ok = local_refit(w.data(), lm);
+        ++refits;
+        if (!ok) break;
+        residuals(lm, rn.data());
+        const double c2 = ransac::detail::score_residuals(*this, rn.data(), tau2, msac, &cnt);
+        if (!(std::isfinite(c2) && c2 < c)) break;
+        const double prev = c;
+        m = lm;
+        r2.swap(rn);
+        c = c2;
+        if (!(c2 < prev * (1.0 - 1e-9))) break;
+      }
+      if (c < cost) {
+        cost = c;
+        best = m;
+      }
+    }
+    top_.clear();
+    return refits;
   }
   void residuals(const Model& m, double* r2) const { block_sq(essential(m), 0, n_, r2); }
   void residuals_paired(const Model& m, const std::int64_t* partner, double* r2) const {
     block_sq(essential(m), 0, n_, r2, partner);
   }
-  // LO: a few least-squares LM steps on the inliers (as two_view.RelativePoseEstimator.refit)
+  // LO: a few least-squares LM steps on the inliers (as two_view.RelativePoseEstimator.refit),
+  // or, after set_truncated_lo, PoseLib's LO (truncated_fit)
   bool local_refit(const double* w, Model& m) const {
     Model c = m;
-    lm(c, w, pnp::L2, scale_, lo_iterations_);
+    if (lo_widen_ > 0) {
+      truncated_fit(c, w, lo_tau_, lo_widen_, lo_steps_);
+    } else {
+      lm(c, w, pnp::L2, scale_, lo_iterations_);
+    }
     if (!all_finite(c.R.a, 9)) return false;
     m = c;
     return true;
+  }
+
+  // PoseLib's LO (relative_pose.cc RelativePoseEstimator::refine_model): from m, the points
+  // within sqrt(widen) tau of m (the support), then LM on the truncated loss
+  //     sum_{i in support} w_i min(r_i^2, tau^2)
+  // (tau in the residual's units): each step a Gauss-Newton step on the support's points
+  // within tau of the current model (the truncated loss's IRLS weights, re-selected after
+  // every accepted step), accepted when the truncated cost drops. w: the caller's weights
+  // (only their support, w_i > 0 or the datum's own weight, is used: the support is
+  // re-selected here). Returns the number of LM iterations run.
+  int truncated_fit(Model& m, const double*, double tau, double widen, int iterations) const {
+    const double c = tau / scale_, c2 = c * c, wide2 = widen * c2;
+    std::vector<double> sup(static_cast<std::size_t>(n_)), wi(static_cast<std::size_t>(n_));
+    auto residuals_n = [&](const Model& mm, double* r2n) {  // normalised units
+      const Mat3 E = essential(mm);
+      for (std::int64_t i = 0; i < n_; ++i) {
+        const double r = Sampson::eval(E, p1(i), p2(i), nullptr);
+        r2n[i] = std::isfinite(r) ? r * r : INFINITY;
+      }
+    };
+    std::vector<double> r2n(static_cast<std::size_t>(n_));
+    residuals_n(m, r2n.data());
+    std::int64_t ns = 0;
+    for (std::int64_t i = 0; i < n_; ++i) {
+      sup[std::size_t(i)] = (valid(i) && r2n[std::size_t(i)] <= wide2) ? weight(i) : 0.0;
+      ns += sup[std::size_t(i)] > 0;
+    }
+    if (ns <= sample_size) return 0;
+    auto tcost = [&](const double* r2) {
+      double s = 0.0;
+      for (std::int64_t i = 0; i < n_; ++i)
+        if (sup[std::size_t(i)] > 0) s += sup[std::size_t(i)] * std::fmin(r2[i], c2);
+      return s;
+    };
+    Model cur = m;
+    double cost = tcost(r2n.data());
+    double lam = 1e-4;
+    std::vector<double> rt(static_cast<std::size_t>(n_));
+    int used = 0;
+    for (int it = 0; it < iterations; ++it) {
+      ++used;
+      for (std::int64_t i = 0; i < n_; ++i)
+        wi[std::size_t(i)] = r2n[std::size_t(i)] <= c2 ? sup[std::size_t(i)] : 0.0;
+      double H[25] = {}, g[5] = {};
+      Vec3 b1, b2;
+      normal_equations(cur, wi.data(), pnp::L2, c, H, g, b1, b2);
+      double dmax = 0.0;
+      for (int i = 0; i < 5; ++i) dmax = std::fmax(dmax, H[6 * i]);
+      double Hd[25];
+      for (int i = 0; i < 25; ++i) Hd[i] = H[i];
+      for (int i = 0; i < 5; ++i) Hd[6 * i] += lam * std::fmax(H[6 * i], 1e-12 * (1.0 + dmax));
+      double mg[5] = {-g[0], -g[1], -g[2], -g[3], -g[4]}, step[5];
+      if (!la::cholesky_solve<5>(Hd, mg, step) || !all_finite(step, 5)) break;
+      Model nm;
+      nm.R = la::matmul(rodrigues(step), cur.R);
+      nm.t = tv::normalised(cur.t + step[3] * b1 + step[4] * b2);
+      residuals_n(nm, rt.data());
+      const double cn = tcost(rt.data());
+      const double sn = std::sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2] + step[3] * step[3] +
+                                  step[4] * step[4]);
+      const bool acc = std::isfinite(cn) && cn < cost;
+      const double rel = acc ? (cost - cn) / std::fmax(cost, 1e-300) : 0.0;
+      if (acc) {
+        cur = nm;
+        cost = cn;
+        r2n.swap(rt);
+        lam = std::fmax(lam * 0.1, 1e-10);
+      } else {
+        lam = std::fmin(lam * 10.0, 1e10);
+      }
+      if ((acc && rel < 1e-12) || sn < 1e-12 || lam >= 1e10 || cost <= 1e-30) break;
+    }
+    m = cur;
+    return used;
+  }
+
+  // LO as PoseLib's (truncated_fit with tau, widen, `iterations` LM iterations a refit);
+  // widen <= 0 restores the least-squares LO
+  void set_truncated_lo(double tau, double widen, int iterations) {
+    lo_tau_ = tau;
+    lo_widen_ = widen;
+    lo_steps_ = iterations;
   }
   // the final robust refinement runs after the search (refine_on_inliers)
   bool final_refit(const double*, Model&) const { return false; }
@@ -358,6 +506,9 @@ class RelativePoseEstimator {
   std::int64_t n_;
   double scale_;
   int lo_iterations_;
+  double lo_tau_ = 0.0, lo_widen_ = 0.0;
+  int lo_steps_ = 0, top_k_ = 0, ms_rounds_ = 0;
+  mutable std::vector<std::pair<double, Model>> top_;  // multistart record (cost, model), ascending
   std::vector<double> ax_, ay_, az_, bx_, by_, bz_, wt_;
 };
 
@@ -909,9 +1060,21 @@ struct RelPoseOut {
   ransac::Report report;
 };
 
+// The relative-pose search's LO (gavision/kernels/tuning.py RELPOSE_LO_WIDEN,
+// RELPOSE_LO_STEPS, RELPOSE_MULTISTART_TOP hold the same defaults): PoseLib's LO
+// (RelativePoseEstimator::truncated_fit: support within sqrt(lo_widen) tau, lo_steps LM
+// iterations on the truncated loss; lo_widen <= 0: the least-squares LO) and the multistart
+// over the multistart_top lowest raw MSAC candidates (0: none).
+struct RelPoseSearch {
+  double lo_widen = 5.0;
+  int lo_steps = 25;
+  int multistart_top = 8;
+};
+
 inline RelPoseOut relpose_ransac(const double* x1, const double* x2, const double* w, std::int64_t n,
                                  double focal, const ransac::Options& o, std::int64_t problem, bool refine,
-                                 double support_factor, int lo_iterations, std::uint8_t* inl) {
+                                 double support_factor, int lo_iterations, std::uint8_t* inl,
+                                 const RelPoseSearch& rs = RelPoseSearch{}) {
   RelativePoseEstimator est(x1, x2, n, focal, w, lo_iterations);
   RelPoseOut out;
   RelPose m;
@@ -922,6 +1085,13 @@ inline RelPoseOut relpose_ransac(const double* x1, const double* x2, const doubl
   // oracle 0.111), time 0.82x PoseLib's in the same run; 75 % outliers unchanged.
   ransac::Options ol = o;
   ol.lo_each_record = true;
+  // PoseLib's LO and the multistart over the lowest raw candidates (RelPoseSearch). Measured
+  // (benchmarks/relpose_diag.py, 30 problems, N = 200, one run): 75 % outliers median
+  // rotation error 0.377 -> 0.299 deg, mean 1.82 -> 0.63 (PoseLib 0.239 / 0.351); on a second
+  // problem set (seed 777) 0.297 -> 0.197 (PoseLib 0.242); 50 % 0.121 -> 0.123 and
+  // 0.180 -> 0.154 (PoseLib 0.147 / 0.175); 0 / 25 % outliers and 2 px noise unchanged.
+  if (rs.lo_widen > 0) est.set_truncated_lo(o.threshold, rs.lo_widen, rs.lo_steps);
+  if (rs.multistart_top > 0) est.set_multistart(rs.multistart_top, o.lo_iterations);
   out.report = ransac::run(est, ol, problem, m, inl);
   if (!out.report.have_model) {
     m = RelPose{};
