@@ -114,3 +114,32 @@ def test_relpose_ransac_half_outliers_recovers_truth():
     # the reported inliers are mostly true inliers
     inl = np.asarray(est.inliers)
     assert (inl & prob["inliers"]).sum() >= 0.9 * inl.sum()
+
+
+@pytest.mark.parametrize("motion", ["generic", "sideways"])
+def test_tiny_baseline_polish_converges(motion):
+    # baseline 1e-3 of the depth: the roots are ill-conditioned and one Gauss-Newton step on
+    # the ten cubics leaves many above 1e-5 of the truth; `polish` is a maximum (a root stops
+    # once a step fails to halve its residual), so more steps cost only where they gain.
+    # Measured (1000 problems, generic): native 0.36 / 0.75 / 0.90 with 0 / 1 / 3 steps,
+    # the numpy action-matrix reference 0.17 / 0.41 / 0.66
+    R, t, x1, x2 = _scene(21, motion, B=400, baseline=1e-3)
+    a, b = np.ascontiguousarray(x1), np.ascontiguousarray(x2)
+    rate = {p: _gt_found(*nat.tv_essential5(a, b, False, p), R, t, 1e-5).mean() for p in (1, 3)}
+    ref = {p: _gt_found(*e5.essential_five_point(x1, x2, polish=p), R, t, 1e-5).mean() for p in (1, 3)}
+    assert rate[3] >= 0.85 and rate[3] >= rate[1] + 0.05
+    assert ref[3] >= ref[1] + 0.05
+    assert rate[1] >= ref[1] and rate[3] >= ref[3]  # at least as often as the action matrix
+
+
+def test_polish_steps_keep_generic_solution_sets():
+    # on well-conditioned problems the extra steps are no-ops: polish 3 gives the solutions
+    # of polish 1 to rounding (native and reference alike)
+    R, t, x1, x2 = _scene(22, "generic", B=200)
+    a, b = np.ascontiguousarray(x1), np.ascontiguousarray(x2)
+    for solve in (lambda p: nat.tv_essential5(a, b, False, p),
+                  lambda p: e5.essential_five_point(x1, x2, polish=p)):
+        (E1, v1), (E3, v3) = solve(1), solve(3)
+        assert np.array_equal(v1, v3)
+        d = np.minimum(np.abs(E1 - E3).max((-2, -1)), np.abs(E1 + E3).max((-2, -1)))
+        assert np.quantile(np.where(v1, d, 0.0), 0.99) < 1e-9

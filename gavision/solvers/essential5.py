@@ -19,7 +19,7 @@ b = [x^2, xy, y^2, xz, yz, z^2, x, y, z, 1] of the quotient ring (a Groebner bas
 graded reverse lexicographic order), which gives the 10x10 action matrix M of
 multiplication by x: M b = x b at every solution. Its eigenvectors are b at the (up to
 ten) solutions, so (x, y, z) = (v_6, v_7, v_8) / v_9 for every eigenvector with a real
-eigenvalue. Each root is polished by one Gauss-Newton step on the ten cubics.
+eigenvalue. Each root is polished by Gauss-Newton steps on the ten cubics (``polish``).
 
 :func:`essential_five_point` returns the essential matrices; :func:`relative_pose_five_point`
 also decomposes each into the four (R, t) and keeps the one with the five points in front
@@ -126,7 +126,11 @@ def essential_five_point(x1: Any, x2: Any, *, polish: int = 1) -> tuple[np.ndarr
     Args:
         x1, x2: (..., 5, 3) homogeneous normalised image points or bearings in camera 1 /
             camera 2 (any non-zero scale per point; x2_k^T E x1_k = 0).
-        polish: Gauss-Newton steps on the ten cubics per real root.
+        polish: at most this many Gauss-Newton steps on the ten cubics per real root (a
+            root stops once a step fails to halve its residual). One step brings generic
+            roots to rounding; ill-conditioned ones (a baseline of 1e-3 of the depth) gain
+            from more: the native solver finds the truth to 1e-5 in 0.36 / 0.75 / 0.90 of
+            such problems with 0 / 1 / 3 steps.
 
     Returns:
         ``(E (..., 10, 3, 3), valid (..., 10))``: unit-Frobenius-norm essential matrices
@@ -168,7 +172,12 @@ def essential_five_point(x1: Any, x2: Any, *, polish: int = 1) -> tuple[np.ndarr
     # Gauss-Newton polish on the ten cubics (the eigenvectors of a non-symmetric matrix
     # lose a few digits near close roots)
     Ab = A[..., None, :, :]
+    # at most `polish` steps per root, each kept when it does not increase the residual; a
+    # root stops once a step is not kept or does not halve it (as essential5.h's polish)
+    active = np.ones(xyz.shape[:-1], dtype=bool)
     for _ in range(polish):
+        if not active.any():
+            break
         val, grad = _monomials(xyz)
         f = (Ab @ val[..., :, None])[..., 0]  # (..., 10, 10)
         J = Ab @ grad  # (..., 10, 10 eq, 3)
@@ -180,8 +189,10 @@ def essential_five_point(x1: Any, x2: Any, *, polish: int = 1) -> tuple[np.ndarr
             new = xyz - np.where(ok[..., None], step, 0.0)
             valn, _ = _monomials(new)
             fn = (Ab @ valn[..., :, None])[..., 0]
-            better = np.isfinite(fn).all(-1) & (np.sum(fn * fn, -1) <= np.sum(f * f, -1))
+            c0, c1 = np.sum(f * f, -1), np.sum(fn * fn, -1)
+            better = active & np.isfinite(fn).all(-1) & (c1 <= c0)
         xyz = np.where(better[..., None], new, xyz)
+        active = better & (c1 < 0.5 * c0)
     E = (xyz[..., 0, None, None] * basis[..., None, 0, :, :]
          + xyz[..., 1, None, None] * basis[..., None, 1, :, :]
          + xyz[..., 2, None, None] * basis[..., None, 2, :, :]
