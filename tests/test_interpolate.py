@@ -4,6 +4,7 @@ finite differences and the Lie-path identity, on numpy and torch."""
 from __future__ import annotations
 
 import functools
+import zlib
 
 import numpy as np
 import pytest
@@ -60,7 +61,7 @@ def _sci_slerp(a: SciRot, b: SciRot, t: np.ndarray, rotvec: np.ndarray | None = 
 # ---------------------------------------------------------------------------
 @pytest.mark.parametrize("regime", REGIMES)
 def test_slerp_against_scipy(backend, regime):
-    rng = np.random.default_rng(hash(regime) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(regime.encode()))  # str hash() is salted per process
     a, b = _pairs(regime, rng)
     t = rng.uniform(-0.25, 1.25, N_ORACLE)
     t[:8] = [0.0, 1.0, 0.5, 0.0, 1.0, 0.5, 1e-12, 1 - 1e-12]

@@ -136,7 +136,7 @@ def _similar_iterations(ref_its, its):
     assert d.max() <= 1 and np.mean(d == 0) >= 0.9, (d.max(), np.mean(d == 0))
 
 
-def _compare_estimates(ref, out, *, tight_fraction=0.9, tight=1e-12, rmse_atol=1e-12):
+def _compare_estimates(ref, out, *, tight_fraction=0.9, tight=1e-12, rmse_atol=1e-12, rmse_rtol=1e-9):
     rot, t, rmse, status, its, weights, inl, ninl = out
     np.testing.assert_array_equal(np.asarray(ref.status), status)
     d = _rotor_diff(np.asarray(ref.rotor.components), rot)
@@ -145,7 +145,7 @@ def _compare_estimates(ref, out, *, tight_fraction=0.9, tight=1e-12, rmse_atol=1
     assert np.all(d < 1e-6) and np.all(dt < 1e-6), (d.max(), dt.max())
     assert np.mean(d < tight) >= tight_fraction, np.quantile(d, [0.5, 0.9])
     close = d < tight
-    np.testing.assert_allclose(np.asarray(ref.reprojection_rmse)[close], rmse[close], rtol=1e-9, atol=rmse_atol)
+    np.testing.assert_allclose(np.asarray(ref.reprojection_rmse)[close], rmse[close], rtol=rmse_rtol, atol=rmse_atol)
     np.testing.assert_array_equal(np.asarray(ref.inliers), inl)
     np.testing.assert_array_equal(np.asarray(ref.num_inliers), ninl)
     np.testing.assert_allclose(np.asarray(ref.weights), weights, rtol=1e-7, atol=1e-12)
@@ -204,8 +204,9 @@ def test_estimate_masks_zero_weights_offsets_and_degenerate():
     assert out[3][1] == Status.INSUFFICIENT_WEIGHT and out[3][2] == Status.DEGENERATE
     # world coordinates of 1e6: R X + t cancels six digits, so pixels (and the rmse) agree
     # to ~1e-16 * 1e6 * fx / z ~ 1e-7 px
-    # (the entry point's weight normalisation changes LM's stopping point by ~1e-9 here)
-    _compare_estimates(ref, out, tight_fraction=0.8, tight=1e-8, rmse_atol=1e-6)
+    # (the entry point's weight normalisation changes LM's stopping point by ~1e-9 here);
+    # a pose 1e-8 apart moves a failed problem's ~100 px rmse by ~1e-8 relative
+    _compare_estimates(ref, out, tight_fraction=0.8, tight=1e-8, rmse_atol=1e-6, rmse_rtol=1e-7)
 
 
 def test_estimate_behind_camera():

@@ -5,6 +5,8 @@ against systems with known roots."""
 
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -40,8 +42,10 @@ def _err(R, t, f, R0, t0, f0):
 
 REGIMES = {
     # name: (generator kwargs, fraction exact to 1e-10, fraction within 1e-6)
-    "generic": (dict(), 0.99, 0.999),
-    "wide_fov": (dict(f=150.0, depth=1.5), 0.99, 0.999),
+    # (over 8 seeds of 600 problems the fraction within 1e-6 was at least 0.998 generic, 1.0
+    # wide FOV, 0.99 narrow FOV, 0.975 near planar: a bound of 0.999 failed on one seed in 8)
+    "generic": (dict(), 0.99, 0.995),
+    "wide_fov": (dict(f=150.0, depth=1.5), 0.99, 0.995),
     "narrow_fov": (dict(f=8000.0, depth=60.0), 0.4, 0.98),
     "near_planar": (dict(thick=0.05), 0.8, 0.95),
 }
@@ -50,7 +54,7 @@ REGIMES = {
 @pytest.mark.parametrize("regime", list(REGIMES))
 def test_best_candidate_exact_on_noise_free_data(regime):
     kw, frac10, frac6 = REGIMES[regime]
-    rng = np.random.default_rng(hash(regime) % 2**32)
+    rng = np.random.default_rng(zlib.crc32(regime.encode()))  # str hash() is salted per process
     f0 = kw.get("f", 800.0)
     x, X, R0, t0 = _problems(rng, 600, **kw)
     R, t, f, ok = p4pf_best(x, X)
