@@ -296,8 +296,8 @@ def estimate_absolute_pose_pnpl(
 
     Returns
     -------
-    :class:`~gavision.AbsolutePoseEstimate` (``weights`` / ``inliers`` are the points';
-    ``reprojection_rmse`` over the point inliers). Fails (success False) with
+    :class:`~gavision.AbsolutePoseEstimate` (``weights`` / ``inliers`` are the points',
+    ``line_inliers`` (..., M) the lines'; ``reprojection_rmse`` over the point inliers). Fails (success False) with
     TOO_FEW_INLIERS or BEHIND_CAMERA, finite values.
 
     Examples
@@ -357,7 +357,7 @@ def estimate_absolute_pose_pnpl(
     stack = lambda i, tail: np.stack([o[i] for o in outs]).reshape(batch + tail)
     r, t = stack(0, (4,)), stack(1, (3,))
     rmse, status, iters = stack(2, ()), stack(3, ()).astype(np.int64), stack(4, ()).astype(np.int64)
-    inl, wout = stack(5, (N,)), stack(6, (N,))
+    inl, wout, linl = stack(5, (N,)), stack(6, (N,)), stack(9, (M,))
     report = None
     if ransac is not None:
         hyps = stack(7, ()).astype(np.int64)
@@ -367,7 +367,7 @@ def estimate_absolute_pose_pnpl(
     return AbsolutePoseEstimate(
         rotor=Rotor._unit(r), translation=t, reprojection_rmse=rmse, success=status == int(Status.OK),
         status=status, num_iterations=iters, weights=wout, inliers=inl,
-        num_inliers=np.sum(inl, axis=-1).astype(np.int64), ransac_report=report)
+        num_inliers=np.sum(inl, axis=-1).astype(np.int64), ransac_report=report, line_inliers=linl)
 
 
 def _native_call(nat: Any, cam: Any, flat: list, batch: tuple, N: int, M: int,
@@ -395,7 +395,7 @@ def _native_call(nat: Any, cam: Any, flat: list, batch: tuple, N: int, M: int,
         int(o.min_inliers) if robust and o.min_inliers is not None else 6,
         float(o.significance), int(o.hypotheses_per_round), int(o.max_round_elements), 50,
         c(l2) if _OBSERVED_LINE_COST else None)
-    ip = inl[:, :N].astype(bool)
+    ip, il = inl[:, :N].astype(bool), inl[:, N:].astype(bool)
     shp = lambda a, tail=(): np.asarray(a).reshape(batch + tail)
     status = status.astype(np.int64)
     report = None
@@ -407,7 +407,7 @@ def _native_call(nat: Any, cam: Any, flat: list, batch: tuple, N: int, M: int,
         rotor=Rotor._unit(shp(rot, (4,))), translation=shp(t, (3,)), reprojection_rmse=shp(rmse),
         success=shp(status == int(Status.OK)), status=shp(status), num_iterations=shp(iters),
         weights=shp(wp * ip, (N,)), inliers=shp(ip, (N,)), num_inliers=shp(np.sum(ip, -1).astype(np.int64)),
-        ransac_report=report)
+        ransac_report=report, line_inliers=shp(il, (M,)))
 
 
 def _one(cam: Any, u: np.ndarray, X: np.ndarray, l2: np.ndarray, l3: np.ndarray, wp: np.ndarray,
@@ -494,4 +494,4 @@ def _one(cam: Any, u: np.ndarray, X: np.ndarray, l2: np.ndarray, l3: np.ndarray,
         st = Status.BEHIND_CAMERA
     else:
         st = Status.OK
-    return (r, t, rmse, int(st), iters, ip, wp * ip, drawn, score)
+    return (r, t, rmse, int(st), iters, ip, wp * ip, drawn, score, il)

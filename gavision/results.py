@@ -391,6 +391,10 @@ class AbsolutePoseEstimate(BatchResult):
             with W = ``weights`` and sigma^2 = sum W |r|^2 / (2 n - 6), n = num_inliers
             (as :func:`gavision.absolute_pose_covariance`); zeros for failed problems and
             where undefined (2 n <= 6, J^T W J singular).
+        line_inliers: (..., M) bool with line correspondences (``lines2d=`` /
+            ``lines3d=``, the PnPL path): the lines kept as inliers, by the same threshold
+            as the points' (every line of positive weight without ``ransac=``); None
+            otherwise (keyword-only).
     """
 
     rotor: Rotor
@@ -405,6 +409,7 @@ class AbsolutePoseEstimate(BatchResult):
     ransac_report: RansacReport | None = field(default=None, kw_only=True)
     noise_ratio: Array = field(default=None, kw_only=True)
     covariance: Array = field(default=None, kw_only=True)
+    line_inliers: Array | None = field(default=None, kw_only=True)
 
     def __post_init__(self) -> None:
         if self.noise_ratio is None:

@@ -167,7 +167,7 @@ def test_ransac_batch_lo_off_matches_reference_batch():
     opts = RansacOptions(threshold=2.0, seed=9, local_optimization=False)
     ref = robust_estimate_absolute_pose(u, X, PINHOLE, opts)
     out = ransac(u, X, PINHOLE, opts)
-    fields = [f for f in ref.__dataclass_fields__ if f not in ("rotor", "ransac_report", "covariance")]
+    fields = [f for f in ref.__dataclass_fields__ if f not in ("rotor", "ransac_report", "covariance", "line_inliers")]
     for b in range(5):
         sub = type(ref)(rotor=ref.rotor[b], **{f: getattr(ref, f)[b] for f in fields})
         _check(sub, out, b)

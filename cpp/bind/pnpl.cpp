@@ -56,19 +56,9 @@ GV_BIND(pnpl) {
         require(min_iterations >= 0 && max_iterations >= 1, "max_iterations: expected >= 1");
         const gv::pnp::CameraModel c = pnpl_camera(cam);
         gv::pnpl::Settings S;
-        S.threshold = threshold;
-        S.confidence = confidence;
-        S.min_iterations = min_iterations;
-        S.max_iterations = max_iterations;
-        S.seed = seed;
-        S.problem_offset = problem_offset;
-        S.msac = msac;
-        S.local_optimization = local_optimization;
-        S.lo_iterations = lo_iterations;
-        S.min_inliers = min_inliers;
-        S.significance = significance;
-        S.hypotheses_per_round = hypotheses_per_round;
-        S.max_round_elements = max_round_elements;
+        static_cast<gv::ransac::Options&>(S) = gv::ransac::make_options(
+            threshold, confidence, min_iterations, max_iterations, seed, problem_offset, msac, local_optimization,
+            lo_iterations, min_inliers, significance, hypotheses_per_round, max_round_elements);
         S.refine_iterations = refine_iterations;
         S.robust = robust;
         S.observed_line_cost = lines2d.has_value();
@@ -104,7 +94,7 @@ GV_BIND(pnpl) {
             o_rot[4 * k + 2] = o.model.rot.b2; o_rot[4 * k + 3] = o.model.rot.b3;
             o_t[3 * k] = o.model.t.x; o_t[3 * k + 1] = o.model.t.y; o_t[3 * k + 2] = o.model.t.z;
             o_rmse[k] = o.rmse; o_score[k] = o.score; o_ch[k] = o.chance_rate; o_st[k] = o.status;
-            o_h[k] = o.num_hypotheses; o_lo[k] = o.num_lo; o_it[k] = o.lm_iterations; o_ref[k] = o.refined;
+            o_h[k] = o.num_iterations; o_lo[k] = o.num_lo; o_it[k] = o.lm_iterations; o_ref[k] = o.refined;
           }
         };
         if (B * (N + M) >= 2048) {

@@ -30,6 +30,21 @@ constexpr std::int64_t kMinProblemsPerThread = 2;  // a RANSAC problem is long e
 constexpr std::int64_t kReleaseGil = 256;          // problems x points
 
 
+// The PnP RANSAC settings: the loop's options (ransac::make_options) and the estimator's.
+gv::pnp::RansacSettings pnp_settings(const gv::ransac::Options& o, bool prosac, bool refine, int loss,
+                                     double loss_scale, int lo_lm_iterations, int refine_iterations, bool f32) {
+  gv::pnp::RansacSettings S;
+  static_cast<gv::ransac::Options&>(S) = o;
+  S.prosac = prosac;
+  S.refine = refine;
+  S.loss = loss;
+  S.loss_scale = loss_scale;
+  S.lo_lm_iterations = lo_lm_iterations;
+  S.refine_iterations = refine_iterations;
+  S.f32 = f32;
+  return S;
+}
+
 // A new numpy array of shape batch + tail owning `data` (allocated with new[]).
 template <class T>
 gv::Out<T> shaped(T* data, const std::vector<std::size_t>& batch, std::initializer_list<std::size_t> tail) {
@@ -78,14 +93,11 @@ void bind_ransac_call(nb::module_& m) {
         }
         require(prod == B, "batch: shape does not match the number of problems");
         const gv::pnp::CameraModel c = gv::pnp::CameraModel::from_params(cam.data(), f32, static_cast<int>(cam.shape(0)));
-        gv::pnp::RansacSettings S;
-        S.threshold = threshold; S.confidence = confidence; S.min_iterations = min_iterations;
-        S.max_iterations = max_iterations; S.seed = seed; S.msac = msac;
-        S.local_optimization = local_optimization; S.lo_iterations = lo_iterations; S.prosac = prosac;
-        S.min_inliers = min_inliers; S.significance = significance;
-        S.hypotheses_per_round = hypotheses_per_round; S.max_round_elements = max_round_elements;
-        S.refine = refine; S.loss = loss; S.loss_scale = loss_scale; S.lo_lm_iterations = lo_lm_iterations;
-        S.refine_iterations = refine_iterations; S.f32 = f32; S.problem_offset = problem_offset;
+        const gv::pnp::RansacSettings S = pnp_settings(
+            gv::ransac::make_options(threshold, confidence, min_iterations, max_iterations, seed, problem_offset, msac,
+                                     local_optimization, lo_iterations, min_inliers, significance,
+                                     hypotheses_per_round, max_round_elements),
+            prosac, refine, loss, loss_scale, lo_lm_iterations, refine_iterations, f32);
         T *rot = new T[B * 4], *tr = new T[B * 3], *rmse = new T[B], *score = new T[B], *chance = new T[B];
         T* wout = new T[B * N];
         bool *succ = new bool[B], *inl = new bool[B * N], *refined = new bool[B];
@@ -227,14 +239,11 @@ GV_BIND(ransac) {
         require(cam.ndim() == 1 && (cam.shape(0) == 13 || cam.shape(0) == 26), "camera: expected 13 or 26 parameters");
         require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
         const gv::pnp::CameraModel c = gv::pnp::CameraModel::from_params(cam.data(), f32, static_cast<int>(cam.shape(0)));
-        gv::pnp::RansacSettings S;
-        S.threshold = threshold; S.confidence = confidence; S.min_iterations = min_iterations;
-        S.max_iterations = max_iterations; S.seed = seed; S.msac = msac;
-        S.local_optimization = local_optimization; S.lo_iterations = lo_iterations; S.prosac = prosac;
-        S.min_inliers = min_inliers; S.significance = significance;
-        S.hypotheses_per_round = hypotheses_per_round; S.max_round_elements = max_round_elements;
-        S.refine = refine; S.loss = loss; S.loss_scale = loss_scale; S.lo_lm_iterations = lo_lm_iterations;
-        S.refine_iterations = refine_iterations; S.f32 = f32; S.problem_offset = problem_offset;
+        const gv::pnp::RansacSettings S = pnp_settings(
+            gv::ransac::make_options(threshold, confidence, min_iterations, max_iterations, seed, problem_offset, msac,
+                                     local_optimization, lo_iterations, min_inliers, significance,
+                                     hypotheses_per_round, max_round_elements),
+            prosac, refine, loss, loss_scale, lo_lm_iterations, refine_iterations, f32);
         double *rot = new double[B * 4], *tr = new double[B * 3], *rmse = new double[B];
         double *score = new double[B], *chance = new double[B], *wout = new double[B * N];
         bool *succ = new bool[B], *inl = new bool[B * N];

@@ -452,12 +452,10 @@ GV_BIND(rigid) {
             hypotheses_per_round < 1 || max_round_elements < 1)
           throw nb::value_error("iteration options out of range");
         gv::rigid_ransac::Options o;
-        o.mode = mode, o.threshold = threshold, o.confidence = confidence;
-        o.min_iterations = min_iterations, o.max_iterations = max_iterations, o.seed = seed;
-        o.msac = msac, o.local_optimization = local_optimization, o.lo_iterations = lo_iterations;
-        o.min_inliers = min_inliers, o.significance = significance;
-        o.hypotheses_per_round = hypotheses_per_round, o.max_round_elements = max_round_elements;
-        o.f32 = tol32, o.problem_offset = problem_offset;
+        static_cast<gv::ransac::Options&>(o) = gv::ransac::make_options(
+            threshold, confidence, min_iterations, max_iterations, seed, problem_offset, msac, local_optimization,
+            lo_iterations, min_inliers, significance, hypotheses_per_round, max_round_elements);
+        o.mode = mode, o.f32 = tol32;
         if (a.dt == DType::F32) return ransac_batch<float>(a, b, w, B, n, o, num_threads);
         return ransac_batch<double>(a, b, w, B, n, o, num_threads);
       },

@@ -96,6 +96,11 @@ inline double depth_residual(double l0, double l1, double l2, const Dist& D) {
 
 // y: three unit bearings (rows), X: three world points (rows), 9 doubles each.
 // f32: use the float32 tolerances of the reference (inputs that were float32).
+// kSkipInvalid (RANSAC's minimal solves, not relaxed): a slot found invalid before the depth
+// polish is left invalid at once (the same output; about half the slots). It is a
+// compile-time switch so that the default instantiation compiles to the code it always was
+// (the non-minimal solvers' relaxed starts are compared with the reference to 1e-9).
+template <bool kSkipInvalid = false>
 inline void p3p_solve(const double* yin, const double* Xin, bool relaxed, bool mirror, bool f32,
                       P3PResult& out) {
   using namespace p3p_detail;
@@ -198,6 +203,18 @@ inline void p3p_solve(const double* yin, const double* Xin, bool relaxed, bool m
     double l2 = swb ? base : w0n * base + w1n * l1;
     bool good = line_ok && okr && (tau > 0) && (qq > tiny) && (l0 > 0) && (l2 > 0);
     if (!good) { l0 = 1.0; l1 = 1.0; l2 = 1.0; }
+    if constexpr (kSkipInvalid) {
+      if (!relaxed && !(good && frame_ok)) {  // invalid whatever follows
+        out.valid[slot] = false;
+        out.rot[slot] = identity_rotor();
+        out.tr[slot] = V3{0, 0, 0};
+        if (mirror) {
+          out.rot_m[slot] = identity_rotor();
+          out.tr_m[slot] = V3{0, 0, 0};
+        }
+        continue;
+      }
+    }
     const double k0d = l0, k1d = l1, k2d = l2;
     refine_depths(l0, l1, l2, D, tiny, relaxed ? 2 : 3);
     double resid = depth_residual(l0, l1, l2, D) / a12s;

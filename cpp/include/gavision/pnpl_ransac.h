@@ -69,6 +69,7 @@
 #include "gavision/p3p.h"
 #include "gavision/pnp_math.h"
 #include "gavision/ransac.h"
+#include "gavision/ransac_pnp.h"
 
 namespace gv {
 namespace pnpl {
@@ -213,10 +214,7 @@ inline int rotations_from_linear(V3 a1, V3 c1, M3 G2, M3 G3, M3* out) {
   return k;
 }
 
-struct Model {
-  Rot4 rot{1, 0, 0, 0};
-  V3 t{0, 0, 0};
-};
+using Model = pnp::Model;
 
 // A line datum: plane normal l (unit, camera frame), endpoints P, Q (world), image line h.
 struct LineDatum {
@@ -305,16 +303,9 @@ inline int solve_p3l(const LineDatum* L, Model* out) {
   return k;
 }
 
-struct Settings {
-  double threshold = 12.0;  // pixels
-  double confidence = 0.9999;
-  std::int64_t min_iterations = 100, max_iterations = 10000;
-  std::uint64_t seed = 0, problem_offset = 0;
-  bool msac = true, local_optimization = true;
-  int lo_iterations = 10;
-  std::int64_t min_inliers = 6;
-  double significance = 0.01;
-  std::int64_t hypotheses_per_round = 100, max_round_elements = 1 << 22;
+// The loop's options (ransac.h; the binding builds them with ransac::make_options) and the
+// PnPL estimator's own.
+struct Settings : ransac::Options {
   int lo_lm_iterations = 10, refine_iterations = 50;
   bool robust = true;  // false: every datum of positive weight is an inlier (ransac=None)
   // LM line cost: false, the projected endpoints' distances from the observed image line
@@ -615,12 +606,9 @@ class PnPLEstimator {
   mutable int final_iters_ = 0;
 };
 
-struct Out {
-  Model model;
-  double rmse = 0.0, score = INFINITY, chance_rate = 1.0;
-  std::int32_t status = TOO_FEW_INLIERS;
-  bool success = false, refined = false;
-  std::int64_t num_hypotheses = 0, num_lo = 0, num_inliers = 0, lm_iterations = 0;
+// pnp::RansacOut (the search's report, the model, rmse, status) and the final LM's iterations
+struct Out : pnp::RansacOut {
+  std::int64_t lm_iterations = 0;
 };
 
 // One problem: RANSAC (S.robust) or, without it, the best of the hypotheses by the
@@ -635,31 +623,20 @@ class PnPLRansac {
           std::int64_t problem, std::uint8_t* inl, const double* l2 = nullptr) {
     est_.load(u, b, X, wp, n, lh, ln, L3, wl, m, l2);
     const std::int64_t N = n + m;
-    ransac::Options o;
-    o.threshold = S_.robust ? S_.threshold : 1e150;
-    o.confidence = S_.confidence;
-    o.min_iterations = S_.min_iterations;
-    o.max_iterations = S_.max_iterations;
-    o.seed = S_.seed;
-    o.problem_offset = S_.problem_offset;
-    o.msac = S_.robust ? S_.msac : true;
-    o.local_optimization = S_.robust && S_.local_optimization;
-    o.lo_iterations = S_.lo_iterations;
-    o.min_inliers = S_.robust ? S_.min_inliers : 0;
-    o.significance = S_.robust ? S_.significance : 0.0;
+    ransac::Options o = S_;
+    if (!S_.robust) {  // no search: the best hypothesis by the least-squares cost, LM on every datum
+      o.threshold = 1e150;
+      o.msac = true;
+      o.local_optimization = false;
+      o.min_inliers = 0;
+      o.significance = 0.0;
+    }
+    o.prosac = false;
     o.final_refine = true;
-    o.hypotheses_per_round = S_.hypotheses_per_round;
-    o.max_round_elements = S_.max_round_elements;
     Model model;
-    r2_.resize(N);
-    const ransac::Report rep = ransac::run(est_, o, problem, model, inl, nullptr, r2_.data());
+    ransac::Report rep;
     Out out;
-    out.num_hypotheses = rep.num_iterations;
-    out.num_lo = rep.num_lo;
-    out.num_inliers = rep.num_inliers;
-    out.score = rep.score;
-    out.chance_rate = rep.chance_rate;
-    out.refined = rep.refined;
+    static_cast<pnp::RansacOut&>(out) = pnp::run_search(est_, o, problem, model, inl, nullptr, r2_, rep);
     out.lm_iterations = rep.refined ? est_.final_iterations() : 0;
     if (!S_.robust) {  // every datum of positive weight
       for (std::int64_t i = 0; i < N; ++i) inl[i] = est_.valid(i);

@@ -117,6 +117,19 @@ struct Report {
   double chance_rate = 1.0;
 };
 
+// The report's fields into an estimator's result (the PnP, PnPL and rigid outputs name them so).
+template <class Out>
+void copy_report(const Report& rep, Out& out) {
+  out.success = rep.success;
+  out.status = rep.status;
+  out.num_iterations = rep.num_iterations;
+  out.num_lo = rep.num_lo;
+  out.num_inliers = rep.num_inliers;
+  out.score = rep.score;
+  out.chance_rate = rep.chance_rate;
+  out.refined = rep.refined;
+}
+
 namespace detail {
 
 // MSAC cost / inlier count from squared residuals (the scorer shared by LO and the final step).
@@ -202,6 +215,8 @@ Report run(const E& est, const Options& o, std::int64_t problem, typename E::Mod
   std::int64_t h_round = hyp, limit_now = mx, n_iter = 0, n_lo = 0, best_count = 0;
   double best_cost = INFINITY, best_raw_cost = INFINITY;
   bool done = nv < s;
+  std::int64_t req_for = -1;  // the support that req was computed for
+  double req = INFINITY;
   Model best{};
   Model cand[K > 0 ? K : 1];
   std::vector<double> r2(std::size_t(std::max<std::int64_t>(n, 0))), rn(r2.size()), wl(r2.size());
@@ -250,9 +265,11 @@ Report run(const E& est, const Options& o, std::int64_t problem, typename E::Mod
         rec_cost = hc;
         rec_j = j;
       }
-      const double req =
-          sampler::required_iterations(double(o.lo_each_record ? std::max(rec_cnt, best_count) : rec_cnt),
-                                       double(nv), s, o.confidence);
+      const std::int64_t req_cnt = o.lo_each_record ? std::max(rec_cnt, best_count) : rec_cnt;
+      if (req_cnt != req_for) {  // the rule changes only with the support (no log per hypothesis)
+        req = sampler::required_iterations(double(req_cnt), double(nv), s, o.confidence);
+        req_for = req_cnt;
+      }
       const double limit = std::max(double(mn), std::min(req, double(mx)));
       if (double(t + 1) >= limit) {
         any_stop = true;

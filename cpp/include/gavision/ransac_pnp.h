@@ -25,30 +25,21 @@
 #include "gavision/pnp_math.h"
 #include "gavision/ransac.h"
 #include "gavision/sampler.h"
+#include "gavision/simd.h"
 
 namespace gv {
 namespace pnp {
 
-struct RansacSettings {
-  double threshold = 12.0;
-  double confidence = 0.9999;
-  std::int64_t min_iterations = 100, max_iterations = 10000;
-  std::uint64_t seed = 0;
-  bool msac = true;
-  bool local_optimization = true;
-  int lo_iterations = 10;
-  bool prosac = false;
-  std::int64_t min_inliers = 6;
-  double significance = 0.01;
-  std::int64_t hypotheses_per_round = 100, max_round_elements = 1 << 22;
-  // estimator
+// The loop's options (ransac.h) and the absolute-pose estimator's own (the bindings build
+// the loop's part with ransac::make_options; final_refine is replaced by `refine`, the final
+// step of PnPRansac::run).
+struct RansacSettings : ransac::Options {
   int lo_lm_iterations = 10;
   bool refine = true;
   int loss = CAUCHY;
   double loss_scale = 1.0;
   int refine_iterations = 100;
   bool f32 = false;
-  std::uint64_t problem_offset = 0;  // added to the problem index the sampler hashes
 };
 
 struct Model {
@@ -63,8 +54,21 @@ struct RansacOut {
   int32_t status = TOO_FEW_INLIERS;
   std::int64_t num_iterations = 0, num_inliers = 0, num_lo = 0;
   double score = INFINITY, chance_rate = 1.0;
-  bool refined = false;  // the returned model is the final robust refinement
+  bool refined = false;  // the returned model is the final refinement
 };
+
+// The search of a pose RANSAC (PnP here, PnPL in pnpl_ransac.h): ransac::run on one problem,
+// r2 (N) its model's squared residuals, and the report's fields in a RansacOut (the caller
+// finishes it: final step, public model, rmse).
+template <class E>
+RansacOut run_search(const E& est, const ransac::Options& o, std::int64_t problem, Model& model, uint8_t* inl,
+                     const double* quality, std::vector<double>& r2, ransac::Report& rep) {
+  r2.resize(std::size_t(est.size()));
+  rep = ransac::run(est, o, problem, model, inl, quality, r2.data());
+  RansacOut out;
+  ransac::copy_report(rep, out);
+  return out;
+}
 
 // The absolute-pose Estimator (ransac.h's concept) over one problem's de-interleaved data.
 class PnPEstimator {
@@ -124,7 +128,7 @@ class PnPEstimator {
       }
     }
     P3PResult pr;
-    p3p_solve(yy, XX, false, false, S_.f32, pr);
+    p3p_solve<true>(yy, XX, false, false, S_.f32, pr);
     int k = 0;
     for (int c = 0; c < 4; ++c)
       if (pr.valid[c]) out[k++] = Model{pr.rot[c], pr.tr[c]};
@@ -281,48 +285,97 @@ class PnPEstimator {
     return cost;
   }
 
-  // The MSAC score of a pinhole camera (same terms, summed in lanes of blocks of 8 points),
-  // stopping early with a value >= bound once the partial sum reaches bound; count is valid
-  // only when the returned cost is < bound.
+  // The MSAC score of a pinhole camera: the terms of score_full, summed in 8 lane
+  // accumulators (two 4-double vectors, so the loop is 4 points an AVX2 instruction
+  // whatever GCC's if-conversion decides), stopping early with a value >= bound once the
+  // partial sum reaches bound (checked every kScoreCheck points). The caller reads the
+  // inlier count only for a cost below bound, so it is counted then, in a second pass (a new
+  // best is rare).
   double score_bounded(const Model& m, double tau2, std::int64_t& count, double bound) const {
-    const M3 M = rotor_to_matrix(m.rot);
-    const double* R = M.m;
-    const double tx = m.t.x, ty = m.t.y, tz = m.t.z;
+    const PinholeScore C = pinhole_score(m);
     const std::int64_t n = n_;
-    const double fx = cam_.fx, fy = cam_.fy, cx = cam_.cx, cy = cam_.cy;
-    constexpr int L = 8;
-    constexpr std::int64_t kCheck = 64;  // points between bound checks
-    double acc[L] = {0};
-    std::int64_t cnt = 0;
-    const double* W = w_.data();
-    const uint8_t* V = vp_.data();
-    auto term = [&](std::int64_t i, double& a) {
-      const double X = X0_[i], Y = X1_[i], Z = X2_[i];
-      const double xc = R[0] * X + R[1] * Y + R[2] * Z + tx;
-      const double yc = R[3] * X + R[4] * Y + R[5] * Z + ty;
-      const double zc = R[6] * X + R[7] * Y + R[8] * Z + tz;
-      const bool front = zc > 0;
-      const double iz = 1.0 / (front ? zc : 1.0);
-      const double du = (fx * iz) * xc + (cx - u0_[i]);
-      const double dv = (fy * iz) * yc + (cy - u1_[i]);
-      const double r2 = front ? du * du + dv * dv : INFINITY;
-      const double c = std::min(r2, tau2);
-      a += has_w_ ? c * W[i] : (V[i] ? c : 0.0);
-      cnt += (r2 <= tau2) & (V[i] != 0);
-    };
+    const double *X = X0_.data(), *Y = X1_.data(), *Z = X2_.data(), *c0 = cu0_.data(), *c1 = cu1_.data(),
+                 *W = w_.data();
+    simd::v4d a0 = {0.0, 0.0, 0.0, 0.0}, a1 = a0;
     std::int64_t i0 = 0;
-    for (; i0 + L <= n; i0 += L) {
-      for (int l = 0; l < L; ++l) term(i0 + l, acc[l]);
-      if (((i0 + L) % kCheck) == 0) {
-        double s = 0.0;
-        for (int l = 0; l < L; ++l) s += acc[l];
-        if (!(s < bound)) return s;  // NaN too: never an improvement
+    for (; i0 + kScoreCheck <= n; i0 += kScoreCheck) {
+      for (std::int64_t j = i0; j < i0 + kScoreCheck; j += 8) {
+        msac4(C, X + j, Y + j, Z + j, c0 + j, c1 + j, W + j, tau2, a0);
+        msac4(C, X + j + 4, Y + j + 4, Z + j + 4, c0 + j + 4, c1 + j + 4, W + j + 4, tau2, a1);
       }
+      const double s = lane_sum(a0, a1);
+      if (!(s < bound)) return s;  // NaN too: never an improvement
     }
-    for (std::int64_t i = i0; i < n; ++i) term(i, acc[i - i0]);
+    double acc[8];
+    for (int l = 0; l < 4; ++l) { acc[l] = a0[l]; acc[4 + l] = a1[l]; }
+    for (std::int64_t i = i0; i < n; ++i)
+      acc[(i - i0) % 8] += clamp_tau(pinhole_r2(C, X[i], Y[i], Z[i], c0[i], c1[i]), tau2) * W[i];
     double s = 0.0;
-    for (int l = 0; l < L; ++l) s += acc[l];
-    count = cnt;
+    for (int l = 0; l < 8; ++l) s += acc[l];
+    if (s < bound) {
+      std::int64_t cnt = 0;
+      for (std::int64_t i = 0; i < n; ++i)
+        cnt += (pinhole_r2(C, X[i], Y[i], Z[i], c0[i], c1[i]) <= tau2) & (vp_[i] != 0);
+      count = cnt;
+    }
+    return s;
+  }
+
+  // the pose and intrinsics of the pinhole scoring loop
+  struct PinholeScore {
+    double r[9], tx, ty, tz, fx, fy;
+  };
+  static constexpr std::int64_t kScoreCheck = 64;  // points between bound checks (a multiple of 8)
+
+  PinholeScore pinhole_score(const Model& m) const {
+    const M3 M = rotor_to_matrix(m.rot);
+    PinholeScore C;
+    for (int k = 0; k < 9; ++k) C.r[k] = M.m[k];
+    C.tx = m.t.x; C.ty = m.t.y; C.tz = m.t.z;
+    C.fx = cam_.fx; C.fy = cam_.fy;
+    return C;
+  }
+
+  // r^2 = |pi(R X + t) - u|^2 of one point, c0 = cx - u, c1 = cy - v (inf behind the camera),
+  // the arithmetic of score_full
+  static double pinhole_r2(const PinholeScore& C, double X, double Y, double Z, double c0, double c1) {
+    const double xc = C.r[0] * X + C.r[1] * Y + C.r[2] * Z + C.tx;
+    const double yc = C.r[3] * X + C.r[4] * Y + C.r[5] * Z + C.ty;
+    const double zc = C.r[6] * X + C.r[7] * Y + C.r[8] * Z + C.tz;
+    const bool front = zc > 0;
+    const double iz = 1.0 / (front ? zc : 1.0);
+    const double du = (C.fx * iz) * xc + c0;
+    const double dv = (C.fy * iz) * yc + c1;
+    return front ? du * du + dv * dv : INFINITY;
+  }
+
+  // std::min(r2, tau2): a NaN r2 propagates
+  static double clamp_tau(double r2, double tau2) { return tau2 < r2 ? tau2 : r2; }
+
+  // acc += min(r^2, tau^2) w for 4 consecutive points: pinhole_r2 and clamp_tau lane-wise
+  static void msac4(const PinholeScore& C, const double* X, const double* Y, const double* Z, const double* c0,
+                    const double* c1, const double* W, double tau2, simd::v4d& acc) {
+    using simd::v4d;
+    v4d x, y, z, u0, u1, w;
+    simd::load(x, X); simd::load(y, Y); simd::load(z, Z);
+    simd::load(u0, c0); simd::load(u1, c1); simd::load(w, W);
+    const v4d one = {1.0, 1.0, 1.0, 1.0}, inf = {INFINITY, INFINITY, INFINITY, INFINITY};
+    const v4d t2 = {tau2, tau2, tau2, tau2};
+    const v4d xc = C.r[0] * x + C.r[1] * y + C.r[2] * z + C.tx;
+    const v4d yc = C.r[3] * x + C.r[4] * y + C.r[5] * z + C.ty;
+    const v4d zc = C.r[6] * x + C.r[7] * y + C.r[8] * z + C.tz;
+    const simd::v4m front = zc > 0.0;
+    const v4d iz = one / (front ? zc : one);
+    const v4d du = (C.fx * iz) * xc + u0;
+    const v4d dv = (C.fy * iz) * yc + u1;
+    const v4d r2 = front ? du * du + dv * dv : inf;
+    acc += (t2 < r2 ? t2 : r2) * w;
+  }
+
+  static double lane_sum(const simd::v4d& a0, const simd::v4d& a1) {
+    double s = 0.0;
+    for (int l = 0; l < 4; ++l) s += a0[l];
+    for (int l = 0; l < 4; ++l) s += a1[l];
     return s;
   }
 
@@ -383,33 +436,11 @@ class PnPRansac {
                 const double* quality, std::int64_t n, std::int64_t b, uint8_t* inl_out,
                 double* weights_out) {
     est_.load(u, y, X, w, n);
-    ransac::Options o;
-    o.threshold = S_.threshold;
-    o.confidence = S_.confidence;
-    o.min_iterations = S_.min_iterations;
-    o.max_iterations = S_.max_iterations;
-    o.seed = S_.seed;
-    o.problem_offset = S_.problem_offset;
-    o.msac = S_.msac;
-    o.local_optimization = S_.local_optimization;
-    o.lo_iterations = S_.lo_iterations;
-    o.prosac = S_.prosac;
-    o.min_inliers = S_.min_inliers;
-    o.significance = S_.significance;
+    ransac::Options o = S_;
     o.final_refine = false;  // the final step below (estimators._final_refinement's rule)
-    o.hypotheses_per_round = S_.hypotheses_per_round;
-    o.max_round_elements = S_.max_round_elements;
     Model model;
-    r2_.resize(n);
-    const ransac::Report rep = ransac::run(est_, o, b, model, inl_out, quality, r2_.data());
-    RansacOut out;
-    out.success = rep.success;
-    out.status = rep.status;
-    out.num_iterations = rep.num_iterations;
-    out.num_lo = rep.num_lo;
-    out.num_inliers = rep.num_inliers;
-    out.score = rep.score;
-    out.chance_rate = rep.chance_rate;
+    ransac::Report rep;
+    RansacOut out = run_search(est_, o, b, model, inl_out, quality, r2_, rep);
     const double tau2 = S_.threshold * S_.threshold;
     if (S_.refine && rep.success) final_step(u, X, w, n, tau2, model, inl_out, out);
     // distinct support: three distinct correspondences repeated any number of times are

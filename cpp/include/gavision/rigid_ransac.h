@@ -31,21 +31,11 @@
 namespace gv {
 namespace rigid_ransac {
 
-struct Options {
+// The loop's options (ransac.h; the binding builds them with ransac::make_options) and the
+// estimator's own. min_inliers < 0: sample_size + 1 (tuning.MIN_INLIERS_BEYOND_SAMPLE).
+struct Options : ransac::Options {
   int mode = rigid::RIGID;  // ROTATION, RIGID or SIMILARITY
-  double threshold = 1.0;
-  double confidence = 0.9999;
-  std::int64_t min_iterations = 100, max_iterations = 10000;
-  std::uint64_t seed = 0;
-  bool msac = true;
-  bool local_optimization = true;
-  int lo_iterations = 10;
-  std::int64_t min_inliers = -1;  // < 0: sample_size + 1 (tuning.MIN_INLIERS_BEYOND_SAMPLE)
-  double significance = 0.01;
-  std::int64_t hypotheses_per_round = 100;
-  std::int64_t max_round_elements = std::int64_t(1) << 22;
-  bool f32 = false;                  // float32 tolerances in the refits
-  std::uint64_t problem_offset = 0;  // added to the problem index the sampler hashes
+  bool f32 = false;         // float32 tolerances in the refits
   int sample_size() const { return mode == rigid::ROTATION ? 2 : 3; }
 };
 
@@ -214,14 +204,9 @@ struct Output {
 };
 
 inline ransac::Options loop_options(const Options& o) {
-  ransac::Options r;
-  r.threshold = o.threshold, r.confidence = o.confidence;
-  r.min_iterations = o.min_iterations, r.max_iterations = o.max_iterations;
-  r.seed = o.seed, r.problem_offset = o.problem_offset, r.msac = o.msac;
-  r.local_optimization = o.local_optimization, r.lo_iterations = o.lo_iterations;
-  r.prosac = false, r.min_inliers = o.min_inliers, r.significance = o.significance;
+  ransac::Options r = o;
+  r.prosac = false;  // not ported (the Python layer keeps the reference path for it)
   r.final_refine = true;
-  r.hypotheses_per_round = o.hypotheses_per_round, r.max_round_elements = o.max_round_elements;
   return r;
 }
 
@@ -236,14 +221,7 @@ Output run_one(const T* a, const T* b, const W* w, std::int64_t n, const Options
   const ransac::Report rep =
       ransac::run(est, loop_options(o), problem, model, reinterpret_cast<std::uint8_t*>(inl), nullptr, r2.data());
   Output out;
-  out.success = rep.success;
-  out.status = rep.status;
-  out.num_inliers = rep.num_inliers;
-  out.num_iterations = rep.num_iterations;
-  out.num_lo = rep.num_lo;
-  out.score = rep.score;
-  out.chance_rate = rep.chance_rate;
-  out.refined = rep.refined;
+  ransac::copy_report(rep, out);
   std::vector<double> wl(std::size_t(n > 0 ? n : 1));
   for (std::int64_t i = 0; i < n; ++i) wl[std::size_t(i)] = inl[i] ? est.weight(i) : 0.0;
   out.conditioning = rigid::fit(a, b, wl.data(), n, MODE, o.f32, false).cond;
