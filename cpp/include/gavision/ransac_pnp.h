@@ -306,6 +306,10 @@ class PnPEstimator {
       const double s = lane_sum(a0, a1);
       if (!(s < bound)) return s;  // NaN too: never an improvement
     }
+    for (; i0 + 8 <= n; i0 += 8) {  // the blocks after the last check (all of them for N < 64)
+      msac4(C, X + i0, Y + i0, Z + i0, c0 + i0, c1 + i0, W + i0, tau2, a0);
+      msac4(C, X + i0 + 4, Y + i0 + 4, Z + i0 + 4, c0 + i0 + 4, c1 + i0 + 4, W + i0 + 4, tau2, a1);
+    }
     double acc[8];
     for (int l = 0; l < 4; ++l) { acc[l] = a0[l]; acc[4 + l] = a1[l]; }
     for (std::int64_t i = i0; i < n; ++i)
