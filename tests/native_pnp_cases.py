@@ -129,4 +129,4 @@ def ransac(u, X, cam, opts, *, weights=None, quality=None, refine=True, threads=
         opts.min_iterations, opts.max_iterations, opts.seed, opts.score == "msac",
         opts.local_optimization, opts.local_optimization_iterations, opts.sampler == "prosac",
         mi, opts.significance, opts.hypotheses_per_round, opts.max_round_elements, refine,
-        LOSS_CODES["cauchy"], 1.0, 10, 100, f32, threads)
+        LOSS_CODES["cauchy"], 0.5 * thr, 10, 100, f32, threads)  # the default loss scale: half the threshold

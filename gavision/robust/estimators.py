@@ -16,7 +16,7 @@ Estimators (residual units = the unit of ``RansacOptions.threshold``):
   3 pairs (``solvers.p3p.p3p`` on unit bearings, up to 4 candidates); residual the
   reprojection error in pixels through ``Camera.project`` (infinite behind the camera);
   refit = a few Levenberg-Marquardt steps on the inliers (least squares), final refinement
-  ``absolute_pose.refine_absolute_pose`` on the inliers (Cauchy, 1 px, as PoseLib), run by
+  ``absolute_pose.refine_absolute_pose`` on the inliers (Cauchy at half the threshold, as PoseLib), run by
   :func:`robust_estimate_absolute_pose` after the RANSAC core and kept where its robust
   cost over all points is not above the plain fit's (``ransac_report.refined``).
 """
@@ -776,7 +776,7 @@ def robust_estimate_absolute_pose(
     weights: Array | None = None,
     quality: Array | None = None,
     loss: str = "cauchy",
-    loss_scale: float = 1.0,
+    loss_scale: float | None = None,
 ) -> Any:
     """Robust camera pose (cam_from_world) u_i ~ pi(R X_i R~ + t) by P3P-RANSAC/MSAC + LO.
 
@@ -786,7 +786,8 @@ def robust_estimate_absolute_pose(
         options: :class:`RansacOptions`; ``threshold`` is the reprojection error in pixels
             (default 12 px, as COLMAP / PoseLib).
         refine: final LM (``refine_absolute_pose``) on the inliers with ``loss`` /
-            ``loss_scale`` (default Cauchy, 1 px, as PoseLib), after the RANSAC core; the
+            ``loss_scale`` in pixels (default Cauchy at half the threshold, as PoseLib's
+            ``estimate_absolute_pose`` sets its bundle's scale), after the RANSAC core; the
             refined pose replaces the plain least-squares fit where its robust cost
             sum_i w_i rho(r_i^2) over all points is not larger (a refinement that moves a
             few boundary points past the threshold is still kept when it fits better);
@@ -814,14 +815,14 @@ def robust_estimate_absolute_pose(
     q = extra.get("quality")
     nat = native_for(u, X, wu, q)
     params = param_block(camera) if nat is not None else None
-    loss_scale = check_loss(loss, loss_scale)
+    tau = AbsolutePoseEstimator.default_threshold if opts.threshold is None else opts.threshold
+    loss_scale = check_loss(loss, 0.5 * tau if loss_scale is None else loss_scale)
     if params is not None and not (opts.sampler == "prosac" and q is None and wu is None):
         # the whole call in one kernel call (samples identical to the reference's)
         return native_ransac_call(
             nat, params, u, X, wu, q if q is not None else wu, batch, opts, refine=refine,
             loss=loss, loss_scale=float(loss_scale),
-            threshold=(AbsolutePoseEstimator.default_threshold if opts.threshold is None
-                       else opts.threshold),
+            threshold=tau,
             min_inliers=(AbsolutePoseEstimator.sample_size + MIN_INLIERS_BEYOND_SAMPLE
                          if opts.min_inliers is None else opts.min_inliers),
             lo_max_iterations=_POSE_LO_ITERATIONS, max_iterations=_POSE_MAX_ITERATIONS,
@@ -839,7 +840,6 @@ def robust_estimate_absolute_pose(
     est = AbsolutePoseEstimator(camera, refine=False, loss=loss, loss_scale=loss_scale)
     y = est.camera.unproject(u)
     res = ransac(est, (u, y, X), opts, weights=wu, quality=q)
-    tau = opts.threshold if opts.threshold is not None else est.default_threshold
     refined = xp.zeros(batch, dtype=xp.bool, device=_device(u))
     if refine and res.model is not None:
         res, refined = _final_refinement(est, res, u, y, X, w, float(tau), loss, float(loss_scale))
