@@ -220,15 +220,31 @@ def _estimate_options(method: Any, refine: Any, loss: Any, loss_scale: Any, max_
     """The options of :func:`estimate_absolute_pose` checked (typed errors naming the
     option) and converted once; later calls with the same values of the same types get
     the cached object (the types are part of the key: ``True`` and ``1`` hash alike)."""
-    key = (method, refine, loss, loss_scale, max_iterations, return_covariance, type(method),
-           type(refine), type(loss), type(loss_scale), type(max_iterations), type(return_covariance))
-    k: tuple | None = key
+    return _cached(_OPTIONS, (method, refine, loss, loss_scale, max_iterations, return_covariance),
+                   lambda: _build_estimate_options(method, refine, loss, loss_scale, max_iterations,
+                                                   return_covariance))
+
+
+def _cached(cache: dict, values: tuple, build: Any) -> Any:
+    """``cache[values and their types]``, built by ``build()`` (which checks and raises the
+    typed errors) on a miss; the types are part of the key (``True`` and ``1`` hash
+    alike); unhashable values are built every time (and rejected by ``build``); the cache
+    is cleared when it holds ``_OPTIONS_MAX`` entries."""
+    key = values + tuple(map(type, values))
     try:
-        o = _OPTIONS.get(key)
-    except TypeError:  # an unhashable option: checked (and rejected) below
-        o, k = None, None
-    if o is not None:
-        return o
+        o = cache.get(key)
+    except TypeError:  # an unhashable option: checked (and rejected) by build
+        return build()
+    if o is None:
+        o = build()
+        if len(cache) >= _OPTIONS_MAX:
+            cache.clear()
+        cache[key] = o
+    return o
+
+
+def _build_estimate_options(method: Any, refine: Any, loss: Any, loss_scale: Any,
+                            max_iterations: Any, return_covariance: Any) -> _EstimateOptions:
     check_choice("method", method, METHODS)
     check_bool("refine", refine)
     check_bool("return_covariance", return_covariance)
@@ -240,10 +256,6 @@ def _estimate_options(method: Any, refine: Any, loss: Any, loss_scale: Any, max_
         covariance=cov, native=method == "p3p" or (method == "auto" and refine),
         args=(refine, LOSS_CODES[loss], scale, its, float(POSE_SCALE_BOUNDS[0]),
               float(POSE_SCALE_BOUNDS[1]), float(_RETRY_PX), int(_RETRY_POINTS)))
-    if k is not None:
-        if len(_OPTIONS) >= _OPTIONS_MAX:
-            _OPTIONS.clear()
-        _OPTIONS[k] = o
     return o
 
 
@@ -490,15 +502,13 @@ def _refine_options(loss: Any, loss_scale: Any, max_iterations: Any, tolerance: 
     """The options of :func:`refine_absolute_pose` checked (typed errors naming the option)
     and converted once; later calls with the same values of the same types get the cached
     object (as :func:`_estimate_options`)."""
-    key = (loss, loss_scale, max_iterations, tolerance, return_covariance, type(loss),
-           type(loss_scale), type(max_iterations), type(tolerance), type(return_covariance))
-    k: tuple | None = key
-    try:
-        o = _REFINE_OPTIONS.get(key)
-    except TypeError:  # an unhashable option: checked (and rejected) below
-        o, k = None, None
-    if o is not None:
-        return o
+    return _cached(_REFINE_OPTIONS, (loss, loss_scale, max_iterations, tolerance, return_covariance),
+                   lambda: _build_refine_options(loss, loss_scale, max_iterations, tolerance,
+                                                 return_covariance))
+
+
+def _build_refine_options(loss: Any, loss_scale: Any, max_iterations: Any, tolerance: Any,
+                          return_covariance: Any) -> _RefineOptions:
     scale = check_loss(loss, loss_scale)
     its = check_int("max_iterations", max_iterations, 1)
     tol = check_tolerance("tolerance", tolerance)
@@ -508,10 +518,6 @@ def _refine_options(loss: Any, loss_scale: Any, max_iterations: Any, tolerance: 
         covariance=bool(return_covariance),
         args=(LOSS_CODES[loss], float(scale), int(its), float("nan") if tol is None else float(tol),
               float(POSE_SCALE_BOUNDS[0]), float(POSE_SCALE_BOUNDS[1])))
-    if k is not None:
-        if len(_REFINE_OPTIONS) >= _OPTIONS_MAX:
-            _REFINE_OPTIONS.clear()
-        _REFINE_OPTIONS[k] = o
     return o
 
 

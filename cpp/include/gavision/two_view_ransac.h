@@ -335,23 +335,11 @@ class RelativePoseEstimator {
       ++used;
       for (std::int64_t i = 0; i < n_; ++i)
         wi[std::size_t(i)] = r2n[std::size_t(i)] <= c2 ? sup[std::size_t(i)] : 0.0;
-      double H[25] = {}, g[5] = {};
-      Vec3 b1, b2;
-      normal_equations(cur, wi.data(), pnp::L2, c, H, g, b1, b2);
-      double dmax = 0.0;
-      for (int i = 0; i < 5; ++i) dmax = std::fmax(dmax, H[6 * i]);
-      double Hd[25];
-      for (int i = 0; i < 25; ++i) Hd[i] = H[i];
-      for (int i = 0; i < 5; ++i) Hd[6 * i] += lam * std::fmax(H[6 * i], 1e-12 * (1.0 + dmax));
-      double mg[5] = {-g[0], -g[1], -g[2], -g[3], -g[4]}, step[5];
-      if (!la::cholesky_solve<5>(Hd, mg, step) || !all_finite(step, 5)) break;
       Model nm;
-      nm.R = la::matmul(rodrigues(step), cur.R);
-      nm.t = tv::normalised(cur.t + step[3] * b1 + step[4] * b2);
+      double sn;
+      if (!damped_step(cur, wi.data(), pnp::L2, c, lam, nm, sn)) break;
       residuals_n(nm, rt.data());
       const double cn = tcost(rt.data());
-      const double sn = std::sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2] + step[3] * step[3] +
-                                  step[4] * step[4]);
       const bool acc = std::isfinite(cn) && cn < cost;
       const double rel = acc ? (cost - cn) / std::fmax(cost, 1e-300) : 0.0;
       if (acc) {
@@ -422,22 +410,10 @@ class RelativePoseEstimator {
     int used = 0;
     for (int it = 0; it < iterations; ++it) {
       ++used;
-      double H[25] = {}, g[5] = {};
-      Vec3 b1, b2;
-      normal_equations(cur, w, loss, c, H, g, b1, b2);
-      double dmax = 0.0;
-      for (int i = 0; i < 5; ++i) dmax = std::fmax(dmax, H[6 * i]);
-      double Hd[25];
-      for (int i = 0; i < 25; ++i) Hd[i] = H[i];
-      for (int i = 0; i < 5; ++i) Hd[6 * i] += lam * std::fmax(H[6 * i], 1e-12 * (1.0 + dmax));
-      double mg[5] = {-g[0], -g[1], -g[2], -g[3], -g[4]}, step[5];
-      if (!la::cholesky_solve<5>(Hd, mg, step) || !all_finite(step, 5)) break;
       Model nm;
-      nm.R = la::matmul(rodrigues(step), cur.R);
-      nm.t = tv::normalised(cur.t + step[3] * b1 + step[4] * b2);
+      double sn;
+      if (!damped_step(cur, w, loss, c, lam, nm, sn)) break;
       double cn = cost_of(nm, w, loss, c);
-      double sn = std::sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2] + step[3] * step[3] +
-                            step[4] * step[4]);
       bool acc = std::isfinite(cn) && cn < cost;
       double rel = acc ? (cost - cn) / std::fmax(cost, 1e-300) : 0.0;
       if (acc) {
@@ -451,6 +427,29 @@ class RelativePoseEstimator {
     }
     m = cur;
     return used;
+  }
+
+  // One damped Gauss-Newton step of the Sampson LM from cur (weights w, loss at scale c in
+  // normalised units, damping lam on the diagonal): the trial model nm (rotor step composed
+  // on the left, t moved in its tangent plane and renormalised) and the step's norm sn;
+  // false when the damped normal equations cannot be solved.
+  bool damped_step(const Model& cur, const double* w, int loss, double c, double lam, Model& nm,
+                   double& sn) const {
+    double H[25] = {}, g[5] = {};
+    Vec3 b1, b2;
+    normal_equations(cur, w, loss, c, H, g, b1, b2);
+    double dmax = 0.0;
+    for (int i = 0; i < 5; ++i) dmax = std::fmax(dmax, H[6 * i]);
+    double Hd[25];
+    for (int i = 0; i < 25; ++i) Hd[i] = H[i];
+    for (int i = 0; i < 5; ++i) Hd[6 * i] += lam * std::fmax(H[6 * i], 1e-12 * (1.0 + dmax));
+    double mg[5] = {-g[0], -g[1], -g[2], -g[3], -g[4]}, step[5];
+    if (!la::cholesky_solve<5>(Hd, mg, step) || !all_finite(step, 5)) return false;
+    nm.R = la::matmul(rodrigues(step), cur.R);
+    nm.t = tv::normalised(cur.t + step[3] * b1 + step[4] * b2);
+    sn = std::sqrt(step[0] * step[0] + step[1] * step[1] + step[2] * step[2] + step[3] * step[3] +
+                   step[4] * step[4]);
+    return true;
   }
 
   // cost sum w rho(r^2) in normalised units (c: loss scale in normalised units)
