@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, settings
 
+from gavision.kernels.dispatch import set_native_enabled
+
 # Property tests are derandomised so that CI and every developer see the same examples,
 # and never fail for being slow on a loaded machine.
 settings.register_profile(
@@ -75,3 +77,13 @@ def rotor_angle_between(r1, r2) -> np.ndarray:
     s = w2 * w1 - np.sum(v2 * v1, axis=-1)
     v = w2[..., None] * v1 + w1[..., None] * v2 - np.cross(v2, v1)
     return 2.0 * np.arctan2(np.linalg.norm(v, axis=-1), np.abs(s))
+
+
+def run_reference(fn):
+    """fn() on the reference (array-API) path: native dispatch off for the call, then on
+    again (the native-vs-reference parity tests compare the two)."""
+    set_native_enabled(False)
+    try:
+        return fn()
+    finally:
+        set_native_enabled(True)

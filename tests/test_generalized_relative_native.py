@@ -12,22 +12,14 @@ from hypothesis import given, settings, strategies as st
 
 import gavision as gv
 from gavision import _native
-from gavision.kernels.dispatch import set_native_enabled
 from gavision.status import Status
 
+from conftest import run_reference as _reference
 from test_generalized_relative import W, H, _motion, _rig, _scene
 
 nat = _native.get()
 pytestmark = pytest.mark.skipif(nat is None or not hasattr(nat, "genrel_estimate"),
                                 reason="native module without the generalized relative pose kernel")
-
-
-def _reference(fn):
-    set_native_enabled(False)
-    try:
-        return fn()
-    finally:
-        set_native_enabled(True)
 
 
 def _both(*args, **kw):
@@ -133,7 +125,6 @@ def test_native_matches_reference_unobservable_scale():
     a, b = _both(p1[:5], i1[:5], p2[:5], i2[:5], rig)
     _same(a, b, 1e-12)
     assert int(a.status) == Status.INSUFFICIENT_WEIGHT
-
 
 
 @settings(max_examples=4, deadline=None)

@@ -15,19 +15,12 @@ from gavision.kernels.rotvec import rotvec_to_matrix
 from gavision.solvers.gp3p import gp3p
 from gavision.status import Status
 
+from conftest import run_reference as _reference
 from test_generalized import _focal_scene, _rig, _scene
 
 nat = _native.get()
 pytestmark = pytest.mark.skipif(nat is None or not hasattr(nat, "rig_estimate"),
                                 reason="native module without the rig kernels")
-
-
-def _reference(fn):
-    set_native_enabled(False)
-    try:
-        return fn()
-    finally:
-        set_native_enabled(True)
 
 
 def _rotor_close(a, b, tol):

@@ -17,21 +17,13 @@ from gavision import _native
 from gavision import two_view as tvm
 from gavision.camera import Camera
 from gavision.errors import NonFiniteError
-from gavision.kernels.dispatch import set_native_enabled
 
+from conftest import run_reference as _reference
 from test_two_view import K, make_pair, rot_err_deg, t_err_deg
 
 nat = _native.get()
 needs_native = pytest.mark.skipif(nat is None or not hasattr(nat, "tv_relpose_estimate"),
                                   reason="native module not built")
-
-
-def _reference(fn):
-    set_native_enabled(False)
-    try:
-        return fn()
-    finally:
-        set_native_enabled(True)
 
 
 # the regimes: (P, N, seed, make_pair keywords, threshold px)

@@ -13,8 +13,9 @@ from scipy.spatial.transform import Rotation
 import gavision as gv
 from gavision import _native
 from gavision.errors import NonFiniteError, OptionError
-from gavision.kernels.dispatch import set_native_enabled
 from gavision.two_view import _lm_homography
+
+from conftest import run_reference as _reference
 
 nat = _native.get()
 needs_native = pytest.mark.skipif(nat is None or not hasattr(nat, "tv_homography_ransac"),
@@ -35,14 +36,6 @@ def _homography_scene(seed: int, n: int = 60, noise: float = 0.5, outliers: floa
 def _forward(h, p1, p2):
     q = np.column_stack([p1, np.ones(len(p1))]) @ h.reshape(3, 3).T
     return (q[:, :2] / q[:, 2:] - p2).ravel()
-
-
-def _reference(fn):
-    set_native_enabled(False)
-    try:
-        return fn()
-    finally:
-        set_native_enabled(True)
 
 
 # ------------------------------------------------------------------ forward transfer LM
