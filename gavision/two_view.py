@@ -1942,7 +1942,7 @@ def estimate_two_view_geometry(
     Hm = np.asarray(hm.matrix).reshape(B, 3, 3)
     hin = np.asarray(hm.inliers, bool).reshape(B, n)
     hok = np.asarray(hm.success, bool).reshape(B)
-    nH = hin.sum(-1)
+    nH = np.asarray(hm.num_inliers, np.int64).reshape(B)
     code = CONFIGURATIONS
     config = np.full(B, code["DEGENERATE"], np.int64)
     R = np.broadcast_to(np.eye(3), (B, 3, 3)).copy()
@@ -1954,12 +1954,12 @@ def estimate_two_view_geometry(
         rp = estimate_relative_pose(p1, p2, cam1, cam2, ransac=opts)
         st = np.asarray(rp.status, np.int64).reshape(B)
         ein = np.asarray(rp.inliers, bool).reshape(B, n)
+        nE = np.asarray(rp.num_inliers, np.int64).reshape(B)
         E = np.asarray(rp.essential_matrix).reshape(B, 3, 3)
         Rr = np.asarray(K.rotor_to_matrix(np.asarray(rp.rotor.components))).reshape(B, 3, 3)
         tr = np.asarray(rp.translation).reshape(B, 3)
         K1i, K2i = np.linalg.inv(cam1.K), np.linalg.inv(cam2.K)
         F = K2i.T @ E @ K1i
-        nE = ein.sum(-1)
         ok = st == int(Status.OK)
         pure = st == int(Status.PURE_ROTATION)
         planar_amb = st == int(Status.DEGENERATE)
@@ -1983,14 +1983,18 @@ def estimate_two_view_geometry(
             Rk = np.take_along_axis(Rd, k[:, None, None, None], 1)[:, 0]
             use = ~ok & ~pure & ~planar_amb & hok & vd.any(-1)
             R = np.where(use[:, None, None], Rk, R)
-        ein = np.where((config == code["DEGENERATE"])[:, None], False, ein)
+        deg = config == code["DEGENERATE"]
+        if deg.any():  # rows of the degenerate problems only
+            ein = ein.copy()
+            ein[deg] = False
+            nE = np.where(deg, 0, nE)
     else:
         fm = estimate_fundamental(p1, p2, ransac=opts)
         F = np.asarray(fm.matrix).reshape(B, 3, 3)
         ein = np.asarray(fm.inliers, bool).reshape(B, n)
         fok = np.asarray(fm.success, bool).reshape(B)
         E = np.zeros((B, 3, 3))
-        nE = ein.sum(-1)
+        nE = np.asarray(fm.num_inliers, np.int64).reshape(B)
         h_dom = hok & (nH >= PLANAR_RATIO * np.maximum(nE, 1))
         config = np.where(fok, code["UNCALIBRATED"], config)
         config = np.where(h_dom | (~fok & hok), code["PLANAR_OR_PANORAMIC"], config)
@@ -2003,7 +2007,7 @@ def estimate_two_view_geometry(
         H=out(shape(Hm, (3, 3))),
         inliers_epipolar=out(shape(ein, (n,))),
         inliers_homography=out(shape(hin, (n,))),
-        num_inliers_epipolar=out(shape(ein.sum(-1).astype(np.int64))),
+        num_inliers_epipolar=out(shape(nE.astype(np.int64))),
         num_inliers_homography=out(shape(nH.astype(np.int64))),
         rotor=out.rotor(shape(comps, (4,))),
         translation=out(shape(t, (3,))),
