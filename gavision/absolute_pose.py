@@ -63,12 +63,13 @@ from .losses import check_loss
 from .metrics import noise_ratio
 from .optim.lm_pose import finish_pose, lm_pose, pose_covariance, project_batch, refine_pose
 from .kernels.dispatch import native_for
-from .optim.native_pose import LOSS_CODES, native_estimate_pose, raise_input_flags, native_refine_pose
+from .optim.native_pose import (LOSS_CODES, native_estimate_pose, native_ransac1, native_refine_pose,
+                                raise_input_flags)
 from .optim import compiled, implicit
 from .pnpl import estimate_absolute_pose_pnpl
 from .pose import Pose
 from .results import AbsolutePoseEstimate
-from .robust.estimators import robust_estimate_absolute_pose
+from .robust.estimators import ransac1_args, robust_estimate_absolute_pose
 from .robust.options import as_ransac_options
 from .rotor import Rotor
 from .solvers.p3p import _ns, _p3p_kernel
@@ -312,6 +313,27 @@ def _single(u: Any, X: Any, params: np.ndarray, o: _EstimateOptions) -> Absolute
     if flags:
         raise_input_flags(flags)
     return _result_from_block(out, inl, n, st, its, ninl, o.covariance)
+
+
+def _ransac_single(u: Any, X: Any, camera: Any, ransac: Any,
+                   refine: bool) -> AbsolutePoseEstimate | None:
+    """``robust_estimate_absolute_pose(u, X, camera, ransac, refine)`` for one unweighted
+    numpy float64 (N, 2) / (N, 3) problem with a :class:`Camera` / numpy 3x3 K and a
+    :class:`RansacOptions` of the uniform sampler, by one native call
+    (``native_pose.native_ransac1``: options parsed once per options object, the fields
+    views of three preallocated blocks); None for any other structure (the general path
+    then converts, checks and raises in its own order). Same fields, types, dtypes and
+    values as the general path (tests/test_native_ransac_single.py)."""
+    nat = native_for(u) if u.ndim == 2 else None
+    if nat is None:
+        return None
+    args = ransac1_args(ransac, refine)
+    if args is None:
+        return None
+    params = _camera_block(camera)
+    if params is None:
+        return None
+    return native_ransac1(nat, params, u, X, args)
 
 
 def _result_from_block(out: np.ndarray, inl: np.ndarray, n: int, st: int, its: int, ninl: int,
@@ -727,7 +749,10 @@ def estimate_absolute_pose(
             ``gavision.robust.estimators.robust_estimate_absolute_pose(points2d, points3d,
             camera, ransac, refine)`` (``method``, ``loss``, ``loss_scale`` and
             ``max_iterations`` are then the robust module's business; ``weights``, when
-            given, is passed on as ``weights=``).
+            given, is passed on as ``weights=``). One unweighted numpy float64 (N, 2) /
+            (N, 3) problem with a ``Camera`` / 3x3 K and the uniform sampler is the same
+            call made as one native call (options parsed once per options object), with
+            the same result field for field.
         weights: (..., N) non-negative per-point weights (default 1).
         loss, loss_scale: robust loss of the refinement and its scale (pixels).
         max_iterations: LM iteration cap (integer >= 1).
@@ -774,6 +799,11 @@ def estimate_absolute_pose(
         params = _camera_block(camera)
         est = None if params is None else _single(points2d, points3d, params, o)
         if est is not None:  # one unweighted numpy problem: one native call, O(1) around it
+            return est if noise is None else _with_noise(est, noise)
+    if (ransac is not None and not o.covariance and lines2d is None and lines3d is None
+            and weights is None and type(points2d) is _ND and type(points3d) is _ND):
+        est = _ransac_single(points2d, points3d, camera, ransac, o.refine)
+        if est is not None:  # one unweighted numpy float64 problem, uniform sampler: one native call
             return est if noise is None else _with_noise(est, noise)
     loss_scale, max_iterations = o.loss_scale, o.max_iterations
     # numpy points with a numpy K or a Camera hold no tensor: the mixed-input rule and the

@@ -175,11 +175,100 @@ void bind_ransac_call(nb::module_& m) {
       "refined), input flags).");
 }
 
+// pnp_ransac1: one C-contiguous float64 (N, 2) / (N, 3) problem of pnp_ransac_call
+// (unweighted, uniform sampler, problem index 0) written into caller-allocated outputs (no
+// array is created here), as pnp_estimate1 does. out (10 + N) float64: rotor (4),
+// translation (3), rmse, score, chance_rate, weights (N); iout (4) int64: status,
+// num_iterations, num_inliers, num_local_optimization_steps; bout (2 + N) bool: success,
+// refined, inliers (N). Returns the input flags (1 points2d, 2 points3d hold NaN /
+// infinity), or None when the arguments do not have that structure (nothing is converted).
+nb::object ransac_one(nb::handle u_, nb::handle X_, const Arr& cam, double threshold, double confidence,
+                      std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, bool msac,
+                      bool local_optimization, int lo_iterations, std::int64_t min_inliers, double significance,
+                      std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int loss,
+                      double loss_scale, int lo_lm_iterations, int refine_iterations, double scale_lo,
+                      double scale_hi, std::uint64_t problem_offset, nb::handle out_, nb::handle iout_,
+                      nb::handle bout_) {
+  using F = nb::ndarray<const double, nb::c_contig, nb::device::cpu>;
+  using O = nb::ndarray<double, nb::c_contig, nb::device::cpu, nb::ndim<1>>;
+  using I = nb::ndarray<std::int64_t, nb::c_contig, nb::device::cpu, nb::ndim<1>>;
+  using Bo = nb::ndarray<bool, nb::c_contig, nb::device::cpu, nb::ndim<1>>;
+  F u, X;
+  O out;
+  I iout;
+  Bo bout;
+  if (!nb::try_cast(u_, u, false) || !nb::try_cast(X_, X, false) || !nb::try_cast(out_, out, false) ||
+      !nb::try_cast(iout_, iout, false) || !nb::try_cast(bout_, bout, false))
+    return nb::none();
+  const std::int64_t n = u.ndim() == 2 ? std::int64_t(u.shape(0)) : -1;
+  if (n < 3 || !gv::has_shape(u, {n, 2}) || !gv::has_shape(X, {n, 3})) return nb::none();
+  if (std::int64_t(out.shape(0)) != 10 + n || iout.shape(0) != 4 || std::int64_t(bout.shape(0)) != 2 + n)
+    return nb::none();
+  require(cam.ndim() == 1 && (cam.shape(0) == 13 || cam.shape(0) == 26), "camera: expected 13 or 26 parameters");
+  require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
+  const gv::pnp::CameraModel c = gv::pnp::CameraModel::from_params(cam.data(), false, static_cast<int>(cam.shape(0)));
+  const gv::pnp::RansacSettings S = pnp_settings(
+      gv::ransac::make_options(threshold, confidence, min_iterations, max_iterations, seed, problem_offset, msac,
+                               local_optimization, lo_iterations, min_inliers, significance, hypotheses_per_round,
+                               max_round_elements),
+      false, refine, loss, loss_scale, lo_lm_iterations, refine_iterations, false);
+  const std::size_t N = static_cast<std::size_t>(n);
+  double* po = out.data();
+  std::int64_t* pi = iout.data();
+  bool* pb = bout.data();
+  double* wd = po + 10;  // the kernel writes the final weights in place
+  uint8_t* ib = reinterpret_cast<uint8_t*>(pb + 2);
+  thread_local gv::pnp::PnPScratch scr;  // reused across calls (no allocation per call)
+  double mag = 0.0;
+  const int f = gv::pnp::load_problem<double>(u.data(), X.data(), nullptr, n, scr, mag);
+  for (std::size_t i = 0; i < N; ++i) { wd[i] = 0.0; ib[i] = 0; }  // as the zeroed buffers of pnp_ransac_call
+  gv::pnp::RansacOut o;
+  bool ref = false;
+  if (f) {  // as pnp_ransac_call: the caller raises
+    o.status = gv::NON_FINITE;
+    o.rmse = INFINITY;
+  } else {
+    auto solve = [&] {
+      gv::pnp::PnPRansac R(c, S);
+      const double k = gv::pnp::pose_scale(mag, scale_lo, scale_hi);
+      if (k != 1.0)
+        for (auto& v : scr.Xin) v /= k;
+      o = R.run(scr.uin.data(), nullptr, scr.Xin.data(), nullptr, nullptr, n, 0, ib, wd);
+      o.model.t = k * o.model.t;
+      ref = o.refined;
+    };
+    if (n >= kReleaseGil) {
+      nb::gil_scoped_release release;
+      solve();
+    } else {
+      solve();
+    }
+  }
+  po[0] = o.model.rot.w; po[1] = o.model.rot.b1; po[2] = o.model.rot.b2; po[3] = o.model.rot.b3;
+  po[4] = o.model.t.x; po[5] = o.model.t.y; po[6] = o.model.t.z;
+  po[7] = o.rmse; po[8] = o.score; po[9] = o.chance_rate;
+  pi[0] = o.status; pi[1] = o.num_iterations; pi[2] = o.num_inliers; pi[3] = o.num_lo;
+  pb[0] = o.success; pb[1] = ref;
+  return nb::int_(f);
+}
+
 }  // namespace
 
 GV_BIND(ransac) {
   bind_ransac_call<double>(m);
   bind_ransac_call<float>(m);
+  m.def("pnp_ransac1", &ransac_one, nb::arg("points2d"), nb::arg("points3d"), nb::arg("camera"), nb::arg("threshold"),
+        nb::arg("confidence"), nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("msac"),
+        nb::arg("local_optimization"), nb::arg("local_optimization_iterations"), nb::arg("min_inliers"),
+        nb::arg("significance"), nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"), nb::arg("refine"),
+        nb::arg("loss"), nb::arg("loss_scale"), nb::arg("lo_lm_iterations"), nb::arg("refine_iterations"),
+        nb::arg("scale_lo"), nb::arg("scale_hi"), nb::arg("problem_offset"), nb::arg("out"), nb::arg("iout"),
+        nb::arg("bout"),
+        "One C-contiguous float64 (N, 2) / (N, 3) unweighted problem of pnp_ransac_call (uniform sampler) "
+        "written into out (float64, 10 + N): [rotor (4), translation (3), rmse, score, chance_rate, weights "
+        "(N)], iout (int64, 4): [status, num_iterations, num_inliers, num_local_optimization_steps] and bout "
+        "(bool, 2 + N): [success, refined, inliers (N)]; returns the input flags, or None when the arguments "
+        "do not have that structure (nothing is converted).");
   m.def(
       "ransac_sample_indices",
       [](std::uint64_t seed, IArr problems, IArr hypotheses, IArr order, IArr num_valid, int s,

@@ -29,8 +29,8 @@ from ..rotor import Rotor
 
 Array = Any
 
-__all__ = ["LOSS_CODES", "native_estimate_pose", "native_ransac_call", "native_refine_pose",
-           "raise_input_flags"]
+__all__ = ["LOSS_CODES", "native_estimate_pose", "native_ransac1", "native_ransac_call",
+           "native_refine_pose", "raise_input_flags"]
 
 LOSS_CODES = {"l2": 0, "huber": 1, "cauchy": 2}
 
@@ -164,3 +164,64 @@ def native_ransac_call(nat: Any, params: np.ndarray, u: Array, X: Array, w: Arra
         ransac_report=RansacReport(score=score, chance_rate=chance,
                                    num_local_optimization_steps=n_lo, num_iterations=its,
                                    refined=refined))
+
+
+_EMPTY = np.empty
+_NEW = object.__new__
+_I64 = np.dtype(np.int64)
+_BOOL = np.dtype(bool)
+_ZERO = np.float64(0.0)  # the noise_ratio of a 0-d result (results._zeros_like)
+_E = Ellipsis
+
+
+def native_ransac1(nat: Any, params: np.ndarray, u: Any, X: Any,
+                   args: tuple) -> AbsolutePoseEstimate | None:
+    """One unweighted numpy float64 (N, 2) / (N, 3) problem of :func:`native_ransac_call`
+    (uniform sampler) by one native call (``pnp_ransac1``), or None when the points do not
+    have exactly that structure (C-contiguous float64, N >= 3): the caller's general path
+    then converts or raises. ``args``: the option arguments after the camera block, parsed
+    once per options object (``robust.estimators.ransac1_args``).
+
+    O(1) in Python: the binding writes the float fields into one preallocated float64
+    block (rotor, translation, rmse, score, chance_rate, weights), the int fields into an
+    int64 block (status, num_iterations, num_inliers, num_local_optimization_steps) and the
+    bool fields into a bool block (success, refined, inliers); the result's fields are
+    views of these blocks with the general path's shapes, types and dtypes (0-d arrays for
+    the per-problem fields, ``ransac_report.num_iterations`` the same array as the
+    result's), filled through ``__dict__`` (no generated ``__init__``, no validation of
+    kernel output: the rotor is unit by construction)."""
+    n = u.shape[0] if u.ndim == 2 else 0
+    out = _EMPTY(10 + n)
+    iout = _EMPTY(4, _I64)
+    bout = _EMPTY(2 + n, _BOOL)
+    flags = nat.pnp_ransac1(u, X, params, *args, out, iout, bout)
+    if flags is None:
+        return None
+    if flags:
+        raise_input_flags(flags)
+    its = iout[1, _E]
+    rep = _NEW(RansacReport)
+    r = rep.__dict__
+    r["score"] = out[8, _E]
+    r["chance_rate"] = out[9, _E]
+    r["num_local_optimization_steps"] = iout[3, _E]
+    r["num_iterations"] = its
+    r["refined"] = bout[1, _E]
+    rot = _NEW(Rotor)
+    rot.__dict__["components"] = out[:4]
+    est = _NEW(AbsolutePoseEstimate)
+    d = est.__dict__
+    d["rotor"] = rot
+    d["translation"] = out[4:7]
+    d["reprojection_rmse"] = out[7, _E]
+    d["success"] = bout[0, _E]
+    d["status"] = iout[0, _E]
+    d["num_iterations"] = its
+    d["weights"] = out[10:]
+    d["inliers"] = bout[2:]
+    d["num_inliers"] = iout[2, _E]
+    d["ransac_report"] = rep
+    d["noise_ratio"] = _ZERO
+    d["covariance"] = None
+    d["line_inliers"] = None
+    return est

@@ -49,7 +49,7 @@ from ..solvers.rigid import (
     weighted_moments,
 )
 from ..optim.lm_pose import refine_pose
-from ..optim.native_pose import native_ransac_call
+from ..optim.native_pose import LOSS_CODES, native_ransac_call
 from ..results import (
     AbsolutePoseEstimate,
     RansacReport,
@@ -764,6 +764,38 @@ def _final_refinement(est: AbsolutePoseEstimator, res: Any, u: Array, y: Array, 
                                   else msac, fl(res.score, ())), bshape),
     )
     return out, xp.reshape(keep, bshape)
+
+
+_RANSAC1: dict = {}  # (id(options), refine) -> (options, args): the options held, so the id stays theirs
+_RANSAC1_MAX = 256
+
+
+def ransac1_args(options: Any, refine: bool) -> tuple | None:
+    """The option arguments of the one-problem native call (``native_pose.native_ransac1``,
+    binding ``pnp_ransac1``) that :func:`robust_estimate_absolute_pose` ``(u, X, camera,
+    options, refine)`` makes with its defaults (Cauchy loss at half the threshold), parsed
+    once per options object; None where that call does not apply (not a
+    :class:`RansacOptions`, the PROSAC sampler): the caller's general path then runs."""
+    key = (id(options), refine)
+    e = _RANSAC1.get(key)
+    if e is not None and e[0] is options:
+        return e[1]
+    if type(options) is not RansacOptions or options.sampler != "uniform":
+        return None
+    tau = AbsolutePoseEstimator.default_threshold if options.threshold is None else options.threshold
+    loss_scale = check_loss("cauchy", 0.5 * tau)
+    min_inliers = (AbsolutePoseEstimator.sample_size + MIN_INLIERS_BEYOND_SAMPLE
+                   if options.min_inliers is None else options.min_inliers)
+    args = (float(tau), options.confidence, options.min_iterations, options.max_iterations,
+            options.seed, options.score == "msac", options.local_optimization,
+            options.local_optimization_iterations, int(min_inliers), options.significance,
+            options.hypotheses_per_round, options.max_round_elements, bool(refine),
+            LOSS_CODES["cauchy"], float(loss_scale), _POSE_LO_ITERATIONS, _POSE_MAX_ITERATIONS,
+            float(POSE_SCALE_BOUNDS[0]), float(POSE_SCALE_BOUNDS[1]), int(options.problem_offset))
+    if len(_RANSAC1) >= _RANSAC1_MAX:
+        _RANSAC1.clear()
+    _RANSAC1[key] = (options, args)
+    return args
 
 
 def robust_estimate_absolute_pose(
