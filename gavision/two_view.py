@@ -84,6 +84,7 @@ from .results import (FundamentalEstimate, HomographyDecomposition, HomographyEs
                       Triangulation, TwoViewGeometry)
 from .validation import follow_torch
 from .optim import implicit_two_view
+from .optim.native_pose import LOSS_CODES
 
 Array = Any
 
@@ -1230,6 +1231,21 @@ def _subsets(n: int) -> np.ndarray:
 _SUBSETS: dict[int, np.ndarray] = {}
 
 
+def _native_cameras(p1: np.ndarray, camera1: Any, camera2: Any) -> tuple[int, Any, Any, float]:
+    """(input mode, camera1 block, camera2 block, focal) of the native relative-pose calls
+    (cpp/include/gavision/relpose_finish.h InputMode; focal as :func:`_focal`); O(1)."""
+    if camera1 is None and camera2 is not None:
+        raise OptionError("camera2: given without camera1 (bearings need no cameras)")
+    if camera1 is None:
+        return (1 if p1.shape[-1] == 2 else 2), None, None, 1.0
+    if p1.shape[-1] != 2:
+        raise ShapeError(f"points1: pixels with a camera must have shape (..., N, 2), got {p1.shape}")
+    k1 = _camera_block(camera1, "camera1")
+    k2 = k1 if camera2 is None else _camera_block(camera2, "camera2")
+    f = 0.25 * (abs(float(k1[0])) + abs(float(k1[1])) + abs(float(k2[0])) + abs(float(k2[1])))
+    return 0, k1, k2, f
+
+
 def _relpose_native(nat: Any, out: _Out, points1: Any, points2: Any, camera1: Any, camera2: Any,
                     opts: RansacOptions | None, refine: bool) -> RelativePoseEstimate:
     """estimate_relative_pose as one native call (cpp/include/gavision/relpose_finish.h):
@@ -1238,19 +1254,8 @@ def _relpose_native(nat: Any, out: _Out, points1: Any, points2: Any, camera1: An
     cheirality, cost, triangulation and covariance per problem; O(1) Python around it
     (the reference: the rest of estimate_relative_pose)."""
     p1, p2, batch = _pair(points1, points2, 5, "relative pose", finite=False)
-    if camera1 is None and camera2 is not None:
-        raise OptionError("camera2: given without camera1 (bearings need no cameras)")
-    k1 = k2 = None
-    if camera1 is not None:
-        if p1.shape[-1] != 2:
-            raise ShapeError(f"points1: pixels with a camera must have shape (..., N, 2), got {p1.shape}")
-        k1 = _camera_block(camera1, "camera1")
-        k2 = k1 if camera2 is None else _camera_block(camera2, "camera2")
-        f = 0.25 * (abs(float(k1[0])) + abs(float(k1[1])) + abs(float(k2[0])) + abs(float(k2[1])))
-        mode, tau = 0, _DEFAULT_PX
-    else:
-        f = 1.0
-        mode, tau = (1 if p1.shape[-1] == 2 else 2), _DEFAULT_NORMALISED
+    mode, k1, k2, f = _native_cameras(p1, camera1, camera2)
+    tau = _DEFAULT_PX if mode == 0 else _DEFAULT_NORMALISED
     tau = tau if opts is None or opts.threshold is None else opts.threshold
     n = p1.shape[-2]
     B = math.prod(batch)
@@ -1281,35 +1286,102 @@ def refine_relative_pose(points1: Any, points2: Any, camera1: Any, init: Any, ca
                          max_iterations: int = 100) -> tuple[Rotor, Array]:
     """LM refinement of a relative pose on the Sampson error (5 dof), batched.
 
+    Minimises sum_i w_i rho(r_i^2) over (R, t) in SO(3) x S^2, r_i the Sampson error of
+    E = [t]x R at the normalised points x1_i, x2_i (cam2_from_cam1: X2 = R X1 R~ + t);
+    w_i = 0 for points that do not unproject (or bearings with z <= 0).
+
     Args:
         points1, points2, camera1, camera2: as :func:`estimate_relative_pose`.
-        init: (rotor, translation): :class:`Rotor` / components (..., 4) and (..., 3).
+        init: (rotor, translation): :class:`Rotor` / components (..., 4) and (..., 3),
+            broadcasting against the points' batch; the translation is normalised.
         loss, loss_scale: robust loss on the Sampson error (scale in pixels, or normalised
             units without a camera).
+        max_iterations: LM iterations at most.
 
     Returns:
-        (rotor, unit translation) of the refined pose.
+        (rotor (..., 4), unit translation (..., 3)) of the refined pose.
+
+    Raises:
+        ShapeError, DTypeError, NonFiniteError, OptionError: structural misuse, naming the
+        argument.
+
+    On the CPU (numpy, torch without gradients) this is one native call
+    (``tv_relpose_refine``: relpose_finish.h ``load_points`` and ``refine``, the
+    Sampson LM of two_view_ransac.h); the array-API code below is the reference.
+
+    Examples:
+        >>> import numpy as np, gavision as gv
+        >>> rng = np.random.default_rng(0)
+        >>> X1 = rng.uniform(-1, 1, (50, 3)) + [0, 0, 6]
+        >>> R = gv.Rotor.from_rotvec([0.0, 0.2, 0.0])
+        >>> X2 = R.apply(X1) + [1.0, 0.0, 0.0]
+        >>> init = (gv.Rotor.from_rotvec([0.02, 0.18, 0.0]), np.array([1.0, 0.1, 0.0]))
+        >>> rot, t = refine_relative_pose(X1 / X1[:, 2:], X2 / X2[:, 2:], None, init)
+        >>> bool(np.allclose(t, [1, 0, 0], atol=1e-9)), bool(abs(float(
+        ...     (rot.components * R.components).sum())) > 1 - 1e-12)
+        (True, True)
     """
     check_loss(loss, loss_scale)
     out = _Out(points1, points2)
-    p1, p2, batch = _pair(points1, points2, 5, "relative pose")
-    cam1 = None if camera1 is None else _camera(camera1, "camera1")
-    cam2 = cam1 if camera2 is None else _camera(camera2, "camera2")
     rot, tr = init
     rc = _np64(rot.components if isinstance(rot, Rotor) else rot, "init")
     tv = _np64(tr, "init")
+    nat = _native_path(points1, points2)
+    if nat is not None:
+        return _refine_native(nat, out, points1, points2, camera1, camera2, rc, tv, loss, float(loss_scale),
+                              int(max_iterations))
+    p1, p2, batch = _pair(points1, points2, 5, "relative pose")
+    if camera1 is None and camera2 is not None:
+        raise OptionError("camera2: given without camera1 (bearings need no cameras)")
+    cam1 = None if camera1 is None else _camera(camera1, "camera1")
+    cam2 = cam1 if camera2 is None else _camera(camera2, "camera2")
     x1, ok1 = _normalised(p1, cam1, "points1")
     x2, ok2 = _normalised(p2, cam2, "points2")
     n = p1.shape[-2]
     B = int(np.prod(batch)) if batch else 1
-    R = np.broadcast_to(K.rotor_to_matrix(rc), batch + (3, 3)).reshape(B, 3, 3)
-    t = np.broadcast_to(tv, batch + (3,)).reshape(B, 3)
+    R = np.broadcast_to(K.rotor_to_matrix(_init_rows(rc, batch, 4)), batch + (3, 3)).reshape(B, 3, 3)
+    t = np.broadcast_to(_init_rows(tv, batch, 3), batch + (3,)).reshape(B, 3)
     t = t / np.maximum(np.linalg.norm(t, axis=-1, keepdims=True), 1e-300)
-    w = (ok1 & ok2).reshape(B, n).astype(np.float64)
+    valid = (ok1 & ok2).reshape(B, n)
+    w = valid.astype(np.float64)
+    # invalid points (0, 0, 1), as the estimate (their weight is zero)
+    x1 = np.where(valid[..., None], x1.reshape(B, n, 3), np.array([0.0, 0.0, 1.0]))
+    x2 = np.where(valid[..., None], x2.reshape(B, n, 3), np.array([0.0, 0.0, 1.0]))
     f = _focal(cam1, cam2)
-    R, t, _ = _lm_relpose(R, t, x1.reshape(B, n, 3), x2.reshape(B, n, 3), w, loss,
-                          loss_scale / f, int(max_iterations))
+    R, t, _ = _lm_relpose(R, t, x1, x2, w, loss, loss_scale / f, int(max_iterations))
     return out.rotor(K.matrix_to_rotor(R).reshape(batch + (4,))), out(t.reshape(batch + (3,)))
+
+
+def _init_rows(a: np.ndarray, batch: tuple, k: int) -> np.ndarray:
+    """An init array (..., k) checked against the points' batch shape (ShapeError naming init)."""
+    if a.ndim < 1 or a.shape[-1] != k:
+        raise ShapeError(f"init: expected a rotor (..., 4) and a translation (..., 3), got shape {a.shape}")
+    try:
+        if tuple(np.broadcast_shapes(a.shape[:-1], batch)) != batch:
+            raise ValueError
+    except ValueError:
+        raise ShapeError(f"init: shape {a.shape} does not broadcast to the points' batch {batch}") from None
+    return a
+
+
+def _refine_native(nat: Any, out: _Out, points1: Any, points2: Any, camera1: Any, camera2: Any,
+                   rc: np.ndarray, tv: np.ndarray, loss: str, loss_scale: float,
+                   iterations: int) -> tuple[Rotor, Array]:
+    """refine_relative_pose as one native call (``tv_relpose_refine``): the input pass
+    (finiteness, unprojection through the cameras' parameter blocks), the init and the
+    Sampson LM per problem; O(1) Python (O(B) for a broadcast init) around it."""
+    p1, p2, batch = _pair(points1, points2, 5, "relative pose", finite=False)
+    mode, k1, k2, f = _native_cameras(p1, camera1, camera2)
+    n = p1.shape[-2]
+    B = math.prod(batch)
+    rows = lambda a, k: (a.reshape(1, k) if a.ndim == 1 else  # noqa: E731
+                         np.ascontiguousarray(np.broadcast_to(a, batch + (k,)).reshape(B, k)))
+    rot, t, bad = nat.tv_relpose_refine(
+        _native_rows(p1, B, n), _native_rows(p2, B, n), mode, k1, k2,
+        rows(_init_rows(rc, batch, 4), 4), rows(_init_rows(tv, batch, 3), 3),
+        LOSS_CODES[loss], loss_scale / f, iterations)
+    _raise_non_finite(bad)
+    return Rotor._unit(out(rot.reshape(batch + (4,)))), out(t.reshape(batch + (3,)))
 
 
 # --------------------------------------------------------------------------------------------

@@ -663,9 +663,7 @@ GV_BIND(two_view) {
           for (std::int64_t b = b0; b < b1; ++b) {
             const double* q1 = a + (B1 == 1 ? 0 : b * std::int64_t(d * N));
             const double* q2 = c + (B2 == 1 ? 0 : b * std::int64_t(d * N));
-            double fa = 0.0, fc = 0.0;  // NaN iff some entry is NaN / infinite
-            for (std::size_t i = 0; i < d * N; ++i) fa += q1[i] * 0.0, fc += q2[i] * 0.0;
-            bad.data()[b] = (fa == 0.0 ? 0 : 1) | (fc == 0.0 ? 0 : 2);
+            bad.data()[b] = rp::input_flags(q1, q2, std::int64_t(d * N));
             auto* im = reinterpret_cast<std::uint8_t*>(inl.data() + N * b);
             double* xb = X.data() + 3 * N * b;
             double* db = dep.data() + 2 * N * b;
@@ -683,15 +681,8 @@ GV_BIND(two_view) {
               cost.data()[b] = 0.0;
               continue;
             }
-            bool all_valid = true;
-            for (std::size_t i = 0; i < N; ++i) {
-              const bool v1 = rp::normalise_point(mode, q1 + d * i, k1, &x1[3 * i]);
-              const bool v2 = rp::normalise_point(mode, q2 + d * i, k2, &x2[3 * i]);
-              const bool v = v1 && v2;
-              if (!v) x1[3 * i] = x1[3 * i + 1] = x2[3 * i] = x2[3 * i + 1] = 0.0;
-              valid[i] = v ? 1.0 : 0.0;
-              all_valid = all_valid && v;
-            }
+            const bool all_valid =
+                rp::load_points(mode, q1, q2, std::int64_t(N), k1, k2, x1.data(), x2.data(), valid.data());
             const double* wv = all_valid ? nullptr : valid.data();
             const rp::Data dd{x1.data(), x2.data(), wv, std::int64_t(N)};
             gv::two_view::RelPoseOut s;
@@ -735,4 +726,66 @@ GV_BIND(two_view) {
       "all-inlier five-point / eight-point start and least-squares LM), the degeneracy tests, cheirality, "
       "cost, triangulation, covariance: (rotor (B, 4), t, E, success, status, inliers, num_inliers, "
       "num_iterations, points3d (B, N, 3), depths (B, N, 2), cost, covariance (B, 6, 6), bad).");
+  m.def(
+      "tv_relpose_refine",
+      [](gv::In<double> p1, gv::In<double> p2, int mode, std::optional<gv::In<double>> cam1,
+         std::optional<gv::In<double>> cam2, gv::In<double> rotor, gv::In<double> t, int loss, double loss_scale,
+         int iterations, int num_threads) {
+        namespace rp = gv::relpose;
+        if (mode < rp::PIXELS || mode > rp::BEARINGS) throw nb::value_error("mode: expected 0, 1 or 2");
+        const std::size_t d = mode == rp::BEARINGS ? 3 : 2;
+        if (p1.ndim() != 3 || p1.shape(2) != d) throw nb::value_error("p1: expected (B or 1, N, d)");
+        if (p2.ndim() != 3 || p2.shape(1) != p1.shape(1) || p2.shape(2) != d)
+          throw nb::value_error("p2: expected (B or 1, N, d) like p1");
+        const std::size_t B1 = p1.shape(0), B2 = p2.shape(0), N = p1.shape(1);
+        if (B1 != B2 && B1 != 1 && B2 != 1) throw nb::value_error("p1, p2: batch extents differ");
+        const std::size_t B = std::max(B1, B2);
+        if (rotor.ndim() != 2 || rotor.shape(1) != 4 || (rotor.shape(0) != B && rotor.shape(0) != 1))
+          throw nb::value_error("rotor: expected (B or 1, 4)");
+        if (t.ndim() != 2 || t.shape(1) != 3 || (t.shape(0) != B && t.shape(0) != 1))
+          throw nb::value_error("t: expected (B or 1, 3)");
+        const auto c1 = camera_of(cam1, "cam1"), c2 = camera_of(cam2, "cam2");
+        if (mode == rp::PIXELS && (!c1 || !c2)) throw nb::value_error("cam1, cam2: required for pixels");
+        if (loss < 0 || loss > 2) throw nb::value_error("loss: expected 0, 1 or 2");
+        if (!(loss_scale > 0)) throw nb::value_error("loss_scale: expected > 0");
+        auto rot = gv::arr::alloc<double>({B, 4});
+        auto tout = gv::arr::alloc<double>({B, 3});
+        auto bad = gv::arr::alloc<std::int64_t>({B});
+        const double *a = p1.data(), *c = p2.data(), *q = rotor.data(), *tv = t.data();
+        const bool q_one = rotor.shape(0) == 1, t_one = t.shape(0) == 1;
+        const gv::pnp::CameraModel* k1 = c1 ? &*c1 : nullptr;
+        const gv::pnp::CameraModel* k2 = c2 ? &*c2 : nullptr;
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          std::vector<double> x1(3 * N), x2(3 * N), valid(N);
+          for (std::int64_t b = b0; b < b1; ++b) {
+            const double* q1 = a + (B1 == 1 ? 0 : b * std::int64_t(d * N));
+            const double* q2 = c + (B2 == 1 ? 0 : b * std::int64_t(d * N));
+            const double* qb = q + (q_one ? 0 : 4 * b);
+            const double* tb = tv + (t_one ? 0 : 3 * b);
+            double* qo = rot.data() + 4 * b;
+            double* to = tout.data() + 3 * b;
+            bad.data()[b] = rp::input_flags(q1, q2, std::int64_t(d * N));
+            if (bad.data()[b]) {  // not run: the Python layer raises NonFiniteError
+              qo[0] = 1.0, qo[1] = qo[2] = qo[3] = 0.0, to[0] = to[1] = to[2] = 0.0;
+              continue;
+            }
+            const bool all_valid =
+                rp::load_points(mode, q1, q2, std::int64_t(N), k1, k2, x1.data(), x2.data(), valid.data());
+            const rp::Data dd{x1.data(), x2.data(), all_valid ? nullptr : valid.data(), std::int64_t(N)};
+            rp::refine(dd, qb, tb, loss, loss_scale, iterations, qo, to);
+          }
+        };
+        {
+          nb::gil_scoped_release release;
+          gv::parallel_for(std::int64_t(B), num_threads, 2, body);
+        }
+        return nb::make_tuple(rot, tout, bad);
+      },
+      nb::arg("p1"), nb::arg("p2"), nb::arg("mode"), nb::arg("cam1").none(), nb::arg("cam2").none(),
+      nb::arg("rotor"), nb::arg("t"), nb::arg("loss"), nb::arg("loss_scale"), nb::arg("iterations"),
+      nb::arg("num_threads") = 0,
+      "refine_relative_pose per problem (relpose_finish.h refine): the input pass (NaN / infinity flagged in bad: "
+      "1 p1, 2 p2; unprojection as tv_relpose_estimate: mode 0 pixels through cam1 / cam2 parameter blocks, "
+      "1 normalised (N, 2), 2 bearings (N, 3)), the init (rotor (B or 1, 4), t (B or 1, 3)) and the Sampson LM "
+      "(loss 0 l2, 1 huber, 2 cauchy at loss_scale normalised units): (rotor (B, 4), unit t (B, 3), bad (B,)).");
 }

@@ -81,6 +81,31 @@ inline bool normalise_point(int mode, const double* p, const pnp::CameraModel* c
   return ok;
 }
 
+// The input pass of one problem: finiteness flags (1: p1, 2: p2 hold a NaN / infinity) of
+// the d * n numbers of each view.
+inline int input_flags(const double* q1, const double* q2, std::int64_t count) {
+  double fa = 0.0, fc = 0.0;  // NaN iff some entry is NaN / infinite
+  for (std::int64_t i = 0; i < count; ++i) fa += q1[i] * 0.0, fc += q2[i] * 0.0;
+  return (fa == 0.0 ? 0 : 1) | (fc == 0.0 ? 0 : 2);
+}
+
+// The n normalised points x1, x2 (n, 3) of input points q1, q2 (n, d) and their validity
+// (1 / 0; an invalid pair becomes (0, 0, 1) in both views); returns whether all are valid.
+inline bool load_points(int mode, const double* q1, const double* q2, std::int64_t n, const pnp::CameraModel* k1,
+                        const pnp::CameraModel* k2, double* x1, double* x2, double* valid) {
+  const std::int64_t d = mode == BEARINGS ? 3 : 2;
+  bool all_valid = true;
+  for (std::int64_t i = 0; i < n; ++i) {
+    const bool v1 = normalise_point(mode, q1 + d * i, k1, &x1[3 * i]);
+    const bool v2 = normalise_point(mode, q2 + d * i, k2, &x2[3 * i]);
+    const bool v = v1 && v2;
+    if (!v) x1[3 * i] = x1[3 * i + 1] = x2[3 * i] = x2[3 * i + 1] = 0.0;
+    valid[i] = v ? 1.0 : 0.0;
+    all_valid = all_valid && v;
+  }
+  return all_valid;
+}
+
 // ------------------------------------------------------------------ small pieces
 // Signed Sampson error as two_view.sampson_errors (denominator 1 where it vanishes).
 inline double sampson(const Mat3& E, Vec3 x1, Vec3 x2) {
@@ -496,6 +521,23 @@ inline Result finish(const Data& d, Mat3 R, Vec3 t, bool have, std::int32_t stat
   out.status = status;
   out.num_inliers = nin;
   return out;
+}
+
+// ------------------------------------------------------------------ refinement alone
+// two_view.refine_relative_pose: R = R(q) (q any non-zero rotor, divided by |q|^2), t / |t|
+// (|t| floored at 1e-300), then the Sampson LM of two_view_ransac.h (RelativePoseEstimator::lm,
+// weights d.valid, loss on r^2 at `scale` normalised units, `iterations` at most); writes the
+// refined rotor (Shepperd, as the finish) and unit translation.
+inline void refine(const Data& d, const double* q, const double* t0, int loss, double scale, int iterations,
+                   double* q_out, double* t_out) {
+  two_view::RelPose m;
+  rotor::to_matrix(q, m.R.a, true);
+  const Vec3 t{t0[0], t0[1], t0[2]};
+  m.t = (1.0 / std::fmax(la::norm(t), 1e-300)) * t;
+  const two_view::RelativePoseEstimator est(d.x1, d.x2, d.n, 1.0);
+  est.lm(m, d.valid, loss, scale, iterations);
+  rotor::shepperd(m.R.a, q_out);
+  t_out[0] = m.t.x, t_out[1] = m.t.y, t_out[2] = m.t.z;
 }
 
 }  // namespace relpose
