@@ -67,6 +67,7 @@ def main() -> None:
     for k, (u1, u2, init, R0, t0) in cases.items():
         x1 = np.ascontiguousarray(tvm._normalised(u1.reshape(-1, *u1.shape[-2:]), cam, "p")[0])
         x2 = np.ascontiguousarray(tvm._normalised(u2.reshape(-1, *u2.shape[-2:]), cam, "p")[0])
+        R0 = np.asarray(gv.Rotor(init[0]).as_matrix())  # the init the public call starts from
         pre[k] = (np.ascontiguousarray(R0.reshape(-1, 3, 3)), np.ascontiguousarray(t0.reshape(-1, 3)), x1, x2)
 
     def kernel(k):

@@ -1356,6 +1356,8 @@ def _init_rows(a: np.ndarray, batch: tuple, k: int) -> np.ndarray:
     """An init array (..., k) checked against the points' batch shape (ShapeError naming init)."""
     if a.ndim < 1 or a.shape[-1] != k:
         raise ShapeError(f"init: expected a rotor (..., 4) and a translation (..., 3), got shape {a.shape}")
+    if a.ndim == 1 or a.shape[:-1] == batch:
+        return a
     try:
         if tuple(np.broadcast_shapes(a.shape[:-1], batch)) != batch:
             raise ValueError
@@ -1375,7 +1377,8 @@ def _refine_native(nat: Any, out: _Out, points1: Any, points2: Any, camera1: Any
     n = p1.shape[-2]
     B = math.prod(batch)
     rows = lambda a, k: (a.reshape(1, k) if a.ndim == 1 else  # noqa: E731
-                         np.ascontiguousarray(np.broadcast_to(a, batch + (k,)).reshape(B, k)))
+                         a.reshape(B, k) if a.shape[:-1] == batch else
+                         np.broadcast_to(a, batch + (k,)).reshape(B, k))
     rot, t, bad = nat.tv_relpose_refine(
         _native_rows(p1, B, n), _native_rows(p2, B, n), mode, k1, k2,
         rows(_init_rows(rc, batch, 4), 4), rows(_init_rows(tv, batch, 3), 3),

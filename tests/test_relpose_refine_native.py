@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as hst
 from scipy.spatial.transform import Rotation as Rot
 
 import gavision as gv
@@ -100,6 +102,34 @@ def test_public_call_matches_the_reference_path(case):
         ca, ct, c0 = (_sampson_cost(M, v, u1, u2) for M, v in ((Ra, a[1]), (R, t), (R0, t0)))
         assert np.all(ca <= ct * (1 + 1e-9) + 1e-20) and np.all(ca < c0)
     assert t_err_deg(a[1], t).max() < (1e-5 if case == "exact" else 20.0 if case == "forward" else 10.0)
+
+
+@needs_native
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(seed=hst.integers(0, 10_000), n=hst.integers(5, 60), noise=hst.sampled_from([0.0, 0.5, 3.0]),
+       baseline=hst.sampled_from([1.0, 0.05, 0.0]), planar=hst.booleans(), angle=hst.sampled_from([0.0, 0.05, 0.5]),
+       loss=hst.sampled_from(["l2", "cauchy"]))
+def test_matches_the_reference_property(seed, n, noise, baseline, planar, angle, loss):
+    """Near-minimal N, exact data, tiny / zero baseline (t unobservable), planes, inits
+    up to 29 deg off: the two paths take the same LM steps."""
+    u1, u2, R, t, X = make_pair(2, n, seed, noise=noise, baseline=baseline, planar=planar)
+    if baseline == 0.0:
+        t = np.tile([1.0, 0.0, 0.0], (2, 1))
+    init = _perturbed(R, t, seed, angle, 0.1 * angle)
+    call = lambda: gv.refine_relative_pose(u1, u2, K, init, loss=loss)  # noqa: E731
+    a, b = call(), _reference(call)
+    if baseline >= 0.3 and n >= 20:
+        _same_pose(a, b, 1e-8)
+    elif baseline > 0:
+        # few points (n = 5: isolated exact solutions, cost ~ 0) or a 5 cm baseline (t weakly
+        # observed): the LM stops at a relative decrease < 1e-12 (or cost <= 1e-30), which
+        # leaves the weakest direction defined to ~1e-6 relative; the two paths' last
+        # accepted steps may differ within that
+        _same_pose(a, b, 1e-5)
+    else:  # any t fits a pure rotation: the cost is flat in t, only the rotor is defined
+        d = np.abs(np.sum(np.asarray(a[0].components) * np.asarray(b[0].components), -1))
+        assert np.all(np.abs(d - 1) < 1e-8)
+        np.testing.assert_allclose(np.linalg.norm(a[1], axis=-1), 1.0, atol=1e-12)
 
 
 @needs_native
