@@ -58,6 +58,11 @@ GEMM_MIN_MODELS = 8
 #: RANSAC thresholds tau allowed: tau^2 (the MSAC cap, compared with squared residuals)
 #: must be a normal float64; outside, RansacOptions raises OptionError (rescale the data)
 RANSAC_THRESHOLD_BOUNDS = (1e-150, 1e150)
+#: PnP RANSAC: the default reprojection threshold (px, as COLMAP / PoseLib) and the final
+#: Cauchy refinement's default scale as a fraction of the threshold (PoseLib's
+#: estimate_absolute_pose sets its bundle's loss scale to half the threshold)
+PNP_DEFAULT_THRESHOLD = 12.0
+PNP_FINAL_SCALE_RATIO = 0.5
 
 # ---------------------------------------------------------------------- scale normalisation
 #: world-point magnitudes outside this range are rescaled (by a power of two, exactly)

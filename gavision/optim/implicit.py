@@ -70,6 +70,7 @@ import numpy as np
 from .._backend import is_torch
 from ..camera import _DIST_NAMES, Camera, _parse_dist, as_camera
 from ..errors import OptionError
+from ..kernels.tuning import PNP_DEFAULT_THRESHOLD, PNP_FINAL_SCALE_RATIO
 from ..rotor import Rotor
 from ..status import Status
 
@@ -1339,7 +1340,7 @@ def _pose_with_grad(forward: Callable[..., Any], refine_fn: Callable[..., Any],
       derivative is that of the l2 cost's optimum (a 6 x 6 system of full rank);
     * ``ransac``: the inlier selection is not differentiated. The returned pose is the
       final refinement on the selected inliers (weights x inlier mask; the robust loss of
-      the RANSAC refinement, Cauchy at 1 px, or l2 with ``refine=False``), polished from
+      the RANSAC refinement, Cauchy at half the threshold, or l2 with ``refine=False``), polished from
       RANSAC's pose to the optimum the gradient describes (equal to RANSAC's own pose to
       the LM tolerance when its inlier set is stable).
 
@@ -1368,7 +1369,9 @@ def _pose_with_grad(forward: Callable[..., Any], refine_fn: Callable[..., Any],
                 "refine: the differentiable estimate_absolute_pose needs refine=True for "
                 "N >= 4 (the initialiser's pose is not the optimum of a cost)")
         return _attach_pose(est, points2d, points3d, weights, camera, dist, loss, loss_scale)
-    floss, fscale = ("cauchy", 1.0) if refine else ("l2", 1.0)
+    # the final refinement of robust_estimate_absolute_pose: Cauchy at half the threshold
+    tau = PNP_DEFAULT_THRESHOLD if ransac.threshold is None else float(ransac.threshold)
+    floss, fscale = ("cauchy", PNP_FINAL_SCALE_RATIO * tau) if refine else ("l2", 1.0)
     inl = est.inliers.to(est.translation.dtype)
     wu = inl if weights is None else weights * inl
     with torch.no_grad():

@@ -59,7 +59,12 @@ from ..results import (
 from ..rotor import Rotor
 from .core import ransac
 from .options import RansacOptions
-from ..kernels.tuning import MIN_INLIERS_BEYOND_SAMPLE, POSE_SCALE_BOUNDS
+from ..kernels.tuning import (
+    MIN_INLIERS_BEYOND_SAMPLE,
+    PNP_DEFAULT_THRESHOLD,
+    PNP_FINAL_SCALE_RATIO,
+    POSE_SCALE_BOUNDS,
+)
 from ..validation import correspondences, distinct_points, scale_factors
 
 Array = Any
@@ -651,7 +656,7 @@ class AbsolutePoseEstimator(_CachedFeatures):
 
     sample_size = 3
     max_candidates = 4
-    default_threshold = 12.0
+    default_threshold = PNP_DEFAULT_THRESHOLD
 
     def __init__(self, camera: Any, *, refine: bool = True, loss: str = "cauchy",
                  loss_scale: float = 1.0, lo_max_iterations: int = _POSE_LO_ITERATIONS,
@@ -783,7 +788,7 @@ def ransac1_args(options: Any, refine: bool) -> tuple | None:
     if type(options) is not RansacOptions or options.sampler != "uniform":
         return None
     tau = AbsolutePoseEstimator.default_threshold if options.threshold is None else options.threshold
-    loss_scale = check_loss("cauchy", 0.5 * tau)
+    loss_scale = check_loss("cauchy", PNP_FINAL_SCALE_RATIO * tau)
     min_inliers = (AbsolutePoseEstimator.sample_size + MIN_INLIERS_BEYOND_SAMPLE
                    if options.min_inliers is None else options.min_inliers)
     args = (float(tau), options.confidence, options.min_iterations, options.max_iterations,
@@ -848,7 +853,7 @@ def robust_estimate_absolute_pose(
     nat = native_for(u, X, wu, q)
     params = param_block(camera) if nat is not None else None
     tau = AbsolutePoseEstimator.default_threshold if opts.threshold is None else opts.threshold
-    loss_scale = check_loss(loss, 0.5 * tau if loss_scale is None else loss_scale)
+    loss_scale = check_loss(loss, PNP_FINAL_SCALE_RATIO * tau if loss_scale is None else loss_scale)
     if params is not None and not (opts.sampler == "prosac" and q is None and wu is None):
         # the whole call in one kernel call (samples identical to the reference's)
         return native_ransac_call(
