@@ -97,3 +97,28 @@ def test_search_constants_are_the_tuning_values():
     assert f"double lo_widen = {tuning.RELPOSE_LO_WIDEN!r};" in text
     assert f"int lo_steps = {tuning.RELPOSE_LO_STEPS};" in text
     assert f"int multistart_top = {tuning.RELPOSE_MULTISTART_TOP};" in text
+
+
+def test_search_model_has_the_inliers_in_front():
+    # A problem where the search's winner carried E's reversed-t decomposition (refits keep
+    # the decomposition a candidate was chosen with on its own five points): native reported
+    # BEHIND_CAMERA where the reference succeeds. The search now takes the decomposition
+    # with most inliers in front (two_view_ransac.h front_most).
+    from benchmarks.suites.two_view import K as K_BENCH
+    from benchmarks.suites.two_view import make_pair
+
+    from gavision.kernels.dispatch import set_native_enabled
+
+    prob = make_pair(8, 200, 323546384, noise=0.5)  # the bench case "relpose noise 0.5px"
+    u1, u2 = prob["u1"][5:6], prob["u2"][5:6]
+    opts = gv.RansacOptions(threshold=1.0, max_iterations=5000, seed=0, problem_offset=5)
+    nat = gv.estimate_relative_pose(u1, u2, K_BENCH, ransac=opts)
+    set_native_enabled(False)
+    try:
+        ref = gv.estimate_relative_pose(u1, u2, K_BENCH, ransac=opts)
+    finally:
+        set_native_enabled(True)
+    assert int(nat.status[0]) == int(ref.status[0]) == int(gv.Status.OK)
+    front = (nat.depths[..., 0] > 0) & (nat.depths[..., 1] > 0)
+    assert front[nat.inliers].mean() > 0.9
+    np.testing.assert_allclose(nat.translation, ref.translation, atol=1e-6)

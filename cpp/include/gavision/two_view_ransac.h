@@ -276,6 +276,36 @@ class RelativePoseEstimator {
     top_.clear();
     return refits;
   }
+  // m, or the decomposition of its E with the most inliers (r2 <= tau2) in front of both
+  // cameras where fewer than half of them are: E and -E, hence all four decompositions,
+  // have the same Sampson cost, and a refit keeps the decomposition its candidate was
+  // chosen with on its own five points (seen: a multistart winner with t reversed, which
+  // the cheirality test then reported BEHIND_CAMERA).
+  Model front_most(const Model& m, const double* r2, double tau2) const {
+    std::int64_t front = 0, cnt = 0;
+    for (std::int64_t i = 0; i < n_; ++i)
+      if (r2[i] <= tau2 && valid(i)) {
+        ++cnt;
+        front += triangulate::in_front(m.R, m.t, p1(i), p2(i));
+      }
+    if (2 * front >= cnt) return m;
+    Mat3 Rs[4];
+    Vec3 ts[4];
+    if (!triangulate::decompose_essential(essential(m), Rs, ts)) return m;
+    std::int64_t most = front;
+    Model out = m;
+    for (int k = 0; k < 4; ++k) {
+      std::int64_t f = 0;
+      for (std::int64_t i = 0; i < n_; ++i)
+        if (r2[i] <= tau2 && valid(i)) f += triangulate::in_front(Rs[k], ts[k], p1(i), p2(i));
+      if (f > most) {
+        most = f;
+        out.R = Rs[k];
+        out.t = ts[k];
+      }
+    }
+    return out;
+  }
   void residuals(const Model& m, double* r2) const { block_sq(essential(m), 0, n_, r2); }
   void residuals_paired(const Model& m, const std::int64_t* partner, double* r2) const {
     block_sq(essential(m), 0, n_, r2, partner);
@@ -1098,6 +1128,12 @@ inline RelPoseOut relpose_ransac(const double* x1, const double* x2, const doubl
   if (!out.report.have_model) {
     m = RelPose{};
     m.t = {0, 0, 0};
+  } else {
+    // the decomposition of E that puts most inliers in front (LO and multistart refits
+    // keep a candidate's decomposition, chosen on its own five points)
+    std::vector<double> r2(static_cast<std::size_t>(n));
+    est.residuals(m, r2.data());
+    m = est.front_most(m, r2.data(), o.threshold * o.threshold);
   }
   out.have = out.report.have_model && all_finite(m.R.a, 9) && std::isfinite(m.t.x + m.t.y + m.t.z) &&
              la::norm(m.t) > 0.5;
