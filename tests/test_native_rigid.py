@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import gavision as gv
 from gavision import Rotor, Status, _native
 from gavision.kernels import dispatch
 from gavision.errors import NonFiniteError
@@ -421,7 +422,9 @@ def check_ransac(got, e, mode):
     number of unfinished problems of the batch, the native one per problem, so in a batch
     LO may run at other hypotheses: the step counts are compared for single problems and
     wherever the round sizes cannot differ (one round of at most hypotheses_per_round)."""
-    q, t, s, rmse, cond, status, success, ninl, nit, score, chance, inl, nlo, refined = got
+    q, t, s, rmse, cond, status, success, ninl, nit, score, chance, inl, nlo, refined, wf, bad = got
+    assert not bad.any()
+    np.testing.assert_array_equal(wf, e.weights)  # the input weight (or 1) on the inliers
     same_rounds = np.shape(q)[0] == 1
     if e.ransac_report is not None:
         if same_rounds:
@@ -909,3 +912,30 @@ def test_single_problem_overflow_keeps_finite_numbers():
     x[1, 1] = np.inf
     with pytest.raises(NonFiniteError, match="src"):
         estimate_rigid(x, a)
+
+
+@pytest.mark.parametrize("what", ["rotation", "rigid", "similarity"])
+def test_native_ransac_public_call_makes_no_numpy_pass_and_flags_non_finite(what):
+    # the kernel checks finiteness, writes the weights field and the no-model score, so the
+    # public RANSAC call makes no numpy pass over the points; NaN raises naming the argument
+    from test_native_pnp import _numpy_passes
+
+    from gavision.errors import NonFiniteError
+
+    rng = np.random.default_rng(3)
+    n = 120
+    a = rng.normal(size=(n, 3))
+    b = gv.Rotor.from_rotvec([0.2, -0.1, 0.3]).apply(a) + (0.0 if what == "rotation" else 1.0)
+    b[:30] = rng.normal(size=(30, 3))
+    opts = gv.RansacOptions(threshold=0.05, seed=1)
+    fn = {"rotation": lambda x, y: gv.estimate_rotation(x, y, ransac=opts),
+          "rigid": lambda x, y: gv.estimate_rigid(x, y, ransac=opts),
+          "similarity": lambda x, y: gv.estimate_rigid(x, y, scale=True, ransac=opts)}[what]
+    assert _numpy_passes(lambda: fn(a, b), n) == []
+    est = fn(a, b)
+    assert bool(est.success) and int(est.num_inliers) >= 85
+    np.testing.assert_array_equal(np.asarray(est.weights), np.asarray(est.inliers).astype(float))
+    for name, (x, y) in (("src", (np.where(np.arange(n)[:, None] == 7, np.nan, a), b)),
+                         ("dst", (a, np.where(np.arange(n)[:, None] == 9, np.inf, b)))):
+        with pytest.raises(NonFiniteError, match=name):
+            fn(x, y)

@@ -264,8 +264,27 @@ nb::tuple ransac_batch(const View& a, const View& b, const View& w, std::int64_t
   auto chance = gv::arr::alloc<double>({std::size_t(B)});
   auto nlo = gv::arr::alloc<std::int64_t>({std::size_t(B)});
   auto refined = gv::arr::alloc<bool>({std::size_t(B)});
+  // the result's weights (the input weight, or 1, on the inliers), the input finiteness
+  // (the caller raises NonFiniteError for a flagged problem) and, with no model at all,
+  // the score of "every point an outlier" (as robust.core reports it): no numpy pass
+  auto wf = gv::arr::alloc<T>({std::size_t(B), std::size_t(n)});
+  auto bad = gv::arr::alloc<bool>({std::size_t(B)});
+  const double worst_per = o.msac ? o.threshold * o.threshold : 1.0;
   for (std::int64_t i = 0; i < B; ++i) {
-    const rr::Output& r = outs[std::size_t(i)];
+    const T *ai = acc.a(i), *bi = acc.b(i), *wi = w.present ? acc.w(i) : nullptr;
+    const bool* li = inl.data() + n * i;
+    T* wo = wf.data() + n * i;
+    bool fin = true;
+    double wsum = 0.0;
+    for (std::int64_t j = 0; j < 3 * n; ++j) fin &= std::isfinite(ai[j]) && std::isfinite(bi[j]);
+    for (std::int64_t j = 0; j < n; ++j) {
+      const T wj = wi ? wi[j] : T(1);
+      wsum += double(wj);
+      wo[j] = li[j] ? wj : T(0);
+    }
+    bad.data()[i] = !fin;
+    rr::Output& r = outs[std::size_t(i)];
+    if (!std::isfinite(r.score)) r.score = wsum * worst_per;
     for (int k = 0; k < 4; ++k) q.data()[4 * i + k] = r.model.q[k];
     for (int k = 0; k < 3; ++k) t.data()[3 * i + k] = r.model.t[k];
     s.data()[i] = r.model.s, rmse.data()[i] = r.rmse, cond.data()[i] = r.conditioning;
@@ -273,7 +292,7 @@ nb::tuple ransac_batch(const View& a, const View& b, const View& w, std::int64_t
     nit.data()[i] = r.num_iterations, score.data()[i] = r.score, chance.data()[i] = r.chance_rate;
     nlo.data()[i] = r.num_lo, refined.data()[i] = r.refined;
   }
-  return nb::make_tuple(q, t, s, rmse, cond, st, ok, ninl, nit, score, chance, inl, nlo, refined);
+  return nb::make_tuple(q, t, s, rmse, cond, st, ok, ninl, nit, score, chance, inl, nlo, refined, wf, bad);
 }
 
 }  // namespace
@@ -467,7 +486,7 @@ GV_BIND(rigid) {
       "RANSAC/MSAC + LO for rotation (0) / rigid (1) / similarity (2) on (B, N, 3) problems, the "
       "loop of gavision.robust.core with the robust_estimate_* adapters: (rotor, t, s, rmse, "
       "conditioning, status, success, num_inliers, num_iterations, score, chance_rate, inliers, "
-      "num_local_optimization_steps, refined).");
+      "num_local_optimization_steps, refined, weights on the inliers (B, N), non-finite input (B,)).");
   m.def(
       "rigid_sq_residuals",
       [](const Any& src, const Any& dst, const Any& rotor, const Any& t, std::optional<Any> s, int num_threads) {

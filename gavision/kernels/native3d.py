@@ -121,9 +121,10 @@ def _f64(x: Array) -> np.ndarray:
 
 
 def ransac(nat: Any, a: Array, b: Array, w: Array | None, batch: tuple, mode: int, opts: Any) -> tuple:
-    """The native RANSAC loop with the robust adapters' fields: (rotor, t, s, rmse, cond,
-    status, success, num_inliers, num_iterations, inliers (..., N), weights (..., N), score,
-    chance_rate, num_local_optimization_steps, refined)."""
+    """The native RANSAC loop with the robust adapters' fields: (non-finite input (B,),
+    (rotor, t, s, rmse, cond, status, success, num_inliers, num_iterations, inliers (..., N),
+    weights (..., N), score, chance_rate, num_local_optimization_steps, refined)); the
+    caller raises NonFiniteError where the first is set."""
     n = int(a.shape[-2])
     tol32 = str(a.dtype).endswith("float32")
     A, Bm = _rows(a, batch, (n, 3)), _rows(b, batch, (n, 3))
@@ -138,13 +139,10 @@ def ransac(nat: Any, a: Array, b: Array, w: Array | None, batch: tuple, mode: in
         int(opts.local_optimization_iterations), -1 if opts.min_inliers is None else int(opts.min_inliers),
         float(opts.significance), int(opts.hypotheses_per_round), int(opts.max_round_elements), tol32,
         problem_offset=int(opts.problem_offset))
-    q, t, s, rmse, cond, st, ok, ninl, nit, score, chance, inl, nlo, refined = out
-    # no model at all: the score of "every point an outlier", as robust.core reports it
-    wsum = np.full(size, float(n)) if W is None else np.broadcast_to(W, (size, n)).sum(axis=1)
-    worst = wsum * (float(opts.threshold) ** 2 if opts.score == "msac" else 1.0)
-    score = np.where(np.isfinite(score), score, worst)
-    wf = inl.astype(A.dtype) if W is None else np.broadcast_to(W, inl.shape) * inl
-    return (_back(a, q, batch + (4,)), _back(a, t, batch + (3,)), _back(a, s, batch),
+    # the kernel writes the result's weights, flags non-finite input per problem and gives
+    # a problem without any model the score of "every point an outlier" (as robust.core)
+    q, t, s, rmse, cond, st, ok, ninl, nit, score, chance, inl, nlo, refined, wf, bad = out
+    return bad, (_back(a, q, batch + (4,)), _back(a, t, batch + (3,)), _back(a, s, batch),
             _back(a, rmse, batch), _back(a, cond, batch), _back(a, st.astype(np.int64), batch, False),
             _back(a, ok, batch, False), _back(a, ninl, batch, False), _back(a, nit, batch, False),
             _back(a, inl, batch + (n,), False), _back(a, wf, batch + (n,)),

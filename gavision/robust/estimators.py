@@ -455,9 +455,11 @@ class RigidEstimator(_CachedFeatures):
 
 
 def _prepare_3d(src: Any, dst: Any, weights: Any, quality: Any):
+    # finiteness: by the native kernel's input pass (_native_ransac_3d), or by the caller
+    # on the reference path
     a, b, w, extra, batch = correspondences(
         src, dst, weights=weights, per_point={"quality": quality}, min_points=1,
-        what="RANSAC",
+        what="RANSAC", finite=False,
     )
     return a, b, w, extra.get("quality"), batch, namespace(a, b)
 
@@ -498,7 +500,10 @@ def _native_ransac_3d(a: Array, b: Array, w: Array | None, batch: tuple, mode: i
     nat = native_for(a, b, w)
     if nat is None:
         return None
-    out = native3d.ransac(nat, a, b, w, batch, mode, opts)
+    bad, out = native3d.ransac(nat, a, b, w, batch, mode, opts)
+    if bad.any():  # O(B); the typed error names the argument
+        check_finite(a, "src")
+        check_finite(b, "dst")
     report = RansacReport(score=out[11], chance_rate=out[12], num_local_optimization_steps=out[13],
                           num_iterations=out[8], refined=out[14])
     return out, report
@@ -537,6 +542,8 @@ def robust_estimate_rotation(
             rotor=Rotor(comps), rmse=rmse, success=ok, status=st, conditioning=cond, weights=wf,
             inliers=inl, num_inliers=ninl, num_iterations=nit, ransac_report=report,
         )
+    check_finite(a, "src")
+    check_finite(b, "dst")
     est = RotationEstimator()
     res = ransac(est, (a, b), opts, weights=w, quality=q)
     if res.model is None:
@@ -605,6 +612,8 @@ def robust_estimate_rigid(
             conditioning=cond, weights=wf, inliers=inl, num_inliers=ninl, num_iterations=nit,
             ransac_report=report,
         )
+    check_finite(a, "src")
+    check_finite(b, "dst")
     est = RigidEstimator(scale=scale)
     res = ransac(est, (a, b), opts, weights=w, quality=q)
     wf = xp.astype(res.inliers, a.dtype) if w is None else w * xp.astype(res.inliers, a.dtype)
