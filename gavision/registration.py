@@ -1121,9 +1121,10 @@ def refine_rigid(
     if init is None:
         nat = native_for(a, b, w0)
         if nat is not None:  # the whole IRLS loop, initial fit included, in one native call
-            return _with_noise(_refine_reflection(_refine_native(
+            # the kernel also makes the reflection check (rigid.h refine)
+            return _with_noise(_refine_native(
                 nat, a, b, w0, batch, None, scale, loss, loss_scale, max_iterations, tol),
-                a, b, scale), noise, 7 if scale else 6)
+                noise, 7 if scale else 6)
     if init is None:
         comps, t, s, _, cond = _rigid_core(a, b, w0, scale, solver, rmse=False)
     else:
@@ -1148,9 +1149,9 @@ def refine_rigid(
     if init is not None:
         nat = native_for(a, b, w0, comps, t, s)
         if nat is not None:  # the whole IRLS loop in one native call
-            return _with_noise(_refine_reflection(_refine_native(
+            return _with_noise(_refine_native(
                 nat, a, b, w0, batch, (comps, t, s), scale, loss, loss_scale, max_iterations,
-                tol), a, b, scale), noise, 7 if scale else 6)
+                tol), noise, 7 if scale else 6)
     # length scale of the translation step: weighted RMS radius of dst
     _, _, _, wsum0, ga0, gb0 = _rigid.weighted_moments(a, b, w0, center=True)
     _check_sums(ga0, gb0)

@@ -939,3 +939,17 @@ def test_native_ransac_public_call_makes_no_numpy_pass_and_flags_non_finite(what
                          ("dst", (a, np.where(np.arange(n)[:, None] == 9, np.inf, b)))):
         with pytest.raises(NonFiniteError, match=name):
             fn(x, y)
+
+
+@pytest.mark.parametrize("with_init", [False, True])
+def test_native_refine_rigid_makes_no_numpy_pass(with_init):
+    # the IRLS and the post-solve reflection check both run in the kernel (rigid.h refine)
+    from test_native_pnp import _numpy_passes
+
+    rng = np.random.default_rng(5)
+    n = 150
+    a = rng.normal(size=(n, 3))
+    b = gv.Rotor.from_rotvec([0.3, 0.1, -0.2]).apply(a) + 2.0 + 0.01 * rng.normal(size=(n, 3))
+    init = gv.estimate_rigid(a, b) if with_init else None
+    assert _numpy_passes(lambda: gv.refine_rigid(a, b, init), n) == []
+    assert bool(gv.refine_rigid(a, b, init).success)

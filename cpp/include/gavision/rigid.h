@@ -730,6 +730,13 @@ inline Refined refine(const T* a, const T* b, const W* w0, std::int64_t n, bool 
     f.status = DEGENERATE;
   else
     f.status = active ? NO_CONVERGENCE : OK;
+  if (f.status == OK || f.status == NO_CONVERGENCE) {
+    // the post-solve reflection check at the final weights (registration._refine_reflection:
+    // IRLS cannot leave the rotations; REFLECTION outranks NO_CONVERGENCE), one more pass
+    const Moments mf = moments(a, b, static_cast<const double*>(wk), n, true);
+    const Fit g = solve_moments(mf, a, b, static_cast<const double*>(wk), n, mode, f32, false, nnz, true);
+    if (g.status == REFLECTION) f.status = REFLECTION;
+  }
   out.iterations = iters;
   out.num_inliers = ninl;
   out.nonfinite_weights = !(probe == 0.0);
