@@ -97,12 +97,20 @@ def _device(x: Array) -> Any:
 
 
 def _prepare(src: Any, dst: Any, weights: Any, min_points: int, what: str):
-    """Convert and check shapes cheaply (finiteness of src/dst is checked on the sums)."""
+    """Convert and check shapes cheaply (O(1) in the data): the finiteness of src / dst
+    and the weights' values (:func:`check_weights`) are left to the native kernel's input
+    pass or to the reference path (:func:`_reference_weights`)."""
     a, b, w, _, batch = correspondences(
         src, dst, weights=weights, min_points=min_points, what=what, finite=False,
-        broadcast=False,
+        broadcast=False, check_weight_values=False,
     )
     return a, b, w, batch
+
+
+def _reference_weights(w: Array | None) -> None:
+    """The reference path's weights check (OptionError / NonFiniteError naming ``weights``)."""
+    if w is not None:
+        check_weights(w)
 
 
 def _check_entries_finite(xp: Any, a: Array, b: Array) -> None:
@@ -687,6 +695,7 @@ def _closed_form(
     """The closed-form least-squares fit shared by :func:`estimate_rotation` and
     :func:`estimate_rigid`: the common result fields, the translation and the scale."""
     a, b, w, batch = _prepare(src, dst, weights, min_points, name)
+    _reference_weights(w)
     xp = fast_namespace(a, b)
     n = a.shape[-2]
     if math.prod(batch) == 0:
@@ -857,6 +866,7 @@ def _with_covariance(est: Any, src: Any, dst: Any, kind: str) -> Any:
 
 def _rotation_reciprocal(src: Any, dst: Any, weights: Any) -> RotationEstimate:
     a, b, w, batch = _prepare(src, dst, weights, 3, "estimate_rotation(method='reciprocal')")
+    _reference_weights(w)
     if a.shape[-2] != 3:
         raise ShapeError(
             f"src: method='reciprocal' needs exactly 3 pairs, got N = {a.shape[-2]}"
@@ -995,7 +1005,7 @@ def _refine_native(nat: Any, a: Array, b: Array, w0: Array | None, batch: tuple,
                    tol: float) -> RigidEstimate:
     """:func:`refine_rigid`'s IRLS by the native kernel (kernels/native3d.py), same fields."""
     out = native3d.refine(nat, a, b, w0, batch, init, scale, _LOSS_CODES[loss],
-                          float(loss_scale), max_iterations, tol)
+                          float(loss_scale), max_iterations, tol, check_weights)
     comps, t, s, rmse, cond, st, iters, w, inl, ninl = out
     return RigidEstimate(
         rotor=_rotor(comps), rmse=rmse, success=st == int(Status.OK), status=st,
@@ -1125,7 +1135,8 @@ def refine_rigid(
             return _with_noise(_refine_native(
                 nat, a, b, w0, batch, None, scale, loss, loss_scale, max_iterations, tol),
                 noise, 7 if scale else 6)
-    if init is None:
+    if init is None:  # the reference path from here on
+        _reference_weights(w0)
         comps, t, s, _, cond = _rigid_core(a, b, w0, scale, solver, rmse=False)
     else:
         comps = as_float(init.rotor.components, "init.rotor", like=a)
@@ -1152,6 +1163,8 @@ def refine_rigid(
             return _with_noise(_refine_native(
                 nat, a, b, w0, batch, (comps, t, s), scale, loss, loss_scale, max_iterations,
                 tol), noise, 7 if scale else 6)
+    if init is not None:  # (with init None, checked before the first fit)
+        _reference_weights(w0)
     # length scale of the translation step: weighted RMS radius of dst
     _, _, _, wsum0, ga0, gb0 = _rigid.weighted_moments(a, b, w0, center=True)
     _check_sums(ga0, gb0)

@@ -2006,7 +2006,8 @@ def estimate_two_view_geometry(
     hopts = RansacOptions(**{**{f: getattr(opts, f) for f in opts.__dataclass_fields__},
                              "threshold": float(homography_threshold)})
     out = _Out(points1, points2)
-    p1, p2, batch = _pair(points1, points2, 8, "two-view geometry")
+    # NaN / inf: raised by the estimators below (their native input pass names the argument)
+    p1, p2, batch = _pair(points1, points2, 8, "two-view geometry", finite=False)
     if p1.shape[-1] != 2:
         raise ShapeError(f"points1: expected pixels of shape (..., N, 2), got {p1.shape}")
     if camera1 is None and camera2 is not None:

@@ -298,6 +298,7 @@ def correspondences(
     finite: bool = True,
     broadcast: bool = True,
     default_weights: bool = False,
+    check_weight_values: bool = True,
 ) -> tuple[Array, Array, Array | None, dict[str, Array], tuple[int, ...]]:
     """Convert and check a correspondence problem.
 
@@ -314,6 +315,9 @@ def correspondences(
         broadcast: broadcast a, b (and the per-point arrays) to the common batch;
             weights are always broadcast.
         default_weights: return ones (batch + (N,)) when ``weights`` is None.
+        check_weight_values: check the weights' values here (:func:`check_weights`);
+            callers whose native kernel checks them in its input pass, and whose reference
+            path calls :func:`check_weights` itself, pass False (the shape is checked anyway).
 
     Returns:
         ``(a, b, w, extra, batch)``: converted arrays in one library / device / dtype,
@@ -356,7 +360,8 @@ def correspondences(
         if x.ndim < 1 or x.shape[-1] != n:
             raise ShapeError(f"{name}: expected shape (..., N) with N = {n}, got {tuple(x.shape)}")
         if name == "weights":
-            check_weights(x)
+            if check_weight_values:
+                check_weights(x)
         else:
             check_finite(x, name)
         shapes.append(tuple(x.shape[:-1]))

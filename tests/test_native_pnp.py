@@ -435,7 +435,8 @@ def _numpy_passes(fn, n):
     # O(1): type tests and views
     o1 = {"is_torch_array", "is_numpy_array", "is_array_api_obj", "is_cupy_array",
           "is_jax_array", "is_dask_array", "is_ndonnx_array", "is_pydata_sparse_array",
-          "_is_jax_zero_gradient_array", "array_namespace", "device", "ndim", "_ndim_dispatcher", "shape", "_shape_dispatcher"}
+          "_is_jax_zero_gradient_array", "array_namespace", "device", "ndim", "_ndim_dispatcher", "shape", "_shape_dispatcher",
+          "broadcast_to", "_broadcast_to", "_broadcast_to_dispatcher", "_maybe_view_as_subclass"}  # views
     views = {"reshape", "view", "transpose", "setflags", "__array__"}
     watched = {("validation.py", "scale_factors"), ("validation.py", "distinct_points"),
                ("validation.py", "check_weights"), ("_backend.py", "check_finite"),

@@ -953,3 +953,51 @@ def test_native_refine_rigid_makes_no_numpy_pass(with_init):
     init = gv.estimate_rigid(a, b) if with_init else None
     assert _numpy_passes(lambda: gv.refine_rigid(a, b, init), n) == []
     assert bool(gv.refine_rigid(a, b, init).success)
+
+
+@pytest.mark.parametrize("call", ["estimate_mixed_dtype", "ransac", "refine", "refine_init", "batch_ransac"])
+def test_weighted_native_calls_make_no_numpy_pass_and_check_the_weights(call):
+    """The kernels check the weights (>= 0, finite) in their input pass: a weighted call
+    makes no numpy pass over the points, and a bad weight raises the reference path's
+    typed error naming ``weights`` (negative: OptionError; NaN / inf: NonFiniteError)."""
+    from test_native_pnp import _numpy_passes
+
+    from gavision.errors import OptionError
+
+    rng = np.random.default_rng(8)
+    n = 140
+    batch = (2,) if call == "batch_ransac" else ()
+    a = rng.normal(size=batch + (n, 3))
+    b = gv.Rotor.from_rotvec([0.1, 0.4, -0.2]).apply(a) + 1.5 + 0.001 * rng.normal(size=a.shape)
+    b[..., :20, :] = rng.normal(size=batch + (20, 3))
+    w = rng.uniform(0.5, 2.0, batch + (n,))
+    opts = gv.RansacOptions(threshold=0.05, seed=2)
+    init = gv.estimate_rigid(a, b, ransac=opts)
+    fn = {"estimate_mixed_dtype": lambda ww: gv.estimate_rigid(a, b, weights=ww),
+          "ransac": lambda ww: gv.estimate_rigid(a, b, weights=ww, ransac=opts),
+          "refine": lambda ww: gv.refine_rigid(a, b, weights=ww, loss_scale=0.05),
+          "refine_init": lambda ww: gv.refine_rigid(a, b, init, weights=ww, loss_scale=0.05),
+          "batch_ransac": lambda ww: gv.estimate_rotation(a, b - 1.5, weights=ww, ransac=opts)}[call]
+    if call == "estimate_mixed_dtype":  # float64 points, float32 weights: the converted call
+        w = w.astype(np.float32)
+    fn(w)  # warm
+    assert _numpy_passes(lambda: fn(w), n) == []
+    est = fn(w)
+    with reference_path():
+        ref = fn(w)
+    assert np.array_equal(np.asarray(est.status), np.asarray(ref.status))
+    if call != "estimate_mixed_dtype":
+        assert np.all(np.asarray(est.success))
+        np.testing.assert_array_equal(np.asarray(est.inliers), np.asarray(ref.inliers))
+        np.testing.assert_allclose(np.asarray(est.rotor.components), np.asarray(ref.rotor.components),
+                                   atol=1e-7)
+    for bad, err in ((-1.0, OptionError), (np.nan, NonFiniteError), (np.inf, NonFiniteError)):
+        wb = w.copy()
+        wb[..., 11] = bad
+        for path in ("native", "reference"):
+            with pytest.raises(err, match="weights"):
+                if path == "native":
+                    fn(wb)
+                else:
+                    with reference_path():
+                        fn(wb)

@@ -135,3 +135,26 @@ def test_colmap_front_end_against_pycolmap(kind):
     m = np.stack([np.arange(120)[::-1], np.arange(120)[::-1]], -1)
     again = gv.colmap.estimate_two_view_geometry(cam, u1, cam, u2, matches=m)
     assert again["config"] == ours["config"]
+
+
+@pytest.mark.parametrize("calibrated", [True, False])
+def test_native_call_makes_no_numpy_pass_and_names_non_finite_input(calibrated):
+    """The model selection reads the points only through the estimators' native calls
+    (their input pass checks finiteness and names the argument)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_native_pnp import _numpy_passes
+
+    u1, u2, _, _ = scene(11, n=150, outliers=0.2)
+    cams = (K,) if calibrated else ()
+    geo = gv.estimate_two_view_geometry(u1, u2, *cams)  # warm
+    assert int(geo.config) == (C["CALIBRATED"] if calibrated else C["UNCALIBRATED"])
+    assert _numpy_passes(lambda: gv.estimate_two_view_geometry(u1, u2, *cams), 150) == []
+    for name in ("points1", "points2"):
+        x = (u1 if name == "points1" else u2).copy()
+        x[7, 1] = np.nan
+        args = (x, u2) if name == "points1" else (u1, x)
+        with pytest.raises(gv.NonFiniteError, match=name):
+            gv.estimate_two_view_geometry(*args, *cams)

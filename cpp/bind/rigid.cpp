@@ -8,6 +8,7 @@
 #include <nanobind/stl/optional.h>
 
 #include <atomic>
+#include <limits>
 #include <cstdint>
 #include <optional>
 
@@ -167,6 +168,14 @@ void check_mode(int mode) {
   if (mode < 0 || mode > 2) throw nb::value_error("mode: expected 0 (rotation), 1 (rigid) or 2 (similarity)");
 }
 
+// Every weight >= 0 and finite (validation.check_weights' rule), one pass over the n weights.
+template <class T>
+bool valid_weights(const T* w, std::int64_t n) {
+  bool ok = true;
+  for (std::int64_t j = 0; j < n; ++j) ok &= w[j] >= T(0) && w[j] < std::numeric_limits<T>::infinity();
+  return ok;
+}
+
 template <class T>
 nb::tuple refine_batch(const View& a, const View& b, const View& w, const View& iq, const View& it,
                        const View& is, std::int64_t B, std::int64_t n, bool scale, int loss, double c,
@@ -192,6 +201,11 @@ nb::tuple refine_batch(const View& a, const View& b, const View& w, const View& 
       const double* q0 = iq.present ? row<double>(iq, i, 4) : nullptr;
       const double* t0 = it.present ? row<double>(it, i, 3) : nullptr;
       const double s0 = is.present ? *row<double>(is, i, 1) : 1.0;
+      if (w.present && !valid_weights(row<T>(w, i, n), n)) {  // the caller raises naming ``weights``
+        pst[i] = gv::NON_FINITE;
+        nonfinite.store(true, std::memory_order_relaxed);
+        continue;
+      }
       const rg::Refined r = rg::refine(row<T>(a, i, 3 * n), row<T>(b, i, 3 * n), row<T>(w, i, n), n, scale, f32,
                                        q0, t0, s0, loss, c, max_iter, tol, pw + i * n, pin + i * n, sq);
       for (int k = 0; k < 4; ++k) pq[4 * i + k] = r.fit.q[k];
@@ -280,6 +294,7 @@ nb::tuple ransac_batch(const View& a, const View& b, const View& w, std::int64_t
     for (std::int64_t j = 0; j < n; ++j) {
       const T wj = wi ? wi[j] : T(1);
       wsum += double(wj);
+      fin &= wj >= T(0) && wj < std::numeric_limits<T>::infinity();  // the weights' check too
       wo[j] = li[j] ? wj : T(0);
     }
     bad.data()[i] = !fin;

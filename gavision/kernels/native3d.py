@@ -91,9 +91,12 @@ def fit(nat: Any, a: Array, b: Array, w: Array | None, batch: tuple, mode: int) 
 
 
 def refine(nat: Any, a: Array, b: Array, w: Array | None, batch: tuple, init: tuple | None,
-           scale: bool, loss: int, loss_scale: float, max_iterations: int, tol: float) -> tuple:
+           scale: bool, loss: int, loss_scale: float, max_iterations: int, tol: float,
+           check_weights: Any = None) -> tuple:
     """IRLS of refine_rigid: (rotor, t, s, rmse, cond, status, iterations, weights (..., N),
-    inliers (..., N), num_inliers)."""
+    inliers (..., N), num_inliers). The kernel checks the weights (>= 0, finite) and the
+    points; on a flag, ``check_weights(w)`` and then the points' check raise the typed error
+    naming the argument (no pass over the data on the valid path)."""
     n = int(a.shape[-2])
     tol32 = str(a.dtype).endswith("float32")
     A, Bm = _rows(a, batch, (n, 3)), _rows(b, batch, (n, 3))
@@ -108,6 +111,8 @@ def refine(nat: Any, a: Array, b: Array, w: Array | None, batch: tuple, init: tu
                            int(max_iterations), float(tol), tol32)
     q, t, s, rmse, cond, st, iters, wout, inl, ninl, nonfinite = out
     if nonfinite or np.any(st == _NON_FINITE):  # NaN / inf points poison their IRLS weights
+        if W is not None and check_weights is not None:
+            check_weights(W)  # a weight the kernel refused (negative, NaN, inf)
         raise_non_finite(A, Bm)
     return (_back(a, q, batch + (4,)), _back(a, t, batch + (3,)), _back(a, s, batch),
             _back(a, rmse, batch), _back(a, cond, batch), _back(a, st.astype(np.int64), batch, False),

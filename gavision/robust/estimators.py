@@ -65,7 +65,7 @@ from ..kernels.tuning import (
     PNP_FINAL_SCALE_RATIO,
     POSE_SCALE_BOUNDS,
 )
-from ..validation import correspondences, distinct_points, scale_factors
+from ..validation import check_weights, correspondences, distinct_points, scale_factors
 
 Array = Any
 
@@ -459,7 +459,7 @@ def _prepare_3d(src: Any, dst: Any, weights: Any, quality: Any):
     # on the reference path
     a, b, w, extra, batch = correspondences(
         src, dst, weights=weights, per_point={"quality": quality}, min_points=1,
-        what="RANSAC", finite=False,
+        what="RANSAC", finite=False, check_weight_values=False,
     )
     return a, b, w, extra.get("quality"), batch, namespace(a, b)
 
@@ -501,7 +501,9 @@ def _native_ransac_3d(a: Array, b: Array, w: Array | None, batch: tuple, mode: i
     if nat is None:
         return None
     bad, out = native3d.ransac(nat, a, b, w, batch, mode, opts)
-    if bad.any():  # O(B); the typed error names the argument
+    if bad.any():  # O(B); the typed error names the argument (weights, then the points)
+        if w is not None:
+            check_weights(w)
         check_finite(a, "src")
         check_finite(b, "dst")
     report = RansacReport(score=out[11], chance_rate=out[12], num_local_optimization_steps=out[13],
@@ -542,6 +544,8 @@ def robust_estimate_rotation(
             rotor=Rotor(comps), rmse=rmse, success=ok, status=st, conditioning=cond, weights=wf,
             inliers=inl, num_inliers=ninl, num_iterations=nit, ransac_report=report,
         )
+    if w is not None:
+        check_weights(w)
     check_finite(a, "src")
     check_finite(b, "dst")
     est = RotationEstimator()
@@ -612,6 +616,8 @@ def robust_estimate_rigid(
             conditioning=cond, weights=wf, inliers=inl, num_inliers=ninl, num_iterations=nit,
             ransac_report=report,
         )
+    if w is not None:
+        check_weights(w)
     check_finite(a, "src")
     check_finite(b, "dst")
     est = RigidEstimator(scale=scale)
