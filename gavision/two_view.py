@@ -73,7 +73,7 @@ from .camera import Camera, as_camera, param_block
 from .solvers.fundamental import hartley_normalisation
 from .registration import estimate_rotation
 from .kernels.dispatch import native_for
-from .kernels.tuning import (COVARIANCE_MAX_CONDITION, DATA_SCALE_FACTOR, DATA_SCALE_FLOOR,
+from .kernels.tuning import (COVARIANCE_MAX_CONDITION, HOMOGRAPHY_COLLINEAR_TOL, DATA_SCALE_FACTOR, DATA_SCALE_FLOOR,
                              FUNDAMENTAL_PARALLAX_HYPOTHESES, FUNDAMENTAL_PARALLAX_LO_ITERATIONS,
                              FUNDAMENTAL_PARALLAX_MIN_POINTS,
                              FUNDAMENTAL_PLANE_H_FACTOR, FUNDAMENTAL_PLANE_RATIO,
@@ -638,6 +638,16 @@ def _not_collinear(s: np.ndarray) -> np.ndarray:
         a, b = s[..., j, :] - s[..., i, :], s[..., k, :] - s[..., i, :]
         ok &= np.abs(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]) > tol
     return ok
+
+
+def _collinear_set(p: np.ndarray) -> np.ndarray:
+    """(B, N, 2) points -> (B,) all on one line (or one point): the centred scatter's
+    lambda_min <= HOMOGRAPHY_COLLINEAR_TOL lambda_max (two_view_fit.h collinear_set)."""
+    c = p - p.mean(-2, keepdims=True)
+    sxx, syy, sxy = (c[..., 0] ** 2).sum(-1), (c[..., 1] ** 2).sum(-1), (c[..., 0] * c[..., 1]).sum(-1)
+    lmax = 0.5 * (sxx + syy) + np.sqrt(0.25 * (sxx - syy) ** 2 + sxy ** 2)
+    det = sxx * syy - sxy * sxy
+    return ~(det > HOMOGRAPHY_COLLINEAR_TOL * lmax * lmax)
 
 
 def _sym_transfer(H: np.ndarray, p1: np.ndarray, p2: np.ndarray, jac: bool):
@@ -1446,7 +1456,7 @@ def estimate_homography(
     out = _Out(points1, points2)
     nat = _native_path(points1, points2)
     opts = _ransac_options(ransac)
-    in_native = nat is not None and opts is not None and opts.sampler == "uniform"
+    in_native = nat is not None and (opts is None or opts.sampler == "uniform")
     p1, p2, batch = _pair(points1, points2, 4, "a homography", finite=not in_native)
     if p1.shape[-1] != 2:
         raise ShapeError(f"points1: expected shape (..., N, 2), got {p1.shape}")
@@ -1473,6 +1483,12 @@ def estimate_homography(
             H = np.eye(3)[None].repeat(B, 0) if res.model is None else np.asarray(res.model).reshape(B, 3, 3)
         if refine and (nat is None or opts.sampler != "uniform"):
             H, inl = _refine_homography(H, a1, a2, inl, tau, symmetric=symmetric)
+    elif in_native:
+        # the input check, the DLT, the LM, the cost and the counts in one native call
+        # (two_view_fit.h homography_fit): no pass over the points here
+        H, _, status, inl, n_it, _, _, _, cost_nat, ninl_nat, bad = nat.tv_homography_fit(
+            a1, a2, bool(refine), symmetric, HOMOGRAPHY_COLLINEAR_TOL)
+        _raise_non_finite(bad)
     else:
         inl = np.ones((B, n), bool)
         n_it = np.zeros(B, np.int64)
@@ -1481,7 +1497,9 @@ def estimate_homography(
             w1 = np.ones((B, n))
             H = (nat.tv_lm_homography(np.ascontiguousarray(H), a1, a2, w1, 50, symmetric) if nat is not None
                  else _lm_homography(H, a1, a2, w1, 50, symmetric))
-        status = np.full(B, int(Status.OK), np.int64)
+        line = _collinear_set(a1) | _collinear_set(a2)  # H undetermined
+        status = np.where(line, int(Status.DEGENERATE), int(Status.OK)).astype(np.int64)
+        H = np.where(line[:, None, None], np.eye(3), H)
     with np.errstate(all="ignore"):
         sv = np.linalg.svd(H, compute_uv=False)
     bad = ~np.isfinite(H).all((-2, -1)) | ~(sv[:, 2] > 1e-12 * sv[:, 0])

@@ -195,7 +195,8 @@ def test_find_essential_mat_on_exact_data_with_default_threshold():
 
 # ------------------------------------------------------------------ no numpy pass
 @needs_native
-@pytest.mark.parametrize("what", ["homography", "homography_forward", "fundamental"])
+@pytest.mark.parametrize("what", ["homography", "homography_forward", "homography_all", "homography_all_forward",
+                                  "fundamental"])
 def test_native_public_call_makes_no_numpy_pass_over_the_points(what):
     from test_native_pnp import _numpy_passes
 
@@ -210,7 +211,9 @@ def test_native_public_call_makes_no_numpy_pass_over_the_points(what):
         p2 = _proj(X2 @ K.T) + rng.normal(0, 0.3, (n, 2))
         fn = lambda: gv.estimate_fundamental(p1, p2, ransac=True)
     else:
-        fn = lambda: gv.estimate_homography(p1, p2, ransac=True,
+        if "_all" in what:  # ransac=None: every point an inlier (two_view_fit.h)
+            H, p1, p2 = _homography_scene(9, n=n, noise=0.5, outliers=0.0)
+        fn = lambda: gv.estimate_homography(p1, p2, ransac=None if "_all" in what else True,
                                             refine_error="forward" if what.endswith("forward") else "symmetric")
     assert bool(fn().success)  # warm (imports, caches)
     seen = _numpy_passes(fn, n)
@@ -226,10 +229,41 @@ def test_native_input_pass_names_the_non_finite_argument(fn):
     for name in ("points1", "points2"):
         a, b = p1.copy(), p2.copy()
         (a if name == "points1" else b)[5, 1] = np.nan
-        with pytest.raises(NonFiniteError, match=name):
-            fn(a, b, ransac=True)
-        with pytest.raises(NonFiniteError, match=name):
-            _reference(lambda: fn(a, b, ransac=True))
+        for ransac in (True, None):
+            with pytest.raises(NonFiniteError, match=name):
+                fn(a, b, ransac=ransac)
+            with pytest.raises(NonFiniteError, match=name):
+                _reference(lambda: fn(a, b, ransac=ransac))
+
+
+@needs_native
+@pytest.mark.parametrize("layout", ["collinear", "four_exact", "mixed_batch"])
+def test_all_point_homography_native_matches_reference_on_degenerate_data(layout):
+    """ransac=None on collinear points (DEGENERATE), four exact points, and a batch mixing
+    both: same statuses, matrices, costs and counts on the native and reference paths."""
+    H, p1, p2 = _homography_scene(12, n=30, noise=0.3, outliers=0.0)
+    line1 = np.column_stack([np.linspace(0, 400, 30), 2.0 * np.linspace(0, 400, 30) + 5.0])
+    line2 = line1 * 1.1 + 3.0
+    if layout == "collinear":
+        a, b = line1, line2
+    elif layout == "four_exact":
+        a, b = p1[:4], np.asarray(gv.estimate_homography(p1, p2).matrix) @ np.column_stack([p1[:4], np.ones(4)]).T
+        b = (b[:2] / b[2:]).T
+    else:
+        a, b = np.stack([p1, line1]), np.stack([p2, line2])
+    for refine_error in ("symmetric", "forward"):
+        x = gv.estimate_homography(a, b, refine_error=refine_error)
+        y = _reference(lambda: gv.estimate_homography(a, b, refine_error=refine_error))
+        np.testing.assert_array_equal(np.asarray(x.status), np.asarray(y.status))
+        np.testing.assert_array_equal(np.asarray(x.inliers), np.asarray(y.inliers))
+        np.testing.assert_array_equal(np.asarray(x.num_inliers), np.asarray(y.num_inliers))
+        np.testing.assert_allclose(np.asarray(x.matrix), np.asarray(y.matrix), rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(x.cost), np.asarray(y.cost), rtol=1e-6, atol=1e-9)
+    ok = np.asarray(x.success).reshape(-1)
+    if layout == "collinear":
+        assert not ok.any() and int(np.asarray(x.status)) == int(gv.Status.DEGENERATE)
+    elif layout == "mixed_batch":
+        assert ok.tolist() == [True, False]
 
 
 # ------------------------------------------------------------------ plane check of F

@@ -18,6 +18,7 @@
 #include "gavision/relpose_finish.h"
 #include "gavision/rigid_arrays.h"
 #include "gavision/triangulate.h"
+#include "gavision/two_view_fit.h"
 #include "gavision/two_view_ransac.h"
 
 namespace {
@@ -507,6 +508,21 @@ GV_BIND(two_view) {
       "Four-point RANSAC/MSAC + LO (weighted DLT) and the symmetric- (or forward-) transfer LM per problem on (B, N, 2) "
       "pixels: (H, have_model, status, inliers, num_iterations, num_lo, score, chance_rate, cost, num_inliers); "
       "cost: the RMS transfer error of the refined objective over the inliers (pixels).");
+  m.def(
+      "tv_homography_fit",
+      [](gv::In<double> p1, gv::In<double> p2, bool refine, bool symmetric, double collinear_tol, int num_threads) {
+        return pair_ransac(p1, p2, std::nullopt, num_threads,
+                           [&](const double* a, const double* c, const double*, std::int64_t n, std::int64_t,
+                               std::uint8_t* im) {
+                             gv::two_view::HomographyOut r = gv::two_view::homography_fit(a, c, n, refine, symmetric, collinear_tol, im);
+                             return PairOut{r.H, r.report, r.cost};
+                           });
+      },
+      nb::arg("p1"), nb::arg("p2"), nb::arg("refine"), nb::arg("symmetric"), nb::arg("collinear_tol"),
+      nb::arg("num_threads") = 0,
+      "estimate_homography(ransac=None) per problem on (B, N, 2) pixels (two_view_fit.h): the input check, the "
+      "normalised DLT of every point, the LM on the symmetric (or forward) transfer error, the cost; outputs as "
+      "tv_homography_ransac (every point an inlier, no iterations).");
   m.def(
       "tv_fundamental_ransac",
       [](gv::In<double> p1, gv::In<double> p2, std::optional<gv::In<double>> w, double threshold, double confidence,

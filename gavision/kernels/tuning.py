@@ -165,3 +165,9 @@ FUNDAMENTAL_PLANE_SCALE_FLOOR = 1e-6
 #: its Sampson threshold is max(the default 1 px, this many robust sigmas, 1.4826 x the
 #: median Sampson error of the eight-point F over all points), rounded up to a power of two
 FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS = 3.0
+
+# estimate_homography(ransac=None): a point set whose centred 2x2 scatter has
+# lambda_min <= HOMOGRAPHY_COLLINEAR_TOL * lambda_max is collinear (H undetermined: DEGENERATE);
+# sqrt(1e-14) ~ 1e-7 relative spread off the line, the all-point analogue of the minimal
+# sample's relative-area test (two_view._not_collinear, homography.h not_collinear)
+HOMOGRAPHY_COLLINEAR_TOL = 1e-14
