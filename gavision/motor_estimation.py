@@ -621,6 +621,17 @@ def estimate_motor(
     if ransac is not None and not isinstance(ransac, RansacOptions):
         raise DTypeError(f"ransac: expected None or RansacOptions, got {type(ransac).__name__}")
     given = {"points": points, "lines": lines, "planes": planes, "point_to_plane": point_to_plane}
+    fast_in = None if ransac is not None and ransac.threshold is None else _parse_native(given, weights)
+    if fast_in is not None:  # float64 numpy: the checks and the fit in native calls
+        fdata, fbatch = fast_in
+        ftol = tuning.MOTOR_STEP_TOL_F64 if tol is None else tol
+        if ransac is not None:
+            pool, size = _pool(fdata)
+            fast = _ransac_native(fdata, fbatch, pool, size, ransac, loss, scale, max_iterations, ftol)
+        else:
+            fast = _estimate_native(fdata, fbatch, loss, scale, max_iterations, ftol)
+        if fast is not None:
+            return fast
     data, batch, xp = _parse(given, weights)
     like = next(iter(data.values()))[0]
     if tol is None:
@@ -639,15 +650,12 @@ def _estimate_native(data: dict, batch: tuple, loss: str, scale: float, max_iter
     """The closed form, the refinement and the statuses of :func:`estimate_motor` in one
     native call (cpp/include/gavision/motor_estimate.h) for float64 numpy data; None when
     the call is not native (the reference runs)."""
-    arrs = tuple(x for v in data.values() for x in v)
-    view = _numpy_view(arrs)
-    if view is None or any(a.dtype != np.float64 for a in view[0]):
+    view, sets = _native_sets(data)
+    if view is None:
         return None
     nat = native_for(*view[0])
     if nat is None or math.prod(batch) == 0:
         return None
-    it = iter(view[0])
-    sets = {k: (next(it), next(it), next(it)) for k in data}
     F, I, wo, io = motor_native.estimate_motor(
         nat, [sets.get(k) for k in KINDS], batch, loss, scale, max_iterations, tol, tuning.MOTOR_RIDGE,
         tuning.MOTOR_DEGENERATE_TOL)
@@ -776,15 +784,12 @@ def _ransac_native(data: dict, batch: tuple, pool: list, size: int, opts: Ransac
     for float64 numpy data and the uniform sampler; None when the call is not native."""
     if opts.sampler != "uniform":
         return None
-    arrs = tuple(x for v in data.values() for x in v)
-    view = _numpy_view(arrs)
-    if view is None or any(a.dtype != np.float64 for a in view[0]):
+    view, sets = _native_sets(data)
+    if view is None:
         return None
     nat = native_for(*view[0])
     if nat is None or math.prod(batch) == 0 or sum(int(data[k][0].shape[-2]) for k in pool) == 0:
         return None
-    it = iter(view[0])
-    sets = {k: (next(it), next(it), next(it)) for k in data}
     F, I, wo, io = motor_native.ransac_motor(
         nat, [sets.get(k) for k in KINDS], batch, pool == ["point_to_plane"], opts, loss, scale,
         max_iterations, tol, tuning.MOTOR_RIDGE, tuning.MOTOR_DEGENERATE_TOL)
@@ -824,6 +829,83 @@ def point_to_plane_steps(src: Array, planes: Array, weights: Array, rotor: Array
     sol = _solve(xp, {"point_to_plane": (src, planes, weights)}, "l2", 1.0, max_iterations, tol,
                  init=(rotor, translation))
     return sol["r"], sol["t"], sol["iters"]
+
+
+def _native_sets(data: dict) -> tuple[Any, dict]:
+    """(view, sets): :func:`_numpy_view` of the data's arrays (weights None: ones) and the
+    (src, dst, weights) numpy sets by kind, or (None, {}) when the call is not native."""
+    view = _numpy_view(tuple(x for v in data.values() for x in v if x is not None))
+    if view is None or any(a.dtype != np.float64 for a in view[0]):
+        return None, {}
+    it = iter(view[0])
+    return view, {k: tuple(None if x is None else next(it) for x in v) for k, v in data.items()}
+
+
+def _parse_native(given: dict, weights: Any) -> tuple[dict, tuple[int, ...]] | None:
+    """:func:`_parse` for float64 numpy inputs in O(1) Python: the structure checked here,
+    the values (NaN / inf, negative weights, zero directions / normals) and the
+    normalisation of lines and planes by one native pass (``motor_prepare``), the typed
+    errors as :func:`_parse` raises them. Returns kind -> (src, dst, weights or None
+    (ones)) broadcast to the batch, and the batch; None for anything else (``_parse``
+    converts, or raises the structural error)."""
+    if weights is not None and (not isinstance(weights, Mapping) or set(weights) - set(KINDS)):
+        return None
+    weights = weights or {}
+    kinds, arrays, shapes = [], [None] * 12, []
+    for j, kind in enumerate(KINDS):
+        pair = given[kind]
+        w = weights.get(kind)
+        if pair is None:
+            if w is not None:
+                return None
+            continue
+        if not isinstance(pair, (tuple, list)) or len(pair) != 2:
+            return None
+        a, b = _side(pair[0], kind, 0, f"{kind}[0]"), _side(pair[1], kind, 1, f"{kind}[1]")
+        da, db = _DIMS[kind]
+        for x, d in ((a, da), (b, db)):
+            if type(x) is not np.ndarray or x.dtype != _F64 or x.ndim < 2 or x.shape[-1] != d:
+                return None
+        n = a.shape[-2]
+        if b.shape[-2] != n:
+            return None
+        if w is not None and (type(w) is not np.ndarray or w.dtype != _F64 or w.ndim < 1 or w.shape[-1] != n):
+            return None
+        kinds.append((kind, a, b, w))
+        arrays[3 * j:3 * j + 3] = [np.ascontiguousarray(a).reshape(-1, da), np.ascontiguousarray(b).reshape(-1, db),
+                                   None if w is None else np.ascontiguousarray(w).reshape(-1)]
+        shapes += [a.shape[:-2], b.shape[:-2]] + ([] if w is None else [w.shape[:-1]])
+    if not kinds:
+        return None
+    try:
+        batch = tuple(np.broadcast_shapes(*shapes))
+    except ValueError:
+        return None
+    nat = native_for(arrays[next(i for i, x in enumerate(arrays) if x is not None)])
+    if nat is None or math.prod(batch) == 0:
+        return None
+    out, flags = nat.motor_prepare(arrays)
+    data = {}
+    for kind, a, b, w in kinds:
+        j = KINDS.index(kind)
+        for k, name in ((0, f"{kind}[0]"), (1, f"{kind}[1]")):
+            if flags[3 * j + k] & 1:
+                raise NonFiniteError(f"{name}: contains NaN or infinity")
+        fw = flags[3 * j + 2]
+        if fw & 1:
+            raise NonFiniteError(f"weights[{kind!r}]: contains NaN or infinity")
+        if fw & 4:
+            raise OptionError(f"weights[{kind!r}]: expected non-negative values, got a negative weight")
+        for k, name in ((0, f"{kind}[0]"), (1, f"{kind}[1]")):
+            if flags[3 * j + k] & 2:
+                what = "direction" if kind == "lines" else "normal"
+                raise NotUnitError(f"{name}: zero {what} (the components' first three entries are 0)")
+        a = a if out[3 * j] is None else out[3 * j].reshape(a.shape)
+        b = b if out[3 * j + 1] is None else out[3 * j + 1].reshape(b.shape)
+        n = a.shape[-2]
+        data[kind] = (np.broadcast_to(a, batch + a.shape[-2:]), np.broadcast_to(b, batch + b.shape[-2:]),
+                      None if w is None else np.broadcast_to(w, batch + (n,)))
+    return data, batch
 
 
 def _numpy_view(arrs: tuple) -> tuple[tuple, bool] | None:

@@ -156,3 +156,71 @@ def test_parity_property(seed, noise, mix, loss):
     np.testing.assert_array_equal(fast.status, ref.status)
     ok = np.asarray(fast.success)
     np.testing.assert_allclose(fast.motor.as_matrix()[ok], ref.motor.as_matrix()[ok], atol=1e-8)
+
+
+@pytest.mark.parametrize("ransac", [None, "ransac"])
+def test_native_call_makes_no_numpy_pass_and_normalises_raw_primitives(ransac):
+    """float64 numpy inputs: the value checks and the normalisation of raw lines (d, m not
+    unit / not orthogonal) and planes (|n| != 1) run in the native input pass
+    (``motor_prepare``): no numpy pass over the primitives, and the result is the
+    reference's (which normalises through Line / Plane)."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_native_pnp import _numpy_passes
+
+    rng = np.random.default_rng(31)
+    M = _motor(rng)
+    n = 60
+    sc = _scene(rng, M, noise=1e-3, n=(n, n, n, n))
+    raw_l = [np.concatenate([3.0 * L.components[..., :3], 3.0 * L.components[..., 3:] + 0.5 * L.components[..., :3]],
+                            -1) for L in (sc["lines"][0], sc["lines"][1])]
+    raw_p = [2.5 * P.components for P in (sc["planes"][0], sc["planes"][1])]
+    w = {"points": rng.uniform(0.5, 1.5, n), "lines": rng.uniform(0.5, 1.5, n)}
+    opts = gv.RansacOptions(threshold=0.05, seed=3) if ransac else None
+    kw = dict(points=sc["points"], lines=tuple(raw_l), planes=tuple(raw_p), weights=w, ransac=opts)
+    fast, ref = _both(**kw)
+    assert bool(fast.success)
+    _same(fast, ref, atol=1e-8, cost_atol=1e-10)
+    np.testing.assert_array_equal(np.asarray(fast.inliers.lines), np.asarray(ref.inliers.lines))
+    assert _numpy_passes(lambda: gv.estimate_motor(**kw), n) == []
+
+
+@pytest.mark.parametrize("case", ["nan_src", "inf_dst", "zero_direction", "zero_normal", "negative_weight",
+                                  "nan_weight"])
+def test_native_input_pass_raises_the_reference_error(case):
+    from gavision.errors import NonFiniteError, NotUnitError, OptionError
+
+    rng = np.random.default_rng(32)
+    M = _motor(rng)
+    sc = _scene(rng, M, n=(8, 8, 8, 8))
+    L0, L1 = (np.array(L.components) for L in sc["lines"])
+    P0, P1 = (np.array(P.components) for P in sc["planes"])
+    x0, x1 = (np.array(v) for v in sc["points"])
+    w = {"lines": np.ones(8)}
+    err, name = {"nan_src": (NonFiniteError, "points\\[0\\]"), "inf_dst": (NonFiniteError, "lines\\[1\\]"),
+                 "zero_direction": (NotUnitError, "zero"), "zero_normal": (NotUnitError, "zero"),
+                 "negative_weight": (OptionError, "weights\\['lines'\\]"),
+                 "nan_weight": (NonFiniteError, "weights\\['lines'\\]")}[case]
+    if case == "nan_src":
+        x0[2, 1] = np.nan
+    elif case == "inf_dst":
+        L1[3, 4] = np.inf
+    elif case == "zero_direction":
+        L0[1, :3] = 0.0
+    elif case == "zero_normal":
+        P1[5, :3] = 0.0
+    elif case == "negative_weight":
+        w["lines"][4] = -1.0
+    else:
+        w["lines"][4] = np.nan
+    kw = dict(points=(x0, x1), lines=(L0, L1), planes=(P0, P1), weights=w)
+    with pytest.raises(err, match=name):
+        gv.estimate_motor(**kw)
+    dispatch.set_native_enabled(False)
+    try:
+        with pytest.raises(err, match=name):
+            gv.estimate_motor(**kw)
+    finally:
+        dispatch.set_native_enabled(True)

@@ -5,6 +5,7 @@
 #include <nanobind/stl/optional.h>
 #include <nanobind/stl/vector.h>
 
+#include <cmath>
 #include <cstdint>
 #include <optional>
 #include <string>
@@ -346,6 +347,71 @@ GV_BIND(motor) {
       nb::arg("out"),
       "motor_refine_point_to_plane for one (N, 3) float64 problem, fields in out (11): (status, iterations, "
       "num_inliers, input flags, weights (N), inliers (N)), or None for other structures.");
+
+  m.def(
+      "motor_prepare",
+      [](const std::vector<std::optional<In<double>>>& arrays) {
+        // The value checks and the normalisation of estimate_motor's inputs (the Python
+        // reference: motor_estimation._parse, primitives.Line / Plane) in one pass each:
+        // arrays: 12 entries (src, dst, weights of points, lines, planes, point_to_plane),
+        // each None or C-contiguous rows (M, dim) / weights (M,). Returns (out, flags):
+        // out[j] the normalised copy of a line / plane entry (lines: d / |d|, m / |d| made
+        // orthogonal to d; planes: (n, d) / |n|), None elsewhere; flags[j]: 1 a NaN / inf,
+        // 2 a zero direction / normal, 4 a negative weight.
+        if (arrays.size() != 12) throw nb::value_error("arrays: expected 12 entries");
+        static const int kDim[12] = {3, 3, 0, 6, 6, 0, 4, 4, 0, 3, 4, 0};  // 0: weights
+        std::vector<nb::object> out(12, nb::none());
+        std::vector<std::int64_t> flags(12, 0);
+        for (int j = 0; j < 12; ++j) {
+          if (!arrays[std::size_t(j)]) continue;
+          const In<double>& x = *arrays[std::size_t(j)];
+          const int dim = kDim[j];
+          if (dim == 0 ? x.ndim() != 1 : (x.ndim() != 2 || x.shape(1) != std::size_t(dim)))
+            throw nb::value_error("arrays: expected (M, dim) rows / (M,) weights");
+          const std::size_t M = x.shape(0);
+          const double* p = x.data();
+          std::int64_t f = 0;
+          if (dim == 0) {
+            for (std::size_t i = 0; i < M; ++i) {
+              f |= std::isfinite(p[i]) ? 0 : 1;
+              f |= p[i] < 0 ? 4 : 0;
+            }
+            flags[std::size_t(j)] = f;
+            continue;
+          }
+          double probe = 0.0;  // NaN iff an entry is NaN / inf
+          for (std::size_t i = 0; i < M * std::size_t(dim); ++i) probe += p[i] * 0.0;
+          if (!(probe == 0.0)) {
+            flags[std::size_t(j)] = 1;
+            continue;
+          }
+          if (dim == 3) continue;  // points: nothing to normalise
+          auto o = gv::arr::alloc<double>({M, std::size_t(dim)});
+          double* q = o.data();
+          for (std::size_t i = 0; i < M; ++i) {
+            const double* c = p + dim * i;
+            double* r = q + dim * i;
+            const double nn = std::sqrt(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]);
+            if (!(nn > 0)) {
+              f |= 2;
+              for (int k = 0; k < dim; ++k) r[k] = 0.0;
+              continue;
+            }
+            for (int k = 0; k < dim; ++k) r[k] = c[k] / nn;
+            if (dim == 6) {  // the Plücker condition: m orthogonal to the unit d
+              const double md = r[3] * r[0] + r[4] * r[1] + r[5] * r[2];
+              for (int k = 0; k < 3; ++k) r[3 + k] -= md * r[k];
+            }
+          }
+          flags[std::size_t(j)] = f;
+          out[std::size_t(j)] = nb::cast(o);
+        }
+        return nb::make_tuple(out, flags);
+      },
+      nb::arg("arrays"),
+      "estimate_motor's input pass: finiteness, weights >= 0, zero directions / normals, and the "
+      "normalised lines / planes: (out (12 entries, None where unchanged), flags (12,): 1 NaN / inf, "
+      "2 zero direction / normal, 4 negative weight).");
 
   m.def(
       "motor_estimate",

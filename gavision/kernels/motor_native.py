@@ -146,7 +146,8 @@ def estimate_motor(nat: Any, sets: list, batch: tuple, loss: str, scale: float, 
 
 
 def _set_arrays(sets: list, batch: tuple) -> list:
-    """The binding's flat list: (src, dst, weights) rows per kind, three Nones for a kind not given."""
+    """The binding's flat list: (src, dst, weights) rows per kind, three Nones for a kind not
+    given (weights None: ones)."""
     arrays: list = []
     for st in sets:
         if st is None:
@@ -155,7 +156,7 @@ def _set_arrays(sets: list, batch: tuple) -> list:
         a, b, w = st
         n = a.shape[-2]
         arrays += [_rows_of(a, batch, (n, a.shape[-1])), _rows_of(b, batch, (n, b.shape[-1])),
-                   _rows_of(w, batch, (n,))]
+                   None if w is None else _rows_of(w, batch, (n,))]
     return arrays
 
 
