@@ -1895,6 +1895,46 @@ def estimate_fundamental(
 # --------------------------------------------------------------------------------------------
 # triangulation
 # --------------------------------------------------------------------------------------------
+def _triangulate_native(nat: Any, out: _Out, points1: Any, points2: Any, comps: Any, translation: Any,
+                        camera1: Any, camera2: Any, method: str) -> Triangulation:
+    """:func:`triangulate_points` as one native call (``tv_triangulate_points``: the input
+    pass, the unprojection of :func:`_normalised`, the triangulation, depths, in_front and
+    parallax), O(1) Python around it (structure checks, the rotor's matrix per problem)."""
+    p1, p2, batch = _pair(points1, points2, 1, "triangulation", finite=False)
+    rc = _np64(comps, "rotor")
+    tv = _np64(translation, "translation")
+    if rc.shape[-1] != 4:
+        raise ShapeError(f"rotor: expected shape (..., 4), got {rc.shape}")
+    if tv.shape[-1] != 3:
+        raise ShapeError(f"translation: expected shape (..., 3), got {tv.shape}")
+    if camera1 is not None:
+        if p1.shape[-1] != 2:
+            raise ShapeError(f"points1: pixels with a camera must have shape (..., N, 2), got {p1.shape}")
+        mode, k1 = 0, _camera_block(camera1, "camera1")
+        k2 = k1 if camera2 is None else _camera_block(camera2, "camera2")
+    else:
+        mode, k1, k2 = (1 if p1.shape[-1] == 2 else 2 if method == "optimal" else 3), None, None
+    try:
+        bb = tuple(np.broadcast_shapes(batch, rc.shape[:-1], tv.shape[:-1]))
+    except ValueError:
+        raise ShapeError(f"batch shapes do not broadcast: points1 {batch}, rotor {rc.shape[:-1]}, "
+                         f"translation {tv.shape[:-1]}") from None
+    n, d = p1.shape[-2], p1.shape[-1]
+
+    def rows(x: np.ndarray, lead: tuple, tail: tuple) -> np.ndarray:  # (B or 1, *tail), views where possible
+        if lead == bb or math.prod(lead) == 1:
+            return np.ascontiguousarray(x).reshape((-1,) + tail)
+        return np.ascontiguousarray(np.broadcast_to(x, bb + tail)).reshape((-1,) + tail)
+
+    R = K.rotor_to_matrix(rc)
+    X, depths, front, par, bad = nat.tv_triangulate_points(
+        rows(p1, batch, (n, d)), rows(p2, batch, (n, d)), mode, k1, k2, rows(R, rc.shape[:-1], (3, 3)),
+        rows(tv, tv.shape[:-1], (3,)), TRIANGULATION_METHODS.index(method))
+    _raise_non_finite(bad)
+    return Triangulation(points3d=out(X.reshape(bb + (n, 3))), depths=out(depths.reshape(bb + (n, 2))),
+                         in_front=out(front.reshape(bb + (n,))), parallax=out(par.reshape(bb + (n,))))
+
+
 def triangulate_points(
     points1: Any,
     points2: Any,
@@ -1925,6 +1965,10 @@ def triangulate_points(
         raise OptionError(f"method: expected one of {TRIANGULATION_METHODS}, got {method!r}")
     comps = rotor.components if isinstance(rotor, Rotor) else rotor
     out = _Out(points1, points2, comps, translation)
+    nat = _native_path(points1, points2, comps, translation)
+    if nat is not None and not (camera1 is None and camera2 is not None):
+        # one native call: the input pass, unprojection, triangulation, depths
+        return _triangulate_native(nat, out, points1, points2, comps, translation, camera1, camera2, method)
     p1, p2, batch = _pair(points1, points2, 1, "triangulation")
     cam1 = None if camera1 is None else _camera(camera1, "camera1")
     cam2 = cam1 if camera2 is None else _camera(camera2, "camera2")
@@ -1946,17 +1990,9 @@ def triangulate_points(
                          f"translation {tv.shape[:-1]}") from None
     R = np.broadcast_to(K.rotor_to_matrix(rc), bb + (3, 3))
     t = np.broadcast_to(tv, bb + (3,))
-    nat = _native_path(points1, points2, comps, translation)
-    if nat is not None:
-        n = x1.shape[-2]
-        Bn = int(np.prod(bb)) if bb else 1
-        flat = lambda a, tail: np.ascontiguousarray(np.broadcast_to(a, bb + tail).reshape((Bn,) + tail))
-        X = nat.tv_triangulate(flat(R, (3, 3)), flat(t, (3,)), flat(x1, (n, 3)), flat(x2, (n, 3)),
-                               TRIANGULATION_METHODS.index(method)).reshape(bb + (n, 3))
-    else:
-        fn = {"optimal": optimal, "midpoint": midpoint, "linear": linear_eigen}[method]
-        with np.errstate(all="ignore"):
-            X = fn(R, t, x1, x2)
+    fn = {"optimal": optimal, "midpoint": midpoint, "linear": linear_eigen}[method]
+    with np.errstate(all="ignore"):
+        X = fn(R, t, x1, x2)
     X = np.where(np.isfinite(X), X, 0.0)
     X2 = X @ np.swapaxes(R, -1, -2) + t[..., None, :]
     depths = np.stack([X[..., 2], X2[..., 2]], -1)

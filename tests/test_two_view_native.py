@@ -281,3 +281,51 @@ def test_entry_points_native_matches_reference():
     for m in ("optimal", "midpoint", "linear"):
         a, b = _both(lambda: tvm.triangulate_points(u1, u2, gv.Rotor.from_matrix(R), t, K, method=m))
         assert np.abs(np.asarray(a.points3d) - np.asarray(b.points3d)).max() < 1e-8
+
+
+@pytest.mark.parametrize("inputs", ["pixels", "distorted", "normalised", "bearings", "rays"])
+@pytest.mark.parametrize("method", ["optimal", "midpoint", "linear"])
+def test_public_triangulate_points_native_matches_reference(inputs, method):
+    """triangulate_points as one native call (tv_triangulate_points) against the reference
+    on every input kind, a broadcast batch (one pose per problem, shared points), points
+    behind a camera and bearings with z <= 0: all four fields; no numpy pass."""
+    import sys
+    from pathlib import Path
+
+    import gavision as gv
+    from gavision import two_view as tvm
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_native_pnp import _numpy_passes
+
+    rng = np.random.default_rng(40)
+    n = 80
+    X = rng.uniform(-2, 2, (n, 3)) + [0, 0, 6]
+    X[:5, 2] = -1.0  # behind camera 1
+    Rs = gv.Rotor.from_rotvec(rng.normal(scale=0.1, size=(3, 3)))
+    ts = rng.normal(size=(3, 3))
+    R0 = np.asarray(Rs[0].as_matrix())
+    x1, x2 = X, X @ R0.T + ts[0]
+    K = np.array([[500.0, 0, 320], [0, 510, 240], [0, 0, 1]])
+    cam = gv.Camera(fx=500.0, fy=510.0, cx=320.0, cy=240.0, k1=-0.05, k2=0.01) if inputs == "distorted" else K
+    if inputs in ("pixels", "distorted"):
+        u1 = np.asarray(gv.camera.as_camera(K).project(x1) if inputs == "pixels" else cam.project(x1))
+        u2 = np.asarray(gv.camera.as_camera(K).project(x2) if inputs == "pixels" else cam.project(x2))
+        args = (u1, u2, Rs, ts, cam)
+    elif inputs == "normalised":
+        args = (x1[:, :2] / x1[:, 2:], x2[:, :2] / x2[:, 2:], Rs, ts)
+    else:  # (N, 3): bearings (divided by z for "optimal") or rays as given
+        b1 = x1 / np.linalg.norm(x1, axis=1, keepdims=True)
+        b2 = x2 / np.linalg.norm(x2, axis=1, keepdims=True)
+        args = (b1, b2, Rs, ts)
+    a, b = _both(lambda: tvm.triangulate_points(*args, method=method))
+    assert a.points3d.shape == (3, n, 3) and a.parallax.shape == (3, n)
+    for f in ("points3d", "depths", "parallax"):
+        x, y = np.asarray(getattr(a, f)), np.asarray(getattr(b, f))
+        np.testing.assert_allclose(x, y, rtol=1e-9, atol=1e-9 * (1 + np.abs(y).max()), err_msg=f)
+    np.testing.assert_array_equal(np.asarray(a.in_front), np.asarray(b.in_front))
+    assert _numpy_passes(lambda: tvm.triangulate_points(*args, method=method), n) == []
+    bad = args[0].copy()
+    bad[3, 0] = np.nan
+    with pytest.raises(gv.NonFiniteError, match="points1"):
+        tvm.triangulate_points(bad, *args[1:], method=method)

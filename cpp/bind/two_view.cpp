@@ -804,4 +804,94 @@ GV_BIND(two_view) {
       "1 p1, 2 p2; unprojection as tv_relpose_estimate: mode 0 pixels through cam1 / cam2 parameter blocks, "
       "1 normalised (N, 2), 2 bearings (N, 3)), the init (rotor (B or 1, 4), t (B or 1, 3)) and the Sampson LM "
       "(loss 0 l2, 1 huber, 2 cauchy at loss_scale normalised units): (rotor (B, 4), unit t (B, 3), bad (B,)).");
+
+  m.def(
+      "tv_triangulate_points",
+      [](gv::In<double> p1, gv::In<double> p2, int mode, std::optional<gv::In<double>> cam1,
+         std::optional<gv::In<double>> cam2, gv::In<double> R, gv::In<double> t, int method, int num_threads) {
+        // two_view.triangulate_points in one call: the input pass (finiteness), the
+        // unprojection (two_view._normalised: mode 0 pixels through cam1 / cam2, 1
+        // normalised (N, 2), 2 bearings divided by z (z <= 1e-12 |p|: the zero ray), 3 rays
+        // as given), the triangulation (triangulate.h; a non-finite point becomes 0), the
+        // depths in both cameras, in_front and the parallax angle at the point between the
+        // rays from the two centres (camera 2's centre in camera 1: -R^T t).
+        if (method < 0 || method > 2) throw nb::value_error("method: expected 0 (optimal), 1 (midpoint), 2 (linear)");
+        if (mode < 0 || mode > 3) throw nb::value_error("mode: expected 0, 1, 2 or 3");
+        const std::size_t d = mode >= 2 ? 3 : 2;
+        if (p1.ndim() != 3 || p1.shape(2) != d) throw nb::value_error("p1: expected (B or 1, N, d)");
+        if (p2.ndim() != 3 || p2.shape(1) != p1.shape(1) || p2.shape(2) != d)
+          throw nb::value_error("p2: expected (B or 1, N, d) like p1");
+        if (R.ndim() != 3 || R.shape(1) != 3 || R.shape(2) != 3) throw nb::value_error("R: expected (B or 1, 3, 3)");
+        if (t.ndim() != 2 || t.shape(1) != 3) throw nb::value_error("t: expected (B or 1, 3)");
+        std::size_t B = 1;
+        for (std::size_t e : {p1.shape(0), p2.shape(0), R.shape(0), t.shape(0)}) {
+          if (e != 1 && B != 1 && e != B) throw nb::value_error("p1, p2, R, t: batch extents differ");
+          if (e != 1) B = e;
+        }
+        const auto c1 = camera_of(cam1, "cam1"), c2 = camera_of(cam2, "cam2");
+        if (mode == 0 && (!c1 || !c2)) throw nb::value_error("cam1, cam2: required for pixels");
+        const std::size_t N = p1.shape(1);
+        auto X = gv::arr::alloc<double>({B, N, 3});
+        auto depth = gv::arr::alloc<double>({B, N, 2});
+        auto front = gv::arr::alloc<bool>({B, N});
+        auto par = gv::arr::alloc<double>({B, N});
+        auto bad = gv::arr::alloc<std::int64_t>({B});
+        auto row = [](const gv::In<double>& a, std::size_t b, std::size_t block) {
+          return a.data() + (a.shape(0) == 1 ? 0 : b * block);
+        };
+        auto ray = [&](const double* q, const gv::pnp::CameraModel* cam) -> Vec3 {
+          if (mode == 0) {
+            const double xd = (q[0] - cam->cx) / cam->fx, yd = (q[1] - cam->cy) / cam->fy;
+            double a = xd, c = yd;
+            if (cam->distorted) cam->undistort(xd, yd, a, c);
+            return {a, c, 1.0};
+          }
+          if (mode == 1) return {q[0], q[1], 1.0};
+          if (mode == 3) return {q[0], q[1], q[2]};
+          const double z = q[2];
+          if (!(z > 1e-12 * std::sqrt(q[0] * q[0] + q[1] * q[1] + z * z))) return {0.0, 0.0, 0.0};
+          return {q[0] / z, q[1] / z, 1.0};
+        };
+        auto body = [&](std::int64_t b0, std::int64_t b1) {
+          for (std::int64_t bi = b0; bi < b1; ++bi) {
+            const std::size_t b = std::size_t(bi);
+            const double *q1 = row(p1, b, N * d), *q2 = row(p2, b, N * d);
+            bad.data()[b] = gv::relpose::input_flags(q1, q2, std::int64_t(N * d));
+            const Mat3 Rm = mat(row(R, b, 9));
+            const Vec3 tv = vec(row(t, b, 3));
+            // camera 2's centre in camera 1: -R^T t
+            const Vec3 c{-(Rm.a[0] * tv.x + Rm.a[3] * tv.y + Rm.a[6] * tv.z),
+                         -(Rm.a[1] * tv.x + Rm.a[4] * tv.y + Rm.a[7] * tv.z),
+                         -(Rm.a[2] * tv.x + Rm.a[5] * tv.y + Rm.a[8] * tv.z)};
+            for (std::size_t i = 0; i < N; ++i) {
+              const std::size_t k = b * N + i;
+              Vec3 x{0.0, 0.0, 0.0};
+              if (!bad.data()[b]) {
+                x = gv::triangulate::triangulate(method, Rm, tv, ray(q1 + d * i, c1 ? &*c1 : nullptr),
+                                                 ray(q2 + d * i, c2 ? &*c2 : nullptr));
+                if (!(std::isfinite(x.x) && std::isfinite(x.y) && std::isfinite(x.z))) x = {0.0, 0.0, 0.0};
+              }
+              put(X.data() + 3 * k, x);
+              const double z2 = Rm.a[6] * x.x + Rm.a[7] * x.y + Rm.a[8] * x.z + tv.z;
+              depth.data()[2 * k] = x.z, depth.data()[2 * k + 1] = z2;
+              front.data()[k] = x.z > 0 && z2 > 0;
+              const Vec3 e{x.x - c.x, x.y - c.y, x.z - c.z};
+              const double n1 = std::sqrt(x.x * x.x + x.y * x.y + x.z * x.z), n2 = std::sqrt(e.x * e.x + e.y * e.y + e.z * e.z);
+              const double ca = (x.x * e.x + x.y * e.y + x.z * e.z) / std::max(n1 * n2, 1e-300);
+              par.data()[k] = std::acos(std::min(1.0, std::max(-1.0, ca)));
+            }
+          }
+        };
+        if (B * N >= 4096) {
+          nb::gil_scoped_release release;
+          gv::parallel_for(std::int64_t(B), num_threads, 1, body);
+        } else {
+          body(0, std::int64_t(B));
+        }
+        return nb::make_tuple(X, depth, front, par, bad);
+      },
+      nb::arg("p1"), nb::arg("p2"), nb::arg("mode"), nb::arg("cam1").none(), nb::arg("cam2").none(), nb::arg("R"),
+      nb::arg("t"), nb::arg("method"), nb::arg("num_threads") = 0,
+      "two_view.triangulate_points per problem (leading extents 1 broadcast): (points3d (B, N, 3), depths (B, N, 2), "
+      "in_front (B, N), parallax (B, N), bad (B,): 1 p1, 2 p2 hold a NaN / inf).");
 }

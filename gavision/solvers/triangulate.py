@@ -124,8 +124,8 @@ def optimal(R: np.ndarray, t: np.ndarray, x1: np.ndarray, x2: np.ndarray) -> np.
     nprime = nprime - (np.swapaxes(Et, -1, -2) @ dx[..., :, None])[..., 0]
     nn = np.sum(n * n, -1) + np.sum(nprime * nprime, -1)
     lam = np.where(nn > 0, lam * 2.0 * d / np.where(nn > 0, nn, 1.0), 0.0)
-    q2 = p2.copy()
-    q1 = p1.copy()
+    q2 = np.array(np.broadcast_to(p2, lam.shape + (3,)))  # the poses' batch may broadcast the points
+    q1 = np.array(np.broadcast_to(p1, lam.shape + (3,)))
     q2[..., :2] -= lam[..., None] * n
     q1[..., :2] -= lam[..., None] * nprime
     # exact depth of the corrected rays: q2 x (l1 R q1 + t) = 0
