@@ -303,16 +303,7 @@ def _single(u: Any, X: Any, params: np.ndarray, o: _EstimateOptions) -> Absolute
     nat = native_for(u) if u.ndim == 2 else None
     if nat is None:
         return None
-    n = u.shape[0]
-    out = _EMPTY(8 + n + 36 if o.covariance else 8 + n)
-    inl = _EMPTY(n, _BOOL)
-    r = nat.pnp_estimate1(u, X, None, params, *o.args, out, inl, o.covariance)
-    if r is None:
-        return None
-    st, its, ninl, flags = r
-    if flags:
-        raise_input_flags(flags)
-    return _result_from_block(out, inl, n, st, its, ninl, o.covariance)
+    return _block_call(nat.pnp_estimate1, u.shape[0], o.covariance, u, X, None, params, *o.args)
 
 
 def _ransac_single(u: Any, X: Any, camera: Any, ransac: Any,
@@ -334,6 +325,23 @@ def _ransac_single(u: Any, X: Any, camera: Any, ransac: Any,
     if params is None:
         return None
     return native_ransac1(nat, params, u, X, args)
+
+
+def _block_call(call: Any, n: int, covariance: bool, *args: Any) -> AbsolutePoseEstimate | None:
+    """The result of a one-problem native call of the float64-block form (``pnp_estimate1``,
+    ``pnp_refine1``): allocates the block ``out`` (8 + n numbers, + 36 with ``covariance``)
+    and the inlier mask, calls ``call(*args, out, inl, covariance)`` and builds the result
+    from them (:func:`_result_from_block`); None where the binding returns None (the
+    arguments do not have its structure); raises what the input flags say."""
+    out = _EMPTY(8 + n + 36 if covariance else 8 + n)
+    inl = _EMPTY(n, _BOOL)
+    r = call(*args, out, inl, covariance)
+    if r is None:
+        return None
+    st, its, ninl, flags = r
+    if flags:
+        raise_input_flags(flags)
+    return _result_from_block(out, inl, n, st, its, ninl, covariance)
 
 
 def _result_from_block(out: np.ndarray, inl: np.ndarray, n: int, st: int, its: int, ninl: int,
@@ -569,16 +577,8 @@ def _refine_single(u: Any, X: Any, params: np.ndarray, init: tuple[np.ndarray, n
     nat = native_for(u) if u.ndim == 2 else None
     if nat is None:
         return None
-    n = u.shape[0]
-    out = _EMPTY(8 + n + 36 if o.covariance else 8 + n)
-    inl = _EMPTY(n, _BOOL)
-    r = nat.pnp_refine1(u, X, init[0], init[1], params, *o.args, out, inl, o.covariance)
-    if r is None:
-        return None
-    st, its, ninl, flags = r
-    if flags:
-        raise_input_flags(flags)
-    return _result_from_block(out, inl, n, st, its, ninl, o.covariance)
+    return _block_call(nat.pnp_refine1, u.shape[0], o.covariance, u, X, init[0], init[1], params,
+                       *o.args)
 
 
 def refine_absolute_pose(
