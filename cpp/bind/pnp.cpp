@@ -15,6 +15,7 @@
 #include <string>
 
 #include "gavision/bind.h"
+#include "gavision/bind_pnp.h"
 #include "gavision/parallel.h"
 #include "gavision/pnp_estimate.h"
 
@@ -23,6 +24,9 @@ namespace {
 using gv::In;
 using Arr = In<double>;
 using OptArr = std::optional<Arr>;
+using gv::bind_pnp::camera;
+using gv::bind_pnp::check_loss;
+using gv::bind_pnp::lm_settings;
 
 void require(bool ok, const std::string& msg) {
   if (!ok) throw nb::value_error(msg.c_str());
@@ -36,13 +40,6 @@ void check_shape(const A& a, const char* name, std::size_t ndim, std::initialize
     if (d >= 0) require(a.shape(k) == static_cast<std::size_t>(d), std::string(name) + ": wrong shape");
     ++k;
   }
-}
-
-gv::pnp::CameraModel camera(const Arr& cam, bool f32) {
-  using CM = gv::pnp::CameraModel;
-  const int size = cam.ndim() == 1 ? static_cast<int>(cam.shape(0)) : -1;
-  require(size == CM::kBasic || size == CM::kFull, "camera: expected 13 or 26 parameters");
-  return CM::from_params(cam.data(), f32, size);
 }
 
 // Items per thread below which a batch stays on the calling thread, and the work size
@@ -120,15 +117,6 @@ struct PoseArrays {
   }
 };
 
-gv::pnp::LMSettings lm_settings(bool f32, int loss, double scale, int max_iterations, double tolerance) {
-  gv::pnp::LMSettings s = gv::pnp::LMSettings::defaults(f32);
-  s.loss = loss;
-  s.scale = scale;
-  s.max_iterations = max_iterations;
-  if (std::isfinite(tolerance)) s.tol = tolerance;
-  return s;
-}
-
 template <class A>
 void check_common(const A& u, const A& X, const std::optional<A>& w, std::size_t& B, std::size_t& N) {
   require(u.ndim() == 3 && u.shape(2) == 2, "points2d: expected (B, N, 2)");
@@ -157,7 +145,7 @@ void bind_calls(nb::module_& m) {
         check_common(u, X, w, B, N);
         const std::vector<std::size_t> bs = batch ? batch_shape(*batch, B) : std::vector<std::size_t>{B};
         require(N >= 3, "points2d: need N >= 3");
-        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
+        check_loss(loss);
         require(retry_points >= 3, "retry_points: need >= 3");
         const gv::pnp::CameraModel c = camera(cam, f32);
         const gv::pnp::LMSettings lms = lm_settings(f32, loss, scale, max_iterations, NAN);
@@ -201,12 +189,10 @@ void bind_calls(nb::module_& m) {
         const std::vector<std::size_t> bs = batch ? batch_shape(*batch, B) : std::vector<std::size_t>{B};
         check_shape(rot, "rotor", 2, {static_cast<long>(B), 4});
         check_shape(t, "translation", 2, {static_cast<long>(B), 3});
-        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
+        check_loss(loss);
         const gv::pnp::CameraModel c = camera(cam, f32);
         const gv::pnp::LMSettings lms = lm_settings(f32, loss, scale, max_iterations, tolerance);
-        gv::pnp::CallSettings cs;
-        cs.scale_lo = scale_lo;
-        cs.scale_hi = scale_hi;
+        const gv::pnp::CallSettings cs = gv::bind_pnp::scale_settings(scale_lo, scale_hi);
         PoseArrays<T> out(B, N, covariance);
         std::atomic<int> flags{0};
         const T *pu = u.data(), *pX = X.data(), *pw = w ? w->data() : nullptr, *pr = rot.data(), *pt = t.data();
@@ -244,30 +230,18 @@ void bind_calls(nb::module_& m) {
 // out (8 + N [+ 36]) float64: rotor (4), translation (3), rmse, the final weights (N), then
 // the row-major 6 x 6 covariance when asked for; inl (N) bool. The numerics use float64's
 // tolerances (the reference promotes numpy float32 to float64).
-constexpr std::int64_t kReleaseGilOne = 4096;  // points: below, the GIL round trip costs more
-
 template <class T>
 nb::tuple estimate_into(const T* pu, const T* pX, const T* pw, std::int64_t n, const gv::pnp::CameraModel& c,
                         bool refine, const gv::pnp::LMSettings& lms, const gv::pnp::CallSettings& cs, double* po,
                         bool* pin, bool cov) {
   thread_local gv::pnp::PnPScratch scr;
   int f = 0;
-  gv::pnp::PoseOut o;
-  auto solve = [&] {
-    o = gv::pnp::estimate_pose_call<T>(c, pu, pX, pw, n, refine, lms, cs, false, scr, po + 8,
-                                       reinterpret_cast<uint8_t*>(pin), f, cov);
-  };
-  if (n >= kReleaseGilOne) {
-    nb::gil_scoped_release release;
-    solve();
-  } else {
-    solve();
-  }
-  po[0] = o.rot.w; po[1] = o.rot.b1; po[2] = o.rot.b2; po[3] = o.rot.b3;
-  po[4] = o.t.x; po[5] = o.t.y; po[6] = o.t.z; po[7] = o.rmse;
-  if (cov)
-    for (int k = 0; k < 36; ++k) po[8 + n + k] = o.cov[k];
-  return nb::make_tuple(int(o.status), o.iterations, o.num_inliers, f);
+  return gv::bind_pnp::solve_into(
+      [&] {
+        return gv::pnp::estimate_pose_call<T>(c, pu, pX, pw, n, refine, lms, cs, false, scr, po + 8,
+                                              reinterpret_cast<uint8_t*>(pin), f, cov);
+      },
+      n, po, cov, f);
 }
 
 }  // namespace
@@ -281,8 +255,8 @@ GV_BIND(pnp) {
         // Structure this path does not take gives None (the caller's general path then
         // converts or raises its typed error); options are checked as pnp_estimate does.
         using F = nb::ndarray<nb::ro, nb::c_contig, nb::device::cpu>;
-        using O = nb::ndarray<double, nb::c_contig, nb::device::cpu, nb::ndim<1>>;
-        using B = nb::ndarray<bool, nb::c_contig, nb::device::cpu, nb::ndim<1>>;
+        using O = gv::bind_pnp::Block;
+        using B = gv::bind_pnp::Mask;
         F u, X, w;
         O out;
         B inl;
@@ -298,7 +272,7 @@ GV_BIND(pnp) {
           return nb::none();
         if (std::int64_t(out.shape(0)) != 8 + n + (covariance ? 36 : 0) || std::int64_t(inl.shape(0)) != n)
           return nb::none();
-        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
+        check_loss(loss);
         require(retry_points >= 3, "retry_points: need >= 3");
         const gv::pnp::CameraModel c = camera(cam, false);
         const gv::pnp::LMSettings lms = lm_settings(false, loss, scale, max_iterations, NAN);

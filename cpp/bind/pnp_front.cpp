@@ -12,36 +12,24 @@
 #include <string>
 
 #include "gavision/bind.h"
+#include "gavision/bind_pnp.h"
 #include "gavision/pnp_estimate.h"
 #include "gavision/pnp_multistart.h"
 
 namespace {
 
+using gv::bind_pnp::camera;
+using gv::bind_pnp::check_loss;
+using gv::bind_pnp::lm_settings;
+using gv::bind_pnp::scale_settings;
 using Arr = gv::In<double>;
 using F = nb::ndarray<nb::ro, double, nb::c_contig, nb::device::cpu>;
-using O = nb::ndarray<double, nb::c_contig, nb::device::cpu, nb::ndim<1>>;
-using B = nb::ndarray<bool, nb::c_contig, nb::device::cpu, nb::ndim<1>>;
+using O = gv::bind_pnp::Block;
+using B = gv::bind_pnp::Mask;
 using I = nb::ndarray<nb::ro, std::int64_t, nb::c_contig, nb::device::cpu, nb::ndim<2>>;
 
 void require(bool ok, const char* msg) {
   if (!ok) throw nb::value_error(msg);
-}
-
-gv::pnp::CameraModel camera(const Arr& cam) {
-  using CM = gv::pnp::CameraModel;
-  const int size = cam.ndim() == 1 ? static_cast<int>(cam.shape(0)) : -1;
-  require(size == CM::kBasic || size == CM::kFull, "camera: expected 13 or 26 parameters");
-  return CM::from_params(cam.data(), false, size);
-}
-
-gv::pnp::LMSettings lm_settings(int loss, double scale, int max_iterations, double tolerance) {
-  require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
-  gv::pnp::LMSettings s = gv::pnp::LMSettings::defaults(false);
-  s.loss = loss;
-  s.scale = scale;
-  s.max_iterations = max_iterations;
-  if (std::isfinite(tolerance)) s.tol = tolerance;
-  return s;
 }
 
 bool finite_nonzero(const double* r, int k, bool nonzero) {
@@ -51,13 +39,6 @@ bool finite_nonzero(const double* r, int k, bool nonzero) {
     s += r[i] * r[i];
   }
   return !nonzero || s > 0;
-}
-
-constexpr std::int64_t kReleaseGilOne = 4096;  // points: below, the GIL round trip costs more
-
-void put_pose(double* po, const gv::pnp::PoseOut& o) {
-  po[0] = o.rot.w; po[1] = o.rot.b1; po[2] = o.rot.b2; po[3] = o.rot.b3;
-  po[4] = o.t.x; po[5] = o.t.y; po[6] = o.t.z; po[7] = o.rmse;
 }
 
 }  // namespace
@@ -83,33 +64,23 @@ GV_BIND(pnp_front) {
         const double *pr = static_cast<const double*>(rot.data()), *pt = static_cast<const double*>(t.data());
         // a non-finite or zero init goes to the general path, which raises naming it
         if (!finite_nonzero(pr, 4, true) || !finite_nonzero(pt, 3, false)) return nb::none();
-        const gv::pnp::CameraModel c = camera(cam);
-        const gv::pnp::LMSettings lms = lm_settings(loss, scale, max_iterations, tolerance);
-        gv::pnp::CallSettings cs;
-        cs.scale_lo = scale_lo;
-        cs.scale_hi = scale_hi;
+        const gv::pnp::CameraModel c = camera(cam, false);
+        check_loss(loss);
+        const gv::pnp::LMSettings lms = lm_settings(false, loss, scale, max_iterations, tolerance);
+        const gv::pnp::CallSettings cs = scale_settings(scale_lo, scale_hi);
         thread_local gv::pnp::PnPScratch scr;
         int f = 0;
-        gv::pnp::PoseOut o;
         double* po = out.data();
         const gv::pnp::Rot4 r0{pr[0], pr[1], pr[2], pr[3]};
         const gv::pnp::V3 t0{pt[0], pt[1], pt[2]};
-        auto solve = [&] {
-          o = gv::pnp::refine_pose_call<double>(c, static_cast<const double*>(u.data()),
-                                                static_cast<const double*>(X.data()), nullptr, n, r0, t0, lms, cs,
-                                                false, scr, po + 8, reinterpret_cast<uint8_t*>(inl.data()), f,
-                                                covariance);
-        };
-        if (n >= kReleaseGilOne) {
-          nb::gil_scoped_release release;
-          solve();
-        } else {
-          solve();
-        }
-        put_pose(po, o);
-        if (covariance)
-          for (int k = 0; k < 36; ++k) po[8 + n + k] = o.cov[k];
-        return nb::make_tuple(int(o.status), o.iterations, o.num_inliers, f);
+        return gv::bind_pnp::solve_into(
+            [&] {
+              return gv::pnp::refine_pose_call<double>(c, static_cast<const double*>(u.data()),
+                                                       static_cast<const double*>(X.data()), nullptr, n, r0, t0, lms,
+                                                       cs, false, scr, po + 8,
+                                                       reinterpret_cast<uint8_t*>(inl.data()), f, covariance);
+            },
+            n, po, covariance, f);
       },
       nb::arg("points2d"), nb::arg("points3d"), nb::arg("rotor"), nb::arg("translation"), nb::arg("camera"),
       nb::arg("loss"), nb::arg("loss_scale"), nb::arg("max_iterations"), nb::arg("tolerance"), nb::arg("scale_lo"),
@@ -143,11 +114,10 @@ GV_BIND(pnp_front) {
         const std::int64_t T = std::int64_t(trips.shape(0));
         const std::int64_t* tp = trips.data();
         for (std::int64_t k = 0; k < 3 * T; ++k) require(tp[k] >= 0 && tp[k] < n, "triplets: index out of range");
-        const gv::pnp::CameraModel c = camera(cam);
-        const gv::pnp::LMSettings lms = lm_settings(loss, scale, max_iterations, tolerance);
-        gv::pnp::CallSettings cs;
-        cs.scale_lo = scale_lo;
-        cs.scale_hi = scale_hi;
+        const gv::pnp::CameraModel c = camera(cam, false);
+        check_loss(loss);
+        const gv::pnp::LMSettings lms = lm_settings(false, loss, scale, max_iterations, tolerance);
+        const gv::pnp::CallSettings cs = scale_settings(scale_lo, scale_hi);
         thread_local gv::pnp::PnPScratch scr;
         const double *pr = rot0.data(), *pt = t0.data();
         int f = 0;
@@ -157,7 +127,7 @@ GV_BIND(pnp_front) {
             gv::pnp::Rot4{pr[0], pr[1], pr[2], pr[3]}, gv::pnp::V3{pt[0], pt[1], pt[2]}, base_rmse, lms,
             screen_iterations, margin, cs, scr,
             po + 8, reinterpret_cast<uint8_t*>(inl.data()), f);
-        if (r.chosen) put_pose(po, r.pose);
+        if (r.chosen) gv::bind_pnp::put_pose(po, r.pose);
         return nb::make_tuple(r.chosen, int(r.pose.status), r.pose.iterations, r.pose.num_inliers, r.starts, f);
       },
       nb::arg("points2d"), nb::arg("points3d"), nb::arg("camera"), nb::arg("triplets"), nb::arg("keep"),
