@@ -11,6 +11,7 @@
 #include <string>
 
 #include "gavision/bind.h"
+#include "gavision/bind_pnp.h"
 #include "gavision/parallel.h"
 #include "gavision/ransac_pnp.h"
 #include "gavision/sampler.h"
@@ -21,6 +22,8 @@ using gv::In;
 using Arr = In<double>;
 using OptArr = std::optional<Arr>;
 using IArr = In<std::int64_t>;
+using gv::bind_pnp::camera;
+using gv::bind_pnp::check_loss;
 
 void require(bool ok, const std::string& msg) {
   if (!ok) throw nb::value_error(msg.c_str());
@@ -30,19 +33,12 @@ constexpr std::int64_t kMinProblemsPerThread = 2;  // a RANSAC problem is long e
 constexpr std::int64_t kReleaseGil = 256;          // problems x points
 
 
-// The PnP RANSAC settings: the loop's options (ransac::make_options) and the estimator's.
-gv::pnp::RansacSettings pnp_settings(const gv::ransac::Options& o, bool prosac, bool refine, int loss,
-                                     double loss_scale, int lo_lm_iterations, int refine_iterations, bool f32) {
-  gv::pnp::RansacSettings S;
-  static_cast<gv::ransac::Options&>(S) = o;
-  S.prosac = prosac;
-  S.refine = refine;
-  S.loss = loss;
-  S.loss_scale = loss_scale;
-  S.lo_lm_iterations = lo_lm_iterations;
-  S.refine_iterations = refine_iterations;
-  S.f32 = f32;
-  return S;
+// The PnP RANSAC settings: the loop's options (ransac::make_options, then the sampler) and
+// the estimator's, in RansacSettings' member order.
+gv::pnp::RansacSettings pnp_settings(gv::ransac::Options o, bool prosac, bool refine, int loss, double loss_scale,
+                                     int lo_lm_iterations, int refine_iterations, bool f32) {
+  o.prosac = prosac;
+  return gv::pnp::RansacSettings{o, lo_lm_iterations, refine, loss, loss_scale, refine_iterations, f32};
 }
 
 // A new numpy array of shape batch + tail owning `data` (allocated with new[]).
@@ -81,8 +77,8 @@ void bind_ransac_call(nb::module_& m) {
         gv::check_shape(w, "weights", {nB, nN}, "(B, N)");
         gv::check_shape(quality, "quality", {nB, nN}, "(B, N)");
         require(!prosac || quality.has_value(), "sampler: 'prosac' needs quality scores");
-        require(cam.ndim() == 1 && (cam.shape(0) == 13 || cam.shape(0) == 26), "camera: expected 13 or 26 parameters");
-        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
+        const gv::pnp::CameraModel c = camera(cam, f32);
+        check_loss(loss);
         require(N >= 3, "points2d: need N >= 3");
         std::vector<std::size_t> bs;
         std::size_t prod = 1;
@@ -92,7 +88,6 @@ void bind_ransac_call(nb::module_& m) {
           prod *= static_cast<std::size_t>(d);
         }
         require(prod == B, "batch: shape does not match the number of problems");
-        const gv::pnp::CameraModel c = gv::pnp::CameraModel::from_params(cam.data(), f32, static_cast<int>(cam.shape(0)));
         const gv::pnp::RansacSettings S = pnp_settings(
             gv::ransac::make_options(threshold, confidence, min_iterations, max_iterations, seed, problem_offset, msac,
                                      local_optimization, lo_iterations, min_inliers, significance,
@@ -204,9 +199,8 @@ nb::object ransac_one(nb::handle u_, nb::handle X_, const Arr& cam, double thres
   if (n < 3 || !gv::has_shape(u, {n, 2}) || !gv::has_shape(X, {n, 3})) return nb::none();
   if (std::int64_t(out.shape(0)) != 10 + n || iout.shape(0) != 4 || std::int64_t(bout.shape(0)) != 2 + n)
     return nb::none();
-  require(cam.ndim() == 1 && (cam.shape(0) == 13 || cam.shape(0) == 26), "camera: expected 13 or 26 parameters");
-  require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
-  const gv::pnp::CameraModel c = gv::pnp::CameraModel::from_params(cam.data(), false, static_cast<int>(cam.shape(0)));
+  const gv::pnp::CameraModel c = camera(cam, false);
+  check_loss(loss);
   const gv::pnp::RansacSettings S = pnp_settings(
       gv::ransac::make_options(threshold, confidence, min_iterations, max_iterations, seed, problem_offset, msac,
                                local_optimization, lo_iterations, min_inliers, significance, hypotheses_per_round,
@@ -325,9 +319,8 @@ GV_BIND(ransac) {
         gv::check_shape(w, "weights", {nB, nN}, "(B, N)");
         gv::check_shape(quality, "quality", {nB, nN}, "(B, N)");
         require(!prosac || quality.has_value(), "sampler: 'prosac' needs quality scores");
-        require(cam.ndim() == 1 && (cam.shape(0) == 13 || cam.shape(0) == 26), "camera: expected 13 or 26 parameters");
-        require(loss >= 0 && loss <= 2, "loss: expected 0 (l2), 1 (huber) or 2 (cauchy)");
-        const gv::pnp::CameraModel c = gv::pnp::CameraModel::from_params(cam.data(), f32, static_cast<int>(cam.shape(0)));
+        const gv::pnp::CameraModel c = camera(cam, f32);
+        check_loss(loss);
         const gv::pnp::RansacSettings S = pnp_settings(
             gv::ransac::make_options(threshold, confidence, min_iterations, max_iterations, seed, problem_offset, msac,
                                      local_optimization, lo_iterations, min_inliers, significance,
