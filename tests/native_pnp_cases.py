@@ -53,6 +53,22 @@ def camera_params_full(cam: Camera) -> np.ndarray:
                            cam.tilt_matrix.reshape(-1)])
 
 
+def camera_case(cam):
+    """(the Camera, the camera argument of the public call) of a parametrised camera case:
+    a Camera is passed as itself, the string "K" is PINHOLE passed as its 3x3 matrix."""
+    c = PINHOLE if isinstance(cam, str) else cam
+    return c, (c.K if isinstance(cam, str) else c)
+
+
+def single_scene(seed, cam, n=200):
+    """(pixels (N, 2), world points (N, 3), R (3, 3), t (3,), camera argument): one
+    :func:`scene` problem from ``default_rng(seed)`` for the camera case ``cam``
+    (:func:`camera_case`)."""
+    c, cam_in = camera_case(cam)
+    u, X, R, t = scene(np.random.default_rng(seed), 1, n, c)
+    return u[0], X[0], R[0], t[0], cam_in
+
+
 def scene(rng, batch, n, cam, *, noise=0.5, planar=False, offset=0.0, depth=5.0):
     """(pixels (B, N, 2), world points (B, N, 3), R (B, 3, 3), t (B, 3)): points in front
     of the camera (z in depth +- 1), a random pose, Gaussian pixel noise."""

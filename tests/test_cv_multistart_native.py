@@ -19,7 +19,7 @@ from gavision.camera import Camera
 from gavision.errors import NonFiniteError, NotUnitError, OptionError
 from gavision.kernels.dispatch import native_for
 
-from native_pnp_cases import DISTORTED, PINHOLE, RATIONAL, reference, scene
+from native_pnp_cases import DISTORTED, PINHOLE, RATIONAL, camera_case, reference, scene, single_scene
 from test_native_pnp import _numpy_passes
 
 pytestmark = pytest.mark.skipif(native_for(np.zeros(1)) is None, reason="native module not built")
@@ -160,8 +160,7 @@ def test_triplets_are_fixed_per_size():
 @pytest.mark.parametrize("cam", [PINHOLE, DISTORTED, RATIONAL, "K"], ids=["pinhole", "distorted", "rational", "K"])
 @pytest.mark.parametrize("loss", ["l2", "cauchy"])
 def test_refine_single_matches_batched_native_and_reference(cam, loss):
-    c = PINHOLE if isinstance(cam, str) else cam
-    cam_in = c.K if isinstance(cam, str) else c
+    c, cam_in = camera_case(cam)
     rng = np.random.default_rng(14)
     u, X, R, t = scene(rng, 4, 60, c, noise=0.5)
     for b in range(len(u)):
@@ -224,14 +223,10 @@ def test_refine_single_statuses_and_errors():
 
 @pytest.mark.parametrize("cam", [PINHOLE, DISTORTED, "K"], ids=["camera", "distorted", "K"])
 def test_refine_single_makes_no_numpy_pass_over_the_points(cam):
-    rng = np.random.default_rng(16)
     n = 200
-    c = PINHOLE if isinstance(cam, str) else cam
-    u, X, R, t = scene(rng, 1, n, c)
-    u, X = u[0], X[0]
-    cam_in = c.K if isinstance(cam, str) else c
+    u, X, R, t, cam_in = single_scene(16, cam, n)
     est = absolute_pose.estimate_absolute_pose(u, X, cam_in)
-    init_pair = (gv.Rotor.from_matrix(R[0]), t[0])
+    init_pair = (gv.Rotor.from_matrix(R), t)
     absolute_pose.refine_absolute_pose(u, X, cam_in, init_pair)  # warm
     for init in (est, init_pair, (est.rotor.components, est.translation)):
         seen = _numpy_passes(lambda: absolute_pose.refine_absolute_pose(u, X, cam_in, init, loss="l2"), n)

@@ -28,7 +28,8 @@ from gavision import absolute_pose
 from gavision.camera import Camera
 from gavision.solvers.p3p import _p3p_kernel, p3p
 
-from native_pnp_cases import DISTORTED, PINHOLE, RATIONAL, estimate, native, reference, refine, scene
+from native_pnp_cases import (DISTORTED, PINHOLE, RATIONAL, estimate, native, reference, refine, scene,
+                              single_scene)
 
 # the reference path (GAVISION_NATIVE=off for the call), compared with the kernels
 estimate_absolute_pose = reference(absolute_pose.estimate_absolute_pose)
@@ -483,12 +484,8 @@ def _numpy_passes(fn, n):
 
 @pytest.mark.parametrize("cam", [PINHOLE, DISTORTED, "K"], ids=["camera", "distorted", "K"])
 def test_native_public_call_makes_no_numpy_pass_over_the_points(cam):
-    rng = np.random.default_rng(21)
     n = 200
-    c = PINHOLE if isinstance(cam, str) else cam
-    u, X, _, _ = scene(rng, 1, n, c)
-    u, X = u[0], X[0]
-    cam_in = c.K if isinstance(cam, str) else c
+    u, X, _, _, cam_in = single_scene(21, cam, n)
     est = absolute_pose.estimate_absolute_pose(u, X, cam_in)  # warm (imports, caches)
     assert bool(est.success)
     init = (est.rotor.components, est.translation)

@@ -12,7 +12,7 @@ from gavision import Status, absolute_pose
 from gavision.camera import param_block
 from gavision.errors import NonFiniteError, OptionError, ShapeError
 
-from native_pnp_cases import DISTORTED, PINHOLE, estimate, native, reference, scene
+from native_pnp_cases import DISTORTED, PINHOLE, camera_case, estimate, native, reference, scene
 
 _FIELDS = ("translation", "reprojection_rmse", "status", "success", "num_iterations", "weights",
            "inliers", "num_inliers")
@@ -27,10 +27,9 @@ def _same(a, b):
 @pytest.mark.parametrize("cam", [PINHOLE, DISTORTED, "K"], ids=["pinhole", "distorted", "K"])
 @pytest.mark.parametrize("n", [3, 4, 7, 100])
 def test_single_call_equals_the_batched_kernel(cam, n):
-    c = PINHOLE if isinstance(cam, str) else cam
+    c, cam_in = camera_case(cam)
     rng = np.random.default_rng(40 + n)
     u, X, _, _ = scene(rng, 1, n, c, noise=0.5)
-    cam_in = c.K if isinstance(cam, str) else c
     est = absolute_pose.estimate_absolute_pose(u[0], X[0], cam_in)
     out = estimate(u, X, c, weights=np.ones((1, n)))
     np.testing.assert_array_equal(est.rotor.components, out[0][0])
