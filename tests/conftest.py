@@ -87,3 +87,9 @@ def run_reference(fn):
         return fn()
     finally:
         set_native_enabled(True)
+
+
+def both_paths(fn, *args, **kwargs):
+    """(``fn(*args, **kwargs)`` on the native path, the same call on the reference path):
+    the pair the native-vs-reference parity tests compare."""
+    return fn(*args, **kwargs), run_reference(lambda: fn(*args, **kwargs))

@@ -14,6 +14,8 @@ from gavision import Line, Motor, Plane, Rotor, Status
 from gavision.kernels import dispatch
 from gavision.kernels import motor_native as nat
 
+from conftest import both_paths
+
 pytestmark = pytest.mark.skipif(not nat.available(), reason="compiled core not built")
 
 
@@ -39,13 +41,7 @@ def _scene(rng, M, shape=(), noise=0.0, offset=0.0, n=(6, 4, 4, 12)):
 
 
 def _both(**kw):
-    fast = gv.estimate_motor(**kw)
-    dispatch.set_native_enabled(False)
-    try:
-        ref = gv.estimate_motor(**kw)
-    finally:
-        dispatch.set_native_enabled(True)
-    return fast, ref
+    return both_paths(gv.estimate_motor, **kw)
 
 
 def _same(fast, ref, atol=1e-9, cost_atol=1e-12):

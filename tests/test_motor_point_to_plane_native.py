@@ -18,18 +18,14 @@ from gavision.errors import NonFiniteError, NotUnitError, OptionError, ShapeErro
 from gavision.kernels import dispatch
 from gavision.kernels import motor_native as nat
 
+from conftest import both_paths
+
 pytestmark = pytest.mark.skipif(not nat.available(), reason="compiled core not built")
 BUNNY = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "bunny" / "bunny_points_normals.txt"
 
 
 def _both(*args, **kw):
-    fast = refine_point_to_plane(*args, **kw)
-    dispatch.set_native_enabled(False)
-    try:
-        ref = refine_point_to_plane(*args, **kw)
-    finally:
-        dispatch.set_native_enabled(True)
-    return fast, ref
+    return both_paths(refine_point_to_plane, *args, **kw)
 
 
 def _same(fast, ref, atol=1e-10, rmse_atol=1e-13):

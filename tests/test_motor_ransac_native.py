@@ -17,6 +17,8 @@ from gavision.errors import OptionError
 from gavision.kernels import dispatch
 from gavision.kernels import motor_native as nat
 
+from conftest import both_paths
+
 pytestmark = pytest.mark.skipif(not nat.available(), reason="compiled core not built")
 
 KINDS = ("points", "lines", "planes", "point_to_plane")
@@ -56,13 +58,7 @@ def _scene(rng, M, n=(30, 8, 6, 0), outliers=0.5, noise=1e-3):
 
 
 def _both(**kw):
-    fast = gv.estimate_motor(**kw)
-    dispatch.set_native_enabled(False)
-    try:
-        ref = gv.estimate_motor(**kw)
-    finally:
-        dispatch.set_native_enabled(True)
-    return fast, ref
+    return both_paths(gv.estimate_motor, **kw)
 
 
 def _same(fast, ref, atol=1e-8):

@@ -9,8 +9,9 @@ import pytest
 
 import gavision as gv
 from gavision import Camera, RansacOptions, Rotor, Status
-from gavision.kernels import dispatch
 from gavision.pnpl import estimate_absolute_pose_pnpl
+
+from conftest import both_paths
 
 CAM = Camera(fx=800.0, fy=800.0, cx=320.0, cy=240.0)
 
@@ -30,13 +31,7 @@ def _scene(rng, N, M, n_out_points, n_out_lines, noise=0.5):
 
 
 def _both(*args, fn=gv.estimate_absolute_pose, **kw):
-    fast = fn(*args, **kw)
-    dispatch.set_native_enabled(False)
-    try:
-        ref = fn(*args, **kw)
-    finally:
-        dispatch.set_native_enabled(True)
-    return fast, ref
+    return both_paths(fn, *args, **kw)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
