@@ -63,6 +63,34 @@ def _x(u):
     return np.concatenate([(u - K[:2, 2]) / [K[0, 0], K[1, 1]], np.ones(u.shape[:-1] + (1,))], -1)
 
 
+def _input_kind(kind, u1, u2):
+    """(points1, points2, camera1, camera2) of one input kind of the relative-pose entry
+    points from pixel pairs (..., N, 2) seen through K: "K", "camera" (a Camera of K),
+    "distorted" (the pixels re-projected through a distorted camera 1), "two_cameras" (the
+    second view's pixels through another K), "normalised" / "bearings" (no cameras;
+    bearings of varying length, point 3 behind camera 1); camera2 None but for "two_cameras"."""
+    cam1, cam2 = K, None
+    if kind == "camera":
+        cam1 = Camera.from_matrix(K)
+    elif kind == "distorted":
+        cam1 = Camera(fx=500.0, fy=520.0, cx=320.0, cy=240.0, k1=-0.05, p1=1e-4)
+        lift = lambda u: np.concatenate([np.asarray(Camera.from_matrix(K).undistort(u)),  # noqa: E731
+                                         np.ones(u.shape[:-1] + (1,))], -1)
+        u1, u2 = np.asarray(cam1.project(lift(u1))), np.asarray(cam1.project(lift(u2)))
+    elif kind == "two_cameras":
+        cam2 = np.array([[480.0, 0, 300], [0, 500, 250], [0, 0, 1]])
+        u2 = (u2 - K[:2, 2]) / [K[0, 0], K[1, 1]] * [480.0, 500.0] + [300.0, 250.0]
+    elif kind in ("normalised", "bearings"):
+        u1, u2 = _x(u1), _x(u2)
+        if kind == "normalised":
+            u1, u2 = u1[..., :2], u2[..., :2]
+        else:
+            u1 = u1 * np.linspace(0.5, 2.0, u1.shape[-2])[:, None]
+            u1[:, 3] *= -1.0
+        cam1 = None
+    return u1, u2, cam1, cam2
+
+
 def _native_search_then_reference_finish(u1, u2, opts, tau):
     """The search of the native call (tv_relpose_ransac, the same ransac.h run) followed
     by the Python reference of everything after it (two_view._finish)."""
@@ -231,29 +259,9 @@ def test_without_ransac_matches_the_reference(case):
 @pytest.mark.parametrize("kind", ["K", "camera", "distorted", "normalised", "bearings", "two_cameras"])
 def test_input_kinds_match_the_reference(kind):
     u1, u2, R, t, X = make_pair(3, 80, 11, noise=0.4, outliers=0.2)
-    cam1 = cam2 = K
-    if kind == "camera":
-        cam1 = Camera.from_matrix(K)
-    elif kind == "distorted":
-        cam1 = Camera(fx=500.0, fy=520.0, cx=320.0, cy=240.0, k1=-0.05, p1=1e-4)
-        u1 = np.asarray(cam1.project(np.concatenate([np.asarray(Camera.from_matrix(K).undistort(u1)),
-                                                     np.ones(u1.shape[:-1] + (1,))], -1)))
-        u2 = np.asarray(cam1.project(np.concatenate([np.asarray(Camera.from_matrix(K).undistort(u2)),
-                                                     np.ones(u2.shape[:-1] + (1,))], -1)))
-    elif kind == "two_cameras":
-        cam2 = np.array([[480.0, 0, 300], [0, 500, 250], [0, 0, 1]])
-        u2 = (u2 - K[:2, 2]) / [K[0, 0], K[1, 1]] * [480.0, 500.0] + [300.0, 250.0]
-    elif kind in ("normalised", "bearings"):
-        u1, u2 = _x(u1), _x(u2)
-        if kind == "normalised":
-            u1, u2 = u1[..., :2], u2[..., :2]
-        else:  # bearings of any length; one point behind camera 1 is ignored
-            u1 = u1 * np.linspace(0.5, 2.0, u1.shape[-2])[:, None]
-            u1[:, 3] *= -1.0
-        cam1 = cam2 = None
+    u1, u2, cam1, cam2 = _input_kind(kind, u1, u2)  # bearings: the point behind camera 1 is ignored
     opts = gv.RansacOptions(threshold=1.0 if cam1 is not None else 2e-3, seed=2)
-    call = lambda: gv.estimate_relative_pose(u1, u2, cam1, None if kind != "two_cameras" else cam2,  # noqa: E731
-                                             ransac=opts)
+    call = lambda: gv.estimate_relative_pose(u1, u2, cam1, cam2, ransac=opts)  # noqa: E731
     a, b = call(), _reference(call)
     np.testing.assert_array_equal(a.status, b.status)
     assert np.mean(np.asarray(a.inliers) == np.asarray(b.inliers)) > 0.98

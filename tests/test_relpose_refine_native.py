@@ -18,7 +18,7 @@ from gavision import _native
 from gavision.camera import Camera
 from gavision.errors import NonFiniteError, OptionError, ShapeError
 
-from test_relpose_native import _forward_motion, _reference, _x
+from test_relpose_native import _forward_motion, _input_kind, _reference, _x
 from test_two_view import K, make_pair, rot_err_deg, t_err_deg
 
 nat = _native.get()
@@ -150,29 +150,11 @@ def test_few_iterations_and_refine_from_the_estimate():
 def test_input_kinds_match_the_reference(kind):
     u1, u2, R, t, X = make_pair(3, 80, 11, noise=0.4)
     init = _perturbed(R, t, 5, 0.03, 0.05)
-    cam1 = cam2 = K
-    if kind == "camera":
-        cam1 = Camera.from_matrix(K)
-    elif kind == "distorted":
-        cam1 = Camera(fx=500.0, fy=520.0, cx=320.0, cy=240.0, k1=-0.05, p1=1e-4)
-        lift = lambda u: np.concatenate([np.asarray(Camera.from_matrix(K).undistort(u)),  # noqa: E731
-                                         np.ones(u.shape[:-1] + (1,))], -1)
-        u1, u2 = np.asarray(cam1.project(lift(u1))), np.asarray(cam1.project(lift(u2)))
-    elif kind == "two_cameras":
-        cam2 = np.array([[480.0, 0, 300], [0, 500, 250], [0, 0, 1]])
-        u2 = (u2 - K[:2, 2]) / [K[0, 0], K[1, 1]] * [480.0, 500.0] + [300.0, 250.0]
-    elif kind in ("normalised", "bearings"):
-        u1, u2 = _x(u1), _x(u2)
-        if kind == "normalised":
-            u1, u2 = u1[..., :2], u2[..., :2]
-        else:  # bearings of any length; points behind camera 1 carry no weight
-            u1 = u1 * np.linspace(0.5, 2.0, u1.shape[-2])[:, None]
-            u1[:, 3] *= -1.0
-            u1[:, 5, 0] = 1e3  # a far outlier, ignored only because it is behind
-            u1[:, 5] *= -1.0
-        cam1 = cam2 = None
-    call = lambda: gv.refine_relative_pose(  # noqa: E731
-        u1, u2, cam1, init, None if kind != "two_cameras" else cam2)
+    u1, u2, cam1, cam2 = _input_kind(kind, u1, u2)
+    if kind == "bearings":  # points behind camera 1 carry no weight
+        u1[:, 5, 0] = 1e3  # a far outlier, ignored only because it is behind
+        u1[:, 5] *= -1.0
+    call = lambda: gv.refine_relative_pose(u1, u2, cam1, init, cam2)  # noqa: E731
     a, b = call(), _reference(call)
     _same_pose(a, b, 1e-8)
     assert rot_err_deg(a[0], R).max() < 0.5
