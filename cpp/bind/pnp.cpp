@@ -260,9 +260,7 @@ GV_BIND(pnp) {
         F u, X, w;
         O out;
         B inl;
-        if (!nb::try_cast(u_, u, false) || !nb::try_cast(X_, X, false) || !nb::try_cast(out_, out, false) ||
-            !nb::try_cast(inl_, inl, false))
-          return nb::none();
+        if (!gv::try_cast_all(u_, u, X_, X, out_, out, inl_, inl)) return nb::none();
         const std::int64_t n = u.ndim() == 2 ? std::int64_t(u.shape(0)) : -1;
         if (n < 3 || !gv::has_shape(u, {n, 2}) || !gv::has_shape(X, {n, 3})) return nb::none();
         const bool f64 = u.dtype() == nb::dtype<double>();

@@ -52,9 +52,7 @@ GV_BIND(pnp_front) {
         F u, X, rot, t;
         O out;
         B inl;
-        if (!nb::try_cast(u_, u, false) || !nb::try_cast(X_, X, false) || !nb::try_cast(rot_, rot, false) ||
-            !nb::try_cast(t_, t, false) || !nb::try_cast(out_, out, false) || !nb::try_cast(inl_, inl, false))
-          return nb::none();
+        if (!gv::try_cast_all(u_, u, X_, X, rot_, rot, t_, t, out_, out, inl_, inl)) return nb::none();
         const std::int64_t n = u.ndim() == 2 ? std::int64_t(u.shape(0)) : -1;
         if (n < 3 || !gv::has_shape(u, {n, 2}) || !gv::has_shape(X, {n, 3}) || !gv::has_shape(rot, {4}) ||
             !gv::has_shape(t, {3}))
@@ -100,9 +98,7 @@ GV_BIND(pnp_front) {
         I trips;
         O out;
         B inl;
-        if (!nb::try_cast(u_, u, false) || !nb::try_cast(X_, X, false) || !nb::try_cast(trips_, trips, false) ||
-            !nb::try_cast(out_, out, false) || !nb::try_cast(inl_, inl, false))
-          return nb::none();
+        if (!gv::try_cast_all(u_, u, X_, X, trips_, trips, out_, out, inl_, inl)) return nb::none();
         const std::int64_t n = u.ndim() == 2 ? std::int64_t(u.shape(0)) : -1;
         if (n < 4 || !gv::has_shape(u, {n, 2}) || !gv::has_shape(X, {n, 3}) || trips.shape(1) != 3)
           return nb::none();

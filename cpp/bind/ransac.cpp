@@ -192,9 +192,7 @@ nb::object ransac_one(nb::handle u_, nb::handle X_, const Arr& cam, double thres
   O out;
   I iout;
   Bo bout;
-  if (!nb::try_cast(u_, u, false) || !nb::try_cast(X_, X, false) || !nb::try_cast(out_, out, false) ||
-      !nb::try_cast(iout_, iout, false) || !nb::try_cast(bout_, bout, false))
-    return nb::none();
+  if (!gv::try_cast_all(u_, u, X_, X, out_, out, iout_, iout, bout_, bout)) return nb::none();
   const std::int64_t n = u.ndim() == 2 ? std::int64_t(u.shape(0)) : -1;
   if (n < 3 || !gv::has_shape(u, {n, 2}) || !gv::has_shape(X, {n, 3})) return nb::none();
   if (std::int64_t(out.shape(0)) != 10 + n || iout.shape(0) != 4 || std::int64_t(bout.shape(0)) != 2 + n)

@@ -84,6 +84,15 @@ inline void check_shape(const std::optional<A>& x, const char* name, std::initia
   if (x.has_value()) check_shape(*x, name, dims, what);
 }
 
+// nb::try_cast without conversion of each handle into the array after it
+// (try_cast_all(h1, a1, h2, a2, ...)): false at the first that does not cast (the
+// one-problem bindings then return None and the caller's general path converts or raises).
+inline bool try_cast_all() { return true; }
+template <class A, class... Rest>
+inline bool try_cast_all(nb::handle h, A& a, Rest&... rest) {
+  return nb::try_cast(h, a, false) && try_cast_all(rest...);
+}
+
 // A new numpy array of the given shape owning `data` (allocated with new[]).
 template <class T>
 Out<T> make_array(T* data, std::initializer_list<std::size_t> shape) {
