@@ -507,6 +507,17 @@ GV_BIND(two_view) {
       "Four-point RANSAC/MSAC + LO (weighted DLT) and the symmetric- (or forward-) transfer LM per problem on (B, N, 2) "
       "pixels: (H, have_model, status, inliers, num_iterations, num_lo, score, chance_rate, cost, num_inliers); "
       "cost: the RMS transfer error of the refined objective over the inliers (pixels).");
+// The arguments after the first four that tv_fundamental_ransac and tv_fundamental_plane_check
+// share: the RANSAC options (ransac_options), refine, num_threads and the plane check's.
+#define GV_FUNDAMENTAL_ARGS                                                                                \
+  nb::arg("confidence"), nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"),            \
+      nb::arg("problem_offset"), nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_rounds"),     \
+      nb::arg("min_inliers"), nb::arg("significance"), nb::arg("hypotheses_per_round"),                    \
+      nb::arg("max_round_elements"), nb::arg("refine"), nb::arg("num_threads") = 0,                        \
+      nb::arg("plane_ratio") = 0.0, nb::arg("plane_h_factor") = 2.0, nb::arg("plane_min_hypotheses") = 20, \
+      nb::arg("plane_max_hypotheses") = 500, nb::arg("plane_min_parallax") = 8,                            \
+      nb::arg("plane_lo_iterations") = 10, nb::arg("plane_scale_factor") = 8.0,                            \
+      nb::arg("plane_scale_floor") = 1e-6
   m.def(
       "tv_fundamental_ransac",
       [](gv::In<double> p1, gv::In<double> p2, std::optional<gv::In<double>> w, double threshold, double confidence,
@@ -534,14 +545,7 @@ GV_BIND(two_view) {
                              return PairOut{r.F, r.report, r.cost};
                            });
       },
-      nb::arg("p1"), nb::arg("p2"), nb::arg("weights").none(), nb::arg("threshold"), nb::arg("confidence"),
-      nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("problem_offset"),
-      nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_rounds"), nb::arg("min_inliers"),
-      nb::arg("significance"), nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"), nb::arg("refine"),
-      nb::arg("num_threads") = 0, nb::arg("plane_ratio") = 0.0, nb::arg("plane_h_factor") = 2.0,
-      nb::arg("plane_min_hypotheses") = 20, nb::arg("plane_max_hypotheses") = 500,
-      nb::arg("plane_min_parallax") = 8, nb::arg("plane_lo_iterations") = 10,
-      nb::arg("plane_scale_factor") = 8.0, nb::arg("plane_scale_floor") = 1e-6,
+      nb::arg("p1"), nb::arg("p2"), nb::arg("weights").none(), nb::arg("threshold"), GV_FUNDAMENTAL_ARGS,
       "Seven-point RANSAC/MSAC + LO (Sampson-reweighted eight-point), the final refit and, with "
       "plane_ratio > 0, the plane check (DEGENSAC plane and parallax, two_view_ransac.h plane_check) per problem on "
       "(B, N, 2) pixels: (F, have_model, status, inliers, num_iterations, num_lo, score, chance_rate, cost, "
@@ -588,17 +592,11 @@ GV_BIND(two_view) {
                              return r;
                            });
       },
-      nb::arg("p1"), nb::arg("p2"), nb::arg("F"), nb::arg("thresholds"), nb::arg("confidence"),
-      nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("problem_offset"),
-      nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_rounds"), nb::arg("min_inliers"),
-      nb::arg("significance"), nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"), nb::arg("refine"),
-      nb::arg("num_threads") = 0, nb::arg("plane_ratio") = 0.0, nb::arg("plane_h_factor") = 2.0,
-      nb::arg("plane_min_hypotheses") = 20, nb::arg("plane_max_hypotheses") = 500,
-      nb::arg("plane_min_parallax") = 8, nb::arg("plane_lo_iterations") = 10,
-      nb::arg("plane_scale_factor") = 8.0, nb::arg("plane_scale_floor") = 1e-6,
+      nb::arg("p1"), nb::arg("p2"), nb::arg("F"), nb::arg("thresholds"), GV_FUNDAMENTAL_ARGS,
       "The plane check (two_view_ransac.h plane_check) of an all-inlier F (B, 3, 3) on (B, N, 2) finite pixels, "
       "every point an inlier of F, at the Sampson threshold thresholds[b] of problem b: (F, have_model, status, "
       "inliers, ...) as tv_fundamental_ransac; inliers: the points within the threshold of the returned F.");
+#undef GV_FUNDAMENTAL_ARGS
 
   m.def(
       "tv_relpose_estimate",
