@@ -16,8 +16,9 @@ from scipy.spatial.transform import Rotation
 import gavision as gv
 from gavision import _native
 from gavision import two_view as tvm
-from gavision.kernels.dispatch import set_native_enabled
 from gavision.status import Status
+
+from conftest import run_reference
 
 nat = _native.get()
 pytestmark = pytest.mark.skipif(nat is None or not hasattr(nat, "tv_fundamental_ransac"),
@@ -53,13 +54,7 @@ def _pair(seed, N=150, frac=0.0, noise=0.0, planar=False, B=None):
 
 
 def _both(fn):
-    a = fn()
-    set_native_enabled(False)
-    try:
-        b = fn()
-    finally:
-        set_native_enabled(True)
-    return a, b
+    return fn(), run_reference(fn)
 
 
 def _fdiff(Fa, Fb):

@@ -14,7 +14,8 @@ from scipy.spatial.transform import Rotation as Rot
 
 import gavision as gv
 from gavision import Status
-from gavision.kernels.dispatch import set_native_enabled
+
+from conftest import run_reference
 
 K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])
 
@@ -57,13 +58,7 @@ def sampson(F, a, b):
 
 
 def _both(fn):
-    nat = fn()
-    set_native_enabled(False)
-    try:
-        ref = fn()
-    finally:
-        set_native_enabled(True)
-    return nat, ref
+    return fn(), run_reference(fn)
 
 
 @pytest.mark.parametrize("noise", [0.0, 0.5])

@@ -15,6 +15,8 @@ from gavision import _native
 from gavision import two_view as tvm
 from gavision.kernels import tuning
 
+from conftest import run_reference
+
 nat = _native.get()
 pytestmark = pytest.mark.skipif(nat is None or not hasattr(nat, "tv_relpose_ransac"),
                                 reason="native module not built")
@@ -107,17 +109,11 @@ def test_search_model_has_the_inliers_in_front():
     from benchmarks.suites.two_view import K as K_BENCH
     from benchmarks.suites.two_view import make_pair
 
-    from gavision.kernels.dispatch import set_native_enabled
-
     prob = make_pair(8, 200, 323546384, noise=0.5)  # the bench case "relpose noise 0.5px"
     u1, u2 = prob["u1"][5:6], prob["u2"][5:6]
     opts = gv.RansacOptions(threshold=1.0, max_iterations=5000, seed=0, problem_offset=5)
     nat = gv.estimate_relative_pose(u1, u2, K_BENCH, ransac=opts)
-    set_native_enabled(False)
-    try:
-        ref = gv.estimate_relative_pose(u1, u2, K_BENCH, ransac=opts)
-    finally:
-        set_native_enabled(True)
+    ref = run_reference(lambda: gv.estimate_relative_pose(u1, u2, K_BENCH, ransac=opts))
     assert int(nat.status[0]) == int(ref.status[0]) == int(gv.Status.OK)
     front = (nat.depths[..., 0] > 0) & (nat.depths[..., 1] > 0)
     assert front[nat.inliers].mean() > 0.9

@@ -14,6 +14,8 @@ from gavision.solvers import fundamental as fm
 from gavision.solvers import homography as hm
 from gavision.solvers import triangulate as tr
 
+from conftest import run_reference
+
 nat = _native.get()
 pytestmark = pytest.mark.skipif(nat is None or not hasattr(nat, "tv_essential5"),
                                 reason="native module not built")
@@ -232,15 +234,7 @@ def test_homography_lm_matches_reference():
 
 
 def _both(fn):
-    from gavision.kernels.dispatch import set_native_enabled
-
-    a = fn()
-    set_native_enabled(False)
-    try:
-        b = fn()
-    finally:
-        set_native_enabled(True)
-    return a, b
+    return fn(), run_reference(fn)
 
 
 def _outlier_pair(seed, N=120, frac=0.3, planar=False):

@@ -9,10 +9,10 @@ from scipy.spatial.transform import Rotation as Rot
 
 import gavision as gv
 from gavision import Status
-from gavision.kernels.dispatch import set_native_enabled
 from gavision.solvers.homography import decompose_homography, visible_solutions
 from gavision.solvers.triangulate import skew
 
+from conftest import run_reference
 from test_two_view import K, make_pair, normalised, rot_err_deg, t_err_deg
 
 
@@ -70,11 +70,7 @@ def test_planar_scene_native_and_reference_agree_on_status():
     u1, u2, R, t, X = make_pair(8, 100, 32, noise=0.3, outliers=0.2, planar=True)
     opts = gv.RansacOptions(threshold=1.0, seed=3)
     a = gv.estimate_relative_pose(u1, u2, K, ransac=opts)
-    set_native_enabled(False)
-    try:
-        b = gv.estimate_relative_pose(u1, u2, K, ransac=opts)
-    finally:
-        set_native_enabled(True)
+    b = run_reference(lambda: gv.estimate_relative_pose(u1, u2, K, ransac=opts))
     np.testing.assert_array_equal(a.status, b.status)
     ok = np.asarray(a.success)
     assert rot_err_deg(a.rotor, R)[ok].max() < 0.3 and rot_err_deg(b.rotor, R)[ok].max() < 0.3
@@ -138,10 +134,6 @@ def test_relative_pose_covariance_zero_on_failure_and_ransac_shape():
 def test_relative_pose_covariance_native_matches_reference(noise):
     u1, u2, R, t, X = make_pair(4, 50, 35, noise=noise)
     a = gv.estimate_relative_pose(u1, u2, K)
-    set_native_enabled(False)
-    try:
-        b = gv.estimate_relative_pose(u1, u2, K)
-    finally:
-        set_native_enabled(True)
+    b = run_reference(lambda: gv.estimate_relative_pose(u1, u2, K))
     Ca, Cb = np.asarray(a.covariance), np.asarray(b.covariance)
     np.testing.assert_allclose(Ca, Cb, rtol=1e-5, atol=1e-7 * np.abs(Cb).max())
