@@ -78,6 +78,7 @@ from .status import Status
 from .kernels.tuning import POSE_SCALE_BOUNDS
 from .validation import (
     check_bool,
+    check_weights,
     check_choice,
     check_int,
     check_noise,
@@ -102,8 +103,8 @@ _F64 = np.dtype(np.float64)
 # input handling
 # --------------------------------------------------------------------------------------------
 def _prepare(points2d: Any, points3d: Any, weights: Any) -> tuple[Array, Array, Array, tuple]:
-    """Shapes, dtypes and the weights checked; the points' finiteness is left to the native
-    kernel's input pass or to :func:`_reference_inputs` (``w`` None when not given)."""
+    """Shapes and dtypes checked; the weights' values and the points' finiteness are left to
+    the native kernel's input pass or to :func:`_reference_inputs` (``w`` None when not given)."""
     if (weights is None and type(points2d) is np.ndarray and type(points3d) is np.ndarray
             and points2d.dtype == _F64 and points3d.dtype == _F64 and points2d.ndim == 2
             and points3d.ndim == 2 and points2d.shape[1] == 2 and points3d.shape[1] == 3
@@ -112,13 +113,16 @@ def _prepare(points2d: Any, points3d: Any, weights: Any) -> tuple[Array, Array, 
         return points2d, points3d, None, ()
     u, X, w, _, batch = correspondences(
         points2d, points3d, names=("points2d", "points3d"), dims=(2, 3), weights=weights,
-        min_points=3, what="absolute pose", finite=False,
+        min_points=3, what="absolute pose", finite=False, check_weight_values=False,
     )
     return u, X, w, batch
 
 
 def _reference_inputs(u: Array, X: Array, w: Array | None, batch: tuple) -> Array:
-    """The reference path's remaining input checks: finite points, unit default weights."""
+    """The reference path's remaining input checks: the weights' values, finite points,
+    unit default weights."""
+    if w is not None:
+        check_weights(w)
     check_finite(u, "points2d")
     check_finite(X, "points3d")
     if w is None:

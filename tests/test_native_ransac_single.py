@@ -203,9 +203,58 @@ def test_fast_path_makes_no_numpy_pass_over_the_points():
         est = absolute_pose.estimate_absolute_pose(u, X, cam, ransac=opts)  # warm (imports, caches)
         assert _numpy_passes(lambda: absolute_pose.estimate_absolute_pose(u, X, cam, ransac=opts), n) == []
     assert bool(est.success) or cam is DISTORTED
-    # the detector is not blind: the general path (correspondences, result assembly) is seen
-    w = np.ones(n)
-    assert _numpy_passes(lambda: absolute_pose.estimate_absolute_pose(u, X, PINHOLE.K, ransac=opts, weights=w), n)
+    # weighted: the general path's structure checks, the kernel checks the weights' values
+    w = np.random.default_rng(2).uniform(0.5, 1.5, n)
+    assert _numpy_passes(lambda: absolute_pose.estimate_absolute_pose(u, X, PINHOLE.K, ransac=opts, weights=w), n) == []
+    # the detector is not blind: the reference path makes such passes
+    from gavision.kernels.dispatch import set_native_enabled
+
+    set_native_enabled(False)
+    try:
+        assert _numpy_passes(lambda: absolute_pose.estimate_absolute_pose(u, X, PINHOLE.K, ransac=opts, weights=w), n)
+    finally:
+        set_native_enabled(True)
+
+
+@pytest.mark.parametrize("call", ["estimate", "ransac", "refine", "batch_estimate"])
+def test_weighted_pnp_checks_the_weights_in_the_kernel(call):
+    """Weighted PnP calls: the kernel's input pass checks the weights (finite, >= 0), so
+    no numpy pass runs, and a bad weight raises the reference path's typed error naming
+    ``weights`` (negative: OptionError; NaN / inf: NonFiniteError), weights before points."""
+    from gavision.errors import OptionError
+    from gavision.kernels.dispatch import set_native_enabled
+
+    n = 120
+    u, X = _problem(11, n=n, outliers=0.2)
+    w = np.random.default_rng(3).uniform(0.5, 1.5, n)
+    opts = RansacOptions(threshold=4.0, seed=1)
+    init = absolute_pose.estimate_absolute_pose(u, X, PINHOLE.K, ransac=opts)
+    if call == "batch_estimate":
+        u, X, w = np.stack([u, u]), np.stack([X, X]), np.stack([w, w])
+    fn = {"estimate": lambda ww: absolute_pose.estimate_absolute_pose(u, X, PINHOLE.K, weights=ww),
+          "ransac": lambda ww: absolute_pose.estimate_absolute_pose(u, X, PINHOLE.K, weights=ww, ransac=opts),
+          "refine": lambda ww: absolute_pose.refine_absolute_pose(u, X, PINHOLE.K, init, weights=ww),
+          "batch_estimate": lambda ww: absolute_pose.estimate_absolute_pose(u, X, PINHOLE.K, weights=ww)}[call]
+    fn(w)
+    assert _numpy_passes(lambda: fn(w), n) == []
+    for bad, err in ((-1.0, OptionError), (np.nan, NonFiniteError), (np.inf, NonFiniteError)):
+        wb = w.copy()
+        wb[..., 7] = bad
+        uu = u.copy()
+        uu[..., 3, 0] = np.nan  # a bad point too: the weights' error comes first, as on the reference
+        for native in (True, False):
+            set_native_enabled(native)
+            try:
+                with pytest.raises(err, match="weights"):
+                    fn(wb)
+                with pytest.raises(err, match="weights"):
+                    {"estimate": lambda: absolute_pose.estimate_absolute_pose(uu, X, PINHOLE.K, weights=wb),
+                     "ransac": lambda: absolute_pose.estimate_absolute_pose(uu, X, PINHOLE.K, weights=wb, ransac=opts),
+                     "refine": lambda: absolute_pose.refine_absolute_pose(uu, X, PINHOLE.K, init, weights=wb),
+                     "batch_estimate": lambda: absolute_pose.estimate_absolute_pose(uu, X, PINHOLE.K,
+                                                                                    weights=wb)}[call]()
+            finally:
+                set_native_enabled(True)
 
 
 def test_malformed_binding_calls_give_none_or_raise():

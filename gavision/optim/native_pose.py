@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import NonFiniteError
+from ..errors import NonFiniteError, OptionError
 from ..results import AbsolutePoseEstimate, RansacReport
 from ..rotor import Rotor
 
@@ -80,7 +80,11 @@ def _call_result(torch_out: bool, out: tuple) -> AbsolutePoseEstimate:
 
 def raise_input_flags(flags: int) -> None:
     """The kernel's input flags (NaN / infinity found in its input pass) as the error the
-    reference path's checks raise."""
+    reference path's checks raise (the weights first, as ``correspondences`` checks them)."""
+    if flags & 8:
+        raise NonFiniteError("weights: contains NaN or infinity")
+    if flags & 16:
+        raise OptionError("weights: expected non-negative values, got a negative weight")
     if flags & 1:
         raise NonFiniteError("points2d: contains NaN or infinity")
     if flags & 2:

@@ -858,11 +858,12 @@ def robust_estimate_absolute_pose(
         X / k (k a power of two) and the translation scaled back.
     """
     opts = _check_options(options)
-    # shapes, dtypes, weights and quality checked here; the points' finiteness by the
-    # kernel's input pass (native) or below (reference)
+    # shapes, dtypes and quality checked here; the weights' values and the points'
+    # finiteness by the kernel's input pass (native) or below (reference)
     u, X, wu, extra, batch = correspondences(
         points2d, points3d, names=("points2d", "points3d"), dims=(2, 3), weights=weights,
         per_point={"quality": quality}, min_points=3, what="absolute pose", finite=False,
+        check_weight_values=False,
     )
     q = extra.get("quality")
     nat = native_for(u, X, wu, q)
@@ -879,6 +880,8 @@ def robust_estimate_absolute_pose(
                          if opts.min_inliers is None else opts.min_inliers),
             lo_max_iterations=_POSE_LO_ITERATIONS, max_iterations=_POSE_MAX_ITERATIONS,
             scale_bounds=POSE_SCALE_BOUNDS)
+    if wu is not None:
+        check_weights(wu)
     check_finite(u, "points2d")
     check_finite(X, "points3d")
     xp = namespace(u, X)

@@ -503,7 +503,8 @@ inline PoseOut refine_pose(const CameraModel& cam, const double* u, const double
 // ---- the whole public call per problem: input pass, scale, solve, post-solve checks ----
 
 // Flags of the input pass (the Python layer raises NonFiniteError naming the argument).
-enum InputFlag : int { BAD_POINTS2D = 1, BAD_POINTS3D = 2 };
+// (4: the RANSAC binding's quality; 8 / 16: a weight is NaN / inf, negative)
+enum InputFlag : int { BAD_POINTS2D = 1, BAD_POINTS3D = 2, BAD_WEIGHTS = 8, NEGATIVE_WEIGHTS = 16 };
 
 // The one pass over a problem's inputs: copies them into double scratch (uin (N, 2),
 // Xin (N, 3), win (N), ones without weights), flags NaN / infinity, and returns max |X|.
@@ -544,14 +545,24 @@ inline int load_problem(const T* u, const T* X, const T* w, std::int64_t n, PnPS
     ax[0] += v * 0.0;
     mx[0] = std::max(mx[0], std::fabs(v));
   }
-  if (w)
-    for (std::int64_t j = 0; j < n; ++j) s.win[j] = static_cast<double>(w[j]);
-  else
+  int wf = 0;  // the weights' check (validation.check_weights): finite and >= 0
+  if (w) {
+    double aw = 0.0;
+    bool neg = false;
+    for (std::int64_t j = 0; j < n; ++j) {
+      const double v = static_cast<double>(w[j]);
+      s.win[j] = v;
+      aw += v * 0.0;
+      neg |= v < 0.0;
+    }
+    wf = (aw == 0.0 ? 0 : BAD_WEIGHTS) | (neg ? NEGATIVE_WEIGHTS : 0);
+  } else {
     std::fill(s.win.begin(), s.win.end(), 1.0);
+  }
   const double m = std::max(std::max(mx[0], mx[1]), std::max(mx[2], mx[3]));
   const double au_s = (au[0] + au[1]) + (au[2] + au[3]), ax_s = (ax[0] + ax[1]) + (ax[2] + ax[3]);
   mag = m;
-  return (au_s == 0.0 ? 0 : BAD_POINTS2D) | (ax_s == 0.0 ? 0 : BAD_POINTS3D);
+  return (au_s == 0.0 ? 0 : BAD_POINTS2D) | (ax_s == 0.0 ? 0 : BAD_POINTS3D) | wf;
 }
 
 // validation.scale_factors for one problem: the power of two k with X / k inside
