@@ -1,0 +1,99 @@
+"""Relative-pose accuracy at high pixel noise (issue 20's 2 px regime): the native RANSAC +
+final refinement (cpp/include/gavision/two_view_ransac.h relpose_ransac: Cauchy LM at the
+threshold on the points within REFINE_SUPPORT x tau, twice) against an independent
+maximum-likelihood oracle, scipy's least_squares on the Sampson error of every point started
+from the ground truth (no outliers in these problems, so the oracle's estimate is the
+efficient one), and against PoseLib on the same problems.
+
+benchmarks.suites.two_view.make_pair problems, N = 200, the benchmark's threshold
+max(1, 2 sigma). Measured (benchmarks/relpose_diag.py --P 60 --noise 2,1 --outliers 0
+--peers): median rotation error 2 px gavision 0.389 deg, oracle 0.338, PoseLib 0.448,
+pycolmap 0.522, kornia 0.526; 1 px 0.183 / 0.168 / 0.188 / 0.261 / 0.219."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import gavision as gv
+from gavision import _native
+from gavision import two_view as tvm
+
+nat = _native.get()
+pytestmark = pytest.mark.skipif(nat is None or not hasattr(nat, "tv_relpose_estimate"),
+                                reason="native module not built")
+
+
+def _rot_deg(Ra, Rb):
+    c = (np.trace(Ra @ np.swapaxes(Rb, -1, -2), axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def _oracle(R0, t0, x1, x2):
+    """argmin over (R, t in S^2) of sum r_i^2, r the Sampson errors (scipy least_squares
+    from the ground truth; rotation vector and an unnormalised t, t / |t| in the model)."""
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    def res(p):
+        R = Rotation.from_rotvec(p[:3]).as_matrix() @ R0
+        t = p[3:] / np.linalg.norm(p[3:])
+        E = tvm.skew(t) @ R
+        Ex1, Etx2 = x1 @ E.T, x2 @ E
+        c = np.sum(x2 * Ex1, -1)
+        return c / np.sqrt(Ex1[:, 0] ** 2 + Ex1[:, 1] ** 2 + Etx2[:, 0] ** 2 + Etx2[:, 1] ** 2)
+
+    p = least_squares(res, np.concatenate([np.zeros(3), t0]), xtol=1e-14, ftol=1e-14, gtol=1e-14).x
+    return Rotation.from_rotvec(p[:3]).as_matrix() @ R0
+
+
+@pytest.mark.parametrize("noise", [2.0, 1.0])
+def test_high_noise_close_to_the_ml_oracle(noise):
+    # at 2 px the threshold 4 px is 2 sigma: a final refinement on the points within tau only
+    # (4.6 % of the true inliers dropped, the tails cut symmetrically but each problem's
+    # model-dependent selection kept) or with a loss scale well below sigma loses efficiency:
+    # measured on these problems, least squares on r <= tau from gavision's model is at
+    # 1.11x / 1.15x the oracle's mean error (2 / 1 px), gavision's refinement (Cauchy at tau
+    # on r <= 2 tau) at 1.03x / 1.05x; on 40 other problems Cauchy at 1 px on the inliers
+    # (PoseLib's bundle default) is at 1.43x the oracle's median
+    from benchmarks.suites import two_view as bt
+
+    P = 16
+    prob = bt.make_pair(P, 200, 4100 + int(10 * noise), noise=noise)
+    tau = max(1.0, 2.0 * noise)
+    est = gv.estimate_relative_pose(prob["u1"], prob["u2"], bt.K,
+                                    ransac=gv.RansacOptions(threshold=tau, max_iterations=2000, seed=0))
+    cam = tvm._camera(bt.K, "camera")
+    x1, _ = tvm._normalised(prob["u1"], cam, "points1")
+    x2, _ = tvm._normalised(prob["u2"], cam, "points2")
+    Ro = np.stack([_oracle(prob["R"][i], prob["t"][i], x1[i], x2[i]) for i in range(P)])
+    eg = _rot_deg(np.asarray(est.rotor.as_matrix()), prob["R"])
+    eo = _rot_deg(Ro, prob["R"])
+    # the final inliers hold the noise's tails within tau (about 95.4 % of N at 2 sigma)
+    assert np.mean(est.num_inliers) >= 0.93 * 200
+    assert np.all(eg < 2.5), eg
+    assert np.mean(eg) <= 1.08 * np.mean(eo), (np.mean(eg), np.mean(eo))
+    assert np.median(eg / np.maximum(eo, 1e-9)) <= 1.12, np.median(eg / np.maximum(eo, 1e-9))
+
+
+def test_two_px_noise_against_poselib():
+    # the quick benchmark's 8 problems put PoseLib below gavision at 2 px (0.356 vs 0.452 deg)
+    # while the oracle itself is at 0.411 there: on 16 other problems gavision is not behind
+    poselib = pytest.importorskip("poselib")
+    from benchmarks.suites import two_view as bt
+
+    P = 16
+    prob = bt.make_pair(P, 200, 4321, noise=2.0)
+    est = gv.estimate_relative_pose(prob["u1"], prob["u2"], bt.K,
+                                    ransac=gv.RansacOptions(threshold=4.0, max_iterations=2000, seed=0))
+    K = bt.K
+    cam = {"model": "PINHOLE", "width": 640, "height": 480, "params": [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]}
+    Rp = []
+    for i in range(P):
+        pose, _ = poselib.estimate_relative_pose(prob["u1"][i], prob["u2"][i], cam, cam,
+                                                 {"max_epipolar_error": 4.0, "max_iterations": 2000,
+                                                  "min_iterations": 1000})
+        Rp.append(np.asarray(pose.R))
+    eg = _rot_deg(np.asarray(est.rotor.as_matrix()), prob["R"])
+    ep = _rot_deg(np.stack(Rp), prob["R"])
+    assert np.mean(eg) <= 1.05 * np.mean(ep), (np.mean(eg), np.mean(ep))
