@@ -980,7 +980,9 @@ def _degeneracy_at(x1, x2, inl, R, t, thr, nat=None, seed=0, offset=0):
 
 def _refine_on_inliers(R, t, x1, x2, valid, inl, tau_n):
     """Cauchy-loss LM (scale tau) on the points within REFINE_SUPPORT x tau of the RANSAC
-    model, twice, the support re-evaluated in between: (R, t, inliers at tau).
+    model, twice, the support re-evaluated in between, then a second start (least squares
+    on the support, then the Cauchy LM) kept when its Cauchy cost is lower: (R, t,
+    inliers at tau).
 
     A support wider than the inlier threshold keeps the tails of the true inliers' noise:
     refining on the points within tau only would bias the pose towards the model that
@@ -998,6 +1000,24 @@ def _refine_on_inliers(R, t, x1, x2, valid, inl, tau_n):
         t = np.where(keep[:, None], tn, t)
         inl = np.where(keep[:, None], new, inl)
         sup = np.where(keep[:, None], valid & (r <= REFINE_SUPPORT * tau_n), sup)
+    # a second start of the final loss: least squares on the support, then the Cauchy LM,
+    # kept when its Cauchy cost over the same support is lower by more than 1e-6 relative
+    # (another basin of the final objective; a flat valley, forward motion at 2 px noise,
+    # can hold the search's model in a local minimum that least squares leaves)
+    w = sup.astype(np.float64)
+    Rl, tl, _ = _lm_relpose(R, t, x1, x2, w, "l2", tau_n, 100)
+    Rl, tl, _ = _lm_relpose(Rl, tl, x1, x2, w, "cauchy", tau_n, 100)
+    with np.errstate(all="ignore"):
+        rl = np.abs(sampson_errors(skew(tl) @ Rl, x1, x2))
+        r0 = np.abs(sampson_errors(skew(t) @ R, x1, x2))
+        cl = np.sum(w * robust_cost(np.where(np.isfinite(rl), rl, 1e150) ** 2, "cauchy", tau_n), -1)
+        c0 = np.sum(w * robust_cost(np.where(np.isfinite(r0), r0, 1e150) ** 2, "cauchy", tau_n), -1)
+    new = valid & (rl <= tau_n)
+    take = ((inl.sum(-1) >= 5) & np.isfinite(Rl).all((-2, -1)) & np.isfinite(tl).all(-1)
+            & (new.sum(-1) >= 5) & (cl < (1.0 - 1e-6) * c0))
+    R = np.where(take[:, None, None], Rl, R)
+    t = np.where(take[:, None], tl, t)
+    inl = np.where(take[:, None], new, inl)
     return R, t, inl
 
 

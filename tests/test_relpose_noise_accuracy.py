@@ -18,6 +18,7 @@ import pytest
 import gavision as gv
 from gavision import _native
 from gavision import two_view as tvm
+from gavision.kernels.dispatch import set_native_enabled
 
 nat = _native.get()
 pytestmark = pytest.mark.skipif(nat is None or not hasattr(nat, "tv_relpose_estimate"),
@@ -97,3 +98,31 @@ def test_two_px_noise_against_poselib():
     eg = _rot_deg(np.asarray(est.rotor.as_matrix()), prob["R"])
     ep = _rot_deg(np.stack(Rp), prob["R"])
     assert np.mean(eg) <= 1.05 * np.mean(ep), (np.mean(eg), np.mean(ep))
+
+
+def test_final_refinement_leaves_a_flat_valley_minimum():
+    # the quick benchmark's 2 px set (seed of benchmarks.suites.two_view "noise" 2.0):
+    # problem 4 (t along the optical axis) left the search in a local minimum of the final
+    # Cauchy cost (41.44 against 40.86 in the truth's basin; rotation 0.99 deg,
+    # translation direction 5.1 deg, a false success); the refinement's second start
+    # (least squares on the support, then Cauchy, kept on a lower Cauchy cost) leaves it.
+    # The native call and the reference path (GAVISION_NATIVE=off) agree.
+    from benchmarks.suites import two_view as bt
+
+    prob = bt.make_pair(8, 200, 323580701, noise=2.0)
+    opts = gv.RansacOptions(threshold=4.0, max_iterations=5000, seed=0)
+    est = gv.estimate_relative_pose(prob["u1"], prob["u2"], bt.K, ransac=opts)
+    R = np.asarray(est.rotor.as_matrix())
+    e = _rot_deg(R, prob["R"])
+    t = np.asarray(est.translation)
+    td = np.degrees(np.arccos(np.clip(np.sum(t * prob["t"], -1) / np.linalg.norm(t, axis=-1), -1, 1)))
+    assert e[4] < 0.5 and td[4] < 2.5, (e[4], td[4])
+    assert np.all(td < 5.0), td
+    set_native_enabled(False)
+    try:
+        ref = gv.estimate_relative_pose(prob["u1"], prob["u2"], bt.K, ransac=opts)
+    finally:
+        set_native_enabled(True)
+    np.testing.assert_allclose(np.asarray(ref.rotor.as_matrix()), R, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(ref.translation), t, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(ref.inliers), np.asarray(est.inliers))
