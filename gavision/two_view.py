@@ -77,7 +77,8 @@ from .kernels.tuning import (COVARIANCE_MAX_CONDITION, DATA_SCALE_FACTOR, DATA_S
                              FUNDAMENTAL_PARALLAX_HYPOTHESES, FUNDAMENTAL_PARALLAX_LO_ITERATIONS,
                              FUNDAMENTAL_PARALLAX_MIN_POINTS,
                              FUNDAMENTAL_PLANE_H_FACTOR, FUNDAMENTAL_PLANE_RATIO,
-                             FUNDAMENTAL_PLANE_SCALE_FLOOR, FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS)
+                             FUNDAMENTAL_PLANE_SCALE_FLOOR, FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS,
+                             RELPOSE_FINAL_RESTART_MARGIN)
 from .robust.sampling import sample_indices
 from .robust.stopping import required_iterations
 from .results import (FundamentalEstimate, HomographyDecomposition, HomographyEstimate, RelativePoseEstimate,
@@ -1001,7 +1002,8 @@ def _refine_on_inliers(R, t, x1, x2, valid, inl, tau_n):
         inl = np.where(keep[:, None], new, inl)
         sup = np.where(keep[:, None], valid & (r <= REFINE_SUPPORT * tau_n), sup)
     # a second start of the final loss: least squares on the support, then the Cauchy LM,
-    # kept when its Cauchy cost over the same support is lower by more than 1e-6 relative
+    # kept when its Cauchy cost over the same support is lower by more than
+    # RELPOSE_FINAL_RESTART_MARGIN relative
     # (another basin of the final objective; a flat valley, forward motion at 2 px noise,
     # can hold the search's model in a local minimum that least squares leaves)
     w = sup.astype(np.float64)
@@ -1014,7 +1016,7 @@ def _refine_on_inliers(R, t, x1, x2, valid, inl, tau_n):
         c0 = np.sum(w * robust_cost(np.where(np.isfinite(r0), r0, 1e150) ** 2, "cauchy", tau_n), -1)
     new = valid & (rl <= tau_n)
     take = ((inl.sum(-1) >= 5) & np.isfinite(Rl).all((-2, -1)) & np.isfinite(tl).all(-1)
-            & (new.sum(-1) >= 5) & (cl < (1.0 - 1e-6) * c0))
+            & (new.sum(-1) >= 5) & (cl < (1.0 - RELPOSE_FINAL_RESTART_MARGIN) * c0))
     R = np.where(take[:, None, None], Rl, R)
     t = np.where(take[:, None], tl, t)
     inl = np.where(take[:, None], new, inl)

@@ -126,3 +126,15 @@ def test_final_refinement_leaves_a_flat_valley_minimum():
     np.testing.assert_allclose(np.asarray(ref.rotor.as_matrix()), R, atol=1e-6)
     np.testing.assert_allclose(np.asarray(ref.translation), t, atol=1e-6)
     np.testing.assert_array_equal(np.asarray(ref.inliers), np.asarray(est.inliers))
+
+
+def test_restart_margin_is_the_tuning_value():
+    from pathlib import Path
+
+    from gavision.kernels import tuning
+
+    assert 0.0 <= tuning.RELPOSE_FINAL_RESTART_MARGIN < 1e-3
+    src = Path(__file__).resolve().parents[1] / "cpp" / "include" / "gavision" / "two_view_ransac.h"
+    if not src.exists():
+        pytest.skip("C++ sources not in this tree")
+    assert f"const double restart_margin = {tuning.RELPOSE_FINAL_RESTART_MARGIN!r};" in src.read_text()

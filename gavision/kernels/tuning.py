@@ -127,6 +127,11 @@ RELPOSE_LO_STEPS = 25
 #: (0: none). The search LOs only raw-cost records; at 75 % outliers the candidates that
 #: refit into the true basin are measured ranked 2nd-7th (benchmarks/relpose_diag.py)
 RELPOSE_MULTISTART_TOP = 8
+#: the final relative-pose refinement's second start (least squares on the support, then
+#: the Cauchy LM; two_view._refine_on_inliers and two_view_ransac.h relpose_ransac) replaces
+#: the first when its Cauchy cost is below (1 - RELPOSE_FINAL_RESTART_MARGIN) x the first's:
+#: another basin of the final objective, never the same minimum reached twice
+RELPOSE_FINAL_RESTART_MARGIN = 1e-06
 
 # ----------------------------------------------------------- two-view degeneracy tests
 #: the pure-rotation and planar tests of two_view._degeneracy measure the rotation-only and

@@ -1162,22 +1162,24 @@ inline RelPoseOut relpose_ransac(const double* x1, const double* x2, const doubl
     }
     // A second start of the final loss (two_view._refine_on_inliers): least squares on the
     // support, then the Cauchy LM, kept when its Cauchy cost over the same support is
-    // lower by more than 1e-6 relative (another basin of the final objective, never the
-    // same minimum reached twice). Along a flat valley (forward motion at 2 px noise) the
+    // lower by more than RELPOSE_FINAL_RESTART_MARGIN relative (another basin of the final
+    // objective, never the same minimum reached twice). Along a flat valley (forward motion at 2 px noise) the
     // search's model can sit in a local minimum of the Cauchy cost that least squares
     // leaves: benchmark quick set, 2 px, problem 4: Cauchy cost 41.44 -> 40.86, rotation
     // error 0.99 -> 0.29 deg, translation direction 5.1 -> 1.3 deg; on 420 problems of
     // benchmarks/relpose_diag.py's regimes (0.5 - 2 px, 0 - 75 % outliers, small
-    // baseline) it was never lower, so nothing else changes.
+    // baseline) the Python emulation never found it lower; natively it changed 75 %
+    // outlier problems too (relpose_diag.py --P 90 --seed 777: median 0.2455 -> 0.2391 deg).
     if (ninl >= 5) {
       RelPose c = m;
       est.lm(c, sup.data(), pnp::L2, tau, 100);
       est.lm(c, sup.data(), pnp::CAUCHY, tau, 100);
       const double cs = tau / focal;
+      const double restart_margin = 1e-06;  // kernels/tuning.py RELPOSE_FINAL_RESTART_MARGIN
       std::int64_t cnt = 0;
       for (std::int64_t i = 0; i < n; ++i) cnt += est.valid(i) && std::sqrt(est.sq_residual(c, i)) <= tau;
       if (all_finite(c.R.a, 9) && std::isfinite(c.t.x + c.t.y + c.t.z) && cnt >= 5 &&
-          est.cost_of(c, sup.data(), pnp::CAUCHY, cs) < (1.0 - 1e-6) * est.cost_of(m, sup.data(), pnp::CAUCHY, cs)) {
+          est.cost_of(c, sup.data(), pnp::CAUCHY, cs) < (1.0 - restart_margin) * est.cost_of(m, sup.data(), pnp::CAUCHY, cs)) {
         m = c;
         for (std::int64_t i = 0; i < n; ++i) inl[i] = est.valid(i) && std::sqrt(est.sq_residual(c, i)) <= tau;
       }
