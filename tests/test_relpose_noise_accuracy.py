@@ -138,3 +138,47 @@ def test_restart_margin_is_the_tuning_value():
     if not src.exists():
         pytest.skip("C++ sources not in this tree")
     assert f"const double restart_margin = {tuning.RELPOSE_FINAL_RESTART_MARGIN!r};" in src.read_text()
+
+
+def test_chessboard_pair_ambiguity_is_real(monkeypatch):
+    # the real chessboard stereo benchmark (13 pairs, benchmarks.suites.two_view
+    # _chessboard_case): one pair (left07 / right07) reports DEGENERATE although its
+    # rotation is right. The board is a plane and both visible decompositions of its
+    # homography are physical; each refined by Sampson least squares over all 54 corners
+    # fits to within 1 % of the other's RMS (0.094 vs 0.093 px) while they stay about 13 deg
+    # apart, so no data
+    # term chooses and the status is honest (the right pose is a coin flip)
+    from benchmarks.suites import two_view as bt
+
+    if not (bt.OPENCV_DATA / "left07.jpg").exists():
+        pytest.skip("opencv-doc sample data not installed")
+    cv2 = pytest.importorskip("cv2")
+    got = {}
+    monkeypatch.setattr(bt, "_relpose_case", lambda ctx, case, prob, *a, **k: got.update(prob=prob))
+    bt._chessboard_case(None, 2000)
+    prob = got["prob"]
+    est = gv.estimate_relative_pose(prob["u1"], prob["u2"], bt.K,
+                                    ransac=gv.RansacOptions(threshold=1.0, max_iterations=2000, seed=0))
+    status = np.asarray(est.status)
+    bad = np.nonzero(status == int(gv.Status.DEGENERATE))[0]
+    assert len(bad) <= 1
+    e = _rot_deg(np.asarray(est.rotor.as_matrix()), prob["R"])
+    assert np.all(e < 1.0), e
+    cam = tvm._camera(bt.K, "camera")
+    x1, _ = tvm._normalised(prob["u1"], cam, "points1")
+    x2, _ = tvm._normalised(prob["u2"], cam, "points2")
+    for i in bad:
+        H, _ = cv2.findHomography(x1[i, :, :2], x2[i, :, :2], 0)
+        Rs, ts, ns, _ = tvm._decompose_h(H[None])
+        vis = np.asarray(tvm.visible_solutions(Rs, ns, x1[i:i + 1], x2[i:i + 1], np.ones((1, x1.shape[1]))))[0]
+        assert vis.sum() == 2
+        fits = []
+        for k in np.nonzero(vis)[0]:
+            t0 = ts[0, k] / np.linalg.norm(ts[0, k])
+            R2, t2, _ = tvm._lm_relpose(Rs[0, k][None].copy(), t0[None].copy(), x1[i:i + 1], x2[i:i + 1],
+                                        np.ones((1, x1.shape[1])), "l2", 1.0, 100)
+            r = tvm.sampson_errors(tvm.skew(t2[0]) @ R2[0], x1[i], x2[i])
+            fits.append((R2[0], np.sqrt(np.mean(r * r))))
+        (Ra, ca), (Rb, cb) = fits
+        assert abs(ca - cb) <= 0.02 * max(ca, cb), (ca, cb)
+        assert _rot_deg(Ra, Rb) > 5.0
