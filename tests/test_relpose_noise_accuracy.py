@@ -146,8 +146,7 @@ def test_chessboard_pair_ambiguity_is_real(monkeypatch):
     # rotation is right. The board is a plane and both visible decompositions of its
     # homography are physical; each refined by Sampson least squares over all 54 corners
     # fits to within 1 % of the other's RMS (0.094 vs 0.093 px) while they stay about 13 deg
-    # apart, so no data
-    # term chooses and the status is honest (the right pose is a coin flip)
+    # apart, so no data term chooses and the status is honest (the right pose is a coin flip)
     from benchmarks.suites import two_view as bt
 
     if not (bt.OPENCV_DATA / "left07.jpg").exists():
