@@ -161,23 +161,37 @@ inline double data_scale(const Data& d, const std::uint8_t* inl, const Mat3& R, 
   return std::exp2(std::floor(std::log2(s)));
 }
 
+// The indices of the points of positive weight w (n), in order. The internal RANSAC runs of
+// the degeneracy tests see only these points: ransac.h samples the valid points in their
+// order (valid first, stable), so the compacted run draws the same samples, scores the same
+// points and returns the same model as a run over all n points with zero weights outside,
+// at about half the cost at 50 % outliers (their significance test is off: FinishOptions).
+inline std::vector<std::int64_t> positive(const double* w, std::int64_t n) {
+  std::vector<std::int64_t> idx;
+  idx.reserve(std::size_t(n));
+  for (std::int64_t i = 0; i < n; ++i)
+    if (w[i] > 0) idx.push_back(i);
+  return idx;
+}
+
 // two_view._rotation_only: x2 ~ R x1 by rotation RANSAC on the unit bearings at `thr` over
-// the points of positive weight w (the identity when it fails, as estimate_rotation).
-inline Mat3 rotation_only(const Data& d, const double* w, double thr, const FinishOptions& fo,
+// the points idx (those of positive weight; the identity when it fails, as estimate_rotation).
+inline Mat3 rotation_only(const Data& d, const std::vector<std::int64_t>& idx, double thr, const FinishOptions& fo,
                           std::int64_t problem) {
-  const std::size_t n = std::size_t(d.n);
-  std::vector<double> b1(3 * n), b2(3 * n);
-  for (std::size_t i = 0; i < n; ++i) {
-    const Vec3 a = tv::normalised(d.p1(std::int64_t(i))), b = tv::normalised(d.p2(std::int64_t(i)));
-    b1[3 * i] = a.x, b1[3 * i + 1] = a.y, b1[3 * i + 2] = a.z;
-    b2[3 * i] = b.x, b2[3 * i + 1] = b.y, b2[3 * i + 2] = b.z;
+  const std::size_t m = idx.size();
+  std::vector<double> b1(3 * m + 3), b2(3 * m + 3);
+  for (std::size_t j = 0; j < m; ++j) {
+    const Vec3 a = tv::normalised(d.p1(idx[j])), b = tv::normalised(d.p2(idx[j]));
+    b1[3 * j] = a.x, b1[3 * j + 1] = a.y, b1[3 * j + 2] = a.z;
+    b2[3 * j] = b.x, b2[3 * j + 1] = b.y, b2[3 * j + 2] = b.z;
   }
   rigid_ransac::Options o = fo.rotation;
   o.mode = rigid::ROTATION;
   o.threshold = thr;
-  std::vector<unsigned char> inl(n > 0 ? n : 1);
+  std::vector<unsigned char> inl(m > 0 ? m : 1);
   const rigid_ransac::Output r = rigid_ransac::run_one<double, double, rigid::ROTATION>(
-      b1.data(), b2.data(), w, d.n, o, problem, reinterpret_cast<bool*>(inl.data()));
+      b1.data(), b2.data(), static_cast<const double*>(nullptr), std::int64_t(m), o, problem,
+      reinterpret_cast<bool*>(inl.data()));
   Mat3 M;
   rotor::to_matrix(r.model.q, M.a, true);
   return M;
@@ -252,7 +266,8 @@ inline Degeneracy degeneracy_at(const Data& d, const std::uint8_t* inl, const Ma
   std::int64_t nin = 0;
   for (std::int64_t i = 0; i < n; ++i) w[std::size_t(i)] = inl[i] ? 1.0 : 0.0, nin += inl[i] != 0;
   const double cnt = double(std::max<std::int64_t>(nin, 1));
-  out.Rr = rotation_only(d, w.data(), thr, fo, problem);
+  const std::vector<std::int64_t> idx = positive(w.data(), n);
+  out.Rr = rotation_only(d, idx, thr, fo, problem);
   std::int64_t k_rot = 0;
   for (std::int64_t i = 0; i < n; ++i) k_rot += inl[i] && transfer_norm(out.Rr, d.p1(i), d.p2(i)) <= thr;
   out.pure = double(k_rot) / cnt >= fo.pure_ratio;
@@ -266,9 +281,16 @@ inline Degeneracy degeneracy_at(const Data& d, const std::uint8_t* inl, const Ma
   ransac::Options oh = fo.homography;
   oh.threshold = thr;
   oh.final_refine = false;
-  std::vector<std::uint8_t> hinl(sn);
-  const two_view::HomographyOut hr =
-      two_view::homography_ransac(h1.data(), h2.data(), w.data(), n, oh, problem, false, hinl.data(), true);
+  const std::size_t m = idx.size();  // the RANSAC on the inliers alone (positive)
+  std::vector<double> c1(2 * m + 2), c2(2 * m + 2);
+  for (std::size_t j = 0; j < m; ++j) {
+    const std::size_t i = std::size_t(idx[j]);
+    c1[2 * j] = h1[2 * i], c1[2 * j + 1] = h1[2 * i + 1], c2[2 * j] = h2[2 * i], c2[2 * j + 1] = h2[2 * i + 1];
+  }
+  std::vector<std::uint8_t> hinl(sn, 0), cinl(m + 1);
+  const two_view::HomographyOut hr = two_view::homography_ransac(c1.data(), c2.data(), nullptr, std::int64_t(m), oh,
+                                                                 problem, false, cinl.data(), true);
+  for (std::size_t j = 0; j < m; ++j) hinl[std::size_t(idx[j])] = cinl[j];
   Mat3 H = all_finite(hr.H.a, 9) ? hr.H : Mat3::identity();
   std::int64_t k_h = 0;
   for (std::int64_t i = 0; i < n; ++i) k_h += inl[i] && hinl[std::size_t(i)];
@@ -325,7 +347,7 @@ inline Degeneracy degeneracy(const Data& d, const std::uint8_t* inl, const Mat3&
   if (g.pure && td < 2.0 * tau) {
     std::vector<double> w(std::size_t(d.n));
     for (std::int64_t i = 0; i < d.n; ++i) w[std::size_t(i)] = inl[i] ? 1.0 : 0.0;
-    g.Rr = rotation_only(d, w.data(), 2.0 * tau, fo, problem);
+    g.Rr = rotation_only(d, positive(w.data(), d.n), 2.0 * tau, fo, problem);
   }
   return g;
 }
