@@ -77,7 +77,9 @@ from .kernels.tuning import (COVARIANCE_MAX_CONDITION, DATA_SCALE_FACTOR, DATA_S
                              FUNDAMENTAL_PARALLAX_HYPOTHESES, FUNDAMENTAL_PARALLAX_LO_ITERATIONS,
                              FUNDAMENTAL_PARALLAX_MIN_POINTS,
                              FUNDAMENTAL_PLANE_H_FACTOR, FUNDAMENTAL_PLANE_RATIO,
-                             FUNDAMENTAL_PLANE_SCALE_FLOOR, FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS)
+                             FUNDAMENTAL_PLANE_SCALE_FLOOR, FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS,
+                             FUNDAMENTAL_PLANE_GRIC_H_SIGMAS, FUNDAMENTAL_PLANE_GRIC_LAMBDA3,
+                             FUNDAMENTAL_PLANE_GRIC_MARGIN)
 from .robust.sampling import sample_indices
 from .robust.stopping import required_iterations
 from .results import (FundamentalEstimate, HomographyDecomposition, HomographyEstimate, RelativePoseEstimate,
@@ -1718,6 +1720,53 @@ def _plane_check(est: FundamentalEstimator, a1: np.ndarray, a2: np.ndarray, F: n
     return F, inl, status
 
 
+def _gric_prefers_f(nat: Any, a1: np.ndarray, a2: np.ndarray, rF: np.ndarray, sigma: np.ndarray,
+                    test: np.ndarray) -> np.ndarray:
+    """(B,) bool: F explains the (B, N, 2) pixels better than any plane at the noise scale
+    sigma (B,) px, by GRIC (FUNDAMENTAL_PLANE_GRIC_LAMBDA3; Torr 1998), for the problems
+    ``test``; rF (B, N) the Sampson errors of F.
+
+    GRIC(M) = sum_i min(e_i^2 / sigma^2, lambda3 (r - d)) + ln(r) d n + ln(r n) k with r = 4,
+    (d, k) = (3, 7) for F (e = its Sampson error) and (2, 8) for H, H the four-point RANSAC
+    homography at FUNDAMENTAL_PLANE_GRIC_H_SIGMAS x sigma of transfer error (natively when
+    ``nat`` is given, with the problem's sampler stream), refined by the symmetric-transfer
+    LM on its inliers (:func:`_refine_homography`); e^2 = (|x2 - pi(H x1)|^2 + |x1 -
+    pi(H^-1 x2)|^2) / 4, the first-order geometric error of a near-Euclidean H. F wins when
+    GRIC(F) < GRIC(H) - FUNDAMENTAL_PLANE_GRIC_MARGIN sqrt(n). On a plane the difference
+    GRIC(F) - GRIC(H) has mean (ln 4 - 0.93) n - ln(4 n) (E min(chi^2_1, 2) = 0.80, E
+    min(chi^2_2, 4) = 1.73) and standard deviation about 1.45 sqrt(n), so the margin keeps
+    a plane DEGENERATE beyond 4 standard deviations at n = 80; with depth relief above the
+    noise most points cost H its cap, and F wins by O(n)."""
+    B, n = a1.shape[:2]
+    out = np.zeros(B, bool)
+    lam = FUNDAMENTAL_PLANE_GRIC_LAMBDA3
+    h1, h2 = np.ascontiguousarray(a1, np.float64), np.ascontiguousarray(a2, np.float64)
+    for b in map(int, np.flatnonzero(test)):
+        s2 = float(sigma[b]) ** 2
+        thr = FUNDAMENTAL_PLANE_GRIC_H_SIGMAS * float(sigma[b])
+        opts = RansacOptions(threshold=thr, problem_offset=b, **_PLANE_OPTIONS)
+        w = np.ones((1, n))
+        if nat is not None:
+            H, _, hstat, hinl, *_ = nat.tv_homography_ransac(h1[b:b + 1], h2[b:b + 1], w,
+                                                             *_native_ransac_args(opts, thr), False)
+        else:
+            hres = _run_ransac(HomographyEstimator(refine=False), (h1[b:b + 1], h2[b:b + 1]), opts, weights=w)
+            H = (np.asarray(hres.model).reshape(1, 3, 3) if hres.model is not None else np.eye(3)[None])
+            hinl = np.asarray(hres.inliers, bool).reshape(1, n)
+        H = np.where(np.isfinite(H).all((-2, -1))[:, None, None], H, np.eye(3))
+        H, _ = _refine_homography(H, h1[b:b + 1], h2[b:b + 1], np.asarray(hinl, bool).reshape(1, n), thr, nat)
+        with np.errstate(all="ignore"):
+            ef = _sq_transfer(H[:, None], h1[b:b + 1], h2[b:b + 1])[0, 0]
+            Hi = np.linalg.inv(H[0]) if abs(np.linalg.det(H[0])) > 0 else np.eye(3)
+            eb = _sq_transfer(Hi[None, None], h2[b:b + 1], h1[b:b + 1])[0, 0]
+            eh = np.where(np.isfinite(ef + eb), (ef + eb) / 4.0, np.inf)
+            g_h = np.sum(np.minimum(eh / s2, lam * 2.0)) + np.log(4.0) * 2 * n + np.log(4.0 * n) * 8
+            g_f = np.sum(np.minimum(np.where(np.isfinite(rF[b]), rF[b] ** 2, np.inf) / s2, lam * 1.0))
+            g_f += np.log(4.0) * 3 * n + np.log(4.0 * n) * 7
+        out[b] = bool(g_f < g_h - FUNDAMENTAL_PLANE_GRIC_MARGIN * np.sqrt(n))
+    return out
+
+
 def _plane_check_all(nat: Any, est: FundamentalEstimator, a1: np.ndarray, a2: np.ndarray, F: np.ndarray,
                      status: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The plane check of the all-inlier F (``estimate_fundamental(ransac=None)``): every
@@ -1728,7 +1777,12 @@ def _plane_check_all(nat: Any, est: FundamentalEstimator, a1: np.ndarray, a2: np
     default :class:`RansacOptions` (seed 0) for its homography and epipole samples. On a
     dominant plane (one homography holds >= FUNDAMENTAL_PLANE_RATIO of the points) F is
     recovered by plane and parallax when at least FUNDAMENTAL_PARALLAX_MIN_POINTS points
-    off the plane confirm it, else the status is ``DEGENERATE``. Returns (F, status)."""
+    off the plane confirm it, else the status is ``DEGENERATE``. That DEGENERATE is decided at
+    the data's noise scale: it stands only when a homography explains the points as well as
+    F by GRIC (:func:`_gric_prefers_f`, sigma = 1.4826 x the median Sampson error of F, at
+    least FUNDAMENTAL_PLANE_SCALE_FLOOR); otherwise (depth relief above the noise, e.g. a
+    general scene at 4 px noise, where a generous homography threshold holds most points)
+    the eight-point F is kept with its status. Returns (F, status)."""
     B, n = a1.shape[:2]
     run = (status == int(Status.OK)) & np.isfinite(F).all((-2, -1))
     if not run.any():
@@ -1740,19 +1794,28 @@ def _plane_check_all(nat: Any, est: FundamentalEstimator, a1: np.ndarray, a2: np
                          FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS * 1.4826 * np.where(np.isfinite(med), med, 0.0))
         tau = np.exp2(np.ceil(np.log2(tau)))
     opts = RansacOptions()
+    F0, status0 = F, status
     if nat is not None:
         Fo, _, st = nat.tv_fundamental_plane_check(
             a1, a2, np.ascontiguousarray(np.where(run[:, None, None], F, 0.0)), np.ascontiguousarray(tau),
             *_native_ransac_args(opts, 1.0)[1:], est.refine is not None,
             **_plane_args(True))[:3]
-        return np.where(run[:, None, None], Fo, F), np.where(run, st, status)
-    F, status = F.copy(), status.copy()
-    every = np.ones((B, n), bool)
-    for thr in np.unique(tau[run]):  # the whole batch each time: every problem keeps its stream
-        g = run & (tau == thr)
-        Fg, _, sg = _plane_check(est, a1, a2, F, every, np.where(g, status, int(Status.DEGENERATE)),
-                                 float(thr), opts)
-        F[g], status[g] = Fg[g], sg[g]
+        F, status = np.where(run[:, None, None], Fo, F), np.where(run, st, status)
+    else:
+        F, status = F.copy(), status.copy()
+        every = np.ones((B, n), bool)
+        for thr in np.unique(tau[run]):  # the whole batch each time: every problem keeps its stream
+            g = run & (tau == thr)
+            Fg, _, sg = _plane_check(est, a1, a2, F, every, np.where(g, status, int(Status.DEGENERATE)),
+                                     float(thr), opts)
+            F[g], status[g] = Fg[g], sg[g]
+    # the DEGENERATE decided at the noise scale (GRIC): F kept where it beats every plane
+    test = run & (status == int(Status.DEGENERATE))
+    if test.any():
+        sigma = np.maximum(1.4826 * np.where(np.isfinite(med), med, 0.0), FUNDAMENTAL_PLANE_SCALE_FLOOR)
+        keep = _gric_prefers_f(nat, a1, a2, r, sigma, test)
+        F = np.where(keep[:, None, None], F0, F)
+        status = np.where(keep, status0, status)
     return F, status
 
 

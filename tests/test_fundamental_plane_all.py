@@ -164,3 +164,66 @@ def test_property_planes_are_degenerate_native_and_reference(seed, n_off, tilt, 
     u2 = _project(X @ R.T + t) + rng.normal(size=(len(X), 2)) * noise
     nat, ref = _both(lambda: gv.estimate_fundamental(u1, u2))
     assert int(nat.status) == int(ref.status) == int(Status.DEGENERATE)
+
+
+def _general(seed, noise, n=80):
+    """A general scene (depth 4..8, no dominant plane) at `noise` px: pixels, true F and the
+    clean pixels of 200 fresh points."""
+    rng = np.random.default_rng(100 + seed)
+    X = rng.uniform(-2, 2, (n, 3)) + [0, 0, 6]
+    R = Rot.from_rotvec(rng.normal(size=3) * 0.1).as_matrix()
+    t = rng.normal(size=3)
+    t /= np.linalg.norm(t)
+    u1 = _project(X) + rng.normal(size=(n, 2)) * noise
+    u2 = _project(X @ R.T + t) + rng.normal(size=(n, 2)) * noise
+    tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    Ki = np.linalg.inv(K)
+    Xf = rng.uniform(-2, 2, (200, 3)) + [0, 0, 6]
+    return u1, u2, Ki.T @ tx @ R @ Ki, _project(Xf), _project(Xf @ R.T + t)
+
+
+def test_general_scenes_at_4px_noise_pass_the_plane_check():
+    """The plane decision at the data's noise scale (GRIC): at 4 px a generous homography
+    threshold holds most points of a general scene (depth relief +-30 px), yet F explains
+    them far better than any plane; native and reference agree; each success's F is right
+    (fresh clean points within the noise of its epipolar lines)."""
+    ok = 0
+    for seed in range(20):
+        u1, u2, Ft, f1, f2 = _general(seed, 4.0)
+        nat, ref = _both(lambda: gv.estimate_fundamental(u1, u2))
+        assert int(nat.status) == int(ref.status)
+        if bool(nat.success):
+            ok += 1
+            assert np.median(sampson(np.asarray(nat.matrix), f1, f2)) < 4.0
+    assert ok >= 17  # 12 / 20 before the decision was noise-aware
+
+
+@pytest.mark.parametrize("noise", [1.0, 4.0])
+def test_noisy_planes_stay_degenerate(noise):
+    """Planes at 1 and 4 px: never a confident F, native and reference alike; with 3 points
+    off the plane either DEGENERATE or an F that is right on fresh points of the scene."""
+    for seed in range(10):
+        u1, u2, *_ = scene(200 + seed, n_off=0, noise=noise)
+        nat, ref = _both(lambda: gv.estimate_fundamental(u1, u2))
+        assert int(nat.status) == int(ref.status) == int(Status.DEGENERATE), seed
+        u1, u2, Ft, f1, f2 = scene(300 + seed, n_off=3, noise=noise)
+        nat, ref = _both(lambda: gv.estimate_fundamental(u1, u2))
+        assert int(nat.status) == int(ref.status)
+        if bool(nat.success):
+            assert np.median(sampson(np.asarray(nat.matrix), f1, f2)) < 1.5 * noise, seed
+
+
+def test_gric_decision_against_analytic_expectation():
+    """_gric_prefers_f directly, at the true sigma: an exact-plane homography fit of a noisy
+    plane loses to no F (the GRIC difference is positive), a general scene's F wins."""
+    from gavision import two_view as tvm
+    from gavision._native import get as native
+
+    for nat in (None, native()):
+        u1, u2, *_ = scene(7, n_off=0, noise=1.0)
+        g1, g2, *_ = _general(7, 1.0, n=120)
+        a1, a2 = np.stack([u1, g1]), np.stack([u2, g2])
+        F = np.stack([np.asarray(gv.estimate_fundamental(a, b, plane_check=False).matrix) for a, b in zip(a1, a2)])
+        r = np.stack([sampson(F[k], a1[k], a2[k]) for k in range(2)])
+        keep = tvm._gric_prefers_f(nat, a1, a2, r, np.array([1.0, 1.0]), np.array([True, True]))
+        assert list(keep) == [False, True]

@@ -66,6 +66,34 @@ def test_planar_scene_pose_is_right_or_the_two_fold_ambiguity_is_reported():
         assert min(d) < 0.5
 
 
+def test_benchmark_planar_regime_every_unique_interpretation_is_solved():
+    """The benchmark's planar regime (0.5 px, 25 % outliers, 1 px) over 30 problems against
+    the analytic oracle (the visible decompositions of the exact plane homography): every
+    problem with one visible interpretation is solved (OK, rotation within 0.5 deg), every
+    two-fold ambiguous one is DEGENERATE with one of its two analytic poses; no false
+    success. The ambiguous share (about 60 % of this geometry: forward-ish baselines) bounds
+    any honest success rate; a peer's "success" there is a coin flip between the two."""
+    P, N, seed = 30, 200, 33
+    u1, u2, R, t, X = make_pair(P, N, seed, noise=0.5, outliers=0.25, planar=True)
+    est = gv.estimate_relative_pose(u1, u2, K, ransac=gv.RansacOptions(threshold=1.0, seed=0))
+    _, _, _, _, Xc = make_pair(P, N, seed, planar=True)
+    Rs, ts, ns, _ = decompose_homography(_true_homography(R, t, Xc))
+    c1, c2, *_ = make_pair(P, N, seed, planar=True)
+    w = np.ones((P, N))
+    w[:, : int(round(0.25 * N))] = 0.0
+    vis = visible_solutions(Rs, ns, normalised(c1), normalised(c2), w)
+    amb = vis.sum(-1) == 2
+    assert amb.any() and (~amb).any()
+    ok, st = np.asarray(est.success), np.asarray(est.status)
+    err = rot_err_deg(est.rotor, R)
+    assert ok[~amb].all() and err[~amb].max() < 0.5
+    assert (st[amb] == int(Status.DEGENERATE)).all()
+    Rest = np.asarray(est.rotor.as_matrix())
+    for p in np.nonzero(amb)[0]:
+        d = [np.degrees(Rot.from_matrix(Rest[p] @ Rs[p, k].T).magnitude()) for k in np.nonzero(vis[p])[0]]
+        assert min(d) < 0.5
+
+
 def test_planar_scene_native_and_reference_agree_on_status():
     u1, u2, R, t, X = make_pair(8, 100, 32, noise=0.3, outliers=0.2, planar=True)
     opts = gv.RansacOptions(threshold=1.0, seed=3)

@@ -165,3 +165,16 @@ FUNDAMENTAL_PLANE_SCALE_FLOOR = 1e-6
 #: its Sampson threshold is max(the default 1 px, this many robust sigmas, 1.4826 x the
 #: median Sampson error of the eight-point F over all points), rounded up to a power of two
 FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS = 3.0
+#: the noise-aware plane decision of the all-inlier fundamental matrix: a DEGENERATE of its
+#: plane check stands only when a homography explains the points as well as F at the data's
+#: noise sigma (1.4826 x the median Sampson error of F), by Torr's GRIC (Torr 1998, "Geometric
+#: motion segmentation and model selection"): GRIC = sum min(e^2 / sigma^2, lambda3 (r - d))
+#: + ln(r) d n + ln(r n) k, r = 4, (d, k) = (3, 7) for F and (2, 8) for H, lambda3 = 2.
+#: The homography is fitted robustly (four-point RANSAC, then the symmetric-transfer LM) at
+#: this many sigmas of transfer error: a true plane's transfer error is Rayleigh with scale
+#: sqrt(2) sigma, 4 sqrt(2) sigma holds all but exp(-8) = 3e-4 of its points
+FUNDAMENTAL_PLANE_GRIC_H_SIGMAS = 4.0 * 2.0 ** 0.5
+FUNDAMENTAL_PLANE_GRIC_LAMBDA3 = 2.0
+#: ... by a margin of this many sqrt(n): on a plane GRIC(F) - GRIC(H) has mean
+#: (ln 4 - 0.93) n - ln(4 n) and standard deviation ~1.45 sqrt(n) (two_view._gric_prefers_f)
+FUNDAMENTAL_PLANE_GRIC_MARGIN = 4.0
