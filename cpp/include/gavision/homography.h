@@ -7,6 +7,13 @@
 //   h is the null vector of the 8 x 9 system for four unweighted points (Gauss-Jordan,
 //   full pivoting) and the smallest eigenvector of A^T W A otherwise; H = T2^-1 H' T1,
 //   scaled to |H| = 1 with H[2, 2] >= 0.
+// * four points (unweighted): the projective basis construction (Hartley & Zisserman, 2nd
+//   ed., sec. 2.3 and exercise 2.10.4 (ii)), in the same Hartley-normalised coordinates:
+//   with M1 = [q1_1 q1_2 q1_3], M2 = [q2_1 q2_2 q2_3] (columns) and
+//   c_k = (adj(M2) q2_4)_k / (adj(M1) q1_4)_k, H' = M2 diag(c) adj(M1) maps q1_k to q2_k
+//   for k = 1..4 (the unique null vector of the 8 x 9 DLT system, in ~100 flops instead of a
+//   Gauss-Jordan elimination); the elimination stays the fallback when three of the four
+//   points are (nearly) collinear in either image.
 // * not_collinear: a four-point sample is usable when no three of its points are collinear
 //   (relative area test |det| > 1e-8 span^2).
 // * transfer_sq: |x2 - pi(H x1)|^2 (the RANSAC residual, as OpenCV's findHomography).
@@ -42,19 +49,53 @@ inline Mat3 finish(const double* h, const tv::Similarity2& T1, const tv::Similar
   return H;
 }
 
+// adj(M) (row-major) of M (row-major)
+inline void adjugate(const double* m, double* a) {
+  a[0] = m[4] * m[8] - m[5] * m[7], a[1] = m[2] * m[7] - m[1] * m[8], a[2] = m[1] * m[5] - m[2] * m[4];
+  a[3] = m[5] * m[6] - m[3] * m[8], a[4] = m[0] * m[8] - m[2] * m[6], a[5] = m[2] * m[3] - m[0] * m[5];
+  a[6] = m[3] * m[7] - m[4] * m[6], a[7] = m[1] * m[6] - m[0] * m[7], a[8] = m[0] * m[4] - m[1] * m[3];
+}
+
+// The projective-basis homography h (row-major, any scale) of four normalised
+// correspondences q1[k], q2[k] (k = 0..3, homogeneous, z = 1); false when q_4 lies (nearly)
+// on a line through two of q_1..q_3 in either image (a denominator below 1e-10 of its scale).
+inline bool basis_four(const double (*q1)[3], const double (*q2)[3], double* h) {
+  double M1[9], M2[9], A1[9], A2[9];
+  for (int i = 0; i < 3; ++i)
+    for (int k = 0; k < 3; ++k) M1[3 * i + k] = q1[k][i], M2[3 * i + k] = q2[k][i];
+  adjugate(M1, A1);
+  adjugate(M2, A2);
+  double l1[3], l2[3], s1 = 0.0, s2 = 0.0;
+  for (int i = 0; i < 3; ++i) {
+    l1[i] = A1[3 * i] * q1[3][0] + A1[3 * i + 1] * q1[3][1] + A1[3 * i + 2] * q1[3][2];
+    l2[i] = A2[3 * i] * q2[3][0] + A2[3 * i + 1] * q2[3][1] + A2[3 * i + 2] * q2[3][2];
+    s1 = std::fmax(s1, std::fabs(l1[i])), s2 = std::fmax(s2, std::fabs(l2[i]));
+  }
+  for (int i = 0; i < 3; ++i)
+    if (!(std::fabs(l1[i]) > 1e-10 * s1) || !(std::fabs(l2[i]) > 1e-10 * s2)) return false;
+  double c[3] = {l2[0] / l1[0], l2[1] / l1[1], l2[2] / l1[2]};
+  for (int i = 0; i < 3; ++i)
+    for (int j = 0; j < 3; ++j)
+      h[3 * i + j] = M2[3 * i] * c[0] * A1[j] + M2[3 * i + 1] * c[1] * A1[3 + j] + M2[3 * i + 2] * c[2] * A1[6 + j];
+  return true;
+}
+
 // p1, p2 (n, 2) of element type T; w (n) or null. Returns false when H is not finite.
 template <class T>
 inline bool dlt(const T* p1, const T* p2, const double* w, std::ptrdiff_t n, Mat3& H) {
   tv::Similarity2 T1 = tv::hartley(p1, w, n), T2 = tv::hartley(p2, w, n);
   double h[9];
   if (n == 4 && !w) {
-    double A[72];
+    double q1[4][3], q2[4][3];
     for (int k = 0; k < 4; ++k) {
-      double q1[3] = {T1.s * (double(p1[2 * k]) - T1.cx), T1.s * (double(p1[2 * k + 1]) - T1.cy), 1.0};
-      double q2[3] = {T2.s * (double(p2[2 * k]) - T2.cx), T2.s * (double(p2[2 * k + 1]) - T2.cy), 1.0};
-      dlt_rows(q1, q2, A + 9 * k, A + 36 + 9 * k);
+      q1[k][0] = T1.s * (double(p1[2 * k]) - T1.cx), q1[k][1] = T1.s * (double(p1[2 * k + 1]) - T1.cy), q1[k][2] = 1.0;
+      q2[k][0] = T2.s * (double(p2[2 * k]) - T2.cx), q2[k][1] = T2.s * (double(p2[2 * k + 1]) - T2.cy), q2[k][2] = 1.0;
     }
-    tv::null_space<8, 9>(A, h);
+    if (!basis_four(q1, q2, h)) {
+      double A[72];
+      for (int k = 0; k < 4; ++k) dlt_rows(q1[k], q2[k], A + 9 * k, A + 36 + 9 * k);
+      tv::null_space<8, 9>(A, h);
+    }
   } else {
     double M[81] = {};
     for (std::ptrdiff_t k = 0; k < n; ++k) {
