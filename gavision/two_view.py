@@ -1845,7 +1845,9 @@ def estimate_fundamental(
             threshold max(1 px, 3 x 1.4826 x its median Sampson error), rounded up to a
             power of two (``FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS``), its homography and
             epipole samples drawn with the default :class:`RansacOptions` (seed 0); the
-            inliers stay all True.
+            inliers stay all True. There its ``DEGENERATE`` is decided at the data's noise
+            scale: it stands only when a homography explains the points as well as F by
+            GRIC (Torr 1998; ``FUNDAMENTAL_PLANE_GRIC_*``), else the eight-point F is kept.
 
     Returns:
         :class:`FundamentalEstimate` (failure: zero matrix, success False).
