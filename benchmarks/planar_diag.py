@@ -67,7 +67,11 @@ def main() -> None:
                        for i in range(a.P)])
     print(f"P = {a.P}, N = {a.N}, outliers {a.outliers:g}: success {ok.mean():.3f}, false successes "
           f"{(ok & (eg > 5)).sum()}, median error of successes {np.median(eg[ok]):.3f} deg")
-    print(f"truth: {np.sum(nv >= 2)} / {a.P} problems with two visible decompositions")
+    amb = nv >= 2
+    print(f"truth: {amb.sum()} / {a.P} problems with two visible decompositions (the two-fold ambiguity)")
+    print(f"unique interpretation: {np.sum(ok & ~amb & (eg < 2))} / {np.sum(~amb)} solved (OK, < 2 deg); "
+          f"ambiguous: {np.sum(~ok & amb)} / {amb.sum()} reported, the pose given right (< 2 deg) on "
+          f"{np.sum(amb & (eg < 2))} (a coin flip: both fit every point)")
     for i in range(a.P):
         print(f"  {i:3d} status {gv.Status(int(st[i])).name:14s} err {eg[i]:8.3f}  truth visible {nv[i]} "
               f"other {other[i]:7.2f}  poselib {ep[i]:7.3f}")
