@@ -44,6 +44,30 @@ def _best_pair(f: Callable[[], Any], g: Callable[[], Any], repeats: int, inner: 
     return bf, bg
 
 
+def _minor_faults() -> int:
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - not POSIX
+        return 0
+    return resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+
+
+def _best_faults(fs: dict[str, Callable[[], Any]], repeats: int) -> dict[str, tuple[float, float]]:
+    """Best time and mean minor page faults a call of each, the calls back to back per repeat
+    (each result dropped before the next call, as in _best_pair)."""
+    best = {k: float("inf") for k in fs}
+    faults = dict.fromkeys(fs, 0)
+    for _ in range(repeats):
+        for k, f in fs.items():
+            f0 = _minor_faults()
+            t0 = time.perf_counter()
+            out = f()
+            best[k] = min(best[k], time.perf_counter() - t0)
+            faults[k] += _minor_faults() - f0
+            del out
+    return {k: (best[k], faults[k] / repeats) for k in fs}
+
+
 def rotor_ops(repeats: int, policy: str) -> None:
     from scipy.spatial.transform import Rotation
 
@@ -56,9 +80,17 @@ def rotor_ops(repeats: int, policy: str) -> None:
     r2, s2 = gv.Rotor(q2), Rotation.from_quat(q2[:, [1, 2, 3, 0]])
     v = rng.normal(size=(10**6, 3))
     print(f"rotor ops, B = 10^6, vs scipy Rotation, {policy} output pages")
-    for name, f, g in (("as_matrix", r.as_matrix, s.as_matrix), ("as_quat", r.as_quat, s.as_quat),
-                       ("inv", r.inv, s.inv),
-                       ("from_rotvec", lambda: gv.Rotor.from_rotvec(v), lambda: Rotation.from_rotvec(v)),
+    # the streaming-write ops also against a numpy copy of their output's size (a memcpy into a
+    # new array: the bound of a single streaming write), with minor page faults per call
+    m72, m32 = np.ones(9 * 10**6), np.ones(4 * 10**6)
+    for name, f, g, c in (("as_matrix", r.as_matrix, s.as_matrix, m72.copy), ("as_quat", r.as_quat, s.as_quat, m32.copy),
+                          ("inv", r.inv, s.inv, m32.copy)):
+        t = _best_faults({"gv": f, "scipy": g, "copy": c}, repeats)
+        (a, fa), (b, fb), (cc, fc) = t["gv"], t["scipy"], t["copy"]
+        print(f"  {name:12s} gavision {a * 1e3:7.2f} ms  scipy {b * 1e3:7.2f} ms  speed-up {b / a:5.2f}x"
+              f"   (np copy of the output's size {cc * 1e3:6.2f} ms: gavision at {cc / a:4.2f}x a copy;"
+              f" faults a call gv {fa:.0f} scipy {fb:.0f} copy {fc:.0f})")
+    for name, f, g in (("from_rotvec", lambda: gv.Rotor.from_rotvec(v), lambda: Rotation.from_rotvec(v)),
                        ("apply", lambda: r.apply(v), lambda: s.apply(v)),
                        ("compose", lambda: r2 * r, lambda: s2 * s)):
         a, b = _best_pair(f, g, repeats)

@@ -466,3 +466,82 @@ def test_atan2_ulp():
                         rng.normal(size=50_000), [1.0, 1.0, -1.0, -1.0, 0.0, -0.0, -0.0]])
     got = mod.vmath_atan2(y, x)
     assert _ulp_distance(got, np.arctan2(y, x)).max() <= 2
+
+
+# ------------------------------------------------------------------ output allocation
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 5, 63, 64, 65, 127, 129, 1001])
+def test_outputs_match_reference_small_and_odd_batches(dtype, n):
+    """The map1 / map2 / map1_aux bindings (as_matrix, as_quat in its four forms, inv, mul,
+    apply, as_rotvec, from_quat) give the reference (array-API) values for empty, single,
+    odd and 2-row-vector-edge batch sizes, in the input dtype and batch shape."""
+    rng = np.random.default_rng(40 + n)
+    c = hard_rotors(rng)[rng.integers(0, 200, size=n)].astype(dtype)
+    c2 = hard_rotors(rng)[rng.integers(0, 200, size=n)].astype(dtype)
+    v = rng.normal(size=(n, 3)).astype(dtype)
+    tol = 1e-12 if dtype == np.float64 else 2e-6
+    with reference_path():
+        R, R2 = Rotor(c), Rotor(c2)
+        want = {"as_matrix": R.as_matrix(), "inv": R.inv().components, "mul": (R2 * R).components,
+                "apply": R.apply(v), "as_rotvec": R.as_rotvec()}
+        for canon, first in itertools.product((False, True), (False, True)):
+            want[f"as_quat{canon:d}{first:d}"] = R.as_quat(canon, scalar_first=first)
+        want["from_quat"] = Rotor.from_quat(want["as_quat00"]).components
+    R, R2 = Rotor(c), Rotor(c2)
+    got = {"as_matrix": R.as_matrix(), "inv": R.inv().components, "mul": (R2 * R).components,
+           "apply": R.apply(v), "as_rotvec": R.as_rotvec(),
+           "from_quat": Rotor.from_quat(want["as_quat00"]).components,
+           "as_matrix_normalised": mod.rotor_to_matrix(c).reshape(n, 3, 3)}
+    want["as_matrix_normalised"] = want["as_matrix"]
+    for canon, first in itertools.product((False, True), (False, True)):
+        got[f"as_quat{canon:d}{first:d}"] = R.as_quat(canon, scalar_first=first)
+    for name, g in got.items():
+        w = want[name]
+        assert g.dtype == w.dtype and g.shape == w.shape, name
+        if name.startswith(("as_", "inv", "mul")):  # (apply / from_quat follow as_float's rule)
+            assert g.dtype == dtype, name
+        if n and name in ("inv", "mul", "from_quat"):
+            up_to_sign(g, w, tol)
+        else:
+            np.testing.assert_allclose(g, w, atol=tol, rtol=0, err_msg=name)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_large_outputs_huge_page_blocks(dtype):
+    """Outputs from 4 MiB on come from the rotor bindings' own allocator (cpp/bind/rotor.cpp
+    alloc_out): from 32 MiB always a 2 MiB-aligned block; values equal the reference on
+    sampled rows, in both dtypes; thread chunks that start mid-row-group (2 threads over an
+    odd count) give the one-thread result; the arrays own their memory (writeable, freed
+    with the array)."""
+    rng = np.random.default_rng(43)
+    n = 470_001  # float64 as_matrix: 33.8 MB (aligned block); float32: 16.9 MB
+    c = hard_rotors(rng)[rng.integers(0, 200, size=n)].astype(dtype)
+    R = Rotor(c)
+    tol = 1e-12 if dtype == np.float64 else 2e-6
+    rows = np.r_[0:5, rng.integers(0, n, size=200), n - 5:n]
+    with reference_path():
+        Rs = Rotor(c[rows])
+        want_m, want_q, want_i = Rs.as_matrix(), Rs.as_quat(), Rs.inv().components
+    m, q, i = R.as_matrix(), R.as_quat(), R.inv().components
+    np.testing.assert_allclose(m[rows], want_m, atol=tol, rtol=0)
+    np.testing.assert_allclose(q[rows], want_q, atol=tol, rtol=0)
+    np.testing.assert_allclose(i[rows], want_i, atol=tol, rtol=0)
+    if m.nbytes >= 1 << 25:
+        assert m.ctypes.data % (1 << 21) == 0
+    for out in (m, q, i):
+        assert out.flags.writeable and out.flags.c_contiguous
+    m2 = mod.rotor_to_matrix(c, False, num_threads=2)
+    np.testing.assert_allclose(m2.reshape(n, 3, 3), m, atol=0, rtol=0)
+    m[:] = 0.0  # the caller may write the whole block
+    del m, q, i, m2
+
+
+def test_non_contiguous_input_is_made_contiguous():
+    """A strided components array reaching the binding is copied to C order by nanobind
+    (the binding declares c_contig) and gives the reference values."""
+    rng = np.random.default_rng(44)
+    c = hard_rotors(rng)
+    with reference_path():
+        want = Rotor(c[::3]).as_matrix()
+    np.testing.assert_allclose(mod.rotor_to_matrix(c[::3], False).reshape(-1, 3, 3), want, atol=1e-12, rtol=0)
+    np.testing.assert_allclose(mod.rotor_as_quat(c[::3], False, False), Rotor(c[::3]).as_quat(), atol=0, rtol=0)

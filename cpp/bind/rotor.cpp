@@ -10,6 +10,8 @@
 
 #include <atomic>
 #include <cstdint>
+#include <cstdlib>
+#include <new>
 #include <type_traits>
 #include <vector>
 
@@ -26,6 +28,64 @@ namespace ro = gv::rotor;
 
 constexpr std::int64_t kReleaseGil = 1 << 13;
 constexpr std::int64_t kPerThread = 1 << 15;
+
+// Output arrays of the rotor ops. gv::alloc_array (bind.h) allocates as numpy does: malloc,
+// then transparent-huge-page advice for the page-aligned interior. A block that glibc maps
+// fresh (above its mmap threshold) then faults 4 KiB at a time over the partial 2 MiB pages
+// at both ends of a mapping that is not 2 MiB-aligned: up to 1024 faults, depending on
+// where the kernel places the mapping (measured: 659 faults for a 10^6-quaternion output,
+// 32 MB, where numpy's copy of the same size got 148 in the same run; 0.80x scipy's
+// as_quat on fresh pages). From kHugeMinBytes on, such a block is replaced by one that is
+// 2 MiB-aligned and a whole number of 2 MiB pages, all advised: bytes / 2 MiB faults (18
+// for that output). A block glibc serves from its heap (warm pages, reused call after call)
+// stays a plain malloc block when padding it would push the request above 32 MiB, the
+// ceiling of glibc's dynamic mmap threshold: a padded 10^6-quaternion block would be a
+// fresh mapping on every call where the plain one is reused.
+constexpr std::size_t kHugeMinBytes = std::size_t(1) << 22;
+constexpr std::size_t kHugePage = std::size_t(1) << 21;
+constexpr std::size_t kMmapCeiling = std::size_t(1) << 25;  // glibc DEFAULT_MMAP_THRESHOLD_MAX
+
+// glibc returns a fresh mapping's block at 2 * sizeof(size_t) past a page start (a heap
+// block lands there only by chance: then the block is merely replaced by a padded one).
+inline bool fresh_mapping(const void* p) {
+#if defined(__GLIBC__)
+  return reinterpret_cast<std::uintptr_t>(p) % 4096 == 2 * sizeof(std::size_t);
+#else
+  (void)p;
+  return true;
+#endif
+}
+
+template <class T>
+gv::Out<T> alloc_out(const std::vector<std::size_t>& shape) {
+  std::size_t n = 1;
+  for (std::size_t d : shape) n *= d;
+  const std::size_t bytes = n * sizeof(T);
+  if (bytes < kHugeMinBytes) return gv::arr::alloc_shape<T>(shape);
+  const std::size_t padded = (bytes + kHugePage - 1) / kHugePage * kHugePage;
+  void* p = nullptr;
+  if (bytes < kMmapCeiling && padded + kHugePage > kMmapCeiling) {
+    p = std::malloc(bytes);
+    if (!p) throw std::bad_alloc();
+    if (fresh_mapping(p)) {
+      std::free(p);
+      p = nullptr;
+    } else {
+#if defined(__linux__) && defined(MADV_HUGEPAGE)
+      const std::size_t off = (4096 - reinterpret_cast<std::uintptr_t>(p) % 4096) % 4096;
+      madvise(static_cast<char*>(p) + off, (bytes - off) / 4096 * 4096, MADV_HUGEPAGE);
+#endif
+    }
+  }
+  if (!p) {
+    if (posix_memalign(&p, kHugePage, padded) != 0) throw std::bad_alloc();
+#if defined(__linux__) && defined(MADV_HUGEPAGE)
+    madvise(p, padded, MADV_HUGEPAGE);
+#endif
+  }
+  nb::capsule owner(p, [](void* q) noexcept { std::free(q); });
+  return gv::Out<T>(p, shape.size(), shape.data(), owner);
+}
 
 // Row i of a (count, K) view: the stride is 0 for a broadcast (count 1) operand, so the
 // element loop has no branch.
@@ -52,7 +112,7 @@ nb::object map2(const View& x1, const View& x2, int num_threads, F f) {
   const std::int64_t B = gv::arr::batch_of({&x1, &x2});
   auto go = [&](auto tag) -> nb::object {
     using T = decltype(tag);
-    auto out = gv::arr::alloc_shape<T>(gv::arr::out_shape({&x1, &x2}, B, {std::size_t(KO)}));
+    auto out = alloc_out<T>(gv::arr::out_shape({&x1, &x2}, B, {std::size_t(KO)}));
     T* po = out.data();
     run(B, num_threads, [&](std::int64_t lo, std::int64_t hi) {
       const T* p1 = x1.data<T>();
@@ -94,8 +154,8 @@ nb::tuple map1_aux(const View& x1, int num_threads, F f) {
   const std::int64_t B = x1.count;
   auto go = [&](auto tag) -> nb::tuple {
     using T = decltype(tag);
-    auto out = gv::arr::alloc_shape<T>(gv::arr::out_shape({&x1}, B, {std::size_t(KO)}));
-    auto aux = gv::arr::alloc_shape<double>(gv::arr::out_shape({&x1}, B, {}));
+    auto out = alloc_out<T>(gv::arr::out_shape({&x1}, B, {std::size_t(KO)}));
+    auto aux = alloc_out<double>(gv::arr::out_shape({&x1}, B, {}));
     T* po = out.data();
     double* pa = aux.data();
     run(B, num_threads, [&](std::int64_t lo, std::int64_t hi) {
@@ -121,7 +181,7 @@ nb::tuple exp_call(const Any& vin, double scale, int num_threads) {
   const std::int64_t B = v.count;
   auto go = [&](auto tag) -> nb::tuple {
     using T = decltype(tag);
-    auto out = gv::arr::alloc_shape<T>(gv::arr::out_shape({&v}, B, {4}));
+    auto out = alloc_out<T>(gv::arr::out_shape({&v}, B, {4}));
     T* po = out.data();
     const T* pi = v.data<T>();
     std::atomic<std::int64_t> bad{0};
@@ -336,7 +396,7 @@ GV_BIND(rotor) {
         const std::int64_t B = gv::arr::batch_of({&a, &b, &vt});
         auto go = [&](auto tag) -> nb::object {
           using T = decltype(tag);
-          auto out = gv::arr::alloc<T>({std::size_t(B), 4});
+          auto out = alloc_out<T>({std::size_t(B), 4});
           T* po = out.data();
           run(B, nt, [&](std::int64_t lo, std::int64_t hi) {
             double x[4], y[4], tt[1], o[4];
