@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import platform
+import sys
 
 import numpy as np
 import pytest
@@ -509,7 +511,7 @@ def test_outputs_match_reference_small_and_odd_batches(dtype, n):
 @pytest.mark.parametrize("dtype", [np.float64, np.float32])
 def test_large_outputs_huge_page_blocks(dtype):
     """Outputs from 4 MiB on come from the rotor bindings' own allocator (cpp/bind/rotor.cpp
-    alloc_out): from 32 MiB always a 2 MiB-aligned block; values equal the reference on
+    alloc_out: a fresh mapping becomes a 2 MiB-aligned block, as from 32 MiB with glibc); values equal the reference on
     sampled rows, in both dtypes; thread chunks that start mid-row-group (2 threads over an
     odd count) give the one-thread result; the arrays own their memory (writeable, freed
     with the array)."""
@@ -526,7 +528,9 @@ def test_large_outputs_huge_page_blocks(dtype):
     np.testing.assert_allclose(m[rows], want_m, atol=tol, rtol=0)
     np.testing.assert_allclose(q[rows], want_q, atol=tol, rtol=0)
     np.testing.assert_allclose(i[rows], want_i, atol=tol, rtol=0)
-    if m.nbytes >= 1 << 25:
+    if m.nbytes >= 1 << 25 and sys.platform == "linux" and platform.libc_ver()[0] == "glibc":
+        # above glibc's largest mmap threshold (32 MiB): a fresh mapping, replaced by the
+        # 2 MiB-aligned block
         assert m.ctypes.data % (1 << 21) == 0
     for out in (m, q, i):
         assert out.flags.writeable and out.flags.c_contiguous

@@ -34,27 +34,14 @@ constexpr std::int64_t kPerThread = 1 << 15;
 // fresh (above its mmap threshold) then faults 4 KiB at a time over the partial 2 MiB pages
 // at both ends of a mapping that is not 2 MiB-aligned: up to 1024 faults, depending on
 // where the kernel places the mapping (measured: 659 faults for a 10^6-quaternion output,
-// 32 MB, where numpy's copy of the same size got 148 in the same run; 0.80x scipy's
-// as_quat on fresh pages). From kHugeMinBytes on, such a block is replaced by one that is
-// 2 MiB-aligned and a whole number of 2 MiB pages, all advised: bytes / 2 MiB faults (18
-// for that output). A block glibc serves from its heap (warm pages, reused call after call)
-// stays a plain malloc block when padding it would push the request above 32 MiB, the
-// ceiling of glibc's dynamic mmap threshold: a padded 10^6-quaternion block would be a
-// fresh mapping on every call where the plain one is reused.
+// 32 MB, where numpy's copy of the same size got 148 in the same run). From kHugeMinBytes
+// on, such a fresh mapping is replaced by a block that is 2 MiB-aligned and a whole number
+// of 2 MiB pages, all advised: bytes / 2 MiB faults (18 for that output, 40 for 10^6
+// matrices, 72 MB, where numpy got 716 and scipy's as_matrix 17579). A block glibc serves
+// from its heap (warm pages, reused call after call, cache-hot at small sizes) is kept as
+// it is: a padded one there would land elsewhere (measured 1.5x slower at 10^5 matrices).
 constexpr std::size_t kHugeMinBytes = std::size_t(1) << 22;
 constexpr std::size_t kHugePage = std::size_t(1) << 21;
-constexpr std::size_t kMmapCeiling = std::size_t(1) << 25;  // glibc DEFAULT_MMAP_THRESHOLD_MAX
-
-// glibc returns a fresh mapping's block at 2 * sizeof(size_t) past a page start (a heap
-// block lands there only by chance: then the block is merely replaced by a padded one).
-inline bool fresh_mapping(const void* p) {
-#if defined(__GLIBC__)
-  return reinterpret_cast<std::uintptr_t>(p) % 4096 == 2 * sizeof(std::size_t);
-#else
-  (void)p;
-  return true;
-#endif
-}
 
 template <class T>
 gv::Out<T> alloc_out(const std::vector<std::size_t>& shape) {
@@ -62,27 +49,25 @@ gv::Out<T> alloc_out(const std::vector<std::size_t>& shape) {
   for (std::size_t d : shape) n *= d;
   const std::size_t bytes = n * sizeof(T);
   if (bytes < kHugeMinBytes) return gv::arr::alloc_shape<T>(shape);
-  const std::size_t padded = (bytes + kHugePage - 1) / kHugePage * kHugePage;
-  void* p = nullptr;
-  if (bytes < kMmapCeiling && padded + kHugePage > kMmapCeiling) {
-    p = std::malloc(bytes);
-    if (!p) throw std::bad_alloc();
-    if (fresh_mapping(p)) {
-      std::free(p);
-      p = nullptr;
-    } else {
-#if defined(__linux__) && defined(MADV_HUGEPAGE)
-      const std::size_t off = (4096 - reinterpret_cast<std::uintptr_t>(p) % 4096) % 4096;
-      madvise(static_cast<char*>(p) + off, (bytes - off) / 4096 * 4096, MADV_HUGEPAGE);
-#endif
-    }
-  }
-  if (!p) {
+  void* p = std::malloc(bytes);
+  if (!p) throw std::bad_alloc();
+#if defined(__GLIBC__) && defined(__linux__) && defined(MADV_HUGEPAGE)
+  // glibc returns a fresh mapping's block 2 * sizeof(size_t) past a page start (a heap block
+  // lands there only by chance, and is then merely replaced by a padded one)
+  if (reinterpret_cast<std::uintptr_t>(p) % 4096 == 2 * sizeof(std::size_t)) {
+    std::free(p);
+    const std::size_t padded = (bytes + kHugePage - 1) / kHugePage * kHugePage;
+    p = nullptr;
     if (posix_memalign(&p, kHugePage, padded) != 0) throw std::bad_alloc();
-#if defined(__linux__) && defined(MADV_HUGEPAGE)
     madvise(p, padded, MADV_HUGEPAGE);
-#endif
+  } else {
+    const std::size_t off = (4096 - reinterpret_cast<std::uintptr_t>(p) % 4096) % 4096;
+    madvise(static_cast<char*>(p) + off, (bytes - off) / 4096 * 4096, MADV_HUGEPAGE);
   }
+#elif defined(__linux__) && defined(MADV_HUGEPAGE)
+  const std::size_t off = (4096 - reinterpret_cast<std::uintptr_t>(p) % 4096) % 4096;
+  madvise(static_cast<char*>(p) + off, (bytes - off) / 4096 * 4096, MADV_HUGEPAGE);
+#endif
   nb::capsule owner(p, [](void* q) noexcept { std::free(q); });
   return gv::Out<T>(p, shape.size(), shape.data(), owner);
 }
