@@ -12,7 +12,10 @@ best of each:
   ``warm`` (freed outputs' pages serve the next call: a loop that drops its results).
   scipy's ``as_matrix`` output is a Cython array without huge-page advice, so its time
   differs by ~8x between the two (with glibc's defaults, 6 ms in the suite's block, where
-  a hole left by earlier frees happened to hold it, and 57 ms back to back here before);
+  a hole left by earlier frees happened to hold it, and 57 ms back to back here before).
+  as_matrix, as_quat and inv (single streaming writes of the output) also print a numpy
+  copy of their output's size (the bound of one streaming write: scipy's scalar-last
+  as_quat is such a copy) and the minor page faults a call of each (first calls included);
 * public ``estimate_rigid`` / ``estimate_rotation`` on one (N, 3) problem, N = 10 / 100 /
   1000, against pycolmap's ``estimate_rigid3d`` (pycolmap optional).
 
