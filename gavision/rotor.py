@@ -1005,9 +1005,7 @@ class Rotor:
         c = self.components
         nat = _nat(c)
         if nat is not None:
-            # unit components (to 8 eps): the sandwich formula without the division by |R|^2,
-            # which doubled the kernel's cost (in cache: 15 -> 8 ns a rotor, scipy 12.9)
-            return nat.rotor_to_matrix(c, False).reshape(c.shape[:-1] + (3, 3))
+            return nat.rotor_to_matrix(c).reshape(c.shape[:-1] + (3, 3))
         return K.rotor_to_matrix(c)
 
     def as_rotvec(self, degrees: bool = False) -> Array:

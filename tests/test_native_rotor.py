@@ -493,8 +493,8 @@ def test_outputs_match_reference_small_and_odd_batches(dtype, n):
     got = {"as_matrix": R.as_matrix(), "inv": R.inv().components, "mul": (R2 * R).components,
            "apply": R.apply(v), "as_rotvec": R.as_rotvec(),
            "from_quat": Rotor.from_quat(want["as_quat00"]).components,
-           "as_matrix_normalised": mod.rotor_to_matrix(c).reshape(n, 3, 3)}
-    want["as_matrix_normalised"] = want["as_matrix"]
+           "as_matrix_unit_formula": mod.rotor_to_matrix(c, False).reshape(n, 3, 3)}
+    want["as_matrix_unit_formula"] = want["as_matrix"]
     for canon, first in itertools.product((False, True), (False, True)):
         got[f"as_quat{canon:d}{first:d}"] = R.as_quat(canon, scalar_first=first)
     for name, g in got.items():
@@ -534,7 +534,7 @@ def test_large_outputs_huge_page_blocks(dtype):
         assert m.ctypes.data % (1 << 21) == 0
     for out in (m, q, i):
         assert out.flags.writeable and out.flags.c_contiguous
-    m2 = mod.rotor_to_matrix(c, False, num_threads=2)
+    m2 = mod.rotor_to_matrix(c, num_threads=2)
     np.testing.assert_allclose(m2.reshape(n, 3, 3), m, atol=0, rtol=0)
     m[:] = 0.0  # the caller may write the whole block
     del m, q, i, m2
