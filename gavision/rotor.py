@@ -1005,7 +1005,8 @@ class Rotor:
         c = self.components
         nat = _nat(c)
         if nat is not None:
-            return nat.rotor_to_matrix(c).reshape(c.shape[:-1] + (3, 3))
+            # unit components (to 8 eps): the homogeneous form, no division by |R|^2
+            return nat.rotor_to_matrix_unit(c).reshape(c.shape[:-1] + (3, 3))
         return K.rotor_to_matrix(c)
 
     def as_rotvec(self, degrees: bool = False) -> Array:

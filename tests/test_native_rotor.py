@@ -493,8 +493,9 @@ def test_outputs_match_reference_small_and_odd_batches(dtype, n):
     got = {"as_matrix": R.as_matrix(), "inv": R.inv().components, "mul": (R2 * R).components,
            "apply": R.apply(v), "as_rotvec": R.as_rotvec(),
            "from_quat": Rotor.from_quat(want["as_quat00"]).components,
-           "as_matrix_unit_formula": mod.rotor_to_matrix(c, False).reshape(n, 3, 3)}
-    want["as_matrix_unit_formula"] = want["as_matrix"]
+           "as_matrix_unit_formula": mod.rotor_to_matrix(c, False).reshape(n, 3, 3),
+           "as_matrix_normalised": mod.rotor_to_matrix(c).reshape(n, 3, 3)}
+    want["as_matrix_unit_formula"] = want["as_matrix_normalised"] = want["as_matrix"]
     for canon, first in itertools.product((False, True), (False, True)):
         got[f"as_quat{canon:d}{first:d}"] = R.as_quat(canon, scalar_first=first)
     for name, g in got.items():
@@ -534,7 +535,7 @@ def test_large_outputs_huge_page_blocks(dtype):
         assert m.ctypes.data % (1 << 21) == 0
     for out in (m, q, i):
         assert out.flags.writeable and out.flags.c_contiguous
-    m2 = mod.rotor_to_matrix(c, num_threads=2)
+    m2 = mod.rotor_to_matrix_unit(c, num_threads=2)
     np.testing.assert_allclose(m2.reshape(n, 3, 3), m, atol=0, rtol=0)
     m[:] = 0.0  # the caller may write the whole block
     del m, q, i, m2
@@ -549,3 +550,21 @@ def test_non_contiguous_input_is_made_contiguous():
         want = Rotor(c[::3]).as_matrix()
     np.testing.assert_allclose(mod.rotor_to_matrix(c[::3], False).reshape(-1, 3, 3), want, atol=1e-12, rtol=0)
     np.testing.assert_allclose(mod.rotor_as_quat(c[::3], False, False), Rotor(c[::3]).as_quat(), atol=0, rtol=0)
+
+
+def test_as_matrix_homogeneous_form_exact_quarter_turns():
+    """Rotor.as_matrix (rotor_to_matrix_unit, no division) gives zeros to 1e-16 where scipy's
+    homogeneous form does (quarter turns about basis axes), and the normalised kernel's
+    matrices to rounding on the hard regimes."""
+    for axis in range(3):
+        rv = np.zeros(3)
+        rv[axis] = np.pi / 2
+        m = Rotor.from_rotvec(rv).as_matrix()
+        want = Rotation.from_rotvec(rv).as_matrix()
+        # scipy's own tolerance (tests/scipy_conformance): the sandwich form's 1 - 2 b3^2 left
+        # 2.2e-16 on the diagonal
+        np.testing.assert_allclose(m, want, atol=1e-16, rtol=6e-8)
+    c = hard_rotors(np.random.default_rng(45))
+    np.testing.assert_allclose(mod.rotor_to_matrix_unit(c), mod.rotor_to_matrix(c), atol=4e-15, rtol=0)
+    np.testing.assert_allclose(mod.rotor_to_matrix_unit(c.astype(np.float32)), mod.rotor_to_matrix(c), atol=2e-6,
+                               rtol=0)

@@ -219,6 +219,14 @@ GV_BIND(rotor) {
       },
       nb::arg("rotor"), nb::arg("normalise") = true, nb::arg("num_threads") = 0, "Rotation matrices (B, 9).");
   m.def(
+      "rotor_to_matrix_unit",
+      [](const Any& r, int nt) {
+        return map1<4, 9>(gv::arr::view_rows(r, "rotor", {4}), nt,
+                          [](const double* x, double* o) { ro::to_matrix_unit(x, o); });
+      },
+      nb::arg("rotor"), nb::arg("num_threads") = 0,
+      "Rotation matrices (B, 9) of unit rotors, scipy's homogeneous form (no division by |R|^2).");
+  m.def(
       "rotor_from_matrix",
       [](const Any& mtx, int nt) {
         View v = gv::arr::view_rows(mtx, "matrix", {3, 3});

@@ -83,6 +83,23 @@ inline void to_matrix(const double* r, double* m, bool normalise = true) {
   m[6] = xz + wy, m[7] = yz - wx, m[8] = 1.0 - (xx + yy);
 }
 
+// Rotation matrix (row-major) of a unit rotor in the homogeneous form of scipy's as_matrix
+// (w^2 + b1^2 - b2^2 - b3^2 on the diagonal): no division (Rotor.as_matrix, whose
+// components are unit to 8 eps, so this equals to_matrix(r, m, true) to rounding; the
+// division doubled the kernel's cost in cache and cost 25 % at 10^6 rotors), and the
+// diagonal cancels exactly where two squares are equal (a quarter turn about a basis axis
+// gives exact zeros, as scipy's does).
+inline void to_matrix_unit(const double* r, double* m) {
+  const double w = r[0], b1 = r[1], b2 = r[2], b3 = r[3];
+  const double x = b1 * 2.0, y = b2 * 2.0, z = b3 * 2.0;
+  const double ww = w * w, s1 = b1 * b1, s2 = b2 * b2, s3 = b3 * b3;
+  const double xy = b1 * y, xz = b1 * z, yz = b2 * z;
+  const double wx = w * x, wy = w * y, wz = w * z;
+  m[0] = (ww + s1) - (s2 + s3), m[1] = xy + wz, m[2] = xz - wy;
+  m[3] = xy - wz, m[4] = (ww + s2) - (s1 + s3), m[5] = yz + wx;
+  m[6] = xz + wy, m[7] = yz - wx, m[8] = (ww + s3) - (s1 + s2);
+}
+
 // Shepperd's method: the candidate 4 q_k q with the largest |q_k| (first on ties), unit,
 // scalar part >= 0. This is psi_X = X + b_k X a^k for X in {1, e23, e31, e12} in GA form.
 inline void shepperd(const double* m, double* o) {
