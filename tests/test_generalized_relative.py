@@ -82,8 +82,10 @@ def _scene(rng, rig, R, t, n=200, noise=0.0, outliers=0.0, cross=True):
 
 
 def _angle(Ra, Rb):
-    c = (np.trace(Ra.T @ Rb) - 1.0) / 2.0
-    return float(np.arccos(np.clip(c, -1.0, 1.0)))
+    # |Ra - Rb|_F = 2 sqrt(2) sin(theta / 2): well conditioned at 0, where arccos of the trace
+    # has a floor of sqrt(2 eps) ~ 2e-8 rad (one ulp of the trace)
+    d = np.linalg.norm(np.asarray(Ra) - np.asarray(Rb)) / (2.0 * np.sqrt(2.0))
+    return float(2.0 * np.arcsin(min(1.0, d)))
 
 
 def _err(est_R, est_t, R, t):

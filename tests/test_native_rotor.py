@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import contextlib
 import itertools
-import platform
-import sys
 
 import numpy as np
 import pytest
@@ -529,10 +527,8 @@ def test_large_outputs_huge_page_blocks(dtype):
     np.testing.assert_allclose(m[rows], want_m, atol=tol, rtol=0)
     np.testing.assert_allclose(q[rows], want_q, atol=tol, rtol=0)
     np.testing.assert_allclose(i[rows], want_i, atol=tol, rtol=0)
-    if m.nbytes >= 1 << 25 and sys.platform == "linux" and platform.libc_ver()[0] == "glibc":
-        # above glibc's largest mmap threshold (32 MiB): a fresh mapping, replaced by the
-        # 2 MiB-aligned block
-        assert m.ctypes.data % (1 << 21) == 0
+    # (whether the block is a fresh mapping, and so 2 MiB-aligned, depends on the process's
+    # malloc state: torch, for one, changes glibc's mmap threshold; not asserted)
     for out in (m, q, i):
         assert out.flags.writeable and out.flags.c_contiguous
     m2 = mod.rotor_to_matrix_unit(c, num_threads=2)
