@@ -59,7 +59,7 @@ def main() -> None:
     st = np.asarray(est.status)
     ok = np.asarray(est.success)
     nv, other = _truth_ambiguity(prob, cam)
-    ep = ec = np.full(a.P, np.nan)
+    ep = np.full(a.P, np.nan)
     if a.peers:
         from benchmarks.relpose_diag import _poselib
 

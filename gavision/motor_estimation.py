@@ -851,7 +851,9 @@ def _parse_native(given: dict, weights: Any) -> tuple[dict, tuple[int, ...]] | N
     if weights is not None and (not isinstance(weights, Mapping) or set(weights) - set(KINDS)):
         return None
     weights = weights or {}
-    kinds, arrays, shapes = [], [None] * 12, []
+    kinds: list = []
+    arrays: list[Any] = [None] * 12
+    shapes: list = []
     for j, kind in enumerate(KINDS):
         pair = given[kind]
         w = weights.get(kind)
