@@ -1248,6 +1248,11 @@ def _fields(extra: dict) -> list[float]:
 _ROTATION_FIELDS = _fields(_ROTATION_ONLY_OPTIONS)
 _NO_RANSAC = RansacOptions()  # the option fields the binding parses when it runs no RANSAC
 _PLANE_FIELDS = _fields(_PLANE_OPTIONS)
+_NO_RANSAC_FIELDS = _fields({})  # RansacOptions() (the all-inlier F plane check's own options)
+# estimate_fundamental(ransac=None)'s constants (tv_fundamental_fit): the default Sampson
+# threshold, the all-inlier sigmas, GRIC's H sigmas, lambda3 and margin
+_FIT_CONSTANTS = [FundamentalEstimator.default_threshold, FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS, FUNDAMENTAL_PLANE_GRIC_H_SIGMAS,
+                  FUNDAMENTAL_PLANE_GRIC_LAMBDA3, FUNDAMENTAL_PLANE_GRIC_MARGIN]
 
 
 def _subsets(n: int) -> np.ndarray:
@@ -1913,7 +1918,7 @@ def estimate_fundamental(
     out = _Out(points1, points2)
     nat = _native_path(points1, points2)
     opts = _ransac_options(ransac)
-    in_native = nat is not None and opts is not None and opts.sampler == "uniform"
+    in_native = nat is not None and (opts is None or opts.sampler == "uniform")
     p1, p2, batch = _pair(points1, points2, 7, "a fundamental matrix", finite=not in_native)
     if p1.shape[-1] != 2:
         raise ShapeError(f"points1: expected shape (..., N, 2), got {p1.shape}")
@@ -1940,9 +1945,19 @@ def estimate_fundamental(
         F = np.zeros((B, 3, 3)) if res.model is None else np.asarray(res.model).reshape(B, 3, 3)
         if plane_check:
             F, inl, status = _plane_check(est, a1, a2, F, inl, status, tau, opts)
+    elif in_native and n >= 8:
+        # the input check, the eight-point fit, the refit, the plane check and its GRIC
+        # decision, the cost and the counts in one native call (two_view_fit.h)
+        F, _, status, inl, n_it, _, _, _, cost_nat, ninl_nat, bad = nat.tv_fundamental_fit(
+            a1, a2, bool(refine), bool(plane_check), _NO_RANSAC_FIELDS, _PLANE_FIELDS, _FIT_CONSTANTS,
+            **_plane_args(True))
+        _raise_non_finite(bad)
     else:
         inl = np.ones((B, n), bool)
         n_it = np.zeros(B, np.int64)
+        if in_native:  # the seven-point path reads the points in numpy: check them here
+            check_finite(a1, "points1")
+            check_finite(a2, "points2")
         if n == 7:
             Fs, v = _seven_point(nat, a1, a2)
             k = np.argmax(v, -1)

@@ -118,7 +118,9 @@ def test_general_scene_is_left_alone():
     for check in _both(lambda: gv.estimate_fundamental(u1, u2)):
         plain = gv.estimate_fundamental(u1, u2, plane_check=False)
         assert bool(check.success)
-        np.testing.assert_allclose(np.asarray(check.matrix), np.asarray(plain.matrix), atol=1e-12)
+        a, b = np.asarray(check.matrix), np.asarray(plain.matrix)
+        b = b if np.sum(a * b) >= 0 else -b  # F up to scale: the sign of each path's eight-point null vector
+        np.testing.assert_allclose(a, b, atol=1e-12)
 
 
 def test_native_matches_reference_on_a_batch():

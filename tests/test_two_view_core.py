@@ -196,7 +196,7 @@ def test_find_essential_mat_on_exact_data_with_default_threshold():
 # ------------------------------------------------------------------ no numpy pass
 @needs_native
 @pytest.mark.parametrize("what", ["homography", "homography_forward", "homography_all", "homography_all_forward",
-                                  "fundamental"])
+                                  "fundamental", "fundamental_all", "fundamental_all_plane"])
 def test_native_public_call_makes_no_numpy_pass_over_the_points(what):
     from test_native_pnp import _numpy_passes
 
@@ -210,12 +210,23 @@ def test_native_public_call_makes_no_numpy_pass_over_the_points(what):
         p1 = _proj(X @ K.T) + rng.normal(0, 0.3, (n, 2))
         p2 = _proj(X2 @ K.T) + rng.normal(0, 0.3, (n, 2))
         fn = lambda: gv.estimate_fundamental(p1, p2, ransac=True)
+    elif what.startswith("fundamental_all"):  # ransac=None (two_view_fit.h fundamental_fit)
+        if what.endswith("plane"):  # a plane: the plane check and its GRIC decision run
+            p1, p2 = _plane_scene(3, n_plane=n - 20, n_off=20, n_out=0)[:2]
+        else:
+            rng = np.random.default_rng(9)
+            X = rng.uniform(-1, 1, (n, 3)) + [0, 0, 5]
+            K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
+            X2 = Rotation.from_rotvec([0.0, 0.1, 0.0]).apply(X) + [0.5, 0.0, 0.0]
+            p1 = _proj(X @ K.T) + rng.normal(0, 0.3, (n, 2))
+            p2 = _proj(X2 @ K.T) + rng.normal(0, 0.3, (n, 2))
+        fn = lambda: gv.estimate_fundamental(p1, p2)
     else:
         if "_all" in what:  # ransac=None: every point an inlier (two_view_fit.h)
             H, p1, p2 = _homography_scene(9, n=n, noise=0.5, outliers=0.0)
         fn = lambda: gv.estimate_homography(p1, p2, ransac=None if "_all" in what else True,
                                             refine_error="forward" if what.endswith("forward") else "symmetric")
-    assert bool(fn().success)  # warm (imports, caches)
+    assert bool(fn().success) or what == "fundamental_all_plane"  # warm (imports, caches)
     seen = _numpy_passes(fn, n)
     assert seen == [], seen
     # the detector is not blind: the reference path makes such passes

@@ -535,6 +535,40 @@ GV_BIND(two_view) {
       "normalised DLT of every point, the LM on the symmetric (or forward) transfer error, the cost; outputs as "
       "tv_homography_ransac (every point an inlier, no iterations).");
   m.def(
+      "tv_fundamental_fit",
+      [](gv::In<double> p1, gv::In<double> p2, bool refine, bool plane, const std::vector<double>& plane_fields,
+         const std::vector<double>& gric_fields, const std::vector<double>& constants, double plane_ratio,
+         double plane_h_factor, std::int64_t plane_min_hypotheses, std::int64_t plane_max_hypotheses,
+         std::int64_t plane_min_parallax, int plane_lo_iterations, double plane_scale_factor,
+         double plane_scale_floor, int num_threads) {
+        if (p1.ndim() == 3 && p1.shape(1) < 8) throw nb::value_error("p1: the eight-point fit needs N >= 8");
+        if (constants.size() != 5) throw nb::value_error("constants: expected 5 numbers");
+        gv::two_view::FundamentalFitOptions fo;
+        fo.refine = refine, fo.plane = plane;
+        fo.pc.ratio = plane_ratio, fo.pc.h_factor = plane_h_factor, fo.pc.min_hyp = plane_min_hypotheses;
+        fo.pc.max_hyp = plane_max_hypotheses, fo.pc.min_parallax = plane_min_parallax;
+        fo.pc.lo_iterations = plane_lo_iterations, fo.pc.scale_factor = plane_scale_factor;
+        fo.pc.scale_floor = plane_scale_floor;
+        fo.plane_opts = finish_ransac(plane_fields, "plane_fields");
+        fo.gric_opts = finish_ransac(gric_fields, "gric_fields");
+        fo.default_tau = constants[0], fo.all_inlier_sigmas = constants[1], fo.gric_h_sigmas = constants[2];
+        fo.gric_lambda3 = constants[3], fo.gric_margin = constants[4], fo.scale_floor = plane_scale_floor;
+        return pair_ransac(p1, p2, std::nullopt, num_threads,
+                           [&](const double* a, const double* c, const double*, std::int64_t n, std::int64_t b,
+                               std::uint8_t* im) {
+                             gv::two_view::FundamentalOut r = gv::two_view::fundamental_fit(a, c, n, fo, b, im);
+                             return PairOut{r.F, r.report, r.cost};
+                           });
+      },
+      nb::arg("p1"), nb::arg("p2"), nb::arg("refine"), nb::arg("plane"), nb::arg("plane_fields"),
+      nb::arg("gric_fields"), nb::arg("constants"), nb::arg("plane_ratio"), nb::arg("plane_h_factor"),
+      nb::arg("plane_min_hypotheses"), nb::arg("plane_max_hypotheses"), nb::arg("plane_min_parallax"),
+      nb::arg("plane_lo_iterations"), nb::arg("plane_scale_factor"), nb::arg("plane_scale_floor"),
+      nb::arg("num_threads") = 0,
+      "estimate_fundamental(ransac=None), N >= 8, per problem on (B, N, 2) pixels (two_view_fit.h fundamental_fit): "
+      "the input check, eight-point, refit, the plane check with its GRIC decision, the cost; outputs as "
+      "tv_fundamental_ransac. constants: default threshold, all-inlier sigmas, GRIC H sigmas, lambda3, margin.");
+  m.def(
       "tv_fundamental_ransac",
       [](gv::In<double> p1, gv::In<double> p2, std::optional<gv::In<double>> w, double threshold, double confidence,
          std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset,
