@@ -1997,18 +1997,24 @@ def estimate_fundamental(
 # --------------------------------------------------------------------------------------------
 # triangulation
 # --------------------------------------------------------------------------------------------
-def _triangulate_native(nat: Any, out: _Out, points1: Any, points2: Any, comps: Any, translation: Any,
-                        camera1: Any, camera2: Any, method: str) -> Triangulation:
-    """:func:`triangulate_points` as one native call (``tv_triangulate_points``: the input
-    pass, the unprojection of :func:`_normalised`, the triangulation, depths, in_front and
-    parallax), O(1) Python around it (structure checks, the rotor's matrix per problem)."""
-    p1, p2, batch = _pair(points1, points2, 1, "triangulation", finite=False)
+def _pose_arrays(comps: Any, translation: Any) -> tuple[np.ndarray, np.ndarray]:
+    """triangulate_points' rotor components (..., 4) and translation (..., 3), checked."""
     rc = _np64(comps, "rotor")
     tv = _np64(translation, "translation")
     if rc.shape[-1] != 4:
         raise ShapeError(f"rotor: expected shape (..., 4), got {rc.shape}")
     if tv.shape[-1] != 3:
         raise ShapeError(f"translation: expected shape (..., 3), got {tv.shape}")
+    return rc, tv
+
+
+def _triangulate_native(nat: Any, out: _Out, points1: Any, points2: Any, comps: Any, translation: Any,
+                        camera1: Any, camera2: Any, method: str) -> Triangulation:
+    """:func:`triangulate_points` as one native call (``tv_triangulate_points``: the input
+    pass, the unprojection of :func:`_normalised`, the triangulation, depths, in_front and
+    parallax), O(1) Python around it (structure checks, the rotor's matrix per problem)."""
+    p1, p2, batch = _pair(points1, points2, 1, "triangulation", finite=False)
+    rc, tv = _pose_arrays(comps, translation)
     if camera1 is not None:
         if p1.shape[-1] != 2:
             raise ShapeError(f"points1: pixels with a camera must have shape (..., N, 2), got {p1.shape}")
@@ -2074,12 +2080,7 @@ def triangulate_points(
     p1, p2, batch = _pair(points1, points2, 1, "triangulation")
     cam1 = None if camera1 is None else _camera(camera1, "camera1")
     cam2 = cam1 if camera2 is None else _camera(camera2, "camera2")
-    rc = _np64(comps, "rotor")
-    tv = _np64(translation, "translation")
-    if rc.shape[-1] != 4:
-        raise ShapeError(f"rotor: expected shape (..., 4), got {rc.shape}")
-    if tv.shape[-1] != 3:
-        raise ShapeError(f"translation: expected shape (..., 3), got {tv.shape}")
+    rc, tv = _pose_arrays(comps, translation)
     if method == "optimal" or cam1 is not None or p1.shape[-1] == 2:
         x1, _ = _normalised(p1, cam1, "points1")
         x2, _ = _normalised(p2, cam2, "points2")

@@ -202,24 +202,21 @@ def test_native_public_call_makes_no_numpy_pass_over_the_points(what):
 
     n = 300
     H, p1, p2 = _homography_scene(9, n=n, noise=0.5, outliers=0.3)
-    if what == "fundamental":
+    def general_pair():  # a general (non-planar) scene, 0.3 px
         rng = np.random.default_rng(9)
         X = rng.uniform(-1, 1, (n, 3)) + [0, 0, 5]
         K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
         X2 = Rotation.from_rotvec([0.0, 0.1, 0.0]).apply(X) + [0.5, 0.0, 0.0]
-        p1 = _proj(X @ K.T) + rng.normal(0, 0.3, (n, 2))
-        p2 = _proj(X2 @ K.T) + rng.normal(0, 0.3, (n, 2))
+        return _proj(X @ K.T) + rng.normal(0, 0.3, (n, 2)), _proj(X2 @ K.T) + rng.normal(0, 0.3, (n, 2))
+
+    if what == "fundamental":
+        p1, p2 = general_pair()
         fn = lambda: gv.estimate_fundamental(p1, p2, ransac=True)
     elif what.startswith("fundamental_all"):  # ransac=None (two_view_fit.h fundamental_fit)
         if what.endswith("plane"):  # a plane: the plane check and its GRIC decision run
             p1, p2 = _plane_scene(3, n_plane=n - 20, n_off=20, n_out=0)[:2]
         else:
-            rng = np.random.default_rng(9)
-            X = rng.uniform(-1, 1, (n, 3)) + [0, 0, 5]
-            K = np.array([[500.0, 0, 320], [0, 500, 240], [0, 0, 1]])
-            X2 = Rotation.from_rotvec([0.0, 0.1, 0.0]).apply(X) + [0.5, 0.0, 0.0]
-            p1 = _proj(X @ K.T) + rng.normal(0, 0.3, (n, 2))
-            p2 = _proj(X2 @ K.T) + rng.normal(0, 0.3, (n, 2))
+            p1, p2 = general_pair()
         fn = lambda: gv.estimate_fundamental(p1, p2)
     else:
         if "_all" in what:  # ransac=None: every point an inlier (two_view_fit.h)
