@@ -319,6 +319,20 @@ std::optional<gv::pnp::CameraModel> camera_of(const std::optional<gv::In<double>
   return gv::pnp::CameraModel::from_params(c->data(), false, int(c->shape(0)));
 }
 
+// The input mode and the (B or 1, N, d) point arrays of the relative-pose bindings
+// checked (d = 3 for bearings, else 2); returns the batch extent B.
+std::size_t relpose_batch(const gv::In<double>& p1, const gv::In<double>& p2, int mode) {
+  namespace rp = gv::relpose;
+  if (mode < rp::PIXELS || mode > rp::BEARINGS) throw nb::value_error("mode: expected 0, 1 or 2");
+  const std::size_t d = mode == rp::BEARINGS ? 3 : 2;
+  if (p1.ndim() != 3 || p1.shape(2) != d) throw nb::value_error("p1: expected (B or 1, N, d)");
+  if (p2.ndim() != 3 || p2.shape(1) != p1.shape(1) || p2.shape(2) != d)
+    throw nb::value_error("p2: expected (B or 1, N, d) like p1");
+  const std::size_t B1 = p1.shape(0), B2 = p2.shape(0);
+  if (B1 != B2 && B1 != 1 && B2 != 1) throw nb::value_error("p1, p2: batch extents differ");
+  return std::max(B1, B2);
+}
+
 }  // namespace
 
 GV_BIND(two_view) {
@@ -658,14 +672,8 @@ GV_BIND(two_view) {
          int lo_lm_iterations, const std::vector<double>& finish, const std::vector<double>& rotation_fields,
          const std::vector<double>& homography_fields, std::optional<gv::In<std::int64_t>> subsets, int num_threads) {
         namespace rp = gv::relpose;
-        if (mode < rp::PIXELS || mode > rp::BEARINGS) throw nb::value_error("mode: expected 0, 1 or 2");
         const std::size_t d = mode == rp::BEARINGS ? 3 : 2;
-        if (p1.ndim() != 3 || p1.shape(2) != d) throw nb::value_error("p1: expected (B or 1, N, d)");
-        if (p2.ndim() != 3 || p2.shape(1) != p1.shape(1) || p2.shape(2) != d)
-          throw nb::value_error("p2: expected (B or 1, N, d) like p1");
-        const std::size_t B1 = p1.shape(0), B2 = p2.shape(0), N = p1.shape(1);
-        if (B1 != B2 && B1 != 1 && B2 != 1) throw nb::value_error("p1, p2: batch extents differ");
-        const std::size_t B = std::max(B1, B2);
+        const std::size_t B = relpose_batch(p1, p2, mode), B1 = p1.shape(0), B2 = p2.shape(0), N = p1.shape(1);
         const auto c1 = camera_of(cam1, "cam1"), c2 = camera_of(cam2, "cam2");
         if (mode == rp::PIXELS && (!c1 || !c2)) throw nb::value_error("cam1, cam2: required for pixels");
         if (!(threshold > 0) || !(focal > 0)) throw nb::value_error("threshold, focal: expected > 0");
@@ -780,14 +788,8 @@ GV_BIND(two_view) {
          std::optional<gv::In<double>> cam2, gv::In<double> rotor, gv::In<double> t, int loss, double loss_scale,
          int iterations, int num_threads) {
         namespace rp = gv::relpose;
-        if (mode < rp::PIXELS || mode > rp::BEARINGS) throw nb::value_error("mode: expected 0, 1 or 2");
         const std::size_t d = mode == rp::BEARINGS ? 3 : 2;
-        if (p1.ndim() != 3 || p1.shape(2) != d) throw nb::value_error("p1: expected (B or 1, N, d)");
-        if (p2.ndim() != 3 || p2.shape(1) != p1.shape(1) || p2.shape(2) != d)
-          throw nb::value_error("p2: expected (B or 1, N, d) like p1");
-        const std::size_t B1 = p1.shape(0), B2 = p2.shape(0), N = p1.shape(1);
-        if (B1 != B2 && B1 != 1 && B2 != 1) throw nb::value_error("p1, p2: batch extents differ");
-        const std::size_t B = std::max(B1, B2);
+        const std::size_t B = relpose_batch(p1, p2, mode), B1 = p1.shape(0), B2 = p2.shape(0), N = p1.shape(1);
         if (rotor.ndim() != 2 || rotor.shape(1) != 4 || (rotor.shape(0) != B && rotor.shape(0) != 1))
           throw nb::value_error("rotor: expected (B or 1, 4)");
         if (t.ndim() != 2 || t.shape(1) != 3 || (t.shape(0) != B && t.shape(0) != 1))

@@ -299,21 +299,7 @@ inline Degeneracy degeneracy_at(const Data& d, const std::uint8_t* inl, const Ma
   // _refine_homography: symmetric transfer LM on the inliers, twice, each pass kept only
   // with >= 4 inliers at thr
   const two_view::HomographyEstimator hest(h1.data(), h2.data(), n);
-  const double thr2 = thr * thr;
-  const int iters[2] = {50, 20};
-  for (int pass = 0; pass < 2; ++pass) {
-    std::int64_t k = 0;
-    for (std::int64_t i = 0; i < n; ++i) w[std::size_t(i)] = hinl[std::size_t(i)] ? 1.0 : 0.0, k += hinl[std::size_t(i)];
-    if (k < 4 || !all_finite(H.a, 9)) continue;
-    Mat3 Hn = H;
-    hest.lm(Hn, w.data(), iters[pass], true);
-    if (!all_finite(Hn.a, 9)) continue;
-    std::int64_t c = 0;
-    for (std::int64_t i = 0; i < n; ++i) c += hest.sq_residual(Hn, i) <= thr2;
-    if (c < 4) continue;
-    H = Hn;
-    for (std::int64_t i = 0; i < n; ++i) hinl[std::size_t(i)] = hest.sq_residual(Hn, i) <= thr2;
-  }
+  two_view::homography_polish(hest, n, thr, true, H, hinl.data());
   Mat3 Rs[4];
   Vec3 ts[4], ns[4];
   const bool rot_only = decompose_homography(H, Rs, ts, ns);

@@ -1221,6 +1221,33 @@ struct HomographyOut {
   double cost = 0.0;
 };
 
+// The final refinement of a homography RANSAC (two_view._refine_homography): LM on the
+// symmetric (or forward) transfer error over the inliers inl (n), twice (50 then 20
+// iterations), the inliers re-evaluated at tau (forward transfer error) in between; a pass
+// is kept only when it starts and ends with >= 4 inliers and a finite H.
+inline void homography_polish(const HomographyEstimator& est, std::int64_t n, double tau, bool symmetric, Mat3& H,
+                              std::uint8_t* inl) {
+  const double tau2 = tau * tau;
+  std::vector<double> wl(static_cast<std::size_t>(n));
+  const int iters[2] = {50, 20};
+  for (int pass = 0; pass < 2; ++pass) {
+    std::int64_t ninl = 0;
+    for (std::int64_t i = 0; i < n; ++i) {
+      wl[std::size_t(i)] = inl[i] ? 1.0 : 0.0;
+      ninl += inl[i] != 0;
+    }
+    if (ninl < 4 || !all_finite(H.a, 9)) continue;
+    Mat3 Hn = H;
+    est.lm(Hn, wl.data(), iters[pass], symmetric);
+    if (!all_finite(Hn.a, 9)) continue;
+    std::int64_t cnt = 0;
+    for (std::int64_t i = 0; i < n; ++i) cnt += est.sq_residual(Hn, i) <= tau2;
+    if (cnt < 4) continue;
+    H = Hn;
+    for (std::int64_t i = 0; i < n; ++i) inl[i] = est.sq_residual(Hn, i) <= tau2;
+  }
+}
+
 inline HomographyOut homography_ransac(const double* p1, const double* p2, const double* w, std::int64_t n,
                                        const ransac::Options& o, std::int64_t problem, bool refine,
                                        std::uint8_t* inl, bool symmetric = true) {
@@ -1229,27 +1256,7 @@ inline HomographyOut homography_ransac(const double* p1, const double* p2, const
   Mat3 H = Mat3::identity();
   out.report = ransac::run(est, o, problem, H, inl);
   if (!out.report.have_model) H = Mat3::identity();
-  if (refine) {
-    const double tau2 = o.threshold * o.threshold;
-    std::vector<double> wl(static_cast<std::size_t>(n));
-    const int iters[2] = {50, 20};
-    for (int pass = 0; pass < 2; ++pass) {
-      std::int64_t ninl = 0;
-      for (std::int64_t i = 0; i < n; ++i) {
-        wl[std::size_t(i)] = inl[i] ? 1.0 : 0.0;
-        ninl += inl[i];
-      }
-      if (ninl < 4 || !all_finite(H.a, 9)) continue;
-      Mat3 Hn = H;
-      est.lm(Hn, wl.data(), iters[pass], symmetric);
-      if (!all_finite(Hn.a, 9)) continue;
-      std::int64_t cnt = 0;
-      for (std::int64_t i = 0; i < n; ++i) cnt += est.sq_residual(Hn, i) <= tau2;
-      if (cnt < 4) continue;
-      H = Hn;
-      for (std::int64_t i = 0; i < n; ++i) inl[i] = est.sq_residual(Hn, i) <= tau2;
-    }
-  }
+  if (refine) homography_polish(est, n, o.threshold, symmetric, H, inl);
   out.H = H;
   out.cost = homography_cost(H, p1, p2, n, inl, symmetric);
   return out;
