@@ -372,11 +372,8 @@ GV_BIND(motor) {
           const double* p = x.data();
           std::int64_t f = 0;
           if (dim == 0) {
-            for (std::size_t i = 0; i < M; ++i) {
-              f |= std::isfinite(p[i]) ? 0 : 1;
-              f |= p[i] < 0 ? 4 : 0;
-            }
-            flags[std::size_t(j)] = f;
+            const int wf = gv::weight_flags(p, std::int64_t(M));
+            flags[std::size_t(j)] = (wf & 1 ? 1 : 0) | (wf & 2 ? 4 : 0);
             continue;
           }
           double probe = 0.0;  // NaN iff an entry is NaN / inf

@@ -8,7 +8,6 @@
 #include <nanobind/stl/optional.h>
 
 #include <atomic>
-#include <limits>
 #include <cstdint>
 #include <optional>
 
@@ -168,14 +167,6 @@ void check_mode(int mode) {
   if (mode < 0 || mode > 2) throw nb::value_error("mode: expected 0 (rotation), 1 (rigid) or 2 (similarity)");
 }
 
-// Every weight >= 0 and finite (validation.check_weights' rule), one pass over the n weights.
-template <class T>
-bool valid_weights(const T* w, std::int64_t n) {
-  bool ok = true;
-  for (std::int64_t j = 0; j < n; ++j) ok &= w[j] >= T(0) && w[j] < std::numeric_limits<T>::infinity();
-  return ok;
-}
-
 template <class T>
 nb::tuple refine_batch(const View& a, const View& b, const View& w, const View& iq, const View& it,
                        const View& is, std::int64_t B, std::int64_t n, bool scale, int loss, double c,
@@ -201,7 +192,7 @@ nb::tuple refine_batch(const View& a, const View& b, const View& w, const View& 
       const double* q0 = iq.present ? row<double>(iq, i, 4) : nullptr;
       const double* t0 = it.present ? row<double>(it, i, 3) : nullptr;
       const double s0 = is.present ? *row<double>(is, i, 1) : 1.0;
-      if (w.present && !valid_weights(row<T>(w, i, n), n)) {  // the caller raises naming ``weights``
+      if (w.present && gv::weight_flags(row<T>(w, i, n), n)) {  // the caller raises naming ``weights``
         pst[i] = gv::NON_FINITE;
         nonfinite.store(true, std::memory_order_relaxed);
         continue;
@@ -291,10 +282,10 @@ nb::tuple ransac_batch(const View& a, const View& b, const View& w, std::int64_t
     bool fin = true;
     double wsum = 0.0;
     for (std::int64_t j = 0; j < 3 * n; ++j) fin &= std::isfinite(ai[j]) && std::isfinite(bi[j]);
+    if (wi) fin &= gv::weight_flags(wi, n) == 0;  // the weights' check too
     for (std::int64_t j = 0; j < n; ++j) {
       const T wj = wi ? wi[j] : T(1);
       wsum += double(wj);
-      fin &= wj >= T(0) && wj < std::numeric_limits<T>::infinity();  // the weights' check too
       wo[j] = li[j] ? wj : T(0);
     }
     bad.data()[i] = !fin;

@@ -26,4 +26,17 @@ inline bool all_finite(const double* x, std::ptrdiff_t n) {
   return acc == 0.0;
 }
 
+// validation.check_weights' rule on n weights, one pass: bit 1 a NaN / infinity, bit 2 a
+// negative weight (0: every weight finite and >= 0).
+template <class T>
+inline int weight_flags(const T* w, std::int64_t n) {
+  double probe = 0.0;  // NaN iff a weight is NaN / infinite
+  bool neg = false;
+  for (std::int64_t j = 0; j < n; ++j) {
+    probe += static_cast<double>(w[j]) * 0.0;
+    neg |= w[j] < T(0);
+  }
+  return (probe == 0.0 ? 0 : 1) | (neg ? 2 : 0);
+}
+
 }  // namespace gv

@@ -547,15 +547,9 @@ inline int load_problem(const T* u, const T* X, const T* w, std::int64_t n, PnPS
   }
   int wf = 0;  // the weights' check (validation.check_weights): finite and >= 0
   if (w) {
-    double aw = 0.0;
-    bool neg = false;
-    for (std::int64_t j = 0; j < n; ++j) {
-      const double v = static_cast<double>(w[j]);
-      s.win[j] = v;
-      aw += v * 0.0;
-      neg |= v < 0.0;
-    }
-    wf = (aw == 0.0 ? 0 : BAD_WEIGHTS) | (neg ? NEGATIVE_WEIGHTS : 0);
+    for (std::int64_t j = 0; j < n; ++j) s.win[j] = static_cast<double>(w[j]);
+    const int f = weight_flags(w, n);
+    wf = (f & 1 ? BAD_WEIGHTS : 0) | (f & 2 ? NEGATIVE_WEIGHTS : 0);
   } else {
     std::fill(s.win.begin(), s.win.end(), 1.0);
   }
