@@ -1765,7 +1765,7 @@ def _plane_check(est: FundamentalEstimator, a1: np.ndarray, a2: np.ndarray, F: n
     return F, inl, status
 
 
-def _gric_prefers_f(nat: Any, a1: np.ndarray, a2: np.ndarray, rF: np.ndarray, sigma: np.ndarray,
+def _gric_prefers_f(a1: np.ndarray, a2: np.ndarray, rF: np.ndarray, sigma: np.ndarray,
                     test: np.ndarray) -> np.ndarray:
     """(B,) bool: F explains the (B, N, 2) pixels better than any plane at the noise scale
     sigma (B,) px, by GRIC (FUNDAMENTAL_PLANE_GRIC_LAMBDA3; Torr 1998), for the problems
@@ -1773,8 +1773,8 @@ def _gric_prefers_f(nat: Any, a1: np.ndarray, a2: np.ndarray, rF: np.ndarray, si
 
     GRIC(M) = sum_i min(e_i^2 / sigma^2, lambda3 (r - d)) + ln(r) d n + ln(r n) k with r = 4,
     (d, k) = (3, 7) for F (e = its Sampson error) and (2, 8) for H, H the four-point RANSAC
-    homography at FUNDAMENTAL_PLANE_GRIC_H_SIGMAS x sigma of transfer error (natively when
-    ``nat`` is given, with the problem's sampler stream), refined by the symmetric-transfer
+    homography at FUNDAMENTAL_PLANE_GRIC_H_SIGMAS x sigma of transfer error (the problem's
+    sampler stream), refined by the symmetric-transfer
     LM on its inliers (:func:`_refine_homography`); e^2 = (|x2 - pi(H x1)|^2 + |x1 -
     pi(H^-1 x2)|^2) / 4, the first-order geometric error of a near-Euclidean H. F wins when
     GRIC(F) < GRIC(H) - FUNDAMENTAL_PLANE_GRIC_MARGIN sqrt(n). On a plane the difference
@@ -1791,15 +1791,11 @@ def _gric_prefers_f(nat: Any, a1: np.ndarray, a2: np.ndarray, rF: np.ndarray, si
         thr = FUNDAMENTAL_PLANE_GRIC_H_SIGMAS * float(sigma[b])
         opts = RansacOptions(threshold=thr, problem_offset=b, **_PLANE_OPTIONS)
         w = np.ones((1, n))
-        if nat is not None:
-            H, _, hstat, hinl, *_ = nat.tv_homography_ransac(h1[b:b + 1], h2[b:b + 1], w,
-                                                             *_native_ransac_args(opts, thr), False)
-        else:
-            hres = _run_ransac(HomographyEstimator(refine=False), (h1[b:b + 1], h2[b:b + 1]), opts, weights=w)
-            H = (np.asarray(hres.model).reshape(1, 3, 3) if hres.model is not None else np.eye(3)[None])
-            hinl = np.asarray(hres.inliers, bool).reshape(1, n)
+        hres = _run_ransac(HomographyEstimator(refine=False), (h1[b:b + 1], h2[b:b + 1]), opts, weights=w)
+        H = (np.asarray(hres.model).reshape(1, 3, 3) if hres.model is not None else np.eye(3)[None])
+        hinl = np.asarray(hres.inliers, bool).reshape(1, n)
         H = np.where(np.isfinite(H).all((-2, -1))[:, None, None], H, np.eye(3))
-        H, _ = _refine_homography(H, h1[b:b + 1], h2[b:b + 1], np.asarray(hinl, bool).reshape(1, n), thr, nat)
+        H, _ = _refine_homography(H, h1[b:b + 1], h2[b:b + 1], hinl, thr)
         with np.errstate(all="ignore"):
             ef = _sq_transfer(H[:, None], h1[b:b + 1], h2[b:b + 1])[0, 0]
             Hi = np.linalg.inv(H[0]) if abs(np.linalg.det(H[0])) > 0 else np.eye(3)
@@ -1812,12 +1808,11 @@ def _gric_prefers_f(nat: Any, a1: np.ndarray, a2: np.ndarray, rF: np.ndarray, si
     return out
 
 
-def _plane_check_all(nat: Any, est: FundamentalEstimator, a1: np.ndarray, a2: np.ndarray, F: np.ndarray,
+def _plane_check_all(est: FundamentalEstimator, a1: np.ndarray, a2: np.ndarray, F: np.ndarray,
                      status: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The plane check of the all-inlier F (``estimate_fundamental(ransac=None)``): every
     point an inlier of the eight-point F (B, 3, 3) on (B, N, 2) pixels, the check of
-    :func:`_plane_check` (two_view_ransac.h ``plane_check``, natively when ``nat`` is given)
-    at the Sampson threshold tau = max(the default 1 px, FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS
+    :func:`_plane_check` at the Sampson threshold tau = max(the default 1 px, FUNDAMENTAL_PLANE_ALL_INLIER_SIGMAS
     x 1.4826 x the median Sampson error of F), rounded up to a power of two, with the
     default :class:`RansacOptions` (seed 0) for its homography and epipole samples. On a
     dominant plane (one homography holds >= FUNDAMENTAL_PLANE_RATIO of the points) F is
@@ -1827,7 +1822,8 @@ def _plane_check_all(nat: Any, est: FundamentalEstimator, a1: np.ndarray, a2: np
     F by GRIC (:func:`_gric_prefers_f`, sigma = 1.4826 x the median Sampson error of F, at
     least FUNDAMENTAL_PLANE_SCALE_FLOOR); otherwise (depth relief above the noise, e.g. a
     general scene at 4 px noise, where a generous homography threshold holds most points)
-    the eight-point F is kept with its status. Returns (F, status)."""
+    the eight-point F is kept with its status. Returns (F, status). The reference of
+    two_view_fit.h ``fundamental_fit`` (the CPU path)."""
     B, n = a1.shape[:2]
     run = (status == int(Status.OK)) & np.isfinite(F).all((-2, -1))
     if not run.any():
@@ -1840,25 +1836,18 @@ def _plane_check_all(nat: Any, est: FundamentalEstimator, a1: np.ndarray, a2: np
         tau = np.exp2(np.ceil(np.log2(tau)))
     opts = RansacOptions()
     F0, status0 = F, status
-    if nat is not None:
-        Fo, _, st = nat.tv_fundamental_plane_check(
-            a1, a2, np.ascontiguousarray(np.where(run[:, None, None], F, 0.0)), np.ascontiguousarray(tau),
-            *_native_ransac_args(opts, 1.0)[1:], est.refine is not None,
-            **_plane_args(True))[:3]
-        F, status = np.where(run[:, None, None], Fo, F), np.where(run, st, status)
-    else:
-        F, status = F.copy(), status.copy()
-        every = np.ones((B, n), bool)
-        for thr in np.unique(tau[run]):  # the whole batch each time: every problem keeps its stream
-            g = run & (tau == thr)
-            Fg, _, sg = _plane_check(est, a1, a2, F, every, np.where(g, status, int(Status.DEGENERATE)),
-                                     float(thr), opts)
-            F[g], status[g] = Fg[g], sg[g]
+    F, status = F.copy(), status.copy()
+    every = np.ones((B, n), bool)
+    for thr in np.unique(tau[run]):  # the whole batch each time: every problem keeps its stream
+        g = run & (tau == thr)
+        Fg, _, sg = _plane_check(est, a1, a2, F, every, np.where(g, status, int(Status.DEGENERATE)),
+                                 float(thr), opts)
+        F[g], status[g] = Fg[g], sg[g]
     # the DEGENERATE decided at the noise scale (GRIC): F kept where it beats every plane
     test = run & (status == int(Status.DEGENERATE))
     if test.any():
         sigma = np.maximum(1.4826 * np.where(np.isfinite(med), med, 0.0), FUNDAMENTAL_PLANE_SCALE_FLOOR)
-        keep = _gric_prefers_f(nat, a1, a2, r, sigma, test)
+        keep = _gric_prefers_f(a1, a2, r, sigma, test)
         F = np.where(keep[:, None, None], F0, F)
         status = np.where(keep, status0, status)
     return F, status
@@ -1969,7 +1958,7 @@ def estimate_fundamental(
                 F = est.refit((a1, a2), np.ones((B, n)), F.reshape(B, 9)).reshape(B, 3, 3)
             status = np.full(B, int(Status.OK), np.int64)
             if plane_check:  # a dominant plane: plane and parallax, or DEGENERATE
-                F, status = _plane_check_all(nat, est, a1, a2, F, status)
+                F, status = _plane_check_all(est, a1, a2, F, status)
     fin = np.isfinite(F).all((-2, -1)) & (np.linalg.norm(F, axis=(-2, -1)) > 0)
     status = np.where((status == int(Status.OK)) & ~fin, int(Status.DEGENERATE), status)
     ok = status == int(Status.OK)

@@ -214,13 +214,13 @@ def test_gric_decision_against_analytic_expectation():
     """_gric_prefers_f directly, at the true sigma: an exact-plane homography fit of a noisy
     plane loses to no F (the GRIC difference is positive), a general scene's F wins."""
     from gavision import two_view as tvm
-    from gavision._native import get as native
 
-    for nat in (None, native()):
-        u1, u2, *_ = scene(7, n_off=0, noise=1.0)
-        g1, g2, *_ = _general(7, 1.0, n=120)
-        a1, a2 = np.stack([u1, g1]), np.stack([u2, g2])
-        F = np.stack([np.asarray(gv.estimate_fundamental(a, b, plane_check=False).matrix) for a, b in zip(a1, a2)])
-        r = np.stack([sampson(F[k], a1[k], a2[k]) for k in range(2)])
-        keep = tvm._gric_prefers_f(nat, a1, a2, r, np.array([1.0, 1.0]), np.array([True, True]))
-        assert list(keep) == [False, True]
+    # (the reference; the native twin, two_view_fit.h gric_prefers_f, runs inside
+    # estimate_fundamental, whose statuses the tests above compare on both paths)
+    u1, u2, *_ = scene(7, n_off=0, noise=1.0)
+    g1, g2, *_ = _general(7, 1.0, n=120)
+    a1, a2 = np.stack([u1, g1]), np.stack([u2, g2])
+    F = np.stack([np.asarray(gv.estimate_fundamental(a, b, plane_check=False).matrix) for a, b in zip(a1, a2)])
+    r = np.stack([sampson(F[k], a1[k], a2[k]) for k in range(2)])
+    keep = tvm._gric_prefers_f(a1, a2, r, np.array([1.0, 1.0]), np.array([True, True]))
+    assert list(keep) == [False, True]

@@ -97,9 +97,7 @@ nb::tuple pair_ransac(gv::In<double> p1, gv::In<double> p2, const std::optional<
   auto body = [&](std::int64_t b0, std::int64_t b1) {
     for (std::int64_t b = b0; b < b1; ++b) {
       auto* im = reinterpret_cast<std::uint8_t*>(inl.data() + N * b);
-      double fa = 0.0, fc = 0.0;  // NaN iff some entry is NaN / infinite
-      for (std::size_t i = 0; i < 2 * N; ++i) fa += a[2 * N * b + i] * 0.0, fc += c[2 * N * b + i] * 0.0;
-      bad.data()[b] = (fa == 0.0 ? 0 : 1) | (fc == 0.0 ? 0 : 2);
+      bad.data()[b] = gv::relpose::input_flags(a + 2 * N * b, c + 2 * N * b, std::int64_t(2 * N));
       if (bad.data()[b]) {
         for (std::size_t i = 0; i < N; ++i) im[i] = 0;
         put(M.data() + 9 * b, Mat3::identity());
@@ -522,17 +520,6 @@ GV_BIND(two_view) {
       "Four-point RANSAC/MSAC + LO (weighted DLT) and the symmetric- (or forward-) transfer LM per problem on (B, N, 2) "
       "pixels: (H, have_model, status, inliers, num_iterations, num_lo, score, chance_rate, cost, num_inliers); "
       "cost: the RMS transfer error of the refined objective over the inliers (pixels).");
-// The arguments after the first four that tv_fundamental_ransac and tv_fundamental_plane_check
-// share: the RANSAC options (ransac_options), refine, num_threads and the plane check's.
-#define GV_FUNDAMENTAL_ARGS                                                                                \
-  nb::arg("confidence"), nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"),            \
-      nb::arg("problem_offset"), nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_rounds"),     \
-      nb::arg("min_inliers"), nb::arg("significance"), nb::arg("hypotheses_per_round"),                    \
-      nb::arg("max_round_elements"), nb::arg("refine"), nb::arg("num_threads") = 0,                        \
-      nb::arg("plane_ratio") = 0.0, nb::arg("plane_h_factor") = 2.0, nb::arg("plane_min_hypotheses") = 20, \
-      nb::arg("plane_max_hypotheses") = 500, nb::arg("plane_min_parallax") = 8,                            \
-      nb::arg("plane_lo_iterations") = 10, nb::arg("plane_scale_factor") = 8.0,                            \
-      nb::arg("plane_scale_floor") = 1e-6
   m.def(
       "tv_homography_fit",
       [](gv::In<double> p1, gv::In<double> p2, bool refine, bool symmetric, double collinear_tol, int num_threads) {
@@ -609,58 +596,17 @@ GV_BIND(two_view) {
                              return PairOut{r.F, r.report, r.cost};
                            });
       },
-      nb::arg("p1"), nb::arg("p2"), nb::arg("weights").none(), nb::arg("threshold"), GV_FUNDAMENTAL_ARGS,
+      nb::arg("p1"), nb::arg("p2"), nb::arg("weights").none(), nb::arg("threshold"), nb::arg("confidence"),
+      nb::arg("min_iterations"), nb::arg("max_iterations"), nb::arg("seed"), nb::arg("problem_offset"),
+      nb::arg("msac"), nb::arg("local_optimization"), nb::arg("lo_rounds"), nb::arg("min_inliers"),
+      nb::arg("significance"), nb::arg("hypotheses_per_round"), nb::arg("max_round_elements"), nb::arg("refine"),
+      nb::arg("num_threads") = 0, nb::arg("plane_ratio") = 0.0, nb::arg("plane_h_factor") = 2.0,
+      nb::arg("plane_min_hypotheses") = 20, nb::arg("plane_max_hypotheses") = 500, nb::arg("plane_min_parallax") = 8,
+      nb::arg("plane_lo_iterations") = 10, nb::arg("plane_scale_factor") = 8.0, nb::arg("plane_scale_floor") = 1e-6,
       "Seven-point RANSAC/MSAC + LO (Sampson-reweighted eight-point), the final refit and, with "
       "plane_ratio > 0, the plane check (DEGENSAC plane and parallax, two_view_ransac.h plane_check) per problem on "
       "(B, N, 2) pixels: (F, have_model, status, inliers, num_iterations, num_lo, score, chance_rate, cost, "
       "num_inliers).");
-  m.def(
-      "tv_fundamental_plane_check",
-      [](gv::In<double> p1, gv::In<double> p2, gv::In<double> F, gv::In<double> thresholds, double confidence,
-         std::int64_t min_iterations, std::int64_t max_iterations, std::uint64_t seed, std::uint64_t problem_offset,
-         bool msac, bool local_optimization, int lo_rounds, std::int64_t min_inliers, double significance,
-         std::int64_t hypotheses_per_round, std::int64_t max_round_elements, bool refine, int num_threads,
-         double plane_ratio, double plane_h_factor, std::int64_t plane_min_hypotheses,
-         std::int64_t plane_max_hypotheses, std::int64_t plane_min_parallax, int plane_lo_iterations,
-         double plane_scale_factor, double plane_scale_floor) {
-        if (F.ndim() != 3 || F.shape(0) != p1.shape(0) || F.shape(1) != 3 || F.shape(2) != 3)
-          throw nb::value_error("F: expected (B, 3, 3) like p1");
-        if (thresholds.ndim() != 1 || thresholds.shape(0) != p1.shape(0))
-          throw nb::value_error("thresholds: expected (B,) like p1");
-        for (std::size_t b = 0; b < thresholds.shape(0); ++b)
-          if (!(thresholds.data()[b] > 0)) throw nb::value_error("thresholds: expected > 0");
-        gv::two_view::PlaneCheck pc;
-        pc.ratio = plane_ratio, pc.h_factor = plane_h_factor, pc.min_hyp = plane_min_hypotheses;
-        pc.max_hyp = plane_max_hypotheses, pc.min_parallax = plane_min_parallax;
-        pc.lo_iterations = plane_lo_iterations, pc.scale_factor = plane_scale_factor;
-        pc.scale_floor = plane_scale_floor;
-        const gv::ransac::Options o = ransac_options(1.0, confidence, min_iterations, max_iterations, seed,
-                                                     problem_offset, msac, local_optimization, lo_rounds, min_inliers,
-                                                     significance, hypotheses_per_round, max_round_elements);
-        const double *Fp = F.data(), *th = thresholds.data();
-        return pair_ransac(p1, p2, std::nullopt, num_threads,
-                           [&](const double* a, const double* c, const double*, std::int64_t n, std::int64_t b,
-                               std::uint8_t* im) {
-                             // every point an inlier of the given F (the all-inlier estimate)
-                             gv::two_view::FundamentalEstimator est(a, c, n, nullptr, refine);
-                             PairOut r{Mat3::identity(), gv::ransac::Report{}, 0.0};
-                             for (int i = 0; i < 9; ++i) r.M.a[i] = Fp[9 * b + i];
-                             for (std::int64_t i = 0; i < n; ++i) im[i] = 1;
-                             r.report.status = gv::OK, r.report.have_model = true;
-                             std::vector<double> r2(std::size_t(std::max<std::int64_t>(n, 0)));
-                             gv::ransac::Options ob = o;
-                             ob.threshold = th[b];
-                             if (plane_ratio > 0 && gv::all_finite(r.M.a, 9))
-                               gv::two_view::plane_check(a, c, nullptr, n, est, ob, b, pc, r.M, im, r2.data(),
-                                                         r.report.status);
-                             return r;
-                           });
-      },
-      nb::arg("p1"), nb::arg("p2"), nb::arg("F"), nb::arg("thresholds"), GV_FUNDAMENTAL_ARGS,
-      "The plane check (two_view_ransac.h plane_check) of an all-inlier F (B, 3, 3) on (B, N, 2) finite pixels, "
-      "every point an inlier of F, at the Sampson threshold thresholds[b] of problem b: (F, have_model, status, "
-      "inliers, ...) as tv_fundamental_ransac; inliers: the points within the threshold of the returned F.");
-#undef GV_FUNDAMENTAL_ARGS
 
   m.def(
       "tv_relpose_estimate",
